@@ -1,0 +1,60 @@
+//! Shared benchmark harness: wall-clock medians and peak heap bytes per measured closure.
+#![allow(dead_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// A global allocator that tracks live and peak heap bytes.
+pub struct CountingAlloc;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            let live = LIVE.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
+            PEAK.fetch_max(live, Ordering::Relaxed);
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) };
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+}
+
+/// The result of one measurement.
+pub struct Measurement {
+    /// Median wall time in milliseconds.
+    pub median_ms: f64,
+    /// Fastest run in milliseconds.
+    pub min_ms: f64,
+    /// Peak heap growth above the level at the start, in MiB (needs `CountingAlloc` installed).
+    pub peak_mib: f64,
+}
+
+/// Runs `f` once to warm up, then `iters` times; prints and returns the median, minimum and peak memory.
+pub fn measure(name: &str, iters: usize, mut f: impl FnMut()) -> Measurement {
+    f();
+    let base = LIVE.load(Ordering::Relaxed);
+    PEAK.store(base, Ordering::Relaxed);
+    let mut times: Vec<f64> = (0..iters.max(1))
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    let m = Measurement {
+        median_ms: times[times.len() / 2],
+        min_ms: times[0],
+        peak_mib: (PEAK.load(Ordering::Relaxed).saturating_sub(base)) as f64 / (1024.0 * 1024.0),
+    };
+    println!("{name:<48} median {:>10.3} ms   min {:>10.3} ms   peak +{:>9.1} MiB", m.median_ms, m.min_ms, m.peak_mib);
+    m
+}

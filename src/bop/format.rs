@@ -1,0 +1,137 @@
+//! The on-disk JSON schemas of a BOP dataset, shared by the reader and by `dprost synth`'s writer.
+//!
+//! Maps keyed by image or object id use `BTreeMap<u32, _>`: serde_json reads and writes their keys as
+//! strings ("0", "1", …) and keeps them in numeric order, as the BOP toolkit writes them.
+
+#![allow(non_snake_case)]
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// One ground-truth instance of `scene_gt.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GtInstance {
+    /// Row-major model-to-camera rotation.
+    pub cam_R_m2c: [f64; 9],
+    /// Model-to-camera translation in mm.
+    pub cam_t_m2c: [f64; 3],
+    /// Object id.
+    pub obj_id: u32,
+}
+
+/// `scene_gt.json`: image id → instances, in gt-id order.
+pub type SceneGt = BTreeMap<u32, Vec<GtInstance>>;
+
+/// One entry of `scene_gt_info.json`, parallel to the image's `scene_gt` list.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GtInfo {
+    /// Box of the whole silhouette [x, y, w, h] (w = x_max − x_min, no +1).
+    pub bbox_obj: [f64; 4],
+    /// Box of the visible part; [-1, -1, -1, -1] when nothing is visible.
+    pub bbox_visib: [f64; 4],
+    /// Pixels of the silhouette, counted on an enlarged canvas.
+    pub px_count_all: u64,
+    /// Silhouette pixels with a valid depth measurement.
+    pub px_count_valid: u64,
+    /// Visible silhouette pixels.
+    pub px_count_visib: u64,
+    /// px_count_visib / px_count_all.
+    pub visib_fract: f64,
+}
+
+/// `scene_gt_info.json`: image id → per-instance info.
+pub type SceneGtInfo = BTreeMap<u32, Vec<GtInfo>>;
+
+/// One entry of `scene_camera.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraEntry {
+    /// Row-major 3×3 intrinsics.
+    pub cam_K: [f64; 9],
+    /// Depth PNG value × depth_scale = millimetres.
+    pub depth_scale: f64,
+    /// Optional world-to-camera rotation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cam_R_w2c: Option<[f64; 9]>,
+    /// Optional world-to-camera translation (mm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cam_t_w2c: Option<[f64; 3]>,
+}
+
+/// `scene_camera.json`: image id → camera.
+pub type SceneCamera = BTreeMap<u32, CameraEntry>;
+
+/// The dataset-level `camera*.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetCamera {
+    /// Principal point x.
+    pub cx: f64,
+    /// Principal point y.
+    pub cy: f64,
+    /// Depth scale.
+    pub depth_scale: f64,
+    /// Focal length x.
+    pub fx: f64,
+    /// Focal length y.
+    pub fy: f64,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Image width in pixels.
+    pub width: u32,
+}
+
+/// A continuous symmetry of `models_info.json`: rotation about `axis` through `offset` (mm).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContinuousSymmetry {
+    /// Rotation axis in model coordinates.
+    pub axis: [f64; 3],
+    /// A point on the axis, in mm.
+    pub offset: [f64; 3],
+}
+
+/// One object's entry in `models_info.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    /// Largest distance between two vertices, mm.
+    pub diameter: f64,
+    /// Bounding box minimum x.
+    pub min_x: f64,
+    /// Bounding box minimum y.
+    pub min_y: f64,
+    /// Bounding box minimum z.
+    pub min_z: f64,
+    /// Bounding box size x.
+    pub size_x: f64,
+    /// Bounding box size y.
+    pub size_y: f64,
+    /// Bounding box size z.
+    pub size_z: f64,
+    /// Discrete symmetries, each a row-major 4×4 with translation in mm.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub symmetries_discrete: Vec<[f64; 16]>,
+    /// Continuous symmetries.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub symmetries_continuous: Vec<ContinuousSymmetry>,
+}
+
+impl ModelInfo {
+    /// Whether the object has any symmetry recorded.
+    pub fn is_symmetric(&self) -> bool {
+        !self.symmetries_discrete.is_empty() || !self.symmetries_continuous.is_empty()
+    }
+}
+
+/// `models_info.json`: object id → info.
+pub type ModelsInfo = BTreeMap<u32, ModelInfo>;
+
+/// One entry of `test_targets_bop19.json`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Target {
+    /// Image id.
+    pub im_id: u32,
+    /// Number of instances of the object to find in the image.
+    pub inst_count: u32,
+    /// Object id.
+    pub obj_id: u32,
+    /// Scene id.
+    pub scene_id: u32,
+}

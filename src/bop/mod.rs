@@ -1,0 +1,3 @@
+//! Reading BOP-format datasets: models, cameras, splits, scenes, images, masks, targets, detections.
+
+pub mod format;

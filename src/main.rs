@@ -1,0 +1,37 @@
+//! The `dprost` command line: a thin layer that parses arguments and calls the library.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// DProST 6D object pose estimation on BOP datasets.
+#[derive(Parser)]
+#[command(name = "dprost", version, about, propagate_version = true)]
+struct Cli {
+    /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Score pose estimates (a BOP19 results CSV) with ADD(-S), Proj2D, RE/TE and AUC.
+    Eval(cmd::eval::EvalArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    cmd::init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Eval(args) => cmd::eval::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

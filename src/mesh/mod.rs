@@ -1,0 +1,42 @@
+//! Triangle meshes as read from BOP's PLY models, and their PLY reader and writer.
+
+mod ply_read;
+mod ply_write;
+
+pub use ply_read::read_ply;
+pub use ply_write::write_ply;
+
+use nalgebra::Vector3;
+use std::path::PathBuf;
+
+/// A triangle mesh in model coordinates (millimetres for BOP models).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions.
+    pub vertices: Vec<[f32; 3]>,
+    /// Per-vertex normals, when the file has them.
+    pub normals: Option<Vec<[f32; 3]>>,
+    /// Per-vertex RGB colours, when the file has them.
+    pub colors: Option<Vec<[u8; 3]>>,
+    /// Per-vertex texture coordinates (u right, v up, as in PLY), when the file has them.
+    pub uvs: Option<Vec<[f32; 2]>>,
+    /// Triangles as vertex indices (polygons are fanned into triangles on reading).
+    pub faces: Vec<[u32; 3]>,
+    /// The texture image named by `comment TextureFile`, resolved against the PLY's folder.
+    pub texture_file: Option<PathBuf>,
+}
+
+impl Mesh {
+    /// The object radius r = max vertex norm about the model origin (DESIGN.md's normalisation).
+    pub fn radius(&self) -> f64 {
+        self.vertices
+            .iter()
+            .map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64).norm())
+            .fold(0.0, f64::max)
+    }
+
+    /// The vertices as f64 vectors, for metrics.
+    pub fn points_f64(&self) -> Vec<Vector3<f64>> {
+        self.vertices.iter().map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)).collect()
+    }
+}

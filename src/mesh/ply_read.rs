@@ -1,0 +1,352 @@
+//! A PLY reader for BOP models: ascii, binary little- and big-endian; positions, normals, vertex
+//! colours, texture coordinates and `comment TextureFile`; polygon faces fanned into triangles.
+
+use super::Mesh;
+use crate::error::{Error, Result};
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    fn parse(name: &str) -> Option<Self> {
+        Some(match name {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::F64 => 8,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+enum Property {
+    Scalar { name: String, ty: Scalar },
+    List { name: String, count: Scalar, item: Scalar },
+}
+
+impl Property {
+    fn name(&self) -> &str {
+        match self {
+            Property::Scalar { name, .. } | Property::List { name, .. } => name,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Element {
+    name: String,
+    count: usize,
+    props: Vec<Property>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Encoding {
+    Ascii,
+    BinaryLe,
+    BinaryBe,
+}
+
+/// Reads a PLY mesh. Errors name the file and, for header problems, the line.
+pub fn read_ply(path: &Path) -> Result<Mesh> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = BufReader::new(file);
+    let (encoding, elements, texture) = read_header(path, &mut reader)?;
+    let mut source: Box<dyn ValueSource> = match encoding {
+        Encoding::Ascii => Box::new(AsciiSource { reader, tokens: Vec::new(), line: 0 }),
+        Encoding::BinaryLe => Box::new(BinarySource { reader, big_endian: false }),
+        Encoding::BinaryBe => Box::new(BinarySource { reader, big_endian: true }),
+    };
+    let mut mesh = Mesh {
+        texture_file: texture.map(|t| path.parent().unwrap_or(Path::new(".")).join(t)),
+        ..Mesh::default()
+    };
+    let mut saw_vertex = false;
+    for element in &elements {
+        match element.name.as_str() {
+            "vertex" => {
+                read_vertices(path, element, source.as_mut(), &mut mesh)?;
+                saw_vertex = true;
+            }
+            "face" => read_faces(path, element, source.as_mut(), &mut mesh)?,
+            _ => skip_element(path, element, source.as_mut())?,
+        }
+    }
+    if !saw_vertex {
+        return Err(Error::format(path, None, "no 'element vertex' in the header"));
+    }
+    let n = mesh.vertices.len() as u32;
+    if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i >= n) {
+        return Err(Error::format(path, None, format!("face index {bad} out of range ({n} vertices)")));
+    }
+    Ok(mesh)
+}
+
+type Header = (Encoding, Vec<Element>, Option<String>);
+
+fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
+    let mut lines = Vec::new();
+    loop {
+        let mut line = String::new();
+        let n = reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
+        if n == 0 {
+            return Err(Error::format(path, Some(lines.len() + 1), "file ends before 'end_header'"));
+        }
+        let line = line.trim_end_matches(['\r', '\n']).to_string();
+        let done = line.trim() == "end_header";
+        lines.push(line);
+        if done {
+            break;
+        }
+    }
+    if lines.first().map(|l| l.trim()) != Some("ply") {
+        return Err(Error::format(path, Some(1), "not a PLY file: the first line is not 'ply'"));
+    }
+    let mut encoding = None;
+    let mut elements: Vec<Element> = Vec::new();
+    let mut texture = None;
+    for (i, line) in lines.iter().enumerate().skip(1) {
+        let lineno = Some(i + 1);
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            [] | ["end_header"] => {}
+            ["comment", "TextureFile", rest @ ..] if !rest.is_empty() => texture = Some(rest.join(" ")),
+            ["comment", ..] | ["obj_info", ..] => {}
+            ["format", fmt, _version] => {
+                encoding = Some(match *fmt {
+                    "ascii" => Encoding::Ascii,
+                    "binary_little_endian" => Encoding::BinaryLe,
+                    "binary_big_endian" => Encoding::BinaryBe,
+                    other => {
+                        return Err(Error::format(path, lineno, format!("unknown PLY format '{other}'")))
+                    }
+                })
+            }
+            ["element", name, count] => {
+                let count = count.parse().map_err(|_| {
+                    Error::format(path, lineno, format!("element '{name}' has a bad count '{count}'"))
+                })?;
+                elements.push(Element { name: name.to_string(), count, props: Vec::new() });
+            }
+            ["property", "list", count, item, name] => {
+                let element = elements
+                    .last_mut()
+                    .ok_or_else(|| Error::format(path, lineno, "property before any element"))?;
+                let parse = |t: &str| {
+                    Scalar::parse(t).ok_or_else(|| {
+                        Error::format(path, lineno, format!("property '{name}' has an unknown type '{t}'"))
+                    })
+                };
+                element.props.push(Property::List {
+                    name: name.to_string(),
+                    count: parse(count)?,
+                    item: parse(item)?,
+                });
+            }
+            ["property", ty, name] => {
+                let element = elements
+                    .last_mut()
+                    .ok_or_else(|| Error::format(path, lineno, "property before any element"))?;
+                let ty = Scalar::parse(ty).ok_or_else(|| {
+                    Error::format(path, lineno, format!("property '{name}' has an unknown type '{ty}'"))
+                })?;
+                element.props.push(Property::Scalar { name: name.to_string(), ty });
+            }
+            _ => return Err(Error::format(path, lineno, format!("unrecognised header line '{line}'"))),
+        }
+    }
+    let encoding = encoding.ok_or_else(|| Error::format(path, None, "no 'format' line in the header"))?;
+    Ok((encoding, elements, texture))
+}
+
+/// A stream of numeric values in file order, whatever the encoding.
+trait ValueSource {
+    fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64>;
+}
+
+struct AsciiSource<R> {
+    reader: R,
+    tokens: Vec<String>,
+    line: usize,
+}
+
+impl<R: BufRead> ValueSource for AsciiSource<R> {
+    fn next(&mut self, path: &Path, _ty: Scalar) -> Result<f64> {
+        while self.tokens.is_empty() {
+            let mut line = String::new();
+            let n = self.reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
+            if n == 0 {
+                return Err(Error::format(path, None, "file ends before all elements were read"));
+            }
+            self.line += 1;
+            self.tokens = line.split_whitespace().rev().map(str::to_string).collect();
+        }
+        let token = self.tokens.pop().unwrap_or_default();
+        token.parse().map_err(|_| {
+            Error::format(
+                path,
+                None,
+                format!("data line {} after the header: '{token}' is not a number", self.line),
+            )
+        })
+    }
+}
+
+struct BinarySource<R> {
+    reader: R,
+    big_endian: bool,
+}
+
+impl<R: Read> ValueSource for BinarySource<R> {
+    fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64> {
+        let mut buf = [0u8; 8];
+        let bytes = &mut buf[..ty.size()];
+        self.reader.read_exact(bytes).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                Error::format(path, None, "file ends before all elements were read")
+            } else {
+                Error::io(path, e)
+            }
+        })?;
+        if self.big_endian {
+            bytes.reverse();
+        }
+        Ok(match ty {
+            Scalar::I8 => bytes[0] as i8 as f64,
+            Scalar::U8 => bytes[0] as f64,
+            Scalar::I16 => i16::from_le_bytes([bytes[0], bytes[1]]) as f64,
+            Scalar::U16 => u16::from_le_bytes([bytes[0], bytes[1]]) as f64,
+            Scalar::I32 => i32::from_le_bytes(bytes[..4].try_into().unwrap_or_default()) as f64,
+            Scalar::U32 => u32::from_le_bytes(bytes[..4].try_into().unwrap_or_default()) as f64,
+            Scalar::F32 => f32::from_le_bytes(bytes[..4].try_into().unwrap_or_default()) as f64,
+            Scalar::F64 => f64::from_le_bytes(buf),
+        })
+    }
+}
+
+fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &mut Mesh) -> Result<()> {
+    let find = |names: &[&str]| element.props.iter().position(|p| names.contains(&p.name()));
+    let (Some(ix), Some(iy), Some(iz)) = (find(&["x"]), find(&["y"]), find(&["z"])) else {
+        return Err(Error::format(path, None, "element vertex lacks one of the properties x, y, z"));
+    };
+    let normal = (find(&["nx"]), find(&["ny"]), find(&["nz"]));
+    let color = (find(&["red", "r"]), find(&["green", "g"]), find(&["blue", "b"]));
+    let uv = (find(&["texture_u", "u", "s", "texture_s"]), find(&["texture_v", "v", "t", "texture_t"]));
+    let mut values = vec![0.0f64; element.props.len()];
+    let n = element.count;
+    mesh.vertices.reserve(n);
+    let mut normals = Vec::new();
+    let mut colors = Vec::new();
+    let mut uvs = Vec::new();
+    for _ in 0..n {
+        for (slot, prop) in values.iter_mut().zip(&element.props) {
+            *slot = match prop {
+                Property::Scalar { ty, .. } => src.next(path, *ty)?,
+                Property::List { name, .. } => {
+                    return Err(Error::format(path, None, format!("vertex property '{name}' is a list")))
+                }
+            };
+        }
+        mesh.vertices.push([values[ix] as f32, values[iy] as f32, values[iz] as f32]);
+        if let (Some(a), Some(b), Some(c)) = normal {
+            normals.push([values[a] as f32, values[b] as f32, values[c] as f32]);
+        }
+        if let (Some(a), Some(b), Some(c)) = color {
+            let scale = |i: usize| match &element.props[i] {
+                Property::Scalar { ty: Scalar::F32 | Scalar::F64, .. } => {
+                    (values[i] * 255.0).round().clamp(0.0, 255.0) as u8
+                }
+                _ => values[i].clamp(0.0, 255.0) as u8,
+            };
+            colors.push([scale(a), scale(b), scale(c)]);
+        }
+        if let (Some(a), Some(b)) = uv {
+            uvs.push([values[a] as f32, values[b] as f32]);
+        }
+    }
+    mesh.normals = (!normals.is_empty()).then_some(normals);
+    mesh.colors = (!colors.is_empty()).then_some(colors);
+    mesh.uvs = (!uvs.is_empty()).then_some(uvs);
+    Ok(())
+}
+
+fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &mut Mesh) -> Result<()> {
+    let index_prop = element
+        .props
+        .iter()
+        .position(|p| matches!(p, Property::List { name, .. } if name == "vertex_indices" || name == "vertex_index"))
+        .ok_or_else(|| Error::format(path, None, "element face lacks a 'vertex_indices' list"))?;
+    mesh.faces.reserve(element.count);
+    let mut poly = Vec::new();
+    for _ in 0..element.count {
+        for (i, prop) in element.props.iter().enumerate() {
+            match prop {
+                Property::Scalar { ty, .. } => {
+                    src.next(path, *ty)?;
+                }
+                Property::List { count, item, .. } => {
+                    let len = src.next(path, *count)?;
+                    if len < 0.0 {
+                        return Err(Error::format(path, None, "negative list length in element face"));
+                    }
+                    poly.clear();
+                    for _ in 0..len as usize {
+                        poly.push(src.next(path, *item)?);
+                    }
+                    if i == index_prop {
+                        if poly.iter().any(|&v| v < 0.0) {
+                            return Err(Error::format(path, None, "negative vertex index in element face"));
+                        }
+                        for k in 1..poly.len().saturating_sub(1) {
+                            mesh.faces.push([poly[0] as u32, poly[k] as u32, poly[k + 1] as u32]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn skip_element(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Result<()> {
+    for _ in 0..element.count {
+        for prop in &element.props {
+            match prop {
+                Property::Scalar { ty, .. } => {
+                    src.next(path, *ty)?;
+                }
+                Property::List { count, item, .. } => {
+                    let len = src.next(path, *count)?;
+                    for _ in 0..len.max(0.0) as usize {
+                        src.next(path, *item)?;
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,50 @@
+//! Helpers shared by the integration tests: fixture paths and finite-difference gradient checks.
+#![allow(dead_code)]
+
+use candle_core::{DType, Device, Tensor, Var};
+use std::path::PathBuf;
+
+/// The folder `tests/fixtures/NAME`.
+pub fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(name)
+}
+
+/// The gradient of the scalar `f(x)` by candle's autograd.
+pub fn autograd(f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>, x: &Tensor) -> Tensor {
+    let var = Var::from_tensor(x).expect("var");
+    let y = f(var.as_tensor()).expect("forward");
+    let grads = y.sum_all().expect("sum").backward().expect("backward");
+    grads.get(var.as_tensor()).cloned().unwrap_or_else(|| x.zeros_like().expect("zeros"))
+}
+
+/// The gradient of the scalar `f(x)` by central differences with step `eps` (x must be f64).
+pub fn finite_difference(f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>, x: &Tensor, eps: f64) -> Tensor {
+    assert_eq!(x.dtype(), DType::F64, "finite differences need f64");
+    let shape = x.shape().clone();
+    let base: Vec<f64> = x.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+    let eval = |v: &[f64]| -> f64 {
+        let t = Tensor::from_slice(v, shape.clone(), x.device()).expect("tensor");
+        f(&t).and_then(|y| y.sum_all()).and_then(|y| y.to_scalar::<f64>()).expect("forward")
+    };
+    let mut grad = vec![0.0; base.len()];
+    let mut probe = base.clone();
+    for i in 0..base.len() {
+        probe[i] = base[i] + eps;
+        let plus = eval(&probe);
+        probe[i] = base[i] - eps;
+        let minus = eval(&probe);
+        probe[i] = base[i];
+        grad[i] = (plus - minus) / (2.0 * eps);
+    }
+    Tensor::from_vec(grad, shape, &Device::Cpu).expect("tensor")
+}
+
+/// Asserts that autograd and central differences agree: |a − n| ≤ atol + rtol·|n| element-wise.
+pub fn assert_gradient(f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>, x: &Tensor, eps: f64, rtol: f64, atol: f64) {
+    let analytic: Vec<f64> = autograd(f, x).flatten_all().and_then(|t| t.to_vec1()).expect("analytic");
+    let numeric: Vec<f64> = finite_difference(f, x, eps).flatten_all().and_then(|t| t.to_vec1()).expect("numeric");
+    assert_eq!(analytic.len(), numeric.len());
+    for (i, (a, n)) in analytic.iter().zip(&numeric).enumerate() {
+        assert!((a - n).abs() <= atol + rtol * n.abs(), "gradient element {i}: autograd {a} vs finite difference {n}");
+    }
+}
