@@ -3,10 +3,13 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it.
 
 pub mod bop;
+pub mod config;
 pub mod error;
 pub mod fsutil;
 pub mod mesh;
+pub mod plot;
 pub mod pose;
 pub mod progress;
+pub mod train;
 
 pub use error::{Error, Result};

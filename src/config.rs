@@ -1,0 +1,565 @@
+//! The training configuration: a JSON schema whose defaults are the paper's settings (DESIGN.md, "Training
+//! defaults"), `--set key.path=value` overrides, validation with errors that name the key, and the resolved
+//! config that a run directory keeps.
+//!
+//! Every level rejects unknown keys, naming the full dotted path of the key.
+
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Where the training data come from and how samples are made.
+    pub data: DataConfig,
+    /// The cascade and its networks.
+    pub model: ModelConfig,
+    /// The training loss.
+    pub loss: LossConfig,
+    /// Adam and the learning-rate schedule.
+    pub optim: OptimConfig,
+    /// The held-out validation part of the training data.
+    pub validation: ValidationConfig,
+    /// Seed, threads, device, run directory and logging.
+    pub run: RunConfig,
+}
+
+/// The training data: a BOP dataset, its real and PBR splits, the objects and the sample preparation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// The BOP dataset root (models/, the splits, camera.json).
+    pub root: PathBuf,
+    /// The folder of carved reference features (`obj_{id:06}.safetensors`); relative to the config file.
+    pub reference_dir: PathBuf,
+    /// Object ids to train on; empty = every object of the dataset.
+    pub objects: Vec<u32>,
+    /// The real training images.
+    pub real: SplitConfig,
+    /// The synthetic (physically based rendering) training images.
+    pub pbr: SplitConfig,
+    /// Real instances per batch.
+    pub n_real: usize,
+    /// PBR instances per batch.
+    pub n_pbr: usize,
+    /// Instances whose visible fraction is below this are skipped.
+    pub min_visib_fract: f64,
+    /// Which GT box the noisy training box starts from.
+    pub box_source: BoxSource,
+    /// Standard deviation of the Gaussian noise on each box corner, as a fraction of the box's w (x) or h (y).
+    pub box_noise: f64,
+    /// Side of the square zoom-in, as a multiple of max(w, h) of the box.
+    pub crop_scale: f64,
+    /// Side of the zoomed crop in pixels (128 in the paper).
+    pub crop_size: usize,
+    /// Photometric augmentation of the crops (off in the paper).
+    pub augment: AugmentConfig,
+}
+
+/// One split of a BOP dataset used for training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SplitConfig {
+    /// The split folder name ("train", "test", "train_pbr", ...).
+    pub split: String,
+    /// Another dataset root for this split; absent = `data.root`.
+    pub root: Option<PathBuf>,
+    /// Image lists (`SS/IIIIII` 1-based or plain 0-based ids) restricting the split; empty = all images.
+    pub lists: Vec<PathBuf>,
+}
+
+/// The GT box that training boxes are drawn around.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoxSource {
+    /// The amodal box of the whole projected object (`bbox_obj`).
+    BboxObj,
+    /// The box of the visible part (`bbox_visib`).
+    BboxVisib,
+}
+
+/// Photometric augmentation of a crop; each factor is drawn uniformly from [1 − a, 1 + a].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AugmentConfig {
+    /// Whether augmentation is applied at all.
+    pub enabled: bool,
+    /// Brightness amplitude.
+    pub brightness: f64,
+    /// Contrast amplitude (about the crop's mean grey).
+    pub contrast: f64,
+    /// Saturation amplitude (about each pixel's grey).
+    pub saturation: f64,
+    /// Standard deviation of additive Gaussian pixel noise, in [0, 1] intensity units.
+    pub noise: f64,
+}
+
+/// The cascade of refinement stages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// The backbone of each stage's pose estimator.
+    pub backbone: Backbone,
+    /// The first convolution of the backbone.
+    pub stem: Stem,
+    /// ImageNet weights as safetensors with torchvision's names; absent = random initialisation.
+    pub pretrained: Option<PathBuf>,
+    /// Number of cascade stages, each with its own weights.
+    pub stages: usize,
+    /// Depth samples per ray of the grid (N_z).
+    pub n_z: usize,
+    /// How the reference is rendered at the current pose.
+    pub projector: Projector,
+    /// Mask threshold of the projector's first hit.
+    pub tau: f64,
+    /// Whether the pose is detached between stages (the authors' earlier code) or not (their final code).
+    pub detach_pose_between_stages: bool,
+}
+
+/// Backbone depth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backbone {
+    /// ResNet34 (BasicBlock [3, 4, 6, 3]), the paper's.
+    Resnet34,
+    /// ResNet18 (BasicBlock [2, 2, 2, 2]), for small machines.
+    Resnet18,
+}
+
+/// The backbone's first convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stem {
+    /// The official code's 3×3, stride 2, padding 2 convolution with bias, randomly initialised.
+    Official3x3,
+    /// torchvision's 7×7, stride 2, padding 3 convolution without bias.
+    Torchvision7x7,
+}
+
+/// The renderer of the reference at the current pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Projector {
+    /// The fused sample-and-z-buffer kernel over the reference feature.
+    Fused,
+    /// The plain-ops projector over the reference feature.
+    Reference,
+    /// The mesh, rendered by the z-buffer rasteriser.
+    Mesh,
+}
+
+/// The per-stage loss.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossConfig {
+    /// Grid matching (+ grid distance) or point matching.
+    pub kind: LossKind,
+    /// Weight λ_GD of the grid-distance term (GM only).
+    pub lambda_gd: f64,
+}
+
+/// Which pose loss is minimised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Grid matching plus λ_GD · grid distance (the paper's loss).
+    Gm,
+    /// Point matching over the model vertices (the ablation baseline).
+    Pm,
+}
+
+/// Adam and the step schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Initial learning rate.
+    pub lr: f64,
+    /// Adam's β₁.
+    pub beta1: f64,
+    /// Adam's β₂.
+    pub beta2: f64,
+    /// Adam's ε.
+    pub eps: f64,
+    /// Number of epochs (passes over the real training instances).
+    pub epochs: usize,
+    /// Epochs at whose start the learning rate is multiplied by `lr_factor` (ascending).
+    pub lr_drops: Vec<usize>,
+    /// The factor applied at each drop.
+    pub lr_factor: f64,
+}
+
+/// The validation part held out of the real training instances.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidationConfig {
+    /// Fraction of the real training images held out (0 = no validation, `best` follows the training loss).
+    pub fraction: f64,
+    /// Validate every this many epochs (and after the last).
+    pub every_epochs: usize,
+    /// Batch size of the validation passes.
+    pub batch_size: usize,
+}
+
+/// Run-level settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// The seed every random choice derives from.
+    pub seed: u64,
+    /// Data-loading worker threads (0 = load on the training thread).
+    pub workers: usize,
+    /// Batches each worker may prepare ahead.
+    pub prefetch: usize,
+    /// "cpu" or "cuda:N".
+    pub device: String,
+    /// The run directory; absent = `runs/<config file stem>`.
+    pub dir: Option<PathBuf>,
+    /// Append a metrics.jsonl line every this many steps.
+    pub log_every: usize,
+    /// Also write the `last` checkpoint every this many steps within an epoch (0 = only at epoch ends).
+    pub checkpoint_every_steps: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            data: DataConfig::default(),
+            model: ModelConfig::default(),
+            loss: LossConfig::default(),
+            optim: OptimConfig::default(),
+            validation: ValidationConfig::default(),
+            run: RunConfig::default(),
+        }
+    }
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig {
+            root: PathBuf::from("data/lm"),
+            reference_dir: PathBuf::from("references/lm"),
+            objects: Vec::new(),
+            real: SplitConfig { split: "train".into(), root: None, lists: Vec::new() },
+            pbr: SplitConfig { split: "train_pbr".into(), root: None, lists: Vec::new() },
+            n_real: 7,
+            n_pbr: 7,
+            min_visib_fract: 0.0,
+            box_source: BoxSource::BboxObj,
+            box_noise: 0.1,
+            crop_scale: 1.1,
+            crop_size: 128,
+            augment: AugmentConfig::default(),
+        }
+    }
+}
+
+impl Default for SplitConfig {
+    fn default() -> Self {
+        SplitConfig { split: String::new(), root: None, lists: Vec::new() }
+    }
+}
+
+impl Default for AugmentConfig {
+    fn default() -> Self {
+        AugmentConfig { enabled: false, brightness: 0.2, contrast: 0.2, saturation: 0.2, noise: 0.02 }
+    }
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            backbone: Backbone::Resnet34,
+            stem: Stem::Official3x3,
+            pretrained: None,
+            stages: 2,
+            n_z: 64,
+            projector: Projector::Fused,
+            tau: 0.5,
+            detach_pose_between_stages: false,
+        }
+    }
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }
+    }
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            epochs: 3000,
+            lr_drops: vec![2000],
+            lr_factor: 0.1,
+        }
+    }
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        ValidationConfig { fraction: 0.1, every_epochs: 50, batch_size: 16 }
+    }
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            seed: 0,
+            workers: 2,
+            prefetch: 2,
+            device: "cpu".into(),
+            dir: None,
+            log_every: 10,
+            checkpoint_every_steps: 0,
+        }
+    }
+}
+
+/// The device a config names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceSpec {
+    /// The CPU.
+    Cpu,
+    /// CUDA device number N.
+    Cuda(usize),
+}
+
+impl DeviceSpec {
+    /// Parses "cpu" or "cuda:N" (also "cuda" for device 0); `context` names where the text came from.
+    pub fn parse(text: &str, context: &str) -> Result<Self> {
+        match text {
+            "cpu" => Ok(DeviceSpec::Cpu),
+            "cuda" => Ok(DeviceSpec::Cuda(0)),
+            _ => text.strip_prefix("cuda:").and_then(|n| n.parse().ok()).map(DeviceSpec::Cuda).ok_or_else(
+                || Error::invalid(context, format!("`{text}` is not a device: expected cpu or cuda:N")),
+            ),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Reads a config file, applies `overrides` ("key.path=value"), resolves relative paths against the
+    /// file's folder and validates the result.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
+        let mut value: serde_json::Value = crate::fsutil::read_json(path)?;
+        for o in overrides {
+            apply_override(&mut value, o)?;
+        }
+        let mut config = Self::from_value(value, &path.display().to_string())?;
+        if let Some(base) = path.parent() {
+            config.resolve_paths(base);
+        }
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Builds a config from JSON, reporting unknown keys and wrong types with their dotted path.
+    pub fn from_value(value: serde_json::Value, context: &str) -> Result<Self> {
+        serde_path_to_error::deserialize(value).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            Error::invalid(format!("{context}: key `{path}`"), inner.to_string())
+        })
+    }
+
+    /// Makes every relative path of the config relative to `base` (the config file's folder).
+    pub fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = base.join(&*p);
+            }
+        };
+        fix(&mut self.data.root);
+        fix(&mut self.data.reference_dir);
+        for split in [&mut self.data.real, &mut self.data.pbr] {
+            if let Some(r) = split.root.as_mut() {
+                fix(r);
+            }
+            split.lists.iter_mut().for_each(fix);
+        }
+        if let Some(p) = self.model.pretrained.as_mut() {
+            fix(p);
+        }
+    }
+
+    /// Checks ranges and consistency; errors name the key and the expected value.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |key: &str, msg: String| Err(Error::invalid(format!("config key `{key}`"), msg));
+        let d = &self.data;
+        if d.n_real == 0 {
+            return bad(
+                "data.n_real",
+                "must be at least 1: an epoch is a pass over the real instances".into(),
+            );
+        }
+        if d.n_pbr > 0 && d.pbr.split.is_empty() {
+            return bad("data.pbr.split", "is empty while data.n_pbr > 0".into());
+        }
+        if d.real.split.is_empty() {
+            return bad("data.real.split", "must name a split folder".into());
+        }
+        if !(0.0..=1.0).contains(&d.min_visib_fract) {
+            return bad("data.min_visib_fract", format!("{} is not in [0, 1]", d.min_visib_fract));
+        }
+        if !(d.box_noise >= 0.0 && d.box_noise.is_finite()) {
+            return bad("data.box_noise", format!("{} must be a finite number ≥ 0", d.box_noise));
+        }
+        if !(d.crop_scale >= 1.0 && d.crop_scale.is_finite()) {
+            return bad("data.crop_scale", format!("{} must be ≥ 1", d.crop_scale));
+        }
+        if d.crop_size < 32 {
+            return bad(
+                "data.crop_size",
+                format!("{} is below 32, the backbone's total stride", d.crop_size),
+            );
+        }
+        let a = &d.augment;
+        for (key, v) in [("brightness", a.brightness), ("contrast", a.contrast), ("saturation", a.saturation)]
+        {
+            if !(0.0..1.0).contains(&v) {
+                return bad(&format!("data.augment.{key}"), format!("{v} is not in [0, 1)"));
+            }
+        }
+        if !(a.noise >= 0.0 && a.noise.is_finite()) {
+            return bad("data.augment.noise", format!("{} must be ≥ 0", a.noise));
+        }
+        let m = &self.model;
+        if m.stages == 0 {
+            return bad("model.stages", "must be at least 1".into());
+        }
+        if m.n_z < 2 {
+            return bad("model.n_z", format!("{} is below 2", m.n_z));
+        }
+        if !(m.tau > 0.0 && m.tau <= 1.0) {
+            return bad("model.tau", format!("{} is not in (0, 1]", m.tau));
+        }
+        if m.pretrained.is_some() && m.stem == Stem::Official3x3 {
+            tracing::info!("model.pretrained with the official 3×3 stem: conv1 stays randomly initialised");
+        }
+        if !(self.loss.lambda_gd >= 0.0 && self.loss.lambda_gd.is_finite()) {
+            return bad("loss.lambda_gd", format!("{} must be ≥ 0", self.loss.lambda_gd));
+        }
+        let o = &self.optim;
+        if !(o.lr > 0.0 && o.lr.is_finite()) {
+            return bad("optim.lr", format!("{} must be > 0", o.lr));
+        }
+        for (key, v) in [("beta1", o.beta1), ("beta2", o.beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                return bad(&format!("optim.{key}"), format!("{v} is not in [0, 1)"));
+            }
+        }
+        if !(o.eps > 0.0) {
+            return bad("optim.eps", format!("{} must be > 0", o.eps));
+        }
+        if o.epochs == 0 {
+            return bad("optim.epochs", "must be at least 1".into());
+        }
+        if o.lr_drops.windows(2).any(|w| w[0] >= w[1]) {
+            return bad("optim.lr_drops", format!("{:?} is not strictly ascending", o.lr_drops));
+        }
+        if !(o.lr_factor > 0.0 && o.lr_factor.is_finite()) {
+            return bad("optim.lr_factor", format!("{} must be > 0", o.lr_factor));
+        }
+        let v = &self.validation;
+        if !(0.0..1.0).contains(&v.fraction) {
+            return bad("validation.fraction", format!("{} is not in [0, 1)", v.fraction));
+        }
+        if v.every_epochs == 0 {
+            return bad("validation.every_epochs", "must be at least 1".into());
+        }
+        if v.batch_size == 0 {
+            return bad("validation.batch_size", "must be at least 1".into());
+        }
+        let r = &self.run;
+        if r.prefetch == 0 {
+            return bad("run.prefetch", "must be at least 1".into());
+        }
+        if r.log_every == 0 {
+            return bad("run.log_every", "must be at least 1".into());
+        }
+        DeviceSpec::parse(&r.device, "config key `run.device`")?;
+        Ok(())
+    }
+
+    /// The device the config names.
+    pub fn device(&self) -> Result<DeviceSpec> {
+        DeviceSpec::parse(&self.run.device, "config key `run.device`")
+    }
+
+    /// Batch size of a training step.
+    pub fn batch_size(&self) -> usize {
+        self.data.n_real + self.data.n_pbr
+    }
+
+    /// The resolved config as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// A hash of everything that determines the training result: the config less the device and the
+    /// data-loading thread settings (which do not change results).
+    pub fn result_hash(&self) -> String {
+        let mut c = self.clone();
+        c.run.device = String::new();
+        c.run.workers = 0;
+        c.run.prefetch = 1;
+        c.run.dir = None;
+        format!("{:016x}", fnv1a64(serde_json::to_string(&c).unwrap_or_default().as_bytes()))
+    }
+}
+
+/// 64-bit FNV-1a of `bytes`.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+/// Applies one "key.path=value" override to a config's JSON; the value is parsed as JSON, falling back to a
+/// string. Keys that the schema does not have are rejected naming the key.
+pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> {
+    let ctx = format!("--set {text}");
+    let (key, raw) =
+        text.split_once('=').ok_or_else(|| Error::invalid(&ctx, "expected key.path=value".to_string()))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(Error::invalid(&ctx, format!("`{key}` is not a dotted key path")));
+    }
+    let schema = serde_json::to_value(TrainConfig::default()).unwrap_or_default();
+    let mut known = &schema;
+    let mut so_far = Vec::new();
+    for part in key.split('.') {
+        so_far.push(part);
+        known = known.get(part).ok_or_else(|| {
+            let here = so_far[..so_far.len() - 1].join(".");
+            let options = known
+                .as_object()
+                .map(|m| m.keys().cloned().collect::<Vec<_>>().join(", "))
+                .unwrap_or_else(|| format!("none: `{here}` is not a section"));
+            Error::invalid(
+                &ctx,
+                format!("unknown config key `{}` (known keys here: {options})", so_far.join(".")),
+            )
+        })?;
+    }
+    let value = serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
+    let mut node = config;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        let map = match node {
+            serde_json::Value::Object(map) => map,
+            _ => return Err(Error::invalid(&ctx, format!("`{}` is not a section", parts[..i].join(".")))),
+        };
+        if i + 1 == parts.len() {
+            map.insert(part.to_string(), value);
+            return Ok(());
+        }
+        node = map.entry(part.to_string()).or_insert_with(|| serde_json::Value::Object(Default::default()));
+    }
+    Ok(())
+}

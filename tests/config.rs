@@ -1,0 +1,173 @@
+//! The training config: the paper's defaults, unknown keys rejected naming the key, `--set` overrides,
+//! validation errors, path resolution and the shipped configs.
+
+use dprost::config::{
+    apply_override, Backbone, BoxSource, DeviceSpec, LossKind, Projector, Stem, TrainConfig,
+};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+fn write(dir: &Path, name: &str, value: &serde_json::Value) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, serde_json::to_vec_pretty(value).unwrap()).unwrap();
+    path
+}
+
+fn err_text(r: dprost::Result<TrainConfig>) -> String {
+    match r {
+        Ok(_) => panic!("expected an error"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn defaults_are_the_papers() {
+    let c = TrainConfig::default();
+    assert_eq!(c.optim.lr, 1e-4);
+    assert_eq!((c.optim.beta1, c.optim.beta2), (0.9, 0.999));
+    assert_eq!(c.optim.epochs, 3000);
+    assert_eq!(c.optim.lr_drops, vec![2000]);
+    assert_eq!(c.optim.lr_factor, 0.1);
+    assert_eq!((c.data.n_real, c.data.n_pbr), (7, 7));
+    assert_eq!(c.batch_size(), 14);
+    assert_eq!(c.data.crop_size, 128);
+    assert_eq!(c.data.crop_scale, 1.1);
+    assert_eq!(c.data.box_noise, 0.1);
+    assert_eq!(c.data.box_source, BoxSource::BboxObj);
+    assert!(!c.data.augment.enabled);
+    assert_eq!(c.model.n_z, 64);
+    assert_eq!(c.model.stages, 2);
+    assert_eq!(c.model.backbone, Backbone::Resnet34);
+    assert_eq!(c.model.stem, Stem::Official3x3);
+    assert_eq!(c.model.projector, Projector::Fused);
+    assert_eq!(c.model.tau, 0.5);
+    assert!(!c.model.detach_pose_between_stages);
+    assert_eq!(c.loss.kind, LossKind::Gm);
+    assert_eq!(c.loss.lambda_gd, 1.0);
+    c.validate().expect("defaults are valid");
+}
+
+#[test]
+fn empty_file_gives_defaults_with_paths_resolved_against_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({}));
+    let c = TrainConfig::load(&path, &[]).unwrap();
+    let mut expected = TrainConfig::default();
+    expected.data.root = dir.path().join("data/lm");
+    expected.data.reference_dir = dir.path().join("references/lm");
+    assert_eq!(c, expected);
+}
+
+#[test]
+fn unknown_key_in_file_is_rejected_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({"data": {"n_rea": 3}}));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("n_rea"), "{msg}");
+    assert!(msg.contains("data.n_rea"), "names the full path: {msg}");
+    let path = write(dir.path(), "d.json", &json!({"model": {"stages": 2}, "optimiser": {}}));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("optimiser"), "{msg}");
+    let path = write(dir.path(), "e.json", &json!({"data": {"augment": {"hue": 0.1}}}));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("data.augment.hue"), "{msg}");
+}
+
+#[test]
+fn wrong_type_names_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({"model": {"stages": "two"}}));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("model.stages"), "{msg}");
+    let path = write(dir.path(), "d.json", &json!({"model": {"projector": "raytrace"}}));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("model.projector") && msg.contains("raytrace"), "{msg}");
+}
+
+#[test]
+fn set_overrides_parse_json_and_fall_back_to_strings() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({"optim": {"epochs": 10, "lr_drops": [5]}}));
+    let sets = [
+        "optim.lr=0.001",
+        "data.objects=[1, 5, 9]",
+        "model.backbone=resnet18",
+        "model.pretrained=/abs/weights.safetensors",
+        "model.detach_pose_between_stages=true",
+        "loss.kind=\"pm\"",
+        "run.device=cuda:1",
+    ]
+    .map(String::from);
+    let c = TrainConfig::load(&path, &sets).unwrap();
+    assert_eq!(c.optim.lr, 1e-3);
+    assert_eq!(c.optim.epochs, 10, "keys not overridden keep the file's value");
+    assert_eq!(c.data.objects, vec![1, 5, 9]);
+    assert_eq!(c.model.backbone, Backbone::Resnet18);
+    assert_eq!(c.model.pretrained, Some(PathBuf::from("/abs/weights.safetensors")));
+    assert!(c.model.detach_pose_between_stages);
+    assert_eq!(c.loss.kind, LossKind::Pm);
+    assert_eq!(c.device().unwrap(), DeviceSpec::Cuda(1));
+}
+
+#[test]
+fn set_with_unknown_key_is_rejected_naming_it() {
+    let mut v = json!({});
+    let e = apply_override(&mut v, "model.stagez=3").unwrap_err().to_string();
+    assert!(e.contains("model.stagez"), "{e}");
+    assert!(e.contains("stages"), "lists the known keys: {e}");
+    let e = apply_override(&mut v, "trainer.lr=3").unwrap_err().to_string();
+    assert!(e.contains("`trainer`"), "{e}");
+    let e = apply_override(&mut v, "model.stages.x=3").unwrap_err().to_string();
+    assert!(e.contains("model.stages.x"), "{e}");
+    let e = apply_override(&mut v, "model.stages").unwrap_err().to_string();
+    assert!(e.contains("key.path=value"), "{e}");
+    assert_eq!(v, json!({}), "failed overrides change nothing");
+}
+
+#[test]
+fn bad_values_are_rejected_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({}));
+    for (set, key) in [
+        ("model.stages=0", "model.stages"),
+        ("model.tau=1.5", "model.tau"),
+        ("optim.lr=-1", "optim.lr"),
+        ("optim.lr_drops=[200, 100]", "optim.lr_drops"),
+        ("data.n_real=0", "data.n_real"),
+        ("data.crop_size=16", "data.crop_size"),
+        ("data.box_noise=-0.1", "data.box_noise"),
+        ("validation.fraction=1.0", "validation.fraction"),
+        ("run.device=tpu", "run.device"),
+        ("data.augment.brightness=1.5", "data.augment.brightness"),
+    ] {
+        let msg = err_text(TrainConfig::load(&path, &[set.to_string()]));
+        assert!(msg.contains(key), "{set}: {msg}");
+    }
+}
+
+#[test]
+fn result_hash_ignores_threads_and_device_only() {
+    let a = TrainConfig::default();
+    let mut b = a.clone();
+    b.run.workers = 7;
+    b.run.prefetch = 9;
+    b.run.device = "cuda:0".into();
+    assert_eq!(a.result_hash(), b.result_hash());
+    b.run.seed = 1;
+    assert_ne!(a.result_hash(), b.result_hash());
+}
+
+#[test]
+fn shipped_configs_load() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    for name in ["lm.json", "lmo.json", "ycbv.json", "demo.json"] {
+        let c = TrainConfig::load(&root.join(name), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
+        if name == "ycbv.json" {
+            assert_eq!((c.optim.epochs, c.optim.lr_drops.clone()), (300, vec![200]));
+            assert_eq!(c.model.projector, Projector::Mesh);
+        }
+        if name == "lmo.json" {
+            assert_eq!(c.data.objects, vec![1, 5, 6, 8, 9, 10, 11, 12]);
+        }
+    }
+}
