@@ -1,3 +1,15 @@
 //! Reading BOP-format datasets: models, cameras, splits, scenes, images, masks, targets, detections.
 
+mod dataset;
+mod detections;
 pub mod format;
+mod scene;
+mod split;
+mod split_list;
+
+pub use dataset::{Dataset, ModelSet};
+pub use detections::{read_detections, Detection};
+pub use format::{GtInfo, GtInstance, ModelInfo, Target};
+pub use scene::Scene;
+pub use split::{InstanceRef, Split};
+pub use split_list::read_split_list;

@@ -1,0 +1,148 @@
+//! The dataset root: `models/`, `models_eval/`, `camera*.json`, split folders and target lists.
+
+use super::format::{DatasetCamera, ModelInfo, ModelsInfo, Target};
+use super::split::Split;
+use crate::error::{Error, Result};
+use crate::fsutil::read_json;
+use crate::mesh::{read_ply, Mesh};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+/// Which model folder a mesh comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum ModelSet {
+    /// `models/`: the full-resolution models (classic papers evaluate on all their vertices).
+    #[serde(rename = "models")]
+    Models,
+    /// `models_eval/`: the BOP toolkit's evaluation models.
+    #[serde(rename = "models_eval")]
+    ModelsEval,
+}
+
+impl ModelSet {
+    /// The folder name under the dataset root.
+    pub fn dir_name(self) -> &'static str {
+        match self {
+            ModelSet::Models => "models",
+            ModelSet::ModelsEval => "models_eval",
+        }
+    }
+}
+
+/// A BOP dataset on disk. Models and scenes are read lazily and cached; the handle is cheap to share.
+#[derive(Debug)]
+pub struct Dataset {
+    root: PathBuf,
+    models_info: ModelsInfo,
+    cameras: BTreeMap<String, DatasetCamera>,
+    meshes: Mutex<HashMap<(u32, ModelSet), Arc<Mesh>>>,
+}
+
+impl Dataset {
+    /// Opens the dataset at `root`: reads `models/models_info.json` and every `camera*.json` at the root.
+    pub fn open(root: &Path) -> Result<Dataset> {
+        if !root.is_dir() {
+            return Err(Error::invalid(
+                root.display().to_string(),
+                "the dataset folder does not exist (expected a BOP dataset root with models/ and split folders)",
+            ));
+        }
+        let info_path = root.join("models").join("models_info.json");
+        if !info_path.is_file() {
+            return Err(Error::invalid(
+                info_path.display().to_string(),
+                "missing: a BOP dataset root needs models/models_info.json",
+            ));
+        }
+        let models_info: ModelsInfo = read_json(&info_path)?;
+        for (id, info) in &models_info {
+            if !(info.diameter.is_finite() && info.diameter > 0.0) {
+                return Err(Error::invalid(
+                    format!("{}: object {id}: diameter", info_path.display()),
+                    format!("must be a positive number, found {}", info.diameter),
+                ));
+            }
+        }
+        let mut cameras = BTreeMap::new();
+        let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;
+        for entry in entries {
+            let path = entry.map_err(|e| Error::io(root, e))?.path();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+            if path.is_file() && name.starts_with("camera") && name.ends_with(".json") {
+                cameras.insert(name, read_json(&path)?);
+            }
+        }
+        Ok(Dataset { root: root.to_path_buf(), models_info, cameras, meshes: Mutex::new(HashMap::new()) })
+    }
+
+    /// The dataset root folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The object ids of `models_info.json`, sorted.
+    pub fn object_ids(&self) -> Vec<u32> {
+        self.models_info.keys().copied().collect()
+    }
+
+    /// The `models_info.json` entry of `obj_id`.
+    pub fn model_info(&self, obj_id: u32) -> Result<&ModelInfo> {
+        self.models_info.get(&obj_id).ok_or_else(|| {
+            Error::invalid(
+                format!("object {obj_id}"),
+                format!(
+                    "not listed in {} (known objects: {:?})",
+                    self.root.join("models").join("models_info.json").display(),
+                    self.object_ids()
+                ),
+            )
+        })
+    }
+
+    /// The dataset-level cameras, keyed by file name (`camera.json`, `camera_primesense.json`, …).
+    pub fn cameras(&self) -> &BTreeMap<String, DatasetCamera> {
+        &self.cameras
+    }
+
+    /// The path of an object's PLY model in `set`.
+    pub fn model_path(&self, obj_id: u32, set: ModelSet) -> PathBuf {
+        self.root.join(set.dir_name()).join(format!("obj_{obj_id:06}.ply"))
+    }
+
+    /// The mesh of `obj_id` from `set`, read on first use and cached.
+    pub fn model(&self, obj_id: u32, set: ModelSet) -> Result<Arc<Mesh>> {
+        self.model_info(obj_id)?;
+        if let Some(mesh) = self.lock_meshes().get(&(obj_id, set)) {
+            return Ok(mesh.clone());
+        }
+        let path = self.model_path(obj_id, set);
+        let mesh = read_ply(&path)?;
+        if mesh.vertices.is_empty() {
+            return Err(Error::format(&path, None, "the model has no vertices"));
+        }
+        let mesh = Arc::new(mesh);
+        self.lock_meshes().insert((obj_id, set), mesh.clone());
+        Ok(mesh)
+    }
+
+    fn lock_meshes(&self) -> std::sync::MutexGuard<'_, HashMap<(u32, ModelSet), Arc<Mesh>>> {
+        self.meshes.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// The object radius r = max vertex norm of the `models/` mesh, in mm (DESIGN.md's normalisation).
+    pub fn radius(&self, obj_id: u32) -> Result<f64> {
+        Ok(self.model(obj_id, ModelSet::Models)?.radius())
+    }
+
+    /// The split folder `name` ("train", "test", "train_pbr", …); an error if it does not exist.
+    pub fn split(&self, name: &str) -> Result<Split> {
+        Split::open(&self.root, name)
+    }
+
+    /// The target list: `file`, or `test_targets_bop19.json` at the root when `file` is `None`.
+    pub fn targets(&self, file: Option<&Path>) -> Result<Vec<Target>> {
+        let path = file.map(Path::to_path_buf).unwrap_or_else(|| self.root.join("test_targets_bop19.json"));
+        read_json(&path)
+    }
+}

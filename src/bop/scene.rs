@@ -1,0 +1,200 @@
+//! One scene folder: its ground truth, cameras, images, depth maps and masks.
+
+use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
+use crate::error::{Error, Result};
+use crate::fsutil::read_json;
+use crate::pose::Intrinsics;
+use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
+use std::path::{Path, PathBuf};
+
+/// A scene: `scene_gt.json` and `scene_camera.json` (required), `scene_gt_info.json` (optional).
+#[derive(Debug)]
+pub struct Scene {
+    id: u32,
+    dir: PathBuf,
+    gt: SceneGt,
+    gt_info: Option<SceneGtInfo>,
+    camera: SceneCamera,
+}
+
+impl Scene {
+    /// Reads the scene JSON files of `dir` and checks that they agree with each other.
+    pub(crate) fn open(dir: &Path, id: u32) -> Result<Scene> {
+        let gt_path = dir.join("scene_gt.json");
+        if !gt_path.is_file() {
+            return Err(Error::invalid(
+                gt_path.display().to_string(),
+                "missing: every BOP scene needs scene_gt.json",
+            ));
+        }
+        let gt: SceneGt = read_json(&gt_path)?;
+        let cam_path = dir.join("scene_camera.json");
+        if !cam_path.is_file() {
+            return Err(Error::invalid(
+                cam_path.display().to_string(),
+                "missing: every BOP scene needs scene_camera.json",
+            ));
+        }
+        let camera: SceneCamera = read_json(&cam_path)?;
+        let info_path = dir.join("scene_gt_info.json");
+        let gt_info: Option<SceneGtInfo> =
+            if info_path.is_file() { Some(read_json(&info_path)?) } else { None };
+        for (im_id, instances) in &gt {
+            let entry = camera.get(im_id).ok_or_else(|| {
+                Error::invalid(
+                    cam_path.display().to_string(),
+                    format!("no entry for image {im_id} of scene_gt.json"),
+                )
+            })?;
+            check_camera(&cam_path, *im_id, entry)?;
+            if let Some(info) = &gt_info {
+                let n = info.get(im_id).map_or(0, Vec::len);
+                if n != instances.len() {
+                    return Err(Error::invalid(
+                        format!("{}: image {im_id}", info_path.display()),
+                        format!("{n} entries, but scene_gt.json lists {} instances", instances.len()),
+                    ));
+                }
+            }
+        }
+        Ok(Scene { id, dir: dir.to_path_buf(), gt, gt_info, camera })
+    }
+
+    /// The scene id.
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// The scene folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The image ids of `scene_gt.json`, sorted.
+    pub fn image_ids(&self) -> Vec<u32> {
+        self.gt.keys().copied().collect()
+    }
+
+    /// The GT instances of image `im_id`, in gt-id order.
+    pub fn instances(&self, im_id: u32) -> Result<&[GtInstance]> {
+        self.gt.get(&im_id).map(Vec::as_slice).ok_or_else(|| self.no_image("scene_gt.json", im_id))
+    }
+
+    /// The `scene_gt_info.json` entries of image `im_id`; an error if the scene has no such file.
+    pub fn gt_info(&self, im_id: u32) -> Result<&[GtInfo]> {
+        let info = self.gt_info.as_ref().ok_or_else(|| {
+            Error::invalid(self.dir.join("scene_gt_info.json").display().to_string(), "missing")
+        })?;
+        info.get(&im_id).map(Vec::as_slice).ok_or_else(|| self.no_image("scene_gt_info.json", im_id))
+    }
+
+    fn camera(&self, im_id: u32) -> Result<&CameraEntry> {
+        self.camera.get(&im_id).ok_or_else(|| self.no_image("scene_camera.json", im_id))
+    }
+
+    fn no_image(&self, file: &str, im_id: u32) -> Error {
+        Error::invalid(format!("{}: image {im_id}", self.dir.join(file).display()), "no such image id")
+    }
+
+    /// The intrinsics of image `im_id` from `cam_K`.
+    pub fn intrinsics(&self, im_id: u32) -> Result<Intrinsics> {
+        Ok(Intrinsics::from_row_major(&self.camera(im_id)?.cam_K))
+    }
+
+    /// The depth scale of image `im_id`: depth PNG value × scale = mm.
+    pub fn depth_scale(&self, im_id: u32) -> Result<f64> {
+        Ok(self.camera(im_id)?.depth_scale)
+    }
+
+    /// The colour image `rgb/{im_id:06}.png` or `.jpg` (grey images are expanded to RGB).
+    pub fn rgb(&self, im_id: u32) -> Result<RgbImage> {
+        Ok(open_image(&self.rgb_path(im_id)?)?.to_rgb8())
+    }
+
+    fn rgb_path(&self, im_id: u32) -> Result<PathBuf> {
+        let base = self.dir.join("rgb");
+        for ext in ["png", "jpg", "jpeg"] {
+            let path = base.join(format!("{im_id:06}.{ext}"));
+            if path.is_file() {
+                return Ok(path);
+            }
+        }
+        Err(Error::invalid(
+            base.join(format!("{im_id:06}.png")).display().to_string(),
+            "missing (also tried .jpg)",
+        ))
+    }
+
+    /// The image size (width, height) from the header of the image's RGB file.
+    pub fn image_size(&self, im_id: u32) -> Result<(u32, u32)> {
+        let path = self.rgb_path(im_id)?;
+        image::image_dimensions(&path).map_err(|source| Error::Image { path, source })
+    }
+
+    /// The depth map of image `im_id` in millimetres (16-bit PNG × depth_scale; 0 = no measurement).
+    pub fn depth_mm(&self, im_id: u32) -> Result<ImageBuffer<Luma<f32>, Vec<f32>>> {
+        let scale = self.depth_scale(im_id)? as f32;
+        let path = self.dir.join("depth").join(format!("{im_id:06}.png"));
+        let raw: Vec<f32> = match open_image(&path)? {
+            DynamicImage::ImageLuma16(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
+            DynamicImage::ImageLuma8(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
+            other => {
+                return Err(Error::format(
+                    &path,
+                    None,
+                    format!("a depth map must be a single-channel PNG, found {:?}", other.color()),
+                ))
+            }
+        };
+        let (w, h) =
+            image::image_dimensions(&path).map_err(|source| Error::Image { path: path.clone(), source })?;
+        self.check_size(&path, im_id, (w, h))?;
+        ImageBuffer::from_raw(w, h, raw)
+            .ok_or_else(|| Error::format(&path, None, "pixel count does not match size"))
+    }
+
+    /// The mask of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/` (amodal).
+    /// Values are 0 or 255; an error if its size differs from the image's.
+    pub fn mask(&self, im_id: u32, gt_id: u32, visible: bool) -> Result<GrayImage> {
+        let folder = if visible { "mask_visib" } else { "mask" };
+        let path = self.dir.join(folder).join(format!("{im_id:06}_{gt_id:06}.png"));
+        let mask = open_image(&path)?.to_luma8();
+        self.check_size(&path, im_id, mask.dimensions())?;
+        Ok(mask)
+    }
+
+    fn check_size(&self, path: &Path, im_id: u32, size: (u32, u32)) -> Result<()> {
+        let expected = self.image_size(im_id)?;
+        if size != expected {
+            return Err(Error::format(
+                path,
+                None,
+                format!(
+                    "size {}×{} differs from the image's {}×{} (rgb/{im_id:06})",
+                    size.0, size.1, expected.0, expected.1
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn check_camera(path: &Path, im_id: u32, entry: &CameraEntry) -> Result<()> {
+    let k = &entry.cam_K;
+    let ok =
+        k[0] > 0.0 && k[4] > 0.0 && k[1] == 0.0 && k[3] == 0.0 && k[6] == 0.0 && k[7] == 0.0 && k[8] == 1.0;
+    if !ok {
+        return Err(Error::invalid(
+            format!("{}: image {im_id}: cam_K", path.display()),
+            format!("expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0, found {k:?}"),
+        ));
+    }
+    Ok(())
+}
+
+fn open_image(path: &Path) -> Result<DynamicImage> {
+    if !path.is_file() {
+        return Err(Error::invalid(path.display().to_string(), "missing"));
+    }
+    image::open(path).map_err(|source| Error::Image { path: path.to_path_buf(), source })
+}

@@ -1,0 +1,208 @@
+//! The BOP reader on the bop_tiny fixture: models, PLY variants, splits, scenes, images, masks, lists.
+
+mod support;
+
+use dprost::bop::{read_detections, read_split_list, Dataset, ModelSet};
+use dprost::mesh::read_ply;
+use std::path::Path;
+
+fn tiny() -> Dataset {
+    Dataset::open(&support::fixture("bop_tiny")).expect("open bop_tiny")
+}
+
+#[test]
+fn models_info_models_and_radius() {
+    let ds = tiny();
+    assert_eq!(ds.object_ids(), vec![1, 2]);
+    let duck = ds.model_info(1).unwrap();
+    assert!((duck.diameter - 134.4003941752571).abs() < 1e-12);
+    assert!(!duck.is_symmetric());
+    let block = ds.model_info(2).unwrap();
+    assert_eq!(block.symmetries_discrete.len(), 3);
+    assert!(block.is_symmetric());
+    // golden.json: radius_max_vertex_norm and n_vertices.
+    assert!((ds.radius(1).unwrap() - 69.20611150398358).abs() < 1e-5);
+    assert!((ds.radius(2).unwrap() - 35.0).abs() < 1e-5);
+    let m1 = ds.model(1, ModelSet::Models).unwrap();
+    assert_eq!(m1.vertices.len(), 2108);
+    assert_eq!(m1.faces.len(), 4212);
+    assert_eq!(m1.normals.as_ref().map(Vec::len), Some(2108));
+    assert_eq!(m1.colors.as_ref().map(Vec::len), Some(2108));
+    assert_eq!(ds.model(2, ModelSet::Models).unwrap().vertices.len(), 822);
+    // Cached: the same Arc comes back; models_eval is an identical copy read from its own folder.
+    assert!(std::sync::Arc::ptr_eq(&m1, &ds.model(1, ModelSet::Models).unwrap()));
+    let e1 = ds.model(1, ModelSet::ModelsEval).unwrap();
+    assert!(!std::sync::Arc::ptr_eq(&m1, &e1));
+    assert_eq!(*m1, *e1);
+    assert_eq!(ds.cameras().get("camera.json").map(|c| (c.width, c.height)), Some((640, 480)));
+}
+
+#[test]
+fn unknown_object_is_a_clear_error() {
+    let ds = tiny();
+    let err = ds.model_info(7).unwrap_err().to_string();
+    assert!(err.contains("object 7") && err.contains("models_info.json"), "{err}");
+    assert!(ds.model(7, ModelSet::Models).is_err());
+}
+
+#[test]
+fn test_split_scenes_instances_and_camera() {
+    let ds = tiny();
+    let test = ds.split("test").unwrap();
+    assert_eq!(test.name(), "test");
+    assert_eq!(test.scene_ids(), &[2]);
+    let inst = test.instances().unwrap();
+    assert_eq!(inst.len(), 8);
+    let i = &inst[1];
+    assert_eq!((i.scene_id, i.im_id, i.gt_id, i.obj_id), (2, 0, 1, 2));
+    assert!((i.info.as_ref().unwrap().visib_fract - 0.6139044072004965).abs() < 1e-15);
+    assert!((i.pose.t.z - 659.7834663725275).abs() < 1e-12);
+    assert!((i.pose.r[(0, 1)] - (-0.3377841213066698)).abs() < 1e-15);
+    let scene = test.scene(2).unwrap();
+    assert_eq!(scene.id(), 2);
+    assert_eq!(scene.image_ids(), vec![0, 1, 2, 3]);
+    let k = scene.intrinsics(3).unwrap();
+    assert_eq!((k.fx, k.fy, k.cx, k.cy), (585.0, 578.0, 330.4, 236.2));
+    assert_eq!(scene.depth_scale(0).unwrap(), 1.0);
+    assert!(scene.instances(9).is_err());
+    assert!(test.scene(5).is_err());
+    let train = ds.split("train").unwrap();
+    assert_eq!(train.scene_ids(), &[1]);
+    assert_eq!(train.instances().unwrap().len(), 24);
+    assert_eq!(ds.targets(None).unwrap().len(), 8);
+}
+
+#[test]
+fn images_depth_and_masks_agree_with_gt_info() {
+    let ds = tiny();
+    let scene = ds.split("test").unwrap().scene(2).unwrap();
+    for im_id in scene.image_ids() {
+        let rgb = scene.rgb(im_id).unwrap();
+        assert_eq!(rgb.dimensions(), (640, 480));
+        let depth = scene.depth_mm(im_id).unwrap();
+        let infos = scene.gt_info(im_id).unwrap();
+        let mut any_visible = vec![false; 640 * 480];
+        for (gt_id, info) in infos.iter().enumerate() {
+            let visib = scene.mask(im_id, gt_id as u32, true).unwrap();
+            let full = scene.mask(im_id, gt_id as u32, false).unwrap();
+            assert!(visib.pixels().all(|p| p[0] == 0 || p[0] == 255));
+            let n_visib = visib.pixels().filter(|p| p[0] > 0).count() as u64;
+            assert_eq!(n_visib, info.px_count_visib, "image {im_id} gt {gt_id}");
+            // The visible mask lies inside the full silhouette.
+            assert!(visib.pixels().zip(full.pixels()).all(|(v, f)| v[0] == 0 || f[0] > 0));
+            for (i, p) in visib.pixels().enumerate() {
+                any_visible[i] |= p[0] > 0;
+            }
+        }
+        // Depth is positive exactly on the visible objects (the fixture's depth has no background).
+        for (i, d) in depth.pixels().enumerate() {
+            assert_eq!(d[0] > 0.0, any_visible[i], "image {im_id} pixel {i}");
+        }
+    }
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn ascii_ply_with_normals_colours_uv_and_texture() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "ply\nformat ascii 1.0\ncomment TextureFile tex.png\nelement vertex 4\n\
+        property float x\nproperty float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\n\
+        property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float texture_u\nproperty float texture_v\n\
+        element face 1\nproperty list uchar int vertex_indices\nend_header\n\
+        0 0 0 0 0 1 255 0 0 0 0\n3 0 0 0 0 1 0 255 0 1 0\n0 4 0 0 0 1 0 0 255 0 1\n0 0 12 0 0 1 9 9 9 1 1\n4 0 1 2 3\n";
+    let mesh = read_ply(&write(dir.path(), "m.ply", text)).unwrap();
+    assert_eq!(mesh.vertices, vec![[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 12.0]]);
+    assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3]]); // the quad is fanned
+    assert_eq!(mesh.colors.as_ref().unwrap()[1], [0, 255, 0]);
+    assert_eq!(mesh.uvs.as_ref().unwrap()[2], [0.0, 1.0]);
+    assert_eq!(mesh.normals.as_ref().unwrap()[3], [0.0, 0.0, 1.0]);
+    assert_eq!(mesh.texture_file.as_deref(), Some(dir.path().join("tex.png").as_path()));
+    assert_eq!(mesh.radius(), 12.0);
+}
+
+#[test]
+fn binary_ply_matches_its_ascii_twin() {
+    let dir = tempfile::tempdir().unwrap();
+    let verts: [[f32; 3]; 3] = [[1.5, -2.0, 0.25], [0.0, 3.0, -1.0], [7.0, 0.5, 2.0]];
+    let mut bin =
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+        property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+            .to_vec();
+    for v in &verts {
+        for c in v {
+            bin.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    bin.push(3);
+    for i in [2i32, 0, 1] {
+        bin.extend_from_slice(&i.to_le_bytes());
+    }
+    let path = dir.path().join("b.ply");
+    std::fs::write(&path, bin).unwrap();
+    let mesh = read_ply(&path).unwrap();
+    assert_eq!(mesh.vertices, verts.to_vec());
+    assert_eq!(mesh.faces, vec![[2, 0, 1]]);
+    assert!(mesh.normals.is_none() && mesh.colors.is_none() && mesh.uvs.is_none());
+}
+
+#[test]
+fn ply_with_unknown_property_type_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty quad z\nend_header\n0 0 0\n";
+    let path = write(dir.path(), "bad.ply", text);
+    let err = read_ply(&path).unwrap_err().to_string();
+    assert!(err.contains("bad.ply") && err.contains("line 6") && err.contains("quad"), "{err}");
+}
+
+#[test]
+fn split_lists_in_both_forms() {
+    let dir = tempfile::tempdir().unwrap();
+    let deepim = write(dir.path(), "ape_test.txt", "01/000001\n01/000010\n\n02/000003\n");
+    assert_eq!(read_split_list(&deepim, None).unwrap(), vec![(1, 0), (1, 9), (2, 2)]);
+    let gdr = write(dir.path(), "ape.txt", "0\n000009\n12\n");
+    assert_eq!(read_split_list(&gdr, Some(1)).unwrap(), vec![(1, 0), (1, 9), (1, 12)]);
+    let err = read_split_list(&gdr, None).unwrap_err().to_string();
+    assert!(err.contains("ape.txt") && err.contains("line 1"), "{err}");
+    let zero = write(dir.path(), "zero.txt", "01/000002\n01/000000\n");
+    assert!(read_split_list(&zero, None).unwrap_err().to_string().contains("line 2"));
+    let junk = write(dir.path(), "junk.txt", "01/000002\n01/x\n");
+    assert!(read_split_list(&junk, None).unwrap_err().to_string().contains("line 2"));
+}
+
+#[test]
+fn detections_in_both_forms() {
+    let dir = tempfile::tempdir().unwrap();
+    let coco = write(
+        dir.path(),
+        "coco.json",
+        r#"[{"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [10.5, 20, 30, 40], "score": 0.9, "time": 0.1}]"#,
+    );
+    let d = read_detections(&coco).unwrap();
+    assert_eq!(d.len(), 1);
+    assert_eq!((d[0].scene_id, d[0].im_id, d[0].obj_id, d[0].score), (2, 3, 1, 0.9));
+    assert_eq!((d[0].bbox.x, d[0].bbox.y, d[0].bbox.w, d[0].bbox.h), (10.5, 20.0, 30.0, 40.0));
+    let gdr = write(
+        dir.path(),
+        "gdr.json",
+        r#"{"2/3": [{"obj_id": 1, "bbox_est": [1, 2, 3, 4], "score": 0.5}, {"obj_id": 2, "bbox_est": [5, 6, 7, 8], "score": 0.25}]}"#,
+    );
+    let d = read_detections(&gdr).unwrap();
+    assert_eq!(d.len(), 2);
+    assert_eq!((d[1].scene_id, d[1].im_id, d[1].obj_id, d[1].bbox.w), (2, 3, 2, 7.0));
+    let bad_key = write(dir.path(), "k.json", r#"{"23": []}"#);
+    assert!(read_detections(&bad_key).unwrap_err().to_string().contains("'23'"));
+    let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
+    let err = read_detections(&malformed).unwrap_err().to_string();
+    assert!(err.contains("m.json") && err.contains("line 3"), "{err}");
+    let empty_box = write(
+        dir.path(),
+        "e.json",
+        r#"[{"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [1, 2, 0, 4], "score": 0.9}]"#,
+    );
+    assert!(read_detections(&empty_box).unwrap_err().to_string().contains("w, h > 0"));
+}
