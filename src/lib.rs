@@ -8,5 +8,7 @@ pub mod fsutil;
 pub mod mesh;
 pub mod pose;
 pub mod progress;
+pub mod render;
+pub mod synth;
 
 pub use error::{Error, Result};
