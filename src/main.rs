@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Score pose estimates (a BOP19 results CSV) with ADD(-S), Proj2D, RE/TE and AUC.
     Eval(cmd::eval::EvalArgs),
+    /// Write a synthetic BOP dataset (or, with --make-objects, the procedural objects).
+    Synth(cmd::synth::SynthArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -26,6 +28,7 @@ fn main() -> std::process::ExitCode {
     cmd::init_logging(cli.verbose);
     let result = match cli.command {
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -64,12 +64,27 @@ fn masks_and_gt_info_match_the_independent_renderer() {
                 let want = &info[&im][gt_id];
                 let got = &ours.info;
                 let near = |a: u64, b: u64| (a as i64 - b as i64).abs() <= 5;
-                assert!(near(got.px_count_all, want.px_count_all), "{scene} {im} {gt_id}: {got:?} vs {want:?}");
-                assert!(near(got.px_count_visib, want.px_count_visib), "{scene} {im} {gt_id}: {got:?} vs {want:?}");
-                assert!(near(got.px_count_valid, want.px_count_valid), "{scene} {im} {gt_id}: {got:?} vs {want:?}");
+                assert!(
+                    near(got.px_count_all, want.px_count_all),
+                    "{scene} {im} {gt_id}: {got:?} vs {want:?}"
+                );
+                assert!(
+                    near(got.px_count_visib, want.px_count_visib),
+                    "{scene} {im} {gt_id}: {got:?} vs {want:?}"
+                );
+                assert!(
+                    near(got.px_count_valid, want.px_count_valid),
+                    "{scene} {im} {gt_id}: {got:?} vs {want:?}"
+                );
                 for j in 0..4 {
-                    assert!((got.bbox_obj[j] - want.bbox_obj[j]).abs() <= 1.0, "{scene} {im} {gt_id} bbox_obj");
-                    assert!((got.bbox_visib[j] - want.bbox_visib[j]).abs() <= 1.0, "{scene} {im} {gt_id} bbox_visib");
+                    assert!(
+                        (got.bbox_obj[j] - want.bbox_obj[j]).abs() <= 1.0,
+                        "{scene} {im} {gt_id} bbox_obj"
+                    );
+                    assert!(
+                        (got.bbox_visib[j] - want.bbox_visib[j]).abs() <= 1.0,
+                        "{scene} {im} {gt_id} bbox_visib"
+                    );
                 }
                 assert!((got.visib_fract - want.visib_fract).abs() < 0.005);
                 checked += 1;
@@ -147,7 +162,11 @@ fn colour_interpolation_is_perspective_correct() {
         let x = 250.0 * a / (1.0 - a);
         let want_red = (x + 50.0) / 100.0;
         let want_z = 250.0 + x;
-        assert!((frame.rgb[i][0] as f64 - want_red).abs() < 1e-3, "col {col}: {} vs {want_red}", frame.rgb[i][0]);
+        assert!(
+            (frame.rgb[i][0] as f64 - want_red).abs() < 1e-3,
+            "col {col}: {} vs {want_red}",
+            frame.rgb[i][0]
+        );
         assert!((frame.depth.depth[i] as f64 - want_z).abs() < 1e-2, "col {col}");
         checked += 1;
     }

@@ -1,6 +1,7 @@
 //! One module per subcommand; each turns its arguments into library calls.
 
 pub mod eval;
+pub mod synth;
 
 use tracing_subscriber::EnvFilter;
 

@@ -74,7 +74,10 @@ impl PreparedMesh {
     fn build(mesh: &Mesh, texture: Option<Texture>) -> Result<Self> {
         let n = mesh.vertices.len();
         if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i as usize >= n) {
-            return Err(Error::invalid("mesh faces", format!("vertex index {bad} out of range ({n} vertices)")));
+            return Err(Error::invalid(
+                "mesh faces",
+                format!("vertex index {bad} out of range ({n} vertices)"),
+            ));
         }
         let lengths = [
             mesh.normals.as_ref().map(Vec::len),

@@ -77,7 +77,9 @@ impl Frame {
         RgbImage::from_fn(w, h, |x, y| {
             let i = (y * w + x) as usize;
             match background {
-                Some(bg) if self.depth.instance[i] == 0 && x < bg.width() && y < bg.height() => *bg.get_pixel(x, y),
+                Some(bg) if self.depth.instance[i] == 0 && x < bg.width() && y < bg.height() => {
+                    *bg.get_pixel(x, y)
+                }
                 _ => image::Rgb(self.rgb[i].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)),
             }
         })
@@ -96,7 +98,8 @@ pub fn render_depth(instances: &[Instance], target: &RenderTarget) -> DepthFrame
 pub fn render(instances: &[Instance], target: &RenderTarget, light: &Light) -> Frame {
     let tris = raster::screen_triangles(instances, target);
     let g = raster::rasterize(&tris, target.width, target.height);
-    let rotations: Vec<nalgebra::Matrix3<f32>> = instances.iter().map(|(_, p, _)| p.r.cast::<f32>()).collect();
+    let rotations: Vec<nalgebra::Matrix3<f32>> =
+        instances.iter().map(|(_, p, _)| p.r.cast::<f32>()).collect();
     let l = Vector3::from(light.direction);
     let l = if l.norm() > 0.0 { l.normalize() } else { Vector3::z() };
     let k = target.k;

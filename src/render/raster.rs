@@ -111,7 +111,10 @@ pub(crate) fn rasterize(tris: &[ScreenTri], width: usize, height: usize) -> GBuf
     let mut bins: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
     for (i, t) in tris.iter().enumerate() {
         let ys = t.p.map(|p| p[1]);
-        let (y0, y1) = (ys.iter().cloned().fold(f64::INFINITY, f64::min), ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max));
+        let (y0, y1) = (
+            ys.iter().cloned().fold(f64::INFINITY, f64::min),
+            ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        );
         if !(y1 >= 0.5 && y0 <= height as f64) {
             continue;
         }

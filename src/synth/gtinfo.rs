@@ -47,7 +47,8 @@ pub fn instance_gt(
             height: 3 * height,
             k: Intrinsics { cx: k.cx + width as f64, cy: k.cy + height as f64, ..*k },
         };
-        let large: Vec<bool> = render_depth(&[(mesh, *pose, 1)], &big).depth.iter().map(|&z| z > 0.0).collect();
+        let large: Vec<bool> =
+            render_depth(&[(mesh, *pose, 1)], &big).depth.iter().map(|&z| z > 0.0).collect();
         let b = bbox(&large, 3 * width);
         let b = if b[0] < 0.0 { b } else { [b[0] - width as f64, b[1] - height as f64, b[2], b[3]] };
         (count(&large), b)

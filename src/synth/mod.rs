@@ -1,5 +1,357 @@
-//! Synthetic BOP datasets: procedural objects, scene layouts and a BOP writer.
+//! Synthetic BOP datasets: procedural objects, LINEMOD-like and PBR-like scenes, and a BOP writer.
+//!
+//! [`generate`] writes a complete dataset:
+//! - `models/`, `models_eval/` (the same meshes), `camera.json`;
+//! - `train/` and `test/`: "real-like" splits with one scene per object (scene id = object id). The object
+//!   stands on a wood-textured table at the world origin with up to two other objects around it as
+//!   occluders (all annotated in `scene_gt.json`); views come from the upper hemisphere (elevation 15–75°)
+//!   at LINEMOD-like distances, PNG images, `scene_camera.json` with the world-to-camera pose;
+//! - `train_pbr/`: 3–6 objects at random poses over random backgrounds under random lights, JPEG images;
+//! - `test_targets_bop19.json`: per test image, the scene's object with `inst_count` 1 (as BOP's LM list);
+//! - `split/{obj:06}_train.txt` and `split/{obj:06}_test.txt`: a 15 % / 85 % division of each object's
+//!   `test` images (the Brachmann-style LINEMOD protocol), one image per line as `SS/IIIIII`: the scene id
+//!   with two digits and the **1-based** image number (im_id + 1) with six, as DeepIM and DProST list them;
+//!   every ⌈1/0.15⌉-th-ish image (image i is in train when ⌊0.15·(i+1)⌋ > ⌊0.15·i⌋);
+//! - `dprost_synth.json`: the configuration, written last (a complete dataset has it).
+//!
+//! Every random choice comes from a `ChaCha8Rng` seeded with the configured seed on a stream per
+//! (split, scene, image), so the same seed gives byte-identical files whatever the thread count.
 
+pub mod encode;
 pub mod gtinfo;
+pub mod layout;
 pub mod objects;
 pub mod shapes;
+pub mod textures;
+pub mod writer;
+
+use crate::bop::format::{DatasetCamera, GtInfo, Target};
+use crate::error::{Error, Result};
+use crate::fsutil::{create_dir_all, read_json, write_atomic, write_json_atomic};
+use crate::mesh::Mesh;
+use crate::pose::Intrinsics;
+use crate::render::{Light, PreparedMesh, Texture};
+use objects::ObjectSet;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use writer::{ImageFormat, ImageSpec};
+
+/// LINEMOD's intrinsics (640 × 480).
+pub const LM_INTRINSICS: Intrinsics = Intrinsics { fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899 };
+
+/// What to generate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthConfig {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Camera intrinsics of every image.
+    pub k: Intrinsics,
+    /// Depth PNG value × depth_scale = mm.
+    pub depth_scale: f64,
+    /// Images per object in `train`.
+    pub train_per_object: u32,
+    /// Images per object in `test`.
+    pub test_per_object: u32,
+    /// Images in `train_pbr`.
+    pub pbr_images: u32,
+    /// Images per `train_pbr` scene.
+    pub pbr_per_scene: u32,
+    /// Occluding objects around each real-like scene's object.
+    pub occluders: u32,
+    /// Camera distance range of the real-like views, mm.
+    pub distance_mm: [f64; 2],
+    /// Object depth range in `train_pbr`, mm.
+    pub pbr_depth_mm: [f64; 2],
+    /// JPEG quality of `train_pbr` images.
+    pub jpeg_quality: u8,
+    /// Seed of every random choice.
+    pub seed: u64,
+}
+
+impl Default for SynthConfig {
+    /// LM intrinsics at 640 × 480, 50 train / 200 test images per object, 500 PBR images, seed 0.
+    fn default() -> Self {
+        SynthConfig {
+            width: 640,
+            height: 480,
+            k: LM_INTRINSICS,
+            depth_scale: 0.1,
+            train_per_object: 50,
+            test_per_object: 200,
+            pbr_images: 500,
+            pbr_per_scene: 100,
+            occluders: 2,
+            distance_mm: [600.0, 1000.0],
+            pbr_depth_mm: [450.0, 1100.0],
+            jpeg_quality: 95,
+            seed: 0,
+        }
+    }
+}
+
+impl SynthConfig {
+    /// The demo preset: `train` and `test` images per object and `pbr` PBR images at full LM size.
+    pub fn demo(train: u32, test: u32, pbr: u32) -> Self {
+        SynthConfig {
+            train_per_object: train,
+            test_per_object: test,
+            pbr_images: pbr,
+            pbr_per_scene: 50,
+            ..Self::default()
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let bad =
+            |field: &str, msg: &str| Err(Error::invalid(format!("synth config: {field}"), msg.to_string()));
+        if self.width == 0 || self.height == 0 {
+            return bad("width/height", "must be positive");
+        }
+        if !(self.depth_scale > 0.0) {
+            return bad("depth_scale", "must be positive");
+        }
+        if self.pbr_per_scene == 0 {
+            return bad("pbr_per_scene", "must be positive");
+        }
+        for (name, r) in [("distance_mm", self.distance_mm), ("pbr_depth_mm", self.pbr_depth_mm)] {
+            if !(r[0] > 0.0 && r[1] > r[0]) {
+                return bad(name, "needs 0 < min < max");
+            }
+        }
+        if !(self.k.fx > 0.0 && self.k.fy > 0.0) {
+            return bad("k", "focal lengths must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// What [`generate`] wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Images per split.
+    pub images: BTreeMap<String, usize>,
+    /// Annotated instances per split.
+    pub instances: BTreeMap<String, usize>,
+    /// Mean visib_fract per split.
+    pub mean_visib_fract: BTreeMap<String, f64>,
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (split, n) in &self.images {
+            let inst = self.instances.get(split).copied().unwrap_or(0);
+            let v = self.mean_visib_fract.get(split).copied().unwrap_or(0.0);
+            writeln!(f, "{split:>10}: {n:>6} images, {inst:>6} instances, mean visib_fract {v:.3}")?;
+        }
+        Ok(())
+    }
+}
+
+const CONFIG_FILE: &str = "dprost_synth.json";
+
+/// Split codes in the random stream id.
+const STREAM_LAYOUT: u64 = 1;
+const STREAM_TRAIN: u64 = 2;
+const STREAM_TEST: u64 = 3;
+const STREAM_PBR: u64 = 4;
+
+fn rng(seed: u64, split: u64, scene: u32, im: u32) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream((split << 56) | ((scene as u64) << 28) | im as u64);
+    r
+}
+
+/// Writes a complete BOP dataset for `objects` into `out` (see the module docs).
+pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Summary> {
+    cfg.validate()?;
+    if objects.meshes.is_empty() {
+        return Err(Error::invalid("synth objects", "no objects to place"));
+    }
+    create_dir_all(out)?;
+    let marker = out.join(CONFIG_FILE);
+    if marker.exists() {
+        std::fs::remove_file(&marker).map_err(|e| Error::io(&marker, e))?;
+    }
+    objects.write(&out.join("models"))?;
+    objects.write(&out.join("models_eval"))?;
+    write_json_atomic(
+        &out.join("camera.json"),
+        &DatasetCamera {
+            cx: cfg.k.cx,
+            cy: cfg.k.cy,
+            depth_scale: cfg.depth_scale,
+            fx: cfg.k.fx,
+            fy: cfg.k.fy,
+            height: cfg.height,
+            width: cfg.width,
+        },
+    )?;
+    let meshes: BTreeMap<u32, PreparedMesh> =
+        objects.meshes.iter().map(|(&id, m)| Ok((id, PreparedMesh::new(m)?))).collect::<Result<_>>()?;
+    let ids = objects.ids();
+    let total =
+        (cfg.train_per_object + cfg.test_per_object) as u64 * ids.len() as u64 + cfg.pbr_images as u64;
+    let bar = crate::progress::bar(total, "synth");
+    let mut summary =
+        Summary { images: BTreeMap::new(), instances: BTreeMap::new(), mean_visib_fract: BTreeMap::new() };
+    let png = ImageFormat {
+        width: cfg.width,
+        height: cfg.height,
+        depth_scale: cfg.depth_scale,
+        jpeg_quality: None,
+    };
+    for (split, stream, n) in
+        [("train", STREAM_TRAIN, cfg.train_per_object), ("test", STREAM_TEST, cfg.test_per_object)]
+    {
+        let mut infos = Vec::new();
+        for &obj in &ids {
+            let images = real_like_scene(objects, cfg, obj, stream, n)?;
+            let dir = out.join(split).join(format!("{obj:06}"));
+            infos.extend(writer::write_scene(&dir, images, &meshes, &png, &bar)?);
+        }
+        record(&mut summary, split, n as usize * ids.len(), &infos);
+    }
+    let jpg = ImageFormat { jpeg_quality: Some(cfg.jpeg_quality), ..png };
+    let mut infos = Vec::new();
+    let n_scenes = cfg.pbr_images.div_ceil(cfg.pbr_per_scene);
+    for scene in 0..n_scenes {
+        let first = scene * cfg.pbr_per_scene;
+        let images = (0..cfg.pbr_per_scene.min(cfg.pbr_images - first))
+            .map(|im| (im, pbr_image(objects, cfg, scene, im)))
+            .collect();
+        let dir = out.join("train_pbr").join(format!("{scene:06}"));
+        infos.extend(writer::write_scene(&dir, images, &meshes, &jpg, &bar)?);
+    }
+    record(&mut summary, "train_pbr", cfg.pbr_images as usize, &infos);
+    bar.finish_and_clear();
+    write_targets(out, &ids, cfg.test_per_object)?;
+    write_split_lists(&out.join("split"), &ids, cfg.test_per_object)?;
+    write_json_atomic(&out.join(CONFIG_FILE), cfg)?;
+    Ok(summary)
+}
+
+fn record(summary: &mut Summary, split: &str, images: usize, infos: &[GtInfo]) {
+    let mean = if infos.is_empty() {
+        0.0
+    } else {
+        infos.iter().map(|i| i.visib_fract).sum::<f64>() / infos.len() as f64
+    };
+    summary.images.insert(split.to_string(), images);
+    summary.instances.insert(split.to_string(), infos.len());
+    summary.mean_visib_fract.insert(split.to_string(), mean);
+}
+
+/// The table: a 2 m square at z = 0 with a wood texture repeated every 250 mm.
+fn table_mesh(texture: Texture) -> Result<PreparedMesh> {
+    let (h, reps) = (1000.0, 8.0);
+    let mesh = Mesh {
+        vertices: vec![[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]],
+        normals: Some(vec![[0.0, 0.0, 1.0]; 4]),
+        uvs: Some(vec![[0.0, 0.0], [reps, 0.0], [reps, reps], [0.0, reps]]),
+        faces: vec![[0, 1, 2], [0, 2, 3]],
+        ..Mesh::default()
+    };
+    PreparedMesh::with_texture(&mesh, texture)
+}
+
+fn real_like_scene(
+    objects: &ObjectSet,
+    cfg: &SynthConfig,
+    obj: u32,
+    stream: u64,
+    n: u32,
+) -> Result<Vec<(u32, ImageSpec)>> {
+    let mut lr = rng(cfg.seed, STREAM_LAYOUT, obj, 0);
+    let scene = layout::table_layout(&mut lr, objects, obj, cfg.occluders as usize);
+    let table = Arc::new(table_mesh(Texture::from_rgb(&textures::table_texture(&mut lr, 256)))?);
+    let look_at = scene.objects[0].1.t;
+    Ok((0..n)
+        .map(|im| {
+            let mut r = rng(cfg.seed, stream, obj, im);
+            let w2c = layout::hemisphere_camera(&mut r, look_at, cfg.distance_mm);
+            let light_cam = (w2c.r * scene.light_dir).cast::<f32>();
+            let spec = ImageSpec {
+                objects: scene.objects.iter().map(|(id, m2w)| (*id, layout::compose(&w2c, m2w))).collect(),
+                scenery: vec![(table.clone(), w2c)],
+                k: cfg.k,
+                light: Light { direction: light_cam.into(), ..Light::default() },
+                background: textures::background(&mut r, cfg.width, cfg.height),
+                w2c: Some(w2c),
+            };
+            (im, spec)
+        })
+        .collect())
+}
+
+fn pbr_image(objects: &ObjectSet, cfg: &SynthConfig, scene: u32, im: u32) -> ImageSpec {
+    let mut r = rng(cfg.seed, STREAM_PBR, scene, im);
+    let placed = layout::pbr_instances(&mut r, objects, &cfg.k, (cfg.width, cfg.height), cfg.pbr_depth_mm);
+    ImageSpec {
+        objects: placed,
+        scenery: Vec::new(),
+        k: cfg.k,
+        light: layout::random_light(&mut r),
+        background: textures::background(&mut r, cfg.width, cfg.height),
+        w2c: None,
+    }
+}
+
+fn write_targets(out: &Path, ids: &[u32], per_object: u32) -> Result<()> {
+    let targets: Vec<Target> = ids
+        .iter()
+        .flat_map(|&obj| {
+            (0..per_object).map(move |im| Target { im_id: im, inst_count: 1, obj_id: obj, scene_id: obj })
+        })
+        .collect();
+    write_json_atomic(&out.join("test_targets_bop19.json"), &targets)
+}
+
+/// Whether image `i` of a scene belongs to the 15 % training part of the split lists.
+pub fn in_train_list(i: u32) -> bool {
+    (0.15 * (i + 1) as f64).floor() > (0.15 * i as f64).floor()
+}
+
+fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
+    create_dir_all(dir)?;
+    for &obj in ids {
+        let (mut train, mut test) = (String::new(), String::new());
+        for im in 0..per_object {
+            let line = format!("{obj:02}/{:06}\n", im + 1);
+            if in_train_list(im) { &mut train } else { &mut test }.push_str(&line);
+        }
+        write_atomic(&dir.join(format!("{obj:06}_train.txt")), train.as_bytes())?;
+        write_atomic(&dir.join(format!("{obj:06}_test.txt")), test.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Makes the demo dataset in `dir` with the built-in objects unless a complete one with the same
+/// configuration is already there (its `dprost_synth.json` is written last); otherwise the old splits are
+/// removed and everything is regenerated. Returns `dir`.
+pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
+    let marker = dir.join(CONFIG_FILE);
+    if marker.exists() && read_json::<SynthConfig>(&marker).is_ok_and(|existing| &existing == cfg) {
+        return Ok(dir.to_path_buf());
+    }
+    for split in ["train", "test", "train_pbr", "split"] {
+        let p = dir.join(split);
+        if p.exists() {
+            std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    tracing::info!("making the demo dataset in {}", dir.display());
+    let summary = generate(dir, &ObjectSet::builtin(), cfg)?;
+    tracing::info!("demo dataset:\n{summary}");
+    Ok(dir.to_path_buf())
+}
+
+/// The default demo location, `data/demo` in the source tree (git-ignored).
+pub fn default_demo_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join("demo")
+}

@@ -59,9 +59,13 @@ impl ObjectSet {
     pub fn load(dir: &Path) -> Result<Self> {
         let info: ModelsInfo = fsutil::read_json(&dir.join("models_info.json"))?;
         if info.is_empty() {
-            return Err(Error::invalid(dir.join("models_info.json").display().to_string(), "lists no objects"));
+            return Err(Error::invalid(
+                dir.join("models_info.json").display().to_string(),
+                "lists no objects",
+            ));
         }
-        let meshes = info.keys().map(|&id| Ok((id, read_ply(&model_path(dir, id))?))).collect::<Result<_>>()?;
+        let meshes =
+            info.keys().map(|&id| Ok((id, read_ply(&model_path(dir, id))?))).collect::<Result<_>>()?;
         Ok(ObjectSet { meshes, info })
     }
 
@@ -129,9 +133,14 @@ fn compound() -> Mesh {
         Place::at(-44.0, -24.0, -8.0).rotated(Vector3::new(0.2, 0.3, 1.0), 0.7),
         &|p| [1.0 - wave(p.y / 6.0), 0.2, wave(p.x / 7.0)],
     );
-    b.cylinder(8.0, 22.0, 24, 8, Place::at(-10.0, 30.0, 30.0).rotated(Vector3::new(1.0, 0.0, 0.0), -0.5), &|p| {
-        [0.95, wave(p.z / 4.0), 0.1]
-    });
+    b.cylinder(
+        8.0,
+        22.0,
+        24,
+        8,
+        Place::at(-10.0, 30.0, 30.0).rotated(Vector3::new(1.0, 0.0, 0.0), -0.5),
+        &|p| [0.95, wave(p.z / 4.0), 0.1],
+    );
     b.build_centred()
 }
 

@@ -101,7 +101,10 @@ impl MeshBuilder {
     pub fn cylinder(&mut self, r: f64, h: f64, n_around: usize, n_high: usize, place: Place, color: ColorFn) {
         let side = |u: f64, v: f64| {
             let th = u * std::f64::consts::TAU;
-            (Vector3::new(r * th.cos(), r * th.sin(), h * (2.0 * v - 1.0)), Vector3::new(th.cos(), th.sin(), 0.0))
+            (
+                Vector3::new(r * th.cos(), r * th.sin(), h * (2.0 * v - 1.0)),
+                Vector3::new(th.cos(), th.sin(), 0.0),
+            )
         };
         self.patch(n_around, n_high, place, &side, color);
         let rings = (n_high / 4).max(2);

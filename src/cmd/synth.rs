@@ -1,0 +1,58 @@
+//! `dprost synth`: write a synthetic BOP dataset, or (with `--make-objects`) the procedural objects.
+
+use clap::Args;
+use dprost::synth::objects::ObjectSet;
+use dprost::synth::{generate, SynthConfig};
+use std::path::PathBuf;
+
+/// Arguments of `dprost synth`.
+#[derive(Args)]
+pub struct SynthArgs {
+    /// Output folder of the dataset.
+    #[arg(long, required_unless_present = "make_objects")]
+    out: Option<PathBuf>,
+    /// Folder with models_info.json and obj_XXXXXX.ply (default: the built-in procedural objects).
+    #[arg(long)]
+    objects: Option<PathBuf>,
+    /// Images per object in the real-like train split.
+    #[arg(long, default_value_t = 50)]
+    train: u32,
+    /// Images per object in the real-like test split.
+    #[arg(long, default_value_t = 200)]
+    test: u32,
+    /// Images in train_pbr.
+    #[arg(long, default_value_t = 500)]
+    pbr: u32,
+    /// Random seed; the same seed gives byte-identical output.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
+    #[arg(long, conflicts_with_all = ["out", "objects"])]
+    make_objects: Option<PathBuf>,
+}
+
+/// Runs `dprost synth`.
+pub fn run(args: SynthArgs) -> anyhow::Result<()> {
+    if let Some(dir) = args.make_objects {
+        ObjectSet::builtin().write(&dir)?;
+        println!("wrote {} objects to {}", ObjectSet::builtin().meshes.len(), dir.display());
+        return Ok(());
+    }
+    let out = args.out.ok_or_else(|| anyhow::anyhow!("--out is required"))?;
+    let objects = match &args.objects {
+        Some(dir) => ObjectSet::load(dir)?,
+        None => ObjectSet::builtin(),
+    };
+    let cfg = SynthConfig {
+        train_per_object: args.train,
+        test_per_object: args.test,
+        pbr_images: args.pbr,
+        seed: args.seed,
+        ..SynthConfig::default()
+    };
+    let start = std::time::Instant::now();
+    let summary = generate(&out, &objects, &cfg)?;
+    println!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
+    print!("{summary}");
+    Ok(())
+}

@@ -1,0 +1,337 @@
+//! `dprost synth`: the procedural objects, the written dataset read back and checked for consistency,
+//! determinism, and the demo-data helper.
+
+use dprost::bop::format::{
+    CameraEntry, DatasetCamera, ModelsInfo, SceneCamera, SceneGt, SceneGtInfo, Target,
+};
+use dprost::fsutil::read_json;
+use dprost::mesh::read_ply;
+use dprost::pose::{Intrinsics, Pose};
+use dprost::render::{render, Light, PreparedMesh, RenderTarget};
+use dprost::synth::gtinfo::bbox;
+use dprost::synth::objects::ObjectSet;
+use dprost::synth::{ensure_demo_data, generate, in_train_list, SynthConfig};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A small, fast configuration: 160 × 120 with LM intrinsics scaled by 1/4.
+fn small_config(seed: u64) -> SynthConfig {
+    let k = dprost::synth::LM_INTRINSICS;
+    SynthConfig {
+        width: 160,
+        height: 120,
+        k: Intrinsics { fx: k.fx / 4.0, fy: k.fy / 4.0, cx: k.cx / 4.0, cy: k.cy / 4.0 },
+        train_per_object: 2,
+        test_per_object: 7,
+        pbr_images: 3,
+        pbr_per_scene: 2,
+        seed,
+        ..SynthConfig::default()
+    }
+}
+
+fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).expect("read_dir") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                stack.push(path);
+            } else {
+                let rel = path.strip_prefix(root).expect("prefix").to_path_buf();
+                out.insert(rel, std::fs::read(&path).expect("read"));
+            }
+        }
+    }
+    out
+}
+
+/// Asserts that two object sets hold the same meshes and infos, naming the first difference.
+fn assert_same_objects(a: &ObjectSet, b: &ObjectSet, what: &str) {
+    assert_eq!(a.ids(), b.ids(), "{what}: object ids");
+    for (id, x) in &a.info {
+        let y = &b.info[id];
+        let (u, v) = (serde_json::to_value(x).expect("json"), serde_json::to_value(y).expect("json"));
+        let close = x.symmetries_discrete == y.symmetries_discrete
+            && x.symmetries_continuous == y.symmetries_continuous
+            && [
+                (x.diameter, y.diameter),
+                (x.min_x, y.min_x),
+                (x.min_y, y.min_y),
+                (x.min_z, y.min_z),
+                (x.size_x, y.size_x),
+                (x.size_y, y.size_y),
+                (x.size_z, y.size_z),
+            ]
+            .iter()
+            .all(|(p, q)| (p - q).abs() <= 1e-9 * p.abs().max(1.0));
+        assert!(close, "{what}: models_info of object {id} differs: {u} vs {v}");
+    }
+    for id in a.ids() {
+        let (x, y) = (&a.meshes[&id], &b.meshes[&id]);
+        assert!(x.vertices == y.vertices, "{what}: object {id} vertices differ");
+        assert!(x.normals == y.normals, "{what}: object {id} normals differ");
+        assert!(x.colors == y.colors, "{what}: object {id} colours differ");
+        assert!(x.uvs == y.uvs, "{what}: object {id} texture coordinates differ");
+        assert!(x.faces == y.faces, "{what}: object {id} faces differ");
+    }
+}
+
+#[test]
+fn builtin_objects_match_data_objects_and_their_sizes() {
+    let builtin = ObjectSet::builtin();
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join("objects");
+    let committed =
+        ObjectSet::load(&dir).expect("data/objects (remake with `dprost synth --make-objects data/objects`)");
+    assert_same_objects(
+        &committed,
+        &builtin,
+        "data/objects (remake: `dprost synth --make-objects data/objects`)",
+    );
+    assert!(builtin.meshes.len() >= 4);
+    for (id, info) in &builtin.info {
+        assert!((60.0..=250.0).contains(&info.diameter), "object {id}: diameter {}", info.diameter);
+        let mesh = &builtin.meshes[id];
+        let colours: std::collections::BTreeSet<_> = mesh.colors.as_ref().expect("colours").iter().collect();
+        assert!(colours.len() > 20, "object {id} has only {} distinct colours", colours.len());
+        // models_info's box is the vertex bounding box.
+        let pts = mesh.points_f64();
+        let min_x = pts.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
+        assert_eq!(min_x, info.min_x);
+    }
+    assert!(!builtin.info[&3].symmetries_discrete.is_empty());
+    assert!(!builtin.info[&4].symmetries_continuous.is_empty());
+    assert!(!builtin.info[&1].is_symmetric() && !builtin.info[&2].is_symmetric());
+}
+
+/// Fraction of silhouette pixels whose colour differs by more than 0.15 between two renders.
+fn image_difference(mesh: &PreparedMesh, a: Pose, b: Pose) -> f64 {
+    let k = Intrinsics { fx: 500.0, fy: 500.0, cx: 64.0, cy: 64.0 };
+    let target = RenderTarget { width: 128, height: 128, k };
+    let light = Light::default();
+    let fa = render(&[(mesh, a, 1)], &target, &light);
+    let fb = render(&[(mesh, b, 1)], &target, &light);
+    let mut n = 0;
+    let mut differ = 0;
+    for i in 0..fa.rgb.len() {
+        let (ha, hb) = (fa.depth.instance[i] != 0, fb.depth.instance[i] != 0);
+        if ha || hb {
+            n += 1;
+            let d = (0..3).map(|c| (fa.rgb[i][c] - fb.rgb[i][c]).abs()).fold(0.0, f32::max);
+            if ha != hb || d > 0.15 {
+                differ += 1;
+            }
+        }
+    }
+    differ as f64 / n as f64
+}
+
+/// The recorded symmetries hold in the images (the colouring respects them), and the asymmetric
+/// objects look different under the same transformations.
+#[test]
+fn recorded_symmetries_hold_in_the_rendered_images() {
+    let set = ObjectSet::builtin();
+    let prepared: BTreeMap<u32, PreparedMesh> =
+        set.meshes.iter().map(|(&id, m)| (id, PreparedMesh::new(m).expect("mesh"))).collect();
+    let view =
+        Pose { r: *Rotation3::from_euler_angles(0.9, 0.4, 0.3).matrix(), t: Vector3::new(0.0, 0.0, 1200.0) };
+    let with = |s: Matrix3<f64>| Pose { r: view.r * s, t: view.t };
+    for sym in &set.info[&3].symmetries_discrete {
+        let s = Matrix3::new(sym[0], sym[1], sym[2], sym[4], sym[5], sym[6], sym[8], sym[9], sym[10]);
+        let d = image_difference(&prepared[&3], view, with(s));
+        assert!(d < 0.03, "box under its symmetry: {d}");
+        for obj in [1, 2] {
+            let d = image_difference(&prepared[&obj], view, with(s));
+            assert!(d > 0.2, "object {obj} under the box's symmetry should change: {d}");
+        }
+    }
+    let spin = *Rotation3::from_axis_angle(&Vector3::z_axis(), 0.77).matrix();
+    let d = image_difference(&prepared[&4], view, with(spin));
+    assert!(d < 0.03, "cylinder spun about its axis: {d}");
+    let d = image_difference(&prepared[&3], view, with(spin));
+    assert!(d > 0.2, "box spun by 44°: {d}");
+    let flip = *Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI).matrix();
+    let d = image_difference(&prepared[&4], view, with(flip));
+    assert!(d > 0.2, "cylinder upside down must look different: {d}");
+}
+
+fn read_mask(path: &Path) -> Vec<bool> {
+    image::open(path).expect("mask").to_luma8().pixels().map(|p| p[0] == 255).collect()
+}
+
+/// Checks one scene folder: file sets, masks against scene_gt_info, depth against the GT poses, and
+/// bbox_obj against the projected model vertices.
+fn check_scene(dir: &Path, set: &ObjectSet, cfg: &SynthConfig, n_images: u32, ext: &str) -> usize {
+    let gt: SceneGt = read_json(&dir.join("scene_gt.json")).expect("scene_gt");
+    let info: SceneGtInfo = read_json(&dir.join("scene_gt_info.json")).expect("scene_gt_info");
+    let cams: SceneCamera = read_json(&dir.join("scene_camera.json")).expect("scene_camera");
+    let ids: Vec<u32> = (0..n_images).collect();
+    assert_eq!(gt.keys().copied().collect::<Vec<_>>(), ids);
+    assert_eq!(info.keys().copied().collect::<Vec<_>>(), ids);
+    assert_eq!(cams.keys().copied().collect::<Vec<_>>(), ids);
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let mut instances = 0;
+    for im in ids {
+        let cam: &CameraEntry = &cams[&im];
+        let k = Intrinsics::from_row_major(&cam.cam_K);
+        assert_eq!(k, cfg.k);
+        let rgb = image::open(dir.join(format!("rgb/{im:06}.{ext}"))).expect("rgb").to_rgb8();
+        assert_eq!((rgb.width(), rgb.height()), (cfg.width, cfg.height));
+        let depth: Vec<f64> = image::open(dir.join(format!("depth/{im:06}.png")))
+            .expect("depth")
+            .to_luma16()
+            .pixels()
+            .map(|p| p[0] as f64 * cam.depth_scale)
+            .collect();
+        assert_eq!(gt[&im].len(), info[&im].len());
+        for (gt_id, (inst, gi)) in gt[&im].iter().zip(&info[&im]).enumerate() {
+            let mask = read_mask(&dir.join(format!("mask/{im:06}_{gt_id:06}.png")));
+            let visib = read_mask(&dir.join(format!("mask_visib/{im:06}_{gt_id:06}.png")));
+            let count = |m: &[bool]| m.iter().filter(|&&x| x).count() as u64;
+            assert!(visib.iter().zip(&mask).all(|(v, m)| !v || *m), "mask_visib ⊄ mask");
+            assert_eq!(count(&visib), gi.px_count_visib);
+            assert_eq!(bbox(&visib, w), gi.bbox_visib);
+            let valid = mask.iter().zip(&depth).filter(|(m, d)| **m && **d > 0.0).count() as u64;
+            assert_eq!(valid, gi.px_count_valid);
+            if gi.px_count_all > 0 {
+                assert!((gi.visib_fract - gi.px_count_visib as f64 / gi.px_count_all as f64).abs() < 1e-12);
+            }
+            // bbox_obj against the projected vertices, independent of the rasteriser: the silhouette lies
+            // inside the vertices' hull, so its pixel-centre box lies inside [u_min, u_max] × [v_min, v_max],
+            // and reaches to within 2 px of it (thin wedges at extreme vertices may miss pixel centres).
+            let pose = Pose::from_bop(&inst.cam_R_m2c, &inst.cam_t_m2c);
+            let uv: Vec<_> =
+                set.meshes[&inst.obj_id].points_f64().iter().map(|p| k.project(&pose.apply(p))).collect();
+            let lo = |f: fn(&nalgebra::Vector2<f64>) -> f64| uv.iter().map(f).fold(f64::INFINITY, f64::min);
+            let hi =
+                |f: fn(&nalgebra::Vector2<f64>) -> f64| uv.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+            let (u0, u1, v0, v1) = (lo(|q| q.x), hi(|q| q.x), lo(|q| q.y), hi(|q| q.y));
+            let b = gi.bbox_obj;
+            let (x0, y0, x1, y1) = (b[0], b[1], b[0] + b[2], b[1] + b[3]);
+            let (px0, py0, px1, py1) =
+                ((u0 - 0.5).ceil(), (v0 - 0.5).ceil(), (u1 - 0.5).floor(), (v1 - 0.5).floor());
+            assert!(
+                x0 >= px0 && y0 >= py0 && x1 <= px1 && y1 <= py1,
+                "bbox_obj {b:?} outside the projected vertices"
+            );
+            assert!(
+                x0 - px0 <= 2.0 && y0 - py0 <= 2.0 && px1 - x1 <= 2.0 && py1 - y1 <= 2.0,
+                "bbox_obj {b:?} vs projected [{px0}, {py0}] – [{px1}, {py1}]"
+            );
+            let inside = u0 >= 0.0 && v0 >= 0.0 && u1 <= w as f64 && v1 <= h as f64;
+            if inside {
+                assert_eq!(count(&mask), gi.px_count_all);
+                assert_eq!(bbox(&mask, w), gi.bbox_obj);
+            } else {
+                assert!(gi.px_count_all >= count(&mask));
+            }
+            // Visible pixels carry the object's own depth: within the radius of the object's centre depth.
+            let r = set.meshes[&inst.obj_id].radius();
+            for (i, _) in visib.iter().enumerate().filter(|(_, v)| **v) {
+                let d = depth[i];
+                assert!(
+                    d == 0.0 || (d - pose.t.z).abs() <= r + 1.0,
+                    "visible depth {d} vs centre {}",
+                    pose.t.z
+                );
+            }
+            instances += 1;
+        }
+    }
+    instances
+}
+
+/// What synth writes reads back, and its masks, depth, boxes and counts agree with each other.
+#[test]
+fn written_dataset_reads_back_consistently() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = small_config(3);
+    let set = ObjectSet::builtin();
+    let summary = generate(tmp.path(), &set, &cfg).expect("generate");
+    let root = tmp.path();
+    assert_same_objects(&ObjectSet::load(&root.join("models")).expect("models"), &set, "models/");
+    assert_same_objects(
+        &ObjectSet::load(&root.join("models_eval")).expect("models_eval"),
+        &set,
+        "models_eval/",
+    );
+    let cam: DatasetCamera = read_json(&root.join("camera.json")).expect("camera.json");
+    assert_eq!((cam.width, cam.height, cam.fx), (160, 120, cfg.k.fx));
+    let info: ModelsInfo = read_json(&root.join("models/models_info.json")).expect("models_info");
+    assert_eq!(info.keys().collect::<Vec<_>>(), set.info.keys().collect::<Vec<_>>());
+    let mut n = 0;
+    for (split, per) in [("train", cfg.train_per_object), ("test", cfg.test_per_object)] {
+        for obj in set.ids() {
+            let dir = root.join(split).join(format!("{obj:06}"));
+            n += check_scene(&dir, &set, &cfg, per, "png");
+            let gt: SceneGt = read_json(&dir.join("scene_gt.json")).expect("scene_gt");
+            assert!(
+                gt.values().all(|v| v[0].obj_id == obj && v.len() == 3),
+                "scene {obj}: object first, 2 occluders"
+            );
+        }
+    }
+    n += check_scene(&root.join("train_pbr/000000"), &set, &cfg, 2, "jpg");
+    n += check_scene(&root.join("train_pbr/000001"), &set, &cfg, 1, "jpg");
+    assert_eq!(n, summary.instances.values().sum::<usize>());
+    let targets: Vec<Target> = read_json(&root.join("test_targets_bop19.json")).expect("targets");
+    assert_eq!(targets.len(), 4 * 7);
+    assert!(targets.iter().all(|t| t.obj_id == t.scene_id && t.inst_count == 1 && t.im_id < 7));
+    for obj in set.ids() {
+        let read = |name: &str| std::fs::read_to_string(root.join("split").join(name)).expect("split list");
+        let train = read(&format!("{obj:06}_train.txt"));
+        let test = read(&format!("{obj:06}_test.txt"));
+        let mut all: Vec<String> = train.lines().chain(test.lines()).map(str::to_string).collect();
+        all.sort();
+        let want: Vec<String> = (1..=7).map(|i| format!("{obj:02}/{i:06}")).collect();
+        assert_eq!(all, want);
+        assert_eq!(train.lines().count(), 1, "15 % of 7 images");
+    }
+    let n_train = (0..1000).filter(|&i| in_train_list(i)).count();
+    assert_eq!(n_train, 150);
+}
+
+/// The same seed gives byte-identical files, also with a different thread count; another seed does not.
+#[test]
+fn same_seed_gives_identical_bytes() {
+    let set = ObjectSet::builtin();
+    let cfg = SynthConfig { train_per_object: 1, test_per_object: 1, pbr_images: 2, ..small_config(11) };
+    let (a, b, c) = (
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+        tempfile::tempdir().expect("tmp"),
+    );
+    generate(a.path(), &set, &cfg).expect("generate a");
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    pool.install(|| generate(b.path(), &set, &cfg)).expect("generate b");
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (path, bytes) in &fa {
+        assert!(bytes == &fb[path], "{} differs between runs", path.display());
+    }
+    generate(c.path(), &set, &SynthConfig { seed: 12, ..cfg.clone() }).expect("generate c");
+    let fc = files(c.path());
+    let rgb = Path::new("test/000001/rgb/000000.png");
+    assert_ne!(fa[rgb], fc[rgb]);
+}
+
+/// ensure_demo_data makes the set once, keeps a complete one, and remakes it for another configuration.
+#[test]
+fn demo_data_is_made_when_missing_and_kept_when_complete() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let dir = tmp.path().join("demo");
+    let cfg = SynthConfig { train_per_object: 1, test_per_object: 1, pbr_images: 1, ..small_config(0) };
+    ensure_demo_data(&dir, &cfg).expect("make");
+    let rgb = dir.join("test/000001/rgb/000000.png");
+    std::fs::write(&rgb, b"sentinel").expect("write");
+    ensure_demo_data(&dir, &cfg).expect("keep");
+    assert_eq!(std::fs::read(&rgb).expect("read"), b"sentinel", "a complete set must not be rewritten");
+    let bigger = SynthConfig { test_per_object: 2, ..cfg };
+    ensure_demo_data(&dir, &bigger).expect("remake");
+    assert_ne!(std::fs::read(&rgb).expect("read"), b"sentinel");
+    assert!(dir.join("test/000001/rgb/000001.png").exists());
+    let mesh = read_ply(&dir.join("models/obj_000001.ply")).expect("model");
+    assert!(!mesh.faces.is_empty());
+}
