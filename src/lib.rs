@@ -4,8 +4,10 @@
 
 pub mod bop;
 pub mod error;
+pub mod evaluation;
 pub mod fsutil;
 pub mod mesh;
+pub mod metrics;
 pub mod pose;
 pub mod progress;
 

@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// Which model folder a mesh comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
 pub enum ModelSet {
-    /// `models/`: the full-resolution models (classic papers evaluate on all their vertices).
+    /// `models/`: the full-resolution models (classic papers evaluate on all their vertices); the default.
+    #[default]
     #[serde(rename = "models")]
     Models,
     /// `models_eval/`: the BOP toolkit's evaluation models.

@@ -1,0 +1,307 @@
+//! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
+//! pooled scores, and the report (`report.json`, `report.md`).
+
+mod report;
+mod results_csv;
+mod targets;
+
+pub use report::{DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores};
+pub use results_csv::{read_results_csv, write_results_csv, Estimate};
+pub use targets::TargetSelection;
+
+use crate::bop::{Dataset, InstanceRef, ModelSet};
+use crate::error::{Error, Result};
+use crate::metrics::{
+    pose_errors, recall, symmetric_re_te, symmetry_transforms, vocap_auc, ModelPoints, CONTINUOUS_STEPS,
+};
+use crate::pose::{Intrinsics, Pose};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+/// How `evaluate` selects instances and scores them.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct EvalOptions {
+    /// Which GT instances are evaluated.
+    pub targets: TargetSelection,
+    /// Objects scored with ADD-S; `None` = those with symmetries in models_info.json.
+    pub symmetric: Option<Vec<u32>>,
+    /// Which models' vertices the errors use (`models/` by default, as the classic papers).
+    pub vertices: ModelSet,
+    /// Evaluate only these objects; `None` = every object with a target.
+    pub objects: Option<Vec<u32>>,
+}
+
+/// What one object contributes to scoring.
+struct ObjectData {
+    points: ModelPoints,
+    diameter: f64,
+    symmetric: bool,
+    transforms: Vec<Pose>,
+}
+
+/// The errors of one (estimate, GT instance) pair.
+struct PairErrors {
+    errors: crate::metrics::PoseErrors,
+    ad: f64,
+    re_te: (f64, f64),
+}
+
+/// Scores `estimates` against the GT of split `split`.
+///
+/// For each GT target instance the highest-scoring estimates of its object in its image are kept (as many as
+/// the image has target instances of that object); with several instances, estimates and instances are paired
+/// greedily by lowest ADD(-S). Instances left without an estimate count as failures. Per-estimate errors are
+/// computed in parallel.
+pub fn evaluate(
+    dataset: &Dataset,
+    split: &str,
+    estimates: &[Estimate],
+    opts: &EvalOptions,
+) -> Result<Report> {
+    let split = dataset.split(split)?;
+    let (mut gts, targets_desc) = targets::select(dataset, &split, &opts.targets)?;
+    if let Some(objects) = &opts.objects {
+        for &id in objects {
+            dataset.model_info(id).map_err(|e| Error::invalid("--objects", e.to_string()))?;
+        }
+        gts.retain(|g| objects.contains(&g.obj_id));
+    }
+    for e in estimates {
+        if dataset.model_info(e.obj_id).is_err() {
+            return Err(Error::invalid(
+                format!("estimate for scene {} image {}", e.scene_id, e.im_id),
+                format!(
+                    "object {} is not in models/models_info.json (known: {:?})",
+                    e.obj_id,
+                    dataset.object_ids()
+                ),
+            ));
+        }
+    }
+    let (symmetric, symmetric_source) = match &opts.symmetric {
+        Some(ids) => {
+            for &id in ids {
+                dataset.model_info(id).map_err(|e| Error::invalid("--symmetric", e.to_string()))?;
+            }
+            (ids.iter().copied().collect::<BTreeSet<u32>>(), "--symmetric".to_string())
+        }
+        None => {
+            let ids = dataset.object_ids().into_iter();
+            let sym = ids.filter(|&id| dataset.model_info(id).is_ok_and(|i| i.is_symmetric())).collect();
+            (sym, "models_info.json symmetries".to_string())
+        }
+    };
+    let objects = object_data(dataset, &gts, &symmetric, opts.vertices)?;
+
+    // Group GT instances and estimates by (scene, image, object); keep the best-scoring estimates.
+    let mut groups: BTreeMap<(u32, u32, u32), (Vec<usize>, Vec<usize>)> = BTreeMap::new();
+    for (i, g) in gts.iter().enumerate() {
+        groups.entry((g.scene_id, g.im_id, g.obj_id)).or_default().0.push(i);
+    }
+    let mut unmatched = 0;
+    for (j, e) in estimates.iter().enumerate() {
+        match groups.get_mut(&(e.scene_id, e.im_id, e.obj_id)) {
+            Some(group) => group.1.push(j),
+            None => unmatched += 1,
+        }
+    }
+    let mut intrinsics: HashMap<(u32, u32), Intrinsics> = HashMap::new();
+    let mut pairs = Vec::new();
+    for (&(scene_id, im_id, _), (gt_ids, est_ids)) in groups.iter_mut() {
+        est_ids.sort_by(|&a, &b| estimates[b].score.total_cmp(&estimates[a].score));
+        unmatched += est_ids.len().saturating_sub(gt_ids.len());
+        est_ids.truncate(gt_ids.len());
+        if !est_ids.is_empty() && !intrinsics.contains_key(&(scene_id, im_id)) {
+            intrinsics.insert((scene_id, im_id), split.scene(scene_id)?.intrinsics(im_id)?);
+        }
+        for &g in gt_ids.iter() {
+            for &e in est_ids.iter() {
+                pairs.push((g, e));
+            }
+        }
+    }
+
+    let bar = crate::progress::bar(pairs.len() as u64, "errors");
+    let errors: Vec<PairErrors> = pairs
+        .par_iter()
+        .map(|&(g, e)| {
+            let gt = &gts[g];
+            let est = &estimates[e];
+            let obj = &objects[&gt.obj_id];
+            let k = &intrinsics[&(gt.scene_id, gt.im_id)];
+            let errors = pose_errors(&obj.points, &est.pose, &gt.pose, k);
+            let (ad, re_te) = if obj.symmetric {
+                (errors.adi, symmetric_re_te(&est.pose, &gt.pose, &obj.transforms))
+            } else {
+                (errors.add, (errors.re, errors.te))
+            };
+            bar.inc(1);
+            PairErrors { errors, ad, re_te }
+        })
+        .collect();
+    bar.finish_and_clear();
+
+    // Greedy matching inside each group by lowest ADD(-S).
+    let mut matched: Vec<Option<usize>> = vec![None; gts.len()];
+    let mut by_group: BTreeMap<(u32, u32, u32), Vec<usize>> = BTreeMap::new();
+    for (p, &(g, _)) in pairs.iter().enumerate() {
+        let gt = &gts[g];
+        by_group.entry((gt.scene_id, gt.im_id, gt.obj_id)).or_default().push(p);
+    }
+    for mut ps in by_group.into_values() {
+        ps.sort_by(|&a, &b| errors[a].ad.total_cmp(&errors[b].ad));
+        let mut used_est = BTreeSet::new();
+        for p in ps {
+            let (g, e) = pairs[p];
+            if matched[g].is_none() && !used_est.contains(&e) {
+                matched[g] = Some(p);
+                used_est.insert(e);
+            }
+        }
+    }
+
+    let instances: Vec<InstanceResult> = gts
+        .iter()
+        .zip(&matched)
+        .map(|(gt, m)| {
+            let pair = m.map(|p| (&estimates[pairs[p].1], &errors[p]));
+            InstanceResult {
+                scene_id: gt.scene_id,
+                im_id: gt.im_id,
+                gt_id: gt.gt_id,
+                obj_id: gt.obj_id,
+                score: pair.map(|(e, _)| e.score),
+                errors: pair.map(|(_, pe)| pe.errors),
+                ad: pair.map(|(_, pe)| pe.ad),
+                re_te: pair.map(|(_, pe)| pe.re_te),
+            }
+        })
+        .collect();
+
+    let mut per_object = BTreeMap::new();
+    for (&id, obj) in &objects {
+        let items: Vec<(&InstanceResult, f64)> =
+            instances.iter().filter(|i| i.obj_id == id).map(|i| (i, obj.diameter)).collect();
+        per_object.insert(
+            id,
+            ObjectReport {
+                instances: items.len(),
+                estimated: items.iter().filter(|(i, _)| i.errors.is_some()).count(),
+                symmetric: obj.symmetric,
+                diameter: obj.diameter,
+                scores: scores(&items),
+            },
+        );
+    }
+    let all: Vec<(&InstanceResult, f64)> =
+        instances.iter().map(|i| (i, objects[&i.obj_id].diameter)).collect();
+    let object_scores: Vec<Scores> = per_object.values().map(|o: &ObjectReport| o.scores).collect();
+    Ok(Report {
+        dataset: dataset.root().to_path_buf(),
+        split: split.name().to_string(),
+        targets: targets_desc,
+        vertices: opts.vertices,
+        symmetric_objects: symmetric.into_iter().collect(),
+        symmetric_source,
+        estimates: estimates.len(),
+        unmatched_estimates: unmatched,
+        objects: per_object,
+        mean: mean_scores(&object_scores),
+        pooled: scores(&all),
+        instances,
+    })
+}
+
+fn object_data(
+    dataset: &Dataset,
+    gts: &[InstanceRef],
+    symmetric: &BTreeSet<u32>,
+    set: ModelSet,
+) -> Result<BTreeMap<u32, ObjectData>> {
+    let ids: BTreeSet<u32> = gts.iter().map(|g| g.obj_id).collect();
+    let mut out = BTreeMap::new();
+    for id in ids {
+        let info = dataset.model_info(id)?;
+        let mesh = dataset.model(id, set)?;
+        let context = dataset.model_path(id, set).display().to_string();
+        out.insert(
+            id,
+            ObjectData {
+                points: ModelPoints::new(&mesh.vertices, &context)?,
+                diameter: info.diameter,
+                symmetric: symmetric.contains(&id),
+                transforms: symmetry_transforms(info, CONTINUOUS_STEPS),
+            },
+        );
+    }
+    Ok(out)
+}
+
+/// The percentage of `flags` that are true (0 for none).
+fn pct(flags: impl Iterator<Item = bool>) -> f64 {
+    let (mut n, mut k) = (0usize, 0usize);
+    for f in flags {
+        n += 1;
+        k += f as usize;
+    }
+    if n == 0 {
+        0.0
+    } else {
+        100.0 * k as f64 / n as f64
+    }
+}
+
+/// Scores of instances given with their object's diameter; missing estimates are failures.
+fn scores(items: &[(&InstanceResult, f64)]) -> Scores {
+    let inf = f64::INFINITY;
+    let diam = |get: &dyn Fn(&InstanceResult) -> f64| {
+        let at = |k: f64| pct(items.iter().map(|(i, d)| get(i) < k * d));
+        DiameterRecalls { d002: at(0.02), d005: at(0.05), d01: at(0.1) }
+    };
+    let ad = |i: &InstanceResult| i.ad.unwrap_or(inf);
+    let adi = |i: &InstanceResult| i.errors.map_or(inf, |e| e.adi);
+    let add = |i: &InstanceResult| i.errors.map_or(inf, |e| e.add);
+    let proj: Vec<f64> = items.iter().map(|(i, _)| i.errors.map_or(inf, |e| e.proj)).collect();
+    let rete = |max_re: f64, max_te: f64| {
+        pct(items.iter().map(|(i, _)| i.re_te.is_some_and(|(r, t)| r < max_re && t < max_te)))
+    };
+    let auc = |get: &dyn Fn(&InstanceResult) -> f64| {
+        let metres: Vec<f64> = items.iter().map(|(i, _)| get(i) / 1000.0).collect();
+        100.0 * vocap_auc(&metres, 0.1)
+    };
+    Scores {
+        add_s_or_add: diam(&ad),
+        add_s: diam(&adi),
+        add: diam(&add),
+        proj2d: PixelRecalls { px2: recall(&proj, 2.0), px5: recall(&proj, 5.0), px10: recall(&proj, 10.0) },
+        re_te: ReTeRecalls { deg2_cm2: rete(2.0, 20.0), deg5_cm5: rete(5.0, 50.0) },
+        auc_add_s_or_add: auc(&ad),
+        auc_add_s: auc(&adi),
+    }
+}
+
+/// The plain mean of each score over objects (all zero for none).
+fn mean_scores(list: &[Scores]) -> Scores {
+    if list.is_empty() {
+        return Scores::default();
+    }
+    let m = |f: &dyn Fn(&Scores) -> f64| list.iter().map(f).sum::<f64>() / list.len() as f64;
+    let diam = |f: &dyn Fn(&Scores) -> DiameterRecalls| DiameterRecalls {
+        d002: m(&|s| f(s).d002),
+        d005: m(&|s| f(s).d005),
+        d01: m(&|s| f(s).d01),
+    };
+    Scores {
+        add_s_or_add: diam(&|s| s.add_s_or_add),
+        add_s: diam(&|s| s.add_s),
+        add: diam(&|s| s.add),
+        proj2d: PixelRecalls {
+            px2: m(&|s| s.proj2d.px2),
+            px5: m(&|s| s.proj2d.px5),
+            px10: m(&|s| s.proj2d.px10),
+        },
+        re_te: ReTeRecalls { deg2_cm2: m(&|s| s.re_te.deg2_cm2), deg5_cm5: m(&|s| s.re_te.deg5_cm5) },
+        auc_add_s_or_add: m(&|s| s.auc_add_s_or_add),
+        auc_add_s: m(&|s| s.auc_add_s),
+    }
+}

@@ -1,0 +1,212 @@
+//! The evaluation report: per-object recalls and AUCs, their mean over objects, pooled AUCs, and every
+//! instance's errors; written as `report.json` and `report.md`.
+
+use crate::bop::ModelSet;
+use crate::error::Result;
+use crate::fsutil::{create_dir_all, write_atomic, write_json_atomic};
+use crate::metrics::PoseErrors;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Recalls (%) at 0.02, 0.05 and 0.1 of the object diameter.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct DiameterRecalls {
+    /// Error < 0.02·d.
+    #[serde(rename = "0.02")]
+    pub d002: f64,
+    /// Error < 0.05·d.
+    #[serde(rename = "0.05")]
+    pub d005: f64,
+    /// Error < 0.1·d.
+    #[serde(rename = "0.1")]
+    pub d01: f64,
+}
+
+/// Proj2D recalls (%) at 2, 5 and 10 px.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PixelRecalls {
+    /// Error < 2 px.
+    #[serde(rename = "2")]
+    pub px2: f64,
+    /// Error < 5 px.
+    #[serde(rename = "5")]
+    pub px5: f64,
+    /// Error < 10 px.
+    #[serde(rename = "10")]
+    pub px10: f64,
+}
+
+/// (RE, TE) recalls (%).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ReTeRecalls {
+    /// RE < 2° and TE < 20 mm.
+    #[serde(rename = "2deg_2cm")]
+    pub deg2_cm2: f64,
+    /// RE < 5° and TE < 50 mm.
+    #[serde(rename = "5deg_5cm")]
+    pub deg5_cm5: f64,
+}
+
+/// Every score of a set of instances (one object, the mean over objects, or all pooled), in percent.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Scores {
+    /// ADD for asymmetric objects, ADD-S for symmetric ones.
+    #[serde(rename = "add(-s)")]
+    pub add_s_or_add: DiameterRecalls,
+    /// ADD-S for every object.
+    #[serde(rename = "add-s")]
+    pub add_s: DiameterRecalls,
+    /// ADD for every object.
+    pub add: DiameterRecalls,
+    /// Proj2D.
+    pub proj2d: PixelRecalls,
+    /// Rotation and translation error (symmetry-aware for symmetric objects).
+    pub re_te: ReTeRecalls,
+    /// VOCap AUC of ADD(-S) up to 0.1 m.
+    #[serde(rename = "auc_add(-s)")]
+    pub auc_add_s_or_add: f64,
+    /// VOCap AUC of ADD-S up to 0.1 m.
+    #[serde(rename = "auc_add-s")]
+    pub auc_add_s: f64,
+}
+
+/// One object's scores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectReport {
+    /// GT target instances of the object.
+    pub instances: usize,
+    /// Instances that got an estimate.
+    pub estimated: usize,
+    /// Whether ADD(-S) used ADD-S for it.
+    pub symmetric: bool,
+    /// Diameter from models_info.json, mm.
+    pub diameter: f64,
+    /// The scores.
+    #[serde(flatten)]
+    pub scores: Scores,
+}
+
+/// One evaluated GT instance and the estimate matched to it, if any.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InstanceResult {
+    /// Scene id.
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// GT id in the image.
+    pub gt_id: u32,
+    /// Object id.
+    pub obj_id: u32,
+    /// Score of the matched estimate; `None` when the instance has none (a failure).
+    pub score: Option<f64>,
+    /// The toolkit errors of the matched estimate (RE, TE plain, not symmetry-aware).
+    pub errors: Option<PoseErrors>,
+    /// The ADD(-S) error, mm.
+    pub ad: Option<f64>,
+    /// RE (degrees) and TE (mm) as the (RE, TE) recalls use them (symmetry-aware for symmetric objects).
+    pub re_te: Option<(f64, f64)>,
+}
+
+/// The result of `evaluate`: what was evaluated, how, and the scores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    /// Split name.
+    pub split: String,
+    /// Where the GT instances came from.
+    pub targets: String,
+    /// Which models' vertices the errors use.
+    pub vertices: ModelSet,
+    /// Objects scored with ADD-S in ADD(-S) (and symmetry-aware RE/TE).
+    pub symmetric_objects: Vec<u32>,
+    /// Where that list came from ("models_info.json symmetries" or "--symmetric").
+    pub symmetric_source: String,
+    /// Estimates given.
+    pub estimates: usize,
+    /// Estimates that matched no evaluated GT instance (other images or objects, or extra estimates).
+    pub unmatched_estimates: usize,
+    /// Per-object scores, keyed by object id.
+    pub objects: BTreeMap<u32, ObjectReport>,
+    /// Plain mean of the per-object scores.
+    pub mean: Scores,
+    /// Scores over all instances pooled (the AUCs as YCB-V papers report them).
+    pub pooled: Scores,
+    /// Every evaluated GT instance.
+    pub instances: Vec<InstanceResult>,
+}
+
+impl Report {
+    /// Writes `report.json` and `report.md` into `out_dir` (created if needed), atomically.
+    pub fn write(&self, out_dir: &Path) -> Result<()> {
+        create_dir_all(out_dir)?;
+        write_json_atomic(&out_dir.join("report.json"), self)?;
+        write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())
+    }
+
+    /// The report as Markdown: what was evaluated, then the per-object table like the paper's Tables 1–3.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::new();
+        let sym: Vec<String> = self.symmetric_objects.iter().map(u32::to_string).collect();
+        let _ = writeln!(s, "# dprost evaluation\n");
+        let _ = writeln!(s, "- dataset: `{}`, split `{}`", self.dataset.display(), self.split);
+        let _ = writeln!(s, "- targets: {}", self.targets);
+        let _ = writeln!(s, "- vertices: all of `{}/`", self.vertices.dir_name());
+        let _ = writeln!(
+            s,
+            "- symmetric objects (ADD-S in ADD(-S), symmetry-aware RE/TE), from {}: {}",
+            self.symmetric_source,
+            if sym.is_empty() { "none".to_string() } else { sym.join(", ") }
+        );
+        let _ = writeln!(
+            s,
+            "- estimates: {} given, {} matched no target\n",
+            self.estimates, self.unmatched_estimates
+        );
+        s.push_str(&self.table());
+        let _ = writeln!(
+            s,
+            "\nRecalls and AUCs in %. `*` marks symmetric objects. (RE, TE): RE < 2° and TE < 2 cm, RE < 5° and \
+             TE < 5 cm. AUC: VOCap rule up to 0.1 m. A missing estimate counts as a failure."
+        );
+        s
+    }
+
+    /// The per-object table alone (Markdown), with the mean over objects and the pooled row.
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        s.push_str(
+            "| object | inst. | est. | ADD(-S) 0.02d | 0.05d | 0.1d | ADD-S 0.1d | Proj2D 2px | 5px | 10px \
+             | 2°,2cm | 5°,5cm | AUC ADD(-S) | AUC ADD-S |\n",
+        );
+        s.push_str("|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n");
+        let row = |s: &mut String, name: &str, inst: String, est: String, sc: &Scores| {
+            let _ = writeln!(
+                s,
+                "| {name} | {inst} | {est} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |",
+                sc.add_s_or_add.d002,
+                sc.add_s_or_add.d005,
+                sc.add_s_or_add.d01,
+                sc.add_s.d01,
+                sc.proj2d.px2,
+                sc.proj2d.px5,
+                sc.proj2d.px10,
+                sc.re_te.deg2_cm2,
+                sc.re_te.deg5_cm5,
+                sc.auc_add_s_or_add,
+                sc.auc_add_s
+            );
+        };
+        for (id, o) in &self.objects {
+            let name = format!("{id}{}", if o.symmetric { "*" } else { "" });
+            row(&mut s, &name, o.instances.to_string(), o.estimated.to_string(), &o.scores);
+        }
+        let inst: usize = self.objects.values().map(|o| o.instances).sum();
+        let est: usize = self.objects.values().map(|o| o.estimated).sum();
+        row(&mut s, "**mean**", String::new(), String::new(), &self.mean);
+        row(&mut s, "pooled", inst.to_string(), est.to_string(), &self.pooled);
+        s
+    }
+}

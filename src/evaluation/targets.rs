@@ -1,0 +1,70 @@
+//! Which GT instances are evaluated: a BOP target list, or every instance of the split.
+
+use crate::bop::{Dataset, InstanceRef, Split, Target};
+use crate::error::{Error, Result};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Where the evaluated GT instances come from.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum TargetSelection {
+    /// `test_targets_bop19.json` when the split is `test*` and the file exists, else every GT instance.
+    #[default]
+    Default,
+    /// A target file in the `test_targets_bop19.json` format.
+    File(PathBuf),
+    /// Every GT instance of the split.
+    All,
+}
+
+/// The GT instances to evaluate and a sentence saying where they came from.
+pub(crate) fn select(
+    dataset: &Dataset,
+    split: &Split,
+    sel: &TargetSelection,
+) -> Result<(Vec<InstanceRef>, String)> {
+    let default_file = dataset.root().join("test_targets_bop19.json");
+    let file = match sel {
+        TargetSelection::All => None,
+        TargetSelection::File(f) => Some(f.clone()),
+        TargetSelection::Default => {
+            (split.name().starts_with("test") && default_file.is_file()).then(|| default_file.clone())
+        }
+    };
+    let instances = split.instances()?;
+    let Some(file) = file else {
+        return Ok((instances, format!("all GT instances of split '{}'", split.name())));
+    };
+    let targets = dataset.targets(Some(&file))?;
+    let mut by_image: BTreeMap<(u32, u32, u32), Vec<&InstanceRef>> = BTreeMap::new();
+    for inst in &instances {
+        by_image.entry((inst.scene_id, inst.im_id, inst.obj_id)).or_default().push(inst);
+    }
+    let mut out = Vec::new();
+    for Target { scene_id, im_id, obj_id, inst_count } in targets {
+        let context = || format!("{}: target scene {scene_id} image {im_id} object {obj_id}", file.display());
+        let mut gts = by_image.get(&(scene_id, im_id, obj_id)).cloned().ok_or_else(|| {
+            Error::invalid(
+                context(),
+                format!("split '{}' has no GT instance of this object in this image", split.name()),
+            )
+        })?;
+        if inst_count as usize > gts.len() {
+            return Err(Error::invalid(
+                context(),
+                format!("inst_count {inst_count}, but the image holds {} GT instances of it", gts.len()),
+            ));
+        }
+        // The most visible instances first, as a target of n instances asks for the n most visible.
+        gts.sort_by(|a, b| visib(b).total_cmp(&visib(a)));
+        out.extend(gts.into_iter().take(inst_count as usize).cloned());
+    }
+    out.sort_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
+    out.dedup_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
+    let what = format!("{} ({} target instances)", file.display(), out.len());
+    Ok((out, what))
+}
+
+fn visib(i: &InstanceRef) -> f64 {
+    i.info.as_ref().map_or(1.0, |info| info.visib_fract)
+}
