@@ -1,12 +1,91 @@
-//! `dprost eval`: score pose estimates (issue 2), later also trained models (issue 6).
+//! `dprost eval`: score pose estimates (a BOP19 results CSV) against a dataset's ground truth.
 
-use clap::Args;
+use anyhow::Context;
+use clap::{ArgGroup, Args, ValueEnum};
+use dprost::bop::{Dataset, ModelSet};
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
+use std::path::PathBuf;
 
-/// Arguments of `dprost eval`.
+/// Which models' vertices the errors use.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Vertices {
+    /// All vertices of `models/` (the classic papers' choice).
+    Models,
+    /// All vertices of `models_eval/` (the BOP toolkit's choice).
+    #[value(name = "models_eval")]
+    ModelsEval,
+}
+
+/// Arguments of `dprost eval`. The input is one of a set of modes (the `input` group); today: `--estimates`.
 #[derive(Args)]
-pub struct EvalArgs {}
+#[command(group(ArgGroup::new("input").required(true).args(["estimates"])))]
+pub struct EvalArgs {
+    /// BOP dataset root (with models/, models_info.json and the split folder).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Split folder to evaluate on.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Pose estimates to score: a BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time).
+    #[arg(long)]
+    estimates: Option<PathBuf>,
+    /// Target instances: a file like test_targets_bop19.json, or `all` for every GT instance
+    /// [default: test_targets_bop19.json for test splits when present, else all].
+    #[arg(long, value_name = "FILE|all")]
+    targets: Option<String>,
+    /// Symmetric objects (ADD-S in ADD(-S)), comma-separated ids or `none`
+    /// [default: the objects with symmetries in models_info.json].
+    #[arg(long, value_name = "IDS|none")]
+    symmetric: Option<String>,
+    /// Vertices the errors are computed over.
+    #[arg(long, value_enum, default_value = "models")]
+    vertices: Vertices,
+    /// Evaluate only these objects (comma-separated ids).
+    #[arg(long, value_delimiter = ',', value_name = "IDS")]
+    objects: Option<Vec<u32>>,
+    /// Output folder for report.json and report.md.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Parses `--symmetric`: `none`, or comma-separated object ids.
+fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
+    if text.trim() == "none" {
+        return Ok(Vec::new());
+    }
+    text.split(',')
+        .map(|s| s.trim().parse::<u32>().with_context(|| format!("{flag}: '{s}' is not an object id")))
+        .collect()
+}
 
 /// Runs `dprost eval`.
-pub fn run(_args: EvalArgs) -> anyhow::Result<()> {
-    anyhow::bail!("dprost eval is being written")
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let Some(estimates_path) = &args.estimates else {
+        anyhow::bail!("dprost eval needs an input: --estimates FILE");
+    };
+    let opts = EvalOptions {
+        targets: match args.targets.as_deref() {
+            None => TargetSelection::Default,
+            Some("all") => TargetSelection::All,
+            Some(file) => TargetSelection::File(PathBuf::from(file)),
+        },
+        symmetric: args.symmetric.as_deref().map(|s| parse_ids("--symmetric", s)).transpose()?,
+        vertices: match args.vertices {
+            Vertices::Models => ModelSet::Models,
+            Vertices::ModelsEval => ModelSet::ModelsEval,
+        },
+        objects: args.objects.clone(),
+    };
+    let dataset = Dataset::open(&args.dataset)?;
+    let estimates = read_results_csv(estimates_path)?;
+    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
+    let report = evaluate(&dataset, &args.split, &estimates, &opts)?;
+    report.write(&args.out)?;
+    print!("{}", report.to_markdown());
+    println!(
+        "\nwrote {} and {}",
+        args.out.join("report.json").display(),
+        args.out.join("report.md").display()
+    );
+    Ok(())
 }

@@ -1,0 +1,152 @@
+//! `evaluate` on bop_tiny: every recall and AUC of golden.json, the report files, and the CLI.
+
+mod support;
+
+use dprost::bop::Dataset;
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, Scores, TargetSelection};
+use serde_json::Value;
+
+fn golden() -> Value {
+    let text = std::fs::read_to_string(support::fixture("bop_tiny").join("golden.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn tiny_report(opts: &EvalOptions) -> Report {
+    let root = support::fixture("bop_tiny");
+    let ds = Dataset::open(&root).unwrap();
+    let est = read_results_csv(&root.join("estimates").join("est_4deg_8mm.csv")).unwrap();
+    evaluate(&ds, "test", &est, opts).unwrap()
+}
+
+/// Golden fractions × 100 against our percentages; AUCs to rounding of the summation order only.
+fn check(ours: &Scores, g: &Value, what: &str) {
+    let pairs = [
+        (ours.add_s_or_add.d002, "recall_ad_0.02d"),
+        (ours.add_s_or_add.d005, "recall_ad_0.05d"),
+        (ours.add_s_or_add.d01, "recall_ad_0.1d"),
+        (ours.add_s.d002, "recall_adi_all_0.02d"),
+        (ours.add_s.d005, "recall_adi_all_0.05d"),
+        (ours.add_s.d01, "recall_adi_all_0.1d"),
+        (ours.add.d002, "recall_add_all_0.02d"),
+        (ours.add.d005, "recall_add_all_0.05d"),
+        (ours.add.d01, "recall_add_all_0.1d"),
+        (ours.proj2d.px2, "recall_proj_2px"),
+        (ours.proj2d.px5, "recall_proj_5px"),
+        (ours.proj2d.px10, "recall_proj_10px"),
+        (ours.re_te.deg5_cm5, "recall_re5deg_te50mm"),
+        (ours.re_te.deg2_cm2, "recall_re2deg_te20mm"),
+        (ours.auc_add_s_or_add, "auc_ad_0.1m"),
+        (ours.auc_add_s, "auc_adi_0.1m"),
+    ];
+    for (value, key) in pairs {
+        let expected = 100.0 * g[key].as_f64().unwrap_or_else(|| panic!("golden {what} {key}"));
+        assert!((value - expected).abs() <= 1e-9, "{what} {key}: ours {value}, golden {expected}");
+    }
+}
+
+#[test]
+fn recalls_and_aucs_match_golden() {
+    let report = tiny_report(&EvalOptions::default());
+    let g = golden();
+    let g = &g["estimates"]["est_4deg_8mm.csv"];
+    assert_eq!(report.symmetric_objects, vec![2]);
+    assert_eq!(report.symmetric_source, "models_info.json symmetries");
+    assert_eq!((report.estimates, report.unmatched_estimates), (7, 0));
+    for (id, obj) in &report.objects {
+        let go = &g["per_object"][id.to_string()];
+        assert_eq!(obj.instances as u64, go["n_gt"].as_u64().unwrap());
+        assert_eq!(obj.estimated as u64, go["n_est"].as_u64().unwrap());
+        assert_eq!(obj.symmetric, *id == 2);
+        check(&obj.scores, go, &format!("object {id}"));
+    }
+    assert_eq!(report.objects.len(), 2);
+    check(&report.mean, &g["mean_over_objects"], "mean");
+    check(&report.pooled, &g["pooled_over_instances"], "pooled");
+    // Per instance: the missing one is (image 0, gt 1), and ad follows the symmetry.
+    assert_eq!(report.instances.len(), 8);
+    for rec in g["per_estimate"].as_array().unwrap() {
+        let inst = report
+            .instances
+            .iter()
+            .find(|i| {
+                i.im_id as u64 == rec["im_id"].as_u64().unwrap()
+                    && i.gt_id as u64 == rec["gt_id"].as_u64().unwrap()
+            })
+            .unwrap();
+        if rec["missing"].as_bool().unwrap() {
+            assert!(inst.errors.is_none() && inst.ad.is_none() && inst.score.is_none());
+        } else {
+            let ad = rec["ad"].as_f64().unwrap();
+            assert!((inst.ad.unwrap() - ad).abs() <= 1e-4 * ad);
+            assert_eq!(inst.score, rec["score"].as_f64());
+        }
+    }
+}
+
+#[test]
+fn symmetric_override_targets_all_and_object_filter() {
+    // No symmetric object: ADD(-S) becomes ADD everywhere, which golden also gives (recall_add_all).
+    let report = tiny_report(&EvalOptions { symmetric: Some(vec![]), ..EvalOptions::default() });
+    assert!(report.symmetric_objects.is_empty());
+    assert_eq!(report.symmetric_source, "--symmetric");
+    let g = golden();
+    let pooled = &g["estimates"]["est_4deg_8mm.csv"]["pooled_over_instances"];
+    assert_eq!(report.pooled.add_s_or_add.d01, 100.0 * pooled["recall_add_all_0.1d"].as_f64().unwrap());
+    // Every GT instance equals the target list here (one instance per object and image).
+    let all = tiny_report(&EvalOptions { targets: TargetSelection::All, ..EvalOptions::default() });
+    assert_eq!(all.instances.len(), 8);
+    assert_eq!(all.pooled, tiny_report(&EvalOptions::default()).pooled);
+    let only1 = tiny_report(&EvalOptions { objects: Some(vec![1]), ..EvalOptions::default() });
+    assert_eq!(only1.objects.keys().copied().collect::<Vec<_>>(), vec![1]);
+    assert_eq!(only1.objects[&1], tiny_report(&EvalOptions::default()).objects[&1]);
+}
+
+#[test]
+fn report_files_have_the_documented_schema() {
+    let report = tiny_report(&EvalOptions::default());
+    let dir = tempfile::tempdir().unwrap();
+    report.write(dir.path()).unwrap();
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
+    let o1 = &json["objects"]["1"];
+    for key in ["instances", "estimated", "symmetric", "auc_add(-s)", "auc_add-s"] {
+        assert!(!o1[key].is_null(), "objects.1.{key}");
+    }
+    assert_eq!(o1["add(-s)"]["0.1"].as_f64(), Some(75.0));
+    assert_eq!(json["objects"]["2"]["add-s"]["0.1"].as_f64(), Some(50.0));
+    assert_eq!(o1["proj2d"]["10"].as_f64(), Some(50.0));
+    assert_eq!(o1["re_te"]["5deg_5cm"].as_f64(), Some(75.0));
+    assert_eq!(json["mean"]["add(-s)"]["0.1"].as_f64(), Some(62.5));
+    assert!(
+        json["pooled"]["auc_add(-s)"].as_f64().is_some() && json["pooled"]["auc_add-s"].as_f64().is_some()
+    );
+    let back: Report = serde_json::from_value(json).unwrap();
+    assert_eq!((back.instances.len(), back.objects.len(), back.symmetric_objects), (8, 2, vec![2]));
+    assert_eq!(back.objects[&2].scores.proj2d, report.objects[&2].scores.proj2d);
+    let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
+    assert!(md.contains("| 2* | 4 | 3 |"), "{md}");
+    assert!(md.contains("from models_info.json symmetries: 2"), "{md}");
+}
+
+#[test]
+fn cli_writes_the_report_and_prints_the_table() {
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["eval", "--dataset"])
+        .arg(&root)
+        .args(["--split", "test", "--estimates"])
+        .arg(root.join("estimates").join("est_4deg_8mm.csv"))
+        .args(["--symmetric", "2", "--vertices", "models_eval", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("| 1 | 4 | 4 | 0.0 | 0.0 | 75.0 |"), "{stdout}");
+    assert!(stdout.contains("from --symmetric: 2"), "{stdout}");
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("report.json")).unwrap()).unwrap();
+    assert_eq!(json["vertices"], "models_eval");
+    assert_eq!(json["mean"]["proj2d"]["10"].as_f64(), Some(50.0));
+}
