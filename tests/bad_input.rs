@@ -1,0 +1,185 @@
+//! Bad input as a new user would give it: each case is a clear error naming the file, line or field.
+
+mod support;
+
+use dprost::bop::{Dataset, ModelSet};
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A private copy of bop_tiny (without the large train split) that a test may break.
+fn tiny_copy() -> (tempfile::TempDir, PathBuf) {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap();
+            if path.is_dir() {
+                if name != "train" {
+                    copy(&path, &to.join(name));
+                }
+            } else {
+                std::fs::copy(&path, to.join(name)).unwrap();
+            }
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("bop_tiny");
+    copy(&support::fixture("bop_tiny"), &root);
+    (dir, root)
+}
+
+fn estimates(root: &Path) -> Vec<dprost::evaluation::Estimate> {
+    read_results_csv(&root.join("estimates").join("est_4deg_8mm.csv")).unwrap()
+}
+
+#[test]
+fn dataset_that_does_not_exist() {
+    let err = Dataset::open(Path::new("/no/such/dataset")).unwrap_err().to_string();
+    assert!(err.contains("/no/such/dataset") && err.contains("does not exist"), "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let err = Dataset::open(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("models_info.json"), "{err}");
+}
+
+#[test]
+fn missing_split_and_missing_scene_gt() {
+    let (_dir, root) = tiny_copy();
+    let ds = Dataset::open(&root).unwrap();
+    let err = ds.split("val").unwrap_err().to_string();
+    assert!(err.contains("split 'val' does not exist") && err.contains("test"), "{err}");
+    std::fs::remove_file(root.join("test/000002/scene_gt.json")).unwrap();
+    let err = ds.split("test").unwrap().scene(2).unwrap_err().to_string();
+    assert!(err.contains("000002/scene_gt.json") && err.contains("missing"), "{err}");
+    let err = evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("scene_gt.json"), "{err}");
+}
+
+#[test]
+fn malformed_json_names_file_and_line() {
+    let (_dir, root) = tiny_copy();
+    let path = root.join("test/000002/scene_gt_info.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    // Break line 3: drop the colon after its key.
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    lines[2] = lines[2].replacen("\":", "\"", 1);
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let err = ds.split("test").unwrap().scene(2).unwrap_err().to_string();
+    assert!(err.contains("scene_gt_info.json") && err.contains("line 3"), "{err}");
+    // A schema error (a string where a number belongs) also names the line.
+    let info = root.join("models/models_info.json");
+    std::fs::write(&info, "{\n  \"1\": {\"diameter\": \"big\"}\n}").unwrap();
+    let err = Dataset::open(&root).unwrap_err().to_string();
+    assert!(err.contains("models_info.json") && err.contains("line 2"), "{err}");
+}
+
+#[test]
+fn malformed_csv_lines_name_file_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let good =
+        std::fs::read_to_string(support::fixture("bop_tiny").join("estimates/est_4deg_8mm.csv")).unwrap();
+    let line2 = good.lines().nth(1).unwrap().to_string();
+    let cases = [
+        ("2,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2,0.1", "field t: 2 numbers, expected 3"),
+        ("2,0,1,0.5,1 0 0 0 1 0 0 0 x,1 2 3,0.1", "field R"),
+        ("2,0,1,0.5,2 0 0 0 1 0 0 0 1,1 2 3,0.1", "not a rotation matrix"),
+        ("2,zero,1,0.5,1 0 0 0 1 0 0 0 1,1 2 3,0.1", "field im_id"),
+        ("2,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2 3", "6 comma-separated fields, expected 7"),
+        ("2,0,1,nan,1 0 0 0 1 0 0 0 1,1 2 3,0.1", "field score"),
+    ];
+    for (bad, expected) in cases {
+        let path = dir.path().join("bad.csv");
+        std::fs::write(&path, format!("scene_id,im_id,obj_id,score,R,t,time\n{line2}\n{bad}\n")).unwrap();
+        let err = read_results_csv(&path).unwrap_err().to_string();
+        assert!(err.contains("bad.csv, line 3") && err.contains(expected), "{bad}: {err}");
+    }
+}
+
+#[test]
+fn ply_with_unknown_property_type_fails_the_evaluation() {
+    let (_dir, root) = tiny_copy();
+    std::fs::write(
+        root.join("models/obj_000002.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty half z\nend_header\n0 0 0\n",
+    )
+    .unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    assert!(ds.model(1, ModelSet::Models).is_ok());
+    let err = evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("obj_000002.ply") && err.contains("line 6") && err.contains("'half'"), "{err}");
+}
+
+#[test]
+fn object_absent_from_models_info() {
+    let root = support::fixture("bop_tiny");
+    let ds = Dataset::open(&root).unwrap();
+    let mut est = estimates(&root);
+    est[0].obj_id = 99;
+    let err = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("object 99") && err.contains("models_info.json"), "{err}");
+    let only = EvalOptions { objects: Some(vec![1, 42]), ..EvalOptions::default() };
+    let err = evaluate(&ds, "test", &estimates(&root), &only).unwrap_err().to_string();
+    assert!(err.contains("--objects") && err.contains("object 42"), "{err}");
+    let sym = EvalOptions { symmetric: Some(vec![10, 11]), ..EvalOptions::default() };
+    let err = evaluate(&ds, "test", &estimates(&root), &sym).unwrap_err().to_string();
+    assert!(err.contains("--symmetric") && err.contains("object 10"), "{err}");
+    // A GT instance of an unknown object: remove object 2 from models_info.json.
+    let (_dir, copy) = tiny_copy();
+    let info = copy.join("models/models_info.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("2");
+    std::fs::write(&info, json.to_string()).unwrap();
+    let ds = Dataset::open(&copy).unwrap();
+    let err = evaluate(&ds, "test", &estimates(&root)[..1], &EvalOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("object 2") && err.contains("models_info.json"), "{err}");
+}
+
+#[test]
+fn mask_of_the_wrong_size() {
+    let (_dir, root) = tiny_copy();
+    let path = root.join("test/000002/mask_visib/000001_000000.png");
+    image::GrayImage::new(320, 240).save(&path).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let scene = ds.split("test").unwrap().scene(2).unwrap();
+    let err = scene.mask(1, 0, true).unwrap_err().to_string();
+    assert!(err.contains("000001_000000.png") && err.contains("320×240") && err.contains("640×480"), "{err}");
+    assert!(scene.mask(1, 0, false).is_ok());
+    let err = scene.mask(1, 5, true).unwrap_err().to_string();
+    assert!(err.contains("000001_000005.png") && err.contains("missing"), "{err}");
+}
+
+#[test]
+fn bad_targets() {
+    let (_dir, root) = tiny_copy();
+    let ds = Dataset::open(&root).unwrap();
+    let file = root.join("my_targets.json");
+    std::fs::write(&file, r#"[{"im_id": 7, "inst_count": 1, "obj_id": 1, "scene_id": 2}]"#).unwrap();
+    let opts = EvalOptions { targets: TargetSelection::File(file), ..EvalOptions::default() };
+    let err = evaluate(&ds, "test", &estimates(&root), &opts).unwrap_err().to_string();
+    assert!(err.contains("my_targets.json") && err.contains("image 7"), "{err}");
+}
+
+fn dprost(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    (out.status.success(), stderr)
+}
+
+#[test]
+fn cli_reports_bad_input_with_a_non_zero_exit() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let (ok, err) = dprost(&["eval", "--dataset", "/no/such/dataset", "--estimates", "x.csv", "--out", out]);
+    assert!(!ok && err.contains("error:") && err.contains("/no/such/dataset"), "{err}");
+    let csv = dir.path().join("r.csv");
+    std::fs::write(&csv, "scene_id,im_id,obj_id,score,R,t,time\n2,0,1,0.5,1 0 0,1 2 3,0.1\n").unwrap();
+    let root = support::fixture("bop_tiny");
+    let args =
+        ["eval", "--dataset", root.to_str().unwrap(), "--estimates", csv.to_str().unwrap(), "--out", out];
+    let (ok, err) = dprost(&args);
+    assert!(!ok && err.contains("r.csv, line 2") && err.contains("field R"), "{err}");
+    let (ok, err) = dprost(&["eval", "--dataset", root.to_str().unwrap(), "--out", out]);
+    assert!(!ok && err.contains("--estimates"), "{err}");
+}
