@@ -5,8 +5,12 @@
 pub mod bop;
 pub mod error;
 pub mod fsutil;
+pub mod grid;
+pub mod loss;
 pub mod mesh;
 pub mod pose;
+pub mod pose_ops;
 pub mod progress;
+pub mod rotation;
 
 pub use error::{Error, Result};

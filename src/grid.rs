@@ -1,0 +1,103 @@
+//! The grid generator of DProST (paper §3.2, DESIGN.md "Grid generator"), built from candle ops.
+//!
+//! Rays pass through crop-pixel centres: d(i, j) = normalise(K_crop⁻¹ · [j + 0.5, i + 0.5, 1]ᵀ). Along each
+//! ray the depth steps s_n = 2n/N_z − 1 (n = 0 … N_z−1, nearest first) are pushed by the distance ‖t‖, so the
+//! camera-space point is p = (‖t‖ + s_n)·d, and the object-space grid is G_obj = Rᵀ(p − t). Everything is
+//! batched and differentiable with respect to R and t on any device; lengths are in radius units.
+
+use crate::{Error, Result};
+use candle_core::{DType, Device, Tensor, D};
+
+/// Checks that `t` has rank `expected.len()` and the given sizes where `Some`; returns its dims.
+///
+/// `what` names the argument (e.g. `"grid::object_grid: r"`) and `pattern` the expected shape in words
+/// (e.g. `"[B,3,3]"`), so the error says what was expected and what was found.
+pub(crate) fn check_dims(
+    t: &Tensor,
+    what: &str,
+    pattern: &str,
+    expected: &[Option<usize>],
+) -> Result<Vec<usize>> {
+    let dims = t.dims().to_vec();
+    let ok =
+        dims.len() == expected.len() && dims.iter().zip(expected).all(|(d, e)| e.is_none_or(|e| *d == e));
+    if ok {
+        Ok(dims)
+    } else {
+        Err(Error::invalid(what, format!("expected shape {pattern}, got {dims:?}")))
+    }
+}
+
+/// Checks that `t` is f32 or f64 (the dtypes these ops support).
+pub(crate) fn check_float(t: &Tensor, what: &str) -> Result<()> {
+    match t.dtype() {
+        DType::F32 | DType::F64 => Ok(()),
+        other => Err(Error::invalid(what, format!("expected dtype f32 or f64, got {other:?}"))),
+    }
+}
+
+/// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` [B,3,3].
+///
+/// Returns [B, size, size, 3] (row i, column j), in the dtype and on the device of `k_crop`. The inverse of
+/// K is the upper-triangular one, so a skew entry K[0,1] is honoured; the last row must be (0, 0, 1).
+pub fn rays(k_crop: &Tensor, size: usize) -> Result<Tensor> {
+    let dims = check_dims(k_crop, "grid::rays: k_crop", "[B,3,3]", &[None, Some(3), Some(3)])?;
+    check_float(k_crop, "grid::rays: k_crop")?;
+    if size == 0 {
+        return Err(Error::invalid("grid::rays: size", "the crop size must be at least 1"));
+    }
+    let b = dims[0];
+    let entry = |r: usize, c: usize| -> Result<Tensor> { Ok(k_crop.narrow(1, r, 1)?.narrow(2, c, 1)?) };
+    let (fx, skew, cx, fy, cy) = (entry(0, 0)?, entry(0, 1)?, entry(0, 2)?, entry(1, 1)?, entry(1, 2)?);
+    let centres = pixel_centres(size, k_crop.dtype(), k_crop.device())?;
+    // y' = (v − cy)/fy over rows, x' = (u − cx − skew·y')/fx over rows and columns.
+    let y = centres.reshape((1, size, 1))?.broadcast_sub(&cy)?.broadcast_div(&fy)?; // [B,H,1]
+    let x = centres
+        .reshape((1, 1, size))?
+        .broadcast_sub(&cx)?
+        .broadcast_sub(&y.broadcast_mul(&skew)?)?
+        .broadcast_div(&fx)?; // [B,H,W]
+    let shape = (b, size, size);
+    let y = y.broadcast_as(shape)?.contiguous()?;
+    let z = Tensor::ones(shape, k_crop.dtype(), k_crop.device())?;
+    let d = Tensor::stack(&[&x, &y, &z], 3)?;
+    let norm = d.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?;
+    Ok(d.broadcast_div(&norm)?)
+}
+
+/// The pixel-centre coordinates 0.5, 1.5, …, size − 0.5.
+fn pixel_centres(size: usize, dtype: DType, device: &Device) -> Result<Tensor> {
+    Ok(Tensor::arange(0u32, size as u32, device)?.to_dtype(dtype)?.affine(1.0, 0.5)?)
+}
+
+/// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: [N_z].
+pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> {
+    if n_z == 0 {
+        return Err(Error::invalid("grid::depth_steps: n_z", "the number of depth steps must be at least 1"));
+    }
+    Ok(Tensor::arange(0u32, n_z as u32, device)?.to_dtype(dtype)?.affine(2.0 / n_z as f64, -1.0)?)
+}
+
+/// The object-space grid G_obj = Rᵀ((‖t‖ + s_n)·d − t) for rays `rays` [B,H,W,3], rotation `r` [B,3,3]
+/// (model → camera) and translation `t` [B,3] in radius units, with `n_z` depth steps.
+///
+/// Returns [B, H, W, N_z, 3], differentiable with respect to `r` and `t`. The slab [‖t‖ − 1, ‖t‖ + 1 − 2/N_z]
+/// along each ray contains every entry point of the unit sphere, so the visible surface is always sampled.
+pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    let dims = check_dims(rays, "grid::object_grid: rays", "[B,H,W,3]", &[None, None, None, Some(3)])?;
+    let (b, h, w) = (dims[0], dims[1], dims[2]);
+    check_dims(r, "grid::object_grid: r", "[B,3,3] with the batch of rays", &[Some(b), Some(3), Some(3)])?;
+    check_dims(t, "grid::object_grid: t", "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
+    check_float(rays, "grid::object_grid: rays")?;
+    let steps = depth_steps(n_z, rays.dtype(), rays.device())?;
+    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?; // [B,1]
+    let depth = dist.broadcast_add(&steps.unsqueeze(0)?)?; // [B,Z]
+                                                           // Row vectors: (Rᵀ d)ᵀ = dᵀ R, so one small matmul per batch rotates every ray and t.
+    let rotated = rays.reshape((b, h * w, 3))?.matmul(r)?; // [B,HW,3]
+    let t_obj = t.unsqueeze(1)?.matmul(r)?; // [B,1,3]
+    let grid = rotated
+        .reshape((b, h, w, 1, 3))?
+        .broadcast_mul(&depth.reshape((b, 1, 1, n_z, 1))?)?
+        .broadcast_sub(&t_obj.reshape((b, 1, 1, 1, 3))?)?;
+    Ok(grid)
+}
