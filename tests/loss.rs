@@ -1,0 +1,156 @@
+//! GM, GD and PM losses: values against closed forms and independent sums, gradients by finite differences.
+
+mod support;
+
+use candle_core::{DType, Device, Tensor};
+use dprost::grid::{object_grid, rays};
+use dprost::loss::{grid_distance, grid_matching, point_matching};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+fn values(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+}
+
+fn wrap(e: dprost::Error) -> candle_core::Error {
+    candle_core::Error::wrap(e)
+}
+
+fn random_rotation(rng: &mut ChaCha8Rng) -> Matrix3<f64> {
+    let axis =
+        Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+    Rotation3::from_scaled_axis(axis * 2.0).into_inner()
+}
+
+fn row_major(m: &Matrix3<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+fn k_crop(b: usize) -> Tensor {
+    tensor([600.0, 0.0, 12.0, 0.0, 610.0, 9.0, 0.0, 0.0, 1.0].repeat(b), &[b, 3, 3])
+}
+
+#[test]
+fn gm_of_equal_distance_translations_is_their_offset() {
+    // Same R and ‖t‖ = ‖t̄‖: G − Ḡ = Rᵀ(t̄ − t) at every point, so GM = ‖t − t̄‖.
+    let mut rng = ChaCha8Rng::seed_from_u64(20);
+    let rot = random_rotation(&mut rng);
+    let t_gt = Vector3::new(0.3, -0.2, 8.0);
+    let t = Rotation3::from_scaled_axis(Vector3::new(0.01, -0.02, 0.0)) * t_gt;
+    let r = tensor(row_major(&rot), &[1, 3, 3]);
+    let d = rays(&k_crop(1), 8).unwrap();
+    let g = object_grid(&d, &r, &tensor(t.as_slice().to_vec(), &[1, 3]), 16).unwrap();
+    let g_gt = object_grid(&d, &r, &tensor(t_gt.as_slice().to_vec(), &[1, 3]), 16).unwrap();
+    let gm = values(&grid_matching(&g, &g_gt).unwrap());
+    assert!((gm[0] - (t - t_gt).norm()).abs() < 1e-9, "{} vs {}", gm[0], (t - t_gt).norm());
+    let same = values(&grid_matching(&g_gt, &g_gt).unwrap());
+    assert!(same[0] < 2e-6, "zero distance gives ~√ε");
+    let gd = values(
+        &grid_distance(&tensor(t.as_slice().to_vec(), &[1, 3]), &tensor(vec![0.0, 0.0, 5.0], &[1, 3]))
+            .unwrap(),
+    );
+    assert!((gd[0] - (t.norm() - 5.0).abs()).abs() < 1e-9);
+}
+
+#[test]
+fn gm_equals_an_explicit_mean_of_distances() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let b = 2;
+    let a: Vec<f64> = (0..b * 5 * 7 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let c: Vec<f64> = (0..b * 5 * 7 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let gm =
+        values(&grid_matching(&tensor(a.clone(), &[b, 5, 7, 3]), &tensor(c.clone(), &[b, 5, 7, 3])).unwrap());
+    for s in 0..b {
+        let mut sum = 0.0;
+        for p in 0..35 {
+            let o = (s * 35 + p) * 3;
+            sum += ((a[o] - c[o]).powi(2) + (a[o + 1] - c[o + 1]).powi(2) + (a[o + 2] - c[o + 2]).powi(2))
+                .sqrt();
+        }
+        assert!((gm[s] - sum / 35.0).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn pm_equals_an_explicit_mean_of_vertex_distances() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let b = 2;
+    let pts: Vec<Vector3<f64>> = (0..10)
+        .map(|_| Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.5))
+        .collect();
+    let poses: Vec<_> = (0..2 * b)
+        .map(|_| {
+            (
+                random_rotation(&mut rng),
+                Vector3::new(rng.random_range(-1.0..1.0), 0.2, rng.random_range(5.0..9.0)),
+            )
+        })
+        .collect();
+    let rt = |range: std::ops::Range<usize>| {
+        let r = tensor(poses[range.clone()].iter().flat_map(|(r, _)| row_major(r)).collect(), &[b, 3, 3]);
+        let t = tensor(poses[range].iter().flat_map(|(_, t)| t.as_slice().to_vec()).collect(), &[b, 3]);
+        (r, t)
+    };
+    let ((r, t), (r_gt, t_gt)) = (rt(0..b), rt(b..2 * b));
+    let p = tensor(pts.iter().flat_map(|p| p.as_slice().to_vec()).collect(), &[10, 3]);
+    let shared = values(&point_matching(&p, &r, &t, &r_gt, &t_gt).unwrap());
+    let batched =
+        point_matching(&p.unsqueeze(0).unwrap().repeat((b, 1, 1)).unwrap(), &r, &t, &r_gt, &t_gt).unwrap();
+    assert_eq!(shared, values(&batched));
+    for s in 0..b {
+        let ((ra, ta), (rb, tb)) = (poses[s], poses[b + s]);
+        let expected = pts.iter().map(|p| ((ra * p + ta) - (rb * p + tb)).norm()).sum::<f64>() / 10.0;
+        assert!((shared[s] - expected).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn loss_gradients_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let b = 2;
+    let d = rays(&k_crop(b), 3).unwrap();
+    let rot: Vec<f64> = (0..b).flat_map(|_| row_major(&random_rotation(&mut rng))).collect();
+    let r = tensor(rot, &[b, 3, 3]);
+    let r_gt = tensor((0..b).flat_map(|_| row_major(&random_rotation(&mut rng))).collect(), &[b, 3, 3]);
+    let t = tensor(vec![0.1, -0.2, 7.0, -0.3, 0.1, 9.0], &[b, 3]);
+    let t_gt = tensor(vec![0.0, -0.1, 7.5, -0.2, 0.3, 8.0], &[b, 3]);
+    let g_gt = object_grid(&d, &r_gt, &t_gt, 4).unwrap();
+    let gm_r = |x: &Tensor| grid_matching(&object_grid(&d, x, &t, 4).map_err(wrap)?, &g_gt).map_err(wrap);
+    support::assert_gradient(&gm_r, &r, 1e-6, 1e-6, 1e-9);
+    let gm_t = |x: &Tensor| grid_matching(&object_grid(&d, &r, x, 4).map_err(wrap)?, &g_gt).map_err(wrap);
+    support::assert_gradient(&gm_t, &t, 1e-6, 1e-6, 1e-9);
+    let gd = |x: &Tensor| grid_distance(x, &t_gt).map_err(wrap);
+    support::assert_gradient(&gd, &t, 1e-6, 1e-6, 1e-9);
+    let p = tensor((0..8 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[8, 3]);
+    let pm_r = |x: &Tensor| point_matching(&p, x, &t, &r_gt, &t_gt).map_err(wrap);
+    support::assert_gradient(&pm_r, &r, 1e-6, 1e-6, 1e-9);
+    let pm_t = |x: &Tensor| point_matching(&p, &r, x, &r_gt, &t_gt).map_err(wrap);
+    support::assert_gradient(&pm_t, &t, 1e-6, 1e-6, 1e-9);
+}
+
+#[test]
+fn gm_at_the_gt_pose_has_a_finite_gradient() {
+    let d = rays(&k_crop(1), 4).unwrap();
+    let r = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
+    let t = tensor(vec![0.0, 0.0, 6.0], &[1, 3]);
+    let g_gt = object_grid(&d, &r, &t, 8).unwrap();
+    let grad = support::autograd(
+        &|x| grid_matching(&object_grid(&d, &r, x, 8).map_err(wrap)?, &g_gt).map_err(wrap),
+        &t,
+    );
+    assert!(values(&grad).iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn mismatched_shapes_are_clear_errors() {
+    let a = tensor(vec![0.0; 12], &[1, 4, 3]);
+    let c = tensor(vec![0.0; 9], &[1, 3, 3]);
+    assert!(grid_matching(&a, &c).unwrap_err().to_string().contains("same shape"));
+    let err = grid_distance(&tensor(vec![0.0; 3], &[1, 3]), &tensor(vec![0.0; 6], &[2, 3])).unwrap_err();
+    assert!(err.to_string().contains("t_gt"), "{err}");
+}
