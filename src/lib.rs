@@ -11,6 +11,7 @@ pub mod mesh;
 pub mod pose;
 pub mod pose_ops;
 pub mod progress;
+pub mod projector;
 pub mod rotation;
 
 pub use error::{Error, Result};

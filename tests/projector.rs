@@ -1,0 +1,368 @@
+//! Projector: fused and reference agree (value and gradient), gradients by finite differences, an analytic
+//! ellipsoid, multi-object batches, boxes off the image and clear errors.
+
+mod support;
+
+use candle_core::{DType, Device, Tensor};
+use dprost::grid::{object_grid, rays};
+use dprost::projector::{project, ProjectorKind, Render, Volume, DEFAULT_TAU};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+fn values(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+}
+
+fn wrap(e: dprost::Error) -> candle_core::Error {
+    candle_core::Error::wrap(e)
+}
+
+fn row_major(m: &Matrix3<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+/// Voxel centre coordinate c(i) = −1 + (2i+1)/S.
+fn centre(i: usize, s: usize) -> f64 {
+    -1.0 + (2 * i + 1) as f64 / s as f64
+}
+
+/// `n` volumes of side `s`: a soft blob mask of varying radius and random colours.
+fn blob_volumes(rng: &mut ChaCha8Rng, n: usize, s: usize) -> Volume {
+    let mut mask = Vec::with_capacity(n * s * s * s);
+    for v in 0..n {
+        let radius = 0.5 + 0.2 * v as f64;
+        for z in 0..s {
+            for y in 0..s {
+                for x in 0..s {
+                    let r = (centre(x, s).powi(2) + centre(y, s).powi(2) + centre(z, s).powi(2)).sqrt();
+                    mask.push(1.0 / (1.0 + ((r - radius) * 12.0).exp()));
+                }
+            }
+        }
+    }
+    let rgb: Vec<f64> = (0..n * 3 * s * s * s).map(|_| rng.random_range(0.0..1.0)).collect();
+    Volume::new(tensor(rgb, &[n, 3, s, s, s]), tensor(mask, &[n, s, s, s])).unwrap()
+}
+
+/// A crop of `size` pixels looking at the unit sphere at `t`, which fills about 90 % of it.
+fn k_looking_at(t: &Vector3<f64>, size: usize) -> [f64; 9] {
+    let f = 0.45 * size as f64 * t.z;
+    let c = size as f64 / 2.0;
+    [f, 0.0, c - f * t.x / t.z, 0.0, f, c - f * t.y / t.z, 0.0, 0.0, 1.0]
+}
+
+/// Grids for `b` random poses, [B,size,size,n_z,3].
+fn random_grid(rng: &mut ChaCha8Rng, b: usize, size: usize, n_z: usize) -> Tensor {
+    let mut r = Vec::new();
+    let mut t = Vec::new();
+    let mut k = Vec::new();
+    for _ in 0..b {
+        let axis = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        r.extend(row_major(&Rotation3::from_scaled_axis(axis * 2.0).into_inner()));
+        let tv = Vector3::new(
+            rng.random_range(-0.3..0.3),
+            rng.random_range(-0.3..0.3),
+            rng.random_range(5.0..8.0),
+        );
+        t.extend(tv.as_slice());
+        k.extend(k_looking_at(&tv, size));
+    }
+    let d = rays(&tensor(k, &[b, 3, 3]), size).unwrap();
+    object_grid(&d, &tensor(r, &[b, 3, 3]), &tensor(t, &[b, 3]), n_z).unwrap()
+}
+
+fn run(vol: &Volume, index: &[u32], grid: &Tensor, kind: ProjectorKind) -> Render {
+    let index = Tensor::new(index, &Device::Cpu).unwrap();
+    project(vol, &index, grid, DEFAULT_TAU, kind).unwrap()
+}
+
+/// Σ w·render for fixed random weights `w`, as a function of the rgb volume or of the grid.
+fn weighted(
+    vol: &Volume,
+    index: &[u32],
+    grid: &Tensor,
+    w: &Tensor,
+    kind: ProjectorKind,
+) -> candle_core::Result<Tensor> {
+    let index = Tensor::new(index, &Device::Cpu)?;
+    project(vol, &index, grid, DEFAULT_TAU, kind).map_err(wrap)?.rgb.mul(w)
+}
+
+/// Asserts that the first-hit selection does not change when τ moves by ±1e-3, so perturbations of the
+/// inputs by finite-difference steps cannot flip a hit.
+fn assert_away_from_hit_boundaries(vol: &Volume, index: &[u32], grid: &Tensor) {
+    let idx = Tensor::new(index, &Device::Cpu).unwrap();
+    let depth =
+        |tau: f64| values(&project(vol, &idx, grid, tau, ProjectorKind::Reference).unwrap().depth_index);
+    assert_eq!(depth(DEFAULT_TAU - 1e-3), depth(DEFAULT_TAU + 1e-3), "pick another seed");
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn fused_and_reference_agree_in_value_and_gradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(30);
+    let vol = blob_volumes(&mut rng, 2, 10);
+    let grid = random_grid(&mut rng, 3, 8, 16);
+    let index = [1, 0, 1];
+    let fused = run(&vol, &index, &grid, ProjectorKind::Fused);
+    let reference = run(&vol, &index, &grid, ProjectorKind::Reference);
+    assert_eq!(fused.rgb.dims(), &[3, 3, 8, 8]);
+    assert_eq!(fused.hit.dims(), &[3, 1, 8, 8]);
+    assert_eq!(fused.depth_index.dims(), &[3, 8, 8]);
+    assert_eq!(fused.depth_index.dtype(), DType::I64);
+    assert!(max_abs_diff(&values(&fused.rgb), &values(&reference.rgb)) < 1e-12);
+    assert_eq!(values(&fused.hit), values(&reference.hit));
+    let depth = values(&fused.depth_index);
+    assert_eq!(depth, values(&reference.depth_index));
+    let hits = values(&fused.hit).iter().filter(|&&h| h > 0.5).count();
+    assert!(hits > 20 && hits < 3 * 64, "a mix of hits ({hits}) and misses");
+    assert!(
+        depth.iter().zip(values(&fused.hit)).all(|(&d, h)| (d < 0.0) == (h < 0.5)),
+        "−1 exactly for misses"
+    );
+
+    let w = tensor((0..3 * 3 * 64).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 3, 8, 8]);
+    for (what, x) in [("rgb", &vol.rgb), ("grid", &grid)] {
+        let grad = |kind| {
+            let f = |x: &Tensor| match what {
+                "rgb" => {
+                    weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
+                }
+                _ => weighted(&vol, &index, x, &w, kind),
+            };
+            values(&support::autograd(&f, x))
+        };
+        let (gf, gr) = (grad(ProjectorKind::Fused), grad(ProjectorKind::Reference));
+        assert!(gr.iter().any(|&g| g != 0.0));
+        assert!(max_abs_diff(&gf, &gr) < 1e-12, "{what} gradients differ by {}", max_abs_diff(&gf, &gr));
+    }
+}
+
+#[test]
+fn f32_fused_and_reference_agree_to_1e5() {
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let v64 = blob_volumes(&mut rng, 2, 12);
+    let to32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
+    let vol = Volume::new(to32(&v64.rgb), to32(&v64.mask)).unwrap();
+    let grid = to32(&random_grid(&mut rng, 2, 10, 24));
+    let index = [0, 1];
+    let fused = run(&vol, &index, &grid, ProjectorKind::Fused);
+    let reference = run(&vol, &index, &grid, ProjectorKind::Reference);
+    assert_eq!(fused.rgb.dtype(), DType::F32);
+    assert_eq!(values(&fused.depth_index), values(&reference.depth_index));
+    assert!(max_abs_diff(&values(&fused.rgb), &values(&reference.rgb)) < 1e-5);
+    let w = to32(&tensor((0..2 * 3 * 100).map(|_| rng.random_range(-1.0..1.0)).collect(), &[2, 3, 10, 10]));
+    let g = |kind| values(&support::autograd(&|x| weighted(&vol, &index, x, &w, kind), &grid));
+    let (gf, gr) = (g(ProjectorKind::Fused), g(ProjectorKind::Reference));
+    // Grid gradients scale with S/2 · colour differences; compare relative to their magnitude.
+    let scale = gr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0 && max_abs_diff(&gf, &gr) <= 1e-5 * scale.max(1.0), "grid gradients differ");
+    let gv = |kind| {
+        let f = |x: &Tensor| {
+            weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
+        };
+        values(&support::autograd(&f, &vol.rgb))
+    };
+    assert!(
+        max_abs_diff(&gv(ProjectorKind::Fused), &gv(ProjectorKind::Reference)) < 1e-5,
+        "volume gradients differ"
+    );
+}
+
+#[test]
+fn projector_gradients_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(32);
+    let vol = blob_volumes(&mut rng, 2, 6);
+    let grid = random_grid(&mut rng, 2, 4, 8);
+    let index = [1, 0];
+    assert_away_from_hit_boundaries(&vol, &index, &grid);
+    let w = tensor((0..2 * 3 * 16).map(|_| rng.random_range(-1.0..1.0)).collect(), &[2, 3, 4, 4]);
+    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
+        let wrt_rgb = |x: &Tensor| {
+            weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
+        };
+        support::assert_gradient(&wrt_rgb, &vol.rgb, 1e-6, 1e-6, 1e-8);
+        let wrt_grid = |x: &Tensor| weighted(&vol, &index, x, &w, kind);
+        support::assert_gradient(&wrt_grid, &grid, 1e-7, 1e-5, 1e-7);
+    }
+}
+
+/// Semi-axes of the test ellipsoid and its colour field (linear, so trilinear interpolation is exact).
+const AXES: [f64; 3] = [0.9, 0.7, 0.55];
+
+fn colour(p: &Vector3<f64>) -> [f64; 3] {
+    [0.5 + 0.4 * p.x, 0.5 + 0.4 * p.y, 0.5 + 0.4 * p.z]
+}
+
+fn ellipsoid_volume(s: usize) -> Volume {
+    let mut mask = Vec::with_capacity(s * s * s);
+    let mut rgb = vec![0.0; 3 * s * s * s];
+    for z in 0..s {
+        for y in 0..s {
+            for x in 0..s {
+                let p = Vector3::new(centre(x, s), centre(y, s), centre(z, s));
+                let q = (p.x / AXES[0]).powi(2) + (p.y / AXES[1]).powi(2) + (p.z / AXES[2]).powi(2);
+                mask.push(if q <= 1.0 { 1.0 } else { 0.0 });
+                let o = (z * s + y) * s + x;
+                for (c, v) in colour(&p).into_iter().enumerate() {
+                    rgb[c * s * s * s + o] = v;
+                }
+            }
+        }
+    }
+    Volume::new(tensor(rgb, &[1, 3, s, s, s]), tensor(mask, &[1, s, s, s])).unwrap()
+}
+
+#[test]
+fn ellipsoid_matches_analytic_ray_intersection() {
+    let (s, size, n_z) = (96, 48, 64);
+    let vol = ellipsoid_volume(s);
+    let poses = [
+        (
+            Rotation3::from_scaled_axis(Vector3::new(0.3, -1.1, 0.4)).into_inner(),
+            Vector3::new(0.2, -0.1, 6.0),
+        ),
+        (
+            Rotation3::from_scaled_axis(Vector3::new(-1.5, 0.2, 0.9)).into_inner(),
+            Vector3::new(-0.3, 0.25, 9.0),
+        ),
+    ];
+    let k: Vec<f64> = poses.iter().flat_map(|(_, t)| k_looking_at(t, size)).collect();
+    let r = tensor(poses.iter().flat_map(|(r, _)| row_major(r)).collect(), &[2, 3, 3]);
+    let t = tensor(poses.iter().flat_map(|(_, t)| t.as_slice().to_vec()).collect(), &[2, 3]);
+    let d = rays(&tensor(k, &[2, 3, 3]), size).unwrap();
+    let grid = object_grid(&d, &r, &t, n_z).unwrap();
+    let dirs = values(&d);
+    // A point is off by at most one depth step along the ray plus the surface error of a binary
+    // voxelisation (one voxel along the normal, stretched by 1/cos θ along the ray); the colour
+    // field changes by 0.4 per unit length.
+    let (step, voxel) = (2.0 / n_z as f64, 2.0 / s as f64);
+    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
+        let out = run(&vol, &[0, 0], &grid, kind);
+        let (hit, rgb) = (values(&out.hit), values(&out.rgb));
+        for (b, (rot, tr)) in poses.iter().enumerate() {
+            let origin = rot.transpose() * -tr;
+            let (mut inter, mut union, mut checked) = (0, 0, 0);
+            for p in 0..size * size {
+                let ray = b * size * size + p;
+                let dir = rot.transpose() * Vector3::new(dirs[3 * ray], dirs[3 * ray + 1], dirs[3 * ray + 2]);
+                let scaled = |v: &Vector3<f64>| Vector3::new(v.x / AXES[0], v.y / AXES[1], v.z / AXES[2]);
+                let (o, e) = (scaled(&origin), scaled(&dir));
+                let (qa, qb, qc) = (e.dot(&e), 2.0 * o.dot(&e), o.dot(&o) - 1.0);
+                let disc = qb * qb - 4.0 * qa * qc;
+                let analytic = disc >= 0.0;
+                let rendered = hit[ray] > 0.5;
+                inter += (analytic && rendered) as usize;
+                union += (analytic || rendered) as usize;
+                if analytic && rendered {
+                    let lambda = (-qb - disc.sqrt()) / (2.0 * qa);
+                    let surface = origin + dir * lambda;
+                    let normal = Vector3::new(
+                        surface.x / AXES[0].powi(2),
+                        surface.y / AXES[1].powi(2),
+                        surface.z / AXES[2].powi(2),
+                    )
+                    .normalize();
+                    let cos = normal.dot(&dir).abs();
+                    if cos < 0.5 {
+                        continue;
+                    }
+                    checked += 1;
+                    let bound = 0.4 * (step + voxel / cos) + 1e-9;
+                    let expected = colour(&surface);
+                    for c in 0..3 {
+                        let got = rgb[(b * 3 + c) * size * size + p];
+                        assert!(
+                            (got - expected[c]).abs() <= bound,
+                            "{kind:?} b {b} px {p} c {c}: {got} vs {}",
+                            expected[c]
+                        );
+                    }
+                }
+            }
+            let iou = inter as f64 / union as f64;
+            assert!(iou >= 0.98, "{kind:?} pose {b}: silhouette IoU {iou}");
+            assert!(checked > size * size / 8, "{checked} colours checked");
+        }
+    }
+}
+
+#[test]
+fn index_selects_the_volume_per_sample() {
+    let s = 8;
+    let full = |v: f64| tensor(vec![v; s * s * s], &[1, s, s, s]);
+    let red = Tensor::cat(&[&full(0.2), &full(0.0), &full(0.0)], 0).unwrap().unsqueeze(0).unwrap();
+    let green = Tensor::cat(&[&full(0.0), &full(0.7), &full(0.0)], 0).unwrap().unsqueeze(0).unwrap();
+    let vol = Volume::new(
+        Tensor::cat(&[&red, &green], 0).unwrap(),
+        Tensor::cat(&[&full(1.0), &full(1.0)], 0).unwrap(),
+    )
+    .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let grid = random_grid(&mut rng, 2, 6, 16);
+    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
+        let out = values(&run(&vol, &[1, 0], &grid, kind).rgb);
+        let hit = values(&run(&vol, &[1, 0], &grid, kind).hit);
+        for p in 0..36 {
+            if hit[p] > 0.5 {
+                assert!(out[p] == 0.0 && out[36 + p] > 0.0, "sample 0 renders volume 1 (green)");
+            }
+            if hit[36 + p] > 0.5 {
+                assert!(out[3 * 36 + p] > 0.0 && out[4 * 36 + p] == 0.0, "sample 1 renders volume 0 (red)");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_box_off_the_image_renders_without_nan() {
+    let mut rng = ChaCha8Rng::seed_from_u64(34);
+    let vol = blob_volumes(&mut rng, 1, 8);
+    // Principal point far outside the crop (the box lies beyond the image corner) and the object beside it.
+    let k = tensor(vec![400.0, 0.0, -300.0, 0.0, 420.0, 500.0, 0.0, 0.0, 1.0], &[1, 3, 3]);
+    let t = tensor(vec![-4.5, 3.0, 6.0], &[1, 3]);
+    let r = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
+    let grid = object_grid(&rays(&k, 8).unwrap(), &r, &t, 16).unwrap();
+    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
+        let out = run(&vol, &[0], &grid, kind);
+        assert!(values(&out.rgb).iter().chain(&values(&out.hit)).all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let mut rng = ChaCha8Rng::seed_from_u64(35);
+    let vol = blob_volumes(&mut rng, 2, 4);
+    let grid = random_grid(&mut rng, 1, 2, 4);
+    let err = project(&vol, &Tensor::new(&[2u32], &Device::Cpu).unwrap(), &grid, 0.5, ProjectorKind::Fused)
+        .unwrap_err();
+    assert!(err.to_string().contains("index 2 out of range for 2 volumes"), "{err}");
+    let err =
+        project(&vol, &Tensor::new(&[0u32, 1], &Device::Cpu).unwrap(), &grid, 0.5, ProjectorKind::Fused)
+            .unwrap_err();
+    assert!(err.to_string().contains("index"), "{err}");
+    let flat = grid.flatten_from(3).unwrap();
+    let err =
+        project(&vol, &Tensor::new(&[0u32], &Device::Cpu).unwrap(), &flat, 0.5, ProjectorKind::Reference)
+            .unwrap_err();
+    assert!(err.to_string().contains("[B,H,W,N_z,3]"), "{err}");
+    let g32 = grid.to_dtype(DType::F32).unwrap();
+    let err = project(&vol, &Tensor::new(&[0u32], &Device::Cpu).unwrap(), &g32, 0.5, ProjectorKind::Fused)
+        .unwrap_err();
+    assert!(err.to_string().contains("dtype"), "{err}");
+    let bad = Volume::new(vol.rgb.narrow(1, 0, 2).unwrap(), vol.mask.clone()).unwrap_err();
+    assert!(bad.to_string().contains("rgb"), "{bad}");
+}
