@@ -6,11 +6,16 @@ pub mod bop;
 pub mod error;
 pub mod evaluation;
 pub mod fsutil;
+pub mod grid;
+pub mod loss;
 pub mod mesh;
 pub mod metrics;
 pub mod pose;
+pub mod pose_ops;
 pub mod progress;
+pub mod projector;
 pub mod render;
+pub mod rotation;
 pub mod synth;
 
 pub use error::{Error, Result};
