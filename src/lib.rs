@@ -6,6 +6,7 @@ pub mod bop;
 pub mod error;
 pub mod fsutil;
 pub mod mesh;
+pub mod nn;
 pub mod pose;
 pub mod progress;
 

@@ -1,0 +1,7 @@
+//! The pose-estimator network and the ops it needs on the CPU: im2col + GEMM convolution, max-pool with
+//! a correct backward, ResNet18/34 with torchvision's names, the two-head stage network, ImageNet weight
+//! loading and an Adam whose state is kept in plain buffers and saved exactly.
+
+pub mod conv;
+mod kernels;
+pub mod pool;

@@ -1,0 +1,179 @@
+//! 2-D max-pooling with padding and a correct backward (CPU custom op, f32/f64; stock ops elsewhere).
+
+use super::kernels::{ConvGeometry, Elem};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// Max-pool `x [B,C,H,W]` with a square `kernel`, `stride` and implicit −∞ `padding` (PyTorch's
+/// `max_pool2d`, `ceil_mode=False`). The gradient goes to the first maximum of each window in row-major
+/// order, as in PyTorch.
+///
+/// Off the CPU (or in other dtypes) it is composed of stock ops: pad with the input minimum, strided
+/// views and `maximum` (whose gradient candle splits on ties).
+pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    if kernel == 0 || 2 * padding > kernel {
+        candle_core::bail!("max_pool2d: padding {padding} must be at most half of kernel {kernel}")
+    }
+    let g = ConvGeometry::new(b, c, h, w, kernel, kernel, stride, padding)?;
+    if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
+        x.contiguous()?.apply_op1(MaxPool { g })
+    } else {
+        stock(x, &g)
+    }
+}
+
+/// The same pool composed of stock tensor ops: the fallback off the CPU, public for comparison.
+pub fn max_pool2d_stock(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    stock(x, &ConvGeometry::new(b, c, h, w, kernel, kernel, stride, padding)?)
+}
+
+fn stock(x: &Tensor, g: &ConvGeometry) -> Result<Tensor> {
+    let low = x.flatten_all()?.min(0)?.to_dtype(DType::F64)?.to_scalar::<f64>()? - 1.0;
+    let mut padded = x.clone();
+    if g.pad > 0 {
+        let fill = |dim: usize, len: usize, t: &Tensor| -> Result<Tensor> {
+            let mut dims = t.dims().to_vec();
+            dims[dim] = len;
+            let side = Tensor::full(low, dims, t.device())?.to_dtype(t.dtype())?;
+            Tensor::cat(&[&side, t, &side], dim)
+        };
+        padded = fill(3, g.pad, &fill(2, g.pad, &padded)?)?;
+    }
+    let mut out: Option<Tensor> = None;
+    for i in 0..g.kh {
+        for j in 0..g.kw {
+            let rows = padded.narrow(2, i, (g.ho - 1) * g.stride + 1)?;
+            let win = rows.narrow(3, j, (g.wo - 1) * g.stride + 1)?;
+            let win = strided(&strided(&win, 2, g.stride, g.ho)?, 3, g.stride, g.wo)?;
+            out = Some(match out {
+                None => win,
+                Some(m) => m.maximum(&win)?,
+            });
+        }
+    }
+    out.ok_or_else(|| candle_core::Error::Msg("max_pool2d: empty kernel".into()))
+}
+
+/// Every `step`-th of `count` elements along `dim` (index_select keeps the gradient exact).
+fn strided(t: &Tensor, dim: usize, step: usize, count: usize) -> Result<Tensor> {
+    if step == 1 {
+        return Ok(t.clone());
+    }
+    let idx: Vec<u32> = (0..count as u32).map(|i| i * step as u32).collect();
+    t.contiguous()?.index_select(&Tensor::new(idx, t.device())?, dim)
+}
+
+/// The flat index (within one plane) of the first maximum of output cell `(oy, ox)`.
+fn argmax<T: Elem>(plane: &[T], g: &ConvGeometry, oy: usize, ox: usize) -> Option<(usize, T)> {
+    let mut best: Option<(usize, T)> = None;
+    for i in 0..g.kh {
+        let Some(iy) = (oy * g.stride + i).checked_sub(g.pad).filter(|&y| y < g.h) else { continue };
+        for j in 0..g.kw {
+            let Some(ix) = (ox * g.stride + j).checked_sub(g.pad).filter(|&x| x < g.w) else { continue };
+            let v = plane[iy * g.w + ix];
+            // `!(v <= m)` also picks a NaN, as PyTorch does.
+            if best.is_none_or(|(_, m)| !(v <= m)) {
+                best = Some((iy * g.w + ix, v));
+            }
+        }
+    }
+    best
+}
+
+/// The forward op.
+struct MaxPool {
+    g: ConvGeometry,
+}
+
+impl MaxPool {
+    fn run<T: Elem>(&self, x: &[T]) -> Vec<T> {
+        let g = &self.g;
+        let (hw, l) = (g.h * g.w, g.l());
+        let mut out = vec![T::NEG_INF; g.b * g.c * l];
+        out.par_chunks_mut(l).enumerate().for_each(|(p, dst)| {
+            let plane = &x[p * hw..][..hw];
+            for oy in 0..g.ho {
+                for ox in 0..g.wo {
+                    if let Some((_, v)) = argmax(plane, g, oy, ox) {
+                        dst[oy * g.wo + ox] = v;
+                    }
+                }
+            }
+        });
+        out
+    }
+}
+
+impl CustomOp1 for MaxPool {
+    fn name(&self) -> &'static str {
+        "max-pool2d"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = &self.g;
+        let shape = Shape::from((g.b, g.c, g.ho, g.wo));
+        let out = match s.dtype() {
+            DType::F32 => f32::storage(self.run(f32::slice(s, l, "max_pool2d")?)),
+            DType::F64 => f64::storage(self.run(f64::slice(s, l, "max_pool2d")?)),
+            dt => candle_core::bail!("max_pool2d: unsupported dtype {dt:?}"),
+        };
+        Ok((out, shape))
+    }
+
+    fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(x.apply_op2_no_bwd(&grad.contiguous()?, &MaxPoolGrad { g: self.g })?))
+    }
+}
+
+/// The backward op: arguments (input, output gradient) → input gradient.
+struct MaxPoolGrad {
+    g: ConvGeometry,
+}
+
+impl MaxPoolGrad {
+    fn run<T: Elem>(&self, x: &[T], gy: &[T]) -> Vec<T> {
+        let g = &self.g;
+        let (hw, l) = (g.h * g.w, g.l());
+        let mut gx = vec![T::ZERO; x.len()];
+        gx.par_chunks_mut(hw).enumerate().for_each(|(p, dst)| {
+            let plane = &x[p * hw..][..hw];
+            let grad = &gy[p * l..][..l];
+            for oy in 0..g.ho {
+                for ox in 0..g.wo {
+                    if let Some((at, _)) = argmax(plane, g, oy, ox) {
+                        dst[at] += grad[oy * g.wo + ox];
+                    }
+                }
+            }
+        });
+        gx
+    }
+}
+
+impl CustomOp2 for MaxPoolGrad {
+    fn name(&self) -> &'static str {
+        "max-pool2d-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let out = match s1.dtype() {
+            DType::F32 => f32::storage(
+                self.run(f32::slice(s1, l1, "max_pool2d bwd")?, f32::slice(s2, l2, "max_pool2d bwd")?),
+            ),
+            DType::F64 => f64::storage(
+                self.run(f64::slice(s1, l1, "max_pool2d bwd")?, f64::slice(s2, l2, "max_pool2d bwd")?),
+            ),
+            dt => candle_core::bail!("max_pool2d: unsupported dtype {dt:?}"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
