@@ -5,3 +5,6 @@
 pub mod conv;
 mod kernels;
 pub mod pool;
+pub mod pretrained;
+pub mod refiner;
+pub mod resnet;
