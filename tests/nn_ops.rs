@@ -116,7 +116,7 @@ fn max_pool_gradient_matches_finite_differences() {
     for (ci, &(xs, k, s, p)) in POOLS.iter().enumerate() {
         // Distinct values (no ties) keep the max differentiable at the probe points.
         let x = random(&xs, 80 + ci as u64, DType::F64);
-        let r = random(&max_pool2d(&x, k, s, p).expect("pool").dims().to_vec(), 90 + ci as u64, DType::F64);
+        let r = random(max_pool2d(&x, k, s, p).expect("pool").dims(), 90 + ci as u64, DType::F64);
         assert_gradient(&|x| max_pool2d(x, k, s, p).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-8);
         assert_gradient(&|x| max_pool2d_stock(x, k, s, p).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-8);
     }

@@ -7,6 +7,16 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// When set, [`conv2d`] always calls candle's own `conv2d` (for baselines and debugging).
+static FORCE_STOCK: AtomicBool = AtomicBool::new(false);
+
+/// Makes every [`conv2d`] in the process use candle's stock convolution (`true`) or the im2col op (`false`,
+/// the default). Meant for benchmarks that compare the two.
+pub fn use_stock_conv(enabled: bool) {
+    FORCE_STOCK.store(enabled, Ordering::Relaxed);
+}
 
 /// Stride and zero padding of a convolution (the same on both axes; dilation 1, one group).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,7 +38,10 @@ impl Default for Conv2dConfig {
 /// On the CPU in f32/f64 it runs the im2col + GEMM custom op (forward and both gradients); elsewhere it
 /// calls candle's `conv2d`.
 pub fn conv2d(x: &Tensor, w: &Tensor, cfg: Conv2dConfig) -> Result<Tensor> {
-    let fast = x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) && x.dtype() == w.dtype();
+    let fast = !FORCE_STOCK.load(Ordering::Relaxed)
+        && x.device().is_cpu()
+        && matches!(x.dtype(), DType::F32 | DType::F64)
+        && x.dtype() == w.dtype();
     if !fast {
         return x.conv2d(w, cfg.padding, cfg.stride, 1, 1);
     }
@@ -42,7 +55,7 @@ fn geometry(x: &Shape, w: &Shape, cfg: Conv2dConfig) -> Result<ConvGeometry> {
     if wc != c {
         candle_core::bail!("conv2d: input has {c} channels, kernel expects {wc}")
     }
-    ConvGeometry::new(b, c, h, wd, kh, kw, cfg.stride, cfg.padding)
+    ConvGeometry::new([b, c, h, wd], kh, kw, cfg.stride, cfg.padding)
 }
 
 /// The forward op: arguments (input, weight).

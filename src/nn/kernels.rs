@@ -73,16 +73,8 @@ pub(crate) struct ConvGeometry {
 
 impl ConvGeometry {
     /// The geometry for input `[b, c, h, w]` and kernel `kh × kw`; errors if the kernel exceeds the padded input.
-    pub fn new(
-        b: usize,
-        c: usize,
-        h: usize,
-        w: usize,
-        kh: usize,
-        kw: usize,
-        stride: usize,
-        pad: usize,
-    ) -> Result<Self> {
+    pub fn new(x: [usize; 4], kh: usize, kw: usize, stride: usize, pad: usize) -> Result<Self> {
+        let [b, c, h, w] = x;
         if stride == 0 || h + 2 * pad < kh || w + 2 * pad < kw {
             candle_core::bail!("window {kh}x{kw} (stride {stride}, padding {pad}) does not fit input {h}x{w}")
         }

@@ -4,6 +4,7 @@ use super::kernels::{ConvGeometry, Elem};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
+use std::cmp::Ordering;
 
 /// Max-pool `x [B,C,H,W]` with a square `kernel`, `stride` and implicit −∞ `padding` (PyTorch's
 /// `max_pool2d`, `ceil_mode=False`). The gradient goes to the first maximum of each window in row-major
@@ -16,7 +17,7 @@ pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> R
     if kernel == 0 || 2 * padding > kernel {
         candle_core::bail!("max_pool2d: padding {padding} must be at most half of kernel {kernel}")
     }
-    let g = ConvGeometry::new(b, c, h, w, kernel, kernel, stride, padding)?;
+    let g = ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?;
     if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
         x.contiguous()?.apply_op1(MaxPool { g })
     } else {
@@ -27,7 +28,7 @@ pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> R
 /// The same pool composed of stock tensor ops: the fallback off the CPU, public for comparison.
 pub fn max_pool2d_stock(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
-    stock(x, &ConvGeometry::new(b, c, h, w, kernel, kernel, stride, padding)?)
+    stock(x, &ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?)
 }
 
 fn stock(x: &Tensor, g: &ConvGeometry) -> Result<Tensor> {
@@ -74,8 +75,9 @@ fn argmax<T: Elem>(plane: &[T], g: &ConvGeometry, oy: usize, ox: usize) -> Optio
         for j in 0..g.kw {
             let Some(ix) = (ox * g.stride + j).checked_sub(g.pad).filter(|&x| x < g.w) else { continue };
             let v = plane[iy * g.w + ix];
-            // `!(v <= m)` also picks a NaN, as PyTorch does.
-            if best.is_none_or(|(_, m)| !(v <= m)) {
+            // A larger value or a NaN replaces the current maximum, as in PyTorch.
+            if best.is_none_or(|(_, m)| !matches!(v.partial_cmp(&m), Some(Ordering::Less | Ordering::Equal)))
+            {
                 best = Some((iy * g.w + ix, v));
             }
         }

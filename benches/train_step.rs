@@ -1,0 +1,125 @@
+//! One ResNet34 training step (forward + backward + Adam) on 6×128×128 input, with the im2col conv and the
+//! fused Adam against candle's stock conv2d and `AdamW`, plus eval latency at batch 1.
+//!
+//! `cargo bench --bench train_step` (batches from `TRAIN_STEP_BATCHES`, default `8,14`; `TRAIN_STEP_STOCK=0`
+//! skips the slow stock baseline). Reference figures on the project's 2-core CPU (CANDLE_NOTES.md): PyTorch
+//! 14.6 samples/s at batch 8, 18.9 at batch 32, 35 ms eval at batch 1.
+
+mod common;
+
+#[global_allocator]
+static ALLOC: common::CountingAlloc = common::CountingAlloc;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use dprost::nn::adam::{Adam, AdamConfig};
+use dprost::nn::conv::use_stock_conv;
+use dprost::nn::refiner::StageNet;
+use dprost::nn::resnet::{ResNetConfig, Stem};
+
+const SIZE: usize = 128;
+
+/// A ResNet34 stage network with small random head weights (so every gradient is non-zero).
+fn network() -> anyhow::Result<(VarMap, StageNet)> {
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let net = StageNet::new(vb, &ResNetConfig { depth: 34, in_channels: 6, stem: Stem::Official3x3 })?;
+    for (name, var) in varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?.iter() {
+        if name.ends_with("head.weight") {
+            var.set(&(Tensor::randn(0f32, 1f32, var.dims(), &Device::Cpu)? * 0.01)?)?;
+        }
+    }
+    Ok((varmap, net))
+}
+
+/// The trainable variables (BatchNorm running statistics excluded), sorted by name.
+fn trainable(varmap: &VarMap) -> anyhow::Result<Vec<(String, Var)>> {
+    let vars = varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?;
+    let mut v: Vec<(String, Var)> =
+        vars.iter().filter(|(n, _)| !n.contains("running_")).map(|(n, v)| (n.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}
+
+fn loss(net: &StageNet, x: &Tensor) -> candle_core::Result<Tensor> {
+    let (rot, trans) = net.forward_t(x, true).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    rot.sqr()?.sum_all()? + trans.sqr()?.sum_all()?
+}
+
+fn main() -> anyhow::Result<()> {
+    // candle's element-wise ops run on a spin-waiting barrier pool next to rayon's threads (which gemm and the
+    // custom ops use); on a 2-core machine shared with other work the spinning costs 2–3× in the backward pass.
+    // One candle thread keeps element-wise ops on the calling thread; GEMMs still use every rayon thread.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    let batches: Vec<usize> = std::env::var("TRAIN_STEP_BATCHES")
+        .unwrap_or_else(|_| "8,14".into())
+        .split(',')
+        .map(|s| s.trim().parse())
+        .collect::<Result<_, _>>()?;
+    let with_stock = std::env::var("TRAIN_STEP_STOCK").map(|v| v != "0").unwrap_or(true);
+    println!(
+        "ResNet34 StageNet, 6×{SIZE}×{SIZE}, f32, {} rayon threads, CANDLE_NUM_THREADS={}",
+        rayon::current_num_threads(),
+        std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
+    );
+
+    let (varmap, net) = network()?;
+    let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &Device::Cpu)?;
+    let eval = common::measure("eval batch 1 (im2col conv)", 10, || {
+        net.forward_t(&x1, false).expect("forward");
+    });
+    if with_stock {
+        use_stock_conv(true);
+        common::measure("eval batch 1 (stock conv2d)", 5, || {
+            net.forward_t(&x1, false).expect("forward");
+        });
+        use_stock_conv(false);
+    }
+    println!("eval batch 1: {:.1} ms (PyTorch 35 ms)", eval.median_ms);
+
+    for &b in &batches {
+        let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &Device::Cpu)?;
+        let mut adam = Adam::new(trainable(&varmap)?, AdamConfig { lr: 1e-4, ..Default::default() })?;
+        let fwd = common::measure(&format!("batch {b}: forward (train mode)"), 3, || {
+            loss(&net, &x).expect("forward");
+        });
+        let mut grads = None;
+        let fb = common::measure(&format!("batch {b}: forward + backward"), 3, || {
+            grads = Some(loss(&net, &x).and_then(|l| l.backward()).expect("backward"));
+        });
+        let grads = grads.ok_or_else(|| anyhow::anyhow!("no gradients"))?;
+        let opt = common::measure(&format!("batch {b}: Adam step (fused, in place)"), 5, || {
+            adam.step(&grads).expect("adam");
+        });
+        let ours = common::measure(&format!("batch {b}: training step (im2col conv + Adam)"), 3, || {
+            let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
+            adam.step(&g).expect("adam");
+        });
+        println!(
+            "batch {b}: {:.2} samples/s; forward {:.0} ms, backward {:.0} ms, Adam {:.0} ms",
+            b as f64 * 1e3 / ours.median_ms,
+            fwd.median_ms,
+            fb.median_ms - fwd.median_ms,
+            opt.median_ms
+        );
+        if with_stock {
+            use_stock_conv(true);
+            let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
+            let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
+            let mut adamw = AdamW::new(vars, params)?;
+            let stock =
+                common::measure(&format!("batch {b}: training step (stock conv2d + AdamW)"), 1, || {
+                    adamw.backward_step(&loss(&net, &x).expect("forward")).expect("step");
+                });
+            use_stock_conv(false);
+            println!(
+                "batch {b}: stock {:.2} samples/s; im2col + fused Adam is {:.1}× faster",
+                b as f64 * 1e3 / stock.median_ms,
+                stock.median_ms / ours.median_ms
+            );
+        }
+    }
+    Ok(())
+}
