@@ -10,6 +10,7 @@ pub mod grid;
 pub mod loss;
 pub mod mesh;
 pub mod metrics;
+pub mod nn;
 pub mod pose;
 pub mod pose_ops;
 pub mod progress;
