@@ -3,10 +3,13 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it.
 
 pub mod bop;
+pub mod carve;
+pub mod crop;
 pub mod error;
 pub mod fsutil;
 pub mod mesh;
 pub mod pose;
 pub mod progress;
+pub mod reference;
 
 pub use error::{Error, Result};

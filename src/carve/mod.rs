@@ -1,0 +1,10 @@
+//! Space-carved reference features (paper §3.3, DESIGN.md "Reference feature"): choose the reference views,
+//! carve an RGB + mask voxel volume of the object from them, and draw a preview for a person to check.
+
+#[allow(clippy::module_inception)]
+pub mod carve;
+pub mod preview;
+pub mod select;
+
+pub use carve::{carve, voxel_center, Interp, View, Volume};
+pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
