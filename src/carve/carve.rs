@@ -6,8 +6,10 @@
 //! the product over views of the sampled masks; the RGB volume is the mean over views of the sampled colours,
 //! times the mask.
 
+use crate::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
 use crate::error::{Error, Result};
-use crate::pose::{Intrinsics, Pose};
+use crate::pose::{BBox, Intrinsics, Pose};
+use image::{GrayImage, RgbImage};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use std::str::FromStr;
@@ -50,6 +52,32 @@ pub struct View {
     pub k: Intrinsics,
     /// Model-to-camera pose, translation in mm.
     pub pose: Pose,
+}
+
+impl View {
+    /// A view zoomed like a training crop: the box `bbox` squared (side 1.1·max(w, h)), RGB and mask resampled
+    /// to `size`×`size`, intrinsics K_crop. The resampled mask is binarised at 0.5, so its bilinear rim does
+    /// not erode the silhouette when masks are multiplied over views.
+    pub fn zoomed(
+        rgb: &RgbImage,
+        mask: &GrayImage,
+        bbox: &BBox,
+        k: &Intrinsics,
+        pose: Pose,
+        size: usize,
+    ) -> View {
+        let square = square_box(bbox, 1.1);
+        let mask =
+            crop_mask(mask, &square, size).into_iter().map(|m| if m >= 0.5 { 1.0 } else { 0.0 }).collect();
+        View {
+            rgb: crop_rgb(rgb, &square, size),
+            mask,
+            width: size,
+            height: size,
+            k: crop_intrinsics(k, &square, size),
+            pose,
+        }
+    }
 }
 
 /// A carved volume: `rgb` `[3, S, S, S]` and `mask` `[S, S, S]`, index order [z][y][x].
@@ -115,7 +143,7 @@ impl Projector<'_> {
                         }
                     }
                 }
-                (m, c)
+                (m.min(1.0), c)
             }
         }
     }

@@ -40,11 +40,21 @@ pub fn finite_difference(f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>, x: 
 }
 
 /// Asserts that autograd and central differences agree: |a − n| ≤ atol + rtol·|n| element-wise.
-pub fn assert_gradient(f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>, x: &Tensor, eps: f64, rtol: f64, atol: f64) {
+pub fn assert_gradient(
+    f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>,
+    x: &Tensor,
+    eps: f64,
+    rtol: f64,
+    atol: f64,
+) {
     let analytic: Vec<f64> = autograd(f, x).flatten_all().and_then(|t| t.to_vec1()).expect("analytic");
-    let numeric: Vec<f64> = finite_difference(f, x, eps).flatten_all().and_then(|t| t.to_vec1()).expect("numeric");
+    let numeric: Vec<f64> =
+        finite_difference(f, x, eps).flatten_all().and_then(|t| t.to_vec1()).expect("numeric");
     assert_eq!(analytic.len(), numeric.len());
     for (i, (a, n)) in analytic.iter().zip(&numeric).enumerate() {
-        assert!((a - n).abs() <= atol + rtol * n.abs(), "gradient element {i}: autograd {a} vs finite difference {n}");
+        assert!(
+            (a - n).abs() <= atol + rtol * n.abs(),
+            "gradient element {i}: autograd {a} vs finite difference {n}"
+        );
     }
 }

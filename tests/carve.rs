@@ -1,0 +1,636 @@
+//! Space carving against analytic and mesh ground truth, reference-view selection, the reference file.
+
+mod support;
+
+use dprost::bop::format::{GtInfo, SceneCamera, SceneGt, SceneGtInfo};
+use dprost::carve::{carve, geodesic_distance, select, voxel_center, Candidate, Interp, View, Volume};
+use dprost::crop::{crop_intrinsics, square_box};
+use dprost::fsutil::read_json;
+use dprost::mesh::read_ply;
+use dprost::pose::{BBox, Intrinsics, Pose};
+use dprost::reference::{reference_path, ReferenceFeature, ReferenceView};
+use nalgebra::{Matrix3, Vector3};
+
+// ---------- geometry helpers ----------
+
+/// A camera at `eye` (object frame, mm) looking at the origin, as a model-to-camera pose.
+fn look_at(eye: Vector3<f64>) -> Pose {
+    let f = (-eye).normalize();
+    let a = if f.z.abs() < 0.9 { Vector3::z() } else { Vector3::x() };
+    let x = a.cross(&f).normalize();
+    let y = f.cross(&x);
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), f.transpose()]);
+    Pose { r, t: -(r * eye) }
+}
+
+/// `n` directions spread over the sphere (Fibonacci lattice).
+fn fibonacci(n: usize) -> Vec<Vector3<f64>> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let rho = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            Vector3::new(rho * phi.cos(), rho * phi.sin(), z)
+        })
+        .collect()
+}
+
+const FULL_K: Intrinsics = Intrinsics { fx: 600.0, fy: 600.0, cx: 320.0, cy: 240.0 };
+
+/// The camera ray through continuous pixel (u, v), in the object frame: origin and direction.
+fn object_ray(k: &Intrinsics, pose: &Pose, u: f64, v: f64) -> (Vector3<f64>, Vector3<f64>) {
+    let d = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+    let rt = pose.r.transpose();
+    (-(rt * pose.t), rt * d)
+}
+
+fn iou(a: &[bool], b: &[bool]) -> f64 {
+    let inter = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
+    let union = a.iter().zip(b).filter(|(x, y)| **x || **y).count();
+    inter as f64 / union as f64
+}
+
+fn voxel_centers(s: usize) -> impl Iterator<Item = (usize, Vector3<f64>)> {
+    (0..s * s * s).map(move |idx| {
+        let (x, y, z) = (idx % s, (idx / s) % s, idx / (s * s));
+        (idx, Vector3::new(voxel_center(x, s), voxel_center(y, s), voxel_center(z, s)))
+    })
+}
+
+// ---------- the analytic ellipsoid ----------
+
+/// An axis-aligned ellipsoid with semi-axes `axes` (mm) about the model origin.
+struct Ellipsoid {
+    axes: Vector3<f64>,
+}
+
+impl Ellipsoid {
+    /// The smallest ray parameter at which the ray meets the ellipsoid, if any.
+    fn hit(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<f64> {
+        let (os, ds) = (o.component_div(&self.axes), d.component_div(&self.axes));
+        let (a, b, c) = (ds.dot(&ds), 2.0 * os.dot(&ds), os.dot(&os) - 1.0);
+        let disc = b * b - 4.0 * a * c;
+        (disc >= 0.0).then(|| (-b - disc.sqrt()) / (2.0 * a)).filter(|&t| t > 0.0)
+    }
+
+    /// Whether the point `p` (mm) lies inside the ellipsoid shrunk by `margin` mm on each semi-axis.
+    fn contains(&self, p: &Vector3<f64>, margin: f64) -> bool {
+        p.component_div(&self.axes.add_scalar(-margin)).norm_squared() <= 1.0
+    }
+
+    /// The silhouette box in an image with intrinsics `k`, from densely sampled surface points.
+    fn bbox(&self, k: &Intrinsics, pose: &Pose) -> BBox {
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for i in 0..200 {
+            for j in 0..400 {
+                let (th, ph) =
+                    (std::f64::consts::PI * i as f64 / 199.0, std::f64::consts::TAU * j as f64 / 400.0);
+                let p = Vector3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos())
+                    .component_mul(&self.axes);
+                let q = k.project(&pose.apply(&p));
+                (x0, y0, x1, y1) = (x0.min(q.x), y0.min(q.y), x1.max(q.x), y1.max(q.y));
+            }
+        }
+        BBox { x: x0, y: y0, w: x1 - x0, h: y1 - y0 }
+    }
+}
+
+const BACKGROUND: [f32; 3] = [0.1, 0.2, 0.9];
+const RED: [f32; 3] = [0.9, 0.1, 0.1];
+const GREEN: [f32; 3] = [0.1, 0.8, 0.2];
+
+/// The surface colour: red where model x > 0, green where x ≤ 0.
+fn surface_colour(p: &Vector3<f64>) -> [f32; 3] {
+    if p.x > 0.0 {
+        RED
+    } else {
+        GREEN
+    }
+}
+
+/// A zoomed `size`² view of the ellipsoid from `eye`, with the analytic mask and colour at pixel centres.
+fn ellipsoid_view(e: &Ellipsoid, eye: Vector3<f64>, size: usize) -> View {
+    let pose = look_at(eye);
+    let k = crop_intrinsics(&FULL_K, &square_box(&e.bbox(&FULL_K, &pose), 1.1), size);
+    let plane = size * size;
+    let (mut rgb, mut mask) = (vec![0.0; 3 * plane], vec![0.0; plane]);
+    for v in 0..size {
+        for u in 0..size {
+            let (o, d) = object_ray(&k, &pose, u as f64 + 0.5, v as f64 + 0.5);
+            let colour = match e.hit(&o, &d) {
+                Some(t) => {
+                    mask[v * size + u] = 1.0;
+                    surface_colour(&(o + t * d))
+                }
+                None => BACKGROUND,
+            };
+            for c in 0..3 {
+                rgb[c * plane + v * size + u] = colour[c];
+            }
+        }
+    }
+    View { rgb, mask, width: size, height: size, k, pose }
+}
+
+const RADIUS: f64 = 50.0;
+
+fn ellipsoid() -> Ellipsoid {
+    Ellipsoid { axes: Vector3::new(42.0, 31.0, 23.0) }
+}
+
+/// Whether the voxel centre `x` (radius units) lies in the visual hull as sampled: in every view, the pixel
+/// that contains its projection has a pixel-centre ray that hits the ellipsoid.
+fn in_sampled_hull(e: &Ellipsoid, views: &[View], x: &Vector3<f64>) -> bool {
+    views.iter().all(|view| {
+        let q = view.pose.apply(&(x * RADIUS));
+        if q.z <= 0.0 {
+            return false;
+        }
+        let p = view.k.project(&q);
+        if p.x < 0.0 || p.y < 0.0 || p.x >= view.width as f64 || p.y >= view.height as f64 {
+            return false;
+        }
+        let (o, d) = object_ray(&view.k, &view.pose, p.x.floor() + 0.5, p.y.floor() + 0.5);
+        e.hit(&o, &d).is_some()
+    })
+}
+
+#[test]
+fn ellipsoid_carves_to_its_visual_hull() {
+    let (e, s) = (ellipsoid(), 32);
+    let views: Vec<View> = fibonacci(16).into_iter().map(|d| ellipsoid_view(&e, d * 400.0, 64)).collect();
+    let vol = carve(&views, RADIUS, s, Interp::Nearest).expect("carve");
+    assert!(vol.mask.iter().all(|&m| m == 0.0 || m == 1.0), "binary masks carve to a binary volume");
+    let carved: Vec<bool> = vol.mask.iter().map(|&m| m > 0.5).collect();
+    let (mut inside, mut deep_lost, mut hull_mismatch, mut lost) = (vec![false; s * s * s], 0, 0, 0);
+    for (idx, x) in voxel_centers(s) {
+        let p = x * RADIUS;
+        inside[idx] = e.contains(&p, 0.0);
+        if carved[idx] != in_sampled_hull(&e, &views, &x) {
+            hull_mismatch += 1;
+        }
+        if inside[idx] && !carved[idx] {
+            lost += 1;
+            // A crop pixel is about 1.4 mm here; a centre 2 mm inside can only be lost by a sampling bug.
+            if e.contains(&p, 2.0) {
+                deep_lost += 1;
+            }
+        }
+    }
+    let iou16 = iou(&carved, &inside);
+    let n_inside = inside.iter().filter(|&&i| i).count();
+    println!("ellipsoid S={s}, 16 views: IoU {iou16:.4}, {lost} of {n_inside} inside voxels lost at the rim");
+    assert_eq!(hull_mismatch, 0, "carved mask differs from the sampled visual hull");
+    assert_eq!(deep_lost, 0, "voxels 2 mm inside the ellipsoid were carved away");
+    // The rest lie within a pixel of a silhouette rim, where the pixel-centre mask misses them.
+    assert!(lost * 30 <= n_inside, "{lost} of {n_inside} inside voxels lost");
+    assert!(iou16 >= 0.9, "IoU {iou16} < 0.9 at 16 views");
+    // Fewer views, looser hull.
+    let vol4 = carve(&views[..4], RADIUS, s, Interp::Nearest).expect("carve");
+    let iou4 = iou(&vol4.mask.iter().map(|&m| m > 0.5).collect::<Vec<_>>(), &inside);
+    assert!(iou4 < iou16, "IoU with 4 views {iou4} should be below 16 views {iou16}");
+}
+
+#[test]
+fn surface_voxels_take_the_surface_colour() {
+    // Cameras on a circle in the model y–z plane: every ray from them keeps the sign of model x, so a voxel
+    // with x clearly away from 0 sees the colour of its own half in every view.
+    let (e, s) = (ellipsoid(), 32);
+    let views: Vec<View> = (0..16)
+        .map(|i| {
+            let a = std::f64::consts::TAU * (i as f64 + 0.25) / 16.0;
+            ellipsoid_view(&e, Vector3::new(0.0, a.cos(), a.sin()) * 400.0, 64)
+        })
+        .collect();
+    let vol = carve(&views, RADIUS, s, Interp::Nearest).expect("carve");
+    let n = s * s * s;
+    let kept = |x: usize, y: usize, z: usize| vol.mask[(z * s + y) * s + x] > 0.5;
+    let mut checked = 0;
+    for (idx, c) in voxel_centers(s) {
+        let (x, y, z) = (idx % s, (idx / s) % s, idx / (s * s));
+        if !kept(x, y, z) {
+            continue;
+        }
+        let surface = [x, y, z].iter().any(|&i| i == 0 || i == s - 1)
+            || !kept(x - 1, y, z)
+            || !kept(x + 1, y, z)
+            || !kept(x, y - 1, z)
+            || !kept(x, y + 1, z)
+            || !kept(x, y, z - 1)
+            || !kept(x, y, z + 1);
+        if !surface || (c.x * RADIUS).abs() < 3.0 {
+            continue;
+        }
+        let want = surface_colour(&c);
+        let got = [vol.rgb[idx], vol.rgb[n + idx], vol.rgb[2 * n + idx]];
+        for ch in 0..3 {
+            assert!(
+                (got[ch] - want[ch]).abs() < 1e-5,
+                "voxel {idx} at {c:?}: colour {got:?}, surface {want:?}"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked > 500, "only {checked} surface voxels checked");
+}
+
+#[test]
+fn bilinear_keeps_the_interior_and_the_hull() {
+    let (e, s) = (ellipsoid(), 24);
+    let views: Vec<View> = fibonacci(16).into_iter().map(|d| ellipsoid_view(&e, d * 400.0, 64)).collect();
+    let vol = carve(&views, RADIUS, s, Interp::Bilinear).expect("carve");
+    let mut inside = vec![false; s * s * s];
+    for (idx, x) in voxel_centers(s) {
+        inside[idx] = e.contains(&(x * RADIUS), 0.0);
+        if e.contains(&(x * RADIUS), 3.0) {
+            assert!(vol.mask[idx] > 1.0 - 1e-5, "deep voxel {idx} not fully kept: {}", vol.mask[idx]);
+        }
+    }
+    assert!(vol.mask.iter().all(|&m| (0.0..=1.0).contains(&m)));
+    let carved: Vec<bool> = vol.mask.iter().map(|&m| m >= 0.5).collect();
+    assert!(iou(&carved, &inside) >= 0.9);
+}
+
+#[test]
+fn carving_rejects_bad_views() {
+    let e = ellipsoid();
+    let mut view = ellipsoid_view(&e, Vector3::new(0.0, 0.0, 400.0), 16);
+    assert!(carve(&[], RADIUS, 8, Interp::Nearest).is_err());
+    assert!(carve(std::slice::from_ref(&view), 0.0, 8, Interp::Nearest).is_err());
+    assert!(carve(std::slice::from_ref(&view), RADIUS, 0, Interp::Nearest).is_err());
+    view.mask.pop();
+    let err = carve(&[view], RADIUS, 8, Interp::Nearest).unwrap_err().to_string();
+    assert!(err.contains("view 0") && err.contains("255"), "{err}");
+    assert!("cubic".parse::<Interp>().is_err());
+    assert_eq!("bilinear".parse::<Interp>().expect("parse"), Interp::Bilinear);
+}
+
+#[test]
+fn voxels_behind_the_camera_are_carved() {
+    // One camera inside the canvas, looking along +z: everything with z below it is behind and carved.
+    let size = 16;
+    let view = View {
+        rgb: vec![1.0; 3 * size * size],
+        mask: vec![1.0; size * size],
+        width: size,
+        height: size,
+        k: Intrinsics { fx: 1.0, fy: 1.0, cx: 8.0, cy: 8.0 },
+        pose: Pose { r: Matrix3::identity(), t: Vector3::new(0.0, 0.0, 0.0) },
+    };
+    let s = 8;
+    let vol = carve(&[view], RADIUS, s, Interp::Nearest).expect("carve");
+    for z in 0..s {
+        let kept = vol.mask[z * s * s + (s / 2) * s + s / 2] > 0.5;
+        assert_eq!(kept, voxel_center(z, s) > 0.0, "slice {z}");
+    }
+}
+
+// ---------- the duck of bop_tiny ----------
+
+/// The fixture's true occupancy at 64³, reordered from the file's [x][y][z] to our [z][y][x].
+fn duck_occupancy() -> Vec<bool> {
+    let bytes = std::fs::read(support::fixture("bop_tiny").join("duck_occ_64.npy")).expect("npy");
+    assert_eq!(&bytes[..6], b"\x93NUMPY");
+    let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = std::str::from_utf8(&bytes[10..10 + header_len]).expect("header");
+    assert!(
+        header.contains("'|b1'")
+            && header.contains("(64, 64, 64)")
+            && header.contains("'fortran_order': False")
+    );
+    let data = &bytes[10 + header_len..];
+    assert_eq!(data.len(), 64 * 64 * 64);
+    let mut occ = vec![false; data.len()];
+    for x in 0..64 {
+        for y in 0..64 {
+            for z in 0..64 {
+                occ[(z * 64 + y) * 64 + x] = data[(x * 64 + y) * 64 + z] != 0;
+            }
+        }
+    }
+    occ
+}
+
+struct DuckScene {
+    gt: SceneGt,
+    info: SceneGtInfo,
+    camera: SceneCamera,
+}
+
+fn duck_scene() -> DuckScene {
+    let dir = support::fixture("bop_tiny").join("train/000001");
+    DuckScene {
+        gt: read_json(&dir.join("scene_gt.json")).expect("scene_gt"),
+        info: read_json(&dir.join("scene_gt_info.json")).expect("scene_gt_info"),
+        camera: read_json(&dir.join("scene_camera.json")).expect("scene_camera"),
+    }
+}
+
+fn duck_radius() -> f64 {
+    read_ply(&support::fixture("bop_tiny").join("models/obj_000001.ply")).expect("ply").radius()
+}
+
+fn duck_candidates(scene: &DuckScene) -> Vec<Candidate> {
+    scene
+        .gt
+        .iter()
+        .map(|(&im_id, inst)| {
+            let info: &GtInfo = &scene.info[&im_id][0];
+            Candidate {
+                scene_id: 1,
+                im_id,
+                gt_id: 0,
+                rotation: Pose::from_bop(&inst[0].cam_R_m2c, &inst[0].cam_t_m2c).r,
+                px_count_visib: info.px_count_visib,
+                visib_fract: info.visib_fract,
+            }
+        })
+        .collect()
+}
+
+/// The duck's view in image `im_id`, zoomed like a training crop (GT bbox_obj, no noise).
+fn duck_view(scene: &DuckScene, im_id: u32, size: usize) -> View {
+    let dir = support::fixture("bop_tiny").join("train/000001");
+    let rgb = image::open(dir.join(format!("rgb/{im_id:06}.png"))).expect("rgb").to_rgb8();
+    let mask = image::open(dir.join(format!("mask/{im_id:06}_000000.png"))).expect("mask").to_luma8();
+    let inst = &scene.gt[&im_id][0];
+    let bbox = BBox::from_xywh(scene.info[&im_id][0].bbox_obj);
+    let k = Intrinsics::from_row_major(&scene.camera[&im_id].cam_K);
+    View::zoomed(&rgb, &mask, &bbox, &k, Pose::from_bop(&inst.cam_R_m2c, &inst.cam_t_m2c), size)
+}
+
+/// Kept fraction of the occupied voxels and IoU with the occupancy.
+fn score(vol: &Volume, occ: &[bool]) -> (f64, f64) {
+    let carved: Vec<bool> = vol.mask.iter().map(|&m| m >= 0.5).collect();
+    let occupied = occ.iter().filter(|&&o| o).count();
+    let kept = occ.iter().zip(&carved).filter(|(o, c)| **o && **c).count();
+    (kept as f64 / occupied as f64, iou(&carved, occ))
+}
+
+#[test]
+fn duck_from_fixture_views_keeps_the_object_and_tightens_with_views() {
+    let (scene, occ, radius) = (duck_scene(), duck_occupancy(), duck_radius());
+    assert!((radius - 69.206112).abs() < 1e-4);
+    let cands = duck_candidates(&scene);
+    let mut last_iou = 0.0;
+    for n in [4, 8, 12] {
+        let chosen = select(&cands, n, 0.95, "duck").expect("select");
+        let views: Vec<View> = chosen.iter().map(|&i| duck_view(&scene, cands[i].im_id, 128)).collect();
+        let vol = carve(&views, radius, 64, Interp::Nearest).expect("carve");
+        let (kept, iou) = score(&vol, &occ);
+        println!("duck, fixture views: {n:>2} views  kept {:.4}  IoU {iou:.4}", kept);
+        assert!(kept >= 0.99, "{n} views keep only {kept} of the occupied voxels");
+        assert!(iou > last_iou, "IoU {iou} with {n} views does not grow (was {last_iou})");
+        last_iou = iou;
+    }
+}
+
+/// A pixel-centre silhouette of the duck mesh: pixel (u, v) is set when its centre lies in a projected
+/// triangle (all vertices in front of the camera here).
+fn silhouette(
+    vertices: &[Vector3<f64>],
+    faces: &[[u32; 3]],
+    k: &Intrinsics,
+    pose: &Pose,
+    size: usize,
+) -> Vec<f32> {
+    let proj: Vec<(f64, f64)> =
+        vertices.iter().map(|v| k.project(&pose.apply(v))).map(|p| (p.x, p.y)).collect();
+    let mut mask = vec![0.0f32; size * size];
+    for f in faces {
+        let [a, b, c] = f.map(|i| proj[i as usize]);
+        let area = (b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0);
+        if area == 0.0 {
+            continue;
+        }
+        let lo = |x: f64| (x - 0.5).ceil().max(0.0) as usize;
+        let hi = |x: f64| ((x - 0.5).floor() + 1.0).clamp(0.0, size as f64) as usize;
+        let (u0, u1) = (lo(a.0.min(b.0).min(c.0)), hi(a.0.max(b.0).max(c.0)));
+        let (v0, v1) = (lo(a.1.min(b.1).min(c.1)), hi(a.1.max(b.1).max(c.1)));
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let p = (u as f64 + 0.5, v as f64 + 0.5);
+                let edge = |p0: (f64, f64), p1: (f64, f64)| {
+                    (p1.0 - p0.0) * (p.1 - p0.1) - (p1.1 - p0.1) * (p.0 - p0.0)
+                };
+                let (e0, e1, e2) = (edge(a, b), edge(b, c), edge(c, a));
+                if (e0 >= 0.0 && e1 >= 0.0 && e2 >= 0.0) || (e0 <= 0.0 && e1 <= 0.0 && e2 <= 0.0) {
+                    mask[v * size + u] = 1.0;
+                }
+            }
+        }
+    }
+    mask
+}
+
+#[test]
+fn duck_from_synthetic_silhouettes_tightens_from_4_to_8_to_16_views() {
+    let (scene, occ) = (duck_scene(), duck_occupancy());
+    let mesh = read_ply(&support::fixture("bop_tiny").join("models/obj_000001.ply")).expect("ply");
+    let radius = mesh.radius();
+    let vertices = mesh.points_f64();
+    let size = 128;
+    // The silhouette renderer reproduces the fixture's masks at full resolution (up to edge pixels).
+    let dir = support::fixture("bop_tiny").join("train/000001");
+    let fixture_mask = image::open(dir.join("mask/000003_000000.png")).expect("mask").to_luma8();
+    let inst = &scene.gt[&3][0];
+    let k = Intrinsics::from_row_major(&scene.camera[&3].cam_K);
+    let full = silhouette(&vertices, &mesh.faces, &k, &Pose::from_bop(&inst.cam_R_m2c, &inst.cam_t_m2c), 640);
+    let differ = (0..480 * 640).filter(|&i| (fixture_mask.as_raw()[i] > 127) != (full[i] > 0.5)).count();
+    assert!(differ <= 5, "silhouette differs from the fixture mask on {differ} pixels");
+
+    let poses: Vec<Pose> = fibonacci(16).into_iter().map(|d| look_at(d * 600.0)).collect();
+    let cands: Vec<Candidate> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Candidate {
+            scene_id: 0,
+            im_id: i as u32,
+            gt_id: 0,
+            rotation: p.r,
+            px_count_visib: 1000,
+            visib_fract: 1.0,
+        })
+        .collect();
+    let views: Vec<View> = poses
+        .iter()
+        .map(|pose| {
+            let coarse = silhouette(&vertices, &mesh.faces, &FULL_K, pose, 640);
+            let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, 0.0f64, 0.0f64);
+            for (i, &m) in coarse.iter().enumerate().filter(|(i, _)| *i < 640 * 480) {
+                if m > 0.0 {
+                    let (u, v) = ((i % 640) as f64, (i / 640) as f64);
+                    (x0, y0, x1, y1) = (x0.min(u), y0.min(v), x1.max(u), y1.max(v));
+                }
+            }
+            assert!(x1 < 640.0 && y1 < 480.0, "the duck leaves the image");
+            let sq = square_box(&BBox { x: x0, y: y0, w: x1 - x0, h: y1 - y0 }, 1.1);
+            let k = crop_intrinsics(&FULL_K, &sq, size);
+            View {
+                rgb: vec![0.5; 3 * size * size],
+                mask: silhouette(&vertices, &mesh.faces, &k, pose, size),
+                width: size,
+                height: size,
+                k,
+                pose: *pose,
+            }
+        })
+        .collect();
+    let mut last_iou = 0.0;
+    for n in [4, 8, 16] {
+        let chosen = select(&cands, n, 0.95, "duck").expect("select");
+        let subset: Vec<View> = chosen.iter().map(|&i| views[i].clone()).collect();
+        let vol = carve(&subset, radius, 64, Interp::Nearest).expect("carve");
+        let (kept, iou) = score(&vol, &occ);
+        println!("duck, synthetic silhouettes: {n:>2} views  kept {kept:.4}  IoU {iou:.4}");
+        assert!(kept >= 0.99, "{n} views keep only {kept} of the occupied voxels");
+        assert!(iou > last_iou, "IoU {iou} with {n} views does not grow (was {last_iou})");
+        last_iou = iou;
+    }
+}
+
+// ---------- selection ----------
+
+fn rot_z(deg: f64) -> Matrix3<f64> {
+    *nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians()).matrix()
+}
+
+fn cand(im_id: u32, deg: f64, px: u64, visib: f64) -> Candidate {
+    Candidate { scene_id: 1, im_id, gt_id: 0, rotation: rot_z(deg), px_count_visib: px, visib_fract: visib }
+}
+
+#[test]
+fn selection_takes_largest_mask_then_farthest_rotations() {
+    let cands = vec![
+        cand(0, 0.0, 500, 1.0),
+        cand(1, 10.0, 900, 1.0),
+        cand(2, 100.0, 400, 0.99),
+        cand(3, 190.0, 950, 0.90), // largest mask, but not visible enough
+        cand(4, 180.0, 300, 0.96),
+        cand(5, 20.0, 600, 1.0),
+    ];
+    let chosen = select(&cands, 3, 0.95, "test").expect("select");
+    // First the largest eligible mask (im 1 at 10°), then the farthest (im 4 at 180°, 170° away), then the
+    // one farthest from both (im 2 at 100°: 90° and 80°; im 0 is 10° from im 1).
+    assert_eq!(chosen, vec![1, 4, 2]);
+    // Any input order gives the same views.
+    let mut shuffled = cands.clone();
+    shuffled.reverse();
+    let ids: Vec<u32> =
+        select(&shuffled, 3, 0.95, "test").expect("select").iter().map(|&i| shuffled[i].im_id).collect();
+    assert_eq!(ids, vec![1, 4, 2]);
+    assert!((geodesic_distance(&rot_z(10.0), &rot_z(100.0)) - 90f64.to_radians()).abs() < 1e-9);
+}
+
+#[test]
+fn selection_errors_are_clear() {
+    let poor = vec![cand(0, 0.0, 500, 0.5), cand(1, 10.0, 900, 0.95)];
+    let err = select(&poor, 1, 0.95, "object 7 in split train").unwrap_err().to_string();
+    assert!(
+        err.contains("object 7") && err.contains("no reference candidate") && err.contains("0.9500"),
+        "{err}"
+    );
+    let err = select(&[], 1, 0.95, "object 7").unwrap_err().to_string();
+    assert!(err.contains("no instances"), "{err}");
+    let few = vec![cand(0, 0.0, 500, 1.0), cand(1, 90.0, 900, 1.0)];
+    let err = select(&few, 8, 0.95, "object 7").unwrap_err().to_string();
+    assert!(err.contains("only 2") && err.contains("8 reference views") && err.contains("--n-ref"), "{err}");
+    assert!(select(&few, 0, 0.95, "object 7").is_err());
+}
+
+// ---------- the reference file ----------
+
+fn small_feature() -> ReferenceFeature {
+    let s = 4;
+    ReferenceFeature {
+        obj_id: 3,
+        radius: 69.206112,
+        size: s,
+        rgb: (0..3 * s * s * s).map(|i| i as f32 / 200.0).collect(),
+        mask: (0..s * s * s).map(|i| (i % 2) as f32).collect(),
+        views: vec![ReferenceView {
+            scene_id: 1,
+            im_id: 7,
+            gt_id: 0,
+            rotation: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
+            translation: [1.5, -2.25, 700.125],
+        }],
+    }
+}
+
+#[test]
+fn reference_feature_round_trips() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let f = small_feature();
+    let path = reference_path(dir.path(), f.obj_id);
+    assert!(path.ends_with("obj_000003.safetensors"));
+    f.save(&path).expect("save");
+    let back = ReferenceFeature::load(&path).expect("load");
+    assert_eq!(back, f);
+    let (rgb, mask) = back.tensors(&candle_core::Device::Cpu).expect("tensors");
+    assert_eq!(rgb.dims(), &[3, 4, 4, 4]);
+    assert_eq!(mask.dims(), &[4, 4, 4]);
+    let v: Vec<f32> = rgb.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+    assert_eq!(v, f.rgb);
+}
+
+#[test]
+fn reference_loader_rejects_bad_files() {
+    use safetensors::tensor::TensorView;
+    use safetensors::Dtype;
+    use std::collections::HashMap;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let f = small_feature();
+    let good = dir.path().join("good.safetensors");
+    f.save(&good).expect("save");
+    let bytes = std::fs::read(&good).expect("read");
+    let write = |name: &str, b: &[u8]| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, b).expect("write");
+        p
+    };
+    let err = |p: &std::path::Path| ReferenceFeature::load(p).unwrap_err().to_string();
+    let truncated = write("truncated.safetensors", &bytes[..bytes.len() - 10]);
+    assert!(err(&truncated).contains("truncated"), "{}", err(&truncated));
+    assert!(err(&truncated).contains("truncated.safetensors"));
+    // Re-encode with changed metadata or tensors.
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("deserialize");
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).expect("meta");
+    let meta = header.metadata().clone().expect("metadata");
+    let rebuild = |name: &str, meta: HashMap<String, String>, mask_shape: Vec<usize>| {
+        let rgb = st.tensor("rgb").expect("rgb");
+        let mask = st.tensor("mask").expect("mask");
+        let tensors = [
+            ("rgb", TensorView::new(Dtype::F32, rgb.shape().to_vec(), rgb.data()).expect("view")),
+            ("mask", TensorView::new(Dtype::F32, mask_shape, mask.data()).expect("view")),
+        ];
+        write(name, &safetensors::serialize(tensors, Some(meta)).expect("serialize"))
+    };
+    let mut v2 = meta.clone();
+    v2.insert("version".into(), "2".into());
+    let p = rebuild("v2.safetensors", v2, vec![4, 4, 4]);
+    assert!(err(&p).contains("version `2`"), "{}", err(&p));
+    let p = rebuild("shape.safetensors", meta.clone(), vec![4, 16]);
+    assert!(err(&p).contains("shape [4, 16]"), "{}", err(&p));
+    let mut nosize = meta.clone();
+    nosize.remove("size");
+    let p = rebuild("nosize.safetensors", nosize, vec![4, 4, 4]);
+    assert!(err(&p).contains("`size` missing"), "{}", err(&p));
+    let mut other = meta.clone();
+    other.insert("format".into(), "something-else".into());
+    let p = rebuild("other.safetensors", other, vec![4, 4, 4]);
+    assert!(err(&p).contains("expected `dprost-reference`"), "{}", err(&p));
+    let p = write("garbage.safetensors", b"hello");
+    assert!(err(&p).contains("garbage.safetensors"));
+    assert!(ReferenceFeature::load(&dir.path().join("absent.safetensors")).is_err());
+}
+
+#[test]
+fn saving_into_an_unwritable_folder_is_an_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file = dir.path().join("not_a_dir");
+    std::fs::write(&file, b"x").expect("write");
+    let err = small_feature().save(&reference_path(&file, 3)).unwrap_err().to_string();
+    assert!(err.contains("not_a_dir"), "{err}");
+}
