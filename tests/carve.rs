@@ -634,3 +634,44 @@ fn saving_into_an_unwritable_folder_is_an_error() {
     let err = small_feature().save(&reference_path(&file, 3)).unwrap_err().to_string();
     assert!(err.contains("not_a_dir"), "{err}");
 }
+
+// ---------- the preview ----------
+
+#[test]
+fn preview_shows_views_and_six_oriented_renders() {
+    use dprost::carve::preview::{preview, write_png};
+    let (e, s) = (ellipsoid(), 32);
+    let views: Vec<View> = (0..8)
+        .map(|i| {
+            let a = std::f64::consts::TAU * (i as f64 + 0.25) / 8.0;
+            ellipsoid_view(&e, Vector3::new(0.0, a.cos(), a.sin()) * 400.0, 64)
+        })
+        .collect();
+    let vol = carve(&views, RADIUS, s, Interp::Nearest).expect("carve");
+    let feature = ReferenceFeature {
+        obj_id: 1,
+        radius: RADIUS,
+        size: s,
+        rgb: vol.rgb,
+        mask: vol.mask,
+        views: Vec::new(),
+    };
+    let img = preview(&views, &feature);
+    // 8 tiles of 128 px with 4 px gaps in the top row, the six renders below.
+    assert_eq!(img.dimensions(), (8 * 132 + 4, 2 * 132 + 4));
+    let px = |tile: u32, x: u32, y: u32| img.get_pixel(4 + tile * 132 + x, 136 + y).0;
+    let to_u8 = |c: [f32; 3]| c.map(|v| (v * 255.0).round() as u8);
+    // Seen from +x the red half faces the camera, from −x the green one; from ±y and ±z the centre column
+    // is the x = 0 seam, so left and right of it show the two halves, mirrored between + and −.
+    assert_eq!(px(0, 64, 64), to_u8(RED));
+    assert_eq!(px(1, 64, 64), to_u8(GREEN));
+    assert_eq!(px(2, 40, 64), to_u8(RED), "+y camera: model +x is image left");
+    assert_eq!(px(3, 40, 64), to_u8(GREEN), "−y camera: model +x is image right");
+    assert_eq!(px(4, 88, 64), to_u8(RED), "+z camera: model +x is image right");
+    assert_eq!(px(5, 88, 64), to_u8(GREEN), "−z camera: model +x is image left");
+    assert_eq!(px(0, 2, 2), [96, 96, 96], "background where no voxel is hit");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("preview.png");
+    write_png(&path, &img).expect("write");
+    assert_eq!(image::open(&path).expect("read").to_rgb8(), img);
+}

@@ -2,9 +2,10 @@
 //! volume seen from six directions (bottom row: from +x, −x, +y, −y, +z, −z), each an orthographic first-hit
 //! raycast through the voxels with mask ≥ 0.5, showing their colour. Background is grey.
 
-use super::carve::{View, Volume};
+use super::carve::View;
 use crate::error::{Error, Result};
 use crate::fsutil::write_atomic;
+use crate::reference::ReferenceFeature;
 use image::imageops::{resize, FilterType};
 use image::{ImageFormat, Rgb, RgbImage};
 use std::io::Cursor;
@@ -49,7 +50,7 @@ fn to_u8(v: f32) -> u8 {
 }
 
 /// The volume seen from the camera `axis`: an S×S image of the first voxel with mask ≥ 0.5 along each ray.
-fn raycast(vol: &Volume, axis: &Axis) -> RgbImage {
+fn raycast(vol: &ReferenceFeature, axis: &Axis) -> RgbImage {
     let s = vol.size;
     let n = s * s * s;
     let mut img = RgbImage::from_pixel(s as u32, s as u32, BACKGROUND);
@@ -83,7 +84,7 @@ fn view_image(view: &View) -> RgbImage {
 }
 
 /// The preview image: the views in the top row, the six raycasts of `vol` in the bottom row.
-pub fn preview(views: &[View], vol: &Volume) -> RgbImage {
+pub fn preview(views: &[View], vol: &ReferenceFeature) -> RgbImage {
     let columns = views.len().max(AXES.len()) as u32;
     let width = columns * (TILE + GAP) + GAP;
     let height = 2 * (TILE + GAP) + GAP;
