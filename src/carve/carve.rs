@@ -96,54 +96,82 @@ pub fn voxel_center(i: usize, size: usize) -> f64 {
     -1.0 + (2 * i + 1) as f64 / size as f64
 }
 
-/// A view prepared for projection: P = K·R and p = K·t/r, so a voxel centre X projects through P·X + p.
-struct Projector<'a> {
-    view: &'a View,
+/// A view prepared for projection: P = K·R and p = K·t/r, so a voxel centre X projects through P·X + p; the
+/// image packed as one (mask, r, g, b) texel per pixel so that a sample touches one cache line.
+struct Projector {
     p: Matrix3<f64>,
     offset: Vector3<f64>,
+    width: usize,
+    height: usize,
+    texels: Vec<[f32; 4]>,
 }
 
-impl Projector<'_> {
-    /// The mask value and colour the view shows at continuous pixel coordinates (u, v).
-    fn sample(&self, u: f64, v: f64, interp: Interp) -> (f32, [f32; 3]) {
-        let view = self.view;
+impl Projector {
+    fn new(view: &View, radius: f64) -> Self {
+        let k = view.k.matrix();
         let plane = view.width * view.height;
-        let at =
-            |idx: usize| (view.mask[idx], [view.rgb[idx], view.rgb[plane + idx], view.rgb[2 * plane + idx]]);
+        let texels = (0..plane)
+            .map(|i| [view.mask[i], view.rgb[i], view.rgb[plane + i], view.rgb[2 * plane + i]])
+            .collect();
+        Projector {
+            p: k * view.pose.r,
+            offset: k * (view.pose.t / radius),
+            width: view.width,
+            height: view.height,
+            texels,
+        }
+    }
+
+    /// The (mask, r, g, b) the view shows at continuous pixel coordinates (u, v); zero outside the image.
+    fn sample(&self, u: f64, v: f64, interp: Interp) -> [f32; 4] {
+        let (w, h) = (self.width as f64, self.height as f64);
         match interp {
             Interp::Nearest => {
-                if u >= 0.0 && v >= 0.0 && u < view.width as f64 && v < view.height as f64 {
-                    at(v as usize * view.width + u as usize)
+                if u >= 0.0 && v >= 0.0 && u < w && v < h {
+                    self.texels[v as usize * self.width + u as usize]
                 } else {
-                    (0.0, [0.0; 3])
+                    [0.0; 4]
                 }
             }
             Interp::Bilinear => {
                 let (x, y) = (u - 0.5, v - 0.5);
-                let (x0, y0) = (x.floor(), y.floor());
+                if !(x >= -1.0 && y >= -1.0 && x < w && y < h) {
+                    return [0.0; 4];
+                }
+                // floor by truncation of a non-negative number (f64::floor is a libm call on baseline x86-64).
+                let (x0, y0) = (((x + 1.0) as i64 - 1) as f64, ((y + 1.0) as i64 - 1) as f64);
                 let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-                let mut m = 0.0;
-                let mut c = [0.0; 3];
-                for (dy, wy) in [(0.0, 1.0 - fy), (1.0, fy)] {
-                    for (dx, wx) in [(0.0, 1.0 - fx), (1.0, fx)] {
-                        let (col, row) = (x0 + dx, y0 + dy);
-                        let w = wx * wy;
-                        if w == 0.0
-                            || col < 0.0
-                            || row < 0.0
-                            || col >= view.width as f64
-                            || row >= view.height as f64
-                        {
-                            continue;
-                        }
-                        let (tm, tc) = at(row as usize * view.width + col as usize);
-                        m += w * tm;
-                        for ch in 0..3 {
-                            c[ch] += w * tc[ch];
-                        }
+                let mut out = [0.0f32; 4];
+                if x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h {
+                    let i = y0 as usize * self.width + x0 as usize;
+                    let (a, b) = (&self.texels[i], &self.texels[i + 1]);
+                    let (c, d) = (&self.texels[i + self.width], &self.texels[i + self.width + 1]);
+                    for ch in 0..4 {
+                        let top = a[ch] + fx * (b[ch] - a[ch]);
+                        let bottom = c[ch] + fx * (d[ch] - c[ch]);
+                        out[ch] = top + fy * (bottom - top);
+                    }
+                    out[0] = out[0].clamp(0.0, 1.0);
+                    return out;
+                }
+                let taps = [
+                    (0.0, 0.0, (1.0 - fx) * (1.0 - fy)),
+                    (1.0, 0.0, fx * (1.0 - fy)),
+                    (0.0, 1.0, (1.0 - fx) * fy),
+                    (1.0, 1.0, fx * fy),
+                ];
+                for (dx, dy, weight) in taps {
+                    let (col, row) = (x0 + dx, y0 + dy);
+                    if col < 0.0 || row < 0.0 || col >= w || row >= h {
+                        continue;
+                    }
+                    let t = &self.texels[row as usize * self.width + col as usize];
+                    for ch in 0..4 {
+                        out[ch] += weight * t[ch];
                     }
                 }
-                (m.min(1.0), c)
+                out[0] = out[0].min(1.0);
+                out
             }
         }
     }
@@ -205,13 +233,7 @@ pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result
         ));
     }
     check_views(views)?;
-    let projectors: Vec<Projector> = views
-        .iter()
-        .map(|view| {
-            let k = view.k.matrix();
-            Projector { view, p: k * view.pose.r, offset: k * (view.pose.t / radius) }
-        })
-        .collect();
+    let projectors: Vec<Projector> = views.iter().map(|view| Projector::new(view, radius)).collect();
     let centers: Vec<f64> = (0..size).map(|i| voxel_center(i, size)).collect();
     let n_views = views.len() as f32;
     let slice = size * size;
@@ -233,17 +255,18 @@ pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result
                     let mut sum = [0.0f32; 3];
                     for proj in &projectors {
                         let q = proj.p * point + proj.offset;
-                        let (m, c) = if q.z > 0.0 {
-                            proj.sample(q.x / q.z, q.y / q.z, interp)
+                        let texel = if q.z > 0.0 {
+                            let inv = 1.0 / q.z;
+                            proj.sample(q.x * inv, q.y * inv, interp)
                         } else {
-                            (0.0, [0.0; 3])
+                            [0.0; 4]
                         };
-                        prod *= m;
+                        prod *= texel[0];
                         if prod == 0.0 {
                             break;
                         }
                         for ch in 0..3 {
-                            sum[ch] += c[ch];
+                            sum[ch] += texel[ch + 1];
                         }
                     }
                     let idx = y * size + x;
