@@ -11,5 +11,7 @@ pub mod mesh;
 pub mod pose;
 pub mod progress;
 pub mod reference;
+pub mod render;
+pub mod synth;
 
 pub use error::{Error, Result};
