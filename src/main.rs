@@ -21,6 +21,8 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Write a synthetic BOP dataset (or, with --make-objects, the procedural objects).
     Synth(cmd::synth::SynthArgs),
+    /// Space-carve reference features (RGB + mask voxel volumes) of objects from posed training views.
+    Carve(cmd::carve::CarveArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -28,6 +30,7 @@ fn main() -> std::process::ExitCode {
     cmd::init_logging(cli.verbose);
     let result = match cli.command {
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),
     };
     match result {

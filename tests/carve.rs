@@ -675,3 +675,84 @@ fn preview_shows_views_and_six_oriented_renders() {
     write_png(&path, &img).expect("write");
     assert_eq!(image::open(&path).expect("read").to_rgb8(), img);
 }
+
+// ---------- from a BOP dataset, and the command line ----------
+
+fn small_opts(split: &str, n_ref: usize) -> dprost::carve::CarveOptions {
+    dprost::carve::CarveOptions { split: split.into(), n_ref, size: 32, crop_size: 64, ..Default::default() }
+}
+
+#[test]
+fn build_reference_on_bop_tiny() {
+    use dprost::bop::Dataset;
+    let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
+    let carved = dprost::carve::build_reference(&dataset, 1, &small_opts("train", 8)).expect("carve");
+    let f = &carved.feature;
+    assert_eq!((f.obj_id, f.size, f.views.len(), carved.views.len()), (1, 32, 8, 8));
+    assert!((f.radius - 69.206112).abs() < 1e-4);
+    // The first view is the largest visible duck (image 8, 14045 px); the views are distinct images.
+    assert_eq!((f.views[0].scene_id, f.views[0].im_id, f.views[0].gt_id), (1, 8, 0));
+    let mut ims: Vec<u32> = f.views.iter().map(|v| v.im_id).collect();
+    ims.sort_unstable();
+    ims.dedup();
+    assert_eq!(ims.len(), 8);
+    // The feature keeps roughly the duck's share of the canvas (44,194 of 64³ = 16.9 %), a bit more.
+    let kept = f.mask.iter().filter(|&&m| m >= 0.5).count() as f64 / f.mask.len() as f64;
+    assert!((0.16..0.25).contains(&kept), "kept fraction {kept}");
+}
+
+#[test]
+fn build_reference_reports_bad_candidates() {
+    use dprost::bop::Dataset;
+    let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
+    // In the test split the block is always partly hidden (visib_fract ≤ 0.62).
+    let err = dprost::carve::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
+    assert!(err.contains("object 2 in split test") && err.contains("no reference candidate"), "{err}");
+    // The duck is fully visible in the 4 test images: fewer than 8.
+    let err = dprost::carve::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
+    assert!(err.contains("only 4") && err.contains("--n-ref"), "{err}");
+    let err = dprost::carve::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
+    assert!(err.contains("object 9"), "{err}");
+    let err = dprost::carve::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err().to_string();
+    assert!(err.contains("val"), "{err}");
+}
+
+#[test]
+fn cli_carves_and_rejects_an_unwritable_output() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("refs");
+    let run = |out: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+            .args(["carve", "--dataset"])
+            .arg(support::fixture("bop_tiny"))
+            .args([
+                "--all",
+                "--n-ref",
+                "4",
+                "--size",
+                "24",
+                "--crop-size",
+                "48",
+                "--interp",
+                "bilinear",
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .expect("run dprost")
+    };
+    let done = run(&out);
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    for id in [1, 2] {
+        let f = ReferenceFeature::load(&reference_path(&out, id)).expect("load");
+        assert_eq!((f.obj_id, f.size, f.views.len()), (id, 24, 4));
+        let preview = image::open(out.join(format!("obj_{id:06}_preview.png"))).expect("preview");
+        assert_eq!((preview.width(), preview.height()), (6 * 132 + 4, 2 * 132 + 4));
+    }
+    let blocker = dir.path().join("a_file");
+    std::fs::write(&blocker, b"x").expect("write");
+    let failed = run(&blocker.join("refs"));
+    assert!(!failed.status.success());
+    let stderr = String::from_utf8_lossy(&failed.stderr);
+    assert!(stderr.contains("a_file") && stderr.contains("output folder"), "{stderr}");
+}

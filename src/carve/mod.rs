@@ -5,6 +5,8 @@
 pub mod carve;
 pub mod preview;
 pub mod select;
+pub mod source;
 
 pub use carve::{carve, voxel_center, Interp, View, Volume};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
+pub use source::{build_reference, CarveOptions, Carved};

@@ -1,5 +1,6 @@
 //! One module per subcommand; each turns its arguments into library calls.
 
+pub mod carve;
 pub mod eval;
 pub mod synth;
 

@@ -1,0 +1,80 @@
+//! `dprost carve`: space-carve reference features (issue 5) and write a preview of each.
+
+use anyhow::Context;
+use clap::Args;
+use dprost::bop::Dataset;
+use dprost::carve::preview::{preview, write_png};
+use dprost::carve::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
+use dprost::reference::reference_path;
+use std::path::PathBuf;
+
+/// Arguments of `dprost carve`.
+#[derive(Args)]
+pub struct CarveArgs {
+    /// The BOP dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The object to carve.
+    #[arg(long, required_unless_present = "all", conflicts_with = "all")]
+    obj_id: Option<u32>,
+    /// Carve every object of models_info.json.
+    #[arg(long)]
+    all: bool,
+    /// The split the reference views come from.
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Number of reference views.
+    #[arg(long, default_value_t = 8)]
+    n_ref: usize,
+    /// Side S of the voxel volume.
+    #[arg(long, default_value_t = 128)]
+    size: usize,
+    /// Side of each reference view's zoomed crop, in pixels.
+    #[arg(long, default_value_t = 128)]
+    crop_size: usize,
+    /// Sampling of the views: nearest (paper) or bilinear.
+    #[arg(long, default_value = "nearest", value_parser = ["nearest", "bilinear"])]
+    interp: String,
+    /// Output folder: obj_{id:06}.safetensors and obj_{id:06}_preview.png per object.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs `dprost carve`.
+pub fn run(args: CarveArgs) -> anyhow::Result<()> {
+    let interp: Interp = args.interp.parse()?;
+    let opts = CarveOptions {
+        split: args.split,
+        n_ref: args.n_ref,
+        size: args.size,
+        crop_size: args.crop_size,
+        interp,
+        min_visib_fract: MIN_VISIB_FRACT,
+    };
+    dprost::fsutil::create_dir_all(&args.out).context("cannot create the output folder")?;
+    let dataset = Dataset::open(&args.dataset)?;
+    let ids = match args.obj_id {
+        Some(id) => vec![id],
+        None => dataset.object_ids(),
+    };
+    let bar = dprost::progress::bar(ids.len() as u64, "carve");
+    for id in ids {
+        let start = std::time::Instant::now();
+        let carved = build_reference(&dataset, id, &opts).with_context(|| format!("carving object {id}"))?;
+        let path = reference_path(&args.out, id);
+        carved.feature.save(&path)?;
+        let preview_path = args.out.join(format!("obj_{id:06}_preview.png"));
+        write_png(&preview_path, &preview(&carved.views, &carved.feature))?;
+        let kept = carved.feature.mask.iter().filter(|&&m| m >= 0.5).count();
+        tracing::info!(
+            "object {id}: {} views, {kept} of {} voxels kept, {:.2} s → {}",
+            carved.views.len(),
+            carved.feature.mask.len(),
+            start.elapsed().as_secs_f64(),
+            path.display()
+        );
+        bar.inc(1);
+    }
+    bar.finish();
+    Ok(())
+}
