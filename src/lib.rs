@@ -3,6 +3,8 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it.
 
 pub mod bop;
+pub mod carve;
+pub mod crop;
 pub mod error;
 pub mod evaluation;
 pub mod fsutil;
@@ -15,6 +17,7 @@ pub mod pose;
 pub mod pose_ops;
 pub mod progress;
 pub mod projector;
+pub mod reference;
 pub mod render;
 pub mod rotation;
 pub mod synth;
