@@ -59,11 +59,11 @@ fn masks_and_gt_info_match_the_independent_renderer() {
                 min_iou = min_iou.min(iou);
                 let visib = read_mask(&dir.join(format!("mask_visib/{im:06}_{gt_id:06}.png")));
                 let diff = ours.mask_visib.iter().zip(&visib).filter(|(a, b)| a != b).count();
-                assert!(diff <= 5, "{scene} im {im} gt {gt_id}: {diff} mask_visib pixels differ");
+                assert!(diff <= 3, "{scene} im {im} gt {gt_id}: {diff} mask_visib pixels differ");
                 max_visib_diff = max_visib_diff.max(diff);
                 let want = &info[&im][gt_id];
                 let got = &ours.info;
-                let near = |a: u64, b: u64| (a as i64 - b as i64).abs() <= 5;
+                let near = |a: u64, b: u64| (a as i64 - b as i64).abs() <= 2;
                 assert!(
                     near(got.px_count_all, want.px_count_all),
                     "{scene} {im} {gt_id}: {got:?} vs {want:?}"

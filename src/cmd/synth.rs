@@ -2,14 +2,14 @@
 
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
-use dprost::synth::{generate, SynthConfig};
+use dprost::synth::{ensure_demo_data, generate, SynthConfig};
 use std::path::PathBuf;
 
 /// Arguments of `dprost synth`.
 #[derive(Args)]
 pub struct SynthArgs {
     /// Output folder of the dataset.
-    #[arg(long, required_unless_present = "make_objects")]
+    #[arg(long, required_unless_present_any = ["make_objects", "demo"])]
     out: Option<PathBuf>,
     /// Folder with models_info.json and obj_XXXXXX.ply (default: the built-in procedural objects).
     #[arg(long)]
@@ -26,6 +26,10 @@ pub struct SynthArgs {
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Make the default demo dataset (in --out, default data/demo) unless a complete one is there;
+    /// only --seed applies.
+    #[arg(long, conflicts_with_all = ["objects", "train", "test", "pbr", "make_objects"])]
+    demo: bool,
     /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
     #[arg(long, conflicts_with_all = ["out", "objects"])]
     make_objects: Option<PathBuf>,
@@ -36,6 +40,14 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
     if let Some(dir) = args.make_objects {
         ObjectSet::builtin().write(&dir)?;
         println!("wrote {} objects to {}", ObjectSet::builtin().meshes.len(), dir.display());
+        return Ok(());
+    }
+    if args.demo {
+        let dir = args.out.unwrap_or_else(|| PathBuf::from("data/demo"));
+        let cfg = SynthConfig { seed: args.seed, ..SynthConfig::demo_default() };
+        let start = std::time::Instant::now();
+        ensure_demo_data(&dir, &cfg)?;
+        println!("demo dataset ready in {} ({:.1} s)", dir.display(), start.elapsed().as_secs_f64());
         return Ok(());
     }
     let out = args.out.ok_or_else(|| anyhow::anyhow!("--out is required"))?;

@@ -176,7 +176,7 @@ fn raster_one(
         area = -area;
         swapped = true;
     }
-    if !(area > 0.0) {
+    if area.is_nan() || area <= 0.0 {
         return;
     }
     let xs = [a[0], b[0], c[0]];

@@ -10,7 +10,7 @@
 
 use crate::bop::format::GtInfo;
 use crate::pose::{Intrinsics, Pose};
-use crate::render::{depth_to_distance, render_depth, PreparedMesh, RenderTarget};
+use crate::render::{render_depth, PreparedMesh, RenderTarget};
 use nalgebra::Vector3;
 
 /// The BOP toolkit's default visibility tolerance, mm.
@@ -39,24 +39,21 @@ pub fn instance_gt(
     let target = RenderTarget { width, height, k: *k };
     let depth = render_depth(&[(mesh, *pose, 1)], &target).depth;
     let mask: Vec<bool> = depth.iter().map(|&z| z > 0.0).collect();
-    let (px_count_all, bbox_obj) = if fully_inside(mesh, pose, k, width, height) {
-        (count(&mask), bbox(&mask, width))
-    } else {
-        let big = RenderTarget {
-            width: 3 * width,
-            height: 3 * height,
-            k: Intrinsics { cx: k.cx + width as f64, cy: k.cy + height as f64, ..*k },
-        };
-        let large: Vec<bool> =
-            render_depth(&[(mesh, *pose, 1)], &big).depth.iter().map(|&z| z > 0.0).collect();
-        let b = bbox(&large, 3 * width);
-        let b = if b[0] < 0.0 { b } else { [b[0] - width as f64, b[1] - height as f64, b[2], b[3]] };
-        (count(&large), b)
+    let (px_count_all, bbox_obj) = match projected_extent(mesh, pose, k) {
+        Some((x0, y0, x1, y1)) if x0 >= 0.0 && y0 >= 0.0 && x1 <= width as f64 && y1 <= height as f64 => {
+            (count(&mask), bbox(&mask, width))
+        }
+        extent => large_canvas_silhouette(mesh, pose, k, width, height, extent),
     };
-    let d_model = depth_to_distance(&depth, width, k);
-    let d_scene = depth_to_distance(scene_depth_mm, width, k);
     let mask_visib: Vec<bool> = (0..mask.len())
-        .map(|i| mask[i] && (d_scene[i] == 0.0 || d_model[i] - d_scene[i] <= VISIB_DELTA_MM))
+        .map(|i| {
+            // (d_model − d_scene) with both distances = z · ray length, as `depth_im_to_dist_im_fast`.
+            let (x, y) = (((i % width) as f64 - k.cx) / k.fx, ((i / width) as f64 - k.cy) / k.fy);
+            let ray = (1.0 + x * x + y * y).sqrt();
+            mask[i]
+                && (scene_depth_mm[i] == 0.0
+                    || ((depth[i] as f64 - scene_depth_mm[i] as f64) * ray) as f32 <= VISIB_DELTA_MM)
+        })
         .collect();
     let px_count_valid = mask.iter().zip(scene_depth_mm).filter(|(&m, &d)| m && d > 0.0).count() as u64;
     let px_count_visib = count(&mask_visib);
@@ -71,17 +68,50 @@ pub fn instance_gt(
     InstanceGt { mask, mask_visib, info }
 }
 
-/// Whether every vertex lies in front of the camera and projects inside the image, so that the
-/// silhouette cannot be cut by the border.
-fn fully_inside(mesh: &PreparedMesh, pose: &Pose, k: &Intrinsics, width: usize, height: usize) -> bool {
-    mesh.vertices().iter().all(|v| {
+/// The extent [x_min, y_min, x_max, y_max] of the projected vertices, or `None` if a vertex is not in
+/// front of the camera. The silhouette lies inside it.
+fn projected_extent(mesh: &PreparedMesh, pose: &Pose, k: &Intrinsics) -> Option<(f64, f64, f64, f64)> {
+    let mut e = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for v in mesh.vertices() {
         let p = pose.apply(&Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64));
         if p.z <= 0.0 {
-            return false;
+            return None;
         }
         let q = k.project(&p);
-        q.x >= 0.0 && q.y >= 0.0 && q.x <= width as f64 && q.y <= height as f64
-    })
+        e = (e.0.min(q.x), e.1.min(q.y), e.2.max(q.x), e.3.max(q.y));
+    }
+    Some(e)
+}
+
+/// Pixel count and box of the silhouette on the toolkit's canvas three times the image size (image at
+/// its centre), rendering only the part of that canvas the projected vertices can reach.
+fn large_canvas_silhouette(
+    mesh: &PreparedMesh,
+    pose: &Pose,
+    k: &Intrinsics,
+    width: usize,
+    height: usize,
+    extent: Option<(f64, f64, f64, f64)>,
+) -> (u64, [f64; 4]) {
+    let (w, h) = (width as f64, height as f64);
+    let (x0, y0, x1, y1) = match extent {
+        Some((a, b, c, d)) => (
+            a.floor().clamp(-w, 2.0 * w),
+            b.floor().clamp(-h, 2.0 * h),
+            (c.ceil() + 1.0).clamp(-w, 2.0 * w),
+            (d.ceil() + 1.0).clamp(-h, 2.0 * h),
+        ),
+        None => (-w, -h, 2.0 * w, 2.0 * h),
+    };
+    let (cw, ch) = ((x1 - x0) as usize, (y1 - y0) as usize);
+    if cw == 0 || ch == 0 {
+        return (0, [-1.0; 4]);
+    }
+    let canvas = RenderTarget { width: cw, height: ch, k: Intrinsics { cx: k.cx - x0, cy: k.cy - y0, ..*k } };
+    let sil: Vec<bool> = render_depth(&[(mesh, *pose, 1)], &canvas).depth.iter().map(|&z| z > 0.0).collect();
+    let b = bbox(&sil, cw);
+    let b = if b[0] < 0.0 { b } else { [b[0] + x0, b[1] + y0, b[2], b[3]] };
+    (count(&sil), b)
 }
 
 fn count(mask: &[bool]) -> u64 {

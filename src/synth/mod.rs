@@ -107,13 +107,19 @@ impl SynthConfig {
         }
     }
 
+    /// The default demo size: 20 train and 40 test images per object, 40 PBR images (about 280 images,
+    /// well under a minute on two cores in release builds).
+    pub fn demo_default() -> Self {
+        Self::demo(20, 40, 40)
+    }
+
     fn validate(&self) -> Result<()> {
         let bad =
             |field: &str, msg: &str| Err(Error::invalid(format!("synth config: {field}"), msg.to_string()));
         if self.width == 0 || self.height == 0 {
             return bad("width/height", "must be positive");
         }
-        if !(self.depth_scale > 0.0) {
+        if self.depth_scale.is_nan() || self.depth_scale <= 0.0 {
             return bad("depth_scale", "must be positive");
         }
         if self.pbr_per_scene == 0 {

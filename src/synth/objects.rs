@@ -69,11 +69,30 @@ impl ObjectSet {
         Ok(ObjectSet { meshes, info })
     }
 
-    /// Writes the PLYs and `models_info.json` into `dir` (created if needed).
+    /// Writes the PLYs (with their texture images, if any) and `models_info.json` into `dir` (created if
+    /// needed).
     pub fn write(&self, dir: &Path) -> Result<()> {
         fsutil::create_dir_all(dir)?;
         for (&id, mesh) in &self.meshes {
-            write_ply(&model_path(dir, id), mesh, None)?;
+            let texture = match &mesh.texture_file {
+                Some(src) => {
+                    let name =
+                        src.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| {
+                            Error::invalid(
+                                format!("object {id}"),
+                                format!("texture path {} has no file name", src.display()),
+                            )
+                        })?;
+                    let dst = dir.join(&name);
+                    if dst != *src {
+                        let bytes = std::fs::read(src).map_err(|e| Error::io(src, e))?;
+                        fsutil::write_atomic(&dst, &bytes)?;
+                    }
+                    Some(name)
+                }
+                None => None,
+            };
+            write_ply(&model_path(dir, id), mesh, texture.as_deref())?;
         }
         fsutil::write_json_atomic(&dir.join("models_info.json"), &self.info)
     }

@@ -39,19 +39,24 @@ pub fn background<R: Rng>(rng: &mut R, width: u32, height: u32) -> RgbImage {
     img
 }
 
-/// A wood-like table texture: grain stripes of a random base colour with per-plank tint and speckle.
+/// A wood-like table texture: grain stripes of a random base colour with per-plank tint and knots.
 pub fn table_texture<R: Rng>(rng: &mut R, size: u32) -> RgbImage {
     let base = [rng.random_range(0.45..0.8), rng.random_range(0.3..0.55), rng.random_range(0.15..0.35)];
     let planks = 4;
     let tints: Vec<f32> = (0..planks).map(|_| rng.random_range(0.75..1.15)).collect();
     let phases: Vec<f32> = (0..planks).map(|_| rng.random_range(0.0..std::f32::consts::TAU)).collect();
-    let speckle: Vec<f32> = (0..size * size).map(|_| rng.random_range(0.9..1.1)).collect();
+    let knots: Vec<(f32, f32)> =
+        (0..6).map(|_| (rng.random_range(0.0..size as f32), rng.random_range(0.0..size as f32))).collect();
     RgbImage::from_fn(size, size, |x, y| {
         let p = (y * planks / size) as usize;
         let xs = x as f32 / size as f32 * std::f32::consts::TAU;
         let grain = 0.8 + 0.2 * (7.0 * xs + phases[p] + 2.0 * (3.0 * xs).sin()).sin();
         let seam = if y % (size / planks) < 2 { 0.5 } else { 1.0 };
-        let s = tints[p] * grain * seam * speckle[(y * size + x) as usize];
+        let knot = knots.iter().fold(1.0f32, |acc, &(kx, ky)| {
+            let d2 = ((x as f32 - kx).powi(2) + 4.0 * (y as f32 - ky).powi(2)) / 36.0;
+            acc * (1.0 - 0.35 * (-d2).exp())
+        });
+        let s = tints[p] * grain * seam * knot;
         to_rgb(base.map(|c| c * s))
     })
 }
