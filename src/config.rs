@@ -66,8 +66,19 @@ pub struct SplitConfig {
     pub split: String,
     /// Another dataset root for this split; absent = `data.root`.
     pub root: Option<PathBuf>,
-    /// Image lists (`SS/IIIIII` 1-based or plain 0-based ids) restricting the split; empty = all images.
-    pub lists: Vec<PathBuf>,
+    /// Image lists restricting the split to the images they name; empty = all images of the split.
+    pub lists: Vec<ImageList>,
+}
+
+/// An image-list file: lines `SS/IIIIII` (scene, 1-based frame) or plain 0-based image ids of `scene`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageList {
+    /// The list file; relative to the config file.
+    pub file: PathBuf,
+    /// The scene of a list of plain image ids (LM: the object id); unused for `SS/IIIIII` lists.
+    #[serde(default)]
+    pub scene: Option<u32>,
 }
 
 /// The GT box that training boxes are drawn around.
@@ -382,7 +393,7 @@ impl TrainConfig {
             if let Some(r) = split.root.as_mut() {
                 fix(r);
             }
-            split.lists.iter_mut().for_each(fix);
+            split.lists.iter_mut().for_each(|l| fix(&mut l.file));
         }
         if let Some(p) = self.model.pretrained.as_mut() {
             fix(p);

@@ -23,6 +23,8 @@ enum Command {
     Synth(cmd::synth::SynthArgs),
     /// Space-carve reference features (RGB + mask voxel volumes) of objects from posed training views.
     Carve(cmd::carve::CarveArgs),
+    /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
+    Train(cmd::train::TrainArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -32,6 +34,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::Train(args) => cmd::train::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -3,6 +3,7 @@
 pub mod carve;
 pub mod eval;
 pub mod synth;
+pub mod train;
 
 use tracing_subscriber::EnvFilter;
 

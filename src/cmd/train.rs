@@ -1,0 +1,118 @@
+//! `dprost train --config FILE [--set key=value …] [--resume RUN_DIR] [--device cpu|cuda:N]`.
+
+use anyhow::{bail, Context};
+use clap::Args;
+use dprost::config::{apply_override, TrainConfig};
+use dprost::train::run_dir::RunDir;
+use dprost::train::signal::ctrlc_flag;
+use dprost::train::trainer::{train, StopReason, TrainOptions, TrainSummary};
+use std::path::{Path, PathBuf};
+
+/// Arguments of `dprost train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// The training config (JSON, see configs/); unknown keys are errors.
+    #[arg(long, value_name = "FILE", required_unless_present = "resume")]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. `--set optim.lr=3e-4` (repeatable; the value is JSON, else a string).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Continue the run in RUN_DIR from its `last` checkpoint, exactly where it stopped.
+    #[arg(long, value_name = "RUN_DIR")]
+    resume: Option<PathBuf>,
+    /// The device: cpu or cuda:N (overrides run.device; CUDA needs a build with --features cuda).
+    #[arg(long)]
+    device: Option<String>,
+    /// Stop with a checkpoint once the run has taken this many optimizer steps (resume to continue).
+    #[arg(long, value_name = "N")]
+    max_steps: Option<u64>,
+}
+
+/// Runs `dprost train`.
+pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+    let mut sets = args.set.clone();
+    if let Some(d) = &args.device {
+        sets.push(format!("run.device={d}"));
+    }
+    let (run, config, resume) = match &args.resume {
+        Some(dir) => {
+            let (run, stored) = RunDir::open(dir)?;
+            let config = match &args.config {
+                Some(file) => TrainConfig::load(file, &sets)?,
+                None => with_overrides(&stored, &sets)?,
+            };
+            if config.result_hash() != stored.result_hash() {
+                bail!(
+                    "{}: the config differs from the run's ({}) in a key that changes the result; \
+                     only run.device, run.workers and run.prefetch may change on --resume",
+                    dir.display(),
+                    dir.join("config.json").display()
+                );
+            }
+            (run, config, true)
+        }
+        None => {
+            let file = args.config.as_deref().context("--config FILE is required without --resume")?;
+            let config = TrainConfig::load(file, &sets)?;
+            let dir = config.run.dir.clone().unwrap_or_else(|| default_dir(file));
+            (RunDir::create(&dir, &config)?, config, false)
+        }
+    };
+    eprintln!("run directory: {}", run.root().display());
+    let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps };
+    let summary = train(&config, &run, resume, &opts)?;
+    print_summary(&summary, run.root());
+    Ok(())
+}
+
+/// `runs/<config file stem>`.
+fn default_dir(config: &Path) -> PathBuf {
+    PathBuf::from("runs").join(config.file_stem().unwrap_or_default())
+}
+
+fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<TrainConfig> {
+    let mut value = serde_json::to_value(config)?;
+    for s in sets {
+        apply_override(&mut value, s)?;
+    }
+    let c = TrainConfig::from_value(value, "--set")?;
+    c.validate()?;
+    Ok(c)
+}
+
+fn print_summary(s: &TrainSummary, dir: &Path) {
+    let how = match s.stopped {
+        StopReason::Finished => "finished",
+        StopReason::Interrupted => "interrupted (checkpoint written; continue with --resume)",
+        StopReason::MaxSteps => "stopped at --max-steps (checkpoint written; continue with --resume)",
+    };
+    println!("training {how}: {} epochs, {} steps, {:.0} s", s.epochs_done, s.steps, s.wall_s);
+    println!(
+        "throughput {:.2} samples/s, {:.1} % of it waiting for data",
+        s.samples_per_s,
+        100.0 * s.data_wait_share
+    );
+    for (i, l) in s.last_loss.iter().enumerate() {
+        println!("stage {} loss: GM {:.4} GD {:.4}", i + 1, l.gm, l.gd);
+    }
+    if let Some((initial, stages)) = &s.last_validation {
+        println!(
+            "{:<10} {:>10} {:>10} {:>9} {:>9}",
+            "validation", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)"
+        );
+        let row = |name: String, v: &dprost::train::run_dir::StageScore| {
+            println!(
+                "{name:<10} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
+                100.0 * v.add_01d,
+                100.0 * v.proj2d_5px,
+                v.re_deg,
+                v.te_mm
+            )
+        };
+        row("initial".into(), initial);
+        for (i, v) in stages.iter().enumerate() {
+            row(format!("stage {}", i + 1), v);
+        }
+    }
+    println!("checkpoints, metrics.jsonl and loss.png in {}", dir.display());
+}

@@ -1,0 +1,178 @@
+//! The training instances: the real and PBR GT instances a config selects, and the validation part held out
+//! of the real ones.
+
+use crate::bop::{read_split_list, Dataset, InstanceRef, Split};
+use crate::config::{DataConfig, SplitConfig};
+use crate::error::{Error, Result};
+use crate::train::rng::derived_rng;
+use rand::seq::SliceRandom;
+use std::collections::{BTreeMap, HashSet};
+
+/// Tag of the RNG that chooses the validation images.
+const VALIDATION_TAG: u64 = 0x7661_6c69;
+
+/// Where an instance comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Source {
+    /// The real training split.
+    Real,
+    /// The PBR split.
+    Pbr,
+}
+
+/// The selected instances of one run, with the splits and dataset they come from.
+#[derive(Debug)]
+pub struct TrainingSet {
+    dataset: Dataset,
+    real_split: Split,
+    pbr_split: Option<Split>,
+    /// Real instances trained on, in split order.
+    pub train: Vec<InstanceRef>,
+    /// Real instances held out for validation, in split order.
+    pub validation: Vec<InstanceRef>,
+    /// PBR instances.
+    pub pbr: Vec<InstanceRef>,
+    objects: Vec<u32>,
+    radii: BTreeMap<u32, f64>,
+}
+
+impl TrainingSet {
+    /// Opens the dataset and splits of `cfg`, selects the instances (objects filter, image lists, visible
+    /// fraction, a usable box) and holds out `validation_fraction` of the real images, chosen by `seed`.
+    pub fn open(cfg: &DataConfig, seed: u64, validation_fraction: f64) -> Result<Self> {
+        let dataset = Dataset::open(&cfg.root)?;
+        let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
+        let mut radii = BTreeMap::new();
+        for &obj in &objects {
+            radii.insert(obj, dataset.radius(obj)?);
+        }
+        let real_split = open_split(&dataset, &cfg.real)?;
+        let real = select(&real_split, &cfg.real, cfg, &objects)?;
+        if real.is_empty() {
+            return Err(Error::invalid(
+                format!("{}", real_split.dir().display()),
+                format!(
+                    "no real training instance of objects {objects:?} (visib_fract ≥ {}{})",
+                    cfg.min_visib_fract,
+                    if cfg.real.lists.is_empty() { "" } else { ", in the image lists" }
+                ),
+            ));
+        }
+        let (pbr_split, pbr) = if cfg.n_pbr > 0 {
+            let split = open_split(&dataset, &cfg.pbr)?;
+            let pbr = select(&split, &cfg.pbr, cfg, &objects)?;
+            if pbr.is_empty() {
+                return Err(Error::invalid(
+                    format!("{}", split.dir().display()),
+                    format!("no PBR instance of objects {objects:?} while data.n_pbr = {}", cfg.n_pbr),
+                ));
+            }
+            (Some(split), pbr)
+        } else {
+            (None, Vec::new())
+        };
+        let (train, validation) = hold_out(real, validation_fraction, seed);
+        Ok(TrainingSet { dataset, real_split, pbr_split, train, validation, pbr, objects, radii })
+    }
+
+    /// The dataset the models and radii come from.
+    pub fn dataset(&self) -> &Dataset {
+        &self.dataset
+    }
+
+    /// The split `source` instances come from.
+    pub fn split(&self, source: Source) -> Result<&Split> {
+        match source {
+            Source::Real => Ok(&self.real_split),
+            Source::Pbr => self.pbr_split.as_ref().ok_or_else(|| {
+                Error::invalid("data.pbr", "no PBR split is open (data.n_pbr = 0)".to_string())
+            }),
+        }
+    }
+
+    /// The trained object ids, in the order of the model's reference volumes.
+    pub fn objects(&self) -> &[u32] {
+        &self.objects
+    }
+
+    /// The position of `obj_id` in [`TrainingSet::objects`].
+    pub fn object_index(&self, obj_id: u32) -> Result<usize> {
+        self.objects.iter().position(|&o| o == obj_id).ok_or_else(|| {
+            Error::invalid(format!("object {obj_id}"), "is not one of the trained objects".to_string())
+        })
+    }
+
+    /// The radius (max vertex norm, mm) of `obj_id`.
+    pub fn radius(&self, obj_id: u32) -> Result<f64> {
+        self.radii.get(&obj_id).copied().ok_or_else(|| {
+            Error::invalid(format!("object {obj_id}"), "is not one of the trained objects".to_string())
+        })
+    }
+}
+
+fn open_split(dataset: &Dataset, cfg: &SplitConfig) -> Result<Split> {
+    match &cfg.root {
+        Some(root) => Dataset::open(root)?.split(&cfg.split),
+        None => dataset.split(&cfg.split),
+    }
+}
+
+/// The instances of `split` that pass the filters, in split order.
+fn select(split: &Split, sc: &SplitConfig, cfg: &DataConfig, objects: &[u32]) -> Result<Vec<InstanceRef>> {
+    let allowed: Option<HashSet<(u32, u32)>> = if sc.lists.is_empty() {
+        None
+    } else {
+        let mut set = HashSet::new();
+        for list in &sc.lists {
+            set.extend(read_split_list(&list.file, list.scene)?);
+        }
+        Some(set)
+    };
+    let mut out = Vec::new();
+    for inst in split.instances()? {
+        if !objects.contains(&inst.obj_id) {
+            continue;
+        }
+        if let Some(a) = &allowed {
+            if !a.contains(&(inst.scene_id, inst.im_id)) {
+                continue;
+            }
+        }
+        let info = inst.info.as_ref().ok_or_else(|| {
+            Error::invalid(
+                split
+                    .dir()
+                    .join(format!("{:06}", inst.scene_id))
+                    .join("scene_gt_info.json")
+                    .display()
+                    .to_string(),
+                "missing: training needs the GT boxes and visible fractions of scene_gt_info.json"
+                    .to_string(),
+            )
+        })?;
+        let b = match cfg.box_source {
+            crate::config::BoxSource::BboxObj => info.bbox_obj,
+            crate::config::BoxSource::BboxVisib => info.bbox_visib,
+        };
+        if info.visib_fract < cfg.min_visib_fract || info.visib_fract <= 0.0 || b[2] < 1.0 || b[3] < 1.0 {
+            continue;
+        }
+        out.push(inst);
+    }
+    Ok(out)
+}
+
+/// Splits the real instances by image: a seeded random `fraction` of the images (at least one when the
+/// fraction is positive and there are two images or more) goes to validation.
+fn hold_out(real: Vec<InstanceRef>, fraction: f64, seed: u64) -> (Vec<InstanceRef>, Vec<InstanceRef>) {
+    let mut images: Vec<(u32, u32)> = real.iter().map(|i| (i.scene_id, i.im_id)).collect();
+    images.sort_unstable();
+    images.dedup();
+    let mut n_val = (fraction * images.len() as f64).round() as usize;
+    if fraction > 0.0 && images.len() >= 2 {
+        n_val = n_val.clamp(1, images.len() - 1);
+    }
+    images.shuffle(&mut derived_rng(seed, &[VALIDATION_TAG]));
+    let held: HashSet<(u32, u32)> = images.into_iter().take(n_val).collect();
+    real.into_iter().partition(|i| !held.contains(&(i.scene_id, i.im_id)))
+}

@@ -1,0 +1,63 @@
+//! A batch of samples as tensors on the training device.
+
+use crate::data::sample::Sample;
+use crate::error::{Error, Result};
+use crate::pose::Intrinsics;
+use candle_core::{Device, Tensor};
+
+/// The tensors of a batch of B samples (f32).
+#[derive(Debug, Clone)]
+pub struct BatchTensors {
+    /// Crops [B, 3, S, S] in [0, 1].
+    pub crop: Tensor,
+    /// Crop intrinsics [B, 3, 3].
+    pub k_crop: Tensor,
+    /// Full-image intrinsics [B, 3, 3].
+    pub k_full: Tensor,
+    /// The boxes the crops were made from, [B, 4] as x, y, w, h in full-image pixels.
+    pub bbox: Tensor,
+    /// GT rotations [B, 3, 3].
+    pub r_gt: Tensor,
+    /// GT translations in radius units [B, 3].
+    pub t_gt: Tensor,
+    /// Reference-volume index of each sample's object, [B] u32.
+    pub obj_index: Tensor,
+}
+
+fn k_values(k: &Intrinsics) -> [f32; 9] {
+    k.row_major().map(|v| v as f32)
+}
+
+impl BatchTensors {
+    /// Stacks `samples` (all with crops of one size) onto `device`.
+    pub fn new(samples: &[Sample], device: &Device) -> Result<Self> {
+        let b = samples.len();
+        let first = samples.first().ok_or_else(|| Error::invalid("batch", "has no sample".to_string()))?;
+        let size = ((first.crop.len() / 3) as f64).sqrt() as usize;
+        if samples.iter().any(|s| s.crop.len() != 3 * size * size) {
+            return Err(Error::invalid("batch", "crops of different sizes".to_string()));
+        }
+        let crops: Vec<f32> = samples.iter().flat_map(|s| s.crop.iter().copied()).collect();
+        let k_crop: Vec<f32> = samples.iter().flat_map(|s| k_values(&s.k_crop)).collect();
+        let k_full: Vec<f32> = samples.iter().flat_map(|s| k_values(&s.k_full)).collect();
+        let bbox: Vec<f32> =
+            samples.iter().flat_map(|s| [s.bbox.x, s.bbox.y, s.bbox.w, s.bbox.h]).map(|v| v as f32).collect();
+        let mut r_gt = Vec::with_capacity(9 * b);
+        let mut t_gt = Vec::with_capacity(3 * b);
+        for s in samples {
+            let p = s.pose_radius_units();
+            r_gt.extend(p.r_row_major().map(|v| v as f32));
+            t_gt.extend([p.t.x, p.t.y, p.t.z].map(|v| v as f32));
+        }
+        let obj_index: Vec<u32> = samples.iter().map(|s| s.obj_index as u32).collect();
+        Ok(BatchTensors {
+            crop: Tensor::from_vec(crops, (b, 3, size, size), device)?,
+            k_crop: Tensor::from_vec(k_crop, (b, 3, 3), device)?,
+            k_full: Tensor::from_vec(k_full, (b, 3, 3), device)?,
+            bbox: Tensor::from_vec(bbox, (b, 4), device)?,
+            r_gt: Tensor::from_vec(r_gt, (b, 3, 3), device)?,
+            t_gt: Tensor::from_vec(t_gt, (b, 3), device)?,
+            obj_index: Tensor::from_vec(obj_index, b, device)?,
+        })
+    }
+}

@@ -1,0 +1,109 @@
+//! The training loss of the cascade: per stage GM + λ_GD·GD (paper Eq. 5–7) or PM (the ablation), batch
+//! means, summed over stages.
+
+use crate::bop::{Dataset, ModelSet};
+use crate::config::{LossConfig, LossKind};
+use crate::data::BatchTensors;
+use crate::error::{Error, Result};
+use crate::grid::object_grid;
+use crate::loss::{grid_distance, grid_matching, point_matching};
+use crate::model::CascadeOutput;
+use crate::train::run_dir::StageLoss;
+use candle_core::{Device, Tensor};
+
+/// The loss of one batch.
+#[derive(Debug, Clone)]
+pub struct CascadeLoss {
+    /// Σ over stages, a scalar to back-propagate.
+    pub total: Tensor,
+    /// Each stage's batch-mean terms.
+    pub stages: Vec<StageLoss>,
+}
+
+impl CascadeLoss {
+    /// The total as a number.
+    pub fn value(&self) -> Result<f64> {
+        Ok(self.total.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+    }
+}
+
+/// Up to `max_points` vertices of each object's `models/` mesh in radius units, evenly strided, as
+/// [N, P, 3] with P the smallest count over the objects (for the PM loss).
+pub fn model_points(
+    dataset: &Dataset,
+    objects: &[u32],
+    max_points: usize,
+    device: &Device,
+) -> Result<Tensor> {
+    let mut sets = Vec::with_capacity(objects.len());
+    for &obj in objects {
+        let mesh = dataset.model(obj, ModelSet::Models)?;
+        let r = dataset.radius(obj)?;
+        sets.push((mesh, r));
+    }
+    let p = sets.iter().map(|(m, _)| m.vertices.len()).min().unwrap_or(0).min(max_points);
+    if p == 0 {
+        return Err(Error::invalid("loss.kind = pm", "needs model vertices".to_string()));
+    }
+    let mut data = Vec::with_capacity(objects.len() * p * 3);
+    for (mesh, r) in &sets {
+        let n = mesh.vertices.len();
+        for k in 0..p {
+            let v = &mesh.vertices[k * n / p];
+            data.extend(v.map(|c| (c as f64 / r) as f32));
+        }
+    }
+    Ok(Tensor::from_vec(data, (objects.len(), p, 3), device)?)
+}
+
+/// The loss of `out` against the batch's GT pose. `points` ([N,P,3], from [`model_points`]) is needed for
+/// PM only.
+pub fn cascade_loss(
+    out: &CascadeOutput,
+    b: &BatchTensors,
+    cfg: &LossConfig,
+    n_z: usize,
+    points: Option<&Tensor>,
+) -> Result<CascadeLoss> {
+    let mut total: Option<Tensor> = None;
+    let mut stages = Vec::with_capacity(out.stages.len());
+    let gt_grid = match cfg.kind {
+        LossKind::Gm => Some(object_grid(&out.rays, &b.r_gt, &b.t_gt, n_z)?.detach()),
+        LossKind::Pm => None,
+    };
+    let batch_points = match (cfg.kind, points) {
+        (LossKind::Pm, Some(p)) => Some(p.index_select(&b.obj_index, 0)?),
+        (LossKind::Pm, None) => {
+            return Err(Error::invalid("loss.kind = pm", "no model points given".to_string()))
+        }
+        _ => None,
+    };
+    for (r, t) in &out.stages {
+        let (term, values) = match (&gt_grid, &batch_points) {
+            (Some(gt), _) => {
+                let gm = grid_matching(&object_grid(&out.rays, r, t, n_z)?, gt)?.mean_all()?;
+                let gd = grid_distance(t, &b.t_gt)?.mean_all()?;
+                let values = StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)? };
+                ((gm + (gd * cfg.lambda_gd)?)?, values)
+            }
+            (None, Some(pts)) => {
+                let pm = point_matching(pts, r, t, &b.r_gt, &b.t_gt)?.mean_all()?;
+                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0 };
+                (pm, values)
+            }
+            (None, None) => return Err(Error::invalid("loss", "neither GM nor PM is set up".to_string())),
+        };
+        stages.push(values);
+        total = Some(match total {
+            Some(acc) => (acc + term)?,
+            None => term,
+        });
+    }
+    let total =
+        total.ok_or_else(|| Error::invalid("model.stages", "the cascade has no stage".to_string()))?;
+    Ok(CascadeLoss { total, stages })
+}
+
+fn scalar(x: &Tensor) -> Result<f64> {
+    Ok(x.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+}

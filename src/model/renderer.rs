@@ -1,0 +1,153 @@
+//! What each stage sees of the object at the current pose: the carved reference feature rendered by the
+//! projector along the object grid, or the mesh rendered by the rasteriser (the paper's "mesh" setting).
+//! Either way the render is detached before it enters the network, as in the paper.
+
+use crate::bop::{Dataset, ModelSet};
+use crate::config::{ModelConfig, Projector};
+use crate::error::{Error, Result};
+use crate::grid::object_grid;
+use crate::pose::{Intrinsics, Pose};
+use crate::projector::{project, ProjectorKind, Volume};
+use crate::reference::{reference_path, ReferenceFeature};
+use crate::render::{render, Light, PreparedMesh, RenderTarget};
+use candle_core::{Device, Tensor};
+use nalgebra::{Matrix3, Vector3};
+use std::path::Path;
+
+/// The renderer of the trained objects, indexed like `TrainingSet::objects`.
+pub enum Renderer {
+    /// Reference features stacked into one volume, sampled by the projector.
+    Volume {
+        /// The stacked features.
+        volume: Volume,
+        /// Fused kernel or plain ops.
+        kind: ProjectorKind,
+        /// First-hit mask threshold.
+        tau: f64,
+    },
+    /// Meshes rasterised at the pose.
+    Mesh {
+        /// One prepared mesh per object.
+        meshes: Vec<PreparedMesh>,
+        /// The objects' radii in mm (poses are in radius units).
+        radii: Vec<f64>,
+    },
+}
+
+impl Renderer {
+    /// Builds the renderer `cfg.projector` asks for: loads `reference_dir/obj_{id:06}.safetensors` for each
+    /// object (checking that sizes agree and that each radius is the dataset's), or the `models/` meshes.
+    pub fn new(
+        cfg: &ModelConfig,
+        objects: &[u32],
+        dataset: &Dataset,
+        reference_dir: &Path,
+        device: &Device,
+    ) -> Result<Self> {
+        let mut radii = Vec::with_capacity(objects.len());
+        for &obj in objects {
+            radii.push(dataset.radius(obj)?);
+        }
+        let kind = match cfg.projector {
+            Projector::Fused => ProjectorKind::Fused,
+            Projector::Reference => ProjectorKind::Reference,
+            Projector::Mesh => {
+                let mut meshes = Vec::with_capacity(objects.len());
+                for &obj in objects {
+                    meshes.push(PreparedMesh::new(&*dataset.model(obj, ModelSet::Models)?)?);
+                }
+                return Ok(Renderer::Mesh { meshes, radii });
+            }
+        };
+        let mut rgbs = Vec::with_capacity(objects.len());
+        let mut masks = Vec::with_capacity(objects.len());
+        let mut size = None;
+        for (&obj, &radius) in objects.iter().zip(&radii) {
+            let path = reference_path(reference_dir, obj);
+            if !path.exists() {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    format!("no reference feature for object {obj}: run `dprost carve` first"),
+                ));
+            }
+            let feature = ReferenceFeature::load(&path)?;
+            if feature.obj_id != obj {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    format!("holds object {}, not {obj}", feature.obj_id),
+                ));
+            }
+            if (feature.radius - radius).abs() > 1e-6 * radius {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    format!(
+                        "was carved with radius {} mm but the dataset's model has {radius} mm",
+                        feature.radius
+                    ),
+                ));
+            }
+            if *size.get_or_insert(feature.size) != feature.size {
+                return Err(Error::invalid(
+                    path.display().to_string(),
+                    format!("has size {} while other references have {}", feature.size, size.unwrap_or(0)),
+                ));
+            }
+            let (rgb, mask) = feature.tensors(device)?;
+            rgbs.push(rgb);
+            masks.push(mask);
+        }
+        let volume = Volume { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
+        Ok(Renderer::Volume { volume, kind, tau: cfg.tau })
+    }
+
+    /// Renders each sample's object (`obj_index` [B] u32) at the pose (`r` [B,3,3], `t` [B,3] radius
+    /// units) into its crop (`rays` [B,S,S,3] of `k_crop` [B,3,3]): [B, 3, S, S], detached.
+    pub fn render(
+        &self,
+        obj_index: &Tensor,
+        rays: &Tensor,
+        k_crop: &Tensor,
+        r: &Tensor,
+        t: &Tensor,
+        n_z: usize,
+    ) -> Result<Tensor> {
+        let (r, t) = (r.detach(), t.detach());
+        match self {
+            Renderer::Volume { volume, kind, tau } => {
+                let grid = object_grid(rays, &r, &t, n_z)?;
+                Ok(project(volume, obj_index, &grid, *tau, *kind)?.rgb.detach())
+            }
+            Renderer::Mesh { meshes, radii } => {
+                let size = rays.dim(1)?;
+                let idx: Vec<u32> = obj_index.to_vec1()?;
+                let ks: Vec<Vec<Vec<f32>>> = k_crop.to_dtype(candle_core::DType::F32)?.to_vec3()?;
+                let rs: Vec<Vec<Vec<f32>>> = r.to_dtype(candle_core::DType::F32)?.to_vec3()?;
+                let ts: Vec<Vec<f32>> = t.to_dtype(candle_core::DType::F32)?.to_vec2()?;
+                let mut out = Vec::with_capacity(idx.len() * 3 * size * size);
+                for (b, &i) in idx.iter().enumerate() {
+                    let i = i as usize;
+                    let mesh =
+                        meshes.get(i).ok_or_else(|| Error::invalid("renderer", format!("no object {i}")))?;
+                    let rot = Matrix3::from_fn(|a, c| rs[b][a][c] as f64);
+                    let tr = Vector3::new(ts[b][0] as f64, ts[b][1] as f64, ts[b][2] as f64) * radii[i];
+                    let k = Intrinsics {
+                        fx: ks[b][0][0] as f64,
+                        fy: ks[b][1][1] as f64,
+                        cx: ks[b][0][2] as f64,
+                        cy: ks[b][1][2] as f64,
+                    };
+                    let frame = render(
+                        &[(mesh, Pose { r: rot, t: tr }, 1)],
+                        &RenderTarget { width: size, height: size, k },
+                        &Light::default(),
+                    );
+                    for c in 0..3 {
+                        out.extend(frame.rgb.iter().map(|p| p[c]));
+                    }
+                }
+                Ok(Tensor::from_vec(out, (idx.len(), 3, size, size), rays.device())?
+                    .to_dtype(rays.dtype())?)
+            }
+        }
+    }
+}

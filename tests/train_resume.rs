@@ -1,0 +1,162 @@
+//! The training loop on the bop_tiny fixture with a tiny config (ResNet18, 32-px crops, the mesh
+//! projector so that no reference needs carving): a run stopped mid-epoch, or killed mid-epoch, and
+//! resumed ends with exactly the weights of an uninterrupted run; a NaN loss stops the run with a clear
+//! message and keeps the last good checkpoint; the run directory holds what it should.
+
+mod support;
+
+use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
+use dprost::train::checkpoint::Slot;
+use dprost::train::run_dir::{MetricsRecord, RunDir};
+use dprost::train::trainer::{checkpoint_weights, train, StopReason, TrainOptions};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn tiny_config() -> TrainConfig {
+    let mut c = TrainConfig::default();
+    c.data.root = support::fixture("bop_tiny");
+    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
+    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    c.data.objects = vec![1];
+    c.data.n_real = 3;
+    c.data.n_pbr = 1;
+    c.data.crop_size = 32;
+    c.model.backbone = Backbone::Resnet18;
+    c.model.projector = Projector::Mesh;
+    c.model.n_z = 8;
+    c.optim.lr = 1e-3;
+    c.optim.epochs = 2;
+    c.optim.lr_drops = vec![1];
+    c.validation.fraction = 0.25;
+    c.validation.every_epochs = 1;
+    c.run.seed = 3;
+    c.run.workers = 1;
+    c.run.log_every = 1;
+    c
+}
+
+fn same_weights(a: &RunDir, b: &RunDir) {
+    let wa = checkpoint_weights(a, Slot::Last).unwrap();
+    let wb = checkpoint_weights(b, Slot::Last).unwrap();
+    assert_eq!(wa.keys().collect::<Vec<_>>(), wb.keys().collect::<Vec<_>>());
+    for (name, ta) in &wa {
+        let x: Vec<f32> = ta.flatten_all().unwrap().to_vec1().unwrap();
+        let y: Vec<f32> = wb[name].flatten_all().unwrap().to_vec1().unwrap();
+        assert!(x == y, "{name} differs");
+    }
+}
+
+fn train_losses(run: &RunDir) -> Vec<(u64, f64)> {
+    run.read_metrics()
+        .unwrap()
+        .into_iter()
+        .filter_map(|r| match r {
+            MetricsRecord::Train { step, loss, .. } => Some((step, loss)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config();
+    let full = RunDir::create(&dir.path().join("full"), &config).unwrap();
+    let s = train(&config, &full, false, &TrainOptions::default()).unwrap();
+    assert_eq!(s.stopped, StopReason::Finished);
+    assert_eq!((s.epochs_done, s.steps), (2, 6), "9 training instances in batches of 3: 3 steps per epoch");
+    let part = RunDir::create(&dir.path().join("part"), &config).unwrap();
+    let opts = TrainOptions { max_steps: Some(2), ..TrainOptions::default() };
+    let s = train(&config, &part, false, &opts).unwrap();
+    assert_eq!((s.stopped, s.steps, s.epochs_done), (StopReason::MaxSteps, 2, 0));
+    let side = part.checkpoints().load(Slot::Last).unwrap().unwrap();
+    assert_eq!((side.progress.epoch, side.progress.batch, side.progress.step), (0, 2, 2), "mid-epoch");
+    let (reopened, stored) = RunDir::open(part.root()).unwrap();
+    assert_eq!(stored, config);
+    let s = train(&stored, &reopened, true, &TrainOptions::default()).unwrap();
+    assert_eq!((s.stopped, s.steps, s.epochs_done), (StopReason::Finished, 6, 2));
+    same_weights(&full, &reopened);
+    assert_eq!(train_losses(&full), train_losses(&reopened), "the resumed run logs the same losses");
+    for f in ["config.json", "metrics.jsonl", "loss.png", "summary.json", "checkpoints/best.json"] {
+        assert!(full.root().join(f).exists(), "{f}");
+    }
+    let vals =
+        full.read_metrics().unwrap().into_iter().filter(|r| matches!(r, MetricsRecord::Validation { .. }));
+    assert_eq!(vals.count(), 2, "validation after each epoch");
+}
+
+/// Run by `killed_run_resumes_to_the_same_weights` in a child process, which it kills mid-run.
+#[test]
+fn child_training_to_be_killed() {
+    let Ok(dir) = std::env::var("DPROST_TEST_KILL_DIR") else { return };
+    let (run, config) = RunDir::open(Path::new(&dir)).unwrap();
+    train(&config, &run, false, &TrainOptions::default()).unwrap();
+}
+
+#[test]
+fn killed_run_resumes_to_the_same_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_config();
+    config.model.stages = 1;
+    config.run.checkpoint_every_steps = 1;
+    let killed = RunDir::create(&dir.path().join("killed"), &config).unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_training_to_be_killed", "--nocapture", "--test-threads", "1"])
+        .env("DPROST_TEST_KILL_DIR", killed.root())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    loop {
+        let step = killed.checkpoints().load(Slot::Last).ok().flatten().map(|s| s.progress.step).unwrap_or(0);
+        if step >= 2 || t0.elapsed() > Duration::from_secs(120) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let side = killed.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint before the kill");
+    assert!(
+        side.progress.step >= 2 && side.progress.step < 6,
+        "killed mid-run at step {}",
+        side.progress.step
+    );
+    let s = train(&config, &killed, true, &TrainOptions::default()).unwrap();
+    assert_eq!(s.steps, 6);
+    let full = RunDir::create(&dir.path().join("full"), &config).unwrap();
+    train(&config, &full, false, &TrainOptions::default()).unwrap();
+    same_weights(&full, &killed);
+    assert_eq!(train_losses(&full), train_losses(&killed), "metrics.jsonl reads as one uninterrupted run");
+}
+
+#[test]
+fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_config();
+    config.model.stages = 1;
+    config.optim.lr = 1e38;
+    config.run.checkpoint_every_steps = 1;
+    let run = RunDir::create(&dir.path().join("run"), &config).unwrap();
+    let err = train(&config, &run, false, &TrainOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("the loss is NaN") || err.contains("the loss is inf"), "{err}");
+    assert!(err.contains("last good checkpoint"), "{err}");
+    let side = run.checkpoints().load(Slot::Last).unwrap().expect("kept");
+    let failed_step: u64 =
+        err.split("step ").nth(1).unwrap().split(':').next().unwrap().trim().parse().unwrap();
+    assert_eq!(side.progress.step, failed_step - 1, "{err}");
+}
+
+#[test]
+fn resume_refuses_another_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_config();
+    config.model.stages = 1;
+    let run = RunDir::create(&dir.path().join("run"), &config).unwrap();
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&config, &run, false, &opts).unwrap();
+    let mut other = config.clone();
+    other.optim.lr = 5e-4;
+    let err = train(&other, &run, true, &TrainOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("another config"), "{err}");
+}
