@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The whole training configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
     /// Where the training data come from and how samples are made.
@@ -59,7 +59,7 @@ pub struct DataConfig {
 }
 
 /// One split of a BOP dataset used for training.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SplitConfig {
     /// The split folder name ("train", "test", "train_pbr", ...).
@@ -233,19 +233,6 @@ pub struct RunConfig {
     pub checkpoint_every_steps: usize,
 }
 
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            data: DataConfig::default(),
-            model: ModelConfig::default(),
-            loss: LossConfig::default(),
-            optim: OptimConfig::default(),
-            validation: ValidationConfig::default(),
-            run: RunConfig::default(),
-        }
-    }
-}
-
 impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
@@ -263,12 +250,6 @@ impl Default for DataConfig {
             crop_size: 128,
             augment: AugmentConfig::default(),
         }
-    }
-}
-
-impl Default for SplitConfig {
-    fn default() -> Self {
-        SplitConfig { split: String::new(), root: None, lists: Vec::new() }
     }
 }
 
@@ -466,7 +447,7 @@ impl TrainConfig {
                 return bad(&format!("optim.{key}"), format!("{v} is not in [0, 1)"));
             }
         }
-        if !(o.eps > 0.0) {
+        if o.eps.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return bad("optim.eps", format!("{} must be > 0", o.eps));
         }
         if o.epochs == 0 {

@@ -162,7 +162,7 @@ fn box_noise_has_the_official_statistics() {
     let gt = BBox { x: 100.0, y: 50.0, w: 80.0, h: 40.0 };
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let n = 20_000;
-    let mut d = vec![Vec::with_capacity(n); 4];
+    let mut d: Vec<Vec<f64>> = (0..4).map(|_| Vec::with_capacity(n)).collect();
     for _ in 0..n {
         let b = noisy_box(&gt, 0.1, &mut rng);
         d[0].push(b.x - gt.x);

@@ -124,6 +124,9 @@ fn fnv_word(h: u64, w: u64) -> u64 {
     (h ^ w).wrapping_mul(0x0000_0100_0000_01b3)
 }
 
+/// A function that writes one checkpoint file at the path it is handed.
+pub type FileWriter<'a> = &'a dyn Fn(&Path) -> Result<()>;
+
 /// The checkpoints of one run, in one folder.
 #[derive(Debug, Clone)]
 pub struct CheckpointDir {
@@ -154,8 +157,8 @@ impl CheckpointDir {
         slot: Slot,
         config_hash: &str,
         progress: Progress,
-        write_weights: &dyn Fn(&Path) -> Result<()>,
-        write_optimizer: Option<&dyn Fn(&Path) -> Result<()>>,
+        write_weights: FileWriter,
+        write_optimizer: Option<FileWriter>,
     ) -> Result<Sidecar> {
         let stem = format!("{}-{:08}", slot.name(), progress.step);
         let weights = self.write_file(&format!("{stem}.weights.safetensors"), write_weights)?;
