@@ -5,12 +5,16 @@
 
 mod support;
 
+use candle_core::Device;
 use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
+use dprost::data::TrainingSet;
 use dprost::train::checkpoint::Slot;
 use dprost::train::run_dir::{MetricsRecord, RunDir};
-use dprost::train::trainer::{checkpoint_weights, train, StopReason, TrainOptions};
+use dprost::train::trainer::{checkpoint_weights, load_cascade, train, StopReason, TrainOptions};
+use dprost::train::validate::Validator;
 use std::path::Path;
 use std::process::Command;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 fn tiny_config() -> TrainConfig {

@@ -75,6 +75,29 @@ impl TrainingSet {
         Ok(TrainingSet { dataset, real_split, pbr_split, train, validation, pbr, objects, radii })
     }
 
+    /// Every instance of `split` that passes `cfg`'s filters, all in [`TrainingSet::validation`] (nothing to
+    /// train on): for scoring a trained model on a test split with the validation code.
+    pub fn open_for_evaluation(cfg: &DataConfig, split: &SplitConfig) -> Result<Self> {
+        let dataset = Dataset::open(&cfg.root)?;
+        let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
+        let mut radii = BTreeMap::new();
+        for &obj in &objects {
+            radii.insert(obj, dataset.radius(obj)?);
+        }
+        let real_split = open_split(&dataset, split)?;
+        let validation = select(&real_split, split, cfg, &objects)?;
+        Ok(TrainingSet {
+            dataset,
+            real_split,
+            pbr_split: None,
+            train: Vec::new(),
+            validation,
+            pbr: Vec::new(),
+            objects,
+            radii,
+        })
+    }
+
     /// The dataset the models and radii come from.
     pub fn dataset(&self) -> &Dataset {
         &self.dataset

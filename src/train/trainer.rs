@@ -378,6 +378,30 @@ fn lock(
     varmap.data().lock().map_err(|_| Error::invalid("variables", "lock poisoned".to_string()))
 }
 
+/// The cascade of `config` with the weights of a run's checkpoint `slot`, for the objects of `set`.
+pub fn load_cascade(
+    config: &TrainConfig,
+    set: &TrainingSet,
+    run: &RunDir,
+    slot: Slot,
+    device: &Device,
+) -> Result<Cascade> {
+    let side = run.checkpoints().load(slot)?.ok_or_else(|| {
+        Error::invalid(run.root().display().to_string(), format!("has no `{}` checkpoint", slot.name()))
+    })?;
+    let mut varmap = VarMap::new();
+    let renderer =
+        Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, device)?;
+    let cascade = Cascade::new(
+        seeded_var_builder(&varmap, config.run.seed, device),
+        &config.model,
+        config.data.crop_size,
+        renderer,
+    )?;
+    varmap.load(run.checkpoints().file_path(&side.weights))?;
+    Ok(cascade)
+}
+
 /// The weights of a run's checkpoint as a name → tensor map (for comparisons and inspection).
 pub fn checkpoint_weights(run: &RunDir, slot: Slot) -> Result<BTreeMap<String, Tensor>> {
     let side = run.checkpoints().load(slot)?.ok_or_else(|| {
