@@ -9,7 +9,7 @@ use candle_core::Device;
 use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
 use dprost::data::TrainingSet;
 use dprost::train::checkpoint::Slot;
-use dprost::train::run_dir::{MetricsRecord, RunDir};
+use dprost::train::run_dir::{MetricsRecord, RunDir, StageScore};
 use dprost::train::trainer::{checkpoint_weights, load_cascade, train, StopReason, TrainOptions};
 use dprost::train::validate::Validator;
 use std::path::Path;
@@ -85,9 +85,31 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     for f in ["config.json", "metrics.jsonl", "loss.png", "summary.json", "checkpoints/best.json"] {
         assert!(full.root().join(f).exists(), "{f}");
     }
-    let vals =
-        full.read_metrics().unwrap().into_iter().filter(|r| matches!(r, MetricsRecord::Validation { .. }));
-    assert_eq!(vals.count(), 2, "validation after each epoch");
+    let vals: Vec<_> = full
+        .read_metrics()
+        .unwrap()
+        .into_iter()
+        .filter(|r| matches!(r, MetricsRecord::Validation { .. }))
+        .collect();
+    assert_eq!(vals.len(), 2, "validation after each epoch");
+    // The last checkpoint, loaded again, scores the validation part exactly as the run's last validation did.
+    let set = Arc::new(TrainingSet::open(&config.data, config.run.seed, config.validation.fraction).unwrap());
+    let cascade = load_cascade(&config, &set, &full, Slot::Last, &Device::Cpu).unwrap();
+    let scores = Validator::new(&set, &config).unwrap().run(&cascade, &set, &config, &Device::Cpu).unwrap();
+    let MetricsRecord::Validation { initial, stages, .. } = &vals[1] else { unreachable!() };
+    let close = |a: &StageScore, b: &StageScore| {
+        let v = |s: &StageScore| [s.add_01d, s.proj2d_5px, s.re_deg, s.te_mm];
+        v(a).iter().zip(v(b)).all(|(x, y)| (x - y).abs() <= 1e-12 * y.abs().max(1.0))
+    };
+    assert!(close(&scores.0, initial), "{:?} vs {initial:?}", scores.0);
+    assert!(scores.1.iter().zip(stages).all(|(a, b)| close(a, b)), "{:?} vs {stages:?}", scores.1);
+    // The whole test split, every instance in the validation role.
+    let test = Arc::new(TrainingSet::open_for_evaluation(&config.data, &config.data.pbr).unwrap());
+    assert_eq!((test.validation.len(), test.train.len()), (4, 0));
+    let (initial, stages) =
+        Validator::new(&test, &config).unwrap().run(&cascade, &test, &config, &Device::Cpu).unwrap();
+    assert_eq!(stages.len(), 2);
+    assert!(initial.re_deg > 0.0 && initial.te_mm.is_finite() && stages[1].te_mm.is_finite());
 }
 
 /// Run by `killed_run_resumes_to_the_same_weights` in a child process, which it kills mid-run.
