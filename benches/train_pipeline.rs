@@ -1,0 +1,171 @@
+//! The whole training step of the cascade at the paper's sizes (batch 14 = 7 real + 7 PBR, 128-px crops,
+//! N_z 64, a 128³ reference, two ResNet34 stages): samples/s and the share of a step spent in data
+//! loading, the grid, the projector, the networks' forward, and loss + backward + Adam; the loader's
+//! production rate against the step's consumption rate; inference latency per stage at batch 1.
+//!
+//! `cargo bench --bench train_pipeline` (data: the demo dataset under data/demo, made if missing; the
+//! reference is a synthetic 128³ ball, since the projector's cost does not depend on its colours).
+//! `TRAIN_PIPELINE_ITERS` (default 2) sets the measured iterations of the slow parts,
+//! `TRAIN_PIPELINE_BACKBONE=resnet18` and `TRAIN_PIPELINE_CROP=64` give the demo's sizes.
+
+mod common;
+
+#[global_allocator]
+static ALLOC: common::CountingAlloc = common::CountingAlloc;
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use dprost::config::{Backbone, LossConfig, ModelConfig, SplitConfig, TrainConfig};
+use dprost::data::{make_batch, plan_epoch, BatchTensors, Loader, TrainingSet};
+use dprost::grid::{object_grid, rays};
+use dprost::model::init::seeded_var_builder;
+use dprost::model::loss::cascade_loss;
+use dprost::model::{Cascade, Renderer};
+use dprost::nn::adam::{Adam, AdamConfig};
+use dprost::projector::{project, ProjectorKind, Volume};
+use std::sync::Arc;
+use std::time::Instant;
+
+fn env(name: &str, default: &str) -> String {
+    std::env::var(name).unwrap_or_else(|_| default.to_string())
+}
+
+/// A ball of radius 0.9 in an S³ volume, coloured by position.
+fn ball(s: usize) -> anyhow::Result<Volume> {
+    let c = |i: usize| -1.0 + (2 * i + 1) as f32 / s as f32;
+    let mut mask = vec![0f32; s * s * s];
+    let mut rgb = vec![0f32; 3 * s * s * s];
+    for z in 0..s {
+        for y in 0..s {
+            for x in 0..s {
+                let i = (z * s + y) * s + x;
+                if c(x).powi(2) + c(y).powi(2) + c(z).powi(2) < 0.81 {
+                    mask[i] = 1.0;
+                    for (ch, v) in [c(x), c(y), c(z)].into_iter().enumerate() {
+                        rgb[ch * s * s * s + i] = 0.5 + 0.5 * v;
+                    }
+                }
+            }
+        }
+    }
+    Ok(Volume::new(
+        Tensor::from_vec(rgb, (1, 3, s, s, s), &Device::Cpu)?,
+        Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu)?,
+    )?)
+}
+
+fn main() -> anyhow::Result<()> {
+    let iters: usize = env("TRAIN_PIPELINE_ITERS", "2").parse()?;
+    let crop: usize = env("TRAIN_PIPELINE_CROP", "128").parse()?;
+    let backbone = if env("TRAIN_PIPELINE_BACKBONE", "resnet34") == "resnet18" {
+        Backbone::Resnet18
+    } else {
+        Backbone::Resnet34
+    };
+    let (n_z, s_ref) = (64, 128);
+    let dir = dprost::synth::ensure_demo_data(
+        &dprost::synth::default_demo_dir(),
+        &dprost::synth::SynthConfig::demo_default(),
+    )?;
+    let mut config = TrainConfig::default();
+    config.data.root = dir;
+    config.data.real = SplitConfig { split: "train".into(), ..SplitConfig::default() };
+    config.data.pbr = SplitConfig { split: "train_pbr".into(), ..SplitConfig::default() };
+    config.data.crop_size = crop;
+    config.model = ModelConfig { backbone, n_z, ..ModelConfig::default() };
+    let batch = config.batch_size();
+    println!(
+        "paper sizes: batch {batch} (7 + 7), crop {crop}, N_z {n_z}, reference {s_ref}³, 2 × {backbone:?}"
+    );
+    let set = Arc::new(TrainingSet::open(&config.data, 0, 0.0)?);
+    let plans = plan_epoch(&set, &config.data, 0, 0);
+
+    let load = common::measure("data: load + crop one batch (1 thread)", 5, || {
+        make_batch(&set, &config.data, 0, &plans[1], true).map(|_| ()).unwrap_or(());
+    });
+    let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
+    let mut b = BatchTensors::new(&samples, &Device::Cpu)?;
+    b.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &Device::Cpu)?;
+    let vol = ball(s_ref)?;
+    let cascade_rays = rays(&b.k_crop, crop)?;
+    let varmap = VarMap::new();
+    let cascade = Cascade::new(
+        seeded_var_builder(&varmap, 0, &Device::Cpu),
+        &config.model,
+        crop,
+        Renderer::Volume { volume: vol.clone(), kind: ProjectorKind::Fused, tau: 0.5 },
+    )?;
+    let (r0, t0) = cascade.initial_pose(&b)?;
+    let grid = common::measure("grid: rays + object grid, batch 14", 5, || {
+        let r = rays(&b.k_crop, crop).and_then(|r| object_grid(&r, &r0, &t0, n_z));
+        drop(r);
+    });
+    let g = object_grid(&cascade_rays, &r0, &t0, n_z)?;
+    let proj = common::measure("projector: fused forward, batch 14", 3, || {
+        drop(project(&vol, &b.obj_index, &g, 0.5, ProjectorKind::Fused));
+    });
+    let fwd = common::measure("cascade forward (2 stages, train mode)", iters, || {
+        drop(cascade.forward(&b, true));
+    });
+    let mut vars: Vec<_> = varmap
+        .data()
+        .lock()
+        .map_err(|_| anyhow::anyhow!("lock"))?
+        .iter()
+        .filter(|(n, _)| !n.contains("running_"))
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut adam = Adam::new(vars, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
+    let loss_cfg = LossConfig::default();
+    let mut step = || -> anyhow::Result<()> {
+        let out = cascade.forward(&b, true)?;
+        let loss = cascade_loss(&out, &b, &loss_cfg, n_z, None)?;
+        let grads = loss.total.backward()?;
+        adam.step(&grads)?;
+        Ok(())
+    };
+    let full = common::measure("training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
+    let step_ms = full.median_ms + load.median_ms;
+    println!(
+        "training samples/s at batch {batch}: {:.2} (data on the training thread), {:.2} (data prefetched)",
+        batch as f64 * 1e3 / step_ms,
+        batch as f64 * 1e3 / full.median_ms
+    );
+    let net_fwd = (fwd.median_ms - 2.0 * (grid.median_ms + proj.median_ms)).max(0.0);
+    let rest = (full.median_ms - fwd.median_ms).max(0.0);
+    println!("share of a step (data inline): data {:.1} %, grid {:.1} % (×2 stages), projector {:.1} % (×2), networks forward {:.1} %, loss + backward + Adam {:.1} %",
+        100.0 * load.median_ms / step_ms,
+        100.0 * 2.0 * grid.median_ms / step_ms,
+        100.0 * 2.0 * proj.median_ms / step_ms,
+        100.0 * net_fwd / step_ms,
+        100.0 * rest / step_ms);
+
+    let workers = 2;
+    let n = plans.len().min(8);
+    let t = Instant::now();
+    let loader =
+        Loader::new(set.clone(), Arc::new(config.data.clone()), 0, plans[..n].to_vec(), true, workers, n);
+    let produced: usize = loader.map(|b| b.map(|b| b.samples.len()).unwrap_or(0)).sum();
+    let per_batch = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    println!(
+        "loader: {produced} samples in {n} batches, {per_batch:.1} ms per batch produced with {workers} workers vs {:.1} ms per batch consumed by a step: {:.0}× headroom",
+        full.median_ms,
+        full.median_ms / per_batch
+    );
+
+    let one = BatchTensors {
+        crop: b.crop.narrow(0, 0, 1)?,
+        k_crop: b.k_crop.narrow(0, 0, 1)?,
+        k_full: b.k_full.narrow(0, 0, 1)?,
+        bbox: b.bbox.narrow(0, 0, 1)?,
+        r_gt: b.r_gt.narrow(0, 0, 1)?,
+        t_gt: b.t_gt.narrow(0, 0, 1)?,
+        obj_index: b.obj_index.narrow(0, 0, 1)?,
+    };
+    let infer = common::measure("inference, batch 1, eval mode (2 stages)", 5, || {
+        drop(cascade.forward(&one, false));
+    });
+    println!("inference latency per stage at batch 1: {:.1} ms", infer.median_ms / 2.0);
+    Ok(())
+}
