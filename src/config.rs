@@ -211,6 +211,9 @@ pub struct ValidationConfig {
     pub every_epochs: usize,
     /// Batch size of the validation passes.
     pub batch_size: usize,
+    /// A split of `data.root` (e.g. "test") on which the `best` checkpoint is also scored when the run
+    /// ends, with the validation's seeded noisy GT boxes; absent = none. It does not change training.
+    pub test_split: Option<String>,
 }
 
 /// Run-level settings.
@@ -296,7 +299,7 @@ impl Default for OptimConfig {
 
 impl Default for ValidationConfig {
     fn default() -> Self {
-        ValidationConfig { fraction: 0.1, every_epochs: 50, batch_size: 16 }
+        ValidationConfig { fraction: 0.1, every_epochs: 50, batch_size: 16, test_split: None }
     }
 }
 
@@ -495,14 +498,15 @@ impl TrainConfig {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// A hash of everything that determines the training result: the config less the device and the
-    /// data-loading thread settings (which do not change results).
+    /// A hash of everything that determines the training result: the config less the device, the
+    /// data-loading thread settings and the final test split (which do not change results).
     pub fn result_hash(&self) -> String {
         let mut c = self.clone();
         c.run.device = String::new();
         c.run.workers = 0;
         c.run.prefetch = 1;
         c.run.dir = None;
+        c.validation.test_split = None;
         format!("{:016x}", fnv1a64(serde_json::to_string(&c).unwrap_or_default().as_bytes()))
     }
 }

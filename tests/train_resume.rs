@@ -78,7 +78,9 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     assert_eq!((side.progress.epoch, side.progress.batch, side.progress.step), (0, 2, 2), "mid-epoch");
     let (reopened, stored) = RunDir::open(part.root()).unwrap();
     assert_eq!(stored, config);
-    let s = train(&stored, &reopened, true, &TrainOptions::default()).unwrap();
+    let mut with_test = stored.clone();
+    with_test.validation.test_split = Some("test".into());
+    let s = train(&with_test, &reopened, true, &TrainOptions::default()).unwrap();
     assert_eq!((s.stopped, s.steps, s.epochs_done), (StopReason::Finished, 6, 2));
     same_weights(&full, &reopened);
     assert_eq!(train_losses(&full), train_losses(&reopened), "the resumed run logs the same losses");
@@ -103,13 +105,12 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     };
     assert!(close(&scores.0, initial), "{:?} vs {initial:?}", scores.0);
     assert!(scores.1.iter().zip(stages).all(|(a, b)| close(a, b)), "{:?} vs {stages:?}", scores.1);
-    // The whole test split, every instance in the validation role.
-    let test = Arc::new(TrainingSet::open_for_evaluation(&config.data, &config.data.pbr).unwrap());
-    assert_eq!((test.validation.len(), test.train.len()), (4, 0));
-    let (initial, stages) =
-        Validator::new(&test, &config).unwrap().run(&cascade, &test, &config, &Device::Cpu).unwrap();
+    // The test split scored with the best checkpoint at the end, every instance in the validation role.
+    let (initial, stages) = s.test.expect("validation.test_split was set");
     assert_eq!(stages.len(), 2);
     assert!(initial.re_deg > 0.0 && initial.te_mm.is_finite() && stages[1].te_mm.is_finite());
+    let test = TrainingSet::open_for_evaluation(&config.data, &config.data.pbr).unwrap();
+    assert_eq!((test.validation.len(), test.train.len()), (4, 0));
 }
 
 /// Run by `killed_run_resumes_to_the_same_weights` in a child process, which it kills mid-run.

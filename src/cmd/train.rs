@@ -102,7 +102,7 @@ fn print_summary(s: &TrainSummary, dir: &Path) {
         );
         let row = |name: String, v: &dprost::train::run_dir::StageScore| {
             println!(
-                "{name:<10} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
+                "{name:<11} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
                 100.0 * v.add_01d,
                 100.0 * v.proj2d_5px,
                 v.re_deg,

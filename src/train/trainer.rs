@@ -2,7 +2,7 @@
 //! metrics.jsonl, validation choosing `best`, `last` checkpoints at epoch ends (and on request), exact
 //! resume, Ctrl-C and NaN handling, a progress bar and a summary.
 
-use crate::config::{DeviceSpec, LossKind, TrainConfig};
+use crate::config::{DeviceSpec, LossKind, SplitConfig, TrainConfig};
 use crate::data::{plan_epoch, BatchTensors, Loader, TrainingSet};
 use crate::error::{Error, Result};
 use crate::model::init::seeded_var_builder;
@@ -65,6 +65,8 @@ pub struct TrainSummary {
     pub best_score: Option<f64>,
     /// The last validation: the initial pose's scores and each stage's.
     pub last_validation: Option<(StageScore, Vec<StageScore>)>,
+    /// The `best` checkpoint's scores on `validation.test_split` (initial pose, each stage), if asked for.
+    pub test: Option<(StageScore, Vec<StageScore>)>,
 }
 
 /// The candle device a config names.
@@ -221,7 +223,12 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         );
         window.waited = Duration::ZERO;
         let step_start = Instant::now();
-        while let Some(batch) = loader.next_batch() {
+        loop {
+            if opts.max_steps.is_some_and(|m| step >= m) {
+                stopped = StopReason::MaxSteps;
+                break 'epochs;
+            }
+            let Some(batch) = loader.next_batch() else { break };
             let batch = batch?;
             let bt = BatchTensors::new(&batch.samples, &device)?;
             let out = cascade.forward(&bt, true)?;
@@ -352,6 +359,20 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     }
     bar.finish_and_clear();
     crate::plot::write_loss_curve(&run.read_metrics()?, &run.plot_path())?;
+    let test = match &config.validation.test_split {
+        Some(split) => {
+            let sc = SplitConfig { split: split.clone(), root: None, lists: Vec::new() };
+            let test_set = Arc::new(TrainingSet::open_for_evaluation(&config.data, &sc)?);
+            let best_cascade = load_cascade(config, &test_set, run, Slot::Best, &device)?;
+            let scores = Validator::new(&test_set, config)?.run(&best_cascade, &test_set, config, &device)?;
+            tracing::info!(
+                "{} instances of split {split} scored with the best checkpoint",
+                test_set.validation.len()
+            );
+            Some(scores)
+        }
+        None => None,
+    };
     let train_s = train_time.as_secs_f64().max(1e-9);
     let summary = TrainSummary {
         stopped,
@@ -363,6 +384,7 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         last_loss: if last_loss.is_empty() { window.means() } else { last_loss },
         best_score: best,
         last_validation,
+        test,
     };
     crate::fsutil::write_json_atomic(&run.summary_path(), &summary)?;
     Ok(summary)
