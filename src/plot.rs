@@ -100,7 +100,16 @@ pub fn render_loss_curve(records: &[MetricsRecord], width: u32, height: u32) -> 
             .x_desc("step")
             .y_desc("loss (radius units)")
             .label_style(("sans-serif", 14))
-            .y_label_formatter(&|v| format!("{v:.3}"))
+            .y_labels(6)
+            .y_label_formatter(&|v| {
+                if *v >= 10.0 {
+                    format!("{v:.0}")
+                } else if *v >= 1.0 {
+                    format!("{v:.1}")
+                } else {
+                    format!("{v:.3}")
+                }
+            })
             .x_label_formatter(&|v| format!("{v:.0}"))
             .draw()
             .map_err(|e| draw_err(e.to_string()))?;

@@ -7,22 +7,28 @@ use rand_distr::StandardNormal;
 
 /// Augments a planar [3, size, size] crop in place. Each factor is drawn uniformly from [1 − a, 1 + a] with
 /// `a` the config's amplitude; contrast scales about the crop's mean grey, saturation about each pixel's
-/// grey (ITU-R 601 luma weights).
+/// grey (ITU-R 601 luma weights); a zero amplitude leaves its step out.
 pub fn augment<R: Rng>(crop: &mut [f32], size: usize, cfg: &AugmentConfig, rng: &mut R) {
     let n = size * size;
     let mut factor = |a: f64| if a > 0.0 { rng.random_range(1.0 - a..=1.0 + a) as f32 } else { 1.0 };
     let brightness = factor(cfg.brightness);
     let contrast = factor(cfg.contrast);
     let saturation = factor(cfg.saturation);
-    crop.iter_mut().for_each(|v| *v *= brightness);
     let grey = |c: &[f32], i: usize| 0.299 * c[i] + 0.587 * c[n + i] + 0.114 * c[2 * n + i];
-    let mean = (0..n).map(|i| grey(crop, i)).sum::<f32>() / n as f32;
-    crop.iter_mut().for_each(|v| *v = (*v - mean) * contrast + mean);
-    for i in 0..n {
-        let g = grey(crop, i);
-        for c in 0..3 {
-            let v = &mut crop[c * n + i];
-            *v = g + (*v - g) * saturation;
+    if cfg.brightness > 0.0 {
+        crop.iter_mut().for_each(|v| *v *= brightness);
+    }
+    if cfg.contrast > 0.0 {
+        let mean = (0..n).map(|i| grey(crop, i)).sum::<f32>() / n as f32;
+        crop.iter_mut().for_each(|v| *v = (*v - mean) * contrast + mean);
+    }
+    if cfg.saturation > 0.0 {
+        for i in 0..n {
+            let g = grey(crop, i);
+            for c in 0..3 {
+                let v = &mut crop[c * n + i];
+                *v = g + (*v - g) * saturation;
+            }
         }
     }
     let std = cfg.noise as f32;
