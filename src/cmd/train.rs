@@ -95,11 +95,9 @@ fn print_summary(s: &TrainSummary, dir: &Path) {
     for (i, l) in s.last_loss.iter().enumerate() {
         println!("stage {} loss: GM {:.4} GD {:.4}", i + 1, l.gm, l.gd);
     }
-    if let Some((initial, stages)) = &s.last_validation {
-        println!(
-            "{:<10} {:>10} {:>10} {:>9} {:>9}",
-            "validation", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)"
-        );
+    for (title, scores) in [("validation", &s.last_validation), ("test (best)", &s.test)] {
+        let Some((initial, stages)) = scores else { continue };
+        println!("{title:<11} {:>11} {:>10} {:>9} {:>9}", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)");
         let row = |name: String, v: &dprost::train::run_dir::StageScore| {
             println!(
                 "{name:<11} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
