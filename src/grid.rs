@@ -90,14 +90,22 @@ pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<
     check_dims(t, "grid::object_grid: t", "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
     check_float(rays, "grid::object_grid: rays")?;
     let steps = depth_steps(n_z, rays.dtype(), rays.device())?;
-    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?; // [B,1]
+    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?;
     let depth = dist.broadcast_add(&steps.unsqueeze(0)?)?; // [B,Z]
-                                                           // Row vectors: (Rᵀ d)ᵀ = dᵀ R, so one small matmul per batch rotates every ray and t.
-    let rotated = rays.reshape((b, h * w, 3))?.matmul(r)?; // [B,HW,3]
-    let t_obj = t.unsqueeze(1)?.matmul(r)?; // [B,1,3]
-    let grid = rotated
-        .reshape((b, h, w, 1, 3))?
-        .broadcast_mul(&depth.reshape((b, 1, 1, n_z, 1))?)?
-        .broadcast_sub(&t_obj.reshape((b, 1, 1, 1, 3))?)?;
+
+    // Row vectors: (Rᵀ d)ᵀ = dᵀ R, so one small matmul per batch rotates every ray ([B,HW,3]) and t.
+    let rotated = rays.reshape((b, h * w, 3))?.matmul(r)?;
+    let t_obj = t.unsqueeze(1)?.matmul(r)?;
+
+    // G[b, ray, n, :] = depth[b,n]·rotated[b,ray,:] − t_obj[b,:] as one GEMM per batch that writes the big
+    // tensor once: [rotated | 1] [B,HW,4] times M [B,4,N_z·3], with M[k, 3n+a] = depth[b,n]·δ(k,a) for
+    // k < 3 and M[3, 3n+a] = −t_obj[b,a]. Its backward is two GEMMs as well.
+    let eye = Tensor::eye(3, rays.dtype(), rays.device())?.reshape((1, 3, 1, 3))?;
+    let scale = depth.reshape((b, 1, n_z, 1))?.broadcast_mul(&eye)?.reshape((b, 3, n_z * 3))?;
+    let shift = t_obj.neg()?.unsqueeze(2)?.broadcast_as((b, 1, n_z, 3))?.reshape((b, 1, n_z * 3))?;
+    let m = Tensor::cat(&[&scale, &shift], 1)?; // [B,4,N_z·3]
+    let ones = Tensor::ones((b, h * w, 1), rays.dtype(), rays.device())?;
+    let homogeneous = Tensor::cat(&[&rotated, &ones], 2)?; // [B,HW,4]
+    let grid = homogeneous.matmul(&m)?.reshape((b, h, w, n_z, 3))?;
     Ok(grid)
 }

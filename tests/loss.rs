@@ -65,14 +65,14 @@ fn gm_equals_an_explicit_mean_of_distances() {
     let c: Vec<f64> = (0..b * 5 * 7 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
     let gm =
         values(&grid_matching(&tensor(a.clone(), &[b, 5, 7, 3]), &tensor(c.clone(), &[b, 5, 7, 3])).unwrap());
-    for s in 0..b {
+    for (s, &value) in gm.iter().enumerate() {
         let mut sum = 0.0;
         for p in 0..35 {
             let o = (s * 35 + p) * 3;
             sum += ((a[o] - c[o]).powi(2) + (a[o + 1] - c[o + 1]).powi(2) + (a[o + 2] - c[o + 2]).powi(2))
                 .sqrt();
         }
-        assert!((gm[s] - sum / 35.0).abs() < 1e-9);
+        assert!((value - sum / 35.0).abs() < 1e-9);
     }
 }
 

@@ -1,0 +1,134 @@
+//! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
+//! on the CPU, f32. Prints median/min wall time and peak heap per measurement, and the fused projector's
+//! speed-up over the reference measured in the same run. Paper anchors (RTX 2080 Ti, per refinement step):
+//! grid generator 0.22 ms, projector 2.06 ms.
+//!
+//! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
+
+mod common;
+
+#[global_allocator]
+static ALLOC: common::CountingAlloc = common::CountingAlloc;
+
+use candle_core::{DType, Device, Tensor, Var};
+use dprost::grid::{object_grid, rays};
+use dprost::loss::grid_matching;
+use dprost::projector::{project, ProjectorKind, Volume, DEFAULT_TAU};
+
+const SIZE: usize = 128;
+const N_Z: usize = 64;
+const S: usize = 128;
+/// Two objects in the batch, so the per-sample volume index is exercised.
+const VOLUMES: usize = 2;
+
+/// Ellipsoids with a linear colour field: the rays that meet them stop about a third of the way in.
+fn volume(device: &Device) -> dprost::Result<Volume> {
+    let mut mask = vec![0f32; VOLUMES * S * S * S];
+    let mut rgb = vec![0f32; VOLUMES * 3 * S * S * S];
+    let c = |i: usize| -1.0 + (2 * i + 1) as f32 / S as f32;
+    for v in 0..VOLUMES {
+        let axes = [0.9 - 0.1 * v as f32, 0.7, 0.55];
+        for z in 0..S {
+            for y in 0..S {
+                for x in 0..S {
+                    let p = [c(x), c(y), c(z)];
+                    let q: f32 = (0..3).map(|a| (p[a] / axes[a]).powi(2)).sum();
+                    let o = (z * S + y) * S + x;
+                    mask[v * S * S * S + o] = if q <= 1.0 { 1.0 } else { 0.0 };
+                    for ch in 0..3 {
+                        rgb[(v * 3 + ch) * S * S * S + o] = 0.5 + 0.4 * p[ch];
+                    }
+                }
+            }
+        }
+    }
+    Volume::new(
+        Tensor::from_vec(rgb, (VOLUMES, 3, S, S, S), device)?,
+        Tensor::from_vec(mask, (VOLUMES, S, S, S), device)?,
+    )
+}
+
+/// B poses near the optical axis and crop intrinsics in which the unit sphere fills ~90 % of the crop.
+fn poses(b: usize, device: &Device) -> dprost::Result<(Tensor, Tensor, Tensor)> {
+    let mut r = Vec::new();
+    let mut t = Vec::new();
+    let mut k = Vec::new();
+    for i in 0..b {
+        let a = 0.3 * i as f32;
+        let (s, c) = a.sin_cos();
+        r.extend([c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c]);
+        let (tx, ty, tz) = (0.05 * i as f32 - 0.3, 0.1, 6.0 + 0.2 * i as f32);
+        t.extend([tx, ty, tz]);
+        let f = 0.45 * SIZE as f32 * tz;
+        let half = SIZE as f32 / 2.0;
+        k.extend([f, 0.0, half - f * tx / tz, 0.0, f, half - f * ty / tz, 0.0, 0.0, 1.0]);
+    }
+    Ok((
+        Tensor::from_vec(r, (b, 3, 3), device)?,
+        Tensor::from_vec(t, (b, 3), device)?,
+        Tensor::from_vec(k, (b, 3, 3), device)?,
+    ))
+}
+
+fn main() -> dprost::Result<()> {
+    let device = Device::Cpu;
+    let b: usize = std::env::var("DPROST_BENCH_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(14);
+    println!(
+        "B = {b}, crop {SIZE}×{SIZE}, N_z = {N_Z}, S = {S}, {VOLUMES} volumes, f32, {} rayon threads",
+        rayon::current_num_threads()
+    );
+    let vol = volume(&device)?;
+    let (r, t, k) = poses(b, &device)?;
+    let index = Tensor::from_vec((0..b as u32).map(|i| i % VOLUMES as u32).collect::<Vec<_>>(), b, &device)?;
+
+    let grid_time = common::measure("grid generator (rays + object grid)", 10, || {
+        let d = rays(&k, SIZE).expect("rays");
+        object_grid(&d, &r, &t, N_Z).expect("grid");
+    });
+
+    let d = rays(&k, SIZE)?;
+    let t_gt = (&t + 0.05)?;
+    let gt = object_grid(&d, &r, &t_gt, N_Z)?;
+    let (r_var, t_var) = (Var::from_tensor(&r)?, Var::from_tensor(&t)?);
+    common::measure("GM loss forward + backward (grid included)", 5, || {
+        let g = object_grid(&d, r_var.as_tensor(), t_var.as_tensor(), N_Z).expect("grid");
+        let loss = grid_matching(&g, &gt).expect("gm").mean_all().expect("mean");
+        loss.backward().expect("backward");
+    });
+
+    let grid = object_grid(&d, &r, &t, N_Z)?;
+    let render = project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused)?;
+    let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+    println!("{:.1} % of rays hit", 100.0 * hits / (b * SIZE * SIZE) as f64);
+    let fused = common::measure("projector forward, fused", 5, || {
+        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused).expect("fused");
+    });
+    let reference = common::measure("projector forward, reference", 3, || {
+        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Reference).expect("reference");
+    });
+
+    let rgb_var = Var::from_tensor(&vol.rgb)?;
+    let grid_var = Var::from_tensor(&grid)?;
+    let tracked = Volume { rgb: rgb_var.as_tensor().clone(), mask: vol.mask.clone() };
+    let fwd_bwd = |kind| {
+        let out = project(&tracked, &index, grid_var.as_tensor(), DEFAULT_TAU, kind).expect("project");
+        out.rgb.sum_all().expect("sum").backward().expect("backward");
+    };
+    let fused_bwd =
+        common::measure("projector forward + backward, fused", 3, || fwd_bwd(ProjectorKind::Fused));
+    let reference_bwd =
+        common::measure("projector forward + backward, reference", 2, || fwd_bwd(ProjectorKind::Reference));
+
+    println!(
+        "fused speed-up: forward {:.1}×, forward + backward {:.1}×; peak memory reference/fused {:.0}× forward",
+        reference.median_ms / fused.median_ms,
+        reference_bwd.median_ms / fused_bwd.median_ms,
+        reference.peak_mib / fused.peak_mib.max(1e-3),
+    );
+    println!(
+        "vs paper GPU anchors: grid {:.0}× the 0.22 ms, fused projector {:.0}× the 2.06 ms",
+        grid_time.median_ms / 0.22,
+        fused.median_ms / 2.06
+    );
+    Ok(())
+}
