@@ -12,7 +12,7 @@ static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor, Var};
 use dprost::grid::{object_grid, rays};
-use dprost::loss::grid_matching;
+use dprost::loss::{grid_matching, grid_matching_stock};
 use dprost::projector::{project, ProjectorKind, Volume, DEFAULT_TAU};
 
 const SIZE: usize = 128;
@@ -90,11 +90,14 @@ fn main() -> dprost::Result<()> {
     let t_gt = (&t + 0.05)?;
     let gt = object_grid(&d, &r, &t_gt, N_Z)?;
     let (r_var, t_var) = (Var::from_tensor(&r)?, Var::from_tensor(&t)?);
-    common::measure("GM loss forward + backward (grid included)", 5, || {
+    let gm = |stock: bool| {
         let g = object_grid(&d, r_var.as_tensor(), t_var.as_tensor(), N_Z).expect("grid");
-        let loss = grid_matching(&g, &gt).expect("gm").mean_all().expect("mean");
-        loss.backward().expect("backward");
-    });
+        let loss = if stock { grid_matching_stock(&g, &gt) } else { grid_matching(&g, &gt) };
+        loss.expect("gm").mean_all().expect("mean").backward().expect("backward");
+    };
+    let gm_fused = common::measure("GM loss fwd + bwd incl. grid, fused CPU GM", 5, || gm(false));
+    let gm_stock = common::measure("GM loss fwd + bwd incl. grid, stock ops GM", 3, || gm(true));
+    println!("fused GM speed-up (grid included): {:.1}×", gm_stock.median_ms / gm_fused.median_ms);
 
     let grid = object_grid(&d, &r, &t, N_Z)?;
     let render = project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused)?;

@@ -4,7 +4,7 @@ mod support;
 
 use candle_core::{DType, Device, Tensor};
 use dprost::grid::{object_grid, rays};
-use dprost::loss::{grid_distance, grid_matching, point_matching};
+use dprost::loss::{grid_distance, grid_matching, grid_matching_stock, point_matching};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -77,6 +77,25 @@ fn gm_equals_an_explicit_mean_of_distances() {
 }
 
 #[test]
+fn fused_and_stock_gm_agree_in_f32_and_f64() {
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    let a = tensor((0..3 * 6 * 4 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 6, 4, 3]);
+    let c = tensor((0..3 * 6 * 4 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 6, 4, 3]);
+    let w = tensor(vec![0.5, -1.0, 2.0], &[3]);
+    for dtype in [DType::F64, DType::F32] {
+        let (a, c, w) = (a.to_dtype(dtype).unwrap(), c.to_dtype(dtype).unwrap(), w.to_dtype(dtype).unwrap());
+        let fused = values(&grid_matching(&a, &c).unwrap());
+        let stock = values(&grid_matching_stock(&a, &c).unwrap());
+        assert!(fused.iter().zip(&stock).all(|(x, y)| (x - y).abs() < 1e-6));
+        let grad = |f: fn(&Tensor, &Tensor) -> dprost::Result<Tensor>| {
+            values(&support::autograd(&|x| f(x, &c).map_err(wrap)?.mul(&w), &a))
+        };
+        let (gf, gs) = (grad(grid_matching), grad(grid_matching_stock));
+        assert!(gf.iter().zip(&gs).all(|(x, y)| (x - y).abs() < 1e-6), "{dtype:?} gradients differ");
+    }
+}
+
+#[test]
 fn pm_equals_an_explicit_mean_of_vertex_distances() {
     let mut rng = ChaCha8Rng::seed_from_u64(22);
     let b = 2;
@@ -124,6 +143,9 @@ fn loss_gradients_match_finite_differences() {
     support::assert_gradient(&gm_r, &r, 1e-6, 1e-6, 1e-9);
     let gm_t = |x: &Tensor| grid_matching(&object_grid(&d, &r, x, 4).map_err(wrap)?, &g_gt).map_err(wrap);
     support::assert_gradient(&gm_t, &t, 1e-6, 1e-6, 1e-9);
+    let stock_r =
+        |x: &Tensor| grid_matching_stock(&object_grid(&d, x, &t, 4).map_err(wrap)?, &g_gt).map_err(wrap);
+    support::assert_gradient(&stock_r, &r, 1e-6, 1e-6, 1e-9);
     let gd = |x: &Tensor| grid_distance(x, &t_gt).map_err(wrap);
     support::assert_gradient(&gd, &t, 1e-6, 1e-6, 1e-9);
     let p = tensor((0..8 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[8, 3]);
