@@ -1,6 +1,6 @@
 //! The grid generator of DProST (paper §3.2, DESIGN.md "Grid generator"), built from candle ops.
 //!
-//! Rays pass through crop-pixel centres: d(i, j) = normalise(K_crop⁻¹ · [j + 0.5, i + 0.5, 1]ᵀ). Along each
+//! Rays pass through crop-pixel centres: d(i, j) = normalise(K_crop⁻¹ · `[j + 0.5, i + 0.5, 1]`ᵀ). Along each
 //! ray the depth steps s_n = 2n/N_z − 1 (n = 0 … N_z−1, nearest first) are pushed by the distance ‖t‖, so the
 //! camera-space point is p = (‖t‖ + s_n)·d, and the object-space grid is G_obj = Rᵀ(p − t). Everything is
 //! batched and differentiable with respect to R and t on any device; lengths are in radius units.
@@ -36,10 +36,10 @@ pub(crate) fn check_float(t: &Tensor, what: &str) -> Result<()> {
     }
 }
 
-/// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` [B,3,3].
+/// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` `[B,3,3]`.
 ///
-/// Returns [B, size, size, 3] (row i, column j), in the dtype and on the device of `k_crop`. The inverse of
-/// K is the upper-triangular one, so a skew entry K[0,1] is honoured; the last row must be (0, 0, 1).
+/// Returns `[B, size, size, 3]` (row i, column j), in the dtype and on the device of `k_crop`. The inverse of
+/// K is the upper-triangular one, so a skew entry `K[0,1]` is honoured; the last row must be (0, 0, 1).
 pub fn rays(k_crop: &Tensor, size: usize) -> Result<Tensor> {
     let dims = check_dims(k_crop, "grid::rays: k_crop", "[B,3,3]", &[None, Some(3), Some(3)])?;
     check_float(k_crop, "grid::rays: k_crop")?;
@@ -70,7 +70,7 @@ fn pixel_centres(size: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     Ok(Tensor::arange(0u32, size as u32, device)?.to_dtype(dtype)?.affine(1.0, 0.5)?)
 }
 
-/// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: [N_z].
+/// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: `[N_z]`.
 pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     if n_z == 0 {
         return Err(Error::invalid("grid::depth_steps: n_z", "the number of depth steps must be at least 1"));
@@ -78,10 +78,10 @@ pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> 
     Ok(Tensor::arange(0u32, n_z as u32, device)?.to_dtype(dtype)?.affine(2.0 / n_z as f64, -1.0)?)
 }
 
-/// The object-space grid G_obj = Rᵀ((‖t‖ + s_n)·d − t) for rays `rays` [B,H,W,3], rotation `r` [B,3,3]
-/// (model → camera) and translation `t` [B,3] in radius units, with `n_z` depth steps.
+/// The object-space grid G_obj = Rᵀ((‖t‖ + s_n)·d − t) for rays `rays` `[B,H,W,3]`, rotation `r` `[B,3,3]`
+/// (model → camera) and translation `t` `[B,3]` in radius units, with `n_z` depth steps.
 ///
-/// Returns [B, H, W, N_z, 3], differentiable with respect to `r` and `t`. The slab [‖t‖ − 1, ‖t‖ + 1 − 2/N_z]
+/// Returns `[B, H, W, N_z, 3]`, differentiable with respect to `r` and `t`. The slab `[‖t‖ − 1, ‖t‖ + 1 − 2/N_z]`
 /// along each ray contains every entry point of the unit sphere, so the visible surface is always sampled.
 pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
     let dims = check_dims(rays, "grid::object_grid: rays", "[B,H,W,3]", &[None, None, None, Some(3)])?;

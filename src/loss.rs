@@ -1,5 +1,5 @@
 //! The training losses of DProST (paper §3.5): grid matching (GM), grid distance (GD) and, as the ablation
-//! baseline, point matching (PM). Each returns one value per sample [B], is differentiable with respect to
+//! baseline, point matching (PM). Each returns one value per sample `[B]`, is differentiable with respect to
 //! the prediction, and detaches the ground truth. Lengths are in radius units.
 
 use crate::grid::{check_dims, check_float};
@@ -16,7 +16,7 @@ fn smooth_norm(v: &Tensor) -> Result<Tensor> {
     Ok((v.sqr()?.sum(D::Minus1)? + DISTANCE_EPS)?.sqrt()?)
 }
 
-/// GM: the mean over grid points of ‖G_pred − G_gt‖₂ per sample (paper Eq. 5), for grids [B, …, 3] built on
+/// GM: the mean over grid points of ‖G_pred − G_gt‖₂ per sample (paper Eq. 5), for grids `[B, …, 3]` built on
 /// the same rays (the same crop and K_crop). `gt` is detached. On the CPU this runs as one fused pass
 /// (forward and backward, f64 arithmetic); elsewhere as [`grid_matching_stock`], which gives the same values.
 pub fn grid_matching(pred: &Tensor, gt: &Tensor) -> Result<Tensor> {
@@ -64,7 +64,7 @@ fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout) -> candle_core::Re
     }
 }
 
-/// Fused GM over (pred, gt) → [B]; its backward runs [`GridMatchingGrad`].
+/// Fused GM over (pred, gt) → `[B]`; its backward runs [`GridMatchingGrad`].
 struct FusedGridMatching;
 
 impl FusedGridMatching {
@@ -124,7 +124,7 @@ impl CustomOp2 for FusedGridMatching {
     }
 }
 
-/// d GM / d pred = (g_b / P)·(p − g)/‖p − g‖ over (pred, gt, grad [B]).
+/// d GM / d pred = (g_b / P)·(p − g)/‖p − g‖ over (pred, gt, grad `[B]`).
 struct GridMatchingGrad;
 
 impl GridMatchingGrad {
@@ -169,7 +169,7 @@ impl CustomOp3 for GridMatchingGrad {
     }
 }
 
-/// GD: |‖t‖ − ‖t̄‖| per sample (paper Eq. 6) for translations `t`, `t_gt` [B,3]. `t_gt` is detached.
+/// GD: |‖t‖ − ‖t̄‖| per sample (paper Eq. 6) for translations `t`, `t_gt` `[B,3]`. `t_gt` is detached.
 pub fn grid_distance(t: &Tensor, t_gt: &Tensor) -> Result<Tensor> {
     let dims = check_dims(t, "loss::grid_distance: t", "[B,3]", &[None, Some(3)])?;
     check_dims(t_gt, "loss::grid_distance: t_gt", "[B,3] like t", &[Some(dims[0]), Some(3)])?;
@@ -180,7 +180,7 @@ pub fn grid_distance(t: &Tensor, t_gt: &Tensor) -> Result<Tensor> {
 }
 
 /// PM: the mean over model points of ‖(R p + t) − (R̄ p + t̄)‖₂ in camera space per sample, for `points`
-/// [B,P,3] (one point set per sample) or [P,3] (shared), rotations [B,3,3] and translations [B,3].
+/// `[B,P,3]` (one point set per sample) or `[P,3]` (shared), rotations `[B,3,3]` and translations `[B,3]`.
 /// The ground-truth pose is detached.
 pub fn point_matching(
     points: &Tensor,

@@ -8,13 +8,13 @@ use crate::rotation::rot6d_to_matrix;
 use crate::Result;
 use candle_core::Tensor;
 
-/// The element K[row, col] of every intrinsics matrix in `k` [B,3,3], as [B,1].
+/// The element K[row, col] of every intrinsics matrix in `k` `[B,3,3]`, as `[B,1]`.
 fn k_entry(k: &Tensor, row: usize, col: usize) -> Result<Tensor> {
     Ok(k.narrow(1, row, 1)?.narrow(2, col, 1)?.squeeze(2)?)
 }
 
-/// The initial translation t₀ [B,3] that fits the unit sphere into each box `bbox` [B,4] = (x, y, w, h) in
-/// full-image pixels, given the full-image intrinsics `k` [B,3,3] (supplementary Eq. 8–10 with d = 2):
+/// The initial translation t₀ `[B,3]` that fits the unit sphere into each box `bbox` `[B,4]` = (x, y, w, h) in
+/// full-image pixels, given the full-image intrinsics `k` `[B,3,3]` (supplementary Eq. 8–10 with d = 2):
 /// t_z = fx/w + fy/h, t_x = (c_x − p_x)·t_z/fx, t_y = (c_y − p_y)·t_z/fy, with (c_x, c_y) the box centre and
 /// (p_x, p_y) the principal point. A box that runs off the image needs no special case.
 pub fn initial_translation(bbox: &Tensor, k: &Tensor) -> Result<Tensor> {
@@ -37,8 +37,8 @@ pub fn initial_translation(bbox: &Tensor, k: &Tensor) -> Result<Tensor> {
     Ok(Tensor::cat(&[&tx, &ty, &tz], 1)?)
 }
 
-/// One cascade update of the pose (`r` [B,3,3], `t` [B,3]) by the network outputs `rot6` [B,6] and
-/// `trans` [B,3] = (o_x, o_y, o_z), for crops of `crop_size` pixels with intrinsics `k_crop` [B,3,3].
+/// One cascade update of the pose (`r` `[B,3,3]`, `t` `[B,3]`) by the network outputs `rot6` `[B,6]` and
+/// `trans` `[B,3]` = (o_x, o_y, o_z), for crops of `crop_size` pixels with intrinsics `k_crop` `[B,3,3]`.
 ///
 /// R_i = ΔR·R_{i−1} with ΔR = rot6d_to_matrix(rot6) (applied on the left, in the camera frame);
 /// v_x = crop_size·o_x and v_y = crop_size·o_y are crop pixels, v_z = o_z; z_i = v_z·z_{i−1},

@@ -1,10 +1,10 @@
 //! The fused CPU projector: one pass per ray, nearest sample first, stopping at the first hit.
 //!
-//! The forward CustomOp returns one packed tensor [B,H,W,5] per ray: rgb (3), hit (1) and the depth index
+//! The forward CustomOp returns one packed tensor `[B,H,W,5]` per ray: rgb (3), hit (1) and the depth index
 //! (1, −1 for none), which `project` splits with `narrow`. Its backward runs two untracked CustomOps on
-//! [result | output gradient] (10 numbers per ray): the grid gradient (each ray writes only its own hit
+//! `[result | output gradient]` (10 numbers per ray): the grid gradient (each ray writes only its own hit
 //! sample) and the rgb-volume gradient, a scatter that is bucketed by (volume, z-slice) so that every
-//! parallel task owns one [S,S] plane and no two threads write one element. Arithmetic is in f64 for both
+//! parallel task owns one `[S,S]` plane and no two threads write one element. Arithmetic is in f64 for both
 //! f32 and f64 tensors. Work is parallel over rays with rayon.
 
 use super::{Render, Volume};
@@ -101,12 +101,12 @@ fn axis_weight(frac: f64, d: i64) -> (f64, f64) {
     }
 }
 
-/// Reads grid sample `n` of a ray's [N_z·3] slice.
+/// Reads grid sample `n` of a ray's `[N_z·3]` slice.
 fn point<T: WithDType>(ray: &[T], n: usize) -> [f64; 3] {
     [ray[3 * n].to_f64(), ray[3 * n + 1].to_f64(), ray[3 * n + 2].to_f64()]
 }
 
-/// The forward op over (rgb [N,3,S,S,S], mask [N,S,S,S], grid [B,H,W,N_z,3]).
+/// The forward op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, grid `[B,H,W,N_z,3]`).
 struct FusedProjector {
     ids: Vec<usize>,
     tau: f64,
@@ -198,8 +198,8 @@ impl CustomOp3 for FusedProjector {
 /// Numbers per ray in the backward's auxiliary input: the packed result, then its gradient.
 const AUX: usize = 2 * PACKED;
 
-/// The backward ops: as a CustomOp3 over (rgb, grid, aux) the grid gradient [B,H,W,N_z,3]; as a CustomOp2
-/// over (grid, aux) the rgb-volume gradient [N,3,S,S,S].
+/// The backward ops: as a CustomOp3 over (rgb, grid, aux) the grid gradient `[B,H,W,N_z,3]`; as a CustomOp2
+/// over (grid, aux) the rgb-volume gradient `[N,3,S,S,S]`.
 struct Backward {
     ids: Vec<usize>,
     count: usize,

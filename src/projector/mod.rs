@@ -1,7 +1,7 @@
 //! The projector of DProST (paper §3.4, DESIGN.md "Projector"): trilinear sampling of reference volumes
 //! along the object-space grid and a first-hit z-buffer.
 //!
-//! Conventions: a volume has rgb [N,3,S,S,S] and mask [N,S,S,S] in index order [z][y][x] (x fastest) with
+//! Conventions: a volume has rgb `[N,3,S,S,S]` and mask `[N,S,S,S]` in index order `[z][y][x]` (x fastest) with
 //! voxel i centred at c(i) = −1 + (2i+1)/S; grid component 0 (x) indexes the last axis. Sampling is trilinear
 //! with zero outside the cube (corners outside contribute nothing). Along each ray, nearest first (grid index
 //! n = 0 … N_z−1), the hit is the first sample whose interpolated mask is ≥ τ; the render is the interpolated
@@ -10,7 +10,7 @@
 //! The render is differentiable with respect to the rgb volume and the grid (through the interpolation
 //! weights of the hit sample). The hit selection is piecewise constant, so the mask gets no gradient.
 //! Two implementations agree to rounding: [`ProjectorKind::Reference`] from stock candle ops (any device) and
-//! [`ProjectorKind::Fused`], a CPU kernel that stops at the first hit and never builds a [B,H,W,N_z,·] tensor.
+//! [`ProjectorKind::Fused`], a CPU kernel that stops at the first hit and never builds a `[B,H,W,N_z,·]` tensor.
 
 mod fused;
 mod reference;
@@ -36,14 +36,14 @@ pub enum ProjectorKind {
 /// Reference volumes: several objects' features side by side.
 #[derive(Debug, Clone)]
 pub struct Volume {
-    /// Colour, [N,3,S,S,S], index order [z][y][x].
+    /// Colour, `[N,3,S,S,S]`, index order `[z][y][x]`.
     pub rgb: Tensor,
-    /// Occupancy in [0, 1], [N,S,S,S].
+    /// Occupancy in `[0, 1]`, `[N,S,S,S]`.
     pub mask: Tensor,
 }
 
 impl Volume {
-    /// Builds a volume after checking that `rgb` is [N,3,S,S,S] and `mask` [N,S,S,S] of one float dtype.
+    /// Builds a volume after checking that `rgb` is `[N,3,S,S,S]` and `mask` `[N,S,S,S]` of one float dtype.
     pub fn new(rgb: Tensor, mask: Tensor) -> Result<Self> {
         let v = Volume { rgb, mask };
         v.validate()?;
@@ -87,16 +87,16 @@ impl Volume {
 /// The output of [`project`].
 #[derive(Debug, Clone)]
 pub struct Render {
-    /// The first-hit colour, [B,3,H,W]; 0 where the ray has no hit.
+    /// The first-hit colour, `[B,3,H,W]`; 0 where the ray has no hit.
     pub rgb: Tensor,
-    /// 1 where the ray hits, else 0, [B,1,H,W] in the grid's dtype.
+    /// 1 where the ray hits, else 0, `[B,1,H,W]` in the grid's dtype.
     pub hit: Tensor,
-    /// The depth index n of the hit sample, [B,H,W] i64; −1 where the ray has no hit.
+    /// The depth index n of the hit sample, `[B,H,W]` i64; −1 where the ray has no hit.
     pub depth_index: Tensor,
 }
 
-/// Renders `vol` along `grid` [B,H,W,N_z,3] (object space, from [`crate::grid::object_grid`]); sample b
-/// uses volume `index[b]` (`index` is [B] of an integer dtype). `tau` is the mask threshold of the z-buffer.
+/// Renders `vol` along `grid` `[B,H,W,N_z,3]` (object space, from [`crate::grid::object_grid`]); sample b
+/// uses volume `index[b]` (`index` is `[B]` of an integer dtype). `tau` is the mask threshold of the z-buffer.
 ///
 /// Errors name the argument for wrong shapes, dtypes, devices or an index out of range.
 pub fn project(vol: &Volume, index: &Tensor, grid: &Tensor, tau: f64, kind: ProjectorKind) -> Result<Render> {

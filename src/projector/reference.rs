@@ -39,8 +39,8 @@ pub(super) fn project(vol: &Volume, ids: &[usize], grid: &Tensor, tau: f64) -> R
     Ok(Render { rgb, hit: hit.reshape((b, 1, h, w))?, depth_index })
 }
 
-/// Trilinear samples [B,P,C] of `values` [N·S³, C] (voxel-major, [z][y][x]) at `points` [B,P,3] in [-1,1]³
-/// coordinates; sample b reads the volume that starts at row `base[b]` ([B,1,1] i64). Corners outside the
+/// Trilinear samples `[B,P,C]` of `values` `[N·S³, C]` (voxel-major, `[z][y][x]`) at `points` `[B,P,3]` in `[-1,1]`³
+/// coordinates; sample b reads the volume that starts at row `base[b]` (`[B,1,1]` i64). Corners outside the
 /// cube contribute zero.
 fn trilinear(values: &Tensor, base: &Tensor, points: &Tensor, s: usize) -> Result<Tensor> {
     let (b, p, _) = points.dims3()?;
