@@ -1,10 +1,7 @@
 //! `dprost synth`: the procedural objects, the written dataset read back and checked for consistency,
 //! determinism, and the demo-data helper.
 
-use dprost::bop::format::{
-    CameraEntry, DatasetCamera, ModelsInfo, SceneCamera, SceneGt, SceneGtInfo, Target,
-};
-use dprost::fsutil::read_json;
+use dprost::bop::{read_split_list, Dataset, ModelSet, Scene};
 use dprost::mesh::read_ply;
 use dprost::pose::{Intrinsics, Pose};
 use dprost::render::{render, Light, PreparedMesh, RenderTarget};
@@ -157,38 +154,27 @@ fn recorded_symmetries_hold_in_the_rendered_images() {
     assert!(d > 0.2, "cylinder upside down must look different: {d}");
 }
 
-fn read_mask(path: &Path) -> Vec<bool> {
-    image::open(path).expect("mask").to_luma8().pixels().map(|p| p[0] == 255).collect()
-}
-
-/// Checks one scene folder: file sets, masks against scene_gt_info, depth against the GT poses, and
-/// bbox_obj against the projected model vertices.
-fn check_scene(dir: &Path, set: &ObjectSet, cfg: &SynthConfig, n_images: u32, ext: &str) -> usize {
-    let gt: SceneGt = read_json(&dir.join("scene_gt.json")).expect("scene_gt");
-    let info: SceneGtInfo = read_json(&dir.join("scene_gt_info.json")).expect("scene_gt_info");
-    let cams: SceneCamera = read_json(&dir.join("scene_camera.json")).expect("scene_camera");
+/// Checks one scene, read through the project's BOP reader: image ids, masks against scene_gt_info, depth
+/// against the GT poses, and bbox_obj against the projected model vertices.
+fn check_scene(scene: &Scene, set: &ObjectSet, cfg: &SynthConfig, n_images: u32) -> usize {
     let ids: Vec<u32> = (0..n_images).collect();
-    assert_eq!(gt.keys().copied().collect::<Vec<_>>(), ids);
-    assert_eq!(info.keys().copied().collect::<Vec<_>>(), ids);
-    assert_eq!(cams.keys().copied().collect::<Vec<_>>(), ids);
+    assert_eq!(scene.image_ids(), ids);
     let (w, h) = (cfg.width as usize, cfg.height as usize);
     let mut instances = 0;
     for im in ids {
-        let cam: &CameraEntry = &cams[&im];
-        let k = Intrinsics::from_row_major(&cam.cam_K);
+        let k = scene.intrinsics(im).expect("intrinsics");
         assert_eq!(k, cfg.k);
-        let rgb = image::open(dir.join(format!("rgb/{im:06}.{ext}"))).expect("rgb").to_rgb8();
+        assert_eq!(scene.depth_scale(im).expect("depth_scale"), cfg.depth_scale);
+        let rgb = scene.rgb(im).expect("rgb");
         assert_eq!((rgb.width(), rgb.height()), (cfg.width, cfg.height));
-        let depth: Vec<f64> = image::open(dir.join(format!("depth/{im:06}.png")))
-            .expect("depth")
-            .to_luma16()
-            .pixels()
-            .map(|p| p[0] as f64 * cam.depth_scale)
-            .collect();
-        assert_eq!(gt[&im].len(), info[&im].len());
-        for (gt_id, (inst, gi)) in gt[&im].iter().zip(&info[&im]).enumerate() {
-            let mask = read_mask(&dir.join(format!("mask/{im:06}_{gt_id:06}.png")));
-            let visib = read_mask(&dir.join(format!("mask_visib/{im:06}_{gt_id:06}.png")));
+        let depth: Vec<f64> = scene.depth_mm(im).expect("depth").pixels().map(|p| p[0] as f64).collect();
+        let gts = scene.instances(im).expect("scene_gt");
+        let infos = scene.gt_info(im).expect("scene_gt_info");
+        assert_eq!(gts.len(), infos.len());
+        for (gt_id, (inst, gi)) in gts.iter().zip(infos).enumerate() {
+            let as_bool = |m: image::GrayImage| m.pixels().map(|p| p[0] == 255).collect::<Vec<bool>>();
+            let mask = as_bool(scene.mask(im, gt_id as u32, false).expect("mask"));
+            let visib = as_bool(scene.mask(im, gt_id as u32, true).expect("mask_visib"));
             let count = |m: &[bool]| m.iter().filter(|&&x| x).count() as u64;
             assert!(visib.iter().zip(&mask).all(|(v, m)| !v || *m), "mask_visib ⊄ mask");
             assert_eq!(count(&visib), gi.px_count_visib);
@@ -243,7 +229,8 @@ fn check_scene(dir: &Path, set: &ObjectSet, cfg: &SynthConfig, n_images: u32, ex
     instances
 }
 
-/// What synth writes reads back, and its masks, depth, boxes and counts agree with each other.
+/// What synth writes reads back through `dprost::bop`, and its masks, depth, boxes and counts agree with
+/// each other.
 #[test]
 fn written_dataset_reads_back_consistently() {
     let tmp = tempfile::tempdir().expect("tmp");
@@ -257,38 +244,48 @@ fn written_dataset_reads_back_consistently() {
         &set,
         "models_eval/",
     );
-    let cam: DatasetCamera = read_json(&root.join("camera.json")).expect("camera.json");
-    assert_eq!((cam.width, cam.height, cam.fx), (160, 120, cfg.k.fx));
-    let info: ModelsInfo = read_json(&root.join("models/models_info.json")).expect("models_info");
-    assert_eq!(info.keys().collect::<Vec<_>>(), set.info.keys().collect::<Vec<_>>());
-    let mut n = 0;
-    for (split, per) in [("train", cfg.train_per_object), ("test", cfg.test_per_object)] {
-        for obj in set.ids() {
-            let dir = root.join(split).join(format!("{obj:06}"));
-            n += check_scene(&dir, &set, &cfg, per, "png");
-            let gt: SceneGt = read_json(&dir.join("scene_gt.json")).expect("scene_gt");
-            assert!(
-                gt.values().all(|v| v[0].obj_id == obj && v.len() == 3),
-                "scene {obj}: object first, 2 occluders"
-            );
-        }
+    let ds = Dataset::open(root).expect("open dataset");
+    assert_eq!(ds.object_ids(), set.ids());
+    for id in set.ids() {
+        assert_eq!(ds.model(id, ModelSet::Models).expect("model").faces, set.meshes[&id].faces);
+        assert!((ds.radius(id).expect("radius") - set.meshes[&id].radius()).abs() < 1e-9);
+        assert_eq!(ds.model_info(id).expect("info").is_symmetric(), set.info[&id].is_symmetric());
     }
-    n += check_scene(&root.join("train_pbr/000000"), &set, &cfg, 2, "jpg");
-    n += check_scene(&root.join("train_pbr/000001"), &set, &cfg, 1, "jpg");
+    let cam = &ds.cameras()["camera.json"];
+    assert_eq!((cam.width, cam.height, cam.fx), (160, 120, cfg.k.fx));
+    let mut n = 0;
+    for (name, per) in [("train", cfg.train_per_object), ("test", cfg.test_per_object)] {
+        let split = ds.split(name).expect("split");
+        assert_eq!(split.scene_ids(), set.ids().as_slice());
+        for obj in set.ids() {
+            let scene = split.scene(obj).expect("scene");
+            n += check_scene(&scene, &set, &cfg, per);
+            for im in scene.image_ids() {
+                let inst = scene.instances(im).expect("instances");
+                assert!(inst[0].obj_id == obj && inst.len() == 3, "scene {obj}: object first, 2 occluders");
+            }
+        }
+        assert_eq!(split.instances().expect("instances").len(), 3 * 4 * per as usize);
+    }
+    let pbr = ds.split("train_pbr").expect("train_pbr");
+    assert_eq!(pbr.scene_ids(), &[0, 1]);
+    n += check_scene(&pbr.scene(0).expect("scene"), &set, &cfg, 2);
+    n += check_scene(&pbr.scene(1).expect("scene"), &set, &cfg, 1);
     assert_eq!(n, summary.instances.values().sum::<usize>());
-    let targets: Vec<Target> = read_json(&root.join("test_targets_bop19.json")).expect("targets");
+    let targets = ds.targets(None).expect("targets");
     assert_eq!(targets.len(), 4 * 7);
     assert!(targets.iter().all(|t| t.obj_id == t.scene_id && t.inst_count == 1 && t.im_id < 7));
     for obj in set.ids() {
-        let read = |name: &str| std::fs::read_to_string(root.join("split").join(name)).expect("split list");
-        let train = read(&format!("{obj:06}_train.txt"));
-        let test = read(&format!("{obj:06}_test.txt"));
-        let mut all: Vec<String> = train.lines().chain(test.lines()).map(str::to_string).collect();
+        let read = |name: String| read_split_list(&root.join("split").join(name), None).expect("split list");
+        let train = read(format!("{obj:06}_train.txt"));
+        let test = read(format!("{obj:06}_test.txt"));
+        let mut all: Vec<(u32, u32)> = train.iter().chain(&test).copied().collect();
         all.sort();
-        let want: Vec<String> = (1..=7).map(|i| format!("{obj:02}/{i:06}")).collect();
-        assert_eq!(all, want);
-        assert_eq!(train.lines().count(), 1, "15 % of 7 images");
+        assert_eq!(all, (0..7).map(|im| (obj, im)).collect::<Vec<_>>(), "lists cover the test images once");
+        assert_eq!(train, vec![(obj, 6)], "15 % of 7 images: the 7th (1-based line {obj:02}/000007)");
     }
+    let text = std::fs::read_to_string(root.join("split/000001_train.txt")).expect("list");
+    assert_eq!(text, "01/000007\n");
     let n_train = (0..1000).filter(|&i| in_train_list(i)).count();
     assert_eq!(n_train, 150);
 }
