@@ -154,7 +154,7 @@ fn colour_interpolation_is_perspective_correct() {
     let mut checked = 0;
     for col in 0..64 {
         let i = 32 * 64 + col;
-        if frame.depth.instance[i] == 0 {
+        if frame.instance[i] == 0 {
             continue;
         }
         // Ray x/z = (u − cx)/fx hits the plane z_cam = 200 + (x + 50), i.e. x = 250·a/(1 − a).
@@ -167,7 +167,7 @@ fn colour_interpolation_is_perspective_correct() {
             "col {col}: {} vs {want_red}",
             frame.rgb[i][0]
         );
-        assert!((frame.depth.depth[i] as f64 - want_z).abs() < 1e-2, "col {col}");
+        assert!((frame.depth[i] as f64 - want_z).abs() < 1e-2, "col {col}");
         checked += 1;
     }
     assert!(checked > 20);

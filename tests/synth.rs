@@ -113,7 +113,7 @@ fn image_difference(mesh: &PreparedMesh, a: Pose, b: Pose) -> f64 {
     let mut n = 0;
     let mut differ = 0;
     for i in 0..fa.rgb.len() {
-        let (ha, hb) = (fa.depth.instance[i] != 0, fb.depth.instance[i] != 0);
+        let (ha, hb) = (fa.instance[i] != 0, fb.instance[i] != 0);
         if ha || hb {
             n += 1;
             let d = (0..3).map(|c| (fa.rgb[i][c] - fb.rgb[i][c]).abs()).fold(0.0, f32::max);

@@ -105,6 +105,11 @@ impl PreparedMesh {
         })
     }
 
+    /// Vertex positions in model coordinates.
+    pub fn vertices(&self) -> &[[f32; 3]] {
+        &self.positions
+    }
+
     /// Number of triangles.
     pub fn triangle_count(&self) -> usize {
         self.faces.len()
@@ -151,11 +156,4 @@ fn face_weighted_normals(mesh: &Mesh) -> Vec<[f32; 3]> {
         }
     }
     acc.into_iter().map(unit).collect()
-}
-
-impl PreparedMesh {
-    /// Vertex positions in model coordinates.
-    pub fn vertices(&self) -> &[[f32; 3]] {
-        &self.positions
-    }
 }

@@ -61,25 +61,29 @@ pub struct DepthFrame {
     pub instance: Vec<u32>,
 }
 
-/// A shaded render: RGB in [0, 1] (black where nothing was hit) plus depth and instance ids.
+/// A shaded render: RGB in [0, 1] (black where nothing was hit), depth and instance ids, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
-    /// RGB per pixel, row-major.
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// RGB per pixel.
     pub rgb: Vec<[f32; 3]>,
-    /// Depth and instance ids.
-    pub depth: DepthFrame,
+    /// Camera z of the nearest surface in mm; 0 where nothing was hit.
+    pub depth: Vec<f32>,
+    /// Instance id of the nearest surface; 0 where nothing was hit.
+    pub instance: Vec<u32>,
 }
 
 impl Frame {
     /// Converts to 8 bits, taking `background`'s pixel where nothing was hit (black if `None`).
     pub fn to_rgb8(&self, background: Option<&RgbImage>) -> RgbImage {
-        let (w, h) = (self.depth.width as u32, self.depth.height as u32);
+        let (w, h) = (self.width as u32, self.height as u32);
         RgbImage::from_fn(w, h, |x, y| {
             let i = (y * w + x) as usize;
             match background {
-                Some(bg) if self.depth.instance[i] == 0 && x < bg.width() && y < bg.height() => {
-                    *bg.get_pixel(x, y)
-                }
+                Some(bg) if self.instance[i] == 0 && x < bg.width() && y < bg.height() => *bg.get_pixel(x, y),
                 _ => image::Rgb(self.rgb[i].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)),
             }
         })
@@ -125,7 +129,7 @@ pub fn render(instances: &[Instance], target: &RenderTarget, light: &Light) -> F
         })
         .collect();
     let instance = g.tri.iter().map(|&t| tri_instance(&tris, instances, t)).collect();
-    Frame { rgb, depth: DepthFrame { width: target.width, height: target.height, depth: g.depth, instance } }
+    Frame { width: target.width, height: target.height, rgb, depth: g.depth, instance }
 }
 
 fn tri_instance(tris: &[raster::ScreenTri], instances: &[Instance], t: u32) -> u32 {
@@ -134,18 +138,4 @@ fn tri_instance(tris: &[raster::ScreenTri], instances: &[Instance], t: u32) -> u
     } else {
         instances[tris[t as usize].instance as usize].2
     }
-}
-
-/// Converts z-depth to distance from the camera centre along each pixel's ray, exactly as the BOP
-/// toolkit's `depth_im_to_dist_im_fast` does (pixel index without the +0.5); zeros stay zero.
-pub fn depth_to_distance(depth: &[f32], width: usize, k: &Intrinsics) -> Vec<f32> {
-    depth
-        .iter()
-        .enumerate()
-        .map(|(i, &z)| {
-            let x = ((i % width) as f64 - k.cx) / k.fx;
-            let y = ((i / width) as f64 - k.cy) / k.fy;
-            (z as f64 * (1.0 + x * x + y * y).sqrt()) as f32
-        })
-        .collect()
 }

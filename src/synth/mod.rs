@@ -17,13 +17,13 @@
 //! Every random choice comes from a `ChaCha8Rng` seeded with the configured seed on a stream per
 //! (split, scene, image), so the same seed gives byte-identical files whatever the thread count.
 
-pub mod encode;
+mod encode;
 pub mod gtinfo;
-pub mod layout;
+mod layout;
 pub mod objects;
-pub mod shapes;
-pub mod textures;
-pub mod writer;
+mod shapes;
+mod textures;
+mod writer;
 
 use crate::bop::format::{DatasetCamera, GtInfo, Target};
 use crate::error::{Error, Result};

@@ -111,7 +111,6 @@ fn write_image(
     let frame = render(&instances, &target, &spec.light);
     let quantised: Vec<u16> = frame
         .depth
-        .depth
         .iter()
         .map(|&z| (z as f64 / fmt.depth_scale).round().clamp(0.0, 65535.0) as u16)
         .collect();
