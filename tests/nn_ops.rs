@@ -1,9 +1,11 @@
-//! The im2col convolution and the max-pool: gradients against central finite differences (f64) and values
+//! The im2col convolution, the max-pool and the fused BatchNorm: gradients against central finite differences (f64) and values
 //! against candle's stock ops where those are right.
 
 mod support;
 
-use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_core::{DType, Device, Module, ModuleT, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use dprost::nn::batch_norm::BatchNorm2d;
 use dprost::nn::conv::{conv2d, Conv2d, Conv2dConfig};
 use dprost::nn::pool::{max_pool2d, max_pool2d_stock};
 use rand::{Rng, SeedableRng};
@@ -155,4 +157,83 @@ fn max_pool_analytic_case_and_padding() {
     let g: Vec<f64> = g.get(&x).expect("g").flatten_all().and_then(|t| t.to_vec1()).expect("g");
     assert_eq!(g, vec![1., 0., 0., 0.]);
     assert!(max_pool2d(&x, 2, 2, 2).is_err(), "padding over half the kernel");
+}
+
+/// Our BatchNorm2d and candle-nn's (PyTorch semantics), each on its own VarMap with the same parameters.
+fn batch_norms(dtype: DType) -> (BatchNorm2d, candle_nn::BatchNorm, VarMap, VarMap) {
+    let (ours_map, stock_map) = (VarMap::new(), VarMap::new());
+    let ours = BatchNorm2d::new(VarBuilder::from_varmap(&ours_map, dtype, &Device::Cpu), 3).expect("bn");
+    let cfg = candle_nn::BatchNormConfig { eps: 1e-5, remove_mean: true, affine: true, momentum: 0.1 };
+    let stock =
+        candle_nn::batch_norm(3, cfg, VarBuilder::from_varmap(&stock_map, dtype, &Device::Cpu)).expect("bn");
+    for (i, name) in ["weight", "bias", "running_mean", "running_var"].iter().enumerate() {
+        let mut v = random(&[3], 200 + i as u64, dtype);
+        if name.starts_with("running_var") || *name == "weight" {
+            v = (v.abs().expect("abs") + 0.5).expect("pos");
+        }
+        ours_map.data().lock().expect("lock")[*name].set(&v).expect("set");
+        stock_map.data().lock().expect("lock")[*name].set(&v).expect("set");
+    }
+    (ours, stock, ours_map, stock_map)
+}
+
+#[test]
+fn batch_norm_matches_candle_nn_in_train_and_eval() {
+    for dtype in [DType::F64, DType::F32] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 1e-5 };
+        let (ours, stock, ours_map, stock_map) = batch_norms(dtype);
+        let x = random(&[2, 3, 5, 4], 210, dtype).affine(2.0, 0.3).expect("x");
+        let x = Var::from_tensor(&x).expect("var");
+        let r = random(&[2, 3, 5, 4], 211, dtype);
+        for train in [true, true, false] {
+            let a = ours.forward_t(&x, train).expect("ours");
+            let b = stock.forward_t(&x, train).expect("stock");
+            assert!(max_abs_diff(&a, &b) < tol, "{dtype:?} train={train}: forward");
+            for name in ["running_mean", "running_var"] {
+                let (p, q) =
+                    (&ours_map.data().lock().expect("l")[name], &stock_map.data().lock().expect("l")[name]);
+                assert!(max_abs_diff(p.as_tensor(), q.as_tensor()) < tol, "{dtype:?}: {name}");
+            }
+            let ga = (&a * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            let gb = (&b * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            assert!(
+                max_abs_diff(ga.get(&x).expect("g"), gb.get(&x).expect("g")) < tol,
+                "{dtype:?} train={train}: dx"
+            );
+            for name in ["weight", "bias"] {
+                let (p, q) =
+                    (&ours_map.data().lock().expect("l")[name], &stock_map.data().lock().expect("l")[name]);
+                let (gp, gq) = (ga.get(p.as_tensor()).expect("g"), gb.get(q.as_tensor()).expect("g"));
+                assert!(max_abs_diff(gp, gq) < tol, "{dtype:?} train={train}: d{name}");
+            }
+        }
+    }
+}
+
+#[test]
+fn batch_norm_gradients_match_finite_differences() {
+    let (ours, _, map, _) = batch_norms(DType::F64);
+    let x = (random(&[2, 3, 4, 3], 220, DType::F64) * 1.5).expect("x");
+    let r = random(&[2, 3, 4, 3], 221, DType::F64);
+    // Training mode (batch statistics): the input gradient couples all elements of a channel.
+    assert_gradient(&|x| ours.forward_t(x, true).and_then(|y| y * &r), &x, 1e-6, 1e-6, 1e-8);
+    let w = map.data().lock().expect("lock")["weight"].as_tensor().clone();
+    let b = map.data().lock().expect("lock")["bias"].as_tensor().clone();
+    let with = |w: &Tensor, b: &Tensor| {
+        let vm = VarMap::new();
+        let bn = BatchNorm2d::new(VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu), 3).expect("bn");
+        vm.data().lock().expect("lock")["weight"].set(w).expect("set");
+        vm.data().lock().expect("lock")["bias"].set(b).expect("set");
+        (vm, bn)
+    };
+    let (vm, bn) = with(&w, &b);
+    let g = bn.forward_t(&x, true).and_then(|y| (y * &r)?.sum_all()).and_then(|y| y.backward()).expect("bwd");
+    let analytic_w = g.get(vm.data().lock().expect("lock")["weight"].as_tensor()).expect("gw").clone();
+    let numeric_w =
+        support::finite_difference(&|w| with(w, &b).1.forward_t(&x, true).and_then(|y| y * &r), &w, 1e-6);
+    assert!(max_abs_diff(&analytic_w, &numeric_w) < 1e-7, "weight gradient");
+    let analytic_b = g.get(vm.data().lock().expect("lock")["bias"].as_tensor()).expect("gb").clone();
+    let numeric_b =
+        support::finite_difference(&|b| with(&w, b).1.forward_t(&x, true).and_then(|y| y * &r), &b, 1e-6);
+    assert!(max_abs_diff(&analytic_b, &numeric_b) < 1e-7, "bias gradient");
 }

@@ -6,7 +6,17 @@ use gemm::Parallelism;
 use rayon::prelude::*;
 
 /// A float type the CPU kernels run on (f32 or f64).
-pub(crate) trait Elem: Copy + Send + Sync + PartialOrd + std::ops::AddAssign + 'static {
+pub(crate) trait Elem:
+    Copy
+    + Send
+    + Sync
+    + PartialOrd
+    + std::ops::AddAssign
+    + std::ops::Add<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + Into<f64>
+    + 'static
+{
     /// Zero.
     const ZERO: Self;
     /// One.

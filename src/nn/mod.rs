@@ -3,6 +3,7 @@
 //! loading and an Adam whose state is kept in plain buffers and saved exactly.
 
 pub mod adam;
+pub mod batch_norm;
 pub mod conv;
 mod kernels;
 pub mod pool;

@@ -1,11 +1,12 @@
 //! ResNet18/34 (BasicBlock) with torchvision's parameter names, BatchNorm in train/eval mode, and the two
 //! conv1 stems of DESIGN.md; the forward pass ends with ReLU and global average pooling → `[B, 512]`.
 
+use super::batch_norm::BatchNorm2d;
 use super::conv::{Conv2d, Conv2dConfig};
 use super::pool::max_pool2d;
 use crate::{Error, Result};
 use candle_core::{Module, ModuleT, Tensor};
-use candle_nn::{BatchNorm, BatchNormConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
 /// The first convolution of the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -42,20 +43,18 @@ impl ResNetConfig {
 /// Width of the pooled feature vector.
 pub const FEATURES: usize = 512;
 
-fn bn(vb: VarBuilder, c: usize) -> Result<BatchNorm> {
-    // PyTorch's defaults: eps 1e-5, momentum 0.1, affine.
-    let cfg = BatchNormConfig { eps: 1e-5, remove_mean: true, affine: true, momentum: 0.1 };
-    Ok(candle_nn::batch_norm(c, cfg, vb)?)
+fn bn(vb: VarBuilder, c: usize) -> Result<BatchNorm2d> {
+    Ok(BatchNorm2d::new(vb, c)?)
 }
 
 /// torchvision's BasicBlock: two 3×3 convs with BatchNorm and a residual connection.
 #[derive(Clone, Debug)]
 struct BasicBlock {
     conv1: Conv2d,
-    bn1: BatchNorm,
+    bn1: BatchNorm2d,
     conv2: Conv2d,
-    bn2: BatchNorm,
-    downsample: Option<(Conv2d, BatchNorm)>,
+    bn2: BatchNorm2d,
+    downsample: Option<(Conv2d, BatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -90,7 +89,7 @@ impl ModuleT for BasicBlock {
 #[derive(Clone, Debug)]
 pub struct ResNet {
     conv1: Conv2d,
-    bn1: BatchNorm,
+    bn1: BatchNorm2d,
     layers: Vec<Vec<BasicBlock>>,
 }
 
