@@ -5,6 +5,7 @@ mod support;
 
 use candle_core::{DType, Device, Module, ModuleT, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
+use dprost::nn::activation::relu;
 use dprost::nn::batch_norm::BatchNorm2d;
 use dprost::nn::conv::{conv2d, Conv2d, Conv2dConfig};
 use dprost::nn::pool::{max_pool2d, max_pool2d_stock};
@@ -236,4 +237,24 @@ fn batch_norm_gradients_match_finite_differences() {
     let numeric_b =
         support::finite_difference(&|b| with(&w, b).1.forward_t(&x, true).and_then(|y| y * &r), &b, 1e-6);
     assert!(max_abs_diff(&analytic_b, &numeric_b) < 1e-7, "bias gradient");
+}
+
+#[test]
+fn relu_matches_stock_and_finite_differences() {
+    let x = random(&[2, 3, 4, 5], 230, DType::F64);
+    let r = random(&[2, 3, 4, 5], 231, DType::F64);
+    assert_gradient(&|x| relu(x).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-9);
+    // At exactly 0 the gradient is 0, as in PyTorch.
+    let v = Var::from_tensor(&Tensor::new(&[-1.0f32, 0.0, 2.0], &Device::Cpu).expect("t")).expect("var");
+    let y = relu(&v).expect("relu");
+    assert_eq!(y.to_vec1::<f32>().expect("y"), vec![0.0, 0.0, 2.0]);
+    let g = y.sum_all().and_then(|s| s.backward()).expect("bwd");
+    assert_eq!(g.get(&v).expect("g").to_vec1::<f32>().expect("g"), vec![0.0, 0.0, 1.0]);
+    // Away from 0 it agrees with candle's stock relu (whose gradient at 0 is 1).
+    let x = Var::from_tensor(&x).expect("var");
+    let ours =
+        (relu(&x).expect("relu") * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+    let stock =
+        (x.relu().expect("relu") * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+    assert_eq!(max_abs_diff(ours.get(&x).expect("g"), stock.get(&x).expect("g")), 0.0);
 }

@@ -67,8 +67,7 @@ impl ConvOp {
     fn run<T: Elem>(&self, x: &[T], w: &[T], g: &ConvGeometry, o: usize) -> Vec<T> {
         let (k, n, l) = (g.k(), g.n(), g.l());
         let cols = im2col(x, g);
-        let mut y = vec![T::ZERO; o * n];
-        matmul(o, n, k, &mut y, MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &cols, rs: n, cs: 1 });
+        let y = matmul(o, n, k, MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &cols, rs: n, cs: 1 });
         if g.b == 1 {
             return y;
         }
@@ -133,8 +132,7 @@ struct ConvInputGrad {
 impl ConvInputGrad {
     fn run<T: Elem>(&self, gy: &[T], w: &[T], o: usize) -> Vec<T> {
         let (k, n) = (self.g.k(), self.g.n());
-        let mut cols = vec![T::ZERO; k * n];
-        matmul(k, n, o, &mut cols, MatRef { data: w, rs: 1, cs: k }, MatRef { data: gy, rs: n, cs: 1 });
+        let cols = matmul(k, n, o, MatRef { data: w, rs: 1, cs: k }, MatRef { data: gy, rs: n, cs: 1 });
         col2im(&cols, &self.g)
     }
 }
@@ -180,9 +178,7 @@ impl ConvWeightGrad {
     fn run<T: Elem>(&self, x: &[T], gy: &[T], o: usize) -> Vec<T> {
         let (k, n) = (self.g.k(), self.g.n());
         let cols = im2col(x, &self.g);
-        let mut gw = vec![T::ZERO; o * k];
-        matmul(o, k, n, &mut gw, MatRef { data: gy, rs: n, cs: 1 }, MatRef { data: &cols, rs: 1, cs: n });
-        gw
+        matmul(o, k, n, MatRef { data: gy, rs: n, cs: 1 }, MatRef { data: &cols, rs: 1, cs: n })
     }
 }
 

@@ -190,9 +190,8 @@ pub(crate) struct MatRef<'a, T> {
     pub cs: usize,
 }
 
-/// `dst[m, n] = lhs[m, k] · rhs[k, n]` with a row-major contiguous `dst`, on all of rayon's threads.
-pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, dst: &mut [T], lhs: MatRef<T>, rhs: MatRef<T>) {
-    assert!(dst.len() >= m * n, "matmul: destination too small");
+/// `lhs[m, k] · rhs[k, n]` as a new row-major `[m, n]` buffer, on all of rayon's threads.
+pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, lhs: MatRef<T>, rhs: MatRef<T>) -> Vec<T> {
     assert!(
         m == 0 || k == 0 || lhs.data.len() > (m - 1) * lhs.rs + (k - 1) * lhs.cs,
         "matmul: lhs too small"
@@ -201,15 +200,20 @@ pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, dst: &mut [T], lhs: 
         n == 0 || k == 0 || rhs.data.len() > (k - 1) * rhs.rs + (n - 1) * rhs.cs,
         "matmul: rhs too small"
     );
+    if k == 0 {
+        return vec![T::ZERO; m * n];
+    }
     let threads = candle_core::utils::get_num_threads();
     let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
-    // SAFETY: the asserts above keep every index gemm touches inside the three buffers; dst does not alias them.
+    let mut dst: Vec<T> = Vec::with_capacity(m * n);
+    // SAFETY: the asserts keep every index gemm reads inside lhs and rhs; with `read_dst = false` and
+    // alpha = 0 gemm only writes dst, every one of its m·n elements, before `set_len` exposes them.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.spare_capacity_mut().as_mut_ptr() as *mut T,
             1,
             n as isize,
             false,
@@ -225,6 +229,8 @@ pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, dst: &mut [T], lhs: 
             false,
             false,
             par,
-        )
+        );
+        dst.set_len(m * n);
     }
+    dst
 }

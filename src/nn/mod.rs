@@ -2,6 +2,7 @@
 //! a correct backward, ResNet18/34 with torchvision's names, the two-head stage network, ImageNet weight
 //! loading and an Adam whose state is kept in plain buffers and saved exactly.
 
+pub mod activation;
 pub mod adam;
 pub mod batch_norm;
 pub mod conv;

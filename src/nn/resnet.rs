@@ -1,6 +1,7 @@
 //! ResNet18/34 (BasicBlock) with torchvision's parameter names, BatchNorm in train/eval mode, and the two
 //! conv1 stems of DESIGN.md; the forward pass ends with ReLU and global average pooling → `[B, 512]`.
 
+use super::activation::relu;
 use super::batch_norm::BatchNorm2d;
 use super::conv::{Conv2d, Conv2dConfig};
 use super::pool::max_pool2d;
@@ -75,13 +76,13 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
-        let y = self.bn1.forward_t(&self.conv1.forward(x)?, train)?.relu()?;
+        let y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
         let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train)?;
         let identity = match &self.downsample {
             Some((conv, bn)) => bn.forward_t(&conv.forward(x)?, train)?,
             None => x.clone(),
         };
-        (y + identity)?.relu()
+        relu(&(y + identity)?)
     }
 }
 
@@ -138,7 +139,7 @@ impl ResNet {
 
     /// The stem and the four stages, returning each stage's output (for layer-wise comparisons).
     pub fn stages_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Vec<Tensor>> {
-        let mut y = self.bn1.forward_t(&self.conv1.forward(x)?, train)?.relu()?;
+        let mut y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
         y = max_pool2d(&y, 3, 2, 1)?;
         let mut out = Vec::with_capacity(4);
         for layer in &self.layers {
@@ -155,6 +156,6 @@ impl ModuleT for ResNet {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
         let stages = self.stages_t(x, train)?;
         let last = stages.last().ok_or_else(|| candle_core::Error::Msg("resnet has no stage".into()))?;
-        last.relu()?.mean((2, 3))
+        relu(last)?.mean((2, 3))
     }
 }

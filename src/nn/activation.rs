@@ -1,0 +1,95 @@
+//! ReLU as one CPU custom op per direction (candle's stock ReLU backward takes four tensor passes).
+
+use super::kernels::Elem;
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+/// Elements per parallel work unit.
+const CHUNK: usize = 1 << 15;
+
+/// `max(x, 0)`; the gradient passes where `x > 0` (zero at 0, as in PyTorch). Stock `relu` off the CPU.
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
+        x.contiguous()?.apply_op1(Relu)
+    } else {
+        x.relu()
+    }
+}
+
+struct Relu;
+
+impl Relu {
+    fn run<T: Elem>(x: &[T]) -> Vec<T> {
+        let mut y = x.to_vec();
+        y.par_chunks_mut(CHUNK).for_each(|c| {
+            for v in c {
+                if *v <= T::ZERO {
+                    *v = T::ZERO;
+                }
+            }
+        });
+        y
+    }
+}
+
+impl CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let out = match s.dtype() {
+            DType::F32 => f32::storage(Self::run(f32::slice(s, l, "relu")?)),
+            DType::F64 => f64::storage(Self::run(f64::slice(s, l, "relu")?)),
+            dt => candle_core::bail!("relu: unsupported dtype {dt:?}"),
+        };
+        Ok((out, l.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(res.apply_op2_no_bwd(&grad.contiguous()?, &ReluGrad)?))
+    }
+}
+
+/// Arguments (ReLU output, output gradient) → input gradient.
+struct ReluGrad;
+
+impl ReluGrad {
+    fn run<T: Elem>(y: &[T], g: &[T]) -> Vec<T> {
+        let mut out = g.to_vec();
+        out.par_chunks_mut(CHUNK).zip(y.par_chunks(CHUNK)).for_each(|(o, y)| {
+            for (o, &y) in o.iter_mut().zip(y) {
+                if y <= T::ZERO {
+                    *o = T::ZERO;
+                }
+            }
+        });
+        out
+    }
+}
+
+impl CustomOp2 for ReluGrad {
+    fn name(&self) -> &'static str {
+        "relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let out = match s1.dtype() {
+            DType::F32 => {
+                f32::storage(Self::run(f32::slice(s1, l1, "relu bwd")?, f32::slice(s2, l2, "relu bwd")?))
+            }
+            DType::F64 => {
+                f64::storage(Self::run(f64::slice(s1, l1, "relu bwd")?, f64::slice(s2, l2, "relu bwd")?))
+            }
+            dt => candle_core::bail!("relu: unsupported dtype {dt:?}"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+}
