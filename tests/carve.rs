@@ -189,6 +189,7 @@ fn ellipsoid_carves_to_its_visual_hull() {
     // Fewer views, looser hull.
     let vol4 = carve(&views[..4], RADIUS, s, Interp::Nearest).expect("carve");
     let iou4 = iou(&vol4.mask.iter().map(|&m| m > 0.5).collect::<Vec<_>>(), &inside);
+    println!("ellipsoid S={s}, 4 views: IoU {iou4:.4}");
     assert!(iou4 < iou16, "IoU with 4 views {iou4} should be below 16 views {iou16}");
 }
 
