@@ -55,6 +55,9 @@ pub fn measure(name: &str, iters: usize, mut f: impl FnMut()) -> Measurement {
         min_ms: times[0],
         peak_mib: (PEAK.load(Ordering::Relaxed).saturating_sub(base)) as f64 / (1024.0 * 1024.0),
     };
-    println!("{name:<48} median {:>10.3} ms   min {:>10.3} ms   peak +{:>9.1} MiB", m.median_ms, m.min_ms, m.peak_mib);
+    println!(
+        "{name:<48} median {:>10.3} ms   min {:>10.3} ms   peak +{:>9.1} MiB",
+        m.median_ms, m.min_ms, m.peak_mib
+    );
     m
 }

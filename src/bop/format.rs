@@ -26,8 +26,10 @@ pub type SceneGt = BTreeMap<u32, Vec<GtInstance>>;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GtInfo {
     /// Box of the whole silhouette [x, y, w, h] (w = x_max − x_min, no +1).
+    #[serde(serialize_with = "integral_box")]
     pub bbox_obj: [f64; 4],
     /// Box of the visible part; [-1, -1, -1, -1] when nothing is visible.
+    #[serde(serialize_with = "integral_box")]
     pub bbox_visib: [f64; 4],
     /// Pixels of the silhouette, counted on an enlarged canvas.
     pub px_count_all: u64,
@@ -37,6 +39,15 @@ pub struct GtInfo {
     pub px_count_visib: u64,
     /// px_count_visib / px_count_all.
     pub visib_fract: f64,
+}
+
+/// Writes a box as integers when every coordinate is whole, as the BOP toolkit does.
+fn integral_box<S: serde::Serializer>(b: &[f64; 4], s: S) -> Result<S::Ok, S::Error> {
+    if b.iter().all(|v| v.fract() == 0.0 && v.abs() < 1e15) {
+        [b[0] as i64, b[1] as i64, b[2] as i64, b[3] as i64].serialize(s)
+    } else {
+        b.serialize(s)
+    }
 }
 
 /// `scene_gt_info.json`: image id → per-instance info.
