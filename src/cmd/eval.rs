@@ -3,8 +3,8 @@
 use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
-use std::path::PathBuf;
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
+use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.
 #[derive(Clone, Copy, ValueEnum)]
@@ -58,6 +58,16 @@ fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
         .collect()
 }
 
+/// Reads the dataset and the estimates, evaluates, and writes the report files.
+fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -> dprost::Result<Report> {
+    let dataset = Dataset::open(&args.dataset)?;
+    let estimates = read_results_csv(estimates_path)?;
+    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
+    let report = evaluate(&dataset, &args.split, &estimates, opts)?;
+    report.write(&args.out)?;
+    Ok(report)
+}
+
 /// Runs `dprost eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let Some(estimates_path) = &args.estimates else {
@@ -76,11 +86,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         },
         objects: args.objects.clone(),
     };
-    let dataset = Dataset::open(&args.dataset)?;
-    let estimates = read_results_csv(estimates_path)?;
-    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
-    let report = evaluate(&dataset, &args.split, &estimates, &opts)?;
-    report.write(&args.out)?;
+    // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
+    let report = score_estimates(&args, estimates_path, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
     print!("{}", report.to_markdown());
     println!(
         "\nwrote {} and {}",

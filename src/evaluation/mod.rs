@@ -31,6 +31,9 @@ pub struct EvalOptions {
     pub objects: Option<Vec<u32>>,
 }
 
+/// (scene id, image id, object id): the unit within which estimates compete for GT instances.
+type ImageObject = (u32, u32, u32);
+
 /// What one object contributes to scoring.
 struct ObjectData {
     points: ModelPoints,
@@ -94,7 +97,7 @@ pub fn evaluate(
     let objects = object_data(dataset, &gts, &symmetric, opts.vertices)?;
 
     // Group GT instances and estimates by (scene, image, object); keep the best-scoring estimates.
-    let mut groups: BTreeMap<(u32, u32, u32), (Vec<usize>, Vec<usize>)> = BTreeMap::new();
+    let mut groups: BTreeMap<ImageObject, (Vec<usize>, Vec<usize>)> = BTreeMap::new();
     for (i, g) in gts.iter().enumerate() {
         groups.entry((g.scene_id, g.im_id, g.obj_id)).or_default().0.push(i);
     }
@@ -143,7 +146,7 @@ pub fn evaluate(
 
     // Greedy matching inside each group by lowest ADD(-S).
     let mut matched: Vec<Option<usize>> = vec![None; gts.len()];
-    let mut by_group: BTreeMap<(u32, u32, u32), Vec<usize>> = BTreeMap::new();
+    let mut by_group: BTreeMap<ImageObject, Vec<usize>> = BTreeMap::new();
     for (p, &(g, _)) in pairs.iter().enumerate() {
         let gt = &gts[g];
         by_group.entry((gt.scene_id, gt.im_id, gt.obj_id)).or_default().push(p);
