@@ -4,7 +4,9 @@
 
 pub mod bop;
 pub mod carve;
+pub mod config;
 pub mod crop;
+pub mod data;
 pub mod error;
 pub mod evaluation;
 pub mod fsutil;
@@ -12,7 +14,9 @@ pub mod grid;
 pub mod loss;
 pub mod mesh;
 pub mod metrics;
+pub mod model;
 pub mod nn;
+pub mod plot;
 pub mod pose;
 pub mod pose_ops;
 pub mod progress;
@@ -21,5 +25,6 @@ pub mod reference;
 pub mod render;
 pub mod rotation;
 pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};
