@@ -5,10 +5,12 @@
 pub mod bop;
 pub mod error;
 pub mod fsutil;
+pub mod inference;
 pub mod mesh;
 pub mod pose;
 pub mod progress;
 pub mod render;
 pub mod synth;
+pub mod viz;
 
 pub use error::{Error, Result};

@@ -1,0 +1,103 @@
+//! Running a pose refiner over a split: the sample list (detections or GT boxes), zoom-in batches, batched
+//! refinement with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports, pictures).
+//!
+//! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements; the
+//! [`oracle`] refiner implements it without a network so that the whole path can be tested.
+
+pub mod oracle;
+pub mod samples;
+
+pub use samples::{build_samples, BoxSource, GtBoxKind, Sample};
+
+use crate::error::Result;
+use candle_core::{Device, Tensor};
+
+/// One batch of zoom-in crops for a refiner, all tensors on the refiner's device.
+#[derive(Debug, Clone)]
+pub struct RefineBatch {
+    /// The crops, `[B, 3, H, W]` f32 in [0, 1] (H = W = the refiner's crop size).
+    pub crops: Tensor,
+    /// The crops' intrinsics K_crop, `[B, 3, 3]` f32.
+    pub k_crop: Tensor,
+    /// The full images' intrinsics K, `[B, 3, 3]` f32.
+    pub k_full: Tensor,
+    /// The boxes the crops were zoomed from, `[B, 4]` f32 `x, y, w, h` in full-image pixels (not squared).
+    pub boxes: Tensor,
+    /// Which of the refiner's objects each row shows: `[B]` u32 indices into [`PoseRefiner::object_ids`].
+    pub obj_index: Tensor,
+    /// Which image and object each row comes from (for logging and for test refiners; a trained model
+    /// ignores it).
+    pub ids: Vec<SampleId>,
+}
+
+/// The image and object a batch row comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SampleId {
+    /// Scene id.
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// Object id.
+    pub obj_id: u32,
+}
+
+/// Wall-clock milliseconds a stage spent in its three parts for one batch.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StageTiming {
+    /// The grid generator.
+    pub grid_ms: f64,
+    /// The projector (or mesh renderer).
+    pub projector_ms: f64,
+    /// The pose estimator network and the pose update.
+    pub network_ms: f64,
+}
+
+impl StageTiming {
+    /// The sum of the three parts.
+    pub fn total_ms(&self) -> f64 {
+        self.grid_ms + self.projector_ms + self.network_ms
+    }
+
+    /// Adds `other` part by part.
+    pub fn add(&mut self, other: &StageTiming) {
+        self.grid_ms += other.grid_ms;
+        self.projector_ms += other.projector_ms;
+        self.network_ms += other.network_ms;
+    }
+
+    /// Every part multiplied by `factor`.
+    pub fn scaled(&self, factor: f64) -> StageTiming {
+        StageTiming {
+            grid_ms: self.grid_ms * factor,
+            projector_ms: self.projector_ms * factor,
+            network_ms: self.network_ms * factor,
+        }
+    }
+}
+
+/// What a refiner returns for a batch.
+#[derive(Debug, Clone)]
+pub struct RefineOutput {
+    /// The pose before stage 1 (`[0]`, from the box) and after each stage (`[i]`): rotation `[B, 3, 3]` and
+    /// translation `[B, 3]` in radius units (millimetres divided by the object's radius).
+    pub poses: Vec<(Tensor, Tensor)>,
+    /// The reference rendered at `poses[i]` as stage i + 1 saw it, `[B, 3, H, W]` in [0, 1]; at most one per
+    /// pose.
+    pub renders: Vec<Tensor>,
+    /// The time each stage took on this batch.
+    pub timings: Vec<StageTiming>,
+}
+
+/// A trained (or test) pose refiner: crops and boxes in, one pose per cascade stage out.
+pub trait PoseRefiner {
+    /// The side of the square crops it takes, in pixels.
+    fn crop_size(&self) -> usize;
+    /// The side of the square zoom-in box as a multiple of max(w, h) of the detection box.
+    fn crop_scale(&self) -> f64;
+    /// The objects it refines; `RefineBatch::obj_index` indexes this list.
+    fn object_ids(&self) -> &[u32];
+    /// The device its tensors live on.
+    fn device(&self) -> &Device;
+    /// Refines a batch.
+    fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput>;
+}

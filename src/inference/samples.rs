@@ -1,0 +1,202 @@
+//! The sample list of a split: every target instance with the box it is refined from — the best detection of
+//! its object in its image, or its GT box with optional noise.
+
+use crate::bop::{read_detections, Dataset, InstanceRef, Split, Target};
+use crate::error::{Error, Result};
+use crate::pose::BBox;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// Which GT box `--gt-boxes` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GtBoxKind {
+    /// The amodal box of the whole projected object (`bbox_obj`), as training uses by default.
+    #[default]
+    Obj,
+    /// The box of the visible part (`bbox_visib`).
+    Visib,
+}
+
+/// Where the boxes of the samples come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoxSource {
+    /// A detections file in either public form (see [`read_detections`]).
+    Detections(PathBuf),
+    /// The GT boxes of `scene_gt_info.json`, each corner moved by Gaussian noise of std `noise`·w (x) and
+    /// `noise`·h (y), drawn from a generator seeded by `seed` and the instance.
+    Gt {
+        /// Which GT box.
+        kind: GtBoxKind,
+        /// Relative noise std (0 = exact GT boxes).
+        noise: f64,
+        /// Seed of the noise.
+        seed: u64,
+    },
+}
+
+/// One instance to refine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Scene id.
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// Object id.
+    pub obj_id: u32,
+    /// The box to refine from, full-image pixels; `None` when no detection was found (a failure).
+    pub bbox: Option<BBox>,
+    /// The detection score (1 for GT boxes); the results CSV's score.
+    pub score: f64,
+}
+
+/// The samples of `split`: one per target instance of an object in `objects`, sorted by scene, image and
+/// object. Targets are `targets_file`, else `test_targets_bop19.json` for a `test*` split when it exists,
+/// else every GT instance (the same rule as `dprost eval --estimates`).
+///
+/// With detections, a target of `inst_count` n takes the n highest-scoring detections of its object in its
+/// image; targets left without one get a sample without a box. A detection of an object the dataset does not
+/// have is an error.
+pub fn build_samples(
+    dataset: &Dataset,
+    split: &Split,
+    targets_file: Option<&Path>,
+    objects: &[u32],
+    source: &BoxSource,
+) -> Result<Vec<Sample>> {
+    for &id in objects {
+        dataset.model_info(id)?;
+    }
+    let wanted: BTreeSet<u32> = objects.iter().copied().collect();
+    let targets = target_instances(dataset, split, targets_file)?;
+    let mut out = Vec::new();
+    match source {
+        BoxSource::Detections(path) => {
+            let mut by_key: BTreeMap<(u32, u32, u32), Vec<(f64, BBox)>> = BTreeMap::new();
+            for d in read_detections(path)? {
+                if dataset.model_info(d.obj_id).is_err() {
+                    return Err(Error::invalid(
+                        format!("{}: scene {} image {}", path.display(), d.scene_id, d.im_id),
+                        format!(
+                            "detection of object {}, which the dataset does not have (objects: {:?})",
+                            d.obj_id,
+                            dataset.object_ids()
+                        ),
+                    ));
+                }
+                by_key.entry((d.scene_id, d.im_id, d.obj_id)).or_default().push((d.score, d.bbox));
+            }
+            for list in by_key.values_mut() {
+                list.sort_by(|a, b| b.0.total_cmp(&a.0));
+            }
+            let mut counts: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+            for t in targets.iter().filter(|t| wanted.contains(&t.obj_id)) {
+                *counts.entry((t.scene_id, t.im_id, t.obj_id)).or_default() += 1;
+            }
+            for (&(scene_id, im_id, obj_id), &n) in &counts {
+                let dets = by_key.get(&(scene_id, im_id, obj_id)).map_or(&[][..], Vec::as_slice);
+                for i in 0..n {
+                    let det = dets.get(i);
+                    out.push(Sample {
+                        scene_id,
+                        im_id,
+                        obj_id,
+                        bbox: det.map(|d| d.1),
+                        score: det.map_or(0.0, |d| d.0),
+                    });
+                }
+            }
+        }
+        BoxSource::Gt { kind, noise, seed } => {
+            if !(noise.is_finite() && *noise >= 0.0) {
+                return Err(Error::invalid(
+                    "--box-noise",
+                    format!("must be a finite number ≥ 0, found {noise}"),
+                ));
+            }
+            for t in targets.iter().filter(|t| wanted.contains(&t.obj_id)) {
+                let info = t.info.as_ref().ok_or_else(|| {
+                    Error::invalid(
+                        format!("{}/{:06}/scene_gt_info.json", split.dir().display(), t.scene_id),
+                        "GT boxes need scene_gt_info.json (bbox_obj, bbox_visib), which is missing",
+                    )
+                })?;
+                let b = match kind {
+                    GtBoxKind::Obj => info.bbox_obj,
+                    GtBoxKind::Visib => info.bbox_visib,
+                };
+                let bbox = (b[2] > 0.0 && b[3] > 0.0).then(|| {
+                    let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(*seed, t));
+                    noisy_box(&BBox::from_xywh(b), *noise, &mut rng)
+                });
+                out.push(Sample { scene_id: t.scene_id, im_id: t.im_id, obj_id: t.obj_id, bbox, score: 1.0 });
+            }
+        }
+    }
+    out.sort_by_key(|s| (s.scene_id, s.im_id, s.obj_id));
+    Ok(out)
+}
+
+/// The GT instances that are targets: from the target file (the `inst_count` most visible instances of
+/// each target) or every instance of the split.
+fn target_instances(dataset: &Dataset, split: &Split, file: Option<&Path>) -> Result<Vec<InstanceRef>> {
+    let default_file = dataset.root().join("test_targets_bop19.json");
+    let file = match file {
+        Some(f) => Some(f.to_path_buf()),
+        None => (split.name().starts_with("test") && default_file.is_file()).then_some(default_file),
+    };
+    let instances = split.instances()?;
+    let Some(file) = file else {
+        return Ok(instances);
+    };
+    let mut by_key: BTreeMap<(u32, u32, u32), Vec<&InstanceRef>> = BTreeMap::new();
+    for inst in &instances {
+        by_key.entry((inst.scene_id, inst.im_id, inst.obj_id)).or_default().push(inst);
+    }
+    let mut out = Vec::new();
+    for Target { scene_id, im_id, obj_id, inst_count } in dataset.targets(Some(&file))? {
+        let mut gts = by_key.get(&(scene_id, im_id, obj_id)).cloned().unwrap_or_default();
+        if (inst_count as usize) > gts.len() {
+            return Err(Error::invalid(
+                format!("{}: target scene {scene_id} image {im_id} object {obj_id}", file.display()),
+                format!(
+                    "inst_count {inst_count}, but split '{}' holds {} GT instances of it there",
+                    split.name(),
+                    gts.len()
+                ),
+            ));
+        }
+        let visib = |i: &InstanceRef| i.info.as_ref().map_or(1.0, |info| info.visib_fract);
+        gts.sort_by(|a, b| visib(b).total_cmp(&visib(a)));
+        out.extend(gts.into_iter().take(inst_count as usize).cloned());
+    }
+    out.sort_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
+    out.dedup_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
+    Ok(out)
+}
+
+/// A seed for one instance's box noise, independent of the order and batching of the samples.
+fn instance_seed(seed: u64, inst: &InstanceRef) -> u64 {
+    let key = ((inst.scene_id as u64) << 40) ^ ((inst.im_id as u64) << 16) ^ inst.gt_id as u64;
+    seed ^ key.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The box with independent Gaussian noise on each corner coordinate (std `std`·w for x, `std`·h for y),
+/// corners reordered if they cross, at least 1 px wide and high — the training rule (DESIGN.md "Zoom-in").
+fn noisy_box(gt: &BBox, std: f64, rng: &mut ChaCha8Rng) -> BBox {
+    if std == 0.0 {
+        return *gt;
+    }
+    let mut n = || rng.sample::<f64, _>(StandardNormal);
+    let x1 = gt.x + n() * std * gt.w;
+    let y1 = gt.y + n() * std * gt.h;
+    let x2 = gt.x + gt.w + n() * std * gt.w;
+    let y2 = gt.y + gt.h + n() * std * gt.h;
+    let (x1, x2) = (x1.min(x2), x1.max(x2));
+    let (y1, y2) = (y1.min(y2), y1.max(y2));
+    let (cx, cy) = (0.5 * (x1 + x2), 0.5 * (y1 + y2));
+    let (w, h) = ((x2 - x1).max(1.0), (y2 - y1).max(1.0));
+    BBox { x: cx - 0.5 * w, y: cy - 0.5 * h, w, h }
+}
