@@ -3,13 +3,24 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it.
 
 pub mod bop;
+pub mod carve;
+pub mod crop;
 pub mod error;
+pub mod evaluation;
 pub mod fsutil;
+pub mod grid;
 pub mod inference;
+pub mod loss;
 pub mod mesh;
+pub mod metrics;
+pub mod nn;
 pub mod pose;
+pub mod pose_ops;
 pub mod progress;
+pub mod projector;
+pub mod reference;
 pub mod render;
+pub mod rotation;
 pub mod synth;
 pub mod viz;
 
