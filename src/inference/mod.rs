@@ -5,8 +5,14 @@
 //! [`oracle`] refiner implements it without a network so that the whole path can be tested.
 
 pub mod oracle;
+pub mod pipeline;
+pub mod results;
+pub mod runner;
 pub mod samples;
 
+pub use pipeline::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
+pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
+pub use runner::{run, InferenceOutput, RunOptions, SampleVisual};
 pub use samples::{build_samples, BoxSource, GtBoxKind, Sample};
 
 use crate::error::Result;

@@ -3,12 +3,13 @@
 
 use crate::bop::{read_detections, Dataset, InstanceRef, Split, Target};
 use crate::error::{Error, Result};
+use crate::evaluation::TargetSelection;
 use crate::pose::BBox;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Which GT box `--gt-boxes` uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -53,8 +54,8 @@ pub struct Sample {
 }
 
 /// The samples of `split`: one per target instance of an object in `objects`, sorted by scene, image and
-/// object. Targets are `targets_file`, else `test_targets_bop19.json` for a `test*` split when it exists,
-/// else every GT instance (the same rule as `dprost eval --estimates`).
+/// object. The targets follow `targets` as `dprost eval --estimates` does: by default
+/// `test_targets_bop19.json` for a `test*` split when it exists, else every GT instance.
 ///
 /// With detections, a target of `inst_count` n takes the n highest-scoring detections of its object in its
 /// image; targets left without one get a sample without a box. A detection of an object the dataset does not
@@ -62,7 +63,7 @@ pub struct Sample {
 pub fn build_samples(
     dataset: &Dataset,
     split: &Split,
-    targets_file: Option<&Path>,
+    targets: &TargetSelection,
     objects: &[u32],
     source: &BoxSource,
 ) -> Result<Vec<Sample>> {
@@ -70,7 +71,7 @@ pub fn build_samples(
         dataset.model_info(id)?;
     }
     let wanted: BTreeSet<u32> = objects.iter().copied().collect();
-    let targets = target_instances(dataset, split, targets_file)?;
+    let targets = target_instances(dataset, split, targets)?;
     let mut out = Vec::new();
     match source {
         BoxSource::Detections(path) => {
@@ -141,11 +142,14 @@ pub fn build_samples(
 
 /// The GT instances that are targets: from the target file (the `inst_count` most visible instances of
 /// each target) or every instance of the split.
-fn target_instances(dataset: &Dataset, split: &Split, file: Option<&Path>) -> Result<Vec<InstanceRef>> {
+fn target_instances(dataset: &Dataset, split: &Split, sel: &TargetSelection) -> Result<Vec<InstanceRef>> {
     let default_file = dataset.root().join("test_targets_bop19.json");
-    let file = match file {
-        Some(f) => Some(f.to_path_buf()),
-        None => (split.name().starts_with("test") && default_file.is_file()).then_some(default_file),
+    let file = match sel {
+        TargetSelection::All => None,
+        TargetSelection::File(f) => Some(f.clone()),
+        TargetSelection::Default => {
+            (split.name().starts_with("test") && default_file.is_file()).then_some(default_file)
+        }
     };
     let instances = split.instances()?;
     let Some(file) = file else {

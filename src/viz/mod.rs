@@ -3,6 +3,7 @@
 
 pub mod draw;
 pub mod figures;
+pub mod pictures;
 
 pub use draw::{boundary, draw_box3d, draw_line, draw_mask, silhouette, BLUE, GREEN};
 pub use figures::{contour_overlay, planar_to_image, stage_strip, Overlay};

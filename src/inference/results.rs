@@ -1,0 +1,240 @@
+//! The results of a run: the BOP19 results CSV of the final poses, the report of `dprost eval --estimates`
+//! scored from that very file, a per-stage table (initial pose, stage 1, …) and a timing table.
+
+use super::InferenceOutput;
+use crate::bop::Dataset;
+use crate::error::Result;
+use crate::evaluation::{
+    evaluate, read_results_csv, write_results_csv, Estimate, EvalOptions, Report, Scores,
+};
+use crate::fsutil::{create_dir_all, write_atomic, write_json_atomic};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// How the results are named and scored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunReportOptions {
+    /// The method name of the CSV file (`METHOD_DATASET-SPLIT.csv`); must not contain `_`.
+    pub method: String,
+    /// The dataset name of the CSV file (e.g. `lm`, `ycbv`).
+    pub dataset_name: String,
+    /// How `evaluate` scores each stage (its targets must be those the samples were made from).
+    pub eval: EvalOptions,
+}
+
+/// The scores of one stage's poses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageRow {
+    /// 0 = the initial pose from the box, i = after stage i.
+    pub stage: usize,
+    /// Instances with an estimate.
+    pub estimated: usize,
+    /// Mean over objects of the per-object scores.
+    pub mean: Scores,
+    /// Per-object scores.
+    pub objects: BTreeMap<u32, Scores>,
+    /// Mean rotation error over the estimated instances, degrees (symmetry-aware for symmetric objects);
+    /// `None` without estimates.
+    pub mean_re_deg: Option<f64>,
+    /// Mean translation error over the estimated instances, mm (symmetry-aware for symmetric objects).
+    pub mean_te_mm: Option<f64>,
+}
+
+/// Time per image of one stage, ms (summed over the run, divided by the images refined).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TimingRow {
+    /// Stage number, from 1.
+    pub stage: usize,
+    /// Grid generator.
+    pub grid_ms: f64,
+    /// Projector.
+    pub projector_ms: f64,
+    /// Pose estimator network and update.
+    pub network_ms: f64,
+    /// The sum.
+    pub total_ms: f64,
+}
+
+/// Everything a run's evaluation produced besides the CSV itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    /// The results CSV of the final poses.
+    pub csv: PathBuf,
+    /// Target samples, and those without a box (failures).
+    pub samples: usize,
+    /// Samples that had no detection.
+    pub missing_boxes: usize,
+    /// Images refined.
+    pub images: usize,
+    /// The per-stage scores, initial pose first; the last row is the final poses as the CSV holds them.
+    pub stages: Vec<StageRow>,
+    /// Per-stage time per image.
+    pub timing: Vec<TimingRow>,
+    /// Reading and cropping per image, ms.
+    pub load_ms_per_image: f64,
+    /// Refiner calls per image (all stages, with batching and tensor transfers), ms.
+    pub refine_ms_per_image: f64,
+    /// Mean of the CSV's per-image times, s.
+    pub mean_image_time_s: f64,
+}
+
+/// The estimates of stage `stage` (0 = initial), with each image's time.
+pub fn stage_estimates(output: &InferenceOutput, stage: usize) -> Vec<Estimate> {
+    output
+        .samples
+        .iter()
+        .zip(&output.poses[stage])
+        .filter_map(|(s, pose)| {
+            let pose = (*pose)?;
+            let time = output.image_times.get(&(s.scene_id, s.im_id)).copied().unwrap_or(-1.0);
+            Some(Estimate {
+                scene_id: s.scene_id,
+                im_id: s.im_id,
+                obj_id: s.obj_id,
+                score: s.score,
+                pose,
+                time,
+            })
+        })
+        .collect()
+}
+
+/// The BOP19 file name `METHOD_DATASET-SPLIT.csv`.
+pub fn results_file_name(method: &str, dataset: &str, split: &str) -> String {
+    format!("{method}_{dataset}-{split}.csv")
+}
+
+fn stage_row(stage: usize, report: &Report) -> StageRow {
+    let done: Vec<(f64, f64)> = report.instances.iter().filter_map(|i| i.re_te).collect();
+    let mean = |f: &dyn Fn(&(f64, f64)) -> f64| {
+        (!done.is_empty()).then(|| done.iter().map(f).sum::<f64>() / done.len() as f64)
+    };
+    StageRow {
+        stage,
+        estimated: done.len(),
+        mean: report.mean,
+        objects: report.objects.iter().map(|(&id, o)| (id, o.scores)).collect(),
+        mean_re_deg: mean(&|p| p.0),
+        mean_te_mm: mean(&|p| p.1),
+    }
+}
+
+/// Writes the results into `out_dir`: the CSV of the final poses, `report.json` / `report.md` scored from
+/// that CSV as read back (so `dprost eval --estimates` of the file gives the same numbers), and
+/// `stages.json` with the per-stage and timing tables, which `report.md` also shows.
+pub fn write_run_outputs(
+    dataset: &Dataset,
+    split: &str,
+    output: &InferenceOutput,
+    opts: &RunReportOptions,
+    out_dir: &Path,
+) -> Result<(Report, RunReport)> {
+    create_dir_all(out_dir)?;
+    let stages = output.poses.len();
+    let csv = out_dir.join(results_file_name(&opts.method, &opts.dataset_name, split));
+    let final_stage = stages.saturating_sub(1);
+    let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
+    write_results_csv(&csv, &finals)?;
+    let report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
+    let mut rows = Vec::with_capacity(stages);
+    for stage in 0..final_stage {
+        let r = evaluate(dataset, split, &stage_estimates(output, stage), &opts.eval)?;
+        rows.push(stage_row(stage, &r));
+    }
+    if stages > 0 {
+        rows.push(stage_row(final_stage, &report));
+    }
+    let images = output.images();
+    let per_image = |ms: f64| if images == 0 { 0.0 } else { ms / images as f64 };
+    let timing = output
+        .stage_timings
+        .iter()
+        .enumerate()
+        .map(|(i, t)| TimingRow {
+            stage: i + 1,
+            grid_ms: per_image(t.grid_ms),
+            projector_ms: per_image(t.projector_ms),
+            network_ms: per_image(t.network_ms),
+            total_ms: per_image(t.total_ms()),
+        })
+        .collect();
+    let times: Vec<f64> = output.image_times.values().copied().collect();
+    let run = RunReport {
+        csv,
+        samples: output.samples.len(),
+        missing_boxes: output.samples.iter().filter(|s| s.bbox.is_none()).count(),
+        images,
+        stages: rows,
+        timing,
+        load_ms_per_image: per_image(output.load_ms),
+        refine_ms_per_image: per_image(output.refine_ms),
+        mean_image_time_s: if times.is_empty() {
+            0.0
+        } else {
+            times.iter().sum::<f64>() / times.len() as f64
+        },
+    };
+    report.write(out_dir)?;
+    let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
+    write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
+    write_json_atomic(&out_dir.join("stages.json"), &run)?;
+    Ok((report, run))
+}
+
+impl RunReport {
+    /// The per-stage table (mean over objects, like the paper's iteration ablation) and the timing table.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(s, "## Per stage\n");
+        let _ = writeln!(
+            s,
+            "{} target instances, {} without a box (failures); results: `{}`\n",
+            self.samples,
+            self.missing_boxes,
+            self.csv.display()
+        );
+        s.push_str(
+            "| poses | est. | ADD(-S) 0.02d | 0.05d | 0.1d | Proj2D 2px | 5px | 10px | AUC ADD(-S) | mean RE (°) \
+             | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
+        );
+        for r in &self.stages {
+            let name = if r.stage == 0 { "initial".to_string() } else { format!("stage {}", r.stage) };
+            let opt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
+            let m = &r.mean;
+            let _ = writeln!(
+                s,
+                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {} | {} |",
+                r.estimated,
+                m.add_s_or_add.d002,
+                m.add_s_or_add.d005,
+                m.add_s_or_add.d01,
+                m.proj2d.px2,
+                m.proj2d.px5,
+                m.proj2d.px10,
+                m.auc_add_s_or_add,
+                opt(r.mean_re_deg),
+                opt(r.mean_te_mm)
+            );
+        }
+        let _ = writeln!(s, "\n## Timing per image ({} images)\n", self.images);
+        s.push_str(
+            "| stage | grid (ms) | projector (ms) | network (ms) | total (ms) |\n|---|--:|--:|--:|--:|\n",
+        );
+        for t in &self.timing {
+            let _ = writeln!(
+                s,
+                "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                t.stage, t.grid_ms, t.projector_ms, t.network_ms, t.total_ms
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nReading and cropping: {:.2} ms per image; refiner calls: {:.2} ms per image; mean time per image \
+             in the CSV: {:.4} s.",
+            self.load_ms_per_image, self.refine_ms_per_image, self.mean_image_time_s
+        );
+        s
+    }
+}
