@@ -80,8 +80,8 @@ pub fn write_pictures(
         let gts = scene.instances(*im_id)?;
         let objects: BTreeSet<u32> = idx.iter().map(|&i| output.samples[i].obj_id).collect();
         for &id in &objects {
-            if !meshes.contains_key(&id) {
-                meshes.insert(id, PreparedMesh::new(dataset.model(id, ModelSet::Models)?.as_ref())?);
+            if let std::collections::btree_map::Entry::Vacant(e) = meshes.entry(id) {
+                e.insert(PreparedMesh::new(dataset.model(id, ModelSet::Models)?.as_ref())?);
             }
         }
         let mut infos = BTreeMap::new();
