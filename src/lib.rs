@@ -11,6 +11,7 @@ pub mod error;
 pub mod evaluation;
 pub mod fsutil;
 pub mod grid;
+pub mod inference;
 pub mod loss;
 pub mod mesh;
 pub mod metrics;
@@ -26,5 +27,6 @@ pub mod render;
 pub mod rotation;
 pub mod synth;
 pub mod train;
+pub mod viz;
 
 pub use error::{Error, Result};
