@@ -66,13 +66,17 @@ pub fn run(args: CarveArgs) -> anyhow::Result<()> {
         let preview_path = args.out.join(format!("obj_{id:06}_preview.png"));
         write_png(&preview_path, &preview(&carved.views, &carved.feature))?;
         let kept = carved.feature.mask.iter().filter(|&&m| m >= 0.5).count();
-        tracing::info!(
-            "object {id}: {} views, {kept} of {} voxels kept, {:.2} s → {}",
-            carved.views.len(),
-            carved.feature.mask.len(),
-            start.elapsed().as_secs_f64(),
-            path.display()
-        );
+        bar.suspend(|| {
+            println!(
+                "object {id}: {} views, {kept} of {} voxels kept ({:.1} %), {:.2} s → {} (preview {})",
+                carved.views.len(),
+                carved.feature.mask.len(),
+                100.0 * kept as f64 / carved.feature.mask.len() as f64,
+                start.elapsed().as_secs_f64(),
+                path.display(),
+                preview_path.display()
+            )
+        });
         bar.inc(1);
     }
     bar.finish();
