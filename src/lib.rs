@@ -7,6 +7,7 @@ pub mod carve;
 pub mod config;
 pub mod crop;
 pub mod data;
+pub mod demo;
 pub mod error;
 pub mod evaluation;
 pub mod fsutil;

@@ -23,6 +23,8 @@ enum Command {
     Synth(cmd::synth::SynthArgs),
     /// Space-carve reference features (RGB + mask voxel volumes) of objects from posed training views.
     Carve(cmd::carve::CarveArgs),
+    /// The main job end to end on the bundled synthetic data: make it, carve, train, evaluate.
+    Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
 }
@@ -31,6 +33,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     cmd::init_logging(cli.verbose);
     let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),

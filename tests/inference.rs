@@ -4,13 +4,24 @@
 
 mod support;
 
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
 use dprost::bop::Dataset;
+use dprost::config::{Backbone, Projector, SplitConfig, Stem, TrainConfig};
+use dprost::crop::{crop_intrinsics, square_box};
+use dprost::data::BatchTensors;
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
+use dprost::inference::trained::{checkpoint_file, run_checkpoint, TrainedRefiner};
 use dprost::inference::{
     build_samples, evaluate_refiner, run, BoxSource, EvalRunConfig, GtBoxKind, RunOptions, RunReport,
     RunReportOptions,
 };
+use dprost::inference::{PoseRefiner, RefineBatch};
+use dprost::model::{Cascade, Renderer};
+use dprost::train::checkpoint::Slot;
+use dprost::train::run_dir::RunDir;
+use dprost::train::trainer::{train, TrainOptions};
 use dprost::viz::pictures::PictureOptions;
 use std::path::Path;
 
@@ -22,7 +33,7 @@ fn gt_boxes(noise: f64) -> BoxSource {
     BoxSource::Gt { kind: GtBoxKind::Obj, noise, seed: 7 }
 }
 
-fn config(boxes: BoxSource, pictures: usize) -> EvalRunConfig {
+fn config_for(boxes: BoxSource, pictures: usize) -> EvalRunConfig {
     EvalRunConfig {
         split: "test".into(),
         boxes,
@@ -47,7 +58,7 @@ fn results_csv_scores_to_the_runs_own_report() {
     let ds = dataset();
     let refiner = oracle(&ds, &[1, 2], OracleConfig { crop_size: 32, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
-    let result = evaluate_refiner(&refiner, &ds, &config(gt_boxes(0.1), 0), out.path()).expect("eval");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(gt_boxes(0.1), 0), out.path()).expect("eval");
     let csv = out.path().join("dprost_tiny-test.csv");
     assert_eq!(result.run.csv, csv);
     let estimates = read_results_csv(&csv).expect("csv");
@@ -89,7 +100,7 @@ fn stage_rows_follow_the_oracle_exactly() {
     };
     let refiner = oracle(&ds, &[1], cfg);
     let out = tempfile::tempdir().expect("tmp");
-    let result = evaluate_refiner(&refiner, &ds, &config(gt_boxes(0.0), 0), out.path()).expect("eval");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(gt_boxes(0.0), 0), out.path()).expect("eval");
     let rows = &result.run.stages;
     let re = |i: usize| rows[i].mean_re_deg.expect("estimates");
     assert!((re(1) - 12.0).abs() < 1e-3, "stage 1 RE {}", re(1));
@@ -196,8 +207,8 @@ fn detections_in_both_formats_and_missing_ones_are_failures() {
     assert!(a[3].bbox.is_none(), "image 3 has no detection");
     let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
-    let result =
-        evaluate_refiner(&refiner, &ds, &config(BoxSource::Detections(coco), 0), out.path()).expect("eval");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(BoxSource::Detections(coco), 0), out.path())
+        .expect("eval");
     assert_eq!(result.run.missing_boxes, 1);
     let obj = &result.report.objects[&1];
     assert_eq!((obj.instances, obj.estimated), (4, 3), "the missing detection is a failure");
@@ -221,12 +232,12 @@ fn bad_input_is_a_clear_error() {
 
     let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
-    let mut cfg = config(gt_boxes(0.0), 0);
+    let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.split = "val".into();
     let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("no split").to_string();
     assert!(err.contains("split 'val' does not exist"), "{err}");
 
-    let mut cfg = config(gt_boxes(0.0), 0);
+    let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.stages = Some(3);
     let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("stages").to_string();
     assert!(err.contains("--stages") && err.contains("2 stages"), "{err}");
@@ -242,7 +253,7 @@ fn pictures_show_both_contours_and_the_stage_strips() {
     let ds = dataset();
     let refiner = oracle(&ds, &[1, 2], OracleConfig { crop_size: 32, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
-    let result = evaluate_refiner(&refiner, &ds, &config(gt_boxes(0.05), 2), out.path()).expect("eval");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(gt_boxes(0.05), 2), out.path()).expect("eval");
     let index = result.pictures.expect("pictures");
     let text = std::fs::read_to_string(&index).expect("index");
     let pics = out.path().join("pictures");
@@ -258,4 +269,210 @@ fn pictures_show_both_contours_and_the_stage_strips() {
     assert!(count([0, 255, 0]) > 100 && count([0, 0, 255]) > 100, "GT green and predicted blue contours");
     let strip = image::open(pics.join("stages/000002_000000_00_obj000001.png")).expect("png").to_rgb8();
     assert_eq!((strip.width(), strip.height()), (3 * 32 + 4 * 2, 2 * 32 + 3 * 2), "crop + 2 stage renders");
+}
+
+/// The tiny training config of the training tests: ResNet18, 32-px crops, the mesh projector (no carving).
+fn tiny_train_config() -> TrainConfig {
+    let mut c = TrainConfig::default();
+    c.data.root = support::fixture("bop_tiny");
+    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
+    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    c.data.objects = vec![1, 2];
+    c.data.n_real = 3;
+    c.data.n_pbr = 1;
+    c.data.crop_size = 32;
+    c.model.backbone = Backbone::Resnet18;
+    c.model.projector = Projector::Mesh;
+    c.model.n_z = 8;
+    c.optim.lr = 1e-3;
+    c.optim.epochs = 1;
+    c.optim.lr_drops = vec![];
+    c.validation.fraction = 0.0;
+    c.run.seed = 5;
+    c.run.workers = 0;
+    c
+}
+
+/// A run of one optimizer step in `dir/run`.
+fn tiny_run(dir: &Path) -> std::path::PathBuf {
+    let root = dir.join("run");
+    let run = RunDir::create(&root, &tiny_train_config()).expect("run dir");
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&tiny_train_config(), &run, false, &opts).expect("train");
+    root
+}
+
+#[test]
+fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = tiny_run(dir.path());
+    let (config, weights) = run_checkpoint(&root, Slot::Last).expect("checkpoint");
+    let refiner = TrainedRefiner::load(config.clone(), &weights, &ds, &Device::Cpu).expect("load");
+    assert_eq!(refiner.object_ids(), &[1, 2]);
+
+    // The same batch through the training cascade (eval mode) gives the same poses.
+    let mut varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let renderer = Renderer::new(&config.model, &[1, 2], &ds, &config.data.reference_dir, &Device::Cpu)
+        .expect("renderer");
+    let cascade = Cascade::new(vb, &config.model, 32, renderer).expect("cascade");
+    varmap.load(&weights).expect("weights");
+    let split = ds.split("test").expect("split");
+    let samples =
+        build_samples(&ds, &split, &TargetSelection::Default, &[1, 2], &gt_boxes(0.1)).expect("samples");
+    let k = split.scene(2).expect("scene").intrinsics(0).expect("K");
+    let b = 3;
+    let boxes: Vec<f32> = samples[..b]
+        .iter()
+        .flat_map(|s| s.bbox.map(|x| [x.x, x.y, x.w, x.h]).expect("box"))
+        .map(|v| v as f32)
+        .collect();
+    let k_crop: Vec<f32> = samples[..b]
+        .iter()
+        .flat_map(|s| {
+            let square = square_box(&s.bbox.expect("box"), 1.1);
+            crop_intrinsics(&k, &square, 32).row_major().map(|v| v as f32)
+        })
+        .collect();
+    let dev = Device::Cpu;
+    let crops = Tensor::rand(0f32, 1f32, (b, 3, 32, 32), &dev).expect("crops");
+    let k_full = Tensor::from_vec(k.row_major().map(|v| v as f32).repeat(b), (b, 3, 3), &dev).expect("k");
+    let obj_index = Tensor::from_vec(vec![0u32, 1, 0], b, &dev).expect("index");
+    let batch = RefineBatch {
+        crops: crops.clone(),
+        k_crop: Tensor::from_vec(k_crop, (b, 3, 3), &dev).expect("k_crop"),
+        k_full: k_full.clone(),
+        boxes: Tensor::from_vec(boxes, (b, 4), &dev).expect("boxes"),
+        obj_index: obj_index.clone(),
+        ids: vec![],
+    };
+    let ours = refiner.refine(&batch).expect("refine");
+    let bt = BatchTensors {
+        crop: crops,
+        k_crop: batch.k_crop.clone(),
+        k_full,
+        bbox: batch.boxes.clone(),
+        r_gt: Tensor::zeros((b, 3, 3), DType::F32, &dev).expect("r"),
+        t_gt: Tensor::zeros((b, 3), DType::F32, &dev).expect("t"),
+        obj_index,
+    };
+    let theirs = cascade.forward(&bt, false).expect("forward");
+    assert_eq!(ours.poses.len(), 3);
+    assert_eq!(ours.timings.len(), 2);
+    let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().and_then(|x| x.to_vec1()).expect("values") };
+    for (i, (r, t)) in theirs.stages.iter().enumerate() {
+        assert_eq!(flat(&ours.poses[i + 1].0), flat(r), "stage {i} rotation");
+        assert_eq!(flat(&ours.poses[i + 1].1), flat(t), "stage {i} translation");
+        assert_eq!(flat(&ours.renders[i]), flat(&theirs.renders[i]), "stage {i} render");
+    }
+    assert_eq!(flat(&ours.poses[0].1), flat(&theirs.initial.1));
+
+    // The whole evaluation: the CSV scores to the run's own report.
+    let out = dir.path().join("eval");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(gt_boxes(0.1), 1), &out).expect("eval");
+    let estimates = read_results_csv(&result.run.csv).expect("csv");
+    assert_eq!(estimates.len(), 8);
+    let rescored = evaluate(&ds, "test", &estimates, &EvalOptions::default()).expect("evaluate");
+    assert_eq!(result.report, rescored);
+    assert!(result.run.timing.iter().all(|t| t.network_ms > 0.0 && t.projector_ms > 0.0));
+}
+
+#[test]
+fn a_checkpoint_of_another_config_is_refused() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = tiny_run(dir.path());
+    let (config, weights) = run_checkpoint(&root, Slot::Last).expect("checkpoint");
+    let refuse = |c: TrainConfig| match TrainedRefiner::load(c, &weights, &ds, &Device::Cpu) {
+        Ok(_) => panic!("loaded a checkpoint of another config"),
+        Err(e) => e.to_string(),
+    };
+    let mut stem = config.clone();
+    stem.model.stem = Stem::Torchvision7x7;
+    let err = refuse(stem);
+    assert!(err.contains("stage0.backbone.conv1.weight") && err.contains("[64, 6, 7, 7]"), "{err}");
+    let mut deeper = config.clone();
+    deeper.model.backbone = Backbone::Resnet34;
+    let err = refuse(deeper);
+    assert!(err.contains("has no variable") && err.contains("layer1.2"), "{err}");
+    let mut fewer = config.clone();
+    fewer.model.stages = 1;
+    let err = refuse(fewer);
+    assert!(err.contains("holds variable `stage1."), "{err}");
+    // --checkpoint with the sidecar finds the run's config; a stray file is refused.
+    let (found, w) = checkpoint_file(&root.join("checkpoints").join("last.json"), None).expect("sidecar");
+    assert_eq!((found, w), (config, weights));
+    let err = checkpoint_file(&root.join("config.json"), None)
+        .map(|_| ())
+        .expect_err("not a checkpoint")
+        .to_string();
+    assert!(err.contains("best.json"), "{err}");
+}
+
+fn dprost(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
+}
+
+#[test]
+fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = tiny_run(dir.path());
+    let fixture = support::fixture("bop_tiny");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let common = |out: &Path| {
+        vec![
+            os("eval"),
+            os("--dataset"),
+            fixture.clone().into(),
+            os("--split"),
+            os("test"),
+            os("--out"),
+            out.into(),
+        ]
+    };
+    let mut args = common(&a);
+    args.extend([
+        os("--run"),
+        root.clone().into(),
+        os("--slot"),
+        os("last"),
+        os("--gt-boxes"),
+        os("--box-noise"),
+        os("0.1"),
+    ]);
+    args.extend([os("--pictures"), os("1")]);
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|s| s.as_os_str()).collect();
+    let run = dprost(&refs);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("## Per stage") && stdout.contains("pictures:"), "{stdout}");
+    let csv = a.join("dprost_bop_tiny-test.csv");
+    let mut args = common(&b);
+    args.extend([os("--estimates"), csv.into()]);
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|s| s.as_os_str()).collect();
+    let score = dprost(&refs);
+    assert!(score.status.success(), "{}", String::from_utf8_lossy(&score.stderr));
+    let read = |d: &Path| std::fs::read(d.join("report.json")).expect("report.json");
+    assert_eq!(read(&a), read(&b), "eval --estimates of the run's CSV gives the run's report");
+
+    // A checkpoint with the config of another model: a clear error, exit code 1.
+    let mut other = tiny_train_config();
+    other.model.stem = Stem::Torchvision7x7;
+    let other_path = dir.path().join("other.json");
+    std::fs::write(&other_path, other.to_json()).expect("write config");
+    let mut args = common(&dir.path().join("c"));
+    args.extend([
+        os("--checkpoint"),
+        root.join("checkpoints").join("last.json").into(),
+        os("--config"),
+        other_path.into(),
+    ]);
+    args.push(os("--gt-boxes"));
+    let refs: Vec<&std::ffi::OsStr> = args.iter().map(|s| s.as_os_str()).collect();
+    let bad = dprost(&refs);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(err.contains("conv1.weight") && err.contains("different config"), "{err}");
 }

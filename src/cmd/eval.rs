@@ -16,9 +16,10 @@ pub enum Vertices {
     ModelsEval,
 }
 
-/// Arguments of `dprost eval`. The input is one of a set of modes (the `input` group); today: `--estimates`.
+/// Arguments of `dprost eval`. The input is one of a set of modes (the `input` group): `--estimates`, or a
+/// trained model (`--run`, `--checkpoint`; see `eval_run`).
 #[derive(Args)]
-#[command(group(ArgGroup::new("input").required(true).args(["estimates"])))]
+#[command(group(ArgGroup::new("input").required(true).args(["estimates", "run", "checkpoint"])))]
 pub struct EvalArgs {
     /// BOP dataset root (with models/, models_info.json and the split folder).
     #[arg(long)]
@@ -46,6 +47,9 @@ pub struct EvalArgs {
     /// Output folder for report.json and report.md.
     #[arg(long)]
     out: PathBuf,
+    /// Evaluating a trained model instead of a results file.
+    #[command(flatten)]
+    model: Box<super::eval_run::RunArgs>,
 }
 
 /// Parses `--symmetric`: `none`, or comma-separated object ids.
@@ -70,9 +74,6 @@ fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -
 
 /// Runs `dprost eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let Some(estimates_path) = &args.estimates else {
-        anyhow::bail!("dprost eval needs an input: --estimates FILE");
-    };
     let opts = EvalOptions {
         targets: match args.targets.as_deref() {
             None => TargetSelection::Default,
@@ -85,6 +86,12 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             Vertices::ModelsEval => ModelSet::ModelsEval,
         },
         objects: args.objects.clone(),
+    };
+    if args.model.is_set() {
+        return super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model);
+    }
+    let Some(estimates_path) = &args.estimates else {
+        anyhow::bail!("dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE");
     };
     // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
     let report = score_estimates(&args, estimates_path, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;

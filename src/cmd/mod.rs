@@ -1,7 +1,9 @@
 //! One module per subcommand; each turns its arguments into library calls.
 
 pub mod carve;
+pub mod demo;
 pub mod eval;
+pub mod eval_run;
 pub mod synth;
 pub mod train;
 

@@ -9,6 +9,7 @@ pub mod pipeline;
 pub mod results;
 pub mod runner;
 pub mod samples;
+pub mod trained;
 
 pub use pipeline::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};

@@ -1,0 +1,150 @@
+//! `dprost eval --run RUN_DIR | --checkpoint FILE`: evaluate a trained cascade on a split (issue 6). The
+//! flags below are flattened into `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
+
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+use dprost::bop::Dataset;
+use dprost::config::DeviceSpec;
+use dprost::evaluation::EvalOptions;
+use dprost::inference::trained::{checkpoint_file, run_checkpoint, TrainedRefiner};
+use dprost::inference::{evaluate_refiner, BoxSource, EvalRunConfig, GtBoxKind, RunReportOptions};
+use dprost::train::checkpoint::Slot;
+use dprost::viz::pictures::PictureOptions;
+use std::path::{Path, PathBuf};
+
+/// Which checkpoint of a run.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum SlotArg {
+    /// The checkpoint chosen by validation.
+    Best,
+    /// The latest checkpoint.
+    Last,
+}
+
+/// Which GT box `--gt-boxes` uses.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum GtBoxArg {
+    /// `bbox_obj` (the whole projected object), as training uses by default.
+    Obj,
+    /// `bbox_visib` (its visible part).
+    Visib,
+}
+
+/// The flags of `dprost eval` for trained models.
+#[derive(Args)]
+pub struct RunArgs {
+    /// A training run directory: evaluate its checkpoint (see --slot).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "checkpoint")]
+    pub run: Option<PathBuf>,
+    /// A checkpoint: a sidecar (checkpoints/best.json, last.json) or a weights .safetensors file.
+    #[arg(long, value_name = "FILE")]
+    pub checkpoint: Option<PathBuf>,
+    /// The training config of --checkpoint [default: config.json of the run holding it].
+    #[arg(long, value_name = "FILE", requires = "checkpoint")]
+    pub config: Option<PathBuf>,
+    /// Which checkpoint of --run.
+    #[arg(long, value_enum, default_value = "best")]
+    pub slot: SlotArg,
+    /// 2-D detections (BOP'22 COCO list or GDR-Net map); the best-scoring one per target is refined.
+    #[arg(long, value_name = "FILE", conflicts_with = "gt_boxes")]
+    pub detections: Option<PathBuf>,
+    /// Refine from the GT boxes instead of detections.
+    #[arg(long)]
+    pub gt_boxes: bool,
+    /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y).
+    #[arg(long, default_value_t = 0.0, requires = "gt_boxes")]
+    pub box_noise: f64,
+    /// Which GT box.
+    #[arg(long, value_enum, default_value = "obj", requires = "gt_boxes")]
+    pub gt_box: GtBoxArg,
+    /// Seed of the box noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Use only the first N stages of the cascade.
+    #[arg(long, value_name = "N")]
+    pub stages: Option<usize>,
+    /// Crops per forward pass.
+    #[arg(long, default_value_t = 16)]
+    pub batch_size: usize,
+    /// Number of test images drawn into OUT/pictures (0 = none).
+    #[arg(long, default_value_t = 8)]
+    pub pictures: usize,
+    /// Also draw the 3-D bounding boxes.
+    #[arg(long)]
+    pub box3d: bool,
+    /// The device: cpu or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// The dataset name in the results file name [default: the dataset folder's name].
+    #[arg(long)]
+    pub dataset_name: Option<String>,
+}
+
+impl RunArgs {
+    /// Whether a trained model was asked for.
+    pub fn is_set(&self) -> bool {
+        self.run.is_some() || self.checkpoint.is_some()
+    }
+}
+
+/// Evaluates the trained model of `args` on `split` of `dataset`, scoring with `eval`, into `out`.
+pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &RunArgs) -> anyhow::Result<()> {
+    let boxes = match (&args.detections, args.gt_boxes) {
+        (Some(file), _) => BoxSource::Detections(file.clone()),
+        (None, true) => BoxSource::Gt {
+            kind: match args.gt_box {
+                GtBoxArg::Obj => GtBoxKind::Obj,
+                GtBoxArg::Visib => GtBoxKind::Visib,
+            },
+            noise: args.box_noise,
+            seed: args.seed,
+        },
+        (None, false) => bail!("dprost eval of a trained model needs boxes: --detections FILE or --gt-boxes"),
+    };
+    let ds = Dataset::open(dataset).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (config, weights) = match (&args.run, &args.checkpoint) {
+        (Some(dir), _) => run_checkpoint(
+            dir,
+            match args.slot {
+                SlotArg::Best => Slot::Best,
+                SlotArg::Last => Slot::Last,
+            },
+        ),
+        (None, Some(file)) => checkpoint_file(file, args.config.as_deref()),
+        (None, None) => bail!("give --run RUN_DIR or --checkpoint FILE"),
+    }
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let spec = DeviceSpec::parse(&args.device, "--device").map_err(|e| anyhow::anyhow!("{e}"))?;
+    let device = dprost::train::trainer::device(spec).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let refiner = TrainedRefiner::load(config, &weights, &ds, &device).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let name = match &args.dataset_name {
+        Some(n) => n.clone(),
+        None => dataset
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
+            .context("cannot name the dataset from its folder; give --dataset-name")?,
+    };
+    let cfg = EvalRunConfig {
+        split: split.to_string(),
+        boxes,
+        batch_size: args.batch_size,
+        stages: args.stages,
+        pictures: args.pictures,
+        picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
+        report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
+    };
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out).map_err(|e| anyhow::anyhow!("{e}"))?;
+    print!("{}", result.report.to_markdown());
+    println!("\n{}", result.run.to_markdown());
+    println!(
+        "wrote {}, {} and {}",
+        result.run.csv.display(),
+        out.join("report.md").display(),
+        out.join("stages.json").display()
+    );
+    if let Some(index) = &result.pictures {
+        println!("pictures: {}", index.display());
+    }
+    Ok(())
+}
