@@ -7,6 +7,9 @@ use crate::{Error, Result};
 use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType, D};
 use rayon::prelude::*;
 
+mod from_pose;
+pub use from_pose::grid_matching_from_pose;
+
 /// Added under each square root so that a zero distance has a finite gradient: ‖v‖ ≈ √(‖v‖² + ε), which
 /// shifts a zero distance to 10⁻⁶ radius units and any other by less.
 pub const DISTANCE_EPS: f64 = 1e-12;

@@ -4,7 +4,9 @@ mod support;
 
 use candle_core::{DType, Device, Tensor};
 use dprost::grid::{object_grid, rays};
-use dprost::loss::{grid_distance, grid_matching, grid_matching_stock, point_matching};
+use dprost::loss::{
+    grid_distance, grid_matching, grid_matching_from_pose, grid_matching_stock, point_matching,
+};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -175,4 +177,134 @@ fn mismatched_shapes_are_clear_errors() {
     assert!(grid_matching(&a, &c).unwrap_err().to_string().contains("same shape"));
     let err = grid_distance(&tensor(vec![0.0; 3], &[1, 3]), &tensor(vec![0.0; 6], &[2, 3])).unwrap_err();
     assert!(err.to_string().contains("t_gt"), "{err}");
+}
+
+/// Random predicted and GT poses for `b` samples: (r, t, r_gt, t_gt), f64.
+fn random_poses(rng: &mut ChaCha8Rng, b: usize) -> (Tensor, Tensor, Tensor, Tensor) {
+    let rot = |rng: &mut ChaCha8Rng| {
+        tensor((0..b).flat_map(|_| row_major(&random_rotation(rng))).collect(), &[b, 3, 3])
+    };
+    let tr = |rng: &mut ChaCha8Rng| {
+        tensor(
+            (0..b)
+                .flat_map(|_| {
+                    [rng.random_range(-0.4..0.4), rng.random_range(-0.4..0.4), rng.random_range(5.0..9.0)]
+                })
+                .collect(),
+            &[b, 3],
+        )
+    };
+    let (r, t) = (rot(rng), tr(rng));
+    let (r_gt, t_gt) = (rot(rng), tr(rng));
+    (r, t, r_gt, t_gt)
+}
+
+#[test]
+fn gm_from_pose_equals_the_grid_based_gm_in_value_and_gradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(25);
+    let b = 3;
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
+    let k = tensor(
+        vec![
+            600.0, 0.0, 12.0, 0.0, 610.0, 9.0, 0.0, 0.0, 1.0, 300.0, 1.5, -40.0, 0.0, 290.0, 70.0, 0.0, 0.0,
+            1.0, 800.0, 0.0, 4.0, 0.0, 790.0, 3.0, 0.0, 0.0, 1.0,
+        ],
+        &[b, 3, 3],
+    );
+    let (size, n_z) = (6, 8);
+    let d = rays(&k, size).unwrap();
+    let w = tensor(vec![0.7, -1.3, 2.1], &[b]);
+    let by_grid = |r: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
+        let gt = object_grid(&d, &r_gt, &t_gt, n_z).map_err(wrap)?;
+        grid_matching(&object_grid(&d, r, t, n_z).map_err(wrap)?, &gt).map_err(wrap)?.mul(&w)
+    };
+    let by_pose = |r: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
+        grid_matching_from_pose(&d, r, t, &r_gt, &t_gt, n_z).map_err(wrap)?.mul(&w)
+    };
+    let gm = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, n_z).unwrap();
+    assert_eq!(gm.dims(), &[b]);
+    let expected = values(
+        &grid_matching(&object_grid(&d, &r, &t, n_z).unwrap(), &object_grid(&d, &r_gt, &t_gt, n_z).unwrap())
+            .unwrap(),
+    );
+    let gm = values(&gm);
+    assert!(gm.iter().all(|&v| v > 0.1), "poses far enough apart: {gm:?}");
+    assert!(max_abs_diff(&gm, &expected) < 1e-10, "{gm:?} vs {expected:?}");
+    for wrt in ["r", "t"] {
+        let grad = |f: &dyn Fn(&Tensor, &Tensor) -> candle_core::Result<Tensor>| {
+            let x = if wrt == "r" { &r } else { &t };
+            values(&support::autograd(&|x| if wrt == "r" { f(x, &t) } else { f(&r, x) }, x))
+        };
+        let (gp, gg) = (grad(&by_pose), grad(&by_grid));
+        assert!(gg.iter().any(|&g| g.abs() > 1e-3));
+        assert!(max_abs_diff(&gp, &gg) < 1e-10, "gradient w.r.t. {wrt}: {gp:?} vs {gg:?}");
+    }
+}
+
+#[test]
+fn gm_from_pose_gradients_match_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(26);
+    let b = 2;
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
+    let d = rays(&k_crop(b), 4).unwrap();
+    let w = tensor(vec![1.5, -0.5], &[b]);
+    let wrt_r = |x: &Tensor| grid_matching_from_pose(&d, x, &t, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
+    support::assert_gradient(&wrt_r, &r, 1e-6, 1e-6, 1e-9);
+    let wrt_t = |x: &Tensor| grid_matching_from_pose(&d, &r, x, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
+    support::assert_gradient(&wrt_t, &t, 1e-6, 1e-6, 1e-9);
+    // The GT pose is detached.
+    let wrt_gt =
+        support::autograd(&|x| grid_matching_from_pose(&d, &r, &t, &r_gt, x, 5).map_err(wrap), &t_gt);
+    assert!(values(&wrt_gt).iter().all(|&g| g == 0.0));
+}
+
+#[test]
+fn gm_from_pose_in_f32_matches_f64() {
+    let mut rng = ChaCha8Rng::seed_from_u64(27);
+    let b = 2;
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
+    let d = rays(&k_crop(b), 8).unwrap();
+    let to32 = |x: &Tensor| x.to_dtype(DType::F32).unwrap();
+    let f64_gm = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, 16).unwrap();
+    let f32_gm =
+        grid_matching_from_pose(&to32(&d), &to32(&r), &to32(&t), &to32(&r_gt), &to32(&t_gt), 16).unwrap();
+    assert_eq!(f32_gm.dtype(), DType::F32);
+    assert!(max_abs_diff(&values(&f64_gm), &values(&f32_gm)) < 1e-5);
+    let grad = |x: &Tensor, dtype: DType| {
+        let (d, r_gt, t_gt) =
+            (d.to_dtype(dtype).unwrap(), r_gt.to_dtype(dtype).unwrap(), t_gt.to_dtype(dtype).unwrap());
+        let x = x.to_dtype(dtype).unwrap();
+        let t = t.to_dtype(dtype).unwrap();
+        values(&support::autograd(
+            &|x| grid_matching_from_pose(&d, x, &t, &r_gt, &t_gt, 16).map_err(wrap),
+            &x,
+        ))
+    };
+    let (g64, g32) = (grad(&r, DType::F64), grad(&r, DType::F32));
+    let scale = g64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(max_abs_diff(&g64, &g32) < 1e-5 * scale.max(1.0), "{g64:?} vs {g32:?}");
+}
+
+#[test]
+fn gm_from_pose_rejects_bad_shapes() {
+    let mut rng = ChaCha8Rng::seed_from_u64(28);
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, 2);
+    let d = rays(&k_crop(2), 3).unwrap();
+    let err = grid_matching_from_pose(&d, &r.narrow(0, 0, 1).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
+    assert!(
+        err.to_string().contains("grid_matching_from_pose: r") && err.to_string().contains("[B,3,3]"),
+        "{err}"
+    );
+    let err = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt.narrow(1, 0, 2).unwrap(), 4).unwrap_err();
+    assert!(err.to_string().contains("t_gt"), "{err}");
+    let err = grid_matching_from_pose(&d.flatten_from(1).unwrap(), &r, &t, &r_gt, &t_gt, 4).unwrap_err();
+    assert!(err.to_string().contains("[B,H,W,3]"), "{err}");
+    let err = grid_matching_from_pose(&d, &r.to_dtype(DType::F32).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
+    assert!(err.to_string().contains("dtype"), "{err}");
+    assert!(grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, 0).is_err());
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
