@@ -5,7 +5,7 @@ mod support;
 
 use candle_core::{DType, Device, Tensor};
 use dprost::grid::{object_grid, rays};
-use dprost::projector::{project, ProjectorKind, Render, Volume, DEFAULT_TAU};
+use dprost::projector::{project, project_from_pose, ProjectorKind, Render, Volume, DEFAULT_TAU};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -365,4 +365,99 @@ fn bad_inputs_are_clear_errors() {
     assert!(err.to_string().contains("dtype"), "{err}");
     let bad = Volume::new(vol.rgb.narrow(1, 0, 2).unwrap(), vol.mask.clone()).unwrap_err();
     assert!(bad.to_string().contains("rgb"), "{bad}");
+}
+
+/// Rays and random poses for `b` samples looking at the unit sphere: (rays, r, t).
+fn random_pose_rays(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Tensor, Tensor) {
+    let (mut r, mut t, mut k) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..b {
+        let axis = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        r.extend(row_major(&Rotation3::from_scaled_axis(axis * 2.0).into_inner()));
+        let tv = Vector3::new(
+            rng.random_range(-0.3..0.3),
+            rng.random_range(-0.3..0.3),
+            rng.random_range(5.0..8.0),
+        );
+        t.extend(tv.as_slice());
+        k.extend(k_looking_at(&tv, size));
+    }
+    (rays(&tensor(k, &[b, 3, 3]), size).unwrap(), tensor(r, &[b, 3, 3]), tensor(t, &[b, 3]))
+}
+
+#[test]
+fn from_pose_equals_the_grid_path_in_value_depth_and_volume_gradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(36);
+    let vol = blob_volumes(&mut rng, 2, 10);
+    let (d, r, t) = random_pose_rays(&mut rng, 3, 8);
+    let (n_z, index) = (16, [1u32, 0, 1]);
+    let grid = object_grid(&d, &r, &t, n_z).unwrap();
+    let idx = Tensor::new(&index, &Device::Cpu).unwrap();
+    for tau in [DEFAULT_TAU, 0.2, 0.0] {
+        let by_grid = project(&vol, &idx, &grid, tau, ProjectorKind::Fused).unwrap();
+        let by_pose = project_from_pose(&vol, &idx, &d, &r, &t, n_z, tau).unwrap();
+        assert_eq!(by_pose.rgb.dims(), &[3, 3, 8, 8]);
+        assert_eq!(values(&by_pose.depth_index), values(&by_grid.depth_index), "τ = {tau}");
+        assert_eq!(values(&by_pose.hit), values(&by_grid.hit));
+        assert!(max_abs_diff(&values(&by_pose.rgb), &values(&by_grid.rgb)) < 1e-12);
+    }
+    let hits =
+        values(&run(&vol, &index, &grid, ProjectorKind::Fused).hit).iter().filter(|&&h| h > 0.5).count();
+    assert!(hits > 20 && hits < 3 * 64, "a mix of hits ({hits}) and misses");
+
+    let w = tensor((0..3 * 3 * 64).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 3, 8, 8]);
+    let with_rgb = |x: &Tensor| Volume { rgb: x.clone(), mask: vol.mask.clone() };
+    let g_grid = values(&support::autograd(
+        &|x| weighted(&with_rgb(x), &index, &grid, &w, ProjectorKind::Fused),
+        &vol.rgb,
+    ));
+    let g_pose = values(&support::autograd(
+        &|x| project_from_pose(&with_rgb(x), &idx, &d, &r, &t, n_z, DEFAULT_TAU).map_err(wrap)?.rgb.mul(&w),
+        &vol.rgb,
+    ));
+    assert!(g_grid.iter().any(|&g| g != 0.0));
+    assert!(max_abs_diff(&g_pose, &g_grid) < 1e-12, "volume gradients differ");
+    // The pose gets no gradient through this path.
+    let g_t = support::autograd(
+        &|x| project_from_pose(&vol, &idx, &d, &r, x, n_z, DEFAULT_TAU).map_err(wrap)?.rgb.mul(&w),
+        &t,
+    );
+    assert!(values(&g_t).iter().all(|&g| g == 0.0));
+}
+
+#[test]
+fn from_pose_in_f32_matches_the_f32_grid_path() {
+    let mut rng = ChaCha8Rng::seed_from_u64(37);
+    let v64 = blob_volumes(&mut rng, 2, 12);
+    let to32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
+    let vol = Volume::new(to32(&v64.rgb), to32(&v64.mask)).unwrap();
+    let (d, r, t) = random_pose_rays(&mut rng, 2, 10);
+    let (d, r, t) = (to32(&d), to32(&r), to32(&t));
+    let idx = Tensor::new(&[0u32, 1], &Device::Cpu).unwrap();
+    let by_grid =
+        project(&vol, &idx, &object_grid(&d, &r, &t, 24).unwrap(), DEFAULT_TAU, ProjectorKind::Fused)
+            .unwrap();
+    let by_pose = project_from_pose(&vol, &idx, &d, &r, &t, 24, DEFAULT_TAU).unwrap();
+    assert_eq!(by_pose.rgb.dtype(), DType::F32);
+    assert_eq!(values(&by_pose.depth_index), values(&by_grid.depth_index));
+    assert!(max_abs_diff(&values(&by_pose.rgb), &values(&by_grid.rgb)) < 1e-5);
+}
+
+#[test]
+fn from_pose_bad_inputs_are_clear_errors() {
+    let mut rng = ChaCha8Rng::seed_from_u64(38);
+    let vol = blob_volumes(&mut rng, 2, 4);
+    let (d, r, t) = random_pose_rays(&mut rng, 1, 2);
+    let idx = Tensor::new(&[0u32], &Device::Cpu).unwrap();
+    let err = project_from_pose(&vol, &idx, &d, &r.squeeze(0).unwrap(), &t, 4, 0.5).unwrap_err();
+    assert!(err.to_string().contains("project_from_pose: r") && err.to_string().contains("[B,3,3]"), "{err}");
+    let err = project_from_pose(&vol, &idx, &d, &r, &t.to_dtype(DType::F32).unwrap(), 4, 0.5).unwrap_err();
+    assert!(err.to_string().contains("dtype"), "{err}");
+    let err = project_from_pose(&vol, &Tensor::new(&[5u32], &Device::Cpu).unwrap(), &d, &r, &t, 4, 0.5)
+        .unwrap_err();
+    assert!(err.to_string().contains("index 5 out of range"), "{err}");
+    assert!(project_from_pose(&vol, &idx, &d, &r, &t, 0, 0.5).is_err());
 }

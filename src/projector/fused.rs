@@ -13,14 +13,18 @@ use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, 
 use rayon::prelude::*;
 
 /// Numbers per ray in the packed forward result: r, g, b, hit, depth index.
-const PACKED: usize = 5;
+pub(super) const PACKED: usize = 5;
 /// Rays per rayon task.
 const MIN_RAYS: usize = 64;
 
 /// Runs the fused kernel; `ids` are validated volume indices.
 pub(super) fn project(vol: &Volume, ids: &[usize], grid: &Tensor, tau: f64) -> Result<Render> {
     let op = FusedProjector { ids: ids.to_vec(), tau, count: vol.count(), size: vol.size() };
-    let packed = vol.rgb.contiguous()?.apply_op3(&vol.mask.contiguous()?, &grid.contiguous()?, op)?;
+    unpack(&vol.rgb.contiguous()?.apply_op3(&vol.mask.contiguous()?, &grid.contiguous()?, op)?)
+}
+
+/// Splits a packed `[B,H,W,5]` result into a [`Render`].
+pub(super) fn unpack(packed: &Tensor) -> Result<Render> {
     let rgb = packed.narrow(3, 0, 3)?.permute((0, 3, 1, 2))?.contiguous()?;
     let hit = packed.narrow(3, 3, 1)?.permute((0, 3, 1, 2))?.contiguous()?;
     let depth_index = packed.narrow(3, 4, 1)?.squeeze(3)?.to_dtype(DType::I64)?;
@@ -28,7 +32,11 @@ pub(super) fn project(vol: &Volume, ids: &[usize], grid: &Tensor, tau: f64) -> R
 }
 
 /// The contiguous slice of a storage, or an error naming the op and argument.
-fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [T]> {
+pub(super) fn slice<'a, T: WithDType>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a [T]> {
     match l.contiguous_offsets() {
         Some((start, end)) => Ok(&s.as_slice::<T>()?[start..end]),
         None => bail!("fused projector: {what} must be contiguous"),
@@ -107,25 +115,46 @@ fn point<T: WithDType>(ray: &[T], n: usize) -> [f64; 3] {
 }
 
 /// The forward op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, grid `[B,H,W,N_z,3]`).
-struct FusedProjector {
-    ids: Vec<usize>,
-    tau: f64,
-    count: usize,
-    size: usize,
+pub(super) struct FusedProjector {
+    pub(super) ids: Vec<usize>,
+    pub(super) tau: f64,
+    pub(super) count: usize,
+    pub(super) size: usize,
 }
 
 impl FusedProjector {
     fn forward<T: WithDType>(&self, rgb: &[T], mask: &[T], grid: &[T], dims: &[usize]) -> Vec<T> {
-        let (hw, n_z, s) = (dims[1] * dims[2], dims[3], self.size);
+        let (rays, n_z) = (dims[0] * dims[1] * dims[2], dims[3]);
+        self.march(rgb, mask, rays, dims[1] * dims[2], n_z, |r, n| {
+            point(&grid[r * n_z * 3..(r + 1) * n_z * 3], n)
+        })
+    }
+
+    /// The packed result `[rays·5]` of marching `rays` rays (`hw` per sample) of `n_z` steps, where
+    /// `point(ray, n)` is the object-space point of step n. Steps whose footprint lies in a block of the
+    /// volume with no mask value ≥ τ are skipped without sampling: their interpolated mask is below τ.
+    pub(super) fn march<T: WithDType>(
+        &self,
+        rgb: &[T],
+        mask: &[T],
+        rays: usize,
+        hw: usize,
+        n_z: usize,
+        point: impl Fn(usize, usize) -> [f64; 3] + Sync,
+    ) -> Vec<T> {
+        let s = self.size;
         let voxels = s * s * s;
-        let mut out = vec![T::zero(); dims[0] * hw * PACKED];
+        let occupancy = Occupancy::new(mask, &self.ids, self.count, s, self.tau);
+        let mut out = vec![T::zero(); rays * PACKED];
         out.par_chunks_mut(PACKED).with_min_len(MIN_RAYS).enumerate().for_each(|(r, o)| {
             let vol = self.ids[r / hw];
             let m = &mask[vol * voxels..(vol + 1) * voxels];
-            let ray = &grid[r * n_z * 3..(r + 1) * n_z * 3];
             o[4] = T::from_f64(-1.0);
             for n in 0..n_z {
-                let fp = Footprint::new(&point(ray, n), s);
+                let fp = Footprint::new(&point(r, n), s);
+                if !occupancy.may_hit(vol, &fp.lo) {
+                    continue;
+                }
                 if fp.sample(m, s) >= self.tau {
                     for c in 0..3 {
                         let channel = &rgb[(vol * 3 + c) * voxels..(vol * 3 + c + 1) * voxels];
@@ -138,6 +167,62 @@ impl FusedProjector {
             }
         });
         out
+    }
+}
+
+/// Side of the blocks of [`Occupancy`], in voxels.
+const BLOCK: usize = 8;
+
+/// Per volume and block of lower footprint corners, whether any mask value the footprint can read is ≥ τ.
+///
+/// Block k along an axis holds the lower corners lo ∈ [8k − 1, 8k + 6], whose trilinear corners lie in
+/// [8k − 1, 8k + 7]. A footprint whose corners inside the cube are all below τ (> 0) interpolates to a
+/// value below τ (the weights are ≥ 0 and sum to at most 1), so such a step cannot hit. For τ ≤ 0 every
+/// step is sampled.
+struct Occupancy {
+    size: usize,
+    blocks: usize,
+    /// `None` when nothing may be skipped (τ ≤ 0); else `[N][kz][ky][kx]` flags.
+    flags: Option<Vec<bool>>,
+}
+
+impl Occupancy {
+    fn new<T: WithDType>(mask: &[T], ids: &[usize], count: usize, s: usize, tau: f64) -> Self {
+        let blocks = (s + 1).div_ceil(BLOCK);
+        if tau.is_nan() || tau <= 0.0 {
+            return Occupancy { size: s, blocks, flags: None };
+        }
+        let mut used = vec![false; count];
+        ids.iter().for_each(|&i| used[i] = true);
+        let voxels = s * s * s;
+        let range = |k: usize| (k * BLOCK).saturating_sub(1)..(k * BLOCK + BLOCK).min(s);
+        let mut flags = vec![false; count * blocks * blocks * blocks];
+        flags.par_chunks_mut(blocks * blocks).enumerate().for_each(|(p, plane)| {
+            let (vol, kz) = (p / blocks, p % blocks);
+            if !used[vol] {
+                return;
+            }
+            let m = &mask[vol * voxels..(vol + 1) * voxels];
+            for (i, flag) in plane.iter_mut().enumerate() {
+                let (ky, kx) = (i / blocks, i % blocks);
+                *flag = range(kz)
+                    .any(|z| range(ky).any(|y| range(kx).any(|x| m[(z * s + y) * s + x].to_f64() >= tau)));
+            }
+        });
+        Occupancy { size: s, blocks, flags: Some(flags) }
+    }
+
+    /// Whether a footprint with lower corner `lo` (x, y, z) in volume `vol` can reach a mask value ≥ τ.
+    fn may_hit(&self, vol: usize, lo: &[i64; 3]) -> bool {
+        let Some(flags) = &self.flags else { return true };
+        let mut index = vol;
+        for a in (0..3).rev() {
+            if lo[a] < -1 || lo[a] >= self.size as i64 {
+                return false;
+            }
+            index = index * self.blocks + (lo[a] + 1) as usize / BLOCK;
+        }
+        flags[index]
     }
 }
 
@@ -200,10 +285,10 @@ const AUX: usize = 2 * PACKED;
 
 /// The backward ops: as a CustomOp3 over (rgb, grid, aux) the grid gradient `[B,H,W,N_z,3]`; as a CustomOp2
 /// over (grid, aux) the rgb-volume gradient `[N,3,S,S,S]`.
-struct Backward {
-    ids: Vec<usize>,
-    count: usize,
-    size: usize,
+pub(super) struct Backward {
+    pub(super) ids: Vec<usize>,
+    pub(super) count: usize,
+    pub(super) size: usize,
 }
 
 /// One hit ray's contribution to the volume gradient.
@@ -246,7 +331,22 @@ impl Backward {
     }
 
     fn volume_grad<T: WithDType>(&self, grid: &[T], aux: &[T], dims: &[usize]) -> Vec<T> {
-        let (rays, hw, n_z, s) = (dims[0] * dims[1] * dims[2], dims[1] * dims[2], dims[3], self.size);
+        let (rays, n_z) = (dims[0] * dims[1] * dims[2], dims[3]);
+        self.volume_grad_at(aux, rays, dims[1] * dims[2], |r, n| {
+            point(&grid[r * n_z * 3..(r + 1) * n_z * 3], n)
+        })
+    }
+
+    /// The rgb-volume gradient `[N,3,S,S,S]` from the backward's auxiliary input `aux` `[rays·10]` of `rays`
+    /// rays (`hw` per sample), where `point(ray, n)` is the object-space point of step n.
+    pub(super) fn volume_grad_at<T: WithDType>(
+        &self,
+        aux: &[T],
+        rays: usize,
+        hw: usize,
+        point: impl Fn(usize, usize) -> [f64; 3],
+    ) -> Vec<T> {
+        let s = self.size;
         // Hit records bucketed by (volume, lower z corner + 1), lower z in −1 … S−1, by a counting sort.
         let buckets_per_vol = s + 1;
         let mut records = Vec::new();
@@ -256,7 +356,7 @@ impl Backward {
                 continue;
             }
             let n = a[4].to_f64() as usize;
-            let footprint = Footprint::new(&point(&grid[r * n_z * 3..(r + 1) * n_z * 3], n), s);
+            let footprint = Footprint::new(&point(r, n), s);
             if footprint.lo[2] < -1 || footprint.lo[2] >= s as i64 {
                 continue;
             }

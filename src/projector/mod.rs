@@ -12,8 +12,11 @@
 //! Two implementations agree to rounding: [`ProjectorKind::Reference`] from stock candle ops (any device) and
 //! [`ProjectorKind::Fused`], a CPU kernel that stops at the first hit and never builds a `[B,H,W,N_z,·]` tensor.
 
+mod from_pose;
 mod fused;
 mod reference;
+
+pub use from_pose::project_from_pose;
 
 use crate::grid::{check_dims, check_float};
 use crate::{Error, Result};
@@ -109,22 +112,7 @@ pub fn project(vol: &Volume, index: &Tensor, grid: &Tensor, tau: f64, kind: Proj
             "grid and volume must share dtype and device",
         ));
     }
-    check_dims(index, "projector::project: index", "[B] with the grid's batch", &[Some(dims[0])])?;
-    if !matches!(index.dtype(), DType::U8 | DType::U32 | DType::I64) {
-        return Err(Error::invalid(
-            "projector::project: index",
-            format!("expected an integer dtype, got {:?}", index.dtype()),
-        ));
-    }
-    let ids: Vec<i64> = index.to_dtype(DType::I64)?.to_vec1()?;
-    let n = vol.count();
-    if let Some(bad) = ids.iter().find(|&&i| i < 0 || i as usize >= n) {
-        return Err(Error::invalid(
-            "projector::project: index",
-            format!("volume index {bad} out of range for {n} volumes"),
-        ));
-    }
-    let ids: Vec<usize> = ids.into_iter().map(|i| i as usize).collect();
+    let ids = volume_ids(index, dims[0], vol.count(), "projector::project: index")?;
     match kind {
         ProjectorKind::Fused if grid.device().is_cpu() => fused::project(vol, &ids, grid, tau),
         ProjectorKind::Fused => {
@@ -136,4 +124,17 @@ pub fn project(vol: &Volume, index: &Tensor, grid: &Tensor, tau: f64, kind: Proj
         }
         ProjectorKind::Reference => reference::project(vol, &ids, grid, tau),
     }
+}
+
+/// Checks `index` (`[B]`, an integer dtype, each entry below `n`) and returns its entries.
+fn volume_ids(index: &Tensor, b: usize, n: usize, what: &str) -> Result<Vec<usize>> {
+    check_dims(index, what, "[B] with the grid's batch", &[Some(b)])?;
+    if !matches!(index.dtype(), DType::U8 | DType::U32 | DType::I64) {
+        return Err(Error::invalid(what, format!("expected an integer dtype, got {:?}", index.dtype())));
+    }
+    let ids: Vec<i64> = index.to_dtype(DType::I64)?.to_vec1()?;
+    if let Some(bad) = ids.iter().find(|&&i| i < 0 || i as usize >= n) {
+        return Err(Error::invalid(what, format!("volume index {bad} out of range for {n} volumes")));
+    }
+    Ok(ids.into_iter().map(|i| i as usize).collect())
 }
