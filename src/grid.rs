@@ -8,6 +8,8 @@
 use crate::{Error, Result};
 use candle_core::{DType, Device, Tensor, D};
 
+mod fused;
+
 /// Checks that `t` has rank `expected.len()` and the given sizes where `Some`; returns its dims.
 ///
 /// `what` names the argument (e.g. `"grid::object_grid: r"`) and `pattern` the expected shape in words
@@ -83,12 +85,41 @@ pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> 
 ///
 /// Returns `[B, H, W, N_z, 3]`, differentiable with respect to `r` and `t`. The slab `[‖t‖ − 1, ‖t‖ + 1 − 2/N_z]`
 /// along each ray contains every entry point of the unit sphere, so the visible surface is always sampled.
+/// On the CPU this is one fused pass (f64 arithmetic) whose backward reduces the grid gradient to the pose
+/// in one more pass; the rays get no gradient there. Elsewhere it runs [`object_grid_stock`].
 pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    let b = check_grid_inputs(rays, r, t, n_z)?;
+    if !rays.device().is_cpu() {
+        return object_grid_stock(rays, r, t, n_z);
+    }
+    let pose = Tensor::cat(&[&r.reshape((b, 9))?, t], 1)?;
+    Ok(pose.apply_op2(&rays.detach().contiguous()?, fused::FusedGrid { n_z })?)
+}
+
+/// Checks the arguments of [`object_grid`]; returns the batch size.
+fn check_grid_inputs(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<usize> {
     let dims = check_dims(rays, "grid::object_grid: rays", "[B,H,W,3]", &[None, None, None, Some(3)])?;
-    let (b, h, w) = (dims[0], dims[1], dims[2]);
+    let b = dims[0];
     check_dims(r, "grid::object_grid: r", "[B,3,3] with the batch of rays", &[Some(b), Some(3), Some(3)])?;
     check_dims(t, "grid::object_grid: t", "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
     check_float(rays, "grid::object_grid: rays")?;
+    for (x, name) in [(r, "grid::object_grid: r"), (t, "grid::object_grid: t")] {
+        if x.dtype() != rays.dtype() || !x.device().same_device(rays.device()) {
+            return Err(Error::invalid(
+                name,
+                format!("expected the dtype {:?} and device of rays", rays.dtype()),
+            ));
+        }
+    }
+    depth_steps(n_z, rays.dtype(), rays.device())?;
+    Ok(b)
+}
+
+/// [`object_grid`] from stock candle ops on any device (what it runs off the CPU), differentiable with
+/// respect to `rays`, `r` and `t`.
+pub fn object_grid_stock(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    let b = check_grid_inputs(rays, r, t, n_z)?;
+    let (h, w) = (rays.dim(1)?, rays.dim(2)?);
     let steps = depth_steps(n_z, rays.dtype(), rays.device())?;
     let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?;
     let depth = dist.broadcast_add(&steps.unsqueeze(0)?)?; // [B,Z]

@@ -3,7 +3,7 @@
 mod support;
 
 use candle_core::{DType, Device, Tensor};
-use dprost::grid::{depth_steps, object_grid, rays};
+use dprost::grid::{depth_steps, object_grid, object_grid_stock, rays};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -162,4 +162,38 @@ fn wrong_shapes_are_clear_errors() {
     let k = Tensor::zeros((2, 3), DType::F64, &Device::Cpu).unwrap();
     assert!(rays(&k, 4).unwrap_err().to_string().contains("k_crop"));
     assert!(depth_steps(0, DType::F64, &Device::Cpu).is_err());
+}
+
+#[test]
+fn fused_and_stock_grids_agree_in_value_and_gradient() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let poses: Vec<_> = (0..CROPS.len()).map(|_| random_pose(&mut rng)).collect();
+    let (r, t) = pose_tensors(&poses);
+    let d = rays(&k_tensor(&CROPS), 5).unwrap();
+    let n_z = 6;
+    let weights: Vec<f64> = (0..CROPS.len() * 25 * n_z * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let w = Tensor::from_vec(weights, (CROPS.len(), 5, 5, n_z, 3), &Device::Cpu).unwrap();
+    let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let fused = values(&object_grid(&d, &r, &t, n_z).unwrap());
+    let stock = values(&object_grid_stock(&d, &r, &t, n_z).unwrap());
+    assert!(worst(&fused, &stock) < 1e-12);
+    type Grid = fn(&Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
+    let grad = |f: Grid, wrt_r: bool| {
+        let g = |x: &Tensor| {
+            let out = if wrt_r { f(&d, x, &t, n_z) } else { f(&d, &r, x, n_z) };
+            out.map_err(candle_core::Error::wrap)?.mul(&w)
+        };
+        values(&support::autograd(&g, if wrt_r { &r } else { &t }))
+    };
+    for wrt_r in [true, false] {
+        let (gf, gs) = (grad(object_grid, wrt_r), grad(object_grid_stock, wrt_r));
+        assert!(gs.iter().any(|&g| g.abs() > 1e-3));
+        assert!(worst(&gf, &gs) < 1e-9, "gradients differ: {gf:?} vs {gs:?}");
+    }
+    // f32 through the fused path.
+    let to32 = |x: &Tensor| x.to_dtype(DType::F32).unwrap();
+    let f32_grid = values(&object_grid(&to32(&d), &to32(&r), &to32(&t), n_z).unwrap());
+    assert!(worst(&f32_grid, &stock) < 1e-5);
+    let err = object_grid(&d, &to32(&r), &t, n_z).unwrap_err().to_string();
+    assert!(err.contains("object_grid: r") && err.contains("dtype"), "{err}");
 }
