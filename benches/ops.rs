@@ -1,7 +1,9 @@
 //! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
-//! on the CPU, f32. Prints median/min wall time and peak heap per measurement, and the fused projector's
-//! speed-up over the reference measured in the same run. Paper anchors (RTX 2080 Ti, per refinement step):
-//! grid generator 0.22 ms, projector 2.06 ms.
+//! on the CPU, f32. Prints median/min wall time and peak heap per measurement, and, measured in the same run,
+//! the speed-ups of the fused grid over the stock-ops grid, of the pose-fed GM and projector
+//! (`grid_matching_from_pose`, `project_from_pose`, no grid built) over the grid-based paths, and of the
+//! fused projector over the reference. Paper anchors (RTX 2080 Ti, per refinement step): grid generator
+//! 0.22 ms, projector 2.06 ms.
 //!
 //! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
 
@@ -11,9 +13,9 @@ mod common;
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor, Var};
-use dprost::grid::{object_grid, rays};
-use dprost::loss::{grid_matching, grid_matching_stock};
-use dprost::projector::{project, ProjectorKind, Volume, DEFAULT_TAU};
+use dprost::grid::{object_grid, object_grid_stock, rays};
+use dprost::loss::{grid_matching, grid_matching_from_pose, grid_matching_stock};
+use dprost::projector::{project, project_from_pose, ProjectorKind, Volume, DEFAULT_TAU};
 
 const SIZE: usize = 128;
 const N_Z: usize = 64;
@@ -80,33 +82,77 @@ fn main() -> dprost::Result<()> {
     let vol = volume(&device)?;
     let (r, t, k) = poses(b, &device)?;
     let index = Tensor::from_vec((0..b as u32).map(|i| i % VOLUMES as u32).collect::<Vec<_>>(), b, &device)?;
+    let ratio = |old: &common::Measurement, new: &common::Measurement| {
+        format!(
+            "{:.1}× faster, peak memory {:.1} → {:.1} MiB",
+            old.median_ms / new.median_ms,
+            old.peak_mib,
+            new.peak_mib
+        )
+    };
 
-    let grid_time = common::measure("grid generator (rays + object grid)", 10, || {
+    let grid_stock = common::measure("grid generator (rays + grid), stock ops", 10, || {
+        let d = rays(&k, SIZE).expect("rays");
+        object_grid_stock(&d, &r, &t, N_Z).expect("grid");
+    });
+    let grid_time = common::measure("grid generator (rays + grid), fused CPU", 10, || {
         let d = rays(&k, SIZE).expect("rays");
         object_grid(&d, &r, &t, N_Z).expect("grid");
     });
+    println!("fused grid vs stock ops: {}", ratio(&grid_stock, &grid_time));
 
     let d = rays(&k, SIZE)?;
     let t_gt = (&t + 0.05)?;
-    let gt = object_grid(&d, &r, &t_gt, N_Z)?;
     let (r_var, t_var) = (Var::from_tensor(&r)?, Var::from_tensor(&t)?);
-    let gm = |stock: bool| {
-        let g = object_grid(&d, r_var.as_tensor(), t_var.as_tensor(), N_Z).expect("grid");
+    type Grid = fn(&Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
+    let gm = |grid: Grid, stock: bool| {
+        let g = grid(&d, r_var.as_tensor(), t_var.as_tensor(), N_Z).expect("grid");
+        let gt = grid(&d, &r, &t_gt, N_Z).expect("gt grid");
         let loss = if stock { grid_matching_stock(&g, &gt) } else { grid_matching(&g, &gt) };
         loss.expect("gm").mean_all().expect("mean").backward().expect("backward");
     };
-    let gm_fused = common::measure("GM loss fwd + bwd incl. grid, fused CPU GM", 5, || gm(false));
-    let gm_stock = common::measure("GM loss fwd + bwd incl. grid, stock ops GM", 3, || gm(true));
-    println!("fused GM speed-up (grid included): {:.1}×", gm_stock.median_ms / gm_fused.median_ms);
+    let label = "GM loss fwd + bwd incl. both grids,";
+    let gm_stock =
+        common::measure(&format!("{label} stock grid + stock GM"), 3, || gm(object_grid_stock, true));
+    let gm_old =
+        common::measure(&format!("{label} stock grid + fused GM"), 3, || gm(object_grid_stock, false));
+    let gm_fused = common::measure(&format!("{label} fused grid + fused GM"), 5, || gm(object_grid, false));
+    let gm_pose = common::measure("GM loss fwd + bwd from the poses (no grid)", 10, || {
+        grid_matching_from_pose(&d, r_var.as_tensor(), t_var.as_tensor(), &r, &t_gt, N_Z)
+            .expect("gm")
+            .mean_all()
+            .expect("mean")
+            .backward()
+            .expect("backward");
+    });
+    println!("GM from poses vs stock grid + fused GM: {}", ratio(&gm_old, &gm_pose));
+    println!("GM from poses vs fused grid + fused GM: {}", ratio(&gm_fused, &gm_pose));
+    println!("GM from poses vs all stock ops: {}", ratio(&gm_stock, &gm_pose));
 
     let grid = object_grid(&d, &r, &t, N_Z)?;
     let render = project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused)?;
     let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
     println!("{:.1} % of rays hit", 100.0 * hits / (b * SIZE * SIZE) as f64);
-    let fused = common::measure("projector forward, fused", 5, || {
+    let from_pose = project_from_pose(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
+    let differ = from_pose.depth_index.ne(&render.depth_index)?.to_dtype(DType::F64)?.sum_all()?;
+    println!(
+        "project_from_pose vs the f32 grid path: {} of {} rays with another hit sample",
+        differ.to_scalar::<f64>()?,
+        b * SIZE * SIZE
+    );
+    let fused = common::measure("projector forward, fused (grid given)", 5, || {
         project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused).expect("fused");
     });
-    let reference = common::measure("projector forward, reference", 3, || {
+    let fused_old = common::measure("projector forward, stock grid + fused", 3, || {
+        let grid = object_grid_stock(&d, &r, &t, N_Z).expect("grid");
+        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused).expect("fused");
+    });
+    let pose_fwd = common::measure("projector forward, from the pose (no grid)", 10, || {
+        project_from_pose(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("from pose");
+    });
+    println!("projector from pose vs stock grid + fused: {}", ratio(&fused_old, &pose_fwd));
+    println!("projector from pose vs fused (grid given): {}", ratio(&fused, &pose_fwd));
+    let reference = common::measure("projector forward, reference (grid given)", 3, || {
         project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Reference).expect("reference");
     });
 
@@ -119,6 +165,10 @@ fn main() -> dprost::Result<()> {
     };
     let fused_bwd =
         common::measure("projector forward + backward, fused", 3, || fwd_bwd(ProjectorKind::Fused));
+    common::measure("projector fwd + bwd (volume only), from the pose", 3, || {
+        let out = project_from_pose(&tracked, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("from pose");
+        out.rgb.sum_all().expect("sum").backward().expect("backward");
+    });
     let reference_bwd =
         common::measure("projector forward + backward, reference", 2, || fwd_bwd(ProjectorKind::Reference));
 
@@ -129,9 +179,9 @@ fn main() -> dprost::Result<()> {
         reference.peak_mib / fused.peak_mib.max(1e-3),
     );
     println!(
-        "vs paper GPU anchors: grid {:.0}× the 0.22 ms, fused projector {:.0}× the 2.06 ms",
+        "vs paper GPU anchors: fused grid {:.0}× the 0.22 ms, projector from the pose {:.0}× the 2.06 ms",
         grid_time.median_ms / 0.22,
-        fused.median_ms / 2.06
+        pose_fwd.median_ms / 2.06
     );
     Ok(())
 }

@@ -157,9 +157,9 @@ impl FusedGridGrad {
                     }
                     for a in 0..3 {
                         sums.u[a] += u[a];
-                        for k in 0..3 {
-                            sums.n1[3 * k + a] += d[k] * u[a];
-                            sums.n2[3 * k + a] += d[k] * su[a];
+                        for (k, dk) in d.iter().enumerate() {
+                            sums.n1[3 * k + a] += dk * u[a];
+                            sums.n2[3 * k + a] += dk * su[a];
                         }
                     }
                 }

@@ -152,13 +152,13 @@ impl PoseGridMatching {
                 s2 += s * s * inv;
             }
             sums.distance += len;
-            for a_ in 0..3 {
-                let u = c[a_] * s0 + a[a_] * s1;
-                let su = c[a_] * s1 + a[a_] * s2;
-                sums.u[a_] += u;
-                for k in 0..3 {
-                    sums.n1[k][a_] += d[k] * u;
-                    sums.n2[k][a_] += d[k] * su;
+            for j in 0..3 {
+                let u = c[j] * s0 + a[j] * s1;
+                let su = c[j] * s1 + a[j] * s2;
+                sums.u[j] += u;
+                for (k, dk) in d.iter().enumerate() {
+                    sums.n1[k][j] += dk * u;
+                    sums.n2[k][j] += dk * su;
                 }
             }
         }
