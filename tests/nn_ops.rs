@@ -88,6 +88,31 @@ fn conv_matches_candle_stock_forward_and_backward() {
     }
 }
 
+/// Batches large enough that the op runs in several chunks (one image per chunk at 34×34 output, two at
+/// 24×24 with a smaller last chunk, two at a strided 24×24).
+const CHUNKED: &[([usize; 4], usize, usize, usize, usize)] =
+    &[([3, 2, 34, 34], 3, 3, 1, 1), ([3, 2, 24, 24], 3, 3, 1, 1), ([3, 3, 47, 47], 2, 3, 2, 1)];
+
+#[test]
+fn conv_in_chunks_matches_candle_stock() {
+    for (ci, &(xs, o, k, stride, padding)) in CHUNKED.iter().enumerate() {
+        let x = Var::from_tensor(&random(&xs, 80 + ci as u64, DType::F64)).expect("var");
+        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 90 + ci as u64, DType::F64)).expect("var");
+        let ours = conv2d(&x, &w, Conv2dConfig { stride, padding }).expect("ours");
+        let stock = x.conv2d(&w, padding, stride, 1, 1).expect("stock");
+        assert_eq!(ours.dims(), stock.dims(), "case {ci}: shape");
+        assert!(max_abs_diff(&ours, &stock) < 1e-12, "case {ci}: forward differs");
+        let r = random(ours.dims(), 100 + ci as u64, DType::F64);
+        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        for (name, v) in [("input", &x), ("weight", &w)] {
+            let a = g_ours.get(v).expect("our grad");
+            let b = g_stock.get(v).expect("stock grad");
+            assert!(max_abs_diff(a, b) < 1e-10, "case {ci}: {name} gradient differs");
+        }
+    }
+}
+
 #[test]
 fn conv_analytic_case() {
     // A 1×1 input channel, 2×2 all-ones kernel, stride 1, padding 1 on [[1,2],[3,4]]: each output is the sum

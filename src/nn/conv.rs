@@ -2,11 +2,13 @@
 //!
 //! On other devices or dtypes [`conv2d`] falls back to candle's own `conv2d`.
 
-use super::kernels::{col2im, im2col, matmul, ConvGeometry, Elem, MatRef};
+use super::kernels::{
+    col2im_into, im2col_into, matmul_into, to_batch_major, to_channel_major, ConvGeometry, Elem, MatMut,
+    MatRef,
+};
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
-use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// When set, [`conv2d`] always calls candle's own `conv2d` (for baselines and debugging).
@@ -64,21 +66,41 @@ struct ConvOp {
 }
 
 impl ConvOp {
+    /// Runs chunk by chunk ([`ConvGeometry::chunk`] images at a time), so the column matrix stays small; a
+    /// one-image chunk's GEMM writes straight into the `[B, O, L]` output.
     fn run<T: Elem>(&self, x: &[T], w: &[T], g: &ConvGeometry, o: usize) -> Vec<T> {
-        let (k, n, l) = (g.k(), g.n(), g.l());
-        let cols = im2col(x, g);
-        let y = matmul(o, n, k, MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &cols, rs: n, cs: 1 });
-        if g.b == 1 {
-            return y;
+        let (k, l, cb) = (g.k(), g.l(), g.chunk());
+        if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
+            return vec![T::ZERO; g.b * o * l];
         }
-        // [O, B·L] → [B, O, L]
-        let mut out = vec![T::ZERO; o * n];
-        out.par_chunks_mut(l).enumerate().for_each(|(bo, dst)| {
-            let (b, oc) = (bo / o, bo % o);
-            dst.copy_from_slice(&y[oc * n + b * l..][..l]);
-        });
+        let mut cols = vec![T::ZERO; k * cb * l];
+        let mut tmp = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
+        let mut out = vec![T::ZERO; g.b * o * l];
+        let x_chunk = cb * g.c * g.h * g.w;
+        for (xc, yc) in x.chunks(x_chunk).zip(out.chunks_mut(cb * o * l)) {
+            let cg = g.with_batch(yc.len() / (o * l));
+            let n = cg.n();
+            im2col_into(xc, &cg, &mut cols);
+            let (lhs, rhs) = (MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &cols, rs: n, cs: 1 });
+            if cg.b == 1 {
+                matmul_into(o, n, k, MatMut { data: yc, rs: n, cs: 1 }, false, lhs, rhs);
+            } else {
+                matmul_into(o, n, k, MatMut { data: &mut tmp, rs: n, cs: 1 }, false, lhs, rhs);
+                to_batch_major(&tmp, cg.b, o, l, yc);
+            }
+        }
         out
     }
+}
+
+/// The chunk of the output gradient `[cb, O, L]` as the `[O, cb·L]` matrix the gradients multiply with:
+/// the slice itself for one image, else a copy into `buf`.
+fn channel_major<'a, T: Elem>(gy: &'a [T], cg: &ConvGeometry, o: usize, buf: &'a mut [T]) -> &'a [T] {
+    if cg.b == 1 {
+        return gy;
+    }
+    to_channel_major(gy, cg.b, o, cg.l(), buf);
+    buf
 }
 
 impl CustomOp2 for ConvOp {
@@ -115,8 +137,7 @@ impl CustomOp2 for ConvOp {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        // [B, O, Ho, Wo] → [O, B, Ho, Wo] = the row-major [O, B·L] matrix both gradients multiply with.
-        let gy = grad.transpose(0, 1)?.contiguous()?;
+        let gy = grad.contiguous()?;
         let g = geometry(x.shape(), w.shape(), self.cfg)?;
         let gx = if x.track_op() { Some(gy.apply_op2_no_bwd(w, &ConvInputGrad { g })?) } else { None };
         let gw = if w.track_op() { Some(x.apply_op2_no_bwd(&gy, &ConvWeightGrad { g })?) } else { None };
@@ -124,16 +145,30 @@ impl CustomOp2 for ConvOp {
     }
 }
 
-/// The input gradient: arguments (output gradient as `[O, B, Ho, Wo]`, weight) → `[B, C, H, W]`.
+/// The input gradient: arguments (output gradient `[B, O, Ho, Wo]`, weight) → `[B, C, H, W]`.
 struct ConvInputGrad {
     g: ConvGeometry,
 }
 
 impl ConvInputGrad {
     fn run<T: Elem>(&self, gy: &[T], w: &[T], o: usize) -> Vec<T> {
-        let (k, n) = (self.g.k(), self.g.n());
-        let cols = matmul(k, n, o, MatRef { data: w, rs: 1, cs: k }, MatRef { data: gy, rs: n, cs: 1 });
-        col2im(&cols, &self.g)
+        let g = &self.g;
+        let (k, l, cb) = (g.k(), g.l(), g.chunk());
+        if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
+            return vec![T::ZERO; g.b * g.c * g.h * g.w];
+        }
+        let mut cols = vec![T::ZERO; k * cb * l];
+        let mut buf = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
+        let mut dx = vec![T::ZERO; g.b * g.c * g.h * g.w];
+        for (gc, xc) in gy.chunks(cb * o * l).zip(dx.chunks_mut(cb * g.c * g.h * g.w)) {
+            let cg = g.with_batch(gc.len() / (o * l));
+            let n = cg.n();
+            let gm = channel_major(gc, &cg, o, &mut buf);
+            let (lhs, rhs) = (MatRef { data: w, rs: 1, cs: k }, MatRef { data: gm, rs: n, cs: 1 });
+            matmul_into(k, n, o, MatMut { data: &mut cols, rs: n, cs: 1 }, false, lhs, rhs);
+            col2im_into(&cols, &cg, xc);
+        }
+        dx
     }
 }
 
@@ -169,16 +204,31 @@ impl CustomOp2 for ConvInputGrad {
     }
 }
 
-/// The weight gradient: arguments (input, output gradient as `[O, B, Ho, Wo]`) → `[O, C, kh, kw]`.
+/// The weight gradient: arguments (input, output gradient `[B, O, Ho, Wo]`) → `[O, C, kh, kw]`.
 struct ConvWeightGrad {
     g: ConvGeometry,
 }
 
 impl ConvWeightGrad {
     fn run<T: Elem>(&self, x: &[T], gy: &[T], o: usize) -> Vec<T> {
-        let (k, n) = (self.g.k(), self.g.n());
-        let cols = im2col(x, &self.g);
-        matmul(o, k, n, MatRef { data: gy, rs: n, cs: 1 }, MatRef { data: &cols, rs: 1, cs: n })
+        let g = &self.g;
+        let (k, l, cb) = (g.k(), g.l(), g.chunk());
+        if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
+            return vec![T::ZERO; o * k];
+        }
+        let mut cols = vec![T::ZERO; k * cb * l];
+        let mut buf = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
+        let mut gw = vec![T::ZERO; o * k];
+        let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
+        for (i, (xc, gc)) in chunks.enumerate() {
+            let cg = g.with_batch(gc.len() / (o * l));
+            let n = cg.n();
+            im2col_into(xc, &cg, &mut cols);
+            let gm = channel_major(gc, &cg, o, &mut buf);
+            let (lhs, rhs) = (MatRef { data: gm, rs: n, cs: 1 }, MatRef { data: &cols, rs: 1, cs: n });
+            matmul_into(o, k, n, MatMut { data: &mut gw, rs: k, cs: 1 }, i > 0, lhs, rhs);
+        }
+        gw
     }
 }
 
@@ -195,7 +245,7 @@ impl CustomOp2 for ConvWeightGrad {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let g = self.g;
-        let o = l2.dims()[0];
+        let o = l2.dims()[1];
         let shape = Shape::from((o, g.c, g.kh, g.kw));
         let out = match s1.dtype() {
             DType::F32 => f32::storage(self.run(

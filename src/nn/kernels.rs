@@ -122,19 +122,40 @@ impl ConvGeometry {
     }
 }
 
-/// The column matrix `[c·kh·kw, b·ho·wo]` of a contiguous NCHW input (row `(c, i, j)`, column `(b, oy, ox)`).
-pub(crate) fn im2col<T: Elem>(x: &[T], g: &ConvGeometry) -> Vec<T> {
+/// Minimum columns (images × output pixels) of one chunk's column matrix: enough for an efficient GEMM,
+/// small enough that the chunk's buffers stay a few MiB.
+const MIN_CHUNK_COLS: usize = 1024;
+
+impl ConvGeometry {
+    /// Images per chunk: the fewest whose column matrix has at least [`MIN_CHUNK_COLS`] columns (at most `b`).
+    pub fn chunk(&self) -> usize {
+        MIN_CHUNK_COLS.div_ceil(self.l().max(1)).clamp(1, self.b.max(1))
+    }
+
+    /// The same convolution over `b` images (one chunk).
+    pub fn with_batch(&self, b: usize) -> Self {
+        Self { b, ..*self }
+    }
+}
+
+/// Writes the column matrix `[c·kh·kw, b·ho·wo]` of a contiguous NCHW input (row `(c, i, j)`, column
+/// `(b, oy, ox)`) into `cols`, every element (zeros where the window lies in the padding).
+pub(crate) fn im2col_into<T: Elem>(x: &[T], g: &ConvGeometry, cols: &mut [T]) {
     let (n, l, hw) = (g.n(), g.l(), g.h * g.w);
-    let mut cols = vec![T::ZERO; g.k() * n];
-    cols.par_chunks_mut(n).enumerate().for_each(|(r, row)| {
+    cols[..g.k() * n].par_chunks_mut(n).enumerate().for_each(|(r, row)| {
         let (c, i, j) = (r / (g.kh * g.kw), (r / g.kw) % g.kh, r % g.kw);
         let (lo, hi) = g.valid_x(j);
         for b in 0..g.b {
             let plane = &x[(b * g.c + c) * hw..][..hw];
             for oy in 0..g.ho {
-                let Some(iy) = g.in_y(oy, i) else { continue };
-                let src = &plane[iy * g.w..][..g.w];
                 let dst = &mut row[b * l + oy * g.wo..][..g.wo];
+                let Some(iy) = g.in_y(oy, i) else {
+                    dst.fill(T::ZERO);
+                    continue;
+                };
+                let src = &plane[iy * g.w..][..g.w];
+                dst[..lo].fill(T::ZERO);
+                dst[hi..].fill(T::ZERO);
                 if g.stride == 1 {
                     dst[lo..hi].copy_from_slice(&src[lo + j - g.pad..hi + j - g.pad]);
                 } else {
@@ -145,14 +166,14 @@ pub(crate) fn im2col<T: Elem>(x: &[T], g: &ConvGeometry) -> Vec<T> {
             }
         }
     });
-    cols
 }
 
-/// The adjoint of [`im2col`]: sums a column matrix back into a contiguous NCHW tensor `[b, c, h, w]`.
-pub(crate) fn col2im<T: Elem>(cols: &[T], g: &ConvGeometry) -> Vec<T> {
+/// The adjoint of [`im2col_into`]: sums a column matrix into the contiguous NCHW tensor `x` `[b, c, h, w]`
+/// (which it overwrites).
+pub(crate) fn col2im_into<T: Elem>(cols: &[T], g: &ConvGeometry, x: &mut [T]) {
     let (n, l, hw) = (g.n(), g.l(), g.h * g.w);
-    let mut x = vec![T::ZERO; g.b * g.c * hw];
-    x.par_chunks_mut(hw).enumerate().for_each(|(bc, plane)| {
+    x[..g.b * g.c * hw].par_chunks_mut(hw).enumerate().for_each(|(bc, plane)| {
+        plane.fill(T::ZERO);
         let (b, c) = (bc / g.c, bc % g.c);
         for i in 0..g.kh {
             for j in 0..g.kw {
@@ -176,7 +197,6 @@ pub(crate) fn col2im<T: Elem>(cols: &[T], g: &ConvGeometry) -> Vec<T> {
             }
         }
     });
-    x
 }
 
 /// A strided read-only matrix operand: element `(r, c)` is at `ptr[r·rs + c·cs]`.
@@ -190,47 +210,90 @@ pub(crate) struct MatRef<'a, T> {
     pub cs: usize,
 }
 
-/// `lhs[m, k] · rhs[k, n]` as a new row-major `[m, n]` buffer, on all of rayon's threads.
-pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, lhs: MatRef<T>, rhs: MatRef<T>) -> Vec<T> {
-    assert!(
-        m == 0 || k == 0 || lhs.data.len() > (m - 1) * lhs.rs + (k - 1) * lhs.cs,
-        "matmul: lhs too small"
-    );
-    assert!(
-        n == 0 || k == 0 || rhs.data.len() > (k - 1) * rhs.rs + (n - 1) * rhs.cs,
-        "matmul: rhs too small"
-    );
+/// A strided output matrix: element `(r, c)` is at `data[r·rs + c·cs]`.
+pub(crate) struct MatMut<'a, T> {
+    /// The backing buffer.
+    pub data: &'a mut [T],
+    /// Row stride.
+    pub rs: usize,
+    /// Column stride.
+    pub cs: usize,
+}
+
+/// `dst[m, n] = lhs[m, k] · rhs[k, n]`, or `dst += lhs · rhs` when `accumulate`, on all of rayon's threads.
+pub(crate) fn matmul_into<T: Elem>(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: MatMut<T>,
+    accumulate: bool,
+    lhs: MatRef<T>,
+    rhs: MatRef<T>,
+) {
+    let fits = |len: usize, rows: usize, cols: usize, rs: usize, cs: usize| {
+        rows == 0 || cols == 0 || len > (rows - 1) * rs + (cols - 1) * cs
+    };
+    assert!(fits(dst.data.len(), m, n, dst.rs, dst.cs), "matmul: dst too small");
+    assert!(k == 0 || fits(lhs.data.len(), m, k, lhs.rs, lhs.cs), "matmul: lhs too small");
+    assert!(k == 0 || fits(rhs.data.len(), k, n, rhs.rs, rhs.cs), "matmul: rhs too small");
+    if m == 0 || n == 0 {
+        return;
+    }
     if k == 0 {
-        return vec![T::ZERO; m * n];
+        if !accumulate {
+            for r in 0..m {
+                for c in 0..n {
+                    dst.data[r * dst.rs + c * dst.cs] = T::ZERO;
+                }
+            }
+        }
+        return;
     }
     let threads = candle_core::utils::get_num_threads();
     let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
-    let mut dst: Vec<T> = Vec::with_capacity(m * n);
-    // SAFETY: the asserts keep every index gemm reads inside lhs and rhs; with `read_dst = false` and
-    // alpha = 0 gemm only writes dst, every one of its m·n elements, before `set_len` exposes them.
+    // SAFETY: the asserts keep every index gemm reads or writes inside lhs, rhs and dst, and `dst` is borrowed
+    // mutably, so nothing else aliases it; gemm computes dst = alpha·dst + beta·lhs·rhs, reading dst only
+    // when `read_dst`.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.spare_capacity_mut().as_mut_ptr() as *mut T,
-            1,
-            n as isize,
-            false,
+            dst.data.as_mut_ptr(),
+            dst.cs as isize,
+            dst.rs as isize,
+            accumulate,
             lhs.data.as_ptr(),
             lhs.cs as isize,
             lhs.rs as isize,
             rhs.data.as_ptr(),
             rhs.cs as isize,
             rhs.rs as isize,
-            T::ZERO,
+            if accumulate { T::ONE } else { T::ZERO },
             T::ONE,
             false,
             false,
             false,
             par,
         );
-        dst.set_len(m * n);
     }
-    dst
+}
+
+/// Copies `[b, o, l]` (batch-major) into `[o, b·l]` (channel-major).
+pub(crate) fn to_channel_major<T: Elem>(src: &[T], b: usize, o: usize, l: usize, dst: &mut [T]) {
+    let n = b * l;
+    dst[..o * n].par_chunks_mut(n).enumerate().for_each(|(oc, row)| {
+        for (bi, d) in row.chunks_mut(l).enumerate() {
+            d.copy_from_slice(&src[(bi * o + oc) * l..][..l]);
+        }
+    });
+}
+
+/// Copies `[o, b·l]` (channel-major) into `[b, o, l]` (batch-major).
+pub(crate) fn to_batch_major<T: Elem>(src: &[T], b: usize, o: usize, l: usize, dst: &mut [T]) {
+    let n = b * l;
+    dst[..o * n].par_chunks_mut(l).enumerate().for_each(|(bo, d)| {
+        let (bi, oc) = (bo / o, bo % o);
+        d.copy_from_slice(&src[oc * n + bi * l..][..l]);
+    });
 }
