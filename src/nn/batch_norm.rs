@@ -80,22 +80,36 @@ impl ModuleT for BatchNorm2d {
     }
 }
 
-/// Per-channel (mean, 1/sqrt(var + eps)) of a contiguous NCHW buffer, accumulated in f64.
+/// Independent accumulators of the f64 reductions (so they vectorise instead of waiting on one sum).
+const LANES: usize = 8;
+
+/// Σ f(a, b) over pairs of two equally long slices, accumulated in f64 over [`LANES`] partial sums.
+fn pair_sum<T: Elem>(a: &[T], b: &[T], f: impl Fn(f64, f64) -> f64) -> f64 {
+    let mut acc = [0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, &y)| f(x.into(), y.into())).sum();
+    for (xa, xb) in ca.zip(cb) {
+        for ((s, &x), &y) in acc.iter_mut().zip(xa).zip(xb) {
+            *s += f(x.into(), y.into());
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// Per-channel (mean, biased variance, 1/sqrt(var + eps)) of a contiguous NCHW buffer, accumulated in f64.
 fn channel_stats<T: Elem>(x: &[T], b: usize, c: usize, hw: usize) -> Vec<(f64, f64, f64)> {
     (0..c)
         .into_par_iter()
         .map(|ch| {
             let planes = || (0..b).map(move |n| &x[(n * c + ch) * hw..][..hw]);
             let count = (b * hw) as f64;
-            let mean = planes().map(|p| p.iter().map(|&v| v.into()).sum::<f64>()).sum::<f64>() / count;
+            let mean = planes().map(|p| pair_sum(p, p, |v, _| v)).sum::<f64>() / count;
             let var = planes()
                 .map(|p| {
-                    p.iter()
-                        .map(|&v| {
-                            let d = v.into() - mean;
-                            d * d
-                        })
-                        .sum::<f64>()
+                    pair_sum(p, p, |v, _| {
+                        let d = v - mean;
+                        d * d
+                    })
                 })
                 .sum::<f64>()
                 / count;
@@ -138,13 +152,11 @@ impl ChannelReduce {
                         let (mut s, mut sx) = (0.0, 0.0);
                         for n in 0..b {
                             let off = (n * c + ch) * hw;
-                            for (&xv, &g) in x[off..off + hw].iter().zip(&other[off..off + hw]) {
-                                let g: f64 = g.into();
-                                s += g;
-                                sx += g * (xv.into() - mean) * inv;
-                            }
+                            let (xp, gp) = (&x[off..off + hw], &other[off..off + hw]);
+                            s += pair_sum(gp, gp, |g, _| g);
+                            sx += pair_sum(xp, gp, |xv, g| g * (xv - mean));
                         }
-                        (s, sx)
+                        (s, sx * inv)
                     })
                     .collect();
                 for (ch, (s, sx)) in sums.into_iter().enumerate() {
