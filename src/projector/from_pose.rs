@@ -73,25 +73,22 @@ impl PosePoints {
         PosePoints { r, t_obj, dist: (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt() }
     }
 
-    /// The grid point (‖t‖ + s)·Rᵀd − Rᵀt of ray `d` at depth step `s`.
-    fn point(&self, d: [f64; 3], s: f64) -> [f64; 3] {
+    /// Rᵀd for ray `d`.
+    fn rotate_back(&self, d: [f64; 3]) -> [f64; 3] {
         let r = &self.r;
-        let depth = self.dist + s;
-        std::array::from_fn(|a| depth * (r[a] * d[0] + r[3 + a] * d[1] + r[6 + a] * d[2]) - self.t_obj[a])
+        std::array::from_fn(|a| r[a] * d[0] + r[3 + a] * d[1] + r[6 + a] * d[2])
+    }
+
+    /// The grid point (‖t‖ + s_n)·Rᵀd − Rᵀt of step `n` (of `n_z`) on the ray with Rᵀd = `rd`.
+    fn point(&self, rd: &[f64; 3], n: usize, n_z: usize) -> [f64; 3] {
+        let depth = self.dist + (2.0 * n as f64 / n_z as f64 - 1.0);
+        std::array::from_fn(|a| depth * rd[a] - self.t_obj[a])
     }
 }
 
-/// The point source of the march: ray `ray` (of `hw` per sample) at step `n`.
-fn points<'a, T: WithDType>(
-    rays: &'a [T],
-    poses: &'a [PosePoints],
-    hw: usize,
-    n_z: usize,
-) -> impl Fn(usize, usize) -> [f64; 3] + Sync + 'a {
-    move |ray, n| {
-        let d = [rays[3 * ray].to_f64(), rays[3 * ray + 1].to_f64(), rays[3 * ray + 2].to_f64()];
-        poses[ray / hw].point(d, 2.0 * n as f64 / n_z as f64 - 1.0)
-    }
+/// Ray `i` of a `[…,3]` slice in f64.
+fn ray<T: WithDType>(rays: &[T], i: usize) -> [f64; 3] {
+    [rays[3 * i].to_f64(), rays[3 * i + 1].to_f64(), rays[3 * i + 2].to_f64()]
 }
 
 /// The forward op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, rays `[B,H,W,3]`) → packed `[B,H,W,5]`.
@@ -104,8 +101,12 @@ struct PoseProjector {
 impl PoseProjector {
     fn forward<T: WithDType>(&self, rgb: &[T], mask: &[T], rays: &[T], dims: &[usize]) -> Vec<T> {
         let hw = dims[1] * dims[2];
-        let source = points(rays, &self.poses, hw, self.n_z);
-        self.kernel.march(rgb, mask, dims[0] * hw, hw, self.n_z, source)
+        let (poses, n_z) = (&self.poses, self.n_z);
+        self.kernel.march(rgb, mask, dims[0] * hw, hw, n_z, |i| {
+            let pose = &poses[i / hw];
+            let rd = pose.rotate_back(ray(rays, i));
+            move |n| pose.point(&rd, n, n_z)
+        })
     }
 }
 
@@ -176,7 +177,10 @@ struct PoseVolumeGrad {
 impl PoseVolumeGrad {
     fn volume_grad<T: WithDType>(&self, rays: &[T], aux: &[T], dims: &[usize]) -> Vec<T> {
         let hw = dims[1] * dims[2];
-        self.backward.volume_grad_at(aux, dims[0] * hw, hw, points(rays, &self.poses, hw, self.n_z))
+        self.backward.volume_grad_at(aux, dims[0] * hw, hw, |i, n| {
+            let pose = &self.poses[i / hw];
+            pose.point(&pose.rotate_back(ray(rays, i)), n, self.n_z)
+        })
     }
 }
 

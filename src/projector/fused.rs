@@ -56,9 +56,11 @@ impl Footprint {
         let mut frac = [0.0; 3];
         for a in 0..3 {
             let u = g[a] * half + half - 0.5;
-            let f = u.floor();
-            lo[a] = f as i64;
-            frac[a] = u - f;
+            // floor without a libm call (baseline x86-64 has no rounding instruction); NaN gives 0.
+            let truncated = u as i64;
+            let f = truncated - ((truncated as f64) > u) as i64;
+            lo[a] = f;
+            frac[a] = u - f as f64;
         }
         Footprint { lo, frac }
     }
@@ -125,22 +127,23 @@ pub(super) struct FusedProjector {
 impl FusedProjector {
     fn forward<T: WithDType>(&self, rgb: &[T], mask: &[T], grid: &[T], dims: &[usize]) -> Vec<T> {
         let (rays, n_z) = (dims[0] * dims[1] * dims[2], dims[3]);
-        self.march(rgb, mask, rays, dims[1] * dims[2], n_z, |r, n| {
-            point(&grid[r * n_z * 3..(r + 1) * n_z * 3], n)
+        self.march(rgb, mask, rays, dims[1] * dims[2], n_z, |r| {
+            let ray = &grid[r * n_z * 3..(r + 1) * n_z * 3];
+            move |n| point(ray, n)
         })
     }
 
     /// The packed result `[rays·5]` of marching `rays` rays (`hw` per sample) of `n_z` steps, where
-    /// `point(ray, n)` is the object-space point of step n. Steps whose footprint lies in a block of the
+    /// `ray_points(ray)(n)` is the object-space point of step n. Steps whose footprint lies in a block of the
     /// volume with no mask value ≥ τ are skipped without sampling: their interpolated mask is below τ.
-    pub(super) fn march<T: WithDType>(
+    pub(super) fn march<T: WithDType, P: Fn(usize) -> [f64; 3]>(
         &self,
         rgb: &[T],
         mask: &[T],
         rays: usize,
         hw: usize,
         n_z: usize,
-        point: impl Fn(usize, usize) -> [f64; 3] + Sync,
+        ray_points: impl Fn(usize) -> P + Sync,
     ) -> Vec<T> {
         let s = self.size;
         let voxels = s * s * s;
@@ -150,8 +153,9 @@ impl FusedProjector {
             let vol = self.ids[r / hw];
             let m = &mask[vol * voxels..(vol + 1) * voxels];
             o[4] = T::from_f64(-1.0);
+            let point = ray_points(r);
             for n in 0..n_z {
-                let fp = Footprint::new(&point(r, n), s);
+                let fp = Footprint::new(&point(n), s);
                 if !occupancy.may_hit(vol, &fp.lo) {
                     continue;
                 }
