@@ -1,4 +1,4 @@
-//! A test refiner that knows the ground truth: its initial pose comes from the box (DESIGN.md's formula) and
+//! A test refiner that knows the ground truth: its initial pose comes from the box as the cascade's does and
 //! each stage returns the GT pose disturbed by noise that shrinks stage by stage. It renders the mesh at
 //! each pose it is given, so the whole evaluation path — batches, poses, reports, pictures — can be run and
 //! checked without a trained network.
@@ -7,6 +7,7 @@ use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
 use crate::pose::{BBox, Intrinsics, Pose};
+use crate::pose_ops::initial_translation;
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
@@ -114,14 +115,6 @@ impl OracleRefiner {
     }
 }
 
-/// DESIGN.md's initial pose from a box in radius units: R = I, t_z = fx/w + fy/h (diameter 2), and the box
-/// centre back-projected at that depth.
-pub fn initial_pose(b: &BBox, k: &Intrinsics) -> Pose {
-    let tz = k.fx / b.w + k.fy / b.h;
-    let (cx, cy) = b.center();
-    Pose { r: Matrix3::identity(), t: Vector3::new((cx - k.cx) * tz / k.fx, (cy - k.cy) * tz / k.fy, tz) }
-}
-
 /// All values of a tensor as f64, row-major.
 fn rows(t: &Tensor) -> Result<Vec<f64>> {
     Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?)
@@ -148,6 +141,7 @@ impl PoseRefiner for OracleRefiner {
         let b = batch.ids.len();
         let (kf, kc, boxes) = (rows(&batch.k_full)?, rows(&batch.k_crop)?, rows(&batch.boxes)?);
         let index: Vec<u32> = batch.obj_index.to_vec1()?;
+        let init = rows(&initial_translation(&batch.boxes, &batch.k_full)?)?;
         let intr = |v: &[f64], i: usize| Intrinsics {
             fx: v[9 * i],
             fy: v[9 * i + 4],
@@ -159,7 +153,8 @@ impl PoseRefiner for OracleRefiner {
             let o = index[i] as usize;
             let bbox = BBox::from_xywh([boxes[4 * i], boxes[4 * i + 1], boxes[4 * i + 2], boxes[4 * i + 3]]);
             let k = intr(&kf, i);
-            stages[0].push(initial_pose(&bbox, &k));
+            let t0 = Vector3::new(init[3 * i], init[3 * i + 1], init[3 * i + 2]);
+            stages[0].push(Pose { r: Matrix3::identity(), t: t0 });
             let gt = self.gt_pose(id, &k, &bbox, self.radius[o])?;
             for (s, poses) in stages.iter_mut().enumerate().skip(1) {
                 poses.push(self.noisy(&gt, id, s));

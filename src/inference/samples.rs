@@ -2,12 +2,12 @@
 //! its object in its image, or its GT box with optional noise.
 
 use crate::bop::{read_detections, Dataset, InstanceRef, Split, Target};
+use crate::data::noisy_box;
 use crate::error::{Error, Result};
 use crate::evaluation::TargetSelection;
 use crate::pose::BBox;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -128,6 +128,7 @@ pub fn build_samples(
                     GtBoxKind::Obj => info.bbox_obj,
                     GtBoxKind::Visib => info.bbox_visib,
                 };
+                // The training rule (DESIGN.md "Zoom-in"), drawn per instance.
                 let bbox = (b[2] > 0.0 && b[3] > 0.0).then(|| {
                     let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(*seed, t));
                     noisy_box(&BBox::from_xywh(b), *noise, &mut rng)
@@ -185,22 +186,4 @@ fn target_instances(dataset: &Dataset, split: &Split, sel: &TargetSelection) -> 
 fn instance_seed(seed: u64, inst: &InstanceRef) -> u64 {
     let key = ((inst.scene_id as u64) << 40) ^ ((inst.im_id as u64) << 16) ^ inst.gt_id as u64;
     seed ^ key.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-}
-
-/// The box with independent Gaussian noise on each corner coordinate (std `std`·w for x, `std`·h for y),
-/// corners reordered if they cross, at least 1 px wide and high — the training rule (DESIGN.md "Zoom-in").
-fn noisy_box(gt: &BBox, std: f64, rng: &mut ChaCha8Rng) -> BBox {
-    if std == 0.0 {
-        return *gt;
-    }
-    let mut n = || rng.sample::<f64, _>(StandardNormal);
-    let x1 = gt.x + n() * std * gt.w;
-    let y1 = gt.y + n() * std * gt.h;
-    let x2 = gt.x + gt.w + n() * std * gt.w;
-    let y2 = gt.y + gt.h + n() * std * gt.h;
-    let (x1, x2) = (x1.min(x2), x1.max(x2));
-    let (y1, y2) = (y1.min(y2), y1.max(y2));
-    let (cx, cy) = (0.5 * (x1 + x2), 0.5 * (y1 + y2));
-    let (w, h) = ((x2 - x1).max(1.0), (y2 - y1).max(1.0));
-    BBox { x: cx - 0.5 * w, y: cy - 0.5 * h, w, h }
 }
