@@ -238,6 +238,11 @@ fn bad_input_is_a_clear_error() {
     assert!(err.contains("split 'val' does not exist"), "{err}");
 
     let mut cfg = config_for(gt_boxes(0.0), 0);
+    cfg.report.eval.objects = Some(vec![2]);
+    let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("object").to_string();
+    assert!(err.contains("--objects") && err.contains("object 2"), "{err}");
+
+    let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.stages = Some(3);
     let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("stages").to_string();
     assert!(err.contains("--stages") && err.contains("2 stages"), "{err}");
@@ -475,4 +480,18 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     let err = String::from_utf8_lossy(&bad.stderr);
     assert_eq!(bad.status.code(), Some(1));
     assert!(err.contains("conv1.weight") && err.contains("different config"), "{err}");
+}
+
+#[test]
+fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
+    let config = dprost::demo::demo_config(&["optim.epochs=2".to_string()]).expect("demo config");
+    assert_eq!(config.optim.epochs, 2);
+    let root = config.data.root.canonicalize().ok();
+    let demo = dprost::synth::default_demo_dir();
+    assert_eq!(config.data.root.file_name(), demo.file_name());
+    if let (Some(root), Ok(demo)) = (root, demo.canonicalize()) {
+        assert_eq!(root, demo);
+    }
+    let err = dprost::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key").to_string();
+    assert!(err.contains("nope"), "{err}");
 }

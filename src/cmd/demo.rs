@@ -37,7 +37,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
     println!("\n{}", summary.eval.report.table());
     println!("{}", summary.eval.run.to_markdown());
-    println!("data: {}", summary.data.display());
+    let data = summary.data.canonicalize().unwrap_or_else(|_| summary.data.clone());
+    println!("data: {}", data.display());
     println!("run: {}", summary.run_dir.display());
     println!("report: {}", args.out.join("report.md").display());
     if let Some(index) = &summary.eval.pictures {

@@ -25,7 +25,8 @@ pub struct EvalRunConfig {
     pub pictures: usize,
     /// How they are drawn.
     pub picture_options: PictureOptions,
-    /// Names of the results file and how it is scored (`eval.objects` is set to the refiner's objects).
+    /// Names of the results file and how it is scored; `eval.objects` (default: all of the refiner's objects)
+    /// selects the objects refined and scored.
     pub report: RunReportOptions,
 }
 
@@ -49,7 +50,19 @@ pub fn evaluate_refiner(
     out_dir: &Path,
 ) -> Result<EvalRunOutput> {
     let split = dataset.split(&cfg.split)?;
-    let objects = refiner.object_ids().to_vec();
+    let model_objects = refiner.object_ids();
+    let objects: Vec<u32> = match &cfg.report.eval.objects {
+        Some(asked) => {
+            if let Some(id) = asked.iter().find(|id| !model_objects.contains(id)) {
+                return Err(Error::invalid(
+                    "--objects",
+                    format!("object {id} is not one the model refines (its objects: {model_objects:?})"),
+                ));
+            }
+            asked.clone()
+        }
+        None => model_objects.to_vec(),
+    };
     let samples = build_samples(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
     if samples.is_empty() {
         return Err(Error::invalid(
