@@ -5,8 +5,7 @@ use crate::bop::{Dataset, ModelSet};
 use crate::config::{LossConfig, LossKind};
 use crate::data::BatchTensors;
 use crate::error::{Error, Result};
-use crate::grid::object_grid;
-use crate::loss::{grid_distance, grid_matching, point_matching};
+use crate::loss::{grid_distance, grid_matching_from_pose, point_matching};
 use crate::model::CascadeOutput;
 use crate::train::run_dir::StageLoss;
 use candle_core::{Device, Tensor};
@@ -67,10 +66,7 @@ pub fn cascade_loss(
 ) -> Result<CascadeLoss> {
     let mut total: Option<Tensor> = None;
     let mut stages = Vec::with_capacity(out.stages.len());
-    let gt_grid = match cfg.kind {
-        LossKind::Gm => Some(object_grid(&out.rays, &b.r_gt, &b.t_gt, n_z)?.detach()),
-        LossKind::Pm => None,
-    };
+    let gm_loss = cfg.kind == LossKind::Gm;
     let batch_points = match (cfg.kind, points) {
         (LossKind::Pm, Some(p)) => Some(p.index_select(&b.obj_index, 0)?),
         (LossKind::Pm, None) => {
@@ -79,19 +75,19 @@ pub fn cascade_loss(
         _ => None,
     };
     for (r, t) in &out.stages {
-        let (term, values) = match (&gt_grid, &batch_points) {
-            (Some(gt), _) => {
-                let gm = grid_matching(&object_grid(&out.rays, r, t, n_z)?, gt)?.mean_all()?;
+        let (term, values) = match (gm_loss, &batch_points) {
+            (true, _) => {
+                let gm = grid_matching_from_pose(&out.rays, r, t, &b.r_gt, &b.t_gt, n_z)?.mean_all()?;
                 let gd = grid_distance(t, &b.t_gt)?.mean_all()?;
                 let values = StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)? };
                 ((gm + (gd * cfg.lambda_gd)?)?, values)
             }
-            (None, Some(pts)) => {
+            (false, Some(pts)) => {
                 let pm = point_matching(pts, r, t, &b.r_gt, &b.t_gt)?.mean_all()?;
                 let values = StageLoss { gm: scalar(&pm)?, gd: 0.0 };
                 (pm, values)
             }
-            (None, None) => return Err(Error::invalid("loss", "neither GM nor PM is set up".to_string())),
+            (false, None) => return Err(Error::invalid("loss", "neither GM nor PM is set up".to_string())),
         };
         stages.push(values);
         total = Some(match total {

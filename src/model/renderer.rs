@@ -7,7 +7,7 @@ use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
 use crate::grid::object_grid;
 use crate::pose::{Intrinsics, Pose};
-use crate::projector::{project, ProjectorKind, Volume};
+use crate::projector::{project, project_from_pose, ProjectorKind, Volume};
 use crate::reference::{reference_path, ReferenceFeature};
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{Device, Tensor};
@@ -114,8 +114,13 @@ impl Renderer {
         let (r, t) = (r.detach(), t.detach());
         match self {
             Renderer::Volume { volume, kind, tau } => {
-                let grid = object_grid(rays, &r, &t, n_z)?;
-                Ok(project(volume, obj_index, &grid, *tau, *kind)?.rgb.detach())
+                let render = match kind {
+                    ProjectorKind::Fused => project_from_pose(volume, obj_index, rays, &r, &t, n_z, *tau)?,
+                    ProjectorKind::Reference => {
+                        project(volume, obj_index, &object_grid(rays, &r, &t, n_z)?, *tau, *kind)?
+                    }
+                };
+                Ok(render.rgb.detach())
             }
             Renderer::Mesh { meshes, radii } => {
                 let size = rays.dim(1)?;
