@@ -1,12 +1,14 @@
 //! The grid generator of DProST (paper §3.2, DESIGN.md "Grid generator"), built from candle ops.
 //!
-//! Rays pass through crop-pixel centres: d(i, j) = normalise(K_crop⁻¹ · [j + 0.5, i + 0.5, 1]ᵀ). Along each
+//! Rays pass through crop-pixel centres: d(i, j) = normalise(K_crop⁻¹ · `[j + 0.5, i + 0.5, 1]`ᵀ). Along each
 //! ray the depth steps s_n = 2n/N_z − 1 (n = 0 … N_z−1, nearest first) are pushed by the distance ‖t‖, so the
 //! camera-space point is p = (‖t‖ + s_n)·d, and the object-space grid is G_obj = Rᵀ(p − t). Everything is
 //! batched and differentiable with respect to R and t on any device; lengths are in radius units.
 
 use crate::{Error, Result};
 use candle_core::{DType, Device, Tensor, D};
+
+mod fused;
 
 /// Checks that `t` has rank `expected.len()` and the given sizes where `Some`; returns its dims.
 ///
@@ -36,10 +38,10 @@ pub(crate) fn check_float(t: &Tensor, what: &str) -> Result<()> {
     }
 }
 
-/// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` [B,3,3].
+/// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` `[B,3,3]`.
 ///
-/// Returns [B, size, size, 3] (row i, column j), in the dtype and on the device of `k_crop`. The inverse of
-/// K is the upper-triangular one, so a skew entry K[0,1] is honoured; the last row must be (0, 0, 1).
+/// Returns `[B, size, size, 3]` (row i, column j), in the dtype and on the device of `k_crop`. The inverse of
+/// K is the upper-triangular one, so a skew entry `K[0,1]` is honoured; the last row must be (0, 0, 1).
 pub fn rays(k_crop: &Tensor, size: usize) -> Result<Tensor> {
     let dims = check_dims(k_crop, "grid::rays: k_crop", "[B,3,3]", &[None, Some(3), Some(3)])?;
     check_float(k_crop, "grid::rays: k_crop")?;
@@ -70,7 +72,7 @@ fn pixel_centres(size: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     Ok(Tensor::arange(0u32, size as u32, device)?.to_dtype(dtype)?.affine(1.0, 0.5)?)
 }
 
-/// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: [N_z].
+/// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: `[N_z]`.
 pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     if n_z == 0 {
         return Err(Error::invalid("grid::depth_steps: n_z", "the number of depth steps must be at least 1"));
@@ -78,26 +80,63 @@ pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> 
     Ok(Tensor::arange(0u32, n_z as u32, device)?.to_dtype(dtype)?.affine(2.0 / n_z as f64, -1.0)?)
 }
 
-/// The object-space grid G_obj = Rᵀ((‖t‖ + s_n)·d − t) for rays `rays` [B,H,W,3], rotation `r` [B,3,3]
-/// (model → camera) and translation `t` [B,3] in radius units, with `n_z` depth steps.
+/// The object-space grid G_obj = Rᵀ((‖t‖ + s_n)·d − t) for rays `rays` `[B,H,W,3]`, rotation `r` `[B,3,3]`
+/// (model → camera) and translation `t` `[B,3]` in radius units, with `n_z` depth steps.
 ///
-/// Returns [B, H, W, N_z, 3], differentiable with respect to `r` and `t`. The slab [‖t‖ − 1, ‖t‖ + 1 − 2/N_z]
+/// Returns `[B, H, W, N_z, 3]`, differentiable with respect to `r` and `t`. The slab `[‖t‖ − 1, ‖t‖ + 1 − 2/N_z]`
 /// along each ray contains every entry point of the unit sphere, so the visible surface is always sampled.
+/// On the CPU this is one fused pass (f64 arithmetic) whose backward reduces the grid gradient to the pose
+/// in one more pass; the rays get no gradient there. Elsewhere it runs [`object_grid_stock`].
 pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    let b = check_grid_inputs(rays, r, t, n_z)?;
+    if !rays.device().is_cpu() {
+        return object_grid_stock(rays, r, t, n_z);
+    }
+    let pose = Tensor::cat(&[&r.reshape((b, 9))?, t], 1)?;
+    Ok(pose.apply_op2(&rays.detach().contiguous()?, fused::FusedGrid { n_z })?)
+}
+
+/// Checks the arguments of [`object_grid`]; returns the batch size.
+fn check_grid_inputs(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<usize> {
     let dims = check_dims(rays, "grid::object_grid: rays", "[B,H,W,3]", &[None, None, None, Some(3)])?;
-    let (b, h, w) = (dims[0], dims[1], dims[2]);
+    let b = dims[0];
     check_dims(r, "grid::object_grid: r", "[B,3,3] with the batch of rays", &[Some(b), Some(3), Some(3)])?;
     check_dims(t, "grid::object_grid: t", "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
     check_float(rays, "grid::object_grid: rays")?;
+    for (x, name) in [(r, "grid::object_grid: r"), (t, "grid::object_grid: t")] {
+        if x.dtype() != rays.dtype() || !x.device().same_device(rays.device()) {
+            return Err(Error::invalid(
+                name,
+                format!("expected the dtype {:?} and device of rays", rays.dtype()),
+            ));
+        }
+    }
+    depth_steps(n_z, rays.dtype(), rays.device())?;
+    Ok(b)
+}
+
+/// [`object_grid`] from stock candle ops on any device (what it runs off the CPU), differentiable with
+/// respect to `rays`, `r` and `t`.
+pub fn object_grid_stock(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    let b = check_grid_inputs(rays, r, t, n_z)?;
+    let (h, w) = (rays.dim(1)?, rays.dim(2)?);
     let steps = depth_steps(n_z, rays.dtype(), rays.device())?;
-    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?; // [B,1]
+    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?;
     let depth = dist.broadcast_add(&steps.unsqueeze(0)?)?; // [B,Z]
-                                                           // Row vectors: (Rᵀ d)ᵀ = dᵀ R, so one small matmul per batch rotates every ray and t.
-    let rotated = rays.reshape((b, h * w, 3))?.matmul(r)?; // [B,HW,3]
-    let t_obj = t.unsqueeze(1)?.matmul(r)?; // [B,1,3]
-    let grid = rotated
-        .reshape((b, h, w, 1, 3))?
-        .broadcast_mul(&depth.reshape((b, 1, 1, n_z, 1))?)?
-        .broadcast_sub(&t_obj.reshape((b, 1, 1, 1, 3))?)?;
+
+    // Row vectors: (Rᵀ d)ᵀ = dᵀ R, so one small matmul per batch rotates every ray ([B,HW,3]) and t.
+    let rotated = rays.reshape((b, h * w, 3))?.matmul(r)?;
+    let t_obj = t.unsqueeze(1)?.matmul(r)?;
+
+    // G[b, ray, n, :] = depth[b,n]·rotated[b,ray,:] − t_obj[b,:] as one GEMM per batch that writes the big
+    // tensor once: [rotated | 1] [B,HW,4] times M [B,4,N_z·3], with M[k, 3n+a] = depth[b,n]·δ(k,a) for
+    // k < 3 and M[3, 3n+a] = −t_obj[b,a]. Its backward is two GEMMs as well.
+    let eye = Tensor::eye(3, rays.dtype(), rays.device())?.reshape((1, 3, 1, 3))?;
+    let scale = depth.reshape((b, 1, n_z, 1))?.broadcast_mul(&eye)?.reshape((b, 3, n_z * 3))?;
+    let shift = t_obj.neg()?.unsqueeze(2)?.broadcast_as((b, 1, n_z, 3))?.reshape((b, 1, n_z * 3))?;
+    let m = Tensor::cat(&[&scale, &shift], 1)?; // [B,4,N_z·3]
+    let ones = Tensor::ones((b, h * w, 1), rays.dtype(), rays.device())?;
+    let homogeneous = Tensor::cat(&[&rotated, &ones], 2)?; // [B,HW,4]
+    let grid = homogeneous.matmul(&m)?.reshape((b, h, w, n_z, 3))?;
     Ok(grid)
 }

@@ -23,6 +23,8 @@ enum Command {
     Synth(cmd::synth::SynthArgs),
     /// Space-carve reference features (RGB + mask voxel volumes) of objects from posed training views.
     Carve(cmd::carve::CarveArgs),
+    /// The main job end to end on the bundled synthetic data: make it, carve, train, evaluate.
+    Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
 }
@@ -31,6 +33,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     cmd::init_logging(cli.verbose);
     let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),
@@ -39,8 +42,21 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", error_chain(&err));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes on one line, skipping a cause whose text the message already contains.
+fn error_chain(err: &anyhow::Error) -> String {
+    let mut text = err.to_string();
+    for cause in err.chain().skip(1) {
+        let cause = cause.to_string();
+        if !text.contains(&cause) {
+            text.push_str(": ");
+            text.push_str(&cause);
+        }
+    }
+    text
 }

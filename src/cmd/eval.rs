@@ -3,8 +3,8 @@
 use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
-use std::path::PathBuf;
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
+use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.
 #[derive(Clone, Copy, ValueEnum)]
@@ -16,9 +16,10 @@ pub enum Vertices {
     ModelsEval,
 }
 
-/// Arguments of `dprost eval`. The input is one of a set of modes (the `input` group); today: `--estimates`.
+/// Arguments of `dprost eval`. The input is one of a set of modes (the `input` group): `--estimates`, or a
+/// trained model (`--run`, `--checkpoint`; see `eval_run`).
 #[derive(Args)]
-#[command(group(ArgGroup::new("input").required(true).args(["estimates"])))]
+#[command(group(ArgGroup::new("input").required(true).args(["estimates", "run", "checkpoint"])))]
 pub struct EvalArgs {
     /// BOP dataset root (with models/, models_info.json and the split folder).
     #[arg(long)]
@@ -46,6 +47,9 @@ pub struct EvalArgs {
     /// Output folder for report.json and report.md.
     #[arg(long)]
     out: PathBuf,
+    /// Evaluating a trained model instead of a results file.
+    #[command(flatten)]
+    model: Box<super::eval_run::RunArgs>,
 }
 
 /// Parses `--symmetric`: `none`, or comma-separated object ids.
@@ -58,11 +62,18 @@ fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
         .collect()
 }
 
+/// Reads the dataset and the estimates, evaluates, and writes the report files.
+fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -> dprost::Result<Report> {
+    let dataset = Dataset::open(&args.dataset)?;
+    let estimates = read_results_csv(estimates_path)?;
+    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
+    let report = evaluate(&dataset, &args.split, &estimates, opts)?;
+    report.write(&args.out)?;
+    Ok(report)
+}
+
 /// Runs `dprost eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let Some(estimates_path) = &args.estimates else {
-        anyhow::bail!("dprost eval needs an input: --estimates FILE");
-    };
     let opts = EvalOptions {
         targets: match args.targets.as_deref() {
             None => TargetSelection::Default,
@@ -76,11 +87,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         },
         objects: args.objects.clone(),
     };
-    let dataset = Dataset::open(&args.dataset)?;
-    let estimates = read_results_csv(estimates_path)?;
-    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
-    let report = evaluate(&dataset, &args.split, &estimates, &opts)?;
-    report.write(&args.out)?;
+    if args.model.is_set() {
+        return super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model);
+    }
+    let Some(estimates_path) = &args.estimates else {
+        anyhow::bail!("dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE");
+    };
+    // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
+    let report = score_estimates(&args, estimates_path, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
     print!("{}", report.to_markdown());
     println!(
         "\nwrote {} and {}",

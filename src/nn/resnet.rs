@@ -1,11 +1,13 @@
 //! ResNet18/34 (BasicBlock) with torchvision's parameter names, BatchNorm in train/eval mode, and the two
 //! conv1 stems of DESIGN.md; the forward pass ends with ReLU and global average pooling → `[B, 512]`.
 
+use super::activation::relu;
+use super::batch_norm::BatchNorm2d;
 use super::conv::{Conv2d, Conv2dConfig};
 use super::pool::max_pool2d;
 use crate::{Error, Result};
 use candle_core::{Module, ModuleT, Tensor};
-use candle_nn::{BatchNorm, BatchNormConfig, VarBuilder};
+use candle_nn::VarBuilder;
 
 /// The first convolution of the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -42,20 +44,18 @@ impl ResNetConfig {
 /// Width of the pooled feature vector.
 pub const FEATURES: usize = 512;
 
-fn bn(vb: VarBuilder, c: usize) -> Result<BatchNorm> {
-    // PyTorch's defaults: eps 1e-5, momentum 0.1, affine.
-    let cfg = BatchNormConfig { eps: 1e-5, remove_mean: true, affine: true, momentum: 0.1 };
-    Ok(candle_nn::batch_norm(c, cfg, vb)?)
+fn bn(vb: VarBuilder, c: usize) -> Result<BatchNorm2d> {
+    Ok(BatchNorm2d::new(vb, c)?)
 }
 
 /// torchvision's BasicBlock: two 3×3 convs with BatchNorm and a residual connection.
 #[derive(Clone, Debug)]
 struct BasicBlock {
     conv1: Conv2d,
-    bn1: BatchNorm,
+    bn1: BatchNorm2d,
     conv2: Conv2d,
-    bn2: BatchNorm,
-    downsample: Option<(Conv2d, BatchNorm)>,
+    bn2: BatchNorm2d,
+    downsample: Option<(Conv2d, BatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -76,13 +76,13 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
-        let y = self.bn1.forward_t(&self.conv1.forward(x)?, train)?.relu()?;
+        let y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
         let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train)?;
         let identity = match &self.downsample {
             Some((conv, bn)) => bn.forward_t(&conv.forward(x)?, train)?,
             None => x.clone(),
         };
-        (y + identity)?.relu()
+        relu(&(y + identity)?)
     }
 }
 
@@ -90,7 +90,7 @@ impl ModuleT for BasicBlock {
 #[derive(Clone, Debug)]
 pub struct ResNet {
     conv1: Conv2d,
-    bn1: BatchNorm,
+    bn1: BatchNorm2d,
     layers: Vec<Vec<BasicBlock>>,
 }
 
@@ -139,7 +139,7 @@ impl ResNet {
 
     /// The stem and the four stages, returning each stage's output (for layer-wise comparisons).
     pub fn stages_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Vec<Tensor>> {
-        let mut y = self.bn1.forward_t(&self.conv1.forward(x)?, train)?.relu()?;
+        let mut y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
         y = max_pool2d(&y, 3, 2, 1)?;
         let mut out = Vec::with_capacity(4);
         for layer in &self.layers {
@@ -156,6 +156,6 @@ impl ModuleT for ResNet {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
         let stages = self.stages_t(x, train)?;
         let last = stages.last().ok_or_else(|| candle_core::Error::Msg("resnet has no stage".into()))?;
-        last.relu()?.mean((2, 3))
+        relu(last)?.mean((2, 3))
     }
 }
