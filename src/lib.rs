@@ -6,6 +6,7 @@ pub mod bop;
 pub mod carve;
 pub mod config;
 pub mod crop;
+mod custom_op;
 pub mod data;
 pub mod demo;
 pub mod error;

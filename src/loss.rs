@@ -61,10 +61,7 @@ fn check_grids(pred: &Tensor, gt: &Tensor) -> Result<()> {
 
 /// The contiguous slice of a CPU storage.
 fn cpu_slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&s.as_slice::<T>()?[start..end]),
-        None => bail!("grid matching: inputs must be contiguous"),
-    }
+    crate::custom_op::contiguous(s, l, "grid matching input")
 }
 
 /// Fused GM over (pred, gt) → `[B]`; its backward runs [`GridMatchingGrad`].

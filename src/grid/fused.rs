@@ -19,12 +19,7 @@ pub(super) struct FusedGrid {
 }
 
 /// The contiguous slice of a storage.
-fn slice<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout, what: &str) -> candle_core::Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&s.as_slice::<T>()?[start..end]),
-        None => bail!("object grid: {what} must be contiguous"),
-    }
-}
+use crate::custom_op::contiguous as slice;
 
 /// One sample's pose in f64: R (row-major), t, ‖t‖ and Rᵀt.
 struct Pose {

@@ -31,17 +31,7 @@ pub(super) fn unpack(packed: &Tensor) -> Result<Render> {
     Ok(Render { rgb, hit, depth_index })
 }
 
-/// The contiguous slice of a storage, or an error naming the op and argument.
-pub(super) fn slice<'a, T: WithDType>(
-    s: &'a CpuStorage,
-    l: &Layout,
-    what: &str,
-) -> candle_core::Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((start, end)) => Ok(&s.as_slice::<T>()?[start..end]),
-        None => bail!("fused projector: {what} must be contiguous"),
-    }
-}
+pub(super) use crate::custom_op::contiguous as slice;
 
 /// The trilinear footprint of one point: lower corner index and fractional offset per axis (x, y, z).
 struct Footprint {
