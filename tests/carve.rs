@@ -3,7 +3,10 @@
 mod support;
 
 use dprost::bop::format::{GtInfo, SceneCamera, SceneGt, SceneGtInfo};
-use dprost::carve::{carve, geodesic_distance, select, voxel_center, Candidate, Interp, View, Volume};
+use dprost::carve::{
+    carve, carve_silhouettes, geodesic_distance, select, voxel_center, Candidate, Interp, Silhouette, View,
+    Volume,
+};
 use dprost::crop::{crop_intrinsics, square_box};
 use dprost::fsutil::read_json;
 use dprost::mesh::read_ply;
@@ -154,6 +157,75 @@ fn in_sampled_hull(e: &Ellipsoid, views: &[View], x: &Vector3<f64>) -> bool {
         let (o, d) = object_ray(&view.k, &view.pose, p.x.floor() + 0.5, p.y.floor() + 0.5);
         e.hit(&o, &d).is_some()
     })
+}
+
+/// A view of the ellipsoid with an analytic silhouette: the mask and colour at any continuous pixel
+/// coordinates come from the ray through them, with no pixel grid at all.
+struct AnalyticView<'a> {
+    e: &'a Ellipsoid,
+    k: Intrinsics,
+    pose: Pose,
+}
+
+impl Silhouette for AnalyticView<'_> {
+    fn intrinsics(&self) -> Intrinsics {
+        self.k
+    }
+
+    fn pose(&self) -> Pose {
+        self.pose
+    }
+
+    fn sample(&self, u: f64, v: f64) -> [f32; 4] {
+        let (o, d) = object_ray(&self.k, &self.pose, u, v);
+        match self.e.hit(&o, &d) {
+            Some(t) => {
+                let c = surface_colour(&(o + t * d));
+                [1.0, c[0], c[1], c[2]]
+            }
+            None => [0.0; 4],
+        }
+    }
+}
+
+/// The analytic visual hull, computed in 3-D without projecting: `x` (radius units) is in it when, for every
+/// camera, the line from the camera centre through `x` meets the ellipsoid.
+fn in_analytic_hull(e: &Ellipsoid, views: &[AnalyticView], x: &Vector3<f64>) -> bool {
+    views.iter().all(|view| {
+        let centre = -(view.pose.r.transpose() * view.pose.t);
+        e.hit(&centre, &(x * RADIUS - centre)).is_some()
+    })
+}
+
+#[test]
+fn analytic_silhouettes_carve_to_the_analytic_visual_hull() {
+    let (e, s) = (ellipsoid(), 32);
+    let views: Vec<AnalyticView> = fibonacci(16)
+        .into_iter()
+        .map(|d| {
+            let raster = ellipsoid_view(&e, d * 400.0, 64);
+            AnalyticView { e: &e, k: raster.k, pose: raster.pose }
+        })
+        .collect();
+    let vol = carve_silhouettes(&views, RADIUS, s).expect("carve");
+    let carved: Vec<bool> = vol.mask.iter().map(|&m| m > 0.5).collect();
+    let (mut inside, mut lost, mut hull_mismatch) = (vec![false; s * s * s], 0, 0);
+    for (idx, x) in voxel_centers(s) {
+        inside[idx] = e.contains(&(x * RADIUS), 0.0);
+        lost += usize::from(inside[idx] && !carved[idx]);
+        hull_mismatch += usize::from(carved[idx] != in_analytic_hull(&e, &views, &x));
+    }
+    let iou16 = iou(&carved, &inside);
+    let n_inside = inside.iter().filter(|&&i| i).count();
+    println!("analytic ellipsoid S={s}, 16 views: IoU {iou16:.4}, {lost} of {n_inside} inside voxels lost");
+    assert!(n_inside > 1000, "the ellipsoid covers {n_inside} voxels");
+    assert_eq!(lost, 0, "voxels inside the ellipsoid were carved away");
+    assert_eq!(hull_mismatch, 0, "carved mask differs from the analytic visual hull");
+    assert!(iou16 >= 0.9, "IoU {iou16} < 0.9 at 16 views");
+    let vol4 = carve_silhouettes(&views[..4], RADIUS, s).expect("carve");
+    let iou4 = iou(&vol4.mask.iter().map(|&m| m > 0.5).collect::<Vec<_>>(), &inside);
+    println!("analytic ellipsoid S={s}, 4 views: IoU {iou4:.4}");
+    assert!(iou4 < iou16, "IoU with 4 views {iou4} should be below 16 views {iou16}");
 }
 
 #[test]

@@ -332,3 +332,52 @@ fn demo_data_is_made_when_missing_and_kept_when_complete() {
     let mesh = read_ply(&dir.join("models/obj_000001.ply")).expect("model");
     assert!(!mesh.faces.is_empty());
 }
+
+/// The camera's azimuth about the object's front (+x) and elevation above its base (xy) plane, degrees,
+/// from a model-to-camera pose: the camera centre in the model frame is −Rᵀt.
+fn view_angles(pose: &Pose) -> (f64, f64) {
+    let c = -(pose.r.transpose() * pose.t);
+    (c.y.atan2(c.x).to_degrees(), (c.z / c.norm()).asin().to_degrees())
+}
+
+#[test]
+fn real_like_views_stay_within_the_configured_range() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cfg = SynthConfig {
+        train_per_object: 12,
+        test_per_object: 1,
+        pbr_images: 0,
+        azimuth_deg: [-30.0, 10.0],
+        elevation_deg: [40.0, 50.0],
+        ..small_config(5)
+    };
+    generate(tmp.path(), &ObjectSet::builtin(), &cfg).expect("generate");
+    let split = Dataset::open(tmp.path()).expect("open").split("train").expect("train");
+    let (mut az_min, mut az_max) = (f64::MAX, f64::MIN);
+    for obj in split.scene_ids().to_vec() {
+        let scene = split.scene(obj).expect("scene");
+        for im in scene.image_ids() {
+            for (i, inst) in scene.instances(im).expect("instances").iter().enumerate() {
+                let (az, el) = view_angles(&Pose::from_bop(&inst.cam_R_m2c, &inst.cam_t_m2c));
+                // The aim jitter (~10 mm at ≥ 600 mm) moves the angles by about a degree; occluders face the
+
+                let (slack_az, slack_el) = if i == 0 { (2.0, 2.0) } else { (40.0, 20.0) };
+                assert!(
+                    (-30.0 - slack_az..=10.0 + slack_az).contains(&az),
+                    "scene {obj} image {im} instance {i}: azimuth {az:.1}°"
+                );
+                assert!(
+                    (40.0 - slack_el..=50.0 + slack_el).contains(&el),
+                    "scene {obj} image {im} instance {i}: elevation {el:.1}°"
+                );
+                if i == 0 {
+                    (az_min, az_max) = (az_min.min(az), az_max.max(az));
+                }
+            }
+        }
+    }
+    assert!(az_max - az_min > 25.0, "views span only {az_min:.1}°..{az_max:.1}°");
+    let bad = SynthConfig { azimuth_deg: [10.0, -10.0], ..small_config(5) };
+    let err = generate(&tmp.path().join("bad"), &ObjectSet::builtin(), &bad).expect_err("reversed range");
+    assert!(err.to_string().contains("azimuth_deg"), "{err}");
+}

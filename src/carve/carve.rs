@@ -96,39 +96,52 @@ pub fn voxel_center(i: usize, size: usize) -> f64 {
     -1.0 + (2 * i + 1) as f64 / size as f64
 }
 
-/// A view prepared for projection: P = K·R and p = K·t/r, so a voxel centre X projects through P·X + p; the
-/// image packed as one (mask, r, g, b) texel per pixel so that a sample touches one cache line.
-struct Projector {
-    p: Matrix3<f64>,
-    offset: Vector3<f64>,
-    width: usize,
-    height: usize,
-    texels: Vec<[f32; 4]>,
+/// A view as carving sees it: a camera, and what the view shows at any continuous pixel coordinates. Raster
+/// views ([`View`]) sample their image; a view whose silhouette is known in closed form can answer exactly.
+pub trait Silhouette: Sync {
+    /// The intrinsics (for a zoomed view, K_crop).
+    fn intrinsics(&self) -> Intrinsics;
+    /// The model-to-camera pose, translation in mm.
+    fn pose(&self) -> Pose;
+    /// (mask, r, g, b) at continuous pixel coordinates (u, v), with the mask in [0, 1]; zero where the view
+    /// shows nothing.
+    fn sample(&self, u: f64, v: f64) -> [f32; 4];
 }
 
-impl Projector {
-    fn new(view: &View, radius: f64) -> Self {
-        let k = view.k.matrix();
+/// A [`View`] ready to sample: the image packed as one (mask, r, g, b) texel per pixel so that a sample
+/// touches one cache line.
+struct Raster<'a> {
+    view: &'a View,
+    texels: Vec<[f32; 4]>,
+    interp: Interp,
+}
+
+impl<'a> Raster<'a> {
+    fn new(view: &'a View, interp: Interp) -> Self {
         let plane = view.width * view.height;
         let texels = (0..plane)
             .map(|i| [view.mask[i], view.rgb[i], view.rgb[plane + i], view.rgb[2 * plane + i]])
             .collect();
-        Projector {
-            p: k * view.pose.r,
-            offset: k * (view.pose.t / radius),
-            width: view.width,
-            height: view.height,
-            texels,
-        }
+        Raster { view, texels, interp }
+    }
+}
+
+impl Silhouette for Raster<'_> {
+    fn intrinsics(&self) -> Intrinsics {
+        self.view.k
     }
 
-    /// The (mask, r, g, b) the view shows at continuous pixel coordinates (u, v); zero outside the image.
-    fn sample(&self, u: f64, v: f64, interp: Interp) -> [f32; 4] {
-        let (w, h) = (self.width as f64, self.height as f64);
-        match interp {
+    fn pose(&self) -> Pose {
+        self.view.pose
+    }
+
+    fn sample(&self, u: f64, v: f64) -> [f32; 4] {
+        let width = self.view.width;
+        let (w, h) = (width as f64, self.view.height as f64);
+        match self.interp {
             Interp::Nearest => {
                 if u >= 0.0 && v >= 0.0 && u < w && v < h {
-                    self.texels[v as usize * self.width + u as usize]
+                    self.texels[v as usize * width + u as usize]
                 } else {
                     [0.0; 4]
                 }
@@ -143,9 +156,9 @@ impl Projector {
                 let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
                 let mut out = [0.0f32; 4];
                 if x0 >= 0.0 && y0 >= 0.0 && x0 + 1.0 < w && y0 + 1.0 < h {
-                    let i = y0 as usize * self.width + x0 as usize;
+                    let i = y0 as usize * width + x0 as usize;
                     let (a, b) = (&self.texels[i], &self.texels[i + 1]);
-                    let (c, d) = (&self.texels[i + self.width], &self.texels[i + self.width + 1]);
+                    let (c, d) = (&self.texels[i + width], &self.texels[i + width + 1]);
                     for ch in 0..4 {
                         let top = a[ch] + fx * (b[ch] - a[ch]);
                         let bottom = c[ch] + fx * (d[ch] - c[ch]);
@@ -165,7 +178,7 @@ impl Projector {
                     if col < 0.0 || row < 0.0 || col >= w || row >= h {
                         continue;
                     }
-                    let t = &self.texels[row as usize * self.width + col as usize];
+                    let t = &self.texels[row as usize * width + col as usize];
                     for ch in 0..4 {
                         out[ch] += weight * t[ch];
                     }
@@ -178,9 +191,6 @@ impl Projector {
 }
 
 fn check_views(views: &[View]) -> Result<()> {
-    if views.is_empty() {
-        return Err(Error::invalid("carving", "no views given; need at least one"));
-    }
     for (n, v) in views.iter().enumerate() {
         let ctx = || format!("carving view {n}");
         let plane = v.width * v.height;
@@ -218,11 +228,23 @@ fn check_views(views: &[View]) -> Result<()> {
     Ok(())
 }
 
-/// Carves an S = `size` volume of an object of radius `radius` (mm) from `views`.
+/// Carves an S = `size` volume of an object of radius `radius` (mm) from raster `views`, sampled with
+/// `interp`.
 ///
 /// Every voxel centre is projected into every view; a centre behind a camera or outside an image gets mask 0
 /// from that view. Work is split over z-slices with rayon; nothing is allocated per voxel.
 pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result<Volume> {
+    check_views(views)?;
+    let rasters: Vec<Raster> = views.iter().map(|view| Raster::new(view, interp)).collect();
+    carve_silhouettes(&rasters, radius, size)
+}
+
+/// Carves an S = `size` volume of an object of radius `radius` (mm) from any [`Silhouette`]s, each sampled
+/// exactly where a voxel centre projects (a centre behind a camera gets mask 0).
+pub fn carve_silhouettes<S: Silhouette>(views: &[S], radius: f64, size: usize) -> Result<Volume> {
+    if views.is_empty() {
+        return Err(Error::invalid("carving", "no views given; need at least one"));
+    }
     if size == 0 {
         return Err(Error::invalid("carving", "volume size S = 0; expected at least 1"));
     }
@@ -232,8 +254,14 @@ pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result
             format!("object radius {radius} mm; expected a positive number"),
         ));
     }
-    check_views(views)?;
-    let projectors: Vec<Projector> = views.iter().map(|view| Projector::new(view, radius)).collect();
+    // P = K·R and p = K·t/r, so a voxel centre X (radius units) projects through P·X + p.
+    let cameras: Vec<(Matrix3<f64>, Vector3<f64>)> = views
+        .iter()
+        .map(|view| {
+            let (k, pose) = (view.intrinsics().matrix(), view.pose());
+            (k * pose.r, k * (pose.t / radius))
+        })
+        .collect();
     let centers: Vec<f64> = (0..size).map(|i| voxel_center(i, size)).collect();
     let n_views = views.len() as f32;
     let slice = size * size;
@@ -253,11 +281,11 @@ pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result
                     let point = Vector3::new(cx, cy, cz);
                     let mut prod = 1.0f32;
                     let mut sum = [0.0f32; 3];
-                    for proj in &projectors {
-                        let q = proj.p * point + proj.offset;
+                    for (view, (p, offset)) in views.iter().zip(&cameras) {
+                        let q = p * point + offset;
                         let texel = if q.z > 0.0 {
                             let inv = 1.0 / q.z;
-                            proj.sample(q.x * inv, q.y * inv, interp)
+                            view.sample(q.x * inv, q.y * inv)
                         } else {
                             [0.0; 4]
                         };

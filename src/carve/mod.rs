@@ -7,6 +7,6 @@ pub mod preview;
 pub mod select;
 pub mod source;
 
-pub use carve::{carve, voxel_center, Interp, View, Volume};
+pub use carve::{carve, carve_silhouettes, voxel_center, Interp, Silhouette, View, Volume};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
 pub use source::{build_reference, CarveOptions, Carved};

@@ -23,12 +23,19 @@ pub struct SynthArgs {
     /// Images in train_pbr.
     #[arg(long, default_value_t = 500)]
     pbr: u32,
+    /// Camera elevation range of the real-like views, degrees above the table: MIN,MAX.
+    #[arg(long, value_parser = parse_range, default_value = "15,75")]
+    elevation: [f64; 2],
+    /// Camera azimuth range of the real-like views, degrees from the object's front: MIN,MAX (0,360 = all
+    /// around).
+    #[arg(long, value_parser = parse_range, default_value = "0,360")]
+    azimuth: [f64; 2],
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Make the default demo dataset (in --out, default data/demo) unless a complete one is there;
     /// only --seed applies.
-    #[arg(long, conflicts_with_all = ["objects", "train", "test", "pbr", "make_objects"])]
+    #[arg(long, conflicts_with_all = ["objects", "train", "test", "pbr", "elevation", "azimuth", "make_objects"])]
     demo: bool,
     /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
     #[arg(long, conflicts_with_all = ["out", "objects"])]
@@ -59,6 +66,8 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         train_per_object: args.train,
         test_per_object: args.test,
         pbr_images: args.pbr,
+        elevation_deg: args.elevation,
+        azimuth_deg: args.azimuth,
         seed: args.seed,
         ..SynthConfig::default()
     };
@@ -67,4 +76,14 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
     println!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
     print!("{summary}");
     Ok(())
+}
+
+/// Parses `MIN,MAX` (degrees).
+fn parse_range(s: &str) -> Result<[f64; 2], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [lo, hi] = parts.as_slice() else {
+        return Err(format!("expected MIN,MAX, got {s:?}"));
+    };
+    let num = |v: &str| v.parse::<f64>().map_err(|_| format!("{v:?} is not a number"));
+    Ok([num(lo)?, num(hi)?])
 }

@@ -7,7 +7,7 @@ mod targets;
 
 pub use report::{DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores};
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
-pub use targets::TargetSelection;
+pub use targets::{select_targets, TargetSelection};
 
 use crate::bop::{Dataset, InstanceRef, ModelSet};
 use crate::error::{Error, Result};
@@ -62,7 +62,7 @@ pub fn evaluate(
     opts: &EvalOptions,
 ) -> Result<Report> {
     let split = dataset.split(split)?;
-    let (mut gts, targets_desc) = targets::select(dataset, &split, &opts.targets)?;
+    let (mut gts, targets_desc) = select_targets(dataset, &split, &opts.targets)?;
     if let Some(objects) = &opts.objects {
         for &id in objects {
             dataset.model_info(id).map_err(|e| Error::invalid("--objects", e.to_string()))?;

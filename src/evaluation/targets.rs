@@ -17,8 +17,9 @@ pub enum TargetSelection {
     All,
 }
 
-/// The GT instances to evaluate and a sentence saying where they came from.
-pub(crate) fn select(
+/// The GT instances to evaluate (for a target of n instances, its n most visible) and a sentence saying where
+/// they came from.
+pub fn select_targets(
     dataset: &Dataset,
     split: &Split,
     sel: &TargetSelection,

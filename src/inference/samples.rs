@@ -1,10 +1,10 @@
 //! The sample list of a split: every target instance with the box it is refined from — the best detection of
 //! its object in its image, or its GT box with optional noise.
 
-use crate::bop::{read_detections, Dataset, InstanceRef, Split, Target};
+use crate::bop::{read_detections, Dataset, InstanceRef, Split};
 use crate::data::noisy_box;
 use crate::error::{Error, Result};
-use crate::evaluation::TargetSelection;
+use crate::evaluation::{select_targets, TargetSelection};
 use crate::pose::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -71,7 +71,7 @@ pub fn build_samples(
         dataset.model_info(id)?;
     }
     let wanted: BTreeSet<u32> = objects.iter().copied().collect();
-    let targets = target_instances(dataset, split, targets)?;
+    let (targets, _) = select_targets(dataset, split, targets)?;
     let mut out = Vec::new();
     match source {
         BoxSource::Detections(path) => {
@@ -138,47 +138,6 @@ pub fn build_samples(
         }
     }
     out.sort_by_key(|s| (s.scene_id, s.im_id, s.obj_id));
-    Ok(out)
-}
-
-/// The GT instances that are targets: from the target file (the `inst_count` most visible instances of
-/// each target) or every instance of the split.
-fn target_instances(dataset: &Dataset, split: &Split, sel: &TargetSelection) -> Result<Vec<InstanceRef>> {
-    let default_file = dataset.root().join("test_targets_bop19.json");
-    let file = match sel {
-        TargetSelection::All => None,
-        TargetSelection::File(f) => Some(f.clone()),
-        TargetSelection::Default => {
-            (split.name().starts_with("test") && default_file.is_file()).then_some(default_file)
-        }
-    };
-    let instances = split.instances()?;
-    let Some(file) = file else {
-        return Ok(instances);
-    };
-    let mut by_key: BTreeMap<(u32, u32, u32), Vec<&InstanceRef>> = BTreeMap::new();
-    for inst in &instances {
-        by_key.entry((inst.scene_id, inst.im_id, inst.obj_id)).or_default().push(inst);
-    }
-    let mut out = Vec::new();
-    for Target { scene_id, im_id, obj_id, inst_count } in dataset.targets(Some(&file))? {
-        let mut gts = by_key.get(&(scene_id, im_id, obj_id)).cloned().unwrap_or_default();
-        if (inst_count as usize) > gts.len() {
-            return Err(Error::invalid(
-                format!("{}: target scene {scene_id} image {im_id} object {obj_id}", file.display()),
-                format!(
-                    "inst_count {inst_count}, but split '{}' holds {} GT instances of it there",
-                    split.name(),
-                    gts.len()
-                ),
-            ));
-        }
-        let visib = |i: &InstanceRef| i.info.as_ref().map_or(1.0, |info| info.visib_fract);
-        gts.sort_by(|a, b| visib(b).total_cmp(&visib(a)));
-        out.extend(gts.into_iter().take(inst_count as usize).cloned());
-    }
-    out.sort_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
-    out.dedup_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
     Ok(out)
 }
 

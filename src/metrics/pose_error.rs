@@ -1,14 +1,14 @@
 //! Per-estimate pose errors, as the BOP toolkit's `pose_error.py` defines them.
 
+use super::nearest::PointTree;
 use crate::error::{Error, Result};
 use crate::pose::{Intrinsics, Pose};
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
 
-/// A model's vertices (mm, f64) with a kd-tree over them for exact nearest-neighbour queries (ADD-S).
+/// A model's vertices (mm, f64) with a kd-tree over them for exact nearest-neighbour distances (ADD-S).
 pub struct ModelPoints {
     points: Vec<Vector3<f64>>,
-    tree: ImmutableKdTree<f64, 3>,
+    tree: PointTree,
 }
 
 impl std::fmt::Debug for ModelPoints {
@@ -26,11 +26,9 @@ impl ModelPoints {
         if let Some(v) = vertices.iter().find(|v| v.iter().any(|c| !c.is_finite())) {
             return Err(Error::invalid(context, format!("non-finite vertex {v:?}")));
         }
-        let coords: Vec<[f64; 3]> =
-            vertices.iter().map(|v| [v[0] as f64, v[1] as f64, v[2] as f64]).collect();
-        let tree = ImmutableKdTree::new_from_slice(&coords)
-            .map_err(|e| Error::invalid(context, format!("cannot build the kd-tree: {e:?}")))?;
-        let points = coords.iter().map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+        let points: Vec<Vector3<f64>> =
+            vertices.iter().map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)).collect();
+        let tree = PointTree::new(&points);
         Ok(ModelPoints { points, tree })
     }
 
@@ -47,12 +45,6 @@ impl ModelPoints {
     /// Whether there are no vertices (never true for a constructed set).
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
-    }
-
-    /// The distance from `q` (model frame) to the nearest vertex.
-    pub fn nearest_distance(&self, q: &Vector3<f64>) -> f64 {
-        let nn = self.tree.query(&[q.x, q.y, q.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
-        nn.distance.sqrt()
     }
 }
 
@@ -84,7 +76,7 @@ pub fn add(pts: &ModelPoints, est: &Pose, gt: &Pose) -> f64 {
 /// motion keeps distances, so this equals the toolkit's query against a tree of the posed estimate.
 pub fn adi(pts: &ModelPoints, est: &Pose, gt: &Pose) -> f64 {
     let (m, c) = gt_to_est_model(est, gt);
-    pts.points.iter().map(|p| pts.nearest_distance(&(m * p + c))).sum::<f64>() / pts.len() as f64
+    pts.tree.sum_nearest(&m, &c) / pts.len() as f64
 }
 
 /// The map p ↦ R_eᵀ(R_g p + t_g − t_e) as (matrix, offset).
@@ -113,21 +105,19 @@ pub fn te(t_est: &Vector3<f64>, t_gt: &Vector3<f64>) -> f64 {
     (t_est - t_gt).norm()
 }
 
-/// All five errors in one pass over the vertices (plus the nearest-neighbour queries of ADD-S).
+/// All five errors: ADD and Proj2D in one pass over the vertices, then ADD-S.
 pub fn pose_errors(pts: &ModelPoints, est: &Pose, gt: &Pose, k: &Intrinsics) -> PoseErrors {
-    let (m, c) = gt_to_est_model(est, gt);
-    let (mut add_sum, mut adi_sum, mut proj_sum) = (0.0, 0.0, 0.0);
+    let (mut add_sum, mut proj_sum) = (0.0, 0.0);
     for p in &pts.points {
         let xe = est.apply(p);
         let xg = gt.apply(p);
         add_sum += (xe - xg).norm();
         proj_sum += (k.project(&xe) - k.project(&xg)).norm();
-        adi_sum += pts.nearest_distance(&(m * p + c));
     }
     let n = pts.len() as f64;
     PoseErrors {
         add: add_sum / n,
-        adi: adi_sum / n,
+        adi: adi(pts, est, gt),
         proj: proj_sum / n,
         re: re(&est.r, &gt.r),
         te: te(&est.t, &gt.t),

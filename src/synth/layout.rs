@@ -16,8 +16,9 @@ pub struct TableLayout {
     pub light_dir: Vector3<f64>,
 }
 
-/// Places `target` at the origin and up to `n_occluders` other objects around it, all upright on the table
-/// with random turns about z.
+/// Places `target` at the origin, upright with a random turn about z, and up to `n_occluders` other objects
+/// around it, upright and facing the way the target faces (within ±20°), so that a camera's range of views
+/// about the target's front applies to every object in the scene.
 pub fn table_layout<R: Rng>(
     rng: &mut R,
     objects: &ObjectSet,
@@ -32,7 +33,8 @@ pub fn table_layout<R: Rng>(
         }
     };
     let radius = |id: u32| objects.meshes.get(&id).map_or(0.0, |m| m.radius());
-    let mut placed = vec![(target, rest(target, rng.random_range(0.0..std::f64::consts::TAU), 0.0, 0.0))];
+    let front = rng.random_range(0.0..std::f64::consts::TAU);
+    let mut placed = vec![(target, rest(target, front, 0.0, 0.0))];
     let others: Vec<u32> = objects.ids().into_iter().filter(|&id| id != target).collect();
     let n = n_occluders.min(others.len());
     let start = rng.random_range(0..others.len().max(1));
@@ -41,19 +43,41 @@ pub fn table_layout<R: Rng>(
         let id = others[(start + i) % others.len()];
         let angle = phase + std::f64::consts::TAU * i as f64 / n as f64 + rng.random_range(-0.3..0.3);
         let dist = 0.8 * (radius(target) + radius(id)) + rng.random_range(5.0..40.0);
-        let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+        let yaw = front + rng.random_range(-20f64..20.0).to_radians();
         placed.push((id, rest(id, yaw, dist * angle.cos(), dist * angle.sin())));
     }
     let light_dir = Vector3::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), 1.0).normalize();
     TableLayout { objects: placed, light_dir }
 }
 
-/// A camera on the upper hemisphere looking at `look_at` (world, z up): elevation 15–75°, any azimuth,
-/// distance in `distance`, in-plane roll ±10°, aim jittered by ~10 mm. Returns the world-to-camera pose.
-pub fn hemisphere_camera<R: Rng>(rng: &mut R, look_at: Vector3<f64>, distance: [f64; 2]) -> Pose {
-    let el = rng.random_range(15f64..75.0).to_radians();
-    let az = rng.random_range(0.0..std::f64::consts::TAU);
-    let d = rng.random_range(distance[0]..distance[1]);
+/// Where the real-like cameras may stand, around the scene's object.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewRange {
+    /// Elevation above the table, degrees.
+    pub elevation_deg: [f64; 2],
+    /// Azimuth relative to `front_deg`, degrees.
+    pub azimuth_deg: [f64; 2],
+    /// The world azimuth of the object's front, degrees.
+    pub front_deg: f64,
+    /// Distance to the aim point, mm.
+    pub distance_mm: [f64; 2],
+}
+
+/// Uniform in `[lo, hi]`, or `lo` for an empty range.
+fn uniform<R: Rng>(rng: &mut R, [lo, hi]: [f64; 2]) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
+    }
+}
+
+/// A camera on the upper hemisphere looking at `look_at` (world, z up) from within `views`, in-plane roll
+/// ±10°, aim jittered by ~10 mm. Returns the world-to-camera pose.
+pub fn hemisphere_camera<R: Rng>(rng: &mut R, look_at: Vector3<f64>, views: &ViewRange) -> Pose {
+    let el = uniform(rng, views.elevation_deg).to_radians();
+    let az = (views.front_deg + uniform(rng, views.azimuth_deg)).to_radians();
+    let d = uniform(rng, views.distance_mm);
     let aim = look_at + Vector3::from_fn(|_, _| 10.0 * rng.sample::<f64, _>(StandardNormal));
     let centre = look_at + d * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
     let z = (aim - centre).normalize();

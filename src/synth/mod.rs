@@ -66,6 +66,11 @@ pub struct SynthConfig {
     pub occluders: u32,
     /// Camera distance range of the real-like views, mm.
     pub distance_mm: [f64; 2],
+    /// Camera elevation range of the real-like views above the table, degrees (within 0–90).
+    pub elevation_deg: [f64; 2],
+    /// Camera azimuth range of the real-like views about the scene's object, degrees from its front (+x);
+    /// `[0, 360]` views it from every side, as LINEMOD does.
+    pub azimuth_deg: [f64; 2],
     /// Object depth range in `train_pbr`, mm.
     pub pbr_depth_mm: [f64; 2],
     /// JPEG quality of `train_pbr` images.
@@ -88,6 +93,8 @@ impl Default for SynthConfig {
             pbr_per_scene: 100,
             occluders: 2,
             distance_mm: [600.0, 1000.0],
+            elevation_deg: [15.0, 75.0],
+            azimuth_deg: [0.0, 360.0],
             pbr_depth_mm: [450.0, 1100.0],
             jpeg_quality: 95,
             seed: 0,
@@ -96,21 +103,19 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
-    /// The demo preset: `train` and `test` images per object and `pbr` PBR images at full LM size.
-    pub fn demo(train: u32, test: u32, pbr: u32) -> Self {
+    /// The default demo dataset: 150 train and 40 test images per object and 40 PBR images (about 800
+    /// images, under a minute on two cores in release builds), the real-like views from within ±45° of each
+    /// object's front at 25–65° elevation, so that a 12-minute CPU training run sees that range densely.
+    pub fn demo_default() -> Self {
         SynthConfig {
-            train_per_object: train,
-            test_per_object: test,
-            pbr_images: pbr,
+            train_per_object: 150,
+            test_per_object: 40,
+            pbr_images: 40,
             pbr_per_scene: 50,
+            elevation_deg: [25.0, 65.0],
+            azimuth_deg: [-45.0, 45.0],
             ..Self::default()
         }
-    }
-
-    /// The default demo size: 20 train and 40 test images per object, 40 PBR images (about 280 images,
-    /// well under a minute on two cores in release builds).
-    pub fn demo_default() -> Self {
-        Self::demo(20, 40, 40)
     }
 
     fn validate(&self) -> Result<()> {
@@ -129,6 +134,14 @@ impl SynthConfig {
             if !(r[0] > 0.0 && r[1] > r[0]) {
                 return bad(name, "needs 0 < min < max");
             }
+        }
+        let [e0, e1] = self.elevation_deg;
+        if !(0.0..=90.0).contains(&e0) || !(0.0..=90.0).contains(&e1) || e1 < e0 {
+            return bad("elevation_deg", "needs 0 ≤ min ≤ max ≤ 90");
+        }
+        let [a0, a1] = self.azimuth_deg;
+        if !(a0.is_finite() && a1.is_finite() && a0 <= a1 && a1 - a0 <= 360.0) {
+            return bad("azimuth_deg", "needs min ≤ max spanning at most 360");
         }
         if !(self.k.fx > 0.0 && self.k.fy > 0.0) {
             return bad("k", "focal lengths must be positive");
@@ -276,11 +289,17 @@ fn real_like_scene(
     let mut lr = rng(cfg.seed, STREAM_LAYOUT, obj, 0);
     let scene = layout::table_layout(&mut lr, objects, obj, cfg.occluders as usize);
     let table = Arc::new(table_mesh(Texture::from_rgb(&textures::table_texture(&mut lr, 256)))?);
-    let look_at = scene.objects[0].1.t;
+    let (look_at, front) = (scene.objects[0].1.t, scene.objects[0].1.r.column(0).into_owned());
+    let views = layout::ViewRange {
+        elevation_deg: cfg.elevation_deg,
+        azimuth_deg: cfg.azimuth_deg,
+        front_deg: front.y.atan2(front.x).to_degrees(),
+        distance_mm: cfg.distance_mm,
+    };
     Ok((0..n)
         .map(|im| {
             let mut r = rng(cfg.seed, stream, obj, im);
-            let w2c = layout::hemisphere_camera(&mut r, look_at, cfg.distance_mm);
+            let w2c = layout::hemisphere_camera(&mut r, look_at, &views);
             let light_cam = (w2c.r * scene.light_dir).cast::<f32>();
             let spec = ImageSpec {
                 objects: scene.objects.iter().map(|(id, m2w)| (*id, layout::compose(&w2c, m2w))).collect(),
@@ -345,7 +364,8 @@ pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
     if marker.exists() && read_json::<SynthConfig>(&marker).is_ok_and(|existing| &existing == cfg) {
         return Ok(dir.to_path_buf());
     }
-    for split in ["train", "test", "train_pbr", "split"] {
+    // The reference features carved from an older dataset are stale too.
+    for split in ["train", "test", "train_pbr", "split", "references"] {
         let p = dir.join(split);
         if p.exists() {
             std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
