@@ -220,8 +220,7 @@ pub(crate) struct MatMut<'a, T> {
     pub cs: usize,
 }
 
-/// `dst[m, n] = lhs[m, k] · rhs[k, n]`, or `dst += lhs · rhs` when `accumulate`, on all of rayon's threads
-/// (through MKL when built with `--features mkl`).
+/// `dst[m, n] = lhs[m, k] · rhs[k, n]`, or `dst += lhs · rhs` when `accumulate`, on all of rayon's threads.
 pub(crate) fn matmul_into<T: Elem>(
     m: usize,
     n: usize,
@@ -250,14 +249,6 @@ pub(crate) fn matmul_into<T: Elem>(
         }
         return;
     }
-    #[cfg(feature = "mkl")]
-    let dst = {
-        let mut dst = dst;
-        if super::blas::gemm((m, n, k), &mut dst, accumulate, &lhs, &rhs) {
-            return;
-        }
-        dst
-    };
     let threads = candle_core::utils::get_num_threads();
     let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
     // SAFETY: the asserts keep every index gemm reads or writes inside lhs, rhs and dst, and `dst` is borrowed

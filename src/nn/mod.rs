@@ -5,8 +5,6 @@
 pub mod activation;
 pub mod adam;
 pub mod batch_norm;
-#[cfg(feature = "mkl")]
-mod blas;
 pub mod conv;
 mod kernels;
 pub mod pool;
