@@ -2,9 +2,10 @@
 //! baseline, point matching (PM). Each returns one value per sample `[B]`, is differentiable with respect to
 //! the prediction, and detaches the ground truth. Lengths are in radius units.
 
+use crate::custom_op::float_dispatch;
 use crate::grid::{check_dims, check_float};
 use crate::{Error, Result};
-use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType, D};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType, D};
 use rayon::prelude::*;
 
 mod from_pose;
@@ -100,15 +101,9 @@ impl CustomOp2 for FusedGridMatching {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let b = l1.shape().dims()[0];
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(Self::forward::<f32>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, b))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(Self::forward::<f64>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, b))
-            }
-            _ => bail!("grid matching: pred and gt must both be f32 or both f64"),
-        };
+        let out = float_dispatch!(s1, "grid matching", |T| {
+            Self::forward::<T>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, b)
+        });
         Ok((out, Shape::from(b)))
     }
 
@@ -156,15 +151,9 @@ impl CustomOp3 for GridMatchingGrad {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(
-                Self::backward::<f32>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?),
-            ),
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(
-                Self::backward::<f64>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?),
-            ),
-            _ => bail!("grid matching backward: mixed dtypes"),
-        };
+        let out = float_dispatch!(s1, "grid matching backward", |T| {
+            Self::backward::<T>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?)
+        });
         Ok((out, l1.shape().clone()))
     }
 }

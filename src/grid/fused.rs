@@ -5,7 +5,8 @@
 //! ∂/∂R = ‖t‖·N₁ + N₂ − t·Uᵀ and ∂/∂t = −R·U + t̂·⟨R, N₁⟩, where U = Σ g_n, N₁ = Σ d·g_nᵀ and N₂ = Σ s_n·d·g_nᵀ
 //! (the last term of ∂/∂t comes from ‖t‖).
 
-use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType};
+use crate::custom_op::float_dispatch;
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// Numbers per packed pose: R row-major (9), then t (3).
@@ -94,15 +95,9 @@ impl CustomOp2 for FusedGrid {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l2.shape().dims().to_vec();
         let hw = dims[1] * dims[2];
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.forward::<f32>(slice(s1, l1, "pose")?, slice(s2, l2, "rays")?, hw))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.forward::<f64>(slice(s1, l1, "pose")?, slice(s2, l2, "rays")?, hw))
-            }
-            _ => bail!("object grid: pose and rays must both be f32 or both f64"),
-        };
+        let out = float_dispatch!(s1, "object grid", |T| {
+            self.forward::<T>(slice(s1, l1, "pose")?, slice(s2, l2, "rays")?, hw)
+        });
         Ok((out, Shape::from((dims[0], dims[1], dims[2], self.n_z, 3))))
     }
 
@@ -203,25 +198,10 @@ impl CustomOp3 for FusedGridGrad {
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l2.shape().dims().to_vec();
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.backward::<f32>(
-                    slice(s1, l1, "pose")?,
-                    slice(s2, l2, "rays")?,
-                    slice(s3, l3, "gradient")?,
-                    &dims,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.backward::<f64>(
-                    slice(s1, l1, "pose")?,
-                    slice(s2, l2, "rays")?,
-                    slice(s3, l3, "gradient")?,
-                    &dims,
-                ))
-            }
-            _ => bail!("object grid backward: mixed dtypes"),
-        };
+        let out = float_dispatch!(s1, "object grid backward", |T| {
+            let (pose, rays) = (slice(s1, l1, "pose")?, slice(s2, l2, "rays")?);
+            self.backward::<T>(pose, rays, slice(s3, l3, "gradient")?, &dims)
+        });
         Ok((out, Shape::from((dims[0], POSE))))
     }
 }

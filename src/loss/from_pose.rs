@@ -11,9 +11,10 @@
 //! batch element, parallel over rows) and returns them beside the value, so the backward is a scaling.
 
 use super::{cpu_slice, DISTANCE_EPS};
+use crate::custom_op::float_dispatch;
 use crate::grid::{check_dims, check_float, depth_steps, object_grid};
 use crate::{Error, Result};
-use candle_core::{bail, CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// Numbers per packed pose: R row-major (9), then t (3).
@@ -225,15 +226,9 @@ impl CustomOp3 for PoseGridMatching {
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l3.shape().dims().to_vec();
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(
-                self.forward::<f32>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?, &dims),
-            ),
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(
-                self.forward::<f64>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?, &dims),
-            ),
-            _ => bail!("grid matching from pose: poses and rays must all be f32 or all f64"),
-        };
+        let out = float_dispatch!(s1, "grid matching from pose", |T| {
+            self.forward::<T>(cpu_slice(s1, l1)?, cpu_slice(s2, l2)?, cpu_slice(s3, l3)?, &dims)
+        });
         Ok((out, Shape::from((dims[0], PACKED))))
     }
 

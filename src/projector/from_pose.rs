@@ -3,9 +3,10 @@
 
 use super::fused::{self, Backward, FusedProjector};
 use super::{project, volume_ids, ProjectorKind, Render, Volume};
+use crate::custom_op::float_dispatch;
 use crate::grid::{check_dims, depth_steps, object_grid};
 use crate::{Error, Result};
-use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
 
 /// Renders `vol` along the object grid of the pose `r` `[B,3,3]`, `t` `[B,3]` on `rays` `[B,H,W,3]` with `n_z`
 /// depth steps: the same render as `project(vol, index, &object_grid(rays, r, t, n_z)?, tau, Fused)`.
@@ -126,25 +127,10 @@ impl CustomOp3 for PoseProjector {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l3.shape().dims().to_vec();
         let shape = Shape::from((dims[0], dims[1], dims[2], fused::PACKED));
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.forward::<f32>(
-                    fused::slice(s1, l1, "rgb")?,
-                    fused::slice(s2, l2, "mask")?,
-                    fused::slice(s3, l3, "rays")?,
-                    &dims,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.forward::<f64>(
-                    fused::slice(s1, l1, "rgb")?,
-                    fused::slice(s2, l2, "mask")?,
-                    fused::slice(s3, l3, "rays")?,
-                    &dims,
-                ))
-            }
-            _ => bail!("fused projector from pose: rgb, mask and rays must all be f32 or all f64"),
-        };
+        let out = float_dispatch!(s1, "fused projector from pose", |T| {
+            let (rgb, mask) = (fused::slice(s1, l1, "rgb")?, fused::slice(s2, l2, "mask")?);
+            self.forward::<T>(rgb, mask, fused::slice(s3, l3, "rays")?, &dims)
+        });
         Ok((out, shape))
     }
 
@@ -197,19 +183,9 @@ impl CustomOp2 for PoseVolumeGrad {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l1.shape().dims().to_vec();
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(self.volume_grad::<f32>(
-                fused::slice(s1, l1, "rays")?,
-                fused::slice(s2, l2, "gradient")?,
-                &dims,
-            )),
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(self.volume_grad::<f64>(
-                fused::slice(s1, l1, "rays")?,
-                fused::slice(s2, l2, "gradient")?,
-                &dims,
-            )),
-            _ => bail!("fused projector from pose backward: mixed dtypes"),
-        };
+        let out = float_dispatch!(s1, "fused projector from pose backward", |T| {
+            self.volume_grad::<T>(fused::slice(s1, l1, "rays")?, fused::slice(s2, l2, "gradient")?, &dims)
+        });
         let s = self.backward.size;
         Ok((out, Shape::from((self.backward.count, 3, s, s, s))))
     }

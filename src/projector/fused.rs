@@ -8,8 +8,9 @@
 //! f32 and f64 tensors. Work is parallel over rays with rayon.
 
 use super::{Render, Volume};
+use crate::custom_op::float_dispatch;
 use crate::Result;
-use candle_core::{bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// Numbers per ray in the packed forward result: r, g, b, hit, depth index.
@@ -236,25 +237,10 @@ impl CustomOp3 for FusedProjector {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l3.shape().dims().to_vec();
         let shape = Shape::from((dims[0], dims[1], dims[2], PACKED));
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.forward::<f32>(
-                    slice(s1, l1, "rgb")?,
-                    slice(s2, l2, "mask")?,
-                    slice(s3, l3, "grid")?,
-                    &dims,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.forward::<f64>(
-                    slice(s1, l1, "rgb")?,
-                    slice(s2, l2, "mask")?,
-                    slice(s3, l3, "grid")?,
-                    &dims,
-                ))
-            }
-            _ => bail!("fused projector: rgb, mask and grid must all be f32 or all f64"),
-        };
+        let out = float_dispatch!(s1, "fused projector", |T| {
+            let (rgb, mask) = (slice(s1, l1, "rgb")?, slice(s2, l2, "mask")?);
+            self.forward::<T>(rgb, mask, slice(s3, l3, "grid")?, &dims)
+        });
         Ok((out, shape))
     }
 
@@ -409,25 +395,10 @@ impl CustomOp3 for Backward {
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l2.shape().dims().to_vec();
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(_), CpuStorage::F32(_), CpuStorage::F32(_)) => {
-                CpuStorage::F32(self.grid_grad::<f32>(
-                    slice(s1, l1, "rgb")?,
-                    slice(s2, l2, "grid")?,
-                    slice(s3, l3, "gradient")?,
-                    &dims,
-                ))
-            }
-            (CpuStorage::F64(_), CpuStorage::F64(_), CpuStorage::F64(_)) => {
-                CpuStorage::F64(self.grid_grad::<f64>(
-                    slice(s1, l1, "rgb")?,
-                    slice(s2, l2, "grid")?,
-                    slice(s3, l3, "gradient")?,
-                    &dims,
-                ))
-            }
-            _ => bail!("fused projector backward: mixed dtypes"),
-        };
+        let out = float_dispatch!(s1, "fused projector backward", |T| {
+            let (rgb, grid) = (slice(s1, l1, "rgb")?, slice(s2, l2, "grid")?);
+            self.grid_grad::<T>(rgb, grid, slice(s3, l3, "gradient")?, &dims)
+        });
         Ok((out, Shape::from(dims)))
     }
 }
@@ -445,19 +416,9 @@ impl CustomOp2 for Backward {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l1.shape().dims().to_vec();
-        let out = match (s1, s2) {
-            (CpuStorage::F32(_), CpuStorage::F32(_)) => CpuStorage::F32(self.volume_grad::<f32>(
-                slice(s1, l1, "grid")?,
-                slice(s2, l2, "gradient")?,
-                &dims,
-            )),
-            (CpuStorage::F64(_), CpuStorage::F64(_)) => CpuStorage::F64(self.volume_grad::<f64>(
-                slice(s1, l1, "grid")?,
-                slice(s2, l2, "gradient")?,
-                &dims,
-            )),
-            _ => bail!("fused projector backward: mixed dtypes"),
-        };
+        let out = float_dispatch!(s1, "fused projector backward", |T| {
+            self.volume_grad::<T>(slice(s1, l1, "grid")?, slice(s2, l2, "gradient")?, &dims)
+        });
         let s = self.size;
         Ok((out, Shape::from((self.count, 3, s, s, s))))
     }
