@@ -2,15 +2,15 @@
 //!
 //! ADD-S asks, for every vertex p, the distance from M·p + c to the nearest vertex, where (M, c) maps the
 //! GT-posed model into the estimate's model frame. The queries are the model itself, moved, so they are
-//! answered a kd-tree leaf at a time: the leaf's moved points share one traversal of the tree, pruned by the
-//! distance between their bounding box and each node's box, and each query starts from the distance to its
-//! own vertex (an upper bound that is tight when the estimate is good). Measured 2–3× faster than one
-//! kd-tree query per vertex (`cargo bench --bench eval`).
+//! answered a kd-tree leaf (up to 24 points, the fastest size measured here) at a time: the leaf's moved
+//! points share one traversal of the tree, pruned by the distance between their bounding box and each
+//! node's box, and each query starts from the distance to its own vertex (an upper bound that is tight when
+//! the estimate is good). Measured 2.9× faster than one kd-tree query per vertex (`cargo bench --bench eval`).
 
 use nalgebra::{Matrix3, Vector3};
 
 /// Most points in a leaf.
-const LEAF: usize = 16;
+const LEAF: usize = 24;
 
 /// A kd-tree node: an axis-aligned box and either two children or a range of points.
 #[derive(Debug, Clone, Copy)]
@@ -172,7 +172,7 @@ mod tests {
     #[test]
     fn matches_brute_force_for_near_and_far_motions() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for n in [1, 2, 15, 16, 17, 300, 1000] {
+        for n in [1, 2, LEAF - 1, LEAF, LEAF + 1, 2 * LEAF + 1, 300, 1000] {
             let points: Vec<Vector3<f64>> = (0..n)
                 .map(|_| Vector3::new(rng.random_range(-50.0..50.0), rng.random_range(-30.0..30.0), 0.0))
                 .map(|p: Vector3<f64>| p + Vector3::new(0.0, 0.0, 0.01 * p.x * p.y))
