@@ -1,6 +1,7 @@
 //! Grid generator: geometry at the GT pose, depth-slab coverage, boxes off the image, gradients in R and t.
 
 mod support;
+use support::values;
 
 use candle_core::{DType, Device, Tensor};
 use dprost::grid::{depth_steps, object_grid, object_grid_stock, rays};
@@ -36,10 +37,6 @@ fn pose_tensors(poses: &[(Matrix3<f64>, Vector3<f64>)]) -> (Tensor, Tensor) {
         Tensor::from_vec(r, (b, 3, 3), &Device::Cpu).unwrap(),
         Tensor::from_vec(t, (b, 3), &Device::Cpu).unwrap(),
     )
-}
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
 }
 
 #[test]

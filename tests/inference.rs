@@ -7,7 +7,7 @@ mod support;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::bop::Dataset;
-use dprost::config::{Backbone, Projector, SplitConfig, Stem, TrainConfig};
+use dprost::config::{Backbone, Stem, TrainConfig};
 use dprost::crop::{crop_intrinsics, square_box};
 use dprost::data::BatchTensors;
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
@@ -278,21 +278,8 @@ fn pictures_show_both_contours_and_the_stage_strips() {
 
 /// The tiny training config of the training tests: ResNet18, 32-px crops, the mesh projector (no carving).
 fn tiny_train_config() -> TrainConfig {
-    let mut c = TrainConfig::default();
-    c.data.root = support::fixture("bop_tiny");
-    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
-    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    let mut c = support::tiny_train_config();
     c.data.objects = vec![1, 2];
-    c.data.n_real = 3;
-    c.data.n_pbr = 1;
-    c.data.crop_size = 32;
-    c.model.backbone = Backbone::Resnet18;
-    c.model.projector = Projector::Mesh;
-    c.model.n_z = 8;
-    c.optim.lr = 1e-3;
-    c.optim.epochs = 1;
-    c.optim.lr_drops = vec![];
-    c.validation.fraction = 0.0;
     c.run.seed = 5;
     c.run.workers = 0;
     c

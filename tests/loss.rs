@@ -1,8 +1,9 @@
 //! GM, GD and PM losses: values against closed forms and independent sums, gradients by finite differences.
 
 mod support;
+use support::{tensor, values, wrap};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 use dprost::grid::{object_grid, rays};
 use dprost::loss::{
     grid_distance, grid_matching, grid_matching_from_pose, grid_matching_stock, point_matching,
@@ -10,18 +11,6 @@ use dprost::loss::{
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
-    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-}
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn wrap(e: dprost::Error) -> candle_core::Error {
-    candle_core::Error::wrap(e)
-}
 
 fn random_rotation(rng: &mut ChaCha8Rng) -> Matrix3<f64> {
     let axis =

@@ -1,25 +1,14 @@
 //! 6-D rotations, the initial translation from a box and the cascade pose update.
 
 mod support;
+use support::{tensor, values, wrap};
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::Tensor;
 use dprost::pose_ops::{initial_translation, update_pose};
 use dprost::rotation::{matrix_to_rot6d, rot6d_to_matrix};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
-    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-}
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn wrap(e: dprost::Error) -> candle_core::Error {
-    candle_core::Error::wrap(e)
-}
 
 /// Gram–Schmidt on the columns, written independently with nalgebra.
 fn gram_schmidt(x: &[f64]) -> Matrix3<f64> {

@@ -2,6 +2,7 @@
 //! ellipsoid, multi-object batches, boxes off the image and clear errors.
 
 mod support;
+use support::{tensor, values, wrap};
 
 use candle_core::{DType, Device, Tensor};
 use dprost::grid::{object_grid, rays};
@@ -9,18 +10,6 @@ use dprost::projector::{project, project_from_pose, ProjectorKind, Render, Volum
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
-    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-}
-
-fn values(t: &Tensor) -> Vec<f64> {
-    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
-}
-
-fn wrap(e: dprost::Error) -> candle_core::Error {
-    candle_core::Error::wrap(e)
-}
 
 fn row_major(m: &Matrix3<f64>) -> Vec<f64> {
     m.transpose().as_slice().to_vec()
@@ -58,26 +47,8 @@ fn k_looking_at(t: &Vector3<f64>, size: usize) -> [f64; 9] {
 
 /// Grids for `b` random poses, [B,size,size,n_z,3].
 fn random_grid(rng: &mut ChaCha8Rng, b: usize, size: usize, n_z: usize) -> Tensor {
-    let mut r = Vec::new();
-    let mut t = Vec::new();
-    let mut k = Vec::new();
-    for _ in 0..b {
-        let axis = Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
-        r.extend(row_major(&Rotation3::from_scaled_axis(axis * 2.0).into_inner()));
-        let tv = Vector3::new(
-            rng.random_range(-0.3..0.3),
-            rng.random_range(-0.3..0.3),
-            rng.random_range(5.0..8.0),
-        );
-        t.extend(tv.as_slice());
-        k.extend(k_looking_at(&tv, size));
-    }
-    let d = rays(&tensor(k, &[b, 3, 3]), size).unwrap();
-    object_grid(&d, &tensor(r, &[b, 3, 3]), &tensor(t, &[b, 3]), n_z).unwrap()
+    let (d, r, t) = random_pose_rays(rng, b, size);
+    object_grid(&d, &r, &t, n_z).unwrap()
 }
 
 fn run(vol: &Volume, index: &[u32], grid: &Tensor, kind: ProjectorKind) -> Render {

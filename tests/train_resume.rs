@@ -6,7 +6,7 @@
 mod support;
 
 use candle_core::Device;
-use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
+use dprost::config::TrainConfig;
 use dprost::data::TrainingSet;
 use dprost::train::checkpoint::Slot;
 use dprost::train::run_dir::{MetricsRecord, RunDir, StageScore};
@@ -18,18 +18,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 fn tiny_config() -> TrainConfig {
-    let mut c = TrainConfig::default();
-    c.data.root = support::fixture("bop_tiny");
-    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
-    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    let mut c = support::tiny_train_config();
     c.data.objects = vec![1];
-    c.data.n_real = 3;
-    c.data.n_pbr = 1;
-    c.data.crop_size = 32;
-    c.model.backbone = Backbone::Resnet18;
-    c.model.projector = Projector::Mesh;
-    c.model.n_z = 8;
-    c.optim.lr = 1e-3;
     c.optim.epochs = 2;
     c.optim.lr_drops = vec![1];
     c.validation.fraction = 0.25;

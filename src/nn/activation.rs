@@ -1,7 +1,7 @@
 //! ReLU as one CPU custom op per direction (candle's stock ReLU backward takes four tensor passes).
 
 use super::kernels::Elem;
-use candle_core::backend::BackendStorage;
+use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -39,11 +39,7 @@ impl CustomOp1 for Relu {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let out = match s.dtype() {
-            DType::F32 => f32::storage(Self::run(f32::slice(s, l, "relu")?)),
-            DType::F64 => f64::storage(Self::run(f64::slice(s, l, "relu")?)),
-            dt => candle_core::bail!("relu: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s, "relu", |T| Self::run(T::slice(s, l, "relu")?));
         Ok((out, l.shape().clone()))
     }
 
@@ -81,15 +77,10 @@ impl CustomOp2 for ReluGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let out = match s1.dtype() {
-            DType::F32 => {
-                f32::storage(Self::run(f32::slice(s1, l1, "relu bwd")?, f32::slice(s2, l2, "relu bwd")?))
-            }
-            DType::F64 => {
-                f64::storage(Self::run(f64::slice(s1, l1, "relu bwd")?, f64::slice(s2, l2, "relu bwd")?))
-            }
-            dt => candle_core::bail!("relu: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "relu", |T| Self::run(
+            T::slice(s1, l1, "relu bwd")?,
+            T::slice(s2, l2, "relu bwd")?
+        ));
         Ok((out, l1.shape().clone()))
     }
 }

@@ -5,7 +5,7 @@
 //! dtypes the training pass is composed of stock ops.
 
 use super::kernels::Elem;
-use candle_core::backend::BackendStorage;
+use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, ModuleT, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
@@ -202,19 +202,11 @@ impl CustomOp2 for ChannelReduce {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let dims = nchw(l1)?;
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(self.run(
-                f32::slice(s1, l1, "batch-norm")?,
-                f32::slice(s2, l2, "batch-norm")?,
-                dims,
-            )),
-            DType::F64 => f64::storage(self.run(
-                f64::slice(s1, l1, "batch-norm")?,
-                f64::slice(s2, l2, "batch-norm")?,
-                dims,
-            )),
-            dt => candle_core::bail!("batch-norm: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "batch-norm", |T| self.run(
+            T::slice(s1, l1, "batch-norm")?,
+            T::slice(s2, l2, "batch-norm")?,
+            dims,
+        ));
         Ok((out, Shape::from((2, dims.1))))
     }
 }
@@ -256,21 +248,12 @@ impl CustomOp3 for BnTrain {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let dims = nchw(l1)?;
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(Self::run(
-                f32::slice(s1, l1, "batch-norm")?,
-                f32::slice(s2, l2, "batch-norm")?,
-                f32::slice(s3, l3, "batch-norm")?,
-                dims,
-            )),
-            DType::F64 => f64::storage(Self::run(
-                f64::slice(s1, l1, "batch-norm")?,
-                f64::slice(s2, l2, "batch-norm")?,
-                f64::slice(s3, l3, "batch-norm")?,
-                dims,
-            )),
-            dt => candle_core::bail!("batch-norm: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "batch-norm", |T| Self::run(
+            T::slice(s1, l1, "batch-norm")?,
+            T::slice(s2, l2, "batch-norm")?,
+            T::slice(s3, l3, "batch-norm")?,
+            dims,
+        ));
         Ok((out, l1.shape().clone()))
     }
 
@@ -332,21 +315,12 @@ impl CustomOp3 for BnInputGrad {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let dims = nchw(l1)?;
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(Self::run(
-                f32::slice(s1, l1, "batch-norm bwd")?,
-                f32::slice(s2, l2, "batch-norm bwd")?,
-                f32::slice(s3, l3, "batch-norm bwd")?,
-                dims,
-            )),
-            DType::F64 => f64::storage(Self::run(
-                f64::slice(s1, l1, "batch-norm bwd")?,
-                f64::slice(s2, l2, "batch-norm bwd")?,
-                f64::slice(s3, l3, "batch-norm bwd")?,
-                dims,
-            )),
-            dt => candle_core::bail!("batch-norm: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "batch-norm", |T| Self::run(
+            T::slice(s1, l1, "batch-norm bwd")?,
+            T::slice(s2, l2, "batch-norm bwd")?,
+            T::slice(s3, l3, "batch-norm bwd")?,
+            dims,
+        ));
         Ok((out, l1.shape().clone()))
     }
 }

@@ -6,7 +6,7 @@ use super::kernels::{
     col2im_into, im2col_into, matmul_into, to_batch_major, to_channel_major, ConvGeometry, Elem, MatMut,
     MatRef,
 };
-use candle_core::backend::BackendStorage;
+use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -118,15 +118,12 @@ impl CustomOp2 for ConvOp {
         let g = geometry(l1.shape(), l2.shape(), self.cfg)?;
         let o = l2.dims()[0];
         let shape = Shape::from((g.b, o, g.ho, g.wo));
-        let out = match s1.dtype() {
-            DType::F32 => {
-                f32::storage(self.run(f32::slice(s1, l1, "conv2d")?, f32::slice(s2, l2, "conv2d")?, &g, o))
-            }
-            DType::F64 => {
-                f64::storage(self.run(f64::slice(s1, l1, "conv2d")?, f64::slice(s2, l2, "conv2d")?, &g, o))
-            }
-            dt => candle_core::bail!("conv2d: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "conv2d", |T| self.run(
+            T::slice(s1, l1, "conv2d")?,
+            T::slice(s2, l2, "conv2d")?,
+            &g,
+            o
+        ));
         Ok((out, shape))
     }
 
@@ -187,19 +184,11 @@ impl CustomOp2 for ConvInputGrad {
         let g = self.g;
         let o = l2.dims()[0];
         let shape = Shape::from((g.b, g.c, g.h, g.w));
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(self.run(
-                f32::slice(s1, l1, "conv2d bwd")?,
-                f32::slice(s2, l2, "conv2d bwd")?,
-                o,
-            )),
-            DType::F64 => f64::storage(self.run(
-                f64::slice(s1, l1, "conv2d bwd")?,
-                f64::slice(s2, l2, "conv2d bwd")?,
-                o,
-            )),
-            dt => candle_core::bail!("conv2d: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "conv2d", |T| self.run(
+            T::slice(s1, l1, "conv2d bwd")?,
+            T::slice(s2, l2, "conv2d bwd")?,
+            o,
+        ));
         Ok((out, shape))
     }
 }
@@ -247,19 +236,11 @@ impl CustomOp2 for ConvWeightGrad {
         let g = self.g;
         let o = l2.dims()[1];
         let shape = Shape::from((o, g.c, g.kh, g.kw));
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(self.run(
-                f32::slice(s1, l1, "conv2d bwd")?,
-                f32::slice(s2, l2, "conv2d bwd")?,
-                o,
-            )),
-            DType::F64 => f64::storage(self.run(
-                f64::slice(s1, l1, "conv2d bwd")?,
-                f64::slice(s2, l2, "conv2d bwd")?,
-                o,
-            )),
-            dt => candle_core::bail!("conv2d: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "conv2d", |T| self.run(
+            T::slice(s1, l1, "conv2d bwd")?,
+            T::slice(s2, l2, "conv2d bwd")?,
+            o,
+        ));
         Ok((out, shape))
     }
 }

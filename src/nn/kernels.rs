@@ -27,8 +27,6 @@ pub(crate) trait Elem:
     const DTYPE: DType;
     /// The contiguous slice of `s` described by `l`, or an error if `s` holds another dtype or `l` is strided.
     fn slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [Self]>;
-    /// Wraps a buffer as storage.
-    fn storage(v: Vec<Self>) -> CpuStorage;
 }
 
 macro_rules! elem {
@@ -46,9 +44,6 @@ macro_rules! elem {
                     Some((start, end)) => Ok(&v[start..end]),
                     None => candle_core::bail!("{op}: input must be contiguous"),
                 }
-            }
-            fn storage(v: Vec<Self>) -> CpuStorage {
-                CpuStorage::$variant(v)
             }
         }
     };

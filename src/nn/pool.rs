@@ -1,7 +1,7 @@
 //! 2-D max-pooling with padding and a correct backward (CPU custom op, f32/f64; stock ops elsewhere).
 
 use super::kernels::{ConvGeometry, Elem};
-use candle_core::backend::BackendStorage;
+use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 use std::cmp::Ordering;
@@ -117,11 +117,7 @@ impl CustomOp1 for MaxPool {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = &self.g;
         let shape = Shape::from((g.b, g.c, g.ho, g.wo));
-        let out = match s.dtype() {
-            DType::F32 => f32::storage(self.run(f32::slice(s, l, "max_pool2d")?)),
-            DType::F64 => f64::storage(self.run(f64::slice(s, l, "max_pool2d")?)),
-            dt => candle_core::bail!("max_pool2d: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s, "max_pool2d", |T| self.run(T::slice(s, l, "max_pool2d")?));
         Ok((out, shape))
     }
 
@@ -167,15 +163,9 @@ impl CustomOp2 for MaxPoolGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let out = match s1.dtype() {
-            DType::F32 => f32::storage(
-                self.run(f32::slice(s1, l1, "max_pool2d bwd")?, f32::slice(s2, l2, "max_pool2d bwd")?),
-            ),
-            DType::F64 => f64::storage(
-                self.run(f64::slice(s1, l1, "max_pool2d bwd")?, f64::slice(s2, l2, "max_pool2d bwd")?),
-            ),
-            dt => candle_core::bail!("max_pool2d: unsupported dtype {dt:?}"),
-        };
+        let out = float_dispatch!(s1, "max_pool2d bwd", |T| {
+            self.run(T::slice(s1, l1, "max_pool2d bwd")?, T::slice(s2, l2, "max_pool2d bwd")?)
+        });
         Ok((out, l1.shape().clone()))
     }
 }

@@ -4,6 +4,42 @@
 use candle_core::{DType, Device, Tensor, Var};
 use std::path::PathBuf;
 
+/// An f64 CPU tensor of `shape` from `v`.
+pub fn tensor(v: Vec<f64>, shape: &[usize]) -> Tensor {
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+/// All values of `t`, flattened, as f64.
+pub fn values(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+}
+
+/// A dprost error as a candle error, for closures that candle's gradient helpers call.
+pub fn wrap(e: dprost::Error) -> candle_core::Error {
+    candle_core::Error::wrap(e)
+}
+
+/// A tiny training config on bop_tiny: ResNet18, 32-px crops, the mesh projector, N_z 8, 3 real + 1 PBR
+/// (the test split stands in for PBR), one epoch without validation, lr 1e-3; tests adjust the rest.
+pub fn tiny_train_config() -> dprost::config::TrainConfig {
+    use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
+    let mut c = TrainConfig::default();
+    c.data.root = fixture("bop_tiny");
+    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
+    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    c.data.n_real = 3;
+    c.data.n_pbr = 1;
+    c.data.crop_size = 32;
+    c.model.backbone = Backbone::Resnet18;
+    c.model.projector = Projector::Mesh;
+    c.model.n_z = 8;
+    c.optim.lr = 1e-3;
+    c.optim.epochs = 1;
+    c.optim.lr_drops = vec![];
+    c.validation.fraction = 0.0;
+    c
+}
+
 /// The folder `tests/fixtures/NAME`.
 pub fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(name)
