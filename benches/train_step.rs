@@ -1,9 +1,15 @@
 //! One ResNet34 training step (forward + backward + Adam) on 6×128×128 input, with the im2col conv and the
 //! fused Adam against candle's stock conv2d and `AdamW`, plus eval latency at batch 1.
 //!
-//! `cargo bench --bench train_step` (batches from `TRAIN_STEP_BATCHES`, default `8,14`; `TRAIN_STEP_STOCK=0`
-//! skips the slow stock baseline). Reference figures on the project's 2-core CPU (CANDLE_NOTES.md): PyTorch
-//! 14.6 samples/s at batch 8, 18.9 at batch 32, 35 ms eval at batch 1.
+//! `cargo bench --bench train_step`. Environment:
+//! - `TRAIN_STEP_BATCHES`: batch sizes, default `8,14`;
+//! - `TRAIN_STEP_STOCK=0` skips the slow stock-candle baseline;
+//! - `TRAIN_STEP_STEM`: `official3x3` (default, the configs' conv1) or `torchvision7x7`;
+//! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
+//!   same network in PyTorch right after, in the same run, and the ratios are printed.
+//!
+//! CANDLE_NOTES.md quotes PyTorch at 14.6 samples/s (batch 8) on an earlier machine of this kind; CPUs differ
+//! between machines, so only a baseline measured in the same run compares.
 
 mod common;
 
@@ -20,10 +26,10 @@ use dprost::nn::resnet::{ResNetConfig, Stem};
 const SIZE: usize = 128;
 
 /// A ResNet34 stage network with small random head weights (so every gradient is non-zero).
-fn network() -> anyhow::Result<(VarMap, StageNet)> {
+fn network(stem: Stem) -> anyhow::Result<(VarMap, StageNet)> {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let net = StageNet::new(vb, &ResNetConfig { depth: 34, in_channels: 6, stem: Stem::Official3x3 })?;
+    let net = StageNet::new(vb, &ResNetConfig { depth: 34, in_channels: 6, stem })?;
     for (name, var) in varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?.iter() {
         if name.ends_with("head.weight") {
             var.set(&(Tensor::randn(0f32, 1f32, var.dims(), &Device::Cpu)? * 0.01)?)?;
@@ -59,13 +65,19 @@ fn main() -> anyhow::Result<()> {
         .map(|s| s.trim().parse())
         .collect::<Result<_, _>>()?;
     let with_stock = std::env::var("TRAIN_STEP_STOCK").map(|v| v != "0").unwrap_or(true);
+    let stem_name = std::env::var("TRAIN_STEP_STEM").unwrap_or_else(|_| "official3x3".into());
+    let stem = match stem_name.as_str() {
+        "official3x3" => Stem::Official3x3,
+        "torchvision7x7" => Stem::Torchvision7x7,
+        other => anyhow::bail!("TRAIN_STEP_STEM: expected official3x3 or torchvision7x7, got {other}"),
+    };
     println!(
-        "ResNet34 StageNet, 6×{SIZE}×{SIZE}, f32, {} rayon threads, CANDLE_NUM_THREADS={}",
+        "ResNet34 StageNet ({stem_name}), 6×{SIZE}×{SIZE}, f32, {} rayon threads, CANDLE_NUM_THREADS={}",
         rayon::current_num_threads(),
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
     );
 
-    let (varmap, net) = network()?;
+    let (varmap, net) = network(stem)?;
     let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &Device::Cpu)?;
     let eval = common::measure("eval batch 1 (im2col conv)", 10, || {
         net.forward_t(&x1, false).expect("forward");
@@ -77,7 +89,8 @@ fn main() -> anyhow::Result<()> {
         });
         use_stock_conv(false);
     }
-    println!("eval batch 1: {:.1} ms (PyTorch 35 ms)", eval.median_ms);
+    println!("eval batch 1: {:.1} ms", eval.median_ms);
+    let mut ours_rate = Vec::new();
 
     for &b in &batches {
         let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &Device::Cpu)?;
@@ -97,6 +110,7 @@ fn main() -> anyhow::Result<()> {
             let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
             adam.step(&g).expect("adam");
         });
+        ours_rate.push((b, b as f64 * 1e3 / ours.median_ms));
         println!(
             "batch {b}: {:.2} samples/s; forward {:.0} ms, backward {:.0} ms, Adam {:.0} ms",
             b as f64 * 1e3 / ours.median_ms,
@@ -119,6 +133,49 @@ fn main() -> anyhow::Result<()> {
                 b as f64 * 1e3 / stock.median_ms,
                 stock.median_ms / ours.median_ms
             );
+        }
+    }
+    if let Some(python) = std::env::var_os("TRAIN_STEP_PYTORCH") {
+        pytorch_baseline(&python, &stem_name, eval.median_ms, &ours_rate)?;
+    }
+    Ok(())
+}
+
+/// Runs the PyTorch script on the same network and batches and prints how far dprost is from it.
+fn pytorch_baseline(
+    python: &std::ffi::OsStr,
+    stem: &str,
+    eval_ms: f64,
+    ours: &[(usize, f64)],
+) -> anyhow::Result<()> {
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/bench_pytorch_step.py");
+    let batches: Vec<String> = ours.iter().map(|(b, _)| b.to_string()).collect();
+    let out = std::process::Command::new(python)
+        .args([script, "--threads", &rayon::current_num_threads().to_string(), "--stem", stem])
+        .args(["--batches", &batches.join(",")])
+        .output()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    print!("{text}");
+    if !out.status.success() {
+        anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let number_after = |line: &str, key: &str| -> Option<f64> {
+        line.split(key).nth(1)?.split_whitespace().next()?.trim_end_matches([';', ',']).parse().ok()
+    };
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix("eval batch 1: ") {
+            if let Some(ms) = rest.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()) {
+                println!("eval batch 1: dprost {eval_ms:.1} ms, PyTorch {ms:.1} ms ({:.2}×)", eval_ms / ms);
+            }
+            continue;
+        }
+        for &(b, rate) in ours {
+            if let Some(torch) = number_after(line, &format!("batch {b}: ")) {
+                println!(
+                    "batch {b}: dprost {rate:.2} samples/s, PyTorch {torch:.2} samples/s: PyTorch is {:.2}× faster",
+                    torch / rate
+                );
+            }
         }
     }
     Ok(())

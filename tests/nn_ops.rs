@@ -6,7 +6,7 @@ mod support;
 use candle_core::{DType, Device, Module, ModuleT, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::nn::activation::relu;
-use dprost::nn::batch_norm::BatchNorm2d;
+use dprost::nn::batch_norm::{BatchNorm2d, Tail};
 use dprost::nn::conv::{conv2d, Conv2d, Conv2dConfig};
 use dprost::nn::pool::{max_pool2d, max_pool2d_stock};
 use rand::{Rng, SeedableRng};
@@ -86,6 +86,38 @@ fn conv_matches_candle_stock_forward_and_backward() {
             }
         }
     }
+}
+
+#[test]
+fn conv_layer_bias_matches_stock_broadcast_add_and_finite_differences() {
+    for dtype in [DType::F64, DType::F32] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 1e-4 };
+        let x = Var::from_tensor(&random(&[2, 3, 7, 9], 100, dtype)).expect("var");
+        let w = Var::from_tensor(&random(&[4, 3, 3, 3], 101, dtype)).expect("var");
+        let b = Var::from_tensor(&random(&[4], 102, dtype)).expect("var");
+        let cfg = Conv2dConfig { stride: 2, padding: 2 };
+        let layer = Conv2d::from_tensors(w.as_tensor().clone(), Some(b.as_tensor().clone()), cfg);
+        let ours = layer.forward(&x).expect("ours");
+        let stock =
+            x.conv2d(&w, 2, 2, 1, 1).and_then(|y| y.broadcast_add(&b.reshape((1, 4, 1, 1))?)).expect("stock");
+        assert!(max_abs_diff(&ours, &stock) < tol, "{dtype:?}: forward");
+        let r = random(ours.dims(), 103, dtype);
+        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        for (name, v) in [("input", &x), ("weight", &w), ("bias", &b)] {
+            let (p, q) = (g_ours.get(v).expect("ours"), g_stock.get(v).expect("stock"));
+            assert!(max_abs_diff(p, q) < tol, "{dtype:?}: {name} gradient");
+        }
+    }
+    let x = random(&[2, 3, 5, 5], 104, DType::F64);
+    let w = random(&[2, 3, 3, 3], 105, DType::F64);
+    let b = random(&[2], 106, DType::F64);
+    let r = random(&[2, 2, 3, 3], 107, DType::F64);
+    let through_bias = |b: &Tensor| {
+        let layer = Conv2d::from_tensors(w.clone(), Some(b.clone()), Conv2dConfig { stride: 2, padding: 1 });
+        layer.forward(&x).and_then(|y| y * &r)
+    };
+    assert_gradient(&through_bias, &b, 1e-6, 1e-7, 1e-9);
 }
 
 /// Batches large enough that the op runs in several chunks (one image per chunk at 34×34 output, two at
@@ -177,6 +209,14 @@ fn max_pool_analytic_case_and_padding() {
     let got: Vec<Vec<f64>> =
         y.squeeze(0).and_then(|t| t.squeeze(0)).and_then(|t| t.to_vec2()).expect("values");
     assert_eq!(got, vec![vec![0., -1.], vec![-4., -5.]]);
+    // A NaN in a window wins and takes the gradient, as in PyTorch.
+    let x = Var::from_tensor(&Tensor::new(&[[[[1.0f64, f64::NAN], [3.0, 2.0]]]], &Device::Cpu).expect("x"))
+        .expect("var");
+    let y = max_pool2d(&x, 2, 2, 0).expect("pool");
+    assert!(y.flatten_all().and_then(|t| t.to_vec1::<f64>()).expect("y")[0].is_nan());
+    let g = y.sum_all().and_then(|s| s.backward()).expect("bwd");
+    let g: Vec<f64> = g.get(&x).expect("g").flatten_all().and_then(|t| t.to_vec1()).expect("g");
+    assert_eq!(g, vec![0., 1., 0., 0.]);
     // Ties: the gradient goes to the first maximum only, as in PyTorch.
     let x = Var::from_tensor(&Tensor::ones((1, 1, 2, 2), DType::F64, &Device::Cpu).expect("x")).expect("var");
     let g = max_pool2d(&x, 2, 2, 0).and_then(|y| y.sum_all()).and_then(|y| y.backward()).expect("bwd");
@@ -262,6 +302,67 @@ fn batch_norm_gradients_match_finite_differences() {
     let numeric_b =
         support::finite_difference(&|b| with(&w, b).1.forward_t(&x, true).and_then(|y| y * &r), &b, 1e-6);
     assert!(max_abs_diff(&analytic_b, &numeric_b) < 1e-7, "bias gradient");
+}
+
+/// `relu(bn(x))` and `relu(bn(x) + r)` of the fused op against candle-nn's BatchNorm followed by stock ReLU and
+/// add, in train and eval mode: values, running statistics and the gradients of x, r, weight and bias.
+#[test]
+fn batch_norm_tails_match_stock_composition() {
+    for dtype in [DType::F64, DType::F32] {
+        let tol = if dtype == DType::F64 { 1e-12 } else { 2e-5 };
+        let (ours, stock, ours_map, stock_map) = batch_norms(dtype);
+        let x =
+            Var::from_tensor(&random(&[2, 3, 5, 4], 240, dtype).affine(2.0, 0.3).expect("x")).expect("var");
+        let res = Var::from_tensor(&random(&[2, 3, 5, 4], 241, dtype)).expect("var");
+        let r = random(&[2, 3, 5, 4], 242, dtype);
+        for (train, tail) in [(true, 1), (true, 2), (false, 1), (false, 2), (true, 0)] {
+            let a = match tail {
+                0 => ours.forward_tail(&x, train, Tail::Identity),
+                1 => ours.forward_tail(&x, train, Tail::Relu),
+                _ => ours.forward_tail(&x, train, Tail::AddRelu(&res)),
+            }
+            .expect("ours");
+            let y = stock.forward_t(&x, train).expect("stock");
+            let b = match tail {
+                0 => y,
+                1 => y.relu().expect("relu"),
+                _ => (y + res.as_tensor()).and_then(|t| t.relu()).expect("add relu"),
+            };
+            let case = format!("{dtype:?} train={train} tail={tail}");
+            assert!(max_abs_diff(&a, &b) < tol, "{case}: forward");
+            for name in ["running_mean", "running_var"] {
+                let (p, q) =
+                    (&ours_map.data().lock().expect("l")[name], &stock_map.data().lock().expect("l")[name]);
+                assert!(max_abs_diff(p.as_tensor(), q.as_tensor()) < tol, "{case}: {name}");
+            }
+            let ga = (&a * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            let gb = (&b * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+            let diff = |p: &Tensor, q: &Tensor| max_abs_diff(ga.get(p).expect("g"), gb.get(q).expect("g"));
+            assert!(diff(&x, &x) < tol, "{case}: dx");
+            if tail == 2 {
+                assert!(diff(&res, &res) < tol, "{case}: dr");
+            }
+            for name in ["weight", "bias"] {
+                let (p, q) =
+                    (&ours_map.data().lock().expect("l")[name], &stock_map.data().lock().expect("l")[name]);
+                assert!(diff(p.as_tensor(), q.as_tensor()) < tol, "{case}: d{name}");
+            }
+        }
+    }
+}
+
+#[test]
+fn batch_norm_add_relu_gradients_match_finite_differences() {
+    let (ours, _, _, _) = batch_norms(DType::F64);
+    let x = (random(&[2, 3, 4, 3], 250, DType::F64) * 1.5).expect("x");
+    let res = random(&[2, 3, 4, 3], 251, DType::F64);
+    let r = random(&[2, 3, 4, 3], 252, DType::F64);
+    for train in [true, false] {
+        let through_x = |x: &Tensor| ours.forward_tail(x, train, Tail::AddRelu(&res)).and_then(|y| y * &r);
+        assert_gradient(&through_x, &x, 1e-6, 1e-6, 1e-8);
+        let through_r = |res: &Tensor| ours.forward_tail(&x, train, Tail::AddRelu(res)).and_then(|y| y * &r);
+        assert_gradient(&through_r, &res, 1e-6, 1e-6, 1e-8);
+    }
 }
 
 #[test]

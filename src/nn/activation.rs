@@ -21,12 +21,10 @@ struct Relu;
 
 impl Relu {
     fn run<T: Elem>(x: &[T]) -> Vec<T> {
-        let mut y = x.to_vec();
-        y.par_chunks_mut(CHUNK).for_each(|c| {
-            for v in c {
-                if *v <= T::ZERO {
-                    *v = T::ZERO;
-                }
+        let mut y = vec![T::ZERO; x.len()];
+        y.par_chunks_mut(CHUNK).zip(x.par_chunks(CHUNK)).for_each(|(y, x)| {
+            for (d, &v) in y.iter_mut().zip(x) {
+                *d = if v > T::ZERO { v } else { T::ZERO };
             }
         });
         y
@@ -44,8 +42,14 @@ impl CustomOp1 for Relu {
     }
 
     fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(res.apply_op2_no_bwd(&grad.contiguous()?, &ReluGrad)?))
+        Ok(Some(relu_grad(res, grad)?))
     }
+}
+
+/// The gradient of a ReLU's input from its output `y` (contiguous, CPU) and the output gradient: `grad` where
+/// `y > 0`, else 0.
+pub(crate) fn relu_grad(y: &Tensor, grad: &Tensor) -> Result<Tensor> {
+    y.apply_op2_no_bwd(&grad.contiguous()?, &ReluGrad)
 }
 
 /// Arguments (ReLU output, output gradient) → input gradient.
@@ -53,14 +57,14 @@ struct ReluGrad;
 
 impl ReluGrad {
     fn run<T: Elem>(y: &[T], g: &[T]) -> Vec<T> {
-        let mut out = g.to_vec();
-        out.par_chunks_mut(CHUNK).zip(y.par_chunks(CHUNK)).for_each(|(o, y)| {
-            for (o, &y) in o.iter_mut().zip(y) {
-                if y <= T::ZERO {
-                    *o = T::ZERO;
+        let mut out = vec![T::ZERO; g.len()];
+        out.par_chunks_mut(CHUNK).zip(y.par_chunks(CHUNK).zip(g.par_chunks(CHUNK))).for_each(
+            |(o, (y, g))| {
+                for ((o, &y), &g) in o.iter_mut().zip(y).zip(g) {
+                    *o = if y > T::ZERO { g } else { T::ZERO };
                 }
-            }
-        });
+            },
+        );
         out
     }
 }

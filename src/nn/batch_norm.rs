@@ -1,9 +1,12 @@
 //! 2-D BatchNorm with PyTorch semantics (`nn.BatchNorm2d`: eps 1e-5, momentum 0.1, affine, running statistics
-//! with the unbiased variance), fused into CPU custom ops for the training pass.
+//! with the unbiased variance), fused on the CPU with what follows it in a ResNet ([`Tail`]).
 //!
-//! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On other devices or
-//! dtypes the training pass is composed of stock ops.
+//! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On the CPU (f32/f64)
+//! one custom op normalises, adds the residual and applies the ReLU in one pass, and its backward takes three
+//! passes (ReLU mask, per-channel sums, input gradient) with the statistics computed once in the forward pass.
+//! On other devices or dtypes the same function is composed of stock ops.
 
+use super::activation::{relu, relu_grad};
 use super::kernels::Elem;
 use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, ModuleT, Result, Shape, Tensor};
@@ -35,6 +38,58 @@ impl BatchNorm2d {
         })
     }
 
+    /// BatchNorm followed by `tail`, with batch statistics (and a running-statistics update) when `train`.
+    pub fn forward_tail(&self, x: &Tensor, train: bool, tail: Tail) -> Result<Tensor> {
+        let (b, c, h, w) = x.dims4()?;
+        if c != self.weight.dim(0)? {
+            candle_core::bail!("batch-norm: input has {c} channels, the layer {}", self.weight.dim(0)?)
+        }
+        let fused = x.device().is_cpu()
+            && matches!(x.dtype(), DType::F32 | DType::F64)
+            && [self.weight.dtype(), self.bias.dtype(), self.running_mean.dtype(), self.running_var.dtype()]
+                .iter()
+                .all(|&d| d == x.dtype())
+            && tail.residual().is_none_or(|r| r.dtype() == x.dtype() && r.dims() == x.dims());
+        if !fused {
+            return tail.apply(&self.forward_stock(x, train)?);
+        }
+        let x = x.contiguous()?;
+        let stats = if train {
+            let stats = x.apply_op1_no_bwd(&ChannelStats)?;
+            self.update_running(&stats, b * h * w)?;
+            stats
+        } else {
+            Tensor::stack(&[self.running_mean.detach(), self.running_var.detach()], 0)?
+        };
+        let aux = Tensor::cat(&[&self.weight.unsqueeze(0)?, &self.bias.unsqueeze(0)?, &stats], 0)?;
+        let op = BnTail { relu: !matches!(tail, Tail::Identity), batch_stats: train };
+        match tail.residual() {
+            Some(r) => x.apply_op3(&aux, &r.contiguous()?, op),
+            None => x.apply_op2(&aux, op),
+        }
+    }
+
+    /// The layer composed of stock ops (any device and dtype).
+    fn forward_stock(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let c = x.dim(1)?;
+        let shape = (1, c, 1, 1);
+        if !train {
+            let scale = (self.weight.broadcast_div(&(self.running_var.detach() + EPS)?.sqrt()?))?;
+            let shift = (&self.bias - (self.running_mean.detach() * &scale)?)?;
+            return x.broadcast_mul(&scale.reshape(shape)?)?.broadcast_add(&shift.reshape(shape)?);
+        }
+        let (b, _, h, w) = x.dims4()?;
+        let mean = x.mean_keepdim(0)?.mean_keepdim(2)?.mean_keepdim(3)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(0)?.mean_keepdim(2)?.mean_keepdim(3)?;
+        let stats = Tensor::stack(&[mean.flatten_all()?.detach(), var.flatten_all()?.detach()], 0)?;
+        self.update_running(&stats, b * h * w)?;
+        centred
+            .broadcast_div(&(var + EPS)?.sqrt()?)?
+            .broadcast_mul(&self.weight.reshape(shape)?)?
+            .broadcast_add(&self.bias.reshape(shape)?)
+    }
+
     /// Moves the running statistics towards the batch's (in place, so a VarMap holding them sees the change).
     fn update_running(&self, stats: &Tensor, count: usize) -> Result<()> {
         let (mean, var) = (stats.get(0)?, stats.get(1)?);
@@ -48,35 +103,36 @@ impl BatchNorm2d {
 
 impl ModuleT for BatchNorm2d {
     fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let (b, c, h, w) = x.dims4()?;
-        if c != self.weight.dim(0)? {
-            candle_core::bail!("batch-norm: input has {c} channels, the layer {}", self.weight.dim(0)?)
+        self.forward_tail(x, train, Tail::Identity)
+    }
+}
+
+/// What follows the normalisation in [`BatchNorm2d::forward_tail`].
+#[derive(Clone, Copy, Debug)]
+pub enum Tail<'a> {
+    /// Nothing: plain BatchNorm.
+    Identity,
+    /// `relu(bn(x))`.
+    Relu,
+    /// `relu(bn(x) + residual)`, the end of a ResNet BasicBlock (`residual` has x's shape).
+    AddRelu(&'a Tensor),
+}
+
+impl Tail<'_> {
+    fn residual(&self) -> Option<&Tensor> {
+        match self {
+            Tail::AddRelu(r) => Some(r),
+            _ => None,
         }
-        let shape = (1, c, 1, 1);
-        if !train {
-            let scale = (self.weight.broadcast_div(&(self.running_var.detach() + EPS)?.sqrt()?))?;
-            let shift = (&self.bias - (self.running_mean.detach() * &scale)?)?;
-            return x.broadcast_mul(&scale.reshape(shape)?)?.broadcast_add(&shift.reshape(shape)?);
+    }
+
+    /// Applies the tail to a normalised tensor with stock ops.
+    fn apply(&self, y: &Tensor) -> Result<Tensor> {
+        match self {
+            Tail::Identity => Ok(y.clone()),
+            Tail::Relu => relu(y),
+            Tail::AddRelu(r) => relu(&(y + *r)?),
         }
-        let fused = x.device().is_cpu()
-            && matches!(x.dtype(), DType::F32 | DType::F64)
-            && x.dtype() == self.weight.dtype()
-            && x.dtype() == self.bias.dtype();
-        let x = x.contiguous()?;
-        if fused {
-            let stats = x.apply_op2_no_bwd(&self.weight, &ChannelReduce { kind: Reduce::Stats })?;
-            self.update_running(&stats, b * h * w)?;
-            return x.apply_op3(&self.weight.contiguous()?, &self.bias.contiguous()?, BnTrain);
-        }
-        let mean = x.mean_keepdim(0)?.mean_keepdim(2)?.mean_keepdim(3)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(0)?.mean_keepdim(2)?.mean_keepdim(3)?;
-        let stats = Tensor::stack(&[mean.flatten_all()?.detach(), var.flatten_all()?.detach()], 0)?;
-        self.update_running(&stats, b * h * w)?;
-        centred
-            .broadcast_div(&(var + EPS)?.sqrt()?)?
-            .broadcast_mul(&self.weight.reshape(shape)?)?
-            .broadcast_add(&self.bias.reshape(shape)?)
     }
 }
 
@@ -96,91 +152,46 @@ fn pair_sum<T: Elem>(a: &[T], b: &[T], f: impl Fn(f64, f64) -> f64) -> f64 {
     acc.iter().sum::<f64>() + tail
 }
 
-/// Per-channel (mean, biased variance, 1/sqrt(var + eps)) of a contiguous NCHW buffer, accumulated in f64.
-fn channel_stats<T: Elem>(x: &[T], b: usize, c: usize, hw: usize) -> Vec<(f64, f64, f64)> {
-    (0..c)
-        .into_par_iter()
-        .map(|ch| {
-            let planes = || (0..b).map(move |n| &x[(n * c + ch) * hw..][..hw]);
-            let count = (b * hw) as f64;
-            let mean = planes().map(|p| pair_sum(p, p, |v, _| v)).sum::<f64>() / count;
-            let var = planes()
-                .map(|p| {
-                    pair_sum(p, p, |v, _| {
-                        let d = v - mean;
-                        d * d
-                    })
-                })
-                .sum::<f64>()
-                / count;
-            (mean, var, 1.0 / (var + EPS).sqrt())
-        })
-        .collect()
+/// The planes of channel `ch` in a contiguous `[b, c, hw]` buffer.
+fn planes<T>(x: &[T], ch: usize, (b, c, hw): (usize, usize, usize)) -> impl Iterator<Item = &[T]> {
+    (0..b).map(move |n| &x[(n * c + ch) * hw..][..hw])
 }
 
-/// What [`ChannelReduce`] computes per channel.
-#[derive(Clone, Copy)]
-enum Reduce {
-    /// (mean, biased variance) of the input.
-    Stats,
-    /// (Σ dy, Σ dy·x̂) — the bias and weight gradients.
-    Grads,
-}
+/// Per-channel mean and biased variance → `[2, C]`, in one pass accumulated in f64 about the channel's first
+/// value (so the variance keeps its precision when the mean is large).
+struct ChannelStats;
 
-/// Per-channel reductions → `[2, C]`: arguments (x, weight) for `Stats`, (x, dy) for `Grads`.
-struct ChannelReduce {
-    kind: Reduce,
-}
-
-impl ChannelReduce {
-    fn run<T: Elem + FromF64>(&self, x: &[T], other: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+impl ChannelStats {
+    fn run<T: Elem>(x: &[T], dims: (usize, usize, usize)) -> Vec<T> {
         let (b, c, hw) = dims;
-        let stats = channel_stats(x, b, c, hw);
-        let mut out = vec![T::ZERO; 2 * c];
-        match self.kind {
-            Reduce::Stats => {
-                for (ch, &(mean, var, _)) in stats.iter().enumerate() {
-                    out[ch] = T::from_f64(mean);
-                    out[c + ch] = T::from_f64(var);
+        let count = (b * hw) as f64;
+        let stats: Vec<(f64, f64)> = (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let shift: f64 =
+                    planes(x, ch, dims).next().and_then(|p| p.first()).map_or(0.0, |&v| v.into());
+                let (mut s, mut ss) = (0.0, 0.0);
+                for p in planes(x, ch, dims) {
+                    s += pair_sum(p, p, |v, _| v - shift);
+                    ss += pair_sum(p, p, |v, _| (v - shift) * (v - shift));
                 }
-            }
-            Reduce::Grads => {
-                let sums: Vec<(f64, f64)> = (0..c)
-                    .into_par_iter()
-                    .map(|ch| {
-                        let (mean, _, inv) = stats[ch];
-                        let (mut s, mut sx) = (0.0, 0.0);
-                        for n in 0..b {
-                            let off = (n * c + ch) * hw;
-                            let (xp, gp) = (&x[off..off + hw], &other[off..off + hw]);
-                            s += pair_sum(gp, gp, |g, _| g);
-                            sx += pair_sum(xp, gp, |xv, g| g * (xv - mean));
-                        }
-                        (s, sx * inv)
-                    })
-                    .collect();
-                for (ch, (s, sx)) in sums.into_iter().enumerate() {
-                    out[ch] = T::from_f64(s);
-                    out[c + ch] = T::from_f64(sx);
-                }
-            }
-        }
-        out
+                let mean = s / count;
+                (shift + mean, (ss / count - mean * mean).max(0.0))
+            })
+            .collect();
+        stats.iter().map(|s| T::from_f64(s.0)).chain(stats.iter().map(|s| T::from_f64(s.1))).collect()
     }
 }
 
-/// Conversion from f64 (the accumulation type).
-trait FromF64 {
-    fn from_f64(v: f64) -> Self;
-}
-impl FromF64 for f32 {
-    fn from_f64(v: f64) -> Self {
-        v as f32
+impl candle_core::CustomOp1 for ChannelStats {
+    fn name(&self) -> &'static str {
+        "batch-norm-stats"
     }
-}
-impl FromF64 for f64 {
-    fn from_f64(v: f64) -> Self {
-        v
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let dims = nchw(l)?;
+        let out = float_dispatch!(s, "batch-norm", |T| Self::run(T::slice(s, l, "batch-norm")?, dims));
+        Ok((out, Shape::from((2, dims.1))))
     }
 }
 
@@ -189,9 +200,82 @@ fn nchw(l: &Layout) -> Result<(usize, usize, usize)> {
     Ok((b, c, h * w))
 }
 
-impl CustomOp2 for ChannelReduce {
+/// Per-channel constants of the normaliser, read from the `[4 or more, C]` auxiliary tensor
+/// (weight, bias, mean, biased variance, …).
+#[derive(Clone, Copy)]
+struct Channel {
+    weight: f64,
+    mean: f64,
+    inv: f64,
+    shift: f64,
+}
+
+impl Channel {
+    fn read<T: Elem>(aux: &[T], c: usize, ch: usize) -> Self {
+        let (weight, bias): (f64, f64) = (aux[ch].into(), aux[c + ch].into());
+        let (mean, var): (f64, f64) = (aux[2 * c + ch].into(), aux[3 * c + ch].into());
+        let inv = 1.0 / (var + EPS).sqrt();
+        Self { weight, mean, inv, shift: bias - mean * inv * weight }
+    }
+}
+
+/// The fused forward: arguments (x, `[weight; bias; mean; var]` as `[4, C]`[, residual]) →
+/// `bn(x) [+ residual]`, then a ReLU when `relu`. `batch_stats` says whether the statistics are the batch's
+/// (training: the input gradient then flows through them too) or the running ones.
+#[derive(Clone, Copy)]
+struct BnTail {
+    relu: bool,
+    batch_stats: bool,
+}
+
+impl BnTail {
+    fn run<T: Elem>(&self, x: &[T], aux: &[T], r: Option<&[T]>, dims: (usize, usize, usize)) -> Vec<T> {
+        let (_, c, hw) = dims;
+        let mut y = vec![T::ZERO; x.len()];
+        y.par_chunks_mut(hw).enumerate().for_each(|(p, dst)| {
+            let k = Channel::read(aux, c, p % c);
+            let (scale, shift) = (T::from_f64(k.inv * k.weight), T::from_f64(k.shift));
+            let src = &x[p * hw..][..hw];
+            match r {
+                Some(r) => {
+                    for ((d, &v), &rv) in dst.iter_mut().zip(src).zip(&r[p * hw..][..hw]) {
+                        *d = v * scale + shift + rv;
+                    }
+                }
+                None => {
+                    for (d, &v) in dst.iter_mut().zip(src) {
+                        *d = v * scale + shift;
+                    }
+                }
+            }
+            if self.relu {
+                for d in dst.iter_mut() {
+                    *d = if *d > T::ZERO { *d } else { T::ZERO };
+                }
+            }
+        });
+        y
+    }
+
+    /// The gradients of x, of the `[4, C]` auxiliary tensor (weight and bias rows; the statistics rows are
+    /// constants) and of the residual, from the output `y` and its gradient.
+    fn grads(&self, x: &Tensor, aux: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
+        let g = if self.relu { relu_grad(y, grad)? } else { grad.contiguous()? };
+        let sums = x.apply_op3_no_bwd(&g, aux, &BnSums)?;
+        let gx = x.apply_op3_no_bwd(
+            &g,
+            &Tensor::cat(&[aux, &sums], 0)?,
+            &BnInputGrad { batch_stats: self.batch_stats },
+        )?;
+        let zeros = sums.zeros_like()?;
+        let gaux = Tensor::cat(&[&sums.get(1)?.unsqueeze(0)?, &sums.get(0)?.unsqueeze(0)?, &zeros], 0)?;
+        Ok((gx, gaux, g))
+    }
+}
+
+impl CustomOp2 for BnTail {
     fn name(&self) -> &'static str {
-        "batch-norm-reduce"
+        "batch-norm-tail"
     }
 
     fn cpu_fwd(
@@ -205,37 +289,86 @@ impl CustomOp2 for ChannelReduce {
         let out = float_dispatch!(s1, "batch-norm", |T| self.run(
             T::slice(s1, l1, "batch-norm")?,
             T::slice(s2, l2, "batch-norm")?,
+            None,
             dims,
         ));
-        Ok((out, Shape::from((2, dims.1))))
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        aux: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (gx, gaux, _) = self.grads(x, aux, res, grad)?;
+        Ok((Some(gx), Some(gaux)))
     }
 }
 
-/// The fused training forward: arguments (x, weight, bias) → normalised, scaled and shifted x.
-struct BnTrain;
-
-impl BnTrain {
-    fn run<T: Elem + FromF64>(x: &[T], w: &[T], bias: &[T], dims: (usize, usize, usize)) -> Vec<T> {
-        let (b, c, hw) = dims;
-        let stats = channel_stats(x, b, c, hw);
-        let mut y = vec![T::ZERO; x.len()];
-        y.par_chunks_mut(hw).enumerate().for_each(|(p, dst)| {
-            let ch = p % c;
-            let (mean, _, inv) = stats[ch];
-            let scale = inv * w[ch].into();
-            let shift = bias[ch].into() - mean * scale;
-            let (scale, shift) = (T::from_f64(scale), T::from_f64(shift));
-            for (d, &v) in dst.iter_mut().zip(&x[p * hw..][..hw]) {
-                *d = v * scale + shift;
-            }
-        });
-        y
-    }
-}
-
-impl CustomOp3 for BnTrain {
+impl CustomOp3 for BnTail {
     fn name(&self) -> &'static str {
-        "batch-norm-train"
+        "batch-norm-add-relu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let dims = nchw(l1)?;
+        let out = float_dispatch!(s1, "batch-norm", |T| self.run(
+            T::slice(s1, l1, "batch-norm")?,
+            T::slice(s2, l2, "batch-norm")?,
+            Some(T::slice(s3, l3, "batch-norm")?),
+            dims,
+        ));
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        aux: &Tensor,
+        _r: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (gx, gaux, gr) = self.grads(x, aux, res, grad)?;
+        Ok((Some(gx), Some(gaux), Some(gr)))
+    }
+}
+
+/// Per-channel (Σ dy, Σ dy·x̂) → `[2, C]`: the bias and weight gradients. Arguments (x, dy, `[4, C]` aux).
+struct BnSums;
+
+impl BnSums {
+    fn run<T: Elem>(x: &[T], dy: &[T], aux: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+        let c = dims.1;
+        let sums: Vec<(f64, f64)> = (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let k = Channel::read(aux, c, ch);
+                let (mut s, mut sx) = (0.0, 0.0);
+                for (xp, gp) in planes(x, ch, dims).zip(planes(dy, ch, dims)) {
+                    s += pair_sum(gp, gp, |g, _| g);
+                    sx += pair_sum(xp, gp, |xv, g| g * (xv - k.mean));
+                }
+                (s, sx * k.inv)
+            })
+            .collect();
+        sums.iter().map(|s| T::from_f64(s.0)).chain(sums.iter().map(|s| T::from_f64(s.1))).collect()
+    }
+}
+
+impl CustomOp3 for BnSums {
+    fn name(&self) -> &'static str {
+        "batch-norm-sums"
     }
 
     fn cpu_fwd(
@@ -249,51 +382,42 @@ impl CustomOp3 for BnTrain {
     ) -> Result<(CpuStorage, Shape)> {
         let dims = nchw(l1)?;
         let out = float_dispatch!(s1, "batch-norm", |T| Self::run(
-            T::slice(s1, l1, "batch-norm")?,
-            T::slice(s2, l2, "batch-norm")?,
-            T::slice(s3, l3, "batch-norm")?,
+            T::slice(s1, l1, "batch-norm bwd")?,
+            T::slice(s2, l2, "batch-norm bwd")?,
+            T::slice(s3, l3, "batch-norm bwd")?,
             dims,
         ));
-        Ok((out, l1.shape().clone()))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        w: &Tensor,
-        _b: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad = grad.contiguous()?;
-        let sums = x.apply_op2_no_bwd(&grad, &ChannelReduce { kind: Reduce::Grads })?;
-        let gx = if x.track_op() {
-            Some(x.apply_op3_no_bwd(&grad, &Tensor::cat(&[&w.unsqueeze(0)?, &sums], 0)?, &BnInputGrad)?)
-        } else {
-            None
-        };
-        Ok((gx, Some(sums.get(1)?), Some(sums.get(0)?)))
+        Ok((out, Shape::from((2, dims.1))))
     }
 }
 
-/// The input gradient: arguments (x, dy, [weight; Σdy; Σdy·x̂] as `[3, C]`) →
-/// dx = w·inv/N · (N·dy − Σdy − x̂·Σdy·x̂).
-struct BnInputGrad;
+/// The input gradient: arguments (x, dy, `[weight; bias; mean; var; Σdy; Σdy·x̂]` as `[6, C]`) →
+/// dx = w·inv/N · (N·dy − Σdy − x̂·Σdy·x̂) with batch statistics, w·inv·dy with running ones.
+struct BnInputGrad {
+    batch_stats: bool,
+}
 
 impl BnInputGrad {
-    fn run<T: Elem + FromF64>(x: &[T], dy: &[T], aux: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+    fn run<T: Elem>(&self, x: &[T], dy: &[T], aux: &[T], dims: (usize, usize, usize)) -> Vec<T> {
         let (b, c, hw) = dims;
-        let stats = channel_stats(x, b, c, hw);
         let count = (b * hw) as f64;
         let mut dx = vec![T::ZERO; x.len()];
         dx.par_chunks_mut(hw).enumerate().for_each(|(p, dst)| {
             let ch = p % c;
-            let (mean, _, inv) = stats[ch];
-            let (w, s, sx): (f64, f64, f64) = (aux[ch].into(), aux[c + ch].into(), aux[2 * c + ch].into());
-            let k = w * inv;
-            for ((d, &xv), &g) in dst.iter_mut().zip(&x[p * hw..][..hw]).zip(&dy[p * hw..][..hw]) {
-                let xhat = (xv.into() - mean) * inv;
-                *d = T::from_f64(k * (g.into() - s / count - xhat * sx / count));
+            let k = Channel::read(aux, c, ch);
+            let scale = k.weight * k.inv;
+            let src = dy[p * hw..][..hw].iter().zip(&x[p * hw..][..hw]);
+            if self.batch_stats {
+                let (s, sx): (f64, f64) = (aux[4 * c + ch].into(), aux[5 * c + ch].into());
+                for (d, (&g, &xv)) in dst.iter_mut().zip(src) {
+                    let xhat = (xv.into() - k.mean) * k.inv;
+                    *d = T::from_f64(scale * (g.into() - s / count - xhat * sx / count));
+                }
+            } else {
+                let scale = T::from_f64(scale);
+                for (d, (&g, _)) in dst.iter_mut().zip(src) {
+                    *d = g * scale;
+                }
             }
         });
         dx
@@ -315,7 +439,7 @@ impl CustomOp3 for BnInputGrad {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let dims = nchw(l1)?;
-        let out = float_dispatch!(s1, "batch-norm", |T| Self::run(
+        let out = float_dispatch!(s1, "batch-norm", |T| self.run(
             T::slice(s1, l1, "batch-norm bwd")?,
             T::slice(s2, l2, "batch-norm bwd")?,
             T::slice(s3, l3, "batch-norm bwd")?,

@@ -7,8 +7,9 @@ use super::kernels::{
     MatRef,
 };
 use crate::custom_op::float_dispatch;
-use candle_core::{CpuStorage, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
+use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// When set, [`conv2d`] always calls candle's own `conv2d` (for baselines and debugging).
@@ -73,22 +74,24 @@ impl ConvOp {
         if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
             return vec![T::ZERO; g.b * o * l];
         }
-        let mut cols = vec![T::ZERO; k * cb * l];
-        let mut tmp = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
         let mut out = vec![T::ZERO; g.b * o * l];
         let x_chunk = cb * g.c * g.h * g.w;
-        for (xc, yc) in x.chunks(x_chunk).zip(out.chunks_mut(cb * o * l)) {
-            let cg = g.with_batch(yc.len() / (o * l));
-            let n = cg.n();
-            im2col_into(xc, &cg, &mut cols);
-            let (lhs, rhs) = (MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &cols, rs: n, cs: 1 });
-            if cg.b == 1 {
-                matmul_into(o, n, k, MatMut { data: yc, rs: n, cs: 1 }, false, lhs, rhs);
-            } else {
-                matmul_into(o, n, k, MatMut { data: &mut tmp, rs: n, cs: 1 }, false, lhs, rhs);
-                to_batch_major(&tmp, cg.b, o, l, yc);
+        let tmp_len = if cb > 1 { o * cb * l } else { 0 };
+        T::with_scratch(k * cb * l + tmp_len, |scratch| {
+            let (cols, tmp) = scratch.split_at_mut(k * cb * l);
+            for (xc, yc) in x.chunks(x_chunk).zip(out.chunks_mut(cb * o * l)) {
+                let cg = g.with_batch(yc.len() / (o * l));
+                let n = cg.n();
+                im2col_into(xc, &cg, cols);
+                let (lhs, rhs) = (MatRef { data: w, rs: k, cs: 1 }, MatRef { data: &*cols, rs: n, cs: 1 });
+                if cg.b == 1 {
+                    matmul_into(o, n, k, MatMut { data: yc, rs: n, cs: 1 }, false, lhs, rhs);
+                } else {
+                    matmul_into(o, n, k, MatMut { data: &mut *tmp, rs: n, cs: 1 }, false, lhs, rhs);
+                    to_batch_major(tmp, cg.b, o, l, yc);
+                }
             }
-        }
+        });
         out
     }
 }
@@ -154,17 +157,19 @@ impl ConvInputGrad {
         if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
             return vec![T::ZERO; g.b * g.c * g.h * g.w];
         }
-        let mut cols = vec![T::ZERO; k * cb * l];
-        let mut buf = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
         let mut dx = vec![T::ZERO; g.b * g.c * g.h * g.w];
-        for (gc, xc) in gy.chunks(cb * o * l).zip(dx.chunks_mut(cb * g.c * g.h * g.w)) {
-            let cg = g.with_batch(gc.len() / (o * l));
-            let n = cg.n();
-            let gm = channel_major(gc, &cg, o, &mut buf);
-            let (lhs, rhs) = (MatRef { data: w, rs: 1, cs: k }, MatRef { data: gm, rs: n, cs: 1 });
-            matmul_into(k, n, o, MatMut { data: &mut cols, rs: n, cs: 1 }, false, lhs, rhs);
-            col2im_into(&cols, &cg, xc);
-        }
+        let buf_len = if cb > 1 { o * cb * l } else { 0 };
+        T::with_scratch(k * cb * l + buf_len, |scratch| {
+            let (cols, buf) = scratch.split_at_mut(k * cb * l);
+            for (gc, xc) in gy.chunks(cb * o * l).zip(dx.chunks_mut(cb * g.c * g.h * g.w)) {
+                let cg = g.with_batch(gc.len() / (o * l));
+                let n = cg.n();
+                let gm = channel_major(gc, &cg, o, buf);
+                let (lhs, rhs) = (MatRef { data: w, rs: 1, cs: k }, MatRef { data: gm, rs: n, cs: 1 });
+                matmul_into(k, n, o, MatMut { data: &mut *cols, rs: n, cs: 1 }, false, lhs, rhs);
+                col2im_into(cols, &cg, xc);
+            }
+        });
         dx
     }
 }
@@ -205,18 +210,20 @@ impl ConvWeightGrad {
         if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
             return vec![T::ZERO; o * k];
         }
-        let mut cols = vec![T::ZERO; k * cb * l];
-        let mut buf = vec![T::ZERO; if cb > 1 { o * cb * l } else { 0 }];
         let mut gw = vec![T::ZERO; o * k];
-        let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
-        for (i, (xc, gc)) in chunks.enumerate() {
-            let cg = g.with_batch(gc.len() / (o * l));
-            let n = cg.n();
-            im2col_into(xc, &cg, &mut cols);
-            let gm = channel_major(gc, &cg, o, &mut buf);
-            let (lhs, rhs) = (MatRef { data: gm, rs: n, cs: 1 }, MatRef { data: &cols, rs: 1, cs: n });
-            matmul_into(o, k, n, MatMut { data: &mut gw, rs: k, cs: 1 }, i > 0, lhs, rhs);
-        }
+        let buf_len = if cb > 1 { o * cb * l } else { 0 };
+        T::with_scratch(k * cb * l + buf_len, |scratch| {
+            let (cols, buf) = scratch.split_at_mut(k * cb * l);
+            let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
+            for (i, (xc, gc)) in chunks.enumerate() {
+                let cg = g.with_batch(gc.len() / (o * l));
+                let n = cg.n();
+                im2col_into(xc, &cg, cols);
+                let gm = channel_major(gc, &cg, o, buf);
+                let (lhs, rhs) = (MatRef { data: gm, rs: n, cs: 1 }, MatRef { data: &*cols, rs: 1, cs: n });
+                matmul_into(o, k, n, MatMut { data: &mut gw, rs: k, cs: 1 }, i > 0, lhs, rhs);
+            }
+        });
         gw
     }
 }
@@ -304,8 +311,101 @@ impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = conv2d(x, &self.weight, self.cfg)?;
         match &self.bias {
-            Some(b) => y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?),
+            Some(b) => add_channel_bias(&y, b),
             None => Ok(y),
         }
+    }
+}
+
+/// `y [B, C, H, W] + b [C]` per channel. On the CPU (f32/f64) a custom op whose bias gradient is one pass of
+/// per-channel sums (candle's broadcast-add backward reduces over strided dimensions, ~40 ms per ResNet step).
+fn add_channel_bias(y: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let fast = y.device().is_cpu() && matches!(y.dtype(), DType::F32 | DType::F64) && y.dtype() == b.dtype();
+    if !fast {
+        return y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?);
+    }
+    y.contiguous()?.apply_op2(&b.contiguous()?, ChannelBias)
+}
+
+/// Arguments (y `[B, C, H, W]`, bias `[C]`) → y + bias per channel.
+struct ChannelBias;
+
+impl ChannelBias {
+    fn run<T: Elem>(y: &[T], b: &[T], hw: usize) -> Vec<T> {
+        let mut out = vec![T::ZERO; y.len()];
+        out.par_chunks_mut(hw.max(1)).zip(y.par_chunks(hw.max(1))).enumerate().for_each(|(p, (o, y))| {
+            let bias = b[p % b.len()];
+            for (o, &v) in o.iter_mut().zip(y) {
+                *o = v + bias;
+            }
+        });
+        out
+    }
+}
+
+impl CustomOp2 for ChannelBias {
+    fn name(&self) -> &'static str {
+        "channel-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, c, h, w) = l1.shape().dims4()?;
+        if l2.shape().elem_count() != c {
+            candle_core::bail!("conv bias: {} values for {c} channels", l2.shape().elem_count())
+        }
+        let out = float_dispatch!(s1, "conv2d bias", |T| Self::run(
+            T::slice(s1, l1, "conv2d bias")?,
+            T::slice(s2, l2, "conv2d bias")?,
+            h * w
+        ));
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _y: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let gb = if b.track_op() { Some(grad.contiguous()?.apply_op1_no_bwd(&ChannelSum)?) } else { None };
+        Ok((Some(grad.clone()), gb))
+    }
+}
+
+/// Per-channel sums of `[B, C, H, W]` → `[C]`, accumulated in f64.
+struct ChannelSum;
+
+impl ChannelSum {
+    fn run<T: Elem>(g: &[T], (b, c, hw): (usize, usize, usize)) -> Vec<T> {
+        (0..c)
+            .into_par_iter()
+            .map(|ch| {
+                let total: f64 =
+                    (0..b).map(|n| g[(n * c + ch) * hw..][..hw].iter().map(|&v| v.into()).sum::<f64>()).sum();
+                T::from_f64(total)
+            })
+            .collect()
+    }
+}
+
+impl CustomOp1 for ChannelSum {
+    fn name(&self) -> &'static str {
+        "channel-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (b, c, h, w) = l.shape().dims4()?;
+        let out = float_dispatch!(s, "conv2d bias", |T| Self::run(
+            T::slice(s, l, "conv2d bias bwd")?,
+            (b, c, h * w)
+        ));
+        Ok((out, Shape::from(c)))
     }
 }

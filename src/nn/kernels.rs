@@ -27,6 +27,11 @@ pub(crate) trait Elem:
     const DTYPE: DType;
     /// The contiguous slice of `s` described by `l`, or an error if `s` holds another dtype or `l` is strided.
     fn slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [Self]>;
+    /// The nearest value to `v` (the accumulation type is f64).
+    fn from_f64(v: f64) -> Self;
+    /// Runs `f` on a scratch buffer of `len` elements that this thread reuses from call to call (so large
+    /// temporaries cost neither an allocation nor page faults); its contents on entry are unspecified.
+    fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R;
 }
 
 macro_rules! elem {
@@ -44,6 +49,24 @@ macro_rules! elem {
                     Some((start, end)) => Ok(&v[start..end]),
                     None => candle_core::bail!("{op}: input must be contiguous"),
                 }
+            }
+            fn from_f64(v: f64) -> Self {
+                v as $t
+            }
+            fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [Self]) -> R) -> R {
+                thread_local! {
+                    static SCRATCH: std::cell::RefCell<Vec<$t>> = const { std::cell::RefCell::new(Vec::new()) };
+                }
+                SCRATCH.with(|buf| match buf.try_borrow_mut() {
+                    Ok(mut buf) => {
+                        if buf.len() < len {
+                            buf.resize(len, 0.0);
+                        }
+                        f(&mut buf[..len])
+                    }
+                    // A nested call on the same thread gets a buffer of its own.
+                    Err(_) => f(&mut vec![0.0; len]),
+                })
             }
         }
     };

@@ -4,7 +4,6 @@ use super::kernels::{ConvGeometry, Elem};
 use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
-use std::cmp::Ordering;
 
 /// Max-pool `x [B,C,H,W]` with a square `kernel`, `stride` and implicit −∞ `padding` (PyTorch's
 /// `max_pool2d`, `ceil_mode=False`). The gradient goes to the first maximum of each window in row-major
@@ -67,17 +66,22 @@ fn strided(t: &Tensor, dim: usize, step: usize, count: usize) -> Result<Tensor> 
     t.contiguous()?.index_select(&Tensor::new(idx, t.device())?, dim)
 }
 
-/// The flat index (within one plane) of the first maximum of output cell `(oy, ox)`.
+/// The flat index (within one plane) and value of the first maximum of output cell `(oy, ox)`.
 fn argmax<T: Elem>(plane: &[T], g: &ConvGeometry, oy: usize, ox: usize) -> Option<(usize, T)> {
+    // The window's rows or columns, clipped to the image: [start − pad, start − pad + k) ∩ [0, n).
+    let span = |o: usize, k: usize, n: usize| {
+        let start = o * g.stride;
+        (start.saturating_sub(g.pad), (start + k).saturating_sub(g.pad).min(n))
+    };
+    let ((y0, y1), (x0, x1)) = (span(oy, g.kh, g.h), span(ox, g.kw, g.w));
     let mut best: Option<(usize, T)> = None;
-    for i in 0..g.kh {
-        let Some(iy) = (oy * g.stride + i).checked_sub(g.pad).filter(|&y| y < g.h) else { continue };
-        for j in 0..g.kw {
-            let Some(ix) = (ox * g.stride + j).checked_sub(g.pad).filter(|&x| x < g.w) else { continue };
-            let v = plane[iy * g.w + ix];
+    for iy in y0..y1 {
+        let row = &plane[iy * g.w..][..g.w];
+        for (ix, &v) in row.iter().enumerate().take(x1).skip(x0) {
             // A larger value or a NaN replaces the current maximum, as in PyTorch.
-            if best.is_none_or(|(_, m)| !matches!(v.partial_cmp(&m), Some(Ordering::Less | Ordering::Equal)))
-            {
+            #[allow(clippy::eq_op)]
+            let nan = v != v;
+            if best.is_none_or(|(_, m)| v > m || nan) {
                 best = Some((iy * g.w + ix, v));
             }
         }

@@ -2,7 +2,7 @@
 //! conv1 stems of DESIGN.md; the forward pass ends with ReLU and global average pooling → `[B, 512]`.
 
 use super::activation::relu;
-use super::batch_norm::BatchNorm2d;
+use super::batch_norm::{BatchNorm2d, Tail};
 use super::conv::{Conv2d, Conv2dConfig};
 use super::pool::max_pool2d;
 use crate::{Error, Result};
@@ -76,13 +76,12 @@ impl BasicBlock {
 
 impl ModuleT for BasicBlock {
     fn forward_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Tensor> {
-        let y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
-        let y = self.bn2.forward_t(&self.conv2.forward(&y)?, train)?;
+        let y = self.bn1.forward_tail(&self.conv1.forward(x)?, train, Tail::Relu)?;
         let identity = match &self.downsample {
             Some((conv, bn)) => bn.forward_t(&conv.forward(x)?, train)?,
             None => x.clone(),
         };
-        relu(&(y + identity)?)
+        self.bn2.forward_tail(&self.conv2.forward(&y)?, train, Tail::AddRelu(&identity))
     }
 }
 
@@ -139,7 +138,7 @@ impl ResNet {
 
     /// The stem and the four stages, returning each stage's output (for layer-wise comparisons).
     pub fn stages_t(&self, x: &Tensor, train: bool) -> candle_core::Result<Vec<Tensor>> {
-        let mut y = relu(&self.bn1.forward_t(&self.conv1.forward(x)?, train)?)?;
+        let mut y = self.bn1.forward_tail(&self.conv1.forward(x)?, train, Tail::Relu)?;
         y = max_pool2d(&y, 3, 2, 1)?;
         let mut out = Vec::with_capacity(4);
         for layer in &self.layers {

@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""PyTorch baseline for `cargo bench --bench train_step`: one ResNet34 training step on the CPU.
+
+The network is the one the Rust benchmark builds: torchvision's ResNet34 layout (BasicBlock [3, 4, 6, 3]) with a
+6-channel conv1, ReLU and global average pooling after layer4, and DProST's two heads (6 + 3 outputs from 512).
+`--stem official3x3` uses the official DProST conv1 (3×3, stride 2, padding 2, with bias), `torchvision7x7`
+torchvision's (7×7, stride 2, padding 3, no bias). The loss is the sum of squares of both heads, the optimiser
+Adam (lr 1e-4). Only torch is needed (no torchvision):
+
+    python3 scripts/bench_pytorch_step.py --threads 2 --batches 8,14 --stem official3x3
+"""
+
+import argparse
+import statistics
+import time
+
+import torch
+from torch import nn
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin, cout, stride):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.downsample = None
+        if stride != 1 or cin != cout:
+            self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return torch.relu(y + (x if self.downsample is None else self.downsample(x)))
+
+
+class StageNet(nn.Module):
+    def __init__(self, stem):
+        super().__init__()
+        if stem == "official3x3":
+            self.conv1 = nn.Conv2d(6, 64, 3, 2, 2, bias=True)
+        else:
+            self.conv1 = nn.Conv2d(6, 64, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        layers, cin = [], 64
+        for k, n in enumerate([3, 4, 6, 3]):
+            cout = 64 << k
+            blocks = [BasicBlock(cin if i == 0 else cout, cout, 2 if i == 0 and k > 0 else 1) for i in range(n)]
+            layers.append(nn.Sequential(*blocks))
+            cin = cout
+        self.layers = nn.Sequential(*layers)
+        self.rot = nn.Linear(512, 6)
+        self.trans = nn.Linear(512, 3)
+
+    def forward(self, x):
+        y = torch.relu(self.bn1(self.conv1(x)))
+        y = nn.functional.max_pool2d(y, 3, 2, 1)
+        y = torch.relu(self.layers(y)).mean((2, 3))
+        return self.rot(y), self.trans(y)
+
+
+def median_ms(f, reps):
+    f()
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--batches", default="8,14")
+    p.add_argument("--stem", choices=["official3x3", "torchvision7x7"], default="official3x3")
+    p.add_argument("--size", type=int, default=128)
+    p.add_argument("--reps", type=int, default=5)
+    a = p.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(0)
+    net = StageNet(a.stem).train()
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    print(f"PyTorch {torch.__version__}, {a.threads} threads, ResNet34 StageNet ({a.stem}), 6×{a.size}×{a.size}")
+    with torch.no_grad():
+        net.eval()
+        x1 = torch.rand(1, 6, a.size, a.size)
+        print(f"eval batch 1: {median_ms(lambda: net(x1), 2 * a.reps):.1f} ms")
+        net.train()
+    for b in (int(s) for s in a.batches.split(",")):
+        x = torch.rand(b, 6, a.size, a.size)
+
+        def loss():
+            r, t = net(x)
+            return r.pow(2).sum() + t.pow(2).sum()
+
+        def step():
+            opt.zero_grad(set_to_none=True)
+            loss().backward()
+            opt.step()
+
+        fwd = median_ms(loss, a.reps)
+        ms = median_ms(step, a.reps)
+        print(f"batch {b}: {b * 1e3 / ms:.2f} samples/s; step {ms:.0f} ms, forward {fwd:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()
