@@ -1,5 +1,5 @@
 //! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric),
-//! against a single-threaded run and against brute-force O(N²) ADD-S on a sample.
+//! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force.
 
 mod common;
 
@@ -143,24 +143,38 @@ fn main() {
     });
     println!("  parallel speed-up {:.2}×", serial.median_ms / parallel.median_ms);
 
-    // ADD-S alone for a sample: kd-tree vs brute force.
+    // ADD-S alone for a sample: the candidate grid's build, good and bad estimates, and brute force.
     let mesh = ds.model(1, ModelSet::Models).unwrap();
+    common::measure("ADD-S index build (kd-tree + grid) + 1 estimate", 5, || {
+        let pts = ModelPoints::new(&mesh.vertices, "obj 1").unwrap();
+        let gt = Pose { r: nalgebra::Matrix3::identity(), t: Vector3::new(0.0, 0.0, 800.0) };
+        std::hint::black_box(adi(&pts, &gt, &gt));
+    });
     let pts = ModelPoints::new(&mesh.vertices, "obj 1").unwrap();
     let gt = Pose { r: nalgebra::Matrix3::identity(), t: Vector3::new(0.0, 0.0, 800.0) };
-    let sample: Vec<Pose> = (0..20)
-        .map(|_| {
-            let w = Vector3::from_fn(|_, _| rng.random_range(-0.07..0.07));
-            let d = Vector3::from_fn(|_, _| rng.random_range(-8.0..8.0));
-            Pose { r: *Rotation3::new(w).matrix(), t: gt.t + d }
-        })
-        .collect();
-    let tree = common::measure("ADD-S kd-tree, 20 estimates", 5, || {
-        for e in &sample {
+    let sample = |rng: &mut ChaCha8Rng, rot: f64, trans: f64| -> Vec<Pose> {
+        (0..20)
+            .map(|_| {
+                let w = Vector3::from_fn(|_, _| rng.random_range(-rot..rot));
+                let d = Vector3::from_fn(|_, _| rng.random_range(-trans..trans));
+                Pose { r: *Rotation3::new(w).matrix(), t: gt.t + d }
+            })
+            .collect()
+    };
+    let good = sample(&mut rng, 0.07, 8.0);
+    let bad = sample(&mut rng, 0.5, 60.0);
+    let fast = common::measure("ADD-S, 20 estimates (within 4°, 8 mm)", 5, || {
+        for e in &good {
+            std::hint::black_box(adi(&pts, e, &gt));
+        }
+    });
+    common::measure("ADD-S, 20 bad estimates (within 29°, 60 mm)", 5, || {
+        for e in &bad {
             std::hint::black_box(adi(&pts, e, &gt));
         }
     });
     let brute = common::measure("ADD-S brute force O(N²), 20 estimates", 1, || {
-        for e in &sample {
+        for e in &good {
             let posed: Vec<Vector3<f64>> = pts.points().iter().map(|p| e.apply(p)).collect();
             let s: f64 = pts
                 .points()
@@ -173,5 +187,5 @@ fn main() {
             std::hint::black_box(s);
         }
     });
-    println!("  kd-tree speed-up over brute force {:.0}×", brute.median_ms / tree.median_ms);
+    println!("  speed-up over brute force {:.0}×", brute.median_ms / fast.median_ms);
 }

@@ -5,6 +5,7 @@
 //! file against a dataset lives in [`crate::evaluation`], re-exported here.
 
 mod auc;
+mod candidate_grid;
 mod nearest;
 mod pose_error;
 mod symmetry;

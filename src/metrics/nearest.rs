@@ -1,16 +1,27 @@
 //! Exact nearest-neighbour distances between a point set and a rigidly moved copy of itself (ADD-S).
 //!
 //! ADD-S asks, for every vertex p, the distance from M·p + c to the nearest vertex, where (M, c) maps the
-//! GT-posed model into the estimate's model frame. The queries are the model itself, moved, so they are
-//! answered a kd-tree leaf (up to 24 points, the fastest size measured here) at a time: the leaf's moved
-//! points share one traversal of the tree, pruned by the distance between their bounding box and each
-//! node's box, and each query starts from the distance to its own vertex (an upper bound that is tight when
-//! the estimate is good). Measured 2.9× faster than one kd-tree query per vertex (`cargo bench --bench eval`).
+//! GT-posed model into the estimate's model frame. Two exact structures answer it:
+//! - a [`CandidateGrid`], built once per point set on the first call (about 25 ms for 5,000 vertices):
+//!   a query's cell lists every point that can be its nearest (about 5), so a query costs a cell lookup
+//!   and a short scan;
+//! - a kd-tree (leaves of up to 24 points) for the queries whose cell has no list (those far from the
+//!   model, i.e. from bad estimates), for small sets, and while another thread builds the grid. Its
+//!   queries are taken a leaf at a time and share one traversal, pruned by the distance between their
+//!   bounding box and each node's box, each starting from the distance to its own vertex.
+//!
+//! `cargo bench --bench eval` (5,000 vertices, estimates within 4° and 8 mm): 4.2 ms for 20 estimates,
+//! 42 ns a vertex, against 17.3 ms with the kd-tree alone.
 
+use super::candidate_grid::CandidateGrid;
 use nalgebra::{Matrix3, Vector3};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
 
 /// Most points in a leaf.
 const LEAF: usize = 24;
+/// Below this many points the kd-tree alone is used.
+const MIN_GRID_POINTS: usize = 2 * LEAF;
 
 /// A kd-tree node: an axis-aligned box and either two children or a range of points.
 #[derive(Debug, Clone, Copy)]
@@ -24,13 +35,18 @@ struct Node {
     leaf: bool,
 }
 
-/// A kd-tree over a point set, points stored coordinate by coordinate in leaf order.
-#[derive(Debug, Clone)]
+/// A point set with a kd-tree (points stored coordinate by coordinate in leaf order) and, once built, a
+/// candidate grid.
+#[derive(Debug)]
 pub struct PointTree {
     xs: Vec<f64>,
     ys: Vec<f64>,
     zs: Vec<f64>,
     nodes: Vec<Node>,
+    /// The grid, once built (`None` inside: too few distinct points for one).
+    grid: OnceLock<Option<CandidateGrid>>,
+    /// Set by the thread that builds the grid; the others use the tree meanwhile.
+    building: AtomicBool,
 }
 
 impl PointTree {
@@ -44,55 +60,133 @@ impl PointTree {
             ys: pts.iter().map(|p| p[1]).collect(),
             zs: pts.iter().map(|p| p[2]).collect(),
             nodes,
+            grid: OnceLock::new(),
+            building: AtomicBool::new(false),
         }
     }
 
     /// The sum over the points p of the distance from m·p + c to the nearest point of the set.
     pub fn sum_nearest(&self, m: &Matrix3<f64>, c: &Vector3<f64>) -> f64 {
+        let grid = self.grid();
         let mut total = 0.0;
-        let mut q = [[0.0f64; 3]; LEAF];
-        let mut best = [0.0f64; LEAF];
-        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
+        let (mut miss_q, mut miss_best) = ([[0.0f64; 3]; LEAF], [0.0f64; LEAF]);
         for leaf in self.nodes.iter().filter(|n| n.leaf) {
-            let (start, k) = (leaf.a as usize, (leaf.b - leaf.a) as usize);
-            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-            for j in 0..k {
-                let p = Vector3::new(self.xs[start + j], self.ys[start + j], self.zs[start + j]);
-                let moved = m * p + c;
-                q[j] = [moved.x, moved.y, moved.z];
-                best[j] = (moved - p).norm_squared();
-                for d in 0..3 {
-                    lo[d] = lo[d].min(q[j][d]);
-                    hi[d] = hi[d].max(q[j][d]);
-                }
-            }
-            let mut bound = best[..k].iter().fold(0.0f64, |a, &b| a.max(b));
-            stack.clear();
-            stack.push((0, 0.0));
-            while let Some((ni, lower)) = stack.pop() {
-                if lower >= bound {
-                    continue;
-                }
-                let node = &self.nodes[ni as usize];
-                if node.leaf {
-                    bound = self.scan_leaf(node, &q[..k], &mut best[..k]);
+            let mut misses = 0;
+            for i in leaf.a as usize..leaf.b as usize {
+                let p = [self.xs[i], self.ys[i], self.zs[i]];
+                let q = moved(m, c, p);
+                let best = grid.map_or(f64::INFINITY, |g| g.nearest_sq(&q));
+                if best < f64::INFINITY {
+                    total += best.sqrt();
                 } else {
-                    let (l, r) = (node.a, node.b);
-                    let dl = box_gap_sq(&lo, &hi, &self.nodes[l as usize]);
-                    let dr = box_gap_sq(&lo, &hi, &self.nodes[r as usize]);
-                    // The nearer child is popped first.
-                    if dl < dr {
-                        stack.extend([(r, dr), (l, dl)]);
-                    } else {
-                        stack.extend([(l, dl), (r, dr)]);
-                    }
+                    // The tree's search starts from the distance to the query's own vertex.
+                    miss_q[misses] = q;
+                    miss_best[misses] = dist_sq(&q, &p);
+                    misses += 1;
                 }
             }
-            total += best[..k].iter().map(|b| b.sqrt()).sum::<f64>();
+            if misses > 0 {
+                self.descend(&miss_q[..misses], &mut miss_best[..misses]);
+                total += miss_best[..misses].iter().map(|b| b.sqrt()).sum::<f64>();
+            }
         }
         total
     }
 
+    /// The grid, built by the first caller; `None` while another thread builds it or for small sets.
+    fn grid(&self) -> Option<&CandidateGrid> {
+        if let Some(grid) = self.grid.get() {
+            return grid.as_ref();
+        }
+        if self.building.swap(true, Ordering::AcqRel) {
+            return None;
+        }
+        self.grid.get_or_init(|| self.build_grid()).as_ref()
+    }
+
+    /// A candidate grid over the points, unless they are too few or all equal.
+    fn build_grid(&self) -> Option<CandidateGrid> {
+        let points: Vec<[f64; 3]> =
+            (0..self.xs.len()).map(|i| [self.xs[i], self.ys[i], self.zs[i]]).collect();
+        if points.len() < MIN_GRID_POINTS {
+            return None;
+        }
+        let spacing = self.mean_spacing()?;
+        Some(CandidateGrid::new(&points, spacing))
+    }
+
+    /// The mean distance from a sample of the points to their nearest other point (`None` if all are equal).
+    fn mean_spacing(&self) -> Option<f64> {
+        let step = (self.xs.len() / 256).max(1);
+        let gaps: Vec<f64> = (0..self.xs.len())
+            .step_by(step)
+            .map(|i| self.nearest_other_sq(&[self.xs[i], self.ys[i], self.zs[i]]))
+            .filter(|d| d.is_finite())
+            .map(f64::sqrt)
+            .collect();
+        (!gaps.is_empty()).then(|| gaps.iter().sum::<f64>() / gaps.len() as f64)
+    }
+
+    /// The squared distance from `q` to the nearest point other than `q` itself (infinite if none).
+    fn nearest_other_sq(&self, q: &[f64; 3]) -> f64 {
+        let mut best = f64::INFINITY;
+        let mut stack: Vec<(u32, f64)> = vec![(0, 0.0)];
+        while let Some((ni, lower)) = stack.pop() {
+            if lower >= best {
+                continue;
+            }
+            let node = &self.nodes[ni as usize];
+            if node.leaf {
+                for i in node.a as usize..node.b as usize {
+                    let d = dist_sq(q, &[self.xs[i], self.ys[i], self.zs[i]]);
+                    if d > 0.0 && d < best {
+                        best = d;
+                    }
+                }
+            } else {
+                self.push_children(node, q, q, &mut stack);
+            }
+        }
+        best
+    }
+
+    /// Lowers each query's best squared distance to that of its nearest point, in one traversal shared by
+    /// the queries (at most a leaf's worth), pruned by the distance from their bounding box to each node.
+    fn descend(&self, q: &[[f64; 3]], best: &mut [f64]) {
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for qj in q {
+            for d in 0..3 {
+                lo[d] = lo[d].min(qj[d]);
+                hi[d] = hi[d].max(qj[d]);
+            }
+        }
+        let mut bound = best.iter().fold(0.0f64, |a, &b| a.max(b));
+        let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
+        stack.push((0, 0.0));
+        while let Some((ni, lower)) = stack.pop() {
+            if lower >= bound {
+                continue;
+            }
+            let node = &self.nodes[ni as usize];
+            if node.leaf {
+                bound = self.scan_leaf(node, q, best);
+            } else {
+                self.push_children(node, &lo, &hi, &mut stack);
+            }
+        }
+    }
+
+    /// Pushes the children of `node` with their gaps to the box [lo, hi], the nearer one last (popped first).
+    fn push_children(&self, node: &Node, lo: &[f64; 3], hi: &[f64; 3], stack: &mut Vec<(u32, f64)>) {
+        let (l, r) = (node.a, node.b);
+        let dl = box_gap_sq(lo, hi, &self.nodes[l as usize]);
+        let dr = box_gap_sq(lo, hi, &self.nodes[r as usize]);
+        if dl < dr {
+            stack.extend([(r, dr), (l, dl)]);
+        } else {
+            stack.extend([(l, dl), (r, dr)]);
+        }
+    }
     /// Lowers each query's best squared distance by the points of leaf `node`, skipping queries that the
     /// leaf's box cannot improve; returns the largest best.
     fn scan_leaf(&self, node: &Node, q: &[[f64; 3]], best: &mut [f64]) -> f64 {
@@ -152,12 +246,26 @@ fn point_gap_sq(q: &[f64; 3], node: &Node) -> f64 {
     box_gap_sq(q, q, node)
 }
 
+/// m·p + c.
+fn moved(m: &Matrix3<f64>, c: &Vector3<f64>, p: [f64; 3]) -> [f64; 3] {
+    let row = |r: usize| m[(r, 0)] * p[0] + m[(r, 1)] * p[1] + m[(r, 2)] * p[2] + c[r];
+    [row(0), row(1), row(2)]
+}
+
+fn dist_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+    x * x + y * y + z * z
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    type Motion = (Matrix3<f64>, Vector3<f64>);
 
     fn brute(points: &[Vector3<f64>], m: &Matrix3<f64>, c: &Vector3<f64>) -> f64 {
         points
@@ -167,6 +275,37 @@ mod tests {
                 points.iter().map(|x| (x - q).norm_squared()).fold(f64::INFINITY, f64::min).sqrt()
             })
             .sum()
+    }
+
+    /// Asserts that the tree's sum matches brute force for every motion.
+    fn check(points: &[Vector3<f64>], motions: &[Motion], what: &str) {
+        let tree = PointTree::new(points);
+        for (k, (m, c)) in motions.iter().enumerate() {
+            let (got, want) = (tree.sum_nearest(m, c), brute(points, m, c));
+            assert!((got - want).abs() <= 1e-12 * want.max(1.0), "{what}, motion {k}: {got} vs {want}");
+        }
+    }
+
+    /// Rotations with each axis-angle component ~ N(0, deg) and translations ~ N(0, mm) per axis.
+    fn motions(rng: &mut ChaCha8Rng, count: usize, deg: f64, mm: f64) -> Vec<Motion> {
+        let (rot, trans) = (Normal::new(0.0, deg.to_radians()).unwrap(), Normal::new(0.0, mm).unwrap());
+        (0..count)
+            .map(|_| {
+                let w = Vector3::from_fn(|_, _| rot.sample(rng));
+                (*Rotation3::new(w).matrix(), Vector3::from_fn(|_, _| trans.sample(rng)))
+            })
+            .collect()
+    }
+
+    /// Points in a shell 10 % thick around an ellipsoid with semi-axes 50, 35, 25 mm.
+    fn shell(rng: &mut ChaCha8Rng, n: usize) -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|_| {
+                let d = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0)).normalize();
+                let s = rng.random_range(0.9..1.0);
+                Vector3::new(50.0 * d.x * s, 35.0 * d.y * s, 25.0 * d.z * s)
+            })
+            .collect()
     }
 
     #[test]
@@ -185,6 +324,94 @@ mod tests {
                 let (got, want) = (tree.sum_nearest(&m, &c), brute(&points, &m, &c));
                 assert!((got - want).abs() <= 1e-9 * want.max(1.0), "n {n} scale {scale}: {got} vs {want}");
             }
+        }
+    }
+
+    #[test]
+    fn matches_brute_force_on_a_shell_for_good_bad_and_far_estimates() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let points = shell(&mut rng, 1500);
+        let mut all = vec![(Matrix3::identity(), Vector3::zeros())];
+        all.extend(motions(&mut rng, 12, 4.0, 8.0));
+        all.extend(motions(&mut rng, 6, 30.0, 60.0));
+        // Half-turns (a symmetric object's flip) and estimates a metre off.
+        all.extend(
+            motions(&mut rng, 3, 0.0, 5.0)
+                .into_iter()
+                .map(|(_, c)| (*Rotation3::new(Vector3::x() * 3.1).matrix(), c)),
+        );
+        all.extend(motions(&mut rng, 2, 20.0, 1000.0));
+        check(&points, &all, "shell");
+        assert!(PointTree::new(&points).grid().is_some());
+    }
+
+    #[test]
+    fn matches_brute_force_on_lattices_with_ties_and_repeats() {
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let lattice: Vec<Vector3<f64>> = (0..480)
+            .map(|i| Vector3::new((i % 10) as f64, ((i / 10) % 8) as f64, (i / 80) as f64) * 2.0)
+            .collect();
+        let repeated: Vec<Vector3<f64>> = lattice.iter().flat_map(|&p| [p; 3]).collect();
+        let mut all = motions(&mut rng, 8, 5.0, 2.0);
+        // Shifts by half a step put every query on a tie between lattice points; quarter turns about the
+        // lattice's axis map it onto itself but for its rim.
+        all.extend(
+            [Vector3::new(1.0, 0.0, 0.0), Vector3::new(1.0, 1.0, 1.0), Vector3::new(0.0, 0.0, -3.0)]
+                .map(|c| (Matrix3::identity(), c)),
+        );
+        all.push((
+            *Rotation3::new(Vector3::z() * std::f64::consts::FRAC_PI_2).matrix(),
+            Vector3::new(16.0, 0.0, 0.0),
+        ));
+        check(&lattice, &all, "lattice");
+        check(&repeated, &all, "lattice, each point thrice");
+    }
+
+    #[test]
+    fn matches_brute_force_on_flat_collinear_and_tiny_sets() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let square: Vec<Vector3<f64>> =
+            (0..400).map(|i| Vector3::new((i % 20) as f64 * 1.5, (i / 20) as f64 * 1.5, 0.0)).collect();
+        let disc: Vec<Vector3<f64>> = (0..400)
+            .map(|_| Vector3::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), 5.0))
+            .collect();
+        let line: Vec<Vector3<f64>> =
+            (0..300).map(|i| Vector3::new(1.0, 2.0, -1.0) * (i as f64 * 0.37)).collect();
+        let mut all_but_one = vec![Vector3::new(3.0, -2.0, 1.0); 60];
+        all_but_one.push(Vector3::new(4.0, -2.0, 1.0));
+        let few = shell(&mut rng, MIN_GRID_POINTS - 1);
+        let all = [motions(&mut rng, 6, 5.0, 4.0), motions(&mut rng, 3, 40.0, 30.0)].concat();
+        for (set, what) in [
+            (&square, "flat square grid"),
+            (&disc, "flat random disc"),
+            (&line, "collinear"),
+            (&all_but_one, "one point apart from many repeats"),
+            (&few, "below the grid's minimum"),
+            (&vec![Vector3::new(1.0, 2.0, 3.0)], "a single point"),
+            (&vec![Vector3::new(1.0, 2.0, 3.0), Vector3::new(-1.0, 0.5, 2.0)], "two points"),
+        ] {
+            check(set, &all, what);
+        }
+    }
+
+    #[test]
+    fn grid_is_built_only_for_enough_distinct_points() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        assert!(PointTree::new(&shell(&mut rng, MIN_GRID_POINTS)).grid().is_some());
+        assert!(PointTree::new(&shell(&mut rng, MIN_GRID_POINTS - 1)).grid().is_none());
+        assert!(PointTree::new(&vec![Vector3::new(1.0, 2.0, 3.0); 100]).grid().is_none());
+    }
+
+    #[test]
+    fn threads_racing_for_the_grid_agree_with_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let points = shell(&mut rng, 1000);
+        let (m, c) = motions(&mut rng, 1, 4.0, 8.0)[0];
+        let want = brute(&points, &m, &c);
+        let tree = PointTree::new(&points);
+        let (a, b) = rayon::join(|| tree.sum_nearest(&m, &c), || tree.sum_nearest(&m, &c));
+        for got in [a, b, tree.sum_nearest(&m, &c)] {
+            assert!((got - want).abs() <= 1e-12 * want, "{got} vs {want}");
         }
     }
 
