@@ -1,4 +1,5 @@
-//! Pose metrics: ADD, ADD-S (exact nearest neighbour by kd-tree), Proj2D, RE, TE, recalls and the VOCap AUC.
+//! Pose metrics: ADD, ADD-S (exact nearest neighbour by candidate grid and kd-tree), Proj2D, RE, TE, recalls
+//! and the VOCap AUC.
 //!
 //! The per-estimate errors follow the BOP toolkit's `pose_error.py` (`add`, `adi`, `proj`, `re`, `te`); the
 //! AUC follows the YCB-Video toolbox's VOCap rule (DESIGN.md, "Evaluation protocol"). Scoring a whole results

@@ -10,8 +10,10 @@
 //!   queries are taken a leaf at a time and share one traversal, pruned by the distance between their
 //!   bounding box and each node's box, each starting from the distance to its own vertex.
 //!
-//! `cargo bench --bench eval` (5,000 vertices, estimates within 4° and 8 mm): 4.2 ms for 20 estimates,
-//! 42 ns a vertex, against 17.3 ms with the kd-tree alone.
+//! `cargo bench --bench eval` (5,000-vertex models, estimates within about 4° and 8 mm), measured against
+//! the kd-tree alone in back-to-back runs: ADD-S of 20 estimates 4.1 ms (41 ns a vertex) against 17.2 ms,
+//! of 20 bad ones (up to 29° and 60 mm off) 20.8 ms against 31.6 ms; the grid costs 25 ms and about 1.6 MB
+//! a model; evaluating 15,000 estimates of 13 models takes 2.2 s on 2 threads against 7.8 s.
 
 use super::candidate_grid::CandidateGrid;
 use nalgebra::{Matrix3, Vector3};
