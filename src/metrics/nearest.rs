@@ -68,20 +68,23 @@ impl PointTree {
     }
 
     /// The sum over the points p of the distance from m·p + c to the nearest point of the set.
+    ///
+    /// Every query's distance is the same whichever structure answers it, and the sum runs in one fixed order,
+    /// so the result does not depend on whether the grid was ready.
     pub fn sum_nearest(&self, m: &Matrix3<f64>, c: &Vector3<f64>) -> f64 {
         let grid = self.grid();
         let mut total = 0.0;
-        let (mut miss_q, mut miss_best) = ([[0.0f64; 3]; LEAF], [0.0f64; LEAF]);
+        let mut best = [0.0f64; LEAF];
+        let (mut miss_at, mut miss_q, mut miss_best) = ([0usize; LEAF], [[0.0f64; 3]; LEAF], [0.0f64; LEAF]);
         for leaf in self.nodes.iter().filter(|n| n.leaf) {
             let mut misses = 0;
-            for i in leaf.a as usize..leaf.b as usize {
+            for (j, i) in (leaf.a as usize..leaf.b as usize).enumerate() {
                 let p = [self.xs[i], self.ys[i], self.zs[i]];
                 let q = moved(m, c, p);
-                let best = grid.map_or(f64::INFINITY, |g| g.nearest_sq(&q));
-                if best < f64::INFINITY {
-                    total += best.sqrt();
-                } else {
+                best[j] = grid.map_or(f64::INFINITY, |g| g.nearest_sq(&q));
+                if best[j] == f64::INFINITY {
                     // The tree's search starts from the distance to the query's own vertex.
+                    miss_at[misses] = j;
                     miss_q[misses] = q;
                     miss_best[misses] = dist_sq(&q, &p);
                     misses += 1;
@@ -89,8 +92,11 @@ impl PointTree {
             }
             if misses > 0 {
                 self.descend(&miss_q[..misses], &mut miss_best[..misses]);
-                total += miss_best[..misses].iter().map(|b| b.sqrt()).sum::<f64>();
+                for (&j, &b) in miss_at[..misses].iter().zip(&miss_best[..misses]) {
+                    best[j] = b;
+                }
             }
+            total += best[..(leaf.b - leaf.a) as usize].iter().map(|b| b.sqrt()).sum::<f64>();
         }
         total
     }
@@ -415,6 +421,22 @@ mod tests {
         for got in [a, b, tree.sum_nearest(&m, &c)] {
             assert!((got - want).abs() <= 1e-12 * want, "{got} vs {want}");
         }
+    }
+
+    #[test]
+    fn the_sum_is_bitwise_the_same_with_and_without_the_grid() {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let points = shell(&mut rng, 1200);
+        let with_grid = PointTree::new(&points);
+        assert!(with_grid.grid().is_some());
+        let tree_only = PointTree::new(&points);
+        // As while another thread builds the grid: every query goes to the kd-tree.
+        tree_only.building.store(true, Ordering::Release);
+        for (m, c) in [motions(&mut rng, 6, 4.0, 8.0), motions(&mut rng, 3, 30.0, 60.0)].concat() {
+            let (a, b) = (with_grid.sum_nearest(&m, &c), tree_only.sum_nearest(&m, &c));
+            assert_eq!(a.to_bits(), b.to_bits(), "{a} vs {b}");
+        }
+        assert!(tree_only.grid.get().is_none());
     }
 
     #[test]
