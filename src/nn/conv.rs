@@ -318,7 +318,8 @@ impl Module for Conv2d {
 }
 
 /// `y [B, C, H, W] + b [C]` per channel. On the CPU (f32/f64) a custom op whose bias gradient is one pass of
-/// per-channel sums (candle's broadcast-add backward reduces over strided dimensions, ~40 ms per ResNet step).
+/// per-channel sums (candle's broadcast-add backward, a strided reduction, took about 2.5 % of a ResNet34 step
+/// in a profile).
 fn add_channel_bias(y: &Tensor, b: &Tensor) -> Result<Tensor> {
     let fast = y.device().is_cpu() && matches!(y.dtype(), DType::F32 | DType::F64) && y.dtype() == b.dtype();
     if !fast {
