@@ -38,6 +38,8 @@ const CASES: &[([usize; 4], usize, usize, usize, usize)] = &[
     ([2, 2, 9, 8], 2, 7, 2, 3), // torchvision's 7×7/s2/p3 stem
     ([2, 3, 6, 6], 4, 1, 2, 0), // 1×1/s2 downsample
     ([1, 2, 5, 6], 3, 3, 2, 1), // 3×3/s2/p1 block entry
+    ([2, 2, 1, 1], 3, 3, 1, 1), // 3×3 same on 1×1 (layer4 of a small crop)
+    ([1, 2, 2, 3], 2, 5, 1, 2), // 5×5 same, kernel larger than the image
 ];
 
 #[test]

@@ -165,6 +165,10 @@ pub(crate) fn im2col_into<T: Elem>(x: &[T], g: &ConvGeometry, cols: &mut [T]) {
         let (lo, hi) = g.valid_x(j);
         for b in 0..g.b {
             let plane = &x[(b * g.c + c) * hw..][..hw];
+            if g.stride == 1 && g.ho == g.h && g.wo == g.w {
+                shifted_plane(plane, g, i, j, (lo, hi), &mut row[b * l..][..l]);
+                continue;
+            }
             for oy in 0..g.ho {
                 let dst = &mut row[b * l + oy * g.wo..][..g.wo];
                 let Some(iy) = g.in_y(oy, i) else {
@@ -184,6 +188,41 @@ pub(crate) fn im2col_into<T: Elem>(x: &[T], g: &ConvGeometry, cols: &mut [T]) {
             }
         }
     });
+}
+
+/// One image's row `(c, i, j)` of the column matrix of a stride-1 "same" convolution: the input plane shifted
+/// by (i − pad, j − pad), with zeros where the shift leaves the image. One contiguous copy, then the rows and
+/// columns that came from outside the image are zeroed (much faster than a copy per output row).
+fn shifted_plane<T: Elem>(
+    plane: &[T],
+    g: &ConvGeometry,
+    i: usize,
+    j: usize,
+    cols: (usize, usize),
+    dst: &mut [T],
+) {
+    let (h, w, hw) = (g.h, g.w, g.h * g.w);
+    let shift = (i * w + j) as isize - (g.pad * w + g.pad) as isize;
+    let first = (-shift).clamp(0, hw as isize) as usize;
+    let last = (hw as isize - shift).clamp(first as isize, hw as isize) as usize;
+    dst[..first].fill(T::ZERO);
+    if first < last {
+        let src = (first as isize + shift) as usize..(last as isize + shift) as usize;
+        dst[first..last].copy_from_slice(&plane[src]);
+    }
+    dst[last..].fill(T::ZERO);
+    // Output rows whose input row lies outside the image: oy + i < pad or oy + i ≥ h + pad.
+    let rows_above = g.pad.saturating_sub(i).min(h);
+    let rows_below = (i + h).saturating_sub(h + g.pad).min(h);
+    dst[..rows_above * w].fill(T::ZERO);
+    dst[(h - rows_below) * w..].fill(T::ZERO);
+    let (lo, hi) = cols;
+    if lo > 0 || hi < w {
+        for row in dst.chunks_mut(w) {
+            row[..lo].fill(T::ZERO);
+            row[hi..].fill(T::ZERO);
+        }
+    }
 }
 
 /// The adjoint of [`im2col_into`]: sums a column matrix into the contiguous NCHW tensor `x` `[b, c, h, w]`
