@@ -159,18 +159,15 @@ fn pytorch_baseline(
     if !out.status.success() {
         anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
-    let number_after = |line: &str, key: &str| -> Option<f64> {
-        line.split(key).nth(1)?.split_whitespace().next()?.trim_end_matches([';', ',']).parse().ok()
+    let first_number = |line: &str, prefix: &str| -> Option<f64> {
+        line.strip_prefix(prefix)?.split_whitespace().next()?.trim_end_matches(';').parse().ok()
     };
     for line in text.lines() {
-        if let Some(rest) = line.strip_prefix("eval batch 1: ") {
-            if let Some(ms) = rest.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()) {
-                println!("eval batch 1: dprost {eval_ms:.1} ms, PyTorch {ms:.1} ms ({:.2}×)", eval_ms / ms);
-            }
-            continue;
+        if let Some(ms) = first_number(line, "eval batch 1: ") {
+            println!("eval batch 1: dprost {eval_ms:.1} ms, PyTorch {ms:.1} ms ({:.2}×)", eval_ms / ms);
         }
         for &(b, rate) in ours {
-            if let Some(torch) = number_after(line, &format!("batch {b}: ")) {
+            if let Some(torch) = first_number(line, &format!("batch {b}: ")) {
                 println!(
                     "batch {b}: dprost {rate:.2} samples/s, PyTorch {torch:.2} samples/s: PyTorch is {:.2}× faster",
                     torch / rate

@@ -417,7 +417,7 @@ fn ceil_non_negative(x: f64) -> usize {
 }
 
 /// The componentwise minimum and maximum.
-fn bounds(points: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
+pub(super) fn bounds(points: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for p in points {
         for d in 0..3 {
@@ -434,7 +434,7 @@ fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 }
 
 /// |a − b|².
-fn dist_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+pub(super) fn dist_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
     x * x + y * y + z * z
 }

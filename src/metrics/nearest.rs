@@ -15,7 +15,7 @@
 //! of 20 bad ones (up to 29° and 60 mm off) 20.8 ms against 31.6 ms; the grid costs 25 ms and about 1.6 MB
 //! a model; evaluating 15,000 estimates of 13 models takes 2.2 s on 2 threads against 7.8 s.
 
-use super::candidate_grid::CandidateGrid;
+use super::candidate_grid::{bounds, dist_sq, CandidateGrid};
 use nalgebra::{Matrix3, Vector3};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
@@ -161,13 +161,7 @@ impl PointTree {
     /// Lowers each query's best squared distance to that of its nearest point, in one traversal shared by
     /// the queries (at most a leaf's worth), pruned by the distance from their bounding box to each node.
     fn descend(&self, q: &[[f64; 3]], best: &mut [f64]) {
-        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-        for qj in q {
-            for d in 0..3 {
-                lo[d] = lo[d].min(qj[d]);
-                hi[d] = hi[d].max(qj[d]);
-            }
-        }
+        let (lo, hi) = bounds(q);
         let mut bound = best.iter().fold(0.0f64, |a, &b| a.max(b));
         let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
         stack.push((0, 0.0));
@@ -218,13 +212,7 @@ impl PointTree {
 
 /// Builds the subtree over `pts` (which start at index `offset` of the whole set) and returns its node id.
 fn build(pts: &mut [[f64; 3]], offset: usize, nodes: &mut Vec<Node>) -> u32 {
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for p in pts.iter() {
-        for d in 0..3 {
-            lo[d] = lo[d].min(p[d]);
-            hi[d] = hi[d].max(p[d]);
-        }
-    }
+    let (lo, hi) = bounds(pts);
     let id = nodes.len() as u32;
     nodes.push(Node { lo, hi, a: offset as u32, b: (offset + pts.len()) as u32, leaf: true });
     if pts.len() > LEAF {
@@ -258,11 +246,6 @@ fn point_gap_sq(q: &[f64; 3], node: &Node) -> f64 {
 fn moved(m: &Matrix3<f64>, c: &Vector3<f64>, p: [f64; 3]) -> [f64; 3] {
     let row = |r: usize| m[(r, 0)] * p[0] + m[(r, 1)] * p[1] + m[(r, 2)] * p[2] + c[r];
     [row(0), row(1), row(2)]
-}
-
-fn dist_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-    x * x + y * y + z * z
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@
 //! On other devices or dtypes the same function is composed of stock ops.
 
 use super::activation::{relu, relu_grad};
-use super::kernels::Elem;
+use super::kernels::{nchw, pair_sum, planes, Elem};
 use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, ModuleT, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -136,27 +136,6 @@ impl Tail<'_> {
     }
 }
 
-/// Independent accumulators of the f64 reductions (so they vectorise instead of waiting on one sum).
-const LANES: usize = 8;
-
-/// Σ f(a, b) over pairs of two equally long slices, accumulated in f64 over [`LANES`] partial sums.
-fn pair_sum<T: Elem>(a: &[T], b: &[T], f: impl Fn(f64, f64) -> f64) -> f64 {
-    let mut acc = [0f64; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, &y)| f(x.into(), y.into())).sum();
-    for (xa, xb) in ca.zip(cb) {
-        for ((s, &x), &y) in acc.iter_mut().zip(xa).zip(xb) {
-            *s += f(x.into(), y.into());
-        }
-    }
-    acc.iter().sum::<f64>() + tail
-}
-
-/// The planes of channel `ch` in a contiguous `[b, c, hw]` buffer.
-fn planes<T>(x: &[T], ch: usize, (b, c, hw): (usize, usize, usize)) -> impl Iterator<Item = &[T]> {
-    (0..b).map(move |n| &x[(n * c + ch) * hw..][..hw])
-}
-
 /// Per-channel mean and biased variance → `[2, C]`, in one pass accumulated in f64 about the channel's first
 /// value (so the variance keeps its precision when the mean is large).
 struct ChannelStats;
@@ -193,11 +172,6 @@ impl candle_core::CustomOp1 for ChannelStats {
         let out = float_dispatch!(s, "batch-norm", |T| Self::run(T::slice(s, l, "batch-norm")?, dims));
         Ok((out, Shape::from((2, dims.1))))
     }
-}
-
-fn nchw(l: &Layout) -> Result<(usize, usize, usize)> {
-    let (b, c, h, w) = l.shape().dims4()?;
-    Ok((b, c, h * w))
 }
 
 /// Per-channel constants of the normaliser, read from the `[4 or more, C]` auxiliary tensor
@@ -248,6 +222,7 @@ impl BnTail {
                     }
                 }
             }
+            // A second pass over the plane while it is in cache (folding it into the loops above measured slower).
             if self.relu {
                 for d in dst.iter_mut() {
                     *d = if *d > T::ZERO { *d } else { T::ZERO };

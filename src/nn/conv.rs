@@ -3,8 +3,8 @@
 //! On other devices or dtypes [`conv2d`] falls back to candle's own `conv2d`.
 
 use super::kernels::{
-    col2im_into, im2col_into, matmul_into, to_batch_major, to_channel_major, ConvGeometry, Elem, MatMut,
-    MatRef,
+    col2im_into, im2col_into, matmul_into, nchw, pair_sum, planes, to_batch_major, to_channel_major,
+    ConvGeometry, Elem, MatMut, MatRef,
 };
 use crate::custom_op::float_dispatch;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
@@ -76,9 +76,7 @@ impl ConvOp {
         }
         let mut out = vec![T::ZERO; g.b * o * l];
         let x_chunk = cb * g.c * g.h * g.w;
-        let tmp_len = if cb > 1 { o * cb * l } else { 0 };
-        T::with_scratch(k * cb * l + tmp_len, |scratch| {
-            let (cols, tmp) = scratch.split_at_mut(k * cb * l);
+        with_chunk_scratch(g, o, |cols, tmp| {
             for (xc, yc) in x.chunks(x_chunk).zip(out.chunks_mut(cb * o * l)) {
                 let cg = g.with_batch(yc.len() / (o * l));
                 let n = cg.n();
@@ -94,6 +92,17 @@ impl ConvOp {
         });
         out
     }
+}
+
+/// Runs `f` on one chunk's scratch buffers (reused per thread): the column matrix `[k, cb·L]` and, when a
+/// chunk holds several images, room for a channel-major copy of its `[cb, O, L]` output or output gradient.
+fn with_chunk_scratch<T: Elem>(g: &ConvGeometry, o: usize, f: impl FnOnce(&mut [T], &mut [T])) {
+    let (cols, cb) = (g.k() * g.chunk() * g.l(), g.chunk());
+    let reorder = if cb > 1 { o * cb * g.l() } else { 0 };
+    T::with_scratch(cols + reorder, |scratch| {
+        let (c, r) = scratch.split_at_mut(cols);
+        f(c, r)
+    });
 }
 
 /// The chunk of the output gradient `[cb, O, L]` as the `[O, cb·L]` matrix the gradients multiply with:
@@ -158,9 +167,7 @@ impl ConvInputGrad {
             return vec![T::ZERO; g.b * g.c * g.h * g.w];
         }
         let mut dx = vec![T::ZERO; g.b * g.c * g.h * g.w];
-        let buf_len = if cb > 1 { o * cb * l } else { 0 };
-        T::with_scratch(k * cb * l + buf_len, |scratch| {
-            let (cols, buf) = scratch.split_at_mut(k * cb * l);
+        with_chunk_scratch(g, o, |cols, buf| {
             for (gc, xc) in gy.chunks(cb * o * l).zip(dx.chunks_mut(cb * g.c * g.h * g.w)) {
                 let cg = g.with_batch(gc.len() / (o * l));
                 let n = cg.n();
@@ -211,9 +218,7 @@ impl ConvWeightGrad {
             return vec![T::ZERO; o * k];
         }
         let mut gw = vec![T::ZERO; o * k];
-        let buf_len = if cb > 1 { o * cb * l } else { 0 };
-        T::with_scratch(k * cb * l + buf_len, |scratch| {
-            let (cols, buf) = scratch.split_at_mut(k * cb * l);
+        with_chunk_scratch(g, o, |cols, buf| {
             let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
             for (i, (xc, gc)) in chunks.enumerate() {
                 let cg = g.with_batch(gc.len() / (o * l));
@@ -384,14 +389,10 @@ impl CustomOp2 for ChannelBias {
 struct ChannelSum;
 
 impl ChannelSum {
-    fn run<T: Elem>(g: &[T], (b, c, hw): (usize, usize, usize)) -> Vec<T> {
-        (0..c)
+    fn run<T: Elem>(g: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+        (0..dims.1)
             .into_par_iter()
-            .map(|ch| {
-                let total: f64 =
-                    (0..b).map(|n| g[(n * c + ch) * hw..][..hw].iter().map(|&v| v.into()).sum::<f64>()).sum();
-                T::from_f64(total)
-            })
+            .map(|ch| T::from_f64(planes(g, ch, dims).map(|p| pair_sum(p, p, |v, _| v)).sum()))
             .collect()
     }
 }
@@ -402,11 +403,8 @@ impl CustomOp1 for ChannelSum {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = l.shape().dims4()?;
-        let out = float_dispatch!(s, "conv2d bias", |T| Self::run(
-            T::slice(s, l, "conv2d bias bwd")?,
-            (b, c, h * w)
-        ));
-        Ok((out, Shape::from(c)))
+        let dims = nchw(l)?;
+        let out = float_dispatch!(s, "conv2d bias", |T| Self::run(T::slice(s, l, "conv2d bias bwd")?, dims));
+        Ok((out, Shape::from(dims.1)))
     }
 }

@@ -74,6 +74,33 @@ macro_rules! elem {
 elem!(f32, F32, f32::NEG_INFINITY);
 elem!(f64, F64, f64::NEG_INFINITY);
 
+/// Independent accumulators of the f64 reductions (so they vectorise instead of waiting on one sum).
+const LANES: usize = 8;
+
+/// Σ f(a, b) over pairs of two equally long slices, accumulated in f64 over [`LANES`] partial sums.
+pub(crate) fn pair_sum<T: Elem>(a: &[T], b: &[T], f: impl Fn(f64, f64) -> f64) -> f64 {
+    let mut acc = [0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(&x, &y)| f(x.into(), y.into())).sum();
+    for (xa, xb) in ca.zip(cb) {
+        for ((s, &x), &y) in acc.iter_mut().zip(xa).zip(xb) {
+            *s += f(x.into(), y.into());
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// The planes of channel `ch` in a contiguous `[b, c, hw]` buffer.
+pub(crate) fn planes<T>(x: &[T], ch: usize, (b, c, hw): (usize, usize, usize)) -> impl Iterator<Item = &[T]> {
+    (0..b).map(move |n| &x[(n * c + ch) * hw..][..hw])
+}
+
+/// `(batch, channels, height·width)` of a 4-D layout.
+pub(crate) fn nchw(l: &Layout) -> Result<(usize, usize, usize)> {
+    let (b, c, h, w) = l.shape().dims4()?;
+    Ok((b, c, h * w))
+}
+
 /// The geometry of a 2-D convolution (dilation 1, one group) on NCHW input.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct ConvGeometry {
