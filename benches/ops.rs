@@ -13,9 +13,9 @@ mod common;
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor, Var};
-use dprost::grid::{object_grid, object_grid_stock, rays};
-use dprost::loss::{grid_matching, grid_matching_from_pose, grid_matching_stock};
-use dprost::projector::{project, project_from_pose, ProjectorKind, Volume, DEFAULT_TAU};
+use dprost::ops::grid::{object_grid, object_grid_stock, rays};
+use dprost::ops::loss::{grid_matching, grid_matching_from_pose, grid_matching_stock};
+use dprost::ops::projector::{project, project_from_pose, ProjectorKind, Volume, DEFAULT_TAU};
 
 const SIZE: usize = 128;
 const N_Z: usize = 64;

@@ -6,7 +6,7 @@ mod common;
 #[global_allocator]
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
-use dprost::pose::{Intrinsics, Pose};
+use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::{render, render_depth, Light, PreparedMesh, RenderTarget};
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::LM_INTRINSICS;

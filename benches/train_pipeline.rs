@@ -17,12 +17,12 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use dprost::config::{Backbone, LossConfig, ModelConfig, SplitConfig, TrainConfig};
 use dprost::data::{make_batch, plan_epoch, BatchTensors, Loader, TrainingSet};
-use dprost::grid::{object_grid, rays};
+use dprost::ops::grid::{object_grid, rays};
 use dprost::model::init::seeded_var_builder;
 use dprost::model::loss::cascade_loss;
 use dprost::model::{Cascade, Renderer};
 use dprost::nn::adam::{Adam, AdamConfig};
-use dprost::projector::{project, ProjectorKind, Volume};
+use dprost::ops::projector::{project, ProjectorKind, Volume};
 use std::sync::Arc;
 use std::time::Instant;
 

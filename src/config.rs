@@ -1,10 +1,13 @@
-//! The training configuration: a JSON schema whose defaults are the paper's settings (DESIGN.md, "Training
-//! defaults"), `--set key.path=value` overrides, validation with errors that name the key, and the resolved
+//! The training configuration: a JSON schema whose defaults are the paper's settings (§4.2 and the authors'
+//! config), `--set key.path=value` overrides, validation with errors that name the key, and the resolved
 //! config that a run directory keeps.
 //!
 //! Every level rejects unknown keys, naming the full dotted path of the key.
 
+use crate::bop::GtBox;
 use crate::error::{Error, Result};
+use crate::nn::resnet::Stem;
+use crate::util::hash::fnv1a64;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -47,7 +50,7 @@ pub struct DataConfig {
     /// Instances whose visible fraction is below this are skipped.
     pub min_visib_fract: f64,
     /// Which GT box the noisy training box starts from.
-    pub box_source: BoxSource,
+    pub box_source: GtBox,
     /// Standard deviation of the Gaussian noise on each box corner, as a fraction of the box's w (x) or h (y).
     pub box_noise: f64,
     /// Side of the square zoom-in, as a multiple of max(w, h) of the box.
@@ -79,16 +82,6 @@ pub struct ImageList {
     /// The scene of a list of plain image ids (LM: the object id); unused for `SS/IIIIII` lists.
     #[serde(default)]
     pub scene: Option<u32>,
-}
-
-/// The GT box that training boxes are drawn around.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BoxSource {
-    /// The amodal box of the whole projected object (`bbox_obj`).
-    BboxObj,
-    /// The box of the visible part (`bbox_visib`).
-    BboxVisib,
 }
 
 /// Photometric augmentation of a crop; each factor is drawn uniformly from [1 − a, 1 + a].
@@ -139,24 +132,15 @@ pub enum Backbone {
     Resnet18,
 }
 
-/// The backbone's first convolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Stem {
-    /// The official code's 3×3, stride 2, padding 2 convolution with bias, randomly initialised.
-    Official3x3,
-    /// torchvision's 7×7, stride 2, padding 3 convolution without bias.
-    Torchvision7x7,
-}
-
-/// The renderer of the reference at the current pose.
+/// What each stage renders at the current pose.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Projector {
-    /// The fused sample-and-z-buffer kernel over the reference feature.
+    /// The carved reference feature, by the projector (its fused kernel where the device has one).
     Fused,
-    /// The plain-ops projector over the reference feature.
-    Reference,
+    /// The carved reference feature, by the projector's plain-op twin (for comparisons; slower).
+    #[serde(alias = "reference")]
+    Plain,
     /// The mesh, rendered by the z-buffer rasteriser.
     Mesh,
 }
@@ -247,7 +231,7 @@ impl Default for DataConfig {
             n_real: 7,
             n_pbr: 7,
             min_visib_fract: 0.0,
-            box_source: BoxSource::BboxObj,
+            box_source: GtBox::BboxObj,
             box_noise: 0.1,
             crop_scale: 1.1,
             crop_size: 128,
@@ -333,7 +317,7 @@ impl DeviceSpec {
             "cpu" => Ok(DeviceSpec::Cpu),
             "cuda" => Ok(DeviceSpec::Cuda(0)),
             _ => text.strip_prefix("cuda:").and_then(|n| n.parse().ok()).map(DeviceSpec::Cuda).ok_or_else(
-                || Error::invalid(context, format!("`{text}` is not a device: expected cpu or cuda:N")),
+                || Error::config(context, format!("`{text}` is not a device: expected cpu or cuda:N")),
             ),
         }
     }
@@ -343,7 +327,7 @@ impl TrainConfig {
     /// Reads a config file, applies `overrides` ("key.path=value"), resolves relative paths against the
     /// file's folder and validates the result.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
-        let mut value: serde_json::Value = crate::fsutil::read_json(path)?;
+        let mut value: serde_json::Value = crate::util::fs::read_json(path)?;
         for o in overrides {
             apply_override(&mut value, o)?;
         }
@@ -360,7 +344,7 @@ impl TrainConfig {
         serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner();
-            Error::invalid(format!("{context}: key `{path}`"), inner.to_string())
+            Error::config(format!("{context}: key `{path}`"), inner.to_string())
         })
     }
 
@@ -386,7 +370,7 @@ impl TrainConfig {
 
     /// Checks ranges and consistency; errors name the key and the expected value.
     pub fn validate(&self) -> Result<()> {
-        let bad = |key: &str, msg: String| Err(Error::invalid(format!("config key `{key}`"), msg));
+        let bad = |key: &str, msg: String| Err(Error::config(format!("config key `{key}`"), msg));
         let d = &self.data;
         if d.n_real == 0 {
             return bad(
@@ -511,20 +495,15 @@ impl TrainConfig {
     }
 }
 
-/// 64-bit FNV-1a of `bytes`.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
-}
-
 /// Applies one "key.path=value" override to a config's JSON; the value is parsed as JSON, falling back to a
 /// string. Keys that the schema does not have are rejected naming the key.
 pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> {
     let ctx = format!("--set {text}");
     let (key, raw) =
-        text.split_once('=').ok_or_else(|| Error::invalid(&ctx, "expected key.path=value".to_string()))?;
+        text.split_once('=').ok_or_else(|| Error::config(&ctx, "expected key.path=value".to_string()))?;
     let key = key.trim();
     if key.is_empty() || key.split('.').any(str::is_empty) {
-        return Err(Error::invalid(&ctx, format!("`{key}` is not a dotted key path")));
+        return Err(Error::config(&ctx, format!("`{key}` is not a dotted key path")));
     }
     let schema = serde_json::to_value(TrainConfig::default()).unwrap_or_default();
     let mut known = &schema;
@@ -537,7 +516,7 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
                 .as_object()
                 .map(|m| m.keys().cloned().collect::<Vec<_>>().join(", "))
                 .unwrap_or_else(|| format!("none: `{here}` is not a section"));
-            Error::invalid(
+            Error::config(
                 &ctx,
                 format!("unknown config key `{}` (known keys here: {options})", so_far.join(".")),
             )
@@ -549,7 +528,7 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
     for (i, part) in parts.iter().enumerate() {
         let map = match node {
             serde_json::Value::Object(map) => map,
-            _ => return Err(Error::invalid(&ctx, format!("`{}` is not a section", parts[..i].join(".")))),
+            _ => return Err(Error::config(&ctx, format!("`{}` is not a section", parts[..i].join(".")))),
         };
         if i + 1 == parts.len() {
             map.insert(part.to_string(), value);

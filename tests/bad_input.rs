@@ -1,6 +1,6 @@
 //! Bad input as a new user would give it: each case is a clear error naming the file, line or field.
 
-mod support;
+use crate::support;
 
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};

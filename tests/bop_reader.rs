@@ -1,6 +1,6 @@
 //! The BOP reader on the bop_tiny fixture: models, PLY variants, splits, scenes, images, masks, lists.
 
-mod support;
+use crate::support;
 
 use dprost::bop::{read_detections, read_split_list, Dataset, ModelSet};
 use dprost::mesh::read_ply;

@@ -1,16 +1,16 @@
 //! Space carving against analytic and mesh ground truth, reference-view selection, the reference file.
 
-mod support;
+use crate::support;
 
 use dprost::bop::format::{GtInfo, SceneCamera, SceneGt, SceneGtInfo};
-use dprost::carve::{
+use dprost::reference::{
     carve, carve_silhouettes, geodesic_distance, select, voxel_center, Candidate, Interp, Silhouette, View,
     Volume,
 };
-use dprost::crop::{crop_intrinsics, square_box};
-use dprost::fsutil::read_json;
+use dprost::geometry::crop::{crop_intrinsics, square_box};
+use dprost::util::fs::read_json;
 use dprost::mesh::read_ply;
-use dprost::pose::{BBox, Intrinsics, Pose};
+use dprost::geometry::{BBox, Intrinsics, Pose};
 use dprost::reference::{reference_path, ReferenceFeature, ReferenceView};
 use nalgebra::{Matrix3, Vector3};
 
@@ -712,7 +712,7 @@ fn saving_into_an_unwritable_folder_is_an_error() {
 
 #[test]
 fn preview_shows_views_and_six_oriented_renders() {
-    use dprost::carve::preview::{preview, write_png};
+    use dprost::reference::preview::{preview, write_png};
     let (e, s) = (ellipsoid(), 32);
     let views: Vec<View> = (0..8)
         .map(|i| {
@@ -751,15 +751,15 @@ fn preview_shows_views_and_six_oriented_renders() {
 
 // ---------- from a BOP dataset, and the command line ----------
 
-fn small_opts(split: &str, n_ref: usize) -> dprost::carve::CarveOptions {
-    dprost::carve::CarveOptions { split: split.into(), n_ref, size: 32, crop_size: 64, ..Default::default() }
+fn small_opts(split: &str, n_ref: usize) -> dprost::reference::CarveOptions {
+    dprost::reference::CarveOptions { split: split.into(), n_ref, size: 32, crop_size: 64, ..Default::default() }
 }
 
 #[test]
 fn build_reference_on_bop_tiny() {
     use dprost::bop::Dataset;
     let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
-    let carved = dprost::carve::build_reference(&dataset, 1, &small_opts("train", 8)).expect("carve");
+    let carved = dprost::reference::build_reference(&dataset, 1, &small_opts("train", 8)).expect("carve");
     let f = &carved.feature;
     assert_eq!((f.obj_id, f.size, f.views.len(), carved.views.len()), (1, 32, 8, 8));
     assert!((f.radius - 69.206112).abs() < 1e-4);
@@ -779,14 +779,14 @@ fn build_reference_reports_bad_candidates() {
     use dprost::bop::Dataset;
     let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
     // In the test split the block is always partly hidden (visib_fract ≤ 0.62).
-    let err = dprost::carve::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
+    let err = dprost::reference::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
     assert!(err.contains("object 2 in split test") && err.contains("no reference candidate"), "{err}");
     // The duck is fully visible in the 4 test images: fewer than 8.
-    let err = dprost::carve::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
+    let err = dprost::reference::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
     assert!(err.contains("only 4") && err.contains("--n-ref"), "{err}");
-    let err = dprost::carve::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
+    let err = dprost::reference::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
     assert!(err.contains("object 9"), "{err}");
-    let err = dprost::carve::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err().to_string();
+    let err = dprost::reference::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err().to_string();
     assert!(err.contains("val"), "{err}");
 }
 

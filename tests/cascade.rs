@@ -9,8 +9,8 @@ use dprost::data::BatchTensors;
 use dprost::model::init::{seeded_values, seeded_var_builder};
 use dprost::model::loss::cascade_loss;
 use dprost::model::{Cascade, Renderer};
-use dprost::pose_ops::initial_translation;
-use dprost::projector::{ProjectorKind, Volume};
+use dprost::ops::pose::initial_translation;
+use dprost::ops::projector::{ProjectorKind, Volume};
 
 const SIZE: usize = 32;
 
@@ -129,7 +129,7 @@ fn detach_switch_cuts_the_gradient_between_stages() {
         .unwrap();
         let out = cascade.forward(&b_off, true).unwrap();
         let (_, t2) = &out.stages[1];
-        let gd = dprost::loss::grid_distance(t2, &b_off.t_gt).unwrap().sum_all().unwrap();
+        let gd = dprost::ops::loss::grid_distance(t2, &b_off.t_gt).unwrap().sum_all().unwrap();
         let grads = gd.backward().unwrap();
         let g1 = grads
             .get(var(&varmap, "stage0.trans_head.bias").as_tensor())

@@ -4,9 +4,9 @@
 use candle_core::{DType, Device};
 use candle_nn::VarMap;
 use dprost::config::TrainConfig;
-use dprost::train::checkpoint::{content_hash, CheckpointDir, Progress, Slot};
-use dprost::train::rng::{derived_rng, RngState};
-use dprost::train::run_dir::{MetricsRecord, RunDir, StageLoss};
+use dprost::run::checkpoint::{content_hash, CheckpointDir, Progress, Slot};
+use dprost::util::rng::{derived_rng, RngState};
+use dprost::run::run_dir::{MetricsRecord, RunDir, StageLoss};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -242,7 +242,7 @@ fn loss_curve_png_is_written() {
     let dir = tempfile::tempdir().unwrap();
     let recs: Vec<_> = (1..=20).map(train_record).collect();
     let path = dir.path().join("loss.png");
-    dprost::plot::write_loss_curve(&recs, &path).unwrap();
+    dprost::run::loss_curve::write_loss_curve(&recs, &path).unwrap();
     let img = image::open(&path).unwrap();
     assert_eq!((img.width(), img.height()), (800, 500));
 }

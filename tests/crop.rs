@@ -1,7 +1,7 @@
 //! Zoom-in: square boxes, K_crop against the resampler, black outside the image.
 
-use dprost::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
-use dprost::pose::{BBox, Intrinsics};
+use dprost::geometry::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
+use dprost::geometry::{BBox, Intrinsics};
 use image::{GrayImage, Luma, Rgb, RgbImage};
 use nalgebra::Vector3;
 

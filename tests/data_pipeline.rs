@@ -2,15 +2,15 @@
 //! split standing in for PBR): selection and hold-out, epoch plans, determinism across worker counts, box
 //! noise statistics, crop geometry and the batch tensors.
 
-mod support;
+use crate::support;
 
 use dprost::config::{DataConfig, ImageList, SplitConfig};
-use dprost::crop::{crop_intrinsics, square_box};
+use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::data::loader::Pool;
 use dprost::data::{
     make_batch, noisy_box, plan_epoch, plan_validation, BatchTensors, Loader, Source, TrainingSet,
 };
-use dprost::pose::BBox;
+use dprost::geometry::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::HashSet;
@@ -118,7 +118,7 @@ fn epoch_plan_visits_every_instance_once_with_pbr_fill() {
     let next = plan_epoch(&set, &cfg, 11, 1);
     assert_ne!(next[0].jobs, plans[0].jobs, "each epoch has its own order");
     let restored = plans[2].rng_after.restore().unwrap();
-    assert_eq!(dprost::train::rng::RngState::capture(&restored), plans[2].rng_after);
+    assert_eq!(dprost::util::rng::RngState::capture(&restored), plans[2].rng_after);
 }
 
 #[test]

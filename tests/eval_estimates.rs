@@ -1,6 +1,6 @@
 //! `evaluate` on bop_tiny: every recall and AUC of golden.json, the report files, and the CLI.
 
-mod support;
+use crate::support;
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, Scores, TargetSelection};

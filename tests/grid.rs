@@ -1,10 +1,10 @@
 //! Grid generator: geometry at the GT pose, depth-slab coverage, boxes off the image, gradients in R and t.
 
-mod support;
+use crate::support;
 use support::values;
 
 use candle_core::{DType, Device, Tensor};
-use dprost::grid::{depth_steps, object_grid, object_grid_stock, rays};
+use dprost::ops::grid::{depth_steps, object_grid, object_grid_stock, rays};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -2,27 +2,26 @@
 //! from GT boxes and both detection formats, batched refinement, the results CSV scored by
 //! `dprost eval --estimates`'s `evaluate` to the run's own report, per-stage rows, pictures, bad input.
 
-mod support;
+use crate::support;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::bop::Dataset;
 use dprost::config::{Backbone, Stem, TrainConfig};
-use dprost::crop::{crop_intrinsics, square_box};
+use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::data::BatchTensors;
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::trained::{checkpoint_file, run_checkpoint, TrainedRefiner};
-use dprost::inference::{
-    build_samples, evaluate_refiner, run, BoxSource, EvalRunConfig, GtBoxKind, RunOptions, RunReport,
-    RunReportOptions,
-};
+use dprost::bop::GtBox;
+use dprost::inference::{build_targets, run, BoxSource, RunOptions, RunReport, RunReportOptions};
+use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
 use dprost::inference::{PoseRefiner, RefineBatch};
 use dprost::model::{Cascade, Renderer};
-use dprost::train::checkpoint::Slot;
-use dprost::train::run_dir::RunDir;
+use dprost::run::checkpoint::Slot;
+use dprost::run::run_dir::RunDir;
 use dprost::train::trainer::{train, TrainOptions};
-use dprost::viz::pictures::PictureOptions;
+use dprost::pictures::PictureOptions;
 use std::path::Path;
 
 fn dataset() -> Dataset {
@@ -30,7 +29,7 @@ fn dataset() -> Dataset {
 }
 
 fn gt_boxes(noise: f64) -> BoxSource {
-    BoxSource::Gt { kind: GtBoxKind::Obj, noise, seed: 7 }
+    BoxSource::Gt { kind: GtBox::BboxObj, noise, seed: 7 }
 }
 
 fn config_for(boxes: BoxSource, pictures: usize) -> EvalRunConfig {
@@ -117,7 +116,7 @@ fn initial_pose_from_exact_gt_boxes_in_millimetres() {
     let split = ds.split("test").expect("split");
     let refiner = oracle(&ds, &[1, 2], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let samples =
-        build_samples(&ds, &split, &TargetSelection::Default, &[1, 2], &gt_boxes(0.0)).expect("samples");
+        build_targets(&ds, &split, &TargetSelection::Default, &[1, 2], &gt_boxes(0.0)).expect("samples");
     let output = run(&refiner, &ds, &split, samples, &RunOptions { batch_size: 5, ..RunOptions::default() })
         .expect("run");
     let k = split.scene(2).expect("scene").intrinsics(0).expect("K");
@@ -143,7 +142,7 @@ fn batch_size_does_not_change_the_poses() {
     let split = ds.split("test").expect("split");
     let refiner = oracle(&ds, &[1, 2], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let samples =
-        build_samples(&ds, &split, &TargetSelection::All, &[1, 2], &gt_boxes(0.1)).expect("samples");
+        build_targets(&ds, &split, &TargetSelection::All, &[1, 2], &gt_boxes(0.1)).expect("samples");
     let poses = |b: usize| {
         run(&refiner, &ds, &split, samples.clone(), &RunOptions { batch_size: b, ..RunOptions::default() })
             .expect("run")
@@ -157,8 +156,8 @@ fn gt_box_noise_is_seeded() {
     let ds = dataset();
     let split = ds.split("test").expect("split");
     let boxes = |noise: f64, seed: u64| {
-        let src = BoxSource::Gt { kind: GtBoxKind::Visib, noise, seed };
-        build_samples(&ds, &split, &TargetSelection::Default, &[1, 2], &src).expect("samples")
+        let src = BoxSource::Gt { kind: GtBox::BboxVisib, noise, seed };
+        build_targets(&ds, &split, &TargetSelection::Default, &[1, 2], &src).expect("samples")
     };
     assert_eq!(boxes(0.1, 3), boxes(0.1, 3));
     assert_ne!(boxes(0.1, 3), boxes(0.1, 4));
@@ -198,8 +197,8 @@ fn detections_in_both_formats_and_missing_ones_are_failures() {
             "2/2": [{"obj_id": 1, "bbox_est": [280, 80, 140, 170], "score": 0.7}]}"#,
     );
     let targets = TargetSelection::Default;
-    let a = build_samples(&ds, &split, &targets, &[1], &BoxSource::Detections(coco.clone())).expect("coco");
-    let b = build_samples(&ds, &split, &targets, &[1], &BoxSource::Detections(gdrn)).expect("gdrn");
+    let a = build_targets(&ds, &split, &targets, &[1], &BoxSource::Detections(coco.clone())).expect("coco");
+    let b = build_targets(&ds, &split, &targets, &[1], &BoxSource::Detections(gdrn)).expect("gdrn");
     assert_eq!(a, b);
     assert_eq!(a.len(), 4);
     assert_eq!(a[0].bbox.map(|b| b.w), Some(125.0));
@@ -225,7 +224,7 @@ fn bad_input_is_a_clear_error() {
         &unknown,
         r#"[{"scene_id": 2, "image_id": 0, "category_id": 99, "bbox": [1, 2, 30, 40], "score": 1}]"#,
     );
-    let err = build_samples(&ds, &split, &TargetSelection::Default, &[1], &BoxSource::Detections(unknown))
+    let err = build_targets(&ds, &split, &TargetSelection::Default, &[1], &BoxSource::Detections(unknown))
         .expect_err("unknown object")
         .to_string();
     assert!(err.contains("object 99") && err.contains("det.json"), "{err}");
@@ -247,7 +246,7 @@ fn bad_input_is_a_clear_error() {
     let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("stages").to_string();
     assert!(err.contains("--stages") && err.contains("2 stages"), "{err}");
 
-    let err = build_samples(&ds, &split, &TargetSelection::Default, &[1], &gt_boxes(-1.0))
+    let err = build_targets(&ds, &split, &TargetSelection::Default, &[1], &gt_boxes(-1.0))
         .expect_err("noise")
         .to_string();
     assert!(err.contains("--box-noise"), "{err}");
@@ -312,7 +311,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     varmap.load(&weights).expect("weights");
     let split = ds.split("test").expect("split");
     let samples =
-        build_samples(&ds, &split, &TargetSelection::Default, &[1, 2], &gt_boxes(0.1)).expect("samples");
+        build_targets(&ds, &split, &TargetSelection::Default, &[1, 2], &gt_boxes(0.1)).expect("samples");
     let k = split.scene(2).expect("scene").intrinsics(0).expect("K");
     let b = 3;
     let boxes: Vec<f32> = samples[..b]
@@ -471,7 +470,7 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
 
 #[test]
 fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
-    let config = dprost::demo::demo_config(&["optim.epochs=2".to_string()]).expect("demo config");
+    let config = dprost::workflow::demo::demo_config(&["optim.epochs=2".to_string()]).expect("demo config");
     assert_eq!(config.optim.epochs, 2);
     let root = config.data.root.canonicalize().ok();
     let demo = dprost::synth::default_demo_dir();
@@ -479,6 +478,6 @@ fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
     if let (Some(root), Ok(demo)) = (root, demo.canonicalize()) {
         assert_eq!(root, demo);
     }
-    let err = dprost::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key").to_string();
+    let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key").to_string();
     assert!(err.contains("nope"), "{err}");
 }

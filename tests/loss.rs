@@ -1,11 +1,11 @@
 //! GM, GD and PM losses: values against closed forms and independent sums, gradients by finite differences.
 
-mod support;
+use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::{DType, Tensor};
-use dprost::grid::{object_grid, rays};
-use dprost::loss::{
+use dprost::ops::grid::{object_grid, rays};
+use dprost::ops::loss::{
     grid_distance, grid_matching, grid_matching_from_pose, grid_matching_stock, point_matching,
 };
 use nalgebra::{Matrix3, Rotation3, Vector3};

@@ -1,9 +1,10 @@
 //! Per-estimate errors on bop_tiny against golden.json (BOP toolkit pose_error.py), to 1e-4 relative.
 
-mod support;
+use crate::support;
 
 use dprost::bop::{Dataset, ModelSet};
-use dprost::metrics::{add, adi, pose_errors, proj, re, read_results_csv, te, ModelPoints};
+use dprost::evaluation::read_results_csv;
+use dprost::metrics::{add, adi, pose_errors, proj, re, te, ModelPoints};
 use serde_json::Value;
 
 fn golden() -> Value {
@@ -33,7 +34,7 @@ fn per_estimate_errors_match_the_bop_toolkit() {
         );
         let gt_inst = &scene.instances(im_id).unwrap()[gt_id];
         assert_eq!(gt_inst.obj_id, obj_id);
-        let gt = dprost::pose::Pose::from_bop(&gt_inst.cam_R_m2c, &gt_inst.cam_t_m2c);
+        let gt = dprost::geometry::Pose::from_bop(&gt_inst.cam_R_m2c, &gt_inst.cam_t_m2c);
         let est = estimates.iter().find(|e| e.im_id == im_id && e.obj_id == obj_id).unwrap();
         assert_eq!(est.score, rec["score"].as_f64().unwrap());
         let mesh = ds.model(obj_id, ModelSet::Models).unwrap();
@@ -65,7 +66,7 @@ fn models_eval_vertices_give_the_same_errors_on_this_fixture() {
     let b = ModelPoints::new(&ds.model(2, ModelSet::ModelsEval).unwrap().vertices, "b").unwrap();
     let scene = ds.split("test").unwrap().scene(2).unwrap();
     let gt = &scene.instances(1).unwrap()[0];
-    let gt = dprost::pose::Pose::from_bop(&gt.cam_R_m2c, &gt.cam_t_m2c);
-    let est = dprost::pose::Pose { r: gt.r, t: gt.t + nalgebra::Vector3::new(1.0, 2.0, 3.0) };
+    let gt = dprost::geometry::Pose::from_bop(&gt.cam_R_m2c, &gt.cam_t_m2c);
+    let est = dprost::geometry::Pose { r: gt.r, t: gt.t + nalgebra::Vector3::new(1.0, 2.0, 3.0) };
     assert_eq!(adi(&a, &est, &gt), adi(&b, &est, &gt));
 }

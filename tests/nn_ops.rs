@@ -1,7 +1,7 @@
 //! The im2col convolution, the max-pool and the fused BatchNorm: gradients against central finite differences (f64) and values
 //! against candle's stock ops where those are right.
 
-mod support;
+use crate::support;
 
 use candle_core::{DType, Device, Module, ModuleT, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};

@@ -1,7 +1,6 @@
 //! The ResNet backbone and the stage network: parity with an independent NumPy implementation, torchvision
 //! names, identity heads, BatchNorm train/eval behaviour and pretrained-weight loading.
 
-mod support;
 
 use candle_core::{DType, Device, ModuleT, Tensor};
 use candle_nn::{VarBuilder, VarMap};

@@ -1,11 +1,11 @@
 //! 6-D rotations, the initial translation from a box and the cascade pose update.
 
-mod support;
+use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::Tensor;
-use dprost::pose_ops::{initial_translation, update_pose};
-use dprost::rotation::{matrix_to_rot6d, rot6d_to_matrix};
+use dprost::ops::pose::{initial_translation, update_pose};
+use dprost::ops::rotation::{matrix_to_rot6d, rot6d_to_matrix};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

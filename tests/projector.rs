@@ -1,12 +1,12 @@
 //! Projector: fused and reference agree (value and gradient), gradients by finite differences, an analytic
 //! ellipsoid, multi-object batches, boxes off the image and clear errors.
 
-mod support;
+use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::{DType, Device, Tensor};
-use dprost::grid::{object_grid, rays};
-use dprost::projector::{project, project_from_pose, ProjectorKind, Render, Volume, DEFAULT_TAU};
+use dprost::ops::grid::{object_grid, rays};
+use dprost::ops::projector::{project, project_from_pose, ProjectorKind, Render, Volume, DEFAULT_TAU};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,12 +1,12 @@
 //! The rasteriser against the independent renderer of `tests/fixtures/bop_tiny` (OpenGL masks at known
 //! poses and intrinsics), the BOP toolkit's `scene_gt_info` numbers, and analytic cases.
 
-mod support;
+use crate::support;
 
 use dprost::bop::format::{SceneCamera, SceneGt, SceneGtInfo};
-use dprost::fsutil::read_json;
+use dprost::util::fs::read_json;
 use dprost::mesh::{read_ply, Mesh};
-use dprost::pose::{Intrinsics, Pose};
+use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::{render, render_depth, Light, PreparedMesh, RenderTarget};
 use dprost::synth::gtinfo::instance_gt;
 use std::collections::BTreeMap;

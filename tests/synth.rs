@@ -3,7 +3,7 @@
 
 use dprost::bop::{read_split_list, Dataset, ModelSet, Scene};
 use dprost::mesh::read_ply;
-use dprost::pose::{Intrinsics, Pose};
+use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::{render, Light, PreparedMesh, RenderTarget};
 use dprost::synth::gtinfo::bbox;
 use dprost::synth::objects::ObjectSet;

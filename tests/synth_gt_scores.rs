@@ -2,7 +2,7 @@
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{evaluate, Estimate, EvalOptions, TargetSelection};
-use dprost::pose::Intrinsics;
+use dprost::geometry::Intrinsics;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{generate, SynthConfig};
 

@@ -3,13 +3,13 @@
 //! resumed ends with exactly the weights of an uninterrupted run; a NaN loss stops the run with a clear
 //! message and keeps the last good checkpoint; the run directory holds what it should.
 
-mod support;
+use crate::support;
 
 use candle_core::Device;
 use dprost::config::TrainConfig;
 use dprost::data::TrainingSet;
-use dprost::train::checkpoint::Slot;
-use dprost::train::run_dir::{MetricsRecord, RunDir, StageScore};
+use dprost::run::checkpoint::Slot;
+use dprost::run::run_dir::{MetricsRecord, RunDir, StageScore};
 use dprost::train::trainer::{checkpoint_weights, load_cascade, train, StopReason, TrainOptions};
 use dprost::train::validate::Validator;
 use std::path::Path;

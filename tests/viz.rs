@@ -1,13 +1,13 @@
 //! Pictures: contours drawn at a known pose lie on the silhouette boundary in the right colours, boundaries
 //! of analytic masks, 3-D boxes and the stage strip.
 
-mod support;
+use crate::support;
 
 use dprost::bop::{Dataset, ModelSet};
-use dprost::pose::{Intrinsics, Pose};
+use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::PreparedMesh;
-use dprost::viz::draw::box3d_corners;
-use dprost::viz::{
+use dprost::draw::primitives::box3d_corners;
+use dprost::draw::{
     boundary, contour_overlay, draw_box3d, planar_to_image, stage_strip, Overlay, BLUE, GREEN,
 };
 use image::{Rgb, RgbImage};

@@ -3,7 +3,7 @@
 use super::format::{DatasetCamera, ModelInfo, ModelsInfo, Target};
 use super::split::Split;
 use crate::error::{Error, Result};
-use crate::fsutil::read_json;
+use crate::util::fs::read_json;
 use crate::mesh::{read_ply, Mesh};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -44,14 +44,14 @@ impl Dataset {
     /// Opens the dataset at `root`: reads `models/models_info.json` and every `camera*.json` at the root.
     pub fn open(root: &Path) -> Result<Dataset> {
         if !root.is_dir() {
-            return Err(Error::invalid(
+            return Err(Error::missing(
                 root.display().to_string(),
                 "the dataset folder does not exist (expected a BOP dataset root with models/ and split folders)",
             ));
         }
         let info_path = root.join("models").join("models_info.json");
         if !info_path.is_file() {
-            return Err(Error::invalid(
+            return Err(Error::missing(
                 info_path.display().to_string(),
                 "missing: a BOP dataset root needs models/models_info.json",
             ));
@@ -59,9 +59,10 @@ impl Dataset {
         let models_info: ModelsInfo = read_json(&info_path)?;
         for (id, info) in &models_info {
             if !(info.diameter.is_finite() && info.diameter > 0.0) {
-                return Err(Error::invalid(
-                    format!("{}: object {id}: diameter", info_path.display()),
-                    format!("must be a positive number, found {}", info.diameter),
+                return Err(Error::malformed(
+                    &info_path,
+                    None,
+                    format!("object {id}: diameter: must be a positive number, found {}", info.diameter),
                 ));
             }
         }
@@ -90,7 +91,7 @@ impl Dataset {
     /// The `models_info.json` entry of `obj_id`.
     pub fn model_info(&self, obj_id: u32) -> Result<&ModelInfo> {
         self.models_info.get(&obj_id).ok_or_else(|| {
-            Error::invalid(
+            Error::data(
                 format!("object {obj_id}"),
                 format!(
                     "not listed in {} (known objects: {:?})",
@@ -120,7 +121,7 @@ impl Dataset {
         let path = self.model_path(obj_id, set);
         let mesh = read_ply(&path)?;
         if mesh.vertices.is_empty() {
-            return Err(Error::format(&path, None, "the model has no vertices"));
+            return Err(Error::malformed(&path, None, "the model has no vertices"));
         }
         let mesh = Arc::new(mesh);
         self.lock_meshes().insert((obj_id, set), mesh.clone());
@@ -131,7 +132,7 @@ impl Dataset {
         self.meshes.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    /// The object radius r = max vertex norm of the `models/` mesh, in mm (DESIGN.md's normalisation).
+    /// The object radius r = max vertex norm of the `models/` mesh, in mm (the model's normalisation).
     pub fn radius(&self, obj_id: u32) -> Result<f64> {
         Ok(self.model(obj_id, ModelSet::Models)?.radius())
     }

@@ -1,7 +1,7 @@
 //! 2-D detections in the two public forms: the BOP'22 COCO-style list and the GDR-Net/CDPN map.
 
 use crate::error::{Error, Result};
-use crate::pose::BBox;
+use crate::geometry::BBox;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -43,7 +43,7 @@ struct MapEntry {
 /// `{"SCENE/IM": [{obj_id, bbox_est, score}]}` (GDR-Net/CDPN). Boxes with w or h ≤ 0 are errors.
 pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let json = |source| Error::Json { path: path.to_path_buf(), source };
+    let json = |source| Error::json(path.to_path_buf(), source);
     let mut out = Vec::new();
     match bytes.iter().find(|b| !b.is_ascii_whitespace()) {
         Some(b'[') => {
@@ -63,10 +63,7 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
             for (key, entries) in map {
                 let parsed = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let (scene_id, im_id) = parsed.ok_or_else(|| {
-                    Error::invalid(
-                        format!("{}: key '{key}'", path.display()),
-                        "expected 'SCENE/IMAGE' (two integers)",
-                    )
+                    Error::malformed(path, None, format!("key '{key}': expected 'SCENE/IMAGE' (two integers)"))
                 })?;
                 for e in entries {
                     out.push(Detection {
@@ -80,7 +77,7 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
             }
         }
         _ => {
-            return Err(Error::format(
+            return Err(Error::malformed(
                 path,
                 Some(1),
                 "expected a JSON list (BOP'22 detections) or an object keyed by 'SCENE/IMAGE' (GDR-Net)",
@@ -88,9 +85,16 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
         }
     }
     if let Some(d) = out.iter().find(|d| !(d.bbox.w > 0.0 && d.bbox.h > 0.0)) {
-        return Err(Error::invalid(
-            format!("{}: scene {} image {} object {}", path.display(), d.scene_id, d.im_id, d.obj_id),
-            format!("box [x, y, w, h] needs w, h > 0, found {:?}", [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h]),
+        return Err(Error::malformed(
+            path,
+            None,
+            format!(
+                "scene {} image {} object {}: box [x, y, w, h] needs w, h > 0, found {:?}",
+                d.scene_id,
+                d.im_id,
+                d.obj_id,
+                [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h]
+            ),
         ));
     }
     Ok(out)

@@ -41,6 +41,27 @@ pub struct GtInfo {
     pub visib_fract: f64,
 }
 
+/// Which box of a [`GtInfo`] entry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GtBox {
+    /// `bbox_obj`: the amodal box of the whole projected object.
+    #[default]
+    BboxObj,
+    /// `bbox_visib`: the box of the visible part.
+    BboxVisib,
+}
+
+impl GtInfo {
+    /// The box `which` asks for, [x, y, w, h].
+    pub fn bbox(&self, which: GtBox) -> [f64; 4] {
+        match which {
+            GtBox::BboxObj => self.bbox_obj,
+            GtBox::BboxVisib => self.bbox_visib,
+        }
+    }
+}
+
 /// Writes a box as integers when every coordinate is whole, as the BOP toolkit does.
 fn integral_box<S: serde::Serializer>(b: &[f64; 4], s: S) -> Result<S::Ok, S::Error> {
     if b.iter().all(|v| v.fract() == 0.0 && v.abs() < 1e15) {

@@ -9,7 +9,7 @@ mod split_list;
 
 pub use dataset::{Dataset, ModelSet};
 pub use detections::{read_detections, Detection};
-pub use format::{GtInfo, GtInstance, ModelInfo, Target};
+pub use format::{GtBox, GtInfo, GtInstance, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};
 pub use split_list::read_split_list;

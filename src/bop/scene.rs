@@ -2,8 +2,8 @@
 
 use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
-use crate::fsutil::read_json;
-use crate::pose::Intrinsics;
+use crate::util::fs::read_json;
+use crate::geometry::Intrinsics;
 use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -22,7 +22,7 @@ impl Scene {
     pub(crate) fn open(dir: &Path, id: u32) -> Result<Scene> {
         let gt_path = dir.join("scene_gt.json");
         if !gt_path.is_file() {
-            return Err(Error::invalid(
+            return Err(Error::missing(
                 gt_path.display().to_string(),
                 "missing: every BOP scene needs scene_gt.json",
             ));
@@ -30,7 +30,7 @@ impl Scene {
         let gt: SceneGt = read_json(&gt_path)?;
         let cam_path = dir.join("scene_camera.json");
         if !cam_path.is_file() {
-            return Err(Error::invalid(
+            return Err(Error::missing(
                 cam_path.display().to_string(),
                 "missing: every BOP scene needs scene_camera.json",
             ));
@@ -41,18 +41,16 @@ impl Scene {
             if info_path.is_file() { Some(read_json(&info_path)?) } else { None };
         for (im_id, instances) in &gt {
             let entry = camera.get(im_id).ok_or_else(|| {
-                Error::invalid(
-                    cam_path.display().to_string(),
-                    format!("no entry for image {im_id} of scene_gt.json"),
-                )
+                Error::malformed(&cam_path, None, format!("no entry for image {im_id} of scene_gt.json"))
             })?;
             check_camera(&cam_path, *im_id, entry)?;
             if let Some(info) = &gt_info {
                 let n = info.get(im_id).map_or(0, Vec::len);
                 if n != instances.len() {
-                    return Err(Error::invalid(
-                        format!("{}: image {im_id}", info_path.display()),
-                        format!("{n} entries, but scene_gt.json lists {} instances", instances.len()),
+                    return Err(Error::malformed(
+                        &info_path,
+                        None,
+                        format!("image {im_id}: {n} entries, but scene_gt.json lists {} instances", instances.len()),
                     ));
                 }
             }
@@ -83,7 +81,7 @@ impl Scene {
     /// The `scene_gt_info.json` entries of image `im_id`; an error if the scene has no such file.
     pub fn gt_info(&self, im_id: u32) -> Result<&[GtInfo]> {
         let info = self.gt_info.as_ref().ok_or_else(|| {
-            Error::invalid(self.dir.join("scene_gt_info.json").display().to_string(), "missing")
+            Error::missing(self.dir.join("scene_gt_info.json").display().to_string(), "missing")
         })?;
         info.get(&im_id).map(Vec::as_slice).ok_or_else(|| self.no_image("scene_gt_info.json", im_id))
     }
@@ -93,7 +91,7 @@ impl Scene {
     }
 
     fn no_image(&self, file: &str, im_id: u32) -> Error {
-        Error::invalid(format!("{}: image {im_id}", self.dir.join(file).display()), "no such image id")
+        Error::data(format!("{}: image {im_id}", self.dir.join(file).display()), "no such image id")
     }
 
     /// The intrinsics of image `im_id` from `cam_K`.
@@ -119,7 +117,7 @@ impl Scene {
                 return Ok(path);
             }
         }
-        Err(Error::invalid(
+        Err(Error::missing(
             base.join(format!("{im_id:06}.png")).display().to_string(),
             "missing (also tried .jpg)",
         ))
@@ -128,7 +126,7 @@ impl Scene {
     /// The image size (width, height) from the header of the image's RGB file.
     pub fn image_size(&self, im_id: u32) -> Result<(u32, u32)> {
         let path = self.rgb_path(im_id)?;
-        image::image_dimensions(&path).map_err(|source| Error::Image { path, source })
+        image::image_dimensions(&path).map_err(|source| Error::image(path, source))
     }
 
     /// The depth map of image `im_id` in millimetres (16-bit PNG × depth_scale; 0 = no measurement).
@@ -139,7 +137,7 @@ impl Scene {
             DynamicImage::ImageLuma16(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
             DynamicImage::ImageLuma8(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
             other => {
-                return Err(Error::format(
+                return Err(Error::malformed(
                     &path,
                     None,
                     format!("a depth map must be a single-channel PNG, found {:?}", other.color()),
@@ -147,10 +145,10 @@ impl Scene {
             }
         };
         let (w, h) =
-            image::image_dimensions(&path).map_err(|source| Error::Image { path: path.clone(), source })?;
+            image::image_dimensions(&path).map_err(|source| Error::image(path.clone(), source))?;
         self.check_size(&path, im_id, (w, h))?;
         ImageBuffer::from_raw(w, h, raw)
-            .ok_or_else(|| Error::format(&path, None, "pixel count does not match size"))
+            .ok_or_else(|| Error::malformed(&path, None, "pixel count does not match size"))
     }
 
     /// The mask of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/` (amodal).
@@ -166,7 +164,7 @@ impl Scene {
     fn check_size(&self, path: &Path, im_id: u32, size: (u32, u32)) -> Result<()> {
         let expected = self.image_size(im_id)?;
         if size != expected {
-            return Err(Error::format(
+            return Err(Error::malformed(
                 path,
                 None,
                 format!(
@@ -184,9 +182,10 @@ fn check_camera(path: &Path, im_id: u32, entry: &CameraEntry) -> Result<()> {
     let ok =
         k[0] > 0.0 && k[4] > 0.0 && k[1] == 0.0 && k[3] == 0.0 && k[6] == 0.0 && k[7] == 0.0 && k[8] == 1.0;
     if !ok {
-        return Err(Error::invalid(
-            format!("{}: image {im_id}: cam_K", path.display()),
-            format!("expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0, found {k:?}"),
+        return Err(Error::malformed(
+            path,
+            None,
+            format!("image {im_id}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0, found {k:?}"),
         ));
     }
     Ok(())
@@ -194,7 +193,7 @@ fn check_camera(path: &Path, im_id: u32, entry: &CameraEntry) -> Result<()> {
 
 fn open_image(path: &Path) -> Result<DynamicImage> {
     if !path.is_file() {
-        return Err(Error::invalid(path.display().to_string(), "missing"));
+        return Err(Error::missing(path.display().to_string(), "missing"));
     }
-    image::open(path).map_err(|source| Error::Image { path: path.to_path_buf(), source })
+    image::open(path).map_err(|source| Error::image(path.to_path_buf(), source))
 }

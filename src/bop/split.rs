@@ -3,7 +3,7 @@
 use super::format::GtInfo;
 use super::scene::Scene;
 use crate::error::{Error, Result};
-use crate::pose::Pose;
+use crate::geometry::Pose;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -48,7 +48,7 @@ impl Split {
                         .collect()
                 })
                 .unwrap_or_default();
-            return Err(Error::invalid(
+            return Err(Error::data(
                 dir.display().to_string(),
                 format!("split '{name}' does not exist (folders here: {known:?})"),
             ));
@@ -88,7 +88,7 @@ impl Split {
             return Ok(scene.clone());
         }
         if self.scene_ids.binary_search(&scene_id).is_err() {
-            return Err(Error::invalid(
+            return Err(Error::data(
                 format!("{}: scene {scene_id}", self.dir.display()),
                 format!("no folder {scene_id:06} in split '{}' (scenes: {:?})", self.name, self.scene_ids),
             ));

@@ -20,7 +20,7 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<(u32
             continue;
         }
         let bad = |what: &str| {
-            Error::format(
+            Error::malformed(
                 path,
                 Some(i + 1),
                 format!("'{line}': {what} (expected 'SS/IIIIII' or a plain image id)"),

@@ -1,10 +1,10 @@
-//! `dprost carve`: space-carve reference features (issue 5) and write a preview of each.
+//! `dprost carve`: space-carve reference features and write a preview of each.
 
 use anyhow::Context;
 use clap::Args;
 use dprost::bop::Dataset;
-use dprost::carve::preview::{preview, write_png};
-use dprost::carve::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
+use dprost::reference::preview::{preview, write_png};
+use dprost::reference::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
 use dprost::reference::reference_path;
 use std::path::PathBuf;
 
@@ -51,13 +51,13 @@ pub fn run(args: CarveArgs) -> anyhow::Result<()> {
         interp,
         min_visib_fract: MIN_VISIB_FRACT,
     };
-    dprost::fsutil::create_dir_all(&args.out).context("cannot create the output folder")?;
+    dprost::util::fs::create_dir_all(&args.out).context("cannot create the output folder")?;
     let dataset = Dataset::open(&args.dataset)?;
     let ids = match args.obj_id {
         Some(id) => vec![id],
         None => dataset.object_ids(),
     };
-    let bar = dprost::progress::bar(ids.len() as u64, "carve");
+    let bar = dprost::util::progress::bar(ids.len() as u64, "carve");
     for id in ids {
         let start = std::time::Instant::now();
         let carved = build_reference(&dataset, id, &opts).with_context(|| format!("carving object {id}"))?;

@@ -1,9 +1,9 @@
 //! `dprost demo`: sample data, carving, training and evaluation in one command.
 
 use clap::Args;
-use dprost::demo::{demo_config, run_demo, DemoOptions};
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::trainer::TrainOptions;
+use dprost::train::TrainOptions;
+use dprost::workflow::demo::{demo_config, run_demo, DemoOptions};
 use std::path::PathBuf;
 
 /// Arguments of `dprost demo`.
@@ -29,7 +29,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         pictures: args.pictures,
         train: TrainOptions { stop: ctrlc_flag()?, max_steps: None },
     };
-    let summary = run_demo(&opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let summary = run_demo(&opts)?;
     if let Some(t) = &summary.training {
         println!("trained in {:.0} s ({} epochs, {:.1} samples/s)", t.wall_s, t.epochs_done, t.samples_per_s);
     } else {

@@ -94,7 +94,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         anyhow::bail!("dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE");
     };
     // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
-    let report = score_estimates(&args, estimates_path, &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let report = score_estimates(&args, estimates_path, &opts)?;
     print!("{}", report.to_markdown());
     println!(
         "\nwrote {} and {}",

@@ -1,15 +1,17 @@
-//! `dprost eval --run RUN_DIR | --checkpoint FILE`: evaluate a trained cascade on a split (issue 6). The
+//! `dprost eval --run RUN_DIR | --checkpoint FILE`: evaluate a trained cascade on a split. The
 //! flags below are flattened into `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
-use dprost::bop::Dataset;
+use dprost::bop::{Dataset, GtBox};
 use dprost::config::DeviceSpec;
 use dprost::evaluation::EvalOptions;
-use dprost::inference::trained::{checkpoint_file, run_checkpoint, TrainedRefiner};
-use dprost::inference::{evaluate_refiner, BoxSource, EvalRunConfig, GtBoxKind, RunReportOptions};
-use dprost::train::checkpoint::Slot;
-use dprost::viz::pictures::PictureOptions;
+use dprost::inference::trained::TrainedRefiner;
+use dprost::inference::{BoxSource, RunReportOptions};
+use dprost::pictures::PictureOptions;
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::{ModelSource, TrainedCascade};
+use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
 use std::path::{Path, PathBuf};
 
 /// Which checkpoint of a run.
@@ -93,30 +95,28 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         (Some(file), _) => BoxSource::Detections(file.clone()),
         (None, true) => BoxSource::Gt {
             kind: match args.gt_box {
-                GtBoxArg::Obj => GtBoxKind::Obj,
-                GtBoxArg::Visib => GtBoxKind::Visib,
+                GtBoxArg::Obj => GtBox::BboxObj,
+                GtBoxArg::Visib => GtBox::BboxVisib,
             },
             noise: args.box_noise,
             seed: args.seed,
         },
         (None, false) => bail!("dprost eval of a trained model needs boxes: --detections FILE or --gt-boxes"),
     };
-    let ds = Dataset::open(dataset).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let (config, weights) = match (&args.run, &args.checkpoint) {
-        (Some(dir), _) => run_checkpoint(
-            dir,
-            match args.slot {
+    let ds = Dataset::open(dataset)?;
+    let source = match (&args.run, &args.checkpoint) {
+        (Some(dir), _) => ModelSource::Run {
+            dir: dir.clone(),
+            slot: match args.slot {
                 SlotArg::Best => Slot::Best,
                 SlotArg::Last => Slot::Last,
             },
-        ),
-        (None, Some(file)) => checkpoint_file(file, args.config.as_deref()),
+        },
+        (None, Some(file)) => ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() },
         (None, None) => bail!("give --run RUN_DIR or --checkpoint FILE"),
-    }
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let spec = DeviceSpec::parse(&args.device, "--device").map_err(|e| anyhow::anyhow!("{e}"))?;
-    let device = dprost::train::trainer::device(spec).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let refiner = TrainedRefiner::load(config, &weights, &ds, &device).map_err(|e| anyhow::anyhow!("{e}"))?;
+    };
+    let device = dprost::train::device(DeviceSpec::parse(&args.device, "--device")?)?;
+    let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &ds, &device)?, &device);
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
         None => dataset
@@ -134,7 +134,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
     };
-    let result = evaluate_refiner(&refiner, &ds, &cfg, out).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out)?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
     println!(

@@ -21,7 +21,7 @@ pub fn init_logging(verbose: u8) {
         .unwrap_or_else(|_| EnvFilter::new(format!("dprost={level},{level}")));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(dprost::progress::LogWriter)
+        .with_writer(dprost::util::progress::LogWriter)
         .with_target(false)
         .init();
 }

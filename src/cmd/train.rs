@@ -1,11 +1,11 @@
 //! `dprost train --config FILE [--set key=value …] [--resume RUN_DIR] [--device cpu|cuda:N]`.
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::Args;
 use dprost::config::{apply_override, TrainConfig};
-use dprost::train::run_dir::RunDir;
+use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::trainer::{train, StopReason, TrainOptions, TrainSummary};
+use dprost::train::{open_or_resume, train, Existing, StopReason, TrainOptions, TrainSummary};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `dprost train`.
@@ -34,33 +34,26 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     if let Some(d) = &args.device {
         sets.push(format!("run.device={d}"));
     }
-    let (run, config, resume) = match &args.resume {
+    let (dir, config, existing) = match &args.resume {
         Some(dir) => {
-            let (run, stored) = RunDir::open(dir)?;
             let config = match &args.config {
                 Some(file) => TrainConfig::load(file, &sets)?,
-                None => with_overrides(&stored, &sets)?,
+                None => with_overrides(&RunDir::open(dir)?.1, &sets)?,
             };
-            if config.result_hash() != stored.result_hash() {
-                bail!(
-                    "{}: the config differs from the run's ({}) in a key that changes the result; \
-                     only run.device, run.workers and run.prefetch may change on --resume",
-                    dir.display(),
-                    dir.join("config.json").display()
-                );
-            }
-            (run, config, true)
+            (dir.clone(), config, Existing::Continue)
         }
         None => {
             let file = args.config.as_deref().context("--config FILE is required without --resume")?;
             let config = TrainConfig::load(file, &sets)?;
             let dir = config.run.dir.clone().unwrap_or_else(|| default_dir(file));
-            (RunDir::create(&dir, &config)?, config, false)
+            (dir, config, Existing::Refuse)
         }
     };
+    let opened = open_or_resume(&dir, &config, existing)?;
+    let run = &opened.run;
     eprintln!("run directory: {}", run.root().display());
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps };
-    let summary = train(&config, &run, resume, &opts)?;
+    let summary = train(&config, run, opened.resume(), &opts)?;
     print_summary(&summary, run.root());
     Ok(())
 }
@@ -98,7 +91,7 @@ fn print_summary(s: &TrainSummary, dir: &Path) {
     for (title, scores) in [("validation", &s.last_validation), ("test (best)", &s.test)] {
         let Some((initial, stages)) = scores else { continue };
         println!("{title:<11} {:>11} {:>10} {:>9} {:>9}", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)");
-        let row = |name: String, v: &dprost::train::run_dir::StageScore| {
+        let row = |name: String, v: &StageScore| {
             println!(
                 "{name:<11} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
                 100.0 * v.add_01d,

@@ -10,7 +10,7 @@ use crate::config::DataConfig;
 use crate::data::sample::{prepare, Sample};
 use crate::data::set::{Source, TrainingSet};
 use crate::error::{Error, Result};
-use crate::train::rng::{derived_rng, RngState};
+use crate::util::rng::{derived_rng, RngState};
 use rand::seq::SliceRandom;
 use rand::Rng;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -137,7 +137,7 @@ pub fn make_batch(
             Pool::Pbr => (Source::Pbr, &set.pbr),
         };
         let inst = list.get(job.index).ok_or_else(|| {
-            Error::invalid("batch plan", format!("instance {} of {:?} does not exist", job.index, job.pool))
+            Error::argument("batch plan", format!("instance {} of {:?} does not exist", job.index, job.pool))
         })?;
         let mut rng = derived_rng(seed, &job.rng_tags);
         samples.push(prepare(set, source, inst, cfg, train, &mut rng)?);
@@ -224,7 +224,7 @@ impl Loader {
         } else {
             self.receivers[i % self.receivers.len()]
                 .recv()
-                .unwrap_or_else(|_| Err(Error::invalid("data loader", "a worker thread stopped".to_string())))
+                .unwrap_or_else(|_| Err(Error::data("data loader", "a worker thread stopped".to_string())))
         };
         self.waited += start.elapsed();
         Some(batch)

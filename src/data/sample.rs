@@ -1,13 +1,13 @@
 //! One training sample: the noisy box around a GT instance, the zoom-in crop and its intrinsics, and the GT
-//! pose (DESIGN.md "Zoom-in").
+//! pose.
 
 use crate::bop::InstanceRef;
-use crate::config::{BoxSource, DataConfig};
-use crate::crop::{crop_intrinsics, crop_rgb, square_box};
+use crate::config::DataConfig;
+use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::data::augment::augment;
 use crate::data::set::{Source, TrainingSet};
 use crate::error::{Error, Result};
-use crate::pose::{BBox, Intrinsics, Pose};
+use crate::geometry::{BBox, Intrinsics, Pose};
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -77,15 +77,12 @@ pub fn prepare<R: Rng>(
 ) -> Result<Sample> {
     let scene = set.split(source)?.scene(inst.scene_id)?;
     let info = inst.info.as_ref().ok_or_else(|| {
-        Error::invalid(
+        Error::data(
             format!("scene {} image {} gt {}", inst.scene_id, inst.im_id, inst.gt_id),
             "has no scene_gt_info.json entry".to_string(),
         )
     })?;
-    let gt = BBox::from_xywh(match cfg.box_source {
-        BoxSource::BboxObj => info.bbox_obj,
-        BoxSource::BboxVisib => info.bbox_visib,
-    });
+    let gt = BBox::from_xywh(info.bbox(cfg.box_source));
     let bbox = noisy_box(&gt, cfg.box_noise, rng);
     let square = square_box(&bbox, cfg.crop_scale);
     let k_full = scene.intrinsics(inst.im_id)?;

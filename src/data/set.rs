@@ -4,7 +4,7 @@
 use crate::bop::{read_split_list, Dataset, InstanceRef, Split};
 use crate::config::{DataConfig, SplitConfig};
 use crate::error::{Error, Result};
-use crate::train::rng::derived_rng;
+use crate::util::rng::derived_rng;
 use rand::seq::SliceRandom;
 use std::collections::{BTreeMap, HashSet};
 
@@ -49,7 +49,7 @@ impl TrainingSet {
         let real_split = open_split(&dataset, &cfg.real)?;
         let real = select(&real_split, &cfg.real, cfg, &objects)?;
         if real.is_empty() {
-            return Err(Error::invalid(
+            return Err(Error::data(
                 format!("{}", real_split.dir().display()),
                 format!(
                     "no real training instance of objects {objects:?} (visib_fract ≥ {}{})",
@@ -62,7 +62,7 @@ impl TrainingSet {
             let split = open_split(&dataset, &cfg.pbr)?;
             let pbr = select(&split, &cfg.pbr, cfg, &objects)?;
             if pbr.is_empty() {
-                return Err(Error::invalid(
+                return Err(Error::data(
                     format!("{}", split.dir().display()),
                     format!("no PBR instance of objects {objects:?} while data.n_pbr = {}", cfg.n_pbr),
                 ));
@@ -108,7 +108,7 @@ impl TrainingSet {
         match source {
             Source::Real => Ok(&self.real_split),
             Source::Pbr => self.pbr_split.as_ref().ok_or_else(|| {
-                Error::invalid("data.pbr", "no PBR split is open (data.n_pbr = 0)".to_string())
+                Error::argument("data.pbr", "no PBR split is open (data.n_pbr = 0)".to_string())
             }),
         }
     }
@@ -121,14 +121,14 @@ impl TrainingSet {
     /// The position of `obj_id` in [`TrainingSet::objects`].
     pub fn object_index(&self, obj_id: u32) -> Result<usize> {
         self.objects.iter().position(|&o| o == obj_id).ok_or_else(|| {
-            Error::invalid(format!("object {obj_id}"), "is not one of the trained objects".to_string())
+            Error::data(format!("object {obj_id}"), "is not one of the trained objects".to_string())
         })
     }
 
     /// The radius (max vertex norm, mm) of `obj_id`.
     pub fn radius(&self, obj_id: u32) -> Result<f64> {
         self.radii.get(&obj_id).copied().ok_or_else(|| {
-            Error::invalid(format!("object {obj_id}"), "is not one of the trained objects".to_string())
+            Error::data(format!("object {obj_id}"), "is not one of the trained objects".to_string())
         })
     }
 }
@@ -162,7 +162,7 @@ fn select(split: &Split, sc: &SplitConfig, cfg: &DataConfig, objects: &[u32]) ->
             }
         }
         let info = inst.info.as_ref().ok_or_else(|| {
-            Error::invalid(
+            Error::missing(
                 split
                     .dir()
                     .join(format!("{:06}", inst.scene_id))
@@ -173,10 +173,7 @@ fn select(split: &Split, sc: &SplitConfig, cfg: &DataConfig, objects: &[u32]) ->
                     .to_string(),
             )
         })?;
-        let b = match cfg.box_source {
-            crate::config::BoxSource::BboxObj => info.bbox_obj,
-            crate::config::BoxSource::BboxVisib => info.bbox_visib,
-        };
+        let b = info.bbox(cfg.box_source);
         if info.visib_fract < cfg.min_visib_fract || info.visib_fract <= 0.0 || b[2] < 1.0 || b[3] < 1.0 {
             continue;
         }

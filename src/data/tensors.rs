@@ -1,27 +1,18 @@
 //! A batch of samples as tensors on the training device.
 
 use crate::data::sample::Sample;
+use crate::model::{CascadeInput, PoseTarget};
 use crate::error::{Error, Result};
-use crate::pose::Intrinsics;
+use crate::geometry::Intrinsics;
 use candle_core::{Device, Tensor};
 
-/// The tensors of a batch of B samples (f32).
+/// A batch of B samples as the cascade's input and the GT poses its loss compares against (f32).
 #[derive(Debug, Clone)]
 pub struct BatchTensors {
-    /// Crops [B, 3, S, S] in [0, 1].
-    pub crop: Tensor,
-    /// Crop intrinsics [B, 3, 3].
-    pub k_crop: Tensor,
-    /// Full-image intrinsics [B, 3, 3].
-    pub k_full: Tensor,
-    /// The boxes the crops were made from, [B, 4] as x, y, w, h in full-image pixels.
-    pub bbox: Tensor,
-    /// GT rotations [B, 3, 3].
-    pub r_gt: Tensor,
-    /// GT translations in radius units [B, 3].
-    pub t_gt: Tensor,
-    /// Reference-volume index of each sample's object, [B] u32.
-    pub obj_index: Tensor,
+    /// Crops, intrinsics, boxes and object indices.
+    pub input: CascadeInput,
+    /// GT rotations and translations in radius units.
+    pub target: PoseTarget,
 }
 
 fn k_values(k: &Intrinsics) -> [f32; 9] {
@@ -32,10 +23,10 @@ impl BatchTensors {
     /// Stacks `samples` (all with crops of one size) onto `device`.
     pub fn new(samples: &[Sample], device: &Device) -> Result<Self> {
         let b = samples.len();
-        let first = samples.first().ok_or_else(|| Error::invalid("batch", "has no sample".to_string()))?;
+        let first = samples.first().ok_or_else(|| Error::argument("batch", "has no sample".to_string()))?;
         let size = ((first.crop.len() / 3) as f64).sqrt() as usize;
         if samples.iter().any(|s| s.crop.len() != 3 * size * size) {
-            return Err(Error::invalid("batch", "crops of different sizes".to_string()));
+            return Err(Error::argument("batch", "crops of different sizes".to_string()));
         }
         let crops: Vec<f32> = samples.iter().flat_map(|s| s.crop.iter().copied()).collect();
         let k_crop: Vec<f32> = samples.iter().flat_map(|s| k_values(&s.k_crop)).collect();
@@ -50,14 +41,17 @@ impl BatchTensors {
             t_gt.extend([p.t.x, p.t.y, p.t.z].map(|v| v as f32));
         }
         let obj_index: Vec<u32> = samples.iter().map(|s| s.obj_index as u32).collect();
-        Ok(BatchTensors {
+        let input = CascadeInput {
             crop: Tensor::from_vec(crops, (b, 3, size, size), device)?,
             k_crop: Tensor::from_vec(k_crop, (b, 3, 3), device)?,
             k_full: Tensor::from_vec(k_full, (b, 3, 3), device)?,
             bbox: Tensor::from_vec(bbox, (b, 4), device)?,
-            r_gt: Tensor::from_vec(r_gt, (b, 3, 3), device)?,
-            t_gt: Tensor::from_vec(t_gt, (b, 3), device)?,
             obj_index: Tensor::from_vec(obj_index, b, device)?,
-        })
+        };
+        let target = PoseTarget {
+            r: Tensor::from_vec(r_gt, (b, 3, 3), device)?,
+            t: Tensor::from_vec(t_gt, (b, 3), device)?,
+        };
+        Ok(BatchTensors { input, target })
     }
 }

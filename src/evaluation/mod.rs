@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::metrics::{
     pose_errors, recall, symmetric_re_te, symmetry_transforms, vocap_auc, ModelPoints, CONTINUOUS_STEPS,
 };
-use crate::pose::{Intrinsics, Pose};
+use crate::geometry::{Intrinsics, Pose};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
@@ -65,13 +65,13 @@ pub fn evaluate(
     let (mut gts, targets_desc) = select_targets(dataset, &split, &opts.targets)?;
     if let Some(objects) = &opts.objects {
         for &id in objects {
-            dataset.model_info(id).map_err(|e| Error::invalid("--objects", e.to_string()))?;
+            dataset.model_info(id).map_err(|e| Error::config("--objects", e.to_string()))?;
         }
         gts.retain(|g| objects.contains(&g.obj_id));
     }
     for e in estimates {
         if dataset.model_info(e.obj_id).is_err() {
-            return Err(Error::invalid(
+            return Err(Error::data(
                 format!("estimate for scene {} image {}", e.scene_id, e.im_id),
                 format!(
                     "object {} is not in models/models_info.json (known: {:?})",
@@ -84,7 +84,7 @@ pub fn evaluate(
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
             for &id in ids {
-                dataset.model_info(id).map_err(|e| Error::invalid("--symmetric", e.to_string()))?;
+                dataset.model_info(id).map_err(|e| Error::config("--symmetric", e.to_string()))?;
             }
             (ids.iter().copied().collect::<BTreeSet<u32>>(), "--symmetric".to_string())
         }
@@ -124,7 +124,7 @@ pub fn evaluate(
         }
     }
 
-    let bar = crate::progress::bar(pairs.len() as u64, "errors");
+    let bar = crate::util::progress::bar(pairs.len() as u64, "errors");
     let errors: Vec<PairErrors> = pairs
         .par_iter()
         .map(|&(g, e)| {

@@ -3,7 +3,7 @@
 
 use crate::bop::ModelSet;
 use crate::error::Result;
-use crate::fsutil::{create_dir_all, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use crate::metrics::PoseErrors;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

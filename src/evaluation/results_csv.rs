@@ -1,8 +1,8 @@
 //! The BOP19 results CSV: `scene_id,im_id,obj_id,score,R,t,time`, R and t space-separated, t in mm.
 
 use crate::error::{Error, Result};
-use crate::fsutil::write_atomic;
-use crate::pose::Pose;
+use crate::util::fs::write_atomic;
+use crate::geometry::Pose;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -41,7 +41,7 @@ pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
 }
 
 fn parse_line(path: &Path, lineno: usize, line: &str) -> Result<Estimate> {
-    let err = |msg: String| Error::format(path, Some(lineno), msg);
+    let err = |msg: String| Error::malformed(path, Some(lineno), msg);
     let fields: Vec<&str> = line.split(',').collect();
     if fields.len() != 7 {
         return Err(err(format!("{} comma-separated fields, expected 7 ({HEADER})", fields.len())));

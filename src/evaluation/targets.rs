@@ -45,13 +45,13 @@ pub fn select_targets(
     for Target { scene_id, im_id, obj_id, inst_count } in targets {
         let context = || format!("{}: target scene {scene_id} image {im_id} object {obj_id}", file.display());
         let mut gts = by_image.get(&(scene_id, im_id, obj_id)).cloned().ok_or_else(|| {
-            Error::invalid(
+            Error::data(
                 context(),
                 format!("split '{}' has no GT instance of this object in this image", split.name()),
             )
         })?;
         if inst_count as usize > gts.len() {
-            return Err(Error::invalid(
+            return Err(Error::data(
                 context(),
                 format!("inst_count {inst_count}, but the image holds {} GT instances of it", gts.len()),
             ));

@@ -1,37 +1,30 @@
-//! Running a pose refiner over a split: the sample list (detections or GT boxes), zoom-in batches, batched
-//! refinement with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports, pictures).
+//! Running a pose refiner over a split: the targets and their boxes (detections or GT boxes), zoom-in
+//! batches, batched refinement with per-stage poses and timings, and the results (BOP19 CSV, per-stage
+//! reports).
 //!
 //! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements; the
 //! [`oracle`] refiner implements it without a network so that the whole path can be tested.
 
 pub mod oracle;
-pub mod pipeline;
 pub mod results;
 pub mod runner;
-pub mod samples;
+pub mod targets;
 pub mod trained;
 
-pub use pipeline::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
 pub use runner::{run, InferenceOutput, RunOptions, SampleVisual};
-pub use samples::{build_samples, BoxSource, GtBoxKind, Sample};
+pub use targets::{build_targets, BoxSource, RefineTarget};
 
 use crate::error::Result;
+use crate::model::CascadeInput;
 use candle_core::{Device, Tensor};
 
-/// One batch of zoom-in crops for a refiner, all tensors on the refiner's device.
+/// One batch of zoom-in crops for a refiner, its tensors on the refiner's device.
 #[derive(Debug, Clone)]
 pub struct RefineBatch {
-    /// The crops, `[B, 3, H, W]` f32 in [0, 1] (H = W = the refiner's crop size).
-    pub crops: Tensor,
-    /// The crops' intrinsics K_crop, `[B, 3, 3]` f32.
-    pub k_crop: Tensor,
-    /// The full images' intrinsics K, `[B, 3, 3]` f32.
-    pub k_full: Tensor,
-    /// The boxes the crops were zoomed from, `[B, 4]` f32 `x, y, w, h` in full-image pixels (not squared).
-    pub boxes: Tensor,
-    /// Which of the refiner's objects each row shows: `[B]` u32 indices into [`PoseRefiner::object_ids`].
-    pub obj_index: Tensor,
+    /// Crops (`[B, 3, S, S]`, S = the refiner's crop size), intrinsics, boxes and object indices into
+    /// [`PoseRefiner::object_ids`].
+    pub input: CascadeInput,
     /// Which image and object each row comes from (for logging and for test refiners; a trained model
     /// ignores it).
     pub ids: Vec<SampleId>,
@@ -51,10 +44,11 @@ pub struct SampleId {
 /// Wall-clock milliseconds a stage spent in its three parts for one batch.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StageTiming {
-    /// The grid generator.
-    pub grid_ms: f64,
-    /// The projector (or mesh renderer).
-    pub projector_ms: f64,
+    /// The rays through the crop and the initial pose (stage 1 only).
+    pub rays_ms: f64,
+    /// The render at the current pose: the projector, which computes the grid points as it marches (or the
+    /// mesh renderer).
+    pub render_ms: f64,
     /// The pose estimator network and the pose update.
     pub network_ms: f64,
 }
@@ -62,21 +56,21 @@ pub struct StageTiming {
 impl StageTiming {
     /// The sum of the three parts.
     pub fn total_ms(&self) -> f64 {
-        self.grid_ms + self.projector_ms + self.network_ms
+        self.rays_ms + self.render_ms + self.network_ms
     }
 
     /// Adds `other` part by part.
     pub fn add(&mut self, other: &StageTiming) {
-        self.grid_ms += other.grid_ms;
-        self.projector_ms += other.projector_ms;
+        self.rays_ms += other.rays_ms;
+        self.render_ms += other.render_ms;
         self.network_ms += other.network_ms;
     }
 
     /// Every part multiplied by `factor`.
     pub fn scaled(&self, factor: f64) -> StageTiming {
         StageTiming {
-            grid_ms: self.grid_ms * factor,
-            projector_ms: self.projector_ms * factor,
+            rays_ms: self.rays_ms * factor,
+            render_ms: self.render_ms * factor,
             network_ms: self.network_ms * factor,
         }
     }

@@ -6,8 +6,8 @@
 use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
-use crate::pose::{BBox, Intrinsics, Pose};
-use crate::pose_ops::initial_translation;
+use crate::geometry::{BBox, Intrinsics, Pose};
+use crate::ops::pose::initial_translation;
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
@@ -65,7 +65,7 @@ impl OracleRefiner {
     /// An oracle for `objects` on `split`, reading the GT poses and the `models/` meshes.
     pub fn new(dataset: &Dataset, split: &Split, objects: &[u32], cfg: OracleConfig) -> Result<Self> {
         if cfg.crop_size == 0 || cfg.stages == 0 {
-            return Err(Error::invalid("oracle config", "crop size and stages must be at least 1"));
+            return Err(Error::argument("oracle config", "crop size and stages must be at least 1"));
         }
         let mut radius = Vec::new();
         let mut meshes = Vec::new();
@@ -83,7 +83,7 @@ impl OracleRefiner {
     /// The GT pose (radius units) of the instance of `id` whose projected origin is nearest the box centre.
     fn gt_pose(&self, id: &SampleId, k: &Intrinsics, b: &BBox, r: f64) -> Result<Pose> {
         let poses = self.gt.get(&(id.scene_id, id.im_id, id.obj_id)).ok_or_else(|| {
-            Error::invalid(
+            Error::data(
                 format!("oracle: scene {} image {}", id.scene_id, id.im_id),
                 format!("no GT instance of object {}", id.obj_id),
             )
@@ -138,10 +138,10 @@ impl PoseRefiner for OracleRefiner {
     }
 
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {
-        let b = batch.ids.len();
-        let (kf, kc, boxes) = (rows(&batch.k_full)?, rows(&batch.k_crop)?, rows(&batch.boxes)?);
-        let index: Vec<u32> = batch.obj_index.to_vec1()?;
-        let init = rows(&initial_translation(&batch.boxes, &batch.k_full)?)?;
+        let (b, input) = (batch.ids.len(), &batch.input);
+        let (kf, kc, boxes) = (rows(&input.k_full)?, rows(&input.k_crop)?, rows(&input.bbox)?);
+        let index: Vec<u32> = input.obj_index.to_vec1()?;
+        let init = rows(&initial_translation(&input.bbox, &input.k_full)?)?;
         let intr = |v: &[f64], i: usize| Intrinsics {
             fx: v[9 * i],
             fy: v[9 * i + 4],
@@ -178,8 +178,8 @@ impl PoseRefiner for OracleRefiner {
                 }
             }
             renders.push(Tensor::from_vec(planar, (b, 3, size, size), &self.device)?);
-            let projector_ms = start.elapsed().as_secs_f64() * 1e3;
-            timings.push(StageTiming { grid_ms: 0.0, projector_ms, network_ms: 0.0 });
+            let render_ms = start.elapsed().as_secs_f64() * 1e3;
+            timings.push(StageTiming { rays_ms: 0.0, render_ms, network_ms: 0.0 });
         }
         let poses = stages
             .iter()

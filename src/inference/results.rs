@@ -7,7 +7,7 @@ use crate::error::Result;
 use crate::evaluation::{
     evaluate, read_results_csv, write_results_csv, Estimate, EvalOptions, Report, Scores,
 };
-use crate::fsutil::{create_dir_all, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -47,10 +47,10 @@ pub struct StageRow {
 pub struct TimingRow {
     /// Stage number, from 1.
     pub stage: usize,
-    /// Grid generator.
-    pub grid_ms: f64,
-    /// Projector.
-    pub projector_ms: f64,
+    /// Rays and the initial pose.
+    pub rays_ms: f64,
+    /// Render at the current pose (projector or mesh renderer, grid points included).
+    pub render_ms: f64,
     /// Pose estimator network and update.
     pub network_ms: f64,
     /// The sum.
@@ -154,8 +154,8 @@ pub fn write_run_outputs(
         .enumerate()
         .map(|(i, t)| TimingRow {
             stage: i + 1,
-            grid_ms: per_image(t.grid_ms),
-            projector_ms: per_image(t.projector_ms),
+            rays_ms: per_image(t.rays_ms),
+            render_ms: per_image(t.render_ms),
             network_ms: per_image(t.network_ms),
             total_ms: per_image(t.total_ms()),
         })
@@ -220,13 +220,13 @@ impl RunReport {
         }
         let _ = writeln!(s, "\n## Timing per image ({} images)\n", self.images);
         s.push_str(
-            "| stage | grid (ms) | projector (ms) | network (ms) | total (ms) |\n|---|--:|--:|--:|--:|\n",
+            "| stage | rays (ms) | render (ms) | network (ms) | total (ms) |\n|---|--:|--:|--:|--:|\n",
         );
         for t in &self.timing {
             let _ = writeln!(
                 s,
                 "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
-                t.stage, t.grid_ms, t.projector_ms, t.network_ms, t.total_ms
+                t.stage, t.rays_ms, t.render_ms, t.network_ms, t.total_ms
             );
         }
         let _ = writeln!(

@@ -1,11 +1,12 @@
 //! Batched refinement of a sample list: load each image once, zoom in, refine in batches, and bring the
 //! per-stage poses back to millimetres with per-image times.
 
-use super::{PoseRefiner, RefineBatch, Sample, SampleId, StageTiming};
+use super::{PoseRefiner, RefineBatch, RefineTarget, SampleId, StageTiming};
 use crate::bop::{Dataset, Split};
-use crate::crop::{crop_intrinsics, crop_rgb, square_box};
+use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::error::{Error, Result};
-use crate::pose::{BBox, Intrinsics, Pose};
+use crate::geometry::{BBox, Intrinsics, Pose};
+use crate::model::CascadeInput;
 use candle_core::{DType, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -46,7 +47,7 @@ pub struct SampleVisual {
 #[derive(Debug, Clone)]
 pub struct InferenceOutput {
     /// The samples, in the order of `poses[s]`.
-    pub samples: Vec<Sample>,
+    pub samples: Vec<RefineTarget>,
     /// `poses[s][i]`: sample i's pose (mm) before stage 1 (s = 0) or after stage s; `None` for a sample
     /// without a box.
     pub poses: Vec<Vec<Option<Pose>>>,
@@ -90,11 +91,11 @@ pub fn run(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
     split: &Split,
-    samples: Vec<Sample>,
+    samples: Vec<RefineTarget>,
     opts: &RunOptions,
 ) -> Result<InferenceOutput> {
     if opts.batch_size == 0 {
-        return Err(Error::invalid("batch size", "must be at least 1"));
+        return Err(Error::argument("batch size", "must be at least 1"));
     }
     let ids = refiner.object_ids();
     let mut index_of = HashMap::new();
@@ -104,7 +105,7 @@ pub fn run(
         radius.insert(id, dataset.radius(id)?);
     }
     if let Some(s) = samples.iter().find(|s| !index_of.contains_key(&s.obj_id)) {
-        return Err(Error::invalid(
+        return Err(Error::data(
             format!("scene {} image {}", s.scene_id, s.im_id),
             format!("object {} is not one the model refines (its objects: {ids:?})", s.obj_id),
         ));
@@ -119,7 +120,7 @@ pub fn run(
         visuals: BTreeMap::new(),
         samples,
     };
-    let bar = crate::progress::bar(todo.len() as u64, "refine");
+    let bar = crate::util::progress::bar(todo.len() as u64, "refine");
     let mut image: Option<((u32, u32), image::RgbImage, Intrinsics)> = None;
     for chunk in todo.chunks(opts.batch_size) {
         let mut prepared = Vec::with_capacity(chunk.len());
@@ -160,7 +161,7 @@ pub fn run(
             out.stage_timings = vec![StageTiming::default(); result.timings.len()];
         }
         if poses.len() != out.poses.len() || result.timings.len() != out.stage_timings.len() {
-            return Err(Error::invalid(
+            return Err(Error::argument(
                 "refiner output",
                 format!(
                     "{} poses and {} timings for one batch, {} and {} for an earlier one",
@@ -203,7 +204,7 @@ pub fn run(
 fn make_batch(
     refiner: &dyn PoseRefiner,
     prepared: &[Prepared],
-    samples: &[Sample],
+    samples: &[RefineTarget],
     index_of: &HashMap<u32, u32>,
 ) -> Result<RefineBatch> {
     let dev = refiner.device();
@@ -223,20 +224,20 @@ fn make_batch(
             SampleId { scene_id: s.scene_id, im_id: s.im_id, obj_id: s.obj_id }
         })
         .collect();
-    Ok(RefineBatch {
-        crops: Tensor::from_vec(crops, (b, 3, size, size), dev)?,
+    let input = CascadeInput {
+        crop: Tensor::from_vec(crops, (b, 3, size, size), dev)?,
         k_crop: Tensor::from_vec(k_crop, (b, 3, 3), dev)?,
         k_full: Tensor::from_vec(k_full, (b, 3, 3), dev)?,
-        boxes: Tensor::from_vec(boxes, (b, 4), dev)?,
+        bbox: Tensor::from_vec(boxes, (b, 4), dev)?,
         obj_index: Tensor::from_vec(obj_index, b, dev)?,
-        ids,
-    })
+    };
+    Ok(RefineBatch { input, ids })
 }
 
 /// Reads `[B, 3, 3]` rotations and `[B, 3]` translations (radius units) of every stage.
 fn read_poses(poses: &[(Tensor, Tensor)], b: usize) -> Result<Vec<Vec<Pose>>> {
     if poses.is_empty() {
-        return Err(Error::invalid(
+        return Err(Error::argument(
             "refiner output",
             "no poses (expected the initial pose and one per stage)",
         ));
@@ -246,7 +247,7 @@ fn read_poses(poses: &[(Tensor, Tensor)], b: usize) -> Result<Vec<Vec<Pose>>> {
         .enumerate()
         .map(|(stage, (r, t))| {
             if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
-                return Err(Error::invalid(
+                return Err(Error::argument(
                     format!("refiner output, pose {stage}"),
                     format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
                 ));

@@ -27,7 +27,7 @@ pub struct Mesh {
 }
 
 impl Mesh {
-    /// The object radius r = max vertex norm about the model origin (DESIGN.md's normalisation).
+    /// The object radius r = max vertex norm about the model origin (the model's normalisation).
     pub fn radius(&self) -> f64 {
         self.vertices
             .iter()

@@ -97,11 +97,11 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
         }
     }
     if !saw_vertex {
-        return Err(Error::format(path, None, "no 'element vertex' in the header"));
+        return Err(Error::malformed(path, None, "no 'element vertex' in the header"));
     }
     let n = mesh.vertices.len() as u32;
     if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i >= n) {
-        return Err(Error::format(path, None, format!("face index {bad} out of range ({n} vertices)")));
+        return Err(Error::malformed(path, None, format!("face index {bad} out of range ({n} vertices)")));
     }
     Ok(mesh)
 }
@@ -114,7 +114,7 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         let mut line = String::new();
         let n = reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
         if n == 0 {
-            return Err(Error::format(path, Some(lines.len() + 1), "file ends before 'end_header'"));
+            return Err(Error::malformed(path, Some(lines.len() + 1), "file ends before 'end_header'"));
         }
         let line = line.trim_end_matches(['\r', '\n']).to_string();
         let done = line.trim() == "end_header";
@@ -124,7 +124,7 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         }
     }
     if lines.first().map(|l| l.trim()) != Some("ply") {
-        return Err(Error::format(path, Some(1), "not a PLY file: the first line is not 'ply'"));
+        return Err(Error::malformed(path, Some(1), "not a PLY file: the first line is not 'ply'"));
     }
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
@@ -142,23 +142,23 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
                     "binary_little_endian" => Encoding::BinaryLe,
                     "binary_big_endian" => Encoding::BinaryBe,
                     other => {
-                        return Err(Error::format(path, lineno, format!("unknown PLY format '{other}'")))
+                        return Err(Error::malformed(path, lineno, format!("unknown PLY format '{other}'")))
                     }
                 })
             }
             ["element", name, count] => {
                 let count = count.parse().map_err(|_| {
-                    Error::format(path, lineno, format!("element '{name}' has a bad count '{count}'"))
+                    Error::malformed(path, lineno, format!("element '{name}' has a bad count '{count}'"))
                 })?;
                 elements.push(Element { name: name.to_string(), count, props: Vec::new() });
             }
             ["property", "list", count, item, name] => {
                 let element = elements
                     .last_mut()
-                    .ok_or_else(|| Error::format(path, lineno, "property before any element"))?;
+                    .ok_or_else(|| Error::malformed(path, lineno, "property before any element"))?;
                 let parse = |t: &str| {
                     Scalar::parse(t).ok_or_else(|| {
-                        Error::format(path, lineno, format!("property '{name}' has an unknown type '{t}'"))
+                        Error::malformed(path, lineno, format!("property '{name}' has an unknown type '{t}'"))
                     })
                 };
                 element.props.push(Property::List {
@@ -170,16 +170,16 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
             ["property", ty, name] => {
                 let element = elements
                     .last_mut()
-                    .ok_or_else(|| Error::format(path, lineno, "property before any element"))?;
+                    .ok_or_else(|| Error::malformed(path, lineno, "property before any element"))?;
                 let ty = Scalar::parse(ty).ok_or_else(|| {
-                    Error::format(path, lineno, format!("property '{name}' has an unknown type '{ty}'"))
+                    Error::malformed(path, lineno, format!("property '{name}' has an unknown type '{ty}'"))
                 })?;
                 element.props.push(Property::Scalar { name: name.to_string(), ty });
             }
-            _ => return Err(Error::format(path, lineno, format!("unrecognised header line '{line}'"))),
+            _ => return Err(Error::malformed(path, lineno, format!("unrecognised header line '{line}'"))),
         }
     }
-    let encoding = encoding.ok_or_else(|| Error::format(path, None, "no 'format' line in the header"))?;
+    let encoding = encoding.ok_or_else(|| Error::malformed(path, None, "no 'format' line in the header"))?;
     Ok((encoding, elements, texture))
 }
 
@@ -200,14 +200,14 @@ impl<R: BufRead> ValueSource for AsciiSource<R> {
             let mut line = String::new();
             let n = self.reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
             if n == 0 {
-                return Err(Error::format(path, None, "file ends before all elements were read"));
+                return Err(Error::malformed(path, None, "file ends before all elements were read"));
             }
             self.line += 1;
             self.tokens = line.split_whitespace().rev().map(str::to_string).collect();
         }
         let token = self.tokens.pop().unwrap_or_default();
         token.parse().map_err(|_| {
-            Error::format(
+            Error::malformed(
                 path,
                 None,
                 format!("data line {} after the header: '{token}' is not a number", self.line),
@@ -227,7 +227,7 @@ impl<R: Read> ValueSource for BinarySource<R> {
         let bytes = &mut buf[..ty.size()];
         self.reader.read_exact(bytes).map_err(|e| {
             if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                Error::format(path, None, "file ends before all elements were read")
+                Error::malformed(path, None, "file ends before all elements were read")
             } else {
                 Error::io(path, e)
             }
@@ -251,7 +251,7 @@ impl<R: Read> ValueSource for BinarySource<R> {
 fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &mut Mesh) -> Result<()> {
     let find = |names: &[&str]| element.props.iter().position(|p| names.contains(&p.name()));
     let (Some(ix), Some(iy), Some(iz)) = (find(&["x"]), find(&["y"]), find(&["z"])) else {
-        return Err(Error::format(path, None, "element vertex lacks one of the properties x, y, z"));
+        return Err(Error::malformed(path, None, "element vertex lacks one of the properties x, y, z"));
     };
     let normal = (find(&["nx"]), find(&["ny"]), find(&["nz"]));
     let color = (find(&["red", "r"]), find(&["green", "g"]), find(&["blue", "b"]));
@@ -267,7 +267,7 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
             *slot = match prop {
                 Property::Scalar { ty, .. } => src.next(path, *ty)?,
                 Property::List { name, .. } => {
-                    return Err(Error::format(path, None, format!("vertex property '{name}' is a list")))
+                    return Err(Error::malformed(path, None, format!("vertex property '{name}' is a list")))
                 }
             };
         }
@@ -299,7 +299,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &
         .props
         .iter()
         .position(|p| matches!(p, Property::List { name, .. } if name == "vertex_indices" || name == "vertex_index"))
-        .ok_or_else(|| Error::format(path, None, "element face lacks a 'vertex_indices' list"))?;
+        .ok_or_else(|| Error::malformed(path, None, "element face lacks a 'vertex_indices' list"))?;
     mesh.faces.reserve(element.count);
     let mut poly = Vec::new();
     for _ in 0..element.count {
@@ -311,7 +311,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &
                 Property::List { count, item, .. } => {
                     let len = src.next(path, *count)?;
                     if len < 0.0 {
-                        return Err(Error::format(path, None, "negative list length in element face"));
+                        return Err(Error::malformed(path, None, "negative list length in element face"));
                     }
                     poly.clear();
                     for _ in 0..len as usize {
@@ -319,7 +319,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &
                     }
                     if i == index_prop {
                         if poly.iter().any(|&v| v < 0.0) {
-                            return Err(Error::format(path, None, "negative vertex index in element face"));
+                            return Err(Error::malformed(path, None, "negative vertex index in element face"));
                         }
                         for k in 1..poly.len().saturating_sub(1) {
                             mesh.faces.push([poly[0] as u32, poly[k] as u32, poly[k + 1] as u32]);

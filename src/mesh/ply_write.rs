@@ -10,7 +10,7 @@ pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result
     let n = mesh.vertices.len();
     let check = |len: Option<usize>, what: &str| match len {
         Some(l) if l != n => {
-            Err(Error::invalid(path.display().to_string(), format!("mesh has {n} vertices but {l} {what}")))
+            Err(Error::argument(path.display().to_string(), format!("mesh has {n} vertices but {l} {what}")))
         }
         _ => Ok(()),
     };
@@ -60,5 +60,5 @@ pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result
             out.extend_from_slice(&(i as i32).to_le_bytes());
         }
     }
-    crate::fsutil::write_atomic(path, &out)
+    crate::util::fs::write_atomic(path, &out)
 }

@@ -2,8 +2,8 @@
 //! and the VOCap AUC.
 //!
 //! The per-estimate errors follow the BOP toolkit's `pose_error.py` (`add`, `adi`, `proj`, `re`, `te`); the
-//! AUC follows the YCB-Video toolbox's VOCap rule (DESIGN.md, "Evaluation protocol"). Scoring a whole results
-//! file against a dataset lives in [`crate::evaluation`], re-exported here.
+//! AUC follows the YCB-Video toolbox's VOCap rule (`docs/ARCHITECTURE.md`, "Evaluation protocol"). Scoring a
+//! whole results file against a dataset is one layer up, in `evaluation`.
 
 mod auc;
 mod candidate_grid;
@@ -11,9 +11,6 @@ mod nearest;
 mod pose_error;
 mod symmetry;
 
-pub use crate::evaluation::{
-    evaluate, read_results_csv, write_results_csv, Estimate, EvalOptions, Report, TargetSelection,
-};
 pub use auc::{recall, vocap_auc};
 pub use pose_error::{add, adi, pose_errors, proj, re, te, ModelPoints, PoseErrors};
 pub use symmetry::{symmetric_re_te, symmetry_transforms, CONTINUOUS_STEPS};

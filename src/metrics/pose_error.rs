@@ -2,7 +2,7 @@
 
 use super::nearest::PointTree;
 use crate::error::{Error, Result};
-use crate::pose::{Intrinsics, Pose};
+use crate::geometry::{Intrinsics, Pose};
 use nalgebra::{Matrix3, Vector3};
 
 /// A model's vertices (mm, f64) with a kd-tree over them for exact nearest-neighbour distances (ADD-S).
@@ -21,10 +21,10 @@ impl ModelPoints {
     /// Builds the point set and its kd-tree; `context` names the model in errors (no vertices, non-finite).
     pub fn new(vertices: &[[f32; 3]], context: &str) -> Result<Self> {
         if vertices.is_empty() {
-            return Err(Error::invalid(context, "the model has no vertices"));
+            return Err(Error::data(context, "the model has no vertices"));
         }
         if let Some(v) = vertices.iter().find(|v| v.iter().any(|c| !c.is_finite())) {
-            return Err(Error::invalid(context, format!("non-finite vertex {v:?}")));
+            return Err(Error::data(context, format!("non-finite vertex {v:?}")));
         }
         let points: Vec<Vector3<f64>> =
             vertices.iter().map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)).collect();

@@ -2,7 +2,7 @@
 
 use super::pose_error::{re, te};
 use crate::bop::ModelInfo;
-use crate::pose::Pose;
+use crate::geometry::Pose;
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 /// Steps a continuous symmetry is discretised into (1°), as in `symmetry_transforms`.

@@ -2,8 +2,8 @@
 //! from an RNG derived from (seed, variable name). Every run with the same seed starts from the same
 //! weights, whatever order the layers are built in.
 
-use crate::config::fnv1a64;
-use crate::train::rng::derived_rng;
+use crate::util::hash::fnv1a64;
+use crate::util::rng::derived_rng;
 use candle_core::{DType, Device, Shape, Tensor, Var};
 use candle_nn::init::NormalOrUniform;
 use candle_nn::var_builder::SimpleBackend;

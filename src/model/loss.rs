@@ -3,12 +3,20 @@
 
 use crate::bop::{Dataset, ModelSet};
 use crate::config::{LossConfig, LossKind};
-use crate::data::BatchTensors;
+use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::error::{Error, Result};
-use crate::loss::{grid_distance, grid_matching_from_pose, point_matching};
-use crate::model::CascadeOutput;
-use crate::train::run_dir::StageLoss;
+use crate::ops::loss::{grid_distance, grid_matching, point_matching};
 use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// The loss of one cascade stage, averaged over a batch (radius units).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageLoss {
+    /// Grid matching (or point matching, with `loss.kind = pm`).
+    pub gm: f64,
+    /// Grid distance |‖t‖ − ‖t̄‖| (0 with point matching).
+    pub gd: f64,
+}
 
 /// The loss of one batch.
 #[derive(Debug, Clone)]
@@ -42,7 +50,7 @@ pub fn model_points(
     }
     let p = sets.iter().map(|(m, _)| m.vertices.len()).min().unwrap_or(0).min(max_points);
     if p == 0 {
-        return Err(Error::invalid("loss.kind = pm", "needs model vertices".to_string()));
+        return Err(Error::data("loss.kind = pm", "needs model vertices".to_string()));
     }
     let mut data = Vec::with_capacity(objects.len() * p * 3);
     for (mesh, r) in &sets {
@@ -55,11 +63,12 @@ pub fn model_points(
     Ok(Tensor::from_vec(data, (objects.len(), p, 3), device)?)
 }
 
-/// The loss of `out` against the batch's GT pose. `points` ([N,P,3], from [`model_points`]) is needed for
-/// PM only.
+/// The loss of `out` (the forward pass of `input`) against the GT pose `target`. `points` (`[N,P,3]`, from
+/// [`model_points`]) is needed for PM only.
 pub fn cascade_loss(
     out: &CascadeOutput,
-    b: &BatchTensors,
+    input: &CascadeInput,
+    target: &PoseTarget,
     cfg: &LossConfig,
     n_z: usize,
     points: Option<&Tensor>,
@@ -68,26 +77,26 @@ pub fn cascade_loss(
     let mut stages = Vec::with_capacity(out.stages.len());
     let gm_loss = cfg.kind == LossKind::Gm;
     let batch_points = match (cfg.kind, points) {
-        (LossKind::Pm, Some(p)) => Some(p.index_select(&b.obj_index, 0)?),
+        (LossKind::Pm, Some(p)) => Some(p.index_select(&input.obj_index, 0)?),
         (LossKind::Pm, None) => {
-            return Err(Error::invalid("loss.kind = pm", "no model points given".to_string()))
+            return Err(Error::argument("loss.kind = pm", "no model points given".to_string()))
         }
         _ => None,
     };
     for (r, t) in &out.stages {
         let (term, values) = match (gm_loss, &batch_points) {
             (true, _) => {
-                let gm = grid_matching_from_pose(&out.rays, r, t, &b.r_gt, &b.t_gt, n_z)?.mean_all()?;
-                let gd = grid_distance(t, &b.t_gt)?.mean_all()?;
+                let gm = grid_matching(&out.rays, r, t, &target.r, &target.t, n_z)?.mean_all()?;
+                let gd = grid_distance(t, &target.t)?.mean_all()?;
                 let values = StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)? };
                 ((gm + (gd * cfg.lambda_gd)?)?, values)
             }
             (false, Some(pts)) => {
-                let pm = point_matching(pts, r, t, &b.r_gt, &b.t_gt)?.mean_all()?;
+                let pm = point_matching(pts, r, t, &target.r, &target.t)?.mean_all()?;
                 let values = StageLoss { gm: scalar(&pm)?, gd: 0.0 };
                 (pm, values)
             }
-            (false, None) => return Err(Error::invalid("loss", "neither GM nor PM is set up".to_string())),
+            (false, None) => return Err(Error::argument("loss", "neither GM nor PM is set up".to_string())),
         };
         stages.push(values);
         total = Some(match total {
@@ -96,7 +105,7 @@ pub fn cascade_loss(
         });
     }
     let total =
-        total.ok_or_else(|| Error::invalid("model.stages", "the cascade has no stage".to_string()))?;
+        total.ok_or_else(|| Error::config("model.stages", "the cascade has no stage".to_string()))?;
     Ok(CascadeLoss { total, stages })
 }
 

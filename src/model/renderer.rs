@@ -5,9 +5,8 @@
 use crate::bop::{Dataset, ModelSet};
 use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
-use crate::grid::object_grid;
-use crate::pose::{Intrinsics, Pose};
-use crate::projector::{project, project_from_pose, ProjectorKind, Volume};
+use crate::geometry::{Intrinsics, Pose};
+use crate::ops::projector::{project, project_slow, VolumeStack};
 use crate::reference::{reference_path, ReferenceFeature};
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{Device, Tensor};
@@ -19,9 +18,9 @@ pub enum Renderer {
     /// Reference features stacked into one volume, sampled by the projector.
     Volume {
         /// The stacked features.
-        volume: Volume,
-        /// Fused kernel or plain ops.
-        kind: ProjectorKind,
+        volume: VolumeStack,
+        /// Whether the projector's plain-op twin runs instead of [`project`].
+        slow: bool,
         /// First-hit mask threshold.
         tau: f64,
     },
@@ -48,9 +47,9 @@ impl Renderer {
         for &obj in objects {
             radii.push(dataset.radius(obj)?);
         }
-        let kind = match cfg.projector {
-            Projector::Fused => ProjectorKind::Fused,
-            Projector::Reference => ProjectorKind::Reference,
+        let slow = match cfg.projector {
+            Projector::Fused => false,
+            Projector::Plain => true,
             Projector::Mesh => {
                 let mut meshes = Vec::with_capacity(objects.len());
                 for &obj in objects {
@@ -65,20 +64,20 @@ impl Renderer {
         for (&obj, &radius) in objects.iter().zip(&radii) {
             let path = reference_path(reference_dir, obj);
             if !path.exists() {
-                return Err(Error::invalid(
+                return Err(Error::missing(
                     path.display().to_string(),
                     format!("no reference feature for object {obj}: run `dprost carve` first"),
                 ));
             }
             let feature = ReferenceFeature::load(&path)?;
             if feature.obj_id != obj {
-                return Err(Error::invalid(
+                return Err(Error::data(
                     path.display().to_string(),
                     format!("holds object {}, not {obj}", feature.obj_id),
                 ));
             }
             if (feature.radius - radius).abs() > 1e-6 * radius {
-                return Err(Error::invalid(
+                return Err(Error::data(
                     path.display().to_string(),
                     format!(
                         "was carved with radius {} mm but the dataset's model has {radius} mm",
@@ -87,7 +86,7 @@ impl Renderer {
                 ));
             }
             if *size.get_or_insert(feature.size) != feature.size {
-                return Err(Error::invalid(
+                return Err(Error::data(
                     path.display().to_string(),
                     format!("has size {} while other references have {}", feature.size, size.unwrap_or(0)),
                 ));
@@ -96,8 +95,8 @@ impl Renderer {
             rgbs.push(rgb);
             masks.push(mask);
         }
-        let volume = Volume { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
-        Ok(Renderer::Volume { volume, kind, tau: cfg.tau })
+        let volume = VolumeStack { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
+        Ok(Renderer::Volume { volume, slow, tau: cfg.tau })
     }
 
     /// Renders each sample's object (`obj_index` [B] u32) at the pose (`r` [B,3,3], `t` [B,3] radius
@@ -113,14 +112,9 @@ impl Renderer {
     ) -> Result<Tensor> {
         let (r, t) = (r.detach(), t.detach());
         match self {
-            Renderer::Volume { volume, kind, tau } => {
-                let render = match kind {
-                    ProjectorKind::Fused => project_from_pose(volume, obj_index, rays, &r, &t, n_z, *tau)?,
-                    ProjectorKind::Reference => {
-                        project(volume, obj_index, &object_grid(rays, &r, &t, n_z)?, *tau, *kind)?
-                    }
-                };
-                Ok(render.rgb.detach())
+            Renderer::Volume { volume, slow, tau } => {
+                let project = if *slow { project_slow } else { project };
+                Ok(project(volume, obj_index, rays, &r, &t, n_z, *tau)?.rgb.detach())
             }
             Renderer::Mesh { meshes, radii } => {
                 let size = rays.dim(1)?;
@@ -132,7 +126,7 @@ impl Renderer {
                 for (b, &i) in idx.iter().enumerate() {
                     let i = i as usize;
                     let mesh =
-                        meshes.get(i).ok_or_else(|| Error::invalid("renderer", format!("no object {i}")))?;
+                        meshes.get(i).ok_or_else(|| Error::argument("renderer", format!("no object {i}")))?;
                     let rot = Matrix3::from_fn(|a, c| rs[b][a][c] as f64);
                     let tr = Vector3::new(ts[b][0] as f64, ts[b][1] as f64, ts[b][2] as f64) * radii[i];
                     let k = Intrinsics {

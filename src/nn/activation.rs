@@ -1,8 +1,8 @@
 //! ReLU as one CPU custom op per direction (candle's stock ReLU backward takes four tensor passes).
 
 use super::kernels::Elem;
-use crate::custom_op::float_dispatch;
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use crate::backend::{float_dispatch, Kernel};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 /// Elements per parallel work unit.
@@ -10,10 +10,9 @@ const CHUNK: usize = 1 << 15;
 
 /// `max(x, 0)`; the gradient passes where `x > 0` (zero at 0, as in PyTorch). Stock `relu` off the CPU.
 pub fn relu(x: &Tensor) -> Result<Tensor> {
-    if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
-        x.contiguous()?.apply_op1(Relu)
-    } else {
-        x.relu()
+    match Kernel::select(&[x]) {
+        Kernel::Cpu => x.contiguous()?.apply_op1(Relu),
+        Kernel::Slow => x.relu(),
     }
 }
 

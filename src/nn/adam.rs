@@ -4,7 +4,9 @@
 //! On the CPU each parameter is updated by one fused in-place op over (parameter, gradient, m, v); on other
 //! devices the moments are tensors and the update is composed of stock ops.
 
-use crate::{fsutil, Error, Result};
+use crate::backend::Kernel;
+use crate::util::fs;
+use crate::{Error, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
 use rayon::prelude::*;
@@ -47,9 +49,9 @@ enum Moment {
 impl Moment {
     fn zeros(var: &Var) -> Result<Self> {
         let n = var.elem_count();
-        Ok(match (var.device().is_cpu(), var.dtype()) {
-            (true, DType::F32) => Moment::F32(vec![0.0; n]),
-            (true, DType::F64) => Moment::F64(vec![0.0; n]),
+        Ok(match (Kernel::select(&[var.as_tensor()]), var.dtype()) {
+            (Kernel::Cpu, DType::F32) => Moment::F32(vec![0.0; n]),
+            (Kernel::Cpu, DType::F64) => Moment::F64(vec![0.0; n]),
             _ => Moment::Tensor(var.as_tensor().zeros_like()?),
         })
     }
@@ -146,7 +148,7 @@ impl Adam {
         let mut slots = Vec::with_capacity(vars.len());
         for (name, var) in vars {
             if !seen.insert(name.clone()) {
-                return Err(Error::invalid("adam", format!("parameter name {name:?} given twice")));
+                return Err(Error::argument("adam", format!("parameter name {name:?} given twice")));
             }
             let (m, v) = (Moment::zeros(&var)?, Moment::zeros(&var)?);
             slots.push(Slot { name, var, step: 0, m, v });
@@ -198,7 +200,7 @@ impl Adam {
                     slot.var.set(&next)?;
                 }
                 _ => {
-                    return Err(Error::invalid("adam", format!("{}: inconsistent state buffers", slot.name)))
+                    return Err(Error::argument("adam", format!("{}: inconsistent state buffers", slot.name)))
                 }
             }
         }
@@ -221,7 +223,7 @@ impl Adam {
                     DType::F32 => (bytes_of(&t.flatten_all()?.to_vec1::<f32>()?), Dtype::F32),
                     DType::F64 => (bytes_of(&t.flatten_all()?.to_vec1::<f64>()?), Dtype::F64),
                     dt => {
-                        return Err(Error::invalid("adam save", format!("{name}: unsupported dtype {dt:?}")))
+                        return Err(Error::argument("adam save", format!("{name}: unsupported dtype {dt:?}")))
                     }
                 };
                 Ok((name.clone(), raw, dtype, t.dims().to_vec()))
@@ -242,7 +244,7 @@ impl Adam {
             ("steps".to_string(), serde_json::to_string(&steps).map_err(|e| st_err(path, e))?),
         ]);
         let data = safetensors::serialize(views, Some(meta)).map_err(|e| st_err(path, e))?;
-        fsutil::write_atomic(path, &data)
+        fs::write_atomic(path, &data)
     }
 
     /// Restores a state written by [`Adam::save`] for the same parameters (names, shapes, dtypes); the
@@ -253,39 +255,24 @@ impl Adam {
         let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| st_err(path, e))?;
         let meta = meta.metadata().clone().unwrap_or_default();
         let field = |key: &str| -> Result<&String> {
-            meta.get(key).ok_or_else(|| Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("metadata field {key:?} missing (not an Adam state written by dprost)"),
-            })
+            meta.get(key).ok_or_else(|| Error::malformed(path.to_path_buf(), None, format!("metadata field {key:?} missing (not an Adam state written by dprost)")))
         };
         if field("format")? != FORMAT {
-            return Err(Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("format {:?}; expected {FORMAT:?}", field("format")?),
-            });
+            return Err(Error::malformed(path.to_path_buf(), None, format!("format {:?}; expected {FORMAT:?}", field("format")?)));
         }
         let num = |key: &str| -> Result<f64> {
-            field(key)?.parse().map_err(|_| Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("metadata field {key:?} is not a number"),
-            })
+            field(key)?.parse().map_err(|_| Error::malformed(path.to_path_buf(), None, format!("metadata field {key:?} is not a number")))
         };
         let cfg = AdamConfig { lr: num("lr")?, beta1: num("beta1")?, beta2: num("beta2")?, eps: num("eps")? };
         let steps: HashMap<String, u64> = serde_json::from_str(field("steps")?).map_err(|e| {
-            Error::Safetensors { path: path.to_path_buf(), msg: format!("metadata \"steps\": {e}") }
+            Error::malformed(path.to_path_buf(), None, format!("metadata \"steps\": {e}"))
         })?;
         if st.len() != 2 * self.slots.len() || steps.len() != self.slots.len() {
-            return Err(Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("state for {} parameters; the optimiser has {}", steps.len(), self.slots.len()),
-            });
+            return Err(Error::malformed(path.to_path_buf(), None, format!("state for {} parameters; the optimiser has {}", steps.len(), self.slots.len())));
         }
         let mut restored = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
-            let step = *steps.get(&s.name).ok_or_else(|| Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("no state for parameter {:?}", s.name),
-            })?;
+            let step = *steps.get(&s.name).ok_or_else(|| Error::malformed(path.to_path_buf(), None, format!("no state for parameter {:?}", s.name)))?;
             let m = read_moment(&st, &format!("m.{}", s.name), &s.var, path)?;
             let v = read_moment(&st, &format!("v.{}", s.name), &s.var, path)?;
             restored.push((step, m, v));
@@ -299,7 +286,7 @@ impl Adam {
 }
 
 fn st_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Safetensors { path: path.to_path_buf(), msg: e.to_string() }
+    Error::malformed(path.to_path_buf(), None, e.to_string())
 }
 
 fn bytes_of<T: ToLeBytes>(v: &[T]) -> Vec<u8> {
@@ -327,15 +314,9 @@ impl ToLeBytes for f64 {
 
 /// Reads the moment `name` for `var`, checking its shape and dtype.
 fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<Moment> {
-    let view = st.tensor(name).map_err(|_| Error::Safetensors {
-        path: path.to_path_buf(),
-        msg: format!("tensor {name:?} missing"),
-    })?;
+    let view = st.tensor(name).map_err(|_| Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} missing")))?;
     if view.shape() != var.dims() {
-        return Err(Error::Safetensors {
-            path: path.to_path_buf(),
-            msg: format!("tensor {name:?} has shape {:?}; the parameter has {:?}", view.shape(), var.dims()),
-        });
+        return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} has shape {:?}; the parameter has {:?}", view.shape(), var.dims())));
     }
     let raw = view.data();
     let moment = match (view.dtype(), var.dtype()) {
@@ -348,15 +329,11 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
                 .collect(),
         ),
         (dt, want) => {
-            return Err(Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("tensor {name:?} is {dt:?}; the parameter is {want:?}"),
-            })
+            return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} is {dt:?}; the parameter is {want:?}")))
         }
     };
-    if var.device().is_cpu() {
-        Ok(moment)
-    } else {
-        Ok(Moment::Tensor(moment.to_tensor(var.dims())?.to_device(var.device())?))
+    match Kernel::select(&[var.as_tensor()]) {
+        Kernel::Cpu => Ok(moment),
+        Kernel::Slow => Ok(Moment::Tensor(moment.to_tensor(var.dims())?.to_device(var.device())?)),
     }
 }

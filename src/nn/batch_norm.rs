@@ -8,8 +8,8 @@
 
 use super::activation::{relu, relu_grad};
 use super::kernels::{nchw, pair_sum, planes, Elem};
-use crate::custom_op::float_dispatch;
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, ModuleT, Result, Shape, Tensor};
+use crate::backend::{float_dispatch, Kernel};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, ModuleT, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
@@ -44,14 +44,14 @@ impl BatchNorm2d {
         if c != self.weight.dim(0)? {
             candle_core::bail!("batch-norm: input has {c} channels, the layer {}", self.weight.dim(0)?)
         }
-        let fused = x.device().is_cpu()
-            && matches!(x.dtype(), DType::F32 | DType::F64)
-            && [self.weight.dtype(), self.bias.dtype(), self.running_mean.dtype(), self.running_var.dtype()]
-                .iter()
-                .all(|&d| d == x.dtype())
-            && tail.residual().is_none_or(|r| r.dtype() == x.dtype() && r.dims() == x.dims());
-        if !fused {
-            return tail.apply(&self.forward_stock(x, train)?);
+        let params = [x, &self.weight, &self.bias, &self.running_mean, &self.running_var];
+        let kernel = match tail.residual() {
+            Some(r) if r.dims() == x.dims() => Kernel::select(&[&params[..], &[r]].concat()),
+            Some(_) => Kernel::Slow,
+            None => Kernel::select(&params),
+        };
+        if kernel == Kernel::Slow {
+            return tail.apply(&self.forward_slow(x, train)?);
         }
         let x = x.contiguous()?;
         let stats = if train {
@@ -69,8 +69,8 @@ impl BatchNorm2d {
         }
     }
 
-    /// The layer composed of stock ops (any device and dtype).
-    fn forward_stock(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+    /// The layer composed of plain ops (any device and dtype).
+    fn forward_slow(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let c = x.dim(1)?;
         let shape = (1, c, 1, 1);
         if !train {

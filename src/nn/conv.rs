@@ -1,24 +1,24 @@
 //! 2-D convolution as im2col + GEMM in a candle CustomOp, forward and backward (CPU, f32/f64).
 //!
-//! On other devices or dtypes [`conv2d`] falls back to candle's own `conv2d`.
+//! On other devices or dtypes [`conv2d`] falls back to [`conv2d_slow`], candle's own `conv2d`.
 
 use super::kernels::{
     col2im_into, im2col_into, matmul_into, nchw, pair_sum, planes, to_batch_major, to_channel_major,
     ConvGeometry, Elem, MatMut, MatRef,
 };
-use crate::custom_op::float_dispatch;
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Module, Result, Shape, Tensor};
+use crate::backend::{float_dispatch, Kernel};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, Ordering};
 
-/// When set, [`conv2d`] always calls candle's own `conv2d` (for baselines and debugging).
-static FORCE_STOCK: AtomicBool = AtomicBool::new(false);
-
-/// Makes every [`conv2d`] in the process use candle's stock convolution (`true`) or the im2col op (`false`,
-/// the default). Meant for benchmarks that compare the two.
-pub fn use_stock_conv(enabled: bool) {
-    FORCE_STOCK.store(enabled, Ordering::Relaxed);
+/// Which convolution a [`Conv2d`] layer runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ConvImpl {
+    /// [`conv2d`]: the im2col + GEMM op where the device has it.
+    #[default]
+    Fused,
+    /// [`conv2d_slow`]: candle's own convolution (for baselines and comparisons).
+    Slow,
 }
 
 /// Stride and zero padding of a convolution (the same on both axes; dilation 1, one group).
@@ -38,17 +38,18 @@ impl Default for Conv2dConfig {
 
 /// Convolution `x [B,C,H,W] ⋆ w [O,C,kh,kw] → [B,O,Ho,Wo]` without bias.
 ///
-/// On the CPU in f32/f64 it runs the im2col + GEMM custom op (forward and both gradients); elsewhere it
-/// calls candle's `conv2d`.
+/// On the CPU in f32/f64 it runs the im2col + GEMM custom op (forward and both gradients); elsewhere
+/// [`conv2d_slow`].
 pub fn conv2d(x: &Tensor, w: &Tensor, cfg: Conv2dConfig) -> Result<Tensor> {
-    let fast = !FORCE_STOCK.load(Ordering::Relaxed)
-        && x.device().is_cpu()
-        && matches!(x.dtype(), DType::F32 | DType::F64)
-        && x.dtype() == w.dtype();
-    if !fast {
-        return x.conv2d(w, cfg.padding, cfg.stride, 1, 1);
+    match Kernel::select(&[x, w]) {
+        Kernel::Cpu => x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp { cfg }),
+        Kernel::Slow => conv2d_slow(x, w, cfg),
     }
-    x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp { cfg })
+}
+
+/// [`conv2d`] by candle's own convolution, on any device.
+pub fn conv2d_slow(x: &Tensor, w: &Tensor, cfg: Conv2dConfig) -> Result<Tensor> {
+    x.conv2d(w, cfg.padding, cfg.stride, 1, 1)
 }
 
 /// The geometry of `x ⋆ w`, checking ranks and channel counts.
@@ -263,12 +264,18 @@ pub struct Conv2d {
     weight: Tensor,
     bias: Option<Tensor>,
     cfg: Conv2dConfig,
+    imp: ConvImpl,
 }
 
 impl Conv2d {
     /// A layer from existing tensors.
     pub fn from_tensors(weight: Tensor, bias: Option<Tensor>, cfg: Conv2dConfig) -> Self {
-        Self { weight, bias, cfg }
+        Self { weight, bias, cfg, imp: ConvImpl::Fused }
+    }
+
+    /// The layer running convolution `imp`.
+    pub fn with_impl(self, imp: ConvImpl) -> Self {
+        Self { imp, ..self }
     }
 
     /// Creates (or loads) `weight` and, if `bias`, `bias` under `vb`. New weights use torchvision's ResNet init
@@ -293,7 +300,7 @@ impl Conv2d {
         } else {
             None
         };
-        Ok(Self { weight, bias, cfg })
+        Ok(Self { weight, bias, cfg, imp: ConvImpl::Fused })
     }
 
     /// The kernel `[O, C, k, k]`.
@@ -314,7 +321,10 @@ impl Conv2d {
 
 impl Module for Conv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = conv2d(x, &self.weight, self.cfg)?;
+        let y = match self.imp {
+            ConvImpl::Fused => conv2d(x, &self.weight, self.cfg)?,
+            ConvImpl::Slow => conv2d_slow(x, &self.weight, self.cfg)?,
+        };
         match &self.bias {
             Some(b) => add_channel_bias(&y, b),
             None => Ok(y),
@@ -326,11 +336,10 @@ impl Module for Conv2d {
 /// per-channel sums (candle's broadcast-add backward, a strided reduction, took about 2.5 % of a ResNet34 step
 /// in a profile).
 fn add_channel_bias(y: &Tensor, b: &Tensor) -> Result<Tensor> {
-    let fast = y.device().is_cpu() && matches!(y.dtype(), DType::F32 | DType::F64) && y.dtype() == b.dtype();
-    if !fast {
-        return y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?);
+    match Kernel::select(&[y, b]) {
+        Kernel::Cpu => y.contiguous()?.apply_op2(&b.contiguous()?, ChannelBias),
+        Kernel::Slow => y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?),
     }
-    y.contiguous()?.apply_op2(&b.contiguous()?, ChannelBias)
 }
 
 /// Arguments (y `[B, C, H, W]`, bias `[C]`) → y + bias per channel.

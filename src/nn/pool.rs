@@ -1,7 +1,7 @@
 //! 2-D max-pooling with padding and a correct backward (CPU custom op, f32/f64; stock ops elsewhere).
 
 use super::kernels::{ConvGeometry, Elem};
-use crate::custom_op::float_dispatch;
+use crate::backend::{float_dispatch, Kernel};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
@@ -17,20 +17,19 @@ pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> R
         candle_core::bail!("max_pool2d: padding {padding} must be at most half of kernel {kernel}")
     }
     let g = ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?;
-    if x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64) {
-        x.contiguous()?.apply_op1(MaxPool { g })
-    } else {
-        stock(x, &g)
+    match Kernel::select(&[x]) {
+        Kernel::Cpu => x.contiguous()?.apply_op1(MaxPool { g }),
+        Kernel::Slow => slow(x, &g),
     }
 }
 
-/// The same pool composed of stock tensor ops: the fallback off the CPU, public for comparison.
-pub fn max_pool2d_stock(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
+/// The same pool composed of plain tensor ops: the fallback off the CPU, public for comparison.
+pub fn max_pool2d_slow(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
-    stock(x, &ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?)
+    slow(x, &ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?)
 }
 
-fn stock(x: &Tensor, g: &ConvGeometry) -> Result<Tensor> {
+fn slow(x: &Tensor, g: &ConvGeometry) -> Result<Tensor> {
     let low = x.flatten_all()?.min(0)?.to_dtype(DType::F64)?.to_scalar::<f64>()? - 1.0;
     let mut padded = x.clone();
     if g.pad > 0 {

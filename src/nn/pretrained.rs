@@ -26,13 +26,10 @@ fn dropped(key: &str) -> bool {
 fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
     let dims = rgb.dims();
     if dims.len() != 4 || dims[1] != 3 {
-        return Err(Error::Safetensors {
-            path: path.to_path_buf(),
-            msg: format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)"),
-        });
+        return Err(Error::malformed(path.to_path_buf(), None, format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)")));
     }
     if channels % 3 != 0 {
-        return Err(Error::invalid(
+        return Err(Error::argument(
             "pretrained conv1",
             format!(
                 "{channels} input channels cannot be initialised from RGB filters (need a multiple of 3)"
@@ -53,23 +50,20 @@ fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
 pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) -> Result<()> {
     std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     let file: HashMap<String, Tensor> = candle_core::safetensors::load(path, &Device::Cpu)
-        .map_err(|e| Error::Safetensors { path: path.to_path_buf(), msg: e.to_string() })?;
+        .map_err(|e| Error::malformed(path.to_path_buf(), None, e.to_string()))?;
     let vars =
-        varmap.data().lock().map_err(|_| Error::invalid("pretrained", "variable map lock poisoned"))?;
+        varmap.data().lock().map_err(|_| Error::argument("pretrained", "variable map lock poisoned"))?;
     let mut used = BTreeSet::new();
     let mut targets: Vec<_> =
         vars.iter().filter_map(|(n, v)| n.strip_prefix(prefix).map(|k| (k, v))).collect();
     targets.sort_by(|a, b| a.0.cmp(b.0));
     if targets.is_empty() {
-        return Err(Error::invalid(
+        return Err(Error::argument(
             "pretrained",
             format!("the model has no variables under prefix {prefix:?}"),
         ));
     }
-    let missing = |key: &str| Error::Safetensors {
-        path: path.to_path_buf(),
-        msg: format!("tensor {key:?} is missing (is this a torchvision ResNet state_dict?)"),
-    };
+    let missing = |key: &str| Error::malformed(path.to_path_buf(), None, format!("tensor {key:?} is missing (is this a torchvision ResNet state_dict?)"));
     for (key, var) in targets {
         if stem == Stem::Official3x3 && key.starts_with("conv1.") {
             continue;
@@ -78,10 +72,7 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.insert(key.to_string());
         let value = if key == "conv1.weight" { map_conv1(src, var.dims()[1], path)? } else { src.clone() };
         if value.dims() != var.dims() {
-            return Err(Error::Safetensors {
-                path: path.to_path_buf(),
-                msg: format!("tensor {key:?} has shape {:?}; the model expects {:?}", src.dims(), var.dims()),
-            });
+            return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {key:?} has shape {:?}; the model expects {:?}", src.dims(), var.dims())));
         }
         var.set(&value.to_dtype(var.dtype())?.to_device(var.device())?)?;
     }
@@ -90,10 +81,7 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.extend(["conv1.weight".to_string(), "conv1.bias".to_string()]);
     }
     if let Some(extra) = file.keys().filter(|k| !dropped(k) && !used.contains(*k)).min() {
-        return Err(Error::Safetensors {
-            path: path.to_path_buf(),
-            msg: format!("tensor {extra:?} is not part of this network (a different ResNet depth?)"),
-        });
+        return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {extra:?} is not part of this network (a different ResNet depth?)")));
     }
     Ok(())
 }

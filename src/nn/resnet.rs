@@ -1,9 +1,9 @@
 //! ResNet18/34 (BasicBlock) with torchvision's parameter names, BatchNorm in train/eval mode, and the two
-//! conv1 stems of DESIGN.md; the forward pass ends with ReLU and global average pooling → `[B, 512]`.
+//! conv1 stems (the official code's 3×3 and torchvision's 7×7); the forward pass ends with ReLU and global average pooling → `[B, 512]`.
 
 use super::activation::relu;
 use super::batch_norm::{BatchNorm2d, Tail};
-use super::conv::{Conv2d, Conv2dConfig};
+use super::conv::{Conv2d, Conv2dConfig, ConvImpl};
 use super::pool::max_pool2d;
 use crate::{Error, Result};
 use candle_core::{Module, ModuleT, Tensor};
@@ -28,6 +28,8 @@ pub struct ResNetConfig {
     pub in_channels: usize,
     /// The conv1 variant.
     pub stem: Stem,
+    /// The convolution every layer runs.
+    pub conv: ConvImpl,
 }
 
 impl ResNetConfig {
@@ -36,7 +38,7 @@ impl ResNetConfig {
         match self.depth {
             18 => Ok([2, 2, 2, 2]),
             34 => Ok([3, 4, 6, 3]),
-            d => Err(Error::invalid("backbone depth", format!("{d} is not supported; expected 18 or 34"))),
+            d => Err(Error::argument("backbone depth", format!("{d} is not supported; expected 18 or 34"))),
         }
     }
 }
@@ -59,13 +61,15 @@ struct BasicBlock {
 }
 
 impl BasicBlock {
-    fn new(vb: VarBuilder, in_c: usize, out_c: usize, stride: usize) -> Result<Self> {
-        let conv1 = Conv2d::new(vb.pp("conv1"), in_c, out_c, 3, Conv2dConfig { stride, padding: 1 }, false)?;
-        let conv2 =
-            Conv2d::new(vb.pp("conv2"), out_c, out_c, 3, Conv2dConfig { stride: 1, padding: 1 }, false)?;
+    fn new(vb: VarBuilder, in_c: usize, out_c: usize, stride: usize, imp: ConvImpl) -> Result<Self> {
+        let conv = |vb: VarBuilder, i: usize, k: usize, cfg: Conv2dConfig| -> Result<Conv2d> {
+            Ok(Conv2d::new(vb, i, out_c, k, cfg, false)?.with_impl(imp))
+        };
+        let conv1 = conv(vb.pp("conv1"), in_c, 3, Conv2dConfig { stride, padding: 1 })?;
+        let conv2 = conv(vb.pp("conv2"), out_c, 3, Conv2dConfig { stride: 1, padding: 1 })?;
         let downsample = if stride != 1 || in_c != out_c {
             let d = vb.pp("downsample");
-            let conv = Conv2d::new(d.pp("0"), in_c, out_c, 1, Conv2dConfig { stride, padding: 0 }, false)?;
+            let conv = conv(d.pp("0"), in_c, 1, Conv2dConfig { stride, padding: 0 })?;
             Some((conv, bn(d.pp("1"), out_c)?))
         } else {
             None
@@ -99,7 +103,7 @@ impl ResNet {
     pub fn new(vb: VarBuilder, cfg: &ResNetConfig) -> Result<Self> {
         let blocks = cfg.blocks()?;
         if cfg.in_channels == 0 {
-            return Err(Error::invalid("backbone in_channels", "must be positive"));
+            return Err(Error::argument("backbone in_channels", "must be positive"));
         }
         let conv1 = match cfg.stem {
             Stem::Official3x3 => Conv2d::new(
@@ -118,7 +122,8 @@ impl ResNet {
                 Conv2dConfig { stride: 2, padding: 3 },
                 false,
             )?,
-        };
+        }
+        .with_impl(cfg.conv);
         let mut layers = Vec::with_capacity(4);
         let mut in_c = 64;
         for (k, &n) in blocks.iter().enumerate() {
@@ -127,7 +132,8 @@ impl ResNet {
             let layer = (0..n)
                 .map(|i| {
                     let stride = if i == 0 && k > 0 { 2 } else { 1 };
-                    BasicBlock::new(vl.pp(i.to_string()), if i == 0 { in_c } else { out_c }, out_c, stride)
+                    let block_in = if i == 0 { in_c } else { out_c };
+                    BasicBlock::new(vl.pp(i.to_string()), block_in, out_c, stride, cfg.conv)
                 })
                 .collect::<Result<Vec<_>>>()?;
             layers.push(layer);

@@ -55,7 +55,7 @@ impl PreparedMesh {
     pub fn new(mesh: &Mesh) -> Result<Self> {
         let texture = match (&mesh.uvs, &mesh.texture_file) {
             (Some(_), Some(path)) => {
-                let img = image::open(path).map_err(|source| Error::Image { path: path.clone(), source })?;
+                let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?;
                 Some(Texture::from_rgb(&img.to_rgb8()))
             }
             _ => None,
@@ -66,7 +66,7 @@ impl PreparedMesh {
     /// Prepares `mesh` with an in-memory texture (the mesh must have texture coordinates).
     pub fn with_texture(mesh: &Mesh, texture: Texture) -> Result<Self> {
         if mesh.uvs.is_none() {
-            return Err(Error::invalid("PreparedMesh::with_texture", "the mesh has no texture coordinates"));
+            return Err(Error::argument("PreparedMesh::with_texture", "the mesh has no texture coordinates"));
         }
         Self::build(mesh, Some(texture))
     }
@@ -74,7 +74,7 @@ impl PreparedMesh {
     fn build(mesh: &Mesh, texture: Option<Texture>) -> Result<Self> {
         let n = mesh.vertices.len();
         if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i as usize >= n) {
-            return Err(Error::invalid(
+            return Err(Error::argument(
                 "mesh faces",
                 format!("vertex index {bad} out of range ({n} vertices)"),
             ));
@@ -85,7 +85,7 @@ impl PreparedMesh {
             mesh.uvs.as_ref().map(Vec::len),
         ];
         if let Some(l) = lengths.into_iter().flatten().find(|&l| l != n) {
-            return Err(Error::invalid("mesh attributes", format!("{l} entries for {n} vertices")));
+            return Err(Error::argument("mesh attributes", format!("{l} entries for {n} vertices")));
         }
         let normals = match &mesh.normals {
             Some(ns) => ns.iter().map(|v| unit(Vector3::new(v[0], v[1], v[2]))).collect(),

@@ -1,7 +1,7 @@
 //! A z-buffer triangle rasteriser for BOP meshes: RGB, depth (mm) and instance ids per pixel.
 //!
 //! Pixel (col, row) is covered by a triangle when the ray through its centre (col + 0.5, row + 0.5)
-//! hits it (DESIGN.md's convention, the one OpenGL and the BOP renderer use), with the top-left rule on
+//! hits it (the convention OpenGL and the BOP renderer use), with the top-left rule on
 //! exact edge hits. Depth is the camera z of the nearest surface; colours and normals are interpolated
 //! perspective-correctly and shaded Lambertian + ambient under a directional [`Light`]. Full frames are
 //! rasterised in parallel bands (rayon); the output does not depend on the number of threads.
@@ -11,7 +11,7 @@ mod raster;
 
 pub use mesh::{PreparedMesh, Texture};
 
-use crate::pose::{Intrinsics, Pose};
+use crate::geometry::{Intrinsics, Pose};
 use image::RgbImage;
 use nalgebra::Vector3;
 use rayon::prelude::*;

@@ -1,14 +1,14 @@
 //! Deterministic image encoding for the BOP writer: PNG (RGB, 8-bit masks, 16-bit depth) and JPEG.
 
 use crate::error::{Error, Result};
-use crate::fsutil::write_atomic;
+use crate::util::fs::write_atomic;
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::PngEncoder;
 use image::{ExtendedColorType, ImageEncoder};
 use std::path::Path;
 
 fn encode_error(path: &Path, source: image::ImageError) -> Error {
-    Error::Image { path: path.to_path_buf(), source }
+    Error::image(path.to_path_buf(), source)
 }
 
 /// Writes raw pixels as PNG, atomically.

@@ -9,7 +9,7 @@
 //! - `px_count_valid`: mask pixels with non-zero scene depth; `visib_fract` = px_count_visib / px_count_all.
 
 use crate::bop::format::GtInfo;
-use crate::pose::{Intrinsics, Pose};
+use crate::geometry::{Intrinsics, Pose};
 use crate::render::{render_depth, PreparedMesh, RenderTarget};
 use nalgebra::Vector3;
 

@@ -1,7 +1,7 @@
 //! Scene layouts: "real-like" views of an object on a table (LINEMOD-like) and random `train_pbr` poses.
 
 use super::objects::ObjectSet;
-use crate::pose::{Intrinsics, Pose};
+use crate::geometry::{Intrinsics, Pose};
 use crate::render::Light;
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use rand::Rng;

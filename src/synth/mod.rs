@@ -27,9 +27,9 @@ mod writer;
 
 use crate::bop::format::{DatasetCamera, GtInfo, Target};
 use crate::error::{Error, Result};
-use crate::fsutil::{create_dir_all, read_json, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
 use crate::mesh::Mesh;
-use crate::pose::Intrinsics;
+use crate::geometry::Intrinsics;
 use crate::render::{Light, PreparedMesh, Texture};
 use objects::ObjectSet;
 use rand::SeedableRng;
@@ -120,7 +120,7 @@ impl SynthConfig {
 
     fn validate(&self) -> Result<()> {
         let bad =
-            |field: &str, msg: &str| Err(Error::invalid(format!("synth config: {field}"), msg.to_string()));
+            |field: &str, msg: &str| Err(Error::config(format!("synth config: {field}"), msg.to_string()));
         if self.width == 0 || self.height == 0 {
             return bad("width/height", "must be positive");
         }
@@ -190,7 +190,7 @@ fn rng(seed: u64, split: u64, scene: u32, im: u32) -> ChaCha8Rng {
 pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Summary> {
     cfg.validate()?;
     if objects.meshes.is_empty() {
-        return Err(Error::invalid("synth objects", "no objects to place"));
+        return Err(Error::argument("synth objects", "no objects to place"));
     }
     create_dir_all(out)?;
     let marker = out.join(CONFIG_FILE);
@@ -216,7 +216,7 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     let ids = objects.ids();
     let total =
         (cfg.train_per_object + cfg.test_per_object) as u64 * ids.len() as u64 + cfg.pbr_images as u64;
-    let bar = crate::progress::bar(total, "synth");
+    let bar = crate::util::progress::bar(total, "synth");
     let mut summary =
         Summary { images: BTreeMap::new(), instances: BTreeMap::new(), mean_visib_fract: BTreeMap::new() };
     let png = ImageFormat {

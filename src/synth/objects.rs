@@ -10,7 +10,7 @@
 use super::shapes::{MeshBuilder, Place};
 use crate::bop::format::{ContinuousSymmetry, ModelInfo, ModelsInfo};
 use crate::error::{Error, Result};
-use crate::fsutil;
+use crate::util::fs;
 use crate::mesh::{read_ply, write_ply, Mesh};
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
@@ -57,12 +57,9 @@ impl ObjectSet {
 
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`.
     pub fn load(dir: &Path) -> Result<Self> {
-        let info: ModelsInfo = fsutil::read_json(&dir.join("models_info.json"))?;
+        let info: ModelsInfo = fs::read_json(&dir.join("models_info.json"))?;
         if info.is_empty() {
-            return Err(Error::invalid(
-                dir.join("models_info.json").display().to_string(),
-                "lists no objects",
-            ));
+            return Err(Error::malformed(dir.join("models_info.json"), None, "lists no objects"));
         }
         let meshes =
             info.keys().map(|&id| Ok((id, read_ply(&model_path(dir, id))?))).collect::<Result<_>>()?;
@@ -72,13 +69,13 @@ impl ObjectSet {
     /// Writes the PLYs (with their texture images, if any) and `models_info.json` into `dir` (created if
     /// needed).
     pub fn write(&self, dir: &Path) -> Result<()> {
-        fsutil::create_dir_all(dir)?;
+        fs::create_dir_all(dir)?;
         for (&id, mesh) in &self.meshes {
             let texture = match &mesh.texture_file {
                 Some(src) => {
                     let name =
                         src.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| {
-                            Error::invalid(
+                            Error::data(
                                 format!("object {id}"),
                                 format!("texture path {} has no file name", src.display()),
                             )
@@ -86,7 +83,7 @@ impl ObjectSet {
                     let dst = dir.join(&name);
                     if dst != *src {
                         let bytes = std::fs::read(src).map_err(|e| Error::io(src, e))?;
-                        fsutil::write_atomic(&dst, &bytes)?;
+                        fs::write_atomic(&dst, &bytes)?;
                     }
                     Some(name)
                 }
@@ -94,7 +91,7 @@ impl ObjectSet {
             };
             write_ply(&model_path(dir, id), mesh, texture.as_deref())?;
         }
-        fsutil::write_json_atomic(&dir.join("models_info.json"), &self.info)
+        fs::write_json_atomic(&dir.join("models_info.json"), &self.info)
     }
 
     /// Object ids in increasing order.

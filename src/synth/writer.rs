@@ -4,8 +4,8 @@ use super::encode::{write_depth, write_mask, write_rgb};
 use super::gtinfo::instance_gt;
 use crate::bop::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
-use crate::fsutil::{create_dir_all, write_json_atomic};
-use crate::pose::{Intrinsics, Pose};
+use crate::util::fs::{create_dir_all, write_json_atomic};
+use crate::geometry::{Intrinsics, Pose};
 use crate::render::{render, Instance, Light, PreparedMesh, RenderTarget};
 use image::RgbImage;
 use indicatif::ProgressBar;
@@ -95,7 +95,7 @@ fn write_image(
         .iter()
         .map(|(obj, pose)| {
             let mesh = meshes.get(obj).ok_or_else(|| {
-                Error::invalid(
+                Error::argument(
                     dir.display().to_string(),
                     format!("image {im} places object {obj}, which has no model"),
                 )

@@ -1,10 +1,15 @@
-//! Training: the loop and its validation, the run directory, checkpoints, the learning-rate schedule, RNG
-//! state and Ctrl-C handling.
+//! Training: a run from start or resume to summary, one epoch of steps, the rules for checkpoints,
+//! validation and `best`, the learning-rate schedule, validation on held-out data and Ctrl-C handling.
 
-pub mod checkpoint;
-pub mod rng;
-pub mod run_dir;
+mod epoch;
+pub mod open;
+pub mod policy;
 pub mod schedule;
+mod session;
 pub mod signal;
-pub mod trainer;
+mod trainer;
 pub mod validate;
+
+pub use open::{open_or_resume, Existing, OpenedRun, Start};
+pub use session::device;
+pub use trainer::{train, Scores, StopReason, TrainOptions, TrainSummary};

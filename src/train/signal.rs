@@ -42,6 +42,6 @@ pub fn ctrlc_flag() -> Result<StopFlag> {
         eprintln!("Ctrl-C: finishing the current step, writing a checkpoint and exiting (again to abort)");
         handler.set();
     })
-    .map_err(|e| Error::invalid("Ctrl-C handler", e.to_string()))?;
+    .map_err(|e| Error::argument("Ctrl-C handler", e.to_string()))?;
     Ok(FLAG.get_or_init(|| flag).clone())
 }

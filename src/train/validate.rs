@@ -7,8 +7,8 @@ use crate::data::{plan_validation, BatchPlan, BatchTensors, Loader, Sample, Trai
 use crate::error::Result;
 use crate::metrics::{pose_errors, ModelPoints};
 use crate::model::Cascade;
-use crate::pose::Pose;
-use crate::train::run_dir::StageScore;
+use crate::geometry::Pose;
+use crate::run::run_dir::StageScore;
 use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::sync::Arc;
@@ -118,7 +118,7 @@ impl Validator {
         for batch in loader {
             let batch = batch?;
             let bt = BatchTensors::new(&batch.samples, device)?;
-            let out = cascade.forward(&bt, false)?;
+            let out = cascade.forward(&bt.input, false)?;
             let columns =
                 std::iter::once((&mut initial, &out.initial)).chain(stages.iter_mut().zip(&out.stages));
             for (tally, (r, t)) in columns {

@@ -1,5 +1,4 @@
 //! Helpers shared by the integration tests: fixture paths and finite-difference gradient checks.
-#![allow(dead_code)]
 
 use candle_core::{DType, Device, Tensor, Var};
 use std::path::PathBuf;

@@ -1,0 +1,67 @@
+//! Which implementation of an op runs on given tensors, and the helpers the fused CPU kernels share.
+//!
+//! Every op with a fused kernel (the method's ops in `ops`, the network's in `nn`) asks [`Kernel::select`]
+//! once and runs either its CustomOp or its plain-op twin, named `*_slow`, which works on any device and is
+//! what the tests pin the fused kernel to. This is the one place that looks at the device.
+
+use candle_core::{bail, CpuStorage, DType, Layout, Tensor, WithDType};
+
+/// The implementation an op runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// The fused CPU kernel (a candle CustomOp, f32 or f64).
+    Cpu,
+    /// The plain candle ops of the op's `*_slow` twin, on any device and dtype.
+    Slow,
+}
+
+impl Kernel {
+    /// The fused CPU kernel when every tensor is on the CPU and all share one dtype, f32 or f64; else the
+    /// plain ops.
+    pub fn select(tensors: &[&Tensor]) -> Kernel {
+        let Some(first) = tensors.first() else { return Kernel::Slow };
+        let float = matches!(first.dtype(), DType::F32 | DType::F64);
+        let same = tensors.iter().all(|t| t.device().is_cpu() && t.dtype() == first.dtype());
+        if float && same {
+            Kernel::Cpu
+        } else {
+            Kernel::Slow
+        }
+    }
+}
+
+/// The contiguous slice of a CPU storage, or an error naming the argument (`what`).
+pub(crate) fn contiguous<'a, T: WithDType>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<&'a [T]> {
+    match l.contiguous_offsets() {
+        Some((start, end)) => Ok(&s.as_slice::<T>()?[start..end]),
+        None => bail!("{what} must be contiguous"),
+    }
+}
+
+/// Evaluates `$body` with the type alias `$t` bound to f32 or f64, whichever `$storage` holds, and wraps the
+/// returned `Vec` as storage of that dtype; other dtypes are an error naming `$op`. The op's other arguments
+/// are read with [`contiguous`], which fails on a dtype that differs from the first.
+macro_rules! float_dispatch {
+    ($storage:expr, $op:expr, |$t:ident| $body:expr) => {
+        match $storage {
+            candle_core::CpuStorage::F32(_) => {
+                type $t = f32;
+                candle_core::CpuStorage::F32($body)
+            }
+            candle_core::CpuStorage::F64(_) => {
+                type $t = f64;
+                candle_core::CpuStorage::F64($body)
+            }
+            other => candle_core::bail!(
+                "{}: expected f32 or f64, got {:?}",
+                $op,
+                candle_core::backend::BackendStorage::dtype(other)
+            ),
+        }
+    };
+}
+pub(crate) use float_dispatch;

@@ -1,0 +1,135 @@
+//! The sample list of a split: every target instance with the box it is refined from — the best detection of
+//! its object in its image, or its GT box with optional noise.
+
+use crate::bop::{read_detections, Dataset, GtBox, InstanceRef, Split};
+use crate::data::noisy_box;
+use crate::error::{Error, Result};
+use crate::evaluation::{select_targets, TargetSelection};
+use crate::geometry::BBox;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+
+/// Where the boxes of the samples come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoxSource {
+    /// A detections file in either public form (see [`read_detections`]).
+    Detections(PathBuf),
+    /// The GT boxes of `scene_gt_info.json`, each corner moved by Gaussian noise of std `noise`·w (x) and
+    /// `noise`·h (y), drawn from a generator seeded by `seed` and the instance.
+    Gt {
+        /// Which GT box.
+        kind: GtBox,
+        /// Relative noise std (0 = exact GT boxes).
+        noise: f64,
+        /// Seed of the noise.
+        seed: u64,
+    },
+}
+
+/// One instance to refine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefineTarget {
+    /// Scene id.
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// Object id.
+    pub obj_id: u32,
+    /// The box to refine from, full-image pixels; `None` when no detection was found (a failure).
+    pub bbox: Option<BBox>,
+    /// The detection score (1 for GT boxes); the results CSV's score.
+    pub score: f64,
+}
+
+/// The samples of `split`: one per target instance of an object in `objects`, sorted by scene, image and
+/// object. The targets follow `targets` as `dprost eval --estimates` does: by default
+/// `test_targets_bop19.json` for a `test*` split when it exists, else every GT instance.
+///
+/// With detections, a target of `inst_count` n takes the n highest-scoring detections of its object in its
+/// image; targets left without one get a sample without a box. A detection of an object the dataset does not
+/// have is an error.
+pub fn build_targets(
+    dataset: &Dataset,
+    split: &Split,
+    targets: &TargetSelection,
+    objects: &[u32],
+    source: &BoxSource,
+) -> Result<Vec<RefineTarget>> {
+    for &id in objects {
+        dataset.model_info(id)?;
+    }
+    let wanted: BTreeSet<u32> = objects.iter().copied().collect();
+    let (targets, _) = select_targets(dataset, split, targets)?;
+    let mut out = Vec::new();
+    match source {
+        BoxSource::Detections(path) => {
+            let mut by_key: BTreeMap<(u32, u32, u32), Vec<(f64, BBox)>> = BTreeMap::new();
+            for d in read_detections(path)? {
+                if dataset.model_info(d.obj_id).is_err() {
+                    return Err(Error::data(
+                        format!("{}: scene {} image {}", path.display(), d.scene_id, d.im_id),
+                        format!(
+                            "detection of object {}, which the dataset does not have (objects: {:?})",
+                            d.obj_id,
+                            dataset.object_ids()
+                        ),
+                    ));
+                }
+                by_key.entry((d.scene_id, d.im_id, d.obj_id)).or_default().push((d.score, d.bbox));
+            }
+            for list in by_key.values_mut() {
+                list.sort_by(|a, b| b.0.total_cmp(&a.0));
+            }
+            let mut counts: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+            for t in targets.iter().filter(|t| wanted.contains(&t.obj_id)) {
+                *counts.entry((t.scene_id, t.im_id, t.obj_id)).or_default() += 1;
+            }
+            for (&(scene_id, im_id, obj_id), &n) in &counts {
+                let dets = by_key.get(&(scene_id, im_id, obj_id)).map_or(&[][..], Vec::as_slice);
+                for i in 0..n {
+                    let det = dets.get(i);
+                    out.push(RefineTarget {
+                        scene_id,
+                        im_id,
+                        obj_id,
+                        bbox: det.map(|d| d.1),
+                        score: det.map_or(0.0, |d| d.0),
+                    });
+                }
+            }
+        }
+        BoxSource::Gt { kind, noise, seed } => {
+            if !(noise.is_finite() && *noise >= 0.0) {
+                return Err(Error::config(
+                    "--box-noise",
+                    format!("must be a finite number ≥ 0, found {noise}"),
+                ));
+            }
+            for t in targets.iter().filter(|t| wanted.contains(&t.obj_id)) {
+                let info = t.info.as_ref().ok_or_else(|| {
+                    Error::missing(
+                        format!("{}/{:06}/scene_gt_info.json", split.dir().display(), t.scene_id),
+                        "GT boxes need scene_gt_info.json (bbox_obj, bbox_visib), which is missing",
+                    )
+                })?;
+                let b = info.bbox(*kind);
+                // The training rule (`data::noisy_box`), drawn per instance.
+                let bbox = (b[2] > 0.0 && b[3] > 0.0).then(|| {
+                    let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(*seed, t));
+                    noisy_box(&BBox::from_xywh(b), *noise, &mut rng)
+                });
+                out.push(RefineTarget { scene_id: t.scene_id, im_id: t.im_id, obj_id: t.obj_id, bbox, score: 1.0 });
+            }
+        }
+    }
+    out.sort_by_key(|s| (s.scene_id, s.im_id, s.obj_id));
+    Ok(out)
+}
+
+/// A seed for one instance's box noise, independent of the order and batching of the samples.
+fn instance_seed(seed: u64, inst: &InstanceRef) -> u64 {
+    let key = ((inst.scene_id as u64) << 40) ^ ((inst.im_id as u64) << 16) ^ inst.gt_id as u64;
+    seed ^ key.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}

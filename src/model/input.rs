@@ -1,0 +1,27 @@
+//! What the cascade reads and what its loss compares against, as tensors on the model's device.
+
+use candle_core::Tensor;
+
+/// One batch of zoom-in crops for the cascade (f32 unless said otherwise).
+#[derive(Debug, Clone)]
+pub struct CascadeInput {
+    /// The crops, `[B, 3, S, S]` in [0, 1].
+    pub crop: Tensor,
+    /// The crops' intrinsics K_crop, `[B, 3, 3]`.
+    pub k_crop: Tensor,
+    /// The full images' intrinsics K, `[B, 3, 3]`.
+    pub k_full: Tensor,
+    /// The boxes the crops were zoomed from, `[B, 4]` as x, y, w, h in full-image pixels (not squared).
+    pub bbox: Tensor,
+    /// Which of the model's objects each row shows, `[B]` u32 (its reference volume).
+    pub obj_index: Tensor,
+}
+
+/// The ground-truth pose of each row of a [`CascadeInput`], in radius units.
+#[derive(Debug, Clone)]
+pub struct PoseTarget {
+    /// Rotations, `[B, 3, 3]`.
+    pub r: Tensor,
+    /// Translations divided by the object's radius, `[B, 3]`.
+    pub t: Tensor,
+}

@@ -1,0 +1,202 @@
+//! The run directory: the resolved config, `metrics.jsonl`, the checkpoints and the loss curve.
+//!
+//! ```text
+//! RUN_DIR/config.json          the resolved config (paths absolute or relative to the working folder)
+//! RUN_DIR/metrics.jsonl        one JSON record per logged step and per validation
+//! RUN_DIR/checkpoints/         last.json, best.json and the files they name (see `checkpoint`)
+//! RUN_DIR/loss.png             the loss curve, redrawn at every validation and at the end
+//! RUN_DIR/summary.json         written when the run ends
+//! ```
+
+use crate::config::TrainConfig;
+use crate::model::loss::StageLoss;
+use crate::error::{Error, Result};
+use crate::util::fs;
+use crate::run::checkpoint::{CheckpointDir, Slot};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The pose quality of one cascade stage on the validation part.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageScore {
+    /// Fraction of instances with ADD(-S) below 0.1 d.
+    pub add_01d: f64,
+    /// Fraction of instances with Proj2D below 5 px.
+    pub proj2d_5px: f64,
+    /// Mean rotation error in degrees.
+    pub re_deg: f64,
+    /// Mean translation error in millimetres.
+    pub te_mm: f64,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum MetricsRecord {
+    /// A logged training step: the batch mean of each stage's loss.
+    Train {
+        /// 0-based epoch.
+        epoch: usize,
+        /// Optimizer steps taken so far (this one included).
+        step: u64,
+        /// The learning rate of this step.
+        lr: f64,
+        /// The total loss Σ_i (GM_i + λ_GD·GD_i).
+        loss: f64,
+        /// Per-stage losses.
+        stages: Vec<StageLoss>,
+        /// Training throughput since the previous logged step.
+        samples_per_s: f64,
+        /// Share of that time spent waiting for data.
+        data_wait: f64,
+    },
+    /// A validation pass.
+    Validation {
+        /// The epoch after which it ran (0-based).
+        epoch: usize,
+        /// Optimizer steps taken so far.
+        step: u64,
+        /// Scores of the initial pose (from the box).
+        initial: StageScore,
+        /// Scores after each stage.
+        stages: Vec<StageScore>,
+        /// The score `best` is chosen by: the last stage's ADD(-S)@0.1d + Proj2D@5px.
+        score: f64,
+    },
+}
+
+impl MetricsRecord {
+    /// The step the record was written at.
+    pub fn step(&self) -> u64 {
+        match self {
+            MetricsRecord::Train { step, .. } | MetricsRecord::Validation { step, .. } => *step,
+        }
+    }
+}
+
+/// An open run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    root: PathBuf,
+    checkpoints: CheckpointDir,
+}
+
+impl RunDir {
+    /// Starts a new run in `root`, writing the resolved config. Refuses a folder that already holds a run
+    /// (resume it with `--resume`, or choose another `run.dir`).
+    pub fn create(root: &Path, config: &TrainConfig) -> Result<Self> {
+        if root.join("config.json").exists() {
+            return Err(Error::checkpoint(
+                root.display().to_string(),
+                "already holds a run (config.json): resume it with --resume, or set another run.dir"
+                    .to_string(),
+            ));
+        }
+        fs::create_dir_all(root)?;
+        fs::write_atomic(&root.join("config.json"), format!("{}\n", config.to_json()).as_bytes())?;
+        Self::at(root)
+    }
+
+    /// Opens an existing run for `--resume`: its folder and its resolved config.
+    pub fn open(root: &Path) -> Result<(Self, TrainConfig)> {
+        let path = root.join("config.json");
+        if !path.exists() {
+            return Err(Error::checkpoint(
+                root.display().to_string(),
+                "is not a run directory (no config.json)".to_string(),
+            ));
+        }
+        let value: serde_json::Value = fs::read_json(&path)?;
+        let config = TrainConfig::from_value(value, &path.display().to_string())?;
+        config.validate()?;
+        Ok((Self::at(root)?, config))
+    }
+
+    fn at(root: &Path) -> Result<Self> {
+        Ok(RunDir { root: root.to_path_buf(), checkpoints: CheckpointDir::new(&root.join("checkpoints"))? })
+    }
+
+    /// The run folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The checkpoints of the run.
+    pub fn checkpoints(&self) -> &CheckpointDir {
+        &self.checkpoints
+    }
+
+    /// Whether the run has a `last` checkpoint sidecar (written or not, verified or not).
+    pub fn has_checkpoint(&self) -> bool {
+        self.checkpoints.sidecar_path(Slot::Last).exists()
+    }
+
+    /// `metrics.jsonl`.
+    pub fn metrics_path(&self) -> PathBuf {
+        self.root.join("metrics.jsonl")
+    }
+
+    /// The loss-curve PNG.
+    pub fn plot_path(&self) -> PathBuf {
+        self.root.join("loss.png")
+    }
+
+    /// `summary.json`.
+    pub fn summary_path(&self) -> PathBuf {
+        self.root.join("summary.json")
+    }
+
+    /// Appends one record as a line of `metrics.jsonl`.
+    pub fn append_metrics(&self, record: &MetricsRecord) -> Result<()> {
+        let path = self.metrics_path();
+        let mut line =
+            serde_json::to_vec(record).map_err(|source| Error::json(path.clone(), source))?;
+        line.push(b'\n');
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        file.write_all(&line).map_err(|e| Error::io(&path, e))
+    }
+
+    /// Reads `metrics.jsonl` (empty if absent). A cut-off last line (a run killed while writing) is skipped;
+    /// a malformed line elsewhere is an error naming its line.
+    pub fn read_metrics(&self) -> Result<Vec<MetricsRecord>> {
+        let path = self.metrics_path();
+        if !path.exists() {
+            return Ok(Vec::new());
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let lines: Vec<&str> = text.lines().collect();
+        let complete = text.ends_with('\n');
+        let mut out = Vec::with_capacity(lines.len());
+        for (i, line) in lines.iter().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            match serde_json::from_str(line) {
+                Ok(r) => out.push(r),
+                Err(_) if i + 1 == lines.len() && !complete => {
+                    tracing::warn!("{}: skipping a cut-off last line", path.display());
+                }
+                Err(e) => return Err(Error::malformed(&path, Some(i + 1), e.to_string())),
+            }
+        }
+        Ok(out)
+    }
+
+    /// Keeps only the records up to `step` (inclusive): a resumed run drops what a killed run logged after
+    /// its last checkpoint, so that the file reads as one uninterrupted run.
+    pub fn truncate_metrics_after(&self, step: u64) -> Result<()> {
+        let records = self.read_metrics()?;
+        let mut bytes = Vec::new();
+        for r in records.iter().filter(|r| r.step() <= step) {
+            let path = self.metrics_path();
+            bytes.extend(serde_json::to_vec(r).map_err(|source| Error::json(path, source))?);
+            bytes.push(b'\n');
+        }
+        fs::write_atomic(&self.metrics_path(), &bytes)
+    }
+}

@@ -1,0 +1,170 @@
+//! What a run trains with, built once: the device, the training set, the seeded cascade, Adam and the
+//! validator; and the checkpointer that writes and restores them.
+
+use super::schedule::StepSchedule;
+use super::validate::Validator;
+use crate::config::{DataConfig, LossKind, TrainConfig};
+use crate::data::{plan_epoch, TrainingSet};
+use crate::error::{Error, Result};
+use crate::model::init::seeded_var_builder;
+use crate::model::loss::model_points;
+use crate::model::{resnet_config, stage_prefix, Cascade, Renderer};
+use crate::nn::adam::{Adam, AdamConfig};
+use crate::nn::pretrained::load_torchvision;
+use crate::run::checkpoint::{Progress, RunningMetrics, Slot};
+use crate::run::run_dir::RunDir;
+use crate::util::rng::{derived_rng, RngState};
+use candle_core::{Device, Tensor, Var};
+use candle_nn::VarMap;
+use std::sync::Arc;
+
+/// The candle device a config names.
+pub fn device(spec: crate::config::DeviceSpec) -> Result<Device> {
+    match spec {
+        crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
+        crate::config::DeviceSpec::Cuda(n) => Device::new_cuda(n).map_err(|e| {
+            Error::config("run.device", format!("cuda:{n}: {e} (CUDA needs a build with --features cuda)"))
+        }),
+    }
+}
+
+/// Everything one run of `train` works with.
+pub(super) struct Session<'a> {
+    pub config: &'a TrainConfig,
+    pub run: &'a RunDir,
+    pub device: Device,
+    pub set: Arc<TrainingSet>,
+    pub data_config: Arc<DataConfig>,
+    pub cascade: Cascade,
+    pub points: Option<Tensor>,
+    pub adam: Adam,
+    pub schedule: StepSchedule,
+    pub validator: Option<Validator>,
+    varmap: VarMap,
+    hash: String,
+}
+
+impl<'a> Session<'a> {
+    /// Opens the data, builds the cascade with seeded weights, Adam over its trainable variables (names
+    /// sorted; BatchNorm's running statistics are not trained) and the validator.
+    pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
+        let device = device(config.device()?)?;
+        let seed = config.run.seed;
+        let set = Arc::new(TrainingSet::open(&config.data, seed, config.validation.fraction)?);
+        tracing::info!(
+            "{} real instances ({} held out for validation), {} PBR, objects {:?}",
+            set.train.len(),
+            set.validation.len(),
+            set.pbr.len(),
+            set.objects()
+        );
+        let varmap = VarMap::new();
+        let renderer =
+            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
+        let vb = seeded_var_builder(&varmap, seed, &device);
+        let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
+        let points = match config.loss.kind {
+            LossKind::Pm => Some(model_points(set.dataset(), set.objects(), 1000, &device)?),
+            LossKind::Gm => None,
+        };
+        let o = &config.optim;
+        let adam = Adam::new(trainable(&varmap)?, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
+        let validator = if set.validation.is_empty() { None } else { Some(Validator::new(&set, config)?) };
+        Ok(Session {
+            config,
+            run,
+            device,
+            data_config: Arc::new(config.data.clone()),
+            set,
+            cascade,
+            points,
+            adam,
+            schedule: StepSchedule::from_config(o),
+            validator,
+            varmap,
+            hash: config.result_hash(),
+        })
+    }
+
+    /// The state of a new run: the ImageNet weights loaded when the config names them.
+    pub fn start(&self) -> Result<Progress> {
+        if let Some(path) = &self.config.model.pretrained {
+            let stem = resnet_config(&self.config.model).stem;
+            for i in 0..self.config.model.stages {
+                load_torchvision(&self.varmap, &format!("{}.backbone.", stage_prefix(i)), path, stem)?;
+            }
+        }
+        Ok(Progress {
+            epoch: 0,
+            batch: 0,
+            step: 0,
+            rng: RngState::capture(&derived_rng(self.config.run.seed, &[])),
+            metrics: RunningMetrics::default(),
+            best_score: None,
+        })
+    }
+
+    /// The state of the `last` checkpoint, with the weights and Adam's moments loaded; refuses a checkpoint of
+    /// another config or one whose batch plan no longer matches the data.
+    pub fn restore(&mut self) -> Result<Progress> {
+        let checkpoints = self.run.checkpoints();
+        let side = checkpoints
+            .load(Slot::Last)?
+            .ok_or_else(|| Error::checkpoint(self.run.root(), "has no checkpoint to resume from"))?;
+        if side.config_hash != self.hash {
+            return Err(Error::checkpoint(
+                checkpoints.sidecar_path(Slot::Last),
+                format!("was written by another config (hash {} vs {})", side.config_hash, self.hash),
+            ));
+        }
+        self.varmap.clone().load(checkpoints.file_path(&side.weights))?;
+        if let Some(opt) = &side.optimizer {
+            self.adam.load(&checkpoints.file_path(opt))?;
+        }
+        let p = side.progress;
+        if p.batch > 0 {
+            let plans = plan_epoch(&self.set, &self.config.data, self.config.run.seed, p.epoch);
+            if plans.get(p.batch - 1).map(|pl| &pl.rng_after) != Some(&p.rng) {
+                return Err(Error::checkpoint(
+                    self.run.root(),
+                    "the training data changed since the checkpoint (the batch plan does not match)",
+                ));
+            }
+        }
+        self.run.truncate_metrics_after(p.step)?;
+        tracing::info!("resuming at epoch {}, batch {}, step {}", p.epoch, p.batch, p.step);
+        Ok(p)
+    }
+
+    /// The number of batches in an epoch.
+    pub fn batches_per_epoch(&self) -> usize {
+        plan_epoch(&self.set, &self.config.data, self.config.run.seed, 0).len()
+    }
+
+    /// Writes the `last` checkpoint of `state`: weights, Adam's state and the progress.
+    pub fn save_last(&self, state: &Progress) -> Result<()> {
+        let weights = |p: &std::path::Path| self.varmap.save(p).map_err(Error::from);
+        let optimizer = |p: &std::path::Path| self.adam.save(p);
+        self.run.checkpoints().save(Slot::Last, &self.hash, state.clone(), &weights, Some(&optimizer))?;
+        Ok(())
+    }
+
+    /// Writes the `best` checkpoint of `state`: the weights and the progress.
+    pub fn save_best(&self, state: &Progress) -> Result<()> {
+        let weights = |p: &std::path::Path| self.varmap.save(p).map_err(Error::from);
+        self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
+        Ok(())
+    }
+}
+
+/// The trainable variables of `varmap`, sorted by name (BatchNorm's running statistics left out).
+fn trainable(varmap: &VarMap) -> Result<Vec<(String, Var)>> {
+    let data = varmap.data().lock().map_err(|_| Error::argument("variables", "lock poisoned"))?;
+    let mut vars: Vec<(String, Var)> = data
+        .iter()
+        .filter(|(name, _)| !name.ends_with("running_mean") && !name.ends_with("running_var"))
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(vars)
+}

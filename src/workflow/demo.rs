@@ -1,0 +1,113 @@
+//! `dprost demo`: the main job end to end on the bundled synthetic data — make the data if missing, carve
+//! every object, train with the demo config, and evaluate the trained cascade on the demo test split.
+
+use crate::bop::{Dataset, GtBox};
+use crate::config::TrainConfig;
+use crate::error::{Error, Result};
+use crate::evaluation::{EvalOptions, TargetSelection};
+use crate::inference::trained::TrainedRefiner;
+use crate::inference::{BoxSource, RunReportOptions};
+use crate::pictures::PictureOptions;
+use crate::reference::{build_reference, reference_path, CarveOptions};
+use crate::run::checkpoint::Slot;
+use crate::run::load::{ModelSource, TrainedCascade};
+use crate::synth::{ensure_demo_data, SynthConfig};
+use crate::train::{device, open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use crate::workflow::eval_run::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
+use std::path::{Path, PathBuf};
+
+/// The demo config (`configs/demo.json`), built into the binary.
+pub const DEMO_CONFIG: &str = include_str!("../../configs/demo.json");
+
+/// The demo config with `overrides` applied; its relative data paths are taken from the source tree's
+/// `configs/` folder, so the data land in `data/demo` as `dprost synth` puts them.
+pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
+    let mut value: serde_json::Value = serde_json::from_str(DEMO_CONFIG)
+        .map_err(|e| Error::config("the built-in configs/demo.json", e.to_string()))?;
+    for o in overrides {
+        crate::config::apply_override(&mut value, o)?;
+    }
+    let mut config = TrainConfig::from_value(value, "configs/demo.json")?;
+    config.resolve_paths(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs"));
+    config.validate()?;
+    Ok(config)
+}
+
+/// How the demo runs.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// The training config.
+    pub config: TrainConfig,
+    /// Where the evaluation goes (results CSV, reports, pictures).
+    pub out: PathBuf,
+    /// Number of test images drawn.
+    pub pictures: usize,
+    /// Passed to training (Ctrl-C flag).
+    pub train: TrainOptions,
+}
+
+/// What the demo did.
+#[derive(Debug, Clone)]
+pub struct DemoSummary {
+    /// The dataset folder.
+    pub data: PathBuf,
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The training summary, when training ran in this invocation.
+    pub training: Option<TrainSummary>,
+    /// The evaluation.
+    pub eval: EvalRunOutput,
+}
+
+/// Runs the demo. The data are generated only when missing, objects carved only when their reference is
+/// missing, and a finished run in the run directory is reused (an unfinished one is resumed).
+pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
+    let config = &opts.config;
+    let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default())?;
+    let dataset = Dataset::open(&data)?;
+    let objects =
+        if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
+    let carve = CarveOptions { split: config.data.real.split.clone(), ..CarveOptions::default() };
+    let bar = crate::util::progress::bar(objects.len() as u64, "carve");
+    for &id in &objects {
+        let path = reference_path(&config.data.reference_dir, id);
+        if !path.is_file() {
+            crate::util::fs::create_dir_all(&config.data.reference_dir)?;
+            build_reference(&dataset, id, &carve)?.feature.save(&path)?;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
+    let opened = open_or_resume(&run_root, config, Existing::Continue)?;
+    let training = match opened.start {
+        Start::Finished => None,
+        _ => Some(train(config, &opened.run, opened.resume(), &opts.train)?),
+    };
+    if training.as_ref().is_some_and(|s| s.stopped != StopReason::Finished) {
+        return Err(Error::data(
+            run_root.display().to_string(),
+            "training stopped before the end (checkpoint written); run `dprost demo` again to continue",
+        ));
+    }
+
+    let dev = device(config.device()?)?;
+    let source = ModelSource::Run { dir: run_root.clone(), slot: Slot::Best };
+    let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &dataset, &dev)?, &dev);
+    let cfg = EvalRunConfig {
+        split: "test".into(),
+        boxes: BoxSource::Gt { kind: GtBox::BboxObj, noise: config.data.box_noise, seed: config.run.seed },
+        batch_size: 16,
+        stages: None,
+        pictures: opts.pictures,
+        picture_options: PictureOptions::default(),
+        report: RunReportOptions {
+            method: "dprost".into(),
+            dataset_name: "demo".into(),
+            eval: EvalOptions { targets: TargetSelection::Default, ..EvalOptions::default() },
+        },
+    };
+    let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
+    Ok(DemoSummary { data, run_dir: run_root, training, eval })
+}

@@ -1,0 +1,98 @@
+//! The whole evaluation of a refiner on a split: samples, batched refinement, results, report and pictures.
+
+use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
+use crate::inference::runner::{run, RunOptions};
+use crate::inference::targets::{build_targets, BoxSource};
+use crate::inference::PoseRefiner;
+use crate::bop::Dataset;
+use crate::error::{Error, Result};
+use crate::evaluation::Report;
+use crate::pictures::{pick_images, write_pictures, PictureOptions};
+use std::path::{Path, PathBuf};
+
+/// What [`evaluate_refiner`] does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRunConfig {
+    /// The split folder.
+    pub split: String,
+    /// Where the boxes come from.
+    pub boxes: BoxSource,
+    /// Crops per refiner call.
+    pub batch_size: usize,
+    /// Use only the first this many stages (`None` = all of them).
+    pub stages: Option<usize>,
+    /// Number of images to draw (0 = no pictures).
+    pub pictures: usize,
+    /// How they are drawn.
+    pub picture_options: PictureOptions,
+    /// Names of the results file and how it is scored; `eval.objects` (default: all of the refiner's objects)
+    /// selects the objects refined and scored.
+    pub report: RunReportOptions,
+}
+
+/// What [`evaluate_refiner`] produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRunOutput {
+    /// The report of the final poses (as `dprost eval --estimates` of the CSV gives it).
+    pub report: Report,
+    /// The per-stage and timing tables.
+    pub run: RunReport,
+    /// The pictures' index, when pictures were drawn.
+    pub pictures: Option<PathBuf>,
+}
+
+/// Refines every target instance of `cfg.split` with `refiner` and writes the results CSV, `report.json`,
+/// `report.md`, `stages.json` and (under `out_dir/pictures/`) the pictures.
+pub fn evaluate_refiner(
+    refiner: &dyn PoseRefiner,
+    dataset: &Dataset,
+    cfg: &EvalRunConfig,
+    out_dir: &Path,
+) -> Result<EvalRunOutput> {
+    let split = dataset.split(&cfg.split)?;
+    let model_objects = refiner.object_ids();
+    let objects: Vec<u32> = match &cfg.report.eval.objects {
+        Some(asked) => {
+            if let Some(id) = asked.iter().find(|id| !model_objects.contains(id)) {
+                return Err(Error::config(
+                    "--objects",
+                    format!("object {id} is not one the model refines (its objects: {model_objects:?})"),
+                ));
+            }
+            asked.clone()
+        }
+        None => model_objects.to_vec(),
+    };
+    let samples = build_targets(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
+    if samples.is_empty() {
+        return Err(Error::data(
+            format!("split '{}'", cfg.split),
+            format!("no target instance of the model's objects {objects:?}"),
+        ));
+    }
+    let keep_visuals = pick_images(&samples, cfg.pictures);
+    let mut output =
+        run(refiner, dataset, &split, samples, &RunOptions { batch_size: cfg.batch_size, keep_visuals })?;
+    if let Some(n) = cfg.stages {
+        if n == 0 || n > output.stages() {
+            return Err(Error::config(
+                "--stages",
+                format!("{n} asked, the model has {} stages (use 1 to {0})", output.stages()),
+            ));
+        }
+        output.poses.truncate(n + 1);
+        output.stage_timings.truncate(n);
+        for v in output.visuals.values_mut() {
+            v.renders.truncate(n);
+        }
+    }
+    let mut report_opts = cfg.report.clone();
+    report_opts.eval.objects = Some(objects);
+    let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;
+    let pictures = if cfg.pictures > 0 {
+        Some(write_pictures(dataset, &split, &output, &out_dir.join("pictures"), &cfg.picture_options)?)
+    } else {
+        None
+    };
+    Ok(EvalRunOutput { report, run, pictures })
+}

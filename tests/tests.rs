@@ -1,0 +1,28 @@
+//! The integration tests, in one binary so that the test build links once: one module per area, sharing
+//! the helpers in `support`.
+
+mod support;
+
+mod bad_input;
+mod bop_reader;
+mod carve;
+mod cascade;
+mod checkpoint;
+mod config;
+mod crop;
+mod data_pipeline;
+mod eval_estimates;
+mod grid;
+mod inference;
+mod loss;
+mod metrics;
+mod nn_adam;
+mod nn_ops;
+mod nn_resnet;
+mod pose_ops;
+mod projector;
+mod render;
+mod synth;
+mod synth_gt_scores;
+mod train_resume;
+mod viz;
