@@ -7,8 +7,8 @@ mod common;
 #[global_allocator]
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
-use dprost::reference::{carve, Interp, View};
 use dprost::geometry::{Intrinsics, Pose};
+use dprost::reference::{carve, Interp, View};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rayon::prelude::*;
 use std::hint::black_box;

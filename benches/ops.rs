@@ -1,9 +1,7 @@
 //! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
-//! on the CPU, f32. Prints median/min wall time and peak heap per measurement, and, measured in the same run,
-//! the speed-ups of the fused grid over the stock-ops grid, of the pose-fed GM and projector
-//! (`grid_matching_from_pose`, `project_from_pose`, no grid built) over the grid-based paths, and of the
-//! fused projector over the reference. Paper anchors (RTX 2080 Ti, per refinement step): grid generator
-//! 0.22 ms, projector 2.06 ms.
+//! on the CPU, f32. Prints median/min wall time and peak heap per measurement and, measured in the same run,
+//! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run).
+//! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms.
 //!
 //! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
 
@@ -13,9 +11,9 @@ mod common;
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor, Var};
-use dprost::ops::grid::{object_grid, object_grid_stock, rays};
-use dprost::ops::loss::{grid_matching, grid_matching_from_pose, grid_matching_stock};
-use dprost::ops::projector::{project, project_from_pose, ProjectorKind, Volume, DEFAULT_TAU};
+use dprost::ops::grid::{object_grid, object_grid_slow, rays};
+use dprost::ops::loss::{grid_matching, grid_matching_slow};
+use dprost::ops::projector::{project, project_slow, VolumeStack, DEFAULT_TAU};
 
 const SIZE: usize = 128;
 const N_Z: usize = 64;
@@ -24,7 +22,7 @@ const S: usize = 128;
 const VOLUMES: usize = 2;
 
 /// Ellipsoids with a linear colour field: the rays that meet them stop about a third of the way in.
-fn volume(device: &Device) -> dprost::Result<Volume> {
+fn volume(device: &Device) -> dprost::Result<VolumeStack> {
     let mut mask = vec![0f32; VOLUMES * S * S * S];
     let mut rgb = vec![0f32; VOLUMES * 3 * S * S * S];
     let c = |i: usize| -1.0 + (2 * i + 1) as f32 / S as f32;
@@ -44,7 +42,7 @@ fn volume(device: &Device) -> dprost::Result<Volume> {
             }
         }
     }
-    Volume::new(
+    VolumeStack::new(
         Tensor::from_vec(rgb, (VOLUMES, 3, S, S, S), device)?,
         Tensor::from_vec(mask, (VOLUMES, S, S, S), device)?,
     )
@@ -91,97 +89,51 @@ fn main() -> dprost::Result<()> {
         )
     };
 
-    let grid_stock = common::measure("grid generator (rays + grid), stock ops", 10, || {
+    let grid_slow = common::measure("grid generator (rays + grid), plain ops", 10, || {
         let d = rays(&k, SIZE).expect("rays");
-        object_grid_stock(&d, &r, &t, N_Z).expect("grid");
+        object_grid_slow(&d, &r, &t, N_Z).expect("grid");
     });
     let grid_time = common::measure("grid generator (rays + grid), fused CPU", 10, || {
         let d = rays(&k, SIZE).expect("rays");
         object_grid(&d, &r, &t, N_Z).expect("grid");
     });
-    println!("fused grid vs stock ops: {}", ratio(&grid_stock, &grid_time));
+    println!("fused grid vs plain ops: {}", ratio(&grid_slow, &grid_time));
 
     let d = rays(&k, SIZE)?;
     let t_gt = (&t + 0.05)?;
     let (r_var, t_var) = (Var::from_tensor(&r)?, Var::from_tensor(&t)?);
-    type Grid = fn(&Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
-    let gm = |grid: Grid, stock: bool| {
-        let g = grid(&d, r_var.as_tensor(), t_var.as_tensor(), N_Z).expect("grid");
-        let gt = grid(&d, &r, &t_gt, N_Z).expect("gt grid");
-        let loss = if stock { grid_matching_stock(&g, &gt) } else { grid_matching(&g, &gt) };
-        loss.expect("gm").mean_all().expect("mean").backward().expect("backward");
+    type Gm = fn(&Tensor, &Tensor, &Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
+    let gm = |f: Gm| {
+        let loss = f(&d, r_var.as_tensor(), t_var.as_tensor(), &r, &t_gt, N_Z).expect("gm");
+        loss.mean_all().expect("mean").backward().expect("backward");
     };
-    let label = "GM loss fwd + bwd incl. both grids,";
-    let gm_stock =
-        common::measure(&format!("{label} stock grid + stock GM"), 3, || gm(object_grid_stock, true));
-    let gm_old =
-        common::measure(&format!("{label} stock grid + fused GM"), 3, || gm(object_grid_stock, false));
-    let gm_fused = common::measure(&format!("{label} fused grid + fused GM"), 5, || gm(object_grid, false));
-    let gm_pose = common::measure("GM loss fwd + bwd from the poses (no grid)", 10, || {
-        grid_matching_from_pose(&d, r_var.as_tensor(), t_var.as_tensor(), &r, &t_gt, N_Z)
-            .expect("gm")
-            .mean_all()
-            .expect("mean")
-            .backward()
-            .expect("backward");
-    });
-    println!("GM from poses vs stock grid + fused GM: {}", ratio(&gm_old, &gm_pose));
-    println!("GM from poses vs fused grid + fused GM: {}", ratio(&gm_fused, &gm_pose));
-    println!("GM from poses vs all stock ops: {}", ratio(&gm_stock, &gm_pose));
+    let gm_slow =
+        common::measure("GM loss fwd + bwd, plain ops (both grids built)", 3, || gm(grid_matching_slow));
+    let gm_fused =
+        common::measure("GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
+    println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
 
-    let grid = object_grid(&d, &r, &t, N_Z)?;
-    let render = project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused)?;
+    let render = project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
     let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
     println!("{:.1} % of rays hit", 100.0 * hits / (b * SIZE * SIZE) as f64);
-    let from_pose = project_from_pose(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
-    let differ = from_pose.depth_index.ne(&render.depth_index)?.to_dtype(DType::F64)?.sum_all()?;
+    let slow = project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
+    let differ = slow.depth_index.ne(&render.depth_index)?.to_dtype(DType::F64)?.sum_all()?;
     println!(
-        "project_from_pose vs the f32 grid path: {} of {} rays with another hit sample",
+        "fused vs plain-op projector: {} of {} rays with another hit sample",
         differ.to_scalar::<f64>()?,
         b * SIZE * SIZE
     );
-    let fused = common::measure("projector forward, fused (grid given)", 5, || {
-        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused).expect("fused");
+    let proj_fused = common::measure("projector forward, fused from the pose (no grid)", 10, || {
+        project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("fused");
     });
-    let fused_old = common::measure("projector forward, stock grid + fused", 3, || {
-        let grid = object_grid_stock(&d, &r, &t, N_Z).expect("grid");
-        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Fused).expect("fused");
+    let proj_slow = common::measure("projector forward, plain ops (grid built)", 3, || {
+        project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("slow");
     });
-    let pose_fwd = common::measure("projector forward, from the pose (no grid)", 10, || {
-        project_from_pose(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("from pose");
-    });
-    println!("projector from pose vs stock grid + fused: {}", ratio(&fused_old, &pose_fwd));
-    println!("projector from pose vs fused (grid given): {}", ratio(&fused, &pose_fwd));
-    let reference = common::measure("projector forward, reference (grid given)", 3, || {
-        project(&vol, &index, &grid, DEFAULT_TAU, ProjectorKind::Reference).expect("reference");
-    });
-
-    let rgb_var = Var::from_tensor(&vol.rgb)?;
-    let grid_var = Var::from_tensor(&grid)?;
-    let tracked = Volume { rgb: rgb_var.as_tensor().clone(), mask: vol.mask.clone() };
-    let fwd_bwd = |kind| {
-        let out = project(&tracked, &index, grid_var.as_tensor(), DEFAULT_TAU, kind).expect("project");
-        out.rgb.sum_all().expect("sum").backward().expect("backward");
-    };
-    let fused_bwd =
-        common::measure("projector forward + backward, fused", 3, || fwd_bwd(ProjectorKind::Fused));
-    common::measure("projector fwd + bwd (volume only), from the pose", 3, || {
-        let out = project_from_pose(&tracked, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("from pose");
-        out.rgb.sum_all().expect("sum").backward().expect("backward");
-    });
-    let reference_bwd =
-        common::measure("projector forward + backward, reference", 2, || fwd_bwd(ProjectorKind::Reference));
-
+    println!("fused projector vs plain ops: {}", ratio(&proj_slow, &proj_fused));
     println!(
-        "fused speed-up: forward {:.1}×, forward + backward {:.1}×; peak memory reference/fused {:.0}× forward",
-        reference.median_ms / fused.median_ms,
-        reference_bwd.median_ms / fused_bwd.median_ms,
-        reference.peak_mib / fused.peak_mib.max(1e-3),
-    );
-    println!(
-        "vs paper GPU anchors: fused grid {:.0}× the 0.22 ms, projector from the pose {:.0}× the 2.06 ms",
+        "vs paper GPU anchors: fused grid {:.0}× the 0.22 ms, fused projector (grid points included) {:.0}× the 2.06 ms",
         grid_time.median_ms / 0.22,
-        pose_fwd.median_ms / 2.06
+        proj_fused.median_ms / 2.06
     );
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! The whole training step of the cascade at the paper's sizes (batch 14 = 7 real + 7 PBR, 128-px crops,
 //! N_z 64, a 128³ reference, two ResNet34 stages): samples/s and the share of a step spent in data
-//! loading, the grid, the projector, the networks' forward, and loss + backward + Adam; the loader's
+//! loading, the rays, the projector (which computes the grid points as it marches), the networks' forward,
+//! and loss + backward + Adam; the loader's
 //! production rate against the step's consumption rate; inference latency per stage at batch 1.
 //!
 //! `cargo bench --bench train_pipeline` (data: the demo dataset under data/demo, made if missing; the
@@ -17,12 +18,12 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use dprost::config::{Backbone, LossConfig, ModelConfig, SplitConfig, TrainConfig};
 use dprost::data::{make_batch, plan_epoch, BatchTensors, Loader, TrainingSet};
-use dprost::ops::grid::{object_grid, rays};
 use dprost::model::init::seeded_var_builder;
 use dprost::model::loss::cascade_loss;
-use dprost::model::{Cascade, Renderer};
+use dprost::model::{Cascade, CascadeInput, Renderer};
 use dprost::nn::adam::{Adam, AdamConfig};
-use dprost::ops::projector::{project, ProjectorKind, Volume};
+use dprost::ops::grid::rays;
+use dprost::ops::projector::{project, VolumeStack};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -31,7 +32,7 @@ fn env(name: &str, default: &str) -> String {
 }
 
 /// A ball of radius 0.9 in an S³ volume, coloured by position.
-fn ball(s: usize) -> anyhow::Result<Volume> {
+fn ball(s: usize) -> anyhow::Result<VolumeStack> {
     let c = |i: usize| -1.0 + (2 * i + 1) as f32 / s as f32;
     let mut mask = vec![0f32; s * s * s];
     let mut rgb = vec![0f32; 3 * s * s * s];
@@ -48,7 +49,7 @@ fn ball(s: usize) -> anyhow::Result<Volume> {
             }
         }
     }
-    Ok(Volume::new(
+    Ok(VolumeStack::new(
         Tensor::from_vec(rgb, (1, 3, s, s, s), &Device::Cpu)?,
         Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu)?,
     )?)
@@ -85,27 +86,25 @@ fn main() -> anyhow::Result<()> {
     });
     let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
     let mut b = BatchTensors::new(&samples, &Device::Cpu)?;
-    b.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &Device::Cpu)?;
+    b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &Device::Cpu)?;
     let vol = ball(s_ref)?;
-    let cascade_rays = rays(&b.k_crop, crop)?;
+    let cascade_rays = rays(&b.input.k_crop, crop)?;
     let varmap = VarMap::new();
     let cascade = Cascade::new(
         seeded_var_builder(&varmap, 0, &Device::Cpu),
         &config.model,
         crop,
-        Renderer::Volume { volume: vol.clone(), kind: ProjectorKind::Fused, tau: 0.5 },
+        Renderer::Volume { volume: vol.clone(), slow: false, tau: 0.5 },
     )?;
-    let (r0, t0) = cascade.initial_pose(&b)?;
-    let grid = common::measure("grid: rays + object grid, batch 14", 5, || {
-        let r = rays(&b.k_crop, crop).and_then(|r| object_grid(&r, &r0, &t0, n_z));
-        drop(r);
+    let (r0, t0) = cascade.initial_pose(&b.input)?;
+    let grid = common::measure("rays, batch 14", 5, || {
+        drop(rays(&b.input.k_crop, crop));
     });
-    let g = object_grid(&cascade_rays, &r0, &t0, n_z)?;
-    let proj = common::measure("projector: fused forward, batch 14", 3, || {
-        drop(project(&vol, &b.obj_index, &g, 0.5, ProjectorKind::Fused));
+    let proj = common::measure("projector from the pose (grid points on the fly), batch 14", 3, || {
+        drop(project(&vol, &b.input.obj_index, &cascade_rays, &r0, &t0, n_z, 0.5));
     });
     let fwd = common::measure("cascade forward (2 stages, train mode)", iters, || {
-        drop(cascade.forward(&b, true));
+        drop(cascade.forward(&b.input, true));
     });
     let mut vars: Vec<_> = varmap
         .data()
@@ -119,8 +118,8 @@ fn main() -> anyhow::Result<()> {
     let mut adam = Adam::new(vars, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
     let loss_cfg = LossConfig::default();
     let mut step = || -> anyhow::Result<()> {
-        let out = cascade.forward(&b, true)?;
-        let loss = cascade_loss(&out, &b, &loss_cfg, n_z, None)?;
+        let out = cascade.forward(&b.input, true)?;
+        let loss = cascade_loss(&out, &b.input, &b.target, &loss_cfg, n_z, None)?;
         let grads = loss.total.backward()?;
         adam.step(&grads)?;
         Ok(())
@@ -132,11 +131,11 @@ fn main() -> anyhow::Result<()> {
         batch as f64 * 1e3 / step_ms,
         batch as f64 * 1e3 / full.median_ms
     );
-    let net_fwd = (fwd.median_ms - 2.0 * (grid.median_ms + proj.median_ms)).max(0.0);
+    let net_fwd = (fwd.median_ms - grid.median_ms - 2.0 * proj.median_ms).max(0.0);
     let rest = (full.median_ms - fwd.median_ms).max(0.0);
-    println!("share of a step (data inline): data {:.1} %, grid {:.1} % (×2 stages), projector {:.1} % (×2), networks forward {:.1} %, loss + backward + Adam {:.1} %",
+    println!("share of a step (data inline): data {:.1} %, rays {:.1} %, projector {:.1} % (×2 stages), networks forward {:.1} %, loss + backward + Adam {:.1} %",
         100.0 * load.median_ms / step_ms,
-        100.0 * 2.0 * grid.median_ms / step_ms,
+        100.0 * grid.median_ms / step_ms,
         100.0 * 2.0 * proj.median_ms / step_ms,
         100.0 * net_fwd / step_ms,
         100.0 * rest / step_ms);
@@ -154,14 +153,14 @@ fn main() -> anyhow::Result<()> {
         full.median_ms / per_batch
     );
 
-    let one = BatchTensors {
-        crop: b.crop.narrow(0, 0, 1)?,
-        k_crop: b.k_crop.narrow(0, 0, 1)?,
-        k_full: b.k_full.narrow(0, 0, 1)?,
-        bbox: b.bbox.narrow(0, 0, 1)?,
-        r_gt: b.r_gt.narrow(0, 0, 1)?,
-        t_gt: b.t_gt.narrow(0, 0, 1)?,
-        obj_index: b.obj_index.narrow(0, 0, 1)?,
+    let first = |t: &Tensor| t.narrow(0, 0, 1);
+    let i = &b.input;
+    let one = CascadeInput {
+        crop: first(&i.crop)?,
+        k_crop: first(&i.k_crop)?,
+        k_full: first(&i.k_full)?,
+        bbox: first(&i.bbox)?,
+        obj_index: first(&i.obj_index)?,
     };
     let infer = common::measure("inference, batch 1, eval mode (2 stages)", 5, || {
         drop(cascade.forward(&one, false));

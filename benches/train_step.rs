@@ -8,8 +8,7 @@
 //! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
 //!   same network in PyTorch right after, in the same run, and the ratios are printed.
 //!
-//! CANDLE_NOTES.md quotes PyTorch at 14.6 samples/s (batch 8) on an earlier machine of this kind; CPUs differ
-//! between machines, so only a baseline measured in the same run compares.
+//! CPUs differ between machines, so only a baseline measured in the same run compares.
 
 mod common;
 
@@ -19,23 +18,26 @@ static ALLOC: common::CountingAlloc = common::CountingAlloc;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use dprost::nn::adam::{Adam, AdamConfig};
-use dprost::nn::conv::use_stock_conv;
+use dprost::nn::conv::ConvImpl;
 use dprost::nn::refiner::StageNet;
 use dprost::nn::resnet::{ResNetConfig, Stem};
 
 const SIZE: usize = 128;
 
-/// A ResNet34 stage network with small random head weights (so every gradient is non-zero).
-fn network(stem: Stem) -> anyhow::Result<(VarMap, StageNet)> {
+/// A ResNet34 stage network with small random head weights (so every gradient is non-zero), and the same
+/// network (the same variables) running candle's stock convolution.
+fn network(stem: Stem) -> anyhow::Result<(VarMap, StageNet, StageNet)> {
     let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let net = StageNet::new(vb, &ResNetConfig { depth: 34, in_channels: 6, stem })?;
+    let config = |conv| ResNetConfig { depth: 34, in_channels: 6, stem, conv };
+    let vb = || VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let net = StageNet::new(vb(), &config(ConvImpl::Fused))?;
+    let stock = StageNet::new(vb(), &config(ConvImpl::Slow))?;
     for (name, var) in varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?.iter() {
         if name.ends_with("head.weight") {
             var.set(&(Tensor::randn(0f32, 1f32, var.dims(), &Device::Cpu)? * 0.01)?)?;
         }
     }
-    Ok((varmap, net))
+    Ok((varmap, net, stock))
 }
 
 /// The trainable variables (BatchNorm running statistics excluded), sorted by name.
@@ -77,17 +79,15 @@ fn main() -> anyhow::Result<()> {
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
     );
 
-    let (varmap, net) = network(stem)?;
+    let (varmap, net, stock_net) = network(stem)?;
     let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &Device::Cpu)?;
     let eval = common::measure("eval batch 1 (im2col conv)", 10, || {
         net.forward_t(&x1, false).expect("forward");
     });
     if with_stock {
-        use_stock_conv(true);
         common::measure("eval batch 1 (stock conv2d)", 5, || {
-            net.forward_t(&x1, false).expect("forward");
+            stock_net.forward_t(&x1, false).expect("forward");
         });
-        use_stock_conv(false);
     }
     println!("eval batch 1: {:.1} ms", eval.median_ms);
     let mut ours_rate = Vec::new();
@@ -119,15 +119,13 @@ fn main() -> anyhow::Result<()> {
             opt.median_ms
         );
         if with_stock {
-            use_stock_conv(true);
             let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
             let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
             let mut adamw = AdamW::new(vars, params)?;
             let stock =
                 common::measure(&format!("batch {b}: training step (stock conv2d + AdamW)"), 1, || {
-                    adamw.backward_step(&loss(&net, &x).expect("forward")).expect("step");
+                    adamw.backward_step(&loss(&stock_net, &x).expect("forward")).expect("step");
                 });
-            use_stock_conv(false);
             println!(
                 "batch {b}: stock {:.2} samples/s; im2col + fused Adam is {:.1}× faster",
                 b as f64 * 1e3 / stock.median_ms,

@@ -1,13 +1,13 @@
 //! The pictures of a run: for a spread of test images, GT (green) and predicted (blue) contours over the
 //! image, and each refined sample's stage strip, with an `index.md` listing them.
 
-use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::bop::{Dataset, ModelSet, Split};
+use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::Result;
-use crate::util::fs::{create_dir_all, write_atomic};
-use crate::inference::{InferenceOutput, RefineTarget};
 use crate::geometry::Pose;
+use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
+use crate::util::fs::{create_dir_all, write_atomic};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

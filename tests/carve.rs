@@ -3,15 +3,15 @@
 use crate::support;
 
 use dprost::bop::format::{GtInfo, SceneCamera, SceneGt, SceneGtInfo};
+use dprost::geometry::crop::{crop_intrinsics, square_box};
+use dprost::geometry::{BBox, Intrinsics, Pose};
+use dprost::mesh::read_ply;
 use dprost::reference::{
     carve, carve_silhouettes, geodesic_distance, select, voxel_center, Candidate, Interp, Silhouette, View,
     Volume,
 };
-use dprost::geometry::crop::{crop_intrinsics, square_box};
-use dprost::util::fs::read_json;
-use dprost::mesh::read_ply;
-use dprost::geometry::{BBox, Intrinsics, Pose};
 use dprost::reference::{reference_path, ReferenceFeature, ReferenceView};
+use dprost::util::fs::read_json;
 use nalgebra::{Matrix3, Vector3};
 
 // ---------- geometry helpers ----------
@@ -752,7 +752,13 @@ fn preview_shows_views_and_six_oriented_renders() {
 // ---------- from a BOP dataset, and the command line ----------
 
 fn small_opts(split: &str, n_ref: usize) -> dprost::reference::CarveOptions {
-    dprost::reference::CarveOptions { split: split.into(), n_ref, size: 32, crop_size: 64, ..Default::default() }
+    dprost::reference::CarveOptions {
+        split: split.into(),
+        n_ref,
+        size: 32,
+        crop_size: 64,
+        ..Default::default()
+    }
 }
 
 #[test]
@@ -779,12 +785,15 @@ fn build_reference_reports_bad_candidates() {
     use dprost::bop::Dataset;
     let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
     // In the test split the block is always partly hidden (visib_fract ≤ 0.62).
-    let err = dprost::reference::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
+    let err =
+        dprost::reference::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
     assert!(err.contains("object 2 in split test") && err.contains("no reference candidate"), "{err}");
     // The duck is fully visible in the 4 test images: fewer than 8.
-    let err = dprost::reference::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
+    let err =
+        dprost::reference::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
     assert!(err.contains("only 4") && err.contains("--n-ref"), "{err}");
-    let err = dprost::reference::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
+    let err =
+        dprost::reference::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
     assert!(err.contains("object 9"), "{err}");
     let err = dprost::reference::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err().to_string();
     assert!(err.contains("val"), "{err}");

@@ -8,9 +8,9 @@ use dprost::config::{Backbone, LossConfig, LossKind, ModelConfig};
 use dprost::data::BatchTensors;
 use dprost::model::init::{seeded_values, seeded_var_builder};
 use dprost::model::loss::cascade_loss;
-use dprost::model::{Cascade, Renderer};
+use dprost::model::{Cascade, CascadeInput, PoseTarget, Renderer};
 use dprost::ops::pose::initial_translation;
-use dprost::ops::projector::{ProjectorKind, Volume};
+use dprost::ops::projector::VolumeStack;
 
 const SIZE: usize = 32;
 
@@ -38,12 +38,12 @@ fn renderer() -> Renderer {
         }
     }
     let rgb: Vec<f32> = (0..3).flat_map(|ch| mask.iter().map(move |m| m * (0.3 + 0.2 * ch as f32))).collect();
-    let volume = Volume::new(
+    let volume = VolumeStack::new(
         Tensor::from_vec(rgb, (1, 3, s, s, s), &Device::Cpu).unwrap(),
         Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu).unwrap(),
     )
     .unwrap();
-    Renderer::Volume { volume, kind: ProjectorKind::Reference, tau: 0.5 }
+    Renderer::Volume { volume, slow: true, tau: 0.5 }
 }
 
 /// Two samples whose GT pose is the initial pose of their boxes (identity rotation, box-fitted translation).
@@ -67,15 +67,15 @@ fn batch_at_initial_pose() -> BatchTensors {
         k_crop.extend([572.0 * s, 0.0, s * (320.0 - x0), 0.0, 573.0 * s, s * (240.0 - y0), 0.0, 0.0, 1.0]);
     }
     let crop: Vec<f32> = (0..b * 3 * SIZE * SIZE).map(|i| ((i * 37) % 101) as f32 / 100.0).collect();
-    BatchTensors {
+    let input = CascadeInput {
         crop: Tensor::from_vec(crop, (b, 3, SIZE, SIZE), &dev).unwrap(),
         k_crop: Tensor::from_vec(k_crop, (b, 3, 3), &dev).unwrap(),
         k_full,
         bbox,
-        r_gt: Tensor::eye(3, DType::F32, &dev).unwrap().unsqueeze(0).unwrap().repeat((b, 1, 1)).unwrap(),
-        t_gt,
         obj_index: Tensor::new(&[0u32, 0], &dev).unwrap(),
-    }
+    };
+    let r = Tensor::eye(3, DType::F32, &dev).unwrap().unsqueeze(0).unwrap().repeat((b, 1, 1)).unwrap();
+    BatchTensors { input, target: PoseTarget { r, t: t_gt } }
 }
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
@@ -94,9 +94,9 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
             .unwrap();
     assert_eq!(cascade.num_stages(), 2);
     let b = batch_at_initial_pose();
-    let out = cascade.forward(&b, true).unwrap();
+    let out = cascade.forward(&b.input, true).unwrap();
     let (r0, t0) = &out.initial;
-    assert!(max_abs_diff(r0, &b.r_gt) == 0.0, "R0 = I");
+    assert!(max_abs_diff(r0, &b.target.r) == 0.0, "R0 = I");
     for (i, (r, t)) in out.stages.iter().enumerate() {
         assert!(max_abs_diff(r, r0) < 1e-6, "stage {i} keeps R");
         assert!(max_abs_diff(t, t0) < 1e-5, "stage {i} keeps t");
@@ -104,12 +104,21 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
     assert_eq!(out.renders[0].dims(), &[2, 3, SIZE, SIZE]);
     let hit: f32 = out.renders[0].sum_all().unwrap().to_scalar().unwrap();
     assert!(hit > 0.0, "the ball is visible at the initial pose");
-    let loss = cascade_loss(&out, &b, &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }, 8, None).unwrap();
+    let loss =
+        cascade_loss(&out, &b.input, &b.target, &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }, 8, None)
+            .unwrap();
     assert!(loss.value().unwrap() < 1e-4, "GM + GD at the GT pose: {}", loss.value().unwrap());
     assert_eq!(loss.stages.len(), 2);
     let points = Tensor::from_vec(vec![0.5f32, 0.0, 0.0, 0.0, -0.5, 0.3], (1, 2, 3), &Device::Cpu).unwrap();
-    let pm =
-        cascade_loss(&out, &b, &LossConfig { kind: LossKind::Pm, lambda_gd: 1.0 }, 8, Some(&points)).unwrap();
+    let pm = cascade_loss(
+        &out,
+        &b.input,
+        &b.target,
+        &LossConfig { kind: LossKind::Pm, lambda_gd: 1.0 },
+        8,
+        Some(&points),
+    )
+    .unwrap();
     assert!(pm.value().unwrap() < 1e-4 && pm.stages.iter().all(|s| s.gd == 0.0));
 }
 
@@ -117,7 +126,7 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
 fn detach_switch_cuts_the_gradient_between_stages() {
     let b = batch_at_initial_pose();
     let mut b_off = b.clone();
-    b_off.t_gt = (&b.t_gt * 1.1).unwrap();
+    b_off.target.t = (&b.target.t * 1.1).unwrap();
     for (detach, expect_grad) in [(false, true), (true, false)] {
         let varmap = VarMap::new();
         let cascade = Cascade::new(
@@ -127,9 +136,9 @@ fn detach_switch_cuts_the_gradient_between_stages() {
             renderer(),
         )
         .unwrap();
-        let out = cascade.forward(&b_off, true).unwrap();
+        let out = cascade.forward(&b_off.input, true).unwrap();
         let (_, t2) = &out.stages[1];
-        let gd = dprost::ops::loss::grid_distance(t2, &b_off.t_gt).unwrap().sum_all().unwrap();
+        let gd = dprost::ops::loss::grid_distance(t2, &b_off.target.t).unwrap().sum_all().unwrap();
         let grads = gd.backward().unwrap();
         let g1 = grads
             .get(var(&varmap, "stage0.trans_head.bias").as_tensor())

@@ -4,9 +4,10 @@
 use candle_core::{DType, Device};
 use candle_nn::VarMap;
 use dprost::config::TrainConfig;
-use dprost::run::checkpoint::{content_hash, CheckpointDir, Progress, Slot};
+use dprost::model::loss::StageLoss;
+use dprost::run::checkpoint::{content_hash, CheckpointDir, Progress, RunningMetrics, Slot};
+use dprost::run::run_dir::{MetricsRecord, RunDir};
 use dprost::util::rng::{derived_rng, RngState};
-use dprost::run::run_dir::{MetricsRecord, RunDir, StageLoss};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -17,7 +18,7 @@ fn progress(step: u64) -> Progress {
         batch: 2,
         step,
         rng: RngState::capture(&ChaCha8Rng::seed_from_u64(step)),
-        metrics: [("loss".to_string(), 0.5)].into_iter().collect(),
+        metrics: RunningMetrics { train_loss: Some(0.5), ..RunningMetrics::default() },
         best_score: Some(1.25),
     }
 }
@@ -62,7 +63,7 @@ fn failed_write_leaves_the_previous_checkpoint_intact() {
     let w2 = bytes_writer(vec![2u8; 64]);
     let fail = |p: &Path| -> dprost::Result<()> {
         std::fs::write(p, [9u8; 10]).unwrap();
-        Err(dprost::Error::invalid("test", "disk full"))
+        Err(dprost::Error::io(p, std::io::Error::other("disk full")))
     };
     assert!(ck.save(Slot::Last, "h", progress(6), &w2, Some(&fail)).is_err());
     let still = ck.load(Slot::Last).unwrap().expect("the old checkpoint");

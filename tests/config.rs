@@ -1,9 +1,9 @@
 //! The training config: the paper's defaults, unknown keys rejected naming the key, `--set` overrides,
 //! validation errors, path resolution and the shipped configs.
 
-use dprost::config::{
-    apply_override, Backbone, BoxSource, DeviceSpec, LossKind, Projector, Stem, TrainConfig,
-};
+use dprost::bop::GtBox;
+use dprost::config::{apply_override, Backbone, DeviceSpec, LossKind, Projector, TrainConfig};
+use dprost::nn::resnet::Stem;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -33,7 +33,7 @@ fn defaults_are_the_papers() {
     assert_eq!(c.data.crop_size, 128);
     assert_eq!(c.data.crop_scale, 1.1);
     assert_eq!(c.data.box_noise, 0.1);
-    assert_eq!(c.data.box_source, BoxSource::BboxObj);
+    assert_eq!(c.data.box_source, GtBox::BboxObj);
     assert!(!c.data.augment.enabled);
     assert_eq!(c.model.n_z, 64);
     assert_eq!(c.model.stages, 2);

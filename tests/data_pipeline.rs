@@ -5,11 +5,11 @@
 use crate::support;
 
 use dprost::config::{DataConfig, ImageList, SplitConfig};
-use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::data::loader::Pool;
 use dprost::data::{
     make_batch, noisy_box, plan_epoch, plan_validation, BatchTensors, Loader, Source, TrainingSet,
 };
+use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::geometry::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -216,14 +216,14 @@ fn samples_have_the_crop_geometry_of_design_md() {
         assert!(c.x > 4.0 && c.x < 28.0 && c.y > 4.0 && c.y < 28.0, "centre at {c:?}");
     }
     let t = BatchTensors::new(&batch.samples, &candle_core::Device::Cpu).unwrap();
-    assert_eq!(t.crop.dims(), &[5, 3, 32, 32]);
-    assert_eq!(t.k_crop.dims(), &[5, 3, 3]);
-    assert_eq!(t.bbox.dims(), &[5, 4]);
-    assert_eq!(t.r_gt.dims(), &[5, 3, 3]);
-    assert_eq!(t.t_gt.dims(), &[5, 3]);
-    let idx: Vec<u32> = t.obj_index.to_vec1().unwrap();
+    assert_eq!(t.input.crop.dims(), &[5, 3, 32, 32]);
+    assert_eq!(t.input.k_crop.dims(), &[5, 3, 3]);
+    assert_eq!(t.input.bbox.dims(), &[5, 4]);
+    assert_eq!(t.target.r.dims(), &[5, 3, 3]);
+    assert_eq!(t.target.t.dims(), &[5, 3]);
+    let idx: Vec<u32> = t.input.obj_index.to_vec1().unwrap();
     assert_eq!(idx, batch.samples.iter().map(|s| s.obj_index as u32).collect::<Vec<_>>());
-    let t0: Vec<Vec<f32>> = t.t_gt.to_vec2().unwrap();
+    let t0: Vec<Vec<f32>> = t.target.t.to_vec2().unwrap();
     let s0 = batch.samples[0].pose_radius_units().t;
     assert!((t0[0][2] as f64 - s0.z).abs() < 1e-5);
 }

@@ -4,7 +4,7 @@ use crate::support;
 use support::values;
 
 use candle_core::{DType, Device, Tensor};
-use dprost::ops::grid::{depth_steps, object_grid, object_grid_stock, rays};
+use dprost::ops::grid::{depth_steps, object_grid, object_grid_slow, rays};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -143,9 +143,9 @@ fn grid_gradients_match_finite_differences() {
     let n_z = 4;
     let weights: Vec<f64> = (0..2 * 9 * n_z * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
     let w = Tensor::from_vec(weights, (2, 3, 3, n_z, 3), &Device::Cpu).unwrap();
-    let wrt_r = |x: &Tensor| object_grid(&d, x, &t, n_z).map_err(candle_core::Error::wrap)?.mul(&w);
+    let wrt_r = |x: &Tensor| object_grid_slow(&d, x, &t, n_z).map_err(candle_core::Error::wrap)?.mul(&w);
     support::assert_gradient(&wrt_r, &r, 1e-6, 1e-6, 1e-8);
-    let wrt_t = |x: &Tensor| object_grid(&d, &r, x, n_z).map_err(candle_core::Error::wrap)?.mul(&w);
+    let wrt_t = |x: &Tensor| object_grid_slow(&d, &r, x, n_z).map_err(candle_core::Error::wrap)?.mul(&w);
     support::assert_gradient(&wrt_t, &t, 1e-6, 1e-6, 1e-8);
 }
 
@@ -154,43 +154,41 @@ fn wrong_shapes_are_clear_errors() {
     let d = rays(&k_tensor(&CROPS), 4).unwrap();
     let r = Tensor::zeros((3, 3), DType::F64, &Device::Cpu).unwrap();
     let t = Tensor::zeros((3, 3), DType::F64, &Device::Cpu).unwrap();
-    let err = object_grid(&d, &r, &t, 8).unwrap_err().to_string();
-    assert!(err.contains("object_grid: r") && err.contains("[B,3,3]"), "{err}");
+    support::assert_argument_error(&object_grid(&d, &r, &t, 8).unwrap_err(), "object_grid: r", "[B,3,3]");
     let k = Tensor::zeros((2, 3), DType::F64, &Device::Cpu).unwrap();
-    assert!(rays(&k, 4).unwrap_err().to_string().contains("k_crop"));
-    assert!(depth_steps(0, DType::F64, &Device::Cpu).is_err());
+    support::assert_argument_error(&rays(&k, 4).unwrap_err(), "k_crop", "[B,3,3]");
+    support::assert_argument_error(
+        &depth_steps(0, DType::F64, &Device::Cpu).unwrap_err(),
+        "n_z",
+        "at least 1",
+    );
 }
 
 #[test]
-fn fused_and_stock_grids_agree_in_value_and_gradient() {
+fn fused_and_slow_grids_agree() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let poses: Vec<_> = (0..CROPS.len()).map(|_| random_pose(&mut rng)).collect();
     let (r, t) = pose_tensors(&poses);
     let d = rays(&k_tensor(&CROPS), 5).unwrap();
     let n_z = 6;
-    let weights: Vec<f64> = (0..CROPS.len() * 25 * n_z * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let w = Tensor::from_vec(weights, (CROPS.len(), 5, 5, n_z, 3), &Device::Cpu).unwrap();
     let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
     let fused = values(&object_grid(&d, &r, &t, n_z).unwrap());
-    let stock = values(&object_grid_stock(&d, &r, &t, n_z).unwrap());
-    assert!(worst(&fused, &stock) < 1e-12);
-    type Grid = fn(&Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
-    let grad = |f: Grid, wrt_r: bool| {
-        let g = |x: &Tensor| {
-            let out = if wrt_r { f(&d, x, &t, n_z) } else { f(&d, &r, x, n_z) };
-            out.map_err(candle_core::Error::wrap)?.mul(&w)
-        };
-        values(&support::autograd(&g, if wrt_r { &r } else { &t }))
+    let slow = values(&object_grid_slow(&d, &r, &t, n_z).unwrap());
+    assert!(worst(&fused, &slow) < 1e-12);
+    // The fused grid is a value; its twin carries the gradient.
+    let w = Tensor::ones((CROPS.len(), 5, 5, n_z, 3), DType::F64, &Device::Cpu).unwrap();
+    let grad = |f: fn(&Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>| {
+        values(&support::autograd(&|x| f(&d, &r, x, n_z).map_err(candle_core::Error::wrap)?.mul(&w), &t))
     };
-    for wrt_r in [true, false] {
-        let (gf, gs) = (grad(object_grid, wrt_r), grad(object_grid_stock, wrt_r));
-        assert!(gs.iter().any(|&g| g.abs() > 1e-3));
-        assert!(worst(&gf, &gs) < 1e-9, "gradients differ: {gf:?} vs {gs:?}");
-    }
+    assert!(grad(object_grid).iter().all(|&g| g == 0.0));
+    assert!(grad(object_grid_slow).iter().any(|&g| g.abs() > 1e-3));
     // f32 through the fused path.
     let to32 = |x: &Tensor| x.to_dtype(DType::F32).unwrap();
     let f32_grid = values(&object_grid(&to32(&d), &to32(&r), &to32(&t), n_z).unwrap());
-    assert!(worst(&f32_grid, &stock) < 1e-5);
-    let err = object_grid(&d, &to32(&r), &t, n_z).unwrap_err().to_string();
-    assert!(err.contains("object_grid: r") && err.contains("dtype"), "{err}");
+    assert!(worst(&f32_grid, &slow) < 1e-5);
+    support::assert_argument_error(
+        &object_grid(&d, &to32(&r), &t, n_z).unwrap_err(),
+        "object_grid: r",
+        "dtype",
+    );
 }

@@ -6,22 +6,23 @@ use crate::support;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use dprost::bop::Dataset;
-use dprost::config::{Backbone, Stem, TrainConfig};
-use dprost::geometry::crop::{crop_intrinsics, square_box};
-use dprost::data::BatchTensors;
+use dprost::bop::{Dataset, GtBox};
+use dprost::config::{Backbone, TrainConfig};
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
+use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
-use dprost::inference::trained::{checkpoint_file, run_checkpoint, TrainedRefiner};
-use dprost::bop::GtBox;
+use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{build_targets, run, BoxSource, RunOptions, RunReport, RunReportOptions};
-use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
 use dprost::inference::{PoseRefiner, RefineBatch};
-use dprost::model::{Cascade, Renderer};
-use dprost::run::checkpoint::Slot;
-use dprost::run::run_dir::RunDir;
-use dprost::train::trainer::{train, TrainOptions};
+use dprost::model::{Cascade, CascadeInput, Renderer};
+use dprost::nn::resnet::Stem;
 use dprost::pictures::PictureOptions;
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::{ModelSource, TrainedCascade};
+use dprost::run::run_dir::RunDir;
+use dprost::train::{train, TrainOptions};
+use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
+use dprost::Error;
 use std::path::Path;
 
 fn dataset() -> Dataset {
@@ -298,8 +299,10 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     let ds = dataset();
     let dir = tempfile::tempdir().expect("tmp");
     let root = tiny_run(dir.path());
-    let (config, weights) = run_checkpoint(&root, Slot::Last).expect("checkpoint");
-    let refiner = TrainedRefiner::load(config.clone(), &weights, &ds, &Device::Cpu).expect("load");
+    let (config, weights) =
+        ModelSource::Run { dir: root.clone(), slot: Slot::Last }.resolve().expect("checkpoint");
+    let model = TrainedCascade::load(config.clone(), &weights, &ds, &Device::Cpu).expect("load");
+    let refiner = TrainedRefiner::new(model, &Device::Cpu);
     assert_eq!(refiner.object_ids(), &[1, 2]);
 
     // The same batch through the training cascade (eval mode) gives the same poses.
@@ -330,25 +333,15 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     let crops = Tensor::rand(0f32, 1f32, (b, 3, 32, 32), &dev).expect("crops");
     let k_full = Tensor::from_vec(k.row_major().map(|v| v as f32).repeat(b), (b, 3, 3), &dev).expect("k");
     let obj_index = Tensor::from_vec(vec![0u32, 1, 0], b, &dev).expect("index");
-    let batch = RefineBatch {
-        crops: crops.clone(),
-        k_crop: Tensor::from_vec(k_crop, (b, 3, 3), &dev).expect("k_crop"),
-        k_full: k_full.clone(),
-        boxes: Tensor::from_vec(boxes, (b, 4), &dev).expect("boxes"),
-        obj_index: obj_index.clone(),
-        ids: vec![],
-    };
-    let ours = refiner.refine(&batch).expect("refine");
-    let bt = BatchTensors {
+    let input = CascadeInput {
         crop: crops,
-        k_crop: batch.k_crop.clone(),
+        k_crop: Tensor::from_vec(k_crop, (b, 3, 3), &dev).expect("k_crop"),
         k_full,
-        bbox: batch.boxes.clone(),
-        r_gt: Tensor::zeros((b, 3, 3), DType::F32, &dev).expect("r"),
-        t_gt: Tensor::zeros((b, 3), DType::F32, &dev).expect("t"),
+        bbox: Tensor::from_vec(boxes, (b, 4), &dev).expect("boxes"),
         obj_index,
     };
-    let theirs = cascade.forward(&bt, false).expect("forward");
+    let ours = refiner.refine(&RefineBatch { input: input.clone(), ids: vec![] }).expect("refine");
+    let theirs = cascade.forward(&input, false).expect("forward");
     assert_eq!(ours.poses.len(), 3);
     assert_eq!(ours.timings.len(), 2);
     let flat = |t: &Tensor| -> Vec<f32> { t.flatten_all().and_then(|x| x.to_vec1()).expect("values") };
@@ -366,7 +359,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     assert_eq!(estimates.len(), 8);
     let rescored = evaluate(&ds, "test", &estimates, &EvalOptions::default()).expect("evaluate");
     assert_eq!(result.report, rescored);
-    assert!(result.run.timing.iter().all(|t| t.network_ms > 0.0 && t.projector_ms > 0.0));
+    assert!(result.run.timing.iter().all(|t| t.network_ms > 0.0 && t.render_ms > 0.0));
 }
 
 #[test]
@@ -374,10 +367,12 @@ fn a_checkpoint_of_another_config_is_refused() {
     let ds = dataset();
     let dir = tempfile::tempdir().expect("tmp");
     let root = tiny_run(dir.path());
-    let (config, weights) = run_checkpoint(&root, Slot::Last).expect("checkpoint");
-    let refuse = |c: TrainConfig| match TrainedRefiner::load(c, &weights, &ds, &Device::Cpu) {
+    let (config, weights) =
+        ModelSource::Run { dir: root.clone(), slot: Slot::Last }.resolve().expect("checkpoint");
+    let refuse = |c: TrainConfig| match TrainedCascade::load(c, &weights, &ds, &Device::Cpu) {
         Ok(_) => panic!("loaded a checkpoint of another config"),
-        Err(e) => e.to_string(),
+        Err(e @ Error::Checkpoint { .. }) => e.to_string(),
+        Err(e) => panic!("expected a checkpoint error, got {e:?}"),
     };
     let mut stem = config.clone();
     stem.model.stem = Stem::Torchvision7x7;
@@ -392,13 +387,11 @@ fn a_checkpoint_of_another_config_is_refused() {
     let err = refuse(fewer);
     assert!(err.contains("holds variable `stage1."), "{err}");
     // --checkpoint with the sidecar finds the run's config; a stray file is refused.
-    let (found, w) = checkpoint_file(&root.join("checkpoints").join("last.json"), None).expect("sidecar");
+    let checkpoint = |file: std::path::PathBuf| ModelSource::Checkpoint { file, config: None }.resolve();
+    let (found, w) = checkpoint(root.join("checkpoints").join("last.json")).expect("sidecar");
     assert_eq!((found, w), (config, weights));
-    let err = checkpoint_file(&root.join("config.json"), None)
-        .map(|_| ())
-        .expect_err("not a checkpoint")
-        .to_string();
-    assert!(err.contains("best.json"), "{err}");
+    let err = checkpoint(root.join("config.json")).map(|_| ()).expect_err("not a checkpoint");
+    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("best.json")), "{err}");
 }
 
 fn dprost(args: &[&std::ffi::OsStr]) -> std::process::Output {
@@ -478,6 +471,8 @@ fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
     if let (Some(root), Ok(demo)) = (root, demo.canonicalize()) {
         assert_eq!(root, demo);
     }
-    let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key").to_string();
+    let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()])
+        .expect_err("unknown key")
+        .to_string();
     assert!(err.contains("nope"), "{err}");
 }

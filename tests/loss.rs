@@ -1,13 +1,12 @@
-//! GM, GD and PM losses: values against closed forms and independent sums, gradients by finite differences.
+//! GM, GD and PM losses: values against closed forms and independent sums, the fused GM against its plain-op
+//! twin, gradients by finite differences.
 
 use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::{DType, Tensor};
 use dprost::ops::grid::{object_grid, rays};
-use dprost::ops::loss::{
-    grid_distance, grid_matching, grid_matching_from_pose, grid_matching_stock, point_matching,
-};
+use dprost::ops::loss::{grid_distance, grid_matching, grid_matching_slow, point_matching};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,56 +34,64 @@ fn gm_of_equal_distance_translations_is_their_offset() {
     let t = Rotation3::from_scaled_axis(Vector3::new(0.01, -0.02, 0.0)) * t_gt;
     let r = tensor(row_major(&rot), &[1, 3, 3]);
     let d = rays(&k_crop(1), 8).unwrap();
-    let g = object_grid(&d, &r, &tensor(t.as_slice().to_vec(), &[1, 3]), 16).unwrap();
-    let g_gt = object_grid(&d, &r, &tensor(t_gt.as_slice().to_vec(), &[1, 3]), 16).unwrap();
-    let gm = values(&grid_matching(&g, &g_gt).unwrap());
-    assert!((gm[0] - (t - t_gt).norm()).abs() < 1e-9, "{} vs {}", gm[0], (t - t_gt).norm());
-    let same = values(&grid_matching(&g_gt, &g_gt).unwrap());
-    assert!(same[0] < 2e-6, "zero distance gives ~√ε");
-    let gd = values(
-        &grid_distance(&tensor(t.as_slice().to_vec(), &[1, 3]), &tensor(vec![0.0, 0.0, 5.0], &[1, 3]))
-            .unwrap(),
-    );
-    assert!((gd[0] - (t.norm() - 5.0).abs()).abs() < 1e-9);
+    let (t, t_gt) = (tensor(t.as_slice().to_vec(), &[1, 3]), tensor(t_gt.as_slice().to_vec(), &[1, 3]));
+    let offset = values(&(&t - &t_gt).unwrap().sqr().unwrap().sum_all().unwrap().sqrt().unwrap())[0];
+    for gm in [grid_matching, grid_matching_slow] {
+        let value = values(&gm(&d, &r, &t, &r, &t_gt, 16).unwrap());
+        assert!((value[0] - offset).abs() < 1e-9, "{} vs {offset}", value[0]);
+        let same = values(&gm(&d, &r, &t_gt, &r, &t_gt, 16).unwrap());
+        assert!(same[0] < 2e-6, "zero distance gives ~√ε");
+    }
+    let gd = values(&grid_distance(&t, &tensor(vec![0.0, 0.0, 5.0], &[1, 3])).unwrap());
+    let norm = values(&t.sqr().unwrap().sum_all().unwrap().sqrt().unwrap())[0];
+    assert!((gd[0] - (norm - 5.0).abs()).abs() < 1e-9);
 }
 
 #[test]
 fn gm_equals_an_explicit_mean_of_distances() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
-    let b = 2;
-    let a: Vec<f64> = (0..b * 5 * 7 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let c: Vec<f64> = (0..b * 5 * 7 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let gm =
-        values(&grid_matching(&tensor(a.clone(), &[b, 5, 7, 3]), &tensor(c.clone(), &[b, 5, 7, 3])).unwrap());
-    for (s, &value) in gm.iter().enumerate() {
-        let mut sum = 0.0;
-        for p in 0..35 {
-            let o = (s * 35 + p) * 3;
-            sum += ((a[o] - c[o]).powi(2) + (a[o + 1] - c[o + 1]).powi(2) + (a[o + 2] - c[o + 2]).powi(2))
-                .sqrt();
+    let (b, size, n_z) = (2, 5, 7);
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
+    let d = rays(&k_crop(b), size).unwrap();
+    let a = values(&object_grid(&d, &r, &t, n_z).unwrap());
+    let c = values(&object_grid(&d, &r_gt, &t_gt, n_z).unwrap());
+    let per = size * size * n_z;
+    for gm in [grid_matching, grid_matching_slow] {
+        let value = values(&gm(&d, &r, &t, &r_gt, &t_gt, n_z).unwrap());
+        for (s, &value) in value.iter().enumerate() {
+            let mut sum = 0.0;
+            for p in 0..per {
+                let o = (s * per + p) * 3;
+                sum +=
+                    ((a[o] - c[o]).powi(2) + (a[o + 1] - c[o + 1]).powi(2) + (a[o + 2] - c[o + 2]).powi(2))
+                        .sqrt();
+            }
+            assert!((value - sum / per as f64).abs() < 1e-9);
         }
-        assert!((value - sum / 35.0).abs() < 1e-9);
     }
 }
 
 #[test]
-fn fused_and_stock_gm_agree_in_f32_and_f64() {
+fn fused_and_slow_gm_agree_in_f32_and_f64() {
     let mut rng = ChaCha8Rng::seed_from_u64(24);
-    let a = tensor((0..3 * 6 * 4 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 6, 4, 3]);
-    let c = tensor((0..3 * 6 * 4 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 6, 4, 3]);
+    let (r, t, r_gt, t_gt) = random_poses(&mut rng, 3);
+    let d = rays(&k_crop(3), 6).unwrap();
     let w = tensor(vec![0.5, -1.0, 2.0], &[3]);
     for dtype in [DType::F64, DType::F32] {
-        let (a, c, w) = (a.to_dtype(dtype).unwrap(), c.to_dtype(dtype).unwrap(), w.to_dtype(dtype).unwrap());
-        let fused = values(&grid_matching(&a, &c).unwrap());
-        let stock = values(&grid_matching_stock(&a, &c).unwrap());
-        assert!(fused.iter().zip(&stock).all(|(x, y)| (x - y).abs() < 1e-6));
-        let grad = |f: fn(&Tensor, &Tensor) -> dprost::Result<Tensor>| {
-            values(&support::autograd(&|x| f(x, &c).map_err(wrap)?.mul(&w), &a))
-        };
-        let (gf, gs) = (grad(grid_matching), grad(grid_matching_stock));
+        let to = |x: &Tensor| x.to_dtype(dtype).unwrap();
+        let (d, r, t, r_gt, t_gt, w) = (to(&d), to(&r), to(&t), to(&r_gt), to(&t_gt), to(&w));
+        let fused = values(&grid_matching(&d, &r, &t, &r_gt, &t_gt, 4).unwrap());
+        let slow = values(&grid_matching_slow(&d, &r, &t, &r_gt, &t_gt, 4).unwrap());
+        assert!(fused.iter().zip(&slow).all(|(x, y)| (x - y).abs() < 1e-6));
+        let grad =
+            |f: Gm| values(&support::autograd(&|x| f(&d, &r, x, &r_gt, &t_gt, 4).map_err(wrap)?.mul(&w), &t));
+        let (gf, gs) = (grad(grid_matching), grad(grid_matching_slow));
         assert!(gf.iter().zip(&gs).all(|(x, y)| (x - y).abs() < 1e-6), "{dtype:?} gradients differ");
     }
 }
+
+/// The signature of [`grid_matching`] and its twin.
+type Gm = fn(&Tensor, &Tensor, &Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
 
 #[test]
 fn pm_equals_an_explicit_mean_of_vertex_distances() {
@@ -129,14 +136,12 @@ fn loss_gradients_match_finite_differences() {
     let r_gt = tensor((0..b).flat_map(|_| row_major(&random_rotation(&mut rng))).collect(), &[b, 3, 3]);
     let t = tensor(vec![0.1, -0.2, 7.0, -0.3, 0.1, 9.0], &[b, 3]);
     let t_gt = tensor(vec![0.0, -0.1, 7.5, -0.2, 0.3, 8.0], &[b, 3]);
-    let g_gt = object_grid(&d, &r_gt, &t_gt, 4).unwrap();
-    let gm_r = |x: &Tensor| grid_matching(&object_grid(&d, x, &t, 4).map_err(wrap)?, &g_gt).map_err(wrap);
+    let gm_r = |x: &Tensor| grid_matching(&d, x, &t, &r_gt, &t_gt, 4).map_err(wrap);
     support::assert_gradient(&gm_r, &r, 1e-6, 1e-6, 1e-9);
-    let gm_t = |x: &Tensor| grid_matching(&object_grid(&d, &r, x, 4).map_err(wrap)?, &g_gt).map_err(wrap);
+    let gm_t = |x: &Tensor| grid_matching(&d, &r, x, &r_gt, &t_gt, 4).map_err(wrap);
     support::assert_gradient(&gm_t, &t, 1e-6, 1e-6, 1e-9);
-    let stock_r =
-        |x: &Tensor| grid_matching_stock(&object_grid(&d, x, &t, 4).map_err(wrap)?, &g_gt).map_err(wrap);
-    support::assert_gradient(&stock_r, &r, 1e-6, 1e-6, 1e-9);
+    let slow_r = |x: &Tensor| grid_matching_slow(&d, x, &t, &r_gt, &t_gt, 4).map_err(wrap);
+    support::assert_gradient(&slow_r, &r, 1e-6, 1e-6, 1e-9);
     let gd = |x: &Tensor| grid_distance(x, &t_gt).map_err(wrap);
     support::assert_gradient(&gd, &t, 1e-6, 1e-6, 1e-9);
     let p = tensor((0..8 * 3).map(|_| rng.random_range(-1.0..1.0)).collect(), &[8, 3]);
@@ -151,21 +156,21 @@ fn gm_at_the_gt_pose_has_a_finite_gradient() {
     let d = rays(&k_crop(1), 4).unwrap();
     let r = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
     let t = tensor(vec![0.0, 0.0, 6.0], &[1, 3]);
-    let g_gt = object_grid(&d, &r, &t, 8).unwrap();
-    let grad = support::autograd(
-        &|x| grid_matching(&object_grid(&d, &r, x, 8).map_err(wrap)?, &g_gt).map_err(wrap),
-        &t,
-    );
-    assert!(values(&grad).iter().all(|v| v.is_finite()));
+    for gm in [grid_matching, grid_matching_slow] {
+        let grad = support::autograd(&|x| gm(&d, &r, x, &r, &t, 8).map_err(wrap), &t);
+        assert!(values(&grad).iter().all(|v| v.is_finite()));
+    }
 }
 
 #[test]
 fn mismatched_shapes_are_clear_errors() {
-    let a = tensor(vec![0.0; 12], &[1, 4, 3]);
-    let c = tensor(vec![0.0; 9], &[1, 3, 3]);
-    assert!(grid_matching(&a, &c).unwrap_err().to_string().contains("same shape"));
+    let d = rays(&k_crop(1), 2).unwrap();
+    let r = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
+    let t = tensor(vec![0.0, 0.0, 6.0], &[1, 3]);
+    let err = grid_matching(&d, &r, &t, &r, &tensor(vec![0.0; 6], &[2, 3]), 4).unwrap_err();
+    support::assert_argument_error(&err, "t_gt", "[B,3]");
     let err = grid_distance(&tensor(vec![0.0; 3], &[1, 3]), &tensor(vec![0.0; 6], &[2, 3])).unwrap_err();
-    assert!(err.to_string().contains("t_gt"), "{err}");
+    support::assert_argument_error(&err, "t_gt", "[B,3]");
 }
 
 /// Random predicted and GT poses for `b` samples: (r, t, r_gt, t_gt), f64.
@@ -189,7 +194,7 @@ fn random_poses(rng: &mut ChaCha8Rng, b: usize) -> (Tensor, Tensor, Tensor, Tens
 }
 
 #[test]
-fn gm_from_pose_equals_the_grid_based_gm_in_value_and_gradient() {
+fn fused_gm_equals_the_grid_based_twin_in_value_and_gradient() {
     let mut rng = ChaCha8Rng::seed_from_u64(25);
     let b = 3;
     let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
@@ -204,18 +209,14 @@ fn gm_from_pose_equals_the_grid_based_gm_in_value_and_gradient() {
     let d = rays(&k, size).unwrap();
     let w = tensor(vec![0.7, -1.3, 2.1], &[b]);
     let by_grid = |r: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
-        let gt = object_grid(&d, &r_gt, &t_gt, n_z).map_err(wrap)?;
-        grid_matching(&object_grid(&d, r, t, n_z).map_err(wrap)?, &gt).map_err(wrap)?.mul(&w)
+        grid_matching_slow(&d, r, t, &r_gt, &t_gt, n_z).map_err(wrap)?.mul(&w)
     };
     let by_pose = |r: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
-        grid_matching_from_pose(&d, r, t, &r_gt, &t_gt, n_z).map_err(wrap)?.mul(&w)
+        grid_matching(&d, r, t, &r_gt, &t_gt, n_z).map_err(wrap)?.mul(&w)
     };
-    let gm = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, n_z).unwrap();
+    let gm = grid_matching(&d, &r, &t, &r_gt, &t_gt, n_z).unwrap();
     assert_eq!(gm.dims(), &[b]);
-    let expected = values(
-        &grid_matching(&object_grid(&d, &r, &t, n_z).unwrap(), &object_grid(&d, &r_gt, &t_gt, n_z).unwrap())
-            .unwrap(),
-    );
+    let expected = values(&grid_matching_slow(&d, &r, &t, &r_gt, &t_gt, n_z).unwrap());
     let gm = values(&gm);
     assert!(gm.iter().all(|&v| v > 0.1), "poses far enough apart: {gm:?}");
     assert!(max_abs_diff(&gm, &expected) < 1e-10, "{gm:?} vs {expected:?}");
@@ -237,13 +238,12 @@ fn gm_from_pose_gradients_match_finite_differences() {
     let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
     let d = rays(&k_crop(b), 4).unwrap();
     let w = tensor(vec![1.5, -0.5], &[b]);
-    let wrt_r = |x: &Tensor| grid_matching_from_pose(&d, x, &t, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
+    let wrt_r = |x: &Tensor| grid_matching(&d, x, &t, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
     support::assert_gradient(&wrt_r, &r, 1e-6, 1e-6, 1e-9);
-    let wrt_t = |x: &Tensor| grid_matching_from_pose(&d, &r, x, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
+    let wrt_t = |x: &Tensor| grid_matching(&d, &r, x, &r_gt, &t_gt, 5).map_err(wrap)?.mul(&w);
     support::assert_gradient(&wrt_t, &t, 1e-6, 1e-6, 1e-9);
     // The GT pose is detached.
-    let wrt_gt =
-        support::autograd(&|x| grid_matching_from_pose(&d, &r, &t, &r_gt, x, 5).map_err(wrap), &t_gt);
+    let wrt_gt = support::autograd(&|x| grid_matching(&d, &r, &t, &r_gt, x, 5).map_err(wrap), &t_gt);
     assert!(values(&wrt_gt).iter().all(|&g| g == 0.0));
 }
 
@@ -254,9 +254,8 @@ fn gm_from_pose_in_f32_matches_f64() {
     let (r, t, r_gt, t_gt) = random_poses(&mut rng, b);
     let d = rays(&k_crop(b), 8).unwrap();
     let to32 = |x: &Tensor| x.to_dtype(DType::F32).unwrap();
-    let f64_gm = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, 16).unwrap();
-    let f32_gm =
-        grid_matching_from_pose(&to32(&d), &to32(&r), &to32(&t), &to32(&r_gt), &to32(&t_gt), 16).unwrap();
+    let f64_gm = grid_matching(&d, &r, &t, &r_gt, &t_gt, 16).unwrap();
+    let f32_gm = grid_matching(&to32(&d), &to32(&r), &to32(&t), &to32(&r_gt), &to32(&t_gt), 16).unwrap();
     assert_eq!(f32_gm.dtype(), DType::F32);
     assert!(max_abs_diff(&values(&f64_gm), &values(&f32_gm)) < 1e-5);
     let grad = |x: &Tensor, dtype: DType| {
@@ -264,10 +263,7 @@ fn gm_from_pose_in_f32_matches_f64() {
             (d.to_dtype(dtype).unwrap(), r_gt.to_dtype(dtype).unwrap(), t_gt.to_dtype(dtype).unwrap());
         let x = x.to_dtype(dtype).unwrap();
         let t = t.to_dtype(dtype).unwrap();
-        values(&support::autograd(
-            &|x| grid_matching_from_pose(&d, x, &t, &r_gt, &t_gt, 16).map_err(wrap),
-            &x,
-        ))
+        values(&support::autograd(&|x| grid_matching(&d, x, &t, &r_gt, &t_gt, 16).map_err(wrap), &x))
     };
     let (g64, g32) = (grad(&r, DType::F64), grad(&r, DType::F32));
     let scale = g64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -275,22 +271,20 @@ fn gm_from_pose_in_f32_matches_f64() {
 }
 
 #[test]
-fn gm_from_pose_rejects_bad_shapes() {
+fn gm_rejects_bad_shapes() {
     let mut rng = ChaCha8Rng::seed_from_u64(28);
     let (r, t, r_gt, t_gt) = random_poses(&mut rng, 2);
     let d = rays(&k_crop(2), 3).unwrap();
-    let err = grid_matching_from_pose(&d, &r.narrow(0, 0, 1).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
-    assert!(
-        err.to_string().contains("grid_matching_from_pose: r") && err.to_string().contains("[B,3,3]"),
-        "{err}"
-    );
-    let err = grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt.narrow(1, 0, 2).unwrap(), 4).unwrap_err();
-    assert!(err.to_string().contains("t_gt"), "{err}");
-    let err = grid_matching_from_pose(&d.flatten_from(1).unwrap(), &r, &t, &r_gt, &t_gt, 4).unwrap_err();
-    assert!(err.to_string().contains("[B,H,W,3]"), "{err}");
-    let err = grid_matching_from_pose(&d, &r.to_dtype(DType::F32).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
-    assert!(err.to_string().contains("dtype"), "{err}");
-    assert!(grid_matching_from_pose(&d, &r, &t, &r_gt, &t_gt, 0).is_err());
+    let err = grid_matching(&d, &r.narrow(0, 0, 1).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
+    support::assert_argument_error(&err, "grid_matching: r", "[B,3,3]");
+    let err = grid_matching(&d, &r, &t, &r_gt, &t_gt.narrow(1, 0, 2).unwrap(), 4).unwrap_err();
+    support::assert_argument_error(&err, "t_gt", "[B,3]");
+    let err = grid_matching(&d.flatten_from(1).unwrap(), &r, &t, &r_gt, &t_gt, 4).unwrap_err();
+    support::assert_argument_error(&err, "rays", "[B,H,W,3]");
+    let err = grid_matching(&d, &r.to_dtype(DType::F32).unwrap(), &t, &r_gt, &t_gt, 4).unwrap_err();
+    support::assert_argument_error(&err, "r", "dtype");
+    let err = grid_matching(&d, &r, &t, &r_gt, &t_gt, 0).unwrap_err();
+    support::assert_argument_error(&err, "n_z", "at least 1");
 }
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {

@@ -8,7 +8,7 @@ use candle_nn::{VarBuilder, VarMap};
 use dprost::nn::activation::relu;
 use dprost::nn::batch_norm::{BatchNorm2d, Tail};
 use dprost::nn::conv::{conv2d, Conv2d, Conv2dConfig};
-use dprost::nn::pool::{max_pool2d, max_pool2d_stock};
+use dprost::nn::pool::{max_pool2d, max_pool2d_slow};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use support::assert_gradient;
@@ -180,7 +180,7 @@ fn max_pool_gradient_matches_finite_differences() {
         let x = random(&xs, 80 + ci as u64, DType::F64);
         let r = random(max_pool2d(&x, k, s, p).expect("pool").dims(), 90 + ci as u64, DType::F64);
         assert_gradient(&|x| max_pool2d(x, k, s, p).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-8);
-        assert_gradient(&|x| max_pool2d_stock(x, k, s, p).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-8);
+        assert_gradient(&|x| max_pool2d_slow(x, k, s, p).and_then(|y| y * &r), &x, 1e-7, 1e-6, 1e-8);
     }
 }
 
@@ -189,7 +189,7 @@ fn max_pool_matches_stock_and_fallback() {
     for (ci, &(xs, k, s, p)) in POOLS.iter().enumerate() {
         let x = Var::from_tensor(&random(&xs, 100 + ci as u64, DType::F32)).expect("var");
         let ours = max_pool2d(&x, k, s, p).expect("pool");
-        let fallback = max_pool2d_stock(&x, k, s, p).expect("fallback");
+        let fallback = max_pool2d_slow(&x, k, s, p).expect("fallback");
         assert_eq!(max_abs_diff(&ours, &fallback), 0.0, "case {ci}: forward vs fallback");
         if k == s && p == 0 {
             let stock = x.max_pool2d(k).expect("stock");

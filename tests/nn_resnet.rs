@@ -1,9 +1,9 @@
 //! The ResNet backbone and the stage network: parity with an independent NumPy implementation, torchvision
 //! names, identity heads, BatchNorm train/eval behaviour and pretrained-weight loading.
 
-
 use candle_core::{DType, Device, ModuleT, Tensor};
 use candle_nn::{VarBuilder, VarMap};
+use dprost::nn::conv::ConvImpl;
 use dprost::nn::pretrained::load_torchvision;
 use dprost::nn::refiner::StageNet;
 use dprost::nn::resnet::{ResNet, ResNetConfig, Stem};
@@ -195,7 +195,7 @@ fn stage_stats(stages: &[Tensor]) -> (Vec<f64>, Vec<f64>) {
 fn check_parity(stem: Stem, r: &Reference) {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F64, &Device::Cpu);
-    let cfg = ResNetConfig { depth: 18, in_channels: 6, stem };
+    let cfg = ResNetConfig { depth: 18, in_channels: 6, stem, conv: ConvImpl::Fused };
     let net = StageNet::new(vb, &cfg).expect("net");
     set_parity_weights(&varmap);
     let x = parity_input();
@@ -245,7 +245,7 @@ fn stage_net_matches_numpy_reference_torchvision_stem() {
 fn names(depth: usize, stem: Stem) -> (VarMap, Vec<String>) {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    ResNet::new(vb, &ResNetConfig { depth, in_channels: 6, stem }).expect("net");
+    ResNet::new(vb, &ResNetConfig { depth, in_channels: 6, stem, conv: ConvImpl::Fused }).expect("net");
     let mut names: Vec<String> = varmap.data().lock().expect("lock").keys().cloned().collect();
     names.sort();
     (varmap, names)
@@ -278,7 +278,7 @@ fn parameter_names_follow_torchvision() {
     assert_eq!(vars["layer3.0.downsample.0.weight"].dims(), &[256, 128, 1, 1]);
     assert!(ResNet::new(
         VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
-        &ResNetConfig { depth: 50, in_channels: 6, stem: Stem::Official3x3 }
+        &ResNetConfig { depth: 50, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused }
     )
     .is_err());
 }
@@ -287,8 +287,11 @@ fn parameter_names_follow_torchvision() {
 fn heads_give_the_identity_update_at_init() {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let net =
-        StageNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3 }).expect("net");
+    let net = StageNet::new(
+        vb,
+        &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused },
+    )
+    .expect("net");
     let x = Tensor::rand(0f32, 1f32, (2, 6, 32, 32), &Device::Cpu).expect("x");
     for train in [true, false] {
         let (rot, trans) = net.forward_t(&x, train).expect("forward");
@@ -304,7 +307,11 @@ fn heads_give_the_identity_update_at_init() {
     vars["rot_head.bias"].set(&Tensor::zeros(6, DType::F32, &Device::Cpu).expect("z")).expect("set");
     drop(vars);
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    StageNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3 }).expect("net");
+    StageNet::new(
+        vb,
+        &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused },
+    )
+    .expect("net");
     let vars = varmap.data().lock().expect("lock");
     assert_eq!(values(&vars["rot_head.bias"].as_tensor().to_dtype(DType::F64).expect("f64")), vec![0.0; 6]);
 }
@@ -313,8 +320,11 @@ fn heads_give_the_identity_update_at_init() {
 fn batch_norm_updates_stats_in_train_and_uses_them_in_eval() {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F64, &Device::Cpu);
-    let net =
-        ResNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3 }).expect("net");
+    let net = ResNet::new(
+        vb,
+        &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused },
+    )
+    .expect("net");
     let x = (parity_input() * 3.0).expect("x");
     let stat = |name: &str| values(varmap.data().lock().expect("lock")[name].as_tensor());
     let before = stat("bn1.running_mean");
@@ -337,7 +347,11 @@ fn fake_torchvision_file(
 ) -> std::path::PathBuf {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    ResNet::new(vb, &ResNetConfig { depth: 18, in_channels: 3, stem: Stem::Torchvision7x7 }).expect("net");
+    ResNet::new(
+        vb,
+        &ResNetConfig { depth: 18, in_channels: 3, stem: Stem::Torchvision7x7, conv: ConvImpl::Fused },
+    )
+    .expect("net");
     let mut map: HashMap<String, Tensor> =
         varmap.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
     map.insert("fc.weight".into(), Tensor::zeros((1000, 512), DType::F32, &Device::Cpu).expect("fc"));
@@ -357,7 +371,8 @@ fn pretrained_weights_load_with_both_stems() {
     for stem in [Stem::Torchvision7x7, Stem::Official3x3] {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F64, &Device::Cpu);
-        StageNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem }).expect("net");
+        StageNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem, conv: ConvImpl::Fused })
+            .expect("net");
         let conv1_before = values(varmap.data().lock().expect("lock")["backbone.conv1.weight"].as_tensor());
         load_torchvision(&varmap, "backbone.", &path, stem).expect("load");
         let vars = varmap.data().lock().expect("lock");
@@ -386,8 +401,11 @@ fn pretrained_errors_name_the_tensor() {
     let load = |path: &std::path::Path| {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-        StageNet::new(vb, &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Torchvision7x7 })
-            .expect("net");
+        StageNet::new(
+            vb,
+            &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Torchvision7x7, conv: ConvImpl::Fused },
+        )
+        .expect("net");
         load_torchvision(&varmap, "backbone.", path, Stem::Torchvision7x7).expect_err("must fail").to_string()
     };
     let e = load(&fake_torchvision_file(dir.path(), |m| {

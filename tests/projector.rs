@@ -1,12 +1,12 @@
-//! Projector: fused and reference agree (value and gradient), gradients by finite differences, an analytic
-//! ellipsoid, multi-object batches, boxes off the image and clear errors.
+//! Projector: the fused kernel and its plain-op twin agree, the twin's gradients by finite differences, an
+//! analytic ellipsoid, multi-object batches, boxes off the image and clear errors.
 
 use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::{DType, Device, Tensor};
-use dprost::ops::grid::{object_grid, rays};
-use dprost::ops::projector::{project, project_from_pose, ProjectorKind, Render, Volume, DEFAULT_TAU};
+use dprost::ops::grid::rays;
+use dprost::ops::projector::{project, project_slow, Render, VolumeStack, DEFAULT_TAU};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,7 +21,7 @@ fn centre(i: usize, s: usize) -> f64 {
 }
 
 /// `n` volumes of side `s`: a soft blob mask of varying radius and random colours.
-fn blob_volumes(rng: &mut ChaCha8Rng, n: usize, s: usize) -> Volume {
+fn blob_volumes(rng: &mut ChaCha8Rng, n: usize, s: usize) -> VolumeStack {
     let mut mask = Vec::with_capacity(n * s * s * s);
     for v in 0..n {
         let radius = 0.5 + 0.2 * v as f64;
@@ -35,7 +35,7 @@ fn blob_volumes(rng: &mut ChaCha8Rng, n: usize, s: usize) -> Volume {
         }
     }
     let rgb: Vec<f64> = (0..n * 3 * s * s * s).map(|_| rng.random_range(0.0..1.0)).collect();
-    Volume::new(tensor(rgb, &[n, 3, s, s, s]), tensor(mask, &[n, s, s, s])).unwrap()
+    VolumeStack::new(tensor(rgb, &[n, 3, s, s, s]), tensor(mask, &[n, s, s, s])).unwrap()
 }
 
 /// A crop of `size` pixels looking at the unit sphere at `t`, which fills about 90 % of it.
@@ -45,35 +45,65 @@ fn k_looking_at(t: &Vector3<f64>, size: usize) -> [f64; 9] {
     [f, 0.0, c - f * t.x / t.z, 0.0, f, c - f * t.y / t.z, 0.0, 0.0, 1.0]
 }
 
-/// Grids for `b` random poses, [B,size,size,n_z,3].
-fn random_grid(rng: &mut ChaCha8Rng, b: usize, size: usize, n_z: usize) -> Tensor {
+/// Rays and poses of a batch with its number of depth steps.
+struct Poses {
+    d: Tensor,
+    r: Tensor,
+    t: Tensor,
+    n_z: usize,
+}
+
+/// `b` random poses looking at the unit sphere through `size`-pixel crops.
+fn random_poses(rng: &mut ChaCha8Rng, b: usize, size: usize, n_z: usize) -> Poses {
     let (d, r, t) = random_pose_rays(rng, b, size);
-    object_grid(&d, &r, &t, n_z).unwrap()
+    Poses { d, r, t, n_z }
 }
 
-fn run(vol: &Volume, index: &[u32], grid: &Tensor, kind: ProjectorKind) -> Render {
+/// Which implementation a test runs.
+#[derive(Debug, Clone, Copy)]
+enum Impl {
+    Fused,
+    Slow,
+}
+
+const BOTH: [Impl; 2] = [Impl::Fused, Impl::Slow];
+
+fn render(
+    vol: &VolumeStack,
+    index: &Tensor,
+    p: &Poses,
+    t: &Tensor,
+    tau: f64,
+    imp: Impl,
+) -> dprost::Result<Render> {
+    match imp {
+        Impl::Fused => project(vol, index, &p.d, &p.r, t, p.n_z, tau),
+        Impl::Slow => project_slow(vol, index, &p.d, &p.r, t, p.n_z, tau),
+    }
+}
+
+fn run(vol: &VolumeStack, index: &[u32], p: &Poses, imp: Impl) -> Render {
     let index = Tensor::new(index, &Device::Cpu).unwrap();
-    project(vol, &index, grid, DEFAULT_TAU, kind).unwrap()
+    render(vol, &index, p, &p.t, DEFAULT_TAU, imp).unwrap()
 }
 
-/// Σ w·render for fixed random weights `w`, as a function of the rgb volume or of the grid.
+/// Σ w·render of the plain-op twin for fixed random weights `w`, as a function of the rgb volume or of t.
 fn weighted(
-    vol: &Volume,
+    vol: &VolumeStack,
     index: &[u32],
-    grid: &Tensor,
+    p: &Poses,
+    t: &Tensor,
     w: &Tensor,
-    kind: ProjectorKind,
 ) -> candle_core::Result<Tensor> {
     let index = Tensor::new(index, &Device::Cpu)?;
-    project(vol, &index, grid, DEFAULT_TAU, kind).map_err(wrap)?.rgb.mul(w)
+    render(vol, &index, p, t, DEFAULT_TAU, Impl::Slow).map_err(wrap)?.rgb.mul(w)
 }
 
 /// Asserts that the first-hit selection does not change when τ moves by ±1e-3, so perturbations of the
 /// inputs by finite-difference steps cannot flip a hit.
-fn assert_away_from_hit_boundaries(vol: &Volume, index: &[u32], grid: &Tensor) {
+fn assert_away_from_hit_boundaries(vol: &VolumeStack, index: &[u32], p: &Poses) {
     let idx = Tensor::new(index, &Device::Cpu).unwrap();
-    let depth =
-        |tau: f64| values(&project(vol, &idx, grid, tau, ProjectorKind::Reference).unwrap().depth_index);
+    let depth = |tau: f64| values(&render(vol, &idx, p, &p.t, tau, Impl::Slow).unwrap().depth_index);
     assert_eq!(depth(DEFAULT_TAU - 1e-3), depth(DEFAULT_TAU + 1e-3), "pick another seed");
 }
 
@@ -83,92 +113,69 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
 }
 
 #[test]
-fn fused_and_reference_agree_in_value_and_gradient() {
+fn fused_and_slow_agree_in_value() {
     let mut rng = ChaCha8Rng::seed_from_u64(30);
     let vol = blob_volumes(&mut rng, 2, 10);
-    let grid = random_grid(&mut rng, 3, 8, 16);
+    let p = random_poses(&mut rng, 3, 8, 16);
     let index = [1, 0, 1];
-    let fused = run(&vol, &index, &grid, ProjectorKind::Fused);
-    let reference = run(&vol, &index, &grid, ProjectorKind::Reference);
+    let fused = run(&vol, &index, &p, Impl::Fused);
+    let slow = run(&vol, &index, &p, Impl::Slow);
     assert_eq!(fused.rgb.dims(), &[3, 3, 8, 8]);
     assert_eq!(fused.hit.dims(), &[3, 1, 8, 8]);
     assert_eq!(fused.depth_index.dims(), &[3, 8, 8]);
     assert_eq!(fused.depth_index.dtype(), DType::I64);
-    assert!(max_abs_diff(&values(&fused.rgb), &values(&reference.rgb)) < 1e-12);
-    assert_eq!(values(&fused.hit), values(&reference.hit));
+    assert!(max_abs_diff(&values(&fused.rgb), &values(&slow.rgb)) < 1e-12);
+    assert_eq!(values(&fused.hit), values(&slow.hit));
     let depth = values(&fused.depth_index);
-    assert_eq!(depth, values(&reference.depth_index));
+    assert_eq!(depth, values(&slow.depth_index));
     let hits = values(&fused.hit).iter().filter(|&&h| h > 0.5).count();
     assert!(hits > 20 && hits < 3 * 64, "a mix of hits ({hits}) and misses");
     assert!(
         depth.iter().zip(values(&fused.hit)).all(|(&d, h)| (d < 0.0) == (h < 0.5)),
         "−1 exactly for misses"
     );
-
+    // The fused render is a value: nothing flows back to the volume or the pose.
     let w = tensor((0..3 * 3 * 64).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 3, 8, 8]);
-    for (what, x) in [("rgb", &vol.rgb), ("grid", &grid)] {
-        let grad = |kind| {
-            let f = |x: &Tensor| match what {
-                "rgb" => {
-                    weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
-                }
-                _ => weighted(&vol, &index, x, &w, kind),
-            };
-            values(&support::autograd(&f, x))
-        };
-        let (gf, gr) = (grad(ProjectorKind::Fused), grad(ProjectorKind::Reference));
-        assert!(gr.iter().any(|&g| g != 0.0));
-        assert!(max_abs_diff(&gf, &gr) < 1e-12, "{what} gradients differ by {}", max_abs_diff(&gf, &gr));
-    }
+    let idx = Tensor::new(&index, &Device::Cpu).unwrap();
+    let fused_rgb = |x: &Tensor| {
+        let v = VolumeStack { rgb: x.clone(), mask: vol.mask.clone() };
+        render(&v, &idx, &p, &p.t, DEFAULT_TAU, Impl::Fused).map_err(wrap)?.rgb.mul(&w)
+    };
+    assert!(values(&support::autograd(&fused_rgb, &vol.rgb)).iter().all(|&g| g == 0.0));
+    let slow_rgb =
+        |x: &Tensor| weighted(&VolumeStack { rgb: x.clone(), mask: vol.mask.clone() }, &index, &p, &p.t, &w);
+    assert!(values(&support::autograd(&slow_rgb, &vol.rgb)).iter().any(|&g| g != 0.0));
 }
 
 #[test]
-fn f32_fused_and_reference_agree_to_1e5() {
+fn f32_fused_and_slow_agree_to_1e5() {
     let mut rng = ChaCha8Rng::seed_from_u64(31);
     let v64 = blob_volumes(&mut rng, 2, 12);
     let to32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
-    let vol = Volume::new(to32(&v64.rgb), to32(&v64.mask)).unwrap();
-    let grid = to32(&random_grid(&mut rng, 2, 10, 24));
+    let vol = VolumeStack::new(to32(&v64.rgb), to32(&v64.mask)).unwrap();
+    let p = random_poses(&mut rng, 2, 10, 24);
+    let p = Poses { d: to32(&p.d), r: to32(&p.r), t: to32(&p.t), n_z: p.n_z };
     let index = [0, 1];
-    let fused = run(&vol, &index, &grid, ProjectorKind::Fused);
-    let reference = run(&vol, &index, &grid, ProjectorKind::Reference);
+    let fused = run(&vol, &index, &p, Impl::Fused);
+    let slow = run(&vol, &index, &p, Impl::Slow);
     assert_eq!(fused.rgb.dtype(), DType::F32);
-    assert_eq!(values(&fused.depth_index), values(&reference.depth_index));
-    assert!(max_abs_diff(&values(&fused.rgb), &values(&reference.rgb)) < 1e-5);
-    let w = to32(&tensor((0..2 * 3 * 100).map(|_| rng.random_range(-1.0..1.0)).collect(), &[2, 3, 10, 10]));
-    let g = |kind| values(&support::autograd(&|x| weighted(&vol, &index, x, &w, kind), &grid));
-    let (gf, gr) = (g(ProjectorKind::Fused), g(ProjectorKind::Reference));
-    // Grid gradients scale with S/2 · colour differences; compare relative to their magnitude.
-    let scale = gr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    assert!(scale > 0.0 && max_abs_diff(&gf, &gr) <= 1e-5 * scale.max(1.0), "grid gradients differ");
-    let gv = |kind| {
-        let f = |x: &Tensor| {
-            weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
-        };
-        values(&support::autograd(&f, &vol.rgb))
-    };
-    assert!(
-        max_abs_diff(&gv(ProjectorKind::Fused), &gv(ProjectorKind::Reference)) < 1e-5,
-        "volume gradients differ"
-    );
+    assert_eq!(values(&fused.depth_index), values(&slow.depth_index));
+    assert!(max_abs_diff(&values(&fused.rgb), &values(&slow.rgb)) < 1e-5);
 }
 
 #[test]
-fn projector_gradients_match_finite_differences() {
+fn slow_projector_gradients_match_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(32);
     let vol = blob_volumes(&mut rng, 2, 6);
-    let grid = random_grid(&mut rng, 2, 4, 8);
+    let p = random_poses(&mut rng, 2, 4, 8);
     let index = [1, 0];
-    assert_away_from_hit_boundaries(&vol, &index, &grid);
+    assert_away_from_hit_boundaries(&vol, &index, &p);
     let w = tensor((0..2 * 3 * 16).map(|_| rng.random_range(-1.0..1.0)).collect(), &[2, 3, 4, 4]);
-    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
-        let wrt_rgb = |x: &Tensor| {
-            weighted(&Volume { rgb: x.clone(), mask: vol.mask.clone() }, &index, &grid, &w, kind)
-        };
-        support::assert_gradient(&wrt_rgb, &vol.rgb, 1e-6, 1e-6, 1e-8);
-        let wrt_grid = |x: &Tensor| weighted(&vol, &index, x, &w, kind);
-        support::assert_gradient(&wrt_grid, &grid, 1e-7, 1e-5, 1e-7);
-    }
+    let wrt_rgb =
+        |x: &Tensor| weighted(&VolumeStack { rgb: x.clone(), mask: vol.mask.clone() }, &index, &p, &p.t, &w);
+    support::assert_gradient(&wrt_rgb, &vol.rgb, 1e-6, 1e-6, 1e-8);
+    let wrt_t = |x: &Tensor| weighted(&vol, &index, &p, x, &w);
+    support::assert_gradient(&wrt_t, &p.t, 1e-7, 1e-5, 1e-7);
 }
 
 /// Semi-axes of the test ellipsoid and its colour field (linear, so trilinear interpolation is exact).
@@ -178,7 +185,7 @@ fn colour(p: &Vector3<f64>) -> [f64; 3] {
     [0.5 + 0.4 * p.x, 0.5 + 0.4 * p.y, 0.5 + 0.4 * p.z]
 }
 
-fn ellipsoid_volume(s: usize) -> Volume {
+fn ellipsoid_volume(s: usize) -> VolumeStack {
     let mut mask = Vec::with_capacity(s * s * s);
     let mut rgb = vec![0.0; 3 * s * s * s];
     for z in 0..s {
@@ -194,7 +201,7 @@ fn ellipsoid_volume(s: usize) -> Volume {
             }
         }
     }
-    Volume::new(tensor(rgb, &[1, 3, s, s, s]), tensor(mask, &[1, s, s, s])).unwrap()
+    VolumeStack::new(tensor(rgb, &[1, 3, s, s, s]), tensor(mask, &[1, s, s, s])).unwrap()
 }
 
 #[test]
@@ -215,14 +222,14 @@ fn ellipsoid_matches_analytic_ray_intersection() {
     let r = tensor(poses.iter().flat_map(|(r, _)| row_major(r)).collect(), &[2, 3, 3]);
     let t = tensor(poses.iter().flat_map(|(_, t)| t.as_slice().to_vec()).collect(), &[2, 3]);
     let d = rays(&tensor(k, &[2, 3, 3]), size).unwrap();
-    let grid = object_grid(&d, &r, &t, n_z).unwrap();
     let dirs = values(&d);
+    let p = Poses { d, r, t, n_z };
     // A point is off by at most one depth step along the ray plus the surface error of a binary
     // voxelisation (one voxel along the normal, stretched by 1/cos θ along the ray); the colour
     // field changes by 0.4 per unit length.
     let (step, voxel) = (2.0 / n_z as f64, 2.0 / s as f64);
-    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
-        let out = run(&vol, &[0, 0], &grid, kind);
+    for kind in BOTH {
+        let out = run(&vol, &[0, 0], &p, kind);
         let (hit, rgb) = (values(&out.hit), values(&out.rgb));
         for (b, (rot, tr)) in poses.iter().enumerate() {
             let origin = rot.transpose() * -tr;
@@ -277,16 +284,16 @@ fn index_selects_the_volume_per_sample() {
     let full = |v: f64| tensor(vec![v; s * s * s], &[1, s, s, s]);
     let red = Tensor::cat(&[&full(0.2), &full(0.0), &full(0.0)], 0).unwrap().unsqueeze(0).unwrap();
     let green = Tensor::cat(&[&full(0.0), &full(0.7), &full(0.0)], 0).unwrap().unsqueeze(0).unwrap();
-    let vol = Volume::new(
+    let vol = VolumeStack::new(
         Tensor::cat(&[&red, &green], 0).unwrap(),
         Tensor::cat(&[&full(1.0), &full(1.0)], 0).unwrap(),
     )
     .unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(33);
-    let grid = random_grid(&mut rng, 2, 6, 16);
-    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
-        let out = values(&run(&vol, &[1, 0], &grid, kind).rgb);
-        let hit = values(&run(&vol, &[1, 0], &grid, kind).hit);
+    let p = random_poses(&mut rng, 2, 6, 16);
+    for kind in BOTH {
+        let out = values(&run(&vol, &[1, 0], &p, kind).rgb);
+        let hit = values(&run(&vol, &[1, 0], &p, kind).hit);
         for p in 0..36 {
             if hit[p] > 0.5 {
                 assert!(out[p] == 0.0 && out[36 + p] > 0.0, "sample 0 renders volume 1 (green)");
@@ -306,9 +313,9 @@ fn a_box_off_the_image_renders_without_nan() {
     let k = tensor(vec![400.0, 0.0, -300.0, 0.0, 420.0, 500.0, 0.0, 0.0, 1.0], &[1, 3, 3]);
     let t = tensor(vec![-4.5, 3.0, 6.0], &[1, 3]);
     let r = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
-    let grid = object_grid(&rays(&k, 8).unwrap(), &r, &t, 16).unwrap();
-    for kind in [ProjectorKind::Fused, ProjectorKind::Reference] {
-        let out = run(&vol, &[0], &grid, kind);
+    let p = Poses { d: rays(&k, 8).unwrap(), r, t, n_z: 16 };
+    for kind in BOTH {
+        let out = run(&vol, &[0], &p, kind);
         assert!(values(&out.rgb).iter().chain(&values(&out.hit)).all(|v| v.is_finite()));
     }
 }
@@ -317,25 +324,31 @@ fn a_box_off_the_image_renders_without_nan() {
 fn bad_inputs_are_clear_errors() {
     let mut rng = ChaCha8Rng::seed_from_u64(35);
     let vol = blob_volumes(&mut rng, 2, 4);
-    let grid = random_grid(&mut rng, 1, 2, 4);
-    let err = project(&vol, &Tensor::new(&[2u32], &Device::Cpu).unwrap(), &grid, 0.5, ProjectorKind::Fused)
-        .unwrap_err();
-    assert!(err.to_string().contains("index 2 out of range for 2 volumes"), "{err}");
-    let err =
-        project(&vol, &Tensor::new(&[0u32, 1], &Device::Cpu).unwrap(), &grid, 0.5, ProjectorKind::Fused)
-            .unwrap_err();
-    assert!(err.to_string().contains("index"), "{err}");
-    let flat = grid.flatten_from(3).unwrap();
-    let err =
-        project(&vol, &Tensor::new(&[0u32], &Device::Cpu).unwrap(), &flat, 0.5, ProjectorKind::Reference)
-            .unwrap_err();
-    assert!(err.to_string().contains("[B,H,W,N_z,3]"), "{err}");
-    let g32 = grid.to_dtype(DType::F32).unwrap();
-    let err = project(&vol, &Tensor::new(&[0u32], &Device::Cpu).unwrap(), &g32, 0.5, ProjectorKind::Fused)
-        .unwrap_err();
-    assert!(err.to_string().contains("dtype"), "{err}");
-    let bad = Volume::new(vol.rgb.narrow(1, 0, 2).unwrap(), vol.mask.clone()).unwrap_err();
-    assert!(bad.to_string().contains("rgb"), "{bad}");
+    let p = random_poses(&mut rng, 1, 2, 4);
+    for kind in BOTH {
+        let call = |index: &[u32], d: &Tensor, r: &Tensor, t: &Tensor, n_z: usize| {
+            let q = Poses { d: d.clone(), r: r.clone(), t: t.clone(), n_z };
+            render(&vol, &Tensor::new(index, &Device::Cpu).unwrap(), &q, t, 0.5, kind).unwrap_err()
+        };
+        let (d, r, t) = (&p.d, &p.r, &p.t);
+        support::assert_argument_error(
+            &call(&[2], d, r, t, 4),
+            "index",
+            "index 2 out of range for 2 volumes",
+        );
+        support::assert_argument_error(&call(&[0, 1], d, r, t, 4), "index", "[B]");
+        support::assert_argument_error(
+            &call(&[0], &d.flatten_from(2).unwrap(), r, t, 4),
+            "rays",
+            "[B,H,W,3]",
+        );
+        support::assert_argument_error(&call(&[0], d, &r.squeeze(0).unwrap(), t, 4), "project: r", "[B,3,3]");
+        support::assert_argument_error(&call(&[0], d, r, &t.to_dtype(DType::F32).unwrap(), 4), "t", "dtype");
+        support::assert_argument_error(&call(&[5], d, r, t, 4), "index", "index 5 out of range");
+        support::assert_argument_error(&call(&[0], d, r, t, 0), "n_z", "at least 1");
+    }
+    let bad = VolumeStack::new(vol.rgb.narrow(1, 0, 2).unwrap(), vol.mask.clone()).unwrap_err();
+    support::assert_argument_error(&bad, "rgb", "to match the mask");
 }
 
 /// Rays and random poses for `b` samples looking at the unit sphere: (rays, r, t).
@@ -360,75 +373,19 @@ fn random_pose_rays(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Ten
 }
 
 #[test]
-fn from_pose_equals_the_grid_path_in_value_depth_and_volume_gradient() {
+fn fused_equals_the_slow_twin_for_every_threshold() {
     let mut rng = ChaCha8Rng::seed_from_u64(36);
     let vol = blob_volumes(&mut rng, 2, 10);
-    let (d, r, t) = random_pose_rays(&mut rng, 3, 8);
-    let (n_z, index) = (16, [1u32, 0, 1]);
-    let grid = object_grid(&d, &r, &t, n_z).unwrap();
-    let idx = Tensor::new(&index, &Device::Cpu).unwrap();
+    let p = random_poses(&mut rng, 3, 8, 16);
+    let idx = Tensor::new(&[1u32, 0, 1], &Device::Cpu).unwrap();
     for tau in [DEFAULT_TAU, 0.2, 0.0] {
-        let by_grid = project(&vol, &idx, &grid, tau, ProjectorKind::Fused).unwrap();
-        let by_pose = project_from_pose(&vol, &idx, &d, &r, &t, n_z, tau).unwrap();
-        assert_eq!(by_pose.rgb.dims(), &[3, 3, 8, 8]);
-        assert_eq!(values(&by_pose.depth_index), values(&by_grid.depth_index), "τ = {tau}");
-        assert_eq!(values(&by_pose.hit), values(&by_grid.hit));
-        assert!(max_abs_diff(&values(&by_pose.rgb), &values(&by_grid.rgb)) < 1e-12);
+        let slow = render(&vol, &idx, &p, &p.t, tau, Impl::Slow).unwrap();
+        let fused = render(&vol, &idx, &p, &p.t, tau, Impl::Fused).unwrap();
+        assert_eq!(fused.rgb.dims(), &[3, 3, 8, 8]);
+        assert_eq!(values(&fused.depth_index), values(&slow.depth_index), "τ = {tau}");
+        assert_eq!(values(&fused.hit), values(&slow.hit));
+        assert!(max_abs_diff(&values(&fused.rgb), &values(&slow.rgb)) < 1e-12);
     }
-    let hits =
-        values(&run(&vol, &index, &grid, ProjectorKind::Fused).hit).iter().filter(|&&h| h > 0.5).count();
+    let hits = values(&run(&vol, &[1, 0, 1], &p, Impl::Fused).hit).iter().filter(|&&h| h > 0.5).count();
     assert!(hits > 20 && hits < 3 * 64, "a mix of hits ({hits}) and misses");
-
-    let w = tensor((0..3 * 3 * 64).map(|_| rng.random_range(-1.0..1.0)).collect(), &[3, 3, 8, 8]);
-    let with_rgb = |x: &Tensor| Volume { rgb: x.clone(), mask: vol.mask.clone() };
-    let g_grid = values(&support::autograd(
-        &|x| weighted(&with_rgb(x), &index, &grid, &w, ProjectorKind::Fused),
-        &vol.rgb,
-    ));
-    let g_pose = values(&support::autograd(
-        &|x| project_from_pose(&with_rgb(x), &idx, &d, &r, &t, n_z, DEFAULT_TAU).map_err(wrap)?.rgb.mul(&w),
-        &vol.rgb,
-    ));
-    assert!(g_grid.iter().any(|&g| g != 0.0));
-    assert!(max_abs_diff(&g_pose, &g_grid) < 1e-12, "volume gradients differ");
-    // The pose gets no gradient through this path.
-    let g_t = support::autograd(
-        &|x| project_from_pose(&vol, &idx, &d, &r, x, n_z, DEFAULT_TAU).map_err(wrap)?.rgb.mul(&w),
-        &t,
-    );
-    assert!(values(&g_t).iter().all(|&g| g == 0.0));
-}
-
-#[test]
-fn from_pose_in_f32_matches_the_f32_grid_path() {
-    let mut rng = ChaCha8Rng::seed_from_u64(37);
-    let v64 = blob_volumes(&mut rng, 2, 12);
-    let to32 = |t: &Tensor| t.to_dtype(DType::F32).unwrap();
-    let vol = Volume::new(to32(&v64.rgb), to32(&v64.mask)).unwrap();
-    let (d, r, t) = random_pose_rays(&mut rng, 2, 10);
-    let (d, r, t) = (to32(&d), to32(&r), to32(&t));
-    let idx = Tensor::new(&[0u32, 1], &Device::Cpu).unwrap();
-    let by_grid =
-        project(&vol, &idx, &object_grid(&d, &r, &t, 24).unwrap(), DEFAULT_TAU, ProjectorKind::Fused)
-            .unwrap();
-    let by_pose = project_from_pose(&vol, &idx, &d, &r, &t, 24, DEFAULT_TAU).unwrap();
-    assert_eq!(by_pose.rgb.dtype(), DType::F32);
-    assert_eq!(values(&by_pose.depth_index), values(&by_grid.depth_index));
-    assert!(max_abs_diff(&values(&by_pose.rgb), &values(&by_grid.rgb)) < 1e-5);
-}
-
-#[test]
-fn from_pose_bad_inputs_are_clear_errors() {
-    let mut rng = ChaCha8Rng::seed_from_u64(38);
-    let vol = blob_volumes(&mut rng, 2, 4);
-    let (d, r, t) = random_pose_rays(&mut rng, 1, 2);
-    let idx = Tensor::new(&[0u32], &Device::Cpu).unwrap();
-    let err = project_from_pose(&vol, &idx, &d, &r.squeeze(0).unwrap(), &t, 4, 0.5).unwrap_err();
-    assert!(err.to_string().contains("project_from_pose: r") && err.to_string().contains("[B,3,3]"), "{err}");
-    let err = project_from_pose(&vol, &idx, &d, &r, &t.to_dtype(DType::F32).unwrap(), 4, 0.5).unwrap_err();
-    assert!(err.to_string().contains("dtype"), "{err}");
-    let err = project_from_pose(&vol, &Tensor::new(&[5u32], &Device::Cpu).unwrap(), &d, &r, &t, 4, 0.5)
-        .unwrap_err();
-    assert!(err.to_string().contains("index 5 out of range"), "{err}");
-    assert!(project_from_pose(&vol, &idx, &d, &r, &t, 0, 0.5).is_err());
 }

@@ -4,11 +4,11 @@
 use crate::support;
 
 use dprost::bop::format::{SceneCamera, SceneGt, SceneGtInfo};
-use dprost::util::fs::read_json;
-use dprost::mesh::{read_ply, Mesh};
 use dprost::geometry::{Intrinsics, Pose};
+use dprost::mesh::{read_ply, Mesh};
 use dprost::render::{render, render_depth, Light, PreparedMesh, RenderTarget};
 use dprost::synth::gtinfo::instance_gt;
+use dprost::util::fs::read_json;
 use std::collections::BTreeMap;
 use std::path::Path;
 

@@ -2,8 +2,8 @@
 //! determinism, and the demo-data helper.
 
 use dprost::bop::{read_split_list, Dataset, ModelSet, Scene};
-use dprost::mesh::read_ply;
 use dprost::geometry::{Intrinsics, Pose};
+use dprost::mesh::read_ply;
 use dprost::render::{render, Light, PreparedMesh, RenderTarget};
 use dprost::synth::gtinfo::bbox;
 use dprost::synth::objects::ObjectSet;

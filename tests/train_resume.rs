@@ -9,13 +9,15 @@ use candle_core::Device;
 use dprost::config::TrainConfig;
 use dprost::data::TrainingSet;
 use dprost::run::checkpoint::Slot;
+use dprost::run::load::{checkpoint_weights, weights_file, TrainedCascade};
 use dprost::run::run_dir::{MetricsRecord, RunDir, StageScore};
-use dprost::train::trainer::{checkpoint_weights, load_cascade, train, StopReason, TrainOptions};
 use dprost::train::validate::Validator;
+use dprost::train::{train, StepHook, StopReason, TrainOptions};
+use dprost::Error;
 use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn tiny_config() -> TrainConfig {
     let mut c = support::tiny_train_config();
@@ -86,8 +88,10 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     assert_eq!(vals.len(), 2, "validation after each epoch");
     // The last checkpoint, loaded again, scores the validation part exactly as the run's last validation did.
     let set = Arc::new(TrainingSet::open(&config.data, config.run.seed, config.validation.fraction).unwrap());
-    let cascade = load_cascade(&config, &set, &full, Slot::Last, &Device::Cpu).unwrap();
-    let scores = Validator::new(&set, &config).unwrap().run(&cascade, &set, &config, &Device::Cpu).unwrap();
+    let weights = weights_file(&full, Slot::Last).unwrap();
+    let model = TrainedCascade::load(config.clone(), &weights, set.dataset(), &Device::Cpu).unwrap();
+    let scores =
+        Validator::new(&set, &config).unwrap().run(&model.cascade, &set, &config, &Device::Cpu).unwrap();
     let MetricsRecord::Validation { initial, stages, .. } = &vals[1] else { unreachable!() };
     let close = |a: &StageScore, b: &StageScore| {
         let v = |s: &StageScore| [s.add_01d, s.proj2d_5px, s.re_deg, s.te_mm];
@@ -103,12 +107,27 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     assert_eq!((test.validation.len(), test.train.len()), (4, 0));
 }
 
-/// Run by `killed_run_resumes_to_the_same_weights` in a child process, which it kills mid-run.
+/// The step after which the child run marks its progress and waits to be killed: one step past its last
+/// checkpoint (checkpoints every 2 steps).
+const KILL_AFTER_STEP: u64 = 3;
+
+/// Run by `killed_run_resumes_to_the_same_weights` in a child process, which kills it once it has trained
+/// step 3 and written `reached` (its checkpoint is step 2's).
 #[test]
+#[ignore = "a child process of killed_run_resumes_to_the_same_weights; needs DPROST_TEST_KILL_DIR"]
 fn child_training_to_be_killed() {
-    let Ok(dir) = std::env::var("DPROST_TEST_KILL_DIR") else { return };
+    let dir = std::env::var("DPROST_TEST_KILL_DIR").expect("DPROST_TEST_KILL_DIR names the run folder");
     let (run, config) = RunDir::open(Path::new(&dir)).unwrap();
-    train(&config, &run, false, &TrainOptions::default()).unwrap();
+    let marker = run.root().join("reached");
+    let hook = StepHook(Arc::new(move |step| {
+        if step == KILL_AFTER_STEP {
+            std::fs::write(&marker, step.to_string()).unwrap();
+            loop {
+                std::thread::sleep(Duration::from_secs(1));
+            }
+        }
+    }));
+    train(&config, &run, false, &TrainOptions { after_step: Some(hook), ..TrainOptions::default() }).unwrap();
 }
 
 #[test]
@@ -116,29 +135,25 @@ fn killed_run_resumes_to_the_same_weights() {
     let dir = tempfile::tempdir().unwrap();
     let mut config = tiny_config();
     config.model.stages = 1;
-    config.run.checkpoint_every_steps = 1;
+    config.run.checkpoint_every_steps = 2;
     let killed = RunDir::create(&dir.path().join("killed"), &config).unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_training_to_be_killed", "--nocapture", "--test-threads", "1"])
+        .args(["--exact", "train_resume::child_training_to_be_killed", "--ignored", "--nocapture"])
+        .args(["--test-threads", "1"])
         .env("DPROST_TEST_KILL_DIR", killed.root())
         .spawn()
         .unwrap();
-    let t0 = Instant::now();
-    loop {
-        let step = killed.checkpoints().load(Slot::Last).ok().flatten().map(|s| s.progress.step).unwrap_or(0);
-        if step >= 2 || t0.elapsed() > Duration::from_secs(120) {
-            break;
+    // Wait for the child's event (no clock involved); a child that ends on its own fails the test.
+    while !killed.root().join("reached").exists() {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the child run ended ({status}) before reaching step {KILL_AFTER_STEP}");
         }
-        std::thread::sleep(Duration::from_millis(5));
+        std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap();
     child.wait().unwrap();
     let side = killed.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint before the kill");
-    assert!(
-        side.progress.step >= 2 && side.progress.step < 6,
-        "killed mid-run at step {}",
-        side.progress.step
-    );
+    assert_eq!(side.progress.step, 2, "killed after step 3, one past the last checkpoint");
     let s = train(&config, &killed, true, &TrainOptions::default()).unwrap();
     assert_eq!(s.steps, 6);
     let full = RunDir::create(&dir.path().join("full"), &config).unwrap();
@@ -155,12 +170,12 @@ fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
     config.optim.lr = 1e38;
     config.run.checkpoint_every_steps = 1;
     let run = RunDir::create(&dir.path().join("run"), &config).unwrap();
-    let err = train(&config, &run, false, &TrainOptions::default()).unwrap_err().to_string();
-    assert!(err.contains("the loss is NaN") || err.contains("the loss is inf"), "{err}");
-    assert!(err.contains("last good checkpoint"), "{err}");
+    let err = train(&config, &run, false, &TrainOptions::default()).unwrap_err();
+    let Error::Data { context, msg } = &err else { panic!("expected a data error, got {err:?}") };
+    assert!(msg.contains("the loss is NaN") || msg.contains("the loss is inf"), "{err}");
+    assert!(msg.contains("last good checkpoint"), "{err}");
     let side = run.checkpoints().load(Slot::Last).unwrap().expect("kept");
-    let failed_step: u64 =
-        err.split("step ").nth(1).unwrap().split(':').next().unwrap().trim().parse().unwrap();
+    let failed_step: u64 = context.split("step ").nth(1).unwrap().trim().parse().unwrap();
     assert_eq!(side.progress.step, failed_step - 1, "{err}");
 }
 
@@ -174,6 +189,6 @@ fn resume_refuses_another_config() {
     train(&config, &run, false, &opts).unwrap();
     let mut other = config.clone();
     other.optim.lr = 5e-4;
-    let err = train(&other, &run, true, &TrainOptions::default()).unwrap_err().to_string();
-    assert!(err.contains("another config"), "{err}");
+    let err = train(&other, &run, true, &TrainOptions::default()).unwrap_err();
+    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("another config")), "{err}");
 }

@@ -4,12 +4,12 @@
 use crate::support;
 
 use dprost::bop::{Dataset, ModelSet};
-use dprost::geometry::{Intrinsics, Pose};
-use dprost::render::PreparedMesh;
 use dprost::draw::primitives::box3d_corners;
 use dprost::draw::{
     boundary, contour_overlay, draw_box3d, planar_to_image, stage_strip, Overlay, BLUE, GREEN,
 };
+use dprost::geometry::{Intrinsics, Pose};
+use dprost::render::PreparedMesh;
 use image::{Rgb, RgbImage};
 use nalgebra::{Matrix3, Vector3};
 

@@ -3,8 +3,8 @@
 use super::format::{DatasetCamera, ModelInfo, ModelsInfo, Target};
 use super::split::Split;
 use crate::error::{Error, Result};
-use crate::util::fs::read_json;
 use crate::mesh::{read_ply, Mesh};
+use crate::util::fs::read_json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};

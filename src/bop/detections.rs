@@ -63,7 +63,11 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
             for (key, entries) in map {
                 let parsed = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let (scene_id, im_id) = parsed.ok_or_else(|| {
-                    Error::malformed(path, None, format!("key '{key}': expected 'SCENE/IMAGE' (two integers)"))
+                    Error::malformed(
+                        path,
+                        None,
+                        format!("key '{key}': expected 'SCENE/IMAGE' (two integers)"),
+                    )
                 })?;
                 for e in entries {
                     out.push(Detection {

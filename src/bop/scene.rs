@@ -2,8 +2,8 @@
 
 use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
-use crate::util::fs::read_json;
 use crate::geometry::Intrinsics;
+use crate::util::fs::read_json;
 use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -50,7 +50,10 @@ impl Scene {
                     return Err(Error::malformed(
                         &info_path,
                         None,
-                        format!("image {im_id}: {n} entries, but scene_gt.json lists {} instances", instances.len()),
+                        format!(
+                            "image {im_id}: {n} entries, but scene_gt.json lists {} instances",
+                            instances.len()
+                        ),
                     ));
                 }
             }
@@ -144,8 +147,7 @@ impl Scene {
                 ))
             }
         };
-        let (w, h) =
-            image::image_dimensions(&path).map_err(|source| Error::image(path.clone(), source))?;
+        let (w, h) = image::image_dimensions(&path).map_err(|source| Error::image(path.clone(), source))?;
         self.check_size(&path, im_id, (w, h))?;
         ImageBuffer::from_raw(w, h, raw)
             .ok_or_else(|| Error::malformed(&path, None, "pixel count does not match size"))
@@ -185,7 +187,9 @@ fn check_camera(path: &Path, im_id: u32, entry: &CameraEntry) -> Result<()> {
         return Err(Error::malformed(
             path,
             None,
-            format!("image {im_id}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0, found {k:?}"),
+            format!(
+                "image {im_id}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0, found {k:?}"
+            ),
         ));
     }
     Ok(())

@@ -4,8 +4,8 @@ use anyhow::Context;
 use clap::Args;
 use dprost::bop::Dataset;
 use dprost::reference::preview::{preview, write_png};
-use dprost::reference::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
 use dprost::reference::reference_path;
+use dprost::reference::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
 use std::path::PathBuf;
 
 /// Arguments of `dprost carve`.

@@ -27,7 +27,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         config,
         out: args.out.clone(),
         pictures: args.pictures,
-        train: TrainOptions { stop: ctrlc_flag()?, max_steps: None },
+        train: TrainOptions { stop: ctrlc_flag()?, ..TrainOptions::default() },
     };
     let summary = run_demo(&opts)?;
     if let Some(t) = &summary.training {

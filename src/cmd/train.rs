@@ -52,7 +52,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let opened = open_or_resume(&dir, &config, existing)?;
     let run = &opened.run;
     eprintln!("run directory: {}", run.root().display());
-    let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps };
+    let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
     let summary = train(&config, run, opened.resume(), &opts)?;
     print_summary(&summary, run.root());
     Ok(())

@@ -3,10 +3,10 @@
 
 use crate::bop::InstanceRef;
 use crate::config::DataConfig;
-use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::data::augment::augment;
 use crate::data::set::{Source, TrainingSet};
 use crate::error::{Error, Result};
+use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use rand::Rng;
 use rand_distr::StandardNormal;

@@ -1,9 +1,9 @@
 //! A batch of samples as tensors on the training device.
 
 use crate::data::sample::Sample;
-use crate::model::{CascadeInput, PoseTarget};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
+use crate::model::{CascadeInput, PoseTarget};
 use candle_core::{Device, Tensor};
 
 /// A batch of B samples as the cascade's input and the GT poses its loss compares against (f32).

@@ -11,10 +11,10 @@ pub use targets::{select_targets, TargetSelection};
 
 use crate::bop::{Dataset, InstanceRef, ModelSet};
 use crate::error::{Error, Result};
+use crate::geometry::{Intrinsics, Pose};
 use crate::metrics::{
     pose_errors, recall, symmetric_re_te, symmetry_transforms, vocap_auc, ModelPoints, CONTINUOUS_STEPS,
 };
-use crate::geometry::{Intrinsics, Pose};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 

@@ -3,8 +3,8 @@
 
 use crate::bop::ModelSet;
 use crate::error::Result;
-use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use crate::metrics::PoseErrors;
+use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

@@ -1,8 +1,8 @@
 //! The BOP19 results CSV: `scene_id,im_id,obj_id,score,R,t,time`, R and t space-separated, t in mm.
 
 use crate::error::{Error, Result};
-use crate::util::fs::write_atomic;
 use crate::geometry::Pose;
+use crate::util::fs::write_atomic;
 use std::fmt::Write as _;
 use std::path::Path;
 

@@ -3,8 +3,8 @@
 
 use super::{PoseRefiner, RefineBatch, RefineTarget, SampleId, StageTiming};
 use crate::bop::{Dataset, Split};
-use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::error::{Error, Result};
+use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::model::CascadeInput;
 use candle_core::{DType, Tensor};

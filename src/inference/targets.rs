@@ -120,7 +120,13 @@ pub fn build_targets(
                     let mut rng = ChaCha8Rng::seed_from_u64(instance_seed(*seed, t));
                     noisy_box(&BBox::from_xywh(b), *noise, &mut rng)
                 });
-                out.push(RefineTarget { scene_id: t.scene_id, im_id: t.im_id, obj_id: t.obj_id, bbox, score: 1.0 });
+                out.push(RefineTarget {
+                    scene_id: t.scene_id,
+                    im_id: t.im_id,
+                    obj_id: t.obj_id,
+                    bbox,
+                    score: 1.0,
+                });
             }
         }
     }

@@ -319,7 +319,11 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &
                     }
                     if i == index_prop {
                         if poly.iter().any(|&v| v < 0.0) {
-                            return Err(Error::malformed(path, None, "negative vertex index in element face"));
+                            return Err(Error::malformed(
+                                path,
+                                None,
+                                "negative vertex index in element face",
+                            ));
                         }
                         for k in 1..poly.len().saturating_sub(1) {
                             mesh.faces.push([poly[0] as u32, poly[k] as u32, poly[k + 1] as u32]);

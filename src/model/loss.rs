@@ -1,9 +1,9 @@
 //! The training loss of the cascade: per stage GM + λ_GD·GD (paper Eq. 5–7) or PM (the ablation), batch
 //! means, summed over stages.
 
+use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::bop::{Dataset, ModelSet};
 use crate::config::{LossConfig, LossKind};
-use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::error::{Error, Result};
 use crate::ops::loss::{grid_distance, grid_matching, point_matching};
 use candle_core::{Device, Tensor};
@@ -104,8 +104,7 @@ pub fn cascade_loss(
             None => term,
         });
     }
-    let total =
-        total.ok_or_else(|| Error::config("model.stages", "the cascade has no stage".to_string()))?;
+    let total = total.ok_or_else(|| Error::config("model.stages", "the cascade has no stage".to_string()))?;
     Ok(CascadeLoss { total, stages })
 }
 

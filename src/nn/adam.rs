@@ -255,24 +255,41 @@ impl Adam {
         let (_, meta) = SafeTensors::read_metadata(&data).map_err(|e| st_err(path, e))?;
         let meta = meta.metadata().clone().unwrap_or_default();
         let field = |key: &str| -> Result<&String> {
-            meta.get(key).ok_or_else(|| Error::malformed(path.to_path_buf(), None, format!("metadata field {key:?} missing (not an Adam state written by dprost)")))
+            meta.get(key).ok_or_else(|| {
+                Error::malformed(
+                    path.to_path_buf(),
+                    None,
+                    format!("metadata field {key:?} missing (not an Adam state written by dprost)"),
+                )
+            })
         };
         if field("format")? != FORMAT {
-            return Err(Error::malformed(path.to_path_buf(), None, format!("format {:?}; expected {FORMAT:?}", field("format")?)));
+            return Err(Error::malformed(
+                path.to_path_buf(),
+                None,
+                format!("format {:?}; expected {FORMAT:?}", field("format")?),
+            ));
         }
         let num = |key: &str| -> Result<f64> {
-            field(key)?.parse().map_err(|_| Error::malformed(path.to_path_buf(), None, format!("metadata field {key:?} is not a number")))
+            field(key)?.parse().map_err(|_| {
+                Error::malformed(path.to_path_buf(), None, format!("metadata field {key:?} is not a number"))
+            })
         };
         let cfg = AdamConfig { lr: num("lr")?, beta1: num("beta1")?, beta2: num("beta2")?, eps: num("eps")? };
-        let steps: HashMap<String, u64> = serde_json::from_str(field("steps")?).map_err(|e| {
-            Error::malformed(path.to_path_buf(), None, format!("metadata \"steps\": {e}"))
-        })?;
+        let steps: HashMap<String, u64> = serde_json::from_str(field("steps")?)
+            .map_err(|e| Error::malformed(path.to_path_buf(), None, format!("metadata \"steps\": {e}")))?;
         if st.len() != 2 * self.slots.len() || steps.len() != self.slots.len() {
-            return Err(Error::malformed(path.to_path_buf(), None, format!("state for {} parameters; the optimiser has {}", steps.len(), self.slots.len())));
+            return Err(Error::malformed(
+                path.to_path_buf(),
+                None,
+                format!("state for {} parameters; the optimiser has {}", steps.len(), self.slots.len()),
+            ));
         }
         let mut restored = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
-            let step = *steps.get(&s.name).ok_or_else(|| Error::malformed(path.to_path_buf(), None, format!("no state for parameter {:?}", s.name)))?;
+            let step = *steps.get(&s.name).ok_or_else(|| {
+                Error::malformed(path.to_path_buf(), None, format!("no state for parameter {:?}", s.name))
+            })?;
             let m = read_moment(&st, &format!("m.{}", s.name), &s.var, path)?;
             let v = read_moment(&st, &format!("v.{}", s.name), &s.var, path)?;
             restored.push((step, m, v));
@@ -314,9 +331,15 @@ impl ToLeBytes for f64 {
 
 /// Reads the moment `name` for `var`, checking its shape and dtype.
 fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<Moment> {
-    let view = st.tensor(name).map_err(|_| Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} missing")))?;
+    let view = st
+        .tensor(name)
+        .map_err(|_| Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} missing")))?;
     if view.shape() != var.dims() {
-        return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} has shape {:?}; the parameter has {:?}", view.shape(), var.dims())));
+        return Err(Error::malformed(
+            path.to_path_buf(),
+            None,
+            format!("tensor {name:?} has shape {:?}; the parameter has {:?}", view.shape(), var.dims()),
+        ));
     }
     let raw = view.data();
     let moment = match (view.dtype(), var.dtype()) {
@@ -329,7 +352,11 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
                 .collect(),
         ),
         (dt, want) => {
-            return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} is {dt:?}; the parameter is {want:?}")))
+            return Err(Error::malformed(
+                path.to_path_buf(),
+                None,
+                format!("tensor {name:?} is {dt:?}; the parameter is {want:?}"),
+            ))
         }
     };
     match Kernel::select(&[var.as_tensor()]) {

@@ -26,7 +26,11 @@ fn dropped(key: &str) -> bool {
 fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
     let dims = rgb.dims();
     if dims.len() != 4 || dims[1] != 3 {
-        return Err(Error::malformed(path.to_path_buf(), None, format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)")));
+        return Err(Error::malformed(
+            path.to_path_buf(),
+            None,
+            format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)"),
+        ));
     }
     if channels % 3 != 0 {
         return Err(Error::argument(
@@ -63,7 +67,13 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
             format!("the model has no variables under prefix {prefix:?}"),
         ));
     }
-    let missing = |key: &str| Error::malformed(path.to_path_buf(), None, format!("tensor {key:?} is missing (is this a torchvision ResNet state_dict?)"));
+    let missing = |key: &str| {
+        Error::malformed(
+            path.to_path_buf(),
+            None,
+            format!("tensor {key:?} is missing (is this a torchvision ResNet state_dict?)"),
+        )
+    };
     for (key, var) in targets {
         if stem == Stem::Official3x3 && key.starts_with("conv1.") {
             continue;
@@ -72,7 +82,11 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.insert(key.to_string());
         let value = if key == "conv1.weight" { map_conv1(src, var.dims()[1], path)? } else { src.clone() };
         if value.dims() != var.dims() {
-            return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {key:?} has shape {:?}; the model expects {:?}", src.dims(), var.dims())));
+            return Err(Error::malformed(
+                path.to_path_buf(),
+                None,
+                format!("tensor {key:?} has shape {:?}; the model expects {:?}", src.dims(), var.dims()),
+            ));
         }
         var.set(&value.to_dtype(var.dtype())?.to_device(var.device())?)?;
     }
@@ -81,7 +95,11 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.extend(["conv1.weight".to_string(), "conv1.bias".to_string()]);
     }
     if let Some(extra) = file.keys().filter(|k| !dropped(k) && !used.contains(*k)).min() {
-        return Err(Error::malformed(path.to_path_buf(), None, format!("tensor {extra:?} is not part of this network (a different ResNet depth?)")));
+        return Err(Error::malformed(
+            path.to_path_buf(),
+            None,
+            format!("tensor {extra:?} is not part of this network (a different ResNet depth?)"),
+        ));
     }
     Ok(())
 }

@@ -51,7 +51,10 @@ fn pixel_centres(size: usize, dtype: DType, device: &Device) -> Result<Tensor> {
 /// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1 (paper Eq. 2), nearest first: `[N_z]`.
 pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     if n_z == 0 {
-        return Err(Error::argument("grid::depth_steps: n_z", "the number of depth steps must be at least 1"));
+        return Err(Error::argument(
+            "grid::depth_steps: n_z",
+            "the number of depth steps must be at least 1",
+        ));
     }
     Ok(Tensor::arange(0u32, n_z as u32, device)?.to_dtype(dtype)?.affine(2.0 / n_z as f64, -1.0)?)
 }

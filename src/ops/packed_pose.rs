@@ -47,9 +47,9 @@ impl PackedPose {
     /// Rᵀv.
     pub fn rotate_back(&self, v: [f64; 3]) -> [f64; 3] {
         let mut out = [0.0; 3];
-        for k in 0..3 {
-            for (a, o) in out.iter_mut().enumerate() {
-                *o += self.r[3 * k + a] * v[k];
+        for (row, &vk) in self.r.chunks_exact(3).zip(&v) {
+            for (o, &rka) in out.iter_mut().zip(row) {
+                *o += rka * vk;
             }
         }
         out

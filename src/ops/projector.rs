@@ -53,7 +53,8 @@ impl VolumeStack {
     }
 
     fn validate(&self) -> Result<()> {
-        let dims = check_dims(&self.mask, "projector::VolumeStack: mask", "[N,S,S,S]", &[None, None, None, None])?;
+        let dims =
+            check_dims(&self.mask, "projector::VolumeStack: mask", "[N,S,S,S]", &[None, None, None, None])?;
         let (n, s) = (dims[0], dims[1]);
         if dims[2] != s || dims[3] != s || n == 0 || s == 0 {
             return Err(Error::argument(
@@ -70,7 +71,10 @@ impl VolumeStack {
         )?;
         check_float(&self.mask, "projector::VolumeStack: mask")?;
         if self.rgb.dtype() != self.mask.dtype() || !self.rgb.device().same_device(self.mask.device()) {
-            return Err(Error::argument("projector::VolumeStack", "rgb and mask must share dtype and device"));
+            return Err(Error::argument(
+                "projector::VolumeStack",
+                "rgb and mask must share dtype and device",
+            ));
         }
         Ok(())
     }

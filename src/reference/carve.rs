@@ -6,8 +6,8 @@
 //! the product over views of the sampled masks; the RGB volume is the mean over views of the sampled colours,
 //! times the mask.
 
-use crate::geometry::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
 use crate::error::{Error, Result};
+use crate::geometry::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use image::{GrayImage, RgbImage};
 use nalgebra::{Matrix3, Vector3};
@@ -216,10 +216,7 @@ fn check_views(views: &[View]) -> Result<()> {
         }
         let k = &v.k;
         if ![k.fx, k.fy, k.cx, k.cy].iter().all(|x| x.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
-            return Err(Error::data(
-                ctx(),
-                format!("intrinsics {k:?}; expected finite values, fx, fy > 0"),
-            ));
+            return Err(Error::data(ctx(), format!("intrinsics {k:?}; expected finite values, fx, fy > 0")));
         }
         if !v.pose.r.iter().chain(v.pose.t.iter()).all(|x| x.is_finite()) {
             return Err(Error::data(ctx(), "pose has a non-finite entry"));

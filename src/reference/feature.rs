@@ -84,8 +84,7 @@ impl ReferenceFeature {
     /// Writes the feature to `path` as safetensors with metadata, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         self.check(path)?;
-        let st_err =
-            |e: &dyn std::fmt::Display| Error::malformed(path.to_path_buf(), None, e.to_string());
+        let st_err = |e: &dyn std::fmt::Display| Error::malformed(path.to_path_buf(), None, e.to_string());
         let s = self.size;
         let rgb = to_bytes(&self.rgb);
         let mask = to_bytes(&self.mask);

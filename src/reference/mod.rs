@@ -8,7 +8,7 @@ pub mod preview;
 pub mod select;
 pub mod source;
 
-pub use feature::{reference_path, ReferenceFeature, ReferenceView};
 pub use carve::{carve, carve_silhouettes, voxel_center, Interp, Silhouette, View, Volume};
+pub use feature::{reference_path, ReferenceFeature, ReferenceView};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
 pub use source::{build_reference, CarveOptions, Carved};

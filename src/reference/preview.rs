@@ -4,8 +4,8 @@
 
 use super::carve::View;
 use crate::error::{Error, Result};
-use crate::util::fs::write_atomic;
 use crate::reference::ReferenceFeature;
+use crate::util::fs::write_atomic;
 use image::imageops::{resize, FilterType};
 use image::{ImageFormat, Rgb, RgbImage};
 use std::io::Cursor;
@@ -105,7 +105,6 @@ pub fn preview(views: &[View], vol: &ReferenceFeature) -> RgbImage {
 /// Encodes `img` as PNG and writes it to `path` atomically.
 pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
     let mut bytes = Cursor::new(Vec::new());
-    img.write_to(&mut bytes, ImageFormat::Png)
-        .map_err(|source| Error::image(path.to_path_buf(), source))?;
+    img.write_to(&mut bytes, ImageFormat::Png).map_err(|source| Error::image(path.to_path_buf(), source))?;
     write_atomic(path, bytes.get_ref())
 }

@@ -82,9 +82,9 @@ fn checkpoint_file(file: &Path, config: Option<&Path>) -> Result<(TrainConfig, P
     let config = match config {
         Some(path) => TrainConfig::load(path, &[])?,
         None => {
-            let run = dir
-                .parent()
-                .ok_or_else(|| Error::checkpoint(file, "cannot find the run folder above it; give --config"))?;
+            let run = dir.parent().ok_or_else(|| {
+                Error::checkpoint(file, "cannot find the run folder above it; give --config")
+            })?;
             RunDir::open(run)?.1
         }
     };

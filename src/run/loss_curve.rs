@@ -149,7 +149,7 @@ pub fn write_loss_curve(records: &[MetricsRecord], path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::run_dir::StageLoss;
+    use crate::model::loss::StageLoss;
 
     fn record(step: u64, gm: f64, gd: f64) -> MetricsRecord {
         MetricsRecord::Train {

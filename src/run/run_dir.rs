@@ -9,10 +9,10 @@
 //! ```
 
 use crate::config::TrainConfig;
-use crate::model::loss::StageLoss;
 use crate::error::{Error, Result};
-use crate::util::fs;
+use crate::model::loss::StageLoss;
 use crate::run::checkpoint::{CheckpointDir, Slot};
+use crate::util::fs;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -150,8 +150,7 @@ impl RunDir {
     /// Appends one record as a line of `metrics.jsonl`.
     pub fn append_metrics(&self, record: &MetricsRecord) -> Result<()> {
         let path = self.metrics_path();
-        let mut line =
-            serde_json::to_vec(record).map_err(|source| Error::json(path.clone(), source))?;
+        let mut line = serde_json::to_vec(record).map_err(|source| Error::json(path.clone(), source))?;
         line.push(b'\n');
         let mut file = std::fs::OpenOptions::new()
             .create(true)

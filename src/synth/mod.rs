@@ -27,10 +27,10 @@ mod writer;
 
 use crate::bop::format::{DatasetCamera, GtInfo, Target};
 use crate::error::{Error, Result};
-use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
-use crate::mesh::Mesh;
 use crate::geometry::Intrinsics;
+use crate::mesh::Mesh;
 use crate::render::{Light, PreparedMesh, Texture};
+use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
 use objects::ObjectSet;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

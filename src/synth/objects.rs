@@ -10,8 +10,8 @@
 use super::shapes::{MeshBuilder, Place};
 use crate::bop::format::{ContinuousSymmetry, ModelInfo, ModelsInfo};
 use crate::error::{Error, Result};
-use crate::util::fs;
 use crate::mesh::{read_ply, write_ply, Mesh};
+use crate::util::fs;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
 use std::f64::consts::PI;

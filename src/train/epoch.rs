@@ -119,7 +119,8 @@ pub(super) fn run_epoch(
         let batch = batch?;
         let bt = BatchTensors::new(&batch.samples, &s.device)?;
         let out = s.cascade.forward(&bt.input, true)?;
-        let loss = cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;
+        let loss =
+            cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;
         let value = loss.value()?;
         if !value.is_finite() {
             let ids: Vec<String> =
@@ -154,6 +155,9 @@ pub(super) fn run_epoch(
         };
         if policy.after_step(state.step, stopping.is_some()) {
             s.save_last(state)?;
+        }
+        if let Some(hook) = &opts.after_step {
+            (hook.0)(state.step);
         }
         if stopping.is_some() {
             stop = stopping;

@@ -12,4 +12,4 @@ pub mod validate;
 
 pub use open::{open_or_resume, Existing, OpenedRun, Start};
 pub use session::device;
-pub use trainer::{train, Scores, StopReason, TrainOptions, TrainSummary};
+pub use trainer::{train, Scores, StepHook, StopReason, TrainOptions, TrainSummary};

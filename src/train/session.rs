@@ -68,7 +68,10 @@ impl<'a> Session<'a> {
             LossKind::Gm => None,
         };
         let o = &config.optim;
-        let adam = Adam::new(trainable(&varmap)?, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
+        let adam = Adam::new(
+            trainable(&varmap)?,
+            AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps },
+        )?;
         let validator = if set.validation.is_empty() { None } else { Some(Validator::new(&set, config)?) };
         Ok(Session {
             config,

@@ -26,6 +26,18 @@ pub struct TrainOptions {
     pub stop: StopFlag,
     /// Stop like Ctrl-C once this many optimizer steps (counted from the run's start) are done.
     pub max_steps: Option<u64>,
+    /// Told after each optimizer step and the checkpoint it may have written.
+    pub after_step: Option<StepHook>,
+}
+
+/// A function called with the number of optimizer steps taken so far, after each step.
+#[derive(Clone)]
+pub struct StepHook(pub Arc<dyn Fn(u64) + Send + Sync>);
+
+impl std::fmt::Debug for StepHook {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StepHook")
+    }
 }
 
 /// Why a run ended.
@@ -165,6 +177,9 @@ fn score_test_split(config: &TrainConfig, run: &RunDir, split: &str, s: &Session
     let weights = weights_file(run, Slot::Best)?;
     let best = TrainedCascade::load(config.clone(), &weights, test_set.dataset(), &s.device)?;
     let scores = Validator::new(&test_set, config)?.run(&best.cascade, &test_set, config, &s.device)?;
-    tracing::info!("{} instances of split {split} scored with the best checkpoint", test_set.validation.len());
+    tracing::info!(
+        "{} instances of split {split} scored with the best checkpoint",
+        test_set.validation.len()
+    );
     Ok(scores)
 }

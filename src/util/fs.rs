@@ -24,8 +24,8 @@ pub fn tmp_path(path: &Path) -> PathBuf {
 
 /// Serialises `value` as pretty JSON and writes it atomically to `path`.
 pub fn write_json_atomic<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes = serde_json::to_vec_pretty(value)
-        .map_err(|source| Error::json(path.to_path_buf(), source))?;
+    let mut bytes =
+        serde_json::to_vec_pretty(value).map_err(|source| Error::json(path.to_path_buf(), source))?;
     bytes.push(b'\n');
     write_atomic(path, &bytes)
 }

@@ -1,12 +1,12 @@
 //! The whole evaluation of a refiner on a split: samples, batched refinement, results, report and pictures.
 
+use crate::bop::Dataset;
+use crate::error::{Error, Result};
+use crate::evaluation::Report;
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource};
 use crate::inference::PoseRefiner;
-use crate::bop::Dataset;
-use crate::error::{Error, Result};
-use crate::evaluation::Report;
 use crate::pictures::{pick_images, write_pictures, PictureOptions};
 use std::path::{Path, PathBuf};
 

@@ -93,3 +93,12 @@ pub fn assert_gradient(
         );
     }
 }
+
+/// Asserts that `err` is an [`dprost::Error::Argument`] naming an argument that contains `what`, with a
+/// message that contains `msg`.
+pub fn assert_argument_error(err: &dprost::Error, what: &str, msg: &str) {
+    assert!(
+        matches!(err, dprost::Error::Argument { what: w, msg: m } if w.contains(what) && m.contains(msg)),
+        "expected an argument error on `{what}` saying `{msg}`, got {err:?}"
+    );
+}

@@ -29,7 +29,8 @@ pub(super) fn project(
     tau: f64,
 ) -> Result<Render> {
     let pose: Vec<f64> = pack(r, t)?.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-    let op = PoseProjector { ids, tau, count: vol.count(), size: vol.size(), poses: PackedPose::all(&pose), n_z };
+    let op =
+        PoseProjector { ids, tau, count: vol.count(), size: vol.size(), poses: PackedPose::all(&pose), n_z };
     unpack(&vol.rgb.contiguous()?.apply_op3_no_bwd(&vol.mask.contiguous()?, &rays.contiguous()?, &op)?)
 }
 
