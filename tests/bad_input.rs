@@ -35,10 +35,10 @@ fn estimates(root: &Path) -> Vec<dprost::evaluation::Estimate> {
 
 #[test]
 fn dataset_that_does_not_exist() {
-    let err = Dataset::open(Path::new("/no/such/dataset")).unwrap_err().to_string();
+    let err = support::error_of(Dataset::open(Path::new("/no/such/dataset")).unwrap_err(), "io");
     assert!(err.contains("/no/such/dataset") && err.contains("does not exist"), "{err}");
     let dir = tempfile::tempdir().unwrap();
-    let err = Dataset::open(dir.path()).unwrap_err().to_string();
+    let err = support::error_of(Dataset::open(dir.path()).unwrap_err(), "io");
     assert!(err.contains("models_info.json"), "{err}");
 }
 
@@ -46,12 +46,15 @@ fn dataset_that_does_not_exist() {
 fn missing_split_and_missing_scene_gt() {
     let (_dir, root) = tiny_copy();
     let ds = Dataset::open(&root).unwrap();
-    let err = ds.split("val").unwrap_err().to_string();
+    let err = support::error_of(ds.split("val").unwrap_err(), "data");
     assert!(err.contains("split 'val' does not exist") && err.contains("test"), "{err}");
     std::fs::remove_file(root.join("test/000002/scene_gt.json")).unwrap();
-    let err = ds.split("test").unwrap().scene(2).unwrap_err().to_string();
+    let err = support::error_of(ds.split("test").unwrap().scene(2).unwrap_err(), "io");
     assert!(err.contains("000002/scene_gt.json") && err.contains("missing"), "{err}");
-    let err = evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err().to_string();
+    let err = support::error_of(
+        evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err(),
+        "io",
+    );
     assert!(err.contains("scene_gt.json"), "{err}");
 }
 
@@ -65,12 +68,12 @@ fn malformed_json_names_file_and_line() {
     lines[2] = lines[2].replacen("\":", "\"", 1);
     std::fs::write(&path, lines.join("\n")).unwrap();
     let ds = Dataset::open(&root).unwrap();
-    let err = ds.split("test").unwrap().scene(2).unwrap_err().to_string();
+    let err = support::error_of(ds.split("test").unwrap().scene(2).unwrap_err(), "malformed");
     assert!(err.contains("scene_gt_info.json") && err.contains("line 3"), "{err}");
     // A schema error (a string where a number belongs) also names the line.
     let info = root.join("models/models_info.json");
     std::fs::write(&info, "{\n  \"1\": {\"diameter\": \"big\"}\n}").unwrap();
-    let err = Dataset::open(&root).unwrap_err().to_string();
+    let err = support::error_of(Dataset::open(&root).unwrap_err(), "malformed");
     assert!(err.contains("models_info.json") && err.contains("line 2"), "{err}");
 }
 
@@ -91,7 +94,7 @@ fn malformed_csv_lines_name_file_line_and_field() {
     for (bad, expected) in cases {
         let path = dir.path().join("bad.csv");
         std::fs::write(&path, format!("scene_id,im_id,obj_id,score,R,t,time\n{line2}\n{bad}\n")).unwrap();
-        let err = read_results_csv(&path).unwrap_err().to_string();
+        let err = support::error_of(read_results_csv(&path).unwrap_err(), "malformed");
         assert!(err.contains("bad.csv, line 3") && err.contains(expected), "{bad}: {err}");
     }
 }
@@ -106,7 +109,10 @@ fn ply_with_unknown_property_type_fails_the_evaluation() {
     .unwrap();
     let ds = Dataset::open(&root).unwrap();
     assert!(ds.model(1, ModelSet::Models).is_ok());
-    let err = evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err().to_string();
+    let err = support::error_of(
+        evaluate(&ds, "test", &estimates(&root), &EvalOptions::default()).unwrap_err(),
+        "malformed",
+    );
     assert!(err.contains("obj_000002.ply") && err.contains("line 6") && err.contains("'half'"), "{err}");
 }
 
@@ -116,13 +122,13 @@ fn object_absent_from_models_info() {
     let ds = Dataset::open(&root).unwrap();
     let mut est = estimates(&root);
     est[0].obj_id = 99;
-    let err = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err().to_string();
+    let err = support::error_of(evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err(), "data");
     assert!(err.contains("object 99") && err.contains("models_info.json"), "{err}");
     let only = EvalOptions { objects: Some(vec![1, 42]), ..EvalOptions::default() };
-    let err = evaluate(&ds, "test", &estimates(&root), &only).unwrap_err().to_string();
+    let err = support::error_of(evaluate(&ds, "test", &estimates(&root), &only).unwrap_err(), "config");
     assert!(err.contains("--objects") && err.contains("object 42"), "{err}");
     let sym = EvalOptions { symmetric: Some(vec![10, 11]), ..EvalOptions::default() };
-    let err = evaluate(&ds, "test", &estimates(&root), &sym).unwrap_err().to_string();
+    let err = support::error_of(evaluate(&ds, "test", &estimates(&root), &sym).unwrap_err(), "config");
     assert!(err.contains("--symmetric") && err.contains("object 10"), "{err}");
     // A GT instance of an unknown object: remove object 2 from models_info.json.
     let (_dir, copy) = tiny_copy();
@@ -131,7 +137,10 @@ fn object_absent_from_models_info() {
     json.as_object_mut().unwrap().remove("2");
     std::fs::write(&info, json.to_string()).unwrap();
     let ds = Dataset::open(&copy).unwrap();
-    let err = evaluate(&ds, "test", &estimates(&root)[..1], &EvalOptions::default()).unwrap_err().to_string();
+    let err = support::error_of(
+        evaluate(&ds, "test", &estimates(&root)[..1], &EvalOptions::default()).unwrap_err(),
+        "data",
+    );
     assert!(err.contains("object 2") && err.contains("models_info.json"), "{err}");
 }
 
@@ -142,10 +151,10 @@ fn mask_of_the_wrong_size() {
     image::GrayImage::new(320, 240).save(&path).unwrap();
     let ds = Dataset::open(&root).unwrap();
     let scene = ds.split("test").unwrap().scene(2).unwrap();
-    let err = scene.mask(1, 0, true).unwrap_err().to_string();
+    let err = support::error_of(scene.mask(1, 0, true).unwrap_err(), "malformed");
     assert!(err.contains("000001_000000.png") && err.contains("320×240") && err.contains("640×480"), "{err}");
     assert!(scene.mask(1, 0, false).is_ok());
-    let err = scene.mask(1, 5, true).unwrap_err().to_string();
+    let err = support::error_of(scene.mask(1, 5, true).unwrap_err(), "io");
     assert!(err.contains("000001_000005.png") && err.contains("missing"), "{err}");
 }
 
@@ -156,7 +165,7 @@ fn bad_targets() {
     let file = root.join("my_targets.json");
     std::fs::write(&file, r#"[{"im_id": 7, "inst_count": 1, "obj_id": 1, "scene_id": 2}]"#).unwrap();
     let opts = EvalOptions { targets: TargetSelection::File(file), ..EvalOptions::default() };
-    let err = evaluate(&ds, "test", &estimates(&root), &opts).unwrap_err().to_string();
+    let err = support::error_of(evaluate(&ds, "test", &estimates(&root), &opts).unwrap_err(), "data");
     assert!(err.contains("my_targets.json") && err.contains("image 7"), "{err}");
 }
 

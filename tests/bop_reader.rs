@@ -40,7 +40,7 @@ fn models_info_models_and_radius() {
 #[test]
 fn unknown_object_is_a_clear_error() {
     let ds = tiny();
-    let err = ds.model_info(7).unwrap_err().to_string();
+    let err = support::error_of(ds.model_info(7).unwrap_err(), "data");
     assert!(err.contains("object 7") && err.contains("models_info.json"), "{err}");
     assert!(ds.model(7, ModelSet::Models).is_err());
 }
@@ -155,7 +155,7 @@ fn ply_with_unknown_property_type_names_file_and_line() {
     let dir = tempfile::tempdir().unwrap();
     let text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty quad z\nend_header\n0 0 0\n";
     let path = write(dir.path(), "bad.ply", text);
-    let err = read_ply(&path).unwrap_err().to_string();
+    let err = support::error_of(read_ply(&path).unwrap_err(), "malformed");
     assert!(err.contains("bad.ply") && err.contains("line 6") && err.contains("quad"), "{err}");
 }
 
@@ -166,12 +166,12 @@ fn split_lists_in_both_forms() {
     assert_eq!(read_split_list(&deepim, None).unwrap(), vec![(1, 0), (1, 9), (2, 2)]);
     let gdr = write(dir.path(), "ape.txt", "0\n000009\n12\n");
     assert_eq!(read_split_list(&gdr, Some(1)).unwrap(), vec![(1, 0), (1, 9), (1, 12)]);
-    let err = read_split_list(&gdr, None).unwrap_err().to_string();
+    let err = support::error_of(read_split_list(&gdr, None).unwrap_err(), "malformed");
     assert!(err.contains("ape.txt") && err.contains("line 1"), "{err}");
     let zero = write(dir.path(), "zero.txt", "01/000002\n01/000000\n");
-    assert!(read_split_list(&zero, None).unwrap_err().to_string().contains("line 2"));
+    assert!(support::error_of(read_split_list(&zero, None).unwrap_err(), "malformed").contains("line 2"));
     let junk = write(dir.path(), "junk.txt", "01/000002\n01/x\n");
-    assert!(read_split_list(&junk, None).unwrap_err().to_string().contains("line 2"));
+    assert!(support::error_of(read_split_list(&junk, None).unwrap_err(), "malformed").contains("line 2"));
 }
 
 #[test]
@@ -195,14 +195,14 @@ fn detections_in_both_forms() {
     assert_eq!(d.len(), 2);
     assert_eq!((d[1].scene_id, d[1].im_id, d[1].obj_id, d[1].bbox.w), (2, 3, 2, 7.0));
     let bad_key = write(dir.path(), "k.json", r#"{"23": []}"#);
-    assert!(read_detections(&bad_key).unwrap_err().to_string().contains("'23'"));
+    assert!(support::error_of(read_detections(&bad_key).unwrap_err(), "malformed").contains("'23'"));
     let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
-    let err = read_detections(&malformed).unwrap_err().to_string();
+    let err = support::error_of(read_detections(&malformed).unwrap_err(), "malformed");
     assert!(err.contains("m.json") && err.contains("line 3"), "{err}");
     let empty_box = write(
         dir.path(),
         "e.json",
         r#"[{"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [1, 2, 0, 4], "score": 0.9}]"#,
     );
-    assert!(read_detections(&empty_box).unwrap_err().to_string().contains("w, h > 0"));
+    assert!(support::error_of(read_detections(&empty_box).unwrap_err(), "malformed").contains("w, h > 0"));
 }

@@ -333,7 +333,7 @@ fn carving_rejects_bad_views() {
     assert!(carve(std::slice::from_ref(&view), 0.0, 8, Interp::Nearest).is_err());
     assert!(carve(std::slice::from_ref(&view), RADIUS, 0, Interp::Nearest).is_err());
     view.mask.pop();
-    let err = carve(&[view], RADIUS, 8, Interp::Nearest).unwrap_err().to_string();
+    let err = support::error_of(carve(&[view], RADIUS, 8, Interp::Nearest).unwrap_err(), "data");
     assert!(err.contains("view 0") && err.contains("255"), "{err}");
     assert!("cubic".parse::<Interp>().is_err());
     assert_eq!("bilinear".parse::<Interp>().expect("parse"), Interp::Bilinear);
@@ -599,15 +599,15 @@ fn selection_takes_largest_mask_then_farthest_rotations() {
 #[test]
 fn selection_errors_are_clear() {
     let poor = vec![cand(0, 0.0, 500, 0.5), cand(1, 10.0, 900, 0.95)];
-    let err = select(&poor, 1, 0.95, "object 7 in split train").unwrap_err().to_string();
+    let err = support::error_of(select(&poor, 1, 0.95, "object 7 in split train").unwrap_err(), "data");
     assert!(
         err.contains("object 7") && err.contains("no reference candidate") && err.contains("0.9500"),
         "{err}"
     );
-    let err = select(&[], 1, 0.95, "object 7").unwrap_err().to_string();
+    let err = support::error_of(select(&[], 1, 0.95, "object 7").unwrap_err(), "data");
     assert!(err.contains("no instances"), "{err}");
     let few = vec![cand(0, 0.0, 500, 1.0), cand(1, 90.0, 900, 1.0)];
-    let err = select(&few, 8, 0.95, "object 7").unwrap_err().to_string();
+    let err = support::error_of(select(&few, 8, 0.95, "object 7").unwrap_err(), "data");
     assert!(err.contains("only 2") && err.contains("8 reference views") && err.contains("--n-ref"), "{err}");
     assert!(select(&few, 0, 0.95, "object 7").is_err());
 }
@@ -663,7 +663,7 @@ fn reference_loader_rejects_bad_files() {
         std::fs::write(&p, b).expect("write");
         p
     };
-    let err = |p: &std::path::Path| ReferenceFeature::load(p).unwrap_err().to_string();
+    let err = |p: &std::path::Path| support::error_of(ReferenceFeature::load(p).unwrap_err(), "malformed");
     let truncated = write("truncated.safetensors", &bytes[..bytes.len() - 10]);
     assert!(err(&truncated).contains("truncated"), "{}", err(&truncated));
     assert!(err(&truncated).contains("truncated.safetensors"));
@@ -704,7 +704,7 @@ fn saving_into_an_unwritable_folder_is_an_error() {
     let dir = tempfile::tempdir().expect("tempdir");
     let file = dir.path().join("not_a_dir");
     std::fs::write(&file, b"x").expect("write");
-    let err = small_feature().save(&reference_path(&file, 3)).unwrap_err().to_string();
+    let err = support::error_of(small_feature().save(&reference_path(&file, 3)).unwrap_err(), "io");
     assert!(err.contains("not_a_dir"), "{err}");
 }
 
@@ -785,17 +785,26 @@ fn build_reference_reports_bad_candidates() {
     use dprost::bop::Dataset;
     let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
     // In the test split the block is always partly hidden (visib_fract ≤ 0.62).
-    let err =
-        dprost::reference::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err().to_string();
+    let err = support::error_of(
+        dprost::reference::build_reference(&dataset, 2, &small_opts("test", 1)).unwrap_err(),
+        "data",
+    );
     assert!(err.contains("object 2 in split test") && err.contains("no reference candidate"), "{err}");
     // The duck is fully visible in the 4 test images: fewer than 8.
-    let err =
-        dprost::reference::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err().to_string();
+    let err = support::error_of(
+        dprost::reference::build_reference(&dataset, 1, &small_opts("test", 8)).unwrap_err(),
+        "data",
+    );
     assert!(err.contains("only 4") && err.contains("--n-ref"), "{err}");
-    let err =
-        dprost::reference::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err().to_string();
+    let err = support::error_of(
+        dprost::reference::build_reference(&dataset, 9, &small_opts("train", 1)).unwrap_err(),
+        "data",
+    );
     assert!(err.contains("object 9"), "{err}");
-    let err = dprost::reference::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err().to_string();
+    let err = support::error_of(
+        dprost::reference::build_reference(&dataset, 1, &small_opts("val", 1)).unwrap_err(),
+        "data",
+    );
     assert!(err.contains("val"), "{err}");
 }
 

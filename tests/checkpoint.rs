@@ -1,6 +1,7 @@
 //! Checkpoints and the run directory: atomic writes (the sidecar lands last), truncated or corrupt files
 //! refused, the RNG state round trip, resume discovery and metrics.jsonl handling.
 
+use crate::support;
 use candle_core::{DType, Device};
 use candle_nn::VarMap;
 use dprost::config::TrainConfig;
@@ -106,7 +107,7 @@ fn truncated_file_is_refused_with_a_clear_error() {
     let path = ck.file_path(&s.weights);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-    let msg = ck.load(Slot::Last).unwrap_err().to_string();
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
     assert!(msg.contains("truncated") && msg.contains(&s.weights.file), "{msg}");
 }
 
@@ -120,10 +121,10 @@ fn corrupt_or_missing_file_is_refused() {
     let mut bytes = std::fs::read(&opt).unwrap();
     bytes[100] ^= 1;
     std::fs::write(&opt, &bytes).unwrap();
-    let msg = ck.load(Slot::Last).unwrap_err().to_string();
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
     assert!(msg.contains("corrupt") && msg.contains("optimizer"), "{msg}");
     std::fs::remove_file(&opt).unwrap();
-    let msg = ck.load(Slot::Last).unwrap_err().to_string();
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
     assert!(msg.contains("missing"), "{msg}");
 }
 
@@ -136,7 +137,7 @@ fn truncated_sidecar_is_refused() {
     let side = ck.sidecar_path(Slot::Last);
     let text = std::fs::read_to_string(&side).unwrap();
     std::fs::write(&side, &text[..text.len() / 2]).unwrap();
-    let msg = ck.load(Slot::Last).unwrap_err().to_string();
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
     assert!(msg.contains("last.json") && msg.contains("malformed JSON"), "{msg}");
 }
 
@@ -172,7 +173,7 @@ fn rng_state_round_trips_exactly() {
     let b: Vec<u64> = (0..100).map(|_| restored.random()).collect();
     assert_eq!(a, b);
     let bad = RngState { seed: "zz".into(), ..state };
-    assert!(bad.restore().unwrap_err().to_string().contains("seed"));
+    assert!(support::error_of(bad.restore().unwrap_err(), "data").contains("seed"));
 }
 
 #[test]
@@ -204,7 +205,7 @@ fn run_dir_create_open_and_resume_discovery() {
     config.optim.epochs = 7;
     let run = RunDir::create(&root, &config).unwrap();
     assert!(!run.has_checkpoint());
-    let err = RunDir::create(&root, &config).unwrap_err().to_string();
+    let err = support::error_of(RunDir::create(&root, &config).unwrap_err(), "checkpoint");
     assert!(err.contains("--resume"), "{err}");
     let w = bytes_writer(vec![1u8; 8]);
     run.checkpoints().save(Slot::Last, &config.result_hash(), progress(9), &w, Some(&w)).unwrap();
@@ -214,7 +215,7 @@ fn run_dir_create_open_and_resume_discovery() {
     let side = reopened.checkpoints().load(Slot::Last).unwrap().unwrap();
     assert_eq!(side.progress.step, 9);
     assert_eq!(side.config_hash, config.result_hash());
-    let err = RunDir::open(&dir.path().join("nothing")).unwrap_err().to_string();
+    let err = support::error_of(RunDir::open(&dir.path().join("nothing")).unwrap_err(), "checkpoint");
     assert!(err.contains("not a run directory"), "{err}");
 }
 
@@ -234,7 +235,7 @@ fn metrics_append_read_truncate() {
     let steps: Vec<u64> = run.read_metrics().unwrap().iter().map(|r| r.step()).collect();
     assert_eq!(steps, vec![1, 2, 3]);
     std::fs::write(run.metrics_path(), "garbage\n{}\n").unwrap();
-    let err = run.read_metrics().unwrap_err().to_string();
+    let err = support::error_of(run.read_metrics().unwrap_err(), "malformed");
     assert!(err.contains("line 1"), "{err}");
 }
 

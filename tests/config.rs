@@ -1,6 +1,7 @@
 //! The training config: the paper's defaults, unknown keys rejected naming the key, `--set` overrides,
 //! validation errors, path resolution and the shipped configs.
 
+use crate::support;
 use dprost::bop::GtBox;
 use dprost::config::{apply_override, Backbone, DeviceSpec, LossKind, Projector, TrainConfig};
 use dprost::nn::resnet::Stem;
@@ -112,14 +113,14 @@ fn set_overrides_parse_json_and_fall_back_to_strings() {
 #[test]
 fn set_with_unknown_key_is_rejected_naming_it() {
     let mut v = json!({});
-    let e = apply_override(&mut v, "model.stagez=3").unwrap_err().to_string();
+    let e = support::error_of(apply_override(&mut v, "model.stagez=3").unwrap_err(), "config");
     assert!(e.contains("model.stagez"), "{e}");
     assert!(e.contains("stages"), "lists the known keys: {e}");
-    let e = apply_override(&mut v, "trainer.lr=3").unwrap_err().to_string();
+    let e = support::error_of(apply_override(&mut v, "trainer.lr=3").unwrap_err(), "config");
     assert!(e.contains("`trainer`"), "{e}");
-    let e = apply_override(&mut v, "model.stages.x=3").unwrap_err().to_string();
+    let e = support::error_of(apply_override(&mut v, "model.stages.x=3").unwrap_err(), "config");
     assert!(e.contains("model.stages.x"), "{e}");
-    let e = apply_override(&mut v, "model.stages").unwrap_err().to_string();
+    let e = support::error_of(apply_override(&mut v, "model.stages").unwrap_err(), "config");
     assert!(e.contains("key.path=value"), "{e}");
     assert_eq!(v, json!({}), "failed overrides change nothing");
 }

@@ -62,7 +62,7 @@ fn filters_objects_visibility_and_lists() {
     assert!(set.object_index(2).is_err());
     cfg.objects = vec![2];
     cfg.min_visib_fract = 0.99;
-    let e = TrainingSet::open(&cfg, 0, 0.0).unwrap_err().to_string();
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
     assert!(
         e.contains("no PBR instance of objects [2]"),
         "the block is partly hidden in every test image: {e}"
@@ -86,14 +86,14 @@ fn filters_objects_visibility_and_lists() {
 fn missing_split_and_no_instances_are_clear_errors() {
     let mut cfg = config();
     cfg.pbr.split = "train_pbr".into();
-    let e = TrainingSet::open(&cfg, 0, 0.0).unwrap_err().to_string();
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
     assert!(e.contains("train_pbr"), "{e}");
     let dir = tempfile::tempdir().unwrap();
     let list = dir.path().join("list.txt");
     std::fs::write(&list, "000009/000001\n").unwrap();
     let mut cfg = config();
     cfg.real.lists = vec![ImageList { file: list, scene: None }];
-    let e = TrainingSet::open(&cfg, 0, 0.0).unwrap_err().to_string();
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
     assert!(e.contains("no real training instance") && e.contains("image lists"), "{e}");
 }
 
@@ -191,7 +191,7 @@ fn box_noise_has_the_official_statistics() {
 }
 
 #[test]
-fn samples_have_the_crop_geometry_of_design_md() {
+fn samples_have_the_zoom_in_crop_geometry() {
     let mut cfg = config();
     cfg.box_noise = 0.0;
     let set = open(&cfg, 0.0);

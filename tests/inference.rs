@@ -226,30 +226,33 @@ fn bad_input_is_a_clear_error() {
         r#"[{"scene_id": 2, "image_id": 0, "category_id": 99, "bbox": [1, 2, 30, 40], "score": 1}]"#,
     );
     let err = build_targets(&ds, &split, &TargetSelection::Default, &[1], &BoxSource::Detections(unknown))
-        .expect_err("unknown object")
-        .to_string();
+        .expect_err("unknown object");
+    let err = support::error_of(err, "data");
     assert!(err.contains("object 99") && err.contains("det.json"), "{err}");
 
     let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
     let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.split = "val".into();
-    let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("no split").to_string();
+    let err =
+        support::error_of(evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("no split"), "data");
     assert!(err.contains("split 'val' does not exist"), "{err}");
 
     let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.report.eval.objects = Some(vec![2]);
-    let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("object").to_string();
+    let err =
+        support::error_of(evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("object"), "config");
     assert!(err.contains("--objects") && err.contains("object 2"), "{err}");
 
     let mut cfg = config_for(gt_boxes(0.0), 0);
     cfg.stages = Some(3);
-    let err = evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("stages").to_string();
+    let err =
+        support::error_of(evaluate_refiner(&refiner, &ds, &cfg, out.path()).expect_err("stages"), "config");
     assert!(err.contains("--stages") && err.contains("2 stages"), "{err}");
 
-    let err = build_targets(&ds, &split, &TargetSelection::Default, &[1], &gt_boxes(-1.0))
-        .expect_err("noise")
-        .to_string();
+    let err =
+        build_targets(&ds, &split, &TargetSelection::Default, &[1], &gt_boxes(-1.0)).expect_err("noise");
+    let err = support::error_of(err, "config");
     assert!(err.contains("--box-noise"), "{err}");
 }
 
@@ -471,8 +474,7 @@ fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
     if let (Some(root), Ok(demo)) = (root, demo.canonicalize()) {
         assert_eq!(root, demo);
     }
-    let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()])
-        .expect_err("unknown key")
-        .to_string();
+    let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key");
+    let err = support::error_of(err, "config");
     assert!(err.contains("nope"), "{err}");
 }

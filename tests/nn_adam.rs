@@ -1,6 +1,7 @@
 //! Adam: torch.optim.Adam semantics (checked against candle's AdamW with weight decay 0 and a hand-computed
 //! first step), in-place updates, and a save/load round trip that continues bit-identically.
 
+use crate::support;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use dprost::nn::adam::{Adam, AdamConfig};
@@ -136,7 +137,10 @@ fn load_rejects_mismatched_state() {
     let path = dir.path().join("adam.safetensors");
     let (a, b) = vars(DType::F32);
     ours(&a, &b).save(&path).expect("save");
-    let err = |adam: &mut Adam, p: &std::path::Path| adam.load(p).expect_err("must fail").to_string();
+    let err_of = |adam: &mut Adam, p: &std::path::Path, kind: &str| {
+        support::error_of(adam.load(p).expect_err("must fail"), kind)
+    };
+    let err = |adam: &mut Adam, p: &std::path::Path| err_of(adam, p, "checkpoint");
     // Another parameter name.
     let mut other =
         Adam::new(vec![("a".into(), a.clone()), ("c".into(), b.clone())], AdamConfig::default()).expect("a");
@@ -159,9 +163,9 @@ fn load_rejects_mismatched_state() {
     let bytes = std::fs::read(&path).expect("read");
     let cut = dir.path().join("cut.safetensors");
     std::fs::write(&cut, &bytes[..bytes.len() - 5]).expect("write");
-    let e = err(&mut ours(&a, &b), &cut);
+    let e = err_of(&mut ours(&a, &b), &cut, "malformed");
     assert!(e.contains("cut.safetensors"), "{e}");
-    let e = err(&mut ours(&a, &b), &dir.path().join("absent"));
+    let e = err_of(&mut ours(&a, &b), &dir.path().join("absent"), "io");
     assert!(e.contains("absent"), "{e}");
     // Duplicate names are refused up front.
     assert!(Adam::new(vec![("a".into(), a.clone()), ("a".into(), b)], AdamConfig::default()).is_err());

@@ -1,6 +1,7 @@
 //! The ResNet backbone and the stage network: parity with an independent NumPy implementation, torchvision
 //! names, identity heads, BatchNorm train/eval behaviour and pretrained-weight loading.
 
+use crate::support;
 use candle_core::{DType, Device, ModuleT, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::nn::conv::ConvImpl;
@@ -398,7 +399,7 @@ fn pretrained_weights_load_with_both_stems() {
 #[test]
 fn pretrained_errors_name_the_tensor() {
     let dir = tempfile::tempdir().expect("tmp");
-    let load = |path: &std::path::Path| {
+    let load_as = |path: &std::path::Path, kind: &str| {
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
         StageNet::new(
@@ -406,8 +407,12 @@ fn pretrained_errors_name_the_tensor() {
             &ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Torchvision7x7, conv: ConvImpl::Fused },
         )
         .expect("net");
-        load_torchvision(&varmap, "backbone.", path, Stem::Torchvision7x7).expect_err("must fail").to_string()
+        support::error_of(
+            load_torchvision(&varmap, "backbone.", path, Stem::Torchvision7x7).expect_err("must fail"),
+            kind,
+        )
     };
+    let load = |path: &std::path::Path| load_as(path, "checkpoint");
     let e = load(&fake_torchvision_file(dir.path(), |m| {
         m.remove("layer2.1.bn1.weight");
     }));
@@ -429,9 +434,9 @@ fn pretrained_errors_name_the_tensor() {
         );
     }));
     assert!(e.contains("layer3.2.conv1.weight") && e.contains("not part of this network"), "{e}");
-    let e = load(&dir.path().join("absent.safetensors"));
+    let e = load_as(&dir.path().join("absent.safetensors"), "io");
     assert!(e.contains("absent.safetensors"), "{e}");
     std::fs::write(dir.path().join("junk.safetensors"), b"not a safetensors file").expect("write");
-    let e = load(&dir.path().join("junk.safetensors"));
+    let e = load_as(&dir.path().join("junk.safetensors"), "malformed");
     assert!(e.contains("junk.safetensors"), "{e}");
 }

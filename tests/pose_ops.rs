@@ -181,7 +181,7 @@ fn update_gradient_matches_finite_differences() {
 
 #[test]
 fn wrong_shapes_are_clear_errors() {
-    let err = rot6d_to_matrix(&tensor(vec![0.0; 5], &[1, 5])).unwrap_err().to_string();
+    let err = support::error_of(rot6d_to_matrix(&tensor(vec![0.0; 5], &[1, 5])).unwrap_err(), "argument");
     assert!(err.contains("rot6d_to_matrix") && err.contains("[B,6]"), "{err}");
     let err =
         initial_translation(&tensor(vec![0.0; 4], &[1, 4]), &tensor(vec![0.0; 18], &[2, 3, 3])).unwrap_err();

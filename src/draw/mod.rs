@@ -1,5 +1,5 @@
-//! Pictures of pose estimates: object contours (the boundary of the silhouette rendered at a pose) and 3-D
-//! boxes drawn over images, crop-and-render strips of the cascade's stages, and an index page.
+//! Drawing over images: object contours (the boundary of the silhouette rendered at a pose), 3-D boxes, lines
+//! and masks, and the contour overlay and crop-and-render strip figures that the pictures are made of.
 
 pub mod figures;
 pub mod primitives;

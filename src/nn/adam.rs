@@ -279,17 +279,16 @@ impl Adam {
         let steps: HashMap<String, u64> = serde_json::from_str(field("steps")?)
             .map_err(|e| Error::malformed(path.to_path_buf(), None, format!("metadata \"steps\": {e}")))?;
         if st.len() != 2 * self.slots.len() || steps.len() != self.slots.len() {
-            return Err(Error::malformed(
-                path.to_path_buf(),
-                None,
+            return Err(Error::checkpoint(
+                path,
                 format!("state for {} parameters; the optimiser has {}", steps.len(), self.slots.len()),
             ));
         }
         let mut restored = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
-            let step = *steps.get(&s.name).ok_or_else(|| {
-                Error::malformed(path.to_path_buf(), None, format!("no state for parameter {:?}", s.name))
-            })?;
+            let step = *steps
+                .get(&s.name)
+                .ok_or_else(|| Error::checkpoint(path, format!("no state for parameter {:?}", s.name)))?;
             let m = read_moment(&st, &format!("m.{}", s.name), &s.var, path)?;
             let v = read_moment(&st, &format!("v.{}", s.name), &s.var, path)?;
             restored.push((step, m, v));
@@ -331,13 +330,10 @@ impl ToLeBytes for f64 {
 
 /// Reads the moment `name` for `var`, checking its shape and dtype.
 fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<Moment> {
-    let view = st
-        .tensor(name)
-        .map_err(|_| Error::malformed(path.to_path_buf(), None, format!("tensor {name:?} missing")))?;
+    let view = st.tensor(name).map_err(|_| Error::checkpoint(path, format!("tensor {name:?} missing")))?;
     if view.shape() != var.dims() {
-        return Err(Error::malformed(
-            path.to_path_buf(),
-            None,
+        return Err(Error::checkpoint(
+            path,
             format!("tensor {name:?} has shape {:?}; the parameter has {:?}", view.shape(), var.dims()),
         ));
     }
@@ -352,9 +348,8 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
                 .collect(),
         ),
         (dt, want) => {
-            return Err(Error::malformed(
-                path.to_path_buf(),
-                None,
+            return Err(Error::checkpoint(
+                path,
                 format!("tensor {name:?} is {dt:?}; the parameter is {want:?}"),
             ))
         }

@@ -26,9 +26,8 @@ fn dropped(key: &str) -> bool {
 fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
     let dims = rgb.dims();
     if dims.len() != 4 || dims[1] != 3 {
-        return Err(Error::malformed(
-            path.to_path_buf(),
-            None,
+        return Err(Error::checkpoint(
+            path,
             format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)"),
         ));
     }
@@ -68,9 +67,8 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         ));
     }
     let missing = |key: &str| {
-        Error::malformed(
-            path.to_path_buf(),
-            None,
+        Error::checkpoint(
+            path,
             format!("tensor {key:?} is missing (is this a torchvision ResNet state_dict?)"),
         )
     };
@@ -82,9 +80,8 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.insert(key.to_string());
         let value = if key == "conv1.weight" { map_conv1(src, var.dims()[1], path)? } else { src.clone() };
         if value.dims() != var.dims() {
-            return Err(Error::malformed(
-                path.to_path_buf(),
-                None,
+            return Err(Error::checkpoint(
+                path,
                 format!("tensor {key:?} has shape {:?}; the model expects {:?}", src.dims(), var.dims()),
             ));
         }
@@ -95,9 +92,8 @@ pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) 
         used.extend(["conv1.weight".to_string(), "conv1.bias".to_string()]);
     }
     if let Some(extra) = file.keys().filter(|k| !dropped(k) && !used.contains(*k)).min() {
-        return Err(Error::malformed(
-            path.to_path_buf(),
-            None,
+        return Err(Error::checkpoint(
+            path,
             format!("tensor {extra:?} is not part of this network (a different ResNet depth?)"),
         ));
     }

@@ -105,25 +105,12 @@ impl ResNet {
         if cfg.in_channels == 0 {
             return Err(Error::argument("backbone in_channels", "must be positive"));
         }
-        let conv1 = match cfg.stem {
-            Stem::Official3x3 => Conv2d::new(
-                vb.pp("conv1"),
-                cfg.in_channels,
-                64,
-                3,
-                Conv2dConfig { stride: 2, padding: 2 },
-                true,
-            )?,
-            Stem::Torchvision7x7 => Conv2d::new(
-                vb.pp("conv1"),
-                cfg.in_channels,
-                64,
-                7,
-                Conv2dConfig { stride: 2, padding: 3 },
-                false,
-            )?,
-        }
-        .with_impl(cfg.conv);
+        let (kernel, padding, bias) = match cfg.stem {
+            Stem::Official3x3 => (3, 2, true),
+            Stem::Torchvision7x7 => (7, 3, false),
+        };
+        let stem = Conv2dConfig { stride: 2, padding };
+        let conv1 = Conv2d::new(vb.pp("conv1"), cfg.in_channels, 64, kernel, stem, bias)?.with_impl(cfg.conv);
         let mut layers = Vec::with_capacity(4);
         let mut in_c = 64;
         for (k, &n) in blocks.iter().enumerate() {

@@ -1,7 +1,7 @@
-//! Space-carved reference features (paper §3.3): choose the reference views,
-//! carve an RGB + mask voxel volume of the object from them, and draw a preview for a person to check.
+//! The reference feature of an object (paper §3.3): its file (`obj_XXXXXX.safetensors`), the choice of the
+//! reference views, the space carving of an RGB + mask voxel volume from them, and a preview for a person to
+//! check.
 
-#[allow(clippy::module_inception)]
 pub mod carve;
 pub mod feature;
 pub mod preview;

@@ -1,4 +1,5 @@
-//! Utilities every layer may use: atomic file writes, progress bars and log lines, seeded generators.
+//! Utilities every layer may use: atomic file writes, progress bars and log lines, seeded generators and a
+//! stable hash.
 
 pub mod fs;
 pub mod hash;

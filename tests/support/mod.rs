@@ -102,3 +102,23 @@ pub fn assert_argument_error(err: &dprost::Error, what: &str, msg: &str) {
         "expected an argument error on `{what}` saying `{msg}`, got {err:?}"
     );
 }
+
+/// The kind of a dprost error as a word: io, malformed, config, argument, checkpoint, data or candle.
+pub fn kind(err: &dprost::Error) -> &'static str {
+    use dprost::Error::*;
+    match err {
+        Io { .. } => "io",
+        Malformed { .. } => "malformed",
+        Config { .. } => "config",
+        Argument { .. } => "argument",
+        Checkpoint { .. } => "checkpoint",
+        Data { .. } => "data",
+        Candle(_) => "candle",
+    }
+}
+
+/// The text of `err` after asserting that it is of `kind` (see [`kind`]).
+pub fn error_of(err: dprost::Error, expected: &str) -> String {
+    assert_eq!(kind(&err), expected, "{err}");
+    err.to_string()
+}
