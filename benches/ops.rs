@@ -3,7 +3,8 @@
 //! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run).
 //! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms.
 //!
-//! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
+//! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B, `DPROST_BENCH_DEVICE=cuda:0` runs it on
+//! a GPU with a `--features cuda` build).
 
 mod common;
 
@@ -71,12 +72,13 @@ fn poses(b: usize, device: &Device) -> dprost::Result<(Tensor, Tensor, Tensor)> 
 }
 
 fn main() -> dprost::Result<()> {
-    let device = Device::Cpu;
+    let device = common::device();
     let b: usize = std::env::var("DPROST_BENCH_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(14);
     println!(
         "B = {b}, crop {SIZE}×{SIZE}, N_z = {N_Z}, S = {S}, {VOLUMES} volumes, f32, {} rayon threads",
         rayon::current_num_threads()
     );
+    println!("device: {device:?}");
     let vol = volume(&device)?;
     let (r, t, k) = poses(b, &device)?;
     let index = Tensor::from_vec((0..b as u32).map(|i| i % VOLUMES as u32).collect::<Vec<_>>(), b, &device)?;
@@ -89,11 +91,11 @@ fn main() -> dprost::Result<()> {
         )
     };
 
-    let grid_slow = common::measure("grid generator (rays + grid), plain ops", 10, || {
+    let grid_slow = common::measure_on(&device, "grid generator (rays + grid), plain ops", 10, || {
         let d = rays(&k, SIZE).expect("rays");
         object_grid_slow(&d, &r, &t, N_Z).expect("grid");
     });
-    let grid_time = common::measure("grid generator (rays + grid), fused CPU", 10, || {
+    let grid_time = common::measure_on(&device, "grid generator (rays + grid), fused kernel", 10, || {
         let d = rays(&k, SIZE).expect("rays");
         object_grid(&d, &r, &t, N_Z).expect("grid");
     });
@@ -108,9 +110,9 @@ fn main() -> dprost::Result<()> {
         loss.mean_all().expect("mean").backward().expect("backward");
     };
     let gm_slow =
-        common::measure("GM loss fwd + bwd, plain ops (both grids built)", 3, || gm(grid_matching_slow));
+        common::measure_on(&device, "GM loss fwd + bwd, plain ops (both grids built)", 3, || gm(grid_matching_slow));
     let gm_fused =
-        common::measure("GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
+        common::measure_on(&device, "GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
     println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
 
     let render = project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
@@ -123,10 +125,10 @@ fn main() -> dprost::Result<()> {
         differ.to_scalar::<f64>()?,
         b * SIZE * SIZE
     );
-    let proj_fused = common::measure("projector forward, fused from the pose (no grid)", 10, || {
+    let proj_fused = common::measure_on(&device, "projector forward, fused from the pose (no grid)", 10, || {
         project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("fused");
     });
-    let proj_slow = common::measure("projector forward, plain ops (grid built)", 3, || {
+    let proj_slow = common::measure_on(&device, "projector forward, plain ops (grid built)", 3, || {
         project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("slow");
     });
     println!("fused projector vs plain ops: {}", ratio(&proj_slow, &proj_fused));

@@ -32,7 +32,7 @@ fn env(name: &str, default: &str) -> String {
 }
 
 /// A ball of radius 0.9 in an S³ volume, coloured by position.
-fn ball(s: usize) -> anyhow::Result<VolumeStack> {
+fn ball(s: usize, device: &Device) -> anyhow::Result<VolumeStack> {
     let c = |i: usize| -1.0 + (2 * i + 1) as f32 / s as f32;
     let mut mask = vec![0f32; s * s * s];
     let mut rgb = vec![0f32; 3 * s * s * s];
@@ -50,12 +50,14 @@ fn ball(s: usize) -> anyhow::Result<VolumeStack> {
         }
     }
     Ok(VolumeStack::new(
-        Tensor::from_vec(rgb, (1, 3, s, s, s), &Device::Cpu)?,
-        Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu)?,
+        Tensor::from_vec(rgb, (1, 3, s, s, s), device)?,
+        Tensor::from_vec(mask, (1, s, s, s), device)?,
     )?)
 }
 
 fn main() -> anyhow::Result<()> {
+    let device = common::device();
+    println!("device: {device:?}");
     let iters: usize = env("TRAIN_PIPELINE_ITERS", "2").parse()?;
     let crop: usize = env("TRAIN_PIPELINE_CROP", "128").parse()?;
     let backbone = if env("TRAIN_PIPELINE_BACKBONE", "resnet34") == "resnet18" {
@@ -81,29 +83,29 @@ fn main() -> anyhow::Result<()> {
     let set = Arc::new(TrainingSet::open(&config.data, 0, 0.0)?);
     let plans = plan_epoch(&set, &config.data, 0, 0);
 
-    let load = common::measure("data: load + crop one batch (1 thread)", 5, || {
+    let load = common::measure_on(&device, "data: load + crop one batch (1 thread)", 5, || {
         make_batch(&set, &config.data, 0, &plans[1], true).map(|_| ()).unwrap_or(());
     });
     let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
-    let mut b = BatchTensors::new(&samples, &Device::Cpu)?;
-    b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &Device::Cpu)?;
-    let vol = ball(s_ref)?;
+    let mut b = BatchTensors::new(&samples, &device)?;
+    b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &device)?;
+    let vol = ball(s_ref, &device)?;
     let cascade_rays = rays(&b.input.k_crop, crop)?;
     let varmap = VarMap::new();
     let cascade = Cascade::new(
-        seeded_var_builder(&varmap, 0, &Device::Cpu),
+        seeded_var_builder(&varmap, 0, &device),
         &config.model,
         crop,
         Renderer::Volume { volume: vol.clone(), slow: false, tau: 0.5 },
     )?;
     let (r0, t0) = cascade.initial_pose(&b.input)?;
-    let grid = common::measure("rays, batch 14", 5, || {
+    let grid = common::measure_on(&device, "rays, batch 14", 5, || {
         drop(rays(&b.input.k_crop, crop));
     });
-    let proj = common::measure("projector from the pose (grid points on the fly), batch 14", 3, || {
+    let proj = common::measure_on(&device, "projector from the pose (grid points on the fly), batch 14", 3, || {
         drop(project(&vol, &b.input.obj_index, &cascade_rays, &r0, &t0, n_z, 0.5));
     });
-    let fwd = common::measure("cascade forward (2 stages, train mode)", iters, || {
+    let fwd = common::measure_on(&device, "cascade forward (2 stages, train mode)", iters, || {
         drop(cascade.forward(&b.input, true));
     });
     let mut vars: Vec<_> = varmap
@@ -124,7 +126,7 @@ fn main() -> anyhow::Result<()> {
         adam.step(&grads)?;
         Ok(())
     };
-    let full = common::measure("training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
+    let full = common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
     let step_ms = full.median_ms + load.median_ms;
     println!(
         "training samples/s at batch {batch}: {:.2} (data on the training thread), {:.2} (data prefetched)",
@@ -162,7 +164,7 @@ fn main() -> anyhow::Result<()> {
         bbox: first(&i.bbox)?,
         obj_index: first(&i.obj_index)?,
     };
-    let infer = common::measure("inference, batch 1, eval mode (2 stages)", 5, || {
+    let infer = common::measure_on(&device, "inference, batch 1, eval mode (2 stages)", 5, || {
         drop(cascade.forward(&one, false));
     });
     println!("inference latency per stage at batch 1: {:.1} ms", infer.median_ms / 2.0);

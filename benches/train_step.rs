@@ -26,15 +26,15 @@ const SIZE: usize = 128;
 
 /// A ResNet34 stage network with small random head weights (so every gradient is non-zero), and the same
 /// network (the same variables) running candle's stock convolution.
-fn network(stem: Stem) -> anyhow::Result<(VarMap, StageNet, StageNet)> {
+fn network(stem: Stem, device: &Device) -> anyhow::Result<(VarMap, StageNet, StageNet)> {
     let varmap = VarMap::new();
     let config = |conv| ResNetConfig { depth: 34, in_channels: 6, stem, conv };
-    let vb = || VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vb = || VarBuilder::from_varmap(&varmap, DType::F32, device);
     let net = StageNet::new(vb(), &config(ConvImpl::Fused))?;
     let stock = StageNet::new(vb(), &config(ConvImpl::Slow))?;
     for (name, var) in varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?.iter() {
         if name.ends_with("head.weight") {
-            var.set(&(Tensor::randn(0f32, 1f32, var.dims(), &Device::Cpu)? * 0.01)?)?;
+            var.set(&(Tensor::randn(0f32, 1f32, var.dims(), device)? * 0.01)?)?;
         }
     }
     Ok((varmap, net, stock))
@@ -79,13 +79,15 @@ fn main() -> anyhow::Result<()> {
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
     );
 
-    let (varmap, net, stock_net) = network(stem)?;
-    let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &Device::Cpu)?;
-    let eval = common::measure("eval batch 1 (im2col conv)", 10, || {
+    let device = common::device();
+    println!("device: {device:?}");
+    let (varmap, net, stock_net) = network(stem, &device)?;
+    let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &device)?;
+    let eval = common::measure_on(&device, "eval batch 1 (im2col conv)", 10, || {
         net.forward_t(&x1, false).expect("forward");
     });
     if with_stock {
-        common::measure("eval batch 1 (stock conv2d)", 5, || {
+        common::measure_on(&device, "eval batch 1 (stock conv2d)", 5, || {
             stock_net.forward_t(&x1, false).expect("forward");
         });
     }
@@ -93,20 +95,20 @@ fn main() -> anyhow::Result<()> {
     let mut ours_rate = Vec::new();
 
     for &b in &batches {
-        let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &Device::Cpu)?;
+        let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &device)?;
         let mut adam = Adam::new(trainable(&varmap)?, AdamConfig { lr: 1e-4, ..Default::default() })?;
-        let fwd = common::measure(&format!("batch {b}: forward (train mode)"), 3, || {
+        let fwd = common::measure_on(&device, &format!("batch {b}: forward (train mode)"), 3, || {
             loss(&net, &x).expect("forward");
         });
         let mut grads = None;
-        let fb = common::measure(&format!("batch {b}: forward + backward"), 3, || {
+        let fb = common::measure_on(&device, &format!("batch {b}: forward + backward"), 3, || {
             grads = Some(loss(&net, &x).and_then(|l| l.backward()).expect("backward"));
         });
         let grads = grads.ok_or_else(|| anyhow::anyhow!("no gradients"))?;
-        let opt = common::measure(&format!("batch {b}: Adam step (fused, in place)"), 5, || {
+        let opt = common::measure_on(&device, &format!("batch {b}: Adam step (fused, in place)"), 5, || {
             adam.step(&grads).expect("adam");
         });
-        let ours = common::measure(&format!("batch {b}: training step (im2col conv + Adam)"), 3, || {
+        let ours = common::measure_on(&device, &format!("batch {b}: training step (im2col conv + Adam)"), 3, || {
             let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
             adam.step(&g).expect("adam");
         });
@@ -123,7 +125,7 @@ fn main() -> anyhow::Result<()> {
             let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
             let mut adamw = AdamW::new(vars, params)?;
             let stock =
-                common::measure(&format!("batch {b}: training step (stock conv2d + AdamW)"), 1, || {
+                common::measure_on(&device, &format!("batch {b}: training step (stock conv2d + AdamW)"), 1, || {
                     adamw.backward_step(&loss(&stock_net, &x).expect("forward")).expect("step");
                 });
             println!(

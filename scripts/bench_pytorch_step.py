@@ -77,19 +77,22 @@ def main():
     p.add_argument("--stem", choices=["official3x3", "torchvision7x7"], default="official3x3")
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--device", default="cpu", help="cpu or cuda (the GPU check times the same network there)")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    net = StageNet(a.stem).train()
+    dev = torch.device(a.device)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    net = StageNet(a.stem).to(dev).train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
-    print(f"PyTorch {torch.__version__}, {a.threads} threads, ResNet34 StageNet ({a.stem}), 6×{a.size}×{a.size}")
+    print(f"PyTorch {torch.__version__} on {dev}, {a.threads} threads, ResNet34 StageNet ({a.stem}), 6×{a.size}×{a.size}")
     with torch.no_grad():
         net.eval()
-        x1 = torch.rand(1, 6, a.size, a.size)
-        print(f"eval batch 1: {median_ms(lambda: net(x1), 2 * a.reps):.1f} ms")
+        x1 = torch.rand(1, 6, a.size, a.size, device=dev)
+        print(f"eval batch 1: {median_ms(lambda: (net(x1), sync()), 2 * a.reps):.1f} ms")
         net.train()
     for b in (int(s) for s in a.batches.split(",")):
-        x = torch.rand(b, 6, a.size, a.size)
+        x = torch.rand(b, 6, a.size, a.size, device=dev)
 
         def loss():
             r, t = net(x)
@@ -99,8 +102,9 @@ def main():
             opt.zero_grad(set_to_none=True)
             loss().backward()
             opt.step()
+            sync()
 
-        fwd = median_ms(loss, a.reps)
+        fwd = median_ms(lambda: (loss(), sync()), a.reps)
         ms = median_ms(step, a.reps)
         print(f"batch {b}: {b * 1e3 / ms:.2f} samples/s; step {ms:.0f} ms, forward {fwd:.0f} ms")
 

@@ -10,6 +10,7 @@ mod cascade;
 mod checkpoint;
 mod config;
 mod crop;
+mod cuda;
 mod data_pipeline;
 mod eval_estimates;
 mod grid;

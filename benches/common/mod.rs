@@ -61,3 +61,21 @@ pub fn measure(name: &str, iters: usize, mut f: impl FnMut()) -> Measurement {
     );
     m
 }
+
+/// The device the benchmarks run on: `DPROST_BENCH_DEVICE` (`cpu`, the default, or `cuda:N`, which needs a
+/// build with the `cuda` feature).
+pub fn device() -> candle_core::Device {
+    match std::env::var("DPROST_BENCH_DEVICE").ok().as_deref().and_then(|d| d.strip_prefix("cuda:")) {
+        Some(n) => candle_core::Device::new_cuda(n.parse().expect("DPROST_BENCH_DEVICE: cuda:N"))
+            .expect("DPROST_BENCH_DEVICE names a CUDA device this build or machine does not have"),
+        None => candle_core::Device::Cpu,
+    }
+}
+
+/// [`measure`] of `f` followed by waiting for `device` to finish, so that GPU work is timed.
+pub fn measure_on(device: &candle_core::Device, name: &str, iters: usize, mut f: impl FnMut()) -> Measurement {
+    measure(name, iters, || {
+        f();
+        device.synchronize().expect("synchronize");
+    })
+}

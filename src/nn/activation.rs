@@ -11,7 +11,7 @@ const CHUNK: usize = 1 << 15;
 /// `max(x, 0)`; the gradient passes where `x > 0` (zero at 0, as in PyTorch). Stock `relu` off the CPU.
 pub fn relu(x: &Tensor) -> Result<Tensor> {
     match Kernel::select(&[x]) {
-        Kernel::Cpu => x.contiguous()?.apply_op1(Relu),
+        Kernel::Fused => x.contiguous()?.apply_op1(Relu),
         Kernel::Slow => x.relu(),
     }
 }

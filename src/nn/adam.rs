@@ -50,8 +50,8 @@ impl Moment {
     fn zeros(var: &Var) -> Result<Self> {
         let n = var.elem_count();
         Ok(match (Kernel::select(&[var.as_tensor()]), var.dtype()) {
-            (Kernel::Cpu, DType::F32) => Moment::F32(vec![0.0; n]),
-            (Kernel::Cpu, DType::F64) => Moment::F64(vec![0.0; n]),
+            (Kernel::Fused, DType::F32) => Moment::F32(vec![0.0; n]),
+            (Kernel::Fused, DType::F64) => Moment::F64(vec![0.0; n]),
             _ => Moment::Tensor(var.as_tensor().zeros_like()?),
         })
     }
@@ -355,7 +355,7 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
         }
     };
     match Kernel::select(&[var.as_tensor()]) {
-        Kernel::Cpu => Ok(moment),
+        Kernel::Fused => Ok(moment),
         Kernel::Slow => Ok(Moment::Tensor(moment.to_tensor(var.dims())?.to_device(var.device())?)),
     }
 }

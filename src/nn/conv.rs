@@ -42,7 +42,7 @@ impl Default for Conv2dConfig {
 /// [`conv2d_slow`].
 pub fn conv2d(x: &Tensor, w: &Tensor, cfg: Conv2dConfig) -> Result<Tensor> {
     match Kernel::select(&[x, w]) {
-        Kernel::Cpu => x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp { cfg }),
+        Kernel::Fused => x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp { cfg }),
         Kernel::Slow => conv2d_slow(x, w, cfg),
     }
 }
@@ -337,7 +337,7 @@ impl Module for Conv2d {
 /// in a profile).
 fn add_channel_bias(y: &Tensor, b: &Tensor) -> Result<Tensor> {
     match Kernel::select(&[y, b]) {
-        Kernel::Cpu => y.contiguous()?.apply_op2(&b.contiguous()?, ChannelBias),
+        Kernel::Fused => y.contiguous()?.apply_op2(&b.contiguous()?, ChannelBias),
         Kernel::Slow => y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?),
     }
 }

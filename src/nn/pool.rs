@@ -18,7 +18,7 @@ pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> R
     }
     let g = ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?;
     match Kernel::select(&[x]) {
-        Kernel::Cpu => x.contiguous()?.apply_op1(MaxPool { g }),
+        Kernel::Fused => x.contiguous()?.apply_op1(MaxPool { g }),
         Kernel::Slow => slow(x, &g),
     }
 }

@@ -13,6 +13,8 @@ use crate::{Error, Result};
 use candle_core::{DType, Device, Tensor, D};
 
 mod cpu;
+#[cfg(feature = "cuda")]
+mod cuda;
 
 /// Unit ray directions through the centres of a `size`×`size` crop with intrinsics `k_crop` `[B,3,3]`.
 ///
@@ -68,8 +70,8 @@ pub fn depth_steps(n_z: usize, dtype: DType, device: &Device) -> Result<Tensor> 
 /// loss from the poses directly; [`object_grid_slow`] is differentiable with respect to `rays`, `r` and `t`.
 pub fn object_grid(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
     check_grid_inputs(rays, r, t, n_z)?;
-    match Kernel::select(&[rays, r, t]) {
-        Kernel::Cpu => cpu::object_grid(rays, r, t, n_z),
+    match Kernel::select_with_cuda(&[rays, r, t]) {
+        Kernel::Fused => cpu::object_grid(rays, r, t, n_z),
         Kernel::Slow => Ok(object_grid_slow(rays, r, t, n_z)?.detach()),
     }
 }

@@ -9,6 +9,8 @@ use crate::{Error, Result};
 use candle_core::{Tensor, D};
 
 mod cpu;
+#[cfg(feature = "cuda")]
+mod cuda;
 
 /// Added under each square root so that a zero distance has a finite gradient: ‖v‖ ≈ √(‖v‖² + ε), which
 /// shifts a zero distance to 10⁻⁶ radius units and any other by less.
@@ -35,8 +37,8 @@ pub fn grid_matching(
     n_z: usize,
 ) -> Result<Tensor> {
     check_grid_matching(rays, r, t, r_gt, t_gt, n_z)?;
-    match Kernel::select(&[rays, r, t, r_gt, t_gt]) {
-        Kernel::Cpu => cpu::grid_matching(rays, r, t, r_gt, t_gt, n_z),
+    match Kernel::select_with_cuda(&[rays, r, t, r_gt, t_gt]) {
+        Kernel::Fused => cpu::grid_matching(rays, r, t, r_gt, t_gt, n_z),
         Kernel::Slow => grid_matching_slow(rays, r, t, r_gt, t_gt, n_z),
     }
 }

@@ -14,6 +14,8 @@
 //! weights of the hit sample, the pose; the hit selection is piecewise constant, so the mask gets no gradient.
 
 mod cpu;
+#[cfg(feature = "cuda")]
+mod cuda;
 mod slow;
 
 use super::check::{check_dims, check_float, check_like};
@@ -115,8 +117,8 @@ pub fn project(
     tau: f64,
 ) -> Result<Render> {
     let ids = check_inputs(vol, index, rays, r, t, n_z)?;
-    match Kernel::select(&[&vol.rgb, &vol.mask, rays, r, t]) {
-        Kernel::Cpu => cpu::project(vol, ids, rays, r, t, n_z, tau),
+    match Kernel::select_with_cuda(&[&vol.rgb, &vol.mask, rays, r, t]) {
+        Kernel::Fused => cpu::project(vol, ids, rays, r, t, n_z, tau),
         Kernel::Slow => Ok(slow::project(vol, &ids, &object_grid_slow(rays, r, t, n_z)?, tau)?.detach()),
     }
 }

@@ -39,9 +39,11 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     c
 }
 
-/// The folder `tests/fixtures/NAME`.
+/// The folder `tests/fixtures/NAME` of the repository (`DPROST_REPO` where the test executable runs away from
+/// the checkout it was built in, as on the GPU check's machine).
 pub fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(name)
+    let repo = std::env::var_os("DPROST_REPO").map(PathBuf::from);
+    repo.unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR"))).join("tests").join("fixtures").join(name)
 }
 
 /// The gradient of the scalar `f(x)` by candle's autograd.

@@ -1,5 +1,5 @@
 //! The object grid as one CPU pass: every ray is rotated once and its N_z points written straight into the
-//! output (f64 arithmetic, rounded once to the tensor's dtype).
+//! output (f64 arithmetic, rounded once to the tensor's dtype); the same op runs its CUDA kernel on a GPU.
 
 use crate::backend::{contiguous as slice, float_dispatch};
 use crate::ops::packed_pose::{pack, ray, steps, PackedPose};
@@ -57,5 +57,16 @@ impl CustomOp2 for FusedGrid {
             self.forward::<T>(slice(s1, l1, "pose")?, slice(s2, l2, "rays")?, hw)
         });
         Ok((out, Shape::from((dims[0], dims[1], dims[2], self.n_z, 3))))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(candle_core::CudaStorage, Shape)> {
+        super::cuda::object_grid(self.n_z, (s1, l1), (s2, l2))
     }
 }

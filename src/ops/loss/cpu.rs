@@ -155,6 +155,20 @@ impl CustomOp3 for PoseGridMatching {
         Ok((out, Shape::from((dims[0], PACKED))))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(candle_core::CudaStorage, Shape)> {
+        let out = super::cuda::grid_matching(self.n_z, (s1, l1), (s2, l2), (s3, l3))?;
+        Ok((out, Shape::from((l3.shape().dims()[0], PACKED))))
+    }
+
     fn bwd(
         &self,
         _pose: &Tensor,

@@ -232,4 +232,26 @@ impl CustomOp3 for PoseProjector {
         });
         Ok((out, shape))
     }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(candle_core::CudaStorage, Shape)> {
+        let dims = l3.shape().dims();
+        let shape = Shape::from((dims[0], dims[1], dims[2], PACKED));
+        let march = super::cuda::March {
+            poses: &self.poses,
+            ids: &self.ids,
+            size: self.size,
+            n_z: self.n_z,
+            tau: self.tau,
+        };
+        Ok((super::cuda::project(&march, (s1, l1), (s2, l2), (s3, l3))?, shape))
+    }
 }

@@ -1,29 +1,45 @@
 //! Which implementation of an op runs on given tensors, and the helpers the fused CPU kernels share.
 //!
 //! Every op with a fused kernel (the method's ops in `ops`, the network's in `nn`) asks [`Kernel::select`]
-//! once and runs either its CustomOp or its plain-op twin, named `*_slow`, which works on any device and is
-//! what the tests pin the fused kernel to. This is the one place that looks at the device.
+//! (or [`Kernel::select_with_cuda`], for the ops that have CUDA kernels) once and runs either its CustomOp or
+//! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
+//! This is the one place that looks at the device.
 
 use candle_core::{bail, CpuStorage, DType, Layout, Tensor, WithDType};
+
+#[cfg(feature = "cuda")]
+pub(crate) mod cuda;
 
 /// The implementation an op runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// The fused CPU kernel (a candle CustomOp, f32 or f64).
-    Cpu,
+    /// The op's fused CustomOp: on the CPU, and on a CUDA device where the op has a CUDA kernel and the build
+    /// has the `cuda` feature (f32 or f64).
+    Fused,
     /// The plain candle ops of the op's `*_slow` twin, on any device and dtype.
     Slow,
 }
 
 impl Kernel {
-    /// The fused CPU kernel when every tensor is on the CPU and all share one dtype, f32 or f64; else the
-    /// plain ops.
+    /// For an op whose fused kernel runs on the CPU only: the fused kernel when every tensor is on the CPU and
+    /// all share one dtype, f32 or f64; else the plain ops.
     pub fn select(tensors: &[&Tensor]) -> Kernel {
+        Self::choose(tensors, false)
+    }
+
+    /// For an op whose fused kernel also has a CUDA version: as [`Kernel::select`], and the fused kernel on a
+    /// CUDA device too when the build has the `cuda` feature.
+    pub fn select_with_cuda(tensors: &[&Tensor]) -> Kernel {
+        Self::choose(tensors, cfg!(feature = "cuda"))
+    }
+
+    fn choose(tensors: &[&Tensor], cuda: bool) -> Kernel {
         let Some(first) = tensors.first() else { return Kernel::Slow };
         let float = matches!(first.dtype(), DType::F32 | DType::F64);
-        let same = tensors.iter().all(|t| t.device().is_cpu() && t.dtype() == first.dtype());
-        if float && same {
-            Kernel::Cpu
+        let same = tensors.iter().all(|t| t.device().same_device(first.device()) && t.dtype() == first.dtype());
+        let device = first.device().is_cpu() || (cuda && first.device().is_cuda());
+        if float && same && device {
+            Kernel::Fused
         } else {
             Kernel::Slow
         }

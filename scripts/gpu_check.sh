@@ -1,0 +1,159 @@
+#!/usr/bin/env bash
+# The GPU check, in two halves.
+#
+#   scripts/gpu_check.sh build [DIR]   on a machine without a GPU (or with one): builds the `--features cuda`
+#                                      binaries — dprost, the test executable, the ops/train_step/train_pipeline
+#                                      benchmarks — stripped into DIR (default target/gpu-check) with what they
+#                                      need to run (this script, the PyTorch baseline, the test fixtures).
+#                                      Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into
+#                                      target/cuda-tools (once) and links against a stand-in for the driver
+#                                      library (scripts/cuda_stub.py); the real libcuda.so.1 is loaded where the
+#                                      driver is.
+#   scripts/gpu_check.sh run [DIR]     on the GPU machine (no Rust toolchain or network needed), from DIR: runs
+#                                      the CUDA tests, times the ops and the training steps at the paper's sizes
+#                                      against the paper's RTX 2080 Ti figures and, when torch is installed,
+#                                      against PyTorch on the same GPU, trains the demo for two minutes on the GPU,
+#                                      and prints one summary table. About ten minutes.
+#
+# The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
+# and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA 13 (found on its own).
+set -euo pipefail
+
+here=$(cd "$(dirname "$0")" && pwd)
+mode=${1:-}
+dir=${2:-}
+
+build() {
+    local root
+    root=$(cd "$here/.." && pwd)
+    dir=${dir:-$root/target/gpu-check}
+    local tools=$root/target/cuda-tools
+    if [ ! -x "$tools/venv/bin/nvcc-ok" ]; then
+        python3 -m venv "$tools/venv"
+        "$tools/venv/bin/pip" install --quiet "nvidia-cuda-nvcc==13.2.*" "nvidia-cuda-runtime==13.2.*" \
+            "nvidia-cuda-cccl==13.2.*" "nvidia-nvvm==13.2.*" "nvidia-cuda-crt==13.2.*" \
+            "nvidia-cuda-nvrtc==13.2.*" "nvidia-cublas==13.*" "nvidia-curand"
+        touch "$tools/venv/bin/nvcc-ok"
+    fi
+    local cu
+    cu=$(echo "$tools"/venv/lib/python3*/site-packages/nvidia/cu13)
+    # The link-time libraries: unversioned names for the CUDA 13 ones, a stand-in for the driver.
+    local link=$tools/link
+    mkdir -p "$link/lib/stubs" "$link/lib64"
+    for lib in cublas cublasLt curand nvrtc; do
+        ln -sf "$(ls "$cu"/lib/lib$lib.so.* | head -1)" "$link/lib64/lib$lib.so"
+    done
+    (cd "$root" && cargo fetch --quiet)
+    local cudarc
+    cudarc=$(ls -d "${CARGO_HOME:-$HOME/.cargo}"/registry/src/*/cudarc-0.19.* | head -1)
+    python3 "$here/cuda_stub.py" "$cudarc/src/driver/sys/mod.rs" "$link/cuda_stub.c" > /dev/null
+    gcc -shared -fPIC -Wl,-soname,libcuda.so.1 -o "$link/lib/stubs/libcuda.so" "$link/cuda_stub.c"
+    export CUDA_HOME=$cu CUDA_PATH=$link PATH=$cu/bin:$PATH CUDA_COMPUTE_CAP=${CUDA_COMPUTE_CAP:-90}
+    cd "$root"
+    cargo build --release --features cuda
+    local tests benches
+    tests=$(cargo test --release --features cuda --no-run --message-format=json 2> /dev/null |
+        python3 -c 'import json,sys; [print(m["executable"]) for m in map(json.loads, sys.stdin) if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "integration"]')
+    benches=$(cargo bench --features cuda --no-run --message-format=json --bench ops --bench train_step --bench train_pipeline 2> /dev/null |
+        python3 -c 'import json,sys; [print(m["target"]["name"], m["executable"]) for m in map(json.loads, sys.stdin) if m.get("reason") == "compiler-artifact" and m.get("executable") and "bench" in m["target"]["kind"]]')
+    rm -rf "$dir"
+    mkdir -p "$dir/bin" "$dir/tests/fixtures"
+    cp target/release/dprost "$dir/bin/dprost"
+    cp "$tests" "$dir/bin/integration"
+    while read -r name exe; do cp "$exe" "$dir/bin/$name"; done <<< "$benches"
+    strip "$dir"/bin/*
+    cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
+    cp -r tests/fixtures/bop_tiny "$dir/tests/fixtures/"
+    cp -r configs data/objects "$dir/" 2> /dev/null || true
+    mkdir -p "$dir/data" && mv "$dir/objects" "$dir/data/objects"
+    echo "built into $dir ($(du -sh "$dir/bin" | cut -f1) of binaries); on the GPU machine: $dir/gpu_check.sh run $dir"
+}
+
+run() {
+    dir=${dir:-$here}
+    cd "$dir"
+    local out=$dir/results
+    mkdir -p "$out"
+    # cuBLAS, cuRAND and NVRTC: a CUDA toolkit's, else those of the installed PyTorch.
+    local torch_libs
+    torch_libs=$(python3 -c 'import os, glob, torch; base = os.path.dirname(os.path.dirname(torch.__file__)); print(":".join(glob.glob(base + "/nvidia/*/lib") + glob.glob(base + "/nvidia/cu13/lib")))' 2> /dev/null || true)
+    export LD_LIBRARY_PATH=${CUDA_HOME:+$CUDA_HOME/lib64:}${torch_libs}:${LD_LIBRARY_PATH:-}
+    export DPROST_REPO=$dir
+    nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+    local status=0
+    echo "== CUDA tests"
+    timeout 300 bin/integration cuda:: --test-threads 1 2>&1 | tee "$out/tests.txt" || status=1
+    echo "== ops at the paper's sizes (fused CUDA kernels vs their plain-op twins on the GPU)"
+    DPROST_BENCH_DEVICE=cuda:0 timeout 240 bin/ops 2>&1 | tee "$out/ops.txt" || status=1
+    echo "== ResNet34 training step"
+    (
+        nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 100 > "$out/memory.txt" &
+        watch=$!
+        DPROST_BENCH_DEVICE=cuda:0 TRAIN_STEP_STOCK=0 TRAIN_STEP_BATCHES=14 timeout 240 bin/train_step 2>&1 | tee "$out/train_step.txt"
+        DPROST_BENCH_DEVICE=cuda:0 timeout 240 bin/train_pipeline 2>&1 | tee "$out/train_pipeline.txt"
+        kill $watch
+    ) || status=1
+    if python3 -c 'import torch; assert torch.cuda.is_available()' 2> /dev/null; then
+        echo "== PyTorch on the same GPU"
+        timeout 240 python3 bench_pytorch_step.py --device cuda --batches 14 2>&1 | tee "$out/pytorch.txt" || status=1
+    fi
+    echo "== two minutes of demo training on the GPU"
+    timeout 300 bin/dprost synth --demo --out data/demo > "$out/synth.txt" 2>&1 || status=1
+    timeout 120 bin/dprost carve --dataset data/demo --all --out data/demo/references > "$out/carve.txt" 2>&1 || status=1
+    timeout -s INT 120 bin/dprost train --config configs/demo.json --set run.dir=runs/gpu-demo --device cuda:0 \
+        > "$out/demo.txt" 2>&1 || true
+    cp runs/gpu-demo/metrics.jsonl "$out/demo_metrics.jsonl" 2> /dev/null || true
+    summary "$out"
+    return $status
+}
+
+summary() {
+    local out=$1
+    python3 - "$out" << 'EOF'
+import re, sys, pathlib
+out = pathlib.Path(sys.argv[1])
+def read(name):
+    p = out / name
+    return p.read_text() if p.exists() else ""
+def median(text, label):
+    m = re.search(re.escape(label) + r"\s+median\s+([\d.]+) ms", text)
+    return float(m.group(1)) if m else None
+ops, step, pipe, torch = read("ops.txt"), read("train_step.txt"), read("train_pipeline.txt"), read("pytorch.txt")
+tests = read("tests.txt")
+rows = [
+    ("CUDA tests", (re.findall(r"test result: .*", tests) or ["not run"])[-1], ""),
+    ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused"), "paper 0.22 ms"),
+    ("projector (fused)", median(ops, "projector forward, fused from the pose (no grid)"), "paper 2.06 ms"),
+    ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"), ""),
+    ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
+    ("cascade step, batch 14", median(pipe, "training step: fwd + loss + bwd + Adam"), ""),
+]
+mem = [int(x) for x in read("memory.txt").split() if x.strip().isdigit()]
+print("\n| check | value | reference |\n|---|--:|---|")
+for name, value, ref in rows:
+    shown = f"{value:.2f} ms" if isinstance(value, float) else (value if value is not None else "missing")
+    print(f"| {name} | {shown} | {ref} |")
+for line in ops.splitlines():
+    if " vs plain ops: " in line:
+        print(f"| {line.split(':')[0]} | {line.split(': ', 1)[1]} | at least 5× |")
+for line in torch.splitlines():
+    if "samples/s" in line:
+        print(f"| PyTorch {line.strip()} | | same GPU |")
+if mem:
+    print(f"| peak GPU memory in the step benchmarks | {max(mem) / 1024:.2f} GiB | below 12 GiB |")
+import json
+metrics = [json.loads(l) for l in read("demo_metrics.jsonl").splitlines() if l.strip()]
+trained = [m for m in metrics if m.get("kind") == "train"]
+if trained:
+    last = trained[-1]
+    print(f"| demo training (2 min) | {last['step']} steps, loss {last['loss']:.4f}, {last['samples_per_s']:.1f} samples/s | |")
+else:
+    print("| demo training (2 min) | no logged step | |")
+EOF
+}
+
+case "$mode" in
+    build) build ;;
+    run) run ;;
+    *) echo "usage: $0 build [DIR] | run [DIR]" >&2; exit 2 ;;
+esac

@@ -1,0 +1,42 @@
+//! Launching dprost's CUDA kernels (`kernels/dprost.cu`, compiled to PTX by `build.rs` when the `cuda`
+//! feature is on): the module, contiguous views of a storage, and launch shapes.
+
+use candle_core::cuda_backend::cudarc::driver::{CudaView, LaunchConfig};
+use candle_core::cuda_backend::{CudaDType, CudaDevice};
+use candle_core::{CudaStorage, DType, Layout};
+
+/// The PTX of `kernels/dprost.cu`.
+const PTX: &str = include_str!(concat!(env!("OUT_DIR"), "/dprost.ptx"));
+
+/// The kernel `name` of the dtype `dtype` (`name_f32` or `name_f64`), loaded once per device.
+pub(crate) fn function(
+    dev: &CudaDevice,
+    name: &str,
+    dtype: DType,
+) -> candle_core::Result<candle_core::cuda_backend::CudaFunc> {
+    let suffix = match dtype {
+        DType::F32 => "f32",
+        DType::F64 => "f64",
+        other => candle_core::bail!("{name}: expected f32 or f64, got {other:?}"),
+    };
+    dev.get_or_load_custom_func(&format!("{name}_{suffix}"), "dprost", PTX)
+}
+
+/// A kernel of dprost's module that has no dtype suffix.
+pub(crate) fn plain_function(dev: &CudaDevice, name: &str) -> candle_core::Result<candle_core::cuda_backend::CudaFunc> {
+    dev.get_or_load_custom_func(name, "dprost", PTX)
+}
+
+/// The contiguous device view of `s` as `T`, or an error naming the argument `what`.
+pub(crate) fn view<'a, T: CudaDType>(s: &'a CudaStorage, l: &Layout, what: &str) -> candle_core::Result<CudaView<'a, T>> {
+    match l.contiguous_offsets() {
+        Some((start, end)) => Ok(s.as_cuda_slice::<T>()?.slice(start..end)),
+        None => candle_core::bail!("{what} must be contiguous"),
+    }
+}
+
+/// One thread per item, in blocks of 128.
+pub(crate) fn launch_for(items: usize) -> LaunchConfig {
+    const BLOCK: u32 = 128;
+    LaunchConfig { grid_dim: ((items as u32).div_ceil(BLOCK).max(1), 1, 1), block_dim: (BLOCK, 1, 1), shared_mem_bytes: 0 }
+}

@@ -1,0 +1,56 @@
+//! The projector on a CUDA device: one thread per ray marching nearest first to the first hit
+//! (`project_*` of `kernels/dprost.cu`), the same arithmetic as the CPU kernel (without its skipping of empty
+//! blocks, which never changes the result).
+
+use crate::backend::cuda::{function, launch_for, view};
+use crate::ops::packed_pose::PackedPose;
+use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
+use candle_core::cuda_backend::{CudaDType, WrapErr};
+use candle_core::{CudaStorage, Layout, WithDType};
+
+/// What the kernel reads besides the tensors: each sample's pose terms and volume, the volume size, N_z, τ.
+pub(super) struct March<'a> {
+    pub poses: &'a [PackedPose],
+    pub ids: &'a [usize],
+    pub size: usize,
+    pub n_z: usize,
+    pub tau: f64,
+}
+
+/// The packed render `[B·H·W·5]` of rgb `[N,3,S,S,S]`, mask `[N,S,S,S]` along rays `[B,H,W,3]`.
+pub(super) fn project(
+    m: &March,
+    rgb: (&CudaStorage, &Layout),
+    mask: (&CudaStorage, &Layout),
+    rays: (&CudaStorage, &Layout),
+) -> candle_core::Result<CudaStorage> {
+    match rays.0.dtype() {
+        candle_core::DType::F32 => run::<f32>(m, rgb, mask, rays),
+        _ => run::<f64>(m, rgb, mask, rays),
+    }
+}
+
+fn run<T: CudaDType + DeviceRepr + WithDType>(
+    m: &March,
+    rgb: (&CudaStorage, &Layout),
+    mask: (&CudaStorage, &Layout),
+    rays: (&CudaStorage, &Layout),
+) -> candle_core::Result<CudaStorage> {
+    let dev = &rays.0.device;
+    let dims = rays.1.shape().dims();
+    let (n, hw) = (dims[0] * dims[1] * dims[2], dims[1] * dims[2]);
+    let terms: Vec<f64> = m.poses.iter().flat_map(|p| p.r.iter().chain(&p.t_obj).copied().chain([p.dist])).collect();
+    let ids: Vec<u32> = m.ids.iter().map(|&i| i as u32).collect();
+    let (terms, ids) = (dev.clone_htod(&terms)?, dev.clone_htod(&ids)?);
+    let (c, k, d) = (view::<T>(rgb.0, rgb.1, "rgb")?, view::<T>(mask.0, mask.1, "mask")?, view::<T>(rays.0, rays.1, "rays")?);
+    // SAFETY: every element is written by the kernel.
+    let out = unsafe { dev.alloc::<T>(n * 5)? };
+    let func = function(dev, "project", T::DTYPE)?;
+    let (rays_n, hw, n_z, size) = (n as i64, hw as i64, m.n_z as i32, m.size as i32);
+    let mut builder = func.builder();
+    builder.arg(&c).arg(&k).arg(&d).arg(&terms).arg(&ids).arg(&out);
+    builder.arg(&rays_n).arg(&hw).arg(&n_z).arg(&size).arg(&m.tau);
+    // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
+    unsafe { builder.launch(launch_for(n)) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}

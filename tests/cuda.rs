@@ -1,0 +1,228 @@
+//! The CUDA kernels against the CPU kernels on the same inputs (values and gradients, f32, within 1e-5
+//! relative), including rays that miss, a pose behind the camera and a box across the image edge; the cascade's
+//! training step (candle's CUDA layers and their backward, Adam on the device) against the CPU's; and the first
+//! losses of a seeded training run. Every test is skipped, saying why, where no GPU is present or the build has
+//! no `cuda` feature.
+
+use crate::support::{self, values};
+
+use candle_core::{DType, Device, Tensor, Var};
+use dprost::ops::grid::{object_grid, rays};
+use dprost::ops::loss::grid_matching;
+use dprost::ops::projector::{project, VolumeStack, DEFAULT_TAU};
+use dprost::run::run_dir::{MetricsRecord, RunDir};
+use dprost::train::{train, TrainOptions};
+use nalgebra::{Rotation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The first GPU, or `None` (after saying why) when there is none to test on.
+fn gpu() -> Option<Device> {
+    match Device::new_cuda(0) {
+        Ok(device) => Some(device),
+        Err(e) => {
+            eprintln!("skipped: no CUDA device ({e})");
+            None
+        }
+    }
+}
+
+/// Asserts |a − b| ≤ 1e-5·max(1, |b|) element-wise.
+fn assert_close(a: &[f64], b: &[f64], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "{what}[{i}]: {x} on the GPU, {y} on the CPU");
+    }
+}
+
+/// Random poses for `b` samples looking at the unit sphere, the last one behind the camera, with crops whose
+/// principal points put some boxes across the image edge: (K_crop, R, t), f32.
+fn scene(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Tensor, Tensor) {
+    let (mut k, mut r, mut t) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..b {
+        let axis = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let rot = Rotation3::from_scaled_axis(axis * 2.0).into_inner();
+        r.extend(rot.transpose().as_slice().iter().map(|&v| v as f32));
+        let z = if i + 1 == b { -6.0 } else { rng.random_range(5.0..8.0) };
+        let tv = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), z];
+        t.extend(tv.map(|v| v as f32));
+        let f = 0.45 * size as f64 * z.abs();
+        let shift = if i % 2 == 0 { 0.0 } else { 0.6 * size as f64 };
+        let c = size as f64 / 2.0 + shift;
+        k.extend([f, 0.0, c, 0.0, f, c, 0.0, 0.0, 1.0].map(|v| v as f32));
+    }
+    let dev = &Device::Cpu;
+    (
+        Tensor::from_vec(k, (b, 3, 3), dev).unwrap(),
+        Tensor::from_vec(r, (b, 3, 3), dev).unwrap(),
+        Tensor::from_vec(t, (b, 3), dev).unwrap(),
+    )
+}
+
+/// Two soft balls of random colours.
+fn volumes(rng: &mut ChaCha8Rng, s: usize) -> VolumeStack {
+    let c = |i: usize| -1.0 + (2 * i + 1) as f32 / s as f32;
+    let mut mask = Vec::new();
+    for v in 0..2 {
+        for z in 0..s {
+            for y in 0..s {
+                for x in 0..s {
+                    let r = (c(x).powi(2) + c(y).powi(2) + c(z).powi(2)).sqrt();
+                    mask.push(1.0 / (1.0 + ((r - 0.5 - 0.2 * v as f32) * 12.0).exp()));
+                }
+            }
+        }
+    }
+    let rgb: Vec<f32> = (0..2 * 3 * s * s * s).map(|_| rng.random_range(0.0..1.0)).collect();
+    let dev = &Device::Cpu;
+    VolumeStack::new(
+        Tensor::from_vec(rgb, (2, 3, s, s, s), dev).unwrap(),
+        Tensor::from_vec(mask, (2, s, s, s), dev).unwrap(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn object_grid_on_the_gpu_equals_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(70);
+    let (k, r, t) = scene(&mut rng, 4, 16);
+    let on = |d: &Device| {
+        let d_rays = rays(&k.to_device(d).unwrap(), 16).unwrap();
+        values(&object_grid(&d_rays, &r.to_device(d).unwrap(), &t.to_device(d).unwrap(), 12).unwrap())
+    };
+    assert_close(&on(&gpu), &on(&Device::Cpu), "object grid");
+}
+
+#[test]
+fn projector_on_the_gpu_equals_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(71);
+    let (k, r, t) = scene(&mut rng, 5, 24);
+    let vol = volumes(&mut rng, 20);
+    let index = Tensor::new(&[0u32, 1, 1, 0, 1], &Device::Cpu).unwrap();
+    let on = |d: &Device| {
+        let v = VolumeStack::new(vol.rgb.to_device(d).unwrap(), vol.mask.to_device(d).unwrap()).unwrap();
+        let d_rays = rays(&k.to_device(d).unwrap(), 24).unwrap();
+        let out = project(
+            &v,
+            &index.to_device(d).unwrap(),
+            &d_rays,
+            &r.to_device(d).unwrap(),
+            &t.to_device(d).unwrap(),
+            32,
+            DEFAULT_TAU,
+        )
+        .unwrap();
+        (values(&out.rgb), values(&out.hit), values(&out.depth_index))
+    };
+    let (gpu_out, cpu_out) = (on(&gpu), on(&Device::Cpu));
+    let hits = cpu_out.1.iter().filter(|&&h| h > 0.5).count();
+    assert!(hits > 100 && hits < cpu_out.1.len() - 100, "a mix of hits ({hits}) and misses");
+    assert_eq!(gpu_out.2, cpu_out.2, "hit samples");
+    assert_close(&gpu_out.0, &cpu_out.0, "render");
+    assert_eq!(gpu_out.1, cpu_out.1, "hits");
+}
+
+#[test]
+fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(72);
+    let (k, r, t) = scene(&mut rng, 4, 16);
+    let (_, r_gt, t_gt) = scene(&mut rng, 4, 16);
+    let on = |d: &Device| {
+        let to = |x: &Tensor| x.to_device(d).unwrap();
+        let (rv, tv) = (Var::from_tensor(&to(&r)).unwrap(), Var::from_tensor(&to(&t)).unwrap());
+        let d_rays = rays(&to(&k), 16).unwrap();
+        let gm = grid_matching(&d_rays, rv.as_tensor(), tv.as_tensor(), &to(&r_gt), &to(&t_gt), 24).unwrap();
+        let weights = Tensor::new(&[0.5f32, -1.0, 2.0, 1.5], d).unwrap();
+        let grads = (&gm * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
+        (values(&gm), grad(&rv), grad(&tv))
+    };
+    let (g, c) = (on(&gpu), on(&Device::Cpu));
+    assert_close(&g.0, &c.0, "GM");
+    assert_close(&g.1, &c.1, "dGM/dR");
+    assert_close(&g.2, &c.2, "dGM/dt");
+}
+
+#[test]
+fn training_steps_on_the_gpu_log_the_cpus_losses() {
+    let Some(_gpu) = gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = support::tiny_train_config();
+    config.data.objects = vec![1];
+    config.run.log_every = 1;
+    config.run.seed = 5;
+    let losses = |device: &str| {
+        let mut c = config.clone();
+        c.run.device = device.to_string();
+        let run = RunDir::create(&dir.path().join(device.replace(':', "-")), &c).unwrap();
+        train(&c, &run, false, &TrainOptions { max_steps: Some(3), ..TrainOptions::default() }).unwrap();
+        run.read_metrics()
+            .unwrap()
+            .into_iter()
+            .filter_map(|m| match m {
+                MetricsRecord::Train { loss, .. } => Some(loss),
+                _ => None,
+            })
+            .collect::<Vec<f64>>()
+    };
+    let (on_gpu, on_cpu) = (losses("cuda:0"), losses("cpu"));
+    assert_eq!(on_gpu.len(), 3);
+    for (g, c) in on_gpu.iter().zip(&on_cpu) {
+        assert!((g - c).abs() <= 1e-4 * c.abs(), "loss {g} on the GPU, {c} on the CPU");
+    }
+}
+
+#[test]
+fn gpu_tensors_keep_their_dtype_through_the_ops() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(73);
+    let (k, r, t) = scene(&mut rng, 2, 8);
+    let d_rays = rays(&k.to_device(&gpu).unwrap(), 8).unwrap();
+    let grid = object_grid(&d_rays, &r.to_device(&gpu).unwrap(), &t.to_device(&gpu).unwrap(), 4).unwrap();
+    assert_eq!(grid.dtype(), DType::F32);
+    assert!(grid.device().is_cuda());
+}
+
+#[test]
+fn resnet_gradients_on_the_gpu_match_the_cpu() {
+    use candle_core::ModuleT;
+    use candle_nn::{VarBuilder, VarMap};
+    use dprost::nn::conv::ConvImpl;
+    use dprost::nn::refiner::StageNet;
+    use dprost::nn::resnet::{ResNetConfig, Stem};
+    let Some(gpu) = gpu() else { return };
+    let config = ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused };
+    let cpu_vars = VarMap::new();
+    let cpu_net = StageNet::new(VarBuilder::from_varmap(&cpu_vars, DType::F32, &Device::Cpu), &config).unwrap();
+    let gpu_vars = VarMap::new();
+    let gpu_net = StageNet::new(VarBuilder::from_varmap(&gpu_vars, DType::F32, &gpu), &config).unwrap();
+    let mut names: Vec<String> = cpu_vars.data().lock().unwrap().keys().cloned().collect();
+    names.sort();
+    for name in &names {
+        let value = cpu_vars.data().lock().unwrap()[name].as_tensor().clone();
+        let noisy = (&value + Tensor::randn(0f32, 0.01, value.dims(), &Device::Cpu).unwrap()).unwrap();
+        cpu_vars.data().lock().unwrap()[name].set(&noisy).unwrap();
+        gpu_vars.data().lock().unwrap()[name].set(&noisy.to_device(&gpu).unwrap()).unwrap();
+    }
+    let x = Tensor::rand(0f32, 1f32, (3, 6, 32, 32), &Device::Cpu).unwrap();
+    let step = |net: &StageNet, vars: &VarMap, d: &Device| {
+        let (rot, trans) = net.forward_t(&x.to_device(d).unwrap(), true).unwrap();
+        let loss = (rot.sqr().unwrap().sum_all().unwrap() + trans.sqr().unwrap().sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let data = vars.data().lock().unwrap();
+        names
+            .iter()
+            .filter(|n| !n.contains("running_"))
+            .map(|n| values(grads.get(data[n].as_tensor()).expect("gradient")))
+            .collect::<Vec<_>>()
+    };
+    let (g, c) = (step(&gpu_net, &gpu_vars, &gpu), step(&cpu_net, &cpu_vars, &Device::Cpu));
+    for ((name, g), c) in names.iter().filter(|n| !n.contains("running_")).zip(&g).zip(&c) {
+        let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
+        let worst = g.iter().zip(c).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(worst <= 1e-3 * scale, "{name}: gradients differ by {worst} (scale {scale})");
+    }
+}
