@@ -3,8 +3,9 @@
 #
 #   scripts/gpu_check.sh build [DIR]   on a machine without a GPU (or with one): builds the `--features cuda`
 #                                      binaries — dprost, the test executable, the ops/train_step/train_pipeline
-#                                      benchmarks — stripped into DIR (default target/gpu-check) with what they
-#                                      need to run (this script, the PyTorch baseline, the test fixtures).
+#                                      benchmarks — stripped, as one xz archive, into DIR (default
+#                                      target/gpu-check, about 15 MB) with what they need to run (this script,
+#                                      the PyTorch baseline, the test fixtures, the configs).
 #                                      Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into
 #                                      target/cuda-tools (once) and links against a stand-in for the driver
 #                                      library (scripts/cuda_stub.py); the real libcuda.so.1 is loaded where the
@@ -40,7 +41,7 @@ build() {
     # The link-time libraries: unversioned names for the CUDA 13 ones, a stand-in for the driver.
     local link=$tools/link
     mkdir -p "$link/lib/stubs" "$link/lib64"
-    for lib in cublas cublasLt curand nvrtc; do
+    for lib in cublas cublasLt curand nvrtc cudart; do
         ln -sf "$(ls "$cu"/lib/lib$lib.so.* | head -1)" "$link/lib64/lib$lib.so"
     done
     (cd "$root" && cargo fetch --quiet)
@@ -62,16 +63,20 @@ build() {
     cp "$tests" "$dir/bin/integration"
     while read -r name exe; do cp "$exe" "$dir/bin/$name"; done <<< "$benches"
     strip "$dir"/bin/*
+    # Each executable embeds candle's PTX (about 50 MB); one xz stream stores it once (about 10 MB in all).
+    tar -C "$dir" -cf - bin | xz -T0 -6 --lzma2=dict=192MiB > "$dir/bin.tar.xz"
+    rm -rf "$dir/bin"
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
     cp -r tests/fixtures/bop_tiny "$dir/tests/fixtures/"
     cp -r configs data/objects "$dir/" 2> /dev/null || true
     mkdir -p "$dir/data" && mv "$dir/objects" "$dir/data/objects"
-    echo "built into $dir ($(du -sh "$dir/bin" | cut -f1) of binaries); on the GPU machine: $dir/gpu_check.sh run $dir"
+    echo "built into $dir ($(du -sh "$dir" | cut -f1) in all); on the GPU machine: $dir/gpu_check.sh run $dir"
 }
 
 run() {
     dir=${dir:-$here}
     cd "$dir"
+    [ -d bin ] || python3 -c 'import tarfile; tarfile.open("bin.tar.xz").extractall()'
     local out=$dir/results
     mkdir -p "$out"
     # cuBLAS, cuRAND and NVRTC: a CUDA toolkit's, else those of the installed PyTorch.

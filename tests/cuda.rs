@@ -43,7 +43,7 @@ fn scene(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Tensor, Tensor
         let axis = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
         let rot = Rotation3::from_scaled_axis(axis * 2.0).into_inner();
         r.extend(rot.transpose().as_slice().iter().map(|&v| v as f32));
-        let z = if i + 1 == b { -6.0 } else { rng.random_range(5.0..8.0) };
+        let z: f64 = if i + 1 == b { -6.0 } else { rng.random_range(5.0..8.0) };
         let tv = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), z];
         t.extend(tv.map(|v| v as f32));
         let f = 0.45 * size as f64 * z.abs();
@@ -188,7 +188,6 @@ fn gpu_tensors_keep_their_dtype_through_the_ops() {
 
 #[test]
 fn resnet_gradients_on_the_gpu_match_the_cpu() {
-    use candle_core::ModuleT;
     use candle_nn::{VarBuilder, VarMap};
     use dprost::nn::conv::ConvImpl;
     use dprost::nn::refiner::StageNet;

@@ -2,29 +2,22 @@
 //! feature is on): the module, contiguous views of a storage, and launch shapes.
 
 use candle_core::cuda_backend::cudarc::driver::{CudaView, LaunchConfig};
-use candle_core::cuda_backend::{CudaDType, CudaDevice};
+use candle_core::cuda_backend::CudaDType;
 use candle_core::{CudaStorage, DType, Layout};
 
 /// The PTX of `kernels/dprost.cu`.
-const PTX: &str = include_str!(concat!(env!("OUT_DIR"), "/dprost.ptx"));
+pub(crate) const PTX: &str = include_str!(concat!(env!("OUT_DIR"), "/dprost.ptx"));
 
-/// The kernel `name` of the dtype `dtype` (`name_f32` or `name_f64`), loaded once per device.
-pub(crate) fn function(
-    dev: &CudaDevice,
-    name: &str,
-    dtype: DType,
-) -> candle_core::Result<candle_core::cuda_backend::CudaFunc> {
-    let suffix = match dtype {
-        DType::F32 => "f32",
-        DType::F64 => "f64",
+/// The module name the PTX is loaded under (once per device).
+pub(crate) const MODULE: &str = "dprost";
+
+/// The name of kernel `name` for tensors of `dtype`: `name_f32` or `name_f64`.
+pub(crate) fn kernel_name(name: &str, dtype: DType) -> candle_core::Result<String> {
+    match dtype {
+        DType::F32 => Ok(format!("{name}_f32")),
+        DType::F64 => Ok(format!("{name}_f64")),
         other => candle_core::bail!("{name}: expected f32 or f64, got {other:?}"),
-    };
-    dev.get_or_load_custom_func(&format!("{name}_{suffix}"), "dprost", PTX)
-}
-
-/// A kernel of dprost's module that has no dtype suffix.
-pub(crate) fn plain_function(dev: &CudaDevice, name: &str) -> candle_core::Result<candle_core::cuda_backend::CudaFunc> {
-    dev.get_or_load_custom_func(name, "dprost", PTX)
+    }
 }
 
 /// The contiguous device view of `s` as `T`, or an error naming the argument `what`.

@@ -23,7 +23,12 @@ pub fn device(spec: crate::config::DeviceSpec) -> Result<Device> {
     match spec {
         crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
         crate::config::DeviceSpec::Cuda(n) => Device::new_cuda(n).map_err(|e| {
-            Error::config("run.device", format!("cuda:{n}: {e} (CUDA needs a build with --features cuda)"))
+            let hint = if cfg!(feature = "cuda") {
+                "no usable NVIDIA GPU or driver"
+            } else {
+                "CUDA needs a build with --features cuda"
+            };
+            Error::config("run.device", format!("cuda:{n}: {e} ({hint})"))
         }),
     }
 }

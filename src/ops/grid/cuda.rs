@@ -1,9 +1,10 @@
 //! The object grid on a CUDA device: one thread per ray writing its N_z points (`object_grid_*` of
 //! `kernels/dprost.cu`), the same arithmetic as the CPU pass.
 
-use crate::backend::cuda::{function, launch_for, view};
+use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
+use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, Layout, Shape, WithDType};
 
 /// The grid `[B,H,W,N_z,3]` of packed poses `[B,12]` on rays `[B,H,W,3]`.
@@ -32,7 +33,7 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let n = dims[0] * dims[1] * dims[2];
     // SAFETY: every element is written by the kernel.
     let out = unsafe { dev.alloc::<T>(n * n_z * 3)? };
-    let func = function(dev, "object_grid", T::DTYPE)?;
+    let func = dev.get_or_load_custom_func(&kernel_name("object_grid", T::DTYPE)?, MODULE, PTX)?;
     let (rays_n, hw, n_z) = (n as i64, (dims[1] * dims[2]) as i64, n_z as i32);
     let mut builder = func.builder();
     builder.arg(&p).arg(&d).arg(&out).arg(&rays_n).arg(&hw).arg(&n_z);

@@ -2,9 +2,10 @@
 //! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), and each sample's
 //! sums, value and pose gradient (`gm_finish_*`).
 
-use crate::backend::cuda::{function, launch_for, plain_function, view};
+use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
+use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, Layout, WithDType};
 
 /// Per-ray and per-row terms of the loss: Σ‖e‖, U (3), N₁ (9), N₂ (9).
@@ -38,16 +39,16 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         unsafe { (dev.alloc::<f64>(b * h * w * TERMS)?, dev.alloc::<f64>(b * h * TERMS)?, dev.alloc::<T>(b * 13)?) };
     let (rays_n, hw, width, rows_n, b_n, height) = ((b * h * w) as i64, (h * w) as i64, w as i64, (b * h) as i64, b as i64, h as i64);
     let (nz, points) = (n_z as i32, (h * w * n_z) as f64);
-    let per_ray = function(dev, "gm_rays", T::DTYPE)?;
+    let per_ray = dev.get_or_load_custom_func(&kernel_name("gm_rays", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = per_ray.builder();
     builder.arg(&p).arg(&g).arg(&d).arg(&terms).arg(&rays_n).arg(&hw).arg(&nz);
     // SAFETY (the three launches): the arguments match the kernels' signatures and the buffers their sizes.
     unsafe { builder.launch(launch_for(b * h * w)) }.w()?;
-    let per_row = plain_function(dev, "gm_rows")?;
+    let per_row = dev.get_or_load_custom_func("gm_rows", MODULE, PTX)?;
     let mut builder = per_row.builder();
     builder.arg(&terms).arg(&rows).arg(&rows_n).arg(&width);
     unsafe { builder.launch(launch_for(b * h)) }.w()?;
-    let finish = function(dev, "gm_finish", T::DTYPE)?;
+    let finish = dev.get_or_load_custom_func(&kernel_name("gm_finish", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = finish.builder();
     builder.arg(&p).arg(&rows).arg(&out).arg(&b_n).arg(&height).arg(&points);
     unsafe { builder.launch(launch_for(b)) }.w()?;

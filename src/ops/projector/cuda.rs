@@ -2,10 +2,11 @@
 //! (`project_*` of `kernels/dprost.cu`), the same arithmetic as the CPU kernel (without its skipping of empty
 //! blocks, which never changes the result).
 
-use crate::backend::cuda::{function, launch_for, view};
+use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use crate::ops::packed_pose::PackedPose;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
+use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, Layout, WithDType};
 
 /// What the kernel reads besides the tensors: each sample's pose terms and volume, the volume size, N_z, τ.
@@ -45,7 +46,7 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let (c, k, d) = (view::<T>(rgb.0, rgb.1, "rgb")?, view::<T>(mask.0, mask.1, "mask")?, view::<T>(rays.0, rays.1, "rays")?);
     // SAFETY: every element is written by the kernel.
     let out = unsafe { dev.alloc::<T>(n * 5)? };
-    let func = function(dev, "project", T::DTYPE)?;
+    let func = dev.get_or_load_custom_func(&kernel_name("project", T::DTYPE)?, MODULE, PTX)?;
     let (rays_n, hw, n_z, size) = (n as i64, hw as i64, m.n_z as i32, m.size as i32);
     let mut builder = func.builder();
     builder.arg(&c).arg(&k).arg(&d).arg(&terms).arg(&ids).arg(&out);
