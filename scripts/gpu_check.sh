@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# The GPU check, in two halves.
+# The GPU check, in two halves, and the environment of a `--features cuda` build.
 #
+#   eval "$(scripts/gpu_check.sh env)"  sets up (once) and exports what `cargo build --features cuda` needs
+#                                      on a machine without the CUDA toolkit or driver; executables built so
+#                                      also run there (every CUDA call answers "no device").
 #   scripts/gpu_check.sh build [DIR]   on a machine without a GPU (or with one): builds the `--features cuda`
 #                                      binaries — dprost, the test executable, the ops/train_step/train_pipeline
 #                                      benchmarks — stripped, as one xz archive, into DIR (default
@@ -24,32 +27,40 @@ here=$(cd "$(dirname "$0")" && pwd)
 mode=${1:-}
 dir=${2:-}
 
-build() {
-    local root
+# Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into target/cuda-tools (once), makes the link-time
+# libraries (unversioned names, a stand-in for the driver) and exports what cargo and cudarc read.
+tools() {
+    local root tools cu link cudarc
     root=$(cd "$here/.." && pwd)
-    dir=${dir:-$root/target/gpu-check}
-    local tools=$root/target/cuda-tools
-    if [ ! -x "$tools/venv/bin/nvcc-ok" ]; then
+    tools=$root/target/cuda-tools
+    if [ ! -e "$tools/venv/ok" ]; then
         python3 -m venv "$tools/venv"
         "$tools/venv/bin/pip" install --quiet "nvidia-cuda-nvcc==13.2.*" "nvidia-cuda-runtime==13.2.*" \
             "nvidia-cuda-cccl==13.2.*" "nvidia-nvvm==13.2.*" "nvidia-cuda-crt==13.2.*" \
             "nvidia-cuda-nvrtc==13.2.*" "nvidia-cublas==13.*" "nvidia-curand"
-        touch "$tools/venv/bin/nvcc-ok"
+        touch "$tools/venv/ok"
     fi
-    local cu
     cu=$(echo "$tools"/venv/lib/python3*/site-packages/nvidia/cu13)
-    # The link-time libraries: unversioned names for the CUDA 13 ones, a stand-in for the driver.
-    local link=$tools/link
-    mkdir -p "$link/lib/stubs" "$link/lib64"
+    link=$tools/link
+    mkdir -p "$link/lib/stubs" "$link/lib64" "$tools/runtime"
     for lib in cublas cublasLt curand nvrtc cudart; do
         ln -sf "$(ls "$cu"/lib/lib$lib.so.* | head -1)" "$link/lib64/lib$lib.so"
     done
     (cd "$root" && cargo fetch --quiet)
-    local cudarc
     cudarc=$(ls -d "${CARGO_HOME:-$HOME/.cargo}"/registry/src/*/cudarc-0.19.* | head -1)
     python3 "$here/cuda_stub.py" "$cudarc/src/driver/sys/mod.rs" "$link/cuda_stub.c" > /dev/null
     gcc -shared -fPIC -Wl,-soname,libcuda.so.1 -o "$link/lib/stubs/libcuda.so" "$link/cuda_stub.c"
+    ln -sf "$link/lib/stubs/libcuda.so" "$tools/runtime/libcuda.so.1"
     export CUDA_HOME=$cu CUDA_PATH=$link PATH=$cu/bin:$PATH CUDA_COMPUTE_CAP=${CUDA_COMPUTE_CAP:-90}
+    # Where no driver is, the stand-in answers every CUDA call with "no device" (the CUDA tests skip).
+    export GPU_CHECK_LD_LIBRARY_PATH=$tools/runtime:$cu/lib
+}
+
+build() {
+    local root
+    root=$(cd "$here/.." && pwd)
+    dir=${dir:-$root/target/gpu-check}
+    tools
     cd "$root"
     cargo build --release --features cuda
     local tests benches
@@ -158,7 +169,12 @@ EOF
 }
 
 case "$mode" in
+    env)
+        tools > /dev/null
+        echo "export CUDA_HOME=$CUDA_HOME CUDA_PATH=$CUDA_PATH PATH=$PATH CUDA_COMPUTE_CAP=$CUDA_COMPUTE_CAP"
+        echo "export LD_LIBRARY_PATH=$GPU_CHECK_LD_LIBRARY_PATH:\${LD_LIBRARY_PATH:-}"
+        ;;
     build) build ;;
     run) run ;;
-    *) echo "usage: $0 build [DIR] | run [DIR]" >&2; exit 2 ;;
+    *) echo "usage: $0 env | build [DIR] | run [DIR]" >&2; exit 2 ;;
 esac
