@@ -30,6 +30,13 @@ impl Kernel {
     }
 }
 
+/// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device: x·0 is 0
+/// for every finite x and NaN otherwise, and so is their sum.
+pub fn all_finite(t: &Tensor) -> crate::Result<bool> {
+    let zeros = t.affine(0.0, 0.0)?.to_dtype(DType::F64)?;
+    Ok(zeros.sum_all()?.to_scalar::<f64>()? == 0.0)
+}
+
 /// The contiguous slice of a CPU storage, or an error naming the argument (`what`).
 pub(crate) fn contiguous<'a, T: WithDType>(
     s: &'a CpuStorage,

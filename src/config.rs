@@ -4,12 +4,28 @@
 //!
 //! Every level rejects unknown keys, naming the full dotted path of the key.
 
+mod limits;
+
 use crate::bop::GtBox;
 use crate::error::{Error, Result};
 use crate::nn::resnet::Stem;
 use crate::util::hash::fnv1a64;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+pub use limits::{estimate_step_bytes, BatchKind};
+
+/// The keys that may change when a run continues: they change how it runs or logs, not its result.
+pub const RESULT_NEUTRAL_KEYS: [&str; 7] = [
+    "run.device",
+    "run.workers",
+    "run.prefetch",
+    "run.dir",
+    "run.log_every",
+    "run.checkpoint_every_steps",
+    "validation.test_split",
+];
 
 /// The whole training configuration.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -71,6 +87,9 @@ pub struct SplitConfig {
     pub root: Option<PathBuf>,
     /// Image lists restricting the split to the images they name; empty = all images of the split.
     pub lists: Vec<ImageList>,
+    /// Whether list entries naming a frame the split lacks are skipped with a warning (else an error).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub allow_missing_frames: bool,
 }
 
 /// An image-list file: lines `SS/IIIIII` (scene, 1-based frame) or plain 0-based image ids of `scene`.
@@ -226,8 +245,8 @@ impl Default for DataConfig {
             root: PathBuf::from("data/lm"),
             reference_dir: PathBuf::from("references/lm"),
             objects: Vec::new(),
-            real: SplitConfig { split: "train".into(), root: None, lists: Vec::new() },
-            pbr: SplitConfig { split: "train_pbr".into(), root: None, lists: Vec::new() },
+            real: SplitConfig { split: "train".into(), ..SplitConfig::default() },
+            pbr: SplitConfig { split: "train_pbr".into(), ..SplitConfig::default() },
             n_real: 7,
             n_pbr: 7,
             min_visib_fract: 0.0,
@@ -325,16 +344,14 @@ impl DeviceSpec {
 
 impl TrainConfig {
     /// Reads a config file, applies `overrides` ("key.path=value"), resolves relative paths against the
-    /// file's folder and validates the result.
+    /// file's folder (`run.dir` against the working folder), makes them absolute and validates the result.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
         let mut value: serde_json::Value = crate::util::fs::read_json(path)?;
         for o in overrides {
             apply_override(&mut value, o)?;
         }
         let mut config = Self::from_value(value, &path.display().to_string())?;
-        if let Some(base) = path.parent() {
-            config.resolve_paths(base);
-        }
+        config.resolve_paths(path.parent().unwrap_or(Path::new("")))?;
         config.validate()?;
         Ok(config)
     }
@@ -348,11 +365,42 @@ impl TrainConfig {
         })
     }
 
-    /// Makes every relative path of the config relative to `base` (the config file's folder).
-    pub fn resolve_paths(&mut self, base: &Path) {
-        let fix = |p: &mut PathBuf| {
-            if p.is_relative() && !p.as_os_str().is_empty() {
-                *p = base.join(&*p);
+    /// Resolves every relative data path of the config against `base` (the config file's folder) and
+    /// `run.dir` against the working folder, all made absolute, so that the stored config works from any
+    /// folder.
+    pub fn resolve_paths(&mut self, base: &Path) -> Result<()> {
+        let base = crate::util::fs::absolute(base)?;
+        self.map_data_paths(&mut |p| if p.is_relative() { base.join(p) } else { p.to_path_buf() });
+        self.with_absolute_paths_in_place()
+    }
+
+    /// The config with every path made absolute against the working folder.
+    pub fn with_absolute_paths(&self) -> Result<Self> {
+        let mut c = self.clone();
+        c.with_absolute_paths_in_place()?;
+        Ok(c)
+    }
+
+    fn with_absolute_paths_in_place(&mut self) -> Result<()> {
+        let mut failed = None;
+        let mut absolute = |p: &Path| {
+            crate::util::fs::absolute(p).unwrap_or_else(|e| {
+                failed = Some(e);
+                p.to_path_buf()
+            })
+        };
+        self.map_data_paths(&mut absolute);
+        if let Some(dir) = self.run.dir.as_mut() {
+            *dir = absolute(dir);
+        }
+        failed.map_or(Ok(()), Err)
+    }
+
+    /// Applies `f` to every non-empty data path of the config (dataset roots, references, lists, weights).
+    fn map_data_paths(&mut self, f: &mut dyn FnMut(&Path) -> PathBuf) {
+        let mut fix = |p: &mut PathBuf| {
+            if !p.as_os_str().is_empty() {
+                *p = f(p);
             }
         };
         fix(&mut self.data.root);
@@ -464,7 +512,7 @@ impl TrainConfig {
             return bad("run.log_every", "must be at least 1".into());
         }
         DeviceSpec::parse(&r.device, "config key `run.device`")?;
-        Ok(())
+        limits::check(self)
     }
 
     /// The device the config names.
@@ -482,16 +530,62 @@ impl TrainConfig {
         serde_json::to_string_pretty(self).unwrap_or_default()
     }
 
-    /// A hash of everything that determines the training result: the config less the device, the
-    /// data-loading thread settings and the final test split (which do not change results).
+    /// A hash of everything that determines the training result: the config with the
+    /// [`RESULT_NEUTRAL_KEYS`] (device, threads, run folder, logging and checkpoint frequency, final test
+    /// split) set to fixed values.
     pub fn result_hash(&self) -> String {
+        let text = serde_json::to_string(&self.neutralised()).unwrap_or_default();
+        format!("{:016x}", fnv1a64(text.as_bytes()))
+    }
+
+    /// The config with every key of [`RESULT_NEUTRAL_KEYS`] at a fixed value.
+    fn neutralised(&self) -> TrainConfig {
         let mut c = self.clone();
+        let defaults = RunConfig::default();
         c.run.device = String::new();
         c.run.workers = 0;
         c.run.prefetch = 1;
         c.run.dir = None;
+        c.run.log_every = defaults.log_every;
+        c.run.checkpoint_every_steps = defaults.checkpoint_every_steps;
         c.validation.test_split = None;
-        format!("{:016x}", fnv1a64(serde_json::to_string(&c).unwrap_or_default().as_bytes()))
+        c
+    }
+
+    /// Every key that changes the result, as dotted key → JSON value.
+    fn result_keys(&self) -> BTreeMap<String, serde_json::Value> {
+        let mut keys = BTreeMap::new();
+        flatten("", &serde_json::to_value(self.neutralised()).unwrap_or_default(), &mut keys);
+        keys
+    }
+
+    /// The keys that change the result and differ between `self` and `other`, each as
+    /// "key: self's value → other's value", in key order.
+    pub fn result_diff(&self, other: &TrainConfig) -> Vec<String> {
+        let (a, b) = (self.result_keys(), other.result_keys());
+        let none = serde_json::Value::Null;
+        let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+        keys.sort();
+        keys.dedup();
+        keys.into_iter()
+            .filter(|k| a.get(*k) != b.get(*k))
+            .map(|k| format!("{k}: {} → {}", a.get(k).unwrap_or(&none), b.get(k).unwrap_or(&none)))
+            .collect()
+    }
+}
+
+/// Adds every leaf of `value` to `out` under its dotted key (arrays are leaves).
+fn flatten(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, serde_json::Value>) {
+    match value {
+        serde_json::Value::Object(map) => {
+            for (k, v) in map {
+                let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                flatten(&key, v, out);
+            }
+        }
+        leaf => {
+            out.insert(prefix.to_string(), leaf.clone());
+        }
     }
 }
 

@@ -63,9 +63,44 @@ pub enum Error {
         /// What was found and what was expected.
         msg: String,
     },
+    /// A value in a training step is NaN or infinite (an input, a loss, a gradient or an updated weight):
+    /// the run stops, keeping its last good checkpoint.
+    #[error("{context}: {msg}")]
+    NonFinite {
+        /// The step and the samples of its batch.
+        context: String,
+        /// Which value and what was found.
+        msg: String,
+    },
+    /// Several problems found at once before any work started (the pre-flight of a command), each an
+    /// error of its own kind; at most [`MAX_LISTED_PROBLEMS`] are kept.
+    #[error("{}", listed(what, problems, *total))]
+    Problems {
+        /// What was checked.
+        what: String,
+        /// The first problems, in a stable order.
+        problems: Vec<Error>,
+        /// How many problems were found in all.
+        total: usize,
+    },
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+}
+
+/// How many problems an [`Error::Problems`] lists.
+pub const MAX_LISTED_PROBLEMS: usize = 20;
+
+fn listed(what: &str, problems: &[Error], total: usize) -> String {
+    let mut text = format!("{what}: {total} problems");
+    for p in problems {
+        text.push_str("\n  - ");
+        text.push_str(&p.to_string());
+    }
+    if total > problems.len() {
+        text.push_str(&format!("\n  … and {} more", total - problems.len()));
+    }
+    text
 }
 
 /// The library's result type.
@@ -127,5 +162,23 @@ impl Error {
     /// Data that contradict themselves or the request, at `context` (a file and field, an instance, a step).
     pub fn data(context: impl Into<String>, msg: impl Into<String>) -> Self {
         Error::Data { context: context.into(), msg: msg.into() }
+    }
+
+    /// A NaN or infinite value in a training step, at `context` (the step and its samples).
+    pub fn non_finite(context: impl Into<String>, msg: impl Into<String>) -> Self {
+        Error::NonFinite { context: context.into(), msg: msg.into() }
+    }
+
+    /// `Ok` when `problems` is empty, the one problem itself when there is one, else an [`Error::Problems`]
+    /// of `what` listing the first [`MAX_LISTED_PROBLEMS`].
+    pub fn check_all(what: impl Into<String>, mut problems: Vec<Error>) -> Result<()> {
+        match problems.len() {
+            0 => Ok(()),
+            1 => Err(problems.remove(0)),
+            total => {
+                problems.truncate(MAX_LISTED_PROBLEMS);
+                Err(Error::Problems { what: what.into(), problems, total })
+            }
+        }
     }
 }

@@ -40,10 +40,10 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => cmd::train::run(args),
     };
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(outcome) => std::process::ExitCode::from(outcome.exit_code()),
         Err(err) => {
             eprintln!("error: {}", error_chain(&err));
-            std::process::ExitCode::FAILURE
+            std::process::ExitCode::from(cmd::exit_code(&err))
         }
     }
 }

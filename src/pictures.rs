@@ -3,7 +3,7 @@
 
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
@@ -67,8 +67,8 @@ pub fn write_pictures(
         by_image.entry((s.scene_id, s.im_id)).or_default().push(i);
     }
     let mut meshes: BTreeMap<u32, PreparedMesh> = BTreeMap::new();
-    let mut index = String::from(
-        "# dprost pictures\n\nGreen: ground-truth contour; blue: predicted contour (final stage). Stage strips: \
+    let mut index = format!(
+        "{INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage). Stage strips: \
          top row the crop, then the reference rendered at the pose each stage started from; bottom row the \
          crop with that render's outline in blue.\n",
     );
@@ -136,6 +136,60 @@ pub fn write_pictures(
     let path = out_dir.join("index.md");
     write_atomic(&path, index.as_bytes())?;
     Ok(path)
+}
+
+/// The first line of the `index.md` that [`write_pictures`] writes.
+const INDEX_TITLE: &str = "# dprost pictures";
+
+/// Checks that the pictures folder `dir` may be replaced: it is absent, empty, or one that
+/// [`write_pictures`] wrote (its `index.md` says so). Anything else is refused, before any work.
+pub fn check_replaceable(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    let empty = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.next().is_none();
+    let ours = std::fs::read_to_string(dir.join("index.md")).is_ok_and(|t| t.starts_with(INDEX_TITLE));
+    if empty || ours {
+        return Ok(());
+    }
+    Err(Error::config(
+        "--out",
+        format!(
+            "{} is not a dprost pictures folder (no index.md of ours): choose another --out",
+            dir.display()
+        ),
+    ))
+}
+
+/// [`write_pictures`] into a fresh sibling of `dir` that then replaces `dir` (see [`check_replaceable`]), so
+/// that the pictures of two evaluations never mix and a cut-off one leaves the old pictures whole.
+pub fn replace_pictures(
+    dataset: &Dataset,
+    split: &Split,
+    output: &InferenceOutput,
+    dir: &Path,
+    opts: &PictureOptions,
+) -> Result<PathBuf> {
+    check_replaceable(dir)?;
+    let fresh = crate::util::fs::tmp_path(dir);
+    remove_dir_if_exists(&fresh)?;
+    write_pictures(dataset, split, output, &fresh, opts)?;
+    remove_pictures(dir)?;
+    std::fs::rename(&fresh, dir).map_err(|e| Error::io(dir, e))?;
+    Ok(dir.join("index.md"))
+}
+
+/// Removes the pictures folder `dir`, if there is one (see [`check_replaceable`]).
+pub fn remove_pictures(dir: &Path) -> Result<()> {
+    check_replaceable(dir)?;
+    remove_dir_if_exists(dir)
+}
+
+fn remove_dir_if_exists(dir: &Path) -> Result<()> {
+    match std::fs::remove_dir_all(dir) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(dir, e)),
+        _ => Ok(()),
+    }
 }
 
 /// Encodes `img` as PNG and writes it atomically.

@@ -163,9 +163,12 @@ fn ply_with_unknown_property_type_names_file_and_line() {
 fn split_lists_in_both_forms() {
     let dir = tempfile::tempdir().unwrap();
     let deepim = write(dir.path(), "ape_test.txt", "01/000001\n01/000010\n\n02/000003\n");
-    assert_eq!(read_split_list(&deepim, None).unwrap(), vec![(1, 0), (1, 9), (2, 2)]);
+    let pairs = |path: &Path, scene| -> Vec<(usize, u32, u32)> {
+        read_split_list(path, scene).unwrap().iter().map(|e| (e.line, e.scene_id, e.im_id)).collect()
+    };
+    assert_eq!(pairs(&deepim, None), vec![(1, 1, 0), (2, 1, 9), (4, 2, 2)], "line, scene, image");
     let gdr = write(dir.path(), "ape.txt", "0\n000009\n12\n");
-    assert_eq!(read_split_list(&gdr, Some(1)).unwrap(), vec![(1, 0), (1, 9), (1, 12)]);
+    assert_eq!(pairs(&gdr, Some(1)), vec![(1, 1, 0), (2, 1, 9), (3, 1, 12)]);
     let err = support::error_of(read_split_list(&gdr, None).unwrap_err(), "malformed");
     assert!(err.contains("ape.txt") && err.contains("line 1"), "{err}");
     let zero = write(dir.path(), "zero.txt", "01/000002\n01/000000\n");

@@ -210,7 +210,7 @@ fn run_dir_create_open_and_resume_discovery() {
     let w = bytes_writer(vec![1u8; 8]);
     run.checkpoints().save(Slot::Last, &config.result_hash(), progress(9), &w, Some(&w)).unwrap();
     let (reopened, back) = RunDir::open(&root).unwrap();
-    assert_eq!(back, config, "the resolved config comes back from the run dir");
+    assert_eq!(back, config.with_absolute_paths().unwrap(), "the config comes back, with absolute paths");
     assert!(reopened.has_checkpoint());
     let side = reopened.checkpoints().load(Slot::Last).unwrap().unwrap();
     assert_eq!(side.progress.step, 9);
@@ -231,7 +231,7 @@ fn metrics_append_read_truncate() {
     std::fs::write(run.metrics_path(), &text).unwrap();
     let recs = run.read_metrics().unwrap();
     assert_eq!(recs.len(), 5, "a cut-off last line is skipped");
-    run.truncate_metrics_after(3).unwrap();
+    run.keep_metrics_until(3, 0).unwrap();
     let steps: Vec<u64> = run.read_metrics().unwrap().iter().map(|r| r.step()).collect();
     assert_eq!(steps, vec![1, 2, 3]);
     std::fs::write(run.metrics_path(), "garbage\n{}\n").unwrap();

@@ -19,8 +19,8 @@ use std::sync::Arc;
 fn config() -> DataConfig {
     DataConfig {
         root: support::fixture("bop_tiny"),
-        real: SplitConfig { split: "train".into(), root: None, lists: vec![] },
-        pbr: SplitConfig { split: "test".into(), root: None, lists: vec![] },
+        real: SplitConfig { split: "train".into(), ..SplitConfig::default() },
+        pbr: SplitConfig { split: "test".into(), ..SplitConfig::default() },
         n_real: 3,
         n_pbr: 2,
         crop_size: 32,

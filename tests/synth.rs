@@ -276,7 +276,10 @@ fn written_dataset_reads_back_consistently() {
     assert_eq!(targets.len(), 4 * 7);
     assert!(targets.iter().all(|t| t.obj_id == t.scene_id && t.inst_count == 1 && t.im_id < 7));
     for obj in set.ids() {
-        let read = |name: String| read_split_list(&root.join("split").join(name), None).expect("split list");
+        let read = |name: String| -> Vec<(u32, u32)> {
+            let entries = read_split_list(&root.join("split").join(name), None).expect("split list");
+            entries.iter().map(|e| (e.scene_id, e.im_id)).collect()
+        };
         let train = read(format!("{obj:06}_train.txt"));
         let test = read(format!("{obj:06}_test.txt"));
         let mut all: Vec<(u32, u32)> = train.iter().chain(&test).copied().collect();

@@ -55,15 +55,14 @@ fn a_run_folder_is_created_refused_continued_or_finished() {
     config.model.stages = 1;
     let opened = open_or_resume(&root, &config, Existing::Refuse).unwrap();
     assert_eq!(opened.start, Start::Fresh);
-    let err = open_or_resume(&root, &config, Existing::Refuse).unwrap_err();
-    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("--resume")), "{err}");
-    assert_eq!(
-        open_or_resume(&root, &config, Existing::Continue).unwrap().start,
-        Start::Fresh,
-        "no checkpoint yet"
-    );
+    for existing in [Existing::Refuse, Existing::Continue] {
+        let again = open_or_resume(&root, &config, existing).unwrap();
+        assert_eq!(again.start, Start::Fresh, "no checkpoint yet: started again, whatever {existing:?} says");
+    }
     let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
     train(&config, &opened.run, false, &opts).unwrap();
+    let err = open_or_resume(&root, &config, Existing::Refuse).unwrap_err();
+    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("--resume")), "{err}");
     assert_eq!(open_or_resume(&root, &config, Existing::Continue).unwrap().start, Start::Resume);
     let mut workers = config.clone();
     workers.run.workers = 3;
@@ -71,7 +70,7 @@ fn a_run_folder_is_created_refused_continued_or_finished() {
     let mut other = config.clone();
     other.optim.lr *= 2.0;
     let err = open_or_resume(&root, &other, Existing::Continue).unwrap_err();
-    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("changes the result")), "{err}");
+    assert!(matches!(&err, Error::Checkpoint { msg, .. } if msg.contains("optim.lr: ")), "{err}");
     let (run, _) = RunDir::open(&root).unwrap();
     train(&config, &run, true, &TrainOptions::default()).unwrap();
     assert_eq!(open_or_resume(&root, &config, Existing::Continue).unwrap().start, Start::Finished);

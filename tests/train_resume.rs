@@ -1,7 +1,7 @@
 //! The training loop on the bop_tiny fixture with a tiny config (ResNet18, 32-px crops, the mesh
 //! projector so that no reference needs carving): a run stopped mid-epoch, or killed mid-epoch, and
-//! resumed ends with exactly the weights of an uninterrupted run; a NaN loss stops the run with a clear
-//! message and keeps the last good checkpoint; the run directory holds what it should.
+//! resumed ends with exactly the weights of an uninterrupted run; the run directory holds what it should
+//! (a NaN in a step: `non_finite`).
 
 use crate::support;
 
@@ -69,7 +69,7 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     let side = part.checkpoints().load(Slot::Last).unwrap().unwrap();
     assert_eq!((side.progress.epoch, side.progress.batch, side.progress.step), (0, 2, 2), "mid-epoch");
     let (reopened, stored) = RunDir::open(part.root()).unwrap();
-    assert_eq!(stored, config);
+    assert_eq!(stored, config.with_absolute_paths().unwrap(), "stored with absolute paths");
     let mut with_test = stored.clone();
     with_test.validation.test_split = Some("test".into());
     let s = train(&with_test, &reopened, true, &TrainOptions::default()).unwrap();
@@ -160,23 +160,6 @@ fn killed_run_resumes_to_the_same_weights() {
     train(&config, &full, false, &TrainOptions::default()).unwrap();
     same_weights(&full, &killed);
     assert_eq!(train_losses(&full), train_losses(&killed), "metrics.jsonl reads as one uninterrupted run");
-}
-
-#[test]
-fn nan_loss_stops_and_keeps_the_last_good_checkpoint() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = tiny_config();
-    config.model.stages = 1;
-    config.optim.lr = 1e38;
-    config.run.checkpoint_every_steps = 1;
-    let run = RunDir::create(&dir.path().join("run"), &config).unwrap();
-    let err = train(&config, &run, false, &TrainOptions::default()).unwrap_err();
-    let Error::Data { context, msg } = &err else { panic!("expected a data error, got {err:?}") };
-    assert!(msg.contains("the loss is NaN") || msg.contains("the loss is inf"), "{err}");
-    assert!(msg.contains("last good checkpoint"), "{err}");
-    let side = run.checkpoints().load(Slot::Last).unwrap().expect("kept");
-    let failed_step: u64 = context.split("step ").nth(1).unwrap().trim().parse().unwrap();
-    assert_eq!(side.progress.step, failed_step - 1, "{err}");
 }
 
 #[test]

@@ -123,6 +123,13 @@ impl Dataset {
         if mesh.vertices.is_empty() {
             return Err(Error::malformed(&path, None, "the model has no vertices"));
         }
+        if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+            return Err(Error::malformed(
+                &path,
+                None,
+                format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
+            ));
+        }
         let mesh = Arc::new(mesh);
         self.lock_meshes().insert((obj_id, set), mesh.clone());
         Ok(mesh)

@@ -1,5 +1,6 @@
 //! Reading BOP-format datasets: models, cameras, splits, scenes, images, masks, targets, detections.
 
+pub mod check;
 mod dataset;
 mod detections;
 pub mod format;
@@ -12,4 +13,4 @@ pub use detections::{read_detections, Detection};
 pub use format::{GtBox, GtInfo, GtInstance, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};
-pub use split_list::read_split_list;
+pub use split_list::{read_split_list, SplitListEntry};

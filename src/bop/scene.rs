@@ -112,7 +112,8 @@ impl Scene {
         Ok(open_image(&self.rgb_path(im_id)?)?.to_rgb8())
     }
 
-    fn rgb_path(&self, im_id: u32) -> Result<PathBuf> {
+    /// The colour image file of `im_id`: `rgb/{im_id:06}.png`, `.jpg` or `.jpeg`, whichever exists.
+    pub fn rgb_path(&self, im_id: u32) -> Result<PathBuf> {
         let base = self.dir.join("rgb");
         for ext in ["png", "jpg", "jpeg"] {
             let path = base.join(format!("{im_id:06}.{ext}"));
@@ -156,11 +157,16 @@ impl Scene {
     /// The mask of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/` (amodal).
     /// Values are 0 or 255; an error if its size differs from the image's.
     pub fn mask(&self, im_id: u32, gt_id: u32, visible: bool) -> Result<GrayImage> {
-        let folder = if visible { "mask_visib" } else { "mask" };
-        let path = self.dir.join(folder).join(format!("{im_id:06}_{gt_id:06}.png"));
+        let path = self.mask_path(im_id, gt_id, visible);
         let mask = open_image(&path)?.to_luma8();
         self.check_size(&path, im_id, mask.dimensions())?;
         Ok(mask)
+    }
+
+    /// The mask file of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/`.
+    pub fn mask_path(&self, im_id: u32, gt_id: u32, visible: bool) -> PathBuf {
+        let folder = if visible { "mask_visib" } else { "mask" };
+        self.dir.join(folder).join(format!("{im_id:06}_{gt_id:06}.png"))
     }
 
     fn check_size(&self, path: &Path, im_id: u32, size: (u32, u32)) -> Result<()> {

@@ -98,11 +98,19 @@ impl Split {
         Ok(scene)
     }
 
-    /// Every GT instance of every image of every scene, in scene, image and gt-id order.
+    /// Every GT instance of every image of every scene, in scene, image and gt-id order. Every scene is
+    /// read before an error is returned, so that the problems of all of them are reported at once.
     pub fn instances(&self) -> Result<Vec<InstanceRef>> {
+        let mut problems = Vec::new();
+        let scenes: Vec<Arc<Scene>> = self
+            .scene_ids
+            .iter()
+            .filter_map(|&id| self.scene(id).map_err(|e| problems.push(e)).ok())
+            .collect();
+        Error::check_all(format!("the scenes of {}", self.dir.display()), problems)?;
         let mut out = Vec::new();
-        for &scene_id in &self.scene_ids {
-            let scene = self.scene(scene_id)?;
+        for scene in scenes {
+            let scene_id = scene.id();
             for im_id in scene.image_ids() {
                 let infos = scene.gt_info(im_id).ok();
                 for (gt_id, gt) in scene.instances(im_id)?.iter().enumerate() {

@@ -3,7 +3,18 @@
 use crate::error::{Error, Result};
 use std::path::Path;
 
-/// Reads a split list in either public form and returns (scene id, 0-based image id) pairs in file order.
+/// One entry of a split list: the image it names and the line it is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SplitListEntry {
+    /// The 1-based line number.
+    pub line: usize,
+    /// Scene id.
+    pub scene_id: u32,
+    /// 0-based image id.
+    pub im_id: u32,
+}
+
+/// Reads a split list in either public form and returns its entries in file order.
 ///
 /// - `SS/IIIIII` lines (DeepIM, DProST): scene `SS` and a **1-based** frame number, so the image id is
 ///   `IIIIII − 1`.
@@ -11,7 +22,7 @@ use std::path::Path;
 ///   `plain_scene` gives it and must then be `Some`.
 ///
 /// Blank lines are skipped. Errors name the file and line.
-pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<(u32, u32)>> {
+pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<SplitListEntry>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -33,14 +44,14 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<(u32
                 if frame == 0 {
                     return Err(bad("frame numbers in 'SS/IIIIII' lists are 1-based, found 0"));
                 }
-                out.push((number(scene)?, frame - 1));
+                out.push(SplitListEntry { line: i + 1, scene_id: number(scene)?, im_id: frame - 1 });
             }
             None => {
                 let im = number(line)?;
                 let scene = plain_scene.ok_or_else(|| {
                     bad("a plain image id, but no scene was given for this list of plain ids")
                 })?;
-                out.push((scene, im));
+                out.push(SplitListEntry { line: i + 1, scene_id: scene, im_id: im });
             }
         }
     }

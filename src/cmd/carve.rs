@@ -1,11 +1,12 @@
 //! `dprost carve`: space-carve reference features and write a preview of each.
 
+use super::Outcome;
 use anyhow::Context;
 use clap::Args;
 use dprost::bop::Dataset;
 use dprost::reference::preview::{preview, write_png};
 use dprost::reference::reference_path;
-use dprost::reference::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
+use dprost::reference::{carve_planned, plan_references, CarveOptions, Interp, MIN_VISIB_FRACT};
 use std::path::PathBuf;
 
 /// Arguments of `dprost carve`.
@@ -40,8 +41,8 @@ pub struct CarveArgs {
     out: PathBuf,
 }
 
-/// Runs `dprost carve`.
-pub fn run(args: CarveArgs) -> anyhow::Result<()> {
+/// Runs `dprost carve`: checks every object's views first (all problems at once), then carves each.
+pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
     let interp: Interp = args.interp.parse()?;
     let opts = CarveOptions {
         split: args.split,
@@ -51,16 +52,18 @@ pub fn run(args: CarveArgs) -> anyhow::Result<()> {
         interp,
         min_visib_fract: MIN_VISIB_FRACT,
     };
-    dprost::util::fs::create_dir_all(&args.out).context("cannot create the output folder")?;
+    opts.validate()?;
     let dataset = Dataset::open(&args.dataset)?;
     let ids = match args.obj_id {
         Some(id) => vec![id],
         None => dataset.object_ids(),
     };
+    let plans = plan_references(&dataset, &ids, &opts)?;
+    dprost::util::fs::create_dir_all(&args.out).context("cannot create the output folder")?;
     let bar = dprost::util::progress::bar(ids.len() as u64, "carve");
-    for id in ids {
-        let start = std::time::Instant::now();
-        let carved = build_reference(&dataset, id, &opts).with_context(|| format!("carving object {id}"))?;
+    for plan in &plans {
+        let (id, start) = (plan.obj_id, std::time::Instant::now());
+        let carved = carve_planned(&dataset, plan, &opts).with_context(|| format!("carving object {id}"))?;
         let path = reference_path(&args.out, id);
         carved.feature.save(&path)?;
         let preview_path = args.out.join(format!("obj_{id:06}_preview.png"));
@@ -80,5 +83,5 @@ pub fn run(args: CarveArgs) -> anyhow::Result<()> {
         bar.inc(1);
     }
     bar.finish();
-    Ok(())
+    Ok(Outcome::Done)
 }

@@ -1,17 +1,26 @@
 //! `dprost demo`: sample data, carving, training and evaluation in one command.
 
+use super::Outcome;
 use clap::Args;
+use dprost::run::lock::RunLock;
 use dprost::train::signal::ctrlc_flag;
 use dprost::train::TrainOptions;
+use dprost::util::fs::absolute;
 use dprost::workflow::demo::{demo_config, run_demo, DemoOptions};
 use std::path::PathBuf;
 
-/// Arguments of `dprost demo`.
+/// Arguments of `dprost demo`. Every folder is relative to the working folder.
 #[derive(Args)]
 pub struct DemoArgs {
     /// Override a key of the built-in demo config, e.g. `--set optim.epochs=5` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+    /// The demo dataset (made there when missing; its references go to DIR/references).
+    #[arg(long, value_name = "DIR", default_value = "data/demo")]
+    data: PathBuf,
+    /// The training run folder.
+    #[arg(long, value_name = "DIR", default_value = "runs/demo")]
+    run_dir: PathBuf,
     /// Where the evaluation goes (results CSV, report.md, pictures/).
     #[arg(long, default_value = "runs/demo-eval")]
     out: PathBuf,
@@ -20,9 +29,21 @@ pub struct DemoArgs {
     pictures: usize,
 }
 
-/// Runs `dprost demo`.
-pub fn run(args: DemoArgs) -> anyhow::Result<()> {
-    let config = demo_config(&args.set)?;
+/// A `--set` override of a path key, quoted as a JSON string.
+fn path_override(key: &str, path: &std::path::Path) -> anyhow::Result<String> {
+    Ok(format!("{key}={}", serde_json::to_string(&absolute(path)?)?))
+}
+
+/// Runs `dprost demo`: exits 0 when it evaluated, 130 when Ctrl-C stopped the training.
+pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
+    let mut sets = vec![
+        path_override("data.root", &args.data)?,
+        path_override("data.reference_dir", &args.data.join("references"))?,
+        path_override("run.dir", &args.run_dir)?,
+    ];
+    sets.extend(args.set.iter().cloned());
+    let config = demo_config(&sets)?;
+    let _lock = RunLock::acquire(&args.run_dir)?;
     let opts = DemoOptions {
         config,
         out: args.out.clone(),
@@ -35,14 +56,20 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         println!("reused the finished run in {}", summary.run_dir.display());
     }
-    println!("\n{}", summary.eval.report.table());
-    println!("{}", summary.eval.run.to_markdown());
-    let data = summary.data.canonicalize().unwrap_or_else(|_| summary.data.clone());
-    println!("data: {}", data.display());
+    let Some(eval) = &summary.eval else {
+        println!(
+            "training interrupted (checkpoint written in {}); run `dprost demo` again to continue",
+            summary.run_dir.display()
+        );
+        return Ok(Outcome::Interrupted);
+    };
+    println!("\n{}", eval.report.table());
+    println!("{}", eval.run.to_markdown());
+    println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());
     println!("report: {}", args.out.join("report.md").display());
-    if let Some(index) = &summary.eval.pictures {
+    if let Some(index) = &eval.pictures {
         println!("pictures: {}", index.display());
     }
-    Ok(())
+    Ok(Outcome::Done)
 }

@@ -1,6 +1,5 @@
 //! `dprost eval`: score pose estimates (a BOP19 results CSV) against a dataset's ground truth.
 
-use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
@@ -58,7 +57,11 @@ fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
         return Ok(Vec::new());
     }
     text.split(',')
-        .map(|s| s.trim().parse::<u32>().with_context(|| format!("{flag}: '{s}' is not an object id")))
+        .map(|s| {
+            s.trim()
+                .parse::<u32>()
+                .map_err(|_| dprost::Error::config(flag, format!("'{s}' is not an object id")).into())
+        })
         .collect()
 }
 
@@ -73,7 +76,7 @@ fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -
 }
 
 /// Runs `dprost eval`.
-pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
     let opts = EvalOptions {
         targets: match args.targets.as_deref() {
             None => TargetSelection::Default,
@@ -88,10 +91,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         objects: args.objects.clone(),
     };
     if args.model.is_set() {
-        return super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model);
+        super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model)?;
+        return Ok(super::Outcome::Done);
     }
     let Some(estimates_path) = &args.estimates else {
-        anyhow::bail!("dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE");
+        return Err(dprost::Error::config(
+            "--estimates",
+            "dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE",
+        )
+        .into());
     };
     // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
     let report = score_estimates(&args, estimates_path, &opts)?;
@@ -101,5 +109,5 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         args.out.join("report.json").display(),
         args.out.join("report.md").display()
     );
-    Ok(())
+    Ok(super::Outcome::Done)
 }

@@ -1,17 +1,19 @@
 //! `dprost eval --run RUN_DIR | --checkpoint FILE`: evaluate a trained cascade on a split. The
 //! flags below are flattened into `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dprost::bop::{Dataset, GtBox};
-use dprost::config::DeviceSpec;
+use dprost::config::{estimate_step_bytes, BatchKind, DeviceSpec};
 use dprost::evaluation::EvalOptions;
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
+use dprost::util::memory::check_fits;
 use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
+use dprost::Error;
 use std::path::{Path, PathBuf};
 
 /// Which checkpoint of a run.
@@ -101,7 +103,13 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
             noise: args.box_noise,
             seed: args.seed,
         },
-        (None, false) => bail!("dprost eval of a trained model needs boxes: --detections FILE or --gt-boxes"),
+        (None, false) => {
+            return Err(Error::config(
+                "--detections",
+                "dprost eval of a trained model needs boxes: --detections FILE or --gt-boxes",
+            )
+            .into())
+        }
     };
     let ds = Dataset::open(dataset)?;
     let source = match (&args.run, &args.checkpoint) {
@@ -113,10 +121,21 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
             },
         },
         (None, Some(file)) => ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() },
-        (None, None) => bail!("give --run RUN_DIR or --checkpoint FILE"),
+        (None, None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
     };
+    if args.batch_size == 0 || args.batch_size > 4096 {
+        return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
+    }
     let device = dprost::train::device(DeviceSpec::parse(&args.device, "--device")?)?;
-    let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &ds, &device)?, &device);
+    let model = TrainedCascade::open(&source, &ds, &device)?;
+    let bytes = estimate_step_bytes(
+        &model.config.model,
+        model.config.data.crop_size,
+        args.batch_size,
+        BatchKind::Inference,
+    );
+    check_fits("--batch-size", &format!("a batch of {} crops", args.batch_size), bytes)?;
+    let refiner = TrainedRefiner::new(model, &device);
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
         None => dataset

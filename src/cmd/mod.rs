@@ -7,10 +7,59 @@ pub mod eval_run;
 pub mod synth;
 pub mod train;
 
+use dprost::Error;
 use tracing_subscriber::EnvFilter;
+
+/// How a command that did not fail ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// It did its work (or stopped where asked, as `--max-steps`).
+    Done,
+    /// Ctrl-C stopped it after writing a checkpoint.
+    Interrupted,
+}
+
+impl Outcome {
+    /// The process exit code: 0, or 130 after Ctrl-C (as a shell reports a SIGINT).
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Outcome::Done => 0,
+            Outcome::Interrupted => 130,
+        }
+    }
+}
+
+/// The exit code of a failed command, by the kind of the first `dprost::Error` in its chain (README,
+/// "Exit codes"): 2 config or flag, 3 file missing or unreadable, 4 malformed file, 5 data, 6 checkpoint or
+/// run folder, 7 non-finite training value; 1 for anything else. A list of problems of one kind exits
+/// with that kind's code, a mixed list with the data code.
+pub fn exit_code(err: &anyhow::Error) -> u8 {
+    err.chain().find_map(|e| e.downcast_ref::<Error>()).map_or(1, kind_code)
+}
+
+fn kind_code(err: &Error) -> u8 {
+    match err {
+        Error::Config { .. } => 2,
+        Error::Io { .. } => 3,
+        Error::Malformed { .. } => 4,
+        Error::Data { .. } => 5,
+        Error::Checkpoint { .. } => 6,
+        Error::NonFinite { .. } => 7,
+        Error::Problems { problems, .. } => {
+            let codes: Vec<u8> = problems.iter().map(kind_code).collect();
+            if codes.windows(2).all(|w| w[0] == w[1]) {
+                codes.first().copied().unwrap_or(5)
+            } else {
+                5
+            }
+        }
+        Error::Argument { .. } | Error::Candle(_) => 1,
+    }
+}
 
 /// Sets up `tracing` at the level `-v` asks for (warn by default); `RUST_LOG` overrides it.
 pub fn init_logging(verbose: u8) {
+    dprost::util::progress::start_clock();
     let level = match verbose {
         0 => "warn",
         1 => "info",

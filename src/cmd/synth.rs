@@ -1,8 +1,9 @@
 //! `dprost synth`: write a synthetic BOP dataset, or (with `--make-objects`) the procedural objects.
 
+use super::Outcome;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
-use dprost::synth::{ensure_demo_data, generate, SynthConfig};
+use dprost::synth::{ensure_demo_data, generate, prepare_output, SynthConfig};
 use std::path::PathBuf;
 
 /// Arguments of `dprost synth`.
@@ -40,14 +41,18 @@ pub struct SynthArgs {
     /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
     #[arg(long, conflicts_with_all = ["out", "objects"])]
     make_objects: Option<PathBuf>,
+    /// Write into --out even when it is a non-empty folder that dprost synth did not make (its own earlier
+    /// output is replaced without it).
+    #[arg(long)]
+    force: bool,
 }
 
 /// Runs `dprost synth`.
-pub fn run(args: SynthArgs) -> anyhow::Result<()> {
+pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     if let Some(dir) = args.make_objects {
         ObjectSet::builtin().write(&dir)?;
         println!("wrote {} objects to {}", ObjectSet::builtin().meshes.len(), dir.display());
-        return Ok(());
+        return Ok(Outcome::Done);
     }
     if args.demo {
         let dir = args.out.unwrap_or_else(|| PathBuf::from("data/demo"));
@@ -55,9 +60,9 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         let start = std::time::Instant::now();
         ensure_demo_data(&dir, &cfg)?;
         println!("demo dataset ready in {} ({:.1} s)", dir.display(), start.elapsed().as_secs_f64());
-        return Ok(());
+        return Ok(Outcome::Done);
     }
-    let out = args.out.ok_or_else(|| anyhow::anyhow!("--out is required"))?;
+    let out = args.out.ok_or_else(|| dprost::Error::config("--out", "is required"))?;
     let objects = match &args.objects {
         Some(dir) => ObjectSet::load(dir)?,
         None => ObjectSet::builtin(),
@@ -72,10 +77,11 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         ..SynthConfig::default()
     };
     let start = std::time::Instant::now();
+    prepare_output(&out, args.force)?;
     let summary = generate(&out, &objects, &cfg)?;
     println!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
     print!("{summary}");
-    Ok(())
+    Ok(Outcome::Done)
 }
 
 /// Parses `MIN,MAX` (degrees).

@@ -1,8 +1,10 @@
 //! `dprost train --config FILE [--set key=value …] [--resume RUN_DIR] [--device cpu|cuda:N]`.
 
+use super::Outcome;
 use anyhow::Context;
 use clap::Args;
 use dprost::config::{apply_override, TrainConfig};
+use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
 use dprost::train::{open_or_resume, train, Existing, StopReason, TrainOptions, TrainSummary};
@@ -28,8 +30,8 @@ pub struct TrainArgs {
     max_steps: Option<u64>,
 }
 
-/// Runs `dprost train`.
-pub fn run(args: TrainArgs) -> anyhow::Result<()> {
+/// Runs `dprost train`: exits 0 when the run finished or stopped at `--max-steps`, 130 after Ctrl-C.
+pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     let mut sets = args.set.clone();
     if let Some(d) = &args.device {
         sets.push(format!("run.device={d}"));
@@ -38,7 +40,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         Some(dir) => {
             let config = match &args.config {
                 Some(file) => TrainConfig::load(file, &sets)?,
-                None => with_overrides(&RunDir::open(dir)?.1, &sets)?,
+                None => with_overrides(&RunDir::open(dir).context("--resume")?.1, &sets)?,
             };
             (dir.clone(), config, Existing::Continue)
         }
@@ -49,13 +51,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
             (dir, config, Existing::Refuse)
         }
     };
+    let _lock = RunLock::acquire(&dir)?;
     let opened = open_or_resume(&dir, &config, existing)?;
     let run = &opened.run;
     eprintln!("run directory: {}", run.root().display());
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
     let summary = train(&config, run, opened.resume(), &opts)?;
     print_summary(&summary, run.root());
-    Ok(())
+    Ok(if summary.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
 /// `runs/<config file stem>`.
@@ -70,7 +73,7 @@ fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<Train
     }
     let c = TrainConfig::from_value(value, "--set")?;
     c.validate()?;
-    Ok(c)
+    Ok(c.with_absolute_paths()?)
 }
 
 fn print_summary(s: &TrainSummary, dir: &Path) {

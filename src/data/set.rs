@@ -1,7 +1,8 @@
 //! The training instances: the real and PBR GT instances a config selects, and the validation part held out
 //! of the real ones.
 
-use crate::bop::{read_split_list, Dataset, InstanceRef, Split};
+use crate::bop::check::check_models;
+use crate::bop::{read_split_list, Dataset, InstanceRef, ModelSet, Split};
 use crate::config::{DataConfig, SplitConfig};
 use crate::error::{Error, Result};
 use crate::util::rng::derived_rng;
@@ -42,12 +43,9 @@ impl TrainingSet {
     pub fn open(cfg: &DataConfig, seed: u64, validation_fraction: f64) -> Result<Self> {
         let dataset = Dataset::open(&cfg.root)?;
         let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
-        let mut radii = BTreeMap::new();
-        for &obj in &objects {
-            radii.insert(obj, dataset.radius(obj)?);
-        }
+        let radii = radii(&dataset, &objects)?;
         let real_split = open_split(&dataset, &cfg.real)?;
-        let real = select(&real_split, &cfg.real, cfg, &objects)?;
+        let real = select(&real_split, &cfg.real, "data.real", cfg, &objects)?;
         if real.is_empty() {
             return Err(Error::data(
                 format!("{}", real_split.dir().display()),
@@ -60,7 +58,7 @@ impl TrainingSet {
         }
         let (pbr_split, pbr) = if cfg.n_pbr > 0 {
             let split = open_split(&dataset, &cfg.pbr)?;
-            let pbr = select(&split, &cfg.pbr, cfg, &objects)?;
+            let pbr = select(&split, &cfg.pbr, "data.pbr", cfg, &objects)?;
             if pbr.is_empty() {
                 return Err(Error::data(
                     format!("{}", split.dir().display()),
@@ -80,12 +78,9 @@ impl TrainingSet {
     pub fn open_for_evaluation(cfg: &DataConfig, split: &SplitConfig) -> Result<Self> {
         let dataset = Dataset::open(&cfg.root)?;
         let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
-        let mut radii = BTreeMap::new();
-        for &obj in &objects {
-            radii.insert(obj, dataset.radius(obj)?);
-        }
+        let radii = radii(&dataset, &objects)?;
         let real_split = open_split(&dataset, split)?;
-        let validation = select(&real_split, split, cfg, &objects)?;
+        let validation = select(&real_split, split, "validation.test_split", cfg, &objects)?;
         Ok(TrainingSet {
             dataset,
             real_split,
@@ -133,6 +128,12 @@ impl TrainingSet {
     }
 }
 
+/// The radius of every object of `objects`, after reading all their meshes (every problem reported at once).
+fn radii(dataset: &Dataset, objects: &[u32]) -> Result<BTreeMap<u32, f64>> {
+    Error::check_all("the models of the trained objects", check_models(dataset, objects, ModelSet::Models))?;
+    objects.iter().map(|&obj| Ok((obj, dataset.radius(obj)?))).collect()
+}
+
 fn open_split(dataset: &Dataset, cfg: &SplitConfig) -> Result<Split> {
     match &cfg.root {
         Some(root) => Dataset::open(root)?.split(&cfg.split),
@@ -140,19 +141,58 @@ fn open_split(dataset: &Dataset, cfg: &SplitConfig) -> Result<Split> {
     }
 }
 
-/// The instances of `split` that pass the filters, in split order.
-fn select(split: &Split, sc: &SplitConfig, cfg: &DataConfig, objects: &[u32]) -> Result<Vec<InstanceRef>> {
+/// The instances of `split` that pass the filters, in split order. `key` names the split's config section
+/// in messages. A list entry naming a frame the split does not have is an error, or a warning with a count
+/// when `allow_missing_frames` is set.
+fn select(
+    split: &Split,
+    sc: &SplitConfig,
+    key: &str,
+    cfg: &DataConfig,
+    objects: &[u32],
+) -> Result<Vec<InstanceRef>> {
+    let instances = split.instances()?;
     let allowed: Option<HashSet<(u32, u32)>> = if sc.lists.is_empty() {
         None
     } else {
-        let mut set = HashSet::new();
+        let mut present = HashSet::new();
+        for &id in split.scene_ids() {
+            present.extend(split.scene(id)?.image_ids().into_iter().map(|im| (id, im)));
+        }
+        let (mut set, mut missing, mut entries) = (HashSet::new(), Vec::new(), 0);
         for list in &sc.lists {
-            set.extend(read_split_list(&list.file, list.scene)?);
+            for e in read_split_list(&list.file, list.scene)? {
+                entries += 1;
+                if !present.contains(&(e.scene_id, e.im_id)) {
+                    missing.push(Error::data(
+                        format!("{}, line {}", list.file.display(), e.line),
+                        format!(
+                            "names scene {} image {}, which split '{}' does not have ({key}.allow_missing_frames \
+                             = true skips such entries with a warning)",
+                            e.scene_id,
+                            e.im_id,
+                            split.name()
+                        ),
+                    ));
+                }
+                set.insert((e.scene_id, e.im_id));
+            }
+        }
+        if sc.allow_missing_frames && !missing.is_empty() {
+            tracing::warn!(
+                "{key}: {} of {entries} image-list entries name frames that split '{}' does not have; skipped \
+                 ({key}.allow_missing_frames). The first: {}",
+                missing.len(),
+                split.name(),
+                missing[0]
+            );
+        } else {
+            Error::check_all(format!("the image lists of {key}"), missing)?;
         }
         Some(set)
     };
     let mut out = Vec::new();
-    for inst in split.instances()? {
+    for inst in instances {
         if !objects.contains(&inst.obj_id) {
             continue;
         }

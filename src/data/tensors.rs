@@ -19,9 +19,36 @@ fn k_values(k: &Intrinsics) -> [f32; 9] {
     k.row_major().map(|v| v as f32)
 }
 
+/// Checks that every value a sample hands the model is finite in f32: an [`Error::NonFinite`] naming the
+/// sample and the value otherwise.
+fn check_finite(s: &Sample) -> Result<()> {
+    let p = s.pose_radius_units();
+    let small = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let values: [(&str, Vec<f32>); 5] = [
+        ("K of the crop", k_values(&s.k_crop).to_vec()),
+        ("K of the image", k_values(&s.k_full).to_vec()),
+        ("the box", small(&[s.bbox.x, s.bbox.y, s.bbox.w, s.bbox.h])),
+        ("the GT rotation", small(&p.r_row_major())),
+        ("the GT translation / radius", small(&[p.t.x, p.t.y, p.t.z])),
+    ];
+    for (what, v) in
+        std::iter::once(("the crop", s.crop.as_slice())).chain(values.iter().map(|(w, v)| (*w, v.as_slice())))
+    {
+        if let Some(bad) = v.iter().find(|x| !x.is_finite()) {
+            return Err(Error::non_finite(
+                format!("the input of scene {} image {} gt {}", s.scene_id, s.im_id, s.gt_id),
+                format!("holds {bad} in {what} (as f32)"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl BatchTensors {
-    /// Stacks `samples` (all with crops of one size) onto `device`.
+    /// Stacks `samples` (all with crops of one size) onto `device`. A value that is not finite in f32 is an
+    /// [`Error::NonFinite`] naming its sample.
     pub fn new(samples: &[Sample], device: &Device) -> Result<Self> {
+        samples.iter().try_for_each(check_finite)?;
         let b = samples.len();
         let first = samples.first().ok_or_else(|| Error::argument("batch", "has no sample".to_string()))?;
         let size = ((first.crop.len() / 3) as f64).sqrt() as usize;

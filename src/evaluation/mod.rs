@@ -9,6 +9,7 @@ pub use report::{DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, Re
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{select_targets, TargetSelection};
 
+use crate::bop::check::check_models;
 use crate::bop::{Dataset, InstanceRef, ModelSet};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
@@ -222,6 +223,8 @@ fn object_data(
     set: ModelSet,
 ) -> Result<BTreeMap<u32, ObjectData>> {
     let ids: BTreeSet<u32> = gts.iter().map(|g| g.obj_id).collect();
+    let list: Vec<u32> = ids.iter().copied().collect();
+    Error::check_all("the models of the evaluated objects", check_models(dataset, &list, set))?;
     let mut out = BTreeMap::new();
     for id in ids {
         let info = dataset.model_info(id)?;

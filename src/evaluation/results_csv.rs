@@ -24,28 +24,79 @@ pub struct Estimate {
 }
 
 const HEADER: &str = "scene_id,im_id,obj_id,score,R,t,time";
+const COLUMNS: [&str; 7] = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"];
 
-/// Reads a BOP19 results CSV (any method's). The header line is optional; blank lines are skipped.
+/// Reads a BOP19 results CSV (any method's). The header line is optional; when present, columns are found
+/// by name, in any order (extra columns are ignored). A UTF-8 byte-order mark and blank lines are skipped.
 /// Errors name the file, the line and the field; R must be a rotation (orthonormal within 1e-2, det > 0).
 pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
+    let mut columns: [usize; 7] = [0, 1, 2, 3, 4, 5, 6];
+    let mut width = COLUMNS.len();
     let mut out = Vec::new();
+    let mut first = true;
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
-        if line.is_empty() || (i == 0 && line.starts_with("scene_id")) {
+        if line.is_empty() {
             continue;
         }
-        out.push(parse_line(path, i + 1, line)?);
+        if std::mem::take(&mut first) && line.starts_with(|c: char| c.is_ascii_alphabetic()) {
+            (columns, width) = header_columns(path, i + 1, line)?;
+            continue;
+        }
+        out.push(parse_line(path, i + 1, line, &columns, width)?);
     }
     Ok(out)
 }
 
-fn parse_line(path: &Path, lineno: usize, line: &str) -> Result<Estimate> {
-    let err = |msg: String| Error::malformed(path, Some(lineno), msg);
-    let fields: Vec<&str> = line.split(',').collect();
-    if fields.len() != 7 {
-        return Err(err(format!("{} comma-separated fields, expected 7 ({HEADER})", fields.len())));
+/// The position of each of [`COLUMNS`] in the header line `line`, and the number of its columns.
+fn header_columns(path: &Path, lineno: usize, line: &str) -> Result<([usize; 7], usize)> {
+    let names: Vec<&str> = line.split(',').map(|n| n.trim().trim_matches('"')).collect();
+    let mut columns = [0; 7];
+    for (slot, want) in columns.iter_mut().zip(COLUMNS) {
+        let mut found = names.iter().enumerate().filter(|(_, n)| **n == want).map(|(k, _)| k);
+        *slot = match (found.next(), found.next()) {
+            (Some(k), None) => k,
+            (None, _) => {
+                return Err(Error::malformed(
+                    path,
+                    Some(lineno),
+                    format!(
+                        "the header has no column `{want}` (expected the columns {HEADER}, in any order)"
+                    ),
+                ))
+            }
+            (Some(_), Some(_)) => {
+                return Err(Error::malformed(
+                    path,
+                    Some(lineno),
+                    format!("the header has the column `{want}` twice"),
+                ))
+            }
+        };
     }
+    Ok((columns, names.len()))
+}
+
+fn parse_line(
+    path: &Path,
+    lineno: usize,
+    line: &str,
+    columns: &[usize; 7],
+    width: usize,
+) -> Result<Estimate> {
+    let err = |msg: String| Error::malformed(path, Some(lineno), msg);
+    let all: Vec<&str> = line.split(',').collect();
+    if all.len() != width {
+        let expected = if width == COLUMNS.len() {
+            format!("{width} ({HEADER})")
+        } else {
+            format!("{width}, as the header")
+        };
+        return Err(err(format!("{} comma-separated fields, expected {expected}", all.len())));
+    }
+    let fields: Vec<&str> = columns.iter().map(|&k| all[k]).collect();
     let int = |k: usize, name: &str| {
         fields[k]
             .trim()
@@ -86,7 +137,6 @@ fn parse_line(path: &Path, lineno: usize, line: &str) -> Result<Estimate> {
         time,
     })
 }
-
 /// Writes `estimates` as a BOP19 results CSV with a header, atomically; numbers round-trip exactly.
 pub fn write_results_csv(path: &Path, estimates: &[Estimate]) -> Result<()> {
     let mut s = String::with_capacity(64 + 200 * estimates.len());

@@ -62,6 +62,8 @@ struct Element {
     name: String,
     count: usize,
     props: Vec<Property>,
+    /// The header line that declares it.
+    line: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,11 +73,14 @@ enum Encoding {
     BinaryBe,
 }
 
-/// Reads a PLY mesh. Errors name the file and, for header problems, the line.
+/// Reads a PLY mesh. Errors name the file and, for header problems, the line. Element counts are checked
+/// against the file's size before anything is allocated for them.
 pub fn read_ply(path: &Path) -> Result<Mesh> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut reader = BufReader::new(file);
-    let (encoding, elements, texture) = read_header(path, &mut reader)?;
+    let (encoding, elements, texture, header_len) = read_header(path, &mut reader)?;
+    check_counts(path, encoding, &elements, file_len.saturating_sub(header_len))?;
     let mut source: Box<dyn ValueSource> = match encoding {
         Encoding::Ascii => Box::new(AsciiSource { reader, tokens: Vec::new(), line: 0 }),
         Encoding::BinaryLe => Box::new(BinarySource { reader, big_endian: false }),
@@ -106,13 +111,50 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
     Ok(mesh)
 }
 
-type Header = (Encoding, Vec<Element>, Option<String>);
+/// The fewest bytes one element can take: each scalar's size in binary, and in ASCII one digit and a
+/// separator per value (a list at least its count).
+fn min_element_bytes(element: &Element, encoding: Encoding) -> u64 {
+    element
+        .props
+        .iter()
+        .map(|p| match (p, encoding) {
+            (_, Encoding::Ascii) => 2,
+            (Property::Scalar { ty, .. }, _) => ty.size() as u64,
+            (Property::List { count, .. }, _) => count.size() as u64,
+        })
+        .sum()
+}
+
+/// Refuses element counts that the `body` bytes after the header cannot hold, naming the element.
+fn check_counts(path: &Path, encoding: Encoding, elements: &[Element], body: u64) -> Result<()> {
+    let mut needed = 0u64;
+    for e in elements {
+        let per = min_element_bytes(e, encoding);
+        needed = needed.saturating_add(per.saturating_mul(e.count as u64));
+        if needed > body {
+            return Err(Error::malformed(
+                path,
+                e.line,
+                format!(
+                    "element '{}' has {} entries, which need at least {needed} bytes with the elements before \
+                     it, but the file has {body} bytes after its header",
+                    e.name, e.count
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+type Header = (Encoding, Vec<Element>, Option<String>, u64);
 
 fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
     let mut lines = Vec::new();
+    let mut header_len = 0u64;
     loop {
         let mut line = String::new();
         let n = reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
+        header_len += n as u64;
         if n == 0 {
             return Err(Error::malformed(path, Some(lines.len() + 1), "file ends before 'end_header'"));
         }
@@ -150,7 +192,7 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
                 let count = count.parse().map_err(|_| {
                     Error::malformed(path, lineno, format!("element '{name}' has a bad count '{count}'"))
                 })?;
-                elements.push(Element { name: name.to_string(), count, props: Vec::new() });
+                elements.push(Element { name: name.to_string(), count, props: Vec::new(), line: lineno });
             }
             ["property", "list", count, item, name] => {
                 let element = elements
@@ -180,7 +222,7 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         }
     }
     let encoding = encoding.ok_or_else(|| Error::malformed(path, None, "no 'format' line in the header"))?;
-    Ok((encoding, elements, texture))
+    Ok((encoding, elements, texture, header_len))
 }
 
 /// A stream of numeric values in file order, whatever the encoding.

@@ -13,6 +13,32 @@ use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
 
+/// Loads object `obj`'s reference feature from `dir`, checking that it exists, holds that object, has no
+/// NaN or infinite value and was carved with the dataset's `radius`.
+fn load_reference(dir: &Path, obj: u32, radius: f64) -> Result<(std::path::PathBuf, ReferenceFeature)> {
+    let path = reference_path(dir, obj);
+    if !path.exists() {
+        return Err(Error::missing(
+            path.display().to_string(),
+            format!("no reference feature for object {obj}: run `dprost carve` first"),
+        ));
+    }
+    let feature = ReferenceFeature::load(&path)?;
+    if feature.obj_id != obj {
+        return Err(Error::data(
+            path.display().to_string(),
+            format!("holds object {}, not {obj}", feature.obj_id),
+        ));
+    }
+    if (feature.radius - radius).abs() > 1e-6 * radius {
+        return Err(Error::data(
+            path.display().to_string(),
+            format!("was carved with radius {} mm but the dataset's model has {radius} mm", feature.radius),
+        ));
+    }
+    Ok((path, feature))
+}
+
 /// The renderer of the trained objects, indexed like `TrainingSet::objects`.
 pub enum Renderer {
     /// Reference features stacked into one volume, sampled by the projector.
@@ -58,37 +84,22 @@ impl Renderer {
                 return Ok(Renderer::Mesh { meshes, radii });
             }
         };
+        let mut features = Vec::with_capacity(objects.len());
+        let mut problems = Vec::new();
+        for (&obj, &radius) in objects.iter().zip(&radii) {
+            match load_reference(reference_dir, obj, radius) {
+                Ok(f) => features.push(f),
+                Err(e) => problems.push(e),
+            }
+        }
+        Error::check_all("the reference features", problems)?;
         let mut rgbs = Vec::with_capacity(objects.len());
         let mut masks = Vec::with_capacity(objects.len());
-        let mut size = None;
-        for (&obj, &radius) in objects.iter().zip(&radii) {
-            let path = reference_path(reference_dir, obj);
-            if !path.exists() {
-                return Err(Error::missing(
-                    path.display().to_string(),
-                    format!("no reference feature for object {obj}: run `dprost carve` first"),
-                ));
-            }
-            let feature = ReferenceFeature::load(&path)?;
-            if feature.obj_id != obj {
+        for (path, feature) in &features {
+            if feature.size != features[0].1.size {
                 return Err(Error::data(
                     path.display().to_string(),
-                    format!("holds object {}, not {obj}", feature.obj_id),
-                ));
-            }
-            if (feature.radius - radius).abs() > 1e-6 * radius {
-                return Err(Error::data(
-                    path.display().to_string(),
-                    format!(
-                        "was carved with radius {} mm but the dataset's model has {radius} mm",
-                        feature.radius
-                    ),
-                ));
-            }
-            if *size.get_or_insert(feature.size) != feature.size {
-                return Err(Error::data(
-                    path.display().to_string(),
-                    format!("has size {} while other references have {}", feature.size, size.unwrap_or(0)),
+                    format!("has size {} while other references have {}", feature.size, features[0].1.size),
                 ));
             }
             let (rgb, mask) = feature.tensors(device)?;

@@ -4,7 +4,7 @@
 //! On the CPU each parameter is updated by one fused in-place op over (parameter, gradient, m, v); on other
 //! devices the moments are tensors and the update is composed of stock ops.
 
-use crate::backend::Kernel;
+use crate::backend::{all_finite, Kernel};
 use crate::util::fs;
 use crate::{Error, Result};
 use candle_core::backprop::GradStore;
@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Mutex;
 
 /// The format tag written into a saved state.
@@ -83,12 +84,26 @@ pub struct Adam {
 }
 
 /// The fused CPU update of one f32/f64 parameter in place; the moments are borrowed through a mutex because
-/// candle's in-place ops take `&self`.
+/// candle's in-place ops take `&self`. It notes on the way whether the gradient or the updated parameter
+/// holds a NaN or an infinity.
 struct Update<'a, T> {
     m: Mutex<&'a mut [T]>,
     v: Mutex<&'a mut [T]>,
     /// (beta1, beta2, lr / (1 − beta1^t), sqrt(1 − beta2^t), eps)
     k: [f64; 5],
+    /// Bit [`BAD_GRADIENT`] and bit [`BAD_PARAMETER`], set by the update.
+    bad: AtomicU8,
+}
+
+/// A gradient value was NaN or infinite.
+const BAD_GRADIENT: u8 = 1;
+/// An updated parameter value was NaN or infinite.
+const BAD_PARAMETER: u8 = 2;
+
+impl<'a, T> Update<'a, T> {
+    fn new(m: &'a mut [T], v: &'a mut [T], k: [f64; 5]) -> Self {
+        Update { m: Mutex::new(m), v: Mutex::new(v), k, bad: AtomicU8::new(0) }
+    }
 }
 
 macro_rules! update_impl {
@@ -124,6 +139,8 @@ macro_rules! update_impl {
                     .zip(g.par_chunks(CHUNK))
                     .zip(m.par_chunks_mut(CHUNK).zip(v.par_chunks_mut(CHUNK)))
                     .for_each(|((p, g), (m, v))| {
+                        // x·0 is 0 for a finite x and NaN otherwise: the sums say whether any value was not.
+                        let (mut probe_g, mut probe_p): ($t, $t) = (0.0, 0.0);
                         for i in 0..p.len() {
                             let gi = g[i];
                             // torch: exp_avg.lerp_(grad, 1 − β1); exp_avg_sq.mul_(β2).addcmul_(grad, grad, 1 − β2)
@@ -131,7 +148,12 @@ macro_rules! update_impl {
                             v[i] = v[i] * b2 + (1.0 - b2) * gi * gi;
                             // denom = sqrt(v) / sqrt(1 − β2^t) + eps; param.addcdiv_(exp_avg, denom, −step_size)
                             p[i] -= step_size * (m[i] / (v[i].sqrt() / bc2_sqrt + eps));
+                            probe_g += gi * 0.0;
+                            probe_p += p[i] * 0.0;
                         }
+                        let bad = if probe_g.is_finite() { 0 } else { BAD_GRADIENT }
+                            | if probe_p.is_finite() { 0 } else { BAD_PARAMETER };
+                        self.bad.fetch_or(bad, Ordering::Relaxed);
                     });
                 Ok(())
             }
@@ -172,6 +194,8 @@ impl Adam {
     }
 
     /// One update of every parameter that has a gradient in `grads` (others are left alone, as in PyTorch).
+    /// A gradient or an updated parameter that holds NaN or infinity is an [`Error::NonFinite`] naming the
+    /// parameter; the update is then incomplete and the parameters must not be saved.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         let cfg = self.cfg;
         for slot in &mut self.slots {
@@ -182,14 +206,16 @@ impl Adam {
             let bc2 = 1.0 - cfg.beta2.powi(t);
             let k = [cfg.beta1, cfg.beta2, cfg.lr / bc1, bc2.sqrt(), cfg.eps];
             let param = slot.var.as_tensor();
-            match (&mut slot.m, &mut slot.v) {
+            let bad = match (&mut slot.m, &mut slot.v) {
                 (Moment::F32(m), Moment::F32(v)) => {
-                    let op = Update { m: Mutex::new(m.as_mut_slice()), v: Mutex::new(v.as_mut_slice()), k };
+                    let op = Update::new(m.as_mut_slice(), v.as_mut_slice(), k);
                     param.inplace_op2(&grad.contiguous()?, &op)?;
+                    op.bad.into_inner()
                 }
                 (Moment::F64(m), Moment::F64(v)) => {
-                    let op = Update { m: Mutex::new(m.as_mut_slice()), v: Mutex::new(v.as_mut_slice()), k };
+                    let op = Update::new(m.as_mut_slice(), v.as_mut_slice(), k);
                     param.inplace_op2(&grad.contiguous()?, &op)?;
+                    op.bad.into_inner()
                 }
                 (Moment::Tensor(m), Moment::Tensor(v)) => {
                     let g = grad.detach();
@@ -198,10 +224,24 @@ impl Adam {
                     let denom = ((v.sqrt()? / bc2.sqrt())? + cfg.eps)?;
                     let next = (param.detach() - ((&*m / &denom)? * (cfg.lr / bc1))?)?;
                     slot.var.set(&next)?;
+                    let flag = |t: &Tensor, bit: u8| all_finite(t).map(|ok| if ok { 0 } else { bit });
+                    flag(&g, BAD_GRADIENT)? | flag(&next, BAD_PARAMETER)?
                 }
                 _ => {
                     return Err(Error::argument("adam", format!("{}: inconsistent state buffers", slot.name)))
                 }
+            };
+            if bad & BAD_GRADIENT != 0 {
+                return Err(Error::non_finite(
+                    format!("the gradient of {}", slot.name),
+                    "holds NaN or infinite values",
+                ));
+            }
+            if bad & BAD_PARAMETER != 0 {
+                return Err(Error::non_finite(
+                    format!("the parameter {}", slot.name),
+                    "holds NaN or infinite values after the update",
+                ));
             }
         }
         Ok(())

@@ -58,7 +58,8 @@ fn to_bytes(values: &[f32]) -> Vec<u8> {
 }
 
 impl ReferenceFeature {
-    /// Checks that the volumes have the lengths S implies and the radius is positive.
+    /// Checks that the volumes have the lengths S implies, hold finite values only, and the radius is
+    /// positive.
     fn check(&self, path: &Path) -> Result<()> {
         let bad = |msg: String| Err(Error::malformed(path.to_path_buf(), None, msg));
         let n = self.size.pow(3);
@@ -77,6 +78,19 @@ impl ReferenceFeature {
         }
         if !(self.radius.is_finite() && self.radius > 0.0) {
             return bad(format!("radius {} mm; expected a positive number", self.radius));
+        }
+        for (name, values) in [("rgb", &self.rgb), ("mask", &self.mask)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                let (c, rest) = (i / n, i % n);
+                let (z, y, x) =
+                    (rest / (self.size * self.size), rest / self.size % self.size, rest % self.size);
+                let at =
+                    if name == "rgb" { format!("[{c}][{z}][{y}][{x}]") } else { format!("[{z}][{y}][{x}]") };
+                return bad(format!(
+                    "{name}{at} is {}; a reference feature holds finite values only",
+                    values[i]
+                ));
+            }
         }
         Ok(())
     }

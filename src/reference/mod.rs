@@ -11,4 +11,6 @@ pub mod source;
 pub use carve::{carve, carve_silhouettes, voxel_center, Interp, Silhouette, View, Volume};
 pub use feature::{reference_path, ReferenceFeature, ReferenceView};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
-pub use source::{build_reference, CarveOptions, Carved};
+pub use source::{
+    build_reference, carve_planned, plan_reference, plan_references, CarveOptions, Carved, ReferencePlan,
+};

@@ -1,12 +1,16 @@
 //! From a BOP dataset to a reference feature: gather an object's training instances, select the reference
-//! views, zoom each like a training crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
+//! views (the plan), check every image they need before carving any object, zoom each like a training
+//! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
 use super::carve::{carve, Interp, View};
 use super::select::{select, Candidate, MIN_VISIB_FRACT};
-use crate::bop::Dataset;
+use crate::bop::check::{check_images, check_models, ImageCheck};
+use crate::bop::{Dataset, GtInfo, InstanceRef, ModelSet};
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
 use crate::reference::{ReferenceFeature, ReferenceView};
+use crate::util::memory::check_fits;
+use crate::util::progress::note;
 
 /// The settings of one carving.
 #[derive(Debug, Clone)]
@@ -48,15 +52,40 @@ pub struct Carved {
     pub views: Vec<View>,
 }
 
-/// Carves the reference feature of `obj_id` from the training instances of `dataset`.
+impl CarveOptions {
+    /// Checks the sizes: at least one view, bounds on S, the crop side and N_ref, and the memory a carving
+    /// of S³ voxels needs (about 48·S³ bytes: the volumes, their bytes and the file) against the machine's.
+    pub fn validate(&self) -> Result<()> {
+        let bounds = [
+            ("--size", self.size, 1024),
+            ("--crop-size", self.crop_size, 4096),
+            ("--n-ref", self.n_ref, 256),
+        ];
+        for (flag, value, max) in bounds {
+            if value == 0 || value > max {
+                return Err(Error::config(flag, format!("{value}; expected 1 to {max}")));
+            }
+        }
+        let bytes = 48u64.saturating_mul((self.size as u64).pow(3));
+        check_fits("--size", &format!("carving a {0}×{0}×{0} volume", self.size), bytes)
+    }
+}
+
+/// The views chosen for one object's reference feature.
+#[derive(Debug, Clone)]
+pub struct ReferencePlan {
+    /// The object.
+    pub obj_id: u32,
+    /// The chosen instances and their `scene_gt_info.json` entries, in the order chosen.
+    views: Vec<(InstanceRef, GtInfo)>,
+}
+
+/// Chooses the reference views of `obj_id` from the training instances of `dataset` (JSON only).
 ///
 /// Errors: an unknown object, a missing split or scene file, no `scene_gt_info.json` (needed for
-/// visib_fract), too few well-visible instances, or unreadable images and masks.
-pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Result<Carved> {
+/// visib_fract), too few well-visible instances, or a chosen view whose box has no area.
+pub fn plan_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Result<ReferencePlan> {
     dataset.model_info(obj_id)?;
-    if opts.crop_size == 0 {
-        return Err(Error::argument("crop size", "0; expected at least 1 pixel"));
-    }
     let split = dataset.split(&opts.split)?;
     let mut instances = Vec::new();
     for inst in split.instances()?.into_iter().filter(|i| i.obj_id == obj_id) {
@@ -82,12 +111,9 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         .collect();
     let context = format!("object {obj_id} in split {}", opts.split);
     let chosen = select(&candidates, opts.n_ref, opts.min_visib_fract, &context)?;
-    let mut views = Vec::with_capacity(chosen.len());
-    let mut refs = Vec::with_capacity(chosen.len());
-    for &i in &chosen {
-        let (inst, info) = &instances[i];
-        let bbox = BBox::from_xywh(info.bbox_obj);
-        if !(bbox.w > 0.0 && bbox.h > 0.0) {
+    let views: Vec<(InstanceRef, GtInfo)> = chosen.iter().map(|&i| instances[i].clone()).collect();
+    for (inst, info) in &views {
+        if !(info.bbox_obj[2] > 0.0 && info.bbox_obj[3] > 0.0) {
             return Err(Error::data(
                 format!(
                     "split {}, scene {}, image {}, gt {}",
@@ -96,11 +122,55 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
                 format!("bbox_obj {:?} has no area", info.bbox_obj),
             ));
         }
+    }
+    Ok(ReferencePlan { obj_id, views })
+}
+
+/// The plans of every object of `ids`, after the pre-flight of all of them at once: the options' sizes,
+/// each object's mesh and views, and every image and amodal mask the carving will read (headers only).
+pub fn plan_references(dataset: &Dataset, ids: &[u32], opts: &CarveOptions) -> Result<Vec<ReferencePlan>> {
+    opts.validate()?;
+    let started = std::time::Instant::now();
+    let mut problems = check_models(dataset, ids, ModelSet::Models);
+    let mut plans = Vec::with_capacity(ids.len());
+    for &id in ids {
+        match plan_reference(dataset, id, opts) {
+            Ok(plan) => plans.push(plan),
+            Err(e) => problems.push(e),
+        }
+    }
+    let split = dataset.split(&opts.split)?;
+    let images: Vec<ImageCheck> = plans
+        .iter()
+        .flat_map(|p| &p.views)
+        .map(|(inst, _)| ImageCheck {
+            scene_id: inst.scene_id,
+            im_id: inst.im_id,
+            masks: vec![(inst.gt_id, false)],
+        })
+        .collect();
+    problems.extend(check_images(dataset, &split, &images));
+    Error::check_all(format!("the pre-flight of carving {} objects", ids.len()), problems)?;
+    note(&format!(
+        "carve pre-flight: {} objects, {} views checked in {:.2} s",
+        ids.len(),
+        images.len(),
+        started.elapsed().as_secs_f64()
+    ));
+    Ok(plans)
+}
+
+/// Carves the reference feature of `plan`'s object from its chosen views.
+pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
+    let split = dataset.split(&opts.split)?;
+    let mut views = Vec::with_capacity(plan.views.len());
+    let mut refs = Vec::with_capacity(plan.views.len());
+    for (inst, info) in &plan.views {
         let scene = split.scene(inst.scene_id)?;
         let rgb = scene.rgb(inst.im_id)?;
         let mask = scene.mask(inst.im_id, inst.gt_id, false)?;
         let k = scene.intrinsics(inst.im_id)?;
-        views.push(View::zoomed(&rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
+        views.push(View::zoomed(&rgb, &mask, &BBox::from_xywh(info.bbox_obj), &k, inst.pose, opts.crop_size));
         refs.push(ReferenceView {
             scene_id: inst.scene_id,
             im_id: inst.im_id,
@@ -109,10 +179,10 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
             translation: [inst.pose.t.x, inst.pose.t.y, inst.pose.t.z],
         });
     }
-    let radius = dataset.radius(obj_id)?;
+    let radius = dataset.radius(plan.obj_id)?;
     let volume = carve(&views, radius, opts.size, opts.interp)?;
     let feature = ReferenceFeature {
-        obj_id,
+        obj_id: plan.obj_id,
         radius,
         size: volume.size,
         rgb: volume.rgb,
@@ -120,4 +190,11 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         views: refs,
     };
     Ok(Carved { feature, views })
+}
+
+/// Carves the reference feature of `obj_id` from the training instances of `dataset`: [`plan_reference`]
+/// then [`carve_planned`].
+pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Result<Carved> {
+    opts.validate()?;
+    carve_planned(dataset, &plan_reference(dataset, obj_id, opts)?, opts)
 }

@@ -7,6 +7,7 @@
 //! file's size and hash, so a truncated or corrupt checkpoint is refused with an error naming the file.
 
 use crate::error::{Error, Result};
+use crate::model::loss::StageLoss;
 use crate::util::fs;
 use crate::util::rng::RngState;
 use serde::{Deserialize, Serialize};
@@ -85,6 +86,48 @@ pub struct RunningMetrics {
     /// The last validation's Proj2D@5px of the last stage.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_proj2d_5px: Option<f64>,
+    /// The loss sums of the steps since the last `metrics.jsonl` line, so that a resumed run logs the
+    /// same lines as an uninterrupted one.
+    #[serde(default, skip_serializing_if = "LossWindow::is_empty")]
+    pub window: LossWindow,
+}
+
+/// Loss sums over the steps of one log window.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossWindow {
+    /// Steps in the window.
+    pub steps: usize,
+    /// The sum of their total losses.
+    pub total: f64,
+    /// The sums of each stage's terms.
+    pub stages: Vec<StageLoss>,
+}
+
+impl LossWindow {
+    /// Whether no step is in the window.
+    pub fn is_empty(&self) -> bool {
+        self.steps == 0
+    }
+
+    /// Adds one step's losses.
+    pub fn push(&mut self, stages: &[StageLoss], total: f64) {
+        if self.stages.len() < stages.len() {
+            self.stages.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0 });
+        }
+        for (s, v) in self.stages.iter_mut().zip(stages) {
+            s.gm += v.gm;
+            s.gd += v.gd;
+        }
+        self.total += total;
+        self.steps += 1;
+    }
+
+    /// The mean total loss and each stage's mean terms.
+    pub fn means(&self) -> (f64, Vec<StageLoss>) {
+        let n = self.steps.max(1) as f64;
+        (self.total / n, self.stages.iter().map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n }).collect())
+    }
 }
 
 impl RunningMetrics {
@@ -159,6 +202,17 @@ pub fn content_hash(path: &Path) -> Result<(u64, String)> {
 
 fn fnv_word(h: u64, w: u64) -> u64 {
     (h ^ w).wrapping_mul(0x0000_0100_0000_01b3)
+}
+
+/// Writes the variables of `varmap` to `path` as safetensors, created like every other output (candle's
+/// `VarMap::save` goes through a private temporary file, readable by its owner only).
+pub fn write_varmap(varmap: &candle_nn::VarMap, path: &Path) -> Result<()> {
+    let vars = varmap.data().lock().map_err(|_| Error::argument("variables", "lock poisoned"))?;
+    let tensors: Vec<(&String, &candle_core::Tensor)> =
+        vars.iter().map(|(k, v)| (k, v.as_tensor())).collect();
+    let bytes = safetensors::serialize(tensors, None)
+        .map_err(|e| Error::malformed(path, None, format!("cannot serialise the weights: {e}")))?;
+    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
 }
 
 /// A function that writes one checkpoint file at the path it is handed.
@@ -239,9 +293,9 @@ impl CheckpointDir {
                 format!("checkpoint format {} (this dprost reads {FORMAT_VERSION})", sidecar.format),
             ));
         }
-        self.verify(&sidecar.weights)?;
+        self.verify(&path, &sidecar.weights)?;
         if let Some(o) = &sidecar.optimizer {
-            self.verify(o)?;
+            self.verify(&path, o)?;
         }
         Ok(Some(sidecar))
     }
@@ -251,10 +305,35 @@ impl CheckpointDir {
         self.dir.join(&file.file)
     }
 
-    fn verify(&self, file: &FileRef) -> Result<()> {
+    /// Checks that `file` names a plain file of this folder (a bare name, no folder part, no link) and that
+    /// its size and hash are the ones `sidecar` records.
+    fn verify(&self, sidecar: &Path, file: &FileRef) -> Result<()> {
+        let mut parts = Path::new(&file.file).components();
+        let bare = matches!((parts.next(), parts.next()), (Some(std::path::Component::Normal(_)), None));
+        if !bare {
+            return Err(Error::malformed(
+                sidecar,
+                None,
+                format!("names the file `{}`; expected a file name inside {}", file.file, self.dir.display()),
+            ));
+        }
         let path = self.file_path(file);
-        if !path.exists() {
-            return Err(Error::malformed(&path, None, "checkpoint file is missing".to_string()));
+        let meta = match std::fs::symlink_metadata(&path) {
+            Ok(meta) => meta,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(Error::malformed(&path, None, "checkpoint file is missing".to_string()))
+            }
+            Err(e) => return Err(Error::io(&path, e)),
+        };
+        if !meta.is_file() {
+            return Err(Error::malformed(
+                &path,
+                None,
+                format!(
+                    "is not a plain file (named by {}); checkpoint files are plain files",
+                    sidecar.display()
+                ),
+            ));
         }
         let (bytes, hash) = content_hash(&path)?;
         if bytes != file.bytes {
@@ -278,7 +357,7 @@ impl CheckpointDir {
     }
 
     /// Removes checkpoint files that no sidecar references, and leftover temporary files.
-    fn remove_unreferenced(&self) -> Result<()> {
+    pub fn remove_unreferenced(&self) -> Result<()> {
         let mut keep = Vec::new();
         for slot in [Slot::Last, Slot::Best] {
             let path = self.sidecar_path(slot);

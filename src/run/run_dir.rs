@@ -1,7 +1,7 @@
 //! The run directory: the resolved config, `metrics.jsonl`, the checkpoints and the loss curve.
 //!
 //! ```text
-//! RUN_DIR/config.json          the resolved config (paths absolute or relative to the working folder)
+//! RUN_DIR/config.json          the resolved config, with absolute paths (the run works from any folder)
 //! RUN_DIR/metrics.jsonl        one JSON record per logged step and per validation
 //! RUN_DIR/checkpoints/         last.json, best.json and the files they name (see `checkpoint`)
 //! RUN_DIR/loss.png             the loss curve, redrawn at every validation and at the end
@@ -83,8 +83,8 @@ pub struct RunDir {
 }
 
 impl RunDir {
-    /// Starts a new run in `root`, writing the resolved config. Refuses a folder that already holds a run
-    /// (resume it with `--resume`, or choose another `run.dir`).
+    /// Starts a new run in `root`, writing the resolved config with absolute paths. Refuses a folder that
+    /// already holds a run (resume it with `--resume`, or choose another `run.dir`).
     pub fn create(root: &Path, config: &TrainConfig) -> Result<Self> {
         if root.join("config.json").exists() {
             return Err(Error::checkpoint(
@@ -94,8 +94,34 @@ impl RunDir {
             ));
         }
         fs::create_dir_all(root)?;
-        fs::write_atomic(&root.join("config.json"), format!("{}\n", config.to_json()).as_bytes())?;
+        Self::write_config(root, config)?;
         Self::at(root)
+    }
+
+    /// Starts the run in `root` again from nothing: for a run folder that never wrote a checkpoint (a run
+    /// that failed or was killed before its first one). The config is replaced and the logs, loss curve,
+    /// summary and stray checkpoint files of the earlier try are removed.
+    pub fn restart(root: &Path, config: &TrainConfig) -> Result<Self> {
+        let run = Self::at(root)?;
+        if run.has_checkpoint() {
+            return Err(Error::checkpoint(root, "has a checkpoint: resume it with --resume instead"));
+        }
+        for path in [run.metrics_path(), run.plot_path(), run.summary_path()] {
+            fs::remove_file_if_exists(&path)?;
+        }
+        run.checkpoints.remove_unreferenced()?;
+        Self::write_config(root, config)?;
+        Ok(run)
+    }
+
+    /// Whether the run folder `root` has a `last` checkpoint sidecar (its config is not read).
+    pub fn holds_checkpoint(root: &Path) -> Result<bool> {
+        Ok(Self::at(root)?.has_checkpoint())
+    }
+
+    fn write_config(root: &Path, config: &TrainConfig) -> Result<()> {
+        let config = config.with_absolute_paths()?;
+        fs::write_atomic(&root.join("config.json"), format!("{}\n", config.to_json()).as_bytes())
     }
 
     /// Opens an existing run for `--resume`: its folder and its resolved config.
@@ -186,12 +212,21 @@ impl RunDir {
         Ok(out)
     }
 
-    /// Keeps only the records up to `step` (inclusive): a resumed run drops what a killed run logged after
-    /// its last checkpoint, so that the file reads as one uninterrupted run.
-    pub fn truncate_metrics_after(&self, step: u64) -> Result<()> {
+    /// Keeps only what was logged before a checkpoint at `step` with `epochs_done` finished epochs: the
+    /// training lines up to `step` (inclusive) and the validations of the finished epochs. A resumed run
+    /// drops what a killed run logged after its last checkpoint, so that the file reads as one uninterrupted
+    /// run; a run started again keeps nothing.
+    pub fn keep_metrics_until(&self, step: u64, epochs_done: usize) -> Result<()> {
+        if !self.metrics_path().exists() {
+            return Ok(());
+        }
         let records = self.read_metrics()?;
+        let kept = |r: &&MetricsRecord| match r {
+            MetricsRecord::Train { step: s, .. } => *s <= step,
+            MetricsRecord::Validation { epoch, .. } => *epoch < epochs_done,
+        };
         let mut bytes = Vec::new();
-        for r in records.iter().filter(|r| r.step() <= step) {
+        for r in records.iter().filter(kept) {
             let path = self.metrics_path();
             bytes.extend(serde_json::to_vec(r).map_err(|source| Error::json(path, source))?);
             bytes.push(b'\n');

@@ -121,8 +121,19 @@ impl SynthConfig {
     fn validate(&self) -> Result<()> {
         let bad =
             |field: &str, msg: &str| Err(Error::config(format!("synth config: {field}"), msg.to_string()));
-        if self.width == 0 || self.height == 0 {
-            return bad("width/height", "must be positive");
+        if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
+            return bad("width/height", "must be 1 to 8192 pixels");
+        }
+        let counts = [
+            ("train_per_object (--train)", self.train_per_object, 100_000),
+            ("test_per_object (--test)", self.test_per_object, 100_000),
+            ("pbr_images (--pbr)", self.pbr_images, 1_000_000),
+            ("pbr_per_scene", self.pbr_per_scene, 10_000),
+        ];
+        for (field, n, max) in counts {
+            if n > max {
+                return bad(field, &format!("{n} is above the bound {max}"));
+            }
         }
         if self.depth_scale.is_nan() || self.depth_scale <= 0.0 {
             return bad("depth_scale", "must be positive");
@@ -173,6 +184,19 @@ impl std::fmt::Display for Summary {
 }
 
 const CONFIG_FILE: &str = "dprost_synth.json";
+/// Written first and removed last by [`generate`]: a folder with it holds a cut-off synth output.
+const PARTIAL_FILE: &str = "dprost_synth.partial";
+/// The folders and files [`generate`] writes.
+const OUTPUTS: [&str; 8] = [
+    "train",
+    "test",
+    "train_pbr",
+    "split",
+    "models",
+    "models_eval",
+    "camera.json",
+    "test_targets_bop19.json",
+];
 
 /// Split codes in the random stream id.
 const STREAM_LAYOUT: u64 = 1;
@@ -193,10 +217,8 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
         return Err(Error::argument("synth objects", "no objects to place"));
     }
     create_dir_all(out)?;
-    let marker = out.join(CONFIG_FILE);
-    if marker.exists() {
-        std::fs::remove_file(&marker).map_err(|e| Error::io(&marker, e))?;
-    }
+    write_atomic(&out.join(PARTIAL_FILE), b"dprost synth is writing this dataset\n")?;
+    crate::util::fs::remove_file_if_exists(&out.join(CONFIG_FILE))?;
     objects.write(&out.join("models"))?;
     objects.write(&out.join("models_eval"))?;
     write_json_atomic(
@@ -230,9 +252,9 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     {
         let mut infos = Vec::new();
         for &obj in &ids {
-            let images = real_like_scene(objects, cfg, obj, stream, n)?;
+            let spec = real_like_scene(objects, cfg, obj, stream)?;
             let dir = out.join(split).join(format!("{obj:06}"));
-            infos.extend(writer::write_scene(&dir, images, &meshes, &png, &bar)?);
+            infos.extend(writer::write_scene(&dir, (0..n).collect(), &spec, &meshes, &png, &bar)?);
         }
         record(&mut summary, split, n as usize * ids.len(), &infos);
     }
@@ -241,18 +263,61 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     let n_scenes = cfg.pbr_images.div_ceil(cfg.pbr_per_scene);
     for scene in 0..n_scenes {
         let first = scene * cfg.pbr_per_scene;
-        let images = (0..cfg.pbr_per_scene.min(cfg.pbr_images - first))
-            .map(|im| (im, pbr_image(objects, cfg, scene, im)))
-            .collect();
+        let images = (0..cfg.pbr_per_scene.min(cfg.pbr_images - first)).collect();
+        let spec = |im| pbr_image(objects, cfg, scene, im);
         let dir = out.join("train_pbr").join(format!("{scene:06}"));
-        infos.extend(writer::write_scene(&dir, images, &meshes, &jpg, &bar)?);
+        infos.extend(writer::write_scene(&dir, images, &spec, &meshes, &jpg, &bar)?);
     }
     record(&mut summary, "train_pbr", cfg.pbr_images as usize, &infos);
     bar.finish_and_clear();
     write_targets(out, &ids, cfg.test_per_object)?;
     write_split_lists(&out.join("split"), &ids, cfg.test_per_object)?;
     write_json_atomic(&out.join(CONFIG_FILE), cfg)?;
+    crate::util::fs::remove_file_if_exists(&out.join(PARTIAL_FILE))?;
     Ok(summary)
+}
+
+/// Whether `dir` holds what [`generate`] writes, finished or cut off.
+fn is_synth_output(dir: &Path) -> bool {
+    dir.join(CONFIG_FILE).is_file() || dir.join(PARTIAL_FILE).is_file()
+}
+
+/// Makes `out` ready for [`generate`]: a missing or empty folder is used as it is; the output of an earlier
+/// `generate` (finished or cut off) is removed first, so that old and new images never mix; any other
+/// non-empty folder is refused unless `force`.
+pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
+    if !out.exists() {
+        return Ok(());
+    }
+    let mut entries = std::fs::read_dir(out).map_err(|e| Error::io(out, e))?;
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    if is_synth_output(out) {
+        for name in OUTPUTS.iter().chain(&[CONFIG_FILE, PARTIAL_FILE]) {
+            let p = out.join(name);
+            if p.is_dir() {
+                std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+            } else {
+                crate::util::fs::remove_file_if_exists(&p)?;
+            }
+        }
+        if out.join("references").exists() {
+            tracing::warn!("{}: the reference features there were carved from the old data", out.display());
+        }
+        return Ok(());
+    }
+    if force {
+        return Ok(());
+    }
+    Err(Error::config(
+        "--out",
+        format!(
+            "{} is not empty and holds no dprost synth output (no {CONFIG_FILE}): choose a new or empty \
+             folder, or pass --force to write into it",
+            out.display()
+        ),
+    ))
 }
 
 fn record(summary: &mut Summary, split: &str, images: usize, infos: &[GtInfo]) {
@@ -279,13 +344,13 @@ fn table_mesh(texture: Texture) -> Result<PreparedMesh> {
     PreparedMesh::with_texture(&mesh, texture)
 }
 
-fn real_like_scene(
-    objects: &ObjectSet,
-    cfg: &SynthConfig,
+/// The layout of object `obj`'s real-like scene, and the description of its image `im` from it.
+fn real_like_scene<'a>(
+    objects: &'a ObjectSet,
+    cfg: &'a SynthConfig,
     obj: u32,
     stream: u64,
-    n: u32,
-) -> Result<Vec<(u32, ImageSpec)>> {
+) -> Result<impl Fn(u32) -> ImageSpec + Sync + 'a> {
     let mut lr = rng(cfg.seed, STREAM_LAYOUT, obj, 0);
     let scene = layout::table_layout(&mut lr, objects, obj, cfg.occluders as usize);
     let table = Arc::new(table_mesh(Texture::from_rgb(&textures::table_texture(&mut lr, 256)))?);
@@ -296,22 +361,19 @@ fn real_like_scene(
         front_deg: front.y.atan2(front.x).to_degrees(),
         distance_mm: cfg.distance_mm,
     };
-    Ok((0..n)
-        .map(|im| {
-            let mut r = rng(cfg.seed, stream, obj, im);
-            let w2c = layout::hemisphere_camera(&mut r, look_at, &views);
-            let light_cam = (w2c.r * scene.light_dir).cast::<f32>();
-            let spec = ImageSpec {
-                objects: scene.objects.iter().map(|(id, m2w)| (*id, layout::compose(&w2c, m2w))).collect(),
-                scenery: vec![(table.clone(), w2c)],
-                k: cfg.k,
-                light: Light { direction: light_cam.into(), ..Light::default() },
-                background: textures::background(&mut r, cfg.width, cfg.height),
-                w2c: Some(w2c),
-            };
-            (im, spec)
-        })
-        .collect())
+    Ok(move |im| {
+        let mut r = rng(cfg.seed, stream, obj, im);
+        let w2c = layout::hemisphere_camera(&mut r, look_at, &views);
+        let light_cam = (w2c.r * scene.light_dir).cast::<f32>();
+        ImageSpec {
+            objects: scene.objects.iter().map(|(id, m2w)| (*id, layout::compose(&w2c, m2w))).collect(),
+            scenery: vec![(table.clone(), w2c)],
+            k: cfg.k,
+            light: Light { direction: light_cam.into(), ..Light::default() },
+            background: textures::background(&mut r, cfg.width, cfg.height),
+            w2c: Some(w2c),
+        }
+    })
 }
 
 fn pbr_image(objects: &ObjectSet, cfg: &SynthConfig, scene: u32, im: u32) -> ImageSpec {
@@ -357,27 +419,26 @@ fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
 }
 
 /// Makes the demo dataset in `dir` with the built-in objects unless a complete one with the same
-/// configuration is already there (its `dprost_synth.json` is written last); otherwise the old splits are
-/// removed and everything is regenerated. Returns `dir`.
+/// configuration is already there (its `dprost_synth.json` is written last); otherwise the old output and
+/// the references carved from it are removed and everything is regenerated. A non-empty folder that holds
+/// no synth output is refused. Returns `dir`.
 pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
     let marker = dir.join(CONFIG_FILE);
     if marker.exists() && read_json::<SynthConfig>(&marker).is_ok_and(|existing| &existing == cfg) {
         return Ok(dir.to_path_buf());
     }
-    // The reference features carved from an older dataset are stale too.
-    for split in ["train", "test", "train_pbr", "split", "references"] {
-        let p = dir.join(split);
-        if p.exists() {
-            std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
-        }
+    let references = dir.join("references");
+    if is_synth_output(dir) && references.exists() {
+        std::fs::remove_dir_all(&references).map_err(|e| Error::io(&references, e))?;
     }
+    prepare_output(dir, false)?;
     tracing::info!("making the demo dataset in {}", dir.display());
     let summary = generate(dir, &ObjectSet::builtin(), cfg)?;
     tracing::info!("demo dataset:\n{summary}");
     Ok(dir.to_path_buf())
 }
 
-/// The default demo location, `data/demo` in the source tree (git-ignored).
+/// The default demo location, `data/demo` under the working folder (git-ignored in the source tree).
 pub fn default_demo_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data").join("demo")
+    PathBuf::from("data").join("demo")
 }

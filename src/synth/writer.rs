@@ -7,8 +7,8 @@ use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::render::{render, Instance, Light, PreparedMesh, RenderTarget};
 use crate::util::fs::{create_dir_all, write_json_atomic};
+use crate::util::progress::Bar;
 use image::RgbImage;
-use indicatif::ProgressBar;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -45,22 +45,24 @@ pub struct ImageFormat {
     pub jpeg_quality: Option<u8>,
 }
 
-/// Renders, measures and writes every image of a scene (in parallel), then its three JSON files.
+/// Renders, measures and writes the images `images` of a scene (in parallel, each described by `spec` when
+/// its turn comes, so that memory does not grow with the number of images), then its three JSON files.
 /// Returns the gt infos of all instances.
 pub fn write_scene(
     dir: &Path,
-    images: Vec<(u32, ImageSpec)>,
+    images: Vec<u32>,
+    spec: &(dyn Fn(u32) -> ImageSpec + Sync),
     meshes: &BTreeMap<u32, PreparedMesh>,
     fmt: &ImageFormat,
-    bar: &ProgressBar,
+    bar: &Bar,
 ) -> Result<Vec<GtInfo>> {
     for sub in ["rgb", "depth", "mask", "mask_visib"] {
         create_dir_all(&dir.join(sub))?;
     }
     let results: Vec<(u32, Vec<GtInstance>, Vec<GtInfo>, CameraEntry)> = images
         .into_par_iter()
-        .map(|(im, spec)| {
-            let out = write_image(dir, im, &spec, meshes, fmt)?;
+        .map(|im| {
+            let out = write_image(dir, im, &spec(im), meshes, fmt)?;
             bar.inc(1);
             Ok(out)
         })

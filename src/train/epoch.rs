@@ -1,53 +1,27 @@
 //! One epoch of training: seeded batches from the loader, the cascade loss, backward and Adam, log lines to
 //! `metrics.jsonl` and the progress bar, and the `last` checkpoints the policy asks for within the epoch.
+//! A NaN or infinite value anywhere in a step (its inputs, renders, losses, gradients or updated weights)
+//! stops the run before anything of that step is saved.
 
 use super::policy::CheckpointPolicy;
 use super::session::Session;
 use super::trainer::{StopReason, TrainOptions};
-use crate::data::{plan_epoch, BatchTensors, Loader};
+use crate::backend::all_finite;
+use crate::data::{plan_epoch, Batch, BatchTensors, Loader};
 use crate::error::{Error, Result};
 use crate::model::loss::{cascade_loss, StageLoss};
 use crate::run::checkpoint::{Progress, Slot};
 use crate::run::run_dir::MetricsRecord;
-use indicatif::ProgressBar;
+use crate::util::progress::Bar;
 use std::time::{Duration, Instant};
 
-/// Loss means over the steps since the last log line.
-#[derive(Default)]
-struct Window {
-    sums: Vec<StageLoss>,
-    total: f64,
-    steps: usize,
-    samples: usize,
-    started: Option<Instant>,
-    waited: Duration,
-}
-
-impl Window {
-    fn push(&mut self, stages: &[StageLoss], total: f64, samples: usize) {
-        if self.sums.len() < stages.len() {
-            self.sums.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0 });
-        }
-        for (s, v) in self.sums.iter_mut().zip(stages) {
-            s.gm += v.gm;
-            s.gd += v.gd;
-        }
-        self.total += total;
-        self.steps += 1;
-        self.samples += samples;
-    }
-
-    fn means(&self) -> Vec<StageLoss> {
-        let n = self.steps.max(1) as f64;
-        self.sums.iter().map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n }).collect()
-    }
-}
-
-/// What the steps of a run have done so far in this invocation: the log window, throughput and the last
-/// logged losses.
+/// What the steps of a run have done so far in this invocation: throughput, the timing of the log window
+/// and the last logged losses (the window's loss sums travel in the checkpoint's progress).
 pub(super) struct StepLog {
-    window: Window,
-    bar: ProgressBar,
+    bar: Bar,
+    window_started: Instant,
+    window_waited: Duration,
+    window_samples: usize,
     /// Samples trained on.
     pub samples: usize,
     /// Time spent in epochs (loading included).
@@ -60,10 +34,12 @@ pub(super) struct StepLog {
 
 impl StepLog {
     /// A log that counts progress on `bar`.
-    pub fn new(bar: ProgressBar) -> Self {
+    pub fn new(bar: Bar) -> Self {
         StepLog {
-            window: Window { started: Some(Instant::now()), ..Window::default() },
             bar,
+            window_started: Instant::now(),
+            window_waited: Duration::ZERO,
+            window_samples: 0,
             samples: 0,
             train_time: Duration::ZERO,
             waited: Duration::ZERO,
@@ -71,23 +47,14 @@ impl StepLog {
         }
     }
 
-    /// The last logged losses, or the current window's when nothing was logged yet.
-    pub fn final_loss(&self) -> Vec<StageLoss> {
-        if self.last_loss.is_empty() {
-            self.window.means()
-        } else {
-            self.last_loss.clone()
-        }
-    }
-
     /// The progress bar.
-    pub fn bar(&self) -> &ProgressBar {
+    pub fn bar(&self) -> &Bar {
         &self.bar
     }
 }
 
 /// Trains the rest of epoch `state.epoch`, from batch `state.batch`. Returns why the run stops when it stops
-/// inside the epoch (after writing `last`, unless `max_steps` was already reached before the first batch).
+/// inside the epoch (after writing `last`, unless no step was taken since the last checkpoint).
 pub(super) fn run_epoch(
     s: &mut Session,
     state: &mut Progress,
@@ -107,7 +74,7 @@ pub(super) fn run_epoch(
         config.run.workers,
         config.run.prefetch,
     );
-    log.window.waited = Duration::ZERO;
+    log.window_waited = Duration::ZERO;
     let started = Instant::now();
     let mut stop = None;
     loop {
@@ -115,32 +82,19 @@ pub(super) fn run_epoch(
             stop = Some(StopReason::MaxSteps);
             break;
         }
+        if opts.stop.is_set() {
+            stop = Some(StopReason::Interrupted);
+            break;
+        }
         let Some(batch) = loader.next_batch() else { break };
         let batch = batch?;
-        let bt = BatchTensors::new(&batch.samples, &s.device)?;
-        let out = s.cascade.forward(&bt.input, true)?;
-        let loss =
-            cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;
-        let value = loss.value()?;
-        if !value.is_finite() {
-            let ids: Vec<String> =
-                batch.samples.iter().map(|x| format!("{}/{}/{}", x.scene_id, x.im_id, x.gt_id)).collect();
-            let kept = match s.run.checkpoints().load(Slot::Last) {
-                Ok(Some(side)) => format!("the last good checkpoint (step {}) is kept", side.progress.step),
-                _ => "no checkpoint had been written yet".to_string(),
-            };
-            return Err(Error::data(
-                format!("training, epoch {}, step {}", state.epoch, state.step + 1),
-                format!("the loss is {value} (batch of scene/image/gt {}); stopping: {kept}", ids.join(" ")),
-            ));
-        }
-        let grads = loss.total.backward()?;
-        s.adam.step(&grads)?;
+        let (value, stages) = step(s, &batch).map_err(|e| stopped_at(s, state, &batch, e))?;
         state.step += 1;
         state.batch = batch.index + 1;
         state.rng = batch.rng_after.clone();
         state.metrics.add_batch(value);
-        log.window.push(&loss.stages, value, batch.samples.len());
+        state.metrics.window.push(&stages, value);
+        log.window_samples += batch.samples.len();
         log.samples += batch.samples.len();
         log.bar.inc(1);
         if state.step % config.run.log_every as u64 == 0 {
@@ -169,29 +123,75 @@ pub(super) fn run_epoch(
     Ok(stop)
 }
 
+/// One optimizer step on `batch`: forward, loss, backward and Adam, each checked for NaN and infinity.
+/// Returns the total loss and each stage's terms.
+fn step(s: &mut Session, batch: &Batch) -> Result<(f64, Vec<StageLoss>)> {
+    let config = s.config;
+    let bt = BatchTensors::new(&batch.samples, &s.device)?;
+    let out = s.cascade.forward(&bt.input, true)?;
+    for (i, render) in out.renders.iter().enumerate() {
+        if !all_finite(render)? {
+            let context = format!("the render of stage {}", i + 1);
+            return Err(Error::non_finite(context, "holds NaN or infinite values"));
+        }
+    }
+    let loss = cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;
+    let value = loss.value()?;
+    if !value.is_finite() {
+        let stages: Vec<String> = loss
+            .stages
+            .iter()
+            .enumerate()
+            .map(|(i, l)| format!("stage {}: GM {} GD {}", i + 1, l.gm, l.gd))
+            .collect();
+        return Err(Error::non_finite("the loss", format!("is {value} ({})", stages.join(", "))));
+    }
+    let grads = loss.total.backward()?;
+    s.adam.step(&grads)?;
+    Ok((value, loss.stages))
+}
+
+/// A non-finite value in a step becomes the error that stops the run, naming the step, the batch's samples
+/// and the checkpoint that is kept; other errors pass unchanged.
+fn stopped_at(s: &Session, state: &Progress, batch: &Batch, err: Error) -> Error {
+    let Error::NonFinite { context, msg } = err else { return err };
+    let ids: Vec<String> =
+        batch.samples.iter().map(|x| format!("{}/{}/{}", x.scene_id, x.im_id, x.gt_id)).collect();
+    let kept = match s.run.checkpoints().load(Slot::Last) {
+        Ok(Some(side)) => format!("the last good checkpoint (step {}) is kept", side.progress.step),
+        _ => "no checkpoint had been written yet".to_string(),
+    };
+    Error::non_finite(
+        format!("training, epoch {}, step {}", state.epoch, state.step + 1),
+        format!("{context} {msg} (batch of scene/image/gt {}); stopping: {kept}", ids.join(" ")),
+    )
+}
+
 /// Appends the window's means to `metrics.jsonl`, shows them on the bar and starts a new window.
-fn write_log_line(s: &Session, state: &Progress, log: &mut StepLog, loader: &Loader) -> Result<()> {
-    let w = &log.window;
-    let elapsed = w.started.map(|t| t.elapsed()).unwrap_or_default().as_secs_f64().max(1e-9);
-    let waited = loader.waited().saturating_sub(w.waited);
-    let mean = w.total / w.steps.max(1) as f64;
-    log.last_loss = w.means();
+fn write_log_line(s: &Session, state: &mut Progress, log: &mut StepLog, loader: &Loader) -> Result<()> {
+    let elapsed = log.window_started.elapsed().as_secs_f64().max(1e-9);
+    let waited = loader.waited().saturating_sub(log.window_waited);
+    let (mean, stages) = state.metrics.window.means();
+    log.last_loss = stages.clone();
+    let samples_per_s = log.window_samples as f64 / elapsed;
     s.run.append_metrics(&MetricsRecord::Train {
         epoch: state.epoch,
         step: state.step,
         lr: s.adam.lr(),
         loss: mean,
-        stages: log.last_loss.clone(),
-        samples_per_s: w.samples as f64 / elapsed,
+        stages,
+        samples_per_s,
         data_wait: (waited.as_secs_f64() / elapsed).min(1.0),
     })?;
-    log.bar.set_message(format!(
-        "epoch {}/{} loss {:.4} {:.1} samples/s",
+    log.bar.status(format!(
+        "step {} epoch {}/{} loss {mean:.4} {samples_per_s:.1} samples/s",
+        state.step,
         state.epoch + 1,
-        s.config.optim.epochs,
-        mean,
-        w.samples as f64 / elapsed
+        s.config.optim.epochs
     ));
-    log.window = Window { started: Some(Instant::now()), waited: loader.waited(), ..Window::default() };
+    state.metrics.window = Default::default();
+    log.window_started = Instant::now();
+    log.window_waited = loader.waited();
+    log.window_samples = 0;
     Ok(())
 }

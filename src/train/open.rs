@@ -1,8 +1,8 @@
-//! Entering a run folder: a new run is created, a run of the same config is continued from its `last`
-//! checkpoint (or started again when it has none), a finished one is recognised.
+//! Entering a run folder: a new run is created, a run without a checkpoint is started again, a run of the
+//! same config is continued from its `last` checkpoint, a finished one is recognised.
 
 use super::trainer::{StopReason, TrainSummary};
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, RESULT_NEUTRAL_KEYS};
 use crate::error::{Error, Result};
 use crate::run::run_dir::RunDir;
 use std::path::Path;
@@ -43,38 +43,44 @@ impl OpenedRun {
     }
 }
 
-/// Opens `dir` for `config`: creates a new run there, or, when `dir` already holds one and `existing` is
-/// [`Existing::Continue`], continues it, provided its stored config differs from `config` only in keys that
-/// do not change the result.
+/// Opens `dir` for `config`: creates a new run there; starts a run folder that has no checkpoint yet again
+/// in place (a run that failed or was killed before its first checkpoint, whatever `existing` says); and
+/// when `dir` holds a run with a checkpoint and `existing` is [`Existing::Continue`], continues it, provided
+/// its stored config differs from `config` only in the [`RESULT_NEUTRAL_KEYS`].
 pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> Result<OpenedRun> {
     if !dir.join("config.json").exists() {
         return Ok(OpenedRun { run: RunDir::create(dir, config)?, start: Start::Fresh });
     }
+    if !RunDir::holds_checkpoint(dir)? {
+        tracing::info!("{}: no checkpoint yet, starting the run again", dir.display());
+        return Ok(OpenedRun { run: RunDir::restart(dir, config)?, start: Start::Fresh });
+    }
+    let (run, stored) = RunDir::open(dir)?;
     if existing == Existing::Refuse {
         return Err(Error::checkpoint(
             dir,
-            "already holds a run (config.json): resume it with --resume, or set another run.dir",
+            "already holds a run with a checkpoint: continue it with --resume, or set another run.dir",
         ));
     }
-    let (run, stored) = RunDir::open(dir)?;
-    if stored.result_hash() != config.result_hash() {
+    let differences = stored.result_diff(&config.with_absolute_paths()?);
+    if !differences.is_empty() {
         return Err(Error::checkpoint(
             dir,
             format!(
-                "the config differs from the run's ({}) in a key that changes the result; only run.device, \
-                 run.workers and run.prefetch may change when a run continues",
-                dir.join("config.json").display()
+                "the config differs from the run's ({}) in {}: {}; only {} may change when a run continues",
+                dir.join("config.json").display(),
+                if differences.len() == 1 {
+                    "a key that changes the result"
+                } else {
+                    "keys that change the result"
+                },
+                differences.join("; "),
+                RESULT_NEUTRAL_KEYS.join(", ")
             ),
         ));
     }
     let finished = crate::util::fs::read_json::<TrainSummary>(&run.summary_path())
         .is_ok_and(|s| s.stopped == StopReason::Finished);
-    let start = if finished {
-        Start::Finished
-    } else if run.has_checkpoint() {
-        Start::Resume
-    } else {
-        Start::Fresh
-    };
+    let start = if finished { Start::Finished } else { Start::Resume };
     Ok(OpenedRun { run, start })
 }

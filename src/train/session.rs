@@ -3,16 +3,18 @@
 
 use super::schedule::StepSchedule;
 use super::validate::Validator;
-use crate::config::{DataConfig, LossKind, TrainConfig};
-use crate::data::{plan_epoch, TrainingSet};
+use crate::config::{estimate_step_bytes, BatchKind, DataConfig, LossKind, SplitConfig, TrainConfig};
+use crate::data::{check_training_images, plan_epoch, TrainingSet};
 use crate::error::{Error, Result};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, Renderer};
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::pretrained::load_torchvision;
-use crate::run::checkpoint::{Progress, RunningMetrics, Slot};
+use crate::run::checkpoint::{write_varmap, Progress, RunningMetrics, Slot};
 use crate::run::run_dir::RunDir;
+use crate::util::memory::format_bytes;
+use crate::util::progress::note;
 use crate::util::rng::{derived_rng, RngState};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
@@ -40,6 +42,8 @@ pub(super) struct Session<'a> {
     pub adam: Adam,
     pub schedule: StepSchedule,
     pub validator: Option<Validator>,
+    /// The `validation.test_split` instances, opened and checked at the start, scored when the run ends.
+    pub test_set: Option<Arc<TrainingSet>>,
     varmap: VarMap,
     hash: String,
 }
@@ -58,6 +62,29 @@ impl<'a> Session<'a> {
             set.pbr.len(),
             set.objects()
         );
+        let mut checked = check_training_images(&set, &config.data)?;
+        let test_set = match &config.validation.test_split {
+            Some(split) => {
+                let sc = SplitConfig { split: split.clone(), ..SplitConfig::default() };
+                let test = Arc::new(TrainingSet::open_for_evaluation(&config.data, &sc)?);
+                let report = check_training_images(&test, &config.data)?;
+                checked.images += report.images;
+                checked.seconds += report.seconds;
+                Some(test)
+            }
+            None => None,
+        };
+        note(&format!(
+            "pre-flight: {} images checked in {:.2} s; a step needs about {} of memory (estimated)",
+            checked.images,
+            checked.seconds,
+            format_bytes(estimate_step_bytes(
+                &config.model,
+                config.data.crop_size,
+                config.batch_size(),
+                BatchKind::Training
+            ))
+        ));
         let varmap = VarMap::new();
         let renderer =
             Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
@@ -84,13 +111,16 @@ impl<'a> Session<'a> {
             adam,
             schedule: StepSchedule::from_config(o),
             validator,
+            test_set,
             varmap,
-            hash: config.result_hash(),
+            hash: config.with_absolute_paths()?.result_hash(),
         })
     }
 
-    /// The state of a new run: the ImageNet weights loaded when the config names them.
+    /// The state of a new run: the ImageNet weights loaded when the config names them, `metrics.jsonl`
+    /// emptied.
     pub fn start(&self) -> Result<Progress> {
+        self.run.keep_metrics_until(0, 0)?;
         if let Some(path) = &self.config.model.pretrained {
             let stem = resnet_config(&self.config.model).stem;
             for i in 0..self.config.model.stages {
@@ -134,7 +164,7 @@ impl<'a> Session<'a> {
                 ));
             }
         }
-        self.run.truncate_metrics_after(p.step)?;
+        self.run.keep_metrics_until(p.step, p.epoch)?;
         tracing::info!("resuming at epoch {}, batch {}, step {}", p.epoch, p.batch, p.step);
         Ok(p)
     }
@@ -146,7 +176,7 @@ impl<'a> Session<'a> {
 
     /// Writes the `last` checkpoint of `state`: weights, Adam's state and the progress.
     pub fn save_last(&self, state: &Progress) -> Result<()> {
-        let weights = |p: &std::path::Path| self.varmap.save(p).map_err(Error::from);
+        let weights = |p: &std::path::Path| write_varmap(&self.varmap, p);
         let optimizer = |p: &std::path::Path| self.adam.save(p);
         self.run.checkpoints().save(Slot::Last, &self.hash, state.clone(), &weights, Some(&optimizer))?;
         Ok(())
@@ -154,7 +184,7 @@ impl<'a> Session<'a> {
 
     /// Writes the `best` checkpoint of `state`: the weights and the progress.
     pub fn save_best(&self, state: &Progress) -> Result<()> {
-        let weights = |p: &std::path::Path| self.varmap.save(p).map_err(Error::from);
+        let weights = |p: &std::path::Path| write_varmap(&self.varmap, p);
         self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
         Ok(())
     }

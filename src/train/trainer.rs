@@ -7,7 +7,7 @@ use super::policy::{epoch_score, is_new_best, validates_after};
 use super::session::Session;
 use super::signal::StopFlag;
 use super::validate::Validator;
-use crate::config::{SplitConfig, TrainConfig};
+use crate::config::TrainConfig;
 use crate::data::TrainingSet;
 use crate::error::Result;
 use crate::model::loss::StageLoss;
@@ -15,6 +15,7 @@ use crate::run::checkpoint::{Progress, Slot};
 use crate::run::load::{weights_file, TrainedCascade};
 use crate::run::loss_curve::write_loss_curve;
 use crate::run::run_dir::{MetricsRecord, RunDir, StageScore};
+use crate::util::progress::note;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -87,23 +88,32 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     let mut state = if resume { session.restore()? } else { session.start()? };
     let (epochs, per_epoch) = (config.optim.epochs, session.batches_per_epoch());
     let total = (epochs.saturating_sub(state.epoch) * per_epoch).saturating_sub(state.batch) as u64;
-    let mut log = StepLog::new(crate::util::progress::bar(total, "train"));
+    let mut log = StepLog::new(crate::util::progress::quiet_bar(total, "train"));
+    if !crate::util::progress::is_terminal() {
+        log.bar().println(&format!(
+            "{total} steps to go: epochs {} to {epochs} of {per_epoch} batches, from step {}",
+            state.epoch + 1,
+            state.step
+        ));
+    }
     let mut last_validation = None;
     let mut stopped = StopReason::Finished;
+    let watch = opts.stop.watch();
     while state.epoch < epochs {
         if let Some(reason) = run_epoch(&mut session, &mut state, opts, &mut log)? {
             stopped = reason;
             break;
         }
-        if let Some(scores) = end_epoch(&session, &mut state)? {
+        if let Some(scores) = end_epoch(&session, &mut state, &log)? {
             last_validation = Some(scores);
         }
     }
+    drop(watch);
     log.bar().finish_and_clear();
     write_loss_curve(&run.read_metrics()?, &run.plot_path())?;
-    let test = match &config.validation.test_split {
-        Some(split) => Some(score_test_split(config, run, split, &session)?),
-        None => None,
+    let test = match (&session.test_set, stopped) {
+        (Some(set), StopReason::Finished) => Some(score_test_split(config, run, set, &session)?),
+        _ => None,
     };
     let train_s = log.train_time.as_secs_f64().max(1e-9);
     let summary = TrainSummary {
@@ -113,7 +123,11 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         wall_s: started.elapsed().as_secs_f64(),
         samples_per_s: log.samples as f64 / train_s,
         data_wait_share: log.waited.as_secs_f64() / train_s,
-        last_loss: log.final_loss(),
+        last_loss: if log.last_loss.is_empty() {
+            state.metrics.window.means().1
+        } else {
+            log.last_loss.clone()
+        },
         best_score: state.best_score,
         last_validation,
         test,
@@ -125,7 +139,7 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
 /// Closes epoch `state.epoch`: its training loss, validation when the policy says so, a new `best` when
 /// the score improves, then `last` at the start of the next epoch and the loss curve after a validation.
 /// Returns the validation's scores when it ran.
-fn end_epoch(s: &Session, state: &mut Progress) -> Result<Option<Scores>> {
+fn end_epoch(s: &Session, state: &mut Progress, log: &StepLog) -> Result<Option<Scores>> {
     let (config, epoch) = (s.config, state.epoch);
     let epoch_loss = state.metrics.end_epoch();
     let validate_now = validates_after(epoch, config.validation.every_epochs, config.optim.epochs);
@@ -133,6 +147,20 @@ fn end_epoch(s: &Session, state: &mut Progress) -> Result<Option<Scores>> {
         (Some(v), true) => Some(validate(s, v, state)?),
         _ => None,
     };
+    let mut line = format!(
+        "epoch {}/{} done at step {}: mean loss {epoch_loss:.4}",
+        epoch + 1,
+        config.optim.epochs,
+        state.step
+    );
+    if let Some((initial, stages)) = &validation {
+        let last = stages.last().unwrap_or(initial);
+        line.push_str(&format!(
+            ", validation ADD(-S)@0.1d {:.3} Proj2D@5px {:.3} RE {:.2}° TE {:.1} mm",
+            last.add_01d, last.proj2d_5px, last.re_deg, last.te_mm
+        ));
+    }
+    log.bar().println(&line);
     let last = validation.as_ref().map(|(initial, stages)| stages.last().unwrap_or(initial));
     if let Some(score) = epoch_score(last, s.validator.is_some(), epoch_loss) {
         if is_new_best(state.best_score, score) {
@@ -170,16 +198,16 @@ fn validate(s: &Session, v: &Validator, state: &mut Progress) -> Result<Scores> 
     Ok((initial, stages))
 }
 
-/// The `best` checkpoint scored on `split` with the validation code, every instance in the validation role.
-fn score_test_split(config: &TrainConfig, run: &RunDir, split: &str, s: &Session) -> Result<Scores> {
-    let sc = SplitConfig { split: split.to_string(), root: None, lists: Vec::new() };
-    let test_set = Arc::new(TrainingSet::open_for_evaluation(&config.data, &sc)?);
+/// The `best` checkpoint scored on the `validation.test_split` instances the session opened, with the
+/// validation code, every instance in the validation role.
+fn score_test_split(
+    config: &TrainConfig,
+    run: &RunDir,
+    test_set: &Arc<TrainingSet>,
+    s: &Session,
+) -> Result<Scores> {
+    note(&format!("scoring the best checkpoint on {} test instances", test_set.validation.len()));
     let weights = weights_file(run, Slot::Best)?;
     let best = TrainedCascade::load(config.clone(), &weights, test_set.dataset(), &s.device)?;
-    let scores = Validator::new(&test_set, config)?.run(&best.cascade, &test_set, config, &s.device)?;
-    tracing::info!(
-        "{} instances of split {split} scored with the best checkpoint",
-        test_set.validation.len()
-    );
-    Ok(scores)
+    Validator::new(test_set, config)?.run(&best.cascade, test_set, config, &s.device)
 }

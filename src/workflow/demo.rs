@@ -8,19 +8,21 @@ use crate::evaluation::{EvalOptions, TargetSelection};
 use crate::inference::trained::TrainedRefiner;
 use crate::inference::{BoxSource, RunReportOptions};
 use crate::pictures::PictureOptions;
-use crate::reference::{build_reference, reference_path, CarveOptions};
+use crate::reference::{carve_planned, plan_references, reference_path, CarveOptions};
 use crate::run::checkpoint::Slot;
 use crate::run::load::{ModelSource, TrainedCascade};
 use crate::synth::{ensure_demo_data, SynthConfig};
 use crate::train::{device, open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use crate::util::progress::note;
 use crate::workflow::eval_run::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
 use std::path::{Path, PathBuf};
 
 /// The demo config (`configs/demo.json`), built into the binary.
 pub const DEMO_CONFIG: &str = include_str!("../../configs/demo.json");
 
-/// The demo config with `overrides` applied; its relative data paths are taken from the source tree's
-/// `configs/` folder, so the data land in `data/demo` as `dprost synth` puts them.
+/// The demo config with `overrides` applied, read as if it were `configs/demo.json` of the working folder:
+/// the data go to `data/demo` and the run to `runs/demo` under the working folder, wherever the binary was
+/// built or installed.
 pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
     let mut value: serde_json::Value = serde_json::from_str(DEMO_CONFIG)
         .map_err(|e| Error::config("the built-in configs/demo.json", e.to_string()))?;
@@ -28,7 +30,7 @@ pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
         crate::config::apply_override(&mut value, o)?;
     }
     let mut config = TrainConfig::from_value(value, "configs/demo.json")?;
-    config.resolve_paths(&Path::new(env!("CARGO_MANIFEST_DIR")).join("configs"));
+    config.resolve_paths(Path::new("configs"))?;
     config.validate()?;
     Ok(config)
 }
@@ -55,42 +57,49 @@ pub struct DemoSummary {
     pub run_dir: PathBuf,
     /// The training summary, when training ran in this invocation.
     pub training: Option<TrainSummary>,
-    /// The evaluation.
-    pub eval: EvalRunOutput,
+    /// The evaluation; `None` when Ctrl-C stopped the training (run the demo again to continue).
+    pub eval: Option<EvalRunOutput>,
 }
 
 /// Runs the demo. The data are generated only when missing, objects carved only when their reference is
 /// missing, and a finished run in the run directory is reused (an unfinished one is resumed).
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
+    note(&format!("demo: the dataset in {}", config.data.root.display()));
     let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default())?;
     let dataset = Dataset::open(&data)?;
     let objects =
         if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
     let carve = CarveOptions { split: config.data.real.split.clone(), ..CarveOptions::default() };
-    let bar = crate::util::progress::bar(objects.len() as u64, "carve");
-    for &id in &objects {
-        let path = reference_path(&config.data.reference_dir, id);
-        if !path.is_file() {
-            crate::util::fs::create_dir_all(&config.data.reference_dir)?;
-            build_reference(&dataset, id, &carve)?.feature.save(&path)?;
+    let missing: Vec<u32> = objects
+        .iter()
+        .copied()
+        .filter(|&id| !reference_path(&config.data.reference_dir, id).is_file())
+        .collect();
+    if !missing.is_empty() {
+        note(&format!("demo: carving the references of objects {missing:?}"));
+        let plans = plan_references(&dataset, &missing, &carve)?;
+        crate::util::fs::create_dir_all(&config.data.reference_dir)?;
+        let bar = crate::util::progress::bar(plans.len() as u64, "carve");
+        for plan in &plans {
+            let path = reference_path(&config.data.reference_dir, plan.obj_id);
+            carve_planned(&dataset, plan, &carve)?.feature.save(&path)?;
+            bar.inc(1);
         }
-        bar.inc(1);
+        bar.finish_and_clear();
     }
-    bar.finish_and_clear();
 
     let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
+    note(&format!("demo: training in {}", run_root.display()));
     let opened = open_or_resume(&run_root, config, Existing::Continue)?;
     let training = match opened.start {
         Start::Finished => None,
         _ => Some(train(config, &opened.run, opened.resume(), &opts.train)?),
     };
     if training.as_ref().is_some_and(|s| s.stopped != StopReason::Finished) {
-        return Err(Error::data(
-            run_root.display().to_string(),
-            "training stopped before the end (checkpoint written); run `dprost demo` again to continue",
-        ));
+        return Ok(DemoSummary { data, run_dir: run_root, training, eval: None });
     }
+    note(&format!("demo: evaluating on the test split into {}", opts.out.display()));
 
     let dev = device(config.device()?)?;
     let source = ModelSource::Run { dir: run_root.clone(), slot: Slot::Best };
@@ -109,5 +118,5 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
         },
     };
     let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
-    Ok(DemoSummary { data, run_dir: run_root, training, eval })
+    Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
 }

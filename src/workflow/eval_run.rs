@@ -1,13 +1,16 @@
 //! The whole evaluation of a refiner on a split: samples, batched refinement, results, report and pictures.
 
-use crate::bop::Dataset;
+use crate::bop::check::{check_images, check_models, ImageCheck};
+use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
 use crate::evaluation::Report;
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
-use crate::inference::targets::{build_targets, BoxSource};
+use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::PoseRefiner;
-use crate::pictures::{pick_images, write_pictures, PictureOptions};
+use crate::pictures::{check_replaceable, pick_images, remove_pictures, replace_pictures, PictureOptions};
+use crate::util::progress::note;
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 /// What [`evaluate_refiner`] does.
@@ -63,6 +66,8 @@ pub fn evaluate_refiner(
         }
         None => model_objects.to_vec(),
     };
+    let pictures_dir = out_dir.join("pictures");
+    check_replaceable(&pictures_dir)?;
     let samples = build_targets(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
     if samples.is_empty() {
         return Err(Error::data(
@@ -70,6 +75,7 @@ pub fn evaluate_refiner(
             format!("no target instance of the model's objects {objects:?}"),
         ));
     }
+    preflight(dataset, &split, &samples, &objects, cfg)?;
     let keep_visuals = pick_images(&samples, cfg.pictures);
     let mut output =
         run(refiner, dataset, &split, samples, &RunOptions { batch_size: cfg.batch_size, keep_visuals })?;
@@ -90,9 +96,41 @@ pub fn evaluate_refiner(
     report_opts.eval.objects = Some(objects);
     let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;
     let pictures = if cfg.pictures > 0 {
-        Some(write_pictures(dataset, &split, &output, &out_dir.join("pictures"), &cfg.picture_options)?)
+        Some(replace_pictures(dataset, &split, &output, &pictures_dir, &cfg.picture_options)?)
     } else {
+        remove_pictures(&pictures_dir)?;
         None
     };
     Ok(EvalRunOutput { report, run, pictures })
+}
+
+/// Checks, before refining anything, every image the targets with a box will read and the meshes of the
+/// objects (those the errors use and `models/`), all problems at once.
+fn preflight(
+    dataset: &Dataset,
+    split: &Split,
+    samples: &[RefineTarget],
+    objects: &[u32],
+    cfg: &EvalRunConfig,
+) -> Result<()> {
+    let started = std::time::Instant::now();
+    let images: BTreeSet<(u32, u32)> =
+        samples.iter().filter(|s| s.bbox.is_some()).map(|s| (s.scene_id, s.im_id)).collect();
+    let checks: Vec<ImageCheck> = images
+        .into_iter()
+        .map(|(scene_id, im_id)| ImageCheck { scene_id, im_id, masks: Vec::new() })
+        .collect();
+    let mut problems = check_models(dataset, objects, ModelSet::Models);
+    if cfg.report.eval.vertices != ModelSet::Models {
+        problems.extend(check_models(dataset, objects, cfg.report.eval.vertices));
+    }
+    problems.extend(check_images(dataset, split, &checks));
+    Error::check_all(format!("the pre-flight of evaluating split '{}'", cfg.split), problems)?;
+    note(&format!(
+        "eval pre-flight: {} images and {} objects checked in {:.2} s",
+        checks.len(),
+        objects.len(),
+        started.elapsed().as_secs_f64()
+    ));
+    Ok(())
 }

@@ -24,8 +24,8 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
     let mut c = TrainConfig::default();
     c.data.root = fixture("bop_tiny");
-    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
-    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    c.data.real = SplitConfig { split: "train".into(), ..SplitConfig::default() };
+    c.data.pbr = SplitConfig { split: "test".into(), ..SplitConfig::default() };
     c.data.n_real = 3;
     c.data.n_pbr = 1;
     c.data.crop_size = 32;
@@ -103,7 +103,8 @@ pub fn assert_argument_error(err: &dprost::Error, what: &str, msg: &str) {
     );
 }
 
-/// The kind of a dprost error as a word: io, malformed, config, argument, checkpoint, data or candle.
+/// The kind of a dprost error as a word: io, malformed, config, argument, checkpoint, data, non_finite,
+/// problems or candle.
 pub fn kind(err: &dprost::Error) -> &'static str {
     use dprost::Error::*;
     match err {
@@ -113,6 +114,8 @@ pub fn kind(err: &dprost::Error) -> &'static str {
         Argument { .. } => "argument",
         Checkpoint { .. } => "checkpoint",
         Data { .. } => "data",
+        NonFinite { .. } => "non_finite",
+        Problems { .. } => "problems",
         Candle(_) => "candle",
     }
 }
@@ -121,4 +124,85 @@ pub fn kind(err: &dprost::Error) -> &'static str {
 pub fn error_of(err: dprost::Error, expected: &str) -> String {
     assert_eq!(kind(&err), expected, "{err}");
     err.to_string()
+}
+
+/// A private copy of the fixture `tests/fixtures/NAME` that a test may break: (its temporary folder, the
+/// copy's root).
+pub fn copy_fixture(name: &str) -> (tempfile::TempDir, PathBuf) {
+    fn copy(from: &std::path::Path, to: &std::path::Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap() {
+            let path = entry.unwrap().path();
+            let target = to.join(path.file_name().unwrap());
+            if path.is_dir() {
+                copy(&path, &target);
+            } else {
+                std::fs::copy(&path, target).unwrap();
+            }
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join(name);
+    copy(&fixture(name), &root);
+    (dir, root)
+}
+
+/// Writes `config` as a JSON config file `dir/NAME` and returns its path.
+pub fn write_config(dir: &std::path::Path, name: &str, config: &dprost::config::TrainConfig) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, config.to_json()).unwrap();
+    path
+}
+
+/// What a run of the `dprost` binary gave: its exit code (None when a signal ended it), stdout, stderr.
+pub struct Ran {
+    /// The exit code.
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error (never a panic: asserted).
+    pub stderr: String,
+}
+
+/// Runs the `dprost` binary with `args` in the folder `cwd` (the test's own when `None`), stderr not a
+/// terminal, and asserts that it did not panic.
+pub fn dprost_in(cwd: Option<&std::path::Path>, args: &[&std::ffi::OsStr]) -> Ran {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"));
+    cmd.args(args);
+    if let Some(dir) = cwd {
+        cmd.current_dir(dir);
+    }
+    let out = cmd.output().unwrap();
+    let ran = Ran {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).to_string(),
+        stderr: String::from_utf8_lossy(&out.stderr).to_string(),
+    };
+    assert!(!ran.stderr.contains("panicked"), "{}", ran.stderr);
+    ran
+}
+
+/// [`dprost_in`] the test's folder, with string arguments.
+pub fn dprost(args: &[&str]) -> Ran {
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+    dprost_in(None, &args)
+}
+
+/// The evaluation of a refiner on bop_tiny's test split from noise-free GT boxes, drawing `pictures`
+/// images.
+pub fn eval_run_config(pictures: usize) -> dprost::workflow::eval_run::EvalRunConfig {
+    use dprost::inference::{BoxSource, RunReportOptions};
+    dprost::workflow::eval_run::EvalRunConfig {
+        split: "test".into(),
+        boxes: BoxSource::Gt { kind: dprost::bop::GtBox::BboxObj, noise: 0.0, seed: 7 },
+        batch_size: 4,
+        stages: None,
+        pictures,
+        picture_options: dprost::pictures::PictureOptions::default(),
+        report: RunReportOptions {
+            method: "dprost".into(),
+            dataset_name: "tiny".into(),
+            eval: dprost::evaluation::EvalOptions::default(),
+        },
+    }
 }

@@ -1,0 +1,124 @@
+//! The pre-flight of images: before a command reads any pixel, every RGB and mask it will read is checked
+//! without decoding it (its header decodes, its file ends where PNG and JPEG files end, its size is the
+//! camera's and the image's, its K has the principal point inside it), in parallel, all problems at once.
+
+use super::dataset::Dataset;
+use super::split::Split;
+use crate::error::{Error, Result};
+use rayon::prelude::*;
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{Read, Seek, SeekFrom};
+use std::path::Path;
+
+/// One image to check: its RGB, and the masks of some of its instances.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct ImageCheck {
+    /// Scene id.
+    pub scene_id: u32,
+    /// Image id.
+    pub im_id: u32,
+    /// The masks read with it: (gt id, visible mask or amodal).
+    pub masks: Vec<(u32, bool)>,
+}
+
+/// Checks the images `images` of `split`: the RGB (and each mask) exists, its header decodes, the file is
+/// complete, its size is one of the cameras' of `dataset` (a mask: its image's) and `cam_K`'s principal
+/// point lies inside the image. Returns every problem, each naming its file, in a stable order.
+pub fn check_images(dataset: &Dataset, split: &Split, images: &[ImageCheck]) -> Vec<Error> {
+    let sizes: BTreeSet<(u32, u32)> = dataset.cameras().values().map(|c| (c.width, c.height)).collect();
+    let mut by_scene: BTreeMap<u32, Vec<&ImageCheck>> = BTreeMap::new();
+    for image in images {
+        by_scene.entry(image.scene_id).or_default().push(image);
+    }
+    let mut problems: Vec<(String, Error)> = by_scene
+        .into_par_iter()
+        .flat_map(|(scene_id, images)| match split.scene(scene_id) {
+            Err(e) => vec![e],
+            Ok(scene) => images
+                .par_iter()
+                .flat_map(|image| match check_one(&scene, image, &sizes) {
+                    Ok(()) => Vec::new(),
+                    Err(e) => vec![e],
+                })
+                .collect(),
+        })
+        .map(|e| (e.to_string(), e))
+        .collect();
+    problems.sort_by(|a, b| a.0.cmp(&b.0));
+    problems.dedup_by(|a, b| a.0 == b.0);
+    problems.into_iter().map(|(_, e)| e).collect()
+}
+
+fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u32)>) -> Result<()> {
+    let path = scene.rgb_path(image.im_id)?;
+    let (w, h) = header_size(&path)?;
+    if !sizes.is_empty() && !sizes.contains(&(w, h)) {
+        let expected: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect();
+        return Err(Error::malformed(
+            &path,
+            None,
+            format!("size {w}×{h} differs from the camera's width×height {}", expected.join(" or ")),
+        ));
+    }
+    let k = scene.intrinsics(image.im_id)?;
+    if !(k.cx > 0.0 && k.cx < w as f64 && k.cy > 0.0 && k.cy < h as f64) {
+        return Err(Error::data(
+            format!("{}: image {}: cam_K", scene.dir().join("scene_camera.json").display(), image.im_id),
+            format!("the principal point ({}, {}) lies outside the {w}×{h} image", k.cx, k.cy),
+        ));
+    }
+    for &(gt_id, visible) in &image.masks {
+        let mask = scene.mask_path(image.im_id, gt_id, visible);
+        let size = header_size(&mask)?;
+        if size != (w, h) {
+            return Err(Error::malformed(
+                &mask,
+                None,
+                format!("size {}×{} differs from the image's {w}×{h}", size.0, size.1),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The (width, height) in the header of the PNG or JPEG file `path`, after checking that the file ends
+/// with the end marker of its format (so a cut-off file is found without decoding it).
+pub fn header_size(path: &Path) -> Result<(u32, u32)> {
+    if !path.is_file() {
+        return Err(Error::missing(path.display().to_string(), "missing"));
+    }
+    let size = image::image_dimensions(path).map_err(|source| Error::image(path.to_path_buf(), source))?;
+    let tail = file_tail(path, 1024)?;
+    let png = tail.windows(4).any(|w| w == b"IEND");
+    let jpeg = tail.windows(2).any(|w| w == [0xFF, 0xD9]);
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    let complete = match ext.as_str() {
+        "png" => png,
+        "jpg" | "jpeg" => jpeg,
+        _ => true,
+    };
+    if !complete {
+        return Err(Error::malformed(path, None, "the file is cut off: it lacks its format's end marker"));
+    }
+    Ok(size)
+}
+
+/// The last `n` bytes of `path` (all of them when it is shorter).
+fn file_tail(path: &Path, n: u64) -> Result<Vec<u8>> {
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    file.seek(SeekFrom::Start(len.saturating_sub(n))).map_err(|e| Error::io(path, e))?;
+    let mut tail = Vec::with_capacity(n as usize);
+    file.read_to_end(&mut tail).map_err(|e| Error::io(path, e))?;
+    Ok(tail)
+}
+
+/// Reads the `set` mesh of every object of `objects` (in parallel, into the dataset's cache), returning
+/// every problem: an object without a `models_info.json` entry, a mesh that is missing, malformed, empty
+/// or holds a non-finite vertex.
+pub fn check_models(dataset: &Dataset, objects: &[u32], set: super::ModelSet) -> Vec<Error> {
+    let mut problems: Vec<Error> =
+        objects.par_iter().filter_map(|&id| dataset.model(id, set).err()).collect();
+    problems.sort_by_key(|e| e.to_string());
+    problems
+}

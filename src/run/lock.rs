@@ -1,0 +1,47 @@
+//! The lock of a run folder: one process trains in a folder at a time. It is an advisory `flock` on
+//! `RUN_DIR/.lock`, which the operating system releases when the process ends in any way (a crash or
+//! `kill -9` included), so a stale lock never blocks the next start.
+
+use crate::error::{Error, Result};
+use crate::util::fs;
+use std::path::Path;
+
+/// A held run-folder lock; released when dropped.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Takes the lock of the run folder `dir` (created if missing), or refuses when another process holds
+    /// it.
+    pub fn acquire(dir: &Path) -> Result<Self> {
+        fs::create_dir_all(dir)?;
+        let path = dir.join(".lock");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        if !try_lock(&file) {
+            return Err(Error::checkpoint(
+                dir,
+                "another dprost process is training in this run folder; wait for it or set another run.dir",
+            ));
+        }
+        Ok(RunLock { _file: file })
+    }
+}
+
+#[cfg(unix)]
+fn try_lock(file: &std::fs::File) -> bool {
+    use std::os::fd::AsRawFd;
+    // SAFETY: flock only reads the descriptor, which `file` keeps open for the call.
+    unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) == 0 }
+}
+
+#[cfg(not(unix))]
+fn try_lock(_file: &std::fs::File) -> bool {
+    true
+}

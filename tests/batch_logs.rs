@@ -1,0 +1,76 @@
+//! Logs for batch jobs and an installed binary: with stderr not a terminal (as in these tests), progress
+//! becomes periodic log lines at the default verbosity (per logged step and per epoch in `train`, per
+//! phase in `carve`, `eval` and `demo`); `dprost demo` finds its folders from the working folder, not from
+//! where it was built.
+
+use crate::support;
+
+#[test]
+fn train_logs_its_steps_and_epochs() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = support::tiny_train_config();
+    c.data.objects = vec![1];
+    c.optim.epochs = 2;
+    c.run.log_every = 2;
+    c.run.dir = Some(dir.path().join("run"));
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let e = &ran.stderr;
+    assert!(e.contains("pre-flight: ") && e.contains("images checked"), "{e}");
+    assert!(e.contains("train: 8 steps to go"), "{e}");
+    for step in [2, 4, 6, 8] {
+        assert!(e.contains(&format!("done, step {step} epoch ")), "a line at step {step}: {e}");
+    }
+    assert!(!e.contains("done, step 3 "), "only every run.log_every steps: {e}");
+    assert!(
+        e.contains("train: epoch 1/2 done at step 4: mean loss") && e.contains("epoch 2/2 done at step 8"),
+        "{e}"
+    );
+}
+
+#[test]
+fn carve_and_eval_log_their_phases() {
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = support::fixture("bop_tiny");
+    let out = dir.path().join("refs");
+    let args = ["--obj-id", "1", "--n-ref", "4", "--size", "16", "--crop-size", "32", "--out"];
+    let mut all = vec!["carve", "--dataset", tiny.to_str().unwrap()];
+    all.extend(args);
+    all.push(out.to_str().unwrap());
+    let ran = support::dprost(&all);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stderr.contains("carve pre-flight: 1 objects, 4 views checked"), "{}", ran.stderr);
+    assert!(
+        ran.stderr.contains("carve: 0/1 started") && ran.stderr.contains("carve: 1/1 finished"),
+        "{}",
+        ran.stderr
+    );
+    let csv = tiny.join("estimates/est_4deg_8mm.csv");
+    let eval = dir.path().join("eval");
+    let ran = support::dprost(&[
+        "eval",
+        "--dataset",
+        tiny.to_str().unwrap(),
+        "--estimates",
+        csv.to_str().unwrap(),
+        "--out",
+        eval.to_str().unwrap(),
+    ]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stderr.contains("errors: 0/") && ran.stderr.contains(" finished"), "{}", ran.stderr);
+}
+
+#[test]
+fn demo_resolves_its_folders_from_the_working_folder() {
+    let cwd = tempfile::tempdir().unwrap();
+    let data = cwd.path().join("data/demo");
+    std::fs::create_dir_all(&data).unwrap();
+    std::fs::write(data.join("mine.txt"), "not a synth dataset").unwrap();
+    let ran = support::dprost_in(Some(cwd.path()), &["demo".as_ref()]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    let e = &ran.stderr;
+    assert!(e.contains(&format!("demo: the dataset in {}", data.display())), "{e}");
+    assert!(e.contains("not empty") && e.contains("no dprost synth output"), "{e}");
+    assert_eq!(std::fs::read_to_string(data.join("mine.txt")).unwrap(), "not a synth dataset");
+}

@@ -1,0 +1,196 @@
+//! Exit codes a script can trust: each error kind has its code; Ctrl-C writes a checkpoint and exits 130 (a
+//! second one, or one while nothing trains, exits at once with 130); `--max-steps` exits 0 with a summary
+//! whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
+//! `--force`; an evaluation replaces its pictures instead of mixing them with older ones.
+
+use crate::support;
+
+use dprost::bop::Dataset;
+use dprost::inference::oracle::{OracleConfig, OracleRefiner};
+use dprost::run::checkpoint::Slot;
+use dprost::run::run_dir::RunDir;
+use dprost::train::signal::{on_ctrl_c, StopFlag};
+use dprost::workflow::eval_run::evaluate_refiner;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+#[test]
+fn each_error_kind_has_its_exit_code() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let (out, tiny) = (out.to_str().unwrap(), support::fixture("bop_tiny"));
+    let tiny = tiny.to_str().unwrap();
+    let good = support::fixture("bop_tiny").join("estimates/est_4deg_8mm.csv");
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "scene_id,im_id,obj_id,score,R,t,time\n2,0,1,0.5,1 0 0,1 2 3,0.1\n").unwrap();
+    let config = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
+    let cases: [(&[&str], i32, &str); 6] = [
+        (&["eval", "--dataset", tiny], 2, "--out"),
+        (
+            &["train", "--config", config.to_str().unwrap(), "--set", "no.such=1"],
+            2,
+            "unknown config key `no`",
+        ),
+        (&["eval", "--dataset", "/no/such", "--estimates", "x.csv", "--out", out], 3, "/no/such"),
+        (
+            &["eval", "--dataset", tiny, "--estimates", bad.to_str().unwrap(), "--out", out],
+            4,
+            "bad.csv, line 2",
+        ),
+        (
+            &[
+                "eval",
+                "--dataset",
+                tiny,
+                "--split",
+                "val",
+                "--estimates",
+                good.to_str().unwrap(),
+                "--out",
+                out,
+            ],
+            5,
+            "val",
+        ),
+        (&["train", "--resume", dir.path().to_str().unwrap()], 6, "not a run directory"),
+    ];
+    for (args, code, text) in cases {
+        let ran = support::dprost(args);
+        assert_eq!(ran.code, Some(code), "{args:?}: {}", ran.stderr);
+        assert!(ran.stderr.contains(text), "{args:?}: {}", ran.stderr);
+    }
+}
+
+#[test]
+fn a_ctrl_c_stops_training_only_while_a_loop_watches_and_only_once() {
+    let flag = StopFlag::new();
+    assert!(on_ctrl_c(&flag), "nothing trains: exit at once");
+    assert!(!flag.is_set());
+    let watch = flag.watch();
+    assert!(!on_ctrl_c(&flag), "the first Ctrl-C while training: finish the step");
+    assert!(flag.is_set());
+    assert!(on_ctrl_c(&flag), "the second: exit at once");
+    drop(watch);
+    assert!(!flag.is_watched());
+}
+
+/// A config of many short epochs on object 1, logging every step, training into `dir/run`.
+fn long_config(dir: &Path) -> std::path::PathBuf {
+    let mut c = support::tiny_train_config();
+    c.data.objects = vec![1];
+    c.optim.epochs = 50;
+    c.run.log_every = 1;
+    c.run.dir = Some(dir.join("run"));
+    support::write_config(dir, "long.json", &c)
+}
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = long_config(dir.path());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["train", "--config"])
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = BufReader::new(child.stderr.take().unwrap());
+    let lines = std::thread::spawn(move || stderr.lines().map_while(Result::ok).collect::<Vec<_>>());
+    let metrics = dir.path().join("run/metrics.jsonl");
+    // Wait for the event "a step was logged" (no clock involved); a child that ends first fails the test.
+    while std::fs::metadata(&metrics).map_or(true, |m| m.len() == 0) {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the run ended ({status}) before its first step: {:?}", lines.join().unwrap());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // SAFETY: kill only sends a signal to the child, whose id is valid until it is waited for.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let status = child.wait().unwrap();
+    let stderr = lines.join().unwrap().join("\n");
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("Ctrl-C: finishing the current step"), "{stderr}");
+    let run = RunDir::open(&dir.path().join("run")).unwrap().0;
+    let step =
+        run.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint after the Ctrl-C").progress.step;
+    assert!(step >= 1);
+    let resume = dir.path().join("run");
+    let max = (step + 2).to_string();
+    let ran = support::dprost(&["train", "--resume", resume.to_str().unwrap(), "--max-steps", &max]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains(&format!("{} steps", step + 2)), "{}", ran.stdout);
+}
+
+#[test]
+fn max_steps_exits_0_with_a_summary_without_a_best_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = support::tiny_train_config();
+    c.data.objects = vec![1];
+    c.validation.fraction = 0.25;
+    c.validation.test_split = Some("test".into());
+    c.run.dir = Some(dir.path().join("run"));
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(
+        ran.stdout.contains("stopped at --max-steps") && ran.stdout.contains("1 steps"),
+        "{}",
+        ran.stdout
+    );
+    assert!(!dir.path().join("run/checkpoints/best.json").exists(), "no epoch ended: no best yet");
+}
+
+#[test]
+fn synth_refuses_a_folder_that_is_not_its_own_output_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("data");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let synth = |train: &str, force: bool| {
+        let mut args =
+            vec!["synth", "--out", out.to_str().unwrap(), "--train", train, "--test", "1", "--pbr", "1"];
+        if force {
+            args.push("--force");
+        }
+        support::dprost(&args)
+    };
+    let ran = synth("1", false);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("not empty") && ran.stderr.contains("--force"), "{}", ran.stderr);
+    assert!(!out.join("train").exists());
+    assert_eq!(synth("2", true).code, Some(0));
+    let rgb = out.join("train/000001/rgb");
+    assert_eq!(std::fs::read_dir(&rgb).unwrap().count(), 2);
+    // Its own output is replaced without --force, old images removed; other files are left alone.
+    assert_eq!(synth("1", false).code, Some(0));
+    assert_eq!(std::fs::read_dir(&rgb).unwrap().count(), 1, "the old second image is gone");
+    assert_eq!(std::fs::read_to_string(out.join("notes.txt")).unwrap(), "mine");
+}
+
+#[test]
+fn an_evaluation_replaces_its_pictures() {
+    let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
+    let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
+    let refiner = OracleRefiner::new(&ds, &ds.split("test").unwrap(), &[1, 2], cfg).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let images = out.path().join("pictures/images");
+    let count = || std::fs::read_dir(&images).map(|d| d.count()).unwrap_or(0);
+    evaluate_refiner(&refiner, &ds, &support::eval_run_config(2), out.path()).unwrap();
+    assert_eq!(count(), 2);
+    let result = evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), out.path()).unwrap();
+    assert_eq!(count(), 1, "the pictures of the earlier evaluation are gone");
+    let index = std::fs::read_to_string(result.pictures.unwrap()).unwrap();
+    assert_eq!(index.matches("![scene").count(), 1, "{index}");
+    let result = evaluate_refiner(&refiner, &ds, &support::eval_run_config(0), out.path()).unwrap();
+    assert!(result.pictures.is_none() && !out.path().join("pictures").exists());
+    // A pictures folder that is not ours is refused before any work.
+    let foreign = tempfile::tempdir().unwrap();
+    std::fs::create_dir(foreign.path().join("pictures")).unwrap();
+    std::fs::write(foreign.path().join("pictures/holiday.jpg"), "x").unwrap();
+    let err = evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), foreign.path()).unwrap_err();
+    let err = support::error_of(err, "config");
+    assert!(err.contains("not a dprost pictures folder"), "{err}");
+    assert_eq!(std::fs::read_dir(foreign.path()).unwrap().count(), 1, "nothing written");
+}

@@ -1,0 +1,143 @@
+//! A run folder is never a dead end: a run that fails before its first checkpoint is started again by the
+//! same command, the stored config works from any folder, a refused resume names each differing key while
+//! logging and checkpoint keys may change, one process trains in a folder at a time, and a resumed run's
+//! `metrics.jsonl` reads line for line as an uninterrupted run's.
+
+use crate::support;
+
+use dprost::config::TrainConfig;
+use dprost::run::lock::RunLock;
+use dprost::run::run_dir::{MetricsRecord, RunDir};
+use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions};
+use dprost::Error;
+use std::ffi::OsStr;
+use std::path::Path;
+
+/// The tiny config on object 1 of `root`, training into `run`.
+fn tiny_on(root: &Path, run: &Path) -> TrainConfig {
+    let mut c = support::tiny_train_config();
+    c.data.root = root.to_path_buf();
+    c.data.objects = vec![1];
+    c.run.dir = Some(run.to_path_buf());
+    c
+}
+
+fn train_cli(cwd: Option<&Path>, args: &[&OsStr]) -> support::Ran {
+    let mut all: Vec<&OsStr> = vec!["train".as_ref()];
+    all.extend_from_slice(args);
+    support::dprost_in(cwd, &all)
+}
+
+#[test]
+fn a_failed_start_does_not_block_the_same_command() {
+    let (dir, root) = support::copy_fixture("bop_tiny");
+    let image = root.join("train/000001/rgb/000004.png");
+    let saved = std::fs::read(&image).unwrap();
+    std::fs::remove_file(&image).unwrap();
+    let file = support::write_config(dir.path(), "tiny.json", &tiny_on(&root, &dir.path().join("run")));
+    let args: [&OsStr; 2] = ["--config".as_ref(), file.as_os_str()];
+    let first = train_cli(None, &args);
+    assert_eq!(first.code, Some(3), "a missing image: exit code 3\n{}", first.stderr);
+    assert!(first.stderr.contains("rgb/000004.png"), "{}", first.stderr);
+    std::fs::write(&image, saved).unwrap();
+    let second = train_cli(None, &args);
+    assert_eq!(second.code, Some(0), "{}", second.stderr);
+    assert!(second.stdout.contains("training finished"), "{}", second.stdout);
+}
+
+#[test]
+fn a_refused_resume_names_each_differing_key_and_logging_keys_may_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("run");
+    let config = tiny_on(&support::fixture("bop_tiny"), &root);
+    let opened = open_or_resume(&root, &config, Existing::Refuse).unwrap();
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&config, &opened.run, false, &opts).unwrap();
+    let mut other = config.clone();
+    other.optim.lr = 2e-3;
+    other.model.n_z = 16;
+    let err = open_or_resume(&root, &other, Existing::Continue).unwrap_err();
+    let Error::Checkpoint { msg, .. } = &err else { panic!("expected a checkpoint error, got {err}") };
+    assert!(msg.contains("keys that change the result"), "{msg}");
+    assert!(msg.contains("optim.lr: 0.001 → 0.002") && msg.contains("model.n_z: 8 → 16"), "{msg}");
+    let mut neutral = config.clone();
+    neutral.run.log_every = 7;
+    neutral.run.checkpoint_every_steps = 5;
+    neutral.run.workers = 0;
+    neutral.validation.test_split = Some("test".into());
+    assert_eq!(open_or_resume(&root, &neutral, Existing::Continue).unwrap().start, Start::Resume);
+    assert_eq!(neutral.result_hash(), config.result_hash());
+}
+
+#[test]
+fn a_run_works_from_any_folder() {
+    let (dir, _) = support::copy_fixture("bop_tiny");
+    std::fs::create_dir(dir.path().join("cfgs")).unwrap();
+    let mut config = tiny_on(Path::new("../bop_tiny"), Path::new("runs/tiny"));
+    config.optim.epochs = 2;
+    let file = support::write_config(&dir.path().join("cfgs"), "tiny.json", &config);
+    let args: [&OsStr; 4] =
+        ["--config".as_ref(), "cfgs/tiny.json".as_ref(), "--max-steps".as_ref(), "1".as_ref()];
+    let ran = train_cli(Some(dir.path()), &args);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(file.exists() && ran.stdout.contains("stopped at --max-steps"), "{}", ran.stdout);
+    let run = dir.path().join("runs/tiny");
+    let (_, stored) = RunDir::open(&run).unwrap();
+    assert_eq!(stored.data.root, dir.path().join("bop_tiny"), "absolute, without `..`");
+    assert_eq!(stored.run.dir.as_deref(), Some(run.as_path()));
+    let elsewhere = tempfile::tempdir().unwrap();
+    let ran = train_cli(Some(elsewhere.path()), &["--resume".as_ref(), run.as_os_str()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("training finished: 2 epochs"), "{}", ran.stdout);
+}
+
+#[test]
+fn one_process_trains_in_a_run_folder_at_a_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let file = support::write_config(dir.path(), "tiny.json", &tiny_on(&support::fixture("bop_tiny"), &run));
+    let args: [&OsStr; 4] = ["--config".as_ref(), file.as_os_str(), "--max-steps".as_ref(), "1".as_ref()];
+    let held = RunLock::acquire(&run).unwrap();
+    let ran = train_cli(None, &args);
+    assert_eq!(ran.code, Some(6), "{}", ran.stderr);
+    assert!(ran.stderr.contains("another dprost process"), "{}", ran.stderr);
+    assert!(!run.join("config.json").exists(), "the refused start wrote nothing");
+    drop(held);
+    assert_eq!(train_cli(None, &args).code, Some(0));
+}
+
+/// The records of a run with the timing fields, which no two runs share, set to zero.
+fn deterministic_records(run: &RunDir) -> Vec<MetricsRecord> {
+    let mut records = run.read_metrics().unwrap();
+    for r in &mut records {
+        if let MetricsRecord::Train { samples_per_s, data_wait, .. } = r {
+            (*samples_per_s, *data_wait) = (0.0, 0.0);
+        }
+    }
+    records
+}
+
+#[test]
+fn a_resumed_runs_metrics_equal_an_uninterrupted_runs_line_for_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_on(&support::fixture("bop_tiny"), &dir.path().join("unused"));
+    config.model.stages = 1;
+    config.optim.epochs = 2;
+    config.validation.fraction = 0.25;
+    config.validation.every_epochs = 1;
+    config.run.log_every = 2;
+    config.run.workers = 1;
+    let full = RunDir::create(&dir.path().join("full"), &config).unwrap();
+    assert_eq!(train(&config, &full, false, &TrainOptions::default()).unwrap().steps, 6);
+    let part = RunDir::create(&dir.path().join("part"), &config).unwrap();
+    // Stopped after the last batch of epoch 0 (before its validation), then mid-epoch 1, then to the end.
+    for (max_steps, resume) in [(Some(3), false), (Some(5), true), (None, true)] {
+        let s =
+            train(&config, &part, resume, &TrainOptions { max_steps, ..TrainOptions::default() }).unwrap();
+        let expected = if max_steps.is_some() { StopReason::MaxSteps } else { StopReason::Finished };
+        assert_eq!(s.stopped, expected);
+    }
+    let (a, b) = (deterministic_records(&full), deterministic_records(&part));
+    assert_eq!(a.len(), 5, "training lines at steps 2, 4, 6 and two validations: {a:?}");
+    assert_eq!(a, b);
+}
