@@ -119,6 +119,7 @@ fn write_reference(dir: &Path, obj: u32, radius: f64, first: f32) {
         views: vec![],
     };
     let path = reference_path(dir, obj);
+    std::fs::create_dir_all(dir).unwrap();
     feature.save(&path).unwrap();
     // Patch the first RGB value in the file (save itself refuses a NaN).
     let bytes = std::fs::read(&path).unwrap();

@@ -159,14 +159,14 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
             return Err(Error::malformed(path, Some(lines.len() + 1), "file ends before 'end_header'"));
         }
         let line = line.trim_end_matches(['\r', '\n']).to_string();
+        if lines.is_empty() && line.trim() != "ply" {
+            return Err(Error::malformed(path, Some(1), "not a PLY file: the first line is not 'ply'"));
+        }
         let done = line.trim() == "end_header";
         lines.push(line);
         if done {
             break;
         }
-    }
-    if lines.first().map(|l| l.trim()) != Some("ply") {
-        return Err(Error::malformed(path, Some(1), "not a PLY file: the first line is not 'ply'"));
     }
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
