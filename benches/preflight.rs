@@ -31,7 +31,9 @@ fn write_listing(root: &Path) {
         serde_json::json!({"cx": 325.3, "cy": 242.0, "depth_scale": 1.0, "fx": 572.4, "fy": 573.6,
                            "height": 480, "width": 640}),
     );
-    json(&root.join("models/models_info.json"), serde_json::json!({"1": {"diameter": 100.0}}));
+    let info = serde_json::json!({"diameter": 100.0, "min_x": -50.0, "min_y": -50.0, "min_z": -50.0,
+                                  "size_x": 100.0, "size_y": 100.0, "size_z": 100.0});
+    json(&root.join("models/models_info.json"), serde_json::json!({ "1": info }));
     let image =
         image::RgbImage::from_fn(640, 480, |x, y| image::Rgb([(x % 256) as u8, (y % 256) as u8, 128]));
     let mut jpeg = Vec::new();

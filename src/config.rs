@@ -215,7 +215,8 @@ pub struct ValidationConfig {
     /// Batch size of the validation passes.
     pub batch_size: usize,
     /// A split of `data.root` (e.g. "test") on which the `best` checkpoint is also scored when the run
-    /// ends, with the validation's seeded noisy GT boxes; absent = none. It does not change training.
+    /// finishes (not when it stops early), with the validation's seeded noisy GT boxes; its images are
+    /// checked at the start. Absent = none. It does not change training.
     pub test_split: Option<String>,
 }
 

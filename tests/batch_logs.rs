@@ -8,11 +8,9 @@ use crate::support;
 #[test]
 fn train_logs_its_steps_and_epochs() {
     let dir = tempfile::tempdir().unwrap();
-    let mut c = support::tiny_train_config();
-    c.data.objects = vec![1];
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
     c.optim.epochs = 2;
     c.run.log_every = 2;
-    c.run.dir = Some(dir.path().join("run"));
     let config = support::write_config(dir.path(), "c.json", &c);
     let ran = support::dprost(&["train", "--config", config.to_str().unwrap()]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);

@@ -3,7 +3,9 @@
 
 use crate::support;
 use dprost::bop::GtBox;
-use dprost::config::{apply_override, Backbone, DeviceSpec, LossKind, Projector, TrainConfig};
+use dprost::config::{
+    apply_override, Backbone, DeviceSpec, LossKind, Projector, TrainConfig, RESULT_NEUTRAL_KEYS,
+};
 use dprost::nn::resnet::Stem;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -147,15 +149,23 @@ fn bad_values_are_rejected_naming_the_key() {
 }
 
 #[test]
-fn result_hash_ignores_threads_and_device_only() {
+fn result_hash_ignores_exactly_the_result_neutral_keys() {
     let a = TrainConfig::default();
-    let mut b = a.clone();
-    b.run.workers = 7;
-    b.run.prefetch = 9;
-    b.run.device = "cuda:0".into();
+    let values = ["\"cuda:1\"", "7", "9", "\"elsewhere\"", "3", "4", "\"test\""];
+    assert_eq!(values.len(), RESULT_NEUTRAL_KEYS.len());
+    let mut value = serde_json::to_value(&a).unwrap();
+    for (key, v) in RESULT_NEUTRAL_KEYS.iter().zip(values) {
+        apply_override(&mut value, &format!("{key}={v}")).unwrap();
+    }
+    let b = TrainConfig::from_value(value, "test").unwrap();
+    assert_ne!(a, b);
     assert_eq!(a.result_hash(), b.result_hash());
-    b.run.seed = 1;
-    assert_ne!(a.result_hash(), b.result_hash());
+    assert!(a.result_diff(&b).is_empty(), "{:?}", a.result_diff(&b));
+    let mut c = b.clone();
+    c.run.seed = 1;
+    c.data.augment.noise = 0.5;
+    assert_ne!(a.result_hash(), c.result_hash());
+    assert_eq!(a.result_diff(&c), vec!["data.augment.noise: 0.02 → 0.5", "run.seed: 0 → 1"]);
 }
 
 #[test]

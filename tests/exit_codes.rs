@@ -77,11 +77,9 @@ fn a_ctrl_c_stops_training_only_while_a_loop_watches_and_only_once() {
 
 /// A config of many short epochs on object 1, logging every step, training into `dir/run`.
 fn long_config(dir: &Path) -> std::path::PathBuf {
-    let mut c = support::tiny_train_config();
-    c.data.objects = vec![1];
+    let mut c = support::tiny_run_config(&dir.join("run"));
     c.optim.epochs = 50;
     c.run.log_every = 1;
-    c.run.dir = Some(dir.join("run"));
     support::write_config(dir, "long.json", &c)
 }
 
@@ -126,11 +124,9 @@ fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
 #[test]
 fn max_steps_exits_0_with_a_summary_without_a_best_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let mut c = support::tiny_train_config();
-    c.data.objects = vec![1];
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
     c.validation.fraction = 0.25;
     c.validation.test_split = Some("test".into());
-    c.run.dir = Some(dir.path().join("run"));
     let config = support::write_config(dir.path(), "c.json", &c);
     let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);

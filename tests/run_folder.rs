@@ -15,10 +15,8 @@ use std::path::Path;
 
 /// The tiny config on object 1 of `root`, training into `run`.
 fn tiny_on(root: &Path, run: &Path) -> TrainConfig {
-    let mut c = support::tiny_train_config();
+    let mut c = support::tiny_run_config(run);
     c.data.root = root.to_path_buf();
-    c.data.objects = vec![1];
-    c.run.dir = Some(run.to_path_buf());
     c
 }
 

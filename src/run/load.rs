@@ -48,7 +48,13 @@ impl ModelSource {
 /// The weights file of checkpoint `slot`, or an error naming `owner` when it was never written.
 fn weights_path(checkpoints: &CheckpointDir, slot: Slot, owner: &Path) -> Result<PathBuf> {
     let side = checkpoints.load(slot)?.ok_or_else(|| {
-        Error::checkpoint(owner, format!("the run has no `{}` checkpoint yet", slot.name()))
+        let hint = match slot {
+            Slot::Best => {
+                " (it is written when the first epoch ends; `--slot last` takes the latest weights)"
+            }
+            Slot::Last => "",
+        };
+        Error::checkpoint(owner, format!("the run has no `{}` checkpoint yet{hint}", slot.name()))
     })?;
     Ok(checkpoints.file_path(&side.weights))
 }

@@ -39,6 +39,14 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     c
 }
 
+/// [`tiny_train_config`] on object 1, training into the run folder `run`.
+pub fn tiny_run_config(run: &std::path::Path) -> dprost::config::TrainConfig {
+    let mut c = tiny_train_config();
+    c.data.objects = vec![1];
+    c.run.dir = Some(run.to_path_buf());
+    c
+}
+
 /// The folder `tests/fixtures/NAME`.
 pub fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(name)
