@@ -94,6 +94,9 @@ fn missing_split_and_no_instances_are_clear_errors() {
     let mut cfg = config();
     cfg.real.lists = vec![ImageList { file: list, scene: None }];
     let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
+    assert!(e.contains("list.txt, line 1") && e.contains("scene 9 image 0"), "{e}");
+    cfg.real.allow_missing_frames = true;
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
     assert!(e.contains("no real training instance") && e.contains("image lists"), "{e}");
 }
 

@@ -444,7 +444,7 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     let read = |d: &Path| std::fs::read(d.join("report.json")).expect("report.json");
     assert_eq!(read(&a), read(&b), "eval --estimates of the run's CSV gives the run's report");
 
-    // A checkpoint with the config of another model: a clear error, exit code 1.
+    // A checkpoint with the config of another model: a clear error, exit code 6.
     let mut other = tiny_train_config();
     other.model.stem = Stem::Torchvision7x7;
     let other_path = dir.path().join("other.json");
@@ -460,7 +460,7 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     let refs: Vec<&std::ffi::OsStr> = args.iter().map(|s| s.as_os_str()).collect();
     let bad = dprost(&refs);
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert_eq!(bad.status.code(), Some(1));
+    assert_eq!(bad.status.code(), Some(6));
     assert!(err.contains("conv1.weight") && err.contains("different config"), "{err}");
 }
 
