@@ -210,3 +210,30 @@ fn eval_checks_every_test_image_before_refining() {
     assert!(text.contains("rgb/000003.png") && text.contains("64×48"), "{text}");
     assert!(!out.exists(), "nothing is written before the pre-flight passes");
 }
+
+#[test]
+fn jpeg_headers_are_read_without_decoding_and_cut_files_are_found() {
+    use dprost::bop::check::header_size;
+    let dir = tempfile::tempdir().unwrap();
+    let image = image::RgbImage::from_fn(37, 23, |x, y| image::Rgb([x as u8 * 6, y as u8 * 9, 99]));
+    let mut jpeg = Vec::new();
+    image.write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg).unwrap();
+    // An APP1 segment of 5,000 bytes before the frame header, as cameras write EXIF.
+    let mut with_app = jpeg[..2].to_vec();
+    with_app.extend([0xFF, 0xE1, 0x13, 0x8A]);
+    with_app.extend(vec![7u8; 5000]);
+    with_app.extend(&jpeg[2..]);
+    let path = dir.path().join("a.jpg");
+    std::fs::write(&path, &with_app).unwrap();
+    assert_eq!(header_size(&path).unwrap(), (37, 23));
+    assert_eq!(image::image_dimensions(&path).unwrap(), (37, 23), "the image crate agrees");
+    std::fs::write(&path, &with_app[..with_app.len() - 40]).unwrap();
+    let err = support::error_of(header_size(&path).unwrap_err(), "malformed");
+    assert!(err.contains("a.jpg") && err.contains("cut off"), "{err}");
+    std::fs::write(&path, &with_app[..3000]).unwrap();
+    let err = support::error_of(header_size(&path).unwrap_err(), "malformed");
+    assert!(err.contains("cut off before its frame header"), "{err}");
+    std::fs::write(&path, b"GIF89a not a jpeg").unwrap();
+    let err = support::error_of(header_size(&path).unwrap_err(), "malformed");
+    assert!(err.contains("SOI marker"), "{err}");
+}

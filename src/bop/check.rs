@@ -82,25 +82,77 @@ fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u3
 }
 
 /// The (width, height) in the header of the PNG or JPEG file `path`, after checking that the file ends
-/// with the end marker of its format (so a cut-off file is found without decoding it).
+/// with the end marker of its format (so a cut-off file is found without decoding it). Only the header
+/// and the last kilobyte are read.
 pub fn header_size(path: &Path) -> Result<(u32, u32)> {
     if !path.is_file() {
         return Err(Error::missing(path.display().to_string(), "missing"));
     }
-    let size = image::image_dimensions(path).map_err(|source| Error::image(path.to_path_buf(), source))?;
-    let tail = file_tail(path, 1024)?;
-    let png = tail.windows(4).any(|w| w == b"IEND");
-    let jpeg = tail.windows(2).any(|w| w == [0xFF, 0xD9]);
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    let size = match ext.as_str() {
+        "jpg" | "jpeg" => jpeg_size(path)?,
+        _ => image::image_dimensions(path).map_err(|source| Error::image(path.to_path_buf(), source))?,
+    };
+    let tail = file_tail(path, 1024)?;
     let complete = match ext.as_str() {
-        "png" => png,
-        "jpg" | "jpeg" => jpeg,
+        "png" => tail.windows(4).any(|w| w == b"IEND"),
+        "jpg" | "jpeg" => tail.windows(2).any(|w| w == [0xFF, 0xD9]),
         _ => true,
     };
     if !complete {
         return Err(Error::malformed(path, None, "the file is cut off: it lacks its format's end marker"));
     }
     Ok(size)
+}
+
+/// The (width, height) of the JPEG file `path` from its frame header (SOF), reading only the segments
+/// before it (the image crate's JPEG decoder reads the whole file to find it).
+fn jpeg_size(path: &Path) -> Result<(u32, u32)> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut r = std::io::BufReader::with_capacity(4096, file);
+    let bad = |msg: &str| Error::malformed(path, None, format!("not a readable JPEG file: {msg}"));
+    let read = |r: &mut std::io::BufReader<std::fs::File>, buf: &mut [u8]| {
+        r.read_exact(buf).map_err(|e| match e.kind() {
+            std::io::ErrorKind::UnexpectedEof => bad("the file is cut off before its frame header"),
+            _ => Error::io(path, e),
+        })
+    };
+    let mut two = [0u8; 2];
+    read(&mut r, &mut two)?;
+    if two != [0xFF, 0xD8] {
+        return Err(bad("it does not start with the SOI marker"));
+    }
+    loop {
+        read(&mut r, &mut two)?;
+        if two[0] != 0xFF {
+            return Err(bad("a segment does not start with 0xFF"));
+        }
+        let mut marker = two[1];
+        while marker == 0xFF {
+            read(&mut r, &mut two[..1])?;
+            marker = two[0];
+        }
+        match marker {
+            0x01 | 0xD0..=0xD8 => continue,
+            0xD9 | 0xDA => return Err(bad("no frame header (SOF) before the image data")),
+            _ => {}
+        }
+        read(&mut r, &mut two)?;
+        let len = u16::from_be_bytes(two);
+        if len < 2 {
+            return Err(bad("a segment length below 2"));
+        }
+        if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
+            let mut frame = [0u8; 5];
+            read(&mut r, &mut frame)?;
+            let (h, w) = (u16::from_be_bytes([frame[1], frame[2]]), u16::from_be_bytes([frame[3], frame[4]]));
+            if w == 0 || h == 0 {
+                return Err(bad("the frame header gives a width or height of 0"));
+            }
+            return Ok((u32::from(w), u32::from(h)));
+        }
+        r.seek_relative(i64::from(len) - 2).map_err(|e| Error::io(path, e))?;
+    }
 }
 
 /// The last `n` bytes of `path` (all of them when it is shorter).

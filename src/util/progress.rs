@@ -103,7 +103,7 @@ impl Bar {
             text.push_str(", ");
             text.push_str(&message);
         }
-        if pos > 0 && pos < self.len {
+        if pos > 0 && pos < self.len && what != "finished" {
             let eta = elapsed / pos as f64 * (self.len - pos) as f64;
             text.push_str(&format!(" [{elapsed:.1} s, eta {eta:.0} s]"));
         } else if pos > 0 {
