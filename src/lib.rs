@@ -3,6 +3,7 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it. Modules are
 //! listed from the bottom layer up: each imports only modules of lower layers (`docs/ARCHITECTURE.md`).
 
+pub mod compat;
 pub mod error;
 
 pub mod geometry;

@@ -2,5 +2,7 @@
 
 pub mod crop;
 mod pose;
+pub mod roi_align;
+pub mod zoom;
 
 pub use pose::{BBox, Intrinsics, Pose};

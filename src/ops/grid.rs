@@ -9,6 +9,7 @@
 
 use super::check::{check_dims, check_float, check_like};
 use crate::backend::Kernel;
+use crate::compat::RayForm;
 use crate::{Error, Result};
 use candle_core::{DType, Device, Tensor, D};
 
@@ -109,4 +110,23 @@ pub fn object_grid_slow(rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Re
     let homogeneous = Tensor::cat(&[&rotated, &ones], 2)?; // [B,HW,4]
     let grid = homogeneous.matmul(&m)?.reshape((b, h, w, n_z, 3))?;
     Ok(grid)
+}
+
+/// The object-space grid `[B, H, W, N_z, 3]` of rays made the `form` way, from plain candle ops:
+/// [`object_grid_slow`] for unit rays, or for the authors' RoIAligned rays a (neither unit nor non-zero
+/// everywhere) G = Rᵀ(s_n·a + ‖t‖·â − t) with â = a/max(‖a‖, 10⁻¹²) (their `grid_pushing`).
+pub fn object_grid_for(form: RayForm, rays: &Tensor, r: &Tensor, t: &Tensor, n_z: usize) -> Result<Tensor> {
+    if form == RayForm::Analytic {
+        return object_grid_slow(rays, r, t, n_z);
+    }
+    let b = check_grid_inputs(rays, r, t, n_z)?;
+    let (h, w) = (rays.dim(1)?, rays.dim(2)?);
+    let steps = depth_steps(n_z, rays.dtype(), rays.device())?.reshape((1, 1, n_z, 1))?;
+    let a = rays.reshape((b, h * w, 3))?;
+    let unit = a.broadcast_div(&a.sqr()?.sum_keepdim(2)?.sqrt()?.maximum(1e-12)?)?;
+    let dist = t.sqr()?.sum_keepdim(1)?.sqrt()?.unsqueeze(2)?; // [B,1,1]
+                                                               // Row vectors: (Rᵀv)ᵀ = vᵀR.
+    let base = unit.matmul(r)?.broadcast_mul(&dist)?.broadcast_sub(&t.unsqueeze(1)?.matmul(r)?)?;
+    let along = a.matmul(r)?.unsqueeze(2)?.broadcast_mul(&steps)?; // [B,HW,N_z,3]
+    Ok(along.broadcast_add(&base.unsqueeze(2)?)?.reshape((b, h, w, n_z, 3))?)
 }

@@ -60,6 +60,12 @@ impl PackedPose {
         let depth = self.dist + s;
         std::array::from_fn(|a| depth * rd[a] - self.t_obj[a])
     }
+
+    /// The object-space point s·Rᵀa + ‖t‖·Rᵀâ − Rᵀt of depth step `s` on one of the authors' RoIAligned rays a,
+    /// with Rᵀa = `ra` and Rᵀ(a/‖a‖) = `rhat`.
+    pub fn point_on_grid(&self, ra: &[f64; 3], rhat: &[f64; 3], s: f64) -> [f64; 3] {
+        std::array::from_fn(|a| s * ra[a] + self.dist * rhat[a] - self.t_obj[a])
+    }
 }
 
 /// The depth steps s_n = 2n/N_z − 1, n = 0 … N_z−1, nearest first.

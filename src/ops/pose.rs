@@ -5,6 +5,7 @@
 
 use super::check::{check_dims, check_float};
 use super::rotation::rot6d_to_matrix;
+use crate::compat::{BoxExtent, TranslationScale};
 use crate::Result;
 use candle_core::Tensor;
 
@@ -18,6 +19,12 @@ fn k_entry(k: &Tensor, row: usize, col: usize) -> Result<Tensor> {
 /// t_z = fx/w + fy/h, t_x = (c_x − p_x)·t_z/fx, t_y = (c_y − p_y)·t_z/fy, with (c_x, c_y) the box centre and
 /// (p_x, p_y) the principal point. A box that runs off the image needs no special case.
 pub fn initial_translation(bbox: &Tensor, k: &Tensor) -> Result<Tensor> {
+    initial_translation_with(bbox, k, BoxExtent::Exact)
+}
+
+/// [`initial_translation`] with the depth fitted to the box extent `extent` says: w and h, or w + 1 and
+/// h + 1 (the authors' `RT_from_boxes`).
+pub fn initial_translation_with(bbox: &Tensor, k: &Tensor, extent: BoxExtent) -> Result<Tensor> {
     let dims = check_dims(bbox, "pose_ops::initial_translation: bbox", "[B,4]", &[None, Some(4)])?;
     check_dims(
         k,
@@ -31,6 +38,10 @@ pub fn initial_translation(bbox: &Tensor, k: &Tensor) -> Result<Tensor> {
     let centre_x = (&x + (&w * 0.5)?)?;
     let centre_y = (&y + (&h * 0.5)?)?;
     let (fx, fy, px, py) = (k_entry(k, 0, 0)?, k_entry(k, 1, 1)?, k_entry(k, 0, 2)?, k_entry(k, 1, 2)?);
+    let (w, h) = match extent {
+        BoxExtent::Exact => (w, h),
+        BoxExtent::PlusOne => ((w + 1.0)?, (h + 1.0)?),
+    };
     let tz = ((&fx / &w)? + (&fy / &h)?)?;
     let tx = ((centre_x - px)? * (&tz / &fx)?)?;
     let ty = ((centre_y - py)? * (&tz / &fy)?)?;
@@ -53,6 +64,20 @@ pub fn update_pose(
     k_crop: &Tensor,
     crop_size: usize,
 ) -> Result<(Tensor, Tensor)> {
+    update_pose_with(r, t, rot6, trans, k_crop, crop_size, TranslationScale::Crop)
+}
+
+/// [`update_pose`] with the x/y outputs scaled as `scale` says: by the crop size, or by fixed pixel counts
+/// (the authors' 320 × 240).
+pub fn update_pose_with(
+    r: &Tensor,
+    t: &Tensor,
+    rot6: &Tensor,
+    trans: &Tensor,
+    k_crop: &Tensor,
+    crop_size: usize,
+    scale: TranslationScale,
+) -> Result<(Tensor, Tensor)> {
     let dims = check_dims(r, "pose_ops::update_pose: r", "[B,3,3]", &[None, Some(3), Some(3)])?;
     let b = Some(dims[0]);
     check_dims(t, "pose_ops::update_pose: t", "[B,3]", &[b, Some(3)])?;
@@ -62,8 +87,11 @@ pub fn update_pose(
     let delta = rot6d_to_matrix(rot6)?;
     let r_new = delta.matmul(r)?;
     let o = |i: usize| trans.narrow(1, i, 1);
-    let s = crop_size as f64;
-    let (vx, vy, vz) = ((o(0)? * s)?, (o(1)? * s)?, o(2)?);
+    let (sx, sy) = match scale {
+        TranslationScale::Crop => (crop_size as f64, crop_size as f64),
+        TranslationScale::Pixels { x, y } => (x, y),
+    };
+    let (vx, vy, vz) = ((o(0)? * sx)?, (o(1)? * sy)?, o(2)?);
     let c = |i: usize| t.narrow(1, i, 1);
     let (x, y, z) = (c(0)?, c(1)?, c(2)?);
     let (fx, fy) = (k_entry(k_crop, 0, 0)?, k_entry(k_crop, 1, 1)?);

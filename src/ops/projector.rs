@@ -7,6 +7,10 @@
 //! n = 0 … N_z−1), the hit is the first sample whose interpolated mask is ≥ τ; the render is the interpolated
 //! rgb at that sample and 0 where no sample hits.
 //!
+//! Under the authors' conventions ([`Projection`] from [`crate::compat::Conventions`]) voxel i is at
+//! −1 + 2i/(S − 1), the hit is the sample maximising mask_n·(N_z − 1 − n) (the first of equals; a hit where
+//! that is > 0) and grid points are s_n·a + ‖t‖·a/‖a‖ on their RoIAligned rays a.
+//!
 //! [`project`] is what the method runs: on the CPU a fused kernel that computes each grid point from the pose
 //! as it marches and stops at the first hit, so no `[B,H,W,N_z,·]` tensor exists. Its render is a value: the
 //! cascade detaches it before it enters the network, as the paper does. [`project_slow`], its plain-op twin,
@@ -17,13 +21,44 @@ mod cpu;
 mod slow;
 
 use super::check::{check_dims, check_float, check_like};
-use super::grid::{depth_steps, object_grid_slow};
+use super::grid::{depth_steps, object_grid_for};
 use crate::backend::Kernel;
+use crate::compat::{Conventions, HitRule, RayForm, VoxelCoords};
 use crate::{Error, Result};
 use candle_core::{DType, Tensor};
 
 /// The default mask threshold τ of the z-buffer.
 pub const DEFAULT_TAU: f64 = 0.5;
+
+/// How the projector reads a volume along the rays.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Projection {
+    /// Where the voxels are.
+    pub voxels: VoxelCoords,
+    /// Which sample along a ray is shown.
+    pub hit: HitRule,
+    /// How grid points are made from the rays.
+    pub rays: RayForm,
+    /// The mask threshold of [`HitRule::FirstAbove`].
+    pub tau: f64,
+}
+
+impl Projection {
+    /// dprost's projection: voxel centres, the first sample with mask ≥ `tau`, analytic unit rays.
+    pub fn dprost(tau: f64) -> Self {
+        Projection {
+            voxels: VoxelCoords::CellCentres,
+            hit: HitRule::FirstAbove,
+            rays: RayForm::Analytic,
+            tau,
+        }
+    }
+
+    /// The projection of `conv`, with threshold `tau` where it has one.
+    pub fn of(conv: &Conventions, tau: f64) -> Self {
+        Projection { voxels: conv.voxels, hit: conv.hit, rays: conv.rays, tau }
+    }
+}
 
 /// The reference features of several objects side by side, as the projector samples them.
 #[derive(Debug, Clone)]
@@ -114,10 +149,25 @@ pub fn project(
     n_z: usize,
     tau: f64,
 ) -> Result<Render> {
+    project_with(vol, index, rays, r, t, n_z, &Projection::dprost(tau))
+}
+
+/// [`project`] under the conventions of `how` (dprost's or the authors').
+pub fn project_with(
+    vol: &VolumeStack,
+    index: &Tensor,
+    rays: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    n_z: usize,
+    how: &Projection,
+) -> Result<Render> {
     let ids = check_inputs(vol, index, rays, r, t, n_z)?;
     match Kernel::select(&[&vol.rgb, &vol.mask, rays, r, t]) {
-        Kernel::Cpu => cpu::project(vol, ids, rays, r, t, n_z, tau),
-        Kernel::Slow => Ok(slow::project(vol, &ids, &object_grid_slow(rays, r, t, n_z)?, tau)?.detach()),
+        Kernel::Cpu => cpu::project(vol, ids, rays, r, t, n_z, how),
+        Kernel::Slow => {
+            Ok(slow::project(vol, &ids, &object_grid_for(how.rays, rays, r, t, n_z)?, how)?.detach())
+        }
     }
 }
 
@@ -132,8 +182,21 @@ pub fn project_slow(
     n_z: usize,
     tau: f64,
 ) -> Result<Render> {
+    project_slow_with(vol, index, rays, r, t, n_z, &Projection::dprost(tau))
+}
+
+/// [`project_slow`] under the conventions of `how`.
+pub fn project_slow_with(
+    vol: &VolumeStack,
+    index: &Tensor,
+    rays: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    n_z: usize,
+    how: &Projection,
+) -> Result<Render> {
     let ids = check_inputs(vol, index, rays, r, t, n_z)?;
-    slow::project(vol, &ids, &object_grid_slow(rays, r, t, n_z)?, tau)
+    slow::project(vol, &ids, &object_grid_for(how.rays, rays, r, t, n_z)?, how)
 }
 
 /// Checks the arguments of [`project`]; returns the volume index of each sample.

@@ -6,8 +6,9 @@
 //! none), which [`project`] splits with `narrow`. Arithmetic is in f64 for both f32 and f64 tensors; work is
 //! parallel over rays with rayon.
 
-use super::{Render, VolumeStack};
+use super::{Projection, Render, VolumeStack};
 use crate::backend::{contiguous as slice, float_dispatch};
+use crate::compat::{HitRule, RayForm, VoxelCoords};
 use crate::ops::packed_pose::{pack, ray, steps, PackedPose};
 use crate::Result;
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
@@ -26,11 +27,17 @@ pub(super) fn project(
     r: &Tensor,
     t: &Tensor,
     n_z: usize,
-    tau: f64,
+    how: &Projection,
 ) -> Result<Render> {
     let pose: Vec<f64> = pack(r, t)?.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-    let op =
-        PoseProjector { ids, tau, count: vol.count(), size: vol.size(), poses: PackedPose::all(&pose), n_z };
+    let op = PoseProjector {
+        ids,
+        how: *how,
+        count: vol.count(),
+        size: vol.size(),
+        poses: PackedPose::all(&pose),
+        n_z,
+    };
     unpack(&vol.rgb.contiguous()?.apply_op3_no_bwd(&vol.mask.contiguous()?, &rays.contiguous()?, &op)?)
 }
 
@@ -49,12 +56,11 @@ struct Footprint {
 }
 
 impl Footprint {
-    fn new(g: &[f64; 3], s: usize) -> Self {
-        let half = s as f64 / 2.0;
+    fn new(g: &[f64; 3], s: usize, coords: VoxelCoords) -> Self {
         let mut lo = [0i64; 3];
         let mut frac = [0.0; 3];
         for a in 0..3 {
-            let u = g[a] * half + half - 0.5;
+            let u = coords.index(g[a], s);
             // floor without a libm call (baseline x86-64 has no rounding instruction); NaN gives 0.
             let truncated = u as i64;
             let f = truncated - ((truncated as f64) > u) as i64;
@@ -113,7 +119,7 @@ fn axis_weight(frac: f64, d: i64) -> f64 {
 /// The op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, rays `[B,H,W,3]`) → packed `[B,H,W,5]`.
 struct PoseProjector {
     ids: Vec<usize>,
-    tau: f64,
+    how: Projection,
     count: usize,
     size: usize,
     poses: Vec<PackedPose>,
@@ -122,36 +128,69 @@ struct PoseProjector {
 
 impl PoseProjector {
     /// The packed result `[rays·5]`. Steps whose footprint lies in a block of the volume with no mask value
-    /// ≥ τ are skipped without sampling: their interpolated mask is below τ.
+    /// that can count (≥ τ for the first hit, > 0 for the weighted argmax) are skipped without sampling.
     fn forward<T: WithDType>(&self, rgb: &[T], mask: &[T], rays: &[T], dims: &[usize]) -> Vec<T> {
         let (hw, s) = (dims[1] * dims[2], self.size);
         let voxels = s * s * s;
         let steps = steps(self.n_z);
-        let occupancy = Occupancy::new(mask, &self.ids, self.count, s, self.tau);
+        let threshold = match self.how.hit {
+            HitRule::FirstAbove => self.how.tau,
+            HitRule::WeightedArgmax => f64::MIN_POSITIVE,
+        };
+        let occupancy = Occupancy::new(mask, &self.ids, self.count, s, threshold);
+        let coords = self.how.voxels;
         let mut out = vec![T::zero(); dims[0] * hw * PACKED];
         out.par_chunks_mut(PACKED).with_min_len(MIN_RAYS).enumerate().for_each(|(i, o)| {
             let (pose, vol) = (&self.poses[i / hw], self.ids[i / hw]);
             let m = &mask[vol * voxels..(vol + 1) * voxels];
             o[4] = T::from_f64(-1.0);
-            let rd = pose.rotate_back(ray(rays, i));
-            for (n, &step) in steps.iter().enumerate() {
-                let fp = Footprint::new(&pose.point(&rd, step), s);
-                if !occupancy.may_hit(vol, &fp.lo) {
-                    continue;
-                }
-                if fp.sample(m, s) >= self.tau {
-                    for c in 0..3 {
-                        let channel = &rgb[(vol * 3 + c) * voxels..(vol * 3 + c + 1) * voxels];
-                        o[c] = T::from_f64(fp.sample(channel, s));
+            let d = ray(rays, i);
+            let rd = pose.rotate_back(d);
+            let rhat = match self.how.rays {
+                RayForm::Analytic => rd,
+                RayForm::RoiAlignedGrid => pose.rotate_back(unit(d)),
+            };
+            let point = |step: f64| match self.how.rays {
+                RayForm::Analytic => pose.point(&rd, step),
+                RayForm::RoiAlignedGrid => pose.point_on_grid(&rd, &rhat, step),
+            };
+            let hit = match self.how.hit {
+                HitRule::FirstAbove => steps.iter().enumerate().find_map(|(n, &step)| {
+                    let fp = Footprint::new(&point(step), s, coords);
+                    (occupancy.may_hit(vol, &fp.lo) && fp.sample(m, s) >= self.how.tau).then_some((n, fp))
+                }),
+                HitRule::WeightedArgmax => {
+                    let mut best: Option<(usize, Footprint, f64)> = None;
+                    for (n, &step) in steps.iter().enumerate() {
+                        let fp = Footprint::new(&point(step), s, coords);
+                        if !occupancy.may_hit(vol, &fp.lo) {
+                            continue;
+                        }
+                        let value = fp.sample(m, s) * (self.n_z - 1 - n) as f64;
+                        if value > best.as_ref().map_or(0.0, |b| b.2) {
+                            best = Some((n, fp, value));
+                        }
                     }
-                    o[3] = T::one();
-                    o[4] = T::from_f64(n as f64);
-                    break;
+                    best.map(|(n, fp, _)| (n, fp))
                 }
+            };
+            if let Some((n, fp)) = hit {
+                for c in 0..3 {
+                    let channel = &rgb[(vol * 3 + c) * voxels..(vol * 3 + c + 1) * voxels];
+                    o[c] = T::from_f64(fp.sample(channel, s));
+                }
+                o[3] = T::one();
+                o[4] = T::from_f64(n as f64);
             }
         });
         out
     }
+}
+
+/// `v` divided by its norm, 0 for a zero vector (`F.normalize` with ε = 10⁻¹²).
+fn unit(v: [f64; 3]) -> [f64; 3] {
+    let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(1e-12);
+    v.map(|x| x / norm)
 }
 
 /// Side of the blocks of [`Occupancy`], in voxels.

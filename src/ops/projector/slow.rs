@@ -5,12 +5,13 @@
 //! from the (tracked) grid and the rgb volume is sampled there, so gradients reach the volume through
 //! `index_select` (whose backward is `index_add`) and the grid through the fractional weights.
 
-use super::{Render, VolumeStack};
+use super::{Projection, Render, VolumeStack};
+use crate::compat::{HitRule, VoxelCoords};
 use crate::Result;
 use candle_core::{DType, Tensor};
 
 /// See the module documentation; `ids` are validated volume indices, one per sample.
-pub(super) fn project(vol: &VolumeStack, ids: &[usize], grid: &Tensor, tau: f64) -> Result<Render> {
+pub(super) fn project(vol: &VolumeStack, ids: &[usize], grid: &Tensor, how: &Projection) -> Result<Render> {
     let (b, h, w, n_z, _) = grid.dims5()?;
     let (n, s) = (vol.count(), vol.size());
     let (dtype, device) = (grid.dtype(), grid.device());
@@ -20,19 +21,31 @@ pub(super) fn project(vol: &VolumeStack, ids: &[usize], grid: &Tensor, tau: f64)
 
     let mask_flat = vol.mask.detach().reshape((n * voxels, 1))?;
     let points = grid.detach().reshape((b, h * w * n_z, 3))?;
-    let mask = trilinear(&mask_flat, &base, &points, s)?.reshape((b, h, w, n_z))?;
+    let mask = trilinear(&mask_flat, &base, &points, s, how.voxels)?.reshape((b, h, w, n_z))?;
     let steps = Tensor::arange(0u32, n_z as u32, device)?.to_dtype(dtype)?.broadcast_as((b, h, w, n_z))?;
-    let none = Tensor::full(n_z as f64, (b, h, w, n_z), device)?.to_dtype(dtype)?;
-    let key = mask.ge(tau)?.where_cond(&steps.contiguous()?, &none)?;
-    let first = key.min_keepdim(3)?; // [B,H,W,1]: depth index, or N_z for no hit
-    let hit = first.lt(n_z as f64)?.to_dtype(dtype)?;
+    let (first, hit) = match how.hit {
+        HitRule::FirstAbove => {
+            let none = Tensor::full(n_z as f64, (b, h, w, n_z), device)?.to_dtype(dtype)?;
+            let key = mask.ge(how.tau)?.where_cond(&steps.contiguous()?, &none)?;
+            let first = key.min_keepdim(3)?; // [B,H,W,1]: depth index, or N_z for no hit
+            let hit = first.lt(n_z as f64)?.to_dtype(dtype)?;
+            (first, hit)
+        }
+        HitRule::WeightedArgmax => {
+            // mask_n·(N_z − 1 − n); argmax returns the first of equal values.
+            let key = mask.broadcast_mul(&steps.affine(-1.0, (n_z - 1) as f64)?)?;
+            let first = key.argmax_keepdim(3)?.to_dtype(dtype)?;
+            let hit = key.max_keepdim(3)?.gt(0.0)?.to_dtype(dtype)?;
+            (first, hit)
+        }
+    };
     let select = first.clamp(0.0, (n_z - 1) as f64)?.to_dtype(DType::U32)?;
     let select = select.unsqueeze(4)?.broadcast_as((b, h, w, 1, 3))?.contiguous()?;
     let hit_points = grid.gather(&select, 3)?.reshape((b, h * w, 3))?;
 
     let rgb_flat = vol.rgb.permute((0, 2, 3, 4, 1))?.reshape((n * voxels, 3))?;
-    let colour =
-        trilinear(&rgb_flat, &base, &hit_points, s)?.broadcast_mul(&hit.reshape((b, h * w, 1))?)?;
+    let colour = trilinear(&rgb_flat, &base, &hit_points, s, how.voxels)?
+        .broadcast_mul(&hit.reshape((b, h * w, 1))?)?;
     let rgb = colour.reshape((b, h, w, 3))?.permute((0, 3, 1, 2))?.contiguous()?;
     // first·hit + hit − 1 is the depth index for a hit and −1 otherwise.
     let depth_index = ((first * &hit)? + (&hit - 1.0)?)?.squeeze(3)?.to_dtype(DType::I64)?;
@@ -40,13 +53,23 @@ pub(super) fn project(vol: &VolumeStack, ids: &[usize], grid: &Tensor, tau: f64)
 }
 
 /// Trilinear samples `[B,P,C]` of `values` `[N·S³, C]` (voxel-major, `[z][y][x]`) at `points` `[B,P,3]` in `[-1,1]`³
-/// coordinates; sample b reads the volume that starts at row `base[b]` (`[B,1,1]` i64). Corners outside the
-/// cube contribute zero.
-fn trilinear(values: &Tensor, base: &Tensor, points: &Tensor, s: usize) -> Result<Tensor> {
+/// coordinates, voxel i at `coords`; sample b reads the volume that starts at row `base[b]` (`[B,1,1]` i64).
+/// Corners outside the cube contribute zero.
+fn trilinear(
+    values: &Tensor,
+    base: &Tensor,
+    points: &Tensor,
+    s: usize,
+    coords: VoxelCoords,
+) -> Result<Tensor> {
     let (b, p, _) = points.dims3()?;
     let c = values.dim(1)?;
     let half = s as f64 / 2.0;
-    let u = points.affine(half, half - 0.5)?; // continuous voxel index: c(i) ↦ i
+    // The continuous voxel index: voxel i's coordinate ↦ i.
+    let u = match coords {
+        VoxelCoords::CellCentres => points.affine(half, half - 0.5)?,
+        VoxelCoords::AlignCorners => points.affine((s - 1) as f64 / 2.0, (s - 1) as f64 / 2.0)?,
+    };
     let lo = u.floor()?;
     let frac = (&u - &lo)?;
     // Per axis (x, y, z): the two corner indices, clamped into the volume, and their weights times validity.
