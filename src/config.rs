@@ -5,6 +5,7 @@
 //! Every level rejects unknown keys, naming the full dotted path of the key.
 
 use crate::bop::GtBox;
+use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::nn::resnet::Stem;
 use crate::util::hash::fnv1a64;
@@ -120,6 +121,10 @@ pub struct ModelConfig {
     pub tau: f64,
     /// Whether the pose is detached between stages (the authors' earlier code) or not (their final code).
     pub detach_pose_between_stages: bool,
+    /// The conventions of the inference path: `dprost` (left out of the file) or `official`, the authors'
+    /// code's, for checkpoints imported with `dprost import --official` (evaluation only).
+    #[serde(skip_serializing_if = "Compat::is_dprost")]
+    pub compat: Compat,
 }
 
 /// Backbone depth.
@@ -257,6 +262,7 @@ impl Default for ModelConfig {
             projector: Projector::Fused,
             tau: 0.5,
             detach_pose_between_stages: false,
+            compat: Compat::Dprost,
         }
     }
 }
@@ -467,6 +473,19 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// Refuses a config that can be evaluated but not trained: the authors' conventions
+    /// (`model.compat = "official"`) are only followed by the inference path.
+    pub fn check_trainable(&self) -> Result<()> {
+        if self.model.compat.is_dprost() {
+            return Ok(());
+        }
+        Err(Error::config(
+            "config key `model.compat`",
+            "`official` is for evaluating checkpoints imported with `dprost import --official`; training \
+             follows dprost's conventions (leave the key out)",
+        ))
+    }
+
     /// The device the config names.
     pub fn device(&self) -> Result<DeviceSpec> {
         DeviceSpec::parse(&self.run.device, "config key `run.device`")
@@ -505,7 +524,10 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
     if key.is_empty() || key.split('.').any(str::is_empty) {
         return Err(Error::config(&ctx, format!("`{key}` is not a dotted key path")));
     }
-    let schema = serde_json::to_value(TrainConfig::default()).unwrap_or_default();
+    // Keys left out of files at their defaults are keys all the same.
+    let mut full = TrainConfig::default();
+    full.model.compat = Compat::Official;
+    let schema = serde_json::to_value(full).unwrap_or_default();
     let mut known = &schema;
     let mut so_far = Vec::new();
     for part in key.split('.') {

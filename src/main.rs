@@ -27,6 +27,8 @@ enum Command {
     Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
+    /// Import the authors' released checkpoint (--official FILE.pth) as a run folder under their conventions.
+    Import(cmd::import::ImportArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -38,6 +40,7 @@ fn main() -> std::process::ExitCode {
         Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Import(args) => cmd::import::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -3,6 +3,7 @@
 use anyhow::Context;
 use clap::Args;
 use dprost::bop::Dataset;
+use dprost::compat::Compat;
 use dprost::reference::preview::{preview, write_png};
 use dprost::reference::reference_path;
 use dprost::reference::{build_reference, CarveOptions, Interp, MIN_VISIB_FRACT};
@@ -35,6 +36,10 @@ pub struct CarveArgs {
     /// Sampling of the views: nearest (paper) or bilinear.
     #[arg(long, default_value = "nearest", value_parser = ["nearest", "bilinear"])]
     interp: String,
+    /// Conventions: dprost's, or the authors' (`official`: half-resolution RoIAlign views, voxels at
+    /// −1 + 2i/S, summed colours, bilinear reads), which models imported with `dprost import --official` need.
+    #[arg(long, default_value = "dprost", value_parser = ["dprost", "official"])]
+    compat: String,
     /// Output folder: obj_{id:06}.safetensors and obj_{id:06}_preview.png per object.
     #[arg(long)]
     out: PathBuf,
@@ -50,6 +55,7 @@ pub fn run(args: CarveArgs) -> anyhow::Result<()> {
         crop_size: args.crop_size,
         interp,
         min_visib_fract: MIN_VISIB_FRACT,
+        compat: if args.compat == "official" { Compat::Official } else { Compat::Dprost },
     };
     dprost::util::fs::create_dir_all(&args.out).context("cannot create the output folder")?;
     let dataset = Dataset::open(&args.dataset)?;

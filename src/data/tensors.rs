@@ -47,6 +47,7 @@ impl BatchTensors {
             k_full: Tensor::from_vec(k_full, (b, 3, 3), device)?,
             bbox: Tensor::from_vec(bbox, (b, 4), device)?,
             obj_index: Tensor::from_vec(obj_index, b, device)?,
+            rays: None,
         };
         let target = PoseTarget {
             r: Tensor::from_vec(r_gt, (b, 3, 3), device)?,

@@ -15,6 +15,7 @@ pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, Timi
 pub use runner::{run, InferenceOutput, RunOptions, SampleVisual};
 pub use targets::{build_targets, BoxSource, RefineTarget};
 
+use crate::compat::{Compat, Conventions};
 use crate::error::Result;
 use crate::model::CascadeInput;
 use candle_core::{Device, Tensor};
@@ -99,6 +100,10 @@ pub trait PoseRefiner {
     fn object_ids(&self) -> &[u32];
     /// The device its tensors live on.
     fn device(&self) -> &Device;
+    /// The conventions its crops are zoomed under (dprost's unless it says otherwise).
+    fn conventions(&self) -> Conventions {
+        Compat::Dprost.conventions()
+    }
     /// Refines a batch.
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput>;
 }

@@ -4,7 +4,7 @@
 use super::{PoseRefiner, RefineBatch, RefineTarget, SampleId, StageTiming};
 use crate::bop::{Dataset, Split};
 use crate::error::{Error, Result};
-use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
+use crate::geometry::zoom::{zoom, Zoom};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::model::CascadeInput;
 use candle_core::{DType, Tensor};
@@ -79,11 +79,7 @@ impl InferenceOutput {
 /// A sample's prepared crop.
 struct Prepared {
     index: usize,
-    bbox: BBox,
-    square: BBox,
-    k_full: Intrinsics,
-    k_crop: Intrinsics,
-    crop: Vec<f32>,
+    zoom: Zoom,
 }
 
 /// Refines every sample with a box; samples without one keep `None` poses.
@@ -121,6 +117,7 @@ pub fn run(
         samples,
     };
     let bar = crate::util::progress::bar(todo.len() as u64, "refine");
+    let conventions = refiner.conventions();
     let mut image: Option<((u32, u32), image::RgbImage, Intrinsics)> = None;
     for chunk in todo.chunks(opts.batch_size) {
         let mut prepared = Vec::with_capacity(chunk.len());
@@ -136,15 +133,13 @@ pub fn run(
                     (key, scene.rgb(s.im_id)?, scene.intrinsics(s.im_id)?)
                 }
             };
-            let square = square_box(&bbox, refiner.crop_scale());
             let size = refiner.crop_size();
-            let k_crop = crop_intrinsics(&k_full, &square, size);
-            let crop = crop_rgb(&rgb, &square, size);
+            let zoom = zoom(&conventions, &rgb, None, &k_full, &bbox, refiner.crop_scale(), size);
             image = Some((key, rgb, k_full));
             let ms = start.elapsed().as_secs_f64() * 1e3;
             out.load_ms += ms;
             *out.image_times.entry(key).or_default() += ms / 1e3;
-            prepared.push(Prepared { index: i, bbox, square, k_full, k_crop, crop });
+            prepared.push(Prepared { index: i, zoom });
         }
         let batch = make_batch(refiner, &prepared, &out.samples, &index_of)?;
         let start = Instant::now();
@@ -186,9 +181,9 @@ pub fn run(
                 let renders = result.renders.iter().map(|r| row_values(r, b)).collect::<Result<Vec<_>>>()?;
                 let visual = SampleVisual {
                     size: refiner.crop_size(),
-                    square: p.square,
-                    k_crop: p.k_crop,
-                    crop: p.crop.clone(),
+                    square: p.zoom.square,
+                    k_crop: p.zoom.k_crop,
+                    crop: p.zoom.crop.clone(),
                     renders,
                 };
                 out.visuals.insert(p.index, visual);
@@ -211,11 +206,20 @@ fn make_batch(
     let b = prepared.len();
     let size = refiner.crop_size();
     let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32);
-    let crops: Vec<f32> = prepared.iter().flat_map(|p| p.crop.iter().copied()).collect();
-    let k_crop: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.k_crop)).collect();
-    let k_full: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.k_full)).collect();
-    let boxes: Vec<f32> =
-        prepared.iter().flat_map(|p| [p.bbox.x, p.bbox.y, p.bbox.w, p.bbox.h].map(|v| v as f32)).collect();
+    let crops: Vec<f32> = prepared.iter().flat_map(|p| p.zoom.crop.iter().copied()).collect();
+    let k_crop: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.zoom.k_crop)).collect();
+    let k_full: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.zoom.frame_k)).collect();
+    let boxes: Vec<f32> = prepared
+        .iter()
+        .flat_map(|p| {
+            let b = &p.zoom.frame_bbox;
+            [b.x, b.y, b.w, b.h].map(|v| v as f32)
+        })
+        .collect();
+    let rays = match prepared.iter().map(|p| p.zoom.rays.as_deref()).collect::<Option<Vec<&[f32]>>>() {
+        Some(rows) if !rows.is_empty() => Some(Tensor::from_vec(rows.concat(), (b, size, size, 3), dev)?),
+        _ => None,
+    };
     let obj_index: Vec<u32> = prepared.iter().map(|p| index_of[&samples[p.index].obj_id]).collect();
     let ids = prepared
         .iter()
@@ -230,6 +234,7 @@ fn make_batch(
         k_full: Tensor::from_vec(k_full, (b, 3, 3), dev)?,
         bbox: Tensor::from_vec(boxes, (b, 4), dev)?,
         obj_index: Tensor::from_vec(obj_index, b, dev)?,
+        rays,
     };
     Ok(RefineBatch { input, ids })
 }

@@ -2,6 +2,7 @@
 //! an observer that times the rays, the render and the network of every stage.
 
 use super::{PoseRefiner, RefineBatch, RefineOutput, StageTiming};
+use crate::compat::Conventions;
 use crate::error::Result;
 use crate::model::{CascadeObserver, Part};
 use crate::run::load::TrainedCascade;
@@ -66,6 +67,10 @@ impl PoseRefiner for TrainedRefiner {
 
     fn device(&self) -> &Device {
         &self.device
+    }
+
+    fn conventions(&self) -> Conventions {
+        self.model.config.model.compat.conventions()
     }
 
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {

@@ -4,6 +4,7 @@
 
 use super::input::CascadeInput;
 use super::renderer::Renderer;
+use crate::compat::Conventions;
 use crate::config::{Backbone, ModelConfig};
 use crate::error::Result;
 use crate::nn::conv::ConvImpl;
@@ -11,7 +12,7 @@ use crate::nn::pretrained::{IMAGENET_MEAN, IMAGENET_STD};
 use crate::nn::refiner::StageNet;
 use crate::nn::resnet::ResNetConfig;
 use crate::ops::grid::rays;
-use crate::ops::pose::{initial_translation, update_pose};
+use crate::ops::pose::{initial_translation_with, update_pose_with};
 use candle_core::Tensor;
 use candle_nn::VarBuilder;
 
@@ -36,7 +37,7 @@ pub fn resnet_config(cfg: &ModelConfig) -> ResNetConfig {
 /// The poses of a forward pass, all `[B,3,3]` / `[B,3]` in radius units.
 #[derive(Debug, Clone)]
 pub struct CascadeOutput {
-    /// Unit rays through the crop pixels, `[B,S,S,3]`.
+    /// The rays through the crop pixels, `[B,S,S,3]` (unit rays, or the authors' RoIAligned grid).
     pub rays: Tensor,
     /// The initial pose: identity rotation and the box-fitted translation.
     pub initial: (Tensor, Tensor),
@@ -81,26 +82,28 @@ pub struct Cascade {
     n_z: usize,
     detach_pose: bool,
     normalise: Option<(Tensor, Tensor)>,
+    conventions: Conventions,
 }
 
 impl Cascade {
     /// Creates (or binds to the loaded variables of) `cfg.stages` stage networks under `vb`
     /// (`stage0.*`, `stage1.*`, …). Inputs are normalised with ImageNet's mean and std when
-    /// `cfg.pretrained` is set.
+    /// `cfg.pretrained` is set and the conventions (`cfg.compat`) do so.
     pub fn new(vb: VarBuilder, cfg: &ModelConfig, crop_size: usize, renderer: Renderer) -> Result<Self> {
+        let conventions = cfg.compat.conventions();
         let rc = resnet_config(cfg);
         let stages = (0..cfg.stages)
             .map(|i| StageNet::new(vb.pp(stage_prefix(i)), &rc))
             .collect::<Result<Vec<_>>>()?;
         let normalise = match cfg.pretrained {
-            Some(_) => {
+            Some(_) if conventions.normalise_pretrained => {
                 let per = |v: [f32; 3]| -> Result<Tensor> {
                     let six: Vec<f32> = v.iter().chain(v.iter()).copied().collect();
                     Ok(Tensor::from_vec(six, (1, 6, 1, 1), vb.device())?)
                 };
                 Some((per(IMAGENET_MEAN)?, per(IMAGENET_STD)?))
             }
-            None => None,
+            _ => None,
         };
         Ok(Cascade {
             stages,
@@ -109,6 +112,7 @@ impl Cascade {
             n_z: cfg.n_z,
             detach_pose: cfg.detach_pose_between_stages,
             normalise,
+            conventions,
         })
     }
 
@@ -122,14 +126,15 @@ impl Cascade {
         self.crop_size
     }
 
-    /// The initial pose of a batch: R₀ = I and t₀ fitting the unit sphere into the box.
+    /// The initial pose of a batch: R₀ = I and t₀ fitting the unit sphere into the box (its extent as the
+    /// conventions say).
     pub fn initial_pose(&self, input: &CascadeInput) -> Result<(Tensor, Tensor)> {
         let n = input.bbox.dim(0)?;
         let r0 = Tensor::eye(3, input.bbox.dtype(), input.bbox.device())?
             .unsqueeze(0)?
             .broadcast_as((n, 3, 3))?
             .contiguous()?;
-        Ok((r0, initial_translation(&input.bbox, &input.k_full)?))
+        Ok((r0, initial_translation_with(&input.bbox, &input.k_full, self.conventions.box_extent)?))
     }
 
     /// Runs every stage on the batch (`train` selects BatchNorm's batch statistics and running updates).
@@ -144,7 +149,10 @@ impl Cascade {
         train: bool,
         observer: &mut dyn CascadeObserver,
     ) -> Result<CascadeOutput> {
-        let rays = rays(&input.k_crop, self.crop_size)?;
+        let rays = match &input.rays {
+            Some(given) => given.clone(),
+            None => rays(&input.k_crop, self.crop_size)?,
+        };
         let initial = self.initial_pose(input)?;
         observer.done(0, Part::Rays)?;
         let (mut r, mut t) = initial.clone();
@@ -161,7 +169,8 @@ impl Cascade {
             if self.detach_pose {
                 (r, t) = (r.detach(), t.detach());
             }
-            (r, t) = update_pose(&r, &t, &rot6, &trans, &input.k_crop, self.crop_size)?;
+            let scale = self.conventions.translation;
+            (r, t) = update_pose_with(&r, &t, &rot6, &trans, &input.k_crop, self.crop_size, scale)?;
             observer.done(i, Part::Network)?;
             stages.push((r.clone(), t.clone()));
             renders.push(render);

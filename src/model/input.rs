@@ -9,12 +9,16 @@ pub struct CascadeInput {
     pub crop: Tensor,
     /// The crops' intrinsics K_crop, `[B, 3, 3]`.
     pub k_crop: Tensor,
-    /// The full images' intrinsics K, `[B, 3, 3]`.
+    /// The intrinsics K of the frames the crops were taken from, `[B, 3, 3]`: the full images (or, under the
+    /// authors' conventions, the resized ones).
     pub k_full: Tensor,
-    /// The boxes the crops were zoomed from, `[B, 4]` as x, y, w, h in full-image pixels (not squared).
+    /// The boxes the crops were zoomed from, `[B, 4]` as x, y, w, h in those frames' pixels (not squared).
     pub bbox: Tensor,
     /// Which of the model's objects each row shows, `[B]` u32 (its reference volume).
     pub obj_index: Tensor,
+    /// The rays through the crop pixels, `[B, S, S, 3]`, when the zoom-in made them (the authors' RoIAligned
+    /// grid); `None`: the cascade computes unit rays from `k_crop`.
+    pub rays: Option<Tensor>,
 }
 
 /// The ground-truth pose of each row of a [`CascadeInput`], in radius units.

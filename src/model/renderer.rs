@@ -3,10 +3,11 @@
 //! Either way the render is detached before it enters the network, as in the paper.
 
 use crate::bop::{Dataset, ModelSet};
+use crate::compat::Compat;
 use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
-use crate::ops::projector::{project, project_slow, VolumeStack};
+use crate::ops::projector::{project_slow_with, project_with, Projection, VolumeStack};
 use crate::reference::{reference_path, ReferenceFeature};
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{Device, Tensor};
@@ -19,10 +20,10 @@ pub enum Renderer {
     Volume {
         /// The stacked features.
         volume: VolumeStack,
-        /// Whether the projector's plain-op twin runs instead of [`project`].
+        /// Whether the projector's plain-op twin runs instead of its fused kernel.
         slow: bool,
-        /// First-hit mask threshold.
-        tau: f64,
+        /// How the volume is read (dprost's conventions or the authors').
+        projection: Projection,
     },
     /// Meshes rasterised at the pose.
     Mesh {
@@ -35,7 +36,8 @@ pub enum Renderer {
 
 impl Renderer {
     /// Builds the renderer `cfg.projector` asks for: loads `reference_dir/obj_{id:06}.safetensors` for each
-    /// object (checking that sizes agree and that each radius is the dataset's), or the `models/` meshes.
+    /// object (checking that sizes agree, that each radius is the dataset's and that it was carved under the
+    /// conventions of `cfg.compat`), or the `models/` meshes.
     pub fn new(
         cfg: &ModelConfig,
         objects: &[u32],
@@ -50,6 +52,11 @@ impl Renderer {
         let slow = match cfg.projector {
             Projector::Fused => false,
             Projector::Plain => true,
+            Projector::Mesh if !cfg.compat.is_dprost() => return Err(Error::config(
+                "config key `model.projector`",
+                "`mesh` under the authors' conventions needs their renderer (pytorch3d's Phong shading on a \
+                     white background), which dprost does not reproduce: use the carved reference",
+            )),
             Projector::Mesh => {
                 let mut meshes = Vec::with_capacity(objects.len());
                 for &obj in objects {
@@ -85,6 +92,20 @@ impl Renderer {
                     ),
                 ));
             }
+            if feature.compat != cfg.compat {
+                let carve = match cfg.compat {
+                    Compat::Dprost => "dprost carve",
+                    Compat::Official => "dprost carve --compat official",
+                };
+                return Err(Error::data(
+                    path.display().to_string(),
+                    format!(
+                        "was carved under the {:?} conventions but the model follows the {:?} ones: carve it with \
+                         `{carve}`",
+                        feature.compat, cfg.compat
+                    ),
+                ));
+            }
             if *size.get_or_insert(feature.size) != feature.size {
                 return Err(Error::data(
                     path.display().to_string(),
@@ -96,7 +117,8 @@ impl Renderer {
             masks.push(mask);
         }
         let volume = VolumeStack { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
-        Ok(Renderer::Volume { volume, slow, tau: cfg.tau })
+        let projection = Projection::of(&cfg.compat.conventions(), cfg.tau);
+        Ok(Renderer::Volume { volume, slow, projection })
     }
 
     /// Renders each sample's object (`obj_index` [B] u32) at the pose (`r` [B,3,3], `t` [B,3] radius
@@ -112,9 +134,9 @@ impl Renderer {
     ) -> Result<Tensor> {
         let (r, t) = (r.detach(), t.detach());
         match self {
-            Renderer::Volume { volume, slow, tau } => {
-                let project = if *slow { project_slow } else { project };
-                Ok(project(volume, obj_index, rays, &r, &t, n_z, *tau)?.rgb.detach())
+            Renderer::Volume { volume, slow, projection } => {
+                let project = if *slow { project_slow_with } else { project_with };
+                Ok(project(volume, obj_index, rays, &r, &t, n_z, projection)?.rgb.detach())
             }
             Renderer::Mesh { meshes, radii } => {
                 let size = rays.dim(1)?;

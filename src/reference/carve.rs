@@ -4,10 +4,12 @@
 //! are stored in index order [z][y][x], x fastest, RGB planar [3][z][y][x]. A voxel centre X (radius units)
 //! lies at R·(r·X) + t = r·(R·X + t/r) in the camera (mm), so it projects to K·(R·X + t/r). The mask volume is
 //! the product over views of the sampled masks; the RGB volume is the mean over views of the sampled colours,
-//! times the mask.
+//! times the mask. Under the authors' conventions ([`Conventions`]) voxel i is at −1 + 2i/S, the colour is
+//! the sum over views, and the views are their half-resolution RoIAlign crops with integer-centre K_crop.
 
+use crate::compat::{CarveGrid, CarvedColour, Compat, Conventions};
 use crate::error::{Error, Result};
-use crate::geometry::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
+use crate::geometry::zoom::zoom;
 use crate::geometry::{BBox, Intrinsics, Pose};
 use image::{GrayImage, RgbImage};
 use nalgebra::{Matrix3, Vector3};
@@ -66,17 +68,27 @@ impl View {
         pose: Pose,
         size: usize,
     ) -> View {
-        let square = square_box(bbox, 1.1);
-        let mask =
-            crop_mask(mask, &square, size).into_iter().map(|m| if m >= 0.5 { 1.0 } else { 0.0 }).collect();
-        View {
-            rgb: crop_rgb(rgb, &square, size),
-            mask,
-            width: size,
-            height: size,
-            k: crop_intrinsics(k, &square, size),
-            pose,
+        Self::zoomed_with(&Compat::Dprost.conventions(), rgb, mask, bbox, k, pose, size)
+    }
+
+    /// A view zoomed as `conv` says, as a training crop is (the square of `bbox`, side 1.1·max(w, h)); the
+    /// resampled mask binarised at 0.5 when `conv.binarise_views`. Under dprost's conventions this is
+    /// [`View::zoomed`].
+    pub fn zoomed_with(
+        conv: &Conventions,
+        rgb: &RgbImage,
+        mask: &GrayImage,
+        bbox: &BBox,
+        k: &Intrinsics,
+        pose: Pose,
+        size: usize,
+    ) -> View {
+        let z = zoom(conv, rgb, Some(mask), k, bbox, 1.1, size);
+        let mut mask = z.mask.unwrap_or_default();
+        if conv.binarise_views {
+            mask.iter_mut().for_each(|m| *m = if *m >= 0.5 { 1.0 } else { 0.0 });
         }
+        View { rgb: z.crop, mask, width: size, height: size, k: z.k_crop, pose }
     }
 }
 
@@ -85,7 +97,7 @@ impl View {
 pub struct Volume {
     /// The side S in voxels.
     pub size: usize,
-    /// Planar RGB, mean colour over the views times the mask.
+    /// Planar RGB, the views' colours combined (mean, or the authors' sum) times the mask.
     pub rgb: Vec<f32>,
     /// Product of the views' sampled masks.
     pub mask: Vec<f32>,
@@ -93,7 +105,7 @@ pub struct Volume {
 
 /// The centre of voxel index `i` on an S = `size` canvas over [−1, 1]: −1 + (2i + 1)/S.
 pub fn voxel_center(i: usize, size: usize) -> f64 {
-    -1.0 + (2 * i + 1) as f64 / size as f64
+    CarveGrid::CellCentres.coordinate(i, size)
 }
 
 /// A view as carving sees it: a camera, and what the view shows at any continuous pixel coordinates. Raster
@@ -231,14 +243,37 @@ fn check_views(views: &[View]) -> Result<()> {
 /// Every voxel centre is projected into every view; a centre behind a camera or outside an image gets mask 0
 /// from that view. Work is split over z-slices with rayon; nothing is allocated per voxel.
 pub fn carve(views: &[View], radius: f64, size: usize, interp: Interp) -> Result<Volume> {
+    carve_with(views, radius, size, interp, CarveGrid::CellCentres, CarvedColour::Mean)
+}
+
+/// [`carve`] with the voxels placed on `grid` and the colours combined by `colour`.
+pub fn carve_with(
+    views: &[View],
+    radius: f64,
+    size: usize,
+    interp: Interp,
+    grid: CarveGrid,
+    colour: CarvedColour,
+) -> Result<Volume> {
     check_views(views)?;
     let rasters: Vec<Raster> = views.iter().map(|view| Raster::new(view, interp)).collect();
-    carve_silhouettes(&rasters, radius, size)
+    carve_silhouettes_with(&rasters, radius, size, grid, colour)
 }
 
 /// Carves an S = `size` volume of an object of radius `radius` (mm) from any [`Silhouette`]s, each sampled
 /// exactly where a voxel centre projects (a centre behind a camera gets mask 0).
 pub fn carve_silhouettes<S: Silhouette>(views: &[S], radius: f64, size: usize) -> Result<Volume> {
+    carve_silhouettes_with(views, radius, size, CarveGrid::CellCentres, CarvedColour::Mean)
+}
+
+/// [`carve_silhouettes`] with the voxels placed on `grid` and the colours combined by `colour`.
+pub fn carve_silhouettes_with<S: Silhouette>(
+    views: &[S],
+    radius: f64,
+    size: usize,
+    grid: CarveGrid,
+    colour: CarvedColour,
+) -> Result<Volume> {
     if views.is_empty() {
         return Err(Error::argument("carving", "no views given; need at least one"));
     }
@@ -259,8 +294,11 @@ pub fn carve_silhouettes<S: Silhouette>(views: &[S], radius: f64, size: usize) -
             (k * pose.r, k * (pose.t / radius))
         })
         .collect();
-    let centers: Vec<f64> = (0..size).map(|i| voxel_center(i, size)).collect();
-    let n_views = views.len() as f32;
+    let centers: Vec<f64> = (0..size).map(|i| grid.coordinate(i, size)).collect();
+    let n_views = match colour {
+        CarvedColour::Mean => views.len() as f32,
+        CarvedColour::Sum => 1.0,
+    };
     let slice = size * size;
     let mut mask = vec![0.0f32; size * slice];
     let mut rgb = vec![0.0f32; 3 * size * slice];

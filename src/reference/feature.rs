@@ -2,6 +2,7 @@
 //! (f32, index order [z][y][x]) and metadata naming the object, its radius, S, the chosen views and the
 //! format version. The projector and the trainer load them with [`ReferenceFeature::load`].
 
+use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::util::fs::write_atomic;
 use candle_core::{Device, Tensor};
@@ -46,6 +47,8 @@ pub struct ReferenceFeature {
     pub mask: Vec<f32>,
     /// The reference views, in the order they were chosen.
     pub views: Vec<ReferenceView>,
+    /// The conventions it was carved under (the metadata key `compat`, left out for dprost's).
+    pub compat: Compat,
 }
 
 /// The file of object `obj_id`'s reference feature in `dir`: `dir/obj_{id:06}.safetensors`.
@@ -89,7 +92,7 @@ impl ReferenceFeature {
         let rgb = to_bytes(&self.rgb);
         let mask = to_bytes(&self.mask);
         let views = serde_json::to_string(&self.views).map_err(|e| st_err(&e))?;
-        let metadata = HashMap::from([
+        let mut metadata = HashMap::from([
             ("format".to_string(), FORMAT_NAME.to_string()),
             ("version".to_string(), FORMAT_VERSION.to_string()),
             ("obj_id".to_string(), self.obj_id.to_string()),
@@ -98,6 +101,9 @@ impl ReferenceFeature {
             ("layout".to_string(), "zyx".to_string()),
             ("views".to_string(), views),
         ]);
+        if self.compat == Compat::Official {
+            metadata.insert("compat".to_string(), "official".to_string());
+        }
         let tensors = [
             ("rgb", TensorView::new(Dtype::F32, vec![3, s, s, s], &rgb).map_err(|e| st_err(&e))?),
             ("mask", TensorView::new(Dtype::F32, vec![s, s, s], &mask).map_err(|e| st_err(&e))?),
@@ -164,9 +170,14 @@ impl ReferenceFeature {
             }
             Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
         };
+        let compat = match meta.get("compat").map(String::as_str) {
+            None => Compat::Dprost,
+            Some("official") => Compat::Official,
+            Some(other) => return Err(bad(format!("metadata `compat` is `{other}`; expected `official`"))),
+        };
         let rgb = tensor("rgb", &[3, size, size, size])?;
         let mask = tensor("mask", &[size, size, size])?;
-        let feature = ReferenceFeature { obj_id, radius, size, rgb, mask, views };
+        let feature = ReferenceFeature { obj_id, radius, size, rgb, mask, views, compat };
         feature.check(path)?;
         Ok(feature)
     }

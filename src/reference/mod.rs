@@ -8,7 +8,10 @@ pub mod preview;
 pub mod select;
 pub mod source;
 
-pub use carve::{carve, carve_silhouettes, voxel_center, Interp, Silhouette, View, Volume};
+pub use carve::{
+    carve, carve_silhouettes, carve_silhouettes_with, carve_with, voxel_center, Interp, Silhouette, View,
+    Volume,
+};
 pub use feature::{reference_path, ReferenceFeature, ReferenceView};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
 pub use source::{build_reference, CarveOptions, Carved};

@@ -1,9 +1,10 @@
 //! From a BOP dataset to a reference feature: gather an object's training instances, select the reference
 //! views, zoom each like a training crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
-use super::carve::{carve, Interp, View};
+use super::carve::{carve_with, Interp, View};
 use super::select::{select, Candidate, MIN_VISIB_FRACT};
 use crate::bop::Dataset;
+use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
 use crate::reference::{ReferenceFeature, ReferenceView};
@@ -23,6 +24,9 @@ pub struct CarveOptions {
     pub interp: Interp,
     /// Candidates need visib_fract above this.
     pub min_visib_fract: f64,
+    /// The conventions of the carving: dprost's, or the authors' (`carving_feature`: half-resolution
+    /// RoIAlign views, voxels at −1 + 2i/S, summed colours, bilinear reads; `interp` is then ignored).
+    pub compat: Compat,
 }
 
 impl Default for CarveOptions {
@@ -35,6 +39,7 @@ impl Default for CarveOptions {
             crop_size: 128,
             interp: Interp::Nearest,
             min_visib_fract: MIN_VISIB_FRACT,
+            compat: Compat::Dprost,
         }
     }
 }
@@ -82,6 +87,7 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         .collect();
     let context = format!("object {obj_id} in split {}", opts.split);
     let chosen = select(&candidates, opts.n_ref, opts.min_visib_fract, &context)?;
+    let conv = opts.compat.conventions();
     let mut views = Vec::with_capacity(chosen.len());
     let mut refs = Vec::with_capacity(chosen.len());
     for &i in &chosen {
@@ -100,7 +106,7 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         let rgb = scene.rgb(inst.im_id)?;
         let mask = scene.mask(inst.im_id, inst.gt_id, false)?;
         let k = scene.intrinsics(inst.im_id)?;
-        views.push(View::zoomed(&rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
+        views.push(View::zoomed_with(&conv, &rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
         refs.push(ReferenceView {
             scene_id: inst.scene_id,
             im_id: inst.im_id,
@@ -110,7 +116,8 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         });
     }
     let radius = dataset.radius(obj_id)?;
-    let volume = carve(&views, radius, opts.size, opts.interp)?;
+    let interp = if opts.compat.is_dprost() { opts.interp } else { Interp::Bilinear };
+    let volume = carve_with(&views, radius, opts.size, interp, conv.carve_grid, conv.colour)?;
     let feature = ReferenceFeature {
         obj_id,
         radius,
@@ -118,6 +125,7 @@ pub fn build_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> R
         rgb: volume.rgb,
         mask: volume.mask,
         views: refs,
+        compat: opts.compat,
     };
     Ok(Carved { feature, views })
 }

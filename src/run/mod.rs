@@ -3,4 +3,5 @@
 pub mod checkpoint;
 pub mod load;
 pub mod loss_curve;
+pub mod official;
 pub mod run_dir;

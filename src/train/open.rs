@@ -47,6 +47,7 @@ impl OpenedRun {
 /// [`Existing::Continue`], continues it, provided its stored config differs from `config` only in keys that
 /// do not change the result.
 pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> Result<OpenedRun> {
+    config.check_trainable()?;
     if !dir.join("config.json").exists() {
         return Ok(OpenedRun { run: RunDir::create(dir, config)?, start: Start::Fresh });
     }

@@ -82,6 +82,7 @@ pub struct TrainSummary {
 
 /// Trains `config` in `run` (resuming from its `last` checkpoint when `resume`).
 pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptions) -> Result<TrainSummary> {
+    config.check_trainable()?;
     let started = Instant::now();
     let mut session = Session::new(config, run)?;
     let mut state = if resume { session.restore()? } else { session.start()? };

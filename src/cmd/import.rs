@@ -1,0 +1,73 @@
+//! `dprost import --official CHECKPOINT.pth --out RUN_DIR --dataset DIR`: turn an authors' checkpoint into
+//! a run folder (under their conventions) that `dprost eval --run` evaluates.
+
+use clap::Args;
+use dprost::workflow::import_official::{import_official, ImportOptions};
+use std::path::PathBuf;
+
+/// Arguments of `dprost import`.
+#[derive(Args)]
+pub struct ImportArgs {
+    /// The authors' checkpoint (a `.pth` saved by their Trainer, e.g. `model_best.pth`).
+    #[arg(long, value_name = "CHECKPOINT.pth")]
+    official: PathBuf,
+    /// The run folder to create.
+    #[arg(long, value_name = "RUN_DIR")]
+    out: PathBuf,
+    /// The BOP dataset the model is evaluated on (its models and the training views of the references).
+    #[arg(long, value_name = "DIR")]
+    dataset: PathBuf,
+    /// The object the model refines [default: the checkpoint's obj_list, else every object].
+    #[arg(long, conflicts_with = "objects")]
+    obj_id: Option<u32>,
+    /// The objects the model refines (comma-separated ids), e.g. LM-O's 1,5,6,8,9,10,11,12.
+    #[arg(long, value_delimiter = ',', value_name = "IDS")]
+    objects: Option<Vec<u32>>,
+    /// The folder of the references carved under the authors' conventions; missing ones are carved
+    /// [default: DIR/references_official].
+    #[arg(long, value_name = "DIR")]
+    references: Option<PathBuf>,
+    /// The split the missing references are carved from.
+    #[arg(long, default_value = "train")]
+    split: String,
+}
+
+/// Runs `dprost import`.
+pub fn run(args: ImportArgs) -> anyhow::Result<()> {
+    let objects = match (args.obj_id, args.objects) {
+        (Some(id), _) => vec![id],
+        (None, Some(ids)) => ids,
+        (None, None) => Vec::new(),
+    };
+    let opts = ImportOptions {
+        checkpoint: args.official.clone(),
+        out: args.out.clone(),
+        dataset: args.dataset.clone(),
+        objects,
+        references: args.references,
+        carve_split: args.split,
+    };
+    let done = import_official(&opts)?;
+    let c = &done.checkpoint;
+    println!(
+        "{}: {:?}, {} stages{}, epoch {}",
+        args.official.display(),
+        c.backbone,
+        c.stages,
+        if c.module_prefix { " (DDP `module.` prefix)" } else { "" },
+        c.settings.epoch.map_or("unknown".to_string(), |e| e.to_string())
+    );
+    for path in &done.carved {
+        println!("carved {} (authors' conventions)", path.display());
+    }
+    for path in &done.found {
+        println!("using {}", path.display());
+    }
+    println!("wrote {} for objects {:?} (model.compat = \"official\")", args.out.display(), done.objects);
+    println!(
+        "evaluate it with: dprost eval --run {} --dataset {} --split test --detections FILE (or --gt-boxes) --out DIR",
+        args.out.display(),
+        args.dataset.display()
+    );
+    Ok(())
+}
