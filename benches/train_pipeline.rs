@@ -94,7 +94,11 @@ fn main() -> anyhow::Result<()> {
         seeded_var_builder(&varmap, 0, &Device::Cpu),
         &config.model,
         crop,
-        Renderer::Volume { volume: vol.clone(), slow: false, tau: 0.5 },
+        Renderer::Volume {
+            volume: vol.clone(),
+            slow: false,
+            projection: dprost::ops::projector::Projection::dprost(0.5),
+        },
     )?;
     let (r0, t0) = cascade.initial_pose(&b.input)?;
     let grid = common::measure("rays, batch 14", 5, || {
@@ -161,6 +165,7 @@ fn main() -> anyhow::Result<()> {
         k_full: first(&i.k_full)?,
         bbox: first(&i.bbox)?,
         obj_index: first(&i.obj_index)?,
+        rays: None,
     };
     let infer = common::measure("inference, batch 1, eval mode (2 stages)", 5, || {
         drop(cascade.forward(&one, false));

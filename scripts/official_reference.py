@@ -122,7 +122,8 @@ def main():
     loader = ReferenceLoader(ref_dataset, 8, True, [OBJ], args.ref_size, 0.5, 64, False)
     # Kept as f16, and the model reads the f16 values, so that Rust reads exactly the same volume.
     ref, ref_mask = loader.REF_DICT[OBJ].half(), loader.REF_MASK_DICT[OBJ].half()
-    save_file({"rgb": ref[0].numpy(), "mask": ref_mask[0, 0].numpy()}, os.path.join(args.out, "carve.safetensors"))
+    save_file({"rgb": np.ascontiguousarray(ref[0].numpy()), "mask": np.ascontiguousarray(ref_mask[0, 0].numpy())},
+              os.path.join(args.out, "carve.safetensors"))  # (save_file writes a strided array's raw buffer)
     ref, ref_mask = ref.float(), ref_mask.float()
     with open(os.path.join(args.out, "carve.json"), "w") as f:
         json.dump({"K": K.flatten().tolist(), "radius": radius, "size": args.ref_size, "views": views}, f, indent=1)

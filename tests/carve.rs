@@ -629,6 +629,7 @@ fn small_feature() -> ReferenceFeature {
             rotation: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0],
             translation: [1.5, -2.25, 700.125],
         }],
+        compat: dprost::compat::Compat::Dprost,
     }
 }
 
@@ -728,6 +729,7 @@ fn preview_shows_views_and_six_oriented_renders() {
         rgb: vol.rgb,
         mask: vol.mask,
         views: Vec::new(),
+        compat: dprost::compat::Compat::Dprost,
     };
     let img = preview(&views, &feature);
     // 8 tiles of 128 px with 4 px gaps in the top row, the six renders below.

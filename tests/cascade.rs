@@ -43,7 +43,7 @@ fn renderer() -> Renderer {
         Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu).unwrap(),
     )
     .unwrap();
-    Renderer::Volume { volume, slow: true, tau: 0.5 }
+    Renderer::Volume { volume, slow: true, projection: dprost::ops::projector::Projection::dprost(0.5) }
 }
 
 /// Two samples whose GT pose is the initial pose of their boxes (identity rotation, box-fitted translation).
@@ -73,6 +73,7 @@ fn batch_at_initial_pose() -> BatchTensors {
         k_full,
         bbox,
         obj_index: Tensor::new(&[0u32, 0], &dev).unwrap(),
+        rays: None,
     };
     let r = Tensor::eye(3, DType::F32, &dev).unwrap().unsqueeze(0).unwrap().repeat((b, 1, 1)).unwrap();
     BatchTensors { input, target: PoseTarget { r, t: t_gt } }

@@ -342,6 +342,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
         k_full,
         bbox: Tensor::from_vec(boxes, (b, 4), &dev).expect("boxes"),
         obj_index,
+        rays: None,
     };
     let ours = refiner.refine(&RefineBatch { input: input.clone(), ids: vec![] }).expect("refine");
     let theirs = cascade.forward(&input, false).expect("forward");

@@ -20,6 +20,7 @@ mod metrics;
 mod nn_adam;
 mod nn_ops;
 mod nn_resnet;
+mod official;
 mod pose_ops;
 mod projector;
 mod render;

@@ -137,6 +137,12 @@ impl Cascade {
         Ok((r0, initial_translation_with(&input.bbox, &input.k_full, self.conventions.box_extent)?))
     }
 
+    /// The render of each row's object at the pose (`r` `[B,3,3]`, `t` `[B,3]`) along `rays`, as a stage sees
+    /// it: `[B, 3, S, S]`, detached.
+    pub fn render(&self, input: &CascadeInput, rays: &Tensor, r: &Tensor, t: &Tensor) -> Result<Tensor> {
+        self.renderer.render(&input.obj_index, rays, &input.k_crop, r, t, self.n_z)
+    }
+
     /// Runs every stage on the batch (`train` selects BatchNorm's batch statistics and running updates).
     pub fn forward(&self, input: &CascadeInput, train: bool) -> Result<CascadeOutput> {
         self.forward_observed(input, train, &mut Unobserved)
@@ -159,7 +165,7 @@ impl Cascade {
         let mut stages = Vec::with_capacity(self.stages.len());
         let mut renders = Vec::with_capacity(self.stages.len());
         for (i, net) in self.stages.iter().enumerate() {
-            let render = self.renderer.render(&input.obj_index, &rays, &input.k_crop, &r, &t, self.n_z)?;
+            let render = self.render(input, &rays, &r, &t)?;
             observer.done(i, Part::Render)?;
             let mut x = Tensor::cat(&[&render, &input.crop], 1)?;
             if let Some((mean, std)) = &self.normalise {

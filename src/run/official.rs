@@ -244,13 +244,15 @@ pub fn read_official(path: &Path) -> Result<OfficialCheckpoint> {
     let backbone = match blocks {
         [2, 2, 2, 2] => Backbone::Resnet18,
         [3, 4, 6, 3] => Backbone::Resnet34,
-        other => return Err(Error::checkpoint(
-            path,
-            format!(
+        other => {
+            return Err(Error::checkpoint(
+                path,
+                format!(
                 "stage 1 (`{STAGE}1.model.4` … `model.7`) has {other:?} blocks per layer: not the ResNet18 \
                      [2, 2, 2, 2] or ResNet34 [3, 4, 6, 3] of the authors' DProST"
             ),
-        )),
+            ))
+        }
     };
     let mut stages = 0;
     for name in &names {
