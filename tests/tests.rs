@@ -21,6 +21,7 @@ mod nn_adam;
 mod nn_ops;
 mod nn_resnet;
 mod official;
+mod official_import;
 mod pose_ops;
 mod projector;
 mod render;

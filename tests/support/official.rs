@@ -33,7 +33,8 @@ pub fn seeded(name: &str, n: usize, offset: f64, scale: f64, seed: u64) -> Vec<f
 pub struct Weights {
     /// The generator's seed.
     pub seed: u64,
-    rules: HashMap<String, (f64, f64)>,
+    /// (offset, scale) per tensor, by the authors' name.
+    pub rules: HashMap<String, (f64, f64)>,
 }
 
 impl Weights {
@@ -85,4 +86,51 @@ pub fn tensors(file: &str) -> HashMap<String, Tensor> {
 /// A fixture tensor's values as f64.
 pub fn values(t: &Tensor) -> Vec<f64> {
     t.to_dtype(DType::F64).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("values")
+}
+
+/// Rebuilds the `.pth` zip whose `data.pkl` the authors' Trainer wrote (`tests/fixtures/official/trainer/
+/// NAME.pkl`, from scripts/official_checkpoint.py) at `out`, each tensor's storage filled with the seeded
+/// weights of [`Weights`] (zeros for a name it has none for), so the file differs from the original only in
+/// the weights' values.
+pub fn rebuild_pth(name: &str, out: &std::path::Path) {
+    use candle_core::pickle::{Object, Stack};
+    use std::io::Write;
+    let pkl = std::fs::read(dir().join("trainer").join(format!("{name}.pkl"))).expect("pickle");
+    let mut stack = Stack::empty();
+    stack.read_loop(&mut std::io::Cursor::new(&pkl)).expect("unpickle");
+    let top = stack.finalize().expect("object");
+    let Object::Dict(items) = top else { panic!("not a dict") };
+    let state =
+        items.into_iter().find(|(k, _)| *k == Object::Unicode("state_dict".into())).expect("state_dict").1;
+    let Object::Dict(entries) = state else { panic!("state_dict is not a dict") };
+    let file = std::fs::File::create(out).expect("create");
+    let mut zip = zip::ZipWriter::new(file);
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    zip.start_file("archive/data.pkl", opts).expect("entry");
+    zip.write_all(&pkl).expect("write");
+    let weights = Weights::load();
+    let mut written = std::collections::BTreeSet::new();
+    for (key, value) in entries {
+        let Some(info) =
+            value.into_tensor_info(key, std::path::Path::new("archive/data")).expect("tensor info")
+        else {
+            continue;
+        };
+        if !written.insert(info.path.clone()) {
+            continue;
+        }
+        let name = info.name.trim_start_matches("module.");
+        let bytes: Vec<u8> = match info.dtype {
+            DType::F32 if weights.rules.contains_key(name) => {
+                let t = weights.tensor(name, info.layout.dims());
+                let v: Vec<f32> = t.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+                assert_eq!(v.len(), info.storage_size, "{name}: one storage per tensor");
+                v.iter().flat_map(|x| x.to_le_bytes()).collect()
+            }
+            other => vec![0u8; info.storage_size * other.size_in_bytes()],
+        };
+        zip.start_file(info.path.as_str(), opts).expect("entry");
+        zip.write_all(&bytes).expect("write");
+    }
+    zip.finish().expect("finish");
 }

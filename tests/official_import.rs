@@ -1,0 +1,217 @@
+//! `dprost import --official`: checkpoints as the authors' Trainer writes them (their `data.pkl`, rebuilt into
+//! a `.pth` with seeded storages), with and without DDP's `module.` prefix, imported and evaluated with
+//! `dprost eval --run` as a user runs them; the bad inputs are errors that name the file and the tensor.
+
+use crate::support;
+use crate::support::official::{rebuild_pth, Weights};
+use dprost::config::Backbone;
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::checkpoint_weights;
+use dprost::run::official::read_official;
+use dprost::run::run_dir::RunDir;
+use std::ffi::OsString;
+use std::path::Path;
+use std::process::Output;
+
+fn dprost(args: &[OsString]) -> Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
+}
+
+fn os(s: impl AsRef<std::ffi::OsStr>) -> OsString {
+    s.as_ref().to_os_string()
+}
+
+fn import(pth: &Path, out: &Path, dataset: &Path) -> Output {
+    dprost(&[
+        os("import"),
+        os("--official"),
+        os(pth),
+        os("--out"),
+        os(out),
+        os("--dataset"),
+        os(dataset),
+        os("--obj-id"),
+        os("1"),
+    ])
+}
+
+/// A copy of bop_tiny (the import carves its official reference into it).
+fn dataset(dir: &Path) -> std::path::PathBuf {
+    let to = dir.join("tiny");
+    let from = support::fixture("bop_tiny");
+    let mut stack = vec![from.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("read_dir") {
+            let p = e.expect("entry").path();
+            let target = to.join(p.strip_prefix(&from).expect("prefix"));
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                std::fs::create_dir_all(target.parent().expect("parent")).expect("mkdir");
+                std::fs::copy(&p, &target).expect("copy");
+            }
+        }
+    }
+    to
+}
+
+#[test]
+fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dataset(dir.path());
+    for name in ["plain", "module"] {
+        let pth = dir.path().join(format!("{name}.pth"));
+        rebuild_pth(name, &pth);
+        let checkpoint = read_official(&pth).expect("read");
+        assert_eq!((checkpoint.backbone, checkpoint.stages), (Backbone::Resnet34, 2));
+        assert_eq!(checkpoint.module_prefix, name == "module");
+        assert_eq!(checkpoint.settings.epoch, Some(100));
+        assert_eq!(checkpoint.settings.objects, Some(vec![1]), "their config's obj_list");
+        assert_eq!(checkpoint.settings.n_z, Some(64));
+        assert_eq!(checkpoint.tensors.len(), 370, "2 × (182 ResNet34 tensors + 4 head tensors)");
+
+        let run = dir.path().join(format!("run-{name}"));
+        let done = import(&pth, &run, &data);
+        assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+        let stdout = String::from_utf8_lossy(&done.stdout);
+        assert!(stdout.contains("Resnet34, 2 stages") && stdout.contains("dprost eval --run"), "{stdout}");
+        // The run's weights are the file's storages under dprost's names.
+        let (opened, config) = RunDir::open(&run).expect("run folder");
+        assert_eq!(config.model.compat, dprost::compat::Compat::Official);
+        let weights = checkpoint_weights(&opened, Slot::Best).expect("weights");
+        let seeded = Weights::load();
+        for (ours, theirs) in [
+            ("stage0.backbone.conv1.weight", "local_network.1.model.0.weight"),
+            ("stage1.backbone.layer3.5.bn2.running_var", "local_network.2.model.6.5.bn2.running_var"),
+            ("stage0.backbone.layer2.0.downsample.0.weight", "local_network.1.model.5.0.downsample.0.weight"),
+            ("stage1.rot_head.weight", "local_network.2.rotat_fc.weight"),
+        ] {
+            let got = &weights[ours];
+            let want = seeded.tensor(theirs, got.dims());
+            let diff = (got - &want).and_then(|d| d.abs()?.max_all()?.to_scalar::<f32>()).expect("diff");
+            assert_eq!(diff, 0.0, "{ours} is the file's {theirs}");
+        }
+
+        let out = dir.path().join(format!("eval-{name}"));
+        let eval = dprost(&[
+            os("eval"),
+            os("--run"),
+            os(&run),
+            os("--dataset"),
+            os(&data),
+            os("--split"),
+            os("test"),
+            os("--gt-boxes"),
+            os("--pictures"),
+            os("1"),
+            os("--out"),
+            os(&out),
+        ]);
+        assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+        let stdout = String::from_utf8_lossy(&eval.stdout);
+        assert!(stdout.contains("## Per stage") && stdout.contains("| stage 2 |"), "{stdout}");
+        assert!(out.join("dprost_tiny-test.csv").is_file());
+    }
+    // The reference was carved once, under the authors' conventions.
+    let reference = data.join("references_official").join("obj_000001.safetensors");
+    let feature = dprost::reference::ReferenceFeature::load(&reference).expect("reference");
+    assert_eq!(feature.compat, dprost::compat::Compat::Official);
+}
+
+#[test]
+fn bad_checkpoints_are_errors_naming_the_file_and_the_tensor() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dataset(dir.path());
+    let refuse = |pth: &Path, expected: &[&str]| {
+        let out = dir.path().join("never");
+        let done = import(pth, &out, &data);
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert_eq!(done.status.code(), Some(1), "{err}");
+        assert!(err.contains(&pth.display().to_string()), "names the file: {err}");
+        for e in expected {
+            assert!(err.contains(e), "says `{e}`: {err}");
+        }
+        assert!(!out.exists(), "no run folder is left behind");
+    };
+    let res50 = dir.path().join("res50.pth");
+    rebuild_pth("res50", &res50);
+    refuse(&res50, &["local_network.", ".conv3.weight", "ResNet50"]);
+    let no_head = dir.path().join("no_head.pth");
+    rebuild_pth("no_head", &no_head);
+    refuse(&no_head, &["`local_network.2.rotat_fc.", "is missing"]);
+    let text = dir.path().join("not_a_checkpoint.pth");
+    std::fs::write(&text, "model weights are on Google Drive\n").expect("write");
+    refuse(&text, &["not a PyTorch checkpoint"]);
+    let err = read_official(&text).expect_err("not a checkpoint");
+    support::error_of(err, "malformed");
+    let err = read_official(&no_head).expect_err("no head");
+    support::error_of(err, "checkpoint");
+    // A reference carved under dprost's conventions is refused by the official model.
+    let plain = dir.path().join("plain.pth");
+    rebuild_pth("plain", &plain);
+    let refs = dir.path().join("dprost-refs");
+    let carve = dprost(&[
+        os("carve"),
+        os("--dataset"),
+        os(&data),
+        os("--obj-id"),
+        os("1"),
+        os("--size"),
+        os("16"),
+        os("--out"),
+        os(&refs),
+    ]);
+    assert!(carve.status.success(), "{}", String::from_utf8_lossy(&carve.stderr));
+    let done = dprost(&[
+        os("import"),
+        os("--official"),
+        os(&plain),
+        os("--out"),
+        os(dir.path().join("r")),
+        os("--dataset"),
+        os(&data),
+        os("--references"),
+        os(&refs),
+    ]);
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert!(!done.status.success() && err.contains("dprost carve --compat official"), "{err}");
+}
+
+/// The files `scripts/official_checkpoint.py` writes with the authors' own code (170 MB each, not
+/// bundled): `DPROST_OFFICIAL_CHECKPOINTS=DIR cargo test official_import -- --ignored`.
+#[test]
+#[ignore = "needs DPROST_OFFICIAL_CHECKPOINTS: the folder scripts/official_checkpoint.py writes"]
+fn the_authors_trainer_files_import_and_evaluate() {
+    let root = std::path::PathBuf::from(
+        std::env::var("DPROST_OFFICIAL_CHECKPOINTS").expect("DPROST_OFFICIAL_CHECKPOINTS"),
+    );
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dataset(dir.path());
+    for name in ["plain", "module"] {
+        let run = dir.path().join(name);
+        let done = import(&root.join(name).join("model_best.pth"), &run, &data);
+        assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+        let eval = dprost(&[
+            os("eval"),
+            os("--run"),
+            os(&run),
+            os("--dataset"),
+            os(&data),
+            os("--gt-boxes"),
+            os("--out"),
+            os(dir.path().join(format!("eval-{name}"))),
+        ]);
+        assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    }
+    for (name, says) in [("res50", "ResNet50"), ("no_head", "rotat_fc")] {
+        let pth = root.join(name).join("model_best.pth");
+        let done = import(&pth, &dir.path().join("never"), &data);
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert!(
+            !done.status.success() && err.contains(&pth.display().to_string()) && err.contains(says),
+            "{err}"
+        );
+    }
+    let done = import(&root.join("not_a_checkpoint.pth"), &dir.path().join("never"), &data);
+    assert!(String::from_utf8_lossy(&done.stderr).contains("not a PyTorch checkpoint"));
+}
