@@ -35,6 +35,26 @@ fn import(pth: &Path, out: &Path, dataset: &Path) -> Output {
     ])
 }
 
+/// `dprost eval --run RUN` on the test split from GT boxes, asserting that it succeeds.
+fn evaluate(run: &Path, dataset: &Path, out: &Path) -> Output {
+    let eval = dprost(&[
+        os("eval"),
+        os("--run"),
+        os(run),
+        os("--dataset"),
+        os(dataset),
+        os("--split"),
+        os("test"),
+        os("--gt-boxes"),
+        os("--pictures"),
+        os("1"),
+        os("--out"),
+        os(out),
+    ]);
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    eval
+}
+
 /// A copy of bop_tiny (the import carves its official reference into it).
 fn dataset(dir: &Path) -> std::path::PathBuf {
     let to = dir.join("tiny");
@@ -93,21 +113,7 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
         }
 
         let out = dir.path().join(format!("eval-{name}"));
-        let eval = dprost(&[
-            os("eval"),
-            os("--run"),
-            os(&run),
-            os("--dataset"),
-            os(&data),
-            os("--split"),
-            os("test"),
-            os("--gt-boxes"),
-            os("--pictures"),
-            os("1"),
-            os("--out"),
-            os(&out),
-        ]);
-        assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+        let eval = evaluate(&run, &data, &out);
         let stdout = String::from_utf8_lossy(&eval.stdout);
         assert!(stdout.contains("## Per stage") && stdout.contains("| stage 2 |"), "{stdout}");
         assert!(out.join("dprost_tiny-test.csv").is_file());
@@ -191,17 +197,7 @@ fn the_authors_trainer_files_import_and_evaluate() {
         let run = dir.path().join(name);
         let done = import(&root.join(name).join("model_best.pth"), &run, &data);
         assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
-        let eval = dprost(&[
-            os("eval"),
-            os("--run"),
-            os(&run),
-            os("--dataset"),
-            os(&data),
-            os("--gt-boxes"),
-            os("--out"),
-            os(dir.path().join(format!("eval-{name}"))),
-        ]);
-        assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+        evaluate(&run, &data, &dir.path().join(format!("eval-{name}")));
     }
     for (name, says) in [("res50", "ResNet50"), ("no_head", "rotat_fc")] {
         let pth = root.join(name).join("model_best.pth");

@@ -47,21 +47,52 @@ fn taps(y: f64, x: f64, height: usize, width: usize) -> Option<[(usize, usize, f
     ])
 }
 
-/// `roi_align(aligned=False)` of a `height`×`width` frame with `channels` channels whose values `value(row,
-/// col, out)` writes, over `roi`, to `size`×`size` with `sampling_ratio`² samples per output pixel: planar
-/// `[channels, size, size]`.
-///
-/// As torchvision: the box is not shifted by half a pixel, its extent is at least 1, sample points more
-/// than one pixel outside the frame give 0 and those within it are clamped to the border.
-pub fn roi_align(
-    value: impl Fn(usize, usize, &mut [f64]),
-    channels: usize,
-    height: usize,
-    width: usize,
-    roi: &Roi,
-    size: usize,
-    sampling_ratio: usize,
-) -> Vec<f32> {
+/// One `roi_align(aligned=False)` call: the box, the output side and the samples per bin along each axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoiAlign {
+    /// The box in the frame's pixels.
+    pub roi: Roi,
+    /// The output is `size`×`size`.
+    pub size: usize,
+    /// `sampling_ratio`² samples per output pixel.
+    pub sampling_ratio: usize,
+}
+
+/// The `[channels, height, width]` frame a [`RoiAlign`] reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameSize {
+    /// Values per pixel.
+    pub channels: usize,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+}
+
+impl RoiAlign {
+    /// The crop of a `frame` whose values `value(row, col, out)` writes: planar `[channels, size, size]`.
+    ///
+    /// As torchvision: the box is not shifted by half a pixel, its extent is at least 1, sample points more
+    /// than one pixel outside the frame give 0 and those within it are clamped to the border.
+    pub fn sample(&self, value: impl Fn(usize, usize, &mut [f64]), frame: FrameSize) -> Vec<f32> {
+        roi_align(value, frame, self)
+    }
+
+    /// The crop of a planar `[channels, height, width]` f32 frame (see [`RoiAlign::sample`]).
+    pub fn planar(&self, data: &[f32], frame: FrameSize) -> Vec<f32> {
+        let (plane, width) = (frame.height * frame.width, frame.width);
+        let value = |row: usize, col: usize, out: &mut [f64]| {
+            for (c, o) in out.iter_mut().enumerate() {
+                *o = data[c * plane + row * width + col] as f64;
+            }
+        };
+        roi_align(value, frame, self)
+    }
+}
+
+fn roi_align(value: impl Fn(usize, usize, &mut [f64]), frame: FrameSize, op: &RoiAlign) -> Vec<f32> {
+    let FrameSize { channels, height, width } = frame;
+    let RoiAlign { roi, size, sampling_ratio } = *op;
     let bin_h = (roi.y2 - roi.y1).max(1.0) / size as f64;
     let bin_w = (roi.x2 - roi.x1).max(1.0) / size as f64;
     let grid = sampling_ratio.max(1);
@@ -92,25 +123,6 @@ pub fn roi_align(
         }
     }
     out
-}
-
-/// `roi_align` of a planar `[channels, height, width]` f32 frame (see [`roi_align`]).
-pub fn roi_align_planar(
-    frame: &[f32],
-    channels: usize,
-    height: usize,
-    width: usize,
-    roi: &Roi,
-    size: usize,
-    sampling_ratio: usize,
-) -> Vec<f32> {
-    let plane = height * width;
-    let value = |row: usize, col: usize, out: &mut [f64]| {
-        for (c, o) in out.iter_mut().enumerate() {
-            *o = frame[c * plane + row * width + col] as f64;
-        }
-    };
-    roi_align(value, channels, height, width, roi, size, sampling_ratio)
 }
 
 /// Bilinear resize of a planar `[channels, height, width]` frame to `out_h`×`out_w` as `interpolate(mode=

@@ -3,7 +3,7 @@
 //! the crop (and the mask's), and under the authors' conventions their ray grid RoIAligned like the crop.
 
 use super::crop::{crop_intrinsics, crop_mask, crop_rgb, square_box};
-use super::roi_align::{resize_bilinear, roi_align, roi_align_planar, Roi};
+use super::roi_align::{resize_bilinear, FrameSize, Roi, RoiAlign};
 use super::{BBox, Intrinsics};
 use crate::compat::{Conventions, CropSampler, RayForm};
 use image::{GrayImage, RgbImage};
@@ -57,8 +57,8 @@ impl Frame {
         Frame { data, channels, height: out_h, width: out_w }
     }
 
-    fn crop(&self, roi: &Roi, size: usize, sampling_ratio: usize) -> Vec<f32> {
-        roi_align_planar(&self.data, self.channels, self.height, self.width, roi, size, sampling_ratio)
+    fn size(&self) -> FrameSize {
+        FrameSize { channels: self.channels, height: self.height, width: self.width }
     }
 }
 
@@ -103,30 +103,26 @@ pub fn zoom(
     k_crop.cx += shift;
     k_crop.cy += shift;
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let roi = roi_of(&square);
+    let op = RoiAlign { roi: roi_of(&square), size, sampling_ratio };
     let frame = Frame::new(rgb.as_raw(), 3, h, w, ratio);
-    let crop = frame.crop(&roi, size, sampling_ratio);
-    let mask = mask.map(|m| Frame::new(m.as_raw(), 1, h, w, ratio).crop(&roi, size, sampling_ratio));
-    let rays = (conv.rays == RayForm::RoiAlignedGrid)
-        .then(|| grid_rays(&frame_k, frame.height, frame.width, &roi, size, sampling_ratio));
+    let crop = op.planar(&frame.data, frame.size());
+    let mask = mask.map(|m| {
+        let f = Frame::new(m.as_raw(), 1, h, w, ratio);
+        op.planar(&f.data, f.size())
+    });
+    let rays =
+        (conv.rays == RayForm::RoiAlignedGrid).then(|| grid_rays(&frame_k, frame.height, frame.width, &op));
     let full = BBox { x: square.x / ratio, y: square.y / ratio, w: square.w / ratio, h: square.h / ratio };
     Zoom { square: full, frame_k, frame_bbox, k_crop, crop, mask, rays }
 }
 
 /// The authors' ray grid over a `height`×`width` frame with intrinsics `k` (`grid_forming`: the unit ray
-/// with f = (fx + fy)/2 through each integer pixel position), RoIAligned to `roi` at `size`×`size`
-/// (`grid_cropping`): `[size, size, 3]`, in the camera frame (x right, y down).
+/// with f = (fx + fy)/2 through each integer pixel position), RoIAligned by `op` (`grid_cropping`):
+/// `[size, size, 3]`, in the camera frame (x right, y down).
 ///
 /// Inside the frame the result is nearly a unit ray; RoIAlign's border rules make the rays of crop
 /// pixels outside the frame shorter, clamped to the border ray, or zero.
-pub fn grid_rays(
-    k: &Intrinsics,
-    height: usize,
-    width: usize,
-    roi: &Roi,
-    size: usize,
-    sampling_ratio: usize,
-) -> Vec<f32> {
+pub fn grid_rays(k: &Intrinsics, height: usize, width: usize, op: &RoiAlign) -> Vec<f32> {
     let f = (k.fx + k.fy) / 2.0;
     let value = |row: usize, col: usize, out: &mut [f64]| {
         let d = [col as f64 - k.cx, row as f64 - k.cy, f];
@@ -135,7 +131,7 @@ pub fn grid_rays(
             *o = v / norm;
         }
     };
-    let planar = roi_align(value, 3, height, width, roi, size, sampling_ratio);
-    let plane = size * size;
+    let planar = op.sample(value, FrameSize { channels: 3, height, width });
+    let plane = op.size * op.size;
     (0..plane).flat_map(|i| [planar[i], planar[plane + i], planar[2 * plane + i]]).collect()
 }
