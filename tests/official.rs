@@ -62,6 +62,7 @@ fn assert_close(what: &str, ours: &[f64], theirs: &[f64], tol: f64) -> f64 {
     assert_eq!(ours.len(), theirs.len(), "{what}: lengths");
     let worst = ours.iter().zip(theirs).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(worst <= tol, "{what}: largest difference {worst:e} > {tol:e}");
+    println!("{what}: largest difference {worst:.2e}");
     worst
 }
 
@@ -206,6 +207,7 @@ fn every_case_matches_the_authors_forward_pass() {
                     .collect();
                 let score = iou(&ours_sil, &their_sil);
                 assert!(score >= 0.99, "case {case}, box {b}, render {s}: silhouette IoU {score}");
+                println!("case {case}, box {b}, render {s}: silhouette IoU {score:.4}");
                 let ours = at(b, &planar, 3);
                 let mismatched = ours
                     .iter()
@@ -282,6 +284,7 @@ fn official_carving_matches_the_authors_reference() {
     let b: Vec<bool> = mask.iter().map(|&m| m >= 0.5).collect();
     let score = iou(&a, &b);
     assert!(score >= 0.99, "carved mask IoU {score}");
+    println!("carved mask IoU {score:.4}");
     assert!(a.iter().filter(|&&x| x).count() > 1000, "the reference is not empty");
     // f16 storage: values agree to its precision.
     let ours_rgb: Vec<f64> = ours.rgb.iter().map(|&v| v as f64).collect();
