@@ -35,8 +35,11 @@ class BasicBlock(nn.Module):
         return torch.relu(y + (x if self.downsample is None else self.downsample(x)))
 
 
+BLOCKS = {18: [2, 2, 2, 2], 34: [3, 4, 6, 3]}
+
+
 class StageNet(nn.Module):
-    def __init__(self, stem):
+    def __init__(self, stem, depth=34):
         super().__init__()
         if stem == "official3x3":
             self.conv1 = nn.Conv2d(6, 64, 3, 2, 2, bias=True)
@@ -44,7 +47,7 @@ class StageNet(nn.Module):
             self.conv1 = nn.Conv2d(6, 64, 7, 2, 3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
         layers, cin = [], 64
-        for k, n in enumerate([3, 4, 6, 3]):
+        for k, n in enumerate(BLOCKS[depth]):
             cout = 64 << k
             blocks = [BasicBlock(cin if i == 0 else cout, cout, 2 if i == 0 and k > 0 else 1) for i in range(n)]
             layers.append(nn.Sequential(*blocks))

@@ -27,20 +27,24 @@ enum Command {
     Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
+    /// Poses of the boxed objects in your own images (a file, a folder or a list) from a trained run.
+    Predict(cmd::predict::PredictArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     cmd::init_logging(cli.verbose);
+    let done = |r: anyhow::Result<()>| r.map(|()| std::process::ExitCode::SUCCESS);
     let result = match cli.command {
-        Command::Demo(args) => cmd::demo::run(args),
-        Command::Eval(args) => cmd::eval::run(args),
-        Command::Carve(args) => cmd::carve::run(args),
-        Command::Synth(args) => cmd::synth::run(args),
-        Command::Train(args) => cmd::train::run(args),
+        Command::Demo(args) => done(cmd::demo::run(args)),
+        Command::Eval(args) => done(cmd::eval::run(args)),
+        Command::Carve(args) => done(cmd::carve::run(args)),
+        Command::Synth(args) => done(cmd::synth::run(args)),
+        Command::Train(args) => done(cmd::train::run(args)),
+        Command::Predict(args) => cmd::predict::run(args),
     };
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(err) => {
             eprintln!("error: {}", error_chain(&err));
             std::process::ExitCode::FAILURE

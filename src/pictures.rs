@@ -139,7 +139,7 @@ pub fn write_pictures(
 }
 
 /// Encodes `img` as PNG and writes it atomically.
-fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+pub fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut bytes = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
         .map_err(|source| crate::Error::image(path.to_path_buf(), source))?;

@@ -194,7 +194,7 @@ fn detections_in_both_forms() {
     let d = read_detections(&gdr).unwrap();
     assert_eq!(d.len(), 2);
     assert_eq!((d[1].scene_id, d[1].im_id, d[1].obj_id, d[1].bbox.w), (2, 3, 2, 7.0));
-    let bad_key = write(dir.path(), "k.json", r#"{"23": []}"#);
+    let bad_key = write(dir.path(), "k.json", r#"{"23": [{"obj_id": 1, "bbox_est": [1, 2, 3, 4]}]}"#);
     assert!(support::error_of(read_detections(&bad_key).unwrap_err(), "malformed").contains("'23'"));
     let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
     let err = support::error_of(read_detections(&malformed).unwrap_err(), "malformed");

@@ -19,8 +19,6 @@ use dprost::nn::resnet::Stem;
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
-use dprost::run::run_dir::RunDir;
-use dprost::train::{train, TrainOptions};
 use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
 use dprost::Error;
 use std::path::Path;
@@ -279,29 +277,11 @@ fn pictures_show_both_contours_and_the_stage_strips() {
     assert_eq!((strip.width(), strip.height()), (3 * 32 + 4 * 2, 2 * 32 + 3 * 2), "crop + 2 stage renders");
 }
 
-/// The tiny training config of the training tests: ResNet18, 32-px crops, the mesh projector (no carving).
-fn tiny_train_config() -> TrainConfig {
-    let mut c = support::tiny_train_config();
-    c.data.objects = vec![1, 2];
-    c.run.seed = 5;
-    c.run.workers = 0;
-    c
-}
-
-/// A run of one optimizer step in `dir/run`.
-fn tiny_run(dir: &Path) -> std::path::PathBuf {
-    let root = dir.join("run");
-    let run = RunDir::create(&root, &tiny_train_config()).expect("run dir");
-    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
-    train(&tiny_train_config(), &run, false, &opts).expect("train");
-    root
-}
-
 #[test]
 fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     let ds = dataset();
     let dir = tempfile::tempdir().expect("tmp");
-    let root = tiny_run(dir.path());
+    let root = support::tiny_run(dir.path());
     let (config, weights) =
         ModelSource::Run { dir: root.clone(), slot: Slot::Last }.resolve().expect("checkpoint");
     let model = TrainedCascade::load(config.clone(), &weights, &ds, &Device::Cpu).expect("load");
@@ -369,7 +349,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
 fn a_checkpoint_of_another_config_is_refused() {
     let ds = dataset();
     let dir = tempfile::tempdir().expect("tmp");
-    let root = tiny_run(dir.path());
+    let root = support::tiny_run(dir.path());
     let (config, weights) =
         ModelSource::Run { dir: root.clone(), slot: Slot::Last }.resolve().expect("checkpoint");
     let refuse = |c: TrainConfig| match TrainedCascade::load(c, &weights, &ds, &Device::Cpu) {
@@ -404,7 +384,7 @@ fn dprost(args: &[&std::ffi::OsStr]) -> std::process::Output {
 #[test]
 fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     let dir = tempfile::tempdir().expect("tmp");
-    let root = tiny_run(dir.path());
+    let root = support::tiny_run(dir.path());
     let fixture = support::fixture("bop_tiny");
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let os = |s: &str| std::ffi::OsString::from(s);
@@ -445,7 +425,7 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     assert_eq!(read(&a), read(&b), "eval --estimates of the run's CSV gives the run's report");
 
     // A checkpoint with the config of another model: a clear error, exit code 1.
-    let mut other = tiny_train_config();
+    let mut other = support::tiny_model_config();
     other.model.stem = Stem::Torchvision7x7;
     let other_path = dir.path().join("other.json");
     std::fs::write(&other_path, other.to_json()).expect("write config");

@@ -21,6 +21,7 @@ mod nn_adam;
 mod nn_ops;
 mod nn_resnet;
 mod pose_ops;
+mod predict;
 mod projector;
 mod render;
 mod synth;

@@ -1,4 +1,5 @@
-//! 2-D detections in the two public forms: the BOP'22 COCO-style list and the GDR-Net/CDPN map.
+//! 2-D detections in the two public forms: the BOP'22 COCO-style list and the GDR-Net/CDPN map, whose keys
+//! may also be image names for images outside a BOP folder.
 
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
@@ -21,6 +22,34 @@ pub struct Detection {
     pub score: f64,
 }
 
+/// The image a detection belongs to: BOP's scene and image ids, or an image name (a map key that is not
+/// `SCENE/IMAGE`).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum ImageKey {
+    /// Scene and image id.
+    Bop {
+        /// Scene id.
+        scene_id: u32,
+        /// Image id.
+        im_id: u32,
+    },
+    /// A name as the file wrote it, e.g. `frame_0001.png` or `frame_0001`.
+    Name(String),
+}
+
+/// A detection keyed by its image, its box not yet checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyedDetection {
+    /// The image.
+    pub image: ImageKey,
+    /// Object id.
+    pub obj_id: u32,
+    /// The box in full-image pixels.
+    pub bbox: BBox,
+    /// Detector confidence.
+    pub score: f64,
+}
+
 /// An entry of the BOP'22 COCO-style list.
 #[derive(Deserialize)]
 struct CocoEntry {
@@ -31,17 +60,25 @@ struct CocoEntry {
     score: f64,
 }
 
-/// An entry of the GDR-Net/CDPN map's per-image lists.
+/// An entry of the GDR-Net/CDPN map's per-image lists (`bbox` is accepted for `bbox_est`, and a missing
+/// score is 1).
 #[derive(Deserialize)]
 struct MapEntry {
     obj_id: u32,
+    #[serde(alias = "bbox")]
     bbox_est: [f64; 4],
+    #[serde(default = "one")]
     score: f64,
 }
 
-/// Reads detections: a JSON list of `{scene_id, image_id, category_id, bbox, score}` (BOP'22) or a map
-/// `{"SCENE/IM": [{obj_id, bbox_est, score}]}` (GDR-Net/CDPN). Boxes with w or h ≤ 0 are errors.
-pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
+fn one() -> f64 {
+    1.0
+}
+
+/// Reads detections keyed by image: a JSON list of `{scene_id, image_id, category_id, bbox, score}`
+/// (BOP'22) or a map `{"KEY": [{obj_id, bbox_est, score}]}` (GDR-Net/CDPN) whose keys are `SCENE/IMAGE` or
+/// image names. Boxes are returned as written.
+pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let json = |source| Error::json(path.to_path_buf(), source);
     let mut out = Vec::new();
@@ -49,9 +86,8 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
         Some(b'[') => {
             let entries: Vec<CocoEntry> = serde_json::from_slice(&bytes).map_err(json)?;
             for e in entries {
-                out.push(Detection {
-                    scene_id: e.scene_id,
-                    im_id: e.image_id,
+                out.push(KeyedDetection {
+                    image: ImageKey::Bop { scene_id: e.scene_id, im_id: e.image_id },
                     obj_id: e.category_id,
                     bbox: BBox::from_xywh(e.bbox),
                     score: e.score,
@@ -61,18 +97,14 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
         Some(b'{') => {
             let map: BTreeMap<String, Vec<MapEntry>> = serde_json::from_slice(&bytes).map_err(json)?;
             for (key, entries) in map {
-                let parsed = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
-                let (scene_id, im_id) = parsed.ok_or_else(|| {
-                    Error::malformed(
-                        path,
-                        None,
-                        format!("key '{key}': expected 'SCENE/IMAGE' (two integers)"),
-                    )
-                })?;
+                let bop = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
+                let image = match bop {
+                    Some((scene_id, im_id)) => ImageKey::Bop { scene_id, im_id },
+                    None => ImageKey::Name(key),
+                };
                 for e in entries {
-                    out.push(Detection {
-                        scene_id,
-                        im_id,
+                    out.push(KeyedDetection {
+                        image: image.clone(),
                         obj_id: e.obj_id,
                         bbox: BBox::from_xywh(e.bbox_est),
                         score: e.score,
@@ -88,18 +120,36 @@ pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
             ))
         }
     }
-    if let Some(d) = out.iter().find(|d| !(d.bbox.w > 0.0 && d.bbox.h > 0.0)) {
-        return Err(Error::malformed(
-            path,
-            None,
-            format!(
-                "scene {} image {} object {}: box [x, y, w, h] needs w, h > 0, found {:?}",
-                d.scene_id,
-                d.im_id,
-                d.obj_id,
-                [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h]
-            ),
-        ));
+    Ok(out)
+}
+
+/// Reads the detections of a BOP split (see [`read_keyed_detections`]): every map key must be
+/// `SCENE/IMAGE`, and boxes with w or h ≤ 0 are errors.
+pub fn read_detections(path: &Path) -> Result<Vec<Detection>> {
+    let mut out = Vec::new();
+    for d in read_keyed_detections(path)? {
+        let (scene_id, im_id) = match d.image {
+            ImageKey::Bop { scene_id, im_id } => (scene_id, im_id),
+            ImageKey::Name(key) => {
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    format!("key '{key}': expected 'SCENE/IMAGE' (two integers)"),
+                ))
+            }
+        };
+        if !(d.bbox.w > 0.0 && d.bbox.h > 0.0) {
+            return Err(Error::malformed(
+                path,
+                None,
+                format!(
+                    "scene {scene_id} image {im_id} object {}: box [x, y, w, h] needs w, h > 0, found {:?}",
+                    d.obj_id,
+                    [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h]
+                ),
+            ));
+        }
+        out.push(Detection { scene_id, im_id, obj_id: d.obj_id, bbox: d.bbox, score: d.score });
     }
     Ok(out)
 }

@@ -8,7 +8,7 @@ mod split;
 mod split_list;
 
 pub use dataset::{Dataset, ModelSet};
-pub use detections::{read_detections, Detection};
+pub use detections::{read_detections, read_keyed_detections, Detection, ImageKey, KeyedDetection};
 pub use format::{GtBox, GtInfo, GtInstance, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};

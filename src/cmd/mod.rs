@@ -4,6 +4,7 @@ pub mod carve;
 pub mod demo;
 pub mod eval;
 pub mod eval_run;
+pub mod predict;
 pub mod synth;
 pub mod train;
 

@@ -1,18 +1,22 @@
-//! Running a pose refiner over a split: the targets and their boxes (detections or GT boxes), zoom-in
-//! batches, batched refinement with per-stage poses and timings, and the results (BOP19 CSV, per-stage
-//! reports).
+//! Inference: the [`PoseEstimator`] (one image, its intrinsics and boxes in; per-stage poses out), and
+//! running it over a split: the targets and their boxes (detections or GT boxes), per-image refinement
+//! with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports).
 //!
 //! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements; the
 //! [`oracle`] refiner implements it without a network so that the whole path can be tested.
 
+pub mod estimator;
 pub mod oracle;
 pub mod results;
 pub mod runner;
 pub mod targets;
 pub mod trained;
 
+pub use estimator::{
+    EstimateOptions, ImageEstimate, ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual,
+};
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
-pub use runner::{run, InferenceOutput, RunOptions, SampleVisual};
+pub use runner::{run, InferenceOutput, RunOptions};
 pub use targets::{build_targets, BoxSource, RefineTarget};
 
 use crate::error::Result;
@@ -97,8 +101,36 @@ pub trait PoseRefiner {
     fn crop_scale(&self) -> f64;
     /// The objects it refines; `RefineBatch::obj_index` indexes this list.
     fn object_ids(&self) -> &[u32];
+    /// The number of refinement stages (poses after the initial one).
+    fn stages(&self) -> usize;
     /// The device its tensors live on.
     fn device(&self) -> &Device;
     /// Refines a batch.
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput>;
+}
+
+impl<R: PoseRefiner + ?Sized> PoseRefiner for &R {
+    fn crop_size(&self) -> usize {
+        (**self).crop_size()
+    }
+
+    fn crop_scale(&self) -> f64 {
+        (**self).crop_scale()
+    }
+
+    fn object_ids(&self) -> &[u32] {
+        (**self).object_ids()
+    }
+
+    fn stages(&self) -> usize {
+        (**self).stages()
+    }
+
+    fn device(&self) -> &Device {
+        (**self).device()
+    }
+
+    fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {
+        (**self).refine(batch)
+    }
 }

@@ -133,6 +133,10 @@ impl PoseRefiner for OracleRefiner {
         &self.object_ids
     }
 
+    fn stages(&self) -> usize {
+        self.cfg.stages
+    }
+
     fn device(&self) -> &Device {
         &self.device
     }

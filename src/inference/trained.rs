@@ -64,6 +64,10 @@ impl PoseRefiner for TrainedRefiner {
         &self.model.objects
     }
 
+    fn stages(&self) -> usize {
+        self.model.cascade.num_stages()
+    }
+
     fn device(&self) -> &Device {
         &self.device
     }

@@ -71,21 +71,8 @@ pub fn evaluate_refiner(
         ));
     }
     let keep_visuals = pick_images(&samples, cfg.pictures);
-    let mut output =
-        run(refiner, dataset, &split, samples, &RunOptions { batch_size: cfg.batch_size, keep_visuals })?;
-    if let Some(n) = cfg.stages {
-        if n == 0 || n > output.stages() {
-            return Err(Error::config(
-                "--stages",
-                format!("{n} asked, the model has {} stages (use 1 to {0})", output.stages()),
-            ));
-        }
-        output.poses.truncate(n + 1);
-        output.stage_timings.truncate(n);
-        for v in output.visuals.values_mut() {
-            v.renders.truncate(n);
-        }
-    }
+    let opts = RunOptions { batch_size: cfg.batch_size, stages: cfg.stages, keep_visuals };
+    let output = run(refiner, dataset, &split, samples, &opts)?;
     let mut report_opts = cfg.report.clone();
     report_opts.eval.objects = Some(objects);
     let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;

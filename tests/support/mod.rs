@@ -39,6 +39,27 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     c
 }
 
+/// The config of the trained-model tests: [`tiny_train_config`] for objects 1 and 2, seed 5, no workers.
+pub fn tiny_model_config() -> dprost::config::TrainConfig {
+    let mut c = tiny_train_config();
+    c.data.objects = vec![1, 2];
+    c.run.seed = 5;
+    c.run.workers = 0;
+    c
+}
+
+/// A run of [`tiny_model_config`] trained for one optimizer step in `dir/run` (a `last` checkpoint, no
+/// `best`); returns the run folder.
+pub fn tiny_run(dir: &std::path::Path) -> PathBuf {
+    use dprost::run::run_dir::RunDir;
+    use dprost::train::{train, TrainOptions};
+    let root = dir.join("run");
+    let run = RunDir::create(&root, &tiny_model_config()).expect("run dir");
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&tiny_model_config(), &run, false, &opts).expect("train");
+    root
+}
+
 /// The folder `tests/fixtures/NAME`.
 pub fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(name)

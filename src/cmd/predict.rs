@@ -1,0 +1,142 @@
+//! `dprost predict`: poses of the boxed objects in your own images, from a trained run.
+
+use super::eval_run::SlotArg;
+use anyhow::Context;
+use clap::{ArgGroup, Args};
+use dprost::config::DeviceSpec;
+use dprost::geometry::BBox;
+use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::ModelSource;
+use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
+use dprost::workflow::predict::{predict, PredictConfig};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The exit code when some images were skipped and the others done.
+pub const EXIT_SKIPPED: u8 = 3;
+
+/// Arguments of `dprost predict`.
+#[derive(Args)]
+#[command(group(ArgGroup::new("input").required(true).args(["image", "images", "list"])))]
+#[command(group(ArgGroup::new("boxes").required(true).args(["detections", "boxes"])))]
+#[command(
+    after_help = "Exit status: 0 when every image was done, 3 when some were skipped (each is reported, \
+                        and listed in OUT/summary.json), 1 on an error that stops the run (or when no image \
+                        could be done), 2 on a usage error."
+)]
+pub struct PredictArgs {
+    /// The training run folder whose checkpoint is used (see --slot).
+    #[arg(long, value_name = "RUN_DIR")]
+    run: PathBuf,
+    /// Which checkpoint of --run.
+    #[arg(long, value_enum, default_value = "best")]
+    slot: SlotArg,
+    /// One image (PNG or JPEG).
+    #[arg(long, value_name = "FILE")]
+    image: Option<PathBuf>,
+    /// Every .png, .jpg and .jpeg image of a folder, in name order.
+    #[arg(long, value_name = "DIR")]
+    images: Option<PathBuf>,
+    /// A text file with one image path a line (relative to the file's folder).
+    #[arg(long, value_name = "FILE")]
+    list: Option<PathBuf>,
+    /// The camera: {"fx", "fy", "cx", "cy"} (BOP camera.json), a scene_camera.json entry {"cam_K": [...]}, or
+    /// an object of those keyed by image name, stem or image id (a scene_camera.json).
+    #[arg(long, value_name = "FILE")]
+    camera: PathBuf,
+    /// 2-D detections: the BOP'22 list (matched to SCENE/rgb/IMAGE.png files by scene and image id) or a
+    /// GDR-Net map keyed by 'SCENE/IMAGE' or by image name; every detection of an image is refined.
+    #[arg(long, value_name = "FILE")]
+    detections: Option<PathBuf>,
+    /// A box to refine in every image: object id, then x,y,w,h in pixels (repeatable).
+    #[arg(long = "box", value_name = "OBJ:x,y,w,h", value_parser = parse_box)]
+    boxes: Vec<ObjectBox>,
+    /// The output folder: one JSON per image, results_bop19.csv, summary.json, pictures/.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Use only the first N stages of the cascade.
+    #[arg(long, value_name = "N")]
+    stages: Option<usize>,
+    /// Draw each image with the model's contour at the final pose into OUT/pictures/.
+    #[arg(long)]
+    pictures: bool,
+    /// Crops per forward pass (the same value as `eval --run` gives the same poses).
+    #[arg(long, default_value_t = 16)]
+    batch_size: usize,
+    /// The BOP dataset the run was trained on, for the objects' models [default: the run config's data.root].
+    #[arg(long, value_name = "DIR")]
+    dataset: Option<PathBuf>,
+    /// The reference features [default: the run config's data.reference_dir].
+    #[arg(long, value_name = "DIR")]
+    references: Option<PathBuf>,
+    /// The device: cpu or cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// Parses `OBJ:x,y,w,h`.
+fn parse_box(text: &str) -> Result<ObjectBox, String> {
+    let bad = || format!("'{text}': expected OBJ:x,y,w,h (an object id, then four numbers in pixels)");
+    let (obj, rest) = text.split_once(':').ok_or_else(bad)?;
+    let obj_id: u32 = obj.trim().parse().map_err(|_| bad())?;
+    let v: Vec<f64> =
+        rest.split(',').map(|s| s.trim().parse()).collect::<Result<_, _>>().map_err(|_| bad())?;
+    let [x, y, w, h] = v[..] else { return Err(bad()) };
+    Ok(ObjectBox::new(obj_id, BBox { x, y, w, h }))
+}
+
+/// Runs `dprost predict`.
+pub fn run(args: PredictArgs) -> anyhow::Result<ExitCode> {
+    let device = dprost::train::device(DeviceSpec::parse(&args.device, "--device")?)?;
+    let slot = match args.slot {
+        SlotArg::Best => Slot::Best,
+        SlotArg::Last => Slot::Last,
+    };
+    let files = ModelFiles {
+        source: ModelSource::Run { dir: args.run.clone(), slot },
+        dataset: args.dataset.clone(),
+        references: args.references.clone(),
+    };
+    let (estimator, dataset) = PoseEstimator::open(&files, &device)
+        .with_context(|| format!("loading the model of {}", args.run.display()))?;
+    let images = match (args.image, args.images, args.list) {
+        (Some(file), _, _) => ImageSource::File(file),
+        (None, Some(dir), _) => ImageSource::Dir(dir),
+        (None, None, Some(list)) => ImageSource::List(list),
+        (None, None, None) => anyhow::bail!("give --image FILE, --images DIR or --list FILE"),
+    };
+    let boxes = match args.detections {
+        Some(file) => BoxInput::Detections(file),
+        None => BoxInput::Boxes(args.boxes),
+    };
+    let cfg = PredictConfig {
+        images,
+        camera: args.camera,
+        boxes,
+        out: args.out,
+        stages: args.stages,
+        pictures: args.pictures,
+        batch_size: args.batch_size,
+    };
+    let summary = predict(&estimator, &dataset, &cfg)?;
+    for s in &summary.skipped {
+        eprintln!("skipped {}: {}", s.image.display(), s.error);
+    }
+    println!(
+        "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
+        summary.objects,
+        summary.done,
+        summary.images,
+        summary.skipped.len(),
+        summary.seconds,
+        summary.images_per_s(),
+        summary.csv.display(),
+        cfg.out.join("summary.json").display()
+    );
+    Ok(match (summary.done, summary.skipped.len()) {
+        (_, 0) => ExitCode::SUCCESS,
+        (0, _) => ExitCode::FAILURE,
+        _ => ExitCode::from(EXIT_SKIPPED),
+    })
+}

@@ -1,0 +1,450 @@
+//! The inference entry point: a [`PoseEstimator`] takes one camera image, its intrinsics and 2-D boxes of
+//! the objects in it, and returns each object's pose after every stage of the cascade, in millimetres.
+//! `dprost predict` and `dprost eval --run` both go through it, one image at a time.
+
+use super::trained::TrainedRefiner;
+use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
+use crate::bop::Dataset;
+use crate::error::{Error, Result};
+use crate::geometry::crop::{crop_intrinsics, crop_rgb, square_box};
+use crate::geometry::{BBox, Intrinsics, Pose};
+use crate::model::CascadeInput;
+use crate::run::checkpoint::Slot;
+use crate::run::load::{ModelSource, TrainedCascade};
+use candle_core::{DType, Device, Tensor};
+use image::RgbImage;
+use nalgebra::{Matrix3, Vector3};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A 2-D box of one object in an image, as a detector gives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectBox {
+    /// The object id (as in the training dataset's `models_info.json`).
+    pub obj_id: u32,
+    /// The box [x, y, w, h] in full-image pixels.
+    pub bbox: BBox,
+    /// The detector's confidence, copied to the result.
+    pub score: f64,
+}
+
+impl ObjectBox {
+    /// A box of `obj_id` with score 1.
+    pub fn new(obj_id: u32, bbox: BBox) -> Self {
+        ObjectBox { obj_id, bbox, score: 1.0 }
+    }
+}
+
+/// What the cascade saw for one object: its crop and the reference rendered at each pose a stage started
+/// from (for pictures).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleVisual {
+    /// Crop side in pixels.
+    pub size: usize,
+    /// The square zoom-in box in full-image pixels.
+    pub square: BBox,
+    /// The crop's intrinsics.
+    pub k_crop: Intrinsics,
+    /// The crop, planar `[3, size, size]` in [0, 1].
+    pub crop: Vec<f32>,
+    /// The render at each pose the stages saw, each planar `[3, size, size]`.
+    pub renders: Vec<Vec<f32>>,
+}
+
+/// The estimated pose of one object.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectPose {
+    /// The object id.
+    pub obj_id: u32,
+    /// The box's score.
+    pub score: f64,
+    /// The box it was refined from.
+    pub bbox: BBox,
+    /// The final pose (model → camera, mm): the last of `stages`.
+    pub pose: Pose,
+    /// The pose before stage 1 (`[0]`, from the box) and after each stage, mm.
+    pub stages: Vec<Pose>,
+    /// The crop and renders, when [`EstimateOptions::visuals`] asked for them.
+    pub visual: Option<SampleVisual>,
+}
+
+/// The poses of one image and where the time went.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageEstimate {
+    /// One pose per box, in the order of the boxes.
+    pub objects: Vec<ObjectPose>,
+    /// Each stage's time summed over the image's batches, ms.
+    pub stage_timings: Vec<StageTiming>,
+    /// Squaring the boxes and resampling the crops, ms.
+    pub crop_ms: f64,
+    /// The refiner calls (stacking the batch, the forward pass, reading the poses back), ms.
+    pub refine_ms: f64,
+}
+
+/// How [`PoseEstimator::estimate_image`] runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateOptions {
+    /// How errors name the image (its file, or `scene S image I`).
+    pub label: String,
+    /// Crops per forward pass; an image with more boxes takes several.
+    pub batch_size: usize,
+    /// Keep only the first this many stages (`None` = all).
+    pub stages: Option<usize>,
+    /// Keep each object's crop and renders.
+    pub visuals: bool,
+    /// The scene and image ids handed to the refiner with each crop (a trained model ignores them).
+    pub image_id: (u32, u32),
+}
+
+impl Default for EstimateOptions {
+    /// Errors name "image", 16 crops per pass, every stage, no visuals, ids (0, 0).
+    fn default() -> Self {
+        EstimateOptions {
+            label: "image".into(),
+            batch_size: 16,
+            stages: None,
+            visuals: false,
+            image_id: (0, 0),
+        }
+    }
+}
+
+/// Where a trained model is and the files it renders with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelFiles {
+    /// The run folder or checkpoint.
+    pub source: ModelSource,
+    /// The BOP dataset it was trained on (its `models/`, for the radii and meshes) [default: the config's
+    /// `data.root`].
+    pub dataset: Option<PathBuf>,
+    /// The reference features [default: the config's `data.reference_dir`].
+    pub references: Option<PathBuf>,
+}
+
+impl ModelFiles {
+    /// The `best` checkpoint of a run folder, with the data its config names.
+    pub fn run(dir: impl AsRef<Path>) -> Self {
+        ModelFiles {
+            source: ModelSource::Run { dir: dir.as_ref().to_path_buf(), slot: Slot::Best },
+            dataset: None,
+            references: None,
+        }
+    }
+}
+
+/// A pose estimator: a refiner (the trained cascade by default) and the radii of its objects.
+pub struct PoseEstimator<R = TrainedRefiner> {
+    refiner: R,
+    radii: Vec<f64>,
+}
+
+impl PoseEstimator<TrainedRefiner> {
+    /// The `best` checkpoint of the training run in `run_dir`, on `device`, with the dataset and reference
+    /// features its config names.
+    ///
+    /// ```no_run
+    /// use dprost::geometry::{BBox, Intrinsics};
+    /// use dprost::inference::{ObjectBox, PoseEstimator};
+    ///
+    /// let est = PoseEstimator::load("runs/demo", &candle_core::Device::Cpu)?;
+    /// let rgb = image::open("frame.png").expect("an image").to_rgb8();
+    /// let intrinsics = Intrinsics { fx: 572.4, fy: 573.6, cx: 325.3, cy: 242.0 };
+    /// let detections = [ObjectBox::new(1, BBox { x: 300.0, y: 200.0, w: 80.0, h: 90.0 })];
+    /// for pose in est.estimate(&rgb, &intrinsics, &detections)? {
+    ///     println!("object {}: R {:?}, t {:?} mm", pose.obj_id, pose.pose.r, pose.pose.t);
+    /// }
+    /// # Ok::<(), dprost::Error>(())
+    /// ```
+    pub fn load(run_dir: impl AsRef<Path>, device: &Device) -> Result<Self> {
+        Ok(Self::open(&ModelFiles::run(run_dir), device)?.0)
+    }
+
+    /// The model of `files` on `device`, and the dataset it reads its objects from.
+    pub fn open(files: &ModelFiles, device: &Device) -> Result<(Self, Dataset)> {
+        let (mut config, weights) = files.source.resolve()?;
+        if let Some(dir) = &files.references {
+            config.data.reference_dir = dir.clone();
+        }
+        let dataset = Dataset::open(files.dataset.as_ref().unwrap_or(&config.data.root))?;
+        let model = TrainedCascade::load(config, &weights, &dataset, device)?;
+        let estimator = Self::with_dataset(TrainedRefiner::new(model, device), &dataset)?;
+        Ok((estimator, dataset))
+    }
+}
+
+impl<R: PoseRefiner> PoseEstimator<R> {
+    /// An estimator over `refiner` whose objects have the radii `radii` (mm, in the order of
+    /// [`PoseRefiner::object_ids`]).
+    pub fn new(refiner: R, radii: Vec<f64>) -> Result<Self> {
+        if radii.len() != refiner.object_ids().len() || radii.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+            return Err(Error::argument(
+                "PoseEstimator::new: radii",
+                format!(
+                    "expected {} positive radii (one per object {:?}), found {radii:?}",
+                    refiner.object_ids().len(),
+                    refiner.object_ids()
+                ),
+            ));
+        }
+        Ok(PoseEstimator { refiner, radii })
+    }
+
+    /// An estimator over `refiner` with the radii of its objects' `models/` meshes in `dataset`.
+    pub fn with_dataset(refiner: R, dataset: &Dataset) -> Result<Self> {
+        let radii = refiner.object_ids().iter().map(|&id| dataset.radius(id)).collect::<Result<_>>()?;
+        Self::new(refiner, radii)
+    }
+
+    /// The refiner.
+    pub fn refiner(&self) -> &R {
+        &self.refiner
+    }
+
+    /// The objects it estimates.
+    pub fn object_ids(&self) -> &[u32] {
+        self.refiner.object_ids()
+    }
+
+    /// The number of cascade stages.
+    pub fn stages(&self) -> usize {
+        self.refiner.stages()
+    }
+
+    /// The number of stages to keep when `asked` (`None` = all); an error naming `--stages` outside 1 to
+    /// [`PoseEstimator::stages`].
+    pub fn check_stages(&self, asked: Option<usize>) -> Result<usize> {
+        let n = self.stages();
+        match asked {
+            None => Ok(n),
+            Some(k) if (1..=n).contains(&k) => Ok(k),
+            Some(k) => {
+                Err(Error::config("--stages", format!("{k} asked, the model has {n} stages (use 1 to {n})")))
+            }
+        }
+    }
+
+    /// The poses of the objects boxed in `rgb`, an image taken with `intrinsics`: one per box, in order.
+    pub fn estimate(
+        &self,
+        rgb: &RgbImage,
+        intrinsics: &Intrinsics,
+        boxes: &[ObjectBox],
+    ) -> Result<Vec<ObjectPose>> {
+        Ok(self.estimate_image(rgb, intrinsics, boxes, &EstimateOptions::default())?.objects)
+    }
+
+    /// [`PoseEstimator::estimate`] with options, timings and, when asked, each object's crop and renders.
+    ///
+    /// Each box is squared (side `crop_scale`·max(w, h) about its centre) and resampled to the refiner's
+    /// crop size; the crops go through the refiner `opts.batch_size` at a time, in the order of the boxes.
+    /// Errors name `opts.label`: intrinsics that are not finite with fx, fy > 0, an empty image, a box that
+    /// is not finite, has no area or lies wholly outside the image, an object the refiner does not know.
+    pub fn estimate_image(
+        &self,
+        rgb: &RgbImage,
+        intrinsics: &Intrinsics,
+        boxes: &[ObjectBox],
+        opts: &EstimateOptions,
+    ) -> Result<ImageEstimate> {
+        let keep = self.check_stages(opts.stages)?;
+        if opts.batch_size == 0 {
+            return Err(Error::argument("batch size", "must be at least 1"));
+        }
+        let index = self.check_inputs(rgb, intrinsics, boxes, &opts.label)?;
+        let start = Instant::now();
+        let size = self.refiner.crop_size();
+        let prepared: Vec<Prepared> = boxes
+            .iter()
+            .zip(index)
+            .map(|(b, obj_index)| {
+                let square = square_box(&b.bbox, self.refiner.crop_scale());
+                Prepared {
+                    obj_index,
+                    bbox: b.bbox,
+                    square,
+                    k_crop: crop_intrinsics(intrinsics, &square, size),
+                    crop: crop_rgb(rgb, &square, size),
+                }
+            })
+            .collect();
+        let crop_ms = start.elapsed().as_secs_f64() * 1e3;
+        let start = Instant::now();
+        let mut objects = Vec::with_capacity(boxes.len());
+        let mut stage_timings = vec![StageTiming::default(); keep];
+        for (chunk, chunk_boxes) in prepared.chunks(opts.batch_size).zip(boxes.chunks(opts.batch_size)) {
+            let batch = self.make_batch(chunk, chunk_boxes, intrinsics, opts.image_id)?;
+            let result = self.refiner.refine(&batch)?;
+            let poses = read_poses(&result, chunk.len(), keep)?;
+            for (acc, t) in stage_timings.iter_mut().zip(&result.timings) {
+                acc.add(t);
+            }
+            for (row, (p, b)) in chunk.iter().zip(chunk_boxes).enumerate() {
+                let radius = self.radii[p.obj_index as usize];
+                let stages: Vec<Pose> =
+                    poses.iter().map(|stage| Pose { r: stage[row].r, t: stage[row].t * radius }).collect();
+                let visual = if opts.visuals {
+                    let renders = result.renders.iter().take(keep).map(|r| row_values(r, row));
+                    Some(SampleVisual {
+                        size,
+                        square: p.square,
+                        k_crop: p.k_crop,
+                        crop: p.crop.clone(),
+                        renders: renders.collect::<Result<_>>()?,
+                    })
+                } else {
+                    None
+                };
+                objects.push(ObjectPose {
+                    obj_id: b.obj_id,
+                    score: b.score,
+                    bbox: b.bbox,
+                    pose: stages[keep],
+                    stages,
+                    visual,
+                });
+            }
+        }
+        let refine_ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(ImageEstimate { objects, stage_timings, crop_ms, refine_ms })
+    }
+
+    /// Checks the image, intrinsics and boxes; returns each box's object index into the refiner's objects.
+    fn check_inputs(
+        &self,
+        rgb: &RgbImage,
+        k: &Intrinsics,
+        boxes: &[ObjectBox],
+        label: &str,
+    ) -> Result<Vec<u32>> {
+        let (w, h) = (rgb.width() as f64, rgb.height() as f64);
+        if w == 0.0 || h == 0.0 {
+            return Err(Error::argument(label.to_string(), "the image has no pixels"));
+        }
+        for (name, v) in [("fx", k.fx), ("fy", k.fy), ("cx", k.cx), ("cy", k.cy)] {
+            let positive = !name.starts_with('f') || v > 0.0;
+            if !(v.is_finite() && positive) {
+                let expected = if positive { "a finite number" } else { "a finite number > 0" };
+                return Err(Error::argument(
+                    format!("{label}: camera {name}"),
+                    format!("{v}: expected {expected}"),
+                ));
+            }
+        }
+        boxes
+            .iter()
+            .enumerate()
+            .map(|(i, b)| {
+                self.check_box(b, &format!("{label}: detection {i} (object {})", b.obj_id), Some((w, h)))
+            })
+            .collect()
+    }
+
+    /// Checks a box on its own, or against a `width`×`height` image when `image` is given: its object must
+    /// be one the refiner knows, its numbers finite with w, h > 0, and it must overlap the image. Returns the
+    /// object's index into [`PoseEstimator::object_ids`]; errors name `what` and the field.
+    pub fn check_box(&self, b: &ObjectBox, what: &str, image: Option<(f64, f64)>) -> Result<u32> {
+        let ids = self.refiner.object_ids();
+        let index = ids.iter().position(|&id| id == b.obj_id).ok_or_else(|| {
+            Error::argument(
+                format!("{what}: obj_id"),
+                format!("object {} is not one the model refines (its objects: {ids:?})", b.obj_id),
+            )
+        })?;
+        let BBox { x, y, w: bw, h: bh } = b.bbox;
+        let shown = format!("[x, y, w, h] = [{x}, {y}, {bw}, {bh}]");
+        if ![x, y, bw, bh].iter().all(|v| v.is_finite()) || bw <= 0.0 || bh <= 0.0 {
+            return Err(Error::argument(
+                format!("{what}: bbox"),
+                format!("{shown}: expected finite numbers with w, h > 0"),
+            ));
+        }
+        if let Some((w, h)) = image {
+            if x >= w || y >= h || x + bw <= 0.0 || y + bh <= 0.0 {
+                return Err(Error::argument(
+                    format!("{what}: bbox"),
+                    format!("{shown} lies outside the {w}×{h} image"),
+                ));
+            }
+        }
+        Ok(index as u32)
+    }
+
+    /// Stacks prepared crops into a batch on the refiner's device.
+    fn make_batch(
+        &self,
+        prepared: &[Prepared],
+        boxes: &[ObjectBox],
+        k_full: &Intrinsics,
+        (scene_id, im_id): (u32, u32),
+    ) -> Result<RefineBatch> {
+        let dev = self.refiner.device();
+        let b = prepared.len();
+        let size = self.refiner.crop_size();
+        let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32);
+        let crops: Vec<f32> = prepared.iter().flat_map(|p| p.crop.iter().copied()).collect();
+        let k_crop: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.k_crop)).collect();
+        let k_full: Vec<f32> = prepared.iter().flat_map(|_| k3(k_full)).collect();
+        let bbox: Vec<f32> = prepared
+            .iter()
+            .flat_map(|p| [p.bbox.x, p.bbox.y, p.bbox.w, p.bbox.h].map(|v| v as f32))
+            .collect();
+        let obj_index: Vec<u32> = prepared.iter().map(|p| p.obj_index).collect();
+        let ids = boxes.iter().map(|b| SampleId { scene_id, im_id, obj_id: b.obj_id }).collect();
+        let input = CascadeInput {
+            crop: Tensor::from_vec(crops, (b, 3, size, size), dev)?,
+            k_crop: Tensor::from_vec(k_crop, (b, 3, 3), dev)?,
+            k_full: Tensor::from_vec(k_full, (b, 3, 3), dev)?,
+            bbox: Tensor::from_vec(bbox, (b, 4), dev)?,
+            obj_index: Tensor::from_vec(obj_index, b, dev)?,
+        };
+        Ok(RefineBatch { input, ids })
+    }
+}
+
+/// A box's crop, ready to stack.
+struct Prepared {
+    obj_index: u32,
+    bbox: BBox,
+    square: BBox,
+    k_crop: Intrinsics,
+    crop: Vec<f32>,
+}
+
+/// Reads the `[B, 3, 3]` rotations and `[B, 3]` translations (radius units) of the initial pose and the
+/// first `keep` stages.
+fn read_poses(out: &RefineOutput, b: usize, keep: usize) -> Result<Vec<Vec<Pose>>> {
+    if out.poses.len() < keep + 1 {
+        return Err(Error::argument(
+            "refiner output",
+            format!(
+                "{} poses for a {keep}-stage cascade (expected the initial pose and one per stage)",
+                out.poses.len()
+            ),
+        ));
+    }
+    out.poses[..=keep]
+        .iter()
+        .enumerate()
+        .map(|(stage, (r, t))| {
+            if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
+                return Err(Error::argument(
+                    format!("refiner output, pose {stage}"),
+                    format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
+                ));
+            }
+            let rv: Vec<f64> = r.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
+            let tv: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
+            Ok((0..b)
+                .map(|i| Pose {
+                    r: Matrix3::from_row_slice(&rv[9 * i..9 * i + 9]),
+                    t: Vector3::new(tv[3 * i], tv[3 * i + 1], tv[3 * i + 2]),
+                })
+                .collect())
+        })
+        .collect()
+}
+
+/// Row `b` of a `[B, …]` tensor as f32 values.
+fn row_values(t: &Tensor, b: usize) -> Result<Vec<f32>> {
+    Ok(t.get(b)?.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?)
+}

@@ -1,0 +1,330 @@
+//! `dprost predict`: a trained model on your own images. Each image is read with its camera and boxes and
+//! goes through [`PoseEstimator::estimate_image`]; one JSON per image, a BOP19 CSV for all and, when asked,
+//! an overlay per image are written. An image that cannot be used (it does not decode, its camera or a box
+//! is wrong) is reported and skipped, and the others go on.
+
+pub mod inputs;
+
+use crate::bop::{Dataset, ModelSet};
+use crate::draw::{contour_overlay, Overlay};
+use crate::error::{Error, Result};
+use crate::evaluation::{write_results_csv, Estimate};
+use crate::geometry::{Intrinsics, Pose};
+use crate::inference::{EstimateOptions, ImageEstimate, PoseEstimator, PoseRefiner, TimingRow};
+use crate::pictures::save_png;
+use crate::render::PreparedMesh;
+use crate::util::fs::{create_dir_all, write_json_atomic};
+use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What [`predict`] runs on and writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictConfig {
+    /// The images.
+    pub images: ImageSource,
+    /// The camera file (see [`Cameras::read`]).
+    pub camera: PathBuf,
+    /// The boxes.
+    pub boxes: BoxInput,
+    /// The output folder.
+    pub out: PathBuf,
+    /// Keep only the first this many stages (`None` = all).
+    pub stages: Option<usize>,
+    /// Draw an overlay per image into `out/pictures/`.
+    pub pictures: bool,
+    /// Crops per forward pass (`dprost eval --run` uses the same; equal values give equal poses).
+    pub batch_size: usize,
+}
+
+/// The name of the BOP19 results file in the output folder.
+pub const RESULTS_CSV: &str = "results_bop19.csv";
+
+/// One pose as the per-image JSON holds it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StagePose {
+    /// 0 = the initial pose from the box, i = after stage i.
+    pub stage: usize,
+    /// Rotation, row-major, model → camera.
+    #[serde(rename = "R")]
+    pub r: [f64; 9],
+    /// Translation, mm.
+    pub t: [f64; 3],
+}
+
+impl StagePose {
+    fn new(stage: usize, p: &Pose) -> Self {
+        StagePose { stage, r: p.r_row_major(), t: [p.t.x, p.t.y, p.t.z] }
+    }
+}
+
+/// One object of the per-image JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectRecord {
+    /// Object id.
+    pub obj_id: u32,
+    /// The box's score.
+    pub score: f64,
+    /// The box it was refined from, [x, y, w, h].
+    pub bbox: [f64; 4],
+    /// The final rotation, row-major.
+    #[serde(rename = "R")]
+    pub r: [f64; 9],
+    /// The final translation, mm.
+    pub t: [f64; 3],
+    /// The initial pose and the pose after each stage.
+    pub stages: Vec<StagePose>,
+}
+
+/// Where an image's time went, ms.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImageTiming {
+    /// Reading and decoding the image.
+    pub read_ms: f64,
+    /// Squaring the boxes and resampling the crops.
+    pub crop_ms: f64,
+    /// The forward passes, all stages.
+    pub refine_ms: f64,
+    /// The sum of the three.
+    pub total_ms: f64,
+    /// Each stage's parts.
+    pub stages: Vec<TimingRow>,
+}
+
+/// The per-image JSON `out/NAME.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImageRecord {
+    /// The image file.
+    pub image: PathBuf,
+    /// The scene id of the CSV: the BOP scene, else 0.
+    pub scene_id: u32,
+    /// The image id of the CSV: the BOP image id, else the image's place in the input (from 0).
+    pub im_id: u32,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// The intrinsics used.
+    pub camera: Intrinsics,
+    /// One entry per box.
+    pub objects: Vec<ObjectRecord>,
+    /// Timings.
+    pub timing: ImageTiming,
+}
+
+/// An image that was reported and skipped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Skipped {
+    /// The image file.
+    pub image: PathBuf,
+    /// Why.
+    pub error: String,
+}
+
+/// What [`predict`] did; also written to `out/summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredictSummary {
+    /// Images in the input.
+    pub images: usize,
+    /// Images with results.
+    pub done: usize,
+    /// Poses written.
+    pub objects: usize,
+    /// The images that were skipped, with the reason.
+    pub skipped: Vec<Skipped>,
+    /// Wall time of the loop over images, seconds.
+    pub seconds: f64,
+    /// The BOP19 results file.
+    pub csv: PathBuf,
+}
+
+impl PredictSummary {
+    /// Images done per second.
+    pub fn images_per_s(&self) -> f64 {
+        if self.seconds > 0.0 {
+            self.done as f64 / self.seconds
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Runs `estimator` on every image of `cfg` and writes the results into `cfg.out`. Errors that concern every
+/// image (the image list, the camera or detections file as a whole, `--stages`, a `--box` that cannot be
+/// refined) stop before any image; an error of one image skips it (logged, and listed in the summary).
+pub fn predict<R: PoseRefiner>(
+    estimator: &PoseEstimator<R>,
+    dataset: &Dataset,
+    cfg: &PredictConfig,
+) -> Result<PredictSummary> {
+    estimator.check_stages(cfg.stages)?;
+    if cfg.batch_size == 0 {
+        return Err(Error::config("--batch-size", "must be at least 1"));
+    }
+    let images = list_images(&cfg.images)?;
+    let cameras = Cameras::read(&cfg.camera)?;
+    let boxes = Boxes::read(&cfg.boxes)?;
+    if let BoxInput::Boxes(list) = &cfg.boxes {
+        for b in list {
+            let [x, y, w, h] = [b.bbox.x, b.bbox.y, b.bbox.w, b.bbox.h];
+            estimator.check_box(b, &format!("--box {}:{x},{y},{w},{h}", b.obj_id), None)?;
+        }
+    }
+    create_dir_all(&cfg.out)?;
+    if cfg.pictures {
+        create_dir_all(&cfg.out.join("pictures"))?;
+    }
+    let mut meshes = BTreeMap::new();
+    let mut estimates = Vec::new();
+    let mut skipped = Vec::new();
+    let bar = crate::util::progress::bar(images.len() as u64, "predict");
+    let start = Instant::now();
+    for (n, image) in images.iter().enumerate() {
+        bar.set_message(image.name.clone());
+        let (scene_id, im_id) = image.bop.unwrap_or((0, n as u32));
+        let one = predict_image(estimator, cfg, &cameras, &boxes, image, (scene_id, im_id)).and_then(
+            |(rec, rgb)| {
+                if cfg.pictures {
+                    let path = cfg.out.join("pictures").join(format!("{}.png", image.name));
+                    draw_picture(dataset, &mut meshes, &rec, &rgb, &path)?;
+                }
+                write_json_atomic(&cfg.out.join(format!("{}.json", image.name)), &rec)?;
+                Ok(rec)
+            },
+        );
+        match one {
+            Ok(rec) => {
+                let time = rec.timing.total_ms / 1e3;
+                estimates.extend(rec.objects.iter().map(|o| Estimate {
+                    scene_id,
+                    im_id,
+                    obj_id: o.obj_id,
+                    score: o.score,
+                    pose: Pose::from_bop(&o.r, &o.t),
+                    time,
+                }))
+            }
+            Err(err) => {
+                tracing::warn!("skipped {}: {err}", image.path.display());
+                skipped.push(Skipped { image: image.path.clone(), error: err.to_string() });
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let csv = cfg.out.join(RESULTS_CSV);
+    write_results_csv(&csv, &estimates)?;
+    let summary = PredictSummary {
+        images: images.len(),
+        done: images.len() - skipped.len(),
+        objects: estimates.len(),
+        skipped,
+        seconds: start.elapsed().as_secs_f64(),
+        csv,
+    };
+    write_json_atomic(&cfg.out.join("summary.json"), &summary)?;
+    Ok(summary)
+}
+
+/// Reads one image with its camera and boxes and estimates its poses.
+fn predict_image<R: PoseRefiner>(
+    estimator: &PoseEstimator<R>,
+    cfg: &PredictConfig,
+    cameras: &Cameras,
+    boxes: &Boxes,
+    image: &ImageRef,
+    image_id: (u32, u32),
+) -> Result<(ImageRecord, image::RgbImage)> {
+    let k = cameras.get(image)?;
+    let start = Instant::now();
+    let rgb = image::open(&image.path).map_err(|e| Error::image(&image.path, e))?.to_rgb8();
+    let read_ms = start.elapsed().as_secs_f64() * 1e3;
+    let opts = EstimateOptions {
+        label: image.path.display().to_string(),
+        batch_size: cfg.batch_size,
+        stages: cfg.stages,
+        visuals: false,
+        image_id,
+    };
+    let est = estimator.estimate_image(&rgb, &k, &boxes.get(image), &opts)?;
+    Ok((record(image, image_id, &rgb, k, &est, read_ms), rgb))
+}
+
+/// The per-image JSON of an estimate.
+fn record(
+    image: &ImageRef,
+    (scene_id, im_id): (u32, u32),
+    rgb: &image::RgbImage,
+    camera: Intrinsics,
+    est: &ImageEstimate,
+    read_ms: f64,
+) -> ImageRecord {
+    let objects = est
+        .objects
+        .iter()
+        .map(|o| ObjectRecord {
+            obj_id: o.obj_id,
+            score: o.score,
+            bbox: [o.bbox.x, o.bbox.y, o.bbox.w, o.bbox.h],
+            r: o.pose.r_row_major(),
+            t: [o.pose.t.x, o.pose.t.y, o.pose.t.z],
+            stages: o.stages.iter().enumerate().map(|(i, p)| StagePose::new(i, p)).collect(),
+        })
+        .collect();
+    let stages = est
+        .stage_timings
+        .iter()
+        .enumerate()
+        .map(|(i, t)| TimingRow {
+            stage: i + 1,
+            rays_ms: t.rays_ms,
+            render_ms: t.render_ms,
+            network_ms: t.network_ms,
+            total_ms: t.total_ms(),
+        })
+        .collect();
+    ImageRecord {
+        image: image.path.clone(),
+        scene_id,
+        im_id,
+        width: rgb.width(),
+        height: rgb.height(),
+        camera,
+        objects,
+        timing: ImageTiming {
+            read_ms,
+            crop_ms: est.crop_ms,
+            refine_ms: est.refine_ms,
+            total_ms: read_ms + est.crop_ms + est.refine_ms,
+            stages,
+        },
+    }
+}
+
+/// Draws each object's contour at its final pose (blue) over the image and writes the PNG to `path`.
+fn draw_picture(
+    dataset: &Dataset,
+    meshes: &mut BTreeMap<u32, PreparedMesh>,
+    rec: &ImageRecord,
+    rgb: &image::RgbImage,
+    path: &Path,
+) -> Result<()> {
+    for o in &rec.objects {
+        if let std::collections::btree_map::Entry::Vacant(e) = meshes.entry(o.obj_id) {
+            e.insert(PreparedMesh::new(dataset.model(o.obj_id, ModelSet::Models)?.as_ref())?);
+        }
+    }
+    let items: Vec<Overlay> = rec
+        .objects
+        .iter()
+        .map(|o| Overlay {
+            mesh: &meshes[&o.obj_id],
+            box3d: None,
+            gt: None,
+            pred: Some(Pose::from_bop(&o.r, &o.t)),
+        })
+        .collect();
+    save_png(path, &contour_overlay(rgb, &rec.camera, &items, 2))
+}

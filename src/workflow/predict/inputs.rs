@@ -1,0 +1,255 @@
+//! What `dprost predict` reads: the images (a file, a folder or a list), the camera (one for all images or
+//! one per image name) and the boxes (a detections file keyed by image, or boxes for every image).
+
+use crate::bop::{read_keyed_detections, ImageKey};
+use crate::error::{Error, Result};
+use crate::geometry::Intrinsics;
+use crate::inference::ObjectBox;
+use crate::util::fs::read_json;
+use serde_json::{Map, Value};
+use std::collections::{BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+
+/// Which images to run on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ImageSource {
+    /// One image file.
+    File(PathBuf),
+    /// Every `.png`, `.jpg` and `.jpeg` file of a folder, sorted by name.
+    Dir(PathBuf),
+    /// A text file with one image path a line (relative to the list's folder; blank lines and lines
+    /// starting with `#` are skipped).
+    List(PathBuf),
+}
+
+/// One input image and the names it is looked up by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageRef {
+    /// The file.
+    pub path: PathBuf,
+    /// Its BOP scene and image ids when it sits at `SCENE/rgb/IMAGE.png` (both numbers).
+    pub bop: Option<(u32, u32)>,
+    /// The names camera and detection keys may use: the file name, its stem, and the stem as a number.
+    pub keys: Vec<String>,
+    /// The output name: `SSSSSS_IIIIII` for a BOP image, else the stem.
+    pub name: String,
+}
+
+impl ImageRef {
+    /// The names and ids of the image at `path`.
+    pub fn new(path: PathBuf) -> Self {
+        let file = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let stem = path.file_stem().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let number: Option<u32> = stem.parse().ok();
+        let scene: Option<u32> = path
+            .parent()
+            .and_then(Path::parent)
+            .and_then(|d| d.file_name())
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.parse().ok());
+        let bop = number.zip(scene).map(|(im, scene)| (scene, im));
+        let mut keys = vec![file, stem.clone()];
+        if let Some(n) = number {
+            keys.push(n.to_string());
+        }
+        keys.dedup();
+        let name = bop.map_or(stem, |(s, i)| format!("{s:06}_{i:06}"));
+        ImageRef { path, bop, keys, name }
+    }
+}
+
+/// Whether `path` has an image extension the decoder reads.
+fn is_image(path: &Path) -> bool {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
+    matches!(ext.as_str(), "png" | "jpg" | "jpeg")
+}
+
+/// The images of `source`, in order; an error when there are none or two would get the same output name.
+pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
+    let (paths, origin): (Vec<PathBuf>, &Path) = match source {
+        ImageSource::File(path) => {
+            if !path.is_file() {
+                return Err(Error::missing(path, "the image does not exist"));
+            }
+            (vec![path.clone()], path)
+        }
+        ImageSource::Dir(dir) => {
+            let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+            let mut paths = Vec::new();
+            for entry in entries {
+                let path = entry.map_err(|e| Error::io(dir, e))?.path();
+                if path.is_file() && is_image(&path) {
+                    paths.push(path);
+                }
+            }
+            paths.sort();
+            (paths, dir)
+        }
+        ImageSource::List(list) => {
+            let text = std::fs::read_to_string(list).map_err(|e| Error::io(list, e))?;
+            let base = list.parent().unwrap_or(Path::new("."));
+            let paths = text
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .map(|l| base.join(l))
+                .collect();
+            (paths, list)
+        }
+    };
+    if paths.is_empty() {
+        return Err(Error::data(origin.display().to_string(), "no images (.png, .jpg or .jpeg) to run on"));
+    }
+    let images: Vec<ImageRef> = paths.into_iter().map(ImageRef::new).collect();
+    let mut names = BTreeSet::new();
+    if let Some(dup) = images.iter().find(|i| !names.insert(i.name.as_str())) {
+        return Err(Error::data(
+            origin.display().to_string(),
+            format!(
+                "two images would both write `{}` ({}): give them distinct names",
+                dup.name,
+                dup.path.display()
+            ),
+        ));
+    }
+    Ok(images)
+}
+
+/// The camera of every image: one for all, or one per image name.
+#[derive(Debug, Clone)]
+pub enum Cameras {
+    /// The same intrinsics for every image.
+    One(Intrinsics),
+    /// A file keyed by image name (file name, stem or image id, as `scene_camera.json`), each entry read
+    /// when its image comes.
+    PerImage {
+        /// The file.
+        path: PathBuf,
+        /// Its entries.
+        entries: Map<String, Value>,
+    },
+}
+
+impl Cameras {
+    /// Reads `path`: a plain `{"fx", "fy", "cx", "cy"}` object (BOP's `camera.json`), one `scene_camera.json`
+    /// entry (`{"cam_K": [...]}`), or an object of either keyed by image name (`scene_camera.json` itself).
+    pub fn read(path: &Path) -> Result<Cameras> {
+        let value: Value = read_json(path)?;
+        let Value::Object(map) = value else {
+            return Err(Error::malformed(
+                path,
+                None,
+                "expected a JSON object: fx, fy, cx, cy, a cam_K, or one per image",
+            ));
+        };
+        if ["fx", "fy", "cx", "cy", "cam_K"].iter().any(|k| map.contains_key(*k)) {
+            return Ok(Cameras::One(intrinsics(&map, path, "camera")?));
+        }
+        if let Some((key, _)) = map.iter().find(|(_, v)| !v.is_object()) {
+            return Err(Error::malformed(
+                path,
+                None,
+                format!("entry `{key}`: expected a camera object (fx, fy, cx, cy or cam_K) per image name"),
+            ));
+        }
+        Ok(Cameras::PerImage { path: path.to_path_buf(), entries: map })
+    }
+
+    /// The intrinsics of `image`.
+    pub fn get(&self, image: &ImageRef) -> Result<Intrinsics> {
+        match self {
+            Cameras::One(k) => Ok(*k),
+            Cameras::PerImage { path, entries } => {
+                let entry = image.keys.iter().find_map(|k| entries.get(k)).ok_or_else(|| {
+                    Error::data(
+                        format!("{}: camera of {}", path.display(), image.path.display()),
+                        format!("no entry for the image (looked for the keys {:?})", image.keys),
+                    )
+                })?;
+                let map = entry.as_object().cloned().unwrap_or_default();
+                intrinsics(&map, path, &format!("camera of {}", image.path.display()))
+            }
+        }
+    }
+}
+
+/// Reads fx, fy, cx, cy, or a row-major `cam_K`, from one camera object of `path`.
+fn intrinsics(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Intrinsics> {
+    if let Some(k) = map.get("cam_K") {
+        let values: Option<Vec<f64>> = k.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect());
+        return match values.as_deref() {
+            Some(&[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]) => Ok(Intrinsics { fx, fy, cx, cy }),
+            _ => Err(Error::malformed(
+                path,
+                None,
+                format!("{what}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1], found {k}"),
+            )),
+        };
+    }
+    let field = |name: &str| -> Result<f64> {
+        let v = map.get(name).ok_or_else(|| {
+            Error::malformed(
+                path,
+                None,
+                format!("{what}: missing field `{name}` (expected fx, fy, cx, cy or cam_K)"),
+            )
+        })?;
+        v.as_f64().ok_or_else(|| {
+            Error::malformed(path, None, format!("{what}: {name}: expected a number, found {v}"))
+        })
+    };
+    Ok(Intrinsics { fx: field("fx")?, fy: field("fy")?, cx: field("cx")?, cy: field("cy")? })
+}
+
+/// Where the boxes of each image come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoxInput {
+    /// A detections file: the BOP'22 list or the GDR-Net map, keyed by `SCENE/IMAGE` or by image name.
+    Detections(PathBuf),
+    /// The same boxes in every image.
+    Boxes(Vec<ObjectBox>),
+}
+
+/// The boxes of every image, read once.
+#[derive(Debug, Clone)]
+pub enum Boxes {
+    /// Detections by image.
+    Keyed(HashMap<ImageKey, Vec<ObjectBox>>),
+    /// The same boxes in every image.
+    Same(Vec<ObjectBox>),
+}
+
+impl Boxes {
+    /// Reads `input`.
+    pub fn read(input: &BoxInput) -> Result<Boxes> {
+        match input {
+            BoxInput::Boxes(b) => Ok(Boxes::Same(b.clone())),
+            BoxInput::Detections(path) => {
+                let mut map: HashMap<ImageKey, Vec<ObjectBox>> = HashMap::new();
+                for d in read_keyed_detections(path)? {
+                    map.entry(d.image).or_default().push(ObjectBox {
+                        obj_id: d.obj_id,
+                        bbox: d.bbox,
+                        score: d.score,
+                    });
+                }
+                Ok(Boxes::Keyed(map))
+            }
+        }
+    }
+
+    /// The boxes of `image`, ordered by object id and then by descending score (the order
+    /// `dprost eval --run` refines an image's targets in).
+    pub fn get(&self, image: &ImageRef) -> Vec<ObjectBox> {
+        let mut out = match self {
+            Boxes::Same(b) => b.clone(),
+            Boxes::Keyed(map) => {
+                let bop = image.bop.map(|(scene_id, im_id)| ImageKey::Bop { scene_id, im_id });
+                let names = image.keys.iter().map(|k| ImageKey::Name(k.clone()));
+                bop.into_iter().chain(names).filter_map(|k| map.get(&k)).flatten().copied().collect()
+            }
+        };
+        out.sort_by(|a, b| a.obj_id.cmp(&b.obj_id).then(b.score.total_cmp(&a.score)));
+        out
+    }
+}

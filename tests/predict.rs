@@ -1,0 +1,389 @@
+//! The inference entry point and `dprost predict`: `PoseEstimator::estimate` is the path `dprost eval --run`
+//! takes (bit-identical poses), the camera and detection forms, per-image results, and bad input (each a
+//! clear error naming the image and the field; a bad image is skipped while the others go on).
+
+use crate::support;
+
+use candle_core::Device;
+use dprost::bop::{Dataset, GtBox};
+use dprost::evaluation::TargetSelection;
+use dprost::geometry::{BBox, Intrinsics};
+use dprost::inference::oracle::{OracleConfig, OracleRefiner};
+use dprost::inference::{
+    build_targets, run, BoxSource, EstimateOptions, ModelFiles, ObjectBox, PoseEstimator, RunOptions,
+};
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::ModelSource;
+use dprost::workflow::predict::inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
+use dprost::workflow::predict::{predict, ImageRecord, PredictConfig, PredictSummary, RESULTS_CSV};
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+
+fn dataset() -> Dataset {
+    Dataset::open(&support::fixture("bop_tiny")).expect("dataset")
+}
+
+fn scene_dir() -> PathBuf {
+    support::fixture("bop_tiny").join("test").join("000002")
+}
+
+fn image(i: u32) -> PathBuf {
+    scene_dir().join("rgb").join(format!("{i:06}.png"))
+}
+
+fn oracle(ds: &Dataset) -> OracleRefiner {
+    let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
+    OracleRefiner::new(ds, &ds.split("test").expect("split"), &[1, 2], cfg).expect("oracle")
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::write(path, text).expect("write");
+}
+
+/// The exact GT boxes (`bbox_obj`) of the fixture's test targets, one BOP'22 detection each.
+fn gt_detections(ds: &Dataset, path: &Path) {
+    let split = ds.split("test").expect("split");
+    let src = BoxSource::Gt { kind: GtBox::BboxObj, noise: 0.0, seed: 0 };
+    let targets = build_targets(ds, &split, &TargetSelection::Default, &[1, 2], &src).expect("targets");
+    let list: Vec<serde_json::Value> = targets
+        .iter()
+        .map(|t| {
+            let b = t.bbox.expect("box");
+            serde_json::json!({"scene_id": t.scene_id, "image_id": t.im_id, "category_id": t.obj_id,
+                               "bbox": [b.x, b.y, b.w, b.h], "score": 1.0})
+        })
+        .collect();
+    write(path, &serde_json::to_string(&list).expect("json"));
+}
+
+fn dprost(args: &[OsString]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
+}
+
+fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
+    parts.iter().map(|p| p.as_ref().to_os_string()).collect()
+}
+
+/// scene, image, object, R and t of every row of a BOP19 CSV, sorted.
+fn csv_poses(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).expect("csv");
+    let mut rows: Vec<String> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            [f[0], f[1], f[2], f[4], f[5]].join(",")
+        })
+        .collect();
+    rows.sort();
+    rows
+}
+
+#[test]
+fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = support::tiny_run(dir.path());
+    let dets = dir.path().join("gt_boxes.json");
+    gt_detections(&ds, &dets);
+    let (a, b) = (dir.path().join("eval"), dir.path().join("predict"));
+    let fixture = support::fixture("bop_tiny");
+    let eval = dprost(&os(&[
+        &"eval", &"--dataset", &fixture, &"--split", &"test", &"--out", &a, &"--run", &root, &"--slot", &"last",
+        &"--detections", &dets, &"--pictures", &"0", &"--batch-size", &"3",
+    ]));
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    let pred = dprost(&os(&[
+        &"predict", &"--run", &root, &"--slot", &"last", &"--images", &scene_dir().join("rgb"), &"--camera",
+        &scene_dir().join("scene_camera.json"), &"--detections", &dets, &"--out", &b, &"--batch-size", &"3",
+    ]));
+    assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
+    let stdout = String::from_utf8_lossy(&pred.stdout);
+    assert!(stdout.contains("8 poses in 4 of 4 images (0 skipped)") && stdout.contains("images/s"), "{stdout}");
+    let (ours, theirs) = (csv_poses(&b.join(RESULTS_CSV)), csv_poses(&a.join("dprost_bop_tiny-test.csv")));
+    assert_eq!(ours.len(), 8);
+    assert_eq!(ours, theirs, "predict and eval --run give the same poses, to the last bit");
+
+    // The per-image JSON: both objects, the initial pose and two stages, the final pose last.
+    let rec: ImageRecord =
+        serde_json::from_slice(&std::fs::read(b.join("000002_000001.json")).expect("json")).expect("record");
+    assert_eq!((rec.scene_id, rec.im_id, rec.width, rec.height), (2, 1, 640, 480));
+    assert_eq!(rec.objects.iter().map(|o| o.obj_id).collect::<Vec<_>>(), vec![1, 2]);
+    for o in &rec.objects {
+        assert_eq!(o.stages.len(), 3);
+        assert_eq!((o.stages[2].r, o.stages[2].t), (o.r, o.t));
+    }
+    assert_eq!(rec.timing.stages.len(), 2);
+    assert!(rec.timing.stages.iter().all(|s| s.network_ms > 0.0 && s.render_ms > 0.0));
+
+    // The library entry point gives the same numbers; `load` wants the `best` checkpoint, which this run lacks.
+    let files = ModelFiles { source: ModelSource::Run { dir: root.clone(), slot: Slot::Last }, ..ModelFiles::run(&root) };
+    let (est, _) = PoseEstimator::open(&files, &Device::Cpu).expect("open");
+    let k = ds.split("test").expect("split").scene(2).expect("scene").intrinsics(1).expect("K");
+    let rgb = image::open(image(1)).expect("png").to_rgb8();
+    let boxes: Vec<ObjectBox> =
+        rec.objects.iter().map(|o| ObjectBox::new(o.obj_id, BBox::from_xywh(o.bbox))).collect();
+    let poses = est.estimate(&rgb, &k, &boxes).expect("estimate");
+    for (p, o) in poses.iter().zip(&rec.objects) {
+        assert_eq!((p.pose.r_row_major(), [p.pose.t.x, p.pose.t.y, p.pose.t.z]), (o.r, o.t));
+    }
+    let err = PoseEstimator::load(&root, &Device::Cpu).map(|_| ()).expect_err("no best checkpoint");
+    assert!(support::error_of(err, "checkpoint").contains("no `best` checkpoint"));
+}
+
+#[test]
+fn estimate_is_the_runner_path_and_keeps_the_asked_stages() {
+    let ds = dataset();
+    let split = ds.split("test").expect("split");
+    let refiner = oracle(&ds);
+    let src = BoxSource::Gt { kind: GtBox::BboxObj, noise: 0.05, seed: 3 };
+    let samples = build_targets(&ds, &split, &TargetSelection::Default, &[1, 2], &src).expect("samples");
+    let output = run(&refiner, &ds, &split, samples.clone(), &RunOptions::default()).expect("run");
+    let est = PoseEstimator::with_dataset(&refiner, &ds).expect("estimator");
+    let k = split.scene(2).expect("scene").intrinsics(2).expect("K");
+    let rgb = image::open(image(2)).expect("png").to_rgb8();
+    let rows: Vec<usize> = (0..samples.len()).filter(|&i| samples[i].im_id == 2).collect();
+    let boxes: Vec<ObjectBox> = rows
+        .iter()
+        .map(|&i| ObjectBox { obj_id: samples[i].obj_id, bbox: samples[i].bbox.expect("box"), score: 0.5 })
+        .collect();
+    let opts = EstimateOptions { image_id: (2, 2), ..EstimateOptions::default() };
+    let got = est.estimate_image(&rgb, &k, &boxes, &opts).expect("estimate");
+    assert_eq!(got.objects.len(), 2);
+    for (o, &i) in got.objects.iter().zip(&rows) {
+        assert_eq!(o.stages.len(), 3);
+        for (stage, pose) in o.stages.iter().enumerate() {
+            assert_eq!(Some(*pose), output.poses[stage][i], "sample {i} stage {stage}");
+        }
+        assert_eq!((o.score, o.bbox), (0.5, samples[i].bbox.expect("box")));
+    }
+    assert_eq!(got.stage_timings.len(), 2);
+    let one = EstimateOptions { stages: Some(1), visuals: true, ..opts.clone() };
+    let first = est.estimate_image(&rgb, &k, &boxes, &one).expect("one stage");
+    assert_eq!(first.objects[0].stages[..], got.objects[0].stages[..2]);
+    assert_eq!(first.objects[0].pose, got.objects[0].stages[1]);
+    assert_eq!(first.stage_timings.len(), 1);
+    let visual = first.objects[0].visual.as_ref().expect("visual");
+    assert_eq!((visual.size, visual.crop.len(), visual.renders.len()), (16, 3 * 16 * 16, 1));
+    assert!(est.estimate(&rgb, &k, &[]).expect("no boxes").is_empty());
+    let three = EstimateOptions { stages: Some(3), ..opts };
+    let err = support::error_of(est.estimate_image(&rgb, &k, &boxes, &three).expect_err("stages"), "config");
+    assert!(err.contains("--stages") && err.contains("2 stages"), "{err}");
+}
+
+#[test]
+fn bad_boxes_and_cameras_are_argument_errors_naming_the_field() {
+    let ds = dataset();
+    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let rgb = image::RgbImage::new(64, 48);
+    let k = Intrinsics { fx: 500.0, fy: 500.0, cx: 32.0, cy: 24.0 };
+    let b = |obj_id: u32, x: f64, y: f64, w: f64, h: f64| ObjectBox::new(obj_id, BBox { x, y, w, h });
+    let opts = EstimateOptions { label: "frame.png".into(), ..EstimateOptions::default() };
+    let check = |k: &Intrinsics, boxes: &[ObjectBox], what: &str, msg: &str| {
+        let err = est.estimate_image(&rgb, k, boxes, &opts).map(|_| ()).expect_err(what);
+        support::assert_argument_error(&err, what, msg);
+        assert!(err.to_string().contains("frame.png"), "{err}");
+    };
+    check(&k, &[b(1, 1.0, 1.0, 10.0, 10.0), b(1, 5.0, 5.0, 0.0, 8.0)], "detection 1 (object 1): bbox", "w, h > 0");
+    check(&k, &[b(2, 64.0, 10.0, 10.0, 10.0)], "detection 0 (object 2): bbox", "outside the 64×48 image");
+    check(&k, &[b(1, -20.0, 10.0, 20.0, 10.0)], "bbox", "outside");
+    check(&k, &[b(1, f64::NAN, 10.0, 20.0, 10.0)], "bbox", "finite");
+    check(&k, &[b(7, 1.0, 1.0, 10.0, 10.0)], "detection 0 (object 7): obj_id", "not one the model refines");
+    check(&Intrinsics { fx: 0.0, ..k }, &[], "frame.png: camera fx", "> 0");
+    check(&Intrinsics { cy: f64::INFINITY, ..k }, &[], "camera cy", "finite");
+    // A box partly outside the image is refined (black outside).
+    let gt = EstimateOptions { image_id: (2, 0), ..opts.clone() };
+    let partly = est.estimate_image(&rgb, &k, &[b(1, -5.0, -5.0, 20.0, 20.0)], &gt).expect("partly inside");
+    assert_eq!(partly.objects.len(), 1);
+}
+
+#[test]
+fn cameras_in_every_form_and_a_missing_field_named() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let k = Intrinsics { fx: 585.0, fy: 578.0, cx: 330.4, cy: 236.2 };
+    let img = ImageRef::new(image(1));
+    assert_eq!((img.bop, img.name.as_str()), (Some((2, 1)), "000002_000001"));
+    assert_eq!(img.keys, vec!["000001.png", "000001", "1"]);
+    let plain = Cameras::read(&support::fixture("bop_tiny").join("camera.json")).expect("camera.json");
+    assert_eq!(plain.get(&img).expect("k"), k);
+    let entry = dir.path().join("entry.json");
+    write(&entry, r#"{"cam_K": [585.0, 0, 330.4, 0, 578.0, 236.2, 0, 0, 1], "depth_scale": 1}"#);
+    assert_eq!(Cameras::read(&entry).expect("entry").get(&img).expect("k"), k);
+    let scene = Cameras::read(&scene_dir().join("scene_camera.json")).expect("scene_camera.json");
+    let want = dataset().split("test").expect("split").scene(2).expect("scene").intrinsics(1).expect("K");
+    assert_eq!(scene.get(&img).expect("k"), want);
+
+    let named = dir.path().join("named.json");
+    write(&named, r#"{"a.png": {"fx": 1, "fy": 2, "cx": 3, "cy": 4}, "b": {"fx": 1, "fy": 2, "cx": 3}}"#);
+    let cams = Cameras::read(&named).expect("named");
+    let a = cams.get(&ImageRef::new(dir.path().join("a.png"))).expect("a");
+    assert_eq!(a, Intrinsics { fx: 1.0, fy: 2.0, cx: 3.0, cy: 4.0 });
+    let err = support::error_of(cams.get(&ImageRef::new(dir.path().join("b.jpg"))).expect_err("no cy"), "malformed");
+    assert!(err.contains("named.json") && err.contains("b.jpg") && err.contains("missing field `cy`"), "{err}");
+    let err = support::error_of(cams.get(&ImageRef::new(dir.path().join("c.png"))).expect_err("none"), "data");
+    assert!(err.contains("c.png") && err.contains("no entry"), "{err}");
+
+    let missing = dir.path().join("missing.json");
+    write(&missing, r#"{"fx": 1, "fy": 2, "cx": 3}"#);
+    let err = support::error_of(Cameras::read(&missing).expect_err("no cy"), "malformed");
+    assert!(err.contains("missing.json") && err.contains("missing field `cy`"), "{err}");
+    let bad_k = dir.path().join("bad_k.json");
+    write(&bad_k, r#"{"cam_K": [1, 2, 3]}"#);
+    let err = support::error_of(Cameras::read(&bad_k).expect_err("cam_K"), "malformed");
+    assert!(err.contains("cam_K"), "{err}");
+}
+
+#[test]
+fn detections_keyed_by_image_name_or_bop_ids_in_eval_order() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let map = dir.path().join("det.json");
+    write(
+        &map,
+        r#"{"frame_7.png": [{"obj_id": 2, "bbox": [1, 2, 3, 4]}, {"obj_id": 1, "bbox_est": [5, 6, 7, 8], "score": 0.2},
+                            {"obj_id": 1, "bbox": [9, 9, 9, 9], "score": 0.7}],
+            "2/1": [{"obj_id": 1, "bbox_est": [10, 20, 30, 40], "score": 0.9}]}"#,
+    );
+    let boxes = Boxes::read(&BoxInput::Detections(map)).expect("read");
+    let got = boxes.get(&ImageRef::new(dir.path().join("frame_7.png")));
+    let summary: Vec<(u32, f64)> = got.iter().map(|b| (b.obj_id, b.score)).collect();
+    assert_eq!(summary, vec![(1, 0.7), (1, 0.2), (2, 1.0)], "by object, then by score");
+    assert_eq!(got[2].bbox, BBox { x: 1.0, y: 2.0, w: 3.0, h: 4.0 });
+    let bop = boxes.get(&ImageRef::new(image(1)));
+    assert_eq!(bop.iter().map(|b| b.bbox.w).collect::<Vec<_>>(), vec![30.0]);
+    assert!(boxes.get(&ImageRef::new(image(0))).is_empty());
+    // `eval` still needs SCENE/IMAGE keys.
+    let err = dprost::bop::read_detections(&dir.path().join("det.json")).expect_err("names");
+    assert!(support::error_of(err, "malformed").contains("'frame_7.png'"));
+}
+
+#[test]
+fn image_folders_and_lists() {
+    let dir = tempfile::tempdir().expect("tmp");
+    for name in ["b.png", "a.JPG", "notes.txt", "c.jpeg"] {
+        write(&dir.path().join(name), "x");
+    }
+    let names = |s: ImageSource| list_images(&s).expect("images").into_iter().map(|i| i.name).collect::<Vec<_>>();
+    assert_eq!(names(ImageSource::Dir(dir.path().to_path_buf())), vec!["a", "b", "c"]);
+    let list = dir.path().join("list.txt");
+    write(&list, "# frames\nc.jpeg\n\n  b.png\n");
+    let images = list_images(&ImageSource::List(list)).expect("list");
+    assert_eq!(images[0].path, dir.path().join("c.jpeg"));
+    assert_eq!(images.len(), 2);
+    let dup = dir.path().join("dup.txt");
+    write(&dup, "b.png\nsub/b.png\n");
+    let err = support::error_of(list_images(&ImageSource::List(dup)).expect_err("duplicate"), "data");
+    assert!(err.contains("`b`") && err.contains("distinct names"), "{err}");
+    let empty = tempfile::tempdir().expect("tmp");
+    let err = list_images(&ImageSource::Dir(empty.path().to_path_buf())).expect_err("empty");
+    assert!(support::error_of(err, "data").contains("no images"));
+    let err = list_images(&ImageSource::File(dir.path().join("none.png"))).expect_err("missing");
+    assert!(support::error_of(err, "io").contains("none.png"));
+}
+
+/// A folder `000002/rgb` with test images 0 and 1 of the fixture and a corrupt `000002.png`.
+fn frames(dir: &Path) -> PathBuf {
+    let frames = dir.join("000002").join("rgb");
+    std::fs::create_dir_all(&frames).expect("mkdir");
+    for i in 0..2 {
+        std::fs::copy(image(i), frames.join(format!("{i:06}.png"))).expect("copy");
+    }
+    write(&frames.join("000002.png"), "not a png");
+    frames
+}
+
+fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -> PredictConfig {
+    PredictConfig { images, camera, boxes, out, stages: None, pictures: false, batch_size: 16 }
+}
+
+#[test]
+fn one_bad_image_is_skipped_and_the_others_go_on() {
+    let ds = dataset();
+    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let dir = tempfile::tempdir().expect("tmp");
+    let frames = frames(dir.path());
+    // Per-image cameras (by stem, image id and file name): image 1's lacks cy; image 2 does not decode.
+    let cams = dir.path().join("cams.json");
+    let k = r#""fx": 585.0, "fy": 578.0, "cx": 330.4"#;
+    write(&cams, &format!(r#"{{"000000": {{{k}, "cy": 236.2}}, "1": {{{k}}}, "000002.png": {{{k}, "cy": 1}}}}"#));
+    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    let out = dir.path().join("out");
+    let summary = predict(&est, &ds, &config(ImageSource::Dir(frames.clone()), cams, boxes, out.clone())).expect("predict");
+    assert_eq!((summary.images, summary.done, summary.objects), (3, 1, 1));
+    let why: Vec<(String, &str)> = summary
+        .skipped
+        .iter()
+        .map(|s| (s.image.file_name().and_then(|n| n.to_str()).unwrap_or("").to_string(), s.error.as_str()))
+        .collect();
+    assert_eq!(why[0].0, "000001.png");
+    assert!(why[0].1.contains("cams.json") && why[0].1.contains("000001.png") && why[0].1.contains("`cy`"), "{why:?}");
+    assert_eq!(why[1].0, "000002.png");
+    assert!(why[1].1.contains("000002.png"), "{why:?}");
+    assert!(out.join("000002_000000.json").is_file() && !out.join("000002_000001.json").exists());
+    let written: PredictSummary =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
+    assert_eq!(written, summary);
+    assert_eq!(csv_poses(&out.join(RESULTS_CSV)).len(), 1);
+
+    // A detection outside its image and one of an object the model did not train: those images are skipped.
+    let det = dir.path().join("det.json");
+    write(
+        &det,
+        r#"{"2/0": [{"obj_id": 1, "bbox": [700, 10, 30, 30]}], "000001": [{"obj_id": 5, "bbox": [1, 2, 30, 40]}]}"#,
+    );
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let list = dir.path().join("list.txt");
+    write(&list, "000002/rgb/000000.png\n000002/rgb/000001.png\n");
+    let cfg = config(ImageSource::List(list), camera.clone(), BoxInput::Detections(det), dir.path().join("o2"));
+    let summary = predict(&est, &ds, &cfg).expect("predict");
+    assert_eq!(summary.done, 0);
+    let errors: Vec<&str> = summary.skipped.iter().map(|s| s.error.as_str()).collect();
+    assert!(errors[0].contains("000000.png: detection 0 (object 1): bbox") && errors[0].contains("outside"), "{errors:?}");
+    assert!(errors[1].contains("000001.png: detection 0 (object 5): obj_id"), "{errors:?}");
+
+    // Errors that concern every image stop before any: a --box of zero area, too many stages.
+    let zero = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 1.0, y: 2.0, w: 0.0, h: 5.0 })]);
+    let cfg = config(ImageSource::File(image(0)), camera.clone(), zero, dir.path().join("o3"));
+    let err = predict(&est, &ds, &cfg).expect_err("zero area");
+    support::assert_argument_error(&err, "--box 1:1,2,0,5: bbox", "w, h > 0");
+    assert!(!dir.path().join("o3").exists(), "nothing written");
+    let mut cfg = config(ImageSource::File(image(0)), camera, BoxInput::Boxes(vec![]), dir.path().join("o4"));
+    cfg.stages = Some(3);
+    assert!(support::error_of(predict(&est, &ds, &cfg).expect_err("stages"), "config").contains("--stages"));
+}
+
+#[test]
+fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = support::tiny_run(dir.path());
+    let frames = frames(dir.path());
+    let out = dir.path().join("out");
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let args = |camera: &Path, out: &Path| {
+        os(&[
+            &"predict", &"--run", &root, &"--slot", &"last", &"--images", &frames, &"--camera", &camera,
+            &"--box", &"1:434,189,120,103", &"--box", &"2:417,204,40,58", &"--out", &out, &"--pictures",
+        ])
+    };
+    let run = dprost(&args(&camera, &out));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("skipped") && stderr.contains("000002.png"), "{stderr}");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("4 poses in 2 of 3 images (1 skipped)"), "{stdout}");
+    let picture = image::open(out.join("pictures").join("000002_000000.png")).expect("png").to_rgb8();
+    assert!(picture.pixels().filter(|p| p.0 == [0, 0, 255]).count() > 50, "blue contours drawn");
+    assert!(!out.join("pictures").join("000002_000002.png").exists());
+
+    let bad = dir.path().join("bad_camera.json");
+    write(&bad, r#"{"fx": 585.0, "fy": 578.0, "cy": 236.2}"#);
+    let run = dprost(&args(&bad, &dir.path().join("o2")));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("bad_camera.json") && stderr.contains("missing field `cx`"), "{stderr}");
+    let run = dprost(&os(&[&"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--out", &out]));
+    assert_eq!(run.status.code(), Some(2), "boxes are required");
+    let run = dprost(&os(&[
+        &"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--box", &"1:5,5,10", &"--out", &out,
+    ]));
+    assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
+}
