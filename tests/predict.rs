@@ -89,17 +89,48 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
     let (a, b) = (dir.path().join("eval"), dir.path().join("predict"));
     let fixture = support::fixture("bop_tiny");
     let eval = dprost(&os(&[
-        &"eval", &"--dataset", &fixture, &"--split", &"test", &"--out", &a, &"--run", &root, &"--slot", &"last",
-        &"--detections", &dets, &"--pictures", &"0", &"--batch-size", &"3",
+        &"eval",
+        &"--dataset",
+        &fixture,
+        &"--split",
+        &"test",
+        &"--out",
+        &a,
+        &"--run",
+        &root,
+        &"--slot",
+        &"last",
+        &"--detections",
+        &dets,
+        &"--pictures",
+        &"0",
+        &"--batch-size",
+        &"3",
     ]));
     assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
     let pred = dprost(&os(&[
-        &"predict", &"--run", &root, &"--slot", &"last", &"--images", &scene_dir().join("rgb"), &"--camera",
-        &scene_dir().join("scene_camera.json"), &"--detections", &dets, &"--out", &b, &"--batch-size", &"3",
+        &"predict",
+        &"--run",
+        &root,
+        &"--slot",
+        &"last",
+        &"--images",
+        &scene_dir().join("rgb"),
+        &"--camera",
+        &scene_dir().join("scene_camera.json"),
+        &"--detections",
+        &dets,
+        &"--out",
+        &b,
+        &"--batch-size",
+        &"3",
     ]));
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
     let stdout = String::from_utf8_lossy(&pred.stdout);
-    assert!(stdout.contains("8 poses in 4 of 4 images (0 skipped)") && stdout.contains("images/s"), "{stdout}");
+    assert!(
+        stdout.contains("8 poses in 4 of 4 images (0 skipped)") && stdout.contains("images/s"),
+        "{stdout}"
+    );
     let (ours, theirs) = (csv_poses(&b.join(RESULTS_CSV)), csv_poses(&a.join("dprost_bop_tiny-test.csv")));
     assert_eq!(ours.len(), 8);
     assert_eq!(ours, theirs, "predict and eval --run give the same poses, to the last bit");
@@ -117,7 +148,10 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
     assert!(rec.timing.stages.iter().all(|s| s.network_ms > 0.0 && s.render_ms > 0.0));
 
     // The library entry point gives the same numbers; `load` wants the `best` checkpoint, which this run lacks.
-    let files = ModelFiles { source: ModelSource::Run { dir: root.clone(), slot: Slot::Last }, ..ModelFiles::run(&root) };
+    let files = ModelFiles {
+        source: ModelSource::Run { dir: root.clone(), slot: Slot::Last },
+        ..ModelFiles::run(&root)
+    };
     let (est, _) = PoseEstimator::open(&files, &Device::Cpu).expect("open");
     let k = ds.split("test").expect("split").scene(2).expect("scene").intrinsics(1).expect("K");
     let rgb = image::open(image(1)).expect("png").to_rgb8();
@@ -184,7 +218,12 @@ fn bad_boxes_and_cameras_are_argument_errors_naming_the_field() {
         support::assert_argument_error(&err, what, msg);
         assert!(err.to_string().contains("frame.png"), "{err}");
     };
-    check(&k, &[b(1, 1.0, 1.0, 10.0, 10.0), b(1, 5.0, 5.0, 0.0, 8.0)], "detection 1 (object 1): bbox", "w, h > 0");
+    check(
+        &k,
+        &[b(1, 1.0, 1.0, 10.0, 10.0), b(1, 5.0, 5.0, 0.0, 8.0)],
+        "detection 1 (object 1): bbox",
+        "w, h > 0",
+    );
     check(&k, &[b(2, 64.0, 10.0, 10.0, 10.0)], "detection 0 (object 2): bbox", "outside the 64×48 image");
     check(&k, &[b(1, -20.0, 10.0, 20.0, 10.0)], "bbox", "outside");
     check(&k, &[b(1, f64::NAN, 10.0, 20.0, 10.0)], "bbox", "finite");
@@ -218,9 +257,16 @@ fn cameras_in_every_form_and_a_missing_field_named() {
     let cams = Cameras::read(&named).expect("named");
     let a = cams.get(&ImageRef::new(dir.path().join("a.png"))).expect("a");
     assert_eq!(a, Intrinsics { fx: 1.0, fy: 2.0, cx: 3.0, cy: 4.0 });
-    let err = support::error_of(cams.get(&ImageRef::new(dir.path().join("b.jpg"))).expect_err("no cy"), "malformed");
-    assert!(err.contains("named.json") && err.contains("b.jpg") && err.contains("missing field `cy`"), "{err}");
-    let err = support::error_of(cams.get(&ImageRef::new(dir.path().join("c.png"))).expect_err("none"), "data");
+    let err = support::error_of(
+        cams.get(&ImageRef::new(dir.path().join("b.jpg"))).expect_err("no cy"),
+        "malformed",
+    );
+    assert!(
+        err.contains("named.json") && err.contains("b.jpg") && err.contains("missing field `cy`"),
+        "{err}"
+    );
+    let err =
+        support::error_of(cams.get(&ImageRef::new(dir.path().join("c.png"))).expect_err("none"), "data");
     assert!(err.contains("c.png") && err.contains("no entry"), "{err}");
 
     let missing = dir.path().join("missing.json");
@@ -262,7 +308,8 @@ fn image_folders_and_lists() {
     for name in ["b.png", "a.JPG", "notes.txt", "c.jpeg"] {
         write(&dir.path().join(name), "x");
     }
-    let names = |s: ImageSource| list_images(&s).expect("images").into_iter().map(|i| i.name).collect::<Vec<_>>();
+    let names =
+        |s: ImageSource| list_images(&s).expect("images").into_iter().map(|i| i.name).collect::<Vec<_>>();
     assert_eq!(names(ImageSource::Dir(dir.path().to_path_buf())), vec!["a", "b", "c"]);
     let list = dir.path().join("list.txt");
     write(&list, "# frames\nc.jpeg\n\n  b.png\n");
@@ -304,10 +351,14 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     // Per-image cameras (by stem, image id and file name): image 1's lacks cy; image 2 does not decode.
     let cams = dir.path().join("cams.json");
     let k = r#""fx": 585.0, "fy": 578.0, "cx": 330.4"#;
-    write(&cams, &format!(r#"{{"000000": {{{k}, "cy": 236.2}}, "1": {{{k}}}, "000002.png": {{{k}, "cy": 1}}}}"#));
+    write(
+        &cams,
+        &format!(r#"{{"000000": {{{k}, "cy": 236.2}}, "1": {{{k}}}, "000002.png": {{{k}, "cy": 1}}}}"#),
+    );
     let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
     let out = dir.path().join("out");
-    let summary = predict(&est, &ds, &config(ImageSource::Dir(frames.clone()), cams, boxes, out.clone())).expect("predict");
+    let summary = predict(&est, &ds, &config(ImageSource::Dir(frames.clone()), cams, boxes, out.clone()))
+        .expect("predict");
     assert_eq!((summary.images, summary.done, summary.objects), (3, 1, 1));
     let why: Vec<(String, &str)> = summary
         .skipped
@@ -315,7 +366,10 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
         .map(|s| (s.image.file_name().and_then(|n| n.to_str()).unwrap_or("").to_string(), s.error.as_str()))
         .collect();
     assert_eq!(why[0].0, "000001.png");
-    assert!(why[0].1.contains("cams.json") && why[0].1.contains("000001.png") && why[0].1.contains("`cy`"), "{why:?}");
+    assert!(
+        why[0].1.contains("cams.json") && why[0].1.contains("000001.png") && why[0].1.contains("`cy`"),
+        "{why:?}"
+    );
     assert_eq!(why[1].0, "000002.png");
     assert!(why[1].1.contains("000002.png"), "{why:?}");
     assert!(out.join("000002_000000.json").is_file() && !out.join("000002_000001.json").exists());
@@ -333,11 +387,15 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     let camera = support::fixture("bop_tiny").join("camera.json");
     let list = dir.path().join("list.txt");
     write(&list, "000002/rgb/000000.png\n000002/rgb/000001.png\n");
-    let cfg = config(ImageSource::List(list), camera.clone(), BoxInput::Detections(det), dir.path().join("o2"));
+    let cfg =
+        config(ImageSource::List(list), camera.clone(), BoxInput::Detections(det), dir.path().join("o2"));
     let summary = predict(&est, &ds, &cfg).expect("predict");
     assert_eq!(summary.done, 0);
     let errors: Vec<&str> = summary.skipped.iter().map(|s| s.error.as_str()).collect();
-    assert!(errors[0].contains("000000.png: detection 0 (object 1): bbox") && errors[0].contains("outside"), "{errors:?}");
+    assert!(
+        errors[0].contains("000000.png: detection 0 (object 1): bbox") && errors[0].contains("outside"),
+        "{errors:?}"
+    );
     assert!(errors[1].contains("000001.png: detection 0 (object 5): obj_id"), "{errors:?}");
 
     // Errors that concern every image stop before any: a --box of zero area, too many stages.
@@ -360,8 +418,22 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let camera = support::fixture("bop_tiny").join("camera.json");
     let args = |camera: &Path, out: &Path| {
         os(&[
-            &"predict", &"--run", &root, &"--slot", &"last", &"--images", &frames, &"--camera", &camera,
-            &"--box", &"1:434,189,120,103", &"--box", &"2:417,204,40,58", &"--out", &out, &"--pictures",
+            &"predict",
+            &"--run",
+            &root,
+            &"--slot",
+            &"last",
+            &"--images",
+            &frames,
+            &"--camera",
+            &camera,
+            &"--box",
+            &"1:434,189,120,103",
+            &"--box",
+            &"2:417,204,40,58",
+            &"--out",
+            &out,
+            &"--pictures",
         ])
     };
     let run = dprost(&args(&camera, &out));
@@ -380,10 +452,30 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("bad_camera.json") && stderr.contains("missing field `cx`"), "{stderr}");
-    let run = dprost(&os(&[&"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--out", &out]));
+    let run = dprost(&os(&[
+        &"predict",
+        &"--run",
+        &root,
+        &"--image",
+        &image(0),
+        &"--camera",
+        &camera,
+        &"--out",
+        &out,
+    ]));
     assert_eq!(run.status.code(), Some(2), "boxes are required");
     let run = dprost(&os(&[
-        &"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--box", &"1:5,5,10", &"--out", &out,
+        &"predict",
+        &"--run",
+        &root,
+        &"--image",
+        &image(0),
+        &"--camera",
+        &camera,
+        &"--box",
+        &"1:5,5,10",
+        &"--out",
+        &out,
     ]));
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
 }

@@ -19,7 +19,7 @@ pub const EXIT_SKIPPED: u8 = 3;
 /// Arguments of `dprost predict`.
 #[derive(Args)]
 #[command(group(ArgGroup::new("input").required(true).args(["image", "images", "list"])))]
-#[command(group(ArgGroup::new("boxes").required(true).args(["detections", "boxes"])))]
+#[command(group(ArgGroup::new("box_source").required(true).args(["detections", "boxes"])))]
 #[command(
     after_help = "Exit status: 0 when every image was done, 3 when some were skipped (each is reported, \
                         and listed in OUT/summary.json), 1 on an error that stops the run (or when no image \
