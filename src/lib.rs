@@ -37,3 +37,8 @@ pub mod pictures;
 pub mod workflow;
 
 pub use error::{Error, Result};
+
+/// The README's Rust examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeExamples;

@@ -242,7 +242,7 @@ fn cameras_in_every_form_and_a_missing_field_named() {
     let k = Intrinsics { fx: 585.0, fy: 578.0, cx: 330.4, cy: 236.2 };
     let img = ImageRef::new(image(1));
     assert_eq!((img.bop, img.name.as_str()), (Some((2, 1)), "000002_000001"));
-    assert_eq!(img.keys, vec!["000001.png", "000001", "1"]);
+    assert_eq!(img.keys, vec!["000001.png", "000001", "1", "2/1"]);
     let plain = Cameras::read(&support::fixture("bop_tiny").join("camera.json")).expect("camera.json");
     assert_eq!(plain.get(&img).expect("k"), k);
     let entry = dir.path().join("entry.json");
@@ -452,30 +452,13 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("bad_camera.json") && stderr.contains("missing field `cx`"), "{stderr}");
-    let run = dprost(&os(&[
-        &"predict",
-        &"--run",
-        &root,
-        &"--image",
-        &image(0),
-        &"--camera",
-        &camera,
-        &"--out",
-        &out,
-    ]));
-    assert_eq!(run.status.code(), Some(2), "boxes are required");
-    let run = dprost(&os(&[
-        &"predict",
-        &"--run",
-        &root,
-        &"--image",
-        &image(0),
-        &"--camera",
-        &camera,
-        &"--box",
-        &"1:5,5,10",
-        &"--out",
-        &out,
-    ]));
+    let one_image = |extra: &[&str]| {
+        let mut args =
+            os(&[&"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--out", &out]);
+        args.extend(extra.iter().map(OsString::from));
+        dprost(&args)
+    };
+    assert_eq!(one_image(&[]).status.code(), Some(2), "boxes are required");
+    let run = one_image(&["--box", "1:5,5,10"]);
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
 }

@@ -42,7 +42,7 @@ pub struct PredictArgs {
     #[arg(long, value_name = "FILE")]
     list: Option<PathBuf>,
     /// The camera: {"fx", "fy", "cx", "cy"} (BOP camera.json), a scene_camera.json entry {"cam_K": [...]}, or
-    /// an object of those keyed by image name, stem or image id (a scene_camera.json).
+    /// an object of those keyed by image name, stem, image id (a scene_camera.json) or SCENE/IMAGE.
     #[arg(long, value_name = "FILE")]
     camera: PathBuf,
     /// 2-D detections: the BOP'22 list (matched to SCENE/rgb/IMAGE.png files by scene and image id) or a

@@ -1,7 +1,7 @@
 //! The results of a run: the BOP19 results CSV of the final poses, the report of `dprost eval --estimates`
 //! scored from that very file, a per-stage table (initial pose, stage 1, …) and a timing table.
 
-use super::InferenceOutput;
+use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
 use crate::error::Result;
 use crate::evaluation::{
@@ -55,6 +55,19 @@ pub struct TimingRow {
     pub network_ms: f64,
     /// The sum.
     pub total_ms: f64,
+}
+
+impl TimingRow {
+    /// The row of stage `stage` (from 1) with `t`'s parts and their sum.
+    pub fn new(stage: usize, t: &StageTiming) -> Self {
+        TimingRow {
+            stage,
+            rays_ms: t.rays_ms,
+            render_ms: t.render_ms,
+            network_ms: t.network_ms,
+            total_ms: t.total_ms(),
+        }
+    }
 }
 
 /// Everything a run's evaluation produced besides the CSV itself.
@@ -152,13 +165,7 @@ pub fn write_run_outputs(
         .stage_timings
         .iter()
         .enumerate()
-        .map(|(i, t)| TimingRow {
-            stage: i + 1,
-            rays_ms: per_image(t.rays_ms),
-            render_ms: per_image(t.render_ms),
-            network_ms: per_image(t.network_ms),
-            total_ms: per_image(t.total_ms()),
-        })
+        .map(|(i, t)| TimingRow::new(i + 1, &t.scaled(per_image(1.0))))
         .collect();
     let times: Vec<f64> = output.image_times.values().copied().collect();
     let run = RunReport {

@@ -273,18 +273,7 @@ fn record(
             stages: o.stages.iter().enumerate().map(|(i, p)| StagePose::new(i, p)).collect(),
         })
         .collect();
-    let stages = est
-        .stage_timings
-        .iter()
-        .enumerate()
-        .map(|(i, t)| TimingRow {
-            stage: i + 1,
-            rays_ms: t.rays_ms,
-            render_ms: t.render_ms,
-            network_ms: t.network_ms,
-            total_ms: t.total_ms(),
-        })
-        .collect();
+    let stages = est.stage_timings.iter().enumerate().map(|(i, t)| TimingRow::new(i + 1, t)).collect();
     ImageRecord {
         image: image.path.clone(),
         scene_id,

@@ -29,7 +29,8 @@ pub struct ImageRef {
     pub path: PathBuf,
     /// Its BOP scene and image ids when it sits at `SCENE/rgb/IMAGE.png` (both numbers).
     pub bop: Option<(u32, u32)>,
-    /// The names camera and detection keys may use: the file name, its stem, and the stem as a number.
+    /// The names camera and detection keys may use: the file name, its stem, the stem as a number, and
+    /// `SCENE/IMAGE` for a BOP image.
     pub keys: Vec<String>,
     /// The output name: `SSSSSS_IIIIII` for a BOP image, else the stem.
     pub name: String,
@@ -49,9 +50,8 @@ impl ImageRef {
             .and_then(|n| n.parse().ok());
         let bop = number.zip(scene).map(|(im, scene)| (scene, im));
         let mut keys = vec![file, stem.clone()];
-        if let Some(n) = number {
-            keys.push(n.to_string());
-        }
+        keys.extend(number.map(|n| n.to_string()));
+        keys.extend(bop.map(|(s, i)| format!("{s}/{i}")));
         keys.dedup();
         let name = bop.map_or(stem, |(s, i)| format!("{s:06}_{i:06}"));
         ImageRef { path, bop, keys, name }
