@@ -65,7 +65,7 @@ pub struct RunArgs {
     /// Use only the first N stages of the cascade.
     #[arg(long, value_name = "N")]
     pub stages: Option<usize>,
-    /// Crops per forward pass.
+    /// Crops per forward pass: an image's targets are refined together, at most this many at a time.
     #[arg(long, default_value_t = 16)]
     pub batch_size: usize,
     /// Number of test images drawn into OUT/pictures (0 = none).
