@@ -64,6 +64,13 @@ fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
     parts.iter().map(|p| p.as_ref().to_os_string()).collect()
 }
 
+/// `dprost predict --run ROOT --slot last` followed by `extra`.
+fn predict_args(root: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
+    let mut args = os(&[&"predict", &"--run", &root, &"--slot", &"last"]);
+    args.extend(os(extra));
+    args
+}
+
 /// scene, image, object, R and t of every row of a BOP19 CSV, sorted.
 fn csv_poses(path: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(path).expect("csv");
@@ -108,23 +115,21 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
         &"3",
     ]));
     assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
-    let pred = dprost(&os(&[
-        &"predict",
-        &"--run",
+    let pred = dprost(&predict_args(
         &root,
-        &"--slot",
-        &"last",
-        &"--images",
-        &scene_dir().join("rgb"),
-        &"--camera",
-        &scene_dir().join("scene_camera.json"),
-        &"--detections",
-        &dets,
-        &"--out",
-        &b,
-        &"--batch-size",
-        &"3",
-    ]));
+        &[
+            &"--images",
+            &scene_dir().join("rgb"),
+            &"--camera",
+            &scene_dir().join("scene_camera.json"),
+            &"--detections",
+            &dets,
+            &"--out",
+            &b,
+            &"--batch-size",
+            &"3",
+        ],
+    ));
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
     let stdout = String::from_utf8_lossy(&pred.stdout);
     assert!(
@@ -417,24 +422,12 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let out = dir.path().join("out");
     let camera = support::fixture("bop_tiny").join("camera.json");
     let args = |camera: &Path, out: &Path| {
-        os(&[
-            &"predict",
-            &"--run",
-            &root,
-            &"--slot",
-            &"last",
-            &"--images",
-            &frames,
-            &"--camera",
-            &camera,
-            &"--box",
-            &"1:434,189,120,103",
-            &"--box",
-            &"2:417,204,40,58",
-            &"--out",
-            &out,
-            &"--pictures",
-        ])
+        let boxes =
+            [&"--box" as &dyn AsRef<std::ffi::OsStr>, &"1:434,189,120,103", &"--box", &"2:417,204,40,58"];
+        let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera, &"--out", &out]);
+        args.extend(os(&boxes));
+        args.push("--pictures".into());
+        args
     };
     let run = dprost(&args(&camera, &out));
     let stderr = String::from_utf8_lossy(&run.stderr);
@@ -453,8 +446,7 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("bad_camera.json") && stderr.contains("missing field `cx`"), "{stderr}");
     let one_image = |extra: &[&str]| {
-        let mut args =
-            os(&[&"predict", &"--run", &root, &"--image", &image(0), &"--camera", &camera, &"--out", &out]);
+        let mut args = predict_args(&root, &[&"--image", &image(0), &"--camera", &camera, &"--out", &out]);
         args.extend(extra.iter().map(OsString::from));
         dprost(&args)
     };
