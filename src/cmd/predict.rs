@@ -120,9 +120,6 @@ pub fn run(args: PredictArgs) -> anyhow::Result<ExitCode> {
         batch_size: args.batch_size,
     };
     let summary = predict(&estimator, &dataset, &cfg)?;
-    for s in &summary.skipped {
-        eprintln!("skipped {}: {}", s.image.display(), s.error);
-    }
     println!(
         "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
         summary.objects,
@@ -134,6 +131,9 @@ pub fn run(args: PredictArgs) -> anyhow::Result<ExitCode> {
         summary.csv.display(),
         cfg.out.join("summary.json").display()
     );
+    if !summary.skipped.is_empty() {
+        eprintln!("{} images skipped; each reason is above and in summary.json", summary.skipped.len());
+    }
     Ok(match (summary.done, summary.skipped.len()) {
         (_, 0) => ExitCode::SUCCESS,
         (0, _) => ExitCode::FAILURE,

@@ -119,7 +119,7 @@ pub struct ImageRecord {
 pub struct Skipped {
     /// The image file.
     pub image: PathBuf,
-    /// Why.
+    /// Why: the error, which names the image.
     pub error: String,
 }
 
@@ -207,8 +207,10 @@ pub fn predict<R: PoseRefiner>(
                 }))
             }
             Err(err) => {
-                tracing::warn!("skipped {}: {err}", image.path.display());
-                skipped.push(Skipped { image: image.path.clone(), error: err.to_string() });
+                let (path, msg) = (image.path.display().to_string(), err.to_string());
+                let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
+                tracing::warn!("skipped {error}");
+                skipped.push(Skipped { image: image.path.clone(), error });
             }
         }
         bar.inc(1);
