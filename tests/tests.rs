@@ -23,6 +23,7 @@ mod nn_resnet;
 mod official;
 mod official_import;
 mod pose_ops;
+mod predict;
 mod projector;
 mod render;
 mod synth;

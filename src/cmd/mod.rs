@@ -5,6 +5,7 @@ pub mod demo;
 pub mod eval;
 pub mod eval_run;
 pub mod import;
+pub mod predict;
 pub mod synth;
 pub mod train;
 
