@@ -27,6 +27,10 @@ enum Command {
     Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
+    /// Import the authors' released checkpoint (--official FILE.pth) as a run folder under their conventions.
+    Import(cmd::import::ImportArgs),
+    /// Poses of the boxed objects in your own images (a file, a folder or a list) from a trained run.
+    Predict(cmd::predict::PredictArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -38,6 +42,8 @@ fn main() -> std::process::ExitCode {
         Command::Carve(args) => cmd::carve::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::Import(args) => cmd::import::run(args),
+        Command::Predict(args) => cmd::predict::run(args),
     };
     match result {
         Ok(outcome) => std::process::ExitCode::from(outcome.exit_code()),

@@ -117,6 +117,7 @@ fn write_reference(dir: &Path, obj: u32, radius: f64, first: f32) {
         rgb: vec![0.5; 3 * s * s * s],
         mask: vec![1.0; s * s * s],
         views: vec![],
+        compat: dprost::compat::Compat::Dprost,
     };
     let path = reference_path(dir, obj);
     std::fs::create_dir_all(dir).unwrap();

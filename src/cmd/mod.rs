@@ -4,6 +4,8 @@ pub mod carve;
 pub mod demo;
 pub mod eval;
 pub mod eval_run;
+pub mod import;
+pub mod predict;
 pub mod synth;
 pub mod train;
 
@@ -17,13 +19,17 @@ pub enum Outcome {
     Done,
     /// Ctrl-C stopped it after writing a checkpoint.
     Interrupted,
+    /// It did its work on some inputs and skipped the others, each reported (`predict`).
+    Skipped,
 }
 
 impl Outcome {
-    /// The process exit code: 0, or 130 after Ctrl-C (as a shell reports a SIGINT).
+    /// The process exit code: 0, 8 when inputs were skipped, or 130 after Ctrl-C (as a shell reports a
+    /// SIGINT).
     pub fn exit_code(self) -> u8 {
         match self {
             Outcome::Done => 0,
+            Outcome::Skipped => 8,
             Outcome::Interrupted => 130,
         }
     }

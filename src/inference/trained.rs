@@ -2,6 +2,7 @@
 //! an observer that times the rays, the render and the network of every stage.
 
 use super::{PoseRefiner, RefineBatch, RefineOutput, StageTiming};
+use crate::compat::Conventions;
 use crate::error::Result;
 use crate::model::{CascadeObserver, Part};
 use crate::run::load::TrainedCascade;
@@ -64,8 +65,16 @@ impl PoseRefiner for TrainedRefiner {
         &self.model.objects
     }
 
+    fn stages(&self) -> usize {
+        self.model.cascade.num_stages()
+    }
+
     fn device(&self) -> &Device {
         &self.device
+    }
+
+    fn conventions(&self) -> Conventions {
+        self.model.config.model.compat.conventions()
     }
 
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {

@@ -2,10 +2,11 @@
 //! views (the plan), check every image they need before carving any object, zoom each like a training
 //! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
-use super::carve::{carve, Interp, View};
+use super::carve::{carve_with, Interp, View};
 use super::select::{select, Candidate, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, GtInfo, InstanceRef, ModelSet};
+use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
 use crate::reference::{ReferenceFeature, ReferenceView};
@@ -27,6 +28,9 @@ pub struct CarveOptions {
     pub interp: Interp,
     /// Candidates need visib_fract above this.
     pub min_visib_fract: f64,
+    /// The conventions of the carving: dprost's, or the authors' (`carving_feature`: half-resolution
+    /// RoIAlign views, voxels at −1 + 2i/S, summed colours, bilinear reads; `interp` is then ignored).
+    pub compat: Compat,
 }
 
 impl Default for CarveOptions {
@@ -39,6 +43,7 @@ impl Default for CarveOptions {
             crop_size: 128,
             interp: Interp::Nearest,
             min_visib_fract: MIN_VISIB_FRACT,
+            compat: Compat::Dprost,
         }
     }
 }
@@ -163,6 +168,7 @@ pub fn plan_references(dataset: &Dataset, ids: &[u32], opts: &CarveOptions) -> R
 /// Carves the reference feature of `plan`'s object from its chosen views.
 pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
     let split = dataset.split(&opts.split)?;
+    let conv = opts.compat.conventions();
     let mut views = Vec::with_capacity(plan.views.len());
     let mut refs = Vec::with_capacity(plan.views.len());
     for (inst, info) in &plan.views {
@@ -170,7 +176,8 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         let rgb = scene.rgb(inst.im_id)?;
         let mask = scene.mask(inst.im_id, inst.gt_id, false)?;
         let k = scene.intrinsics(inst.im_id)?;
-        views.push(View::zoomed(&rgb, &mask, &BBox::from_xywh(info.bbox_obj), &k, inst.pose, opts.crop_size));
+        let bbox = BBox::from_xywh(info.bbox_obj);
+        views.push(View::zoomed_with(&conv, &rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
         refs.push(ReferenceView {
             scene_id: inst.scene_id,
             im_id: inst.im_id,
@@ -180,7 +187,8 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         });
     }
     let radius = dataset.radius(plan.obj_id)?;
-    let volume = carve(&views, radius, opts.size, opts.interp)?;
+    let interp = if opts.compat.is_dprost() { opts.interp } else { Interp::Bilinear };
+    let volume = carve_with(&views, radius, opts.size, interp, conv.carve_grid, conv.colour)?;
     let feature = ReferenceFeature {
         obj_id: plan.obj_id,
         radius,
@@ -188,6 +196,7 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         rgb: volume.rgb,
         mask: volume.mask,
         views: refs,
+        compat: opts.compat,
     };
     Ok(Carved { feature, views })
 }

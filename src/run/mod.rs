@@ -5,4 +5,5 @@ pub mod checkpoint;
 pub mod load;
 pub mod lock;
 pub mod loss_curve;
+pub mod official;
 pub mod run_dir;

@@ -48,6 +48,7 @@ impl OpenedRun {
 /// when `dir` holds a run with a checkpoint and `existing` is [`Existing::Continue`], continues it, provided
 /// its stored config differs from `config` only in the [`RESULT_NEUTRAL_KEYS`].
 pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> Result<OpenedRun> {
+    config.check_trainable()?;
     if !dir.join("config.json").exists() {
         return Ok(OpenedRun { run: RunDir::create(dir, config)?, start: Start::Fresh });
     }

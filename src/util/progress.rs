@@ -121,14 +121,18 @@ impl Bar {
         }
     }
 
-    /// Sets the message shown after the bar; when stderr is not a terminal it is also logged at once.
-    pub fn status(&self, message: String) {
+    /// Sets the message shown after the bar and in its next log line.
+    pub fn set_message(&self, message: String) {
         if let Ok(mut m) = self.message.lock() {
             m.clone_from(&message);
         }
-        if is_terminal() {
-            self.pb.set_message(message);
-        } else {
+        self.pb.set_message(message);
+    }
+
+    /// Sets the message shown after the bar; when stderr is not a terminal it is also logged at once.
+    pub fn status(&self, message: String) {
+        self.set_message(message);
+        if !is_terminal() {
             self.line("done");
         }
     }
