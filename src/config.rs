@@ -358,7 +358,8 @@ impl TrainConfig {
             apply_override(&mut value, o)?;
         }
         let mut config = Self::from_value(value, &path.display().to_string())?;
-        config.resolve_paths(path.parent().unwrap_or(Path::new("")))?;
+        config
+            .resolve_paths(path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")))?;
         config.validate()?;
         Ok(config)
     }

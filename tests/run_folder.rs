@@ -87,6 +87,13 @@ fn a_run_works_from_any_folder() {
     let ran = train_cli(Some(elsewhere.path()), &["--resume".as_ref(), run.as_os_str()]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stdout.contains("training finished: 2 epochs"), "{}", ran.stdout);
+    // A config file named without a folder resolves against the working folder.
+    support::write_config(dir.path(), "here.json", &tiny_on(Path::new("bop_tiny"), Path::new("runs/here")));
+    let args: [&OsStr; 4] = ["--config".as_ref(), "here.json".as_ref(), "--max-steps".as_ref(), "1".as_ref()];
+    let ran = train_cli(Some(dir.path()), &args);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let (_, stored) = RunDir::open(&dir.path().join("runs/here")).unwrap();
+    assert_eq!(stored.data.root, dir.path().join("bop_tiny"));
 }
 
 #[test]
