@@ -26,6 +26,8 @@ fn main() {
         .arg("-o")
         .arg(&out)
         .status()
-        .unwrap_or_else(|e| panic!("{}: {e} (the cuda feature needs nvcc: set CUDA_HOME or PATH)", nvcc.display()));
+        .unwrap_or_else(|e| {
+            panic!("{}: {e} (the cuda feature needs nvcc: set CUDA_HOME or PATH)", nvcc.display())
+        });
     assert!(status.success(), "nvcc failed on kernels/dprost.cu");
 }

@@ -109,10 +109,13 @@ fn main() -> dprost::Result<()> {
         let loss = f(&d, r_var.as_tensor(), t_var.as_tensor(), &r, &t_gt, N_Z).expect("gm");
         loss.mean_all().expect("mean").backward().expect("backward");
     };
-    let gm_slow =
-        common::measure_on(&device, "GM loss fwd + bwd, plain ops (both grids built)", 3, || gm(grid_matching_slow));
+    let gm_slow = common::measure_on(&device, "GM loss fwd + bwd, plain ops (both grids built)", 3, || {
+        gm(grid_matching_slow)
+    });
     let gm_fused =
-        common::measure_on(&device, "GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
+        common::measure_on(&device, "GM loss fwd + bwd, fused from the poses (no grid)", 10, || {
+            gm(grid_matching)
+        });
     println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
 
     let render = project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
@@ -125,9 +128,10 @@ fn main() -> dprost::Result<()> {
         differ.to_scalar::<f64>()?,
         b * SIZE * SIZE
     );
-    let proj_fused = common::measure_on(&device, "projector forward, fused from the pose (no grid)", 10, || {
-        project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("fused");
-    });
+    let proj_fused =
+        common::measure_on(&device, "projector forward, fused from the pose (no grid)", 10, || {
+            project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("fused");
+        });
     let proj_slow = common::measure_on(&device, "projector forward, plain ops (grid built)", 3, || {
         project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("slow");
     });

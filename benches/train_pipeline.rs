@@ -96,15 +96,20 @@ fn main() -> anyhow::Result<()> {
         seeded_var_builder(&varmap, 0, &device),
         &config.model,
         crop,
-        Renderer::Volume { volume: vol.clone(), slow: false, tau: 0.5 },
+        Renderer::Volume {
+            volume: vol.clone(),
+            slow: false,
+            projection: dprost::ops::projector::Projection::dprost(0.5),
+        },
     )?;
     let (r0, t0) = cascade.initial_pose(&b.input)?;
     let grid = common::measure_on(&device, "rays, batch 14", 5, || {
         drop(rays(&b.input.k_crop, crop));
     });
-    let proj = common::measure_on(&device, "projector from the pose (grid points on the fly), batch 14", 3, || {
-        drop(project(&vol, &b.input.obj_index, &cascade_rays, &r0, &t0, n_z, 0.5));
-    });
+    let proj =
+        common::measure_on(&device, "projector from the pose (grid points on the fly), batch 14", 3, || {
+            drop(project(&vol, &b.input.obj_index, &cascade_rays, &r0, &t0, n_z, 0.5));
+        });
     let fwd = common::measure_on(&device, "cascade forward (2 stages, train mode)", iters, || {
         drop(cascade.forward(&b.input, true));
     });
@@ -126,7 +131,8 @@ fn main() -> anyhow::Result<()> {
         adam.step(&grads)?;
         Ok(())
     };
-    let full = common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
+    let full =
+        common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
     let step_ms = full.median_ms + load.median_ms;
     println!(
         "training samples/s at batch {batch}: {:.2} (data on the training thread), {:.2} (data prefetched)",
@@ -163,6 +169,7 @@ fn main() -> anyhow::Result<()> {
         k_full: first(&i.k_full)?,
         bbox: first(&i.bbox)?,
         obj_index: first(&i.obj_index)?,
+        rays: None,
     };
     let infer = common::measure_on(&device, "inference, batch 1, eval mode (2 stages)", 5, || {
         drop(cascade.forward(&one, false));

@@ -108,10 +108,11 @@ fn main() -> anyhow::Result<()> {
         let opt = common::measure_on(&device, &format!("batch {b}: Adam step (fused, in place)"), 5, || {
             adam.step(&grads).expect("adam");
         });
-        let ours = common::measure_on(&device, &format!("batch {b}: training step (im2col conv + Adam)"), 3, || {
-            let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
-            adam.step(&g).expect("adam");
-        });
+        let ours =
+            common::measure_on(&device, &format!("batch {b}: training step (im2col conv + Adam)"), 3, || {
+                let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
+                adam.step(&g).expect("adam");
+            });
         ours_rate.push((b, b as f64 * 1e3 / ours.median_ms));
         println!(
             "batch {b}: {:.2} samples/s; forward {:.0} ms, backward {:.0} ms, Adam {:.0} ms",
@@ -124,10 +125,14 @@ fn main() -> anyhow::Result<()> {
             let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
             let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
             let mut adamw = AdamW::new(vars, params)?;
-            let stock =
-                common::measure_on(&device, &format!("batch {b}: training step (stock conv2d + AdamW)"), 1, || {
+            let stock = common::measure_on(
+                &device,
+                &format!("batch {b}: training step (stock conv2d + AdamW)"),
+                1,
+                || {
                     adamw.backward_step(&loss(&stock_net, &x).expect("forward")).expect("step");
-                });
+                },
+            );
             println!(
                 "batch {b}: stock {:.2} samples/s; im2col + fused Adam is {:.1}× faster",
                 b as f64 * 1e3 / stock.median_ms,

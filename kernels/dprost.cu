@@ -84,10 +84,17 @@ __device__ void object_grid(const T* pose, const T* rays, T* out, int64_t rays_n
 
 #define POSE_TERMS 13
 
+// The projector's convention flags: voxel i at −1 + 2i/(S − 1) instead of the cell centre; the hit is the
+// sample maximising mask·(N_z − 1 − n) (the first of equals, where > 0) instead of the first with mask ≥ τ;
+// grid points s_n·a + ‖t‖·a/‖a‖ on the given rays a instead of (‖t‖ + s_n)·a.
+#define ALIGN_CORNERS 1
+#define WEIGHTED_ARGMAX 2
+#define GRID_RAYS 4
+
 // The lower corner and fractional offset of a point along one axis, as the CPU kernel's floor.
-__device__ void footprint_axis(double g, int size, long long* lo, double* frac) {
+__device__ void footprint_axis(double g, int size, int align, long long* lo, double* frac) {
     double half = (double)size / 2.0;
-    double u = g * half + half - 0.5;
+    double u = align ? (g + 1.0) / 2.0 * ((double)size - 1.0) : g * half + half - 0.5;
     if (u != u) {  // NaN: the CPU kernel's saturating cast gives 0.
         *lo = 0;
         *frac = u;
@@ -132,7 +139,7 @@ __device__ double sample(const T* channel, const long long* lo, const double* fr
 
 template <typename T>
 __device__ void project(const T* rgb, const T* mask, const T* rays, const double* poses, const uint32_t* ids,
-                        T* out, int64_t rays_n, int64_t hw, int n_z, int s, double tau) {
+                        T* out, int64_t rays_n, int64_t hw, int n_z, int s, double tau, int flags) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= rays_n) return;
     int64_t sample_i = i / hw;
@@ -143,24 +150,51 @@ __device__ void project(const T* rgb, const T* mask, const T* rays, const double
     T* o = out + i * PACKED;
     for (int c = 0; c < PACKED; ++c) o[c] = (T)0.0;
     o[4] = (T)(-1.0);
-    double d[3], rd[3];
+    int align = flags & ALIGN_CORNERS, argmax = flags & WEIGHTED_ARGMAX, grid = flags & GRID_RAYS;
+    double d[3], rd[3], rhat[3];
     load_ray(rays, i, d);
     rotate_back(p, d, rd);
+    if (grid) {
+        double norm = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        if (norm < 1e-12) norm = 1e-12;
+        double u[3] = {d[0] / norm, d[1] / norm, d[2] / norm};
+        rotate_back(p, u, rhat);
+    }
+    int hit = -1;
+    long long hit_lo[3];
+    double hit_frac[3], best = 0.0;
     for (int n = 0; n < n_z; ++n) {
-        double depth = p[12] + step(n, n_z);
+        double st = step(n, n_z);
         long long lo[3];
         double frac[3];
         for (int a = 0; a < 3; ++a) {
-            footprint_axis(depth * rd[a] - p[9 + a], s, &lo[a], &frac[a]);
+            double g = grid ? st * rd[a] + p[12] * rhat[a] - p[9 + a] : (p[12] + st) * rd[a] - p[9 + a];
+            footprint_axis(g, s, align, &lo[a], &frac[a]);
         }
-        if (sample(m, lo, frac, s) >= tau) {
-            for (int c = 0; c < 3; ++c) {
-                o[c] = (T)sample(rgb + (vol * 3 + c) * voxels, lo, frac, s);
+        double v = sample(m, lo, frac, s);
+        bool take;
+        if (argmax) {
+            double value = v * (double)(n_z - 1 - n);
+            take = value > best;
+            if (take) best = value;
+        } else {
+            take = v >= tau;
+        }
+        if (take) {
+            hit = n;
+            for (int a = 0; a < 3; ++a) {
+                hit_lo[a] = lo[a];
+                hit_frac[a] = frac[a];
             }
-            o[3] = (T)1.0;
-            o[4] = (T)(double)n;
-            return;
+            if (!argmax) break;
         }
+    }
+    if (hit >= 0) {
+        for (int c = 0; c < 3; ++c) {
+            o[c] = (T)sample(rgb + (vol * 3 + c) * voxels, hit_lo, hit_frac, s);
+        }
+        o[3] = (T)1.0;
+        o[4] = (T)(double)hit;
     }
 }
 
@@ -263,8 +297,8 @@ __device__ void gm_finish(const T* pose, const double* rows, T* out, int64_t b_n
     }                                                                                                           \
     extern "C" __global__ void project_##SUFFIX(const T* rgb, const T* mask, const T* rays, const double* poses, \
                                                 const uint32_t* ids, T* out, int64_t rays_n, int64_t hw,        \
-                                                int n_z, int s, double tau) {                                   \
-        project<T>(rgb, mask, rays, poses, ids, out, rays_n, hw, n_z, s, tau);                                  \
+                                                int n_z, int s, double tau, int flags) {                        \
+        project<T>(rgb, mask, rays, poses, ids, out, rays_n, hw, n_z, s, tau, flags);                           \
     }                                                                                                           \
     extern "C" __global__ void gm_rays_##SUFFIX(const T* pose, const T* pose_gt, const T* rays, double* terms,   \
                                                 int64_t rays_n, int64_t hw, int n_z) {                          \

@@ -3,6 +3,7 @@
 //! The library holds everything; the `dprost` binary is a thin command-line layer over it. Modules are
 //! listed from the bottom layer up: each imports only modules of lower layers (`docs/ARCHITECTURE.md`).
 
+pub mod compat;
 pub mod error;
 
 pub mod geometry;
@@ -37,3 +38,8 @@ pub mod pictures;
 pub mod workflow;
 
 pub use error::{Error, Result};
+
+/// The README's Rust examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeExamples;

@@ -163,9 +163,12 @@ fn ply_with_unknown_property_type_names_file_and_line() {
 fn split_lists_in_both_forms() {
     let dir = tempfile::tempdir().unwrap();
     let deepim = write(dir.path(), "ape_test.txt", "01/000001\n01/000010\n\n02/000003\n");
-    assert_eq!(read_split_list(&deepim, None).unwrap(), vec![(1, 0), (1, 9), (2, 2)]);
+    let pairs = |path: &Path, scene| -> Vec<(usize, u32, u32)> {
+        read_split_list(path, scene).unwrap().iter().map(|e| (e.line, e.scene_id, e.im_id)).collect()
+    };
+    assert_eq!(pairs(&deepim, None), vec![(1, 1, 0), (2, 1, 9), (4, 2, 2)], "line, scene, image");
     let gdr = write(dir.path(), "ape.txt", "0\n000009\n12\n");
-    assert_eq!(read_split_list(&gdr, Some(1)).unwrap(), vec![(1, 0), (1, 9), (1, 12)]);
+    assert_eq!(pairs(&gdr, Some(1)), vec![(1, 1, 0), (2, 1, 9), (3, 1, 12)]);
     let err = support::error_of(read_split_list(&gdr, None).unwrap_err(), "malformed");
     assert!(err.contains("ape.txt") && err.contains("line 1"), "{err}");
     let zero = write(dir.path(), "zero.txt", "01/000002\n01/000000\n");
@@ -194,7 +197,7 @@ fn detections_in_both_forms() {
     let d = read_detections(&gdr).unwrap();
     assert_eq!(d.len(), 2);
     assert_eq!((d[1].scene_id, d[1].im_id, d[1].obj_id, d[1].bbox.w), (2, 3, 2, 7.0));
-    let bad_key = write(dir.path(), "k.json", r#"{"23": []}"#);
+    let bad_key = write(dir.path(), "k.json", r#"{"23": [{"obj_id": 1, "bbox_est": [1, 2, 3, 4]}]}"#);
     assert!(support::error_of(read_detections(&bad_key).unwrap_err(), "malformed").contains("'23'"));
     let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
     let err = support::error_of(read_detections(&malformed).unwrap_err(), "malformed");

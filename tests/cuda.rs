@@ -7,9 +7,10 @@
 use crate::support::{self, values};
 
 use candle_core::{DType, Device, Tensor, Var};
+use dprost::compat::Compat;
 use dprost::ops::grid::{object_grid, rays};
 use dprost::ops::loss::grid_matching;
-use dprost::ops::projector::{project, VolumeStack, DEFAULT_TAU};
+use dprost::ops::projector::{project_with, Projection, VolumeStack, DEFAULT_TAU};
 use dprost::run::run_dir::{MetricsRecord, RunDir};
 use dprost::train::{train, TrainOptions};
 use nalgebra::{Rotation3, Vector3};
@@ -40,7 +41,11 @@ fn assert_close(a: &[f64], b: &[f64], what: &str) {
 fn scene(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Tensor, Tensor) {
     let (mut k, mut r, mut t) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..b {
-        let axis = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let axis = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
         let rot = Rotation3::from_scaled_axis(axis * 2.0).into_inner();
         r.extend(rot.transpose().as_slice().iter().map(|&v| v as f32));
         let z: f64 = if i + 1 == b { -6.0 } else { rng.random_range(5.0..8.0) };
@@ -95,33 +100,31 @@ fn object_grid_on_the_gpu_equals_the_cpu() {
 }
 
 #[test]
-fn projector_on_the_gpu_equals_the_cpu() {
+fn projector_on_the_gpu_equals_the_cpu_under_either_convention() {
     let Some(gpu) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(71);
     let (k, r, t) = scene(&mut rng, 5, 24);
     let vol = volumes(&mut rng, 20);
     let index = Tensor::new(&[0u32, 1, 1, 0, 1], &Device::Cpu).unwrap();
-    let on = |d: &Device| {
-        let v = VolumeStack::new(vol.rgb.to_device(d).unwrap(), vol.mask.to_device(d).unwrap()).unwrap();
-        let d_rays = rays(&k.to_device(d).unwrap(), 24).unwrap();
-        let out = project(
-            &v,
-            &index.to_device(d).unwrap(),
-            &d_rays,
-            &r.to_device(d).unwrap(),
-            &t.to_device(d).unwrap(),
-            32,
-            DEFAULT_TAU,
-        )
-        .unwrap();
-        (values(&out.rgb), values(&out.hit), values(&out.depth_index))
-    };
-    let (gpu_out, cpu_out) = (on(&gpu), on(&Device::Cpu));
-    let hits = cpu_out.1.iter().filter(|&&h| h > 0.5).count();
-    assert!(hits > 100 && hits < cpu_out.1.len() - 100, "a mix of hits ({hits}) and misses");
-    assert_eq!(gpu_out.2, cpu_out.2, "hit samples");
-    assert_close(&gpu_out.0, &cpu_out.0, "render");
-    assert_eq!(gpu_out.1, cpu_out.1, "hits");
+    // The authors' ray grid: rays of unequal length, as their RoIAlign of a resized ray image gives.
+    let scale = Tensor::rand(0.8f32, 1.2, (5, 24, 24, 1), &Device::Cpu).unwrap();
+    let grid_rays = rays(&k, 24).unwrap().broadcast_mul(&scale).unwrap();
+    for compat in [Compat::Dprost, Compat::Official] {
+        let how = Projection::of(&compat.conventions(), DEFAULT_TAU);
+        let base = if compat.is_dprost() { rays(&k, 24).unwrap() } else { grid_rays.clone() };
+        let on = |d: &Device| {
+            let v = VolumeStack::new(vol.rgb.to_device(d).unwrap(), vol.mask.to_device(d).unwrap()).unwrap();
+            let to = |x: &Tensor| x.to_device(d).unwrap();
+            let out = project_with(&v, &to(&index), &to(&base), &to(&r), &to(&t), 32, &how).unwrap();
+            (values(&out.rgb), values(&out.hit), values(&out.depth_index))
+        };
+        let (gpu_out, cpu_out) = (on(&gpu), on(&Device::Cpu));
+        let hits = cpu_out.1.iter().filter(|&&h| h > 0.5).count();
+        assert!(hits > 100 && hits < cpu_out.1.len() - 100, "{compat:?}: a mix of hits ({hits}) and misses");
+        assert_eq!(gpu_out.2, cpu_out.2, "{compat:?}: hit samples");
+        assert_close(&gpu_out.0, &cpu_out.0, &format!("{compat:?}: render"));
+        assert_eq!(gpu_out.1, cpu_out.1, "{compat:?}: hits");
+    }
 }
 
 #[test]
@@ -195,7 +198,8 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
     let Some(gpu) = gpu() else { return };
     let config = ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused };
     let cpu_vars = VarMap::new();
-    let cpu_net = StageNet::new(VarBuilder::from_varmap(&cpu_vars, DType::F32, &Device::Cpu), &config).unwrap();
+    let cpu_net =
+        StageNet::new(VarBuilder::from_varmap(&cpu_vars, DType::F32, &Device::Cpu), &config).unwrap();
     let gpu_vars = VarMap::new();
     let gpu_net = StageNet::new(VarBuilder::from_varmap(&gpu_vars, DType::F32, &gpu), &config).unwrap();
     let mut names: Vec<String> = cpu_vars.data().lock().unwrap().keys().cloned().collect();

@@ -19,8 +19,8 @@ use std::sync::Arc;
 fn config() -> DataConfig {
     DataConfig {
         root: support::fixture("bop_tiny"),
-        real: SplitConfig { split: "train".into(), root: None, lists: vec![] },
-        pbr: SplitConfig { split: "test".into(), root: None, lists: vec![] },
+        real: SplitConfig { split: "train".into(), ..SplitConfig::default() },
+        pbr: SplitConfig { split: "test".into(), ..SplitConfig::default() },
         n_real: 3,
         n_pbr: 2,
         crop_size: 32,
@@ -93,6 +93,9 @@ fn missing_split_and_no_instances_are_clear_errors() {
     std::fs::write(&list, "000009/000001\n").unwrap();
     let mut cfg = config();
     cfg.real.lists = vec![ImageList { file: list, scene: None }];
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
+    assert!(e.contains("list.txt, line 1") && e.contains("scene 9 image 0"), "{e}");
+    cfg.real.allow_missing_frames = true;
     let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
     assert!(e.contains("no real training instance") && e.contains("image lists"), "{e}");
 }

@@ -73,7 +73,12 @@ pub fn device() -> candle_core::Device {
 }
 
 /// [`measure`] of `f` followed by waiting for `device` to finish, so that GPU work is timed.
-pub fn measure_on(device: &candle_core::Device, name: &str, iters: usize, mut f: impl FnMut()) -> Measurement {
+pub fn measure_on(
+    device: &candle_core::Device,
+    name: &str,
+    iters: usize,
+    mut f: impl FnMut(),
+) -> Measurement {
     measure(name, iters, || {
         f();
         device.synchronize().expect("synchronize");

@@ -21,7 +21,11 @@ pub(crate) fn kernel_name(name: &str, dtype: DType) -> candle_core::Result<Strin
 }
 
 /// The contiguous device view of `s` as `T`, or an error naming the argument `what`.
-pub(crate) fn view<'a, T: CudaDType>(s: &'a CudaStorage, l: &Layout, what: &str) -> candle_core::Result<CudaView<'a, T>> {
+pub(crate) fn view<'a, T: CudaDType>(
+    s: &'a CudaStorage,
+    l: &Layout,
+    what: &str,
+) -> candle_core::Result<CudaView<'a, T>> {
     match l.contiguous_offsets() {
         Some((start, end)) => Ok(s.as_cuda_slice::<T>()?.slice(start..end)),
         None => candle_core::bail!("{what} must be contiguous"),
@@ -31,5 +35,9 @@ pub(crate) fn view<'a, T: CudaDType>(s: &'a CudaStorage, l: &Layout, what: &str)
 /// One thread per item, in blocks of 128.
 pub(crate) fn launch_for(items: usize) -> LaunchConfig {
     const BLOCK: u32 = 128;
-    LaunchConfig { grid_dim: ((items as u32).div_ceil(BLOCK).max(1), 1, 1), block_dim: (BLOCK, 1, 1), shared_mem_bytes: 0 }
+    LaunchConfig {
+        grid_dim: ((items as u32).div_ceil(BLOCK).max(1), 1, 1),
+        block_dim: (BLOCK, 1, 1),
+        shared_mem_bytes: 0,
+    }
 }

@@ -36,7 +36,8 @@ impl Kernel {
     fn choose(tensors: &[&Tensor], cuda: bool) -> Kernel {
         let Some(first) = tensors.first() else { return Kernel::Slow };
         let float = matches!(first.dtype(), DType::F32 | DType::F64);
-        let same = tensors.iter().all(|t| t.device().same_device(first.device()) && t.dtype() == first.dtype());
+        let same =
+            tensors.iter().all(|t| t.device().same_device(first.device()) && t.dtype() == first.dtype());
         let device = first.device().is_cpu() || (cuda && first.device().is_cuda());
         if float && same && device {
             Kernel::Fused
@@ -44,6 +45,13 @@ impl Kernel {
             Kernel::Slow
         }
     }
+}
+
+/// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device: x·0 is 0
+/// for every finite x and NaN otherwise, and so is their sum.
+pub fn all_finite(t: &Tensor) -> crate::Result<bool> {
+    let zeros = t.affine(0.0, 0.0)?.to_dtype(DType::F64)?;
+    Ok(zeros.sum_all()?.to_scalar::<f64>()? == 0.0)
 }
 
 /// The contiguous slice of a CPU storage, or an error naming the argument (`what`).

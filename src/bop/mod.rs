@@ -1,5 +1,6 @@
 //! Reading BOP-format datasets: models, cameras, splits, scenes, images, masks, targets, detections.
 
+pub mod check;
 mod dataset;
 mod detections;
 pub mod format;
@@ -8,8 +9,8 @@ mod split;
 mod split_list;
 
 pub use dataset::{Dataset, ModelSet};
-pub use detections::{read_detections, Detection};
+pub use detections::{read_detections, read_keyed_detections, Detection, ImageKey, KeyedDetection};
 pub use format::{GtBox, GtInfo, GtInstance, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};
-pub use split_list::read_split_list;
+pub use split_list::{read_split_list, SplitListEntry};

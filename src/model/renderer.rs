@@ -3,15 +3,60 @@
 //! Either way the render is detached before it enters the network, as in the paper.
 
 use crate::bop::{Dataset, ModelSet};
+use crate::compat::Compat;
 use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
-use crate::ops::projector::{project, project_slow, VolumeStack};
+use crate::ops::projector::{project_slow_with, project_with, Projection, VolumeStack};
 use crate::reference::{reference_path, ReferenceFeature};
 use crate::render::{render, Light, PreparedMesh, RenderTarget};
 use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
+
+/// Loads object `obj`'s reference feature from `dir`, checking that it exists, holds that object, has no
+/// NaN or infinite value, was carved with the dataset's `radius` and under the `compat` conventions.
+fn load_reference(
+    dir: &Path,
+    obj: u32,
+    radius: f64,
+    compat: Compat,
+) -> Result<(std::path::PathBuf, ReferenceFeature)> {
+    let path = reference_path(dir, obj);
+    if !path.exists() {
+        return Err(Error::missing(
+            path.display().to_string(),
+            format!("no reference feature for object {obj}: run `dprost carve` first"),
+        ));
+    }
+    let feature = ReferenceFeature::load(&path)?;
+    if feature.obj_id != obj {
+        return Err(Error::data(
+            path.display().to_string(),
+            format!("holds object {}, not {obj}", feature.obj_id),
+        ));
+    }
+    if (feature.radius - radius).abs() > 1e-6 * radius {
+        return Err(Error::data(
+            path.display().to_string(),
+            format!("was carved with radius {} mm but the dataset's model has {radius} mm", feature.radius),
+        ));
+    }
+    if feature.compat != compat {
+        let carve = match compat {
+            Compat::Dprost => "dprost carve",
+            Compat::Official => "dprost carve --compat official",
+        };
+        return Err(Error::data(
+            path.display().to_string(),
+            format!(
+                "was carved under the {:?} conventions but the model follows the {:?} ones: carve it with `{carve}`",
+                feature.compat, compat
+            ),
+        ));
+    }
+    Ok((path, feature))
+}
 
 /// The renderer of the trained objects, indexed like `TrainingSet::objects`.
 pub enum Renderer {
@@ -19,10 +64,10 @@ pub enum Renderer {
     Volume {
         /// The stacked features.
         volume: VolumeStack,
-        /// Whether the projector's plain-op twin runs instead of [`project`].
+        /// Whether the projector's plain-op twin runs instead of its fused kernel.
         slow: bool,
-        /// First-hit mask threshold.
-        tau: f64,
+        /// How the volume is read (dprost's conventions or the authors').
+        projection: Projection,
     },
     /// Meshes rasterised at the pose.
     Mesh {
@@ -35,7 +80,8 @@ pub enum Renderer {
 
 impl Renderer {
     /// Builds the renderer `cfg.projector` asks for: loads `reference_dir/obj_{id:06}.safetensors` for each
-    /// object (checking that sizes agree and that each radius is the dataset's), or the `models/` meshes.
+    /// object (checking that sizes agree, that each radius is the dataset's and that it was carved under the
+    /// conventions of `cfg.compat`), or the `models/` meshes.
     pub fn new(
         cfg: &ModelConfig,
         objects: &[u32],
@@ -50,6 +96,11 @@ impl Renderer {
         let slow = match cfg.projector {
             Projector::Fused => false,
             Projector::Plain => true,
+            Projector::Mesh if !cfg.compat.is_dprost() => return Err(Error::config(
+                "config key `model.projector`",
+                "`mesh` under the authors' conventions needs their renderer (pytorch3d's Phong shading on a \
+                     white background), which dprost does not reproduce: use the carved reference",
+            )),
             Projector::Mesh => {
                 let mut meshes = Vec::with_capacity(objects.len());
                 for &obj in objects {
@@ -58,37 +109,22 @@ impl Renderer {
                 return Ok(Renderer::Mesh { meshes, radii });
             }
         };
+        let mut features = Vec::with_capacity(objects.len());
+        let mut problems = Vec::new();
+        for (&obj, &radius) in objects.iter().zip(&radii) {
+            match load_reference(reference_dir, obj, radius, cfg.compat) {
+                Ok(f) => features.push(f),
+                Err(e) => problems.push(e),
+            }
+        }
+        Error::check_all("the reference features", problems)?;
         let mut rgbs = Vec::with_capacity(objects.len());
         let mut masks = Vec::with_capacity(objects.len());
-        let mut size = None;
-        for (&obj, &radius) in objects.iter().zip(&radii) {
-            let path = reference_path(reference_dir, obj);
-            if !path.exists() {
-                return Err(Error::missing(
-                    path.display().to_string(),
-                    format!("no reference feature for object {obj}: run `dprost carve` first"),
-                ));
-            }
-            let feature = ReferenceFeature::load(&path)?;
-            if feature.obj_id != obj {
+        for (path, feature) in &features {
+            if feature.size != features[0].1.size {
                 return Err(Error::data(
                     path.display().to_string(),
-                    format!("holds object {}, not {obj}", feature.obj_id),
-                ));
-            }
-            if (feature.radius - radius).abs() > 1e-6 * radius {
-                return Err(Error::data(
-                    path.display().to_string(),
-                    format!(
-                        "was carved with radius {} mm but the dataset's model has {radius} mm",
-                        feature.radius
-                    ),
-                ));
-            }
-            if *size.get_or_insert(feature.size) != feature.size {
-                return Err(Error::data(
-                    path.display().to_string(),
-                    format!("has size {} while other references have {}", feature.size, size.unwrap_or(0)),
+                    format!("has size {} while other references have {}", feature.size, features[0].1.size),
                 ));
             }
             let (rgb, mask) = feature.tensors(device)?;
@@ -96,7 +132,8 @@ impl Renderer {
             masks.push(mask);
         }
         let volume = VolumeStack { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
-        Ok(Renderer::Volume { volume, slow, tau: cfg.tau })
+        let projection = Projection::of(&cfg.compat.conventions(), cfg.tau);
+        Ok(Renderer::Volume { volume, slow, projection })
     }
 
     /// Renders each sample's object (`obj_index` [B] u32) at the pose (`r` [B,3,3], `t` [B,3] radius
@@ -112,9 +149,9 @@ impl Renderer {
     ) -> Result<Tensor> {
         let (r, t) = (r.detach(), t.detach());
         match self {
-            Renderer::Volume { volume, slow, tau } => {
-                let project = if *slow { project_slow } else { project };
-                Ok(project(volume, obj_index, rays, &r, &t, n_z, *tau)?.rgb.detach())
+            Renderer::Volume { volume, slow, projection } => {
+                let project = if *slow { project_slow_with } else { project_with };
+                Ok(project(volume, obj_index, rays, &r, &t, n_z, projection)?.rgb.detach())
             }
             Renderer::Mesh { meshes, radii } => {
                 let size = rays.dim(1)?;

@@ -1,5 +1,7 @@
 //! Helpers shared by the integration tests: fixture paths and finite-difference gradient checks.
 
+pub mod official;
+
 use candle_core::{DType, Device, Tensor, Var};
 use std::path::PathBuf;
 
@@ -24,8 +26,8 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     use dprost::config::{Backbone, Projector, SplitConfig, TrainConfig};
     let mut c = TrainConfig::default();
     c.data.root = fixture("bop_tiny");
-    c.data.real = SplitConfig { split: "train".into(), root: None, lists: vec![] };
-    c.data.pbr = SplitConfig { split: "test".into(), root: None, lists: vec![] };
+    c.data.real = SplitConfig { split: "train".into(), ..SplitConfig::default() };
+    c.data.pbr = SplitConfig { split: "test".into(), ..SplitConfig::default() };
     c.data.n_real = 3;
     c.data.n_pbr = 1;
     c.data.crop_size = 32;
@@ -39,11 +41,43 @@ pub fn tiny_train_config() -> dprost::config::TrainConfig {
     c
 }
 
+/// [`tiny_train_config`] on object 1, training into the run folder `run`.
+pub fn tiny_run_config(run: &std::path::Path) -> dprost::config::TrainConfig {
+    let mut c = tiny_train_config();
+    c.data.objects = vec![1];
+    c.run.dir = Some(run.to_path_buf());
+    c
+}
+
+/// The config of the trained-model tests: [`tiny_train_config`] for objects 1 and 2, seed 5, no workers.
+pub fn tiny_model_config() -> dprost::config::TrainConfig {
+    let mut c = tiny_train_config();
+    c.data.objects = vec![1, 2];
+    c.run.seed = 5;
+    c.run.workers = 0;
+    c
+}
+
+/// A run of [`tiny_model_config`] trained for one optimizer step in `dir/run` (a `last` checkpoint, no
+/// `best`); returns the run folder.
+pub fn tiny_run(dir: &std::path::Path) -> PathBuf {
+    use dprost::run::run_dir::RunDir;
+    use dprost::train::{train, TrainOptions};
+    let root = dir.join("run");
+    let run = RunDir::create(&root, &tiny_model_config()).expect("run dir");
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&tiny_model_config(), &run, false, &opts).expect("train");
+    root
+}
+
 /// The folder `tests/fixtures/NAME` of the repository (`DPROST_REPO` where the test executable runs away from
 /// the checkout it was built in, as on the GPU check's machine).
 pub fn fixture(name: &str) -> PathBuf {
     let repo = std::env::var_os("DPROST_REPO").map(PathBuf::from);
-    repo.unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR"))).join("tests").join("fixtures").join(name)
+    repo.unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")))
+        .join("tests")
+        .join("fixtures")
+        .join(name)
 }
 
 /// The gradient of the scalar `f(x)` by candle's autograd.
@@ -105,7 +139,8 @@ pub fn assert_argument_error(err: &dprost::Error, what: &str, msg: &str) {
     );
 }
 
-/// The kind of a dprost error as a word: io, malformed, config, argument, checkpoint, data or candle.
+/// The kind of a dprost error as a word: io, malformed, config, argument, checkpoint, data, non_finite,
+/// problems or candle.
 pub fn kind(err: &dprost::Error) -> &'static str {
     use dprost::Error::*;
     match err {
@@ -115,6 +150,8 @@ pub fn kind(err: &dprost::Error) -> &'static str {
         Argument { .. } => "argument",
         Checkpoint { .. } => "checkpoint",
         Data { .. } => "data",
+        NonFinite { .. } => "non_finite",
+        Problems { .. } => "problems",
         Candle(_) => "candle",
     }
 }
@@ -123,4 +160,85 @@ pub fn kind(err: &dprost::Error) -> &'static str {
 pub fn error_of(err: dprost::Error, expected: &str) -> String {
     assert_eq!(kind(&err), expected, "{err}");
     err.to_string()
+}
+
+/// A private copy of the fixture `tests/fixtures/NAME` that a test may break: (its temporary folder, the
+/// copy's root).
+pub fn copy_fixture(name: &str) -> (tempfile::TempDir, PathBuf) {
+    fn copy(from: &std::path::Path, to: &std::path::Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap() {
+            let path = entry.unwrap().path();
+            let target = to.join(path.file_name().unwrap());
+            if path.is_dir() {
+                copy(&path, &target);
+            } else {
+                std::fs::copy(&path, target).unwrap();
+            }
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join(name);
+    copy(&fixture(name), &root);
+    (dir, root)
+}
+
+/// Writes `config` as a JSON config file `dir/NAME` and returns its path.
+pub fn write_config(dir: &std::path::Path, name: &str, config: &dprost::config::TrainConfig) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, config.to_json()).unwrap();
+    path
+}
+
+/// What a run of the `dprost` binary gave: its exit code (None when a signal ended it), stdout, stderr.
+pub struct Ran {
+    /// The exit code.
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error (never a panic: asserted).
+    pub stderr: String,
+}
+
+/// Runs the `dprost` binary with `args` in the folder `cwd` (the test's own when `None`), stderr not a
+/// terminal, and asserts that it did not panic.
+pub fn dprost_in(cwd: Option<&std::path::Path>, args: &[&std::ffi::OsStr]) -> Ran {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"));
+    cmd.args(args);
+    if let Some(dir) = cwd {
+        cmd.current_dir(dir);
+    }
+    let out = cmd.output().unwrap();
+    let ran = Ran {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).to_string(),
+        stderr: String::from_utf8_lossy(&out.stderr).to_string(),
+    };
+    assert!(!ran.stderr.contains("panicked"), "{}", ran.stderr);
+    ran
+}
+
+/// [`dprost_in`] the test's folder, with string arguments.
+pub fn dprost(args: &[&str]) -> Ran {
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+    dprost_in(None, &args)
+}
+
+/// The evaluation of a refiner on bop_tiny's test split from noise-free GT boxes, drawing `pictures`
+/// images.
+pub fn eval_run_config(pictures: usize) -> dprost::workflow::eval_run::EvalRunConfig {
+    use dprost::inference::{BoxSource, RunReportOptions};
+    dprost::workflow::eval_run::EvalRunConfig {
+        split: "test".into(),
+        boxes: BoxSource::Gt { kind: dprost::bop::GtBox::BboxObj, noise: 0.0, seed: 7 },
+        batch_size: 4,
+        stages: None,
+        pictures,
+        picture_options: dprost::pictures::PictureOptions::default(),
+        report: RunReportOptions {
+            method: "dprost".into(),
+            dataset_name: "tiny".into(),
+            eval: dprost::evaluation::EvalOptions::default(),
+        },
+    }
 }

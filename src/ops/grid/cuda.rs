@@ -2,9 +2,9 @@
 //! `kernels/dprost.cu`), the same arithmetic as the CPU pass.
 
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, Layout, Shape, WithDType};
 
 /// The grid `[B,H,W,N_z,3]` of packed poses `[B,12]` on rays `[B,H,W,3]`.

@@ -3,9 +3,9 @@
 //! sums, value and pose gradient (`gm_finish_*`).
 
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, Layout, WithDType};
 
 /// Per-ray and per-row terms of the loss: Σ‖e‖, U (3), N₁ (9), N₂ (9).
@@ -33,11 +33,17 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let dev = &rays.0.device;
     let dims = rays.1.shape().dims();
     let (b, h, w) = (dims[0], dims[1], dims[2]);
-    let (p, g, d) = (view::<T>(pose.0, pose.1, "pose")?, view::<T>(pose_gt.0, pose_gt.1, "GT pose")?, view::<T>(rays.0, rays.1, "rays")?);
+    let (p, g, d) = (
+        view::<T>(pose.0, pose.1, "pose")?,
+        view::<T>(pose_gt.0, pose_gt.1, "GT pose")?,
+        view::<T>(rays.0, rays.1, "rays")?,
+    );
     // SAFETY: every element of the three buffers is written by the kernel that fills it.
-    let (terms, rows, out) =
-        unsafe { (dev.alloc::<f64>(b * h * w * TERMS)?, dev.alloc::<f64>(b * h * TERMS)?, dev.alloc::<T>(b * 13)?) };
-    let (rays_n, hw, width, rows_n, b_n, height) = ((b * h * w) as i64, (h * w) as i64, w as i64, (b * h) as i64, b as i64, h as i64);
+    let (terms, rows, out) = unsafe {
+        (dev.alloc::<f64>(b * h * w * TERMS)?, dev.alloc::<f64>(b * h * TERMS)?, dev.alloc::<T>(b * 13)?)
+    };
+    let (rays_n, hw, width, rows_n, b_n, height) =
+        ((b * h * w) as i64, (h * w) as i64, w as i64, (b * h) as i64, b as i64, h as i64);
     let (nz, points) = (n_z as i32, (h * w * n_z) as f64);
     let per_ray = dev.get_or_load_custom_func(&kernel_name("gm_rays", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = per_ray.builder();
