@@ -11,6 +11,7 @@ mod cascade;
 mod checkpoint;
 mod config;
 mod crop;
+mod cuda;
 mod data_pipeline;
 mod eval_estimates;
 mod exit_codes;

@@ -18,6 +18,8 @@
 //! weights of the hit sample, the pose; the hit selection is piecewise constant, so the mask gets no gradient.
 
 mod cpu;
+#[cfg(feature = "cuda")]
+mod cuda;
 mod slow;
 
 use super::check::{check_dims, check_float, check_like};
@@ -163,8 +165,8 @@ pub fn project_with(
     how: &Projection,
 ) -> Result<Render> {
     let ids = check_inputs(vol, index, rays, r, t, n_z)?;
-    match Kernel::select(&[&vol.rgb, &vol.mask, rays, r, t]) {
-        Kernel::Cpu => cpu::project(vol, ids, rays, r, t, n_z, how),
+    match Kernel::select_with_cuda(&[&vol.rgb, &vol.mask, rays, r, t]) {
+        Kernel::Fused => cpu::project(vol, ids, rays, r, t, n_z, how),
         Kernel::Slow => {
             Ok(slow::project(vol, &ids, &object_grid_for(how.rays, rays, r, t, n_z)?, how)?.detach())
         }
