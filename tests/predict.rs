@@ -451,6 +451,9 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
         dprost(&args)
     };
     assert_eq!(one_image(&[]).status.code(), Some(2), "boxes are required");
+    let run = one_image(&["--box", "1:5,5,0,3"]);
+    assert_eq!(run.status.code(), Some(2), "a box of zero area is a bad flag value");
+    assert!(String::from_utf8_lossy(&run.stderr).contains("w, h > 0"));
     let run = one_image(&["--box", "1:5,5,10"]);
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
 }

@@ -36,7 +36,7 @@ impl Outcome {
 }
 
 /// The exit code of a failed command, by the kind of the first `dprost::Error` in its chain (README,
-/// "Exit codes"): 2 config or flag, 3 file missing or unreadable, 4 malformed file, 5 data, 6 checkpoint or
+/// "Exit codes"): 2 config, flag or argument value, 3 file missing or unreadable, 4 malformed file, 5 data, 6 checkpoint or
 /// run folder, 7 non-finite training value; 1 for anything else. A list of problems of one kind exits
 /// with that kind's code, a mixed list with the data code.
 pub fn exit_code(err: &anyhow::Error) -> u8 {
@@ -45,7 +45,7 @@ pub fn exit_code(err: &anyhow::Error) -> u8 {
 
 fn kind_code(err: &Error) -> u8 {
     match err {
-        Error::Config { .. } => 2,
+        Error::Config { .. } | Error::Argument { .. } => 2,
         Error::Io { .. } => 3,
         Error::Malformed { .. } => 4,
         Error::Data { .. } => 5,
@@ -59,7 +59,7 @@ fn kind_code(err: &Error) -> u8 {
                 5
             }
         }
-        Error::Argument { .. } | Error::Candle(_) => 1,
+        Error::Candle(_) => 1,
     }
 }
 
