@@ -78,5 +78,6 @@ pub fn init_logging(verbose: u8) {
         .with_env_filter(filter)
         .with_writer(dprost::util::progress::LogWriter)
         .with_target(false)
+        .with_ansi(dprost::util::progress::is_terminal())
         .init();
 }

@@ -129,7 +129,9 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         cfg.out.join("summary.json").display()
     );
     if !summary.skipped.is_empty() {
-        eprintln!("{} images skipped; each reason is above and in summary.json", summary.skipped.len());
+        let n = summary.skipped.len();
+        let images = if n == 1 { "image" } else { "images" };
+        eprintln!("{n} {images} skipped; each reason is above and in summary.json");
     }
     match (summary.done, summary.skipped.len()) {
         (_, 0) => Ok(Outcome::Done),
