@@ -85,7 +85,7 @@ fn main() -> anyhow::Result<()> {
         make_batch(&set, &config.data, 0, &plans[1], true).map(|_| ()).unwrap_or(());
     });
     let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
-    let mut b = BatchTensors::new(&samples, &Device::Cpu)?;
+    let mut b = BatchTensors::new(&samples, None, &Device::Cpu)?;
     b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &Device::Cpu)?;
     let vol = ball(s_ref)?;
     let cascade_rays = rays(&b.input.k_crop, crop)?;

@@ -158,6 +158,21 @@ pub struct LossConfig {
     pub kind: LossKind,
     /// Weight λ_GD of the grid-distance term (GM only).
     pub lambda_gd: f64,
+    /// Whether a symmetric object's loss is taken against the nearest of its symmetric GT poses.
+    pub symmetric: SymmetricLoss,
+    /// Rotations per turn at which a continuous symmetry is sampled for the loss (360: 1°, as the
+    /// evaluation samples it).
+    pub continuous_steps: usize,
+}
+
+/// How the loss treats the symmetries listed in `models_info.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SymmetricLoss {
+    /// The minimum over the object's symmetric GT poses (the identity and every listed symmetry).
+    Auto,
+    /// Against the annotated GT pose only (the paper).
+    Off,
 }
 
 /// Which pose loss is minimised.
@@ -269,7 +284,12 @@ impl Default for ModelConfig {
 
 impl Default for LossConfig {
     fn default() -> Self {
-        LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }
+        LossConfig {
+            kind: LossKind::Gm,
+            lambda_gd: 1.0,
+            symmetric: SymmetricLoss::Auto,
+            continuous_steps: crate::metrics::CONTINUOUS_STEPS,
+        }
     }
 }
 
@@ -430,6 +450,9 @@ impl TrainConfig {
         }
         if !(self.loss.lambda_gd >= 0.0 && self.loss.lambda_gd.is_finite()) {
             return bad("loss.lambda_gd", format!("{} must be ≥ 0", self.loss.lambda_gd));
+        }
+        if self.loss.continuous_steps == 0 {
+            return bad("loss.continuous_steps", "must be at least 1 (360 samples a turn at 1°)".into());
         }
         let o = &self.optim;
         if !(o.lr > 0.0 && o.lr.is_finite()) {

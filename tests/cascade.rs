@@ -76,7 +76,7 @@ fn batch_at_initial_pose() -> BatchTensors {
         rays: None,
     };
     let r = Tensor::eye(3, DType::F32, &dev).unwrap().unsqueeze(0).unwrap().repeat((b, 1, 1)).unwrap();
-    BatchTensors { input, target: PoseTarget { r, t: t_gt } }
+    BatchTensors { input, target: PoseTarget { r, t: t_gt, symmetric: None } }
 }
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
@@ -105,9 +105,15 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
     assert_eq!(out.renders[0].dims(), &[2, 3, SIZE, SIZE]);
     let hit: f32 = out.renders[0].sum_all().unwrap().to_scalar().unwrap();
     assert!(hit > 0.0, "the ball is visible at the initial pose");
-    let loss =
-        cascade_loss(&out, &b.input, &b.target, &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }, 8, None)
-            .unwrap();
+    let loss = cascade_loss(
+        &out,
+        &b.input,
+        &b.target,
+        &LossConfig { kind: LossKind::Gm, ..LossConfig::default() },
+        8,
+        None,
+    )
+    .unwrap();
     assert!(loss.value().unwrap() < 1e-4, "GM + GD at the GT pose: {}", loss.value().unwrap());
     assert_eq!(loss.stages.len(), 2);
     let points = Tensor::from_vec(vec![0.5f32, 0.0, 0.0, 0.0, -0.5, 0.3], (1, 2, 3), &Device::Cpu).unwrap();
@@ -115,7 +121,7 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
         &out,
         &b.input,
         &b.target,
-        &LossConfig { kind: LossKind::Pm, lambda_gd: 1.0 },
+        &LossConfig { kind: LossKind::Pm, ..LossConfig::default() },
         8,
         Some(&points),
     )

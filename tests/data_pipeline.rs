@@ -215,7 +215,7 @@ fn samples_have_the_zoom_in_crop_geometry() {
         let c = s.k_crop.project(&s.pose.t);
         assert!(c.x > 4.0 && c.x < 28.0 && c.y > 4.0 && c.y < 28.0, "centre at {c:?}");
     }
-    let t = BatchTensors::new(&batch.samples, &candle_core::Device::Cpu).unwrap();
+    let t = BatchTensors::new(&batch.samples, None, &candle_core::Device::Cpu).unwrap();
     assert_eq!(t.input.crop.dims(), &[5, 3, 32, 32]);
     assert_eq!(t.input.k_crop.dims(), &[5, 3, 3]);
     assert_eq!(t.input.bbox.dims(), &[5, 4]);

@@ -26,6 +26,7 @@ mod pose_ops;
 mod predict;
 mod projector;
 mod render;
+mod symmetric_loss;
 mod synth;
 mod synth_gt_scores;
 mod train_policy;

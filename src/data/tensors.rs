@@ -3,7 +3,7 @@
 use crate::data::sample::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
-use crate::model::{CascadeInput, PoseTarget};
+use crate::model::{CascadeInput, LossSymmetries, PoseTarget};
 use candle_core::{Device, Tensor};
 
 /// A batch of B samples as the cascade's input and the GT poses its loss compares against (f32).
@@ -20,8 +20,9 @@ fn k_values(k: &Intrinsics) -> [f32; 9] {
 }
 
 impl BatchTensors {
-    /// Stacks `samples` (all with crops of one size) onto `device`.
-    pub fn new(samples: &[Sample], device: &Device) -> Result<Self> {
+    /// Stacks `samples` (all with crops of one size) onto `device`, with the symmetric GT poses of
+    /// `symmetries` in the target (none without).
+    pub fn new(samples: &[Sample], symmetries: Option<&LossSymmetries>, device: &Device) -> Result<Self> {
         let b = samples.len();
         let first = samples.first().ok_or_else(|| Error::argument("batch", "has no sample".to_string()))?;
         let size = ((first.crop.len() / 3) as f64).sqrt() as usize;
@@ -49,9 +50,17 @@ impl BatchTensors {
             obj_index: Tensor::from_vec(obj_index, b, device)?,
             rays: None,
         };
+        let symmetric = match symmetries {
+            Some(sym) => {
+                let rows: Vec<_> = samples.iter().map(|s| (s.obj_index, s.pose_radius_units())).collect();
+                sym.targets(&rows, device)?
+            }
+            None => None,
+        };
         let target = PoseTarget {
             r: Tensor::from_vec(r_gt, (b, 3, 3), device)?,
             t: Tensor::from_vec(t_gt, (b, 3), device)?,
+            symmetric,
         };
         Ok(BatchTensors { input, target })
     }

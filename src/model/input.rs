@@ -28,4 +28,18 @@ pub struct PoseTarget {
     pub r: Tensor,
     /// Translations divided by the object's radius, `[B, 3]`.
     pub t: Tensor,
+    /// The rows' symmetric GT poses, of which the loss takes the nearest; `None` when every row has only its
+    /// GT pose.
+    pub symmetric: Option<SymmetricPoses>,
+}
+
+/// Every row's GT pose composed with each symmetry of its object (the identity first), row after row.
+#[derive(Debug, Clone)]
+pub struct SymmetricPoses {
+    /// Rotations, `[C, 3, 3]` with C the sum of `counts`.
+    pub r: Tensor,
+    /// Translations in radius units, `[C, 3]`.
+    pub t: Tensor,
+    /// How many poses each row has.
+    pub counts: Vec<usize>,
 }

@@ -5,7 +5,7 @@ use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::bop::{Dataset, ModelSet};
 use crate::config::{LossConfig, LossKind};
 use crate::error::{Error, Result};
-use crate::ops::loss::{grid_distance, grid_matching, point_matching};
+use crate::ops::loss::{grid_distance, grid_matching, grid_matching_min, point_matching, point_matching_min};
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -63,8 +63,8 @@ pub fn model_points(
     Ok(Tensor::from_vec(data, (objects.len(), p, 3), device)?)
 }
 
-/// The loss of `out` (the forward pass of `input`) against the GT pose `target`. `points` (`[N,P,3]`, from
-/// [`model_points`]) is needed for PM only.
+/// The loss of `out` (the forward pass of `input`) against the GT pose `target`, or against the nearest of its
+/// symmetric poses where `target` has them. `points` (`[N,P,3]`, from [`model_points`]) is needed for PM only.
 pub fn cascade_loss(
     out: &CascadeOutput,
     input: &CascadeInput,
@@ -86,13 +86,21 @@ pub fn cascade_loss(
     for (r, t) in &out.stages {
         let (term, values) = match (gm_loss, &batch_points) {
             (true, _) => {
-                let gm = grid_matching(&out.rays, r, t, &target.r, &target.t, n_z)?.mean_all()?;
+                let gm = match &target.symmetric {
+                    None => grid_matching(&out.rays, r, t, &target.r, &target.t, n_z)?,
+                    Some(s) => grid_matching_min(&out.rays, r, t, &s.r, &s.t, &s.counts, n_z)?,
+                }
+                .mean_all()?;
                 let gd = grid_distance(t, &target.t)?.mean_all()?;
                 let values = StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)? };
                 ((gm + (gd * cfg.lambda_gd)?)?, values)
             }
             (false, Some(pts)) => {
-                let pm = point_matching(pts, r, t, &target.r, &target.t)?.mean_all()?;
+                let pm = match &target.symmetric {
+                    None => point_matching(pts, r, t, &target.r, &target.t)?,
+                    Some(s) => point_matching_min(pts, r, t, &s.r, &s.t, &s.counts)?,
+                }
+                .mean_all()?;
                 let values = StageLoss { gm: scalar(&pm)?, gd: 0.0 };
                 (pm, values)
             }

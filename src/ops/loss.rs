@@ -6,9 +6,10 @@ use super::check::{check_dims, check_float, check_like};
 use super::grid::{depth_steps, object_grid_slow};
 use crate::backend::Kernel;
 use crate::{Error, Result};
-use candle_core::{Tensor, D};
+use candle_core::{DType, Tensor, D};
 
 mod cpu;
+mod screen;
 
 /// Added under each square root so that a zero distance has a finite gradient: ‖v‖ ≈ √(‖v‖² + ε), which
 /// shifts a zero distance to 10⁻⁶ radius units and any other by less.
@@ -22,10 +23,7 @@ fn smooth_norm(v: &Tensor) -> Result<Tensor> {
 /// GM (paper Eq. 5): the mean over grid points of ‖G_pred − G_gt‖₂ between the object grids of the predicted
 /// pose (`r` `[B,3,3]`, `t` `[B,3]`) and the GT pose (`r_gt`, `t_gt`, detached) on the same `rays` `[B,H,W,3]`
 /// with `n_z` depth steps: `[B]`, differentiable with respect to `r` and `t` (the norm ‖t‖ that pushes the
-/// depth slab included); `rays` get no gradient.
-///
-/// On the CPU no grid is built: a fused op evaluates every point on the fly in f64 and returns the pose
-/// gradient beside the value. Elsewhere it runs [`grid_matching_slow`].
+/// depth slab included); `rays` get no gradient. It is [`grid_matching_min`] with one GT pose per sample.
 pub fn grid_matching(
     rays: &Tensor,
     r: &Tensor,
@@ -34,10 +32,30 @@ pub fn grid_matching(
     t_gt: &Tensor,
     n_z: usize,
 ) -> Result<Tensor> {
-    check_grid_matching(rays, r, t, r_gt, t_gt, n_z)?;
+    grid_matching_min(rays, r, t, r_gt, t_gt, &one_each(rays), n_z)
+}
+
+/// GM against the nearest of each sample's GT candidates: sample i has `counts[i]` of them, row after row in
+/// `r_gt` `[C,3,3]` and `t_gt` `[C,3]` (C = Σ counts; a symmetric object's equivalent GT poses). Returns the
+/// smallest GM of each sample, `[B]`; the gradient flows through the candidate that gives it. A sample with
+/// one candidate gets exactly the value and gradient of [`grid_matching`].
+///
+/// On the CPU no grid is built: a fused op evaluates every point on the fly in f64 and returns the pose
+/// gradient beside the value; it screens a sample's candidates on a coarse grid first and sums exactly only
+/// those that can be nearest. Elsewhere it runs [`grid_matching_min_slow`].
+pub fn grid_matching_min(
+    rays: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    r_gt: &Tensor,
+    t_gt: &Tensor,
+    counts: &[usize],
+    n_z: usize,
+) -> Result<Tensor> {
+    check_grid_matching(rays, r, t, r_gt, t_gt, counts, n_z)?;
     match Kernel::select(&[rays, r, t, r_gt, t_gt]) {
-        Kernel::Cpu => cpu::grid_matching(rays, r, t, r_gt, t_gt, n_z),
-        Kernel::Slow => grid_matching_slow(rays, r, t, r_gt, t_gt, n_z),
+        Kernel::Cpu => cpu::grid_matching(rays, r, t, r_gt, t_gt, counts, n_z),
+        Kernel::Slow => grid_matching_min_slow(rays, r, t, r_gt, t_gt, counts, n_z),
     }
 }
 
@@ -51,20 +69,90 @@ pub fn grid_matching_slow(
     t_gt: &Tensor,
     n_z: usize,
 ) -> Result<Tensor> {
-    check_grid_matching(rays, r, t, r_gt, t_gt, n_z)?;
+    grid_matching_min_slow(rays, r, t, r_gt, t_gt, &one_each(rays), n_z)
+}
+
+/// [`grid_matching_min`] from plain candle ops on any device: the GM of every candidate without gradient (B
+/// candidates at a time, so no more memory than one GM of the batch), each sample's smallest, and the GM of
+/// that candidate with gradient.
+pub fn grid_matching_min_slow(
+    rays: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    r_gt: &Tensor,
+    t_gt: &Tensor,
+    counts: &[usize],
+    n_z: usize,
+) -> Result<Tensor> {
+    check_grid_matching(rays, r, t, r_gt, t_gt, counts, n_z)?;
     let rays = rays.detach();
-    let gt = object_grid_slow(&rays, &r_gt.detach(), &t_gt.detach(), n_z)?;
-    let pred = object_grid_slow(&rays, r, t, n_z)?;
+    let (r_near, t_near) = nearest(counts, r_gt, t_gt, |rows, r_c, t_c| {
+        let pick = |x: &Tensor| x.detach().index_select(rows, 0);
+        grids_distance(&pick(&rays)?, &pick(r)?, &pick(t)?, r_c, t_c, n_z)
+    })?;
+    grids_distance(&rays, r, t, &r_near, &t_near, n_z)
+}
+
+/// The mean point distance between the object grids of (`r`, `t`) and of the detached (`r_gt`, `t_gt`).
+fn grids_distance(
+    rays: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    r_gt: &Tensor,
+    t_gt: &Tensor,
+    n_z: usize,
+) -> Result<Tensor> {
+    let gt = object_grid_slow(rays, &r_gt.detach(), &t_gt.detach(), n_z)?;
+    let pred = object_grid_slow(rays, r, t, n_z)?;
     Ok(smooth_norm(&(pred - gt)?)?.flatten_from(1)?.mean(1)?)
 }
 
-/// Checks the arguments of [`grid_matching`].
+/// One GT candidate for each of the batch of `rays`.
+fn one_each(rays: &Tensor) -> Vec<usize> {
+    vec![1; rays.dims().first().copied().unwrap_or(0)]
+}
+
+/// Each sample's nearest GT candidate as `[B,3,3]` and `[B,3]`: the candidates themselves when every sample
+/// has one, else the one with the smallest `loss`, first on ties. `loss(rows, r_c, t_c)` gives the loss of the
+/// candidates `r_c`, `t_c` against the predictions of the samples `rows` (u32), without gradient; it is
+/// called on at most B candidates at a time.
+fn nearest(
+    counts: &[usize],
+    r_gt: &Tensor,
+    t_gt: &Tensor,
+    loss: impl Fn(&Tensor, &Tensor, &Tensor) -> Result<Tensor>,
+) -> Result<(Tensor, Tensor)> {
+    if counts.iter().all(|&k| k == 1) {
+        return Ok((r_gt.clone(), t_gt.clone()));
+    }
+    let owners: Vec<u32> =
+        counts.iter().enumerate().flat_map(|(i, &k)| std::iter::repeat_n(i as u32, k)).collect();
+    let mut losses = Vec::with_capacity(owners.len());
+    for (n, rows) in owners.chunks(counts.len()).enumerate() {
+        let (start, len) = (n * counts.len(), rows.len());
+        let rows = Tensor::new(rows, r_gt.device())?;
+        let value = loss(&rows, &r_gt.narrow(0, start, len)?, &t_gt.narrow(0, start, len)?)?;
+        losses.extend(value.to_dtype(DType::F64)?.to_vec1::<f64>()?);
+    }
+    let mut chosen = Vec::with_capacity(counts.len());
+    let mut start = 0;
+    for &k in counts {
+        let best = (start..start + k).fold(start, |best, c| if losses[c] < losses[best] { c } else { best });
+        chosen.push(best as u32);
+        start += k;
+    }
+    let chosen = Tensor::new(chosen, r_gt.device())?;
+    Ok((r_gt.index_select(&chosen, 0)?, t_gt.index_select(&chosen, 0)?))
+}
+
+/// Checks the arguments of [`grid_matching_min`].
 fn check_grid_matching(
     rays: &Tensor,
     r: &Tensor,
     t: &Tensor,
     r_gt: &Tensor,
     t_gt: &Tensor,
+    counts: &[usize],
     n_z: usize,
 ) -> Result<()> {
     const WHAT: &str = "loss::grid_matching";
@@ -72,9 +160,15 @@ fn check_grid_matching(
     let b = dims[0];
     let pose_shape = "[B,3,3] with the batch of rays";
     check_dims(r, &format!("{WHAT}: r"), pose_shape, &[Some(b), Some(3), Some(3)])?;
-    check_dims(r_gt, &format!("{WHAT}: r_gt"), pose_shape, &[Some(b), Some(3), Some(3)])?;
     check_dims(t, &format!("{WHAT}: t"), "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
-    check_dims(t_gt, &format!("{WHAT}: t_gt"), "[B,3] with the batch of rays", &[Some(b), Some(3)])?;
+    let c = check_candidates(counts, b, WHAT)?;
+    let (gt_r, gt_t) = if c == b {
+        (pose_shape.to_string(), "[B,3] with the batch of rays".to_string())
+    } else {
+        (format!("[{c},3,3], the sum of the counts"), format!("[{c},3], the sum of the counts"))
+    };
+    check_dims(r_gt, &format!("{WHAT}: r_gt"), &gt_r, &[Some(c), Some(3), Some(3)])?;
+    check_dims(t_gt, &format!("{WHAT}: t_gt"), &gt_t, &[Some(c), Some(3)])?;
     check_float(rays, &format!("{WHAT}: rays"))?;
     check_like(rays, WHAT, &[(r, "r"), (t, "t"), (r_gt, "r_gt"), (t_gt, "t_gt")])?;
     if dims[1] * dims[2] == 0 {
@@ -82,6 +176,17 @@ fn check_grid_matching(
     }
     depth_steps(n_z, rays.dtype(), rays.device())?;
     Ok(())
+}
+
+/// Checks that there are `b` candidate counts, each at least 1; returns their sum.
+fn check_candidates(counts: &[usize], b: usize, what: &str) -> Result<usize> {
+    if counts.len() != b || counts.contains(&0) {
+        return Err(Error::argument(
+            format!("{what}: counts"),
+            format!("expected one count ≥ 1 for each of the {b} samples, got {counts:?}"),
+        ));
+    }
+    Ok(counts.iter().sum())
 }
 
 /// GD: |‖t‖ − ‖t̄‖| per sample (paper Eq. 6) for translations `t`, `t_gt` `[B,3]`. `t_gt` is detached.
@@ -131,4 +236,33 @@ pub fn point_matching(
     let pred = transform(r, t)?;
     let gt = transform(&r_gt.detach(), &t_gt.detach())?;
     Ok(smooth_norm(&(pred - gt)?)?.mean(1)?)
+}
+
+/// PM against the nearest of each sample's GT candidates (`counts`, `r_gt` `[C,3,3]` and `t_gt` `[C,3]` as in
+/// [`grid_matching_min`]): the smallest PM of each sample, `[B]`, with the gradient through the candidate that
+/// gives it.
+pub fn point_matching_min(
+    points: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    r_gt: &Tensor,
+    t_gt: &Tensor,
+    counts: &[usize],
+) -> Result<Tensor> {
+    let dims = check_dims(r, "loss::point_matching: r", "[B,3,3]", &[None, Some(3), Some(3)])?;
+    check_dims(t, "loss::point_matching: t", "[B,3]", &[Some(dims[0]), Some(3)])?;
+    let c = check_candidates(counts, dims[0], "loss::point_matching")?;
+    check_dims(
+        r_gt,
+        "loss::point_matching: r_gt",
+        "[C,3,3], the sum of the counts",
+        &[Some(c), Some(3), Some(3)],
+    )?;
+    check_dims(t_gt, "loss::point_matching: t_gt", "[C,3], the sum of the counts", &[Some(c), Some(3)])?;
+    let (r_near, t_near) = nearest(counts, r_gt, t_gt, |rows, r_c, t_c| {
+        let pick = |x: &Tensor| x.detach().index_select(rows, 0);
+        let points = if points.rank() == 3 { pick(points)? } else { points.clone() };
+        point_matching(&points, &pick(r)?, &pick(t)?, r_c, t_c)
+    })?;
+    point_matching(points, r, t, &r_near, &t_near)
 }

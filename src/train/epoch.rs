@@ -117,7 +117,7 @@ pub(super) fn run_epoch(
         }
         let Some(batch) = loader.next_batch() else { break };
         let batch = batch?;
-        let bt = BatchTensors::new(&batch.samples, &s.device)?;
+        let bt = BatchTensors::new(&batch.samples, Some(&s.symmetries), &s.device)?;
         let out = s.cascade.forward(&bt.input, true)?;
         let loss =
             cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;

@@ -8,7 +8,7 @@ use crate::data::{plan_epoch, TrainingSet};
 use crate::error::{Error, Result};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
-use crate::model::{resnet_config, stage_prefix, Cascade, Renderer};
+use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::pretrained::load_torchvision;
 use crate::run::checkpoint::{Progress, RunningMetrics, Slot};
@@ -37,6 +37,7 @@ pub(super) struct Session<'a> {
     pub data_config: Arc<DataConfig>,
     pub cascade: Cascade,
     pub points: Option<Tensor>,
+    pub symmetries: LossSymmetries,
     pub adam: Adam,
     pub schedule: StepSchedule,
     pub validator: Option<Validator>,
@@ -67,6 +68,7 @@ impl<'a> Session<'a> {
             LossKind::Pm => Some(model_points(set.dataset(), set.objects(), 1000, &device)?),
             LossKind::Gm => None,
         };
+        let symmetries = LossSymmetries::new(set.dataset(), set.objects(), &config.loss)?;
         let o = &config.optim;
         let adam = Adam::new(
             trainable(&varmap)?,
@@ -81,6 +83,7 @@ impl<'a> Session<'a> {
             set,
             cascade,
             points,
+            symmetries,
             adam,
             schedule: StepSchedule::from_config(o),
             validator,

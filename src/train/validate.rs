@@ -117,7 +117,7 @@ impl Validator {
         );
         for batch in loader {
             let batch = batch?;
-            let bt = BatchTensors::new(&batch.samples, device)?;
+            let bt = BatchTensors::new(&batch.samples, None, device)?;
             let out = cascade.forward(&bt.input, false)?;
             let columns =
                 std::iter::once((&mut initial, &out.initial)).chain(stages.iter_mut().zip(&out.stages));

@@ -9,8 +9,12 @@
 //!
 //! where U = Σ u_n, N₁ = Σ d·u_nᵀ and N₂ = Σ s_n·d·u_nᵀ. The forward pass accumulates these sums (in f64, per
 //! batch element, parallel over rows) and returns them beside the value, so the backward is a scaling.
+//!
+//! A sample with several GT candidates is screened first (`screen`): the exact sums are accumulated, in the
+//! same pass over the rows, for every candidate the screen keeps, and the smallest exact GM wins (first on
+//! ties). A sample with one candidate is summed exactly as if it were alone.
 
-use super::DISTANCE_EPS;
+use super::{screen, DISTANCE_EPS};
 use crate::backend::{contiguous as slice, float_dispatch};
 use crate::ops::packed_pose::{pack, steps, PackedPose, POSE};
 use crate::Result;
@@ -20,23 +24,27 @@ use rayon::prelude::*;
 /// Numbers per sample in the op's result: GM, then ∂GM/∂R (9) and ∂GM/∂t (3).
 const PACKED: usize = 1 + POSE;
 
-/// GM of checked inputs: `[B]`, tracked with respect to `r` and `t`.
+/// GM to the nearest GT candidate of checked inputs: `[B]`, tracked with respect to `r` and `t`.
 pub(super) fn grid_matching(
     rays: &Tensor,
     r: &Tensor,
     t: &Tensor,
     r_gt: &Tensor,
     t_gt: &Tensor,
+    counts: &[usize],
     n_z: usize,
 ) -> Result<Tensor> {
     let pose_gt = pack(&r_gt.detach(), &t_gt.detach())?;
-    let packed = pack(r, t)?.apply_op3(&pose_gt, &rays.detach().contiguous()?, PoseGridMatching { n_z })?;
+    let op = PoseGridMatching { n_z, counts: counts.to_vec() };
+    let packed = pack(r, t)?.apply_op3(&pose_gt, &rays.detach().contiguous()?, op)?;
     Ok(packed.narrow(1, 0, 1)?.squeeze(1)?)
 }
 
-/// The fused op over (pose `[B,12]`, GT pose `[B,12]`, rays `[B,H,W,3]`) → `[B,13]` (GM and its gradient).
+/// The fused op over (pose `[B,12]`, GT candidates `[C,12]`, rays `[B,H,W,3]`) → `[B,13]` (GM and its
+/// gradient); sample i has `counts[i]` candidates, in order.
 struct PoseGridMatching {
     n_z: usize,
+    counts: Vec<usize>,
 }
 
 /// Sums over some rays of one sample: Σ‖e‖, U = Σu, N₁ = Σ d·uᵀ, N₂ = Σ s·d·uᵀ (row-major 3×3).
@@ -99,22 +107,53 @@ impl PoseGridMatching {
 
     fn forward<T: WithDType>(&self, pose: &[T], pose_gt: &[T], rays: &[T], dims: &[usize]) -> Vec<T> {
         let (h, w) = (dims[1], dims[2]);
-        let terms: Vec<(PackedPose, PackedPose)> =
-            PackedPose::all(pose).into_iter().zip(PackedPose::all(pose_gt)).collect();
+        let preds = PackedPose::all(pose);
+        let cands = PackedPose::all(pose_gt);
         let steps = steps(self.n_z);
-        let rows: Vec<Sums> = rays
+        let mut first = 0;
+        let mut offsets = Vec::with_capacity(self.counts.len());
+        for &k in &self.counts {
+            offsets.push(first);
+            first += k;
+        }
+        // The candidates each sample sums exactly: its only one, or those the screen keeps.
+        let kept: Vec<Vec<usize>> = (0..self.counts.len())
+            .into_par_iter()
+            .map(|i| {
+                let own = &cands[offsets[i]..offsets[i] + self.counts[i]];
+                let kept = match own.len() {
+                    1 => vec![0],
+                    _ => screen::candidates(
+                        &rays[i * h * w * 3..(i + 1) * h * w * 3],
+                        (h, w),
+                        &steps,
+                        &preds[i],
+                        own,
+                    ),
+                };
+                kept.into_iter().map(|k| offsets[i] + k).collect()
+            })
+            .collect();
+        let rows: Vec<Vec<Sums>> = rays
             .par_chunks(w * 3)
             .enumerate()
             .map(|(row, d)| {
-                let (pred, gt) = &terms[row / h];
-                Self::row_sums(d, pred, gt, &steps)
+                let i = row / h;
+                kept[i].iter().map(|&k| Self::row_sums(d, &preds[i], &cands[k], &steps)).collect()
             })
             .collect();
         let points = (h * w * self.n_z) as f64;
         let mut out = Vec::with_capacity(dims[0] * PACKED);
-        for (i, (pred, _)) in terms.iter().enumerate() {
-            let mut s = Sums::default();
-            rows[i * h..(i + 1) * h].iter().for_each(|r| s.add(r));
+        for (i, pred) in preds.iter().enumerate() {
+            let mut nearest: Option<Sums> = None;
+            for j in 0..kept[i].len() {
+                let mut s = Sums::default();
+                rows[i * h..(i + 1) * h].iter().for_each(|r| s.add(&r[j]));
+                if nearest.is_none_or(|n| s.distance < n.distance) {
+                    nearest = Some(s);
+                }
+            }
+            let s = nearest.unwrap_or_default();
             out.push(s.distance / points);
             // ∂GM/∂R[k][a] = (‖t‖·N₁ + N₂ − t·Uᵀ)[k][a] / P.
             for k in 0..3 {
@@ -149,7 +188,7 @@ impl CustomOp3 for PoseGridMatching {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l3.shape().dims().to_vec();
         let out = float_dispatch!(s1, "grid matching", |T| {
-            let (pose, pose_gt) = (slice(s1, l1, "pose")?, slice(s2, l2, "GT pose")?);
+            let (pose, pose_gt) = (slice(s1, l1, "pose")?, slice(s2, l2, "GT candidates")?);
             self.forward::<T>(pose, pose_gt, slice(s3, l3, "rays")?, &dims)
         });
         Ok((out, Shape::from((dims[0], PACKED))))
