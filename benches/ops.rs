@@ -1,6 +1,8 @@
 //! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
 //! on the CPU, f32. Prints median/min wall time and peak heap per measurement and, measured in the same run,
-//! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run).
+//! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run), and the
+//! cost of the symmetric GM loss with K = 2, 4, 36 GT candidates per sample against K = 1, with the
+//! prediction near a candidate or anywhere, and against K separate one-candidate passes.
 //! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms.
 //!
 //! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
@@ -12,7 +14,7 @@ static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor, Var};
 use dprost::ops::grid::{object_grid, object_grid_slow, rays};
-use dprost::ops::loss::{grid_matching, grid_matching_slow};
+use dprost::ops::loss::{grid_matching, grid_matching_min, grid_matching_slow};
 use dprost::ops::projector::{project, project_slow, VolumeStack, DEFAULT_TAU};
 
 const SIZE: usize = 128;
@@ -70,6 +72,94 @@ fn poses(b: usize, device: &Device) -> dprost::Result<(Tensor, Tensor, Tensor)> 
     ))
 }
 
+/// Rotations about the model's z axis by `angle` (radians), `[n,3,3]` f32: the turns of a continuous
+/// symmetry.
+fn turns(angles: &[f32], device: &Device) -> dprost::Result<Tensor> {
+    let m: Vec<f32> = angles
+        .iter()
+        .flat_map(|a| {
+            let (s, c) = a.sin_cos();
+            [c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]
+        })
+        .collect();
+    Ok(Tensor::from_vec(m, (angles.len(), 3, 3), device)?)
+}
+
+/// The GM loss (fwd + bwd) of an object with a K-fold symmetry about its z axis, for K = 1, 2, 4, 36: the
+/// fused op in one pass against K = 1, and against K one-candidate passes and a minimum. The GT is the
+/// prediction turned by a third of a step about z and tilted by 10° ("near": the nearest candidate is 10°
+/// off, as once training has converged) or rotated at random ("anywhere", as at the start of training).
+fn symmetric_gm(d: &Tensor, r: &Tensor, t: &Tensor, b: usize) -> dprost::Result<()> {
+    let device = d.device();
+    let (r_var, t_var) = (Var::from_tensor(r)?, Var::from_tensor(t)?);
+    let t_gt = (t + 0.05)?;
+    let tilt = {
+        let a = 10f32.to_radians();
+        let (s, c) = a.sin_cos();
+        Tensor::from_vec(vec![1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c], (1, 3, 3), device)?.repeat((b, 1, 1))?
+    };
+    let random: Vec<f32> = (0..b)
+        .flat_map(|i| {
+            let (a, e) = (1.7 * i as f32 + 0.4, 0.9 * i as f32 - 1.1);
+            let (sa, ca) = a.sin_cos();
+            let (se, ce) = e.sin_cos();
+            [ca, -sa * ce, sa * se, sa, ca * ce, -ca * se, 0.0, se, ce]
+        })
+        .collect();
+    let random = Tensor::from_vec(random, (b, 3, 3), device)?;
+    for (scenario, base) in [("near", r.matmul(&tilt)?), ("anywhere", random)] {
+        let mut one = None;
+        for k in [1usize, 2, 4, 36] {
+            let step = std::f32::consts::TAU / k as f32;
+            let angles: Vec<f32> = (0..k).map(|j| j as f32 * step + step / 3.0).collect();
+            // Row after row: sample i's GT rotation composed with each turn.
+            let r_gt = base.unsqueeze(1)?.broadcast_mul(&Tensor::ones((1, k, 1, 1), DType::F32, device)?)?;
+            let r_gt = r_gt.reshape((b * k, 3, 3))?.matmul(&turns(&angles, device)?.repeat((b, 1, 1))?)?;
+            let t_gt = t_gt.unsqueeze(1)?.repeat((1, k, 1))?.reshape((b * k, 3))?;
+            let counts = vec![k; b];
+            let fused = common::measure(&format!("symmetric GM fwd + bwd, K = {k}, {scenario}"), 5, || {
+                let loss =
+                    grid_matching_min(d, r_var.as_tensor(), t_var.as_tensor(), &r_gt, &t_gt, &counts, N_Z)
+                        .expect("gm");
+                loss.mean_all().expect("mean").backward().expect("backward");
+            });
+            let base_ms = *one.get_or_insert(fused.median_ms);
+            println!("  K = {k}, {scenario}: {:.2}× the time of K = 1", fused.median_ms / base_ms);
+            if k == 36 {
+                let passes =
+                    common::measure(&format!("  the same as {k} one-candidate passes + min"), 2, || {
+                        let each: Vec<Tensor> = (0..k)
+                            .map(|j| {
+                                let pick = Tensor::from_vec(
+                                    (0..b as u32).map(|i| i * k as u32 + j as u32).collect::<Vec<_>>(),
+                                    b,
+                                    device,
+                                )
+                                .expect("idx");
+                                grid_matching(
+                                    d,
+                                    r_var.as_tensor(),
+                                    t_var.as_tensor(),
+                                    &r_gt.index_select(&pick, 0).expect("r"),
+                                    &t_gt.index_select(&pick, 0).expect("t"),
+                                    N_Z,
+                                )
+                                .expect("gm")
+                            })
+                            .collect();
+                        let min = Tensor::stack(&each, 0).and_then(|x| x.min(0)).expect("min");
+                        min.mean_all().expect("mean").backward().expect("backward");
+                    });
+                println!(
+                    "  one screened pass vs {k} passes: {:.1}× faster",
+                    passes.median_ms / fused.median_ms
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 fn main() -> dprost::Result<()> {
     let device = Device::Cpu;
     let b: usize = std::env::var("DPROST_BENCH_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(14);
@@ -112,6 +202,7 @@ fn main() -> dprost::Result<()> {
     let gm_fused =
         common::measure("GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
     println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
+    symmetric_gm(&d, &r, &t, b)?;
 
     let render = project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
     let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;

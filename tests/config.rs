@@ -3,7 +3,9 @@
 
 use crate::support;
 use dprost::bop::GtBox;
-use dprost::config::{apply_override, Backbone, DeviceSpec, LossKind, Projector, TrainConfig};
+use dprost::config::{
+    apply_override, Backbone, DeviceSpec, LossConfig, LossKind, Projector, SymmetricLoss, TrainConfig,
+};
 use dprost::nn::resnet::Stem;
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -45,6 +47,8 @@ fn defaults_are_the_papers() {
     assert!(!c.model.detach_pose_between_stages);
     assert_eq!(c.loss.kind, LossKind::Gm);
     assert_eq!(c.loss.lambda_gd, 1.0);
+    assert_eq!(c.loss.symmetric, SymmetricLoss::Auto);
+    assert_eq!(c.loss.continuous_steps, 360, "1°, as the evaluation samples continuous symmetries");
     c.validate().expect("defaults are valid");
 }
 
@@ -96,6 +100,8 @@ fn set_overrides_parse_json_and_fall_back_to_strings() {
         "model.pretrained=/abs/weights.safetensors",
         "model.detach_pose_between_stages=true",
         "loss.kind=\"pm\"",
+        "loss.symmetric=off",
+        "loss.continuous_steps=36",
         "run.device=cuda:1",
     ]
     .map(String::from);
@@ -107,6 +113,7 @@ fn set_overrides_parse_json_and_fall_back_to_strings() {
     assert_eq!(c.model.pretrained, Some(PathBuf::from("/abs/weights.safetensors")));
     assert!(c.model.detach_pose_between_stages);
     assert_eq!(c.loss.kind, LossKind::Pm);
+    assert_eq!((c.loss.symmetric, c.loss.continuous_steps), (SymmetricLoss::Off, 36));
     assert_eq!(c.device().unwrap(), DeviceSpec::Cuda(1));
 }
 
@@ -140,6 +147,8 @@ fn bad_values_are_rejected_naming_the_key() {
         ("validation.fraction=1.0", "validation.fraction"),
         ("run.device=tpu", "run.device"),
         ("data.augment.brightness=1.5", "data.augment.brightness"),
+        ("loss.continuous_steps=0", "loss.continuous_steps"),
+        ("loss.symmetric=maybe", "loss.symmetric"),
     ] {
         let msg = err_text(TrainConfig::load(&path, &[set.to_string()]));
         assert!(msg.contains(key), "{set}: {msg}");
@@ -156,12 +165,23 @@ fn result_hash_ignores_threads_and_device_only() {
     assert_eq!(a.result_hash(), b.result_hash());
     b.run.seed = 1;
     assert_ne!(a.result_hash(), b.result_hash());
+    let mut c = a.clone();
+    c.loss.symmetric = SymmetricLoss::Off;
+    assert_ne!(a.result_hash(), c.result_hash());
+}
+
+#[test]
+fn loss_keys_serialise_as_before_with_the_symmetry_keys_beside_them() {
+    let v = serde_json::to_value(LossConfig::default()).unwrap();
+    assert_eq!(v, json!({"kind": "gm", "lambda_gd": 1.0, "symmetric": "auto", "continuous_steps": 360}));
+    let old: LossConfig = serde_json::from_value(json!({"kind": "pm", "lambda_gd": 2.0})).unwrap();
+    assert_eq!((old.symmetric, old.continuous_steps), (SymmetricLoss::Auto, 360), "older configs read");
 }
 
 #[test]
 fn shipped_configs_load() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
-    for name in ["lm.json", "lmo.json", "ycbv.json", "demo.json"] {
+    for name in ["lm.json", "lmo.json", "ycbv.json", "demo.json", "demo_no_symmetry.json"] {
         let c = TrainConfig::load(&root.join(name), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
         if name == "ycbv.json" {
             assert_eq!((c.optim.epochs, c.optim.lr_drops.clone()), (300, vec![200]));
@@ -171,4 +191,12 @@ fn shipped_configs_load() {
             assert_eq!(c.data.objects, vec![1, 5, 6, 8, 9, 10, 11, 12]);
         }
     }
+    // The comparison config is the demo's with the symmetric loss off, in its own run folder.
+    let demo = TrainConfig::load(&root.join("demo.json"), &[]).unwrap();
+    let mut off = TrainConfig::load(&root.join("demo_no_symmetry.json"), &[]).unwrap();
+    assert_eq!((demo.loss.symmetric, off.loss.symmetric), (SymmetricLoss::Auto, SymmetricLoss::Off));
+    assert_ne!(demo.run.dir, off.run.dir);
+    off.loss.symmetric = SymmetricLoss::Auto;
+    off.run.dir = demo.run.dir.clone();
+    assert_eq!(demo, off);
 }

@@ -203,7 +203,7 @@ fn asymmetric_rows_are_bit_identical_to_the_one_pose_loss() {
             let alone = gm(&single(&d), &single(&r), &single(&t), &r_one, &t_one, &[1], n_z).unwrap();
             assert_eq!(values(&mixed)[0].to_bits(), values(&alone)[0].to_bits(), "{dtype:?}");
             let grad_mixed = support::autograd(
-                &|x| Ok(gm(&d, x, &t, &r_gt, &t_gt, &counts, n_z).map_err(wrap)?.narrow(0, 0, 1)?),
+                &|x| gm(&d, x, &t, &r_gt, &t_gt, &counts, n_z).map_err(wrap)?.narrow(0, 0, 1),
                 &r,
             );
             let grad_alone = support::autograd(
