@@ -1,12 +1,15 @@
 //! Validation on the held-out part of the training data: ADD(-S)@0.1d, Proj2D@5px and the mean rotation
-//! and translation errors of the initial pose and of each stage (the metrics of `dprost::metrics`).
+//! and translation errors (symmetry-aware for symmetric objects, as the evaluation's) of the initial pose and
+//! of each stage (the metrics of `dprost::metrics`).
 
-use crate::bop::ModelSet;
+use crate::bop::{ModelInfo, ModelSet};
 use crate::config::TrainConfig;
 use crate::data::{plan_validation, BatchPlan, BatchTensors, Loader, Sample, TrainingSet};
 use crate::error::Result;
 use crate::geometry::Pose;
-use crate::metrics::{pose_errors, ModelPoints};
+use crate::metrics::{
+    pose_errors, symmetric_re_te, symmetry_transforms, ModelPoints, PoseErrors, CONTINUOUS_STEPS,
+};
 use crate::model::Cascade;
 use crate::run::run_dir::StageScore;
 use candle_core::{Device, Tensor};
@@ -18,6 +21,34 @@ struct ObjectEval {
     points: ModelPoints,
     diameter: f64,
     symmetric: bool,
+    /// The object's symmetry transformations (mm), empty without symmetries.
+    transforms: Vec<Pose>,
+}
+
+impl ObjectEval {
+    /// The evaluation data of an object with vertices `vertices` (mm) and model info `info`.
+    fn new(vertices: &[[f32; 3]], info: &ModelInfo, name: &str) -> Result<Self> {
+        Ok(ObjectEval {
+            points: ModelPoints::new(vertices, name)?,
+            diameter: info.diameter,
+            symmetric: info.is_symmetric(),
+            transforms: if info.is_symmetric() {
+                symmetry_transforms(info, CONTINUOUS_STEPS)
+            } else {
+                Vec::new()
+            },
+        })
+    }
+
+    /// RE (°) and TE (mm) of `est` against `gt` (`e` their plain errors): against the symmetric equivalent
+    /// of `gt` nearest in rotation for a symmetric object.
+    fn re_te(&self, e: &PoseErrors, est: &Pose, gt: &Pose) -> (f64, f64) {
+        if self.transforms.is_empty() {
+            (e.re, e.te)
+        } else {
+            symmetric_re_te(est, gt, &self.transforms)
+        }
+    }
 }
 
 /// The validation part, its fixed batch plans and the objects' evaluation data.
@@ -42,8 +73,9 @@ impl Tally {
         let add = if obj.symmetric { e.adi } else { e.add };
         self.add_ok += usize::from(add < 0.1 * obj.diameter);
         self.proj_ok += usize::from(e.proj < 5.0);
-        self.re += e.re;
-        self.te += e.te;
+        let (re, te) = obj.re_te(&e, est, &sample.pose);
+        self.re += re;
+        self.te += te;
         self.n += 1;
     }
 
@@ -74,18 +106,14 @@ pub fn poses_mm(r: &Tensor, t: &Tensor, samples: &[Sample]) -> Result<Vec<Pose>>
 
 impl Validator {
     /// Plans the validation batches of `set` and prepares each object's vertices (`models/`), diameter and
-    /// symmetry flag (symmetric = listed symmetries in models_info.json: ADD-S, else ADD).
+    /// symmetry flag (symmetric = listed symmetries in models_info.json: ADD-S and symmetric RE/TE, else ADD).
     pub fn new(set: &TrainingSet, config: &TrainConfig) -> Result<Self> {
         let plans = plan_validation(set, config.validation.batch_size, config.run.seed);
         let mut objects = Vec::with_capacity(set.objects().len());
         for &obj in set.objects() {
             let info = set.dataset().model_info(obj)?;
             let mesh = set.dataset().model(obj, ModelSet::Models)?;
-            objects.push(ObjectEval {
-                points: ModelPoints::new(&mesh.vertices, &format!("object {obj}"))?,
-                diameter: info.diameter,
-                symmetric: info.is_symmetric(),
-            });
+            objects.push(ObjectEval::new(&mesh.vertices, info, &format!("object {obj}"))?);
         }
         Ok(Validator { plans, objects })
     }
@@ -128,5 +156,36 @@ impl Validator {
             }
         }
         Ok((initial.score(), stages.iter().map(Tally::score).collect()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Intrinsics;
+
+    /// A 2 mm cube's model info with the symmetries `discrete`.
+    fn info(discrete: Vec<[f64; 16]>) -> ModelInfo {
+        let box_info = serde_json::json!({
+            "diameter": 2.0, "min_x": -1.0, "min_y": -1.0, "min_z": -1.0, "size_x": 2.0, "size_y": 2.0,
+            "size_z": 2.0, "symmetries_discrete": discrete,
+        });
+        serde_json::from_value(box_info).unwrap()
+    }
+
+    #[test]
+    fn a_symmetric_object_at_a_symmetric_pose_has_zero_re_and_te() {
+        // A box flipped 180° about its x axis: RE 180° against the annotated pose, 0 against its flip.
+        let flip = [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let vertices = [[1.0, 0.5, 0.2], [-1.0, -0.5, -0.2], [1.0, -0.5, 0.2], [-1.0, 0.5, -0.2]];
+        let gt = Pose { r: Matrix3::identity(), t: Vector3::new(0.0, 0.0, 500.0) };
+        let est = Pose { r: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)), t: gt.t };
+        let k = Intrinsics { fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0 };
+        for (discrete, expected) in [(vec![flip], 0.0), (Vec::new(), 180.0)] {
+            let obj = ObjectEval::new(&vertices, &info(discrete), "box").unwrap();
+            let e = pose_errors(&obj.points, &est, &gt, &k);
+            let (re, te) = obj.re_te(&e, &est, &gt);
+            assert!((re - expected).abs() < 1e-6 && te.abs() < 1e-9, "RE {re}°, TE {te} mm");
+        }
     }
 }
