@@ -1,11 +1,12 @@
 //! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
 //! on the CPU, f32. Prints median/min wall time and peak heap per measurement and, measured in the same run,
 //! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run), and the
-//! cost of the symmetric GM loss with K = 2, 4, 36 GT candidates per sample against K = 1, with the
+//! cost of the symmetric GM loss with K = 2, 4, 36 and 360 GT candidates per sample against K = 1, with the
 //! prediction near a candidate or anywhere, and against K separate one-candidate passes.
 //! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms.
 //!
-//! `cargo bench --bench ops` (environment: `DPROST_BENCH_BATCH` overrides B).
+//! `cargo bench --bench ops [-- SECTION]` runs every section, or those whose name contains SECTION: `grid`,
+//! `gm`, `symmetric-gm`, `projector` (environment: `DPROST_BENCH_BATCH` overrides B).
 
 mod common;
 
@@ -85,7 +86,8 @@ fn turns(angles: &[f32], device: &Device) -> dprost::Result<Tensor> {
     Ok(Tensor::from_vec(m, (angles.len(), 3, 3), device)?)
 }
 
-/// The GM loss (fwd + bwd) of an object with a K-fold symmetry about its z axis, for K = 1, 2, 4, 36: the
+/// The GM loss (fwd + bwd) of an object with a K-fold symmetry about its z axis, for K = 1, 2, 4, 36 and 360
+/// (a continuous symmetry at 1°, as `loss.continuous_steps` defaults to): the
 /// fused op in one pass against K = 1, and against K one-candidate passes and a minimum. The GT is the
 /// prediction turned by a third of a step about z and tilted by 10° ("near": the nearest candidate is 10°
 /// off, as once training has converged) or rotated at random ("anywhere", as at the start of training).
@@ -109,7 +111,7 @@ fn symmetric_gm(d: &Tensor, r: &Tensor, t: &Tensor, b: usize) -> dprost::Result<
     let random = Tensor::from_vec(random, (b, 3, 3), device)?;
     for (scenario, base) in [("near", r.matmul(&tilt)?), ("anywhere", random)] {
         let mut one = None;
-        for k in [1usize, 2, 4, 36] {
+        for k in [1usize, 2, 4, 36, 360] {
             let step = std::f32::consts::TAU / k as f32;
             let angles: Vec<f32> = (0..k).map(|j| j as f32 * step + step / 3.0).collect();
             // Row after row: sample i's GT rotation composed with each turn.
@@ -170,31 +172,58 @@ fn main() -> dprost::Result<()> {
     let vol = volume(&device)?;
     let (r, t, k) = poses(b, &device)?;
     let index = Tensor::from_vec((0..b as u32).map(|i| i % VOLUMES as u32).collect::<Vec<_>>(), b, &device)?;
-    let ratio = |old: &common::Measurement, new: &common::Measurement| {
-        format!(
-            "{:.1}× faster, peak memory {:.1} → {:.1} MiB",
-            old.median_ms / new.median_ms,
-            old.peak_mib,
-            new.peak_mib
-        )
-    };
 
+    let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let section = |name: &str| only.as_deref().is_none_or(|f| name.contains(f));
+
+    if section("grid") {
+        grid_section(&k, &r, &t)?;
+    }
+    let d = rays(&k, SIZE)?;
+    if section("gm") {
+        gm_section(&d, &r, &t)?;
+    }
+    if section("symmetric-gm") {
+        symmetric_gm(&d, &r, &t, b)?;
+    }
+    if section("projector") {
+        projector_section(&vol, &index, &d, &r, &t, b)?;
+    }
+    Ok(())
+}
+
+/// The speed-up and peak memory of `new` over `old`.
+fn ratio(old: &common::Measurement, new: &common::Measurement) -> String {
+    format!(
+        "{:.1}× faster, peak memory {:.1} → {:.1} MiB",
+        old.median_ms / new.median_ms,
+        old.peak_mib,
+        new.peak_mib
+    )
+}
+
+/// The grid generator, fused against plain ops.
+fn grid_section(k: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
     let grid_slow = common::measure("grid generator (rays + grid), plain ops", 10, || {
-        let d = rays(&k, SIZE).expect("rays");
-        object_grid_slow(&d, &r, &t, N_Z).expect("grid");
+        let d = rays(k, SIZE).expect("rays");
+        object_grid_slow(&d, r, t, N_Z).expect("grid");
     });
     let grid_time = common::measure("grid generator (rays + grid), fused CPU", 10, || {
-        let d = rays(&k, SIZE).expect("rays");
-        object_grid(&d, &r, &t, N_Z).expect("grid");
+        let d = rays(k, SIZE).expect("rays");
+        object_grid(&d, r, t, N_Z).expect("grid");
     });
     println!("fused grid vs plain ops: {}", ratio(&grid_slow, &grid_time));
+    println!("vs paper GPU anchor: fused grid {:.0}× the 0.22 ms", grid_time.median_ms / 0.22);
+    Ok(())
+}
 
-    let d = rays(&k, SIZE)?;
-    let t_gt = (&t + 0.05)?;
-    let (r_var, t_var) = (Var::from_tensor(&r)?, Var::from_tensor(&t)?);
+/// The one-pose GM loss (fwd + bwd), fused against plain ops.
+fn gm_section(d: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
+    let t_gt = (t + 0.05)?;
+    let (r_var, t_var) = (Var::from_tensor(r)?, Var::from_tensor(t)?);
     type Gm = fn(&Tensor, &Tensor, &Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
     let gm = |f: Gm| {
-        let loss = f(&d, r_var.as_tensor(), t_var.as_tensor(), &r, &t_gt, N_Z).expect("gm");
+        let loss = f(d, r_var.as_tensor(), t_var.as_tensor(), r, &t_gt, N_Z).expect("gm");
         loss.mean_all().expect("mean").backward().expect("backward");
     };
     let gm_slow =
@@ -202,12 +231,22 @@ fn main() -> dprost::Result<()> {
     let gm_fused =
         common::measure("GM loss fwd + bwd, fused from the poses (no grid)", 10, || gm(grid_matching));
     println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
-    symmetric_gm(&d, &r, &t, b)?;
+    Ok(())
+}
 
-    let render = project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
+/// The projector forward, fused against plain ops.
+fn projector_section(
+    vol: &VolumeStack,
+    index: &Tensor,
+    d: &Tensor,
+    r: &Tensor,
+    t: &Tensor,
+    b: usize,
+) -> dprost::Result<()> {
+    let render = project(vol, index, d, r, t, N_Z, DEFAULT_TAU)?;
     let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
     println!("{:.1} % of rays hit", 100.0 * hits / (b * SIZE * SIZE) as f64);
-    let slow = project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU)?;
+    let slow = project_slow(vol, index, d, r, t, N_Z, DEFAULT_TAU)?;
     let differ = slow.depth_index.ne(&render.depth_index)?.to_dtype(DType::F64)?.sum_all()?;
     println!(
         "fused vs plain-op projector: {} of {} rays with another hit sample",
@@ -215,15 +254,14 @@ fn main() -> dprost::Result<()> {
         b * SIZE * SIZE
     );
     let proj_fused = common::measure("projector forward, fused from the pose (no grid)", 10, || {
-        project(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("fused");
+        project(vol, index, d, r, t, N_Z, DEFAULT_TAU).expect("fused");
     });
     let proj_slow = common::measure("projector forward, plain ops (grid built)", 3, || {
-        project_slow(&vol, &index, &d, &r, &t, N_Z, DEFAULT_TAU).expect("slow");
+        project_slow(vol, index, d, r, t, N_Z, DEFAULT_TAU).expect("slow");
     });
     println!("fused projector vs plain ops: {}", ratio(&proj_slow, &proj_fused));
     println!(
-        "vs paper GPU anchors: fused grid {:.0}× the 0.22 ms, fused projector (grid points included) {:.0}× the 2.06 ms",
-        grid_time.median_ms / 0.22,
+        "vs paper GPU anchor: fused projector (grid points included) {:.0}× the 2.06 ms",
         proj_fused.median_ms / 2.06
     );
     Ok(())
