@@ -87,7 +87,7 @@ fn main() -> anyhow::Result<()> {
         make_batch(&set, &config.data, 0, &plans[1], true).map(|_| ()).unwrap_or(());
     });
     let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
-    let mut b = BatchTensors::new(&samples, &device)?;
+    let mut b = BatchTensors::new(&samples, None, &device)?;
     b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &device)?;
     let vol = ball(s_ref, &device)?;
     let cascade_rays = rays(&b.input.k_crop, crop)?;

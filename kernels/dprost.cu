@@ -200,18 +200,20 @@ __device__ void project(const T* rgb, const T* mask, const T* rays, const double
 
 // ---------------------------------------------------------------------------------------------------------
 // GM loss from the poses, in three passes that keep the CPU kernel's order of summation: each ray's terms,
-// each image row's sums over its rays in order, each sample's sums over its rows in order and the result.
+// each image row's sums over its rays in order, each GT candidate's sums over its rows in order and the
+// result. Candidate c belongs to sample owner[c]: its prediction and rays are that sample's.
 
 template <typename T>
-__device__ void gm_rays(const T* pose, const T* pose_gt, const T* rays, double* terms, int64_t rays_n, int64_t hw,
-                        int n_z) {
+__device__ void gm_rays(const T* pose, const T* pose_gt, const T* rays, const uint32_t* owner, double* terms,
+                        int64_t rays_n, int64_t hw, int n_z) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= rays_n) return;
-    int64_t b = i / hw;
+    int64_t cand = i / hw;
+    int64_t b = owner[cand];
     Terms pred = load_terms(pose + b * POSE);
-    Terms gt = load_terms(pose_gt + b * POSE);
+    Terms gt = load_terms(pose_gt + cand * POSE);
     double d[3], rd[3], rd_gt[3], a[3], c[3];
-    load_ray(rays, i, d);
+    load_ray(rays, b * hw + i % hw, d);
     rotate_back(pred.r, d, rd);
     rotate_back(gt.r, d, rd_gt);
     for (int k = 0; k < 3; ++k) {
@@ -255,12 +257,13 @@ extern "C" __global__ void gm_rows(const double* terms, double* rows, int64_t ro
     for (int k = 0; k < GM_TERMS; ++k) rows[row * GM_TERMS + k] = acc[k];
 }
 
-// One thread per sample: the sums of its `h` rows, in row order, then GM and its pose gradient.
+// One thread per GT candidate: the sums of its `h` rows, in row order, then GM and its pose gradient.
 template <typename T>
-__device__ void gm_finish(const T* pose, const double* rows, T* out, int64_t b_n, int64_t h, double points) {
+__device__ void gm_finish(const T* pose, const uint32_t* owner, const double* rows, T* out, int64_t b_n,
+                          int64_t h, double points) {
     int64_t b = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (b >= b_n) return;
-    Terms pred = load_terms(pose + b * POSE);
+    Terms pred = load_terms(pose + (int64_t)owner[b] * POSE);
     double s[GM_TERMS];
     for (int k = 0; k < GM_TERMS; ++k) s[k] = 0.0;
     for (int64_t r = 0; r < h; ++r) {
@@ -291,22 +294,23 @@ __device__ void gm_finish(const T* pose, const double* rows, T* out, int64_t b_n
 // The entry points, one per dtype.
 
 #define ENTRY_POINTS(T, SUFFIX)                                                                                  \
-    extern "C" __global__ void object_grid_##SUFFIX(const T* pose, const T* rays, T* out, int64_t rays_n,       \
-                                                    int64_t hw, int n_z) {                                      \
-        object_grid<T>(pose, rays, out, rays_n, hw, n_z);                                                       \
-    }                                                                                                           \
+    extern "C" __global__ void object_grid_##SUFFIX(const T* pose, const T* rays, T* out, int64_t rays_n,        \
+                                                    int64_t hw, int n_z) {                                       \
+        object_grid<T>(pose, rays, out, rays_n, hw, n_z);                                                        \
+    }                                                                                                            \
     extern "C" __global__ void project_##SUFFIX(const T* rgb, const T* mask, const T* rays, const double* poses, \
-                                                const uint32_t* ids, T* out, int64_t rays_n, int64_t hw,        \
-                                                int n_z, int s, double tau, int flags) {                        \
-        project<T>(rgb, mask, rays, poses, ids, out, rays_n, hw, n_z, s, tau, flags);                           \
-    }                                                                                                           \
-    extern "C" __global__ void gm_rays_##SUFFIX(const T* pose, const T* pose_gt, const T* rays, double* terms,   \
-                                                int64_t rays_n, int64_t hw, int n_z) {                          \
-        gm_rays<T>(pose, pose_gt, rays, terms, rays_n, hw, n_z);                                                \
-    }                                                                                                           \
-    extern "C" __global__ void gm_finish_##SUFFIX(const T* pose, const double* rows, T* out, int64_t b_n,        \
-                                                  int64_t h, double points) {                                   \
-        gm_finish<T>(pose, rows, out, b_n, h, points);                                                          \
+                                                const uint32_t* ids, T* out, int64_t rays_n, int64_t hw,         \
+                                                int n_z, int s, double tau, int flags) {                         \
+        project<T>(rgb, mask, rays, poses, ids, out, rays_n, hw, n_z, s, tau, flags);                            \
+    }                                                                                                            \
+    extern "C" __global__ void gm_rays_##SUFFIX(const T* pose, const T* pose_gt, const T* rays,                  \
+                                                const uint32_t* owner, double* terms, int64_t rays_n,            \
+                                                int64_t hw, int n_z) {                                           \
+        gm_rays<T>(pose, pose_gt, rays, owner, terms, rays_n, hw, n_z);                                          \
+    }                                                                                                            \
+    extern "C" __global__ void gm_finish_##SUFFIX(const T* pose, const uint32_t* owner, const double* rows,      \
+                                                  T* out, int64_t b_n, int64_t h, double points) {               \
+        gm_finish<T>(pose, owner, rows, out, b_n, h, points);                                                    \
     }
 
 ENTRY_POINTS(float, f32)

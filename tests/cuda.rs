@@ -9,7 +9,7 @@ use crate::support::{self, values};
 use candle_core::{DType, Device, Tensor, Var};
 use dprost::compat::Compat;
 use dprost::ops::grid::{object_grid, rays};
-use dprost::ops::loss::grid_matching;
+use dprost::ops::loss::{grid_matching, grid_matching_min};
 use dprost::ops::projector::{project_with, Projection, VolumeStack, DEFAULT_TAU};
 use dprost::run::run_dir::{MetricsRecord, RunDir};
 use dprost::train::{train, TrainOptions};
@@ -145,6 +145,46 @@ fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
     };
     let (g, c) = (on(&gpu), on(&Device::Cpu));
     assert_close(&g.0, &c.0, "GM");
+    assert_close(&g.1, &c.1, "dGM/dR");
+    assert_close(&g.2, &c.2, "dGM/dt");
+}
+
+#[test]
+fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(73);
+    let counts = [1usize, 3, 4, 2];
+    let (k, r, t) = scene(&mut rng, 4, 16);
+    // Each sample's candidates: its first GT pose turned about the object's z axis by multiples of 90°.
+    let (_, r_first, t_gt_first) = scene(&mut rng, 4, 16);
+    let (mut r_rows, mut t_rows) = (Vec::new(), Vec::new());
+    for (i, &n) in counts.iter().enumerate() {
+        for c in 0..n {
+            let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), c as f64 * std::f64::consts::FRAC_PI_2);
+            let turn = Tensor::from_vec(
+                turn.matrix().transpose().iter().map(|&v| v as f32).collect::<Vec<_>>(),
+                (3, 3),
+                &Device::Cpu,
+            )
+            .unwrap();
+            r_rows.push(r_first.get(i).unwrap().matmul(&turn).unwrap());
+            t_rows.push(t_gt_first.get(i).unwrap());
+        }
+    }
+    let (r_gt, t_gt) = (Tensor::stack(&r_rows, 0).unwrap(), Tensor::stack(&t_rows, 0).unwrap());
+    let on = |d: &Device| {
+        let to = |x: &Tensor| x.to_device(d).unwrap();
+        let (rv, tv) = (Var::from_tensor(&to(&r)).unwrap(), Var::from_tensor(&to(&t)).unwrap());
+        let d_rays = rays(&to(&k), 16).unwrap();
+        let gm =
+            grid_matching_min(&d_rays, rv.as_tensor(), tv.as_tensor(), &to(&r_gt), &to(&t_gt), &counts, 24)
+                .unwrap();
+        let grads = gm.sum_all().unwrap().backward().unwrap();
+        let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
+        (values(&gm), grad(&rv), grad(&tv))
+    };
+    let (g, c) = (on(&gpu), on(&Device::Cpu));
+    assert_close(&g.0, &c.0, "GM to the nearest candidate");
     assert_close(&g.1, &c.1, "dGM/dR");
     assert_close(&g.2, &c.2, "dGM/dt");
 }

@@ -34,6 +34,7 @@ mod preflight;
 mod projector;
 mod render;
 mod run_folder;
+mod symmetric_loss;
 mod synth;
 mod synth_gt_scores;
 mod train_policy;

@@ -127,7 +127,7 @@ pub(super) fn run_epoch(
 /// Returns the total loss and each stage's terms.
 fn step(s: &mut Session, batch: &Batch) -> Result<(f64, Vec<StageLoss>)> {
     let config = s.config;
-    let bt = BatchTensors::new(&batch.samples, &s.device)?;
+    let bt = BatchTensors::new(&batch.samples, Some(&s.symmetries), &s.device)?;
     let out = s.cascade.forward(&bt.input, true)?;
     for (i, render) in out.renders.iter().enumerate() {
         if !all_finite(render)? {
