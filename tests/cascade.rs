@@ -1,5 +1,6 @@
 //! The cascade on hand-made batches: a new cascade is the identity refinement (every stage returns the
-//! initial pose), the loss vanishes at the GT pose, the pose-detach switch cuts the gradient from a later
+//! initial pose), the loss vanishes at the GT pose and reports
+//! each stage's rotation error, the pose-detach switch cuts the gradient from a later
 //! stage into an earlier stage's weights, and the seeded initialisation is reproducible.
 
 use candle_core::{DType, Device, Tensor, Var};
@@ -121,6 +122,27 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
     )
     .unwrap();
     assert!(pm.value().unwrap() < 1e-4 && pm.stages.iter().all(|s| s.gd == 0.0));
+}
+
+#[test]
+fn loss_reports_each_stages_training_rotation_error() {
+    let varmap = VarMap::new();
+    let cascade =
+        Cascade::new(seeded_var_builder(&varmap, 1, &Device::Cpu), &model_config(false), SIZE, renderer())
+            .unwrap();
+    let mut b = batch_at_initial_pose();
+    // GT rotations 90° about x and 150° about z; a new cascade stays at R₀ = I, so each stage is off by them.
+    let (c, s) = (150f32.to_radians().cos(), 150f32.to_radians().sin());
+    let gt =
+        [[1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0], [c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]].concat();
+    b.target.r = Tensor::from_vec(gt, (2, 3, 3), &Device::Cpu).unwrap();
+    let out = cascade.forward(&b.input, true).unwrap();
+    let loss =
+        cascade_loss(&out, &b.input, &b.target, &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0 }, 8, None)
+            .unwrap();
+    for (i, stage) in loss.stages.iter().enumerate() {
+        assert!((stage.re_deg - 120.0).abs() < 1e-3, "stage {i}: RE {} ≠ mean(90°, 150°)", stage.re_deg);
+    }
 }
 
 #[test]

@@ -191,7 +191,7 @@ fn train_record(step: u64) -> MetricsRecord {
         step,
         lr: 1e-4,
         loss: 1.0,
-        stages: vec![StageLoss { gm: 0.5, gd: 0.5 }],
+        stages: vec![StageLoss { gm: 0.5, gd: 0.5, re_deg: 10.0 }],
         samples_per_s: 3.0,
         data_wait: 0.1,
     }

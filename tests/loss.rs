@@ -1,5 +1,5 @@
 //! GM, GD and PM losses: values against closed forms and independent sums, the fused GM against its plain-op
-//! twin, gradients by finite differences.
+//! twin, gradients by finite differences, and the GM gradient at large rotation errors.
 
 use crate::support;
 use support::{tensor, values, wrap};
@@ -268,6 +268,45 @@ fn gm_from_pose_in_f32_matches_f64() {
     let (g64, g32) = (grad(&r, DType::F64), grad(&r, DType::F32));
     let scale = g64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(max_abs_diff(&g64, &g32) < 1e-5 * scale.max(1.0), "{g64:?} vs {g32:?}");
+}
+
+/// GM of a rotation error of `deg` degrees about `axis` (applied on the left, as the update does) from the
+/// GT, at the GT translation, on rays of a 12-px crop that the unit sphere at depth 8 fills as in training:
+/// (GM by the fused op, its gradient with respect to R, the predicted R, the GT R).
+fn gm_at_rotation_error(axis: Vector3<f64>, deg: f64) -> (f64, Matrix3<f64>, Matrix3<f64>, Matrix3<f64>) {
+    let r_gt = Rotation3::from_scaled_axis(Vector3::new(0.3, -1.1, 0.6)).into_inner();
+    let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()).into_inner()
+        * r_gt;
+    let t = tensor(vec![0.2, -0.1, 8.0], &[1, 3]);
+    let d = rays(&tensor(vec![44.0, 0.0, 6.0, 0.0, 44.0, 6.0, 0.0, 0.0, 1.0], &[1, 3, 3]), 12).unwrap();
+    let (rt, rt_gt) = (tensor(row_major(&r), &[1, 3, 3]), tensor(row_major(&r_gt), &[1, 3, 3]));
+    let f = |x: &Tensor| grid_matching(&d, x, &t, &rt_gt, &t, 16).map_err(wrap);
+    let g = values(&support::autograd(&f, &rt));
+    (values(&f(&rt).unwrap())[0], Matrix3::from_row_slice(&g), r, r_gt)
+}
+
+#[test]
+fn gm_gradient_at_large_rotation_errors_points_back_to_the_gt() {
+    let axis = Vector3::new(0.2, 0.9, -0.4).normalize();
+    let skew = |w: Vector3<f64>| w.cross_matrix();
+    let mut slopes = Vec::new();
+    for deg in [30.0, 90.0, 150.0, 175.0] {
+        let (_, g, r, r_gt) = gm_at_rotation_error(axis, deg);
+        // dGM/dθ along the error's own axis, by the chain rule and by central differences of GM(θ).
+        let slope = (g.component_mul(&(skew(axis) * r))).sum().to_radians();
+        let h = 0.01;
+        let fd = (gm_at_rotation_error(axis, deg + h).0 - gm_at_rotation_error(axis, deg - h).0) / (2.0 * h);
+        assert!((slope - fd).abs() < 1e-6 + 1e-4 * fd.abs(), "{deg}°: dGM/dθ {slope} vs {fd}");
+        assert!(slope > 0.0, "{deg}°: GM must grow with the error (slope {slope})");
+        // A small step against the gradient on SO(3) (ω_k = ⟨∂GM/∂R, [e_k]×R⟩) brings R closer to the GT.
+        let omega = Vector3::from_fn(|k, _| g.component_mul(&(skew(Vector3::ith(k, 1.0)) * r)).sum());
+        let step = Rotation3::from_scaled_axis(-omega.normalize() * 1f64.to_radians()).into_inner();
+        let after = dprost::metrics::re(&(step * r), &r_gt);
+        assert!(after < deg - 0.5, "{deg}°: a 1° descent step leaves RE at {after}°");
+        slopes.push(slope);
+    }
+    // GM ≈ 2·sin(θ/2)·E‖q⊥‖ over the grid's points q, so its slope fades as cos(θ/2) towards 180°.
+    assert!(slopes[3] < 0.2 * slopes[0], "slopes {slopes:?}");
 }
 
 #[test]

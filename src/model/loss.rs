@@ -5,8 +5,10 @@ use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::bop::{Dataset, ModelSet};
 use crate::config::{LossConfig, LossKind};
 use crate::error::{Error, Result};
+use crate::metrics::re;
 use crate::ops::loss::{grid_distance, grid_matching, point_matching};
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
 /// The loss of one cascade stage, averaged over a batch (radius units).
@@ -16,6 +18,10 @@ pub struct StageLoss {
     pub gm: f64,
     /// Grid distance |‖t‖ − ‖t̄‖| (0 with point matching).
     pub gd: f64,
+    /// The batch-mean rotation error of the stage's pose against the GT, degrees (the training RE; 0 in
+    /// records written before it was logged).
+    #[serde(default)]
+    pub re_deg: f64,
 }
 
 /// The loss of one batch.
@@ -88,12 +94,13 @@ pub fn cascade_loss(
             (true, _) => {
                 let gm = grid_matching(&out.rays, r, t, &target.r, &target.t, n_z)?.mean_all()?;
                 let gd = grid_distance(t, &target.t)?.mean_all()?;
-                let values = StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)? };
+                let values =
+                    StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)?, re_deg: mean_re_deg(r, &target.r)? };
                 ((gm + (gd * cfg.lambda_gd)?)?, values)
             }
             (false, Some(pts)) => {
                 let pm = point_matching(pts, r, t, &target.r, &target.t)?.mean_all()?;
-                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0 };
+                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0, re_deg: mean_re_deg(r, &target.r)? };
                 (pm, values)
             }
             (false, None) => return Err(Error::argument("loss", "neither GM nor PM is set up".to_string())),
@@ -106,6 +113,15 @@ pub fn cascade_loss(
     }
     let total = total.ok_or_else(|| Error::config("model.stages", "the cascade has no stage".to_string()))?;
     Ok(CascadeLoss { total, stages })
+}
+
+/// The batch mean of the rotation error (degrees, [`crate::metrics::re`]) between `r` and `r_gt` `[B,3,3]`.
+fn mean_re_deg(r: &Tensor, r_gt: &Tensor) -> Result<f64> {
+    let as_f64 = |m: &Tensor| -> Result<Vec<Vec<Vec<f64>>>> { Ok(m.to_dtype(DType::F64)?.to_vec3()?) };
+    let (est, gt) = (as_f64(r)?, as_f64(r_gt)?);
+    let matrix = |m: &[Vec<f64>]| Matrix3::from_fn(|i, j| m[i][j]);
+    let total: f64 = est.iter().zip(&gt).map(|(e, g)| re(&matrix(e), &matrix(g))).sum();
+    Ok(total / est.len().max(1) as f64)
 }
 
 fn scalar(x: &Tensor) -> Result<f64> {

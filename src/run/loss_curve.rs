@@ -157,7 +157,7 @@ mod tests {
             step,
             lr: 1e-4,
             loss: 0.0,
-            stages: vec![StageLoss { gm, gd }, StageLoss { gm: gm / 2.0, gd: 0.0 }],
+            stages: vec![StageLoss { gm, gd, re_deg: 0.0 }, StageLoss { gm: gm / 2.0, gd: 0.0, re_deg: 0.0 }],
             samples_per_s: 1.0,
             data_wait: 0.0,
         }

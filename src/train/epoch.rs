@@ -26,11 +26,12 @@ struct Window {
 impl Window {
     fn push(&mut self, stages: &[StageLoss], total: f64, samples: usize) {
         if self.sums.len() < stages.len() {
-            self.sums.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0 });
+            self.sums.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0, re_deg: 0.0 });
         }
         for (s, v) in self.sums.iter_mut().zip(stages) {
             s.gm += v.gm;
             s.gd += v.gd;
+            s.re_deg += v.re_deg;
         }
         self.total += total;
         self.steps += 1;
@@ -39,7 +40,7 @@ impl Window {
 
     fn means(&self) -> Vec<StageLoss> {
         let n = self.steps.max(1) as f64;
-        self.sums.iter().map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n }).collect()
+        self.sums.iter().map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n, re_deg: s.re_deg / n }).collect()
     }
 }
 
