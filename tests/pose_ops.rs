@@ -1,9 +1,11 @@
-//! 6-D rotations, the initial translation from a box and the cascade pose update.
+//! 6-D rotations, the initial translation from a box and the cascade pose update (which reaches any
+//! rotation from R₀ = I, and whose GM gradient there descends towards large rotation errors).
 
 use crate::support;
 use support::{tensor, values, wrap};
 
 use candle_core::Tensor;
+use dprost::ops::loss::grid_matching;
 use dprost::ops::pose::{initial_translation, update_pose};
 use dprost::ops::rotation::{matrix_to_rot6d, rot6d_to_matrix};
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -126,6 +128,39 @@ fn identity_network_output_is_the_identity_update() {
     let (r1, t1) = update_pose(&r, &t, &rot6, &trans, &crop_k(3), 128).unwrap();
     assert!(values(&r1).iter().zip(values(&r)).all(|(a, b)| (a - b).abs() < 1e-15));
     assert!(values(&t1).iter().zip(values(&t)).all(|(a, b)| (a - b).abs() < 1e-12));
+}
+
+#[test]
+fn update_from_r0_reaches_any_rotation_and_its_gm_gradient_descends_towards_it() {
+    let axis = nalgebra::Unit::new_normalize(Vector3::new(-0.3, 0.8, 0.5));
+    let r0 = tensor(row_major(&Matrix3::identity()), &[1, 3, 3]);
+    let t = tensor(vec![0.1, 0.2, 8.0], &[1, 3]);
+    let trans = tensor(vec![0.0, 0.0, 1.0], &[1, 3]);
+    let k = tensor(vec![44.0, 0.0, 6.0, 0.0, 44.0, 6.0, 0.0, 0.0, 1.0], &[1, 3, 3]);
+    let d = dprost::ops::grid::rays(&k, 12).unwrap();
+    for deg in [90.0, 150.0, 180.0] {
+        let r_gt = Rotation3::from_axis_angle(&axis, f64::to_radians(deg)).into_inner();
+        let rt_gt = tensor(row_major(&r_gt), &[1, 3, 3]);
+        // The head's output for the GT is its first two columns; from R₀ = I the update lands on it.
+        let (r1, _) = update_pose(&r0, &t, &matrix_to_rot6d(&rt_gt).unwrap(), &trans, &k, 12).unwrap();
+        assert!(values(&r1).iter().zip(row_major(&r_gt)).all(|(a, b)| (a - b).abs() < 1e-12), "{deg}°");
+        if deg == 180.0 {
+            continue; // A critical point of any distance to the GT: no descent direction to test.
+        }
+        // From the new head's identity output, a small step against ∂GM/∂(6-D) lowers the rotation error.
+        let gm = |x: &Tensor| -> candle_core::Result<Tensor> {
+            let (r, t1) = update_pose(&r0, &t, x, &trans, &k, 12).map_err(wrap)?;
+            grid_matching(&d, &r, &t1, &rt_gt, &t, 16).map_err(wrap)
+        };
+        let x0 = vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let g = values(&support::autograd(&gm, &tensor(x0.clone(), &[1, 6])));
+        let norm = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!(norm > 1e-3, "{deg}°: gradient {g:?}");
+        let x1: Vec<f64> = x0.iter().zip(&g).map(|(x, gi)| x - 0.02 * gi / norm).collect();
+        let (r_step, _) = update_pose(&r0, &t, &tensor(x1, &[1, 6]), &trans, &k, 12).unwrap();
+        let after = dprost::metrics::re(&Matrix3::from_row_slice(&values(&r_step)), &r_gt);
+        assert!(after < deg - 0.2, "{deg}°: RE after the step {after}°");
+    }
 }
 
 #[test]

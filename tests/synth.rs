@@ -1,5 +1,5 @@
 //! `dprost synth`: the procedural objects, the written dataset read back and checked for consistency,
-//! determinism, and the demo-data helper.
+//! determinism, the demo-data helper, and the command line's range flags.
 
 use dprost::bop::{read_split_list, Dataset, ModelSet, Scene};
 use dprost::geometry::{Intrinsics, Pose};
@@ -380,4 +380,19 @@ fn real_like_views_stay_within_the_configured_range() {
     let bad = SynthConfig { azimuth_deg: [10.0, -10.0], ..small_config(5) };
     let err = generate(&tmp.path().join("bad"), &ObjectSet::builtin(), &bad).expect_err("reversed range");
     assert!(err.to_string().contains("azimuth_deg"), "{err}");
+}
+
+#[test]
+fn cli_takes_a_negative_azimuth_after_a_space() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["synth", "--out", out.to_str().unwrap(), "--train", "1", "--test", "1", "--pbr", "0"])
+        .args(["--azimuth", "-45,45"])
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let written: SynthConfig =
+        serde_json::from_slice(&std::fs::read(out.join("dprost_synth.json")).unwrap()).unwrap();
+    assert_eq!(written.azimuth_deg, [-45.0, 45.0]);
 }

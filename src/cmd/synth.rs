@@ -28,7 +28,7 @@ pub struct SynthArgs {
     elevation: [f64; 2],
     /// Camera azimuth range of the real-like views, degrees from the object's front: MIN,MAX (0,360 = all
     /// around).
-    #[arg(long, value_parser = parse_range, default_value = "0,360")]
+    #[arg(long, value_parser = parse_range, default_value = "0,360", allow_hyphen_values = true)]
     azimuth: [f64; 2],
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = 0)]

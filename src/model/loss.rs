@@ -1,5 +1,5 @@
 //! The training loss of the cascade: per stage GM + λ_GD·GD (paper Eq. 5–7) or PM (the ablation), batch
-//! means, summed over stages.
+//! means, summed over stages, with each stage's batch-mean rotation error beside them.
 
 use super::{CascadeInput, CascadeOutput, PoseTarget};
 use crate::bop::{Dataset, ModelSet};

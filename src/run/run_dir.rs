@@ -34,7 +34,7 @@ pub struct StageScore {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum MetricsRecord {
-    /// A logged training step: the batch mean of each stage's loss.
+    /// A logged training step: the batch mean of each stage's loss and rotation error.
     Train {
         /// 0-based epoch.
         epoch: usize,
@@ -44,7 +44,7 @@ pub enum MetricsRecord {
         lr: f64,
         /// The total loss Σ_i (GM_i + λ_GD·GD_i).
         loss: f64,
-        /// Per-stage losses.
+        /// Per-stage losses and training RE.
         stages: Vec<StageLoss>,
         /// Training throughput since the previous logged step.
         samples_per_s: f64,
