@@ -88,12 +88,16 @@ fn var(varmap: &VarMap, name: &str) -> Var {
     varmap.data().lock().unwrap()[name].clone()
 }
 
+/// A new two-stage cascade (no detach) seeded with `seed`, its variables in `varmap`.
+fn new_cascade(varmap: &VarMap, seed: u64) -> Cascade {
+    Cascade::new(seeded_var_builder(varmap, seed, &Device::Cpu), &model_config(false), SIZE, renderer())
+        .unwrap()
+}
+
 #[test]
 fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
     let varmap = VarMap::new();
-    let cascade =
-        Cascade::new(seeded_var_builder(&varmap, 1, &Device::Cpu), &model_config(false), SIZE, renderer())
-            .unwrap();
+    let cascade = new_cascade(&varmap, 1);
     assert_eq!(cascade.num_stages(), 2);
     let b = batch_at_initial_pose();
     let out = cascade.forward(&b.input, true).unwrap();
@@ -127,9 +131,7 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
 #[test]
 fn loss_reports_each_stages_training_rotation_error() {
     let varmap = VarMap::new();
-    let cascade =
-        Cascade::new(seeded_var_builder(&varmap, 1, &Device::Cpu), &model_config(false), SIZE, renderer())
-            .unwrap();
+    let cascade = new_cascade(&varmap, 1);
     let mut b = batch_at_initial_pose();
     // GT rotations 90° about x and 150° about z; a new cascade stays at R₀ = I, so each stage is off by them.
     let (c, s) = (150f32.to_radians().cos(), 150f32.to_radians().sin());
@@ -178,8 +180,7 @@ fn detach_switch_cuts_the_gradient_between_stages() {
 fn seeded_initialisation_is_reproducible_and_name_dependent() {
     let build = |seed: u64| {
         let varmap = VarMap::new();
-        Cascade::new(seeded_var_builder(&varmap, seed, &Device::Cpu), &model_config(false), SIZE, renderer())
-            .unwrap();
+        new_cascade(&varmap, seed);
         let w: Vec<f32> =
             var(&varmap, "stage0.backbone.layer1.0.conv1.weight").flatten_all().unwrap().to_vec1().unwrap();
         let w1: Vec<f32> =
