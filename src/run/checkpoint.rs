@@ -113,11 +113,12 @@ impl LossWindow {
     /// Adds one step's losses.
     pub fn push(&mut self, stages: &[StageLoss], total: f64) {
         if self.stages.len() < stages.len() {
-            self.stages.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0 });
+            self.stages.resize(stages.len(), StageLoss { gm: 0.0, gd: 0.0, re_deg: 0.0 });
         }
         for (s, v) in self.stages.iter_mut().zip(stages) {
             s.gm += v.gm;
             s.gd += v.gd;
+            s.re_deg += v.re_deg;
         }
         self.total += total;
         self.steps += 1;
@@ -126,7 +127,13 @@ impl LossWindow {
     /// The mean total loss and each stage's mean terms.
     pub fn means(&self) -> (f64, Vec<StageLoss>) {
         let n = self.steps.max(1) as f64;
-        (self.total / n, self.stages.iter().map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n }).collect())
+        (
+            self.total / n,
+            self.stages
+                .iter()
+                .map(|s| StageLoss { gm: s.gm / n, gd: s.gd / n, re_deg: s.re_deg / n })
+                .collect(),
+        )
     }
 }
 
