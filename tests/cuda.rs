@@ -127,26 +127,47 @@ fn projector_on_the_gpu_equals_the_cpu_under_either_convention() {
     }
 }
 
+/// GM (to the nearest of `counts` candidates per sample, or to one GT pose each without) on `d`, weighted by
+/// `weights` and summed, with its gradients: (GM, dGM/dR, dGM/dt).
+fn gm_on(
+    d: &Device,
+    cam: (&Tensor, &Tensor, &Tensor),
+    gt: (&Tensor, &Tensor),
+    counts: Option<&[usize]>,
+    weights: &[f32],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let to = |x: &Tensor| x.to_device(d).unwrap();
+    let (k, r, t) = cam;
+    let (rv, tv) = (Var::from_tensor(&to(r)).unwrap(), Var::from_tensor(&to(t)).unwrap());
+    let d_rays = rays(&to(k), 16).unwrap();
+    let (pr, pt, gr, gt) = (rv.as_tensor(), tv.as_tensor(), to(gt.0), to(gt.1));
+    let gm = match counts {
+        None => grid_matching(&d_rays, pr, pt, &gr, &gt, 24),
+        Some(counts) => grid_matching_min(&d_rays, pr, pt, &gr, &gt, counts, 24),
+    }
+    .unwrap();
+    let weights = Tensor::new(weights, d).unwrap();
+    let grads = (&gm * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+    let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
+    (values(&gm), grad(&rv), grad(&tv))
+}
+
+/// Asserts that GM and its gradients agree between the GPU (`g`) and the CPU (`c`).
+fn assert_gm_close(g: &(Vec<f64>, Vec<f64>, Vec<f64>), c: &(Vec<f64>, Vec<f64>, Vec<f64>), what: &str) {
+    assert_close(&g.0, &c.0, what);
+    assert_close(&g.1, &c.1, &format!("{what}: dGM/dR"));
+    assert_close(&g.2, &c.2, &format!("{what}: dGM/dt"));
+}
+
 #[test]
 fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
     let Some(gpu) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(72);
     let (k, r, t) = scene(&mut rng, 4, 16);
     let (_, r_gt, t_gt) = scene(&mut rng, 4, 16);
-    let on = |d: &Device| {
-        let to = |x: &Tensor| x.to_device(d).unwrap();
-        let (rv, tv) = (Var::from_tensor(&to(&r)).unwrap(), Var::from_tensor(&to(&t)).unwrap());
-        let d_rays = rays(&to(&k), 16).unwrap();
-        let gm = grid_matching(&d_rays, rv.as_tensor(), tv.as_tensor(), &to(&r_gt), &to(&t_gt), 24).unwrap();
-        let weights = Tensor::new(&[0.5f32, -1.0, 2.0, 1.5], d).unwrap();
-        let grads = (&gm * &weights).unwrap().sum_all().unwrap().backward().unwrap();
-        let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
-        (values(&gm), grad(&rv), grad(&tv))
-    };
-    let (g, c) = (on(&gpu), on(&Device::Cpu));
-    assert_close(&g.0, &c.0, "GM");
-    assert_close(&g.1, &c.1, "dGM/dR");
-    assert_close(&g.2, &c.2, "dGM/dt");
+    let weights = [0.5f32, -1.0, 2.0, 1.5];
+    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), None, &weights);
+    assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM");
 }
 
 #[test]
@@ -161,32 +182,15 @@ fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
     for (i, &n) in counts.iter().enumerate() {
         for c in 0..n {
             let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), c as f64 * std::f64::consts::FRAC_PI_2);
-            let turn = Tensor::from_vec(
-                turn.matrix().transpose().iter().map(|&v| v as f32).collect::<Vec<_>>(),
-                (3, 3),
-                &Device::Cpu,
-            )
-            .unwrap();
+            let turn: Vec<f32> = turn.matrix().transpose().iter().map(|&v| v as f32).collect();
+            let turn = Tensor::from_vec(turn, (3, 3), &Device::Cpu).unwrap();
             r_rows.push(r_first.get(i).unwrap().matmul(&turn).unwrap());
             t_rows.push(t_gt_first.get(i).unwrap());
         }
     }
     let (r_gt, t_gt) = (Tensor::stack(&r_rows, 0).unwrap(), Tensor::stack(&t_rows, 0).unwrap());
-    let on = |d: &Device| {
-        let to = |x: &Tensor| x.to_device(d).unwrap();
-        let (rv, tv) = (Var::from_tensor(&to(&r)).unwrap(), Var::from_tensor(&to(&t)).unwrap());
-        let d_rays = rays(&to(&k), 16).unwrap();
-        let gm =
-            grid_matching_min(&d_rays, rv.as_tensor(), tv.as_tensor(), &to(&r_gt), &to(&t_gt), &counts, 24)
-                .unwrap();
-        let grads = gm.sum_all().unwrap().backward().unwrap();
-        let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
-        (values(&gm), grad(&rv), grad(&tv))
-    };
-    let (g, c) = (on(&gpu), on(&Device::Cpu));
-    assert_close(&g.0, &c.0, "GM to the nearest candidate");
-    assert_close(&g.1, &c.1, "dGM/dR");
-    assert_close(&g.2, &c.2, "dGM/dt");
+    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), Some(&counts), &[1.0; 4]);
+    assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM to the nearest candidate");
 }
 
 #[test]
