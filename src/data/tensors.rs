@@ -3,7 +3,7 @@
 use crate::data::sample::Sample;
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
-use crate::model::{CascadeInput, LossSymmetries, PoseTarget};
+use crate::model::{CascadeInput, InputRow, LossSymmetries, PoseTarget};
 use candle_core::{Device, Tensor};
 
 /// A batch of B samples as the cascade's input and the GT poses its loss compares against (f32).
@@ -56,11 +56,6 @@ impl BatchTensors {
         if samples.iter().any(|s| s.crop.len() != 3 * size * size) {
             return Err(Error::argument("batch", "crops of different sizes".to_string()));
         }
-        let crops: Vec<f32> = samples.iter().flat_map(|s| s.crop.iter().copied()).collect();
-        let k_crop: Vec<f32> = samples.iter().flat_map(|s| k_values(&s.k_crop)).collect();
-        let k_full: Vec<f32> = samples.iter().flat_map(|s| k_values(&s.k_full)).collect();
-        let bbox: Vec<f32> =
-            samples.iter().flat_map(|s| [s.bbox.x, s.bbox.y, s.bbox.w, s.bbox.h]).map(|v| v as f32).collect();
         let mut r_gt = Vec::with_capacity(9 * b);
         let mut t_gt = Vec::with_capacity(3 * b);
         for s in samples {
@@ -68,15 +63,18 @@ impl BatchTensors {
             r_gt.extend(p.r_row_major().map(|v| v as f32));
             t_gt.extend([p.t.x, p.t.y, p.t.z].map(|v| v as f32));
         }
-        let obj_index: Vec<u32> = samples.iter().map(|s| s.obj_index as u32).collect();
-        let input = CascadeInput {
-            crop: Tensor::from_vec(crops, (b, 3, size, size), device)?,
-            k_crop: Tensor::from_vec(k_crop, (b, 3, 3), device)?,
-            k_full: Tensor::from_vec(k_full, (b, 3, 3), device)?,
-            bbox: Tensor::from_vec(bbox, (b, 4), device)?,
-            obj_index: Tensor::from_vec(obj_index, b, device)?,
-            rays: None,
-        };
+        let rows: Vec<InputRow> = samples
+            .iter()
+            .map(|s| InputRow {
+                crop: &s.crop,
+                k_crop: &s.k_crop,
+                k_full: &s.k_full,
+                bbox: &s.bbox,
+                obj_index: s.obj_index as u32,
+                rays: None,
+            })
+            .collect();
+        let input = CascadeInput::stack(&rows, size, device)?;
         let symmetric = match symmetries {
             Some(sym) => {
                 let rows: Vec<_> = samples.iter().map(|s| (s.obj_index, s.pose_radius_units())).collect();

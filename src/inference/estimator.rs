@@ -8,7 +8,7 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::geometry::zoom::{zoom, Zoom};
 use crate::geometry::{BBox, Intrinsics, Pose};
-use crate::model::CascadeInput;
+use crate::model::{CascadeInput, InputRow};
 use crate::run::checkpoint::Slot;
 use crate::run::load::{ModelSource, TrainedCascade};
 use candle_core::{DType, Device, Tensor};
@@ -372,34 +372,19 @@ impl<R: PoseRefiner> PoseEstimator<R> {
         boxes: &[ObjectBox],
         (scene_id, im_id): (u32, u32),
     ) -> Result<RefineBatch> {
-        let dev = self.refiner.device();
-        let b = prepared.len();
-        let size = self.refiner.crop_size();
-        let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32);
-        let crops: Vec<f32> = prepared.iter().flat_map(|p| p.zoom.crop.iter().copied()).collect();
-        let k_crop: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.zoom.k_crop)).collect();
-        let k_full: Vec<f32> = prepared.iter().flat_map(|p| k3(&p.zoom.frame_k)).collect();
-        let bbox: Vec<f32> = prepared
+        let rows: Vec<InputRow> = prepared
             .iter()
-            .flat_map(|p| {
-                let b = &p.zoom.frame_bbox;
-                [b.x, b.y, b.w, b.h].map(|v| v as f32)
+            .map(|p| InputRow {
+                crop: &p.zoom.crop,
+                k_crop: &p.zoom.k_crop,
+                k_full: &p.zoom.frame_k,
+                bbox: &p.zoom.frame_bbox,
+                obj_index: p.obj_index,
+                rays: p.zoom.rays.as_deref(),
             })
             .collect();
-        let rays = match prepared.iter().map(|p| p.zoom.rays.as_deref()).collect::<Option<Vec<&[f32]>>>() {
-            Some(rows) if !rows.is_empty() => Some(Tensor::from_vec(rows.concat(), (b, size, size, 3), dev)?),
-            _ => None,
-        };
-        let obj_index: Vec<u32> = prepared.iter().map(|p| p.obj_index).collect();
+        let input = CascadeInput::stack(&rows, self.refiner.crop_size(), self.refiner.device())?;
         let ids = boxes.iter().map(|b| SampleId { scene_id, im_id, obj_id: b.obj_id }).collect();
-        let input = CascadeInput {
-            crop: Tensor::from_vec(crops, (b, 3, size, size), dev)?,
-            k_crop: Tensor::from_vec(k_crop, (b, 3, 3), dev)?,
-            k_full: Tensor::from_vec(k_full, (b, 3, 3), dev)?,
-            bbox: Tensor::from_vec(bbox, (b, 4), dev)?,
-            obj_index: Tensor::from_vec(obj_index, b, dev)?,
-            rays,
-        };
         Ok(RefineBatch { input, ids })
     }
 }

@@ -10,6 +10,6 @@ mod renderer;
 mod symmetry;
 
 pub use cascade::{resnet_config, stage_prefix, Cascade, CascadeObserver, CascadeOutput, Part};
-pub use input::{CascadeInput, PoseTarget, SymmetricPoses};
+pub use input::{CascadeInput, InputRow, PoseTarget, SymmetricPoses};
 pub use renderer::Renderer;
 pub use symmetry::LossSymmetries;

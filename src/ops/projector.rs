@@ -167,9 +167,7 @@ pub fn project_with(
     let ids = check_inputs(vol, index, rays, r, t, n_z)?;
     match Kernel::select_with_cuda(&[&vol.rgb, &vol.mask, rays, r, t]) {
         Kernel::Fused => cpu::project(vol, ids, rays, r, t, n_z, how),
-        Kernel::Slow => {
-            Ok(slow::project(vol, &ids, &object_grid_for(how.rays, rays, r, t, n_z)?, how)?.detach())
-        }
+        Kernel::Slow => Ok(project_slow_with(vol, index, rays, r, t, n_z, how)?.detach()),
     }
 }
 
