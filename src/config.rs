@@ -6,7 +6,7 @@
 
 mod limits;
 
-use crate::bop::GtBox;
+use crate::bop::{GtBox, ListFile};
 use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::nn::resnet::Stem;
@@ -258,6 +258,13 @@ pub struct RunConfig {
     pub log_every: usize,
     /// Also write the `last` checkpoint every this many steps within an epoch (0 = only at epoch ends).
     pub checkpoint_every_steps: usize,
+}
+
+impl SplitConfig {
+    /// The image lists as the BOP reader takes them.
+    pub fn list_files(&self) -> Vec<ListFile> {
+        self.lists.iter().map(|l| ListFile { path: l.file.clone(), scene: l.scene }).collect()
+    }
 }
 
 impl Default for DataConfig {

@@ -849,3 +849,96 @@ fn cli_carves_and_rejects_an_unwritable_output() {
     let stderr = String::from_utf8_lossy(&failed.stderr);
     assert!(stderr.contains("a_file") && stderr.contains("output folder"), "{stderr}");
 }
+
+#[test]
+fn image_lists_restrict_the_reference_views() {
+    use dprost::bop::{Dataset, ListFile};
+    let dataset = Dataset::open(&support::fixture("bop_tiny")).expect("dataset");
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Images 1, 3, 5 and 7 of scene 1: once as `SS/IIIIII` (1-based frames), once as plain 0-based ids.
+    let framed = dir.path().join("framed.txt");
+    std::fs::write(&framed, "1/000002\n1/000004\n\n1/000006\n1/000008\n").expect("write");
+    let plain = dir.path().join("plain.txt");
+    std::fs::write(&plain, "1\n3\n5\n7\n").expect("write");
+    let whole = dprost::reference::build_reference(&dataset, 1, &small_opts("train", 4)).expect("carve");
+    let whole_ims: Vec<u32> = whole.feature.views.iter().map(|v| v.im_id).collect();
+    assert!(
+        whole_ims.iter().any(|im| im % 2 == 0),
+        "the whole split's views {whole_ims:?} include even images"
+    );
+    let lists = [
+        ListFile { path: framed.clone(), scene: None },
+        format!("1={}", plain.display()).parse::<ListFile>().expect("parse"),
+    ];
+    for list in lists {
+        let opts = dprost::reference::CarveOptions { lists: vec![list.clone()], ..small_opts("train", 4) };
+        let carved = dprost::reference::build_reference(&dataset, 1, &opts).expect("carve");
+        let mut ims: Vec<u32> = carved.feature.views.iter().map(|v| v.im_id).collect();
+        ims.sort_unstable();
+        assert_eq!(ims, vec![1, 3, 5, 7], "{list:?}");
+    }
+    // Five views from four listed images: too few candidates, said with the list.
+    let opts = dprost::reference::CarveOptions {
+        lists: vec![ListFile { path: framed.clone(), scene: None }],
+        ..small_opts("train", 5)
+    };
+    let err = support::error_of(dprost::reference::build_reference(&dataset, 1, &opts).unwrap_err(), "data");
+    assert!(err.contains("in the --list images") && err.contains("only 4"), "{err}");
+    // A listed frame the split lacks names the file and line.
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "1/000002\n1/000099\n").expect("write");
+    let opts = dprost::reference::CarveOptions {
+        lists: vec![ListFile { path: bad.clone(), scene: None }],
+        ..small_opts("train", 1)
+    };
+    let err = support::error_of(dprost::reference::build_reference(&dataset, 1, &opts).unwrap_err(), "data");
+    assert!(err.contains("bad.txt, line 2") && err.contains("scene 1 image 98"), "{err}");
+}
+
+#[test]
+fn list_arguments_parse_with_and_without_a_scene() {
+    use dprost::bop::ListFile;
+    let parsed: ListFile = "splits/ape_train.txt".parse().expect("parse");
+    assert_eq!(parsed, ListFile { path: "splits/ape_train.txt".into(), scene: None });
+    let parsed: ListFile = "12=lists/a=b.txt".parse().expect("parse");
+    assert_eq!(parsed, ListFile { path: "lists/a=b.txt".into(), scene: Some(12) });
+    let parsed: ListFile = "x=y.txt".parse().expect("parse");
+    assert_eq!(parsed, ListFile { path: "x=y.txt".into(), scene: None });
+    let err = "".parse::<ListFile>().unwrap_err().to_string();
+    assert!(err.contains("--list"), "{err}");
+    let err = "99999999999=a.txt".parse::<ListFile>().unwrap_err().to_string();
+    assert!(err.contains("--list") && err.contains("99999999999"), "{err}");
+}
+
+#[test]
+fn cli_carves_from_an_image_list() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let list = dir.path().join("train.txt");
+    std::fs::write(&list, "1/000002\n1/000004\n1/000006\n").expect("write");
+    let out = dir.path().join("refs");
+    let done = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["carve", "--dataset"])
+        .arg(support::fixture("bop_tiny"))
+        .args(["--obj-id", "1", "--n-ref", "3", "--size", "16", "--crop-size", "32", "--list"])
+        .arg(&list)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run dprost");
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let f = ReferenceFeature::load(&reference_path(&out, 1)).expect("load");
+    let mut ims: Vec<u32> = f.views.iter().map(|v| v.im_id).collect();
+    ims.sort_unstable();
+    assert_eq!(ims, vec![1, 3, 5]);
+    let missing = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["carve", "--dataset"])
+        .arg(support::fixture("bop_tiny"))
+        .args(["--obj-id", "1", "--list"])
+        .arg(dir.path().join("absent.txt"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("run dprost");
+    assert_eq!(missing.status.code(), Some(3), "{}", String::from_utf8_lossy(&missing.stderr));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("absent.txt"));
+}

@@ -22,17 +22,12 @@ fn os(s: impl AsRef<std::ffi::OsStr>) -> OsString {
 }
 
 fn import(pth: &Path, out: &Path, dataset: &Path) -> Output {
-    dprost(&[
-        os("import"),
-        os("--official"),
-        os(pth),
-        os("--out"),
-        os(out),
-        os("--dataset"),
-        os(dataset),
-        os("--obj-id"),
-        os("1"),
-    ])
+    import_with(pth, out, dataset, &[])
+}
+
+fn import_with(pth: &Path, out: &Path, dataset: &Path, extra: &[OsString]) -> Output {
+    let args = [os("import"), os("--official"), os(pth), os("--out"), os(out), os("--dataset"), os(dataset)];
+    dprost(&[&args[..], &[os("--obj-id"), os("1")], extra].concat())
 }
 
 /// `dprost eval --run RUN` on the test split from GT boxes, asserting that it succeeds.
@@ -79,6 +74,9 @@ fn dataset(dir: &Path) -> std::path::PathBuf {
 fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() {
     let dir = tempfile::tempdir().expect("tmp");
     let data = dataset(dir.path());
+    // The reference views come from the listed training images only (frames 3–10 = images 2–9).
+    let list = dir.path().join("train.txt");
+    std::fs::write(&list, (3..=10).map(|f| format!("1/{f:06}\n")).collect::<String>()).expect("list");
     for name in ["plain", "module"] {
         let pth = dir.path().join(format!("{name}.pth"));
         rebuild_pth(name, &pth);
@@ -91,7 +89,7 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
         assert_eq!(checkpoint.tensors.len(), 370, "2 × (182 ResNet34 tensors + 4 head tensors)");
 
         let run = dir.path().join(format!("run-{name}"));
-        let done = import(&pth, &run, &data);
+        let done = import_with(&pth, &run, &data, &[os("--list"), os(&list)]);
         assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
         let stdout = String::from_utf8_lossy(&done.stdout);
         assert!(stdout.contains("Resnet34, 2 stages") && stdout.contains("dprost eval --run"), "{stdout}");
@@ -126,6 +124,9 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
     let reference = data.join("references_official").join("obj_000001.safetensors");
     let feature = dprost::reference::ReferenceFeature::load(&reference).expect("reference");
     assert_eq!(feature.compat, dprost::compat::Compat::Official);
+    let mut ims: Vec<u32> = feature.views.iter().map(|v| v.im_id).collect();
+    ims.sort_unstable();
+    assert_eq!(ims, (2..=9).collect::<Vec<u32>>(), "the views of the list");
 }
 
 #[test]

@@ -1,7 +1,9 @@
 //! Split lists, the image lists public code bases use to divide a split into train and test.
 
+use super::Split;
 use crate::error::{Error, Result};
-use std::path::Path;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
 
 /// One entry of a split list: the image it names and the line it is on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,4 +58,79 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<Spli
         }
     }
     Ok(out)
+}
+
+/// An image-list file and the scene of its plain ids (`None` for `SS/IIIIII` lists).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ListFile {
+    /// The list file.
+    pub path: PathBuf,
+    /// The scene of a list of plain image ids.
+    pub scene: Option<u32>,
+}
+
+impl std::str::FromStr for ListFile {
+    type Err = Error;
+
+    /// Parses a command-line list: `FILE` for an `SS/IIIIII` list, `SCENE=FILE` for plain ids of one scene.
+    fn from_str(arg: &str) -> Result<Self> {
+        match arg.split_once('=') {
+            Some((scene, file)) if !scene.is_empty() && scene.bytes().all(|b| b.is_ascii_digit()) => {
+                let scene = scene.parse().map_err(|_| {
+                    Error::argument("--list", format!("'{arg}': scene {scene} is not a scene id"))
+                })?;
+                Ok(ListFile { path: PathBuf::from(file), scene: Some(scene) })
+            }
+            _ if arg.is_empty() => {
+                Err(Error::argument("--list", "an empty file name; expected [SCENE=]FILE"))
+            }
+            _ => Ok(ListFile { path: PathBuf::from(arg), scene: None }),
+        }
+    }
+}
+
+/// The `(scene, image)` pairs that `lists` name, checked against the images of `split`. An entry naming an
+/// image the split lacks is an error naming the file and line (all of them at once), or, when
+/// `allow_missing` is set, skipped with one warning; `key` names the setting in messages.
+pub fn listed_images(
+    split: &Split,
+    lists: &[ListFile],
+    key: &str,
+    allow_missing: bool,
+) -> Result<HashSet<(u32, u32)>> {
+    let mut present = HashSet::new();
+    for &id in split.scene_ids() {
+        present.extend(split.scene(id)?.image_ids().into_iter().map(|im| (id, im)));
+    }
+    let (mut set, mut missing, mut entries) = (HashSet::new(), Vec::new(), 0);
+    for list in lists {
+        for e in read_split_list(&list.path, list.scene)? {
+            entries += 1;
+            if !present.contains(&(e.scene_id, e.im_id)) {
+                missing.push(Error::data(
+                    format!("{}, line {}", list.path.display(), e.line),
+                    format!(
+                        "names scene {} image {}, which split '{}' does not have ({key}.allow_missing_frames \
+                         = true skips such entries with a warning)",
+                        e.scene_id,
+                        e.im_id,
+                        split.name()
+                    ),
+                ));
+            }
+            set.insert((e.scene_id, e.im_id));
+        }
+    }
+    if allow_missing && !missing.is_empty() {
+        tracing::warn!(
+            "{key}: {} of {entries} image-list entries name frames that split '{}' does not have; skipped \
+             ({key}.allow_missing_frames). The first: {}",
+            missing.len(),
+            split.name(),
+            missing[0]
+        );
+    } else {
+        Error::check_all(format!("the image lists of {key}"), missing)?;
+    }
+    Ok(set)
 }

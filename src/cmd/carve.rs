@@ -3,7 +3,7 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
-use dprost::bop::Dataset;
+use dprost::bop::{Dataset, ListFile};
 use dprost::compat::Compat;
 use dprost::reference::preview::{preview, write_png};
 use dprost::reference::reference_path;
@@ -25,6 +25,11 @@ pub struct CarveArgs {
     /// The split the reference views come from.
     #[arg(long, default_value = "train")]
     split: String,
+    /// Take the reference views only from the images this image list names (repeatable): `FILE` for
+    /// `SS/IIIIII` lines with 1-based frames (DeepIM's and DProST's LM lists), `SCENE=FILE` for plain 0-based
+    /// ids of one scene (GDR-Net's). LM's training images are such a list within its `test` split.
+    #[arg(long = "list", value_name = "[SCENE=]FILE")]
+    lists: Vec<ListFile>,
     /// Number of reference views.
     #[arg(long, default_value_t = 8)]
     n_ref: usize,
@@ -51,6 +56,7 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
     let interp: Interp = args.interp.parse()?;
     let opts = CarveOptions {
         split: args.split,
+        lists: args.lists,
         n_ref: args.n_ref,
         size: args.size,
         crop_size: args.crop_size,

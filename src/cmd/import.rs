@@ -3,6 +3,7 @@
 
 use super::Outcome;
 use clap::Args;
+use dprost::bop::ListFile;
 use dprost::workflow::import_official::{import_official, ImportOptions};
 use std::path::PathBuf;
 
@@ -31,6 +32,11 @@ pub struct ImportArgs {
     /// The split the missing references are carved from.
     #[arg(long, default_value = "train")]
     split: String,
+    /// Take the reference views only from the images this image list names (repeatable): `FILE` for
+    /// `SS/IIIIII` lines with 1-based frames (DeepIM's and DProST's LM lists), `SCENE=FILE` for plain 0-based
+    /// ids of one scene (GDR-Net's). LM's training images are such a list within its `test` split.
+    #[arg(long = "list", value_name = "[SCENE=]FILE")]
+    lists: Vec<ListFile>,
 }
 
 /// Runs `dprost import`.
@@ -47,6 +53,7 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         objects,
         references: args.references,
         carve_split: args.split,
+        carve_lists: args.lists,
     };
     let done = import_official(&opts)?;
     let c = &done.checkpoint;

@@ -2,7 +2,7 @@
 //! of the real ones.
 
 use crate::bop::check::check_models;
-use crate::bop::{read_split_list, Dataset, InstanceRef, ModelSet, Split};
+use crate::bop::{listed_images, Dataset, InstanceRef, ModelSet, Split};
 use crate::config::{DataConfig, SplitConfig};
 use crate::error::{Error, Result};
 use crate::util::rng::derived_rng;
@@ -152,44 +152,10 @@ fn select(
     objects: &[u32],
 ) -> Result<Vec<InstanceRef>> {
     let instances = split.instances()?;
-    let allowed: Option<HashSet<(u32, u32)>> = if sc.lists.is_empty() {
+    let allowed = if sc.lists.is_empty() {
         None
     } else {
-        let mut present = HashSet::new();
-        for &id in split.scene_ids() {
-            present.extend(split.scene(id)?.image_ids().into_iter().map(|im| (id, im)));
-        }
-        let (mut set, mut missing, mut entries) = (HashSet::new(), Vec::new(), 0);
-        for list in &sc.lists {
-            for e in read_split_list(&list.file, list.scene)? {
-                entries += 1;
-                if !present.contains(&(e.scene_id, e.im_id)) {
-                    missing.push(Error::data(
-                        format!("{}, line {}", list.file.display(), e.line),
-                        format!(
-                            "names scene {} image {}, which split '{}' does not have ({key}.allow_missing_frames \
-                             = true skips such entries with a warning)",
-                            e.scene_id,
-                            e.im_id,
-                            split.name()
-                        ),
-                    ));
-                }
-                set.insert((e.scene_id, e.im_id));
-            }
-        }
-        if sc.allow_missing_frames && !missing.is_empty() {
-            tracing::warn!(
-                "{key}: {} of {entries} image-list entries name frames that split '{}' does not have; skipped \
-                 ({key}.allow_missing_frames). The first: {}",
-                missing.len(),
-                split.name(),
-                missing[0]
-            );
-        } else {
-            Error::check_all(format!("the image lists of {key}"), missing)?;
-        }
-        Some(set)
+        Some(listed_images(split, &sc.list_files(), key, sc.allow_missing_frames)?)
     };
     let mut out = Vec::new();
     for inst in instances {

@@ -5,7 +5,7 @@
 use super::carve::{carve_with, Interp, View};
 use super::select::{select, Candidate, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
-use crate::bop::{Dataset, GtInfo, InstanceRef, ModelSet};
+use crate::bop::{listed_images, Dataset, GtInfo, InstanceRef, ListFile, ModelSet};
 use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
@@ -18,6 +18,9 @@ use crate::util::progress::note;
 pub struct CarveOptions {
     /// The split the reference views come from.
     pub split: String,
+    /// Image lists restricting the views to the images they name (e.g. LM's training 15 % of its `test`
+    /// split); empty = every image of the split.
+    pub lists: Vec<ListFile>,
     /// Number of reference views N_ref.
     pub n_ref: usize,
     /// Side S of the volume in voxels.
@@ -38,6 +41,7 @@ impl Default for CarveOptions {
     fn default() -> Self {
         CarveOptions {
             split: "train".into(),
+            lists: Vec::new(),
             n_ref: 8,
             size: 128,
             crop_size: 128,
@@ -92,8 +96,13 @@ pub struct ReferencePlan {
 pub fn plan_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Result<ReferencePlan> {
     dataset.model_info(obj_id)?;
     let split = dataset.split(&opts.split)?;
+    let listed =
+        if opts.lists.is_empty() { None } else { Some(listed_images(&split, &opts.lists, "--list", false)?) };
     let mut instances = Vec::new();
-    for inst in split.instances()?.into_iter().filter(|i| i.obj_id == obj_id) {
+    let wanted = |i: &InstanceRef| {
+        i.obj_id == obj_id && listed.as_ref().is_none_or(|l| l.contains(&(i.scene_id, i.im_id)))
+    };
+    for inst in split.instances()?.into_iter().filter(wanted) {
         let Some(info) = inst.info.clone() else {
             return Err(Error::data(
                 format!("split {}, scene {}, image {}", opts.split, inst.scene_id, inst.im_id),
@@ -114,7 +123,8 @@ pub fn plan_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Re
             visib_fract: info.visib_fract,
         })
         .collect();
-    let context = format!("object {obj_id} in split {}", opts.split);
+    let lists = if opts.lists.is_empty() { "" } else { ", in the --list images" };
+    let context = format!("object {obj_id} in split {}{lists}", opts.split);
     let chosen = select(&candidates, opts.n_ref, opts.min_visib_fract, &context)?;
     let views: Vec<(InstanceRef, GtInfo)> = chosen.iter().map(|&i| instances[i].clone()).collect();
     for (inst, info) in &views {

@@ -70,7 +70,11 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let dataset = Dataset::open(&data)?;
     let objects =
         if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
-    let carve = CarveOptions { split: config.data.real.split.clone(), ..CarveOptions::default() };
+    let carve = CarveOptions {
+        split: config.data.real.split.clone(),
+        lists: config.data.real.list_files(),
+        ..CarveOptions::default()
+    };
     let missing: Vec<u32> = objects
         .iter()
         .copied()

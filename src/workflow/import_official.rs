@@ -1,7 +1,7 @@
 //! Importing an authors' checkpoint: read and check it, make sure every object it refines has a reference
 //! carved under the authors' conventions (carving the missing ones), and write the run folder.
 
-use crate::bop::Dataset;
+use crate::bop::{Dataset, ListFile};
 use crate::compat::Compat;
 use crate::config::TrainConfig;
 use crate::error::{Error, Result};
@@ -24,6 +24,8 @@ pub struct ImportOptions {
     pub references: Option<PathBuf>,
     /// The split the missing references are carved from.
     pub carve_split: String,
+    /// Image lists restricting the carving views to their images (empty = the whole split).
+    pub carve_lists: Vec<ListFile>,
 }
 
 /// What [`import_official`] did.
@@ -64,6 +66,7 @@ pub fn import_official(opts: &ImportOptions) -> Result<ImportOutput> {
     }
     let carve = CarveOptions {
         split: opts.carve_split.clone(),
+        lists: opts.carve_lists.clone(),
         n_ref: checkpoint.settings.n_ref.unwrap_or(CarveOptions::default().n_ref),
         size: checkpoint.settings.ref_size.unwrap_or(CarveOptions::default().size),
         crop_size: checkpoint.settings.ref_size.unwrap_or(CarveOptions::default().crop_size),
