@@ -194,7 +194,7 @@ fn loss_keys_serialise_as_before_with_the_symmetry_keys_beside_them() {
 #[test]
 fn shipped_configs_load() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
-    for name in ["lm.json", "lmo.json", "ycbv.json", "demo.json", "demo_symmetric.json"] {
+    for name in ["lm.json", "lmo.json", "ycbv.json", "demo.json", "demo_symmetric.json", "sphere.json"] {
         let c = TrainConfig::load(&root.join(name), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
         if name == "ycbv.json" {
             assert_eq!((c.optim.epochs, c.optim.lr_drops.clone()), (300, vec![200]));
@@ -212,4 +212,18 @@ fn shipped_configs_load() {
     auto.loss.symmetric = SymmetricLoss::Off;
     auto.run.dir = demo.run.dir.clone();
     assert_eq!(demo, auto);
+    // The whole-sphere config is the demo's, trained longer, on its own data and in its own run folder.
+    let mut sphere = TrainConfig::load(&root.join("sphere.json"), &[]).unwrap();
+    assert_eq!((sphere.optim.epochs, sphere.optim.lr_drops.clone()), (64, vec![42, 56]));
+    assert!(
+        sphere.data.root.ends_with("data/sphere") && sphere.data.reference_dir.ends_with("sphere/references")
+    );
+    sphere.optim.epochs = demo.optim.epochs;
+    sphere.optim.lr_drops = demo.optim.lr_drops.clone();
+    sphere.validation.every_epochs = demo.validation.every_epochs;
+    sphere.run.log_every = demo.run.log_every;
+    sphere.run.dir = demo.run.dir.clone();
+    sphere.data.root = demo.data.root.clone();
+    sphere.data.reference_dir = demo.data.reference_dir.clone();
+    assert_eq!(demo, sphere);
 }

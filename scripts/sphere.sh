@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The whole-sphere config (docs/whole-sphere.md, section 4): data of the demo's sizes with views from all
+# around (`dprost synth --azimuth 0,360`), all four objects carved, configs/sphere.json trained, then the
+# `best` and `last` checkpoints scored on the test split from noisy GT boxes (as the demo scores). Prints
+# the RE per validation and both reports' summaries. Extra arguments go to dprost train.
+# Outputs: data/sphere/ (kept), runs/sphere/ (replaced), runs/sphere-eval-{best,last}/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --quiet
+dprost=target/release/dprost
+data=data/sphere
+run=runs/sphere
+if [[ ! -f "$data/dprost_synth.json" ]]; then
+  "$dprost" synth --out "$data" --train 150 --test 40 --pbr 0 --elevation 25,65 --azimuth 0,360 --seed 0
+fi
+if [[ ! -f "$data/references/obj_000004.safetensors" ]]; then
+  "$dprost" carve --dataset "$data" --all --split train --out "$data/references"
+fi
+rm -rf "$run"
+mkdir -p "$(dirname "$run")"
+"$dprost" train --config configs/sphere.json "$@" 2>&1 | tee "$run.log"
+echo "## RE per validation ($run)"
+python3 scripts/re_table.py "$run"
+for slot in best last; do
+  echo "## The $slot checkpoint on the test split"
+  "$dprost" eval --run "$run" --slot "$slot" --dataset "$data" --split test --gt-boxes --box-noise 0.05 \
+    --out "$run-eval-$slot" > "$run-eval-$slot.log" 2>&1
+  sed -n '/^| poses/,/^$/p' "$run-eval-$slot/report.md"
+done
