@@ -127,6 +127,29 @@ fn conv_layer_bias_matches_stock_broadcast_add_and_finite_differences() {
 const CHUNKED: &[([usize; 4], usize, usize, usize, usize)] =
     &[([3, 2, 34, 34], 3, 3, 1, 1), ([3, 2, 24, 24], 3, 3, 1, 1), ([3, 3, 47, 47], 2, 3, 2, 1)];
 
+/// Batch-1 layers whose GEMMs are split by hand across threads: along the rows unevenly (48 output channels
+/// at 9×9), and along the columns (20 channels at 17×17, and the weight gradient's 32 × 288 of the first).
+const SPLIT: &[([usize; 4], usize, usize, usize, usize)] =
+    &[([1, 32, 9, 9], 48, 3, 1, 1), ([1, 16, 17, 17], 20, 3, 1, 1), ([2, 24, 11, 11], 40, 3, 2, 1)];
+
+#[test]
+fn conv_with_split_gemms_matches_candle_stock() {
+    for (ci, &(xs, o, k, stride, padding)) in SPLIT.iter().enumerate() {
+        let x = Var::from_tensor(&random(&xs, 120 + ci as u64, DType::F64)).expect("var");
+        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 130 + ci as u64, DType::F64)).expect("var");
+        let ours = conv2d(&x, &w, Conv2dConfig { stride, padding }).expect("ours");
+        let stock = x.conv2d(&w, padding, stride, 1, 1).expect("stock");
+        assert!(max_abs_diff(&ours, &stock) < 1e-12, "case {ci}: forward differs");
+        let r = random(ours.dims(), 140 + ci as u64, DType::F64);
+        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        for (name, v) in [("input", &x), ("weight", &w)] {
+            let diff = max_abs_diff(g_ours.get(v).expect("ours"), g_stock.get(v).expect("stock"));
+            assert!(diff < 1e-10, "case {ci}: {name} gradient differs by {diff}");
+        }
+    }
+}
+
 #[test]
 fn conv_in_chunks_matches_candle_stock() {
     for (ci, &(xs, o, k, stride, padding)) in CHUNKED.iter().enumerate() {

@@ -334,33 +334,73 @@ pub(crate) fn matmul_into<T: Elem>(
         return;
     }
     let threads = candle_core::utils::get_num_threads();
-    let par = if threads > 1 { Parallelism::Rayon(threads) } else { Parallelism::None };
-    // SAFETY: the asserts keep every index gemm reads or writes inside lhs, rhs and dst, and `dst` is borrowed
-    // mutably, so nothing else aliases it; gemm computes dst = alpha·dst + beta·lhs·rhs, reading dst only
-    // when `read_dst`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.data.as_mut_ptr(),
-            dst.cs as isize,
-            dst.rs as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.cs as isize,
-            lhs.rs as isize,
-            rhs.data.as_ptr(),
-            rhs.cs as isize,
-            rhs.rs as isize,
-            if accumulate { T::ONE } else { T::ZERO },
-            T::ONE,
-            false,
-            false,
-            false,
-            par,
-        );
+    let gemm_on = |part: Part, par: Parallelism| {
+        // SAFETY: the asserts keep every index of the whole product inside lhs, rhs and dst, a part only
+        // narrows the rows or the columns, parts write disjoint elements of `dst` (which is borrowed mutably,
+        // so nothing else aliases it), and gemm computes dst = alpha·dst + beta·lhs·rhs, reading dst only
+        // when `read_dst`.
+        unsafe {
+            gemm::gemm(
+                part.m,
+                part.n,
+                k,
+                (dst.data.as_ptr() as *mut T).add(part.dst),
+                dst.cs as isize,
+                dst.rs as isize,
+                accumulate,
+                lhs.data.as_ptr().add(part.lhs),
+                lhs.cs as isize,
+                lhs.rs as isize,
+                rhs.data.as_ptr().add(part.rhs),
+                rhs.cs as isize,
+                rhs.rs as isize,
+                if accumulate { T::ONE } else { T::ZERO },
+                T::ONE,
+                false,
+                false,
+                false,
+                par,
+            );
+        }
+    };
+    let whole = Part { m, n, dst: 0, lhs: 0, rhs: 0 };
+    if threads <= 1 {
+        return gemm_on(whole, Parallelism::None);
     }
+    if m.saturating_mul(n).saturating_mul(k) > SPLIT_MAX_WORK {
+        return gemm_on(whole, Parallelism::Rayon(threads));
+    }
+    let along_n = n >= 4 * m;
+    let len = if along_n { n } else { m };
+    let step = len.div_ceil(threads).next_multiple_of(SPLIT_ALIGN).min(len);
+    (0..len.div_ceil(step)).into_par_iter().for_each(|i| {
+        let (start, size) = (i * step, step.min(len - i * step));
+        let part = if along_n {
+            Part { m, n: size, dst: start * dst.cs, lhs: 0, rhs: start * rhs.cs }
+        } else {
+            Part { m: size, n, dst: start * dst.rs, lhs: start * lhs.rs, rhs: 0 }
+        };
+        gemm_on(part, Parallelism::None);
+    });
+}
+
+/// GEMMs of at most this many multiply-adds are split by hand into one single-threaded GEMM per thread, along
+/// the output's rows or (when it is at least 4 times wider than tall) its columns: at batch 1 the network's
+/// GEMMs are small, and there gemm's own threading costs up to a quarter more time. Each output element is
+/// summed in the same order either way (gemm blocks k by cache size alone), so the results are the same bits.
+const SPLIT_MAX_WORK: usize = 1 << 27;
+
+/// The parts of a split GEMM start at multiples of this many rows or columns (whole micro-kernel tiles).
+const SPLIT_ALIGN: usize = 16;
+
+/// One part of a split GEMM: its rows and columns and the element offsets of its corner in dst, lhs and rhs.
+#[derive(Clone, Copy)]
+struct Part {
+    m: usize,
+    n: usize,
+    dst: usize,
+    lhs: usize,
+    rhs: usize,
 }
 
 /// Copies `[b, o, l]` (batch-major) into `[o, b·l]` (channel-major).
