@@ -2,23 +2,31 @@
 # The whole-sphere config (docs/whole-sphere.md, section 4): data of the demo's sizes with views from all
 # around (`dprost synth --azimuth 0,360`), all four objects carved, configs/sphere.json trained, then the
 # `best` and `last` checkpoints scored on the test split from noisy GT boxes (as the demo scores). Prints
-# the RE per validation and both reports' summaries. Extra arguments go to dprost train.
-# Outputs: data/sphere/ (kept), runs/sphere/ (replaced), runs/sphere-eval-{best,last}/.
+# the RE per validation and both reports' summaries. Extra arguments go to dprost train (e.g.
+# --set optim.epochs=16). ELEVATION=MIN,MAX and VIEWS=N (training views per object) change the data from the
+# demo's 25,65 and 150; the data and run folders then carry them in their names.
+# Outputs: data/sphere[-eMIN,MAX][-vN]/ (kept), runs/sphere[…]/ (replaced), runs/sphere[…]-eval-{best,last}/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
 dprost=target/release/dprost
-data=data/sphere
-run=runs/sphere
+elevation=${ELEVATION:-25,65}
+views=${VIEWS:-150}
+suffix=""
+[[ "$elevation" != "25,65" ]] && suffix+="-e$elevation"
+[[ "$views" != "150" ]] && suffix+="-v$views"
+data=data/sphere$suffix
+run=runs/sphere$suffix
 if [[ ! -f "$data/dprost_synth.json" ]]; then
-  "$dprost" synth --out "$data" --train 150 --test 40 --pbr 0 --elevation 25,65 --azimuth 0,360 --seed 0
+  "$dprost" synth --out "$data" --train "$views" --test 40 --pbr 0 --elevation "$elevation" --azimuth 0,360 --seed 0
 fi
 if [[ ! -f "$data/references/obj_000004.safetensors" ]]; then
   "$dprost" carve --dataset "$data" --all --split train --out "$data/references"
 fi
 rm -rf "$run"
 mkdir -p "$(dirname "$run")"
-"$dprost" train --config configs/sphere.json "$@" 2>&1 | tee "$run.log"
+"$dprost" train --config configs/sphere.json --set "data.root=../$data" --set "data.reference_dir=../$data/references" \
+  --set "run.dir=$run" "$@" 2>&1 | tee "$run.log"
 echo "## RE per validation ($run)"
 python3 scripts/re_table.py "$run"
 for slot in best last; do
