@@ -134,38 +134,30 @@ const SPLIT: &[([usize; 4], usize, usize, usize, usize)] =
 
 #[test]
 fn conv_with_split_gemms_matches_candle_stock() {
-    for (ci, &(xs, o, k, stride, padding)) in SPLIT.iter().enumerate() {
-        let x = Var::from_tensor(&random(&xs, 120 + ci as u64, DType::F64)).expect("var");
-        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 130 + ci as u64, DType::F64)).expect("var");
+    assert_conv_cases_match_stock(SPLIT, 120);
+}
+
+#[test]
+fn conv_in_chunks_matches_candle_stock() {
+    assert_conv_cases_match_stock(CHUNKED, 80);
+}
+
+/// Each case's forward and both gradients in f64 against candle's stock convolution (forward within
+/// 1e-12, gradients within 1e-10), with random tensors seeded from `seed`.
+fn assert_conv_cases_match_stock(cases: &[([usize; 4], usize, usize, usize, usize)], seed: u64) {
+    for (ci, &(xs, o, k, stride, padding)) in cases.iter().enumerate() {
+        let x = Var::from_tensor(&random(&xs, seed + ci as u64, DType::F64)).expect("var");
+        let w = Var::from_tensor(&random(&[o, xs[1], k, k], seed + 10 + ci as u64, DType::F64)).expect("var");
         let ours = conv2d(&x, &w, Conv2dConfig { stride, padding }).expect("ours");
         let stock = x.conv2d(&w, padding, stride, 1, 1).expect("stock");
+        assert_eq!(ours.dims(), stock.dims(), "case {ci}: shape");
         assert!(max_abs_diff(&ours, &stock) < 1e-12, "case {ci}: forward differs");
-        let r = random(ours.dims(), 140 + ci as u64, DType::F64);
+        let r = random(ours.dims(), seed + 20 + ci as u64, DType::F64);
         let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
         let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
         for (name, v) in [("input", &x), ("weight", &w)] {
             let diff = max_abs_diff(g_ours.get(v).expect("ours"), g_stock.get(v).expect("stock"));
             assert!(diff < 1e-10, "case {ci}: {name} gradient differs by {diff}");
-        }
-    }
-}
-
-#[test]
-fn conv_in_chunks_matches_candle_stock() {
-    for (ci, &(xs, o, k, stride, padding)) in CHUNKED.iter().enumerate() {
-        let x = Var::from_tensor(&random(&xs, 80 + ci as u64, DType::F64)).expect("var");
-        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 90 + ci as u64, DType::F64)).expect("var");
-        let ours = conv2d(&x, &w, Conv2dConfig { stride, padding }).expect("ours");
-        let stock = x.conv2d(&w, padding, stride, 1, 1).expect("stock");
-        assert_eq!(ours.dims(), stock.dims(), "case {ci}: shape");
-        assert!(max_abs_diff(&ours, &stock) < 1e-12, "case {ci}: forward differs");
-        let r = random(ours.dims(), 100 + ci as u64, DType::F64);
-        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-        let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-        for (name, v) in [("input", &x), ("weight", &w)] {
-            let a = g_ours.get(v).expect("our grad");
-            let b = g_stock.get(v).expect("stock grad");
-            assert!(max_abs_diff(a, b) < 1e-10, "case {ci}: {name} gradient differs");
         }
     }
 }

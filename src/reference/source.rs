@@ -95,14 +95,25 @@ pub struct ReferencePlan {
 /// visib_fract), too few well-visible instances, or a chosen view whose box has no area.
 pub fn plan_reference(dataset: &Dataset, obj_id: u32, opts: &CarveOptions) -> Result<ReferencePlan> {
     dataset.model_info(obj_id)?;
+    plan_from(&view_pool(dataset, opts)?, obj_id, opts)
+}
+
+/// The instances of `opts.split` that may lend a reference view: those of the listed images when
+/// `opts.lists` names any, else all of them.
+fn view_pool(dataset: &Dataset, opts: &CarveOptions) -> Result<Vec<InstanceRef>> {
     let split = dataset.split(&opts.split)?;
-    let listed =
-        if opts.lists.is_empty() { None } else { Some(listed_images(&split, &opts.lists, "--list", false)?) };
+    let mut pool = split.instances()?;
+    if !opts.lists.is_empty() {
+        let listed = listed_images(&split, &opts.lists, "--list", false)?;
+        pool.retain(|i| listed.contains(&(i.scene_id, i.im_id)));
+    }
+    Ok(pool)
+}
+
+/// Chooses the reference views of `obj_id` among `pool`'s instances of it.
+fn plan_from(pool: &[InstanceRef], obj_id: u32, opts: &CarveOptions) -> Result<ReferencePlan> {
     let mut instances = Vec::new();
-    let wanted = |i: &InstanceRef| {
-        i.obj_id == obj_id && listed.as_ref().is_none_or(|l| l.contains(&(i.scene_id, i.im_id)))
-    };
-    for inst in split.instances()?.into_iter().filter(wanted) {
+    for inst in pool.iter().filter(|i| i.obj_id == obj_id).cloned() {
         let Some(info) = inst.info.clone() else {
             return Err(Error::data(
                 format!("split {}, scene {}, image {}", opts.split, inst.scene_id, inst.im_id),
@@ -148,11 +159,16 @@ pub fn plan_references(dataset: &Dataset, ids: &[u32], opts: &CarveOptions) -> R
     let started = std::time::Instant::now();
     let mut problems = check_models(dataset, ids, ModelSet::Models);
     let mut plans = Vec::with_capacity(ids.len());
-    for &id in ids {
-        match plan_reference(dataset, id, opts) {
-            Ok(plan) => plans.push(plan),
-            Err(e) => problems.push(e),
+    match view_pool(dataset, opts) {
+        Ok(pool) => {
+            for &id in ids {
+                match dataset.model_info(id).and_then(|_| plan_from(&pool, id, opts)) {
+                    Ok(plan) => plans.push(plan),
+                    Err(e) => problems.push(e),
+                }
+            }
         }
+        Err(e) => problems.push(e),
     }
     let split = dataset.split(&opts.split)?;
     let images: Vec<ImageCheck> = plans
