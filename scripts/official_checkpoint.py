@@ -6,11 +6,13 @@ builds their DProST model (random initial weights, ResNet34, 2 stages) and saves
 `BaseTrainer._save_checkpoint` (their ConfigParser config, an Adam optimizer state, `model_best.pth`) into
 DIR/plain/, and, with the model wrapped once more as DDP would wrap it, with the `module.` prefix into
 DIR/module/; the bad inputs beside them: a ResNet50 model (`res50/`), one without the rotation head
-(`no_head/`) and a file that is not a checkpoint (`not_a_checkpoint.pth`). With --pickles, each
+(`no_head/`) and a file that is not a checkpoint (`not_a_checkpoint.pth`); and one trained with `use_mesh`
+(their YCB-V setting, `mesh/`). With --pickles, each
 checkpoint's `data.pkl` is also copied there (tests rebuild the zip around it with seeded data).
 """
 
 import argparse
+import copy
 import os
 import shutil
 import sys
@@ -54,7 +56,15 @@ def main():
             super().__init__()
             self.module = inner
 
-    def save(name, model_name="res34", wrap=False, drop=None):
+    def mesh_parser():
+        mesh_config = copy.deepcopy(config)
+        mesh_config["mesh_loader"]["args"]["use_mesh"] = True
+        os.chdir(args.authors)
+        mesh = ConfigParser(mesh_config, run_id="import-test-mesh")
+        os.chdir(cwd)
+        return mesh
+
+    def save(name, model_name="res34", wrap=False, drop=None, config_parser=parser):
         model = DProST(img_ratio=0.5, bbox_size=128, iteration=2, model_name=model_name, N_z=64)
         if drop:
             delattr(model.local_network["2"], drop)
@@ -63,7 +73,7 @@ def main():
             model=SimpleNamespace(module=module),
             optimizer=torch.optim.Adam(module.parameters(), lr=1e-4),
             mnt_best=torch.tensor(0.5),
-            config=parser,
+            config=config_parser,
             checkpoint_dir=Path(args.out) / name,
             logger=logging.getLogger("trainer"),
         )
@@ -82,6 +92,7 @@ def main():
     save("module", wrap=True)
     save("res50", model_name="res50")
     save("no_head", drop="rotat_fc")
+    save("mesh", config_parser=mesh_parser())
     with open(os.path.join(args.out, "not_a_checkpoint.pth"), "w") as f:
         f.write("model weights are on Google Drive\n")
     shutil.rmtree(work, ignore_errors=True)

@@ -4,7 +4,11 @@ reference vectors and checkpoints of dprost's official-compatibility tests.
 `setup(authors, pytorch3d)` puts the authors' checkout on sys.path with the pieces it imports but these
 tests do not use stubbed: pytorch3d is assembled from a pytorch3d checkout's pure-Python `transforms` and
 `common` packages (the renderer, structures and ops are stubs that fail when called), bop_toolkit, cv2,
-flatten_dict and tensorboard are stubs. torchvision's ResNets are built without downloading ImageNet
+flatten_dict and tensorboard are stubs. `setup(..., renderer=True)` instead copies the checkout's whole Python
+package, with its compiled extension `_C` replaced by the two constants the imports read and the mesh
+rasteriser by pytorch3d's own pure-PyTorch twin `rasterize_meshes_python` (slow, so images stay small);
+everything else the mesh renderer runs (cameras, interpolation on the CPU, Phong shading, blending) is
+pytorch3d's real code. torchvision's ResNets are built without downloading ImageNet
 weights, and `transforms.Resize` does not antialias, as torchvision 0.9 (the authors' version) did not on
 tensors.
 
@@ -98,30 +102,55 @@ class _Unused:
         _unused()
 
 
-def setup(authors, pytorch3d):
+def _renderer_package(root, pytorch3d):
+    """Copies the whole pytorch3d package into `root` and swaps in the pure-PyTorch mesh rasteriser."""
+    import inspect
+
+    shutil.copytree(os.path.join(pytorch3d, "pytorch3d"), os.path.join(root, "pytorch3d"),
+                    ignore=shutil.ignore_patterns("csrc", "implicitron"))
+    with open(os.path.join(root, "pytorch3d", "_C.py"), "w") as f:
+        f.write("EPS = 1e-4\nMAX_UINT = 2**32 - 1\n")
+    sys.path.insert(0, root)
+    import pytorch3d.renderer.mesh.rasterizer as rasterizer
+    from pytorch3d.renderer.mesh.rasterize_meshes import rasterize_meshes_python
+
+    known = set(inspect.signature(rasterize_meshes_python).parameters)
+
+    def rasterize(meshes, **kwargs):
+        kwargs = {k: v for k, v in kwargs.items() if k in known}
+        kwargs["image_size"] = tuple(kwargs["image_size"])
+        return rasterize_meshes_python(meshes, **kwargs)
+
+    rasterizer.rasterize_meshes = rasterize
+
+
+def setup(authors, pytorch3d, renderer=False):
     """Makes the authors' modules importable (see the module documentation)."""
     import torch
     import torchvision
     import torchvision.transforms as transforms
 
     root = tempfile.mkdtemp(prefix="p3d-")
-    package = os.path.join(root, "pytorch3d")
-    os.makedirs(package)
-    for sub in ("transforms", "common"):
-        shutil.copytree(os.path.join(pytorch3d, "pytorch3d", sub), os.path.join(package, sub))
-    open(os.path.join(package, "__init__.py"), "w").close()
-    sys.path.insert(0, root)
-    import pytorch3d.transforms  # noqa: F401  (the real, pure-Python package)
+    if renderer:
+        _renderer_package(root, pytorch3d)
+    else:
+        package = os.path.join(root, "pytorch3d")
+        os.makedirs(package)
+        for sub in ("transforms", "common"):
+            shutil.copytree(os.path.join(pytorch3d, "pytorch3d", sub), os.path.join(package, sub))
+        open(os.path.join(package, "__init__.py"), "w").close()
+        sys.path.insert(0, root)
+        import pytorch3d.transforms  # noqa: F401  (the real, pure-Python package)
 
-    _module("pytorch3d.structures", Pointclouds=_Unused, Meshes=_Unused, join_meshes_as_batch=_unused)
-    names = [
-        "RasterizationSettings", "MeshRenderer", "MeshRasterizer", "HardPhongShader", "PerspectiveCameras",
-        "PointsRasterizationSettings", "PointsRenderer", "PointsRasterizer", "AlphaCompositor",
-        "TexturesVertex", "Textures",
-    ]
-    _module("pytorch3d.renderer", look_at_view_transform=_unused, **{n: _Unused for n in names})
-    _module("pytorch3d.utils", ico_sphere=_unused)
-    _module("pytorch3d.ops", sample_points_from_meshes=_unused)
+        _module("pytorch3d.structures", Pointclouds=_Unused, Meshes=_Unused, join_meshes_as_batch=_unused)
+        names = [
+            "RasterizationSettings", "MeshRenderer", "MeshRasterizer", "HardPhongShader", "PerspectiveCameras",
+            "PointsRasterizationSettings", "PointsRenderer", "PointsRasterizer", "AlphaCompositor",
+            "TexturesVertex", "Textures",
+        ]
+        _module("pytorch3d.renderer", look_at_view_transform=_unused, **{n: _Unused for n in names})
+        _module("pytorch3d.utils", ico_sphere=_unused)
+        _module("pytorch3d.ops", sample_points_from_meshes=_unused)
     _module("bop_toolkit")
     _module("bop_toolkit.bop_toolkit_lib")
     _module("bop_toolkit.bop_toolkit_lib.misc", get_symmetry_transformations=_unused, project_pts=_unused)

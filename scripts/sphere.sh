@@ -4,8 +4,10 @@
 # `best` and `last` checkpoints scored on the test split from noisy GT boxes (as the demo scores). Prints
 # the RE per validation and both reports' summaries. Extra arguments go to dprost train (e.g.
 # --set optim.epochs=16). ELEVATION=MIN,MAX and VIEWS=N (training views per object) change the data from the
-# demo's 25,65 and 150; the data and run folders then carry them in their names.
-# Outputs: data/sphere[-eMIN,MAX][-vN]/ (kept), runs/sphere[…]/ (replaced), runs/sphere[…]-eval-{best,last}/.
+# demo's 25,65 and 150; the data and run folders then carry them in their names. TAG=NAME appends -NAME to
+# the run folder's name only (e.g. TAG=auto with --set loss.symmetric=auto), so variants on the same data
+# keep their own runs.
+# Outputs: data/sphere[-eMIN,MAX][-vN]/ (kept), runs/sphere[…][-TAG]/ (replaced), runs/sphere[…][-TAG]-eval-{best,last}/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
@@ -16,7 +18,7 @@ suffix=""
 [[ "$elevation" != "25,65" ]] && suffix+="-e$elevation"
 [[ "$views" != "150" ]] && suffix+="-v$views"
 data=data/sphere$suffix
-run=runs/sphere$suffix
+run=runs/sphere$suffix${TAG:+-$TAG}
 if [[ ! -f "$data/dprost_synth.json" ]]; then
   "$dprost" synth --out "$data" --train "$views" --test 40 --pbr 0 --elevation "$elevation" --azimuth 0,360 --seed 0
 fi

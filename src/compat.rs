@@ -37,6 +37,7 @@ impl Compat {
                 colour: CarvedColour::Mean,
                 carve_grid: CarveGrid::CellCentres,
                 binarise_views: true,
+                mesh: MeshShading::Lambert,
             },
             Compat::Official => Conventions {
                 frame_scale: Some(OFFICIAL_IMG_RATIO),
@@ -54,6 +55,7 @@ impl Compat {
                 colour: CarvedColour::Sum,
                 carve_grid: CarveGrid::LowerCorners,
                 binarise_views: false,
+                mesh: MeshShading::Pytorch3dPhong,
             },
         }
     }
@@ -90,6 +92,8 @@ pub struct Conventions {
     pub carve_grid: CarveGrid,
     /// Whether carving binarises each view's resampled mask at 0.5.
     pub binarise_views: bool,
+    /// How the mesh projector (`model.projector = "mesh"`) prepares and shades the mesh.
+    pub mesh: MeshShading,
 }
 
 /// Pixel-centre convention.
@@ -216,4 +220,16 @@ impl CarveGrid {
             CarveGrid::LowerCorners => -1.0 + (2 * i) as f64 / s as f64,
         }
     }
+}
+
+/// How the mesh projector renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeshShading {
+    /// dprost's: the PLY's normals and colours (a texture sampled per pixel), Lambert + ambient under the
+    /// default directional light, black background.
+    Lambert,
+    /// The authors' (`use_mesh`): normals from the faces, a colour per vertex (read from the texture resized
+    /// to 1024²), pytorch3d's `HardPhongShader` with its default point light at (0, r, 0) of the model frame,
+    /// white background, everything divided by 255.
+    Pytorch3dPhong,
 }

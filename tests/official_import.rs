@@ -4,7 +4,7 @@
 
 use crate::support;
 use crate::support::official::{rebuild_pth, Weights};
-use dprost::config::Backbone;
+use dprost::config::{Backbone, Projector};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::checkpoint_weights;
 use dprost::run::official::read_official;
@@ -127,6 +127,28 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
     let mut ims: Vec<u32> = feature.views.iter().map(|v| v.im_id).collect();
     ims.sort_unstable();
     assert_eq!(ims, (2..=9).collect::<Vec<u32>>(), "the views of the list");
+}
+
+/// A checkpoint of their `use_mesh` setting (YCB-V) imports with the mesh projector under their renderer's
+/// shading, carves nothing, and evaluates.
+#[test]
+fn a_use_mesh_checkpoint_imports_with_the_mesh_projector_and_evaluates() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dataset(dir.path());
+    let pth = dir.path().join("mesh.pth");
+    rebuild_pth("mesh", &pth);
+    assert!(read_official(&pth).expect("read").uses_mesh());
+    let run = dir.path().join("run-mesh");
+    let done = import(&pth, &run, &data);
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let stdout = String::from_utf8_lossy(&done.stdout);
+    assert!(stdout.contains("use_mesh") && !stdout.contains("carved"), "{stdout}");
+    let (_, config) = RunDir::open(&run).expect("run folder");
+    assert_eq!(config.model.projector, Projector::Mesh);
+    assert_eq!(config.model.compat, dprost::compat::Compat::Official);
+    assert!(!data.join("references_official").exists(), "nothing was carved");
+    let eval = evaluate(&run, &data, &dir.path().join("eval-mesh"));
+    assert!(String::from_utf8_lossy(&eval.stdout).contains("| stage 2 |"));
 }
 
 #[test]

@@ -65,6 +65,11 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         if c.module_prefix { " (DDP `module.` prefix)" } else { "" },
         c.settings.epoch.map_or("unknown".to_string(), |e| e.to_string())
     );
+    if c.uses_mesh() {
+        println!(
+            "trained with use_mesh: the run renders the dataset's meshes as their pytorch3d renderer does"
+        );
+    }
     for path in &done.carved {
         println!("carved {} (authors' conventions)", path.display());
     }

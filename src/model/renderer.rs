@@ -1,15 +1,16 @@
 //! What each stage sees of the object at the current pose: the carved reference feature rendered by the
-//! projector along the object grid, or the mesh rendered by the rasteriser (the paper's "mesh" setting).
+//! projector along the object grid, or the mesh rendered by the rasteriser (the paper's "mesh" setting;
+//! under the authors' conventions shaded as their pytorch3d renderer does).
 //! Either way the render is detached before it enters the network, as in the paper.
 
 use crate::bop::{Dataset, ModelSet};
-use crate::compat::Compat;
+use crate::compat::{Compat, MeshShading};
 use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::ops::projector::{project_slow_with, project_with, Projection, VolumeStack};
 use crate::reference::{reference_path, ReferenceFeature};
-use crate::render::{render, Light, PreparedMesh, RenderTarget};
+use crate::render::{render, render_phong, Light, Phong, PreparedMesh, RenderTarget};
 use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
@@ -75,6 +76,8 @@ pub enum Renderer {
         meshes: Vec<PreparedMesh>,
         /// The objects' radii in mm (poses are in radius units).
         radii: Vec<f64>,
+        /// dprost's shading or the authors' renderer's.
+        shading: MeshShading,
     },
 }
 
@@ -96,17 +99,17 @@ impl Renderer {
         let slow = match cfg.projector {
             Projector::Fused => false,
             Projector::Plain => true,
-            Projector::Mesh if !cfg.compat.is_dprost() => return Err(Error::config(
-                "config key `model.projector`",
-                "`mesh` under the authors' conventions needs their renderer (pytorch3d's Phong shading on a \
-                     white background), which dprost does not reproduce: use the carved reference",
-            )),
             Projector::Mesh => {
+                let shading = cfg.compat.conventions().mesh;
                 let mut meshes = Vec::with_capacity(objects.len());
                 for &obj in objects {
-                    meshes.push(PreparedMesh::new(&*dataset.model(obj, ModelSet::Models)?)?);
+                    let mesh = dataset.model(obj, ModelSet::Models)?;
+                    meshes.push(match shading {
+                        MeshShading::Lambert => PreparedMesh::new(&mesh)?,
+                        MeshShading::Pytorch3dPhong => PreparedMesh::official(&mesh)?,
+                    });
                 }
-                return Ok(Renderer::Mesh { meshes, radii });
+                return Ok(Renderer::Mesh { meshes, radii, shading });
             }
         };
         let mut features = Vec::with_capacity(objects.len());
@@ -153,7 +156,7 @@ impl Renderer {
                 let project = if *slow { project_slow_with } else { project_with };
                 Ok(project(volume, obj_index, rays, &r, &t, n_z, projection)?.rgb.detach())
             }
-            Renderer::Mesh { meshes, radii } => {
+            Renderer::Mesh { meshes, radii, shading } => {
                 let size = rays.dim(1)?;
                 let idx: Vec<u32> = obj_index.to_vec1()?;
                 let ks: Vec<Vec<Vec<f32>>> = k_crop.to_dtype(candle_core::DType::F32)?.to_vec3()?;
@@ -172,11 +175,14 @@ impl Renderer {
                         cx: ks[b][0][2] as f64,
                         cy: ks[b][1][2] as f64,
                     };
-                    let frame = render(
-                        &[(mesh, Pose { r: rot, t: tr }, 1)],
-                        &RenderTarget { width: size, height: size, k },
-                        &Light::default(),
-                    );
+                    let instance = (mesh, Pose { r: rot, t: tr }, 1);
+                    let target = RenderTarget { width: size, height: size, k };
+                    let frame = match shading {
+                        MeshShading::Lambert => render(&[instance], &target, &Light::default()),
+                        MeshShading::Pytorch3dPhong => {
+                            render_phong(&instance, &target, &Phong::official(radii[i]))
+                        }
+                    };
                     for c in 0..3 {
                         out.extend(frame.rgb.iter().map(|p| p[c]));
                     }

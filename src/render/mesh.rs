@@ -5,6 +5,9 @@ use crate::mesh::Mesh;
 use image::RgbImage;
 use nalgebra::Vector3;
 
+/// The side the authors' loader resizes a texture to before reading the vertex colours from it.
+const OFFICIAL_TEXTURE_SIDE: u32 = 1024;
+
 /// An RGB texture in linear [0, 1] floats, sampled bilinearly with wrap-around.
 #[derive(Debug, Clone)]
 pub struct Texture {
@@ -69,6 +72,29 @@ impl PreparedMesh {
             return Err(Error::argument("PreparedMesh::with_texture", "the mesh has no texture coordinates"));
         }
         Self::build(mesh, Some(texture))
+    }
+
+    /// Prepares `mesh` as the DProST authors' loader gives it to their renderer: normals from the faces
+    /// (pytorch3d ignores the file's), and one colour per vertex: its PLY colour, or the texel of the texture
+    /// resized to 1024² (bicubic) at (⌊1024·u⌋, ⌊1024·(1 − v)⌋), clamped to the image.
+    pub fn official(mesh: &Mesh) -> Result<Self> {
+        let mut prepared = Self::build(mesh, None)?;
+        prepared.normals = face_weighted_normals(mesh);
+        if let (Some(uvs), Some(path)) = (&mesh.uvs, &mesh.texture_file) {
+            let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?.to_rgb8();
+            let side = OFFICIAL_TEXTURE_SIDE;
+            let img = image::imageops::resize(&img, side, side, image::imageops::FilterType::CatmullRom);
+            let index = |x: f64| (x.floor().max(0.0) as u32).min(side - 1);
+            prepared.colors = uvs
+                .iter()
+                .map(|uv| {
+                    let (x, y) =
+                        (index(uv[0] as f64 * side as f64), index(side as f64 - uv[1] as f64 * side as f64));
+                    img.get_pixel(x, y).0.map(|c| c as f32 / 255.0)
+                })
+                .collect();
+        }
+        Ok(prepared)
     }
 
     fn build(mesh: &Mesh, texture: Option<Texture>) -> Result<Self> {

@@ -4,12 +4,15 @@
 //! hits it (the convention OpenGL and the BOP renderer use), with the top-left rule on
 //! exact edge hits. Depth is the camera z of the nearest surface; colours and normals are interpolated
 //! perspective-correctly and shaded Lambertian + ambient under a directional [`Light`]. Full frames are
-//! rasterised in parallel bands (rayon); the output does not depend on the number of threads.
+//! rasterised in parallel bands (rayon); the output does not depend on the number of threads. [`render_phong`]
+//! shades one instance as pytorch3d's Phong shader does, for the authors' mesh mode.
 
 mod mesh;
+mod phong;
 mod raster;
 
 pub use mesh::{PreparedMesh, Texture};
+pub use phong::{render_phong, Phong};
 
 use crate::geometry::{Intrinsics, Pose};
 use image::RgbImage;
@@ -107,29 +110,37 @@ pub fn render(instances: &[Instance], target: &RenderTarget, light: &Light) -> F
     let l = Vector3::from(light.direction);
     let l = if l.norm() > 0.0 { l.normalize() } else { Vector3::z() };
     let k = target.k;
-    let rgb: Vec<[f32; 3]> = (0..g.tri.len())
-        .into_par_iter()
-        .with_min_len(1024)
-        .map(|i| {
-            let ti = g.tri[i];
-            if ti == u32::MAX {
-                return [0.0; 3];
-            }
-            let t = &tris[ti as usize];
-            let mesh = instances[t.instance as usize].0;
-            let face = mesh.faces[t.face as usize];
-            let b = t.face_bary(g.bary[i]);
-            let albedo = mesh.albedo(t.face as usize, b);
-            let n = rotations[t.instance as usize] * Vector3::from(mesh::interpolate(&mesh.normals, face, b));
-            let (col, row) = ((i % target.width) as f64 + 0.5, (i / target.width) as f64 + 0.5);
-            let view = Vector3::new(-((col - k.cx) / k.fx) as f32, -((row - k.cy) / k.fy) as f32, -1.0);
-            let n = if n.dot(&view) < 0.0 { -n } else { n };
-            let lambert = (n.dot(&l) / n.norm().max(1e-12)).max(0.0);
-            std::array::from_fn(|c| albedo[c] * (light.ambient[c] + light.diffuse[c] * lambert))
-        })
-        .collect();
+    let rgb = shade_pixels(&g, &tris, [0.0; 3], |t, i| {
+        let mesh = instances[t.instance as usize].0;
+        let face = mesh.faces[t.face as usize];
+        let b = t.face_bary(g.bary[i]);
+        let albedo = mesh.albedo(t.face as usize, b);
+        let n = rotations[t.instance as usize] * Vector3::from(mesh::interpolate(&mesh.normals, face, b));
+        let (col, row) = ((i % target.width) as f64 + 0.5, (i / target.width) as f64 + 0.5);
+        let view = Vector3::new(-((col - k.cx) / k.fx) as f32, -((row - k.cy) / k.fy) as f32, -1.0);
+        let n = if n.dot(&view) < 0.0 { -n } else { n };
+        let lambert = (n.dot(&l) / n.norm().max(1e-12)).max(0.0);
+        std::array::from_fn(|c| albedo[c] * (light.ambient[c] + light.diffuse[c] * lambert))
+    });
     let instance = g.tri.iter().map(|&t| tri_instance(&tris, instances, t)).collect();
     Frame { width: target.width, height: target.height, rgb, depth: g.depth, instance }
+}
+
+/// Shades every pixel of `g` in parallel: `background` where nothing was hit, else `shade(triangle, pixel)`.
+fn shade_pixels(
+    g: &raster::GBuffer,
+    tris: &[raster::ScreenTri],
+    background: [f32; 3],
+    shade: impl Fn(&raster::ScreenTri, usize) -> [f32; 3] + Sync,
+) -> Vec<[f32; 3]> {
+    (0..g.tri.len())
+        .into_par_iter()
+        .with_min_len(1024)
+        .map(|i| match g.tri[i] {
+            u32::MAX => background,
+            ti => shade(&tris[ti as usize], i),
+        })
+        .collect()
 }
 
 fn tri_instance(tris: &[raster::ScreenTri], instances: &[Instance], t: u32) -> u32 {

@@ -343,7 +343,8 @@ pub struct ImportTarget {
 impl OfficialCheckpoint {
     /// The config of a run of this checkpoint under the authors' conventions (`model.compat = "official"`):
     /// its backbone and stages, the official 3×3 stem, N_z and the crop size of its config (else the
-    /// paper's), the carved reference, and the data of `target`.
+    /// paper's), the carved reference (the mesh projector for a `use_mesh` checkpoint), and the data of
+    /// `target`.
     pub fn config(&self, target: &ImportTarget) -> Result<TrainConfig> {
         let s = &self.settings;
         if let Some(ratio) = s.img_ratio.filter(|r| (r - OFFICIAL_IMG_RATIO).abs() > 1e-12) {
@@ -352,18 +353,11 @@ impl OfficialCheckpoint {
                 format!("was trained with img_ratio {ratio}; dprost follows the authors' default {OFFICIAL_IMG_RATIO}"),
             ));
         }
-        if s.use_mesh == Some(true) {
-            return Err(Error::checkpoint(
-                &self.path,
-                "was trained with use_mesh (their pytorch3d mesh renderer, YCB-V), which dprost does not \
-                 reproduce; only reference-feature checkpoints can be imported",
-            ));
-        }
         let mut config = TrainConfig::default();
         config.model.backbone = self.backbone;
         config.model.stages = self.stages;
         config.model.compat = Compat::Official;
-        config.model.projector = Projector::Fused;
+        config.model.projector = if self.uses_mesh() { Projector::Mesh } else { Projector::Fused };
         config.model.n_z = s.n_z.unwrap_or(config.model.n_z);
         config.data.crop_size = s.crop_size.unwrap_or(config.data.crop_size);
         config.data.root = target.dataset.clone();
@@ -375,6 +369,12 @@ impl OfficialCheckpoint {
         };
         config.validate()?;
         Ok(config)
+    }
+
+    /// Whether it was trained with `use_mesh` (their YCB-V setting): each stage sees the mesh rendered by
+    /// pytorch3d, not the carved reference.
+    pub fn uses_mesh(&self) -> bool {
+        self.settings.use_mesh == Some(true)
     }
 
     /// Writes a new run folder `out` with `config` and this checkpoint's weights as its `best` checkpoint

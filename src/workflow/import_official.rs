@@ -1,5 +1,6 @@
 //! Importing an authors' checkpoint: read and check it, make sure every object it refines has a reference
-//! carved under the authors' conventions (carving the missing ones), and write the run folder.
+//! carved under the authors' conventions (carving the missing ones) unless it renders meshes, and write the
+//! run folder.
 
 use crate::bop::{Dataset, ListFile};
 use crate::compat::Compat;
@@ -44,7 +45,8 @@ pub struct ImportOutput {
 }
 
 /// Reads `opts.checkpoint`, carves the missing references (`dprost carve --compat official`, with the
-/// checkpoint's N_ref and S where its config gives them) and writes the run folder `opts.out`, which
+/// checkpoint's N_ref and S where its config gives them; none for a `use_mesh` checkpoint, whose run
+/// renders the dataset's meshes) and writes the run folder `opts.out`, which
 /// `dprost eval --run` evaluates. A reference that exists but was carved under dprost's conventions is an
 /// error; nothing is written when any step fails before the run folder. The run's config holds absolute
 /// paths, so the run folder works from any directory.
@@ -74,8 +76,11 @@ pub fn import_official(opts: &ImportOptions) -> Result<ImportOutput> {
         ..CarveOptions::default()
     };
     let (mut carved, mut found) = (Vec::new(), Vec::new());
-    crate::util::fs::create_dir_all(&reference_dir)?;
-    for &id in &config.data.objects {
+    let references = if checkpoint.uses_mesh() { &[][..] } else { &config.data.objects[..] };
+    if !references.is_empty() {
+        crate::util::fs::create_dir_all(&reference_dir)?;
+    }
+    for &id in references {
         let path = reference_path(&reference_dir, id);
         if path.exists() {
             check_reference(&path)?;
