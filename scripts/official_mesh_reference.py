@@ -9,18 +9,27 @@ to 1024² and read at each vertex's UV) and renders each case with the authors' 
 pytorch3d's pure-PyTorch rasteriser) and their `/ 255`, as `meshes_visualize` does. Per case, `cases.json`
 holds the object, K_crop and the pose (radius units), and `cases.safetensors` the RGB [S, S, 3] and the
 silhouette [S, S] (pytorch3d's alpha). Images are small (the rasteriser is a Python loop).
+
+It also runs the authors' whole model in mesh mode (ResNet34, 2 stages, the seeded weights of
+`official_reference.py`'s `weights.json`, --weights-seed) on one frame and two boxes of a 20-face model
+(object 3, the radius of their LM object 1): `case_mesh.json` and `case_mesh.safetensors`, of the kinds
+`official_reference.py` writes (K_crop, crop, rays, the stage-1 network output, the pose before and after
+each stage), with the renders the two stages see.
 """
 
 import argparse
 import json
 import os
+import pickle
 import sys
+import tempfile
 
 import numpy as np
 from PIL import Image
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import official_env  # noqa: E402
+import official_reference  # noqa: E402
 
 SIZE = 24
 
@@ -95,8 +104,9 @@ def load_ply(path):
     return model
 
 
-def models(out, rng):
-    """Object 1: a bumpy ellipsoid with vertex colours; object 2: a squashed one with a UV texture."""
+def models(out, rng, radius3):
+    """Object 1: a bumpy ellipsoid with vertex colours; object 2: a squashed one with a UV texture; object 3:
+    a vertex-coloured icosahedron stretched to an ellipsoid, of radius `radius3` mm."""
     v, f = ico(2)
     bump = 1 + 0.15 * np.sin(3 * v[:, 0]) * np.cos(2 * v[:, 1])
     pts1 = v * bump[:, None] * np.array([50.0, 35.0, 28.0]) + np.array([4.0, -3.0, 2.0])
@@ -110,6 +120,10 @@ def models(out, rng):
     tex = np.stack([(xx * 4) % 256, (yy * 4) % 256, 255 * (((xx // 8) + (yy // 8)) % 2)], -1).astype(np.uint8)
     Image.fromarray(tex).save(os.path.join(out, "obj_000002.png"))
     write_ply(os.path.join(out, "obj_000002.ply"), pts2, f, uv=uv, texture="obj_000002.png")
+    v, f = ico(0)
+    pts3 = v * np.array([1.0, 0.7, 0.5])
+    pts3 *= radius3 / np.linalg.norm(pts3, axis=1).max()
+    write_ply(os.path.join(out, "obj_000003.ply"), pts3, f, colors=rng.integers(30, 256, size=(len(v), 3)))
 
 
 def rotation(rng):
@@ -126,6 +140,8 @@ def main():
     ap.add_argument("--pytorch3d", required=True, help="a checkout of pytorch3d (its Python package is used)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--weights-seed", type=int, default=1, help="the seed of official_reference.py's weights")
+    ap.add_argument("--pixels", type=int, default=256, help="pixels per box at which values are kept")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     np.int = int  # the authors' loader predates NumPy 1.24
@@ -141,12 +157,12 @@ def main():
 
     model_dir = os.path.join(args.out, "models")
     os.makedirs(model_dir, exist_ok=True)
-    models(model_dir, rng)
+    models(model_dir, rng, official_reference.LM_APE_RADIUS)
     radius = {i: float(np.linalg.norm(load_ply(os.path.join(model_dir, f"obj_{i:06d}.ply"))["pts"], axis=1).max())
-              for i in (1, 2)}
+              for i in (1, 2, 3)}
     loader = mesh_loader.MeshesLoader.__new__(mesh_loader.MeshesLoader)
     loader.use_mesh, loader.N_pts, loader.device = True, 10, "cpu"
-    loader.idx2radius, loader.MESH_DIR, loader.obj_list = radius, model_dir, [1, 2]
+    loader.idx2radius, loader.MESH_DIR, loader.obj_list = radius, model_dir, [1, 2, 3]
     mesh_loader.sample_points_from_meshes = lambda mesh, n: torch.zeros(1, n, 3)
     meshes, _, _, _ = loader.load_meshes()
 
@@ -173,6 +189,68 @@ def main():
     save_file(tensors, os.path.join(args.out, "cases.safetensors"))
     with open(os.path.join(args.out, "cases.json"), "w") as f:
         json.dump({"size": SIZE, "radius": radius, "seed": args.seed, "cases": cases}, f, indent=1)
+    cascade_case(args, rng, meshes[3], radius[3])
+
+
+def cascade_case(args, rng, mesh, radius):
+    """The authors' model in mesh mode on one frame and two boxes (see the module documentation)."""
+    import torch
+    from safetensors.numpy import save_file
+    from pytorch3d.structures import join_meshes_as_batch
+    from data_loader.data_loaders import PoseDataset
+    from model.model import DProST
+
+    W, H = official_reference.W, official_reference.H
+    K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+    R = official_reference.rotation(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-np.pi, np.pi))
+    t = np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(600, 750)])
+    axes = [radius * 0.9, radius * 0.6, radius * 0.45]
+    rgb, mask = official_reference.render(K, R, t, axes, official_reference.background(rng))
+    data_dir = tempfile.mkdtemp(prefix="dprost-official-mesh-")
+    Image.fromarray(rgb).save(os.path.join(args.out, "case_mesh.png"))
+    Image.fromarray(mask).save(os.path.join(data_dir, "mask.png"))
+    boxes = [official_reference.box_of(mask), [560.0, 300.0, 140.0, 130.0]]
+    RT = np.eye(4)
+    RT[:3, :3], RT[:3, 3] = R, t
+    test = [{"image": os.path.join(args.out, "case_mesh.png"), "mask": os.path.join(data_dir, "mask.png"),
+             "obj_id": official_reference.OBJ, "RT": RT, "K": K, "bbox_test": [x, y, x + w, y + h],
+             "visib_fract": 1.0, "px_count_visib": 1} for (x, y, w, h) in boxes]
+    with open(os.path.join(data_dir, "test.pickle"), "wb") as f:
+        pickle.dump(test, f)
+    dataset = PoseDataset(data_dir, [official_reference.OBJ], "test", 0.5)
+    batch = [dataset[i] for i in range(len(test))]
+    stack = lambda k: torch.stack([b[k] for b in batch])
+    n = len(test)
+    model = DProST(img_ratio=0.5, bbox_size=128, iteration=2, model_name="res34", N_z=64, mode="test")
+    official_env.seed_model(model, args.weights_seed)
+    model.eval()
+    captured = {}
+    hook = model.local_network["1"].register_forward_hook(lambda _m, _i, out: captured.update(out=out))
+    with torch.no_grad():
+        pred, P = model(stack("images"), None, None, stack("bboxes"), stack("Ks"), stack("RTs"),
+                        join_meshes_as_batch([mesh] * n))
+    hook.remove()
+    pixels = rng.integers(0, 128, size=(n, args.pixels, 2))
+    gather = lambda img: np.stack([img[b][:, pixels[b, :, 0], pixels[b, :, 1]] for b in range(n)])
+    grid = P["grid_crop"][:, -1].numpy() / (1 - 2 / 64) * np.array([-1.0, -1.0, 1.0], np.float32)
+    tensors = {
+        "pixels": pixels.astype(np.int32),
+        "k_crop": P["K_crop"].numpy(),
+        "crop": gather(P["roi_feature"].numpy()),
+        "rays": np.stack([grid[b][pixels[b, :, 0], pixels[b, :, 1]] for b in range(n)]),
+        "network_stage1": captured["out"].numpy(),
+    }
+    for s in range(3):
+        tensors[f"pose{s}"] = pred[s]["RT"].numpy()
+    for s in range(2):
+        proj = pred[s]["proj"].numpy()
+        tensors[f"render{s}"] = gather(proj)
+        tensors[f"silhouette{s}"] = np.packbits((np.abs(proj - 1 / 255).sum(1) > 0), axis=-1)
+    save_file({k: np.ascontiguousarray(v) for k, v in tensors.items()}, os.path.join(args.out, "case_mesh.safetensors"))
+    with open(os.path.join(args.out, "case_mesh.json"), "w") as f:
+        json.dump({"K": K.flatten().tolist(), "boxes": boxes, "radius": radius, "obj_id": 3,
+                   "weights_seed": args.weights_seed}, f, indent=1)
+    print("case mesh: poses", [pred[s]["RT"][:, :3, 3].tolist() for s in range(3)], flush=True)
 
 
 if __name__ == "__main__":

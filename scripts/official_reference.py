@@ -31,6 +31,7 @@ import official_env  # noqa: E402
 
 W, H = 640, 480
 OBJ = 1  # radii come from the authors' LM table: object 1 (ape), 59.5355 mm
+LM_APE_RADIUS = 59.5355
 
 
 def rotation(ax, ay, az):
@@ -93,7 +94,7 @@ def main():
     rng = np.random.default_rng(args.seed)
     os.makedirs(os.path.join(args.out, "views"), exist_ok=True)
     data_dir = tempfile.mkdtemp(prefix="dprost-official-")
-    radius = 59.5355
+    radius = LM_APE_RADIUS
     axes = [radius * 0.9, radius * 0.6, radius * 0.45]
     K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
 

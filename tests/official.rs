@@ -7,14 +7,16 @@
 use crate::support::official::{self, tensors, values, Weights};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use dprost::compat::{CarveGrid, CarvedColour, Compat};
+use dprost::compat::{CarveGrid, CarvedColour, Compat, MeshShading};
 use dprost::config::{Backbone, ModelConfig};
 use dprost::geometry::zoom::zoom;
 use dprost::geometry::{BBox, Intrinsics, Pose};
+use dprost::mesh::read_ply;
 use dprost::model::{resnet_config, Cascade, CascadeInput, Renderer};
 use dprost::nn::refiner::StageNet;
 use dprost::ops::projector::{Projection, VolumeStack};
 use dprost::reference::{carve_with, Interp, View};
+use dprost::render::PreparedMesh;
 use nalgebra::{Matrix3, Vector3};
 
 /// The authors' model of the fixtures: ResNet34, 2 stages, N_z 64, under their conventions.
@@ -77,149 +79,170 @@ fn iou(a: &[bool], b: &[bool]) -> f64 {
     }
 }
 
-#[test]
-fn every_case_matches_the_authors_forward_pass() {
-    let conv = Compat::Official.conventions();
-    let weights = Weights::load();
+/// The seeded cascade of the fixtures with `renderer`, and its stage-1 network on the same weights.
+fn seeded_cascade(renderer: Renderer) -> (Cascade, StageNet) {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let cfg = model_config();
-    let renderer =
-        Renderer::Volume { volume: authors_volume(), slow: false, projection: Projection::of(&conv, 0.5) };
     let cascade = Cascade::new(vb.clone(), &cfg, 128, renderer).expect("cascade");
     let stage1 = StageNet::new(vb.pp("stage0"), &resnet_config(&cfg)).expect("stage net");
-    weights.fill(&varmap);
+    Weights::load().fill(&varmap);
+    (cascade, stage1)
+}
+
+#[test]
+fn every_case_matches_the_authors_forward_pass() {
+    let conv = Compat::Official.conventions();
+    let renderer =
+        Renderer::Volume { volume: authors_volume(), slow: false, projection: Projection::of(&conv, 0.5) };
+    let (cascade, stage1) = seeded_cascade(renderer);
     for case in cases() {
-        let meta = json(&format!("case_{case}.json"));
-        let want = tensors(&format!("case_{case}.safetensors"));
-        let rgb = image::open(official::dir().join(format!("case_{case}.png"))).expect("png").to_rgb8();
-        let k = intrinsics(&meta["K"]);
-        let boxes: Vec<BBox> = meta["boxes"]
-            .as_array()
-            .expect("boxes")
-            .iter()
-            .map(|b| {
-                let v: Vec<f64> = b.as_array().expect("box").iter().map(|x| x.as_f64().expect("n")).collect();
-                BBox { x: v[0], y: v[1], w: v[2], h: v[3] }
+        check_forward_pass(&cascade, &stage1, &format!("case_{case}"), 3, 0.0);
+    }
+}
+
+/// Their mesh mode (`use_mesh`) on `mesh/case_mesh`: each stage sees the mesh rendered by pytorch3d's Phong
+/// shader (background 1/255).
+#[test]
+fn the_mesh_mode_case_matches_the_authors_forward_pass() {
+    let meta = json("mesh/case_mesh.json");
+    assert_eq!(meta["weights_seed"], json("weights.json")["seed"], "the same seeded weights");
+    let obj = meta["obj_id"].as_u64().expect("obj_id");
+    let mesh = read_ply(&official::dir().join(format!("mesh/models/obj_{obj:06}.ply"))).expect("model");
+    let radius = meta["radius"].as_f64().expect("radius");
+    assert!((mesh.radius() - radius).abs() < 1e-3 * radius, "their radius is the mesh's");
+    let renderer = Renderer::Mesh {
+        meshes: vec![PreparedMesh::official(&mesh).expect("prepare")],
+        radii: vec![radius],
+        shading: MeshShading::Pytorch3dPhong,
+    };
+    let (cascade, stage1) = seeded_cascade(renderer);
+    check_forward_pass(&cascade, &stage1, "mesh/case_mesh", 2, 1.0 / 255.0);
+}
+
+/// Compares the cascade on fixture `stem` (`.json`, `.png`, `.safetensors`) with the authors' forward pass:
+/// K_crop, crop, rays, the poses, the stage-1 network output, and the first `renders` renders (a pixel is in
+/// the silhouette where some channel differs from `background`).
+fn check_forward_pass(cascade: &Cascade, stage1: &StageNet, stem: &str, renders: usize, background: f32) {
+    let conv = Compat::Official.conventions();
+    let meta = json(&format!("{stem}.json"));
+    let want = tensors(&format!("{stem}.safetensors"));
+    let rgb = image::open(official::dir().join(format!("{stem}.png"))).expect("png").to_rgb8();
+    let k = intrinsics(&meta["K"]);
+    let boxes: Vec<BBox> = meta["boxes"]
+        .as_array()
+        .expect("boxes")
+        .iter()
+        .map(|b| {
+            let v: Vec<f64> = b.as_array().expect("box").iter().map(|x| x.as_f64().expect("n")).collect();
+            BBox { x: v[0], y: v[1], w: v[2], h: v[3] }
+        })
+        .collect();
+    let n = boxes.len();
+    let zooms: Vec<_> = boxes.iter().map(|b| zoom(&conv, &rgb, None, &k, b, 1.1, 128)).collect();
+    let pixels: Vec<i64> = values(&want["pixels"]).into_iter().map(|v| v as i64).collect();
+    let at = |b: usize, planar: &[f32], channels: usize| -> Vec<f64> {
+        let mut out = Vec::new();
+        for c in 0..channels {
+            for p in 0..pixels.len() / (2 * n) {
+                let (row, col) =
+                    (pixels[(b * pixels.len() / n) + 2 * p], pixels[(b * pixels.len() / n) + 2 * p + 1]);
+                out.push(planar[c * 128 * 128 + row as usize * 128 + col as usize] as f64);
+            }
+        }
+        out
+    };
+    let k_crop_want = values(&want["k_crop"]);
+    let crop_want = values(&want["crop"]);
+    let rays_want = values(&want["rays"]);
+    let per = crop_want.len() / n;
+    for (b, z) in zooms.iter().enumerate() {
+        let what = |w: &str| format!("{stem}, box {b}: {w}");
+        let kc = z.k_crop.row_major();
+        // f32 rounding of theirs: relative 1e-6 of focal lengths in the thousands.
+        let relative: Vec<f64> =
+            kc.iter().zip(&k_crop_want[9 * b..9 * b + 9]).map(|(a, t)| (a - t) / t.abs().max(1.0)).collect();
+        assert_close(&what("K_crop (relative)"), &relative, &[0.0; 9], 1e-5);
+        assert_close(&what("crop"), &at(b, &z.crop, 3), &crop_want[per * b..per * (b + 1)], 1e-5);
+        let rays = z.rays.as_ref().expect("official rays");
+        let ours: Vec<f64> = (0..per / 3)
+            .flat_map(|p| {
+                let base = b * pixels.len() / n + 2 * p;
+                let i = pixels[base] as usize * 128 + pixels[base + 1] as usize;
+                (0..3).map(move |c| rays[3 * i + c] as f64)
             })
             .collect();
-        let n = boxes.len();
-        let zooms: Vec<_> = boxes.iter().map(|b| zoom(&conv, &rgb, None, &k, b, 1.1, 128)).collect();
-        let pixels: Vec<i64> = values(&want["pixels"]).into_iter().map(|v| v as i64).collect();
-        let at = |b: usize, planar: &[f32], channels: usize| -> Vec<f64> {
-            let mut out = Vec::new();
-            for c in 0..channels {
-                for p in 0..pixels.len() / (2 * n) {
-                    let (row, col) =
-                        (pixels[(b * pixels.len() / n) + 2 * p], pixels[(b * pixels.len() / n) + 2 * p + 1]);
-                    out.push(planar[c * 128 * 128 + row as usize * 128 + col as usize] as f64);
-                }
-            }
-            out
-        };
-        let k_crop_want = values(&want["k_crop"]);
-        let crop_want = values(&want["crop"]);
-        let rays_want = values(&want["rays"]);
-        let per = crop_want.len() / n;
-        for (b, z) in zooms.iter().enumerate() {
-            let what = |w: &str| format!("case {case}, box {b}: {w}");
-            let kc = z.k_crop.row_major();
-            // f32 rounding of theirs: relative 1e-6 of focal lengths in the thousands.
-            let relative: Vec<f64> = kc
+        assert_close(&what("rays"), &ours, &rays_want[per * b..per * (b + 1)], 1e-5);
+    }
+    let dev = Device::Cpu;
+    let stack = |f: &dyn Fn(&dprost::geometry::zoom::Zoom) -> Vec<f32>, shape: &[usize]| {
+        Tensor::from_vec(zooms.iter().flat_map(f).collect::<Vec<f32>>(), shape, &dev).expect("tensor")
+    };
+    let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32).to_vec();
+    let input = CascadeInput {
+        crop: stack(&|z| z.crop.clone(), &[n, 3, 128, 128]),
+        k_crop: stack(&|z| k3(&z.k_crop), &[n, 3, 3]),
+        k_full: stack(&|z| k3(&z.frame_k), &[n, 3, 3]),
+        bbox: stack(
+            &|z| [z.frame_bbox.x, z.frame_bbox.y, z.frame_bbox.w, z.frame_bbox.h].map(|v| v as f32).to_vec(),
+            &[n, 4],
+        ),
+        obj_index: Tensor::zeros(n, DType::U32, &dev).expect("index"),
+        rays: Some(stack(&|z| z.rays.clone().expect("rays"), &[n, 128, 128, 3])),
+    };
+    let out = cascade.forward(&input, false).expect("forward");
+    let poses: Vec<(Tensor, Tensor)> =
+        std::iter::once(out.initial.clone()).chain(out.stages.clone()).collect();
+    for (s, (r, t)) in poses.iter().enumerate() {
+        let theirs = values(&want[&format!("pose{s}")]);
+        let (r, t) = (values(r), values(t));
+        for b in 0..n {
+            let m = &theirs[16 * b..16 * b + 16];
+            let what = format!("{stem}, box {b}, pose {s}");
+            let their_r: Vec<f64> = (0..3).flat_map(|i| (0..3).map(move |j| m[4 * i + j])).collect();
+            assert_close(&format!("{what} R"), &r[9 * b..9 * b + 9], &their_r, 1e-4);
+            assert_close(&format!("{what} t"), &t[3 * b..3 * b + 3], &[m[3], m[7], m[11]], 1e-4);
+        }
+    }
+    // Stage 1's network output on [render, crop].
+    let x = Tensor::cat(&[&out.renders[0], &input.crop], 1).expect("input");
+    let (rot6, trans) = stage1.forward_t(&x, false).expect("stage 1");
+    let ours: Vec<f64> = values(&Tensor::cat(&[&rot6, &trans], 1).expect("cat"));
+    assert_close(&format!("{stem}: stage-1 network output"), &ours, &values(&want["network_stage1"]), 1e-4);
+    // Each stage's render: values at the pixels and the silhouette.
+    let renders: Vec<Tensor> = out
+        .renders
+        .iter()
+        .cloned()
+        .chain(std::iter::once(final_render(cascade, &input, &out)))
+        .take(renders)
+        .collect();
+    for (s, render) in renders.iter().enumerate() {
+        let theirs = values(&want[&format!("render{s}")]);
+        let bits = values(&want[&format!("silhouette{s}")]);
+        let all = values(render);
+        for b in 0..n {
+            let planar: Vec<f32> =
+                all[b * 3 * 128 * 128..(b + 1) * 3 * 128 * 128].iter().map(|&v| v as f32).collect();
+            let ours_sil: Vec<bool> =
+                (0..128 * 128).map(|i| (0..3).any(|c| planar[c * 128 * 128 + i] != background)).collect();
+            let their_sil: Vec<bool> = (0..128 * 128)
+                .map(|i| (bits[(b * 128 * 128 + i) / 8] as u8 >> (7 - i % 8)) & 1 == 1)
+                .collect();
+            let score = iou(&ours_sil, &their_sil);
+            assert!(score >= 0.99, "{stem}, box {b}, render {s}: silhouette IoU {score}");
+            println!("{stem}, box {b}, render {s}: silhouette IoU {score:.4}");
+            let ours = at(b, &planar, 3);
+            let mismatched = ours
                 .iter()
-                .zip(&k_crop_want[9 * b..9 * b + 9])
-                .map(|(a, t)| (a - t) / t.abs().max(1.0))
-                .collect();
-            assert_close(&what("K_crop (relative)"), &relative, &[0.0; 9], 1e-5);
-            assert_close(&what("crop"), &at(b, &z.crop, 3), &crop_want[per * b..per * (b + 1)], 1e-5);
-            let rays = z.rays.as_ref().expect("official rays");
-            let ours: Vec<f64> = (0..per / 3)
-                .flat_map(|p| {
-                    let base = b * pixels.len() / n + 2 * p;
-                    let i = pixels[base] as usize * 128 + pixels[base + 1] as usize;
-                    (0..3).map(move |c| rays[3 * i + c] as f64)
-                })
-                .collect();
-            assert_close(&what("rays"), &ours, &rays_want[per * b..per * (b + 1)], 1e-5);
-        }
-        let dev = Device::Cpu;
-        let stack = |f: &dyn Fn(&dprost::geometry::zoom::Zoom) -> Vec<f32>, shape: &[usize]| {
-            Tensor::from_vec(zooms.iter().flat_map(f).collect::<Vec<f32>>(), shape, &dev).expect("tensor")
-        };
-        let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32).to_vec();
-        let input = CascadeInput {
-            crop: stack(&|z| z.crop.clone(), &[n, 3, 128, 128]),
-            k_crop: stack(&|z| k3(&z.k_crop), &[n, 3, 3]),
-            k_full: stack(&|z| k3(&z.frame_k), &[n, 3, 3]),
-            bbox: stack(
-                &|z| {
-                    [z.frame_bbox.x, z.frame_bbox.y, z.frame_bbox.w, z.frame_bbox.h]
-                        .map(|v| v as f32)
-                        .to_vec()
-                },
-                &[n, 4],
-            ),
-            obj_index: Tensor::zeros(n, DType::U32, &dev).expect("index"),
-            rays: Some(stack(&|z| z.rays.clone().expect("rays"), &[n, 128, 128, 3])),
-        };
-        let out = cascade.forward(&input, false).expect("forward");
-        let poses: Vec<(Tensor, Tensor)> =
-            std::iter::once(out.initial.clone()).chain(out.stages.clone()).collect();
-        for (s, (r, t)) in poses.iter().enumerate() {
-            let theirs = values(&want[&format!("pose{s}")]);
-            let (r, t) = (values(r), values(t));
-            for b in 0..n {
-                let m = &theirs[16 * b..16 * b + 16];
-                let what = format!("case {case}, box {b}, pose {s}");
-                let their_r: Vec<f64> = (0..3).flat_map(|i| (0..3).map(move |j| m[4 * i + j])).collect();
-                assert_close(&format!("{what} R"), &r[9 * b..9 * b + 9], &their_r, 1e-4);
-                assert_close(&format!("{what} t"), &t[3 * b..3 * b + 3], &[m[3], m[7], m[11]], 1e-4);
-            }
-        }
-        // Stage 1's network output on [render, crop].
-        let x = Tensor::cat(&[&out.renders[0], &input.crop], 1).expect("input");
-        let (rot6, trans) = stage1.forward_t(&x, false).expect("stage 1");
-        let ours: Vec<f64> = values(&Tensor::cat(&[&rot6, &trans], 1).expect("cat"));
-        assert_close(
-            &format!("case {case}: stage-1 network output"),
-            &ours,
-            &values(&want["network_stage1"]),
-            1e-4,
-        );
-        // Each stage's render: values at the pixels and the silhouette.
-        let renders: Vec<Tensor> = out
-            .renders
-            .iter()
-            .cloned()
-            .chain(std::iter::once(final_render(&cascade, &input, &out)))
-            .collect();
-        for (s, render) in renders.iter().enumerate() {
-            let theirs = values(&want[&format!("render{s}")]);
-            let bits = values(&want[&format!("silhouette{s}")]);
-            let all = values(render);
-            for b in 0..n {
-                let planar: Vec<f32> =
-                    all[b * 3 * 128 * 128..(b + 1) * 3 * 128 * 128].iter().map(|&v| v as f32).collect();
-                let ours_sil: Vec<bool> =
-                    (0..128 * 128).map(|i| (0..3).any(|c| planar[c * 128 * 128 + i] != 0.0)).collect();
-                let their_sil: Vec<bool> = (0..128 * 128)
-                    .map(|i| (bits[(b * 128 * 128 + i) / 8] as u8 >> (7 - i % 8)) & 1 == 1)
-                    .collect();
-                let score = iou(&ours_sil, &their_sil);
-                assert!(score >= 0.99, "case {case}, box {b}, render {s}: silhouette IoU {score}");
-                println!("case {case}, box {b}, render {s}: silhouette IoU {score:.4}");
-                let ours = at(b, &planar, 3);
-                let mismatched = ours
-                    .iter()
-                    .zip(&theirs[per * b..per * (b + 1)])
-                    .filter(|(a, t)| (*a - *t).abs() > 1e-3)
-                    .count();
-                assert!(
-                    mismatched * 100 <= ours.len(),
-                    "case {case}, box {b}, render {s}: {mismatched} of {} values differ",
-                    ours.len()
-                );
-            }
+                .zip(&theirs[per * b..per * (b + 1)])
+                .filter(|(a, t)| (*a - *t).abs() > 1e-3)
+                .count();
+            assert!(
+                mismatched * 100 <= ours.len(),
+                "{stem}, box {b}, render {s}: {mismatched} of {} values differ",
+                ours.len()
+            );
         }
     }
 }
