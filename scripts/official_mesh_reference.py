@@ -8,7 +8,8 @@ to 1024² and read at each vertex's UV) and renders each case with the authors' 
 `MeshRenderer` with a `HardPhongShader` under its default light and material; scripts/official_env.py swaps in
 pytorch3d's pure-PyTorch rasteriser) and their `/ 255`, as `meshes_visualize` does. Per case, `cases.json`
 holds the object, K_crop and the pose (radius units), and `cases.safetensors` the RGB [S, S, 3] and the
-silhouette [S, S] (pytorch3d's alpha). Images are small (the rasteriser is a Python loop).
+silhouette [S, S] (pytorch3d's alpha), and the vertex colours their loader read from the texture;
+`resize_*.png` are Pillow's bicubic resizes of that texture. Images are small (the rasteriser is a Python loop).
 
 It also runs the authors' whole model in mesh mode (ResNet34, 2 stages, the seeded weights of
 `official_reference.py`'s `weights.json`, --weights-seed) on one frame and two boxes of a 20-face model
@@ -116,14 +117,24 @@ def models(out, rng, radius3):
     u = 0.5 + np.arctan2(v[:, 1], v[:, 0]) / (2 * np.pi)
     w = 0.5 + np.arcsin(np.clip(v[:, 2], -1, 1)) / np.pi
     uv = np.stack([np.clip(u, 0.001, 0.999), np.clip(w, 0.001, 0.999)], 1)
-    yy, xx = np.mgrid[0:64, 0:64]
-    tex = np.stack([(xx * 4) % 256, (yy * 4) % 256, 255 * (((xx // 8) + (yy // 8)) % 2)], -1).astype(np.uint8)
-    Image.fromarray(tex).save(os.path.join(out, "obj_000002.png"))
+    yy, xx = np.mgrid[0:2048, 0:2048]  # YCB-V's textures are 2048², which their loader shrinks to 1024²
+    tex = np.stack([(xx // 3) % 256, (yy // 5) % 256, 255 * (((xx // 24) + (yy // 24)) % 2)], -1).astype(np.uint8)
+    Image.fromarray(tex).save(os.path.join(out, "obj_000002.png"), optimize=True)
     write_ply(os.path.join(out, "obj_000002.ply"), pts2, f, uv=uv, texture="obj_000002.png")
     v, f = ico(0)
     pts3 = v * np.array([1.0, 0.7, 0.5])
     pts3 *= radius3 / np.linalg.norm(pts3, axis=1).max()
     write_ply(os.path.join(out, "obj_000003.ply"), pts3, f, colors=rng.integers(30, 256, size=(len(v), 3)))
+
+
+def resize_references(out, texture):
+    """Pillow's bicubic resizes for dprost's own resize: the texture shrunk to 1024² as their loader shrinks
+    it, and an odd-sized piece of it stretched by non-integer factors."""
+    img = Image.open(texture).convert("RGB")
+    img.resize((1024, 1024), Image.BICUBIC).save(os.path.join(out, "resize_1024.png"))
+    piece = img.crop((101, 57, 138, 80))
+    piece.save(os.path.join(out, "resize_piece.png"))
+    piece.resize((100, 61), Image.BICUBIC).save(os.path.join(out, "resize_piece_100x61.png"))
 
 
 def rotation(rng):
@@ -166,7 +177,7 @@ def main():
     mesh_loader.sample_points_from_meshes = lambda mesh, n: torch.zeros(1, n, 3)
     meshes, _, _, _ = loader.load_meshes()
 
-    cases, tensors = [], {}
+    cases, tensors = [], {"obj2.vertex_colors": meshes[2].textures.verts_features_packed().contiguous()}
     specs = [("centre", 1, 55.0, 55.0, 0.0, 0.0, 5.0), ("fxfy", 1, 62.0, 47.0, 1.5, -1.0, 5.5),
              ("offset", 2, 55.0, 55.0, -3.0, 2.5, 4.5), ("near", 2, 40.0, 44.0, 0.5, 0.5, 3.2),
              ("edge", 1, 55.0, 55.0, 9.0, -6.0, 5.0), ("far", 2, 90.0, 90.0, 0.0, 1.0, 11.0)]
@@ -189,6 +200,7 @@ def main():
     save_file(tensors, os.path.join(args.out, "cases.safetensors"))
     with open(os.path.join(args.out, "cases.json"), "w") as f:
         json.dump({"size": SIZE, "radius": radius, "seed": args.seed, "cases": cases}, f, indent=1)
+    resize_references(args.out, os.path.join(model_dir, "obj_000002.png"))
     cascade_case(args, rng, meshes[3], radius[3])
 
 

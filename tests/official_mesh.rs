@@ -25,8 +25,7 @@ fn numbers(v: &serde_json::Value) -> Vec<f64> {
 }
 
 /// Every case: the silhouette's IoU with pytorch3d's is at least 0.99 (1.0 is measured), and every pixel's
-/// RGB is within 1e-4 of theirs, the background (their white / 255) included. The texture's bicubic resize is
-/// PIL's there and the image crate's here; on this texture (an upscale) they agree to the bit.
+/// RGB is within 1e-4 of theirs, the background (their white / 255) included.
 #[test]
 fn phong_renders_match_the_authors_renderer() {
     let spec = cases();
@@ -69,4 +68,20 @@ fn phong_renders_match_the_authors_renderer() {
         assert!(iou >= 0.99, "{name}: silhouette IoU {iou}");
         assert!(worst <= 1e-4, "{name}: RGB differs by {worst}");
     }
+}
+
+/// The textured model's vertex colours are the ones their loader reads from the texture shrunk from 2048² to
+/// 1024² by Pillow's bicubic resize, to the level.
+#[test]
+fn texture_colours_are_the_authors_loader_s() {
+    let mesh = read_ply(&official::dir().join("mesh/models/obj_000002.ply")).expect("model");
+    let ours = PreparedMesh::official(&mesh).expect("prepare");
+    let theirs: Vec<f32> = tensors("mesh/cases.safetensors")["obj2.vertex_colors"]
+        .flatten_all()
+        .and_then(|v| v.to_vec1())
+        .expect("colours");
+    let ours: Vec<f32> = ours.vertex_colors().iter().flatten().map(|c| c * 255.0).collect();
+    assert_eq!(ours.len(), theirs.len());
+    let worst = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-3, "vertex colours differ by {worst} levels");
 }

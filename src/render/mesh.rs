@@ -76,14 +76,14 @@ impl PreparedMesh {
 
     /// Prepares `mesh` as the DProST authors' loader gives it to their renderer: normals from the faces
     /// (pytorch3d ignores the file's), and one colour per vertex: its PLY colour, or the texel of the texture
-    /// resized to 1024² (bicubic) at (⌊1024·u⌋, ⌊1024·(1 − v)⌋), clamped to the image.
+    /// resized to 1024² (Pillow's bicubic) at (⌊1024·u⌋, ⌊1024·(1 − v)⌋), clamped to the image.
     pub fn official(mesh: &Mesh) -> Result<Self> {
         let mut prepared = Self::build(mesh, None)?;
         prepared.normals = face_weighted_normals(mesh);
         if let (Some(uvs), Some(path)) = (&mesh.uvs, &mesh.texture_file) {
             let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?.to_rgb8();
             let side = OFFICIAL_TEXTURE_SIDE;
-            let img = image::imageops::resize(&img, side, side, image::imageops::FilterType::CatmullRom);
+            let img = super::pil_resize::resize_bicubic(&img, side, side);
             let index = |x: f64| (x.floor().max(0.0) as u32).min(side - 1);
             prepared.colors = uvs
                 .iter()
@@ -134,6 +134,11 @@ impl PreparedMesh {
     /// Vertex positions in model coordinates.
     pub fn vertices(&self) -> &[[f32; 3]] {
         &self.positions
+    }
+
+    /// The colour of each vertex in [0, 1] (white where the PLY has none).
+    pub fn vertex_colors(&self) -> &[[f32; 3]] {
+        &self.colors
     }
 
     /// Number of triangles.

@@ -9,6 +9,7 @@
 
 mod mesh;
 mod phong;
+mod pil_resize;
 mod raster;
 
 pub use mesh::{PreparedMesh, Texture};
