@@ -16,7 +16,7 @@ pub struct ImportArgs {
     /// The run folder to create.
     #[arg(long, value_name = "RUN_DIR")]
     out: PathBuf,
-    /// The BOP dataset the model is evaluated on (its models and the training views of the references).
+    /// The BOP dataset the model is evaluated on (its models, and the training views of the references).
     #[arg(long, value_name = "DIR")]
     dataset: PathBuf,
     /// The object the model refines [default: the checkpoint's obj_list, else every object].
@@ -25,8 +25,8 @@ pub struct ImportArgs {
     /// The objects the model refines (comma-separated ids), e.g. LM-O's 1,5,6,8,9,10,11,12.
     #[arg(long, value_delimiter = ',', value_name = "IDS")]
     objects: Option<Vec<u32>>,
-    /// The folder of the references carved under the authors' conventions; missing ones are carved
-    /// [default: DIR/references_official].
+    /// The folder of the references carved under the authors' conventions; missing ones are carved (none for
+    /// a `use_mesh` checkpoint, which renders the dataset's meshes) [default: DIR/references_official].
     #[arg(long, value_name = "DIR")]
     references: Option<PathBuf>,
     /// The split the missing references are carved from.
