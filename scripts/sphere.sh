@@ -5,8 +5,8 @@
 # the RE per validation and both reports' summaries. Extra arguments go to dprost train (e.g.
 # --set optim.epochs=16). ELEVATION=MIN,MAX and VIEWS=N (training views per object) change the data from the
 # demo's 25,65 and 150; the data and run folders then carry them in their names. TAG=NAME appends -NAME to
-# the run folder's name only (e.g. TAG=auto with --set loss.symmetric=auto), so variants on the same data
-# keep their own runs.
+# the run folder's name only (e.g. TAG=off with --set loss.symmetric=off, the paper's loss), so variants on
+# the same data keep their own runs.
 # Outputs: data/sphere[-eMIN,MAX][-vN]/ (kept), runs/sphere[…][-TAG]/ (replaced), runs/sphere[…][-TAG]-eval-{best,last}/.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -212,9 +212,12 @@ fn shipped_configs_load() {
     auto.loss.symmetric = SymmetricLoss::Off;
     auto.run.dir = demo.run.dir.clone();
     assert_eq!(demo, auto);
-    // The whole-sphere config is the demo's, trained longer, on its own data and in its own run folder.
+    // The whole-sphere config is the demo's with the symmetric loss, trained longer, on its own data and in
+    // its own run folder.
     let mut sphere = TrainConfig::load(&root.join("sphere.json"), &[]).unwrap();
     assert_eq!((sphere.optim.epochs, sphere.optim.lr_drops.clone()), (64, vec![42, 56]));
+    assert_eq!(sphere.loss.symmetric, SymmetricLoss::Auto);
+    sphere.loss.symmetric = SymmetricLoss::Off;
     assert!(
         sphere.data.root.ends_with("data/sphere") && sphere.data.reference_dir.ends_with("sphere/references")
     );
