@@ -63,7 +63,7 @@ impl PreparedMesh {
             }
             _ => None,
         };
-        Self::build(mesh, texture)
+        Self::build(mesh, texture, mesh.normals.as_deref())
     }
 
     /// Prepares `mesh` with an in-memory texture (the mesh must have texture coordinates).
@@ -71,15 +71,14 @@ impl PreparedMesh {
         if mesh.uvs.is_none() {
             return Err(Error::argument("PreparedMesh::with_texture", "the mesh has no texture coordinates"));
         }
-        Self::build(mesh, Some(texture))
+        Self::build(mesh, Some(texture), mesh.normals.as_deref())
     }
 
     /// Prepares `mesh` as the DProST authors' loader gives it to their renderer: normals from the faces
     /// (pytorch3d ignores the file's), and one colour per vertex: its PLY colour, or the texel of the texture
     /// resized to 1024² (Pillow's bicubic) at (⌊1024·u⌋, ⌊1024·(1 − v)⌋), clamped to the image.
     pub fn official(mesh: &Mesh) -> Result<Self> {
-        let mut prepared = Self::build(mesh, None)?;
-        prepared.normals = face_weighted_normals(mesh);
+        let mut prepared = Self::build(mesh, None, None)?;
         if let (Some(uvs), Some(path)) = (&mesh.uvs, &mesh.texture_file) {
             let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?.to_rgb8();
             let side = OFFICIAL_TEXTURE_SIDE;
@@ -97,7 +96,9 @@ impl PreparedMesh {
         Ok(prepared)
     }
 
-    fn build(mesh: &Mesh, texture: Option<Texture>) -> Result<Self> {
+    /// Checks and prepares `mesh`; `normals` are the file's (normalised on use) or, when `None`, the
+    /// area-weighted face normals.
+    fn build(mesh: &Mesh, texture: Option<Texture>, normals: Option<&[[f32; 3]]>) -> Result<Self> {
         let n = mesh.vertices.len();
         if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i as usize >= n) {
             return Err(Error::argument(
@@ -113,7 +114,7 @@ impl PreparedMesh {
         if let Some(l) = lengths.into_iter().flatten().find(|&l| l != n) {
             return Err(Error::argument("mesh attributes", format!("{l} entries for {n} vertices")));
         }
-        let normals = match &mesh.normals {
+        let normals = match normals {
             Some(ns) => ns.iter().map(|v| unit(Vector3::new(v[0], v[1], v[2]))).collect(),
             None => face_weighted_normals(mesh),
         };
