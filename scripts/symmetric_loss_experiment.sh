@@ -26,19 +26,5 @@ for seed in 0 1; do
       --out "$out/eval-$mode-s$seed" > "$out/eval-$mode-s$seed.log" 2>&1
   done
 done
-python3 - "$out" <<'PY'
-import json, statistics, sys
-out = sys.argv[1]
-runs = [f"{m}-s{s}" for s in (0, 1) for m in ("auto", "off")]
-reports = {r: json.load(open(f"{out}/eval-{r}/report.json")) for r in runs}
-print("| object | run | ADD(-S)@0.1d | ADD-S@0.1d | mean RE (°) | median RE (°) |")
-print("|---|---|--:|--:|--:|--:|")
-for obj in sorted(reports[runs[0]]["objects"], key=int):
-    for r in runs:
-        rep = reports[r]
-        o = rep["objects"][obj]
-        re = [i["re_te"][0] if i["re_te"] else 180.0 for i in rep["instances"] if str(i["obj_id"]) == obj]
-        name = obj + ("*" if o["symmetric"] else "")
-        print(f"| {name} | {r} | {o['add(-s)']['0.1']:.1f} | {o['add-s']['0.1']:.1f} | "
-              f"{statistics.mean(re):.1f} | {statistics.median(re):.1f} |")
-PY
+python3 scripts/per_object_table.py "auto-s0=$out/eval-auto-s0" "off-s0=$out/eval-off-s0" \
+  "auto-s1=$out/eval-auto-s1" "off-s1=$out/eval-off-s1"
