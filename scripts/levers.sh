@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The recipe levers of docs/whole-sphere.md (issue 17), one at a time: configs/sphere.json (seed 0, loss.symmetric = auto) on
-# the whole-sphere data for the same 19,488 training samples (12 of its epochs: 2436 steps of 8, validation
-# every 4 epochs), with one change per lever. Each lever is one run of scripts/sphere.sh (data, carving,
-# training, scoring on the test split) into runs/sphere[-p600]-lever-NAME/; then the lever table.
+# The recipe levers of docs/whole-sphere.md (issue 17), one at a time: configs/sphere.json (seed 0,
+# loss.symmetric = auto) on the whole-sphere data for the same 19,488 training samples (12 of its epochs: 2436
+# steps of 8, validation every 4 epochs), with one change per lever. Each lever is one run of scripts/sphere.sh
+# (data, carving, training, scoring on the test split) into runs/sphere[-p600]-lever-NAME/; then the table.
 #   base        no change
 #   pbr         half of each batch from 600 train_pbr images with rotations uniform over SO(3) (the paper's
 #               real + PBR mix): data.n_real 4 + data.n_pbr 4, 6 epochs of 405 steps, validation every 2
