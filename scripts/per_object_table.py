@@ -12,7 +12,7 @@ import sys
 
 
 def load(arg):
-    label, _, folder = arg.rpartition("=") if "=" in arg else ("", "", arg)
+    label, _, folder = arg.partition("=") if "=" in arg else ("", "", arg)
     with open(os.path.join(folder, "report.json")) as f:
         return label or os.path.basename(os.path.normpath(folder)), json.load(f)
 
