@@ -188,7 +188,8 @@ pub struct LossConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SymmetricLoss {
-    /// The minimum over the object's symmetric GT poses (the identity and every listed symmetry).
+    /// The minimum over the object's symmetric GT poses (the identity and every listed symmetry): the
+    /// default.
     Auto,
     /// Against the annotated GT pose only (the paper).
     Off,
@@ -314,7 +315,7 @@ impl Default for LossConfig {
         LossConfig {
             kind: LossKind::Gm,
             lambda_gd: 1.0,
-            symmetric: SymmetricLoss::Off,
+            symmetric: SymmetricLoss::Auto,
             continuous_steps: crate::metrics::CONTINUOUS_STEPS,
         }
     }
@@ -398,6 +399,15 @@ impl TrainConfig {
             let inner = e.into_inner();
             Error::config(format!("{context}: key `{path}`"), inner.to_string())
         })
+    }
+
+    /// Builds the config a run folder stored, as that run trained: a config from before `loss.symmetric`
+    /// existed trained against the annotated pose, so the key reads as `off` there, not as today's default.
+    pub fn from_stored_value(mut value: serde_json::Value, context: &str) -> Result<Self> {
+        if let Some(loss) = value.get_mut("loss").and_then(serde_json::Value::as_object_mut) {
+            loss.entry("symmetric").or_insert_with(|| serde_json::json!("off"));
+        }
+        Self::from_value(value, context)
     }
 
     /// Resolves every relative data path of the config against `base` (the config file's folder) and

@@ -48,7 +48,7 @@ fn defaults_are_the_papers() {
     assert!(!c.model.detach_pose_between_stages);
     assert_eq!(c.loss.kind, LossKind::Gm);
     assert_eq!(c.loss.lambda_gd, 1.0);
-    assert_eq!(c.loss.symmetric, SymmetricLoss::Off, "the paper's loss");
+    assert_eq!(c.loss.symmetric, SymmetricLoss::Auto, "the minimum over the symmetric GT poses");
     assert_eq!(c.loss.continuous_steps, 360, "1°, as the evaluation samples continuous symmetries");
     c.validate().expect("defaults are valid");
 }
@@ -175,20 +175,33 @@ fn result_hash_ignores_exactly_the_result_neutral_keys() {
     assert_ne!(a.result_hash(), c.result_hash());
     assert_eq!(a.result_diff(&c), vec!["data.augment.noise: 0.02 → 0.5", "run.seed: 0 → 1"]);
     let mut d = a.clone();
-    d.loss.symmetric = SymmetricLoss::Auto;
+    d.loss.symmetric = SymmetricLoss::Off;
     assert_ne!(a.result_hash(), d.result_hash());
 }
 
 #[test]
 fn loss_keys_serialise_as_before_with_the_symmetry_keys_beside_them() {
     let v = serde_json::to_value(LossConfig::default()).unwrap();
-    assert_eq!(v, json!({"kind": "gm", "lambda_gd": 1.0, "symmetric": "off", "continuous_steps": 360}));
-    let old: LossConfig = serde_json::from_value(json!({"kind": "pm", "lambda_gd": 2.0})).unwrap();
+    assert_eq!(v, json!({"kind": "gm", "lambda_gd": 1.0, "symmetric": "auto", "continuous_steps": 360}));
+    let new: LossConfig = serde_json::from_value(json!({"kind": "pm", "lambda_gd": 2.0})).unwrap();
+    assert_eq!((new.symmetric, new.continuous_steps), (SymmetricLoss::Auto, 360), "a new config's default");
+}
+
+#[test]
+fn a_stored_run_config_from_before_the_symmetric_key_reads_as_trained() {
+    let mut stored = serde_json::to_value(TrainConfig::default()).unwrap();
+    stored["loss"].as_object_mut().unwrap().remove("symmetric");
+    let c = TrainConfig::from_stored_value(stored.clone(), "config.json").unwrap();
     assert_eq!(
-        (old.symmetric, old.continuous_steps),
-        (SymmetricLoss::Off, 360),
-        "older configs read as trained"
+        c.loss.symmetric,
+        SymmetricLoss::Off,
+        "runs before the key trained against the annotated pose"
     );
+    assert_eq!(TrainConfig::from_value(stored, "c.json").unwrap().loss.symmetric, SymmetricLoss::Auto);
+    let mut auto = serde_json::to_value(TrainConfig::default()).unwrap();
+    auto["loss"]["symmetric"] = json!("auto");
+    let c = TrainConfig::from_stored_value(auto, "config.json").unwrap();
+    assert_eq!(c.loss.symmetric, SymmetricLoss::Auto, "a stored key is kept");
 }
 
 #[test]

@@ -96,6 +96,7 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
         // The run's weights are the file's storages under dprost's names.
         let (opened, config) = RunDir::open(&run).expect("run folder");
         assert_eq!(config.model.compat, dprost::compat::Compat::Official);
+        assert_eq!(config.loss.symmetric, dprost::config::SymmetricLoss::Off, "the loss they trained with");
         assert!(
             config.data.root.is_absolute() && config.data.reference_dir.is_absolute(),
             "works from any folder"

@@ -97,6 +97,20 @@ fn a_run_works_from_any_folder() {
 }
 
 #[test]
+fn a_run_folder_from_before_the_symmetric_loss_opens_as_it_trained() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("old");
+    RunDir::create(&run, &tiny_on(Path::new("bop_tiny"), &run)).unwrap();
+    let path = run.join("config.json");
+    let mut stored: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    assert_eq!(stored["loss"]["symmetric"], "auto", "written in full");
+    stored["loss"].as_object_mut().unwrap().remove("symmetric");
+    std::fs::write(&path, stored.to_string()).unwrap();
+    let (_, config) = RunDir::open(&run).unwrap();
+    assert_eq!(config.loss.symmetric, dprost::config::SymmetricLoss::Off);
+}
+
+#[test]
 fn one_process_trains_in_a_run_folder_at_a_time() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");

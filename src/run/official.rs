@@ -11,7 +11,7 @@
 use super::checkpoint::{Progress, RunningMetrics, Slot};
 use super::run_dir::RunDir;
 use crate::compat::{Compat, OFFICIAL_IMG_RATIO};
-use crate::config::{Backbone, Projector, TrainConfig};
+use crate::config::{Backbone, Projector, SymmetricLoss, TrainConfig};
 use crate::error::{Error, Result};
 use crate::model::{resnet_config, stage_prefix};
 use crate::nn::refiner::StageNet;
@@ -343,8 +343,8 @@ pub struct ImportTarget {
 impl OfficialCheckpoint {
     /// The config of a run of this checkpoint under the authors' conventions (`model.compat = "official"`):
     /// its backbone and stages, the official 3×3 stem, N_z and the crop size of its config (else the
-    /// paper's), the carved reference (the mesh projector for a `use_mesh` checkpoint), and the data of
-    /// `target`.
+    /// paper's), the carved reference (the mesh projector for a `use_mesh` checkpoint), the loss they
+    /// trained with (`loss.symmetric = off`), and the data of `target`.
     pub fn config(&self, target: &ImportTarget) -> Result<TrainConfig> {
         let s = &self.settings;
         if let Some(ratio) = s.img_ratio.filter(|r| (r - OFFICIAL_IMG_RATIO).abs() > 1e-12) {
@@ -358,6 +358,7 @@ impl OfficialCheckpoint {
         config.model.stages = self.stages;
         config.model.compat = Compat::Official;
         config.model.projector = if self.uses_mesh() { Projector::Mesh } else { Projector::Fused };
+        config.loss.symmetric = SymmetricLoss::Off;
         config.model.n_z = s.n_z.unwrap_or(config.model.n_z);
         config.data.crop_size = s.crop_size.unwrap_or(config.data.crop_size);
         config.data.root = target.dataset.clone();

@@ -134,7 +134,7 @@ impl RunDir {
             ));
         }
         let value: serde_json::Value = fs::read_json(&path)?;
-        let config = TrainConfig::from_value(value, &path.display().to_string())?;
+        let config = TrainConfig::from_stored_value(value, &path.display().to_string())?;
         config.validate()?;
         Ok((Self::at(root)?, config))
     }
