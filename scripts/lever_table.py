@@ -1,7 +1,7 @@
 """Prints the Markdown tables of the recipe levers (docs/whole-sphere.md) for runs made by scripts/levers.sh: the
 validation RE of stage 2 (symmetry-aware) at each validation, with the training samples seen by then, and
 the `last` checkpoint on the test split (RUN-eval-last/stages.json): stage-1 and stage-2 ADD(-S)@0.1d and mean
-RE, and the training time.
+RE, stage 2's mean TE, and the training time.
 
 Usage: python3 scripts/lever_table.py [LABEL=]RUN_DIR...   (LABEL defaults to the folder's name)
 """
@@ -44,13 +44,14 @@ def main(args):
     count = max(len(v) for _, v, _, _ in runs)
     if count:
         print_validations(runs, count)
-    print("| lever | s1 ADD(-S)@0.1d | s2 ADD(-S)@0.1d | s1 mean RE (°) | s2 mean RE (°) | training (s) |")
-    print("|---|--:|--:|--:|--:|--:|")
+    print("| lever | s1 ADD(-S)@0.1d | s2 ADD(-S)@0.1d | s1 mean RE (°) | s2 mean RE (°) | s2 mean TE (mm) "
+          "| training (s) |")
+    print("|---|--:|--:|--:|--:|--:|--:|")
     for label, _, stages, summary in runs:
         s1, s2 = stages[1], stages[-1]
         seconds = summary["wall_s"]
         print(f"| {label} | {s1['mean']['add(-s)']['0.1']:.1f} | {s2['mean']['add(-s)']['0.1']:.1f} | "
-              f"{s1['mean_re_deg']:.2f} | {s2['mean_re_deg']:.2f} | {seconds:.0f} |")
+              f"{s1['mean_re_deg']:.2f} | {s2['mean_re_deg']:.2f} | {s2['mean_te_mm']:.1f} | {seconds:.0f} |")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,9 @@
 #   batch16     16 samples a step: 12 epochs of 102 steps
 #   gd0.1 gd10  GD weight 0.1 or 10 instead of 1
 #   noise0 noise0.1  box noise 0 or 0.1 instead of 0.05
+#   lr3e-4      Adam lr 3·10⁻⁴ instead of 10⁻³
+#   drops       lr ÷10 at epochs 8 and 11: sphere.json's drops (42 and 56 of 64) scaled to the 12 epochs, where
+#               every other lever keeps the lr constant
 # Usage: scripts/levers.sh LEVER... [-- more dprost train arguments, e.g. --max-steps 20 for a quick check].
 # Two levers at once run best as two invocations with RAYON_NUM_THREADS=1 each: here one such run trains 15.5
 # samples/s while the other does the same, against 21.6 samples/s for one run on both cores.
@@ -20,7 +23,7 @@ cd "$(dirname "$0")/.."
 levers=()
 while (($#)) && [[ "$1" != "--" ]]; do levers+=("$1"); shift; done
 (($#)) && shift
-[[ ${#levers[@]} -gt 0 ]] || { sed -n '2,17p' "$0"; exit 2; }
+[[ ${#levers[@]} -gt 0 ]] || { sed -n '2,20p' "$0"; exit 2; }
 runs=()
 for lever in "${levers[@]}"; do
   pbr=0
@@ -35,7 +38,9 @@ for lever in "${levers[@]}"; do
     gd10) set_args=(loss.lambda_gd=10) ;;
     noise0) set_args=(data.box_noise=0) ;;
     noise0.1) set_args=(data.box_noise=0.1) ;;
-    *) echo "levers.sh: unknown lever '$lever' (expected one of: base pbr crop64 nz64 mesh batch16 gd0.1 gd10 noise0 noise0.1)" >&2; exit 2 ;;
+    lr3e-4) set_args=(optim.lr=0.0003) ;;
+    drops) set_args=("optim.lr_drops=[8,11]") ;;
+    *) echo "levers.sh: unknown lever '$lever' (expected one of: base pbr crop64 nz64 mesh batch16 gd0.1 gd10 noise0 noise0.1 lr3e-4 drops)" >&2; exit 2 ;;
   esac
   sets=(--set optim.epochs=12)
   for s in "${set_args[@]}"; do sets+=(--set "$s"); done
