@@ -23,7 +23,7 @@ cd "$(dirname "$0")/.."
 levers=()
 while (($#)) && [[ "$1" != "--" ]]; do levers+=("$1"); shift; done
 (($#)) && shift
-[[ ${#levers[@]} -gt 0 ]] || { sed -n '2,20p' "$0"; exit 2; }
+[[ ${#levers[@]} -gt 0 ]] || { sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 2; }
 runs=()
 for lever in "${levers[@]}"; do
   pbr=0
