@@ -4,6 +4,7 @@
 //! losses of a seeded training run. Every test is skipped, saying why, where no GPU is present or the build has
 //! no `cuda` feature.
 
+use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::{self, values};
 
 use candle_core::{DType, Device, Tensor, Var};
@@ -13,8 +14,7 @@ use dprost::ops::loss::{grid_matching, grid_matching_min};
 use dprost::ops::projector::{project_with, Projection, VolumeStack, DEFAULT_TAU};
 use dprost::run::run_dir::{MetricsRecord, RunDir};
 use dprost::train::{train, TrainOptions};
-use nalgebra::{Rotation3, Vector3};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 /// The first GPU, or `None` (after saying why) when there is none to test on.
@@ -34,57 +34,6 @@ fn assert_close(a: &[f64], b: &[f64], what: &str) {
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
         assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "{what}[{i}]: {x} on the GPU, {y} on the CPU");
     }
-}
-
-/// Random poses for `b` samples looking at the unit sphere, the last one behind the camera, with crops whose
-/// principal points put some boxes across the image edge: (K_crop, R, t), f32.
-fn scene(rng: &mut ChaCha8Rng, b: usize, size: usize) -> (Tensor, Tensor, Tensor) {
-    let (mut k, mut r, mut t) = (Vec::new(), Vec::new(), Vec::new());
-    for i in 0..b {
-        let axis = Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
-        let rot = Rotation3::from_scaled_axis(axis * 2.0).into_inner();
-        r.extend(rot.transpose().as_slice().iter().map(|&v| v as f32));
-        let z: f64 = if i + 1 == b { -6.0 } else { rng.random_range(5.0..8.0) };
-        let tv = [rng.random_range(-0.3..0.3), rng.random_range(-0.3..0.3), z];
-        t.extend(tv.map(|v| v as f32));
-        let f = 0.45 * size as f64 * z.abs();
-        let shift = if i % 2 == 0 { 0.0 } else { 0.6 * size as f64 };
-        let c = size as f64 / 2.0 + shift;
-        k.extend([f, 0.0, c, 0.0, f, c, 0.0, 0.0, 1.0].map(|v| v as f32));
-    }
-    let dev = &Device::Cpu;
-    (
-        Tensor::from_vec(k, (b, 3, 3), dev).unwrap(),
-        Tensor::from_vec(r, (b, 3, 3), dev).unwrap(),
-        Tensor::from_vec(t, (b, 3), dev).unwrap(),
-    )
-}
-
-/// Two soft balls of random colours.
-fn volumes(rng: &mut ChaCha8Rng, s: usize) -> VolumeStack {
-    let c = |i: usize| -1.0 + (2 * i + 1) as f32 / s as f32;
-    let mut mask = Vec::new();
-    for v in 0..2 {
-        for z in 0..s {
-            for y in 0..s {
-                for x in 0..s {
-                    let r = (c(x).powi(2) + c(y).powi(2) + c(z).powi(2)).sqrt();
-                    mask.push(1.0 / (1.0 + ((r - 0.5 - 0.2 * v as f32) * 12.0).exp()));
-                }
-            }
-        }
-    }
-    let rgb: Vec<f32> = (0..2 * 3 * s * s * s).map(|_| rng.random_range(0.0..1.0)).collect();
-    let dev = &Device::Cpu;
-    VolumeStack::new(
-        Tensor::from_vec(rgb, (2, 3, s, s, s), dev).unwrap(),
-        Tensor::from_vec(mask, (2, s, s, s), dev).unwrap(),
-    )
-    .unwrap()
 }
 
 #[test]
@@ -176,19 +125,7 @@ fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
     let mut rng = ChaCha8Rng::seed_from_u64(73);
     let counts = [1usize, 3, 4, 2];
     let (k, r, t) = scene(&mut rng, 4, 16);
-    // Each sample's candidates: its first GT pose turned about the object's z axis by multiples of 90°.
-    let (_, r_first, t_gt_first) = scene(&mut rng, 4, 16);
-    let (mut r_rows, mut t_rows) = (Vec::new(), Vec::new());
-    for (i, &n) in counts.iter().enumerate() {
-        for c in 0..n {
-            let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), c as f64 * std::f64::consts::FRAC_PI_2);
-            let turn: Vec<f32> = turn.matrix().transpose().iter().map(|&v| v as f32).collect();
-            let turn = Tensor::from_vec(turn, (3, 3), &Device::Cpu).unwrap();
-            r_rows.push(r_first.get(i).unwrap().matmul(&turn).unwrap());
-            t_rows.push(t_gt_first.get(i).unwrap());
-        }
-    }
-    let (r_gt, t_gt) = (Tensor::stack(&r_rows, 0).unwrap(), Tensor::stack(&t_rows, 0).unwrap());
+    let (r_gt, t_gt) = turned_candidates(&mut rng, &counts, 16);
     let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), Some(&counts), &[1.0; 4]);
     assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM to the nearest candidate");
 }

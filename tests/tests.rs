@@ -12,6 +12,7 @@ mod checkpoint;
 mod config;
 mod crop;
 mod cuda;
+mod cuda_on_host;
 mod data_pipeline;
 mod eval_estimates;
 mod exit_codes;

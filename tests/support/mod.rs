@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests: fixture paths and finite-difference gradient checks.
 
 pub mod official;
+pub mod scenes;
 
 use candle_core::{DType, Device, Tensor, Var};
 use std::path::PathBuf;

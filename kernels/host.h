@@ -1,0 +1,21 @@
+// What `kernels/dprost.cu` needs to compile as plain host C++ (`c++ -include kernels/host.h -x c++`), so
+// that the tests can run its kernels on a machine without a GPU: the qualifiers vanish, the thread indices are
+// globals, and `dprost_host_thread` sets them before the caller runs one thread of a launch.
+
+#include <math.h>
+
+struct dim3 {
+    unsigned x, y, z;
+};
+
+#define __global__
+#define __device__
+
+static dim3 blockIdx, blockDim, threadIdx;
+
+// Makes the next kernel call thread `thread` of block `block` in blocks of `dim` threads (one-dimensional).
+extern "C" void dprost_host_thread(unsigned block, unsigned dim, unsigned thread) {
+    blockIdx = dim3{block, 0, 0};
+    blockDim = dim3{dim, 1, 1};
+    threadIdx = dim3{thread, 0, 0};
+}
