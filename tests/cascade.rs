@@ -9,7 +9,7 @@ use dprost::config::{Backbone, LossConfig, LossKind, ModelConfig};
 use dprost::data::BatchTensors;
 use dprost::model::init::{seeded_values, seeded_var_builder};
 use dprost::model::loss::cascade_loss;
-use dprost::model::{Cascade, CascadeInput, PoseTarget, Renderer};
+use dprost::model::{Cascade, CascadeInput, PoseTarget, Renderer, SymmetricPoses};
 use dprost::ops::pose::initial_translation;
 use dprost::ops::projector::VolumeStack;
 
@@ -143,7 +143,7 @@ fn loss_reports_each_stages_training_rotation_error() {
     let (c, s) = (150f32.to_radians().cos(), 150f32.to_radians().sin());
     let gt =
         [[1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0], [c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]].concat();
-    b.target.r = Tensor::from_vec(gt, (2, 3, 3), &Device::Cpu).unwrap();
+    b.target.r = Tensor::from_vec(gt.clone(), (2, 3, 3), &Device::Cpu).unwrap();
     let out = cascade.forward(&b.input, true).unwrap();
     let loss = cascade_loss(
         &out,
@@ -156,6 +156,28 @@ fn loss_reports_each_stages_training_rotation_error() {
     .unwrap();
     for (i, stage) in loss.stages.iter().enumerate() {
         assert!((stage.re_deg - 120.0).abs() < 1e-3, "stage {i}: RE {} ≠ mean(90°, 150°)", stage.re_deg);
+    }
+    // Row 0's object is symmetric under 90° about x, so the cascade's R₀ = I is one of its GT poses; row 1 has
+    // its GT pose only. The training RE is then to the nearest symmetric pose: mean(0°, 150°).
+    let eye = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let candidates = [&gt[..9], &eye[..], &gt[9..]].concat();
+    let t = Tensor::cat(&[&b.target.t.narrow(0, 0, 1).unwrap(), &b.target.t], 0).unwrap();
+    b.target.symmetric = Some(SymmetricPoses {
+        r: Tensor::from_vec(candidates, (3, 3, 3), &Device::Cpu).unwrap(),
+        t,
+        counts: vec![2, 1],
+    });
+    let loss = cascade_loss(
+        &out,
+        &b.input,
+        &b.target,
+        &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0, ..LossConfig::default() },
+        8,
+        None,
+    )
+    .unwrap();
+    for (i, stage) in loss.stages.iter().enumerate() {
+        assert!((stage.re_deg - 75.0).abs() < 1e-3, "stage {i}: RE {} ≠ mean(0°, 150°)", stage.re_deg);
     }
 }
 

@@ -19,7 +19,9 @@ pub struct StageLoss {
     /// Grid distance |‖t‖ − ‖t̄‖| (0 with point matching).
     pub gd: f64,
     /// The batch-mean rotation error of the stage's pose against the GT, degrees (the training RE; 0 in
-    /// records written before it was logged).
+    /// records written before it was logged). Where the loss had symmetric GT poses, each row's error is to the
+    /// nearest of them in rotation, as the evaluation's symmetric RE (earlier versions logged
+    /// the plain RE).
     #[serde(default)]
     pub re_deg: f64,
 }
@@ -99,7 +101,7 @@ pub fn cascade_loss(
                 .mean_all()?;
                 let gd = grid_distance(t, &target.t)?.mean_all()?;
                 let values =
-                    StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)?, re_deg: mean_re_deg(r, &target.r)? };
+                    StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)?, re_deg: mean_re_deg(r, target)? };
                 ((gm + (gd * cfg.lambda_gd)?)?, values)
             }
             (false, Some(pts)) => {
@@ -108,7 +110,7 @@ pub fn cascade_loss(
                     Some(s) => point_matching_min(pts, r, t, &s.r, &s.t, &s.counts)?,
                 }
                 .mean_all()?;
-                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0, re_deg: mean_re_deg(r, &target.r)? };
+                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0, re_deg: mean_re_deg(r, target)? };
                 (pm, values)
             }
             (false, None) => return Err(Error::argument("loss", "neither GM nor PM is set up".to_string())),
@@ -123,13 +125,30 @@ pub fn cascade_loss(
     Ok(CascadeLoss { total, stages })
 }
 
-/// The batch mean of the rotation error (degrees, [`crate::metrics::re`]) between `r` and `r_gt` `[B,3,3]`.
-fn mean_re_deg(r: &Tensor, r_gt: &Tensor) -> Result<f64> {
-    let as_f64 = |m: &Tensor| -> Result<Vec<Vec<Vec<f64>>>> { Ok(m.to_dtype(DType::F64)?.to_vec3()?) };
-    let (est, gt) = (as_f64(r)?, as_f64(r_gt)?);
-    let matrix = |m: &[Vec<f64>]| Matrix3::from_fn(|i, j| m[i][j]);
-    let total: f64 = est.iter().zip(&gt).map(|(e, g)| re(&matrix(e), &matrix(g))).sum();
+/// The batch mean of the rotation error (degrees, [`crate::metrics::re`]) of `r` `[B,3,3]` against each row's
+/// GT rotation, or against the nearest in rotation of the row's symmetric GT poses where `target` has them.
+fn mean_re_deg(r: &Tensor, target: &PoseTarget) -> Result<f64> {
+    let est = matrices(r)?;
+    let total: f64 = match &target.symmetric {
+        None => est.iter().zip(&matrices(&target.r)?).map(|(e, g)| re(e, g)).sum(),
+        Some(s) => {
+            let candidates = matrices(&s.r)?;
+            let mut start = 0;
+            let mut total = 0.0;
+            for (e, &k) in est.iter().zip(&s.counts) {
+                total += candidates[start..start + k].iter().map(|c| re(e, c)).fold(f64::INFINITY, f64::min);
+                start += k;
+            }
+            total
+        }
+    };
     Ok(total / est.len().max(1) as f64)
+}
+
+/// The rotations `[N,3,3]` of `m` as matrices.
+fn matrices(m: &Tensor) -> Result<Vec<Matrix3<f64>>> {
+    let rows: Vec<Vec<Vec<f64>>> = m.to_dtype(DType::F64)?.to_vec3()?;
+    Ok(rows.iter().map(|m| Matrix3::from_fn(|i, j| m[i][j])).collect())
 }
 
 fn scalar(x: &Tensor) -> Result<f64> {
