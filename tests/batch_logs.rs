@@ -72,3 +72,17 @@ fn demo_resolves_its_folders_from_the_working_folder() {
     assert!(e.contains("not empty") && e.contains("no dprost synth output"), "{e}");
     assert_eq!(std::fs::read_to_string(data.join("mine.txt")).unwrap(), "not a synth dataset");
 }
+
+#[test]
+fn demo_checks_its_device_before_making_any_data() {
+    let cwd = tempfile::tempdir().unwrap();
+    for (device, says) in
+        [("gpu", "`gpu` is not a device: expected cpu or cuda:N"), ("cuda:7", "run.device: cuda:7")]
+    {
+        let ran =
+            support::dprost_in(Some(cwd.path()), &["demo".as_ref(), "--device".as_ref(), device.as_ref()]);
+        assert_eq!(ran.code, Some(2), "{device}: {}", ran.stderr);
+        assert!(ran.stderr.contains(says), "{device}: {}", ran.stderr);
+        assert!(!cwd.path().join("data").exists() && !cwd.path().join("runs/demo/checkpoints").exists());
+    }
+}

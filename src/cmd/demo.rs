@@ -27,6 +27,10 @@ pub struct DemoArgs {
     /// Number of test images drawn.
     #[arg(long, default_value_t = 8)]
     pictures: usize,
+    /// The device that trains and evaluates: cpu or cuda:N (overrides run.device; CUDA needs a build with
+    /// --features cuda).
+    #[arg(long)]
+    device: Option<String>,
 }
 
 /// A `--set` override of a path key, quoted as a JSON string.
@@ -42,6 +46,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         path_override("run.dir", &args.run_dir)?,
     ];
     sets.extend(args.set.iter().cloned());
+    if let Some(d) = &args.device {
+        sets.push(format!("run.device={d}"));
+    }
     let config = demo_config(&sets)?;
     let _lock = RunLock::acquire(&args.run_dir)?;
     let opts = DemoOptions {

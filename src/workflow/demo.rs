@@ -65,6 +65,8 @@ pub struct DemoSummary {
 /// missing, and a finished run in the run directory is reused (an unfinished one is resumed).
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
+    // An unusable device fails here, before any data are made.
+    let dev = device(config.device()?)?;
     note(&format!("demo: the dataset in {}", config.data.root.display()));
     let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default())?;
     let dataset = Dataset::open(&data)?;
@@ -105,7 +107,6 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     }
     note(&format!("demo: evaluating on the test split into {}", opts.out.display()));
 
-    let dev = device(config.device()?)?;
     let source = ModelSource::Run { dir: run_root.clone(), slot: Slot::Best };
     let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &dataset, &dev)?, &dev);
     let cfg = EvalRunConfig {
