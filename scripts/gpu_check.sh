@@ -8,7 +8,9 @@
 #                                      binaries — dprost, the test executable, the ops/train_step/train_pipeline
 #                                      benchmarks — stripped, as one xz archive, into DIR (default
 #                                      target/gpu-check, about 15 MB) with what they need to run (this script,
-#                                      the PyTorch baseline, the test fixtures, the configs).
+#                                      the PyTorch baseline, the test fixtures, the configs), after
+#                                      assembling the kernels' PTX for sm_$CUDA_COMPUTE_CAP with ptxas (the
+#                                      report of each kernel's registers and spills is DIR/ptxas.txt).
 #                                      Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into
 #                                      target/cuda-tools (once) and links against a stand-in for the driver
 #                                      library (scripts/cuda_stub.py); the real libcuda.so.1 is loaded where the
@@ -20,7 +22,9 @@
 #                                      and prints one summary table. About ten minutes.
 #
 # The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
-# and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA 13 (found on its own).
+# and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA 13 (found on its own). The PTX
+# is for compute capability CUDA_COMPUTE_CAP (default 90, an H100's) and loads on that GPU or a newer one: set
+# it to the GPU's own (80 for an A100, 86 or 89 for an RTX 30 or 40, 75 for an RTX 2080 Ti) before building.
 set -euo pipefail
 
 here=$(cd "$(dirname "$0")" && pwd)
@@ -70,6 +74,15 @@ build() {
         python3 -c 'import json,sys; [print(m["target"]["name"], m["executable"]) for m in map(json.loads, sys.stdin) if m.get("reason") == "compiler-artifact" and m.get("executable") and "bench" in m["target"]["kind"]]')
     rm -rf "$dir"
     mkdir -p "$dir/bin" "$dir/tests/fixtures"
+    # The driver compiles the kernels' PTX when it first loads them; assembling it here finds what would fail
+    # there, and reports each kernel's registers and spills.
+    local ptx
+    ptx=$(ls -t target/release/build/dprost-*/out/dprost.ptx | head -1)
+    ptxas -arch="sm_$CUDA_COMPUTE_CAP" -v "$ptx" -o /dev/null 2> "$dir/ptxas.txt" || {
+        cat "$dir/ptxas.txt" >&2
+        echo "ptxas could not assemble $ptx for sm_$CUDA_COMPUTE_CAP" >&2
+        return 1
+    }
     cp target/release/dprost "$dir/bin/dprost"
     cp "$tests" "$dir/bin/integration"
     while read -r name exe; do cp "$exe" "$dir/bin/$name"; done <<< "$benches"
@@ -98,7 +111,9 @@ run() {
     nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt"
     local status=0
     echo "== CUDA tests"
-    timeout 300 bin/integration cuda:: --test-threads 1 2>&1 | tee "$out/tests.txt" || status=1
+    # --nocapture shows a test's "skipped: …" line, which the summary reports.
+    timeout 300 bin/integration cuda:: --test-threads 1 --nocapture 2>&1 | tee "$out/tests.txt" || status=1
+    if grep -q "skipped: " "$out/tests.txt"; then status=1; fi
     echo "== ops at the paper's sizes (fused CUDA kernels vs their plain-op twins on the GPU)"
     DPROST_BENCH_DEVICE=cuda:0 timeout 240 bin/ops 2>&1 | tee "$out/ops.txt" || status=1
     echo "== ResNet34 training step"
@@ -136,8 +151,12 @@ def median(text, label):
     return float(m.group(1)) if m else None
 ops, step, pipe, torch = read("ops.txt"), read("train_step.txt"), read("train_pipeline.txt"), read("pytorch.txt")
 tests = read("tests.txt")
+skips = re.findall(r"skipped: (.*)", tests)
+result = (re.findall(r"test result: .*", tests) or ["not run"])[-1]
+if skips:
+    result = f"{len(skips)} skipped ({skips[0]}), so nothing was checked"
 rows = [
-    ("CUDA tests", (re.findall(r"test result: .*", tests) or ["not run"])[-1], ""),
+    ("CUDA tests", result, ""),
     ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused"), "paper 0.22 ms"),
     ("projector (fused)", median(ops, "projector forward, fused from the pose (no grid)"), "paper 2.06 ms"),
     ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"), ""),

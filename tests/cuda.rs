@@ -22,7 +22,8 @@ fn gpu() -> Option<Device> {
     match Device::new_cuda(0) {
         Ok(device) => Some(device),
         Err(e) => {
-            eprintln!("skipped: no CUDA device ({e})");
+            let reason = e.to_string();
+            eprintln!("skipped: no CUDA device ({})", reason.lines().next().unwrap_or_default());
             None
         }
     }
