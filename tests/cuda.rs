@@ -77,19 +77,20 @@ fn projector_on_the_gpu_equals_the_cpu_under_either_convention() {
     }
 }
 
-/// GM (to the nearest of `counts` candidates per sample, or to one GT pose each without) on `d`, weighted by
-/// `weights` and summed, with its gradients: (GM, dGM/dR, dGM/dt).
+/// GM (to the nearest of `counts` candidates per sample, or to one GT pose each without) on `d` over
+/// `size`² crops, weighted by `weights` and summed, with its gradients: (GM, dGM/dR, dGM/dt).
 fn gm_on(
     d: &Device,
     cam: (&Tensor, &Tensor, &Tensor),
     gt: (&Tensor, &Tensor),
     counts: Option<&[usize]>,
     weights: &[f32],
+    size: usize,
 ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let to = |x: &Tensor| x.to_device(d).unwrap();
     let (k, r, t) = cam;
     let (rv, tv) = (Var::from_tensor(&to(r)).unwrap(), Var::from_tensor(&to(t)).unwrap());
-    let d_rays = rays(&to(k), 16).unwrap();
+    let d_rays = rays(&to(k), size).unwrap();
     let (pr, pt, gr, gt) = (rv.as_tensor(), tv.as_tensor(), to(gt.0), to(gt.1));
     let gm = match counts {
         None => grid_matching(&d_rays, pr, pt, &gr, &gt, 24),
@@ -116,7 +117,7 @@ fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
     let (k, r, t) = scene(&mut rng, 4, 16);
     let (_, r_gt, t_gt) = scene(&mut rng, 4, 16);
     let weights = [0.5f32, -1.0, 2.0, 1.5];
-    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), None, &weights);
+    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), None, &weights, 16);
     assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM");
 }
 
@@ -126,9 +127,21 @@ fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
     let mut rng = ChaCha8Rng::seed_from_u64(73);
     let counts = [1usize, 3, 4, 2];
     let (k, r, t) = scene(&mut rng, 4, 16);
-    let (r_gt, t_gt) = turned_candidates(&mut rng, &counts, 16);
-    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), Some(&counts), &[1.0; 4]);
+    let (r_gt, t_gt) = turned_candidates(&mut rng, &counts, 16, 90.0);
+    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), Some(&counts), &[1.0; 4], 16);
     assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM to the nearest candidate");
+}
+
+#[test]
+fn grid_matching_over_more_candidates_than_one_pass_holds_on_the_gpu_equals_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let mut rng = ChaCha8Rng::seed_from_u64(74);
+    // 181 candidates of 128² rays: their per-ray terms (2.9 MB each) take two passes of the CUDA op.
+    let counts = [1usize, 60, 60, 60];
+    let (k, r, t) = scene(&mut rng, 4, 128);
+    let (r_gt, t_gt) = turned_candidates(&mut rng, &counts, 128, 6.0);
+    let on = |d: &Device| gm_on(d, (&k, &r, &t), (&r_gt, &t_gt), Some(&counts), &[1.0; 4], 128);
+    assert_gm_close(&on(&gpu), &on(&Device::Cpu), "GM over 181 candidates");
 }
 
 #[test]

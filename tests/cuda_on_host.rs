@@ -278,17 +278,18 @@ fn the_projector_kernel_gives_the_cpu_ops_bits_under_either_convention() {
 }
 
 /// The GM kernels' result `[C·13]` (GM, ∂GM/∂R, ∂GM/∂t per candidate) for predictions `pose`, candidates
-/// `pose_gt` owned by the samples `owner`, on rays `[B,H,W,3]` of `h`×`w` with `n_z` steps: the three launches
-/// of the CUDA op.
+/// `pose_gt` owned by the samples `owner`, on rays `[B,H,W,3]` of `h`×`w` with `n_z` steps: the launches of
+/// the CUDA op, with the per-ray terms of `pass` candidates at a time.
 fn gm_kernels<T: Float>(
     kernels: &Kernels,
     (pose, pose_gt, owner): (&[T], &[T], &[u32]),
     ray_values: &[T],
     (h, w, n_z): (usize, usize, usize),
+    pass: usize,
 ) -> Vec<T> {
     const TERMS: usize = 22;
     let c = owner.len();
-    let mut terms = vec![f64::NAN; c * h * w * TERMS];
+    let mut terms = vec![f64::NAN; pass * h * w * TERMS];
     let mut rows = vec![f64::NAN; c * h * TERMS];
     let mut out = vec![T::from_f64(f64::NAN); c * 13];
     type Rays<T> = unsafe extern "C" fn(*const T, *const T, *const T, *const u32, *mut f64, i64, i64, i32);
@@ -297,23 +298,29 @@ fn gm_kernels<T: Float>(
     let per_ray = kernels.get::<Rays<T>>(&format!("gm_rays_{}", T::SUFFIX));
     let per_row = kernels.get::<Rows>("gm_rows");
     let finish = kernels.get::<Finish<T>>(&format!("gm_finish_{}", T::SUFFIX));
-    let (terms_ptr, rows_ptr, out_ptr) = (terms.as_mut_ptr(), rows.as_mut_ptr(), out.as_mut_ptr());
-    let (rays_n, hw, points) = ((c * h * w) as i64, (h * w) as i64, (h * w * n_z) as f64);
-    // SAFETY (the three launches): the buffers have the sizes the kernels read and write for C candidates of
-    // h·w rays each.
-    kernels.launch(c * h * w, || unsafe {
-        per_ray(
-            pose.as_ptr(),
-            pose_gt.as_ptr(),
-            ray_values.as_ptr(),
-            owner.as_ptr(),
-            terms_ptr,
-            rays_n,
-            hw,
-            n_z as i32,
-        )
-    });
-    kernels.launch(c * h, || unsafe { per_row(terms_ptr, rows_ptr, (c * h) as i64, w as i64) });
+    let (terms_ptr, out_ptr) = (terms.as_mut_ptr(), out.as_mut_ptr());
+    let (hw, points) = ((h * w) as i64, (h * w * n_z) as f64);
+    for start in (0..c).step_by(pass) {
+        let n = pass.min(c - start);
+        let (gt, own, rows_pass) =
+            (&pose_gt[start * 12..], &owner[start..], rows[start * h * TERMS..].as_mut_ptr());
+        // SAFETY (the launches): the buffers have the sizes the kernels read and write for the pass's n
+        // candidates of h·w rays each.
+        kernels.launch(n * h * w, || unsafe {
+            per_ray(
+                pose.as_ptr(),
+                gt.as_ptr(),
+                ray_values.as_ptr(),
+                own.as_ptr(),
+                terms_ptr,
+                (n * h * w) as i64,
+                hw,
+                n_z as i32,
+            )
+        });
+        kernels.launch(n * h, || unsafe { per_row(terms_ptr, rows_pass, (n * h) as i64, w as i64) });
+    }
+    let rows_ptr = rows.as_ptr();
     kernels.launch(c, || unsafe {
         finish(pose.as_ptr(), owner.as_ptr(), rows_ptr, out_ptr, c as i64, h as i64, points)
     });
@@ -357,7 +364,7 @@ fn grid_matching_case<T: Float>(kernels: &Kernels) {
     let d_rays = rays(&k, size).unwrap();
     let owner: Vec<u32> = (0..b as u32).collect();
     let (pose, pose_gt) = (packed::<T>(&r, &t), packed::<T>(&r_gt, &t_gt));
-    let rows = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z));
+    let rows = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z), b);
     let cpu = gm_cpu(&d_rays, (&r, &t), (&r_gt, &t_gt), None, n_z);
     assert_gm_same(&rows, &cpu, &format!("GM ({})", T::SUFFIX));
 }
@@ -374,13 +381,14 @@ fn nearest_candidate_case<T: Float>(kernels: &Kernels) {
     let counts = [1usize, 3, 4, 2];
     let b = counts.len();
     let (k, r, t) = scene_as::<T>(85, b, size);
-    let (r_gt, t_gt) = turned_candidates(&mut ChaCha8Rng::seed_from_u64(86), &counts, size);
+    let (r_gt, t_gt) = turned_candidates(&mut ChaCha8Rng::seed_from_u64(86), &counts, size, 90.0);
     let (r_gt, t_gt) = (r_gt.to_dtype(T::DTYPE).unwrap(), t_gt.to_dtype(T::DTYPE).unwrap());
     let d_rays = rays(&k, size).unwrap();
     let owner: Vec<u32> =
         counts.iter().enumerate().flat_map(|(i, &n)| std::iter::repeat_n(i as u32, n)).collect();
     let (pose, pose_gt) = (packed::<T>(&r, &t), packed::<T>(&r_gt, &t_gt));
-    let all = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z));
+    // Three candidates' terms at a time: the passes the CUDA op makes when the terms exceed its budget.
+    let all = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z), 3);
     // Every candidate's row is the one-pose GM of its sample against it.
     let pick = |x: &Tensor| x.index_select(&Tensor::new(owner.as_slice(), x.device()).unwrap(), 0).unwrap();
     let each = gm_cpu(&pick(&d_rays), (&pick(&r), &pick(&t)), (&r_gt, &t_gt), None, n_z);

@@ -44,8 +44,8 @@ pub fn grid_matching(
 ///
 /// No grid is built on the CPU or a CUDA device: a fused op evaluates every point on the fly in f64 and
 /// returns the pose gradient beside the value. On the CPU it screens a sample's candidates on a coarse grid
-/// first and sums exactly only those that can be nearest; on a GPU it sums every candidate exactly. Elsewhere
-/// it runs [`grid_matching_min_slow`].
+/// first and sums exactly only those that can be nearest; on a GPU it sums every candidate exactly, in passes
+/// that bound the memory of the per-ray terms. Elsewhere it runs [`grid_matching_min_slow`].
 pub fn grid_matching_min(
     rays: &Tensor,
     r: &Tensor,

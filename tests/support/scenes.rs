@@ -58,13 +58,14 @@ pub fn volumes(rng: &mut ChaCha8Rng, s: usize) -> VolumeStack {
 }
 
 /// GT candidates for samples with `counts` candidates each, as a symmetric object's: each sample's first GT
-/// pose (from [`scene`]) turned about the object's z axis by multiples of 90°, `[C,3,3]` and `[C,3]`, f32.
-pub fn turned_candidates(rng: &mut ChaCha8Rng, counts: &[usize], size: usize) -> (Tensor, Tensor) {
+/// pose (from [`scene`]) turned about the object's z axis by multiples of `step` degrees, `[C,3,3]` and
+/// `[C,3]`, f32.
+pub fn turned_candidates(rng: &mut ChaCha8Rng, counts: &[usize], size: usize, step: f64) -> (Tensor, Tensor) {
     let (_, r_first, t_first) = scene(rng, counts.len(), size);
     let (mut r_rows, mut t_rows) = (Vec::new(), Vec::new());
     for (i, &n) in counts.iter().enumerate() {
         for c in 0..n {
-            let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), c as f64 * std::f64::consts::FRAC_PI_2);
+            let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), (c as f64 * step).to_radians());
             let turn: Vec<f32> = turn.matrix().transpose().iter().map(|&v| v as f32).collect();
             let turn = Tensor::from_vec(turn, (3, 3), &Device::Cpu).unwrap();
             r_rows.push(r_first.get(i).unwrap().matmul(&turn).unwrap());

@@ -1,9 +1,12 @@
 //! GM from the poses on a CUDA device, in three kernels of `kernels/dprost.cu` that keep the CPU kernel's
 //! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), and each GT
 //! candidate's sums, value and pose gradient (`gm_finish_*`). Every candidate is summed exactly (no screen);
-//! each sample then keeps its smallest (first on ties), as the CPU op does.
+//! each sample then keeps its smallest (first on ties), as the CPU op does. The per-ray terms of as many
+//! candidates as fit in [`TERMS_BUDGET`] are made and summed at a time, so a symmetric object's hundreds of
+//! candidates need no more memory than a batch of ordinary ones.
 
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::ops::packed_pose::POSE;
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
@@ -14,6 +17,9 @@ const TERMS: usize = 22;
 
 /// Numbers per candidate in the result: GM, ∂GM/∂R (9), ∂GM/∂t (3).
 const PACKED: usize = 13;
+
+/// The most device memory the per-ray terms of one pass take (bytes): 93 candidates of 128² rays.
+const TERMS_BUDGET: usize = 256 << 20;
 
 /// GM and its gradient `[B·13]` of packed poses `[B,12]` against the nearest of their packed GT candidates
 /// `[C,12]` (sample i has `counts[i]`, in order) on rays `[B,H,W,3]`.
@@ -49,25 +55,38 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         view::<T>(pose_gt.0, pose_gt.1, "GT pose")?,
         view::<T>(rays.0, rays.1, "rays")?,
     );
-    // SAFETY: every element of the three buffers is written by the kernel that fills it.
-    let (terms, rows, out) = unsafe {
-        (dev.alloc::<f64>(b * h * w * TERMS)?, dev.alloc::<f64>(b * h * TERMS)?, dev.alloc::<T>(b * PACKED)?)
+    let chunk = (TERMS_BUDGET / (h * w * TERMS * std::mem::size_of::<f64>()).max(1)).clamp(1, b.max(1));
+    // SAFETY: every element of the three buffers is written by the kernel that fills it (the terms by each
+    // pass before that pass reads them).
+    let (mut terms, mut rows, out) = unsafe {
+        (
+            dev.alloc::<f64>(chunk * h * w * TERMS)?,
+            dev.alloc::<f64>(b * h * TERMS)?,
+            dev.alloc::<T>(b * PACKED)?,
+        )
     };
-    let (rays_n, hw, width, rows_n, b_n, height) =
-        ((b * h * w) as i64, (h * w) as i64, w as i64, (b * h) as i64, b as i64, h as i64);
-    let (nz, points) = (n_z as i32, (h * w * n_z) as f64);
+    let (hw, width, nz) = ((h * w) as i64, w as i64, n_z as i32);
     let per_ray = dev.get_or_load_custom_func(&kernel_name("gm_rays", T::DTYPE)?, MODULE, PTX)?;
-    let mut builder = per_ray.builder();
-    builder.arg(&p).arg(&g).arg(&d).arg(&owner_dev).arg(&terms).arg(&rays_n).arg(&hw).arg(&nz);
-    // SAFETY (the three launches): the arguments match the kernels' signatures and the buffers their sizes.
-    unsafe { builder.launch(launch_for(b * h * w)) }.w()?;
     let per_row = dev.get_or_load_custom_func("gm_rows", MODULE, PTX)?;
-    let mut builder = per_row.builder();
-    builder.arg(&terms).arg(&rows).arg(&rows_n).arg(&width);
-    unsafe { builder.launch(launch_for(b * h)) }.w()?;
+    for start in (0..b).step_by(chunk) {
+        let n = chunk.min(b - start);
+        let (g_pass, owner_pass) =
+            (g.slice(start * POSE..(start + n) * POSE), owner_dev.slice(start..start + n));
+        let mut rows_pass = rows.slice_mut(start * h * TERMS..(start + n) * h * TERMS);
+        let (rays_n, rows_n) = ((n * h * w) as i64, (n * h) as i64);
+        let mut builder = per_ray.builder();
+        builder.arg(&p).arg(&g_pass).arg(&d).arg(&owner_pass).arg(&mut terms).arg(&rays_n).arg(&hw).arg(&nz);
+        // SAFETY (the three launches): the arguments match the kernels' signatures and the buffers their sizes.
+        unsafe { builder.launch(launch_for(n * h * w)) }.w()?;
+        let mut builder = per_row.builder();
+        builder.arg(&terms).arg(&mut rows_pass).arg(&rows_n).arg(&width);
+        unsafe { builder.launch(launch_for(n * h)) }.w()?;
+    }
+    let (b_n, height, points) = (b as i64, h as i64, (h * w * n_z) as f64);
     let finish = dev.get_or_load_custom_func(&kernel_name("gm_finish", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = finish.builder();
     builder.arg(&p).arg(&owner_dev).arg(&rows).arg(&out).arg(&b_n).arg(&height).arg(&points);
+    // SAFETY: as above.
     unsafe { builder.launch(launch_for(b)) }.w()?;
     if b == samples {
         return Ok(T::wrap_cuda_slice(out, dev.clone()));
