@@ -168,6 +168,11 @@ print("\n| check | value | reference |\n|---|--:|---|")
 for name, value, ref in rows:
     shown = f"{value:.2f} ms" if isinstance(value, float) else (value if value is not None else "missing")
     print(f"| {name} | {shown} | {ref} |")
+for k in (36, 360):
+    ms = median(ops, f"symmetric GM fwd + bwd, K = {k}, anywhere")
+    ratio = re.search(rf"K = {k}, anywhere: ([\d.]+)× the time of K = 1", ops)
+    if ms is not None and ratio:
+        print(f"| symmetric GM fwd + bwd, K = {k} (fused) | {ms:.2f} ms, {ratio.group(1)}× K = 1 | |")
 for line in ops.splitlines():
     if " vs plain ops: " in line:
         print(f"| {line.split(':')[0]} | {line.split(': ', 1)[1]} | at least 5× |")
