@@ -9,7 +9,7 @@ use dprost::config::{Backbone, LossConfig, LossKind, ModelConfig};
 use dprost::data::BatchTensors;
 use dprost::model::init::{seeded_values, seeded_var_builder};
 use dprost::model::loss::cascade_loss;
-use dprost::model::{Cascade, CascadeInput, PoseTarget, Renderer, SymmetricPoses};
+use dprost::model::{Cascade, CascadeInput, CascadeOutput, PoseTarget, Renderer, SymmetricPoses};
 use dprost::ops::pose::initial_translation;
 use dprost::ops::projector::VolumeStack;
 
@@ -134,6 +134,22 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
     assert!(pm.value().unwrap() < 1e-4 && pm.stages.iter().all(|s| s.gd == 0.0));
 }
 
+/// Asserts that every stage's training RE of `out` against `b`'s target is `want` degrees (`what` says why).
+fn assert_training_re(out: &CascadeOutput, b: &BatchTensors, want: f64, what: &str) {
+    let loss = cascade_loss(
+        out,
+        &b.input,
+        &b.target,
+        &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0, ..LossConfig::default() },
+        8,
+        None,
+    )
+    .unwrap();
+    for (i, stage) in loss.stages.iter().enumerate() {
+        assert!((stage.re_deg - want).abs() < 1e-3, "stage {i}: RE {} ≠ {what}", stage.re_deg);
+    }
+}
+
 #[test]
 fn loss_reports_each_stages_training_rotation_error() {
     let varmap = VarMap::new();
@@ -145,18 +161,7 @@ fn loss_reports_each_stages_training_rotation_error() {
         [[1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0], [c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]].concat();
     b.target.r = Tensor::from_vec(gt.clone(), (2, 3, 3), &Device::Cpu).unwrap();
     let out = cascade.forward(&b.input, true).unwrap();
-    let loss = cascade_loss(
-        &out,
-        &b.input,
-        &b.target,
-        &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0, ..LossConfig::default() },
-        8,
-        None,
-    )
-    .unwrap();
-    for (i, stage) in loss.stages.iter().enumerate() {
-        assert!((stage.re_deg - 120.0).abs() < 1e-3, "stage {i}: RE {} ≠ mean(90°, 150°)", stage.re_deg);
-    }
+    assert_training_re(&out, &b, 120.0, "mean(90°, 150°)");
     // Row 0's object is symmetric under 90° about x, so the cascade's R₀ = I is one of its GT poses; row 1 has
     // its GT pose only. The training RE is then to the nearest symmetric pose: mean(0°, 150°).
     let eye = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
@@ -167,18 +172,7 @@ fn loss_reports_each_stages_training_rotation_error() {
         t,
         counts: vec![2, 1],
     });
-    let loss = cascade_loss(
-        &out,
-        &b.input,
-        &b.target,
-        &LossConfig { kind: LossKind::Gm, lambda_gd: 1.0, ..LossConfig::default() },
-        8,
-        None,
-    )
-    .unwrap();
-    for (i, stage) in loss.stages.iter().enumerate() {
-        assert!((stage.re_deg - 75.0).abs() < 1e-3, "stage {i}: RE {} ≠ mean(0°, 150°)", stage.re_deg);
-    }
+    assert_training_re(&out, &b, 75.0, "mean(0°, 150°)");
 }
 
 #[test]
