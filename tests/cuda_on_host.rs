@@ -31,14 +31,14 @@ fn kernels() -> Option<&'static Kernels> {
     KERNELS.get_or_init(Kernels::build).as_ref()
 }
 
-/// The host build of `kernels/dprost.cu` and the folder it lives in.
+/// The host build of `kernels/dprost.cu`, loaded.
 struct Kernels {
     lib: Library,
-    _dir: tempfile::TempDir,
 }
 
 impl Kernels {
-    /// Compiles the kernels with the first C++ compiler found (`CXX`, `c++`, `g++`, `clang++`) and loads them.
+    /// Compiles the kernels with the first C++ compiler found (`CXX`, `c++`, `g++`, `clang++`) into a
+    /// temporary folder and loads them; the folder goes when they are loaded.
     fn build() -> Option<Kernels> {
         let root = std::env::var_os("DPROST_REPO")
             .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
@@ -55,7 +55,7 @@ impl Kernels {
                 Ok(()) => {
                     // SAFETY: the library is the kernels' host build, which runs no code when it loads.
                     let lib = unsafe { Library::new(&lib) }.expect("load the kernels' host build");
-                    return Some(Kernels { lib, _dir: dir });
+                    return Some(Kernels { lib });
                 }
                 Err(None) => continue,
                 Err(Some(msg)) => panic!("{cxx} could not compile {}:\n{msg}", source.display()),
