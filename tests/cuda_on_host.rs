@@ -1,17 +1,19 @@
 //! The CUDA kernels of `kernels/dprost.cu` compiled as host C++ (through `kernels/host.h`) and run thread by
 //! thread in the blocks the CUDA ops launch, against the CPU ops on the same inputs: the object grid, the
-//! projector under either set of conventions and GM with its pose gradient (one GT pose, or the nearest of
+//! projector under every mix of conventions and GM with its pose gradient (one GT pose, or the nearest of
 //! several), in f32 and f64, with rays that miss, a pose behind the camera and boxes across the image edge.
 //! The kernels do the CPU kernels' arithmetic in the same order, so the results must be the same bits. This
-//! checks the kernels' indexing and arithmetic where no GPU is; the CUDA tests (`cuda.rs`) check the launches
-//! on one. Skipped, saying why, where no C++ compiler or no `kernels/` folder is found.
+//! checks the kernels' indexing and arithmetic where no GPU is, with the CUDA ops' own host-side plan (the
+//! projector's flags, GM's candidate owners, passes and nearest rows); the CUDA tests (`cuda.rs`) check the
+//! launches on one. Skipped, saying why, where no C++ compiler or no `kernels/` folder is found.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::values;
 
 use candle_core::{Tensor, Var, WithDType};
-use dprost::compat::{Compat, HitRule, RayForm, VoxelCoords};
+use dprost::compat::{HitRule, RayForm, VoxelCoords};
 use dprost::ops::grid::{object_grid, rays};
+use dprost::ops::loss::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
 use dprost::ops::loss::{grid_matching, grid_matching_min};
 use dprost::ops::projector::{project_with, Projection, VolumeStack, DEFAULT_TAU};
 use libloading::{Library, Symbol};
@@ -169,14 +171,6 @@ fn the_object_grid_kernel_gives_the_cpu_ops_bits() {
     object_grid_case::<f64>(kernels);
 }
 
-/// The projector kernel's convention flags for `how` (`ALIGN_CORNERS`, `WEIGHTED_ARGMAX`, `GRID_RAYS`).
-fn flags(how: &Projection) -> i32 {
-    let align = (how.voxels == VoxelCoords::AlignCorners) as i32;
-    let argmax = (how.hit == HitRule::WeightedArgmax) as i32;
-    let grid = (how.rays == RayForm::RoiAlignedGrid) as i32;
-    align | argmax << 1 | grid << 2
-}
-
 /// The projector kernel's pose terms of each sample, in f64 as the CUDA op packs them: R (9), Rᵀt (3), ‖t‖.
 fn pose_terms<T: Float>(r: &Tensor, t: &Tensor) -> Vec<f64> {
     let pose: Vec<f64> = packed::<T>(r, t).iter().map(|v| v.to_f64()).collect();
@@ -196,14 +190,13 @@ fn pose_terms<T: Float>(r: &Tensor, t: &Tensor) -> Vec<f64> {
     terms
 }
 
-fn projector_case<T: Float>(kernels: &Kernels, compat: Compat) {
+fn projector_case<T: Float>(kernels: &Kernels, how: Projection) {
     let (n_z, size, b, s) = (32usize, 24usize, 5usize, 20usize);
     let (k, r, t) = scene_as::<T>(81, b, size);
     let vol = volumes(&mut ChaCha8Rng::seed_from_u64(82), s);
     let vol =
         VolumeStack::new(vol.rgb.to_dtype(T::DTYPE).unwrap(), vol.mask.to_dtype(T::DTYPE).unwrap()).unwrap();
     let ids = [0u32, 1, 1, 0, 1];
-    let how = Projection::of(&compat.conventions(), DEFAULT_TAU);
     // The authors' ray grid: rays of unequal length, as their RoIAlign of a resized ray image gives.
     let base = rays(&k, size).unwrap();
     let base = match how.rays {
@@ -233,7 +226,7 @@ fn projector_case<T: Float>(kernels: &Kernels, compat: Compat) {
     );
     let kernel = kernels.get::<March<T>>(&format!("project_{}", T::SUFFIX));
     let out_ptr = out.as_mut_ptr();
-    let (hw, flags) = ((size * size) as i64, flags(&how));
+    let (hw, flags) = ((size * size) as i64, how.kernel_flags());
     kernels.launch(n, || {
         // SAFETY: the buffers have the sizes the kernel reads and writes for `n` rays over two S³ volumes.
         unsafe {
@@ -255,7 +248,7 @@ fn projector_case<T: Float>(kernels: &Kernels, compat: Compat) {
     });
     let index = Tensor::new(&ids, k.device()).unwrap();
     let render = project_with(&vol, &index, &base, &r, &t, n_z, &how).unwrap();
-    let what = format!("{compat:?} projector ({})", T::SUFFIX);
+    let what = format!("projector under {how:?} ({})", T::SUFFIX);
     let (hit, depth) = (values(&render.hit), values(&render.depth_index));
     let hits = hit.iter().filter(|&&h| h > 0.5).count();
     assert!(hits > 100 && hits < n - 100, "{what}: a mix of hits ({hits}) and misses");
@@ -269,29 +262,34 @@ fn projector_case<T: Float>(kernels: &Kernels, compat: Compat) {
 }
 
 #[test]
-fn the_projector_kernel_gives_the_cpu_ops_bits_under_either_convention() {
+fn the_projector_kernel_gives_the_cpu_ops_bits_under_every_mix_of_conventions() {
     let Some(kernels) = kernels() else { return };
-    for compat in [Compat::Dprost, Compat::Official] {
-        projector_case::<f32>(kernels, compat);
-        projector_case::<f64>(kernels, compat);
+    for voxels in [VoxelCoords::CellCentres, VoxelCoords::AlignCorners] {
+        for hit in [HitRule::FirstAbove, HitRule::WeightedArgmax] {
+            for rays in [RayForm::Analytic, RayForm::RoiAlignedGrid] {
+                let how = Projection { voxels, hit, rays, tau: DEFAULT_TAU };
+                projector_case::<f32>(kernels, how);
+                projector_case::<f64>(kernels, how);
+            }
+        }
     }
 }
 
 /// The GM kernels' result `[C·13]` (GM, ∂GM/∂R, ∂GM/∂t per candidate) for predictions `pose`, candidates
 /// `pose_gt` owned by the samples `owner`, on rays `[B,H,W,3]` of `h`×`w` with `n_z` steps: the launches of
-/// the CUDA op, with the per-ray terms of `pass` candidates at a time.
+/// the CUDA op, in its passes for a budget of `budget` bytes of per-ray terms.
 fn gm_kernels<T: Float>(
     kernels: &Kernels,
     (pose, pose_gt, owner): (&[T], &[T], &[u32]),
     ray_values: &[T],
     (h, w, n_z): (usize, usize, usize),
-    pass: usize,
+    budget: usize,
 ) -> Vec<T> {
-    const TERMS: usize = 22;
     let c = owner.len();
+    let pass = pass_len(c, h * w, budget);
     let mut terms = vec![f64::NAN; pass * h * w * TERMS];
     let mut rows = vec![f64::NAN; c * h * TERMS];
-    let mut out = vec![T::from_f64(f64::NAN); c * 13];
+    let mut out = vec![T::from_f64(f64::NAN); c * PACKED];
     type Rays<T> = unsafe extern "C" fn(*const T, *const T, *const T, *const u32, *mut f64, i64, i64, i32);
     type Rows = unsafe extern "C" fn(*const f64, *mut f64, i64, i64);
     type Finish<T> = unsafe extern "C" fn(*const T, *const u32, *const f64, *mut T, i64, i64, f64);
@@ -350,7 +348,7 @@ fn gm_cpu(
 /// Asserts that the kernels' rows `[B·13]` are the CPU op's GM and gradients, bit for bit.
 fn assert_gm_same<T: Float>(rows: &[T], cpu: &(Vec<f64>, Vec<f64>, Vec<f64>), what: &str) {
     let part = |from: usize, len: usize| {
-        rows.chunks_exact(13).flat_map(|o| o[from..from + len].to_vec()).collect::<Vec<T>>()
+        rows.chunks_exact(PACKED).flat_map(|o| o[from..from + len].to_vec()).collect::<Vec<T>>()
     };
     assert_same::<T>(&part(0, 1), &cpu.0, what);
     assert_same::<T>(&part(1, 9), &cpu.1, &format!("{what}: dGM/dR"));
@@ -362,9 +360,10 @@ fn grid_matching_case<T: Float>(kernels: &Kernels) {
     let (k, r, t) = scene_as::<T>(83, b, size);
     let (_, r_gt, t_gt) = scene_as::<T>(84, b, size);
     let d_rays = rays(&k, size).unwrap();
-    let owner: Vec<u32> = (0..b as u32).collect();
+    let owner = owners(&vec![1; b]);
     let (pose, pose_gt) = (packed::<T>(&r, &t), packed::<T>(&r_gt, &t_gt));
-    let rows = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z), b);
+    let (ray_values, dims) = (flat::<T>(&d_rays), (size, size, n_z));
+    let rows = gm_kernels(kernels, (&pose, &pose_gt, &owner), &ray_values, dims, TERMS_BUDGET);
     let cpu = gm_cpu(&d_rays, (&r, &t), (&r_gt, &t_gt), None, n_z);
     assert_gm_same(&rows, &cpu, &format!("GM ({})", T::SUFFIX));
 }
@@ -384,26 +383,18 @@ fn nearest_candidate_case<T: Float>(kernels: &Kernels) {
     let (r_gt, t_gt) = turned_candidates(&mut ChaCha8Rng::seed_from_u64(86), &counts, size, 90.0);
     let (r_gt, t_gt) = (r_gt.to_dtype(T::DTYPE).unwrap(), t_gt.to_dtype(T::DTYPE).unwrap());
     let d_rays = rays(&k, size).unwrap();
-    let owner: Vec<u32> =
-        counts.iter().enumerate().flat_map(|(i, &n)| std::iter::repeat_n(i as u32, n)).collect();
+    let owner = owners(&counts);
     let (pose, pose_gt) = (packed::<T>(&r, &t), packed::<T>(&r_gt, &t_gt));
-    // Three candidates' terms at a time: the passes the CUDA op makes when the terms exceed its budget.
-    let all = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z), 3);
+    // A budget of three candidates' terms: the passes the CUDA op makes when the terms exceed its budget.
+    let budget = 3 * size * size * TERMS * std::mem::size_of::<f64>();
+    let all = gm_kernels(kernels, (&pose, &pose_gt, &owner), &flat::<T>(&d_rays), (size, size, n_z), budget);
     // Every candidate's row is the one-pose GM of its sample against it.
     let pick = |x: &Tensor| x.index_select(&Tensor::new(owner.as_slice(), x.device()).unwrap(), 0).unwrap();
     let each = gm_cpu(&pick(&d_rays), (&pick(&r), &pick(&t)), (&r_gt, &t_gt), None, n_z);
     let what = format!("GM of every candidate ({})", T::SUFFIX);
     assert_gm_same(&all, &each, &what);
     // The CUDA op keeps each sample's smallest (the first on ties): the CPU op's screened choice.
-    let mut nearest = Vec::new();
-    let mut start = 0;
-    for &n in &counts {
-        let own = &all[start * 13..(start + n) * 13];
-        let best =
-            (0..n).fold(0, |best, c| if own[c * 13].to_f64() < own[best * 13].to_f64() { c } else { best });
-        nearest.extend_from_slice(&own[best * 13..(best + 1) * 13]);
-        start += n;
-    }
+    let nearest = nearest_rows(&all, &counts);
     let cpu = gm_cpu(&d_rays, (&r, &t), (&r_gt, &t_gt), Some(&counts), n_z);
     assert_gm_same(&nearest, &cpu, &format!("GM to the nearest candidate ({})", T::SUFFIX));
 }

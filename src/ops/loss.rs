@@ -8,6 +8,7 @@ use crate::backend::Kernel;
 use crate::{Error, Result};
 use candle_core::{DType, Tensor, D};
 
+pub mod candidates;
 mod cpu;
 #[cfg(feature = "cuda")]
 mod cuda;
@@ -128,8 +129,7 @@ fn nearest(
     if counts.iter().all(|&k| k == 1) {
         return Ok((r_gt.clone(), t_gt.clone()));
     }
-    let owners: Vec<u32> =
-        counts.iter().enumerate().flat_map(|(i, &k)| std::iter::repeat_n(i as u32, k)).collect();
+    let owners = candidates::owners(counts);
     let mut losses = Vec::with_capacity(owners.len());
     for (n, rows) in owners.chunks(counts.len()).enumerate() {
         let (start, len) = (n * counts.len(), rows.len());

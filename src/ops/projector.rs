@@ -60,6 +60,15 @@ impl Projection {
     pub fn of(conv: &Conventions, tau: f64) -> Self {
         Projection { voxels: conv.voxels, hit: conv.hit, rays: conv.rays, tau }
     }
+
+    /// The convention flags the CUDA projector kernel reads: `ALIGN_CORNERS` (1), `WEIGHTED_ARGMAX` (2) and
+    /// `GRID_RAYS` (4) of `kernels/dprost.cu`, or 0 for dprost's conventions.
+    pub fn kernel_flags(&self) -> i32 {
+        let align = (self.voxels == VoxelCoords::AlignCorners) as i32;
+        let argmax = (self.hit == HitRule::WeightedArgmax) as i32;
+        let grid = (self.rays == RayForm::RoiAlignedGrid) as i32;
+        align | argmax << 1 | grid << 2
+    }
 }
 
 /// The reference features of several objects side by side, as the projector samples them.

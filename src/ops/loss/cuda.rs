@@ -2,24 +2,16 @@
 //! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), and each GT
 //! candidate's sums, value and pose gradient (`gm_finish_*`). Every candidate is summed exactly (no screen);
 //! each sample then keeps its smallest (first on ties), as the CPU op does. The per-ray terms of as many
-//! candidates as fit in [`TERMS_BUDGET`] are made and summed at a time, so a symmetric object's hundreds of
+//! candidates as fit in [`TERMS_BUDGET`](super::candidates::TERMS_BUDGET) are made and summed at a time, so a symmetric object's hundreds of
 //! candidates need no more memory than a batch of ordinary ones.
 
+use super::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use crate::ops::packed_pose::POSE;
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
 use candle_core::{CudaStorage, Layout, WithDType};
-
-/// Per-ray and per-row terms of the loss: Σ‖e‖, U (3), N₁ (9), N₂ (9).
-const TERMS: usize = 22;
-
-/// Numbers per candidate in the result: GM, ∂GM/∂R (9), ∂GM/∂t (3).
-const PACKED: usize = 13;
-
-/// The most device memory the per-ray terms of one pass take (bytes): 93 candidates of 128² rays.
-const TERMS_BUDGET: usize = 256 << 20;
 
 /// GM and its gradient `[B·13]` of packed poses `[B,12]` against the nearest of their packed GT candidates
 /// `[C,12]` (sample i has `counts[i]`, in order) on rays `[B,H,W,3]`.
@@ -46,8 +38,7 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let dev = &rays.0.device;
     let dims = rays.1.shape().dims();
     let (samples, h, w) = (dims[0], dims[1], dims[2]);
-    let owner: Vec<u32> =
-        counts.iter().enumerate().flat_map(|(i, &k)| std::iter::repeat_n(i as u32, k)).collect();
+    let owner = owners(counts);
     let b = owner.len();
     let owner_dev = dev.clone_htod(&owner)?;
     let (p, g, d) = (
@@ -55,7 +46,7 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         view::<T>(pose_gt.0, pose_gt.1, "GT pose")?,
         view::<T>(rays.0, rays.1, "rays")?,
     );
-    let chunk = (TERMS_BUDGET / (h * w * TERMS * std::mem::size_of::<f64>()).max(1)).clamp(1, b.max(1));
+    let chunk = pass_len(b, h * w, TERMS_BUDGET);
     // SAFETY: every element of the three buffers is written by the kernel that fills it (the terms by each
     // pass before that pass reads them).
     let (mut terms, mut rows, out) = unsafe {
@@ -94,22 +85,4 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let all: Vec<T> = dev.clone_dtoh(&out)?;
     let nearest = nearest_rows(&all, counts);
     Ok(T::wrap_cuda_slice(dev.clone_htod(&nearest)?, dev.clone()))
-}
-
-/// Of packed rows `[C·13]` (GM first), each sample's row with the smallest GM among its `counts[i]`
-/// candidates, the first on ties: `[B·13]`.
-fn nearest_rows<T: WithDType>(all: &[T], counts: &[usize]) -> Vec<T> {
-    let mut out = Vec::with_capacity(counts.len() * PACKED);
-    let mut start = 0;
-    for &k in counts {
-        let rows = &all[start * PACKED..(start + k) * PACKED];
-        let best =
-            (0..k).fold(
-                0,
-                |best, c| if rows[c * PACKED].to_f64() < rows[best * PACKED].to_f64() { c } else { best },
-            );
-        out.extend_from_slice(&rows[best * PACKED..(best + 1) * PACKED]);
-        start += k;
-    }
-    out
 }

@@ -4,7 +4,6 @@
 
 use super::Projection;
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
-use crate::compat::{HitRule, RayForm, VoxelCoords};
 use crate::ops::packed_pose::PackedPose;
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
@@ -19,14 +18,6 @@ pub(super) struct March<'a> {
     pub size: usize,
     pub n_z: usize,
     pub how: &'a Projection,
-}
-
-/// The kernel's convention flags (`ALIGN_CORNERS`, `WEIGHTED_ARGMAX`, `GRID_RAYS` of `kernels/dprost.cu`).
-fn flags(how: &Projection) -> i32 {
-    let align = (how.voxels == VoxelCoords::AlignCorners) as i32;
-    let argmax = (how.hit == HitRule::WeightedArgmax) as i32;
-    let grid = (how.rays == RayForm::RoiAlignedGrid) as i32;
-    align | argmax << 1 | grid << 2
 }
 
 /// The packed render `[B·H·W·5]` of rgb `[N,3,S,S,S]`, mask `[N,S,S,S]` along rays `[B,H,W,3]`.
@@ -63,7 +54,8 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     // SAFETY: every element is written by the kernel.
     let out = unsafe { dev.alloc::<T>(n * 5)? };
     let func = dev.get_or_load_custom_func(&kernel_name("project", T::DTYPE)?, MODULE, PTX)?;
-    let (rays_n, hw, n_z, size, flags) = (n as i64, hw as i64, m.n_z as i32, m.size as i32, flags(m.how));
+    let (rays_n, hw, n_z, size, flags) =
+        (n as i64, hw as i64, m.n_z as i32, m.size as i32, m.how.kernel_flags());
     let mut builder = func.builder();
     builder.arg(&c).arg(&k).arg(&d).arg(&terms).arg(&ids).arg(&out);
     builder.arg(&rays_n).arg(&hw).arg(&n_z).arg(&size).arg(&m.how.tau).arg(&flags);
