@@ -11,6 +11,9 @@
 #                                      the PyTorch baseline, the test fixtures, the configs), after
 #                                      assembling the kernels' PTX for sm_$CUDA_COMPUTE_CAP with ptxas (the
 #                                      report of each kernel's registers and spills is DIR/ptxas.txt).
+#                                      With DPROST_AUTHORS and PYTORCH3D naming checkouts of the authors'
+#                                      repository (github parkjaewoo0611/DProST) and of pytorch3d, their Python
+#                                      sources come too (DIR/official, under 1 MB), for the authors' step.
 #                                      Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into
 #                                      target/cuda-tools (once) and links against a stand-in for the driver
 #                                      library (scripts/cuda_stub.py); the real libcuda.so.1 is loaded where the
@@ -18,7 +21,9 @@
 #   scripts/gpu_check.sh run [DIR]     on the GPU machine (no Rust toolchain or network needed), from DIR: runs
 #                                      the CUDA tests, times the ops and the training steps at the paper's sizes
 #                                      against the paper's RTX 2080 Ti figures and, when torch is installed,
-#                                      against PyTorch on the same GPU, trains the demo for two minutes on the GPU,
+#                                      against PyTorch on the same GPU (the same ResNet34 step, and the authors'
+#                                      whole training step where DIR/official is), trains the demo for two
+#                                      minutes on the GPU,
 #                                      and prints one summary table. About ten minutes.
 #
 # The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
@@ -91,6 +96,14 @@ build() {
     tar -C "$dir" -cf - bin | xz -T0 -6 --lzma2=dict=192MiB > "$dir/bin.tar.xz"
     rm -rf "$dir/bin"
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
+    if [ -n "${DPROST_AUTHORS:-}" ] && [ -n "${PYTORCH3D:-}" ]; then
+        mkdir -p "$dir/official/DProST" "$dir/official/pytorch3d/pytorch3d"
+        cp -r "$DPROST_AUTHORS"/base "$DPROST_AUTHORS"/model "$DPROST_AUTHORS"/utils "$dir/official/DProST/"
+        cp -r "$PYTORCH3D"/pytorch3d/transforms "$PYTORCH3D"/pytorch3d/common "$dir/official/pytorch3d/pytorch3d/"
+        cp "$here/official_env.py" "$here/bench_official_step.py" "$dir/"
+    else
+        echo "DPROST_AUTHORS and PYTORCH3D are not both set: the run will not time the authors' training step" >&2
+    fi
     cp -r tests/fixtures/bop_tiny "$dir/tests/fixtures/"
     cp -r configs data/objects "$dir/" 2> /dev/null || true
     mkdir -p "$dir/data" && mv "$dir/objects" "$dir/data/objects"
@@ -127,6 +140,11 @@ run() {
     if python3 -c 'import torch; assert torch.cuda.is_available()' 2> /dev/null; then
         echo "== PyTorch on the same GPU"
         timeout 240 python3 bench_pytorch_step.py --device cuda --batches 14 2>&1 | tee "$out/pytorch.txt" || status=1
+        if [ -d official ]; then
+            echo "== the authors' DProST training step on the same GPU"
+            timeout 240 python3 bench_official_step.py --authors official/DProST --pytorch3d official/pytorch3d \
+                --device cuda --batch 14 --reps 10 2>&1 | tee "$out/official.txt" || status=1
+        fi
     fi
     echo "== two minutes of demo training on the GPU"
     timeout 300 bin/dprost synth --demo --out data/demo > "$out/synth.txt" 2>&1 || status=1
@@ -150,6 +168,7 @@ def median(text, label):
     m = re.search(re.escape(label) + r"\s+median\s+([\d.]+) ms", text)
     return float(m.group(1)) if m else None
 ops, step, pipe, torch = read("ops.txt"), read("train_step.txt"), read("train_pipeline.txt"), read("pytorch.txt")
+official = read("official.txt")
 tests = read("tests.txt")
 skips = re.findall(r"skipped: (.*)", tests)
 result = (re.findall(r"test result: .*", tests) or ["not run"])[-1]
@@ -179,6 +198,14 @@ for line in ops.splitlines():
 for line in torch.splitlines():
     if "samples/s" in line:
         print(f"| PyTorch {line.strip()} | | same GPU |")
+theirs = re.search(r"authors' step, batch 14: median ([\d.]+) ms", official)
+ours = median(pipe, "training step: fwd + loss + bwd + Adam")
+if theirs:
+    ratio = f", dprost {float(theirs.group(1)) / ours:.2f}× their speed" if ours else ""
+    print(f"| the authors' PyTorch training step, batch 14 | {float(theirs.group(1)):.2f} ms{ratio} | same GPU |")
+    their_peak = re.search(r"peak GPU memory ([\d.]+) GiB", official)
+    if their_peak:
+        print(f"| peak GPU memory of the authors' step | {their_peak.group(1)} GiB | |")
 if mem:
     print(f"| peak GPU memory in the step benchmarks | {max(mem) / 1024:.2f} GiB | below 12 GiB |")
 import json
