@@ -23,7 +23,7 @@
 #                                      against the paper's RTX 2080 Ti figures and, when torch is installed,
 #                                      against PyTorch on the same GPU (the same ResNet34 step, and the authors'
 #                                      whole training step where DIR/official is), trains the demo for two
-#                                      minutes on the GPU,
+#                                      minutes on the GPU and evaluates it there and on the CPU,
 #                                      and prints one summary table. About ten minutes.
 #
 # The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
@@ -152,6 +152,14 @@ run() {
     timeout -s INT 120 bin/dprost train --config configs/demo.json --set run.dir=runs/gpu-demo --device cuda:0 \
         > "$out/demo.txt" 2>&1 || true
     cp runs/gpu-demo/metrics.jsonl "$out/demo_metrics.jsonl" 2> /dev/null || true
+    echo "== that checkpoint evaluated on the demo test split on the GPU and on the CPU"
+    local d
+    for d in cuda cpu; do
+        timeout 120 bin/dprost eval --run runs/gpu-demo --slot last --dataset data/demo --split test --gt-boxes \
+            --pictures 0 --device "$([ $d = cuda ] && echo cuda:0 || echo cpu)" --out "runs/gpu-demo-eval-$d" \
+            > "$out/eval_$d.txt" 2>&1 || status=1
+        cp "runs/gpu-demo-eval-$d/report.json" "$out/report_$d.json" 2> /dev/null || true
+    done
     summary "$out"
     return $status
 }
@@ -216,6 +224,14 @@ if trained:
     print(f"| demo training (2 min) | {last['step']} steps, loss {last['loss']:.4f}, {last['samples_per_s']:.1f} samples/s | |")
 else:
     print("| demo training (2 min) | no logged step | |")
+def add_s(device):
+    text = read(f"report_{device}.json")
+    return json.loads(text)["mean"]["add(-s)"]["0.1"] if text else None
+on_gpu, on_cpu = add_s("cuda"), add_s("cpu")
+if on_gpu is not None and on_cpu is not None:
+    print(f"| demo test split, ADD(-S)@0.1d of that checkpoint | {on_gpu:.2f} % on the GPU, {on_cpu:.2f} % on the CPU | within a point |")
+else:
+    print(f"| demo test split, ADD(-S)@0.1d of that checkpoint | not evaluated on {'the GPU' if on_gpu is None else 'the CPU'} | within a point |")
 EOF
 }
 
