@@ -6,10 +6,11 @@
 runs what one iteration of their `Trainer._train_epoch` runs, with their code (github parkjaewoo0611/DProST,
 made importable by scripts/official_env.py): their `DProST` model at the paper's sizes (ResNet34, 2 stages,
 N_z 64, 128-px crops from 320×240 frames, a 128³ reference), in train mode, their `grid_matching_loss`
-summed over the stages, backward and Adam (lr 1e-4, their config). Only the data are synthetic: random frames, a
-ball of radius 0.9 as every sample's reference (the projector's cost does not depend on its contents) and
-poses with the object 8 to 14 radii away, boxed as their loader boxes it. Prints the median step and forward
-times and, on a GPU, the peak memory the step allocated.
+summed over the stages, backward and Adam (lr 1e-4, their config), with cuDNN deterministic and not
+benchmarking, as their train.py sets it (their DistributedDataParallel wrapper is left out). Only the data
+are synthetic: random frames, a ball of radius 0.9 as every sample's reference (the projector's cost does not
+depend on its contents) and poses with the object 8 to 14 radii away, boxed as their loader boxes it. Prints
+the median step and forward times and, on a GPU, the peak memory the step allocated.
 """
 
 import argparse
@@ -70,6 +71,9 @@ def main():
 
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
+    # As their train.py sets them.
+    torch.backends.cudnn.deterministic = True
+    torch.backends.cudnn.benchmark = False
     dev = torch.device(a.device)
     cuda = dev.type == "cuda"
     sync = torch.cuda.synchronize if cuda else (lambda: None)

@@ -141,9 +141,10 @@ run() {
         echo "== PyTorch on the same GPU"
         timeout 240 python3 bench_pytorch_step.py --device cuda --batches 14 2>&1 | tee "$out/pytorch.txt" || status=1
         if [ -d official ]; then
+            # A baseline: where their code fails, the summary says so, and dprost's checks stand.
             echo "== the authors' DProST training step on the same GPU"
             timeout 240 python3 bench_official_step.py --authors official/DProST --pytorch3d official/pytorch3d \
-                --device cuda --batch 14 --reps 10 2>&1 | tee "$out/official.txt" || status=1
+                --device cuda --batch 14 --reps 10 2>&1 | tee "$out/official.txt" || true
         fi
     fi
     echo "== two minutes of demo training on the GPU"
@@ -214,6 +215,8 @@ if theirs:
     their_peak = re.search(r"peak GPU memory ([\d.]+) GiB", official)
     if their_peak:
         print(f"| peak GPU memory of the authors' step | {their_peak.group(1)} GiB | |")
+elif official.strip():
+    print(f"| the authors' PyTorch training step, batch 14 | not measured: {official.strip().splitlines()[-1][:80]} | same GPU |")
 if mem:
     print(f"| peak GPU memory in the step benchmarks | {max(mem) / 1024:.2f} GiB | below 12 GiB |")
 import json

@@ -20,8 +20,8 @@ use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use std::sync::Arc;
 
-/// The candle device a config names.
-pub fn device(spec: crate::config::DeviceSpec) -> Result<Device> {
+/// The candle device `spec` names; an error names `field`, where the spec came from (a config key or a flag).
+pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
     match spec {
         crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
         crate::config::DeviceSpec::Cuda(n) => Device::new_cuda(n).map_err(|e| {
@@ -30,7 +30,7 @@ pub fn device(spec: crate::config::DeviceSpec) -> Result<Device> {
             } else {
                 "CUDA needs a build with --features cuda"
             };
-            Error::config("run.device", format!("cuda:{n}: {e} ({hint})"))
+            Error::config(field, format!("cuda:{n}: {e} ({hint})"))
         }),
     }
 }
@@ -58,7 +58,7 @@ impl<'a> Session<'a> {
     /// Opens the data, builds the cascade with seeded weights, Adam over its trainable variables (names
     /// sorted; BatchNorm's running statistics are not trained) and the validator.
     pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
-        let device = device(config.device()?)?;
+        let device = device(config.device()?, "run.device")?;
         let seed = config.run.seed;
         let set = Arc::new(TrainingSet::open(&config.data, seed, config.validation.fraction)?);
         tracing::info!(

@@ -66,7 +66,7 @@ pub struct DemoSummary {
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
     // An unusable device fails here, before any data are made.
-    let dev = device(config.device()?)?;
+    let dev = device(config.device()?, "run.device")?;
     note(&format!("demo: the dataset in {}", config.data.root.display()));
     let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default())?;
     let dataset = Dataset::open(&data)?;
