@@ -98,7 +98,8 @@ build() {
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
     if [ -n "${DPROST_AUTHORS:-}" ] && [ -n "${PYTORCH3D:-}" ]; then
         mkdir -p "$dir/official/DProST" "$dir/official/pytorch3d/pytorch3d"
-        cp -r "$DPROST_AUTHORS"/base "$DPROST_AUTHORS"/model "$DPROST_AUTHORS"/utils "$dir/official/DProST/"
+        cp -r "$DPROST_AUTHORS"/base "$DPROST_AUTHORS"/logger "$DPROST_AUTHORS"/model "$DPROST_AUTHORS"/utils \
+            "$dir/official/DProST/"
         cp -r "$PYTORCH3D"/pytorch3d/transforms "$PYTORCH3D"/pytorch3d/common "$dir/official/pytorch3d/pytorch3d/"
         cp "$here/official_env.py" "$here/bench_official_step.py" "$dir/"
     else
