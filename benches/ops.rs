@@ -7,7 +7,10 @@
 //!
 //! `cargo bench --bench ops [-- SECTION]` runs every section, or those whose name contains SECTION: `grid`,
 //! `gm`, `symmetric-gm`, `projector` (environment: `DPROST_BENCH_BATCH` overrides B, `DPROST_BENCH_DEVICE=cuda:0`
-//! runs it on a GPU with a `--features cuda` build).
+//! runs it on a GPU with a `--features cuda` build). With `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D`
+//! set (see `common::official`), the authors' own grid generator, projector and GM loss are timed at the
+//! same sizes on the same device afterwards (`scripts/bench_official_step.py --parts ops`), and each fused
+//! op's speed is printed as a multiple of theirs.
 
 mod common;
 
@@ -179,7 +182,7 @@ fn symmetric_gm(d: &Tensor, r: &Tensor, t: &Tensor, b: usize) -> dprost::Result<
     Ok(())
 }
 
-fn main() -> dprost::Result<()> {
+fn main() -> anyhow::Result<()> {
     let device = common::device();
     let b: usize = std::env::var("DPROST_BENCH_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(14);
     println!(
@@ -193,18 +196,33 @@ fn main() -> dprost::Result<()> {
     let only: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let section = |name: &str| only.as_deref().is_none_or(|f| name.contains(f));
 
+    let mut fused = Vec::new();
     if section("grid") {
-        grid_section(&k, &r, &t)?;
+        fused.push(("grid generator", "authors' grid generator", grid_section(&k, &r, &t)?));
     }
     let d = rays(&k, SIZE)?;
     if section("gm") {
-        gm_section(&d, &r, &t)?;
+        fused.push(("GM loss fwd + bwd", "authors' GM loss", gm_section(&d, &r, &t)?));
     }
     if section("symmetric-gm") {
         symmetric_gm(&d, &r, &t, b)?;
     }
     if section("projector") {
-        projector_section(&vol, &index, &d, &r, &t, b)?;
+        fused.push(("projector", "authors' projector", projector_section(&vol, &index, &d, &r, &t, b)?));
+    }
+    if fused.is_empty() {
+        return Ok(());
+    }
+    let batch = b.to_string();
+    if let Some(text) = common::official(&device, &["--parts", "ops", "--batch", &batch, "--reps", "5"])? {
+        for (name, label, ours) in fused {
+            let theirs = common::official_median(&text, label)?;
+            println!(
+                "fused {name} vs the authors' PyTorch on the same device: {:.3} ms vs {theirs:.3} ms, {:.1}× their speed",
+                ours.median_ms,
+                theirs / ours.median_ms
+            );
+        }
     }
     Ok(())
 }
@@ -219,8 +237,8 @@ fn ratio(old: &common::Measurement, new: &common::Measurement) -> String {
     )
 }
 
-/// The grid generator, fused against plain ops.
-fn grid_section(k: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
+/// The grid generator, fused against plain ops; the fused measurement.
+fn grid_section(k: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<common::Measurement> {
     let grid_slow = common::measure_on(k.device(), "grid generator (rays + grid), plain ops", 10, || {
         let d = rays(k, SIZE).expect("rays");
         object_grid_slow(&d, r, t, N_Z).expect("grid");
@@ -231,11 +249,11 @@ fn grid_section(k: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
     });
     println!("fused grid vs plain ops: {}", ratio(&grid_slow, &grid_time));
     println!("vs paper GPU anchor: fused grid {:.0}× the 0.22 ms", grid_time.median_ms / 0.22);
-    Ok(())
+    Ok(grid_time)
 }
 
-/// The one-pose GM loss (fwd + bwd), fused against plain ops.
-fn gm_section(d: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
+/// The one-pose GM loss (fwd + bwd), fused against plain ops; the fused measurement.
+fn gm_section(d: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<common::Measurement> {
     let t_gt = (t + 0.05)?;
     let (r_var, t_var) = (Var::from_tensor(r)?, Var::from_tensor(t)?);
     type Gm = fn(&Tensor, &Tensor, &Tensor, &Tensor, &Tensor, usize) -> dprost::Result<Tensor>;
@@ -252,10 +270,10 @@ fn gm_section(d: &Tensor, r: &Tensor, t: &Tensor) -> dprost::Result<()> {
             gm(grid_matching)
         });
     println!("fused GM vs plain ops: {}", ratio(&gm_slow, &gm_fused));
-    Ok(())
+    Ok(gm_fused)
 }
 
-/// The projector forward, fused against plain ops.
+/// The projector forward, fused against plain ops; the fused measurement.
 fn projector_section(
     vol: &VolumeStack,
     index: &Tensor,
@@ -263,7 +281,7 @@ fn projector_section(
     r: &Tensor,
     t: &Tensor,
     b: usize,
-) -> dprost::Result<()> {
+) -> dprost::Result<common::Measurement> {
     let render = project(vol, index, d, r, t, N_Z, DEFAULT_TAU)?;
     let hits = render.hit.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
     println!("{:.1} % of rays hit", 100.0 * hits / (b * SIZE * SIZE) as f64);
@@ -286,5 +304,5 @@ fn projector_section(
         "vs paper GPU anchor: fused projector (grid points included) {:.0}× the 2.06 ms",
         proj_fused.median_ms / 2.06
     );
-    Ok(())
+    Ok(proj_fused)
 }

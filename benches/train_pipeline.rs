@@ -9,11 +9,10 @@
 //! `TRAIN_PIPELINE_ITERS` (default 2) sets the measured iterations of the slow parts,
 //! `TRAIN_PIPELINE_BACKBONE=resnet18` and `TRAIN_PIPELINE_CROP=64` give the demo's sizes.
 //!
-//! The authors' PyTorch step as the baseline, in the same run and on the same device: `TRAIN_PIPELINE_OFFICIAL`
-//! names a Python with torch and torchvision, `TRAIN_PIPELINE_AUTHORS` a checkout of their repository
-//! (github parkjaewoo0611/DProST) and `TRAIN_PIPELINE_PYTORCH3D` one of pytorch3d (its pure-Python transforms
-//! are used); `scripts/bench_official_step.py` then times their training step at the same sizes right after
-//! dprost's, and the ratio is printed. Only at the paper's sizes (ResNet34, 128-px crops).
+//! The authors' PyTorch step as the baseline, in the same run and on the same device, at the paper's sizes
+//! (ResNet34, 128-px crops): set `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D` (see
+//! `common::official`); `scripts/bench_official_step.py` then times their training step right after dprost's,
+//! and the ratio is printed.
 
 mod common;
 
@@ -146,8 +145,16 @@ fn main() -> anyhow::Result<()> {
         batch as f64 * 1e3 / full.median_ms
     );
     let paper_sizes = crop == 128 && matches!(backbone, Backbone::Resnet34);
-    if let Some(python) = std::env::var_os("TRAIN_PIPELINE_OFFICIAL").filter(|_| paper_sizes) {
-        official_baseline(&python, &device, batch, iters, full.median_ms)?;
+    let (batch_arg, reps_arg) = (batch.to_string(), iters.max(1).to_string());
+    let args = ["--parts", "step", "--batch", &batch_arg, "--reps", &reps_arg];
+    let official = if paper_sizes { common::official(&device, &args)? } else { None };
+    if let Some(text) = official {
+        let theirs = common::official_median(&text, &format!("authors' step, batch {batch}"))?;
+        println!(
+            "training step vs the authors' PyTorch step on the same device: {:.1} ms vs {theirs:.1} ms, {:.2}× their speed",
+            full.median_ms,
+            theirs / full.median_ms
+        );
     }
     let net_fwd = (fwd.median_ms - grid.median_ms - 2.0 * proj.median_ms).max(0.0);
     let rest = (full.median_ms - fwd.median_ms).max(0.0);
@@ -185,46 +192,5 @@ fn main() -> anyhow::Result<()> {
         drop(cascade.forward(&one, false));
     });
     println!("inference latency per stage at batch 1: {:.1} ms", infer.median_ms / 2.0);
-    Ok(())
-}
-
-/// Runs the authors' training step at the paper's sizes on the same device and prints how far dprost's step
-/// (`ours_ms`, without data loading, as theirs is timed) is from it.
-fn official_baseline(
-    python: &std::ffi::OsStr,
-    device: &Device,
-    batch: usize,
-    reps: usize,
-    ours_ms: f64,
-) -> anyhow::Result<()> {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/bench_official_step.py");
-    let dir = |name: &str| {
-        std::env::var(name).map_err(|_| anyhow::anyhow!("TRAIN_PIPELINE_OFFICIAL needs {name} (a checkout)"))
-    };
-    let device_arg = if device.is_cuda() { "cuda" } else { "cpu" };
-    let out = std::process::Command::new(python)
-        .arg(script)
-        .args([
-            "--authors",
-            &dir("TRAIN_PIPELINE_AUTHORS")?,
-            "--pytorch3d",
-            &dir("TRAIN_PIPELINE_PYTORCH3D")?,
-        ])
-        .args(["--device", device_arg, "--batch", &batch.to_string(), "--reps", &reps.max(1).to_string()])
-        .args(["--threads", &rayon::current_num_threads().to_string()])
-        .output()?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    print!("{text}");
-    if !out.status.success() {
-        anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
-    }
-    let theirs = text
-        .lines()
-        .find_map(|l| l.split_once("median ")?.1.split_whitespace().next()?.parse::<f64>().ok())
-        .ok_or_else(|| anyhow::anyhow!("{script} printed no median step time"))?;
-    println!(
-        "training step vs the authors' PyTorch step on the same device: {ours_ms:.1} ms vs {theirs:.1} ms, {:.2}× their speed",
-        theirs / ours_ms
-    );
     Ok(())
 }

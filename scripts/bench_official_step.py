@@ -10,7 +10,8 @@ summed over the stages, backward and Adam (lr 1e-4, their config), with cuDNN de
 benchmarking, as their train.py sets it (their DistributedDataParallel wrapper is left out). Only the data
 are synthetic: random frames, a ball of radius 0.9 as every sample's reference (the projector's cost does not
 depend on its contents) and poses with the object 8 to 14 radii away, boxed as their loader boxes it. Prints
-the median step and forward times and, on a GPU, the peak memory the step allocated.
+the median step and forward times and, on a GPU, the peak memory the step allocated. `--parts ops` times
+their grid generator, projector and GM loss (forward and backward) at the same sizes instead, `step,ops` both.
 """
 
 import argparse
@@ -62,6 +63,7 @@ def main():
     p.add_argument("--ref-size", type=int, default=128)
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--threads", type=int, default=2, help="CPU threads (on the CPU)")
+    p.add_argument("--parts", default="step", help="what to time: step, ops or step,ops")
     a = p.parse_args()
     warnings.filterwarnings("ignore")  # their code's deprecated calls, each warned of once a run
     official_env.setup(a.authors, a.pytorch3d)
@@ -108,19 +110,62 @@ def main():
         return loss.item()
 
     name = torch.cuda.get_device_name(dev) if cuda else f"CPU, {a.threads} threads"
-    print(f"PyTorch {torch.__version__} on {name}: the authors' DProST training step (ResNet34, 2 stages, "
-          f"N_z 64, 128-px crops, {a.ref_size}³ reference)")
-    first = step()
-    if cuda:
-        torch.cuda.reset_peak_memory_stats(dev)
-    ms = median_ms(step, a.reps)
+    print(f"PyTorch {torch.__version__} on {name}: the authors' DProST (ResNet34, 2 stages, N_z 64, 128-px "
+          f"crops, {a.ref_size}³ reference)")
+    parts = a.parts.split(",")
+    if "step" in parts:
+        first = step()
+        if cuda:
+            torch.cuda.reset_peak_memory_stats(dev)
+        ms = median_ms(step, a.reps)
+        with torch.no_grad():
+            fwd = median_ms(lambda: (forward_loss(), sync()), a.reps)
+        print(f"authors' step, batch {b}: median {ms:.2f} ms ({b * 1e3 / ms:.1f} samples/s), forward + loss "
+              f"without gradient {fwd:.2f} ms; first loss {first:.4f}")
+        if cuda:
+            peak = torch.cuda.max_memory_allocated(dev) / 2**30
+            print(f"authors' step, batch {b}: peak GPU memory {peak:.2f} GiB")
+    if "ops" in parts:
+        with torch.no_grad():
+            output, P = model(images, ref, ref_mask, bboxes, ks, rts, meshes)
+        time_ops(torch, P, output[0]["RT"], rts, (ks, b, a.reps), sync, grid_matching_loss)
+
+
+def time_ops(torch, P, rt, gt_rt, sizes, sync, grid_matching_loss):
+    """Their grid generator, projector and GM loss at the batch's sizes, as dprost's ops bench times its own."""
+    from utils.util import grid_cropping, grid_forming, grid_pushing, grid_transformation, obj_visualize
+
+    ks, b, reps = sizes
+
+    def object_grid(pose):
+        cam_grid, dist = grid_pushing(pose, P["grid_crop"])
+        return {"grid": grid_transformation(cam_grid, pose), "dist": dist}
+
+    def grid_rays():
+        grid_cropping(grid_forming(ks, 240, 320, 64), P["bboxes_crop"], P["bbox_size"])
+        sync()
+
+    def grid_generator():
+        object_grid(rt)
+        sync()
+
+    def gm_loss():
+        with torch.no_grad():
+            gt = object_grid(gt_rt)
+        pred = object_grid(rt.clone().requires_grad_())
+        grid_matching_loss(None, pred, gt["grid"], gt["dist"]).backward()
+        sync()
+
     with torch.no_grad():
-        fwd = median_ms(lambda: (forward_loss(), sync()), a.reps)
-    print(f"authors' step, batch {b}: median {ms:.2f} ms ({b * 1e3 / ms:.1f} samples/s), forward + loss "
-          f"without gradient {fwd:.2f} ms; first loss {first:.4f}")
-    if cuda:
-        peak = torch.cuda.max_memory_allocated(dev) / 2**30
-        print(f"authors' step, batch {b}: peak GPU memory {peak:.2f} GiB")
+        rays_ms = median_ms(grid_rays, reps)
+        grid_ms = median_ms(grid_generator, reps)
+        proj_ms = median_ms(lambda: (obj_visualize(rt, **P), sync()), reps)
+    gm_ms = median_ms(gm_loss, reps)
+    print(f"authors' grid forming and RoIAlign cropping (once a forward), batch {b}: median {rays_ms:.3f} ms")
+    print(f"authors' grid generator (push and transform, each stage), batch {b}: median {grid_ms:.3f} ms")
+    print(f"authors' projector (push, transform, 2 grid_samples, z-buffer), batch {b}: median {proj_ms:.3f} ms")
+    print(f"authors' GM loss fwd + bwd from the poses (both grids pushed and transformed), batch {b}: "
+          f"median {gm_ms:.3f} ms")
 
 
 if __name__ == "__main__":

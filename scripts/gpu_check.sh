@@ -145,7 +145,7 @@ run() {
             # A baseline: where their code fails, the summary says so, and dprost's checks stand.
             echo "== the authors' DProST training step on the same GPU"
             timeout 240 python3 bench_official_step.py --authors official/DProST --pytorch3d official/pytorch3d \
-                --device cuda --batch 14 --reps 10 2>&1 | tee "$out/official.txt" || true
+                --device cuda --batch 14 --reps 10 --parts step,ops 2>&1 | tee "$out/official.txt" || true
         fi
     fi
     echo "== two minutes of demo training on the GPU"
@@ -184,11 +184,17 @@ skips = re.findall(r"skipped: (.*)", tests)
 result = (re.findall(r"test result: .*", tests) or ["not run"])[-1]
 if skips:
     result = f"{len(skips)} skipped ({skips[0]}), so nothing was checked"
+def theirs(label):
+    m = re.search(re.escape(label) + r"[^:]*, batch 14: median ([\d.]+) ms", official)
+    return f"authors' code here {float(m.group(1)):.2f} ms" if m else ""
 rows = [
     ("CUDA tests", result, ""),
-    ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused"), "paper 0.22 ms"),
-    ("projector (fused)", median(ops, "projector forward, fused from the pose (no grid)"), "paper 2.06 ms"),
-    ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"), ""),
+    ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused kernel"),
+     ", ".join(filter(None, ["paper 0.22 ms", theirs("authors' grid generator")]))),
+    ("projector (fused)", median(ops, "projector forward, fused from the pose (no grid)"),
+     ", ".join(filter(None, ["paper 2.06 ms", theirs("authors' projector")]))),
+    ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"),
+     theirs("authors' GM loss")),
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
     ("cascade step, batch 14", median(pipe, "training step: fwd + loss + bwd + Adam"), ""),
 ]

@@ -84,3 +84,36 @@ pub fn measure_on(
         device.synchronize().expect("synchronize");
     })
 }
+
+/// The DProST authors' own PyTorch code timed on `device` by `scripts/bench_official_step.py` with `args`
+/// (`--parts …`, `--batch`, `--reps`), when `OFFICIAL_PYTHON` names a Python with torch and torchvision and
+/// `DPROST_AUTHORS` and `PYTORCH3D` name checkouts of their repository (github parkjaewoo0611/DProST) and of
+/// pytorch3d: the script's output, echoed, or `None` without `OFFICIAL_PYTHON`.
+pub fn official(device: &candle_core::Device, args: &[&str]) -> anyhow::Result<Option<String>> {
+    let Some(python) = std::env::var_os("OFFICIAL_PYTHON") else { return Ok(None) };
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/bench_official_step.py");
+    let checkout = |name: &str| {
+        std::env::var(name).map_err(|_| anyhow::anyhow!("OFFICIAL_PYTHON needs {name} (a checkout)"))
+    };
+    let out = std::process::Command::new(python)
+        .arg(script)
+        .args(["--authors", &checkout("DPROST_AUTHORS")?, "--pytorch3d", &checkout("PYTORCH3D")?])
+        .args(["--device", if device.is_cuda() { "cuda" } else { "cpu" }])
+        .args(["--threads", &rayon::current_num_threads().to_string()])
+        .args(args)
+        .output()?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    print!("{text}");
+    if !out.status.success() {
+        anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    Ok(Some(text))
+}
+
+/// The median (ms) on the line of `text` that starts with `label`, as `bench_official_step.py` prints it.
+pub fn official_median(text: &str, label: &str) -> anyhow::Result<f64> {
+    text.lines()
+        .filter(|l| l.starts_with(label))
+        .find_map(|l| l.split_once("median ")?.1.split_whitespace().next()?.parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("bench_official_step.py printed no median for {label:?}"))
+}
