@@ -24,7 +24,10 @@
 #                                      against PyTorch on the same GPU (the same ResNet34 step, and the authors'
 #                                      whole training step where DIR/official is), trains the demo for two
 #                                      minutes on the GPU and evaluates it there and on the CPU,
-#                                      and prints one summary table. About ten minutes.
+#                                      and prints one summary table. Each stage has its own timeout and the
+#                                      whole run a budget, GPU_CHECK_BUDGET seconds (default 570): stages that
+#                                      would pass it are cut short or skipped, and the table is still printed.
+#                                      Results go to GPU_CHECK_RESULTS (default DIR/results).
 #
 # The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
 # and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA 13 (found on its own). The PTX
@@ -111,55 +114,67 @@ build() {
     echo "built into $dir ($(du -sh "$dir" | cut -f1) in all); on the GPU machine: $dir/gpu_check.sh run $dir"
 }
 
+# Seconds the next stage may take: at most $1, and no more than what is left of the run's budget
+# (GPU_CHECK_BUDGET seconds from the start, default 570); fails when less than 20 s are left.
+limit() {
+    local left=$((deadline - SECONDS))
+    if [ "$left" -lt 20 ]; then
+        echo "skipped: the run's budget of ${GPU_CHECK_BUDGET:-570} s is spent" >&2
+        return 1
+    fi
+    echo $((left < $1 ? left : $1))
+}
+
 run() {
     dir=${dir:-$here}
     cd "$dir"
+    deadline=$((SECONDS + ${GPU_CHECK_BUDGET:-570}))
     [ -d bin ] || python3 -c 'import tarfile; tarfile.open("bin.tar.xz").extractall()'
-    local out=$dir/results
+    local out=${GPU_CHECK_RESULTS:-$dir/results}
     mkdir -p "$out"
     # cuBLAS, cuRAND and NVRTC: a CUDA toolkit's, else those of the installed PyTorch.
     local torch_libs
     torch_libs=$(python3 -c 'import os, glob, torch; base = os.path.dirname(os.path.dirname(torch.__file__)); print(":".join(glob.glob(base + "/nvidia/*/lib") + glob.glob(base + "/nvidia/cu13/lib")))' 2> /dev/null || true)
     export LD_LIBRARY_PATH=${CUDA_HOME:+$CUDA_HOME/lib64:}${torch_libs}:${LD_LIBRARY_PATH:-}
     export DPROST_REPO=$dir
-    nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt"
-    local status=0
+    nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt" || true
+    local status=0 t
     echo "== CUDA tests"
     # --nocapture shows a test's "skipped: …" line, which the summary reports.
-    timeout 300 bin/integration cuda:: --test-threads 1 --nocapture 2>&1 | tee "$out/tests.txt" || status=1
-    if grep -q "skipped: " "$out/tests.txt"; then status=1; fi
+    t=$(limit 300) && timeout "$t" bin/integration cuda:: --test-threads 1 --nocapture 2>&1 | tee "$out/tests.txt" || status=1
+    if grep -q "skipped: " "$out/tests.txt" 2> /dev/null; then status=1; fi
     echo "== ops at the paper's sizes (fused CUDA kernels vs their plain-op twins on the GPU)"
-    DPROST_BENCH_DEVICE=cuda:0 timeout 240 bin/ops 2>&1 | tee "$out/ops.txt" || status=1
-    echo "== ResNet34 training step"
-    (
-        nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 100 > "$out/memory.txt" &
-        watch=$!
-        DPROST_BENCH_DEVICE=cuda:0 TRAIN_STEP_STOCK=0 TRAIN_STEP_BATCHES=14 timeout 240 bin/train_step 2>&1 | tee "$out/train_step.txt"
-        DPROST_BENCH_DEVICE=cuda:0 timeout 240 bin/train_pipeline 2>&1 | tee "$out/train_pipeline.txt"
-        kill $watch
-    ) || status=1
+    t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 timeout "$t" bin/ops 2>&1 | tee "$out/ops.txt" || status=1
+    echo "== ResNet34 training step and the cascade's"
+    nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 100 > "$out/memory.txt" 2> /dev/null &
+    local watch=$!
+    t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 TRAIN_STEP_STOCK=0 TRAIN_STEP_BATCHES=14 timeout "$t" bin/train_step 2>&1 |
+        tee "$out/train_step.txt" || status=1
+    t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 timeout "$t" bin/train_pipeline 2>&1 | tee "$out/train_pipeline.txt" || status=1
+    kill "$watch" 2> /dev/null || true
     if python3 -c 'import torch; assert torch.cuda.is_available()' 2> /dev/null; then
         echo "== PyTorch on the same GPU"
-        timeout 240 python3 bench_pytorch_step.py --device cuda --batches 14 2>&1 | tee "$out/pytorch.txt" || status=1
+        t=$(limit 240) && timeout "$t" python3 bench_pytorch_step.py --device cuda --batches 14 2>&1 | tee "$out/pytorch.txt" || status=1
         if [ -d official ]; then
             # A baseline: where their code fails, the summary says so, and dprost's checks stand.
-            echo "== the authors' DProST training step on the same GPU"
-            timeout 240 python3 bench_official_step.py --authors official/DProST --pytorch3d official/pytorch3d \
-                --device cuda --batch 14 --reps 10 --parts step,ops 2>&1 | tee "$out/official.txt" || true
+            echo "== the authors' DProST training step and ops on the same GPU"
+            t=$(limit 240) && timeout "$t" python3 bench_official_step.py --authors official/DProST \
+                --pytorch3d official/pytorch3d --device cuda --batch 14 --reps 10 --parts step,ops 2>&1 |
+                tee "$out/official.txt" || true
         fi
     fi
     echo "== two minutes of demo training on the GPU"
-    timeout 300 bin/dprost synth --demo --out data/demo > "$out/synth.txt" 2>&1 || status=1
-    timeout 120 bin/dprost carve --dataset data/demo --all --out data/demo/references > "$out/carve.txt" 2>&1 || status=1
-    timeout -s INT 120 bin/dprost train --config configs/demo.json --set run.dir=runs/gpu-demo --device cuda:0 \
-        > "$out/demo.txt" 2>&1 || true
+    t=$(limit 300) && timeout "$t" bin/dprost synth --demo --out data/demo > "$out/synth.txt" 2>&1 || status=1
+    t=$(limit 120) && timeout "$t" bin/dprost carve --dataset data/demo --all --out data/demo/references > "$out/carve.txt" 2>&1 || status=1
+    t=$(limit 120) && timeout -s INT "$t" bin/dprost train --config configs/demo.json --set run.dir=runs/gpu-demo \
+        --device cuda:0 > "$out/demo.txt" 2>&1 || true
     cp runs/gpu-demo/metrics.jsonl "$out/demo_metrics.jsonl" 2> /dev/null || true
     echo "== that checkpoint evaluated on the demo test split on the GPU and on the CPU"
     local d
     for d in cuda cpu; do
-        timeout 120 bin/dprost eval --run runs/gpu-demo --slot last --dataset data/demo --split test --gt-boxes \
-            --pictures 0 --device "$([ $d = cuda ] && echo cuda:0 || echo cpu)" --out "runs/gpu-demo-eval-$d" \
-            > "$out/eval_$d.txt" 2>&1 || status=1
+        t=$(limit 120) && timeout "$t" bin/dprost eval --run runs/gpu-demo --slot last --dataset data/demo --split test \
+            --gt-boxes --pictures 0 --device "$([ $d = cuda ] && echo cuda:0 || echo cpu)" \
+            --out "runs/gpu-demo-eval-$d" > "$out/eval_$d.txt" 2>&1 || status=1
         cp "runs/gpu-demo-eval-$d/report.json" "$out/report_$d.json" 2> /dev/null || true
     done
     summary "$out"
