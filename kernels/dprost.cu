@@ -59,21 +59,23 @@ __device__ void load_ray(const T* rays, int64_t i, double* d) {
 }
 
 // ---------------------------------------------------------------------------------------------------------
-// Object grid: G = (‖t‖ + s_n)·Rᵀd − Rᵀt, one thread per ray writing its N_z points.
+// Object grid: G = (‖t‖ + s_n)·Rᵀd − Rᵀt, one thread per grid point, so that consecutive threads write
+// consecutive points and the stores coalesce. Each thread forms its ray's terms itself, with the same
+// arithmetic as the CPU kernel forms them once per ray.
 
 template <typename T>
-__device__ void object_grid(const T* pose, const T* rays, T* out, int64_t rays_n, int64_t hw, int n_z) {
-    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
-    if (i >= rays_n) return;
+__device__ void object_grid(const T* pose, const T* rays, T* out, int64_t points_n, int64_t hw, int n_z) {
+    int64_t j = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (j >= points_n) return;
+    int64_t i = j / n_z;
+    int n = (int)(j % n_z);
     Terms p = load_terms(pose + (i / hw) * POSE);
     double d[3], rd[3];
     load_ray(rays, i, d);
     rotate_back(p.r, d, rd);
-    for (int n = 0; n < n_z; ++n) {
-        double depth = p.dist + step(n, n_z);
-        for (int a = 0; a < 3; ++a) {
-            out[(i * n_z + n) * 3 + a] = (T)(depth * rd[a] - p.t_obj[a]);
-        }
+    double depth = p.dist + step(n, n_z);
+    for (int a = 0; a < 3; ++a) {
+        out[j * 3 + a] = (T)(depth * rd[a] - p.t_obj[a]);
     }
 }
 
@@ -294,9 +296,9 @@ __device__ void gm_finish(const T* pose, const uint32_t* owner, const double* ro
 // The entry points, one per dtype.
 
 #define ENTRY_POINTS(T, SUFFIX)                                                                                  \
-    extern "C" __global__ void object_grid_##SUFFIX(const T* pose, const T* rays, T* out, int64_t rays_n,        \
+    extern "C" __global__ void object_grid_##SUFFIX(const T* pose, const T* rays, T* out, int64_t points_n,      \
                                                     int64_t hw, int n_z) {                                       \
-        object_grid<T>(pose, rays, out, rays_n, hw, n_z);                                                        \
+        object_grid<T>(pose, rays, out, points_n, hw, n_z);                                                      \
     }                                                                                                            \
     extern "C" __global__ void project_##SUFFIX(const T* rgb, const T* mask, const T* rays, const double* poses, \
                                                 const uint32_t* ids, T* out, int64_t rays_n, int64_t hw,         \

@@ -1,6 +1,7 @@
 // What `kernels/dprost.cu` needs to compile as plain host C++ (`c++ -include kernels/host.h -x c++`), so
 // that the tests can run its kernels on a machine without a GPU: the qualifiers vanish, the thread indices are
-// globals, and `dprost_host_thread` sets them before the caller runs one thread of a launch.
+// per OS thread (tests launch from several at once), and `dprost_host_thread` sets them before the caller
+// runs one thread of a launch on the same OS thread.
 
 #include <math.h>
 
@@ -11,7 +12,7 @@ struct dim3 {
 #define __global__
 #define __device__
 
-static dim3 blockIdx, blockDim, threadIdx;
+static thread_local dim3 blockIdx, blockDim, threadIdx;
 
 // Makes the next kernel call thread `thread` of block `block` in blocks of `dim` threads (one-dimensional).
 extern "C" void dprost_host_thread(unsigned block, unsigned dim, unsigned thread) {

@@ -153,11 +153,18 @@ fn object_grid_case<T: Float>(kernels: &Kernels) {
     let mut out = vec![T::from_f64(f64::NAN); n * n_z * 3];
     type Grid<T> = unsafe extern "C" fn(*const T, *const T, *mut T, i64, i64, i32);
     let kernel = kernels.get::<Grid<T>>(&format!("object_grid_{}", T::SUFFIX));
-    let out_ptr = out.as_mut_ptr();
-    kernels.launch(n, || {
+    let (out_ptr, points) = (out.as_mut_ptr(), n * n_z);
+    kernels.launch(points, || {
         // SAFETY: the buffers have the sizes the kernel reads and writes for `n` rays of `size`² per sample.
         unsafe {
-            kernel(pose.as_ptr(), ray_values.as_ptr(), out_ptr, n as i64, (size * size) as i64, n_z as i32)
+            kernel(
+                pose.as_ptr(),
+                ray_values.as_ptr(),
+                out_ptr,
+                points as i64,
+                (size * size) as i64,
+                n_z as i32,
+            )
         }
     });
     let want = values(&object_grid(&d_rays, &r, &t, n_z).unwrap());

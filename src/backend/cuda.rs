@@ -32,12 +32,15 @@ pub(crate) fn view<'a, T: CudaDType>(
     }
 }
 
-/// One thread per item, in blocks of 128.
-pub(crate) fn launch_for(items: usize) -> LaunchConfig {
-    const BLOCK: u32 = 128;
-    LaunchConfig {
-        grid_dim: ((items as u32).div_ceil(BLOCK).max(1), 1, 1),
-        block_dim: (BLOCK, 1, 1),
-        shared_mem_bytes: 0,
+/// One thread per item, in blocks of 128; an error past the 2³¹ − 1 blocks of a launch.
+pub(crate) fn launch_for(items: usize) -> candle_core::Result<LaunchConfig> {
+    const BLOCK: usize = 128;
+    match u32::try_from(items.div_ceil(BLOCK).max(1)) {
+        Ok(blocks) if blocks < 1 << 31 => Ok(LaunchConfig {
+            grid_dim: (blocks, 1, 1),
+            block_dim: (BLOCK as u32, 1, 1),
+            shared_mem_bytes: 0,
+        }),
+        _ => candle_core::bail!("{items} threads are more than one CUDA launch takes"),
     }
 }

@@ -1,5 +1,5 @@
-//! The object grid on a CUDA device: one thread per ray writing its N_z points (`object_grid_*` of
-//! `kernels/dprost.cu`), the same arithmetic as the CPU pass.
+//! The object grid on a CUDA device: one thread per grid point, consecutive threads writing consecutive
+//! points (`object_grid_*` of `kernels/dprost.cu`), the same arithmetic as the CPU pass.
 
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
@@ -32,12 +32,13 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     let (p, d) = (view::<T>(pose.0, pose.1, "pose")?, view::<T>(rays.0, rays.1, "rays")?);
     let n = dims[0] * dims[1] * dims[2];
     // SAFETY: every element is written by the kernel.
-    let out = unsafe { dev.alloc::<T>(n * n_z * 3)? };
+    let points = n * n_z;
+    let out = unsafe { dev.alloc::<T>(points * 3)? };
     let func = dev.get_or_load_custom_func(&kernel_name("object_grid", T::DTYPE)?, MODULE, PTX)?;
-    let (rays_n, hw, n_z) = (n as i64, (dims[1] * dims[2]) as i64, n_z as i32);
+    let (points_n, hw, n_z) = (points as i64, (dims[1] * dims[2]) as i64, n_z as i32);
     let mut builder = func.builder();
-    builder.arg(&p).arg(&d).arg(&out).arg(&rays_n).arg(&hw).arg(&n_z);
+    builder.arg(&p).arg(&d).arg(&out).arg(&points_n).arg(&hw).arg(&n_z);
     // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
-    unsafe { builder.launch(launch_for(n)) }.w()?;
+    unsafe { builder.launch(launch_for(points)?) }.w()?;
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }

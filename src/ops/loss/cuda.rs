@@ -68,17 +68,17 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         let mut builder = per_ray.builder();
         builder.arg(&p).arg(&g_pass).arg(&d).arg(&owner_pass).arg(&mut terms).arg(&rays_n).arg(&hw).arg(&nz);
         // SAFETY (the three launches): the arguments match the kernels' signatures and the buffers their sizes.
-        unsafe { builder.launch(launch_for(n * h * w)) }.w()?;
+        unsafe { builder.launch(launch_for(n * h * w)?) }.w()?;
         let mut builder = per_row.builder();
         builder.arg(&terms).arg(&mut rows_pass).arg(&rows_n).arg(&width);
-        unsafe { builder.launch(launch_for(n * h)) }.w()?;
+        unsafe { builder.launch(launch_for(n * h)?) }.w()?;
     }
     let (b_n, height, points) = (b as i64, h as i64, (h * w * n_z) as f64);
     let finish = dev.get_or_load_custom_func(&kernel_name("gm_finish", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = finish.builder();
     builder.arg(&p).arg(&owner_dev).arg(&rows).arg(&out).arg(&b_n).arg(&height).arg(&points);
     // SAFETY: as above.
-    unsafe { builder.launch(launch_for(b)) }.w()?;
+    unsafe { builder.launch(launch_for(b)?) }.w()?;
     if b == samples {
         return Ok(T::wrap_cuda_slice(out, dev.clone()));
     }

@@ -60,6 +60,6 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
     builder.arg(&c).arg(&k).arg(&d).arg(&terms).arg(&ids).arg(&out);
     builder.arg(&rays_n).arg(&hw).arg(&n_z).arg(&size).arg(&m.how.tau).arg(&flags);
     // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
-    unsafe { builder.launch(launch_for(n)) }.w()?;
+    unsafe { builder.launch(launch_for(n)?) }.w()?;
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
