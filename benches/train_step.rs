@@ -5,6 +5,9 @@
 //! - `TRAIN_STEP_BATCHES`: batch sizes, default `8,14`;
 //! - `TRAIN_STEP_STOCK=0` skips the slow stock-candle baseline;
 //! - `TRAIN_STEP_STEM`: `official3x3` (default, the configs' conv1) or `torchvision7x7`;
+//! - `TRAIN_STEP_FORWARD_GRADS=1` also times the step with `ConvImpl::ForwardGrads` (both conv gradients as
+//!   forward convolutions instead of candle's transposed convolution); on by default on a GPU, where
+//!   candle's conv2d backward is what the default runs;
 //! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
 //!   same network in PyTorch right after, in the same run, and the ratios are printed.
 //!
@@ -25,19 +28,20 @@ use dprost::nn::resnet::{ResNetConfig, Stem};
 const SIZE: usize = 128;
 
 /// A ResNet34 stage network with small random head weights (so every gradient is non-zero), and the same
-/// network (the same variables) running candle's stock convolution.
-fn network(stem: Stem, device: &Device) -> anyhow::Result<(VarMap, StageNet, StageNet)> {
+/// network (the same variables) running candle's stock convolution and `ConvImpl::ForwardGrads`.
+fn network(stem: Stem, device: &Device) -> anyhow::Result<(VarMap, [StageNet; 3])> {
     let varmap = VarMap::new();
     let config = |conv| ResNetConfig { depth: 34, in_channels: 6, stem, conv };
     let vb = || VarBuilder::from_varmap(&varmap, DType::F32, device);
     let net = StageNet::new(vb(), &config(ConvImpl::Fused))?;
     let stock = StageNet::new(vb(), &config(ConvImpl::Slow))?;
+    let forward_grads = StageNet::new(vb(), &config(ConvImpl::ForwardGrads))?;
     for (name, var) in varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?.iter() {
         if name.ends_with("head.weight") {
             var.set(&(Tensor::randn(0f32, 1f32, var.dims(), device)? * 0.01)?)?;
         }
     }
-    Ok((varmap, net, stock))
+    Ok((varmap, [net, stock, forward_grads]))
 }
 
 /// The trainable variables (BatchNorm running statistics excluded), sorted by name.
@@ -81,7 +85,9 @@ fn main() -> anyhow::Result<()> {
 
     let device = common::device();
     println!("device: {device:?}");
-    let (varmap, net, stock_net) = network(stem, &device)?;
+    let (varmap, [net, stock_net, forward_grads_net]) = network(stem, &device)?;
+    let with_forward_grads =
+        std::env::var("TRAIN_STEP_FORWARD_GRADS").map(|v| v == "1").unwrap_or(device.is_cuda());
     let x1 = Tensor::rand(0f32, 1f32, (1, 6, SIZE, SIZE), &device)?;
     let eval = common::measure_on(&device, "eval batch 1 (im2col conv)", 10, || {
         net.forward_t(&x1, false).expect("forward");
@@ -121,6 +127,22 @@ fn main() -> anyhow::Result<()> {
             fb.median_ms - fwd.median_ms,
             opt.median_ms
         );
+        if with_forward_grads {
+            let fg = common::measure_on(
+                &device,
+                &format!("batch {b}: training step (conv gradients as forward convs + Adam)"),
+                3,
+                || {
+                    let g = loss(&forward_grads_net, &x).and_then(|l| l.backward()).expect("backward");
+                    adam.step(&g).expect("adam");
+                },
+            );
+            println!(
+                "batch {b}: conv gradients as forward convs {:.2} samples/s, {:.2}× the default step's time",
+                b as f64 * 1e3 / fg.median_ms,
+                fg.median_ms / ours.median_ms
+            );
+        }
         if with_stock {
             let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
             let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();

@@ -211,6 +211,8 @@ rows = [
     ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"),
      theirs("authors' GM loss")),
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
+    ("ResNet34 step, batch 14, conv gradients as forward convs",
+     median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the row above"),
     ("cascade step, batch 14", median(pipe, "training step: fwd + loss + bwd + Adam"), ""),
 ]
 mem = [int(x) for x in read("memory.txt").split() if x.strip().isdigit()]

@@ -1,8 +1,9 @@
 //! The CUDA kernels against the CPU kernels on the same inputs (values and gradients, f32, within 1e-5
 //! relative), including rays that miss, a pose behind the camera and a box across the image edge; the cascade's
-//! training step (candle's CUDA layers and their backward, Adam on the device) against the CPU's; and the first
-//! losses of a seeded training run. Every test is skipped, saying why, where no GPU is present or the build has
-//! no `cuda` feature.
+//! training step (candle's CUDA layers and their backward, Adam on the device) against the CPU's; the first
+//! losses of a seeded training run; and the convolution whose gradients are forward convolutions against the
+//! CPU's im2col convolution. Every test is skipped, saying why, where no GPU is present or the build has no
+//! `cuda` feature.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::{self, values};
@@ -222,5 +223,39 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
         let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
         let worst = g.iter().zip(c).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
         assert!(worst <= 1e-3 * scale, "{name}: gradients differ by {worst} (scale {scale})");
+    }
+}
+
+#[test]
+fn conv_gradients_as_forward_convs_on_the_gpu_match_the_cpu() {
+    use dprost::nn::conv::{conv2d, Conv2dConfig};
+    use dprost::nn::conv_forward_grads::conv2d_forward_grads;
+    let Some(gpu) = gpu() else { return };
+    for (stride, padding, k) in [(1, 1, 3), (2, 1, 3), (2, 2, 3), (2, 0, 1)] {
+        let cfg = Conv2dConfig { stride, padding };
+        let x = Tensor::rand(-1f32, 1f32, (2, 8, 17, 17), &Device::Cpu).unwrap();
+        let w = Tensor::rand(-1f32, 1f32, (16, 8, k, k), &Device::Cpu).unwrap();
+        let r = conv2d(&x, &w, cfg).unwrap().rand_like(-1.0, 1.0).unwrap();
+        let run = |d: &Device, gpu_path: bool| {
+            let var = |t: &Tensor| Var::from_tensor(&t.to_device(d).unwrap()).unwrap();
+            let (xv, wv) = (var(&x), var(&w));
+            let y =
+                if gpu_path { conv2d_forward_grads(&xv, &wv, cfg) } else { conv2d(&xv, &wv, cfg) }.unwrap();
+            let grads = (&y * r.to_device(d).unwrap()).unwrap().sum_all().unwrap().backward().unwrap();
+            let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
+            (values(&y), grad(&xv), grad(&wv))
+        };
+        let (g, c) = (run(&gpu, true), run(&Device::Cpu, false));
+        // Sums of hundreds of f32 products in another order: within 1e-5 of the largest value.
+        for (name, g, c) in
+            [("value", &g.0, &c.0), ("input gradient", &g.1, &c.1), ("weight gradient", &g.2, &c.2)]
+        {
+            let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let worst = g.iter().zip(c).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                worst <= 1e-5 * scale,
+                "conv {k}×{k}/s{stride}/p{padding}, {name}: differs by {worst} (scale {scale})"
+            );
+        }
     }
 }

@@ -8,6 +8,7 @@ use candle_nn::{VarBuilder, VarMap};
 use dprost::nn::activation::relu;
 use dprost::nn::batch_norm::{BatchNorm2d, Tail};
 use dprost::nn::conv::{conv2d, Conv2d, Conv2dConfig};
+use dprost::nn::conv_forward_grads::conv2d_forward_grads;
 use dprost::nn::pool::{max_pool2d, max_pool2d_slow};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -135,6 +136,29 @@ const SPLIT: &[([usize; 4], usize, usize, usize, usize)] =
 #[test]
 fn conv_with_split_gemms_matches_candle_stock() {
     assert_conv_cases_match_stock(SPLIT, 120);
+}
+
+#[test]
+fn conv_with_forward_conv_gradients_matches_the_fused_conv_and_finite_differences() {
+    for (ci, &(xs, o, k, stride, padding)) in CASES.iter().enumerate() {
+        let cfg = Conv2dConfig { stride, padding };
+        let x = Var::from_tensor(&random(&xs, 90 + ci as u64, DType::F64)).expect("var");
+        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 100 + ci as u64, DType::F64)).expect("var");
+        let ours = conv2d_forward_grads(&x, &w, cfg).expect("forward grads");
+        let fused = conv2d(&x, &w, cfg).expect("fused");
+        assert_eq!(ours.dims(), fused.dims(), "case {ci}: shape");
+        assert!(max_abs_diff(&ours, &fused) < 1e-12, "case {ci}: forward differs");
+        let r = random(ours.dims(), 110 + ci as u64, DType::F64);
+        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let g_fused = (&fused * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        for (name, v) in [("input", &x), ("weight", &w)] {
+            let diff = max_abs_diff(g_ours.get(v).expect("ours"), g_fused.get(v).expect("fused"));
+            assert!(diff < 1e-10, "case {ci}: {name} gradient differs by {diff}");
+        }
+        let weighted = |x: &Tensor, w: &Tensor| conv2d_forward_grads(x, w, cfg).and_then(|y| y * &r);
+        assert_gradient(&|x| weighted(x, &w), &x, 1e-6, 1e-6, 1e-8);
+        assert_gradient(&|w| weighted(&x, w), &w, 1e-6, 1e-6, 1e-8);
+    }
 }
 
 #[test]

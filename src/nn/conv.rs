@@ -2,6 +2,7 @@
 //!
 //! On other devices or dtypes [`conv2d`] falls back to [`conv2d_slow`], candle's own `conv2d`.
 
+use super::conv_forward_grads::conv2d_forward_grads;
 use super::kernels::{
     col2im_into, im2col_into, matmul_into, nchw, pair_sum, planes, to_batch_major, to_channel_major,
     ConvGeometry, Elem, MatMut, MatRef,
@@ -19,6 +20,9 @@ pub enum ConvImpl {
     Fused,
     /// [`conv2d_slow`]: candle's own convolution (for baselines and comparisons).
     Slow,
+    /// [`conv2d_forward_grads`]: candle's convolution with both gradients as forward convolutions, for
+    /// measuring against candle's own backward on a GPU.
+    ForwardGrads,
 }
 
 /// Stride and zero padding of a convolution (the same on both axes; dilation 1, one group).
@@ -324,6 +328,7 @@ impl Module for Conv2d {
         let y = match self.imp {
             ConvImpl::Fused => conv2d(x, &self.weight, self.cfg)?,
             ConvImpl::Slow => conv2d_slow(x, &self.weight, self.cfg)?,
+            ConvImpl::ForwardGrads => conv2d_forward_grads(x, &self.weight, self.cfg)?,
         };
         match &self.bias {
             Some(b) => add_channel_bias(&y, b),

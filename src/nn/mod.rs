@@ -6,6 +6,7 @@ pub mod activation;
 pub mod adam;
 pub mod batch_norm;
 pub mod conv;
+pub mod conv_forward_grads;
 mod kernels;
 pub mod pool;
 pub mod pretrained;
