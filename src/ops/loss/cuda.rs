@@ -2,8 +2,8 @@
 //! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), and each GT
 //! candidate's sums, value and pose gradient (`gm_finish_*`). Every candidate is summed exactly (no screen);
 //! each sample then keeps its smallest (first on ties), as the CPU op does. The per-ray terms of as many
-//! candidates as fit in [`TERMS_BUDGET`](super::candidates::TERMS_BUDGET) are made and summed at a time, so a symmetric object's hundreds of
-//! candidates need no more memory than a batch of ordinary ones.
+//! candidates as fit in [`TERMS_BUDGET`](super::candidates::TERMS_BUDGET) are made and summed at a time,
+//! so a symmetric object's hundreds of candidates need no more memory than a batch of ordinary ones.
 
 use super::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
