@@ -199,9 +199,13 @@ skips = re.findall(r"skipped: (.*)", tests)
 result = (re.findall(r"test result: .*", tests) or ["not run"])[-1]
 if skips:
     result = f"{len(skips)} skipped ({skips[0]}), so nothing was checked"
-def theirs(label):
+def their_ms(label):
     m = re.search(re.escape(label) + r"[^:]*, batch 14: median ([\d.]+) ms", official)
-    return f"authors' code here {float(m.group(1)):.2f} ms" if m else ""
+    return float(m.group(1)) if m else None
+def theirs(label):
+    ms = their_ms(label)
+    return f"authors' code here {ms:.2f} ms" if ms is not None else ""
+cascade = median(pipe, "training step: fwd + loss + bwd + Adam")
 rows = [
     ("CUDA tests", result, ""),
     ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused kernel"),
@@ -213,7 +217,7 @@ rows = [
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
     ("ResNet34 step, batch 14, conv gradients as forward convs",
      median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the row above"),
-    ("cascade step, batch 14", median(pipe, "training step: fwd + loss + bwd + Adam"), ""),
+    ("cascade step, batch 14", cascade, ""),
 ]
 mem = [int(x) for x in read("memory.txt").split() if x.strip().isdigit()]
 print("\n| check | value | reference |\n|---|--:|---|")
@@ -231,11 +235,10 @@ for line in ops.splitlines():
 for line in torch.splitlines():
     if "samples/s" in line:
         print(f"| PyTorch {line.strip()} | | same GPU |")
-theirs = re.search(r"authors' step, batch 14: median ([\d.]+) ms", official)
-ours = median(pipe, "training step: fwd + loss + bwd + Adam")
-if theirs:
-    ratio = f", dprost {float(theirs.group(1)) / ours:.2f}× their speed" if ours else ""
-    print(f"| the authors' PyTorch training step, batch 14 | {float(theirs.group(1)):.2f} ms{ratio} | same GPU |")
+their_step = their_ms("authors' step")
+if their_step is not None:
+    ratio = f", dprost {their_step / cascade:.2f}× their speed" if cascade else ""
+    print(f"| the authors' PyTorch training step, batch 14 | {their_step:.2f} ms{ratio} | same GPU |")
     their_peak = re.search(r"peak GPU memory ([\d.]+) GiB", official)
     if their_peak:
         print(f"| peak GPU memory of the authors' step | {their_peak.group(1)} GiB | |")

@@ -30,6 +30,14 @@ fn gpu() -> Option<Device> {
     }
 }
 
+/// Asserts max |a − b| ≤ `rel`·max |b| (a scale of at least 1e-6): sums of many f32 products taken in
+/// another order.
+fn assert_within_scale(a: &[f64], b: &[f64], rel: f64, what: &str) {
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
+    let worst = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(worst <= rel * scale, "{what}: differs by {worst} (scale {scale})");
+}
+
 /// Asserts |a − b| ≤ 1e-5·max(1, |b|) element-wise.
 fn assert_close(a: &[f64], b: &[f64], what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
@@ -220,9 +228,7 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
     };
     let (g, c) = (step(&gpu_net, &gpu_vars, &gpu), step(&cpu_net, &cpu_vars, &Device::Cpu));
     for ((name, g), c) in names.iter().filter(|n| !n.contains("running_")).zip(&g).zip(&c) {
-        let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
-        let worst = g.iter().zip(c).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-        assert!(worst <= 1e-3 * scale, "{name}: gradients differ by {worst} (scale {scale})");
+        assert_within_scale(g, c, 1e-3, &format!("{name}: gradients"));
     }
 }
 
@@ -246,16 +252,10 @@ fn conv_gradients_as_forward_convs_on_the_gpu_match_the_cpu() {
             (values(&y), grad(&xv), grad(&wv))
         };
         let (g, c) = (run(&gpu, true), run(&Device::Cpu, false));
-        // Sums of hundreds of f32 products in another order: within 1e-5 of the largest value.
         for (name, g, c) in
             [("value", &g.0, &c.0), ("input gradient", &g.1, &c.1), ("weight gradient", &g.2, &c.2)]
         {
-            let scale = c.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let worst = g.iter().zip(c).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-            assert!(
-                worst <= 1e-5 * scale,
-                "conv {k}×{k}/s{stride}/p{padding}, {name}: differs by {worst} (scale {scale})"
-            );
+            assert_within_scale(g, c, 1e-5, &format!("conv {k}×{k}/s{stride}/p{padding}, {name}"));
         }
     }
 }

@@ -140,21 +140,12 @@ fn conv_with_split_gemms_matches_candle_stock() {
 
 #[test]
 fn conv_with_forward_conv_gradients_matches_the_fused_conv_and_finite_differences() {
+    assert_convs_agree(CASES, 90, conv2d_forward_grads, conv2d);
     for (ci, &(xs, o, k, stride, padding)) in CASES.iter().enumerate() {
         let cfg = Conv2dConfig { stride, padding };
-        let x = Var::from_tensor(&random(&xs, 90 + ci as u64, DType::F64)).expect("var");
-        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 100 + ci as u64, DType::F64)).expect("var");
-        let ours = conv2d_forward_grads(&x, &w, cfg).expect("forward grads");
-        let fused = conv2d(&x, &w, cfg).expect("fused");
-        assert_eq!(ours.dims(), fused.dims(), "case {ci}: shape");
-        assert!(max_abs_diff(&ours, &fused) < 1e-12, "case {ci}: forward differs");
-        let r = random(ours.dims(), 110 + ci as u64, DType::F64);
-        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-        let g_fused = (&fused * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-        for (name, v) in [("input", &x), ("weight", &w)] {
-            let diff = max_abs_diff(g_ours.get(v).expect("ours"), g_fused.get(v).expect("fused"));
-            assert!(diff < 1e-10, "case {ci}: {name} gradient differs by {diff}");
-        }
+        let x = random(&xs, 130 + ci as u64, DType::F64);
+        let w = random(&[o, xs[1], k, k], 140 + ci as u64, DType::F64);
+        let r = random(conv2d(&x, &w, cfg).expect("conv").dims(), 150 + ci as u64, DType::F64);
         let weighted = |x: &Tensor, w: &Tensor| conv2d_forward_grads(x, w, cfg).and_then(|y| y * &r);
         assert_gradient(&|x| weighted(x, &w), &x, 1e-6, 1e-6, 1e-8);
         assert_gradient(&|w| weighted(&x, w), &w, 1e-6, 1e-6, 1e-8);
@@ -169,18 +160,29 @@ fn conv_in_chunks_matches_candle_stock() {
 /// Each case's forward and both gradients in f64 against candle's stock convolution (forward within
 /// 1e-12, gradients within 1e-10), with random tensors seeded from `seed`.
 fn assert_conv_cases_match_stock(cases: &[([usize; 4], usize, usize, usize, usize)], seed: u64) {
+    assert_convs_agree(cases, seed, conv2d, |x, w, cfg| x.conv2d(w, cfg.padding, cfg.stride, 1, 1));
+}
+
+/// Each case's forward and both gradients in f64 of the convolution `ours` against `reference` (forward
+/// within 1e-12, gradients within 1e-10), with random tensors seeded from `seed`.
+fn assert_convs_agree(
+    cases: &[([usize; 4], usize, usize, usize, usize)],
+    seed: u64,
+    ours: impl Fn(&Tensor, &Tensor, Conv2dConfig) -> candle_core::Result<Tensor>,
+    reference: impl Fn(&Tensor, &Tensor, Conv2dConfig) -> candle_core::Result<Tensor>,
+) {
     for (ci, &(xs, o, k, stride, padding)) in cases.iter().enumerate() {
+        let cfg = Conv2dConfig { stride, padding };
         let x = Var::from_tensor(&random(&xs, seed + ci as u64, DType::F64)).expect("var");
         let w = Var::from_tensor(&random(&[o, xs[1], k, k], seed + 10 + ci as u64, DType::F64)).expect("var");
-        let ours = conv2d(&x, &w, Conv2dConfig { stride, padding }).expect("ours");
-        let stock = x.conv2d(&w, padding, stride, 1, 1).expect("stock");
-        assert_eq!(ours.dims(), stock.dims(), "case {ci}: shape");
-        assert!(max_abs_diff(&ours, &stock) < 1e-12, "case {ci}: forward differs");
-        let r = random(ours.dims(), seed + 20 + ci as u64, DType::F64);
-        let g_ours = (&ours * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
-        let g_stock = (&stock * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let (y, y_ref) = (ours(&x, &w, cfg).expect("ours"), reference(&x, &w, cfg).expect("reference"));
+        assert_eq!(y.dims(), y_ref.dims(), "case {ci}: shape");
+        assert!(max_abs_diff(&y, &y_ref) < 1e-12, "case {ci}: forward differs");
+        let r = random(y.dims(), seed + 20 + ci as u64, DType::F64);
+        let g = (&y * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let g_ref = (&y_ref * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
         for (name, v) in [("input", &x), ("weight", &w)] {
-            let diff = max_abs_diff(g_ours.get(v).expect("ours"), g_stock.get(v).expect("stock"));
+            let diff = max_abs_diff(g.get(v).expect("ours"), g_ref.get(v).expect("reference"));
             assert!(diff < 1e-10, "case {ci}: {name} gradient differs by {diff}");
         }
     }

@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dprost::bop::{Dataset, GtBox};
-use dprost::config::{estimate_step_bytes, BatchKind, DeviceSpec};
+use dprost::config::{estimate_step_bytes, BatchKind};
 use dprost::evaluation::EvalOptions;
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RunReportOptions};
@@ -126,7 +126,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     if args.batch_size == 0 || args.batch_size > 4096 {
         return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
     }
-    let device = dprost::train::device(DeviceSpec::parse(&args.device, "--device")?, "--device")?;
+    let device = dprost::train::device_named(&args.device, "--device")?;
     let model = TrainedCascade::open(&source, &ds, &device)?;
     let bytes = estimate_step_bytes(
         &model.config.model,

@@ -4,7 +4,6 @@ use super::eval_run::SlotArg;
 use super::Outcome;
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use dprost::config::DeviceSpec;
 use dprost::geometry::BBox;
 use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
@@ -85,7 +84,7 @@ fn parse_box(text: &str) -> Result<ObjectBox, String> {
 
 /// Runs `dprost predict`.
 pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
-    let device = dprost::train::device(DeviceSpec::parse(&args.device, "--device")?, "--device")?;
+    let device = dprost::train::device_named(&args.device, "--device")?;
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,
         SlotArg::Last => Slot::Last,

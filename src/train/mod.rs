@@ -11,5 +11,5 @@ mod trainer;
 pub mod validate;
 
 pub use open::{open_or_resume, Existing, OpenedRun, Start};
-pub use session::device;
+pub use session::{device, device_named};
 pub use trainer::{train, Scores, StepHook, StopReason, TrainOptions, TrainSummary};

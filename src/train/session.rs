@@ -20,6 +20,11 @@ use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use std::sync::Arc;
 
+/// The candle device `text` (`cpu` or `cuda:N`) names; an error names `field`, where the text came from.
+pub fn device_named(text: &str, field: &str) -> Result<Device> {
+    device(crate::config::DeviceSpec::parse(text, field)?, field)
+}
+
 /// The candle device `spec` names; an error names `field`, where the spec came from (a config key or a flag).
 pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
     match spec {
