@@ -3,11 +3,14 @@
 //! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run), and the
 //! cost of the symmetric GM loss with K = 2, 4, 36 and 360 GT candidates per sample against K = 1, with the
 //! prediction near a candidate or anywhere, and against K separate one-candidate passes.
-//! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms.
+//! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms. Then the
+//! network's fused layers at ResNet34's sizes for B 128-px crops (BatchNorm with its residual and ReLU, max-pool,
+//! ReLU; forward + backward) against their plain-op forms, and the fused Adam over ResNet34's weights against
+//! candle's AdamW.
 //!
 //! `cargo bench --bench ops [-- SECTION]` runs every section, or those whose name contains SECTION: `grid`,
-//! `gm`, `symmetric-gm`, `projector` (environment: `DPROST_BENCH_BATCH` overrides B, `DPROST_BENCH_DEVICE=cuda:0`
-//! runs it on a GPU with a `--features cuda` build). With `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D`
+//! `gm`, `symmetric-gm`, `projector`, `layers` (environment: `DPROST_BENCH_BATCH` overrides B,
+//! `DPROST_BENCH_DEVICE=cuda:0` runs it on a GPU with a `--features cuda` build). With `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D`
 //! set (see `common::official`), the authors' own grid generator, projector and GM loss are timed at the
 //! same sizes on the same device afterwards (`scripts/bench_official_step.py --parts ops`), and each fused
 //! op's speed is printed as a multiple of theirs.
@@ -210,6 +213,9 @@ fn main() -> anyhow::Result<()> {
     if section("projector") {
         fused.push(("projector", "authors' projector", projector_section(&vol, &index, &d, &r, &t, b)?));
     }
+    if section("layers") {
+        layers_section(b, &device)?;
+    }
     if fused.is_empty() {
         return Ok(());
     }
@@ -305,4 +311,74 @@ fn projector_section(
         proj_fused.median_ms / 2.06
     );
     Ok(proj_fused)
+}
+
+/// Forward + backward of `f` on `x`, with the sum of its output as the loss.
+fn fwd_bwd(x: &Var, f: impl Fn(&Tensor) -> candle_core::Result<Tensor>) {
+    f(x.as_tensor()).and_then(|y| y.sum_all()).and_then(|l| l.backward()).expect("forward + backward");
+}
+
+/// The network's layers at ResNet34's sizes for `b` 128-px crops (the BasicBlock tail at layer 1, the stem's
+/// max-pool and ReLU), fused against plain ops, and one Adam step over ResNet34's weights against candle's AdamW.
+fn layers_section(b: usize, device: &Device) -> anyhow::Result<()> {
+    use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
+    use dprost::nn::adam::{Adam, AdamConfig};
+    use dprost::nn::batch_norm::{BatchNorm2d, Tail};
+    use dprost::nn::conv::ConvImpl;
+    use dprost::nn::pool::{max_pool2d, max_pool2d_slow};
+    use dprost::nn::refiner::StageNet;
+    use dprost::nn::resnet::{ResNetConfig, Stem};
+    let vm = VarMap::new();
+    let bn = BatchNorm2d::new(VarBuilder::from_varmap(&vm, DType::F32, device), 64)?;
+    let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 64, 32, 32), device)?)?;
+    let residual = Tensor::randn(0f32, 1.0, (b, 64, 32, 32), device)?;
+    let label = "BatchNorm + residual + ReLU fwd + bwd, [B,64,32,32]";
+    let slow = common::measure_on(device, &format!("{label}, plain ops"), 5, || {
+        fwd_bwd(&x, |x| bn.forward_tail_slow(x, true, Tail::AddRelu(&residual)))
+    });
+    let fused = common::measure_on(device, &format!("{label}, fused"), 10, || {
+        fwd_bwd(&x, |x| bn.forward_tail(x, true, Tail::AddRelu(&residual)))
+    });
+    println!("fused BatchNorm vs plain ops: {}", ratio(&slow, &fused));
+    let stem = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 64, 64, 64), device)?.relu()?)?;
+    let label = "max-pool 3×3/2, padding 1, fwd + bwd, [B,64,64,64]";
+    let slow = common::measure_on(device, &format!("{label}, plain ops"), 5, || {
+        fwd_bwd(&stem, |x| max_pool2d_slow(x, 3, 2, 1))
+    });
+    let fused = common::measure_on(device, &format!("{label}, fused"), 10, || {
+        fwd_bwd(&stem, |x| max_pool2d(x, 3, 2, 1))
+    });
+    println!("fused max-pool vs plain ops: {}", ratio(&slow, &fused));
+    let label = "ReLU fwd + bwd, [B,64,64,64]";
+    let slow =
+        common::measure_on(device, &format!("{label}, candle's relu"), 10, || fwd_bwd(&stem, |x| x.relu()));
+    let fused = common::measure_on(device, &format!("{label}, fused"), 10, || {
+        fwd_bwd(&stem, |x| {
+            dprost::nn::activation::relu(x).map_err(|e| candle_core::Error::Msg(e.to_string()))
+        })
+    });
+    println!("fused ReLU vs plain ops: {}", ratio(&slow, &fused));
+
+    let vm = VarMap::new();
+    let config = ResNetConfig { depth: 34, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused };
+    let net = StageNet::new(VarBuilder::from_varmap(&vm, DType::F32, device), &config)?;
+    let input = Tensor::randn(0f32, 1.0, (b, 6, 128, 128), device)?;
+    let (rot, trans) = net.forward_t(&input, true)?;
+    let grads = (rot.sqr()?.sum_all()? + trans.sqr()?.sum_all()?)?.backward()?;
+    let vars = common::trainable(&vm)?;
+    let count: usize = vars.iter().map(|(_, v)| v.elem_count()).sum();
+    let label =
+        format!("Adam step over ResNet34's {} tensors ({:.1} M weights)", vars.len(), count as f64 / 1e6);
+    let mut adamw = candle_nn::AdamW::new(
+        vars.iter().map(|(_, v)| v.clone()).collect(),
+        ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() },
+    )?;
+    let slow = common::measure_on(device, &format!("{label}, candle's AdamW"), 5, || {
+        adamw.step(&grads).expect("AdamW")
+    });
+    let mut adam = Adam::new(vars, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
+    let fused =
+        common::measure_on(device, &format!("{label}, fused"), 10, || adam.step(&grads).expect("Adam"));
+    println!("fused Adam vs plain ops (candle's AdamW): {}", ratio(&slow, &fused));
+    Ok(())
 }

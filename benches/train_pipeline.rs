@@ -8,6 +8,8 @@
 //! reference is a synthetic 128³ ball, since the projector's cost does not depend on its colours).
 //! `TRAIN_PIPELINE_ITERS` (default 2) sets the measured iterations of the slow parts,
 //! `TRAIN_PIPELINE_BACKBONE=resnet18` and `TRAIN_PIPELINE_CROP=64` give the demo's sizes.
+//! `TRAIN_PIPELINE_FORWARD_GRADS=1` also times the step with the convolutions' gradients as forward convolutions
+//! (`ConvImpl::ForwardGrads`); on by default on a GPU, where candle's conv2d backward is what the default runs.
 //!
 //! The authors' PyTorch step as the baseline, in the same run and on the same device, at the paper's sizes
 //! (ResNet34, 128-px crops): set `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D` (see
@@ -27,6 +29,7 @@ use dprost::model::init::seeded_var_builder;
 use dprost::model::loss::cascade_loss;
 use dprost::model::{Cascade, CascadeInput, Renderer};
 use dprost::nn::adam::{Adam, AdamConfig};
+use dprost::nn::conv::ConvImpl;
 use dprost::ops::grid::rays;
 use dprost::ops::projector::{project, VolumeStack};
 use std::sync::Arc;
@@ -97,16 +100,16 @@ fn main() -> anyhow::Result<()> {
     let vol = ball(s_ref, &device)?;
     let cascade_rays = rays(&b.input.k_crop, crop)?;
     let varmap = VarMap::new();
-    let cascade = Cascade::new(
-        seeded_var_builder(&varmap, 0, &device),
-        &config.model,
-        crop,
-        Renderer::Volume {
+    // Every cascade built so shares the variables of `varmap`.
+    let cascade_with = |conv| {
+        let renderer = Renderer::Volume {
             volume: vol.clone(),
             slow: false,
             projection: dprost::ops::projector::Projection::dprost(0.5),
-        },
-    )?;
+        };
+        Cascade::with_conv(seeded_var_builder(&varmap, 0, &device), &config.model, crop, renderer, conv)
+    };
+    let cascade = cascade_with(ConvImpl::Fused)?;
     let (r0, t0) = cascade.initial_pose(&b.input)?;
     let grid = common::measure_on(&device, "rays, batch 14", 5, || {
         drop(rays(&b.input.k_crop, crop));
@@ -118,26 +121,31 @@ fn main() -> anyhow::Result<()> {
     let fwd = common::measure_on(&device, "cascade forward (2 stages, train mode)", iters, || {
         drop(cascade.forward(&b.input, true));
     });
-    let mut vars: Vec<_> = varmap
-        .data()
-        .lock()
-        .map_err(|_| anyhow::anyhow!("lock"))?
-        .iter()
-        .filter(|(n, _)| !n.contains("running_"))
-        .map(|(n, v)| (n.clone(), v.clone()))
-        .collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut adam = Adam::new(vars, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
+    let mut adam = Adam::new(common::trainable(&varmap)?, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
     let loss_cfg = LossConfig::default();
-    let mut step = || -> anyhow::Result<()> {
+    let mut step = |cascade: &Cascade| -> anyhow::Result<()> {
         let out = cascade.forward(&b.input, true)?;
         let loss = cascade_loss(&out, &b.input, &b.target, &loss_cfg, n_z, None)?;
-        let grads = loss.total.backward()?;
-        adam.step(&grads)?;
+        adam.step(&loss.total.backward()?)?;
         Ok(())
     };
-    let full =
-        common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || step().unwrap_or(()));
+    let full = common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || {
+        step(&cascade).unwrap_or(())
+    });
+    let forward_grads = env("TRAIN_PIPELINE_FORWARD_GRADS", if device.is_cuda() { "1" } else { "0" }) == "1";
+    let other = if forward_grads {
+        // The same variables, and the same optimiser, with the other convolution.
+        let other = cascade_with(ConvImpl::ForwardGrads)?;
+        let label = "training step, conv gradients as forward convs: fwd + loss + bwd + Adam";
+        let other = common::measure_on(&device, label, iters, || step(&other).unwrap_or(()));
+        println!(
+            "conv gradients as forward convs: {:.2}× the default step's time",
+            other.median_ms / full.median_ms
+        );
+        Some(other)
+    } else {
+        None
+    };
     let step_ms = full.median_ms + load.median_ms;
     println!(
         "training samples/s at batch {batch}: {:.2} (data on the training thread), {:.2} (data prefetched)",
@@ -155,6 +163,13 @@ fn main() -> anyhow::Result<()> {
             full.median_ms,
             theirs / full.median_ms
         );
+        if let Some(other) = &other {
+            println!(
+                "training step with conv gradients as forward convs vs the authors' step: {:.1} ms vs {theirs:.1} ms, {:.2}× their speed",
+                other.median_ms,
+                theirs / other.median_ms
+            );
+        }
     }
     let net_fwd = (fwd.median_ms - grid.median_ms - 2.0 * proj.median_ms).max(0.0);
     let rest = (full.median_ms - fwd.median_ms).max(0.0);

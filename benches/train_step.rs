@@ -18,7 +18,7 @@ mod common;
 #[global_allocator]
 static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use dprost::nn::adam::{Adam, AdamConfig};
 use dprost::nn::conv::ConvImpl;
@@ -42,15 +42,6 @@ fn network(stem: Stem, device: &Device) -> anyhow::Result<(VarMap, [StageNet; 3]
         }
     }
     Ok((varmap, [net, stock, forward_grads]))
-}
-
-/// The trainable variables (BatchNorm running statistics excluded), sorted by name.
-fn trainable(varmap: &VarMap) -> anyhow::Result<Vec<(String, Var)>> {
-    let vars = varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?;
-    let mut v: Vec<(String, Var)> =
-        vars.iter().filter(|(n, _)| !n.contains("running_")).map(|(n, v)| (n.clone(), v.clone())).collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    Ok(v)
 }
 
 fn loss(net: &StageNet, x: &Tensor) -> candle_core::Result<Tensor> {
@@ -102,7 +93,7 @@ fn main() -> anyhow::Result<()> {
 
     for &b in &batches {
         let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &device)?;
-        let mut adam = Adam::new(trainable(&varmap)?, AdamConfig { lr: 1e-4, ..Default::default() })?;
+        let mut adam = Adam::new(common::trainable(&varmap)?, AdamConfig { lr: 1e-4, ..Default::default() })?;
         let fwd = common::measure_on(&device, &format!("batch {b}: forward (train mode)"), 3, || {
             loss(&net, &x).expect("forward");
         });
@@ -145,7 +136,7 @@ fn main() -> anyhow::Result<()> {
         }
         if with_stock {
             let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
-            let vars = trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
+            let vars = common::trainable(&varmap)?.into_iter().map(|(_, v)| v).collect();
             let mut adamw = AdamW::new(vars, params)?;
             let stock = common::measure_on(
                 &device,

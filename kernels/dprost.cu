@@ -1,7 +1,8 @@
-// CUDA kernels of dprost's fused ops: the object grid, the first-hit projector from the pose, and the GM loss
-// from the poses. Each does, in f64 and in the same order of operations, what the op's CPU kernel does
-// (src/ops/*/cpu.rs), so that with contraction into fused multiply-adds turned off (nvcc -fmad=false) the two
-// give the same numbers. Every kernel exists for f32 and f64 tensors (suffix _f32, _f64).
+// CUDA kernels of dprost's fused ops: the object grid, the first-hit projector from the pose and the GM loss
+// from the poses, then the network's ReLU, BatchNorm, max-pool and Adam update. Each does, in the same
+// precision and order of operations, what the op's CPU kernel does (src/ops/*/cpu.rs, src/nn/*.rs), so that
+// with contraction into fused multiply-adds turned off (nvcc -fmad=false) the two give the same numbers. Every
+// kernel exists for f32 and f64 tensors (suffix _f32, _f64).
 
 #include <stdint.h>
 
@@ -15,6 +16,8 @@
 #define GM_PACKED 13
 // Added under each square root of the GM loss.
 #define DISTANCE_EPS 1e-12
+// BatchNorm's epsilon (PyTorch's).
+#define BN_EPS 1e-5
 
 // The terms of one pose every grid point needs: R, t, ‖t‖ and Rᵀt.
 struct Terms {
@@ -293,6 +296,253 @@ __device__ void gm_finish(const T* pose, const uint32_t* owner, const double* ro
 }
 
 // ---------------------------------------------------------------------------------------------------------
+// The network's layers on contiguous [B, C, H·W] tensors (src/nn/activation.rs, src/nn/batch_norm.rs): ReLU
+// and its gradient, and BatchNorm's statistics, normalisation (with the residual and the ReLU that follow it
+// in a ResNet) and gradients. A per-channel sum is taken as the CPU takes it: each plane's sum over 8 lanes
+// (one thread per plane), then the planes' sums in order (one thread per channel).
+
+// Term f of value i: `which` 0 → x − shift, 1 → (x − shift)², 2 → y, 3 → y·(x − shift).
+template <typename T>
+__device__ double term(const T* x, const T* y, int64_t i, double shift, int which) {
+    double xv = (double)x[i];
+    switch (which) {
+        case 0: return xv - shift;
+        case 1: return (xv - shift) * (xv - shift);
+        case 2: return (double)y[i];
+        default: return (double)y[i] * (xv - shift);
+    }
+}
+
+// Σ f over a plane of `hw` values as the CPU's pair_sum: 8 lanes in f64, then the lanes and the remainder.
+#define LANES 8
+
+template <typename T>
+__device__ double plane_sum(const T* x, const T* y, int64_t hw, double shift, int which) {
+    double acc[LANES];
+#pragma unroll
+    for (int j = 0; j < LANES; ++j) acc[j] = 0.0;
+    int64_t full = hw - hw % LANES;
+    for (int64_t i = 0; i < full; i += LANES) {
+#pragma unroll
+        for (int j = 0; j < LANES; ++j) acc[j] += term(x, y, i + j, shift, which);
+    }
+    double tail = -0.0;
+    for (int64_t i = full; i < hw; ++i) tail += term(x, y, i, shift, which);
+    double total = -0.0;
+#pragma unroll
+    for (int j = 0; j < LANES; ++j) total += acc[j];
+    return total + tail;
+}
+
+template <typename T>
+__device__ void relu(const T* x, T* y, int64_t n) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    y[i] = x[i] > (T)0.0 ? x[i] : (T)0.0;
+}
+
+template <typename T>
+__device__ void relu_grad(const T* y, const T* g, T* out, int64_t n) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    out[i] = y[i] > (T)0.0 ? g[i] : (T)0.0;
+}
+
+// One thread per plane p = n·C + ch: its sums of x − shift and (x − shift)², shift the channel's first value.
+template <typename T>
+__device__ void bn_plane_stats(const T* x, double* partial, int64_t planes_n, int64_t c, int64_t hw) {
+    int64_t p = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (p >= planes_n) return;
+    double shift = (double)x[(p % c) * hw];
+    partial[2 * p] = plane_sum<T>(x + p * hw, x + p * hw, hw, shift, 0);
+    partial[2 * p + 1] = plane_sum<T>(x + p * hw, x + p * hw, hw, shift, 1);
+}
+
+// One thread per channel: mean and biased variance → out [2, C].
+template <typename T>
+__device__ void bn_channel_stats(const T* x, const double* partial, T* out, int64_t b, int64_t c, int64_t hw) {
+    int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (ch >= c) return;
+    double shift = (double)x[ch * hw];
+    double s = 0.0, ss = 0.0;
+    for (int64_t n = 0; n < b; ++n) {
+        s += partial[2 * (n * c + ch)];
+        ss += partial[2 * (n * c + ch) + 1];
+    }
+    double count = (double)(b * hw);
+    double mean = s / count;
+    out[ch] = (T)(shift + mean);
+    out[c + ch] = (T)fmax(ss / count - mean * mean, 0.0);
+}
+
+// The channel's constants from aux [weight; bias; mean; var; …] as [k, C].
+struct Channel {
+    double weight, mean, inv, shift;
+};
+
+template <typename T>
+__device__ Channel read_channel(const T* aux, int64_t c, int64_t ch) {
+    Channel k;
+    k.weight = (double)aux[ch];
+    double bias = (double)aux[c + ch];
+    k.mean = (double)aux[2 * c + ch];
+    double var = (double)aux[3 * c + ch];
+    k.inv = 1.0 / sqrt(var + BN_EPS);
+    k.shift = bias - k.mean * k.inv * k.weight;
+    return k;
+}
+
+// bn(x), plus the residual r when `residual`, then a ReLU when `relu`; one thread per value.
+template <typename T>
+__device__ void bn_tail(const T* x, const T* aux, const T* r, T* y, int64_t n, int64_t c, int64_t hw, int residual,
+                        int relu) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    Channel k = read_channel(aux, c, (i / hw) % c);
+    T scale = (T)(k.inv * k.weight), shift = (T)k.shift;
+    T d = x[i] * scale + shift;
+    if (residual) d = d + r[i];
+    if (relu) d = d > (T)0.0 ? d : (T)0.0;
+    y[i] = d;
+}
+
+// One thread per plane: its sums of dy and dy·(x − mean).
+template <typename T>
+__device__ void bn_plane_sums(const T* x, const T* dy, const T* aux, double* partial, int64_t planes_n, int64_t c,
+                              int64_t hw) {
+    int64_t p = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (p >= planes_n) return;
+    double mean = (double)aux[2 * c + p % c];
+    partial[2 * p] = plane_sum<T>(dy + p * hw, dy + p * hw, hw, 0.0, 2);
+    partial[2 * p + 1] = plane_sum<T>(x + p * hw, dy + p * hw, hw, mean, 3);
+}
+
+// One thread per channel: Σdy and Σdy·x̂ → out [2, C].
+template <typename T>
+__device__ void bn_channel_sums(const T* aux, const double* partial, T* out, int64_t b, int64_t c) {
+    int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (ch >= c) return;
+    Channel k = read_channel(aux, c, ch);
+    double s = 0.0, sx = 0.0;
+    for (int64_t n = 0; n < b; ++n) {
+        s += partial[2 * (n * c + ch)];
+        sx += partial[2 * (n * c + ch) + 1];
+    }
+    out[ch] = (T)s;
+    out[c + ch] = (T)(sx * k.inv);
+}
+
+// The input gradient from aux [weight; bias; mean; var; Σdy; Σdy·x̂] as [6, C]: with batch statistics
+// w·inv·(dy − Σdy/N − x̂·Σdy·x̂/N), with running ones w·inv·dy.
+template <typename T>
+__device__ void bn_input_grad(const T* x, const T* dy, const T* aux, T* dx, int64_t n, int64_t b, int64_t c,
+                              int64_t hw, int batch_stats) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    int64_t ch = (i / hw) % c;
+    Channel k = read_channel(aux, c, ch);
+    double scale = k.weight * k.inv;
+    if (batch_stats) {
+        double count = (double)(b * hw);
+        double s = (double)aux[4 * c + ch], sx = (double)aux[5 * c + ch];
+        double xhat = ((double)x[i] - k.mean) * k.inv;
+        dx[i] = (T)(scale * ((double)dy[i] - s / count - xhat * sx / count));
+    } else {
+        dx[i] = dy[i] * (T)scale;
+    }
+}
+
+// Max-pooling (src/nn/pool.rs): the first maximum of each window in row-major order (a NaN replaces it), the
+// window clipped to the image; the input gradient sums, in output order, the gradients of the outputs whose
+// first maximum the value is. The geometry: `h`×`w` planes, a `k_h`×`k_w` window, `stride`, `pad`, `ho`×`wo`
+// outputs.
+struct Pool {
+    int h, w, k_h, k_w, stride, pad, ho, wo;
+};
+
+// The flat index within its plane of the first maximum of output (oy, ox), or −1 for a window off the image.
+template <typename T>
+__device__ int window_argmax(const T* plane, Pool g, int oy, int ox, T* value) {
+    int y0 = oy * g.stride - g.pad, x0 = ox * g.stride - g.pad;
+    int y1 = y0 + g.k_h < g.h ? y0 + g.k_h : g.h, x1 = x0 + g.k_w < g.w ? x0 + g.k_w : g.w;
+    if (y0 < 0) y0 = 0;
+    if (x0 < 0) x0 = 0;
+    int at = -1;
+    T best = (T)0.0;
+    for (int iy = y0; iy < y1; ++iy) {
+        for (int ix = x0; ix < x1; ++ix) {
+            T v = plane[iy * g.w + ix];
+            if (at < 0 || v > best || v != v) {
+                at = iy * g.w + ix;
+                best = v;
+            }
+        }
+    }
+    *value = best;
+    return at;
+}
+
+// One thread per output value.
+template <typename T>
+__device__ void max_pool(const T* x, T* out, int64_t cells_n, Pool g) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= cells_n) return;
+    int64_t l = (int64_t)g.ho * g.wo, p = i / l;
+    int cell = (int)(i % l);
+    T v;
+    out[i] = window_argmax(x + p * g.h * g.w, g, cell / g.wo, cell % g.wo, &v) >= 0 ? v : (T)(-INFINITY);
+}
+
+// One thread per input value: the outputs whose windows hold it, in order.
+template <typename T>
+__device__ void max_pool_grad(const T* x, const T* gy, T* gx, int64_t inputs_n, Pool g) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= inputs_n) return;
+    int64_t hw = (int64_t)g.h * g.w, p = i / hw;
+    int at = (int)(i % hw), iy = at / g.w, ix = at % g.w;
+    int oy0 = iy + g.pad >= g.k_h ? (iy + g.pad - g.k_h) / g.stride + 1 : 0;
+    int ox0 = ix + g.pad >= g.k_w ? (ix + g.pad - g.k_w) / g.stride + 1 : 0;
+    int oy1 = (iy + g.pad) / g.stride < g.ho - 1 ? (iy + g.pad) / g.stride : g.ho - 1;
+    int ox1 = (ix + g.pad) / g.stride < g.wo - 1 ? (ix + g.pad) / g.stride : g.wo - 1;
+    const T* plane = x + p * hw;
+    const T* grad = gy + p * g.ho * g.wo;
+    T acc = (T)0.0, v;
+    for (int oy = oy0; oy <= oy1; ++oy) {
+        for (int ox = ox0; ox <= ox1; ++ox) {
+            if (window_argmax(plane, g, oy, ox, &v) == at) acc += grad[oy * g.wo + ox];
+        }
+    }
+    gx[i] = acc;
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// Adam (torch.optim.Adam, no weight decay), one thread per parameter value, in the parameter's precision as
+// the CPU update: k = (β1, β2, lr / (1 − β1^t), sqrt(1 − β2^t), eps). A thread that reads a gradient or writes
+// a parameter that is NaN or infinite sets bit 1 or bit 2 of `bad`.
+
+#define ADAM_BAD_GRADIENT 1u
+#define ADAM_BAD_PARAMETER 2u
+
+template <typename T>
+__device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double b2d, double step_size_d,
+                     double bc2_sqrt_d, double eps_d, uint32_t* bad) {
+    int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    T b1 = (T)b1d, b2 = (T)b2d, step_size = (T)step_size_d, bc2_sqrt = (T)bc2_sqrt_d, eps = (T)eps_d;
+    T one = (T)1.0;
+    T gi = g[i];
+    T mi = m[i] + (gi - m[i]) * (one - b1);
+    T vi = v[i] * b2 + (one - b2) * gi * gi;
+    T pi = p[i] - step_size * (mi / (sqrt(vi) / bc2_sqrt + eps));
+    m[i] = mi;
+    v[i] = vi;
+    p[i] = pi;
+    uint32_t flags =
+        (isfinite((double)gi) ? 0u : ADAM_BAD_GRADIENT) | (isfinite((double)pi) ? 0u : ADAM_BAD_PARAMETER);
+    if (flags) atomicOr(bad, flags);
+}
+
+// ---------------------------------------------------------------------------------------------------------
 // The entry points, one per dtype.
 
 #define ENTRY_POINTS(T, SUFFIX)                                                                                  \
@@ -313,6 +563,44 @@ __device__ void gm_finish(const T* pose, const uint32_t* owner, const double* ro
     extern "C" __global__ void gm_finish_##SUFFIX(const T* pose, const uint32_t* owner, const double* rows,      \
                                                   T* out, int64_t b_n, int64_t h, double points) {               \
         gm_finish<T>(pose, owner, rows, out, b_n, h, points);                                                    \
+    }                                                                                                            \
+    extern "C" __global__ void adam_##SUFFIX(T* p, const T* g, T* m, T* v, int64_t n, double b1, double b2,     \
+                                             double step_size, double bc2_sqrt, double eps, uint32_t* bad) {     \
+        adam<T>(p, g, m, v, n, b1, b2, step_size, bc2_sqrt, eps, bad);                                           \
+    }                                                                                                            \
+    extern "C" __global__ void relu_##SUFFIX(const T* x, T* y, int64_t n) { relu<T>(x, y, n); }                  \
+    extern "C" __global__ void relu_grad_##SUFFIX(const T* y, const T* g, T* out, int64_t n) {                  \
+        relu_grad<T>(y, g, out, n);                                                                              \
+    }                                                                                                            \
+    extern "C" __global__ void bn_plane_stats_##SUFFIX(const T* x, double* partial, int64_t planes_n, int64_t c, \
+                                                       int64_t hw) {                                             \
+        bn_plane_stats<T>(x, partial, planes_n, c, hw);                                                          \
+    }                                                                                                            \
+    extern "C" __global__ void bn_channel_stats_##SUFFIX(const T* x, const double* partial, T* out, int64_t b,   \
+                                                         int64_t c, int64_t hw) {                                \
+        bn_channel_stats<T>(x, partial, out, b, c, hw);                                                          \
+    }                                                                                                            \
+    extern "C" __global__ void bn_tail_##SUFFIX(const T* x, const T* aux, const T* r, T* y, int64_t n,           \
+                                                int64_t c, int64_t hw, int residual, int relu) {                 \
+        bn_tail<T>(x, aux, r, y, n, c, hw, residual, relu);                                                      \
+    }                                                                                                            \
+    extern "C" __global__ void bn_plane_sums_##SUFFIX(const T* x, const T* dy, const T* aux, double* partial,    \
+                                                      int64_t planes_n, int64_t c, int64_t hw) {                 \
+        bn_plane_sums<T>(x, dy, aux, partial, planes_n, c, hw);                                                  \
+    }                                                                                                            \
+    extern "C" __global__ void bn_channel_sums_##SUFFIX(const T* aux, const double* partial, T* out, int64_t b,  \
+                                                        int64_t c) {                                             \
+        bn_channel_sums<T>(aux, partial, out, b, c);                                                             \
+    }                                                                                                            \
+    extern "C" __global__ void bn_input_grad_##SUFFIX(const T* x, const T* dy, const T* aux, T* dx, int64_t n,   \
+                                                      int64_t b, int64_t c, int64_t hw, int batch_stats) {       \
+        bn_input_grad<T>(x, dy, aux, dx, n, b, c, hw, batch_stats);                                              \
+    }                                                                                                            \
+    extern "C" __global__ void max_pool_##SUFFIX(const T* x, T* out, int64_t cells_n, Pool g) {                  \
+        max_pool<T>(x, out, cells_n, g);                                                                         \
+    }                                                                                                            \
+    extern "C" __global__ void max_pool_grad_##SUFFIX(const T* x, const T* gy, T* gx, int64_t inputs_n, Pool g) { \
+        max_pool_grad<T>(x, gy, gx, inputs_n, g);                                                                \
     }
 
 ENTRY_POINTS(float, f32)

@@ -206,6 +206,7 @@ def theirs(label):
     ms = their_ms(label)
     return f"authors' code here {ms:.2f} ms" if ms is not None else ""
 cascade = median(pipe, "training step: fwd + loss + bwd + Adam")
+cascade_fg = median(pipe, "training step, conv gradients as forward convs: fwd + loss + bwd + Adam")
 rows = [
     ("CUDA tests", result, ""),
     ("grid generator (fused)", median(ops, "grid generator (rays + grid), fused kernel"),
@@ -218,6 +219,7 @@ rows = [
     ("ResNet34 step, batch 14, conv gradients as forward convs",
      median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the row above"),
     ("cascade step, batch 14", cascade, ""),
+    ("cascade step, batch 14, conv gradients as forward convs", cascade_fg, "against the row above"),
 ]
 mem = [int(x) for x in read("memory.txt").split() if x.strip().isdigit()]
 print("\n| check | value | reference |\n|---|--:|---|")
@@ -230,14 +232,18 @@ for k in (36, 360):
     if ms is not None and ratio:
         print(f"| symmetric GM fwd + bwd, K = {k} (fused) | {ms:.2f} ms, {ratio.group(1)}× K = 1 | |")
 for line in ops.splitlines():
-    if " vs plain ops: " in line:
-        print(f"| {line.split(':')[0]} | {line.split(': ', 1)[1]} | at least 5× |")
+    if " vs plain ops" in line and ": " in line:
+        name, value = line.split(": ", 1)
+        method_op = any(name.startswith(f"fused {op} ") for op in ("grid", "GM", "projector"))
+        print(f"| {name} | {value} | {'at least 5×' if method_op else 'a network layer: no target'} |")
 for line in torch.splitlines():
     if "samples/s" in line:
         print(f"| PyTorch {line.strip()} | | same GPU |")
 their_step = their_ms("authors' step")
 if their_step is not None:
     ratio = f", dprost {their_step / cascade:.2f}× their speed" if cascade else ""
+    if cascade_fg:
+        ratio += f" ({their_step / cascade_fg:.2f}× with conv gradients as forward convs)"
     print(f"| the authors' PyTorch training step, batch 14 | {their_step:.2f} ms{ratio} | same GPU |")
     their_peak = re.search(r"peak GPU memory ([\d.]+) GiB", official)
     if their_peak:

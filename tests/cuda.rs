@@ -1,9 +1,10 @@
 //! The CUDA kernels against the CPU kernels on the same inputs (values and gradients, f32, within 1e-5
 //! relative), including rays that miss, a pose behind the camera and a box across the image edge; the cascade's
-//! training step (candle's CUDA layers and their backward, Adam on the device) against the CPU's; the first
-//! losses of a seeded training run; and the convolution whose gradients are forward convolutions against the
-//! CPU's im2col convolution. Every test is skipped, saying why, where no GPU is present or the build has no
-//! `cuda` feature.
+//! training step (candle's CUDA convolutions and their backward, dprost's CUDA layers, Adam on the device)
+//! against the CPU's; the first losses of a seeded training run; the convolution whose gradients are forward
+//! convolutions against the CPU's im2col convolution; BatchNorm, ReLU and max-pooling; and Adam's update on the
+//! device against the CPU's, bit for bit, with its saved state and its NaN check. Every test is skipped, saying
+//! why, where no GPU is present or the build has no `cuda` feature.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::{self, values};
@@ -257,5 +258,108 @@ fn conv_gradients_as_forward_convs_on_the_gpu_match_the_cpu() {
         {
             assert_within_scale(g, c, 1e-5, &format!("conv {k}×{k}/s{stride}/p{padding}, {name}"));
         }
+    }
+}
+
+#[test]
+fn adam_on_the_gpu_gives_the_cpus_parameters_saves_them_and_names_a_nan() {
+    use dprost::nn::adam::{Adam, AdamConfig};
+    let Some(gpu) = gpu() else { return };
+    let cfg = AdamConfig { lr: 3e-3, ..AdamConfig::default() };
+    let start = Tensor::randn(0f32, 1.0, (40, 9), &Device::Cpu).unwrap();
+    let grads: Vec<Tensor> =
+        (0..3).map(|_| Tensor::randn(0f32, 1e-2, (40, 9), &Device::Cpu).unwrap()).collect();
+    // The gradient of Σ w·g is g.
+    let steps = |adam: &mut Adam, var: &Var, grads: &[Tensor]| {
+        for g in grads {
+            let g = g.to_device(var.device()).unwrap();
+            adam.step(&(var.as_tensor() * g).unwrap().sum_all().unwrap().backward().unwrap()).unwrap();
+        }
+    };
+    let on = |d: &Device| {
+        let var = Var::from_tensor(&start.to_device(d).unwrap()).unwrap();
+        let adam = Adam::new(vec![("w".into(), var.clone())], cfg).unwrap();
+        (var, adam)
+    };
+    let ((gpu_var, mut gpu_adam), (cpu_var, mut cpu_adam)) = (on(&gpu), on(&Device::Cpu));
+    steps(&mut gpu_adam, &gpu_var, &grads[..2]);
+    steps(&mut cpu_adam, &cpu_var, &grads[..2]);
+    assert_eq!(values(gpu_var.as_tensor()), values(cpu_var.as_tensor()), "after two steps");
+    // The GPU's state, saved and loaded on the CPU, goes on as the CPU's own.
+    let dir = tempfile::tempdir().unwrap();
+    gpu_adam.save(&dir.path().join("adam.safetensors")).unwrap();
+    let (resumed_var, mut resumed) = on(&Device::Cpu);
+    resumed_var.set(cpu_var.as_tensor()).unwrap();
+    resumed.load(&dir.path().join("adam.safetensors")).unwrap();
+    steps(&mut resumed, &resumed_var, &grads[2..]);
+    steps(&mut cpu_adam, &cpu_var, &grads[2..]);
+    steps(&mut gpu_adam, &gpu_var, &grads[2..]);
+    assert_eq!(values(resumed_var.as_tensor()), values(cpu_var.as_tensor()), "resumed from the GPU's state");
+    assert_eq!(values(gpu_var.as_tensor()), values(cpu_var.as_tensor()), "after three steps");
+    // A NaN in the gradient is an error naming the parameter.
+    let nan = Tensor::full(f32::NAN, (40, 9), &Device::Cpu).unwrap();
+    let (var, mut adam) = on(&gpu);
+    let err = adam
+        .step(
+            &(var.as_tensor() * nan.to_device(&gpu).unwrap()).unwrap().sum_all().unwrap().backward().unwrap(),
+        )
+        .unwrap_err();
+    assert!(err.to_string().contains("the gradient of w"), "{err}");
+}
+
+#[test]
+fn batch_norm_and_relu_on_the_gpu_equal_the_cpu_in_value_gradients_and_running_statistics() {
+    use candle_nn::{VarBuilder, VarMap};
+    use dprost::nn::batch_norm::{BatchNorm2d, Tail};
+    let Some(gpu) = gpu() else { return };
+    let x = (Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap() + 20.0).unwrap();
+    let residual = Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap();
+    let g = Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap();
+    let on = |d: &Device, train: bool| {
+        let vm = VarMap::new();
+        let bn = BatchNorm2d::new(VarBuilder::from_varmap(&vm, DType::F32, d), 4).unwrap();
+        vm.data().lock().unwrap()["weight"].set(&Tensor::new(&[0.5f32, 1.5, -1.0, 2.0], d).unwrap()).unwrap();
+        let (xv, rv) = (Var::from_tensor(&x.to_device(d).unwrap()).unwrap(), residual.to_device(d).unwrap());
+        let y = bn.forward_tail(xv.as_tensor(), train, Tail::AddRelu(&rv)).unwrap();
+        let relu = dprost::nn::activation::relu(&y.affine(1.0, -0.5).unwrap()).unwrap();
+        let grads = (&relu * g.to_device(d).unwrap()).unwrap().sum_all().unwrap().backward().unwrap();
+        let data = vm.data().lock().unwrap();
+        let grad = |t: &Tensor| values(grads.get(t).expect("gradient"));
+        let stats = [values(data["running_mean"].as_tensor()), values(data["running_var"].as_tensor())];
+        (
+            values(&relu),
+            grad(xv.as_tensor()),
+            grad(data["weight"].as_tensor()),
+            grad(data["bias"].as_tensor()),
+            stats,
+        )
+    };
+    for train in [true, false] {
+        let (g, c) = (on(&gpu, train), on(&Device::Cpu, train));
+        assert_close(&g.0, &c.0, &format!("BatchNorm + ReLU (train {train}): value"));
+        assert_close(&g.1, &c.1, &format!("BatchNorm + ReLU (train {train}): input gradient"));
+        assert_close(&g.2, &c.2, &format!("BatchNorm + ReLU (train {train}): weight gradient"));
+        assert_close(&g.3, &c.3, &format!("BatchNorm + ReLU (train {train}): bias gradient"));
+        assert_close(&g.4[0], &c.4[0], &format!("BatchNorm (train {train}): running mean"));
+        assert_close(&g.4[1], &c.4[1], &format!("BatchNorm (train {train}): running variance"));
+    }
+}
+
+#[test]
+fn max_pool_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
+    use dprost::nn::pool::max_pool2d;
+    let Some(gpu) = gpu() else { return };
+    let x = Tensor::randn(0f32, 1.0, (2, 3, 17, 16), &Device::Cpu).unwrap().relu().unwrap();
+    for (k, stride, pad) in [(3, 2, 1), (2, 2, 0), (3, 1, 1)] {
+        let on = |d: &Device| {
+            let xv = Var::from_tensor(&x.to_device(d).unwrap()).unwrap();
+            let y = max_pool2d(xv.as_tensor(), k, stride, pad).unwrap();
+            let g = y.to_device(&Device::Cpu).unwrap().cos().unwrap().to_device(d).unwrap();
+            let grads = (&y * g).unwrap().sum_all().unwrap().backward().unwrap();
+            (values(&y), values(grads.get(xv.as_tensor()).expect("gradient")))
+        };
+        let (g, c) = (on(&gpu), on(&Device::Cpu));
+        assert_close(&g.0, &c.0, &format!("max-pool {k}×{k}/{stride}/{pad}: value"));
+        assert_close(&g.1, &c.1, &format!("max-pool {k}×{k}/{stride}/{pad}: input gradient"));
     }
 }

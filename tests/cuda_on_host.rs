@@ -1,23 +1,28 @@
 //! The CUDA kernels of `kernels/dprost.cu` compiled as host C++ (through `kernels/host.h`) and run thread by
 //! thread in the blocks the CUDA ops launch, against the CPU ops on the same inputs: the object grid, the
 //! projector under every mix of conventions and GM with its pose gradient (one GT pose, or the nearest of
-//! several), in f32 and f64, with rays that miss, a pose behind the camera and boxes across the image edge.
+//! several), in f32 and f64, with rays that miss, a pose behind the camera and boxes across the image edge; the
+//! network's ReLU and BatchNorm (with its tails, in training and evaluation) in value and gradients; and Adam's
+//! update with the bits it sets on a NaN or an infinity.
 //! The kernels do the CPU kernels' arithmetic in the same order, so the results must be the same bits. This
 //! checks the kernels' indexing and arithmetic where no GPU is, with the CUDA ops' own host-side plan (the
-//! projector's flags, GM's candidate owners, passes and nearest rows); the CUDA tests (`cuda.rs`) check the
-//! launches on one. Skipped, saying why, where no C++ compiler or no `kernels/` folder is found.
+//! projector's flags, GM's candidate owners, passes and nearest rows, the max-pool's geometry); the CUDA tests
+//! (`cuda.rs`) check the launches on one. Skipped, saying why, where no C++ compiler or no `kernels/` folder
+//! is found.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::values;
 
-use candle_core::{Tensor, Var, WithDType};
+use candle_core::{Device, Tensor, Var, WithDType};
 use dprost::compat::{HitRule, RayForm, VoxelCoords};
+use dprost::nn::adam::{Adam, AdamConfig};
+use dprost::nn::pool::KernelGeometry;
 use dprost::ops::grid::{object_grid, rays};
 use dprost::ops::loss::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
 use dprost::ops::loss::{grid_matching, grid_matching_min};
 use dprost::ops::projector::{project_with, Projection, VolumeStack, DEFAULT_TAU};
 use libloading::{Library, Symbol};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -411,4 +416,321 @@ fn the_grid_matching_kernels_pick_the_cpu_ops_nearest_candidate() {
     let Some(kernels) = kernels() else { return };
     nearest_candidate_case::<f32>(kernels);
     nearest_candidate_case::<f64>(kernels);
+}
+
+/// The Adam kernel's parameter after `grads` steps from `start` (moments from zero), with its NaN/∞ bits
+/// of each step, launched as the CUDA optimiser launches it.
+fn adam_kernel<T: Float>(
+    kernels: &Kernels,
+    start: &[T],
+    grads: &[Vec<T>],
+    cfg: &AdamConfig,
+) -> (Vec<T>, Vec<u32>) {
+    let n = start.len();
+    let (mut p, mut m, mut v) = (start.to_vec(), vec![T::from_f64(0.0); n], vec![T::from_f64(0.0); n]);
+    type Update<T> =
+        unsafe extern "C" fn(*mut T, *const T, *mut T, *mut T, i64, f64, f64, f64, f64, f64, *mut u32);
+    let kernel = kernels.get::<Update<T>>(&format!("adam_{}", T::SUFFIX));
+    let mut flags = Vec::new();
+    for (t, g) in grads.iter().enumerate() {
+        let [b1, b2, step_size, bc2_sqrt, eps] = cfg.constants(t as u64 + 1);
+        let mut bad = 0u32;
+        let (p_ptr, m_ptr, v_ptr, bad_ptr) =
+            (p.as_mut_ptr(), m.as_mut_ptr(), v.as_mut_ptr(), &mut bad as *mut u32);
+        kernels.launch(n, || {
+            // SAFETY: the buffers hold the `n` values the kernel reads and writes, and one word of bits.
+            unsafe {
+                kernel(p_ptr, g.as_ptr(), m_ptr, v_ptr, n as i64, b1, b2, step_size, bc2_sqrt, eps, bad_ptr)
+            }
+        });
+        flags.push(bad);
+    }
+    (p, flags)
+}
+
+/// The CPU optimiser's parameter after `grads` steps from `start`, or its error.
+fn adam_cpu<T: Float>(start: &[T], grads: &[Vec<T>], cfg: &AdamConfig) -> dprost::Result<Vec<f64>> {
+    let var = Var::from_vec(start.to_vec(), start.len(), &Device::Cpu).unwrap();
+    let mut adam = Adam::new(vec![("w".into(), var.clone())], *cfg)?;
+    for g in grads {
+        // The gradient of Σ w·g is g.
+        let g = Tensor::from_vec(g.clone(), g.len(), &Device::Cpu).unwrap();
+        adam.step(&(var.as_tensor() * g).unwrap().sum_all().unwrap().backward().unwrap())?;
+    }
+    Ok(values(var.as_tensor()))
+}
+
+fn adam_case<T: Float>(kernels: &Kernels) {
+    let mut rng = ChaCha8Rng::seed_from_u64(87);
+    // More values than one block, gradients from 1e-6 to 10 in size, of either sign, and one zero.
+    let n = 300;
+    let uniform = |rng: &mut ChaCha8Rng| -> Vec<T> {
+        (0..n)
+            .map(|_| T::from_f64(rng.random_range(-1.0f64..1.0) * 10f64.powf(rng.random_range(-6.0..1.0))))
+            .collect()
+    };
+    let start = uniform(&mut rng);
+    let mut grads: Vec<Vec<T>> = (0..4).map(|_| uniform(&mut rng)).collect();
+    grads[1][7] = T::from_f64(0.0);
+    let cfg = AdamConfig { lr: 3e-3, ..AdamConfig::default() };
+    let (p, flags) = adam_kernel(kernels, &start, &grads, &cfg);
+    assert_eq!(flags, vec![0; grads.len()], "no NaN or infinity ({})", T::SUFFIX);
+    assert_same(&p, &adam_cpu(&start, &grads, &cfg).unwrap(), &format!("Adam's parameter ({})", T::SUFFIX));
+    // A NaN in the gradient sets both bits (the parameter becomes NaN too, and stays so through its moments),
+    // and the CPU names the gradient.
+    grads[2][5] = T::from_f64(f64::NAN);
+    let (_, flags) = adam_kernel(kernels, &start, &grads, &cfg);
+    assert_eq!(flags, vec![0, 0, 3, 2], "a NaN gradient ({})", T::SUFFIX);
+    let err = adam_cpu(&start, &grads, &cfg).unwrap_err().to_string();
+    assert!(err.contains("the gradient of w"), "{err}");
+    // A step too large for the dtype sets the parameter's bit alone.
+    let huge = AdamConfig { lr: f64::MAX, ..cfg };
+    let (_, flags) = adam_kernel(kernels, &start, &grads[..1], &huge);
+    assert_eq!(flags, vec![2], "an infinite parameter ({})", T::SUFFIX);
+}
+
+#[test]
+fn the_adam_kernel_gives_the_cpu_optimisers_bits_and_flags_what_is_not_finite() {
+    let Some(kernels) = kernels() else { return };
+    adam_case::<f32>(kernels);
+    adam_case::<f64>(kernels);
+}
+
+/// Values of `n` drawn from N(`mean`, 1) in the dtype of `T`, a quarter of them set to zero.
+fn normal<T: Float>(rng: &mut ChaCha8Rng, n: usize, mean: f64) -> Vec<T> {
+    use rand_distr::{Distribution, StandardNormal};
+    (0..n)
+        .map(|i| {
+            let v: f64 = StandardNormal.sample(rng);
+            T::from_f64(if i % 4 == 1 { 0.0 } else { mean + v })
+        })
+        .collect()
+}
+
+fn relu_case<T: Float>(kernels: &Kernels) {
+    let mut rng = ChaCha8Rng::seed_from_u64(88);
+    let n = 333;
+    let (x, g) = (normal::<T>(&mut rng, n, 0.0), normal::<T>(&mut rng, n, 0.0));
+    type Relu<T> = unsafe extern "C" fn(*const T, *mut T, i64);
+    type Grad<T> = unsafe extern "C" fn(*const T, *const T, *mut T, i64);
+    let (relu, grad) = (
+        kernels.get::<Relu<T>>(&format!("relu_{}", T::SUFFIX)),
+        kernels.get::<Grad<T>>(&format!("relu_grad_{}", T::SUFFIX)),
+    );
+    let (mut y, mut dx) = (vec![T::from_f64(f64::NAN); n], vec![T::from_f64(f64::NAN); n]);
+    let (y_ptr, dx_ptr) = (y.as_mut_ptr(), dx.as_mut_ptr());
+    // SAFETY (both launches): every buffer holds the kernel's `n` values.
+    kernels.launch(n, || unsafe { relu(x.as_ptr(), y_ptr, n as i64) });
+    kernels.launch(n, || unsafe { grad(y_ptr, g.as_ptr(), dx_ptr, n as i64) });
+    let xv = Var::from_vec(x.clone(), n, &Device::Cpu).unwrap();
+    let out = dprost::nn::activation::relu(xv.as_tensor()).unwrap();
+    let gt = Tensor::from_vec(g.clone(), n, &Device::Cpu).unwrap();
+    let grads = (&out * gt).unwrap().sum_all().unwrap().backward().unwrap();
+    assert_same(&y, &values(&out), &format!("ReLU ({})", T::SUFFIX));
+    assert_same(
+        &dx,
+        &values(grads.get(xv.as_tensor()).unwrap()),
+        &format!("ReLU's gradient ({})", T::SUFFIX),
+    );
+}
+
+#[test]
+fn the_relu_kernels_give_the_cpu_ops_bits() {
+    let Some(kernels) = kernels() else { return };
+    relu_case::<f32>(kernels);
+    relu_case::<f64>(kernels);
+}
+
+/// BatchNorm's output and the gradients of x, weight, bias and the residual, by the kernels in the order the
+/// CUDA op launches them, for a `[b, c, h·w]` input `x`, parameters and running statistics `params`
+/// (weight, bias, mean, variance, each `[c]`), an optional residual and the output gradient `g`.
+fn bn_kernels<T: Float>(
+    kernels: &Kernels,
+    (x, dims): (&[T], (usize, usize, usize)),
+    params: [&[T]; 4],
+    residual: Option<&[T]>,
+    g: &[T],
+    (train, relu): (bool, bool),
+) -> [Vec<T>; 5] {
+    let (b, c, hw) = dims;
+    let (n, planes) = (x.len(), b * c);
+    let nan = || T::from_f64(f64::NAN);
+    type Stats<T> = unsafe extern "C" fn(*const T, *mut f64, i64, i64, i64);
+    type Channel<T> = unsafe extern "C" fn(*const T, *const f64, *mut T, i64, i64, i64);
+    type Normalise<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut T, i64, i64, i64, i32, i32);
+    type ReluGrad<T> = unsafe extern "C" fn(*const T, *const T, *mut T, i64);
+    type Sums<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut f64, i64, i64, i64);
+    type ChannelSums<T> = unsafe extern "C" fn(*const T, *const f64, *mut T, i64, i64);
+    type InputGrad<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut T, i64, i64, i64, i64, i32);
+    let name = |k: &str| format!("{k}_{}", T::SUFFIX);
+    let (planes_i, c_i, hw_i, b_i, n_i) = (planes as i64, c as i64, hw as i64, b as i64, n as i64);
+    let mut partial = vec![f64::NAN; 2 * planes];
+    let partial_ptr = partial.as_mut_ptr();
+    // SAFETY (every launch): the buffers hold what the kernels read and write for `dims`.
+    let stats = if train {
+        let (plane_stats, channel_stats) = (
+            kernels.get::<Stats<T>>(&name("bn_plane_stats")),
+            kernels.get::<Channel<T>>(&name("bn_channel_stats")),
+        );
+        let mut stats = vec![nan(); 2 * c];
+        let stats_ptr = stats.as_mut_ptr();
+        kernels.launch(planes, || unsafe { plane_stats(x.as_ptr(), partial_ptr, planes_i, c_i, hw_i) });
+        kernels.launch(c, || unsafe { channel_stats(x.as_ptr(), partial_ptr, stats_ptr, b_i, c_i, hw_i) });
+        stats
+    } else {
+        [params[2], params[3]].concat()
+    };
+    let aux = [params[0], params[1], &stats].concat();
+    let (mut y, mut gy) = (vec![nan(); n], vec![nan(); n]);
+    let (y_ptr, gy_ptr) = (y.as_mut_ptr(), gy.as_mut_ptr());
+    let tail = kernels.get::<Normalise<T>>(&name("bn_tail"));
+    let r = residual.unwrap_or(x);
+    let flags = (residual.is_some() as i32, relu as i32);
+    kernels.launch(n, || unsafe {
+        tail(x.as_ptr(), aux.as_ptr(), r.as_ptr(), y_ptr, n_i, c_i, hw_i, flags.0, flags.1)
+    });
+    if relu {
+        let grad = kernels.get::<ReluGrad<T>>(&name("relu_grad"));
+        kernels.launch(n, || unsafe { grad(y_ptr, g.as_ptr(), gy_ptr, n_i) });
+    } else {
+        gy.copy_from_slice(g);
+    }
+    let (plane_sums, channel_sums) = (
+        kernels.get::<Sums<T>>(&name("bn_plane_sums")),
+        kernels.get::<ChannelSums<T>>(&name("bn_channel_sums")),
+    );
+    let mut sums = vec![nan(); 2 * c];
+    let sums_ptr = sums.as_mut_ptr();
+    kernels.launch(planes, || unsafe {
+        plane_sums(x.as_ptr(), gy_ptr, aux.as_ptr(), partial_ptr, planes_i, c_i, hw_i)
+    });
+    kernels.launch(c, || unsafe { channel_sums(aux.as_ptr(), partial_ptr, sums_ptr, b_i, c_i) });
+    let aux6 = [&aux[..], &sums].concat();
+    let mut dx = vec![nan(); n];
+    let (dx_ptr, input_grad) = (dx.as_mut_ptr(), kernels.get::<InputGrad<T>>(&name("bn_input_grad")));
+    kernels.launch(n, || unsafe {
+        input_grad(x.as_ptr(), gy_ptr, aux6.as_ptr(), dx_ptr, n_i, b_i, c_i, hw_i, train as i32)
+    });
+    [y, dx, sums[c..].to_vec(), sums[..c].to_vec(), gy]
+}
+
+/// The CPU layer's output and the gradients of x, weight, bias and the residual for the same arguments.
+fn bn_cpu<T: Float>(
+    (x, dims): (&[T], (usize, usize, usize)),
+    params: [&[T]; 4],
+    residual: Option<&[T]>,
+    g: &[T],
+    (train, relu): (bool, bool),
+) -> [Vec<f64>; 5] {
+    use candle_nn::{VarBuilder, VarMap};
+    use dprost::nn::batch_norm::{BatchNorm2d, Tail};
+    let (b, c, hw) = dims;
+    let shape = (b, c, hw, 1);
+    let vm = VarMap::new();
+    let bn = BatchNorm2d::new(VarBuilder::from_varmap(&vm, T::DTYPE, &Device::Cpu), c).unwrap();
+    for (name, v) in ["weight", "bias", "running_mean", "running_var"].into_iter().zip(params) {
+        vm.data().lock().unwrap()[name].set(&Tensor::from_vec(v.to_vec(), c, &Device::Cpu).unwrap()).unwrap();
+    }
+    let var = |v: &[T]| Var::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap();
+    let (xv, rv) = (var(x), var(residual.unwrap_or(x)));
+    let tail = match (residual, relu) {
+        (Some(_), _) => Tail::AddRelu(rv.as_tensor()),
+        (None, true) => Tail::Relu,
+        (None, false) => Tail::Identity,
+    };
+    let y = bn.forward_tail(xv.as_tensor(), train, tail).unwrap();
+    let gt = Tensor::from_vec(g.to_vec(), shape, &Device::Cpu).unwrap();
+    let grads = (&y * gt).unwrap().sum_all().unwrap().backward().unwrap();
+    let data = vm.data().lock().unwrap();
+    let grad = |t: &Tensor| grads.get(t).map(values).unwrap_or_default();
+    let gr = if residual.is_some() { grad(rv.as_tensor()) } else { Vec::new() };
+    [values(&y), grad(xv.as_tensor()), grad(data["weight"].as_tensor()), grad(data["bias"].as_tensor()), gr]
+}
+
+fn batch_norm_case<T: Float>(kernels: &Kernels) {
+    let mut rng = ChaCha8Rng::seed_from_u64(89);
+    // 63 values a plane: 7 full lanes of 8 and a remainder; a channel mean far from zero.
+    let dims = (3usize, 5usize, 63usize);
+    let n = dims.0 * dims.1 * dims.2;
+    let x = normal::<T>(&mut rng, n, 40.0);
+    let (r, g) = (normal::<T>(&mut rng, n, 0.0), normal::<T>(&mut rng, n, 0.0));
+    // No zero weight: candle adds a parameter's gradient to zeros, which turns the op's −0 into +0.
+    let weight: Vec<T> =
+        normal::<T>(&mut rng, dims.1, 1.0).iter().map(|v| T::from_f64(v.to_f64() + 0.5)).collect();
+    let bias = normal::<T>(&mut rng, dims.1, 0.0);
+    let mean = normal::<T>(&mut rng, dims.1, 40.0);
+    let var: Vec<T> =
+        normal::<T>(&mut rng, dims.1, 0.0).iter().map(|v| T::from_f64(1.0 + v.to_f64().abs())).collect();
+    let params = [&weight[..], &bias, &mean, &var];
+    let names = ["output", "input gradient", "weight gradient", "bias gradient", "residual gradient"];
+    for (train, residual, relu) in [
+        (true, true, true),
+        (true, false, true),
+        (true, false, false),
+        (false, true, true),
+        (false, false, false),
+    ] {
+        let residual = residual.then_some(&r[..]);
+        let got = bn_kernels(kernels, (&x, dims), params, residual, &g, (train, relu));
+        let want = bn_cpu((&x, dims), params, residual, &g, (train, relu));
+        for ((got, want), name) in got.iter().zip(&want).zip(names) {
+            if !want.is_empty() {
+                let what = format!(
+                    "BatchNorm ({}, train {train}, residual {}, ReLU {relu}): {name}",
+                    T::SUFFIX,
+                    residual.is_some()
+                );
+                assert_same(got, want, &what);
+            }
+        }
+    }
+}
+
+#[test]
+fn the_batch_norm_kernels_give_the_cpu_layers_bits_in_value_and_gradients() {
+    let Some(kernels) = kernels() else { return };
+    batch_norm_case::<f32>(kernels);
+    batch_norm_case::<f64>(kernels);
+}
+
+fn max_pool_case<T: Float>(kernels: &Kernels) {
+    let mut rng = ChaCha8Rng::seed_from_u64(90);
+    let (b, c, h, w) = (2usize, 3usize, 9usize, 8usize);
+    let n = b * c * h * w;
+    // ReLU-like input: many ties at zero, a few repeated maxima, one NaN.
+    let mut x: Vec<T> =
+        normal::<T>(&mut rng, n, 0.0).iter().map(|v| T::from_f64(v.to_f64().max(0.0))).collect();
+    x[10] = x[11];
+    x[100] = T::from_f64(f64::NAN);
+    type Forward<T> = unsafe extern "C" fn(*const T, *mut T, i64, KernelGeometry);
+    type Backward<T> = unsafe extern "C" fn(*const T, *const T, *mut T, i64, KernelGeometry);
+    let forward = kernels.get::<Forward<T>>(&format!("max_pool_{}", T::SUFFIX));
+    let backward = kernels.get::<Backward<T>>(&format!("max_pool_grad_{}", T::SUFFIX));
+    // ResNet's 3×3/2 with padding 1, a window as large as the stride, overlapping windows at stride 1, a window
+    // wider than the padded image is tall at stride 3.
+    for (k, stride, pad) in [(3usize, 2usize, 1usize), (2, 2, 0), (3, 1, 1), (5, 3, 2)] {
+        let geometry = KernelGeometry::new([b, c, h, w], k, stride, pad).unwrap();
+        let (ho, wo) = (geometry.ho as usize, geometry.wo as usize);
+        let cells = b * c * ho * wo;
+        let gy = normal::<T>(&mut rng, cells, 0.0);
+        let (mut y, mut gx) = (vec![T::from_f64(f64::NAN); cells], vec![T::from_f64(f64::NAN); n]);
+        let (y_ptr, gx_ptr) = (y.as_mut_ptr(), gx.as_mut_ptr());
+        // SAFETY (both launches): the buffers hold the values the kernels read and write for the geometry.
+        kernels.launch(cells, || unsafe { forward(x.as_ptr(), y_ptr, cells as i64, geometry) });
+        kernels.launch(n, || unsafe { backward(x.as_ptr(), gy.as_ptr(), gx_ptr, n as i64, geometry) });
+        let xv = Var::from_vec(x.clone(), (b, c, h, w), &Device::Cpu).unwrap();
+        let out = dprost::nn::pool::max_pool2d(xv.as_tensor(), k, stride, pad).unwrap();
+        let g = Tensor::from_vec(gy.clone(), (b, c, ho, wo), &Device::Cpu).unwrap();
+        let grads = (&out * g).unwrap().sum_all().unwrap().backward().unwrap();
+        let what = format!("max-pool {k}×{k}/{stride}, padding {pad} ({})", T::SUFFIX);
+        assert_same(&y, &values(&out), &what);
+        assert_same(&gx, &values(grads.get(xv.as_tensor()).unwrap()), &format!("{what}: input gradient"));
+    }
+}
+
+#[test]
+fn the_max_pool_kernels_give_the_cpu_ops_bits_in_value_and_gradient() {
+    let Some(kernels) = kernels() else { return };
+    max_pool_case::<f32>(kernels);
+    max_pool_case::<f64>(kernels);
 }

@@ -117,3 +117,12 @@ pub fn official_median(text: &str, label: &str) -> anyhow::Result<f64> {
         .find_map(|l| l.split_once("median ")?.1.split_whitespace().next()?.parse().ok())
         .ok_or_else(|| anyhow::anyhow!("bench_official_step.py printed no median for {label:?}"))
 }
+
+/// The trainable variables of `varmap` (BatchNorm running statistics excluded), sorted by name.
+pub fn trainable(varmap: &candle_nn::VarMap) -> anyhow::Result<Vec<(String, candle_core::Var)>> {
+    let vars = varmap.data().lock().map_err(|_| anyhow::anyhow!("lock"))?;
+    let mut v: Vec<(String, candle_core::Var)> =
+        vars.iter().filter(|(n, _)| !n.contains("running_")).map(|(n, v)| (n.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}

@@ -90,8 +90,19 @@ impl Cascade {
     /// (`stage0.*`, `stage1.*`, …). Inputs are normalised with ImageNet's mean and std when
     /// `cfg.pretrained` is set and the conventions (`cfg.compat`) do so.
     pub fn new(vb: VarBuilder, cfg: &ModelConfig, crop_size: usize, renderer: Renderer) -> Result<Self> {
+        Self::with_conv(vb, cfg, crop_size, renderer, ConvImpl::Fused)
+    }
+
+    /// As [`Cascade::new`], with the stage networks' convolutions run by `conv` (the benchmarks compare them).
+    pub fn with_conv(
+        vb: VarBuilder,
+        cfg: &ModelConfig,
+        crop_size: usize,
+        renderer: Renderer,
+        conv: ConvImpl,
+    ) -> Result<Self> {
         let conventions = cfg.compat.conventions();
-        let rc = resnet_config(cfg);
+        let rc = ResNetConfig { conv, ..resnet_config(cfg) };
         let stages = (0..cfg.stages)
             .map(|i| StageNet::new(vb.pp(stage_prefix(i)), &rc))
             .collect::<Result<Vec<_>>>()?;

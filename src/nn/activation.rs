@@ -1,16 +1,21 @@
-//! ReLU as one CPU custom op per direction (candle's stock ReLU backward takes four tensor passes).
+//! ReLU as one custom op per direction, on the CPU and on a CUDA device (candle's stock ReLU backward takes
+//! four tensor passes).
 
 use super::kernels::Elem;
 use crate::backend::{float_dispatch, Kernel};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+#[cfg(feature = "cuda")]
+mod cuda;
+
 /// Elements per parallel work unit.
 const CHUNK: usize = 1 << 15;
 
-/// `max(x, 0)`; the gradient passes where `x > 0` (zero at 0, as in PyTorch). Stock `relu` off the CPU.
+/// `max(x, 0)`; the gradient passes where `x > 0` (zero at 0, as in PyTorch). Stock `relu` where the op has
+/// no kernel.
 pub fn relu(x: &Tensor) -> Result<Tensor> {
-    match Kernel::select(&[x]) {
+    match Kernel::select_with_cuda(&[x]) {
         Kernel::Fused => x.contiguous()?.apply_op1(Relu),
         Kernel::Slow => x.relu(),
     }
@@ -43,10 +48,19 @@ impl CustomOp1 for Relu {
     fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         Ok(Some(relu_grad(res, grad)?))
     }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s: &candle_core::CudaStorage,
+        l: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::relu((s, l))
+    }
 }
 
-/// The gradient of a ReLU's input from its output `y` (contiguous, CPU) and the output gradient: `grad` where
-/// `y > 0`, else 0.
+/// The gradient of a ReLU's input from its output `y` (contiguous, on the CPU or a CUDA device) and the output
+/// gradient: `grad` where `y > 0`, else 0.
 pub(crate) fn relu_grad(y: &Tensor, grad: &Tensor) -> Result<Tensor> {
     y.apply_op2_no_bwd(&grad.contiguous()?, &ReluGrad)
 }
@@ -85,5 +99,16 @@ impl CustomOp2 for ReluGrad {
             T::slice(s2, l2, "relu bwd")?
         ));
         Ok((out, l1.shape().clone()))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::relu_grad((s1, l1), (s2, l2))
     }
 }

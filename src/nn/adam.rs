@@ -1,11 +1,15 @@
 //! Adam with `torch.optim.Adam` semantics (no weight decay), its state in plain buffers updated in place,
 //! and an exact save/load of that state.
 //!
-//! On the CPU each parameter is updated by one fused in-place op over (parameter, gradient, m, v); on other
-//! devices the moments are tensors and the update is composed of stock ops.
+//! On the CPU, and on a CUDA device in a `cuda` build, each parameter is updated by one fused in-place op over
+//! (parameter, gradient, m, v), the moments in buffers on the parameter's device; elsewhere (or in other
+//! dtypes) the moments are tensors and the update is composed of stock ops.
 
 use crate::backend::{all_finite, Kernel};
 use crate::util::fs;
+#[cfg(feature = "cuda")]
+mod cuda;
+
 use crate::{Error, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
@@ -32,6 +36,16 @@ pub struct AdamConfig {
     pub eps: f64,
 }
 
+impl AdamConfig {
+    /// The constants of the update at 1-based step `t` of a parameter: (β1, β2, lr / (1 − β1^t),
+    /// sqrt(1 − β2^t), eps).
+    pub fn constants(&self, t: u64) -> [f64; 5] {
+        let t = t.min(i32::MAX as u64) as i32;
+        let (bc1, bc2) = (1.0 - self.beta1.powi(t), 1.0 - self.beta2.powi(t));
+        [self.beta1, self.beta2, self.lr / bc1, bc2.sqrt(), self.eps]
+    }
+}
+
 impl Default for AdamConfig {
     /// PyTorch's defaults: lr 1e-3, betas (0.9, 0.999), eps 1e-8.
     fn default() -> Self {
@@ -43,25 +57,46 @@ impl Default for AdamConfig {
 enum Moment {
     F32(Vec<f32>),
     F64(Vec<f64>),
-    /// Off the CPU, or in another dtype: a tensor on the parameter's device.
+    /// On a CUDA device (f32 or f64).
+    #[cfg(feature = "cuda")]
+    Cuda(cuda::Buffer),
+    /// Elsewhere, or in another dtype: a tensor on the parameter's device.
     Tensor(Tensor),
 }
 
 impl Moment {
     fn zeros(var: &Var) -> Result<Self> {
         let n = var.elem_count();
-        Ok(match (Kernel::select(&[var.as_tensor()]), var.dtype()) {
+        Ok(match (Kernel::select_with_cuda(&[var.as_tensor()]), var.dtype()) {
+            #[cfg(feature = "cuda")]
+            (Kernel::Fused, _) if var.device().is_cuda() => Moment::Cuda(cuda::Buffer::zeros(var)?),
             (Kernel::Fused, DType::F32) => Moment::F32(vec![0.0; n]),
             (Kernel::Fused, DType::F64) => Moment::F64(vec![0.0; n]),
             _ => Moment::Tensor(var.as_tensor().zeros_like()?),
         })
     }
 
-    /// The buffer as a CPU tensor of shape `dims`.
-    fn to_tensor(&self, dims: &[usize]) -> Result<Tensor> {
+    /// The values of the CPU tensor `t` as the moment of `var`, in the buffer [`Moment::zeros`] gives it.
+    fn for_var(t: &Tensor, var: &Var) -> Result<Self> {
+        Ok(match (Kernel::select_with_cuda(&[var.as_tensor()]), t.dtype()) {
+            #[cfg(feature = "cuda")]
+            (Kernel::Fused, _) if var.device().is_cuda() => {
+                Moment::Cuda(cuda::Buffer::from_host(t, var.device())?)
+            }
+            (Kernel::Fused, DType::F32) => Moment::F32(t.flatten_all()?.to_vec1()?),
+            (Kernel::Fused, DType::F64) => Moment::F64(t.flatten_all()?.to_vec1()?),
+            _ => Moment::Tensor(t.to_device(var.device())?),
+        })
+    }
+
+    /// The buffer, the moment of `var`, as a CPU tensor of its shape.
+    fn to_tensor(&self, var: &Var) -> Result<Tensor> {
+        let dims = var.dims();
         Ok(match self {
             Moment::F32(v) => Tensor::from_slice(v, dims, &Device::Cpu)?,
             Moment::F64(v) => Tensor::from_slice(v, dims, &Device::Cpu)?,
+            #[cfg(feature = "cuda")]
+            Moment::Cuda(b) => b.to_host(dims, var.device())?,
             Moment::Tensor(t) => t.to_device(&Device::Cpu)?,
         })
     }
@@ -99,6 +134,20 @@ struct Update<'a, T> {
 const BAD_GRADIENT: u8 = 1;
 /// An updated parameter value was NaN or infinite.
 const BAD_PARAMETER: u8 = 2;
+
+/// The error of the bits [`BAD_GRADIENT`] and [`BAD_PARAMETER`] of parameter `name`, if one is set.
+fn check(bad: u8, name: &str) -> Result<()> {
+    if bad & BAD_GRADIENT != 0 {
+        return Err(Error::non_finite(format!("the gradient of {name}"), "holds NaN or infinite values"));
+    }
+    if bad & BAD_PARAMETER != 0 {
+        return Err(Error::non_finite(
+            format!("the parameter {name}"),
+            "holds NaN or infinite values after the update",
+        ));
+    }
+    Ok(())
+}
 
 impl<'a, T> Update<'a, T> {
     fn new(m: &'a mut [T], v: &'a mut [T], k: [f64; 5]) -> Self {
@@ -195,16 +244,17 @@ impl Adam {
 
     /// One update of every parameter that has a gradient in `grads` (others are left alone, as in PyTorch).
     /// A gradient or an updated parameter that holds NaN or infinity is an [`Error::NonFinite`] naming the
-    /// parameter; the update is then incomplete and the parameters must not be saved.
+    /// parameter (on a CUDA device, the first such parameter, once all are updated); the parameters must
+    /// then not be saved.
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         let cfg = self.cfg;
+        // The parameters updated on a CUDA device, whose bits are read back once after every launch.
+        #[cfg(feature = "cuda")]
+        let (mut on_device, count) = (cuda::Step::default(), self.slots.len());
         for slot in &mut self.slots {
             let Some(grad) = grads.get(slot.var.as_tensor()) else { continue };
             slot.step += 1;
-            let t = slot.step as i32;
-            let bc1 = 1.0 - cfg.beta1.powi(t);
-            let bc2 = 1.0 - cfg.beta2.powi(t);
-            let k = [cfg.beta1, cfg.beta2, cfg.lr / bc1, bc2.sqrt(), cfg.eps];
+            let k = cfg.constants(slot.step);
             let param = slot.var.as_tensor();
             let bad = match (&mut slot.m, &mut slot.v) {
                 (Moment::F32(m), Moment::F32(v)) => {
@@ -217,12 +267,17 @@ impl Adam {
                     param.inplace_op2(&grad.contiguous()?, &op)?;
                     op.bad.into_inner()
                 }
+                #[cfg(feature = "cuda")]
+                (Moment::Cuda(m), Moment::Cuda(v)) => {
+                    on_device.update(param, &grad.contiguous()?, (m, v), k, &slot.name, count)?;
+                    0
+                }
                 (Moment::Tensor(m), Moment::Tensor(v)) => {
                     let g = grad.detach();
                     *m = ((&*m * cfg.beta1)? + (&g * (1.0 - cfg.beta1))?)?;
                     *v = ((&*v * cfg.beta2)? + (g.sqr()? * (1.0 - cfg.beta2))?)?;
-                    let denom = ((v.sqrt()? / bc2.sqrt())? + cfg.eps)?;
-                    let next = (param.detach() - ((&*m / &denom)? * (cfg.lr / bc1))?)?;
+                    let denom = ((v.sqrt()? / k[3])? + cfg.eps)?;
+                    let next = (param.detach() - ((&*m / &denom)? * k[2])?)?;
                     slot.var.set(&next)?;
                     let flag = |t: &Tensor, bit: u8| all_finite(t).map(|ok| if ok { 0 } else { bit });
                     flag(&g, BAD_GRADIENT)? | flag(&next, BAD_PARAMETER)?
@@ -231,18 +286,11 @@ impl Adam {
                     return Err(Error::argument("adam", format!("{}: inconsistent state buffers", slot.name)))
                 }
             };
-            if bad & BAD_GRADIENT != 0 {
-                return Err(Error::non_finite(
-                    format!("the gradient of {}", slot.name),
-                    "holds NaN or infinite values",
-                ));
-            }
-            if bad & BAD_PARAMETER != 0 {
-                return Err(Error::non_finite(
-                    format!("the parameter {}", slot.name),
-                    "holds NaN or infinite values after the update",
-                ));
-            }
+            check(bad, &slot.name)?;
+        }
+        #[cfg(feature = "cuda")]
+        for (name, bits) in on_device.bits()? {
+            check(bits, name)?;
         }
         Ok(())
     }
@@ -252,8 +300,8 @@ impl Adam {
         let mut tensors: Vec<(String, Tensor)> = Vec::with_capacity(2 * self.slots.len());
         let mut steps = BTreeMap::new();
         for s in &self.slots {
-            tensors.push((format!("m.{}", s.name), s.m.to_tensor(s.var.dims())?));
-            tensors.push((format!("v.{}", s.name), s.v.to_tensor(s.var.dims())?));
+            tensors.push((format!("m.{}", s.name), s.m.to_tensor(&s.var)?));
+            tensors.push((format!("v.{}", s.name), s.v.to_tensor(&s.var)?));
             steps.insert(s.name.clone(), s.step);
         }
         let bytes: Vec<(String, Vec<u8>, Dtype, Vec<usize>)> = tensors
@@ -378,15 +426,19 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
         ));
     }
     let raw = view.data();
-    let moment = match (view.dtype(), var.dtype()) {
+    let values = match (view.dtype(), var.dtype()) {
         (Dtype::F32, DType::F32) => {
-            Moment::F32(raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+            let v: Vec<f32> =
+                raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            Tensor::from_vec(v, var.dims(), &Device::Cpu)?
         }
-        (Dtype::F64, DType::F64) => Moment::F64(
-            raw.chunks_exact(8)
+        (Dtype::F64, DType::F64) => {
+            let v: Vec<f64> = raw
+                .chunks_exact(8)
                 .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
-                .collect(),
-        ),
+                .collect();
+            Tensor::from_vec(v, var.dims(), &Device::Cpu)?
+        }
         (dt, want) => {
             return Err(Error::checkpoint(
                 path,
@@ -394,8 +446,5 @@ fn read_moment(st: &SafeTensors, name: &str, var: &Var, path: &Path) -> Result<M
             ))
         }
     };
-    match Kernel::select(&[var.as_tensor()]) {
-        Kernel::Fused => Ok(moment),
-        Kernel::Slow => Ok(Moment::Tensor(moment.to_tensor(var.dims())?.to_device(var.device())?)),
-    }
+    Moment::for_var(&values, var)
 }

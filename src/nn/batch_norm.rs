@@ -1,10 +1,10 @@
 //! 2-D BatchNorm with PyTorch semantics (`nn.BatchNorm2d`: eps 1e-5, momentum 0.1, affine, running statistics
 //! with the unbiased variance), fused on the CPU with what follows it in a ResNet ([`Tail`]).
 //!
-//! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On the CPU (f32/f64)
-//! one custom op normalises, adds the residual and applies the ReLU in one pass, and its backward takes three
-//! passes (ReLU mask, per-channel sums, input gradient) with the statistics computed once in the forward pass.
-//! On other devices or dtypes the same function is composed of stock ops.
+//! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On the CPU and on a
+//! CUDA device (f32/f64) one custom op normalises, adds the residual and applies the ReLU in one pass, and its
+//! backward takes three passes (ReLU mask, per-channel sums, input gradient) with the statistics computed once
+//! in the forward pass. On other devices or dtypes the same function is composed of stock ops.
 
 use super::activation::{relu, relu_grad};
 use super::kernels::{nchw, pair_sum, planes, Elem};
@@ -12,6 +12,9 @@ use crate::backend::{float_dispatch, Kernel};
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, ModuleT, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
+
+#[cfg(feature = "cuda")]
+mod cuda;
 
 /// PyTorch's default epsilon.
 pub const EPS: f64 = 1e-5;
@@ -46,12 +49,12 @@ impl BatchNorm2d {
         }
         let params = [x, &self.weight, &self.bias, &self.running_mean, &self.running_var];
         let kernel = match tail.residual() {
-            Some(r) if r.dims() == x.dims() => Kernel::select(&[&params[..], &[r]].concat()),
+            Some(r) if r.dims() == x.dims() => Kernel::select_with_cuda(&[&params[..], &[r]].concat()),
             Some(_) => Kernel::Slow,
-            None => Kernel::select(&params),
+            None => Kernel::select_with_cuda(&params),
         };
         if kernel == Kernel::Slow {
-            return tail.apply(&self.forward_slow(x, train)?);
+            return self.forward_tail_slow(x, train, tail);
         }
         let x = x.contiguous()?;
         let stats = if train {
@@ -67,6 +70,11 @@ impl BatchNorm2d {
             Some(r) => x.apply_op3(&aux, &r.contiguous()?, op),
             None => x.apply_op2(&aux, op),
         }
+    }
+
+    /// [`BatchNorm2d::forward_tail`] composed of plain ops, on any device and dtype: its plain twin.
+    pub fn forward_tail_slow(&self, x: &Tensor, train: bool, tail: Tail) -> Result<Tensor> {
+        tail.apply(&self.forward_slow(x, train)?)
     }
 
     /// The layer composed of plain ops (any device and dtype).
@@ -171,6 +179,15 @@ impl candle_core::CustomOp1 for ChannelStats {
         let dims = nchw(l)?;
         let out = float_dispatch!(s, "batch-norm", |T| Self::run(T::slice(s, l, "batch-norm")?, dims));
         Ok((out, Shape::from((2, dims.1))))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s: &candle_core::CudaStorage,
+        l: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::channel_stats((s, l))
     }
 }
 
@@ -280,6 +297,17 @@ impl CustomOp2 for BnTail {
         let (gx, gaux, _) = self.grads(x, aux, res, grad)?;
         Ok((Some(gx), Some(gaux)))
     }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::tail((s1, l1), (s2, l2), None, self.relu)
+    }
 }
 
 impl CustomOp3 for BnTail {
@@ -316,6 +344,19 @@ impl CustomOp3 for BnTail {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (gx, gaux, gr) = self.grads(x, aux, res, grad)?;
         Ok((Some(gx), Some(gaux), Some(gr)))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::tail((s1, l1), (s2, l2), Some((s3, l3)), self.relu)
     }
 }
 
@@ -363,6 +404,19 @@ impl CustomOp3 for BnSums {
             dims,
         ));
         Ok((out, Shape::from((2, dims.1))))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::sums((s1, l1), (s2, l2), (s3, l3))
     }
 }
 
@@ -421,5 +475,18 @@ impl CustomOp3 for BnInputGrad {
             dims,
         ));
         Ok((out, l1.shape().clone()))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::input_grad((s1, l1), (s2, l2), (s3, l3), self.batch_stats)
     }
 }

@@ -1,6 +1,7 @@
-//! The pose-estimator network and the ops it needs on the CPU: im2col + GEMM convolution, max-pool with
-//! a correct backward, ResNet18/34 with torchvision's names, the two-head stage network, ImageNet weight
-//! loading and an Adam whose state is kept in plain buffers and saved exactly.
+//! The pose-estimator network and the ops it needs, fused on the CPU (and, but for the convolution, on a CUDA
+//! device): im2col + GEMM convolution, max-pool with a correct backward, ReLU, BatchNorm, ResNet18/34 with
+//! torchvision's names, the two-head stage network, ImageNet weight loading and an Adam whose state is kept
+//! in plain buffers on the parameters' device and saved exactly.
 
 pub mod activation;
 pub mod adam;

@@ -1,25 +1,68 @@
-//! 2-D max-pooling with padding and a correct backward (CPU custom op, f32/f64; stock ops elsewhere).
+//! 2-D max-pooling with padding and a correct backward (a custom op on the CPU and on a CUDA device, f32/f64;
+//! stock ops elsewhere).
 
 use super::kernels::{ConvGeometry, Elem};
 use crate::backend::{float_dispatch, Kernel};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+#[cfg(feature = "cuda")]
+mod cuda;
+
 /// Max-pool `x [B,C,H,W]` with a square `kernel`, `stride` and implicit −∞ `padding` (PyTorch's
 /// `max_pool2d`, `ceil_mode=False`). The gradient goes to the first maximum of each window in row-major
 /// order, as in PyTorch.
 ///
-/// Off the CPU (or in other dtypes) it is composed of stock ops: pad with the input minimum, strided
-/// views and `maximum` (whose gradient candle splits on ties).
+/// Where it has no kernel (other devices or dtypes) it is composed of stock ops: pad with the input
+/// minimum, strided views and `maximum` (whose gradient candle splits on ties).
 pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
     if kernel == 0 || 2 * padding > kernel {
         candle_core::bail!("max_pool2d: padding {padding} must be at most half of kernel {kernel}")
     }
     let g = ConvGeometry::new([b, c, h, w], kernel, kernel, stride, padding)?;
-    match Kernel::select(&[x]) {
+    match Kernel::select_with_cuda(&[x]) {
         Kernel::Fused => x.contiguous()?.apply_op1(MaxPool { g }),
         Kernel::Slow => slow(x, &g),
+    }
+}
+
+/// The geometry the max-pool CUDA kernels take (`Pool` in `kernels/dprost.cu`), as C ints: the planes', the
+/// window's and the output's sizes, the stride and the padding.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KernelGeometry {
+    pub h: i32,
+    pub w: i32,
+    pub k_h: i32,
+    pub k_w: i32,
+    pub stride: i32,
+    pub pad: i32,
+    pub ho: i32,
+    pub wo: i32,
+}
+
+impl KernelGeometry {
+    /// The geometry of pooling `[B, C, H, W]` input of `dims` with a square `kernel`, `stride` and `padding`.
+    pub fn new(dims: [usize; 4], kernel: usize, stride: usize, padding: usize) -> Result<Self> {
+        Self::of(&ConvGeometry::new(dims, kernel, kernel, stride, padding)?)
+    }
+
+    fn of(g: &ConvGeometry) -> Result<Self> {
+        let int = |v: usize| {
+            i32::try_from(v)
+                .map_err(|_| candle_core::Error::Msg(format!("max_pool2d: size {v} is too large")))
+        };
+        Ok(KernelGeometry {
+            h: int(g.h)?,
+            w: int(g.w)?,
+            k_h: int(g.kh)?,
+            k_w: int(g.kw)?,
+            stride: int(g.stride)?,
+            pad: int(g.pad)?,
+            ho: int(g.ho)?,
+            wo: int(g.wo)?,
+        })
     }
 }
 
@@ -127,6 +170,15 @@ impl CustomOp1 for MaxPool {
     fn bwd(&self, x: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         Ok(Some(x.apply_op2_no_bwd(&grad.contiguous()?, &MaxPoolGrad { g: self.g })?))
     }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s: &candle_core::CudaStorage,
+        l: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::max_pool(&self.g, (s, l))
+    }
 }
 
 /// The backward op: arguments (input, output gradient) → input gradient.
@@ -170,5 +222,16 @@ impl CustomOp2 for MaxPoolGrad {
             self.run(T::slice(s1, l1, "max_pool2d bwd")?, T::slice(s2, l2, "max_pool2d bwd")?)
         });
         Ok((out, l1.shape().clone()))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        cuda::max_pool_grad(&self.g, (s1, l1), (s2, l2))
     }
 }

@@ -1,0 +1,155 @@
+//! BatchNorm on a CUDA device (`bn_*` of `kernels/dprost.cu`): the statistics and the gradient sums per plane,
+//! then per channel, in the CPU's order of summation; the normalisation with its tail and the input gradient
+//! one thread per value.
+
+use super::super::kernels::nchw;
+use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use candle_core::backend::BackendStorage;
+use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
+use candle_core::cuda_backend::{CudaDType, WrapErr};
+use candle_core::{CudaStorage, DType, Layout, Result, Shape, WithDType};
+
+/// Runs `$f::<T>` for the dtype of `$s`, f32 or f64.
+macro_rules! by_dtype {
+    ($s:expr, $f:ident($($arg:expr),*)) => {
+        match $s.dtype() {
+            DType::F32 => $f::<f32>($($arg),*),
+            DType::F64 => $f::<f64>($($arg),*),
+            other => candle_core::bail!("batch-norm: expected f32 or f64, got {other:?}"),
+        }
+    };
+}
+
+/// Per-channel mean and biased variance `[2, C]` of `x` `[B, C, H, W]`.
+pub(super) fn channel_stats(x: (&CudaStorage, &Layout)) -> Result<(CudaStorage, Shape)> {
+    let dims = nchw(x.1)?;
+    Ok((by_dtype!(x.0, stats(x, dims))?, Shape::from((2, dims.1))))
+}
+
+fn stats<T: CudaDType + DeviceRepr + WithDType>(
+    x: (&CudaStorage, &Layout),
+    (b, c, hw): (usize, usize, usize),
+) -> Result<CudaStorage> {
+    let dev = &x.0.device;
+    let xv = view::<T>(x.0, x.1, "batch-norm: x")?;
+    // SAFETY (both): every element is written by the kernels.
+    let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
+    let out = unsafe { dev.alloc::<T>(2 * c)? };
+    let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_stats", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&xv).arg(&partial).arg(&planes).arg(&c_i).arg(&hw_i);
+    // SAFETY (the launches): the arguments match the kernels' signatures and the buffers their sizes.
+    unsafe { builder.launch(launch_for(b * c)?) }.w()?;
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_channel_stats", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&xv).arg(&partial).arg(&out).arg(&b_i).arg(&c_i).arg(&hw_i);
+    unsafe { builder.launch(launch_for(c)?) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}
+
+/// `bn(x)` with the `[4, C]` constants `aux`, plus `residual` where given, then a ReLU when `relu`.
+pub(super) fn tail(
+    x: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+    residual: Option<(&CudaStorage, &Layout)>,
+    relu: bool,
+) -> Result<(CudaStorage, Shape)> {
+    Ok((by_dtype!(x.0, normalise(x, aux, residual, relu))?, x.1.shape().clone()))
+}
+
+fn normalise<T: CudaDType + DeviceRepr + WithDType>(
+    x: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+    residual: Option<(&CudaStorage, &Layout)>,
+    relu: bool,
+) -> Result<CudaStorage> {
+    let (_, c, hw) = nchw(x.1)?;
+    let dev = &x.0.device;
+    let (xv, av) = (view::<T>(x.0, x.1, "batch-norm: x")?, view::<T>(aux.0, aux.1, "batch-norm: constants")?);
+    let rv = match residual {
+        Some(r) => view::<T>(r.0, r.1, "batch-norm: residual")?,
+        None => view::<T>(x.0, x.1, "batch-norm: x")?,
+    };
+    let n = x.1.shape().elem_count();
+    // SAFETY: every element is written by the kernel.
+    let out = unsafe { dev.alloc::<T>(n)? };
+    let (n_i, c_i, hw_i) = (n as i64, c as i64, hw as i64);
+    let (has_residual, relu) = (residual.is_some() as i32, relu as i32);
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_tail", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&xv).arg(&av).arg(&rv).arg(&out).arg(&n_i).arg(&c_i).arg(&hw_i).arg(&has_residual).arg(&relu);
+    // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
+    unsafe { builder.launch(launch_for(n)?) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}
+
+/// Per-channel (Σ dy, Σ dy·x̂) `[2, C]` of `x` and `dy` with the `[4, C]` constants `aux`.
+pub(super) fn sums(
+    x: (&CudaStorage, &Layout),
+    dy: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+) -> Result<(CudaStorage, Shape)> {
+    let dims = nchw(x.1)?;
+    Ok((by_dtype!(x.0, channel_sums(x, dy, aux, dims))?, Shape::from((2, dims.1))))
+}
+
+fn channel_sums<T: CudaDType + DeviceRepr + WithDType>(
+    x: (&CudaStorage, &Layout),
+    dy: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+    (b, c, hw): (usize, usize, usize),
+) -> Result<CudaStorage> {
+    let dev = &x.0.device;
+    let xv = view::<T>(x.0, x.1, "batch-norm: x")?;
+    let gv = view::<T>(dy.0, dy.1, "batch-norm: output gradient")?;
+    let av = view::<T>(aux.0, aux.1, "batch-norm: constants")?;
+    // SAFETY (both): every element is written by the kernels.
+    let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
+    let out = unsafe { dev.alloc::<T>(2 * c)? };
+    let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_sums", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&xv).arg(&gv).arg(&av).arg(&partial).arg(&planes).arg(&c_i).arg(&hw_i);
+    // SAFETY (the launches): the arguments match the kernels' signatures and the buffers their sizes.
+    unsafe { builder.launch(launch_for(b * c)?) }.w()?;
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_channel_sums", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&av).arg(&partial).arg(&out).arg(&b_i).arg(&c_i);
+    unsafe { builder.launch(launch_for(c)?) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}
+
+/// The input gradient from `x`, `dy` and the `[6, C]` constants `aux` (with the sums), through the batch
+/// statistics when `batch_stats`.
+pub(super) fn input_grad(
+    x: (&CudaStorage, &Layout),
+    dy: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+    batch_stats: bool,
+) -> Result<(CudaStorage, Shape)> {
+    Ok((by_dtype!(x.0, grad_of_input(x, dy, aux, batch_stats))?, x.1.shape().clone()))
+}
+
+fn grad_of_input<T: CudaDType + DeviceRepr + WithDType>(
+    x: (&CudaStorage, &Layout),
+    dy: (&CudaStorage, &Layout),
+    aux: (&CudaStorage, &Layout),
+    batch_stats: bool,
+) -> Result<CudaStorage> {
+    let (b, c, hw) = nchw(x.1)?;
+    let dev = &x.0.device;
+    let xv = view::<T>(x.0, x.1, "batch-norm: x")?;
+    let gv = view::<T>(dy.0, dy.1, "batch-norm: output gradient")?;
+    let av = view::<T>(aux.0, aux.1, "batch-norm: constants")?;
+    let n = x.1.shape().elem_count();
+    // SAFETY: every element is written by the kernel.
+    let out = unsafe { dev.alloc::<T>(n)? };
+    let (n_i, b_i, c_i, hw_i, batch) = (n as i64, b as i64, c as i64, hw as i64, batch_stats as i32);
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_input_grad", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    builder.arg(&xv).arg(&gv).arg(&av).arg(&out).arg(&n_i).arg(&b_i).arg(&c_i).arg(&hw_i).arg(&batch);
+    // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
+    unsafe { builder.launch(launch_for(n)?) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}
