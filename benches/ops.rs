@@ -1,12 +1,12 @@
 //! Grid generator, GM loss and projector at the paper's sizes (B = 14, 128×128 crops, N_z = 64, S = 128)
 //! on the CPU, f32. Prints median/min wall time and peak heap per measurement and, measured in the same run,
-//! the speed-up of each fused CPU kernel over its plain-op twin (`*_slow`, what other devices run), and the
+//! the speed-up of each fused kernel over its plain-op twin (`*_slow`, what other devices run), and the
 //! cost of the symmetric GM loss with K = 2, 4, 36 and 360 GT candidates per sample against K = 1, with the
 //! prediction near a candidate or anywhere, and against K separate one-candidate passes.
 //! Paper anchors (RTX 2080 Ti, per refinement step): grid generator 0.22 ms, projector 2.06 ms. Then the
-//! network's fused layers at ResNet34's sizes for B 128-px crops (BatchNorm with its residual and ReLU, max-pool,
-//! ReLU; forward + backward) against their plain-op forms, and the fused Adam over ResNet34's weights against
-//! candle's AdamW.
+//! network's fused layers at ResNet34's sizes for B 128-px crops (BatchNorm with its residual and ReLU, a 3×3
+//! convolution, max-pool, ReLU; forward + backward) against their plain-op forms (candle's conv2d for the
+//! convolution), and the fused Adam over ResNet34's weights against candle's AdamW.
 //!
 //! `cargo bench --bench ops [-- SECTION]` runs every section, or those whose name contains SECTION: `grid`,
 //! `gm`, `symmetric-gm`, `projector`, `layers` (environment: `DPROST_BENCH_BATCH` overrides B,
@@ -324,7 +324,7 @@ fn layers_section(b: usize, device: &Device) -> anyhow::Result<()> {
     use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
     use dprost::nn::adam::{Adam, AdamConfig};
     use dprost::nn::batch_norm::{BatchNorm2d, Tail};
-    use dprost::nn::conv::ConvImpl;
+    use dprost::nn::conv::{conv2d, conv2d_slow, Conv2dConfig, ConvImpl};
     use dprost::nn::pool::{max_pool2d, max_pool2d_slow};
     use dprost::nn::refiner::StageNet;
     use dprost::nn::resnet::{ResNetConfig, Stem};
@@ -340,6 +340,15 @@ fn layers_section(b: usize, device: &Device) -> anyhow::Result<()> {
         fwd_bwd(&x, |x| bn.forward_tail(x, true, Tail::AddRelu(&residual)))
     });
     println!("fused BatchNorm vs plain ops: {}", ratio(&slow, &fused));
+    let w = Var::from_tensor(&(Tensor::randn(0f32, 1.0, (64, 64, 3, 3), device)? * 0.05)?)?;
+    let cfg = Conv2dConfig { stride: 1, padding: 1 };
+    let label = "conv 3×3, 64 → 64 channels, fwd + bwd (input and weight), [B,64,32,32]";
+    let slow = common::measure_on(device, &format!("{label}, candle's conv2d"), 5, || {
+        fwd_bwd(&x, |x| conv2d_slow(x, &w, cfg))
+    });
+    let fused =
+        common::measure_on(device, &format!("{label}, fused"), 10, || fwd_bwd(&x, |x| conv2d(x, &w, cfg)));
+    println!("fused conv vs plain ops (candle's conv2d): {}", ratio(&slow, &fused));
     let stem = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, 64, 64, 64), device)?.relu()?)?;
     let label = "max-pool 3×3/2, padding 1, fwd + bwd, [B,64,64,64]";
     let slow = common::measure_on(device, &format!("{label}, plain ops"), 5, || {

@@ -1,8 +1,8 @@
 // CUDA kernels of dprost's fused ops: the object grid, the first-hit projector from the pose and the GM loss
-// from the poses, then the network's ReLU, BatchNorm, max-pool and Adam update. Each does, in the same
-// precision and order of operations, what the op's CPU kernel does (src/ops/*/cpu.rs, src/nn/*.rs), so that
-// with contraction into fused multiply-adds turned off (nvcc -fmad=false) the two give the same numbers. Every
-// kernel exists for f32 and f64 tensors (suffix _f32, _f64).
+// from the poses, then the network's convolution (around cuBLAS), ReLU, BatchNorm, max-pool and Adam update.
+// Each does, in the same precision and order of operations, what the op's CPU kernel does (src/ops/*/cpu.rs,
+// src/nn/*.rs), so that with contraction into fused multiply-adds turned off (nvcc -fmad=false) the two give
+// the same numbers. Every kernel exists for f32 and f64 tensors (suffix _f32, _f64).
 
 #include <stdint.h>
 
@@ -452,19 +452,22 @@ __device__ void bn_input_grad(const T* x, const T* dy, const T* aux, T* dx, int6
     }
 }
 
+// The window geometry of a convolution or a max-pool (src/nn/kernel_geometry.rs): `b` images of `c` planes of
+// `h`×`w`, a `kh`×`kw` window at `stride` with `pad` (zeros, or nothing for the pool) on each side, `ho`×`wo`
+// outputs.
+struct Window {
+    int b, c, h, w, kh, kw, stride, pad, ho, wo;
+};
+
 // Max-pooling (src/nn/pool.rs): the first maximum of each window in row-major order (a NaN replaces it), the
 // window clipped to the image; the input gradient sums, in output order, the gradients of the outputs whose
-// first maximum the value is. The geometry: `h`×`w` planes, a `k_h`×`k_w` window, `stride`, `pad`, `ho`×`wo`
-// outputs.
-struct Pool {
-    int h, w, k_h, k_w, stride, pad, ho, wo;
-};
+// first maximum the value is.
 
 // The flat index within its plane of the first maximum of output (oy, ox), or −1 for a window off the image.
 template <typename T>
-__device__ int window_argmax(const T* plane, Pool g, int oy, int ox, T* value) {
+__device__ int window_argmax(const T* plane, Window g, int oy, int ox, T* value) {
     int y0 = oy * g.stride - g.pad, x0 = ox * g.stride - g.pad;
-    int y1 = y0 + g.k_h < g.h ? y0 + g.k_h : g.h, x1 = x0 + g.k_w < g.w ? x0 + g.k_w : g.w;
+    int y1 = y0 + g.kh < g.h ? y0 + g.kh : g.h, x1 = x0 + g.kw < g.w ? x0 + g.kw : g.w;
     if (y0 < 0) y0 = 0;
     if (x0 < 0) x0 = 0;
     int at = -1;
@@ -484,7 +487,7 @@ __device__ int window_argmax(const T* plane, Pool g, int oy, int ox, T* value) {
 
 // One thread per output value.
 template <typename T>
-__device__ void max_pool(const T* x, T* out, int64_t cells_n, Pool g) {
+__device__ void max_pool(const T* x, T* out, int64_t cells_n, Window g) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= cells_n) return;
     int64_t l = (int64_t)g.ho * g.wo, p = i / l;
@@ -495,13 +498,13 @@ __device__ void max_pool(const T* x, T* out, int64_t cells_n, Pool g) {
 
 // One thread per input value: the outputs whose windows hold it, in order.
 template <typename T>
-__device__ void max_pool_grad(const T* x, const T* gy, T* gx, int64_t inputs_n, Pool g) {
+__device__ void max_pool_grad(const T* x, const T* gy, T* gx, int64_t inputs_n, Window g) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= inputs_n) return;
     int64_t hw = (int64_t)g.h * g.w, p = i / hw;
     int at = (int)(i % hw), iy = at / g.w, ix = at % g.w;
-    int oy0 = iy + g.pad >= g.k_h ? (iy + g.pad - g.k_h) / g.stride + 1 : 0;
-    int ox0 = ix + g.pad >= g.k_w ? (ix + g.pad - g.k_w) / g.stride + 1 : 0;
+    int oy0 = iy + g.pad >= g.kh ? (iy + g.pad - g.kh) / g.stride + 1 : 0;
+    int ox0 = ix + g.pad >= g.kw ? (ix + g.pad - g.kw) / g.stride + 1 : 0;
     int oy1 = (iy + g.pad) / g.stride < g.ho - 1 ? (iy + g.pad) / g.stride : g.ho - 1;
     int ox1 = (ix + g.pad) / g.stride < g.wo - 1 ? (ix + g.pad) / g.stride : g.wo - 1;
     const T* plane = x + p * hw;
@@ -513,6 +516,59 @@ __device__ void max_pool_grad(const T* x, const T* gy, T* gx, int64_t inputs_n, 
         }
     }
     gx[i] = acc;
+}
+
+// The convolution's data movement around its cuBLAS GEMMs (src/nn/conv.rs): the column matrix
+// cols [C·kh·kw, B·L] of the input (L = Ho·Wo; row (c, i, j), column (b, oy, ox); zero in the padding), its
+// adjoint col2im, which sums for each input value the columns that read it in kernel order (i, j) as the CPU
+// does, and the output gradient's channel-major copy [O, B·L] of [B, O, L].
+
+// One thread per element of cols.
+template <typename T>
+__device__ void im2col(const T* x, T* cols, int64_t total, Window g) {
+    int64_t idx = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (idx >= total) return;
+    int64_t l = (int64_t)g.ho * g.wo, n = g.b * l;
+    int64_t row = idx / n, col = idx % n;
+    int c = (int)(row / (g.kh * g.kw)), i = (int)((row / g.kw) % g.kh), j = (int)(row % g.kw);
+    int64_t b = col / l;
+    int pix = (int)(col % l), oy = pix / g.wo, ox = pix % g.wo;
+    int iy = oy * g.stride + i - g.pad, ix = ox * g.stride + j - g.pad;
+    bool inside = iy >= 0 && iy < g.h && ix >= 0 && ix < g.w;
+    cols[idx] = inside ? x[((b * g.c + c) * g.h + iy) * g.w + ix] : (T)0.0;
+}
+
+// One thread per input value: the sum over the kernel positions (i, j), in order, of the column that read it.
+template <typename T>
+__device__ void col2im(const T* cols, T* x, int64_t total, Window g) {
+    int64_t idx = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (idx >= total) return;
+    int64_t l = (int64_t)g.ho * g.wo, n = g.b * l;
+    int ix = (int)(idx % g.w), iy = (int)((idx / g.w) % g.h);
+    int64_t bc = idx / ((int64_t)g.h * g.w);
+    int c = (int)(bc % g.c);
+    int64_t b = bc / g.c;
+    T acc = (T)0.0;
+    for (int i = 0; i < g.kh; ++i) {
+        int ny = iy + g.pad - i;
+        if (ny < 0 || ny % g.stride != 0 || ny / g.stride >= g.ho) continue;
+        for (int j = 0; j < g.kw; ++j) {
+            int nx = ix + g.pad - j;
+            if (nx < 0 || nx % g.stride != 0 || nx / g.stride >= g.wo) continue;
+            int64_t row = ((int64_t)c * g.kh + i) * g.kw + j;
+            acc += cols[row * n + b * l + (ny / g.stride) * g.wo + nx / g.stride];
+        }
+    }
+    x[idx] = acc;
+}
+
+// One thread per element of the copy: [B, O, L] → [O, B·L].
+template <typename T>
+__device__ void to_channel_major(const T* src, T* dst, int64_t total, int64_t b, int64_t o, int64_t l) {
+    int64_t idx = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (idx >= total) return;
+    int64_t oo = idx / (b * l), rest = idx % (b * l);
+    dst[idx] = src[((rest / l) * o + oo) * l + rest % l];
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -596,11 +652,21 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
                                                       int64_t b, int64_t c, int64_t hw, int batch_stats) {       \
         bn_input_grad<T>(x, dy, aux, dx, n, b, c, hw, batch_stats);                                              \
     }                                                                                                            \
-    extern "C" __global__ void max_pool_##SUFFIX(const T* x, T* out, int64_t cells_n, Pool g) {                  \
+    extern "C" __global__ void max_pool_##SUFFIX(const T* x, T* out, int64_t cells_n, Window g) {                  \
         max_pool<T>(x, out, cells_n, g);                                                                         \
     }                                                                                                            \
-    extern "C" __global__ void max_pool_grad_##SUFFIX(const T* x, const T* gy, T* gx, int64_t inputs_n, Pool g) { \
+    extern "C" __global__ void max_pool_grad_##SUFFIX(const T* x, const T* gy, T* gx, int64_t inputs_n, Window g) { \
         max_pool_grad<T>(x, gy, gx, inputs_n, g);                                                                \
+    }                                                                                                            \
+    extern "C" __global__ void im2col_##SUFFIX(const T* x, T* cols, int64_t total, Window g) {                     \
+        im2col<T>(x, cols, total, g);                                                                            \
+    }                                                                                                            \
+    extern "C" __global__ void col2im_##SUFFIX(const T* cols, T* x, int64_t total, Window g) {                     \
+        col2im<T>(cols, x, total, g);                                                                            \
+    }                                                                                                            \
+    extern "C" __global__ void to_channel_major_##SUFFIX(const T* src, T* dst, int64_t total, int64_t b,         \
+                                                         int64_t o, int64_t l) {                                 \
+        to_channel_major<T>(src, dst, total, b, o, l);                                                           \
     }
 
 ENTRY_POINTS(float, f32)

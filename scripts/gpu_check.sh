@@ -148,7 +148,7 @@ run() {
     echo "== ResNet34 training step and the cascade's"
     nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 100 > "$out/memory.txt" 2> /dev/null &
     local watch=$!
-    t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 TRAIN_STEP_STOCK=0 TRAIN_STEP_BATCHES=14 timeout "$t" bin/train_step 2>&1 |
+    t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 TRAIN_STEP_BATCHES=14 timeout "$t" bin/train_step 2>&1 |
         tee "$out/train_step.txt" || status=1
     t=$(limit 240) && DPROST_BENCH_DEVICE=cuda:0 timeout "$t" bin/train_pipeline 2>&1 | tee "$out/train_pipeline.txt" || status=1
     kill "$watch" 2> /dev/null || true
@@ -217,7 +217,9 @@ rows = [
      theirs("authors' GM loss")),
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
     ("ResNet34 step, batch 14, conv gradients as forward convs",
-     median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the row above"),
+     median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the first ResNet34 row"),
+    ("ResNet34 step, batch 14, candle's conv2d + AdamW",
+     median(step, "batch 14: training step (stock conv2d + AdamW)"), "against the first ResNet34 row"),
     ("cascade step, batch 14", cascade, ""),
     ("cascade step, batch 14, conv gradients as forward convs", cascade_fg, "against the row above"),
 ]

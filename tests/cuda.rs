@@ -1,8 +1,8 @@
 //! The CUDA kernels against the CPU kernels on the same inputs (values and gradients, f32, within 1e-5
 //! relative), including rays that miss, a pose behind the camera and a box across the image edge; the cascade's
-//! training step (candle's CUDA convolutions and their backward, dprost's CUDA layers, Adam on the device)
-//! against the CPU's; the first losses of a seeded training run; the convolution whose gradients are forward
-//! convolutions against the CPU's im2col convolution; BatchNorm, ReLU and max-pooling; and Adam's update on the
+//! training step (dprost's CUDA layers, Adam on the device) against the CPU's; the first losses of a seeded
+//! training run; the convolutions (dprost's im2col + cuBLAS, and candle's with its gradients as forward
+//! convolutions) against the CPU's im2col convolution; BatchNorm, ReLU and max-pooling; and Adam's update on the
 //! device against the CPU's, bit for bit, with its saved state and its NaN check. Every test is skipped, saying
 //! why, where no GPU is present or the build has no `cuda` feature.
 
@@ -234,29 +234,39 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
 }
 
 #[test]
-fn conv_gradients_as_forward_convs_on_the_gpu_match_the_cpu() {
+fn convolutions_on_the_gpu_match_the_cpu_in_value_and_gradients() {
     use dprost::nn::conv::{conv2d, Conv2dConfig};
     use dprost::nn::conv_forward_grads::conv2d_forward_grads;
     let Some(gpu) = gpu() else { return };
-    for (stride, padding, k) in [(1, 1, 3), (2, 1, 3), (2, 2, 3), (2, 0, 1)] {
+    type Conv = fn(&Tensor, &Tensor, Conv2dConfig) -> candle_core::Result<Tensor>;
+    let on_gpu: [(&str, Conv); 2] =
+        [("im2col + cuBLAS", conv2d), ("gradients as forward convs", conv2d_forward_grads)];
+    for (stride, padding, k) in [(1, 1, 3), (2, 1, 3), (2, 2, 3), (2, 0, 1), (2, 3, 7)] {
         let cfg = Conv2dConfig { stride, padding };
         let x = Tensor::rand(-1f32, 1f32, (2, 8, 17, 17), &Device::Cpu).unwrap();
         let w = Tensor::rand(-1f32, 1f32, (16, 8, k, k), &Device::Cpu).unwrap();
         let r = conv2d(&x, &w, cfg).unwrap().rand_like(-1.0, 1.0).unwrap();
-        let run = |d: &Device, gpu_path: bool| {
+        let run = |d: &Device, conv: Conv| {
             let var = |t: &Tensor| Var::from_tensor(&t.to_device(d).unwrap()).unwrap();
             let (xv, wv) = (var(&x), var(&w));
-            let y =
-                if gpu_path { conv2d_forward_grads(&xv, &wv, cfg) } else { conv2d(&xv, &wv, cfg) }.unwrap();
+            let y = conv(&xv, &wv, cfg).unwrap();
             let grads = (&y * r.to_device(d).unwrap()).unwrap().sum_all().unwrap().backward().unwrap();
             let grad = |v: &Var| values(grads.get(v.as_tensor()).expect("gradient"));
             (values(&y), grad(&xv), grad(&wv))
         };
-        let (g, c) = (run(&gpu, true), run(&Device::Cpu, false));
-        for (name, g, c) in
-            [("value", &g.0, &c.0), ("input gradient", &g.1, &c.1), ("weight gradient", &g.2, &c.2)]
-        {
-            assert_within_scale(g, c, 1e-5, &format!("conv {k}×{k}/s{stride}/p{padding}, {name}"));
+        let c = run(&Device::Cpu, conv2d);
+        for (how, conv) in on_gpu {
+            let g = run(&gpu, conv);
+            for (name, g, c) in
+                [("value", &g.0, &c.0), ("input gradient", &g.1, &c.1), ("weight gradient", &g.2, &c.2)]
+            {
+                assert_within_scale(
+                    g,
+                    c,
+                    1e-5,
+                    &format!("conv {k}×{k}/s{stride}/p{padding} ({how}), {name}"),
+                );
+            }
         }
     }
 }

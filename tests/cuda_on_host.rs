@@ -2,11 +2,12 @@
 //! thread in the blocks the CUDA ops launch, against the CPU ops on the same inputs: the object grid, the
 //! projector under every mix of conventions and GM with its pose gradient (one GT pose, or the nearest of
 //! several), in f32 and f64, with rays that miss, a pose behind the camera and boxes across the image edge; the
-//! network's ReLU and BatchNorm (with its tails, in training and evaluation) in value and gradients; and Adam's
-//! update with the bits it sets on a NaN or an infinity.
+//! network's ReLU and BatchNorm (with its tails, in training and evaluation) in value and gradients, and its
+//! convolution's kernels with its cuBLAS plan run by a host GEMM of cuBLAS's semantics; and Adam's update with
+//! the bits it sets on a NaN or an infinity.
 //! The kernels do the CPU kernels' arithmetic in the same order, so the results must be the same bits. This
 //! checks the kernels' indexing and arithmetic where no GPU is, with the CUDA ops' own host-side plan (the
-//! projector's flags, GM's candidate owners, passes and nearest rows, the max-pool's geometry); the CUDA tests
+//! projector's flags, GM's candidate owners, passes and nearest rows, the kernels' window geometry); the CUDA tests
 //! (`cuda.rs`) check the launches on one. Skipped, saying why, where no C++ compiler or no `kernels/` folder
 //! is found.
 
@@ -16,7 +17,8 @@ use crate::support::values;
 use candle_core::{Device, Tensor, Var, WithDType};
 use dprost::compat::{HitRule, RayForm, VoxelCoords};
 use dprost::nn::adam::{Adam, AdamConfig};
-use dprost::nn::pool::KernelGeometry;
+use dprost::nn::conv::gemm_plan::GemmSpec;
+use dprost::nn::kernel_geometry::KernelGeometry;
 use dprost::ops::grid::{object_grid, rays};
 use dprost::ops::loss::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
 use dprost::ops::loss::{grid_matching, grid_matching_min};
@@ -709,7 +711,7 @@ fn max_pool_case<T: Float>(kernels: &Kernels) {
     // ResNet's 3×3/2 with padding 1, a window as large as the stride, overlapping windows at stride 1, a window
     // wider than the padded image is tall at stride 3.
     for (k, stride, pad) in [(3usize, 2usize, 1usize), (2, 2, 0), (3, 1, 1), (5, 3, 2)] {
-        let geometry = KernelGeometry::new([b, c, h, w], k, stride, pad).unwrap();
+        let geometry = KernelGeometry::pool([b, c, h, w], k, stride, pad).unwrap();
         let (ho, wo) = (geometry.ho as usize, geometry.wo as usize);
         let cells = b * c * ho * wo;
         let gy = normal::<T>(&mut rng, cells, 0.0);
@@ -733,4 +735,107 @@ fn the_max_pool_kernels_give_the_cpu_ops_bits_in_value_and_gradient() {
     let Some(kernels) = kernels() else { return };
     max_pool_case::<f32>(kernels);
     max_pool_case::<f64>(kernels);
+}
+
+/// cuBLAS's strided-batched GEMM on host buffers, column-major as cuBLAS reads them: for each batch i,
+/// C = op(A)·op(B) at offsets i·stride, where element (r, c) of a stored matrix with leading dimension ld is
+/// at r + c·ld.
+fn cublas_gemm<T: Float>(spec: &GemmSpec, a: &[T], b: &[T], c: &mut [T]) {
+    for i in 0..spec.batch {
+        let (a, b) = (&a[i * spec.stride_a..], &b[i * spec.stride_b..]);
+        let c = &mut c[i * spec.stride_c..];
+        for col in 0..spec.n {
+            for row in 0..spec.m {
+                let mut acc = 0.0f64;
+                for p in 0..spec.k {
+                    let x = if spec.trans_a { a[p + row * spec.lda] } else { a[row + p * spec.lda] };
+                    let y = if spec.trans_b { b[col + p * spec.ldb] } else { b[p + col * spec.ldb] };
+                    acc += x.to_f64() * y.to_f64();
+                }
+                c[row + col * spec.ldc] = T::from_f64(acc);
+            }
+        }
+    }
+}
+
+/// Asserts max |got − want| ≤ `rel`·max |want| (sums of products taken in another order).
+fn assert_near<T: Float>(got: &[T], want: &[f64], rel: f64, what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-12);
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g.to_f64() - w).abs() <= rel * scale,
+            "{what}[{i}]: {} from the kernels, {w} from the CPU op",
+            g.to_f64()
+        );
+    }
+}
+
+fn conv_case<T: Float>(kernels: &Kernels, rel: f64) {
+    use dprost::nn::conv::{conv2d, gemm_plan, Conv2dConfig};
+    let mut rng = ChaCha8Rng::seed_from_u64(91);
+    type Im2col<T> = unsafe extern "C" fn(*const T, *mut T, i64, KernelGeometry);
+    type Col2im<T> = unsafe extern "C" fn(*const T, *mut T, i64, KernelGeometry);
+    type ChannelMajor<T> = unsafe extern "C" fn(*const T, *mut T, i64, i64, i64, i64);
+    let im2col = kernels.get::<Im2col<T>>(&format!("im2col_{}", T::SUFFIX));
+    let col2im = kernels.get::<Col2im<T>>(&format!("col2im_{}", T::SUFFIX));
+    let channel_major = kernels.get::<ChannelMajor<T>>(&format!("to_channel_major_{}", T::SUFFIX));
+    // ResNet's convolutions (3×3 at strides 1 and 2, the 1×1 shortcut, the 7×7 stem) on a 9×8 input whose
+    // stride does not divide it, and a kernel larger than the image.
+    for (k, stride, pad, o) in
+        [(3usize, 1usize, 1usize, 5usize), (3, 2, 1, 4), (1, 2, 0, 6), (7, 2, 3, 3), (5, 1, 3, 2)]
+    {
+        let (b, c, h, w) = (2usize, 3usize, 9usize, 8usize);
+        let x = normal::<T>(&mut rng, b * c * h * w, 0.0);
+        let wt = normal::<T>(&mut rng, o * c * k * k, 0.0);
+        let g = KernelGeometry::conv(&(b, c, h, w).into(), &(o, c, k, k).into(), stride, pad).unwrap();
+        let (kk, l, n) = (g.k(), g.l(), g.n());
+        let gy = normal::<T>(&mut rng, b * o * l, 0.0);
+        let nan = || T::from_f64(f64::NAN);
+        // SAFETY (every launch): the buffers hold what the kernels read and write for the geometry.
+        let mut cols = vec![nan(); kk * n];
+        let cols_ptr = cols.as_mut_ptr();
+        kernels.launch(kk * n, || unsafe { im2col(x.as_ptr(), cols_ptr, (kk * n) as i64, g) });
+        let mut y = vec![nan(); b * o * l];
+        cublas_gemm(&gemm_plan::forward(&g, o), &cols, &wt, &mut y);
+        let mut gcm = vec![nan(); o * n];
+        let gcm_ptr = gcm.as_mut_ptr();
+        kernels.launch(o * n, || unsafe {
+            channel_major(gy.as_ptr(), gcm_ptr, (o * n) as i64, b as i64, o as i64, l as i64)
+        });
+        let mut gw = vec![nan(); o * kk];
+        cublas_gemm(&gemm_plan::weight_grad(&g, o), &cols, &gcm, &mut gw);
+        let mut grad_cols = vec![nan(); kk * n];
+        cublas_gemm(&gemm_plan::input_grad(&g, o), &gy, &wt, &mut grad_cols);
+        let mut dx = vec![nan(); x.len()];
+        let dx_ptr = dx.as_mut_ptr();
+        kernels.launch(x.len(), || unsafe { col2im(grad_cols.as_ptr(), dx_ptr, x.len() as i64, g) });
+
+        let xv = Var::from_vec(x.clone(), (b, c, h, w), &Device::Cpu).unwrap();
+        let wv = Var::from_vec(wt.clone(), (o, c, k, k), &Device::Cpu).unwrap();
+        let out = conv2d(xv.as_tensor(), wv.as_tensor(), Conv2dConfig { stride, padding: pad }).unwrap();
+        let gt = Tensor::from_vec(gy.clone(), out.dims(), &Device::Cpu).unwrap();
+        let grads = (&out * gt).unwrap().sum_all().unwrap().backward().unwrap();
+        let what = format!("conv {k}×{k}/{stride}, padding {pad} ({})", T::SUFFIX);
+        assert_near(&y, &values(&out), rel, &what);
+        assert_near(
+            &dx,
+            &values(grads.get(xv.as_tensor()).unwrap()),
+            rel,
+            &format!("{what}: input gradient"),
+        );
+        assert_near(
+            &gw,
+            &values(grads.get(wv.as_tensor()).unwrap()),
+            rel,
+            &format!("{what}: weight gradient"),
+        );
+    }
+}
+
+#[test]
+fn the_convolution_kernels_and_gemm_plan_give_the_cpu_convolution() {
+    let Some(kernels) = kernels() else { return };
+    conv_case::<f32>(kernels, 1e-5);
+    conv_case::<f64>(kernels, 1e-12);
 }

@@ -1,4 +1,5 @@
-//! 2-D convolution as im2col + GEMM in a candle CustomOp, forward and backward (CPU, f32/f64).
+//! 2-D convolution as im2col + GEMM in a candle CustomOp, forward and backward (f32/f64): on the CPU with
+//! its own GEMM, on a CUDA device with cuBLAS around dprost's im2col/col2im kernels (`gemm_plan` is that plan).
 //!
 //! On other devices or dtypes [`conv2d`] falls back to [`conv2d_slow`], candle's own `conv2d`.
 
@@ -12,10 +13,14 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shap
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
+#[cfg(feature = "cuda")]
+mod cuda;
+pub mod gemm_plan;
+
 /// Which convolution a [`Conv2d`] layer runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ConvImpl {
-    /// [`conv2d`]: the im2col + GEMM op where the device has it.
+    /// [`conv2d`]: the im2col + GEMM op where the device has it (the CPU, a CUDA device).
     #[default]
     Fused,
     /// [`conv2d_slow`]: candle's own convolution (for baselines and comparisons).
@@ -42,10 +47,10 @@ impl Default for Conv2dConfig {
 
 /// Convolution `x [B,C,H,W] ⋆ w [O,C,kh,kw] → [B,O,Ho,Wo]` without bias.
 ///
-/// On the CPU in f32/f64 it runs the im2col + GEMM custom op (forward and both gradients); elsewhere
-/// [`conv2d_slow`].
+/// On the CPU and on a CUDA device in f32/f64 it runs the im2col + GEMM custom op (forward and both
+/// gradients); elsewhere [`conv2d_slow`].
 pub fn conv2d(x: &Tensor, w: &Tensor, cfg: Conv2dConfig) -> Result<Tensor> {
-    match Kernel::select(&[x, w]) {
+    match Kernel::select_with_cuda(&[x, w]) {
         Kernel::Fused => x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp { cfg }),
         Kernel::Slow => conv2d_slow(x, w, cfg),
     }
@@ -144,6 +149,19 @@ impl CustomOp2 for ConvOp {
         Ok((out, shape))
     }
 
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        let g = geometry(l1.shape(), l2.shape(), self.cfg)?;
+        let o = l2.dims()[0];
+        Ok((cuda::forward(&g, o, (s1, l1), (s2, l2))?, Shape::from((g.b, o, g.ho, g.wo))))
+    }
+
     fn bwd(
         &self,
         x: &Tensor,
@@ -208,6 +226,19 @@ impl CustomOp2 for ConvInputGrad {
         ));
         Ok((out, shape))
     }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        let g = self.g;
+        let o = l2.dims()[0];
+        Ok((cuda::input_grad(&g, o, (s1, l1), (s2, l2))?, Shape::from((g.b, g.c, g.h, g.w))))
+    }
 }
 
 /// The weight gradient: arguments (input, output gradient `[B, O, Ho, Wo]`) → `[O, C, kh, kw]`.
@@ -259,6 +290,19 @@ impl CustomOp2 for ConvWeightGrad {
             o,
         ));
         Ok((out, shape))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        let g = self.g;
+        let o = l2.dims()[1];
+        Ok((cuda::weight_grad(&g, o, (s1, l1), (s2, l2))?, Shape::from((o, g.c, g.kh, g.kw))))
     }
 }
 

@@ -27,45 +27,6 @@ pub fn max_pool2d(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> R
     }
 }
 
-/// The geometry the max-pool CUDA kernels take (`Pool` in `kernels/dprost.cu`), as C ints: the planes', the
-/// window's and the output's sizes, the stride and the padding.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct KernelGeometry {
-    pub h: i32,
-    pub w: i32,
-    pub k_h: i32,
-    pub k_w: i32,
-    pub stride: i32,
-    pub pad: i32,
-    pub ho: i32,
-    pub wo: i32,
-}
-
-impl KernelGeometry {
-    /// The geometry of pooling `[B, C, H, W]` input of `dims` with a square `kernel`, `stride` and `padding`.
-    pub fn new(dims: [usize; 4], kernel: usize, stride: usize, padding: usize) -> Result<Self> {
-        Self::of(&ConvGeometry::new(dims, kernel, kernel, stride, padding)?)
-    }
-
-    fn of(g: &ConvGeometry) -> Result<Self> {
-        let int = |v: usize| {
-            i32::try_from(v)
-                .map_err(|_| candle_core::Error::Msg(format!("max_pool2d: size {v} is too large")))
-        };
-        Ok(KernelGeometry {
-            h: int(g.h)?,
-            w: int(g.w)?,
-            k_h: int(g.kh)?,
-            k_w: int(g.kw)?,
-            stride: int(g.stride)?,
-            pad: int(g.pad)?,
-            ho: int(g.ho)?,
-            wo: int(g.wo)?,
-        })
-    }
-}
-
 /// The same pool composed of plain tensor ops: the fallback off the CPU, public for comparison.
 pub fn max_pool2d_slow(x: &Tensor, kernel: usize, stride: usize, padding: usize) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;

@@ -2,15 +2,15 @@
 //! `kernels/dprost.cu`): one thread per output value, and one per input value that sums, in output order, the
 //! gradients of the windows whose first maximum it is, as the CPU op does.
 
+use super::super::kernel_geometry::KernelGeometry;
 use super::super::kernels::ConvGeometry;
-use super::KernelGeometry;
 use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
 use candle_core::{CudaStorage, DType, Layout, Result, Shape, WithDType};
 
-// SAFETY: a plain C struct of eight i32, as the kernels declare `Pool`.
+// SAFETY: a plain C struct of ten i32, as the kernels declare `Window`.
 unsafe impl DeviceRepr for KernelGeometry {}
 
 /// The pooled `[B, C, Ho, Wo]` of `x`.
