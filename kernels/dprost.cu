@@ -392,6 +392,17 @@ __device__ Channel read_channel(const T* aux, int64_t c, int64_t ch) {
     return k;
 }
 
+// A running statistic r [C] moved in place towards row `row` of the batch statistics [2, C], scaled by `scale`
+// (the variance's n/(n − 1)): r·keep + (s·scale)·take, each product rounded, as the CPU rounds it.
+template <typename T>
+__device__ void bn_running(T* r, const T* stats, int64_t c, int row, double scale, double keep, double take) {
+    int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (ch >= c) return;
+    T s = stats[row * c + ch];
+    if (row != 0) s = s * (T)scale;
+    r[ch] = r[ch] * (T)keep + s * (T)take;
+}
+
 // bn(x), plus the residual r when `residual`, then a ReLU when `relu`; one thread per value.
 template <typename T>
 __device__ void bn_tail(const T* x, const T* aux, const T* r, T* y, int64_t n, int64_t c, int64_t hw, int residual,
@@ -639,6 +650,10 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
     extern "C" __global__ void bn_tail_##SUFFIX(const T* x, const T* aux, const T* r, T* y, int64_t n,           \
                                                 int64_t c, int64_t hw, int residual, int relu) {                 \
         bn_tail<T>(x, aux, r, y, n, c, hw, residual, relu);                                                      \
+    }                                                                                                            \
+    extern "C" __global__ void bn_running_##SUFFIX(T* r, const T* stats, int64_t c, int row, double scale,       \
+                                                   double keep, double take) {                                   \
+        bn_running<T>(r, stats, c, row, scale, keep, take);                                                      \
     }                                                                                                            \
     extern "C" __global__ void bn_plane_sums_##SUFFIX(const T* x, const T* dy, const T* aux, double* partial,    \
                                                       int64_t planes_n, int64_t c, int64_t hw) {                 \

@@ -543,8 +543,8 @@ fn the_relu_kernels_give_the_cpu_ops_bits() {
     relu_case::<f64>(kernels);
 }
 
-/// BatchNorm's output and the gradients of x, weight, bias and the residual, by the kernels in the order the
-/// CUDA op launches them, for a `[b, c, h·w]` input `x`, parameters and running statistics `params`
+/// BatchNorm's output, the gradients of x, weight, bias and the residual, and the running mean and variance
+/// after the step, by the kernels in the order the CUDA op launches them, for a `[b, c, h·w]` input `x`, parameters and running statistics `params`
 /// (weight, bias, mean, variance, each `[c]`), an optional residual and the output gradient `g`.
 fn bn_kernels<T: Float>(
     kernels: &Kernels,
@@ -553,7 +553,7 @@ fn bn_kernels<T: Float>(
     residual: Option<&[T]>,
     g: &[T],
     (train, relu): (bool, bool),
-) -> [Vec<T>; 5] {
+) -> [Vec<T>; 7] {
     let (b, c, hw) = dims;
     let (n, planes) = (x.len(), b * c);
     let nan = || T::from_f64(f64::NAN);
@@ -564,10 +564,12 @@ fn bn_kernels<T: Float>(
     type Sums<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut f64, i64, i64, i64);
     type ChannelSums<T> = unsafe extern "C" fn(*const T, *const f64, *mut T, i64, i64);
     type InputGrad<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut T, i64, i64, i64, i64, i32);
+    type Running<T> = unsafe extern "C" fn(*mut T, *const T, i64, i32, f64, f64, f64);
     let name = |k: &str| format!("{k}_{}", T::SUFFIX);
     let (planes_i, c_i, hw_i, b_i, n_i) = (planes as i64, c as i64, hw as i64, b as i64, n as i64);
     let mut partial = vec![f64::NAN; 2 * planes];
     let partial_ptr = partial.as_mut_ptr();
+    let mut running = (params[2].to_vec(), params[3].to_vec());
     // SAFETY (every launch): the buffers hold what the kernels read and write for `dims`.
     let stats = if train {
         let (plane_stats, channel_stats) = (
@@ -578,6 +580,13 @@ fn bn_kernels<T: Float>(
         let stats_ptr = stats.as_mut_ptr();
         kernels.launch(planes, || unsafe { plane_stats(x.as_ptr(), partial_ptr, planes_i, c_i, hw_i) });
         kernels.launch(c, || unsafe { channel_stats(x.as_ptr(), partial_ptr, stats_ptr, b_i, c_i, hw_i) });
+        let update = kernels.get::<Running<T>>(&name("bn_running"));
+        let (momentum, unbiased) = (dprost::nn::batch_norm::MOMENTUM, (b * hw) as f64 / (b * hw - 1) as f64);
+        for (row, scale, r) in [(0, 1.0, running.0.as_mut_ptr()), (1, unbiased, running.1.as_mut_ptr())] {
+            kernels.launch(c, || unsafe {
+                update(r, stats.as_ptr(), c_i, row, scale, 1.0 - momentum, momentum)
+            });
+        }
         stats
     } else {
         [params[2], params[3]].concat()
@@ -613,17 +622,18 @@ fn bn_kernels<T: Float>(
     kernels.launch(n, || unsafe {
         input_grad(x.as_ptr(), gy_ptr, aux6.as_ptr(), dx_ptr, n_i, b_i, c_i, hw_i, train as i32)
     });
-    [y, dx, sums[c..].to_vec(), sums[..c].to_vec(), gy]
+    [y, dx, sums[c..].to_vec(), sums[..c].to_vec(), gy, running.0, running.1]
 }
 
-/// The CPU layer's output and the gradients of x, weight, bias and the residual for the same arguments.
+/// The CPU layer's output, the gradients of x, weight, bias and the residual, and its running statistics after
+/// the step, for the same arguments.
 fn bn_cpu<T: Float>(
     (x, dims): (&[T], (usize, usize, usize)),
     params: [&[T]; 4],
     residual: Option<&[T]>,
     g: &[T],
     (train, relu): (bool, bool),
-) -> [Vec<f64>; 5] {
+) -> [Vec<f64>; 7] {
     use candle_nn::{VarBuilder, VarMap};
     use dprost::nn::batch_norm::{BatchNorm2d, Tail};
     let (b, c, hw) = dims;
@@ -646,7 +656,9 @@ fn bn_cpu<T: Float>(
     let data = vm.data().lock().unwrap();
     let grad = |t: &Tensor| grads.get(t).map(values).unwrap_or_default();
     let gr = if residual.is_some() { grad(rv.as_tensor()) } else { Vec::new() };
-    [values(&y), grad(xv.as_tensor()), grad(data["weight"].as_tensor()), grad(data["bias"].as_tensor()), gr]
+    let running = |n: &str| values(data[n].as_tensor());
+    let (weight, bias) = (grad(data["weight"].as_tensor()), grad(data["bias"].as_tensor()));
+    [values(&y), grad(xv.as_tensor()), weight, bias, gr, running("running_mean"), running("running_var")]
 }
 
 fn batch_norm_case<T: Float>(kernels: &Kernels) {
@@ -664,7 +676,15 @@ fn batch_norm_case<T: Float>(kernels: &Kernels) {
     let var: Vec<T> =
         normal::<T>(&mut rng, dims.1, 0.0).iter().map(|v| T::from_f64(1.0 + v.to_f64().abs())).collect();
     let params = [&weight[..], &bias, &mean, &var];
-    let names = ["output", "input gradient", "weight gradient", "bias gradient", "residual gradient"];
+    let names = [
+        "output",
+        "input gradient",
+        "weight gradient",
+        "bias gradient",
+        "residual gradient",
+        "running mean",
+        "running variance",
+    ];
     for (train, residual, relu) in [
         (true, true, true),
         (true, false, true),

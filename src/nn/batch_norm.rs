@@ -4,12 +4,12 @@
 //! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On the CPU and on a
 //! CUDA device (f32/f64) one custom op normalises, adds the residual and applies the ReLU in one pass, and its
 //! backward takes three passes (ReLU mask, per-channel sums, input gradient) with the statistics computed once
-//! in the forward pass. On other devices or dtypes the same function is composed of stock ops.
+//! in the forward pass; the running statistics are updated in place by one op each. On other devices or dtypes the same function is composed of stock ops.
 
 use super::activation::{relu, relu_grad};
 use super::kernels::{nchw, pair_sum, planes, Elem};
 use crate::backend::{float_dispatch, Kernel};
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, ModuleT, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, InplaceOp2, Layout, ModuleT, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
@@ -59,7 +59,9 @@ impl BatchNorm2d {
         let x = x.contiguous()?;
         let stats = if train {
             let stats = x.apply_op1_no_bwd(&ChannelStats)?;
-            self.update_running(&stats, b * h * w)?;
+            let unbiased = unbiased_factor(b * h * w);
+            self.running_mean.inplace_op2(&stats, &RunningUpdate { row: 0, scale: 1.0 })?;
+            self.running_var.inplace_op2(&stats, &RunningUpdate { row: 1, scale: unbiased })?;
             stats
         } else {
             Tensor::stack(&[self.running_mean.detach(), self.running_var.detach()], 0)?
@@ -98,10 +100,11 @@ impl BatchNorm2d {
             .broadcast_add(&self.bias.reshape(shape)?)
     }
 
-    /// Moves the running statistics towards the batch's (in place, so a VarMap holding them sees the change).
+    /// Moves the running statistics towards the batch's (in place, so a VarMap holding them sees the change),
+    /// with plain ops: [`RunningUpdate`]'s twin.
     fn update_running(&self, stats: &Tensor, count: usize) -> Result<()> {
         let (mean, var) = (stats.get(0)?, stats.get(1)?);
-        let unbiased = (var * (count as f64 / (count.max(2) - 1) as f64))?;
+        let unbiased = (var * unbiased_factor(count))?;
         let rm = ((self.running_mean.detach() * (1.0 - MOMENTUM))? + (mean * MOMENTUM)?)?;
         let rv = ((self.running_var.detach() * (1.0 - MOMENTUM))? + (unbiased * MOMENTUM)?)?;
         self.running_mean.slice_set(&rm.to_dtype(self.running_mean.dtype())?, 0, 0)?;
@@ -141,6 +144,60 @@ impl Tail<'_> {
             Tail::Relu => relu(y),
             Tail::AddRelu(r) => relu(&(y + *r)?),
         }
+    }
+}
+
+/// n/(n − 1), from the biased variance of `n` values to the unbiased one (1 for one value).
+fn unbiased_factor(n: usize) -> f64 {
+    n as f64 / (n.max(2) - 1) as f64
+}
+
+/// Moves a running statistic `r` `[C]` in place towards row `row` of the batch statistics `[2, C]` scaled by
+/// `scale`: r ← r·(1 − momentum) + (s·scale)·momentum in the tensor's dtype, each product rounded as the plain
+/// ops round it.
+struct RunningUpdate {
+    row: usize,
+    scale: f64,
+}
+
+impl RunningUpdate {
+    fn run<T: Elem>(&self, r: &mut [T], stats: &[T]) {
+        let (keep, take, scale) =
+            (T::from_f64(1.0 - MOMENTUM), T::from_f64(MOMENTUM), T::from_f64(self.scale));
+        let c = r.len();
+        for (r, &s) in r.iter_mut().zip(&stats[self.row * c..][..c]) {
+            let s = if self.row == 0 { s } else { s * scale };
+            *r = *r * keep + s * take;
+        }
+    }
+}
+
+impl InplaceOp2 for RunningUpdate {
+    fn name(&self) -> &'static str {
+        "batch-norm-running-update"
+    }
+
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
+        let Some((start, end)) = l1.contiguous_offsets() else {
+            candle_core::bail!("batch-norm: the running statistics must be contiguous")
+        };
+        match s1 {
+            CpuStorage::F32(r) => self.run(&mut r[start..end], f32::slice(s2, l2, "batch-norm")?),
+            CpuStorage::F64(r) => self.run(&mut r[start..end], f64::slice(s2, l2, "batch-norm")?),
+            _ => candle_core::bail!("batch-norm: expected f32 or f64 running statistics"),
+        }
+        Ok(())
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &mut candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<()> {
+        cuda::running_update((s1, l1), (s2, l2), self.row, self.scale)
     }
 }
 

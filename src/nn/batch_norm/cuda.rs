@@ -153,3 +153,43 @@ fn grad_of_input<T: CudaDType + DeviceRepr + WithDType>(
     unsafe { builder.launch(launch_for(n)?) }.w()?;
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
+
+/// Moves the running statistic `r` `[C]` in place towards row `row` of the batch statistics `[2, C]`, scaled by
+/// `scale`, as the CPU's `RunningUpdate`.
+pub(super) fn running_update(
+    r: (&mut CudaStorage, &Layout),
+    stats: (&CudaStorage, &Layout),
+    row: usize,
+    scale: f64,
+) -> Result<()> {
+    match r.0.dtype() {
+        DType::F32 => update::<f32>(r, stats, row, scale),
+        DType::F64 => update::<f64>(r, stats, row, scale),
+        other => candle_core::bail!("batch-norm: expected f32 or f64, got {other:?}"),
+    }
+}
+
+fn update<T: CudaDType + DeviceRepr + WithDType>(
+    (r, lr): (&mut CudaStorage, &Layout),
+    stats: (&CudaStorage, &Layout),
+    row: usize,
+    scale: f64,
+) -> Result<()> {
+    let Some((start, end)) = lr.contiguous_offsets() else {
+        candle_core::bail!("batch-norm: the running statistics must be contiguous")
+    };
+    let c = end - start;
+    let sv = view::<T>(stats.0, stats.1, "batch-norm: statistics")?;
+    if sv.len() != 2 * c {
+        candle_core::bail!("batch-norm: {} statistics for {c} channels", sv.len())
+    }
+    let dev = r.device.clone();
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_running", T::DTYPE)?, MODULE, PTX)?;
+    let mut rv = r.as_cuda_slice_mut::<T>()?.slice_mut(start..end);
+    let (c_i, row_i, keep, take) = (c as i64, row as i32, 1.0 - super::MOMENTUM, super::MOMENTUM);
+    let mut builder = func.builder();
+    builder.arg(&mut rv).arg(&sv).arg(&c_i).arg(&row_i).arg(&scale).arg(&keep).arg(&take);
+    // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
+    unsafe { builder.launch(launch_for(c)?) }.w()?;
+    Ok(())
+}
