@@ -20,6 +20,25 @@ pub(crate) fn kernel_name(name: &str, dtype: DType) -> candle_core::Result<Strin
     }
 }
 
+/// Evaluates `$body` with the type alias `$t` bound to f32 or f64, whichever `$dtype` is; another dtype is an
+/// error naming `$op` (the launchers' counterpart of `float_dispatch`).
+macro_rules! cuda_dispatch {
+    ($dtype:expr, $op:expr, |$t:ident| $body:expr) => {
+        match $dtype {
+            candle_core::DType::F32 => {
+                type $t = f32;
+                $body
+            }
+            candle_core::DType::F64 => {
+                type $t = f64;
+                $body
+            }
+            other => candle_core::bail!("{}: expected f32 or f64, got {other:?}", $op),
+        }
+    };
+}
+pub(crate) use cuda_dispatch;
+
 /// The contiguous device view of `s` as `T`, or an error naming the argument `what`.
 pub(crate) fn view<'a, T: CudaDType>(
     s: &'a CudaStorage,

@@ -1,19 +1,15 @@
 //! ReLU and its gradient on a CUDA device, one thread per value (`relu_*`, `relu_grad_*` of
 //! `kernels/dprost.cu`).
 
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::{CudaStorage, DType, Layout, Result, Shape, WithDType};
+use candle_core::{CudaStorage, Layout, Result, Shape, WithDType};
 
 /// `max(x, 0)`.
 pub(super) fn relu(x: (&CudaStorage, &Layout)) -> Result<(CudaStorage, Shape)> {
-    let out = match x.0.dtype() {
-        DType::F32 => run::<f32>("relu", &[x])?,
-        DType::F64 => run::<f64>("relu", &[x])?,
-        other => candle_core::bail!("relu: expected f32 or f64, got {other:?}"),
-    };
+    let out = cuda_dispatch!(x.0.dtype(), "relu", |T| run::<T>("relu", &[x])?);
     Ok((out, x.1.shape().clone()))
 }
 
@@ -22,11 +18,7 @@ pub(super) fn relu_grad(
     y: (&CudaStorage, &Layout),
     g: (&CudaStorage, &Layout),
 ) -> Result<(CudaStorage, Shape)> {
-    let out = match y.0.dtype() {
-        DType::F32 => run::<f32>("relu_grad", &[y, g])?,
-        DType::F64 => run::<f64>("relu_grad", &[y, g])?,
-        other => candle_core::bail!("relu: expected f32 or f64, got {other:?}"),
-    };
+    let out = cuda_dispatch!(y.0.dtype(), "relu", |T| run::<T>("relu_grad", &[y, g])?);
     Ok((out, y.1.shape().clone()))
 }
 

@@ -3,27 +3,16 @@
 //! one thread per value.
 
 use super::super::kernels::nchw;
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::{CudaStorage, DType, Layout, Result, Shape, WithDType};
-
-/// Runs `$f::<T>` for the dtype of `$s`, f32 or f64.
-macro_rules! by_dtype {
-    ($s:expr, $f:ident($($arg:expr),*)) => {
-        match $s.dtype() {
-            DType::F32 => $f::<f32>($($arg),*),
-            DType::F64 => $f::<f64>($($arg),*),
-            other => candle_core::bail!("batch-norm: expected f32 or f64, got {other:?}"),
-        }
-    };
-}
+use candle_core::{CudaStorage, Layout, Result, Shape, WithDType};
 
 /// Per-channel mean and biased variance `[2, C]` of `x` `[B, C, H, W]`.
 pub(super) fn channel_stats(x: (&CudaStorage, &Layout)) -> Result<(CudaStorage, Shape)> {
     let dims = nchw(x.1)?;
-    Ok((by_dtype!(x.0, stats(x, dims))?, Shape::from((2, dims.1))))
+    Ok((cuda_dispatch!(x.0.dtype(), "batch-norm", |T| stats::<T>(x, dims))?, Shape::from((2, dims.1))))
 }
 
 fn stats<T: CudaDType + DeviceRepr + WithDType>(
@@ -55,7 +44,10 @@ pub(super) fn tail(
     residual: Option<(&CudaStorage, &Layout)>,
     relu: bool,
 ) -> Result<(CudaStorage, Shape)> {
-    Ok((by_dtype!(x.0, normalise(x, aux, residual, relu))?, x.1.shape().clone()))
+    Ok((
+        cuda_dispatch!(x.0.dtype(), "batch-norm", |T| normalise::<T>(x, aux, residual, relu))?,
+        x.1.shape().clone(),
+    ))
 }
 
 fn normalise<T: CudaDType + DeviceRepr + WithDType>(
@@ -91,7 +83,10 @@ pub(super) fn sums(
     aux: (&CudaStorage, &Layout),
 ) -> Result<(CudaStorage, Shape)> {
     let dims = nchw(x.1)?;
-    Ok((by_dtype!(x.0, channel_sums(x, dy, aux, dims))?, Shape::from((2, dims.1))))
+    Ok((
+        cuda_dispatch!(x.0.dtype(), "batch-norm", |T| channel_sums::<T>(x, dy, aux, dims))?,
+        Shape::from((2, dims.1)),
+    ))
 }
 
 fn channel_sums<T: CudaDType + DeviceRepr + WithDType>(
@@ -128,7 +123,10 @@ pub(super) fn input_grad(
     aux: (&CudaStorage, &Layout),
     batch_stats: bool,
 ) -> Result<(CudaStorage, Shape)> {
-    Ok((by_dtype!(x.0, grad_of_input(x, dy, aux, batch_stats))?, x.1.shape().clone()))
+    Ok((
+        cuda_dispatch!(x.0.dtype(), "batch-norm", |T| grad_of_input::<T>(x, dy, aux, batch_stats))?,
+        x.1.shape().clone(),
+    ))
 }
 
 fn grad_of_input<T: CudaDType + DeviceRepr + WithDType>(
@@ -162,11 +160,7 @@ pub(super) fn running_update(
     row: usize,
     scale: f64,
 ) -> Result<()> {
-    match r.0.dtype() {
-        DType::F32 => update::<f32>(r, stats, row, scale),
-        DType::F64 => update::<f64>(r, stats, row, scale),
-        other => candle_core::bail!("batch-norm: expected f32 or f64, got {other:?}"),
-    }
+    cuda_dispatch!(r.0.dtype(), "batch-norm", |T| update::<T>(r, stats, row, scale))
 }
 
 fn update<T: CudaDType + DeviceRepr + WithDType>(

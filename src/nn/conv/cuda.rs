@@ -4,7 +4,7 @@
 use super::super::kernel_geometry::KernelGeometry;
 use super::super::kernels::ConvGeometry;
 use super::gemm_plan::{self, GemmSpec};
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::cublas::sys::cublasOperation_t;
 use candle_core::cuda_backend::cudarc::cublas::{CudaBlas, Gemm, GemmConfig, StridedBatchedConfig};
@@ -12,18 +12,7 @@ use candle_core::cuda_backend::cudarc::driver::{
     CudaSlice, CudaView, DevicePtr, DevicePtrMut, DeviceRepr, PushKernelArg, ValidAsZeroBits,
 };
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::{CudaDevice, CudaStorage, DType, Layout, Result, WithDType};
-
-/// Runs `$f::<T>` for the dtype of `$s`, f32 or f64.
-macro_rules! by_dtype {
-    ($s:expr, $f:ident($($arg:expr),*)) => {
-        match $s.dtype() {
-            DType::F32 => $f::<f32>($($arg),*),
-            DType::F64 => $f::<f64>($($arg),*),
-            other => candle_core::bail!("conv2d: expected f32 or f64, got {other:?}"),
-        }
-    };
-}
+use candle_core::{CudaDevice, CudaStorage, Layout, Result, WithDType};
 
 /// The output `[B, O, Ho, Wo]` of input `x` and weight `w` `[O, C, kh, kw]`.
 pub(super) fn forward(
@@ -32,7 +21,7 @@ pub(super) fn forward(
     x: (&CudaStorage, &Layout),
     w: (&CudaStorage, &Layout),
 ) -> Result<CudaStorage> {
-    by_dtype!(x.0, forward_as(g, o, x, w))
+    cuda_dispatch!(x.0.dtype(), "conv2d", |T| forward_as::<T>(g, o, x, w))
 }
 
 /// The input gradient `[B, C, H, W]` from the output gradient `gy` and the weight `w`.
@@ -42,7 +31,7 @@ pub(super) fn input_grad(
     gy: (&CudaStorage, &Layout),
     w: (&CudaStorage, &Layout),
 ) -> Result<CudaStorage> {
-    by_dtype!(gy.0, input_grad_as(g, o, gy, w))
+    cuda_dispatch!(gy.0.dtype(), "conv2d", |T| input_grad_as::<T>(g, o, gy, w))
 }
 
 /// The weight gradient `[O, C, kh, kw]` from the input `x` and the output gradient `gy`.
@@ -52,7 +41,7 @@ pub(super) fn weight_grad(
     x: (&CudaStorage, &Layout),
     gy: (&CudaStorage, &Layout),
 ) -> Result<CudaStorage> {
-    by_dtype!(x.0, weight_grad_as(g, o, x, gy))
+    cuda_dispatch!(x.0.dtype(), "conv2d", |T| weight_grad_as::<T>(g, o, x, gy))
 }
 
 /// Whether the convolution has nothing to compute (its result is zeros).

@@ -4,11 +4,11 @@
 
 use super::super::kernel_geometry::KernelGeometry;
 use super::super::kernels::ConvGeometry;
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::{CudaStorage, DType, Layout, Result, Shape, WithDType};
+use candle_core::{CudaStorage, Layout, Result, Shape, WithDType};
 
 // SAFETY: a plain C struct of ten i32, as the kernels declare `Window`.
 unsafe impl DeviceRepr for KernelGeometry {}
@@ -16,11 +16,7 @@ unsafe impl DeviceRepr for KernelGeometry {}
 /// The pooled `[B, C, Ho, Wo]` of `x`.
 pub(super) fn max_pool(g: &ConvGeometry, x: (&CudaStorage, &Layout)) -> Result<(CudaStorage, Shape)> {
     let cells = g.b * g.c * g.ho * g.wo;
-    let out = match x.0.dtype() {
-        DType::F32 => run::<f32>("max_pool", g, &[x], cells)?,
-        DType::F64 => run::<f64>("max_pool", g, &[x], cells)?,
-        other => candle_core::bail!("max_pool2d: expected f32 or f64, got {other:?}"),
-    };
+    let out = cuda_dispatch!(x.0.dtype(), "max_pool2d", |T| run::<T>("max_pool", g, &[x], cells)?);
     Ok((out, Shape::from((g.b, g.c, g.ho, g.wo))))
 }
 
@@ -31,11 +27,7 @@ pub(super) fn max_pool_grad(
     gy: (&CudaStorage, &Layout),
 ) -> Result<(CudaStorage, Shape)> {
     let inputs = g.b * g.c * g.h * g.w;
-    let out = match x.0.dtype() {
-        DType::F32 => run::<f32>("max_pool_grad", g, &[x, gy], inputs)?,
-        DType::F64 => run::<f64>("max_pool_grad", g, &[x, gy], inputs)?,
-        other => candle_core::bail!("max_pool2d: expected f32 or f64, got {other:?}"),
-    };
+    let out = cuda_dispatch!(x.0.dtype(), "max_pool2d", |T| run::<T>("max_pool_grad", g, &[x, gy], inputs)?);
     Ok((out, x.1.shape().clone()))
 }
 

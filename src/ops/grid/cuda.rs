@@ -1,7 +1,7 @@
 //! The object grid on a CUDA device: one thread per grid point, consecutive threads writing consecutive
 //! points (`object_grid_*` of `kernels/dprost.cu`), the same arithmetic as the CPU pass.
 
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
@@ -15,10 +15,7 @@ pub(super) fn object_grid(
 ) -> candle_core::Result<(CudaStorage, Shape)> {
     let dims = rays.1.shape().dims().to_vec();
     let shape = Shape::from((dims[0], dims[1], dims[2], n_z, 3));
-    let out = match rays.0.dtype() {
-        candle_core::DType::F32 => run::<f32>(n_z, pose, rays, &dims)?,
-        _ => run::<f64>(n_z, pose, rays, &dims)?,
-    };
+    let out = cuda_dispatch!(rays.0.dtype(), "grid::object_grid", |T| run::<T>(n_z, pose, rays, &dims)?);
     Ok((out, shape))
 }
 

@@ -6,7 +6,7 @@
 //! so a symmetric object's hundreds of candidates need no more memory than a batch of ordinary ones.
 
 use super::candidates::{nearest_rows, owners, pass_len, PACKED, TERMS, TERMS_BUDGET};
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use crate::ops::packed_pose::POSE;
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
@@ -22,10 +22,7 @@ pub(super) fn grid_matching(
     pose_gt: (&CudaStorage, &Layout),
     rays: (&CudaStorage, &Layout),
 ) -> candle_core::Result<CudaStorage> {
-    match rays.0.dtype() {
-        candle_core::DType::F32 => run::<f32>(n_z, counts, pose, pose_gt, rays),
-        _ => run::<f64>(n_z, counts, pose, pose_gt, rays),
-    }
+    cuda_dispatch!(rays.0.dtype(), "grid_matching", |T| run::<T>(n_z, counts, pose, pose_gt, rays))
 }
 
 fn run<T: CudaDType + DeviceRepr + WithDType>(

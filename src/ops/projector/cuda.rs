@@ -3,7 +3,7 @@
 //! (without its skipping of empty blocks, which never changes the result).
 
 use super::Projection;
-use crate::backend::cuda::{kernel_name, launch_for, view, MODULE, PTX};
+use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use crate::ops::packed_pose::PackedPose;
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
@@ -27,10 +27,7 @@ pub(super) fn project(
     mask: (&CudaStorage, &Layout),
     rays: (&CudaStorage, &Layout),
 ) -> candle_core::Result<CudaStorage> {
-    match rays.0.dtype() {
-        candle_core::DType::F32 => run::<f32>(m, rgb, mask, rays),
-        _ => run::<f64>(m, rgb, mask, rays),
-    }
+    cuda_dispatch!(rays.0.dtype(), "projector", |T| run::<T>(m, rgb, mask, rays))
 }
 
 fn run<T: CudaDType + DeviceRepr + WithDType>(
