@@ -10,8 +10,8 @@
 //!
 //! `cargo bench --bench ops [-- SECTION]` runs every section, or those whose name contains SECTION: `grid`,
 //! `gm`, `symmetric-gm`, `projector`, `layers` (environment: `DPROST_BENCH_BATCH` overrides B,
-//! `DPROST_BENCH_DEVICE=cuda:0` runs it on a GPU with a `--features cuda` build). With `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D`
-//! set (see `common::official`), the authors' own grid generator, projector and GM loss are timed at the
+//! `DPROST_BENCH_DEVICE=cuda:0` runs it on a GPU with a `--features cuda` build). With `OFFICIAL_PYTHON`,
+//! `DPROST_AUTHORS` and `PYTORCH3D` set (see `common::official`), the authors' own grid generator, projector and GM loss are timed at the
 //! same sizes on the same device afterwards (`scripts/bench_official_step.py --parts ops`), and each fused
 //! op's speed is printed as a multiple of theirs.
 
@@ -362,9 +362,7 @@ fn layers_section(b: usize, device: &Device) -> anyhow::Result<()> {
     let slow =
         common::measure_on(device, &format!("{label}, candle's relu"), 10, || fwd_bwd(&stem, |x| x.relu()));
     let fused = common::measure_on(device, &format!("{label}, fused"), 10, || {
-        fwd_bwd(&stem, |x| {
-            dprost::nn::activation::relu(x).map_err(|e| candle_core::Error::Msg(e.to_string()))
-        })
+        fwd_bwd(&stem, dprost::nn::activation::relu)
     });
     println!("fused ReLU vs plain ops: {}", ratio(&slow, &fused));
 

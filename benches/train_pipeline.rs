@@ -8,8 +8,9 @@
 //! reference is a synthetic 128³ ball, since the projector's cost does not depend on its colours).
 //! `TRAIN_PIPELINE_ITERS` (default 2) sets the measured iterations of the slow parts,
 //! `TRAIN_PIPELINE_BACKBONE=resnet18` and `TRAIN_PIPELINE_CROP=64` give the demo's sizes.
-//! `TRAIN_PIPELINE_FORWARD_GRADS=1` also times the step with the convolutions' gradients as forward convolutions
-//! (`ConvImpl::ForwardGrads`); on by default on a GPU, where candle's conv2d backward is what the default runs.
+//! `TRAIN_PIPELINE_FORWARD_GRADS=1` also times the step with candle's convolution and its gradients as forward
+//! convolutions (`ConvImpl::ForwardGrads`) against the default (dprost's im2col + cuBLAS on a GPU); on by
+//! default on a GPU.
 //!
 //! The authors' PyTorch step as the baseline, in the same run and on the same device, at the paper's sizes
 //! (ResNet34, 128-px crops): set `OFFICIAL_PYTHON`, `DPROST_AUTHORS` and `PYTORCH3D` (see

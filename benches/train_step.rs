@@ -6,8 +6,8 @@
 //! - `TRAIN_STEP_STOCK=0` skips the slow stock-candle baseline;
 //! - `TRAIN_STEP_STEM`: `official3x3` (default, the configs' conv1) or `torchvision7x7`;
 //! - `TRAIN_STEP_FORWARD_GRADS=1` also times the step with `ConvImpl::ForwardGrads` (both conv gradients as
-//!   forward convolutions instead of candle's transposed convolution); on by default on a GPU, where
-//!   candle's conv2d backward is what the default runs;
+//!   forward convolutions instead of candle's transposed convolution); on by default on a GPU, where it is
+//!   one of the two candle-based alternatives to dprost's own im2col + cuBLAS convolution;
 //! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
 //!   same network in PyTorch right after, in the same run, and the ratios are printed.
 //!

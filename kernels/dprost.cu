@@ -393,14 +393,13 @@ __device__ Channel read_channel(const T* aux, int64_t c, int64_t ch) {
 }
 
 // A running statistic r [C] moved in place towards row `row` of the batch statistics [2, C], scaled by `scale`
-// (the variance's n/(n − 1)): r·keep + (s·scale)·take, each product rounded, as the CPU rounds it.
+// (1 for the mean, n/(n − 1) for the variance): r·keep + (s·scale)·take, each product rounded, as the CPU
+// rounds it.
 template <typename T>
 __device__ void bn_running(T* r, const T* stats, int64_t c, int row, double scale, double keep, double take) {
     int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (ch >= c) return;
-    T s = stats[row * c + ch];
-    if (row != 0) s = s * (T)scale;
-    r[ch] = r[ch] * (T)keep + s * (T)take;
+    r[ch] = r[ch] * (T)keep + (stats[row * c + ch] * (T)scale) * (T)take;
 }
 
 // bn(x), plus the residual r when `residual`, then a ReLU when `relu`; one thread per value.

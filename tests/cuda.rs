@@ -7,7 +7,7 @@
 //! why, where no GPU is present or the build has no `cuda` feature.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
-use crate::support::{self, values};
+use crate::support::{self, assert_within_scale, values};
 
 use candle_core::{DType, Device, Tensor, Var};
 use dprost::compat::Compat;
@@ -29,14 +29,6 @@ fn gpu() -> Option<Device> {
             None
         }
     }
-}
-
-/// Asserts max |a − b| ≤ `rel`·max |b| (a scale of at least 1e-6): sums of many f32 products taken in
-/// another order.
-fn assert_within_scale(a: &[f64], b: &[f64], rel: f64, what: &str) {
-    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
-    let worst = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
-    assert!(worst <= rel * scale, "{what}: differs by {worst} (scale {scale})");
 }
 
 /// Asserts |a − b| ≤ 1e-5·max(1, |b|) element-wise.

@@ -12,7 +12,7 @@
 //! is found.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
-use crate::support::values;
+use crate::support::{assert_within_scale, values};
 
 use candle_core::{Device, Tensor, Var, WithDType};
 use dprost::compat::{HitRule, RayForm, VoxelCoords};
@@ -127,6 +127,11 @@ impl Float for f64 {
 /// The values of `t` as `T`, flattened.
 fn flat<T: Float>(t: &Tensor) -> Vec<T> {
     t.to_dtype(T::DTYPE).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+}
+
+/// The kernel's values `v` in f64.
+fn as_f64<T: Float>(v: &[T]) -> Vec<f64> {
+    v.iter().map(|x| x.to_f64()).collect()
 }
 
 /// Asserts that the kernel's values `got` are the CPU op's `want`, bit for bit.
@@ -778,19 +783,6 @@ fn cublas_gemm<T: Float>(spec: &GemmSpec, a: &[T], b: &[T], c: &mut [T]) {
     }
 }
 
-/// Asserts max |got − want| ≤ `rel`·max |want| (sums of products taken in another order).
-fn assert_near<T: Float>(got: &[T], want: &[f64], rel: f64, what: &str) {
-    assert_eq!(got.len(), want.len(), "{what}: lengths");
-    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-12);
-    for (i, (g, w)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (g.to_f64() - w).abs() <= rel * scale,
-            "{what}[{i}]: {} from the kernels, {w} from the CPU op",
-            g.to_f64()
-        );
-    }
-}
-
 fn conv_case<T: Float>(kernels: &Kernels, rel: f64) {
     use dprost::nn::conv::{conv2d, gemm_plan, Conv2dConfig};
     let mut rng = ChaCha8Rng::seed_from_u64(91);
@@ -837,15 +829,15 @@ fn conv_case<T: Float>(kernels: &Kernels, rel: f64) {
         let gt = Tensor::from_vec(gy.clone(), out.dims(), &Device::Cpu).unwrap();
         let grads = (&out * gt).unwrap().sum_all().unwrap().backward().unwrap();
         let what = format!("conv {k}×{k}/{stride}, padding {pad} ({})", T::SUFFIX);
-        assert_near(&y, &values(&out), rel, &what);
-        assert_near(
-            &dx,
+        assert_within_scale(&as_f64(&y), &values(&out), rel, &what);
+        assert_within_scale(
+            &as_f64(&dx),
             &values(grads.get(xv.as_tensor()).unwrap()),
             rel,
             &format!("{what}: input gradient"),
         );
-        assert_near(
-            &gw,
+        assert_within_scale(
+            &as_f64(&gw),
             &values(grads.get(wv.as_tensor()).unwrap()),
             rel,
             &format!("{what}: weight gradient"),

@@ -7,9 +7,6 @@
 
 use crate::backend::{all_finite, Kernel};
 use crate::util::fs;
-#[cfg(feature = "cuda")]
-mod cuda;
-
 use crate::{Error, Result};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, DType, Device, InplaceOp2, Layout, Tensor, Var};
@@ -19,6 +16,9 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Mutex;
+
+#[cfg(feature = "cuda")]
+mod cuda;
 
 /// The format tag written into a saved state.
 const FORMAT: &str = "dprost-adam-1";

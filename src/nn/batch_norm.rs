@@ -4,7 +4,8 @@
 //! Parameter names are torchvision's: `weight`, `bias`, `running_mean`, `running_var`. On the CPU and on a
 //! CUDA device (f32/f64) one custom op normalises, adds the residual and applies the ReLU in one pass, and its
 //! backward takes three passes (ReLU mask, per-channel sums, input gradient) with the statistics computed once
-//! in the forward pass; the running statistics are updated in place by one op each. On other devices or dtypes the same function is composed of stock ops.
+//! in the forward pass; the running statistics are updated in place by one op each. On other devices or
+//! dtypes the same function is composed of stock ops.
 
 use super::activation::{relu, relu_grad};
 use super::kernels::{nchw, pair_sum, planes, Elem};
@@ -154,7 +155,7 @@ fn unbiased_factor(n: usize) -> f64 {
 
 /// Moves a running statistic `r` `[C]` in place towards row `row` of the batch statistics `[2, C]` scaled by
 /// `scale`: r ← r·(1 − momentum) + (s·scale)·momentum in the tensor's dtype, each product rounded as the plain
-/// ops round it.
+/// ops round it (a scale of 1 changes no bit).
 struct RunningUpdate {
     row: usize,
     scale: f64,
@@ -166,8 +167,7 @@ impl RunningUpdate {
             (T::from_f64(1.0 - MOMENTUM), T::from_f64(MOMENTUM), T::from_f64(self.scale));
         let c = r.len();
         for (r, &s) in r.iter_mut().zip(&stats[self.row * c..][..c]) {
-            let s = if self.row == 0 { s } else { s * scale };
-            *r = *r * keep + s * take;
+            *r = *r * keep + (s * scale) * take;
         }
     }
 }

@@ -16,6 +16,15 @@ pub fn values(t: &Tensor) -> Vec<f64> {
     t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
 }
 
+/// Asserts that `a` and `b` are equally long and max |a − b| ≤ `rel`·max |b| (a scale of at least 1e-6): sums
+/// of many products taken in another order.
+pub fn assert_within_scale(a: &[f64], b: &[f64], rel: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
+    let worst = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(worst <= rel * scale, "{what}: differs by {worst} (scale {scale})");
+}
+
 /// A dprost error as a candle error, for closures that candle's gradient helpers call.
 pub fn wrap(e: dprost::Error) -> candle_core::Error {
     candle_core::Error::wrap(e)
