@@ -139,8 +139,8 @@ impl Renderer {
         Ok(Renderer::Volume { volume, slow, projection })
     }
 
-    /// Renders each sample's object (`obj_index` [B] u32) at the pose (`r` [B,3,3], `t` [B,3] radius
-    /// units) into its crop (`rays` [B,S,S,3] of `k_crop` [B,3,3]): [B, 3, S, S], detached.
+    /// Renders each sample's object (`obj_index` `[B]` u32) at the pose (`r` `[B,3,3]`, `t` `[B,3]` radius
+    /// units) into its crop (`rays` `[B,S,S,3]` of `k_crop` `[B,3,3]`): `[B,3,S,S]`, detached.
     pub fn render(
         &self,
         obj_index: &Tensor,

@@ -48,7 +48,8 @@ fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
 /// torchvision name (e.g. prefix `"backbone."` for a [`super::refiner::StageNet`]).
 ///
 /// With [`Stem::Official3x3`] conv1 keeps its random initialisation (bn1 is still loaded); with
-/// [`Stem::Torchvision7x7`] conv1 is built from the RGB filters by [`map_conv1`]'s rule. Errors name the file
+/// [`Stem::Torchvision7x7`] conv1 is the RGB filters repeated per 3-channel group and divided by the number
+/// of groups, so equal images in every group give the pretrained response. Errors name the file
 /// and the tensor when one is missing, has another shape, or is not part of the network (a deeper ResNet).
 pub fn load_torchvision(varmap: &VarMap, prefix: &str, path: &Path, stem: Stem) -> Result<()> {
     std::fs::metadata(path).map_err(|e| Error::io(path, e))?;

@@ -22,7 +22,7 @@ pub enum Stem {
 /// Which ResNet to build.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ResNetConfig {
-    /// 18 (BasicBlock [2,2,2,2]) or 34 ([3,4,6,3]).
+    /// 18 (BasicBlock `[2,2,2,2]`) or 34 (`[3,4,6,3]`).
     pub depth: usize,
     /// Input channels of conv1 (6 for [render, crop]).
     pub in_channels: usize,

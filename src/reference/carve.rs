@@ -1,7 +1,7 @@
 //! Space carving on an S³ canvas in the radius-normalised object frame.
 //!
 //! Voxel (i, j, k) = (x, y, z) has its centre at (c(i), c(j), c(k)) with c(i) = −1 + (2i + 1)/S; volumes
-//! are stored in index order [z][y][x], x fastest, RGB planar [3][z][y][x]. A voxel centre X (radius units)
+//! are stored in index order `[z][y][x]`, x fastest, RGB planar `[3][z][y][x]`. A voxel centre X (radius units)
 //! lies at R·(r·X) + t = r·(R·X + t/r) in the camera (mm), so it projects to K·(R·X + t/r). The mask volume is
 //! the product over views of the sampled masks; the RGB volume is the mean over views of the sampled colours,
 //! times the mask. Under the authors' conventions ([`Conventions`]) voxel i is at −1 + 2i/S, the colour is
@@ -92,7 +92,7 @@ impl View {
     }
 }
 
-/// A carved volume: `rgb` `[3, S, S, S]` and `mask` `[S, S, S]`, index order [z][y][x].
+/// A carved volume: `rgb` `[3, S, S, S]` and `mask` `[S, S, S]`, index order `[z][y][x]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Volume {
     /// The side S in voxels.

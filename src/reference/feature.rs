@@ -1,5 +1,5 @@
 //! Carved reference features on disk: a safetensors file with `rgb` [3, S, S, S] and `mask` [S, S, S]
-//! (f32, index order [z][y][x]) and metadata naming the object, its radius, S, the chosen views and the
+//! (f32, index order `[z][y][x]`) and metadata naming the object, its radius, S, the chosen views and the
 //! format version. The projector and the trainer load them with [`ReferenceFeature::load`].
 
 use crate::compat::Compat;
@@ -41,9 +41,9 @@ pub struct ReferenceFeature {
     pub radius: f64,
     /// The side S of the volume in voxels.
     pub size: usize,
-    /// Planar RGB `[3, S, S, S]`, index order [c][z][y][x].
+    /// Planar RGB `[3, S, S, S]`, index order `[c][z][y][x]`.
     pub rgb: Vec<f32>,
-    /// Mask `[S, S, S]`, index order [z][y][x].
+    /// Mask `[S, S, S]`, index order `[z][y][x]`.
     pub mask: Vec<f32>,
     /// The reference views, in the order they were chosen.
     pub views: Vec<ReferenceView>,
