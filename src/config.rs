@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-pub use limits::{estimate_step_bytes, BatchKind};
+pub use limits::{check_memory, estimate_step_bytes, step_size_keys, validation_size_keys, BatchKind};
 
 /// The keys that may change when a run continues: they change how it runs or logs, not its result.
 pub const RESULT_NEUTRAL_KEYS: [&str; 7] = [

@@ -365,3 +365,20 @@ fn max_pool_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
         assert_close(&g.1, &c.1, &format!("max-pool {k}×{k}/{stride}/{pad}: input gradient"));
     }
 }
+
+/// A failed allocation on a CUDA device, wrapped as candle wraps the driver's errors, is read as running out
+/// of memory (no GPU needed).
+#[cfg(feature = "cuda")]
+#[test]
+fn a_cuda_allocation_failure_reads_as_out_of_memory() {
+    use candle_core::cuda_backend::cudarc::driver::{sys::CUresult, DriverError};
+    use candle_core::cuda_backend::WrapErr;
+    use dprost::backend::memory::{is_out_of_memory, name_sizes_on_out_of_memory};
+    let failed: Result<(), DriverError> = Err(DriverError(CUresult::CUDA_ERROR_OUT_OF_MEMORY));
+    let err = dprost::Error::Candle(failed.w().unwrap_err());
+    assert!(is_out_of_memory(&err), "{err}");
+    let named = name_sizes_on_out_of_memory(err, &Device::Cpu, "--batch-size", "a batch of 64 crops");
+    assert!(named.to_string().starts_with("--batch-size: a batch of 64 crops ran out of"), "{named}");
+    let other: Result<(), DriverError> = Err(DriverError(CUresult::CUDA_ERROR_INVALID_VALUE));
+    assert!(!is_out_of_memory(&dprost::Error::Candle(other.w().unwrap_err())));
+}

@@ -3,6 +3,7 @@
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use dprost::backend::memory::{check_fits_on, name_sizes_on_out_of_memory};
 use dprost::bop::{Dataset, GtBox};
 use dprost::config::{estimate_step_bytes, BatchKind};
 use dprost::evaluation::EvalOptions;
@@ -11,7 +12,6 @@ use dprost::inference::{BoxSource, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
-use dprost::util::memory::check_fits;
 use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
 use dprost::Error;
 use std::path::{Path, PathBuf};
@@ -134,7 +134,8 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         args.batch_size,
         BatchKind::Inference,
     );
-    check_fits("--batch-size", &format!("a batch of {} crops", args.batch_size), bytes)?;
+    let what = format!("a batch of {} crops", args.batch_size);
+    check_fits_on(&device, "--batch-size", &what, bytes)?;
     let refiner = TrainedRefiner::new(model, &device);
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
@@ -153,7 +154,8 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
     };
-    let result = evaluate_refiner(&refiner, &ds, &cfg, out)?;
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out)
+        .map_err(|e| name_sizes_on_out_of_memory(e, &device, "--batch-size", &what))?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
     println!(

@@ -50,13 +50,32 @@ pub(super) fn check(c: &TrainConfig) -> Result<()> {
             ));
         }
     }
-    let sizes = format!(
+    check_memory(c, check_fits)
+}
+
+/// Checks the memory a training step and a validation batch of `c` need with `fits(key, what, bytes)`: the
+/// machine's memory when the config is read ([`crate::util::memory::check_fits`]), the device's when the run
+/// opens it.
+pub fn check_memory(c: &TrainConfig, fits: impl Fn(&str, &str, u64) -> Result<()>) -> Result<()> {
+    let step = estimate_step_bytes(&c.model, c.data.crop_size, c.batch_size(), BatchKind::Training);
+    fits(&step_size_keys(c), "a training step", step)?;
+    let val = estimate_step_bytes(&c.model, c.data.crop_size, c.validation.batch_size, BatchKind::Inference);
+    fits(&validation_size_keys(c), "a validation batch", val)
+}
+
+/// The config keys that set the memory of a training step of `c`, with their values, for messages.
+pub fn step_size_keys(c: &TrainConfig) -> String {
+    format!("{}, data.n_real + data.n_pbr ({})", model_size_keys(c), c.batch_size())
+}
+
+/// The config keys that set the memory of a validation batch of `c`, with their values, for messages.
+pub fn validation_size_keys(c: &TrainConfig) -> String {
+    format!("{}, validation.batch_size ({})", model_size_keys(c), c.validation.batch_size)
+}
+
+fn model_size_keys(c: &TrainConfig) -> String {
+    format!(
         "config keys data.crop_size ({}), model.n_z ({}), model.stages ({})",
         c.data.crop_size, c.model.n_z, c.model.stages
-    );
-    let step = estimate_step_bytes(&c.model, c.data.crop_size, c.batch_size(), BatchKind::Training);
-    check_fits(&format!("{sizes}, data.n_real + data.n_pbr ({})", c.batch_size()), "a training step", step)?;
-    let batch = c.validation.batch_size;
-    let val = estimate_step_bytes(&c.model, c.data.crop_size, batch, BatchKind::Inference);
-    check_fits(&format!("{sizes}, validation.batch_size ({batch})"), "a validation batch", val)
+    )
 }

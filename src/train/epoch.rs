@@ -7,6 +7,8 @@ use super::policy::CheckpointPolicy;
 use super::session::Session;
 use super::trainer::{StopReason, TrainOptions};
 use crate::backend::all_finite;
+use crate::backend::memory::name_sizes_on_out_of_memory;
+use crate::config::step_size_keys;
 use crate::data::{plan_epoch, Batch, BatchTensors, Loader};
 use crate::error::{Error, Result};
 use crate::model::loss::{cascade_loss, StageLoss};
@@ -152,8 +154,11 @@ fn step(s: &mut Session, batch: &Batch) -> Result<(f64, Vec<StageLoss>)> {
 }
 
 /// A non-finite value in a step becomes the error that stops the run, naming the step, the batch's samples
-/// and the checkpoint that is kept; other errors pass unchanged.
+/// and the checkpoint that is kept; a failed allocation on the device names the config keys of the step's
+/// size; other errors pass unchanged.
 fn stopped_at(s: &Session, state: &Progress, batch: &Batch, err: Error) -> Error {
+    let what = format!("training step {}", state.step + 1);
+    let err = name_sizes_on_out_of_memory(err, &s.device, &step_size_keys(s.config), &what);
     let Error::NonFinite { context, msg } = err else { return err };
     let ids: Vec<String> =
         batch.samples.iter().map(|x| format!("{}/{}/{}", x.scene_id, x.im_id, x.gt_id)).collect();

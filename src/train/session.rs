@@ -3,7 +3,10 @@
 
 use super::schedule::StepSchedule;
 use super::validate::Validator;
-use crate::config::{estimate_step_bytes, BatchKind, DataConfig, LossKind, SplitConfig, TrainConfig};
+use crate::backend::memory::check_fits_on;
+use crate::config::{
+    check_memory, estimate_step_bytes, BatchKind, DataConfig, LossKind, SplitConfig, TrainConfig,
+};
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
 use crate::error::{Error, Result};
 use crate::model::init::seeded_var_builder;
@@ -64,6 +67,7 @@ impl<'a> Session<'a> {
     /// sorted; BatchNorm's running statistics are not trained) and the validator.
     pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
         let device = device(config.device()?, "run.device")?;
+        check_memory(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let seed = config.run.seed;
         let set = Arc::new(TrainingSet::open(&config.data, seed, config.validation.fraction)?);
         tracing::info!(

@@ -7,7 +7,8 @@ use super::policy::{epoch_score, is_new_best, validates_after};
 use super::session::Session;
 use super::signal::StopFlag;
 use super::validate::Validator;
-use crate::config::TrainConfig;
+use crate::backend::memory::name_sizes_on_out_of_memory;
+use crate::config::{validation_size_keys, TrainConfig};
 use crate::data::TrainingSet;
 use crate::error::Result;
 use crate::model::loss::StageLoss;
@@ -180,7 +181,9 @@ fn end_epoch(s: &Session, state: &mut Progress, log: &StepLog) -> Result<Option<
 
 /// Validates after `state.epoch`, logs and records the scores.
 fn validate(s: &Session, v: &Validator, state: &mut Progress) -> Result<Scores> {
-    let (initial, stages) = v.run(&s.cascade, &s.set, s.config, &s.device)?;
+    let (initial, stages) = v.run(&s.cascade, &s.set, s.config, &s.device).map_err(|e| {
+        name_sizes_on_out_of_memory(e, &s.device, &validation_size_keys(s.config), "validation")
+    })?;
     let last = stages.last().cloned().unwrap_or_else(|| initial.clone());
     tracing::info!(
         "epoch {}: validation ADD(-S)@0.1d {:.3} Proj2D@5px {:.3} RE {:.2}° TE {:.1} mm (initial {:.3} {:.3} {:.2}° {:.1} mm)",
@@ -210,5 +213,7 @@ fn score_test_split(
     note(&format!("scoring the best checkpoint on {} test instances", test_set.validation.len()));
     let weights = weights_file(run, Slot::Best)?;
     let best = TrainedCascade::load(config.clone(), &weights, test_set.dataset(), &s.device)?;
-    Validator::new(test_set, config)?.run(&best.cascade, test_set, config, &s.device)
+    Validator::new(test_set, config)?.run(&best.cascade, test_set, config, &s.device).map_err(|e| {
+        name_sizes_on_out_of_memory(e, &s.device, &validation_size_keys(config), "scoring the test split")
+    })
 }

@@ -29,11 +29,16 @@ pub fn format_bytes(bytes: u64) -> String {
 /// Refuses work whose estimated memory `bytes` exceeds the machine's total memory; `key` names the config
 /// keys or flags that set its size and `what` the work ("a training step").
 pub fn check_fits(key: &str, what: &str, bytes: u64) -> Result<()> {
-    match total_bytes() {
+    check_fits_within(key, what, bytes, total_bytes(), "this machine")
+}
+
+/// Refuses work whose estimated memory `bytes` exceeds `total`, the memory of `place` (unknown: `None`).
+pub fn check_fits_within(key: &str, what: &str, bytes: u64, total: Option<u64>, place: &str) -> Result<()> {
+    match total {
         Some(total) if bytes > total => Err(Error::config(
             key,
             format!(
-                "{what} needs about {} (estimated), more than the {} of memory of this machine",
+                "{what} needs about {} (estimated), more than the {} of memory of {place}",
                 format_bytes(bytes),
                 format_bytes(total)
             ),

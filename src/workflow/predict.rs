@@ -1,10 +1,12 @@
 //! `dprost predict`: a trained model on your own images. Each image is read with its camera and boxes and
 //! goes through [`PoseEstimator::estimate_image`]; one JSON per image, a BOP19 CSV for all and, when asked,
 //! an overlay per image are written. An image that cannot be used (it does not decode, its camera or a box
-//! is wrong) is reported and skipped, and the others go on.
+//! is wrong) is reported and skipped, and the others go on; running out of device memory stops the run, naming
+//! `--batch-size`.
 
 pub mod inputs;
 
+use crate::backend::memory::{is_out_of_memory, name_sizes_on_out_of_memory};
 use crate::bop::{Dataset, ModelSet};
 use crate::draw::{contour_overlay, Overlay};
 use crate::error::{Error, Result};
@@ -205,6 +207,19 @@ pub fn predict<R: PoseRefiner>(
                     pose: Pose::from_bop(&o.r, &o.t),
                     time,
                 }))
+            }
+            Err(err) if is_out_of_memory(&err) => {
+                let what = format!(
+                    "refining the boxes of {} in batches of {}",
+                    image.path.display(),
+                    cfg.batch_size
+                );
+                return Err(name_sizes_on_out_of_memory(
+                    err,
+                    estimator.refiner().device(),
+                    "--batch-size",
+                    &what,
+                ));
             }
             Err(err) => {
                 let (path, msg) = (image.path.display().to_string(), err.to_string());
