@@ -97,7 +97,7 @@ fn main() -> anyhow::Result<()> {
     });
     let samples = make_batch(&set, &config.data, 0, &plans[0], true)?.samples;
     let mut b = BatchTensors::new(&samples, None, &device)?;
-    b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &device)?;
+    b.input.obj_index = Tensor::zeros(batch, candle_core::DType::U32, &candle_core::Device::Cpu)?;
     let vol = ball(s_ref, &device)?;
     let cascade_rays = rays(&b.input.k_crop, crop)?;
     let varmap = VarMap::new();

@@ -84,10 +84,8 @@ __device__ void object_grid(const T* pose, const T* rays, T* out, int64_t points
 
 // ---------------------------------------------------------------------------------------------------------
 // Projector: along each ray, nearest first, the first step whose trilinear mask is ≥ τ; its rgb, hit = 1 and
-// the step index, or zeros and −1. `poses` holds per sample R (9), Rᵀt (3) and ‖t‖ (1), computed on the host
-// exactly as the CPU kernel computes them.
-
-#define POSE_TERMS 13
+// the step index, or zeros and −1. Each thread makes its sample's pose terms from the packed pose, as the CPU
+// kernel makes them once a sample, so the poses never travel to the host.
 
 // The projector's convention flags: voxel i at −1 + 2i/(S − 1) instead of the cell centre; the hit is the
 // sample maximising mask·(N_z − 1 − n) (the first of equals, where > 0) instead of the first with mask ≥ τ;
@@ -143,12 +141,12 @@ __device__ double sample(const T* channel, const long long* lo, const double* fr
 }
 
 template <typename T>
-__device__ void project(const T* rgb, const T* mask, const T* rays, const double* poses, const uint32_t* ids,
-                        T* out, int64_t rays_n, int64_t hw, int n_z, int s, double tau, int flags) {
+__device__ void project(const T* rgb, const T* mask, const T* rays, const T* pose, const uint32_t* ids, T* out,
+                        int64_t rays_n, int64_t hw, int n_z, int s, double tau, int flags) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= rays_n) return;
     int64_t sample_i = i / hw;
-    const double* p = poses + sample_i * POSE_TERMS;
+    Terms p = load_terms(pose + sample_i * POSE);
     int64_t vol = ids[sample_i];
     int64_t voxels = (int64_t)s * s * s;
     const T* m = mask + vol * voxels;
@@ -158,12 +156,12 @@ __device__ void project(const T* rgb, const T* mask, const T* rays, const double
     int align = flags & ALIGN_CORNERS, argmax = flags & WEIGHTED_ARGMAX, grid = flags & GRID_RAYS;
     double d[3], rd[3], rhat[3];
     load_ray(rays, i, d);
-    rotate_back(p, d, rd);
+    rotate_back(p.r, d, rd);
     if (grid) {
         double norm = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
         if (norm < 1e-12) norm = 1e-12;
         double u[3] = {d[0] / norm, d[1] / norm, d[2] / norm};
-        rotate_back(p, u, rhat);
+        rotate_back(p.r, u, rhat);
     }
     int hit = -1;
     long long hit_lo[3];
@@ -173,7 +171,7 @@ __device__ void project(const T* rgb, const T* mask, const T* rays, const double
         long long lo[3];
         double frac[3];
         for (int a = 0; a < 3; ++a) {
-            double g = grid ? st * rd[a] + p[12] * rhat[a] - p[9 + a] : (p[12] + st) * rd[a] - p[9 + a];
+            double g = grid ? st * rd[a] + p.dist * rhat[a] - p.t_obj[a] : (p.dist + st) * rd[a] - p.t_obj[a];
             footprint_axis(g, s, align, &lo[a], &frac[a]);
         }
         double v = sample(m, lo, frac, s);
@@ -616,10 +614,10 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
                                                     int64_t hw, int n_z) {                                       \
         object_grid<T>(pose, rays, out, points_n, hw, n_z);                                                      \
     }                                                                                                            \
-    extern "C" __global__ void project_##SUFFIX(const T* rgb, const T* mask, const T* rays, const double* poses, \
+    extern "C" __global__ void project_##SUFFIX(const T* rgb, const T* mask, const T* rays, const T* pose,      \
                                                 const uint32_t* ids, T* out, int64_t rays_n, int64_t hw,         \
                                                 int n_z, int s, double tau, int flags) {                         \
-        project<T>(rgb, mask, rays, poses, ids, out, rays_n, hw, n_z, s, tau, flags);                            \
+        project<T>(rgb, mask, rays, pose, ids, out, rays_n, hw, n_z, s, tau, flags);                             \
     }                                                                                                            \
     extern "C" __global__ void gm_rays_##SUFFIX(const T* pose, const T* pose_gt, const T* rays,                  \
                                                 const uint32_t* owner, double* terms, int64_t rays_n,            \

@@ -190,25 +190,6 @@ fn the_object_grid_kernel_gives_the_cpu_ops_bits() {
     object_grid_case::<f64>(kernels);
 }
 
-/// The projector kernel's pose terms of each sample, in f64 as the CUDA op packs them: R (9), Rᵀt (3), ‖t‖.
-fn pose_terms<T: Float>(r: &Tensor, t: &Tensor) -> Vec<f64> {
-    let pose: Vec<f64> = packed::<T>(r, t).iter().map(|v| v.to_f64()).collect();
-    let mut terms = Vec::new();
-    for p in pose.chunks_exact(12) {
-        let (rot, tv) = (&p[..9], &p[9..]);
-        let mut t_obj = [0.0; 3];
-        for (row, vk) in rot.chunks_exact(3).zip(tv) {
-            for (o, rka) in t_obj.iter_mut().zip(row) {
-                *o += rka * vk;
-            }
-        }
-        terms.extend_from_slice(rot);
-        terms.extend_from_slice(&t_obj);
-        terms.push((tv[0] * tv[0] + tv[1] * tv[1] + tv[2] * tv[2]).sqrt());
-    }
-    terms
-}
-
 fn projector_case<T: Float>(kernels: &Kernels, how: Projection) {
     let (n_z, size, b, s) = (32usize, 24usize, 5usize, 20usize);
     let (k, r, t) = scene_as::<T>(81, b, size);
@@ -226,14 +207,14 @@ fn projector_case<T: Float>(kernels: &Kernels, how: Projection) {
         }
     };
     let (rgb, mask, ray_values) = (flat::<T>(&vol.rgb), flat::<T>(&vol.mask), flat::<T>(&base));
-    let terms = pose_terms::<T>(&r, &t);
+    let pose = packed::<T>(&r, &t);
     let n = b * size * size;
     let mut out = vec![T::from_f64(f64::NAN); n * 5];
     type March<T> = unsafe extern "C" fn(
         *const T,
         *const T,
         *const T,
-        *const f64,
+        *const T,
         *const u32,
         *mut T,
         i64,
@@ -253,7 +234,7 @@ fn projector_case<T: Float>(kernels: &Kernels, how: Projection) {
                 rgb.as_ptr(),
                 mask.as_ptr(),
                 ray_values.as_ptr(),
-                terms.as_ptr(),
+                pose.as_ptr(),
                 ids.as_ptr(),
                 out_ptr,
                 n as i64,

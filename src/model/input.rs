@@ -16,7 +16,8 @@ pub struct CascadeInput {
     pub k_full: Tensor,
     /// The boxes the crops were zoomed from, `[B, 4]` as x, y, w, h in those frames' pixels (not squared).
     pub bbox: Tensor,
-    /// Which of the model's objects each row shows, `[B]` u32 (its reference volume).
+    /// Which of the model's objects each row shows, `[B]` u32 (its reference volume), on the CPU whatever the
+    /// device of the rest: the renderer reads it on the host, which costs a GPU no round trip.
     pub obj_index: Tensor,
     /// The rays through the crop pixels, `[B, S, S, 3]`, when the zoom-in made them (the authors' RoIAligned
     /// grid); `None`: the cascade computes unit rays from `k_crop`.
@@ -41,7 +42,8 @@ pub struct InputRow<'a> {
 }
 
 impl CascadeInput {
-    /// Stacks `rows` (crops of `size`×`size` pixels) onto `device`; the rays are kept when every row has them.
+    /// Stacks `rows` (crops of `size`×`size` pixels) onto `device` (the object indices onto the CPU); the rays
+    /// are kept when every row has them.
     pub fn stack(rows: &[InputRow], size: usize, device: &Device) -> Result<Self> {
         let b = rows.len();
         let k3 = |k: &Intrinsics| k.row_major().map(|v| v as f32);
@@ -62,7 +64,7 @@ impl CascadeInput {
             k_crop: Tensor::from_vec(k_crop, (b, 3, 3), device)?,
             k_full: Tensor::from_vec(k_full, (b, 3, 3), device)?,
             bbox: Tensor::from_vec(bbox, (b, 4), device)?,
-            obj_index: Tensor::from_vec(obj_index, b, device)?,
+            obj_index: Tensor::from_vec(obj_index, b, &Device::Cpu)?,
             rays,
         })
     }

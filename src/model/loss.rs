@@ -85,7 +85,7 @@ pub fn cascade_loss(
     let mut stages = Vec::with_capacity(out.stages.len());
     let gm_loss = cfg.kind == LossKind::Gm;
     let batch_points = match (cfg.kind, points) {
-        (LossKind::Pm, Some(p)) => Some(p.index_select(&input.obj_index, 0)?),
+        (LossKind::Pm, Some(p)) => Some(p.index_select(&input.obj_index.to_device(p.device())?, 0)?),
         (LossKind::Pm, None) => {
             return Err(Error::argument("loss.kind = pm", "no model points given".to_string()))
         }

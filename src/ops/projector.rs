@@ -145,8 +145,8 @@ impl Render {
 }
 
 /// Renders `vol` along the object grid of the pose `r` `[B,3,3]`, `t` `[B,3]` (radius units) on `rays`
-/// `[B,H,W,3]` with `n_z` depth steps; sample b uses volume `index[b]` (`index` is `[B]` of an integer dtype)
-/// and `tau` is the mask threshold of the z-buffer.
+/// `[B,H,W,3]` with `n_z` depth steps; sample b uses volume `index[b]` (`index` is `[B]` of an integer dtype,
+/// read on the host: on the CPU it costs a GPU no round trip) and `tau` is the mask threshold of the z-buffer.
 ///
 /// On the CPU the fused kernel computes each grid point in f64 as it marches; elsewhere [`project_slow`].
 /// The render is not tracked by autograd. Errors name the argument for wrong shapes, dtypes, devices or an

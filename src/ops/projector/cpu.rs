@@ -11,7 +11,7 @@ use crate::backend::{contiguous as slice, float_dispatch};
 use crate::compat::{HitRule, RayForm, VoxelCoords};
 use crate::ops::packed_pose::{pack, ray, steps, PackedPose};
 use crate::Result;
-use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp3, DType, Layout, Shape, Storage, Tensor, WithDType};
 use rayon::prelude::*;
 
 /// Numbers per ray in the packed result: r, g, b, hit, depth index.
@@ -29,15 +29,8 @@ pub(super) fn project(
     n_z: usize,
     how: &Projection,
 ) -> Result<Render> {
-    let pose: Vec<f64> = pack(r, t)?.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-    let op = PoseProjector {
-        ids,
-        how: *how,
-        count: vol.count(),
-        size: vol.size(),
-        poses: PackedPose::all(&pose),
-        n_z,
-    };
+    let pose = pack(&r.detach(), &t.detach())?.contiguous()?;
+    let op = PoseProjector { ids, how: *how, count: vol.count(), size: vol.size(), pose, n_z };
     unpack(&vol.rgb.contiguous()?.apply_op3_no_bwd(&vol.mask.contiguous()?, &rays.contiguous()?, &op)?)
 }
 
@@ -116,20 +109,29 @@ fn axis_weight(frac: f64, d: i64) -> f64 {
     }
 }
 
-/// The op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, rays `[B,H,W,3]`) → packed `[B,H,W,5]`.
+/// The op over (rgb `[N,3,S,S,S]`, mask `[N,S,S,S]`, rays `[B,H,W,3]`) → packed `[B,H,W,5]`, with the packed
+/// poses `[B,12]` on the rays' device, read where the op runs (on a CUDA device by the kernel, so the poses
+/// never travel to the host).
 struct PoseProjector {
     ids: Vec<usize>,
     how: Projection,
     count: usize,
     size: usize,
-    poses: Vec<PackedPose>,
+    pose: Tensor,
     n_z: usize,
 }
 
 impl PoseProjector {
     /// The packed result `[rays·5]`. Steps whose footprint lies in a block of the volume with no mask value
     /// that can count (≥ τ for the first hit, > 0 for the weighted argmax) are skipped without sampling.
-    fn forward<T: WithDType>(&self, rgb: &[T], mask: &[T], rays: &[T], dims: &[usize]) -> Vec<T> {
+    fn forward<T: WithDType>(
+        &self,
+        poses: &[PackedPose],
+        rgb: &[T],
+        mask: &[T],
+        rays: &[T],
+        dims: &[usize],
+    ) -> Vec<T> {
         let (hw, s) = (dims[1] * dims[2], self.size);
         let voxels = s * s * s;
         let steps = steps(self.n_z);
@@ -141,7 +143,7 @@ impl PoseProjector {
         let coords = self.how.voxels;
         let mut out = vec![T::zero(); dims[0] * hw * PACKED];
         out.par_chunks_mut(PACKED).with_min_len(MIN_RAYS).enumerate().for_each(|(i, o)| {
-            let (pose, vol) = (&self.poses[i / hw], self.ids[i / hw]);
+            let (pose, vol) = (&poses[i / hw], self.ids[i / hw]);
             let m = &mask[vol * voxels..(vol + 1) * voxels];
             o[4] = T::from_f64(-1.0);
             let d = ray(rays, i);
@@ -265,9 +267,12 @@ impl CustomOp3 for PoseProjector {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let dims = l3.shape().dims().to_vec();
         let shape = Shape::from((dims[0], dims[1], dims[2], PACKED));
+        let (pose, pose_layout) = self.pose.storage_and_layout();
+        let Storage::Cpu(pose) = &*pose else { bail!("projector: the poses are not on the rays' device") };
         let out = float_dispatch!(s1, "projector", |T| {
+            let poses = PackedPose::all(slice::<T>(pose, pose_layout, "pose")?);
             let (rgb, mask) = (slice(s1, l1, "rgb")?, slice(s2, l2, "mask")?);
-            self.forward::<T>(rgb, mask, slice(s3, l3, "rays")?, &dims)
+            self.forward::<T>(&poses, rgb, mask, slice(s3, l3, "rays")?, &dims)
         });
         Ok((out, shape))
     }
@@ -284,8 +289,10 @@ impl CustomOp3 for PoseProjector {
     ) -> candle_core::Result<(candle_core::CudaStorage, Shape)> {
         let dims = l3.shape().dims();
         let shape = Shape::from((dims[0], dims[1], dims[2], PACKED));
+        let (pose, pose_layout) = self.pose.storage_and_layout();
+        let Storage::Cuda(pose) = &*pose else { bail!("projector: the poses are not on the rays' device") };
         let march = super::cuda::March {
-            poses: &self.poses,
+            pose: (pose, pose_layout),
             ids: &self.ids,
             size: self.size,
             n_z: self.n_z,
