@@ -356,9 +356,10 @@ __device__ void bn_plane_stats(const T* x, double* partial, int64_t planes_n, in
     partial[2 * p + 1] = plane_sum<T>(x + p * hw, x + p * hw, hw, shift, 1);
 }
 
-// One thread per channel: mean and biased variance → out [2, C].
+// One thread per channel: weight, bias, mean and biased variance → out [4, C] (the constants bn_tail reads).
 template <typename T>
-__device__ void bn_channel_stats(const T* x, const double* partial, T* out, int64_t b, int64_t c, int64_t hw) {
+__device__ void bn_channel_stats(const T* x, const double* partial, const T* weight, const T* bias, T* out,
+                                 int64_t b, int64_t c, int64_t hw) {
     int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (ch >= c) return;
     double shift = (double)x[ch * hw];
@@ -369,8 +370,10 @@ __device__ void bn_channel_stats(const T* x, const double* partial, T* out, int6
     }
     double count = (double)(b * hw);
     double mean = s / count;
-    out[ch] = (T)(shift + mean);
-    out[c + ch] = (T)fmax(ss / count - mean * mean, 0.0);
+    out[ch] = weight[ch];
+    out[c + ch] = bias[ch];
+    out[2 * c + ch] = (T)(shift + mean);
+    out[3 * c + ch] = (T)fmax(ss / count - mean * mean, 0.0);
 }
 
 // The channel's constants from aux [weight; bias; mean; var; …] as [k, C].
@@ -390,7 +393,7 @@ __device__ Channel read_channel(const T* aux, int64_t c, int64_t ch) {
     return k;
 }
 
-// A running statistic r [C] moved in place towards row `row` of the batch statistics [2, C], scaled by `scale`
+// A running statistic r [C] moved in place towards row `row` of the batch constants [4, C], scaled by `scale`
 // (1 for the mean, n/(n − 1) for the variance): r·keep + (s·scale)·take, each product rounded, as the CPU
 // rounds it.
 template <typename T>
@@ -425,7 +428,8 @@ __device__ void bn_plane_sums(const T* x, const T* dy, const T* aux, double* par
     partial[2 * p + 1] = plane_sum<T>(x + p * hw, dy + p * hw, hw, mean, 3);
 }
 
-// One thread per channel: Σdy and Σdy·x̂ → out [2, C].
+// One thread per channel: aux [4, C] followed by Σdy·x̂, Σdy and two rows of zeros → out [8, C], whose rows 0–5
+// bn_input_grad reads and whose rows 4–7 are the gradient of aux (weight, bias; none for the statistics).
 template <typename T>
 __device__ void bn_channel_sums(const T* aux, const double* partial, T* out, int64_t b, int64_t c) {
     int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
@@ -436,11 +440,14 @@ __device__ void bn_channel_sums(const T* aux, const double* partial, T* out, int
         s += partial[2 * (n * c + ch)];
         sx += partial[2 * (n * c + ch) + 1];
     }
-    out[ch] = (T)s;
-    out[c + ch] = (T)(sx * k.inv);
+    for (int row = 0; row < 4; ++row) out[row * c + ch] = aux[row * c + ch];
+    out[4 * c + ch] = (T)(sx * k.inv);
+    out[5 * c + ch] = (T)s;
+    out[6 * c + ch] = (T)0.0;
+    out[7 * c + ch] = (T)0.0;
 }
 
-// The input gradient from aux [weight; bias; mean; var; Σdy; Σdy·x̂] as [6, C]: with batch statistics
+// The input gradient from aux [weight; bias; mean; var; Σdy·x̂; Σdy; …] as [6 or more, C]: with batch statistics
 // w·inv·(dy − Σdy/N − x̂·Σdy·x̂/N), with running ones w·inv·dy.
 template <typename T>
 __device__ void bn_input_grad(const T* x, const T* dy, const T* aux, T* dx, int64_t n, int64_t b, int64_t c,
@@ -452,7 +459,7 @@ __device__ void bn_input_grad(const T* x, const T* dy, const T* aux, T* dx, int6
     double scale = k.weight * k.inv;
     if (batch_stats) {
         double count = (double)(b * hw);
-        double s = (double)aux[4 * c + ch], sx = (double)aux[5 * c + ch];
+        double s = (double)aux[5 * c + ch], sx = (double)aux[4 * c + ch];
         double xhat = ((double)x[i] - k.mean) * k.inv;
         dx[i] = (T)(scale * ((double)dy[i] - s / count - xhat * sx / count));
     } else {
@@ -640,9 +647,10 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
                                                        int64_t hw) {                                             \
         bn_plane_stats<T>(x, partial, planes_n, c, hw);                                                          \
     }                                                                                                            \
-    extern "C" __global__ void bn_channel_stats_##SUFFIX(const T* x, const double* partial, T* out, int64_t b,   \
-                                                         int64_t c, int64_t hw) {                                \
-        bn_channel_stats<T>(x, partial, out, b, c, hw);                                                          \
+    extern "C" __global__ void bn_channel_stats_##SUFFIX(const T* x, const double* partial, const T* weight,     \
+                                                         const T* bias, T* out, int64_t b, int64_t c,            \
+                                                         int64_t hw) {                                           \
+        bn_channel_stats<T>(x, partial, weight, bias, out, b, c, hw);                                            \
     }                                                                                                            \
     extern "C" __global__ void bn_tail_##SUFFIX(const T* x, const T* aux, const T* r, T* y, int64_t n,           \
                                                 int64_t c, int64_t hw, int residual, int relu) {                 \

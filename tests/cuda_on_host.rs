@@ -544,7 +544,7 @@ fn bn_kernels<T: Float>(
     let (n, planes) = (x.len(), b * c);
     let nan = || T::from_f64(f64::NAN);
     type Stats<T> = unsafe extern "C" fn(*const T, *mut f64, i64, i64, i64);
-    type Channel<T> = unsafe extern "C" fn(*const T, *const f64, *mut T, i64, i64, i64);
+    type Channel<T> = unsafe extern "C" fn(*const T, *const f64, *const T, *const T, *mut T, i64, i64, i64);
     type Normalise<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut T, i64, i64, i64, i32, i32);
     type ReluGrad<T> = unsafe extern "C" fn(*const T, *const T, *mut T, i64);
     type Sums<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut f64, i64, i64, i64);
@@ -557,27 +557,27 @@ fn bn_kernels<T: Float>(
     let partial_ptr = partial.as_mut_ptr();
     let mut running = (params[2].to_vec(), params[3].to_vec());
     // SAFETY (every launch): the buffers hold what the kernels read and write for `dims`.
-    let stats = if train {
+    let aux = if train {
         let (plane_stats, channel_stats) = (
             kernels.get::<Stats<T>>(&name("bn_plane_stats")),
             kernels.get::<Channel<T>>(&name("bn_channel_stats")),
         );
-        let mut stats = vec![nan(); 2 * c];
-        let stats_ptr = stats.as_mut_ptr();
+        let mut aux = vec![nan(); 4 * c];
+        let (aux_ptr, (w, bias)) = (aux.as_mut_ptr(), (params[0].as_ptr(), params[1].as_ptr()));
         kernels.launch(planes, || unsafe { plane_stats(x.as_ptr(), partial_ptr, planes_i, c_i, hw_i) });
-        kernels.launch(c, || unsafe { channel_stats(x.as_ptr(), partial_ptr, stats_ptr, b_i, c_i, hw_i) });
+        kernels.launch(c, || unsafe {
+            channel_stats(x.as_ptr(), partial_ptr, w, bias, aux_ptr, b_i, c_i, hw_i)
+        });
         let update = kernels.get::<Running<T>>(&name("bn_running"));
         let (momentum, unbiased) = (dprost::nn::batch_norm::MOMENTUM, (b * hw) as f64 / (b * hw - 1) as f64);
-        for (row, scale, r) in [(0, 1.0, running.0.as_mut_ptr()), (1, unbiased, running.1.as_mut_ptr())] {
-            kernels.launch(c, || unsafe {
-                update(r, stats.as_ptr(), c_i, row, scale, 1.0 - momentum, momentum)
-            });
+        for (row, scale, r) in [(2, 1.0, running.0.as_mut_ptr()), (3, unbiased, running.1.as_mut_ptr())] {
+            kernels
+                .launch(c, || unsafe { update(r, aux.as_ptr(), c_i, row, scale, 1.0 - momentum, momentum) });
         }
-        stats
+        aux
     } else {
-        [params[2], params[3]].concat()
+        params.concat()
     };
-    let aux = [params[0], params[1], &stats].concat();
     let (mut y, mut gy) = (vec![nan(); n], vec![nan(); n]);
     let (y_ptr, gy_ptr) = (y.as_mut_ptr(), gy.as_mut_ptr());
     let tail = kernels.get::<Normalise<T>>(&name("bn_tail"));
@@ -596,19 +596,20 @@ fn bn_kernels<T: Float>(
         kernels.get::<Sums<T>>(&name("bn_plane_sums")),
         kernels.get::<ChannelSums<T>>(&name("bn_channel_sums")),
     );
-    let mut sums = vec![nan(); 2 * c];
+    let mut sums = vec![nan(); 8 * c];
     let sums_ptr = sums.as_mut_ptr();
     kernels.launch(planes, || unsafe {
         plane_sums(x.as_ptr(), gy_ptr, aux.as_ptr(), partial_ptr, planes_i, c_i, hw_i)
     });
     kernels.launch(c, || unsafe { channel_sums(aux.as_ptr(), partial_ptr, sums_ptr, b_i, c_i) });
-    let aux6 = [&aux[..], &sums].concat();
+    assert!(sums[..4 * c] == aux[..], "the sums carry the constants");
+    assert!(sums[6 * c..].iter().all(|&v| v == T::from_f64(0.0)), "the statistics get no gradient");
     let mut dx = vec![nan(); n];
     let (dx_ptr, input_grad) = (dx.as_mut_ptr(), kernels.get::<InputGrad<T>>(&name("bn_input_grad")));
     kernels.launch(n, || unsafe {
-        input_grad(x.as_ptr(), gy_ptr, aux6.as_ptr(), dx_ptr, n_i, b_i, c_i, hw_i, train as i32)
+        input_grad(x.as_ptr(), gy_ptr, sums.as_ptr(), dx_ptr, n_i, b_i, c_i, hw_i, train as i32)
     });
-    [y, dx, sums[c..].to_vec(), sums[..c].to_vec(), gy, running.0, running.1]
+    [y, dx, sums[4 * c..5 * c].to_vec(), sums[5 * c..6 * c].to_vec(), gy, running.0, running.1]
 }
 
 /// The CPU layer's output, the gradients of x, weight, bias and the residual, and its running statistics after

@@ -58,16 +58,16 @@ impl BatchNorm2d {
             return self.forward_tail_slow(x, train, tail);
         }
         let x = x.contiguous()?;
-        let stats = if train {
-            let stats = x.apply_op1_no_bwd(&ChannelStats)?;
+        let aux = if train {
+            let aux = x.apply_op3(&self.weight, &self.bias, BatchConstants)?;
             let unbiased = unbiased_factor(b * h * w);
-            self.running_mean.inplace_op2(&stats, &RunningUpdate { row: 0, scale: 1.0 })?;
-            self.running_var.inplace_op2(&stats, &RunningUpdate { row: 1, scale: unbiased })?;
-            stats
+            self.running_mean.inplace_op2(&aux, &RunningUpdate { row: 2, scale: 1.0 })?;
+            self.running_var.inplace_op2(&aux, &RunningUpdate { row: 3, scale: unbiased })?;
+            aux
         } else {
-            Tensor::stack(&[self.running_mean.detach(), self.running_var.detach()], 0)?
+            let rows = [&self.weight, &self.bias, &self.running_mean.detach(), &self.running_var.detach()];
+            Tensor::stack(&rows, 0)?
         };
-        let aux = Tensor::cat(&[&self.weight.unsqueeze(0)?, &self.bias.unsqueeze(0)?, &stats], 0)?;
         let op = BnTail { relu: !matches!(tail, Tail::Identity), batch_stats: train };
         match tail.residual() {
             Some(r) => x.apply_op3(&aux, &r.contiguous()?, op),
@@ -153,7 +153,7 @@ fn unbiased_factor(n: usize) -> f64 {
     n as f64 / (n.max(2) - 1) as f64
 }
 
-/// Moves a running statistic `r` `[C]` in place towards row `row` of the batch statistics `[2, C]` scaled by
+/// Moves a running statistic `r` `[C]` in place towards row `row` of the batch's constants `[4, C]` scaled by
 /// `scale`: r ← r·(1 − momentum) + (s·scale)·momentum in the tensor's dtype, each product rounded as the plain
 /// ops round it (a scale of 1 changes no bit).
 struct RunningUpdate {
@@ -201,12 +201,14 @@ impl InplaceOp2 for RunningUpdate {
     }
 }
 
-/// Per-channel mean and biased variance → `[2, C]`, in one pass accumulated in f64 about the channel's first
-/// value (so the variance keeps its precision when the mean is large).
-struct ChannelStats;
+/// The constants of a training step's normaliser: (x, weight, bias) → `[weight; bias; mean; biased variance]`
+/// as `[4, C]`, the statistics in one pass accumulated in f64 about the channel's first value (so the variance
+/// keeps its precision when the mean is large). Rows 0 and 1 pass their gradients to the weight and the bias;
+/// x gets none here, as the input gradient goes through the statistics itself ([`BnInputGrad`]).
+struct BatchConstants;
 
-impl ChannelStats {
-    fn run<T: Elem>(x: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+impl BatchConstants {
+    fn run<T: Elem>(x: &[T], weight: &[T], bias: &[T], dims: (usize, usize, usize)) -> Vec<T> {
         let (b, c, hw) = dims;
         let count = (b * hw) as f64;
         let stats: Vec<(f64, f64)> = (0..c)
@@ -223,28 +225,57 @@ impl ChannelStats {
                 (shift + mean, (ss / count - mean * mean).max(0.0))
             })
             .collect();
-        stats.iter().map(|s| T::from_f64(s.0)).chain(stats.iter().map(|s| T::from_f64(s.1))).collect()
+        let (mean, var) = (stats.iter().map(|s| T::from_f64(s.0)), stats.iter().map(|s| T::from_f64(s.1)));
+        weight.iter().chain(bias).copied().chain(mean).chain(var).collect()
     }
 }
 
-impl candle_core::CustomOp1 for ChannelStats {
+impl CustomOp3 for BatchConstants {
     fn name(&self) -> &'static str {
-        "batch-norm-stats"
+        "batch-norm-constants"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let dims = nchw(l)?;
-        let out = float_dispatch!(s, "batch-norm", |T| Self::run(T::slice(s, l, "batch-norm")?, dims));
-        Ok((out, Shape::from((2, dims.1))))
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let dims = nchw(l1)?;
+        let out = float_dispatch!(s1, "batch-norm", |T| Self::run(
+            T::slice(s1, l1, "batch-norm")?,
+            T::slice(s2, l2, "batch-norm weight")?,
+            T::slice(s3, l3, "batch-norm bias")?,
+            dims
+        ));
+        Ok((out, Shape::from((4, dims.1))))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _weight: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        Ok((None, Some(grad.get(0)?), Some(grad.get(1)?)))
     }
 
     #[cfg(feature = "cuda")]
     fn cuda_fwd(
         &self,
-        s: &candle_core::CudaStorage,
-        l: &Layout,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+        s3: &candle_core::CudaStorage,
+        l3: &Layout,
     ) -> Result<(candle_core::CudaStorage, Shape)> {
-        cuda::channel_stats((s, l))
+        cuda::batch_constants((s1, l1), (s2, l2), (s3, l3))
     }
 }
 
@@ -311,14 +342,8 @@ impl BnTail {
     fn grads(&self, x: &Tensor, aux: &Tensor, y: &Tensor, grad: &Tensor) -> Result<(Tensor, Tensor, Tensor)> {
         let g = if self.relu { relu_grad(y, grad)? } else { grad.contiguous()? };
         let sums = x.apply_op3_no_bwd(&g, aux, &BnSums)?;
-        let gx = x.apply_op3_no_bwd(
-            &g,
-            &Tensor::cat(&[aux, &sums], 0)?,
-            &BnInputGrad { batch_stats: self.batch_stats },
-        )?;
-        let zeros = sums.zeros_like()?;
-        let gaux = Tensor::cat(&[&sums.get(1)?.unsqueeze(0)?, &sums.get(0)?.unsqueeze(0)?, &zeros], 0)?;
-        Ok((gx, gaux, g))
+        let gx = x.apply_op3_no_bwd(&g, &sums, &BnInputGrad { batch_stats: self.batch_stats })?;
+        Ok((gx, sums.narrow(0, 4, 4)?, g))
     }
 }
 
@@ -417,7 +442,9 @@ impl CustomOp3 for BnTail {
     }
 }
 
-/// Per-channel (Σ dy, Σ dy·x̂) → `[2, C]`: the bias and weight gradients. Arguments (x, dy, `[4, C]` aux).
+/// The gradient sums with the constants they need: (x, dy, `[4, C]` aux) → `[aux; Σ dy·x̂; Σ dy; 0; 0]` as
+/// `[8, C]`, what [`BnInputGrad`] reads (rows 0–5) and, in rows 4–7, the gradient of aux (weight, bias,
+/// nothing for the statistics), so that neither needs a copy.
 struct BnSums;
 
 impl BnSums {
@@ -435,7 +462,8 @@ impl BnSums {
                 (s, sx * k.inv)
             })
             .collect();
-        sums.iter().map(|s| T::from_f64(s.0)).chain(sums.iter().map(|s| T::from_f64(s.1))).collect()
+        let (sx, s) = (sums.iter().map(|s| T::from_f64(s.1)), sums.iter().map(|s| T::from_f64(s.0)));
+        aux[..4 * c].iter().copied().chain(sx).chain(s).chain(std::iter::repeat_n(T::ZERO, 2 * c)).collect()
     }
 }
 
@@ -460,7 +488,7 @@ impl CustomOp3 for BnSums {
             T::slice(s3, l3, "batch-norm bwd")?,
             dims,
         ));
-        Ok((out, Shape::from((2, dims.1))))
+        Ok((out, Shape::from((8, dims.1))))
     }
 
     #[cfg(feature = "cuda")]
@@ -477,7 +505,7 @@ impl CustomOp3 for BnSums {
     }
 }
 
-/// The input gradient: arguments (x, dy, `[weight; bias; mean; var; Σdy; Σdy·x̂]` as `[6, C]`) →
+/// The input gradient: arguments (x, dy, `[weight; bias; mean; var; Σdy·x̂; Σdy; …]` as `[6 or more, C]`) →
 /// dx = w·inv/N · (N·dy − Σdy − x̂·Σdy·x̂) with batch statistics, w·inv·dy with running ones.
 struct BnInputGrad {
     batch_stats: bool,
@@ -494,7 +522,7 @@ impl BnInputGrad {
             let scale = k.weight * k.inv;
             let src = dy[p * hw..][..hw].iter().zip(&x[p * hw..][..hw]);
             if self.batch_stats {
-                let (s, sx): (f64, f64) = (aux[4 * c + ch].into(), aux[5 * c + ch].into());
+                let (sx, s): (f64, f64) = (aux[4 * c + ch].into(), aux[5 * c + ch].into());
                 for (d, (&g, &xv)) in dst.iter_mut().zip(src) {
                     let xhat = (xv.into() - k.mean) * k.inv;
                     *d = T::from_f64(scale * (g.into() - s / count - xhat * sx / count));

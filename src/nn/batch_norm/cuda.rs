@@ -9,21 +9,32 @@ use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
 use candle_core::cuda_backend::{CudaDType, WrapErr};
 use candle_core::{CudaStorage, Layout, Result, Shape, WithDType};
 
-/// Per-channel mean and biased variance `[2, C]` of `x` `[B, C, H, W]`.
-pub(super) fn channel_stats(x: (&CudaStorage, &Layout)) -> Result<(CudaStorage, Shape)> {
+/// The constants `[weight; bias; mean; biased variance]` `[4, C]` of `x` `[B, C, H, W]` in a training step.
+pub(super) fn batch_constants(
+    x: (&CudaStorage, &Layout),
+    weight: (&CudaStorage, &Layout),
+    bias: (&CudaStorage, &Layout),
+) -> Result<(CudaStorage, Shape)> {
     let dims = nchw(x.1)?;
-    Ok((cuda_dispatch!(x.0.dtype(), "batch-norm", |T| stats::<T>(x, dims))?, Shape::from((2, dims.1))))
+    let out = cuda_dispatch!(x.0.dtype(), "batch-norm", |T| constants::<T>(x, weight, bias, dims))?;
+    Ok((out, Shape::from((4, dims.1))))
 }
 
-fn stats<T: CudaDType + DeviceRepr + WithDType>(
+fn constants<T: CudaDType + DeviceRepr + WithDType>(
     x: (&CudaStorage, &Layout),
+    weight: (&CudaStorage, &Layout),
+    bias: (&CudaStorage, &Layout),
     (b, c, hw): (usize, usize, usize),
 ) -> Result<CudaStorage> {
     let dev = &x.0.device;
     let xv = view::<T>(x.0, x.1, "batch-norm: x")?;
+    let (wv, bv) = (
+        view::<T>(weight.0, weight.1, "batch-norm: weight")?,
+        view::<T>(bias.0, bias.1, "batch-norm: bias")?,
+    );
     // SAFETY (both): every element is written by the kernels.
     let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
-    let out = unsafe { dev.alloc::<T>(2 * c)? };
+    let out = unsafe { dev.alloc::<T>(4 * c)? };
     let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
     let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_stats", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
@@ -32,7 +43,7 @@ fn stats<T: CudaDType + DeviceRepr + WithDType>(
     unsafe { builder.launch(launch_for(b * c)?) }.w()?;
     let func = dev.get_or_load_custom_func(&kernel_name("bn_channel_stats", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
-    builder.arg(&xv).arg(&partial).arg(&out).arg(&b_i).arg(&c_i).arg(&hw_i);
+    builder.arg(&xv).arg(&partial).arg(&wv).arg(&bv).arg(&out).arg(&b_i).arg(&c_i).arg(&hw_i);
     unsafe { builder.launch(launch_for(c)?) }.w()?;
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
@@ -76,7 +87,7 @@ fn normalise<T: CudaDType + DeviceRepr + WithDType>(
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
 
-/// Per-channel (Σ dy, Σ dy·x̂) `[2, C]` of `x` and `dy` with the `[4, C]` constants `aux`.
+/// `[aux; Σ dy·x̂; Σ dy; 0; 0]` `[8, C]` of `x` and `dy` with the `[4, C]` constants `aux`.
 pub(super) fn sums(
     x: (&CudaStorage, &Layout),
     dy: (&CudaStorage, &Layout),
@@ -85,7 +96,7 @@ pub(super) fn sums(
     let dims = nchw(x.1)?;
     Ok((
         cuda_dispatch!(x.0.dtype(), "batch-norm", |T| channel_sums::<T>(x, dy, aux, dims))?,
-        Shape::from((2, dims.1)),
+        Shape::from((8, dims.1)),
     ))
 }
 
@@ -101,7 +112,7 @@ fn channel_sums<T: CudaDType + DeviceRepr + WithDType>(
     let av = view::<T>(aux.0, aux.1, "batch-norm: constants")?;
     // SAFETY (both): every element is written by the kernels.
     let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
-    let out = unsafe { dev.alloc::<T>(2 * c)? };
+    let out = unsafe { dev.alloc::<T>(8 * c)? };
     let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
     let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_sums", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
@@ -115,7 +126,7 @@ fn channel_sums<T: CudaDType + DeviceRepr + WithDType>(
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
 
-/// The input gradient from `x`, `dy` and the `[6, C]` constants `aux` (with the sums), through the batch
+/// The input gradient from `x`, `dy` and the `[8, C]` constants `aux` (with the sums), through the batch
 /// statistics when `batch_stats`.
 pub(super) fn input_grad(
     x: (&CudaStorage, &Layout),
@@ -152,7 +163,7 @@ fn grad_of_input<T: CudaDType + DeviceRepr + WithDType>(
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
 
-/// Moves the running statistic `r` `[C]` in place towards row `row` of the batch statistics `[2, C]`, scaled by
+/// Moves the running statistic `r` `[C]` in place towards row `row` of the batch's constants `[4, C]`, scaled by
 /// `scale`, as the CPU's `RunningUpdate`.
 pub(super) fn running_update(
     r: (&mut CudaStorage, &Layout),
@@ -174,8 +185,8 @@ fn update<T: CudaDType + DeviceRepr + WithDType>(
     };
     let c = end - start;
     let sv = view::<T>(stats.0, stats.1, "batch-norm: statistics")?;
-    if sv.len() != 2 * c {
-        candle_core::bail!("batch-norm: {} statistics for {c} channels", sv.len())
+    if sv.len() != 4 * c || row >= 4 {
+        candle_core::bail!("batch-norm: row {row} of {} constants for {c} channels", sv.len())
     }
     let dev = r.device.clone();
     let func = dev.get_or_load_custom_func(&kernel_name("bn_running", T::DTYPE)?, MODULE, PTX)?;
