@@ -4,7 +4,7 @@
 
 use crate::support;
 
-use dprost::config::{estimate_step_bytes, BatchKind, TrainConfig};
+use dprost::config::{estimate_step_bytes, BatchKind, Projector, TrainConfig};
 use dprost::mesh::read_ply;
 
 #[test]
@@ -56,14 +56,18 @@ fn config_sizes_have_bounds_and_a_memory_estimate() {
     let err = support::error_of(TrainConfig::load(&file, &sets).unwrap_err(), "config");
     assert!(err.contains("data.crop_size (2048)") && err.contains("model.n_z (4096)"), "{err}");
     assert!(err.contains("a training step needs about") && err.contains("(estimated)"), "{err}");
-    // The estimate: 4 bytes × B × stages × S² × (300 + 7·N_z) for a training step.
-    let c = support::tiny_train_config();
-    let expected = 4u64 * 4 * 2 * 32 * 32 * (300 + 7 * 8);
-    assert_eq!(estimate_step_bytes(&c.model, 32, 4, BatchKind::Training), expected);
-    assert_eq!(
-        estimate_step_bytes(&c.model, 32, 4, BatchKind::Inference),
-        4u64 * 4 * 2 * 32 * 32 * (60 + 7 * 8)
-    );
+    // The estimate: 4 bytes × B × stages × S² × 300 for a training step (60 without a backward pass), and
+    // 7·N_z more per pixel with the plain-op projector, whose object grid the fused kernel does not build.
+    let mut c = support::tiny_train_config();
+    let per_pixel = 4u64 * 4 * 2 * 32 * 32;
+    for projector in [Projector::Fused, Projector::Mesh] {
+        c.model.projector = projector;
+        assert_eq!(estimate_step_bytes(&c.model, 32, 4, BatchKind::Training), per_pixel * 300);
+        assert_eq!(estimate_step_bytes(&c.model, 32, 4, BatchKind::Inference), per_pixel * 60);
+    }
+    c.model.projector = Projector::Plain;
+    assert_eq!(estimate_step_bytes(&c.model, 32, 4, BatchKind::Training), per_pixel * (300 + 7 * 8));
+    assert_eq!(estimate_step_bytes(&c.model, 32, 4, BatchKind::Inference), per_pixel * (60 + 7 * 8));
 }
 
 #[test]
