@@ -91,6 +91,15 @@ pub enum Error {
 /// How many problems an [`Error::Problems`] lists.
 pub const MAX_LISTED_PROBLEMS: usize = 20;
 
+/// The message of a candle error without the backtrace candle captures when `RUST_BACKTRACE` is set, for the
+/// errors that name what a user can change (a missing device, a size that does not fit).
+pub fn candle_message(e: &candle_core::Error) -> String {
+    match e {
+        candle_core::Error::WithBacktrace { inner, .. } => candle_message(inner),
+        other => other.to_string(),
+    }
+}
+
 fn listed(what: &str, problems: &[Error], total: usize) -> String {
     let mut text = format!("{what}: {total} problems");
     for p in problems {

@@ -1,7 +1,7 @@
 //! A device's memory: how much it has, refusing up front work whose estimate exceeds it, and naming the sizes
 //! to lower when an allocation on it fails anyway.
 
-use crate::error::{Error, Result};
+use crate::error::{candle_message, Error, Result};
 use crate::util::memory::{check_fits_within, total_bytes};
 use candle_core::Device;
 
@@ -43,12 +43,14 @@ pub fn is_out_of_memory(err: &Error) -> bool {
 /// `err` as a refused size (exit code 2) naming `key`, the config keys or flags that set the size of
 /// `what`, when it is a failed allocation on `device`; any other error unchanged.
 pub fn name_sizes_on_out_of_memory(err: Error, device: &Device, key: &str, what: &str) -> Error {
+    let Error::Candle(e) = &err else { return err };
     if !is_out_of_memory(&err) {
         return err;
     }
+    let cause = candle_message(e);
     Error::config(
         key,
-        format!("{what} ran out of the memory of {} ({err}); a smaller size fits", place(device)),
+        format!("{what} ran out of the memory of {} ({cause}); a smaller size fits", place(device)),
     )
 }
 
@@ -80,6 +82,15 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("CUDA_ERROR_OUT_OF_MEMORY") && text.contains("a smaller size fits"), "{text}");
+        let traced = candle_core::Error::WithBacktrace {
+            inner: Box::new(candle_core::Error::Msg("CUDA_ERROR_OUT_OF_MEMORY".into())),
+            backtrace: Box::new(std::backtrace::Backtrace::force_capture()),
+        };
+        let named = name_sizes_on_out_of_memory(Error::Candle(traced), &Device::Cpu, "k", "w").to_string();
+        assert_eq!(
+            named,
+            "k: w ran out of the memory of this machine (CUDA_ERROR_OUT_OF_MEMORY); a smaller size fits"
+        );
         let other = Error::Candle(candle_core::Error::Msg("shape mismatch".into()));
         assert!(matches!(name_sizes_on_out_of_memory(other, &Device::Cpu, "k", "w"), Error::Candle(_)));
         assert!(!is_out_of_memory(&Error::config("k", "CUDA_ERROR_OUT_OF_MEMORY in a message")));

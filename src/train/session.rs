@@ -8,7 +8,7 @@ use crate::config::{
     check_memory, estimate_step_bytes, BatchKind, DataConfig, LossKind, SplitConfig, TrainConfig,
 };
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
-use crate::error::{Error, Result};
+use crate::error::{candle_message, Error, Result};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
@@ -38,7 +38,7 @@ pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
             } else {
                 "CUDA needs a build with --features cuda"
             };
-            Error::config(field, format!("cuda:{n}: {e} ({hint})"))
+            Error::config(field, format!("cuda:{n}: {} ({hint})", candle_message(&e)))
         }),
     }
 }
