@@ -376,6 +376,19 @@ __device__ void bn_channel_stats(const T* x, const double* partial, const T* wei
     out[3 * c + ch] = (T)fmax(ss / count - mean * mean, 0.0);
 }
 
+// One thread per channel: weight, bias and the running mean and variance → out [4, C], the constants bn_tail
+// reads in evaluation.
+template <typename T>
+__device__ void bn_running_constants(const T* weight, const T* bias, const T* mean, const T* var, T* out,
+                                     int64_t c) {
+    int64_t ch = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (ch >= c) return;
+    out[ch] = weight[ch];
+    out[c + ch] = bias[ch];
+    out[2 * c + ch] = mean[ch];
+    out[3 * c + ch] = var[ch];
+}
+
 // The channel's constants from aux [weight; bias; mean; var; …] as [k, C].
 struct Channel {
     double weight, mean, inv, shift;
@@ -651,6 +664,10 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
                                                          const T* bias, T* out, int64_t b, int64_t c,            \
                                                          int64_t hw) {                                           \
         bn_channel_stats<T>(x, partial, weight, bias, out, b, c, hw);                                            \
+    }                                                                                                            \
+    extern "C" __global__ void bn_running_constants_##SUFFIX(const T* weight, const T* bias, const T* mean,      \
+                                                             const T* var, T* out, int64_t c) {                  \
+        bn_running_constants<T>(weight, bias, mean, var, out, c);                                                \
     }                                                                                                            \
     extern "C" __global__ void bn_tail_##SUFFIX(const T* x, const T* aux, const T* r, T* y, int64_t n,           \
                                                 int64_t c, int64_t hw, int residual, int relu) {                 \

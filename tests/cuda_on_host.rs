@@ -551,6 +551,7 @@ fn bn_kernels<T: Float>(
     type ChannelSums<T> = unsafe extern "C" fn(*const T, *const f64, *mut T, i64, i64);
     type InputGrad<T> = unsafe extern "C" fn(*const T, *const T, *const T, *mut T, i64, i64, i64, i64, i32);
     type Running<T> = unsafe extern "C" fn(*mut T, *const T, i64, i32, f64, f64, f64);
+    type RunningConstants<T> = unsafe extern "C" fn(*const T, *const T, *const T, *const T, *mut T, i64);
     let name = |k: &str| format!("{k}_{}", T::SUFFIX);
     let (planes_i, c_i, hw_i, b_i, n_i) = (planes as i64, c as i64, hw as i64, b as i64, n as i64);
     let mut partial = vec![f64::NAN; 2 * planes];
@@ -576,7 +577,11 @@ fn bn_kernels<T: Float>(
         }
         aux
     } else {
-        params.concat()
+        let constants = kernels.get::<RunningConstants<T>>(&name("bn_running_constants"));
+        let mut aux = vec![nan(); 4 * c];
+        let (aux_ptr, [w, bias, mean, var]) = (aux.as_mut_ptr(), params.map(<[T]>::as_ptr));
+        kernels.launch(c, || unsafe { constants(w, bias, mean, var, aux_ptr, c_i) });
+        aux
     };
     let (mut y, mut gy) = (vec![nan(); n], vec![nan(); n]);
     let (y_ptr, gy_ptr) = (y.as_mut_ptr(), gy.as_mut_ptr());

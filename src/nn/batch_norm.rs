@@ -10,7 +10,9 @@
 use super::activation::{relu, relu_grad};
 use super::kernels::{nchw, pair_sum, planes, Elem};
 use crate::backend::{float_dispatch, Kernel};
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, InplaceOp2, Layout, ModuleT, Result, Shape, Tensor};
+use candle_core::{
+    CpuStorage, CustomOp2, CustomOp3, InplaceOp2, Layout, ModuleT, Result, Shape, Storage, Tensor,
+};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
@@ -65,8 +67,9 @@ impl BatchNorm2d {
             self.running_var.inplace_op2(&aux, &RunningUpdate { row: 3, scale: unbiased })?;
             aux
         } else {
-            let rows = [&self.weight, &self.bias, &self.running_mean.detach(), &self.running_var.detach()];
-            Tensor::stack(&rows, 0)?
+            let running =
+                RunningConstants { mean: self.running_mean.detach(), var: self.running_var.detach() };
+            self.weight.apply_op2(&self.bias, running)?
         };
         let op = BnTail { relu: !matches!(tail, Tail::Identity), batch_stats: train };
         match tail.residual() {
@@ -198,6 +201,69 @@ impl InplaceOp2 for RunningUpdate {
         l2: &Layout,
     ) -> Result<()> {
         cuda::running_update((s1, l1), (s2, l2), self.row, self.scale)
+    }
+}
+
+/// The constants of an evaluation's normaliser: (weight, bias) → `[weight; bias; running mean; running var]` as
+/// `[4, C]`, the running statistics read from the op where it runs (no gradient goes to them); rows 0 and 1
+/// pass their gradients to the weight and the bias.
+struct RunningConstants {
+    mean: Tensor,
+    var: Tensor,
+}
+
+impl CustomOp2 for RunningConstants {
+    fn name(&self) -> &'static str {
+        "batch-norm-running-constants"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (mean, lm) = self.mean.storage_and_layout();
+        let (var, lv) = self.var.storage_and_layout();
+        let (Storage::Cpu(mean), Storage::Cpu(var)) = (&*mean, &*var) else {
+            candle_core::bail!("batch-norm: the running statistics are not on the weight's device")
+        };
+        let c = l1.shape().elem_count();
+        let out = float_dispatch!(s1, "batch-norm", |T| [
+            T::slice(s1, l1, "batch-norm weight")?,
+            T::slice(s2, l2, "batch-norm bias")?,
+            T::slice(mean, lm, "batch-norm running mean")?,
+            T::slice(var, lv, "batch-norm running variance")?,
+        ]
+        .concat());
+        Ok((out, Shape::from((4, c))))
+    }
+
+    fn bwd(
+        &self,
+        _w: &Tensor,
+        _b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((Some(grad.get(0)?), Some(grad.get(1)?)))
+    }
+
+    #[cfg(feature = "cuda")]
+    fn cuda_fwd(
+        &self,
+        s1: &candle_core::CudaStorage,
+        l1: &Layout,
+        s2: &candle_core::CudaStorage,
+        l2: &Layout,
+    ) -> Result<(candle_core::CudaStorage, Shape)> {
+        let (mean, lm) = self.mean.storage_and_layout();
+        let (var, lv) = self.var.storage_and_layout();
+        let (Storage::Cuda(mean), Storage::Cuda(var)) = (&*mean, &*var) else {
+            candle_core::bail!("batch-norm: the running statistics are not on the weight's device")
+        };
+        cuda::running_constants([(s1, l1), (s2, l2), (mean, lm), (var, lv)])
     }
 }
 

@@ -48,6 +48,41 @@ fn constants<T: CudaDType + DeviceRepr + WithDType>(
     Ok(T::wrap_cuda_slice(out, dev.clone()))
 }
 
+/// The constants `[weight; bias; running mean; running var]` `[4, C]` of an evaluation, from those four `[C]`.
+pub(super) fn running_constants(rows: [(&CudaStorage, &Layout); 4]) -> Result<(CudaStorage, Shape)> {
+    let c = rows[0].1.shape().elem_count();
+    let out = cuda_dispatch!(rows[0].0.dtype(), "batch-norm", |T| stack_rows::<T>(rows, c))?;
+    Ok((out, Shape::from((4, c))))
+}
+
+fn stack_rows<T: CudaDType + DeviceRepr + WithDType>(
+    rows: [(&CudaStorage, &Layout); 4],
+    c: usize,
+) -> Result<CudaStorage> {
+    let dev = &rows[0].0.device;
+    let names = ["weight", "bias", "running mean", "running variance"];
+    let mut views = Vec::with_capacity(4);
+    for ((s, l), name) in rows.into_iter().zip(names) {
+        let v = view::<T>(s, l, name)?;
+        if v.len() != c {
+            candle_core::bail!("batch-norm: the {name} has {} values for {c} channels", v.len())
+        }
+        views.push(v);
+    }
+    // SAFETY: every element is written by the kernel.
+    let out = unsafe { dev.alloc::<T>(4 * c)? };
+    let c_i = c as i64;
+    let func = dev.get_or_load_custom_func(&kernel_name("bn_running_constants", T::DTYPE)?, MODULE, PTX)?;
+    let mut builder = func.builder();
+    for v in &views {
+        builder.arg(v);
+    }
+    builder.arg(&out).arg(&c_i);
+    // SAFETY: the arguments match the kernel's signature and the buffers their sizes.
+    unsafe { builder.launch(launch_for(c)?) }.w()?;
+    Ok(T::wrap_cuda_slice(out, dev.clone()))
+}
+
 /// `bn(x)` with the `[4, C]` constants `aux`, plus `residual` where given, then a ReLU when `relu`.
 pub(super) fn tail(
     x: (&CudaStorage, &Layout),
