@@ -33,7 +33,7 @@ pub fn check_fits_on(device: &Device, key: &str, what: &str, bytes: u64) -> Resu
 pub fn is_out_of_memory(err: &Error) -> bool {
     match err {
         Error::Candle(e) => {
-            let text = e.to_string();
+            let text = candle_message(e);
             OUT_OF_MEMORY.iter().any(|m| text.contains(m))
         }
         _ => false,
@@ -43,15 +43,16 @@ pub fn is_out_of_memory(err: &Error) -> bool {
 /// `err` as a refused size (exit code 2) naming `key`, the config keys or flags that set the size of
 /// `what`, when it is a failed allocation on `device`; any other error unchanged.
 pub fn name_sizes_on_out_of_memory(err: Error, device: &Device, key: &str, what: &str) -> Error {
-    let Error::Candle(e) = &err else { return err };
-    if !is_out_of_memory(&err) {
-        return err;
+    match &err {
+        Error::Candle(e) if is_out_of_memory(&err) => {
+            let cause = candle_message(e);
+            Error::config(
+                key,
+                format!("{what} ran out of the memory of {} ({cause}); a smaller size fits", place(device)),
+            )
+        }
+        _ => err,
     }
-    let cause = candle_message(e);
-    Error::config(
-        key,
-        format!("{what} ran out of the memory of {} ({cause}); a smaller size fits", place(device)),
-    )
 }
 
 /// The device in words, for messages.

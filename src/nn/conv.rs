@@ -77,6 +77,13 @@ struct ConvOp {
 }
 
 impl ConvOp {
+    /// The geometry, the output channels and the output shape `[B, O, Ho, Wo]` of input and weight layouts.
+    fn plan(&self, x: &Layout, w: &Layout) -> Result<(ConvGeometry, usize, Shape)> {
+        let g = geometry(x.shape(), w.shape(), self.cfg)?;
+        let o = w.dims()[0];
+        Ok((g, o, Shape::from((g.b, o, g.ho, g.wo))))
+    }
+
     /// Runs chunk by chunk ([`ConvGeometry::chunk`] images at a time), so the column matrix stays small; a
     /// one-image chunk's GEMM writes straight into the `[B, O, L]` output.
     fn run<T: Elem>(&self, x: &[T], w: &[T], g: &ConvGeometry, o: usize) -> Vec<T> {
@@ -137,9 +144,7 @@ impl CustomOp2 for ConvOp {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let g = geometry(l1.shape(), l2.shape(), self.cfg)?;
-        let o = l2.dims()[0];
-        let shape = Shape::from((g.b, o, g.ho, g.wo));
+        let (g, o, shape) = self.plan(l1, l2)?;
         let out = float_dispatch!(s1, "conv2d", |T| self.run(
             T::slice(s1, l1, "conv2d")?,
             T::slice(s2, l2, "conv2d")?,
@@ -157,9 +162,8 @@ impl CustomOp2 for ConvOp {
         s2: &candle_core::CudaStorage,
         l2: &Layout,
     ) -> Result<(candle_core::CudaStorage, Shape)> {
-        let g = geometry(l1.shape(), l2.shape(), self.cfg)?;
-        let o = l2.dims()[0];
-        Ok((cuda::forward(&g, o, (s1, l1), (s2, l2))?, Shape::from((g.b, o, g.ho, g.wo))))
+        let (g, o, shape) = self.plan(l1, l2)?;
+        Ok((cuda::forward(&g, o, (s1, l1), (s2, l2))?, shape))
     }
 
     fn bwd(
@@ -183,6 +187,12 @@ struct ConvInputGrad {
 }
 
 impl ConvInputGrad {
+    /// The output channels (of the weight layout) and the input gradient's shape `[B, C, H, W]`.
+    fn plan(&self, w: &Layout) -> (usize, Shape) {
+        let g = &self.g;
+        (w.dims()[0], Shape::from((g.b, g.c, g.h, g.w)))
+    }
+
     fn run<T: Elem>(&self, gy: &[T], w: &[T], o: usize) -> Vec<T> {
         let g = &self.g;
         let (k, l, cb) = (g.k(), g.l(), g.chunk());
@@ -216,9 +226,7 @@ impl CustomOp2 for ConvInputGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let g = self.g;
-        let o = l2.dims()[0];
-        let shape = Shape::from((g.b, g.c, g.h, g.w));
+        let (o, shape) = self.plan(l2);
         let out = float_dispatch!(s1, "conv2d", |T| self.run(
             T::slice(s1, l1, "conv2d bwd")?,
             T::slice(s2, l2, "conv2d bwd")?,
@@ -235,9 +243,8 @@ impl CustomOp2 for ConvInputGrad {
         s2: &candle_core::CudaStorage,
         l2: &Layout,
     ) -> Result<(candle_core::CudaStorage, Shape)> {
-        let g = self.g;
-        let o = l2.dims()[0];
-        Ok((cuda::input_grad(&g, o, (s1, l1), (s2, l2))?, Shape::from((g.b, g.c, g.h, g.w))))
+        let (o, shape) = self.plan(l2);
+        Ok((cuda::input_grad(&self.g, o, (s1, l1), (s2, l2))?, shape))
     }
 }
 
@@ -247,6 +254,12 @@ struct ConvWeightGrad {
 }
 
 impl ConvWeightGrad {
+    /// The output channels (of the output gradient's layout) and the weight gradient's shape `[O, C, kh, kw]`.
+    fn plan(&self, gy: &Layout) -> (usize, Shape) {
+        let (g, o) = (&self.g, gy.dims()[1]);
+        (o, Shape::from((o, g.c, g.kh, g.kw)))
+    }
+
     fn run<T: Elem>(&self, x: &[T], gy: &[T], o: usize) -> Vec<T> {
         let g = &self.g;
         let (k, l, cb) = (g.k(), g.l(), g.chunk());
@@ -281,9 +294,7 @@ impl CustomOp2 for ConvWeightGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let g = self.g;
-        let o = l2.dims()[1];
-        let shape = Shape::from((o, g.c, g.kh, g.kw));
+        let (o, shape) = self.plan(l2);
         let out = float_dispatch!(s1, "conv2d", |T| self.run(
             T::slice(s1, l1, "conv2d bwd")?,
             T::slice(s2, l2, "conv2d bwd")?,
@@ -300,9 +311,8 @@ impl CustomOp2 for ConvWeightGrad {
         s2: &candle_core::CudaStorage,
         l2: &Layout,
     ) -> Result<(candle_core::CudaStorage, Shape)> {
-        let g = self.g;
-        let o = l2.dims()[1];
-        Ok((cuda::weight_grad(&g, o, (s1, l1), (s2, l2))?, Shape::from((o, g.c, g.kh, g.kw))))
+        let (o, shape) = self.plan(l2);
+        Ok((cuda::weight_grad(&self.g, o, (s1, l1), (s2, l2))?, shape))
     }
 }
 
