@@ -333,7 +333,9 @@ pub(crate) fn matmul_into<T: Elem>(
         }
         return;
     }
-    let threads = candle_core::utils::get_num_threads();
+    // rayon's own count: the parts below run on its pool, and candle's `get_num_threads` reads /proc/cpuinfo
+    // at every call (62 µs here, against a batch-1 forward's 36 GEMMs of about 1 ms each).
+    let threads = rayon::current_num_threads();
     let gemm_on = |part: Part, par: Parallelism| {
         // SAFETY: the asserts keep every index of the whole product inside lhs, rhs and dst, a part only
         // narrows the rows or the columns, parts write disjoint elements of `dst` (which is borrowed mutably,
