@@ -119,7 +119,33 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
         let eval = evaluate(&run, &data, &out);
         let stdout = String::from_utf8_lossy(&eval.stdout);
         assert!(stdout.contains("## Per stage") && stdout.contains("| stage 2 |"), "{stdout}");
-        assert!(out.join("dprost_tiny-test.csv").is_file());
+        // `predict` crops under the model's conventions as `eval --run` does: the same boxes give the same
+        // poses to the last bit (the evaluation once zoomed an imported model's crops under dprost's).
+        let (dets, predicted) =
+            (dir.path().join("gt_boxes.json"), dir.path().join(format!("predict-{name}")));
+        support::gt_detections(&dprost::bop::Dataset::open(&data).expect("dataset"), &[1], &dets);
+        let scene = data.join("test").join("000002");
+        let pred = dprost(&[
+            os("predict"),
+            os("--run"),
+            os(&run),
+            os("--images"),
+            os(scene.join("rgb")),
+            os("--camera"),
+            os(scene.join("scene_camera.json")),
+            os("--detections"),
+            os(&dets),
+            os("--out"),
+            os(&predicted),
+        ]);
+        assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
+        let poses = support::csv_poses(&predicted.join(dprost::workflow::predict::RESULTS_CSV));
+        assert!(!poses.is_empty());
+        assert_eq!(
+            poses,
+            support::csv_poses(&out.join("dprost_tiny-test.csv")),
+            "predict and eval --run agree"
+        );
     }
     // The reference was carved once, under the authors' conventions.
     let reference = data.join("references_official").join("obj_000001.safetensors");

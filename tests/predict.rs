@@ -40,22 +40,6 @@ fn write(path: &Path, text: &str) {
     std::fs::write(path, text).expect("write");
 }
 
-/// The exact GT boxes (`bbox_obj`) of the fixture's test targets, one BOP'22 detection each.
-fn gt_detections(ds: &Dataset, path: &Path) {
-    let split = ds.split("test").expect("split");
-    let src = BoxSource::Gt { kind: GtBox::BboxObj, noise: 0.0, seed: 0 };
-    let targets = build_targets(ds, &split, &TargetSelection::Default, &[1, 2], &src).expect("targets");
-    let list: Vec<serde_json::Value> = targets
-        .iter()
-        .map(|t| {
-            let b = t.bbox.expect("box");
-            serde_json::json!({"scene_id": t.scene_id, "image_id": t.im_id, "category_id": t.obj_id,
-                               "bbox": [b.x, b.y, b.w, b.h], "score": 1.0})
-        })
-        .collect();
-    write(path, &serde_json::to_string(&list).expect("json"));
-}
-
 fn dprost(args: &[OsString]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
 }
@@ -71,28 +55,13 @@ fn predict_args(root: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsStr
     args
 }
 
-/// scene, image, object, R and t of every row of a BOP19 CSV, sorted.
-fn csv_poses(path: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(path).expect("csv");
-    let mut rows: Vec<String> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            [f[0], f[1], f[2], f[4], f[5]].join(",")
-        })
-        .collect();
-    rows.sort();
-    rows
-}
-
 #[test]
 fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
     let ds = dataset();
     let dir = tempfile::tempdir().expect("tmp");
     let root = support::tiny_run(dir.path());
     let dets = dir.path().join("gt_boxes.json");
-    gt_detections(&ds, &dets);
+    support::gt_detections(&ds, &[1, 2], &dets);
     let (a, b) = (dir.path().join("eval"), dir.path().join("predict"));
     let fixture = support::fixture("bop_tiny");
     let eval = dprost(&os(&[
@@ -136,7 +105,8 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
         stdout.contains("8 poses in 4 of 4 images (0 skipped)") && stdout.contains("images/s"),
         "{stdout}"
     );
-    let (ours, theirs) = (csv_poses(&b.join(RESULTS_CSV)), csv_poses(&a.join("dprost_bop_tiny-test.csv")));
+    let (ours, theirs) =
+        (support::csv_poses(&b.join(RESULTS_CSV)), support::csv_poses(&a.join("dprost_bop_tiny-test.csv")));
     assert_eq!(ours.len(), 8);
     assert_eq!(ours, theirs, "predict and eval --run give the same poses, to the last bit");
 
@@ -381,7 +351,7 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     let written: PredictSummary =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
     assert_eq!(written, summary);
-    assert_eq!(csv_poses(&out.join(RESULTS_CSV)).len(), 1);
+    assert_eq!(support::csv_poses(&out.join(RESULTS_CSV)).len(), 1);
 
     // A detection outside its image and one of an object the model did not train: those images are skipped.
     let det = dir.path().join("det.json");

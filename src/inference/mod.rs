@@ -19,7 +19,7 @@ pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, Timi
 pub use runner::{run, InferenceOutput, RunOptions};
 pub use targets::{build_targets, BoxSource, RefineTarget};
 
-use crate::compat::{Compat, Conventions};
+use crate::compat::Conventions;
 use crate::error::Result;
 use crate::model::CascadeInput;
 use candle_core::{Device, Tensor};
@@ -106,10 +106,9 @@ pub trait PoseRefiner {
     fn stages(&self) -> usize;
     /// The device its tensors live on.
     fn device(&self) -> &Device;
-    /// The conventions its crops are zoomed under (dprost's unless it says otherwise).
-    fn conventions(&self) -> Conventions {
-        Compat::Dprost.conventions()
-    }
+    /// The conventions its crops are zoomed under (a required method, so that no wrapper can fall back to
+    /// dprost's for a model trained under the authors').
+    fn conventions(&self) -> Conventions;
     /// Refines a batch.
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput>;
 }
@@ -133,6 +132,10 @@ impl<R: PoseRefiner + ?Sized> PoseRefiner for &R {
 
     fn device(&self) -> &Device {
         (**self).device()
+    }
+
+    fn conventions(&self) -> Conventions {
+        (**self).conventions()
     }
 
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {

@@ -5,6 +5,7 @@
 
 use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
 use crate::bop::{Dataset, ModelSet, Split};
+use crate::compat::{Compat, Conventions};
 use crate::error::{Error, Result};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::ops::pose::initial_translation;
@@ -139,6 +140,10 @@ impl PoseRefiner for OracleRefiner {
 
     fn device(&self) -> &Device {
         &self.device
+    }
+
+    fn conventions(&self) -> Conventions {
+        Compat::Dprost.conventions()
     }
 
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {

@@ -252,3 +252,37 @@ pub fn eval_run_config(pictures: usize) -> dprost::workflow::eval_run::EvalRunCo
         },
     }
 }
+
+/// Writes the exact GT boxes (`bbox_obj`) of the test targets of `objects` in `ds`, one BOP'22 detection each,
+/// to `path`.
+pub fn gt_detections(ds: &dprost::bop::Dataset, objects: &[u32], path: &std::path::Path) {
+    use dprost::inference::{build_targets, BoxSource};
+    let split = ds.split("test").expect("split");
+    let src = BoxSource::Gt { kind: dprost::bop::GtBox::BboxObj, noise: 0.0, seed: 0 };
+    let selection = dprost::evaluation::TargetSelection::Default;
+    let targets = build_targets(ds, &split, &selection, objects, &src).expect("targets");
+    let list: Vec<serde_json::Value> = targets
+        .iter()
+        .map(|t| {
+            let b = t.bbox.expect("box");
+            serde_json::json!({"scene_id": t.scene_id, "image_id": t.im_id, "category_id": t.obj_id,
+                               "bbox": [b.x, b.y, b.w, b.h], "score": 1.0})
+        })
+        .collect();
+    std::fs::write(path, serde_json::to_string(&list).expect("json")).expect("write detections");
+}
+
+/// Scene, image, object, R and t of every row of a BOP19 CSV, sorted.
+pub fn csv_poses(path: &std::path::Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).expect("csv");
+    let mut rows: Vec<String> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            [f[0], f[1], f[2], f[4], f[5]].join(",")
+        })
+        .collect();
+    rows.sort();
+    rows
+}
