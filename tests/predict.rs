@@ -426,4 +426,7 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert!(String::from_utf8_lossy(&run.stderr).contains("w, h > 0"));
     let run = one_image(&["--box", "1:5,5,10"]);
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
+    // The help states the codes seen above.
+    let help = String::from_utf8_lossy(&dprost(&os(&[&"help", &"predict"])).stdout).into_owned();
+    assert!(help.contains("8 when some were skipped") && help.contains("4 a malformed"), "{help}");
 }

@@ -17,9 +17,10 @@ use std::path::PathBuf;
 #[command(group(ArgGroup::new("input").required(true).args(["image", "images", "list"])))]
 #[command(group(ArgGroup::new("box_source").required(true).args(["detections", "boxes"])))]
 #[command(
-    after_help = "Exit status: 0 when every image was done, 3 when some were skipped (each is reported, \
-                        and listed in OUT/summary.json), 1 on an error that stops the run (or when no image \
-                        could be done), 2 on a usage error."
+    after_help = "Exit status: 0 when every image was done, 8 when some were skipped (each is reported, \
+                        and listed in OUT/summary.json), 5 when none could be done; an error that stops the \
+                        run exits with its kind's code (2 a bad flag or value, 3 a missing file, 4 a malformed \
+                        one, 6 a run folder without the checkpoint)."
 )]
 pub struct PredictArgs {
     /// The training run folder whose checkpoint is used (see --slot).
