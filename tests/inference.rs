@@ -13,7 +13,7 @@ use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{build_targets, run, BoxSource, RunOptions, RunReport, RunReportOptions};
-use dprost::inference::{PoseRefiner, RefineBatch};
+use dprost::inference::{PoseRefiner, RefineBatch, RefinerSet};
 use dprost::model::{Cascade, CascadeInput, Renderer};
 use dprost::nn::resnet::Stem;
 use dprost::pictures::PictureOptions;
@@ -458,4 +458,59 @@ fn the_demo_config_is_built_in_and_points_at_the_demo_data() {
     let err = dprost::workflow::demo::demo_config(&["optim.nope=1".to_string()]).expect_err("unknown key");
     let err = support::error_of(err, "config");
     assert!(err.contains("nope"), "{err}");
+}
+
+#[test]
+fn a_set_of_per_object_refiners_evaluates_as_one_refiner_of_all_objects() {
+    let ds = dataset();
+    let cfg = OracleConfig { crop_size: 32, ..OracleConfig::default() };
+    let whole = oracle(&ds, &[2, 1], cfg);
+    let members =
+        vec![("runs/two".into(), oracle(&ds, &[2], cfg)), ("runs/one".into(), oracle(&ds, &[1], cfg))];
+    let set = RefinerSet::new(members).expect("set");
+    assert_eq!(set.object_ids(), &[2, 1]);
+    // Each test image holds both objects, so every batch of 3 mixes the two members' rows, object 1's first:
+    // the members' outputs come back in another order than the batch's.
+    let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let ours = evaluate_refiner(&set, &ds, &config_for(gt_boxes(0.1), 2), b.path()).expect("set");
+    let theirs = evaluate_refiner(&whole, &ds, &config_for(gt_boxes(0.1), 2), a.path()).expect("whole");
+    assert_eq!(ours.report, theirs.report);
+    let csv = |d: &Path| support::csv_poses(&d.join("dprost_tiny-test.csv"));
+    assert_eq!(csv(b.path()), csv(a.path()), "the same poses to the last bit");
+    assert_eq!(ours.run.stages, theirs.run.stages);
+    let pictures = |d: &Path| {
+        let (mut files, mut stack) = (Vec::new(), vec![d.join("pictures")]);
+        while let Some(dir) = stack.pop() {
+            for p in std::fs::read_dir(dir).expect("pictures").map(|e| e.expect("entry").path()) {
+                match p.is_dir() {
+                    true => stack.push(p),
+                    false => files.push((
+                        p.strip_prefix(d).expect("inside").to_owned(),
+                        std::fs::read(&p).expect("read"),
+                    )),
+                }
+            }
+        }
+        files.sort();
+        files
+    };
+    assert!(pictures(a.path()).len() > 2);
+    assert_eq!(pictures(b.path()), pictures(a.path()), "the renders come back in the batch's order");
+
+    // An object refined twice, or members that crop differently, are refused naming the runs.
+    let twice =
+        vec![("runs/one".into(), oracle(&ds, &[1, 2], cfg)), ("runs/two".into(), oracle(&ds, &[2], cfg))];
+    let err = RefinerSet::new(twice).map(|_| ()).expect_err("object 2 twice");
+    let msg = support::error_of(err, "checkpoint");
+    assert!(msg.contains("runs/two") && msg.contains("object 2 is also refined by runs/one"), "{msg}");
+    let other = OracleConfig { crop_size: 64, ..cfg };
+    let apart =
+        vec![("runs/one".into(), oracle(&ds, &[1], cfg)), ("runs/two".into(), oracle(&ds, &[2], other))];
+    let msg = support::error_of(RefinerSet::new(apart).map(|_| ()).expect_err("crop sizes"), "checkpoint");
+    assert!(msg.contains("runs/two") && msg.contains("crop size is 64, runs/one's is 32"), "{msg}");
+    let deeper = OracleConfig { stages: 3, ..cfg };
+    let apart =
+        vec![("runs/one".into(), oracle(&ds, &[1], cfg)), ("runs/two".into(), oracle(&ds, &[2], deeper))];
+    let msg = support::error_of(RefinerSet::new(apart).map(|_| ()).expect_err("stages"), "checkpoint");
+    assert!(msg.contains("stage count is 3"), "{msg}");
 }

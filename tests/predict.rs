@@ -430,3 +430,68 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let help = String::from_utf8_lossy(&dprost(&os(&[&"help", &"predict"])).stdout).into_owned();
     assert!(help.contains("8 when some were skipped") && help.contains("4 a malformed"), "{help}");
 }
+
+/// A run of [`support::tiny_model_config`] for `object` alone, trained one step into `dir/obj_N`.
+fn one_object_run(dir: &Path, object: u32) -> PathBuf {
+    use dprost::run::run_dir::RunDir;
+    use dprost::train::{train, TrainOptions};
+    let root = dir.join(format!("obj_{object}"));
+    let mut config = support::tiny_model_config();
+    config.data.objects = vec![object];
+    let run = RunDir::create(&root, &config).expect("run dir");
+    train(&config, &run, false, &TrainOptions { max_steps: Some(1), ..TrainOptions::default() })
+        .expect("train");
+    root
+}
+
+#[test]
+fn runs_of_different_objects_evaluate_and_predict_together() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let (one, two) = (one_object_run(dir.path(), 1), one_object_run(dir.path(), 2));
+    let fixture = support::fixture("bop_tiny");
+    let eval = |runs: &[&PathBuf], out: &Path| {
+        let mut args =
+            os(&[&"eval", &"--dataset", &fixture, &"--split", &"test", &"--out", &out, &"--gt-boxes"]);
+        for run in runs {
+            args.extend(os(&[&"--run", run]));
+        }
+        args.extend(os(&[&"--slot", &"last", &"--pictures", &"0", &"--batch-size", &"3"]));
+        dprost(&args)
+    };
+    let (both, alone1, alone2) = (dir.path().join("both"), dir.path().join("one"), dir.path().join("two"));
+    for (runs, out) in [(&[&one, &two][..], &both), (&[&one][..], &alone1), (&[&two][..], &alone2)] {
+        let done = eval(runs, out);
+        assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    }
+    // One report over both objects, each pose the one its own run gives alone.
+    let csv = |d: &Path| support::csv_poses(&d.join("dprost_bop_tiny-test.csv"));
+    let mut apart = [csv(&alone1), csv(&alone2)].concat();
+    apart.sort();
+    assert_eq!(csv(&both).len(), 8);
+    assert_eq!(csv(&both), apart, "each run refines its own object's targets");
+    let report = std::fs::read_to_string(both.join("report.md")).expect("report.md");
+    assert!(report.contains("| 1 |") && report.contains("| 2 |"), "{report}");
+
+    // predict with both runs gives the same poses for the same boxes.
+    let dets = dir.path().join("gt_boxes.json");
+    support::gt_detections(&ds, &[1, 2], &dets);
+    let predicted = dir.path().join("predict");
+    let mut args = os(&[&"predict", &"--run", &one, &"--run", &two, &"--slot", &"last"]);
+    args.extend(os(&[
+        &"--images",
+        &scene_dir().join("rgb"),
+        &"--camera",
+        &scene_dir().join("scene_camera.json"),
+    ]));
+    args.extend(os(&[&"--detections", &dets, &"--out", &predicted, &"--batch-size", &"3"]));
+    let pred = dprost(&args);
+    assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
+    assert_eq!(support::csv_poses(&predicted.join(RESULTS_CSV)), csv(&both));
+
+    // An object two runs both refine is refused, naming the runs, exit code 6.
+    let twice = eval(&[&one, &one], &dir.path().join("twice"));
+    let stderr = String::from_utf8_lossy(&twice.stderr);
+    assert_eq!(twice.status.code(), Some(6), "{stderr}");
+    assert!(stderr.contains("object 1 is also refined by") && stderr.contains("obj_1"), "{stderr}");
+}

@@ -1,5 +1,6 @@
-//! `dprost eval --run RUN_DIR | --checkpoint FILE`: evaluate a trained cascade on a split. The
-//! flags below are flattened into `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
+//! `dprost eval --run RUN_DIR [--run RUN_DIR …] | --checkpoint FILE`: evaluate a trained cascade (or several,
+//! each for its own objects, as LINEMOD's one model per object) on a split. The flags below are flattened into
+//! `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
@@ -8,7 +9,7 @@ use dprost::bop::{Dataset, GtBox};
 use dprost::config::{estimate_step_bytes, BatchKind};
 use dprost::evaluation::EvalOptions;
 use dprost::inference::trained::TrainedRefiner;
-use dprost::inference::{BoxSource, RunReportOptions};
+use dprost::inference::{BoxSource, PoseRefiner, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
@@ -37,9 +38,10 @@ pub enum GtBoxArg {
 /// The flags of `dprost eval` for trained models.
 #[derive(Args)]
 pub struct RunArgs {
-    /// A training run directory: evaluate its checkpoint (see --slot).
+    /// A training run directory: evaluate its checkpoint (see --slot). Repeat it for models of different
+    /// objects (LINEMOD's one run per object): each target is refined by the run of its object, into one report.
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "checkpoint")]
-    pub run: Option<PathBuf>,
+    pub run: Vec<PathBuf>,
     /// A checkpoint: a sidecar (checkpoints/best.json, last.json) or a weights .safetensors file.
     #[arg(long, value_name = "FILE")]
     pub checkpoint: Option<PathBuf>,
@@ -87,7 +89,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// Whether a trained model was asked for.
     pub fn is_set(&self) -> bool {
-        self.run.is_some() || self.checkpoint.is_some()
+        !self.run.is_empty() || self.checkpoint.is_some()
     }
 }
 
@@ -112,31 +114,41 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         }
     };
     let ds = Dataset::open(dataset)?;
-    let source = match (&args.run, &args.checkpoint) {
-        (Some(dir), _) => ModelSource::Run {
-            dir: dir.clone(),
-            slot: match args.slot {
-                SlotArg::Best => Slot::Best,
-                SlotArg::Last => Slot::Last,
-            },
-        },
-        (None, Some(file)) => ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() },
-        (None, None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
+    let slot = match args.slot {
+        SlotArg::Best => Slot::Best,
+        SlotArg::Last => Slot::Last,
+    };
+    let sources: Vec<(PathBuf, ModelSource)> = match (&args.run[..], &args.checkpoint) {
+        ([], Some(file)) => {
+            vec![(file.clone(), ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() })]
+        }
+        ([], None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
+        (dirs, _) => {
+            dirs.iter().map(|dir| (dir.clone(), ModelSource::Run { dir: dir.clone(), slot })).collect()
+        }
     };
     if args.batch_size == 0 || args.batch_size > 4096 {
         return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
     }
     let device = dprost::train::device_named(&args.device, "--device")?;
-    let model = TrainedCascade::open(&source, &ds, &device)?;
-    let bytes = estimate_step_bytes(
-        &model.config.model,
-        model.config.data.crop_size,
-        args.batch_size,
-        BatchKind::Inference,
-    );
     let what = format!("a batch of {} crops", args.batch_size);
-    check_fits_on(&device, "--batch-size", &what, bytes)?;
-    let refiner = TrainedRefiner::new(model, &device);
+    let mut refiners = Vec::with_capacity(sources.len());
+    for (name, source) in sources {
+        let model = TrainedCascade::open(&source, &ds, &device)
+            .with_context(|| format!("loading the model of {}", name.display()))?;
+        let bytes = estimate_step_bytes(
+            &model.config.model,
+            model.config.data.crop_size,
+            args.batch_size,
+            BatchKind::Inference,
+        );
+        check_fits_on(&device, "--batch-size", &what, bytes)?;
+        refiners.push((name, TrainedRefiner::new(model, &device)));
+    }
+    let refiner: Box<dyn PoseRefiner> = match refiners.len() {
+        1 => Box::new(refiners.remove(0).1),
+        _ => Box::new(RefinerSet::new(refiners)?),
+    };
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
         None => dataset
@@ -154,7 +166,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
     };
-    let result = evaluate_refiner(&refiner, &ds, &cfg, out)
+    let result = evaluate_refiner(refiner.as_ref(), &ds, &cfg, out)
         .map_err(|e| name_sizes_on_out_of_memory(e, &device, "--batch-size", &what))?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());

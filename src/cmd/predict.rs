@@ -4,8 +4,9 @@ use super::eval_run::SlotArg;
 use super::Outcome;
 use anyhow::Context;
 use clap::{ArgGroup, Args};
+use dprost::bop::Dataset;
 use dprost::geometry::BBox;
-use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
+use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator, PoseRefiner};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
@@ -23,9 +24,10 @@ use std::path::PathBuf;
                         one, 6 a run folder without the checkpoint)."
 )]
 pub struct PredictArgs {
-    /// The training run folder whose checkpoint is used (see --slot).
-    #[arg(long, value_name = "RUN_DIR")]
-    run: PathBuf,
+    /// The training run folder whose checkpoint is used (see --slot). Repeat it for models of different objects
+    /// (LINEMOD's one run per object): each box is refined by the run of its object.
+    #[arg(long, value_name = "RUN_DIR", required = true)]
+    run: Vec<PathBuf>,
     /// Which checkpoint of --run.
     #[arg(long, value_enum, default_value = "best")]
     slot: SlotArg,
@@ -61,7 +63,8 @@ pub struct PredictArgs {
     /// Crops per forward pass (the same value as `eval --run` gives the same poses).
     #[arg(long, default_value_t = 16)]
     batch_size: usize,
-    /// The BOP dataset the run was trained on, for the objects' models [default: the run config's data.root].
+    /// The BOP dataset the run was trained on, for the objects' models [default: the (first) run config's
+    /// data.root].
     #[arg(long, value_name = "DIR")]
     dataset: Option<PathBuf>,
     /// The reference features [default: the run config's data.reference_dir].
@@ -90,13 +93,31 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         SlotArg::Best => Slot::Best,
         SlotArg::Last => Slot::Last,
     };
-    let files = ModelFiles {
-        source: ModelSource::Run { dir: args.run.clone(), slot },
-        dataset: args.dataset.clone(),
-        references: args.references.clone(),
-    };
-    let (estimator, dataset) = PoseEstimator::open(&files, &device)
-        .with_context(|| format!("loading the model of {}", args.run.display()))?;
+    let files: Vec<ModelFiles> = args
+        .run
+        .iter()
+        .map(|dir| ModelFiles {
+            source: ModelSource::Run { dir: dir.clone(), slot },
+            dataset: args.dataset.clone(),
+            references: args.references.clone(),
+        })
+        .collect();
+    let runs = args.run.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+    let context = || format!("loading the model of {runs}");
+    if let [one] = &files[..] {
+        let (estimator, dataset) = PoseEstimator::open(one, &device).with_context(context)?;
+        return predict_with(&estimator, &dataset, args);
+    }
+    let (estimator, dataset) = PoseEstimator::open_set(&files, &device).with_context(context)?;
+    predict_with(&estimator, &dataset, args)
+}
+
+/// Predicts the poses of `args` with `estimator`, whose objects' models are in `dataset`.
+fn predict_with<R: PoseRefiner>(
+    estimator: &PoseEstimator<R>,
+    dataset: &Dataset,
+    args: PredictArgs,
+) -> anyhow::Result<Outcome> {
     let images = match (args.image, args.images, args.list) {
         (Some(file), _, _) => ImageSource::File(file),
         (None, Some(dir), _) => ImageSource::Dir(dir),
@@ -116,7 +137,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         pictures: args.pictures,
         batch_size: args.batch_size,
     };
-    let summary = predict(&estimator, &dataset, &cfg)?;
+    let summary = predict(estimator, dataset, &cfg)?;
     println!(
         "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
         summary.objects,

@@ -2,6 +2,7 @@
 //! the objects in it, and returns each object's pose after every stage of the cascade, in millimetres.
 //! `dprost predict` and `dprost eval --run` both go through it, one image at a time.
 
+use super::refiner_set::RefinerSet;
 use super::trained::TrainedRefiner;
 use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
 use crate::bop::Dataset;
@@ -161,15 +162,47 @@ impl PoseEstimator<TrainedRefiner> {
 
     /// The model of `files` on `device`, and the dataset it reads its objects from.
     pub fn open(files: &ModelFiles, device: &Device) -> Result<(Self, Dataset)> {
-        let (mut config, weights) = files.source.resolve()?;
-        if let Some(dir) = &files.references {
-            config.data.reference_dir = dir.clone();
-        }
-        let dataset = Dataset::open(files.dataset.as_ref().unwrap_or(&config.data.root))?;
-        let model = TrainedCascade::load(config, &weights, &dataset, device)?;
-        let estimator = Self::with_dataset(TrainedRefiner::new(model, device), &dataset)?;
+        let (mut models, dataset) = load_models(std::slice::from_ref(files), device)?;
+        let estimator = Self::with_dataset(models.remove(0).1, &dataset)?;
         Ok((estimator, dataset))
     }
+}
+
+impl PoseEstimator<RefinerSet<TrainedRefiner>> {
+    /// The models of several runs, each for its own objects (LINEMOD's one model per object), as one estimator
+    /// on `device`. All read their objects from one dataset: the first's `dataset`, else the first model's
+    /// `data.root`.
+    pub fn open_set(files: &[ModelFiles], device: &Device) -> Result<(Self, Dataset)> {
+        let (models, dataset) = load_models(files, device)?;
+        Ok((Self::with_dataset(RefinerSet::new(models)?, &dataset)?, dataset))
+    }
+}
+
+/// The models of `files` on `device`, each named by its run folder or checkpoint file, and the dataset they
+/// read their objects from (the first's `dataset`, else the first model's `data.root`).
+fn load_models(files: &[ModelFiles], device: &Device) -> Result<(Vec<(PathBuf, TrainedRefiner)>, Dataset)> {
+    let mut resolved = Vec::with_capacity(files.len());
+    for f in files {
+        let (mut config, weights) = f.source.resolve()?;
+        if let Some(dir) = &f.references {
+            config.data.reference_dir = dir.clone();
+        }
+        resolved.push((f, config, weights));
+    }
+    let Some((first, config, _)) = resolved.first() else {
+        return Err(Error::argument("PoseEstimator::open_set", "needs at least one model"));
+    };
+    let dataset = Dataset::open(first.dataset.as_ref().unwrap_or(&config.data.root))?;
+    let mut models = Vec::with_capacity(resolved.len());
+    for (f, config, weights) in resolved {
+        let name = match &f.source {
+            ModelSource::Run { dir, .. } => dir.clone(),
+            ModelSource::Checkpoint { file, .. } => file.clone(),
+        };
+        let model = TrainedCascade::load(config, &weights, &dataset, device)?;
+        models.push((name, TrainedRefiner::new(model, device)));
+    }
+    Ok((models, dataset))
 }
 
 impl<R: PoseRefiner> PoseEstimator<R> {

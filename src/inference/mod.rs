@@ -2,11 +2,13 @@
 //! running it over a split: the targets and their boxes (detections or GT boxes), per-image refinement
 //! with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports).
 //!
-//! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements; the
-//! [`oracle`] refiner implements it without a network so that the whole path can be tested.
+//! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements (and
+//! [`RefinerSet`], several of them for disjoint objects); the [`oracle`] refiner implements it without a
+//! network so that the whole path can be tested.
 
 pub mod estimator;
 pub mod oracle;
+pub mod refiner_set;
 pub mod results;
 pub mod runner;
 pub mod targets;
@@ -15,6 +17,7 @@ pub mod trained;
 pub use estimator::{
     EstimateOptions, ImageEstimate, ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual,
 };
+pub use refiner_set::RefinerSet;
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
 pub use runner::{run, InferenceOutput, RunOptions};
 pub use targets::{build_targets, BoxSource, RefineTarget};
