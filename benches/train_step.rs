@@ -9,9 +9,11 @@
 //!   forward convolutions instead of candle's transposed convolution); on by default on a GPU, where it is
 //!   one of the two candle-based alternatives to dprost's own im2col + cuBLAS convolution;
 //! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
-//!   same network in PyTorch right after, in the same run, and the ratios are printed.
+//!   same network in PyTorch in the same run, in `TRAIN_STEP_ROUNDS` rounds (default 5) that each time
+//!   dprost's step and then PyTorch's, and the ratios of each round and their median are printed.
 //!
-//! CPUs differ between machines, so only a baseline measured in the same run compares.
+//! CPUs differ between machines, so only a baseline measured in the same run compares; on a machine shared
+//! with other work the load changes from minute to minute, so only rounds that alternate the two compare.
 
 mod common;
 
@@ -89,7 +91,6 @@ fn main() -> anyhow::Result<()> {
         });
     }
     println!("eval batch 1: {:.1} ms", eval.median_ms);
-    let mut ours_rate = Vec::new();
 
     for &b in &batches {
         let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &device)?;
@@ -110,7 +111,6 @@ fn main() -> anyhow::Result<()> {
                 let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
                 adam.step(&g).expect("adam");
             });
-        ours_rate.push((b, b as f64 * 1e3 / ours.median_ms));
         println!(
             "batch {b}: {:.2} samples/s; forward {:.0} ms, backward {:.0} ms, Adam {:.0} ms",
             b as f64 * 1e3 / ours.median_ms,
@@ -154,44 +154,97 @@ fn main() -> anyhow::Result<()> {
         }
     }
     if let Some(python) = std::env::var_os("TRAIN_STEP_PYTORCH") {
-        pytorch_baseline(&python, &stem_name, eval.median_ms, &ours_rate)?;
+        let rounds: usize = std::env::var("TRAIN_STEP_ROUNDS").map_or(Ok(5), |v| v.parse())?;
+        let ours = |round: usize| -> anyhow::Result<Speeds> {
+            let name = |what: &str| format!("round {round}: dprost {what}");
+            let eval_ms = common::measure_on(&device, &name("eval batch 1"), 10, || {
+                net.forward_t(&x1, false).expect("forward");
+            });
+            let mut rates = Vec::new();
+            for &b in &batches {
+                let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &device)?;
+                let mut adam =
+                    Adam::new(common::trainable(&varmap)?, AdamConfig { lr: 1e-4, ..Default::default() })?;
+                let step = common::measure_on(&device, &name(&format!("batch {b} training step")), 3, || {
+                    let g = loss(&net, &x).and_then(|l| l.backward()).expect("backward");
+                    adam.step(&g).expect("adam");
+                });
+                rates.push(b as f64 * 1e3 / step.median_ms);
+            }
+            Ok(Speeds { eval_ms: eval_ms.median_ms, rates })
+        };
+        pytorch_rounds(&python, &stem_name, &batches, rounds, ours)?;
     }
     Ok(())
 }
 
-/// Runs the PyTorch script on the same network and batches and prints how far dprost is from it.
-fn pytorch_baseline(
+/// One round's figures: the batch-1 forward's median time and the training step's samples/s per batch size.
+struct Speeds {
+    eval_ms: f64,
+    rates: Vec<f64>,
+}
+
+/// Times dprost (`ours`) and then the PyTorch script on the same network and batches, `rounds` times in turn,
+/// and prints each round's ratios and their medians.
+fn pytorch_rounds(
     python: &std::ffi::OsStr,
     stem: &str,
-    eval_ms: f64,
-    ours: &[(usize, f64)],
+    batches: &[usize],
+    rounds: usize,
+    ours: impl Fn(usize) -> anyhow::Result<Speeds>,
 ) -> anyhow::Result<()> {
+    let mut eval_ratios = Vec::new();
+    let mut step_ratios = vec![Vec::new(); batches.len()];
+    for round in 1..=rounds {
+        let dprost = ours(round)?;
+        let torch = pytorch(python, stem, batches)?;
+        eval_ratios.push(torch.eval_ms / dprost.eval_ms);
+        let mut line = format!(
+            "round {round}: eval batch 1: dprost {:.1} ms, PyTorch {:.1} ms",
+            dprost.eval_ms, torch.eval_ms
+        );
+        for (i, &b) in batches.iter().enumerate() {
+            step_ratios[i].push(dprost.rates[i] / torch.rates[i]);
+            line += &format!(
+                "; batch {b}: dprost {:.2}, PyTorch {:.2} samples/s",
+                dprost.rates[i], torch.rates[i]
+            );
+        }
+        println!("{line}");
+    }
+    let summary = |ratios: &mut Vec<f64>| {
+        ratios.sort_by(f64::total_cmp);
+        let listed: Vec<String> = ratios.iter().map(|r| format!("{r:.2}")).collect();
+        format!("{:.2}× (rounds: {})", ratios[ratios.len() / 2], listed.join(", "))
+    };
+    println!(
+        "dprost against PyTorch over {rounds} alternating rounds, the median ratio (> 1: dprost is faster):"
+    );
+    println!("eval batch 1: PyTorch's time / dprost's {}", summary(&mut eval_ratios));
+    for (ratios, b) in step_ratios.iter_mut().zip(batches) {
+        println!("batch {b} training step: dprost's samples/s / PyTorch's {}", summary(ratios));
+    }
+    Ok(())
+}
+
+/// One run of the PyTorch script on the same network and batches (its output echoed).
+fn pytorch(python: &std::ffi::OsStr, stem: &str, batches: &[usize]) -> anyhow::Result<Speeds> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/bench_pytorch_step.py");
-    let batches: Vec<String> = ours.iter().map(|(b, _)| b.to_string()).collect();
+    let listed: Vec<String> = batches.iter().map(|b| b.to_string()).collect();
     let out = std::process::Command::new(python)
         .args([script, "--threads", &rayon::current_num_threads().to_string(), "--stem", stem])
-        .args(["--batches", &batches.join(",")])
+        .args(["--batches", &listed.join(",")])
         .output()?;
     let text = String::from_utf8_lossy(&out.stdout);
     print!("{text}");
     if !out.status.success() {
         anyhow::bail!("{script} failed: {}", String::from_utf8_lossy(&out.stderr));
     }
-    let first_number = |line: &str, prefix: &str| -> Option<f64> {
-        line.strip_prefix(prefix)?.split_whitespace().next()?.trim_end_matches(';').parse().ok()
+    let number = |prefix: &str| -> anyhow::Result<f64> {
+        let line = text.lines().find_map(|l| l.strip_prefix(prefix));
+        let value = line.and_then(|l| l.split_whitespace().next()?.trim_end_matches(';').parse().ok());
+        value.ok_or_else(|| anyhow::anyhow!("{script} printed no '{prefix}' line"))
     };
-    for line in text.lines() {
-        if let Some(ms) = first_number(line, "eval batch 1: ") {
-            println!("eval batch 1: dprost {eval_ms:.1} ms, PyTorch {ms:.1} ms ({:.2}×)", eval_ms / ms);
-        }
-        for &(b, rate) in ours {
-            if let Some(torch) = first_number(line, &format!("batch {b}: ")) {
-                println!(
-                    "batch {b}: dprost {rate:.2} samples/s, PyTorch {torch:.2} samples/s: PyTorch is {:.2}× faster",
-                    torch / rate
-                );
-            }
-        }
-    }
-    Ok(())
+    let rates = batches.iter().map(|b| number(&format!("batch {b}: "))).collect::<anyhow::Result<_>>()?;
+    Ok(Speeds { eval_ms: number("eval batch 1: ")?, rates })
 }
