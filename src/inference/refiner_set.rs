@@ -112,82 +112,108 @@ impl<R: PoseRefiner> PoseRefiner for RefinerSet<R> {
 
     /// Refines each member's rows as one batch (in the batch's order), members in the order given.
     fn refine(&self, batch: &RefineBatch) -> Result<RefineOutput> {
-        let index: Vec<u32> = batch.input.obj_index.to_vec1()?;
-        let mut rows: Vec<(Vec<u32>, Vec<u32>)> = vec![(Vec::new(), Vec::new()); self.members.len()];
-        for (row, &i) in index.iter().enumerate() {
+        let groups = self.groups(batch)?;
+        match &groups[..] {
+            [] => self.members[0].refine(batch),
+            [one] => {
+                let obj_index = Tensor::new(one.local.as_slice(), &Device::Cpu)?;
+                let input = CascadeInput { obj_index, ..batch.input.clone() };
+                self.members[one.member].refine(&RefineBatch { input, ids: batch.ids.clone() })
+            }
+            _ => {
+                let mut outputs = Vec::with_capacity(groups.len());
+                for g in &groups {
+                    outputs.push(self.members[g.member].refine(&sub_batch(batch, &g.rows, &g.local)?)?);
+                }
+                let order: Vec<u32> = groups.iter().flat_map(|g| g.rows.iter().copied()).collect();
+                merge(&outputs, &order, batch.input.crop.device())
+            }
+        }
+    }
+}
+
+/// The rows of a batch that one member refines.
+struct Group {
+    /// The member.
+    member: usize,
+    /// Its rows of the batch, in the batch's order.
+    rows: Vec<u32>,
+    /// Their objects' indices among the member's objects.
+    local: Vec<u32>,
+}
+
+impl<R> RefinerSet<R> {
+    /// The rows of `batch` of each member that has some, members in the set's order.
+    fn groups(&self, batch: &RefineBatch) -> Result<Vec<Group>> {
+        let mut groups: Vec<Group> = (0..self.members.len())
+            .map(|member| Group { member, rows: Vec::new(), local: Vec::new() })
+            .collect();
+        for (row, i) in batch.input.obj_index.to_vec1::<u32>()?.into_iter().enumerate() {
             let &(m, local) = self.route.get(i as usize).ok_or_else(|| {
                 Error::argument(
                     "RefinerSet::refine: obj_index",
                     format!("{i} for a set of {} objects", self.object_ids.len()),
                 )
             })?;
-            rows[m].0.push(row as u32);
-            rows[m].1.push(local);
+            groups[m].rows.push(row as u32);
+            groups[m].local.push(local);
         }
-        let used: Vec<usize> = (0..rows.len()).filter(|&m| !rows[m].0.is_empty()).collect();
-        if let [m] = used[..] {
-            let input = CascadeInput {
-                obj_index: Tensor::new(rows[m].1.as_slice(), &Device::Cpu)?,
-                ..batch.input.clone()
-            };
-            return self.members[m].refine(&RefineBatch { input, ids: batch.ids.clone() });
-        }
-        if used.is_empty() {
-            return self.members[0].refine(batch);
-        }
-        let device = batch.input.crop.device();
-        let mut outputs = Vec::with_capacity(used.len());
-        let mut order: Vec<u32> = Vec::with_capacity(index.len());
-        for &m in &used {
-            let (picked, local) = &rows[m];
-            let at = Tensor::new(picked.as_slice(), device)?;
-            let take = |t: &Tensor| t.index_select(&at, 0);
-            let input = CascadeInput {
-                crop: take(&batch.input.crop)?,
-                k_crop: take(&batch.input.k_crop)?,
-                k_full: take(&batch.input.k_full)?,
-                bbox: take(&batch.input.bbox)?,
-                obj_index: Tensor::new(local.as_slice(), &Device::Cpu)?,
-                rays: batch.input.rays.as_ref().map(take).transpose()?,
-            };
-            let ids = picked.iter().map(|&r| batch.ids[r as usize]).collect();
-            outputs.push(self.members[m].refine(&RefineBatch { input, ids })?);
-            order.extend(picked);
-        }
-        let mut back = vec![0u32; order.len()];
-        for (position, &row) in order.iter().enumerate() {
-            back[row as usize] = position as u32;
-        }
-        let back = Tensor::new(back.as_slice(), device)?;
-        let gather = |parts: Vec<&Tensor>| -> Result<Tensor> {
-            let whole = Tensor::cat(&parts, 0)?;
-            Ok(whole.index_select(&back.to_device(whole.device())?, 0)?)
-        };
-        let count = |f: fn(&RefineOutput) -> usize, what: &str| -> Result<usize> {
-            let n = f(&outputs[0]);
-            match outputs.iter().all(|o| f(o) == n) {
-                true => Ok(n),
-                false => Err(Error::argument(
-                    "RefinerSet::refine",
-                    format!("the members returned different {what}"),
-                )),
-            }
-        };
-        let poses = (0..count(|o| o.poses.len(), "pose counts")?)
-            .map(|s| {
-                let r = gather(outputs.iter().map(|o| &o.poses[s].0).collect())?;
-                Ok((r, gather(outputs.iter().map(|o| &o.poses[s].1).collect())?))
-            })
-            .collect::<Result<_>>()?;
-        let renders = (0..count(|o| o.renders.len(), "render counts")?)
-            .map(|s| gather(outputs.iter().map(|o| &o.renders[s]).collect()))
-            .collect::<Result<_>>()?;
-        let mut timings = vec![StageTiming::default(); count(|o| o.timings.len(), "timing counts")?];
-        for o in &outputs {
-            for (sum, t) in timings.iter_mut().zip(&o.timings) {
-                sum.add(t);
-            }
-        }
-        Ok(RefineOutput { poses, renders, timings })
+        groups.retain(|g| !g.rows.is_empty());
+        Ok(groups)
     }
+}
+
+/// The rows `rows` of `batch`, showing the objects `local` of the member that refines them.
+fn sub_batch(batch: &RefineBatch, rows: &[u32], local: &[u32]) -> Result<RefineBatch> {
+    let at = Tensor::new(rows, batch.input.crop.device())?;
+    let take = |t: &Tensor| t.index_select(&at, 0);
+    let input = CascadeInput {
+        crop: take(&batch.input.crop)?,
+        k_crop: take(&batch.input.k_crop)?,
+        k_full: take(&batch.input.k_full)?,
+        bbox: take(&batch.input.bbox)?,
+        obj_index: Tensor::new(local, &Device::Cpu)?,
+        rays: batch.input.rays.as_ref().map(take).transpose()?,
+    };
+    let ids = rows.iter().filter_map(|&r| batch.ids.get(r as usize).copied()).collect();
+    Ok(RefineBatch { input, ids })
+}
+
+/// The members' outputs as one in the batch's order, where `order[k]` is the batch row of the k-th row of the
+/// members' outputs one after the other; the stage timings are summed.
+fn merge(outputs: &[RefineOutput], order: &[u32], device: &Device) -> Result<RefineOutput> {
+    let mut back = vec![0u32; order.len()];
+    for (position, &row) in order.iter().enumerate() {
+        back[row as usize] = position as u32;
+    }
+    let back = Tensor::new(back.as_slice(), device)?;
+    let gather = |parts: Vec<&Tensor>| -> Result<Tensor> {
+        let whole = Tensor::cat(&parts, 0)?;
+        Ok(whole.index_select(&back.to_device(whole.device())?, 0)?)
+    };
+    let count = |f: fn(&RefineOutput) -> usize, what: &str| -> Result<usize> {
+        let n = f(&outputs[0]);
+        match outputs.iter().all(|o| f(o) == n) {
+            true => Ok(n),
+            false => {
+                Err(Error::argument("RefinerSet::refine", format!("the members returned different {what}")))
+            }
+        }
+    };
+    let poses = (0..count(|o| o.poses.len(), "pose counts")?)
+        .map(|s| {
+            let r = gather(outputs.iter().map(|o| &o.poses[s].0).collect())?;
+            Ok((r, gather(outputs.iter().map(|o| &o.poses[s].1).collect())?))
+        })
+        .collect::<Result<_>>()?;
+    let renders = (0..count(|o| o.renders.len(), "render counts")?)
+        .map(|s| gather(outputs.iter().map(|o| &o.renders[s]).collect()))
+        .collect::<Result<_>>()?;
+    let mut timings = vec![StageTiming::default(); count(|o| o.timings.len(), "timing counts")?];
+    for o in outputs {
+        for (sum, t) in timings.iter_mut().zip(&o.timings) {
+            sum.add(t);
+        }
+    }
+    Ok(RefineOutput { poses, renders, timings })
 }
