@@ -137,10 +137,11 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
             os(&dets),
             os("--out"),
             os(&predicted),
+            os("--pictures"),
         ]);
         assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
         let poses = support::csv_poses(&predicted.join(dprost::workflow::predict::RESULTS_CSV));
-        assert!(!poses.is_empty());
+        assert!(!poses.is_empty() && predicted.join("pictures").join("000002_000000.png").is_file());
         assert_eq!(
             poses,
             support::csv_poses(&out.join("dprost_tiny-test.csv")),
