@@ -462,7 +462,14 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     let (both, alone1, alone2) = (dir.path().join("both"), dir.path().join("one"), dir.path().join("two"));
     for (runs, out) in [(&[&one, &two][..], &both), (&[&one][..], &alone1), (&[&two][..], &alone2)] {
         let done = eval(runs, out);
-        assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+        let stderr = String::from_utf8_lossy(&done.stderr);
+        assert!(done.status.success(), "{stderr}");
+        let said = stderr.contains("obj_1: objects [1]") && stderr.contains("obj_2: objects [2]");
+        assert_eq!(
+            said,
+            runs.len() == 2,
+            "which run refines which objects, when there are several: {stderr}"
+        );
     }
     // One report over both objects, each pose the one its own run gives alone.
     let csv = |d: &Path| support::csv_poses(&d.join("dprost_bop_tiny-test.csv"));

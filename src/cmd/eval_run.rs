@@ -143,6 +143,9 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
             BatchKind::Inference,
         );
         check_fits_on(&device, "--batch-size", &what, bytes)?;
+        if args.run.len() > 1 {
+            dprost::util::progress::note(&format!("{}: objects {:?}", name.display(), model.objects));
+        }
         refiners.push((name, TrainedRefiner::new(model, &device)));
     }
     let refiner: Box<dyn PoseRefiner> = match refiners.len() {
