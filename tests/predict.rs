@@ -480,11 +480,11 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     let report = std::fs::read_to_string(both.join("report.md")).expect("report.md");
     assert!(report.contains("| 1 |") && report.contains("| 2 |"), "{report}");
 
-    // predict with both runs gives the same poses for the same boxes.
+    // predict with both runs (one flag, two folders) gives the same poses for the same boxes.
     let dets = dir.path().join("gt_boxes.json");
     support::gt_detections(&ds, &[1, 2], &dets);
     let predicted = dir.path().join("predict");
-    let mut args = os(&[&"predict", &"--run", &one, &"--run", &two, &"--slot", &"last"]);
+    let mut args = os(&[&"predict", &"--run", &one, &two, &"--slot", &"last"]);
     args.extend(os(&[
         &"--images",
         &scene_dir().join("rgb"),

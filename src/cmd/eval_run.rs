@@ -38,9 +38,10 @@ pub enum GtBoxArg {
 /// The flags of `dprost eval` for trained models.
 #[derive(Args)]
 pub struct RunArgs {
-    /// A training run directory: evaluate its checkpoint (see --slot). Repeat it for models of different
-    /// objects (LINEMOD's one run per object): each target is refined by the run of its object, into one report.
-    #[arg(long, value_name = "RUN_DIR", conflicts_with = "checkpoint")]
+    /// A training run directory: evaluate its checkpoint (see --slot). Several (`--run runs/lm/obj_*`, or the
+    /// flag repeated) for models of different objects, as LINEMOD's one run per object: each target is refined
+    /// by the run of its object, into one report.
+    #[arg(long, value_name = "RUN_DIR", num_args = 1.., conflicts_with = "checkpoint")]
     pub run: Vec<PathBuf>,
     /// A checkpoint: a sidecar (checkpoints/best.json, last.json) or a weights .safetensors file.
     #[arg(long, value_name = "FILE")]

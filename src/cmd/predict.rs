@@ -24,9 +24,10 @@ use std::path::PathBuf;
                         one, 6 a run folder without the checkpoint)."
 )]
 pub struct PredictArgs {
-    /// The training run folder whose checkpoint is used (see --slot). Repeat it for models of different objects
-    /// (LINEMOD's one run per object): each box is refined by the run of its object.
-    #[arg(long, value_name = "RUN_DIR", required = true)]
+    /// The training run folder whose checkpoint is used (see --slot). Several (`--run runs/lm/obj_*`, or the
+    /// flag repeated) for models of different objects, as LINEMOD's one run per object: each box is refined by
+    /// the run of its object.
+    #[arg(long, value_name = "RUN_DIR", num_args = 1.., required = true)]
     run: Vec<PathBuf>,
     /// Which checkpoint of --run.
     #[arg(long, value_enum, default_value = "best")]
