@@ -508,9 +508,48 @@ fn a_set_of_per_object_refiners_evaluates_as_one_refiner_of_all_objects() {
         vec![("runs/one".into(), oracle(&ds, &[1], cfg)), ("runs/two".into(), oracle(&ds, &[2], other))];
     let msg = support::error_of(RefinerSet::new(apart).map(|_| ()).expect_err("crop sizes"), "checkpoint");
     assert!(msg.contains("runs/two") && msg.contains("crop size is 64, runs/one's is 32"), "{msg}");
+    // A model under the authors' conventions with one under dprost's: refused, naming both conventions.
+    let (plain, official) = (oracle(&ds, &[1], cfg), AsOfficial(oracle(&ds, &[2], cfg)));
+    let mixed: Vec<(std::path::PathBuf, &dyn PoseRefiner)> =
+        vec![("runs/one".into(), &plain), ("runs/two".into(), &official)];
+    let msg = support::error_of(RefinerSet::new(mixed).map(|_| ()).expect_err("conventions"), "checkpoint");
+    assert!(msg.contains("convention set is the authors', runs/one's is dprost's"), "{msg}");
     let deeper = OracleConfig { stages: 3, ..cfg };
     let apart =
         vec![("runs/one".into(), oracle(&ds, &[1], cfg)), ("runs/two".into(), oracle(&ds, &[2], deeper))];
     let msg = support::error_of(RefinerSet::new(apart).map(|_| ()).expect_err("stages"), "checkpoint");
     assert!(msg.contains("stage count is 3"), "{msg}");
+}
+
+/// A refiner that says it crops under the authors' conventions.
+struct AsOfficial(OracleRefiner);
+
+impl PoseRefiner for AsOfficial {
+    fn crop_size(&self) -> usize {
+        self.0.crop_size()
+    }
+
+    fn crop_scale(&self) -> f64 {
+        self.0.crop_scale()
+    }
+
+    fn object_ids(&self) -> &[u32] {
+        self.0.object_ids()
+    }
+
+    fn stages(&self) -> usize {
+        self.0.stages()
+    }
+
+    fn device(&self) -> &Device {
+        self.0.device()
+    }
+
+    fn conventions(&self) -> dprost::compat::Conventions {
+        dprost::compat::Compat::Official.conventions()
+    }
+
+    fn refine(&self, batch: &RefineBatch) -> dprost::Result<dprost::inference::RefineOutput> {
+        self.0.refine(batch)
+    }
 }
