@@ -433,15 +433,9 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
 
 /// A run of [`support::tiny_model_config`] for `object` alone, trained one step into `dir/obj_N`.
 fn one_object_run(dir: &Path, object: u32) -> PathBuf {
-    use dprost::run::run_dir::RunDir;
-    use dprost::train::{train, TrainOptions};
-    let root = dir.join(format!("obj_{object}"));
     let mut config = support::tiny_model_config();
     config.data.objects = vec![object];
-    let run = RunDir::create(&root, &config).expect("run dir");
-    train(&config, &run, false, &TrainOptions { max_steps: Some(1), ..TrainOptions::default() })
-        .expect("train");
-    root
+    support::one_step_run(&dir.join(format!("obj_{object}")), &config)
 }
 
 #[test]

@@ -9,7 +9,7 @@ use dprost::bop::{Dataset, GtBox};
 use dprost::config::{estimate_step_bytes, BatchKind};
 use dprost::evaluation::EvalOptions;
 use dprost::inference::trained::TrainedRefiner;
-use dprost::inference::{BoxSource, PoseRefiner, RefinerSet, RunReportOptions};
+use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
@@ -149,10 +149,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         }
         refiners.push((name, TrainedRefiner::new(model, &device)));
     }
-    let refiner: Box<dyn PoseRefiner> = match refiners.len() {
-        1 => Box::new(refiners.remove(0).1),
-        _ => Box::new(RefinerSet::new(refiners)?),
-    };
+    let refiner = RefinerSet::new(refiners)?;
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
         None => dataset
@@ -170,7 +167,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
     };
-    let result = evaluate_refiner(refiner.as_ref(), &ds, &cfg, out)
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out)
         .map_err(|e| name_sizes_on_out_of_memory(e, &device, "--batch-size", &what))?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());

@@ -4,9 +4,8 @@ use super::eval_run::SlotArg;
 use super::Outcome;
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use dprost::bop::Dataset;
 use dprost::geometry::BBox;
-use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator, PoseRefiner};
+use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
@@ -104,21 +103,8 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         })
         .collect();
     let runs = args.run.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
-    let context = || format!("loading the model of {runs}");
-    if let [one] = &files[..] {
-        let (estimator, dataset) = PoseEstimator::open(one, &device).with_context(context)?;
-        return predict_with(&estimator, &dataset, args);
-    }
-    let (estimator, dataset) = PoseEstimator::open_set(&files, &device).with_context(context)?;
-    predict_with(&estimator, &dataset, args)
-}
-
-/// Predicts the poses of `args` with `estimator`, whose objects' models are in `dataset`.
-fn predict_with<R: PoseRefiner>(
-    estimator: &PoseEstimator<R>,
-    dataset: &Dataset,
-    args: PredictArgs,
-) -> anyhow::Result<Outcome> {
+    let (estimator, dataset) =
+        PoseEstimator::open_set(&files, &device).with_context(|| format!("loading the model of {runs}"))?;
     let images = match (args.image, args.images, args.list) {
         (Some(file), _, _) => ImageSource::File(file),
         (None, Some(dir), _) => ImageSource::Dir(dir),
@@ -138,7 +124,7 @@ fn predict_with<R: PoseRefiner>(
         pictures: args.pictures,
         batch_size: args.batch_size,
     };
-    let summary = predict(estimator, dataset, &cfg)?;
+    let summary = predict(&estimator, &dataset, &cfg)?;
     println!(
         "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
         summary.objects,

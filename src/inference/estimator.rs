@@ -169,8 +169,8 @@ impl PoseEstimator<TrainedRefiner> {
 }
 
 impl PoseEstimator<RefinerSet<TrainedRefiner>> {
-    /// The models of several runs, each for its own objects (LINEMOD's one model per object), as one estimator
-    /// on `device`. All read their objects from one dataset: the first's `dataset`, else the first model's
+    /// The models of one or more runs, each for its own objects (LINEMOD's one model per object), as one
+    /// estimator on `device`. All read their objects from one dataset: the first's `dataset`, else the first model's
     /// `data.root`.
     pub fn open_set(files: &[ModelFiles], device: &Device) -> Result<(Self, Dataset)> {
         let (models, dataset) = load_models(files, device)?;

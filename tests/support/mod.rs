@@ -71,13 +71,18 @@ pub fn tiny_model_config() -> dprost::config::TrainConfig {
 /// A run of [`tiny_model_config`] trained for one optimizer step in `dir/run` (a `last` checkpoint, no
 /// `best`); returns the run folder.
 pub fn tiny_run(dir: &std::path::Path) -> PathBuf {
+    one_step_run(&dir.join("run"), &tiny_model_config())
+}
+
+/// A run of `config` trained for one optimizer step in the folder `root` (a `last` checkpoint, no `best`);
+/// returns `root`.
+pub fn one_step_run(root: &std::path::Path, config: &dprost::config::TrainConfig) -> PathBuf {
     use dprost::run::run_dir::RunDir;
     use dprost::train::{train, TrainOptions};
-    let root = dir.join("run");
-    let run = RunDir::create(&root, &tiny_model_config()).expect("run dir");
+    let run = RunDir::create(root, config).expect("run dir");
     let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
-    train(&tiny_model_config(), &run, false, &opts).expect("train");
-    root
+    train(config, &run, false, &opts).expect("train");
+    root.to_path_buf()
 }
 
 /// The folder `tests/fixtures/NAME` of the repository (`DPROST_REPO` where the test executable runs away from
