@@ -92,7 +92,8 @@ fn estimator(setting: &Setting) -> anyhow::Result<PoseEstimator> {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let cascade = Cascade::new(vb, &config.model, setting.crop, renderer)?;
-    let model = TrainedCascade { config, objects: vec![1], cascade, weights: Default::default() };
+    let model =
+        TrainedCascade { config, objects: vec![1], cascade, weights: Default::default(), resident_bytes: 0 };
     Ok(PoseEstimator::new(TrainedRefiner::new(model, &Device::Cpu), vec![100.0])?)
 }
 

@@ -96,6 +96,7 @@ fn new_cascade(varmap: &VarMap, seed: u64) -> Cascade {
 
 #[test]
 fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
+    assert_eq!(renderer().resident_bytes(), 4 * (3 + 1) * 6 * 6 * 6, "an f32 colour and mask volume of 6³");
     let varmap = VarMap::new();
     let cascade = new_cascade(&varmap, 1);
     assert_eq!(cascade.num_stages(), 2);

@@ -285,6 +285,12 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     let (config, weights) =
         ModelSource::Run { dir: root.clone(), slot: Slot::Last }.resolve().expect("checkpoint");
     let model = TrainedCascade::load(config.clone(), &weights, &ds, &Device::Cpu).expect("load");
+    let stored: usize = candle_core::safetensors::load(&weights, &Device::Cpu)
+        .expect("weights")
+        .values()
+        .map(|t| t.elem_count() * t.dtype().size_in_bytes())
+        .sum();
+    assert_eq!(model.resident_bytes, stored as u64, "the f32 weights (the mesh renderer holds no volume)");
     let refiner = TrainedRefiner::new(model, &Device::Cpu);
     assert_eq!(refiner.object_ids(), &[1, 2]);
 

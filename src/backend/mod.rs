@@ -48,6 +48,11 @@ impl Kernel {
     }
 }
 
+/// Bytes of the elements of `t`.
+pub fn tensor_bytes(t: &Tensor) -> u64 {
+    (t.elem_count() * t.dtype().size_in_bytes()) as u64
+}
+
 /// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device: x·0 is 0
 /// for every finite x and NaN otherwise, and so is their sum.
 pub fn all_finite(t: &Tensor) -> crate::Result<bool> {

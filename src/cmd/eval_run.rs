@@ -133,17 +133,23 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     }
     let device = dprost::train::device_named(&args.device, "--device")?;
     let what = format!("a batch of {} crops", args.batch_size);
+    let (key, held) = match args.run.len() {
+        0 | 1 => ("--batch-size".to_string(), "the model's weights and references"),
+        n => (format!("--batch-size, --run ({n} runs)"), "the weights and references of every run's model"),
+    };
     let mut refiners = Vec::with_capacity(sources.len());
+    let (mut resident, mut batch) = (0, 0);
     for (name, source) in sources {
         let model = TrainedCascade::open(&source, &ds, &device)
             .with_context(|| format!("loading the model of {}", name.display()))?;
-        let bytes = estimate_step_bytes(
+        resident += model.resident_bytes;
+        batch = batch.max(estimate_step_bytes(
             &model.config.model,
             model.config.data.crop_size,
             args.batch_size,
             BatchKind::Inference,
-        );
-        check_fits_on(&device, "--batch-size", &what, bytes)?;
+        ));
+        check_fits_on(&device, &key, &format!("{what} beside {held}"), resident + batch)?;
         if args.run.len() > 1 {
             dprost::util::progress::note(&format!("{}: objects {:?}", name.display(), model.objects));
         }

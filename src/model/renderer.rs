@@ -3,6 +3,7 @@
 //! under the authors' conventions shaded as their pytorch3d renderer does).
 //! Either way the render is detached before it enters the network, as in the paper.
 
+use crate::backend::tensor_bytes;
 use crate::bop::{Dataset, ModelSet};
 use crate::compat::{Compat, MeshShading};
 use crate::config::{ModelConfig, Projector};
@@ -137,6 +138,13 @@ impl Renderer {
         let volume = VolumeStack { rgb: Tensor::stack(&rgbs, 0)?, mask: Tensor::stack(&masks, 0)? };
         let projection = Projection::of(&cfg.compat.conventions(), cfg.tau);
         Ok(Renderer::Volume { volume, slow, projection })
+    }
+    /// Bytes its reference volumes hold on the device (meshes are rasterised on the host: 0).
+    pub fn resident_bytes(&self) -> u64 {
+        match self {
+            Renderer::Volume { volume, .. } => tensor_bytes(&volume.rgb) + tensor_bytes(&volume.mask),
+            Renderer::Mesh { .. } => 0,
+        }
     }
 
     /// Renders each sample's object (`obj_index` `[B]` u32) at the pose (`r` `[B,3,3]`, `t` `[B,3]` radius

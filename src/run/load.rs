@@ -3,6 +3,7 @@
 
 use super::checkpoint::{CheckpointDir, Slot};
 use super::run_dir::RunDir;
+use crate::backend::tensor_bytes;
 use crate::bop::Dataset;
 use crate::config::TrainConfig;
 use crate::error::{Error, Result};
@@ -107,6 +108,8 @@ pub struct TrainedCascade {
     pub cascade: Cascade,
     /// The weights file it was loaded from.
     pub weights: PathBuf,
+    /// Bytes its weights and reference volumes hold on the device while it is loaded.
+    pub resident_bytes: u64,
 }
 
 impl TrainedCascade {
@@ -124,11 +127,14 @@ impl TrainedCascade {
         let objects =
             if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
         let renderer = Renderer::new(&config.model, &objects, dataset, &config.data.reference_dir, device)?;
+        let reference_bytes = renderer.resident_bytes();
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         load_checked(&varmap, weights, &config, device)?;
-        Ok(TrainedCascade { config, objects, cascade, weights: weights.to_path_buf() })
+        let weight_bytes: u64 = varmap.all_vars().iter().map(|v| tensor_bytes(v.as_tensor())).sum();
+        let resident_bytes = weight_bytes + reference_bytes;
+        Ok(TrainedCascade { config, objects, cascade, weights: weights.to_path_buf(), resident_bytes })
     }
 }
 
