@@ -5,6 +5,12 @@
 
 use crate::support;
 
+use dprost::config::{estimate_step_bytes, BatchKind};
+use dprost::run::checkpoint::Slot;
+use dprost::run::load::checkpoint_weights;
+use dprost::run::run_dir::RunDir;
+use dprost::util::memory::format_bytes;
+
 #[test]
 fn train_logs_its_steps_and_epochs() {
     let dir = tempfile::tempdir().unwrap();
@@ -16,6 +22,26 @@ fn train_logs_its_steps_and_epochs() {
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     let e = &ran.stderr;
     assert!(e.contains("pre-flight: ") && e.contains("images checked"), "{e}");
+    // The memory line counts every stored variable once and the trained ones (not BatchNorm's running
+    // statistics) three more times, as gradient and Adam's two moments; the mesh renderer holds no volume.
+    let (run, _) = RunDir::open(&dir.path().join("run")).expect("run");
+    let (mut all, mut trained) = (0, 0);
+    for (name, t) in checkpoint_weights(&run, Slot::Last).expect("weights") {
+        let bytes = (t.elem_count() * t.dtype().size_in_bytes()) as u64;
+        all += bytes;
+        if !name.ends_with("running_mean") && !name.ends_with("running_var") {
+            trained += bytes;
+        }
+    }
+    let step = estimate_step_bytes(&c.model, c.data.crop_size, c.batch_size(), BatchKind::Training);
+    let line = format!(
+        "memory: a step needs about {} (estimated) beside {} of weights, {} of their gradients and Adam's \
+         moments and 0 B of reference volumes",
+        format_bytes(step),
+        format_bytes(all),
+        format_bytes(3 * trained)
+    );
+    assert!(e.contains(&line), "{line} in {e}");
     assert!(e.contains("train: 8 steps to go"), "{e}");
     for step in [2, 4, 6, 8] {
         assert!(e.contains(&format!("done, step {step} epoch ")), "a line at step {step}: {e}");

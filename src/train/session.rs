@@ -4,8 +4,10 @@
 use super::schedule::StepSchedule;
 use super::validate::Validator;
 use crate::backend::memory::check_fits_on;
+use crate::backend::tensor_bytes;
 use crate::config::{
-    check_memory, estimate_step_bytes, BatchKind, DataConfig, LossKind, SplitConfig, TrainConfig,
+    check_memory, estimate_step_bytes, step_size_keys, BatchKind, DataConfig, LossKind, SplitConfig,
+    TrainConfig,
 };
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
 use crate::error::{candle_message, Error, Result};
@@ -89,20 +91,11 @@ impl<'a> Session<'a> {
             }
             None => None,
         };
-        note(&format!(
-            "pre-flight: {} images checked in {:.2} s; a step needs about {} of memory (estimated)",
-            checked.images,
-            checked.seconds,
-            format_bytes(estimate_step_bytes(
-                &config.model,
-                config.data.crop_size,
-                config.batch_size(),
-                BatchKind::Training
-            ))
-        ));
+        note(&format!("pre-flight: {} images checked in {:.2} s", checked.images, checked.seconds));
         let varmap = VarMap::new();
         let renderer =
             Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
+        let reference_bytes = renderer.resident_bytes();
         let vb = seeded_var_builder(&varmap, seed, &device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         let points = match config.loss.kind {
@@ -111,10 +104,14 @@ impl<'a> Session<'a> {
         };
         let symmetries = LossSymmetries::new(set.dataset(), set.objects(), &config.loss)?;
         let o = &config.optim;
-        let adam = Adam::new(
-            trainable(&varmap)?,
-            AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps },
-        )?;
+        let trained = trainable(&varmap)?;
+        let resident = Resident {
+            weights: varmap.all_vars().iter().map(|v| tensor_bytes(v.as_tensor())).sum(),
+            trained: trained.iter().map(|(_, v)| tensor_bytes(v.as_tensor())).sum(),
+            references: reference_bytes,
+        };
+        resident.check(config, &device)?;
+        let adam = Adam::new(trained, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
         let validator = if set.validation.is_empty() { None } else { Some(Validator::new(&set, config)?) };
         Ok(Session {
             config,
@@ -217,4 +214,39 @@ fn trainable(varmap: &VarMap) -> Result<Vec<(String, Var)>> {
         .collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(vars)
+}
+
+/// Bytes a run holds for its whole length besides a step's activations.
+struct Resident {
+    /// Every variable of the cascade (BatchNorm's running statistics included).
+    weights: u64,
+    /// The trained variables, which also have a gradient and Adam's two moments.
+    trained: u64,
+    /// The stacked reference volumes (0 with the mesh renderer).
+    references: u64,
+}
+
+impl Resident {
+    /// Logs the memory of a training step and of what the run holds, and refuses a step that does not fit
+    /// on `device` beside it.
+    fn check(&self, config: &TrainConfig, device: &Device) -> Result<()> {
+        let state = 3 * self.trained;
+        let step = estimate_step_bytes(
+            &config.model,
+            config.data.crop_size,
+            config.batch_size(),
+            BatchKind::Training,
+        );
+        note(&format!(
+            "memory: a step needs about {} (estimated) beside {} of weights, {} of their gradients and Adam's \
+             moments and {} of reference volumes",
+            format_bytes(step),
+            format_bytes(self.weights),
+            format_bytes(state),
+            format_bytes(self.references)
+        ));
+        let what =
+            "a training step beside the weights, their gradients, Adam's moments and the reference volumes";
+        check_fits_on(device, &step_size_keys(config), what, step + self.weights + state + self.references)
+    }
 }
