@@ -205,6 +205,8 @@ def their_ms(label):
 def theirs(label):
     ms = their_ms(label)
     return f"authors' code here {ms:.2f} ms" if ms is not None else ""
+torch_eval = re.search(r"eval batch 1: ([\d.]+) ms", torch)
+torch_eval = f"PyTorch here {float(torch_eval.group(1)):.2f} ms" if torch_eval else ""
 cascade = median(pipe, "training step: fwd + loss + bwd + Adam")
 cascade_fg = median(pipe, "training step, conv gradients as forward convs: fwd + loss + bwd + Adam")
 rows = [
@@ -215,6 +217,8 @@ rows = [
      ", ".join(filter(None, ["paper 2.06 ms", theirs("authors' projector")]))),
     ("GM loss fwd + bwd (fused)", median(ops, "GM loss fwd + bwd, fused from the poses (no grid)"),
      theirs("authors' GM loss")),
+    ("pose estimator (a ResNet34 stage's forward, batch 1)", median(step, "eval batch 1 (im2col conv)"),
+     ", ".join(filter(None, ["paper 3.86 ms", torch_eval]))),
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
     ("ResNet34 step, batch 14, conv gradients as forward convs",
      median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the first ResNet34 row"),
