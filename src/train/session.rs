@@ -110,7 +110,7 @@ impl<'a> Session<'a> {
             trained: trained.iter().map(|(_, v)| tensor_bytes(v.as_tensor())).sum(),
             references: reference_bytes,
         };
-        resident.check(config, &device)?;
+        resident.check(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let adam = Adam::new(trained, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
         let validator = if set.validation.is_empty() { None } else { Some(Validator::new(&set, config)?) };
         Ok(Session {
@@ -227,9 +227,9 @@ struct Resident {
 }
 
 impl Resident {
-    /// Logs the memory of a training step and of what the run holds, and refuses a step that does not fit
-    /// on `device` beside it.
-    fn check(&self, config: &TrainConfig, device: &Device) -> Result<()> {
+    /// Logs the memory of a training step and of what the run holds, and checks their sum with
+    /// `fits(key, what, bytes)` (against the device's memory: [`check_fits_on`]).
+    fn check(&self, config: &TrainConfig, fits: impl Fn(&str, &str, u64) -> Result<()>) -> Result<()> {
         let state = 3 * self.trained;
         let step = estimate_step_bytes(
             &config.model,
@@ -247,6 +247,31 @@ impl Resident {
         ));
         let what =
             "a training step beside the weights, their gradients, Adam's moments and the reference volumes";
-        check_fits_on(device, &step_size_keys(config), what, step + self.weights + state + self.references)
+        fits(&step_size_keys(config), what, step + self.weights + state + self.references)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::memory::check_fits_within;
+
+    #[test]
+    fn a_step_is_checked_beside_the_weights_three_copies_of_the_trained_ones_and_the_references() {
+        let config = TrainConfig::default();
+        let step = estimate_step_bytes(
+            &config.model,
+            config.data.crop_size,
+            config.batch_size(),
+            BatchKind::Training,
+        );
+        let resident = Resident { weights: 1000, trained: 900, references: 50 };
+        let total = step + 1000 + 3 * 900 + 50;
+        let fits = |total| {
+            move |key: &str, what: &str, bytes| check_fits_within(key, what, bytes, Some(total), "a GPU")
+        };
+        resident.check(&config, fits(total)).expect("exactly the sum fits");
+        let err = resident.check(&config, fits(total - 1)).expect_err("a byte less does not").to_string();
+        assert!(err.contains(&step_size_keys(&config)) && err.contains("beside the weights"), "{err}");
     }
 }
