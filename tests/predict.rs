@@ -490,6 +490,21 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
     assert_eq!(support::csv_poses(&predicted.join(RESULTS_CSV)), csv(&both));
 
+    // A batch beyond the machine's memory beside both models is refused before any image, naming both flags.
+    let huge = dir.path().join("huge");
+    let last = args.len() - 3;
+    args[last] = huge.clone().into();
+    *args.last_mut().unwrap() = "1000000000000".into();
+    let refused = dprost(&args);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("--batch-size, --run (2 runs)"), "{stderr}");
+    assert!(
+        stderr.contains("crops beside the weights and references of every run's model needs about"),
+        "{stderr}"
+    );
+    assert!(!huge.exists(), "nothing written");
+
     // An object two runs both refine is refused, naming the runs, exit code 6.
     let twice = eval(&[&one, &one], &dir.path().join("twice"));
     let stderr = String::from_utf8_lossy(&twice.stderr);

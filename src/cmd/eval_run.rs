@@ -4,9 +4,8 @@
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use dprost::backend::memory::{check_fits_on, name_sizes_on_out_of_memory};
+use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
-use dprost::config::{estimate_step_bytes, BatchKind};
 use dprost::evaluation::EvalOptions;
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
@@ -132,30 +131,17 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
     }
     let device = dprost::train::device_named(&args.device, "--device")?;
-    let what = format!("a batch of {} crops", args.batch_size);
-    let (key, held) = match args.run.len() {
-        0 | 1 => ("--batch-size".to_string(), "the model's weights and references"),
-        n => (format!("--batch-size, --run ({n} runs)"), "the weights and references of every run's model"),
-    };
     let mut refiners = Vec::with_capacity(sources.len());
-    let (mut resident, mut batch) = (0, 0);
     for (name, source) in sources {
         let model = TrainedCascade::open(&source, &ds, &device)
             .with_context(|| format!("loading the model of {}", name.display()))?;
-        resident += model.resident_bytes;
-        batch = batch.max(estimate_step_bytes(
-            &model.config.model,
-            model.config.data.crop_size,
-            args.batch_size,
-            BatchKind::Inference,
-        ));
-        check_fits_on(&device, &key, &format!("{what} beside {held}"), resident + batch)?;
         if args.run.len() > 1 {
             dprost::util::progress::note(&format!("{}: objects {:?}", name.display(), model.objects));
         }
         refiners.push((name, TrainedRefiner::new(model, &device)));
     }
     let refiner = RefinerSet::new(refiners)?;
+    refiner.check_fits(args.batch_size, &device)?;
     let name = match &args.dataset_name {
         Some(n) => n.clone(),
         None => dataset
@@ -173,8 +159,14 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
     };
-    let result = evaluate_refiner(&refiner, &ds, &cfg, out)
-        .map_err(|e| name_sizes_on_out_of_memory(e, &device, "--batch-size", &what))?;
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out).map_err(|e| {
+        name_sizes_on_out_of_memory(
+            e,
+            &device,
+            "--batch-size",
+            &format!("a batch of {} crops", args.batch_size),
+        )
+    })?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
     println!(

@@ -105,6 +105,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
     let runs = args.run.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
     let (estimator, dataset) =
         PoseEstimator::open_set(&files, &device).with_context(|| format!("loading the model of {runs}"))?;
+    estimator.refiner().check_fits(args.batch_size, &device)?;
     let images = match (args.image, args.images, args.list) {
         (Some(file), _, _) => ImageSource::File(file),
         (None, Some(dir), _) => ImageSource::Dir(dir),

@@ -1,8 +1,11 @@
 //! The trained cascade as a [`PoseRefiner`]: the model loaded from a run or checkpoint, run in eval mode with
 //! an observer that times the rays, the render and the network of every stage.
 
+use super::refiner_set::RefinerSet;
 use super::{PoseRefiner, RefineBatch, RefineOutput, StageTiming};
+use crate::backend::memory::check_fits_on;
 use crate::compat::Conventions;
+use crate::config::{estimate_step_bytes, BatchKind};
 use crate::error::Result;
 use crate::model::{CascadeObserver, Part};
 use crate::run::load::TrainedCascade;
@@ -24,6 +27,34 @@ impl TrainedRefiner {
     /// The loaded model.
     pub fn model(&self) -> &TrainedCascade {
         &self.model
+    }
+}
+
+impl RefinerSet<TrainedRefiner> {
+    /// Refuses batches of `batch_size` crops on `device` when the largest of its members' batch estimates does
+    /// not fit beside every member's weights and reference volumes, naming `--batch-size` (and `--run` when
+    /// there are several members).
+    pub fn check_fits(&self, batch_size: usize, device: &Device) -> Result<()> {
+        let models = self.members().iter().map(TrainedRefiner::model);
+        let resident: u64 = models.clone().map(|m| m.resident_bytes).sum();
+        let batch = models
+            .map(|m| {
+                estimate_step_bytes(
+                    &m.config.model,
+                    m.config.data.crop_size,
+                    batch_size,
+                    BatchKind::Inference,
+                )
+            })
+            .max()
+            .unwrap_or(0);
+        let (key, held) = match self.members().len() {
+            1 => ("--batch-size".to_string(), "the model's weights and references"),
+            n => {
+                (format!("--batch-size, --run ({n} runs)"), "the weights and references of every run's model")
+            }
+        };
+        check_fits_on(device, &key, &format!("a batch of {batch_size} crops beside {held}"), resident + batch)
     }
 }
 
