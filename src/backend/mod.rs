@@ -5,7 +5,7 @@
 //! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
 //! This is the one place that looks at the device; [`memory`] says how much memory it has.
 
-use candle_core::{bail, CpuStorage, DType, Layout, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, DType, Layout, Tensor, Var, WithDType};
 
 #[cfg(feature = "cuda")]
 pub(crate) mod cuda;
@@ -51,6 +51,11 @@ impl Kernel {
 /// Bytes of the elements of `t`.
 pub fn tensor_bytes(t: &Tensor) -> u64 {
     (t.elem_count() * t.dtype().size_in_bytes()) as u64
+}
+
+/// Bytes of the values of `vars` together.
+pub fn vars_bytes<'a>(vars: impl IntoIterator<Item = &'a Var>) -> u64 {
+    vars.into_iter().map(|v| tensor_bytes(v.as_tensor())).sum()
 }
 
 /// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device: x·0 is 0

@@ -139,6 +139,7 @@ impl Renderer {
         let projection = Projection::of(&cfg.compat.conventions(), cfg.tau);
         Ok(Renderer::Volume { volume, slow, projection })
     }
+
     /// Bytes its reference volumes hold on the device (meshes are rasterised on the host: 0).
     pub fn resident_bytes(&self) -> u64 {
         match self {

@@ -3,7 +3,7 @@
 
 use super::checkpoint::{CheckpointDir, Slot};
 use super::run_dir::RunDir;
-use crate::backend::tensor_bytes;
+use crate::backend::vars_bytes;
 use crate::bop::Dataset;
 use crate::config::TrainConfig;
 use crate::error::{Error, Result};
@@ -132,8 +132,7 @@ impl TrainedCascade {
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         load_checked(&varmap, weights, &config, device)?;
-        let weight_bytes: u64 = varmap.all_vars().iter().map(|v| tensor_bytes(v.as_tensor())).sum();
-        let resident_bytes = weight_bytes + reference_bytes;
+        let resident_bytes = vars_bytes(&varmap.all_vars()) + reference_bytes;
         Ok(TrainedCascade { config, objects, cascade, weights: weights.to_path_buf(), resident_bytes })
     }
 }

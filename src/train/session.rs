@@ -4,7 +4,7 @@
 use super::schedule::StepSchedule;
 use super::validate::Validator;
 use crate::backend::memory::check_fits_on;
-use crate::backend::tensor_bytes;
+use crate::backend::vars_bytes;
 use crate::config::{
     check_memory, estimate_step_bytes, step_size_keys, BatchKind, DataConfig, LossKind, SplitConfig,
     TrainConfig,
@@ -106,8 +106,8 @@ impl<'a> Session<'a> {
         let o = &config.optim;
         let trained = trainable(&varmap)?;
         let resident = Resident {
-            weights: varmap.all_vars().iter().map(|v| tensor_bytes(v.as_tensor())).sum(),
-            trained: trained.iter().map(|(_, v)| tensor_bytes(v.as_tensor())).sum(),
+            weights: vars_bytes(&varmap.all_vars()),
+            trained: vars_bytes(trained.iter().map(|(_, v)| v)),
             references: reference_bytes,
         };
         resident.check(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
