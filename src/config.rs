@@ -385,7 +385,19 @@ impl TrainConfig {
         for o in overrides {
             apply_override(&mut value, o)?;
         }
-        let mut config = Self::from_value(value, &path.display().to_string())?;
+        // A wrong type under a key that `--set` gave names the flag, not the file.
+        let blame = |key: &str| {
+            let given = |o: &&String| {
+                let k = o.split_once('=').map_or(o.as_str(), |(k, _)| k.trim());
+                key.strip_prefix(k).is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
+            };
+            overrides
+                .iter()
+                .rev()
+                .find(given)
+                .map_or_else(|| path.display().to_string(), |o| format!("--set {o}"))
+        };
+        let mut config = Self::deserialize(value, blame)?;
         config
             .resolve_paths(path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")))?;
         config.validate()?;
@@ -394,10 +406,15 @@ impl TrainConfig {
 
     /// Builds a config from JSON, reporting unknown keys and wrong types with their dotted path.
     pub fn from_value(value: serde_json::Value, context: &str) -> Result<Self> {
+        Self::deserialize(value, |_| context.to_string())
+    }
+
+    /// Builds a config from JSON; an error names `context(key)` and the dotted key it is under.
+    fn deserialize(value: serde_json::Value, context: impl Fn(&str) -> String) -> Result<Self> {
         serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner();
-            Error::config(format!("{context}: key `{path}`"), inner.to_string())
+            Error::config(format!("{}: key `{path}`", context(&path)), inner.to_string())
         })
     }
 

@@ -179,8 +179,10 @@ impl Error {
     }
 
     /// `Ok` when `problems` is empty, the one problem itself when there is one, else an [`Error::Problems`]
-    /// of `what` listing the first [`MAX_LISTED_PROBLEMS`].
+    /// of `what` listing the first [`MAX_LISTED_PROBLEMS`]. A problem found twice (by two checks) counts once.
     pub fn check_all(what: impl Into<String>, mut problems: Vec<Error>) -> Result<()> {
+        let mut seen = std::collections::HashSet::new();
+        problems.retain(|e| seen.insert(e.to_string()));
         match problems.len() {
             0 => Ok(()),
             1 => Err(problems.remove(0)),

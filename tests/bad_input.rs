@@ -97,6 +97,14 @@ fn malformed_csv_lines_name_file_line_and_field() {
         let err = support::error_of(read_results_csv(&path).unwrap_err(), "malformed");
         assert!(err.contains("bad.csv, line 3") && err.contains(expected), "{bad}: {err}");
     }
+    let path = dir.path().join("latin1.csv");
+    std::fs::write(
+        &path,
+        [format!("scene_id,im_id,obj_id,score,R,t,time\n{line2}\n").as_bytes(), b"2,\xe9"].concat(),
+    )
+    .unwrap();
+    let err = support::error_of(read_results_csv(&path).unwrap_err(), "malformed");
+    assert!(err.contains("latin1.csv, line 3") && err.contains("not UTF-8"), "{err}");
 }
 
 #[test]
@@ -191,4 +199,23 @@ fn cli_reports_bad_input_with_a_non_zero_exit() {
     assert!(!ok && err.contains("r.csv, line 2") && err.contains("field R"), "{err}");
     let (ok, err) = dprost(&["eval", "--dataset", root.to_str().unwrap(), "--out", out]);
     assert!(!ok && err.contains("--estimates"), "{err}");
+}
+
+#[test]
+fn cli_warns_when_no_estimate_names_a_target() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let root = support::fixture("bop_tiny");
+    let csv = dir.path().join("r.csv");
+    let eval = |rows: &str| {
+        std::fs::write(&csv, format!("scene_id,im_id,obj_id,score,R,t,time\n{rows}")).unwrap();
+        let args = [&root, &csv, &out].map(|p| p.to_str().unwrap().to_string());
+        let (ok, err) = dprost(&["eval", "--dataset", &args[0], "--estimates", &args[1], "--out", &args[2]]);
+        assert!(ok, "{err}");
+        err
+    };
+    let err = eval("99,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2 3,0.1\n");
+    assert!(err.contains("none of the 1 estimates of") && err.contains("split 'test'"), "{err}");
+    let err = eval("");
+    assert!(err.contains("r.csv holds no estimates"), "{err}");
 }

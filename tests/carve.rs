@@ -893,6 +893,15 @@ fn image_lists_restrict_the_reference_views() {
     };
     let err = support::error_of(dprost::reference::build_reference(&dataset, 1, &opts).unwrap_err(), "data");
     assert!(err.contains("bad.txt, line 2") && err.contains("scene 1 image 98"), "{err}");
+    assert!(!err.contains("allow_missing_frames"), "carve has no such switch to suggest: {err}");
+}
+
+#[test]
+fn an_unknown_object_is_one_problem_of_the_carve_pre_flight() {
+    let dataset = dprost::bop::Dataset::open(&support::fixture("bop_tiny")).expect("open");
+    let err = dprost::reference::plan_references(&dataset, &[1, 99], &small_opts("train", 1)).unwrap_err();
+    let err = support::error_of(err, "data");
+    assert_eq!(err.matches("object 99: not listed").count(), 1, "{err}");
 }
 
 #[test]

@@ -134,6 +134,20 @@ fn set_with_unknown_key_is_rejected_naming_it() {
 }
 
 #[test]
+fn a_wrong_type_names_the_set_that_gave_it_else_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = write(dir.path(), "c.json", &json!({"optim": {"epochs": 10}}));
+    let sets = ["optim.lr=nan", "data.objects=[1, \"x\"]"].map(String::from);
+    let msg = err_text(TrainConfig::load(&path, &sets[..1]));
+    assert!(msg.starts_with("--set optim.lr=nan: key `optim.lr`") && msg.contains("expected f64"), "{msg}");
+    let msg = err_text(TrainConfig::load(&path, &sets[1..]));
+    assert!(msg.starts_with("--set data.objects=[1, \"x\"]: key `data.objects[1]`"), "{msg}");
+    let path = write(dir.path(), "bad.json", &json!({"optim": {"epochs": "ten"}}));
+    let msg = err_text(TrainConfig::load(&path, &["optim.lr_factor=0.5".to_string()]));
+    assert!(msg.contains("bad.json: key `optim.epochs`"), "the file's own error names the file: {msg}");
+}
+
+#[test]
 fn bad_values_are_rejected_naming_the_key() {
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), "c.json", &json!({}));

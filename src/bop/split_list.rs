@@ -25,7 +25,7 @@ pub struct SplitListEntry {
 ///
 /// Blank lines are skipped. Errors name the file and line.
 pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<SplitListEntry>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::util::fs::read_text(path)?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -91,13 +91,18 @@ impl std::str::FromStr for ListFile {
 
 /// The `(scene, image)` pairs that `lists` name, checked against the images of `split`. An entry naming an
 /// image the split lacks is an error naming the file and line (all of them at once), or, when
-/// `allow_missing` is set, skipped with one warning; `key` names the setting in messages.
+/// `allow_missing` is `Some(true)`, skipped with one warning. `key` names the setting in messages; `None`
+/// says that it has no `allow_missing_frames` switch to suggest.
 pub fn listed_images(
     split: &Split,
     lists: &[ListFile],
     key: &str,
-    allow_missing: bool,
+    allow_missing: Option<bool>,
 ) -> Result<HashSet<(u32, u32)>> {
+    let hint = match allow_missing {
+        Some(_) => format!(" ({key}.allow_missing_frames = true skips such entries with a warning)"),
+        None => String::new(),
+    };
     let mut present = HashSet::new();
     for &id in split.scene_ids() {
         present.extend(split.scene(id)?.image_ids().into_iter().map(|im| (id, im)));
@@ -110,8 +115,7 @@ pub fn listed_images(
                 missing.push(Error::data(
                     format!("{}, line {}", list.path.display(), e.line),
                     format!(
-                        "names scene {} image {}, which split '{}' does not have ({key}.allow_missing_frames \
-                         = true skips such entries with a warning)",
+                        "names scene {} image {}, which split '{}' does not have{hint}",
                         e.scene_id,
                         e.im_id,
                         split.name()
@@ -121,7 +125,7 @@ pub fn listed_images(
             set.insert((e.scene_id, e.im_id));
         }
     }
-    if allow_missing && !missing.is_empty() {
+    if allow_missing == Some(true) && !missing.is_empty() {
         tracing::warn!(
             "{key}: {} of {entries} image-list entries name frames that split '{}' does not have; skipped \
              ({key}.allow_missing_frames). The first: {}",

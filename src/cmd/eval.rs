@@ -71,6 +71,17 @@ fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -
     let estimates = read_results_csv(estimates_path)?;
     tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
     let report = evaluate(&dataset, &args.split, &estimates, opts)?;
+    if report.estimates == 0 {
+        tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
+    } else if report.unmatched_estimates == report.estimates {
+        tracing::warn!(
+            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): every \
+             target counts as missed",
+            report.estimates,
+            estimates_path.display(),
+            args.split
+        );
+    }
     report.write(&args.out)?;
     Ok(report)
 }

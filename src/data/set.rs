@@ -155,7 +155,7 @@ fn select(
     let allowed = if sc.lists.is_empty() {
         None
     } else {
-        Some(listed_images(split, &sc.list_files(), key, sc.allow_missing_frames)?)
+        Some(listed_images(split, &sc.list_files(), key, Some(sc.allow_missing_frames))?)
     };
     let mut out = Vec::new();
     for inst in instances {

@@ -2,7 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
-use crate::util::fs::write_atomic;
+use crate::util::fs::{read_text, write_atomic};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -30,7 +30,7 @@ const COLUMNS: [&str; 7] = ["scene_id", "im_id", "obj_id", "score", "R", "t", "t
 /// by name, in any order (extra columns are ignored). A UTF-8 byte-order mark and blank lines are skipped.
 /// Errors name the file, the line and the field; R must be a rotation (orthonormal within 1e-2, det > 0).
 pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text(path)?;
     let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut columns: [usize; 7] = [0, 1, 2, 3, 4, 5, 6];
     let mut width = COLUMNS.len();

@@ -104,7 +104,7 @@ fn view_pool(dataset: &Dataset, opts: &CarveOptions) -> Result<Vec<InstanceRef>>
     let split = dataset.split(&opts.split)?;
     let mut pool = split.instances()?;
     if !opts.lists.is_empty() {
-        let listed = listed_images(&split, &opts.lists, "--list", false)?;
+        let listed = listed_images(&split, &opts.lists, "--list", None)?;
         pool.retain(|i| listed.contains(&(i.scene_id, i.im_id)));
     }
     Ok(pool)

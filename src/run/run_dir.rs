@@ -193,7 +193,7 @@ impl RunDir {
         if !path.exists() {
             return Ok(Vec::new());
         }
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let text = fs::read_text(&path)?;
         let lines: Vec<&str> = text.lines().collect();
         let complete = text.ends_with('\n');
         let mut out = Vec::with_capacity(lines.len());

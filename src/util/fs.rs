@@ -1,4 +1,4 @@
-//! File helpers shared by every writer: atomic writes and JSON reading with path-aware errors.
+//! File helpers shared by every writer: atomic writes, and text and JSON reading with path-aware errors.
 
 use crate::error::{Error, Result};
 use serde::de::DeserializeOwned;
@@ -28,6 +28,16 @@ pub fn write_json_atomic<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -
         serde_json::to_vec_pretty(value).map_err(|source| Error::json(path.to_path_buf(), source))?;
     bytes.push(b'\n');
     write_atomic(path, &bytes)
+}
+
+/// Reads a UTF-8 text file; bytes that are not UTF-8 are a format error naming the line they are on.
+pub fn read_text(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
+        Error::malformed(path, Some(line), format!("not UTF-8 text (an invalid byte at offset {at})"))
+    })
 }
 
 /// Reads and parses a JSON file; errors name the file (and serde's line and column).

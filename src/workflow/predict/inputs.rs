@@ -5,7 +5,7 @@ use crate::bop::{read_keyed_detections, ImageKey};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use crate::inference::ObjectBox;
-use crate::util::fs::read_json;
+use crate::util::fs::{read_json, read_text};
 use serde_json::{Map, Value};
 use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
@@ -86,7 +86,7 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
             (paths, dir)
         }
         ImageSource::List(list) => {
-            let text = std::fs::read_to_string(list).map_err(|e| Error::io(list, e))?;
+            let text = read_text(list)?;
             let base = list.parent().unwrap_or(Path::new("."));
             let paths = text
                 .lines()
