@@ -59,6 +59,24 @@ fn missing_split_and_missing_scene_gt() {
 }
 
 #[test]
+fn a_gt_rotation_that_is_no_rotation_names_the_image_and_instance() {
+    let (_dir, root) = tiny_copy();
+    let path = root.join("test/000002/scene_gt.json");
+    let mut gt: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let (im, first) = gt.as_object_mut().unwrap().iter_mut().next().unwrap();
+    let im = im.clone();
+    let r = &mut first[0]["cam_R_m2c"];
+    let scaled: Vec<f64> = r.as_array().unwrap().iter().map(|v| 2.0 * v.as_f64().unwrap()).collect();
+    *r = serde_json::json!(scaled);
+    std::fs::write(&path, serde_json::to_string(&gt).unwrap()).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let err = support::error_of(ds.split("test").unwrap().scene(2).unwrap_err(), "malformed");
+    let named = format!("image {im}, instance 0 (object ");
+    assert!(err.contains("000002/scene_gt.json") && err.contains(&named), "{err}");
+    assert!(err.contains("cam_R_m2c: not a rotation matrix") && err.contains("det = 8.0000"), "{err}");
+}
+
+#[test]
 fn malformed_json_names_file_and_line() {
     let (_dir, root) = tiny_copy();
     let path = root.join("test/000002/scene_gt_info.json");
@@ -75,6 +93,25 @@ fn malformed_json_names_file_and_line() {
     std::fs::write(&info, "{\n  \"1\": {\"diameter\": \"big\"}\n}").unwrap();
     let err = support::error_of(Dataset::open(&root).unwrap_err(), "malformed");
     assert!(err.contains("models_info.json") && err.contains("line 2"), "{err}");
+}
+
+#[test]
+fn symmetries_that_are_not_rigid_name_the_object_and_the_entry() {
+    let (_dir, root) = tiny_copy();
+    let path = root.join("models/models_info.json");
+    let good: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let cases = [
+        ("symmetries_discrete", serde_json::json!([[2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]])),
+        ("symmetries_discrete", serde_json::json!([[1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1]])),
+        ("symmetries_continuous", serde_json::json!([{"axis": [0, 0, 0], "offset": [0, 0, 0]}])),
+    ];
+    for (key, value) in cases {
+        let mut info = good.clone();
+        info["1"][key] = value;
+        std::fs::write(&path, serde_json::to_string(&info).unwrap()).unwrap();
+        let err = support::error_of(Dataset::open(&root).unwrap_err(), "malformed");
+        assert!(err.contains("models_info.json") && err.contains(&format!("object 1: {key}[0]")), "{err}");
+    }
 }
 
 #[test]

@@ -58,12 +58,8 @@ impl Dataset {
         }
         let models_info: ModelsInfo = read_json(&info_path)?;
         for (id, info) in &models_info {
-            if !(info.diameter.is_finite() && info.diameter > 0.0) {
-                return Err(Error::malformed(
-                    &info_path,
-                    None,
-                    format!("object {id}: diameter: must be a positive number, found {}", info.diameter),
-                ));
+            if let Some(defect) = info.defect() {
+                return Err(Error::malformed(&info_path, None, format!("object {id}: {defect}")));
             }
         }
         let mut cameras = BTreeMap::new();

@@ -5,6 +5,7 @@
 
 #![allow(non_snake_case)]
 
+use crate::geometry::Pose;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -149,6 +150,38 @@ impl ModelInfo {
     /// Whether the object has any symmetry recorded.
     pub fn is_symmetric(&self) -> bool {
         !self.symmetries_discrete.is_empty() || !self.symmetries_continuous.is_empty()
+    }
+
+    /// Why the entry cannot be used, naming its field: a diameter that is not positive, a discrete
+    /// symmetry that is not a rigid 4×4 (a rotation, finite translation, last row 0 0 0 1), or a continuous
+    /// one with a zero or non-finite axis or offset.
+    pub fn defect(&self) -> Option<String> {
+        if !(self.diameter.is_finite() && self.diameter > 0.0) {
+            return Some(format!("diameter: must be a positive number, found {}", self.diameter));
+        }
+        for (k, m) in self.symmetries_discrete.iter().enumerate() {
+            let pose = Pose::from_bop(
+                &[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]],
+                &[m[3], m[7], m[11]],
+            );
+            let rigid = m[12..] == [0.0, 0.0, 0.0, 1.0] && pose.t.iter().all(|v| v.is_finite());
+            if let Some(why) = pose.rotation_defect().or_else(|| {
+                (!rigid).then(|| "not a rigid transform (last row 0 0 0 1, finite translation)".into())
+            }) {
+                return Some(format!("symmetries_discrete[{k}]: {why}"));
+            }
+        }
+        for (k, s) in self.symmetries_continuous.iter().enumerate() {
+            let norm = s.axis.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm.is_finite() && norm > 0.0 && s.offset.iter().all(|v| v.is_finite())) {
+                return Some(format!(
+                    "symmetries_continuous[{k}]: axis {:?}, offset {:?}: expected a non-zero axis and \
+                     finite numbers",
+                    s.axis, s.offset
+                ));
+            }
+        }
+        None
     }
 }
 

@@ -2,7 +2,7 @@
 
 use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
-use crate::geometry::Intrinsics;
+use crate::geometry::{Intrinsics, Pose};
 use crate::util::fs::read_json;
 use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
 use std::path::{Path, PathBuf};
@@ -44,6 +44,12 @@ impl Scene {
                 Error::malformed(&cam_path, None, format!("no entry for image {im_id} of scene_gt.json"))
             })?;
             check_camera(&cam_path, *im_id, entry)?;
+            for (gt_id, g) in instances.iter().enumerate() {
+                if let Some(defect) = Pose::from_bop(&g.cam_R_m2c, &g.cam_t_m2c).rotation_defect() {
+                    let what = format!("image {im_id}, instance {gt_id} (object {}): cam_R_m2c", g.obj_id);
+                    return Err(Error::malformed(&gt_path, None, format!("{what}: {defect}")));
+                }
+            }
             if let Some(info) = &gt_info {
                 let n = info.get(im_id).map_or(0, Vec::len);
                 if n != instances.len() {

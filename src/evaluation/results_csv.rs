@@ -121,12 +121,8 @@ fn parse_line(
     let t = numbers(5, "t", 3)?;
     let time = numbers(6, "time", 1)?[0];
     let pose = Pose::from_bop(&r.try_into().unwrap_or([0.0; 9]), &t.try_into().unwrap_or([0.0; 3]));
-    let ortho = (pose.r.transpose() * pose.r - nalgebra::Matrix3::identity()).abs().max();
-    if ortho > 1e-2 || pose.r.determinant() <= 0.0 {
-        return Err(err(format!(
-            "field R: not a rotation matrix (|RᵀR − I| = {ortho:.3e}, det = {:.4})",
-            pose.r.determinant()
-        )));
+    if let Some(defect) = pose.rotation_defect() {
+        return Err(err(format!("field R: {defect}")));
     }
     Ok(Estimate {
         scene_id: int(0, "scene_id")?,

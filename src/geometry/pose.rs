@@ -37,6 +37,14 @@ impl Pose {
     pub fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.r * p + self.t
     }
+
+    /// Why `r` is not a rotation (orthonormal within 1e-2, det > 0), or `None` when it is one.
+    pub fn rotation_defect(&self) -> Option<String> {
+        let ortho = (self.r.transpose() * self.r - Matrix3::identity()).abs().max();
+        let det = self.r.determinant();
+        (!(ortho <= 1e-2 && det > 0.0))
+            .then(|| format!("not a rotation matrix (|RᵀR − I| = {ortho:.3e}, det = {det:.4})"))
+    }
 }
 
 /// Pinhole intrinsics in continuous pixel coordinates (pixel centres at +0.5).
