@@ -59,13 +59,12 @@ fn missing_split_and_missing_scene_gt() {
 }
 
 #[test]
-fn a_gt_rotation_that_is_no_rotation_names_the_image_and_instance() {
+fn ground_truth_that_is_no_pose_in_front_of_the_camera_names_the_image_and_instance() {
     let (_dir, root) = tiny_copy();
     let path = root.join("test/000002/scene_gt.json");
     let mut gt: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    let (im, first) = gt.as_object_mut().unwrap().iter_mut().next().unwrap();
-    let im = im.clone();
-    let r = &mut first[0]["cam_R_m2c"];
+    let im = gt.as_object().unwrap().keys().next().unwrap().clone();
+    let r = &mut gt[&im][0]["cam_R_m2c"];
     let scaled: Vec<f64> = r.as_array().unwrap().iter().map(|v| 2.0 * v.as_f64().unwrap()).collect();
     *r = serde_json::json!(scaled);
     std::fs::write(&path, serde_json::to_string(&gt).unwrap()).unwrap();
@@ -74,6 +73,20 @@ fn a_gt_rotation_that_is_no_rotation_names_the_image_and_instance() {
     let named = format!("image {im}, instance 0 (object ");
     assert!(err.contains("000002/scene_gt.json") && err.contains(&named), "{err}");
     assert!(err.contains("cam_R_m2c: not a rotation matrix") && err.contains("det = 8.0000"), "{err}");
+    gt[&im][0]["cam_R_m2c"] = serde_json::json!([1, 0, 0, 0, 1, 0, 0, 0, 1]);
+    gt[&im][0]["cam_t_m2c"] = serde_json::json!([0, 0, -500]);
+    std::fs::write(&path, serde_json::to_string(&gt).unwrap()).unwrap();
+    let err = support::error_of(ds.split("test").unwrap().scene(2).unwrap_err(), "malformed");
+    assert!(err.contains(&named) && err.contains("z = -500 mm") && err.contains("not in front"), "{err}");
+    gt[&im][0]["cam_t_m2c"] = serde_json::json!([0, 0, 500]);
+    std::fs::write(&path, serde_json::to_string(&gt).unwrap()).unwrap();
+    let info_path = root.join("test/000002/scene_gt_info.json");
+    let mut info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
+    info[&im][0]["visib_fract"] = serde_json::json!(1.5);
+    std::fs::write(&info_path, serde_json::to_string(&info).unwrap()).unwrap();
+    let err = support::error_of(ds.split("test").unwrap().scene(2).unwrap_err(), "malformed");
+    assert!(err.contains("scene_gt_info.json") && err.contains("visib_fract: 1.5 is not in [0, 1]"), "{err}");
 }
 
 #[test]

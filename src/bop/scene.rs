@@ -45,23 +45,15 @@ impl Scene {
             })?;
             check_camera(&cam_path, *im_id, entry)?;
             for (gt_id, g) in instances.iter().enumerate() {
-                if let Some(defect) = Pose::from_bop(&g.cam_R_m2c, &g.cam_t_m2c).rotation_defect() {
-                    let what = format!("image {im_id}, instance {gt_id} (object {}): cam_R_m2c", g.obj_id);
-                    return Err(Error::malformed(&gt_path, None, format!("{what}: {defect}")));
-                }
+                check_instance(&gt_path, *im_id, gt_id, g)?;
             }
             if let Some(info) = &gt_info {
-                let n = info.get(im_id).map_or(0, Vec::len);
-                if n != instances.len() {
-                    return Err(Error::malformed(
-                        &info_path,
-                        None,
-                        format!(
-                            "image {im_id}: {n} entries, but scene_gt.json lists {} instances",
-                            instances.len()
-                        ),
-                    ));
-                }
+                check_gt_info(
+                    &info_path,
+                    *im_id,
+                    info.get(im_id).map_or(&[], Vec::as_slice),
+                    instances.len(),
+                )?;
             }
         }
         Ok(Scene { id, dir: dir.to_path_buf(), gt, gt_info, camera })
@@ -189,6 +181,36 @@ impl Scene {
         }
         Ok(())
     }
+}
+
+/// Checks one `scene_gt.json` instance: its rotation is one, and the object lies in front of the camera.
+fn check_instance(path: &Path, im_id: u32, gt_id: usize, g: &GtInstance) -> Result<()> {
+    let what = format!("image {im_id}, instance {gt_id} (object {})", g.obj_id);
+    if let Some(defect) = Pose::from_bop(&g.cam_R_m2c, &g.cam_t_m2c).rotation_defect() {
+        return Err(Error::malformed(path, None, format!("{what}: cam_R_m2c: {defect}")));
+    }
+    if g.cam_t_m2c[2] <= 0.0 {
+        let msg =
+            format!("{what}: cam_t_m2c: z = {} mm: the object is not in front of the camera", g.cam_t_m2c[2]);
+        return Err(Error::malformed(path, None, msg));
+    }
+    Ok(())
+}
+
+/// Checks one image's `scene_gt_info.json` entries: one per GT instance, each visible fraction in [0, 1].
+fn check_gt_info(path: &Path, im_id: u32, entries: &[GtInfo], instances: usize) -> Result<()> {
+    if entries.len() != instances {
+        let msg = format!(
+            "image {im_id}: {} entries, but scene_gt.json lists {instances} instances",
+            entries.len()
+        );
+        return Err(Error::malformed(path, None, msg));
+    }
+    if let Some((k, e)) = entries.iter().enumerate().find(|(_, e)| !(0.0..=1.0).contains(&e.visib_fract)) {
+        let msg = format!("image {im_id}, instance {k}: visib_fract: {} is not in [0, 1]", e.visib_fract);
+        return Err(Error::malformed(path, None, msg));
+    }
+    Ok(())
 }
 
 fn check_camera(path: &Path, im_id: u32, entry: &CameraEntry) -> Result<()> {
