@@ -19,7 +19,7 @@ pub use estimator::{
 };
 pub use refiner_set::RefinerSet;
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
-pub use runner::{run, InferenceOutput, RunOptions};
+pub use runner::{run, InferenceOutput, RunOptions, PREFETCH_IMAGES};
 pub use targets::{build_targets, BoxSource, RefineTarget};
 
 use crate::compat::Conventions;

@@ -1,13 +1,18 @@
-//! Refinement of a sample list, image by image: each image is read once and its samples' boxes go through
-//! [`PoseEstimator::estimate_image`] (the path `dprost predict` takes), with per-image times.
+//! Refinement of a sample list, image by image: each image is read once (the next ones on a background
+//! thread while this one is refined) and its samples' boxes go through [`PoseEstimator::estimate_image`]
+//! (the path `dprost predict` takes), with per-image times.
 
 use super::estimator::{EstimateOptions, ObjectBox, PoseEstimator, SampleVisual};
 use super::{PoseRefiner, RefineTarget, StageTiming};
 use crate::bop::{Dataset, Split};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
+use crate::util::prefetch::for_each_prefetched;
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
+
+/// Images read ahead of the one being refined.
+pub const PREFETCH_IMAGES: usize = 2;
 
 /// How [`run`] batches and what it keeps.
 #[derive(Debug, Clone, PartialEq)]
@@ -96,36 +101,46 @@ pub fn run(
         samples,
     };
     let bar = crate::util::progress::bar(images.values().map(|v| v.len() as u64).sum(), "refine");
-    for (&(scene_id, im_id), items) in &images {
+    let images: Vec<_> = images.into_iter().collect();
+    let read = |&((scene_id, im_id), _): &((u32, u32), Vec<(usize, ObjectBox)>)| {
         let start = Instant::now();
-        let scene = split.scene(scene_id)?;
-        let (rgb, k) = (scene.rgb(im_id)?, scene.intrinsics(im_id)?);
-        let read_ms = start.elapsed().as_secs_f64() * 1e3;
-        let (idx, boxes): (Vec<usize>, Vec<ObjectBox>) = items.iter().copied().unzip();
-        let est_opts = EstimateOptions {
-            label: format!("scene {scene_id} image {im_id}"),
-            batch_size: opts.batch_size,
-            stages: Some(stages),
-            visuals: idx.iter().any(|i| opts.keep_visuals.contains(i)),
-            image_id: (scene_id, im_id),
-        };
-        let est = estimator.estimate_image(&rgb, &k, &boxes, &est_opts)?;
-        out.load_ms += read_ms + est.crop_ms;
-        out.refine_ms += est.refine_ms;
-        out.image_times.insert((scene_id, im_id), (read_ms + est.crop_ms + est.refine_ms) / 1e3);
-        for (acc, t) in out.stage_timings.iter_mut().zip(&est.stage_timings) {
-            acc.add(t);
-        }
-        for (&i, object) in idx.iter().zip(est.objects) {
-            for (stage, pose) in object.stages.iter().enumerate() {
-                out.poses[stage][i] = Some(*pose);
+        let scene = split.scene(scene_id);
+        let image = scene.and_then(|scene| Ok((scene.rgb(im_id)?, scene.intrinsics(im_id)?)));
+        (image, start.elapsed().as_secs_f64() * 1e3)
+    };
+    for_each_prefetched(
+        &images,
+        PREFETCH_IMAGES,
+        read,
+        |((scene_id, im_id), items), (image, read_ms)| -> Result<()> {
+            let ((scene_id, im_id), (rgb, k)) = ((*scene_id, *im_id), image?);
+            let (idx, boxes): (Vec<usize>, Vec<ObjectBox>) = items.iter().copied().unzip();
+            let est_opts = EstimateOptions {
+                label: format!("scene {scene_id} image {im_id}"),
+                batch_size: opts.batch_size,
+                stages: Some(stages),
+                visuals: idx.iter().any(|i| opts.keep_visuals.contains(i)),
+                image_id: (scene_id, im_id),
+            };
+            let est = estimator.estimate_image(&rgb, &k, &boxes, &est_opts)?;
+            out.load_ms += read_ms + est.crop_ms;
+            out.refine_ms += est.refine_ms;
+            out.image_times.insert((scene_id, im_id), (read_ms + est.crop_ms + est.refine_ms) / 1e3);
+            for (acc, t) in out.stage_timings.iter_mut().zip(&est.stage_timings) {
+                acc.add(t);
             }
-            if let Some(visual) = object.visual.filter(|_| opts.keep_visuals.contains(&i)) {
-                out.visuals.insert(i, visual);
+            for (&i, object) in idx.iter().zip(est.objects) {
+                for (stage, pose) in object.stages.iter().enumerate() {
+                    out.poses[stage][i] = Some(*pose);
+                }
+                if let Some(visual) = object.visual.filter(|_| opts.keep_visuals.contains(&i)) {
+                    out.visuals.insert(i, visual);
+                }
             }
-        }
-        bar.inc(idx.len() as u64);
-    }
+            bar.inc(idx.len() as u64);
+            Ok(())
+        },
+    )?;
     bar.finish_and_clear();
     Ok(out)
 }

@@ -1,8 +1,9 @@
 //! Utilities every layer may use: atomic file writes, progress bars and log lines, seeded generators, a
-//! stable hash and the machine's memory.
+//! stable hash, the machine's memory and loading ahead on a background thread.
 
 pub mod fs;
 pub mod hash;
 pub mod memory;
+pub mod prefetch;
 pub mod progress;
 pub mod rng;

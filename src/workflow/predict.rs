@@ -12,10 +12,13 @@ use crate::draw::{contour_overlay, Overlay};
 use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate};
 use crate::geometry::{Intrinsics, Pose};
-use crate::inference::{EstimateOptions, ImageEstimate, PoseEstimator, PoseRefiner, TimingRow};
+use crate::inference::{
+    EstimateOptions, ImageEstimate, PoseEstimator, PoseRefiner, TimingRow, PREFETCH_IMAGES,
+};
 use crate::pictures::save_png;
 use crate::render::PreparedMesh;
 use crate::util::fs::{create_dir_all, write_json_atomic};
+use crate::util::prefetch::for_each_prefetched;
 use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -183,19 +186,24 @@ pub fn predict<R: PoseRefiner>(
     let mut skipped = Vec::new();
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
     let start = Instant::now();
-    for (n, image) in images.iter().enumerate() {
+    let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
+    let decode = |&(_, image): &(usize, &ImageRef)| {
+        let start = Instant::now();
+        let rgb = image::open(&image.path).map(|i| i.to_rgb8()).map_err(|e| Error::image(&image.path, e));
+        (rgb, start.elapsed().as_secs_f64() * 1e3)
+    };
+    for_each_prefetched(&numbered, PREFETCH_IMAGES, decode, |&(n, image), decoded| -> Result<()> {
         bar.set_message(image.name.clone());
         let (scene_id, im_id) = image.bop.unwrap_or((0, n as u32));
-        let one = predict_image(estimator, cfg, &cameras, &boxes, image, (scene_id, im_id)).and_then(
-            |(rec, rgb)| {
+        let one = predict_image(estimator, cfg, &cameras, &boxes, image, decoded, (scene_id, im_id))
+            .and_then(|(rec, rgb)| {
                 if cfg.pictures {
                     let path = cfg.out.join("pictures").join(format!("{}.png", image.name));
                     draw_picture(dataset, &mut meshes, &rec, &rgb, &path)?;
                 }
                 write_json_atomic(&cfg.out.join(format!("{}.json", image.name)), &rec)?;
                 Ok(rec)
-            },
-        );
+            });
         match one {
             Ok(rec) => {
                 let time = rec.timing.total_ms / 1e3;
@@ -229,7 +237,8 @@ pub fn predict<R: PoseRefiner>(
             }
         }
         bar.inc(1);
-    }
+        Ok(())
+    })?;
     bar.finish_and_clear();
     let csv = cfg.out.join(RESULTS_CSV);
     write_results_csv(&csv, &estimates)?;
@@ -245,19 +254,18 @@ pub fn predict<R: PoseRefiner>(
     Ok(summary)
 }
 
-/// Reads one image with its camera and boxes and estimates its poses.
+/// Estimates the poses in one image, `decoded` with the milliseconds it took, with its camera and boxes.
 fn predict_image<R: PoseRefiner>(
     estimator: &PoseEstimator<R>,
     cfg: &PredictConfig,
     cameras: &Cameras,
     boxes: &Boxes,
     image: &ImageRef,
+    (decoded, read_ms): (Result<image::RgbImage>, f64),
     image_id: (u32, u32),
 ) -> Result<(ImageRecord, image::RgbImage)> {
     let k = cameras.get(image)?;
-    let start = Instant::now();
-    let rgb = image::open(&image.path).map_err(|e| Error::image(&image.path, e))?.to_rgb8();
-    let read_ms = start.elapsed().as_secs_f64() * 1e3;
+    let rgb = decoded?;
     let opts = EstimateOptions {
         label: image.path.display().to_string(),
         batch_size: cfg.batch_size,
