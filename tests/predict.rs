@@ -510,4 +510,14 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     let stderr = String::from_utf8_lossy(&twice.stderr);
     assert_eq!(twice.status.code(), Some(6), "{stderr}");
     assert!(stderr.contains("object 1 is also refined by") && stderr.contains("obj_1"), "{stderr}");
+
+    // Detections that name no target are said to be so: every target then counts as missed.
+    let none = dir.path().join("elsewhere.json");
+    write(&none, r#"[{"scene_id": 77, "image_id": 0, "category_id": 1, "bbox": [1, 2, 3, 4], "score": 1}]"#);
+    let out = dir.path().join("elsewhere");
+    let args = os(&[&"eval", &"--dataset", &fixture, &"--out", &out, &"--run", &one, &"--slot", &"last"]);
+    let done = dprost(&[args, os(&[&"--pictures", &"0", &"--detections", &none])].concat());
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    assert!(stderr.contains("none of the 1 detections of") && stderr.contains("split 'test'"), "{stderr}");
 }

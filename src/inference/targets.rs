@@ -66,7 +66,9 @@ pub fn build_targets(
     match source {
         BoxSource::Detections(path) => {
             let mut by_key: BTreeMap<(u32, u32, u32), Vec<(f64, BBox)>> = BTreeMap::new();
-            for d in read_detections(path)? {
+            let detections = read_detections(path)?;
+            let given = detections.len();
+            for d in detections {
                 if dataset.model_info(d.obj_id).is_err() {
                     return Err(Error::data(
                         format!("{}: scene {} image {}", path.display(), d.scene_id, d.im_id),
@@ -98,6 +100,17 @@ pub fn build_targets(
                         score: det.map_or(0.0, |d| d.0),
                     });
                 }
+            }
+            if !out.is_empty() && out.iter().all(|t| t.bbox.is_none()) {
+                let what = match given {
+                    0 => format!("{} holds no detections", path.display()),
+                    n => format!(
+                        "none of the {n} detections of {} names a target of split '{}' (scene, image, object)",
+                        path.display(),
+                        split.name()
+                    ),
+                };
+                tracing::warn!("{what}: every target counts as missed");
             }
         }
         BoxSource::Gt { kind, noise, seed } => {
