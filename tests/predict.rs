@@ -426,6 +426,12 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert!(String::from_utf8_lossy(&run.stderr).contains("w, h > 0"));
     let run = one_image(&["--box", "1:5,5,10"]);
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
+    let elsewhere = dir.path().join("elsewhere.json");
+    write(&elsewhere, r#"{"other.png": [{"obj_id": 1, "bbox": [5, 5, 10, 10]}]}"#);
+    let run = one_image(&["--detections", elsewhere.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(0), "{stderr}");
+    assert!(stderr.contains("no detection of") && stderr.contains("names one of the 1 images"), "{stderr}");
     // The help states the codes seen above.
     let help = String::from_utf8_lossy(&dprost(&os(&[&"help", &"predict"])).stdout).into_owned();
     assert!(help.contains("8 when some were skipped") && help.contains("4 a malformed"), "{help}");

@@ -171,6 +171,16 @@ pub fn predict<R: PoseRefiner>(
     let images = list_images(&cfg.images)?;
     let cameras = Cameras::read(&cfg.camera)?;
     let boxes = Boxes::read(&cfg.boxes)?;
+    if let BoxInput::Detections(path) = &cfg.boxes {
+        if images.iter().all(|i| boxes.get(i).is_empty()) {
+            tracing::warn!(
+                "no detection of {} names one of the {} images (by name, stem, SCENE/IMAGE or BOP scene and \
+                 image id): no image gets a pose",
+                path.display(),
+                images.len()
+            );
+        }
+    }
     if let BoxInput::Boxes(list) = &cfg.boxes {
         for b in list {
             let [x, y, w, h] = [b.bbox.x, b.bbox.y, b.bbox.w, b.bbox.h];
