@@ -48,7 +48,13 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 
 /// Creates `dir` and its parents, with an error that names it.
 pub fn create_dir_all(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+    std::fs::create_dir_all(dir).map_err(|e| match dir.ancestors().find(|a| a.is_file()) {
+        Some(file) => {
+            let msg = format!("is a file, so {} cannot be made as a folder", dir.display());
+            Error::io(file, std::io::Error::new(e.kind(), msg))
+        }
+        None => Error::io(dir, e),
+    })
 }
 
 /// Removes the file `path` if it exists, with an error that names it otherwise.
@@ -73,4 +79,22 @@ pub fn absolute(path: &Path) -> Result<PathBuf> {
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_under_a_file_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("report.md");
+        std::fs::write(&file, "x").unwrap();
+        for target in [file.clone(), file.join("out")] {
+            let err = create_dir_all(&target).unwrap_err().to_string();
+            assert!(err.starts_with(&format!("{}: is a file", file.display())), "{err}");
+        }
+        create_dir_all(&dir.path().join("a/b")).unwrap();
+        assert!(dir.path().join("a/b").is_dir());
+    }
 }
