@@ -82,7 +82,7 @@ fn carve_and_eval_log_their_phases() {
         eval.to_str().unwrap(),
     ]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    assert!(ran.stderr.contains("errors: 0/") && ran.stderr.contains(" finished"), "{}", ran.stderr);
+    assert!(ran.stderr.contains("pose errors: 0/") && ran.stderr.contains(" finished"), "{}", ran.stderr);
 }
 
 #[test]

@@ -125,7 +125,7 @@ pub fn evaluate(
         }
     }
 
-    let bar = crate::util::progress::bar(pairs.len() as u64, "errors");
+    let bar = crate::util::progress::bar(pairs.len() as u64, "pose errors");
     let errors: Vec<PairErrors> = pairs
         .par_iter()
         .map(|&(g, e)| {
