@@ -11,6 +11,10 @@ struct Cli {
     /// More log output (-v info, -vv debug, -vvv trace); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
+    /// CPU threads for the computation [default: every core, or RAYON_NUM_THREADS]; results do not depend
+    /// on it.
+    #[arg(long, global = true, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
     #[command(subcommand)]
     command: Command,
 }
@@ -35,6 +39,9 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    if let Some(n) = cli.threads {
+        cmd::set_threads(n.into());
+    }
     cmd::init_logging(cli.verbose);
     let result = match cli.command {
         Command::Demo(args) => cmd::demo::run(args),

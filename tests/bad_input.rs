@@ -249,6 +249,8 @@ fn cli_reports_bad_input_with_a_non_zero_exit() {
     assert!(!ok && err.contains("r.csv, line 2") && err.contains("field R"), "{err}");
     let (ok, err) = dprost(&["eval", "--dataset", root.to_str().unwrap(), "--out", out]);
     assert!(!ok && err.contains("--estimates"), "{err}");
+    let (ok, err) = dprost(&[&["--threads", "0"][..], &args].concat());
+    assert!(!ok && err.contains("--threads") && !err.contains("r.csv"), "refused before any work: {err}");
 }
 
 #[test]

@@ -150,3 +150,28 @@ fn cli_writes_the_report_and_prints_the_table() {
     assert_eq!(json["vertices"], "models_eval");
     assert_eq!(json["mean"]["proj2d"]["10"].as_f64(), Some(50.0));
 }
+
+#[test]
+fn the_report_is_the_same_on_any_number_of_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = support::fixture("bop_tiny");
+    let csv = root.join("estimates/est_4deg_8mm.csv");
+    let report = |threads: &str| {
+        let out = dir.path().join(threads);
+        let args: [&std::ffi::OsStr; 9] = [
+            "--threads".as_ref(),
+            threads.as_ref(),
+            "eval".as_ref(),
+            "--dataset".as_ref(),
+            root.as_os_str(),
+            "--estimates".as_ref(),
+            csv.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ];
+        let ran = support::dprost_in(None, &args);
+        assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+        std::fs::read(out.join("report.json")).unwrap()
+    };
+    assert_eq!(report("1"), report("3"));
+}

@@ -138,6 +138,45 @@ fn conv_with_split_gemms_matches_candle_stock() {
     assert_conv_cases_match_stock(SPLIT, 120);
 }
 
+/// The bits of a convolution's output and both gradients, f32, on a pool of `threads` threads.
+fn conv_bits_on(threads: usize, xs: [usize; 4], o: usize, k: usize, cfg: Conv2dConfig) -> Vec<Vec<u32>> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+    pool.install(|| {
+        let x = Var::from_tensor(&random(&xs, 160, DType::F32)).expect("var");
+        let w = Var::from_tensor(&random(&[o, xs[1], k, k], 161, DType::F32)).expect("var");
+        let y = conv2d(&x, &w, cfg).expect("conv");
+        let r = random(y.dims(), 162, DType::F32);
+        let g = (&y * &r).and_then(|t| t.sum_all()).and_then(|t| t.backward()).expect("bwd");
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all()
+                .and_then(|t| t.to_vec1::<f32>())
+                .expect("values")
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        vec![bits(&y), bits(g.get(&x).expect("dx")), bits(g.get(&w).expect("dw"))]
+    })
+}
+
+#[test]
+fn conv_gives_the_same_bits_on_any_number_of_threads() {
+    // Batch-1 ResNet layers whose GEMMs have few columns (7 × 7 = 49 outputs over 128 channels: halving the
+    // rows would make parts that gemm sums in other k blocks) and a larger one split along its columns.
+    let cases =
+        [([1, 64, 13, 13], 128, 3, 2, 1), ([1, 128, 7, 7], 128, 3, 1, 1), ([2, 16, 24, 24], 64, 3, 1, 1)];
+    for (xs, o, k, stride, padding) in cases {
+        let cfg = Conv2dConfig { stride, padding };
+        let one = conv_bits_on(1, xs, o, k, cfg);
+        for threads in [2, 3, 7] {
+            assert!(
+                conv_bits_on(threads, xs, o, k, cfg) == one,
+                "{xs:?} → {o}: {threads} threads differ from 1"
+            );
+        }
+    }
+}
+
 #[test]
 fn conv_with_forward_conv_gradients_matches_the_fused_conv_and_finite_differences() {
     assert_convs_agree(CASES, 90, conv2d_forward_grads, conv2d);

@@ -63,6 +63,12 @@ fn kind_code(err: &Error) -> u8 {
     }
 }
 
+/// Caps the computation at `n` CPU threads through `RAYON_NUM_THREADS`, which both rayon's global pool
+/// (built on first use) and candle's own thread count read. Called first in `main`, on its only thread.
+pub fn set_threads(n: usize) {
+    std::env::set_var("RAYON_NUM_THREADS", n.to_string());
+}
+
 /// Sets up `tracing` at the level `-v` asks for (warn by default); `RUST_LOG` overrides it.
 pub fn init_logging(verbose: u8) {
     dprost::util::progress::start_clock();

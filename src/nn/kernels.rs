@@ -372,11 +372,11 @@ pub(crate) fn matmul_into<T: Elem>(
     if m.saturating_mul(n).saturating_mul(k) > SPLIT_MAX_WORK {
         return gemm_on(whole, Parallelism::Rayon(threads));
     }
-    let along_n = n >= 4 * m;
+    let (along_n, step, parts) = split_plan(m, n, threads);
     let len = if along_n { n } else { m };
-    let step = len.div_ceil(threads).next_multiple_of(SPLIT_ALIGN).min(len);
-    (0..len.div_ceil(step)).into_par_iter().for_each(|i| {
-        let (start, size) = (i * step, step.min(len - i * step));
+    (0..parts).into_par_iter().for_each(|i| {
+        let start = i * step;
+        let size = if i + 1 == parts { len - start } else { step };
         let part = if along_n {
             Part { m, n: size, dst: start * dst.cs, lhs: 0, rhs: start * rhs.cs }
         } else {
@@ -386,11 +386,41 @@ pub(crate) fn matmul_into<T: Elem>(
     });
 }
 
+/// How [`matmul_into`] splits an `m` × `n` product among `threads`: along the columns (else the rows), the
+/// part length and the number of parts, the last taking the rest. Along the longer side where the parts stay
+/// on the whole's side of gemm's small-product bound; else along the other, keeping the side over it whole.
+fn split_plan(m: usize, n: usize, threads: usize) -> (bool, usize, usize) {
+    let small = |rows: usize, cols: usize| rows <= GEMM_SMALL && cols <= GEMM_SMALL;
+    let plan = |along_n: bool| {
+        let len = if along_n { n } else { m };
+        let step = len.div_ceil(threads).next_multiple_of(SPLIT_ALIGN).min(len);
+        let mut parts = len.div_ceil(step);
+        if parts > 1 && len - (parts - 1) * step < SPLIT_ALIGN {
+            parts -= 1;
+        }
+        let shortest = step.min(len - (parts - 1) * step);
+        let kept = if along_n { m } else { n };
+        (along_n, step, parts, small(m, n) || !small(kept, shortest))
+    };
+    let (along_n, step, parts, same_side) = plan(n >= 4 * m);
+    if same_side {
+        (along_n, step, parts)
+    } else {
+        let (along_n, step, parts, _) = plan(!along_n);
+        (along_n, step, parts)
+    }
+}
+
 /// GEMMs of at most this many multiply-adds are split by hand into one single-threaded GEMM per thread, along
 /// the output's rows or (when it is at least 4 times wider than tall) its columns: at batch 1 the network's
-/// GEMMs are small, and there gemm's own threading costs up to a quarter more time. Each output element is
-/// summed in the same order either way (gemm blocks k by cache size alone), so the results are the same bits.
+/// GEMMs are small, and there gemm's own threading costs up to a quarter more time. gemm blocks k by the cache
+/// size alone, except in products of at most [`GEMM_SMALL`] rows and columns, where it takes blocks of 512;
+/// so a part never crosses that bound, nor is narrower than [`SPLIT_ALIGN`], and each output element is summed
+/// in the same order on any number of threads: the results are the same bits.
 const SPLIT_MAX_WORK: usize = 1 << 27;
+
+/// gemm's small-product bound: at most this many rows and columns.
+const GEMM_SMALL: usize = 64;
 
 /// The parts of a split GEMM start at multiples of this many rows or columns (whole micro-kernel tiles).
 const SPLIT_ALIGN: usize = 16;
@@ -422,4 +452,29 @@ pub(crate) fn to_batch_major<T: Elem>(src: &[T], b: usize, o: usize, l: usize, d
         let (bi, oc) = (bo / o, bo % o);
         d.copy_from_slice(&src[oc * n + bi * l..][..l]);
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_parts_cover_the_product_and_stay_on_the_wholes_side_of_gemms_small_bound() {
+        let small = |rows: usize, cols: usize| rows <= GEMM_SMALL && cols <= GEMM_SMALL;
+        for m in (1..300).step_by(7) {
+            for n in (1..300).step_by(5) {
+                for threads in 2..9 {
+                    let (along_n, step, parts) = split_plan(m, n, threads);
+                    let (len, kept) = if along_n { (n, m) } else { (m, n) };
+                    let sizes: Vec<usize> =
+                        (0..parts).map(|i| if i + 1 == parts { len - i * step } else { step }).collect();
+                    assert_eq!(sizes.iter().sum::<usize>(), len, "{m}×{n}, {threads} threads");
+                    for &size in &sizes {
+                        assert!(parts == 1 || size >= SPLIT_ALIGN, "{m}×{n}, {threads} threads: {sizes:?}");
+                        assert_eq!(small(kept, size), small(m, n), "{m}×{n}, {threads} threads: {sizes:?}");
+                    }
+                }
+            }
+        }
+    }
 }
