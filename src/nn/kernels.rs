@@ -387,8 +387,9 @@ pub(crate) fn matmul_into<T: Elem>(
 }
 
 /// How [`matmul_into`] splits an `m` × `n` product among `threads`: along the columns (else the rows), the
-/// part length and the number of parts, the last taking the rest. Along the longer side where the parts stay
-/// on the whole's side of gemm's small-product bound; else along the other, keeping the side over it whole.
+/// part length and the number of parts, the last taking the rest. Along the columns when they are at least 4
+/// times the rows, else the rows, where the parts stay on the whole's side of gemm's small-product bound;
+/// else along the other side, keeping the side over the bound whole.
 fn split_plan(m: usize, n: usize, threads: usize) -> (bool, usize, usize) {
     let small = |rows: usize, cols: usize| rows <= GEMM_SMALL && cols <= GEMM_SMALL;
     let plan = |along_n: bool| {
