@@ -160,15 +160,14 @@ impl ModelInfo {
             return Some(format!("diameter: must be a positive number, found {}", self.diameter));
         }
         for (k, m) in self.symmetries_discrete.iter().enumerate() {
-            let pose = Pose::from_bop(
-                &[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]],
-                &[m[3], m[7], m[11]],
-            );
-            let rigid = m[12..] == [0.0, 0.0, 0.0, 1.0] && pose.t.iter().all(|v| v.is_finite());
-            if let Some(why) = pose.rotation_defect().or_else(|| {
-                (!rigid).then(|| "not a rigid transform (last row 0 0 0 1, finite translation)".into())
-            }) {
+            let pose = Pose::from_row_major_4x4(m);
+            if let Some(why) = pose.rotation_defect() {
                 return Some(format!("symmetries_discrete[{k}]: {why}"));
+            }
+            if m[12..] != [0.0, 0.0, 0.0, 1.0] || !pose.t.iter().all(|v| v.is_finite()) {
+                return Some(format!(
+                    "symmetries_discrete[{k}]: not a rigid transform (last row 0 0 0 1, finite translation)"
+                ));
             }
         }
         for (k, s) in self.symmetries_continuous.iter().enumerate() {

@@ -22,6 +22,12 @@ impl Pose {
         Pose { r: Matrix3::from_row_slice(r), t: Vector3::new(t[0], t[1], t[2]) }
     }
 
+    /// Builds a pose from a row-major 4×4 rigid transform (a `models_info.json` discrete symmetry); the last
+    /// row is not read.
+    pub fn from_row_major_4x4(m: &[f64; 16]) -> Self {
+        Pose::from_bop(&[m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]], &[m[3], m[7], m[11]])
+    }
+
     /// The rotation as BOP's row-major 9 numbers.
     pub fn r_row_major(&self) -> [f64; 9] {
         let r = &self.r;

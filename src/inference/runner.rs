@@ -112,8 +112,8 @@ pub fn run(
         &images,
         PREFETCH_IMAGES,
         read,
-        |((scene_id, im_id), items), (image, read_ms)| -> Result<()> {
-            let ((scene_id, im_id), (rgb, k)) = ((*scene_id, *im_id), image?);
+        |&((scene_id, im_id), ref items), (image, read_ms)| -> Result<()> {
+            let (rgb, k) = image?;
             let (idx, boxes): (Vec<usize>, Vec<ObjectBox>) = items.iter().copied().unzip();
             let est_opts = EstimateOptions {
                 label: format!("scene {scene_id} image {im_id}"),

@@ -3,7 +3,7 @@
 use super::pose_error::{re, te};
 use crate::bop::ModelInfo;
 use crate::geometry::Pose;
-use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+use nalgebra::{Rotation3, Unit, Vector3};
 
 /// Steps a continuous symmetry is discretised into (1°), as in `symmetry_transforms`.
 pub const CONTINUOUS_STEPS: usize = 360;
@@ -15,12 +15,7 @@ pub const CONTINUOUS_STEPS: usize = 360;
 /// Unlike the toolkit, k starts at 0, so the identity is always in the set.
 pub fn symmetry_transforms(info: &ModelInfo, continuous_steps: usize) -> Vec<Pose> {
     let mut discrete = vec![Pose::identity()];
-    for m in &info.symmetries_discrete {
-        discrete.push(Pose {
-            r: Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]),
-            t: Vector3::new(m[3], m[7], m[11]),
-        });
-    }
+    discrete.extend(info.symmetries_discrete.iter().map(Pose::from_row_major_4x4));
     let mut continuous = Vec::new();
     for sym in &info.symmetries_continuous {
         let axis = Unit::new_normalize(Vector3::from(sym.axis));
@@ -62,6 +57,7 @@ pub fn symmetric_re_te(est: &Pose, gt: &Pose, transforms: &[Pose]) -> (f64, f64)
 mod tests {
     use super::*;
     use crate::bop::format::ContinuousSymmetry;
+    use nalgebra::Matrix3;
 
     fn info(discrete: Vec<[f64; 16]>, continuous: Vec<ContinuousSymmetry>) -> ModelInfo {
         ModelInfo {

@@ -127,6 +127,11 @@ impl Cascade {
         })
     }
 
+    /// Bytes its renderer's reference volumes hold on the device (0 with the mesh renderer).
+    pub fn reference_bytes(&self) -> u64 {
+        self.renderer.resident_bytes()
+    }
+
     /// Number of stages.
     pub fn num_stages(&self) -> usize {
         self.stages.len()

@@ -127,12 +127,11 @@ impl TrainedCascade {
         let objects =
             if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
         let renderer = Renderer::new(&config.model, &objects, dataset, &config.data.reference_dir, device)?;
-        let reference_bytes = renderer.resident_bytes();
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         load_checked(&varmap, weights, &config, device)?;
-        let resident_bytes = vars_bytes(&varmap.all_vars()) + reference_bytes;
+        let resident_bytes = vars_bytes(&varmap.all_vars()) + cascade.reference_bytes();
         Ok(TrainedCascade { config, objects, cascade, weights: weights.to_path_buf(), resident_bytes })
     }
 }

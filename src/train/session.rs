@@ -95,7 +95,6 @@ impl<'a> Session<'a> {
         let varmap = VarMap::new();
         let renderer =
             Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
-        let reference_bytes = renderer.resident_bytes();
         let vb = seeded_var_builder(&varmap, seed, &device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         let points = match config.loss.kind {
@@ -108,7 +107,7 @@ impl<'a> Session<'a> {
         let resident = Resident {
             weights: vars_bytes(&varmap.all_vars()),
             trained: vars_bytes(trained.iter().map(|(_, v)| v)),
-            references: reference_bytes,
+            references: cascade.reference_bytes(),
         };
         resident.check(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let adam = Adam::new(trained, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
