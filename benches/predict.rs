@@ -1,12 +1,15 @@
 //! Latency of `PoseEstimator::estimate_image` on one 640×480 image: per stage (rays, render, network) and end
 //! to end, at the demo's sizes (ResNet18, 48-px crops, N_z 32) and the paper's (ResNet34, 128-px crops,
 //! N_z 64), both with a 128³ reference and two stages, on one and two threads, with one and with several
-//! detections in the image (one batch).
+//! detections in the image (one batch); and the throughput over a stream of images of one detection each
+//! (LINEMOD's test split), their crops refined in batches of 16 that span images against one at a time.
 //!
 //! `cargo bench --bench predict`. Environment:
 //! - `PREDICT_THREADS`: thread counts, default `1,2`;
 //! - `PREDICT_DETECTIONS`: detections per image, default `1,4`;
-//! - `PREDICT_ITERS`: timed runs per measurement, default 10;
+//! - `PREDICT_ITERS`: timed runs per measurement, default 10 (rounds of the stream measurement: a third of
+//!   that, at least 1);
+//! - `PREDICT_STREAM`: images in the stream, default 16;
 //! - `PREDICT_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_forward.py` measures
 //!   the same stage network's forward in PyTorch in the same run, and the end-to-end latency is compared
 //!   with two PyTorch forwards plus dprost's own render and crop time (what a PyTorch network with this
@@ -24,7 +27,9 @@ use candle_nn::{VarBuilder, VarMap};
 use dprost::config::{Backbone, Projector, TrainConfig};
 use dprost::geometry::{BBox, Intrinsics};
 use dprost::inference::trained::TrainedRefiner;
-use dprost::inference::{EstimateOptions, ImageEstimate, ObjectBox, PoseEstimator};
+use dprost::inference::{
+    EstimateOptions, ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator,
+};
 use dprost::model::{Cascade, Renderer};
 use dprost::ops::projector::VolumeStack;
 use dprost::run::load::TrainedCascade;
@@ -169,6 +174,40 @@ fn measure(est: &PoseEstimator, n: usize, iters: usize, label: &str) -> anyhow::
     Ok(lat)
 }
 
+/// Milliseconds per image to refine `images` images of one detection each, their crops `batch_size` at a
+/// time (across images), in one timed pass.
+fn stream_ms(est: &PoseEstimator, images: usize, batch_size: usize) -> anyhow::Result<f64> {
+    let (rgb, k, boxes) = scene(1);
+    let start = Instant::now();
+    let mut batcher = ImageBatcher::new(est, batch_size, None)?;
+    let mut done = 0;
+    for i in 0..images {
+        let opts = ImageOptions { label: format!("image {i}"), image_id: (0, i as u32), visuals: false };
+        done += batcher.push(i, est.prepare(&rgb, &k, &boxes, &opts)?)?.len();
+    }
+    done += batcher.finish()?.len();
+    anyhow::ensure!(done == images, "{done} of {images} images came back");
+    Ok(start.elapsed().as_secs_f64() * 1e3 / images as f64)
+}
+
+/// The stream's ms per image in batches of 1 and of 16, alternating for `rounds` rounds after a warm-up, and
+/// their ratio.
+fn measure_stream(est: &PoseEstimator, images: usize, rounds: usize, label: &str) -> anyhow::Result<()> {
+    stream_ms(est, images.min(16), 16)?;
+    let (mut one, mut sixteen) = (Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        one.push(stream_ms(est, images, 1)?);
+        sixteen.push(stream_ms(est, images, 16)?);
+    }
+    let (one, sixteen) = (median(one), median(sixteen));
+    println!(
+        "{label:<34} {images} images of 1 detection: batches of 16 {sixteen:>8.2} ms an image, of 1 {one:>8.2} \
+         ms ({:.2}×)",
+        one / sixteen
+    );
+    Ok(())
+}
+
 fn list(var: &str, default: &str) -> anyhow::Result<Vec<usize>> {
     Ok(std::env::var(var)
         .unwrap_or_else(|_| default.into())
@@ -186,6 +225,7 @@ fn main() -> anyhow::Result<()> {
     let threads = list("PREDICT_THREADS", "1,2")?;
     let detections = list("PREDICT_DETECTIONS", "1,4")?;
     let iters = list("PREDICT_ITERS", "10")?.first().copied().unwrap_or(10).max(1);
+    let stream = list("PREDICT_STREAM", "16")?.first().copied().unwrap_or(16).max(1);
     let python = std::env::var_os("PREDICT_PYTORCH");
     println!(
         "PoseEstimator::estimate_image on a 640×480 image, 2 stages, {VOLUME}³ reference, f32, {iters} runs"
@@ -200,6 +240,8 @@ fn main() -> anyhow::Result<()> {
                 let label = format!("{} threads, {n} detection{}", t, if n == 1 { "" } else { "s" });
                 ours.insert(n, pool.install(|| measure(&est, n, iters, &label))?);
             }
+            let label = format!("{t} threads, a stream");
+            pool.install(|| measure_stream(&est, stream, iters.div_ceil(3), &label))?;
             if let Some(python) = &python {
                 pytorch_baseline(python, setting, t, &ours)?;
             }

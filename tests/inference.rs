@@ -142,12 +142,19 @@ fn batch_size_does_not_change_the_poses() {
     let refiner = oracle(&ds, &[1, 2], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let samples =
         build_targets(&ds, &split, &TargetSelection::All, &[1, 2], &gt_boxes(0.1)).expect("samples");
-    let poses = |b: usize| {
+    let output = |b: usize| {
         run(&refiner, &ds, &split, samples.clone(), &RunOptions { batch_size: b, ..RunOptions::default() })
             .expect("run")
-            .poses
     };
-    assert_eq!(poses(1), poses(8));
+    let batched = output(3);
+    assert_eq!(output(1).poses, batched.poses);
+    assert_eq!(output(8).poses, batched.poses);
+    // Batches span images: each image's time is its reading and cropping and its crops' share of the batches,
+    // so the images' times add up to the run's.
+    let images: f64 = batched.image_times.values().sum::<f64>() * 1e3;
+    let whole = batched.load_ms + batched.refine_ms;
+    assert!((images - whole).abs() <= 1e-9 * whole, "{images} ms over the images, {whole} ms in all");
+    assert_eq!(batched.image_times.len(), batched.images());
 }
 
 #[test]

@@ -10,7 +10,8 @@ use dprost::evaluation::TargetSelection;
 use dprost::geometry::{BBox, Intrinsics};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::{
-    build_targets, run, BoxSource, EstimateOptions, ModelFiles, ObjectBox, PoseEstimator, RunOptions,
+    build_targets, run, BoxSource, EstimateOptions, ImageBatcher, ImageOptions, ModelFiles, ObjectBox,
+    ObjectPose, PoseEstimator, RunOptions,
 };
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
@@ -138,6 +139,71 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
     }
     let err = PoseEstimator::load(&root, &Device::Cpu).map(|_| ()).expect_err("no best checkpoint");
     assert!(support::error_of(err, "checkpoint").contains("no `best` checkpoint"));
+}
+
+#[test]
+fn a_crops_pose_is_the_same_bits_in_any_batch_and_batches_span_images() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = support::tiny_run(dir.path());
+    let files = ModelFiles {
+        source: ModelSource::Run { dir: root.clone(), slot: Slot::Last },
+        ..ModelFiles::run(&root)
+    };
+    let (est, _) = PoseEstimator::open(&files, &Device::Cpu).expect("open");
+    let split = ds.split("test").expect("split");
+    let k = |i: u32| split.scene(2).expect("scene").intrinsics(i).expect("K");
+    let rgb = |i: u32| image::open(image(i)).expect("png").to_rgb8();
+    let boxes = |n: usize, seed: usize| -> Vec<ObjectBox> {
+        (0..n)
+            .map(|i| {
+                let j = (i * 37 + seed * 11) % 97;
+                let bbox =
+                    BBox { x: 40.0 + 5.0 * j as f64, y: 30.0 + 3.0 * j as f64, w: 60.0, h: 50.0 + j as f64 };
+                ObjectBox::new(1 + (i % 2) as u32, bbox)
+            })
+            .collect()
+    };
+    // 45 crops in one batch (past the 42 rows where gemm changes how it sums the heads' products) and one at
+    // a time: the same poses and renders, to the last bit.
+    let many = boxes(45, 0);
+    let at = |batch_size: usize| {
+        let opts = EstimateOptions { batch_size, visuals: true, ..EstimateOptions::default() };
+        est.estimate_image(&rgb(1), &k(1), &many, &opts).expect("estimate").objects
+    };
+    let alone = at(1);
+    assert_eq!(alone.len(), 45);
+    assert_ne!(alone[0].pose, alone[2].pose, "the rows differ");
+    let stages = |objects: &[ObjectPose]| objects.iter().map(|o| o.stages.clone()).collect::<Vec<_>>();
+    for batch_size in [45, 7] {
+        let batched = at(batch_size);
+        assert_eq!(stages(&batched), stages(&alone), "batches of {batch_size}");
+        assert!(batched == alone, "batches of {batch_size}: the same crops and renders");
+    }
+
+    // Batches of 4 over images of 2, 0, 3 and 1 boxes: an image comes back once its last crop is refined, in
+    // order, with the poses it gets alone.
+    let counts = [2, 0, 3, 1];
+    let mut batcher = ImageBatcher::new(&est, 4, None).expect("batcher");
+    let mut returned = Vec::new();
+    for (i, &n) in counts.iter().enumerate() {
+        let image = ImageOptions { label: format!("image {i}"), image_id: (2, i as u32), visuals: false };
+        let prepared = est.prepare(&rgb(i as u32), &k(i as u32), &boxes(n, i), &image).expect("prepare");
+        assert_eq!(prepared.len(), n);
+        let done = batcher.push(i, prepared).expect("push");
+        returned.push(done.iter().map(|(tag, _)| *tag).collect::<Vec<_>>());
+        for (tag, got) in done {
+            let opts =
+                EstimateOptions { batch_size: 1, image_id: (2, tag as u32), ..EstimateOptions::default() };
+            let want = est.estimate_image(&rgb(tag as u32), &k(tag as u32), &boxes(counts[tag], tag), &opts);
+            assert_eq!(stages(&got.objects), stages(&want.expect("alone").objects), "image {tag}");
+            assert_eq!(got.refine_ms > 0.0, counts[tag] > 0, "image {tag}: its share of the batch time");
+        }
+    }
+    let rest: Vec<usize> = batcher.finish().expect("finish").into_iter().map(|(tag, _)| tag).collect();
+    assert_eq!(returned, [vec![], vec![], vec![0, 1], vec![]], "the first batch held images 0 and 2");
+    assert_eq!(rest, [2, 3], "the last, short batch");
+    assert!(ImageBatcher::<_, ()>::new(&est, 0, None).is_err());
 }
 
 #[test]
@@ -480,7 +546,8 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     let report = std::fs::read_to_string(both.join("report.md")).expect("report.md");
     assert!(report.contains("| 1 |") && report.contains("| 2 |"), "{report}");
 
-    // predict with both runs (one flag, two folders) gives the same poses for the same boxes.
+    // predict with both runs (one flag, two folders) gives the same poses for the same boxes, in batches of
+    // another size.
     let dets = dir.path().join("gt_boxes.json");
     support::gt_detections(&ds, &[1, 2], &dets);
     let predicted = dir.path().join("predict");
@@ -491,7 +558,7 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
         &"--camera",
         &scene_dir().join("scene_camera.json"),
     ]));
-    args.extend(os(&[&"--detections", &dets, &"--out", &predicted, &"--batch-size", &"3"]));
+    args.extend(os(&[&"--detections", &dets, &"--out", &predicted, &"--batch-size", &"5"]));
     let pred = dprost(&args);
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
     assert_eq!(support::csv_poses(&predicted.join(RESULTS_CSV)), csv(&both));

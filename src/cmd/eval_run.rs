@@ -69,7 +69,8 @@ pub struct RunArgs {
     /// Use only the first N stages of the cascade.
     #[arg(long, value_name = "N")]
     pub stages: Option<usize>,
-    /// Crops per forward pass: an image's targets are refined together, at most this many at a time.
+    /// Crops per forward pass: the targets of consecutive images fill a batch (on the CPU the poses are the
+    /// same at any size; only the time changes).
     #[arg(long, default_value_t = 16)]
     pub batch_size: usize,
     /// Number of test images drawn into OUT/pictures (0 = none).

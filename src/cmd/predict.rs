@@ -60,7 +60,8 @@ pub struct PredictArgs {
     /// Draw each image with the model's contour at the final pose into OUT/pictures/.
     #[arg(long)]
     pictures: bool,
-    /// Crops per forward pass (the same value as `eval --run` gives the same poses).
+    /// Crops per forward pass: the boxes of consecutive images fill a batch (on the CPU the poses are the same
+    /// at any size, and the same as `eval --run` gives).
     #[arg(long, default_value_t = 16)]
     batch_size: usize,
     /// The BOP dataset the run was trained on, for the objects' models [default: the (first) run config's

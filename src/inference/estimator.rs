@@ -1,20 +1,21 @@
 //! The inference entry point: a [`PoseEstimator`] takes one camera image, its intrinsics and 2-D boxes of
 //! the objects in it, and returns each object's pose after every stage of the cascade, in millimetres.
-//! `dprost predict` and `dprost eval --run` both go through it, one image at a time.
+//! `dprost predict` and `dprost eval --run` both go through it: each image is checked and zoomed in on
+//! ([`PoseEstimator::prepare`]) and its crops refined with those of the images around it
+//! ([`super::batcher::ImageBatcher`]).
 
+use super::batcher::{ImageBatcher, ImageEstimate, PreparedImage};
 use super::refiner_set::RefinerSet;
 use super::trained::TrainedRefiner;
-use super::{PoseRefiner, RefineBatch, RefineOutput, SampleId, StageTiming};
+use super::PoseRefiner;
 use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::geometry::zoom::{zoom, Zoom};
 use crate::geometry::{BBox, Intrinsics, Pose};
-use crate::model::{CascadeInput, InputRow};
 use crate::run::checkpoint::Slot;
 use crate::run::load::{ModelSource, TrainedCascade};
-use candle_core::{DType, Device, Tensor};
+use candle_core::Device;
 use image::RgbImage;
-use nalgebra::{Matrix3, Vector3};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -69,17 +70,15 @@ pub struct ObjectPose {
     pub visual: Option<SampleVisual>,
 }
 
-/// The poses of one image and where the time went.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ImageEstimate {
-    /// One pose per box, in the order of the boxes.
-    pub objects: Vec<ObjectPose>,
-    /// Each stage's time summed over the image's batches, ms.
-    pub stage_timings: Vec<StageTiming>,
-    /// Squaring the boxes and resampling the crops, ms.
-    pub crop_ms: f64,
-    /// The refiner calls (stacking the batch, the forward pass, reading the poses back), ms.
-    pub refine_ms: f64,
+/// How [`PoseEstimator::prepare`] names an image and what it keeps of it.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ImageOptions {
+    /// How errors name the image (its file, or `scene S image I`).
+    pub label: String,
+    /// The scene and image ids handed to the refiner with each crop (a trained model ignores them).
+    pub image_id: (u32, u32),
+    /// Keep each object's crop and renders.
+    pub visuals: bool,
 }
 
 /// How [`PoseEstimator::estimate_image`] runs.
@@ -266,12 +265,9 @@ impl<R: PoseRefiner> PoseEstimator<R> {
         Ok(self.estimate_image(rgb, intrinsics, boxes, &EstimateOptions::default())?.objects)
     }
 
-    /// [`PoseEstimator::estimate`] with options, timings and, when asked, each object's crop and renders.
-    ///
-    /// Each box is squared (side `crop_scale`·max(w, h) about its centre) and zoomed to the refiner's crop
-    /// size under its conventions ([`crate::geometry::zoom`]); the crops go through the refiner `opts.batch_size` at a time, in the order of the boxes.
-    /// Errors name `opts.label`: intrinsics that are not finite with fx, fy > 0, an empty image, a box that
-    /// is not finite, has no area or lies wholly outside the image, an object the refiner does not know.
+    /// [`PoseEstimator::estimate`] with options, timings and, when asked, each object's crop and renders:
+    /// [`PoseEstimator::prepare`], then the crops through the refiner `opts.batch_size` at a time, in the order
+    /// of the boxes (an [`ImageBatcher`] of one image).
     pub fn estimate_image(
         &self,
         rgb: &RgbImage,
@@ -279,62 +275,48 @@ impl<R: PoseRefiner> PoseEstimator<R> {
         boxes: &[ObjectBox],
         opts: &EstimateOptions,
     ) -> Result<ImageEstimate> {
-        let keep = self.check_stages(opts.stages)?;
-        if opts.batch_size == 0 {
-            return Err(Error::argument("batch size", "must be at least 1"));
-        }
-        let index = self.check_inputs(rgb, intrinsics, boxes, &opts.label)?;
+        let mut batcher = ImageBatcher::new(self, opts.batch_size, opts.stages)?;
+        let image =
+            ImageOptions { label: opts.label.clone(), image_id: opts.image_id, visuals: opts.visuals };
+        let prepared = self.prepare(rgb, intrinsics, boxes, &image)?;
+        let mut done = batcher.push((), prepared)?;
+        done.extend(batcher.finish()?);
+        Ok(done.pop().expect("the one image pushed").1)
+    }
+
+    /// Checks an image, its intrinsics and boxes and zooms in on each box: squared (side
+    /// `crop_scale`·max(w, h) about its centre) and resampled to the refiner's crop size under its
+    /// conventions ([`crate::geometry::zoom`]), for an [`ImageBatcher`]. Errors name `image.label`:
+    /// intrinsics that are not finite with fx, fy > 0, an empty image, a box that is not finite, has no area
+    /// or lies wholly outside the image, an object the refiner does not know.
+    pub fn prepare(
+        &self,
+        rgb: &RgbImage,
+        intrinsics: &Intrinsics,
+        boxes: &[ObjectBox],
+        image: &ImageOptions,
+    ) -> Result<PreparedImage> {
+        let index = self.check_inputs(rgb, intrinsics, boxes, &image.label)?;
         let start = Instant::now();
         let size = self.refiner.crop_size();
         let conventions = self.refiner.conventions();
         let scale = self.refiner.crop_scale();
-        let prepared: Vec<Prepared> = boxes
+        let crops = boxes
             .iter()
             .zip(index)
             .map(|(b, obj_index)| Prepared {
+                object: *b,
                 obj_index,
                 zoom: zoom(&conventions, rgb, None, intrinsics, &b.bbox, scale, size),
             })
             .collect();
         let crop_ms = start.elapsed().as_secs_f64() * 1e3;
-        let start = Instant::now();
-        let mut objects = Vec::with_capacity(boxes.len());
-        let mut stage_timings = vec![StageTiming::default(); keep];
-        for (chunk, chunk_boxes) in prepared.chunks(opts.batch_size).zip(boxes.chunks(opts.batch_size)) {
-            let batch = self.make_batch(chunk, chunk_boxes, opts.image_id)?;
-            let result = self.refiner.refine(&batch)?;
-            let poses = read_poses(&result, chunk.len(), keep)?;
-            for (acc, t) in stage_timings.iter_mut().zip(&result.timings) {
-                acc.add(t);
-            }
-            for (row, (p, b)) in chunk.iter().zip(chunk_boxes).enumerate() {
-                let radius = self.radii[p.obj_index as usize];
-                let stages: Vec<Pose> =
-                    poses.iter().map(|stage| Pose { r: stage[row].r, t: stage[row].t * radius }).collect();
-                let visual = if opts.visuals {
-                    let renders = result.renders.iter().take(keep).map(|r| row_values(r, row));
-                    Some(SampleVisual {
-                        size,
-                        square: p.zoom.square,
-                        k_crop: p.zoom.k_crop,
-                        crop: p.zoom.crop.clone(),
-                        renders: renders.collect::<Result<_>>()?,
-                    })
-                } else {
-                    None
-                };
-                objects.push(ObjectPose {
-                    obj_id: b.obj_id,
-                    score: b.score,
-                    bbox: b.bbox,
-                    pose: stages[keep],
-                    stages,
-                    visual,
-                });
-            }
-        }
-        let refine_ms = start.elapsed().as_secs_f64() * 1e3;
-        Ok(ImageEstimate { objects, stage_timings, crop_ms, refine_ms })
+        Ok(PreparedImage { crops, image_id: image.image_id, visuals: image.visuals, crop_ms })
+    }
+
+    /// The radius (mm) of the object at `obj_index` into [`PoseEstimator::object_ids`].
+    pub(super) fn radius(&self, obj_index: u32) -> f64 {
+        self.radii[obj_index as usize]
     }
 
     /// Checks the image, intrinsics and boxes; returns each box's object index into the refiner's objects.
@@ -397,72 +379,14 @@ impl<R: PoseRefiner> PoseEstimator<R> {
         }
         Ok(index as u32)
     }
-
-    /// Stacks prepared crops into a batch on the refiner's device.
-    fn make_batch(
-        &self,
-        prepared: &[Prepared],
-        boxes: &[ObjectBox],
-        (scene_id, im_id): (u32, u32),
-    ) -> Result<RefineBatch> {
-        let rows: Vec<InputRow> = prepared
-            .iter()
-            .map(|p| InputRow {
-                crop: &p.zoom.crop,
-                k_crop: &p.zoom.k_crop,
-                k_full: &p.zoom.frame_k,
-                bbox: &p.zoom.frame_bbox,
-                obj_index: p.obj_index,
-                rays: p.zoom.rays.as_deref(),
-            })
-            .collect();
-        let input = CascadeInput::stack(&rows, self.refiner.crop_size(), self.refiner.device())?;
-        let ids = boxes.iter().map(|b| SampleId { scene_id, im_id, obj_id: b.obj_id }).collect();
-        Ok(RefineBatch { input, ids })
-    }
 }
 
 /// A box's crop, ready to stack.
-struct Prepared {
-    obj_index: u32,
-    zoom: Zoom,
-}
-
-/// Reads the `[B, 3, 3]` rotations and `[B, 3]` translations (radius units) of the initial pose and the
-/// first `keep` stages.
-fn read_poses(out: &RefineOutput, b: usize, keep: usize) -> Result<Vec<Vec<Pose>>> {
-    if out.poses.len() < keep + 1 {
-        return Err(Error::argument(
-            "refiner output",
-            format!(
-                "{} poses for a {keep}-stage cascade (expected the initial pose and one per stage)",
-                out.poses.len()
-            ),
-        ));
-    }
-    out.poses[..=keep]
-        .iter()
-        .enumerate()
-        .map(|(stage, (r, t))| {
-            if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
-                return Err(Error::argument(
-                    format!("refiner output, pose {stage}"),
-                    format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
-                ));
-            }
-            let rv: Vec<f64> = r.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-            let tv: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-            Ok((0..b)
-                .map(|i| Pose {
-                    r: Matrix3::from_row_slice(&rv[9 * i..9 * i + 9]),
-                    t: Vector3::new(tv[3 * i], tv[3 * i + 1], tv[3 * i + 2]),
-                })
-                .collect())
-        })
-        .collect()
-}
-
-/// Row `b` of a `[B, …]` tensor as f32 values.
-fn row_values(t: &Tensor, b: usize) -> Result<Vec<f32>> {
-    Ok(t.get(b)?.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?)
+pub(super) struct Prepared {
+    /// The box it was cut from.
+    pub object: ObjectBox,
+    /// The object's index into the refiner's objects.
+    pub obj_index: u32,
+    /// The crop, its intrinsics and the frame it came from.
+    pub zoom: Zoom,
 }

@@ -1,11 +1,12 @@
 //! Inference: the [`PoseEstimator`] (one image, its intrinsics and boxes in; per-stage poses out), and
-//! running it over a split: the targets and their boxes (detections or GT boxes), per-image refinement
-//! with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports).
+//! running it over a split: the targets and their boxes (detections or GT boxes), refinement in batches
+//! that span images with per-stage poses and timings, and the results (BOP19 CSV, per-stage reports).
 //!
 //! Everything here is written over the [`PoseRefiner`] trait, which the trained cascade implements (and
 //! [`RefinerSet`], several of them for disjoint objects); the [`oracle`] refiner implements it without a
 //! network so that the whole path can be tested.
 
+pub mod batcher;
 pub mod estimator;
 pub mod oracle;
 pub mod refiner_set;
@@ -14,8 +15,9 @@ pub mod runner;
 pub mod targets;
 pub mod trained;
 
+pub use batcher::{ImageBatcher, ImageEstimate, PreparedImage};
 pub use estimator::{
-    EstimateOptions, ImageEstimate, ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual,
+    EstimateOptions, ImageOptions, ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual,
 };
 pub use refiner_set::RefinerSet;
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};

@@ -1,8 +1,10 @@
-//! Refinement of a sample list, image by image: each image is read once (the next ones on a background
-//! thread while this one is refined) and its samples' boxes go through [`PoseEstimator::estimate_image`]
-//! (the path `dprost predict` takes), with per-image times.
+//! Refinement of a sample list: each image is read once (the next ones on a background thread while this
+//! one is refined), its samples' boxes are zoomed in on ([`PoseEstimator::prepare`]) and their crops
+//! refined in batches that span images ([`ImageBatcher`], the path `dprost predict` takes), with per-image
+//! times.
 
-use super::estimator::{EstimateOptions, ObjectBox, PoseEstimator, SampleVisual};
+use super::batcher::{ImageBatcher, ImageEstimate};
+use super::estimator::{ImageOptions, ObjectBox, PoseEstimator, SampleVisual};
 use super::{PoseRefiner, RefineTarget, StageTiming};
 use crate::bop::{Dataset, Split};
 use crate::error::{Error, Result};
@@ -17,7 +19,7 @@ pub const PREFETCH_IMAGES: usize = 2;
 /// How [`run`] batches and what it keeps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunOptions {
-    /// Crops per refiner call (an image's samples are refined together, in batches of at most this many).
+    /// Crops per refiner call (the crops of consecutive images fill a batch; the last may be short).
     pub batch_size: usize,
     /// Keep only the first this many stages (`None` = all).
     pub stages: Option<usize>,
@@ -40,7 +42,8 @@ pub struct InferenceOutput {
     /// `poses[s][i]`: sample i's pose (mm) before stage 1 (s = 0) or after stage s; `None` for a sample
     /// without a box.
     pub poses: Vec<Vec<Option<Pose>>>,
-    /// Seconds spent on each image (scene, image): reading and cropping it plus its refiner calls.
+    /// Seconds spent on each image (scene, image): reading and cropping it plus, of each batch its crops were
+    /// in, the share of its crops.
     pub image_times: BTreeMap<(u32, u32), f64>,
     /// Each stage's time summed over all batches, ms.
     pub stage_timings: Vec<StageTiming>,
@@ -64,7 +67,8 @@ impl InferenceOutput {
     }
 }
 
-/// Refines every sample with a box, image by image; samples without one keep `None` poses.
+/// Refines every sample with a box, the crops of consecutive images in shared batches; samples without one
+/// keep `None` poses.
 pub fn run(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
@@ -72,11 +76,9 @@ pub fn run(
     samples: Vec<RefineTarget>,
     opts: &RunOptions,
 ) -> Result<InferenceOutput> {
-    if opts.batch_size == 0 {
-        return Err(Error::argument("batch size", "must be at least 1"));
-    }
     let estimator = PoseEstimator::with_dataset(refiner, dataset)?;
     let stages = estimator.check_stages(opts.stages)?;
+    let mut batcher = ImageBatcher::new(&estimator, opts.batch_size, Some(stages))?;
     let ids = estimator.object_ids();
     if let Some(s) = samples.iter().find(|s| !ids.contains(&s.obj_id)) {
         return Err(Error::data(
@@ -108,24 +110,11 @@ pub fn run(
         let image = scene.and_then(|scene| Ok((scene.rgb(im_id)?, scene.intrinsics(im_id)?)));
         (image, start.elapsed().as_secs_f64() * 1e3)
     };
-    for_each_prefetched(
-        &images,
-        PREFETCH_IMAGES,
-        read,
-        |&((scene_id, im_id), ref items), (image, read_ms)| -> Result<()> {
-            let (rgb, k) = image?;
-            let (idx, boxes): (Vec<usize>, Vec<ObjectBox>) = items.iter().copied().unzip();
-            let est_opts = EstimateOptions {
-                label: format!("scene {scene_id} image {im_id}"),
-                batch_size: opts.batch_size,
-                stages: Some(stages),
-                visuals: idx.iter().any(|i| opts.keep_visuals.contains(i)),
-                image_id: (scene_id, im_id),
-            };
-            let est = estimator.estimate_image(&rgb, &k, &boxes, &est_opts)?;
+    let record = |out: &mut InferenceOutput, done: Vec<(Queued, ImageEstimate)>| {
+        for ((key, idx, read_ms), est) in done {
             out.load_ms += read_ms + est.crop_ms;
             out.refine_ms += est.refine_ms;
-            out.image_times.insert((scene_id, im_id), (read_ms + est.crop_ms + est.refine_ms) / 1e3);
+            out.image_times.insert(key, (read_ms + est.crop_ms + est.refine_ms) / 1e3);
             for (acc, t) in out.stage_timings.iter_mut().zip(&est.stage_timings) {
                 acc.add(t);
             }
@@ -138,9 +127,29 @@ pub fn run(
                 }
             }
             bar.inc(idx.len() as u64);
+        }
+    };
+    for_each_prefetched(
+        &images,
+        PREFETCH_IMAGES,
+        read,
+        |&((scene_id, im_id), ref items), (image, read_ms)| -> Result<()> {
+            let (rgb, k) = image?;
+            let (idx, boxes): (Vec<usize>, Vec<ObjectBox>) = items.iter().copied().unzip();
+            let image = ImageOptions {
+                label: format!("scene {scene_id} image {im_id}"),
+                image_id: (scene_id, im_id),
+                visuals: idx.iter().any(|i| opts.keep_visuals.contains(i)),
+            };
+            let prepared = estimator.prepare(&rgb, &k, &boxes, &image)?;
+            record(&mut out, batcher.push(((scene_id, im_id), idx, read_ms), prepared)?);
             Ok(())
         },
     )?;
+    record(&mut out, batcher.finish()?);
     bar.finish_and_clear();
     Ok(out)
 }
+
+/// An image waiting in the batcher: its (scene, image) ids, its samples' indices and the time reading it took.
+type Queued = ((u32, u32), Vec<usize>, f64);

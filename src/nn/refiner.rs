@@ -50,6 +50,24 @@ impl StageNet {
     /// `x [B, 6, H, W]` ([render, crop]) → (rotation 6-D `[B, 6]`, translation update `[B, 3]`).
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<(Tensor, Tensor)> {
         let f = self.backbone.forward_t(x, train)?;
-        Ok((self.rot_head.forward(&f)?, self.trans_head.forward(&f)?))
+        Ok((in_row_chunks(&self.rot_head, &f)?, in_row_chunks(&self.trans_head, &f)?))
     }
+}
+
+/// Rows per call of a head. gemm sums a product of at most 16 × 16 outputs in its own order (one dot
+/// product per output), and a larger one in another; a head's product at 1 to [`HEAD_ROWS`] rows stays in
+/// the first, so a row's result is the same bits whatever batch it is in.
+pub const HEAD_ROWS: usize = 32;
+
+/// `head` applied to `f [B, 512]` [`HEAD_ROWS`] rows at a time.
+fn in_row_chunks(head: &Linear, f: &Tensor) -> Result<Tensor> {
+    let b = f.dim(0)?;
+    if b <= HEAD_ROWS {
+        return Ok(head.forward(f)?);
+    }
+    let chunks = (0..b)
+        .step_by(HEAD_ROWS)
+        .map(|start| head.forward(&f.narrow(0, start, HEAD_ROWS.min(b - start))?))
+        .collect::<candle_core::Result<Vec<_>>>()?;
+    Ok(Tensor::cat(&chunks, 0)?)
 }

@@ -1,6 +1,7 @@
 //! `dprost predict`: a trained model on your own images. Each image is read with its camera and boxes and
-//! goes through [`PoseEstimator::estimate_image`]; one JSON per image, a BOP19 CSV for all and, when asked,
-//! an overlay per image are written. An image that cannot be used (it does not decode, its camera or a box
+//! zoomed in on ([`PoseEstimator::prepare`]), and the crops are refined in batches that span images
+//! ([`ImageBatcher`]); one JSON per image, a BOP19 CSV for all and, when asked, an overlay per image are
+//! written. An image that cannot be used (it does not decode, its camera or a box
 //! is wrong) is reported and skipped, and the others go on; running out of device memory stops the run, naming
 //! `--batch-size`.
 
@@ -13,7 +14,8 @@ use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate};
 use crate::geometry::{Intrinsics, Pose};
 use crate::inference::{
-    EstimateOptions, ImageEstimate, PoseEstimator, PoseRefiner, TimingRow, PREFETCH_IMAGES,
+    ImageBatcher, ImageEstimate, ImageOptions, PoseEstimator, PoseRefiner, PreparedImage, TimingRow,
+    PREFETCH_IMAGES,
 };
 use crate::pictures::save_png;
 use crate::render::PreparedMesh;
@@ -40,7 +42,8 @@ pub struct PredictConfig {
     pub stages: Option<usize>,
     /// Draw an overlay per image into `out/pictures/`.
     pub pictures: bool,
-    /// Crops per forward pass (`dprost eval --run` uses the same; equal values give equal poses).
+    /// Crops per forward pass; the crops of consecutive images fill a batch (on the CPU the poses do not
+    /// depend on it).
     pub batch_size: usize,
 }
 
@@ -164,10 +167,10 @@ pub fn predict<R: PoseRefiner>(
     dataset: &Dataset,
     cfg: &PredictConfig,
 ) -> Result<PredictSummary> {
-    estimator.check_stages(cfg.stages)?;
     if cfg.batch_size == 0 {
         return Err(Error::config("--batch-size", "must be at least 1"));
     }
+    let mut batcher = ImageBatcher::new(estimator, cfg.batch_size, cfg.stages)?;
     let images = list_images(&cfg.images)?;
     let cameras = Cameras::read(&cfg.camera)?;
     let boxes = Boxes::read(&cfg.boxes)?;
@@ -191,9 +194,7 @@ pub fn predict<R: PoseRefiner>(
     if cfg.pictures {
         create_dir_all(&cfg.out.join("pictures"))?;
     }
-    let mut meshes = BTreeMap::new();
-    let mut estimates = Vec::new();
-    let mut skipped = Vec::new();
+    let mut written = Written { meshes: BTreeMap::new(), estimates: Vec::new(), skipped: Vec::new() };
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
     let start = Instant::now();
     let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
@@ -202,54 +203,38 @@ pub fn predict<R: PoseRefiner>(
         let rgb = image::open(&image.path).map(|i| i.to_rgb8()).map_err(|e| Error::image(&image.path, e));
         (rgb, start.elapsed().as_secs_f64() * 1e3)
     };
+    let out_of_memory = |err: Error| {
+        if is_out_of_memory(&err) {
+            let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
+            name_sizes_on_out_of_memory(err, estimator.refiner().device(), "--batch-size", &what)
+        } else {
+            err
+        }
+    };
+    let finish = |written: &mut Written, done: Vec<(Queued, ImageEstimate)>| {
+        for (queued, est) in done {
+            written.image_done(dataset, cfg, queued, &est);
+            bar.inc(1);
+        }
+    };
     for_each_prefetched(&numbered, PREFETCH_IMAGES, decode, |&(n, image), decoded| -> Result<()> {
         bar.set_message(image.name.clone());
-        let (scene_id, im_id) = image.bop.unwrap_or((0, n as u32));
-        let one = predict_image(estimator, cfg, &cameras, &boxes, image, decoded, (scene_id, im_id))
-            .and_then(|(rec, rgb)| {
-                if cfg.pictures {
-                    let path = cfg.out.join("pictures").join(format!("{}.png", image.name));
-                    draw_picture(dataset, &mut meshes, &rec, &rgb, &path)?;
-                }
-                write_json_atomic(&cfg.out.join(format!("{}.json", image.name)), &rec)?;
-                Ok(rec)
-            });
-        match one {
-            Ok(rec) => {
-                let time = rec.timing.total_ms / 1e3;
-                estimates.extend(rec.objects.iter().map(|o| Estimate {
-                    scene_id,
-                    im_id,
-                    obj_id: o.obj_id,
-                    score: o.score,
-                    pose: Pose::from_bop(&o.r, &o.t),
-                    time,
-                }))
-            }
-            Err(err) if is_out_of_memory(&err) => {
-                let what = format!(
-                    "refining the boxes of {} in batches of {}",
-                    image.path.display(),
-                    cfg.batch_size
-                );
-                return Err(name_sizes_on_out_of_memory(
-                    err,
-                    estimator.refiner().device(),
-                    "--batch-size",
-                    &what,
-                ));
+        let image_id = image.bop.unwrap_or((0, n as u32));
+        match prepare_image(estimator, cfg, &cameras, &boxes, image, decoded, image_id) {
+            Ok((queued, prepared)) => {
+                finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
             Err(err) => {
-                let (path, msg) = (image.path.display().to_string(), err.to_string());
-                let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
-                tracing::warn!("skipped {error}");
-                skipped.push(Skipped { image: image.path.clone(), error });
+                written.skip(image, &err);
+                bar.inc(1);
             }
         }
-        bar.inc(1);
         Ok(())
     })?;
+    finish(&mut written, batcher.finish().map_err(out_of_memory)?);
     bar.finish_and_clear();
+    let Written { estimates, mut skipped, .. } = written;
+    skipped.sort_by_key(|s| images.iter().position(|i| i.path == s.image));
     let csv = cfg.out.join(RESULTS_CSV);
     write_results_csv(&csv, &estimates)?;
     let summary = PredictSummary {
@@ -264,34 +249,86 @@ pub fn predict<R: PoseRefiner>(
     Ok(summary)
 }
 
-/// Estimates the poses in one image, `decoded` with the milliseconds it took, with its camera and boxes.
-fn predict_image<R: PoseRefiner>(
+/// An image waiting in the batcher: what its JSON, its picture and its CSV rows need.
+struct Queued<'a> {
+    image: &'a ImageRef,
+    /// The CSV's scene and image ids.
+    image_id: (u32, u32),
+    camera: Intrinsics,
+    /// Width and height, pixels.
+    size: (u32, u32),
+    /// The image, kept only when pictures are drawn.
+    rgb: Option<image::RgbImage>,
+    read_ms: f64,
+}
+
+/// What the images done so far left: the meshes drawn, the CSV rows and the images skipped.
+struct Written {
+    meshes: BTreeMap<u32, PreparedMesh>,
+    estimates: Vec<Estimate>,
+    skipped: Vec<Skipped>,
+}
+
+impl Written {
+    /// Writes an image's JSON (and picture) and keeps its CSV rows; an error there skips the image.
+    fn image_done(&mut self, dataset: &Dataset, cfg: &PredictConfig, queued: Queued, est: &ImageEstimate) {
+        let rec = record(queued.image, queued.image_id, queued.size, queued.camera, est, queued.read_ms);
+        let written = (|| {
+            if let Some(rgb) = &queued.rgb {
+                let path = cfg.out.join("pictures").join(format!("{}.png", queued.image.name));
+                draw_picture(dataset, &mut self.meshes, &rec, rgb, &path)?;
+            }
+            write_json_atomic(&cfg.out.join(format!("{}.json", queued.image.name)), &rec)
+        })();
+        if let Err(err) = written {
+            return self.skip(queued.image, &err);
+        }
+        let (scene_id, im_id) = queued.image_id;
+        let time = rec.timing.total_ms / 1e3;
+        self.estimates.extend(rec.objects.iter().map(|o| Estimate {
+            scene_id,
+            im_id,
+            obj_id: o.obj_id,
+            score: o.score,
+            pose: Pose::from_bop(&o.r, &o.t),
+            time,
+        }));
+    }
+
+    /// Reports and lists an image that cannot be used.
+    fn skip(&mut self, image: &ImageRef, err: &Error) {
+        let (path, msg) = (image.path.display().to_string(), err.to_string());
+        let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
+        tracing::warn!("skipped {error}");
+        self.skipped.push(Skipped { image: image.path.clone(), error });
+    }
+}
+
+/// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
+/// its boxes.
+fn prepare_image<'a, R: PoseRefiner>(
     estimator: &PoseEstimator<R>,
     cfg: &PredictConfig,
     cameras: &Cameras,
     boxes: &Boxes,
-    image: &ImageRef,
+    image: &'a ImageRef,
     (decoded, read_ms): (Result<image::RgbImage>, f64),
     image_id: (u32, u32),
-) -> Result<(ImageRecord, image::RgbImage)> {
-    let k = cameras.get(image)?;
+) -> Result<(Queued<'a>, PreparedImage)> {
+    let camera = cameras.get(image)?;
     let rgb = decoded?;
-    let opts = EstimateOptions {
-        label: image.path.display().to_string(),
-        batch_size: cfg.batch_size,
-        stages: cfg.stages,
-        visuals: false,
-        image_id,
-    };
-    let est = estimator.estimate_image(&rgb, &k, &boxes.get(image), &opts)?;
-    Ok((record(image, image_id, &rgb, k, &est, read_ms), rgb))
+    let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
+    let prepared = estimator.prepare(&rgb, &camera, &boxes.get(image), &opts)?;
+    let size = (rgb.width(), rgb.height());
+    let rgb = cfg.pictures.then_some(rgb);
+    Ok((Queued { image, image_id, camera, size, rgb, read_ms }, prepared))
 }
 
 /// The per-image JSON of an estimate.
 fn record(
     image: &ImageRef,
     (scene_id, im_id): (u32, u32),
-    rgb: &image::RgbImage,
+    (width, height): (u32, u32),
     camera: Intrinsics,
     est: &ImageEstimate,
     read_ms: f64,
@@ -313,8 +350,8 @@ fn record(
         image: image.path.clone(),
         scene_id,
         im_id,
-        width: rgb.width(),
-        height: rgb.height(),
+        width,
+        height,
         camera,
         objects,
         timing: ImageTiming {
