@@ -15,6 +15,7 @@ use dprost::inference::{
 };
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
+use dprost::workflow::predict::decode::{decode, ExifOrientation};
 use dprost::workflow::predict::inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
 use dprost::workflow::predict::{predict, ImageRecord, PredictConfig, PredictSummary, RESULTS_CSV};
 use std::ffi::OsString;
@@ -380,7 +381,16 @@ fn frames(dir: &Path) -> PathBuf {
 }
 
 fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -> PredictConfig {
-    PredictConfig { images, camera, boxes, out, stages: None, pictures: false, batch_size: 16 }
+    PredictConfig {
+        images,
+        camera,
+        boxes,
+        out,
+        stages: None,
+        pictures: false,
+        batch_size: 16,
+        exif_orientation: ExifOrientation::Ignore,
+    }
 }
 
 #[test]
@@ -448,6 +458,66 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     let mut cfg = config(ImageSource::File(image(0)), camera, BoxInput::Boxes(vec![]), dir.path().join("o4"));
     cfg.stages = Some(3);
     assert!(support::error_of(predict(&est, &ds, &cfg).expect_err("stages"), "config").contains("--stages"));
+}
+
+/// Writes `rgb` as a JPEG whose EXIF orientation tag is `exif` (an APP1 segment after the start marker).
+fn jpeg_with_orientation(rgb: &image::RgbImage, exif: u16, path: &Path) {
+    let mut jpeg = Vec::new();
+    image::DynamicImage::ImageRgb8(rgb.clone())
+        .write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
+        .expect("encode");
+    // "Exif\0\0", a big-endian TIFF header, one IFD entry: tag 0x0112 (orientation), SHORT, count 1.
+    let mut app1 = b"Exif\0\0MM\0\x2a\0\0\0\x08\0\x01\x01\x12\0\x03\0\0\0\x01".to_vec();
+    app1.extend(exif.to_be_bytes());
+    app1.extend([0, 0, 0, 0, 0, 0]);
+    let mut file = jpeg[..2].to_vec();
+    file.extend([0xff, 0xe1]);
+    file.extend(((app1.len() + 2) as u16).to_be_bytes());
+    file.extend(app1);
+    file.extend(&jpeg[2..]);
+    std::fs::write(path, file).expect("write");
+}
+
+#[test]
+fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames).expect("mkdir");
+    let rgb = image::open(image(0)).expect("png").to_rgb8();
+    let frame = frames.join("a.jpg");
+    jpeg_with_orientation(&rgb, 6, &frame);
+    jpeg_with_orientation(&rgb, 6, &frames.join("b.jpg"));
+    let stored = decode(&frame, ExifOrientation::Ignore).expect("decode");
+    assert_eq!((stored.exif, stored.rgb.dimensions()), (6, (640, 480)));
+    assert_eq!(stored.rgb, image::open(&frame).expect("jpeg").to_rgb8(), "the stored pixels");
+    let upright = decode(&frame, ExifOrientation::Apply).expect("decode");
+    assert_eq!((upright.exif, upright.rgb.dimensions()), (6, (480, 640)));
+    assert_eq!(upright.rgb, image::imageops::rotate90(&stored.rgb), "turned 90° clockwise");
+    let plain = decode(&image(0), ExifOrientation::Apply).expect("png");
+    assert_eq!((plain.exif, plain.rgb), (1, rgb));
+
+    let root = support::tiny_run(dir.path());
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let run = |extra: &[&dyn AsRef<std::ffi::OsStr>], out: &Path| {
+        let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera, &"--out", &out]);
+        args.extend(os(extra));
+        let ran = dprost(&args);
+        let stderr = String::from_utf8_lossy(&ran.stderr).into_owned();
+        assert_eq!(ran.status.code(), Some(0), "{stderr}");
+        let rec: ImageRecord =
+            serde_json::from_slice(&std::fs::read(out.join("a.json")).expect("json")).expect("record");
+        (stderr, rec)
+    };
+    let (stderr, rec) = run(&[&"--box", &"1:434,189,120,103"], &dir.path().join("stored"));
+    assert_eq!(stderr.matches("EXIF orientation tag").count(), 1, "said once for both images: {stderr}");
+    assert!(stderr.contains("a.jpg") && stderr.contains("turn it 90° clockwise"), "{stderr}");
+    assert!(stderr.contains("--exif-orientation apply"), "{stderr}");
+    assert_eq!((rec.exif_orientation, rec.upright, rec.width, rec.height), (6, false, 640, 480));
+    // Upright, the box of the same object is turned with the image: (x, y) → (480 − y − h, x).
+    let (stderr, rec) =
+        run(&[&"--box", &"1:188,434,103,120", &"--exif-orientation", &"apply"], &dir.path().join("upright"));
+    assert!(!stderr.contains("EXIF orientation tag"), "{stderr}");
+    assert_eq!((rec.exif_orientation, rec.upright, rec.width, rec.height), (6, true, 480, 640));
 }
 
 #[test]

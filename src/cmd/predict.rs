@@ -3,11 +3,12 @@
 use super::eval_run::SlotArg;
 use super::Outcome;
 use anyhow::Context;
-use clap::{ArgGroup, Args};
+use clap::{ArgGroup, Args, ValueEnum};
 use dprost::geometry::BBox;
 use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
+use dprost::workflow::predict::decode::ExifOrientation;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
 use dprost::workflow::predict::{predict, PredictConfig};
 use std::path::PathBuf;
@@ -60,6 +61,11 @@ pub struct PredictArgs {
     /// Draw each image with the model's contour at the final pose into OUT/pictures/.
     #[arg(long)]
     pictures: bool,
+    /// An image's EXIF orientation tag (phone and camera JPEGs): ignore = use the pixels as stored (as PIL
+    /// and the BOP toolkit do), apply = turn the image upright first (as OpenCV's imread does); the camera
+    /// and the boxes must be in the frame chosen.
+    #[arg(long, value_enum, default_value = "ignore")]
+    exif_orientation: ExifArg,
     /// Crops per forward pass: the boxes of consecutive images fill a batch (on the CPU the poses are the same
     /// at any size, and the same as `eval --run` gives).
     #[arg(long, default_value_t = 16)]
@@ -74,6 +80,13 @@ pub struct PredictArgs {
     /// The device: cpu or cuda:N.
     #[arg(long, default_value = "cpu")]
     device: String,
+}
+
+/// `--exif-orientation`.
+#[derive(Clone, Copy, ValueEnum)]
+enum ExifArg {
+    Ignore,
+    Apply,
 }
 
 /// Parses `OBJ:x,y,w,h`.
@@ -125,6 +138,10 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         stages: args.stages,
         pictures: args.pictures,
         batch_size: args.batch_size,
+        exif_orientation: match args.exif_orientation {
+            ExifArg::Ignore => ExifOrientation::Ignore,
+            ExifArg::Apply => ExifOrientation::Apply,
+        },
     };
     let summary = predict(&estimator, &dataset, &cfg)?;
     println!(

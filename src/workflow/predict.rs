@@ -5,6 +5,7 @@
 //! is wrong) is reported and skipped, and the others go on; running out of device memory stops the run, naming
 //! `--batch-size`.
 
+pub mod decode;
 pub mod inputs;
 
 use crate::backend::memory::{is_out_of_memory, name_sizes_on_out_of_memory};
@@ -21,6 +22,7 @@ use crate::pictures::save_png;
 use crate::render::PreparedMesh;
 use crate::util::fs::{create_dir_all, write_json_atomic};
 use crate::util::prefetch::for_each_prefetched;
+use decode::{decode, describe, Decoded, ExifOrientation};
 use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -45,6 +47,8 @@ pub struct PredictConfig {
     /// Crops per forward pass; the crops of consecutive images fill a batch (on the CPU the poses do not
     /// depend on it).
     pub batch_size: usize,
+    /// Use the pixels as stored or turned upright by the file's EXIF orientation.
+    pub exif_orientation: ExifOrientation,
 }
 
 /// The name of the BOP19 results file in the output folder.
@@ -110,6 +114,13 @@ pub struct ImageRecord {
     pub scene_id: u32,
     /// The image id of the CSV: the BOP image id, else the image's place in the input (from 0).
     pub im_id: u32,
+    /// The file's EXIF orientation, 1 to 8 (1 when it has none).
+    #[serde(default = "no_orientation")]
+    pub exif_orientation: u8,
+    /// Whether the image was turned upright by it (`--exif-orientation apply`) before anything else: the
+    /// width, height, camera and boxes are then those of the upright image.
+    #[serde(default)]
+    pub upright: bool,
     /// Image width, pixels.
     pub width: u32,
     /// Image height, pixels.
@@ -120,6 +131,11 @@ pub struct ImageRecord {
     pub objects: Vec<ObjectRecord>,
     /// Timings.
     pub timing: ImageTiming,
+}
+
+/// EXIF's "no orientation", for records written before the field existed.
+fn no_orientation() -> u8 {
+    1
 }
 
 /// An image that was reported and skipped.
@@ -198,11 +214,12 @@ pub fn predict<R: PoseRefiner>(
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
     let start = Instant::now();
     let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
-    let decode = |&(_, image): &(usize, &ImageRef)| {
+    let read = |&(_, image): &(usize, &ImageRef)| {
         let start = Instant::now();
-        let rgb = image::open(&image.path).map(|i| i.to_rgb8()).map_err(|e| Error::image(&image.path, e));
-        (rgb, start.elapsed().as_secs_f64() * 1e3)
+        let decoded = decode(&image.path, cfg.exif_orientation);
+        (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
+    let mut warned = false;
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
             let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
@@ -217,8 +234,21 @@ pub fn predict<R: PoseRefiner>(
             bar.inc(1);
         }
     };
-    for_each_prefetched(&numbered, PREFETCH_IMAGES, decode, |&(n, image), decoded| -> Result<()> {
+    for_each_prefetched(&numbered, PREFETCH_IMAGES, read, |&(n, image), decoded| -> Result<()> {
         bar.set_message(image.name.clone());
+        if let (Ok(d), ExifOrientation::Ignore, false) = (&decoded.0, cfg.exif_orientation, warned) {
+            if d.exif != 1 {
+                warned = true;
+                tracing::warn!(
+                    "{}: its EXIF orientation tag says to {} for display; predict uses the pixels as \
+                     stored (as PIL and the BOP toolkit do), so its camera and boxes must be in that frame; \
+                     `--exif-orientation apply` turns such images upright first (as OpenCV's imread does); \
+                     each image's JSON gives its tag",
+                    image.path.display(),
+                    describe(d.exif)
+                );
+            }
+        }
         let image_id = image.bop.unwrap_or((0, n as u32));
         match prepare_image(estimator, cfg, &cameras, &boxes, image, decoded, image_id) {
             Ok((queued, prepared)) => {
@@ -257,6 +287,9 @@ struct Queued<'a> {
     camera: Intrinsics,
     /// Width and height, pixels.
     size: (u32, u32),
+    /// The file's EXIF orientation, and whether the image was turned upright by it.
+    exif: u8,
+    upright: bool,
     /// The image, kept only when pictures are drawn.
     rgb: Option<image::RgbImage>,
     read_ms: f64,
@@ -272,7 +305,7 @@ struct Written {
 impl Written {
     /// Writes an image's JSON (and picture) and keeps its CSV rows; an error there skips the image.
     fn image_done(&mut self, dataset: &Dataset, cfg: &PredictConfig, queued: Queued, est: &ImageEstimate) {
-        let rec = record(queued.image, queued.image_id, queued.size, queued.camera, est, queued.read_ms);
+        let rec = record(&queued, est);
         let written = (|| {
             if let Some(rgb) = &queued.rgb {
                 let path = cfg.out.join("pictures").join(format!("{}.png", queued.image.name));
@@ -312,27 +345,21 @@ fn prepare_image<'a, R: PoseRefiner>(
     cameras: &Cameras,
     boxes: &Boxes,
     image: &'a ImageRef,
-    (decoded, read_ms): (Result<image::RgbImage>, f64),
+    (decoded, read_ms): (Result<Decoded>, f64),
     image_id: (u32, u32),
 ) -> Result<(Queued<'a>, PreparedImage)> {
     let camera = cameras.get(image)?;
-    let rgb = decoded?;
+    let Decoded { rgb, exif } = decoded?;
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
     let prepared = estimator.prepare(&rgb, &camera, &boxes.get(image), &opts)?;
     let size = (rgb.width(), rgb.height());
     let rgb = cfg.pictures.then_some(rgb);
-    Ok((Queued { image, image_id, camera, size, rgb, read_ms }, prepared))
+    let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
+    Ok((Queued { image, image_id, camera, size, exif, upright, rgb, read_ms }, prepared))
 }
 
 /// The per-image JSON of an estimate.
-fn record(
-    image: &ImageRef,
-    (scene_id, im_id): (u32, u32),
-    (width, height): (u32, u32),
-    camera: Intrinsics,
-    est: &ImageEstimate,
-    read_ms: f64,
-) -> ImageRecord {
+fn record(queued: &Queued, est: &ImageEstimate) -> ImageRecord {
     let objects = est
         .objects
         .iter()
@@ -346,19 +373,22 @@ fn record(
         })
         .collect();
     let stages = est.stage_timings.iter().enumerate().map(|(i, t)| TimingRow::new(i + 1, t)).collect();
+    let (scene_id, im_id) = queued.image_id;
     ImageRecord {
-        image: image.path.clone(),
+        image: queued.image.path.clone(),
         scene_id,
         im_id,
-        width,
-        height,
-        camera,
+        exif_orientation: queued.exif,
+        upright: queued.upright,
+        width: queued.size.0,
+        height: queued.size.1,
+        camera: queued.camera,
         objects,
         timing: ImageTiming {
-            read_ms,
+            read_ms: queued.read_ms,
             crop_ms: est.crop_ms,
             refine_ms: est.refine_ms,
-            total_ms: read_ms + est.crop_ms + est.refine_ms,
+            total_ms: queued.read_ms + est.crop_ms + est.refine_ms,
             stages,
         },
     }

@@ -1,0 +1,56 @@
+//! Decoding an input image, as its pixels are stored or turned upright by its EXIF orientation tag (which
+//! phone and camera JPEGs carry; OpenCV's `imread` applies it, PIL and the BOP toolkit do not).
+
+use crate::error::{Error, Result};
+use image::metadata::Orientation;
+use image::{DynamicImage, ImageDecoder, ImageReader, RgbImage};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// What `predict` does with an image's EXIF orientation tag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExifOrientation {
+    /// Use the pixels as stored: the camera and the boxes are in the stored frame.
+    #[default]
+    Ignore,
+    /// Turn the image upright first: the camera and the boxes are in the upright frame.
+    Apply,
+}
+
+/// A decoded image and the orientation its file asks for.
+#[derive(Debug, Clone)]
+pub struct Decoded {
+    /// The pixels used: as stored, or upright under [`ExifOrientation::Apply`].
+    pub rgb: RgbImage,
+    /// The file's EXIF orientation, 1 to 8 (1 when it has none).
+    pub exif: u8,
+}
+
+/// Decodes the PNG or JPEG at `path` to RGB under `mode`; errors name the file.
+pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
+    let fail = |e| Error::image(path, e);
+    let reader = ImageReader::open(path).map_err(|e| Error::io(path, e))?;
+    let mut decoder =
+        reader.with_guessed_format().map_err(|e| Error::io(path, e))?.into_decoder().map_err(fail)?;
+    let orientation = decoder.orientation().map_err(fail)?;
+    let mut image = DynamicImage::from_decoder(decoder).map_err(fail)?;
+    if mode == ExifOrientation::Apply {
+        image.apply_orientation(orientation);
+    }
+    Ok(Decoded { rgb: image.to_rgb8(), exif: orientation.to_exif() })
+}
+
+/// What an EXIF orientation (2 to 8) asks a viewer to do, in words.
+pub fn describe(exif: u8) -> &'static str {
+    match Orientation::from_exif(exif) {
+        Some(Orientation::FlipHorizontal) => "mirror it left to right",
+        Some(Orientation::Rotate180) => "turn it by 180°",
+        Some(Orientation::FlipVertical) => "mirror it top to bottom",
+        Some(Orientation::Rotate90FlipH) => "turn it 90° clockwise and mirror it left to right",
+        Some(Orientation::Rotate90) => "turn it 90° clockwise",
+        Some(Orientation::Rotate270FlipH) => "turn it 90° anticlockwise and mirror it left to right",
+        Some(Orientation::Rotate270) => "turn it 90° anticlockwise",
+        Some(Orientation::NoTransforms) | None => "show it as stored",
+    }
+}
