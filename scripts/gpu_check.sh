@@ -23,7 +23,8 @@
 #                                      against the paper's RTX 2080 Ti figures and, when torch is installed,
 #                                      against PyTorch on the same GPU (the same ResNet34 step, and the authors'
 #                                      whole training step where DIR/official is), trains the demo for two
-#                                      minutes on the GPU and evaluates it there and on the CPU,
+#                                      minutes on the GPU and evaluates it there and on the CPU (and on
+#                                      the GPU in batches of 1, against the default 16 that span images),
 #                                      and prints one summary table. Each stage has its own timeout and the
 #                                      whole run a budget, GPU_CHECK_BUDGET seconds (default 570): stages that
 #                                      would pass it are cut short or skipped, and the table is still printed.
@@ -169,13 +170,15 @@ run() {
     t=$(limit 120) && timeout -s INT "$t" bin/dprost train --config configs/demo.json --set run.dir=runs/gpu-demo \
         --device cuda:0 > "$out/demo.txt" 2>&1 || true
     cp runs/gpu-demo/metrics.jsonl "$out/demo_metrics.jsonl" 2> /dev/null || true
-    echo "== that checkpoint evaluated on the demo test split on the GPU and on the CPU"
+    echo "== that checkpoint evaluated on the demo test split on the GPU and on the CPU (and on the GPU in batches of 1)"
     local d
-    for d in cuda cpu; do
+    for d in cuda cpu cuda1; do
         t=$(limit 120) && timeout "$t" bin/dprost eval --run runs/gpu-demo --slot last --dataset data/demo --split test \
-            --gt-boxes --pictures 0 --device "$([ $d = cuda ] && echo cuda:0 || echo cpu)" \
+            --gt-boxes --pictures 0 --device "$([ $d = cpu ] && echo cpu || echo cuda:0)" \
+            --batch-size "$([ $d = cuda1 ] && echo 1 || echo 16)" \
             --out "runs/gpu-demo-eval-$d" > "$out/eval_$d.txt" 2>&1 || status=1
         cp "runs/gpu-demo-eval-$d/report.json" "$out/report_$d.json" 2> /dev/null || true
+        cp "runs/gpu-demo-eval-$d/stages.json" "$out/stages_$d.json" 2> /dev/null || true
     done
     summary "$out"
     return $status
@@ -274,6 +277,11 @@ if on_gpu is not None and on_cpu is not None:
     print(f"| demo test split, ADD(-S)@0.1d of that checkpoint | {on_gpu:.2f} % on the GPU, {on_cpu:.2f} % on the CPU | within a point |")
 else:
     print(f"| demo test split, ADD(-S)@0.1d of that checkpoint | not evaluated on {'the GPU' if on_gpu is None else 'the CPU'} | within a point |")
+def refine_ms(run):
+    text = read(f"stages_{run}.json")
+    return f"{json.loads(text)['refine_ms_per_image']:.2f} ms" if text else "not measured"
+print(f"| demo test split, refinement an image (one target each) | GPU {refine_ms('cuda')} in batches of 16, "
+      f"{refine_ms('cuda1')} of 1; CPU {refine_ms('cpu')} in batches of 16 | |")
 EOF
 }
 
