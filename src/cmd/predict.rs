@@ -64,7 +64,7 @@ pub struct PredictArgs {
     /// An image's EXIF orientation tag (phone and camera JPEGs): ignore = use the pixels as stored (as PIL
     /// and the BOP toolkit do), apply = turn the image upright first (as OpenCV's imread does); the camera
     /// and the boxes must be in the frame chosen.
-    #[arg(long, value_enum, default_value = "ignore")]
+    #[arg(long, value_enum, value_name = "MODE", default_value = "ignore")]
     exif_orientation: ExifArg,
     /// Crops per forward pass: the boxes of consecutive images fill a batch (on the CPU the poses are the same
     /// at any size, and the same as `eval --run` gives).

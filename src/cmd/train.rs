@@ -57,7 +57,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     eprintln!("run directory: {}", run.root().display());
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
     let summary = train(&config, run, opened.resume(), &opts)?;
-    print_summary(&summary, run.root());
+    print_summary(&summary, run.root(), config.run.workers);
     Ok(if summary.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
@@ -76,7 +76,7 @@ fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<Train
     Ok(c.with_absolute_paths()?)
 }
 
-fn print_summary(s: &TrainSummary, dir: &Path) {
+fn print_summary(s: &TrainSummary, dir: &Path, workers: usize) {
     let how = match s.stopped {
         StopReason::Finished => "finished",
         StopReason::Interrupted => "interrupted (checkpoint written; continue with --resume)",
@@ -88,6 +88,10 @@ fn print_summary(s: &TrainSummary, dir: &Path) {
         s.samples_per_s,
         100.0 * s.data_wait_share
     );
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, workers, cores) {
+        println!("{hint}");
+    }
     for (i, l) in s.last_loss.iter().enumerate() {
         println!("stage {} loss: GM {:.4} GD {:.4}", i + 1, l.gm, l.gd);
     }

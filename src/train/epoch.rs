@@ -3,6 +3,7 @@
 //! A NaN or infinite value anywhere in a step (its inputs, renders, losses, gradients or updated weights)
 //! stops the run before anything of that step is saved.
 
+use super::data_wait::data_wait_hint;
 use super::policy::CheckpointPolicy;
 use super::session::Session;
 use super::trainer::{StopReason, TrainOptions};
@@ -32,6 +33,10 @@ pub(super) struct StepLog {
     pub waited: Duration,
     /// The per-stage losses of the last logged window.
     pub last_loss: Vec<StageLoss>,
+    /// Log windows written in this invocation.
+    windows: usize,
+    /// Whether the data-wait hint was given.
+    hinted: bool,
 }
 
 impl StepLog {
@@ -46,6 +51,8 @@ impl StepLog {
             train_time: Duration::ZERO,
             waited: Duration::ZERO,
             last_loss: Vec::new(),
+            windows: 0,
+            hinted: false,
         }
     }
 
@@ -179,6 +186,7 @@ fn write_log_line(s: &Session, state: &mut Progress, log: &mut StepLog, loader: 
     let (mean, stages) = state.metrics.window.means();
     log.last_loss = stages.clone();
     let samples_per_s = log.window_samples as f64 / elapsed;
+    let data_wait = (waited.as_secs_f64() / elapsed).min(1.0);
     s.run.append_metrics(&MetricsRecord::Train {
         epoch: state.epoch,
         step: state.step,
@@ -186,8 +194,17 @@ fn write_log_line(s: &Session, state: &mut Progress, log: &mut StepLog, loader: 
         loss: mean,
         stages,
         samples_per_s,
-        data_wait: (waited.as_secs_f64() / elapsed).min(1.0),
+        data_wait,
     })?;
+    // The first window waits for the loader to fill; later ones show whether it keeps up.
+    if log.windows > 0 && !log.hinted {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(hint) = data_wait_hint(data_wait, s.config.run.workers, cores) {
+            tracing::warn!("step {}: {hint}", state.step);
+            log.hinted = true;
+        }
+    }
+    log.windows += 1;
     log.bar.status(format!(
         "step {} epoch {}/{} loss {mean:.4} {samples_per_s:.1} samples/s",
         state.step,

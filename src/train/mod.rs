@@ -1,6 +1,7 @@
 //! Training: a run from start or resume to summary, one epoch of steps, the rules for checkpoints,
 //! validation and `best`, the learning-rate schedule, validation on held-out data and Ctrl-C handling.
 
+pub mod data_wait;
 mod epoch;
 pub mod open;
 pub mod policy;
@@ -10,6 +11,7 @@ pub mod signal;
 mod trainer;
 pub mod validate;
 
+pub use data_wait::{data_wait_hint, DATA_WAIT_HINT};
 pub use open::{open_or_resume, Existing, OpenedRun, Start};
 pub use session::{device, device_named};
 pub use trainer::{train, Scores, StepHook, StopReason, TrainOptions, TrainSummary};
