@@ -236,26 +236,18 @@ pub fn predict<R: PoseRefiner>(
     };
     for_each_prefetched(&numbered, PREFETCH_IMAGES, read, |&(n, image), decoded| -> Result<()> {
         bar.set_message(image.name.clone());
-        if let (Ok(d), ExifOrientation::Ignore, false) = (&decoded.0, cfg.exif_orientation, warned) {
-            if d.exif != 1 {
-                warned = true;
-                tracing::warn!(
-                    "{}: its EXIF orientation tag says to {} for display; predict uses the pixels as \
-                     stored (as PIL and the BOP toolkit do), so its camera and boxes must be in that frame; \
-                     `--exif-orientation apply` turns such images upright first (as OpenCV's imread does); \
-                     each image's JSON gives its tag",
-                    image.path.display(),
-                    describe(d.exif)
-                );
-            }
+        let exif = decoded.0.as_ref().map_or(1, |d| d.exif);
+        if exif != 1 && cfg.exif_orientation == ExifOrientation::Ignore && !warned {
+            warned = true;
+            warn_orientation_ignored(image, exif);
         }
         let image_id = image.bop.unwrap_or((0, n as u32));
-        match prepare_image(estimator, cfg, &cameras, &boxes, image, decoded, image_id) {
+        match prepare_image(estimator, cfg, &cameras, &boxes, (n, image), decoded, image_id) {
             Ok((queued, prepared)) => {
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
             Err(err) => {
-                written.skip(image, &err);
+                written.skip(n, image, &err);
                 bar.inc(1);
             }
         }
@@ -264,7 +256,8 @@ pub fn predict<R: PoseRefiner>(
     finish(&mut written, batcher.finish().map_err(out_of_memory)?);
     bar.finish_and_clear();
     let Written { estimates, mut skipped, .. } = written;
-    skipped.sort_by_key(|s| images.iter().position(|i| i.path == s.image));
+    skipped.sort_by_key(|&(n, _)| n);
+    let skipped: Vec<Skipped> = skipped.into_iter().map(|(_, s)| s).collect();
     let csv = cfg.out.join(RESULTS_CSV);
     write_results_csv(&csv, &estimates)?;
     let summary = PredictSummary {
@@ -281,6 +274,8 @@ pub fn predict<R: PoseRefiner>(
 
 /// An image waiting in the batcher: what its JSON, its picture and its CSV rows need.
 struct Queued<'a> {
+    /// Its place in the input.
+    n: usize,
     image: &'a ImageRef,
     /// The CSV's scene and image ids.
     image_id: (u32, u32),
@@ -295,11 +290,12 @@ struct Queued<'a> {
     read_ms: f64,
 }
 
-/// What the images done so far left: the meshes drawn, the CSV rows and the images skipped.
+/// What the images done so far left: the meshes drawn, the CSV rows and the images skipped (with their
+/// places in the input).
 struct Written {
     meshes: BTreeMap<u32, PreparedMesh>,
     estimates: Vec<Estimate>,
-    skipped: Vec<Skipped>,
+    skipped: Vec<(usize, Skipped)>,
 }
 
 impl Written {
@@ -314,7 +310,7 @@ impl Written {
             write_json_atomic(&cfg.out.join(format!("{}.json", queued.image.name)), &rec)
         })();
         if let Err(err) = written {
-            return self.skip(queued.image, &err);
+            return self.skip(queued.n, queued.image, &err);
         }
         let (scene_id, im_id) = queued.image_id;
         let time = rec.timing.total_ms / 1e3;
@@ -328,13 +324,24 @@ impl Written {
         }));
     }
 
-    /// Reports and lists an image that cannot be used.
-    fn skip(&mut self, image: &ImageRef, err: &Error) {
+    /// Reports and lists the `n`-th input image, which cannot be used.
+    fn skip(&mut self, n: usize, image: &ImageRef, err: &Error) {
         let (path, msg) = (image.path.display().to_string(), err.to_string());
         let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
         tracing::warn!("skipped {error}");
-        self.skipped.push(Skipped { image: image.path.clone(), error });
+        self.skipped.push((n, Skipped { image: image.path.clone(), error }));
     }
+}
+
+/// Says, once a run, that `image`'s EXIF orientation `exif` is not applied, and what would apply it.
+fn warn_orientation_ignored(image: &ImageRef, exif: u8) {
+    tracing::warn!(
+        "{}: its EXIF orientation tag says to {} for display; predict uses the pixels as stored (as PIL and the \
+         BOP toolkit do), so its camera and boxes must be in that frame; `--exif-orientation apply` turns such \
+         images upright first (as OpenCV's imread does); each image's JSON gives its tag",
+        image.path.display(),
+        describe(exif)
+    );
 }
 
 /// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
@@ -344,7 +351,7 @@ fn prepare_image<'a, R: PoseRefiner>(
     cfg: &PredictConfig,
     cameras: &Cameras,
     boxes: &Boxes,
-    image: &'a ImageRef,
+    (n, image): (usize, &'a ImageRef),
     (decoded, read_ms): (Result<Decoded>, f64),
     image_id: (u32, u32),
 ) -> Result<(Queued<'a>, PreparedImage)> {
@@ -355,7 +362,7 @@ fn prepare_image<'a, R: PoseRefiner>(
     let size = (rgb.width(), rgb.height());
     let rgb = cfg.pictures.then_some(rgb);
     let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
-    Ok((Queued { image, image_id, camera, size, exif, upright, rgb, read_ms }, prepared))
+    Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms }, prepared))
 }
 
 /// The per-image JSON of an estimate.
