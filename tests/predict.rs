@@ -521,6 +521,46 @@ fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
 }
 
 #[test]
+fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
+    let ds = dataset();
+    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let dir = tempfile::tempdir().expect("tmp");
+    let frames = frames(dir.path());
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    let out = dir.path().join("out");
+    let mut first = config(ImageSource::Dir(frames), camera.clone(), boxes.clone(), out.clone());
+    first.pictures = true;
+    let summary = predict(&est, &ds, &first).expect("first");
+    let written = [
+        "pictures/000002_000000.png",
+        "000002_000000.json",
+        "pictures/000002_000001.png",
+        "000002_000001.json",
+    ];
+    assert_eq!(summary.written, written, "the two good images of three");
+    let names = |d: &Path| {
+        let mut n: Vec<String> = std::fs::read_dir(d)
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        n.sort();
+        n
+    };
+    assert!(names(&out).contains(&"000002_000001.json".to_string()));
+    // One image into the same folder: the first run's per-image files go, the rest is rewritten.
+    let second = config(ImageSource::File(image(0)), camera, boxes, out.clone());
+    let summary = predict(&est, &ds, &second).expect("second");
+    assert_eq!(summary.written, ["000002_000000.json"]);
+    assert_eq!(names(&out), ["000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
+    assert!(names(&out.join("pictures")).is_empty(), "the first run's pictures are gone");
+    // A file of the user's own in the folder stays.
+    std::fs::write(out.join("notes.txt"), "mine").expect("write");
+    predict(&est, &ds, &second).expect("third");
+    assert!(out.join("notes.txt").is_file());
+}
+
+#[test]
 fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let dir = tempfile::tempdir().expect("tmp");
     let root = support::tiny_run(dir.path());

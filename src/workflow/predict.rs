@@ -20,7 +20,7 @@ use crate::inference::{
 };
 use crate::pictures::save_png;
 use crate::render::PreparedMesh;
-use crate::util::fs::{create_dir_all, write_json_atomic};
+use crate::util::fs::{create_dir_all, remove_file_if_exists, write_json_atomic};
 use crate::util::prefetch::for_each_prefetched;
 use decode::{decode, describe, Decoded, ExifOrientation};
 use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
@@ -162,6 +162,10 @@ pub struct PredictSummary {
     pub seconds: f64,
     /// The BOP19 results file.
     pub csv: PathBuf,
+    /// The per-image files written into the output folder, relative to it (`NAME.json`,
+    /// `pictures/NAME.png`): a later run into the same folder removes them first.
+    #[serde(default)]
+    pub written: Vec<String>,
 }
 
 impl PredictSummary {
@@ -206,11 +210,13 @@ pub fn predict<R: PoseRefiner>(
             estimator.check_box(b, &format!("--box {}:{x},{y},{w},{h}", b.obj_id), None)?;
         }
     }
+    remove_earlier_outputs(&cfg.out)?;
     create_dir_all(&cfg.out)?;
     if cfg.pictures {
         create_dir_all(&cfg.out.join("pictures"))?;
     }
-    let mut written = Written { meshes: BTreeMap::new(), estimates: Vec::new(), skipped: Vec::new() };
+    let mut written =
+        Written { meshes: BTreeMap::new(), estimates: Vec::new(), skipped: Vec::new(), files: Vec::new() };
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
     let start = Instant::now();
     let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
@@ -255,7 +261,7 @@ pub fn predict<R: PoseRefiner>(
     })?;
     finish(&mut written, batcher.finish().map_err(out_of_memory)?);
     bar.finish_and_clear();
-    let Written { estimates, mut skipped, .. } = written;
+    let Written { estimates, mut skipped, files, .. } = written;
     skipped.sort_by_key(|&(n, _)| n);
     let skipped: Vec<Skipped> = skipped.into_iter().map(|(_, s)| s).collect();
     let csv = cfg.out.join(RESULTS_CSV);
@@ -267,6 +273,7 @@ pub fn predict<R: PoseRefiner>(
         skipped,
         seconds: start.elapsed().as_secs_f64(),
         csv,
+        written: files,
     };
     write_json_atomic(&cfg.out.join("summary.json"), &summary)?;
     Ok(summary)
@@ -290,24 +297,30 @@ struct Queued<'a> {
     read_ms: f64,
 }
 
-/// What the images done so far left: the meshes drawn, the CSV rows and the images skipped (with their
-/// places in the input).
+/// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
+/// in the input) and the files written (relative to the output folder).
 struct Written {
     meshes: BTreeMap<u32, PreparedMesh>,
     estimates: Vec<Estimate>,
     skipped: Vec<(usize, Skipped)>,
+    files: Vec<String>,
 }
 
 impl Written {
     /// Writes an image's JSON (and picture) and keeps its CSV rows; an error there skips the image.
     fn image_done(&mut self, dataset: &Dataset, cfg: &PredictConfig, queued: Queued, est: &ImageEstimate) {
         let rec = record(&queued, est);
+        let name = &queued.image.name;
         let written = (|| {
             if let Some(rgb) = &queued.rgb {
-                let path = cfg.out.join("pictures").join(format!("{}.png", queued.image.name));
-                draw_picture(dataset, &mut self.meshes, &rec, rgb, &path)?;
+                let picture = format!("pictures/{name}.png");
+                draw_picture(dataset, &mut self.meshes, &rec, rgb, &cfg.out.join(&picture))?;
+                self.files.push(picture);
             }
-            write_json_atomic(&cfg.out.join(format!("{}.json", queued.image.name)), &rec)
+            let json = format!("{name}.json");
+            write_json_atomic(&cfg.out.join(&json), &rec)?;
+            self.files.push(json);
+            Ok(())
         })();
         if let Err(err) = written {
             return self.skip(queued.n, queued.image, &err);
@@ -331,6 +344,31 @@ impl Written {
         tracing::warn!("skipped {error}");
         self.skipped.push((n, Skipped { image: image.path.clone(), error }));
     }
+}
+
+/// Removes the per-image files that an earlier run of `predict` wrote into `out` (its `summary.json` lists
+/// them), so that the outputs of two runs never mix.
+fn remove_earlier_outputs(out: &Path) -> Result<()> {
+    let summary = out.join("summary.json");
+    let Ok(earlier) = crate::util::fs::read_json::<PredictSummary>(&summary) else {
+        return Ok(());
+    };
+    let ours = |name: &str| {
+        let path = Path::new(name);
+        path.is_relative() && path.components().all(|c| matches!(c, std::path::Component::Normal(_)))
+    };
+    let files: Vec<&String> = earlier.written.iter().filter(|name| ours(name)).collect();
+    for name in &files {
+        remove_file_if_exists(&out.join(name))?;
+    }
+    if !files.is_empty() {
+        tracing::info!(
+            "removed the {} per-image files of the earlier predict run in {}",
+            files.len(),
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 /// Says, once a run, that `image`'s EXIF orientation `exif` is not applied, and what would apply it.
