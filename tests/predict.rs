@@ -554,10 +554,16 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     assert_eq!(summary.written, ["000002_000000.json"]);
     assert_eq!(names(&out), ["000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
     assert!(names(&out.join("pictures")).is_empty(), "the first run's pictures are gone");
-    // A file of the user's own in the folder stays.
+    // Files of the user's own stay, also where a summary names them in another form than predict writes.
     std::fs::write(out.join("notes.txt"), "mine").expect("write");
+    std::fs::write(dir.path().join("outside.json"), "{}").expect("write");
+    let mut listed: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
+    listed["written"] =
+        serde_json::json!(["notes.txt", "../outside.json", "pictures/../x.png", "summary.json"]);
+    std::fs::write(out.join("summary.json"), listed.to_string()).expect("write");
     predict(&est, &ds, &second).expect("third");
-    assert!(out.join("notes.txt").is_file());
+    assert!(out.join("notes.txt").is_file() && dir.path().join("outside.json").is_file());
 }
 
 #[test]

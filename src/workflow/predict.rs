@@ -353,9 +353,11 @@ fn remove_earlier_outputs(out: &Path) -> Result<()> {
     let Ok(earlier) = crate::util::fs::read_json::<PredictSummary>(&summary) else {
         return Ok(());
     };
-    let ours = |name: &str| {
-        let path = Path::new(name);
-        path.is_relative() && path.components().all(|c| matches!(c, std::path::Component::Normal(_)))
+    // Only names of the two forms predict writes: `NAME.json` and `pictures/NAME.png`.
+    let plain = |name: &str| !name.is_empty() && !name.contains(['/', '\\']) && name != ".." && name != ".";
+    let ours = |name: &str| match name.strip_prefix("pictures/") {
+        Some(png) => plain(png) && png.ends_with(".png"),
+        None => plain(name) && name.ends_with(".json") && name != "summary.json",
     };
     let files: Vec<&String> = earlier.written.iter().filter(|name| ours(name)).collect();
     for name in &files {
