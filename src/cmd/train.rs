@@ -88,8 +88,7 @@ fn print_summary(s: &TrainSummary, dir: &Path, workers: usize) {
         s.samples_per_s,
         100.0 * s.data_wait_share
     );
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, workers, cores) {
+    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, workers) {
         println!("{hint}");
     }
     for (i, l) in s.last_loss.iter().enumerate() {

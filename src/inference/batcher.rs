@@ -56,7 +56,6 @@ pub struct ImageBatcher<'e, R, T> {
     batch_size: usize,
     keep: usize,
     queue: VecDeque<Pending<T>>,
-    unrefined: usize,
 }
 
 /// An image in the queue: its crops, how many went into a batch, and its estimate so far.
@@ -75,12 +74,11 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
         if batch_size == 0 {
             return Err(Error::argument("batch size", "must be at least 1"));
         }
-        Ok(ImageBatcher { estimator, batch_size, keep, queue: VecDeque::new(), unrefined: 0 })
+        Ok(ImageBatcher { estimator, batch_size, keep, queue: VecDeque::new() })
     }
 
     /// Queues an image, refines every full batch and returns the images that are now done, in order.
     pub fn push(&mut self, tag: T, image: PreparedImage) -> Result<Vec<(T, ImageEstimate)>> {
-        self.unrefined += image.len();
         let estimate = ImageEstimate {
             objects: Vec::with_capacity(image.len()),
             stage_timings: vec![StageTiming::default(); self.keep],
@@ -88,7 +86,7 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
             refine_ms: 0.0,
         };
         self.queue.push_back(Pending { tag, image, batched: 0, estimate });
-        while self.unrefined >= self.batch_size {
+        while self.unrefined() >= self.batch_size {
             self.refine_next()?;
         }
         Ok(self.take_done())
@@ -96,10 +94,15 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
 
     /// Refines the crops left (the last batch may be short) and returns the remaining images, in order.
     pub fn finish(mut self) -> Result<Vec<(T, ImageEstimate)>> {
-        while self.unrefined > 0 {
+        while self.unrefined() > 0 {
             self.refine_next()?;
         }
         Ok(self.take_done())
+    }
+
+    /// The queued crops not yet in a batch.
+    fn unrefined(&self) -> usize {
+        self.queue.iter().map(|p| p.image.len() - p.batched).sum()
     }
 
     /// Refines the next `batch_size` queued crops (or all that are left) as one batch.
@@ -148,7 +151,6 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
             }
             p.batched = c + 1;
         }
-        self.unrefined -= rows.len();
         let ms = start.elapsed().as_secs_f64() * 1e3 * share;
         for &(q, _) in &rows {
             self.queue[q].estimate.refine_ms += ms;

@@ -5,8 +5,13 @@
 pub const DATA_WAIT_HINT: f64 = 0.25;
 
 /// What to do when the steps waited for data `share` (0 to 1) of the time with `workers` loader threads
-/// on a machine of `cores` cores; `None` at or below [`DATA_WAIT_HINT`].
-pub fn data_wait_hint(share: f64, workers: usize, cores: usize) -> Option<String> {
+/// on this machine; `None` at or below [`DATA_WAIT_HINT`].
+pub fn data_wait_hint(share: f64, workers: usize) -> Option<String> {
+    hint(share, workers, std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// [`data_wait_hint`] on a machine of `cores` cores.
+fn hint(share: f64, workers: usize, cores: usize) -> Option<String> {
     if share.is_nan() || share <= DATA_WAIT_HINT {
         return None;
     }
@@ -32,12 +37,12 @@ mod tests {
 
     #[test]
     fn the_hint_names_the_key_the_share_and_the_cores() {
-        assert_eq!(data_wait_hint(0.25, 2, 16), None);
-        assert_eq!(data_wait_hint(f64::NAN, 2, 16), None);
-        let two = data_wait_hint(0.4, 2, 16).expect("a hint");
+        assert_eq!(hint(0.25, 2, 16), None);
+        assert_eq!(hint(f64::NAN, 2, 16), None);
+        let two = hint(0.4, 2, 16).expect("a hint");
         assert!(two.contains("40 %") && two.contains("2 loader workers do not keep up"), "{two}");
         assert!(two.contains("--set run.workers=N; this machine has 16 cores"), "{two}");
-        let none = data_wait_hint(0.9, 0, 4).expect("a hint");
+        let none = hint(0.9, 0, 4).expect("a hint");
         assert!(none.contains("90 %") && none.contains("run.workers = 0"), "{none}");
     }
 }
