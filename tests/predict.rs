@@ -16,7 +16,9 @@ use dprost::inference::{
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
 use dprost::workflow::predict::decode::{decode, ExifOrientation};
-use dprost::workflow::predict::inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
+use dprost::workflow::predict::inputs::{
+    list_images, BoxInput, Boxes, Camera, Cameras, ImageRef, ImageSource,
+};
 use dprost::workflow::predict::{predict, ImageRecord, PredictConfig, PredictSummary, RESULTS_CSV};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -286,19 +288,19 @@ fn cameras_in_every_form_and_a_missing_field_named() {
     assert_eq!((img.bop, img.name.as_str()), (Some((2, 1)), "000002_000001"));
     assert_eq!(img.keys, vec!["000001.png", "000001", "1", "2/1"]);
     let plain = Cameras::read(&support::fixture("bop_tiny").join("camera.json")).expect("camera.json");
-    assert_eq!(plain.get(&img).expect("k"), k);
+    assert_eq!(plain.get(&img).expect("k"), Camera { k, size: Some((640, 480)) }, "with its size");
     let entry = dir.path().join("entry.json");
     write(&entry, r#"{"cam_K": [585.0, 0, 330.4, 0, 578.0, 236.2, 0, 0, 1], "depth_scale": 1}"#);
-    assert_eq!(Cameras::read(&entry).expect("entry").get(&img).expect("k"), k);
+    assert_eq!(Cameras::read(&entry).expect("entry").get(&img).expect("k"), Camera { k, size: None });
     let scene = Cameras::read(&scene_dir().join("scene_camera.json")).expect("scene_camera.json");
     let want = dataset().split("test").expect("split").scene(2).expect("scene").intrinsics(1).expect("K");
-    assert_eq!(scene.get(&img).expect("k"), want);
+    assert_eq!(scene.get(&img).expect("k").k, want);
 
     let named = dir.path().join("named.json");
     write(&named, r#"{"a.png": {"fx": 1, "fy": 2, "cx": 3, "cy": 4}, "b": {"fx": 1, "fy": 2, "cx": 3}}"#);
     let cams = Cameras::read(&named).expect("named");
     let a = cams.get(&ImageRef::new(dir.path().join("a.png"))).expect("a");
-    assert_eq!(a, Intrinsics { fx: 1.0, fy: 2.0, cx: 3.0, cy: 4.0 });
+    assert_eq!(a.k, Intrinsics { fx: 1.0, fy: 2.0, cx: 3.0, cy: 4.0 });
     let err = support::error_of(
         cams.get(&ImageRef::new(dir.path().join("b.jpg"))).expect_err("no cy"),
         "malformed",
@@ -497,27 +499,88 @@ fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
     assert_eq!((plain.exif, plain.rgb), (1, rgb));
 
     let root = support::tiny_run(dir.path());
-    let camera = support::fixture("bop_tiny").join("camera.json");
-    let run = |extra: &[&dyn AsRef<std::ffi::OsStr>], out: &Path| {
+    let stored_camera = support::fixture("bop_tiny").join("camera.json");
+    // Upright, the camera turns with the image: a camera.json for 640×480 images does not fit it.
+    let turned = dir.path().join("turned.json");
+    write(&turned, r#"{"fx": 578.0, "fy": 585.0, "cx": 243.8, "cy": 330.4, "width": 480, "height": 640}"#);
+    let run = |camera: &Path, extra: &[&str], out: &str| {
+        let out = dir.path().join(out);
         let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera, &"--out", &out]);
-        args.extend(os(extra));
+        args.extend(extra.iter().map(OsString::from));
         let ran = dprost(&args);
         let stderr = String::from_utf8_lossy(&ran.stderr).into_owned();
-        assert_eq!(ran.status.code(), Some(0), "{stderr}");
-        let rec: ImageRecord =
-            serde_json::from_slice(&std::fs::read(out.join("a.json")).expect("json")).expect("record");
-        (stderr, rec)
+        let rec: Option<ImageRecord> =
+            std::fs::read(out.join("a.json")).ok().map(|b| serde_json::from_slice(&b).expect("record"));
+        (ran.status.code(), stderr, rec)
     };
-    let (stderr, rec) = run(&[&"--box", &"1:434,189,120,103"], &dir.path().join("stored"));
+    let (code, stderr, rec) = run(&stored_camera, &["--box", "1:434,189,120,103"], "stored");
+    assert_eq!(code, Some(0), "{stderr}");
     assert_eq!(stderr.matches("EXIF orientation tag").count(), 1, "said once for both images: {stderr}");
     assert!(stderr.contains("a.jpg") && stderr.contains("turn it 90° clockwise"), "{stderr}");
     assert!(stderr.contains("--exif-orientation apply"), "{stderr}");
+    let rec = rec.expect("a.json");
     assert_eq!((rec.exif_orientation, rec.upright, rec.width, rec.height), (6, false, 640, 480));
     // Upright, the box of the same object is turned with the image: (x, y) → (480 − y − h, x).
-    let (stderr, rec) =
-        run(&[&"--box", &"1:188,434,103,120", &"--exif-orientation", &"apply"], &dir.path().join("upright"));
+    let upright = ["--box", "1:188,434,103,120", "--exif-orientation", "apply"];
+    let (code, stderr, _) = run(&stored_camera, &upright, "sideways");
+    assert_eq!(code, Some(5), "no image done: {stderr}");
+    assert!(stderr.contains("640×480 images, this one is 480×640") && stderr.contains("EXIF"), "{stderr}");
+    let (code, stderr, rec) = run(&turned, &upright, "upright");
+    assert_eq!(code, Some(0), "{stderr}");
     assert!(!stderr.contains("EXIF orientation tag"), "{stderr}");
+    let rec = rec.expect("a.json");
     assert_eq!((rec.exif_orientation, rec.upright, rec.width, rec.height), (6, true, 480, 640));
+}
+
+#[test]
+fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_once() {
+    let ds = dataset();
+    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let dir = tempfile::tempdir().expect("tmp");
+    let frames = frames(dir.path());
+    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    // A BOP camera.json of the same camera at twice the resolution.
+    let big = dir.path().join("big.json");
+    write(&big, r#"{"fx": 1170.0, "fy": 1156.0, "cx": 660.8, "cy": 472.4, "width": 1280, "height": 960}"#);
+    let out = dir.path().join("big");
+    let summary = predict(&est, &ds, &config(ImageSource::Dir(frames.clone()), big, boxes.clone(), out))
+        .expect("predict");
+    assert_eq!((summary.images, summary.done), (3, 0));
+    let error = &summary.skipped[0].error;
+    assert!(error.contains("big.json") && error.contains("1280×960 images, this one is 640×480"), "{error}");
+    assert!(error.contains("scale fx and cx by 0.5, fy and cy by 0.5"), "{error}");
+
+    // Without a size, the same camera's principal point lies outside the 640×480 images: said once, and the
+    // images are done.
+    let root = support::tiny_run(dir.path());
+    let loose = dir.path().join("loose.json");
+    write(&loose, r#"{"fx": 1170.0, "fy": 1156.0, "cx": 660.8, "cy": 472.4}"#);
+    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &loose]);
+    args.extend(os(&[&"--box", &"1:434,189,120,103", &"--out", &dir.path().join("loose")]));
+    let ran = dprost(&args);
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert_eq!(ran.status.code(), Some(8), "two done, one does not decode: {stderr}");
+    assert_eq!(stderr.matches("principal point").count(), 1, "said once for both images: {stderr}");
+    assert!(stderr.contains("(660.8, 472.4)") && stderr.contains("000000.png"), "{stderr}");
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
+    args.extend(os(&[&"--box", &"1:434,189,120,103", &"--out", &dir.path().join("fits")]));
+    let ran = dprost(&args);
+    assert!(!String::from_utf8_lossy(&ran.stderr).contains("principal point"));
+
+    // A size that is not one stops the run, naming the field.
+    for (camera, field) in [
+        (r#""width": 640"#, "missing field `height`"),
+        (r#""width": 640, "height": 0"#, "height: expected a whole number of pixels > 0, found 0"),
+        (r#""width": 640.5, "height": 480"#, "width: expected a whole number"),
+    ] {
+        let path = dir.path().join("bad.json");
+        write(&path, &format!(r#"{{"fx": 585.0, "fy": 578.0, "cx": 330.4, "cy": 236.2, {camera}}}"#));
+        let cfg = config(ImageSource::Dir(frames.clone()), path, boxes.clone(), dir.path().join("bad"));
+        let err = predict(&est, &ds, &cfg).expect_err(field);
+        assert!(err.to_string().contains("bad.json") && err.to_string().contains(field), "{err}");
+        assert!(!dir.path().join("bad").exists(), "nothing written");
+    }
 }
 
 #[test]

@@ -1,8 +1,8 @@
 //! `dprost predict`: a trained model on your own images. Each image is read with its camera and boxes and
 //! zoomed in on ([`PoseEstimator::prepare`]), and the crops are refined in batches that span images
 //! ([`ImageBatcher`]); one JSON per image, a BOP19 CSV for all and, when asked, an overlay per image are
-//! written. An image that cannot be used (it does not decode, its camera or a box
-//! is wrong) is reported and skipped, and the others go on; running out of device memory stops the run, naming
+//! written. An image that cannot be used (it does not decode, its camera or a box is wrong, its camera is for
+//! another image size) is reported and skipped, and the others go on; running out of device memory stops the run, naming
 //! `--batch-size`.
 
 pub mod decode;
@@ -225,7 +225,7 @@ pub fn predict<R: PoseRefiner>(
         let decoded = decode(&image.path, cfg.exif_orientation);
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
-    let mut warned = false;
+    let (mut warned, mut warned_centre) = (false, false);
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
             let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
@@ -250,6 +250,10 @@ pub fn predict<R: PoseRefiner>(
         let image_id = image.bop.unwrap_or((0, n as u32));
         match prepare_image(estimator, cfg, &cameras, &boxes, (n, image), decoded, image_id) {
             Ok((queued, prepared)) => {
+                if !warned_centre && !centre_inside(&queued.camera, queued.size) {
+                    warned_centre = true;
+                    warn_centre_outside(image, &queued.camera, queued.size);
+                }
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
             Err(err) => {
@@ -384,6 +388,24 @@ fn warn_orientation_ignored(image: &ImageRef, exif: u8) {
     );
 }
 
+/// Whether the principal point of `k` lies in an image of `size` (width, height).
+fn centre_inside(k: &Intrinsics, (w, h): (u32, u32)) -> bool {
+    (0.0..=w as f64).contains(&k.cx) && (0.0..=h as f64).contains(&k.cy)
+}
+
+/// Says, once a run, that an image's principal point lies outside it: a camera for another image size, or
+/// one of a crop.
+fn warn_centre_outside(image: &ImageRef, k: &Intrinsics, (w, h): (u32, u32)) {
+    tracing::warn!(
+        "the principal point (cx, cy) = ({}, {}) of {} lies outside its {w}×{h} image: unless the image is a \
+         crop of a larger one, the camera is for another image size (scale fx, fy, cx and cy with the image), \
+         and the poses will be wrong (said for the first such image only)",
+        k.cx,
+        k.cy,
+        image.path.display()
+    );
+}
+
 /// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
 /// its boxes.
 fn prepare_image<'a, R: PoseRefiner>(
@@ -397,11 +419,13 @@ fn prepare_image<'a, R: PoseRefiner>(
 ) -> Result<(Queued<'a>, PreparedImage)> {
     let camera = cameras.get(image)?;
     let Decoded { rgb, exif } = decoded?;
+    let size = (rgb.width(), rgb.height());
+    let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
+    camera.check_size(&cfg.camera, size, upright)?;
+    let camera = camera.k;
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
     let prepared = estimator.prepare(&rgb, &camera, &boxes.get(image), &opts)?;
-    let size = (rgb.width(), rgb.height());
     let rgb = cfg.pictures.then_some(rgb);
-    let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
     Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms }, prepared))
 }
 

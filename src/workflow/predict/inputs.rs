@@ -118,8 +118,8 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
 /// The camera of every image: one for all, or one per image name.
 #[derive(Debug, Clone)]
 pub enum Cameras {
-    /// The same intrinsics for every image.
-    One(Intrinsics),
+    /// The same camera for every image.
+    One(Camera),
     /// A file keyed by image name (file name, stem or image id, as `scene_camera.json`), each entry read
     /// when its image comes.
     PerImage {
@@ -143,7 +143,7 @@ impl Cameras {
             ));
         };
         if ["fx", "fy", "cx", "cy", "cam_K"].iter().any(|k| map.contains_key(*k)) {
-            return Ok(Cameras::One(intrinsics(&map, path, "camera")?));
+            return Ok(Cameras::One(camera(&map, path, "camera")?));
         }
         if let Some((key, _)) = map.iter().find(|(_, v)| !v.is_object()) {
             return Err(Error::malformed(
@@ -155,8 +155,8 @@ impl Cameras {
         Ok(Cameras::PerImage { path: path.to_path_buf(), entries: map })
     }
 
-    /// The intrinsics of `image`.
-    pub fn get(&self, image: &ImageRef) -> Result<Intrinsics> {
+    /// The camera of `image`.
+    pub fn get(&self, image: &ImageRef) -> Result<Camera> {
         match self {
             Cameras::One(k) => Ok(*k),
             Cameras::PerImage { path, entries } => {
@@ -167,10 +167,75 @@ impl Cameras {
                     )
                 })?;
                 let map = entry.as_object().cloned().unwrap_or_default();
-                intrinsics(&map, path, &format!("camera of {}", image.path.display()))
+                camera(&map, path, &format!("camera of {}", image.path.display()))
             }
         }
     }
+}
+
+/// One image's camera: its intrinsics and, where the camera object gives them (as BOP's `camera.json` does),
+/// the width and height of the images they are for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// fx, fy, cx, cy in pixels.
+    pub k: Intrinsics,
+    /// `width` × `height`, pixels.
+    pub size: Option<(u32, u32)>,
+}
+
+impl Camera {
+    /// Checks that the camera is for an image of `size` (width, height), as decoded; `upright` says it was
+    /// turned by its EXIF orientation.
+    pub fn check_size(&self, camera_file: &Path, size: (u32, u32), upright: bool) -> Result<()> {
+        let Some((w, h)) = self.size.filter(|&s| s != size) else { return Ok(()) };
+        let (iw, ih) = size;
+        let hint = if upright && (h, w) == size {
+            " (it is turned by its EXIF orientation: give the camera of the upright image, or leave \
+             --exif-orientation at ignore)"
+                .to_string()
+        } else {
+            format!(
+                ": the intrinsics are for another image size (for this one, scale fx and cx by {}, fy and cy by \
+                 {})",
+                iw as f64 / w as f64,
+                ih as f64 / h as f64
+            )
+        };
+        Err(Error::malformed(
+            camera_file,
+            None,
+            format!("width × height: the camera is for {w}×{h} images, this one is {iw}×{ih}{hint}"),
+        ))
+    }
+}
+
+/// Reads one camera object of `path`: its intrinsics and its optional `width` and `height`.
+fn camera(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Camera> {
+    let k = intrinsics(map, path, what)?;
+    let dimension = |name: &str| -> Result<Option<u32>> {
+        let Some(v) = map.get(name) else { return Ok(None) };
+        match v.as_u64().and_then(|n| u32::try_from(n).ok()).filter(|&n| n > 0) {
+            Some(n) => Ok(Some(n)),
+            None => Err(Error::malformed(
+                path,
+                None,
+                format!("{what}: {name}: expected a whole number of pixels > 0, found {v}"),
+            )),
+        }
+    };
+    let size = match (dimension("width")?, dimension("height")?) {
+        (Some(w), Some(h)) => Some((w, h)),
+        (None, None) => None,
+        (w, _) => {
+            let missing = if w.is_none() { "width" } else { "height" };
+            return Err(Error::malformed(
+                path,
+                None,
+                format!("{what}: missing field `{missing}` (width and height come together, or neither)"),
+            ));
+        }
+    };
+    Ok(Camera { k, size })
 }
 
 /// Reads fx, fy, cx, cy, or a row-major `cam_K`, from one camera object of `path`.
