@@ -14,10 +14,10 @@
 #                                      With DPROST_AUTHORS and PYTORCH3D naming checkouts of the authors'
 #                                      repository (github parkjaewoo0611/DProST) and of pytorch3d, their Python
 #                                      sources come too (DIR/official, under 1 MB), for the authors' step.
-#                                      Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into
+#                                      Brings nvcc 13.0 and the CUDA 13.0 libraries from PyPI into
 #                                      target/cuda-tools (once) and links against a stand-in for the driver
 #                                      library (scripts/cuda_stub.py); the real libcuda.so.1 is loaded where the
-#                                      driver is.
+#                                      driver is. DIR/built.txt records the CUDA version built for.
 #   scripts/gpu_check.sh run [DIR]     on the GPU machine (no Rust toolchain or network needed), from DIR: runs
 #                                      the CUDA tests, times the ops and the training steps at the paper's sizes
 #                                      against the paper's RTX 2080 Ti figures and, when torch is installed,
@@ -28,10 +28,14 @@
 #                                      and prints one summary table. Each stage has its own timeout and the
 #                                      whole run a budget, GPU_CHECK_BUDGET seconds (default 570): stages that
 #                                      would pass it are cut short or skipped, and the table is still printed.
-#                                      Results go to GPU_CHECK_RESULTS (default DIR/results).
+#                                      Results go to GPU_CHECK_RESULTS (default DIR/results). It first
+#                                      asks the driver which CUDA version it runs and stops at once, saying
+#                                      so, when that is older than the build's.
 #
-# The run needs an NVIDIA driver for CUDA 13 (the kernels are PTX of CUDA 13.2) and the CUDA 13 cuBLAS, cuRAND
-# and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA 13 (found on its own). The PTX
+# The run needs an NVIDIA driver for CUDA 13.0 or newer (driver 580 or later): the kernels, dprost's and
+# candle's, are PTX of ISA 9.0, which an older driver cannot load, and the driver API is CUDA 13.0's. It needs
+# the CUDA 13 cuBLAS, cuRAND and NVRTC libraries: those of a CUDA 13 toolkit, or of a PyTorch built for CUDA
+# 13 (found on its own; the build links against the versions PyTorch 2.11 for CUDA 13.0 ships). The PTX
 # is for compute capability CUDA_COMPUTE_CAP (default 90, an H100's) and loads on that GPU or a newer one: set
 # it to the GPU's own (80 for an A100, 86 or 89 for an RTX 30 or 40, 75 for an RTX 2080 Ti) before building.
 set -euo pipefail
@@ -40,18 +44,31 @@ here=$(cd "$(dirname "$0")" && pwd)
 mode=${1:-}
 dir=${2:-}
 
-# Brings nvcc 13.2 and the CUDA 13 libraries from PyPI into target/cuda-tools (once), makes the link-time
-# libraries (unversioned names, a stand-in for the driver) and exports what cargo and cudarc read.
+# The CUDA version the build is for, as the driver API reports it (major × 1000 + minor × 10): CUDA 13.0, the
+# oldest CUDA 13 driver's (580), so that the binaries run under any CUDA 13 driver.
+CUDA_BUILD=13000
+# The PTX ISA of that nvcc: what every kernel (dprost's and candle's) must be written in.
+PTX_ISA=9.0
+
+# Brings nvcc 13.0 and the CUDA 13.0 libraries from PyPI into target/cuda-tools (once), makes the link-time
+# libraries (unversioned names, a stand-in for the driver) and exports what cargo and cudarc read. cudarc takes
+# its CUDA version from nvcc, and the kernels' PTX ISA follows nvcc's, so nvcc decides which drivers can run the
+# build; cuBLAS, cuRAND and NVRTC are those PyTorch 2.11 for CUDA 13.0 ships.
 tools() {
     local root tools cu link cudarc
     root=$(cd "$here/.." && pwd)
     tools=$root/target/cuda-tools
-    if [ ! -e "$tools/venv/ok" ]; then
+    if [ ! -e "$tools/venv/ok-$CUDA_BUILD" ]; then
+        rm -rf "$tools/venv"
         python3 -m venv "$tools/venv"
-        "$tools/venv/bin/pip" install --quiet "nvidia-cuda-nvcc==13.2.*" "nvidia-cuda-runtime==13.2.*" \
-            "nvidia-cuda-cccl==13.2.*" "nvidia-nvvm==13.2.*" "nvidia-cuda-crt==13.2.*" \
-            "nvidia-cuda-nvrtc==13.2.*" "nvidia-cublas==13.*" "nvidia-curand"
-        touch "$tools/venv/ok"
+        "$tools/venv/bin/pip" install --quiet "nvidia-cuda-nvcc==13.0.88" "nvidia-cuda-runtime==13.0.96" \
+            "nvidia-cuda-cccl==13.0.85" "nvidia-nvvm==13.0.88" "nvidia-cuda-crt==13.0.88" \
+            "nvidia-cuda-nvrtc==13.0.88" "nvidia-cublas==13.1.0.3" "nvidia-curand==10.4.0.35"
+        touch "$tools/venv/ok-$CUDA_BUILD"
+        # The CUDA folder's path is the same for every version, so cargo would keep kernels and bindings
+        # built by another nvcc.
+        (cd "$root" && cargo clean --quiet -p candle-kernels -p cudarc -p dprost &&
+            cargo clean --quiet --release -p candle-kernels -p cudarc -p dprost)
     fi
     cu=$(echo "$tools"/venv/lib/python3*/site-packages/nvidia/cu13)
     link=$tools/link
@@ -85,8 +102,14 @@ build() {
     mkdir -p "$dir/bin" "$dir/tests/fixtures"
     # The driver compiles the kernels' PTX when it first loads them; assembling it here finds what would fail
     # there, and reports each kernel's registers and spills.
-    local ptx
+    local ptx stale
     ptx=$(ls -t target/release/build/dprost-*/out/dprost.ptx | head -1)
+    stale=$(grep -L "^\.version $PTX_ISA\$" "$ptx" "$(ls -td target/release/build/candle-kernels-*/out | head -1)"/*.ptx || true)
+    if [ -n "$stale" ]; then
+        echo "PTX not of ISA $PTX_ISA (built by another nvcc; cargo clean --release -p candle-kernels -p dprost):" >&2
+        echo "$stale" >&2
+        return 1
+    fi
     ptxas -arch="sm_$CUDA_COMPUTE_CAP" -v "$ptx" -o /dev/null 2> "$dir/ptxas.txt" || {
         cat "$dir/ptxas.txt" >&2
         echo "ptxas could not assemble $ptx for sm_$CUDA_COMPUTE_CAP" >&2
@@ -99,6 +122,8 @@ build() {
     # Each executable embeds candle's PTX (about 50 MB); one xz stream stores it once (about 10 MB in all).
     tar -C "$dir" -cf - bin | xz -T0 -6 --lzma2=dict=192MiB > "$dir/bin.tar.xz"
     rm -rf "$dir/bin"
+    printf 'CUDA %s (%s), PTX ISA %s for sm_%s\n' "$CUDA_BUILD" "$(nvcc --version | grep -o 'V[0-9.]*')" \
+        "$PTX_ISA" "$CUDA_COMPUTE_CAP" > "$dir/built.txt"
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
     if [ -n "${DPROST_AUTHORS:-}" ] && [ -n "${PYTORCH3D:-}" ]; then
         mkdir -p "$dir/official/DProST" "$dir/official/pytorch3d/pytorch3d"
@@ -126,6 +151,21 @@ limit() {
     echo $((left < $1 ? left : $1))
 }
 
+# Whether the driver runs CUDA $CUDA_BUILD or newer (its PTX JIT reads no newer ISA than its own); says why
+# not, before the run spends any time.
+driver_supports() {
+    local v
+    v=$(python3 -c 'import ctypes; v = ctypes.c_int(); ctypes.CDLL("libcuda.so.1").cuDriverGetVersion(ctypes.byref(v)); print(v.value)') || {
+        echo "no NVIDIA driver here: libcuda.so.1 does not load" >&2
+        return 1
+    }
+    echo "driver's CUDA version: $((v / 1000)).$((v % 1000 / 10)); built for $(cat built.txt 2> /dev/null || echo "CUDA $CUDA_BUILD")"
+    if [ "$v" -lt "$CUDA_BUILD" ]; then
+        echo "this driver runs CUDA $((v / 1000)).$((v % 1000 / 10)), older than the build's $((CUDA_BUILD / 1000)).$((CUDA_BUILD % 1000 / 10)): update the driver" >&2
+        return 1
+    fi
+}
+
 run() {
     dir=${dir:-$here}
     cd "$dir"
@@ -139,6 +179,7 @@ run() {
     export LD_LIBRARY_PATH=${CUDA_HOME:+$CUDA_HOME/lib64:}${torch_libs}:${LD_LIBRARY_PATH:-}
     export DPROST_REPO=$dir
     nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$out/gpu.txt" || true
+    driver_supports || return 1
     local status=0 t
     echo "== CUDA tests"
     # --nocapture shows a test's "skipped: …" line, which the summary reports.
