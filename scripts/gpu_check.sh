@@ -47,6 +47,11 @@ dir=${2:-}
 # The CUDA version the build is for, as the driver API reports it (major × 1000 + minor × 10): CUDA 13.0, the
 # oldest CUDA 13 driver's (580), so that the binaries run under any CUDA 13 driver.
 CUDA_BUILD=13000
+# "13.0" for 13000, a version as the driver API gives it.
+version_name() {
+    echo "$(($1 / 1000)).$(($1 % 1000 / 10))"
+}
+
 # The PTX ISA of that nvcc: what every kernel (dprost's and candle's) must be written in.
 PTX_ISA=9.0
 
@@ -122,7 +127,7 @@ build() {
     # Each executable embeds candle's PTX (about 50 MB); one xz stream stores it once (about 10 MB in all).
     tar -C "$dir" -cf - bin | xz -T0 -6 --lzma2=dict=192MiB > "$dir/bin.tar.xz"
     rm -rf "$dir/bin"
-    printf 'CUDA %s (%s), PTX ISA %s for sm_%s\n' "$CUDA_BUILD" "$(nvcc --version | grep -o 'V[0-9.]*')" \
+    printf 'CUDA %s (nvcc %s), PTX ISA %s for sm_%s\n' "$(version_name $CUDA_BUILD)" "$(nvcc --version | grep -o 'V[0-9.]*')" \
         "$PTX_ISA" "$CUDA_COMPUTE_CAP" > "$dir/built.txt"
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
     if [ -n "${DPROST_AUTHORS:-}" ] && [ -n "${PYTORCH3D:-}" ]; then
@@ -152,16 +157,16 @@ limit() {
 }
 
 # Whether the driver runs CUDA $CUDA_BUILD or newer (its PTX JIT reads no newer ISA than its own); says why
-# not, before the run spends any time.
+# not, before the run spends any time. Where the driver cannot be asked, the run goes on and its tests tell.
 driver_supports() {
     local v
-    v=$(python3 -c 'import ctypes; v = ctypes.c_int(); ctypes.CDLL("libcuda.so.1").cuDriverGetVersion(ctypes.byref(v)); print(v.value)') || {
-        echo "no NVIDIA driver here: libcuda.so.1 does not load" >&2
-        return 1
+    v=$(python3 -c 'import ctypes; v = ctypes.c_int(); assert ctypes.CDLL("libcuda.so.1").cuDriverGetVersion(ctypes.byref(v)) == 0; print(v.value)' 2> /dev/null) || {
+        echo "could not ask libcuda.so.1 for the driver's CUDA version; going on" >&2
+        return 0
     }
-    echo "driver's CUDA version: $((v / 1000)).$((v % 1000 / 10)); built for $(cat built.txt 2> /dev/null || echo "CUDA $CUDA_BUILD")"
+    echo "driver's CUDA version: $(version_name "$v"); built for $(cat built.txt 2> /dev/null || version_name $CUDA_BUILD)"
     if [ "$v" -lt "$CUDA_BUILD" ]; then
-        echo "this driver runs CUDA $((v / 1000)).$((v % 1000 / 10)), older than the build's $((CUDA_BUILD / 1000)).$((CUDA_BUILD % 1000 / 10)): update the driver" >&2
+        echo "this driver runs CUDA $(version_name "$v"), older than the build's $(version_name $CUDA_BUILD): update the driver" >&2
         return 1
     fi
 }
