@@ -127,7 +127,7 @@ build() {
     # Each executable embeds candle's PTX (about 50 MB); one xz stream stores it once (about 10 MB in all).
     tar -C "$dir" -cf - bin | xz -T0 -6 --lzma2=dict=192MiB > "$dir/bin.tar.xz"
     rm -rf "$dir/bin"
-    printf 'CUDA %s (nvcc %s), PTX ISA %s for sm_%s\n' "$(version_name $CUDA_BUILD)" "$(nvcc --version | grep -o 'V[0-9.]*')" \
+    printf 'CUDA %s (nvcc %s), PTX ISA %s for sm_%s\n' "$(version_name $CUDA_BUILD)" "$(nvcc --version | grep -o 'V[0-9][0-9.]*' | tail -1)" \
         "$PTX_ISA" "$CUDA_COMPUTE_CAP" > "$dir/built.txt"
     cp "$here/gpu_check.sh" "$here/bench_pytorch_step.py" "$dir/"
     if [ -n "${DPROST_AUTHORS:-}" ] && [ -n "${PYTORCH3D:-}" ]; then
