@@ -1,6 +1,7 @@
 //! With the `cuda` feature, compiles `kernels/dprost.cu` to PTX with nvcc (found through `CUDA_HOME` or the
-//! `PATH`) for `CUDA_COMPUTE_CAP` (default 80); the PTX is embedded in the library. Without the feature it does
-//! nothing, so a CPU build needs no CUDA toolkit.
+//! `PATH`) for `CUDA_COMPUTE_CAP` (default 80); the PTX is embedded in the library, and nvcc's CUDA version
+//! (`DPROST_CUDA_BUILD`, which the driver must run) beside it. Without the feature it does nothing, so a CPU
+//! build needs no CUDA toolkit.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -30,4 +31,8 @@ fn main() {
             panic!("{}: {e} (the cuda feature needs nvcc: set CUDA_HOME or PATH)", nvcc.display())
         });
     assert!(status.success(), "nvcc failed on kernels/dprost.cu");
+    let version = Command::new(&nvcc).arg("--version").output().expect("nvcc --version");
+    let text = String::from_utf8_lossy(&version.stdout);
+    let release = text.split("release ").nth(1).and_then(|r| r.split(',').next()).unwrap_or_default();
+    println!("cargo:rustc-env=DPROST_CUDA_BUILD={release}");
 }

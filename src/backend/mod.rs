@@ -3,12 +3,14 @@
 //! Every op with a fused kernel (the method's ops in `ops`, the network's in `nn`) asks [`Kernel::select`]
 //! (or [`Kernel::select_with_cuda`], for the ops that have CUDA kernels) once and runs either its CustomOp or
 //! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
-//! This is the one place that looks at the device; [`memory`] says how much memory it has.
+//! This is the one place that looks at the device; [`memory`] says how much memory it has, [`driver`] whether
+//! the NVIDIA driver can load the build's kernels.
 
 use candle_core::{bail, CpuStorage, DType, Layout, Tensor, Var, WithDType};
 
 #[cfg(feature = "cuda")]
 pub(crate) mod cuda;
+pub mod driver;
 pub mod memory;
 
 /// The implementation an op runs.

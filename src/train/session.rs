@@ -34,14 +34,19 @@ pub fn device_named(text: &str, field: &str) -> Result<Device> {
 pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
     match spec {
         crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
-        crate::config::DeviceSpec::Cuda(n) => Device::new_cuda(n).map_err(|e| {
-            let hint = if cfg!(feature = "cuda") {
-                "no usable NVIDIA GPU or driver"
-            } else {
-                "CUDA needs a build with --features cuda"
-            };
-            Error::config(field, format!("cuda:{n}: {} ({hint})", candle_message(&e)))
-        }),
+        crate::config::DeviceSpec::Cuda(n) => {
+            #[cfg(feature = "cuda")]
+            crate::backend::driver::check_this_machine()
+                .map_err(|msg| Error::config(field, format!("cuda:{n}: {msg}")))?;
+            Device::new_cuda(n).map_err(|e| {
+                let hint = if cfg!(feature = "cuda") {
+                    "no usable NVIDIA GPU or driver"
+                } else {
+                    "CUDA needs a build with --features cuda"
+                };
+                Error::config(field, format!("cuda:{n}: {} ({hint})", candle_message(&e)))
+            })
+        }
     }
 }
 
