@@ -225,6 +225,7 @@ run() {
             --out "runs/gpu-demo-eval-$d" > "$out/eval_$d.txt" 2>&1 || status=1
         cp "runs/gpu-demo-eval-$d/report.json" "$out/report_$d.json" 2> /dev/null || true
         cp "runs/gpu-demo-eval-$d/stages.json" "$out/stages_$d.json" 2> /dev/null || true
+        cp "runs/gpu-demo-eval-$d/dprost_demo-test.csv" "$out/poses_$d.csv" 2> /dev/null || true
     done
     summary "$out"
     return $status
@@ -328,6 +329,19 @@ def refine_ms(run):
     return f"{json.loads(text)['refine_ms_per_image']:.2f} ms" if text else "not measured"
 print(f"| demo test split, refinement an image (one target each) | GPU {refine_ms('cuda')} in batches of 16, "
       f"{refine_ms('cuda1')} of 1; CPU {refine_ms('cpu')} in batches of 16 | |")
+def poses(run):
+    rows = read(f"poses_{run}.csv").splitlines()[1:]
+    return {tuple(r.split(",")[:3]): [float(v) for v in (r.split(",")[4] + " " + r.split(",")[5]).split()]
+            for r in rows if r.strip()}
+def differ(a, b, what):
+    pa, pb = poses(a), poses(b)
+    if not pa or pa.keys() != pb.keys():
+        return print(f"| demo test split, poses {what} | not compared | |")
+    dr = max(abs(x - y) for k in pa for x, y in zip(pa[k][:9], pb[k][:9]))
+    dt = max(abs(x - y) for k in pa for x, y in zip(pa[k][9:], pb[k][9:]))
+    print(f"| demo test split, poses {what} | largest difference: {dr:.2e} in R, {dt:.2e} mm in t | float rounding |")
+differ("cuda", "cpu", "on the GPU against the CPU")
+differ("cuda", "cuda1", "on the GPU, batches of 16 against 1")
 EOF
 }
 
