@@ -47,13 +47,13 @@ dir=${2:-}
 # The CUDA version the build is for, as the driver API reports it (major × 1000 + minor × 10): CUDA 13.0, the
 # oldest CUDA 13 driver's (580), so that the binaries run under any CUDA 13 driver.
 CUDA_BUILD=13000
+# The PTX ISA of that nvcc: what every kernel (dprost's and candle's) must be written in.
+PTX_ISA=9.0
+
 # "13.0" for 13000, a version as the driver API gives it.
 version_name() {
     echo "$(($1 / 1000)).$(($1 % 1000 / 10))"
 }
-
-# The PTX ISA of that nvcc: what every kernel (dprost's and candle's) must be written in.
-PTX_ISA=9.0
 
 # Brings nvcc 13.0 and the CUDA 13.0 libraries from PyPI into target/cuda-tools (once), makes the link-time
 # libraries (unversioned names, a stand-in for the driver) and exports what cargo and cudarc read. cudarc takes
@@ -111,7 +111,7 @@ build() {
     ptx=$(ls -t target/release/build/dprost-*/out/dprost.ptx | head -1)
     stale=$(grep -L "^\.version $PTX_ISA\$" "$ptx" "$(ls -td target/release/build/candle-kernels-*/out | head -1)"/*.ptx || true)
     if [ -n "$stale" ]; then
-        echo "PTX not of ISA $PTX_ISA (built by another nvcc; cargo clean --release -p candle-kernels -p dprost):" >&2
+        echo "PTX not of ISA $PTX_ISA (built by another nvcc; cargo clean --release -p candle-kernels -p cudarc -p dprost):" >&2
         echo "$stale" >&2
         return 1
     fi
@@ -330,9 +330,8 @@ def refine_ms(run):
 print(f"| demo test split, refinement an image (one target each) | GPU {refine_ms('cuda')} in batches of 16, "
       f"{refine_ms('cuda1')} of 1; CPU {refine_ms('cpu')} in batches of 16 | |")
 def poses(run):
-    rows = read(f"poses_{run}.csv").splitlines()[1:]
-    return {tuple(r.split(",")[:3]): [float(v) for v in (r.split(",")[4] + " " + r.split(",")[5]).split()]
-            for r in rows if r.strip()}
+    rows = [r.split(",") for r in read(f"poses_{run}.csv").splitlines()[1:] if r.strip()]
+    return {tuple(f[:3]): [float(v) for v in f"{f[4]} {f[5]}".split()] for f in rows}
 def differ(a, b, what):
     pa, pb = poses(a), poses(b)
     if not pa or pa.keys() != pb.keys():

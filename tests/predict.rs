@@ -382,6 +382,11 @@ fn frames(dir: &Path) -> PathBuf {
     frames
 }
 
+/// The box of object 1 in the fixture's scene-2 images, for every image.
+fn object_1_box() -> BoxInput {
+    BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })])
+}
+
 fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -> PredictConfig {
     PredictConfig {
         images,
@@ -408,7 +413,7 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
         &cams,
         &format!(r#"{{"000000": {{{k}, "cy": 236.2}}, "1": {{{k}}}, "000002.png": {{{k}, "cy": 1}}}}"#),
     );
-    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    let boxes = object_1_box();
     let out = dir.path().join("out");
     let summary = predict(&est, &ds, &config(ImageSource::Dir(frames.clone()), cams, boxes, out.clone()))
         .expect("predict");
@@ -538,7 +543,7 @@ fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_
     let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
     let dir = tempfile::tempdir().expect("tmp");
     let frames = frames(dir.path());
-    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    let boxes = object_1_box();
     // A BOP camera.json of the same camera at twice the resolution.
     let big = dir.path().join("big.json");
     write(&big, r#"{"fx": 1170.0, "fy": 1156.0, "cx": 660.8, "cy": 472.4, "width": 1280, "height": 960}"#);
@@ -590,7 +595,7 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let dir = tempfile::tempdir().expect("tmp");
     let frames = frames(dir.path());
     let camera = support::fixture("bop_tiny").join("camera.json");
-    let boxes = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })]);
+    let boxes = object_1_box();
     let out = dir.path().join("out");
     let mut first = config(ImageSource::Dir(frames), camera.clone(), boxes.clone(), out.clone());
     first.pictures = true;
