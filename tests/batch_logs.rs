@@ -109,6 +109,7 @@ fn demo_checks_its_device_before_making_any_data() {
             support::dprost_in(Some(cwd.path()), &["demo".as_ref(), "--device".as_ref(), device.as_ref()]);
         assert_eq!(ran.code, Some(2), "{device}: {}", ran.stderr);
         assert!(ran.stderr.contains(says), "{device}: {}", ran.stderr);
-        assert!(!cwd.path().join("data").exists() && !cwd.path().join("runs/demo/checkpoints").exists());
+        let left: Vec<_> = std::fs::read_dir(cwd.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert!(left.is_empty(), "{device}: the failed start left {left:?}");
     }
 }

@@ -1,5 +1,5 @@
 //! A run folder is never a dead end: a run that fails before its first checkpoint is started again by the
-//! same command, the stored config works from any folder, a refused resume names each differing key while
+//! same command, a start that fails leaves no folder it made, the stored config works from any folder, a refused resume names each differing key while
 //! logging and checkpoint keys may change, one process trains in a folder at a time, and a resumed run's
 //! `metrics.jsonl` reads line for line as an uninterrupted run's.
 
@@ -32,11 +32,21 @@ fn a_failed_start_does_not_block_the_same_command() {
     let image = root.join("train/000001/rgb/000004.png");
     let saved = std::fs::read(&image).unwrap();
     std::fs::remove_file(&image).unwrap();
-    let file = support::write_config(dir.path(), "tiny.json", &tiny_on(&root, &dir.path().join("run")));
+    let run = dir.path().join("runs/new/run");
+    let file = support::write_config(dir.path(), "tiny.json", &tiny_on(&root, &run));
     let args: [&OsStr; 2] = ["--config".as_ref(), file.as_os_str()];
     let first = train_cli(None, &args);
     assert_eq!(first.code, Some(3), "a missing image: exit code 3\n{}", first.stderr);
     assert!(first.stderr.contains("rgb/000004.png"), "{}", first.stderr);
+    assert!(!dir.path().join("runs").exists(), "the failed start removes the folders it made");
+
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("notes.txt"), "mine").unwrap();
+    let kept = train_cli(None, &args);
+    assert_eq!(kept.code, Some(3), "{}", kept.stderr);
+    let mut left: Vec<_> = std::fs::read_dir(&run).unwrap().map(|e| e.unwrap().file_name()).collect();
+    left.sort();
+    assert_eq!(left, [".lock", "checkpoints", "config.json", "notes.txt"], "a folder with files is kept");
     std::fs::write(&image, saved).unwrap();
     let second = train_cli(None, &args);
     assert_eq!(second.code, Some(0), "{}", second.stderr);

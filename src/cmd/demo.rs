@@ -50,14 +50,14 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         sets.push(format!("run.device={d}"));
     }
     let config = demo_config(&sets)?;
-    let _lock = RunLock::acquire(&args.run_dir)?;
+    let lock = RunLock::acquire(&args.run_dir)?;
     let opts = DemoOptions {
         config,
         out: args.out.clone(),
         pictures: args.pictures,
         train: TrainOptions { stop: ctrlc_flag()?, ..TrainOptions::default() },
     };
-    let summary = run_demo(&opts)?;
+    let summary = lock.release_after(run_demo(&opts))?;
     if let Some(t) = &summary.training {
         println!("trained in {:.0} s ({} epochs, {:.1} samples/s)", t.wall_s, t.epochs_done, t.samples_per_s);
     } else {

@@ -51,14 +51,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
             (dir, config, Existing::Refuse)
         }
     };
-    let _lock = RunLock::acquire(&dir)?;
-    let opened = open_or_resume(&dir, &config, existing)?;
-    let run = &opened.run;
-    eprintln!("run directory: {}", run.root().display());
+    let lock = RunLock::acquire(&dir)?;
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
-    let summary = train(&config, run, opened.resume(), &opts)?;
-    print_summary(&summary, run.root(), config.run.workers);
-    Ok(if summary.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
+    let trained = lock.release_after(open_or_resume(&dir, &config, existing).and_then(|opened| {
+        eprintln!("run directory: {}", opened.run.root().display());
+        train(&config, &opened.run, opened.resume(), &opts)
+    }))?;
+    print_summary(&trained, &dir, config.run.workers);
+    Ok(if trained.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
 /// `runs/<config file stem>`.

@@ -3,19 +3,28 @@
 //! `kill -9` included), so a stale lock never blocks the next start.
 
 use crate::error::{Error, Result};
+use crate::run::run_dir::RunDir;
 use crate::util::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// A held run-folder lock; released when dropped.
 #[derive(Debug)]
 pub struct RunLock {
     _file: std::fs::File,
+    dir: PathBuf,
+    /// Whether the folder was missing or empty when the lock was taken.
+    was_empty: bool,
+    /// The outermost folder that taking the lock created, when it created any.
+    made: Option<PathBuf>,
 }
 
 impl RunLock {
     /// Takes the lock of the run folder `dir` (created if missing), or refuses when another process holds
     /// it.
     pub fn acquire(dir: &Path) -> Result<Self> {
+        let was_empty = std::fs::read_dir(dir).map_or(true, |mut entries| entries.next().is_none());
+        let made = dir.ancestors().take_while(|a| !a.as_os_str().is_empty() && !a.exists()).last();
+        let made = made.map(Path::to_path_buf);
         fs::create_dir_all(dir)?;
         let path = dir.join(".lock");
         let file = std::fs::OpenOptions::new()
@@ -30,7 +39,33 @@ impl RunLock {
                 "another dprost process is training in this run folder; wait for it or set another run.dir",
             ));
         }
-        Ok(RunLock { _file: file })
+        Ok(RunLock { _file: file, dir: dir.to_path_buf(), was_empty, made })
+    }
+
+    /// Releases the lock and passes `result` on. When `result` is an error and the folder was empty or
+    /// missing before, what the failed start left in it (lock, config, an empty checkpoints folder, nothing
+    /// else) is removed first, with the folders the lock created.
+    pub fn release_after<T, E>(self, result: std::result::Result<T, E>) -> std::result::Result<T, E> {
+        if result.is_err() && self.was_empty {
+            if let Err(e) = self.clear() {
+                tracing::warn!("{e}");
+            }
+        }
+        result
+    }
+
+    fn clear(&self) -> Result<()> {
+        if !RunDir::clear_unstarted(&self.dir)? {
+            return Ok(());
+        }
+        let Some(made) = &self.made else { return Ok(()) };
+        for dir in self.dir.ancestors() {
+            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
+            if dir == made {
+                break;
+            }
+        }
+        Ok(())
     }
 }
 

@@ -75,6 +75,14 @@ impl MetricsRecord {
     }
 }
 
+/// The names of the entries of the folder `dir`.
+fn names_in(dir: &Path) -> Result<Vec<String>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    entries
+        .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()).map_err(|e| Error::io(dir, e)))
+        .collect()
+}
+
 /// An open run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -117,6 +125,27 @@ impl RunDir {
     /// Whether the run folder `root` has a `last` checkpoint sidecar (its config is not read).
     pub fn holds_checkpoint(root: &Path) -> Result<bool> {
         Ok(Self::at(root)?.has_checkpoint())
+    }
+
+    /// Empties the folder `root` when it holds only what a start that failed before training leaves: the
+    /// lock, the config and an empty `checkpoints/`. Returns whether it did; a folder holding anything
+    /// else is left as it is.
+    pub fn clear_unstarted(root: &Path) -> Result<bool> {
+        let entries = names_in(root)?;
+        let unstarted = entries.iter().all(|name| match name.as_str() {
+            ".lock" | "config.json" => root.join(name).is_file(),
+            "checkpoints" => names_in(&root.join(name)).is_ok_and(|e| e.is_empty()),
+            _ => false,
+        });
+        if !unstarted {
+            return Ok(false);
+        }
+        for name in &entries {
+            let path = root.join(name);
+            if path.is_dir() { std::fs::remove_dir(&path) } else { std::fs::remove_file(&path) }
+                .map_err(|e| Error::io(&path, e))?;
+        }
+        Ok(true)
     }
 
     fn write_config(root: &Path, config: &TrainConfig) -> Result<()> {
