@@ -40,6 +40,11 @@ fn oracle(ds: &Dataset) -> OracleRefiner {
     OracleRefiner::new(ds, &ds.split("test").expect("split"), &[1, 2], cfg).expect("oracle")
 }
 
+/// The estimator of the oracle refiner on `ds`.
+fn estimator(ds: &Dataset) -> PoseEstimator<OracleRefiner> {
+    PoseEstimator::with_dataset(oracle(ds), ds).expect("estimator")
+}
+
 fn write(path: &Path, text: &str) {
     std::fs::write(path, text).expect("write");
 }
@@ -252,7 +257,7 @@ fn estimate_is_the_runner_path_and_keeps_the_asked_stages() {
 #[test]
 fn bad_boxes_and_cameras_are_argument_errors_naming_the_field() {
     let ds = dataset();
-    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let est = estimator(&ds);
     let rgb = image::RgbImage::new(64, 48);
     let k = Intrinsics { fx: 500.0, fy: 500.0, cx: 32.0, cy: 24.0 };
     let b = |obj_id: u32, x: f64, y: f64, w: f64, h: f64| ObjectBox::new(obj_id, BBox { x, y, w, h });
@@ -403,7 +408,7 @@ fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -
 #[test]
 fn one_bad_image_is_skipped_and_the_others_go_on() {
     let ds = dataset();
-    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let est = estimator(&ds);
     let dir = tempfile::tempdir().expect("tmp");
     let frames = frames(dir.path());
     // Per-image cameras (by stem, image id and file name): image 1's lacks cy; image 2 does not decode.
@@ -540,7 +545,7 @@ fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
 #[test]
 fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_once() {
     let ds = dataset();
-    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let est = estimator(&ds);
     let dir = tempfile::tempdir().expect("tmp");
     let frames = frames(dir.path());
     let boxes = object_1_box();
@@ -591,7 +596,7 @@ fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_
 #[test]
 fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let ds = dataset();
-    let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
+    let est = estimator(&ds);
     let dir = tempfile::tempdir().expect("tmp");
     let frames = frames(dir.path());
     let camera = support::fixture("bop_tiny").join("camera.json");

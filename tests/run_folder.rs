@@ -1,7 +1,7 @@
 //! A run folder is never a dead end: a run that fails before its first checkpoint is started again by the
-//! same command, a start that fails leaves no folder it made, the stored config works from any folder, a refused resume names each differing key while
-//! logging and checkpoint keys may change, one process trains in a folder at a time, and a resumed run's
-//! `metrics.jsonl` reads line for line as an uninterrupted run's.
+//! same command, a start that fails leaves no folder it made, the stored config works from any folder, a
+//! refused resume names each differing key while logging and checkpoint keys may change, one process trains
+//! in a folder at a time, and a resumed run's `metrics.jsonl` reads line for line as an uninterrupted run's.
 
 use crate::support;
 

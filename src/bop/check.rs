@@ -61,7 +61,7 @@ fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u3
         ));
     }
     let k = scene.intrinsics(image.im_id)?;
-    if !(k.cx > 0.0 && k.cx < w as f64 && k.cy > 0.0 && k.cy < h as f64) {
+    if !k.centre_inside((w, h)) {
         return Err(Error::data(
             format!("{}: image {}: cam_K", scene.dir().join("scene_camera.json").display(), image.im_id),
             format!("the principal point ({}, {}) lies outside the {w}×{h} image", k.cx, k.cy),

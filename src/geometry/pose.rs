@@ -82,6 +82,11 @@ impl Intrinsics {
         [self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0]
     }
 
+    /// Whether the principal point lies strictly inside an image of `w` × `h` pixels.
+    pub fn centre_inside(&self, (w, h): (u32, u32)) -> bool {
+        self.cx > 0.0 && self.cx < w as f64 && self.cy > 0.0 && self.cy < h as f64
+    }
+
     /// Projects a camera-frame point to continuous pixel coordinates.
     pub fn project(&self, p: &Vector3<f64>) -> Vector2<f64> {
         Vector2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy)

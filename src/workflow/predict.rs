@@ -250,7 +250,7 @@ pub fn predict<R: PoseRefiner>(
         let image_id = image.bop.unwrap_or((0, n as u32));
         match prepare_image(estimator, cfg, &cameras, &boxes, (n, image), decoded, image_id) {
             Ok((queued, prepared)) => {
-                if !warned_centre && !centre_inside(&queued.camera, queued.size) {
+                if !warned_centre && !queued.camera.centre_inside(queued.size) {
                     warned_centre = true;
                     warn_centre_outside(image, &queued.camera, queued.size);
                 }
@@ -386,11 +386,6 @@ fn warn_orientation_ignored(image: &ImageRef, exif: u8) {
         image.path.display(),
         describe(exif)
     );
-}
-
-/// Whether the principal point of `k` lies in an image of `size` (width, height).
-fn centre_inside(k: &Intrinsics, (w, h): (u32, u32)) -> bool {
-    (0.0..=w as f64).contains(&k.cx) && (0.0..=h as f64).contains(&k.cy)
 }
 
 /// Says, once a run, that an image's principal point lies outside it: a camera for another image size, or
