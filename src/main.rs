@@ -21,20 +21,20 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Score pose estimates (a BOP19 results CSV) with ADD(-S), Proj2D, RE/TE and AUC.
-    Eval(cmd::eval::EvalArgs),
+    /// The main job end to end on the bundled synthetic data: make it, carve, train, evaluate.
+    Demo(cmd::demo::DemoArgs),
     /// Write a synthetic BOP dataset (or, with --make-objects, the procedural objects).
     Synth(cmd::synth::SynthArgs),
     /// Space-carve reference features (RGB + mask voxel volumes) of objects from posed training views.
     Carve(cmd::carve::CarveArgs),
-    /// The main job end to end on the bundled synthetic data: make it, carve, train, evaluate.
-    Demo(cmd::demo::DemoArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
-    /// Import the authors' released checkpoint (--official FILE.pth) as a run folder under their conventions.
-    Import(cmd::import::ImportArgs),
+    /// Score pose estimates (a BOP19 results CSV) or a trained model's with ADD(-S), Proj2D, RE/TE and AUC.
+    Eval(cmd::eval::EvalArgs),
     /// Poses of the boxed objects in your own images (a file, a folder or a list) from a trained run.
     Predict(cmd::predict::PredictArgs),
+    /// Import the authors' released checkpoint (--official FILE.pth) as a run folder under their conventions.
+    Import(cmd::import::ImportArgs),
 }
 
 fn main() -> std::process::ExitCode {
