@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
-use crate::util::fs::{create_dir_all, write_atomic};
+use crate::util::fs::{create_dir_all, write_atomic, write_png};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -103,7 +103,7 @@ pub fn write_pictures(
         }
         let name = format!("{scene_id:06}_{im_id:06}.png");
         let picture = contour_overlay(&rgb, &k, &items, opts.thickness);
-        save_png(&out_dir.join("images").join(&name), &picture)?;
+        write_png(&out_dir.join("images").join(&name), &picture)?;
         let _ = writeln!(index, "![scene {scene_id} image {im_id}](images/{name})\n");
         index.push_str(
             "| object | stage strip | RE (°) / TE (mm) per pose: initial, stage 1, … |\n|---|---|---|\n",
@@ -112,7 +112,7 @@ pub fn write_pictures(
             let s = &output.samples[i];
             let v = &output.visuals[&i];
             let strip_name = format!("{scene_id:06}_{im_id:06}_{n:02}_obj{:06}.png", s.obj_id);
-            save_png(
+            write_png(
                 &out_dir.join("stages").join(&strip_name),
                 &stage_strip(&v.crop, &v.renders, v.size, 2),
             )?;
@@ -190,12 +190,4 @@ fn remove_dir_if_exists(dir: &Path) -> Result<()> {
         Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(dir, e)),
         _ => Ok(()),
     }
-}
-
-/// Encodes `img` as PNG and writes it atomically.
-pub fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|source| crate::Error::image(path.to_path_buf(), source))?;
-    write_atomic(path, &bytes)
 }

@@ -713,7 +713,8 @@ fn saving_into_an_unwritable_folder_is_an_error() {
 
 #[test]
 fn preview_shows_views_and_six_oriented_renders() {
-    use dprost::reference::preview::{preview, write_png};
+    use dprost::reference::preview::preview;
+    use dprost::util::fs::write_png;
     let (e, s) = (ellipsoid(), 32);
     let views: Vec<View> = (0..8)
         .map(|i| {

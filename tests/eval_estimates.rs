@@ -3,7 +3,10 @@
 use crate::support;
 
 use dprost::bop::Dataset;
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, Scores, TargetSelection};
+use dprost::evaluation::{
+    evaluate, mean_curves, read_results_csv, render_curves, report_curves, CurveAxis, EvalOptions, Report,
+    Scores, TargetSelection,
+};
 use serde_json::Value;
 
 fn golden() -> Value {
@@ -125,6 +128,9 @@ fn report_files_have_the_documented_schema() {
     assert_eq!(back.objects[&2].scores.proj2d, report.objects[&2].scores.proj2d);
     let md = std::fs::read_to_string(dir.path().join("report.md")).unwrap();
     assert!(md.contains("| 2* | 4 | 3 |"), "{md}");
+    assert!(md.contains("![recall curves](recall.png)"), "{md}");
+    let png = image::open(dir.path().join("recall.png")).expect("recall.png decodes");
+    assert_eq!((png.width(), png.height()), (1300, 440));
     assert!(md.contains("from models_info.json symmetries: 2"), "{md}");
 }
 
@@ -174,4 +180,78 @@ fn the_report_is_the_same_on_any_number_of_threads() {
         std::fs::read(out.join("report.json")).unwrap()
     };
     assert_eq!(report("1"), report("3"));
+}
+
+/// The recall (%) of golden's per-estimate errors under `threshold` (mm) for `obj`, missing ones failing.
+fn golden_recall(g: &Value, obj: u64, key: &str, threshold: impl Fn(f64) -> f64) -> f64 {
+    let diameter = |id: u64| if id == 1 { 134.4003941752571 } else { 70.0 };
+    let rows: Vec<&Value> =
+        g["per_estimate"].as_array().unwrap().iter().filter(|r| r["obj_id"] == obj).collect();
+    let hits = rows.iter().filter(|r| r[key].as_f64().is_some_and(|e| e < threshold(diameter(obj)))).count();
+    100.0 * hits as f64 / rows.len() as f64
+}
+
+#[test]
+fn recall_curves_agree_with_the_table_and_the_bop_toolkit_errors() {
+    let report = tiny_report(&EvalOptions::default());
+    let g = golden();
+    let g = &g["estimates"]["est_4deg_8mm.csv"];
+    let panels = report_curves(&report);
+    assert_eq!(panels.iter().map(|p| p.axis).collect::<Vec<_>>(), CurveAxis::ALL);
+    for panel in &panels {
+        let labels: Vec<&str> = panel.curves.iter().map(|c| c.label.as_str()).collect();
+        assert_eq!(labels, ["obj 1", "obj 2*", "mean"]);
+        assert_eq!(panel.curves.iter().map(|c| c.emphasis).collect::<Vec<_>>(), [false, false, true]);
+        for curve in &panel.curves {
+            assert_eq!(curve.points.len(), 101);
+            assert_eq!(curve.points[0], (0.0, 0.0), "nothing is under a threshold of 0");
+            assert!(curve.points.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1), "{curve:?}");
+        }
+    }
+    // At the table's thresholds the curves give the table's recalls, for each object and their mean.
+    let at = |axis: usize, curve: usize, threshold: f64| {
+        let points = &panels[axis].curves[curve].points;
+        points.iter().find(|p| p.0 == threshold).unwrap_or_else(|| panic!("threshold {threshold}")).1
+    };
+    let table: Vec<&Scores> = vec![&report.objects[&1].scores, &report.objects[&2].scores, &report.mean];
+    for (c, scores) in table.iter().enumerate() {
+        let d = scores.add_s_or_add;
+        assert_eq!([at(0, c, 0.02), at(0, c, 0.05), at(0, c, 0.1)], [d.d002, d.d005, d.d01]);
+        let p = scores.proj2d;
+        assert_eq!([at(2, c, 2.0), at(2, c, 5.0), at(2, c, 10.0)], [p.px2, p.px5, p.px10]);
+    }
+    // Everywhere, each object's curve is the recall of the BOP toolkit's errors (golden.json), which none
+    // lies close enough to a threshold to round differently.
+    for (c, obj) in [(0, 1), (1, 2)] {
+        for i in 0..=100 {
+            let (k, mm, px) = (i as f64 / 500.0, i as f64, i as f64 / 5.0);
+            assert_eq!(
+                panels[0].curves[c].points[i].1,
+                golden_recall(g, obj, "ad", |d| k * d),
+                "obj {obj} {k}d"
+            );
+            assert_eq!(
+                panels[1].curves[c].points[i].1,
+                golden_recall(g, obj, "ad", |_| mm),
+                "obj {obj} {mm} mm"
+            );
+            assert_eq!(
+                panels[2].curves[c].points[i].1,
+                golden_recall(g, obj, "proj", |_| px),
+                "obj {obj} {px} px"
+            );
+        }
+    }
+    // One report given to `mean_curves` gives its mean curve, under the label given.
+    let stages = mean_curves(&[("stage 1".to_string(), &report)]);
+    for (panel, mine) in stages.iter().zip(&panels) {
+        assert_eq!(panel.curves.len(), 1);
+        assert_eq!((panel.curves[0].label.as_str(), panel.curves[0].emphasis), ("stage 1", false));
+        assert_eq!(panel.curves[0].points, mine.curves[2].points);
+    }
+    // The figure draws each object's colour and the mean in black.
+    let img = render_curves("recall", &panels, 900, 400).expect("render");
+    let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
+    assert!(count([31, 119, 180]) > 200 && count([214, 39, 40]) > 200, "both objects' curves drawn");
+    assert!(count([0, 0, 0]) > 600, "the mean's thick line, the axes and the labels drawn");
 }

@@ -78,6 +78,12 @@ fn results_csv_scores_to_the_runs_own_report() {
     assert_eq!(stages.timing.len(), 2);
     let md = std::fs::read_to_string(out.path().join("report.md")).expect("md");
     assert!(md.contains("## Per stage") && md.contains("| initial |") && md.contains("| stage 2 |"), "{md}");
+    assert!(md.contains("![recall per stage](stages.png)"), "{md}");
+    let png =
+        |dir: &Path, name: &str| std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    assert_eq!(png(out.path(), "recall.png"), png(again.path(), "recall.png"), "the same figure as eval's");
+    let stages_png = image::load_from_memory(&png(out.path(), "stages.png")).expect("stages.png decodes");
+    assert_eq!((stages_png.width(), stages_png.height()), (1300, 440));
     // Every estimate of an image carries the same positive time.
     for e in &estimates {
         let same: Vec<f64> = estimates.iter().filter(|o| o.im_id == e.im_id).map(|o| o.time).collect();

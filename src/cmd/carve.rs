@@ -5,9 +5,10 @@ use anyhow::Context;
 use clap::Args;
 use dprost::bop::{Dataset, ListFile};
 use dprost::compat::Compat;
-use dprost::reference::preview::{preview, write_png};
+use dprost::reference::preview::preview;
 use dprost::reference::reference_path;
 use dprost::reference::{carve_planned, plan_references, CarveOptions, Interp, MIN_VISIB_FRACT};
+use dprost::util::fs::write_png;
 use std::path::PathBuf;
 
 /// Arguments of `dprost carve`.

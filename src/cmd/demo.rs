@@ -2,6 +2,8 @@
 
 use super::Outcome;
 use clap::Args;
+use dprost::evaluation::RECALL_PNG;
+use dprost::inference::results::STAGES_PNG;
 use dprost::run::lock::RunLock;
 use dprost::train::signal::ctrlc_flag;
 use dprost::train::TrainOptions;
@@ -21,7 +23,7 @@ pub struct DemoArgs {
     /// The training run folder.
     #[arg(long, value_name = "DIR", default_value = "runs/demo")]
     run_dir: PathBuf,
-    /// Where the evaluation goes (results CSV, report.md, pictures/).
+    /// Where the evaluation goes (results CSV, report.md, recall curves, pictures/).
     #[arg(long, default_value = "runs/demo-eval")]
     out: PathBuf,
     /// Number of test images drawn.
@@ -75,6 +77,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());
     println!("report: {}", args.out.join("report.md").display());
+    println!(
+        "recall curves: {} and {}",
+        args.out.join(RECALL_PNG).display(),
+        args.out.join(STAGES_PNG).display()
+    );
     if let Some(index) = &eval.pictures {
         println!("pictures: {}", index.display());
     }

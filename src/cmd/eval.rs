@@ -2,7 +2,7 @@
 
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection, RECALL_PNG};
 use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.
@@ -43,7 +43,8 @@ pub struct EvalArgs {
     /// Evaluate only these objects (comma-separated ids).
     #[arg(long, value_delimiter = ',', value_name = "IDS")]
     objects: Option<Vec<u32>>,
-    /// Output folder for report.json and report.md.
+    /// Output folder for report.json, report.md and the recall curves recall.png (and, with a trained
+    /// model, the results CSV, stages.json, stages.png and pictures/).
     #[arg(long)]
     out: PathBuf,
     /// Evaluating a trained model instead of a results file.
@@ -116,9 +117,10 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
     let report = score_estimates(&args, estimates_path, &opts)?;
     print!("{}", report.to_markdown());
     println!(
-        "\nwrote {} and {}",
+        "\nwrote {}, {} and {}",
         args.out.join("report.json").display(),
-        args.out.join("report.md").display()
+        args.out.join("report.md").display(),
+        args.out.join(RECALL_PNG).display()
     );
     Ok(super::Outcome::Done)
 }

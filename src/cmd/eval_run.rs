@@ -6,7 +6,8 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
-use dprost::evaluation::EvalOptions;
+use dprost::evaluation::{EvalOptions, RECALL_PNG};
+use dprost::inference::results::STAGES_PNG;
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
@@ -176,6 +177,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         out.join("report.md").display(),
         out.join("stages.json").display()
     );
+    println!("recall curves: {} and {}", out.join(RECALL_PNG).display(), out.join(STAGES_PNG).display());
     if let Some(index) = &result.pictures {
         println!("pictures: {}", index.display());
     }

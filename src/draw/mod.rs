@@ -1,7 +1,9 @@
 //! Drawing over images: object contours (the boundary of the silhouette rendered at a pose), 3-D boxes, lines
-//! and masks, and the contour overlay and crop-and-render strip figures that the pictures are made of.
+//! and masks, the contour overlay and crop-and-render strip figures that the pictures are made of, and what
+//! every chart shares (font, colours).
 
 pub mod figures;
+pub mod plot;
 pub mod primitives;
 
 pub use figures::{contour_overlay, planar_to_image, stage_strip, Overlay};

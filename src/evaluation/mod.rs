@@ -1,11 +1,15 @@
 //! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
-//! pooled scores, and the report (`report.json`, `report.md`).
+//! pooled scores, the report (`report.json`, `report.md`) and its recall curves (`recall.png`).
 
+mod curves;
 mod report;
 mod results_csv;
 mod targets;
 
-pub use report::{DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores};
+pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
+pub use report::{
+    DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores, RECALL_PNG,
+};
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{select_targets, TargetSelection};
 

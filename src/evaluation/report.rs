@@ -1,6 +1,7 @@
 //! The evaluation report: per-object recalls and AUCs, their mean over objects, pooled AUCs, and every
 //! instance's errors; written as `report.json` and `report.md`.
 
+use super::curves::{report_curves, write_curves};
 use crate::bop::ModelSet;
 use crate::error::Result;
 use crate::metrics::PoseErrors;
@@ -9,6 +10,9 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+
+/// The recall curves' file in an evaluation's folder.
+pub const RECALL_PNG: &str = "recall.png";
 
 /// Recalls (%) at 0.02, 0.05 and 0.1 of the object diameter.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -139,10 +143,12 @@ pub struct Report {
 }
 
 impl Report {
-    /// Writes `report.json` and `report.md` into `out_dir` (created if needed), atomically.
+    /// Writes `report.json`, `report.md` and the recall curves `recall.png` into `out_dir` (created if
+    /// needed), atomically.
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
         write_json_atomic(&out_dir.join("report.json"), self)?;
+        write_curves(&out_dir.join(RECALL_PNG), "recall per object", &report_curves(self))?;
         write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())
     }
 
@@ -171,6 +177,7 @@ impl Report {
             "\nRecalls and AUCs in %. `*` marks symmetric objects. (RE, TE): RE < 2° and TE < 2 cm, RE < 5° and \
              TE < 5 cm. AUC: VOCap rule up to 0.1 m. A missing estimate counts as a failure."
         );
+        let _ = writeln!(s, "\nRecall against the threshold, per object: ![recall curves]({RECALL_PNG})");
         s
     }
 

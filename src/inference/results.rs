@@ -1,11 +1,13 @@
 //! The results of a run: the BOP19 results CSV of the final poses, the report of `dprost eval --estimates`
-//! scored from that very file, a per-stage table (initial pose, stage 1, …) and a timing table.
+//! scored from that very file, a per-stage table (initial pose, stage 1, …) with its recall curves and a
+//! timing table.
 
 use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
 use crate::error::Result;
 use crate::evaluation::{
-    evaluate, read_results_csv, write_results_csv, Estimate, EvalOptions, Report, Scores,
+    evaluate, mean_curves, read_results_csv, write_curves, write_results_csv, Estimate, EvalOptions, Report,
+    Scores,
 };
 use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -114,6 +116,18 @@ pub fn stage_estimates(output: &InferenceOutput, stage: usize) -> Vec<Estimate> 
         .collect()
 }
 
+/// The per-stage recall curves' file in an evaluation's folder.
+pub const STAGES_PNG: &str = "stages.png";
+
+/// A stage's name in the tables and the figure: "initial" for the pose from the box, then "stage i".
+fn stage_name(stage: usize) -> String {
+    if stage == 0 {
+        "initial".to_string()
+    } else {
+        format!("stage {stage}")
+    }
+}
+
 /// The BOP19 file name `METHOD_DATASET-SPLIT.csv`.
 pub fn results_file_name(method: &str, dataset: &str, split: &str) -> String {
     format!("{method}_{dataset}-{split}.csv")
@@ -135,8 +149,9 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
 }
 
 /// Writes the results into `out_dir`: the CSV of the final poses, `report.json` / `report.md` scored from
-/// that CSV as read back (so `dprost eval --estimates` of the file gives the same numbers), and
-/// `stages.json` with the per-stage and timing tables, which `report.md` also shows.
+/// that CSV as read back (so `dprost eval --estimates` of the file gives the same numbers) with its
+/// `recall.png`, `stages.json` with the per-stage and timing tables, which `report.md` also shows, and the
+/// per-stage recall curves `stages.png`.
 pub fn write_run_outputs(
     dataset: &Dataset,
     split: &str,
@@ -151,14 +166,12 @@ pub fn write_run_outputs(
     let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
     write_results_csv(&csv, &finals)?;
     let report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
-    let mut rows = Vec::with_capacity(stages);
+    let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
-        let r = evaluate(dataset, split, &stage_estimates(output, stage), &opts.eval)?;
-        rows.push(stage_row(stage, &r));
+        earlier.push(evaluate(dataset, split, &stage_estimates(output, stage), &opts.eval)?);
     }
-    if stages > 0 {
-        rows.push(stage_row(final_stage, &report));
-    }
+    let reports: Vec<&Report> = earlier.iter().chain((stages > 0).then_some(&report)).collect();
+    let rows: Vec<StageRow> = reports.iter().enumerate().map(|(stage, r)| stage_row(stage, r)).collect();
     let images = output.images();
     let per_image = |ms: f64| if images == 0 { 0.0 } else { ms / images as f64 };
     let timing = output
@@ -184,6 +197,9 @@ pub fn write_run_outputs(
         },
     };
     report.write(out_dir)?;
+    let labelled: Vec<(String, &Report)> =
+        reports.iter().enumerate().map(|(i, r)| (stage_name(i), *r)).collect();
+    write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
     write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
     write_json_atomic(&out_dir.join("stages.json"), &run)?;
@@ -207,7 +223,7 @@ impl RunReport {
              | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
         );
         for r in &self.stages {
-            let name = if r.stage == 0 { "initial".to_string() } else { format!("stage {}", r.stage) };
+            let name = stage_name(r.stage);
             let opt = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.2}"));
             let m = &r.mean;
             let _ = writeln!(
@@ -225,6 +241,7 @@ impl RunReport {
                 opt(r.mean_te_mm)
             );
         }
+        let _ = writeln!(s, "\nRecall against the threshold, per stage: ![recall per stage]({STAGES_PNG})");
         let _ = writeln!(s, "\n## Timing per image ({} images)\n", self.images);
         s.push_str(
             "| stage | rays (ms) | render (ms) | network (ms) | total (ms) |\n|---|--:|--:|--:|--:|\n",

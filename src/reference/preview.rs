@@ -3,13 +3,9 @@
 //! raycast through the voxels with mask ≥ 0.5, showing their colour. Background is grey.
 
 use super::carve::View;
-use crate::error::{Error, Result};
 use crate::reference::ReferenceFeature;
-use crate::util::fs::write_atomic;
 use image::imageops::{resize, FilterType};
-use image::{ImageFormat, Rgb, RgbImage};
-use std::io::Cursor;
-use std::path::Path;
+use image::{Rgb, RgbImage};
 
 /// Side of one tile of the preview, in pixels.
 const TILE: u32 = 128;
@@ -100,11 +96,4 @@ pub fn preview(views: &[View], vol: &ReferenceFeature) -> RgbImage {
         column[row] += 1;
     }
     canvas
-}
-
-/// Encodes `img` as PNG and writes it to `path` atomically.
-pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
-    let mut bytes = Cursor::new(Vec::new());
-    img.write_to(&mut bytes, ImageFormat::Png).map_err(|source| Error::image(path.to_path_buf(), source))?;
-    write_atomic(path, bytes.get_ref())
 }

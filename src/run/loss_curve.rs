@@ -1,33 +1,10 @@
 //! The loss-curve PNG of a run: each stage's GM and GD over the training steps, log-scale y, labelled axes.
-//!
-//! Text is drawn with DejaVu Sans (data/fonts/, Bitstream Vera licence), embedded so no system font is needed.
 
-use crate::error::{Error, Result};
+use crate::draw::plot::{plot_error, register_font, PALETTE};
+use crate::error::Result;
 use crate::run::run_dir::MetricsRecord;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::OnceLock;
-
-const FONT: &[u8] = include_bytes!("../../data/fonts/DejaVuSans.ttf");
-const COLORS: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-];
-
-fn register_font() -> Result<()> {
-    static DONE: OnceLock<bool> = OnceLock::new();
-    let ok =
-        *DONE.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok());
-    if ok {
-        Ok(())
-    } else {
-        Err(Error::argument("plot", "the embedded font does not load".to_string()))
-    }
-}
 
 /// One curve of the plot.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,10 +46,9 @@ pub fn render_loss_curve(records: &[MetricsRecord], width: u32, height: u32) -> 
     register_font()?;
     let series = loss_series(records);
     let mut buf = vec![255u8; (width * height * 3) as usize];
-    let draw_err = |e: String| Error::argument("plot", e);
     {
         let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| draw_err(e.to_string()))?;
+        root.fill(&WHITE).map_err(plot_error)?;
         let pts = series.iter().flat_map(|s| s.points.iter());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in pts {
@@ -94,7 +70,7 @@ pub fn render_loss_curve(records: &[MetricsRecord], width: u32, height: u32) -> 
             .x_label_area_size(40)
             .y_label_area_size(64)
             .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
-            .map_err(|e| draw_err(e.to_string()))?;
+            .map_err(plot_error)?;
         chart
             .configure_mesh()
             .x_desc("step")
@@ -112,14 +88,14 @@ pub fn render_loss_curve(records: &[MetricsRecord], width: u32, height: u32) -> 
             })
             .x_label_formatter(&|v| format!("{v:.0}"))
             .draw()
-            .map_err(|e| draw_err(e.to_string()))?;
+            .map_err(plot_error)?;
         for s in &series {
-            let color = COLORS[s.stage % COLORS.len()];
+            let color = PALETTE[s.stage % PALETTE.len()];
             let style =
                 if s.name.ends_with("GM") { color.stroke_width(2) } else { color.mix(0.5).stroke_width(1) };
             chart
                 .draw_series(LineSeries::new(s.points.iter().copied(), style))
-                .map_err(|e| draw_err(e.to_string()))?
+                .map_err(plot_error)?
                 .label(s.name.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
         }
@@ -130,20 +106,16 @@ pub fn render_loss_curve(records: &[MetricsRecord], width: u32, height: u32) -> 
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))
                 .draw()
-                .map_err(|e| draw_err(e.to_string()))?;
+                .map_err(plot_error)?;
         }
-        root.present().map_err(|e| draw_err(e.to_string()))?;
+        root.present().map_err(plot_error)?;
     }
-    image::RgbImage::from_raw(width, height, buf).ok_or_else(|| draw_err("buffer size".to_string()))
+    image::RgbImage::from_raw(width, height, buf).ok_or_else(|| plot_error("buffer size"))
 }
 
 /// Writes the loss-curve PNG of `records` to `path` atomically (800×500).
 pub fn write_loss_curve(records: &[MetricsRecord], path: &Path) -> Result<()> {
-    let img = render_loss_curve(records, 800, 500)?;
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|source| Error::image(path.to_path_buf(), source))?;
-    crate::util::fs::write_atomic(path, &bytes)
+    crate::util::fs::write_png(path, &render_loss_curve(records, 800, 500)?)
 }
 
 #[cfg(test)]

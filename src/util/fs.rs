@@ -1,4 +1,4 @@
-//! File helpers shared by every writer: atomic writes, and text and JSON reading with path-aware errors.
+//! File helpers shared by every writer: atomic writes (PNG images too), and text and JSON reading with path-aware errors.
 
 use crate::error::{Error, Result};
 use serde::de::DeserializeOwned;
@@ -13,6 +13,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     file.sync_all().map_err(|e| Error::io(&tmp, e))?;
     drop(file);
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Encodes `img` as PNG and writes it to `path` atomically.
+pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .map_err(|source| Error::image(path.to_path_buf(), source))?;
+    write_atomic(path, &bytes)
 }
 
 /// The temporary sibling `write_atomic` writes before renaming onto `path`.

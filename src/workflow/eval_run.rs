@@ -45,7 +45,8 @@ pub struct EvalRunOutput {
 }
 
 /// Refines every target instance of `cfg.split` with `refiner` and writes the results CSV, `report.json`,
-/// `report.md`, `stages.json` and (under `out_dir/pictures/`) the pictures.
+/// `report.md`, `stages.json`, the recall curves (`recall.png`, `stages.png`) and (under
+/// `out_dir/pictures/`) the pictures.
 pub fn evaluate_refiner(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,

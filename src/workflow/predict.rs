@@ -18,8 +18,8 @@ use crate::inference::{
     ImageBatcher, ImageEstimate, ImageOptions, PoseEstimator, PoseRefiner, PreparedImage, TimingRow,
     PREFETCH_IMAGES,
 };
-use crate::pictures::save_png;
 use crate::render::PreparedMesh;
+use crate::util::fs::write_png;
 use crate::util::fs::{create_dir_all, remove_file_if_exists, write_json_atomic};
 use crate::util::prefetch::for_each_prefetched;
 use decode::{decode, describe, Decoded, ExifOrientation};
@@ -483,5 +483,5 @@ fn draw_picture(
             pred: Some(Pose::from_bop(&o.r, &o.t)),
         })
         .collect();
-    save_png(path, &contour_overlay(rgb, &rec.camera, &items, 2))
+    write_png(path, &contour_overlay(rgb, &rec.camera, &items, 2))
 }
