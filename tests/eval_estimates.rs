@@ -1,11 +1,12 @@
-//! `evaluate` on bop_tiny: every recall and AUC of golden.json, the report files, and the CLI.
+//! `evaluate` on bop_tiny: every recall and AUC of golden.json, the report files, its recall curves, the
+//! comparison of several methods, and the CLI.
 
 use crate::support;
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{
-    evaluate, mean_curves, read_results_csv, render_curves, report_curves, CurveAxis, EvalOptions, Report,
-    Scores, TargetSelection,
+    evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets, write_results_csv,
+    Comparison, CurveAxis, Estimate, EvalOptions, Method, Report, Scores, TargetSelection, COMPARISON_FILES,
 };
 use serde_json::Value;
 
@@ -254,4 +255,114 @@ fn recall_curves_agree_with_the_table_and_the_bop_toolkit_errors() {
     let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
     assert!(count([31, 119, 180]) > 200 && count([214, 39, 40]) > 200, "both objects' curves drawn");
     assert!(count([0, 0, 0]) > 600, "the mean's thick line, the axes and the labels drawn");
+}
+
+/// Writes the GT pose of every target of bop_tiny as a results CSV (a perfect method) to `path`.
+fn write_gt_estimates(path: &std::path::Path) {
+    let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
+    let split = ds.split("test").unwrap();
+    let (gts, _) = select_targets(&ds, &split, &TargetSelection::Default).unwrap();
+    let est: Vec<Estimate> = gts
+        .iter()
+        .map(|g| Estimate {
+            scene_id: g.scene_id,
+            im_id: g.im_id,
+            obj_id: g.obj_id,
+            score: 1.0,
+            pose: g.pose,
+            time: 0.5,
+        })
+        .collect();
+    write_results_csv(path, &est).unwrap();
+}
+
+#[test]
+fn a_comparison_puts_each_methods_report_side_by_side() {
+    let tiny = tiny_report(&EvalOptions::default());
+    let dir = tempfile::tempdir().unwrap();
+    let gt_csv = dir.path().join("gt_tiny-test.csv");
+    write_gt_estimates(&gt_csv);
+    let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
+    let perfect =
+        evaluate(&ds, "test", &read_results_csv(&gt_csv).unwrap(), &EvalOptions::default()).unwrap();
+    assert_eq!(perfect.mean.add_s_or_add.d01, 100.0);
+    let method = |label: &str, report: &Report| Method { label: label.to_string(), report: report.clone() };
+    let comparison = Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap();
+    let md = comparison.to_markdown();
+    // The mean row of each method is its own report's, the better value in bold.
+    assert!(md.contains("| tiny | 7 | 0 | 0.0 | 0.0 | 62.5 | 75.0 |"), "{md}");
+    assert!(md.contains("| gt | 8 | 0 | **100.0** | **100.0** | **100.0** |"), "{md}");
+    // Each object's ADD(-S)@0.1d: object 1 is 75 % for tiny (golden), 2 is symmetric.
+    assert!(md.contains("| 1 | 75.0 | **100.0** |") && md.contains("| 2* | 50.0 | **100.0** |"), "{md}");
+    let out = dir.path().join("cmp");
+    comparison.write(&out).unwrap();
+    for file in COMPARISON_FILES {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+    let json: Value = serde_json::from_slice(&std::fs::read(out.join("comparison.json")).unwrap()).unwrap();
+    assert_eq!(json[0]["label"], "tiny");
+    assert_eq!(json[1]["mean"]["proj2d"]["2"].as_f64(), Some(100.0));
+    let single = dir.path().join("single");
+    tiny.write(&single).unwrap();
+    let read = |d: &std::path::Path| std::fs::read(d.join("report.json")).unwrap();
+    assert_eq!(read(&out.join("tiny")), read(&single), "a method's folder holds its own report");
+    // One method, the same label twice, or other targets are refused, naming --estimates.
+    let refused = |methods: Vec<Method>| Comparison::new(methods).unwrap_err().to_string();
+    assert!(refused(vec![method("tiny", &tiny)]).contains("two results files or more"));
+    assert!(refused(vec![method("a", &tiny), method("a", &perfect)]).contains("both named 'a'"));
+    for bad in ["", "..", "a/b", "comparison.md"] {
+        let text = refused(vec![method(bad, &tiny), method("gt", &perfect)]);
+        assert!(text.contains("cannot name a method's folder"), "{bad}: {text}");
+    }
+    let only1 = tiny_report(&EvalOptions { objects: Some(vec![1]), ..EvalOptions::default() });
+    let other = refused(vec![method("tiny", &tiny), method("obj1", &only1)]);
+    assert!(other.contains("--estimates") && other.contains("'obj1' was scored on other targets"), "{other}");
+}
+
+#[test]
+fn cli_compares_several_results_files() {
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let tiny_csv = root.join("estimates/est_4deg_8mm.csv");
+    // Two runs' files of the same name are told apart by their folders.
+    for run in ["run_a", "run_b"] {
+        std::fs::create_dir(dir.path().join(run)).unwrap();
+    }
+    std::fs::copy(&tiny_csv, dir.path().join("run_a/dprost_tiny-test.csv")).unwrap();
+    write_gt_estimates(&dir.path().join("run_b/dprost_tiny-test.csv"));
+    let eval = |out: &str, estimates: &[std::path::PathBuf]| {
+        let out = dir.path().join(out);
+        let mut args: Vec<&std::ffi::OsStr> = vec!["eval".as_ref(), "--dataset".as_ref(), root.as_os_str()];
+        args.push("--estimates".as_ref());
+        args.extend(estimates.iter().map(|p| p.as_os_str()));
+        args.extend(["--out".as_ref(), out.as_os_str()]);
+        (support::dprost_in(None, &args), out)
+    };
+    let (ran, out) = eval(
+        "cmp",
+        &[dir.path().join("run_a/dprost_tiny-test.csv"), dir.path().join("run_b/dprost_tiny-test.csv")],
+    );
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("| run_a-dprost_tiny-test | 7 | 0 |"), "{}", ran.stdout);
+    for folder in ["run_a-dprost_tiny-test", "run_b-dprost_tiny-test"] {
+        assert!(
+            out.join(folder).join("report.md").is_file() && out.join(folder).join("recall.png").is_file()
+        );
+    }
+    let png = image::open(out.join("comparison.png")).expect("comparison.png decodes");
+    assert_eq!(png.width(), 1300);
+    // NAME=FILE names a method; the same name twice is a bad command line (exit 2), and nothing is written.
+    let named = |name: &str, file: &std::path::Path| {
+        let mut text = std::ffi::OsString::from(format!("{name}="));
+        text.push(file);
+        std::path::PathBuf::from(text)
+    };
+    let (ran, out) =
+        eval("named", &[named("ours", &tiny_csv), dir.path().join("run_b/dprost_tiny-test.csv")]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(out.join("ours/report.json").is_file() && out.join("dprost_tiny-test/report.json").is_file());
+    let (ran, out) = eval("twice", &[named("x", &tiny_csv), named("x", &tiny_csv)]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("both named 'x'"), "{}", ran.stderr);
+    assert!(!out.exists(), "a refused comparison writes nothing");
 }

@@ -1,8 +1,12 @@
-//! `dprost eval`: score pose estimates (a BOP19 results CSV) against a dataset's ground truth.
+//! `dprost eval`: score pose estimates (a BOP19 results CSV, or several side by side) against a dataset's
+//! ground truth.
 
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection, RECALL_PNG};
+use dprost::evaluation::{
+    evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, Method, Report,
+    TargetSelection, COMPARISON_FILES, RECALL_PNG,
+};
 use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.
@@ -26,9 +30,12 @@ pub struct EvalArgs {
     /// Split folder to evaluate on.
     #[arg(long, default_value = "test")]
     split: String,
-    /// Pose estimates to score: a BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time).
-    #[arg(long)]
-    estimates: Option<PathBuf>,
+    /// Pose estimates to score: a BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time). Several (the
+    /// flag repeated, or several files after it) compare methods, each named NAME=FILE or by the file's stem
+    /// (with its folder's name where two stems are the same): each one's report goes into OUT/NAME/, and
+    /// comparison.md, comparison.json and comparison.png into OUT.
+    #[arg(long, num_args = 1.., value_name = "FILE")]
+    estimates: Vec<PathBuf>,
     /// Target instances: a file like test_targets_bop19.json, or `all` for every GT instance
     /// [default: test_targets_bop19.json for test splits when present, else all].
     #[arg(long, value_name = "FILE|all")]
@@ -66,12 +73,16 @@ fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
         .collect()
 }
 
-/// Reads the dataset and the estimates, evaluates, and writes the report files.
-fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -> dprost::Result<Report> {
-    let dataset = Dataset::open(&args.dataset)?;
+/// Reads the estimates of one file and evaluates them.
+fn score_estimates(
+    dataset: &Dataset,
+    args: &EvalArgs,
+    estimates_path: &Path,
+    opts: &EvalOptions,
+) -> dprost::Result<Report> {
     let estimates = read_results_csv(estimates_path)?;
     tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
-    let report = evaluate(&dataset, &args.split, &estimates, opts)?;
+    let report = evaluate(dataset, &args.split, &estimates, opts)?;
     if report.estimates == 0 {
         tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
     } else if report.unmatched_estimates == report.estimates {
@@ -83,7 +94,6 @@ fn score_estimates(args: &EvalArgs, estimates_path: &Path, opts: &EvalOptions) -
             args.split
         );
     }
-    report.write(&args.out)?;
     Ok(report)
 }
 
@@ -106,21 +116,39 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model)?;
         return Ok(super::Outcome::Done);
     }
-    let Some(estimates_path) = &args.estimates else {
+    if args.estimates.is_empty() {
         return Err(dprost::Error::config(
             "--estimates",
             "dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE",
         )
         .into());
-    };
-    // dprost errors already print their cause; converting by message keeps `{:#}` from repeating it.
-    let report = score_estimates(&args, estimates_path, &opts)?;
-    print!("{}", report.to_markdown());
-    println!(
-        "\nwrote {}, {} and {}",
-        args.out.join("report.json").display(),
-        args.out.join("report.md").display(),
-        args.out.join(RECALL_PNG).display()
-    );
+    }
+    let dataset = Dataset::open(&args.dataset)?;
+    let mut methods = label_results_files(&args.estimates);
+    if methods.len() == 1 {
+        let (_, estimates_path) = methods.remove(0);
+        let report = score_estimates(&dataset, &args, &estimates_path, &opts)?;
+        report.write(&args.out)?;
+        print!("{}", report.to_markdown());
+        println!(
+            "\nwrote {}, {} and {}",
+            args.out.join("report.json").display(),
+            args.out.join("report.md").display(),
+            args.out.join(RECALL_PNG).display()
+        );
+        return Ok(super::Outcome::Done);
+    }
+    let mut scored = Vec::with_capacity(args.estimates.len());
+    for (label, path) in methods {
+        scored.push(Method { label, report: score_estimates(&dataset, &args, &path, &opts)? });
+    }
+    let comparison = Comparison::new(scored)?;
+    comparison.write(&args.out)?;
+    print!("{}", comparison.to_markdown());
+    let files: Vec<String> =
+        COMPARISON_FILES.iter().map(|f| args.out.join(f).display().to_string()).collect();
+    let folders: Vec<String> =
+        comparison.methods().iter().map(|m| args.out.join(&m.label).display().to_string()).collect();
+    println!("\nwrote {}; each method's report in {}", files.join(", "), folders.join(", "));
     Ok(super::Outcome::Done)
 }

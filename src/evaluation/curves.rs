@@ -172,7 +172,9 @@ pub fn render_curves(title: &str, panels: &[CurvePanel], width: u32, height: u32
         let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
         root.fill(&WHITE).map_err(plot_error)?;
         let root = root.titled(title, ("sans-serif", 22)).map_err(plot_error)?;
-        let legend_width = 130.min(width / 4);
+        let longest =
+            panels.iter().flat_map(|p| &p.curves).map(|c| c.label.chars().count()).max().unwrap_or(0);
+        let legend_width = (44 + 8 * longest as u32).clamp(130, width / 3);
         let (plots, legend) = root.split_horizontally(width.saturating_sub(legend_width));
         let areas = plots.split_evenly((1, panels.len().max(1)));
         for (panel, area) in panels.iter().zip(&areas) {

@@ -1,11 +1,14 @@
 //! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
-//! pooled scores, the report (`report.json`, `report.md`) and its recall curves (`recall.png`).
+//! pooled scores, the report (`report.json`, `report.md`) and its recall curves (`recall.png`), and several
+//! methods' reports side by side.
 
+mod comparison;
 mod curves;
 mod report;
 mod results_csv;
 mod targets;
 
+pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES};
 pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
 pub use report::{
     DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores, RECALL_PNG,

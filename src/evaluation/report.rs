@@ -183,28 +183,13 @@ impl Report {
 
     /// The per-object table alone (Markdown), with the mean over objects and the pooled row.
     pub fn table(&self) -> String {
-        let mut s = String::new();
-        s.push_str(
-            "| object | inst. | est. | ADD(-S) 0.02d | 0.05d | 0.1d | ADD-S 0.1d | Proj2D 2px | 5px | 10px \
-             | 2°,2cm | 5°,5cm | AUC ADD(-S) | AUC ADD-S |\n",
-        );
-        s.push_str("|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n");
+        let mut s = score_table_header(&["object", "inst.", "est."]);
         let row = |s: &mut String, name: &str, inst: String, est: String, sc: &Scores| {
-            let _ = writeln!(
-                s,
-                "| {name} | {inst} | {est} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |",
-                sc.add_s_or_add.d002,
-                sc.add_s_or_add.d005,
-                sc.add_s_or_add.d01,
-                sc.add_s.d01,
-                sc.proj2d.px2,
-                sc.proj2d.px5,
-                sc.proj2d.px10,
-                sc.re_te.deg2_cm2,
-                sc.re_te.deg5_cm5,
-                sc.auc_add_s_or_add,
-                sc.auc_add_s
-            );
+            let _ = write!(s, "| {name} | {inst} | {est} |");
+            for c in &SCORE_COLUMNS {
+                let _ = write!(s, " {} |", c.format(sc));
+            }
+            s.push('\n');
         };
         for (id, o) in &self.objects {
             let name = format!("{id}{}", if o.symmetric { "*" } else { "" });
@@ -217,3 +202,47 @@ impl Report {
         s
     }
 }
+
+/// The header and rule lines of a table with the columns `lead` (the first left-aligned, the rest right)
+/// followed by every score column.
+pub(super) fn score_table_header(lead: &[&str]) -> String {
+    let mut header = String::from("|");
+    let mut rule = String::from("|");
+    for (i, name) in lead.iter().copied().chain(SCORE_COLUMNS.iter().map(|c| c.header)).enumerate() {
+        let _ = write!(header, " {name} |");
+        rule.push_str(if i == 0 { "---|" } else { "--:|" });
+    }
+    format!("{header}\n{rule}\n")
+}
+
+/// One score column of the report's tables: its header, the value it shows and its decimals.
+pub struct ScoreColumn {
+    /// The column's header.
+    pub header: &'static str,
+    /// The value (%) it shows of a set of scores.
+    pub value: fn(&Scores) -> f64,
+    /// Decimals shown.
+    pub decimals: usize,
+}
+
+impl ScoreColumn {
+    /// The value of `scores`, formatted as the tables show it.
+    pub fn format(&self, scores: &Scores) -> String {
+        format!("{:.*}", self.decimals, (self.value)(scores))
+    }
+}
+
+/// The score columns of the per-object table, in its order.
+pub const SCORE_COLUMNS: [ScoreColumn; 11] = [
+    ScoreColumn { header: "ADD(-S) 0.02d", value: |s| s.add_s_or_add.d002, decimals: 1 },
+    ScoreColumn { header: "0.05d", value: |s| s.add_s_or_add.d005, decimals: 1 },
+    ScoreColumn { header: "0.1d", value: |s| s.add_s_or_add.d01, decimals: 1 },
+    ScoreColumn { header: "ADD-S 0.1d", value: |s| s.add_s.d01, decimals: 1 },
+    ScoreColumn { header: "Proj2D 2px", value: |s| s.proj2d.px2, decimals: 1 },
+    ScoreColumn { header: "5px", value: |s| s.proj2d.px5, decimals: 1 },
+    ScoreColumn { header: "10px", value: |s| s.proj2d.px10, decimals: 1 },
+    ScoreColumn { header: "2°,2cm", value: |s| s.re_te.deg2_cm2, decimals: 1 },
+    ScoreColumn { header: "5°,5cm", value: |s| s.re_te.deg5_cm5, decimals: 1 },
+    ScoreColumn { header: "AUC ADD(-S)", value: |s| s.auc_add_s_or_add, decimals: 2 },
+    ScoreColumn { header: "AUC ADD-S", value: |s| s.auc_add_s, decimals: 2 },
+];

@@ -1,0 +1,253 @@
+//! Several methods scored on the same targets, side by side: a table of their means over objects, one of
+//! each object's ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
+//! (`comparison.md`, `comparison.json`, `comparison.png`).
+
+use super::curves::{mean_curves, write_curves};
+use super::report::{score_table_header, Report, Scores, SCORE_COLUMNS};
+use crate::error::{Error, Result};
+use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
+use serde::Serialize;
+use std::collections::BTreeSet;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Names the methods of several results files, each given as `FILE` or `NAME=FILE`: the name given, else
+/// the file's stem, else (where two files share a stem, as two runs' `dprost_lm-test.csv`) the name of its
+/// folder, a dash and the stem. A `NAME=FILE` that is itself an existing file is taken as a file.
+pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
+    let stem = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let named: Vec<(Option<String>, PathBuf)> = values
+        .iter()
+        .map(|v| match v.to_str().and_then(|t| t.split_once('=')) {
+            Some((name, file)) if !v.exists() && !name.contains('/') => (Some(name.to_string()), file.into()),
+            _ => (None, v.clone()),
+        })
+        .collect();
+    let shared = |p: &Path| named.iter().filter(|(n, q)| n.is_none() && stem(q) == stem(p)).count() > 1;
+    named
+        .iter()
+        .map(|(name, path)| {
+            let label = match name {
+                Some(name) => name.clone(),
+                None if shared(path) => {
+                    let folder = path.parent().and_then(|d| d.file_name()).map(|d| d.to_string_lossy());
+                    format!("{}-{}", folder.unwrap_or_default(), stem(path))
+                }
+                None => stem(path),
+            };
+            (label, path.clone())
+        })
+        .collect()
+}
+
+/// The comparison's files in its folder.
+pub const COMPARISON_FILES: [&str; 3] = ["comparison.md", "comparison.json", "comparison.png"];
+
+/// One method's reports, under its label.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Method {
+    /// The name its rows and curve carry (the results file's stem).
+    pub label: String,
+    /// Its evaluation.
+    pub report: Report,
+}
+
+/// Methods evaluated on the same dataset, split, targets and options.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    methods: Vec<Method>,
+}
+
+/// What `comparison.json` holds of one method.
+#[derive(Serialize)]
+struct MethodSummary<'a> {
+    label: &'a str,
+    estimates: usize,
+    unmatched_estimates: usize,
+    mean: &'a Scores,
+    pooled: &'a Scores,
+}
+
+impl Comparison {
+    /// The comparison of `methods`: at least two, with different labels that can name a folder, scored on
+    /// the same targets.
+    pub fn new(methods: Vec<Method>) -> Result<Self> {
+        if methods.len() < 2 {
+            return Err(Error::argument("--estimates", "a comparison needs two results files or more"));
+        }
+        let mut seen = BTreeSet::new();
+        for m in &methods {
+            let l = &m.label;
+            if l.is_empty()
+                || l.starts_with('.')
+                || l.contains(['/', '\\'])
+                || COMPARISON_FILES.contains(&l.as_str())
+            {
+                return Err(Error::argument(
+                    "--estimates",
+                    format!("'{l}' cannot name a method's folder: give it another name (NAME=FILE)"),
+                ));
+            }
+            if !seen.insert(m.label.as_str()) {
+                return Err(Error::argument(
+                    "--estimates",
+                    format!(
+                        "two results files are both named '{}': give each method its own file name",
+                        m.label
+                    ),
+                ));
+            }
+        }
+        let key = |r: &Report| {
+            let targets: Vec<_> =
+                r.instances.iter().map(|i| (i.scene_id, i.im_id, i.gt_id, i.obj_id)).collect();
+            (r.dataset.clone(), r.split.clone(), targets)
+        };
+        let first = key(&methods[0].report);
+        if let Some(other) = methods.iter().find(|m| key(&m.report) != first) {
+            return Err(Error::argument(
+                "--estimates",
+                format!("'{}' was scored on other targets than '{}'", other.label, methods[0].label),
+            ));
+        }
+        Ok(Comparison { methods })
+    }
+
+    /// The methods, in the order given.
+    pub fn methods(&self) -> &[Method] {
+        &self.methods
+    }
+
+    /// The comparison as Markdown: what was evaluated, the means over objects, each object's ADD(-S)@0.1d
+    /// and the figure.
+    pub fn to_markdown(&self) -> String {
+        let first = &self.methods[0].report;
+        let mut s = String::new();
+        let _ = writeln!(s, "# dprost comparison\n");
+        let _ = writeln!(s, "- dataset: `{}`, split `{}`", first.dataset.display(), first.split);
+        let _ = writeln!(s, "- targets: {}", first.targets);
+        let sym: Vec<String> = first.symmetric_objects.iter().map(u32::to_string).collect();
+        let sym = if sym.is_empty() { "none".to_string() } else { sym.join(", ") };
+        let _ = writeln!(s, "- symmetric objects: {sym} (from {})\n", first.symmetric_source);
+        let _ = writeln!(s, "## Mean over objects\n");
+        s.push_str(&score_table_header(&["method", "est.", "unmatched"]));
+        let best: Vec<String> = SCORE_COLUMNS
+            .iter()
+            .map(|c| best_text(self.methods.iter().map(|m| c.format(&m.report.mean))))
+            .collect();
+        for m in &self.methods {
+            let estimated: usize = m.report.objects.values().map(|o| o.estimated).sum();
+            let _ = write!(s, "| {} | {estimated} | {} |", m.label, m.report.unmatched_estimates);
+            for (c, best) in SCORE_COLUMNS.iter().zip(&best) {
+                let _ = write!(s, " {} |", bold_if(c.format(&m.report.mean), best));
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
+        let mut header = String::from("| object |");
+        let mut rule = String::from("|---|");
+        for m in &self.methods {
+            let _ = write!(header, " {} |", m.label);
+            rule.push_str("--:|");
+        }
+        let _ = writeln!(s, "{header}\n{rule}");
+        for (id, obj) in &first.objects {
+            let star = if obj.symmetric { "*" } else { "" };
+            let values: Vec<String> = self
+                .methods
+                .iter()
+                .map(|m| {
+                    m.report
+                        .objects
+                        .get(id)
+                        .map_or("–".to_string(), |o| format!("{:.1}", o.scores.add_s_or_add.d01))
+                })
+                .collect();
+            let best = best_text(values.iter().cloned());
+            let _ = write!(s, "| {id}{star} |");
+            for v in values {
+                let _ = write!(s, " {} |", bold_if(v, &best));
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(
+            s,
+            "\nRecalls and AUCs in %, the best of each column in bold. Each method's own report is in the folder \
+             of its name.\n\nMean recall against the threshold: ![comparison]({})",
+            COMPARISON_FILES[2]
+        );
+        s
+    }
+
+    /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`.
+    pub fn write(&self, out_dir: &Path) -> Result<()> {
+        create_dir_all(out_dir)?;
+        for m in &self.methods {
+            m.report.write(&out_dir.join(&m.label))?;
+        }
+        let summary: Vec<MethodSummary> = self
+            .methods
+            .iter()
+            .map(|m| MethodSummary {
+                label: &m.label,
+                estimates: m.report.estimates,
+                unmatched_estimates: m.report.unmatched_estimates,
+                mean: &m.report.mean,
+                pooled: &m.report.pooled,
+            })
+            .collect();
+        write_json_atomic(&out_dir.join(COMPARISON_FILES[1]), &summary)?;
+        let labelled: Vec<(String, &Report)> =
+            self.methods.iter().map(|m| (m.label.clone(), &m.report)).collect();
+        write_curves(
+            &out_dir.join(COMPARISON_FILES[2]),
+            "recall per method (mean over objects)",
+            &mean_curves(&labelled),
+        )?;
+        write_atomic(&out_dir.join(COMPARISON_FILES[0]), self.to_markdown().as_bytes())
+    }
+}
+
+/// The largest of `values` as shown (numbers; "–" is none), or "" when there is none.
+fn best_text(values: impl Iterator<Item = String>) -> String {
+    values
+        .filter_map(|v| v.parse::<f64>().ok().map(|x| (x, v)))
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map_or(String::new(), |(_, v)| v)
+}
+
+/// `value` in bold when it shows the best value.
+fn bold_if(value: String, best: &str) -> String {
+    if !best.is_empty() && value == best {
+        format!("**{value}**")
+    } else {
+        value
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn files_are_named_by_the_name_given_their_stem_or_their_folder_and_stem() {
+        let dir = tempfile::tempdir().unwrap();
+        let odd = dir.path().join("a=b.csv");
+        std::fs::write(&odd, "").unwrap();
+        let values: Vec<PathBuf> = [
+            "ours=runs/x/dprost_lm-test.csv",
+            "runs/a/dprost_lm-test.csv",
+            "runs/b/dprost_lm-test.csv",
+            "gdrnet_lm-test.csv",
+        ]
+        .iter()
+        .map(PathBuf::from)
+        .chain([odd.clone()])
+        .collect();
+        let labels: Vec<(String, PathBuf)> = label_results_files(&values);
+        let names: Vec<&str> = labels.iter().map(|(l, _)| l.as_str()).collect();
+        assert_eq!(names, ["ours", "a-dprost_lm-test", "b-dprost_lm-test", "gdrnet_lm-test", "a=b"]);
+        assert_eq!(labels[0].1, PathBuf::from("runs/x/dprost_lm-test.csv"));
+        assert_eq!(labels[4].1, odd, "an existing file whose name holds '=' is a file");
+    }
+}
