@@ -4,7 +4,7 @@
 //! RUN_DIR/config.json          the resolved config, with absolute paths (the run works from any folder)
 //! RUN_DIR/metrics.jsonl        one JSON record per logged step and per validation
 //! RUN_DIR/checkpoints/         last.json, best.json and the files they name (see `checkpoint`)
-//! RUN_DIR/loss.png             the loss curve, redrawn at every validation and at the end
+//! RUN_DIR/loss.png             the loss and validation curves, redrawn at every validation and at the end
 //! RUN_DIR/summary.json         written when the run ends
 //! ```
 
