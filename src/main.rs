@@ -29,7 +29,7 @@ enum Command {
     Carve(cmd::carve::CarveArgs),
     /// Train the DProST cascade from a config (see configs/), resumable, with checkpoints and metrics.
     Train(cmd::train::TrainArgs),
-    /// Score pose estimates (a BOP19 results CSV) or a trained model's with ADD(-S), Proj2D, RE/TE and AUC.
+    /// Score BOP19 results CSVs (several side by side) or a trained model by ADD(-S), Proj2D and AUC.
     Eval(cmd::eval::EvalArgs),
     /// Poses of the boxed objects in your own images (a file, a folder or a list) from a trained run.
     Predict(cmd::predict::PredictArgs),

@@ -34,7 +34,7 @@ pub struct EvalArgs {
     /// flag repeated, or several files after it) compare methods, each named NAME=FILE or by the file's stem
     /// (with its folder's name where two stems are the same): each one's report goes into OUT/NAME/, and
     /// comparison.md, comparison.json and comparison.png into OUT.
-    #[arg(long, num_args = 1.., value_name = "FILE")]
+    #[arg(long, num_args = 1.., value_name = "[NAME=]FILE")]
     estimates: Vec<PathBuf>,
     /// Target instances: a file like test_targets_bop19.json, or `all` for every GT instance
     /// [default: test_targets_bop19.json for test splits when present, else all].
