@@ -302,6 +302,28 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     let json: Value = serde_json::from_slice(&std::fs::read(out.join("comparison.json")).unwrap()).unwrap();
     assert_eq!(json[0]["label"], "tiny");
     assert_eq!(json[1]["mean"]["proj2d"]["2"].as_f64(), Some(100.0));
+    // A later comparison into the same folder removes the reports of the methods it does not have; a folder
+    // holding a file of the user's stays, with that file.
+    std::fs::write(out.join("gt").join("notes.txt"), "mine").unwrap();
+    Comparison::new(vec![method("tiny", &tiny), method("perfect", &perfect)]).unwrap().write(&out).unwrap();
+    let names = |d: &std::path::Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names(&out.join("gt")), ["notes.txt"]);
+    Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&out).unwrap();
+    Comparison::new(vec![method("tiny", &tiny), method("other", &perfect)]).unwrap().write(&out).unwrap();
+    std::fs::remove_file(out.join("gt").join("notes.txt")).unwrap();
+    std::fs::remove_dir(out.join("gt")).unwrap();
+    assert_eq!(
+        names(&out),
+        ["comparison.json", "comparison.md", "comparison.png", "other", "tiny"],
+        "perfect's folder went with the comparison after it, gt's reports with the last"
+    );
     let single = dir.path().join("single");
     tiny.write(&single).unwrap();
     let read = |d: &std::path::Path| std::fs::read(d.join("report.json")).unwrap();

@@ -3,10 +3,10 @@
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, write_curves};
-use super::report::{score_table_header, Report, Scores, SCORE_COLUMNS};
+use super::report::{score_table_header, Report, Scores, RECALL_PNG, SCORE_COLUMNS};
 use crate::error::{Error, Result};
-use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
-use serde::Serialize;
+use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -43,6 +43,9 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
 /// The comparison's files in its folder.
 pub const COMPARISON_FILES: [&str; 3] = ["comparison.md", "comparison.json", "comparison.png"];
 
+/// The files a method's report writes into its folder.
+const REPORT_FILES: [&str; 3] = ["report.json", "report.md", RECALL_PNG];
+
 /// One method's reports, under its label.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Method {
@@ -78,11 +81,7 @@ impl Comparison {
         let mut seen = BTreeSet::new();
         for m in &methods {
             let l = &m.label;
-            if l.is_empty()
-                || l.starts_with('.')
-                || l.contains(['/', '\\'])
-                || COMPARISON_FILES.contains(&l.as_str())
-            {
+            if !names_a_folder(l) {
                 return Err(Error::argument(
                     "--estimates",
                     format!("'{l}' cannot name a method's folder: give it another name (NAME=FILE)"),
@@ -179,9 +178,11 @@ impl Comparison {
         s
     }
 
-    /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`.
+    /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`, after
+    /// removing the reports of an earlier comparison there whose methods this one does not have.
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
+        self.remove_earlier_methods(out_dir)?;
         for m in &self.methods {
             m.report.write(&out_dir.join(&m.label))?;
         }
@@ -206,6 +207,40 @@ impl Comparison {
         )?;
         write_atomic(&out_dir.join(COMPARISON_FILES[0]), self.to_markdown().as_bytes())
     }
+
+    /// Removes the method folders that an earlier comparison in `out_dir` wrote (its `comparison.json` lists
+    /// them) and this one does not, so that two comparisons' outputs never mix: the report files in each,
+    /// then the folder if nothing else is left in it.
+    fn remove_earlier_methods(&self, out_dir: &Path) -> Result<()> {
+        #[derive(Deserialize)]
+        struct Earlier {
+            label: String,
+        }
+        let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_FILES[1])) else {
+            return Ok(());
+        };
+        for Earlier { label } in earlier {
+            if !names_a_folder(&label) || self.methods.iter().any(|m| m.label == label) {
+                continue;
+            }
+            let dir = out_dir.join(&label);
+            for file in REPORT_FILES {
+                remove_file_if_exists(&dir.join(file))?;
+            }
+            if std::fs::read_dir(&dir).is_ok_and(|mut entries| entries.next().is_none()) {
+                std::fs::remove_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Whether `label` can name a method's folder beside the comparison files.
+fn names_a_folder(label: &str) -> bool {
+    !label.is_empty()
+        && !label.starts_with('.')
+        && !label.contains(['/', '\\'])
+        && !COMPARISON_FILES.contains(&label)
 }
 
 /// The largest of `values` as shown (numbers; "–" is none), or "" when there is none.
