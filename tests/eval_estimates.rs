@@ -339,6 +339,9 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     let only1 = tiny_report(&EvalOptions { objects: Some(vec![1]), ..EvalOptions::default() });
     let other = refused(vec![method("tiny", &tiny), method("obj1", &only1)]);
     assert!(other.contains("--estimates") && other.contains("'obj1' was scored on other targets"), "{other}");
+    let no_sym = tiny_report(&EvalOptions { symmetric: Some(vec![]), ..EvalOptions::default() });
+    let other = refused(vec![method("tiny", &tiny), method("no-sym", &no_sym)]);
+    assert!(other.contains("'no-sym' was scored on other targets or options"), "{other}");
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, write_curves};
-use super::report::{score_table_header, Report, Scores, RECALL_PNG, SCORE_COLUMNS};
+use super::report::{score_table_header, table_header, Report, Scores, RECALL_PNG, SCORE_COLUMNS};
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -49,7 +49,7 @@ const REPORT_FILES: [&str; 3] = ["report.json", "report.md", RECALL_PNG];
 /// One method's reports, under its label.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Method {
-    /// The name its rows and curve carry (the results file's stem).
+    /// The name its rows, curve and folder carry (see `label_results_files`).
     pub label: String,
     /// Its evaluation.
     pub report: Report,
@@ -73,7 +73,7 @@ struct MethodSummary<'a> {
 
 impl Comparison {
     /// The comparison of `methods`: at least two, with different labels that can name a folder, scored on
-    /// the same targets.
+    /// the same targets with the same symmetric objects and vertices.
     pub fn new(methods: Vec<Method>) -> Result<Self> {
         if methods.len() < 2 {
             return Err(Error::argument("--estimates", "a comparison needs two results files or more"));
@@ -100,13 +100,16 @@ impl Comparison {
         let key = |r: &Report| {
             let targets: Vec<_> =
                 r.instances.iter().map(|i| (i.scene_id, i.im_id, i.gt_id, i.obj_id)).collect();
-            (r.dataset.clone(), r.split.clone(), targets)
+            (r.dataset.clone(), r.split.clone(), targets, r.symmetric_objects.clone(), r.vertices)
         };
         let first = key(&methods[0].report);
         if let Some(other) = methods.iter().find(|m| key(&m.report) != first) {
             return Err(Error::argument(
                 "--estimates",
-                format!("'{}' was scored on other targets than '{}'", other.label, methods[0].label),
+                format!(
+                    "'{}' was scored on other targets or options than '{}'",
+                    other.label, methods[0].label
+                ),
             ));
         }
         Ok(Comparison { methods })
@@ -143,13 +146,8 @@ impl Comparison {
             s.push('\n');
         }
         let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
-        let mut header = String::from("| object |");
-        let mut rule = String::from("|---|");
-        for m in &self.methods {
-            let _ = write!(header, " {} |", m.label);
-            rule.push_str("--:|");
-        }
-        let _ = writeln!(s, "{header}\n{rule}");
+        let labels = self.methods.iter().map(|m| m.label.as_str());
+        s.push_str(&table_header(std::iter::once("object").chain(labels)));
         for (id, obj) in &first.objects {
             let star = if obj.symmetric { "*" } else { "" };
             let values: Vec<String> = self

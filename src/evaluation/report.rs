@@ -203,16 +203,20 @@ impl Report {
     }
 }
 
-/// The header and rule lines of a table with the columns `lead` (the first left-aligned, the rest right)
-/// followed by every score column.
-pub(super) fn score_table_header(lead: &[&str]) -> String {
+/// The header and rule lines of a Markdown table with `columns`, the first left-aligned, the rest right.
+pub(super) fn table_header<'a>(columns: impl IntoIterator<Item = &'a str>) -> String {
     let mut header = String::from("|");
     let mut rule = String::from("|");
-    for (i, name) in lead.iter().copied().chain(SCORE_COLUMNS.iter().map(|c| c.header)).enumerate() {
+    for (i, name) in columns.into_iter().enumerate() {
         let _ = write!(header, " {name} |");
         rule.push_str(if i == 0 { "---|" } else { "--:|" });
     }
     format!("{header}\n{rule}\n")
+}
+
+/// The header of a table with the columns `lead` followed by every score column.
+pub(super) fn score_table_header(lead: &[&str]) -> String {
+    table_header(lead.iter().copied().chain(SCORE_COLUMNS.iter().map(|c| c.header)))
 }
 
 /// One score column of the report's tables: its header, the value it shows and its decimals.

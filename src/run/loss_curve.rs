@@ -3,7 +3,7 @@
 
 use crate::draw::plot::{plot_error, register_font, PALETTE};
 use crate::error::Result;
-use crate::run::run_dir::MetricsRecord;
+use crate::run::run_dir::{is_new_best, MetricsRecord};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -15,6 +15,8 @@ pub struct Series {
     pub stage: usize,
     /// Legend text, e.g. "stage 1 GM".
     pub name: String,
+    /// The first of its stage's pair (GM, or ADD(-S)@0.1d), drawn bold; the second is drawn light.
+    pub primary: bool,
     /// (step, value) points.
     pub points: Vec<(f64, f64)>,
 }
@@ -33,7 +35,7 @@ fn pair_series(
             while series.len() < 2 * (i + 1) {
                 let n = series.len();
                 let name = format!("stage {} {}", n / 2 + 1, kinds[n % 2]);
-                series.push(Series { stage: n / 2, name, points: Vec::new() });
+                series.push(Series { stage: n / 2, name, primary: n % 2 == 0, points: Vec::new() });
             }
             for (k, v) in pair.into_iter().enumerate() {
                 if keep(v) {
@@ -92,7 +94,7 @@ fn best_step(records: &[MetricsRecord]) -> Option<u64> {
     let mut best: Option<(f64, u64)> = None;
     for r in records {
         if let MetricsRecord::Validation { step, score, .. } = r {
-            if best.is_none_or(|(b, _)| *score > b) {
+            if is_new_best(best.map(|(b, _)| b), *score) {
                 best = Some((*score, *step));
             }
         }
@@ -113,14 +115,12 @@ fn step_range(series: &[Series]) -> (f64, f64) {
     }
 }
 
-/// The style of a series: the first of a stage's pair (GM, ADD(-S)) bold, the second light.
-fn series_style(s: &Series, first: bool) -> ShapeStyle {
+/// The line of a series: its name, its points and its stage's colour, bold for the first of the stage's
+/// pair and light for the second.
+fn line(s: &Series) -> Line {
     let color = PALETTE[s.stage % PALETTE.len()];
-    if first {
-        color.stroke_width(2)
-    } else {
-        color.mix(0.5).stroke_width(1)
-    }
+    let style = if s.primary { color.stroke_width(2) } else { color.mix(0.5).stroke_width(1) };
+    (s.name.clone(), s.points.clone(), style)
 }
 
 fn draw_loss_panel<DB: DrawingBackend>(
@@ -149,9 +149,7 @@ fn draw_loss_panel<DB: DrawingBackend>(
         .x_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(plot_error)?;
-    let lines =
-        series.iter().map(|s| (s.name.clone(), s.points.clone(), series_style(s, s.name.ends_with("GM"))));
-    draw_lines(&mut chart, lines.collect())
+    draw_lines(&mut chart, series.iter().map(line).collect())
 }
 
 fn draw_validation_panel<DB: DrawingBackend>(
@@ -181,9 +179,7 @@ fn draw_validation_panel<DB: DrawingBackend>(
         let x = step as f64;
         (format!("best (step {step})"), vec![(x, 0.0), (x, 100.0)], RGBColor(120, 120, 120).stroke_width(1))
     });
-    let lines =
-        series.iter().map(|s| (s.name.clone(), s.points.clone(), series_style(s, s.name.contains("ADD"))));
-    draw_lines(&mut chart, best.into_iter().chain(lines).collect())
+    draw_lines(&mut chart, best.into_iter().chain(series.iter().map(line)).collect())
 }
 
 /// A line of a panel: its legend, its points and its style.

@@ -66,6 +66,12 @@ pub enum MetricsRecord {
     },
 }
 
+/// Whether `score` makes a new `best`: strictly above the best so far, or the first score (the training
+/// loop's rule, and the loss curve's mark of `best`).
+pub fn is_new_best(best: Option<f64>, score: f64) -> bool {
+    best.is_none_or(|b| score > b)
+}
+
 impl MetricsRecord {
     /// The step the record was written at.
     pub fn step(&self) -> u64 {

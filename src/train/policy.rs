@@ -4,6 +4,8 @@
 use crate::config::TrainConfig;
 use crate::run::run_dir::StageScore;
 
+pub use crate::run::run_dir::is_new_best;
+
 /// When the training loop writes the `last` checkpoint besides the end of each epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CheckpointPolicy {
@@ -38,9 +40,4 @@ pub fn epoch_score(validation: Option<&StageScore>, has_validation: bool, epoch_
         (None, false) => Some(-epoch_loss),
         (None, true) => None,
     }
-}
-
-/// Whether `score` makes a new `best`: strictly above the best so far, or the first score.
-pub fn is_new_best(best: Option<f64>, score: f64) -> bool {
-    best.is_none_or(|b| score > b)
 }

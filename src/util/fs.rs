@@ -1,4 +1,5 @@
-//! File helpers shared by every writer: atomic writes (PNG images too), and text and JSON reading with path-aware errors.
+//! File helpers shared by every writer: atomic writes (PNG images too), and text and JSON reading with
+//! path-aware errors.
 
 use crate::error::{Error, Result};
 use serde::de::DeserializeOwned;
