@@ -1,5 +1,7 @@
 //! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric),
-//! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force.
+//! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force;
+//! then the BOP19 errors of one estimate: VSD's depth renders (in the projection's window against the full
+//! frame) and cost, and MSSD and MSPD with one symmetry transformation and with a continuous symmetry's 630.
 
 mod common;
 
@@ -9,9 +11,13 @@ static ALLOC: common::CountingAlloc = common::CountingAlloc;
 use dprost::bop::format::{CameraEntry, GtInstance, ModelInfo, ModelsInfo, SceneCamera, SceneGt};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{evaluate, Estimate, EvalOptions, TargetSelection};
+use dprost::geometry::Intrinsics;
 use dprost::geometry::Pose;
 use dprost::mesh::{write_ply, Mesh};
-use dprost::metrics::{adi, ModelPoints};
+use dprost::metrics::{
+    adi, mspd, mssd, symmetry_transforms, vsd, vsd_taus, DepthMap, ModelDepth, ModelPoints,
+};
+use dprost::render::{render_depth, PreparedMesh, RenderTarget};
 use dprost::util::fs::{create_dir_all, write_json_atomic};
 use nalgebra::{Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -188,4 +194,106 @@ fn main() {
         }
     });
     println!("  speed-up over brute force {:.0}×", brute.median_ms / fast.median_ms);
+
+    bop19(&mut rng);
+}
+
+/// An ellipsoid of semi-axes 60, 40 and 30 mm as a latitude–longitude mesh of 50 × 100 = 5,000 vertices.
+fn ellipsoid() -> Mesh {
+    let (rings, segments) = (50usize, 100usize);
+    let mut vertices = Vec::with_capacity(rings * segments);
+    for i in 0..rings {
+        let theta = std::f64::consts::PI * (i as f64 + 0.5) / rings as f64;
+        for j in 0..segments {
+            let phi = std::f64::consts::TAU * j as f64 / segments as f64;
+            let d = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+            vertices.push([(60.0 * d[0]) as f32, (40.0 * d[1]) as f32, (30.0 * d[2]) as f32]);
+        }
+    }
+    let mut faces = Vec::new();
+    for i in 0..rings - 1 {
+        for j in 0..segments {
+            let (a, b) = ((i * segments + j) as u32, (i * segments + (j + 1) % segments) as u32);
+            let (c, d) = (a + segments as u32, b + segments as u32);
+            faces.push([a, c, b]);
+            faces.push([b, c, d]);
+        }
+    }
+    Mesh { vertices, faces, ..Mesh::default() }
+}
+
+/// VSD, MSSD and MSPD of 20 estimates within 4° and 8 mm of a GT pose at 700 mm in a 640 × 480 image.
+fn bop19(rng: &mut ChaCha8Rng) {
+    let mesh = ellipsoid();
+    let prepared = PreparedMesh::new(&mesh).unwrap();
+    let pts = ModelPoints::new(&mesh.vertices, "ellipsoid").unwrap();
+    let k = Intrinsics { fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899 };
+    let (w, h) = (640, 480);
+    let gt = Pose {
+        r: *Rotation3::new(Vector3::new(0.3, -0.5, 0.2)).matrix(),
+        t: Vector3::new(20.0, -10.0, 700.0),
+    };
+    let target = RenderTarget { width: w, height: h, k };
+    let test = render_depth(&[(&prepared, gt, 1)], &target).depth;
+    let test = DepthMap::from_raw(w as u32, h as u32, test).unwrap();
+    let rot = Normal::new(0.0, 4f64.to_radians()).unwrap();
+    let trans = Normal::new(0.0, 8.0).unwrap();
+    let estimates: Vec<Pose> = (0..20)
+        .map(|_| {
+            let wv = Vector3::from_fn(|_, _| rot.sample(rng));
+            let d = Vector3::from_fn(|_, _| trans.sample(rng));
+            Pose { r: *Rotation3::new(wv).matrix() * gt.r, t: gt.t + d }
+        })
+        .collect();
+    let gt_depth = ModelDepth::render(&prepared, &gt, &k, w, h);
+    println!(
+        "BOP19 errors of one estimate (5,000 vertices, 9,800 triangles, 640 × 480, the object {} px)",
+        gt_depth.covered()
+    );
+    let windowed = common::measure("depth renders of 20 estimates, projection's window", 5, || {
+        for e in &estimates {
+            std::hint::black_box(ModelDepth::render(&prepared, e, &k, w, h));
+        }
+    });
+    let full = common::measure("depth renders of 20 estimates, full frame", 5, || {
+        for e in &estimates {
+            std::hint::black_box(render_depth(&[(&prepared, *e, 1)], &target));
+        }
+    });
+    println!("  window speed-up {:.1}×", full.median_ms / windowed.median_ms);
+    let mut mean_vsd = 0.0;
+    let whole = common::measure("VSD of 20 estimates (render + 10 τ)", 5, || {
+        mean_vsd = 0.0;
+        for e in &estimates {
+            let est = ModelDepth::render(&prepared, e, &k, w, h);
+            mean_vsd += vsd(&test, &k, &est, &gt_depth, 15.0, &vsd_taus(), 144.0)[3] / 20.0;
+        }
+    });
+    println!("  {:.2} ms an estimate; mean VSD at τ = 0.2: {mean_vsd:.3}", whole.median_ms / 20.0);
+    let identity = [Pose::identity()];
+    let info: ModelInfo = ModelInfo {
+        diameter: 120.0,
+        min_x: -60.0,
+        min_y: -40.0,
+        min_z: -30.0,
+        size_x: 120.0,
+        size_y: 80.0,
+        size_z: 60.0,
+        symmetries_discrete: vec![[
+            1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ]],
+        symmetries_continuous: vec![serde_json::from_value(
+            serde_json::json!({"axis": [1, 0, 0], "offset": [0, 0, 0]}),
+        )
+        .unwrap()],
+    };
+    let symmetric = symmetry_transforms(&info, dprost::metrics::BOP19_SYMMETRY_STEPS);
+    for (name, transforms) in [("1 transformation", &identity[..]), ("630 transformations", &symmetric[..])] {
+        let m = common::measure(&format!("MSSD + MSPD of 20 estimates, {name}"), 3, || {
+            for e in &estimates {
+                std::hint::black_box(mssd(&pts, e, &gt, transforms) + mspd(&pts, e, &gt, &k, transforms));
+            }
+        });
+        println!("  {:.3} ms an estimate", m.median_ms / 20.0);
+    }
 }

@@ -5,6 +5,7 @@ mod support;
 
 mod bad_input;
 mod batch_logs;
+mod bop19;
 mod bop_reader;
 mod carve;
 mod cascade;

@@ -57,11 +57,7 @@ impl Dataset {
             ));
         }
         let models_info: ModelsInfo = read_json(&info_path)?;
-        for (id, info) in &models_info {
-            if let Some(defect) = info.defect() {
-                return Err(Error::malformed(&info_path, None, format!("object {id}: {defect}")));
-            }
-        }
+        check_models_info(&info_path, &models_info)?;
         let mut cameras = BTreeMap::new();
         let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;
         for entry in entries {
@@ -96,6 +92,21 @@ impl Dataset {
                 ),
             )
         })
+    }
+
+    /// The `models_info.json` of `set`: the one read at opening for `models/`; `models_eval/`'s read now,
+    /// `None` when the dataset has none.
+    pub fn models_info_of(&self, set: ModelSet) -> Result<Option<ModelsInfo>> {
+        if set == ModelSet::Models {
+            return Ok(Some(self.models_info.clone()));
+        }
+        let path = self.root.join(set.dir_name()).join("models_info.json");
+        if !path.is_file() {
+            return Ok(None);
+        }
+        let info: ModelsInfo = read_json(&path)?;
+        check_models_info(&path, &info)?;
+        Ok(Some(info))
     }
 
     /// The dataset-level cameras, keyed by file name (`camera.json`, `camera_primesense.json`, …).
@@ -149,5 +160,13 @@ impl Dataset {
     pub fn targets(&self, file: Option<&Path>) -> Result<Vec<Target>> {
         let path = file.map(Path::to_path_buf).unwrap_or_else(|| self.root.join("test_targets_bop19.json"));
         read_json(&path)
+    }
+}
+
+/// The first defect of a `models_info.json` read from `path`, as an error naming the object.
+fn check_models_info(path: &Path, info: &ModelsInfo) -> Result<()> {
+    match info.iter().find_map(|(id, i)| i.defect().map(|d| (id, d))) {
+        Some((id, defect)) => Err(Error::malformed(path, None, format!("object {id}: {defect}"))),
+        None => Ok(()),
     }
 }

@@ -131,10 +131,15 @@ impl Scene {
         image::image_dimensions(&path).map_err(|source| Error::image(path, source))
     }
 
+    /// The depth image file of `im_id`: `depth/{im_id:06}.png`.
+    pub fn depth_path(&self, im_id: u32) -> PathBuf {
+        self.dir.join("depth").join(format!("{im_id:06}.png"))
+    }
+
     /// The depth map of image `im_id` in millimetres (16-bit PNG × depth_scale; 0 = no measurement).
     pub fn depth_mm(&self, im_id: u32) -> Result<ImageBuffer<Luma<f32>, Vec<f32>>> {
         let scale = self.depth_scale(im_id)? as f32;
-        let path = self.dir.join("depth").join(format!("{im_id:06}.png"));
+        let path = self.depth_path(im_id);
         let raw: Vec<f32> = match open_image(&path)? {
             DynamicImage::ImageLuma16(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
             DynamicImage::ImageLuma8(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),

@@ -73,6 +73,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::Interrupted);
     };
     println!("\n{}", eval.report.table());
+    println!("BOP19 average recall (%):\n\n{}", eval.report.bop19_table());
     println!("{}", eval.run.to_markdown());
     println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());

@@ -50,6 +50,10 @@ pub struct EvalArgs {
     /// Evaluate only these objects (comma-separated ids).
     #[arg(long, value_delimiter = ',', value_name = "IDS")]
     objects: Option<Vec<u32>>,
+    /// Leave out the BOP19 VSD error and so AR (AR_MSSD and AR_MSPD stay): VSD renders the model at both
+    /// poses of every estimate and reads the test depth images.
+    #[arg(long)]
+    skip_vsd: bool,
     /// Output folder for report.json, report.md and the recall curves recall.png (and, with a trained
     /// model, the results CSV, stages.json, stages.png and pictures/).
     #[arg(long)]
@@ -111,6 +115,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
             Vertices::ModelsEval => ModelSet::ModelsEval,
         },
         objects: args.objects.clone(),
+        skip_vsd: args.skip_vsd,
     };
     if args.model.is_set() {
         super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model)?;

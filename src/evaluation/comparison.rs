@@ -1,9 +1,11 @@
 //! Several methods scored on the same targets, side by side: a table of their means over objects, one of
-//! each object's ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
+//! their pooled BOP19 average recalls, one of each object's ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, write_curves};
-use super::report::{score_table_header, table_header, Report, Scores, RECALL_PNG, SCORE_COLUMNS};
+use super::report::{
+    score_table_header, table_header, Report, Scores, BOP19_COLUMNS, RECALL_PNG, SCORE_COLUMNS,
+};
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -100,7 +102,14 @@ impl Comparison {
         let key = |r: &Report| {
             let targets: Vec<_> =
                 r.instances.iter().map(|i| (i.scene_id, i.im_id, i.gt_id, i.obj_id)).collect();
-            (r.dataset.clone(), r.split.clone(), targets, r.symmetric_objects.clone(), r.vertices)
+            (
+                r.dataset.clone(),
+                r.split.clone(),
+                targets,
+                r.symmetric_objects.clone(),
+                r.vertices,
+                r.bop19.clone(),
+            )
         };
         let first = key(&methods[0].report);
         if let Some(other) = methods.iter().find(|m| key(&m.report) != first) {
@@ -142,6 +151,19 @@ impl Comparison {
             let _ = write!(s, "| {} | {estimated} | {} |", m.label, m.report.unmatched_estimates);
             for (c, best) in SCORE_COLUMNS.iter().zip(&best) {
                 let _ = write!(s, " {} |", bold_if(c.format(&m.report.mean), best));
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(s, "\n## BOP19 average recall, pooled over instances\n");
+        s.push_str(&table_header(std::iter::once("method").chain(BOP19_COLUMNS.iter().map(|c| c.header))));
+        let best: Vec<String> = BOP19_COLUMNS
+            .iter()
+            .map(|c| best_text(self.methods.iter().map(|m| c.format(&m.report.pooled.bop19))))
+            .collect();
+        for m in &self.methods {
+            let _ = write!(s, "| {} |", m.label);
+            for (c, best) in BOP19_COLUMNS.iter().zip(&best) {
+                let _ = write!(s, " {} |", bold_if(c.format(&m.report.pooled.bop19), best));
             }
             s.push('\n');
         }

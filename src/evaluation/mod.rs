@@ -1,17 +1,20 @@
 //! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
-//! pooled scores, the report (`report.json`, `report.md`) and its recall curves (`recall.png`), and several
-//! methods' reports side by side.
+//! pooled scores, the BOP Challenge 2019 average recalls, the report (`report.json`, `report.md`) and its
+//! recall curves (`recall.png`), and several methods' reports side by side.
 
+mod bop19;
 mod comparison;
 mod curves;
 mod report;
 mod results_csv;
 mod targets;
 
+pub use bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES};
 pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
 pub use report::{
-    DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores, RECALL_PNG,
+    Bop19Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores,
+    BOP19_COLUMNS, RECALL_PNG,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{select_targets, TargetSelection};
@@ -37,10 +40,12 @@ pub struct EvalOptions {
     pub vertices: ModelSet,
     /// Evaluate only these objects; `None` = every object with a target.
     pub objects: Option<Vec<u32>>,
+    /// Leave out VSD (and so AR), which renders the model at both poses of every estimate.
+    pub skip_vsd: bool,
 }
 
 /// (scene id, image id, object id): the unit within which estimates compete for GT instances.
-type ImageObject = (u32, u32, u32);
+pub(crate) type ImageObject = (u32, u32, u32);
 
 /// What one object contributes to scoring.
 struct ObjectData {
@@ -62,7 +67,7 @@ struct PairErrors {
 /// For each GT target instance the highest-scoring estimates of its object in its image are kept (as many as
 /// the image has target instances of that object); with several instances, estimates and instances are paired
 /// greedily by lowest ADD(-S). Instances left without an estimate count as failures. Per-estimate errors are
-/// computed in parallel.
+/// computed in parallel. The BOP19 average recalls match the same kept estimates afresh at each threshold.
 pub fn evaluate(
     dataset: &Dataset,
     split: &str,
@@ -151,6 +156,9 @@ pub fn evaluate(
         })
         .collect();
     bar.finish_and_clear();
+    let matching =
+        bop19::Matching { gts: &gts, estimates, groups: &groups, pairs: &pairs, intrinsics: &intrinsics };
+    let bop19 = bop19::score(dataset, &split, &matching, opts.skip_vsd)?;
 
     // Greedy matching inside each group by lowest ADD(-S).
     let mut matched: Vec<Option<usize>> = vec![None; gts.len()];
@@ -174,7 +182,8 @@ pub fn evaluate(
     let instances: Vec<InstanceResult> = gts
         .iter()
         .zip(&matched)
-        .map(|(gt, m)| {
+        .zip(&bop19.hits)
+        .map(|((gt, m), hits)| {
             let pair = m.map(|p| (&estimates[pairs[p].1], &errors[p]));
             InstanceResult {
                 scene_id: gt.scene_id,
@@ -185,6 +194,8 @@ pub fn evaluate(
                 errors: pair.map(|(_, pe)| pe.errors),
                 ad: pair.map(|(_, pe)| pe.ad),
                 re_te: pair.map(|(_, pe)| pe.re_te),
+                bop19: m.map(|p| bop19.errors[p].clone()),
+                bop19_hits: *hits,
             }
         })
         .collect();
@@ -214,6 +225,7 @@ pub fn evaluate(
         vertices: opts.vertices,
         symmetric_objects: symmetric.into_iter().collect(),
         symmetric_source,
+        bop19: bop19.setup,
         estimates: estimates.len(),
         unmatched_estimates: unmatched,
         objects: per_object,
@@ -290,6 +302,7 @@ fn scores(items: &[(&InstanceResult, f64)]) -> Scores {
         re_te: ReTeRecalls { deg2_cm2: rete(2.0, 20.0), deg5_cm5: rete(5.0, 50.0) },
         auc_add_s_or_add: auc(&ad),
         auc_add_s: auc(&adi),
+        bop19: Bop19Recalls::of(items.iter().map(|(i, _)| &i.bop19_hits)),
     }
 }
 
@@ -316,5 +329,6 @@ fn mean_scores(list: &[Scores]) -> Scores {
         re_te: ReTeRecalls { deg2_cm2: m(&|s| s.re_te.deg2_cm2), deg5_cm5: m(&|s| s.re_te.deg5_cm5) },
         auc_add_s_or_add: m(&|s| s.auc_add_s_or_add),
         auc_add_s: m(&|s| s.auc_add_s),
+        bop19: Bop19Recalls::mean(&list.iter().map(|s| s.bop19).collect::<Vec<_>>()),
     }
 }

@@ -1,6 +1,7 @@
 //! The evaluation report: per-object recalls and AUCs, their mean over objects, pooled AUCs, and every
 //! instance's errors; written as `report.json` and `report.md`.
 
+use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 use super::curves::{report_curves, write_curves};
 use crate::bop::ModelSet;
 use crate::error::Result;
@@ -74,6 +75,9 @@ pub struct Scores {
     /// VOCap AUC of ADD-S up to 0.1 m.
     #[serde(rename = "auc_add-s")]
     pub auc_add_s: f64,
+    /// The BOP19 average recalls.
+    #[serde(default)]
+    pub bop19: Bop19Recalls,
 }
 
 /// One object's scores.
@@ -111,6 +115,13 @@ pub struct InstanceResult {
     pub ad: Option<f64>,
     /// RE (degrees) and TE (mm) as the (RE, TE) recalls use them (symmetry-aware for symmetric objects).
     pub re_te: Option<(f64, f64)>,
+    /// The BOP19 errors of the matched estimate.
+    #[serde(default)]
+    pub bop19: Option<Bop19Errors>,
+    /// At how many of each BOP19 error's thresholds an estimate matched the instance (BOP19 matches afresh
+    /// at each threshold, so the estimate may differ from the one above where an image holds several).
+    #[serde(default)]
+    pub bop19_hits: Bop19Hits,
 }
 
 /// The result of `evaluate`: what was evaluated, how, and the scores.
@@ -128,6 +139,8 @@ pub struct Report {
     pub symmetric_objects: Vec<u32>,
     /// Where that list came from ("models_info.json symmetries" or "--symmetric").
     pub symmetric_source: String,
+    /// How the BOP19 errors were computed.
+    pub bop19: Bop19Setup,
     /// Estimates given.
     pub estimates: usize,
     /// Estimates that matched no evaluated GT instance (other images or objects, or extra estimates).
@@ -178,6 +191,38 @@ impl Report {
              TE < 5 cm. AUC: VOCap rule up to 0.1 m. A missing estimate counts as a failure."
         );
         let _ = writeln!(s, "\nRecall against the threshold, per object: ![recall curves]({RECALL_PNG})");
+        let _ = writeln!(s, "\n## BOP19 average recall\n");
+        s.push_str(&self.bop19_table());
+        let _ = writeln!(
+            s,
+            "\nIn %: each error's recall averaged over the BOP Challenge 2019 thresholds, every estimate matched \
+             afresh at each one (VSD: δ = {} mm, τ and threshold 0.05 to 0.5; MSSD: 0.05 to 0.5 of the \
+             diameter; MSPD: 5 to 50 px at 640 px wide); AR is their mean. The BOP leaderboard's number is the \
+             pooled row. Errors over `{}/` (vertices, meshes, diameters, symmetries).",
+            self.bop19.vsd_delta_mm,
+            self.bop19.models.dir_name()
+        );
+        if let Some(why) = &self.bop19.vsd_skipped {
+            let _ = writeln!(s, "\nVSD, and so AR, not computed: {why}.");
+        }
+        s
+    }
+
+    /// The BOP19 average recalls per object, with the mean over objects and the pooled row (Markdown).
+    pub fn bop19_table(&self) -> String {
+        let mut s = table_header(std::iter::once("object").chain(BOP19_COLUMNS.iter().map(|c| c.header)));
+        let mut row = |name: &str, r: &Bop19Recalls| {
+            let _ = write!(s, "| {name} |");
+            for c in &BOP19_COLUMNS {
+                let _ = write!(s, " {} |", c.format(r));
+            }
+            s.push('\n');
+        };
+        for (id, o) in &self.objects {
+            row(&format!("{id}{}", if o.symmetric { "*" } else { "" }), &o.scores.bop19);
+        }
+        row("**mean**", &self.mean.bop19);
+        row("pooled", &self.pooled.bop19);
         s
     }
 
@@ -249,4 +294,27 @@ pub const SCORE_COLUMNS: [ScoreColumn; 11] = [
     ScoreColumn { header: "5°,5cm", value: |s| s.re_te.deg5_cm5, decimals: 1 },
     ScoreColumn { header: "AUC ADD(-S)", value: |s| s.auc_add_s_or_add, decimals: 2 },
     ScoreColumn { header: "AUC ADD-S", value: |s| s.auc_add_s, decimals: 2 },
+];
+
+/// One column of the BOP19 table: its header and the recall (%) it shows, if computed.
+pub struct Bop19Column {
+    /// The column's header.
+    pub header: &'static str,
+    /// The value it shows of a set of recalls.
+    pub value: fn(&Bop19Recalls) -> Option<f64>,
+}
+
+impl Bop19Column {
+    /// The value of `recalls` with one decimal, or "–" where it was not computed.
+    pub fn format(&self, recalls: &Bop19Recalls) -> String {
+        (self.value)(recalls).map_or("–".to_string(), |v| format!("{v:.1}"))
+    }
+}
+
+/// The columns of the BOP19 table, in its order.
+pub const BOP19_COLUMNS: [Bop19Column; 4] = [
+    Bop19Column { header: "AR", value: |r| r.ar },
+    Bop19Column { header: "AR_VSD", value: |r| r.ar_vsd },
+    Bop19Column { header: "AR_MSSD", value: |r| Some(r.ar_mssd) },
+    Bop19Column { header: "AR_MSPD", value: |r| Some(r.ar_mspd) },
 ];

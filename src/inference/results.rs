@@ -219,8 +219,8 @@ impl RunReport {
             self.csv.display()
         );
         s.push_str(
-            "| poses | est. | ADD(-S) 0.02d | 0.05d | 0.1d | Proj2D 2px | 5px | 10px | AUC ADD(-S) | mean RE (°) \
-             | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
+            "| poses | est. | ADD(-S) 0.02d | 0.05d | 0.1d | Proj2D 2px | 5px | 10px | AUC ADD(-S) | BOP19 AR \
+             | mean RE (°) | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
         );
         for r in &self.stages {
             let name = stage_name(r.stage);
@@ -228,7 +228,7 @@ impl RunReport {
             let m = &r.mean;
             let _ = writeln!(
                 s,
-                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {} | {} |",
+                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {} | {} | {} |",
                 r.estimated,
                 m.add_s_or_add.d002,
                 m.add_s_or_add.d005,
@@ -237,6 +237,7 @@ impl RunReport {
                 m.proj2d.px5,
                 m.proj2d.px10,
                 m.auc_add_s_or_add,
+                m.bop19.ar.map_or("–".to_string(), |v| format!("{v:.1}")),
                 opt(r.mean_re_deg),
                 opt(r.mean_te_mm)
             );

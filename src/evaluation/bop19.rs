@@ -1,0 +1,371 @@
+//! The BOP Challenge 2019 scores: each estimate's VSD, MSSD and MSPD against the GT instances of its object
+//! in its image, and the average recalls AR_VSD, AR_MSSD, AR_MSPD and their mean AR, matching estimates to
+//! GT instances afresh at every threshold as the BOP toolkit's `eval_calc_errors.py`/`eval_calc_scores.py`
+//! do (`eval_bop19_pose.py`'s parameters).
+
+use super::results_csv::Estimate;
+use super::ImageObject;
+use crate::bop::{Dataset, InstanceRef, ModelSet, Split};
+use crate::error::Result;
+use crate::geometry::{Intrinsics, Pose};
+use crate::metrics::{
+    fraction_thresholds, mspd, mspd_thresholds, mssd, sphere_projections_overlap, spheres_overlap,
+    symmetry_transforms, vsd, vsd_taus, ModelDepth, ModelPoints, BOP19_SYMMETRY_STEPS, MSPD_REFERENCE_WIDTH,
+    VSD_DELTA_MM,
+};
+use crate::render::PreparedMesh;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+/// How the BOP19 errors were computed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Bop19Setup {
+    /// The models whose vertices, meshes, diameters and symmetries they use: `models_eval/`, as the toolkit,
+    /// where the dataset has it for every evaluated object, else `models/`.
+    pub models: ModelSet,
+    /// VSD's tolerance δ, mm.
+    pub vsd_delta_mm: f64,
+    /// Why VSD was not computed (then AR is not either); `None` when it was.
+    pub vsd_skipped: Option<String>,
+}
+
+/// The BOP19 errors of one estimate against one GT instance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Bop19Errors {
+    /// MSSD, mm; `None` where the toolkit does not compute it (the translations are a diameter or more
+    /// apart: an error of ∞).
+    pub mssd: Option<f64>,
+    /// MSPD, px (in the image's own pixels: the thresholds scale it by 640 / width).
+    pub mspd: f64,
+    /// VSD at τ = 0.05, 0.10, …, 0.50 of the diameter; `None` where VSD was not computed.
+    pub vsd: Option<Vec<f64>>,
+}
+
+/// The share of each BOP19 error's thresholds (for VSD, of its 10 τ × 10 thresholds) at which an estimate
+/// matched an instance.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Bop19Hits {
+    /// VSD's share; `None` where VSD was not computed.
+    pub vsd: Option<f64>,
+    /// MSSD's share.
+    pub mssd: f64,
+    /// MSPD's share.
+    pub mspd: f64,
+}
+
+/// The BOP19 average recalls of a set of instances, %: the recall averaged over each error's thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Bop19Recalls {
+    /// AR, the mean of the three; `None` without VSD.
+    pub ar: Option<f64>,
+    /// AR_VSD; `None` where VSD was not computed.
+    pub ar_vsd: Option<f64>,
+    /// AR_MSSD.
+    pub ar_mssd: f64,
+    /// AR_MSPD.
+    pub ar_mspd: f64,
+}
+
+impl Bop19Recalls {
+    /// The recalls of instances with these hits (all zero for none).
+    pub fn of<'a>(hits: impl Iterator<Item = &'a Bop19Hits>) -> Self {
+        let hits: Vec<&Bop19Hits> = hits.collect();
+        if hits.is_empty() {
+            return Bop19Recalls::default();
+        }
+        let n = hits.len() as f64;
+        let ar_vsd = hits.iter().map(|h| h.vsd).sum::<Option<f64>>().map(|s| 100.0 * s / n);
+        let ar_mssd = 100.0 * hits.iter().map(|h| h.mssd).sum::<f64>() / n;
+        let ar_mspd = 100.0 * hits.iter().map(|h| h.mspd).sum::<f64>() / n;
+        Bop19Recalls::new(ar_vsd, ar_mssd, ar_mspd)
+    }
+
+    /// The recalls, with AR their mean where VSD is there.
+    pub fn new(ar_vsd: Option<f64>, ar_mssd: f64, ar_mspd: f64) -> Self {
+        let ar = ar_vsd.map(|v| (v + ar_mssd + ar_mspd) / 3.0);
+        Bop19Recalls { ar, ar_vsd, ar_mssd, ar_mspd }
+    }
+
+    /// The plain mean over sets (all zero for none; VSD only where every set has it).
+    pub fn mean(list: &[Bop19Recalls]) -> Self {
+        if list.is_empty() {
+            return Bop19Recalls::default();
+        }
+        let n = list.len() as f64;
+        let ar_vsd = list.iter().map(|r| r.ar_vsd).sum::<Option<f64>>().map(|s| s / n);
+        Bop19Recalls::new(
+            ar_vsd,
+            list.iter().map(|r| r.ar_mssd).sum::<f64>() / n,
+            list.iter().map(|r| r.ar_mspd).sum::<f64>() / n,
+        )
+    }
+}
+
+/// What one object contributes to the BOP19 errors.
+struct Bop19Object {
+    points: ModelPoints,
+    mesh: Option<PreparedMesh>,
+    diameter: f64,
+    transforms: Vec<Pose>,
+}
+
+/// The BOP19 errors of every (GT, estimate) pair and each GT instance's hits.
+pub(super) struct Bop19Result {
+    pub(super) setup: Bop19Setup,
+    pub(super) errors: Vec<Bop19Errors>,
+    pub(super) hits: Vec<Bop19Hits>,
+}
+
+/// The inputs `evaluate` has already gathered: the GT instances, the estimates, each (image, object)'s
+/// instances and kept estimates (best score first), and every pair of them with the image's intrinsics.
+pub(super) struct Matching<'a> {
+    pub(super) gts: &'a [InstanceRef],
+    pub(super) estimates: &'a [Estimate],
+    pub(super) groups: &'a BTreeMap<ImageObject, (Vec<usize>, Vec<usize>)>,
+    pub(super) pairs: &'a [(usize, usize)],
+    pub(super) intrinsics: &'a HashMap<(u32, u32), Intrinsics>,
+}
+
+/// Computes the BOP19 errors of every pair (image by image, in parallel) and the hits of every instance.
+pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bool) -> Result<Bop19Result> {
+    let ids: BTreeSet<u32> = m.gts.iter().map(|g| g.obj_id).collect();
+    let models = models_for(dataset, &ids)?;
+    let mut by_image: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
+    for (p, &(g, _)) in m.pairs.iter().enumerate() {
+        by_image.entry((m.gts[g].scene_id, m.gts[g].im_id)).or_default().push(p);
+    }
+    let vsd_skipped = if skip_vsd {
+        Some("skipped on request (--skip-vsd)".to_string())
+    } else {
+        missing_depth(split, by_image.keys())?
+    };
+    let objects = objects_for(dataset, &ids, models, vsd_skipped.is_none())?;
+    let fallback_width = dataset.cameras().values().next().map_or(MSPD_REFERENCE_WIDTH as u32, |c| c.width);
+    let bar = crate::util::progress::bar(m.pairs.len() as u64, "BOP19 errors");
+    let per_image: Vec<Vec<(usize, Bop19Errors, f64)>> = by_image
+        .par_iter()
+        .map(|(&(scene_id, im_id), ps)| {
+            let scene = split.scene(scene_id)?;
+            let depth = if vsd_skipped.is_none() { Some(scene.depth_mm(im_id)?) } else { None };
+            let (width, height) = match &depth {
+                Some(d) => d.dimensions(),
+                None => scene.image_size(im_id).unwrap_or((fallback_width, 0)),
+            };
+            let k = &m.intrinsics[&(scene_id, im_id)];
+            let mut gt_renders: HashMap<usize, ModelDepth> = HashMap::new();
+            let mut out = Vec::with_capacity(ps.len());
+            for &p in ps {
+                let (g, e) = m.pairs[p];
+                let (gt, est) = (&m.gts[g].pose, &m.estimates[e].pose);
+                let obj = &objects[&m.gts[g].obj_id];
+                let vsd = match (&depth, &obj.mesh) {
+                    (Some(depth), Some(mesh)) => {
+                        Some(if sphere_projections_overlap(est, gt, obj.diameter / 2.0) {
+                            let gt_depth = gt_renders.entry(g).or_insert_with(|| {
+                                ModelDepth::render(mesh, gt, k, width as usize, height as usize)
+                            });
+                            let est_depth = ModelDepth::render(mesh, est, k, width as usize, height as usize);
+                            vsd(depth, k, &est_depth, gt_depth, VSD_DELTA_MM, &vsd_taus(), obj.diameter)
+                        } else {
+                            vec![1.0; vsd_taus().len()]
+                        })
+                    }
+                    _ => None,
+                };
+                let errors = Bop19Errors {
+                    mssd: spheres_overlap(est, gt, obj.diameter)
+                        .then(|| mssd(&obj.points, est, gt, &obj.transforms)),
+                    mspd: mspd(&obj.points, est, gt, k, &obj.transforms),
+                    vsd,
+                };
+                out.push((p, errors, MSPD_REFERENCE_WIDTH / width as f64));
+                bar.inc(1);
+            }
+            Ok(out)
+        })
+        .collect::<Result<_>>()?;
+    bar.finish_and_clear();
+    let mut errors: Vec<Option<Bop19Errors>> = vec![None; m.pairs.len()];
+    let mut mspd_factors = vec![1.0; m.pairs.len()];
+    for (p, e, factor) in per_image.into_iter().flatten() {
+        errors[p] = Some(e);
+        mspd_factors[p] = factor;
+    }
+    let errors: Vec<Bop19Errors> =
+        errors.into_iter().map(|e| e.expect("every pair has its errors")).collect();
+    let normalised = |p: usize, x: &Bop19Errors| Normalised {
+        mssd: x.mssd.map_or(f64::INFINITY, |v| v / objects[&m.gts[m.pairs[p].0].obj_id].diameter),
+        mspd: mspd_factors[p] * x.mspd,
+    };
+    let normalised: Vec<Normalised> = errors.iter().enumerate().map(|(p, x)| normalised(p, x)).collect();
+    let hits = hits(m, &errors, &normalised, vsd_skipped.is_none());
+    Ok(Bop19Result { setup: Bop19Setup { models, vsd_delta_mm: VSD_DELTA_MM, vsd_skipped }, errors, hits })
+}
+
+/// `models_eval/` where its `models_info.json` lists every object and its PLY files exist, else `models/`.
+fn models_for(dataset: &Dataset, ids: &BTreeSet<u32>) -> Result<ModelSet> {
+    let set = ModelSet::ModelsEval;
+    let complete = match dataset.models_info_of(set)? {
+        Some(info) => ids.iter().all(|id| info.contains_key(id) && dataset.model_path(*id, set).is_file()),
+        None => false,
+    };
+    if complete {
+        return Ok(set);
+    }
+    tracing::warn!(
+        "{} lacks some evaluated objects (or their models_info.json entry): the BOP19 errors use models/",
+        dataset.root().join(set.dir_name()).display()
+    );
+    Ok(ModelSet::Models)
+}
+
+/// Why VSD cannot be computed: the images that have no depth file (the first named, with the count).
+fn missing_depth<'a>(split: &Split, images: impl Iterator<Item = &'a (u32, u32)>) -> Result<Option<String>> {
+    let mut missing = Vec::new();
+    for &(scene_id, im_id) in images {
+        let path = split.scene(scene_id)?.depth_path(im_id);
+        if !path.is_file() {
+            missing.push(path);
+        }
+    }
+    Ok(missing.first().map(|first| {
+        let more =
+            if missing.len() > 1 { format!(" and {} more images", missing.len() - 1) } else { String::new() };
+        format!("no depth image {}{more}", first.display())
+    }))
+}
+
+fn objects_for(
+    dataset: &Dataset,
+    ids: &BTreeSet<u32>,
+    set: ModelSet,
+    with_meshes: bool,
+) -> Result<BTreeMap<u32, Bop19Object>> {
+    let info = dataset.models_info_of(set)?.unwrap_or_default();
+    let mut out = BTreeMap::new();
+    for &id in ids {
+        let info = match info.get(&id) {
+            Some(i) => i,
+            None => dataset.model_info(id)?,
+        };
+        let mesh = dataset.model(id, set)?;
+        let context = dataset.model_path(id, set).display().to_string();
+        out.insert(
+            id,
+            Bop19Object {
+                points: ModelPoints::new(&mesh.vertices, &context)?,
+                mesh: if with_meshes { Some(PreparedMesh::new(&mesh)?) } else { None },
+                diameter: info.diameter,
+                transforms: symmetry_transforms(info, BOP19_SYMMETRY_STEPS),
+            },
+        );
+    }
+    Ok(out)
+}
+
+/// MSSD and MSPD of a pair as the thresholds take them: MSSD over the diameter (∞ where not computed), MSPD
+/// times 640 / image width.
+struct Normalised {
+    mssd: f64,
+    mspd: f64,
+}
+
+/// Each GT instance's hits: at every threshold of every error, the group's estimates, best score first,
+/// each take the unmatched instance of lowest error below the threshold (the toolkit's `match_poses`).
+fn hits(m: &Matching, errors: &[Bop19Errors], normalised: &[Normalised], with_vsd: bool) -> Vec<Bop19Hits> {
+    let mut pair_of: HashMap<(usize, usize), usize> = HashMap::with_capacity(m.pairs.len());
+    for (p, &pair) in m.pairs.iter().enumerate() {
+        pair_of.insert(pair, p);
+    }
+    let mut out = vec![Bop19Hits { vsd: with_vsd.then_some(0.0), ..Bop19Hits::default() }; m.gts.len()];
+    let fractions = fraction_thresholds();
+    for (gt_ids, est_ids) in m.groups.values() {
+        if est_ids.is_empty() {
+            continue;
+        }
+        let table = |f: &dyn Fn(usize) -> f64| -> Vec<Vec<f64>> {
+            est_ids.iter().map(|&e| gt_ids.iter().map(|&g| f(pair_of[&(g, e)])).collect()).collect()
+        };
+        let mssd = table(&|p| normalised[p].mssd);
+        let mspd = table(&|p| normalised[p].mspd);
+        for (i, n) in matched_counts(&mssd, &fractions).into_iter().enumerate() {
+            out[gt_ids[i]].mssd = n as f64 / fractions.len() as f64;
+        }
+        for (i, n) in matched_counts(&mspd, &mspd_thresholds()).into_iter().enumerate() {
+            out[gt_ids[i]].mspd = n as f64 / mspd_thresholds().len() as f64;
+        }
+        if with_vsd {
+            let taus = vsd_taus().len();
+            let mut counts = vec![0usize; gt_ids.len()];
+            for t in 0..taus {
+                let vsd = table(&|p| errors[p].vsd.as_ref().map_or(1.0, |v| v[t]));
+                for (c, n) in counts.iter_mut().zip(matched_counts(&vsd, &fractions)) {
+                    *c += n;
+                }
+            }
+            for (i, n) in counts.into_iter().enumerate() {
+                out[gt_ids[i]].vsd = Some(n as f64 / (taus * fractions.len()) as f64);
+            }
+        }
+    }
+    out
+}
+
+/// For each GT instance (column of `errors`, whose rows are the estimates best score first), the number of
+/// `thresholds` at which an estimate matched it.
+fn matched_counts(errors: &[Vec<f64>], thresholds: &[f64]) -> Vec<usize> {
+    let n_gt = errors.first().map_or(0, Vec::len);
+    let mut counts = vec![0; n_gt];
+    for &th in thresholds {
+        let mut taken = vec![false; n_gt];
+        for row in errors {
+            let mut best: Option<usize> = None;
+            let mut best_error = th;
+            for (g, &e) in row.iter().enumerate() {
+                if !taken[g] && e < best_error {
+                    best = Some(g);
+                    best_error = e;
+                }
+            }
+            if let Some(g) = best {
+                taken[g] = true;
+                counts[g] += 1;
+            }
+        }
+    }
+    counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matching_is_greedy_by_score_at_each_threshold() {
+        // Two instances; the best-scoring estimate is nearest instance 1, the other nearest instance 0.
+        let errors = vec![vec![0.3, 0.1], vec![0.2, 0.25]];
+        // At 0.15 only the first matches (instance 1); at 0.22 the second takes instance 0; at 0.5 both.
+        assert_eq!(matched_counts(&errors, &[0.15]), vec![0, 1]);
+        assert_eq!(matched_counts(&errors, &[0.22]), vec![1, 1]);
+        // The threshold is strict, and a taken instance cannot be matched twice.
+        assert_eq!(matched_counts(&[vec![0.2]], &[0.2, 0.3]), vec![1]);
+        assert_eq!(matched_counts(&[vec![0.2], vec![0.1]], &[0.2, 0.3]), vec![2]);
+        assert_eq!(matched_counts(&[], &[0.1]), Vec::<usize>::new());
+    }
+
+    #[test]
+    fn recalls_average_the_hits() {
+        let hits = [
+            Bop19Hits { vsd: Some(1.0), mssd: 0.5, mspd: 1.0 },
+            Bop19Hits { vsd: Some(0.0), mssd: 0.0, mspd: 0.5 },
+        ];
+        let r = Bop19Recalls::of(hits.iter());
+        assert_eq!((r.ar_vsd, r.ar_mssd, r.ar_mspd), (Some(50.0), 25.0, 75.0));
+        assert_eq!(r.ar, Some(50.0));
+        let without = Bop19Recalls::of([Bop19Hits { vsd: None, mssd: 1.0, mspd: 1.0 }].iter());
+        assert_eq!((without.ar, without.ar_vsd, without.ar_mssd), (None, None, 100.0));
+        assert_eq!(Bop19Recalls::mean(&[r, without]).ar, None);
+        assert_eq!(Bop19Recalls::mean(&[r, r]), r);
+    }
+}
