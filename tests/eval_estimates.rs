@@ -332,6 +332,21 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     tiny.write(&single).unwrap();
     let read = |d: &std::path::Path| std::fs::read(d.join("report.json")).unwrap();
     assert_eq!(read(&out.join("tiny")), read(&single), "a method's folder holds its own report");
+    // A single report into a comparison's folder removes the comparison and its methods' reports (a file of
+    // the user's stays); a comparison into a single report's folder removes that report; one into a trained
+    // model's evaluation is refused before anything is written.
+    std::fs::write(out.join("tiny").join("notes.txt"), "mine").unwrap();
+    tiny.write(&out).unwrap();
+    assert_eq!(names(&out), ["recall.png", "report.json", "report.md", "tiny"]);
+    assert_eq!(names(&out.join("tiny")), ["notes.txt"]);
+    std::fs::remove_dir_all(out.join("tiny")).unwrap();
+    Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&out).unwrap();
+    assert_eq!(names(&out), ["comparison.json", "comparison.md", "comparison.png", "gt", "tiny"]);
+    std::fs::write(single.join("stages.json"), "{}").unwrap();
+    let err = Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&single);
+    let err = err.unwrap_err().to_string();
+    assert!(err.contains("--out") && err.contains("stages.json"), "{err}");
+    assert_eq!(names(&single), ["recall.png", "report.json", "report.md", "stages.json"]);
     // One method, the same label twice, or other targets are refused, naming --estimates.
     let refused = |methods: Vec<Method>| Comparison::new(methods).unwrap_err().to_string();
     assert!(refused(vec![method("tiny", &tiny)]).contains("two results files or more"));

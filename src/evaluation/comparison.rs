@@ -48,6 +48,9 @@ pub const COMPARISON_FILES: [&str; 3] = ["comparison.md", "comparison.json", "co
 /// The files a method's report writes into its folder.
 const REPORT_FILES: [&str; 3] = ["report.json", "report.md", RECALL_PNG];
 
+/// The per-stage table a trained model's evaluation writes beside its report.
+pub const STAGES_JSON: &str = "stages.json";
+
 /// One method's reports, under its label.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Method {
@@ -199,10 +202,24 @@ impl Comparison {
     }
 
     /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`, after
-    /// removing the reports of an earlier comparison there whose methods this one does not have.
+    /// removing a single report there and the reports of an earlier comparison whose methods this one does not
+    /// have. A folder holding a trained model's evaluation (`stages.json`) is refused before anything is written.
     pub fn write(&self, out_dir: &Path) -> Result<()> {
+        if out_dir.join(STAGES_JSON).is_file() {
+            return Err(Error::argument(
+                "--out",
+                format!(
+                    "{} holds the evaluation of a trained model ({STAGES_JSON}): write the comparison into \
+                     another folder",
+                    out_dir.display()
+                ),
+            ));
+        }
         create_dir_all(out_dir)?;
-        self.remove_earlier_methods(out_dir)?;
+        for file in REPORT_FILES {
+            remove_file_if_exists(&out_dir.join(file))?;
+        }
+        remove_methods(out_dir, |label| self.methods.iter().any(|m| m.label == label))?;
         for m in &self.methods {
             m.report.write(&out_dir.join(&m.label))?;
         }
@@ -227,32 +244,45 @@ impl Comparison {
         )?;
         write_atomic(&out_dir.join(COMPARISON_FILES[0]), self.to_markdown().as_bytes())
     }
+}
 
-    /// Removes the method folders that an earlier comparison in `out_dir` wrote (its `comparison.json` lists
-    /// them) and this one does not, so that two comparisons' outputs never mix: the report files in each,
-    /// then the folder if nothing else is left in it.
-    fn remove_earlier_methods(&self, out_dir: &Path) -> Result<()> {
-        #[derive(Deserialize)]
-        struct Earlier {
-            label: String,
-        }
-        let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_FILES[1])) else {
-            return Ok(());
-        };
-        for Earlier { label } in earlier {
-            if !names_a_folder(&label) || self.methods.iter().any(|m| m.label == label) {
-                continue;
-            }
-            let dir = out_dir.join(&label);
-            for file in REPORT_FILES {
-                remove_file_if_exists(&dir.join(file))?;
-            }
-            if std::fs::read_dir(&dir).is_ok_and(|mut entries| entries.next().is_none()) {
-                std::fs::remove_dir(&dir).map_err(|e| Error::io(&dir, e))?;
-            }
-        }
-        Ok(())
+/// Removes an earlier comparison from `out_dir`: its methods' reports, then its own files (`comparison.json`,
+/// which names the methods, last), so that a single report written there does not sit beside one.
+pub(super) fn remove_comparison(out_dir: &Path) -> Result<()> {
+    if !out_dir.join(COMPARISON_FILES[1]).is_file() {
+        return Ok(());
     }
+    remove_methods(out_dir, |_| false)?;
+    for file in [COMPARISON_FILES[0], COMPARISON_FILES[2], COMPARISON_FILES[1]] {
+        remove_file_if_exists(&out_dir.join(file))?;
+    }
+    Ok(())
+}
+
+/// Removes the method folders that an earlier comparison in `out_dir` wrote (its `comparison.json` lists
+/// them) unless `keep` keeps them, so that two evaluations' outputs never mix: the report files in each, then
+/// the folder if nothing else is left in it.
+fn remove_methods(out_dir: &Path, keep: impl Fn(&str) -> bool) -> Result<()> {
+    #[derive(Deserialize)]
+    struct Earlier {
+        label: String,
+    }
+    let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_FILES[1])) else {
+        return Ok(());
+    };
+    for Earlier { label } in earlier {
+        if !names_a_folder(&label) || keep(&label) {
+            continue;
+        }
+        let dir = out_dir.join(&label);
+        for file in REPORT_FILES {
+            remove_file_if_exists(&dir.join(file))?;
+        }
+        if std::fs::read_dir(&dir).is_ok_and(|mut entries| entries.next().is_none()) {
+            std::fs::remove_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Whether `label` can name a method's folder beside the comparison files.

@@ -10,7 +10,7 @@ mod results_csv;
 mod targets;
 
 pub use bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
-pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES};
+pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES, STAGES_JSON};
 pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
 pub use report::{
     Bop19Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores,

@@ -2,6 +2,7 @@
 //! instance's errors; written as `report.json` and `report.md`.
 
 use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
+use super::comparison::remove_comparison;
 use super::curves::{report_curves, write_curves};
 use crate::bop::ModelSet;
 use crate::error::Result;
@@ -157,9 +158,10 @@ pub struct Report {
 
 impl Report {
     /// Writes `report.json`, `report.md` and the recall curves `recall.png` into `out_dir` (created if
-    /// needed), atomically.
+    /// needed), atomically, after removing an earlier comparison there (its files and its methods' reports).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
+        remove_comparison(out_dir)?;
         write_json_atomic(&out_dir.join("report.json"), self)?;
         write_curves(&out_dir.join(RECALL_PNG), "recall per object", &report_curves(self))?;
         write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())

@@ -7,7 +7,7 @@ use crate::bop::Dataset;
 use crate::error::Result;
 use crate::evaluation::{
     evaluate, mean_curves, read_results_csv, write_curves, write_results_csv, Estimate, EvalOptions, Report,
-    Scores,
+    Scores, STAGES_JSON,
 };
 use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -202,7 +202,7 @@ pub fn write_run_outputs(
     write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
     write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
-    write_json_atomic(&out_dir.join("stages.json"), &run)?;
+    write_json_atomic(&out_dir.join(STAGES_JSON), &run)?;
     Ok((report, run))
 }
 
