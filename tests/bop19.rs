@@ -1,6 +1,7 @@
 //! The BOP19 scores of `evaluate` on bop_tiny against the BOP toolkit's own run of `eval_bop19_pose.py`
-//! (`bop19_ar.json`, made by `scripts/bop_ar_reference.py`): every estimate's MSSD, MSPD and VSD, and the
-//! average recalls per object and pooled; and what happens without depth images or `models_eval/`.
+//! (`bop19_ar.json`, made by `scripts/bop_ar_reference.py`): every estimate's MSSD, MSPD and VSD, the
+//! average recalls per object and pooled, and the time per image; and what happens without depth images or
+//! `models_eval/`.
 
 use crate::support;
 
@@ -86,6 +87,8 @@ fn errors_and_average_recalls_match_the_bop_toolkit() {
         for (value, key) in pairs {
             close(value, 100.0 * fin[key].as_f64().unwrap(), 1e-9, &format!("{file} {key}"));
         }
+        let time = fin["bop19_average_time_per_image"].as_f64().unwrap();
+        close(ours.time_per_image_s.unwrap(), time, 1e-12, &format!("{file} time per image"));
         let recalls = &theirs["recalls"];
         for (id, obj) in &ours.objects {
             let key = id.to_string();

@@ -294,8 +294,9 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     assert!(md.contains("| gt | 8 | 0 | **100.0** | **100.0** | **100.0** |"), "{md}");
     // The pooled BOP19 average recalls: tiny's are the BOP toolkit's (bop19_ar.json); GT poses score 100.
     assert!(md.contains("## BOP19 average recall, pooled over instances"), "{md}");
-    assert!(md.contains("| tiny | 52.5 | 26.2 | 61.2 | 70.0 |"), "{md}");
-    assert!(md.contains("| gt | **100.0** | **100.0** | **100.0** | **100.0** |"), "{md}");
+    // With them the mean time per image of each file's `time` column (the toolkit's 0.191325 s for tiny).
+    assert!(md.contains("| tiny | 52.5 | 26.2 | 61.2 | 70.0 | 0.191 s |"), "{md}");
+    assert!(md.contains("| gt | **100.0** | **100.0** | **100.0** | **100.0** | 0.500 s |"), "{md}");
     // Each object's ADD(-S)@0.1d: object 1 is 75 % for tiny (golden), 2 is symmetric.
     assert!(md.contains("| 1 | 75.0 | **100.0** |") && md.contains("| 2* | 50.0 | **100.0** |"), "{md}");
     let out = dir.path().join("cmp");

@@ -4,7 +4,7 @@
 
 use super::curves::{mean_curves, write_curves};
 use super::report::{
-    score_table_header, table_header, Report, Scores, BOP19_COLUMNS, RECALL_PNG, SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, RECALL_PNG, SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
@@ -74,6 +74,7 @@ struct MethodSummary<'a> {
     unmatched_estimates: usize,
     mean: &'a Scores,
     pooled: &'a Scores,
+    time_per_image_s: Option<f64>,
 }
 
 impl Comparison {
@@ -158,7 +159,8 @@ impl Comparison {
             s.push('\n');
         }
         let _ = writeln!(s, "\n## BOP19 average recall, pooled over instances\n");
-        s.push_str(&table_header(std::iter::once("method").chain(BOP19_COLUMNS.iter().map(|c| c.header))));
+        let columns = BOP19_COLUMNS.iter().map(|c| c.header).chain(["time per image"]);
+        s.push_str(&table_header(std::iter::once("method").chain(columns)));
         let best: Vec<String> = BOP19_COLUMNS
             .iter()
             .map(|c| best_text(self.methods.iter().map(|m| c.format(&m.report.pooled.bop19))))
@@ -168,7 +170,7 @@ impl Comparison {
             for (c, best) in BOP19_COLUMNS.iter().zip(&best) {
                 let _ = write!(s, " {} |", bold_if(c.format(&m.report.pooled.bop19), best));
             }
-            s.push('\n');
+            let _ = writeln!(s, " {} |", time_text(m.report.time_per_image_s));
         }
         let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
         let labels = self.methods.iter().map(|m| m.label.as_str());
@@ -232,6 +234,7 @@ impl Comparison {
                 unmatched_estimates: m.report.unmatched_estimates,
                 mean: &m.report.mean,
                 pooled: &m.report.pooled,
+                time_per_image_s: m.report.time_per_image_s,
             })
             .collect();
         write_json_atomic(&out_dir.join(COMPARISON_FILES[1]), &summary)?;

@@ -94,6 +94,7 @@ pub fn evaluate(
             ));
         }
     }
+    let time_per_image_s = time_per_image(estimates);
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
             for &id in ids {
@@ -228,11 +229,36 @@ pub fn evaluate(
         bop19: bop19.setup,
         estimates: estimates.len(),
         unmatched_estimates: unmatched,
+        time_per_image_s,
         objects: per_object,
         mean: mean_scores(&object_scores),
         pooled: scores(&all),
         instances,
     })
+}
+
+/// The mean over images of their estimates' `time`, as the BOP toolkit reports it: `None` where an estimate
+/// gives none (a negative time, BOP's −1) or where an image's estimates differ by more than 1 ms (the toolkit
+/// refuses such a file; here a warning names the image).
+fn time_per_image(estimates: &[Estimate]) -> Option<f64> {
+    let mut times: BTreeMap<(u32, u32), f64> = BTreeMap::new();
+    for e in estimates {
+        if e.time.is_nan() || e.time < 0.0 {
+            return None;
+        }
+        let t = *times.entry((e.scene_id, e.im_id)).or_insert(e.time);
+        if (t - e.time).abs() > 0.001 {
+            tracing::warn!(
+                "the estimates of scene {} image {} give different times ({t} and {} s): no time per image is \
+                 reported (the BOP toolkit refuses such a file)",
+                e.scene_id,
+                e.im_id,
+                e.time
+            );
+            return None;
+        }
+    }
+    (!times.is_empty()).then(|| times.values().sum::<f64>() / times.len() as f64)
 }
 
 fn object_data(
@@ -330,5 +356,23 @@ fn mean_scores(list: &[Scores]) -> Scores {
         auc_add_s_or_add: m(&|s| s.auc_add_s_or_add),
         auc_add_s: m(&|s| s.auc_add_s),
         bop19: Bop19Recalls::mean(&list.iter().map(|s| s.bop19).collect::<Vec<_>>()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(scene_id: u32, im_id: u32, time: f64) -> Estimate {
+        Estimate { scene_id, im_id, obj_id: 1, score: 1.0, pose: Pose::identity(), time }
+    }
+
+    #[test]
+    fn the_time_per_image_is_the_mean_over_images_when_every_estimate_gives_its_images_time() {
+        let two_images = [at(1, 0, 0.2), at(1, 0, 0.2005), at(1, 1, 0.4)];
+        assert!((time_per_image(&two_images).unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 1, -1.0)]), None);
+        assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 0, 0.25)]), None);
+        assert_eq!(time_per_image(&[]), None);
     }
 }

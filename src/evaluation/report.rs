@@ -146,6 +146,10 @@ pub struct Report {
     pub estimates: usize,
     /// Estimates that matched no evaluated GT instance (other images or objects, or extra estimates).
     pub unmatched_estimates: usize,
+    /// The mean over images of their estimates' time, s, as the BOP toolkit reports it; `None` where the
+    /// file gives no time (−1) or an image's estimates give different ones.
+    #[serde(default)]
+    pub time_per_image_s: Option<f64>,
     /// Per-object scores, keyed by object id.
     pub objects: BTreeMap<u32, ObjectReport>,
     /// Plain mean of the per-object scores.
@@ -183,8 +187,10 @@ impl Report {
         );
         let _ = writeln!(
             s,
-            "- estimates: {} given, {} matched no target\n",
-            self.estimates, self.unmatched_estimates
+            "- estimates: {} given, {} matched no target; time per image: {}\n",
+            self.estimates,
+            self.unmatched_estimates,
+            time_text(self.time_per_image_s)
         );
         s.push_str(&self.table());
         let _ = writeln!(
@@ -320,3 +326,8 @@ pub const BOP19_COLUMNS: [Bop19Column; 4] = [
     Bop19Column { header: "AR_MSSD", value: |r| Some(r.ar_mssd) },
     Bop19Column { header: "AR_MSPD", value: |r| Some(r.ar_mspd) },
 ];
+
+/// A time per image as the reports show it: seconds with 3 decimals, or "–" where the file gave none.
+pub(super) fn time_text(time_s: Option<f64>) -> String {
+    time_s.map_or("–".to_string(), |t| format!("{t:.3} s"))
+}
