@@ -134,6 +134,15 @@ fn without_depth_images_vsd_and_ar_are_left_out_and_named() {
     assert!(md.contains("VSD, and so AR, not computed: no depth image"), "{md}");
     let asked = report(&root, "est_4deg_8mm.csv", &EvalOptions { skip_vsd: true, ..EvalOptions::default() });
     assert!(asked.bop19.vsd_skipped.unwrap().contains("--skip-vsd"));
+    // A depth image that does not decode is an error naming it, and the way around it.
+    std::fs::write(&missing, b"not a PNG").unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let est =
+        read_results_csv(&support::fixture("bop_tiny").join("estimates").join("est_4deg_8mm.csv")).unwrap();
+    let err = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err();
+    assert_eq!(support::kind(&err), "malformed");
+    let text = err.to_string();
+    assert!(text.contains(&missing.display().to_string()) && text.contains("--skip-vsd"), "{text}");
 }
 
 #[test]

@@ -6,7 +6,7 @@
 use super::results_csv::Estimate;
 use super::ImageObject;
 use crate::bop::{Dataset, InstanceRef, ModelSet, Split};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::metrics::{
     fraction_thresholds, mspd, mspd_thresholds, mssd, sphere_projections_overlap, spheres_overlap,
@@ -147,7 +147,15 @@ pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bo
         .par_iter()
         .map(|(&(scene_id, im_id), ps)| {
             let scene = split.scene(scene_id)?;
-            let depth = if vsd_skipped.is_none() { Some(scene.depth_mm(im_id)?) } else { None };
+            let depth = match vsd_skipped {
+                None => Some(scene.depth_mm(im_id).map_err(|e| Error::Malformed {
+                    path: scene.depth_path(im_id),
+                    line: None,
+                    msg: "VSD cannot read this depth image (--skip-vsd leaves VSD out)".to_string(),
+                    source: Some(Box::new(e)),
+                })?),
+                Some(_) => None,
+            };
             let (width, height) = match &depth {
                 Some(d) => d.dimensions(),
                 None => scene.image_size(im_id).unwrap_or((fallback_width, 0)),
