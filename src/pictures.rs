@@ -4,7 +4,9 @@
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::{Error, Result};
+use crate::evaluation::RECALL_PNG;
 use crate::geometry::Pose;
+use crate::inference::results::STAGES_PNG;
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
 use crate::util::fs::{create_dir_all, write_atomic, write_png};
@@ -72,6 +74,7 @@ pub fn write_pictures(
          top row the crop, then the reference rendered at the pose each stage started from; bottom row the \
          crop with that render's outline in blue.\n",
     );
+    index.push_str(&evaluation_links(out_dir));
     let last = output.poses.len().saturating_sub(1);
     for ((scene_id, im_id), idx) in &by_image {
         let scene = split.scene(*scene_id)?;
@@ -136,6 +139,25 @@ pub fn write_pictures(
     let path = out_dir.join("index.md");
     write_atomic(&path, index.as_bytes())?;
     Ok(path)
+}
+
+/// Links to the evaluation beside the pictures folder (`../report.md` and its recall curves), for the files
+/// of it that exist; empty where there are none.
+fn evaluation_links(out_dir: &Path) -> String {
+    let Some(parent) = out_dir.parent() else { return String::new() };
+    let mut links = Vec::new();
+    if parent.join("report.md").is_file() {
+        links.push("the scores: [report.md](../report.md)".to_string());
+    }
+    for (file, what) in [(RECALL_PNG, "recall per object"), (STAGES_PNG, "recall per stage")] {
+        if parent.join(file).is_file() {
+            links.push(format!("{what}: ![{what}](../{file})"));
+        }
+    }
+    if links.is_empty() {
+        return String::new();
+    }
+    format!("\nThis evaluation's {}.\n", links.join("; "))
 }
 
 /// The first line of the `index.md` that [`write_pictures`] writes.

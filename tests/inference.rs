@@ -283,6 +283,10 @@ fn pictures_show_both_contours_and_the_stage_strips() {
     for name in ["images/000002_000000.png", "stages/000002_000000_00_obj000001.png"] {
         assert!(text.contains(name), "{name} in the index");
     }
+    // The index links the evaluation beside it.
+    for link in ["[report.md](../report.md)", "(../recall.png)", "(../stages.png)"] {
+        assert!(text.contains(link), "{link} in the index:\n{text}");
+    }
     let img = image::open(pics.join("images/000002_000000.png")).expect("png").to_rgb8();
     let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
     assert!(count([0, 255, 0]) > 100 && count([0, 0, 255]) > 100, "GT green and predicted blue contours");
