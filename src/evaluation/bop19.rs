@@ -211,21 +211,27 @@ pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bo
     Ok(Bop19Result { setup: Bop19Setup { models, vsd_delta_mm: VSD_DELTA_MM, vsd_skipped }, errors, hits })
 }
 
-/// `models_eval/` where its `models_info.json` lists every object and its PLY files exist, else `models/`.
+/// `models_eval/` where its `models_info.json` lists every object and its PLY files exist, else `models/`
+/// (warned: BOP evaluates with `models_eval/`).
 fn models_for(dataset: &Dataset, ids: &BTreeSet<u32>) -> Result<ModelSet> {
     let set = ModelSet::ModelsEval;
-    let complete = match dataset.models_info_of(set)? {
-        Some(info) => ids.iter().all(|id| info.contains_key(id) && dataset.model_path(*id, set).is_file()),
-        None => false,
+    let dir = dataset.root().join(set.dir_name());
+    let lacking = match dataset.models_info_of(set)? {
+        None => Some(format!("{} has no models_info.json", dir.display())),
+        Some(info) => ids
+            .iter()
+            .find(|&&id| !info.contains_key(&id) || !dataset.model_path(id, set).is_file())
+            .map(|id| {
+                format!("{} lacks object {id} (its PLY file or its models_info.json entry)", dir.display())
+            }),
     };
-    if complete {
-        return Ok(set);
+    match lacking {
+        None => Ok(set),
+        Some(why) => {
+            tracing::warn!("{why}: the BOP19 errors use models/ (the BOP toolkit uses models_eval/)");
+            Ok(ModelSet::Models)
+        }
     }
-    tracing::warn!(
-        "{} lacks some evaluated objects (or their models_info.json entry): the BOP19 errors use models/",
-        dataset.root().join(set.dir_name()).display()
-    );
-    Ok(ModelSet::Models)
 }
 
 /// Why VSD cannot be computed: the images that have no depth file (the first named, with the count).
