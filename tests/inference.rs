@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::bop::{Dataset, GtBox};
 use dprost::config::{Backbone, TrainConfig};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, TargetSelection};
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
 use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::trained::TrainedRefiner;
@@ -497,7 +497,9 @@ fn a_set_of_per_object_refiners_evaluates_as_one_refiner_of_all_objects() {
     let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
     let ours = evaluate_refiner(&set, &ds, &config_for(gt_boxes(0.1), 2), b.path()).expect("set");
     let theirs = evaluate_refiner(&whole, &ds, &config_for(gt_boxes(0.1), 2), a.path()).expect("whole");
-    assert_eq!(ours.report, theirs.report);
+    // The same report but for the time per image, each run's own wall-clock time.
+    let untimed = |r: &Report| Report { time_per_image_s: None, ..r.clone() };
+    assert_eq!(untimed(&ours.report), untimed(&theirs.report));
     let csv = |d: &Path| support::csv_poses(&d.join("dprost_tiny-test.csv"));
     assert_eq!(csv(b.path()), csv(a.path()), "the same poses to the last bit");
     assert_eq!(ours.run.stages, theirs.run.stages);

@@ -5,13 +5,13 @@
 
 use super::results_csv::Estimate;
 use super::ImageObject;
-use crate::bop::{Dataset, InstanceRef, ModelSet, Split};
+use crate::bop::{Dataset, InstanceRef, ModelSet, Scene, Split};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::metrics::{
     fraction_thresholds, mspd, mspd_thresholds, mssd, sphere_projections_overlap, spheres_overlap,
-    symmetry_transforms, vsd, vsd_taus, ModelDepth, ModelPoints, BOP19_SYMMETRY_STEPS, MSPD_REFERENCE_WIDTH,
-    VSD_DELTA_MM,
+    symmetry_transforms, vsd, vsd_taus, DepthMap, ModelDepth, ModelPoints, BOP19_SYMMETRY_STEPS,
+    MSPD_REFERENCE_WIDTH, VSD_DELTA_MM,
 };
 use crate::render::PreparedMesh;
 use rayon::prelude::*;
@@ -145,70 +145,94 @@ pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bo
     let bar = crate::util::progress::bar(m.pairs.len() as u64, "BOP19 errors");
     let per_image: Vec<Vec<(usize, Bop19Errors, f64)>> = by_image
         .par_iter()
-        .map(|(&(scene_id, im_id), ps)| {
-            let scene = split.scene(scene_id)?;
-            let depth = match vsd_skipped {
-                None => Some(scene.depth_mm(im_id).map_err(|e| Error::Malformed {
-                    path: scene.depth_path(im_id),
-                    line: None,
-                    msg: "VSD cannot read this depth image (--skip-vsd leaves VSD out)".to_string(),
-                    source: Some(Box::new(e)),
-                })?),
-                Some(_) => None,
-            };
+        .map(|(&image, ps)| {
+            let scene = split.scene(image.0)?;
+            let depth = if vsd_skipped.is_none() { Some(read_depth(&scene, image.1)?) } else { None };
             let (width, height) = match &depth {
                 Some(d) => d.dimensions(),
-                None => scene.image_size(im_id).unwrap_or((fallback_width, 0)),
+                None => scene.image_size(image.1).unwrap_or((fallback_width, 0)),
             };
-            let k = &m.intrinsics[&(scene_id, im_id)];
+            let view = View { k: &m.intrinsics[&image], depth: depth.as_ref(), width, height };
             let mut gt_renders: HashMap<usize, ModelDepth> = HashMap::new();
-            let mut out = Vec::with_capacity(ps.len());
-            for &p in ps {
-                let (g, e) = m.pairs[p];
-                let (gt, est) = (&m.gts[g].pose, &m.estimates[e].pose);
-                let obj = &objects[&m.gts[g].obj_id];
-                let vsd = match (&depth, &obj.mesh) {
-                    (Some(depth), Some(mesh)) => {
-                        Some(if sphere_projections_overlap(est, gt, obj.diameter / 2.0) {
-                            let gt_depth = gt_renders.entry(g).or_insert_with(|| {
-                                ModelDepth::render(mesh, gt, k, width as usize, height as usize)
-                            });
-                            let est_depth = ModelDepth::render(mesh, est, k, width as usize, height as usize);
-                            vsd(depth, k, &est_depth, gt_depth, VSD_DELTA_MM, &vsd_taus(), obj.diameter)
-                        } else {
-                            vec![1.0; vsd_taus().len()]
-                        })
-                    }
-                    _ => None,
-                };
-                let errors = Bop19Errors {
-                    mssd: spheres_overlap(est, gt, obj.diameter)
-                        .then(|| mssd(&obj.points, est, gt, &obj.transforms)),
-                    mspd: mspd(&obj.points, est, gt, k, &obj.transforms),
-                    vsd,
-                };
-                out.push((p, errors, MSPD_REFERENCE_WIDTH / width as f64));
-                bar.inc(1);
-            }
+            let out = ps
+                .iter()
+                .map(|&p| {
+                    let (g, e) = m.pairs[p];
+                    let obj = &objects[&m.gts[g].obj_id];
+                    let errors = pair_errors(obj, &m.estimates[e].pose, &m.gts[g].pose, &view, |mesh| {
+                        gt_renders.entry(g).or_insert_with(|| view.render(mesh, &m.gts[g].pose)).clone()
+                    });
+                    bar.inc(1);
+                    (p, errors, MSPD_REFERENCE_WIDTH / width as f64)
+                })
+                .collect();
             Ok(out)
         })
         .collect::<Result<_>>()?;
     bar.finish_and_clear();
-    let mut errors: Vec<Option<Bop19Errors>> = vec![None; m.pairs.len()];
-    let mut mspd_factors = vec![1.0; m.pairs.len()];
-    for (p, e, factor) in per_image.into_iter().flatten() {
-        errors[p] = Some(e);
-        mspd_factors[p] = factor;
-    }
-    let errors: Vec<Bop19Errors> =
-        errors.into_iter().map(|e| e.expect("every pair has its errors")).collect();
-    let normalised = |p: usize, x: &Bop19Errors| Normalised {
-        mssd: x.mssd.map_or(f64::INFINITY, |v| v / objects[&m.gts[m.pairs[p].0].obj_id].diameter),
-        mspd: mspd_factors[p] * x.mspd,
-    };
-    let normalised: Vec<Normalised> = errors.iter().enumerate().map(|(p, x)| normalised(p, x)).collect();
+    // Every pair is in exactly one image: in pair order, the errors line up with `m.pairs`.
+    let mut flat: Vec<(usize, Bop19Errors, f64)> = per_image.into_iter().flatten().collect();
+    flat.sort_by_key(|(p, _, _)| *p);
+    let normalised: Vec<Normalised> = flat
+        .iter()
+        .map(|(p, x, factor)| Normalised {
+            mssd: x.mssd.map_or(f64::INFINITY, |v| v / objects[&m.gts[m.pairs[*p].0].obj_id].diameter),
+            mspd: factor * x.mspd,
+        })
+        .collect();
+    let errors: Vec<Bop19Errors> = flat.into_iter().map(|(_, x, _)| x).collect();
     let hits = hits(m, &errors, &normalised, vsd_skipped.is_none());
     Ok(Bop19Result { setup: Bop19Setup { models, vsd_delta_mm: VSD_DELTA_MM, vsd_skipped }, errors, hits })
+}
+
+/// One test image as the errors see it: its intrinsics, its depth (`None` without VSD) and its size.
+struct View<'a> {
+    k: &'a Intrinsics,
+    depth: Option<&'a DepthMap>,
+    width: u32,
+    height: u32,
+}
+
+impl View<'_> {
+    /// The depth render of `mesh` at `pose` in this image.
+    fn render(&self, mesh: &PreparedMesh, pose: &Pose) -> ModelDepth {
+        ModelDepth::render(mesh, pose, self.k, self.width as usize, self.height as usize)
+    }
+}
+
+/// The BOP19 errors of an estimate against a GT pose, with the toolkit's shortcuts (MSSD ∞ for translations a
+/// diameter apart, VSD 1 where the spheres' projections do not overlap); `gt_render` gives the GT's depth.
+fn pair_errors(
+    obj: &Bop19Object,
+    est: &Pose,
+    gt: &Pose,
+    view: &View,
+    gt_render: impl FnOnce(&PreparedMesh) -> ModelDepth,
+) -> Bop19Errors {
+    let vsd = match (view.depth, &obj.mesh) {
+        (Some(depth), Some(mesh)) => Some(if sphere_projections_overlap(est, gt, obj.diameter / 2.0) {
+            let est_depth = view.render(mesh, est);
+            vsd(depth, view.k, &est_depth, &gt_render(mesh), VSD_DELTA_MM, &vsd_taus(), obj.diameter)
+        } else {
+            vec![1.0; vsd_taus().len()]
+        }),
+        _ => None,
+    };
+    Bop19Errors {
+        mssd: spheres_overlap(est, gt, obj.diameter).then(|| mssd(&obj.points, est, gt, &obj.transforms)),
+        mspd: mspd(&obj.points, est, gt, view.k, &obj.transforms),
+        vsd,
+    }
+}
+
+/// The depth image VSD compares against, mm; an error naming it, and `--skip-vsd`, where it does not decode.
+fn read_depth(scene: &Scene, im_id: u32) -> Result<DepthMap> {
+    scene.depth_mm(im_id).map_err(|e| Error::Malformed {
+        path: scene.depth_path(im_id),
+        line: None,
+        msg: "VSD cannot read this depth image (--skip-vsd leaves VSD out)".to_string(),
+        source: Some(Box::new(e)),
+    })
 }
 
 /// `models_eval/` where its `models_info.json` lists every object and its PLY files exist, else `models/`
