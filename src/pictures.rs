@@ -147,17 +147,17 @@ fn evaluation_links(out_dir: &Path) -> String {
     let Some(parent) = out_dir.parent() else { return String::new() };
     let mut links = Vec::new();
     if parent.join("report.md").is_file() {
-        links.push("the scores: [report.md](../report.md)".to_string());
+        links.push("[report.md](../report.md)".to_string());
     }
     for (file, what) in [(RECALL_PNG, "recall per object"), (STAGES_PNG, "recall per stage")] {
         if parent.join(file).is_file() {
-            links.push(format!("{what}: ![{what}](../{file})"));
+            links.push(format!("![{what}](../{file})"));
         }
     }
     if links.is_empty() {
         return String::new();
     }
-    format!("\nThis evaluation's {}.\n", links.join("; "))
+    format!("\nThe evaluation these pictures belong to: {}.\n", links.join(", "))
 }
 
 /// The first line of the `index.md` that [`write_pictures`] writes.
