@@ -1,5 +1,5 @@
-//! The evaluation report: per-object recalls and AUCs, their mean over objects, pooled AUCs, and every
-//! instance's errors; written as `report.json` and `report.md`.
+//! The evaluation report: per-object recalls, AUCs and BOP19 average recalls, their mean over objects and
+//! pooled, and every instance's errors; written as `report.json` and `report.md`.
 
 use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 use super::comparison::remove_comparison;
