@@ -226,7 +226,7 @@ fn ellipsoid() -> Mesh {
 fn bop19(rng: &mut ChaCha8Rng) {
     let mesh = ellipsoid();
     let prepared = PreparedMesh::new(&mesh).unwrap();
-    let pts = ModelPoints::new(&mesh.vertices, "ellipsoid").unwrap();
+    let pts = mesh.points_f64();
     let k = Intrinsics { fx: 572.4114, fy: 573.57043, cx: 325.2611, cy: 242.04899 };
     let (w, h) = (640, 480);
     let gt = Pose {

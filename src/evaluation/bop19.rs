@@ -5,15 +5,17 @@
 
 use super::results_csv::Estimate;
 use super::ImageObject;
+use crate::bop::format::ModelsInfo;
 use crate::bop::{Dataset, InstanceRef, ModelSet, Scene, Split};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::metrics::{
     fraction_thresholds, mspd, mspd_thresholds, mssd, sphere_projections_overlap, spheres_overlap,
-    symmetry_transforms, vsd, vsd_taus, DepthMap, ModelDepth, ModelPoints, BOP19_SYMMETRY_STEPS,
-    MSPD_REFERENCE_WIDTH, VSD_DELTA_MM,
+    symmetry_transforms, vsd, vsd_taus, DepthMap, ModelDepth, BOP19_SYMMETRY_STEPS, MSPD_REFERENCE_WIDTH,
+    VSD_DELTA_MM,
 };
 use crate::render::PreparedMesh;
+use nalgebra::Vector3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
@@ -104,7 +106,7 @@ impl Bop19Recalls {
 
 /// What one object contributes to the BOP19 errors.
 struct Bop19Object {
-    points: ModelPoints,
+    points: Vec<Vector3<f64>>,
     mesh: Option<PreparedMesh>,
     diameter: f64,
     transforms: Vec<Pose>,
@@ -130,7 +132,7 @@ pub(super) struct Matching<'a> {
 /// Computes the BOP19 errors of every pair (image by image, in parallel) and the hits of every instance.
 pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bool) -> Result<Bop19Result> {
     let ids: BTreeSet<u32> = m.gts.iter().map(|g| g.obj_id).collect();
-    let models = models_for(dataset, &ids)?;
+    let (models, infos) = models_for(dataset, &ids)?;
     let mut by_image: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
     for (p, &(g, _)) in m.pairs.iter().enumerate() {
         by_image.entry((m.gts[g].scene_id, m.gts[g].im_id)).or_default().push(p);
@@ -140,7 +142,7 @@ pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bo
     } else {
         missing_depth(split, by_image.keys())?
     };
-    let objects = objects_for(dataset, &ids, models, vsd_skipped.is_none())?;
+    let objects = objects_for(dataset, &ids, models, &infos, vsd_skipped.is_none())?;
     let fallback_width = dataset.cameras().values().next().map_or(MSPD_REFERENCE_WIDTH as u32, |c| c.width);
     let bar = crate::util::progress::bar(m.pairs.len() as u64, "BOP19 errors");
     let per_image: Vec<Vec<(usize, Bop19Errors, f64)>> = by_image
@@ -235,27 +237,26 @@ fn read_depth(scene: &Scene, im_id: u32) -> Result<DepthMap> {
     })
 }
 
-/// `models_eval/` where its `models_info.json` lists every object and its PLY files exist, else `models/`
-/// (warned: BOP evaluates with `models_eval/`).
-fn models_for(dataset: &Dataset, ids: &BTreeSet<u32>) -> Result<ModelSet> {
+/// `models_eval/` with its `models_info.json` where that lists every object and its PLY files exist, else
+/// `models/` with its own (warned: BOP evaluates with `models_eval/`).
+fn models_for(dataset: &Dataset, ids: &BTreeSet<u32>) -> Result<(ModelSet, ModelsInfo)> {
     let set = ModelSet::ModelsEval;
     let dir = dataset.root().join(set.dir_name());
     let lacking = match dataset.models_info_of(set)? {
-        None => Some(format!("{} has no models_info.json", dir.display())),
-        Some(info) => ids
-            .iter()
-            .find(|&&id| !info.contains_key(&id) || !dataset.model_path(id, set).is_file())
-            .map(|id| {
-                format!("{} lacks object {id} (its PLY file or its models_info.json entry)", dir.display())
-            }),
-    };
-    match lacking {
-        None => Ok(set),
-        Some(why) => {
-            tracing::warn!("{why}: the BOP19 errors use models/ (the BOP toolkit uses models_eval/)");
-            Ok(ModelSet::Models)
+        None => format!("{} has no models_info.json", dir.display()),
+        Some(info) => {
+            match ids.iter().find(|&&id| !info.contains_key(&id) || !dataset.model_path(id, set).is_file()) {
+                None => return Ok((set, info)),
+                Some(id) => format!(
+                    "{} lacks object {id} (its PLY file or its models_info.json entry)",
+                    dir.display()
+                ),
+            }
         }
-    }
+    };
+    tracing::warn!("{lacking}: the BOP19 errors use models/ (the BOP toolkit uses models_eval/)");
+    let models = ModelSet::Models;
+    Ok((models, dataset.models_info_of(models)?.unwrap_or_default()))
 }
 
 /// Why VSD cannot be computed: the images that have no depth file (the first named, with the count).
@@ -278,21 +279,20 @@ fn objects_for(
     dataset: &Dataset,
     ids: &BTreeSet<u32>,
     set: ModelSet,
+    infos: &ModelsInfo,
     with_meshes: bool,
 ) -> Result<BTreeMap<u32, Bop19Object>> {
-    let info = dataset.models_info_of(set)?.unwrap_or_default();
     let mut out = BTreeMap::new();
     for &id in ids {
-        let info = match info.get(&id) {
-            Some(i) => i,
+        let info = match infos.get(&id) {
+            Some(info) => info,
             None => dataset.model_info(id)?,
         };
         let mesh = dataset.model(id, set)?;
-        let context = dataset.model_path(id, set).display().to_string();
         out.insert(
             id,
             Bop19Object {
-                points: ModelPoints::new(&mesh.vertices, &context)?,
+                points: mesh.points_f64(),
                 mesh: if with_meshes { Some(PreparedMesh::new(&mesh)?) } else { None },
                 diameter: info.diameter,
                 transforms: symmetry_transforms(info, BOP19_SYMMETRY_STEPS),

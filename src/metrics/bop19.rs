@@ -1,8 +1,8 @@
 //! The BOP Challenge 2019 pose errors MSSD and MSPD, and the thresholds of the BOP19 average recalls, as
 //! the BOP toolkit's `pose_error.py` and `eval_bop19_pose.py` define them.
 
-use super::pose_error::ModelPoints;
 use crate::geometry::{Intrinsics, Pose};
+use nalgebra::Vector3;
 
 /// Steps a continuous symmetry is discretised into for MSSD, MSPD and VSD: ⌈π / 0.01⌉, the toolkit's
 /// `max_sym_disc_step` of 0.01.
@@ -42,21 +42,21 @@ fn symmetric_gt(gt: &Pose, s: &Pose) -> Pose {
 /// MSSD in mm: the smallest, over the symmetric GT poses, of the largest vertex distance to the estimate.
 ///
 /// `transforms` must hold the identity (as `symmetry_transforms` makes them); an empty list gives ∞.
-pub fn mssd(pts: &ModelPoints, est: &Pose, gt: &Pose, transforms: &[Pose]) -> f64 {
-    let posed: Vec<_> = pts.points().iter().map(|p| est.apply(p)).collect();
+pub fn mssd(pts: &[Vector3<f64>], est: &Pose, gt: &Pose, transforms: &[Pose]) -> f64 {
+    let posed: Vec<_> = pts.iter().map(|p| est.apply(p)).collect();
     min_of_max(transforms, |s| {
         let g = symmetric_gt(gt, s);
-        pts.points().iter().zip(&posed).map(move |(p, e)| (e - g.apply(p)).norm())
+        pts.iter().zip(&posed).map(move |(p, e)| (e - g.apply(p)).norm())
     })
 }
 
 /// MSPD in px: the smallest, over the symmetric GT poses, of the largest 2-D distance between projected
 /// vertices.
-pub fn mspd(pts: &ModelPoints, est: &Pose, gt: &Pose, k: &Intrinsics, transforms: &[Pose]) -> f64 {
-    let projected: Vec<_> = pts.points().iter().map(|p| k.project(&est.apply(p))).collect();
+pub fn mspd(pts: &[Vector3<f64>], est: &Pose, gt: &Pose, k: &Intrinsics, transforms: &[Pose]) -> f64 {
+    let projected: Vec<_> = pts.iter().map(|p| k.project(&est.apply(p))).collect();
     min_of_max(transforms, |s| {
         let g = symmetric_gt(gt, s);
-        pts.points().iter().zip(&projected).map(move |(p, e)| (e - k.project(&g.apply(p))).norm())
+        pts.iter().zip(&projected).map(move |(p, e)| (e - k.project(&g.apply(p))).norm())
     })
 }
 
@@ -99,18 +99,18 @@ mod tests {
     use super::*;
     use crate::bop::ModelInfo;
     use crate::metrics::symmetry_transforms;
-    use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+    use nalgebra::{Matrix3, Rotation3, Unit};
 
-    fn box_points() -> ModelPoints {
+    fn box_points() -> Vec<Vector3<f64>> {
         let mut v = Vec::new();
-        for x in [-30.0f32, 30.0] {
-            for y in [-15.0f32, 15.0] {
-                for z in [-10.0f32, 10.0] {
-                    v.push([x, y, z]);
+        for x in [-30.0, 30.0] {
+            for y in [-15.0, 15.0] {
+                for z in [-10.0, 10.0] {
+                    v.push(Vector3::new(x, y, z));
                 }
             }
         }
-        ModelPoints::new(&v, "box").unwrap()
+        v
     }
 
     fn rot(axis: [f64; 3], deg: f64) -> Matrix3<f64> {

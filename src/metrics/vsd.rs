@@ -89,7 +89,7 @@ fn window(
 fn distance(x: usize, y: usize, d: f32, k: &Intrinsics) -> f64 {
     let (px, py) = ((x as f64 - k.cx) / k.fx, (y as f64 - k.cy) / k.fy);
     let d = d as f64;
-    (px * d).powi(2) + (py * d).powi(2) + d.powi(2)
+    ((px * d).powi(2) + (py * d).powi(2) + d.powi(2)).sqrt()
 }
 
 /// VSD of an estimate at each tolerance of `taus` (fractions of `diameter`), given the depth renders at the
@@ -117,9 +117,9 @@ pub fn vsd(
             if de <= 0.0 && dg <= 0.0 {
                 continue;
             }
-            let dist_test = distance(x, y, test.get_pixel(x as u32, y as u32)[0], k).sqrt();
-            let dist_gt = distance(x, y, dg, k).sqrt();
-            let dist_est = distance(x, y, de, k).sqrt();
+            let dist_test = distance(x, y, test.get_pixel(x as u32, y as u32)[0], k);
+            let dist_gt = distance(x, y, dg, k);
+            let dist_est = distance(x, y, de, k);
             // The toolkit's "bop19" visibility: the model is visible where it lies at most δ behind the test
             // surface, or where the test depth is missing; the estimate also where the GT is visible.
             let visible = |dist_model: f64| {
