@@ -1,4 +1,5 @@
-//! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric),
+//! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric; every
+//! score, the BOP19 and BOP'24 ones included, VSD aside: the benchmark has no depth images),
 //! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force;
 //! then the BOP19 errors of one estimate: VSD's depth renders (in the projection's window against the full
 //! frame) and cost, and MSSD and MSPD with one symmetry transformation and with a continuous symmetry's 630.

@@ -478,18 +478,24 @@ def valid_gts(im_key, gts, scene_gt_info, targets):
     return valid
 
 
-def main():
+def reference_arguments(doc, out_env, work, keep_help):
+    """The command line both reference scripts take: --toolkit, --dataset, --out, --work and
+    --no-write-estimates; returns (args, dataset, toolkit) with the two paths made absolute."""
     here = os.path.dirname(os.path.abspath(__file__))
     fixture = os.path.join(here, "..", "tests", "fixtures", "bop_tiny")
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
     ap.add_argument("--toolkit", default=os.environ.get("BOP_TOOLKIT_PATH", "/tmp/bop_toolkit"))
     ap.add_argument("--dataset", default=os.environ.get("BOP_TINY_PATH", fixture))
-    ap.add_argument("--out", default=os.environ.get("BOP19_AR_OUT"))
-    ap.add_argument("--work", default="/tmp/bop19_ar_work", help="scratch folder (deleted and rebuilt)")
-    ap.add_argument("--no-write-estimates", action="store_true", help="keep the existing est_ar_mixed.csv")
+    ap.add_argument("--out", default=os.environ.get(out_env))
+    ap.add_argument("--work", default=work, help="scratch folder (deleted and rebuilt)")
+    ap.add_argument("--no-write-estimates", action="store_true", help=keep_help)
     args = ap.parse_args()
-    dataset = os.path.abspath(args.dataset)
-    toolkit = os.path.abspath(args.toolkit)
+    return args, os.path.abspath(args.dataset), os.path.abspath(args.toolkit)
+
+
+def main():
+    args, dataset, toolkit = reference_arguments(__doc__, "BOP19_AR_OUT", "/tmp/bop19_ar_work",
+                                                 "keep the existing est_ar_mixed.csv")
     out_path = args.out or os.path.join(dataset, "bop19_ar.json")
 
     if not args.no_write_estimates:

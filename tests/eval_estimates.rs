@@ -297,6 +297,13 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     // With them the mean time per image of each file's `time` column (the toolkit's 0.191325 s for tiny).
     assert!(md.contains("| tiny | 52.5 | 26.2 | 61.2 | 70.0 | 0.191 s |"), "{md}");
     assert!(md.contains("| gt | **100.0** | **100.0** | **100.0** | **100.0** | 0.500 s |"), "{md}");
+    // The 6D detection mAPs over test_targets_bop24.json's images 0–2: GT poses find every instance there
+    // (their image 3 targets are left out), and tiny's row is its own report's mean.
+    assert!(md.contains("## BOP'24 6D detection, mean over objects"), "{md}");
+    assert!(md.contains("| gt | 6 | **100.0** | **100.0** | **100.0** | **100.0** |"), "{md}");
+    let d = tiny.bop24.as_ref().unwrap();
+    let row = format!("| tiny | {} | {:.1} | {:.1} |", d.estimates, d.mean.map, d.mean.map_mssd);
+    assert!(d.mean.map < 100.0 && md.contains(&row), "{row}\n{md}");
     // Each object's ADD(-S)@0.1d: object 1 is 75 % for tiny (golden), 2 is symmetric.
     assert!(md.contains("| 1 | 75.0 | **100.0** |") && md.contains("| 2* | 50.0 | **100.0** |"), "{md}");
     let out = dir.path().join("cmp");

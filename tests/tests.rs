@@ -6,6 +6,7 @@ mod support;
 mod bad_input;
 mod batch_logs;
 mod bop19;
+mod bop24;
 mod bop_reader;
 mod carve;
 mod cascade;

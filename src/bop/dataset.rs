@@ -1,6 +1,6 @@
 //! The dataset root: `models/`, `models_eval/`, `camera*.json`, split folders and target lists.
 
-use super::format::{DatasetCamera, ModelInfo, ModelsInfo, Target};
+use super::format::{DatasetCamera, ImageTarget, ModelInfo, ModelsInfo, Target};
 use super::split::Split;
 use crate::error::{Error, Result};
 use crate::mesh::{read_ply, Mesh};
@@ -160,6 +160,11 @@ impl Dataset {
     pub fn targets(&self, file: Option<&Path>) -> Result<Vec<Target>> {
         let path = file.map(Path::to_path_buf).unwrap_or_else(|| self.root.join("test_targets_bop19.json"));
         read_json(&path)
+    }
+
+    /// The images of a target list in the `test_targets_bop24.json` format (or the BOP19 one).
+    pub fn image_targets(&self, file: &Path) -> Result<Vec<ImageTarget>> {
+        read_json(file)
     }
 }
 

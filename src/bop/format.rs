@@ -199,3 +199,13 @@ pub struct Target {
     /// Scene id.
     pub scene_id: u32,
 }
+
+/// One entry of `test_targets_bop24.json`: an image whose GT instances all count in the 6D detection task
+/// (a `test_targets_bop19.json` entry reads as its image too).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ImageTarget {
+    /// Image id.
+    pub im_id: u32,
+    /// Scene id.
+    pub scene_id: u32,
+}

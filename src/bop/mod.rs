@@ -10,7 +10,7 @@ mod split_list;
 
 pub use dataset::{Dataset, ModelSet};
 pub use detections::{read_detections, read_keyed_detections, Detection, ImageKey, KeyedDetection};
-pub use format::{GtBox, GtInfo, GtInstance, ModelInfo, Target};
+pub use format::{GtBox, GtInfo, GtInstance, ImageTarget, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};
 pub use split_list::{listed_images, read_split_list, ListFile, SplitListEntry};

@@ -74,6 +74,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     };
     println!("\n{}", eval.report.table());
     println!("BOP19 average recall (%):\n\n{}", eval.report.bop19_table());
+    if let Some(table) = eval.report.bop24_table() {
+        println!("BOP'24 6D detection, mean average precision (%):\n\n{table}");
+    }
     println!("{}", eval.run.to_markdown());
     println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());

@@ -37,7 +37,9 @@ pub struct EvalArgs {
     #[arg(long, num_args = 1.., value_name = "[NAME=]FILE")]
     estimates: Vec<PathBuf>,
     /// Target instances: a file like test_targets_bop19.json, or `all` for every GT instance
-    /// [default: test_targets_bop19.json for test splits when present, else all].
+    /// [default: test_targets_bop19.json for test splits when present, else all]. The BOP'24 6D detection
+    /// scores take every GT instance of test_targets_bop24.json's images by default (when present), else of
+    /// these targets' images.
     #[arg(long, value_name = "FILE|all")]
     targets: Option<String>,
     /// Symmetric objects (ADD-S in ADD(-S)), comma-separated ids or `none`

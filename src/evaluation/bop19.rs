@@ -104,12 +104,12 @@ impl Bop19Recalls {
     }
 }
 
-/// What one object contributes to the BOP19 errors.
-struct Bop19Object {
-    points: Vec<Vector3<f64>>,
+/// What one object contributes to the BOP19 (and BOP'24) errors.
+pub(super) struct Bop19Object {
+    pub(super) points: Vec<Vector3<f64>>,
     mesh: Option<PreparedMesh>,
-    diameter: f64,
-    transforms: Vec<Pose>,
+    pub(super) diameter: f64,
+    pub(super) transforms: Vec<Pose>,
 }
 
 /// The BOP19 errors of every (GT, estimate) pair and each GT instance's hits.
@@ -117,6 +117,8 @@ pub(super) struct Bop19Result {
     pub(super) setup: Bop19Setup,
     pub(super) errors: Vec<Bop19Errors>,
     pub(super) hits: Vec<Bop19Hits>,
+    /// The models of the evaluated objects and of `also`'s.
+    pub(super) objects: BTreeMap<u32, Bop19Object>,
 }
 
 /// The inputs `evaluate` has already gathered: the GT instances, the estimates, each (image, object)'s
@@ -129,9 +131,16 @@ pub(super) struct Matching<'a> {
     pub(super) intrinsics: &'a HashMap<(u32, u32), Intrinsics>,
 }
 
-/// Computes the BOP19 errors of every pair (image by image, in parallel) and the hits of every instance.
-pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bool) -> Result<Bop19Result> {
-    let ids: BTreeSet<u32> = m.gts.iter().map(|g| g.obj_id).collect();
+/// Computes the BOP19 errors of every pair (image by image, in parallel) and the hits of every instance;
+/// the models it loads cover the objects `also` too.
+pub(super) fn score(
+    dataset: &Dataset,
+    split: &Split,
+    m: &Matching,
+    skip_vsd: bool,
+    also: &BTreeSet<u32>,
+) -> Result<Bop19Result> {
+    let ids: BTreeSet<u32> = m.gts.iter().map(|g| g.obj_id).chain(also.iter().copied()).collect();
     let (models, infos) = models_for(dataset, &ids)?;
     let mut by_image: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
     for (p, &(g, _)) in m.pairs.iter().enumerate() {
@@ -184,7 +193,8 @@ pub(super) fn score(dataset: &Dataset, split: &Split, m: &Matching, skip_vsd: bo
         .collect();
     let errors: Vec<Bop19Errors> = flat.into_iter().map(|(_, x, _)| x).collect();
     let hits = hits(m, &errors, &normalised, vsd_skipped.is_none());
-    Ok(Bop19Result { setup: Bop19Setup { models, vsd_delta_mm: VSD_DELTA_MM, vsd_skipped }, errors, hits })
+    let setup = Bop19Setup { models, vsd_delta_mm: VSD_DELTA_MM, vsd_skipped };
+    Ok(Bop19Result { setup, errors, hits, objects })
 }
 
 /// One test image as the errors see it: its intrinsics, its depth (`None` without VSD) and its size.
@@ -353,11 +363,22 @@ fn hits(m: &Matching, errors: &[Bop19Errors], normalised: &[Normalised], with_vs
 /// For each GT instance (column of `errors`, whose rows are the estimates best score first), the number of
 /// `thresholds` at which an estimate matched it.
 fn matched_counts(errors: &[Vec<f64>], thresholds: &[f64]) -> Vec<usize> {
-    let n_gt = errors.first().map_or(0, Vec::len);
-    let mut counts = vec![0; n_gt];
+    let mut counts = vec![0; errors.first().map_or(0, Vec::len)];
     for &th in thresholds {
-        let mut taken = vec![false; n_gt];
-        for row in errors {
+        for g in match_greedily(errors, th).into_iter().flatten() {
+            counts[g] += 1;
+        }
+    }
+    counts
+}
+
+/// The toolkit's `match_poses` at one threshold: the estimates (rows of `errors`, best score first) each take
+/// the unmatched GT instance (column) of lowest error below `th`; the column each took, if any.
+pub(super) fn match_greedily(errors: &[Vec<f64>], th: f64) -> Vec<Option<usize>> {
+    let mut taken = vec![false; errors.first().map_or(0, Vec::len)];
+    errors
+        .iter()
+        .map(|row| {
             let mut best: Option<usize> = None;
             let mut best_error = th;
             for (g, &e) in row.iter().enumerate() {
@@ -368,11 +389,10 @@ fn matched_counts(errors: &[Vec<f64>], thresholds: &[f64]) -> Vec<usize> {
             }
             if let Some(g) = best {
                 taken[g] = true;
-                counts[g] += 1;
             }
-        }
-    }
-    counts
+            best
+        })
+        .collect()
 }
 
 #[cfg(test)]

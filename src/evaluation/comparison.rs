@@ -1,10 +1,12 @@
 //! Several methods scored on the same targets, side by side: a table of their means over objects, one of
-//! their pooled BOP19 average recalls, one of each object's ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
+//! their pooled BOP19 average recalls, one of their BOP'24 6D detection scores, one of each object's
+//! ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, write_curves};
 use super::report::{
-    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, RECALL_PNG, SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
+    SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
@@ -113,6 +115,7 @@ impl Comparison {
                 r.symmetric_objects.clone(),
                 r.vertices,
                 r.bop19.clone(),
+                r.bop24.as_ref().map(|d| (d.images.clone(), d.image_count)),
             )
         };
         let first = key(&methods[0].report);
@@ -171,6 +174,22 @@ impl Comparison {
                 let _ = write!(s, " {} |", bold_if(c.format(&m.report.pooled.bop19), best));
             }
             let _ = writeln!(s, " {} |", time_text(m.report.time_per_image_s));
+        }
+        let detection: Option<Vec<_>> = self.methods.iter().map(|m| m.report.bop24.as_ref()).collect();
+        if let Some(detection) = detection {
+            let _ = writeln!(s, "\n## BOP'24 6D detection, mean over objects\n");
+            let columns = BOP24_COLUMNS.iter().map(|c| c.header);
+            s.push_str(&table_header(["method", "est."].into_iter().chain(columns)));
+            let text = |d: &super::Bop24Report, c: &super::Bop24Column| format!("{:.1}", (c.value)(&d.mean));
+            let best: Vec<String> =
+                BOP24_COLUMNS.iter().map(|c| best_text(detection.iter().map(|d| text(d, c)))).collect();
+            for (m, d) in self.methods.iter().zip(&detection) {
+                let _ = write!(s, "| {} | {} |", m.label, d.estimates);
+                for (c, best) in BOP24_COLUMNS.iter().zip(&best) {
+                    let _ = write!(s, " {} |", bold_if(text(d, c), best));
+                }
+                s.push('\n');
+            }
         }
         let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
         let labels = self.methods.iter().map(|m| m.label.as_str());

@@ -1,8 +1,10 @@
 //! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
-//! pooled scores, the BOP Challenge 2019 average recalls, the report (`report.json`, `report.md`) and its
-//! recall curves (`recall.png`), and several methods' reports side by side.
+//! pooled scores, the BOP Challenge 2019 average recalls, the BOP'24 6D detection average precisions, the
+//! report (`report.json`, `report.md`) and its recall curves (`recall.png`), and several methods' reports
+//! side by side.
 
 mod bop19;
+mod bop24;
 mod comparison;
 mod curves;
 mod report;
@@ -10,11 +12,14 @@ mod results_csv;
 mod targets;
 
 pub use bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
+pub use bop24::{
+    Bop24Curves, Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
+};
 pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES, STAGES_JSON};
 pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
 pub use report::{
-    Bop19Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls, Report, Scores,
-    BOP19_COLUMNS, RECALL_PNG,
+    Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
+    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{select_targets, TargetSelection};
@@ -67,7 +72,9 @@ struct PairErrors {
 /// For each GT target instance the highest-scoring estimates of its object in its image are kept (as many as
 /// the image has target instances of that object); with several instances, estimates and instances are paired
 /// greedily by lowest ADD(-S). Instances left without an estimate count as failures. Per-estimate errors are
-/// computed in parallel. The BOP19 average recalls match the same kept estimates afresh at each threshold.
+/// computed in parallel. The BOP19 average recalls match the same kept estimates afresh at each threshold. The
+/// BOP'24 6D detection scores take every GT instance of the task's images and each image's best-scored
+/// estimates.
 pub fn evaluate(
     dataset: &Dataset,
     split: &str,
@@ -76,7 +83,10 @@ pub fn evaluate(
 ) -> Result<Report> {
     let split = dataset.split(split)?;
     let (mut gts, targets_desc) = select_targets(dataset, &split, &opts.targets)?;
+    let images = targets::detection_images(dataset, &split, &opts.targets, &gts)?;
+    let mut detection_gts = detection_instances(&split, &images)?;
     if let Some(objects) = &opts.objects {
+        detection_gts.retain(|g| objects.contains(&g.obj_id));
         for &id in objects {
             dataset.model_info(id).map_err(|e| Error::config("--objects", e.to_string()))?;
         }
@@ -159,7 +169,24 @@ pub fn evaluate(
     bar.finish_and_clear();
     let matching =
         bop19::Matching { gts: &gts, estimates, groups: &groups, pairs: &pairs, intrinsics: &intrinsics };
-    let bop19 = bop19::score(dataset, &split, &matching, opts.skip_vsd)?;
+    let detection_ids: BTreeSet<u32> = detection_gts.iter().map(|g| g.obj_id).collect();
+    let bop19 = bop19::score(dataset, &split, &matching, opts.skip_vsd, &detection_ids)?;
+    let known: bop24::KnownErrors = pairs
+        .iter()
+        .zip(&bop19.errors)
+        .map(|(&(g, e), x)| {
+            let gt = &gts[g];
+            ((gt.scene_id, gt.im_id, gt.gt_id, e), (x.mssd.unwrap_or(f64::INFINITY), x.mspd))
+        })
+        .collect();
+    let detection = bop24::Detection {
+        images: &images,
+        instances: &detection_gts,
+        estimates,
+        only: opts.objects.as_deref(),
+        known: &known,
+    };
+    let bop24 = bop24::score(&split, &detection, &bop19.objects, bop19.setup.models)?;
 
     // Greedy matching inside each group by lowest ADD(-S).
     let mut matched: Vec<Option<usize>> = vec![None; gts.len()];
@@ -227,6 +254,7 @@ pub fn evaluate(
         symmetric_objects: symmetric.into_iter().collect(),
         symmetric_source,
         bop19: bop19.setup,
+        bop24: Some(bop24),
         estimates: estimates.len(),
         unmatched_estimates: unmatched,
         time_per_image_s,
@@ -235,6 +263,18 @@ pub fn evaluate(
         pooled: scores(&all),
         instances,
     })
+}
+
+/// Every GT instance of the detection task's images, image by image in `gt_id` order.
+fn detection_instances(
+    split: &crate::bop::Split,
+    images: &targets::DetectionImages,
+) -> Result<Vec<InstanceRef>> {
+    let wanted: BTreeSet<(u32, u32)> = images.images.iter().copied().collect();
+    let mut out: Vec<InstanceRef> =
+        split.instances()?.into_iter().filter(|g| wanted.contains(&(g.scene_id, g.im_id))).collect();
+    out.sort_by_key(|g| (g.scene_id, g.im_id, g.gt_id));
+    Ok(out)
 }
 
 /// The mean over images of their estimates' `time`, as the BOP toolkit reports it: `None` where an estimate

@@ -1,7 +1,11 @@
 //! The evaluation report: per-object recalls, AUCs and BOP19 average recalls, their mean over objects and
-//! pooled, and every instance's errors; written as `report.json` and `report.md`.
+//! pooled, every instance's errors, and the BOP'24 6D detection scores; written as `report.json` and
+//! `report.md`.
 
 use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
+use super::bop24::{
+    Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
+};
 use super::comparison::remove_comparison;
 use super::curves::{report_curves, write_curves};
 use crate::bop::ModelSet;
@@ -142,6 +146,9 @@ pub struct Report {
     pub symmetric_source: String,
     /// How the BOP19 errors were computed.
     pub bop19: Bop19Setup,
+    /// The BOP'24 6D detection scores (`None` in reports from before they existed).
+    #[serde(default)]
+    pub bop24: Option<Bop24Report>,
     /// Estimates given.
     pub estimates: usize,
     /// Estimates that matched no evaluated GT instance (other images or objects, or extra estimates).
@@ -213,6 +220,28 @@ impl Report {
         if let Some(why) = &self.bop19.vsd_skipped {
             let _ = writeln!(s, "\nVSD, and so AR, not computed: {why}.");
         }
+        if let Some(d) = &self.bop24 {
+            let _ = writeln!(s, "\n## BOP'24 6D detection\n");
+            s.push_str(&self.bop24_table().unwrap_or_default());
+            let _ = writeln!(
+                s,
+                "\nIn %: each object's average precision (COCO's 101-point rule) over its estimates ranked by \
+                 score, averaged over the thresholds (MSSD 0.05 to 0.5 of the diameter, MSPD 5 to 50 px at 640 \
+                 px wide, MSSD 2 to 20 mm), then over the objects; mAP is the mean of mAP_MSSD and mAP_MSPD, the \
+                 BOP'24 leaderboard's number (mAP_MSSD alone is BOP'25's). Images: {}. Every GT instance there \
+                 counts; those under {} % visible are \"hidden\": an estimate matched to one is left out. \
+                 Per image the {} best-scored estimates count ({} dropped); estimates of other images ({}) and \
+                 of objects their image does not hold ({}) are left out, as the BOP toolkit leaves them. Errors \
+                 over `{}/`.",
+                d.images,
+                100.0 * BOP24_VISIB_GT_MIN,
+                BOP24_ESTIMATES_PER_IMAGE,
+                d.beyond_limit,
+                d.other_images,
+                d.absent_objects,
+                d.models.dir_name()
+            );
+        }
         s
     }
 
@@ -232,6 +261,28 @@ impl Report {
         row("**mean**", &self.mean.bop19);
         row("pooled", &self.pooled.bop19);
         s
+    }
+
+    /// The BOP'24 6D detection scores per object with their mean (Markdown); `None` in an old report.
+    pub fn bop24_table(&self) -> Option<String> {
+        let d = self.bop24.as_ref()?;
+        let mut s = table_header(
+            ["object", "inst.", "hidden", "est."].into_iter().chain(BOP24_COLUMNS.iter().map(|c| c.header)),
+        );
+        let mut row = |name: &str, counts: [String; 3], p: &Bop24Precisions| {
+            let _ = write!(s, "| {name} | {} | {} | {} |", counts[0], counts[1], counts[2]);
+            for c in &BOP24_COLUMNS {
+                let _ = write!(s, " {:.1} |", (c.value)(p));
+            }
+            s.push('\n');
+        };
+        for (id, o) in &d.objects {
+            let counts = [o.instances.to_string(), o.hidden.to_string(), o.estimates.to_string()];
+            row(&id.to_string(), counts, &o.precisions);
+        }
+        let total = |f: fn(&Bop24Object) -> usize| d.objects.values().map(f).sum::<usize>().to_string();
+        row("**mean**", [total(|o| o.instances), total(|o| o.hidden), total(|o| o.estimates)], &d.mean);
+        Some(s)
     }
 
     /// The per-object table alone (Markdown), with the mean over objects and the pooled row.
@@ -255,6 +306,22 @@ impl Report {
         s
     }
 }
+
+/// One column of the 6D detection table: its header and the precision (%) it shows.
+pub struct Bop24Column {
+    /// The column's header.
+    pub header: &'static str,
+    /// The value it shows.
+    pub value: fn(&Bop24Precisions) -> f64,
+}
+
+/// The columns of the 6D detection table, in its order.
+pub const BOP24_COLUMNS: [Bop24Column; 4] = [
+    Bop24Column { header: "mAP", value: |p| p.map },
+    Bop24Column { header: "mAP_MSSD", value: |p| p.map_mssd },
+    Bop24Column { header: "mAP_MSPD", value: |p| p.map_mspd },
+    Bop24Column { header: "mAP_MSSD mm", value: |p| p.map_mssd_mm },
+];
 
 /// The header and rule lines of a Markdown table with `columns`, the first left-aligned, the rest right.
 pub(super) fn table_header<'a>(columns: impl IntoIterator<Item = &'a str>) -> String {

@@ -1,8 +1,9 @@
-//! Which GT instances are evaluated: a BOP target list, or every instance of the split.
+//! Which GT instances are evaluated: a BOP target list, or every instance of the split; and which images
+//! the 6D detection task covers.
 
-use crate::bop::{Dataset, InstanceRef, Split, Target};
+use crate::bop::{Dataset, ImageTarget, InstanceRef, Split, Target};
 use crate::error::{Error, Result};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
 /// Where the evaluated GT instances come from.
@@ -64,6 +65,52 @@ pub fn select_targets(
     out.dedup_by_key(|i| (i.scene_id, i.im_id, i.gt_id));
     let what = format!("{} ({} target instances)", file.display(), out.len());
     Ok((out, what))
+}
+
+/// The images of the 6D detection task, in the order the BOP toolkit visits them, and where they came from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct DetectionImages {
+    /// (scene id, image id), scene by scene as the list first names them, images as it names them.
+    pub images: Vec<(u32, u32)>,
+    /// Where they came from, as a sentence.
+    pub source: String,
+}
+
+/// The images of the BOP'24 6D detection task: those of `test_targets_bop24.json` where the default selection
+/// on a test split finds it, else the images of `targets` (the evaluated GT instances).
+pub(crate) fn detection_images(
+    dataset: &Dataset,
+    split: &Split,
+    sel: &TargetSelection,
+    targets: &[InstanceRef],
+) -> Result<DetectionImages> {
+    let file = dataset.root().join("test_targets_bop24.json");
+    if *sel != TargetSelection::Default || !split.name().starts_with("test") || !file.is_file() {
+        let images: BTreeSet<(u32, u32)> = targets.iter().map(|g| (g.scene_id, g.im_id)).collect();
+        let source = format!("the images of the evaluated targets ({})", images.len());
+        return Ok(DetectionImages { images: images.into_iter().collect(), source });
+    }
+    let mut scenes: Vec<(u32, Vec<u32>)> = Vec::new();
+    let mut seen = BTreeSet::new();
+    for ImageTarget { scene_id, im_id } in dataset.image_targets(&file)? {
+        split.scene(scene_id).and_then(|scene| scene.instances(im_id).map(|_| ())).map_err(|e| {
+            Error::data(
+                format!("{}: target scene {scene_id} image {im_id}", file.display()),
+                format!("split '{}' has no such image ({e})", split.name()),
+            )
+        })?;
+        if !seen.insert((scene_id, im_id)) {
+            continue;
+        }
+        match scenes.iter_mut().find(|(s, _)| *s == scene_id) {
+            Some((_, ims)) => ims.push(im_id),
+            None => scenes.push((scene_id, vec![im_id])),
+        }
+    }
+    let images: Vec<(u32, u32)> =
+        scenes.into_iter().flat_map(|(s, ims)| ims.into_iter().map(move |i| (s, i))).collect();
+    let source = format!("{} ({} images)", file.display(), images.len());
+    Ok(DetectionImages { images, source })
 }
 
 fn visib(i: &InstanceRef) -> f64 {

@@ -1,4 +1,4 @@
-//! Recalls and the VOCap area under the accuracy–threshold curve.
+//! Recalls, the VOCap area under the accuracy–threshold curve, and COCO's average precision.
 
 /// The percentage (0–100) of `errors` strictly below `threshold`; NaN and ∞ (missing) count as failures.
 /// An empty list gives 0.
@@ -42,12 +42,60 @@ pub fn vocap_auc(errors: &[f64], max: f64) -> f64 {
     sum / max
 }
 
+/// The average precision of a ranking, as a fraction in [0, 1], by COCO's 101-point rule as the BOP toolkit's
+/// `calc_ap` computes it: `ranked` says, best score first, whether each detection is a true positive, and
+/// `positives` is the number of instances to find.
+///
+/// At each recall r = 0, 0.01, …, 1 the precision is the largest at a recall ≥ r, the points (0, 0) and
+/// (1, 0) included; the AP is their mean. No instance to find gives 0.
+pub fn average_precision(ranked: &[bool], positives: usize) -> f64 {
+    if positives == 0 {
+        return 0.0;
+    }
+    let mut recalls = Vec::with_capacity(ranked.len() + 2);
+    let mut precisions = Vec::with_capacity(ranked.len() + 2);
+    recalls.push(0.0);
+    precisions.push(0.0);
+    let mut tp = 0usize;
+    for (i, &hit) in ranked.iter().enumerate() {
+        tp += hit as usize;
+        recalls.push(tp as f64 / positives as f64);
+        precisions.push(tp as f64 / (i + 1) as f64);
+    }
+    recalls.push(1.0);
+    precisions.push(0.0);
+    // The recalls never decrease along the ranking, so those ≥ r form a suffix: take its largest precision.
+    let mut best_after = precisions.clone();
+    for i in (0..best_after.len() - 1).rev() {
+        best_after[i] = best_after[i].max(best_after[i + 1]);
+    }
+    let sum: f64 = (0..=100)
+        .map(|i| {
+            let r = if i == 100 { 1.0 } else { i as f64 * 0.01 };
+            best_after[recalls.partition_point(|&x| x < r)]
+        })
+        .sum();
+    sum / 101.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-12
+    }
+
+    #[test]
+    fn average_precision_follows_the_bop_toolkit() {
+        // The toolkit's calc_ap on the same rankings (its own example first).
+        assert!(close(average_precision(&[false, true, true, false, true, false], 6), 0.32541254125412544));
+        assert!(close(average_precision(&[true, true, false, true], 3), 0.9158415841584159));
+        assert!(close(average_precision(&[true, false, true], 5), 0.3399339933993399));
+        assert_eq!(average_precision(&[true], 1), 1.0);
+        assert_eq!(average_precision(&[false, false], 2), 0.0);
+        assert_eq!(average_precision(&[], 2), 0.0);
+        assert_eq!(average_precision(&[true], 0), 0.0);
     }
 
     #[test]

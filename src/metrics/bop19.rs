@@ -34,6 +34,11 @@ pub fn mspd_thresholds() -> [f64; 10] {
     arange10(5.0, 5.0)
 }
 
+/// The correctness thresholds of MSSD in mm of BOP'25's 6D detection score: 2, 4, …, 20.
+pub fn mssd_mm_thresholds() -> [f64; 10] {
+    arange10(2.0, 2.0)
+}
+
 /// The GT pose composed with a symmetry transformation: (R_g R_s, R_g t_s + t_g).
 fn symmetric_gt(gt: &Pose, s: &Pose) -> Pose {
     Pose { r: gt.r * s.r, t: gt.r * s.t + gt.t }
@@ -122,6 +127,7 @@ mod tests {
         assert_eq!(fraction_thresholds()[2], 0.15000000000000002);
         assert_eq!(fraction_thresholds()[9], 0.5);
         assert_eq!(mspd_thresholds(), [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0]);
+        assert_eq!(mssd_mm_thresholds(), [2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0]);
         assert_eq!(BOP19_SYMMETRY_STEPS, (std::f64::consts::PI / 0.01).ceil() as usize);
     }
 

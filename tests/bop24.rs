@@ -1,0 +1,138 @@
+//! The BOP'24 6D detection scores of `evaluate` on bop_tiny against the BOP toolkit's own run of
+//! `eval_bop24_pose.py` (`bop24_map.json`, made by `scripts/bop24_reference.py`): every object's average
+//! precision at every threshold of MSSD, MSPD and MSSD in mm, the mAPs, and which estimates count; and the
+//! images the task takes without `test_targets_bop24.json`.
+
+use crate::support;
+
+use dprost::bop::Dataset;
+use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+fn reference() -> Value {
+    let text = std::fs::read_to_string(support::fixture("bop_tiny").join("bop24_map.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// A copy of bop_tiny with the reference's visibility patch: one GT instance under 10 % visible.
+fn patched(reference: &Value) -> (tempfile::TempDir, PathBuf) {
+    let (dir, root) = support::copy_fixture("bop_tiny");
+    let patch = &reference["visib_patch"];
+    let scene = root.join("test").join(format!("{:06}", patch["scene_id"].as_u64().unwrap()));
+    let path = scene.join("scene_gt_info.json");
+    let mut info: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let entry =
+        &mut info[patch["im_id"].as_u64().unwrap().to_string()][patch["gt_id"].as_u64().unwrap() as usize];
+    entry["visib_fract"] = patch["visib_fract"].clone();
+    std::fs::write(&path, serde_json::to_string(&info).unwrap()).unwrap();
+    (dir, root)
+}
+
+fn detection(root: &Path, file: &str) -> (Bop24Report, Option<f64>) {
+    let ds = Dataset::open(root).unwrap();
+    let est = read_results_csv(&support::fixture("bop_tiny").join("estimates").join(file)).unwrap();
+    let report =
+        evaluate(&ds, "test", &est, &EvalOptions { skip_vsd: true, ..EvalOptions::default() }).unwrap();
+    (report.bop24.unwrap(), report.time_per_image_s)
+}
+
+fn close(ours: f64, theirs: f64, what: &str) {
+    assert!((ours - theirs).abs() <= 1e-9, "{what}: dprost {ours}, BOP toolkit {theirs}");
+}
+
+#[test]
+fn average_precisions_match_the_bop_toolkit() {
+    let reference = reference();
+    let (_dir, root) = patched(&reference);
+    for file in ["est_detection.csv", "est_detection_ties.csv", "est_ar_mixed.csv", "est_4deg_8mm.csv"] {
+        let theirs = &reference["results"][file];
+        let (ours, time) = detection(&root, file);
+        assert_eq!(ours.image_count, 3, "{file}");
+        assert_eq!(ours.estimates as u64, theirs["estimates_evaluated"].as_u64().unwrap(), "{file}");
+        let fin = &theirs["final_scores"];
+        for (name, value) in [
+            ("bop24_mAP", ours.mean.map),
+            ("bop24_mAP_mssd", ours.mean.map_mssd),
+            ("bop24_mAP_mspd", ours.mean.map_mspd),
+            ("bop24_mAP_mssd_mm", ours.mean.map_mssd_mm),
+        ] {
+            close(value / 100.0, fin[name].as_f64().unwrap(), &format!("{file} {name}"));
+        }
+        close(time.unwrap(), fin["bop24_average_time_per_image"].as_f64().unwrap(), &format!("{file} time"));
+        let counts = theirs["num_targets_per_object"].as_object().unwrap();
+        assert_eq!(ours.objects.len(), counts.len(), "{file}");
+        for (id, n) in counts {
+            let obj = &ours.objects[&id.parse::<u32>().unwrap()];
+            assert_eq!(obj.instances as u64, n.as_u64().unwrap(), "{file} object {id}");
+            for (kind, curve) in
+                [("mssd", &obj.ap.mssd), ("mspd", &obj.ap.mspd), ("mssd_mm", &obj.ap.mssd_mm)]
+            {
+                let aps = theirs["ap"][kind]["per_object"][id].as_array().unwrap();
+                assert_eq!(curve.len(), aps.len());
+                for (i, (o, t)) in curve.iter().zip(aps).enumerate() {
+                    close(
+                        o / 100.0,
+                        t.as_f64().unwrap(),
+                        &format!("{file} object {id} {kind} threshold #{i}"),
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_estimates_that_count_are_an_images_best_hundred_of_its_objects() {
+    let reference = reference();
+    let (_dir, root) = patched(&reference);
+    let (ours, _) = detection(&root, "est_detection.csv");
+    let skipped = &reference["results"]["est_detection.csv"]["rows_not_evaluated"];
+    let count = |key: &str| skipped[key].as_array().unwrap().len();
+    assert_eq!((ours.beyond_limit, count("not_in_top_100_of_its_image")), (5, 5));
+    assert_eq!((ours.other_images, count("image_not_a_target")), (4, 4));
+    assert_eq!(ours.absent_objects, 0);
+    // Object 2's instance in image 1 is hidden (visible 5 %): it is not to be found.
+    assert_eq!(ours.objects[&2].hidden, 1);
+    assert_eq!(ours.objects[&1].hidden, 0);
+}
+
+#[test]
+fn without_the_bop24_target_list_the_task_takes_the_images_of_the_evaluated_targets() {
+    let reference = reference();
+    // The reference's own recomputation (its errors agree with the toolkit's to 1e-12) with image 3 included,
+    // and with the visibility patch undone.
+    let what_if = &reference["detection_estimates"]["what_if"];
+    let (_dir, root) = patched(&reference);
+    std::fs::remove_file(root.join("test_targets_bop24.json")).unwrap();
+    let (ours, _) = detection(&root, "est_detection.csv");
+    assert_eq!(ours.image_count, 4);
+    assert!(ours.images.contains("evaluated targets"), "{}", ours.images);
+    close(
+        ours.mean.map / 100.0,
+        what_if["image_3_included"]["bop24_mAP"].as_f64().unwrap(),
+        "image 3 included",
+    );
+    let (plain, _) = detection(&support::fixture("bop_tiny"), "est_detection.csv");
+    assert_eq!(plain.objects[&2].hidden, 0);
+    close(
+        plain.mean.map / 100.0,
+        what_if["no_visib_patch"]["bop24_mAP"].as_f64().unwrap(),
+        "no visibility patch",
+    );
+}
+
+#[test]
+fn a_bop24_target_naming_an_image_the_split_lacks_is_an_error_naming_it() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    std::fs::write(
+        root.join("test_targets_bop24.json"),
+        r#"[{"im_id": 0, "scene_id": 2}, {"im_id": 9, "scene_id": 2}]"#,
+    )
+    .unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let est = read_results_csv(&root.join("estimates").join("est_detection.csv")).unwrap();
+    let err = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err();
+    let text = support::error_of(err, "data");
+    assert!(text.contains("test_targets_bop24.json") && text.contains("image 9"), "{text}");
+}
