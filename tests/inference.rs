@@ -75,6 +75,7 @@ fn results_csv_scores_to_the_runs_own_report() {
     assert_eq!(stages.stages.len(), 3, "initial, stage 1, stage 2");
     assert_eq!(stages.stages[2].objects.len(), 2);
     assert_eq!(result.run.stages[2].mean, rescored.mean);
+    assert_eq!(result.run.stages[2].bop24_map, rescored.bop24.as_ref().map(|d| d.mean.map));
     assert_eq!(stages.timing.len(), 2);
     let md = std::fs::read_to_string(out.path().join("report.md")).expect("md");
     assert!(md.contains("## Per stage") && md.contains("| initial |") && md.contains("| stage 2 |"), "{md}");
@@ -111,6 +112,8 @@ fn stage_rows_follow_the_oracle_exactly() {
     assert!(re(2) < 1e-2 && rows[2].mean_te_mm.expect("te") < 1e-2, "stage 2 is the GT");
     assert_eq!(rows[2].mean.add_s_or_add.d002, 100.0);
     assert_eq!(rows[2].mean.proj2d.px2, 100.0);
+    // The 6D detection task counts only the model's object too: its GT poses find every instance.
+    assert_eq!(rows[2].bop24_map, Some(100.0));
     assert!(re(0) > re(1), "the initial rotation (identity) is far off: {}", re(0));
     assert_eq!(result.report.objects.len(), 1, "only the model's object is scored");
 }
@@ -224,6 +227,51 @@ fn detections_in_both_formats_and_missing_ones_are_failures() {
     let obj = &result.report.objects[&1];
     assert_eq!((obj.instances, obj.estimated), (4, 3), "the missing detection is a failure");
     assert!(obj.scores.add_s_or_add.d01 <= 75.0);
+}
+
+#[test]
+fn every_detection_of_the_detection_tasks_images_is_refined_up_to_an_images_best_hundred() {
+    let ds = dataset();
+    let split = ds.split("test").expect("split");
+    let dir = tempfile::tempdir().expect("tmp");
+    // bop_tiny's test_targets_bop24.json lists images 0–2: image 0 has 102 detections of object 1 (scores
+    // 0.100 … 0.201, the best first in the file), image 1 one, image 3 one (not the task's).
+    let mut list: Vec<String> = (0..102)
+        .map(|i| {
+            let score = 0.201 - 0.001 * i as f64;
+            format!(r#"{{"scene_id": 2, "image_id": 0, "category_id": 1, "bbox": [430, 185, 125, 110], "score": {score}}}"#)
+        })
+        .collect();
+    list.push(
+        r#"{"scene_id": 2, "image_id": 1, "category_id": 1, "bbox": [240, 150, 110, 95], "score": 0.8}"#
+            .into(),
+    );
+    list.push(
+        r#"{"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [240, 150, 110, 95], "score": 0.8}"#
+            .into(),
+    );
+    let path = dir.path().join("det.json");
+    write(&path, &format!("[{}]", list.join(",\n")));
+    let targets = TargetSelection::Default;
+    let every = BoxSource::EveryDetection(path.clone());
+    let samples = build_targets(&ds, &split, &targets, &[1], &every).expect("samples");
+    assert_eq!(samples.len(), 101, "image 0's best 100 and image 1's");
+    assert!(samples.iter().all(|s| s.bbox.is_some() && s.im_id <= 1));
+    assert_eq!(
+        samples.iter().filter(|s| s.im_id == 0).map(|s| s.score).fold(f64::INFINITY, f64::min),
+        0.201 - 0.099
+    );
+    assert_eq!(samples[0].score, 0.201, "best score first within an image");
+    let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
+    let out = tempfile::tempdir().expect("tmp");
+    let result = evaluate_refiner(&refiner, &ds, &config_for(every, 0), out.path()).expect("eval");
+    let estimates = read_results_csv(&out.path().join("dprost_tiny-test.csv")).expect("csv");
+    assert_eq!(estimates.len(), 101);
+    // Localization keeps each target's best-scored estimate: images 2 and 3 have none.
+    let obj = &result.report.objects[&1];
+    assert_eq!((obj.instances, obj.estimated), (4, 2));
+    let d = result.report.bop24.as_ref().expect("bop24");
+    assert_eq!((d.estimates, d.beyond_limit, d.other_images), (101, 0, 0));
 }
 
 #[test]

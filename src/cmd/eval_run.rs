@@ -55,6 +55,11 @@ pub struct RunArgs {
     /// 2-D detections (BOP'22 COCO list or GDR-Net map); the best-scoring one per target is refined.
     #[arg(long, value_name = "FILE", conflicts_with = "gt_boxes")]
     pub detections: Option<PathBuf>,
+    /// Refine every detection of --detections in the BOP'24 6D detection task's images (an image's 100
+    /// best-scored, of the model's objects), not only the best per target: the results file is then a 6D
+    /// detection submission, and the localization scores still take each target's best-scored estimates.
+    #[arg(long, requires = "detections")]
+    pub every_detection: bool,
     /// Refine from the GT boxes instead of detections.
     #[arg(long)]
     pub gt_boxes: bool,
@@ -98,6 +103,7 @@ impl RunArgs {
 /// Evaluates the trained model of `args` on `split` of `dataset`, scoring with `eval`, into `out`.
 pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &RunArgs) -> anyhow::Result<()> {
     let boxes = match (&args.detections, args.gt_boxes) {
+        (Some(file), _) if args.every_detection => BoxSource::EveryDetection(file.clone()),
         (Some(file), _) => BoxSource::Detections(file.clone()),
         (None, true) => BoxSource::Gt {
             kind: match args.gt_box {

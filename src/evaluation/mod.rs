@@ -22,7 +22,7 @@ pub use report::{
     Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
-pub use targets::{select_targets, TargetSelection};
+pub use targets::{detection_images, select_targets, DetectionImages, TargetSelection};
 
 use crate::bop::check::check_models;
 use crate::bop::{Dataset, InstanceRef, ModelSet};

@@ -69,7 +69,7 @@ pub fn select_targets(
 
 /// The images of the 6D detection task, in the order the BOP toolkit visits them, and where they came from.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct DetectionImages {
+pub struct DetectionImages {
     /// (scene id, image id), scene by scene as the list first names them, images as it names them.
     pub images: Vec<(u32, u32)>,
     /// Where they came from, as a sentence.
@@ -78,7 +78,7 @@ pub(crate) struct DetectionImages {
 
 /// The images of the BOP'24 6D detection task: those of `test_targets_bop24.json` where the default selection
 /// on a test split finds it, else the images of `targets` (the evaluated GT instances).
-pub(crate) fn detection_images(
+pub fn detection_images(
     dataset: &Dataset,
     split: &Split,
     sel: &TargetSelection,

@@ -42,6 +42,9 @@ pub struct StageRow {
     pub mean_re_deg: Option<f64>,
     /// Mean translation error over the estimated instances, mm (symmetry-aware for symmetric objects).
     pub mean_te_mm: Option<f64>,
+    /// The BOP'24 6D detection mAP, % (`None` in a `stages.json` from before it existed).
+    #[serde(default)]
+    pub bop24_map: Option<f64>,
 }
 
 /// Time per image of one stage, ms (summed over the run, divided by the images refined).
@@ -77,7 +80,7 @@ impl TimingRow {
 pub struct RunReport {
     /// The results CSV of the final poses.
     pub csv: PathBuf,
-    /// Target samples, and those without a box (failures).
+    /// Samples: one per target instance, or with every detection one per detection.
     pub samples: usize,
     /// Samples that had no detection.
     pub missing_boxes: usize,
@@ -145,6 +148,7 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
         objects: report.objects.iter().map(|(&id, o)| (id, o.scores)).collect(),
         mean_re_deg: mean(&|p| p.0),
         mean_te_mm: mean(&|p| p.1),
+        bop24_map: report.bop24.as_ref().map(|d| d.mean.map),
     }
 }
 
@@ -213,14 +217,14 @@ impl RunReport {
         let _ = writeln!(s, "## Per stage\n");
         let _ = writeln!(
             s,
-            "{} target instances, {} without a box (failures); results: `{}`\n",
+            "{} samples, {} of them targets without a box (failures); results: `{}`\n",
             self.samples,
             self.missing_boxes,
             self.csv.display()
         );
         s.push_str(
             "| poses | est. | ADD(-S) 0.02d | 0.05d | 0.1d | Proj2D 2px | 5px | 10px | AUC ADD(-S) | BOP19 AR \
-             | mean RE (°) | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
+             | BOP24 mAP | mean RE (°) | mean TE (mm) |\n|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|\n",
         );
         for r in &self.stages {
             let name = stage_name(r.stage);
@@ -228,7 +232,7 @@ impl RunReport {
             let m = &r.mean;
             let _ = writeln!(
                 s,
-                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {} | {} | {} |",
+                "| {name} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.2} | {} | {} | {} | {} |",
                 r.estimated,
                 m.add_s_or_add.d002,
                 m.add_s_or_add.d005,
@@ -238,6 +242,7 @@ impl RunReport {
                 m.proj2d.px10,
                 m.auc_add_s_or_add,
                 m.bop19.ar.map_or("–".to_string(), |v| format!("{v:.1}")),
+                r.bop24_map.map_or("–".to_string(), |v| format!("{v:.1}")),
                 opt(r.mean_re_deg),
                 opt(r.mean_te_mm)
             );

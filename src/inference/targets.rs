@@ -1,21 +1,26 @@
 //! The sample list of a split: every target instance with the box it is refined from — the best detection of
-//! its object in its image, or its GT box with optional noise.
+//! its object in its image, or its GT box with optional noise — or every detection of the 6D detection task's
+//! images.
 
-use crate::bop::{read_detections, Dataset, GtBox, InstanceRef, Split};
+use crate::bop::{read_detections, Dataset, Detection, GtBox, InstanceRef, Split};
 use crate::data::noisy_box;
 use crate::error::{Error, Result};
-use crate::evaluation::{select_targets, TargetSelection};
+use crate::evaluation::{detection_images, select_targets, TargetSelection, BOP24_ESTIMATES_PER_IMAGE};
 use crate::geometry::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Where the boxes of the samples come from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum BoxSource {
     /// A detections file in either public form (see [`read_detections`]).
     Detections(PathBuf),
+    /// Every detection of such a file in the BOP'24 6D detection task's images, each image's
+    /// `BOP24_ESTIMATES_PER_IMAGE` best-scored (of the objects refined): the results file is then a 6D
+    /// detection submission.
+    EveryDetection(PathBuf),
     /// The GT boxes of `scene_gt_info.json`, each corner moved by Gaussian noise of std `noise`·w (x) and
     /// `noise`·h (y), drawn from a generator seeded by `seed` and the instance.
     Gt {
@@ -48,8 +53,10 @@ pub struct RefineTarget {
 /// `test_targets_bop19.json` for a `test*` split when it exists, else every GT instance.
 ///
 /// With detections, a target of `inst_count` n takes the n highest-scoring detections of its object in its
-/// image; targets left without one get a sample without a box. A detection of an object the dataset does not
-/// have is an error.
+/// image; targets left without one get a sample without a box. With every detection, each detection of an
+/// object in `objects` in an image of the 6D detection task (see `evaluation::detection_images`) is a sample,
+/// up to an image's `BOP24_ESTIMATES_PER_IMAGE` best-scored; a target without one is left to count as missed.
+/// A detection of an object the dataset does not have is an error.
 pub fn build_targets(
     dataset: &Dataset,
     split: &Split,
@@ -61,24 +68,44 @@ pub fn build_targets(
         dataset.model_info(id)?;
     }
     let wanted: BTreeSet<u32> = objects.iter().copied().collect();
+    let selection = targets;
     let (targets, _) = select_targets(dataset, split, targets)?;
     let mut out = Vec::new();
     match source {
-        BoxSource::Detections(path) => {
-            let mut by_key: BTreeMap<(u32, u32, u32), Vec<(f64, BBox)>> = BTreeMap::new();
-            let detections = read_detections(path)?;
+        BoxSource::EveryDetection(path) => {
+            let images: BTreeSet<(u32, u32)> =
+                detection_images(dataset, split, selection, &targets)?.images.into_iter().collect();
+            let mut by_image: BTreeMap<(u32, u32), Vec<Detection>> = BTreeMap::new();
+            let detections = checked_detections(dataset, path)?;
             let given = detections.len();
             for d in detections {
-                if dataset.model_info(d.obj_id).is_err() {
-                    return Err(Error::data(
-                        format!("{}: scene {} image {}", path.display(), d.scene_id, d.im_id),
-                        format!(
-                            "detection of object {}, which the dataset does not have (objects: {:?})",
-                            d.obj_id,
-                            dataset.object_ids()
-                        ),
-                    ));
+                if images.contains(&(d.scene_id, d.im_id)) && wanted.contains(&d.obj_id) {
+                    by_image.entry((d.scene_id, d.im_id)).or_default().push(d);
                 }
+            }
+            for list in by_image.values_mut() {
+                list.sort_by(|a, b| b.score.total_cmp(&a.score));
+                out.extend(list.iter().take(BOP24_ESTIMATES_PER_IMAGE).map(|d| RefineTarget {
+                    scene_id: d.scene_id,
+                    im_id: d.im_id,
+                    obj_id: d.obj_id,
+                    bbox: Some(d.bbox),
+                    score: d.score,
+                }));
+            }
+            if out.is_empty() {
+                tracing::warn!(
+                    "none of the {given} detections of {} is of a refined object in an image of the 6D detection \
+                     task: every target counts as missed",
+                    path.display()
+                );
+            }
+        }
+        BoxSource::Detections(path) => {
+            let mut by_key: BTreeMap<(u32, u32, u32), Vec<(f64, BBox)>> = BTreeMap::new();
+            let detections = checked_detections(dataset, path)?;
+            let given = detections.len();
+            for d in detections {
                 by_key.entry((d.scene_id, d.im_id, d.obj_id)).or_default().push((d.score, d.bbox));
             }
             for list in by_key.values_mut() {
@@ -145,6 +172,22 @@ pub fn build_targets(
     }
     out.sort_by_key(|s| (s.scene_id, s.im_id, s.obj_id));
     Ok(out)
+}
+
+/// The detections of `path`, each of an object the dataset has.
+fn checked_detections(dataset: &Dataset, path: &Path) -> Result<Vec<Detection>> {
+    let detections = read_detections(path)?;
+    if let Some(d) = detections.iter().find(|d| dataset.model_info(d.obj_id).is_err()) {
+        return Err(Error::data(
+            format!("{}: scene {} image {}", path.display(), d.scene_id, d.im_id),
+            format!(
+                "detection of object {}, which the dataset does not have (objects: {:?})",
+                d.obj_id,
+                dataset.object_ids()
+            ),
+        ));
+    }
+    Ok(detections)
 }
 
 /// A seed for one instance's box noise, independent of the order and batching of the samples.
