@@ -1,12 +1,13 @@
 //! The BOP'24 6D detection scores of `evaluate` on bop_tiny against the BOP toolkit's own run of
 //! `eval_bop24_pose.py` (`bop24_map.json`, made by `scripts/bop24_reference.py`): every object's average
-//! precision at every threshold of MSSD, MSPD and MSSD in mm, the mAPs, and which estimates count; and the
-//! images the task takes without `test_targets_bop24.json`.
+//! precision at every threshold of MSSD, MSPD and MSSD in mm, the mAPs, and which estimates count; the
+//! images the task takes without `test_targets_bop24.json`; and MSPD's scaling to 640 px wide images, in the
+//! BOP19 scores too.
 
 use crate::support;
 
 use dprost::bop::Dataset;
-use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions};
+use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions, Report};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -29,12 +30,36 @@ fn patched(reference: &Value) -> (tempfile::TempDir, PathBuf) {
     (dir, root)
 }
 
-fn detection(root: &Path, file: &str) -> (Bop24Report, Option<f64>) {
+fn scored(root: &Path, file: &str) -> Report {
     let ds = Dataset::open(root).unwrap();
     let est = read_results_csv(&support::fixture("bop_tiny").join("estimates").join(file)).unwrap();
-    let report =
-        evaluate(&ds, "test", &est, &EvalOptions { skip_vsd: true, ..EvalOptions::default() }).unwrap();
+    evaluate(&ds, "test", &est, &EvalOptions { skip_vsd: true, ..EvalOptions::default() }).unwrap()
+}
+
+fn detection(root: &Path, file: &str) -> (Bop24Report, Option<f64>) {
+    let report = scored(root, file);
     (report.bop24.unwrap(), report.time_per_image_s)
+}
+
+/// Makes the test images of the dataset at `root` twice as large (RGB 1280 × 960, every intrinsic doubled):
+/// each projected point lands at twice its pixel coordinates, exactly.
+fn double_the_resolution(root: &Path) {
+    let scene = root.join("test").join("000002");
+    for entry in std::fs::read_dir(scene.join("rgb")).unwrap() {
+        let path = entry.unwrap().path();
+        let img = image::open(&path).unwrap();
+        img.resize_exact(2 * img.width(), 2 * img.height(), image::imageops::FilterType::Nearest)
+            .save(&path)
+            .unwrap();
+    }
+    let path = scene.join("scene_camera.json");
+    let mut cameras: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for camera in cameras.as_object_mut().unwrap().values_mut() {
+        for i in [0, 2, 4, 5] {
+            camera["cam_K"][i] = (2.0 * camera["cam_K"][i].as_f64().unwrap()).into();
+        }
+    }
+    std::fs::write(&path, serde_json::to_string(&cameras).unwrap()).unwrap();
 }
 
 fn close(ours: f64, theirs: f64, what: &str) {
@@ -135,4 +160,32 @@ fn a_bop24_target_naming_an_image_the_split_lacks_is_an_error_naming_it() {
     let err = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err();
     let text = support::error_of(err, "data");
     assert!(text.contains("test_targets_bop24.json") && text.contains("image 9"), "{text}");
+}
+
+#[test]
+fn mspd_is_scored_at_640_pixels_wide() {
+    // At twice the resolution MSPD doubles; the thresholds, given for 640 px wide images, take it back
+    // (× 640 / 1280), so the BOP19 and BOP'24 MSPD scores stay the same to the bit.
+    let reference = reference();
+    let (_dir, root) = patched(&reference);
+    let (_wide_dir, wide) = patched(&reference);
+    double_the_resolution(&wide);
+    for file in ["est_detection.csv", "est_ar_mixed.csv"] {
+        let (at_640, at_1280) = (scored(&root, file), scored(&wide, file));
+        let mut compared = 0;
+        for (a, b) in at_640.instances.iter().zip(&at_1280.instances) {
+            if let (Some(a), Some(b)) = (&a.bop19, &b.bop19) {
+                assert!((b.mspd - 2.0 * a.mspd).abs() <= 1e-9 * a.mspd, "{file}: {} vs {}", b.mspd, a.mspd);
+                compared += 1;
+            }
+        }
+        assert!(compared > 0, "{file}");
+        let mspd = at_640.pooled.bop19.ar_mspd;
+        assert!(mspd > 0.0 && mspd < 100.0, "{file}: AR_MSPD {mspd} tells nothing");
+        assert_eq!(at_1280.pooled.bop19.ar_mspd, mspd, "{file}");
+        let (a, b) = (at_640.bop24.unwrap(), at_1280.bop24.unwrap());
+        assert!(a.mean.map_mspd > 0.0 && a.mean.map_mspd < 100.0, "{file}");
+        assert_eq!(b.mean.map_mspd, a.mean.map_mspd, "{file}");
+        assert_eq!(b.mean.map_mssd, a.mean.map_mssd, "{file}");
+    }
 }
