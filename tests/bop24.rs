@@ -7,7 +7,7 @@
 use crate::support;
 
 use dprost::bop::Dataset;
-use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions, Report};
+use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions, Report, TargetSelection};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -188,4 +188,17 @@ fn mspd_is_scored_at_640_pixels_wide() {
         assert_eq!(b.mean.map_mspd, a.mean.map_mspd, "{file}");
         assert_eq!(b.mean.map_mssd, a.mean.map_mssd, "{file}");
     }
+}
+
+#[test]
+fn a_bop24_image_list_given_as_targets_is_refused_saying_what_it_is() {
+    let root = support::fixture("bop_tiny");
+    let ds = Dataset::open(&root).unwrap();
+    let est = read_results_csv(&root.join("estimates").join("est_detection.csv")).unwrap();
+    let opts = EvalOptions {
+        targets: TargetSelection::File(root.join("test_targets_bop24.json")),
+        ..EvalOptions::default()
+    };
+    let text = support::error_of(evaluate(&ds, "test", &est, &opts).unwrap_err(), "config");
+    assert!(text.contains("--targets") && text.contains("lists images"), "{text}");
 }

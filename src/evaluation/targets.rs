@@ -3,8 +3,9 @@
 
 use crate::bop::{Dataset, ImageTarget, InstanceRef, Split, Target};
 use crate::error::{Error, Result};
+use crate::util::fs::read_json;
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Where the evaluated GT instances come from.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -37,7 +38,20 @@ pub fn select_targets(
     let Some(file) = file else {
         return Ok((instances, format!("all GT instances of split '{}'", split.name())));
     };
-    let targets = dataset.targets(Some(&file))?;
+    let targets = dataset.targets(Some(&file)).map_err(|e| {
+        if !lists_images(&file) {
+            return e;
+        }
+        Error::config(
+            "--targets",
+            format!(
+                "{} lists images, as test_targets_bop24.json does; --targets takes a list of (image, object, \
+                 inst_count) targets, as test_targets_bop19.json (the 6D detection scores read \
+                 test_targets_bop24.json at the dataset's root by themselves)",
+                file.display()
+            ),
+        )
+    })?;
     let mut by_image: BTreeMap<(u32, u32, u32), Vec<&InstanceRef>> = BTreeMap::new();
     for inst in &instances {
         by_image.entry((inst.scene_id, inst.im_id, inst.obj_id)).or_default().push(inst);
@@ -111,6 +125,13 @@ pub fn detection_images(
         scenes.into_iter().flat_map(|(s, ims)| ims.into_iter().map(move |i| (s, i))).collect();
     let source = format!("{} ({} images)", file.display(), images.len());
     Ok(DetectionImages { images, source })
+}
+
+/// Whether `file` is a list of images in the `test_targets_bop24.json` format: entries with an image but no
+/// object.
+fn lists_images(file: &Path) -> bool {
+    read_json::<Vec<serde_json::Value>>(file)
+        .is_ok_and(|entries| entries.iter().all(|e| e.get("im_id").is_some() && e.get("obj_id").is_none()))
 }
 
 fn visib(i: &InstanceRef) -> f64 {
