@@ -141,8 +141,9 @@ pub(super) fn score(
         ));
         keyed.entry(key).or_default().gts.push(i);
     }
-    let (mut beyond_limit, mut other_images, mut absent_objects) = (0, 0, 0);
-    for kept in best_per_image(estimates, &mut beyond_limit) {
+    let (kept, beyond_limit) = best_per_image(estimates, |e| (e.scene_id, e.im_id), |e| e.score);
+    let (mut other_images, mut absent_objects) = (0, 0);
+    for kept in kept {
         let e = &estimates[kept];
         if only.is_some_and(|ids| !ids.contains(&e.obj_id)) {
             continue;
@@ -215,26 +216,31 @@ fn mssd_mspd(obj: &Bop19Object, est: &Pose, gt: &Pose, k: &Intrinsics) -> (f64, 
     (mm, mspd(&obj.points, est, gt, k, &obj.transforms))
 }
 
-/// The estimates that count, image by image: each image's `BOP24_ESTIMATES_PER_IMAGE` best-scored (file order
-/// among equals), in file order of the images' first estimates; `dropped` counts the rest.
-fn best_per_image(estimates: &[Estimate], dropped: &mut usize) -> Vec<usize> {
+/// The items that count, image by image, as the toolkit keeps estimates: each image's
+/// `BOP24_ESTIMATES_PER_IMAGE` best-scored (file order among equals), in file order of the images' first
+/// items; their indices and the number dropped.
+pub fn best_per_image<T>(
+    items: &[T],
+    image: impl Fn(&T) -> (u32, u32),
+    score: impl Fn(&T) -> f64,
+) -> (Vec<usize>, usize) {
     let mut order: Vec<(u32, u32)> = Vec::new();
     let mut by_image: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
-    for (i, e) in estimates.iter().enumerate() {
-        let list = by_image.entry((e.scene_id, e.im_id)).or_insert_with(|| {
-            order.push((e.scene_id, e.im_id));
+    for (i, item) in items.iter().enumerate() {
+        let list = by_image.entry(image(item)).or_insert_with(|| {
+            order.push(image(item));
             Vec::new()
         });
         list.push(i);
     }
-    let mut out = Vec::with_capacity(estimates.len());
-    for image in order {
-        let mut list = by_image.remove(&image).unwrap_or_default();
-        list.sort_by(|&a, &b| estimates[b].score.total_cmp(&estimates[a].score));
-        *dropped += list.len().saturating_sub(BOP24_ESTIMATES_PER_IMAGE);
-        out.extend(list.into_iter().take(BOP24_ESTIMATES_PER_IMAGE));
+    let (mut kept, mut dropped) = (Vec::with_capacity(items.len()), 0);
+    for key in order {
+        let mut list = by_image.remove(&key).unwrap_or_default();
+        list.sort_by(|&a, &b| score(&items[b]).total_cmp(&score(&items[a])));
+        dropped += list.len().saturating_sub(BOP24_ESTIMATES_PER_IMAGE);
+        kept.extend(list.into_iter().take(BOP24_ESTIMATES_PER_IMAGE));
     }
-    out
+    (kept, dropped)
 }
 
 /// Each image's intrinsics and width (of its RGB file, else of the first camera), for the images with a
@@ -283,31 +289,32 @@ fn object_scores(
         if to_find == 0 {
             continue;
         }
-        let mut ranked: Vec<(usize, usize)> =
-            members.iter().flat_map(|&m| (0..groups[m].estimates.len()).map(move |r| (m, r))).collect();
-        let score = |&(m, r): &(usize, usize)| estimates[groups[m].estimates[r]].score;
+        // (position in `members`, row in its group), best score first over all the object's groups.
+        let mut ranked: Vec<(usize, usize)> = members
+            .iter()
+            .enumerate()
+            .flat_map(|(p, &m)| (0..groups[m].estimates.len()).map(move |r| (p, r)))
+            .collect();
+        let score = |&(p, r): &(usize, usize)| estimates[groups[members[p]].estimates[r]].score;
         ranked.sort_by(|a, b| score(b).total_cmp(&score(a)));
         let curves: Vec<Vec<f64>> = kinds
             .iter()
-            .map(|(kind, thresholds)| {
+            .map(|&(kind, thresholds)| {
+                let tables: Vec<Vec<Vec<f64>>> = members
+                    .iter()
+                    .map(|&m| {
+                        groups[m].errors.iter().map(|row| row.iter().map(|e| e[kind]).collect()).collect()
+                    })
+                    .collect();
                 thresholds
                     .iter()
                     .map(|&th| {
-                        let matches: HashMap<usize, Vec<Option<usize>>> = members
-                            .iter()
-                            .map(|&m| {
-                                let table: Vec<Vec<f64>> = groups[m]
-                                    .errors
-                                    .iter()
-                                    .map(|row| row.iter().map(|e| e[*kind]).collect())
-                                    .collect();
-                                (m, match_greedily(&table, th))
-                            })
-                            .collect();
+                        let matches: Vec<Vec<Option<usize>>> =
+                            tables.iter().map(|table| match_greedily(table, th)).collect();
                         let flags: Vec<bool> = ranked
                             .iter()
-                            .filter_map(|&(m, r)| match matches[&m][r] {
-                                Some(col) => visible(&instances[groups[m].gts[col]]).then_some(true),
+                            .filter_map(|&(p, r)| match matches[p][r] {
+                                Some(col) => visible(&instances[groups[members[p]].gts[col]]).then_some(true),
                                 None => Some(false),
                             })
                             .collect();
@@ -345,8 +352,7 @@ mod tests {
         let mut list: Vec<Estimate> =
             (0..BOP24_ESTIMATES_PER_IMAGE + 3).map(|i| est(0, (i % 7) as f64)).collect();
         list.insert(2, est(1, 0.5));
-        let mut dropped = 0;
-        let kept = best_per_image(&list, &mut dropped);
+        let (kept, dropped) = best_per_image(&list, |e| (e.scene_id, e.im_id), |e| e.score);
         assert_eq!(dropped, 3);
         assert_eq!(kept.len(), BOP24_ESTIMATES_PER_IMAGE + 1);
         // Image 0 first (its estimate came first), best score first, equal scores in file order.

@@ -13,7 +13,8 @@ mod targets;
 
 pub use bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 pub use bop24::{
-    Bop24Curves, Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
+    best_per_image, Bop24Curves, Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE,
+    BOP24_VISIB_GT_MIN,
 };
 pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES, STAGES_JSON};
 pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};

@@ -26,13 +26,10 @@ pub fn select_targets(
     split: &Split,
     sel: &TargetSelection,
 ) -> Result<(Vec<InstanceRef>, String)> {
-    let default_file = dataset.root().join("test_targets_bop19.json");
     let file = match sel {
         TargetSelection::All => None,
         TargetSelection::File(f) => Some(f.clone()),
-        TargetSelection::Default => {
-            (split.name().starts_with("test") && default_file.is_file()).then(|| default_file.clone())
-        }
+        TargetSelection::Default => default_list(dataset, split, "test_targets_bop19.json"),
     };
     let instances = split.instances()?;
     let Some(file) = file else {
@@ -98,12 +95,15 @@ pub fn detection_images(
     sel: &TargetSelection,
     targets: &[InstanceRef],
 ) -> Result<DetectionImages> {
-    let file = dataset.root().join("test_targets_bop24.json");
-    if *sel != TargetSelection::Default || !split.name().starts_with("test") || !file.is_file() {
+    let listed = match sel {
+        TargetSelection::Default => default_list(dataset, split, "test_targets_bop24.json"),
+        _ => None,
+    };
+    let Some(file) = listed else {
         let images: BTreeSet<(u32, u32)> = targets.iter().map(|g| (g.scene_id, g.im_id)).collect();
         let source = format!("the images of the evaluated targets ({})", images.len());
         return Ok(DetectionImages { images: images.into_iter().collect(), source });
-    }
+    };
     let mut scenes: Vec<(u32, Vec<u32>)> = Vec::new();
     let mut seen = BTreeSet::new();
     for ImageTarget { scene_id, im_id } in dataset.image_targets(&file)? {
@@ -125,6 +125,13 @@ pub fn detection_images(
         scenes.into_iter().flat_map(|(s, ims)| ims.into_iter().map(move |i| (s, i))).collect();
     let source = format!("{} ({} images)", file.display(), images.len());
     Ok(DetectionImages { images, source })
+}
+
+/// The target list `name` at the dataset's root, which the default selection takes for a `test*` split
+/// where it exists.
+fn default_list(dataset: &Dataset, split: &Split, name: &str) -> Option<PathBuf> {
+    let file = dataset.root().join(name);
+    (split.name().starts_with("test") && file.is_file()).then_some(file)
 }
 
 /// Whether `file` is a list of images in the `test_targets_bop24.json` format: entries with an image but no

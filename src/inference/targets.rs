@@ -5,7 +5,7 @@
 use crate::bop::{read_detections, Dataset, Detection, GtBox, InstanceRef, Split};
 use crate::data::noisy_box;
 use crate::error::{Error, Result};
-use crate::evaluation::{detection_images, select_targets, TargetSelection, BOP24_ESTIMATES_PER_IMAGE};
+use crate::evaluation::{best_per_image, detection_images, select_targets, TargetSelection};
 use crate::geometry::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -75,24 +75,17 @@ pub fn build_targets(
         BoxSource::EveryDetection(path) => {
             let images: BTreeSet<(u32, u32)> =
                 detection_images(dataset, split, selection, &targets)?.images.into_iter().collect();
-            let mut by_image: BTreeMap<(u32, u32), Vec<Detection>> = BTreeMap::new();
-            let detections = checked_detections(dataset, path)?;
+            let mut detections = checked_detections(dataset, path)?;
             let given = detections.len();
-            for d in detections {
-                if images.contains(&(d.scene_id, d.im_id)) && wanted.contains(&d.obj_id) {
-                    by_image.entry((d.scene_id, d.im_id)).or_default().push(d);
-                }
-            }
-            for list in by_image.values_mut() {
-                list.sort_by(|a, b| b.score.total_cmp(&a.score));
-                out.extend(list.iter().take(BOP24_ESTIMATES_PER_IMAGE).map(|d| RefineTarget {
-                    scene_id: d.scene_id,
-                    im_id: d.im_id,
-                    obj_id: d.obj_id,
-                    bbox: Some(d.bbox),
-                    score: d.score,
-                }));
-            }
+            detections.retain(|d| images.contains(&(d.scene_id, d.im_id)) && wanted.contains(&d.obj_id));
+            let (kept, _) = best_per_image(&detections, |d| (d.scene_id, d.im_id), |d| d.score);
+            out.extend(kept.into_iter().map(|i| &detections[i]).map(|d| RefineTarget {
+                scene_id: d.scene_id,
+                im_id: d.im_id,
+                obj_id: d.obj_id,
+                bbox: Some(d.bbox),
+                score: d.score,
+            }));
             if out.is_empty() {
                 tracing::warn!(
                     "none of the {given} detections of {} is of a refined object in an image of the 6D detection \
