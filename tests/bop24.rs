@@ -7,7 +7,9 @@
 use crate::support;
 
 use dprost::bop::Dataset;
-use dprost::evaluation::{evaluate, read_results_csv, Bop24Report, EvalOptions, Report, TargetSelection};
+use dprost::evaluation::{
+    evaluate, read_results_csv, Bop24Report, EvalOptions, ImageSelection, Report, TargetSelection,
+};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -31,9 +33,13 @@ fn patched(reference: &Value) -> (tempfile::TempDir, PathBuf) {
 }
 
 fn scored(root: &Path, file: &str) -> Report {
+    scored_with(root, file, EvalOptions::default())
+}
+
+fn scored_with(root: &Path, file: &str, opts: EvalOptions) -> Report {
     let ds = Dataset::open(root).unwrap();
     let est = read_results_csv(&support::fixture("bop_tiny").join("estimates").join(file)).unwrap();
-    evaluate(&ds, "test", &est, &EvalOptions { skip_vsd: true, ..EvalOptions::default() }).unwrap()
+    evaluate(&ds, "test", &est, &EvalOptions { skip_vsd: true, ..opts }).unwrap()
 }
 
 fn detection(root: &Path, file: &str) -> (Bop24Report, Option<f64>) {
@@ -145,6 +151,60 @@ fn without_the_bop24_target_list_the_task_takes_the_images_of_the_evaluated_targ
         what_if["no_visib_patch"]["bop24_mAP"].as_f64().unwrap(),
         "no visibility patch",
     );
+}
+
+#[test]
+fn the_task_takes_the_image_list_it_is_given_or_the_targets_images() {
+    let reference = reference();
+    let (dir, root) = patched(&reference);
+    let list = dir.path().join("my_images.json");
+    std::fs::rename(root.join("test_targets_bop24.json"), &list).unwrap();
+    // The toolkit's list, given from elsewhere, with every GT instance as the targets: the toolkit's scores.
+    let given = EvalOptions {
+        targets: TargetSelection::All,
+        detection_images: ImageSelection::File(list.clone()),
+        ..EvalOptions::default()
+    };
+    let ours = scored_with(&root, "est_detection.csv", given).bop24.unwrap();
+    assert_eq!(ours.image_count, 3);
+    assert!(ours.images.contains("my_images.json"), "{}", ours.images);
+    let fin = &reference["results"]["est_detection.csv"]["final_scores"];
+    close(ours.mean.map / 100.0, fin["bop24_mAP"].as_f64().unwrap(), "the list given");
+    // With the list back in its place, `Targets` takes the four images of the bop19 targets instead.
+    std::fs::rename(&list, root.join("test_targets_bop24.json")).unwrap();
+    let targets = EvalOptions { detection_images: ImageSelection::Targets, ..EvalOptions::default() };
+    let ours = scored_with(&root, "est_detection.csv", targets).bop24.unwrap();
+    assert_eq!(ours.image_count, 4);
+    let what_if = &reference["detection_estimates"]["what_if"];
+    close(
+        ours.mean.map / 100.0,
+        what_if["image_3_included"]["bop24_mAP"].as_f64().unwrap(),
+        "the targets' images",
+    );
+}
+
+#[test]
+fn a_missing_image_list_is_an_error_naming_it_with_exit_code_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = support::fixture("bop_tiny");
+    let est = tiny.join("estimates").join("est_detection.csv");
+    let missing = dir.path().join("no_such_list.json");
+    let out = dir.path().join("out");
+    let ran = support::dprost(&[
+        "eval",
+        "--dataset",
+        tiny.to_str().unwrap(),
+        "--estimates",
+        est.to_str().unwrap(),
+        "--detection-images",
+        missing.to_str().unwrap(),
+        "--skip-vsd",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    assert!(ran.stderr.contains("no_such_list.json"), "{}", ran.stderr);
+    assert!(!out.join("report.json").exists());
 }
 
 #[test]

@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use dprost::bop::{Dataset, GtBox};
 use dprost::config::{Backbone, TrainConfig};
-use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, Report, TargetSelection};
+use dprost::evaluation::{evaluate, read_results_csv, EvalOptions, ImageSelection, Report, TargetSelection};
 use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::trained::TrainedRefiner;
@@ -253,7 +253,7 @@ fn every_detection_of_the_detection_tasks_images_is_refined_up_to_an_images_best
     let path = dir.path().join("det.json");
     write(&path, &format!("[{}]", list.join(",\n")));
     let targets = TargetSelection::Default;
-    let every = BoxSource::EveryDetection(path.clone());
+    let every = BoxSource::EveryDetection { detections: path.clone(), images: ImageSelection::Default };
     let samples = build_targets(&ds, &split, &targets, &[1], &every).expect("samples");
     assert_eq!(samples.len(), 101, "image 0's best 100 and image 1's");
     assert!(samples.iter().all(|s| s.bbox.is_some() && s.im_id <= 1));
@@ -262,6 +262,10 @@ fn every_detection_of_the_detection_tasks_images_is_refined_up_to_an_images_best
         0.201 - 0.099
     );
     assert_eq!(samples[0].score, 0.201, "best score first within an image");
+    // Asked for the images of the targets, the task takes image 3's detection too.
+    let of_targets = BoxSource::EveryDetection { detections: path.clone(), images: ImageSelection::Targets };
+    let wider = build_targets(&ds, &split, &targets, &[1], &of_targets).expect("samples");
+    assert_eq!((wider.len(), wider.last().map(|s| s.im_id)), (102, Some(3)));
     let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
     let result = evaluate_refiner(&refiner, &ds, &config_for(every, 0), out.path()).expect("eval");

@@ -4,7 +4,7 @@
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
-    evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, Method, Report,
+    evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report,
     TargetSelection, COMPARISON_FILES, RECALL_PNG,
 };
 use std::path::{Path, PathBuf};
@@ -37,11 +37,14 @@ pub struct EvalArgs {
     #[arg(long, num_args = 1.., value_name = "[NAME=]FILE")]
     estimates: Vec<PathBuf>,
     /// Target instances: a file like test_targets_bop19.json, or `all` for every GT instance
-    /// [default: test_targets_bop19.json for test splits when present, else all]. The BOP'24 6D detection
-    /// scores take every GT instance of test_targets_bop24.json's images by default (when present), else of
-    /// these targets' images.
+    /// [default: test_targets_bop19.json for test splits when present, else all].
     #[arg(long, value_name = "FILE|all")]
     targets: Option<String>,
+    /// The images of the BOP'24 6D detection scores, every GT instance of which counts: a list like
+    /// test_targets_bop24.json, or `targets` for the images of the evaluated targets [default:
+    /// test_targets_bop24.json for test splits when present and --targets is not given, else `targets`].
+    #[arg(long, value_name = "FILE|targets")]
+    detection_images: Option<String>,
     /// Symmetric objects (ADD-S in ADD(-S)), comma-separated ids or `none`
     /// [default: the objects with symmetries in models_info.json].
     #[arg(long, value_name = "IDS|none")]
@@ -110,6 +113,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
             None => TargetSelection::Default,
             Some("all") => TargetSelection::All,
             Some(file) => TargetSelection::File(PathBuf::from(file)),
+        },
+        detection_images: match args.detection_images.as_deref() {
+            None => ImageSelection::Default,
+            Some("targets") => ImageSelection::Targets,
+            Some(file) => ImageSelection::File(PathBuf::from(file)),
         },
         symmetric: args.symmetric.as_deref().map(|s| parse_ids("--symmetric", s)).transpose()?,
         vertices: match args.vertices {

@@ -103,7 +103,9 @@ impl RunArgs {
 /// Evaluates the trained model of `args` on `split` of `dataset`, scoring with `eval`, into `out`.
 pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &RunArgs) -> anyhow::Result<()> {
     let boxes = match (&args.detections, args.gt_boxes) {
-        (Some(file), _) if args.every_detection => BoxSource::EveryDetection(file.clone()),
+        (Some(file), _) if args.every_detection => {
+            BoxSource::EveryDetection { detections: file.clone(), images: eval.detection_images.clone() }
+        }
         (Some(file), _) => BoxSource::Detections(file.clone()),
         (None, true) => BoxSource::Gt {
             kind: match args.gt_box {

@@ -23,7 +23,7 @@ pub use report::{
     Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
-pub use targets::{detection_images, select_targets, DetectionImages, TargetSelection};
+pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};
 
 use crate::bop::check::check_models;
 use crate::bop::{Dataset, InstanceRef, ModelSet};
@@ -40,6 +40,8 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 pub struct EvalOptions {
     /// Which GT instances are evaluated.
     pub targets: TargetSelection,
+    /// Which images the BOP'24 6D detection scores cover.
+    pub detection_images: ImageSelection,
     /// Objects scored with ADD-S; `None` = those with symmetries in models_info.json.
     pub symmetric: Option<Vec<u32>>,
     /// Which models' vertices the errors use (`models/` by default, as the classic papers).
@@ -84,7 +86,7 @@ pub fn evaluate(
 ) -> Result<Report> {
     let split = dataset.split(split)?;
     let (mut gts, targets_desc) = select_targets(dataset, &split, &opts.targets)?;
-    let images = targets::detection_images(dataset, &split, &opts.targets, &gts)?;
+    let images = targets::detection_images(dataset, &split, &opts.targets, &opts.detection_images, &gts)?;
     let mut detection_gts = detection_instances(&split, &images)?;
     if let Some(objects) = &opts.objects {
         detection_gts.retain(|g| objects.contains(&g.obj_id));

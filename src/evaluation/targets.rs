@@ -19,6 +19,19 @@ pub enum TargetSelection {
     All,
 }
 
+/// Which images the BOP'24 6D detection task covers.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum ImageSelection {
+    /// `test_targets_bop24.json` where the default target selection on a `test*` split finds it, else the
+    /// images of the evaluated targets.
+    #[default]
+    Default,
+    /// An image list in the `test_targets_bop24.json` format (a BOP19 target list reads as its images).
+    File(PathBuf),
+    /// The images of the evaluated targets.
+    Targets,
+}
+
 /// The GT instances to evaluate (for a target of n instances, its n most visible) and a sentence saying where
 /// they came from.
 pub fn select_targets(
@@ -44,7 +57,8 @@ pub fn select_targets(
             format!(
                 "{} lists images, as test_targets_bop24.json does; --targets takes a list of (image, object, \
                  inst_count) targets, as test_targets_bop19.json (the 6D detection scores read \
-                 test_targets_bop24.json at the dataset's root by themselves)",
+                 test_targets_bop24.json at the dataset's root by themselves, and another image list with \
+                 --detection-images)",
                 file.display()
             ),
         )
@@ -87,16 +101,21 @@ pub struct DetectionImages {
     pub source: String,
 }
 
-/// The images of the BOP'24 6D detection task: those of `test_targets_bop24.json` where the default selection
-/// on a test split finds it, else the images of `targets` (the evaluated GT instances).
+/// The images of the BOP'24 6D detection task as `images` selects them: by default those of
+/// `test_targets_bop24.json` where the default target selection `targets_sel` on a test split finds it, else
+/// the images of `targets` (the evaluated GT instances).
 pub fn detection_images(
     dataset: &Dataset,
     split: &Split,
-    sel: &TargetSelection,
+    targets_sel: &TargetSelection,
+    images: &ImageSelection,
     targets: &[InstanceRef],
 ) -> Result<DetectionImages> {
-    let listed = match sel {
-        TargetSelection::Default => default_list(dataset, split, "test_targets_bop24.json"),
+    let listed = match (images, targets_sel) {
+        (ImageSelection::File(f), _) => Some(f.clone()),
+        (ImageSelection::Default, TargetSelection::Default) => {
+            default_list(dataset, split, "test_targets_bop24.json")
+        }
         _ => None,
     };
     let Some(file) = listed else {

@@ -5,7 +5,7 @@
 use crate::bop::{read_detections, Dataset, Detection, GtBox, InstanceRef, Split};
 use crate::data::noisy_box;
 use crate::error::{Error, Result};
-use crate::evaluation::{best_per_image, detection_images, select_targets, TargetSelection};
+use crate::evaluation::{best_per_image, detection_images, select_targets, ImageSelection, TargetSelection};
 use crate::geometry::BBox;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -20,7 +20,12 @@ pub enum BoxSource {
     /// Every detection of such a file in the BOP'24 6D detection task's images, each image's
     /// `BOP24_ESTIMATES_PER_IMAGE` best-scored (of the objects refined): the results file is then a 6D
     /// detection submission.
-    EveryDetection(PathBuf),
+    EveryDetection {
+        /// The detections file.
+        detections: PathBuf,
+        /// Which images the task covers.
+        images: ImageSelection,
+    },
     /// The GT boxes of `scene_gt_info.json`, each corner moved by Gaussian noise of std `noise`·w (x) and
     /// `noise`·h (y), drawn from a generator seeded by `seed` and the instance.
     Gt {
@@ -72,9 +77,9 @@ pub fn build_targets(
     let (targets, _) = select_targets(dataset, split, targets)?;
     let mut out = Vec::new();
     match source {
-        BoxSource::EveryDetection(path) => {
+        BoxSource::EveryDetection { detections: path, images } => {
             let images: BTreeSet<(u32, u32)> =
-                detection_images(dataset, split, selection, &targets)?.images.into_iter().collect();
+                detection_images(dataset, split, selection, images, &targets)?.images.into_iter().collect();
             let mut detections = checked_detections(dataset, path)?;
             let given = detections.len();
             detections.retain(|d| images.contains(&(d.scene_id, d.im_id)) && wanted.contains(&d.obj_id));
