@@ -4,7 +4,7 @@
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::{Error, Result};
-use crate::evaluation::RECALL_PNG;
+use crate::evaluation::{DETECTION_PNG, RECALL_PNG};
 use crate::geometry::Pose;
 use crate::inference::results::STAGES_PNG;
 use crate::inference::{InferenceOutput, RefineTarget};
@@ -149,7 +149,11 @@ fn evaluation_links(out_dir: &Path) -> String {
     if parent.join("report.md").is_file() {
         links.push("[report.md](../report.md)".to_string());
     }
-    for (file, what) in [(RECALL_PNG, "recall per object"), (STAGES_PNG, "recall per stage")] {
+    for (file, what) in [
+        (RECALL_PNG, "recall per object"),
+        (DETECTION_PNG, "6D detection AP per object"),
+        (STAGES_PNG, "recall per stage"),
+    ] {
         if parent.join(file).is_file() {
             links.push(format!("![{what}](../{file})"));
         }

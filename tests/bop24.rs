@@ -1,14 +1,15 @@
 //! The BOP'24 6D detection scores of `evaluate` on bop_tiny against the BOP toolkit's own run of
 //! `eval_bop24_pose.py` (`bop24_map.json`, made by `scripts/bop24_reference.py`): every object's average
 //! precision at every threshold of MSSD, MSPD and MSSD in mm, the mAPs, and which estimates count; the
-//! images the task takes without `test_targets_bop24.json`; and MSPD's scaling to 640 px wide images, in the
-//! BOP19 scores too.
+//! images the task takes without `test_targets_bop24.json` or given another list; the AP curves of
+//! `detection.png`; and MSPD's scaling to 640 px wide images, in the BOP19 scores too.
 
 use crate::support;
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{
-    evaluate, read_results_csv, Bop24Report, EvalOptions, ImageSelection, Report, TargetSelection,
+    detection_curves, evaluate, mean_detection_curves, read_results_csv, render_curves, Bop24Report,
+    DetectionAxis, EvalOptions, ImageSelection, PanelAxis, Report, TargetSelection, DETECTION_PNG,
 };
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -111,6 +112,52 @@ fn average_precisions_match_the_bop_toolkit() {
             }
         }
     }
+}
+
+#[test]
+fn the_detection_curves_are_each_objects_precisions_and_their_mean_the_maps() {
+    let reference = reference();
+    let (_dir, root) = patched(&reference);
+    let theirs = &reference["results"]["est_detection.csv"];
+    let report = scored(&root, "est_detection.csv");
+    let panels = detection_curves(&report);
+    assert_eq!(
+        panels.iter().map(|p| p.axis).collect::<Vec<_>>(),
+        DetectionAxis::ALL.map(PanelAxis::Precision)
+    );
+    let stages = mean_detection_curves(&[("stage 2".to_string(), &report)]);
+    for ((panel, kind), (axis, map)) in panels.iter().zip(["mssd", "mspd", "mssd_mm"]).zip([
+        (DetectionAxis::Mssd, "bop24_mAP_mssd"),
+        (DetectionAxis::Mspd, "bop24_mAP_mspd"),
+        (DetectionAxis::MssdMm, "bop24_mAP_mssd_mm"),
+    ]) {
+        let labels: Vec<&str> = panel.curves.iter().map(|c| c.label.as_str()).collect();
+        assert_eq!(labels, ["obj 1", "obj 2*", "mean"]);
+        for (curve, id) in panel.curves.iter().zip(["1", "2"]) {
+            let aps = theirs["ap"][kind]["per_object"][id].as_array().unwrap();
+            assert_eq!(curve.points.len(), 10);
+            for ((x, y), (t, ap)) in curve.points.iter().zip(axis.thresholds().iter().zip(aps)) {
+                assert_eq!(x, t);
+                close(y / 100.0, ap.as_f64().unwrap(), &format!("{kind} object {id} at {t}"));
+            }
+        }
+        let mean = &panel.curves[2];
+        assert!(mean.emphasis);
+        let area = mean.points.iter().map(|p| p.1).sum::<f64>() / 10.0;
+        close(area / 100.0, theirs["final_scores"][map].as_f64().unwrap(), &format!("{kind} mean"));
+        let stage = &stages.iter().find(|p| p.axis == PanelAxis::Precision(axis)).unwrap().curves;
+        assert_eq!((stage.len(), stage[0].label.as_str(), stage[0].emphasis), (1, "stage 2", false));
+        assert_eq!(stage[0].points, mean.points);
+    }
+    let img = render_curves("AP", &panels, 900, 400).expect("render");
+    let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
+    assert!(count([31, 119, 180]) > 200 && count([214, 39, 40]) > 200, "both objects' curves drawn");
+    let out = tempfile::tempdir().unwrap();
+    report.write(out.path()).unwrap();
+    let png = image::open(out.path().join(DETECTION_PNG)).expect("detection.png decodes");
+    assert_eq!(png.width(), 1300);
+    let md = std::fs::read_to_string(out.path().join("report.md")).unwrap();
+    assert!(md.contains("](detection.png)"), "{md}");
 }
 
 #[test]

@@ -6,7 +6,8 @@ use crate::support;
 use dprost::bop::Dataset;
 use dprost::evaluation::{
     evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets, write_results_csv,
-    Comparison, CurveAxis, Estimate, EvalOptions, Method, Report, Scores, TargetSelection, COMPARISON_FILES,
+    Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores, TargetSelection,
+    COMPARISON_FILES,
 };
 use serde_json::Value;
 
@@ -198,7 +199,7 @@ fn recall_curves_agree_with_the_table_and_the_bop_toolkit_errors() {
     let g = golden();
     let g = &g["estimates"]["est_4deg_8mm.csv"];
     let panels = report_curves(&report);
-    assert_eq!(panels.iter().map(|p| p.axis).collect::<Vec<_>>(), CurveAxis::ALL);
+    assert_eq!(panels.iter().map(|p| p.axis).collect::<Vec<_>>(), CurveAxis::ALL.map(PanelAxis::Recall));
     for panel in &panels {
         let labels: Vec<&str> = panel.curves.iter().map(|c| c.label.as_str()).collect();
         assert_eq!(labels, ["obj 1", "obj 2*", "mean"]);
@@ -333,7 +334,7 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     std::fs::remove_dir(out.join("gt")).unwrap();
     assert_eq!(
         names(&out),
-        ["comparison.json", "comparison.md", "comparison.png", "other", "tiny"],
+        ["comparison.json", "comparison.md", "comparison.png", "comparison_detection.png", "other", "tiny"],
         "perfect's folder went with the comparison after it, gt's reports with the last"
     );
     let single = dir.path().join("single");
@@ -345,16 +346,19 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     // model's evaluation is refused before anything is written.
     std::fs::write(out.join("tiny").join("notes.txt"), "mine").unwrap();
     tiny.write(&out).unwrap();
-    assert_eq!(names(&out), ["recall.png", "report.json", "report.md", "tiny"]);
+    assert_eq!(names(&out), ["detection.png", "recall.png", "report.json", "report.md", "tiny"]);
     assert_eq!(names(&out.join("tiny")), ["notes.txt"]);
     std::fs::remove_dir_all(out.join("tiny")).unwrap();
     Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&out).unwrap();
-    assert_eq!(names(&out), ["comparison.json", "comparison.md", "comparison.png", "gt", "tiny"]);
+    assert_eq!(
+        names(&out),
+        ["comparison.json", "comparison.md", "comparison.png", "comparison_detection.png", "gt", "tiny"]
+    );
     std::fs::write(single.join("stages.json"), "{}").unwrap();
     let err = Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&single);
     let err = err.unwrap_err().to_string();
     assert!(err.contains("--out") && err.contains("stages.json"), "{err}");
-    assert_eq!(names(&single), ["recall.png", "report.json", "report.md", "stages.json"]);
+    assert_eq!(names(&single), ["detection.png", "recall.png", "report.json", "report.md", "stages.json"]);
     // One method, the same label twice, or other targets are refused, naming --estimates.
     let refused = |methods: Vec<Method>| Comparison::new(methods).unwrap_err().to_string();
     assert!(refused(vec![method("tiny", &tiny)]).contains("two results files or more"));

@@ -2,7 +2,7 @@
 
 use super::Outcome;
 use clap::Args;
-use dprost::evaluation::RECALL_PNG;
+use dprost::evaluation::{DETECTION_PNG, RECALL_PNG};
 use dprost::inference::results::STAGES_PNG;
 use dprost::run::lock::RunLock;
 use dprost::train::signal::ctrlc_flag;
@@ -82,9 +82,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     println!("run: {}", summary.run_dir.display());
     println!("report: {}", args.out.join("report.md").display());
     println!(
-        "recall curves: {} and {}",
+        "recall curves: {} and {}; 6D detection AP curves: {}",
         args.out.join(RECALL_PNG).display(),
-        args.out.join(STAGES_PNG).display()
+        args.out.join(STAGES_PNG).display(),
+        args.out.join(DETECTION_PNG).display()
     );
     if let Some(index) = &eval.pictures {
         println!("pictures: {}", index.display());

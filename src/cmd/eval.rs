@@ -5,7 +5,7 @@ use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
     evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report,
-    TargetSelection, COMPARISON_FILES, RECALL_PNG,
+    TargetSelection, COMPARISON_FILES, DETECTION_PNG, RECALL_PNG,
 };
 use std::path::{Path, PathBuf};
 
@@ -59,8 +59,8 @@ pub struct EvalArgs {
     /// poses of every estimate and reads the test depth images.
     #[arg(long)]
     skip_vsd: bool,
-    /// Output folder for report.json, report.md and the recall curves recall.png (and, with a trained
-    /// model, the results CSV, stages.json, stages.png and pictures/).
+    /// Output folder for report.json, report.md, the recall curves recall.png and the 6D detection AP curves
+    /// detection.png (and, with a trained model, the results CSV, stages.json, stages.png and pictures/).
     #[arg(long)]
     out: PathBuf,
     /// Evaluating a trained model instead of a results file.
@@ -146,10 +146,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         report.write(&args.out)?;
         print!("{}", report.to_markdown());
         println!(
-            "\nwrote {}, {} and {}",
+            "\nwrote {}, {}, {} and {}",
             args.out.join("report.json").display(),
             args.out.join("report.md").display(),
-            args.out.join(RECALL_PNG).display()
+            args.out.join(RECALL_PNG).display(),
+            args.out.join(DETECTION_PNG).display()
         );
         return Ok(super::Outcome::Done);
     }

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
-use dprost::evaluation::{EvalOptions, RECALL_PNG};
+use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG};
 use dprost::inference::results::STAGES_PNG;
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
@@ -185,7 +185,12 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         out.join("report.md").display(),
         out.join("stages.json").display()
     );
-    println!("recall curves: {} and {}", out.join(RECALL_PNG).display(), out.join(STAGES_PNG).display());
+    println!(
+        "recall curves: {} and {}; 6D detection AP curves: {}",
+        out.join(RECALL_PNG).display(),
+        out.join(STAGES_PNG).display(),
+        out.join(DETECTION_PNG).display()
+    );
     if let Some(index) = &result.pictures {
         println!("pictures: {}", index.display());
     }

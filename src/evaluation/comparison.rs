@@ -3,10 +3,10 @@
 //! ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
-use super::curves::{mean_curves, write_curves};
+use super::curves::{mean_curves, mean_detection_curves, write_curves};
 use super::report::{
-    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
-    SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG,
+    RECALL_PNG, SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
@@ -45,10 +45,11 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
 }
 
 /// The comparison's files in its folder.
-pub const COMPARISON_FILES: [&str; 3] = ["comparison.md", "comparison.json", "comparison.png"];
+pub const COMPARISON_FILES: [&str; 4] =
+    ["comparison.md", "comparison.json", "comparison.png", "comparison_detection.png"];
 
 /// The files a method's report writes into its folder.
-const REPORT_FILES: [&str; 3] = ["report.json", "report.md", RECALL_PNG];
+const REPORT_FILES: [&str; 4] = ["report.json", "report.md", RECALL_PNG, DETECTION_PNG];
 
 /// The per-stage table a trained model's evaluation writes beside its report.
 pub const STAGES_JSON: &str = "stages.json";
@@ -190,6 +191,11 @@ impl Comparison {
                 }
                 s.push('\n');
             }
+            let _ = writeln!(
+                s,
+                "\nMean average precision against the threshold: ![6D detection AP]({})",
+                COMPARISON_FILES[3]
+            );
         }
         let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
         let labels = self.methods.iter().map(|m| m.label.as_str());
@@ -264,6 +270,13 @@ impl Comparison {
             "recall per method (mean over objects)",
             &mean_curves(&labelled),
         )?;
+        let detection = out_dir.join(COMPARISON_FILES[3]);
+        if self.methods.iter().all(|m| m.report.bop24.is_some()) {
+            let title = "6D detection AP per method (mean over objects)";
+            write_curves(&detection, title, &mean_detection_curves(&labelled))?;
+        } else {
+            remove_file_if_exists(&detection)?;
+        }
         write_atomic(&out_dir.join(COMPARISON_FILES[0]), self.to_markdown().as_bytes())
     }
 }
@@ -275,7 +288,7 @@ pub(super) fn remove_comparison(out_dir: &Path) -> Result<()> {
         return Ok(());
     }
     remove_methods(out_dir, |_| false)?;
-    for file in [COMPARISON_FILES[0], COMPARISON_FILES[2], COMPARISON_FILES[1]] {
+    for file in [COMPARISON_FILES[0], COMPARISON_FILES[2], COMPARISON_FILES[3], COMPARISON_FILES[1]] {
         remove_file_if_exists(&out_dir.join(file))?;
     }
     Ok(())

@@ -1,10 +1,12 @@
 //! Recall curves: the share of target instances whose error is under each threshold, for ADD(-S) against
-//! the object diameter and in millimetres and for Proj2D in pixels, and the figure that draws them beside
-//! each other (`recall.png` of an evaluation, `stages.png` of a trained model's).
+//! the object diameter and in millimetres and for Proj2D in pixels; the 6D detection task's average precision
+//! at each of its thresholds of MSSD, MSPD and MSSD in mm; and the figure that draws a kind's panels beside
+//! each other (`recall.png` and `detection.png` of an evaluation, `stages.png` of a trained model's).
 
 use super::{InstanceResult, Report};
 use crate::draw::plot::{plot_error, register_font, PALETTE};
 use crate::error::Result;
+use crate::metrics::{fraction_thresholds, mspd_thresholds, mssd_mm_thresholds};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -76,12 +78,116 @@ impl CurveAxis {
     }
 }
 
-/// One curve: its legend and the recall (%) at each threshold of its axis, `STEPS + 1` points.
+/// The error a 6D detection curve is drawn over: the average precision (%) at each BOP'24 threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DetectionAxis {
+    /// MSSD under 0.05 … 0.5 of the diameter (mAP_MSSD is the curve's mean).
+    Mssd,
+    /// MSPD under 5 … 50 px at 640 px wide.
+    Mspd,
+    /// MSSD under 2 … 20 mm.
+    MssdMm,
+}
+
+impl DetectionAxis {
+    /// The three axes, in the figure's order.
+    pub const ALL: [DetectionAxis; 3] = [DetectionAxis::Mssd, DetectionAxis::Mspd, DetectionAxis::MssdMm];
+
+    /// The thresholds, in the unit of the axis, as the scores take them.
+    pub fn thresholds(self) -> [f64; 10] {
+        match self {
+            DetectionAxis::Mssd => fraction_thresholds(),
+            DetectionAxis::Mspd => mspd_thresholds(),
+            DetectionAxis::MssdMm => mssd_mm_thresholds(),
+        }
+    }
+
+    /// An object's average precisions (%) at the thresholds of this axis.
+    fn precisions(self, ap: &super::Bop24Curves) -> &[f64] {
+        match self {
+            DetectionAxis::Mssd => &ap.mssd,
+            DetectionAxis::Mspd => &ap.mspd,
+            DetectionAxis::MssdMm => &ap.mssd_mm,
+        }
+    }
+}
+
+/// What a panel draws: recall over one of the targets' errors, or the 6D detection AP over one of its.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PanelAxis {
+    /// Recall (%), `STEPS + 1` points from threshold 0.
+    Recall(CurveAxis),
+    /// Average precision (%) at the task's ten thresholds.
+    Precision(DetectionAxis),
+}
+
+impl PanelAxis {
+    fn title(self) -> &'static str {
+        match self {
+            PanelAxis::Recall(a) => a.title(),
+            PanelAxis::Precision(DetectionAxis::Mssd) => "MSSD (their mean: mAP_MSSD)",
+            PanelAxis::Precision(DetectionAxis::Mspd) => "MSPD (their mean: mAP_MSPD)",
+            PanelAxis::Precision(DetectionAxis::MssdMm) => "MSSD in mm (their mean: mAP_MSSD mm)",
+        }
+    }
+
+    fn x_desc(self) -> &'static str {
+        match self {
+            PanelAxis::Recall(a) => a.x_desc(),
+            PanelAxis::Precision(DetectionAxis::Mssd) => "threshold (× diameter)",
+            PanelAxis::Precision(DetectionAxis::Mspd) => "threshold (px at 640 px wide)",
+            PanelAxis::Precision(DetectionAxis::MssdMm) => "threshold (mm)",
+        }
+    }
+
+    fn y_desc(self) -> &'static str {
+        match self {
+            PanelAxis::Recall(_) => "recall (%)",
+            PanelAxis::Precision(_) => "average precision (%)",
+        }
+    }
+
+    /// The thresholds its curves' points are at.
+    fn thresholds(self) -> Vec<f64> {
+        match self {
+            PanelAxis::Recall(a) => (0..=STEPS).map(|i| a.threshold(i)).collect(),
+            PanelAxis::Precision(a) => a.thresholds().to_vec(),
+        }
+    }
+
+    /// The largest threshold drawn.
+    fn x_max(self) -> f64 {
+        match self {
+            PanelAxis::Recall(a) => a.threshold(STEPS),
+            PanelAxis::Precision(a) => a.thresholds()[9],
+        }
+    }
+
+    fn marks(self) -> &'static [f64] {
+        match self {
+            PanelAxis::Recall(a) => a.marks(),
+            PanelAxis::Precision(_) => &[],
+        }
+    }
+
+    /// A tick label: two decimals for fractions of the diameter, none otherwise.
+    fn tick(self, v: f64) -> String {
+        match self {
+            PanelAxis::Recall(CurveAxis::Diameter) | PanelAxis::Precision(DetectionAxis::Mssd) => {
+                format!("{v:.2}")
+            }
+            _ => format!("{v:.0}"),
+        }
+    }
+}
+
+/// One curve: its legend and the recall (%) at each threshold of its axis, `STEPS + 1` points, or the
+/// average precision (%) at each of the 6D detection task's.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Curve {
     /// Legend text.
     pub label: String,
-    /// (threshold, recall in %) from threshold 0.
+    /// (threshold, recall or average precision in %), the thresholds rising.
     pub points: Vec<(f64, f64)>,
     /// Drawn thick and black (the mean over objects).
     pub emphasis: bool,
@@ -91,7 +197,7 @@ pub struct Curve {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CurvePanel {
     /// The error and thresholds.
-    pub axis: CurveAxis,
+    pub axis: PanelAxis,
     /// Its curves, in legend order.
     pub curves: Vec<Curve>,
 }
@@ -122,24 +228,33 @@ fn object_curves(report: &Report, axis: CurveAxis) -> Vec<Curve> {
         .collect()
 }
 
-/// The pointwise mean of `curves` on `axis` (the report's "mean" row is the mean over objects too; 0 for
-/// none).
-fn mean_curve(axis: CurveAxis, curves: &[Curve], label: &str) -> Curve {
+/// The pointwise mean of `curves`, at the thresholds `xs` (the report's "mean" row is the mean over objects
+/// too; 0 for none).
+fn mean_curve(xs: &[f64], curves: &[Curve], label: &str) -> Curve {
     let n = curves.len().max(1) as f64;
-    let points = (0..=STEPS)
-        .map(|i| (axis.threshold(i), curves.iter().map(|c| c.points[i].1).sum::<f64>() / n))
+    let points = xs
+        .iter()
+        .enumerate()
+        .map(|(i, &x)| (x, curves.iter().map(|c| c.points[i].1).sum::<f64>() / n))
         .collect();
     Curve { label: label.to_string(), points, emphasis: true }
 }
 
-/// The curves of an evaluation: every object's and, with more than one object, their mean.
-pub fn report_curves(report: &Report) -> Vec<CurvePanel> {
-    CurveAxis::ALL
-        .into_iter()
+/// The curves of `report` on `axis`, one per object, in object order.
+fn object_panel_curves(report: &Report, axis: PanelAxis) -> Vec<Curve> {
+    match axis {
+        PanelAxis::Recall(a) => object_curves(report, a),
+        PanelAxis::Precision(a) => object_precisions(report, a),
+    }
+}
+
+/// A panel per axis of `report`'s curves: every object's and, with more than one object, their mean.
+fn per_object(report: &Report, axes: impl IntoIterator<Item = PanelAxis>) -> Vec<CurvePanel> {
+    axes.into_iter()
         .map(|axis| {
-            let mut curves = object_curves(report, axis);
+            let mut curves = object_panel_curves(report, axis);
             if curves.len() > 1 {
-                let mean = mean_curve(axis, &curves, "mean");
+                let mean = mean_curve(&axis.thresholds(), &curves, "mean");
                 curves.push(mean);
             }
             CurvePanel { axis, curves }
@@ -147,21 +262,61 @@ pub fn report_curves(report: &Report) -> Vec<CurvePanel> {
         .collect()
 }
 
-/// One curve per report (a cascade stage's poses, say), each the mean over objects, labelled as given.
-pub fn mean_curves(reports: &[(String, &Report)]) -> Vec<CurvePanel> {
-    CurveAxis::ALL
-        .into_iter()
+/// A panel per axis with one curve per report (a cascade stage's poses, say), each the mean over objects,
+/// labelled as given.
+fn per_report(reports: &[(String, &Report)], axes: impl IntoIterator<Item = PanelAxis>) -> Vec<CurvePanel> {
+    axes.into_iter()
         .map(|axis| {
             let curves = reports
                 .iter()
                 .map(|(label, report)| Curve {
                     emphasis: false,
-                    ..mean_curve(axis, &object_curves(report, axis), label)
+                    ..mean_curve(&axis.thresholds(), &object_panel_curves(report, axis), label)
                 })
                 .collect();
             CurvePanel { axis, curves }
         })
         .collect()
+}
+
+/// The recall curves of an evaluation: every object's and, with more than one object, their mean.
+pub fn report_curves(report: &Report) -> Vec<CurvePanel> {
+    per_object(report, CurveAxis::ALL.map(PanelAxis::Recall))
+}
+
+/// One recall curve per report (a cascade stage's poses, say), each the mean over objects, labelled as given.
+pub fn mean_curves(reports: &[(String, &Report)]) -> Vec<CurvePanel> {
+    per_report(reports, CurveAxis::ALL.map(PanelAxis::Recall))
+}
+
+/// The 6D detection AP curves of `report` on `axis`, one per object with an instance to find, labelled as
+/// its recall curves are.
+fn object_precisions(report: &Report, axis: DetectionAxis) -> Vec<Curve> {
+    let Some(detection) = &report.bop24 else { return Vec::new() };
+    detection
+        .objects
+        .iter()
+        .map(|(id, obj)| {
+            let star = if report.objects.get(id).is_some_and(|o| o.symmetric) { "*" } else { "" };
+            let points =
+                axis.thresholds().into_iter().zip(axis.precisions(&obj.ap).iter().copied()).collect();
+            Curve { label: format!("obj {id}{star}"), points, emphasis: false }
+        })
+        .collect()
+}
+
+/// The 6D detection AP curves of an evaluation: every object's and, with more than one object, their mean
+/// (whose own mean over the thresholds is the report's mean mAP of that error); none without those scores.
+pub fn detection_curves(report: &Report) -> Vec<CurvePanel> {
+    if report.bop24.is_none() {
+        return Vec::new();
+    }
+    per_object(report, DetectionAxis::ALL.map(PanelAxis::Precision))
+}
+
+/// One 6D detection AP curve per report, each the mean over objects, labelled as given.
+pub fn mean_detection_curves(reports: &[(String, &Report)]) -> Vec<CurvePanel> {
+    per_report(reports, DetectionAxis::ALL.map(PanelAxis::Precision))
 }
 
 /// Draws `panels` side by side under `title`, with one legend on the right, into a `width`×`height` image.
@@ -201,39 +356,40 @@ fn draw_panel<DB: DrawingBackend>(
     panel: &CurvePanel,
     area: &DrawingArea<DB, plotters::coord::Shift>,
 ) -> Result<()> {
-    let x1 = panel.axis.threshold(STEPS);
+    let axis = panel.axis;
     let mut chart = ChartBuilder::on(area)
-        .caption(panel.axis.title(), ("sans-serif", 16))
+        .caption(axis.title(), ("sans-serif", 16))
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(48)
-        .build_cartesian_2d(0.0..x1, 0.0..100.0)
+        .build_cartesian_2d(0.0..axis.x_max(), 0.0..100.0)
         .map_err(plot_error)?;
     chart
         .configure_mesh()
-        .x_desc(panel.axis.x_desc())
-        .y_desc("recall (%)")
+        .x_desc(axis.x_desc())
+        .y_desc(axis.y_desc())
         .bold_line_style(RGBColor(215, 215, 215))
         .light_line_style(RGBColor(244, 244, 244))
         .label_style(("sans-serif", 13))
         .x_labels(5)
         .y_labels(6)
-        .x_label_formatter(&|v| match panel.axis {
-            CurveAxis::Diameter => format!("{v:.2}"),
-            _ => format!("{v:.0}"),
-        })
+        .x_label_formatter(&|v| axis.tick(*v))
         .y_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(plot_error)?;
-    for &m in panel.axis.marks() {
+    for &m in axis.marks() {
         chart
             .draw_series(LineSeries::new([(m, 0.0), (m, 100.0)], RGBColor(120, 120, 120).stroke_width(1)))
             .map_err(plot_error)?;
     }
     for (i, curve) in panel.curves.iter().enumerate() {
-        chart
-            .draw_series(LineSeries::new(curve.points.iter().copied(), style(curve, i)))
-            .map_err(plot_error)?;
+        let line = style(curve, i);
+        chart.draw_series(LineSeries::new(curve.points.iter().copied(), line)).map_err(plot_error)?;
+        if let PanelAxis::Precision(_) = axis {
+            // Ten thresholds: each is marked, so that the line between two reads as what it is.
+            let dots = curve.points.iter().map(|&p| Circle::new(p, 3, line.filled()));
+            chart.draw_series(dots).map_err(plot_error)?;
+        }
     }
     Ok(())
 }

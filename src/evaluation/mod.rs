@@ -17,10 +17,13 @@ pub use bop24::{
     BOP24_VISIB_GT_MIN,
 };
 pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES, STAGES_JSON};
-pub use curves::{mean_curves, render_curves, report_curves, write_curves, Curve, CurveAxis, CurvePanel};
+pub use curves::{
+    detection_curves, mean_curves, mean_detection_curves, render_curves, report_curves, write_curves, Curve,
+    CurveAxis, CurvePanel, DetectionAxis, PanelAxis,
+};
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
-    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, RECALL_PNG,
+    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};

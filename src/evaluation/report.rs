@@ -1,17 +1,17 @@
 //! The evaluation report: per-object recalls, AUCs and BOP19 average recalls, their mean over objects and
-//! pooled, every instance's errors, and the BOP'24 6D detection scores; written as `report.json` and
-//! `report.md`.
+//! pooled, every instance's errors, and the BOP'24 6D detection scores; written as `report.json`,
+//! `report.md` and the curves `recall.png` and `detection.png`.
 
 use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 use super::bop24::{
     Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
 };
 use super::comparison::remove_comparison;
-use super::curves::{report_curves, write_curves};
+use super::curves::{detection_curves, report_curves, write_curves};
 use crate::bop::ModelSet;
 use crate::error::Result;
 use crate::metrics::PoseErrors;
-use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, remove_file_if_exists, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -19,6 +19,9 @@ use std::path::{Path, PathBuf};
 
 /// The recall curves' file in an evaluation's folder.
 pub const RECALL_PNG: &str = "recall.png";
+
+/// The 6D detection AP curves' file in an evaluation's folder.
+pub const DETECTION_PNG: &str = "detection.png";
 
 /// Recalls (%) at 0.02, 0.05 and 0.1 of the object diameter.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -168,13 +171,19 @@ pub struct Report {
 }
 
 impl Report {
-    /// Writes `report.json`, `report.md` and the recall curves `recall.png` into `out_dir` (created if
-    /// needed), atomically, after removing an earlier comparison there (its files and its methods' reports).
+    /// Writes `report.json`, `report.md`, the recall curves `recall.png` and the 6D detection AP curves
+    /// `detection.png` into `out_dir` (created if needed), atomically, after removing an earlier comparison
+    /// there (its files and its methods' reports).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
         remove_comparison(out_dir)?;
         write_json_atomic(&out_dir.join("report.json"), self)?;
         write_curves(&out_dir.join(RECALL_PNG), "recall per object", &report_curves(self))?;
+        let detection = out_dir.join(DETECTION_PNG);
+        match self.bop24 {
+            Some(_) => write_curves(&detection, "6D detection AP per object", &detection_curves(self))?,
+            None => remove_file_if_exists(&detection)?,
+        }
         write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())
     }
 
@@ -240,6 +249,10 @@ impl Report {
                 d.other_images,
                 d.absent_objects,
                 d.models.dir_name()
+            );
+            let _ = writeln!(
+                s,
+                "\nAverage precision at each threshold, per object: ![6D detection AP]({DETECTION_PNG})"
             );
         }
         s
