@@ -275,6 +275,10 @@ fn written_dataset_reads_back_consistently() {
     let targets = ds.targets(None).expect("targets");
     assert_eq!(targets.len(), 4 * 7);
     assert!(targets.iter().all(|t| t.obj_id == t.scene_id && t.inst_count == 1 && t.im_id < 7));
+    // The 6D detection task's images: every test image, scene by scene, the images of those targets.
+    let images = ds.image_targets(&root.join("test_targets_bop24.json")).expect("bop24 targets");
+    let of_targets: Vec<(u32, u32)> = targets.iter().map(|t| (t.scene_id, t.im_id)).collect();
+    assert_eq!(images.iter().map(|i| (i.scene_id, i.im_id)).collect::<Vec<_>>(), of_targets);
     for obj in set.ids() {
         let read = |name: String| -> Vec<(u32, u32)> {
             let entries = read_split_list(&root.join("split").join(name), None).expect("split list");
@@ -328,6 +332,15 @@ fn demo_data_is_made_when_missing_and_kept_when_complete() {
     std::fs::write(&rgb, b"sentinel").expect("write");
     ensure_demo_data(&dir, &cfg).expect("keep");
     assert_eq!(std::fs::read(&rgb).expect("read"), b"sentinel", "a complete set must not be rewritten");
+    // A set an older dprost made (its marker without this version's format) is remade too.
+    let marker = dir.join("dprost_synth.json");
+    let mut written: serde_json::Value = serde_json::from_slice(&std::fs::read(&marker).unwrap()).unwrap();
+    assert_eq!(written["format"], dprost::synth::SYNTH_FORMAT);
+    written.as_object_mut().unwrap().remove("format");
+    std::fs::write(&marker, serde_json::to_vec(&written).unwrap()).unwrap();
+    ensure_demo_data(&dir, &cfg).expect("remake an old one");
+    assert_ne!(std::fs::read(&rgb).expect("read"), b"sentinel", "an older version's set is remade");
+    std::fs::write(&rgb, b"sentinel").expect("write");
     let bigger = SynthConfig { test_per_object: 2, ..cfg };
     ensure_demo_data(&dir, &bigger).expect("remake");
     assert_ne!(std::fs::read(&rgb).expect("read"), b"sentinel");

@@ -8,11 +8,13 @@
 //!   at LINEMOD-like distances, PNG images, `scene_camera.json` with the world-to-camera pose;
 //! - `train_pbr/`: 3–6 objects at random poses over random backgrounds under random lights, JPEG images;
 //! - `test_targets_bop19.json`: per test image, the scene's object with `inst_count` 1 (as BOP's LM list);
+//! - `test_targets_bop24.json`: every test image, the images of the BOP'24 6D detection task;
 //! - `split/{obj:06}_train.txt` and `split/{obj:06}_test.txt`: a 15 % / 85 % division of each object's
 //!   `test` images (the Brachmann-style LINEMOD protocol), one image per line as `SS/IIIIII`: the scene id
 //!   with two digits and the **1-based** image number (im_id + 1) with six, as DeepIM and DProST list them;
 //!   every ⌈1/0.15⌉-th-ish image (image i is in train when ⌊0.15·(i+1)⌋ > ⌊0.15·i⌋);
-//! - `dprost_synth.json`: the configuration, written last (a complete dataset has it).
+//! - `dprost_synth.json`: the configuration and the version of the output ([`SYNTH_FORMAT`]), written last
+//!   (a complete dataset has it).
 //!
 //! Every random choice comes from a `ChaCha8Rng` seeded with the configured seed on a stream per
 //! (split, scene, image), so the same seed gives byte-identical files whatever the thread count.
@@ -25,7 +27,7 @@ mod shapes;
 mod textures;
 mod writer;
 
-use crate::bop::format::{DatasetCamera, GtInfo, Target};
+use crate::bop::format::{DatasetCamera, GtInfo, ImageTarget, Target};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use crate::mesh::Mesh;
@@ -184,10 +186,22 @@ impl std::fmt::Display for Summary {
 }
 
 const CONFIG_FILE: &str = "dprost_synth.json";
+/// The version of what [`generate`] writes for a configuration, raised whenever that output changes, so that
+/// [`ensure_demo_data`] remakes a dataset an older dprost wrote (2: `test_targets_bop24.json`).
+pub const SYNTH_FORMAT: u32 = 2;
+
+/// `dprost_synth.json`: what made the dataset.
+#[derive(Serialize, Deserialize)]
+struct Marker {
+    /// [`SYNTH_FORMAT`] of the dprost that wrote it (absent before version 2).
+    format: u32,
+    #[serde(flatten)]
+    config: SynthConfig,
+}
 /// Written first and removed last by [`generate`]: a folder with it holds a cut-off synth output.
 const PARTIAL_FILE: &str = "dprost_synth.partial";
 /// The folders and files [`generate`] writes.
-const OUTPUTS: [&str; 8] = [
+const OUTPUTS: [&str; 9] = [
     "train",
     "test",
     "train_pbr",
@@ -196,6 +210,7 @@ const OUTPUTS: [&str; 8] = [
     "models_eval",
     "camera.json",
     "test_targets_bop19.json",
+    "test_targets_bop24.json",
 ];
 
 /// Split codes in the random stream id.
@@ -272,7 +287,7 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     bar.finish_and_clear();
     write_targets(out, &ids, cfg.test_per_object)?;
     write_split_lists(&out.join("split"), &ids, cfg.test_per_object)?;
-    write_json_atomic(&out.join(CONFIG_FILE), cfg)?;
+    write_json_atomic(&out.join(CONFIG_FILE), &Marker { format: SYNTH_FORMAT, config: cfg.clone() })?;
     crate::util::fs::remove_file_if_exists(&out.join(PARTIAL_FILE))?;
     Ok(summary)
 }
@@ -389,6 +404,8 @@ fn pbr_image(objects: &ObjectSet, cfg: &SynthConfig, scene: u32, im: u32) -> Ima
     }
 }
 
+/// Writes the target lists: `test_targets_bop19.json` (each test image's own object) and
+/// `test_targets_bop24.json` (every test image), scene by scene.
 fn write_targets(out: &Path, ids: &[u32], per_object: u32) -> Result<()> {
     let targets: Vec<Target> = ids
         .iter()
@@ -396,7 +413,10 @@ fn write_targets(out: &Path, ids: &[u32], per_object: u32) -> Result<()> {
             (0..per_object).map(move |im| Target { im_id: im, inst_count: 1, obj_id: obj, scene_id: obj })
         })
         .collect();
-    write_json_atomic(&out.join("test_targets_bop19.json"), &targets)
+    write_json_atomic(&out.join("test_targets_bop19.json"), &targets)?;
+    let images: Vec<ImageTarget> =
+        targets.iter().map(|t| ImageTarget { im_id: t.im_id, scene_id: t.scene_id }).collect();
+    write_json_atomic(&out.join("test_targets_bop24.json"), &images)
 }
 
 /// Whether image `i` of a scene belongs to the 15 % training part of the split lists.
@@ -419,12 +439,13 @@ fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
 }
 
 /// Makes the demo dataset in `dir` with the built-in objects unless a complete one with the same
-/// configuration is already there (its `dprost_synth.json` is written last); otherwise the old output and
+/// configuration and [`SYNTH_FORMAT`] is already there (its `dprost_synth.json` is written last); otherwise the old output and
 /// the references carved from it are removed and everything is regenerated. A non-empty folder that holds
 /// no synth output is refused. Returns `dir`.
 pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
     let marker = dir.join(CONFIG_FILE);
-    if marker.exists() && read_json::<SynthConfig>(&marker).is_ok_and(|existing| &existing == cfg) {
+    let current = |m: Marker| m.format == SYNTH_FORMAT && &m.config == cfg;
+    if marker.exists() && read_json::<Marker>(&marker).is_ok_and(current) {
         return Ok(dir.to_path_buf());
     }
     let references = dir.join("references");
