@@ -305,6 +305,8 @@ pub(crate) struct MatMut<'a, T> {
 }
 
 /// `dst[m, n] = lhs[m, k] · rhs[k, n]`, or `dst += lhs · rhs` when `accumulate`, on all of rayon's threads.
+/// Each output element is summed in the same order on any number of threads and on any machine with the same
+/// SIMD kernels (see [`GEMM_KC_MIN`]): the results are the same bits.
 pub(crate) fn matmul_into<T: Elem>(
     m: usize,
     n: usize,
@@ -337,32 +339,35 @@ pub(crate) fn matmul_into<T: Elem>(
     // at every call (62 µs here, against a batch-1 forward's 36 GEMMs of about 1 ms each).
     let threads = rayon::current_num_threads();
     let gemm_on = |part: Part, par: Parallelism| {
-        // SAFETY: the asserts keep every index of the whole product inside lhs, rhs and dst, a part only
-        // narrows the rows or the columns, parts write disjoint elements of `dst` (which is borrowed mutably,
-        // so nothing else aliases it), and gemm computes dst = alpha·dst + beta·lhs·rhs, reading dst only
-        // when `read_dst`.
-        unsafe {
-            gemm::gemm(
-                part.m,
-                part.n,
-                k,
-                (dst.data.as_ptr() as *mut T).add(part.dst),
-                dst.cs as isize,
-                dst.rs as isize,
-                accumulate,
-                lhs.data.as_ptr().add(part.lhs),
-                lhs.cs as isize,
-                lhs.rs as isize,
-                rhs.data.as_ptr().add(part.rhs),
-                rhs.cs as isize,
-                rhs.rs as isize,
-                if accumulate { T::ONE } else { T::ZERO },
-                T::ONE,
-                false,
-                false,
-                false,
-                par,
-            );
+        for (k0, k1) in depth_chunks(k) {
+            let read_dst = accumulate || k0 > 0;
+            // SAFETY: the asserts keep every index of the whole product inside lhs, rhs and dst, a part only
+            // narrows the rows or the columns and a depth chunk the inner dimension, parts write disjoint
+            // elements of `dst` (which is borrowed mutably, so nothing else aliases it), and gemm computes
+            // dst = alpha·dst + beta·lhs·rhs, reading dst only when `read_dst`.
+            unsafe {
+                gemm::gemm(
+                    part.m,
+                    part.n,
+                    k1 - k0,
+                    (dst.data.as_ptr() as *mut T).add(part.dst),
+                    dst.cs as isize,
+                    dst.rs as isize,
+                    read_dst,
+                    lhs.data.as_ptr().add(part.lhs + k0 * lhs.cs),
+                    lhs.cs as isize,
+                    lhs.rs as isize,
+                    rhs.data.as_ptr().add(part.rhs + k0 * rhs.rs),
+                    rhs.cs as isize,
+                    rhs.rs as isize,
+                    if read_dst { T::ONE } else { T::ZERO },
+                    T::ONE,
+                    false,
+                    false,
+                    false,
+                    par,
+                );
+            }
         }
     };
     let whole = Part { m, n, dst: 0, lhs: 0, rhs: 0 };
@@ -414,11 +419,25 @@ fn split_plan(m: usize, n: usize, threads: usize) -> (bool, usize, usize) {
 
 /// GEMMs of at most this many multiply-adds are split by hand into one single-threaded GEMM per thread, along
 /// the output's rows or (when it is at least 4 times wider than tall) its columns: at batch 1 the network's
-/// GEMMs are small, and there gemm's own threading costs up to a quarter more time. gemm blocks k by the cache
-/// size alone, except in products of at most [`GEMM_SMALL`] rows and columns, where it takes blocks of 512;
-/// so a part never crosses that bound, nor is narrower than [`SPLIT_ALIGN`], and each output element is summed
-/// in the same order on any number of threads: the results are the same bits.
+/// GEMMs are small, and there gemm's own threading costs up to a quarter more time. A part never crosses gemm's
+/// small-product bound [`GEMM_SMALL`] (below it gemm sizes its blocks another way), nor is narrower than
+/// [`SPLIT_ALIGN`]; with the depth chunks of [`depth_chunks`], each output element is summed in the same
+/// order on any number of threads: the results are the same bits.
 const SPLIT_MAX_WORK: usize = 1 << 27;
+
+/// gemm's smallest depth block. It sums a product's inner dimension block by block, in blocks sized from the
+/// L1 cache it reads off the machine (512 or more, balanced: a 48 KiB 12-way L1 gives depth 4608 five blocks
+/// of 922, a 32 KiB 8-way one nine of 512), so the same product rounds differently on another CPU. Given depth
+/// chunks of at most this many, it sums each in one block, on every machine.
+const GEMM_KC_MIN: usize = 512;
+
+/// The depth chunks `[start, end)` [`matmul_into`] hands gemm one after another: as few as keep each within
+/// [`GEMM_KC_MIN`], of balanced sizes (a product's whole depth when it is that shallow).
+fn depth_chunks(k: usize) -> impl Iterator<Item = (usize, usize)> {
+    let chunks = k.div_ceil(GEMM_KC_MIN);
+    let size = k.div_ceil(chunks.max(1));
+    (0..chunks).map(move |i| (i * size, ((i + 1) * size).min(k)))
+}
 
 /// gemm's small-product bound: at most this many rows and columns.
 const GEMM_SMALL: usize = 64;
@@ -458,6 +477,25 @@ pub(crate) fn to_batch_major<T: Elem>(src: &[T], b: usize, o: usize, l: usize, d
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn depth_chunks_cover_the_depth_in_balanced_chunks_gemm_sums_whole() {
+        for k in [1, 27, 511, 512, 513, 576, 1024, 1152, 2304, 4096, 4608, 9999] {
+            let chunks: Vec<(usize, usize)> = depth_chunks(k).collect();
+            assert_eq!(chunks.len(), k.div_ceil(GEMM_KC_MIN), "k = {k}: as few as fit");
+            assert_eq!((chunks[0].0, chunks.last().unwrap().1), (0, k), "k = {k}");
+            assert!(chunks.windows(2).all(|w| w[0].1 == w[1].0), "k = {k}: contiguous");
+            let sizes: Vec<usize> = chunks.iter().map(|(a, b)| b - a).collect();
+            assert!(sizes.iter().all(|s| (1..=GEMM_KC_MIN).contains(s)), "k = {k}: {sizes:?}");
+            assert!(
+                sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= chunks.len(),
+                "k = {k}: {sizes:?}"
+            );
+        }
+        assert_eq!(depth_chunks(0).count(), 0);
+        assert_eq!(depth_chunks(4608).collect::<Vec<_>>()[1], (512, 1024));
+        assert_eq!(depth_chunks(576).collect::<Vec<_>>(), [(0, 288), (288, 576)]);
+    }
 
     #[test]
     fn split_parts_cover_the_product_and_stay_on_the_wholes_side_of_gemms_small_bound() {
