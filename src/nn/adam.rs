@@ -332,7 +332,7 @@ impl Adam {
             ("steps".to_string(), serde_json::to_string(&steps).map_err(|e| st_err(path, e))?),
         ]);
         let data = safetensors::serialize(views, Some(meta)).map_err(|e| st_err(path, e))?;
-        fs::write_atomic(path, &data)
+        fs::write_safetensors_atomic(path, &data)
     }
 
     /// Restores a state written by [`Adam::save`] for the same parameters (names, shapes, dtypes); the

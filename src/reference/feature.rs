@@ -4,7 +4,7 @@
 
 use crate::compat::Compat;
 use crate::error::{Error, Result};
-use crate::util::fs::write_atomic;
+use crate::util::fs::write_safetensors_atomic;
 use candle_core::{Device, Tensor};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
@@ -123,7 +123,7 @@ impl ReferenceFeature {
             ("mask", TensorView::new(Dtype::F32, vec![s, s, s], &mask).map_err(|e| st_err(&e))?),
         ];
         let bytes = safetensors::serialize(tensors, Some(metadata)).map_err(|e| st_err(&e))?;
-        write_atomic(path, &bytes)
+        write_safetensors_atomic(path, &bytes)
     }
 
     /// Reads a feature written by [`ReferenceFeature::save`].

@@ -16,6 +16,33 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
+/// Writes a safetensors file's `bytes` to `path` atomically, its header's keys sorted: the safetensors crate
+/// writes the metadata in `HashMap` order, which changes from process to process, so that the same tensors and
+/// metadata would give other bytes. A header that does not parse is written as it is.
+pub fn write_safetensors_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, &sorted_safetensors_header(bytes))
+}
+
+/// `bytes` with the header rewritten with its keys in order, padded with spaces to its former length (the
+/// same keys and values take as many bytes in any order; where it would not fit, `bytes` as they are).
+fn sorted_safetensors_header(bytes: &[u8]) -> Vec<u8> {
+    let Some(len) = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default()) as usize)
+    else {
+        return bytes.to_vec();
+    };
+    let Some(header) = bytes.get(8..8 + len) else { return bytes.to_vec() };
+    // serde_json's maps (without its preserve_order feature) keep their keys sorted.
+    let Ok(value) = serde_json::from_slice::<serde_json::Value>(header) else { return bytes.to_vec() };
+    let Ok(mut sorted) = serde_json::to_vec(&value) else { return bytes.to_vec() };
+    if sorted.len() > len {
+        return bytes.to_vec();
+    }
+    sorted.resize(len, b' ');
+    let mut out = bytes.to_vec();
+    out[8..8 + len].copy_from_slice(&sorted);
+    out
+}
+
 /// Encodes `img` as PNG and writes it to `path` atomically.
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut bytes = Vec::new();
@@ -105,5 +132,35 @@ mod tests {
         }
         create_dir_all(&dir.path().join("a/b")).unwrap();
         assert!(dir.path().join("a/b").is_dir());
+    }
+
+    #[test]
+    fn safetensors_files_of_the_same_tensors_and_metadata_are_the_same_bytes() {
+        use safetensors::{tensor::TensorView, Dtype, SafeTensors};
+        let raw: Vec<u8> = [1.5f32, -2.0, 3.25].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let keys = ["format", "lr", "beta1", "beta2", "eps", "steps", "obj_id", "radius"];
+        let write = |path: &Path| {
+            // A new map each time: its iteration order changes from one map to the next.
+            let meta: std::collections::HashMap<String, String> =
+                keys.iter().map(|k| (k.to_string(), format!("value of {k}"))).collect();
+            let view = TensorView::new(Dtype::F32, vec![3], &raw).unwrap();
+            let bytes = safetensors::serialize([("w", view)], Some(meta)).unwrap();
+            write_safetensors_atomic(path, &bytes).unwrap();
+            std::fs::read(path).unwrap()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let first = write(&dir.path().join("a.safetensors"));
+        for i in 0..8 {
+            assert_eq!(write(&dir.path().join(format!("{i}.safetensors"))), first, "write {i}");
+        }
+        let header = String::from_utf8_lossy(&first[8..]).to_string();
+        let at = |k: &str| header.find(&format!("\"{k}\"")).unwrap();
+        let mut sorted = keys;
+        sorted.sort();
+        assert!(sorted.windows(2).all(|w| at(w[0]) < at(w[1])), "keys in order: {header}");
+        let st = SafeTensors::deserialize(&first).unwrap();
+        assert_eq!(st.tensor("w").unwrap().data(), &raw[..]);
+        let (_, meta) = SafeTensors::read_metadata(&first).unwrap();
+        assert_eq!(meta.metadata().as_ref().unwrap()["radius"], "value of radius");
     }
 }
