@@ -69,6 +69,12 @@ fn double_the_resolution(root: &Path) {
     std::fs::write(&path, serde_json::to_string(&cameras).unwrap()).unwrap();
 }
 
+/// The reference's own recomputation of the mAP of `est_detection.csv` under the variant `name` (its errors
+/// agree with the toolkit's to 1e-12).
+fn what_if_map(reference: &Value, name: &str) -> f64 {
+    reference["detection_estimates"]["what_if"][name]["bop24_mAP"].as_f64().unwrap()
+}
+
 fn close(ours: f64, theirs: f64, what: &str) {
     assert!((ours - theirs).abs() <= 1e-9, "{what}: dprost {ours}, BOP toolkit {theirs}");
 }
@@ -178,26 +184,15 @@ fn the_estimates_that_count_are_an_images_best_hundred_of_its_objects() {
 #[test]
 fn without_the_bop24_target_list_the_task_takes_the_images_of_the_evaluated_targets() {
     let reference = reference();
-    // The reference's own recomputation (its errors agree with the toolkit's to 1e-12) with image 3 included,
-    // and with the visibility patch undone.
-    let what_if = &reference["detection_estimates"]["what_if"];
     let (_dir, root) = patched(&reference);
     std::fs::remove_file(root.join("test_targets_bop24.json")).unwrap();
     let (ours, _) = detection(&root, "est_detection.csv");
     assert_eq!(ours.image_count, 4);
     assert!(ours.images.contains("evaluated targets"), "{}", ours.images);
-    close(
-        ours.mean.map / 100.0,
-        what_if["image_3_included"]["bop24_mAP"].as_f64().unwrap(),
-        "image 3 included",
-    );
+    close(ours.mean.map / 100.0, what_if_map(&reference, "image_3_included"), "image 3 included");
     let (plain, _) = detection(&support::fixture("bop_tiny"), "est_detection.csv");
     assert_eq!(plain.objects[&2].hidden, 0);
-    close(
-        plain.mean.map / 100.0,
-        what_if["no_visib_patch"]["bop24_mAP"].as_f64().unwrap(),
-        "no visibility patch",
-    );
+    close(plain.mean.map / 100.0, what_if_map(&reference, "no_visib_patch"), "no visibility patch");
 }
 
 #[test]
@@ -222,12 +217,7 @@ fn the_task_takes_the_image_list_it_is_given_or_the_targets_images() {
     let targets = EvalOptions { detection_images: ImageSelection::Targets, ..EvalOptions::default() };
     let ours = scored_with(&root, "est_detection.csv", targets).bop24.unwrap();
     assert_eq!(ours.image_count, 4);
-    let what_if = &reference["detection_estimates"]["what_if"];
-    close(
-        ours.mean.map / 100.0,
-        what_if["image_3_included"]["bop24_mAP"].as_f64().unwrap(),
-        "the targets' images",
-    );
+    close(ours.mean.map / 100.0, what_if_map(&reference, "image_3_included"), "the targets' images");
 }
 
 #[test]

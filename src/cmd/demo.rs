@@ -2,8 +2,6 @@
 
 use super::Outcome;
 use clap::Args;
-use dprost::evaluation::{DETECTION_PNG, RECALL_PNG};
-use dprost::inference::results::STAGES_PNG;
 use dprost::run::lock::RunLock;
 use dprost::train::signal::ctrlc_flag;
 use dprost::train::TrainOptions;
@@ -81,12 +79,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());
     println!("report: {}", args.out.join("report.md").display());
-    println!(
-        "recall curves: {} and {}; 6D detection AP curves: {}",
-        args.out.join(RECALL_PNG).display(),
-        args.out.join(STAGES_PNG).display(),
-        args.out.join(DETECTION_PNG).display()
-    );
+    super::eval_run::print_curve_files(&args.out);
     if let Some(index) = &eval.pictures {
         println!("pictures: {}", index.display());
     }

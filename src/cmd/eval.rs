@@ -5,7 +5,7 @@ use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
     evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report,
-    TargetSelection, COMPARISON_FILES, DETECTION_PNG, RECALL_PNG,
+    TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
 use std::path::{Path, PathBuf};
 
@@ -145,13 +145,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         let report = score_estimates(&dataset, &args, &estimates_path, &opts)?;
         report.write(&args.out)?;
         print!("{}", report.to_markdown());
-        println!(
-            "\nwrote {}, {}, {} and {}",
-            args.out.join("report.json").display(),
-            args.out.join("report.md").display(),
-            args.out.join(RECALL_PNG).display(),
-            args.out.join(DETECTION_PNG).display()
-        );
+        let files: Vec<String> =
+            REPORT_FILES.iter().map(|f| args.out.join(f).display().to_string()).collect();
+        println!("\nwrote {}", files.join(", "));
         return Ok(super::Outcome::Done);
     }
     let mut scored = Vec::with_capacity(args.estimates.len());

@@ -185,14 +185,19 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         out.join("report.md").display(),
         out.join("stages.json").display()
     );
+    print_curve_files(out);
+    if let Some(index) = &result.pictures {
+        println!("pictures: {}", index.display());
+    }
+    Ok(())
+}
+
+/// Prints where a trained model's evaluation in `out` put its curves (the demo's too).
+pub(super) fn print_curve_files(out: &Path) {
     println!(
         "recall curves: {} and {}; 6D detection AP curves: {}",
         out.join(RECALL_PNG).display(),
         out.join(STAGES_PNG).display(),
         out.join(DETECTION_PNG).display()
     );
-    if let Some(index) = &result.pictures {
-        println!("pictures: {}", index.display());
-    }
-    Ok(())
 }

@@ -5,8 +5,8 @@
 
 use super::curves::{mean_curves, mean_detection_curves, write_curves};
 use super::report::{
-    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG,
-    RECALL_PNG, SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, REPORT_FILES,
+    SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
@@ -44,12 +44,18 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
         .collect()
 }
 
+/// The comparison's tables.
+const COMPARISON_MD: &str = "comparison.md";
+/// Each method's label and means; it names the methods' folders, so it is written first and removed last.
+const COMPARISON_JSON: &str = "comparison.json";
+/// The methods' mean recall curves.
+const COMPARISON_PNG: &str = "comparison.png";
+/// The methods' mean 6D detection AP curves.
+const COMPARISON_DETECTION_PNG: &str = "comparison_detection.png";
+
 /// The comparison's files in its folder.
 pub const COMPARISON_FILES: [&str; 4] =
-    ["comparison.md", "comparison.json", "comparison.png", "comparison_detection.png"];
-
-/// The files a method's report writes into its folder.
-const REPORT_FILES: [&str; 4] = ["report.json", "report.md", RECALL_PNG, DETECTION_PNG];
+    [COMPARISON_MD, COMPARISON_JSON, COMPARISON_PNG, COMPARISON_DETECTION_PNG];
 
 /// The per-stage table a trained model's evaluation writes beside its report.
 pub const STAGES_JSON: &str = "stages.json";
@@ -194,7 +200,7 @@ impl Comparison {
             let _ = writeln!(
                 s,
                 "\nMean average precision against the threshold: ![6D detection AP]({})",
-                COMPARISON_FILES[3]
+                COMPARISON_DETECTION_PNG
             );
         }
         let _ = writeln!(s, "\n## ADD(-S)@0.1d per object\n");
@@ -223,7 +229,7 @@ impl Comparison {
             s,
             "\nRecalls and AUCs in %, the best of each column in bold. Each method's own report is in the folder \
              of its name.\n\nMean recall against the threshold: ![comparison]({})",
-            COMPARISON_FILES[2]
+            COMPARISON_PNG
         );
         s
     }
@@ -262,33 +268,33 @@ impl Comparison {
                 time_per_image_s: m.report.time_per_image_s,
             })
             .collect();
-        write_json_atomic(&out_dir.join(COMPARISON_FILES[1]), &summary)?;
+        write_json_atomic(&out_dir.join(COMPARISON_JSON), &summary)?;
         let labelled: Vec<(String, &Report)> =
             self.methods.iter().map(|m| (m.label.clone(), &m.report)).collect();
         write_curves(
-            &out_dir.join(COMPARISON_FILES[2]),
+            &out_dir.join(COMPARISON_PNG),
             "recall per method (mean over objects)",
             &mean_curves(&labelled),
         )?;
-        let detection = out_dir.join(COMPARISON_FILES[3]);
+        let detection = out_dir.join(COMPARISON_DETECTION_PNG);
         if self.methods.iter().all(|m| m.report.bop24.is_some()) {
             let title = "6D detection AP per method (mean over objects)";
             write_curves(&detection, title, &mean_detection_curves(&labelled))?;
         } else {
             remove_file_if_exists(&detection)?;
         }
-        write_atomic(&out_dir.join(COMPARISON_FILES[0]), self.to_markdown().as_bytes())
+        write_atomic(&out_dir.join(COMPARISON_MD), self.to_markdown().as_bytes())
     }
 }
 
 /// Removes an earlier comparison from `out_dir`: its methods' reports, then its own files (`comparison.json`,
 /// which names the methods, last), so that a single report written there does not sit beside one.
 pub(super) fn remove_comparison(out_dir: &Path) -> Result<()> {
-    if !out_dir.join(COMPARISON_FILES[1]).is_file() {
+    if !out_dir.join(COMPARISON_JSON).is_file() {
         return Ok(());
     }
     remove_methods(out_dir, |_| false)?;
-    for file in [COMPARISON_FILES[0], COMPARISON_FILES[2], COMPARISON_FILES[3], COMPARISON_FILES[1]] {
+    for file in [COMPARISON_MD, COMPARISON_PNG, COMPARISON_DETECTION_PNG, COMPARISON_JSON] {
         remove_file_if_exists(&out_dir.join(file))?;
     }
     Ok(())
@@ -302,7 +308,7 @@ fn remove_methods(out_dir: &Path, keep: impl Fn(&str) -> bool) -> Result<()> {
     struct Earlier {
         label: String,
     }
-    let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_FILES[1])) else {
+    let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_JSON)) else {
         return Ok(());
     };
     for Earlier { label } in earlier {

@@ -23,7 +23,7 @@ pub use curves::{
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
-    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG,
+    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG, REPORT_FILES,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};

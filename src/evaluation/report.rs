@@ -23,6 +23,9 @@ pub const RECALL_PNG: &str = "recall.png";
 /// The 6D detection AP curves' file in an evaluation's folder.
 pub const DETECTION_PNG: &str = "detection.png";
 
+/// The files [`Report::write`] writes into its folder.
+pub const REPORT_FILES: [&str; 4] = ["report.json", "report.md", RECALL_PNG, DETECTION_PNG];
+
 /// Recalls (%) at 0.02, 0.05 and 0.1 of the object diameter.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct DiameterRecalls {

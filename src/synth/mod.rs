@@ -186,18 +186,6 @@ impl std::fmt::Display for Summary {
 }
 
 const CONFIG_FILE: &str = "dprost_synth.json";
-/// The version of what [`generate`] writes for a configuration, raised whenever that output changes, so that
-/// [`ensure_demo_data`] remakes a dataset an older dprost wrote (2: `test_targets_bop24.json`).
-pub const SYNTH_FORMAT: u32 = 2;
-
-/// `dprost_synth.json`: what made the dataset.
-#[derive(Serialize, Deserialize)]
-struct Marker {
-    /// [`SYNTH_FORMAT`] of the dprost that wrote it (absent before version 2).
-    format: u32,
-    #[serde(flatten)]
-    config: SynthConfig,
-}
 /// Written first and removed last by [`generate`]: a folder with it holds a cut-off synth output.
 const PARTIAL_FILE: &str = "dprost_synth.partial";
 /// The folders and files [`generate`] writes.
@@ -212,6 +200,19 @@ const OUTPUTS: [&str; 9] = [
     "test_targets_bop19.json",
     "test_targets_bop24.json",
 ];
+
+/// The version of what [`generate`] writes for a configuration, raised whenever that output changes, so that
+/// [`ensure_demo_data`] remakes a dataset an older dprost wrote (2: `test_targets_bop24.json`).
+pub const SYNTH_FORMAT: u32 = 2;
+
+/// `dprost_synth.json`: what made the dataset.
+#[derive(Serialize, Deserialize)]
+struct Marker {
+    /// [`SYNTH_FORMAT`] of the dprost that wrote it (absent before version 2).
+    format: u32,
+    #[serde(flatten)]
+    config: SynthConfig,
+}
 
 /// Split codes in the random stream id.
 const STREAM_LAYOUT: u64 = 1;
@@ -439,8 +440,8 @@ fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
 }
 
 /// Makes the demo dataset in `dir` with the built-in objects unless a complete one with the same
-/// configuration and [`SYNTH_FORMAT`] is already there (its `dprost_synth.json` is written last); otherwise the old output and
-/// the references carved from it are removed and everything is regenerated. A non-empty folder that holds
+/// configuration and [`SYNTH_FORMAT`] is already there (its `dprost_synth.json` is written last); otherwise
+/// the old output and the references carved from it are removed and everything is regenerated. A non-empty folder that holds
 /// no synth output is refused. Returns `dir`.
 pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
     let marker = dir.join(CONFIG_FILE);
