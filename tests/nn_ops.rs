@@ -178,6 +178,34 @@ fn conv_gives_the_same_bits_on_any_number_of_threads() {
 }
 
 #[test]
+fn conv_gives_an_image_the_same_bits_in_any_batch() {
+    // The last layers of a 32 px crop under the 7 × 7 stem have one output pixel, so a batch-1 GEMM has one
+    // column (gemm's matrix-vector path) or, with few rows, sums each output as one dot product; a 4 × 4 map
+    // has neither.
+    let cases = [
+        ([256, 2, 2], 512, 3, 2, 1),
+        ([512, 1, 1], 512, 3, 1, 1),
+        ([256, 2, 2], 512, 1, 2, 0),
+        ([32, 1, 1], 64, 3, 1, 1),
+        ([64, 4, 4], 64, 3, 1, 1),
+    ];
+    for ([c, h, w], o, k, stride, padding) in cases {
+        let cfg = Conv2dConfig { stride, padding };
+        let x = random(&[5, c, h, w], 170, DType::F32);
+        let kernel = random(&[o, c, k, k], 171, DType::F32);
+        let first = |b: usize| -> Vec<u32> {
+            let y = conv2d(&x.narrow(0, 0, b).expect("narrow"), &kernel, cfg).expect("conv");
+            let v = y.get(0).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1::<f32>()).expect("values");
+            v.iter().map(|v| v.to_bits()).collect()
+        };
+        let alone = first(1);
+        for b in [2, 5] {
+            assert!(first(b) == alone, "[{c}, {h}, {w}] → {o}: the first image in a batch of {b} differs");
+        }
+    }
+}
+
+#[test]
 fn conv_with_forward_conv_gradients_matches_the_fused_conv_and_finite_differences() {
     assert_convs_agree(CASES, 90, conv2d_forward_grads, conv2d);
     for (ci, &(xs, o, k, stride, padding)) in CASES.iter().enumerate() {

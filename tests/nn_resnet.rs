@@ -440,3 +440,24 @@ fn pretrained_errors_name_the_tensor() {
     let e = load_as(&dir.path().join("junk.safetensors"), "malformed");
     assert!(e.contains("junk.safetensors"), "{e}");
 }
+
+#[test]
+fn an_images_features_are_the_same_bits_in_any_batch() {
+    // At 32 px the 7 × 7 stem leaves layer4 one pixel, the 3 × 3 stem two by two.
+    for (stem, size) in [(Stem::Torchvision7x7, 32), (Stem::Torchvision7x7, 33), (Stem::Official3x3, 32)] {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let cfg = ResNetConfig { depth: 18, in_channels: 6, stem, conv: ConvImpl::Fused };
+        let net = ResNet::new(vb, &cfg).expect("net");
+        let x = Tensor::rand(0f32, 1f32, (3, 6, size, size), &Device::Cpu).expect("x");
+        let first = |b: usize| -> Vec<Vec<u32>> {
+            let stages = net.stages_t(&x.narrow(0, 0, b).expect("narrow"), false).expect("stages");
+            let bits = |t: &Tensor| t.get(0).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1::<f32>());
+            stages.iter().map(|t| bits(t).expect("values").iter().map(|v| v.to_bits()).collect()).collect()
+        };
+        let alone = first(1);
+        for b in [2, 3] {
+            assert!(first(b) == alone, "{stem:?} at {size} px: the first image in a batch of {b} differs");
+        }
+    }
+}

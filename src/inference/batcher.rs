@@ -49,8 +49,8 @@ pub struct ImageEstimate {
 /// Refines the crops of a stream of images in batches that may span images; each image is handed back with
 /// a caller's tag `T` once its last crop is refined, in the order the images came.
 ///
-/// On the CPU a crop's pose is the same bits whichever crops share its batch (for crops of 33 px and more,
-/// every GEMM sums each value in the same order at any batch size), so the batch size changes only the time.
+/// On the CPU a crop's pose is the same bits whichever crops share its batch (every GEMM sums each value in
+/// the same order at any batch size), so the batch size changes only the time.
 pub struct ImageBatcher<'e, R, T> {
     estimator: &'e PoseEstimator<R>,
     batch_size: usize,

@@ -335,6 +335,9 @@ pub(crate) fn matmul_into<T: Elem>(
         }
         return;
     }
+    if m == 1 || n == 1 {
+        return matmul_widened((m, n, k), dst, accumulate, lhs, rhs);
+    }
     // rayon's own count: the parts below run on its pool, and candle's `get_num_threads` reads /proc/cpuinfo
     // at every call (62 µs here, against a batch-1 forward's 36 GEMMs of about 1 ms each).
     let threads = rayon::current_num_threads();
@@ -389,6 +392,37 @@ pub(crate) fn matmul_into<T: Elem>(
         };
         gemm_on(part, Parallelism::None);
     });
+}
+
+/// [`matmul_into`] of a product with one row or one column, as the product with that row (of lhs) or column
+/// (of rhs) twice, in row-major copies; the other operand is read as it is. gemm computes a one-row or
+/// one-column product as a matrix–vector product, which sums in another order than a row or column of a wider
+/// product does, so a one-image batch whose layer has one output pixel would differ in its last bits from the
+/// same image in a larger batch.
+fn matmul_widened<T: Elem>(
+    (m, n, k): (usize, usize, usize),
+    dst: MatMut<T>,
+    acc: bool,
+    lhs: MatRef<T>,
+    rhs: MatRef<T>,
+) {
+    let (m2, n2) = (if m == 1 { 2 } else { m }, if n == 1 { 2 } else { n });
+    let filled = |rows: usize, cols: usize, at: &dyn Fn(usize, usize) -> T| -> Vec<T> {
+        (0..rows).flat_map(|r| (0..cols).map(move |c| (r, c))).map(|(r, c)| at(r, c)).collect()
+    };
+    let wide_lhs = (m == 1).then(|| filled(2, k, &|_, p| lhs.data[p * lhs.cs]));
+    let wide_rhs = (n == 1).then(|| filled(k, 2, &|p, _| rhs.data[p * rhs.rs]));
+    let at_dst = |r: usize, c: usize| r.min(m - 1) * dst.rs + c.min(n - 1) * dst.cs;
+    let mut wide_dst =
+        if acc { filled(m2, n2, &|r, c| dst.data[at_dst(r, c)]) } else { vec![T::ZERO; m2 * n2] };
+    let lhs = wide_lhs.as_deref().map_or(lhs, |data| MatRef { data, rs: k, cs: 1 });
+    let rhs = wide_rhs.as_deref().map_or(rhs, |data| MatRef { data, rs: 2, cs: 1 });
+    matmul_into(m2, n2, k, MatMut { data: &mut wide_dst, rs: n2, cs: 1 }, acc, lhs, rhs);
+    for r in 0..m {
+        for c in 0..n {
+            dst.data[at_dst(r, c)] = wide_dst[r * n2 + c];
+        }
+    }
 }
 
 /// How [`matmul_into`] splits an `m` × `n` product among `threads`: along the columns (else the rows), the
@@ -495,6 +529,43 @@ mod tests {
         assert_eq!(depth_chunks(0).count(), 0);
         assert_eq!(depth_chunks(4608).collect::<Vec<_>>()[1], (512, 1024));
         assert_eq!(depth_chunks(576).collect::<Vec<_>>(), [(0, 288), (288, 576)]);
+    }
+
+    #[test]
+    fn a_one_row_or_one_column_product_is_the_same_bits_as_that_row_or_column_of_a_wider_one() {
+        let values = |len: usize, seed: usize| -> Vec<f32> {
+            (0..len).map(|i| (((i * 7919 + seed * 104729) % 1999) as f32 / 999.5 - 1.0) * 0.37).collect()
+        };
+        // (rows, columns) of the wide product and of the narrow one taken from its corner; depth 4608 and
+        // 27 (one chunk, and one product of at most 16 × 16 outputs).
+        let cases = [(4608, (512, 3), (512, 1)), (27, (3, 64), (1, 64)), (4608, (3, 3), (1, 1))];
+        for (k, (mw, nw), (m1, n1)) in cases {
+            let (lhs, rhs, init) = (values(mw * k, 1), values(k * nw, 2), values(mw * nw, 3));
+            for accumulate in [false, true] {
+                // The corner m × n of the product of lhs [mw, k] and rhs [k, nw], from contiguous copies.
+                let product = |m: usize, n: usize| -> Vec<u32> {
+                    let mut dst: Vec<f32> = (0..m * n).map(|i| init[(i / n) * nw + i % n]).collect();
+                    let rhs: Vec<f32> = (0..k * n).map(|i| rhs[(i / n) * nw + i % n]).collect();
+                    matmul_into(
+                        m,
+                        n,
+                        k,
+                        MatMut { data: &mut dst, rs: n, cs: 1 },
+                        accumulate,
+                        MatRef { data: &lhs, rs: k, cs: 1 },
+                        MatRef { data: &rhs, rs: n, cs: 1 },
+                    );
+                    dst.iter().map(|v| v.to_bits()).collect()
+                };
+                let wide = product(mw, nw);
+                let corner: Vec<u32> = (0..m1 * n1).map(|i| wide[(i / n1) * nw + i % n1]).collect();
+                assert_eq!(
+                    product(m1, n1),
+                    corner,
+                    "{m1} × {n1} of {mw} × {nw}, depth {k}, accumulate {accumulate}"
+                );
+            }
+        }
     }
 
     #[test]
