@@ -27,12 +27,12 @@ use candle_nn::VarMap;
 use dprost::config::{Backbone, LossConfig, ModelConfig, SplitConfig, TrainConfig};
 use dprost::data::{make_batch, plan_epoch, BatchTensors, Loader, TrainingSet};
 use dprost::model::init::seeded_var_builder;
-use dprost::model::loss::cascade_loss;
 use dprost::model::{Cascade, CascadeInput, Renderer};
 use dprost::nn::adam::{Adam, AdamConfig};
 use dprost::nn::conv::ConvImpl;
 use dprost::ops::grid::rays;
 use dprost::ops::projector::{project, VolumeStack};
+use dprost::train::{checked_step, StepLoss};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -124,21 +124,17 @@ fn main() -> anyhow::Result<()> {
     });
     let mut adam = Adam::new(common::trainable(&varmap)?, AdamConfig { lr: 1e-4, ..AdamConfig::default() })?;
     let loss_cfg = LossConfig::default();
-    let mut step = |cascade: &Cascade| -> anyhow::Result<()> {
-        let out = cascade.forward(&b.input, true)?;
-        let loss = cascade_loss(&out, &b.input, &b.target, &loss_cfg, n_z, None)?;
-        adam.step(&loss.total.backward()?)?;
-        Ok(())
-    };
-    let full = common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || {
-        step(&cascade).unwrap_or(())
-    });
+    // Training's own step: its reads of the loss and checks included.
+    let step_loss = StepLoss { config: &loss_cfg, n_z, points: None };
+    let mut step = |cascade: &Cascade| drop(checked_step(cascade, &mut adam, &b, &step_loss).expect("step"));
+    let full =
+        common::measure_on(&device, "training step: fwd + loss + bwd + Adam", iters, || step(&cascade));
     let forward_grads = env("TRAIN_PIPELINE_FORWARD_GRADS", if device.is_cuda() { "1" } else { "0" }) == "1";
     let other = if forward_grads {
         // The same variables, and the same optimiser, with the other convolution.
         let other = cascade_with(ConvImpl::ForwardGrads)?;
         let label = "training step, conv gradients as forward convs: fwd + loss + bwd + Adam";
-        let other = common::measure_on(&device, label, iters, || step(&other).unwrap_or(()));
+        let other = common::measure_on(&device, label, iters, || step(&other));
         println!(
             "conv gradients as forward convs: {:.2}× the default step's time",
             other.median_ms / full.median_ms

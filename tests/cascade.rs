@@ -10,8 +10,11 @@ use dprost::data::BatchTensors;
 use dprost::model::init::{seeded_values, seeded_var_builder};
 use dprost::model::loss::cascade_loss;
 use dprost::model::{Cascade, CascadeInput, CascadeOutput, PoseTarget, Renderer, SymmetricPoses};
+use dprost::nn::adam::{Adam, AdamConfig};
 use dprost::ops::pose::initial_translation;
 use dprost::ops::projector::VolumeStack;
+use dprost::train::{checked_step, StepLoss};
+use dprost::Error;
 
 const SIZE: usize = 32;
 
@@ -26,6 +29,11 @@ fn model_config(detach: bool) -> ModelConfig {
 
 /// A 6³ volume of one object: a ball of colour.
 fn renderer() -> Renderer {
+    ball(1.0)
+}
+
+/// The ball of [`renderer`] with its colours scaled by `scale`.
+fn ball(scale: f32) -> Renderer {
     let s = 6;
     let mut mask = vec![0f32; s * s * s];
     for z in 0..s {
@@ -38,7 +46,8 @@ fn renderer() -> Renderer {
             }
         }
     }
-    let rgb: Vec<f32> = (0..3).flat_map(|ch| mask.iter().map(move |m| m * (0.3 + 0.2 * ch as f32))).collect();
+    let rgb: Vec<f32> =
+        (0..3).flat_map(|ch| mask.iter().map(move |m| m * scale * (0.3 + 0.2 * ch as f32))).collect();
     let volume = VolumeStack::new(
         Tensor::from_vec(rgb, (1, 3, s, s, s), &Device::Cpu).unwrap(),
         Tensor::from_vec(mask, (1, s, s, s), &Device::Cpu).unwrap(),
@@ -119,8 +128,11 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
         8,
         None,
     )
-    .unwrap();
-    assert!(loss.value().unwrap() < 1e-4, "GM + GD at the GT pose: {}", loss.value().unwrap());
+    .unwrap()
+    .read(&[])
+    .unwrap()
+    .0;
+    assert!(loss.total < 1e-4, "GM + GD at the GT pose: {}", loss.total);
     assert_eq!(loss.stages.len(), 2);
     let points = Tensor::from_vec(vec![0.5f32, 0.0, 0.0, 0.0, -0.5, 0.3], (1, 2, 3), &Device::Cpu).unwrap();
     let pm = cascade_loss(
@@ -131,8 +143,11 @@ fn new_cascade_is_the_identity_refinement_and_the_loss_vanishes_at_gt() {
         8,
         Some(&points),
     )
-    .unwrap();
-    assert!(pm.value().unwrap() < 1e-4 && pm.stages.iter().all(|s| s.gd == 0.0));
+    .unwrap()
+    .read(&[])
+    .unwrap()
+    .0;
+    assert!(pm.total < 1e-4 && pm.stages.iter().all(|s| s.gd == 0.0));
 }
 
 /// Asserts that every stage's training RE of `out` against `b`'s target is `want` degrees (`what` says why).
@@ -145,7 +160,10 @@ fn assert_training_re(out: &CascadeOutput, b: &BatchTensors, want: f64, what: &s
         8,
         None,
     )
-    .unwrap();
+    .unwrap()
+    .read(&[])
+    .unwrap()
+    .0;
     for (i, stage) in loss.stages.iter().enumerate() {
         assert!((stage.re_deg - want).abs() < 1e-3, "stage {i}: RE {} ≠ {what}", stage.re_deg);
     }
@@ -229,4 +247,46 @@ fn seeded_initialisation_is_reproducible_and_name_dependent() {
     let u = seeded_values(candle_nn::Init::Uniform { lo: -1.0, up: 1.0 }, &shape, 0, "x");
     assert!(u.iter().all(|v| (-1.0..1.0).contains(v)));
     assert_eq!(seeded_values(candle_nn::Init::Const(0.25), &shape, 0, "x"), vec![0.25; 12]);
+}
+
+#[test]
+fn a_checked_step_reads_the_loss_once_and_stops_at_a_non_finite_render_before_the_weights_change() {
+    let mut b = batch_at_initial_pose();
+    b.target.t = (&b.target.t * 1.2).unwrap(); // farther than the initial pose: the loss has a gradient
+    let cfg = LossConfig { kind: LossKind::Gm, ..LossConfig::default() };
+    let loss = StepLoss { config: &cfg, n_z: 8, points: None };
+    let weight = |varmap: &VarMap| -> Vec<f32> {
+        var(varmap, "stage0.trans_head.weight").flatten_all().unwrap().to_vec1().unwrap()
+    };
+    for scale in [1.0, f32::NAN] {
+        let varmap = VarMap::new();
+        let cascade = Cascade::new(
+            seeded_var_builder(&varmap, 1, &Device::Cpu),
+            &model_config(false),
+            SIZE,
+            ball(scale),
+        )
+        .unwrap();
+        let vars = varmap.data().lock().unwrap().iter().map(|(n, v)| (n.clone(), v.clone())).collect();
+        let mut adam = Adam::new(vars, AdamConfig { lr: 1e-2, ..AdamConfig::default() }).unwrap();
+        let before = weight(&varmap);
+        let out = cascade.forward(&b.input, true).unwrap();
+        let flag = Tensor::new(2.5f64, &Device::Cpu).unwrap();
+        let (want, along) =
+            cascade_loss(&out, &b.input, &b.target, &cfg, 8, None).unwrap().read(&[flag]).unwrap();
+        assert_eq!(along, [2.5], "the values read along come back in order");
+        match checked_step(&cascade, &mut adam, &b, &loss) {
+            Ok(values) => {
+                assert!(scale == 1.0);
+                assert_eq!(values, want, "the step's values are its loss's");
+                assert!(weight(&varmap) != before, "Adam updated the weights");
+            }
+            Err(Error::NonFinite { context, msg }) => {
+                assert!(scale.is_nan(), "{context} {msg}");
+                assert_eq!(context, "the render of stage 1", "{msg}");
+                assert!(weight(&varmap) == before, "the weights are left as they were");
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
 }

@@ -60,11 +60,15 @@ pub fn vars_bytes<'a>(vars: impl IntoIterator<Item = &'a Var>) -> u64 {
     vars.into_iter().map(|v| tensor_bytes(v.as_tensor())).sum()
 }
 
-/// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device: x·0 is 0
-/// for every finite x and NaN otherwise, and so is their sum.
+/// Whether every value of the float tensor `t` is finite (no NaN, no infinity), on any device.
 pub fn all_finite(t: &Tensor) -> crate::Result<bool> {
-    let zeros = t.affine(0.0, 0.0)?.to_dtype(DType::F64)?;
-    Ok(zeros.sum_all()?.to_scalar::<f64>()? == 0.0)
+    Ok(finite_flag(t)?.to_scalar::<f64>()? == 0.0)
+}
+
+/// A scalar f64 on `t`'s device, 0 when every value of `t` is finite and NaN otherwise, to read along with
+/// other values: x·0 is 0 for every finite x and NaN otherwise, and so is their sum.
+pub fn finite_flag(t: &Tensor) -> crate::Result<Tensor> {
+    Ok(t.affine(0.0, 0.0)?.to_dtype(DType::F64)?.sum_all()?)
 }
 
 /// The contiguous slice of a CPU storage, or an error naming the argument (`what`).

@@ -26,19 +26,78 @@ pub struct StageLoss {
     pub re_deg: f64,
 }
 
-/// The loss of one batch.
+/// The loss of one batch, on the device: the total to back-propagate and each stage's terms, which
+/// [`CascadeLoss::read`] brings to the host in one transfer.
 #[derive(Debug, Clone)]
 pub struct CascadeLoss {
     /// Σ over stages, a scalar to back-propagate.
     pub total: Tensor,
-    /// Each stage's batch-mean terms.
+    stages: Vec<StageTerms>,
+    /// The GT rotations the training RE is measured against: the rows' own, or their symmetric poses'.
+    gt_r: Tensor,
+    /// How many of `gt_r` each row has (one each without symmetric poses).
+    counts: Vec<usize>,
+}
+
+/// One stage's terms before they are read: GM (or PM) and GD as scalars, and the stage's rotations.
+#[derive(Debug, Clone)]
+struct StageTerms {
+    main: Tensor,
+    gd: Option<Tensor>,
+    r: Tensor,
+}
+
+/// A batch's loss as numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LossValues {
+    /// The total over stages.
+    pub total: f64,
+    /// Each stage's batch-mean terms and training RE.
     pub stages: Vec<StageLoss>,
 }
 
 impl CascadeLoss {
-    /// The total as a number.
-    pub fn value(&self) -> Result<f64> {
-        Ok(self.total.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+    /// The total and each stage's terms and training RE, with the scalars `along` (checks the caller needs
+    /// at the same time, in f64), read from the device in one transfer: on a GPU each read waits for
+    /// every queued kernel.
+    pub fn read(&self, along: &[Tensor]) -> Result<(LossValues, Vec<f64>)> {
+        let mut parts = vec![self.total.reshape(1)?];
+        for s in &self.stages {
+            parts.push(s.main.reshape(1)?);
+            if let Some(gd) = &s.gd {
+                parts.push(gd.reshape(1)?);
+            }
+            parts.push(s.r.flatten_all()?);
+        }
+        parts.push(self.gt_r.flatten_all()?);
+        for t in along {
+            parts.push(t.reshape(1)?);
+        }
+        let parts = parts.iter().map(|t| t.to_dtype(DType::F64)).collect::<candle_core::Result<Vec<_>>>()?;
+        let all: Vec<f64> = Tensor::cat(&parts, 0)?.to_vec1()?;
+        let mut rest = all.as_slice();
+        let mut take = |n: usize| {
+            let (head, tail) = rest.split_at(n);
+            rest = tail;
+            head
+        };
+        let total = take(1)[0];
+        let rows = self.counts.len();
+        let stage_parts: Vec<(f64, f64, Vec<Matrix3<f64>>)> = self
+            .stages
+            .iter()
+            .map(|s| {
+                let main = take(1)[0];
+                let gd = if s.gd.is_some() { take(1)[0] } else { 0.0 };
+                (main, gd, matrices(take(9 * rows)))
+            })
+            .collect();
+        let gt = matrices(take(9 * self.counts.iter().sum::<usize>()));
+        let stages = stage_parts
+            .into_iter()
+            .map(|(gm, gd, est)| StageLoss { gm, gd, re_deg: mean_re_deg(&est, &gt, &self.counts) })
+            .collect();
+        Ok((LossValues { total, stages }, rest.to_vec()))
     }
 }
 
@@ -92,7 +151,7 @@ pub fn cascade_loss(
         _ => None,
     };
     for (r, t) in &out.stages {
-        let (term, values) = match (gm_loss, &batch_points) {
+        let (term, terms) = match (gm_loss, &batch_points) {
             (true, _) => {
                 let gm = match &target.symmetric {
                     None => grid_matching(&out.rays, r, t, &target.r, &target.t, n_z)?,
@@ -100,9 +159,8 @@ pub fn cascade_loss(
                 }
                 .mean_all()?;
                 let gd = grid_distance(t, &target.t)?.mean_all()?;
-                let values =
-                    StageLoss { gm: scalar(&gm)?, gd: scalar(&gd)?, re_deg: mean_re_deg(r, target)? };
-                ((gm + (gd * cfg.lambda_gd)?)?, values)
+                let term = (&gm + (&gd * cfg.lambda_gd)?)?;
+                (term, StageTerms { main: gm, gd: Some(gd), r: r.clone() })
             }
             (false, Some(pts)) => {
                 let pm = match &target.symmetric {
@@ -110,47 +168,37 @@ pub fn cascade_loss(
                     Some(s) => point_matching_min(pts, r, t, &s.r, &s.t, &s.counts)?,
                 }
                 .mean_all()?;
-                let values = StageLoss { gm: scalar(&pm)?, gd: 0.0, re_deg: mean_re_deg(r, target)? };
-                (pm, values)
+                (pm.clone(), StageTerms { main: pm, gd: None, r: r.clone() })
             }
             (false, None) => return Err(Error::argument("loss", "neither GM nor PM is set up".to_string())),
         };
-        stages.push(values);
+        stages.push(terms);
         total = Some(match total {
             Some(acc) => (acc + term)?,
             None => term,
         });
     }
     let total = total.ok_or_else(|| Error::config("model.stages", "the cascade has no stage".to_string()))?;
-    Ok(CascadeLoss { total, stages })
-}
-
-/// The batch mean of the rotation error (degrees, [`crate::metrics::re`]) of `r` `[B,3,3]` against each row's
-/// GT rotation, or against the nearest in rotation of the row's symmetric GT poses where `target` has them.
-fn mean_re_deg(r: &Tensor, target: &PoseTarget) -> Result<f64> {
-    let est = matrices(r)?;
-    let total: f64 = match &target.symmetric {
-        None => est.iter().zip(&matrices(&target.r)?).map(|(e, g)| re(e, g)).sum(),
-        Some(s) => {
-            let candidates = matrices(&s.r)?;
-            let mut start = 0;
-            let mut total = 0.0;
-            for (e, &k) in est.iter().zip(&s.counts) {
-                total += candidates[start..start + k].iter().map(|c| re(e, c)).fold(f64::INFINITY, f64::min);
-                start += k;
-            }
-            total
-        }
+    let (gt_r, counts) = match &target.symmetric {
+        None => (target.r.clone(), vec![1; target.r.dim(0)?]),
+        Some(s) => (s.r.clone(), s.counts.clone()),
     };
-    Ok(total / est.len().max(1) as f64)
+    Ok(CascadeLoss { total, stages, gt_r, counts })
 }
 
-/// The rotations `[N,3,3]` of `m` as matrices.
-fn matrices(m: &Tensor) -> Result<Vec<Matrix3<f64>>> {
-    let rows: Vec<Vec<Vec<f64>>> = m.to_dtype(DType::F64)?.to_vec3()?;
-    Ok(rows.iter().map(|m| Matrix3::from_fn(|i, j| m[i][j])).collect())
+/// The batch mean of the rotation error (degrees, [`crate::metrics::re`]) of each row's estimate `est` against
+/// the nearest in rotation of its `counts` GT rotations in `gt`, row after row.
+fn mean_re_deg(est: &[Matrix3<f64>], gt: &[Matrix3<f64>], counts: &[usize]) -> f64 {
+    let mut start = 0;
+    let mut total = 0.0;
+    for (e, &k) in est.iter().zip(counts) {
+        total += gt[start..start + k].iter().map(|c| re(e, c)).fold(f64::INFINITY, f64::min);
+        start += k;
+    }
+    total / est.len().max(1) as f64
 }
 
-fn scalar(x: &Tensor) -> Result<f64> {
-    Ok(x.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
+/// Row-major 3 × 3 matrices, one after another.
+fn matrices(values: &[f64]) -> Vec<Matrix3<f64>> {
+    values.chunks_exact(9).map(|m| Matrix3::from_fn(|i, j| m[3 * i + j])).collect()
 }

@@ -6,13 +6,13 @@
 use super::data_wait::data_wait_hint;
 use super::policy::CheckpointPolicy;
 use super::session::Session;
+use super::step::{checked_step, StepLoss};
 use super::trainer::{StopReason, TrainOptions};
-use crate::backend::all_finite;
 use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::config::step_size_keys;
 use crate::data::{plan_epoch, Batch, BatchTensors, Loader};
 use crate::error::{Error, Result};
-use crate::model::loss::{cascade_loss, StageLoss};
+use crate::model::loss::{LossValues, StageLoss};
 use crate::run::checkpoint::{Progress, Slot};
 use crate::run::run_dir::MetricsRecord;
 use crate::util::progress::Bar;
@@ -97,7 +97,8 @@ pub(super) fn run_epoch(
         }
         let Some(batch) = loader.next_batch() else { break };
         let batch = batch?;
-        let (value, stages) = step(s, &batch).map_err(|e| stopped_at(s, state, &batch, e))?;
+        let LossValues { total: value, stages } =
+            step(s, &batch).map_err(|e| stopped_at(s, state, &batch, e))?;
         state.step += 1;
         state.batch = batch.index + 1;
         state.rng = batch.rng_after.clone();
@@ -132,32 +133,11 @@ pub(super) fn run_epoch(
     Ok(stop)
 }
 
-/// One optimizer step on `batch`: forward, loss, backward and Adam, each checked for NaN and infinity.
-/// Returns the total loss and each stage's terms.
-fn step(s: &mut Session, batch: &Batch) -> Result<(f64, Vec<StageLoss>)> {
-    let config = s.config;
+/// One checked optimizer step on `batch`.
+fn step(s: &mut Session, batch: &Batch) -> Result<LossValues> {
     let bt = BatchTensors::new(&batch.samples, Some(&s.symmetries), &s.device)?;
-    let out = s.cascade.forward(&bt.input, true)?;
-    for (i, render) in out.renders.iter().enumerate() {
-        if !all_finite(render)? {
-            let context = format!("the render of stage {}", i + 1);
-            return Err(Error::non_finite(context, "holds NaN or infinite values"));
-        }
-    }
-    let loss = cascade_loss(&out, &bt.input, &bt.target, &config.loss, config.model.n_z, s.points.as_ref())?;
-    let value = loss.value()?;
-    if !value.is_finite() {
-        let stages: Vec<String> = loss
-            .stages
-            .iter()
-            .enumerate()
-            .map(|(i, l)| format!("stage {}: GM {} GD {}", i + 1, l.gm, l.gd))
-            .collect();
-        return Err(Error::non_finite("the loss", format!("is {value} ({})", stages.join(", "))));
-    }
-    let grads = loss.total.backward()?;
-    s.adam.step(&grads)?;
-    Ok((value, loss.stages))
+    let loss = StepLoss { config: &s.config.loss, n_z: s.config.model.n_z, points: s.points.as_ref() };
+    checked_step(&s.cascade, &mut s.adam, &bt, &loss)
 }
 
 /// A non-finite value in a step becomes the error that stops the run, naming the step, the batch's samples

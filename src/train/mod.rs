@@ -1,4 +1,4 @@
-//! Training: a run from start or resume to summary, one epoch of steps, the rules for checkpoints,
+//! Training: a run from start or resume to summary, one epoch of steps, one checked optimizer step, the rules for checkpoints,
 //! validation and `best`, the learning-rate schedule, validation on held-out data and Ctrl-C handling.
 
 pub mod data_wait;
@@ -8,10 +8,12 @@ pub mod policy;
 pub mod schedule;
 mod session;
 pub mod signal;
+mod step;
 mod trainer;
 pub mod validate;
 
 pub use data_wait::{data_wait_hint, DATA_WAIT_HINT};
 pub use open::{open_or_resume, Existing, OpenedRun, Start};
 pub use session::{device, device_named};
+pub use step::{checked_step, StepLoss};
 pub use trainer::{train, Scores, StepHook, StopReason, TrainOptions, TrainSummary};
