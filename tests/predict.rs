@@ -543,7 +543,7 @@ fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
 }
 
 #[test]
-fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_once() {
+fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_or_a_tiny_box_is_said_once() {
     let ds = dataset();
     let est = estimator(&ds);
     let dir = tempfile::tempdir().expect("tmp");
@@ -576,7 +576,16 @@ fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_is_said_
     let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
     args.extend(os(&[&"--box", &"1:434,189,120,103", &"--out", &dir.path().join("fits")]));
     let ran = dprost(&args);
-    assert!(!String::from_utf8_lossy(&ran.stderr).contains("principal point"));
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert!(!stderr.contains("principal point") && !stderr.contains("normalised"), "{stderr}");
+    // So is a box of under 2 px, as every box in normalised coordinates is; the images are done.
+    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
+    args.extend(os(&[&"--box", &"1:0.68,0.39,0.19,0.21", &"--out", &dir.path().join("normalised")]));
+    let ran = dprost(&args);
+    let stderr = String::from_utf8_lossy(&ran.stderr);
+    assert_eq!(ran.status.code(), Some(8), "two done, one does not decode: {stderr}");
+    assert_eq!(stderr.matches("normalised to [0, 1]").count(), 1, "said once for both images: {stderr}");
+    assert!(stderr.contains("detection 0 (object 1)") && stderr.contains("0.19×0.21 px"), "{stderr}");
 
     // A size that is not one stops the run, naming the field.
     for (camera, field) in [

@@ -15,8 +15,8 @@ use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate};
 use crate::geometry::{Intrinsics, Pose};
 use crate::inference::{
-    ImageBatcher, ImageEstimate, ImageOptions, PoseEstimator, PoseRefiner, PreparedImage, TimingRow,
-    PREFETCH_IMAGES,
+    ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage,
+    TimingRow, PREFETCH_IMAGES,
 };
 use crate::render::PreparedMesh;
 use crate::util::fs::write_png;
@@ -225,7 +225,7 @@ pub fn predict<R: PoseRefiner>(
         let decoded = decode(&image.path, cfg.exif_orientation);
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
-    let (mut warned, mut warned_centre) = (false, false);
+    let (mut warned, mut warned_centre, mut warned_tiny) = (false, false, false);
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
             let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
@@ -253,6 +253,10 @@ pub fn predict<R: PoseRefiner>(
                 if !warned_centre && !queued.camera.centre_inside(queued.size) {
                     warned_centre = true;
                     warn_centre_outside(image, &queued.camera, queued.size);
+                }
+                if let (false, Some((i, b))) = (warned_tiny, queued.tiny_box) {
+                    warned_tiny = true;
+                    warn_tiny_box(image, i, &b);
                 }
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
@@ -299,7 +303,13 @@ struct Queued<'a> {
     /// The image, kept only when pictures are drawn.
     rgb: Option<image::RgbImage>,
     read_ms: f64,
+    /// Its first box under [`TINY_BOX_PX`] on its longer side, and that box's place among the image's.
+    tiny_box: Option<(usize, ObjectBox)>,
 }
+
+/// A box under this many pixels on its longer side is warned of: a crop of it is a few pixels blown up, and
+/// boxes given in normalised coordinates, not pixels, are all this small.
+const TINY_BOX_PX: f64 = 2.0;
 
 /// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
 /// in the input) and the files written (relative to the output folder).
@@ -401,6 +411,19 @@ fn warn_centre_outside(image: &ImageRef, k: &Intrinsics, (w, h): (u32, u32)) {
     );
 }
 
+/// Says, once a run, that detection `i` of `image` is under [`TINY_BOX_PX`] on its longer side.
+fn warn_tiny_box(image: &ImageRef, i: usize, b: &ObjectBox) {
+    tracing::warn!(
+        "detection {i} (object {}) of {} is a box of {}×{} px: boxes are (x, y, w, h) in pixels of the image, \
+         from its top-left corner (boxes normalised to [0, 1] would all be this small); the crop of a box this \
+         small is a few pixels blown up, and its pose is a guess (said for the first such box only)",
+        b.obj_id,
+        image.path.display(),
+        b.bbox.w,
+        b.bbox.h
+    );
+}
+
 /// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
 /// its boxes.
 fn prepare_image<'a, R: PoseRefiner>(
@@ -419,9 +442,11 @@ fn prepare_image<'a, R: PoseRefiner>(
     camera.check_size(&cfg.camera, size, upright)?;
     let camera = camera.k;
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
-    let prepared = estimator.prepare(&rgb, &camera, &boxes.get(image), &opts)?;
+    let image_boxes = boxes.get(image);
+    let prepared = estimator.prepare(&rgb, &camera, &image_boxes, &opts)?;
     let rgb = cfg.pictures.then_some(rgb);
-    Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms }, prepared))
+    let tiny_box = image_boxes.into_iter().enumerate().find(|(_, b)| b.bbox.w.max(b.bbox.h) < TINY_BOX_PX);
+    Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms, tiny_box }, prepared))
 }
 
 /// The per-image JSON of an estimate.
