@@ -565,25 +565,22 @@ fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_or_a_tin
     let root = support::tiny_run(dir.path());
     let loose = dir.path().join("loose.json");
     write(&loose, r#"{"fx": 1170.0, "fy": 1156.0, "cx": 660.8, "cy": 472.4}"#);
-    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &loose]);
-    args.extend(os(&[&"--box", &"1:434,189,120,103", &"--out", &dir.path().join("loose")]));
-    let ran = dprost(&args);
-    let stderr = String::from_utf8_lossy(&ran.stderr);
-    assert_eq!(ran.status.code(), Some(8), "two done, one does not decode: {stderr}");
+    let run = |camera: &Path, bbox: &str, out: &str| {
+        let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
+        args.extend(os(&[&"--box", &bbox, &"--out", &dir.path().join(out)]));
+        let ran = dprost(&args);
+        (ran.status.code(), String::from_utf8_lossy(&ran.stderr).into_owned())
+    };
+    let (code, stderr) = run(&loose, "1:434,189,120,103", "loose");
+    assert_eq!(code, Some(8), "two done, one does not decode: {stderr}");
     assert_eq!(stderr.matches("principal point").count(), 1, "said once for both images: {stderr}");
     assert!(stderr.contains("(660.8, 472.4)") && stderr.contains("000000.png"), "{stderr}");
     let camera = support::fixture("bop_tiny").join("camera.json");
-    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
-    args.extend(os(&[&"--box", &"1:434,189,120,103", &"--out", &dir.path().join("fits")]));
-    let ran = dprost(&args);
-    let stderr = String::from_utf8_lossy(&ran.stderr);
+    let (_, stderr) = run(&camera, "1:434,189,120,103", "fits");
     assert!(!stderr.contains("principal point") && !stderr.contains("normalised"), "{stderr}");
     // So is a box of under 2 px, as every box in normalised coordinates is; the images are done.
-    let mut args = predict_args(&root, &[&"--images", &frames, &"--camera", &camera]);
-    args.extend(os(&[&"--box", &"1:0.68,0.39,0.19,0.21", &"--out", &dir.path().join("normalised")]));
-    let ran = dprost(&args);
-    let stderr = String::from_utf8_lossy(&ran.stderr);
-    assert_eq!(ran.status.code(), Some(8), "two done, one does not decode: {stderr}");
+    let (code, stderr) = run(&camera, "1:0.68,0.39,0.19,0.21", "normalised");
+    assert_eq!(code, Some(8), "two done, one does not decode: {stderr}");
     assert_eq!(stderr.matches("normalised to [0, 1]").count(), 1, "said once for both images: {stderr}");
     assert!(stderr.contains("detection 0 (object 1)") && stderr.contains("0.19×0.21 px"), "{stderr}");
 
