@@ -6,7 +6,7 @@ use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::{Error, Result};
 use crate::evaluation::{DETECTION_PNG, RECALL_PNG};
 use crate::geometry::Pose;
-use crate::inference::results::STAGES_PNG;
+use crate::inference::results::{STAGES_DETECTION_PNG, STAGES_PNG};
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
 use crate::util::fs::{create_dir_all, write_atomic, write_png};
@@ -153,6 +153,7 @@ fn evaluation_links(out_dir: &Path) -> String {
         (RECALL_PNG, "recall per object"),
         (DETECTION_PNG, "6D detection AP per object"),
         (STAGES_PNG, "recall per stage"),
+        (STAGES_DETECTION_PNG, "6D detection AP per stage"),
     ] {
         if parent.join(file).is_file() {
             links.push(format!("![{what}](../{file})"));

@@ -85,6 +85,9 @@ fn results_csv_scores_to_the_runs_own_report() {
     assert_eq!(png(out.path(), "recall.png"), png(again.path(), "recall.png"), "the same figure as eval's");
     let stages_png = image::load_from_memory(&png(out.path(), "stages.png")).expect("stages.png decodes");
     assert_eq!((stages_png.width(), stages_png.height()), (1300, 440));
+    assert!(md.contains("![6D detection AP per stage](stages_detection.png)"), "{md}");
+    let detection = image::load_from_memory(&png(out.path(), "stages_detection.png")).expect("decodes");
+    assert_eq!((detection.width(), detection.height()), (1300, 440));
     // Every estimate of an image carries the same positive time.
     for e in &estimates {
         let same: Vec<f64> = estimates.iter().filter(|o| o.im_id == e.im_id).map(|o| o.time).collect();

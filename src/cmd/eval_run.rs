@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
 use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG};
-use dprost::inference::results::STAGES_PNG;
+use dprost::inference::results::{STAGES_DETECTION_PNG, STAGES_PNG};
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
@@ -194,10 +194,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
 
 /// Prints where a trained model's evaluation in `out` put its curves (the demo's too).
 pub(super) fn print_curve_files(out: &Path) {
-    println!(
-        "recall curves: {} and {}; 6D detection AP curves: {}",
-        out.join(RECALL_PNG).display(),
-        out.join(STAGES_PNG).display(),
-        out.join(DETECTION_PNG).display()
-    );
+    let file = |name: &str| out.join(name).display().to_string();
+    println!("recall curves: {} and {}", file(RECALL_PNG), file(STAGES_PNG));
+    println!("6D detection AP curves: {} and {}", file(DETECTION_PNG), file(STAGES_DETECTION_PNG));
 }

@@ -6,8 +6,8 @@ use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
 use crate::error::Result;
 use crate::evaluation::{
-    evaluate, mean_curves, read_results_csv, write_curves, write_results_csv, Estimate, EvalOptions, Report,
-    Scores, STAGES_JSON,
+    evaluate, mean_curves, mean_detection_curves, read_results_csv, write_curves, write_results_csv,
+    Estimate, EvalOptions, Report, Scores, STAGES_JSON,
 };
 use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -122,6 +122,9 @@ pub fn stage_estimates(output: &InferenceOutput, stage: usize) -> Vec<Estimate> 
 /// The per-stage recall curves' file in an evaluation's folder.
 pub const STAGES_PNG: &str = "stages.png";
 
+/// The per-stage 6D detection AP curves' file in an evaluation's folder.
+pub const STAGES_DETECTION_PNG: &str = "stages_detection.png";
+
 /// A stage's name in the tables and the figure: "initial" for the pose from the box, then "stage i".
 fn stage_name(stage: usize) -> String {
     if stage == 0 {
@@ -154,8 +157,8 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
 
 /// Writes the results into `out_dir`: the CSV of the final poses, `report.json` / `report.md` scored from
 /// that CSV as read back (so `dprost eval --estimates` of the file gives the same numbers) with its
-/// `recall.png`, `stages.json` with the per-stage and timing tables, which `report.md` also shows, and the
-/// per-stage recall curves `stages.png`.
+/// `recall.png`, `stages.json` with the per-stage and timing tables, which `report.md` also shows, the
+/// per-stage recall curves `stages.png` and 6D detection AP curves `stages_detection.png`.
 pub fn write_run_outputs(
     dataset: &Dataset,
     split: &str,
@@ -204,6 +207,8 @@ pub fn write_run_outputs(
     let labelled: Vec<(String, &Report)> =
         reports.iter().enumerate().map(|(i, r)| (stage_name(i), *r)).collect();
     write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
+    let title = "6D detection AP per stage (mean over objects)";
+    write_curves(&out_dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
     write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
     write_json_atomic(&out_dir.join(STAGES_JSON), &run)?;
@@ -248,6 +253,11 @@ impl RunReport {
             );
         }
         let _ = writeln!(s, "\nRecall against the threshold, per stage: ![recall per stage]({STAGES_PNG})");
+        let _ = writeln!(
+            s,
+            "\n6D detection average precision against the threshold, per stage: \
+             ![6D detection AP per stage]({STAGES_DETECTION_PNG})"
+        );
         let _ = writeln!(s, "\n## Timing per image ({} images)\n", self.images);
         s.push_str(
             "| stage | rays (ms) | render (ms) | network (ms) | total (ms) |\n|---|--:|--:|--:|--:|\n",
