@@ -193,7 +193,7 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
 }
 
 /// Reads the `[B, 3, 3]` rotations and `[B, 3]` translations (radius units) of the initial pose and the
-/// first `keep` stages.
+/// first `keep` stages, in one transfer from the device.
 fn read_poses(poses: &[(Tensor, Tensor)], b: usize, keep: usize) -> Result<Vec<Vec<Pose>>> {
     if poses.len() < keep + 1 {
         return Err(Error::argument(
@@ -204,26 +204,33 @@ fn read_poses(poses: &[(Tensor, Tensor)], b: usize, keep: usize) -> Result<Vec<V
             ),
         ));
     }
-    poses[..=keep]
-        .iter()
-        .enumerate()
-        .map(|(stage, (r, t))| {
-            if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
-                return Err(Error::argument(
-                    format!("refiner output, pose {stage}"),
-                    format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
-                ));
-            }
-            let rv: Vec<f64> = r.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-            let tv: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-            Ok((0..b)
+    let mut parts = Vec::with_capacity(2 * (keep + 1));
+    for (stage, (r, t)) in poses[..=keep].iter().enumerate() {
+        if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
+            return Err(Error::argument(
+                format!("refiner output, pose {stage}"),
+                format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
+            ));
+        }
+        parts.push(r.flatten_all()?.to_dtype(DType::F64)?);
+        parts.push(t.flatten_all()?.to_dtype(DType::F64)?);
+    }
+    if b == 0 {
+        return Ok(vec![Vec::new(); keep + 1]);
+    }
+    let values: Vec<f64> = Tensor::cat(&parts, 0)?.to_vec1()?;
+    Ok(values
+        .chunks_exact(12 * b)
+        .map(|stage| {
+            let (rv, tv) = stage.split_at(9 * b);
+            (0..b)
                 .map(|i| Pose {
                     r: Matrix3::from_row_slice(&rv[9 * i..9 * i + 9]),
                     t: Vector3::new(tv[3 * i], tv[3 * i + 1], tv[3 * i + 2]),
                 })
-                .collect())
+                .collect()
         })
-        .collect()
+        .collect())
 }
 
 /// Row `b` of a `[B, …]` tensor as f32 values.
