@@ -307,8 +307,8 @@ struct Queued<'a> {
     tiny_box: Option<(usize, ObjectBox)>,
 }
 
-/// A box under this many pixels on its longer side is warned of: a crop of it is a few pixels blown up, and
-/// boxes given in normalised coordinates, not pixels, are all this small.
+/// A box under this many pixels on its longer side is warned of: a crop of so few pixels shows nothing of the
+/// object, and boxes given in normalised coordinates, not pixels, are all this small.
 const TINY_BOX_PX: f64 = 2.0;
 
 /// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
@@ -415,8 +415,8 @@ fn warn_centre_outside(image: &ImageRef, k: &Intrinsics, (w, h): (u32, u32)) {
 fn warn_tiny_box(image: &ImageRef, i: usize, b: &ObjectBox) {
     tracing::warn!(
         "detection {i} (object {}) of {} is a box of {}×{} px: boxes are (x, y, w, h) in pixels of the image, \
-         from its top-left corner (boxes normalised to [0, 1] would all be this small); the crop of a box this \
-         small is a few pixels blown up, and its pose is a guess (said for the first such box only)",
+         from its top-left corner (boxes normalised to [0, 1] would all be this small); a crop of so few pixels \
+         shows nothing of the object, and its pose is a guess (said for the first such box only)",
         b.obj_id,
         image.path.display(),
         b.bbox.w,
