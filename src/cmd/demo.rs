@@ -21,7 +21,7 @@ pub struct DemoArgs {
     /// The training run folder.
     #[arg(long, value_name = "DIR", default_value = "runs/demo")]
     run_dir: PathBuf,
-    /// Where the evaluation goes (results CSV, report.md, recall curves, pictures/).
+    /// Where the evaluation goes (results CSV, report.md, recall and 6D detection AP curves, pictures/).
     #[arg(long, default_value = "runs/demo-eval")]
     out: PathBuf,
     /// Number of test images drawn.

@@ -60,7 +60,8 @@ pub struct EvalArgs {
     #[arg(long)]
     skip_vsd: bool,
     /// Output folder for report.json, report.md, the recall curves recall.png and the 6D detection AP curves
-    /// detection.png (and, with a trained model, the results CSV, stages.json, stages.png and pictures/).
+    /// detection.png (and, with a trained model, the results CSV, stages.json, stages.png,
+    /// stages_detection.png and pictures/).
     #[arg(long)]
     out: PathBuf,
     /// Evaluating a trained model instead of a results file.
