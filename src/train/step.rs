@@ -29,12 +29,12 @@ pub fn checked_step(
     cascade: &Cascade,
     adam: &mut Adam,
     batch: &BatchTensors,
-    loss: &StepLoss,
+    setup: &StepLoss,
 ) -> Result<LossValues> {
     let out = cascade.forward(&batch.input, true)?;
-    let value = cascade_loss(&out, &batch.input, &batch.target, loss.config, loss.n_z, loss.points)?;
+    let loss = cascade_loss(&out, &batch.input, &batch.target, setup.config, setup.n_z, setup.points)?;
     let flags = out.renders.iter().map(finite_flag).collect::<Result<Vec<_>>>()?;
-    let (values, flags) = value.read(&flags)?;
+    let (values, flags) = loss.read(&flags)?;
     if let Some(i) = flags.iter().position(|f| *f != 0.0) {
         let context = format!("the render of stage {}", i + 1);
         return Err(Error::non_finite(context, "holds NaN or infinite values"));
@@ -49,7 +49,7 @@ pub fn checked_step(
         let msg = format!("is {} ({})", values.total, stages.join(", "));
         return Err(Error::non_finite("the loss", msg));
     }
-    let grads = value.total.backward()?;
+    let grads = loss.total.backward()?;
     adam.step(&grads)?;
     Ok(values)
 }
