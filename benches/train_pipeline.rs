@@ -1,8 +1,9 @@
 //! The whole training step of the cascade at the paper's sizes (batch 14 = 7 real + 7 PBR, 128-px crops,
 //! N_z 64, a 128³ reference, two ResNet34 stages): samples/s and the share of a step spent in data
 //! loading, the rays, the projector (which computes the grid points as it marches), the networks' forward,
-//! and loss + backward + Adam; the loader's
-//! production rate against the step's consumption rate; inference latency per stage at batch 1.
+//! and loss + backward + Adam (training's own step, `train::checked_step`, with its one read of the loss and
+//! its checks); the loader's production rate against the step's consumption rate; inference latency per
+//! stage at batch 1.
 //!
 //! `cargo bench --bench train_pipeline` (data: the demo dataset under data/demo, made if missing; the
 //! reference is a synthetic 128³ ball, since the projector's cost does not depend on its colours).
