@@ -306,7 +306,8 @@ pub(crate) struct MatMut<'a, T> {
 
 /// `dst[m, n] = lhs[m, k] · rhs[k, n]`, or `dst += lhs · rhs` when `accumulate`, on all of rayon's threads.
 /// Each output element is summed in the same order on any number of threads and on any machine with the same
-/// SIMD kernels (see [`GEMM_KC_MIN`]): the results are the same bits.
+/// SIMD kernels (see [`GEMM_KC_MIN`]; gemm picks AVX-512 ones where the CPU has them): the results are the
+/// same bits.
 pub(crate) fn matmul_into<T: Elem>(
     m: usize,
     n: usize,
