@@ -31,7 +31,7 @@ fn map_conv1(rgb: &Tensor, channels: usize, path: &Path) -> Result<Tensor> {
             format!("conv1.weight has shape {dims:?}; expected [64, 3, k, k] (RGB filters)"),
         ));
     }
-    if channels % 3 != 0 {
+    if !channels.is_multiple_of(3) {
         return Err(Error::argument(
             "pretrained conv1",
             format!(

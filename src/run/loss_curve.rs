@@ -35,7 +35,7 @@ fn pair_series(
             while series.len() < 2 * (i + 1) {
                 let n = series.len();
                 let name = format!("stage {} {}", n / 2 + 1, kinds[n % 2]);
-                series.push(Series { stage: n / 2, name, primary: n % 2 == 0, points: Vec::new() });
+                series.push(Series { stage: n / 2, name, primary: n.is_multiple_of(2), points: Vec::new() });
             }
             for (k, v) in pair.into_iter().enumerate() {
                 if keep(v) {

@@ -107,7 +107,7 @@ pub(super) fn run_epoch(
         log.window_samples += batch.samples.len();
         log.samples += batch.samples.len();
         log.bar.inc(1);
-        if state.step % config.run.log_every as u64 == 0 {
+        if state.step.is_multiple_of(config.run.log_every as u64) {
             write_log_line(s, state, log, &loader)?;
         }
         let stopping = if opts.stop.is_set() {

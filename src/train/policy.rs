@@ -22,13 +22,13 @@ impl CheckpointPolicy {
     /// Whether `last` is written after optimizer step `step` (counted from 1), given whether the run stops
     /// after it.
     pub fn after_step(&self, step: u64, stopping: bool) -> bool {
-        stopping || (self.every_steps > 0 && step % self.every_steps as u64 == 0)
+        stopping || (self.every_steps > 0 && step.is_multiple_of(self.every_steps as u64))
     }
 }
 
 /// Whether validation runs after 0-based `epoch`: every `every` epochs, and after the last of `epochs`.
 pub fn validates_after(epoch: usize, every: usize, epochs: usize) -> bool {
-    (epoch + 1) % every.max(1) == 0 || epoch + 1 == epochs
+    (epoch + 1).is_multiple_of(every.max(1)) || epoch + 1 == epochs
 }
 
 /// The score an epoch ranks by: the last stage's ADD(-S)@0.1d + Proj2D@5px when validation ran; without a
