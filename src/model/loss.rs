@@ -61,7 +61,7 @@ impl CascadeLoss {
     /// at the same time, in f64), read from the device in one transfer: on a GPU each read waits for
     /// every queued kernel.
     pub fn read(&self, along: &[Tensor]) -> Result<(LossValues, Vec<f64>)> {
-        let mut parts = vec![self.total.reshape(1)?];
+        let mut parts = vec![self.total.reshape(1)?, self.gt_r.flatten_all()?];
         for s in &self.stages {
             parts.push(s.main.reshape(1)?);
             if let Some(gd) = &s.gd {
@@ -69,7 +69,6 @@ impl CascadeLoss {
             }
             parts.push(s.r.flatten_all()?);
         }
-        parts.push(self.gt_r.flatten_all()?);
         for t in along {
             parts.push(t.reshape(1)?);
         }
@@ -82,20 +81,16 @@ impl CascadeLoss {
             head
         };
         let total = take(1)[0];
+        let gt = matrices(take(9 * self.counts.iter().sum::<usize>()));
         let rows = self.counts.len();
-        let stage_parts: Vec<(f64, f64, Vec<Matrix3<f64>>)> = self
+        let stages = self
             .stages
             .iter()
             .map(|s| {
-                let main = take(1)[0];
+                let gm = take(1)[0];
                 let gd = if s.gd.is_some() { take(1)[0] } else { 0.0 };
-                (main, gd, matrices(take(9 * rows)))
+                StageLoss { gm, gd, re_deg: mean_re_deg(&matrices(take(9 * rows)), &gt, &self.counts) }
             })
-            .collect();
-        let gt = matrices(take(9 * self.counts.iter().sum::<usize>()));
-        let stages = stage_parts
-            .into_iter()
-            .map(|(gm, gd, est)| StageLoss { gm, gd, re_deg: mean_re_deg(&est, &gt, &self.counts) })
             .collect();
         Ok((LossValues { total, stages }, rest.to_vec()))
     }
