@@ -6,9 +6,8 @@ use super::estimator::{ObjectPose, PoseEstimator, Prepared, SampleVisual};
 use super::{PoseRefiner, RefineBatch, SampleId, StageTiming};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
-use crate::model::{CascadeInput, InputRow};
+use crate::model::{read_poses, CascadeInput, InputRow};
 use candle_core::{DType, Tensor};
-use nalgebra::{Matrix3, Vector3};
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -116,7 +115,17 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
         let batch = self.make_batch(&rows)?;
         let refiner = self.estimator.refiner();
         let result = refiner.refine(&batch)?;
-        let poses = read_poses(&result.poses, rows.len(), self.keep)?;
+        if result.poses.len() < self.keep + 1 {
+            return Err(Error::argument(
+                "refiner output",
+                format!(
+                    "{} poses for a {}-stage cascade (expected the initial pose and one per stage)",
+                    result.poses.len(),
+                    self.keep
+                ),
+            ));
+        }
+        let poses = read_poses(&result.poses[..=self.keep], rows.len())?;
         let share = 1.0 / rows.len() as f64;
         let size = refiner.crop_size();
         for (row, &(q, c)) in rows.iter().enumerate() {
@@ -190,47 +199,6 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
         }
         done
     }
-}
-
-/// Reads the `[B, 3, 3]` rotations and `[B, 3]` translations (radius units) of the initial pose and the
-/// first `keep` stages, in one transfer from the device.
-fn read_poses(poses: &[(Tensor, Tensor)], b: usize, keep: usize) -> Result<Vec<Vec<Pose>>> {
-    if poses.len() < keep + 1 {
-        return Err(Error::argument(
-            "refiner output",
-            format!(
-                "{} poses for a {keep}-stage cascade (expected the initial pose and one per stage)",
-                poses.len()
-            ),
-        ));
-    }
-    let mut parts = Vec::with_capacity(2 * (keep + 1));
-    for (stage, (r, t)) in poses[..=keep].iter().enumerate() {
-        if r.dims() != [b, 3, 3] || t.dims() != [b, 3] {
-            return Err(Error::argument(
-                format!("refiner output, pose {stage}"),
-                format!("R {:?} and t {:?}, expected [{b}, 3, 3] and [{b}, 3]", r.dims(), t.dims()),
-            ));
-        }
-        parts.push(r.flatten_all()?.to_dtype(DType::F64)?);
-        parts.push(t.flatten_all()?.to_dtype(DType::F64)?);
-    }
-    if b == 0 {
-        return Ok(vec![Vec::new(); keep + 1]);
-    }
-    let values: Vec<f64> = Tensor::cat(&parts, 0)?.to_vec1()?;
-    Ok(values
-        .chunks_exact(12 * b)
-        .map(|stage| {
-            let (rv, tv) = stage.split_at(9 * b);
-            (0..b)
-                .map(|i| Pose {
-                    r: Matrix3::from_row_slice(&rv[9 * i..9 * i + 9]),
-                    t: Vector3::new(tv[3 * i], tv[3 * i + 1], tv[3 * i + 2]),
-                })
-                .collect()
-        })
-        .collect())
 }
 
 /// Row `b` of a `[B, …]` tensor as f32 values.

@@ -6,10 +6,12 @@ mod cascade;
 pub mod init;
 mod input;
 pub mod loss;
+mod poses;
 mod renderer;
 mod symmetry;
 
 pub use cascade::{resnet_config, stage_prefix, Cascade, CascadeObserver, CascadeOutput, Part};
 pub use input::{CascadeInput, InputRow, PoseTarget, SymmetricPoses};
+pub use poses::read_poses;
 pub use renderer::Renderer;
 pub use symmetry::LossSymmetries;

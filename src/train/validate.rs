@@ -12,8 +12,7 @@ use crate::metrics::{
 };
 use crate::model::Cascade;
 use crate::run::run_dir::StageScore;
-use candle_core::{Device, Tensor};
-use nalgebra::{Matrix3, Vector3};
+use candle_core::Device;
 use std::sync::Arc;
 
 /// Per-object evaluation data.
@@ -90,20 +89,6 @@ impl Tally {
     }
 }
 
-/// The poses of a batch (radius units) as mm poses, one per sample.
-pub fn poses_mm(r: &Tensor, t: &Tensor, samples: &[Sample]) -> Result<Vec<Pose>> {
-    let rs: Vec<Vec<Vec<f32>>> = r.to_dtype(candle_core::DType::F32)?.to_vec3()?;
-    let ts: Vec<Vec<f32>> = t.to_dtype(candle_core::DType::F32)?.to_vec2()?;
-    Ok(samples
-        .iter()
-        .enumerate()
-        .map(|(b, s)| Pose {
-            r: Matrix3::from_fn(|i, j| rs[b][i][j] as f64),
-            t: Vector3::new(ts[b][0] as f64, ts[b][1] as f64, ts[b][2] as f64) * s.radius,
-        })
-        .collect())
-}
-
 impl Validator {
     /// Plans the validation batches of `set` and prepares each object's vertices (`models/`), diameter and
     /// symmetry flag (symmetric = listed symmetries in models_info.json: ADD-S and symmetric RE/TE, else ADD).
@@ -147,11 +132,11 @@ impl Validator {
             let batch = batch?;
             let bt = BatchTensors::new(&batch.samples, None, device)?;
             let out = cascade.forward(&bt.input, false)?;
-            let columns =
-                std::iter::once((&mut initial, &out.initial)).chain(stages.iter_mut().zip(&out.stages));
-            for (tally, (r, t)) in columns {
-                for (est, s) in poses_mm(r, t, &batch.samples)?.iter().zip(&batch.samples) {
-                    tally.add(&self.objects[s.obj_index], est, s);
+            let tallies = std::iter::once(&mut initial).chain(stages.iter_mut());
+            for (tally, poses) in tallies.zip(out.read_poses()?) {
+                for (est, s) in poses.iter().zip(&batch.samples) {
+                    let mm = Pose { r: est.r, t: est.t * s.radius };
+                    tally.add(&self.objects[s.obj_index], &mm, s);
                 }
             }
         }
@@ -163,6 +148,7 @@ impl Validator {
 mod tests {
     use super::*;
     use crate::geometry::Intrinsics;
+    use nalgebra::{Matrix3, Vector3};
 
     /// A 2 mm cube's model info with the symmetries `discrete`.
     fn info(discrete: Vec<[f64; 16]>) -> ModelInfo {
