@@ -133,6 +133,16 @@ const CHUNKED: &[([usize; 4], usize, usize, usize, usize)] =
 const SPLIT: &[([usize; 4], usize, usize, usize, usize)] =
     &[([1, 32, 9, 9], 48, 3, 1, 1), ([1, 16, 17, 17], 20, 3, 1, 1), ([2, 24, 11, 11], 40, 3, 2, 1)];
 
+/// Weight gradients summed column-major (at most 128 output channels, fewer than c·kh·kw: 128 at 3×3 from 16
+/// channels, in two chunks) and row-major (more than 128 output channels; as many as c·kh·kw, a 1×1 kernel).
+const WEIGHT_GRAD_LAYOUTS: &[([usize; 4], usize, usize, usize, usize)] =
+    &[([4, 16, 20, 20], 128, 3, 1, 1), ([2, 16, 6, 6], 144, 3, 1, 1), ([2, 96, 5, 5], 96, 1, 1, 0)];
+
+#[test]
+fn conv_weight_gradient_in_either_layout_matches_candle_stock() {
+    assert_conv_cases_match_stock(WEIGHT_GRAD_LAYOUTS, 140);
+}
+
 #[test]
 fn conv_with_split_gemms_matches_candle_stock() {
     assert_conv_cases_match_stock(SPLIT, 120);

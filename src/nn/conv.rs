@@ -253,6 +253,14 @@ struct ConvWeightGrad {
     g: ConvGeometry,
 }
 
+/// The most output channels for which [`ConvWeightGrad`] sums the weight gradient column-major (`[k, O]` in
+/// memory, then transposed). gemm multiplies a row-major product transposed, packing its left operand, here
+/// the column matrix (c·kh·kw rows); column-major, it packs the output gradient (O rows) instead and leaves the
+/// column matrix as it is while the product has at most this many rows (gemm's right-operand packing
+/// threshold, 2 tiles of 64 rows with its AVX-512 kernels). The sums are the same either way; on 2 cores this
+/// made the backward of ResNet34's layer-1 and layer-2 convolutions 20–40 % faster.
+const GEMM_UNPACKED_ROWS: usize = 128;
+
 impl ConvWeightGrad {
     /// The output channels (of the output gradient's layout) and the weight gradient's shape `[O, C, kh, kw]`.
     fn plan(&self, gy: &Layout) -> (usize, Shape) {
@@ -266,7 +274,9 @@ impl ConvWeightGrad {
         if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
             return vec![T::ZERO; o * k];
         }
+        let column_major = o < k && o <= GEMM_UNPACKED_ROWS;
         let mut gw = vec![T::ZERO; o * k];
+        let dst_strides = if column_major { (1, o) } else { (k, 1) };
         with_chunk_scratch(g, o, |cols, buf| {
             let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
             for (i, (xc, gc)) in chunks.enumerate() {
@@ -275,9 +285,19 @@ impl ConvWeightGrad {
                 im2col_into(xc, &cg, cols);
                 let gm = channel_major(gc, &cg, o, buf);
                 let (lhs, rhs) = (MatRef { data: gm, rs: n, cs: 1 }, MatRef { data: &*cols, rs: 1, cs: n });
-                matmul_into(o, k, n, MatMut { data: &mut gw, rs: k, cs: 1 }, i > 0, lhs, rhs);
+                let dst = MatMut { data: &mut gw, rs: dst_strides.0, cs: dst_strides.1 };
+                matmul_into(o, k, n, dst, i > 0, lhs, rhs);
             }
         });
+        if column_major {
+            let gw_t = gw;
+            gw = vec![T::ZERO; o * k];
+            gw.par_chunks_mut(k).enumerate().for_each(|(oc, row)| {
+                for (r, v) in row.iter_mut().enumerate() {
+                    *v = gw_t[r * o + oc];
+                }
+            });
+        }
         gw
     }
 }
