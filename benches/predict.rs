@@ -217,11 +217,9 @@ fn list(var: &str, default: &str) -> anyhow::Result<Vec<usize>> {
 }
 
 fn main() -> anyhow::Result<()> {
-    // As in the train_step bench: candle's element-wise ops on the calling thread, GEMMs and the fused ops on
-    // the rayon pool of each measurement.
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
+    // As the binary runs: candle's element-wise ops on the calling thread, GEMMs and the fused ops on the
+    // rayon pool of each measurement.
+    dprost::util::threads::candle_ops_on_the_calling_thread();
     let threads = list("PREDICT_THREADS", "1,2")?;
     let detections = list("PREDICT_DETECTIONS", "1,4")?;
     let iters = list("PREDICT_ITERS", "10")?.first().copied().unwrap_or(10).max(1);

@@ -66,6 +66,8 @@ fn ball(s: usize, device: &Device) -> anyhow::Result<VolumeStack> {
 }
 
 fn main() -> anyhow::Result<()> {
+    // As the binary runs: candle's element-wise ops on the calling thread.
+    dprost::util::threads::candle_ops_on_the_calling_thread();
     let device = common::device();
     println!("device: {device:?}");
     let iters: usize = env("TRAIN_PIPELINE_ITERS", "2").parse()?;

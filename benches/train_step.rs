@@ -52,12 +52,8 @@ fn loss(net: &StageNet, x: &Tensor) -> candle_core::Result<Tensor> {
 }
 
 fn main() -> anyhow::Result<()> {
-    // candle's element-wise ops run on a spin-waiting barrier pool next to rayon's threads (which gemm and the
-    // custom ops use); on a 2-core machine shared with other work the spinning costs 2–3× in the backward pass.
-    // One candle thread keeps element-wise ops on the calling thread; GEMMs still use every rayon thread.
-    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
-        std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
+    // As the binary runs: candle's element-wise ops on the calling thread, GEMMs on every rayon thread.
+    dprost::util::threads::candle_ops_on_the_calling_thread();
     let batches: Vec<usize> = std::env::var("TRAIN_STEP_BATCHES")
         .unwrap_or_else(|_| "8,14".into())
         .split(',')

@@ -39,6 +39,7 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    dprost::util::threads::candle_ops_on_the_calling_thread();
     if let Some(n) = cli.threads {
         cmd::set_threads(n.into());
     }

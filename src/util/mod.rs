@@ -1,5 +1,6 @@
 //! Utilities every layer may use: atomic file writes, progress bars and log lines, seeded generators, a
-//! stable hash, the machine's memory and loading ahead on a background thread.
+//! stable hash, the machine's memory, loading ahead on a background thread and how the CPU work shares the
+//! cores.
 
 pub mod fs;
 pub mod hash;
@@ -7,3 +8,4 @@ pub mod memory;
 pub mod prefetch;
 pub mod progress;
 pub mod rng;
+pub mod threads;
