@@ -39,6 +39,11 @@ impl Pose {
         Pose { r: Matrix3::identity(), t: Vector3::zeros() }
     }
 
+    /// The same pose with its translation multiplied by `factor` (radius units to mm: the object's radius).
+    pub fn scaled(&self, factor: f64) -> Self {
+        Pose { r: self.r, t: self.t * factor }
+    }
+
     /// Maps a model point into the camera frame.
     pub fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.r * p + self.t

@@ -132,8 +132,7 @@ impl<'e, R: PoseRefiner, T> ImageBatcher<'e, R, T> {
             let p = &mut self.queue[q];
             let crop = &p.image.crops[c];
             let radius = self.estimator.radius(crop.obj_index);
-            let stages: Vec<Pose> =
-                poses.iter().map(|stage| Pose { r: stage[row].r, t: stage[row].t * radius }).collect();
+            let stages: Vec<Pose> = poses.iter().map(|stage| stage[row].scaled(radius)).collect();
             let visual = if p.image.visuals {
                 let renders = result.renders.iter().take(self.keep).map(|r| row_values(r, row));
                 Some(SampleVisual {

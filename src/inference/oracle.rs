@@ -177,7 +177,7 @@ impl PoseRefiner for OracleRefiner {
             let mut planar = vec![0f32; b * 3 * size * size];
             for (i, pose) in poses.iter().enumerate() {
                 let o = index[i] as usize;
-                let mm = Pose { r: pose.r, t: pose.t * self.radius[o] };
+                let mm = pose.scaled(self.radius[o]);
                 let target = RenderTarget { width: size, height: size, k: intr(&kc, i) };
                 let frame = render(&[(&self.meshes[o], mm, 1)], &target, &Light::default());
                 for (p, rgb) in frame.rgb.iter().enumerate() {

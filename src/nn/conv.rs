@@ -274,9 +274,10 @@ impl ConvWeightGrad {
         if g.b * o * l == 0 || g.c * g.h * g.w == 0 {
             return vec![T::ZERO; o * k];
         }
+        // Column-major only where the column matrix is the larger operand (k > O; not a 1×1 kernel's).
         let column_major = o < k && o <= GEMM_UNPACKED_ROWS;
+        let (rs, cs) = if column_major { (1, o) } else { (k, 1) };
         let mut gw = vec![T::ZERO; o * k];
-        let dst_strides = if column_major { (1, o) } else { (k, 1) };
         with_chunk_scratch(g, o, |cols, buf| {
             let chunks = x.chunks(cb * g.c * g.h * g.w).zip(gy.chunks(cb * o * l));
             for (i, (xc, gc)) in chunks.enumerate() {
@@ -285,8 +286,7 @@ impl ConvWeightGrad {
                 im2col_into(xc, &cg, cols);
                 let gm = channel_major(gc, &cg, o, buf);
                 let (lhs, rhs) = (MatRef { data: gm, rs: n, cs: 1 }, MatRef { data: &*cols, rs: 1, cs: n });
-                let dst = MatMut { data: &mut gw, rs: dst_strides.0, cs: dst_strides.1 };
-                matmul_into(o, k, n, dst, i > 0, lhs, rhs);
+                matmul_into(o, k, n, MatMut { data: &mut gw, rs, cs }, i > 0, lhs, rhs);
             }
         });
         if column_major {

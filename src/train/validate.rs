@@ -135,8 +135,7 @@ impl Validator {
             let tallies = std::iter::once(&mut initial).chain(stages.iter_mut());
             for (tally, poses) in tallies.zip(out.read_poses()?) {
                 for (est, s) in poses.iter().zip(&batch.samples) {
-                    let mm = Pose { r: est.r, t: est.t * s.radius };
-                    tally.add(&self.objects[s.obj_index], &mm, s);
+                    tally.add(&self.objects[s.obj_index], &est.scaled(s.radius), s);
                 }
             }
         }
