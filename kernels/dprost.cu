@@ -202,21 +202,26 @@ __device__ void project(const T* rgb, const T* mask, const T* rays, const T* pos
 }
 
 // ---------------------------------------------------------------------------------------------------------
-// GM loss from the poses, in three passes that keep the CPU kernel's order of summation: each ray's terms,
-// each image row's sums over its rays in order, each GT candidate's sums over its rows in order and the
-// result. Candidate c belongs to sample owner[c]: its prediction and rays are that sample's.
+// GM loss from the poses, in four passes that keep the CPU kernel's order of summation: each ray's terms,
+// each image row's sums over its rays in order, each GT candidate's sums over its rows in order, and from
+// those the result. Candidate c belongs to sample owner[c]: its prediction and rays are that sample's. A pass's
+// terms are stored term by term, and within a term column by column (ray x of row `row` at x·rows_n + row), so
+// that the threads of a warp, which take consecutive rows, write and read consecutive addresses.
 
+// One thread per ray, rays in column-major order: thread i is ray x = i / rows_n of image row i % rows_n.
 template <typename T>
 __device__ void gm_rays(const T* pose, const T* pose_gt, const T* rays, const uint32_t* owner, double* terms,
-                        int64_t rays_n, int64_t hw, int n_z) {
+                        int64_t rays_n, int64_t hw, int64_t w, int n_z) {
     int64_t i = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= rays_n) return;
-    int64_t cand = i / hw;
+    int64_t rows_n = rays_n / w;
+    int64_t ray = (i % rows_n) * w + i / rows_n;
+    int64_t cand = ray / hw;
     int64_t b = owner[cand];
     Terms pred = load_terms(pose + b * POSE);
     Terms gt = load_terms(pose_gt + cand * POSE);
     double d[3], rd[3], rd_gt[3], a[3], c[3];
-    load_ray(rays, b * hw + i % hw, d);
+    load_ray(rays, b * hw + ray % hw, d);
     rotate_back(pred.r, d, rd);
     rotate_back(gt.r, d, rd_gt);
     for (int k = 0; k < 3; ++k) {
@@ -234,45 +239,53 @@ __device__ void gm_rays(const T* pose, const T* pose_gt, const T* rays, const ui
         s1 += s * inv;
         s2 += s * s * inv;
     }
-    double* o = terms + i * GM_TERMS;
+    double* o = terms + i;
     o[0] = len;
     for (int j = 0; j < 3; ++j) {
         double u = c[j] * s0 + a[j] * s1;
         double su = c[j] * s1 + a[j] * s2;
-        o[1 + j] = u;
+        o[(1 + j) * rays_n] = u;
         for (int k = 0; k < 3; ++k) {
-            o[4 + 3 * k + j] = d[k] * u;
-            o[13 + 3 * k + j] = d[k] * su;
+            o[(4 + 3 * k + j) * rays_n] = d[k] * u;
+            o[(13 + 3 * k + j) * rays_n] = d[k] * su;
         }
     }
 }
 
-// One thread per image row: the sums of its `w` rays' terms, in ray order.
-extern "C" __global__ void gm_rows(const double* terms, double* rows, int64_t rows_n, int64_t w) {
-    int64_t row = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
-    if (row >= rows_n) return;
-    double acc[GM_TERMS];
-    for (int k = 0; k < GM_TERMS; ++k) acc[k] = 0.0;
-    for (int64_t x = 0; x < w; ++x) {
-        const double* t = terms + (row * w + x) * GM_TERMS;
-        for (int k = 0; k < GM_TERMS; ++k) acc[k] += t[k];
-    }
-    for (int k = 0; k < GM_TERMS; ++k) rows[row * GM_TERMS + k] = acc[k];
+// The sum of `n` values `stride` apart from `from`, in order from 0.0.
+__device__ double strided_sum(const double* from, int64_t n, int64_t stride) {
+    double acc = 0.0;
+#pragma unroll 8
+    for (int64_t j = 0; j < n; ++j) acc += from[j * stride];
+    return acc;
 }
 
-// One thread per GT candidate: the sums of its `h` rows, in row order, then GM and its pose gradient.
+// One thread per image row and term (thread t: term t / rows_n of row t % rows_n): the sum of the term over
+// the row's `w` rays, in ray order, into rows [rows_n, GM_TERMS].
+extern "C" __global__ void gm_rows(const double* terms, double* rows, int64_t rows_n, int64_t w) {
+    int64_t t = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (t >= rows_n * GM_TERMS) return;
+    int64_t k = t / rows_n, row = t % rows_n;
+    rows[row * GM_TERMS + k] = strided_sum(terms + k * rows_n * w + row, w, rows_n);
+}
+
+// One thread per GT candidate and term (thread t: term t % GM_TERMS of candidate t / GM_TERMS): the sum of
+// the term over the candidate's `h` rows, in row order, into sums [b_n, GM_TERMS].
+extern "C" __global__ void gm_candidates(const double* rows, double* sums, int64_t b_n, int64_t h) {
+    int64_t t = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (t >= b_n * GM_TERMS) return;
+    int64_t b = t / GM_TERMS, k = t % GM_TERMS;
+    sums[t] = strided_sum(rows + b * h * GM_TERMS + k, h, GM_TERMS);
+}
+
+// One thread per GT candidate: GM and its pose gradient from the candidate's sums.
 template <typename T>
-__device__ void gm_finish(const T* pose, const uint32_t* owner, const double* rows, T* out, int64_t b_n,
-                          int64_t h, double points) {
+__device__ void gm_finish(const T* pose, const uint32_t* owner, const double* sums, T* out, int64_t b_n,
+                          double points) {
     int64_t b = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
     if (b >= b_n) return;
     Terms pred = load_terms(pose + (int64_t)owner[b] * POSE);
-    double s[GM_TERMS];
-    for (int k = 0; k < GM_TERMS; ++k) s[k] = 0.0;
-    for (int64_t r = 0; r < h; ++r) {
-        const double* row = rows + (b * h + r) * GM_TERMS;
-        for (int k = 0; k < GM_TERMS; ++k) s[k] += row[k];
-    }
+    const double* s = sums + b * GM_TERMS;
     const double* u = s + 1;
     const double* n1 = s + 4;
     const double* n2 = s + 13;
@@ -641,12 +654,12 @@ __device__ void adam(T* p, const T* g, T* m, T* v, int64_t n, double b1d, double
     }                                                                                                            \
     extern "C" __global__ void gm_rays_##SUFFIX(const T* pose, const T* pose_gt, const T* rays,                  \
                                                 const uint32_t* owner, double* terms, int64_t rays_n,            \
-                                                int64_t hw, int n_z) {                                           \
-        gm_rays<T>(pose, pose_gt, rays, owner, terms, rays_n, hw, n_z);                                          \
+                                                int64_t hw, int64_t w, int n_z) {                                \
+        gm_rays<T>(pose, pose_gt, rays, owner, terms, rays_n, hw, w, n_z);                                       \
     }                                                                                                            \
-    extern "C" __global__ void gm_finish_##SUFFIX(const T* pose, const uint32_t* owner, const double* rows,      \
-                                                  T* out, int64_t b_n, int64_t h, double points) {               \
-        gm_finish<T>(pose, owner, rows, out, b_n, h, points);                                                    \
+    extern "C" __global__ void gm_finish_##SUFFIX(const T* pose, const uint32_t* owner, const double* sums,      \
+                                                  T* out, int64_t b_n, double points) {                          \
+        gm_finish<T>(pose, owner, sums, out, b_n, points);                                                       \
     }                                                                                                            \
     extern "C" __global__ void adam_##SUFFIX(T* p, const T* g, T* m, T* v, int64_t n, double b1, double b2,     \
                                              double step_size, double bc2_sqrt, double eps, uint32_t* bad) {     \

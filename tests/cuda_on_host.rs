@@ -289,12 +289,15 @@ fn gm_kernels<T: Float>(
     let pass = pass_len(c, h * w, budget);
     let mut terms = vec![f64::NAN; pass * h * w * TERMS];
     let mut rows = vec![f64::NAN; c * h * TERMS];
+    let mut sums = vec![f64::NAN; c * TERMS];
     let mut out = vec![T::from_f64(f64::NAN); c * PACKED];
-    type Rays<T> = unsafe extern "C" fn(*const T, *const T, *const T, *const u32, *mut f64, i64, i64, i32);
-    type Rows = unsafe extern "C" fn(*const f64, *mut f64, i64, i64);
-    type Finish<T> = unsafe extern "C" fn(*const T, *const u32, *const f64, *mut T, i64, i64, f64);
+    type Rays<T> =
+        unsafe extern "C" fn(*const T, *const T, *const T, *const u32, *mut f64, i64, i64, i64, i32);
+    type Sums = unsafe extern "C" fn(*const f64, *mut f64, i64, i64);
+    type Finish<T> = unsafe extern "C" fn(*const T, *const u32, *const f64, *mut T, i64, f64);
     let per_ray = kernels.get::<Rays<T>>(&format!("gm_rays_{}", T::SUFFIX));
-    let per_row = kernels.get::<Rows>("gm_rows");
+    let per_row = kernels.get::<Sums>("gm_rows");
+    let per_candidate = kernels.get::<Sums>("gm_candidates");
     let finish = kernels.get::<Finish<T>>(&format!("gm_finish_{}", T::SUFFIX));
     let (terms_ptr, out_ptr) = (terms.as_mut_ptr(), out.as_mut_ptr());
     let (hw, points) = ((h * w) as i64, (h * w * n_z) as f64);
@@ -313,15 +316,16 @@ fn gm_kernels<T: Float>(
                 terms_ptr,
                 (n * h * w) as i64,
                 hw,
+                w as i64,
                 n_z as i32,
             )
         });
-        kernels.launch(n * h, || unsafe { per_row(terms_ptr, rows_pass, (n * h) as i64, w as i64) });
+        kernels.launch(n * h * TERMS, || unsafe { per_row(terms_ptr, rows_pass, (n * h) as i64, w as i64) });
     }
-    let rows_ptr = rows.as_ptr();
-    kernels.launch(c, || unsafe {
-        finish(pose.as_ptr(), owner.as_ptr(), rows_ptr, out_ptr, c as i64, h as i64, points)
-    });
+    let (rows_ptr, sums_ptr) = (rows.as_ptr(), sums.as_mut_ptr());
+    kernels.launch(c * TERMS, || unsafe { per_candidate(rows_ptr, sums_ptr, c as i64, h as i64) });
+    kernels
+        .launch(c, || unsafe { finish(pose.as_ptr(), owner.as_ptr(), sums_ptr, out_ptr, c as i64, points) });
     out
 }
 

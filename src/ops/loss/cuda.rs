@@ -1,6 +1,7 @@
-//! GM from the poses on a CUDA device, in three kernels of `kernels/dprost.cu` that keep the CPU kernel's
-//! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), and each GT
-//! candidate's sums, value and pose gradient (`gm_finish_*`). Every candidate is summed exactly (no screen);
+//! GM from the poses on a CUDA device, in four kernels of `kernels/dprost.cu` that keep the CPU kernel's
+//! order of summation: each ray's terms (`gm_rays_*`), each image row's sums (`gm_rows`), each GT candidate's
+//! sums (`gm_candidates`), and its value and pose gradient (`gm_finish_*`); the sums take a thread per term,
+//! so that a warp's loads are consecutive. Every candidate is summed exactly (no screen);
 //! each sample then keeps its smallest (first on ties), as the CPU op does. The per-ray terms of as many
 //! candidates as fit in [`TERMS_BUDGET`](super::candidates::TERMS_BUDGET) are made and summed at a time,
 //! so a symmetric object's hundreds of candidates need no more memory than a batch of ordinary ones.
@@ -44,12 +45,13 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         view::<T>(rays.0, rays.1, "rays")?,
     );
     let chunk = pass_len(b, h * w, TERMS_BUDGET);
-    // SAFETY: every element of the three buffers is written by the kernel that fills it (the terms by each
+    // SAFETY: every element of the four buffers is written by the kernel that fills it (the terms by each
     // pass before that pass reads them).
-    let (mut terms, mut rows, out) = unsafe {
+    let (mut terms, mut rows, mut sums, out) = unsafe {
         (
             dev.alloc::<f64>(chunk * h * w * TERMS)?,
             dev.alloc::<f64>(b * h * TERMS)?,
+            dev.alloc::<f64>(b * TERMS)?,
             dev.alloc::<T>(b * PACKED)?,
         )
     };
@@ -63,17 +65,23 @@ fn run<T: CudaDType + DeviceRepr + WithDType>(
         let mut rows_pass = rows.slice_mut(start * h * TERMS..(start + n) * h * TERMS);
         let (rays_n, rows_n) = ((n * h * w) as i64, (n * h) as i64);
         let mut builder = per_ray.builder();
-        builder.arg(&p).arg(&g_pass).arg(&d).arg(&owner_pass).arg(&mut terms).arg(&rays_n).arg(&hw).arg(&nz);
-        // SAFETY (the three launches): the arguments match the kernels' signatures and the buffers their sizes.
+        builder.arg(&p).arg(&g_pass).arg(&d).arg(&owner_pass).arg(&mut terms);
+        builder.arg(&rays_n).arg(&hw).arg(&width).arg(&nz);
+        // SAFETY (the four launches): the arguments match the kernels' signatures and the buffers their sizes.
         unsafe { builder.launch(launch_for(n * h * w)?) }.w()?;
         let mut builder = per_row.builder();
         builder.arg(&terms).arg(&mut rows_pass).arg(&rows_n).arg(&width);
-        unsafe { builder.launch(launch_for(n * h)?) }.w()?;
+        unsafe { builder.launch(launch_for(n * h * TERMS)?) }.w()?;
     }
     let (b_n, height, points) = (b as i64, h as i64, (h * w * n_z) as f64);
+    let per_candidate = dev.get_or_load_custom_func("gm_candidates", MODULE, PTX)?;
+    let mut builder = per_candidate.builder();
+    builder.arg(&rows).arg(&mut sums).arg(&b_n).arg(&height);
+    // SAFETY: as above.
+    unsafe { builder.launch(launch_for(b * TERMS)?) }.w()?;
     let finish = dev.get_or_load_custom_func(&kernel_name("gm_finish", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = finish.builder();
-    builder.arg(&p).arg(&owner_dev).arg(&rows).arg(&out).arg(&b_n).arg(&height).arg(&points);
+    builder.arg(&p).arg(&owner_dev).arg(&sums).arg(&out).arg(&b_n).arg(&points);
     // SAFETY: as above.
     unsafe { builder.launch(launch_for(b)?) }.w()?;
     if b == samples {
