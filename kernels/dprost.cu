@@ -310,7 +310,7 @@ __device__ void gm_finish(const T* pose, const uint32_t* owner, const double* su
 // The network's layers on contiguous [B, C, H·W] tensors (src/nn/activation.rs, src/nn/batch_norm.rs): ReLU
 // and its gradient, and BatchNorm's statistics, normalisation (with the residual and the ReLU that follow it
 // in a ResNet) and gradients. A per-channel sum is taken as the CPU takes it: each plane's sum over 8 lanes
-// (one thread per plane), then the planes' sums in order (one thread per channel).
+// (a thread per lane and one for the remainder), then the planes' sums in order (one thread per channel).
 
 // Term f of value i: `which` 0 → x − shift, 1 → (x − shift)², 2 → y, 3 → y·(x − shift).
 template <typename T>
@@ -324,25 +324,32 @@ __device__ double term(const T* x, const T* y, int64_t i, double shift, int whic
     }
 }
 
-// Σ f over a plane of `hw` values as the CPU's pair_sum: 8 lanes in f64, then the lanes and the remainder.
+// Σ f over a plane of `hw` values as the CPU's pair_sum: 8 lanes in f64, then the lanes and the remainder. The
+// kernels take it in PLANE_PARTS parts, a thread each, which plane_total then adds up.
 #define LANES 8
+#define PLANE_PARTS (LANES + 1)
 
+// Part `part` of Σ f over a plane: lane `part` (values part, part + 8, … of the full lanes, in order) for
+// part < LANES, the remainder for part LANES.
 template <typename T>
-__device__ double plane_sum(const T* x, const T* y, int64_t hw, double shift, int which) {
-    double acc[LANES];
-#pragma unroll
-    for (int j = 0; j < LANES; ++j) acc[j] = 0.0;
+__device__ double plane_part(const T* x, const T* y, int64_t hw, double shift, int which, int part) {
     int64_t full = hw - hw % LANES;
-    for (int64_t i = 0; i < full; i += LANES) {
-#pragma unroll
-        for (int j = 0; j < LANES; ++j) acc[j] += term(x, y, i + j, shift, which);
+    if (part == LANES) {
+        double tail = -0.0;
+        for (int64_t i = full; i < hw; ++i) tail += term(x, y, i, shift, which);
+        return tail;
     }
-    double tail = -0.0;
-    for (int64_t i = full; i < hw; ++i) tail += term(x, y, i, shift, which);
+    double acc = 0.0;
+    for (int64_t i = part; i < full; i += LANES) acc += term(x, y, i, shift, which);
+    return acc;
+}
+
+// A plane's Σ f from its PLANE_PARTS parts: the lanes in order, then the remainder.
+__device__ double plane_total(const double* parts) {
     double total = -0.0;
 #pragma unroll
-    for (int j = 0; j < LANES; ++j) total += acc[j];
-    return total + tail;
+    for (int j = 0; j < LANES; ++j) total += parts[j];
+    return total + parts[LANES];
 }
 
 template <typename T>
@@ -359,14 +366,18 @@ __device__ void relu_grad(const T* y, const T* g, T* out, int64_t n) {
     out[i] = y[i] > (T)0.0 ? g[i] : (T)0.0;
 }
 
-// One thread per plane p = n·C + ch: its sums of x − shift and (x − shift)², shift the channel's first value.
+// One thread per part of plane p = n·C + ch (thread t: part t % PLANE_PARTS of plane t / PLANE_PARTS): its
+// parts of Σ (x − shift) and Σ (x − shift)², shift the channel's first value, into partial [planes_n, 2,
+// PLANE_PARTS].
 template <typename T>
 __device__ void bn_plane_stats(const T* x, double* partial, int64_t planes_n, int64_t c, int64_t hw) {
-    int64_t p = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
-    if (p >= planes_n) return;
+    int64_t t = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (t >= planes_n * PLANE_PARTS) return;
+    int64_t p = t / PLANE_PARTS;
+    int part = (int)(t % PLANE_PARTS);
     double shift = (double)x[(p % c) * hw];
-    partial[2 * p] = plane_sum<T>(x + p * hw, x + p * hw, hw, shift, 0);
-    partial[2 * p + 1] = plane_sum<T>(x + p * hw, x + p * hw, hw, shift, 1);
+    partial[2 * p * PLANE_PARTS + part] = plane_part<T>(x + p * hw, x + p * hw, hw, shift, 0, part);
+    partial[(2 * p + 1) * PLANE_PARTS + part] = plane_part<T>(x + p * hw, x + p * hw, hw, shift, 1, part);
 }
 
 // One thread per channel: weight, bias, mean and biased variance → out [4, C] (the constants bn_tail reads).
@@ -378,8 +389,8 @@ __device__ void bn_channel_stats(const T* x, const double* partial, const T* wei
     double shift = (double)x[ch * hw];
     double s = 0.0, ss = 0.0;
     for (int64_t n = 0; n < b; ++n) {
-        s += partial[2 * (n * c + ch)];
-        ss += partial[2 * (n * c + ch) + 1];
+        s += plane_total(partial + 2 * (n * c + ch) * PLANE_PARTS);
+        ss += plane_total(partial + (2 * (n * c + ch) + 1) * PLANE_PARTS);
     }
     double count = (double)(b * hw);
     double mean = s / count;
@@ -443,15 +454,17 @@ __device__ void bn_tail(const T* x, const T* aux, const T* r, T* y, int64_t n, i
     y[i] = d;
 }
 
-// One thread per plane: its sums of dy and dy·(x − mean).
+// One thread per part of a plane, as bn_plane_stats: its parts of Σ dy and Σ dy·(x − mean).
 template <typename T>
 __device__ void bn_plane_sums(const T* x, const T* dy, const T* aux, double* partial, int64_t planes_n, int64_t c,
                               int64_t hw) {
-    int64_t p = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
-    if (p >= planes_n) return;
+    int64_t t = (int64_t)blockIdx.x * blockDim.x + threadIdx.x;
+    if (t >= planes_n * PLANE_PARTS) return;
+    int64_t p = t / PLANE_PARTS;
+    int part = (int)(t % PLANE_PARTS);
     double mean = (double)aux[2 * c + p % c];
-    partial[2 * p] = plane_sum<T>(dy + p * hw, dy + p * hw, hw, 0.0, 2);
-    partial[2 * p + 1] = plane_sum<T>(x + p * hw, dy + p * hw, hw, mean, 3);
+    partial[2 * p * PLANE_PARTS + part] = plane_part<T>(dy + p * hw, dy + p * hw, hw, 0.0, 2, part);
+    partial[(2 * p + 1) * PLANE_PARTS + part] = plane_part<T>(x + p * hw, dy + p * hw, hw, mean, 3, part);
 }
 
 // One thread per channel: aux [4, C] followed by Σdy·x̂, Σdy and two rows of zeros → out [8, C], whose rows 0–5
@@ -463,8 +476,8 @@ __device__ void bn_channel_sums(const T* aux, const double* partial, T* out, int
     Channel k = read_channel(aux, c, ch);
     double s = 0.0, sx = 0.0;
     for (int64_t n = 0; n < b; ++n) {
-        s += partial[2 * (n * c + ch)];
-        sx += partial[2 * (n * c + ch) + 1];
+        s += plane_total(partial + 2 * (n * c + ch) * PLANE_PARTS);
+        sx += plane_total(partial + (2 * (n * c + ch) + 1) * PLANE_PARTS);
     }
     for (int row = 0; row < 4; ++row) out[row * c + ch] = aux[row * c + ch];
     out[4 * c + ch] = (T)(sx * k.inv);

@@ -17,6 +17,7 @@ use crate::support::{assert_within_scale, values};
 use candle_core::{Device, Tensor, Var, WithDType};
 use dprost::compat::{HitRule, RayForm, VoxelCoords};
 use dprost::nn::adam::{Adam, AdamConfig};
+use dprost::nn::batch_norm::PLANE_PARTS;
 use dprost::nn::conv::gemm_plan::GemmSpec;
 use dprost::nn::kernel_geometry::KernelGeometry;
 use dprost::ops::grid::{object_grid, rays};
@@ -558,7 +559,7 @@ fn bn_kernels<T: Float>(
     type RunningConstants<T> = unsafe extern "C" fn(*const T, *const T, *const T, *const T, *mut T, i64);
     let name = |k: &str| format!("{k}_{}", T::SUFFIX);
     let (planes_i, c_i, hw_i, b_i, n_i) = (planes as i64, c as i64, hw as i64, b as i64, n as i64);
-    let mut partial = vec![f64::NAN; 2 * planes];
+    let mut partial = vec![f64::NAN; 2 * planes * PLANE_PARTS];
     let partial_ptr = partial.as_mut_ptr();
     let mut running = (params[2].to_vec(), params[3].to_vec());
     // SAFETY (every launch): the buffers hold what the kernels read and write for `dims`.
@@ -569,7 +570,9 @@ fn bn_kernels<T: Float>(
         );
         let mut aux = vec![nan(); 4 * c];
         let (aux_ptr, (w, bias)) = (aux.as_mut_ptr(), (params[0].as_ptr(), params[1].as_ptr()));
-        kernels.launch(planes, || unsafe { plane_stats(x.as_ptr(), partial_ptr, planes_i, c_i, hw_i) });
+        kernels.launch(planes * PLANE_PARTS, || unsafe {
+            plane_stats(x.as_ptr(), partial_ptr, planes_i, c_i, hw_i)
+        });
         kernels.launch(c, || unsafe {
             channel_stats(x.as_ptr(), partial_ptr, w, bias, aux_ptr, b_i, c_i, hw_i)
         });
@@ -607,7 +610,7 @@ fn bn_kernels<T: Float>(
     );
     let mut sums = vec![nan(); 8 * c];
     let sums_ptr = sums.as_mut_ptr();
-    kernels.launch(planes, || unsafe {
+    kernels.launch(planes * PLANE_PARTS, || unsafe {
         plane_sums(x.as_ptr(), gy_ptr, aux.as_ptr(), partial_ptr, planes_i, c_i, hw_i)
     });
     kernels.launch(c, || unsafe { channel_sums(aux.as_ptr(), partial_ptr, sums_ptr, b_i, c_i) });

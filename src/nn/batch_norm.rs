@@ -23,6 +23,9 @@ mod cuda;
 pub const EPS: f64 = 1e-5;
 /// PyTorch's default momentum of the running statistics.
 pub const MOMENTUM: f64 = 0.1;
+/// Partial sums a plane and a sum in the first pass of the CUDA kernels' statistics: 8 lanes and the remainder,
+/// a thread each.
+pub const PLANE_PARTS: usize = 9;
 
 /// BatchNorm over the channels of `[B, C, H, W]` input.
 #[derive(Clone, Debug)]

@@ -1,8 +1,9 @@
-//! BatchNorm on a CUDA device (`bn_*` of `kernels/dprost.cu`): the statistics and the gradient sums per plane,
-//! then per channel, in the CPU's order of summation; the normalisation with its tail and the input gradient
-//! one thread per value.
+//! BatchNorm on a CUDA device (`bn_*` of `kernels/dprost.cu`): the statistics and the gradient sums per part of
+//! a plane (a thread for each of its 8 lanes and its remainder), then per channel, in the CPU's order of
+//! summation; the normalisation with its tail and the input gradient one thread per value.
 
 use super::super::kernels::nchw;
+use super::PLANE_PARTS;
 use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
 use candle_core::cuda_backend::cudarc::driver::{DeviceRepr, PushKernelArg};
@@ -33,14 +34,14 @@ fn constants<T: CudaDType + DeviceRepr + WithDType>(
         view::<T>(bias.0, bias.1, "batch-norm: bias")?,
     );
     // SAFETY (both): every element is written by the kernels.
-    let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
+    let partial = unsafe { dev.alloc::<f64>(2 * b * c * PLANE_PARTS)? };
     let out = unsafe { dev.alloc::<T>(4 * c)? };
     let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
     let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_stats", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
     builder.arg(&xv).arg(&partial).arg(&planes).arg(&c_i).arg(&hw_i);
     // SAFETY (the launches): the arguments match the kernels' signatures and the buffers their sizes.
-    unsafe { builder.launch(launch_for(b * c)?) }.w()?;
+    unsafe { builder.launch(launch_for(b * c * PLANE_PARTS)?) }.w()?;
     let func = dev.get_or_load_custom_func(&kernel_name("bn_channel_stats", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
     builder.arg(&xv).arg(&partial).arg(&wv).arg(&bv).arg(&out).arg(&b_i).arg(&c_i).arg(&hw_i);
@@ -146,14 +147,14 @@ fn channel_sums<T: CudaDType + DeviceRepr + WithDType>(
     let gv = view::<T>(dy.0, dy.1, "batch-norm: output gradient")?;
     let av = view::<T>(aux.0, aux.1, "batch-norm: constants")?;
     // SAFETY (both): every element is written by the kernels.
-    let partial = unsafe { dev.alloc::<f64>(2 * b * c)? };
+    let partial = unsafe { dev.alloc::<f64>(2 * b * c * PLANE_PARTS)? };
     let out = unsafe { dev.alloc::<T>(8 * c)? };
     let (planes, c_i, hw_i, b_i) = ((b * c) as i64, c as i64, hw as i64, b as i64);
     let func = dev.get_or_load_custom_func(&kernel_name("bn_plane_sums", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
     builder.arg(&xv).arg(&gv).arg(&av).arg(&partial).arg(&planes).arg(&c_i).arg(&hw_i);
     // SAFETY (the launches): the arguments match the kernels' signatures and the buffers their sizes.
-    unsafe { builder.launch(launch_for(b * c)?) }.w()?;
+    unsafe { builder.launch(launch_for(b * c * PLANE_PARTS)?) }.w()?;
     let func = dev.get_or_load_custom_func(&kernel_name("bn_channel_sums", T::DTYPE)?, MODULE, PTX)?;
     let mut builder = func.builder();
     builder.arg(&av).arg(&partial).arg(&out).arg(&b_i).arg(&c_i);
