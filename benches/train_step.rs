@@ -8,6 +8,9 @@
 //! - `TRAIN_STEP_FORWARD_GRADS=1` also times the step with `ConvImpl::ForwardGrads` (both conv gradients as
 //!   forward convolutions instead of candle's transposed convolution); on by default on a GPU, where it is
 //!   one of the two candle-based alternatives to dprost's own im2col + cuBLAS convolution;
+//! - `TRAIN_STEP_TF32=1` also times the batch-1 forward and the step with TF32 GEMMs
+//!   (`dprost::backend::allow_tf32`, `run.tf32`); on by default on a GPU, where PyTorch's convolutions use
+//!   TF32 unless told not to;
 //! - `TRAIN_STEP_PYTORCH`: a Python with torch installed; when set, `scripts/bench_pytorch_step.py` measures the
 //!   same network in PyTorch in the same run, in `TRAIN_STEP_ROUNDS` rounds (default 5) that each time
 //!   dprost's step and then PyTorch's, and the ratios of each round and their median are printed.
@@ -22,6 +25,7 @@ static ALLOC: common::CountingAlloc = common::CountingAlloc;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use dprost::backend::allow_tf32;
 use dprost::nn::adam::{Adam, AdamConfig};
 use dprost::nn::conv::ConvImpl;
 use dprost::nn::refiner::StageNet;
@@ -87,6 +91,15 @@ fn main() -> anyhow::Result<()> {
         });
     }
     println!("eval batch 1: {:.1} ms", eval.median_ms);
+    let with_tf32 = std::env::var("TRAIN_STEP_TF32").map(|v| v == "1").unwrap_or(device.is_cuda());
+    if with_tf32 {
+        allow_tf32(true);
+        let tf32 = common::measure_on(&device, "eval batch 1 (im2col conv, TF32 GEMMs)", 10, || {
+            net.forward_t(&x1, false).expect("forward");
+        });
+        allow_tf32(false);
+        println!("eval batch 1 with TF32 GEMMs: {:.1} ms", tf32.median_ms);
+    }
 
     for &b in &batches {
         let x = Tensor::rand(0f32, 1f32, (b, 6, SIZE, SIZE), &device)?;
@@ -114,21 +127,26 @@ fn main() -> anyhow::Result<()> {
             fb.median_ms - fwd.median_ms,
             opt.median_ms
         );
-        if with_forward_grads {
-            let fg = common::measure_on(
-                &device,
-                &format!("batch {b}: training step (conv gradients as forward convs + Adam)"),
-                3,
-                || {
-                    let g = loss(&forward_grads_net, &x).and_then(|l| l.backward()).expect("backward");
-                    adam.step(&g).expect("adam");
-                },
-            );
+        let mut variant = |net: &StageNet, tf32: bool, step: &str, short: &str| {
+            allow_tf32(tf32);
+            let label = format!("batch {b}: training step ({step})");
+            let m = common::measure_on(&device, &label, 3, || {
+                let g = loss(net, &x).and_then(|l| l.backward()).expect("backward");
+                adam.step(&g).expect("adam");
+            });
+            allow_tf32(false);
             println!(
-                "batch {b}: conv gradients as forward convs {:.2} samples/s, {:.2}× the default step's time",
-                b as f64 * 1e3 / fg.median_ms,
-                fg.median_ms / ours.median_ms
+                "batch {b}: {short} {:.2} samples/s, {:.2}× the default step's time",
+                b as f64 * 1e3 / m.median_ms,
+                m.median_ms / ours.median_ms
             );
+        };
+        if with_forward_grads {
+            let step = "conv gradients as forward convs + Adam";
+            variant(&forward_grads_net, false, step, "conv gradients as forward convs");
+        }
+        if with_tf32 {
+            variant(&net, true, "im2col conv + Adam, TF32 GEMMs", "TF32 GEMMs");
         }
         if with_stock {
             let params = ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };

@@ -5,7 +5,8 @@ The network is the one the Rust benchmark builds: torchvision's ResNet34 layout 
 6-channel conv1, ReLU and global average pooling after layer4, and DProST's two heads (6 + 3 outputs from 512).
 `--stem official3x3` uses the official DProST conv1 (3×3, stride 2, padding 2, with bias), `torchvision7x7`
 torchvision's (7×7, stride 2, padding 3, no bias). The loss is the sum of squares of both heads, the optimiser
-Adam (lr 1e-4). Only torch is needed (no torchvision):
+Adam (lr 1e-4). On a GPU it times the network in FP32 and then with TF32 convolutions and matmuls (PyTorch's
+default for convolutions), those lines prefixed "TF32 ". Only torch is needed (no torchvision):
 
     python3 scripts/bench_pytorch_step.py --threads 2 --batches 8,14 --stem official3x3
 """
@@ -89,10 +90,20 @@ def main():
     net = StageNet(a.stem).to(dev).train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
     print(f"PyTorch {torch.__version__} on {dev}, {a.threads} threads, ResNet34 StageNet ({a.stem}), 6×{a.size}×{a.size}")
+    # On a GPU: FP32 first (dprost's default; the lines the benchmarks read), then TF32, PyTorch's default for
+    # convolutions, with the lines prefixed "TF32 ".
+    for tf32 in [False, True] if dev.type == "cuda" else [None]:
+        if tf32 is not None:
+            torch.backends.cudnn.allow_tf32 = tf32
+            torch.backends.cuda.matmul.allow_tf32 = tf32
+        time_network(net, opt, dev, sync, a, "TF32 " if tf32 else "")
+
+
+def time_network(net, opt, dev, sync, a, prefix):
     with torch.no_grad():
         net.eval()
         x1 = torch.rand(1, 6, a.size, a.size, device=dev)
-        print(f"eval batch 1: {median_ms(lambda: (net(x1), sync()), 2 * a.reps):.1f} ms")
+        print(f"{prefix}eval batch 1: {median_ms(lambda: (net(x1), sync()), 2 * a.reps):.1f} ms")
         net.train()
     for b in (int(s) for s in a.batches.split(",")):
         x = torch.rand(b, 6, a.size, a.size, device=dev)
@@ -109,8 +120,7 @@ def main():
 
         fwd = median_ms(lambda: (loss(), sync()), a.reps)
         ms = median_ms(step, a.reps)
-        print(f"batch {b}: {b * 1e3 / ms:.2f} samples/s; step {ms:.0f} ms, forward {fwd:.0f} ms")
-
+        print(f"{prefix}batch {b}: {b * 1e3 / ms:.2f} samples/s; step {ms:.0f} ms, forward {fwd:.0f} ms")
 
 if __name__ == "__main__":
     main()

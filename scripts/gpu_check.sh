@@ -255,8 +255,10 @@ def their_ms(label):
 def theirs(label):
     ms = their_ms(label)
     return f"authors' code here {ms:.2f} ms" if ms is not None else ""
-torch_eval = re.search(r"eval batch 1: ([\d.]+) ms", torch)
-torch_eval = f"PyTorch here {float(torch_eval.group(1)):.2f} ms" if torch_eval else ""
+def torch_eval_ms(prefix):
+    m = re.search(r"^" + prefix + r"eval batch 1: ([\d.]+) ms", torch, re.M)
+    return f"PyTorch here {float(m.group(1)):.2f} ms" + (" with TF32" if prefix else "") if m else ""
+torch_eval, torch_eval_tf32 = torch_eval_ms(""), torch_eval_ms("TF32 ")
 cascade = median(pipe, "training step: fwd + loss + bwd + Adam")
 cascade_fg = median(pipe, "training step, conv gradients as forward convs: fwd + loss + bwd + Adam")
 rows = [
@@ -269,7 +271,11 @@ rows = [
      theirs("authors' GM loss")),
     ("pose estimator (a ResNet34 stage's forward, batch 1)", median(step, "eval batch 1 (im2col conv)"),
      ", ".join(filter(None, ["paper 3.86 ms", torch_eval]))),
+    ("pose estimator with TF32 GEMMs (run.tf32)", median(step, "eval batch 1 (im2col conv, TF32 GEMMs)"),
+     torch_eval_tf32),
     ("ResNet34 step, batch 14", median(step, "batch 14: training step (im2col conv + Adam)"), ""),
+    ("ResNet34 step, batch 14, TF32 GEMMs (run.tf32)",
+     median(step, "batch 14: training step (im2col conv + Adam, TF32 GEMMs)"), "against the first ResNet34 row"),
     ("ResNet34 step, batch 14, conv gradients as forward convs",
      median(step, "batch 14: training step (conv gradients as forward convs + Adam)"), "against the first ResNet34 row"),
     ("ResNet34 step, batch 14, candle's conv2d + AdamW",

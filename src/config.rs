@@ -259,6 +259,11 @@ pub struct RunConfig {
     pub log_every: usize,
     /// Also write the `last` checkpoint every this many steps within an epoch (0 = only at epoch ends).
     pub checkpoint_every_steps: usize,
+    /// Let f32 GEMMs on a CUDA device (the convolutions, the heads) use TF32 tensor cores, as PyTorch's
+    /// convolutions do by default: faster, at about 1e-3 relative error a product. Off (left out of the
+    /// file): a GPU run then gives the CPU's results up to f32 rounding. No effect on the CPU.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub tf32: bool,
 }
 
 impl SplitConfig {
@@ -351,6 +356,7 @@ impl Default for RunConfig {
             dir: None,
             log_every: 10,
             checkpoint_every_steps: 0,
+            tf32: false,
         }
     }
 }
@@ -638,16 +644,18 @@ impl TrainConfig {
     }
 
     /// The keys that change the result and differ between `self` and `other`, each as
-    /// "key: self's value → other's value", in key order.
+    /// "key: self's value → other's value" ("default" for a key left out at its default), in key order.
     pub fn result_diff(&self, other: &TrainConfig) -> Vec<String> {
         let (a, b) = (self.result_keys(), other.result_keys());
-        let none = serde_json::Value::Null;
+        // A key a config leaves out is at its default.
+        let shown =
+            |v: Option<&serde_json::Value>| v.map_or_else(|| "default".to_string(), |v| v.to_string());
         let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
         keys.sort();
         keys.dedup();
         keys.into_iter()
             .filter(|k| a.get(*k) != b.get(*k))
-            .map(|k| format!("{k}: {} → {}", a.get(k).unwrap_or(&none), b.get(k).unwrap_or(&none)))
+            .map(|k| format!("{k}: {} → {}", shown(a.get(k)), shown(b.get(k))))
             .collect()
     }
 }
@@ -680,6 +688,9 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
     // Keys left out of files at their defaults are keys all the same.
     let mut full = TrainConfig::default();
     full.model.compat = Compat::Official;
+    full.data.real.allow_missing_frames = true;
+    full.data.pbr.allow_missing_frames = true;
+    full.run.tf32 = true;
     let schema = serde_json::to_value(full).unwrap_or_default();
     let mut known = &schema;
     let mut so_far = Vec::new();

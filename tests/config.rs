@@ -194,6 +194,33 @@ fn result_hash_ignores_exactly_the_result_neutral_keys() {
 }
 
 #[test]
+fn run_tf32_is_off_left_out_of_the_file_and_changes_the_result_when_on() {
+    let off = TrainConfig::default();
+    assert!(!off.run.tf32);
+    let saved = serde_json::to_value(&off).unwrap();
+    assert!(saved["run"].get("tf32").is_none(), "left out when off, so earlier runs keep their hash");
+    let mut value = saved.clone();
+    apply_override(&mut value, "run.tf32=true").unwrap();
+    let on = TrainConfig::from_value(value, "test").unwrap();
+    assert!(on.run.tf32);
+    assert_eq!(serde_json::to_value(&on).unwrap()["run"]["tf32"], json!(true));
+    assert_ne!(off.result_hash(), on.result_hash(), "TF32 changes the result: a resume may not switch it");
+    assert_eq!(off.result_diff(&on), vec!["run.tf32: default → true"]);
+}
+
+#[test]
+fn set_reaches_the_keys_a_file_leaves_out_at_their_defaults() {
+    let mut value = serde_json::to_value(TrainConfig::default()).unwrap();
+    for set in
+        ["data.real.allow_missing_frames=true", "data.pbr.allow_missing_frames=true", "model.compat=official"]
+    {
+        apply_override(&mut value, set).unwrap_or_else(|e| panic!("{set}: {e}"));
+    }
+    let c = TrainConfig::from_value(value, "test").unwrap();
+    assert!(c.data.real.allow_missing_frames && c.data.pbr.allow_missing_frames);
+}
+
+#[test]
 fn loss_keys_serialise_as_before_with_the_symmetry_keys_beside_them() {
     let v = serde_json::to_value(LossConfig::default()).unwrap();
     assert_eq!(v, json!({"kind": "gm", "lambda_gd": 1.0, "symmetric": "auto", "continuous_steps": 360}));

@@ -3,8 +3,9 @@
 //! training step (dprost's CUDA layers, Adam on the device) against the CPU's; the first losses of a seeded
 //! training run; the convolutions (dprost's im2col + cuBLAS, and candle's with its gradients as forward
 //! convolutions) against the CPU's im2col convolution; BatchNorm, ReLU and max-pooling; and Adam's update on the
-//! device against the CPU's, bit for bit, with its saved state and its NaN check. Every test is skipped, saying
-//! why, where no GPU is present or the build has no `cuda` feature.
+//! device against the CPU's, bit for bit, with its saved state and its NaN check; TF32 GEMMs (`run.tf32`) near
+//! the CPU and full precision back after them. Every test is skipped, saying why, where no GPU is present or the
+//! build has no `cuda` feature.
 
 use crate::support::scenes::{scene, turned_candidates, volumes};
 use crate::support::{self, assert_within_scale, values};
@@ -18,11 +19,18 @@ use dprost::run::run_dir::{MetricsRecord, RunDir};
 use dprost::train::{train, TrainOptions};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::{RwLock, RwLockReadGuard};
 
-/// The first GPU, or `None` (after saying why) when there is none to test on.
-fn gpu() -> Option<Device> {
+/// Held for reading by every test that runs f32 GEMMs in full precision, for writing by the one that allows
+/// TF32 (a switch for the whole process).
+static PRECISION: RwLock<()> = RwLock::new(());
+
+/// The first GPU with f32 GEMMs in full precision until the guard goes, or `None` (after saying why) when there
+/// is none to test on.
+fn gpu() -> Option<(Device, RwLockReadGuard<'static, ()>)> {
+    let guard = PRECISION.read().unwrap_or_else(|e| e.into_inner());
     match Device::new_cuda(0) {
-        Ok(device) => Some(device),
+        Ok(device) => Some((device, guard)),
         Err(e) => {
             let reason = e.to_string();
             eprintln!("skipped: no CUDA device ({})", reason.lines().next().unwrap_or_default());
@@ -41,7 +49,7 @@ fn assert_close(a: &[f64], b: &[f64], what: &str) {
 
 #[test]
 fn object_grid_on_the_gpu_equals_the_cpu() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(70);
     let (k, r, t) = scene(&mut rng, 4, 16);
     let on = |d: &Device| {
@@ -53,7 +61,7 @@ fn object_grid_on_the_gpu_equals_the_cpu() {
 
 #[test]
 fn projector_on_the_gpu_equals_the_cpu_under_either_convention() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(71);
     let (k, r, t) = scene(&mut rng, 5, 24);
     let vol = volumes(&mut rng, 20);
@@ -114,7 +122,7 @@ fn assert_gm_close(g: &(Vec<f64>, Vec<f64>, Vec<f64>), c: &(Vec<f64>, Vec<f64>, 
 
 #[test]
 fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(72);
     let (k, r, t) = scene(&mut rng, 4, 16);
     let (_, r_gt, t_gt) = scene(&mut rng, 4, 16);
@@ -125,7 +133,7 @@ fn grid_matching_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
 
 #[test]
 fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(73);
     let counts = [1usize, 3, 4, 2];
     let (k, r, t) = scene(&mut rng, 4, 16);
@@ -136,7 +144,7 @@ fn grid_matching_to_the_nearest_candidate_on_the_gpu_equals_the_cpu() {
 
 #[test]
 fn grid_matching_over_more_candidates_than_one_pass_holds_on_the_gpu_equals_the_cpu() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(74);
     // 181 candidates of 128² rays: their per-ray terms (2.9 MB each) take two passes of the CUDA op.
     let counts = [1usize, 60, 60, 60];
@@ -148,7 +156,7 @@ fn grid_matching_over_more_candidates_than_one_pass_holds_on_the_gpu_equals_the_
 
 #[test]
 fn training_steps_on_the_gpu_log_the_cpus_losses() {
-    let Some(_gpu) = gpu() else { return };
+    let Some((_gpu, _fp32)) = gpu() else { return };
     let dir = tempfile::tempdir().unwrap();
     let mut config = support::tiny_train_config();
     config.data.objects = vec![1];
@@ -177,7 +185,7 @@ fn training_steps_on_the_gpu_log_the_cpus_losses() {
 
 #[test]
 fn gpu_tensors_keep_their_dtype_through_the_ops() {
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let mut rng = ChaCha8Rng::seed_from_u64(73);
     let (k, r, t) = scene(&mut rng, 2, 8);
     let d_rays = rays(&k.to_device(&gpu).unwrap(), 8).unwrap();
@@ -192,7 +200,7 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
     use dprost::nn::conv::ConvImpl;
     use dprost::nn::refiner::StageNet;
     use dprost::nn::resnet::{ResNetConfig, Stem};
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let config = ResNetConfig { depth: 18, in_channels: 6, stem: Stem::Official3x3, conv: ConvImpl::Fused };
     let cpu_vars = VarMap::new();
     let cpu_net =
@@ -229,7 +237,7 @@ fn resnet_gradients_on_the_gpu_match_the_cpu() {
 fn convolutions_on_the_gpu_match_the_cpu_in_value_and_gradients() {
     use dprost::nn::conv::{conv2d, Conv2dConfig};
     use dprost::nn::conv_forward_grads::conv2d_forward_grads;
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     type Conv = fn(&Tensor, &Tensor, Conv2dConfig) -> candle_core::Result<Tensor>;
     let on_gpu: [(&str, Conv); 2] =
         [("im2col + cuBLAS", conv2d), ("gradients as forward convs", conv2d_forward_grads)];
@@ -264,9 +272,47 @@ fn convolutions_on_the_gpu_match_the_cpu_in_value_and_gradients() {
 }
 
 #[test]
+fn tf32_gemms_on_the_gpu_stay_near_the_cpu_and_switch_back_to_full_precision() {
+    use dprost::backend::{allow_tf32, tf32_allowed};
+    use dprost::nn::conv::{conv2d, Conv2dConfig};
+    let _only = PRECISION.write().unwrap_or_else(|e| e.into_inner());
+    let Ok(gpu) = Device::new_cuda(0) else {
+        return eprintln!("skipped: no CUDA device");
+    };
+    let cfg = Conv2dConfig { stride: 1, padding: 1 };
+    let x = Tensor::rand(-1f32, 1f32, (4, 64, 32, 32), &Device::Cpu).unwrap();
+    let w = Tensor::rand(-0.05f32, 0.05f32, (64, 64, 3, 3), &Device::Cpu).unwrap();
+    let (a, b) =
+        (Tensor::rand(-1f32, 1f32, (256, 512), &Device::Cpu).unwrap(), w.reshape((512, 72)).unwrap());
+    let run = |d: &Device| {
+        let to = |t: &Tensor| t.to_device(d).unwrap();
+        (values(&conv2d(&to(&x), &to(&w), cfg).unwrap()), values(&to(&a).matmul(&to(&b)).unwrap()))
+    };
+    let cpu = run(&Device::Cpu);
+    allow_tf32(true);
+    assert!(tf32_allowed());
+    let tf32 = run(&gpu);
+    allow_tf32(false);
+    assert!(!tf32_allowed());
+    let full = run(&gpu);
+    for (name, tf32, full, cpu) in [("conv", &tf32.0, &full.0, &cpu.0), ("matmul", &tf32.1, &full.1, &cpu.1)]
+    {
+        assert_within_scale(full, cpu, 1e-5, &format!("{name} in full precision after TF32"));
+        // TF32 keeps 10 of f32's 23 mantissa bits of each factor: about 1e-3 relative a product.
+        assert_within_scale(tf32, cpu, 1e-2, &format!("{name} with TF32"));
+        let scale = cpu.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let apart = tf32.iter().zip(full).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(
+            apart > 1e-5 * scale,
+            "{name}: TF32 gave full precision's numbers (apart {apart}, scale {scale})"
+        );
+    }
+}
+
+#[test]
 fn adam_on_the_gpu_gives_the_cpus_parameters_saves_them_and_names_a_nan() {
     use dprost::nn::adam::{Adam, AdamConfig};
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let cfg = AdamConfig { lr: 3e-3, ..AdamConfig::default() };
     let start = Tensor::randn(0f32, 1.0, (40, 9), &Device::Cpu).unwrap();
     let grads: Vec<Tensor> =
@@ -313,7 +359,7 @@ fn adam_on_the_gpu_gives_the_cpus_parameters_saves_them_and_names_a_nan() {
 fn batch_norm_and_relu_on_the_gpu_equal_the_cpu_in_value_gradients_and_running_statistics() {
     use candle_nn::{VarBuilder, VarMap};
     use dprost::nn::batch_norm::{BatchNorm2d, Tail};
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let x = (Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap() + 20.0).unwrap();
     let residual = Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap();
     let g = Tensor::randn(0f32, 1.0, (3, 4, 9, 7), &Device::Cpu).unwrap();
@@ -350,7 +396,7 @@ fn batch_norm_and_relu_on_the_gpu_equal_the_cpu_in_value_gradients_and_running_s
 #[test]
 fn max_pool_on_the_gpu_equals_the_cpu_in_value_and_gradient() {
     use dprost::nn::pool::max_pool2d;
-    let Some(gpu) = gpu() else { return };
+    let Some((gpu, _fp32)) = gpu() else { return };
     let x = Tensor::randn(0f32, 1.0, (2, 3, 17, 16), &Device::Cpu).unwrap().relu().unwrap();
     for (k, stride, pad) in [(3, 2, 1), (2, 2, 0), (3, 1, 1)] {
         let on = |d: &Device| {

@@ -4,7 +4,7 @@
 //! (or [`Kernel::select_with_cuda`], for the ops that have CUDA kernels) once and runs either its CustomOp or
 //! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
 //! This is the one place that looks at the device; [`memory`] says how much memory it has, [`driver`] whether
-//! the NVIDIA driver can load the build's kernels.
+//! the NVIDIA driver can load the build's kernels, [`allow_tf32`] whether f32 GEMMs there may use TF32.
 
 use candle_core::{bail, CpuStorage, DType, Layout, Tensor, Var, WithDType};
 
@@ -12,6 +12,9 @@ use candle_core::{bail, CpuStorage, DType, Layout, Tensor, Var, WithDType};
 pub(crate) mod cuda;
 pub mod driver;
 pub mod memory;
+mod precision;
+
+pub use precision::{allow_tf32, tf32_allowed};
 
 /// The implementation an op runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

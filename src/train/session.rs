@@ -74,6 +74,10 @@ impl<'a> Session<'a> {
     /// sorted; BatchNorm's running statistics are not trained) and the validator.
     pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
         let device = device(config.device()?, "run.device")?;
+        crate::backend::allow_tf32(config.run.tf32);
+        if config.run.tf32 && device.is_cpu() {
+            note("run.tf32 has no effect on the CPU: its f32 GEMMs stay f32");
+        }
         check_memory(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let seed = config.run.seed;
         let set = Arc::new(TrainingSet::open(&config.data, seed, config.validation.fraction)?);

@@ -1,18 +1,22 @@
 //! The convolution on a CUDA device: dprost's im2col, col2im and channel-major kernels around cuBLAS
-//! strided-batched GEMMs, laid out by `gemm_plan` (whose layout the host tests check).
+//! strided-batched GEMMs, laid out by `gemm_plan` (whose layout the host tests check). f32 GEMMs take TF32
+//! tensor cores where [`crate::backend::allow_tf32`] allows them, as candle's f32 matmuls then do.
 
 use super::super::kernel_geometry::KernelGeometry;
 use super::super::kernels::ConvGeometry;
 use super::gemm_plan::{self, GemmSpec};
 use crate::backend::cuda::{cuda_dispatch, kernel_name, launch_for, view, MODULE, PTX};
 use candle_core::backend::BackendStorage;
-use candle_core::cuda_backend::cudarc::cublas::sys::cublasOperation_t;
+use candle_core::cuda_backend::cudarc::cublas::result::gemm_strided_batched_ex;
+use candle_core::cuda_backend::cudarc::cublas::sys::{
+    cublasComputeType_t, cublasGemmAlgo_t, cublasOperation_t, cudaDataType_t,
+};
 use candle_core::cuda_backend::cudarc::cublas::{CudaBlas, Gemm, GemmConfig, StridedBatchedConfig};
 use candle_core::cuda_backend::cudarc::driver::{
     CudaSlice, CudaView, DevicePtr, DevicePtrMut, DeviceRepr, PushKernelArg, ValidAsZeroBits,
 };
 use candle_core::cuda_backend::{CudaDType, WrapErr};
-use candle_core::{CudaDevice, CudaStorage, Layout, Result, WithDType};
+use candle_core::{CudaDevice, CudaStorage, DType, Layout, Result, WithDType};
 
 /// The output `[B, O, Ho, Wo]` of input `x` and weight `w` `[O, C, kh, kw]`.
 pub(super) fn forward(
@@ -185,6 +189,57 @@ where
         stride_b: spec.stride_b as i64,
         stride_c: spec.stride_c as i64,
     };
+    if T::DTYPE == DType::F32 && crate::backend::tf32_allowed() {
+        // SAFETY: as below; the operands are f32.
+        return unsafe { gemm_tf32(dev, &cfg, a, b, c) };
+    }
     // SAFETY: the plan's operands fit the buffers (`gemm_plan`, checked on the host by the tests).
     unsafe { dev.cublas_handle().gemm_strided_batched(cfg, a, b, c) }.w()
+}
+
+/// The f32 GEMM `cfg` (α = 1, β = 0) on TF32 tensor cores, as candle runs its f32 matmuls when reduced
+/// precision is allowed.
+///
+/// # Safety
+/// The operands are f32 and fit `cfg`.
+unsafe fn gemm_tf32<T, A: DevicePtr<T>, B: DevicePtr<T>, C: DevicePtrMut<T>>(
+    dev: &CudaDevice,
+    cfg: &StridedBatchedConfig<T>,
+    a: &A,
+    b: &B,
+    c: &mut C,
+) -> Result<()> {
+    let (stream, blas) = (dev.cuda_stream(), dev.cublas_handle());
+    let (pa, _ga) = a.device_ptr(&stream);
+    let (pb, _gb) = b.device_ptr(&stream);
+    let (pc, _gc) = c.device_ptr_mut(&stream);
+    let (alpha, beta) = (1f32, 0f32);
+    let g = &cfg.gemm;
+    let f32_type = cudaDataType_t::CUDA_R_32F;
+    gemm_strided_batched_ex(
+        *blas.handle(),
+        g.transa,
+        g.transb,
+        g.m,
+        g.n,
+        g.k,
+        (&alpha as *const f32).cast(),
+        pa as *const _,
+        f32_type,
+        g.lda,
+        cfg.stride_a,
+        pb as *const _,
+        f32_type,
+        g.ldb,
+        cfg.stride_b,
+        (&beta as *const f32).cast(),
+        pc as *mut _,
+        f32_type,
+        g.ldc,
+        cfg.stride_c,
+        cfg.batch_size,
+        cublasComputeType_t::CUBLAS_COMPUTE_32F_FAST_TF32,
+        cublasGemmAlgo_t::CUBLAS_GEMM_DEFAULT_TENSOR_OP,
+    )
+    .w()
 }
