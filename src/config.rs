@@ -260,8 +260,8 @@ pub struct RunConfig {
     /// Also write the `last` checkpoint every this many steps within an epoch (0 = only at epoch ends).
     pub checkpoint_every_steps: usize,
     /// Let f32 GEMMs on a CUDA device (the convolutions, the heads) use TF32 tensor cores, as PyTorch's
-    /// convolutions do by default: faster, at about 1e-3 relative error a product. Off (left out of the
-    /// file): a GPU run then gives the CPU's results up to f32 rounding. No effect on the CPU.
+    /// convolutions do by default: meant to be faster, at about 1e-3 relative error a product. Off (left out
+    /// of the file): a GPU run then gives the CPU's results up to f32 rounding. No effect on the CPU.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub tf32: bool,
 }
