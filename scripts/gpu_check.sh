@@ -297,7 +297,12 @@ for line in ops.splitlines():
     if " vs plain ops" in line and ": " in line:
         name, value = line.split(": ", 1)
         method_op = any(name.startswith(f"fused {op} ") for op in ("grid", "GM", "projector"))
-        print(f"| {name} | {value} | {'at least 5×' if method_op else 'a network layer: no target'} |")
+        target = "at least 5×" if method_op else "a network layer: no target"
+        if name.startswith("fused grid "):
+            # The grid is the op's output: its plain twin writes it once too (one GEMM), so both are bound by
+            # that write; the ops that matter, the projector and GM, build no grid.
+            target += " (its plain twin also writes the grid once, in one GEMM)"
+        print(f"| {name} | {value} | {target} |")
 for line in torch.splitlines():
     if "samples/s" in line:
         print(f"| PyTorch {line.strip()} | | same GPU |")
