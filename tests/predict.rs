@@ -23,7 +23,7 @@ use dprost::workflow::predict::{predict, ImageRecord, PredictConfig, PredictSumm
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 
-fn dataset() -> Dataset {
+pub(crate) fn dataset() -> Dataset {
     Dataset::open(&support::fixture("bop_tiny")).expect("dataset")
 }
 
@@ -31,11 +31,11 @@ fn scene_dir() -> PathBuf {
     support::fixture("bop_tiny").join("test").join("000002")
 }
 
-fn image(i: u32) -> PathBuf {
+pub(crate) fn image(i: u32) -> PathBuf {
     scene_dir().join("rgb").join(format!("{i:06}.png"))
 }
 
-fn oracle(ds: &Dataset) -> OracleRefiner {
+pub(crate) fn oracle(ds: &Dataset) -> OracleRefiner {
     let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
     OracleRefiner::new(ds, &ds.split("test").expect("split"), &[1, 2], cfg).expect("oracle")
 }
@@ -45,7 +45,7 @@ fn estimator(ds: &Dataset) -> PoseEstimator<OracleRefiner> {
     PoseEstimator::with_dataset(oracle(ds), ds).expect("estimator")
 }
 
-fn write(path: &Path, text: &str) {
+pub(crate) fn write(path: &Path, text: &str) {
     std::fs::write(path, text).expect("write");
 }
 
@@ -329,6 +329,37 @@ fn cameras_in_every_form_and_a_missing_field_named() {
 }
 
 #[test]
+fn camera_values_are_checked_keys_may_be_zero_padded_and_a_byte_order_mark_is_read() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let img = ImageRef::new(image(1));
+    let k = Intrinsics { fx: 585.0, fy: 578.0, cx: 330.4, cy: 236.2 };
+    let read = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        write(&path, text);
+        Cameras::read(&path)
+    };
+    let err = support::error_of(
+        read("neg.json", r#"{"fx": -1, "fy": 2, "cx": 3, "cy": 4}"#).expect_err("fx"),
+        "malformed",
+    );
+    assert!(err.contains("neg.json") && err.contains("fx: expected a finite number > 0, found -1"), "{err}");
+    let both = r#""fx": 585.0, "fy": 578.0, "cx": 330.4, "cy": 236.2, "cam_K": [585.0, 0, 330.4, 0, 578.0, 236.2, 0, 0, 1]"#;
+    assert_eq!(read("both.json", &format!("{{{both}}}")).expect("agree").get(&img).expect("k").k, k);
+    let err = read(
+        "disagree.json",
+        r#"{"fx": 572.4, "fy": 2, "cx": 3, "cy": 4, "cam_K": [1, 0, 1, 0, 1, 1, 0, 0, 1]}"#,
+    );
+    assert!(support::error_of(err.expect_err("disagree"), "malformed").contains("disagree"));
+    let entry = r#"{"cam_K": [585.0, 0, 330.4, 0, 578.0, 236.2, 0, 0, 1]}"#;
+    let padded = read("padded.json", &format!(r#"{{"000002/000001": {entry}}}"#)).expect("padded");
+    assert_eq!(padded.get(&img).expect("SCENE/IMAGE zero-padded").k, k);
+    let err = read("twice.json", &format!(r#"{{"1": {entry}, "000001": {entry}}}"#)).expect_err("twice");
+    assert!(support::error_of(err, "malformed").contains("entries `000001` and `1` name the same image"));
+    let bom = read("bom.json", &format!("\u{feff}{entry}")).expect("a byte order mark");
+    assert_eq!(bom.get(&img).expect("k").k, k);
+}
+
+#[test]
 fn detections_keyed_by_image_name_or_bop_ids_in_eval_order() {
     let dir = tempfile::tempdir().expect("tmp");
     let map = dir.path().join("det.json");
@@ -368,16 +399,21 @@ fn image_folders_and_lists() {
     let dup = dir.path().join("dup.txt");
     write(&dup, "b.png\nsub/b.png\n");
     let err = support::error_of(list_images(&ImageSource::List(dup)).expect_err("duplicate"), "data");
-    assert!(err.contains("`b`") && err.contains("distinct names"), "{err}");
+    assert!(err.contains("`b.json`") && err.contains("distinct names"), "{err}");
     let empty = tempfile::tempdir().expect("tmp");
     let err = list_images(&ImageSource::Dir(empty.path().to_path_buf())).expect_err("empty");
     assert!(support::error_of(err, "data").contains("no images"));
     let err = list_images(&ImageSource::File(dir.path().join("none.png"))).expect_err("missing");
     assert!(support::error_of(err, "io").contains("none.png"));
+    let err = list_images(&ImageSource::File(dir.path().to_path_buf())).expect_err("a folder");
+    assert!(support::error_of(err, "argument").contains("is a folder: --images"));
+    let bom = dir.path().join("bom.txt");
+    write(&bom, "\u{feff}b.png\n");
+    assert_eq!(list_images(&ImageSource::List(bom)).expect("bom")[0].path, dir.path().join("b.png"));
 }
 
 /// A folder `000002/rgb` with test images 0 and 1 of the fixture and a corrupt `000002.png`.
-fn frames(dir: &Path) -> PathBuf {
+pub(crate) fn frames(dir: &Path) -> PathBuf {
     let frames = dir.join("000002").join("rgb");
     std::fs::create_dir_all(&frames).expect("mkdir");
     for i in 0..2 {
@@ -388,11 +424,11 @@ fn frames(dir: &Path) -> PathBuf {
 }
 
 /// The box of object 1 in the fixture's scene-2 images, for every image.
-fn object_1_box() -> BoxInput {
+pub(crate) fn object_1_box() -> BoxInput {
     BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 434.0, y: 189.0, w: 120.0, h: 103.0 })])
 }
 
-fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -> PredictConfig {
+pub(crate) fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out: PathBuf) -> PredictConfig {
     PredictConfig {
         images,
         camera,
@@ -631,7 +667,7 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let second = config(ImageSource::File(image(0)), camera, boxes, out.clone());
     let summary = predict(&est, &ds, &second).expect("second");
     assert_eq!(summary.written, ["000002_000000.json"]);
-    assert_eq!(names(&out), ["000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
+    assert_eq!(names(&out), [".lock", "000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
     assert!(names(&out.join("pictures")).is_empty(), "the first run's pictures are gone");
     // Files of the user's own stay, also where a summary names them in another form than predict writes.
     std::fs::write(out.join("notes.txt"), "mine").expect("write");

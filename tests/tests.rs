@@ -34,6 +34,7 @@ mod official_import;
 mod official_mesh;
 mod pose_ops;
 mod predict;
+mod predict_outputs;
 mod preflight;
 mod projector;
 mod render;

@@ -3,6 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
+use crate::util::fs::read_text;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -79,12 +80,13 @@ fn one() -> f64 {
 /// (BOP'22) or a map `{"KEY": [{obj_id, bbox_est, score}]}` (GDR-Net/CDPN) whose keys are `SCENE/IMAGE` or
 /// image names. Boxes are returned as written.
 pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text(path)?;
+    let bytes = text.as_bytes();
     let json = |source| Error::json(path.to_path_buf(), source);
     let mut out = Vec::new();
     match bytes.iter().find(|b| !b.is_ascii_whitespace()) {
         Some(b'[') => {
-            let entries: Vec<CocoEntry> = serde_json::from_slice(&bytes).map_err(json)?;
+            let entries: Vec<CocoEntry> = serde_json::from_slice(bytes).map_err(json)?;
             for e in entries {
                 out.push(KeyedDetection {
                     image: ImageKey::Bop { scene_id: e.scene_id, im_id: e.image_id },
@@ -95,7 +97,7 @@ pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
             }
         }
         Some(b'{') => {
-            let map: BTreeMap<String, Vec<MapEntry>> = serde_json::from_slice(&bytes).map_err(json)?;
+            let map: BTreeMap<String, Vec<MapEntry>> = serde_json::from_slice(bytes).map_err(json)?;
             for (key, entries) in map {
                 let bop = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let image = match bop {

@@ -163,8 +163,11 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
     match (summary.done, summary.skipped.len()) {
         (_, 0) => Ok(Outcome::Done),
         (0, n) => Err(dprost::Error::data(
-            cfg.out.join("summary.json").display().to_string(),
-            format!("none of the {n} images could be used; each reason is above"),
+            "predict",
+            format!(
+                "none of the {n} images could be used; each reason is above and in {}",
+                cfg.out.join("summary.json").display()
+            ),
         )
         .into()),
         _ => Ok(Outcome::Skipped),

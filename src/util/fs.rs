@@ -66,9 +66,16 @@ pub fn write_json_atomic<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -
     write_atomic(path, &bytes)
 }
 
-/// Reads a UTF-8 text file; bytes that are not UTF-8 are a format error naming the line they are on.
+/// The UTF-8 byte order mark that some Windows editors put at the start of a text file.
+const BOM: &[u8] = b"\xEF\xBB\xBF";
+
+/// Reads a UTF-8 text file without its byte order mark, if any; bytes that are not UTF-8 are a format error
+/// naming the line they are on.
 pub fn read_text(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    if bytes.starts_with(BOM) {
+        bytes.drain(..BOM.len());
+    }
     String::from_utf8(bytes).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
         let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
@@ -76,10 +83,12 @@ pub fn read_text(path: &Path) -> Result<String> {
     })
 }
 
-/// Reads and parses a JSON file; errors name the file (and serde's line and column).
+/// Reads and parses a JSON file (after a byte order mark, if any); errors name the file (and serde's line and
+/// column).
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|source| Error::json(path.to_path_buf(), source))
+    let json = bytes.strip_prefix(BOM).unwrap_or(&bytes);
+    serde_json::from_slice(json).map_err(|source| Error::json(path.to_path_buf(), source))
 }
 
 /// Creates `dir` and its parents, with an error that names it.

@@ -4,6 +4,7 @@
 
 pub mod fs;
 pub mod hash;
+pub mod lock;
 pub mod memory;
 pub mod prefetch;
 pub mod progress;

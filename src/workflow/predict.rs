@@ -12,7 +12,7 @@ use crate::backend::memory::{is_out_of_memory, name_sizes_on_out_of_memory};
 use crate::bop::{Dataset, ModelSet};
 use crate::draw::{contour_overlay, Overlay};
 use crate::error::{Error, Result};
-use crate::evaluation::{write_results_csv, Estimate};
+use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES};
 use crate::geometry::{Intrinsics, Pose};
 use crate::inference::{
     ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage,
@@ -20,7 +20,8 @@ use crate::inference::{
 };
 use crate::render::PreparedMesh;
 use crate::util::fs::write_png;
-use crate::util::fs::{create_dir_all, remove_file_if_exists, write_json_atomic};
+use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_json_atomic};
+use crate::util::lock::FolderLock;
 use crate::util::prefetch::for_each_prefetched;
 use decode::{decode, describe, Decoded, ExifOrientation};
 use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
@@ -53,6 +54,9 @@ pub struct PredictConfig {
 
 /// The name of the BOP19 results file in the output folder.
 pub const RESULTS_CSV: &str = "results_bop19.csv";
+
+/// The name of the run's summary in the output folder.
+pub const SUMMARY_JSON: &str = "summary.json";
 
 /// One pose as the per-image JSON holds it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,6 +170,15 @@ pub struct PredictSummary {
     /// `pictures/NAME.png`): a later run into the same folder removes them first.
     #[serde(default)]
     pub written: Vec<String>,
+    /// Whether the run got to its end. The summary written before the first image says `false` and lists
+    /// every file the run may write, so that the next run into the folder removes those of one interrupted.
+    #[serde(default = "finished_before_the_field")]
+    pub finished: bool,
+}
+
+/// Summaries written before `finished` existed were written at the end of their run.
+fn finished_before_the_field() -> bool {
+    true
 }
 
 impl PredictSummary {
@@ -210,11 +223,34 @@ pub fn predict<R: PoseRefiner>(
             estimator.check_box(b, &format!("--box {}:{x},{y},{w},{h}", b.obj_id), None)?;
         }
     }
+    check_output_folder(&cfg.out)?;
+    let _lock = FolderLock::acquire(
+        &cfg.out,
+        "another dprost predict is writing into this folder; wait for it or choose another --out",
+    )?;
     remove_earlier_outputs(&cfg.out)?;
-    create_dir_all(&cfg.out)?;
     if cfg.pictures {
         create_dir_all(&cfg.out.join("pictures"))?;
     }
+    let csv = cfg.out.join(RESULTS_CSV);
+    let planned = images
+        .iter()
+        .flat_map(|i| {
+            let picture = cfg.pictures.then(|| format!("pictures/{}.png", i.name));
+            std::iter::once(format!("{}.json", i.name)).chain(picture)
+        })
+        .collect();
+    let started = PredictSummary {
+        images: images.len(),
+        done: 0,
+        objects: 0,
+        skipped: Vec::new(),
+        seconds: 0.0,
+        csv: csv.clone(),
+        written: planned,
+        finished: false,
+    };
+    write_json_atomic(&cfg.out.join(SUMMARY_JSON), &started)?;
     let mut written =
         Written { meshes: BTreeMap::new(), estimates: Vec::new(), skipped: Vec::new(), files: Vec::new() };
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
@@ -247,7 +283,7 @@ pub fn predict<R: PoseRefiner>(
             warned = true;
             warn_orientation_ignored(image, exif);
         }
-        let image_id = image.bop.unwrap_or((0, n as u32));
+        let image_id = inputs::csv_id(image, n);
         match prepare_image(estimator, cfg, &cameras, &boxes, (n, image), decoded, image_id) {
             Ok((queued, prepared)) => {
                 if !warned_centre && !queued.camera.centre_inside(queued.size) {
@@ -272,7 +308,6 @@ pub fn predict<R: PoseRefiner>(
     let Written { estimates, mut skipped, files, .. } = written;
     skipped.sort_by_key(|&(n, _)| n);
     let skipped: Vec<Skipped> = skipped.into_iter().map(|(_, s)| s).collect();
-    let csv = cfg.out.join(RESULTS_CSV);
     write_results_csv(&csv, &estimates)?;
     let summary = PredictSummary {
         images: images.len(),
@@ -282,8 +317,9 @@ pub fn predict<R: PoseRefiner>(
         seconds: start.elapsed().as_secs_f64(),
         csv,
         written: files,
+        finished: true,
     };
-    write_json_atomic(&cfg.out.join("summary.json"), &summary)?;
+    write_json_atomic(&cfg.out.join(SUMMARY_JSON), &summary)?;
     Ok(summary)
 }
 
@@ -324,6 +360,9 @@ impl Written {
     /// Writes an image's JSON (and picture) and keeps its CSV rows; an error there skips the image.
     fn image_done(&mut self, dataset: &Dataset, cfg: &PredictConfig, queued: Queued, est: &ImageEstimate) {
         let rec = record(&queued, est);
+        if let Some(err) = non_finite_pose(&rec) {
+            return self.skip(queued.n, queued.image, &err);
+        }
         let name = &queued.image.name;
         let written = (|| {
             if let Some(rgb) = &queued.rgb {
@@ -360,18 +399,65 @@ impl Written {
     }
 }
 
-/// Removes the per-image files that an earlier run of `predict` wrote into `out` (its `summary.json` lists
-/// them), so that the outputs of two runs never mix.
+/// The error of the first object of `rec` whose pose (final or of a stage) is not finite: its box or the
+/// camera is so far out of range that the arithmetic overflowed.
+fn non_finite_pose(rec: &ImageRecord) -> Option<Error> {
+    let finite = |r: &[f64; 9], t: &[f64; 3]| r.iter().chain(t).all(|v| v.is_finite());
+    let (i, o, t) = rec.objects.iter().enumerate().find_map(|(i, o)| {
+        let stage = o.stages.iter().find(|s| !finite(&s.r, &s.t)).map(|s| {
+            let name = if s.stage == 0 { "initial".to_string() } else { format!("stage-{}", s.stage) };
+            (name, s.t)
+        });
+        let last = (!finite(&o.r, &o.t)).then(|| ("final".to_string(), o.t));
+        stage.or(last).map(|t| (i, o, t))
+    })?;
+    let k = &rec.camera;
+    Some(Error::data(
+        format!("{}: detection {i} (object {})", rec.image.display(), o.obj_id),
+        format!(
+            "its {} pose is not finite (t = {:?} mm): the box {:?} or the camera (fx {:?}, fy {:?}, cx {:?}, \
+             cy {:?}) is out of range",
+            t.0, t.1, o.bbox, k.fx, k.fy, k.cx, k.cy
+        ),
+    ))
+}
+
+/// Refuses an output folder that holds another command's outputs (a training run, an evaluation, a
+/// `summary.json` that is not predict's), which predict's own would overwrite or mix with.
+fn check_output_folder(out: &Path) -> Result<()> {
+    let refuse = |what: &str| {
+        Err(Error::argument(
+            format!("--out {}", out.display()),
+            format!(
+                "holds {what}, which predict's outputs would overwrite or mix with: choose another folder"
+            ),
+        ))
+    };
+    for (file, what) in [("config.json", "a training run"), (REPORT_FILES[0], "an evaluation")] {
+        if out.join(file).exists() {
+            return refuse(&format!("{what} ({file})"));
+        }
+    }
+    let summary = out.join(SUMMARY_JSON);
+    if summary.exists() && read_json::<PredictSummary>(&summary).is_err() {
+        return refuse(&format!("a {SUMMARY_JSON} that predict did not write"));
+    }
+    Ok(())
+}
+
+/// Removes the per-image files and the results CSV that an earlier run of `predict` wrote into `out` (its
+/// `summary.json` lists them, also when that run was interrupted), so that the outputs of two runs never mix.
 fn remove_earlier_outputs(out: &Path) -> Result<()> {
-    let summary = out.join("summary.json");
-    let Ok(earlier) = crate::util::fs::read_json::<PredictSummary>(&summary) else {
+    let summary = out.join(SUMMARY_JSON);
+    let Ok(earlier) = read_json::<PredictSummary>(&summary) else {
         return Ok(());
     };
+    remove_file_if_exists(&out.join(RESULTS_CSV))?;
     // Only names of the two forms predict writes: `NAME.json` and `pictures/NAME.png`.
     let plain = |name: &str| !name.is_empty() && !name.contains(['/', '\\']) && name != ".." && name != ".";
     let ours = |name: &str| match name.strip_prefix("pictures/") {
         Some(png) => plain(png) && png.ends_with(".png"),
-        None => plain(name) && name.ends_with(".json") && name != "summary.json",
+        None => plain(name) && name.ends_with(".json") && name != SUMMARY_JSON,
     };
     let files: Vec<&String> = earlier.written.iter().filter(|name| ours(name)).collect();
     for name in &files {

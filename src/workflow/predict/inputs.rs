@@ -1,13 +1,14 @@
 //! What `dprost predict` reads: the images (a file, a folder or a list), the camera (one for all images or
 //! one per image name) and the boxes (a detections file keyed by image, or boxes for every image).
 
+use super::{RESULTS_CSV, SUMMARY_JSON};
 use crate::bop::{read_keyed_detections, ImageKey};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use crate::inference::ObjectBox;
 use crate::util::fs::{read_json, read_text};
 use serde_json::{Map, Value};
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// Which images to run on.
@@ -68,6 +69,12 @@ fn is_image(path: &Path) -> bool {
 pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
     let (paths, origin): (Vec<PathBuf>, &Path) = match source {
         ImageSource::File(path) => {
+            if path.is_dir() {
+                return Err(Error::argument(
+                    format!("--image {}", path.display()),
+                    "is a folder: --images runs on a folder's images",
+                ));
+            }
             if !path.is_file() {
                 return Err(Error::missing(path, "the image does not exist"));
             }
@@ -101,18 +108,53 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
         return Err(Error::data(origin.display().to_string(), "no images (.png, .jpg or .jpeg) to run on"));
     }
     let images: Vec<ImageRef> = paths.into_iter().map(ImageRef::new).collect();
-    let mut names = BTreeSet::new();
-    if let Some(dup) = images.iter().find(|i| !names.insert(i.name.as_str())) {
+    let origin = origin.display().to_string();
+    if let Some(own) = images.iter().find(|i| format!("{}.json", i.name) == SUMMARY_JSON) {
         return Err(Error::data(
-            origin.display().to_string(),
+            origin,
             format!(
-                "two images would both write `{}` ({}): give them distinct names",
-                dup.name,
-                dup.path.display()
+                "{} would write `{SUMMARY_JSON}`, the name of the run's own summary: rename the image",
+                own.path.display()
             ),
         ));
     }
+    let mut names = BTreeMap::new();
+    for image in &images {
+        if let Some(first) = names.insert(image.name.as_str(), &image.path) {
+            let what =
+                if *first == image.path { "is listed twice" } else { "and another image would both write" };
+            return Err(Error::data(
+                origin,
+                format!(
+                    "{} {what} `{}.json` ({}): give each image once, under distinct names",
+                    image.path.display(),
+                    image.name,
+                    first.display()
+                ),
+            ));
+        }
+    }
+    let mut ids = BTreeMap::new();
+    for (n, image) in images.iter().enumerate() {
+        let (scene_id, im_id) = csv_id(image, n);
+        if let Some(first) = ids.insert((scene_id, im_id), &image.path) {
+            return Err(Error::data(
+                origin,
+                format!(
+                    "{} and {} would both be scene {scene_id} image {im_id} in {RESULTS_CSV} (an image \
+                     outside a BOP layout is scene 0, its place in the input as image id): list them apart",
+                    first.display(),
+                    image.path.display()
+                ),
+            ));
+        }
+    }
     Ok(images)
+}
+
+/// The scene and image ids of the `n`-th input image in the results CSV: its BOP ids, else scene 0 and `n`.
+pub fn csv_id(image: &ImageRef, n: usize) -> (u32, u32) {
+    image.bop.unwrap_or((0, n as u32))
 }
 
 /// The camera of every image: one for all, or one per image name.
@@ -152,7 +194,20 @@ impl Cameras {
                 format!("entry `{key}`: expected a camera object (fx, fy, cx, cy or cam_K) per image name"),
             ));
         }
-        Ok(Cameras::PerImage { path: path.to_path_buf(), entries: map })
+        let mut entries = Map::new();
+        let mut named: HashMap<String, String> = HashMap::new();
+        for (key, value) in map {
+            let id = numbers_unpadded(&key);
+            if let Some(first) = named.insert(id.clone(), key.clone()) {
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    format!("entries `{first}` and `{key}` name the same image: keep one"),
+                ));
+            }
+            entries.insert(id, value);
+        }
+        Ok(Cameras::PerImage { path: path.to_path_buf(), entries })
     }
 
     /// The camera of `image`.
@@ -171,6 +226,16 @@ impl Cameras {
             }
         }
     }
+}
+
+/// `key` with each `/`-separated part that is a number written without leading zeros (`000001/000042` is
+/// `1/42`), as [`ImageRef`]'s keys are.
+fn numbers_unpadded(key: &str) -> String {
+    let part = |p: &str| match p.parse::<u32>() {
+        Ok(n) if p.bytes().all(|b| b.is_ascii_digit()) => n.to_string(),
+        _ => p.to_string(),
+    };
+    key.split('/').map(part).collect::<Vec<_>>().join("/")
 }
 
 /// One image's camera: its intrinsics and, where the camera object gives them (as BOP's `camera.json` does),
@@ -238,19 +303,53 @@ fn camera(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Camera> {
     Ok(Camera { k, size })
 }
 
-/// Reads fx, fy, cx, cy, or a row-major `cam_K`, from one camera object of `path`.
+/// Reads fx, fy, cx, cy, or a row-major `cam_K` (both only where they agree), from one camera object of
+/// `path`; the focal lengths must be finite and positive, the principal point finite.
 fn intrinsics(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Intrinsics> {
-    if let Some(k) = map.get("cam_K") {
-        let values: Option<Vec<f64>> = k.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect());
-        return match values.as_deref() {
-            Some(&[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]) => Ok(Intrinsics { fx, fy, cx, cy }),
-            _ => Err(Error::malformed(
+    let named = ["fx", "fy", "cx", "cy"].iter().any(|k| map.contains_key(*k));
+    let k = match map.get("cam_K") {
+        Some(k) => {
+            let k = cam_k(k, path, what)?;
+            if named && intrinsics_named(map, path, what)? != k {
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    format!("{what}: fx, fy, cx, cy and cam_K disagree: give one of them"),
+                ));
+            }
+            k
+        }
+        None => intrinsics_named(map, path, what)?,
+    };
+    for (name, v) in [("fx", k.fx), ("fy", k.fy), ("cx", k.cx), ("cy", k.cy)] {
+        let focal = name.starts_with('f');
+        if !v.is_finite() || (focal && v <= 0.0) {
+            let expected = if focal { "a finite number > 0" } else { "a finite number" };
+            return Err(Error::malformed(
                 path,
                 None,
-                format!("{what}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1], found {k}"),
-            )),
-        };
+                format!("{what}: {name}: expected {expected}, found {v}"),
+            ));
+        }
     }
+    Ok(k)
+}
+
+/// Reads a row-major `cam_K` of `path`.
+fn cam_k(k: &Value, path: &Path, what: &str) -> Result<Intrinsics> {
+    let values: Option<Vec<f64>> = k.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect());
+    match values.as_deref() {
+        Some(&[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]) => Ok(Intrinsics { fx, fy, cx, cy }),
+        _ => Err(Error::malformed(
+            path,
+            None,
+            format!("{what}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1], found {k}"),
+        )),
+    }
+}
+
+/// Reads the fields fx, fy, cx and cy of one camera object of `path`.
+fn intrinsics_named(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Intrinsics> {
     let field = |name: &str| -> Result<f64> {
         let v = map.get(name).ok_or_else(|| {
             Error::malformed(
