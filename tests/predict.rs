@@ -477,11 +477,13 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     assert_eq!(written, summary);
     assert_eq!(support::csv_poses(&out.join(RESULTS_CSV)).len(), 1);
 
-    // A detection outside its image and one of an object the model did not train: those images are skipped.
+    // A detection outside its image skips the image; one of an object the model did not train is left out,
+    // and the image's others refined.
     let det = dir.path().join("det.json");
     write(
         &det,
-        r#"{"2/0": [{"obj_id": 1, "bbox": [700, 10, 30, 30]}], "000001": [{"obj_id": 5, "bbox": [1, 2, 30, 40]}]}"#,
+        r#"{"2/0": [{"obj_id": 1, "bbox": [700, 10, 30, 30]}],
+            "000001": [{"obj_id": 5, "bbox": [1, 2, 30, 40]}, {"obj_id": 1, "bbox": [434, 189, 120, 103]}]}"#,
     );
     let camera = support::fixture("bop_tiny").join("camera.json");
     let list = dir.path().join("list.txt");
@@ -489,13 +491,14 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
     let cfg =
         config(ImageSource::List(list), camera.clone(), BoxInput::Detections(det), dir.path().join("o2"));
     let summary = predict(&est, &ds, &cfg).expect("predict");
-    assert_eq!(summary.done, 0);
+    assert_eq!((summary.done, summary.objects), (1, 1));
+    assert_eq!(summary.left_out, std::collections::BTreeMap::from([(5, 1)]));
     let errors: Vec<&str> = summary.skipped.iter().map(|s| s.error.as_str()).collect();
+    assert_eq!(errors.len(), 1, "{errors:?}");
     assert!(
         errors[0].contains("000000.png: detection 0 (object 1): bbox") && errors[0].contains("outside"),
         "{errors:?}"
     );
-    assert!(errors[1].contains("000001.png: detection 0 (object 5): obj_id"), "{errors:?}");
 
     // Errors that concern every image stop before any: a --box of zero area, too many stages.
     let zero = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 1.0, y: 2.0, w: 0.0, h: 5.0 })]);

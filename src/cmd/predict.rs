@@ -155,6 +155,11 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         summary.csv.display(),
         cfg.out.join("summary.json").display()
     );
+    if !summary.left_out.is_empty() {
+        let n: usize = summary.left_out.values().sum();
+        let objects: Vec<&u32> = summary.left_out.keys().collect();
+        eprintln!("{n} detections of objects the run did not train ({objects:?}) were left out");
+    }
     if !summary.skipped.is_empty() {
         let n = summary.skipped.len();
         let images = if n == 1 { "image" } else { "images" };

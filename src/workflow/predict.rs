@@ -170,6 +170,9 @@ pub struct PredictSummary {
     /// `pictures/NAME.png`): a later run into the same folder removes them first.
     #[serde(default)]
     pub written: Vec<String>,
+    /// Detections of objects the run did not train, left out, counted by object id.
+    #[serde(default)]
+    pub left_out: BTreeMap<u32, usize>,
     /// Whether the run got to its end. The summary written before the first image says `false` and lists
     /// every file the run may write, so that the next run into the folder removes those of one interrupted.
     #[serde(default = "finished_before_the_field")]
@@ -248,6 +251,7 @@ pub fn predict<R: PoseRefiner>(
         seconds: 0.0,
         csv: csv.clone(),
         written: planned,
+        left_out: BTreeMap::new(),
         finished: false,
     };
     write_json_atomic(&cfg.out.join(SUMMARY_JSON), &started)?;
@@ -262,6 +266,7 @@ pub fn predict<R: PoseRefiner>(
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
     let (mut warned, mut warned_centre, mut warned_tiny) = (false, false, false);
+    let mut left_out = BTreeMap::new();
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
             let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
@@ -284,7 +289,15 @@ pub fn predict<R: PoseRefiner>(
             warn_orientation_ignored(image, exif);
         }
         let image_id = inputs::csv_id(image, n);
-        match prepare_image(estimator, cfg, &cameras, &boxes, (n, image), decoded, image_id) {
+        let (image_boxes, untrained): (Vec<ObjectBox>, Vec<ObjectBox>) =
+            boxes.get(image).into_iter().partition(|b| estimator.object_ids().contains(&b.obj_id));
+        for b in &untrained {
+            if left_out.is_empty() {
+                warn_untrained(image, b.obj_id, estimator.object_ids());
+            }
+            *left_out.entry(b.obj_id).or_insert(0) += 1;
+        }
+        match prepare_image(estimator, cfg, &cameras, image_boxes, (n, image), decoded, image_id) {
             Ok((queued, prepared)) => {
                 if !warned_centre && !queued.camera.centre_inside(queued.size) {
                     warned_centre = true;
@@ -317,6 +330,7 @@ pub fn predict<R: PoseRefiner>(
         seconds: start.elapsed().as_secs_f64(),
         csv,
         written: files,
+        left_out,
         finished: true,
     };
     write_json_atomic(&cfg.out.join(SUMMARY_JSON), &summary)?;
@@ -497,6 +511,17 @@ fn warn_centre_outside(image: &ImageRef, k: &Intrinsics, (w, h): (u32, u32)) {
     );
 }
 
+/// Says, once a run, that the detections of `image` for object `obj_id` (which the run did not train) and of
+/// any other object not in `trained` are left out.
+fn warn_untrained(image: &ImageRef, obj_id: u32, trained: &[u32]) {
+    tracing::warn!(
+        "{} has a detection of object {obj_id}, which the run did not train (its objects: {trained:?}): \
+         detections of objects the run did not train are left out, counted by object in summary.json (said \
+         for the first only)",
+        image.path.display()
+    );
+}
+
 /// Says, once a run, that detection `i` of `image` is under [`TINY_BOX_PX`] on its longer side.
 fn warn_tiny_box(image: &ImageRef, i: usize, b: &ObjectBox) {
     tracing::warn!(
@@ -516,7 +541,7 @@ fn prepare_image<'a, R: PoseRefiner>(
     estimator: &PoseEstimator<R>,
     cfg: &PredictConfig,
     cameras: &Cameras,
-    boxes: &Boxes,
+    image_boxes: Vec<ObjectBox>,
     (n, image): (usize, &'a ImageRef),
     (decoded, read_ms): (Result<Decoded>, f64),
     image_id: (u32, u32),
@@ -528,7 +553,6 @@ fn prepare_image<'a, R: PoseRefiner>(
     camera.check_size(&cfg.camera, size, upright)?;
     let camera = camera.k;
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
-    let image_boxes = boxes.get(image);
     let prepared = estimator.prepare(&rgb, &camera, &image_boxes, &opts)?;
     let rgb = cfg.pictures.then_some(rgb);
     let tiny_box = image_boxes.into_iter().enumerate().find(|(_, b)| b.bbox.w.max(b.bbox.h) < TINY_BOX_PX);
