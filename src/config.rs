@@ -494,6 +494,10 @@ impl TrainConfig {
                 "must be at least 1: an epoch is a pass over the real instances".into(),
             );
         }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(id) = d.objects.iter().find(|&&id| !seen.insert(id)) {
+            return bad("data.objects", format!("object {id} is listed twice in {:?}", d.objects));
+        }
         if d.n_pbr > 0 && d.pbr.split.is_empty() {
             return bad("data.pbr.split", "is empty while data.n_pbr > 0".into());
         }
@@ -717,10 +721,23 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
             _ => return Err(Error::config(&ctx, format!("`{}` is not a section", parts[..i].join(".")))),
         };
         if i + 1 == parts.len() {
-            map.insert(part.to_string(), value);
+            merge(map.entry(part.to_string()).or_insert(serde_json::Value::Null), value);
             return Ok(());
         }
         node = map.entry(part.to_string()).or_insert_with(|| serde_json::Value::Object(Default::default()));
     }
     Ok(())
+}
+
+/// Sets `target` to `value`, key by key where both are objects (a section set with `--set optim={...}`
+/// keeps the keys it does not name), else whole.
+fn merge(target: &mut serde_json::Value, value: serde_json::Value) {
+    match (target, value) {
+        (serde_json::Value::Object(old), serde_json::Value::Object(new)) => {
+            for (key, v) in new {
+                merge(old.entry(key).or_insert(serde_json::Value::Null), v);
+            }
+        }
+        (target, value) => *target = value,
+    }
 }

@@ -119,6 +119,25 @@ fn set_overrides_parse_json_and_fall_back_to_strings() {
 }
 
 #[test]
+fn a_section_set_whole_keeps_the_files_other_keys_and_lists_replace() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = json!({"optim": {"epochs": 10, "lr_drops": [5, 8]}, "data": {"objects": [1, 2]}});
+    let path = write(dir.path(), "c.json", &file);
+    let sets = [r#"optim={"lr": 0.1, "lr_drops": [7]}"#, "data.objects=[3]"].map(String::from);
+    let c = TrainConfig::load(&path, &sets).unwrap();
+    assert_eq!((c.optim.lr, c.optim.epochs), (0.1, 10), "the file's epochs stay");
+    assert_eq!((c.optim.lr_drops.clone(), c.data.objects.clone()), (vec![7], vec![3]), "lists are replaced");
+}
+
+#[test]
+fn an_object_listed_twice_is_refused_naming_the_key() {
+    let mut c = TrainConfig::default();
+    c.data.objects = vec![1, 5, 1];
+    let e = support::error_of(c.validate().unwrap_err(), "config");
+    assert!(e.contains("data.objects") && e.contains("object 1 is listed twice"), "{e}");
+}
+
+#[test]
 fn set_with_unknown_key_is_rejected_naming_it() {
     let mut v = json!({});
     let e = support::error_of(apply_override(&mut v, "model.stagez=3").unwrap_err(), "config");

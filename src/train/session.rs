@@ -78,6 +78,15 @@ impl<'a> Session<'a> {
         if config.run.tf32 && device.is_cpu() {
             note("run.tf32 has no effect on the CPU: its f32 GEMMs stay f32");
         }
+        let o = &config.optim;
+        let late: Vec<usize> = o.lr_drops.iter().copied().filter(|&d| d >= o.epochs).collect();
+        if !late.is_empty() {
+            tracing::warn!(
+                "optim.lr_drops {late:?} lie at or past optim.epochs = {} (epochs count from 0): the learning \
+                 rate does not drop there",
+                o.epochs
+            );
+        }
         check_memory(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let seed = config.run.seed;
         let set = Arc::new(TrainingSet::open(&config.data, seed, config.validation.fraction)?);
