@@ -251,6 +251,18 @@ fn cli_reports_bad_input_with_a_non_zero_exit() {
     assert!(!ok && err.contains("--estimates"), "{err}");
     let (ok, err) = dprost(&[&["--threads", "0"][..], &args].concat());
     assert!(!ok && err.contains("--threads") && !err.contains("r.csv"), "refused before any work: {err}");
+    let (ok, err) = dprost(&[
+        "eval",
+        "--run",
+        out,
+        "--dataset",
+        root.to_str().unwrap(),
+        "--out",
+        out,
+        "--gt-boxes",
+        "--every-detection",
+    ]);
+    assert!(!ok && err.contains("--every-detection") && err.contains("--gt-boxes"), "not ignored: {err}");
 }
 
 #[test]

@@ -58,7 +58,7 @@ pub struct RunArgs {
     /// Refine every detection of --detections in the BOP'24 6D detection task's images (an image's 100
     /// best-scored, of the model's objects), not only the best per target: the results file is then a 6D
     /// detection submission, and the localization scores still take each target's best-scored estimates.
-    #[arg(long, requires = "detections")]
+    #[arg(long, requires = "detections", conflicts_with = "gt_boxes")]
     pub every_detection: bool,
     /// Refine from the GT boxes instead of detections.
     #[arg(long)]
