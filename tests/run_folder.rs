@@ -1,7 +1,8 @@
 //! A run folder is never a dead end: a run that fails before its first checkpoint is started again by the
 //! same command, a start that fails leaves no folder it made, the stored config works from any folder, a
 //! refused resume names each differing key while logging and checkpoint keys may change, one process trains
-//! in a folder at a time, and a resumed run's `metrics.jsonl` reads line for line as an uninterrupted run's.
+//! in a folder at a time, a resumed run's `metrics.jsonl` reads line for line as an uninterrupted run's, and a
+//! finished run resumed leaves its files as they are.
 
 use crate::support;
 
@@ -169,4 +170,33 @@ fn a_resumed_runs_metrics_equal_an_uninterrupted_runs_line_for_line() {
     let (a, b) = (deterministic_records(&full), deterministic_records(&part));
     assert_eq!(a.len(), 5, "training lines at steps 2, 4, 6 and two validations: {a:?}");
     assert_eq!(a, b);
+}
+
+#[test]
+fn a_finished_run_resumed_trains_nothing_and_leaves_its_files_as_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut config = tiny_on(&support::fixture("bop_tiny"), &run);
+    config.model.stages = 1;
+    config.validation.fraction = 0.25;
+    let file = support::write_config(dir.path(), "tiny.json", &config);
+    let trained = train_cli(None, &["--config".as_ref(), file.as_os_str()]);
+    assert_eq!(trained.code, Some(0), "{}", trained.stderr);
+    let files =
+        ["summary.json", "metrics.jsonl", "loss.png", "checkpoints/last.json", "checkpoints/best.json"];
+    let read = || files.map(|f| std::fs::read(run.join(f)).unwrap());
+    let before = read();
+    let summary: serde_json::Value = serde_json::from_slice(&before[0]).unwrap();
+    assert!(!summary["last_validation"].is_null() && summary["samples_per_s"].as_f64() > Some(0.0));
+    let again = train_cli(None, &["--resume".as_ref(), run.as_os_str()]);
+    assert_eq!(again.code, Some(0), "{}", again.stderr);
+    assert!(again.stderr.contains("the run has finished: nothing to train"), "{}", again.stderr);
+    assert!(
+        again.stdout.contains("training finished") && again.stdout.contains(" 3 steps"),
+        "{}",
+        again.stdout
+    );
+    for (f, (a, b)) in files.iter().zip(before.iter().zip(read())) {
+        assert!(*a == b, "{f} changed");
+    }
 }

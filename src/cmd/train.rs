@@ -7,7 +7,8 @@ use dprost::config::{apply_override, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::{open_or_resume, train, Existing, StopReason, TrainOptions, TrainSummary};
+use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use dprost::util::fs::read_json;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `dprost train`.
@@ -55,6 +56,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
     let trained = lock.release_after(open_or_resume(&dir, &config, existing).and_then(|opened| {
         eprintln!("run directory: {}", opened.run.root().display());
+        if opened.start == Start::Finished {
+            eprintln!("the run has finished: nothing to train; its summary.json is left as it is");
+            return read_json::<TrainSummary>(&opened.run.summary_path());
+        }
         train(&config, &opened.run, opened.resume(), &opts)
     }))?;
     print_summary(&trained, &dir, config.run.workers);
