@@ -459,6 +459,12 @@ impl TrainConfig {
         };
         self.map_data_paths(&mut absolute);
         if let Some(dir) = self.run.dir.as_mut() {
+            if dir.as_os_str().is_empty() {
+                return Err(Error::config(
+                    "config key `run.dir`",
+                    "is empty: name the run folder, or leave the key out for runs/<config file name>",
+                ));
+            }
             *dir = absolute(dir);
         }
         failed.map_or(Ok(()), Err)

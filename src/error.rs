@@ -46,13 +46,16 @@ pub enum Error {
         msg: String,
     },
     /// A checkpoint or run folder does not fit what it is loaded into (another config, a missing or extra
-    /// variable, no checkpoint yet).
+    /// variable, no checkpoint yet), or the checkpoint is corrupt or incomplete (a file its sidecar names
+    /// is missing, truncated or changed, or does not follow its format).
     #[error("{path}: {msg}")]
     Checkpoint {
         /// The checkpoint file or run folder.
         path: PathBuf,
         /// What does not match.
         msg: String,
+        /// The parser's error, for a checkpoint file that does not follow its format.
+        source: Option<Cause>,
     },
     /// The data contradict themselves or the request: an object the dataset lacks, an empty selection, a
     /// non-finite value.
@@ -165,7 +168,20 @@ impl Error {
 
     /// A checkpoint or run folder at `path` that does not fit.
     pub fn checkpoint(path: impl Into<PathBuf>, msg: impl Into<String>) -> Self {
-        Error::Checkpoint { path: path.into(), msg: msg.into() }
+        Error::Checkpoint { path: path.into(), msg: msg.into(), source: None }
+    }
+
+    /// The error of reading a file that a checkpoint holds: a file that does not follow its format makes
+    /// the checkpoint corrupt, an [`Error::Checkpoint`] that keeps the line and the parser's error; other
+    /// kinds pass unchanged.
+    pub fn in_checkpoint(self) -> Self {
+        match self {
+            Error::Malformed { path, line, msg, source } => {
+                let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+                Error::Checkpoint { path, msg: format!("corrupt checkpoint file{at}: {msg}"), source }
+            }
+            other => other,
+        }
     }
 
     /// Data that contradict themselves or the request, at `context` (a file and field, an instance, a step).

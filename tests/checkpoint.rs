@@ -1,5 +1,5 @@
-//! Checkpoints and the run directory: atomic writes (the sidecar lands last), truncated or corrupt files
-//! refused, the RNG state round trip, resume discovery and metrics.jsonl handling.
+//! Checkpoints and the run directory: atomic writes (the sidecar lands last), truncated, corrupt or missing
+//! files refused as a corrupt checkpoint, the RNG state round trip, resume discovery and metrics.jsonl handling.
 
 use crate::support;
 use candle_core::{DType, Device};
@@ -107,7 +107,7 @@ fn truncated_file_is_refused_with_a_clear_error() {
     let path = ck.file_path(&s.weights);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "checkpoint");
     assert!(msg.contains("truncated") && msg.contains(&s.weights.file), "{msg}");
 }
 
@@ -121,11 +121,11 @@ fn corrupt_or_missing_file_is_refused() {
     let mut bytes = std::fs::read(&opt).unwrap();
     bytes[100] ^= 1;
     std::fs::write(&opt, &bytes).unwrap();
-    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "checkpoint");
     assert!(msg.contains("corrupt") && msg.contains("optimizer"), "{msg}");
     std::fs::remove_file(&opt).unwrap();
-    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
-    assert!(msg.contains("missing"), "{msg}");
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "checkpoint");
+    assert!(msg.contains("missing") && msg.contains("incomplete"), "{msg}");
 }
 
 #[test]
@@ -137,8 +137,11 @@ fn truncated_sidecar_is_refused() {
     let side = ck.sidecar_path(Slot::Last);
     let text = std::fs::read_to_string(&side).unwrap();
     std::fs::write(&side, &text[..text.len() / 2]).unwrap();
-    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "malformed");
-    assert!(msg.contains("last.json") && msg.contains("malformed JSON"), "{msg}");
+    let msg = support::error_of(ck.load(Slot::Last).unwrap_err(), "checkpoint");
+    assert!(
+        msg.contains("last.json") && msg.contains("corrupt checkpoint file") && msg.contains("JSON"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -215,8 +218,8 @@ fn run_dir_create_open_and_resume_discovery() {
     let side = reopened.checkpoints().load(Slot::Last).unwrap().unwrap();
     assert_eq!(side.progress.step, 9);
     assert_eq!(side.config_hash, config.result_hash());
-    let err = support::error_of(RunDir::open(&dir.path().join("nothing")).unwrap_err(), "checkpoint");
-    assert!(err.contains("not a run directory"), "{err}");
+    let err = support::error_of(RunDir::open(&dir.path().join("nothing")).unwrap_err(), "io");
+    assert!(err.contains("nothing: no such run folder"), "{err}");
 }
 
 #[test]

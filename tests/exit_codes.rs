@@ -1,4 +1,5 @@
-//! Exit codes a script can trust: each error kind has its code; Ctrl-C writes a checkpoint and exits 130 (a
+//! Exit codes a script can trust: each error kind has its code (a corrupt or incomplete checkpoint 6, a run
+//! folder that does not exist 3); Ctrl-C writes a checkpoint and exits 130 (a
 //! second one, or one while nothing trains, exits at once with 130); `--max-steps` exits 0 with a summary
 //! whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
 //! `--force`; an evaluation replaces its pictures instead of mixing them with older ones.
@@ -53,7 +54,7 @@ fn each_error_kind_has_its_exit_code() {
             5,
             "val",
         ),
-        (&["train", "--resume", dir.path().to_str().unwrap()], 6, "not a run directory"),
+        (&["train", "--resume", dir.path().to_str().unwrap()], 6, "not a run folder (no config.json)"),
         (
             &["eval", "--dataset", tiny, "--run", out, "--gt-boxes", "--device", "cuda:7", "--out", out],
             2,
@@ -194,4 +195,116 @@ fn an_evaluation_replaces_its_pictures() {
     let err = support::error_of(err, "config");
     assert!(err.contains("not a dprost pictures folder"), "{err}");
     assert_eq!(std::fs::read_dir(foreign.path()).unwrap().count(), 1, "nothing written");
+}
+
+/// Rewrites the `last` sidecar of `run` so that it records the size and hash of its files as they are now
+/// (a checkpoint whose files changed together with their sidecar).
+fn rehash_last(run: &Path) {
+    let sidecar = run.join("checkpoints/last.json");
+    let mut side: serde_json::Value = serde_json::from_slice(&std::fs::read(&sidecar).unwrap()).unwrap();
+    for key in ["weights", "optimizer"] {
+        let file = run.join("checkpoints").join(side[key]["file"].as_str().unwrap());
+        let (bytes, hash) = dprost::run::checkpoint::content_hash(&file).unwrap();
+        side[key]["bytes"] = bytes.into();
+        side[key]["hash"] = hash.into();
+    }
+    std::fs::write(&sidecar, side.to_string()).unwrap();
+}
+
+#[test]
+fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = support::tiny_run(dir.path());
+    let checkpoints = run.join("checkpoints");
+    let side = RunDir::open(&run).unwrap().0.checkpoints().load(Slot::Last).unwrap().unwrap();
+    let weights = checkpoints.join(&side.weights.file);
+    let optimizer = checkpoints.join(&side.optimizer.as_ref().unwrap().file);
+    let (good_weights, good_optimizer) =
+        (std::fs::read(&weights).unwrap(), std::fs::read(&optimizer).unwrap());
+    let tiny = support::fixture("bop_tiny");
+    let out = dir.path().join("eval");
+    let run_s = run.to_str().unwrap();
+    let eval_run = |run: &str| {
+        let rest = ["--dataset", tiny.to_str().unwrap(), "--split", "test", "--gt-boxes", "--out"];
+        let mut args = vec!["eval", "--run", run, "--slot", "last"];
+        args.extend(rest);
+        args.push(out.to_str().unwrap());
+        support::dprost(&args)
+    };
+    let resume = |run: &str| support::dprost(&["train", "--resume", run]);
+    let expect = |ran: support::Ran, code: i32, texts: &[&str]| {
+        assert_eq!(ran.code, Some(code), "{}", ran.stderr);
+        assert!(texts.iter().all(|t| ran.stderr.contains(t)), "{texts:?}: {}", ran.stderr);
+    };
+    let restore = || {
+        std::fs::write(&weights, &good_weights).unwrap();
+        std::fs::write(&optimizer, &good_optimizer).unwrap();
+        rehash_last(&run);
+    };
+
+    std::fs::File::options().write(true).open(&weights).unwrap().set_len(1000).unwrap();
+    expect(resume(run_s), 6, &["checkpoint file is truncated or changed"]);
+    expect(eval_run(run_s), 6, &["checkpoint file is truncated or changed"]);
+    restore();
+    let mut flipped = good_optimizer.clone();
+    flipped[good_optimizer.len() / 2] ^= 1;
+    std::fs::write(&optimizer, &flipped).unwrap();
+    expect(resume(run_s), 6, &["optimizer.safetensors", "checkpoint file is corrupt: hash"]);
+    std::fs::remove_file(&optimizer).unwrap();
+    expect(resume(run_s), 6, &["optimizer.safetensors: checkpoint file is missing", "incomplete"]);
+    // Files that do not follow the safetensors format, recorded by their sidecar as they are.
+    restore();
+    std::fs::write(&weights, b"\xff\xff\xff\xff\xff\xff\xff\x7fnot safetensors").unwrap();
+    rehash_last(&run);
+    expect(resume(run_s), 6, &["weights.safetensors: corrupt checkpoint file"]);
+    expect(eval_run(run_s), 6, &["weights.safetensors: corrupt checkpoint file"]);
+    restore();
+    std::fs::write(&optimizer, b"\x08\x00\x00\x00\x00\x00\x00\x00{broken}").unwrap();
+    rehash_last(&run);
+    expect(resume(run_s), 6, &["optimizer.safetensors: corrupt checkpoint file"]);
+    restore();
+    std::fs::write(checkpoints.join("last.json"), "{\"format\": 1,").unwrap();
+    expect(eval_run(run_s), 6, &["last.json: corrupt checkpoint file (line 1): malformed JSON"]);
+
+    // A folder that does not exist is missing; one that exists but is no run folder says what it is.
+    let nope = dir.path().join("nope");
+    let nope = nope.to_str().unwrap();
+    expect(resume(nope), 3, &["nope: no such run folder"]);
+    expect(eval_run(nope), 3, &["nope: no such run folder"]);
+    let predict = |run: &str| {
+        let image = tiny.join("test/000002/rgb/000000.png");
+        let camera = tiny.join("camera.json");
+        support::dprost(&[
+            "predict",
+            "--run",
+            run,
+            "--image",
+            image.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--box",
+            "1:10,10,40,40",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    expect(predict(nope), 3, &["nope: no such run folder"]);
+    let config = run.join("config.json");
+    let hint = format!("is a file, not a run folder: give the folder that holds it, {run_s}");
+    expect(predict(config.to_str().unwrap()), 6, &[&hint]);
+    expect(
+        eval_run(dir.path().to_str().unwrap()),
+        6,
+        &["not a run folder (no config.json): it holds the run folders run"],
+    );
+    std::fs::create_dir(dir.path().join("empty")).unwrap();
+    expect(
+        resume(dir.path().join("empty").to_str().unwrap()),
+        6,
+        &["not a run folder (no config.json): it is empty"],
+    );
+    assert!(!dir.path().join("nope").exists(), "nothing made");
+    let file = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
+    let ran = support::dprost(&["train", "--config", file.to_str().unwrap(), "--set", "run.dir="]);
+    expect(ran, 2, &["config key `run.dir`: is empty"]);
 }

@@ -38,7 +38,7 @@ fn a_sidecar_may_name_only_a_plain_file_of_its_folder() {
         let mut side = original.clone();
         side["weights"]["file"] = serde_json::json!(name);
         std::fs::write(&sidecar, side.to_string()).unwrap();
-        let err = support::error_of(run.checkpoints().load(Slot::Last).unwrap_err(), "malformed");
+        let err = support::error_of(run.checkpoints().load(Slot::Last).unwrap_err(), "checkpoint");
         assert!(err.contains(expected), "{name}: {err}");
     }
 }

@@ -286,17 +286,17 @@ impl CheckpointDir {
     }
 
     /// Reads and verifies the sidecar of `slot`; `None` if that checkpoint was never written. A sidecar
-    /// that does not parse, or files that are missing, truncated or changed, are errors naming the file.
+    /// that does not parse, or files that are missing, truncated or changed, are [`Error::Checkpoint`]s
+    /// naming the file.
     pub fn load(&self, slot: Slot) -> Result<Option<Sidecar>> {
         let path = self.sidecar_path(slot);
         if !path.exists() {
             return Ok(None);
         }
-        let sidecar: Sidecar = fs::read_json(&path)?;
+        let sidecar: Sidecar = fs::read_json(&path).map_err(Error::in_checkpoint)?;
         if sidecar.format != FORMAT_VERSION {
-            return Err(Error::malformed(
+            return Err(Error::checkpoint(
                 &path,
-                None,
                 format!("checkpoint format {} (this dprost reads {FORMAT_VERSION})", sidecar.format),
             ));
         }
@@ -313,29 +313,38 @@ impl CheckpointDir {
     }
 
     /// Checks that `file` names a plain file of this folder (a bare name, no folder part, no link) and that
-    /// its size and hash are the ones `sidecar` records.
+    /// its size and hash are the ones `sidecar` records; a checkpoint that fails is corrupt or incomplete,
+    /// an [`Error::Checkpoint`].
     fn verify(&self, sidecar: &Path, file: &FileRef) -> Result<()> {
         let mut parts = Path::new(&file.file).components();
         let bare = matches!((parts.next(), parts.next()), (Some(std::path::Component::Normal(_)), None));
         if !bare {
-            return Err(Error::malformed(
+            return Err(Error::checkpoint(
                 sidecar,
-                None,
-                format!("names the file `{}`; expected a file name inside {}", file.file, self.dir.display()),
+                format!(
+                    "corrupt checkpoint: names the file `{}`; expected a file name inside {}",
+                    file.file,
+                    self.dir.display()
+                ),
             ));
         }
         let path = self.file_path(file);
         let meta = match std::fs::symlink_metadata(&path) {
             Ok(meta) => meta,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Err(Error::malformed(&path, None, "checkpoint file is missing".to_string()))
+                return Err(Error::checkpoint(
+                    &path,
+                    format!(
+                        "checkpoint file is missing: the checkpoint {} names is incomplete",
+                        sidecar.display()
+                    ),
+                ))
             }
             Err(e) => return Err(Error::io(&path, e)),
         };
         if !meta.is_file() {
-            return Err(Error::malformed(
+            return Err(Error::checkpoint(
                 &path,
-                None,
                 format!(
                     "is not a plain file (named by {}); checkpoint files are plain files",
                     sidecar.display()
@@ -344,9 +353,8 @@ impl CheckpointDir {
         }
         let (bytes, hash) = content_hash(&path)?;
         if bytes != file.bytes {
-            return Err(Error::malformed(
+            return Err(Error::checkpoint(
                 &path,
-                None,
                 format!(
                     "checkpoint file is truncated or changed: {bytes} bytes, the sidecar records {}",
                     file.bytes
@@ -354,9 +362,8 @@ impl CheckpointDir {
             ));
         }
         if hash != file.hash {
-            return Err(Error::malformed(
+            return Err(Error::checkpoint(
                 &path,
-                None,
                 format!("checkpoint file is corrupt: hash {hash}, the sidecar records {}", file.hash),
             ));
         }

@@ -6,7 +6,7 @@ use super::run_dir::RunDir;
 use crate::backend::vars_bytes;
 use crate::bop::Dataset;
 use crate::config::TrainConfig;
-use crate::error::{Error, Result};
+use crate::error::{candle_message, Error, Result};
 use crate::model::{Cascade, Renderer};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -64,21 +64,16 @@ fn weights_path(checkpoints: &CheckpointDir, slot: Slot, owner: &Path) -> Result
 fn checkpoint_file(file: &Path, config: Option<&Path>) -> Result<(TrainConfig, PathBuf)> {
     let dir = file.parent().unwrap_or(Path::new("."));
     let name = file.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    let checkpoint = name == "best.json" || name == "last.json" || name.ends_with(".safetensors");
+    if checkpoint && !file.is_file() {
+        return Err(Error::missing(file, "no such checkpoint file"));
+    }
     let weights = match name {
         "best.json" | "last.json" => {
             let slot = if name == "best.json" { Slot::Best } else { Slot::Last };
-            let checkpoints = CheckpointDir::new(dir)?;
-            if checkpoints.load(slot)?.is_none() {
-                return Err(Error::checkpoint(file, "the checkpoint sidecar does not exist"));
-            }
-            weights_path(&checkpoints, slot, file)?
+            weights_path(&CheckpointDir::new(dir)?, slot, file)?
         }
-        _ if name.ends_with(".safetensors") => {
-            if !file.is_file() {
-                return Err(Error::checkpoint(file, "the weights file does not exist"));
-            }
-            file.to_path_buf()
-        }
+        _ if name.ends_with(".safetensors") => file.to_path_buf(),
         _ => {
             return Err(Error::checkpoint(
                 file,
@@ -137,7 +132,12 @@ impl TrainedCascade {
 }
 
 /// Loads `path` into the variables of `varmap`, refusing missing, extra or differently shaped variables.
-fn load_checked(varmap: &VarMap, path: &Path, config: &TrainConfig, device: &Device) -> Result<()> {
+pub(crate) fn load_checked(
+    varmap: &VarMap,
+    path: &Path,
+    config: &TrainConfig,
+    device: &Device,
+) -> Result<()> {
     let file = read_weights(path)?;
     let model = format!(
         "the config's model ({:?}, {:?} stem, {} stages)",
@@ -176,10 +176,11 @@ fn load_checked(varmap: &VarMap, path: &Path, config: &TrainConfig, device: &Dev
     Ok(())
 }
 
-/// Every tensor of a weights file, by name, on the CPU.
+/// Every tensor of a checkpoint's weights file, by name, on the CPU; a file that is not safetensors is a
+/// corrupt checkpoint.
 fn read_weights(path: &Path) -> Result<BTreeMap<String, Tensor>> {
     let map = candle_core::safetensors::load(path, &Device::Cpu)
-        .map_err(|e| Error::malformed(path, None, e.to_string()))?;
+        .map_err(|e| Error::malformed(path, None, candle_message(&e)).in_checkpoint())?;
     Ok(map.into_iter().collect())
 }
 

@@ -89,6 +89,46 @@ fn names_in(dir: &Path) -> Result<Vec<String>> {
         .collect()
 }
 
+/// The error for `root`, which holds no `config.json`: missing, a file, or a folder of something else.
+fn not_a_run(root: &Path) -> Error {
+    let meta = match std::fs::metadata(root) {
+        Ok(meta) => meta,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Error::missing(root, "no such run folder")
+        }
+        Err(e) => return Error::io(root, e),
+    };
+    if !meta.is_dir() {
+        let hint = match (root.file_name(), root.parent()) {
+            (Some(name), Some(parent)) if name == "config.json" => {
+                format!(": give the folder that holds it, {}", parent.display())
+            }
+            _ => String::new(),
+        };
+        return Error::checkpoint(root, format!("is a file, not a run folder{hint}"));
+    }
+    let mut names = names_in(root).unwrap_or_default();
+    names.sort();
+    let runs: Vec<String> =
+        names.iter().filter(|n| root.join(n).join("config.json").is_file()).cloned().collect();
+    let holds = match (names.is_empty(), runs.is_empty()) {
+        (true, _) => "it is empty".to_string(),
+        (false, false) => format!("it holds the run folders {}", listed_names(&runs)),
+        (false, true) => format!("it holds {}", listed_names(&names)),
+    };
+    Error::checkpoint(root, format!("is not a run folder (no config.json): {holds}"))
+}
+
+/// Up to five names, then how many more.
+fn listed_names(names: &[String]) -> String {
+    const SHOWN: usize = 5;
+    let mut text = names[..names.len().min(SHOWN)].join(", ");
+    if names.len() > SHOWN {
+        text.push_str(&format!(" and {} more", names.len() - SHOWN));
+    }
+    text
+}
+
 /// An open run directory.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -159,14 +199,13 @@ impl RunDir {
         fs::write_atomic(&root.join("config.json"), format!("{}\n", config.to_json()).as_bytes())
     }
 
-    /// Opens an existing run for `--resume`: its folder and its resolved config.
+    /// Opens an existing run for `--resume`: its folder and its resolved config. A folder that does not
+    /// exist is an [`Error::Io`] of kind `NotFound`; a file, or a folder without `config.json`, is an
+    /// [`Error::Checkpoint`] that says what it is.
     pub fn open(root: &Path) -> Result<(Self, TrainConfig)> {
         let path = root.join("config.json");
-        if !path.exists() {
-            return Err(Error::checkpoint(
-                root.display().to_string(),
-                "is not a run directory (no config.json)".to_string(),
-            ));
+        if !path.is_file() {
+            return Err(not_a_run(root));
         }
         let value: serde_json::Value = fs::read_json(&path)?;
         let config = TrainConfig::from_stored_value(value, &path.display().to_string())?;

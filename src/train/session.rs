@@ -17,6 +17,7 @@ use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Rendere
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::pretrained::load_torchvision;
 use crate::run::checkpoint::{write_varmap, Progress, RunningMetrics, Slot};
+use crate::run::load::load_checked;
 use crate::run::run_dir::RunDir;
 use crate::util::memory::format_bytes;
 use crate::util::progress::note;
@@ -172,9 +173,9 @@ impl<'a> Session<'a> {
                 format!("was written by another config (hash {} vs {})", side.config_hash, self.hash),
             ));
         }
-        self.varmap.clone().load(checkpoints.file_path(&side.weights))?;
+        load_checked(&self.varmap, &checkpoints.file_path(&side.weights), self.config, &self.device)?;
         if let Some(opt) = &side.optimizer {
-            self.adam.load(&checkpoints.file_path(opt))?;
+            self.adam.load(&checkpoints.file_path(opt)).map_err(Error::in_checkpoint)?;
         }
         let p = side.progress;
         if p.batch > 0 {
