@@ -1,6 +1,7 @@
 //! Exit codes a script can trust: each error kind has its code (a corrupt or incomplete checkpoint 6, a run
-//! folder that does not exist 3); Ctrl-C writes a checkpoint and exits 130 (a
-//! second one, or one while nothing trains, exits at once with 130); `--max-steps` exits 0 with a summary
+//! folder that does not exist 3); Ctrl-C writes a checkpoint and exits 130 (a SIGINT within half a second
+//! of it is the same request; a later one, or one while nothing trains, exits at once with 130, saying what
+//! it keeps); `--max-steps` exits 0 with a summary
 //! whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
 //! `--force`; an evaluation replaces its pictures instead of mixing them with older ones.
 
@@ -10,11 +11,13 @@ use dprost::bop::Dataset;
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::run::checkpoint::Slot;
 use dprost::run::run_dir::RunDir;
-use dprost::train::signal::{on_ctrl_c, StopFlag};
+use dprost::train::signal::{ctrl_c_action, on_ctrl_c, what_an_exit_keeps, CtrlC, StopFlag, SAME_REQUEST};
 use dprost::workflow::eval_run::evaluate_refiner;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::Receiver;
+use std::time::Duration;
 
 #[test]
 fn each_error_kind_has_its_exit_code() {
@@ -71,14 +74,52 @@ fn each_error_kind_has_its_exit_code() {
 #[test]
 fn a_ctrl_c_stops_training_only_while_a_loop_watches_and_only_once() {
     let flag = StopFlag::new();
-    assert!(on_ctrl_c(&flag), "nothing trains: exit at once");
+    let at = |ms: u64| Duration::from_secs(100) + Duration::from_millis(ms);
+    assert_eq!(on_ctrl_c(&flag, at(0)), CtrlC::ExitNow, "nothing trains: exit at once");
     assert!(!flag.is_set());
     let watch = flag.watch();
-    assert!(!on_ctrl_c(&flag), "the first Ctrl-C while training: finish the step");
+    assert_eq!(
+        on_ctrl_c(&flag, at(0)),
+        CtrlC::FinishStep,
+        "the first Ctrl-C while training: finish the step"
+    );
     assert!(flag.is_set());
-    assert!(on_ctrl_c(&flag), "the second: exit at once");
+    assert_eq!(on_ctrl_c(&flag, at(600)), CtrlC::ExitNow, "the second: exit at once");
     drop(watch);
     assert!(!flag.is_watched());
+}
+
+#[test]
+fn a_sigint_within_half_a_second_of_the_first_is_the_same_request() {
+    assert_eq!(SAME_REQUEST, Duration::from_millis(500));
+    let first = Duration::from_secs(7);
+    let later = |d: Duration| ctrl_c_action(Some(first), first + d, true);
+    assert_eq!(later(Duration::ZERO), CtrlC::SameRequest, "timeout's copy to the process group");
+    assert_eq!(later(Duration::from_millis(499)), CtrlC::SameRequest);
+    assert_eq!(later(SAME_REQUEST), CtrlC::ExitNow, "a deliberate second Ctrl-C");
+    assert_eq!(later(Duration::from_secs(60)), CtrlC::ExitNow);
+    assert_eq!(ctrl_c_action(Some(first), first, false), CtrlC::SameRequest, "also once the loop is done");
+    assert_eq!(ctrl_c_action(None, first, true), CtrlC::FinishStep);
+    assert_eq!(ctrl_c_action(None, first, false), CtrlC::ExitNow);
+    // Copies do not stretch the window: it is counted from the first request.
+    let flag = StopFlag::new();
+    let _watch = flag.watch();
+    let at = |ms: u64| first + Duration::from_millis(ms);
+    let actions: Vec<CtrlC> = [0, 300, 450, 700].map(|ms| on_ctrl_c(&flag, at(ms))).to_vec();
+    assert_eq!(actions, [CtrlC::FinishStep, CtrlC::SameRequest, CtrlC::SameRequest, CtrlC::ExitNow]);
+}
+
+#[test]
+fn an_exit_at_once_says_what_it_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(what_an_exit_keeps(None).contains("training has not started yet: the same command starts it"));
+    let fresh = RunDir::create(&dir.path().join("fresh"), &support::tiny_train_config()).unwrap();
+    let text = what_an_exit_keeps(Some(&fresh));
+    assert!(text.ends_with("fresh has no checkpoint yet: the same command starts the run again"), "{text}");
+    let (trained, _) = RunDir::open(&support::tiny_run(dir.path())).unwrap();
+    let text = what_an_exit_keeps(Some(&trained));
+    let resume = format!("`dprost train --resume {}` continues from it", trained.root().display());
+    assert!(text.contains("the last checkpoint, step 1, is kept") && text.contains(&resume), "{text}");
 }
 
 /// A config of many short epochs on object 1, logging every step, training into `dir/run`.
@@ -89,42 +130,78 @@ fn long_config(dir: &Path) -> std::path::PathBuf {
     support::write_config(dir, "long.json", &c)
 }
 
-#[test]
-fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = long_config(dir.path());
+/// `dprost train` of [`long_config`] in `dir`, once it has logged a step (the event, no clock involved; a
+/// child that ends first fails the test), with its stderr line by line.
+fn training_child(dir: &Path) -> (Child, Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_dprost"))
         .args(["train", "--config"])
-        .arg(&config)
+        .arg(long_config(dir))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let stderr = BufReader::new(child.stderr.take().unwrap());
-    let lines = std::thread::spawn(move || stderr.lines().map_while(Result::ok).collect::<Vec<_>>());
-    let metrics = dir.path().join("run/metrics.jsonl");
-    // Wait for the event "a step was logged" (no clock involved); a child that ends first fails the test.
+    let (send, lines) = std::sync::mpsc::channel();
+    std::thread::spawn(move || stderr.lines().map_while(Result::ok).try_for_each(|l| send.send(l)));
+    let metrics = dir.join("run/metrics.jsonl");
     while std::fs::metadata(&metrics).map_or(true, |m| m.len() == 0) {
         if let Some(status) = child.try_wait().unwrap() {
-            panic!("the run ended ({status}) before its first step: {:?}", lines.join().unwrap());
+            panic!("the run ended ({status}) before its first step: {:?}", lines.iter().collect::<Vec<_>>());
         }
-        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(20));
     }
+    (child, lines)
+}
+
+/// Sends SIGINT to `child`.
+fn interrupt(child: &Child) {
     // SAFETY: kill only sends a signal to the child, whose id is valid until it is waited for.
     assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+}
+
+/// The step of the `last` checkpoint of the run in `dir/run`.
+fn last_step(dir: &Path) -> u64 {
+    let run = RunDir::open(&dir.join("run")).unwrap().0;
+    run.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint after the Ctrl-C").progress.step
+}
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, lines) = training_child(dir.path());
+    interrupt(&child);
     let status = child.wait().unwrap();
-    let stderr = lines.join().unwrap().join("\n");
+    let stderr = lines.iter().collect::<Vec<_>>().join("\n");
     assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("Ctrl-C: finishing the current step"), "{stderr}");
-    let run = RunDir::open(&dir.path().join("run")).unwrap().0;
-    let step =
-        run.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint after the Ctrl-C").progress.step;
+    let step = last_step(dir.path());
     assert!(step >= 1);
     let resume = dir.path().join("run");
     let max = (step + 2).to_string();
     let ran = support::dprost(&["train", "--resume", resume.to_str().unwrap(), "--max-steps", &max]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stdout.contains(&format!("{} steps", step + 2)), "{}", ran.stdout);
+}
+
+#[test]
+fn two_sigints_back_to_back_are_one_ctrl_c_that_writes_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, lines) = training_child(dir.path());
+    interrupt(&child);
+    // The second SIGINT follows the moment the first is handled (two signals sent together may merge into
+    // one), while the run still finishes its step and writes the checkpoint.
+    let mut seen: Vec<String> = Vec::new();
+    while !seen.last().is_some_and(|l| l.contains("Ctrl-C: finishing the current step")) {
+        seen.push(lines.recv().unwrap_or_else(|_| panic!("no Ctrl-C line: {seen:?}")));
+    }
+    interrupt(&child);
+    let status = child.wait().unwrap();
+    seen.extend(lines.iter());
+    let stderr = seen.join("\n");
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("Ctrl-C again within 500 ms: the same request"), "{stderr}");
+    assert!(!stderr.contains("exiting at once"), "{stderr}");
+    assert!(last_step(dir.path()) >= 1);
 }
 
 #[test]

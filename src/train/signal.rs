@@ -1,15 +1,27 @@
 //! Ctrl-C handling: while a training loop watches the flag, the first Ctrl-C raises it (the loop then writes
-//! a checkpoint and stops); a second one, or one while nothing watches, ends the process at once with
-//! exit code 130.
+//! a checkpoint and stops); a later one, or one while nothing watches, ends the process at once with exit
+//! code 130, saying what it keeps of the run. A SIGINT within [`SAME_REQUEST`] of the first is the same
+//! request: one keypress or `kill -INT` can reach the process twice (`timeout` signals the process and then
+//! its process group).
 
 use crate::error::{Error, Result};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, OnceLock};
+use crate::run::checkpoint::{Sidecar, Slot};
+use crate::run::run_dir::RunDir;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+/// How long after the first Ctrl-C another SIGINT still counts as the same request, not as a second Ctrl-C:
+/// long enough for copies of one signal, short enough for a deliberate second keypress.
+pub const SAME_REQUEST: Duration = Duration::from_millis(500);
 
 #[derive(Debug, Default)]
 struct Inner {
-    requested: AtomicBool,
+    /// When the stop was requested, as nanoseconds on [`clock`] plus one; 0 while it is not.
+    requested_at: AtomicU64,
     watchers: AtomicUsize,
+    /// The run whose `last` checkpoint an exit at once keeps.
+    run: Mutex<Option<RunDir>>,
 }
 
 /// A shared stop request.
@@ -34,12 +46,23 @@ impl StopFlag {
 
     /// Whether a stop was requested.
     pub fn is_set(&self) -> bool {
-        self.0.requested.load(Ordering::SeqCst)
+        self.requested_at().is_some()
     }
 
-    /// Requests a stop.
+    /// Requests a stop now.
     pub fn set(&self) {
-        self.0.requested.store(true, Ordering::SeqCst);
+        self.set_at(clock());
+    }
+
+    fn set_at(&self, now: Duration) {
+        let nanos = u64::try_from(now.as_nanos()).unwrap_or(u64::MAX - 1);
+        self.0.requested_at.store(nanos + 1, Ordering::SeqCst);
+    }
+
+    /// When the stop was requested, on [`clock`].
+    fn requested_at(&self) -> Option<Duration> {
+        let at = self.0.requested_at.load(Ordering::SeqCst);
+        (at > 0).then(|| Duration::from_nanos(at - 1))
     }
 
     /// Marks the flag as polled until the returned guard is dropped.
@@ -52,16 +75,72 @@ impl StopFlag {
     pub fn is_watched(&self) -> bool {
         self.0.watchers.load(Ordering::SeqCst) > 0
     }
+
+    /// Names `run` as the run that an exit at once leaves behind (its `last` checkpoint is what it keeps).
+    pub fn set_run(&self, run: &RunDir) {
+        *self.0.run.lock().unwrap_or_else(|e| e.into_inner()) = Some(run.clone());
+    }
+
+    fn run(&self) -> Option<RunDir> {
+        self.0.run.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
 }
 
-/// What a Ctrl-C does to `flag`: raises it and returns `false` (keep running to the next checkpoint) when a
-/// training loop watches it and it is not raised yet; returns `true` (exit at once) otherwise.
-pub fn on_ctrl_c(flag: &StopFlag) -> bool {
-    if flag.is_set() || !flag.is_watched() {
-        return true;
+/// What a Ctrl-C does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CtrlC {
+    /// Raise the flag: the training loop finishes its step, writes a checkpoint and stops.
+    FinishStep,
+    /// Nothing: a copy of the request before it, within [`SAME_REQUEST`].
+    SameRequest,
+    /// End the process at once.
+    ExitNow,
+}
+
+/// What a Ctrl-C at `now` does, given when a stop was first requested (`None`: not yet) and whether a
+/// training loop watches the flag; times are on one clock.
+pub fn ctrl_c_action(requested_at: Option<Duration>, now: Duration, watched: bool) -> CtrlC {
+    match requested_at {
+        None if watched => CtrlC::FinishStep,
+        None => CtrlC::ExitNow,
+        Some(first) if now.saturating_sub(first) < SAME_REQUEST => CtrlC::SameRequest,
+        Some(_) => CtrlC::ExitNow,
     }
-    flag.set();
-    false
+}
+
+/// Applies a Ctrl-C at `now` (on [`clock`]) to `flag`: raises it when that is what the Ctrl-C does.
+pub fn on_ctrl_c(flag: &StopFlag, now: Duration) -> CtrlC {
+    let action = ctrl_c_action(flag.requested_at(), now, flag.is_watched());
+    if action == CtrlC::FinishStep {
+        flag.set_at(now);
+    }
+    action
+}
+
+/// The time since the process first read this clock (the clock of [`on_ctrl_c`]).
+pub fn clock() -> Duration {
+    static START: OnceLock<Instant> = OnceLock::new();
+    START.get_or_init(Instant::now).elapsed()
+}
+
+/// What ending the process now keeps of `run` (`None`: training has not started), for the line of a Ctrl-C
+/// that exits at once: its `last` checkpoint, or that it has none and the same command starts it again.
+pub fn what_an_exit_keeps(run: Option<&RunDir>) -> String {
+    let Some(run) = run else {
+        return "training has not started yet: the same command starts it".to_string();
+    };
+    let root = run.root().display();
+    let sidecar = run.checkpoints().sidecar_path(Slot::Last);
+    if !sidecar.exists() {
+        return format!("{root} has no checkpoint yet: the same command starts the run again");
+    }
+    match crate::util::fs::read_json::<Sidecar>(&sidecar) {
+        Ok(side) => format!(
+            "the last checkpoint, step {}, is kept: `dprost train --resume {root}` continues from it",
+            side.progress.step
+        ),
+        Err(e) => format!("the last checkpoint cannot be read ({e})"),
+    }
 }
 
 /// The process-wide flag raised by Ctrl-C; installs the handler on first use.
@@ -74,14 +153,21 @@ pub fn ctrlc_flag() -> Result<StopFlag> {
     let handler = flag.clone();
     ctrlc::set_handler(move || {
         let second = handler.is_set();
-        if on_ctrl_c(&handler) {
-            eprintln!(
-                "{}: exiting at once (the last checkpoint is kept)",
-                if second { "second Ctrl-C" } else { "Ctrl-C" }
-            );
-            std::process::exit(130);
+        match on_ctrl_c(&handler, clock()) {
+            CtrlC::FinishStep => eprintln!(
+                "Ctrl-C: finishing the current step, writing a checkpoint and exiting (Ctrl-C again to exit \
+                 at once)"
+            ),
+            CtrlC::SameRequest => eprintln!(
+                "Ctrl-C again within {} ms: the same request (a later one exits at once)",
+                SAME_REQUEST.as_millis()
+            ),
+            CtrlC::ExitNow => {
+                let which = if second { "second Ctrl-C" } else { "Ctrl-C" };
+                eprintln!("{which}: exiting at once; {}", what_an_exit_keeps(handler.run().as_ref()));
+                std::process::exit(130);
+            }
         }
-        eprintln!("Ctrl-C: finishing the current step, writing a checkpoint and exiting (again to abort)");
     })
     .map_err(|e| Error::argument("Ctrl-C handler", e.to_string()))?;
     Ok(FLAG.get_or_init(|| flag).clone())

@@ -24,7 +24,8 @@ use std::time::Instant;
 /// How a run is steered from outside.
 #[derive(Debug, Clone, Default)]
 pub struct TrainOptions {
-    /// Raised (by Ctrl-C) to write a checkpoint after the current step and stop.
+    /// Raised (by Ctrl-C) to write a checkpoint after the current step and stop; told the run, whose
+    /// `last` checkpoint a Ctrl-C that exits at once names.
     pub stop: StopFlag,
     /// Stop like Ctrl-C once this many optimizer steps (counted from the run's start) are done.
     pub max_steps: Option<u64>,
@@ -85,6 +86,7 @@ pub struct TrainSummary {
 /// Trains `config` in `run` (resuming from its `last` checkpoint when `resume`).
 pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptions) -> Result<TrainSummary> {
     config.check_trainable()?;
+    opts.stop.set_run(run);
     let started = Instant::now();
     let mut session = Session::new(config, run)?;
     let mut state = if resume { session.restore()? } else { session.start()? };
