@@ -1,8 +1,8 @@
 //! Exit codes a script can trust: each error kind has its code (a corrupt or incomplete checkpoint 6, a run
 //! folder that does not exist 3); Ctrl-C writes a checkpoint and exits 130 (a SIGINT within half a second
 //! of it is the same request; a later one, or one while nothing trains, exits at once with 130, saying what
-//! it keeps); `--max-steps` exits 0 with a summary
-//! whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
+//! it keeps); `--max-steps` exits 0 with a summary that says where in its epoch the run stopped and lists
+//! only the files it wrote, whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
 //! `--force`; an evaluation replaces its pictures instead of mixing them with older ones.
 
 use crate::support;
@@ -213,12 +213,46 @@ fn max_steps_exits_0_with_a_summary_without_a_best_checkpoint() {
     let config = support::write_config(dir.path(), "c.json", &c);
     let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    assert!(
-        ran.stdout.contains("stopped at --max-steps") && ran.stdout.contains("1 steps"),
-        "{}",
-        ran.stdout
-    );
+    let first =
+        "training stopped at --max-steps (checkpoint at step 1; continue with --resume): 0 epochs done, \
+                 1 step,";
+    assert!(ran.stdout.contains(first), "{}", ran.stdout);
+    assert!(ran.stdout.contains("stopped after step 1, batch 1 of epoch 1's 3\n"), "{}", ran.stdout);
     assert!(!dir.path().join("run/checkpoints/best.json").exists(), "no epoch ended: no best yet");
+    // Below run.log_every no metrics line was written, and no empty loss curve drawn.
+    let files = format!(
+        "checkpoints and summary.json in {} (metrics.jsonl and loss.png start at step 10, run.log_every)",
+        dir.path().join("run").display()
+    );
+    assert!(ran.stdout.contains(&files), "{}", ran.stdout);
+    assert!(!dir.path().join("run/metrics.jsonl").exists() && !dir.path().join("run/loss.png").exists());
+}
+
+#[test]
+fn a_stop_after_the_last_batch_of_an_epoch_says_that_its_end_runs_on_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
+    c.model.stages = 1;
+    c.optim.epochs = 2;
+    c.validation.fraction = 0.25;
+    c.run.log_every = 1;
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "6"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let stop = "stopped after step 6, the last batch of epoch 2: its end-of-epoch work (validation, `best`) \
+                runs on --resume";
+    assert!(ran.stdout.contains("): 1 epoch done, 6 steps,") && ran.stdout.contains(stop), "{}", ran.stdout);
+    let run = dir.path().join("run");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    let fields = ["epochs_done", "epoch_batches", "batches_per_epoch", "steps"].map(|k| summary[k].as_u64());
+    assert_eq!(fields, [Some(1), Some(3), Some(3), Some(6)], "{summary}");
+    let files = format!("checkpoints, metrics.jsonl, loss.png and summary.json in {}\n", run.display());
+    assert!(ran.stdout.contains(&files), "{}", ran.stdout);
+    let ran = support::dprost(&["train", "--resume", run.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("training finished: 2 epochs, 6 steps,"), "{}", ran.stdout);
+    assert!(ran.stderr.contains("epoch 2/2 done at step 6"), "the resumed run ends epoch 2: {}", ran.stderr);
 }
 
 #[test]

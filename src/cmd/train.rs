@@ -3,7 +3,7 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
-use dprost::config::{apply_override, TrainConfig};
+use dprost::config::{apply_override, RunConfig, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
@@ -58,11 +58,12 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
         eprintln!("run directory: {}", opened.run.root().display());
         if opened.start == Start::Finished {
             eprintln!("the run has finished: nothing to train; its summary.json is left as it is");
-            return read_json::<TrainSummary>(&opened.run.summary_path());
+            return Ok((read_json::<TrainSummary>(&opened.run.summary_path())?, opened.run));
         }
-        train(&config, &opened.run, opened.resume(), &opts)
+        Ok((train(&config, &opened.run, opened.resume(), &opts)?, opened.run))
     }))?;
-    print_summary(&trained, &dir, config.run.workers);
+    let (trained, run) = trained;
+    print_summary(&trained, &run, &config.run);
     Ok(if trained.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
@@ -81,19 +82,81 @@ fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<Train
     Ok(c.with_absolute_paths()?)
 }
 
-fn print_summary(s: &TrainSummary, dir: &Path, workers: usize) {
-    let how = match s.stopped {
-        StopReason::Finished => "finished",
-        StopReason::Interrupted => "interrupted (checkpoint written; continue with --resume)",
-        StopReason::MaxSteps => "stopped at --max-steps (checkpoint written; continue with --resume)",
+/// `n` `word`s, or one `word`.
+fn count(n: u64, word: &str) -> String {
+    format!("{n} {word}{}", if n == 1 { "" } else { "s" })
+}
+
+/// Where in its epoch a run that stopped early stopped; `None` for a finished run or one that stopped
+/// between epochs.
+fn where_it_stopped(s: &TrainSummary) -> Option<String> {
+    if s.stopped == StopReason::Finished || s.epoch_batches == 0 {
+        return None;
+    }
+    let epoch = s.epochs_done + 1;
+    Some(if s.epoch_batches >= s.batches_per_epoch {
+        format!(
+            "stopped after step {}, the last batch of epoch {epoch}: its end-of-epoch work (validation, `best`) \
+             runs on --resume",
+            s.steps
+        )
+    } else {
+        format!(
+            "stopped after step {}, batch {} of epoch {epoch}'s {}",
+            s.steps, s.epoch_batches, s.batches_per_epoch
+        )
+    })
+}
+
+/// The files of `run` that hold something, for the summary's last line, with when `metrics.jsonl` starts
+/// when it has no line yet.
+fn what_it_wrote(run: &RunDir, log_every: usize) -> String {
+    let metrics = std::fs::metadata(run.metrics_path()).is_ok_and(|m| m.len() > 0);
+    let files: Vec<&str> = [
+        (run.has_checkpoint(), "checkpoints"),
+        (metrics, "metrics.jsonl"),
+        (run.plot_path().is_file(), "loss.png"),
+        (run.summary_path().is_file(), "summary.json"),
+    ]
+    .into_iter()
+    .filter_map(|(held, name)| held.then_some(name))
+    .collect();
+    let listed = match files.split_last() {
+        Some((last, [])) => last.to_string(),
+        Some((last, rest)) => format!("{} and {last}", rest.join(", ")),
+        None => "nothing".to_string(),
     };
-    println!("training {how}: {} epochs, {} steps, {:.0} s", s.epochs_done, s.steps, s.wall_s);
+    let note = if metrics {
+        String::new()
+    } else {
+        format!(" (metrics.jsonl and loss.png start at step {log_every}, run.log_every)")
+    };
+    format!("{listed} in {}{note}", run.root().display())
+}
+
+fn print_summary(s: &TrainSummary, run: &RunDir, settings: &RunConfig) {
+    let kept = if run.has_checkpoint() {
+        format!("checkpoint at step {}; continue with --resume", s.steps)
+    } else {
+        "no checkpoint yet: the same command starts the run again".to_string()
+    };
+    let how = match s.stopped {
+        StopReason::Finished => "finished".to_string(),
+        StopReason::Interrupted => format!("interrupted ({kept})"),
+        StopReason::MaxSteps => format!("stopped at --max-steps ({kept})"),
+    };
+    let epochs = count(s.epochs_done as u64, "epoch");
+    let epochs = if s.stopped == StopReason::Finished { epochs } else { format!("{epochs} done") };
+    println!("training {how}: {epochs}, {}, {:.0} s", count(s.steps, "step"), s.wall_s);
+    if let Some(line) = where_it_stopped(s) {
+        println!("{line}");
+    }
     println!(
         "throughput {:.2} samples/s, {:.1} % of it waiting for data",
         s.samples_per_s,
         100.0 * s.data_wait_share
     );
-    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, workers) {
+    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, settings.workers) {
         println!("{hint}");
     }
     for (i, l) in s.last_loss.iter().enumerate() {
@@ -116,5 +179,5 @@ fn print_summary(s: &TrainSummary, dir: &Path, workers: usize) {
             row(format!("stage {}", i + 1), v);
         }
     }
-    println!("checkpoints, metrics.jsonl and loss.png in {}", dir.display());
+    println!("{}", what_it_wrote(run, settings.log_every));
 }

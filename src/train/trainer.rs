@@ -63,8 +63,16 @@ pub type Scores = (StageScore, Vec<StageScore>);
 pub struct TrainSummary {
     /// Why the run ended.
     pub stopped: StopReason,
-    /// Epochs completed.
+    /// Epochs completed, their end-of-epoch work (validation, `best`, `last`) included.
     pub epochs_done: usize,
+    /// Batches trained of the next epoch (the 1-based epoch `epochs_done + 1`), 0 when the run stopped between
+    /// epochs. All of them (`batches_per_epoch`) when it stopped after an epoch's last batch: that epoch's
+    /// end-of-epoch work then runs when the run resumes.
+    #[serde(default)]
+    pub epoch_batches: usize,
+    /// Batches in an epoch.
+    #[serde(default)]
+    pub batches_per_epoch: usize,
     /// Optimizer steps taken since the run's start.
     pub steps: u64,
     /// Wall-clock seconds of this invocation.
@@ -114,7 +122,10 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     }
     drop(watch);
     log.bar().finish_and_clear();
-    write_loss_curve(&run.read_metrics()?, &run.plot_path())?;
+    let records = run.read_metrics()?;
+    if !records.is_empty() {
+        write_loss_curve(&records, &run.plot_path())?;
+    }
     let test = match (&session.test_set, stopped) {
         (Some(set), StopReason::Finished) => Some(score_test_split(config, run, set, &session)?),
         _ => None,
@@ -123,6 +134,8 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     let summary = TrainSummary {
         stopped,
         epochs_done: state.epoch,
+        epoch_batches: state.batch,
+        batches_per_epoch: per_epoch,
         steps: state.step,
         wall_s: started.elapsed().as_secs_f64(),
         samples_per_s: log.samples as f64 / train_s,
