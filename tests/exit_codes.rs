@@ -1,6 +1,8 @@
-//! Exit codes a script can trust: each error kind has its code; Ctrl-C writes a checkpoint and exits 130 (a
-//! second one, or one while nothing trains, exits at once with 130); `--max-steps` exits 0 with a summary
-//! whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
+//! Exit codes a script can trust: each error kind has its code (a corrupt or incomplete checkpoint 6, a run
+//! folder that does not exist 3); Ctrl-C writes a checkpoint and exits 130 (a SIGINT within half a second
+//! of it is the same request; a later one, or one while nothing trains, exits at once with 130, saying what
+//! it keeps); `--max-steps` exits 0 with a summary that says where in its epoch the run stopped and lists
+//! only the files it wrote, whether `best` exists or not; `synth --out` refuses a folder that is not its own output unless
 //! `--force`; an evaluation replaces its pictures instead of mixing them with older ones.
 
 use crate::support;
@@ -9,11 +11,13 @@ use dprost::bop::Dataset;
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::run::checkpoint::Slot;
 use dprost::run::run_dir::RunDir;
-use dprost::train::signal::{on_ctrl_c, StopFlag};
+use dprost::train::signal::{ctrl_c_action, on_ctrl_c, what_an_exit_keeps, CtrlC, StopFlag, SAME_REQUEST};
 use dprost::workflow::eval_run::evaluate_refiner;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::Receiver;
+use std::time::Duration;
 
 #[test]
 fn each_error_kind_has_its_exit_code() {
@@ -53,7 +57,7 @@ fn each_error_kind_has_its_exit_code() {
             5,
             "val",
         ),
-        (&["train", "--resume", dir.path().to_str().unwrap()], 6, "not a run directory"),
+        (&["train", "--resume", dir.path().to_str().unwrap()], 6, "not a run folder (no config.json)"),
         (
             &["eval", "--dataset", tiny, "--run", out, "--gt-boxes", "--device", "cuda:7", "--out", out],
             2,
@@ -70,14 +74,52 @@ fn each_error_kind_has_its_exit_code() {
 #[test]
 fn a_ctrl_c_stops_training_only_while_a_loop_watches_and_only_once() {
     let flag = StopFlag::new();
-    assert!(on_ctrl_c(&flag), "nothing trains: exit at once");
+    let at = |ms: u64| Duration::from_secs(100) + Duration::from_millis(ms);
+    assert_eq!(on_ctrl_c(&flag, at(0)), CtrlC::ExitNow, "nothing trains: exit at once");
     assert!(!flag.is_set());
     let watch = flag.watch();
-    assert!(!on_ctrl_c(&flag), "the first Ctrl-C while training: finish the step");
+    assert_eq!(
+        on_ctrl_c(&flag, at(0)),
+        CtrlC::FinishStep,
+        "the first Ctrl-C while training: finish the step"
+    );
     assert!(flag.is_set());
-    assert!(on_ctrl_c(&flag), "the second: exit at once");
+    assert_eq!(on_ctrl_c(&flag, at(600)), CtrlC::ExitNow, "the second: exit at once");
     drop(watch);
     assert!(!flag.is_watched());
+}
+
+#[test]
+fn a_sigint_within_half_a_second_of_the_first_is_the_same_request() {
+    assert_eq!(SAME_REQUEST, Duration::from_millis(500));
+    let first = Duration::from_secs(7);
+    let later = |d: Duration| ctrl_c_action(Some(first), first + d, true);
+    assert_eq!(later(Duration::ZERO), CtrlC::SameRequest, "timeout's copy to the process group");
+    assert_eq!(later(Duration::from_millis(499)), CtrlC::SameRequest);
+    assert_eq!(later(SAME_REQUEST), CtrlC::ExitNow, "a deliberate second Ctrl-C");
+    assert_eq!(later(Duration::from_secs(60)), CtrlC::ExitNow);
+    assert_eq!(ctrl_c_action(Some(first), first, false), CtrlC::SameRequest, "also once the loop is done");
+    assert_eq!(ctrl_c_action(None, first, true), CtrlC::FinishStep);
+    assert_eq!(ctrl_c_action(None, first, false), CtrlC::ExitNow);
+    // Copies do not stretch the window: it is counted from the first request.
+    let flag = StopFlag::new();
+    let _watch = flag.watch();
+    let at = |ms: u64| first + Duration::from_millis(ms);
+    let actions: Vec<CtrlC> = [0, 300, 450, 700].map(|ms| on_ctrl_c(&flag, at(ms))).to_vec();
+    assert_eq!(actions, [CtrlC::FinishStep, CtrlC::SameRequest, CtrlC::SameRequest, CtrlC::ExitNow]);
+}
+
+#[test]
+fn an_exit_at_once_says_what_it_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(what_an_exit_keeps(None).contains("training has not started yet: the same command starts it"));
+    let fresh = RunDir::create(&dir.path().join("fresh"), &support::tiny_train_config()).unwrap();
+    let text = what_an_exit_keeps(Some(&fresh));
+    assert!(text.ends_with("fresh has no checkpoint yet: the same command starts the run again"), "{text}");
+    let (trained, _) = RunDir::open(&support::tiny_run(dir.path())).unwrap();
+    let text = what_an_exit_keeps(Some(&trained));
+    let resume = format!("`dprost train --resume {}` continues from it", trained.root().display());
+    assert!(text.contains("the last checkpoint, step 1, is kept") && text.contains(&resume), "{text}");
 }
 
 /// A config of many short epochs on object 1, logging every step, training into `dir/run`.
@@ -88,42 +130,78 @@ fn long_config(dir: &Path) -> std::path::PathBuf {
     support::write_config(dir, "long.json", &c)
 }
 
-#[test]
-fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = long_config(dir.path());
+/// `dprost train` of [`long_config`] in `dir`, once it has logged a step (the event, no clock involved; a
+/// child that ends first fails the test), with its stderr line by line.
+fn training_child(dir: &Path) -> (Child, Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_dprost"))
         .args(["train", "--config"])
-        .arg(&config)
+        .arg(long_config(dir))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let stderr = BufReader::new(child.stderr.take().unwrap());
-    let lines = std::thread::spawn(move || stderr.lines().map_while(Result::ok).collect::<Vec<_>>());
-    let metrics = dir.path().join("run/metrics.jsonl");
-    // Wait for the event "a step was logged" (no clock involved); a child that ends first fails the test.
+    let (send, lines) = std::sync::mpsc::channel();
+    std::thread::spawn(move || stderr.lines().map_while(Result::ok).try_for_each(|l| send.send(l)));
+    let metrics = dir.join("run/metrics.jsonl");
     while std::fs::metadata(&metrics).map_or(true, |m| m.len() == 0) {
         if let Some(status) = child.try_wait().unwrap() {
-            panic!("the run ended ({status}) before its first step: {:?}", lines.join().unwrap());
+            panic!("the run ended ({status}) before its first step: {:?}", lines.iter().collect::<Vec<_>>());
         }
-        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(20));
     }
+    (child, lines)
+}
+
+/// Sends SIGINT to `child`.
+fn interrupt(child: &Child) {
     // SAFETY: kill only sends a signal to the child, whose id is valid until it is waited for.
     assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+}
+
+/// The step of the `last` checkpoint of the run in `dir/run`.
+fn last_step(dir: &Path) -> u64 {
+    let run = RunDir::open(&dir.join("run")).unwrap().0;
+    run.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint after the Ctrl-C").progress.step
+}
+
+#[test]
+fn ctrl_c_writes_a_checkpoint_exits_130_and_the_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, lines) = training_child(dir.path());
+    interrupt(&child);
     let status = child.wait().unwrap();
-    let stderr = lines.join().unwrap().join("\n");
+    let stderr = lines.iter().collect::<Vec<_>>().join("\n");
     assert_eq!(status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("Ctrl-C: finishing the current step"), "{stderr}");
-    let run = RunDir::open(&dir.path().join("run")).unwrap().0;
-    let step =
-        run.checkpoints().load(Slot::Last).unwrap().expect("a checkpoint after the Ctrl-C").progress.step;
+    let step = last_step(dir.path());
     assert!(step >= 1);
     let resume = dir.path().join("run");
     let max = (step + 2).to_string();
     let ran = support::dprost(&["train", "--resume", resume.to_str().unwrap(), "--max-steps", &max]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stdout.contains(&format!("{} steps", step + 2)), "{}", ran.stdout);
+}
+
+#[test]
+fn two_sigints_back_to_back_are_one_ctrl_c_that_writes_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, lines) = training_child(dir.path());
+    interrupt(&child);
+    // The second SIGINT follows the moment the first is handled (two signals sent together may merge into
+    // one), while the run still finishes its step and writes the checkpoint.
+    let mut seen: Vec<String> = Vec::new();
+    while !seen.last().is_some_and(|l| l.contains("Ctrl-C: finishing the current step")) {
+        seen.push(lines.recv().unwrap_or_else(|_| panic!("no Ctrl-C line: {seen:?}")));
+    }
+    interrupt(&child);
+    let status = child.wait().unwrap();
+    seen.extend(lines.iter());
+    let stderr = seen.join("\n");
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("Ctrl-C again within 500 ms: the same request"), "{stderr}");
+    assert!(!stderr.contains("exiting at once"), "{stderr}");
+    assert!(last_step(dir.path()) >= 1);
 }
 
 #[test]
@@ -135,12 +213,46 @@ fn max_steps_exits_0_with_a_summary_without_a_best_checkpoint() {
     let config = support::write_config(dir.path(), "c.json", &c);
     let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    assert!(
-        ran.stdout.contains("stopped at --max-steps") && ran.stdout.contains("1 steps"),
-        "{}",
-        ran.stdout
-    );
+    let first =
+        "training stopped at --max-steps (checkpoint at step 1; continue with --resume): 0 epochs done, \
+                 1 step,";
+    assert!(ran.stdout.contains(first), "{}", ran.stdout);
+    assert!(ran.stdout.contains("stopped after step 1, batch 1 of epoch 1's 3\n"), "{}", ran.stdout);
     assert!(!dir.path().join("run/checkpoints/best.json").exists(), "no epoch ended: no best yet");
+    // Below run.log_every no metrics line was written, and no empty loss curve drawn.
+    let files = format!(
+        "checkpoints and summary.json in {} (metrics.jsonl and loss.png start at step 10, run.log_every)",
+        dir.path().join("run").display()
+    );
+    assert!(ran.stdout.contains(&files), "{}", ran.stdout);
+    assert!(!dir.path().join("run/metrics.jsonl").exists() && !dir.path().join("run/loss.png").exists());
+}
+
+#[test]
+fn a_stop_after_the_last_batch_of_an_epoch_says_that_its_end_runs_on_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
+    c.model.stages = 1;
+    c.optim.epochs = 2;
+    c.validation.fraction = 0.25;
+    c.run.log_every = 1;
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "6"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let stop = "stopped after step 6, the last batch of epoch 2: its end-of-epoch work (validation, `best`) \
+                runs on --resume";
+    assert!(ran.stdout.contains("): 1 epoch done, 6 steps,") && ran.stdout.contains(stop), "{}", ran.stdout);
+    let run = dir.path().join("run");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    let fields = ["epochs_done", "epoch_batches", "batches_per_epoch", "steps"].map(|k| summary[k].as_u64());
+    assert_eq!(fields, [Some(1), Some(3), Some(3), Some(6)], "{summary}");
+    let files = format!("checkpoints, metrics.jsonl, loss.png and summary.json in {}\n", run.display());
+    assert!(ran.stdout.contains(&files), "{}", ran.stdout);
+    let ran = support::dprost(&["train", "--resume", run.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("training finished: 2 epochs, 6 steps,"), "{}", ran.stdout);
+    assert!(ran.stderr.contains("epoch 2/2 done at step 6"), "the resumed run ends epoch 2: {}", ran.stderr);
 }
 
 #[test]
@@ -194,4 +306,116 @@ fn an_evaluation_replaces_its_pictures() {
     let err = support::error_of(err, "config");
     assert!(err.contains("not a dprost pictures folder"), "{err}");
     assert_eq!(std::fs::read_dir(foreign.path()).unwrap().count(), 1, "nothing written");
+}
+
+/// Rewrites the `last` sidecar of `run` so that it records the size and hash of its files as they are now
+/// (a checkpoint whose files changed together with their sidecar).
+fn rehash_last(run: &Path) {
+    let sidecar = run.join("checkpoints/last.json");
+    let mut side: serde_json::Value = serde_json::from_slice(&std::fs::read(&sidecar).unwrap()).unwrap();
+    for key in ["weights", "optimizer"] {
+        let file = run.join("checkpoints").join(side[key]["file"].as_str().unwrap());
+        let (bytes, hash) = dprost::run::checkpoint::content_hash(&file).unwrap();
+        side[key]["bytes"] = bytes.into();
+        side[key]["hash"] = hash.into();
+    }
+    std::fs::write(&sidecar, side.to_string()).unwrap();
+}
+
+#[test]
+fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = support::tiny_run(dir.path());
+    let checkpoints = run.join("checkpoints");
+    let side = RunDir::open(&run).unwrap().0.checkpoints().load(Slot::Last).unwrap().unwrap();
+    let weights = checkpoints.join(&side.weights.file);
+    let optimizer = checkpoints.join(&side.optimizer.as_ref().unwrap().file);
+    let (good_weights, good_optimizer) =
+        (std::fs::read(&weights).unwrap(), std::fs::read(&optimizer).unwrap());
+    let tiny = support::fixture("bop_tiny");
+    let out = dir.path().join("eval");
+    let run_s = run.to_str().unwrap();
+    let eval_run = |run: &str| {
+        let rest = ["--dataset", tiny.to_str().unwrap(), "--split", "test", "--gt-boxes", "--out"];
+        let mut args = vec!["eval", "--run", run, "--slot", "last"];
+        args.extend(rest);
+        args.push(out.to_str().unwrap());
+        support::dprost(&args)
+    };
+    let resume = |run: &str| support::dprost(&["train", "--resume", run]);
+    let expect = |ran: support::Ran, code: i32, texts: &[&str]| {
+        assert_eq!(ran.code, Some(code), "{}", ran.stderr);
+        assert!(texts.iter().all(|t| ran.stderr.contains(t)), "{texts:?}: {}", ran.stderr);
+    };
+    let restore = || {
+        std::fs::write(&weights, &good_weights).unwrap();
+        std::fs::write(&optimizer, &good_optimizer).unwrap();
+        rehash_last(&run);
+    };
+
+    std::fs::File::options().write(true).open(&weights).unwrap().set_len(1000).unwrap();
+    expect(resume(run_s), 6, &["checkpoint file is truncated or changed"]);
+    expect(eval_run(run_s), 6, &["checkpoint file is truncated or changed"]);
+    restore();
+    let mut flipped = good_optimizer.clone();
+    flipped[good_optimizer.len() / 2] ^= 1;
+    std::fs::write(&optimizer, &flipped).unwrap();
+    expect(resume(run_s), 6, &["optimizer.safetensors", "checkpoint file is corrupt: hash"]);
+    std::fs::remove_file(&optimizer).unwrap();
+    expect(resume(run_s), 6, &["optimizer.safetensors: checkpoint file is missing", "incomplete"]);
+    // Files that do not follow the safetensors format, recorded by their sidecar as they are.
+    restore();
+    std::fs::write(&weights, b"\xff\xff\xff\xff\xff\xff\xff\x7fnot safetensors").unwrap();
+    rehash_last(&run);
+    expect(resume(run_s), 6, &["weights.safetensors: corrupt checkpoint file"]);
+    expect(eval_run(run_s), 6, &["weights.safetensors: corrupt checkpoint file"]);
+    restore();
+    std::fs::write(&optimizer, b"\x08\x00\x00\x00\x00\x00\x00\x00{broken}").unwrap();
+    rehash_last(&run);
+    expect(resume(run_s), 6, &["optimizer.safetensors: corrupt checkpoint file"]);
+    restore();
+    std::fs::write(checkpoints.join("last.json"), "{\"format\": 1,").unwrap();
+    expect(eval_run(run_s), 6, &["last.json: corrupt checkpoint file (line 1): malformed JSON"]);
+
+    // A folder that does not exist is missing; one that exists but is no run folder says what it is.
+    let nope = dir.path().join("nope");
+    let nope = nope.to_str().unwrap();
+    expect(resume(nope), 3, &["nope: no such run folder"]);
+    expect(eval_run(nope), 3, &["nope: no such run folder"]);
+    let predict = |run: &str| {
+        let image = tiny.join("test/000002/rgb/000000.png");
+        let camera = tiny.join("camera.json");
+        support::dprost(&[
+            "predict",
+            "--run",
+            run,
+            "--image",
+            image.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--box",
+            "1:10,10,40,40",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    expect(predict(nope), 3, &["nope: no such run folder"]);
+    let config = run.join("config.json");
+    let hint = format!("is a file, not a run folder: give the folder that holds it, {run_s}");
+    expect(predict(config.to_str().unwrap()), 6, &[&hint]);
+    expect(
+        eval_run(dir.path().to_str().unwrap()),
+        6,
+        &["not a run folder (no config.json): it holds the run folders run"],
+    );
+    std::fs::create_dir(dir.path().join("empty")).unwrap();
+    expect(
+        resume(dir.path().join("empty").to_str().unwrap()),
+        6,
+        &["not a run folder (no config.json): it is empty"],
+    );
+    assert!(!dir.path().join("nope").exists(), "nothing made");
+    let file = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
+    let ran = support::dprost(&["train", "--config", file.to_str().unwrap(), "--set", "run.dir="]);
+    expect(ran, 2, &["config key `run.dir`: is empty"]);
 }

@@ -24,7 +24,8 @@ use std::time::Instant;
 /// How a run is steered from outside.
 #[derive(Debug, Clone, Default)]
 pub struct TrainOptions {
-    /// Raised (by Ctrl-C) to write a checkpoint after the current step and stop.
+    /// Raised (by Ctrl-C) to write a checkpoint after the current step and stop; told the run, whose
+    /// `last` checkpoint a Ctrl-C that exits at once names.
     pub stop: StopFlag,
     /// Stop like Ctrl-C once this many optimizer steps (counted from the run's start) are done.
     pub max_steps: Option<u64>,
@@ -62,8 +63,16 @@ pub type Scores = (StageScore, Vec<StageScore>);
 pub struct TrainSummary {
     /// Why the run ended.
     pub stopped: StopReason,
-    /// Epochs completed.
+    /// Epochs completed, their end-of-epoch work (validation, `best`, `last`) included.
     pub epochs_done: usize,
+    /// Batches trained of the next epoch (the 1-based epoch `epochs_done + 1`), 0 when the run stopped between
+    /// epochs. All of them (`batches_per_epoch`) when it stopped after an epoch's last batch: that epoch's
+    /// end-of-epoch work then runs when the run resumes.
+    #[serde(default)]
+    pub epoch_batches: usize,
+    /// Batches in an epoch.
+    #[serde(default)]
+    pub batches_per_epoch: usize,
     /// Optimizer steps taken since the run's start.
     pub steps: u64,
     /// Wall-clock seconds of this invocation.
@@ -85,6 +94,7 @@ pub struct TrainSummary {
 /// Trains `config` in `run` (resuming from its `last` checkpoint when `resume`).
 pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptions) -> Result<TrainSummary> {
     config.check_trainable()?;
+    opts.stop.set_run(run);
     let started = Instant::now();
     let mut session = Session::new(config, run)?;
     let mut state = if resume { session.restore()? } else { session.start()? };
@@ -112,7 +122,10 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     }
     drop(watch);
     log.bar().finish_and_clear();
-    write_loss_curve(&run.read_metrics()?, &run.plot_path())?;
+    let records = run.read_metrics()?;
+    if !records.is_empty() {
+        write_loss_curve(&records, &run.plot_path())?;
+    }
     let test = match (&session.test_set, stopped) {
         (Some(set), StopReason::Finished) => Some(score_test_split(config, run, set, &session)?),
         _ => None,
@@ -121,6 +134,8 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     let summary = TrainSummary {
         stopped,
         epochs_done: state.epoch,
+        epoch_batches: state.batch,
+        batches_per_epoch: per_epoch,
         steps: state.step,
         wall_s: started.elapsed().as_secs_f64(),
         samples_per_s: log.samples as f64 / train_s,
