@@ -4,12 +4,13 @@
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::{Error, Result};
-use crate::evaluation::{DETECTION_PNG, RECALL_PNG};
+use crate::evaluation::{
+    is_pictures_folder, DETECTION_PNG, PICTURES_INDEX_TITLE, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG,
+};
 use crate::geometry::Pose;
-use crate::inference::results::{STAGES_DETECTION_PNG, STAGES_PNG};
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
-use crate::util::fs::{create_dir_all, write_atomic, write_png};
+use crate::util::fs::{create_dir_all, remove_dir_all_if_exists, write_atomic, write_png};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -70,7 +71,7 @@ pub fn write_pictures(
     }
     let mut meshes: BTreeMap<u32, PreparedMesh> = BTreeMap::new();
     let mut index = format!(
-        "{INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage). Stage strips: \
+        "{PICTURES_INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage). Stage strips: \
          top row the crop, then the reference rendered at the pose each stage started from; bottom row the \
          crop with that render's outline in blue.\n",
     );
@@ -165,9 +166,6 @@ fn evaluation_links(out_dir: &Path) -> String {
     format!("\nThe evaluation these pictures belong to: {}.\n", links.join(", "))
 }
 
-/// The first line of the `index.md` that [`write_pictures`] writes.
-const INDEX_TITLE: &str = "# dprost pictures";
-
 /// Checks that the pictures folder `dir` may be replaced: it is absent, empty, or one that
 /// [`write_pictures`] wrote (its `index.md` says so). Anything else is refused, before any work.
 pub fn check_replaceable(dir: &Path) -> Result<()> {
@@ -175,8 +173,7 @@ pub fn check_replaceable(dir: &Path) -> Result<()> {
         return Ok(());
     }
     let empty = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.next().is_none();
-    let ours = std::fs::read_to_string(dir.join("index.md")).is_ok_and(|t| t.starts_with(INDEX_TITLE));
-    if empty || ours {
+    if empty || is_pictures_folder(dir) {
         return Ok(());
     }
     Err(Error::config(
@@ -199,22 +196,9 @@ pub fn replace_pictures(
 ) -> Result<PathBuf> {
     check_replaceable(dir)?;
     let fresh = crate::util::fs::tmp_path(dir);
-    remove_dir_if_exists(&fresh)?;
+    remove_dir_all_if_exists(&fresh)?;
     write_pictures(dataset, split, output, &fresh, opts)?;
-    remove_pictures(dir)?;
+    remove_dir_all_if_exists(dir)?;
     std::fs::rename(&fresh, dir).map_err(|e| Error::io(dir, e))?;
     Ok(dir.join("index.md"))
-}
-
-/// Removes the pictures folder `dir`, if there is one (see [`check_replaceable`]).
-pub fn remove_pictures(dir: &Path) -> Result<()> {
-    check_replaceable(dir)?;
-    remove_dir_if_exists(dir)
-}
-
-fn remove_dir_if_exists(dir: &Path) -> Result<()> {
-    match std::fs::remove_dir_all(dir) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(dir, e)),
-        _ => Ok(()),
-    }
 }

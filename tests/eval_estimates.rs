@@ -9,7 +9,10 @@ use dprost::evaluation::{
     Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores, TargetSelection,
     COMPARISON_FILES,
 };
+use dprost::inference::oracle::{OracleConfig, OracleRefiner};
+use dprost::workflow::eval_run::evaluate_refiner;
 use serde_json::Value;
+use std::path::Path;
 
 fn golden() -> Value {
     let text = std::fs::read_to_string(support::fixture("bop_tiny").join("golden.json")).unwrap();
@@ -319,14 +322,6 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     // holding a file of the user's stays, with that file.
     std::fs::write(out.join("gt").join("notes.txt"), "mine").unwrap();
     Comparison::new(vec![method("tiny", &tiny), method("perfect", &perfect)]).unwrap().write(&out).unwrap();
-    let names = |d: &std::path::Path| {
-        let mut v: Vec<String> = std::fs::read_dir(d)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    };
     assert_eq!(names(&out.join("gt")), ["notes.txt"]);
     Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&out).unwrap();
     Comparison::new(vec![method("tiny", &tiny), method("other", &perfect)]).unwrap().write(&out).unwrap();
@@ -342,8 +337,7 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
     let read = |d: &std::path::Path| std::fs::read(d.join("report.json")).unwrap();
     assert_eq!(read(&out.join("tiny")), read(&single), "a method's folder holds its own report");
     // A single report into a comparison's folder removes the comparison and its methods' reports (a file of
-    // the user's stays); a comparison into a single report's folder removes that report; one into a trained
-    // model's evaluation is refused before anything is written.
+    // the user's stays); a comparison into a single report's folder removes that report.
     std::fs::write(out.join("tiny").join("notes.txt"), "mine").unwrap();
     tiny.write(&out).unwrap();
     assert_eq!(names(&out), ["detection.png", "recall.png", "report.json", "report.md", "tiny"]);
@@ -354,11 +348,6 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
         names(&out),
         ["comparison.json", "comparison.md", "comparison.png", "comparison_detection.png", "gt", "tiny"]
     );
-    std::fs::write(single.join("stages.json"), "{}").unwrap();
-    let err = Comparison::new(vec![method("tiny", &tiny), method("gt", &perfect)]).unwrap().write(&single);
-    let err = err.unwrap_err().to_string();
-    assert!(err.contains("--out") && err.contains("stages.json"), "{err}");
-    assert_eq!(names(&single), ["detection.png", "recall.png", "report.json", "report.md", "stages.json"]);
     // One method, the same label twice, or other targets are refused, naming --estimates.
     let refused = |methods: Vec<Method>| Comparison::new(methods).unwrap_err().to_string();
     assert!(refused(vec![method("tiny", &tiny)]).contains("two results files or more"));
@@ -421,4 +410,85 @@ fn cli_compares_several_results_files() {
     assert_eq!(ran.code, Some(2), "{}", ran.stderr);
     assert!(ran.stderr.contains("both named 'x'"), "{}", ran.stderr);
     assert!(!out.exists(), "a refused comparison writes nothing");
+}
+
+/// The names in folder `d`, sorted.
+fn names(d: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// The files of a trained model's evaluation of bop_tiny.
+const TRAINED: [&str; 9] = [
+    "detection.png",
+    "dprost_tiny-test.csv",
+    "pictures",
+    "recall.png",
+    "report.json",
+    "report.md",
+    "stages.json",
+    "stages.png",
+    "stages_detection.png",
+];
+
+/// A trained model's evaluation (the oracle refiner's, with a picture) into `out`, beside a file of the
+/// user's; the names in `out` other than those of [`TRAINED`].
+fn trained_evaluation(out: &Path) -> Vec<String> {
+    let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
+    let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
+    let refiner = OracleRefiner::new(&ds, &ds.split("test").unwrap(), &[1, 2], cfg).unwrap();
+    evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let all = names(out);
+    assert!(TRAINED.iter().all(|t| all.contains(&t.to_string())), "{all:?}");
+    all.into_iter().filter(|n| !TRAINED.contains(&n.as_str())).collect()
+}
+
+#[test]
+fn every_evaluation_into_a_folder_removes_an_earlier_ones_files_of_any_kind() {
+    let tiny = tiny_report(&EvalOptions { skip_vsd: true, ..EvalOptions::default() });
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // A single report into a trained model's evaluation removes its CSV, per-stage files and pictures.
+    assert_eq!(trained_evaluation(&out), ["notes.txt"]);
+    tiny.write(&out).unwrap();
+    assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
+    // So does a comparison, which no longer refuses such a folder.
+    assert_eq!(trained_evaluation(&out), ["notes.txt"], "nothing of the single report is left over");
+    let method = |label: &str| Method { label: label.to_string(), report: tiny.clone() };
+    Comparison::new(vec![method("a"), method("b")]).unwrap().write(&out).unwrap();
+    let compared = [
+        "a",
+        "b",
+        "comparison.json",
+        "comparison.md",
+        "comparison.png",
+        "comparison_detection.png",
+        "notes.txt",
+    ];
+    assert_eq!(names(&out), compared);
+    // A trained model's evaluation removes the comparison; a file of the user's in a method's folder stays.
+    std::fs::write(out.join("a").join("mine.txt"), "mine").unwrap();
+    assert_eq!(trained_evaluation(&out), ["a", "notes.txt"]);
+    assert_eq!(names(&out.join("a")), ["mine.txt"]);
+    // The CLI: the run's CSV scored into its own folder would be removed with the evaluation, so that is
+    // refused before anything is written (a bad command line, exit 2); another file's report replaces it all.
+    std::fs::remove_dir_all(out.join("a")).unwrap();
+    let root = support::fixture("bop_tiny");
+    let eval = |csv: &Path| {
+        let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", csv.to_str().unwrap()];
+        support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat())
+    };
+    let own = eval(&out.join("dprost_tiny-test.csv"));
+    assert_eq!(own.code, Some(2), "{}", own.stderr);
+    assert!(own.stderr.contains("--out") && own.stderr.contains("dprost_tiny-test.csv"), "{}", own.stderr);
+    assert!(own.stderr.contains("another folder"), "{}", own.stderr);
+    assert!(out.join("stages.json").is_file() && out.join("pictures").is_dir(), "nothing removed");
+    let other = eval(&root.join("estimates").join("est_4deg_8mm.csv"));
+    assert_eq!(other.code, Some(0), "{}", other.stderr);
+    assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
 }

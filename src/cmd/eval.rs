@@ -4,8 +4,8 @@
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
-    evaluate, label_results_files, read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report,
-    TargetSelection, COMPARISON_FILES, REPORT_FILES,
+    check_inputs_kept, evaluate, label_results_files, read_results_csv, Comparison, EvalOptions,
+    ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
 use std::path::{Path, PathBuf};
 
@@ -141,6 +141,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
     }
     let dataset = Dataset::open(&args.dataset)?;
     let mut methods = label_results_files(&args.estimates);
+    let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
+    check_inputs_kept(&args.out, &inputs)?;
     if methods.len() == 1 {
         let (_, estimates_path) = methods.remove(0);
         let report = score_estimates(&dataset, &args, &estimates_path, &opts)?;

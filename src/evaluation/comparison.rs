@@ -4,12 +4,12 @@
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, mean_detection_curves, write_curves};
+use super::folder::remove_earlier_evaluation;
 use super::report::{
-    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, REPORT_FILES,
-    SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
-use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 use std::fmt::Write as _;
@@ -45,20 +45,17 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
 }
 
 /// The comparison's tables.
-const COMPARISON_MD: &str = "comparison.md";
+pub(super) const COMPARISON_MD: &str = "comparison.md";
 /// Each method's label and means; it names the methods' folders, so it is written first and removed last.
-const COMPARISON_JSON: &str = "comparison.json";
+pub(super) const COMPARISON_JSON: &str = "comparison.json";
 /// The methods' mean recall curves.
-const COMPARISON_PNG: &str = "comparison.png";
+pub(super) const COMPARISON_PNG: &str = "comparison.png";
 /// The methods' mean 6D detection AP curves.
-const COMPARISON_DETECTION_PNG: &str = "comparison_detection.png";
+pub(super) const COMPARISON_DETECTION_PNG: &str = "comparison_detection.png";
 
 /// The comparison's files in its folder.
 pub const COMPARISON_FILES: [&str; 4] =
     [COMPARISON_MD, COMPARISON_JSON, COMPARISON_PNG, COMPARISON_DETECTION_PNG];
-
-/// The per-stage table a trained model's evaluation writes beside its report.
-pub const STAGES_JSON: &str = "stages.json";
 
 /// One method's reports, under its label.
 #[derive(Debug, Clone, PartialEq)]
@@ -235,27 +232,10 @@ impl Comparison {
     }
 
     /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`, after
-    /// removing a single report there and the reports of an earlier comparison whose methods this one does not
-    /// have. A folder holding a trained model's evaluation (`stages.json`) is refused before anything is written.
+    /// removing an earlier evaluation's files there (`remove_earlier_evaluation`).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
-        if out_dir.join(STAGES_JSON).is_file() {
-            return Err(Error::argument(
-                "--out",
-                format!(
-                    "{} holds the evaluation of a trained model ({STAGES_JSON}): write the comparison into \
-                     another folder",
-                    out_dir.display()
-                ),
-            ));
-        }
         create_dir_all(out_dir)?;
-        for file in REPORT_FILES {
-            remove_file_if_exists(&out_dir.join(file))?;
-        }
-        remove_methods(out_dir, |label| self.methods.iter().any(|m| m.label == label))?;
-        for m in &self.methods {
-            m.report.write(&out_dir.join(&m.label))?;
-        }
+        remove_earlier_evaluation(out_dir)?;
         let summary: Vec<MethodSummary> = self
             .methods
             .iter()
@@ -269,6 +249,9 @@ impl Comparison {
             })
             .collect();
         write_json_atomic(&out_dir.join(COMPARISON_JSON), &summary)?;
+        for m in &self.methods {
+            m.report.write(&out_dir.join(&m.label))?;
+        }
         let labelled: Vec<(String, &Report)> =
             self.methods.iter().map(|m| (m.label.clone(), &m.report)).collect();
         write_curves(
@@ -276,54 +259,23 @@ impl Comparison {
             "recall per method (mean over objects)",
             &mean_curves(&labelled),
         )?;
-        let detection = out_dir.join(COMPARISON_DETECTION_PNG);
         if self.methods.iter().all(|m| m.report.bop24.is_some()) {
             let title = "6D detection AP per method (mean over objects)";
-            write_curves(&detection, title, &mean_detection_curves(&labelled))?;
-        } else {
-            remove_file_if_exists(&detection)?;
+            write_curves(&out_dir.join(COMPARISON_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
         }
         write_atomic(&out_dir.join(COMPARISON_MD), self.to_markdown().as_bytes())
     }
 }
 
-/// Removes an earlier comparison from `out_dir`: its methods' reports, then its own files (`comparison.json`,
-/// which names the methods, last), so that a single report written there does not sit beside one.
-pub(super) fn remove_comparison(out_dir: &Path) -> Result<()> {
-    if !out_dir.join(COMPARISON_JSON).is_file() {
-        return Ok(());
-    }
-    remove_methods(out_dir, |_| false)?;
-    for file in [COMPARISON_MD, COMPARISON_PNG, COMPARISON_DETECTION_PNG, COMPARISON_JSON] {
-        remove_file_if_exists(&out_dir.join(file))?;
-    }
-    Ok(())
-}
-
-/// Removes the method folders that an earlier comparison in `out_dir` wrote (its `comparison.json` lists
-/// them) unless `keep` keeps them, so that two evaluations' outputs never mix: the report files in each, then
-/// the folder if nothing else is left in it.
-fn remove_methods(out_dir: &Path, keep: impl Fn(&str) -> bool) -> Result<()> {
+/// The folders of the methods of the comparison in `out_dir`, as its `comparison.json` lists them (those
+/// whose labels can name a folder); none without one.
+pub(super) fn comparison_methods(out_dir: &Path) -> Vec<PathBuf> {
     #[derive(Deserialize)]
     struct Earlier {
         label: String,
     }
-    let Ok(earlier) = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_JSON)) else {
-        return Ok(());
-    };
-    for Earlier { label } in earlier {
-        if !names_a_folder(&label) || keep(&label) {
-            continue;
-        }
-        let dir = out_dir.join(&label);
-        for file in REPORT_FILES {
-            remove_file_if_exists(&dir.join(file))?;
-        }
-        if std::fs::read_dir(&dir).is_ok_and(|mut entries| entries.next().is_none()) {
-            std::fs::remove_dir(&dir).map_err(|e| Error::io(&dir, e))?;
-        }
-    }
-    Ok(())
+    let earlier = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_JSON)).unwrap_or_default();
+    earlier.into_iter().filter(|e| names_a_folder(&e.label)).map(|e| out_dir.join(e.label)).collect()
 }
 
 /// Whether `label` can name a method's folder beside the comparison files.

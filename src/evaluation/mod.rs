@@ -1,12 +1,13 @@
 //! Scoring pose estimates against a dataset's ground truth: target selection, matching, per-object and
 //! pooled scores, the BOP Challenge 2019 average recalls, the BOP'24 6D detection average precisions, the
-//! report (`report.json`, `report.md`) and its recall curves (`recall.png`), and several methods' reports
-//! side by side.
+//! report (`report.json`, `report.md`) and its recall curves (`recall.png`), several methods' reports side
+//! by side, and the folder an evaluation writes into.
 
 mod bop19;
 mod bop24;
 mod comparison;
 mod curves;
+mod folder;
 mod report;
 mod results_csv;
 mod targets;
@@ -16,10 +17,14 @@ pub use bop24::{
     best_per_image, Bop24Curves, Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE,
     BOP24_VISIB_GT_MIN,
 };
-pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES, STAGES_JSON};
+pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES};
 pub use curves::{
     detection_curves, mean_curves, mean_detection_curves, render_curves, report_curves, write_curves, Curve,
     CurveAxis, CurvePanel, DetectionAxis, PanelAxis,
+};
+pub use folder::{
+    check_inputs_kept, is_pictures_folder, remove_earlier_evaluation, PICTURES_DIR, PICTURES_INDEX_TITLE,
+    STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,

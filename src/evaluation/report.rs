@@ -6,12 +6,12 @@ use super::bop19::{Bop19Errors, Bop19Hits, Bop19Recalls, Bop19Setup};
 use super::bop24::{
     Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
 };
-use super::comparison::remove_comparison;
 use super::curves::{detection_curves, report_curves, write_curves};
+use super::folder::remove_earlier_evaluation;
 use crate::bop::ModelSet;
 use crate::error::Result;
 use crate::metrics::PoseErrors;
-use crate::util::fs::{create_dir_all, remove_file_if_exists, write_atomic, write_json_atomic};
+use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -175,17 +175,24 @@ pub struct Report {
 
 impl Report {
     /// Writes `report.json`, `report.md`, the recall curves `recall.png` and the 6D detection AP curves
-    /// `detection.png` into `out_dir` (created if needed), atomically, after removing an earlier comparison
-    /// there (its files and its methods' reports).
+    /// `detection.png` into `out_dir` (created if needed), atomically, after removing an earlier evaluation's
+    /// files there (`remove_earlier_evaluation`).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
-        remove_comparison(out_dir)?;
+        remove_earlier_evaluation(out_dir)?;
+        self.write_files(out_dir)
+    }
+
+    /// The files of [`Report::write`], into a folder already cleared of an earlier evaluation.
+    pub(crate) fn write_files(&self, out_dir: &Path) -> Result<()> {
         write_json_atomic(&out_dir.join("report.json"), self)?;
         write_curves(&out_dir.join(RECALL_PNG), "recall per object", &report_curves(self))?;
-        let detection = out_dir.join(DETECTION_PNG);
-        match self.bop24 {
-            Some(_) => write_curves(&detection, "6D detection AP per object", &detection_curves(self))?,
-            None => remove_file_if_exists(&detection)?,
+        if self.bop24.is_some() {
+            write_curves(
+                &out_dir.join(DETECTION_PNG),
+                "6D detection AP per object",
+                &detection_curves(self),
+            )?;
         }
         write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())
     }

@@ -6,8 +6,8 @@ use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
 use crate::error::Result;
 use crate::evaluation::{
-    evaluate, mean_curves, mean_detection_curves, read_results_csv, write_curves, write_results_csv,
-    Estimate, EvalOptions, Report, Scores, STAGES_JSON,
+    evaluate, mean_curves, mean_detection_curves, read_results_csv, remove_earlier_evaluation, write_curves,
+    write_results_csv, Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
 use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
@@ -119,12 +119,6 @@ pub fn stage_estimates(output: &InferenceOutput, stage: usize) -> Vec<Estimate> 
         .collect()
 }
 
-/// The per-stage recall curves' file in an evaluation's folder.
-pub const STAGES_PNG: &str = "stages.png";
-
-/// The per-stage 6D detection AP curves' file in an evaluation's folder.
-pub const STAGES_DETECTION_PNG: &str = "stages_detection.png";
-
 /// A stage's name in the tables and the figure: "initial" for the pose from the box, then "stage i".
 fn stage_name(stage: usize) -> String {
     if stage == 0 {
@@ -155,10 +149,11 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
     }
 }
 
-/// Writes the results into `out_dir`: the CSV of the final poses, `report.json` / `report.md` scored from
-/// that CSV as read back (so `dprost eval --estimates` of the file gives the same numbers) with its
-/// `recall.png`, `stages.json` with the per-stage and timing tables, which `report.md` also shows, the
-/// per-stage recall curves `stages.png` and 6D detection AP curves `stages_detection.png`.
+/// Writes the results into `out_dir`, after removing an earlier evaluation's files there
+/// (`remove_earlier_evaluation`): the CSV of the final poses, `report.json` / `report.md` scored from that CSV
+/// as read back (so `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`,
+/// `stages.json` with the per-stage and timing tables, which `report.md` also shows, the per-stage recall
+/// curves `stages.png` and 6D detection AP curves `stages_detection.png`.
 pub fn write_run_outputs(
     dataset: &Dataset,
     split: &str,
@@ -167,6 +162,7 @@ pub fn write_run_outputs(
     out_dir: &Path,
 ) -> Result<(Report, RunReport)> {
     create_dir_all(out_dir)?;
+    remove_earlier_evaluation(out_dir)?;
     let stages = output.poses.len();
     let csv = out_dir.join(results_file_name(&opts.method, &opts.dataset_name, split));
     let final_stage = stages.saturating_sub(1);
@@ -203,7 +199,7 @@ pub fn write_run_outputs(
             times.iter().sum::<f64>() / times.len() as f64
         },
     };
-    report.write(out_dir)?;
+    report.write_files(out_dir)?;
     let labelled: Vec<(String, &Report)> =
         reports.iter().enumerate().map(|(i, r)| (stage_name(i), *r)).collect();
     write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;

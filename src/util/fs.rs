@@ -101,6 +101,14 @@ pub fn remove_file_if_exists(path: &Path) -> Result<()> {
     }
 }
 
+/// Removes the folder `dir` and everything in it if it exists, with an error that names it otherwise.
+pub fn remove_dir_all_if_exists(dir: &Path) -> Result<()> {
+    match std::fs::remove_dir_all(dir) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(dir, e)),
+        _ => Ok(()),
+    }
+}
+
 /// `path` made absolute against the working folder, with `.` and `..` components resolved lexically.
 pub fn absolute(path: &Path) -> Result<PathBuf> {
     let full = std::path::absolute(path).map_err(|e| Error::io(path, e))?;

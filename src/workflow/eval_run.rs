@@ -3,12 +3,12 @@
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
-use crate::evaluation::Report;
+use crate::evaluation::{Report, PICTURES_DIR};
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::PoseRefiner;
-use crate::pictures::{check_replaceable, pick_images, remove_pictures, replace_pictures, PictureOptions};
+use crate::pictures::{check_replaceable, pick_images, replace_pictures, PictureOptions};
 use crate::util::progress::note;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -46,7 +46,7 @@ pub struct EvalRunOutput {
 
 /// Refines every target instance of `cfg.split` with `refiner` and writes the results CSV, `report.json`,
 /// `report.md`, `stages.json`, the recall curves (`recall.png`, `stages.png`) and (under
-/// `out_dir/pictures/`) the pictures.
+/// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there.
 pub fn evaluate_refiner(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
@@ -67,7 +67,7 @@ pub fn evaluate_refiner(
         }
         None => model_objects.to_vec(),
     };
-    let pictures_dir = out_dir.join("pictures");
+    let pictures_dir = out_dir.join(PICTURES_DIR);
     check_replaceable(&pictures_dir)?;
     let samples = build_targets(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
     if samples.is_empty() {
@@ -86,7 +86,6 @@ pub fn evaluate_refiner(
     let pictures = if cfg.pictures > 0 {
         Some(replace_pictures(dataset, &split, &output, &pictures_dir, &cfg.picture_options)?)
     } else {
-        remove_pictures(&pictures_dir)?;
         None
     };
     Ok(EvalRunOutput { report, run, pictures })

@@ -1,0 +1,94 @@
+//! An evaluation's folder: what each kind of evaluation leaves there (a single report; a comparison, its files
+//! and its methods' folders; a trained model's evaluation, its results CSV, per-stage files and pictures) and
+//! the removal of an earlier evaluation's files before a new one writes, so that two evaluations' files never
+//! mix. Files of the user's stay.
+
+use super::comparison::{
+    comparison_methods, COMPARISON_DETECTION_PNG, COMPARISON_JSON, COMPARISON_MD, COMPARISON_PNG,
+};
+use super::report::REPORT_FILES;
+use crate::error::{Error, Result};
+use crate::util::fs::{read_json, remove_dir_all_if_exists, remove_file_if_exists};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// The per-stage table a trained model's evaluation writes beside its report; it names the results CSV, so
+/// it is removed last.
+pub const STAGES_JSON: &str = "stages.json";
+
+/// The per-stage recall curves' file of a trained model's evaluation.
+pub const STAGES_PNG: &str = "stages.png";
+
+/// The per-stage 6D detection AP curves' file of a trained model's evaluation.
+pub const STAGES_DETECTION_PNG: &str = "stages_detection.png";
+
+/// The pictures folder of a trained model's evaluation.
+pub const PICTURES_DIR: &str = "pictures";
+
+/// The first line of the pictures folder's `index.md`, which tells a folder of ours from one of the user's.
+pub const PICTURES_INDEX_TITLE: &str = "# dprost pictures";
+
+/// Whether `dir` is a pictures folder that an evaluation wrote (its `index.md` says so).
+pub fn is_pictures_folder(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join("index.md")).is_ok_and(|t| t.starts_with(PICTURES_INDEX_TITLE))
+}
+
+/// Removes what an earlier evaluation of any kind wrote into `out_dir`: a single report's files, a
+/// comparison's files and its methods' reports (a method's folder too, once nothing else is left in it), a
+/// trained model's results CSV (the one its `stages.json` names), per-stage files and pictures folder. The
+/// files that name others (`stages.json`, `comparison.json`) go last, so a removal cut off can be redone.
+pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
+    for dir in comparison_methods(out_dir) {
+        remove_files(&dir, &REPORT_FILES)?;
+        if std::fs::read_dir(&dir).is_ok_and(|mut entries| entries.next().is_none()) {
+            std::fs::remove_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+        }
+    }
+    remove_files(out_dir, &REPORT_FILES)?;
+    remove_files(out_dir, &[COMPARISON_MD, COMPARISON_PNG, COMPARISON_DETECTION_PNG])?;
+    remove_files(out_dir, &[STAGES_PNG, STAGES_DETECTION_PNG])?;
+    if let Some(csv) = trained_results_csv(out_dir) {
+        remove_file_if_exists(&csv)?;
+    }
+    let pictures = out_dir.join(PICTURES_DIR);
+    if is_pictures_folder(&pictures) {
+        remove_dir_all_if_exists(&pictures)?;
+    }
+    remove_files(out_dir, &[STAGES_JSON, COMPARISON_JSON])
+}
+
+/// Refuses an evaluation into `out_dir` that would remove one of its own `inputs` with the earlier
+/// evaluation there: the results CSV of a trained model's evaluation, scored again into its own folder.
+pub fn check_inputs_kept(out_dir: &Path, inputs: &[PathBuf]) -> Result<()> {
+    let Some(csv) = trained_results_csv(out_dir) else { return Ok(()) };
+    let Ok(csv_file) = csv.canonicalize() else { return Ok(()) };
+    match inputs.iter().find(|p| p.canonicalize().is_ok_and(|p| p == csv_file)) {
+        None => Ok(()),
+        Some(input) => Err(Error::config(
+            "--out",
+            format!(
+                "{} holds the trained model's evaluation whose results file {} is an input here: writing \
+                 there would remove that file with the evaluation; write into another folder",
+                out_dir.display(),
+                input.display()
+            ),
+        )),
+    }
+}
+
+/// The results CSV of the trained model's evaluation in `out_dir`, as its `stages.json` names it (the file
+/// name, in `out_dir`); `None` without one.
+fn trained_results_csv(out_dir: &Path) -> Option<PathBuf> {
+    #[derive(Deserialize)]
+    struct Stages {
+        csv: PathBuf,
+    }
+    let stages: Stages = read_json(&out_dir.join(STAGES_JSON)).ok()?;
+    let name = stages.csv.file_name()?;
+    Path::new(name).extension().is_some_and(|e| e == "csv").then(|| out_dir.join(name))
+}
+
+/// Removes the files `names` of `dir` that exist.
+fn remove_files(dir: &Path, names: &[&str]) -> Result<()> {
+    names.iter().try_for_each(|name| remove_file_if_exists(&dir.join(name)))
+}
