@@ -299,3 +299,25 @@ fn a_bop24_image_list_given_as_targets_is_refused_saying_what_it_is() {
     let text = support::error_of(evaluate(&ds, "test", &est, &opts).unwrap_err(), "config");
     assert!(text.contains("--targets") && text.contains("lists images"), "{text}");
 }
+
+#[test]
+fn without_scene_gt_info_every_instance_counts_as_visible_and_a_warning_says_so_once_per_scene() {
+    let reference = reference();
+    let (dir, root) = patched(&reference);
+    let hidden = |report: &Bop24Report| report.objects.values().map(|o| o.hidden).sum::<usize>();
+    assert_eq!(hidden(&detection(&root, "est_detection.csv").0), 1, "the patched instance is hidden");
+    let info = root.join("test").join("000002").join("scene_gt_info.json");
+    std::fs::remove_file(&info).unwrap();
+    assert_eq!(hidden(&detection(&root, "est_detection.csv").0), 0, "no instance is hidden without the file");
+    // The CLI warns once for the scene, naming the file and what is assumed, though two files are scored.
+    let est = support::fixture("bop_tiny").join("estimates").join("est_detection.csv");
+    let out = dir.path().join("out");
+    let (a, b) = (format!("a={}", est.display()), format!("b={}", est.display()));
+    let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", &a, &b, "--skip-vsd", "--out"];
+    let ran = support::dprost(&[&args[..], &[out.to_str().unwrap()]].concat());
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let warning =
+        format!("{}: missing: every GT instance of scene 2 counts as fully visible", info.display());
+    assert_eq!(ran.stderr.matches(&warning).count(), 1, "{}", ran.stderr);
+    assert!(ran.stderr.contains("BOP'24 6D detection scores hide none"), "{}", ran.stderr);
+}

@@ -103,6 +103,7 @@ pub fn evaluate(
         }
         gts.retain(|g| objects.contains(&g.obj_id));
     }
+    targets::warn_unknown_visibility(&split, gts.iter().chain(&detection_gts));
     for e in estimates {
         if dataset.model_info(e.obj_id).is_err() {
             return Err(Error::data(

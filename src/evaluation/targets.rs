@@ -1,11 +1,13 @@
 //! Which GT instances are evaluated: a BOP target list, or every instance of the split; and which images
 //! the 6D detection task covers.
 
+use super::bop24::BOP24_VISIB_GT_MIN;
 use crate::bop::{Dataset, ImageTarget, InstanceRef, Split, Target};
 use crate::error::{Error, Result};
 use crate::util::fs::read_json;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 /// Where the evaluated GT instances come from.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -158,6 +160,27 @@ fn default_list(dataset: &Dataset, split: &Split, name: &str) -> Option<PathBuf>
 fn lists_images(file: &Path) -> bool {
     read_json::<Vec<serde_json::Value>>(file)
         .is_ok_and(|entries| entries.iter().all(|e| e.get("im_id").is_some() && e.get("obj_id").is_none()))
+}
+
+/// Warns, once a process for each scene, where scenes of `instances` have no `scene_gt_info.json`: every
+/// instance there counts as fully visible, which the BOP'24 hidden instances and a target's most visible
+/// instances then assume (the BOP toolkit cannot score such a scene).
+pub(super) fn warn_unknown_visibility<'a>(split: &Split, instances: impl Iterator<Item = &'a InstanceRef>) {
+    static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+    let scenes: BTreeSet<u32> = instances.filter(|i| i.info.is_none()).map(|i| i.scene_id).collect();
+    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    for scene_id in scenes {
+        let file = split.dir().join(format!("{scene_id:06}")).join("scene_gt_info.json");
+        if warned.insert(file.clone()) {
+            tracing::warn!(
+                "{}: missing: every GT instance of scene {scene_id} counts as fully visible, so the BOP'24 6D \
+                 detection scores hide none (the BOP toolkit, which needs this file, hides those under {:.0} % \
+                 visible) and a target of n instances of an object takes its first n, not its n most visible",
+                file.display(),
+                100.0 * BOP24_VISIB_GT_MIN
+            );
+        }
+    }
 }
 
 fn visib(i: &InstanceRef) -> f64 {
