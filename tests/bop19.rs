@@ -114,20 +114,27 @@ fn errors_and_average_recalls_match_the_bop_toolkit() {
     }
 }
 
+/// The report of est_4deg_8mm.csv on the dataset at `root` once `file` is removed from it, after checking
+/// that VSD and AR are left out, saying `why` and naming the file, and that MSSD and MSPD stay as they were.
+fn without_file(root: &Path, file: &Path, why: &str) -> Report {
+    let full = report(root, "est_4deg_8mm.csv", &EvalOptions::default());
+    std::fs::remove_file(file).unwrap();
+    let without = report(root, "est_4deg_8mm.csv", &EvalOptions::default());
+    let skipped = without.bop19.vsd_skipped.clone().expect("VSD is skipped");
+    assert!(skipped.starts_with(&format!("{why} {}", file.display())), "{skipped}");
+    assert_eq!((without.pooled.bop19.ar, without.pooled.bop19.ar_vsd), (None, None));
+    assert_eq!(without.objects[&1].scores.bop19.ar, None);
+    assert_eq!(without.pooled.bop19.ar_mssd, full.pooled.bop19.ar_mssd);
+    assert_eq!(without.pooled.bop19.ar_mspd, full.pooled.bop19.ar_mspd);
+    without
+}
+
 #[test]
 fn without_depth_images_vsd_and_ar_are_left_out_and_named() {
     let (_dir, root) = support::copy_fixture("bop_tiny");
-    let full = report(&root, "est_4deg_8mm.csv", &EvalOptions::default());
     let missing = root.join("test").join("000002").join("depth").join("000001.png");
-    std::fs::remove_file(&missing).unwrap();
-    let without = report(&root, "est_4deg_8mm.csv", &EvalOptions::default());
-    let why = without.bop19.vsd_skipped.clone().expect("VSD is skipped");
-    assert!(why.contains(&missing.display().to_string()), "{why}");
-    assert_eq!((without.pooled.bop19.ar, without.pooled.bop19.ar_vsd), (None, None));
-    assert_eq!(without.objects[&1].scores.bop19.ar, None);
     // MSSD and MSPD do not need depth.
-    assert_eq!(without.pooled.bop19.ar_mssd, full.pooled.bop19.ar_mssd);
-    assert_eq!(without.pooled.bop19.ar_mspd, full.pooled.bop19.ar_mspd);
+    let without = without_file(&root, &missing, "no depth image");
     assert!(without.instances.iter().all(|i| i.bop19.as_ref().is_none_or(|b| b.vsd.is_none())));
     let md = without.to_markdown();
     assert!(md.contains("| pooled | – | – | 61.2 | 70.0 |"), "{md}");
@@ -143,6 +150,31 @@ fn without_depth_images_vsd_and_ar_are_left_out_and_named() {
     assert_eq!(support::kind(&err), "malformed");
     let text = err.to_string();
     assert!(text.contains(&missing.display().to_string()) && text.contains("--skip-vsd"), "{text}");
+}
+
+/// `eval --estimates est_4deg_8mm.csv` of the dataset at `root` into a fresh folder, with VSD.
+fn cli_eval(root: &Path) -> support::Ran {
+    let out = tempfile::tempdir().unwrap();
+    let est = support::fixture("bop_tiny").join("estimates").join("est_4deg_8mm.csv");
+    let (root, est) = (root.to_str().unwrap(), est.to_str().unwrap());
+    support::dprost(&["eval", "--dataset", root, "--estimates", est, "--out", out.path().to_str().unwrap()])
+}
+
+#[test]
+fn without_an_rgb_image_vsd_and_ar_are_left_out_as_without_its_depth_image() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    let rgb = root.join("test").join("000002").join("rgb").join("000001.png");
+    without_file(&root, &rgb, "no RGB image");
+    // The CLI says so and ends well (exit 0), as without the depth image.
+    let ran = cli_eval(&root);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("VSD, and so AR, not computed: no RGB image"), "{}", ran.stdout);
+    // An RGB image that is there but does not decode is an error naming it, not the depth image (exit 4).
+    std::fs::write(&rgb, b"not a PNG").unwrap();
+    let ran = cli_eval(&root);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    assert!(ran.stderr.contains(&rgb.display().to_string()), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("depth/000001.png") && ran.stderr.contains("--skip-vsd"), "{}", ran.stderr);
 }
 
 #[test]

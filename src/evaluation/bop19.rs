@@ -149,7 +149,7 @@ pub(super) fn score(
     let vsd_skipped = if skip_vsd {
         Some("skipped on request (--skip-vsd)".to_string())
     } else {
-        missing_depth(split, by_image.keys())?
+        missing_vsd_inputs(split, by_image.keys())?
     };
     let objects = objects_for(dataset, &ids, models, &infos, vsd_skipped.is_none())?;
     let fallback_width = dataset.cameras().values().next().map_or(MSPD_REFERENCE_WIDTH as u32, |c| c.width);
@@ -237,13 +237,19 @@ fn pair_errors(
     }
 }
 
-/// The depth image VSD compares against, mm; an error naming it, and `--skip-vsd`, where it does not decode.
+/// The depth image VSD compares against, mm; where it, or the RGB image whose size it is checked against,
+/// cannot be read, the error names that file, keeps its kind and says that `--skip-vsd` leaves VSD out.
 fn read_depth(scene: &Scene, im_id: u32) -> Result<DepthMap> {
-    scene.depth_mm(im_id).map_err(|e| Error::Malformed {
-        path: scene.depth_path(im_id),
-        line: None,
-        msg: "VSD cannot read this depth image (--skip-vsd leaves VSD out)".to_string(),
-        source: Some(Box::new(e)),
+    const HINT: &str = "VSD cannot read it (--skip-vsd leaves VSD out)";
+    scene.depth_mm(im_id).map_err(|e| match e {
+        Error::Malformed { path, line, msg, source } => {
+            Error::Malformed { path, line, msg: format!("{msg}: {HINT}"), source }
+        }
+        Error::Io { path, source } => {
+            let source = std::io::Error::new(source.kind(), format!("{source}: {HINT}"));
+            Error::Io { path, source }
+        }
+        other => other,
     })
 }
 
@@ -269,19 +275,33 @@ fn models_for(dataset: &Dataset, ids: &BTreeSet<u32>) -> Result<(ModelSet, Model
     Ok((models, dataset.models_info_of(models)?.unwrap_or_default()))
 }
 
-/// Why VSD cannot be computed: the images that have no depth file (the first named, with the count).
-fn missing_depth<'a>(split: &Split, images: impl Iterator<Item = &'a (u32, u32)>) -> Result<Option<String>> {
+/// Why VSD cannot be computed: the files it reads that are missing, each image's depth file and the RGB
+/// file whose size the depth is checked against (the first named, with the count).
+fn missing_vsd_inputs<'a>(
+    split: &Split,
+    images: impl Iterator<Item = &'a (u32, u32)>,
+) -> Result<Option<String>> {
     let mut missing = Vec::new();
     for &(scene_id, im_id) in images {
-        let path = split.scene(scene_id)?.depth_path(im_id);
-        if !path.is_file() {
-            missing.push(path);
+        let scene = split.scene(scene_id)?;
+        let depth = scene.depth_path(im_id);
+        if !depth.is_file() {
+            missing.push(format!("no depth image {}", depth.display()));
+        }
+        if let Err(Error::Io { path, .. }) = scene.rgb_path(im_id) {
+            missing.push(format!(
+                "no RGB image {} (nor .jpg), whose size its depth image must have",
+                path.display()
+            ));
         }
     }
     Ok(missing.first().map(|first| {
-        let more =
-            if missing.len() > 1 { format!(" and {} more images", missing.len() - 1) } else { String::new() };
-        format!("no depth image {}{more}", first.display())
+        let more = if missing.len() > 1 {
+            format!(" and {} more missing files", missing.len() - 1)
+        } else {
+            String::new()
+        };
+        format!("{first}{more}")
     }))
 }
 
