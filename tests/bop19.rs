@@ -178,6 +178,18 @@ fn without_an_rgb_image_vsd_and_ar_are_left_out_as_without_its_depth_image() {
 }
 
 #[test]
+fn an_8_bit_depth_image_is_refused_naming_it_and_the_16_bit_form() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    let depth = root.join("test").join("000002").join("depth").join("000001.png");
+    image::open(&depth).unwrap().to_luma8().save(&depth).unwrap();
+    let ran = cli_eval(&root);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    let err = &ran.stderr;
+    assert!(err.contains(&format!("{}: a BOP depth image is a 16-bit grey PNG", depth.display())), "{err}");
+    assert!(err.contains("depth_scale") && err.contains("found L8") && err.contains("--skip-vsd"), "{err}");
+}
+
+#[test]
 fn without_models_eval_the_bop19_errors_use_models() {
     let (_dir, root) = support::copy_fixture("bop_tiny");
     let with_eval = report(&root, "est_ar_mixed.csv", &EvalOptions::default());

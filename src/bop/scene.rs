@@ -136,19 +136,24 @@ impl Scene {
         self.dir.join("depth").join(format!("{im_id:06}.png"))
     }
 
-    /// The depth map of image `im_id` in millimetres (16-bit PNG × depth_scale; 0 = no measurement).
+    /// The depth map of image `im_id` in millimetres (0 = no measurement): BOP's 16-bit grey PNG, each value
+    /// × depth_scale; any other form (an 8-bit PNG among them) is an error naming the file.
     pub fn depth_mm(&self, im_id: u32) -> Result<ImageBuffer<Luma<f32>, Vec<f32>>> {
         let scale = self.depth_scale(im_id)? as f32;
         let path = self.depth_path(im_id);
         let raw: Vec<f32> = match open_image(&path)? {
             DynamicImage::ImageLuma16(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
-            DynamicImage::ImageLuma8(img) => img.pixels().map(|p| p[0] as f32 * scale).collect(),
             other => {
+                let found = other.color();
                 return Err(Error::malformed(
                     &path,
                     None,
-                    format!("a depth map must be a single-channel PNG, found {:?}", other.color()),
-                ))
+                    format!(
+                        "a BOP depth image is a 16-bit grey PNG in depth_scale units (value × depth_scale = mm), \
+                         found {found:?} ({} bits a pixel)",
+                        found.bits_per_pixel()
+                    ),
+                ));
             }
         };
         let (w, h) = image::image_dimensions(&path).map_err(|source| Error::image(path.clone(), source))?;
