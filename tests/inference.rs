@@ -233,6 +233,51 @@ fn detections_in_both_formats_and_missing_ones_are_failures() {
 }
 
 #[test]
+fn a_box_outside_its_image_is_refused_before_any_work_naming_where_it_came_from() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
+    let eval = |boxes: BoxSource| {
+        let out = dir.path().join("out");
+        let err = evaluate_refiner(&refiner, &ds, &config_for(boxes, 0), &out).expect_err("refused");
+        assert!(!out.exists(), "nothing written");
+        err
+    };
+    // A detection outside the 640×480 image contradicts the image: a data error (exit 5) naming the file,
+    // as a detection of an object the dataset lacks is; one of zero area does not follow the format (exit 4).
+    let outside = dir.path().join("outside.json");
+    write(
+        &outside,
+        r#"[{"scene_id": 2, "image_id": 1, "category_id": 1, "bbox": [700, 150, 110, 95], "score": 0.8}]"#,
+    );
+    let err = support::error_of(eval(BoxSource::Detections(outside.clone())), "data");
+    assert!(err.starts_with(&format!("{}: scene 2 image 1 object 1: bbox", outside.display())), "{err}");
+    assert!(err.contains("[700, 150, 110, 95] lies outside the 640×480 image"), "{err}");
+    let every = BoxSource::EveryDetection { detections: outside.clone(), images: ImageSelection::Targets };
+    assert!(support::error_of(eval(every), "data").contains("outside.json"));
+    let flat = dir.path().join("flat.json");
+    write(
+        &flat,
+        r#"[{"scene_id": 2, "image_id": 1, "category_id": 1, "bbox": [240, 150, 0, 95], "score": 1}]"#,
+    );
+    assert!(support::error_of(eval(BoxSource::Detections(flat)), "malformed").contains("flat.json"));
+    // A GT box that the box noise moves off its image names --box-noise (a bad flag value, exit 2).
+    let split = ds.split("test").expect("split");
+    let noise = |seed: u64| BoxSource::Gt { kind: GtBox::BboxObj, noise: 5.0, seed };
+    let off_image = |seed: u64| {
+        let samples =
+            build_targets(&ds, &split, &TargetSelection::Default, &[1], &noise(seed)).expect("boxes");
+        samples.iter().any(|s| {
+            s.bbox.is_some_and(|b| b.x >= 640.0 || b.y >= 480.0 || b.x + b.w <= 0.0 || b.y + b.h <= 0.0)
+        })
+    };
+    let noisy = noise((0..100).find(|&seed| off_image(seed)).expect("a seed that moves a box off its image"));
+    let err = eval(noisy).to_string();
+    assert!(err.contains("--box-noise: scene 2 image") && err.contains("moved by noise 5"), "{err}");
+    assert!(err.contains("outside the 640×480 image"), "{err}");
+}
+
+#[test]
 fn every_detection_of_the_detection_tasks_images_is_refined_up_to_an_images_best_hundred() {
     let ds = dataset();
     let split = ds.split("test").expect("split");

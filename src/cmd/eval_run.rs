@@ -62,7 +62,8 @@ pub struct RunArgs {
     /// Refine from the GT boxes instead of detections.
     #[arg(long)]
     pub gt_boxes: bool,
-    /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y).
+    /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not
+    /// clamped to the image, so a box it moves wholly off its image is refused before any work.
     #[arg(long, default_value_t = 0.0, requires = "gt_boxes")]
     pub box_noise: f64,
     /// Which GT box.

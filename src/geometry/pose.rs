@@ -121,4 +121,9 @@ impl BBox {
     pub fn center(&self) -> (f64, f64) {
         (self.x + 0.5 * self.w, self.y + 0.5 * self.h)
     }
+
+    /// Whether the box overlaps an image of `w` × `h` pixels.
+    pub fn overlaps_image(&self, (w, h): (f64, f64)) -> bool {
+        self.x < w && self.y < h && self.x + self.w > 0.0 && self.y + self.h > 0.0
+    }
 }

@@ -369,13 +369,11 @@ impl<R: PoseRefiner> PoseEstimator<R> {
                 format!("{shown}: expected finite numbers with w, h > 0"),
             ));
         }
-        if let Some((w, h)) = image {
-            if x >= w || y >= h || x + bw <= 0.0 || y + bh <= 0.0 {
-                return Err(Error::argument(
-                    format!("{what}: bbox"),
-                    format!("{shown} lies outside the {w}×{h} image"),
-                ));
-            }
+        if let Some((w, h)) = image.filter(|&size| !b.bbox.overlaps_image(size)) {
+            return Err(Error::argument(
+                format!("{what}: bbox"),
+                format!("{shown} lies outside the {w}×{h} image"),
+            ));
         }
         Ok(index as u32)
     }

@@ -4,6 +4,7 @@ use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
 use crate::evaluation::{Report, PICTURES_DIR};
+use crate::geometry::BBox;
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
@@ -91,8 +92,9 @@ pub fn evaluate_refiner(
     Ok(EvalRunOutput { report, run, pictures })
 }
 
-/// Checks, before refining anything, every image the targets with a box will read and the meshes of the
-/// objects (those the errors use and `models/`), all problems at once.
+/// Checks, before refining anything, every image the targets with a box will read, then (once they pass)
+/// each box against its image, and the meshes of the objects (those the errors use and `models/`), all
+/// problems at once.
 fn preflight(
     dataset: &Dataset,
     split: &Split,
@@ -111,7 +113,11 @@ fn preflight(
     if cfg.report.eval.vertices != ModelSet::Models {
         problems.extend(check_models(dataset, objects, cfg.report.eval.vertices));
     }
-    problems.extend(check_images(dataset, split, &checks));
+    let image_problems = check_images(dataset, split, &checks);
+    if image_problems.is_empty() {
+        problems.extend(boxes_outside(split, samples, &cfg.boxes));
+    }
+    problems.extend(image_problems);
     Error::check_all(format!("the pre-flight of evaluating split '{}'", cfg.split), problems)?;
     note(&format!(
         "eval pre-flight: {} images and {} objects checked in {:.2} s",
@@ -120,4 +126,41 @@ fn preflight(
         started.elapsed().as_secs_f64()
     ));
     Ok(())
+}
+
+/// The boxes of `samples` that lie wholly outside their images, each a problem that names where it came
+/// from: a detection, which contradicts its image (as one of an object the dataset lacks does), names the
+/// detections file; a GT box moved off its image names `--box-noise`.
+fn boxes_outside(split: &Split, samples: &[RefineTarget], boxes: &BoxSource) -> Vec<Error> {
+    samples
+        .iter()
+        .filter_map(|s| {
+            let bbox = s.bbox?;
+            let (w, h) = split.scene(s.scene_id).and_then(|scene| scene.image_size(s.im_id)).ok()?;
+            (!bbox.overlaps_image((w as f64, h as f64))).then(|| box_outside(split, s, &bbox, (w, h), boxes))
+        })
+        .collect()
+}
+
+/// The problem of the box `b` of sample `s`, which lies outside its `w`×`h` image.
+fn box_outside(split: &Split, s: &RefineTarget, b: &BBox, (w, h): (u32, u32), boxes: &BoxSource) -> Error {
+    let at = format!("scene {} image {} object {}", s.scene_id, s.im_id, s.obj_id);
+    let shown = format!("[x, y, w, h] = [{}, {}, {}, {}]", b.x, b.y, b.w, b.h);
+    match boxes {
+        BoxSource::Detections(file) | BoxSource::EveryDetection { detections: file, .. } => Error::data(
+            format!("{}: {at}", file.display()),
+            format!("bbox {shown} lies outside the {w}×{h} image"),
+        ),
+        BoxSource::Gt { noise, seed, .. } if *noise > 0.0 => Error::config(
+            "--box-noise",
+            format!(
+                "{at}: the GT box moved by noise {noise} (seed {seed}) is {shown}, outside the {w}×{h} image: \
+                 the noise moves each corner by a std of {noise}·w (x) and {noise}·h (y) of the box"
+            ),
+        ),
+        BoxSource::Gt { .. } => {
+            let info = split.dir().join(format!("{:06}", s.scene_id)).join("scene_gt_info.json");
+            Error::data(format!("{}: {at}", info.display()), format!("the GT box {shown} lies outside the {w}×{h} image"))
+        }
+    }
 }
