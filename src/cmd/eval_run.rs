@@ -6,8 +6,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
-use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG};
-use dprost::inference::results::{STAGES_DETECTION_PNG, STAGES_PNG};
+use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG};
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
@@ -63,7 +62,8 @@ pub struct RunArgs {
     /// Refine from the GT boxes instead of detections.
     #[arg(long)]
     pub gt_boxes: bool,
-    /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y).
+    /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not
+    /// clamped to the image, so a box it moves wholly off its image is refused before any work.
     #[arg(long, default_value_t = 0.0, requires = "gt_boxes")]
     pub box_noise: f64,
     /// Which GT box.
