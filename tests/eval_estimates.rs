@@ -492,3 +492,48 @@ fn every_evaluation_into_a_folder_removes_an_earlier_ones_files_of_any_kind() {
     assert_eq!(other.code, Some(0), "{}", other.stderr);
     assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
 }
+
+#[test]
+fn output_problems_are_refused_before_any_work_naming_the_flag_and_leaving_no_folder() {
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let csv = root.join("estimates/est_4deg_8mm.csv");
+    let missing = dir.path().join("missing.csv");
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "mine").unwrap();
+    let eval = |extra: &[&str], out: &Path| {
+        let args =
+            ["eval", "--dataset", root.to_str().unwrap(), "--skip-vsd", "--out", out.to_str().unwrap()];
+        support::dprost(&[&args[..], extra].concat())
+    };
+    let refused = |extra: &[&str], out: &Path, flag: &str, says: &str| {
+        let ran = eval(extra, out);
+        assert_eq!(ran.code, Some(2), "{extra:?}: {}", ran.stderr);
+        assert!(ran.stderr.contains(flag) && ran.stderr.contains(says), "{extra:?}: {}", ran.stderr);
+    };
+    // --out a file, or below one: refused before the (missing) estimates are read.
+    let estimates = ["--estimates", missing.to_str().unwrap()];
+    refused(&estimates, &file, "--out", "is a file, not a folder");
+    refused(&estimates, &file.join("sub"), "--out", "lies in the file");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "mine");
+    // A folder that can be made is not left behind by a failure that comes after the check.
+    let fresh = dir.path().join("new/out");
+    assert_eq!(eval(&estimates, &fresh).code, Some(3));
+    assert!(!dir.path().join("new").exists(), "the check's folder is removed again");
+    // Two methods of the same name, or one that cannot name a folder, before any file is read.
+    let named = |name: &str, file: &Path| format!("{name}={}", file.display());
+    let (x1, x2) = (named("x", &csv), named("x", &missing));
+    refused(&["--estimates", &x1, &x2], &fresh, "--estimates", "both named 'x'");
+    let (dots, other) = (named("..", &missing), named("y", &csv));
+    refused(&["--estimates", &dots, &other], &fresh, "--estimates", "cannot name a method's folder");
+    // eval --run: --dataset-name must be a plain name, checked before the (missing) run is opened.
+    let run = dir.path().join("no-run");
+    let model = ["--run", run.to_str().unwrap(), "--gt-boxes"];
+    for bad in ["../../escape", "", ".", "..", "a/b"] {
+        refused(&[&model[..], &["--dataset-name", bad]].concat(), &fresh, "--dataset-name", "cannot name");
+    }
+    refused(&model, &file, "--out", "is a file, not a folder");
+    assert!(!dir.path().join("new").exists(), "no refused evaluation leaves a folder");
+    let ran = eval(&[&model[..], &["--dataset-name", "tiny"]].concat(), &fresh);
+    assert_eq!(ran.code, Some(3), "a good name gets as far as the run: {}", ran.stderr);
+}

@@ -4,8 +4,8 @@
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
-    check_inputs_kept, evaluate, label_results_files, read_results_csv, Comparison, EvalOptions,
-    ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
+    check_inputs_kept, check_method_labels, check_out_dir, evaluate, label_results_files, read_results_csv,
+    Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
 use std::path::{Path, PathBuf};
 
@@ -139,10 +139,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         )
         .into());
     }
-    let dataset = Dataset::open(&args.dataset)?;
     let mut methods = label_results_files(&args.estimates);
+    if methods.len() > 1 {
+        check_method_labels(methods.iter().map(|(label, _)| label.as_str()))?;
+    }
+    check_out_dir(&args.out)?;
     let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
     check_inputs_kept(&args.out, &inputs)?;
+    let dataset = Dataset::open(&args.dataset)?;
     if methods.len() == 1 {
         let (_, estimates_path) = methods.remove(0);
         let report = score_estimates(&dataset, &args, &estimates_path, &opts)?;

@@ -12,7 +12,7 @@ use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
-use dprost::workflow::eval_run::{evaluate_refiner, EvalRunConfig};
+use dprost::workflow::eval_run::{check_outputs, evaluate_refiner, EvalRunConfig};
 use dprost::Error;
 use std::path::{Path, PathBuf};
 
@@ -124,6 +124,32 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         }
     };
     let ds = Dataset::open(dataset)?;
+    let name = match &args.dataset_name {
+        Some(n) => n.clone(),
+        None => dataset
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
+            .ok_or_else(|| {
+                Error::config(
+                    "--dataset-name",
+                    format!(
+                        "cannot name the dataset from its folder {}; give --dataset-name",
+                        dataset.display()
+                    ),
+                )
+            })?,
+    };
+    let cfg = EvalRunConfig {
+        split: split.to_string(),
+        boxes,
+        batch_size: args.batch_size,
+        stages: args.stages,
+        pictures: args.pictures,
+        picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
+        report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
+    };
+    check_outputs(&cfg, out)?;
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,
         SlotArg::Last => Slot::Last,
@@ -152,23 +178,6 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     }
     let refiner = RefinerSet::new(refiners)?;
     refiner.check_fits(args.batch_size, &device)?;
-    let name = match &args.dataset_name {
-        Some(n) => n.clone(),
-        None => dataset
-            .canonicalize()
-            .ok()
-            .and_then(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
-            .context("cannot name the dataset from its folder; give --dataset-name")?,
-    };
-    let cfg = EvalRunConfig {
-        split: split.to_string(),
-        boxes,
-        batch_size: args.batch_size,
-        stages: args.stages,
-        pictures: args.pictures,
-        picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
-        report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
-    };
     let result = evaluate_refiner(&refiner, &ds, &cfg, out).map_err(|e| {
         name_sizes_on_out_of_memory(
             e,

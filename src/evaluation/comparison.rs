@@ -44,6 +44,29 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
         .collect()
 }
 
+/// Checks the labels of a comparison's methods, before any is scored: each can name its folder beside the
+/// comparison's files, and no two are the same (errors name `--estimates`).
+pub fn check_method_labels<'a>(labels: impl IntoIterator<Item = &'a str>) -> Result<()> {
+    let mut seen = BTreeSet::new();
+    for label in labels {
+        if !names_a_folder(label) {
+            return Err(Error::config(
+                "--estimates",
+                format!("'{label}' cannot name a method's folder: give it another name (NAME=FILE)"),
+            ));
+        }
+        if !seen.insert(label) {
+            return Err(Error::config(
+                "--estimates",
+                format!(
+                    "two results files are both named '{label}': give each method its own name (NAME=FILE)"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The comparison's tables.
 pub(super) const COMPARISON_MD: &str = "comparison.md";
 /// Each method's label and means; it names the methods' folders, so it is written first and removed last.
@@ -90,25 +113,7 @@ impl Comparison {
         if methods.len() < 2 {
             return Err(Error::argument("--estimates", "a comparison needs two results files or more"));
         }
-        let mut seen = BTreeSet::new();
-        for m in &methods {
-            let l = &m.label;
-            if !names_a_folder(l) {
-                return Err(Error::argument(
-                    "--estimates",
-                    format!("'{l}' cannot name a method's folder: give it another name (NAME=FILE)"),
-                ));
-            }
-            if !seen.insert(m.label.as_str()) {
-                return Err(Error::argument(
-                    "--estimates",
-                    format!(
-                        "two results files are both named '{}': give each method its own file name",
-                        m.label
-                    ),
-                ));
-            }
-        }
+        check_method_labels(methods.iter().map(|m| m.label.as_str()))?;
         let key = |r: &Report| {
             let targets: Vec<_> =
                 r.instances.iter().map(|i| (i.scene_id, i.im_id, i.gt_id, i.obj_id)).collect();

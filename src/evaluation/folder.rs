@@ -10,6 +10,7 @@ use super::report::REPORT_FILES;
 use crate::error::{Error, Result};
 use crate::util::fs::{read_json, remove_dir_all_if_exists, remove_file_if_exists};
 use serde::Deserialize;
+use std::io::ErrorKind;
 use std::path::{Path, PathBuf};
 
 /// The per-stage table a trained model's evaluation writes beside its report; it names the results CSV, so
@@ -55,6 +56,59 @@ pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
         remove_dir_all_if_exists(&pictures)?;
     }
     remove_files(out_dir, &[STAGES_JSON, COMPARISON_JSON])
+}
+
+/// Checks, before any work, that `out_dir` (`--out`) is a folder or can be made one: neither it nor a folder
+/// above it is a file. A folder that this check makes to be sure is removed again, so a refused or failed
+/// evaluation leaves none behind.
+pub fn check_out_dir(out_dir: &Path) -> Result<()> {
+    let mut missing = Vec::new();
+    for at in out_dir.ancestors().filter(|a| !a.as_os_str().is_empty()) {
+        match std::fs::metadata(at) {
+            Ok(meta) if meta.is_dir() => break,
+            Ok(_) => {
+                let what = if at == out_dir {
+                    "is a file".to_string()
+                } else {
+                    format!("lies in the file {}", at.display())
+                };
+                return Err(Error::config(
+                    "--out",
+                    format!(
+                        "{} {what}, not a folder: give a folder (made if missing) for the evaluation's files",
+                        out_dir.display()
+                    ),
+                ));
+            }
+            Err(e) if matches!(e.kind(), ErrorKind::NotFound | ErrorKind::NotADirectory) => missing.push(at),
+            Err(e) => return Err(Error::config("--out", format!("{}: {e}", at.display()))),
+        }
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let made = std::fs::create_dir_all(out_dir);
+    for dir in &missing {
+        if dir.is_dir() {
+            std::fs::remove_dir(dir).map_err(|e| Error::io(*dir, e))?;
+        }
+    }
+    made.map_err(|e| Error::config("--out", format!("the folder {} cannot be made: {e}", out_dir.display())))
+}
+
+/// Checks that `name`, the value of `flag`, can name a file or folder inside an evaluation's folder (`what`
+/// says which): not empty, not `.` or `..`, without a path separator.
+pub fn check_plain_name(flag: &str, what: &str, name: &str) -> Result<()> {
+    let why = if name.is_empty() {
+        "it is empty"
+    } else if name == "." || name == ".." {
+        "it names a folder"
+    } else if name.contains(['/', '\\']) {
+        "it holds a path separator"
+    } else {
+        return Ok(());
+    };
+    Err(Error::config(flag, format!("'{name}' cannot name {what}: {why}; expected a plain file name")))
 }
 
 /// Refuses an evaluation into `out_dir` that would remove one of its own `inputs` with the earlier

@@ -17,14 +17,14 @@ pub use bop24::{
     best_per_image, Bop24Curves, Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE,
     BOP24_VISIB_GT_MIN,
 };
-pub use comparison::{label_results_files, Comparison, Method, COMPARISON_FILES};
+pub use comparison::{check_method_labels, label_results_files, Comparison, Method, COMPARISON_FILES};
 pub use curves::{
     detection_curves, mean_curves, mean_detection_curves, render_curves, report_curves, write_curves, Curve,
     CurveAxis, CurvePanel, DetectionAxis, PanelAxis,
 };
 pub use folder::{
-    check_inputs_kept, is_pictures_folder, remove_earlier_evaluation, PICTURES_DIR, PICTURES_INDEX_TITLE,
-    STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
+    check_inputs_kept, check_out_dir, check_plain_name, is_pictures_folder, remove_earlier_evaluation,
+    PICTURES_DIR, PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,

@@ -3,7 +3,7 @@
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
-use crate::evaluation::{Report, PICTURES_DIR};
+use crate::evaluation::{check_out_dir, check_plain_name, Report, PICTURES_DIR};
 use crate::geometry::BBox;
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
@@ -68,8 +68,8 @@ pub fn evaluate_refiner(
         }
         None => model_objects.to_vec(),
     };
+    check_outputs(cfg, out_dir)?;
     let pictures_dir = out_dir.join(PICTURES_DIR);
-    check_replaceable(&pictures_dir)?;
     let samples = build_targets(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
     if samples.is_empty() {
         return Err(Error::data(
@@ -90,6 +90,16 @@ pub fn evaluate_refiner(
         None
     };
     Ok(EvalRunOutput { report, run, pictures })
+}
+
+/// Checks, before any work, where [`evaluate_refiner`] of `cfg` writes into `out_dir`: the results file's
+/// name (`--dataset-name` and `--split` plain names), the folder itself (`--out`, see `check_out_dir`) and
+/// its pictures folder, which must be one an evaluation wrote.
+pub fn check_outputs(cfg: &EvalRunConfig, out_dir: &Path) -> Result<()> {
+    check_plain_name("--dataset-name", "the dataset in the results file's name", &cfg.report.dataset_name)?;
+    check_plain_name("--split", "the split in the results file's name", &cfg.split)?;
+    check_out_dir(out_dir)?;
+    check_replaceable(&out_dir.join(PICTURES_DIR))
 }
 
 /// Checks, before refining anything, every image the targets with a box will read, then (once they pass)
