@@ -7,7 +7,7 @@ use dprost::bop::Dataset;
 use dprost::evaluation::{
     evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets, write_results_csv,
     Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores, TargetSelection,
-    COMPARISON_FILES,
+    UnmatchedEstimates, COMPARISON_FILES,
 };
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::workflow::eval_run::evaluate_refiner;
@@ -536,4 +536,62 @@ fn output_problems_are_refused_before_any_work_naming_the_flag_and_leaving_no_fo
     assert!(!dir.path().join("new").exists(), "no refused evaluation leaves a folder");
     let ran = eval(&[&model[..], &["--dataset-name", "tiny"]].concat(), &fresh);
     assert_eq!(ran.code, Some(3), "a good name gets as far as the run: {}", ran.stderr);
+}
+
+#[test]
+fn estimates_no_target_takes_are_counted_by_why_in_the_report_and_on_stderr() {
+    let root = support::fixture("bop_tiny");
+    let ds = Dataset::open(&root).unwrap();
+    let mixed = root.join("estimates/est_ar_mixed.csv");
+    let report = evaluate(&ds, "test", &read_results_csv(&mixed).unwrap(), &EvalOptions::default()).unwrap();
+    // Its 9 extra estimates are the lower-scored of images' objects whose one target took the best.
+    let beyond = UnmatchedEstimates { beyond_instance_count: 9, ..UnmatchedEstimates::default() };
+    assert_eq!((report.estimates, report.unmatched_estimates, report.unmatched), (16, 9, beyond));
+    let md = report.to_markdown();
+    assert!(md.contains("16 given, 9 not scored: 9 beyond their target's instance count"), "{md}");
+    assert!(!md.contains("matched no target"), "{md}");
+    // An exact duplicate is beyond the instance count too; an object without a target there (object 2,
+    // with --objects 1) and an image or scene the split lacks are each counted as such.
+    let text = std::fs::read_to_string(&mixed).unwrap();
+    let first = text.lines().nth(1).unwrap().to_string();
+    let elsewhere: Vec<String> = [(2, 99), (7, 0)]
+        .iter()
+        .map(|(scene, im)| {
+            let rest: Vec<&str> = first.split(',').skip(2).collect();
+            format!("{scene},{im},{}", rest.join(","))
+        })
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("more.csv");
+    std::fs::write(&csv, format!("{text}{first}\n{}\n", elsewhere.join("\n"))).unwrap();
+    let estimates = read_results_csv(&csv).unwrap();
+    let all = evaluate(&ds, "test", &estimates, &EvalOptions::default()).unwrap();
+    let expected = UnmatchedEstimates { beyond_instance_count: 10, no_target: 0, not_in_split: 2 };
+    assert_eq!((all.unmatched_estimates, all.unmatched), (12, expected));
+    let only1 = EvalOptions { objects: Some(vec![1]), ..EvalOptions::default() };
+    let one = evaluate(&ds, "test", &estimates, &only1).unwrap();
+    let expected = UnmatchedEstimates { beyond_instance_count: 5, no_target: 9, not_in_split: 2 };
+    assert_eq!((one.unmatched_estimates, one.unmatched), (16, expected));
+    let md = one.to_markdown();
+    assert!(
+        md.contains("9 for an object or image with no target, 2 for scenes or images the split lacks"),
+        "{md}"
+    );
+    one.write(&dir.path().join("one")).unwrap();
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("one/report.json")).unwrap()).unwrap();
+    assert_eq!(json["unmatched_estimates"], 16);
+    assert_eq!(json["unmatched"]["no_target"], 9);
+    // On stderr: a file none of whose estimates names a target says why.
+    let lost = dir.path().join("lost.csv");
+    std::fs::write(&lost, format!("{}\n{}\n", text.lines().next().unwrap(), elsewhere[1])).unwrap();
+    let out = dir.path().join("lost");
+    let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", lost.to_str().unwrap()];
+    let ran = support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat());
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(
+        ran.stderr.contains("1 for scenes or images the split lacks; every target counts as missed"),
+        "{}",
+        ran.stderr
+    );
 }

@@ -97,11 +97,20 @@ fn score_estimates(
         tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
     } else if report.unmatched_estimates == report.estimates {
         tracing::warn!(
-            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): every \
+            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): {}; every \
              target counts as missed",
             report.estimates,
             estimates_path.display(),
-            args.split
+            args.split,
+            report.unmatched.describe()
+        );
+    } else if report.unmatched_estimates > 0 {
+        tracing::info!(
+            "{} of the {} estimates of {} are not scored: {}",
+            report.unmatched_estimates,
+            report.estimates,
+            estimates_path.display(),
+            report.unmatched.describe()
         );
     }
     Ok(report)

@@ -6,7 +6,8 @@
 use super::curves::{mean_curves, mean_detection_curves, write_curves};
 use super::folder::remove_earlier_evaluation;
 use super::report::{
-    score_table_header, table_header, time_text, Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, SCORE_COLUMNS,
+    score_table_header, table_header, time_text, Report, Scores, UnmatchedEstimates, BOP19_COLUMNS,
+    BOP24_COLUMNS, SCORE_COLUMNS,
 };
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
@@ -101,6 +102,7 @@ struct MethodSummary<'a> {
     label: &'a str,
     estimates: usize,
     unmatched_estimates: usize,
+    unmatched: UnmatchedEstimates,
     mean: &'a Scores,
     pooled: &'a Scores,
     time_per_image_s: Option<f64>,
@@ -157,7 +159,7 @@ impl Comparison {
         let sym = if sym.is_empty() { "none".to_string() } else { sym.join(", ") };
         let _ = writeln!(s, "- symmetric objects: {sym} (from {})\n", first.symmetric_source);
         let _ = writeln!(s, "## Mean over objects\n");
-        s.push_str(&score_table_header(&["method", "est.", "unmatched"]));
+        s.push_str(&score_table_header(&["method", "est.", "not scored"]));
         let best: Vec<String> = SCORE_COLUMNS
             .iter()
             .map(|c| best_text(self.methods.iter().map(|m| c.format(&m.report.mean))))
@@ -229,8 +231,9 @@ impl Comparison {
         }
         let _ = writeln!(
             s,
-            "\nRecalls and AUCs in %, the best of each column in bold. Each method's own report is in the folder \
-             of its name.\n\nMean recall against the threshold: ![comparison]({})",
+            "\nRecalls and AUCs in %, the best of each column in bold. Not scored: estimates beyond their \
+             target's instance count or for no target (each method's report says which). Each method's own \
+             report is in the folder of its name.\n\nMean recall against the threshold: ![comparison]({})",
             COMPARISON_PNG
         );
         s
@@ -248,6 +251,7 @@ impl Comparison {
                 label: &m.label,
                 estimates: m.report.estimates,
                 unmatched_estimates: m.report.unmatched_estimates,
+                unmatched: m.report.unmatched,
                 mean: &m.report.mean,
                 pooled: &m.report.pooled,
                 time_per_image_s: m.report.time_per_image_s,

@@ -28,7 +28,8 @@ pub use folder::{
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
-    Report, Scores, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG, REPORT_FILES,
+    Report, Scores, UnmatchedEstimates, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG,
+    REPORT_FILES,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};
@@ -137,18 +138,23 @@ pub fn evaluate(
     for (i, g) in gts.iter().enumerate() {
         groups.entry((g.scene_id, g.im_id, g.obj_id)).or_default().0.push(i);
     }
-    let mut unmatched = 0;
+    let mut unmatched = UnmatchedEstimates::default();
     for (j, e) in estimates.iter().enumerate() {
         match groups.get_mut(&(e.scene_id, e.im_id, e.obj_id)) {
             Some(group) => group.1.push(j),
-            None => unmatched += 1,
+            None if split.scene_ids().binary_search(&e.scene_id).is_ok()
+                && split.scene(e.scene_id)?.instances(e.im_id).is_ok() =>
+            {
+                unmatched.no_target += 1
+            }
+            None => unmatched.not_in_split += 1,
         }
     }
     let mut intrinsics: HashMap<(u32, u32), Intrinsics> = HashMap::new();
     let mut pairs = Vec::new();
     for (&(scene_id, im_id, _), (gt_ids, est_ids)) in groups.iter_mut() {
         est_ids.sort_by(|&a, &b| estimates[b].score.total_cmp(&estimates[a].score));
-        unmatched += est_ids.len().saturating_sub(gt_ids.len());
+        unmatched.beyond_instance_count += est_ids.len().saturating_sub(gt_ids.len());
         est_ids.truncate(gt_ids.len());
         if !est_ids.is_empty() && !intrinsics.contains_key(&(scene_id, im_id)) {
             intrinsics.insert((scene_id, im_id), split.scene(scene_id)?.intrinsics(im_id)?);
@@ -268,7 +274,8 @@ pub fn evaluate(
         bop19: bop19.setup,
         bop24: Some(bop24),
         estimates: estimates.len(),
-        unmatched_estimates: unmatched,
+        unmatched_estimates: unmatched.total(),
+        unmatched,
         time_per_image_s,
         objects: per_object,
         mean: mean_scores(&object_scores),

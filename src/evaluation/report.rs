@@ -135,6 +135,41 @@ pub struct InstanceResult {
     pub bop19_hits: Bop19Hits,
 }
 
+/// The estimates that no GT target instance takes, by why, as the BOP toolkit leaves them out of the BOP19
+/// scores (the 6D detection scores count estimates of their own way, see [`Bop24Report`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct UnmatchedEstimates {
+    /// The lower-scored estimates of an image's object beyond its target's instance count (an exact
+    /// duplicate of an estimate among them).
+    pub beyond_instance_count: usize,
+    /// Estimates of an image of the split for an object, or in an image, with no evaluated target.
+    pub no_target: usize,
+    /// Estimates for scenes or images the split lacks.
+    pub not_in_split: usize,
+}
+
+impl UnmatchedEstimates {
+    /// Their sum.
+    pub fn total(&self) -> usize {
+        self.beyond_instance_count + self.no_target + self.not_in_split
+    }
+
+    /// Each non-zero count with what it counts, joined by commas ("" when all are zero).
+    pub fn describe(&self) -> String {
+        let kinds = [
+            (
+                self.beyond_instance_count,
+                "beyond their target's instance count (the lower-scored are not scored, as in the BOP toolkit)",
+            ),
+            (self.no_target, "for an object or image with no target"),
+            (self.not_in_split, "for scenes or images the split lacks"),
+        ];
+        let parts: Vec<String> =
+            kinds.iter().filter(|(n, _)| *n > 0).map(|(n, what)| format!("{n} {what}")).collect();
+        parts.join(", ")
+    }
+}
+
 /// The result of `evaluate`: what was evaluated, how, and the scores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -157,8 +192,11 @@ pub struct Report {
     pub bop24: Option<Bop24Report>,
     /// Estimates given.
     pub estimates: usize,
-    /// Estimates that matched no evaluated GT instance (other images or objects, or extra estimates).
+    /// Estimates that matched no evaluated GT instance: the sum of `unmatched`'s counts.
     pub unmatched_estimates: usize,
+    /// Why those estimates were not scored, by kind (all zero in reports from before it existed).
+    #[serde(default)]
+    pub unmatched: UnmatchedEstimates,
     /// The mean over images of their estimates' time, s, as the BOP toolkit reports it; `None` where the
     /// file gives no time (−1) or an image's estimates give different ones.
     #[serde(default)]
@@ -211,11 +249,15 @@ impl Report {
             self.symmetric_source,
             if sym.is_empty() { "none".to_string() } else { sym.join(", ") }
         );
+        let unmatched = match self.unmatched_estimates {
+            0 => "all scored".to_string(),
+            n if n == self.unmatched.total() => format!("{n} not scored: {}", self.unmatched.describe()),
+            n => format!("{n} not scored"),
+        };
         let _ = writeln!(
             s,
-            "- estimates: {} given, {} matched no target; time per image: {}\n",
+            "- estimates: {} given, {unmatched}; time per image: {}\n",
             self.estimates,
-            self.unmatched_estimates,
             time_text(self.time_per_image_s)
         );
         s.push_str(&self.table());
