@@ -595,3 +595,59 @@ fn estimates_no_target_takes_are_counted_by_why_in_the_report_and_on_stderr() {
         ran.stderr
     );
 }
+
+/// The rows of results CSV `text` with the translation of every row that `metres` picks (by its place among
+/// the rows, from 0) divided by 1000.
+fn t_in_metres(text: &str, metres: impl Fn(usize) -> bool) -> String {
+    let mut lines = text.lines();
+    let mut out = format!("{}\n", lines.next().unwrap());
+    for (i, line) in lines.enumerate() {
+        let mut f: Vec<String> = line.split(',').map(str::to_string).collect();
+        if metres(i) {
+            let t: Vec<String> =
+                f[5].split(' ').map(|v| (v.parse::<f64>().unwrap() / 1000.0).to_string()).collect();
+            f[5] = t.join(" ");
+        }
+        out.push_str(&f.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+#[test]
+fn a_results_file_whose_t_is_in_metres_is_warned_of_naming_it() {
+    let root = support::fixture("bop_tiny");
+    let ds = Dataset::open(&root).unwrap();
+    let opts = EvalOptions { skip_vsd: true, ..EvalOptions::default() };
+    let scale = |path: &Path| {
+        let report = evaluate(&ds, "test", &read_results_csv(path).unwrap(), &opts).unwrap();
+        report.translation_scale.expect("scored estimates")
+    };
+    // The fixture's files are in mm, however far off some of their estimates are.
+    for file in ["est_4deg_8mm.csv", "est_ar_mixed.csv", "est_detection.csv", "est_detection_ties.csv"] {
+        let s = scale(&root.join("estimates").join(file));
+        assert_eq!(s.metres_warning(), None, "{file}: {s:?}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mixed = std::fs::read_to_string(root.join("estimates/est_ar_mixed.csv")).unwrap();
+    let few = dir.path().join("few.csv");
+    std::fs::write(&few, t_in_metres(&mixed, |i| i == 0 || i == 5)).unwrap();
+    assert_eq!(scale(&few).metres_warning(), None, "two estimates in metres of seven scored do not warn");
+    let metres = dir.path().join("metres.csv");
+    std::fs::write(&metres, t_in_metres(&mixed, |_| true)).unwrap();
+    let warning = scale(&metres).metres_warning().expect("a file in metres is warned of");
+    assert!(warning.contains("the t column looks like metres: BOP's is in mm"), "{warning}");
+    // The command names the file; it says nothing of a file in mm.
+    let eval = |csv: &Path, out: &str| {
+        let out = dir.path().join(out);
+        let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", csv.to_str().unwrap()];
+        support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat())
+    };
+    let ran = eval(&metres, "metres");
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let said = format!("{}: the t column looks like metres", metres.display());
+    assert!(ran.stderr.contains(&said), "{}", ran.stderr);
+    let ran = eval(&root.join("estimates/est_ar_mixed.csv"), "mm");
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("metres"), "{}", ran.stderr);
+}

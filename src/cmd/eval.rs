@@ -93,6 +93,9 @@ fn score_estimates(
     let estimates = read_results_csv(estimates_path)?;
     tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
     let report = evaluate(dataset, &args.split, &estimates, opts)?;
+    if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
+        tracing::warn!("{}: {warning}", estimates_path.display());
+    }
     if report.estimates == 0 {
         tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
     } else if report.unmatched_estimates == report.estimates {

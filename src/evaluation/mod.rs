@@ -28,8 +28,8 @@ pub use folder::{
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
-    Report, Scores, UnmatchedEstimates, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG, RECALL_PNG,
-    REPORT_FILES,
+    Report, Scores, TranslationScale, UnmatchedEstimates, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG,
+    RECALL_PNG, REPORT_FILES,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};
@@ -165,6 +165,7 @@ pub fn evaluate(
             }
         }
     }
+    let translation_scale = translation_scale(&gts, estimates, &groups);
 
     let bar = crate::util::progress::bar(pairs.len() as u64, "pose errors");
     let errors: Vec<PairErrors> = pairs
@@ -276,6 +277,7 @@ pub fn evaluate(
         estimates: estimates.len(),
         unmatched_estimates: unmatched.total(),
         unmatched,
+        translation_scale,
         time_per_image_s,
         objects: per_object,
         mean: mean_scores(&object_scores),
@@ -294,6 +296,31 @@ fn detection_instances(
         split.instances()?.into_iter().filter(|g| wanted.contains(&(g.scene_id, g.im_id))).collect();
     out.sort_by_key(|g| (g.scene_id, g.im_id, g.gt_id));
     Ok(out)
+}
+
+/// The median |t| of the estimates kept in `groups` and of the GT instances of the groups that kept one;
+/// `None` where none kept one.
+fn translation_scale(
+    gts: &[InstanceRef],
+    estimates: &[Estimate],
+    groups: &BTreeMap<ImageObject, (Vec<usize>, Vec<usize>)>,
+) -> Option<TranslationScale> {
+    let scored = groups.values().filter(|(_, est_ids)| !est_ids.is_empty());
+    let est: Vec<f64> =
+        scored.clone().flat_map(|(_, e)| e.iter().map(|&j| estimates[j].pose.t.norm())).collect();
+    let gt: Vec<f64> = scored.flat_map(|(g, _)| g.iter().map(|&i| gts[i].pose.t.norm())).collect();
+    Some(TranslationScale { estimates_median: median(est)?, gt_median_mm: median(gt)? })
+}
+
+/// The median of `values` (the mean of the middle two for an even count); `None` for none.
+fn median(mut values: Vec<f64>) -> Option<f64> {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(values[n / 2]),
+        _ => Some(0.5 * (values[n / 2 - 1] + values[n / 2])),
+    }
 }
 
 /// The mean over images of their estimates' `time`, as the BOP toolkit reports it: `None` where an estimate

@@ -170,6 +170,33 @@ impl UnmatchedEstimates {
     }
 }
 
+/// How long the scored estimates' translations are against their targets' GT: a results file whose `t` is in
+/// metres, not BOP's millimetres, scores about 0, which this tells from a file of poor estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TranslationScale {
+    /// The median |t| of the scored estimates, as the file gives it (mm in BOP's units).
+    pub estimates_median: f64,
+    /// The median |t| of the GT instances of the images' objects they are scored against, mm.
+    pub gt_median_mm: f64,
+}
+
+impl TranslationScale {
+    /// The estimates' median |t| under this fraction of the GT's looks like metres: a few bad estimates do
+    /// not move a median, and metres give 1/1000.
+    pub const METRES_BELOW: f64 = 0.01;
+
+    /// What to warn of when the estimates' translations look like metres, else `None`.
+    pub fn metres_warning(&self) -> Option<String> {
+        (self.estimates_median < Self::METRES_BELOW * self.gt_median_mm).then(|| {
+            format!(
+                "the t column looks like metres: BOP's is in mm (the median |t| of the scored estimates is {:.4}, \
+                 that of their GT {:.1} mm), so every translation is far off",
+                self.estimates_median, self.gt_median_mm
+            )
+        })
+    }
+}
+
 /// The result of `evaluate`: what was evaluated, how, and the scores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -197,6 +224,10 @@ pub struct Report {
     /// Why those estimates were not scored, by kind (all zero in reports from before it existed).
     #[serde(default)]
     pub unmatched: UnmatchedEstimates,
+    /// The median translation length of the scored estimates and of their targets' GT (`None` without a
+    /// scored estimate, or in reports from before it existed).
+    #[serde(default)]
+    pub translation_scale: Option<TranslationScale>,
     /// The mean over images of their estimates' time, s, as the BOP toolkit reports it; `None` where the
     /// file gives no time (−1) or an image's estimates give different ones.
     #[serde(default)]
