@@ -321,3 +321,21 @@ fn without_scene_gt_info_every_instance_counts_as_visible_and_a_warning_says_so_
     assert_eq!(ran.stderr.matches(&warning).count(), 1, "{}", ran.stderr);
     assert!(ran.stderr.contains("BOP'24 6D detection scores hide none"), "{}", ran.stderr);
 }
+
+#[test]
+fn the_tables_mean_row_shows_the_mean_and_a_total_row_the_objects_counts() {
+    let report = scored(&support::fixture("bop_tiny"), "est_detection.csv");
+    let d = report.bop24.as_ref().unwrap();
+    let table = report.bop24_table().unwrap();
+    let mean = format!("| **mean** |  |  |  | {:.1} |", d.mean.map);
+    assert!(table.contains(&mean), "the mean row holds no counts:\n{table}");
+    let sum = |f: fn(&dprost::evaluation::Bop24Object) -> usize| d.objects.values().map(f).sum::<usize>();
+    let total = format!(
+        "| total | {} | {} | {} |  |  |  |  |",
+        sum(|o| o.instances),
+        sum(|o| o.hidden),
+        sum(|o| o.estimates)
+    );
+    assert!(table.contains(&total), "the counts' totals are labelled so:\n{table}");
+    assert!(report.to_markdown().contains(&table));
+}

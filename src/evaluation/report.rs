@@ -359,25 +359,27 @@ impl Report {
         s
     }
 
-    /// The BOP'24 6D detection scores per object with their mean (Markdown); `None` in an old report.
+    /// The BOP'24 6D detection scores per object, their mean over objects, and the objects' counts in total
+    /// (Markdown); `None` in an old report.
     pub fn bop24_table(&self) -> Option<String> {
         let d = self.bop24.as_ref()?;
         let mut s = table_header(
             ["object", "inst.", "hidden", "est."].into_iter().chain(BOP24_COLUMNS.iter().map(|c| c.header)),
         );
-        let mut row = |name: &str, counts: [String; 3], p: &Bop24Precisions| {
+        let mut row = |name: &str, counts: [String; 3], p: Option<&Bop24Precisions>| {
             let _ = write!(s, "| {name} | {} | {} | {} |", counts[0], counts[1], counts[2]);
             for c in &BOP24_COLUMNS {
-                let _ = write!(s, " {:.1} |", (c.value)(p));
+                let _ = write!(s, " {} |", p.map_or(String::new(), |p| format!("{:.1}", (c.value)(p))));
             }
             s.push('\n');
         };
         for (id, o) in &d.objects {
             let counts = [o.instances.to_string(), o.hidden.to_string(), o.estimates.to_string()];
-            row(&id.to_string(), counts, &o.precisions);
+            row(&id.to_string(), counts, Some(&o.precisions));
         }
         let total = |f: fn(&Bop24Object) -> usize| d.objects.values().map(f).sum::<usize>().to_string();
-        row("**mean**", [total(|o| o.instances), total(|o| o.hidden), total(|o| o.estimates)], &d.mean);
+        row("**mean**", Default::default(), Some(&d.mean));
+        row("total", [total(|o| o.instances), total(|o| o.hidden), total(|o| o.estimates)], None);
         Some(s)
     }
 
