@@ -678,3 +678,34 @@ impl PoseRefiner for AsOfficial {
         self.0.refine(batch)
     }
 }
+
+#[test]
+fn eval_of_a_run_warns_once_of_detections_under_2_px_as_normalised_boxes_are() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let run = support::tiny_run(dir.path());
+    let fixture = support::fixture("bop_tiny");
+    let pixels = dir.path().join("pixels.json");
+    support::gt_detections(&dataset(), &[1, 2], &pixels);
+    let mut list: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&pixels).unwrap()).unwrap();
+    for d in &mut list {
+        let b: Vec<f64> = d["bbox"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        d["bbox"] = serde_json::json!([b[0] / 640.0, b[1] / 480.0, b[2] / 640.0, b[3] / 480.0]);
+    }
+    let normalised = dir.path().join("normalised.json");
+    std::fs::write(&normalised, serde_json::to_string(&list).unwrap()).unwrap();
+    let eval = |detections: &Path, out: &str| {
+        let out = dir.path().join(out);
+        let args = ["eval", "--dataset", fixture.to_str().unwrap(), "--run", run.to_str().unwrap()];
+        let more = ["--slot", "last", "--skip-vsd", "--pictures", "0", "--out", out.to_str().unwrap()];
+        support::dprost(&[&args[..], &more, &["--detections", detections.to_str().unwrap()]].concat())
+    };
+    let ran = eval(&normalised, "normalised");
+    assert_eq!(ran.code, Some(0), "the boxes are refined all the same: {}", ran.stderr);
+    let said = format!("{}: the detection of scene 2 image 0 object 1 is a box of", normalised.display());
+    assert!(ran.stderr.contains(&said), "{}", ran.stderr);
+    assert_eq!(ran.stderr.matches("normalised to [0, 1]").count(), 1, "said once: {}", ran.stderr);
+    let ran = eval(&pixels, "pixels");
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("normalised to [0, 1]"), "{}", ran.stderr);
+}

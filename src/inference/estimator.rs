@@ -19,6 +19,27 @@ use image::RgbImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// A box under this many pixels on its longer side is warned of: a crop of so few pixels shows nothing of the
+/// object, and boxes given in normalised coordinates, not pixels, are all this small.
+pub const TINY_BOX_PX: f64 = 2.0;
+
+/// Whether `b` is under [`TINY_BOX_PX`] on its longer side.
+pub fn is_tiny_box(b: &BBox) -> bool {
+    b.w.max(b.h) < TINY_BOX_PX
+}
+
+/// Warns that the box `b`, which `what` names (its detection and image), is under [`TINY_BOX_PX`] on its
+/// longer side; said for the first such box of a run only.
+pub fn warn_tiny_box(what: &str, b: &BBox) {
+    tracing::warn!(
+        "{what} is a box of {}×{} px: boxes are (x, y, w, h) in pixels of the image, from its top-left corner \
+         (boxes normalised to [0, 1] would all be this small); a crop of so few pixels shows nothing of the \
+         object, and its pose is a guess (said for the first such box only)",
+        b.w,
+        b.h
+    );
+}
+
 /// A 2-D box of one object in an image, as a detector gives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObjectBox {

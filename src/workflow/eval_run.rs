@@ -8,7 +8,7 @@ use crate::geometry::BBox;
 use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
-use crate::inference::PoseRefiner;
+use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
 use crate::pictures::{check_replaceable, pick_images, replace_pictures, PictureOptions};
 use crate::util::progress::note;
 use std::collections::BTreeSet;
@@ -129,6 +129,7 @@ fn preflight(
     }
     problems.extend(image_problems);
     Error::check_all(format!("the pre-flight of evaluating split '{}'", cfg.split), problems)?;
+    warn_tiny_detection(samples, &cfg.boxes);
     note(&format!(
         "eval pre-flight: {} images and {} objects checked in {:.2} s",
         checks.len(),
@@ -136,6 +137,26 @@ fn preflight(
         started.elapsed().as_secs_f64()
     ));
     Ok(())
+}
+
+/// Warns, as `predict` does, of the first detection of `samples` under
+/// [`crate::inference::TINY_BOX_PX`] on its longer side (every box normalised to [0, 1] is), naming the
+/// detections file.
+fn warn_tiny_detection(samples: &[RefineTarget], boxes: &BoxSource) {
+    let (BoxSource::Detections(file) | BoxSource::EveryDetection { detections: file, .. }) = boxes else {
+        return;
+    };
+    let tiny = samples.iter().find_map(|s| s.bbox.filter(is_tiny_box).map(|b| (s, b)));
+    if let Some((s, b)) = tiny {
+        let what = format!(
+            "{}: the detection of scene {} image {} object {}",
+            file.display(),
+            s.scene_id,
+            s.im_id,
+            s.obj_id
+        );
+        warn_tiny_box(&what, &b);
+    }
 }
 
 /// The boxes of `samples` that lie wholly outside their images, each a problem that names where it came

@@ -15,8 +15,8 @@ use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES};
 use crate::geometry::{Intrinsics, Pose};
 use crate::inference::{
-    ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage,
-    TimingRow, PREFETCH_IMAGES,
+    is_tiny_box, warn_tiny_box, ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator,
+    PoseRefiner, PreparedImage, TimingRow, PREFETCH_IMAGES,
 };
 use crate::render::PreparedMesh;
 use crate::util::fs::write_png;
@@ -305,7 +305,8 @@ pub fn predict<R: PoseRefiner>(
                 }
                 if let (false, Some((i, b))) = (warned_tiny, queued.tiny_box) {
                     warned_tiny = true;
-                    warn_tiny_box(image, i, &b);
+                    let what = format!("detection {i} (object {}) of {}", b.obj_id, image.path.display());
+                    warn_tiny_box(&what, &b.bbox);
                 }
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
@@ -353,13 +354,9 @@ struct Queued<'a> {
     /// The image, kept only when pictures are drawn.
     rgb: Option<image::RgbImage>,
     read_ms: f64,
-    /// Its first box under [`TINY_BOX_PX`] on its longer side, and that box's place among the image's.
+    /// Its first box under [`crate::inference::TINY_BOX_PX`] on its longer side, and that box's place among the image's.
     tiny_box: Option<(usize, ObjectBox)>,
 }
-
-/// A box under this many pixels on its longer side is warned of: a crop of so few pixels shows nothing of the
-/// object, and boxes given in normalised coordinates, not pixels, are all this small.
-const TINY_BOX_PX: f64 = 2.0;
 
 /// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
 /// in the input) and the files written (relative to the output folder).
@@ -522,19 +519,6 @@ fn warn_untrained(image: &ImageRef, obj_id: u32, trained: &[u32]) {
     );
 }
 
-/// Says, once a run, that detection `i` of `image` is under [`TINY_BOX_PX`] on its longer side.
-fn warn_tiny_box(image: &ImageRef, i: usize, b: &ObjectBox) {
-    tracing::warn!(
-        "detection {i} (object {}) of {} is a box of {}×{} px: boxes are (x, y, w, h) in pixels of the image, \
-         from its top-left corner (boxes normalised to [0, 1] would all be this small); a crop of so few pixels \
-         shows nothing of the object, and its pose is a guess (said for the first such box only)",
-        b.obj_id,
-        image.path.display(),
-        b.bbox.w,
-        b.bbox.h
-    );
-}
-
 /// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
 /// its boxes.
 fn prepare_image<'a, R: PoseRefiner>(
@@ -555,7 +539,7 @@ fn prepare_image<'a, R: PoseRefiner>(
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
     let prepared = estimator.prepare(&rgb, &camera, &image_boxes, &opts)?;
     let rgb = cfg.pictures.then_some(rgb);
-    let tiny_box = image_boxes.into_iter().enumerate().find(|(_, b)| b.bbox.w.max(b.bbox.h) < TINY_BOX_PX);
+    let tiny_box = image_boxes.into_iter().enumerate().find(|(_, b)| is_tiny_box(&b.bbox));
     Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms, tiny_box }, prepared))
 }
 
