@@ -323,6 +323,27 @@ fn rehash_last(run: &Path) {
 }
 
 #[test]
+fn a_resume_from_a_corrupt_checkpoint_fails_before_the_pre_flight() {
+    let (dir, root) = support::copy_fixture("bop_tiny");
+    let mut config = support::tiny_run_config(&dir.path().join("run"));
+    config.data.root = root.clone();
+    let run = support::one_step_run(&dir.path().join("run"), &config);
+    // A missing image that the pre-flight reports, on a resume from a sound checkpoint...
+    std::fs::remove_file(root.join("train/000001/rgb/000003.png")).unwrap();
+    let resume = || support::dprost(&["train", "--resume", run.to_str().unwrap()]);
+    let ran = resume();
+    assert!(ran.code != Some(0) && ran.stderr.contains("rgb/000003.png"), "{}", ran.stderr);
+    // ...is never reached from a truncated one: the checkpoint's files are checked first.
+    let side = RunDir::open(&run).unwrap().0.checkpoints().load(Slot::Last).unwrap().unwrap();
+    let weights = run.join("checkpoints").join(&side.weights.file);
+    std::fs::File::options().write(true).open(&weights).unwrap().set_len(1000).unwrap();
+    let ran = resume();
+    assert_eq!(ran.code, Some(6), "{}", ran.stderr);
+    assert!(ran.stderr.contains("checkpoint file is truncated or changed"), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("000003.png") && !ran.stderr.contains("pre-flight"), "{}", ran.stderr);
+}
+
+#[test]
 fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
     let dir = tempfile::tempdir().unwrap();
     let run = support::tiny_run(dir.path());

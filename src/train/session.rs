@@ -16,7 +16,7 @@ use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::pretrained::load_torchvision;
-use crate::run::checkpoint::{write_varmap, Progress, RunningMetrics, Slot};
+use crate::run::checkpoint::{write_varmap, Progress, RunningMetrics, Sidecar, Slot};
 use crate::run::load::load_checked;
 use crate::run::run_dir::RunDir;
 use crate::util::memory::format_bytes;
@@ -169,19 +169,10 @@ impl<'a> Session<'a> {
         })
     }
 
-    /// The state of the `last` checkpoint, with the weights and Adam's moments loaded; refuses a checkpoint of
-    /// another config or one whose batch plan no longer matches the data.
-    pub fn restore(&mut self) -> Result<Progress> {
+    /// The state of the `last` checkpoint `side` (read by [`verified_last`]), with the weights and Adam's
+    /// moments loaded; refuses a checkpoint whose batch plan no longer matches the data.
+    pub fn restore(&mut self, side: Sidecar) -> Result<Progress> {
         let checkpoints = self.run.checkpoints();
-        let side = checkpoints
-            .load(Slot::Last)?
-            .ok_or_else(|| Error::checkpoint(self.run.root(), "has no checkpoint to resume from"))?;
-        if side.config_hash != self.hash {
-            return Err(Error::checkpoint(
-                checkpoints.sidecar_path(Slot::Last),
-                format!("was written by another config (hash {} vs {})", side.config_hash, self.hash),
-            ));
-        }
         load_checked(&self.varmap, &checkpoints.file_path(&side.weights), self.config, &self.device)?;
         if let Some(opt) = &side.optimizer {
             self.adam.load(&checkpoints.file_path(opt)).map_err(Error::in_checkpoint)?;
@@ -220,6 +211,23 @@ impl<'a> Session<'a> {
         self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
         Ok(())
     }
+}
+
+/// The `last` checkpoint of `run` with its files' sizes and hashes verified, and written by `config`: checked
+/// before the data are opened, so that a resume from a corrupt, incomplete or foreign checkpoint fails at once.
+pub(super) fn verified_last(run: &RunDir, config: &TrainConfig) -> Result<Sidecar> {
+    let checkpoints = run.checkpoints();
+    let side = checkpoints
+        .load(Slot::Last)?
+        .ok_or_else(|| Error::checkpoint(run.root(), "has no checkpoint to resume from"))?;
+    let hash = config.with_absolute_paths()?.result_hash();
+    if side.config_hash != hash {
+        return Err(Error::checkpoint(
+            checkpoints.sidecar_path(Slot::Last),
+            format!("was written by another config (hash {} vs {hash})", side.config_hash),
+        ));
+    }
+    Ok(side)
 }
 
 /// The trainable variables of `varmap`, sorted by name (BatchNorm's running statistics left out).

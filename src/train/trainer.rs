@@ -4,7 +4,7 @@
 
 use super::epoch::{run_epoch, StepLog};
 use super::policy::{epoch_score, is_new_best, validates_after};
-use super::session::Session;
+use super::session::{verified_last, Session};
 use super::signal::StopFlag;
 use super::validate::Validator;
 use crate::backend::memory::name_sizes_on_out_of_memory;
@@ -96,8 +96,12 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     config.check_trainable()?;
     opts.stop.set_run(run);
     let started = Instant::now();
+    let last = if resume { Some(verified_last(run, config)?) } else { None };
     let mut session = Session::new(config, run)?;
-    let mut state = if resume { session.restore()? } else { session.start()? };
+    let mut state = match last {
+        Some(side) => session.restore(side)?,
+        None => session.start()?,
+    };
     let (epochs, per_epoch) = (config.optim.epochs, session.batches_per_epoch());
     let total = (epochs.saturating_sub(state.epoch) * per_epoch).saturating_sub(state.batch) as u64;
     let mut log = StepLog::new(crate::util::progress::quiet_bar(total, "train"));
