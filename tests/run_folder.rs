@@ -2,7 +2,7 @@
 //! same command, a start that fails leaves no folder it made, the stored config works from any folder, a
 //! refused resume names each differing key while logging and checkpoint keys may change, one process trains
 //! in a folder at a time, a resumed run's `metrics.jsonl` reads line for line as an uninterrupted run's, and a
-//! finished run resumed leaves its files as they are.
+//! finished run resumed, or one resumed with `--max-steps` at or below its step, leaves its files as they are.
 
 use crate::support;
 
@@ -199,4 +199,42 @@ fn a_finished_run_resumed_trains_nothing_and_leaves_its_files_as_they_are() {
     for (f, (a, b)) in files.iter().zip(before.iter().zip(read())) {
         assert!(*a == b, "{f} changed");
     }
+}
+
+#[test]
+fn a_resume_with_max_steps_at_or_below_its_step_trains_nothing_and_leaves_its_files_as_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut config = tiny_on(&support::fixture("bop_tiny"), &run);
+    config.run.log_every = 1;
+    let file = support::write_config(dir.path(), "tiny.json", &config);
+    let stopped =
+        train_cli(None, &["--config".as_ref(), file.as_os_str(), "--max-steps".as_ref(), "2".as_ref()]);
+    assert_eq!(stopped.code, Some(0), "{}", stopped.stderr);
+    let files = ["summary.json", "metrics.jsonl", "loss.png", "checkpoints/last.json"];
+    let read = || files.map(|f| std::fs::read(run.join(f)).unwrap());
+    let before = read();
+    let summary: serde_json::Value = serde_json::from_slice(&before[0]).unwrap();
+    assert!(summary["samples_per_s"].as_f64() > Some(0.0) && summary["wall_s"].as_f64() > Some(0.0));
+    let resume = |max: &str| {
+        train_cli(None, &["--resume".as_ref(), run.as_os_str(), "--max-steps".as_ref(), max.as_ref()])
+    };
+    for max in ["2", "1"] {
+        let again = resume(max);
+        assert_eq!(again.code, Some(0), "{}", again.stderr);
+        let said =
+            format!("the last checkpoint is at step 2, at or past --max-steps {max}: nothing to train");
+        assert!(again.stderr.contains(&said), "{}", again.stderr);
+        assert!(!again.stderr.contains("pre-flight"), "{}", again.stderr);
+        assert!(again.stdout.contains("stopped after step 2, batch 2 of epoch 1's 4"), "{}", again.stdout);
+        for (f, (a, b)) in files.iter().zip(before.iter().zip(read())) {
+            assert!(*a == b, "{f} changed");
+        }
+    }
+    // A run killed after its checkpoint has no summary of it: none is written, the checkpoint's step is told.
+    std::fs::remove_file(run.join("summary.json")).unwrap();
+    let again = resume("2");
+    assert_eq!(again.code, Some(0), "{}", again.stderr);
+    assert!(again.stdout.contains("stopped after step 2, batch 2 of epoch 1\n"), "{}", again.stdout);
+    assert!(!run.join("summary.json").exists());
 }

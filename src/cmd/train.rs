@@ -87,14 +87,16 @@ fn count(n: u64, word: &str) -> String {
     format!("{n} {word}{}", if n == 1 { "" } else { "s" })
 }
 
-/// Where in its epoch a run that stopped early stopped; `None` for a finished run or one that stopped
-/// between epochs.
+/// Where in its epoch a run that stopped early stopped (without the epoch's length where the summary does
+/// not know it); `None` for a finished run or one that stopped between epochs.
 fn where_it_stopped(s: &TrainSummary) -> Option<String> {
     if s.stopped == StopReason::Finished || s.epoch_batches == 0 {
         return None;
     }
     let epoch = s.epochs_done + 1;
-    Some(if s.epoch_batches >= s.batches_per_epoch {
+    Some(if s.batches_per_epoch == 0 {
+        format!("stopped after step {}, batch {} of epoch {epoch}", s.steps, s.epoch_batches)
+    } else if s.epoch_batches >= s.batches_per_epoch {
         format!(
             "stopped after step {}, the last batch of epoch {epoch}: its end-of-epoch work (validation, `best`) \
              runs on --resume",

@@ -12,7 +12,7 @@ use crate::config::{validation_size_keys, TrainConfig};
 use crate::data::TrainingSet;
 use crate::error::Result;
 use crate::model::loss::StageLoss;
-use crate::run::checkpoint::{Progress, Slot};
+use crate::run::checkpoint::{Progress, Sidecar, Slot};
 use crate::run::load::{weights_file, TrainedCascade};
 use crate::run::loss_curve::write_loss_curve;
 use crate::run::run_dir::{MetricsRecord, RunDir, StageScore};
@@ -70,7 +70,8 @@ pub struct TrainSummary {
     /// end-of-epoch work then runs when the run resumes.
     #[serde(default)]
     pub epoch_batches: usize,
-    /// Batches in an epoch.
+    /// Batches in an epoch; 0 where unknown (a summary from before the field, or that of a resume that trained
+    /// nothing, built from its checkpoint).
     #[serde(default)]
     pub batches_per_epoch: usize,
     /// Optimizer steps taken since the run's start.
@@ -97,6 +98,11 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     opts.stop.set_run(run);
     let started = Instant::now();
     let last = if resume { Some(verified_last(run, config)?) } else { None };
+    if let (Some(side), Some(max)) = (&last, opts.max_steps) {
+        if side.progress.step >= max {
+            return Ok(untrained(run, side, max));
+        }
+    }
     let mut session = Session::new(config, run)?;
     let mut state = match last {
         Some(side) => session.restore(side)?,
@@ -155,6 +161,35 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
     };
     crate::util::fs::write_json_atomic(&run.summary_path(), &summary)?;
     Ok(summary)
+}
+
+/// The summary of a resumed run whose `last` checkpoint `side` is at or past `max_steps`: it trains nothing
+/// and writes nothing, so its `summary.json` stays as it is and is returned when it records that checkpoint's
+/// step; else the checkpoint's progress, with no time spent (its `batches_per_epoch` unknown, 0).
+fn untrained(run: &RunDir, side: &Sidecar, max_steps: u64) -> TrainSummary {
+    let p = &side.progress;
+    tracing::warn!(
+        "the last checkpoint is at step {}, at or past --max-steps {max_steps}: nothing to train; the run's \
+         files, summary.json too, are left as they are",
+        p.step
+    );
+    match crate::util::fs::read_json::<TrainSummary>(&run.summary_path()) {
+        Ok(stored) if stored.steps == p.step => stored,
+        _ => TrainSummary {
+            stopped: StopReason::MaxSteps,
+            epochs_done: p.epoch,
+            epoch_batches: p.batch,
+            batches_per_epoch: 0,
+            steps: p.step,
+            wall_s: 0.0,
+            samples_per_s: 0.0,
+            data_wait_share: 0.0,
+            last_loss: p.metrics.window.means().1,
+            best_score: p.best_score,
+            last_validation: None,
+            test: None,
+        },
+    }
 }
 
 /// Closes epoch `state.epoch`: its training loss, validation when the policy says so, a new `best` when
