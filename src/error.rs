@@ -138,8 +138,14 @@ impl Error {
     /// A JSON file that does not parse or does not match its schema; serde's error (with the line and column)
     /// is the source.
     pub fn json(path: impl Into<PathBuf>, source: serde_json::Error) -> Self {
+        Self::json_entry(path, None, source)
+    }
+
+    /// [`Error::json`] of the entry `entry` (e.g. `object 5`) of a JSON object, which the message names.
+    pub fn json_entry(path: impl Into<PathBuf>, entry: Option<&str>, source: serde_json::Error) -> Self {
         let line = (source.line() > 0).then_some(source.line());
-        let msg = format!("malformed JSON: {source}");
+        let at = entry.map(|e| format!("{e}: ")).unwrap_or_default();
+        let msg = format!("malformed JSON: {at}{source}");
         Error::Malformed { path: path.into(), line, msg, source: Some(Box::new(source)) }
     }
 

@@ -209,3 +209,28 @@ fn detections_in_both_forms() {
     );
     assert!(support::error_of(read_detections(&empty_box).unwrap_err(), "malformed").contains("w, h > 0"));
 }
+
+#[test]
+fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_id() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    // Each case edits one file once, checks the error of opening the train scene, and restores the file.
+    let case = |file: &str, from: &str, to: &str, expected: &str| {
+        let path = root.join(file);
+        let saved = std::fs::read_to_string(&path).unwrap();
+        assert!(saved.contains(from), "{from}");
+        std::fs::write(&path, saved.replacen(from, to, 1)).unwrap();
+        let opened = Dataset::open(&root).and_then(|ds| ds.split("train")?.scene(1).map(drop));
+        let err = support::error_of(opened.unwrap_err(), "malformed");
+        assert!(err.contains(expected), "{err}");
+        std::fs::write(&path, saved).unwrap();
+    };
+    let info = "models/models_info.json";
+    case(info, "\"diameter\": 70.0, ", "", "line 3: malformed JSON: object 2: missing field `diameter`");
+    case(info, "\"2\": {", "\"two\": {", "line 3: malformed JSON: key \"two\": expected object id");
+    case(
+        "train/000001/scene_gt.json",
+        "\"obj_id\": 1}",
+        "\"obj_id\": \"duck\"}",
+        "line 2: malformed JSON: image 0: invalid type: string \"duck\"",
+    );
+}

@@ -4,7 +4,7 @@ use super::format::{DatasetCamera, ImageTarget, ModelInfo, ModelsInfo, Target};
 use super::split::Split;
 use crate::error::{Error, Result};
 use crate::mesh::{read_ply, Mesh};
-use crate::util::fs::read_json;
+use crate::util::fs::{read_json, read_json_by_id};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -56,7 +56,7 @@ impl Dataset {
                 "missing: a BOP dataset root needs models/models_info.json",
             ));
         }
-        let models_info: ModelsInfo = read_json(&info_path)?;
+        let models_info: ModelsInfo = read_json_by_id(&info_path, "object")?;
         check_models_info(&info_path, &models_info)?;
         let mut cameras = BTreeMap::new();
         let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;
@@ -104,7 +104,7 @@ impl Dataset {
         if !path.is_file() {
             return Ok(None);
         }
-        let info: ModelsInfo = read_json(&path)?;
+        let info: ModelsInfo = read_json_by_id(&path, "object")?;
         check_models_info(&path, &info)?;
         Ok(Some(info))
     }

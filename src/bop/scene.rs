@@ -3,7 +3,7 @@
 use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
-use crate::util::fs::read_json;
+use crate::util::fs::read_json_by_id;
 use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -27,7 +27,7 @@ impl Scene {
                 "missing: every BOP scene needs scene_gt.json",
             ));
         }
-        let gt: SceneGt = read_json(&gt_path)?;
+        let gt: SceneGt = read_json_by_id(&gt_path, "image")?;
         let cam_path = dir.join("scene_camera.json");
         if !cam_path.is_file() {
             return Err(Error::missing(
@@ -35,10 +35,10 @@ impl Scene {
                 "missing: every BOP scene needs scene_camera.json",
             ));
         }
-        let camera: SceneCamera = read_json(&cam_path)?;
+        let camera: SceneCamera = read_json_by_id(&cam_path, "image")?;
         let info_path = dir.join("scene_gt_info.json");
         let gt_info: Option<SceneGtInfo> =
-            if info_path.is_file() { Some(read_json(&info_path)?) } else { None };
+            if info_path.is_file() { Some(read_json_by_id(&info_path, "image")?) } else { None };
         for (im_id, instances) in &gt {
             let entry = camera.get(im_id).ok_or_else(|| {
                 Error::malformed(&cam_path, None, format!("no entry for image {im_id} of scene_gt.json"))

@@ -57,7 +57,7 @@ impl ObjectSet {
 
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`.
     pub fn load(dir: &Path) -> Result<Self> {
-        let info: ModelsInfo = fs::read_json(&dir.join("models_info.json"))?;
+        let info: ModelsInfo = fs::read_json_by_id(&dir.join("models_info.json"), "object")?;
         if info.is_empty() {
             return Err(Error::malformed(dir.join("models_info.json"), None, "lists no objects"));
         }

@@ -2,8 +2,11 @@
 //! path-aware errors.
 
 use crate::error::{Error, Result};
-use serde::de::DeserializeOwned;
+use serde::de::{DeserializeOwned, DeserializeSeed, MapAccess, Visitor};
+use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::io::Write;
+use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed, then renamed.
@@ -89,6 +92,57 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let json = bytes.strip_prefix(BOM).unwrap_or(&bytes);
     serde_json::from_slice(json).map_err(|source| Error::json(path.to_path_buf(), source))
+}
+
+/// Reads a JSON object keyed by ids (`{"1": …, "2": …}`, as BOP's `models_info.json` and scene files are):
+/// an entry that does not match `V` is an error naming `what` and its key (as in ``object 5: missing field
+/// `diameter` ``) with serde's line and column; a key that is not an id is one too.
+pub fn read_json_by_id<V: DeserializeOwned>(path: &Path, what: &str) -> Result<BTreeMap<u32, V>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let json = bytes.strip_prefix(BOM).unwrap_or(&bytes);
+    let failed_at = RefCell::new(None);
+    let mut de = serde_json::Deserializer::from_slice(json);
+    let seed = ById { what, failed_at: &failed_at, entries: PhantomData };
+    let read = seed.deserialize(&mut de).and_then(|map| de.end().map(|()| map));
+    read.map_err(|source| {
+        let entry = failed_at.take().map(|key| format!("{what} {key}"));
+        Error::json_entry(path, entry.as_deref(), source)
+    })
+}
+
+/// The reader of [`read_json_by_id`]: records the key of the entry that fails in `failed_at`.
+struct ById<'a, V> {
+    what: &'a str,
+    failed_at: &'a RefCell<Option<String>>,
+    entries: PhantomData<V>,
+}
+
+impl<'de, V: serde::Deserialize<'de>> DeserializeSeed<'de> for ById<'_, V> {
+    type Value = BTreeMap<u32, V>;
+
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> std::result::Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, V: serde::Deserialize<'de>> Visitor<'de> for ById<'_, V> {
+    type Value = BTreeMap<u32, V>;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "an object keyed by {} id", self.what)
+    }
+
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> std::result::Result<Self::Value, A::Error> {
+        let mut entries = BTreeMap::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let id = key.parse::<u32>().map_err(|_| {
+                serde::de::Error::custom(format!("key \"{key}\": expected {} id, a whole number", self.what))
+            })?;
+            let value = map.next_value::<V>().inspect_err(|_| *self.failed_at.borrow_mut() = Some(key))?;
+            entries.insert(id, value);
+        }
+        Ok(entries)
+    }
 }
 
 /// Creates `dir` and its parents, with an error that names it.
