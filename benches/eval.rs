@@ -104,7 +104,7 @@ fn write_dataset(root: &Path, rng: &mut ChaCha8Rng) -> Vec<Estimate> {
                 im,
                 CameraEntry {
                     cam_K: [572.4114, 0.0, 325.2611, 0.0, 573.57043, 242.04899, 0.0, 0.0, 1.0],
-                    depth_scale: 1.0,
+                    depth_scale: Some(1.0),
                     cam_R_w2c: None,
                     cam_t_w2c: None,
                 },

@@ -234,3 +234,47 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         "line 2: malformed JSON: image 0: invalid type: string \"duck\"",
     );
 }
+
+#[test]
+fn a_missing_depth_scale_is_an_error_only_where_depth_is_read() {
+    let (dir, root) = support::copy_fixture("bop_tiny");
+    let strip = |file: &str, field: &str| {
+        let path = root.join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains(field), "{file}");
+        std::fs::write(&path, text.replace(field, "")).unwrap();
+    };
+    strip("camera.json", "  \"depth_scale\": 1.0,\n");
+    strip("train/000001/scene_camera.json", ", \"depth_scale\": 1.0");
+    strip("test/000002/scene_camera.json", ", \"depth_scale\": 1.0");
+    // Opening the data, its cameras and the training pre-flight need no depth.
+    let mut config = support::tiny_train_config();
+    config.data.root = root.clone();
+    let set = dprost::data::TrainingSet::open(&config.data, 0, 0.0).unwrap();
+    dprost::data::check_training_images(&set, &config.data).unwrap();
+    let scene = Dataset::open(&root).unwrap().split("test").unwrap().scene(2).unwrap();
+    assert_eq!(scene.intrinsics(0).unwrap().fx, 585.0);
+    let err = support::error_of(scene.depth_mm(0).unwrap_err(), "malformed");
+    let expected =
+        "test/000002/scene_camera.json: image 0: no depth_scale: reading depth/000000.png needs it";
+    assert!(err.contains(expected), "{err}");
+    // eval scores without VSD as before; VSD, which reads the depth images, names the field.
+    let estimates = root.join("estimates/est_ar_mixed.csv");
+    let out = dir.path().join("eval");
+    let eval = |extra: &[&str]| {
+        let mut args = vec!["eval", "--dataset", root.to_str().unwrap(), "--estimates"];
+        args.extend([estimates.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        support::dprost(&args)
+    };
+    let ran = eval(&["--skip-vsd"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stdout.contains("| pooled | – | – | 52.5 | 56.2 |"), "{}", ran.stdout);
+    let ran = eval(&[]);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    assert!(
+        ran.stderr.contains("scene_camera.json: image ") && ran.stderr.contains("no depth_scale"),
+        "{}",
+        ran.stderr
+    );
+}

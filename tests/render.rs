@@ -47,7 +47,8 @@ fn masks_and_gt_info_match_the_independent_renderer() {
         for (&im, insts) in &gt {
             let cam = &cams[&im];
             let k = Intrinsics::from_row_major(&cam.cam_K);
-            let depth = read_depth_mm(&dir.join(format!("depth/{im:06}.png")), cam.depth_scale);
+            let depth =
+                read_depth_mm(&dir.join(format!("depth/{im:06}.png")), cam.depth_scale.expect("depth_scale"));
             for (gt_id, inst) in insts.iter().enumerate() {
                 let pose = Pose::from_bop(&inst.cam_R_m2c, &inst.cam_t_m2c);
                 let ours = instance_gt(&meshes[&inst.obj_id], &pose, &k, 640, 480, &depth);

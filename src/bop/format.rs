@@ -80,8 +80,10 @@ pub type SceneGtInfo = BTreeMap<u32, Vec<GtInfo>>;
 pub struct CameraEntry {
     /// Row-major 3×3 intrinsics.
     pub cam_K: [f64; 9],
-    /// Depth PNG value × depth_scale = millimetres.
-    pub depth_scale: f64,
+    /// Depth PNG value × depth_scale = millimetres; needed only where the image's depth is read
+    /// (`Scene::depth_scale` names the file, image and field where it is absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_scale: Option<f64>,
     /// Optional world-to-camera rotation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cam_R_w2c: Option<[f64; 9]>,
@@ -100,8 +102,9 @@ pub struct DatasetCamera {
     pub cx: f64,
     /// Principal point y.
     pub cy: f64,
-    /// Depth scale.
-    pub depth_scale: f64,
+    /// Depth PNG value × depth_scale = millimetres (dprost reads each image's from `scene_camera.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_scale: Option<f64>,
     /// Focal length x.
     pub fx: f64,
     /// Focal length y.

@@ -100,9 +100,21 @@ impl Scene {
         Ok(Intrinsics::from_row_major(&self.camera(im_id)?.cam_K))
     }
 
-    /// The depth scale of image `im_id`: depth PNG value × scale = mm.
+    /// The depth scale of image `im_id`: depth PNG value × scale = mm. Only reading depth needs it, so its
+    /// absence (or a value that is not positive) is an error here, naming `scene_camera.json`, the image and
+    /// the field.
     pub fn depth_scale(&self, im_id: u32) -> Result<f64> {
-        Ok(self.camera(im_id)?.depth_scale)
+        let path = self.dir.join("scene_camera.json");
+        let needs = format!("reading depth/{im_id:06}.png needs it (its 16-bit values × depth_scale = mm)");
+        match self.camera(im_id)?.depth_scale {
+            Some(scale) if scale.is_finite() && scale > 0.0 => Ok(scale),
+            Some(scale) => Err(Error::malformed(
+                path,
+                None,
+                format!("image {im_id}: depth_scale: {scale}; expected a positive number: {needs}"),
+            )),
+            None => Err(Error::malformed(path, None, format!("image {im_id}: no depth_scale: {needs}"))),
+        }
     }
 
     /// The colour image `rgb/{im_id:06}.png` or `.jpg` (grey images are expanded to RGB).

@@ -242,7 +242,7 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
         &DatasetCamera {
             cx: cfg.k.cx,
             cy: cfg.k.cy,
-            depth_scale: cfg.depth_scale,
+            depth_scale: Some(cfg.depth_scale),
             fx: cfg.k.fx,
             fy: cfg.k.fy,
             height: cfg.height,

@@ -140,7 +140,7 @@ fn write_image(
     }
     let cam = CameraEntry {
         cam_K: spec.k.row_major(),
-        depth_scale: fmt.depth_scale,
+        depth_scale: Some(fmt.depth_scale),
         cam_R_w2c: spec.w2c.map(|p| p.r_row_major()),
         cam_t_w2c: spec.w2c.map(|p| p.t.into()),
     };
