@@ -952,3 +952,34 @@ fn cli_carves_from_an_image_list() {
     assert_eq!(missing.status.code(), Some(3), "{}", String::from_utf8_lossy(&missing.stderr));
     assert!(String::from_utf8_lossy(&missing.stderr).contains("absent.txt"));
 }
+
+#[test]
+fn cli_names_an_empty_list_and_the_line_of_a_frame_the_split_lacks() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("refs");
+    let carve = |list: &std::path::Path| {
+        let dataset = support::fixture("bop_tiny");
+        let (dataset, list, out) = (dataset.to_str().unwrap(), list.to_str().unwrap(), out.to_str().unwrap());
+        support::dprost(&["carve", "--dataset", dataset, "--obj-id", "1", "--list", list, "--out", out])
+    };
+    for (name, text) in [("empty.txt", ""), ("blank.txt", "\n  \n")] {
+        let list = dir.path().join(name);
+        std::fs::write(&list, text).expect("write");
+        let ran = carve(&list);
+        assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+        let said = format!("{}: the list is empty: it names no image", list.display());
+        assert!(
+            ran.stderr.contains(&said) && !ran.stderr.contains("no reference candidate"),
+            "{}",
+            ran.stderr
+        );
+    }
+    let bad = dir.path().join("bad.txt");
+    std::fs::write(&bad, "1/000002\n1/000099\n").expect("write");
+    let ran = carve(&bad);
+    assert_eq!(ran.code, Some(5), "{}", ran.stderr);
+    let said =
+        format!("{}, line 2: names scene 1 image 98, which split 'train' does not have", bad.display());
+    assert!(ran.stderr.contains(&said), "{}", ran.stderr);
+    assert!(!out.exists(), "nothing carved");
+}

@@ -23,7 +23,8 @@ pub struct SplitListEntry {
 /// - Plain lines `IIIIII` (GDR-Net): **0-based** image ids of one scene, which the file does not name;
 ///   `plain_scene` gives it and must then be `Some`.
 ///
-/// Blank lines are skipped. Errors name the file and line.
+/// Blank lines are skipped. Errors name the file and line; a file without an entry (empty, or blank lines
+/// only) is an error too, since it would select no image.
 pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<SplitListEntry>> {
     let text = crate::util::fs::read_text(path)?;
     let mut out = Vec::new();
@@ -56,6 +57,13 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<Spli
                 out.push(SplitListEntry { line: i + 1, scene_id: scene, im_id: im });
             }
         }
+    }
+    if out.is_empty() {
+        return Err(Error::malformed(
+            path,
+            None,
+            "the list is empty: it names no image (expected 'SS/IIIIII' lines or plain image ids)",
+        ));
     }
     Ok(out)
 }
