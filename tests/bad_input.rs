@@ -90,6 +90,62 @@ fn ground_truth_that_is_no_pose_in_front_of_the_camera_names_the_image_and_insta
 }
 
 #[test]
+fn scene_files_that_contradict_scene_gt_are_data_errors_naming_the_file_and_image() {
+    type Change = dyn Fn(&mut serde_json::Value);
+    let (dir, root) = tiny_copy();
+    let scene = root.join("test/000002");
+    let edit = |file: &str, change: &Change| {
+        let path = scene.join(file);
+        let saved = std::fs::read_to_string(&path).unwrap();
+        let mut json: serde_json::Value = serde_json::from_str(&saved).unwrap();
+        change(&mut json);
+        std::fs::write(&path, json.to_string()).unwrap();
+        saved
+    };
+    let opened = || Dataset::open(&root).unwrap().split("test").unwrap().scene(2).map(drop);
+    let cases: [(&str, &Change, &str); 3] = [
+        (
+            "scene_gt_info.json",
+            &|j| drop(j["1"].as_array_mut().unwrap().pop()),
+            "scene_gt_info.json: image 1: 1 entries, but scene_gt.json lists 2 instances",
+        ),
+        (
+            "scene_gt_info.json",
+            &|j| drop(j.as_object_mut().unwrap().remove("2")),
+            "scene_gt_info.json: image 2: 0 entries, but scene_gt.json lists 2 instances",
+        ),
+        (
+            "scene_camera.json",
+            &|j| drop(j.as_object_mut().unwrap().remove("3")),
+            "scene_camera.json: image 3: no entry, but scene_gt.json has the image",
+        ),
+    ];
+    let estimates = root.join("estimates/est_4deg_8mm.csv");
+    let out = dir.path().join("eval");
+    for (file, change, expected) in cases {
+        let saved = edit(file, change);
+        let err = support::error_of(opened().unwrap_err(), "data");
+        assert!(err.contains(expected), "{err}");
+        let (root_s, est_s, out_s) =
+            (root.to_str().unwrap(), estimates.to_str().unwrap(), out.to_str().unwrap());
+        let ran = support::dprost(&[
+            "eval",
+            "--dataset",
+            root_s,
+            "--estimates",
+            est_s,
+            "--skip-vsd",
+            "--out",
+            out_s,
+        ]);
+        assert_eq!(ran.code, Some(5), "{}", ran.stderr);
+        assert!(ran.stderr.contains(expected), "{}", ran.stderr);
+        std::fs::write(scene.join(file), saved).unwrap();
+    }
+    opened().unwrap();
+}
+
+#[test]
 fn malformed_json_names_file_and_line() {
     let (_dir, root) = tiny_copy();
     let path = root.join("test/000002/scene_gt_info.json");

@@ -41,7 +41,10 @@ impl Scene {
             if info_path.is_file() { Some(read_json_by_id(&info_path, "image")?) } else { None };
         for (im_id, instances) in &gt {
             let entry = camera.get(im_id).ok_or_else(|| {
-                Error::malformed(&cam_path, None, format!("no entry for image {im_id} of scene_gt.json"))
+                Error::data(
+                    format!("{}: image {im_id}", cam_path.display()),
+                    "no entry, but scene_gt.json has the image (every image needs its camera)",
+                )
             })?;
             check_camera(&cam_path, *im_id, entry)?;
             for (gt_id, g) in instances.iter().enumerate() {
@@ -214,14 +217,15 @@ fn check_instance(path: &Path, im_id: u32, gt_id: usize, g: &GtInstance) -> Resu
     Ok(())
 }
 
-/// Checks one image's `scene_gt_info.json` entries: one per GT instance, each visible fraction in [0, 1].
+/// Checks one image's `scene_gt_info.json` entries: one per GT instance (a count that differs from
+/// `scene_gt.json`'s contradicts it, an [`Error::Data`]), each visible fraction in [0, 1].
 fn check_gt_info(path: &Path, im_id: u32, entries: &[GtInfo], instances: usize) -> Result<()> {
     if entries.len() != instances {
         let msg = format!(
-            "image {im_id}: {} entries, but scene_gt.json lists {instances} instances",
+            "{} entries, but scene_gt.json lists {instances} instances (one entry per instance)",
             entries.len()
         );
-        return Err(Error::malformed(path, None, msg));
+        return Err(Error::data(format!("{}: image {im_id}", path.display()), msg));
     }
     if let Some((k, e)) = entries.iter().enumerate().find(|(_, e)| !(0.0..=1.0).contains(&e.visib_fract)) {
         let msg = format!("image {im_id}, instance {k}: visib_fract: {} is not in [0, 1]", e.visib_fract);
