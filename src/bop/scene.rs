@@ -3,7 +3,7 @@
 use super::format::{CameraEntry, GtInfo, GtInstance, SceneCamera, SceneGt, SceneGtInfo};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
-use crate::util::fs::read_json;
+use crate::util::fs::read_json_by_id;
 use image::{DynamicImage, GrayImage, ImageBuffer, Luma, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -27,7 +27,7 @@ impl Scene {
                 "missing: every BOP scene needs scene_gt.json",
             ));
         }
-        let gt: SceneGt = read_json(&gt_path)?;
+        let gt: SceneGt = read_json_by_id(&gt_path, "image")?;
         let cam_path = dir.join("scene_camera.json");
         if !cam_path.is_file() {
             return Err(Error::missing(
@@ -35,13 +35,16 @@ impl Scene {
                 "missing: every BOP scene needs scene_camera.json",
             ));
         }
-        let camera: SceneCamera = read_json(&cam_path)?;
+        let camera: SceneCamera = read_json_by_id(&cam_path, "image")?;
         let info_path = dir.join("scene_gt_info.json");
         let gt_info: Option<SceneGtInfo> =
-            if info_path.is_file() { Some(read_json(&info_path)?) } else { None };
+            if info_path.is_file() { Some(read_json_by_id(&info_path, "image")?) } else { None };
         for (im_id, instances) in &gt {
             let entry = camera.get(im_id).ok_or_else(|| {
-                Error::malformed(&cam_path, None, format!("no entry for image {im_id} of scene_gt.json"))
+                Error::data(
+                    format!("{}: image {im_id}", cam_path.display()),
+                    "no entry, but scene_gt.json has the image (every image needs its camera)",
+                )
             })?;
             check_camera(&cam_path, *im_id, entry)?;
             for (gt_id, g) in instances.iter().enumerate() {
@@ -100,9 +103,21 @@ impl Scene {
         Ok(Intrinsics::from_row_major(&self.camera(im_id)?.cam_K))
     }
 
-    /// The depth scale of image `im_id`: depth PNG value × scale = mm.
+    /// The depth scale of image `im_id`: depth PNG value × scale = mm. Only reading depth needs it, so its
+    /// absence (or a value that is not positive) is an error here, naming `scene_camera.json`, the image and
+    /// the field.
     pub fn depth_scale(&self, im_id: u32) -> Result<f64> {
-        Ok(self.camera(im_id)?.depth_scale)
+        let path = self.dir.join("scene_camera.json");
+        let needs = format!("reading depth/{im_id:06}.png needs it (its 16-bit values × depth_scale = mm)");
+        match self.camera(im_id)?.depth_scale {
+            Some(scale) if scale.is_finite() && scale > 0.0 => Ok(scale),
+            Some(scale) => Err(Error::malformed(
+                path,
+                None,
+                format!("image {im_id}: depth_scale: {scale}; expected a positive number: {needs}"),
+            )),
+            None => Err(Error::malformed(path, None, format!("image {im_id}: no depth_scale: {needs}"))),
+        }
     }
 
     /// The colour image `rgb/{im_id:06}.png` or `.jpg` (grey images are expanded to RGB).
@@ -207,14 +222,15 @@ fn check_instance(path: &Path, im_id: u32, gt_id: usize, g: &GtInstance) -> Resu
     Ok(())
 }
 
-/// Checks one image's `scene_gt_info.json` entries: one per GT instance, each visible fraction in [0, 1].
+/// Checks one image's `scene_gt_info.json` entries: one per GT instance (a count that differs from
+/// `scene_gt.json`'s contradicts it, an [`Error::Data`]), each visible fraction in [0, 1].
 fn check_gt_info(path: &Path, im_id: u32, entries: &[GtInfo], instances: usize) -> Result<()> {
     if entries.len() != instances {
         let msg = format!(
-            "image {im_id}: {} entries, but scene_gt.json lists {instances} instances",
+            "{} entries, but scene_gt.json lists {instances} instances (one entry per instance)",
             entries.len()
         );
-        return Err(Error::malformed(path, None, msg));
+        return Err(Error::data(format!("{}: image {im_id}", path.display()), msg));
     }
     if let Some((k, e)) = entries.iter().enumerate().find(|(_, e)| !(0.0..=1.0).contains(&e.visib_fract)) {
         let msg = format!("image {im_id}, instance {k}: visib_fract: {} is not in [0, 1]", e.visib_fract);
