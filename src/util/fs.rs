@@ -72,14 +72,19 @@ pub fn write_json_atomic<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -
 /// The UTF-8 byte order mark that some Windows editors put at the start of a text file.
 const BOM: &[u8] = b"\xEF\xBB\xBF";
 
-/// Reads a UTF-8 text file without its byte order mark, if any; bytes that are not UTF-8 are a format error
-/// naming the line they are on.
-pub fn read_text(path: &Path) -> Result<String> {
+/// The bytes of the file `path` after its byte order mark, if any.
+fn read_past_bom(path: &Path) -> Result<Vec<u8>> {
     let mut bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if bytes.starts_with(BOM) {
         bytes.drain(..BOM.len());
     }
-    String::from_utf8(bytes).map_err(|e| {
+    Ok(bytes)
+}
+
+/// Reads a UTF-8 text file without its byte order mark, if any; bytes that are not UTF-8 are a format error
+/// naming the line they are on.
+pub fn read_text(path: &Path) -> Result<String> {
+    String::from_utf8(read_past_bom(path)?).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
         let line = e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count() + 1;
         Error::malformed(path, Some(line), format!("not UTF-8 text (an invalid byte at offset {at})"))
@@ -89,19 +94,16 @@ pub fn read_text(path: &Path) -> Result<String> {
 /// Reads and parses a JSON file (after a byte order mark, if any); errors name the file (and serde's line and
 /// column).
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let json = bytes.strip_prefix(BOM).unwrap_or(&bytes);
-    serde_json::from_slice(json).map_err(|source| Error::json(path.to_path_buf(), source))
+    serde_json::from_slice(&read_past_bom(path)?).map_err(|source| Error::json(path.to_path_buf(), source))
 }
 
 /// Reads a JSON object keyed by ids (`{"1": …, "2": …}`, as BOP's `models_info.json` and scene files are):
 /// an entry that does not match `V` is an error naming `what` and its key (as in ``object 5: missing field
 /// `diameter` ``) with serde's line and column; a key that is not an id is one too.
 pub fn read_json_by_id<V: DeserializeOwned>(path: &Path, what: &str) -> Result<BTreeMap<u32, V>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let json = bytes.strip_prefix(BOM).unwrap_or(&bytes);
+    let json = read_past_bom(path)?;
     let failed_at = RefCell::new(None);
-    let mut de = serde_json::Deserializer::from_slice(json);
+    let mut de = serde_json::Deserializer::from_slice(&json);
     let seed = ById { what, failed_at: &failed_at, entries: PhantomData };
     let read = seed.deserialize(&mut de).and_then(|map| de.end().map(|()| map));
     read.map_err(|source| {
