@@ -396,6 +396,8 @@ fn image_folders_and_lists() {
     let images = list_images(&ImageSource::List(list)).expect("list");
     assert_eq!(images[0].path, dir.path().join("c.jpeg"));
     assert_eq!(images.len(), 2);
+    std::fs::create_dir(dir.path().join("sub")).expect("mkdir");
+    write(&dir.path().join("sub/b.png"), "x");
     let dup = dir.path().join("dup.txt");
     write(&dup, "b.png\nsub/b.png\n");
     let err = support::error_of(list_images(&ImageSource::List(dup)).expect_err("duplicate"), "data");
@@ -410,6 +412,28 @@ fn image_folders_and_lists() {
     let bom = dir.path().join("bom.txt");
     write(&bom, "\u{feff}b.png\n");
     assert_eq!(list_images(&ImageSource::List(bom)).expect("bom")[0].path, dir.path().join("b.png"));
+    // A listed image that does not exist is refused up front, as a missing --image is, naming the list and
+    // its line (blank and comment lines count); several are refused at once.
+    let gone = dir.path().join("gone.txt");
+    write(&gone, "# frames\n\nb.png\n  gone.png\n");
+    let err = support::error_of(list_images(&ImageSource::List(gone.clone())).expect_err("gone"), "io");
+    let want = format!(
+        "{}: does not exist (--list {}, line 4)",
+        dir.path().join("gone.png").display(),
+        gone.display()
+    );
+    assert_eq!(err, want);
+    let two = dir.path().join("two.txt");
+    write(&two, "x.png\nb.png\n# y.png\nsub/y.png\n");
+    let err = list_images(&ImageSource::List(two.clone())).expect_err("two");
+    assert_eq!(support::kind(&err), "problems");
+    let dprost::Error::Problems { problems, .. } = &err else { unreachable!() };
+    assert!(problems.iter().all(|p| support::kind(p) == "io"), "{err}");
+    let err = err.to_string();
+    assert!(err.starts_with(&format!("--list {}: 2 problems", two.display())), "{err}");
+    assert!(err.contains("x.png: does not exist") && err.contains("line 1)"), "{err}");
+    assert!(err.contains(&format!("{}: does not exist", dir.path().join("sub/y.png").display())), "{err}");
+    assert!(err.contains("line 4)") && !err.contains("line 2)"), "{err}");
 }
 
 /// A folder `000002/rgb` with test images 0 and 1 of the fixture and a corrupt `000002.png`.
@@ -726,6 +750,27 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert!(String::from_utf8_lossy(&run.stderr).contains("w, h > 0"));
     let run = one_image(&["--box", "1:5,5,10"]);
     assert!(String::from_utf8_lossy(&run.stderr).contains("OBJ:x,y,w,h"));
+    // A listed image that does not exist stops the run before any image, as a missing --image does: exit 3.
+    let list = dir.path().join("list.txt");
+    write(&list, &format!("{}\n\n# next\n{}\n", image(0).display(), frames.join("none.png").display()));
+    let run = dprost(&predict_args(
+        &root,
+        &[
+            &"--list",
+            &list,
+            &"--camera",
+            &camera,
+            &"--box",
+            &"1:434,189,120,103",
+            &"--out",
+            &dir.path().join("o3"),
+        ],
+    ));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "{stderr}");
+    let said = format!("none.png: does not exist (--list {}, line 4)", list.display());
+    assert!(stderr.contains(&said), "{said} in {stderr}");
+    assert!(!dir.path().join("o3").exists(), "nothing written");
     let elsewhere = dir.path().join("elsewhere.json");
     write(&elsewhere, r#"{"other.png": [{"obj_id": 1, "bbox": [5, 5, 10, 10]}]}"#);
     let run = one_image(&["--detections", elsewhere.to_str().unwrap()]);

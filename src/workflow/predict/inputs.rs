@@ -19,7 +19,7 @@ pub enum ImageSource {
     /// Every `.png`, `.jpg` and `.jpeg` file of a folder, sorted by name.
     Dir(PathBuf),
     /// A text file with one image path a line (relative to the list's folder; blank lines and lines
-    /// starting with `#` are skipped).
+    /// starting with `#` are skipped), each checked to exist before any image is read.
     List(PathBuf),
 }
 
@@ -65,7 +65,8 @@ fn is_image(path: &Path) -> bool {
     matches!(ext.as_str(), "png" | "jpg" | "jpeg")
 }
 
-/// The images of `source`, in order; an error when there are none or two would get the same output name.
+/// The images of `source`, in order; an error when there are none, a listed one does not exist or two would
+/// get the same output name.
 pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
     let (paths, origin): (Vec<PathBuf>, &Path) = match source {
         ImageSource::File(path) => {
@@ -95,13 +96,15 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
         ImageSource::List(list) => {
             let text = read_text(list)?;
             let base = list.parent().unwrap_or(Path::new("."));
-            let paths = text
+            let listed: Vec<(usize, PathBuf)> = text
                 .lines()
                 .map(str::trim)
-                .filter(|l| !l.is_empty() && !l.starts_with('#'))
-                .map(|l| base.join(l))
+                .enumerate()
+                .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+                .map(|(i, l)| (i + 1, base.join(l)))
                 .collect();
-            (paths, list)
+            check_listed(list, &listed)?;
+            (listed.into_iter().map(|(_, path)| path).collect(), list)
         }
     };
     if paths.is_empty() {
@@ -150,6 +153,20 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
         }
     }
     Ok(images)
+}
+
+/// Refuses, all at once, the entries of the image list `list` (each with its 1-based line, blank and `#`
+/// lines counted) that name nothing: each an [`Error::Io`] of kind `NotFound`, as a missing `--image` is,
+/// naming the image, the list and the line.
+fn check_listed(list: &Path, listed: &[(usize, PathBuf)]) -> Result<()> {
+    let missing = listed
+        .iter()
+        .filter(|(_, path)| !path.exists())
+        .map(|(line, path)| {
+            Error::missing(path, format!("does not exist (--list {}, line {line})", list.display()))
+        })
+        .collect();
+    Error::check_all(format!("--list {}", list.display()), missing)
 }
 
 /// The scene and image ids of the `n`-th input image in the results CSV: its BOP ids, else scene 0 and `n`.
