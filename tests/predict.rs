@@ -405,8 +405,16 @@ fn image_folders_and_lists() {
     let empty = tempfile::tempdir().expect("tmp");
     let err = list_images(&ImageSource::Dir(empty.path().to_path_buf())).expect_err("empty");
     assert!(support::error_of(err, "data").contains("no images"));
-    let err = list_images(&ImageSource::File(dir.path().join("none.png"))).expect_err("missing");
-    assert!(support::error_of(err, "io").contains("none.png"));
+    // A missing --image, --images or --list names the flag.
+    let none = dir.path().join("none");
+    for (source, flag) in [
+        (ImageSource::File(none.clone()), "--image"),
+        (ImageSource::Dir(none.clone()), "--images"),
+        (ImageSource::List(none.clone()), "--list"),
+    ] {
+        let err = support::error_of(list_images(&source).expect_err(flag), "io");
+        assert_eq!(err, format!("{}: does not exist (given to {flag})", none.display()));
+    }
     let err = list_images(&ImageSource::File(dir.path().to_path_buf())).expect_err("a folder");
     assert!(support::error_of(err, "argument").contains("is a folder: --images"));
     let bom = dir.path().join("bom.txt");
@@ -524,7 +532,21 @@ fn one_bad_image_is_skipped_and_the_others_go_on() {
         "{errors:?}"
     );
 
-    // Errors that concern every image stop before any: a --box of zero area, too many stages.
+    // Errors that concern every image stop before any: a --camera or --detections file that does not exist
+    // (named with its flag), a --box of zero area, too many stages.
+    let gone = dir.path().join("gone.json");
+    let with_camera =
+        config(ImageSource::File(image(0)), gone.clone(), object_1_box(), dir.path().join("o3"));
+    let with_detections = config(
+        ImageSource::File(image(0)),
+        camera.clone(),
+        BoxInput::Detections(gone.clone()),
+        dir.path().join("o3"),
+    );
+    for (cfg, flag) in [(with_camera, "--camera"), (with_detections, "--detections")] {
+        let err = support::error_of(predict(&est, &ds, &cfg).expect_err(flag), "io");
+        assert_eq!(err, format!("{}: does not exist (given to {flag})", gone.display()));
+    }
     let zero = BoxInput::Boxes(vec![ObjectBox::new(1, BBox { x: 1.0, y: 2.0, w: 0.0, h: 5.0 })]);
     let cfg = config(ImageSource::File(image(0)), camera.clone(), zero, dir.path().join("o3"));
     let err = predict(&est, &ds, &cfg).expect_err("zero area");
@@ -771,6 +793,19 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     let said = format!("none.png: does not exist (--list {}, line 4)", list.display());
     assert!(stderr.contains(&said), "{said} in {stderr}");
     assert!(!dir.path().join("o3").exists(), "nothing written");
+    // So does a --camera or --detections file that does not exist, naming the flag.
+    let gone = dir.path().join("gone.json");
+    let run = dprost(&predict_args(
+        &root,
+        &[&"--image", &image(0), &"--camera", &gone, &"--box", &"1:434,189,120,103", &"--out", &out],
+    ));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("gone.json: does not exist (given to --camera)"), "{stderr}");
+    let run = one_image(&["--detections", gone.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("gone.json: does not exist (given to --detections)"), "{stderr}");
     let elsewhere = dir.path().join("elsewhere.json");
     write(&elsewhere, r#"{"other.png": [{"obj_id": 1, "bbox": [5, 5, 10, 10]}]}"#);
     let run = one_image(&["--detections", elsewhere.to_str().unwrap()]);

@@ -24,7 +24,7 @@ use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_js
 use crate::util::lock::FolderLock;
 use crate::util::prefetch::for_each_prefetched;
 use decode::{decode, describe, Decoded, ExifOrientation};
-use inputs::{list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
+use inputs::{check_given, list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -208,7 +208,11 @@ pub fn predict<R: PoseRefiner>(
     }
     let mut batcher = ImageBatcher::new(estimator, cfg.batch_size, cfg.stages)?;
     let images = list_images(&cfg.images)?;
+    check_given("--camera", &cfg.camera)?;
     let cameras = Cameras::read(&cfg.camera)?;
+    if let BoxInput::Detections(path) = &cfg.boxes {
+        check_given("--detections", path)?;
+    }
     let boxes = Boxes::read(&cfg.boxes)?;
     if let BoxInput::Detections(path) = &cfg.boxes {
         if images.iter().all(|i| boxes.get(i).is_empty()) {

@@ -70,18 +70,17 @@ fn is_image(path: &Path) -> bool {
 pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
     let (paths, origin): (Vec<PathBuf>, &Path) = match source {
         ImageSource::File(path) => {
+            check_given("--image", path)?;
             if path.is_dir() {
                 return Err(Error::argument(
                     format!("--image {}", path.display()),
                     "is a folder: --images runs on a folder's images",
                 ));
             }
-            if !path.is_file() {
-                return Err(Error::missing(path, "the image does not exist"));
-            }
             (vec![path.clone()], path)
         }
         ImageSource::Dir(dir) => {
+            check_given("--images", dir)?;
             let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
             let mut paths = Vec::new();
             for entry in entries {
@@ -94,6 +93,7 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
             (paths, dir)
         }
         ImageSource::List(list) => {
+            check_given("--list", list)?;
             let text = read_text(list)?;
             let base = list.parent().unwrap_or(Path::new("."));
             let listed: Vec<(usize, PathBuf)> = text
@@ -153,6 +153,15 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
         }
     }
     Ok(images)
+}
+
+/// Refuses the file or folder `path` that `flag` names when nothing is there: an [`Error::Io`] of kind
+/// `NotFound` naming the path and the flag.
+pub(super) fn check_given(flag: &str, path: &Path) -> Result<()> {
+    if path.exists() {
+        return Ok(());
+    }
+    Err(Error::missing(path, format!("does not exist (given to {flag})")))
 }
 
 /// Refuses, all at once, the entries of the image list `list` (each with its 1-based line, blank and `#`
