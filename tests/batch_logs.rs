@@ -1,7 +1,7 @@
 //! Logs for batch jobs and an installed binary: with stderr not a terminal (as in these tests), progress
 //! becomes periodic log lines at the default verbosity (per logged step and per epoch in `train`, per
-//! phase in `carve`, `eval` and `demo`); `dprost demo` finds its folders from the working folder, not from
-//! where it was built.
+//! phase in `carve`, `eval` and `demo`, naming the image just finished in `predict`); `dprost demo` finds
+//! its folders from the working folder, not from where it was built.
 
 use crate::support;
 
@@ -83,6 +83,50 @@ fn carve_and_eval_log_their_phases() {
     ]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stderr.contains("pose errors: 0/") && ran.stderr.contains(" finished"), "{}", ran.stderr);
+}
+
+#[test]
+fn predict_names_each_image_as_it_is_finished() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = support::tiny_run(dir.path());
+    let images = crate::predict::image(0).parent().unwrap().to_path_buf();
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let frames = crate::predict::frames(dir.path());
+    let run = |images: &std::path::Path, out: &str| {
+        let out = dir.path().join(out);
+        let args = [&root, images, &camera, &out].map(|p| p.to_str().unwrap().to_string());
+        let ran = support::dprost(&[
+            "predict",
+            "--run",
+            &args[0],
+            "--slot",
+            "last",
+            "--images",
+            &args[1],
+            "--camera",
+            &args[2],
+            "--box",
+            "1:434,189,120,103",
+            "--batch-size",
+            "4",
+            "--out",
+            &args[3],
+        ]);
+        (ran.code, ran.stderr)
+    };
+    // The four images' crops fill one batch, so they are finished together: each line names its own image.
+    let (code, e) = run(&images, "four");
+    assert_eq!(code, Some(0), "{e}");
+    for (n, i) in [(1, 0), (2, 1), (3, 2)] {
+        assert!(e.contains(&format!("predict: {n}/4 done, 000002_00000{i} [")), "image {i}: {e}");
+    }
+    assert!(e.contains("predict: 4/4 finished, 000002_000003 ["), "{e}");
+    // An image skipped while earlier ones wait in the batch is named as skipped, and they after it.
+    let (code, e) = run(&frames, "skipped");
+    assert_eq!(code, Some(8), "{e}");
+    assert!(e.contains("predict: 1/3 done, 000002_000002 skipped ["), "{e}");
+    assert!(e.contains("predict: 2/3 done, 000002_000000 ["), "{e}");
+    assert!(e.contains("predict: 3/3 finished, 000002_000001 ["), "{e}");
 }
 
 #[test]

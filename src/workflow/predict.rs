@@ -279,14 +279,15 @@ pub fn predict<R: PoseRefiner>(
             err
         }
     };
+    // The bar's label names the image that each step counts: the one just finished, or skipped.
     let finish = |written: &mut Written, done: Vec<(Queued, ImageEstimate)>| {
         for (queued, est) in done {
+            bar.set_message(queued.image.name.clone());
             written.image_done(dataset, cfg, queued, &est);
             bar.inc(1);
         }
     };
     for_each_prefetched(&numbered, PREFETCH_IMAGES, read, |&(n, image), decoded| -> Result<()> {
-        bar.set_message(image.name.clone());
         let exif = decoded.0.as_ref().map_or(1, |d| d.exif);
         if exif != 1 && cfg.exif_orientation == ExifOrientation::Ignore && !warned {
             warned = true;
@@ -315,6 +316,7 @@ pub fn predict<R: PoseRefiner>(
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
             Err(err) => {
+                bar.set_message(format!("{} skipped", image.name));
                 written.skip(n, image, &err);
                 bar.inc(1);
             }
