@@ -10,8 +10,8 @@ use dprost::evaluation::TargetSelection;
 use dprost::geometry::{BBox, Intrinsics};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::{
-    build_targets, run, BoxSource, EstimateOptions, ImageBatcher, ImageOptions, ModelFiles, ObjectBox,
-    ObjectPose, PoseEstimator, RunOptions,
+    build_targets, is_mostly_outside, run, BoxSource, EstimateOptions, ImageBatcher, ImageOptions,
+    ModelFiles, ObjectBox, ObjectPose, PoseEstimator, RunOptions,
 };
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
@@ -628,7 +628,7 @@ fn an_exif_orientation_is_ignored_unless_asked_and_said_once() {
 }
 
 #[test]
-fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_or_a_tiny_box_is_said_once() {
+fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_or_a_suspect_box_is_said_once() {
     let ds = dataset();
     let est = estimator(&ds);
     let dir = tempfile::tempdir().expect("tmp");
@@ -662,12 +662,27 @@ fn a_camera_for_another_image_size_skips_the_image_and_a_centre_outside_or_a_tin
     assert!(stderr.contains("(660.8, 472.4)") && stderr.contains("000000.png"), "{stderr}");
     let camera = support::fixture("bop_tiny").join("camera.json");
     let (_, stderr) = run(&camera, "1:434,189,120,103", "fits");
-    assert!(!stderr.contains("principal point") && !stderr.contains("normalised"), "{stderr}");
+    let suspect = ["principal point", "normalised", "of its area inside"];
+    assert!(suspect.iter().all(|s| !stderr.contains(s)), "{stderr}");
     // So is a box of under 2 px, as every box in normalised coordinates is; the images are done.
     let (code, stderr) = run(&camera, "1:0.68,0.39,0.19,0.21", "normalised");
     assert_eq!(code, Some(8), "two done, one does not decode: {stderr}");
     assert_eq!(stderr.matches("normalised to [0, 1]").count(), 1, "said once for both images: {stderr}");
     assert!(stderr.contains("detection 0 (object 1)") && stderr.contains("0.19×0.21 px"), "{stderr}");
+    assert!(!stderr.contains("of its area inside"), "a tiny box inside its image: {stderr}");
+    // So is a box with less than half its area inside its image, here (x1, y1, x2, y2) read as (x, y, w, h).
+    let (code, stderr) = run(&camera, "1:434,189,554,292", "corners");
+    assert_eq!(code, Some(8), "two done, one does not decode: {stderr}");
+    assert_eq!(stderr.matches("of its area inside").count(), 1, "said once for both images: {stderr}");
+    assert!(stderr.contains("detection 0 (object 1) of") && stderr.contains("000000.png"), "{stderr}");
+    let said = "[434, 189, 554, 292] with only 37.1% of its area inside the 640×480 image";
+    assert!(stderr.contains(said), "{said} in {stderr}");
+    // The rule: less than half of the area inside; a box far larger than its image is.
+    let half = BBox { x: -60.0, y: 0.0, w: 120.0, h: 10.0 };
+    assert!(!is_mostly_outside(&half, (640, 480)), "half inside");
+    assert!(is_mostly_outside(&BBox { x: -61.0, ..half }, (640, 480)), "just under half inside");
+    let large = BBox { x: -10.0, y: -10.0, w: 1000.0, h: 1000.0 };
+    assert!(is_mostly_outside(&large, (640, 480)), "far larger than the image");
 
     // A size that is not one stops the run, naming the field.
     for (camera, field) in [

@@ -126,4 +126,15 @@ impl BBox {
     pub fn overlaps_image(&self, (w, h): (f64, f64)) -> bool {
         self.x < w && self.y < h && self.x + self.w > 0.0 && self.y + self.h > 0.0
     }
+
+    /// The fraction of the box's area that lies inside an image of `w` × `h` pixels (0 for a box of no area).
+    pub fn fraction_inside(&self, (w, h): (f64, f64)) -> f64 {
+        let inside = |start: f64, len: f64, size: f64| ((start + len).min(size) - start.max(0.0)).max(0.0);
+        let area = self.w * self.h;
+        if area > 0.0 {
+            inside(self.x, self.w, w) * inside(self.y, self.h, h) / area
+        } else {
+            0.0
+        }
+    }
 }

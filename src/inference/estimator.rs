@@ -40,6 +40,32 @@ pub fn warn_tiny_box(what: &str, b: &BBox) {
     );
 }
 
+/// A box with less than this fraction of its area inside its image is warned of: one far larger than the
+/// image, or mostly outside it, is often for another image size or in another form (x1, y1, x2, y2 read as
+/// x, y, w, h), and its crop shows little of the image.
+pub const MIN_INSIDE_FRACTION: f64 = 0.5;
+
+/// Whether less than [`MIN_INSIDE_FRACTION`] of `b`'s area lies inside its `w` × `h` image.
+pub fn is_mostly_outside(b: &BBox, (w, h): (u32, u32)) -> bool {
+    b.fraction_inside((w as f64, h as f64)) < MIN_INSIDE_FRACTION
+}
+
+/// Warns that the box `b`, which `what` names (its detection and image), has less than
+/// [`MIN_INSIDE_FRACTION`] of its area inside its `w` × `h` image; said for the first such box of a run only.
+pub fn warn_mostly_outside(what: &str, b: &BBox, (w, h): (u32, u32)) {
+    tracing::warn!(
+        "{what} is a box [x, y, w, h] = [{}, {}, {}, {}] with only {:.1}% of its area inside the {w}×{h} image: \
+         a box far larger than its image, or mostly outside it, is often for another image size or in another \
+         form ((x1, y1, x2, y2) read as (x, y, w, h)); its crop shows little of the image, and its pose is \
+         likely wrong (said for the first such box only)",
+        b.x,
+        b.y,
+        b.w,
+        b.h,
+        100.0 * b.fraction_inside((w as f64, h as f64))
+    );
+}
+
 /// A 2-D box of one object in an image, as a detector gives it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObjectBox {

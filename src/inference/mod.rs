@@ -17,8 +17,8 @@ pub mod trained;
 
 pub use batcher::{ImageBatcher, ImageEstimate, PreparedImage};
 pub use estimator::{
-    is_tiny_box, warn_tiny_box, EstimateOptions, ImageOptions, ModelFiles, ObjectBox, ObjectPose,
-    PoseEstimator, SampleVisual, TINY_BOX_PX,
+    is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, EstimateOptions, ImageOptions,
+    ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual, MIN_INSIDE_FRACTION, TINY_BOX_PX,
 };
 pub use refiner_set::RefinerSet;
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};

@@ -13,10 +13,10 @@ use crate::bop::{Dataset, ModelSet};
 use crate::draw::{contour_overlay, Overlay};
 use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES};
-use crate::geometry::{Intrinsics, Pose};
+use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::inference::{
-    is_tiny_box, warn_tiny_box, ImageBatcher, ImageEstimate, ImageOptions, ObjectBox, PoseEstimator,
-    PoseRefiner, PreparedImage, TimingRow, PREFETCH_IMAGES,
+    is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, ImageBatcher, ImageEstimate,
+    ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage, TimingRow, PREFETCH_IMAGES,
 };
 use crate::render::PreparedMesh;
 use crate::util::fs::write_png;
@@ -269,7 +269,8 @@ pub fn predict<R: PoseRefiner>(
         let decoded = decode(&image.path, cfg.exif_orientation);
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
-    let (mut warned, mut warned_centre, mut warned_tiny) = (false, false, false);
+    let (mut warned, mut warned_centre) = (false, false);
+    let (mut warned_tiny, mut warned_outside) = (false, false);
     let mut left_out = BTreeMap::new();
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
@@ -310,8 +311,11 @@ pub fn predict<R: PoseRefiner>(
                 }
                 if let (false, Some((i, b))) = (warned_tiny, queued.tiny_box) {
                     warned_tiny = true;
-                    let what = format!("detection {i} (object {}) of {}", b.obj_id, image.path.display());
-                    warn_tiny_box(&what, &b.bbox);
+                    warn_tiny_box(&detection(i, &b, image), &b.bbox);
+                }
+                if let (false, Some((i, b))) = (warned_outside, queued.outside_box) {
+                    warned_outside = true;
+                    warn_mostly_outside(&detection(i, &b, image), &b.bbox, queued.size);
                 }
                 finish(&mut written, batcher.push(queued, prepared).map_err(out_of_memory)?)
             }
@@ -362,6 +366,9 @@ struct Queued<'a> {
     read_ms: f64,
     /// Its first box under [`crate::inference::TINY_BOX_PX`] on its longer side, and that box's place among the image's.
     tiny_box: Option<(usize, ObjectBox)>,
+    /// Its first box with less than [`crate::inference::MIN_INSIDE_FRACTION`] of its area inside the image,
+    /// and that box's place among the image's.
+    outside_box: Option<(usize, ObjectBox)>,
 }
 
 /// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
@@ -545,8 +552,19 @@ fn prepare_image<'a, R: PoseRefiner>(
     let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
     let prepared = estimator.prepare(&rgb, &camera, &image_boxes, &opts)?;
     let rgb = cfg.pictures.then_some(rgb);
-    let tiny_box = image_boxes.into_iter().enumerate().find(|(_, b)| is_tiny_box(&b.bbox));
-    Ok((Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms, tiny_box }, prepared))
+    let first = |suspect: &dyn Fn(&BBox) -> bool| {
+        image_boxes.iter().copied().enumerate().find(|(_, b)| suspect(&b.bbox))
+    };
+    let tiny_box = first(&is_tiny_box);
+    let outside_box = first(&|b| is_mostly_outside(b, size));
+    let queued =
+        Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms, tiny_box, outside_box };
+    Ok((queued, prepared))
+}
+
+/// How a warning names the `i`-th box `b` of `image`.
+fn detection(i: usize, b: &ObjectBox, image: &ImageRef) -> String {
+    format!("detection {i} (object {}) of {}", b.obj_id, image.path.display())
 }
 
 /// The per-image JSON of an estimate.
