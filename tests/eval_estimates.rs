@@ -538,6 +538,61 @@ fn output_problems_are_refused_before_any_work_naming_the_flag_and_leaving_no_fo
     assert_eq!(ran.code, Some(3), "a good name gets as far as the run: {}", ran.stderr);
 }
 
+/// Runs the `dprost` binary with `args` as a process that folder permissions bind: where this test runs with
+/// the privilege to write whatever the permissions say (as root does), through `setpriv` without that
+/// privilege (`CAP_DAC_OVERRIDE`); `None`, saying why, where that cannot be done.
+fn dprost_bound_by_permissions(privileged: bool, args: &[&str]) -> Option<support::Ran> {
+    let bin = env!("CARGO_BIN_EXE_dprost");
+    let mut cmd = if privileged {
+        let drop = ["--bounding-set", "-dac_override", "--"];
+        let works = std::process::Command::new("setpriv").args(drop).arg("true").status();
+        if !works.is_ok_and(|s| s.success()) {
+            eprintln!("skipped: this test may write into a read-only folder and cannot drop that privilege");
+            return None;
+        }
+        let mut cmd = std::process::Command::new("setpriv");
+        cmd.args(drop).arg(bin);
+        cmd
+    } else {
+        std::process::Command::new(bin)
+    };
+    Some(support::run_command(cmd.args(args)))
+}
+
+#[test]
+fn an_out_folder_that_cannot_be_written_is_refused_before_any_work_naming_the_flag() {
+    use std::os::unix::fs::PermissionsExt;
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("read-only");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o555)).unwrap();
+    let privileged = std::fs::write(out.join("probe"), "").is_ok();
+    if privileged {
+        std::fs::remove_file(out.join("probe")).unwrap();
+    }
+    let missing = dir.path().join("missing.csv");
+    let no_run = dir.path().join("no-run");
+    let (root_s, out_s) = (root.to_str().unwrap(), out.to_str().unwrap());
+    let estimates = ["eval", "--dataset", root_s, "--estimates", missing.to_str().unwrap(), "--out", out_s];
+    let run = ["eval", "--dataset", root_s, "--run", no_run.to_str().unwrap(), "--gt-boxes", "--out", out_s];
+    // Refused before the (missing) estimates or run are read, with the exit code of a write that fails.
+    for (args, input) in [(&estimates[..], "missing.csv"), (&run[..], "no-run")] {
+        let Some(ran) = dprost_bound_by_permissions(privileged, args) else { return };
+        assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+        let named = format!("{out_s}: cannot be written");
+        assert!(ran.stderr.contains(&named) && ran.stderr.contains("--out needs a folder"), "{}", ran.stderr);
+        assert!(!ran.stderr.contains(input), "before any work: {}", ran.stderr);
+    }
+    assert_eq!(names(&out), Vec::<String>::new(), "no probe is left behind");
+    // Once writable, the same command gets as far as its input.
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let ran = dprost_bound_by_permissions(privileged, &estimates).unwrap();
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    assert!(ran.stderr.contains("missing.csv") && !ran.stderr.contains("--out"), "{}", ran.stderr);
+    assert_eq!(names(&out), Vec::<String>::new());
+}
+
 #[test]
 fn estimates_no_target_takes_are_counted_by_why_in_the_report_and_on_stderr() {
     let root = support::fixture("bop_tiny");

@@ -58,9 +58,10 @@ pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
     remove_files(out_dir, &[STAGES_JSON, COMPARISON_JSON])
 }
 
-/// Checks, before any work, that `out_dir` (`--out`) is a folder or can be made one: neither it nor a folder
-/// above it is a file. A folder that this check makes to be sure is removed again, so a refused or failed
-/// evaluation leaves none behind.
+/// Checks, before any work, that `out_dir` (`--out`) is a folder or can be made one (neither it nor a folder
+/// above it is a file: a bad flag) and that this process can write into it (else an [`Error::Io`] naming
+/// `--out`, as a write would fail after all the work). A folder that this check makes to be sure is removed
+/// again, so a refused or failed evaluation leaves none behind.
 pub fn check_out_dir(out_dir: &Path) -> Result<()> {
     let mut missing = Vec::new();
     for at in out_dir.ancestors().filter(|a| !a.as_os_str().is_empty()) {
@@ -81,19 +82,37 @@ pub fn check_out_dir(out_dir: &Path) -> Result<()> {
                 ));
             }
             Err(e) if matches!(e.kind(), ErrorKind::NotFound | ErrorKind::NotADirectory) => missing.push(at),
-            Err(e) => return Err(Error::config("--out", format!("{}: {e}", at.display()))),
+            Err(e) => return Err(out_error(at, "cannot be read", e)),
         }
     }
     if missing.is_empty() {
-        return Ok(());
+        return check_writable(out_dir);
     }
-    let made = std::fs::create_dir_all(out_dir);
+    let made = std::fs::create_dir_all(out_dir).map_err(|e| out_error(out_dir, "cannot be made", e));
     for dir in &missing {
         if dir.is_dir() {
             std::fs::remove_dir(dir).map_err(|e| Error::io(*dir, e))?;
         }
     }
-    made.map_err(|e| Error::config("--out", format!("the folder {} cannot be made: {e}", out_dir.display())))
+    made
+}
+
+/// Writes and removes a probe file in the folder `dir` (`--out`), the one sure test that files can be
+/// written there (permissions, ACLs, a read-only file system); a probe left by a process killed in between
+/// is overwritten by the next.
+fn check_writable(dir: &Path) -> Result<()> {
+    let probe = dir.join(WRITE_PROBE);
+    std::fs::write(&probe, b"").map_err(|e| out_error(dir, "cannot be written", e))?;
+    remove_file_if_exists(&probe)
+}
+
+/// The probe file of [`check_writable`].
+const WRITE_PROBE: &str = ".dprost-write-probe.tmp";
+
+/// The I/O error `e` of the folder `at` of `--out`, saying what cannot be done (exit code 3).
+fn out_error(at: &Path, what: &str, e: std::io::Error) -> Error {
+    let msg = format!("{what} ({e}): --out needs a folder that this process can write into");
+    Error::io(at, std::io::Error::new(e.kind(), msg))
 }
 
 /// Checks that `name`, the value of `flag`, can name a file or folder inside an evaluation's folder (`what`

@@ -223,6 +223,12 @@ pub fn dprost_in(cwd: Option<&std::path::Path>, args: &[&std::ffi::OsStr]) -> Ra
     if let Some(dir) = cwd {
         cmd.current_dir(dir);
     }
+    run_command(&mut cmd)
+}
+
+/// Runs `cmd` (the `dprost` binary, or a program that runs it), stderr not a terminal, and asserts that it
+/// did not panic.
+pub fn run_command(cmd: &mut std::process::Command) -> Ran {
     let out = cmd.output().unwrap();
     let ran = Ran {
         code: out.status.code(),
