@@ -5,9 +5,9 @@ use crate::support;
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{
-    evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets, write_results_csv,
-    Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores, TargetSelection,
-    UnmatchedEstimates, COMPARISON_FILES,
+    check_inputs_kept, evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets,
+    write_results_csv, Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores,
+    TargetSelection, UnmatchedEstimates, COMPARISON_FILES,
 };
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::workflow::eval_run::evaluate_refiner;
@@ -435,12 +435,18 @@ const TRAINED: [&str; 9] = [
     "stages_detection.png",
 ];
 
-/// A trained model's evaluation (the oracle refiner's, with a picture) into `out`, beside a file of the
-/// user's; the names in `out` other than those of [`TRAINED`].
-fn trained_evaluation(out: &Path) -> Vec<String> {
+/// bop_tiny and the oracle refiner of its objects 1 and 2, the trained model of these tests.
+fn tiny_oracle() -> (Dataset, OracleRefiner) {
     let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
     let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
     let refiner = OracleRefiner::new(&ds, &ds.split("test").unwrap(), &[1, 2], cfg).unwrap();
+    (ds, refiner)
+}
+
+/// A trained model's evaluation (the oracle refiner's, with a picture) into `out`, beside a file of the
+/// user's; the names in `out` other than those of [`TRAINED`].
+fn trained_evaluation(out: &Path) -> Vec<String> {
+    let (ds, refiner) = tiny_oracle();
     evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), out).unwrap();
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
     let all = names(out);
@@ -491,6 +497,49 @@ fn every_evaluation_into_a_folder_removes_an_earlier_ones_files_of_any_kind() {
     let other = eval(&root.join("estimates").join("est_4deg_8mm.csv"));
     assert_eq!(other.code, Some(0), "{}", other.stderr);
     assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
+}
+
+/// A trained model's evaluation (the oracle refiner's, with a picture, named `dataset_name`) into `out` cut
+/// off between its results CSV and `stages.json`, as if killed there: a folder stands where `report.json`'s
+/// temporary file goes, and is removed again.
+fn cut_off_trained_evaluation(out: &Path, dataset_name: &str) {
+    let (ds, refiner) = tiny_oracle();
+    let blocker = out.join("report.json.tmp");
+    std::fs::create_dir_all(&blocker).unwrap();
+    let mut run = support::eval_run_config(1);
+    run.report.dataset_name = dataset_name.to_string();
+    let err = support::error_of(evaluate_refiner(&refiner, &ds, &run, out).unwrap_err(), "io");
+    assert!(err.contains("report.json.tmp"), "{err}");
+    std::fs::remove_dir(&blocker).unwrap();
+}
+
+#[test]
+fn the_files_of_an_evaluation_cut_off_are_removed_by_the_next_from_the_list_it_wrote_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    cut_off_trained_evaluation(&out, "tiny");
+    assert_eq!(names(&out), ["dprost_tiny-test.csv", "notes.txt", "unfinished.json"], "no stages.json");
+    // The list, written before the first file, names every file that a finished evaluation leaves.
+    let list: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("unfinished.json")).unwrap()).unwrap();
+    let mut listed: Vec<&str> =
+        list["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    listed.sort();
+    assert_eq!(listed, TRAINED);
+    // Its CSV, which the next evaluation would remove, is refused as an input into the folder.
+    let csv = out.join("dprost_tiny-test.csv");
+    let err = support::error_of(check_inputs_kept(&out, &[csv]).unwrap_err(), "config");
+    assert!(err.contains("--out") && err.contains("dprost_tiny-test.csv"), "{err}");
+    // A single report removes the CSV and the list.
+    let tiny = tiny_report(&EvalOptions { skip_vsd: true, ..EvalOptions::default() });
+    tiny.write(&out).unwrap();
+    assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
+    // So does a trained model's evaluation whose CSV has another name: only its own files are left.
+    cut_off_trained_evaluation(&out, "other");
+    assert!(out.join("dprost_other-test.csv").is_file() && out.join("unfinished.json").is_file());
+    assert_eq!(trained_evaluation(&out), ["notes.txt"], "neither the earlier CSV nor the list is left");
 }
 
 #[test]

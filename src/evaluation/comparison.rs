@@ -4,7 +4,7 @@
 //! (`comparison.md`, `comparison.json`, `comparison.png`).
 
 use super::curves::{mean_curves, mean_detection_curves, write_curves};
-use super::folder::remove_earlier_evaluation;
+use super::folder::{finish_evaluation, remove_earlier_evaluation};
 use super::report::{
     score_table_header, table_header, time_text, Report, Scores, UnmatchedEstimates, BOP19_COLUMNS,
     BOP24_COLUMNS, SCORE_COLUMNS,
@@ -240,7 +240,8 @@ impl Comparison {
     }
 
     /// Writes each method's report into `out_dir/LABEL/` and the comparison files into `out_dir`, after
-    /// removing an earlier evaluation's files there (`remove_earlier_evaluation`).
+    /// removing an earlier evaluation's files there (`remove_earlier_evaluation`; `finish_evaluation` once
+    /// written).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
         remove_earlier_evaluation(out_dir)?;
@@ -272,7 +273,8 @@ impl Comparison {
             let title = "6D detection AP per method (mean over objects)";
             write_curves(&out_dir.join(COMPARISON_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
         }
-        write_atomic(&out_dir.join(COMPARISON_MD), self.to_markdown().as_bytes())
+        write_atomic(&out_dir.join(COMPARISON_MD), self.to_markdown().as_bytes())?;
+        finish_evaluation(out_dir)
     }
 }
 

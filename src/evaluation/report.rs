@@ -7,7 +7,7 @@ use super::bop24::{
     Bop24Object, Bop24Precisions, Bop24Report, BOP24_ESTIMATES_PER_IMAGE, BOP24_VISIB_GT_MIN,
 };
 use super::curves::{detection_curves, report_curves, write_curves};
-use super::folder::remove_earlier_evaluation;
+use super::folder::{finish_evaluation, remove_earlier_evaluation};
 use crate::bop::ModelSet;
 use crate::error::Result;
 use crate::metrics::PoseErrors;
@@ -245,11 +245,12 @@ pub struct Report {
 impl Report {
     /// Writes `report.json`, `report.md`, the recall curves `recall.png` and the 6D detection AP curves
     /// `detection.png` into `out_dir` (created if needed), atomically, after removing an earlier evaluation's
-    /// files there (`remove_earlier_evaluation`).
+    /// files there (`remove_earlier_evaluation`; `finish_evaluation` once written).
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
         remove_earlier_evaluation(out_dir)?;
-        self.write_files(out_dir)
+        self.write_files(out_dir)?;
+        finish_evaluation(out_dir)
     }
 
     /// The files of [`Report::write`], into a folder already cleared of an earlier evaluation.

@@ -3,9 +3,12 @@
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
-use crate::evaluation::{check_out_dir, check_plain_name, Report, PICTURES_DIR};
+use crate::evaluation::{
+    begin_evaluation, check_out_dir, check_plain_name, finish_evaluation, trained_evaluation_files, Report,
+    PICTURES_DIR,
+};
 use crate::geometry::BBox;
-use crate::inference::results::{write_run_outputs, RunReport, RunReportOptions};
+use crate::inference::results::{results_file_name, write_run_outputs, RunReport, RunReportOptions};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
@@ -47,7 +50,8 @@ pub struct EvalRunOutput {
 
 /// Refines every target instance of `cfg.split` with `refiner` and writes the results CSV, `report.json`,
 /// `report.md`, `stages.json`, the recall curves (`recall.png`, `stages.png`) and (under
-/// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there.
+/// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there, listing them in
+/// `unfinished.json` before the first and removing the list after the last.
 pub fn evaluate_refiner(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
@@ -83,12 +87,15 @@ pub fn evaluate_refiner(
     let output = run(refiner, dataset, &split, samples, &opts)?;
     let mut report_opts = cfg.report.clone();
     report_opts.eval.objects = Some(objects);
+    let csv = results_file_name(&cfg.report.method, &cfg.report.dataset_name, &cfg.split);
+    begin_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
     let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;
     let pictures = if cfg.pictures > 0 {
         Some(replace_pictures(dataset, &split, &output, &pictures_dir, &cfg.picture_options)?)
     } else {
         None
     };
+    finish_evaluation(out_dir)?;
     Ok(EvalRunOutput { report, run, pictures })
 }
 
