@@ -320,6 +320,23 @@ fn without_scene_gt_info_every_instance_counts_as_visible_and_a_warning_says_so_
         format!("{}: missing: every GT instance of scene 2 counts as fully visible", info.display());
     assert_eq!(ran.stderr.matches(&warning).count(), 1, "{}", ran.stderr);
     assert!(ran.stderr.contains("BOP'24 6D detection scores hide none"), "{}", ran.stderr);
+    // Each method's report says so too, every time: report.md in words, report.json by the file.
+    for method in ["a", "b"] {
+        let md = std::fs::read_to_string(out.join(method).join("report.md")).unwrap();
+        let said = format!(
+            "- missing: `{}`: every GT instance of its scene counts as fully visible",
+            info.display()
+        );
+        assert!(md.contains(&said) && md.contains("scores hide none"), "{md}");
+        let json: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(method).join("report.json")).unwrap())
+                .unwrap();
+        assert_eq!(json["missing_gt_info"], serde_json::json!([info]), "{method}");
+    }
+    // With the file, nothing is assumed and nothing said.
+    let full = scored(&support::fixture("bop_tiny"), "est_detection.csv");
+    assert!(full.missing_gt_info.is_empty());
+    assert!(!full.to_markdown().contains("- missing:"), "{}", full.to_markdown());
 }
 
 #[test]

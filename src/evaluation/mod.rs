@@ -105,7 +105,7 @@ pub fn evaluate(
         }
         gts.retain(|g| objects.contains(&g.obj_id));
     }
-    targets::warn_unknown_visibility(&split, gts.iter().chain(&detection_gts));
+    let missing_gt_info = targets::unknown_visibility(&split, gts.iter().chain(&detection_gts));
     for e in estimates {
         if dataset.model_info(e.obj_id).is_err() {
             return Err(Error::data(
@@ -279,6 +279,7 @@ pub fn evaluate(
         unmatched_estimates: unmatched.total(),
         unmatched,
         translation_scale,
+        missing_gt_info,
         time_per_image_s,
         objects: per_object,
         mean: mean_scores(&object_scores),

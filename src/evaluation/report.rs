@@ -8,6 +8,7 @@ use super::bop24::{
 };
 use super::curves::{detection_curves, report_curves, write_curves};
 use super::folder::{finish_evaluation, remove_earlier_evaluation};
+use super::targets::visibility_assumed;
 use crate::bop::ModelSet;
 use crate::error::Result;
 use crate::metrics::PoseErrors;
@@ -228,6 +229,11 @@ pub struct Report {
     /// scored estimate, or in reports from before it existed).
     #[serde(default)]
     pub translation_scale: Option<TranslationScale>,
+    /// The `scene_gt_info.json` files that the scenes of the evaluated instances lack: every GT instance
+    /// there counts as fully visible, for the BOP'24 hidden instances and a target's most visible instances
+    /// (empty in reports from before it existed).
+    #[serde(default)]
+    pub missing_gt_info: Vec<PathBuf>,
     /// The mean over images of their estimates' time, s, as the BOP toolkit reports it; `None` where the
     /// file gives no time (−1) or an image's estimates give different ones.
     #[serde(default)]
@@ -281,6 +287,16 @@ impl Report {
             self.symmetric_source,
             if sym.is_empty() { "none".to_string() } else { sym.join(", ") }
         );
+        if !self.missing_gt_info.is_empty() {
+            let files: Vec<String> =
+                self.missing_gt_info.iter().map(|f| format!("`{}`", f.display())).collect();
+            let _ = writeln!(
+                s,
+                "- missing: {}: every GT instance of its scene {}",
+                files.join(", "),
+                visibility_assumed()
+            );
+        }
         let unmatched = match self.unmatched_estimates {
             0 => "all scored".to_string(),
             n if n == self.unmatched.total() => format!("{n} not scored: {}", self.unmatched.describe()),
@@ -322,7 +338,8 @@ impl Report {
                  score, averaged over the thresholds (MSSD 0.05 to 0.5 of the diameter, MSPD 5 to 50 px at 640 \
                  px wide, MSSD 2 to 20 mm), then over the objects; mAP is the mean of mAP_MSSD and mAP_MSPD, the \
                  BOP'24 leaderboard's number (mAP_MSSD alone is BOP'25's). Images: {}. Every GT instance there \
-                 counts; those under {} % visible are \"hidden\": an estimate matched to one is left out. \
+                 counts; those under {} % visible are \"hidden\" (none in a scene without `scene_gt_info.json`): \
+                 an estimate matched to one is left out. \
                  Per image the {} best-scored estimates count ({} dropped); estimates of other images ({}) and \
                  of objects their image does not hold ({}) are left out, as the BOP toolkit leaves them. Errors \
                  over `{}/`.",

@@ -162,25 +162,41 @@ fn lists_images(file: &Path) -> bool {
         .is_ok_and(|entries| entries.iter().all(|e| e.get("im_id").is_some() && e.get("obj_id").is_none()))
 }
 
-/// Warns, once a process for each scene, where scenes of `instances` have no `scene_gt_info.json`: every
+/// The `scene_gt_info.json` files that the scenes of `instances` lack, each warned of once a process (one
+/// command evaluates several times: each stage of a trained model, each method of a comparison): every
 /// instance there counts as fully visible, which the BOP'24 hidden instances and a target's most visible
 /// instances then assume (the BOP toolkit cannot score such a scene).
-pub(super) fn warn_unknown_visibility<'a>(split: &Split, instances: impl Iterator<Item = &'a InstanceRef>) {
+pub(super) fn unknown_visibility<'a>(
+    split: &Split,
+    instances: impl Iterator<Item = &'a InstanceRef>,
+) -> Vec<PathBuf> {
     static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
     let scenes: BTreeSet<u32> = instances.filter(|i| i.info.is_none()).map(|i| i.scene_id).collect();
     let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let mut files = Vec::with_capacity(scenes.len());
     for scene_id in scenes {
         let file = split.dir().join(format!("{scene_id:06}")).join("scene_gt_info.json");
         if warned.insert(file.clone()) {
             tracing::warn!(
-                "{}: missing: every GT instance of scene {scene_id} counts as fully visible, so the BOP'24 6D \
-                 detection scores hide none (the BOP toolkit, which needs this file, hides those under {:.0} % \
-                 visible) and a target of n instances of an object takes its first n, not its n most visible",
+                "{}: missing: every GT instance of scene {scene_id} {}",
                 file.display(),
-                100.0 * BOP24_VISIB_GT_MIN
+                visibility_assumed()
             );
         }
+        files.push(file);
     }
+    files
+}
+
+/// What is assumed of the GT instances of a scene without `scene_gt_info.json`, after "every GT instance of
+/// the scene": in the warning and in the report.
+pub(super) fn visibility_assumed() -> String {
+    format!(
+        "counts as fully visible, so the BOP'24 6D detection scores hide none (the BOP toolkit, which needs \
+         this file, hides those under {:.0} % visible) and a target of n instances of an object takes its first \
+         n, not its n most visible",
+        100.0 * BOP24_VISIB_GT_MIN
+    )
 }
 
 fn visib(i: &InstanceRef) -> f64 {
