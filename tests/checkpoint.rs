@@ -30,8 +30,17 @@ fn varmap(value: f32) -> VarMap {
     vm
 }
 
+/// A safetensors file of one tensor of bytes, `data`, holding `bytes`: a checkpoint file's content.
+fn safetensors_of(bytes: &[u8]) -> Vec<u8> {
+    use safetensors::tensor::{Dtype, TensorView};
+    let view = TensorView::new(Dtype::U8, vec![bytes.len()], bytes).unwrap();
+    safetensors::serialize([("data", view)], None).unwrap()
+}
+
+/// Writes [`safetensors_of`] `bytes` as a checkpoint file.
 fn bytes_writer(bytes: Vec<u8>) -> impl Fn(&Path) -> dprost::Result<()> {
-    move |p: &Path| std::fs::write(p, &bytes).map_err(|e| dprost::Error::io(p, e))
+    let file = safetensors_of(&bytes);
+    move |p: &Path| std::fs::write(p, &file).map_err(|e| dprost::Error::io(p, e))
 }
 
 #[test]
@@ -52,7 +61,8 @@ fn save_then_load_round_trips_weights_and_sidecar() {
     let w: Vec<f32> =
         loaded.data().lock().unwrap()["w"].as_tensor().flatten_all().unwrap().to_vec1().unwrap();
     assert_eq!(w, vec![2.5; 12]);
-    assert_eq!(std::fs::read(ck.file_path(read.optimizer.as_ref().unwrap())).unwrap(), vec![7u8; 1000]);
+    let optimizer = std::fs::read(ck.file_path(read.optimizer.as_ref().unwrap())).unwrap();
+    assert_eq!(optimizer, safetensors_of(&[7u8; 1000]));
 }
 
 #[test]
@@ -69,7 +79,7 @@ fn failed_write_leaves_the_previous_checkpoint_intact() {
     assert!(ck.save(Slot::Last, "h", progress(6), &w2, Some(&fail)).is_err());
     let still = ck.load(Slot::Last).unwrap().expect("the old checkpoint");
     assert_eq!(still, first, "the sidecar did not move");
-    assert_eq!(std::fs::read(ck.file_path(&still.weights)).unwrap(), vec![1u8; 64]);
+    assert_eq!(std::fs::read(ck.file_path(&still.weights)).unwrap(), safetensors_of(&[1u8; 64]));
     // A later successful save cleans up the orphans of the failed one.
     ck.save(Slot::Last, "h", progress(7), &w2, Some(&w2)).unwrap();
     let mut names: Vec<String> = std::fs::read_dir(dir.path())

@@ -336,10 +336,38 @@ fn a_resume_from_a_corrupt_checkpoint_fails_before_the_pre_flight() {
     // ...is never reached from a truncated one: the checkpoint's files are checked first.
     let side = RunDir::open(&run).unwrap().0.checkpoints().load(Slot::Last).unwrap().unwrap();
     let weights = run.join("checkpoints").join(&side.weights.file);
+    let good_weights = std::fs::read(&weights).unwrap();
     std::fs::File::options().write(true).open(&weights).unwrap().set_len(1000).unwrap();
     let ran = resume();
     assert_eq!(ran.code, Some(6), "{}", ran.stderr);
     assert!(ran.stderr.contains("checkpoint file is truncated or changed"), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("000003.png") && !ran.stderr.contains("pre-flight"), "{}", ran.stderr);
+    // ...nor from files that their sidecar records as they are but that are not safetensors: a header that
+    // is not JSON, or one whose tensors' data end before the file does.
+    let optimizer = run.join("checkpoints").join(&side.optimizer.as_ref().unwrap().file);
+    let good_optimizer = std::fs::read(&optimizer).unwrap();
+    std::fs::write(&weights, b"\x10\x00\x00\x00\x00\x00\x00\x00not a header, no").unwrap();
+    let mut longer = good_optimizer.clone();
+    longer.extend(b"more");
+    std::fs::write(&optimizer, &longer).unwrap();
+    rehash_last(&run);
+    let ran = resume();
+    assert_eq!(ran.code, Some(6), "{}", ran.stderr);
+    let named =
+        format!("{}: corrupt checkpoint file: not a safetensors file: its header:", weights.display());
+    assert!(ran.stderr.contains(&named), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("000003.png") && !ran.stderr.contains("pre-flight"), "{}", ran.stderr);
+    std::fs::write(&weights, &good_weights).unwrap();
+    rehash_last(&run);
+    let ran = resume();
+    assert_eq!(ran.code, Some(6), "{}", ran.stderr);
+    let end = format!(
+        "the end of the tensors' data at byte {}, the file has {}",
+        good_optimizer.len(),
+        longer.len()
+    );
+    let named = format!("{}: corrupt checkpoint file: not a safetensors file", optimizer.display());
+    assert!(ran.stderr.contains(&named) && ran.stderr.contains(&end), "{}", ran.stderr);
     assert!(!ran.stderr.contains("000003.png") && !ran.stderr.contains("pre-flight"), "{}", ran.stderr);
 }
 

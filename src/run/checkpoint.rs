@@ -4,7 +4,8 @@
 //! Files are written under fresh names (`{slot}-{step:08}.*`, each through a temporary file and a rename),
 //! and the sidecar `{slot}.json` is written last, atomically: a checkpoint exists only once its sidecar
 //! has landed, and a crash at any point leaves the previous checkpoint intact. Loading verifies every
-//! file's size and hash, so a truncated or corrupt checkpoint is refused with an error naming the file.
+//! file's size and hash, and that its header is a safetensors file's, so a truncated or corrupt checkpoint
+//! is refused with an error naming the file before anything else is read.
 
 use crate::error::{Error, Result};
 use crate::model::loss::StageLoss;
@@ -211,6 +212,39 @@ fn fnv_word(h: u64, w: u64) -> u64 {
     (h ^ w).wrapping_mul(0x0000_0100_0000_01b3)
 }
 
+/// Checks, reading its header alone, that the checkpoint file `path` of `bytes` bytes is a safetensors file:
+/// the header's length, its JSON of tensors with their dtypes, shapes and contiguous data offsets, and that
+/// the data end where the file does. A file that is not is a corrupt checkpoint, naming it.
+fn check_safetensors_header(path: &Path, bytes: u64) -> Result<()> {
+    let corrupt = |why: String| {
+        Error::checkpoint(path, format!("corrupt checkpoint file: not a safetensors file: {why}"))
+    };
+    if bytes < 8 {
+        return Err(corrupt(format!("{bytes} bytes, fewer than its header's length")));
+    }
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
+    let n = u64::from_le_bytes(len);
+    if n > bytes - 8 {
+        return Err(corrupt(format!(
+            "its header would take {n} bytes of the {} after its length",
+            bytes - 8
+        )));
+    }
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).map_err(|e| Error::io(path, e))?;
+    let meta: safetensors::tensor::Metadata =
+        serde_json::from_slice(&header).map_err(|e| corrupt(format!("its header: {e}")))?;
+    let end = 8 + n + meta.data_len() as u64;
+    if end != bytes {
+        return Err(corrupt(format!(
+            "its header puts the end of the tensors' data at byte {end}, the file has {bytes}"
+        )));
+    }
+    Ok(())
+}
+
 /// Writes the variables of `varmap` to `path` as safetensors, created like every other output (candle's
 /// `VarMap::save` goes through a private temporary file, readable by its owner only).
 pub fn write_varmap(varmap: &candle_nn::VarMap, path: &Path) -> Result<()> {
@@ -286,8 +320,8 @@ impl CheckpointDir {
     }
 
     /// Reads and verifies the sidecar of `slot`; `None` if that checkpoint was never written. A sidecar
-    /// that does not parse, or files that are missing, truncated or changed, are [`Error::Checkpoint`]s
-    /// naming the file.
+    /// that does not parse, or files that are missing, truncated, changed or not safetensors, are
+    /// [`Error::Checkpoint`]s naming the file.
     pub fn load(&self, slot: Slot) -> Result<Option<Sidecar>> {
         let path = self.sidecar_path(slot);
         if !path.exists() {
@@ -312,9 +346,9 @@ impl CheckpointDir {
         self.dir.join(&file.file)
     }
 
-    /// Checks that `file` names a plain file of this folder (a bare name, no folder part, no link) and that
-    /// its size and hash are the ones `sidecar` records; a checkpoint that fails is corrupt or incomplete,
-    /// an [`Error::Checkpoint`].
+    /// Checks that `file` names a plain file of this folder (a bare name, no folder part, no link), that
+    /// its size and hash are the ones `sidecar` records and that it is a safetensors file; a checkpoint that
+    /// fails is corrupt or incomplete, an [`Error::Checkpoint`].
     fn verify(&self, sidecar: &Path, file: &FileRef) -> Result<()> {
         let mut parts = Path::new(&file.file).components();
         let bare = matches!((parts.next(), parts.next()), (Some(std::path::Component::Normal(_)), None));
@@ -367,7 +401,7 @@ impl CheckpointDir {
                 format!("checkpoint file is corrupt: hash {hash}, the sidecar records {}", file.hash),
             ));
         }
-        Ok(())
+        check_safetensors_header(&path, bytes)
     }
 
     /// Removes checkpoint files that no sidecar references, and leftover temporary files.
