@@ -259,17 +259,44 @@ fn object_absent_from_models_info() {
 }
 
 #[test]
-fn mask_of_the_wrong_size() {
-    let (_dir, root) = tiny_copy();
-    let path = root.join("test/000002/mask_visib/000001_000000.png");
-    image::GrayImage::new(320, 240).save(&path).unwrap();
+fn a_mask_depth_or_rgb_image_whose_size_contradicts_its_image_or_camera_is_a_data_error() {
+    use dprost::bop::check::{check_images, ImageCheck};
+    let (dir, root) = tiny_copy();
+    let scene_dir = root.join("test/000002");
+    let rgb = |im: u32| scene_dir.join(format!("rgb/{im:06}.png")).display().to_string();
+    // A depth image of another size than its RGB image: eval exits 5, naming both files and sizes.
+    let depth = scene_dir.join("depth/000001.png");
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(320, 240).save(&depth).unwrap();
+    let csv = root.join("estimates/est_4deg_8mm.csv");
+    let out = dir.path().join("eval");
+    let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", csv.to_str().unwrap(), "--out"];
+    let ran = support::dprost(&[&args[..], &[out.to_str().unwrap()]].concat());
+    assert_eq!(ran.code, Some(5), "{}", ran.stderr);
+    let said = format!("{}: size 320×240 differs from the image's 640×480 ({})", depth.display(), rgb(1));
+    assert!(ran.stderr.contains(&said) && ran.stderr.contains("--skip-vsd"), "{}", ran.stderr);
+    // A mask of another size than its RGB image, read or checked.
+    let mask = scene_dir.join("mask_visib/000001_000000.png");
+    image::GrayImage::new(320, 240).save(&mask).unwrap();
     let ds = Dataset::open(&root).unwrap();
-    let scene = ds.split("test").unwrap().scene(2).unwrap();
-    let err = support::error_of(scene.mask(1, 0, true).unwrap_err(), "malformed");
-    assert!(err.contains("000001_000000.png") && err.contains("320×240") && err.contains("640×480"), "{err}");
+    let split = ds.split("test").unwrap();
+    let scene = split.scene(2).unwrap();
+    let err = support::error_of(scene.mask(1, 0, true).unwrap_err(), "data");
+    let said = format!("{}: size 320×240 differs from the image's 640×480 ({})", mask.display(), rgb(1));
+    assert!(err.contains(&said), "{err}");
+    let checked = |im_id: u32| {
+        let mut problems =
+            check_images(&ds, &split, &[ImageCheck { scene_id: 2, im_id, masks: vec![(0, true)] }]);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        support::error_of(problems.remove(0), "data")
+    };
+    assert!(checked(1).contains(&said), "{}", checked(1));
     assert!(scene.mask(1, 0, false).is_ok());
     let err = support::error_of(scene.mask(1, 5, true).unwrap_err(), "io");
     assert!(err.contains("000001_000005.png") && err.contains("missing"), "{err}");
+    // An RGB image of another size than camera.json's.
+    image::RgbImage::new(64, 48).save(scene_dir.join("rgb/000003.png")).unwrap();
+    let said = format!("{}: size 64×48 differs from the camera's width×height 640×480", rgb(3));
+    assert!(checked(3).contains(&said), "{}", checked(3));
 }
 
 #[test]

@@ -54,9 +54,8 @@ fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u3
     let (w, h) = header_size(&path)?;
     if !sizes.is_empty() && !sizes.contains(&(w, h)) {
         let expected: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect();
-        return Err(Error::malformed(
-            &path,
-            None,
+        return Err(Error::data(
+            path.display().to_string(),
             format!("size {w}×{h} differs from the camera's width×height {}", expected.join(" or ")),
         ));
     }
@@ -71,10 +70,9 @@ fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u3
         let mask = scene.mask_path(image.im_id, gt_id, visible);
         let size = header_size(&mask)?;
         if size != (w, h) {
-            return Err(Error::malformed(
-                &mask,
-                None,
-                format!("size {}×{} differs from the image's {w}×{h}", size.0, size.1),
+            return Err(Error::data(
+                mask.display().to_string(),
+                format!("size {}×{} differs from the image's {w}×{h} ({})", size.0, size.1, path.display()),
             ));
         }
     }

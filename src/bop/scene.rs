@@ -192,15 +192,20 @@ impl Scene {
         self.dir.join(folder).join(format!("{im_id:06}_{gt_id:06}.png"))
     }
 
+    /// Checks that the mask or depth image `path` of image `im_id` has its RGB image's `size`: one of
+    /// another size contradicts it, a data error naming both files and sizes.
     fn check_size(&self, path: &Path, im_id: u32, size: (u32, u32)) -> Result<()> {
         let expected = self.image_size(im_id)?;
         if size != expected {
-            return Err(Error::malformed(
-                path,
-                None,
+            return Err(Error::data(
+                path.display().to_string(),
                 format!(
-                    "size {}×{} differs from the image's {}×{} (rgb/{im_id:06})",
-                    size.0, size.1, expected.0, expected.1
+                    "size {}×{} differs from the image's {}×{} ({})",
+                    size.0,
+                    size.1,
+                    expected.0,
+                    expected.1,
+                    self.rgb_path(im_id)?.display()
                 ),
             ));
         }

@@ -238,9 +238,10 @@ fn pair_errors(
 }
 
 /// The depth image VSD compares against, mm; where it, or the RGB image whose size it is checked against,
-/// cannot be read, the error names that file, keeps its kind and says that `--skip-vsd` leaves VSD out.
+/// cannot be read, or their sizes differ, the error names that file, keeps its kind and says that
+/// `--skip-vsd` leaves VSD out.
 fn read_depth(scene: &Scene, im_id: u32) -> Result<DepthMap> {
-    const HINT: &str = "VSD cannot read it (--skip-vsd leaves VSD out)";
+    const HINT: &str = "VSD cannot use it (--skip-vsd leaves VSD out)";
     scene.depth_mm(im_id).map_err(|e| match e {
         Error::Malformed { path, line, msg, source } => {
             Error::Malformed { path, line, msg: format!("{msg}: {HINT}"), source }
@@ -249,6 +250,7 @@ fn read_depth(scene: &Scene, im_id: u32) -> Result<DepthMap> {
             let source = std::io::Error::new(source.kind(), format!("{source}: {HINT}"));
             Error::Io { path, source }
         }
+        Error::Data { context, msg } => Error::Data { context, msg: format!("{msg}: {HINT}") },
         other => other,
     })
 }
