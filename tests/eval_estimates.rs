@@ -5,9 +5,9 @@ use crate::support;
 
 use dprost::bop::Dataset;
 use dprost::evaluation::{
-    evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets, write_results_csv,
-    Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores, TargetSelection,
-    UnmatchedEstimates, COMPARISON_FILES,
+    check_inputs_kept, evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets,
+    write_results_csv, Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores,
+    TargetSelection, UnmatchedEstimates, COMPARISON_FILES,
 };
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::workflow::eval_run::evaluate_refiner;
@@ -435,12 +435,18 @@ const TRAINED: [&str; 9] = [
     "stages_detection.png",
 ];
 
-/// A trained model's evaluation (the oracle refiner's, with a picture) into `out`, beside a file of the
-/// user's; the names in `out` other than those of [`TRAINED`].
-fn trained_evaluation(out: &Path) -> Vec<String> {
+/// bop_tiny and the oracle refiner of its objects 1 and 2, the trained model of these tests.
+fn tiny_oracle() -> (Dataset, OracleRefiner) {
     let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
     let cfg = OracleConfig { crop_size: 16, ..OracleConfig::default() };
     let refiner = OracleRefiner::new(&ds, &ds.split("test").unwrap(), &[1, 2], cfg).unwrap();
+    (ds, refiner)
+}
+
+/// A trained model's evaluation (the oracle refiner's, with a picture) into `out`, beside a file of the
+/// user's; the names in `out` other than those of [`TRAINED`].
+fn trained_evaluation(out: &Path) -> Vec<String> {
+    let (ds, refiner) = tiny_oracle();
     evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), out).unwrap();
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
     let all = names(out);
@@ -493,6 +499,49 @@ fn every_evaluation_into_a_folder_removes_an_earlier_ones_files_of_any_kind() {
     assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
 }
 
+/// A trained model's evaluation (the oracle refiner's, with a picture, named `dataset_name`) into `out` cut
+/// off between its results CSV and `stages.json`, as if killed there: a folder stands where `report.json`'s
+/// temporary file goes, and is removed again.
+fn cut_off_trained_evaluation(out: &Path, dataset_name: &str) {
+    let (ds, refiner) = tiny_oracle();
+    let blocker = out.join("report.json.tmp");
+    std::fs::create_dir_all(&blocker).unwrap();
+    let mut run = support::eval_run_config(1);
+    run.report.dataset_name = dataset_name.to_string();
+    let err = support::error_of(evaluate_refiner(&refiner, &ds, &run, out).unwrap_err(), "io");
+    assert!(err.contains("report.json.tmp"), "{err}");
+    std::fs::remove_dir(&blocker).unwrap();
+}
+
+#[test]
+fn the_files_of_an_evaluation_cut_off_are_removed_by_the_next_from_the_list_it_wrote_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    cut_off_trained_evaluation(&out, "tiny");
+    assert_eq!(names(&out), ["dprost_tiny-test.csv", "notes.txt", "unfinished.json"], "no stages.json");
+    // The list, written before the first file, names every file that a finished evaluation leaves.
+    let list: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("unfinished.json")).unwrap()).unwrap();
+    let mut listed: Vec<&str> =
+        list["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    listed.sort();
+    assert_eq!(listed, TRAINED);
+    // Its CSV, which the next evaluation would remove, is refused as an input into the folder.
+    let csv = out.join("dprost_tiny-test.csv");
+    let err = support::error_of(check_inputs_kept(&out, &[csv]).unwrap_err(), "config");
+    assert!(err.contains("--out") && err.contains("dprost_tiny-test.csv"), "{err}");
+    // A single report removes the CSV and the list.
+    let tiny = tiny_report(&EvalOptions { skip_vsd: true, ..EvalOptions::default() });
+    tiny.write(&out).unwrap();
+    assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
+    // So does a trained model's evaluation whose CSV has another name: only its own files are left.
+    cut_off_trained_evaluation(&out, "other");
+    assert!(out.join("dprost_other-test.csv").is_file() && out.join("unfinished.json").is_file());
+    assert_eq!(trained_evaluation(&out), ["notes.txt"], "neither the earlier CSV nor the list is left");
+}
+
 #[test]
 fn output_problems_are_refused_before_any_work_naming_the_flag_and_leaving_no_folder() {
     let root = support::fixture("bop_tiny");
@@ -536,6 +585,61 @@ fn output_problems_are_refused_before_any_work_naming_the_flag_and_leaving_no_fo
     assert!(!dir.path().join("new").exists(), "no refused evaluation leaves a folder");
     let ran = eval(&[&model[..], &["--dataset-name", "tiny"]].concat(), &fresh);
     assert_eq!(ran.code, Some(3), "a good name gets as far as the run: {}", ran.stderr);
+}
+
+/// Runs the `dprost` binary with `args` as a process that folder permissions bind: where this test runs with
+/// the privilege to write whatever the permissions say (as root does), through `setpriv` without that
+/// privilege (`CAP_DAC_OVERRIDE`); `None`, saying why, where that cannot be done.
+fn dprost_bound_by_permissions(privileged: bool, args: &[&str]) -> Option<support::Ran> {
+    let bin = env!("CARGO_BIN_EXE_dprost");
+    let mut cmd = if privileged {
+        let drop = ["--bounding-set", "-dac_override", "--"];
+        let works = std::process::Command::new("setpriv").args(drop).arg("true").status();
+        if !works.is_ok_and(|s| s.success()) {
+            eprintln!("skipped: this test may write into a read-only folder and cannot drop that privilege");
+            return None;
+        }
+        let mut cmd = std::process::Command::new("setpriv");
+        cmd.args(drop).arg(bin);
+        cmd
+    } else {
+        std::process::Command::new(bin)
+    };
+    Some(support::run_command(cmd.args(args)))
+}
+
+#[test]
+fn an_out_folder_that_cannot_be_written_is_refused_before_any_work_naming_the_flag() {
+    use std::os::unix::fs::PermissionsExt;
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("read-only");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o555)).unwrap();
+    let privileged = std::fs::write(out.join("probe"), "").is_ok();
+    if privileged {
+        std::fs::remove_file(out.join("probe")).unwrap();
+    }
+    let missing = dir.path().join("missing.csv");
+    let no_run = dir.path().join("no-run");
+    let (root_s, out_s) = (root.to_str().unwrap(), out.to_str().unwrap());
+    let estimates = ["eval", "--dataset", root_s, "--estimates", missing.to_str().unwrap(), "--out", out_s];
+    let run = ["eval", "--dataset", root_s, "--run", no_run.to_str().unwrap(), "--gt-boxes", "--out", out_s];
+    // Refused before the (missing) estimates or run are read, with the exit code of a write that fails.
+    for (args, input) in [(&estimates[..], "missing.csv"), (&run[..], "no-run")] {
+        let Some(ran) = dprost_bound_by_permissions(privileged, args) else { return };
+        assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+        let named = format!("{out_s}: cannot be written");
+        assert!(ran.stderr.contains(&named) && ran.stderr.contains("--out needs a folder"), "{}", ran.stderr);
+        assert!(!ran.stderr.contains(input), "before any work: {}", ran.stderr);
+    }
+    assert_eq!(names(&out), Vec::<String>::new(), "no probe is left behind");
+    // Once writable, the same command gets as far as its input.
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let ran = dprost_bound_by_permissions(privileged, &estimates).unwrap();
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    assert!(ran.stderr.contains("missing.csv") && !ran.stderr.contains("--out"), "{}", ran.stderr);
+    assert_eq!(names(&out), Vec::<String>::new());
 }
 
 #[test]

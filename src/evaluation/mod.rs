@@ -23,8 +23,9 @@ pub use curves::{
     CurveAxis, CurvePanel, DetectionAxis, PanelAxis,
 };
 pub use folder::{
-    check_inputs_kept, check_out_dir, check_plain_name, is_pictures_folder, remove_earlier_evaluation,
-    PICTURES_DIR, PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
+    begin_evaluation, check_inputs_kept, check_out_dir, check_plain_name, finish_evaluation,
+    is_pictures_folder, remove_earlier_evaluation, trained_evaluation_files, PICTURES_DIR,
+    PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG, UNFINISHED_JSON,
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
@@ -104,7 +105,7 @@ pub fn evaluate(
         }
         gts.retain(|g| objects.contains(&g.obj_id));
     }
-    targets::warn_unknown_visibility(&split, gts.iter().chain(&detection_gts));
+    let missing_gt_info = targets::unknown_visibility(&split, gts.iter().chain(&detection_gts));
     for e in estimates {
         if dataset.model_info(e.obj_id).is_err() {
             return Err(Error::data(
@@ -278,6 +279,7 @@ pub fn evaluate(
         unmatched_estimates: unmatched.total(),
         unmatched,
         translation_scale,
+        missing_gt_info,
         time_per_image_s,
         objects: per_object,
         mean: mean_scores(&object_scores),
