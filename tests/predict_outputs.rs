@@ -118,6 +118,11 @@ fn a_folder_of_another_commands_outputs_or_of_a_running_predict_is_refused() {
         ("config.json", "{}", "a training run (config.json)"),
         ("report.json", "{}", "an evaluation (report.json)"),
         (
+            "unfinished.json",
+            r#"{"files": ["results_bop19.csv"]}"#,
+            "an evaluation that was cut off (unfinished.json)",
+        ),
+        (
             "summary.json",
             r#"{"stopped": "finished", "epochs_done": 3}"#,
             "a summary.json that predict did not write",

@@ -12,7 +12,7 @@ use crate::backend::memory::{is_out_of_memory, name_sizes_on_out_of_memory};
 use crate::bop::{Dataset, ModelSet};
 use crate::draw::{contour_overlay, Overlay};
 use crate::error::{Error, Result};
-use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES};
+use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES, UNFINISHED_JSON};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::inference::{
     is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, ImageBatcher, ImageEstimate,
@@ -446,8 +446,8 @@ fn non_finite_pose(rec: &ImageRecord) -> Option<Error> {
     ))
 }
 
-/// Refuses an output folder that holds another command's outputs (a training run, an evaluation, a
-/// `summary.json` that is not predict's), which predict's own would overwrite or mix with.
+/// Refuses an output folder that holds another command's outputs (a training run, an evaluation, finished
+/// or cut off, a `summary.json` that is not predict's), which predict's own would overwrite or mix with.
 fn check_output_folder(out: &Path) -> Result<()> {
     let refuse = |what: &str| {
         Err(Error::argument(
@@ -457,7 +457,12 @@ fn check_output_folder(out: &Path) -> Result<()> {
             ),
         ))
     };
-    for (file, what) in [("config.json", "a training run"), (REPORT_FILES[0], "an evaluation")] {
+    let others = [
+        ("config.json", "a training run"),
+        (REPORT_FILES[0], "an evaluation"),
+        (UNFINISHED_JSON, "an evaluation that was cut off"),
+    ];
+    for (file, what) in others {
         if out.join(file).exists() {
             return refuse(&format!("{what} ({file})"));
         }
