@@ -95,7 +95,7 @@ pub struct SplitConfig {
 
 /// An image-list file: lines `SS/IIIIII` (scene, 1-based frame) or plain 0-based image ids of `scene`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "an image list: {\"file\": \"PATH\"} with an optional \"scene\"")]
 pub struct ImageList {
     /// The list file; relative to the config file.
     pub file: PathBuf,
@@ -387,7 +387,14 @@ impl TrainConfig {
     /// Reads a config file, applies `overrides` ("key.path=value"), resolves relative paths against the
     /// file's folder (`run.dir` against the working folder), makes them absolute and validates the result.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
-        let mut value: serde_json::Value = crate::util::fs::read_json(path)?;
+        let mut value = crate::util::fs::read_json_value(path)?;
+        if !value.is_object() {
+            return Err(Error::malformed(
+                path,
+                None,
+                "expected a JSON object of config sections (data, model, loss, optim, run, …)",
+            ));
+        }
         for o in overrides {
             apply_override(&mut value, o)?;
         }
@@ -718,7 +725,20 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
             )
         })?;
     }
-    let value = serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
+    let value = match serde_json::from_str(raw) {
+        Ok(value) => value,
+        Err(_) if looks_numeric(raw) => {
+            return Err(Error::config(
+                &ctx,
+                format!(
+                "`{}` is not a number JSON can hold: expected a JSON number (no leading `+` or `.`, within \
+                 ±1.8e308)",
+                raw.trim()
+            ),
+            ))
+        }
+        Err(_) => serde_json::Value::String(raw.to_string()),
+    };
     let mut node = config;
     let parts: Vec<&str> = key.split('.').collect();
     for (i, part) in parts.iter().enumerate() {
@@ -733,6 +753,13 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
         node = map.entry(part.to_string()).or_insert_with(|| serde_json::Value::Object(Default::default()));
     }
     Ok(())
+}
+
+/// Whether `raw`, which is not JSON, is written as a number (as `1e400`, past f64's range, or `+5` are).
+fn looks_numeric(raw: &str) -> bool {
+    let raw = raw.trim();
+    raw.starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '+' || c == '.')
+        && raw.parse::<f64>().is_ok()
 }
 
 /// Sets `target` to `value`, key by key where both are objects (a section set with `--set optim={...}`

@@ -197,6 +197,10 @@ fn detections_in_both_forms() {
     let d = read_detections(&gdr).unwrap();
     assert_eq!(d.len(), 2);
     assert_eq!((d[1].scene_id, d[1].im_id, d[1].obj_id, d[1].bbox.w), (2, 3, 2, 7.0));
+    let twice =
+        write(dir.path(), "t.json", r#"{"2/3": [], "2/3": [{"obj_id": 1, "bbox_est": [1, 2, 3, 4]}]}"#);
+    let err = support::error_of(read_detections(&twice).unwrap_err(), "malformed");
+    assert!(err.contains("t.json") && err.contains("key \"2/3\" is given twice"), "{err}");
     let bad_key = write(dir.path(), "k.json", r#"{"23": [{"obj_id": 1, "bbox_est": [1, 2, 3, 4]}]}"#);
     assert!(support::error_of(read_detections(&bad_key).unwrap_err(), "malformed").contains("'23'"));
     let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
@@ -227,6 +231,7 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
     let info = "models/models_info.json";
     case(info, "\"diameter\": 70.0, ", "", "line 3: malformed JSON: object 2: missing field `diameter`");
     case(info, "\"2\": {", "\"two\": {", "line 3: malformed JSON: key \"two\": expected object id");
+    case(info, "\"2\": {", "\"01\": {", "line 3: malformed JSON: object 1 is given twice (key \"01\")");
     case(
         "train/000001/scene_gt.json",
         "\"obj_id\": 1}",

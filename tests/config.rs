@@ -303,3 +303,25 @@ fn shipped_configs_load() {
     sphere.data.reference_dir = demo.data.reference_dir.clone();
     assert_eq!(demo, sphere);
 }
+
+#[test]
+fn a_repeated_key_a_config_that_is_no_object_and_a_number_json_cannot_hold_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("twice.json");
+    std::fs::write(&path, "{\"optim\": {\"lr\": 0.001,\n  \"lr\": 5}}").unwrap();
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("twice.json, line 2") && msg.contains("key \"lr\" is given twice"), "{msg}");
+
+    let path = write(dir.path(), "list.json", &json!([{"optim": {}}]));
+    let msg = err_text(TrainConfig::load(&path, &[]));
+    assert!(msg.contains("list.json") && msg.contains("expected a JSON object of config sections"), "{msg}");
+
+    let path = write(dir.path(), "ok.json", &json!({}));
+    for raw in ["1e400", "+5", ".5"] {
+        let msg = err_text(TrainConfig::load(&path, &[format!("optim.lr={raw}")]));
+        assert!(msg.contains(&format!("`{raw}` is not a number JSON can hold")), "{msg}");
+    }
+    let list = json!({"data": {"real": {"lists": ["a.txt"]}}});
+    let msg = err_text(TrainConfig::load(&write(dir.path(), "entry.json", &list), &[]));
+    assert!(msg.contains("expected an image list: {\"file\": \"PATH\"}"), "{msg}");
+}

@@ -355,6 +355,8 @@ fn camera_values_are_checked_keys_may_be_zero_padded_and_a_byte_order_mark_is_re
     assert_eq!(padded.get(&img).expect("SCENE/IMAGE zero-padded").k, k);
     let err = read("twice.json", &format!(r#"{{"1": {entry}, "000001": {entry}}}"#)).expect_err("twice");
     assert!(support::error_of(err, "malformed").contains("entries `000001` and `1` name the same image"));
+    let err = read("same.json", &format!(r#"{{"1": {entry}, "1": {entry}}}"#)).expect_err("same key");
+    assert!(support::error_of(err, "malformed").contains("key \"1\" is given twice"));
     let bom = read("bom.json", &format!("\u{feff}{entry}")).expect("a byte order mark");
     assert_eq!(bom.get(&img).expect("k").k, k);
 }

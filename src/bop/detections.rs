@@ -4,8 +4,8 @@
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
 use crate::util::fs::read_text;
+use crate::util::json::UniqueMap;
 use serde::Deserialize;
-use std::collections::BTreeMap;
 use std::path::Path;
 
 /// One detected object: its image, object id, box [x, y, w, h] in pixels, and confidence.
@@ -97,7 +97,7 @@ pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
             }
         }
         Some(b'{') => {
-            let map: BTreeMap<String, Vec<MapEntry>> = serde_json::from_slice(bytes).map_err(json)?;
+            let UniqueMap(map) = serde_json::from_slice::<UniqueMap<Vec<MapEntry>>>(bytes).map_err(json)?;
             for (key, entries) in map {
                 let bop = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let image = match bop {

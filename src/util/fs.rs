@@ -97,9 +97,15 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     serde_json::from_slice(&read_past_bom(path)?).map_err(|source| Error::json(path.to_path_buf(), source))
 }
 
+/// Reads the JSON file `path` as a value, refusing a key given twice in one object (see
+/// [`super::json::UniqueKeys`]).
+pub fn read_json_value(path: &Path) -> Result<serde_json::Value> {
+    read_json::<super::json::UniqueKeys>(path).map(|v| v.0)
+}
+
 /// Reads a JSON object keyed by ids (`{"1": …, "2": …}`, as BOP's `models_info.json` and scene files are):
 /// an entry that does not match `V` is an error naming `what` and its key (as in ``object 5: missing field
-/// `diameter` ``) with serde's line and column; a key that is not an id is one too.
+/// `diameter` ``) with serde's line and column; a key that is not an id, or an id given twice, is one too.
 pub fn read_json_by_id<V: DeserializeOwned>(path: &Path, what: &str) -> Result<BTreeMap<u32, V>> {
     let json = read_past_bom(path)?;
     let failed_at = RefCell::new(None);
@@ -140,6 +146,12 @@ impl<'de, V: serde::Deserialize<'de>> Visitor<'de> for ById<'_, V> {
             let id = key.parse::<u32>().map_err(|_| {
                 serde::de::Error::custom(format!("key \"{key}\": expected {} id, a whole number", self.what))
             })?;
+            if entries.contains_key(&id) {
+                return Err(serde::de::Error::custom(format!(
+                    "{} {id} is given twice (key \"{key}\"): give each id once",
+                    self.what
+                )));
+            }
             let value = map.next_value::<V>().inspect_err(|_| *self.failed_at.borrow_mut() = Some(key))?;
             entries.insert(id, value);
         }

@@ -6,7 +6,7 @@ use crate::bop::{read_keyed_detections, ImageKey};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use crate::inference::ObjectBox;
-use crate::util::fs::{read_json, read_text};
+use crate::util::fs::{read_json_value, read_text};
 use serde_json::{Map, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -202,7 +202,7 @@ impl Cameras {
     /// Reads `path`: a plain `{"fx", "fy", "cx", "cy"}` object (BOP's `camera.json`), one `scene_camera.json`
     /// entry (`{"cam_K": [...]}`), or an object of either keyed by image name (`scene_camera.json` itself).
     pub fn read(path: &Path) -> Result<Cameras> {
-        let value: Value = read_json(path)?;
+        let value = read_json_value(path)?;
         let Value::Object(map) = value else {
             return Err(Error::malformed(
                 path,
