@@ -29,7 +29,7 @@ fn each_error_kind_has_its_exit_code() {
     let bad = dir.path().join("bad.csv");
     std::fs::write(&bad, "scene_id,im_id,obj_id,score,R,t,time\n2,0,1,0.5,1 0 0,1 2 3,0.1\n").unwrap();
     let config = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
-    let cases: [(&[&str], i32, &str); 7] = [
+    let cases: [(&[&str], i32, &str); 8] = [
         (&["eval", "--dataset", tiny], 2, "--out"),
         (
             &["train", "--config", config.to_str().unwrap(), "--set", "no.such=1"],
@@ -62,6 +62,11 @@ fn each_error_kind_has_its_exit_code() {
             &["eval", "--dataset", tiny, "--run", out, "--gt-boxes", "--device", "cuda:7", "--out", out],
             2,
             "--device: cuda:7",
+        ),
+        (
+            &["train", "--config", config.to_str().unwrap(), "--device", "gpu"],
+            2,
+            "--device: `gpu` is not a device",
         ),
     ];
     for (args, code, text) in cases {

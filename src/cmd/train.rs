@@ -3,7 +3,7 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
-use dprost::config::{apply_override, RunConfig, TrainConfig};
+use dprost::config::{apply_override, DeviceSpec, RunConfig, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
@@ -35,6 +35,7 @@ pub struct TrainArgs {
 pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     let mut sets = args.set.clone();
     if let Some(d) = &args.device {
+        DeviceSpec::parse(d, "--device")?;
         sets.push(format!("run.device={d}"));
     }
     let (dir, config, existing) = match &args.resume {
