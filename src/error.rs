@@ -190,6 +190,18 @@ impl Error {
         }
     }
 
+    /// This error, raised by opening the file or folder that the config key `key` names, with the key said;
+    /// kinds other than a missing or unreadable file pass unchanged.
+    pub fn from_config_key(self, key: &str) -> Self {
+        match self {
+            Error::Io { path, source } => {
+                let msg = format!("{source} (from config key `{key}`)");
+                Error::Io { path, source: std::io::Error::new(source.kind(), msg) }
+            }
+            other => other,
+        }
+    }
+
     /// Data that contradict themselves or the request, at `context` (a file and field, an instance, a step).
     pub fn data(context: impl Into<String>, msg: impl Into<String>) -> Self {
         Error::Data { context: context.into(), msg: msg.into() }

@@ -101,6 +101,22 @@ fn missing_split_and_no_instances_are_clear_errors() {
 }
 
 #[test]
+fn a_missing_root_object_or_list_names_its_config_key() {
+    let mut cfg = config();
+    cfg.objects = vec![1, 7];
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
+    assert!(e.contains("config key `data.objects`: objects [7] are not in") && e.contains("[1, 2]"), "{e}");
+    let mut cfg = config();
+    cfg.real.lists = vec![ImageList { file: "/no/such/list.txt".into(), scene: None }];
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "io");
+    assert!(e.contains("/no/such/list.txt: no such file (from config key `data.real.lists`)"), "{e}");
+    let mut cfg = config();
+    cfg.root = "/no/such/dataset".into();
+    let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "io");
+    assert!(e.contains("/no/such/dataset") && e.contains("(from config key `data.root`)"), "{e}");
+}
+
+#[test]
 fn epoch_plan_visits_every_instance_once_with_pbr_fill() {
     let cfg = config();
     let set = open(&cfg, 0.25);

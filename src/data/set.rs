@@ -41,8 +41,8 @@ impl TrainingSet {
     /// Opens the dataset and splits of `cfg`, selects the instances (objects filter, image lists, visible
     /// fraction, a usable box) and holds out `validation_fraction` of the real images, chosen by `seed`.
     pub fn open(cfg: &DataConfig, seed: u64, validation_fraction: f64) -> Result<Self> {
-        let dataset = Dataset::open(&cfg.root)?;
-        let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
+        let dataset = Dataset::open(&cfg.root).map_err(|e| e.from_config_key("data.root"))?;
+        let objects = objects_of(&dataset, cfg)?;
         let radii = radii(&dataset, &objects)?;
         let real_split = open_split(&dataset, &cfg.real)?;
         let real = select(&real_split, &cfg.real, "data.real", cfg, &objects)?;
@@ -76,8 +76,8 @@ impl TrainingSet {
     /// Every instance of `split` that passes `cfg`'s filters, all in [`TrainingSet::validation`] (nothing to
     /// train on): for scoring a trained model on a test split with the validation code.
     pub fn open_for_evaluation(cfg: &DataConfig, split: &SplitConfig) -> Result<Self> {
-        let dataset = Dataset::open(&cfg.root)?;
-        let objects = if cfg.objects.is_empty() { dataset.object_ids() } else { cfg.objects.clone() };
+        let dataset = Dataset::open(&cfg.root).map_err(|e| e.from_config_key("data.root"))?;
+        let objects = objects_of(&dataset, cfg)?;
         let radii = radii(&dataset, &objects)?;
         let real_split = open_split(&dataset, split)?;
         let validation = select(&real_split, split, "validation.test_split", cfg, &objects)?;
@@ -128,6 +128,25 @@ impl TrainingSet {
     }
 }
 
+/// The objects `cfg` trains (`data.objects`, else all of the dataset's), each one the dataset has.
+fn objects_of(dataset: &Dataset, cfg: &DataConfig) -> Result<Vec<u32>> {
+    let known = dataset.object_ids();
+    if cfg.objects.is_empty() {
+        return Ok(known);
+    }
+    let lacking: Vec<u32> = cfg.objects.iter().copied().filter(|o| !known.contains(o)).collect();
+    if !lacking.is_empty() {
+        return Err(Error::data(
+            "config key `data.objects`",
+            format!(
+                "objects {lacking:?} are not in {} (its objects: {known:?})",
+                dataset.root().join("models").join("models_info.json").display()
+            ),
+        ));
+    }
+    Ok(cfg.objects.clone())
+}
+
 /// The radius of every object of `objects`, after reading all their meshes (every problem reported at once).
 fn radii(dataset: &Dataset, objects: &[u32]) -> Result<BTreeMap<u32, f64>> {
     Error::check_all("the models of the trained objects", check_models(dataset, objects, ModelSet::Models))?;
@@ -155,6 +174,9 @@ fn select(
     let allowed = if sc.lists.is_empty() {
         None
     } else {
+        if let Some(list) = sc.lists.iter().find(|l| !l.file.is_file()) {
+            return Err(Error::missing(&list.file, format!("no such file (from config key `{key}.lists`)")));
+        }
         Some(listed_images(split, &sc.list_files(), key, Some(sc.allow_missing_frames))?)
     };
     let mut out = Vec::new();
