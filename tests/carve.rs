@@ -983,3 +983,88 @@ fn cli_names_an_empty_list_and_the_line_of_a_frame_the_split_lacks() {
     assert!(ran.stderr.contains(&said), "{}", ran.stderr);
     assert!(!out.exists(), "nothing carved");
 }
+
+/// `dprost carve` of bop_tiny's objects at side `size` into `out`, not yet waited for, stderr piped.
+fn carve_child(out: &std::path::Path, size: &str) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["carve", "--dataset"])
+        .arg(support::fixture("bop_tiny"))
+        .args(["--all", "--n-ref", "4", "--size", size, "--out"])
+        .arg(out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run dprost")
+}
+
+#[test]
+fn a_carve_removes_the_temporary_files_of_one_cut_off() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("refs");
+    std::fs::create_dir(&out).unwrap();
+    for name in ["obj_000001.safetensors.tmp", "obj_000002_preview.png.tmp", "notes.tmp"] {
+        std::fs::write(out.join(name), b"half").unwrap();
+    }
+    let done = carve_child(&out, "16").wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    let removed = format!(
+        "removed {}, left by a carve that was cut off",
+        out.join("obj_000001.safetensors.tmp").display()
+    );
+    assert!(stderr.contains(&removed), "{stderr}");
+    let mut names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    let expected = [
+        "notes.tmp",
+        "obj_000001.safetensors",
+        "obj_000001_preview.png",
+        "obj_000002.safetensors",
+        "obj_000002_preview.png",
+    ];
+    assert_eq!(names, expected, "the user's file stays");
+}
+
+#[test]
+fn a_ctrl_c_in_carve_says_what_it_kept_and_leaves_nothing_half_made() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("refs");
+    let mut child = carve_child(&out, "256");
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines().map_while(Result::ok);
+    let mut seen: Vec<String> = Vec::new();
+    while !seen.last().is_some_and(|l| l.contains("carve: 0/2 started")) {
+        seen.push(lines.next().unwrap_or_else(|| panic!("no carve progress: {seen:?}")));
+    }
+    // SAFETY: kill only sends a signal to the child, whose id is valid until it is waited for.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let status = child.wait().unwrap();
+    seen.extend(lines);
+    let stderr = seen.join("\n");
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("Ctrl-C: exiting at once; "), "{stderr}");
+    assert!(
+        stderr.contains(
+            "are not carved (nothing half-made is kept); the same command (`dprost carve --dataset"
+        ),
+        "{stderr}"
+    );
+    assert!(stderr.contains("--size 256 --out") && stderr.ends_with("carves them again"), "{stderr}");
+    let names = || -> Vec<String> {
+        std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect()
+    };
+    for name in names() {
+        if let Some(stem) = name.strip_suffix(".safetensors") {
+            assert!(out.join(format!("{stem}_preview.png")).is_file(), "{name} has its preview");
+        }
+    }
+    // A temporary file the exit at once cut off is removed by the next carve.
+    assert!(carve_child(&out, "16").wait().unwrap().success());
+    assert!(names().iter().all(|n| !n.ends_with(".tmp")), "{:?}", names());
+}

@@ -6,10 +6,13 @@ use clap::Args;
 use dprost::bop::{Dataset, ListFile};
 use dprost::compat::Compat;
 use dprost::reference::preview::preview;
-use dprost::reference::reference_path;
-use dprost::reference::{carve_planned, plan_references, CarveOptions, Interp, MIN_VISIB_FRACT};
-use dprost::util::fs::write_png;
-use std::path::PathBuf;
+use dprost::reference::{
+    carve_planned, plan_references, preview_path, reference_path, remove_stale_temps, CarveOptions, Interp,
+    MIN_VISIB_FRACT,
+};
+use dprost::train::signal::ctrlc_flag;
+use dprost::util::fs::{remove_file_if_exists, write_png};
+use std::path::{Path, PathBuf};
 
 /// Arguments of `dprost carve`.
 #[derive(Args)]
@@ -47,13 +50,32 @@ pub struct CarveArgs {
     /// −1 + 2i/S, summed colours, bilinear reads), which models imported with `dprost import --official` need.
     #[arg(long, default_value = "dprost", value_parser = ["dprost", "official"])]
     compat: String,
-    /// Output folder: obj_{id:06}.safetensors and obj_{id:06}_preview.png per object.
+    /// Output folder: obj_{id:06}.safetensors and obj_{id:06}_preview.png per object (the preview written
+    /// first, so that a reference is there only with its own preview).
     #[arg(long)]
     out: PathBuf,
 }
 
+/// What a Ctrl-C that ends `dprost carve` keeps: the objects carved so far in `out`, and how to go on.
+fn exit_note(out: &Path, done: &[u32], todo: &[u32]) -> String {
+    let kept = if done.is_empty() {
+        "no reference is complete yet".to_string()
+    } else {
+        format!("the references of objects {done:?} are complete in {}", out.display())
+    };
+    format!(
+        "{kept}, objects {todo:?} are not carved (nothing half-made is kept); the same command (`{}`) \
+         carves them again",
+        super::command_line()
+    )
+}
+
 /// Runs `dprost carve`: checks every object's views first (all problems at once), then carves each.
 pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
+    let stop = ctrlc_flag()?;
+    stop.set_exit_note(|| {
+        format!("nothing is carved yet: the same command (`{}`) starts again", super::command_line())
+    });
     let interp: Interp = args.interp.parse()?;
     let opts = CarveOptions {
         split: args.split,
@@ -73,14 +95,20 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
     };
     let plans = plan_references(&dataset, &ids, &opts)?;
     dprost::util::fs::create_dir_all(&args.out).context("cannot create the output folder")?;
+    for stale in remove_stale_temps(&args.out)? {
+        eprintln!("removed {}, left by a carve that was cut off", stale.display());
+    }
+    let planned: Vec<u32> = plans.iter().map(|p| p.obj_id).collect();
     let bar = dprost::util::progress::bar(ids.len() as u64, "carve");
-    for plan in &plans {
+    for (done, plan) in plans.iter().enumerate() {
         let (id, start) = (plan.obj_id, std::time::Instant::now());
+        let (out, carved_ids, todo) = (args.out.clone(), planned[..done].to_vec(), planned[done..].to_vec());
+        stop.set_exit_note(move || exit_note(&out, &carved_ids, &todo));
         let carved = carve_planned(&dataset, plan, &opts).with_context(|| format!("carving object {id}"))?;
-        let path = reference_path(&args.out, id);
-        carved.feature.save(&path)?;
-        let preview_path = args.out.join(format!("obj_{id:06}_preview.png"));
+        let (path, preview_path) = (reference_path(&args.out, id), preview_path(&args.out, id));
+        remove_file_if_exists(&path)?;
         write_png(&preview_path, &preview(&carved.views, &carved.feature))?;
+        carved.feature.save(&path)?;
         let kept = carved.feature.mask.iter().filter(|&&m| m >= 0.5).count();
         bar.suspend(|| {
             println!(

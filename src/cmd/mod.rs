@@ -64,6 +64,23 @@ fn kind_code(err: &Error) -> u8 {
     }
 }
 
+/// This process's command line as a shell would take it back, `dprost` first: what a user runs again to go
+/// on where a Ctrl-C stopped it.
+pub fn command_line() -> String {
+    let args = std::env::args().skip(1).map(|a| shell_quoted(&a));
+    std::iter::once("dprost".to_string()).chain(args).collect::<Vec<_>>().join(" ")
+}
+
+/// `word` as it is where the shell takes it as it is, else in single quotes.
+fn shell_quoted(word: &str) -> String {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "-_./=:,@%+".contains(c);
+    if !word.is_empty() && word.chars().all(plain) {
+        word.to_string()
+    } else {
+        format!("'{}'", word.replace('\'', "'\\''"))
+    }
+}
+
 /// Caps the computation at `n` CPU threads through `RAYON_NUM_THREADS`, which both rayon's global pool
 /// (built on first use) and candle's own thread count read. Called first in `main`, on its only thread.
 pub fn set_threads(n: usize) {

@@ -56,6 +56,29 @@ pub fn reference_path(dir: &Path, obj_id: u32) -> PathBuf {
     dir.join(format!("obj_{obj_id:06}.safetensors"))
 }
 
+/// The preview image of object `obj_id`'s reference feature in `dir`: `dir/obj_{id:06}_preview.png`.
+pub fn preview_path(dir: &Path, obj_id: u32) -> PathBuf {
+    dir.join(format!("obj_{obj_id:06}_preview.png"))
+}
+
+/// Removes from `dir` the temporary files (`obj_*.safetensors.tmp`, `obj_*_preview.png.tmp`) that a write of
+/// a reference or preview cut off left there, returning their paths; a missing `dir` holds none.
+pub fn remove_stale_temps(dir: &Path) -> Result<Vec<PathBuf>> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(Vec::new()) };
+    let mut removed = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|e| Error::io(dir, e))?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let ours = name.ends_with(".safetensors.tmp") || name.ends_with("_preview.png.tmp");
+        if name.starts_with("obj_") && ours && path.is_file() {
+            crate::util::fs::remove_file_if_exists(&path)?;
+            removed.push(path);
+        }
+    }
+    removed.sort();
+    Ok(removed)
+}
+
 fn to_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|v| v.to_le_bytes()).collect()
 }

@@ -12,7 +12,7 @@ pub use carve::{
     carve, carve_silhouettes, carve_silhouettes_with, carve_with, voxel_center, Interp, Silhouette, View,
     Volume,
 };
-pub use feature::{reference_path, ReferenceFeature, ReferenceView};
+pub use feature::{preview_path, reference_path, remove_stale_temps, ReferenceFeature, ReferenceView};
 pub use select::{geodesic_distance, select, Candidate, MIN_VISIB_FRACT};
 pub use source::{
     build_reference, carve_planned, plan_reference, plan_references, CarveOptions, Carved, ReferencePlan,

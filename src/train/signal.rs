@@ -15,13 +15,28 @@ use std::time::{Duration, Instant};
 /// long enough for copies of one signal, short enough for a deliberate second keypress.
 pub const SAME_REQUEST: Duration = Duration::from_millis(500);
 
-#[derive(Debug, Default)]
+#[derive(Default)]
 struct Inner {
     /// When the stop was requested, as nanoseconds on [`clock`] plus one; 0 while it is not.
     requested_at: AtomicU64,
     watchers: AtomicUsize,
     /// The run whose `last` checkpoint an exit at once keeps.
     run: Mutex<Option<RunDir>>,
+    /// What an exit at once keeps, where the command says it (see [`StopFlag::set_exit_note`]).
+    note: Mutex<Option<ExitNote>>,
+}
+
+/// Says, when Ctrl-C ends the process at once, what the command keeps and how to go on.
+pub type ExitNote = Arc<dyn Fn() -> String + Send + Sync>;
+
+impl std::fmt::Debug for Inner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Inner")
+            .field("requested_at", &self.requested_at)
+            .field("watchers", &self.watchers)
+            .field("run", &self.run)
+            .finish_non_exhaustive()
+    }
 }
 
 /// A shared stop request.
@@ -84,6 +99,18 @@ impl StopFlag {
     fn run(&self) -> Option<RunDir> {
         self.0.run.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
+
+    /// Makes `note` what an exit at once says it keeps, in place of the run's `last` checkpoint: a command
+    /// with phases besides training (the demo, carve, synth) says where it is.
+    pub fn set_exit_note(&self, note: impl Fn() -> String + Send + Sync + 'static) {
+        *self.0.note.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(note));
+    }
+
+    /// What an exit at once keeps: the command's note, else [`what_an_exit_keeps`] of the run.
+    pub fn exit_note(&self) -> String {
+        let note = self.0.note.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        note.map_or_else(|| what_an_exit_keeps(self.run().as_ref()), |n| n())
+    }
 }
 
 /// What a Ctrl-C does.
@@ -129,16 +156,22 @@ pub fn what_an_exit_keeps(run: Option<&RunDir>) -> String {
     let Some(run) = run else {
         return "training has not started yet: the same command starts it".to_string();
     };
+    let resume = format!("`dprost train --resume {}`", run.root().display());
+    what_an_exit_keeps_of(run, &resume)
+}
+
+/// [`what_an_exit_keeps`] of a run that `command` (a command line, or words such as "the same command")
+/// continues.
+pub fn what_an_exit_keeps_of(run: &RunDir, command: &str) -> String {
     let root = run.root().display();
     let sidecar = run.checkpoints().sidecar_path(Slot::Last);
     if !sidecar.exists() {
         return format!("{root} has no checkpoint yet: the same command starts the run again");
     }
     match crate::util::fs::read_json::<Sidecar>(&sidecar) {
-        Ok(side) => format!(
-            "the last checkpoint, step {}, is kept: `dprost train --resume {root}` continues from it",
-            side.progress.step
-        ),
+        Ok(side) => {
+            format!("the last checkpoint, step {}, is kept: {command} continues from it", side.progress.step)
+        }
         Err(e) => format!("the last checkpoint cannot be read ({e})"),
     }
 }
@@ -164,7 +197,7 @@ pub fn ctrlc_flag() -> Result<StopFlag> {
             ),
             CtrlC::ExitNow => {
                 let which = if second { "second Ctrl-C" } else { "Ctrl-C" };
-                eprintln!("{which}: exiting at once; {}", what_an_exit_keeps(handler.run().as_ref()));
+                eprintln!("{which}: exiting at once; {}", handler.exit_note());
                 std::process::exit(130);
             }
         }
