@@ -81,6 +81,7 @@ fn main() -> anyhow::Result<()> {
     let dir = dprost::synth::ensure_demo_data(
         &dprost::synth::default_demo_dir(),
         &dprost::synth::SynthConfig::demo_default(),
+        "the demo data",
     )?;
     let mut config = TrainConfig::default();
     config.data.root = dir;

@@ -327,10 +327,10 @@ fn demo_data_is_made_when_missing_and_kept_when_complete() {
     let tmp = tempfile::tempdir().expect("tmp");
     let dir = tmp.path().join("demo");
     let cfg = SynthConfig { train_per_object: 1, test_per_object: 1, pbr_images: 1, ..small_config(0) };
-    ensure_demo_data(&dir, &cfg).expect("make");
+    ensure_demo_data(&dir, &cfg, "--out").expect("make");
     let rgb = dir.join("test/000001/rgb/000000.png");
     std::fs::write(&rgb, b"sentinel").expect("write");
-    ensure_demo_data(&dir, &cfg).expect("keep");
+    ensure_demo_data(&dir, &cfg, "--out").expect("keep");
     assert_eq!(std::fs::read(&rgb).expect("read"), b"sentinel", "a complete set must not be rewritten");
     // A set an older dprost made (its marker without this version's format) is remade too.
     let marker = dir.join("dprost_synth.json");
@@ -338,11 +338,11 @@ fn demo_data_is_made_when_missing_and_kept_when_complete() {
     assert_eq!(written["format"], dprost::synth::SYNTH_FORMAT);
     written.as_object_mut().unwrap().remove("format");
     std::fs::write(&marker, serde_json::to_vec(&written).unwrap()).unwrap();
-    ensure_demo_data(&dir, &cfg).expect("remake an old one");
+    ensure_demo_data(&dir, &cfg, "--out").expect("remake an old one");
     assert_ne!(std::fs::read(&rgb).expect("read"), b"sentinel", "an older version's set is remade");
     std::fs::write(&rgb, b"sentinel").expect("write");
     let bigger = SynthConfig { test_per_object: 2, ..cfg };
-    ensure_demo_data(&dir, &bigger).expect("remake");
+    ensure_demo_data(&dir, &bigger, "--out").expect("remake");
     assert_ne!(std::fs::read(&rgb).expect("read"), b"sentinel");
     assert!(dir.join("test/000001/rgb/000001.png").exists());
     let mesh = read_ply(&dir.join("models/obj_000001.ply")).expect("model");
@@ -411,4 +411,82 @@ fn cli_takes_a_negative_azimuth_after_a_space() {
     let written: SynthConfig =
         serde_json::from_slice(&std::fs::read(out.join("dprost_synth.json")).unwrap()).unwrap();
     assert_eq!(written.azimuth_deg, [-45.0, 45.0]);
+}
+
+/// `dprost synth ARGS`.
+fn synth(args: &[&str]) -> crate::support::Ran {
+    crate::support::dprost(&[&["synth"], args].concat())
+}
+
+#[test]
+fn make_objects_refuses_to_replace_a_users_files_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let ply = dir.path().join("obj_000001.ply");
+    std::fs::write(&ply, "mine").unwrap();
+    let ran = synth(&["--make-objects", dir.path().to_str().unwrap()]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    let text = format!(
+        "--make-objects: {} already exists: choose a new or empty folder, or pass --force to replace it",
+        ply.display()
+    );
+    assert!(ran.stderr.contains(&text), "{}", ran.stderr);
+    assert_eq!(std::fs::read_to_string(&ply).unwrap(), "mine");
+    assert!(!dir.path().join("models_info.json").exists(), "nothing written");
+    let ran = synth(&["--make-objects", dir.path().to_str().unwrap(), "--force"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert_eq!(ObjectSet::load(dir.path()).unwrap().ids(), [1, 2, 3, 4]);
+}
+
+#[test]
+fn force_into_a_bop_dataset_leaves_one_that_agrees_with_itself() {
+    let (_dir, root) = crate::support::copy_fixture("bop_tiny");
+    let ran =
+        synth(&["--out", root.to_str().unwrap(), "--train", "1", "--test", "2", "--pbr", "1", "--force"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let dataset = Dataset::open(&root).unwrap();
+    assert_eq!(dataset.object_ids(), [1, 2, 3, 4], "the fixture's models are replaced");
+    for (split, images) in [("train", 1), ("test", 2), ("train_pbr", 1)] {
+        for scene in std::fs::read_dir(root.join(split)).unwrap() {
+            let scene = scene.unwrap().path();
+            let gt: BTreeMap<String, serde_json::Value> =
+                serde_json::from_slice(&std::fs::read(scene.join("scene_gt.json")).unwrap()).unwrap();
+            assert_eq!(gt.len(), images, "{}", scene.display());
+            for sub in ["rgb", "depth"] {
+                assert_eq!(
+                    std::fs::read_dir(scene.join(sub)).unwrap().count(),
+                    images,
+                    "{}/{sub}",
+                    scene.display()
+                );
+            }
+            let masks = std::fs::read_dir(scene.join("mask")).unwrap().count();
+            let instances: usize = gt.values().map(|v| v.as_array().unwrap().len()).sum();
+            assert_eq!(masks, instances, "{}: a mask per instance, no old one", scene.display());
+        }
+    }
+    assert!(
+        root.join("README.md").is_file() && root.join("estimates").is_dir(),
+        "files synth does not write stay"
+    );
+}
+
+#[test]
+fn counts_that_make_a_dataset_without_images_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let ran = synth(&["--out", out.to_str().unwrap(), "--train", "0", "--test", "0", "--pbr", "0"]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(
+        ran.stderr.contains("(--train, --test, --pbr): all are 0, which makes a dataset without images"),
+        "{}",
+        ran.stderr
+    );
+    assert!(!out.exists());
+    let ran = synth(&["--out", out.to_str().unwrap(), "--train", "0", "--test", "1", "--pbr", "0"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(
+        ran.stdout.contains(" train:      0 images\n") && !ran.stdout.contains("visib_fract 0.000"),
+        "{}",
+        ran.stdout
+    );
 }

@@ -16,6 +16,7 @@ mod crop;
 mod cuda;
 mod cuda_on_host;
 mod data_pipeline;
+mod demo;
 mod eval_estimates;
 mod exit_codes;
 mod grid;

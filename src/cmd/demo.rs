@@ -4,7 +4,7 @@ use super::Outcome;
 use clap::Args;
 use dprost::run::lock::RunLock;
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::TrainOptions;
+use dprost::train::{StopReason, TrainOptions};
 use dprost::util::fs::absolute;
 use dprost::workflow::demo::{demo_config, run_demo, DemoOptions};
 use std::path::PathBuf;
@@ -38,7 +38,8 @@ fn path_override(key: &str, path: &std::path::Path) -> anyhow::Result<String> {
     Ok(format!("{key}={}", serde_json::to_string(&absolute(path)?)?))
 }
 
-/// Runs `dprost demo`: exits 0 when it evaluated, 130 when Ctrl-C stopped the training.
+/// Runs `dprost demo`: exits 0 when it evaluated, 130 when Ctrl-C stopped the training (saying that the same
+/// command, flags included, continues it).
 pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     let mut sets = vec![
         path_override("data.root", &args.data)?,
@@ -50,24 +51,35 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         sets.push(format!("run.device={d}"));
     }
     let config = demo_config(&sets)?;
+    let epochs = config.optim.epochs;
     let lock = RunLock::acquire(&args.run_dir)?;
     let opts = DemoOptions {
         config,
         out: args.out.clone(),
         pictures: args.pictures,
         train: TrainOptions { stop: ctrlc_flag()?, ..TrainOptions::default() },
+        command: super::command_line(),
     };
     let summary = lock.release_after(run_demo(&opts))?;
-    if let Some(t) = &summary.training {
-        println!("trained in {:.0} s ({} epochs, {:.1} samples/s)", t.wall_s, t.epochs_done, t.samples_per_s);
-    } else {
-        println!("reused the finished run in {}", summary.run_dir.display());
+    match &summary.training {
+        Some(t) if t.stopped == StopReason::Finished => {
+            println!(
+                "trained in {:.0} s ({} epochs, {:.1} samples/s)",
+                t.wall_s, t.epochs_done, t.samples_per_s
+            )
+        }
+        Some(t) => println!(
+            "training stopped by Ctrl-C after step {} ({} of {epochs} epochs done, {:.0} s in this run); the \
+             checkpoint is kept in {}: the same command (`{}`) continues it",
+            t.steps,
+            t.epochs_done,
+            t.wall_s,
+            summary.run_dir.display(),
+            opts.command
+        ),
+        None => println!("reused the finished run in {}", summary.run_dir.display()),
     }
     let Some(eval) = &summary.eval else {
-        println!(
-            "training interrupted (checkpoint written in {}); run `dprost demo` again to continue",
-            summary.run_dir.display()
-        );
         return Ok(Outcome::Interrupted);
     };
     println!("\n{}", eval.report.table());

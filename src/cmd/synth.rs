@@ -4,6 +4,7 @@ use super::Outcome;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{ensure_demo_data, generate, prepare_output, SynthConfig};
+use dprost::train::signal::ctrlc_flag;
 use std::path::PathBuf;
 
 /// Arguments of `dprost synth`.
@@ -41,8 +42,10 @@ pub struct SynthArgs {
     /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
     #[arg(long, conflicts_with_all = ["out", "objects"])]
     make_objects: Option<PathBuf>,
-    /// Write into --out even when it is a non-empty folder that dprost synth did not make (its own earlier
-    /// output is replaced without it).
+    /// Write into --out even when it is a non-empty folder that dprost synth did not make, removing first what
+    /// synth writes there (train/, test/, train_pbr/, split/, models/, models_eval/, camera.json,
+    /// test_targets_*.json; other files stay), so that the dataset does not contradict itself (its own earlier
+    /// output is replaced so without --force); with --make-objects, replace files of the same names.
     #[arg(long)]
     force: bool,
 }
@@ -50,15 +53,26 @@ pub struct SynthArgs {
 /// Runs `dprost synth`.
 pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     if let Some(dir) = args.make_objects {
-        ObjectSet::builtin().write(&dir)?;
-        println!("wrote {} objects to {}", ObjectSet::builtin().meshes.len(), dir.display());
+        let objects = ObjectSet::builtin();
+        refuse_existing(&objects.files(&dir), args.force)?;
+        objects.write(&dir)?;
+        println!("wrote {} objects to {}", objects.meshes.len(), dir.display());
         return Ok(Outcome::Done);
     }
+    let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("data/demo"));
+    ctrlc_flag()?.set_exit_note(move || {
+        format!(
+            "the dataset in {} was cut off (dprost_synth.partial marks it): the same command (`{}`) makes it \
+             anew",
+            dir.display(),
+            super::command_line()
+        )
+    });
     if args.demo {
         let dir = args.out.unwrap_or_else(|| PathBuf::from("data/demo"));
         let cfg = SynthConfig { seed: args.seed, ..SynthConfig::demo_default() };
         let start = std::time::Instant::now();
-        ensure_demo_data(&dir, &cfg)?;
+        ensure_demo_data(&dir, &cfg, "--out")?;
         println!("demo dataset ready in {} ({:.1} s)", dir.display(), start.elapsed().as_secs_f64());
         return Ok(Outcome::Done);
     }
@@ -82,6 +96,25 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     println!("wrote {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
     print!("{summary}");
     Ok(Outcome::Done)
+}
+
+/// Refuses, unless `force`, to replace the files of `files` that exist (`--make-objects`), naming them.
+fn refuse_existing(files: &[PathBuf], force: bool) -> anyhow::Result<()> {
+    let existing: Vec<String> =
+        files.iter().filter(|f| f.exists()).map(|f| f.display().to_string()).collect();
+    if force || existing.is_empty() {
+        return Ok(());
+    }
+    Err(dprost::Error::config(
+        "--make-objects",
+        format!(
+            "{} already {}: choose a new or empty folder, or pass --force to replace {}",
+            existing.join(", "),
+            if existing.len() == 1 { "exists" } else { "exist" },
+            if existing.len() == 1 { "it" } else { "them" }
+        ),
+    )
+    .into())
 }
 
 /// Parses `MIN,MAX` (degrees).

@@ -137,6 +137,12 @@ impl SynthConfig {
                 return bad(field, &format!("{n} is above the bound {max}"));
             }
         }
+        if self.train_per_object == 0 && self.test_per_object == 0 && self.pbr_images == 0 {
+            return bad(
+                "train_per_object, test_per_object, pbr_images (--train, --test, --pbr)",
+                "all are 0, which makes a dataset without images; give at least one a positive count",
+            );
+        }
         if self.depth_scale.is_nan() || self.depth_scale <= 0.0 {
             return bad("depth_scale", "must be positive");
         }
@@ -177,6 +183,10 @@ pub struct Summary {
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         for (split, n) in &self.images {
+            if *n == 0 {
+                writeln!(f, "{split:>10}: {n:>6} images")?;
+                continue;
+            }
             let inst = self.instances.get(split).copied().unwrap_or(0);
             let v = self.mean_visib_fract.get(split).copied().unwrap_or(0.0);
             writeln!(f, "{split:>10}: {n:>6} images, {inst:>6} instances, mean visib_fract {v:.3}")?;
@@ -298,39 +308,50 @@ fn is_synth_output(dir: &Path) -> bool {
     dir.join(CONFIG_FILE).is_file() || dir.join(PARTIAL_FILE).is_file()
 }
 
-/// Makes `out` ready for [`generate`]: a missing or empty folder is used as it is; the output of an earlier
-/// `generate` (finished or cut off) is removed first, so that old and new images never mix; any other
-/// non-empty folder is refused unless `force`.
-pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
+/// Removes from `out` what [`generate`] writes there (its folders whole, its files), so that old and new
+/// images never mix; other files stay.
+fn remove_outputs(out: &Path) -> Result<()> {
+    for name in OUTPUTS.iter().chain(&[CONFIG_FILE, PARTIAL_FILE]) {
+        let p = out.join(name);
+        if p.is_dir() {
+            crate::util::fs::remove_dir_all_if_exists(&p)?;
+        } else {
+            crate::util::fs::remove_file_if_exists(&p)?;
+        }
+    }
+    if out.join("references").exists() {
+        tracing::warn!("{}: the reference features there were carved from the old data", out.display());
+    }
+    Ok(())
+}
+
+/// Whether `out` is missing or empty; an I/O error names it.
+fn is_missing_or_empty(out: &Path) -> Result<bool> {
     if !out.exists() {
-        return Ok(());
+        return Ok(true);
     }
     let mut entries = std::fs::read_dir(out).map_err(|e| Error::io(out, e))?;
-    if entries.next().is_none() {
+    Ok(entries.next().is_none())
+}
+
+/// Makes `out` ready for [`generate`]: a missing or empty folder is used as it is; from the output of an
+/// earlier `generate` (finished or cut off), and with `force` from any other folder, what `generate` writes
+/// (`train/`, `test/`, `train_pbr/`, `split/`, `models/`, `models_eval/`, `camera.json`, the target lists)
+/// is removed first, so that the new dataset does not contradict itself; any other non-empty folder is
+/// refused.
+pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
+    if is_missing_or_empty(out)? {
         return Ok(());
     }
-    if is_synth_output(out) {
-        for name in OUTPUTS.iter().chain(&[CONFIG_FILE, PARTIAL_FILE]) {
-            let p = out.join(name);
-            if p.is_dir() {
-                std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
-            } else {
-                crate::util::fs::remove_file_if_exists(&p)?;
-            }
-        }
-        if out.join("references").exists() {
-            tracing::warn!("{}: the reference features there were carved from the old data", out.display());
-        }
-        return Ok(());
-    }
-    if force {
-        return Ok(());
+    if is_synth_output(out) || force {
+        return remove_outputs(out);
     }
     Err(Error::config(
         "--out",
         format!(
             "{} is not empty and holds no dprost synth output (no {CONFIG_FILE}): choose a new or empty \
-             folder, or pass --force to write into it",
+             folder, or pass --force to replace what synth writes there (train/, test/, train_pbr/, split/, \
+             models/, models_eval/, camera.json, test_targets_*.json)",
             out.display()
         ),
     ))
@@ -441,13 +462,24 @@ fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
 
 /// Makes the demo dataset in `dir` with the built-in objects unless a complete one with the same
 /// configuration and [`SYNTH_FORMAT`] is already there (its `dprost_synth.json` is written last); otherwise
-/// the old output and the references carved from it are removed and everything is regenerated. A non-empty folder that holds
-/// no synth output is refused. Returns `dir`.
-pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig) -> Result<PathBuf> {
+/// the old output and the references carved from it are removed and everything is regenerated. A non-empty
+/// folder that holds no synth output is refused, naming `flag`, the command's flag of `dir`. Returns `dir`.
+pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig, flag: &str) -> Result<PathBuf> {
     let marker = dir.join(CONFIG_FILE);
     let current = |m: Marker| m.format == SYNTH_FORMAT && &m.config == cfg;
     if marker.exists() && read_json::<Marker>(&marker).is_ok_and(current) {
         return Ok(dir.to_path_buf());
+    }
+    if !is_missing_or_empty(dir)? && !is_synth_output(dir) {
+        return Err(Error::config(
+            flag,
+            format!(
+                "{} is not empty and holds no dprost synth output (no {CONFIG_FILE}): the demo makes its own \
+                 data there, so give a new or empty folder, or one an earlier demo made (to train on a BOP \
+                 dataset of your own, use `dprost train`)",
+                dir.display()
+            ),
+        ));
     }
     let references = dir.join("references");
     if is_synth_output(dir) && references.exists() {

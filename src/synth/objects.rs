@@ -94,6 +94,13 @@ impl ObjectSet {
         fs::write_json_atomic(&dir.join("models_info.json"), &self.info)
     }
 
+    /// The files [`ObjectSet::write`] writes into `dir`: each PLY, its texture image, `models_info.json`.
+    pub fn files(&self, dir: &Path) -> Vec<std::path::PathBuf> {
+        let textures = self.meshes.values().filter_map(|m| m.texture_file.as_ref()?.file_name());
+        let models = self.meshes.keys().map(|&id| model_path(dir, id));
+        models.chain(textures.map(|n| dir.join(n))).chain([dir.join("models_info.json")]).collect()
+    }
+
     /// Object ids in increasing order.
     pub fn ids(&self) -> Vec<u32> {
         self.meshes.keys().copied().collect()

@@ -56,14 +56,13 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
         tracing::info!("{}: no checkpoint yet, starting the run again", dir.display());
         return Ok(OpenedRun { run: RunDir::restart(dir, config)?, start: Start::Fresh });
     }
-    let (run, stored) = RunDir::open(dir)?;
     if existing == Existing::Refuse {
         return Err(Error::checkpoint(
             dir,
             "already holds a run with a checkpoint: continue it with --resume, or set another run.dir",
         ));
     }
-    let differences = stored.result_diff(&config.with_absolute_paths()?);
+    let differences = run_differences(dir, config)?;
     if !differences.is_empty() {
         return Err(Error::checkpoint(
             dir,
@@ -80,8 +79,19 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
             ),
         ));
     }
+    let (run, _) = RunDir::open(dir)?;
     let finished = crate::util::fs::read_json::<TrainSummary>(&run.summary_path())
         .is_ok_and(|s| s.stopped == StopReason::Finished);
     let start = if finished { Start::Finished } else { Start::Resume };
     Ok(OpenedRun { run, start })
+}
+
+/// The keys that change the result in which `config` differs from the run in `dir`, each as `key: old → new`;
+/// none where `dir` holds no run with a checkpoint (a new or restarted run takes `config` as it is).
+pub fn run_differences(dir: &Path, config: &TrainConfig) -> Result<Vec<String>> {
+    if !dir.join("config.json").exists() || !RunDir::holds_checkpoint(dir)? {
+        return Ok(Vec::new());
+    }
+    let (_, stored) = RunDir::open(dir)?;
+    Ok(stored.result_diff(&config.with_absolute_paths()?))
 }

@@ -8,11 +8,17 @@ use crate::evaluation::{EvalOptions, TargetSelection};
 use crate::inference::trained::TrainedRefiner;
 use crate::inference::{BoxSource, RunReportOptions};
 use crate::pictures::PictureOptions;
-use crate::reference::{carve_planned, plan_references, reference_path, CarveOptions};
+use crate::reference::{carve_planned, plan_references, reference_path, remove_stale_temps, CarveOptions};
 use crate::run::checkpoint::Slot;
 use crate::run::load::{ModelSource, TrainedCascade};
+use crate::run::run_dir::RunDir;
+use crate::synth::objects::ObjectSet;
 use crate::synth::{ensure_demo_data, SynthConfig};
-use crate::train::{device, open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use crate::train::signal::{what_an_exit_keeps_of, StopFlag};
+use crate::train::{
+    device, open_or_resume, run_differences, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
+};
+use crate::util::fs::read_json;
 use crate::util::progress::note;
 use crate::workflow::eval_run::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
 use std::path::{Path, PathBuf};
@@ -35,6 +41,9 @@ pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
     Ok(config)
 }
 
+/// The splits the demo data hold.
+const DEMO_SPLITS: [&str; 3] = ["train", "test", "train_pbr"];
+
 /// How the demo runs.
 #[derive(Debug, Clone)]
 pub struct DemoOptions {
@@ -46,6 +55,8 @@ pub struct DemoOptions {
     pub pictures: usize,
     /// Passed to training (Ctrl-C flag).
     pub train: TrainOptions,
+    /// The command line that runs this demo again, with its flags, for the messages that say how to go on.
+    pub command: String,
 }
 
 /// What the demo did.
@@ -61,43 +72,93 @@ pub struct DemoSummary {
     pub eval: Option<EvalRunOutput>,
 }
 
+/// Checks the config's objects and splits against what the demo data hold (the built-in objects and
+/// [`DEMO_SPLITS`]), so that a config they cannot serve fails before any data are made.
+fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
+    let ids = ObjectSet::builtin().ids();
+    if let Some(id) = config.data.objects.iter().find(|id| !ids.contains(id)) {
+        return Err(Error::data(
+            "data.objects (--set)",
+            format!("object {id} is not one of the demo data's objects {ids:?}"),
+        ));
+    }
+    let pbr = config.data.n_pbr > 0;
+    let splits = [
+        ("data.real.split", config.data.real.root.is_none().then_some(&config.data.real.split)),
+        ("data.pbr.split", (pbr && config.data.pbr.root.is_none()).then_some(&config.data.pbr.split)),
+        ("validation.test_split", config.validation.test_split.as_ref()),
+    ];
+    for (key, split) in splits {
+        if let Some(split) = split.filter(|s| !DEMO_SPLITS.contains(&s.as_str())) {
+            return Err(Error::data(
+                format!("{key} (--set)"),
+                format!("split '{split}' is not one of the demo data's splits {DEMO_SPLITS:?}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Refuses, before any data are made, a run folder that holds a run of another config, saying how to go on.
+fn check_run_dir(dir: &Path, config: &TrainConfig) -> Result<()> {
+    let differences = run_differences(dir, config)?;
+    if differences.is_empty() {
+        return Ok(());
+    }
+    Err(Error::checkpoint(
+        dir,
+        format!(
+            "holds a demo run of another config ({}): {}; the command that made it, with the same --set \
+             flags, continues it; to run this config, give it another --run-dir (and --out), or remove {} \
+             (its run is lost) and run this command again",
+            dir.join("config.json").display(),
+            differences.join("; "),
+            dir.display()
+        ),
+    ))
+}
+
+/// What a Ctrl-C that ends the demo in its evaluation keeps: the trained run (its step), and an evaluation
+/// that `again` redoes.
+pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
+    let step =
+        read_json::<TrainSummary>(&run.summary_path()).map_or_else(|_| "?".into(), |s| s.steps.to_string());
+    format!(
+        "training finished at step {step} (the run in {}); the evaluation into {} was stopped and its files \
+         there are incomplete (listed in unfinished.json): {again} evaluates again, replacing them",
+        run.root().display(),
+        out.display()
+    )
+}
+
 /// Runs the demo. The data are generated only when missing, objects carved only when their reference is
-/// missing, and a finished run in the run directory is reused (an unfinished one is resumed).
+/// missing, and a finished run in the run directory is reused (an unfinished one is resumed). The device,
+/// the config's objects and splits and the run folder are checked before any data are made; a Ctrl-C that
+/// ends it says what each phase keeps and that `opts.command` goes on.
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
-    // An unusable device fails here, before any data are made.
     let dev = device(config.device()?, "run.device")?;
+    check_against_demo_data(config)?;
+    let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
+    check_run_dir(&run_root, config)?;
+    let stop = &opts.train.stop;
+    let again = format!("the same command (`{}`)", opts.command);
+    let root = config.data.root.clone();
+    let hint = again.clone();
+    stop.set_exit_note(move || {
+        format!("the demo data in {} were cut off: {hint} makes them anew", root.display())
+    });
     note(&format!("demo: the dataset in {}", config.data.root.display()));
-    let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default())?;
+    let data = ensure_demo_data(&config.data.root, &SynthConfig::demo_default(), "--data")?;
     let dataset = Dataset::open(&data)?;
     let objects =
         if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
-    let carve = CarveOptions {
-        split: config.data.real.split.clone(),
-        lists: config.data.real.list_files(),
-        ..CarveOptions::default()
-    };
-    let missing: Vec<u32> = objects
-        .iter()
-        .copied()
-        .filter(|&id| !reference_path(&config.data.reference_dir, id).is_file())
-        .collect();
-    if !missing.is_empty() {
-        note(&format!("demo: carving the references of objects {missing:?}"));
-        let plans = plan_references(&dataset, &missing, &carve)?;
-        crate::util::fs::create_dir_all(&config.data.reference_dir)?;
-        let bar = crate::util::progress::bar(plans.len() as u64, "carve");
-        for plan in &plans {
-            let path = reference_path(&config.data.reference_dir, plan.obj_id);
-            carve_planned(&dataset, plan, &carve)?.feature.save(&path)?;
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-    }
+    carve_missing(&dataset, config, &objects, stop, &again)?;
 
-    let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
     note(&format!("demo: training in {}", run_root.display()));
     let opened = open_or_resume(&run_root, config, Existing::Continue)?;
+    let (run, hint) = (opened.run.clone(), again.clone());
+    stop.set_exit_note(move || what_an_exit_keeps_of(&run, &hint));
     let training = match opened.start {
         Start::Finished => None,
         _ => Some(train(config, &opened.run, opened.resume(), &opts.train)?),
@@ -106,6 +167,8 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
         return Ok(DemoSummary { data, run_dir: run_root, training, eval: None });
     }
     note(&format!("demo: evaluating on the test split into {}", opts.out.display()));
+    let (run, out) = (opened.run.clone(), opts.out.clone());
+    stop.set_exit_note(move || evaluation_exit_note(&run, &out, &again));
 
     let source = ModelSource::Run { dir: run_root.clone(), slot: Slot::Best };
     let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &dataset, &dev)?, &dev);
@@ -124,4 +187,47 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     };
     let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
     Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
+}
+
+/// Carves the references of `objects` that are missing in the config's reference folder (a reference is
+/// there only once complete; temporary files a cut-off carving left are removed first), telling `stop` what a
+/// Ctrl-C keeps and that `again` goes on.
+fn carve_missing(
+    dataset: &Dataset,
+    config: &TrainConfig,
+    objects: &[u32],
+    stop: &StopFlag,
+    again: &str,
+) -> Result<()> {
+    let dir = &config.data.reference_dir;
+    remove_stale_temps(dir)?;
+    let missing: Vec<u32> =
+        objects.iter().copied().filter(|&id| !reference_path(dir, id).is_file()).collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    note(&format!("demo: carving the references of objects {missing:?}"));
+    let carve = CarveOptions {
+        split: config.data.real.split.clone(),
+        lists: config.data.real.list_files(),
+        ..CarveOptions::default()
+    };
+    let plans = plan_references(dataset, &missing, &carve)?;
+    crate::util::fs::create_dir_all(dir)?;
+    let bar = crate::util::progress::bar(plans.len() as u64, "carve");
+    for plan in &plans {
+        let (folder, id, again) = (dir.clone(), plan.obj_id, again.to_string());
+        stop.set_exit_note(move || {
+            format!(
+                "the demo data are complete, and the references carved so far in {}; object {id}'s is not \
+                 written: {again} carves the rest",
+                folder.display()
+            )
+        });
+        let path = reference_path(dir, plan.obj_id);
+        carve_planned(dataset, plan, &carve)?.feature.save(&path)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(())
 }
