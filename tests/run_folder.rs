@@ -69,6 +69,8 @@ fn a_refused_resume_names_each_differing_key_and_logging_keys_may_change() {
     let Error::Checkpoint { msg, .. } = &err else { panic!("expected a checkpoint error, got {err}") };
     assert!(msg.contains("keys that change the result"), "{msg}");
     assert!(msg.contains("optim.lr: 0.001 → 0.002") && msg.contains("model.n_z: 8 → 16"), "{msg}");
+    let way_out = format!("`dprost train --resume {}` without --config continues the run", root.display());
+    assert!(msg.contains(&way_out) && msg.contains("set another run.dir"), "{msg}");
     let mut neutral = config.clone();
     neutral.run.log_every = 7;
     neutral.run.checkpoint_every_steps = 5;

@@ -67,7 +67,9 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
         return Err(Error::checkpoint(
             dir,
             format!(
-                "the config differs from the run's ({}) in {}: {}; only {} may change when a run continues",
+                "the config differs from the run's ({}) in {}: {}; only {} may change when a run continues. \
+                 `dprost train --resume {}` without --config continues the run as it was; to train this \
+                 config, set another run.dir",
                 dir.join("config.json").display(),
                 if differences.len() == 1 {
                     "a key that changes the result"
@@ -75,7 +77,8 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
                     "keys that change the result"
                 },
                 differences.join("; "),
-                RESULT_NEUTRAL_KEYS.join(", ")
+                RESULT_NEUTRAL_KEYS.join(", "),
+                dir.display()
             ),
         ));
     }
