@@ -83,6 +83,15 @@ fn carve_and_eval_log_their_phases() {
     ]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stderr.contains("pose errors: 0/") && ran.stderr.contains(" finished"), "{}", ran.stderr);
+    for label in ["pose errors", "BOP19 errors", "BOP24 errors"] {
+        let counts: Vec<u64> = ran
+            .stderr
+            .lines()
+            .filter_map(|l| l.split_once(&format!("] {label}: "))?.1.split('/').next()?.parse().ok())
+            .collect();
+        assert!(counts.len() >= 2, "{label}: {}", ran.stderr);
+        assert!(counts.windows(2).all(|w| w[0] < w[1]), "{label}: counts only grow, each once: {counts:?}");
+    }
 }
 
 #[test]

@@ -56,6 +56,9 @@ pub struct Bar {
     every: u64,
     message: Mutex<String>,
     started: Instant,
+    /// The step the last log line said, held while a line is written so that lines from several threads
+    /// come out in order.
+    logged: Mutex<u64>,
 }
 
 /// A bar with rate and ETA that logs a line at its start, every tenth of `len` and at its end when stderr
@@ -87,15 +90,23 @@ impl Bar {
             every,
             message: Mutex::new(String::new()),
             started: Instant::now(),
+            logged: Mutex::new(0),
         };
         if !is_terminal() && every > 0 {
-            bar.line("started");
+            bar.line("started", false);
         }
         bar
     }
 
-    fn line(&self, what: &str) {
+    /// Logs the count, `what` it is and the message. A periodic line (`periodic`) whose count another
+    /// thread's line has already said is left out, so the counts logged only grow.
+    fn line(&self, what: &str, periodic: bool) {
+        let mut logged = self.logged.lock().unwrap_or_else(|e| e.into_inner());
         let pos = self.pos.load(Ordering::SeqCst);
+        if periodic && pos <= *logged {
+            return;
+        }
+        *logged = pos;
         let message = self.message.lock().map(|m| m.clone()).unwrap_or_default();
         let elapsed = self.started.elapsed().as_secs_f64();
         let mut text = format!("{}: {pos}/{} {what}", self.label, self.len);
@@ -117,7 +128,7 @@ impl Bar {
         self.pb.inc(n);
         let pos = self.pos.fetch_add(n, Ordering::SeqCst) + n;
         if !is_terminal() && self.every > 0 && pos < self.len && pos / self.every > (pos - n) / self.every {
-            self.line("done");
+            self.line("done", true);
         }
     }
 
@@ -133,7 +144,7 @@ impl Bar {
     pub fn status(&self, message: String) {
         self.set_message(message);
         if !is_terminal() {
-            self.line("done");
+            self.line("done", false);
         }
     }
 
@@ -161,7 +172,7 @@ impl Bar {
 
     fn finish_line(&self) {
         if !is_terminal() {
-            self.line("finished");
+            self.line("finished", false);
         }
     }
 }
