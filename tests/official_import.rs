@@ -13,21 +13,32 @@ use std::ffi::OsString;
 use std::path::Path;
 use std::process::Output;
 
-fn dprost(args: &[OsString]) -> Output {
+pub(crate) fn dprost(args: &[OsString]) -> Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
 }
 
-fn os(s: impl AsRef<std::ffi::OsStr>) -> OsString {
+pub(crate) fn os(s: impl AsRef<std::ffi::OsStr>) -> OsString {
     s.as_ref().to_os_string()
 }
 
-fn import(pth: &Path, out: &Path, dataset: &Path) -> Output {
+pub(crate) fn import(pth: &Path, out: &Path, dataset: &Path) -> Output {
     import_with(pth, out, dataset, &[])
 }
 
-fn import_with(pth: &Path, out: &Path, dataset: &Path, extra: &[OsString]) -> Output {
-    let args = [os("import"), os("--official"), os(pth), os("--out"), os(out), os("--dataset"), os(dataset)];
-    dprost(&[&args[..], &[os("--obj-id"), os("1")], extra].concat())
+pub(crate) fn import_with(pth: &Path, out: &Path, dataset: &Path, extra: &[OsString]) -> Output {
+    dprost(&[&import_args(pth, out, dataset)[..], &[os("--obj-id"), os("1")], extra].concat())
+}
+
+/// `dprost import` of `pth` into `out` for `dataset`, before any other flag.
+pub(crate) fn import_args(pth: &Path, out: &Path, dataset: &Path) -> Vec<OsString> {
+    [os("import"), os("--official"), os(pth), os("--out"), os(out), os("--dataset"), os(dataset)].to_vec()
+}
+
+/// `dprost carve` of object 1 of `dataset` into `out` with `extra` flags, asserting that it succeeds.
+pub(crate) fn carve(dataset: &Path, out: &Path, extra: &[&str]) {
+    let args = [os("carve"), os("--dataset"), os(dataset), os("--obj-id"), os("1"), os("--out"), os(out)];
+    let done = dprost(&[&args[..], &extra.iter().map(os).collect::<Vec<_>>()].concat());
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
 }
 
 /// `dprost eval --run RUN` on the test split from GT boxes, asserting that it succeeds.
@@ -51,7 +62,7 @@ fn evaluate(run: &Path, dataset: &Path, out: &Path) -> Output {
 }
 
 /// A copy of bop_tiny (the import carves its official reference into it).
-fn dataset(dir: &Path) -> std::path::PathBuf {
+pub(crate) fn dataset(dir: &Path) -> std::path::PathBuf {
     let to = dir.join("tiny");
     let from = support::fixture("bop_tiny");
     let mut stack = vec![from.clone()];
@@ -211,18 +222,7 @@ fn bad_checkpoints_are_errors_naming_the_file_and_the_tensor() {
     let plain = dir.path().join("plain.pth");
     rebuild_pth("plain", &plain);
     let refs = dir.path().join("dprost-refs");
-    let carve = dprost(&[
-        os("carve"),
-        os("--dataset"),
-        os(&data),
-        os("--obj-id"),
-        os("1"),
-        os("--size"),
-        os("16"),
-        os("--out"),
-        os(&refs),
-    ]);
-    assert!(carve.status.success(), "{}", String::from_utf8_lossy(&carve.stderr));
+    carve(&data, &refs, &["--size", "16"]);
     let done = dprost(&[
         os("import"),
         os("--official"),

@@ -31,6 +31,7 @@ mod nn_resnet;
 mod non_finite;
 mod official;
 mod official_import;
+mod official_import_guards;
 mod official_mesh;
 mod pose_ops;
 mod predict;

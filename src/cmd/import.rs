@@ -4,7 +4,7 @@
 use super::Outcome;
 use clap::Args;
 use dprost::bop::ListFile;
-use dprost::workflow::import_official::{import_official, ImportOptions};
+use dprost::workflow::import_official::{import_official, ImportOptions, Leftovers};
 use std::path::PathBuf;
 
 /// Arguments of `dprost import`.
@@ -13,7 +13,8 @@ pub struct ImportArgs {
     /// The authors' checkpoint (a `.pth` saved by their Trainer, e.g. `model_best.pth`).
     #[arg(long, value_name = "CHECKPOINT.pth")]
     official: PathBuf,
-    /// The run folder to create.
+    /// The run folder to create: a new or empty folder, or an earlier import's run folder, which is
+    /// replaced. It is made beside it and renamed onto it once complete.
     #[arg(long, value_name = "RUN_DIR")]
     out: PathBuf,
     /// The BOP dataset the model is evaluated on (its models, and the training views of the references).
@@ -29,7 +30,8 @@ pub struct ImportArgs {
     /// a `use_mesh` checkpoint, which renders the dataset's meshes) [default: DIR/references_official].
     #[arg(long, value_name = "DIR")]
     references: Option<PathBuf>,
-    /// The split the missing references are carved from.
+    /// The split the reference views are chosen from (a reference already there must have been carved from
+    /// the same views).
     #[arg(long, default_value = "train")]
     split: String,
     /// Take the reference views only from the images this image list names (repeatable): `FILE` for
@@ -54,7 +56,9 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         references: args.references,
         carve_split: args.split,
         carve_lists: args.lists,
+        leftovers: Leftovers::default(),
     };
+    on_ctrl_c(opts.leftovers.clone(), &args.out)?;
     let done = import_official(&opts)?;
     let c = &done.checkpoint;
     println!(
@@ -83,4 +87,19 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         args.dataset.display()
     );
     Ok(Outcome::Done)
+}
+
+/// Makes Ctrl-C remove what the unfinished import made and exit at once with code 130, saying so.
+fn on_ctrl_c(leftovers: Leftovers, out: &std::path::Path) -> anyhow::Result<()> {
+    let out = out.display().to_string();
+    ctrlc::set_handler(move || {
+        leftovers.remove_then(|| {
+            eprintln!(
+                "Ctrl-C: import stopped; nothing of it is kept ({out} is only made once complete; references \
+                 already carved stay and are reused): the same command starts it again"
+            );
+            std::process::exit(130)
+        })
+    })
+    .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))
 }

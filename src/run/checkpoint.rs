@@ -249,8 +249,14 @@ fn check_safetensors_header(path: &Path, bytes: u64) -> Result<()> {
 /// `VarMap::save` goes through a private temporary file, readable by its owner only).
 pub fn write_varmap(varmap: &candle_nn::VarMap, path: &Path) -> Result<()> {
     let vars = varmap.data().lock().map_err(|_| Error::argument("variables", "lock poisoned"))?;
-    let tensors: Vec<(&String, &candle_core::Tensor)> =
-        vars.iter().map(|(k, v)| (k, v.as_tensor())).collect();
+    write_tensors(vars.iter().map(|(k, v)| (k, v.as_tensor())), path)
+}
+
+/// Writes named tensors to `path` as safetensors, created like every other output (as [`write_varmap`]).
+pub fn write_tensors<'a>(
+    tensors: impl IntoIterator<Item = (&'a String, &'a candle_core::Tensor)>,
+    path: &Path,
+) -> Result<()> {
     let bytes = safetensors::serialize(tensors, None)
         .map_err(|e| Error::malformed(path, None, format!("cannot serialise the weights: {e}")))?;
     std::fs::write(path, bytes).map_err(|e| Error::io(path, e))

@@ -8,13 +8,15 @@
 //! bias: dprost's official stem), `model.1` bn1, `model.4` … `model.7` layer1 … layer4, and the heads
 //! `rotat_fc` and `trans_fc`. `num_batches_tracked` is read and dropped.
 
-use super::checkpoint::{Progress, RunningMetrics, Slot};
+use super::checkpoint::{write_tensors, Progress, RunningMetrics, Slot};
 use super::run_dir::RunDir;
+use crate::backend::all_finite;
 use crate::compat::{Compat, OFFICIAL_IMG_RATIO};
 use crate::config::{Backbone, Projector, SymmetricLoss, TrainConfig};
 use crate::error::{Error, Result};
 use crate::model::{resnet_config, stage_prefix};
 use crate::nn::refiner::StageNet;
+use crate::util::progress;
 use crate::util::rng::{derived_rng, RngState};
 use candle_core::pickle::{Object, PthTensors, Stack, TensorInfo};
 use candle_core::{DType, Device, Tensor};
@@ -300,13 +302,18 @@ pub fn read_official(path: &Path) -> Result<OfficialCheckpoint> {
     }
     let pth = PthTensors::new(path, key).map_err(|e| Error::malformed(path, None, e.to_string()))?;
     let mut tensors = BTreeMap::new();
+    let bar = progress::bar(by_name.len() as u64, "read");
     for (ours, info) in by_name {
         let tensor = pth
             .get(&info.name)
             .map_err(|e| Error::malformed(path, None, format!("tensor `{}` cannot be read: {e}", info.name)))?
-            .ok_or_else(|| Error::malformed(path, None, format!("tensor `{}` has no data", info.name)))?;
-        tensors.insert(ours, tensor.to_dtype(DType::F32)?);
+            .ok_or_else(|| Error::malformed(path, None, format!("tensor `{}` has no data", info.name)))?
+            .to_dtype(DType::F32)?;
+        check_finite(path, &info.name, &tensor)?;
+        tensors.insert(ours, tensor);
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     Ok(OfficialCheckpoint {
         path: path.to_path_buf(),
         tensors,
@@ -315,6 +322,25 @@ pub fn read_official(path: &Path) -> Result<OfficialCheckpoint> {
         module_prefix,
         settings: settings_of(&top),
     })
+}
+
+/// Refuses the tensor `name` of the checkpoint `path` when a value of it is NaN or infinite: a corrupt
+/// checkpoint, whose poses would not be finite either.
+fn check_finite(path: &Path, name: &str, tensor: &Tensor) -> Result<()> {
+    if all_finite(tensor)? {
+        return Ok(());
+    }
+    let values = tensor.flatten_all()?.to_vec1::<f32>()?;
+    let Some(at) = values.iter().position(|v| !v.is_finite()) else { return Ok(()) };
+    let count = values.iter().filter(|v| !v.is_finite()).count();
+    Err(Error::checkpoint(
+        path,
+        format!(
+            "corrupt checkpoint: tensor `{name}` holds {count} value(s) that are not finite (the first: {}, at \
+             index {at}); every weight must be a finite number",
+            values[at]
+        ),
+    ))
 }
 
 /// Every variable of the cascade `config` describes, with its shape.
@@ -363,6 +389,19 @@ impl OfficialCheckpoint {
         config.data.crop_size = s.crop_size.unwrap_or(config.data.crop_size);
         config.data.root = target.dataset.clone();
         config.data.reference_dir = target.reference_dir.clone();
+        if let Some(trained) = &s.objects {
+            let untrained: Vec<u32> =
+                target.objects.iter().copied().filter(|id| !trained.contains(id)).collect();
+            if !untrained.is_empty() {
+                return Err(Error::data(
+                    format!("{}: data_loader.args.obj_list", self.path.display()),
+                    format!(
+                        "the checkpoint was trained on objects {trained:?} only; --obj-id/--objects asks for \
+                         {untrained:?} too: pick among {trained:?}"
+                    ),
+                ));
+            }
+        }
         config.data.objects = if target.objects.is_empty() {
             s.objects.clone().unwrap_or_default()
         } else {
@@ -390,11 +429,7 @@ impl OfficialCheckpoint {
             metrics: RunningMetrics::default(),
             best_score: None,
         };
-        let tensors: std::collections::HashMap<&str, Tensor> =
-            self.tensors.iter().map(|(k, v)| (k.as_str(), v.clone())).collect();
-        let write = |p: &Path| -> Result<()> {
-            candle_core::safetensors::save(&tensors, p).map_err(|e| Error::malformed(p, None, e.to_string()))
-        };
+        let write = |p: &Path| write_tensors(self.tensors.iter(), p);
         run.checkpoints().save(Slot::Best, &config.result_hash(), progress, &write, None)?;
         Ok(run)
     }

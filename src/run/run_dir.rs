@@ -120,7 +120,7 @@ fn not_a_run(root: &Path) -> Error {
 }
 
 /// Up to five names, then how many more.
-fn listed_names(names: &[String]) -> String {
+pub fn listed_names(names: &[String]) -> String {
     const SHOWN: usize = 5;
     let mut text = names[..names.len().min(SHOWN)].join(", ");
     if names.len() > SHOWN {

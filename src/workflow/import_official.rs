@@ -1,21 +1,29 @@
 //! Importing an authors' checkpoint: read and check it, make sure every object it refines has a reference
-//! carved under the authors' conventions (carving the missing ones) unless it renders meshes, and write the
-//! run folder.
+//! carved under the authors' conventions from the asked views (carving the missing ones) unless it renders
+//! meshes, and write the run folder, beside `--out` until it is complete.
+
+mod references;
+mod staging;
+
+pub use staging::{Leftovers, MARKER};
 
 use crate::bop::{Dataset, ListFile};
 use crate::compat::Compat;
 use crate::config::TrainConfig;
-use crate::error::{Error, Result};
-use crate::reference::{build_reference, reference_path, CarveOptions, ReferenceFeature};
+use crate::error::Result;
+use crate::reference::CarveOptions;
 use crate::run::official::{read_official, ImportTarget, OfficialCheckpoint};
-use std::path::{Path, PathBuf};
+use crate::util::fs;
+use crate::util::progress::note;
+use staging::Staging;
+use std::path::PathBuf;
 
 /// What [`import_official`] does.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct ImportOptions {
     /// The authors' `.pth` file.
     pub checkpoint: PathBuf,
-    /// The run folder to create.
+    /// The run folder to create (or an earlier import's, which is replaced).
     pub out: PathBuf,
     /// The BOP dataset root.
     pub dataset: PathBuf,
@@ -23,10 +31,12 @@ pub struct ImportOptions {
     pub objects: Vec<u32>,
     /// The reference folder; `None` = `DATASET/references_official`.
     pub references: Option<PathBuf>,
-    /// The split the missing references are carved from.
+    /// The split the reference views are chosen from.
     pub carve_split: String,
-    /// Image lists restricting the carving views to their images (empty = the whole split).
+    /// Image lists restricting the reference views to their images (empty = the whole split).
     pub carve_lists: Vec<ListFile>,
+    /// What the unfinished import has made, for a Ctrl-C handler to remove.
+    pub leftovers: Leftovers,
 }
 
 /// What [`import_official`] did.
@@ -40,17 +50,29 @@ pub struct ImportOutput {
     pub objects: Vec<u32>,
     /// The references carved now.
     pub carved: Vec<PathBuf>,
-    /// The references that were there already.
+    /// The references that were there already, checked to be the ones these views give.
     pub found: Vec<PathBuf>,
 }
 
-/// Reads `opts.checkpoint`, carves the missing references (`dprost carve --compat official`, with the
-/// checkpoint's N_ref and S where its config gives them; none for a `use_mesh` checkpoint, whose run
-/// renders the dataset's meshes) and writes the run folder `opts.out`, which
-/// `dprost eval --run` evaluates. A reference that exists but was carved under dprost's conventions is an
-/// error; nothing is written when any step fails before the run folder. The run's config holds absolute
-/// paths, so the run folder works from any directory.
+/// Reads `opts.checkpoint` (refusing objects outside its `obj_list`), carves the missing references
+/// (`dprost carve --compat official`, with the checkpoint's N_ref and S where its config gives them; none
+/// for a `use_mesh` checkpoint, whose run renders the dataset's meshes) and writes the run folder
+/// `opts.out`, which `dprost eval --run` evaluates. A reference there already must have been carved under
+/// the authors' conventions from the views these options choose, at that size. `opts.out` is missing,
+/// empty or an earlier import's (then replaced); the run is made beside it and renamed onto it at the end,
+/// so a failed or stopped import leaves no run folder, and nothing else than the references it finished.
+/// The run's config holds absolute paths, so the run folder works from any directory.
 pub fn import_official(opts: &ImportOptions) -> Result<ImportOutput> {
+    let done = import(opts);
+    if done.is_err() {
+        opts.leftovers.remove();
+    }
+    done
+}
+
+fn import(opts: &ImportOptions) -> Result<ImportOutput> {
+    let staging = Staging::open(&opts.out, &opts.leftovers)?;
+    note(&format!("import: reading {}", opts.checkpoint.display()));
     let checkpoint = read_official(&opts.checkpoint)?;
     let dataset = Dataset::open(&opts.dataset)?;
     let reference_dir = opts.references.clone().unwrap_or_else(|| opts.dataset.join("references_official"));
@@ -66,45 +88,32 @@ pub fn import_official(opts: &ImportOptions) -> Result<ImportOutput> {
     for &id in &config.data.objects {
         dataset.model_info(id)?;
     }
-    let carve = CarveOptions {
-        split: opts.carve_split.clone(),
-        lists: opts.carve_lists.clone(),
-        n_ref: checkpoint.settings.n_ref.unwrap_or(CarveOptions::default().n_ref),
-        size: checkpoint.settings.ref_size.unwrap_or(CarveOptions::default().size),
-        crop_size: checkpoint.settings.ref_size.unwrap_or(CarveOptions::default().crop_size),
-        compat: Compat::Official,
-        ..CarveOptions::default()
-    };
-    let (mut carved, mut found) = (Vec::new(), Vec::new());
-    let references = if checkpoint.uses_mesh() { &[][..] } else { &config.data.objects[..] };
-    if !references.is_empty() {
-        crate::util::fs::create_dir_all(&reference_dir)?;
-    }
-    for &id in references {
-        let path = reference_path(&reference_dir, id);
-        if path.exists() {
-            check_reference(&path)?;
-            found.push(path);
-            continue;
-        }
-        let built = build_reference(&dataset, id, &carve)?;
-        built.feature.save(&path)?;
-        carved.push(path);
-    }
-    checkpoint.write_run(&config, &opts.out)?;
-    let objects = config.data.objects.clone();
-    Ok(ImportOutput { checkpoint, config, objects, carved, found })
-}
-
-/// Refuses a reference carved under dprost's conventions.
-fn check_reference(path: &Path) -> Result<()> {
-    let feature = ReferenceFeature::load(path)?;
-    if feature.compat != Compat::Official {
-        return Err(Error::data(
-            path.display().to_string(),
-            "was carved under dprost's conventions; the authors' networks need `dprost carve --compat \
-             official` (or give another --references folder)",
+    let found = if checkpoint.uses_mesh() {
+        references::References::default()
+    } else {
+        let default = CarveOptions::default();
+        let carve = CarveOptions {
+            split: opts.carve_split.clone(),
+            lists: opts.carve_lists.clone(),
+            n_ref: checkpoint.settings.n_ref.unwrap_or(default.n_ref),
+            size: checkpoint.settings.ref_size.unwrap_or(default.size),
+            crop_size: checkpoint.settings.ref_size.unwrap_or(default.crop_size),
+            compat: Compat::Official,
+            ..default
+        };
+        note(&format!(
+            "import: the references of objects {:?} in {}",
+            config.data.objects,
+            reference_dir.display()
         ));
-    }
-    Ok(())
+        references::prepare(&dataset, &config.data.objects, &reference_dir, &carve, &opts.leftovers)?
+    };
+    note(&format!("import: writing the run folder {}", opts.out.display()));
+    checkpoint.write_run(&config, staging.dir())?;
+    let marker =
+        serde_json::json!({ "checkpoint": fs::absolute(&opts.checkpoint)?, "dataset": config.data.root });
+    fs::write_json_atomic(&staging.dir().join(MARKER), &marker)?;
+    staging.install()?;
+    let objects = config.data.objects.clone();
+    Ok(ImportOutput { checkpoint, config, objects, carved: found.carved, found: found.found })
 }

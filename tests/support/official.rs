@@ -93,6 +93,11 @@ pub fn values(t: &Tensor) -> Vec<f64> {
 /// weights of [`Weights`] (zeros for a name it has none for), so the file differs from the original only in
 /// the weights' values.
 pub fn rebuild_pth(name: &str, out: &std::path::Path) {
+    rebuild_pth_poisoned(name, out, &[]);
+}
+
+/// [`rebuild_pth`] with the first value of each tensor `poison` names (the authors' name) set to its value.
+pub fn rebuild_pth_poisoned(name: &str, out: &std::path::Path, poison: &[(&str, f32)]) {
     use candle_core::pickle::{Object, Stack};
     use std::io::Write;
     let pkl = std::fs::read(dir().join("trainer").join(format!("{name}.pkl"))).expect("pickle");
@@ -123,7 +128,10 @@ pub fn rebuild_pth(name: &str, out: &std::path::Path) {
         let bytes: Vec<u8> = match info.dtype {
             DType::F32 if weights.rules.contains_key(name) => {
                 let t = weights.tensor(name, info.layout.dims());
-                let v: Vec<f32> = t.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+                let mut v: Vec<f32> = t.flatten_all().and_then(|t| t.to_vec1()).expect("values");
+                if let Some((_, bad)) = poison.iter().find(|(p, _)| *p == name) {
+                    v[0] = *bad;
+                }
                 assert_eq!(v.len(), info.storage_size, "{name}: one storage per tensor");
                 v.iter().flat_map(|x| x.to_le_bytes()).collect()
             }
