@@ -843,6 +843,17 @@ fn cli_carves_and_rejects_an_unwritable_output() {
         let preview = image::open(out.join(format!("obj_{id:06}_preview.png"))).expect("preview");
         assert_eq!((preview.width(), preview.height()), (6 * 132 + 4, 2 * 132 + 4));
     }
+    let official = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["carve", "--dataset"])
+        .arg(support::fixture("bop_tiny"))
+        .args(["--all", "--compat", "official", "--interp", "nearest", "--out"])
+        .arg(dir.path().join("official"))
+        .output()
+        .expect("run dprost");
+    assert_eq!(official.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&official.stderr);
+    assert!(stderr.contains("--interp: nearest: --compat official reads the views bilinear"), "{stderr}");
+    assert!(!dir.path().join("official").exists(), "refused before anything is written");
     let blocker = dir.path().join("a_file");
     std::fs::write(&blocker, b"x").expect("write");
     let failed = run(&blocker.join("refs"));

@@ -432,6 +432,11 @@ fn make_objects_refuses_to_replace_a_users_files_unless_forced() {
     assert!(ran.stderr.contains(&text), "{}", ran.stderr);
     assert_eq!(std::fs::read_to_string(&ply).unwrap(), "mine");
     assert!(!dir.path().join("models_info.json").exists(), "nothing written");
+    for flag in [["--seed", "3"], ["--train", "2"], ["--azimuth", "0,90"]] {
+        let ran = synth(&["--make-objects", dir.path().to_str().unwrap(), flag[0], flag[1]]);
+        assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+        assert!(ran.stderr.contains("cannot be used with") && ran.stderr.contains(flag[0]), "{}", ran.stderr);
+    }
     let ran = synth(&["--make-objects", dir.path().to_str().unwrap(), "--force"]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert_eq!(ObjectSet::load(dir.path()).unwrap().ids(), [1, 2, 3, 4]);

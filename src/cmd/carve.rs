@@ -43,9 +43,10 @@ pub struct CarveArgs {
     /// Side of each reference view's zoomed crop, in pixels.
     #[arg(long, default_value_t = 128)]
     crop_size: usize,
-    /// Sampling of the views: nearest (paper) or bilinear.
-    #[arg(long, default_value = "nearest", value_parser = ["nearest", "bilinear"])]
-    interp: String,
+    /// Sampling of the views: nearest (paper) or bilinear [default: nearest]; `--compat official` reads
+    /// bilinear, as the authors do, and takes no --interp.
+    #[arg(long, value_parser = ["nearest", "bilinear"])]
+    interp: Option<String>,
     /// Conventions: dprost's, or the authors' (`official`: half-resolution RoIAlign views, voxels at
     /// −1 + 2i/S, summed colours, bilinear reads), which models imported with `dprost import --official` need.
     #[arg(long, default_value = "dprost", value_parser = ["dprost", "official"])]
@@ -76,7 +77,17 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
     stop.set_exit_note(|| {
         format!("nothing is carved yet: the same command (`{}`) starts again", super::command_line())
     });
-    let interp: Interp = args.interp.parse()?;
+    let official = args.compat == "official";
+    if let (true, Some(interp)) = (official, &args.interp) {
+        return Err(dprost::Error::config(
+            "--interp",
+            format!(
+                "{interp}: --compat official reads the views bilinear, as the authors do; leave --interp out"
+            ),
+        )
+        .into());
+    }
+    let interp: Interp = args.interp.as_deref().unwrap_or("nearest").parse()?;
     let opts = CarveOptions {
         split: args.split,
         lists: args.lists,
@@ -85,7 +96,7 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
         crop_size: args.crop_size,
         interp,
         min_visib_fract: MIN_VISIB_FRACT,
-        compat: if args.compat == "official" { Compat::Official } else { Compat::Dprost },
+        compat: if official { Compat::Official } else { Compat::Dprost },
     };
     opts.validate()?;
     let dataset = Dataset::open(&args.dataset)?;

@@ -39,8 +39,9 @@ pub struct SynthArgs {
     /// only --seed applies.
     #[arg(long, conflicts_with_all = ["objects", "train", "test", "pbr", "elevation", "azimuth", "make_objects"])]
     demo: bool,
-    /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder.
-    #[arg(long, conflicts_with_all = ["out", "objects"])]
+    /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder; the
+    /// dataset's flags do not apply.
+    #[arg(long, conflicts_with_all = ["out", "objects", "train", "test", "pbr", "elevation", "azimuth", "seed"])]
     make_objects: Option<PathBuf>,
     /// Write into --out even when it is a non-empty folder that dprost synth did not make, removing first what
     /// synth writes there (train/, test/, train_pbr/, split/, models/, models_eval/, camera.json,
