@@ -755,3 +755,20 @@ fn a_results_file_whose_t_is_in_metres_is_warned_of_naming_it() {
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(!ran.stderr.contains("metres"), "{}", ran.stderr);
 }
+
+#[test]
+fn poses_that_are_not_finite_stop_a_trained_models_evaluation_before_any_file_is_written() {
+    let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
+    let cfg = OracleConfig { crop_size: 16, translation: f64::INFINITY, ..OracleConfig::default() };
+    let refiner = OracleRefiner::new(&ds, &ds.split("test").unwrap(), &[1, 2], cfg).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval");
+    let err = evaluate_refiner(&refiner, &ds, &support::eval_run_config(1), &out).unwrap_err();
+    let msg = support::error_of(err, "non_finite");
+    assert!(
+        msg.starts_with("stage 1 pose: ") && msg.contains(" estimates are not finite (the first: scene 2"),
+        "{msg}"
+    );
+    assert!(msg.contains("nothing is written"), "{msg}");
+    assert!(!out.exists() || names(&out).is_empty(), "{:?}", names(&out));
+}

@@ -37,7 +37,7 @@ impl Outcome {
 
 /// The exit code of a failed command, by the kind of the first `dprost::Error` in its chain (README,
 /// "Exit codes"): 2 config, flag or argument value, 3 file missing or unreadable, 4 malformed file, 5 data, 6 checkpoint or
-/// run folder that does not fit (a corrupt or incomplete checkpoint too), 7 non-finite training value; 1 for anything
+/// run folder that does not fit (a corrupt or incomplete checkpoint too), 7 non-finite training value or pose; 1 for anything
 /// else. A list of problems of one kind exits
 /// with that kind's code, a mixed list with the data code.
 pub fn exit_code(err: &anyhow::Error) -> u8 {

@@ -4,7 +4,7 @@
 
 use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::evaluation::{
     evaluate, mean_curves, mean_detection_curves, read_results_csv, remove_earlier_evaluation, write_curves,
     write_results_csv, Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
@@ -119,6 +119,39 @@ pub fn stage_estimates(output: &InferenceOutput, stage: usize) -> Vec<Estimate> 
         .collect()
 }
 
+/// Refuses poses that are not finite, before any file is written: a results CSV cannot hold them, and they
+/// come from weights or detections out of range, not from the data scored.
+pub fn check_finite_poses(output: &InferenceOutput) -> Result<()> {
+    for (stage, poses) in output.poses.iter().enumerate() {
+        let bad: Vec<&super::RefineTarget> = output
+            .samples
+            .iter()
+            .zip(poses)
+            .filter(|(_, p)| p.is_some_and(|p| !(p.r.iter().chain(p.t.iter()).all(|v| v.is_finite()))))
+            .map(|(s, _)| s)
+            .collect();
+        if let Some(first) = bad.first() {
+            return Err(Error::non_finite(
+                format!("{} pose", stage_name(stage)),
+                format!(
+                    "{} of {} estimates are not finite (the first: scene {} image {} object {}{}): the \
+                     model's weights or the boxes are out of range; nothing is written",
+                    bad.len(),
+                    output.samples.len(),
+                    first.scene_id,
+                    first.im_id,
+                    first.obj_id,
+                    first
+                        .bbox
+                        .map(|b| format!(", box [{}, {}, {}, {}]", b.x, b.y, b.w, b.h))
+                        .unwrap_or_default()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A stage's name in the tables and the figure: "initial" for the pose from the box, then "stage i".
 fn stage_name(stage: usize) -> String {
     if stage == 0 {
@@ -161,6 +194,7 @@ pub fn write_run_outputs(
     opts: &RunReportOptions,
     out_dir: &Path,
 ) -> Result<(Report, RunReport)> {
+    check_finite_poses(output)?;
     create_dir_all(out_dir)?;
     remove_earlier_evaluation(out_dir)?;
     let stages = output.poses.len();

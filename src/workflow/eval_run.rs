@@ -8,7 +8,9 @@ use crate::evaluation::{
     PICTURES_DIR,
 };
 use crate::geometry::BBox;
-use crate::inference::results::{results_file_name, write_run_outputs, RunReport, RunReportOptions};
+use crate::inference::results::{
+    check_finite_poses, results_file_name, write_run_outputs, RunReport, RunReportOptions,
+};
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
@@ -85,6 +87,7 @@ pub fn evaluate_refiner(
     let keep_visuals = pick_images(&samples, cfg.pictures);
     let opts = RunOptions { batch_size: cfg.batch_size, stages: cfg.stages, keep_visuals };
     let output = run(refiner, dataset, &split, samples, &opts)?;
+    check_finite_poses(&output)?;
     let mut report_opts = cfg.report.clone();
     report_opts.eval.objects = Some(objects);
     let csv = results_file_name(&cfg.report.method, &cfg.report.dataset_name, &cfg.split);
