@@ -444,6 +444,17 @@ fn image_folders_and_lists() {
     assert!(err.contains("x.png: does not exist") && err.contains("line 1)"), "{err}");
     assert!(err.contains(&format!("{}: does not exist", dir.path().join("sub/y.png").display())), "{err}");
     assert!(err.contains("line 4)") && !err.contains("line 2)"), "{err}");
+    std::fs::create_dir_all(dir.path().join("frames.png")).unwrap();
+    let folder = dir.path().join("folder.txt");
+    write(
+        &folder,
+        "b.png
+frames.png
+",
+    );
+    let err = support::error_of(list_images(&ImageSource::List(folder.clone())).expect_err("folder"), "io");
+    let want = format!("frames.png: is a folder, not an image (--list {}, line 2)", folder.display());
+    assert!(err.ends_with(&want), "{err}");
 }
 
 /// A folder `000002/rgb` with test images 0 and 1 of the fixture and a corrupt `000002.png`.

@@ -165,14 +165,15 @@ pub(super) fn check_given(flag: &str, path: &Path) -> Result<()> {
 }
 
 /// Refuses, all at once, the entries of the image list `list` (each with its 1-based line, blank and `#`
-/// lines counted) that name nothing: each an [`Error::Io`] of kind `NotFound`, as a missing `--image` is,
+/// lines counted) that name no file (nothing, or a folder): each an [`Error::Io`] of kind `NotFound`, as a missing `--image` is,
 /// naming the image, the list and the line.
 fn check_listed(list: &Path, listed: &[(usize, PathBuf)]) -> Result<()> {
     let missing = listed
         .iter()
-        .filter(|(_, path)| !path.exists())
+        .filter(|(_, path)| !path.is_file())
         .map(|(line, path)| {
-            Error::missing(path, format!("does not exist (--list {}, line {line})", list.display()))
+            let what = if path.is_dir() { "is a folder, not an image" } else { "does not exist" };
+            Error::missing(path, format!("{what} (--list {}, line {line})", list.display()))
         })
         .collect();
     Error::check_all(format!("--list {}", list.display()), missing)
