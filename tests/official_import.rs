@@ -178,8 +178,12 @@ fn a_use_mesh_checkpoint_imports_with_the_mesh_projector_and_evaluates() {
     rebuild_pth("mesh", &pth);
     assert!(read_official(&pth).expect("read").uses_mesh());
     let run = dir.path().join("run-mesh");
-    let done = import(&pth, &run, &data);
-    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let list = dir.path().join("views.txt");
+    std::fs::write(&list, "000001/000001\n").expect("list");
+    let done = import_with(&pth, &run, &data, &[os("--list"), os(&list)]);
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    assert!(stderr.contains("is a use_mesh checkpoint") && stderr.contains("are not used"), "{stderr}");
     let stdout = String::from_utf8_lossy(&done.stdout);
     assert!(stdout.contains("use_mesh") && !stdout.contains("carved"), "{stdout}");
     let (_, config) = RunDir::open(&run).expect("run folder");

@@ -89,6 +89,13 @@ fn import(opts: &ImportOptions) -> Result<ImportOutput> {
         dataset.model_info(id)?;
     }
     let found = if checkpoint.uses_mesh() {
+        if !opts.carve_lists.is_empty() || opts.references.is_some() {
+            tracing::warn!(
+                "{} is a use_mesh checkpoint: its run renders the dataset's meshes, so the reference flags \
+                 (--list, --references, --split) are not used",
+                opts.checkpoint.display()
+            );
+        }
         references::References::default()
     } else {
         let default = CarveOptions::default();
