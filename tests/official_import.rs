@@ -192,6 +192,9 @@ fn a_use_mesh_checkpoint_imports_with_the_mesh_projector_and_evaluates() {
     assert!(!data.join("references_official").exists(), "nothing was carved");
     let eval = evaluate(&run, &data, &dir.path().join("eval-mesh"));
     assert!(String::from_utf8_lossy(&eval.stdout).contains("| stage 2 |"));
+    let stderr = String::from_utf8_lossy(&eval.stderr);
+    let said = |what: &str| stderr.find(&format!("] scoring the {what} poses")).expect(what);
+    assert!(said("stage 2") < said("initial") && said("initial") < said("stage 1"), "{stderr}");
 }
 
 #[test]

@@ -10,6 +10,7 @@ use crate::evaluation::{
     write_results_csv, Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
 use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
+use crate::util::progress::note;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -202,9 +203,11 @@ pub fn write_run_outputs(
     let final_stage = stages.saturating_sub(1);
     let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
     write_results_csv(&csv, &finals)?;
+    note(&format!("scoring the {} poses, the final ones", stage_name(final_stage)));
     let report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
     let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
+        note(&format!("scoring the {} poses", stage_name(stage)));
         earlier.push(evaluate(dataset, split, &stage_estimates(output, stage), &opts.eval)?);
     }
     let reports: Vec<&Report> = earlier.iter().chain((stages > 0).then_some(&report)).collect();
