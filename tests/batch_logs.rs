@@ -47,6 +47,18 @@ fn train_logs_its_steps_and_epochs() {
         assert!(e.contains(&format!("done, step {step} epoch ")), "a line at step {step}: {e}");
     }
     assert!(!e.contains("done, step 3 "), "only every run.log_every steps: {e}");
+    let other = format!("run.dir={}", dir.path().join("run3").display());
+    let ran = support::dprost(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--set",
+        "run.log_every=3",
+        "--set",
+        &other,
+    ]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(ran.stderr.contains("train: 8/8 finished, step 8 epoch 2/2"), "the last step: {}", ran.stderr);
     assert!(
         e.contains("train: epoch 1/2 done at step 4: mean loss") && e.contains("epoch 2/2 done at step 8"),
         "{e}"

@@ -131,6 +131,11 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         }
     }
     drop(watch);
+    log.bar().set_message(format!(
+        "step {} epoch {}/{epochs}",
+        state.step,
+        state.epoch.min(epochs.saturating_sub(1)) + 1
+    ));
     log.bar().finish_and_clear();
     let records = run.read_metrics()?;
     if !records.is_empty() {
