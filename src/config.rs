@@ -11,6 +11,7 @@ use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::nn::resnet::Stem;
 use crate::util::hash::fnv1a64;
+use crate::util::json::UniqueKeys;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -725,8 +726,8 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
             )
         })?;
     }
-    let value = match serde_json::from_str(raw) {
-        Ok(value) => value,
+    let value = match serde_json::from_str::<serde_json::Value>(raw) {
+        Ok(_) => serde_json::from_str::<UniqueKeys>(raw).map_err(|e| Error::config(&ctx, e.to_string()))?.0,
         Err(_) if looks_numeric(raw) => {
             return Err(Error::config(
                 &ctx,

@@ -317,6 +317,8 @@ fn a_repeated_key_a_config_that_is_no_object_and_a_number_json_cannot_hold_are_r
     assert!(msg.contains("list.json") && msg.contains("expected a JSON object of config sections"), "{msg}");
 
     let path = write(dir.path(), "ok.json", &json!({}));
+    let msg = err_text(TrainConfig::load(&path, &[r#"optim={"lr": 1, "lr": 2}"#.to_string()]));
+    assert!(msg.starts_with("--set optim=") && msg.contains("key \"lr\" is given twice"), "{msg}");
     for raw in ["1e400", "+5", ".5"] {
         let msg = err_text(TrainConfig::load(&path, &[format!("optim.lr={raw}")]));
         assert!(msg.contains(&format!("`{raw}` is not a number JSON can hold")), "{msg}");

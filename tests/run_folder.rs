@@ -21,6 +21,16 @@ fn tiny_on(root: &Path, run: &Path) -> TrainConfig {
     c
 }
 
+/// A run in `dir/run` of the tiny config, trained one step; its folder and config.
+fn one_step_run(dir: &Path) -> (std::path::PathBuf, TrainConfig) {
+    let root = dir.join("run");
+    let config = tiny_on(&support::fixture("bop_tiny"), &root);
+    let opened = open_or_resume(&root, &config, Existing::Refuse).unwrap();
+    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
+    train(&config, &opened.run, false, &opts).unwrap();
+    (root, config)
+}
+
 fn train_cli(cwd: Option<&Path>, args: &[&OsStr]) -> support::Ran {
     let mut all: Vec<&OsStr> = vec!["train".as_ref()];
     all.extend_from_slice(args);
@@ -44,10 +54,13 @@ fn a_failed_start_does_not_block_the_same_command() {
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("notes.txt"), "mine").unwrap();
     let kept = train_cli(None, &args);
-    assert_eq!(kept.code, Some(3), "{}", kept.stderr);
+    assert_eq!(kept.code, Some(2), "{}", kept.stderr);
+    let said = format!("run.dir: {} is not empty and holds no run (it holds notes.txt)", run.display());
+    assert!(kept.stderr.contains(&said), "{}", kept.stderr);
     let mut left: Vec<_> = std::fs::read_dir(&run).unwrap().map(|e| e.unwrap().file_name()).collect();
     left.sort();
-    assert_eq!(left, [".lock", "checkpoints", "config.json", "notes.txt"], "a folder with files is kept");
+    assert_eq!(left, [".lock", "notes.txt"], "a folder of the user's files is refused, and kept");
+    std::fs::remove_file(run.join("notes.txt")).unwrap();
     std::fs::write(&image, saved).unwrap();
     let second = train_cli(None, &args);
     assert_eq!(second.code, Some(0), "{}", second.stderr);
@@ -57,11 +70,7 @@ fn a_failed_start_does_not_block_the_same_command() {
 #[test]
 fn a_refused_resume_names_each_differing_key_and_logging_keys_may_change() {
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("run");
-    let config = tiny_on(&support::fixture("bop_tiny"), &root);
-    let opened = open_or_resume(&root, &config, Existing::Refuse).unwrap();
-    let opts = TrainOptions { max_steps: Some(1), ..TrainOptions::default() };
-    train(&config, &opened.run, false, &opts).unwrap();
+    let (root, config) = one_step_run(dir.path());
     let mut other = config.clone();
     other.optim.lr = 2e-3;
     other.model.n_z = 16;
@@ -239,4 +248,37 @@ fn a_resume_with_max_steps_at_or_below_its_step_trains_nothing_and_leaves_its_fi
     assert_eq!(again.code, Some(0), "{}", again.stderr);
     assert!(again.stdout.contains("stopped after step 2, batch 2 of epoch 1\n"), "{}", again.stdout);
     assert!(!run.join("summary.json").exists());
+}
+
+#[test]
+fn an_imported_run_or_one_with_only_a_best_checkpoint_is_not_trained_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, config) = one_step_run(dir.path());
+    let checkpoints = root.join("checkpoints");
+    let last = std::fs::read(checkpoints.join("last.json")).unwrap();
+    std::fs::write(checkpoints.join("best.json"), &last).unwrap();
+    std::fs::remove_file(checkpoints.join("last.json")).unwrap();
+    let config_before = std::fs::read(root.join("config.json")).unwrap();
+    let err = open_or_resume(&root, &config, Existing::Continue).unwrap_err();
+    let msg = support::error_of(err, "checkpoint");
+    assert!(msg.contains("holds a `best` checkpoint but no `last` one"), "{msg}");
+    assert_eq!(std::fs::read(root.join("config.json")).unwrap(), config_before, "left as it was");
+    std::fs::write(root.join("import.json"), "{}").unwrap();
+    let err = open_or_resume(&root, &config, Existing::Continue).unwrap_err();
+    let msg = support::error_of(err, "checkpoint");
+    assert!(msg.contains("holds an imported checkpoint of the authors (import.json)"), "{msg}");
+    assert!(msg.contains(&format!("`dprost eval --run {}` evaluates it", root.display())), "{msg}");
+}
+
+#[test]
+fn a_new_run_is_refused_in_a_folder_of_other_files() {
+    let (_dir, data) = support::copy_fixture("bop_tiny");
+    let config = tiny_on(&data, &data);
+    let err = open_or_resume(&data, &config, Existing::Refuse).unwrap_err();
+    let msg = support::error_of(err, "config");
+    assert!(
+        msg.starts_with("run.dir: ") && msg.contains("is not empty and holds no run (it holds "),
+        "{msg}"
+    );
+    assert!(!data.join("config.json").exists() && !data.join("checkpoints").exists(), "nothing written");
 }

@@ -24,6 +24,10 @@ use candle_nn::{VarBuilder, VarMap};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The file that marks a run folder as made by `dprost import` from an authors' checkpoint: it evaluates,
+/// and a later import may replace it, but training does not continue it.
+pub const IMPORT_MARKER: &str = "import.json";
+
 /// The prefix of a stage's network in the authors' names.
 const STAGE: &str = "local_network.";
 

@@ -173,6 +173,11 @@ impl RunDir {
         Ok(Self::at(root)?.has_checkpoint())
     }
 
+    /// Whether the run folder `root` has a `best` checkpoint sidecar (its config is not read).
+    pub fn holds_best(root: &Path) -> Result<bool> {
+        Ok(Self::at(root)?.checkpoints.sidecar_path(Slot::Best).exists())
+    }
+
     /// Empties the folder `root` when it holds only what a start that failed before training leaves: the
     /// lock, the config and an empty `checkpoints/`. Returns whether it did; a folder holding anything
     /// else is left as it is.

@@ -4,7 +4,8 @@
 use super::trainer::{StopReason, TrainSummary};
 use crate::config::{TrainConfig, RESULT_NEUTRAL_KEYS};
 use crate::error::{Error, Result};
-use crate::run::run_dir::RunDir;
+use crate::run::official::IMPORT_MARKER;
+use crate::run::run_dir::{listed_names, RunDir};
 use std::path::Path;
 
 /// What to do when the folder already holds a run.
@@ -50,7 +51,25 @@ impl OpenedRun {
 pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> Result<OpenedRun> {
     config.check_trainable()?;
     if !dir.join("config.json").exists() {
+        check_new_run_folder(dir)?;
         return Ok(OpenedRun { run: RunDir::create(dir, config)?, start: Start::Fresh });
+    }
+    if dir.join(IMPORT_MARKER).exists() {
+        return Err(Error::checkpoint(
+            dir,
+            format!(
+                "holds an imported checkpoint of the authors ({IMPORT_MARKER}): `dprost eval --run {}` \
+                 evaluates it, but training does not continue it; set another run.dir",
+                dir.display()
+            ),
+        ));
+    }
+    if !RunDir::holds_checkpoint(dir)? && RunDir::holds_best(dir)? {
+        return Err(Error::checkpoint(
+            dir,
+            "holds a `best` checkpoint but no `last` one, so it can be neither continued nor started again \
+             without losing `best`; set another run.dir",
+        ));
     }
     if !RunDir::holds_checkpoint(dir)? {
         tracing::info!("{}: no checkpoint yet, starting the run again", dir.display());
@@ -87,6 +106,29 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
         .is_ok_and(|s| s.stopped == StopReason::Finished);
     let start = if finished { Start::Finished } else { Start::Resume };
     Ok(OpenedRun { run, start })
+}
+
+/// Refuses a folder for a new run that holds something else than a run (a dataset, the user's files): the
+/// run's files would be written among them. A missing or empty folder, or one holding only a lock, is fine.
+fn check_new_run_folder(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n != ".lock")
+        .collect();
+    if names.is_empty() {
+        return Ok(());
+    }
+    names.sort();
+    Err(Error::config(
+        "run.dir",
+        format!(
+            "{} is not empty and holds no run (it holds {}): give a new or empty folder",
+            dir.display(),
+            listed_names(&names)
+        ),
+    ))
 }
 
 /// The keys that change the result in which `config` differs from the run in `dir`, each as `key: old → new`;

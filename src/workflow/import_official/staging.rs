@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// The file that marks a folder as an import's run folder: a later import into it may replace it.
-pub const MARKER: &str = "import.json";
+pub const MARKER: &str = crate::run::official::IMPORT_MARKER;
 
 /// What an import's run folder holds, besides the lock.
 const IMPORT_ENTRIES: [&str; 3] = ["config.json", "checkpoints", MARKER];
