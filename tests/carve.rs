@@ -1059,7 +1059,7 @@ fn a_ctrl_c_in_carve_says_what_it_kept_and_leaves_nothing_half_made() {
     assert!(stderr.contains("Ctrl-C: exiting at once; "), "{stderr}");
     assert!(
         stderr.contains(
-            "are not carved (nothing half-made is kept); the same command (`dprost carve --dataset"
+            "may be left: the next carve removes or replaces them); the same command (`dprost carve --dataset"
         ),
         "{stderr}"
     );

@@ -65,8 +65,8 @@ fn exit_note(out: &Path, done: &[u32], todo: &[u32]) -> String {
         format!("the references of objects {done:?} are complete in {}", out.display())
     };
     format!(
-        "{kept}, objects {todo:?} are not carved (nothing half-made is kept); the same command (`{}`) \
-         carves them again",
+        "{kept}, objects {todo:?} are not carved (a temporary file, or a preview whose reference was not written \
+         yet, may be left: the next carve removes or replaces them); the same command (`{}`) carves them again",
         super::command_line()
     )
 }
