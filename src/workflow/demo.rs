@@ -124,8 +124,9 @@ pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
     let step =
         read_json::<TrainSummary>(&run.summary_path()).map_or_else(|_| "?".into(), |s| s.steps.to_string());
     format!(
-        "training finished at step {step} (the run in {}); the evaluation into {} was stopped and its files \
-         there are incomplete (listed in unfinished.json): {again} evaluates again, replacing them",
+        "training finished at step {step} (the run in {}); the evaluation into {} was stopped (once it has \
+         begun writing, its files there are incomplete and listed in unfinished.json): {again} evaluates again, \
+         replacing them",
         run.root().display(),
         out.display()
     )
