@@ -473,3 +473,33 @@ fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
     let ran = support::dprost(&["train", "--config", file.to_str().unwrap(), "--set", "run.dir="]);
     expect(ran, 2, &["config key `run.dir`: is empty"]);
 }
+
+#[test]
+fn a_ctrl_c_in_an_evaluation_says_what_it_leaves_and_how_to_go_on() {
+    let dir = tempfile::tempdir().unwrap();
+    // A pipe that nobody writes holds the evaluation at reading its estimates until the signal comes.
+    let fifo = dir.path().join("estimates.csv");
+    let made = Command::new("mkfifo").arg(&fifo).status().expect("mkfifo");
+    assert!(made.success());
+    let out = dir.path().join("eval");
+    let child = Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["eval", "--dataset"])
+        .arg(support::fixture("bop_tiny"))
+        .arg("--estimates")
+        .arg(&fifo)
+        .arg("--out")
+        .arg(&out)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn dprost");
+    std::thread::sleep(Duration::from_millis(1500));
+    interrupt(&child);
+    let done = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    let said = format!("Ctrl-C: exiting at once; the evaluation into {} was stopped", out.display());
+    assert!(stderr.contains(&said), "{stderr}");
+    assert!(
+        stderr.contains("the same command (`dprost eval --dataset ") && stderr.contains("evaluates again")
+    );
+}

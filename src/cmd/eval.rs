@@ -7,6 +7,7 @@ use dprost::evaluation::{
     check_inputs_kept, check_method_labels, check_out_dir, evaluate, label_results_files, read_results_csv,
     Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
+use dprost::train::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.
@@ -121,6 +122,15 @@ fn score_estimates(
 
 /// Runs `dprost eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
+    let out = args.out.clone();
+    ctrlc_flag()?.set_exit_note(move || {
+        format!(
+            "the evaluation into {} was stopped (files it had begun writing there are incomplete; the next \
+             evaluation there removes them): the same command (`{}`) evaluates again",
+            out.display(),
+            super::command_line()
+        )
+    });
     let opts = EvalOptions {
         targets: match args.targets.as_deref() {
             None => TargetSelection::Default,
