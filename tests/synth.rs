@@ -494,4 +494,11 @@ fn counts_that_make_a_dataset_without_images_are_refused() {
         "{}",
         ran.stdout
     );
+    let warned = "with 1 test images an object (--test), the 15 % training lists";
+    assert!(ran.stderr.contains(warned) && ran.stderr.contains("--test 7 or more"), "{}", ran.stderr);
+    let ran = synth(&["--out", out.to_str().unwrap(), "--train", "0", "--test", "7", "--pbr", "0"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("training lists"), "{}", ran.stderr);
+    let list = std::fs::read_to_string(out.join("split/000001_train.txt")).unwrap();
+    assert_eq!(list, "01/000007\n", "--test 7 gives each training list one image");
 }

@@ -448,6 +448,14 @@ pub fn in_train_list(i: u32) -> bool {
 
 fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
     create_dir_all(dir)?;
+    if per_object > 0 && !(0..per_object).any(in_train_list) {
+        let fewest = (0..).find(|&i| in_train_list(i)).map_or(0, |i| i + 1);
+        tracing::warn!(
+            "with {per_object} test images an object (--test), the 15 % training lists {}/*_train.txt name no \
+             image, and a training config that uses them is refused: --test {fewest} or more gives each one",
+            dir.display()
+        );
+    }
     for &obj in ids {
         let (mut train, mut test) = (String::new(), String::new());
         for im in 0..per_object {
