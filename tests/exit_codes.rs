@@ -29,7 +29,7 @@ fn each_error_kind_has_its_exit_code() {
     let bad = dir.path().join("bad.csv");
     std::fs::write(&bad, "scene_id,im_id,obj_id,score,R,t,time\n2,0,1,0.5,1 0 0,1 2 3,0.1\n").unwrap();
     let config = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
-    let cases: [(&[&str], i32, &str); 8] = [
+    let cases: [(&[&str], i32, &str); 9] = [
         (&["eval", "--dataset", tiny], 2, "--out"),
         (
             &["train", "--config", config.to_str().unwrap(), "--set", "no.such=1"],
@@ -67,6 +67,21 @@ fn each_error_kind_has_its_exit_code() {
             &["train", "--config", config.to_str().unwrap(), "--device", "gpu"],
             2,
             "--device: `gpu` is not a device",
+        ),
+        (
+            &[
+                "eval",
+                "--dataset",
+                tiny,
+                "--estimates",
+                good.to_str().unwrap(),
+                "--pictures",
+                "2",
+                "--out",
+                out,
+            ],
+            2,
+            "<--run <RUN_DIR>...|--checkpoint <FILE>>",
         ),
     ];
     for (args, code, text) in cases {

@@ -3,7 +3,7 @@
 //! `dprost eval`'s; `eval.rs` calls [`run`] when one of them is given.
 
 use anyhow::Context;
-use clap::{Args, ValueEnum};
+use clap::{ArgGroup, Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
 use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG};
@@ -34,8 +34,10 @@ pub enum GtBoxArg {
     Visib,
 }
 
-/// The flags of `dprost eval` for trained models.
+/// The flags of `dprost eval` for trained models (the `model` group: `--run` or `--checkpoint`), which need
+/// one.
 #[derive(Args)]
+#[command(group(ArgGroup::new("model").args(["run", "checkpoint"])))]
 pub struct RunArgs {
     /// A training run directory: evaluate its checkpoint (see --slot). Several (`--run runs/lm/obj_*`, or the
     /// flag repeated) for models of different objects, as LINEMOD's one run per object: each target is refined
@@ -49,10 +51,10 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE", requires = "checkpoint")]
     pub config: Option<PathBuf>,
     /// Which checkpoint of --run.
-    #[arg(long, value_enum, default_value = "best")]
+    #[arg(long, requires = "model", value_enum, default_value = "best")]
     pub slot: SlotArg,
     /// 2-D detections (BOP'22 COCO list or GDR-Net map); the best-scoring one per target is refined.
-    #[arg(long, value_name = "FILE", conflicts_with = "gt_boxes")]
+    #[arg(long, requires = "model", value_name = "FILE", conflicts_with = "gt_boxes")]
     pub detections: Option<PathBuf>,
     /// Refine every detection of --detections in the BOP'24 6D detection task's images (an image's 100
     /// best-scored, of the model's objects), not only the best per target: the results file is then a 6D
@@ -60,7 +62,7 @@ pub struct RunArgs {
     #[arg(long, requires = "detections", conflicts_with = "gt_boxes")]
     pub every_detection: bool,
     /// Refine from the GT boxes instead of detections.
-    #[arg(long)]
+    #[arg(long, requires = "model")]
     pub gt_boxes: bool,
     /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not
     /// clamped to the image, so a box it moves wholly off its image is refused before any work.
@@ -70,26 +72,26 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value = "obj", requires = "gt_boxes")]
     pub gt_box: GtBoxArg,
     /// Seed of the box noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, requires = "model", default_value_t = 0)]
     pub seed: u64,
     /// Use only the first N stages of the cascade.
-    #[arg(long, value_name = "N")]
+    #[arg(long, requires = "model", value_name = "N")]
     pub stages: Option<usize>,
     /// Crops per forward pass: the targets of consecutive images fill a batch (on the CPU the poses are the
     /// same at any size; only the time changes).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, requires = "model", default_value_t = 16)]
     pub batch_size: usize,
     /// Number of test images drawn into OUT/pictures (0 = none).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, requires = "model", default_value_t = 8)]
     pub pictures: usize,
     /// Also draw the 3-D bounding boxes.
-    #[arg(long)]
+    #[arg(long, requires = "model")]
     pub box3d: bool,
     /// The device: cpu or cuda:N.
-    #[arg(long, default_value = "cpu")]
+    #[arg(long, requires = "model", default_value = "cpu")]
     pub device: String,
     /// The dataset name in the results file name [default: the dataset folder's name].
-    #[arg(long)]
+    #[arg(long, requires = "model")]
     pub dataset_name: Option<String>,
 }
 
