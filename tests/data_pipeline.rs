@@ -87,7 +87,7 @@ fn missing_split_and_no_instances_are_clear_errors() {
     let mut cfg = config();
     cfg.pbr.split = "train_pbr".into();
     let e = support::error_of(TrainingSet::open(&cfg, 0, 0.0).unwrap_err(), "data");
-    assert!(e.contains("train_pbr"), "{e}");
+    assert!(e.contains("split 'train_pbr' does not exist (splits here: [\"test\", \"train\"])"), "{e}");
     let dir = tempfile::tempdir().unwrap();
     let list = dir.path().join("list.txt");
     std::fs::write(&list, "000009/000001\n").unwrap();

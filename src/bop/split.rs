@@ -34,23 +34,31 @@ pub struct InstanceRef {
     pub info: Option<GtInfo>,
 }
 
+/// Whether `dir` is a folder holding a scene folder (a numeric name), as a split does.
+fn has_scene_folder(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|rd| {
+        rd.filter_map(|e| e.ok())
+            .any(|e| e.path().is_dir() && e.file_name().to_str().is_some_and(|n| n.parse::<u32>().is_ok()))
+    })
+}
+
 impl Split {
     /// Opens `root/name`; its scenes are the sub-folders with numeric names.
     pub(crate) fn open(root: &Path, name: &str) -> Result<Split> {
         let dir = root.join(name);
         if !dir.is_dir() {
-            let known: Vec<String> = std::fs::read_dir(root)
+            let mut known: Vec<String> = std::fs::read_dir(root)
                 .map(|rd| {
                     rd.filter_map(|e| e.ok())
-                        .filter(|e| e.path().is_dir())
+                        .filter(|e| has_scene_folder(&e.path()))
                         .filter_map(|e| e.file_name().to_str().map(str::to_string))
-                        .filter(|n| !n.starts_with("models"))
                         .collect()
                 })
                 .unwrap_or_default();
+            known.sort();
             return Err(Error::data(
                 dir.display().to_string(),
-                format!("split '{name}' does not exist (folders here: {known:?})"),
+                format!("split '{name}' does not exist (splits here: {known:?})"),
             ));
         }
         let mut scene_ids = Vec::new();
