@@ -164,7 +164,11 @@ fn weights_that_are_not_finite_and_objects_it_was_not_trained_on_are_refused() {
         let done = dprost(&[&import_args(&pth, &out, &data)[..], &[os(flags[0]), os(flags[1])]].concat());
         let err = stderr(&done);
         assert_eq!(done.status.code(), Some(5), "{err}");
-        for s in ["obj_list", "trained on objects [1] only", "--obj-id/--objects asks for [2]"] {
+        for s in [
+            "obj_list",
+            "trained on objects [1] only",
+            "--obj-id/--objects asks for [2], which it was not trained on",
+        ] {
             assert!(err.contains(s), "says `{s}`: {err}");
         }
         assert!(!out.exists() && !data.join("references_official").exists(), "nothing is written");

@@ -401,7 +401,7 @@ impl OfficialCheckpoint {
                     format!("{}: data_loader.args.obj_list", self.path.display()),
                     format!(
                         "the checkpoint was trained on objects {trained:?} only; --obj-id/--objects asks for \
-                         {untrained:?} too: pick among {trained:?}"
+                         {untrained:?}, which it was not trained on: pick among {trained:?}"
                     ),
                 ));
             }
