@@ -282,3 +282,24 @@ fn a_new_run_is_refused_in_a_folder_of_other_files() {
     );
     assert!(!data.join("config.json").exists() && !data.join("checkpoints").exists(), "nothing written");
 }
+
+#[test]
+fn a_start_again_removes_the_stray_checkpoint_files_of_an_earlier_try() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("run");
+    let config = tiny_on(&support::fixture("bop_tiny"), &root);
+    open_or_resume(&root, &config, Existing::Refuse).unwrap();
+    let checkpoints = root.join("checkpoints");
+    let stray = [
+        "last-00000007.weights.safetensors",
+        "last-00000007.optimizer.safetensors.tmp",
+        "last-00000007.optimizer.safetensors.tmp.tmp",
+    ];
+    for name in stray.iter().chain(&["notes.txt"]) {
+        std::fs::write(checkpoints.join(name), "x").unwrap();
+    }
+    let opened = open_or_resume(&root, &config, Existing::Continue).unwrap();
+    assert_eq!(opened.start, Start::Fresh);
+    let left: Vec<_> = std::fs::read_dir(&checkpoints).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, ["notes.txt"], "the stray files go, the user's stay");
+}

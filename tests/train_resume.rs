@@ -107,6 +107,29 @@ fn stopped_and_resumed_run_matches_the_uninterrupted_run() {
     assert_eq!((test.validation.len(), test.train.len()), (4, 0));
 }
 
+#[test]
+fn a_resume_that_trains_no_step_keeps_the_summary_of_the_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = tiny_config();
+    config.run.log_every = 4;
+    let full = RunDir::create(&dir.path().join("full"), &config).unwrap();
+    let whole = train(&config, &full, false, &TrainOptions::default()).unwrap();
+    assert_eq!(whole.steps, 6);
+    let part = RunDir::create(&dir.path().join("part"), &config).unwrap();
+    let opts = TrainOptions { max_steps: Some(6), ..TrainOptions::default() };
+    let first = train(&config, &part, false, &opts).unwrap();
+    assert_eq!((first.stopped, first.steps), (StopReason::MaxSteps, 6));
+    let resumed = train(&config, &part, true, &TrainOptions::default()).unwrap();
+    assert_eq!((resumed.stopped, resumed.steps, resumed.epochs_done), (StopReason::Finished, 6, 2));
+    assert_eq!(train_losses(&full), train_losses(&part));
+    assert_eq!(resumed.last_loss, whole.last_loss, "the last window metrics.jsonl logged, step 4's");
+    assert_eq!(resumed.last_validation, whole.last_validation);
+    assert!(resumed.last_validation.is_some());
+    assert_eq!(resumed.best_score, whole.best_score);
+    assert_eq!(resumed.samples_per_s, first.samples_per_s, "the throughput of the process that trained");
+    assert!(resumed.samples_per_s > 0.0 && resumed.wall_s >= first.wall_s);
+}
+
 /// The step after which the child run marks its progress and waits to be killed: one step past its last
 /// checkpoint (checkpoints every 2 steps).
 const KILL_AFTER_STEP: u64 = 3;

@@ -423,7 +423,8 @@ impl CheckpointDir {
         let entries = std::fs::read_dir(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         for entry in entries.flatten() {
             let name = entry.file_name().to_string_lossy().to_string();
-            let ours = name.ends_with(".safetensors") || name.ends_with(".safetensors.tmp");
+            let ours =
+                name.ends_with(".safetensors") || (name.contains(".safetensors.") && name.ends_with(".tmp"));
             if ours && !keep.contains(&name) {
                 std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
             }

@@ -12,7 +12,7 @@ use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::config::step_size_keys;
 use crate::data::{plan_epoch, Batch, BatchTensors, Loader};
 use crate::error::{Error, Result};
-use crate::model::loss::{LossValues, StageLoss};
+use crate::model::loss::LossValues;
 use crate::run::checkpoint::{Progress, Slot};
 use crate::run::run_dir::MetricsRecord;
 use crate::util::progress::Bar;
@@ -31,8 +31,6 @@ pub(super) struct StepLog {
     pub train_time: Duration,
     /// Time of that spent waiting for batches.
     pub waited: Duration,
-    /// The per-stage losses of the last logged window.
-    pub last_loss: Vec<StageLoss>,
     /// Log windows written in this invocation.
     windows: usize,
     /// Whether the data-wait hint was given.
@@ -50,7 +48,6 @@ impl StepLog {
             samples: 0,
             train_time: Duration::ZERO,
             waited: Duration::ZERO,
-            last_loss: Vec::new(),
             windows: 0,
             hinted: false,
         }
@@ -164,7 +161,6 @@ fn write_log_line(s: &Session, state: &mut Progress, log: &mut StepLog, loader: 
     let elapsed = log.window_started.elapsed().as_secs_f64().max(1e-9);
     let waited = loader.waited().saturating_sub(log.window_waited);
     let (mean, stages) = state.metrics.window.means();
-    log.last_loss = stages.clone();
     let samples_per_s = log.window_samples as f64 / elapsed;
     let data_wait = (waited.as_secs_f64() / elapsed).min(1.0);
     s.run.append_metrics(&MetricsRecord::Train {

@@ -76,17 +76,17 @@ pub struct TrainSummary {
     pub batches_per_epoch: usize,
     /// Optimizer steps taken since the run's start.
     pub steps: u64,
-    /// Wall-clock seconds of this invocation.
+    /// Wall-clock seconds of this invocation (with the earlier one's, where this one trained no step).
     pub wall_s: f64,
-    /// Training samples per second in this invocation.
+    /// Training samples per second in this invocation (the earlier one's, where this one trained no step).
     pub samples_per_s: f64,
     /// Share of the training time spent waiting for batches.
     pub data_wait_share: f64,
-    /// The per-stage losses of the last logged window.
+    /// The per-stage losses of the last window `metrics.jsonl` logged.
     pub last_loss: Vec<StageLoss>,
     /// The best validation score (or −epoch loss without validation).
     pub best_score: Option<f64>,
-    /// The last validation: the initial pose's scores and each stage's.
+    /// The last validation `metrics.jsonl` logged: the initial pose's scores and each stage's.
     pub last_validation: Option<Scores>,
     /// The `best` checkpoint's scores on `validation.test_split` (initial pose, each stage), if asked for.
     pub test: Option<Scores>,
@@ -146,26 +146,46 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         _ => None,
     };
     let train_s = log.train_time.as_secs_f64().max(1e-9);
+    // A process that trained no step (a resume at the end) keeps the throughput the run's earlier one
+    // measured; the losses and validation come from metrics.jsonl, the same however the run was cut.
+    let earlier =
+        crate::util::fs::read_json::<TrainSummary>(&run.summary_path()).ok().filter(|_| log.samples == 0);
+    let (samples_per_s, data_wait_share) = match &earlier {
+        Some(e) => (e.samples_per_s, e.data_wait_share),
+        None => (log.samples as f64 / train_s, log.waited.as_secs_f64() / train_s),
+    };
     let summary = TrainSummary {
         stopped,
         epochs_done: state.epoch,
         epoch_batches: state.batch,
         batches_per_epoch: per_epoch,
         steps: state.step,
-        wall_s: started.elapsed().as_secs_f64(),
-        samples_per_s: log.samples as f64 / train_s,
-        data_wait_share: log.waited.as_secs_f64() / train_s,
-        last_loss: if log.last_loss.is_empty() {
-            state.metrics.window.means().1
-        } else {
-            log.last_loss.clone()
-        },
+        wall_s: started.elapsed().as_secs_f64() + earlier.map_or(0.0, |e| e.wall_s),
+        samples_per_s,
+        data_wait_share,
+        last_loss: last_logged_loss(&records).unwrap_or_else(|| state.metrics.window.means().1),
         best_score: state.best_score,
-        last_validation,
+        last_validation: last_validation.or_else(|| last_logged_validation(&records)),
         test,
     };
     crate::util::fs::write_json_atomic(&run.summary_path(), &summary)?;
     Ok(summary)
+}
+
+/// The per-stage losses of the last training window `metrics.jsonl` logged.
+fn last_logged_loss(records: &[MetricsRecord]) -> Option<Vec<StageLoss>> {
+    records.iter().rev().find_map(|r| match r {
+        MetricsRecord::Train { stages, .. } => Some(stages.clone()),
+        MetricsRecord::Validation { .. } => None,
+    })
+}
+
+/// The scores of the last validation `metrics.jsonl` logged.
+fn last_logged_validation(records: &[MetricsRecord]) -> Option<Scores> {
+    records.iter().rev().find_map(|r| match r {
+        MetricsRecord::Validation { initial, stages, .. } => Some((initial.clone(), stages.clone())),
+        MetricsRecord::Train { .. } => None,
+    })
 }
 
 /// The summary of a resumed run whose `last` checkpoint `side` is at or past `max_steps`: it trains nothing
