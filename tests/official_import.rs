@@ -191,7 +191,10 @@ fn a_use_mesh_checkpoint_imports_with_the_mesh_projector_and_evaluates() {
     assert_eq!(config.model.compat, dprost::compat::Compat::Official);
     assert!(!data.join("references_official").exists(), "nothing was carved");
     let eval = evaluate(&run, &data, &dir.path().join("eval-mesh"));
-    assert!(String::from_utf8_lossy(&eval.stdout).contains("| stage 2 |"));
+    let stdout = String::from_utf8_lossy(&eval.stdout);
+    assert!(stdout.contains("| stage 2 |"), "{stdout}");
+    let wrote = format!("report.json, {}", dir.path().join("eval-mesh/report.md").display());
+    assert!(stdout.contains(&wrote), "the files it wrote, report.json too: {stdout}");
     let stderr = String::from_utf8_lossy(&eval.stderr);
     let said = |what: &str| stderr.find(&format!("] scoring the {what} poses")).expect(what);
     assert!(said("stage 2") < said("initial") && said("initial") < said("stage 1"), "{stderr}");

@@ -191,8 +191,9 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
     println!(
-        "wrote {}, {} and {}",
+        "wrote {}, {}, {} and {}",
         result.run.csv.display(),
+        out.join("report.json").display(),
         out.join("report.md").display(),
         out.join("stages.json").display()
     );
