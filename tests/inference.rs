@@ -42,6 +42,7 @@ fn config_for(boxes: BoxSource, pictures: usize) -> EvalRunConfig {
         report: RunReportOptions {
             method: "dprost".into(),
             dataset_name: "tiny".into(),
+            model: "the oracle".into(),
             eval: EvalOptions::default(),
         },
     }

@@ -195,6 +195,16 @@ fn a_use_mesh_checkpoint_imports_with_the_mesh_projector_and_evaluates() {
     assert!(stdout.contains("| stage 2 |"), "{stdout}");
     let wrote = format!("report.json, {}", dir.path().join("eval-mesh/report.md").display());
     assert!(stdout.contains(&wrote), "the files it wrote, report.json too: {stdout}");
+    let said = format!(
+        "Evaluated: the run {} (the best checkpoint), all stages, from GT boxes (bbox_obj)",
+        run.display()
+    );
+    assert!(stdout.contains(&said), "{stdout}");
+    let stages = std::fs::read_to_string(dir.path().join("eval-mesh/stages.json")).expect("stages.json");
+    assert!(
+        stages.contains(&format!("\"model\": {}", serde_json::to_string(&said[11..]).unwrap())),
+        "{stages}"
+    );
     let stderr = String::from_utf8_lossy(&eval.stderr);
     let said = |what: &str| stderr.find(&format!("] scoring the {what} poses")).expect(what);
     assert!(said("stage 2") < said("initial") && said("initial") < said("stage 1"), "{stderr}");

@@ -142,6 +142,18 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
                 )
             })?,
     };
+    let model = match (&args.run[..], &args.checkpoint) {
+        ([], Some(file)) => format!("the checkpoint {}", file.display()),
+        (runs, _) => {
+            let dirs: Vec<String> = runs.iter().map(|r| r.display().to_string()).collect();
+            let slot = match args.slot {
+                SlotArg::Best => "best",
+                SlotArg::Last => "last",
+            };
+            let plural = if runs.len() > 1 { "s" } else { "" };
+            format!("the run{plural} {} (the {slot} checkpoint)", dirs.join(", "))
+        }
+    };
     let cfg = EvalRunConfig {
         split: split.to_string(),
         boxes,
@@ -149,7 +161,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         stages: args.stages,
         pictures: args.pictures,
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
-        report: RunReportOptions { method: "dprost".into(), dataset_name: name, eval },
+        report: RunReportOptions { method: "dprost".into(), dataset_name: name, model, eval },
     };
     check_outputs(&cfg, out)?;
     let slot = match args.slot {

@@ -23,6 +23,9 @@ pub struct RunReportOptions {
     pub method: String,
     /// The dataset name of the CSV file (e.g. `lm`, `ycbv`).
     pub dataset_name: String,
+    /// What was evaluated, as the report says it: the model (a run and its checkpoint slot, or a checkpoint
+    /// file), the stages and the boxes.
+    pub model: String,
     /// How `evaluate` scores each stage (its targets must be those the samples were made from).
     pub eval: EvalOptions,
 }
@@ -79,6 +82,9 @@ impl TimingRow {
 /// Everything a run's evaluation produced besides the CSV itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
+    /// What was evaluated: the model, the stages and the boxes (empty in a `stages.json` from before it).
+    #[serde(default)]
+    pub model: String,
     /// The results CSV of the final poses.
     pub csv: PathBuf,
     /// Samples: one per target instance, or with every detection one per detection.
@@ -222,6 +228,7 @@ pub fn write_run_outputs(
         .collect();
     let times: Vec<f64> = output.image_times.values().copied().collect();
     let run = RunReport {
+        model: opts.model.clone(),
         csv,
         samples: output.samples.len(),
         missing_boxes: output.samples.iter().filter(|s| s.bbox.is_none()).count(),
@@ -253,6 +260,9 @@ impl RunReport {
     pub fn to_markdown(&self) -> String {
         let mut s = String::new();
         let _ = writeln!(s, "## Per stage\n");
+        if !self.model.is_empty() {
+            let _ = writeln!(s, "Evaluated: {}\n", self.model);
+        }
         let _ = writeln!(
             s,
             "{} samples, {} of them targets without a box (failures); results: `{}`\n",

@@ -38,6 +38,29 @@ pub enum BoxSource {
     },
 }
 
+impl BoxSource {
+    /// The boxes in words, as a report says them.
+    pub fn describe(&self) -> String {
+        match self {
+            BoxSource::Detections(file) => format!("the best detection per target of {}", file.display()),
+            BoxSource::EveryDetection { detections, .. } => {
+                format!("every detection of {} in the 6D detection task's images", detections.display())
+            }
+            BoxSource::Gt { kind, noise, seed } => {
+                let name = match kind {
+                    GtBox::BboxObj => "bbox_obj",
+                    GtBox::BboxVisib => "bbox_visib",
+                };
+                if *noise > 0.0 {
+                    format!("GT boxes ({name}) with corner noise {noise} of w and h, seed {seed}")
+                } else {
+                    format!("GT boxes ({name})")
+                }
+            }
+        }
+    }
+}
+
 /// One instance to refine.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RefineTarget {

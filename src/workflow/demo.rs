@@ -183,6 +183,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
         report: RunReportOptions {
             method: "dprost".into(),
             dataset_name: "demo".into(),
+            model: format!("the run {} (its best checkpoint)", run_root.display()),
             eval: EvalOptions { targets: TargetSelection::Default, ..EvalOptions::default() },
         },
     };

@@ -90,6 +90,8 @@ pub fn evaluate_refiner(
     check_finite_poses(&output)?;
     let mut report_opts = cfg.report.clone();
     report_opts.eval.objects = Some(objects);
+    let stages = cfg.stages.map_or_else(|| "all stages".to_string(), |n| format!("its first {n} stage(s)"));
+    report_opts.model = format!("{}, {stages}, from {}", cfg.report.model, cfg.boxes.describe());
     let csv = results_file_name(&cfg.report.method, &cfg.report.dataset_name, &cfg.split);
     begin_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
     let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;

@@ -259,6 +259,7 @@ pub fn eval_run_config(pictures: usize) -> dprost::workflow::eval_run::EvalRunCo
         report: RunReportOptions {
             method: "dprost".into(),
             dataset_name: "tiny".into(),
+            model: "the oracle".into(),
             eval: dprost::evaluation::EvalOptions::default(),
         },
     }
