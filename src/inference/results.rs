@@ -6,10 +6,10 @@ use super::{InferenceOutput, StageTiming};
 use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::evaluation::{
-    evaluate, mean_curves, mean_detection_curves, read_results_csv, remove_earlier_evaluation, write_curves,
-    write_results_csv, Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
+    evaluate, mean_curves, mean_detection_curves, read_results_csv, write_curves, write_results_csv,
+    Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
-use crate::util::fs::{create_dir_all, write_atomic, write_json_atomic};
+use crate::util::fs::{write_atomic, write_json_atomic};
 use crate::util::progress::note;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -189,8 +189,8 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
     }
 }
 
-/// Writes the results into `out_dir`, after removing an earlier evaluation's files there
-/// (`remove_earlier_evaluation`): the CSV of the final poses, `report.json` / `report.md` scored from that CSV
+/// Writes the results into `out_dir`, which `begin_evaluation` made ready (an earlier evaluation's files
+/// removed, this one's listed), from poses [`check_finite_poses`] accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV
 /// as read back (so `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`,
 /// `stages.json` with the per-stage and timing tables, which `report.md` also shows, the per-stage recall
 /// curves `stages.png` and 6D detection AP curves `stages_detection.png`.
@@ -201,9 +201,6 @@ pub fn write_run_outputs(
     opts: &RunReportOptions,
     out_dir: &Path,
 ) -> Result<(Report, RunReport)> {
-    check_finite_poses(output)?;
-    create_dir_all(out_dir)?;
-    remove_earlier_evaluation(out_dir)?;
     let stages = output.poses.len();
     let csv = out_dir.join(results_file_name(&opts.method, &opts.dataset_name, split));
     let final_stage = stages.saturating_sub(1);

@@ -82,7 +82,7 @@ impl MetricsRecord {
 }
 
 /// The names of the entries of the folder `dir`.
-fn names_in(dir: &Path) -> Result<Vec<String>> {
+pub fn names_in(dir: &Path) -> Result<Vec<String>> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     entries
         .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()).map_err(|e| Error::io(dir, e)))
@@ -154,11 +154,19 @@ impl RunDir {
 
     /// Starts the run in `root` again from nothing: for a run folder that never wrote a checkpoint (a run
     /// that failed or was killed before its first one). The config is replaced and the logs, loss curve,
-    /// summary and stray checkpoint files of the earlier try are removed.
+    /// summary and stray checkpoint files of the earlier try are removed. A folder with a `best` checkpoint
+    /// but no `last` one is refused, as starting again would lose `best`.
     pub fn restart(root: &Path, config: &TrainConfig) -> Result<Self> {
         let run = Self::at(root)?;
         if run.has_checkpoint() {
             return Err(Error::checkpoint(root, "has a checkpoint: resume it with --resume instead"));
+        }
+        if run.checkpoints.sidecar_path(Slot::Best).exists() {
+            return Err(Error::checkpoint(
+                root,
+                "holds a `best` checkpoint but no `last` one, so it can be neither continued nor started \
+                 again without losing `best`; set another run.dir",
+            ));
         }
         for path in [run.metrics_path(), run.plot_path(), run.summary_path()] {
             fs::remove_file_if_exists(&path)?;
@@ -171,11 +179,6 @@ impl RunDir {
     /// Whether the run folder `root` has a `last` checkpoint sidecar (its config is not read).
     pub fn holds_checkpoint(root: &Path) -> Result<bool> {
         Ok(Self::at(root)?.has_checkpoint())
-    }
-
-    /// Whether the run folder `root` has a `best` checkpoint sidecar (its config is not read).
-    pub fn holds_best(root: &Path) -> Result<bool> {
-        Ok(Self::at(root)?.checkpoints.sidecar_path(Slot::Best).exists())
     }
 
     /// Empties the folder `root` when it holds only what a start that failed before training leaves: the

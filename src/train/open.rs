@@ -5,7 +5,7 @@ use super::trainer::{StopReason, TrainSummary};
 use crate::config::{TrainConfig, RESULT_NEUTRAL_KEYS};
 use crate::error::{Error, Result};
 use crate::run::official::IMPORT_MARKER;
-use crate::run::run_dir::{listed_names, RunDir};
+use crate::run::run_dir::{listed_names, names_in, RunDir};
 use std::path::Path;
 
 /// What to do when the folder already holds a run.
@@ -64,13 +64,6 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
             ),
         ));
     }
-    if !RunDir::holds_checkpoint(dir)? && RunDir::holds_best(dir)? {
-        return Err(Error::checkpoint(
-            dir,
-            "holds a `best` checkpoint but no `last` one, so it can be neither continued nor started again \
-             without losing `best`; set another run.dir",
-        ));
-    }
     if !RunDir::holds_checkpoint(dir)? {
         tracing::info!("{}: no checkpoint yet, starting the run again", dir.display());
         return Ok(OpenedRun { run: RunDir::restart(dir, config)?, start: Start::Fresh });
@@ -111,12 +104,8 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
 /// Refuses a folder for a new run that holds something else than a run (a dataset, the user's files): the
 /// run's files would be written among them. A missing or empty folder, or one holding only a lock, is fine.
 fn check_new_run_folder(dir: &Path) -> Result<()> {
-    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
-    let mut names: Vec<String> = entries
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n != ".lock")
-        .collect();
+    let Ok(mut names) = names_in(dir) else { return Ok(()) };
+    names.retain(|n| n != ".lock");
     if names.is_empty() {
         return Ok(());
     }
