@@ -58,7 +58,7 @@ pub enum Error {
         source: Option<Cause>,
     },
     /// The data contradict themselves or the request: an object the dataset lacks, an empty selection, a
-    /// non-finite value.
+    /// non-finite value read from a file (one in a training batch or an estimate is [`Error::NonFinite`]).
     #[error("{context}: {msg}")]
     Data {
         /// Where the value comes from: a file and field, an instance, a training step.
@@ -66,8 +66,8 @@ pub enum Error {
         /// What was found and what was expected.
         msg: String,
     },
-    /// A value in a training step is NaN or infinite (an input, a loss, a gradient or an updated weight):
-    /// the run stops, keeping its last good checkpoint.
+    /// A value in a training step (an input, a loss, a gradient or an updated weight: the run stops, keeping
+    /// its last good checkpoint) or a pose estimate about to be scored is NaN or infinite.
     #[error("{context}: {msg}")]
     NonFinite {
         /// The step and the samples of its batch.
@@ -207,7 +207,7 @@ impl Error {
         Error::Data { context: context.into(), msg: msg.into() }
     }
 
-    /// A NaN or infinite value in a training step, at `context` (the step and its samples).
+    /// A NaN or infinite value at `context`: a training step and its samples, or a stage's first estimate.
     pub fn non_finite(context: impl Into<String>, msg: impl Into<String>) -> Self {
         Error::NonFinite { context: context.into(), msg: msg.into() }
     }

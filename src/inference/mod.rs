@@ -106,7 +106,7 @@ pub trait PoseRefiner {
     fn crop_size(&self) -> usize;
     /// The side of the square zoom-in box as a multiple of max(w, h) of the detection box.
     fn crop_scale(&self) -> f64;
-    /// The objects it refines; `RefineBatch::obj_index` indexes this list.
+    /// The objects it refines; `RefineBatch::input.obj_index` indexes this list.
     fn object_ids(&self) -> &[u32];
     /// The number of refinement stages (poses after the initial one).
     fn stages(&self) -> usize;

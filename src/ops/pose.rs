@@ -25,14 +25,14 @@ pub fn initial_translation(bbox: &Tensor, k: &Tensor) -> Result<Tensor> {
 /// [`initial_translation`] with the depth fitted to the box extent `extent` says: w and h, or w + 1 and
 /// h + 1 (the authors' `RT_from_boxes`).
 pub fn initial_translation_with(bbox: &Tensor, k: &Tensor, extent: BoxExtent) -> Result<Tensor> {
-    let dims = check_dims(bbox, "pose_ops::initial_translation: bbox", "[B,4]", &[None, Some(4)])?;
+    let dims = check_dims(bbox, "ops::pose::initial_translation: bbox", "[B,4]", &[None, Some(4)])?;
     check_dims(
         k,
-        "pose_ops::initial_translation: k",
+        "ops::pose::initial_translation: k",
         "[B,3,3] with the batch of boxes",
         &[Some(dims[0]), Some(3), Some(3)],
     )?;
-    check_float(bbox, "pose_ops::initial_translation: bbox")?;
+    check_float(bbox, "ops::pose::initial_translation: bbox")?;
     let c = |i: usize| bbox.narrow(1, i, 1);
     let (x, y, w, h) = (c(0)?, c(1)?, c(2)?, c(3)?);
     let centre_x = (&x + (&w * 0.5)?)?;
@@ -78,12 +78,12 @@ pub fn update_pose_with(
     crop_size: usize,
     scale: TranslationScale,
 ) -> Result<(Tensor, Tensor)> {
-    let dims = check_dims(r, "pose_ops::update_pose: r", "[B,3,3]", &[None, Some(3), Some(3)])?;
+    let dims = check_dims(r, "ops::pose::update_pose: r", "[B,3,3]", &[None, Some(3), Some(3)])?;
     let b = Some(dims[0]);
-    check_dims(t, "pose_ops::update_pose: t", "[B,3]", &[b, Some(3)])?;
-    check_dims(rot6, "pose_ops::update_pose: rot6", "[B,6]", &[b, Some(6)])?;
-    check_dims(trans, "pose_ops::update_pose: trans", "[B,3]", &[b, Some(3)])?;
-    check_dims(k_crop, "pose_ops::update_pose: k_crop", "[B,3,3]", &[b, Some(3), Some(3)])?;
+    check_dims(t, "ops::pose::update_pose: t", "[B,3]", &[b, Some(3)])?;
+    check_dims(rot6, "ops::pose::update_pose: rot6", "[B,6]", &[b, Some(6)])?;
+    check_dims(trans, "ops::pose::update_pose: trans", "[B,3]", &[b, Some(3)])?;
+    check_dims(k_crop, "ops::pose::update_pose: k_crop", "[B,3,3]", &[b, Some(3), Some(3)])?;
     let delta = rot6d_to_matrix(rot6)?;
     let r_new = delta.matmul(r)?;
     let o = |i: usize| trans.narrow(1, i, 1);

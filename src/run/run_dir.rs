@@ -6,6 +6,8 @@
 //! RUN_DIR/checkpoints/         last.json, best.json and the files they name (see `checkpoint`)
 //! RUN_DIR/loss.png             the loss and validation curves, redrawn at every validation and at the end
 //! RUN_DIR/summary.json         written when the run ends
+//! RUN_DIR/.lock                held while a process works in the folder (`run::lock`)
+//! RUN_DIR/import.json          only in a run folder `dprost import` made (`run::official::IMPORT_MARKER`)
 //! ```
 
 use crate::config::TrainConfig;
