@@ -52,11 +52,8 @@ fn imports(text: &str) -> Vec<String> {
     let mut rest = text;
     while let Some(i) = rest.find("crate::") {
         rest = &rest[i + "crate::".len()..];
-        if rest.starts_with('{') {
-            let end = rest.find('}').unwrap_or(rest.len());
-            out.extend(
-                rest[1..end].split(',').map(|s| s.trim().split("::").next().unwrap_or("").to_string()),
-            );
+        if let Some(body) = rest.strip_prefix('{') {
+            out.extend(top_level_items(body).map(|s| s.split("::").next().unwrap_or("").to_string()));
         } else {
             out.push(rest.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect());
         }
@@ -65,6 +62,37 @@ fn imports(text: &str) -> Vec<String> {
         .filter(|m| !m.is_empty())
         .map(|m| if m == "Error" || m == "Result" { "error".to_string() } else { m })
         .collect()
+}
+
+/// The comma-separated items of the `{…}` list whose body starts `body`, up to its closing brace, with the
+/// braces of nested lists kept inside their item.
+fn top_level_items(body: &str) -> impl Iterator<Item = &str> {
+    let mut depth = 0usize;
+    let mut items = Vec::new();
+    let mut start = 0;
+    for (i, c) in body.char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' if depth == 0 => {
+                items.push(&body[start..i]);
+                return items.into_iter().map(str::trim);
+            }
+            '}' => depth -= 1,
+            ',' if depth == 0 => {
+                items.push(&body[start..i]);
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    items.push(&body[start..]);
+    items.into_iter().map(str::trim)
+}
+
+#[test]
+fn a_nested_use_list_names_each_top_level_module() {
+    let text = "use crate::{a::{b, c::{d, e}}, f, g::h};\nfn x() { crate::i::j(); }";
+    assert_eq!(imports(text), ["a", "f", "g", "i"]);
 }
 
 #[test]
