@@ -186,6 +186,7 @@ fn symmetric_gm(d: &Tensor, r: &Tensor, t: &Tensor, b: usize) -> dprost::Result<
 }
 
 fn main() -> anyhow::Result<()> {
+    dprost::util::threads::candle_ops_on_the_calling_thread();
     let device = common::device();
     let b: usize = std::env::var("DPROST_BENCH_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(14);
     println!(

@@ -36,7 +36,8 @@ pub struct StageScore {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum MetricsRecord {
-    /// A logged training step: the batch mean of each stage's loss and rotation error.
+    /// A logged training step: each stage's loss and rotation error, averaged over the steps of the log
+    /// window that ends with it.
     Train {
         /// 0-based epoch.
         epoch: usize,
