@@ -1,7 +1,8 @@
 //! Logs for batch jobs and an installed binary: with stderr not a terminal (as in these tests), progress
 //! becomes periodic log lines at the default verbosity (per logged step and per epoch in `train`, per
-//! phase in `carve`, `eval` and `demo`, naming the image just finished in `predict`); `dprost demo` finds
-//! its folders from the working folder, not from where it was built.
+//! phase in `carve`, `eval` and `demo`, at its start and end and at most once every `DPROST_LOG_INTERVAL`
+//! seconds between, naming the image just finished in `predict`); `dprost demo` finds its folders from the
+//! working folder, not from where it was built.
 
 use crate::support;
 
@@ -10,6 +11,7 @@ use dprost::run::checkpoint::Slot;
 use dprost::run::load::checkpoint_weights;
 use dprost::run::run_dir::RunDir;
 use dprost::util::memory::format_bytes;
+use dprost::util::progress::LOG_INTERVAL_VAR;
 
 #[test]
 fn train_logs_its_steps_and_epochs() {
@@ -106,6 +108,43 @@ fn carve_and_eval_log_their_phases() {
     }
 }
 
+/// The log lines of `stderr` that bar `label` wrote, with their counts.
+fn bar_lines<'a>(stderr: &'a str, label: &str) -> Vec<&'a str> {
+    stderr.lines().filter(|l| l.contains(&format!("] {label}: ")) && l.contains('/')).collect()
+}
+
+#[test]
+fn a_fast_phase_logs_its_start_and_end_and_a_set_interval_each_step() {
+    let tiny = support::fixture("bop_tiny");
+    let csv = tiny.join("estimates/est_4deg_8mm.csv");
+    let dir = tempfile::tempdir().unwrap();
+    let eval = |interval: Option<&str>, out: &str| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"));
+        if let Some(seconds) = interval {
+            cmd.env(LOG_INTERVAL_VAR, seconds);
+        }
+        // One thread counts the steps in order, so that each is logged at 0 s.
+        cmd.args(["--threads", "1", "eval", "--skip-vsd", "--dataset"])
+            .arg(&tiny)
+            .arg("--estimates")
+            .arg(&csv);
+        let ran = support::run_command(cmd.arg("--out").arg(dir.path().join(out)));
+        assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+        ran.stderr
+    };
+    let e = eval(None, "default");
+    let lines = bar_lines(&e, "pose errors");
+    assert_eq!(lines.len(), 2, "a phase of well under 10 s logs its start and end: {e}");
+    assert!(lines[0].ends_with(" started") && lines[1].contains(" finished"), "{e}");
+    let total: u64 = lines[1].split_once("/").unwrap().1.split(' ').next().unwrap().parse().unwrap();
+    assert!(total > 2, "{e}");
+    let e = eval(Some("0"), "every");
+    assert_eq!(bar_lines(&e, "pose errors").len() as u64, total + 1, "at 0 s, a line each step: {e}");
+    let e = eval(Some("soon"), "bad");
+    assert!(e.contains("warning: DPROST_LOG_INTERVAL=\"soon\" is not a number of seconds ≥ 0"), "{e}");
+    assert_eq!(bar_lines(&e, "pose errors").len(), 2, "{e}");
+}
+
 #[test]
 fn predict_names_each_image_as_it_is_finished() {
     let dir = tempfile::tempdir().unwrap();
@@ -113,10 +152,12 @@ fn predict_names_each_image_as_it_is_finished() {
     let images = crate::predict::image(0).parent().unwrap().to_path_buf();
     let camera = support::fixture("bop_tiny").join("camera.json");
     let frames = crate::predict::frames(dir.path());
+    // Every step is logged at an interval of 0 s, so that each line's image shows.
     let run = |images: &std::path::Path, out: &str| {
         let out = dir.path().join(out);
         let args = [&root, images, &camera, &out].map(|p| p.to_str().unwrap().to_string());
-        let ran = support::dprost(&[
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"));
+        cmd.env(LOG_INTERVAL_VAR, "0").args([
             "predict",
             "--run",
             &args[0],
@@ -133,6 +174,7 @@ fn predict_names_each_image_as_it_is_finished() {
             "--out",
             &args[3],
         ]);
+        let ran = support::run_command(&mut cmd);
         (ran.code, ran.stderr)
     };
     // The four images' crops fill one batch, so they are finished together: each line names its own image.

@@ -1,12 +1,20 @@
 //! Progress that shows on a terminal and in a batch job's log alike: on a terminal, bars with log lines
 //! printed above them; when stderr is not a terminal, the bars stay hidden and periodic log lines take
-//! their place (at the start, every tenth of the work and at the end, plus the lines a caller writes).
+//! their place (at the start, at most one every [`log_interval`] and at the end, plus the lines a caller
+//! writes).
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::io::{IsTerminal, Write};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// The least time between two periodic log lines of a bar when stderr is not a terminal, unless
+/// [`LOG_INTERVAL_VAR`] says otherwise.
+pub const DEFAULT_LOG_INTERVAL: Duration = Duration::from_secs(10);
+
+/// The environment variable that sets [`log_interval`], in seconds (0: a line at every step).
+pub const LOG_INTERVAL_VAR: &str = "DPROST_LOG_INTERVAL";
 
 fn multi() -> &'static MultiProgress {
     static MULTI: OnceLock<MultiProgress> = OnceLock::new();
@@ -46,14 +54,49 @@ pub fn note(text: &str) {
     }
 }
 
+/// A line that says something may not be what the user wants (a setting without effect, a choice made
+/// for them): a log line starting `warning: ` when stderr is not a terminal, a `warn` event otherwise.
+pub fn warn_note(text: &str) {
+    if is_terminal() {
+        tracing::warn!("{text}");
+    } else {
+        log_line(&format!("warning: {text}"));
+    }
+}
+
+/// The least time between two periodic log lines of a bar: [`LOG_INTERVAL_VAR`]'s seconds where it holds a
+/// number ≥ 0, else [`DEFAULT_LOG_INTERVAL`] (warning once of a value that is not such a number).
+pub fn log_interval() -> Duration {
+    static INTERVAL: OnceLock<Duration> = OnceLock::new();
+    *INTERVAL.get_or_init(|| {
+        let Ok(text) = std::env::var(LOG_INTERVAL_VAR) else { return DEFAULT_LOG_INTERVAL };
+        parse_interval(&text).unwrap_or_else(|| {
+            warn_note(&format!(
+                "{LOG_INTERVAL_VAR}={text:?} is not a number of seconds ≥ 0: progress is logged every {} s",
+                DEFAULT_LOG_INTERVAL.as_secs()
+            ));
+            DEFAULT_LOG_INTERVAL
+        })
+    })
+}
+
+/// `text` as a time in seconds, when it is a finite number ≥ 0.
+fn parse_interval(text: &str) -> Option<Duration> {
+    let secs = text.trim().parse::<f64>().ok()?;
+    Duration::try_from_secs_f64(secs).ok()
+}
+
 /// A progress bar of `len` steps labelled `label`, or its log lines when stderr is not a terminal.
 pub struct Bar {
     pb: ProgressBar,
     label: String,
     len: u64,
     pos: AtomicU64,
-    /// Log a line every this many steps (0 = only the lines the caller writes).
-    every: u64,
+    /// The least time between two periodic log lines (`None`: only the lines the caller writes).
+    interval: Option<Duration>,
+    /// When a periodic line is next due, in nanoseconds since `started`: read without the lock of
+    /// `logged`, so that a step that logs nothing takes no lock.
+    next_due: AtomicU64,
     message: Mutex<String>,
     started: Instant,
     /// The step the last log line said, held while a line is written so that lines from several threads
@@ -61,19 +104,20 @@ pub struct Bar {
     logged: Mutex<u64>,
 }
 
-/// A bar with rate and ETA that logs a line at its start, every tenth of `len` and at its end when stderr
-/// is not a terminal.
+/// A bar with rate and ETA that logs a line at its start, then at most one every [`log_interval`] while
+/// it advances and one at its end when stderr is not a terminal: a short phase logs two lines, a long one
+/// a line every interval.
 pub fn bar(len: u64, label: &str) -> Bar {
-    Bar::new(len, label, len.div_ceil(10).max(1))
+    Bar::new(len, label, Some(log_interval()))
 }
 
 /// A bar that logs only at its end and where the caller asks ([`Bar::status`], [`Bar::println`]).
 pub fn quiet_bar(len: u64, label: &str) -> Bar {
-    Bar::new(len, label, 0)
+    Bar::new(len, label, None)
 }
 
 impl Bar {
-    fn new(len: u64, label: &str, every: u64) -> Self {
+    fn new(len: u64, label: &str, interval: Option<Duration>) -> Self {
         let style = ProgressStyle::with_template(
             "{prefix:>10.bold} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}",
         )
@@ -87,28 +131,33 @@ impl Bar {
             label: label.to_string(),
             len,
             pos: AtomicU64::new(0),
-            every,
+            interval,
+            next_due: AtomicU64::new(0),
             message: Mutex::new(String::new()),
             started: Instant::now(),
             logged: Mutex::new(0),
         };
-        if !is_terminal() && every > 0 {
+        if !is_terminal() && interval.is_some() {
             bar.line("started", false);
         }
         bar
     }
 
     /// Logs the count, `what` it is and the message. A periodic line (`periodic`) whose count another
-    /// thread's line has already said is left out, so the counts logged only grow.
+    /// thread's line has already said, or that comes before the next is due, is left out, so the counts
+    /// logged only grow.
     fn line(&self, what: &str, periodic: bool) {
         let mut logged = self.logged.lock().unwrap_or_else(|e| e.into_inner());
         let pos = self.pos.load(Ordering::SeqCst);
-        if periodic && pos <= *logged {
+        let now = self.started.elapsed();
+        if periodic && (pos <= *logged || nanos(now) < self.next_due.load(Ordering::SeqCst)) {
             return;
         }
         *logged = pos;
+        let interval = self.interval.unwrap_or_default();
+        self.next_due.store(nanos(now + interval), Ordering::SeqCst);
         let message = self.message.lock().map(|m| m.clone()).unwrap_or_default();
-        let elapsed = self.started.elapsed().as_secs_f64();
+        let elapsed = now.as_secs_f64();
         let mut text = format!("{}: {pos}/{} {what}", self.label, self.len);
         if !message.is_empty() {
             text.push_str(", ");
@@ -127,7 +176,10 @@ impl Bar {
     pub fn inc(&self, n: u64) {
         self.pb.inc(n);
         let pos = self.pos.fetch_add(n, Ordering::SeqCst) + n;
-        if !is_terminal() && self.every > 0 && pos < self.len && pos / self.every > (pos - n) / self.every {
+        if is_terminal() || self.interval.is_none() || pos >= self.len {
+            return;
+        }
+        if nanos(self.started.elapsed()) >= self.next_due.load(Ordering::SeqCst) {
             self.line("done", true);
         }
     }
@@ -177,6 +229,11 @@ impl Bar {
     }
 }
 
+/// `d` in nanoseconds, saturating.
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
 /// A writer for `tracing_subscriber` that prints log lines to stderr without breaking the bars.
 #[derive(Clone, Copy, Default)]
 pub struct LogWriter;
@@ -197,5 +254,35 @@ impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for LogWriter {
 
     fn make_writer(&'a self) -> Self::Writer {
         LogWriter
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_interval_is_a_number_of_seconds_at_least_zero() {
+        assert_eq!(parse_interval("2.5"), Some(Duration::from_millis(2500)));
+        assert_eq!(parse_interval(" 0 "), Some(Duration::ZERO));
+        for bad in ["-1", "ten", "inf", "NaN", ""] {
+            assert_eq!(parse_interval(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_periodic_line_waits_for_the_interval() {
+        let bar = Bar::new(100, "test", Some(Duration::from_secs(3600)));
+        bar.next_due.store(nanos(bar.started.elapsed() + Duration::from_secs(3600)), Ordering::SeqCst);
+        for _ in 0..50 {
+            bar.pos.fetch_add(1, Ordering::SeqCst);
+            bar.line("done", true);
+        }
+        assert_eq!(*bar.logged.lock().unwrap(), 0, "no line before the interval has passed");
+        bar.next_due.store(0, Ordering::SeqCst);
+        bar.line("done", true);
+        assert_eq!(*bar.logged.lock().unwrap(), 50, "a line once it is due");
+        bar.line("done", true);
+        assert_eq!(*bar.logged.lock().unwrap(), 50);
     }
 }
