@@ -175,7 +175,7 @@ fn write_log_line(s: &Session, state: &mut Progress, log: &mut StepLog, loader: 
     // The first window waits for the loader to fill; later ones show whether it keeps up.
     if log.windows > 0 && !log.hinted {
         if let Some(hint) = data_wait_hint(data_wait, s.config.run.workers) {
-            tracing::warn!("step {}: {hint}", state.step);
+            crate::util::progress::warn_note(&format!("step {}: {hint}", state.step));
             log.hinted = true;
         }
     }

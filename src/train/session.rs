@@ -20,7 +20,7 @@ use crate::run::checkpoint::{write_varmap, Progress, RunningMetrics, Sidecar, Sl
 use crate::run::load::load_checked;
 use crate::run::run_dir::RunDir;
 use crate::util::memory::format_bytes;
-use crate::util::progress::note;
+use crate::util::progress::{note, warn_note};
 use crate::util::rng::{derived_rng, RngState};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
@@ -82,11 +82,11 @@ impl<'a> Session<'a> {
         let o = &config.optim;
         let late: Vec<usize> = o.lr_drops.iter().copied().filter(|&d| d >= o.epochs).collect();
         if !late.is_empty() {
-            tracing::warn!(
+            warn_note(&format!(
                 "optim.lr_drops {late:?} lie at or past optim.epochs = {} (epochs count from 0): the learning \
                  rate does not drop there",
                 o.epochs
-            );
+            ));
         }
         check_memory(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let seed = config.run.seed;
@@ -130,7 +130,12 @@ impl<'a> Session<'a> {
         };
         resident.check(config, |key, what, bytes| check_fits_on(&device, key, what, bytes))?;
         let adam = Adam::new(trained, AdamConfig { lr: o.lr, beta1: o.beta1, beta2: o.beta2, eps: o.eps })?;
-        let validator = if set.validation.is_empty() { None } else { Some(Validator::new(&set, config)?) };
+        let validator = if set.validation.is_empty() {
+            warn_note(&without_validation(config.validation.fraction));
+            None
+        } else {
+            Some(Validator::new(&set, config)?)
+        };
         Ok(Session {
             config,
             run,
@@ -211,6 +216,21 @@ impl<'a> Session<'a> {
         self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
         Ok(())
     }
+}
+
+/// What a run without validation instances (with `validation.fraction` = `fraction`) ranks `best` by, and
+/// how to rank it by validation.
+fn without_validation(fraction: f64) -> String {
+    let why = if fraction == 0.0 {
+        "validation.fraction = 0 holds out no image".to_string()
+    } else {
+        format!("validation.fraction = {fraction} holds out no image (the real training data have one)")
+    };
+    format!(
+        "{why}: `best` is the epoch with the lowest mean training loss (no validation runs); set \
+         validation.fraction (e.g. 0.1, over at least two images) to choose `best` by validation ADD(-S)@0.1d \
+         + Proj2D@5px"
+    )
 }
 
 /// The `last` checkpoint of `run` with its files' sizes and hashes verified, and written by `config`: checked

@@ -16,7 +16,7 @@ use crate::run::checkpoint::{Progress, Sidecar, Slot};
 use crate::run::load::{weights_file, TrainedCascade};
 use crate::run::loss_curve::write_loss_curve;
 use crate::run::run_dir::{MetricsRecord, RunDir, StageScore};
-use crate::util::progress::note;
+use crate::util::progress::{note, warn_note};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -193,11 +193,11 @@ fn last_logged_validation(records: &[MetricsRecord]) -> Option<Scores> {
 /// step; else the checkpoint's progress, with no time spent (its `batches_per_epoch` unknown, 0).
 fn untrained(run: &RunDir, side: &Sidecar, max_steps: u64) -> TrainSummary {
     let p = &side.progress;
-    tracing::warn!(
+    warn_note(&format!(
         "the last checkpoint is at step {}, at or past --max-steps {max_steps}: nothing to train; the run's \
          files, summary.json too, are left as they are",
         p.step
-    );
+    ));
     match crate::util::fs::read_json::<TrainSummary>(&run.summary_path()) {
         Ok(stored) if stored.steps == p.step => stored,
         _ => TrainSummary {

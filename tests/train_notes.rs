@@ -1,0 +1,40 @@
+//! What `train` warns of at its start comes as the batch log's `[  t s] warning: …` lines, as its other
+//! notes do, not as `tracing` WARN lines: a run without validation says how `best` is chosen and how to get
+//! validation, an `optim.lr_drops` entry past the last epoch that it never happens.
+
+use crate::support;
+
+/// The stderr of a one-step run of the tiny config with the validation `fraction` and `lr_drops`.
+fn one_step_stderr(fraction: f64, lr_drops: Vec<usize>) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
+    c.validation.fraction = fraction;
+    c.optim.lr_drops = lr_drops;
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(!ran.stderr.contains("WARN"), "no tracing line: {}", ran.stderr);
+    ran.stderr
+}
+
+#[test]
+fn a_run_without_validation_warns_how_best_is_chosen_and_how_to_validate() {
+    let e = one_step_stderr(0.0, vec![]);
+    let warning =
+        "s] warning: validation.fraction = 0 holds out no image: `best` is the epoch with the lowest \
+                   mean training loss (no validation runs); set validation.fraction (e.g. 0.1, over at least \
+                   two images) to choose `best` by validation ADD(-S)@0.1d + Proj2D@5px\n";
+    assert!(e.contains(warning), "{e}");
+    let e = one_step_stderr(0.25, vec![]);
+    assert!(!e.contains("warning: validation.fraction"), "a run with validation is not warned: {e}");
+}
+
+#[test]
+fn an_lr_drop_past_the_last_epoch_is_a_progress_line() {
+    let e = one_step_stderr(0.25, vec![0, 1, 5]);
+    let warning =
+        "s] warning: optim.lr_drops [1, 5] lie at or past optim.epochs = 1 (epochs count from 0): the \
+                   learning rate does not drop there\n";
+    assert!(e.contains(warning), "{e}");
+    assert!(e.lines().all(|l| l.starts_with('[') || l.starts_with("run directory")), "{e}");
+}
