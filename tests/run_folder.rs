@@ -59,7 +59,7 @@ fn a_failed_start_does_not_block_the_same_command() {
     assert!(kept.stderr.contains(&said), "{}", kept.stderr);
     let mut left: Vec<_> = std::fs::read_dir(&run).unwrap().map(|e| e.unwrap().file_name()).collect();
     left.sort();
-    assert_eq!(left, [".lock", "notes.txt"], "a folder of the user's files is refused, and kept");
+    assert_eq!(left, ["notes.txt"], "a folder of the user's files is refused, and kept as it was");
     std::fs::remove_file(run.join("notes.txt")).unwrap();
     std::fs::write(&image, saved).unwrap();
     let second = train_cli(None, &args);

@@ -44,6 +44,7 @@ mod run_folder;
 mod symmetric_loss;
 mod synth;
 mod synth_gt_scores;
+mod train_lock;
 mod train_notes;
 mod train_policy;
 mod train_resume;

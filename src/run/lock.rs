@@ -1,12 +1,14 @@
 //! The lock of a run folder: one process trains in a folder at a time (a [`FolderLock`] on
-//! `RUN_DIR/.lock`), and a start that fails leaves the folder as it found it.
+//! `RUN_DIR/.lock`, whose file goes with the lock however the command ends but by a kill), and a start
+//! that fails leaves the folder as it found it.
 
 use crate::error::{Error, Result};
 use crate::run::run_dir::RunDir;
 use crate::util::lock::FolderLock;
 use std::path::{Path, PathBuf};
 
-/// A held run-folder lock; released when dropped.
+/// A held run-folder lock; released, and its file removed, when dropped (or by
+/// [`crate::util::lock::remove_held_lock_files`] when Ctrl-C ends the process at once).
 #[derive(Debug)]
 pub struct RunLock {
     _lock: FolderLock,
@@ -27,7 +29,8 @@ impl RunLock {
         let lock = FolderLock::acquire(
             dir,
             "another dprost process is training in this run folder; wait for it or set another run.dir",
-        )?;
+        )?
+        .removing_file();
         Ok(RunLock { _lock: lock, dir: dir.to_path_buf(), was_empty, made })
     }
 

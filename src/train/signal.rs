@@ -1,6 +1,6 @@
 //! Ctrl-C handling: while a training loop watches the flag, the first Ctrl-C raises it (the loop then writes
 //! a checkpoint and stops); a later one, or one while nothing watches, ends the process at once with exit
-//! code 130, saying what it keeps of the run. A SIGINT within [`SAME_REQUEST`] of the first is the same
+//! code 130, saying what it keeps of the run (and removing the run folder's lock file first). A SIGINT within [`SAME_REQUEST`] of the first is the same
 //! request: one keypress or `kill -INT` can reach the process twice (`timeout` signals the process and then
 //! its process group).
 
@@ -198,6 +198,7 @@ pub fn ctrlc_flag() -> Result<StopFlag> {
             CtrlC::ExitNow => {
                 let which = if second { "second Ctrl-C" } else { "Ctrl-C" };
                 eprintln!("{which}: exiting at once; {}", handler.exit_note());
+                crate::util::lock::remove_held_lock_files();
                 std::process::exit(130);
             }
         }
