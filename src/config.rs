@@ -400,22 +400,18 @@ impl TrainConfig {
             apply_override(&mut value, o)?;
         }
         // A wrong type under a key that `--set` gave names the flag, not the file.
-        let blame = |key: &str| {
-            let given = |o: &&String| {
-                let k = o.split_once('=').map_or(o.as_str(), |(k, _)| k.trim());
-                key.strip_prefix(k).is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
-            };
-            overrides
-                .iter()
-                .rev()
-                .find(given)
-                .map_or_else(|| path.display().to_string(), |o| format!("--set {o}"))
-        };
+        let blame = |key: &str| set_flag_for(key, overrides).unwrap_or_else(|| path.display().to_string());
         let mut config = Self::deserialize(value, blame)?;
-        config
-            .resolve_paths(path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")))?;
-        config.validate()?;
+        let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        config.resolve_paths(base).map_err(|e| named_by_set_flag(e, overrides))?;
+        config.validate_given(overrides)?;
         Ok(config)
+    }
+
+    /// [`Self::validate`], where an error concerns a key that one of `overrides` gave, naming that `--set`
+    /// flag, as the user typed it, in place of the key.
+    pub fn validate_given(&self, overrides: &[String]) -> Result<()> {
+        self.validate().map_err(|e| named_by_set_flag(e, overrides))
     }
 
     /// Builds a config from JSON, reporting unknown keys and wrong types with their dotted path.
@@ -510,7 +506,10 @@ impl TrainConfig {
         }
         let mut seen = std::collections::BTreeSet::new();
         if let Some(id) = d.objects.iter().find(|&&id| !seen.insert(id)) {
-            return bad("data.objects", format!("object {id} is listed twice in {:?}", d.objects));
+            return bad(
+                "data.objects",
+                format!("object {id} is listed twice in {:?}: list each object once", d.objects),
+            );
         }
         if d.n_pbr > 0 && d.pbr.split.is_empty() {
             return bad("data.pbr.split", "is empty while data.n_pbr > 0".into());
@@ -691,6 +690,30 @@ fn flatten(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, s
             out.insert(prefix.to_string(), leaf.clone());
         }
     }
+}
+
+/// `e`, where it is a config or data error about a config key that one of `overrides` gave, naming that
+/// `--set` flag in place of the key (other errors as they are): also for what reads the config later.
+pub fn named_by_set_flag(e: Error, overrides: &[String]) -> Error {
+    let flag = |key: String| {
+        let given = key.strip_prefix("config key `").and_then(|k| k.strip_suffix('`'));
+        given.and_then(|k| set_flag_for(k, overrides)).unwrap_or(key)
+    };
+    match e {
+        Error::Config { key, msg } => Error::Config { key: flag(key), msg },
+        Error::Data { context, msg } => Error::Data { context: flag(context), msg },
+        e => e,
+    }
+}
+
+/// The `--set` flag among `overrides` ("key.path=value") that gave the dotted `key` (the last naming it or
+/// a section above it), as the user typed it: `--set key.path=value`.
+pub fn set_flag_for(key: &str, overrides: &[String]) -> Option<String> {
+    let given = |o: &&String| {
+        let k = o.split_once('=').map_or(o.as_str(), |(k, _)| k.trim());
+        key.strip_prefix(k).is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
+    };
+    overrides.iter().rev().find(given).map(|o| format!("--set {o}"))
 }
 
 /// Applies one "key.path=value" override to a config's JSON; the value is parsed as JSON, falling back to a

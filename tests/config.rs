@@ -327,3 +327,32 @@ fn a_repeated_key_a_config_that_is_no_object_and_a_number_json_cannot_hold_are_r
     let msg = err_text(TrainConfig::load(&write(dir.path(), "entry.json", &list), &[]));
     assert!(msg.contains("expected an image list: {\"file\": \"PATH\"}"), "{msg}");
 }
+
+#[test]
+fn an_error_about_what_a_flag_gave_names_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let config = support::write_config(dir.path(), "c.json", &support::tiny_run_config(&run));
+    let config = config.to_str().unwrap();
+    for (args, code, says) in [
+        (vec!["--device", "cuda:7"], 2, "error: --device: cuda:7: "),
+        (vec!["--device", "gpu"], 2, "error: --device: `gpu` is not a device: expected cpu or cuda:N"),
+        (vec!["--set", "run.device=cuda:7"], 2, "error: --set run.device=cuda:7: cuda:7: "),
+        (vec!["--set", "data.objects=[1,1]"], 2, "error: --set data.objects=[1,1]: object 1 is listed twice"),
+        (vec!["--set", "data.objects=[7]"], 5, "error: --set data.objects=[7]: objects [7] are not in"),
+        (vec!["--set", "data.n_real=0"], 2, "error: --set data.n_real=0: must be at least 1"),
+        (vec!["--set", "run.dir="], 2, "error: --set run.dir=: is empty: name the run folder"),
+    ] {
+        let ran = support::dprost(&[&["train", "--config", config], &args[..]].concat());
+        assert_eq!(ran.code, Some(code), "{args:?}: {}", ran.stderr);
+        assert!(ran.stderr.contains(says), "{args:?}: {}", ran.stderr);
+        assert!(!ran.stderr.contains("config key"), "{args:?}: {}", ran.stderr);
+    }
+    assert!(!run.exists(), "no failed start left a run folder");
+    let ran = support::dprost(&["train", "--config", config, "--max-steps", "1"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let resume = ["train", "--resume", run.to_str().unwrap()];
+    let ran = support::dprost(&[&resume[..], &["--set", "optim.lr=-1"]].concat());
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("error: --set optim.lr=-1: -1 must be > 0"), "{}", ran.stderr);
+}

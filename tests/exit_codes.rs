@@ -486,7 +486,7 @@ fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
     assert!(!dir.path().join("nope").exists(), "nothing made");
     let file = support::write_config(dir.path(), "c.json", &support::tiny_train_config());
     let ran = support::dprost(&["train", "--config", file.to_str().unwrap(), "--set", "run.dir="]);
-    expect(ran, 2, &["config key `run.dir`: is empty"]);
+    expect(ran, 2, &["--set run.dir=: is empty"]);
 }
 
 #[test]

@@ -413,6 +413,35 @@ fn cli_takes_a_negative_azimuth_after_a_space() {
     assert_eq!(written.azimuth_deg, [-45.0, 45.0]);
 }
 
+#[test]
+fn a_bad_flag_value_is_refused_naming_the_flag_and_what_it_takes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let file = dir.path().join("file.txt");
+    std::fs::write(&file, "mine").unwrap();
+    let (out, file) = (out.to_str().unwrap(), file.to_str().unwrap());
+    let missing = dir.path().join("none");
+    for (args, says) in [
+        (vec!["--azimuth", "0,400"], "'--azimuth <AZIMUTH>': needs MIN ≤ MAX spanning at most 360"),
+        (vec!["--azimuth", "10,-10"], "'--azimuth <AZIMUTH>': needs MIN ≤ MAX"),
+        (vec!["--elevation", "-5,10"], "'--elevation <ELEVATION>': needs 0 ≤ MIN ≤ MAX ≤ 90"),
+        (vec!["--elevation", "20"], "'--elevation <ELEVATION>': expected MIN,MAX"),
+        (vec!["--train", "200000"], "'--train <TRAIN>': 200000 is above the bound 100000"),
+        (vec!["--test", "-1"], "'--test <TEST>': \"-1\" is not a count of images"),
+        (vec!["--pbr", "2000000"], "'--pbr <PBR>': 2000000 is above the bound 1000000"),
+        (vec!["--objects", missing.to_str().unwrap()], "--objects "),
+    ] {
+        let ran = synth(&[&["--out", out], &args[..]].concat());
+        assert!(ran.code == Some(2) || ran.code == Some(3), "{args:?}: {}", ran.stderr);
+        assert!(ran.stderr.contains(says), "{args:?}: {}", ran.stderr);
+        assert!(!ran.stderr.contains("synth config") && !ran.stderr.contains("_deg"), "{}", ran.stderr);
+    }
+    let ran = synth(&["--out", file, "--train", "1", "--test", "0", "--pbr", "0"]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains(&format!("--out: {file} is a file, not a folder")), "{}", ran.stderr);
+    assert!(!std::path::Path::new(out).exists(), "nothing made");
+}
+
 /// `dprost synth ARGS`.
 fn synth(args: &[&str]) -> crate::support::Ran {
     crate::support::dprost(&[&["synth"], args].concat())
@@ -482,7 +511,7 @@ fn counts_that_make_a_dataset_without_images_are_refused() {
     let ran = synth(&["--out", out.to_str().unwrap(), "--train", "0", "--test", "0", "--pbr", "0"]);
     assert_eq!(ran.code, Some(2), "{}", ran.stderr);
     assert!(
-        ran.stderr.contains("(--train, --test, --pbr): all are 0, which makes a dataset without images"),
+        ran.stderr.contains("error: --train, --test, --pbr: all are 0, which makes a dataset without images"),
         "{}",
         ran.stderr
     );

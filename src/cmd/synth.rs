@@ -1,9 +1,13 @@
 //! `dprost synth`: write a synthetic BOP dataset, or (with `--make-objects`) the procedural objects.
 
 use super::Outcome;
+use anyhow::Context;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
-use dprost::synth::{ensure_demo_data, generate, prepare_output, SynthConfig};
+use dprost::synth::{
+    azimuth_problem, elevation_problem, ensure_demo_data, generate, prepare_output, SynthConfig,
+    MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
+};
 use dprost::train::signal::ctrlc_flag;
 use std::path::PathBuf;
 
@@ -17,20 +21,20 @@ pub struct SynthArgs {
     #[arg(long)]
     objects: Option<PathBuf>,
     /// Images per object in the real-like train split.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = parse_per_object, allow_hyphen_values = true)]
     train: u32,
     /// Images per object in the real-like test split.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = parse_per_object, allow_hyphen_values = true)]
     test: u32,
     /// Images in train_pbr.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = parse_pbr, allow_hyphen_values = true)]
     pbr: u32,
-    /// Camera elevation range of the real-like views, degrees above the table: MIN,MAX.
-    #[arg(long, value_parser = parse_range, default_value = "15,75")]
+    /// Camera elevation range of the real-like views, degrees above the table: MIN,MAX (within 0–90).
+    #[arg(long, value_parser = parse_elevation, default_value = "15,75", allow_hyphen_values = true)]
     elevation: [f64; 2],
     /// Camera azimuth range of the real-like views, degrees from the object's front: MIN,MAX (0,360 = all
     /// around).
-    #[arg(long, value_parser = parse_range, default_value = "0,360", allow_hyphen_values = true)]
+    #[arg(long, value_parser = parse_azimuth, default_value = "0,360", allow_hyphen_values = true)]
     azimuth: [f64; 2],
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = 0)]
@@ -79,7 +83,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     }
     let out = args.out.ok_or_else(|| dprost::Error::config("--out", "is required"))?;
     let objects = match &args.objects {
-        Some(dir) => ObjectSet::load(dir)?,
+        Some(dir) => ObjectSet::load(dir).with_context(|| format!("--objects {}", dir.display()))?,
         None => ObjectSet::builtin(),
     };
     let cfg = SynthConfig {
@@ -91,6 +95,9 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         seed: args.seed,
         ..SynthConfig::default()
     };
+    if cfg.makes_no_image() {
+        return Err(dprost::Error::config("--train, --test, --pbr", NO_IMAGE).into());
+    }
     let start = std::time::Instant::now();
     prepare_output(&out, args.force)?;
     let summary = generate(&out, &objects, &cfg)?;
@@ -118,12 +125,39 @@ fn refuse_existing(files: &[PathBuf], force: bool) -> anyhow::Result<()> {
     .into())
 }
 
-/// Parses `MIN,MAX` (degrees).
-fn parse_range(s: &str) -> Result<[f64; 2], String> {
+/// Parses a count of images up to `max`.
+fn parse_count(s: &str, max: u32) -> Result<u32, String> {
+    let n: u64 = s.trim().parse().map_err(|_| format!("{s:?} is not a count of images (0, 1, 2, …)"))?;
+    u32::try_from(n).ok().filter(|&n| n <= max).ok_or_else(|| format!("{n} is above the bound {max}"))
+}
+
+/// Parses `--train`'s and `--test`'s images an object.
+fn parse_per_object(s: &str) -> Result<u32, String> {
+    parse_count(s, MAX_PER_OBJECT)
+}
+
+/// Parses `--pbr`'s images.
+fn parse_pbr(s: &str) -> Result<u32, String> {
+    parse_count(s, MAX_PBR_IMAGES)
+}
+
+/// Parses `MIN,MAX` (degrees) and refuses it with `problem`'s words when they are not a range it takes.
+fn parse_range(s: &str, problem: fn([f64; 2]) -> Option<&'static str>) -> Result<[f64; 2], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let [lo, hi] = parts.as_slice() else {
         return Err(format!("expected MIN,MAX, got {s:?}"));
     };
     let num = |v: &str| v.parse::<f64>().map_err(|_| format!("{v:?} is not a number"));
-    Ok([num(lo)?, num(hi)?])
+    let range = [num(lo)?, num(hi)?];
+    problem(range).map_or(Ok(range), |p| Err(p.to_string()))
+}
+
+/// Parses `--elevation`'s `MIN,MAX`.
+fn parse_elevation(s: &str) -> Result<[f64; 2], String> {
+    parse_range(s, elevation_problem)
+}
+
+/// Parses `--azimuth`'s `MIN,MAX`.
+fn parse_azimuth(s: &str) -> Result<[f64; 2], String> {
+    parse_range(s, azimuth_problem)
 }

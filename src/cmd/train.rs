@@ -3,11 +3,13 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
-use dprost::config::{apply_override, DeviceSpec, RunConfig, TrainConfig};
+use dprost::config::{apply_override, named_by_set_flag, set_flag_for, RunConfig, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use dprost::train::{
+    device_named, open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
+};
 use dprost::util::fs::read_json;
 use std::path::{Path, PathBuf};
 
@@ -34,8 +36,10 @@ pub struct TrainArgs {
 /// Runs `dprost train`: exits 0 when the run finished or stopped at `--max-steps`, 130 after Ctrl-C.
 pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     let mut sets = args.set.clone();
+    // The device is opened once before the run folder is locked or any data read, so that one this build
+    // or machine lacks is refused at once, naming where it was given.
     if let Some(d) = &args.device {
-        DeviceSpec::parse(d, "--device")?;
+        device_named(d, "--device")?;
         sets.push(format!("run.device={d}"));
     }
     let (dir, config, existing) = match &args.resume {
@@ -53,6 +57,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
             (dir, config, Existing::Refuse)
         }
     };
+    if args.device.is_none() {
+        let given = set_flag_for("run.device", &args.set).unwrap_or_else(|| "config key `run.device`".into());
+        device_named(&config.run.device, &given)?;
+    }
     let lock = RunLock::acquire(&dir)?;
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
     let trained = lock.release_after(open_or_resume(&dir, &config, existing).and_then(|opened| {
@@ -62,8 +70,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
             return Ok((read_json::<TrainSummary>(&opened.run.summary_path())?, opened.run));
         }
         Ok((train(&config, &opened.run, opened.resume(), &opts)?, opened.run))
-    }))?;
-    let (trained, run) = trained;
+    }));
+    // What reads the config later (opening the data) names a key that a --set gave by that flag.
+    let (trained, run) = trained.map_err(|e| named_by_set_flag(e, &args.set))?;
     print_summary(&trained, &run, &config.run);
     Ok(if trained.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
@@ -79,7 +88,7 @@ fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<Train
         apply_override(&mut value, s)?;
     }
     let c = TrainConfig::from_value(value, "--set")?;
-    c.validate()?;
+    c.validate_given(sets)?;
     Ok(c.with_absolute_paths()?)
 }
 

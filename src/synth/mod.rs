@@ -33,6 +33,7 @@ use crate::geometry::Intrinsics;
 use crate::mesh::Mesh;
 use crate::render::{Light, PreparedMesh, Texture};
 use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
+use crate::util::progress::warn_note;
 use objects::ObjectSet;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -120,6 +121,11 @@ impl SynthConfig {
         }
     }
 
+    /// Whether the config makes a dataset without any image (every count 0).
+    pub fn makes_no_image(&self) -> bool {
+        self.train_per_object == 0 && self.test_per_object == 0 && self.pbr_images == 0
+    }
+
     fn validate(&self) -> Result<()> {
         let bad =
             |field: &str, msg: &str| Err(Error::config(format!("synth config: {field}"), msg.to_string()));
@@ -127,9 +133,9 @@ impl SynthConfig {
             return bad("width/height", "must be 1 to 8192 pixels");
         }
         let counts = [
-            ("train_per_object (--train)", self.train_per_object, 100_000),
-            ("test_per_object (--test)", self.test_per_object, 100_000),
-            ("pbr_images (--pbr)", self.pbr_images, 1_000_000),
+            ("train_per_object", self.train_per_object, MAX_PER_OBJECT),
+            ("test_per_object", self.test_per_object, MAX_PER_OBJECT),
+            ("pbr_images", self.pbr_images, MAX_PBR_IMAGES),
             ("pbr_per_scene", self.pbr_per_scene, 10_000),
         ];
         for (field, n, max) in counts {
@@ -137,11 +143,8 @@ impl SynthConfig {
                 return bad(field, &format!("{n} is above the bound {max}"));
             }
         }
-        if self.train_per_object == 0 && self.test_per_object == 0 && self.pbr_images == 0 {
-            return bad(
-                "train_per_object, test_per_object, pbr_images (--train, --test, --pbr)",
-                "all are 0, which makes a dataset without images; give at least one a positive count",
-            );
+        if self.makes_no_image() {
+            return bad("train_per_object, test_per_object, pbr_images", NO_IMAGE);
         }
         if self.depth_scale.is_nan() || self.depth_scale <= 0.0 {
             return bad("depth_scale", "must be positive");
@@ -154,19 +157,37 @@ impl SynthConfig {
                 return bad(name, "needs 0 < min < max");
             }
         }
-        let [e0, e1] = self.elevation_deg;
-        if !(0.0..=90.0).contains(&e0) || !(0.0..=90.0).contains(&e1) || e1 < e0 {
-            return bad("elevation_deg", "needs 0 ≤ min ≤ max ≤ 90");
+        if let Some(problem) = elevation_problem(self.elevation_deg) {
+            return bad("elevation_deg", problem);
         }
-        let [a0, a1] = self.azimuth_deg;
-        if !(a0.is_finite() && a1.is_finite() && a0 <= a1 && a1 - a0 <= 360.0) {
-            return bad("azimuth_deg", "needs min ≤ max spanning at most 360");
+        if let Some(problem) = azimuth_problem(self.azimuth_deg) {
+            return bad("azimuth_deg", problem);
         }
         if !(self.k.fx > 0.0 && self.k.fy > 0.0) {
             return bad("k", "focal lengths must be positive");
         }
         Ok(())
     }
+}
+
+/// The most images an object in a real-like split (`train`, `test`).
+pub const MAX_PER_OBJECT: u32 = 100_000;
+/// The most images in `train_pbr`.
+pub const MAX_PBR_IMAGES: u32 = 1_000_000;
+/// Why counts that are all 0 are refused.
+pub const NO_IMAGE: &str =
+    "all are 0, which makes a dataset without images; give at least one a positive count";
+
+/// What is wrong with `[min, max]` as the elevation range of the real-like views, if anything.
+pub fn elevation_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
+    let within = |v: f64| (0.0..=90.0).contains(&v);
+    (!(within(lo) && within(hi) && lo <= hi)).then_some("needs 0 ≤ MIN ≤ MAX ≤ 90 (degrees above the table)")
+}
+
+/// What is wrong with `[min, max]` as the azimuth range of the real-like views, if anything.
+pub fn azimuth_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
+    (!(lo.is_finite() && hi.is_finite() && lo <= hi && hi - lo <= 360.0))
+        .then_some("needs MIN ≤ MAX spanning at most 360 (degrees from the object's front)")
 }
 
 /// What [`generate`] wrote.
@@ -320,15 +341,22 @@ fn remove_outputs(out: &Path) -> Result<()> {
         }
     }
     if out.join("references").exists() {
-        tracing::warn!("{}: the reference features there were carved from the old data", out.display());
+        warn_note(&format!("{}: the reference features there were carved from the old data", out.display()));
     }
     Ok(())
 }
 
-/// Whether `out` is missing or empty; an I/O error names it.
-fn is_missing_or_empty(out: &Path) -> Result<bool> {
+/// Whether `out` is missing or empty; an I/O error names it, and a file there `flag`, the command's flag of
+/// `out`.
+fn is_missing_or_empty(out: &Path, flag: &str) -> Result<bool> {
     if !out.exists() {
         return Ok(true);
+    }
+    if !out.is_dir() {
+        return Err(Error::config(
+            flag,
+            format!("{} is a file, not a folder: give a new or empty folder for the dataset", out.display()),
+        ));
     }
     let mut entries = std::fs::read_dir(out).map_err(|e| Error::io(out, e))?;
     Ok(entries.next().is_none())
@@ -340,7 +368,7 @@ fn is_missing_or_empty(out: &Path) -> Result<bool> {
 /// is removed first, so that the new dataset does not contradict itself; any other non-empty folder is
 /// refused.
 pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
-    if is_missing_or_empty(out)? {
+    if is_missing_or_empty(out, "--out")? {
         return Ok(());
     }
     if is_synth_output(out) || force {
@@ -450,11 +478,11 @@ fn write_split_lists(dir: &Path, ids: &[u32], per_object: u32) -> Result<()> {
     create_dir_all(dir)?;
     if per_object > 0 && !(0..per_object).any(in_train_list) {
         let fewest = (0..).find(|&i| in_train_list(i)).map_or(0, |i| i + 1);
-        tracing::warn!(
+        warn_note(&format!(
             "with {per_object} test images an object (--test), the 15 % training lists {}/*_train.txt name no \
              image, and a training config that uses them is refused: --test {fewest} or more gives each one",
             dir.display()
-        );
+        ));
     }
     for &obj in ids {
         let (mut train, mut test) = (String::new(), String::new());
@@ -478,7 +506,7 @@ pub fn ensure_demo_data(dir: &Path, cfg: &SynthConfig, flag: &str) -> Result<Pat
     if marker.exists() && read_json::<Marker>(&marker).is_ok_and(current) {
         return Ok(dir.to_path_buf());
     }
-    if !is_missing_or_empty(dir)? && !is_synth_output(dir) {
+    if !is_missing_or_empty(dir, flag)? && !is_synth_output(dir) {
         return Err(Error::config(
             flag,
             format!(
