@@ -64,12 +64,21 @@ fn results_csv_scores_to_the_runs_own_report() {
     assert_eq!(estimates.len(), 8, "one estimate per target instance");
     // What `dprost eval --estimates CSV` computes, with its default options.
     let rescored = evaluate(&ds, "test", &estimates, &EvalOptions::default()).expect("evaluate");
-    // `dprost eval --estimates` writes the very same report.json.
+    // `dprost eval --estimates` writes the very same report.json, but for what was evaluated, which the
+    // run's says as its stages.json does.
     let again = tempfile::tempdir().expect("tmp");
     rescored.write(again.path()).expect("write");
-    let read = |dir: &Path| std::fs::read(dir.join("report.json")).expect("report.json");
-    assert_eq!(read(out.path()), read(again.path()));
-    assert_eq!(result.report, rescored);
+    let read = |dir: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(dir.join("report.json")).expect("report.json")).expect("json")
+    };
+    let (mut ours, theirs) = (read(out.path()), read(again.path()));
+    let model = "the oracle, all stages, from GT boxes (bbox_obj) with corner noise 0.1 of w and h, seed 7";
+    let said = ours.as_object_mut().expect("object").remove("model");
+    assert_eq!(said, Some(serde_json::json!(model)), "report.json says what was evaluated");
+    assert!(theirs.get("model").is_none(), "a results file's report names no model");
+    assert_eq!(ours, theirs);
+    assert_eq!(result.report, Report { model: Some(model.into()), ..rescored.clone() });
+    assert_eq!(result.run.model, model, "in the words of stages.json");
     // The per-stage file ends with the final poses' row, which is the report's.
     let stages: RunReport =
         serde_json::from_slice(&std::fs::read(out.path().join("stages.json")).expect("read")).expect("json");
@@ -225,12 +234,21 @@ fn detections_in_both_formats_and_missing_ones_are_failures() {
     assert!(a[3].bbox.is_none(), "image 3 has no detection");
     let refiner = oracle(&ds, &[1], OracleConfig { crop_size: 16, ..OracleConfig::default() });
     let out = tempfile::tempdir().expect("tmp");
-    let result = evaluate_refiner(&refiner, &ds, &config_for(BoxSource::Detections(coco), 0), out.path())
-        .expect("eval");
+    let result =
+        evaluate_refiner(&refiner, &ds, &config_for(BoxSource::Detections(coco.clone()), 0), out.path())
+            .expect("eval");
     assert_eq!(result.run.missing_boxes, 1);
     let obj = &result.report.objects[&1];
     assert_eq!((obj.instances, obj.estimated), (4, 3), "the missing detection is a failure");
     assert!(obj.scores.add_s_or_add.d01 <= 75.0);
+    // With every detection, image 0's two detections are two samples and image 3's target has none: the
+    // count is of the targets without a box, not of the samples.
+    let every = BoxSource::EveryDetection { detections: coco, images: ImageSelection::Targets };
+    let result = evaluate_refiner(&refiner, &ds, &config_for(every, 0), out.path()).expect("eval");
+    assert_eq!((result.run.samples, result.run.missing_boxes), (4, 1));
+    assert_eq!(result.report.objects[&1].estimated, 3);
+    let md = std::fs::read_to_string(out.path().join("report.md")).expect("report.md");
+    assert!(md.contains("4 samples; 1 targets without a box (failures)"), "{md}");
 }
 
 #[test]
@@ -466,7 +484,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     let estimates = read_results_csv(&result.run.csv).expect("csv");
     assert_eq!(estimates.len(), 8);
     let rescored = evaluate(&ds, "test", &estimates, &EvalOptions::default()).expect("evaluate");
-    assert_eq!(result.report, rescored);
+    assert_eq!(result.report, Report { model: Some(result.run.model.clone()), ..rescored });
     assert!(result.run.timing.iter().all(|t| t.network_ms > 0.0 && t.render_ms > 0.0));
 }
 
@@ -546,8 +564,13 @@ fn cli_eval_of_a_run_rescores_with_eval_estimates_and_refuses_another_config() {
     let refs: Vec<&std::ffi::OsStr> = args.iter().map(|s| s.as_os_str()).collect();
     let score = dprost(&refs);
     assert!(score.status.success(), "{}", String::from_utf8_lossy(&score.stderr));
-    let read = |d: &Path| std::fs::read(d.join("report.json")).expect("report.json");
-    assert_eq!(read(&a), read(&b), "eval --estimates of the run's CSV gives the run's report");
+    let read = |d: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(d.join("report.json")).expect("report.json")).expect("json")
+    };
+    let (mut ours, theirs) = (read(&a), read(&b));
+    let model = format!("the run {} (the last checkpoint), all stages, from GT boxes (bbox_obj) with corner noise 0.1 of w and h, seed 0", root.display());
+    assert_eq!(ours.as_object_mut().expect("object").remove("model"), Some(serde_json::json!(model)));
+    assert_eq!(ours, theirs, "eval --estimates of the run's CSV gives the run's report");
 
     // A checkpoint with the config of another model: a clear error, exit code 6.
     let mut other = support::tiny_model_config();

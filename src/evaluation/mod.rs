@@ -267,6 +267,7 @@ pub fn evaluate(
         instances.iter().map(|i| (i, objects[&i.obj_id].diameter)).collect();
     let object_scores: Vec<Scores> = per_object.values().map(|o: &ObjectReport| o.scores).collect();
     Ok(Report {
+        model: None,
         dataset: dataset.root().to_path_buf(),
         split: split.name().to_string(),
         targets: targets_desc,

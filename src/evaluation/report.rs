@@ -201,6 +201,10 @@ impl TranslationScale {
 /// The result of `evaluate`: what was evaluated, how, and the scores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
+    /// What was evaluated, where a trained model's evaluation wrote the report: the model, the stages and
+    /// the boxes, as its `stages.json` says it (`None` for a results file scored as it is).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     /// Dataset root.
     pub dataset: PathBuf,
     /// Split name.

@@ -89,7 +89,9 @@ pub struct RunReport {
     pub csv: PathBuf,
     /// Samples: one per target instance, or with every detection one per detection.
     pub samples: usize,
-    /// Samples that had no detection.
+    /// Target instances that had no box to refine from, and so no estimate (failures): with detections,
+    /// those of an image's object beyond its detections there (with every detection no sample stands for
+    /// them).
     pub missing_boxes: usize,
     /// Images refined.
     pub images: usize,
@@ -189,6 +191,20 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
     }
 }
 
+/// The target instances of `report` that no sample with a box stands for: of each image's object, the
+/// targets beyond its samples with a box (each target takes one of them, as the scoring matches them).
+fn targets_without_box(report: &Report, samples: &[super::RefineTarget]) -> usize {
+    let mut boxed: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+    for s in samples.iter().filter(|s| s.bbox.is_some()) {
+        *boxed.entry((s.scene_id, s.im_id, s.obj_id)).or_default() += 1;
+    }
+    let mut targets: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+    for i in &report.instances {
+        *targets.entry((i.scene_id, i.im_id, i.obj_id)).or_default() += 1;
+    }
+    targets.iter().map(|(key, &n)| n.saturating_sub(boxed.get(key).copied().unwrap_or(0))).sum()
+}
+
 /// Writes the results into `out_dir`, which `begin_evaluation` made ready (an earlier evaluation's files
 /// removed, this one's listed), from poses [`check_finite_poses`] accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV
 /// as read back (so `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`,
@@ -207,7 +223,8 @@ pub fn write_run_outputs(
     let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
     write_results_csv(&csv, &finals)?;
     note(&format!("scoring the {} poses, the final ones", stage_name(final_stage)));
-    let report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
+    let mut report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
+    report.model = Some(opts.model.clone());
     let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
         note(&format!("scoring the {} poses", stage_name(stage)));
@@ -228,7 +245,7 @@ pub fn write_run_outputs(
         model: opts.model.clone(),
         csv,
         samples: output.samples.len(),
-        missing_boxes: output.samples.iter().filter(|s| s.bbox.is_none()).count(),
+        missing_boxes: targets_without_box(&report, &output.samples),
         images,
         stages: rows,
         timing,
@@ -262,7 +279,7 @@ impl RunReport {
         }
         let _ = writeln!(
             s,
-            "{} samples, {} of them targets without a box (failures); results: `{}`\n",
+            "{} samples; {} targets without a box (failures); results: `{}`\n",
             self.samples,
             self.missing_boxes,
             self.csv.display()
