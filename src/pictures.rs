@@ -10,7 +10,7 @@ use crate::evaluation::{
 use crate::geometry::Pose;
 use crate::inference::{InferenceOutput, RefineTarget};
 use crate::render::PreparedMesh;
-use crate::util::fs::{create_dir_all, remove_dir_all_if_exists, write_atomic, write_png};
+use crate::util::fs::{create_dir_all, write_atomic, write_png};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -183,22 +183,4 @@ pub fn check_replaceable(dir: &Path) -> Result<()> {
             dir.display()
         ),
     ))
-}
-
-/// [`write_pictures`] into a fresh sibling of `dir` that then replaces `dir` (see [`check_replaceable`]), so
-/// that the pictures of two evaluations never mix and a cut-off one leaves the old pictures whole.
-pub fn replace_pictures(
-    dataset: &Dataset,
-    split: &Split,
-    output: &InferenceOutput,
-    dir: &Path,
-    opts: &PictureOptions,
-) -> Result<PathBuf> {
-    check_replaceable(dir)?;
-    let fresh = crate::util::fs::tmp_path(dir);
-    remove_dir_all_if_exists(&fresh)?;
-    write_pictures(dataset, split, output, &fresh, opts)?;
-    remove_dir_all_if_exists(dir)?;
-    std::fs::rename(&fresh, dir).map_err(|e| Error::io(dir, e))?;
-    Ok(dir.join("index.md"))
 }

@@ -499,18 +499,20 @@ fn every_evaluation_into_a_folder_removes_an_earlier_ones_files_of_any_kind() {
     assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
 }
 
-/// A trained model's evaluation (the oracle refiner's, with a picture, named `dataset_name`) into `out` cut
-/// off between its results CSV and `stages.json`, as if killed there: a folder stands where `report.json`'s
-/// temporary file goes, and is removed again.
+/// The state in which a trained model's evaluation (the oracle refiner's, with a picture, named
+/// `dataset_name`) leaves `out` when cut off while it moves its files in: its list written, its results CSV
+/// moved in, the rest still in the staging folder.
 fn cut_off_trained_evaluation(out: &Path, dataset_name: &str) {
     let (ds, refiner) = tiny_oracle();
-    let blocker = out.join("report.json.tmp");
-    std::fs::create_dir_all(&blocker).unwrap();
+    let staged = tempfile::tempdir().unwrap();
     let mut run = support::eval_run_config(1);
     run.report.dataset_name = dataset_name.to_string();
-    let err = support::error_of(evaluate_refiner(&refiner, &ds, &run, out).unwrap_err(), "io");
-    assert!(err.contains("report.json.tmp"), "{err}");
-    std::fs::remove_dir(&blocker).unwrap();
+    evaluate_refiner(&refiner, &ds, &run, staged.path()).unwrap();
+    let csv = format!("dprost_{dataset_name}-test.csv");
+    let files: Vec<String> = TRAINED.iter().map(|f| f.replace("dprost_tiny-test.csv", &csv)).collect();
+    std::fs::write(out.join("unfinished.json"), serde_json::json!({ "files": files }).to_string()).unwrap();
+    std::fs::rename(staged.path().join(&csv), out.join(&csv)).unwrap();
+    std::fs::rename(staged.path(), out.join(".dprost-staging")).unwrap();
 }
 
 #[test]
@@ -520,19 +522,15 @@ fn the_files_of_an_evaluation_cut_off_are_removed_by_the_next_from_the_list_it_w
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("notes.txt"), "mine").unwrap();
     cut_off_trained_evaluation(&out, "tiny");
-    assert_eq!(names(&out), ["dprost_tiny-test.csv", "notes.txt", "unfinished.json"], "no stages.json");
-    // The list, written before the first file, names every file that a finished evaluation leaves.
-    let list: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("unfinished.json")).unwrap()).unwrap();
-    let mut listed: Vec<&str> =
-        list["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
-    listed.sort();
-    assert_eq!(listed, TRAINED);
-    // Its CSV, which the next evaluation would remove, is refused as an input into the folder.
-    let csv = out.join("dprost_tiny-test.csv");
-    let err = support::error_of(check_inputs_kept(&out, &[csv]).unwrap_err(), "config");
-    assert!(err.contains("--out") && err.contains("dprost_tiny-test.csv"), "{err}");
-    // A single report removes the CSV and the list.
+    let left = [".dprost-staging", "dprost_tiny-test.csv", "notes.txt", "unfinished.json"];
+    assert_eq!(names(&out), left);
+    // Its CSV, which the next evaluation would remove, is refused as an input into the folder, as is one in
+    // its staging folder.
+    for csv in [out.join("dprost_tiny-test.csv"), out.join(".dprost-staging/report.json")] {
+        let err = support::error_of(check_inputs_kept(&out, &[csv]).unwrap_err(), "config");
+        assert!(err.contains("--out") && err.contains("another folder"), "{err}");
+    }
+    // A single report removes the CSV, the staging folder and the list.
     let tiny = tiny_report(&EvalOptions { skip_vsd: true, ..EvalOptions::default() });
     tiny.write(&out).unwrap();
     assert_eq!(names(&out), ["detection.png", "notes.txt", "recall.png", "report.json", "report.md"]);
@@ -540,6 +538,88 @@ fn the_files_of_an_evaluation_cut_off_are_removed_by_the_next_from_the_list_it_w
     cut_off_trained_evaluation(&out, "other");
     assert!(out.join("dprost_other-test.csv").is_file() && out.join("unfinished.json").is_file());
     assert_eq!(trained_evaluation(&out), ["notes.txt"], "neither the earlier CSV nor the list is left");
+}
+
+/// Runs `dprost eval` with `args` into `out` (after them).
+fn eval_into(args: &[&str], out: &Path) -> support::Ran {
+    support::dprost(&[args, &["--out", out.to_str().unwrap()]].concat())
+}
+
+#[test]
+fn a_file_where_an_evaluation_writes_a_folder_is_refused_before_any_work_naming_it() {
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    let no_run = dir.path().join("no-run");
+    let run = ["eval", "--dataset", root.to_str().unwrap(), "--run", no_run.to_str().unwrap(), "--gt-boxes"];
+    let expect_refused = |ran: support::Ran, at: &Path, says: &str| {
+        assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+        let named = format!("{}: {says}", at.display());
+        assert!(ran.stderr.contains(&named) && ran.stderr.contains("choose another --out"), "{}", ran.stderr);
+        assert!(!ran.stderr.contains("no-run") && !ran.stderr.contains("missing.csv"), "before any work");
+    };
+    // OUT/pictures a file: eval --run writes its pictures folder there.
+    std::fs::write(out.join("pictures"), "mine").unwrap();
+    let says = "is a file, where the evaluation expects a folder (the evaluation's pictures)";
+    expect_refused(eval_into(&run, &out), &out.join("pictures"), says);
+    std::fs::remove_file(out.join("pictures")).unwrap();
+    // A folder where it writes a file.
+    std::fs::create_dir(out.join("stages.json")).unwrap();
+    expect_refused(
+        eval_into(&run, &out),
+        &out.join("stages.json"),
+        "is a folder where the evaluation writes",
+    );
+    std::fs::remove_dir(out.join("stages.json")).unwrap();
+    // A comparison's method folder that is a file.
+    std::fs::write(out.join("b"), "mine").unwrap();
+    let missing = dir.path().join("missing.csv");
+    let (a, b) = (format!("a={}", missing.display()), format!("b={}", missing.display()));
+    let compare = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", &a, &b];
+    expect_refused(
+        eval_into(&compare, &out),
+        &out.join("b"),
+        "is a file, where the evaluation expects a folder",
+    );
+    assert_eq!(names(&out), ["b"], "nothing written");
+}
+
+#[test]
+fn a_folder_in_out_that_cannot_be_written_is_refused_before_any_work_naming_it() {
+    use std::os::unix::fs::PermissionsExt;
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // Pictures of an earlier evaluation whose images folder cannot be written: they could not be removed.
+    let images = out.join("pictures/images");
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::write(out.join("pictures/index.md"), "# dprost pictures\n").unwrap();
+    std::fs::set_permissions(&images, std::fs::Permissions::from_mode(0o555)).unwrap();
+    let privileged = std::fs::write(images.join("probe"), "").is_ok();
+    if privileged {
+        std::fs::remove_file(images.join("probe")).unwrap();
+    }
+    let no_run = dir.path().join("no-run");
+    let (root_s, out_s) = (root.to_str().unwrap(), out.to_str().unwrap());
+    let run = ["eval", "--dataset", root_s, "--run", no_run.to_str().unwrap(), "--gt-boxes", "--out", out_s];
+    let missing = dir.path().join("missing.csv");
+    let estimates = ["eval", "--dataset", root_s, "--estimates", missing.to_str().unwrap(), "--out", out_s];
+    for args in [&run[..], &estimates[..]] {
+        let Some(ran) = dprost_bound_by_permissions(privileged, args) else { return };
+        assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+        let named = format!("{}: cannot be written", images.display());
+        assert!(
+            ran.stderr.contains(&named) && ran.stderr.contains("this process can write into"),
+            "{}",
+            ran.stderr
+        );
+        assert!(!ran.stderr.contains("no-run") && !ran.stderr.contains("missing.csv"), "{}", ran.stderr);
+    }
+    std::fs::set_permissions(&images, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let ran = dprost_bound_by_permissions(privileged, &estimates).unwrap();
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    assert!(ran.stderr.contains("missing.csv"), "once writable, as far as the input: {}", ran.stderr);
 }
 
 #[test]
@@ -771,4 +851,58 @@ fn poses_that_are_not_finite_stop_a_trained_models_evaluation_before_any_file_is
     );
     assert!(msg.contains("nothing is written"), "{msg}");
     assert!(!out.exists() || names(&out).is_empty(), "{:?}", names(&out));
+}
+
+#[test]
+fn an_evaluation_cut_off_by_ctrl_c_leaves_the_earlier_one_whole_and_the_next_succeeds() {
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let run = support::tiny_run(dir.path());
+    let out = dir.path().join("eval");
+    let root = support::fixture("bop_tiny");
+    let args = |images: &Path| -> Vec<std::ffi::OsString> {
+        let run =
+            ["--run".as_ref(), run.as_os_str(), "--slot".as_ref(), "last".as_ref(), "--gt-boxes".as_ref()];
+        let rest =
+            ["--skip-vsd".as_ref(), "--pictures".as_ref(), "1".as_ref(), "--out".as_ref(), out.as_os_str()];
+        let head = ["eval".as_ref(), "--dataset".as_ref(), root.as_os_str(), "--detection-images".as_ref()];
+        head.into_iter().chain([images.as_os_str()]).chain(run).chain(rest).map(Into::into).collect()
+    };
+    let images = root.join("test_targets_bop24.json");
+    let first = support::run_command(Command::new(env!("CARGO_BIN_EXE_dprost")).args(args(&images)));
+    assert_eq!(first.code, Some(0), "{}", first.stderr);
+    let kept = ["dprost_bop_tiny-test.csv", "report.md", "report.json", "stages.json", "pictures/index.md"];
+    let read = || -> Vec<Vec<u8>> { kept.iter().map(|f| std::fs::read(out.join(f)).unwrap()).collect() };
+    let before = (read(), names(&out));
+    let poses = support::csv_poses(&out.join(kept[0]));
+    // A pipe that nobody writes as the 6D detection task's images holds the next evaluation at scoring, once
+    // it has written its results CSV, until the signal comes.
+    let fifo = dir.path().join("images.json");
+    assert!(Command::new("mkfifo").arg(&fifo).status().expect("mkfifo").success());
+    let child = Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(args(&fifo))
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn dprost");
+    let staged = out.join(".dprost-staging/dprost_bop_tiny-test.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while !staged.is_file() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(staged.is_file(), "the evaluation writes into its staging folder");
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let done = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("an earlier evaluation's files there are left as they were"), "{stderr}");
+    assert_eq!(read(), before.0, "the earlier evaluation's files are byte for byte as they were");
+    let mut with_staging = before.1.clone();
+    with_staging.insert(0, ".dprost-staging".to_string());
+    assert_eq!(names(&out), with_staging, "nothing of the earlier evaluation is gone");
+    // The next evaluation removes the staging folder left behind and replaces the earlier one.
+    let next = support::run_command(Command::new(env!("CARGO_BIN_EXE_dprost")).args(args(&images)));
+    assert_eq!(next.code, Some(0), "{}", next.stderr);
+    assert_eq!(names(&out), before.1);
+    assert_eq!(support::csv_poses(&out.join(kept[0])), poses, "the same poses again");
+    assert!(!out.join("unfinished.json").exists());
 }

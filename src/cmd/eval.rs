@@ -4,8 +4,9 @@
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::bop::{Dataset, ModelSet};
 use dprost::evaluation::{
-    check_inputs_kept, check_method_labels, check_out_dir, evaluate, label_results_files, read_results_csv,
-    Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
+    check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
+    read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection,
+    COMPARISON_FILES, REPORT_FILES,
 };
 use dprost::train::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
@@ -125,8 +126,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
     let out = args.out.clone();
     ctrlc_flag()?.set_exit_note(move || {
         format!(
-            "the evaluation into {} was stopped (files it had begun writing there are incomplete; the next \
-             evaluation there removes them): the same command (`{}`) evaluates again",
+            "the evaluation into {} was stopped (an earlier evaluation's files there are left as they were, \
+             unless it was moving its own in; the next evaluation there removes what it left): the same \
+             command (`{}`) evaluates again",
             out.display(),
             super::command_line()
         )
@@ -166,6 +168,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         check_method_labels(methods.iter().map(|(label, _)| label.as_str()))?;
     }
     check_out_dir(&args.out)?;
+    let folders: Vec<(String, String)> = if methods.len() > 1 {
+        methods.iter().map(|(label, _)| (label.clone(), format!("method {label}'s report"))).collect()
+    } else {
+        Vec::new()
+    };
+    let files = if methods.len() > 1 { &COMPARISON_FILES[..] } else { &REPORT_FILES[..] };
+    check_out_entries(&args.out, files, &folders)?;
     let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
     check_inputs_kept(&args.out, &inputs)?;
     let dataset = Dataset::open(&args.dataset)?;

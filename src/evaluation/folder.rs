@@ -1,7 +1,9 @@
 //! An evaluation's folder: what each kind of evaluation leaves there (a single report; a comparison, its files
-//! and its methods' folders; a trained model's evaluation, its results CSV, per-stage files and pictures, listed
-//! in `unfinished.json` while it writes them) and the removal of an earlier evaluation's files before a new one
-//! writes, so that two evaluations' files never mix, even where one was cut off. Files of the user's stay.
+//! and its methods' folders; a trained model's evaluation, its results CSV, per-stage files and pictures,
+//! written into a staging folder inside it and moved in once complete, listed in `unfinished.json` while they
+//! are moved), the checks of the folder and of what it holds before any work, and the removal of an earlier
+//! evaluation's files before a new one's take their place, so that two evaluations' files never mix, even
+//! where one was cut off. Files of the user's stay.
 
 use super::comparison::{
     comparison_methods, COMPARISON_DETECTION_PNG, COMPARISON_JSON, COMPARISON_MD, COMPARISON_PNG,
@@ -31,9 +33,15 @@ pub const PICTURES_DIR: &str = "pictures";
 /// The first line of the pictures folder's `index.md`, which tells a folder of ours from one of the user's.
 pub const PICTURES_INDEX_TITLE: &str = "# dprost pictures";
 
-/// The list of the files a trained model's evaluation is writing into its folder: written before the first of
-/// them and removed after the last, so that the next evaluation there removes those of one cut off.
+/// The list of the files a trained model's evaluation is moving from its staging folder into its folder:
+/// written once they are all complete there, before the earlier evaluation's files are removed, and removed
+/// after the last is moved, so that the next evaluation there removes those of a move cut off.
 pub const UNFINISHED_JSON: &str = "unfinished.json";
+
+/// The folder inside an evaluation's folder that a trained model's evaluation writes its files into before
+/// they replace an earlier evaluation's, so that one cut off leaves the earlier one whole; the next
+/// evaluation there removes one left behind.
+pub const STAGING_DIR: &str = ".dprost-staging";
 
 /// The content of [`UNFINISHED_JSON`].
 #[derive(Debug, Serialize, Deserialize)]
@@ -55,27 +63,55 @@ pub fn trained_evaluation_files(results_csv: &str, pictures: bool) -> Vec<String
     files.map(str::to_string).collect()
 }
 
-/// Starts an evaluation that writes `files` into `out_dir` (made if missing): removes an earlier evaluation's
-/// files there, then lists `files` in [`UNFINISHED_JSON`] before any of them is written.
-pub fn begin_evaluation(out_dir: &Path, files: &[String]) -> Result<()> {
+/// Starts a trained model's evaluation into `out_dir` (made if missing): makes its [`STAGING_DIR`] afresh
+/// (one left by an evaluation cut off removed first) and returns it, for the evaluation to write its files
+/// into. An earlier evaluation's files in `out_dir` stay until [`publish_evaluation`].
+pub fn begin_evaluation(out_dir: &Path) -> Result<PathBuf> {
     create_dir_all(out_dir)?;
-    remove_earlier_evaluation(out_dir)?;
-    write_json_atomic(&out_dir.join(UNFINISHED_JSON), &Unfinished { files: files.to_vec() })
+    let staging = out_dir.join(STAGING_DIR);
+    remove_dir_all_if_exists(&staging)?;
+    create_dir_all(&staging)?;
+    Ok(staging)
 }
 
-/// Ends an evaluation in `out_dir` once its last file is written: removes [`UNFINISHED_JSON`], its own or
+/// Ends a trained model's evaluation whose `files` are all written in the staging folder of `out_dir`
+/// ([`begin_evaluation`]): removes an earlier evaluation's files (those an earlier list names too), lists
+/// `files` in [`UNFINISHED_JSON`], moves them into `out_dir` (renames in one file system), then removes the
+/// staging folder and the list.
+pub fn publish_evaluation(out_dir: &Path, files: &[String]) -> Result<()> {
+    let staging = out_dir.join(STAGING_DIR);
+    remove_earlier_files(out_dir)?;
+    write_json_atomic(&out_dir.join(UNFINISHED_JSON), &Unfinished { files: files.to_vec() })?;
+    for name in files {
+        let (from, to) = (staging.join(name), out_dir.join(name));
+        if from.exists() {
+            std::fs::rename(&from, &to).map_err(|e| Error::io(&to, e))?;
+        }
+    }
+    remove_dir_all_if_exists(&staging)?;
+    finish_evaluation(out_dir)
+}
+
+/// Ends an evaluation in `out_dir` once its last file is in place: removes [`UNFINISHED_JSON`], its own or
 /// that of an earlier one cut off, whose files are gone by then.
 pub fn finish_evaluation(out_dir: &Path) -> Result<()> {
     remove_file_if_exists(&out_dir.join(UNFINISHED_JSON))
 }
 
-/// Removes what an earlier evaluation of any kind wrote into `out_dir`: the files an unfinished one lists in
-/// [`UNFINISHED_JSON`], a single report's files, a comparison's files and its methods' reports (a method's
-/// folder too, once nothing else is left in it), a trained model's results CSV (the one its `stages.json`
-/// names), per-stage files and pictures folder. The files that name others (`stages.json`,
+/// Removes what an earlier evaluation of any kind left in `out_dir`: the staging folder of one cut off, and
+/// its files ([`remove_earlier_files`]).
+pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
+    remove_dir_all_if_exists(&out_dir.join(STAGING_DIR))?;
+    remove_earlier_files(out_dir)
+}
+
+/// Removes the files an earlier evaluation of any kind wrote into `out_dir`: those an unfinished move lists
+/// in [`UNFINISHED_JSON`], a single report's files, a comparison's files and its methods' reports (a
+/// method's folder too, once nothing else is left in it), a trained model's results CSV (the one its
+/// `stages.json` names), per-stage files and pictures folder. The files that name others (`stages.json`,
 /// `comparison.json`) go last, so a removal cut off can be redone; the list of an unfinished evaluation stays
 /// until an evaluation finishes ([`finish_evaluation`]), as the one that calls this may have written it.
-pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
+fn remove_earlier_files(out_dir: &Path) -> Result<()> {
     for name in unfinished_files(out_dir) {
         remove_listed(out_dir, &name)?;
     }
@@ -141,9 +177,77 @@ pub fn check_out_dir(out_dir: &Path) -> Result<()> {
 /// written there (permissions, ACLs, a read-only file system); a probe left by a process killed in between
 /// is overwritten by the next.
 fn check_writable(dir: &Path) -> Result<()> {
+    probe(dir).map_err(|e| out_error(dir, "cannot be written", e))
+}
+
+/// Writes and removes a probe file in the folder `dir`.
+fn probe(dir: &Path) -> std::io::Result<()> {
     let probe = dir.join(WRITE_PROBE);
-    std::fs::write(&probe, b"").map_err(|e| out_error(dir, "cannot be written", e))?;
-    remove_file_if_exists(&probe)
+    std::fs::write(&probe, b"")?;
+    std::fs::remove_file(&probe)
+}
+
+/// Checks, before any work, the entries of `out_dir` (which [`check_out_dir`] accepted) that an evaluation
+/// writes or removes: no name of `files`, the files it writes, is a folder; and each folder it writes into or
+/// removes that exists there (`folders`, each with what goes there; [`STAGING_DIR`], an earlier
+/// comparison's method folders and a pictures folder of ours) is a folder that this process can write into,
+/// each folder inside it too (the removal of its files needs that). Else an [`Error::Io`] naming the entry
+/// and what was expected (exit code 3), as a write or removal would fail after all the work.
+pub fn check_out_entries(out_dir: &Path, files: &[&str], folders: &[(String, String)]) -> Result<()> {
+    for name in files {
+        let path = out_dir.join(name);
+        if path.is_dir() {
+            let msg =
+                "is a folder where the evaluation writes a file of that name: move it, or choose another \
+                       --out";
+            return Err(Error::io(&path, std::io::Error::new(ErrorKind::IsADirectory, msg)));
+        }
+    }
+    let mut checked: Vec<(PathBuf, String)> =
+        folders.iter().map(|(name, what)| (out_dir.join(name), what.clone())).collect();
+    checked.push((out_dir.join(STAGING_DIR), "a staging folder of dprost's, which it removes".into()));
+    let earlier = comparison_methods(out_dir).into_iter().filter(|d| std::fs::symlink_metadata(d).is_ok());
+    checked.extend(earlier.map(|d| (d, "an earlier comparison's method report, which it removes".into())));
+    let pictures = out_dir.join(PICTURES_DIR);
+    if is_pictures_folder(&pictures) && !checked.iter().any(|(dir, _)| *dir == pictures) {
+        checked.push((pictures, "earlier pictures of dprost's, which it removes".into()));
+    }
+    checked.iter().try_for_each(|(dir, what)| check_out_folder(dir, what))
+}
+
+/// Checks that `dir`, where an evaluation's `what` goes, is absent or a folder that this process can write
+/// into, as is each folder inside it.
+fn check_out_folder(dir: &Path, what: &str) -> Result<()> {
+    let meta = match std::fs::symlink_metadata(dir) {
+        Err(e) if e.kind() == ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(entry_error(dir, what, "cannot be read", e)),
+        Ok(meta) => meta,
+    };
+    if !dir.is_dir() {
+        let kind = if meta.is_file() { "a file" } else { "not a folder" };
+        let msg = format!(
+            "is {kind}, where the evaluation expects a folder ({what}): move it, or choose another --out"
+        );
+        return Err(Error::io(dir, std::io::Error::new(ErrorKind::NotADirectory, msg)));
+    }
+    probe(dir).map_err(|e| entry_error(dir, what, "cannot be written", e))?;
+    let entries = std::fs::read_dir(dir).map_err(|e| entry_error(dir, what, "cannot be read", e))?;
+    for entry in entries {
+        let path = entry.map_err(|e| entry_error(dir, what, "cannot be read", e))?.path();
+        if std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir()) {
+            check_out_folder(&path, what)?;
+        }
+    }
+    Ok(())
+}
+
+/// The I/O error `e` of the folder `at` inside `--out`, where an evaluation's `what` goes, saying what cannot
+/// be done (exit code 3).
+fn entry_error(at: &Path, what: &str, how: &str, e: std::io::Error) -> Error {
+    let msg = format!(
+        "{how} ({e}): the evaluation needs this folder ({what}) to be one that this process can write into"
+    );
+    Error::io(at, std::io::Error::new(e.kind(), msg))
 }
 
 /// The probe file of [`check_writable`].
@@ -181,8 +285,8 @@ fn not_plain(name: &str) -> Option<&'static str> {
 }
 
 /// Refuses an evaluation into `out_dir` that would remove one of its own `inputs` with the earlier
-/// evaluation there: the results CSV of a trained model's evaluation (finished, or cut off and listed in
-/// [`UNFINISHED_JSON`]), scored again into its own folder.
+/// evaluation there: the results CSV of a trained model's evaluation (finished, cut off while moving its files
+/// in and listed in [`UNFINISHED_JSON`], or left in its [`STAGING_DIR`]), scored again into its own folder.
 pub fn check_inputs_kept(out_dir: &Path, inputs: &[PathBuf]) -> Result<()> {
     let listed = unfinished_files(out_dir).into_iter().map(|name| out_dir.join(name));
     let earlier: Vec<PathBuf> = trained_results_csv(out_dir)
@@ -190,7 +294,9 @@ pub fn check_inputs_kept(out_dir: &Path, inputs: &[PathBuf]) -> Result<()> {
         .chain(listed)
         .filter_map(|p| p.canonicalize().ok())
         .collect();
-    match inputs.iter().find(|p| p.canonicalize().is_ok_and(|p| earlier.contains(&p))) {
+    let staging = out_dir.join(STAGING_DIR).canonicalize().ok();
+    let removed = |p: &PathBuf| earlier.contains(p) || staging.as_ref().is_some_and(|s| p.starts_with(s));
+    match inputs.iter().find(|p| p.canonicalize().is_ok_and(|p| removed(&p))) {
         None => Ok(()),
         Some(input) => Err(Error::config(
             "--out",

@@ -205,25 +205,27 @@ fn targets_without_box(report: &Report, samples: &[super::RefineTarget]) -> usiz
     targets.iter().map(|(key, &n)| n.saturating_sub(boxed.get(key).copied().unwrap_or(0))).sum()
 }
 
-/// Writes the results into `out_dir`, which `begin_evaluation` made ready (an earlier evaluation's files
-/// removed, this one's listed), from poses [`check_finite_poses`] accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV
-/// as read back (so `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`,
-/// `stages.json` with the per-stage and timing tables, which `report.md` also shows, the per-stage recall
-/// curves `stages.png` and 6D detection AP curves `stages_detection.png`.
+/// Writes the results of an evaluation into `out_dir` into the folder `dir` (the staging folder that
+/// `begin_evaluation` made there, from which they move into `out_dir`), from poses [`check_finite_poses`]
+/// accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV as read back (so
+/// `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`, `stages.json` with
+/// the per-stage and timing tables, which `report.md` also shows, the per-stage recall curves `stages.png`
+/// and 6D detection AP curves `stages_detection.png`. `stages.json` names the CSV by its place in `out_dir`.
 pub fn write_run_outputs(
     dataset: &Dataset,
     split: &str,
     output: &InferenceOutput,
     opts: &RunReportOptions,
-    out_dir: &Path,
+    (out_dir, dir): (&Path, &Path),
 ) -> Result<(Report, RunReport)> {
     let stages = output.poses.len();
-    let csv = out_dir.join(results_file_name(&opts.method, &opts.dataset_name, split));
+    let csv_name = results_file_name(&opts.method, &opts.dataset_name, split);
+    let (csv, written) = (out_dir.join(&csv_name), dir.join(&csv_name));
     let final_stage = stages.saturating_sub(1);
     let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
-    write_results_csv(&csv, &finals)?;
+    write_results_csv(&written, &finals)?;
     note(&format!("scoring the {} poses, the final ones", stage_name(final_stage)));
-    let mut report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
+    let mut report = evaluate(dataset, split, &read_results_csv(&written)?, &opts.eval)?;
     report.model = Some(opts.model.clone());
     let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
@@ -257,15 +259,15 @@ pub fn write_run_outputs(
             times.iter().sum::<f64>() / times.len() as f64
         },
     };
-    report.write_files(out_dir)?;
+    report.write_files(dir)?;
     let labelled: Vec<(String, &Report)> =
         reports.iter().enumerate().map(|(i, r)| (stage_name(i), *r)).collect();
-    write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
+    write_curves(&dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
     let title = "6D detection AP per stage (mean over objects)";
-    write_curves(&out_dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
+    write_curves(&dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
-    write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
-    write_json_atomic(&out_dir.join(STAGES_JSON), &run)?;
+    write_atomic(&dir.join("report.md"), markdown.as_bytes())?;
+    write_json_atomic(&dir.join(STAGES_JSON), &run)?;
     Ok((report, run))
 }
 

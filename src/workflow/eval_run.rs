@@ -4,8 +4,8 @@ use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::error::{Error, Result};
 use crate::evaluation::{
-    begin_evaluation, check_out_dir, check_plain_name, finish_evaluation, trained_evaluation_files, Report,
-    PICTURES_DIR,
+    begin_evaluation, check_out_dir, check_out_entries, check_plain_name, publish_evaluation,
+    trained_evaluation_files, Report, PICTURES_DIR,
 };
 use crate::geometry::BBox;
 use crate::inference::results::{
@@ -14,7 +14,7 @@ use crate::inference::results::{
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
-use crate::pictures::{check_replaceable, pick_images, replace_pictures, PictureOptions};
+use crate::pictures::{check_replaceable, pick_images, write_pictures, PictureOptions};
 use crate::util::progress::note;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -52,8 +52,9 @@ pub struct EvalRunOutput {
 
 /// Refines every target instance of `cfg.split` with `refiner` and writes the results CSV, `report.json`,
 /// `report.md`, `stages.json`, the recall curves (`recall.png`, `stages.png`) and (under
-/// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there, listing them in
-/// `unfinished.json` before the first and removing the list after the last.
+/// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there: into the staging
+/// folder inside `out_dir`, from which they replace the earlier files once all are written
+/// (`begin_evaluation`, `publish_evaluation`), so that one cut off leaves the earlier evaluation whole.
 pub fn evaluate_refiner(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
@@ -75,7 +76,6 @@ pub fn evaluate_refiner(
         None => model_objects.to_vec(),
     };
     check_outputs(cfg, out_dir)?;
-    let pictures_dir = out_dir.join(PICTURES_DIR);
     let samples = build_targets(dataset, &split, &cfg.report.eval.targets, &objects, &cfg.boxes)?;
     if samples.is_empty() {
         return Err(Error::data(
@@ -93,24 +93,34 @@ pub fn evaluate_refiner(
     let stages = cfg.stages.map_or_else(|| "all stages".to_string(), |n| format!("its first {n} stage(s)"));
     report_opts.model = format!("{}, {stages}, from {}", cfg.report.model, cfg.boxes.describe());
     let csv = results_file_name(&cfg.report.method, &cfg.report.dataset_name, &cfg.split);
-    begin_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
-    let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, out_dir)?;
+    let staging = begin_evaluation(out_dir)?;
+    let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, (out_dir, &staging))?;
     let pictures = if cfg.pictures > 0 {
-        Some(replace_pictures(dataset, &split, &output, &pictures_dir, &cfg.picture_options)?)
+        write_pictures(dataset, &split, &output, &staging.join(PICTURES_DIR), &cfg.picture_options)?;
+        Some(out_dir.join(PICTURES_DIR).join("index.md"))
     } else {
         None
     };
-    finish_evaluation(out_dir)?;
+    publish_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
     Ok(EvalRunOutput { report, run, pictures })
 }
 
 /// Checks, before any work, where [`evaluate_refiner`] of `cfg` writes into `out_dir`: the results file's
-/// name (`--dataset-name` and `--split` plain names), the folder itself (`--out`, see `check_out_dir`) and
-/// its pictures folder, which must be one an evaluation wrote.
+/// name (`--dataset-name` and `--split` plain names), the folder itself (`--out`, see `check_out_dir`), the
+/// entries in it that it writes or removes (`check_out_entries`) and its pictures folder, which must be one
+/// an evaluation wrote.
 pub fn check_outputs(cfg: &EvalRunConfig, out_dir: &Path) -> Result<()> {
     check_plain_name("--dataset-name", "the dataset in the results file's name", &cfg.report.dataset_name)?;
     check_plain_name("--split", "the split in the results file's name", &cfg.split)?;
     check_out_dir(out_dir)?;
+    let csv = results_file_name(&cfg.report.method, &cfg.report.dataset_name, &cfg.split);
+    let names = trained_evaluation_files(&csv, false);
+    let files: Vec<&str> = names.iter().map(String::as_str).collect();
+    check_out_entries(
+        out_dir,
+        &files,
+        &[(PICTURES_DIR.to_string(), "the evaluation's pictures".to_string())],
+    )?;
     check_replaceable(&out_dir.join(PICTURES_DIR))
 }
 
