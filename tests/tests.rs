@@ -17,6 +17,7 @@ mod cuda;
 mod cuda_on_host;
 mod data_pipeline;
 mod demo;
+mod eval_as_validation;
 mod eval_estimates;
 mod exit_codes;
 mod grid;

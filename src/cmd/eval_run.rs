@@ -6,13 +6,15 @@ use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
-use dprost::evaluation::{EvalOptions, DETECTION_PNG, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG};
+use dprost::evaluation::{
+    EvalOptions, DETECTION_PNG, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG, VALIDATION_JSON,
+};
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::{ModelSource, TrainedCascade};
-use dprost::workflow::eval_run::{check_outputs, evaluate_refiner, EvalRunConfig};
+use dprost::workflow::eval_run::{check_outputs, evaluate_as_validation, evaluate_refiner, EvalRunConfig};
 use dprost::Error;
 use std::path::{Path, PathBuf};
 
@@ -64,6 +66,16 @@ pub struct RunArgs {
     /// Refine from the GT boxes instead of detections.
     #[arg(long, requires = "model")]
     pub gt_boxes: bool,
+    /// Score as the end of training scores `validation.test_split` (the "test (best)" table of `dprost train`
+    /// and `test` in summary.json, the same numbers): with the validation code, on every GT instance of the
+    /// split that the run's config keeps, each from its GT box with the training's box noise; ADD(-S)@0.1d
+    /// and Proj2D@5px over all instances, mean RE and TE. Writes OUT/validation.json.
+    #[arg(
+        long,
+        requires = "model",
+        conflicts_with_all = ["detections", "gt_boxes", "stages", "targets", "detection_images", "symmetric", "objects", "skip_vsd"]
+    )]
+    pub as_validation: bool,
     /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not
     /// clamped to the image, so a box it moves wholly off its image is refused before any work.
     #[arg(long, default_value_t = 0.0, requires = "gt_boxes")]
@@ -104,6 +116,9 @@ impl RunArgs {
 
 /// Evaluates the trained model of `args` on `split` of `dataset`, scoring with `eval`, into `out`.
 pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &RunArgs) -> anyhow::Result<()> {
+    if args.as_validation {
+        return run_as_validation(dataset, split, out, args);
+    }
     let boxes = match (&args.detections, args.gt_boxes) {
         (Some(file), _) if args.every_detection => {
             BoxSource::EveryDetection { detections: file.clone(), images: eval.detection_images.clone() }
@@ -142,18 +157,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
                 )
             })?,
     };
-    let model = match (&args.run[..], &args.checkpoint) {
-        ([], Some(file)) => format!("the checkpoint {}", file.display()),
-        (runs, _) => {
-            let dirs: Vec<String> = runs.iter().map(|r| r.display().to_string()).collect();
-            let slot = match args.slot {
-                SlotArg::Best => "best",
-                SlotArg::Last => "last",
-            };
-            let plural = if runs.len() > 1 { "s" } else { "" };
-            format!("the run{plural} {} (the {slot} checkpoint)", dirs.join(", "))
-        }
-    };
+    let model = described_model(args);
     let cfg = EvalRunConfig {
         split: split.to_string(),
         boxes,
@@ -164,19 +168,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         report: RunReportOptions { method: "dprost".into(), dataset_name: name, model, eval },
     };
     check_outputs(&cfg, out)?;
-    let slot = match args.slot {
-        SlotArg::Best => Slot::Best,
-        SlotArg::Last => Slot::Last,
-    };
-    let sources: Vec<(PathBuf, ModelSource)> = match (&args.run[..], &args.checkpoint) {
-        ([], Some(file)) => {
-            vec![(file.clone(), ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() })]
-        }
-        ([], None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
-        (dirs, _) => {
-            dirs.iter().map(|dir| (dir.clone(), ModelSource::Run { dir: dir.clone(), slot })).collect()
-        }
-    };
+    let sources = model_sources(args)?;
     if args.batch_size == 0 || args.batch_size > 4096 {
         return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
     }
@@ -213,6 +205,64 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     if let Some(index) = &result.pictures {
         println!("pictures: {}", index.display());
     }
+    Ok(())
+}
+
+/// What `args` evaluates, as a report says it: the run(s) and checkpoint slot, or the checkpoint file.
+fn described_model(args: &RunArgs) -> String {
+    match (&args.run[..], &args.checkpoint) {
+        ([], Some(file)) => format!("the checkpoint {}", file.display()),
+        (runs, _) => {
+            let dirs: Vec<String> = runs.iter().map(|r| r.display().to_string()).collect();
+            let slot = match args.slot {
+                SlotArg::Best => "best",
+                SlotArg::Last => "last",
+            };
+            let plural = if runs.len() > 1 { "s" } else { "" };
+            format!("the run{plural} {} (the {slot} checkpoint)", dirs.join(", "))
+        }
+    }
+}
+
+/// The models of `args`, each named by its run folder or checkpoint file.
+fn model_sources(args: &RunArgs) -> anyhow::Result<Vec<(PathBuf, ModelSource)>> {
+    let slot = match args.slot {
+        SlotArg::Best => Slot::Best,
+        SlotArg::Last => Slot::Last,
+    };
+    Ok(match (&args.run[..], &args.checkpoint) {
+        ([], Some(file)) => {
+            vec![(file.clone(), ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() })]
+        }
+        ([], None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
+        (dirs, _) => {
+            dirs.iter().map(|dir| (dir.clone(), ModelSource::Run { dir: dir.clone(), slot })).collect()
+        }
+    })
+}
+
+/// `dprost eval --as-validation`: scores the one model of `args` on `split` of `dataset` as the end of its
+/// training scores its test split, prints the table `dprost train` prints and writes `validation.json`.
+fn run_as_validation(dataset: &Path, split: &str, out: &Path, args: &RunArgs) -> anyhow::Result<()> {
+    let mut sources = model_sources(args)?;
+    if sources.len() > 1 {
+        return Err(Error::config(
+            "--as-validation",
+            "scores one model, as its training did: give one --run RUN_DIR or --checkpoint FILE",
+        )
+        .into());
+    }
+    let (name, source) = sources.remove(0);
+    let device = dprost::train::device_named(&args.device, "--device")?;
+    let model = described_model(args);
+    let scored = evaluate_as_validation(&source, &model, dataset, split, &device, out)
+        .with_context(|| format!("scoring the model of {}", name.display()))?;
+    println!(
+        "{model} on split '{split}', {} instances, scored as its training's validation:",
+        scored.instances
+    );
+    super::train::print_scores(split, &scored.scores);
+    println!("wrote {}", out.join(VALIDATION_JSON).display());
     Ok(())
 }
 

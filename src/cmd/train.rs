@@ -3,11 +3,11 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
-use dprost::config::{apply_override, DeviceSpec, RunConfig, TrainConfig};
+use dprost::config::{apply_override, DeviceSpec, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::signal::ctrlc_flag;
-use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
+use dprost::train::{open_or_resume, train, Existing, Scores, Start, StopReason, TrainOptions, TrainSummary};
 use dprost::util::fs::read_json;
 use std::path::{Path, PathBuf};
 
@@ -64,7 +64,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
         Ok((train(&config, &opened.run, opened.resume(), &opts)?, opened.run))
     }))?;
     let (trained, run) = trained;
-    print_summary(&trained, &run, &config.run);
+    print_summary(&trained, &run, &config);
     Ok(if trained.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
@@ -137,7 +137,7 @@ fn what_it_wrote(run: &RunDir, log_every: usize) -> String {
     format!("{listed} in {}{note}", run.root().display())
 }
 
-fn print_summary(s: &TrainSummary, run: &RunDir, settings: &RunConfig) {
+fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
     let kept = if run.has_checkpoint() {
         format!("checkpoint at step {}; continue with --resume", s.steps)
     } else {
@@ -159,28 +159,44 @@ fn print_summary(s: &TrainSummary, run: &RunDir, settings: &RunConfig) {
         s.samples_per_s,
         100.0 * s.data_wait_share
     );
-    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, settings.workers) {
+    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, config.run.workers) {
         println!("{hint}");
     }
     for (i, l) in s.last_loss.iter().enumerate() {
         println!("stage {} loss: GM {:.4} GD {:.4}", i + 1, l.gm, l.gd);
     }
-    for (title, scores) in [("validation", &s.last_validation), ("test (best)", &s.test)] {
-        let Some((initial, stages)) = scores else { continue };
-        println!("{title:<11} {:>11} {:>10} {:>9} {:>9}", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)");
-        let row = |name: String, v: &StageScore| {
-            println!(
-                "{name:<11} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
-                100.0 * v.add_01d,
-                100.0 * v.proj2d_5px,
-                v.re_deg,
-                v.te_mm
-            )
-        };
-        row("initial".into(), initial);
-        for (i, v) in stages.iter().enumerate() {
-            row(format!("stage {}", i + 1), v);
-        }
+    if let Some(scores) = &s.last_validation {
+        print_scores("validation", scores);
     }
-    println!("{}", what_it_wrote(run, settings.log_every));
+    if let Some(scores) = &s.test {
+        print_scores("test (best)", scores);
+    }
+    if let (Some(_), Some(split)) = (&s.test, &config.validation.test_split) {
+        println!(
+            "the test table again: dprost eval --run {} --slot best --dataset {} --split {split} --as-validation \
+             --out {}-test",
+            run.root().display(),
+            config.data.root.display(),
+            run.root().display()
+        );
+    }
+    println!("{}", what_it_wrote(run, config.run.log_every));
+}
+
+/// Prints the validation code's `scores` (the initial pose's, then each stage's) as a table headed `title`.
+pub(super) fn print_scores(title: &str, (initial, stages): &Scores) {
+    println!("{title:<11} {:>11} {:>10} {:>9} {:>9}", "ADD(-S)@.1d", "Proj2D@5px", "RE (deg)", "TE (mm)");
+    let row = |name: String, v: &StageScore| {
+        println!(
+            "{name:<11} {:>10.1}% {:>9.1}% {:>9.2} {:>9.1}",
+            100.0 * v.add_01d,
+            100.0 * v.proj2d_5px,
+            v.re_deg,
+            v.te_mm
+        )
+    };
+    row("initial".into(), initial);
+    for (i, v) in stages.iter().enumerate() {
+        row(format!("stage {}", i + 1), v);
+    }
 }

@@ -27,6 +27,9 @@ pub const STAGES_PNG: &str = "stages.png";
 /// The per-stage 6D detection AP curves' file of a trained model's evaluation.
 pub const STAGES_DETECTION_PNG: &str = "stages_detection.png";
 
+/// The scores of a trained model's evaluation by the validation code (`dprost eval --as-validation`).
+pub const VALIDATION_JSON: &str = "validation.json";
+
 /// The pictures folder of a trained model's evaluation.
 pub const PICTURES_DIR: &str = "pictures";
 
@@ -98,8 +101,10 @@ pub fn finish_evaluation(out_dir: &Path) -> Result<()> {
     remove_file_if_exists(&out_dir.join(UNFINISHED_JSON))
 }
 
-/// Removes what an earlier evaluation of any kind left in `out_dir`: the staging folder of one cut off, and
-/// its files ([`remove_earlier_files`]).
+/// Removes what an earlier evaluation of any kind left in `out_dir`: the staging folder of one cut off, the
+/// files an unfinished move lists in [`UNFINISHED_JSON`], a single report's files, a comparison's files and
+/// its methods' reports, a trained model's results CSV, per-stage files, pictures folder and
+/// `validation.json` (see `remove_earlier_files`).
 pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
     remove_dir_all_if_exists(&out_dir.join(STAGING_DIR))?;
     remove_earlier_files(out_dir)
@@ -108,7 +113,7 @@ pub fn remove_earlier_evaluation(out_dir: &Path) -> Result<()> {
 /// Removes the files an earlier evaluation of any kind wrote into `out_dir`: those an unfinished move lists
 /// in [`UNFINISHED_JSON`], a single report's files, a comparison's files and its methods' reports (a
 /// method's folder too, once nothing else is left in it), a trained model's results CSV (the one its
-/// `stages.json` names), per-stage files and pictures folder. The files that name others (`stages.json`,
+/// `stages.json` names), per-stage files and pictures folder, and the scores of one by the validation code. The files that name others (`stages.json`,
 /// `comparison.json`) go last, so a removal cut off can be redone; the list of an unfinished evaluation stays
 /// until an evaluation finishes ([`finish_evaluation`]), as the one that calls this may have written it.
 fn remove_earlier_files(out_dir: &Path) -> Result<()> {
@@ -123,7 +128,7 @@ fn remove_earlier_files(out_dir: &Path) -> Result<()> {
     }
     remove_files(out_dir, &REPORT_FILES)?;
     remove_files(out_dir, &[COMPARISON_MD, COMPARISON_PNG, COMPARISON_DETECTION_PNG])?;
-    remove_files(out_dir, &[STAGES_PNG, STAGES_DETECTION_PNG])?;
+    remove_files(out_dir, &[STAGES_PNG, STAGES_DETECTION_PNG, VALIDATION_JSON])?;
     if let Some(csv) = trained_results_csv(out_dir) {
         remove_file_if_exists(&csv)?;
     }

@@ -26,7 +26,7 @@ pub use folder::{
     begin_evaluation, check_inputs_kept, check_out_dir, check_out_entries, check_plain_name,
     finish_evaluation, is_pictures_folder, publish_evaluation, remove_earlier_evaluation,
     trained_evaluation_files, PICTURES_DIR, PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG, STAGES_JSON,
-    STAGES_PNG, STAGING_DIR, UNFINISHED_JSON,
+    STAGES_PNG, STAGING_DIR, UNFINISHED_JSON, VALIDATION_JSON,
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,

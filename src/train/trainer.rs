@@ -17,7 +17,9 @@ use crate::run::load::{weights_file, TrainedCascade};
 use crate::run::loss_curve::write_loss_curve;
 use crate::run::run_dir::{MetricsRecord, RunDir, StageScore};
 use crate::util::progress::note;
+use candle_core::Device;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -282,7 +284,7 @@ fn validate(s: &Session, v: &Validator, state: &mut Progress) -> Result<Scores> 
 }
 
 /// The `best` checkpoint scored on the `validation.test_split` instances the session opened, with the
-/// validation code, every instance in the validation role.
+/// validation code, every instance in the validation role ([`score_as_validation`]).
 fn score_test_split(
     config: &TrainConfig,
     run: &RunDir,
@@ -290,9 +292,21 @@ fn score_test_split(
     s: &Session,
 ) -> Result<Scores> {
     note(&format!("scoring the best checkpoint on {} test instances", test_set.validation.len()));
-    let weights = weights_file(run, Slot::Best)?;
-    let best = TrainedCascade::load(config.clone(), &weights, test_set.dataset(), &s.device)?;
-    Validator::new(test_set, config)?.run(&best.cascade, test_set, config, &s.device).map_err(|e| {
-        name_sizes_on_out_of_memory(e, &s.device, &validation_size_keys(config), "scoring the test split")
+    score_as_validation(config, &weights_file(run, Slot::Best)?, test_set, &s.device)
+}
+
+/// The checkpoint `weights` of a run of `config` scored on the instances of `set` (a split opened by
+/// `TrainingSet::open_for_evaluation`, every instance in the validation role) by the validation code: the
+/// scores of the initial pose and of each stage that the end of training gives its `validation.test_split`
+/// and `dprost eval --as-validation` reproduces.
+pub fn score_as_validation(
+    config: &TrainConfig,
+    weights: &Path,
+    set: &Arc<TrainingSet>,
+    device: &Device,
+) -> Result<Scores> {
+    let model = TrainedCascade::load(config.clone(), weights, set.dataset(), device)?;
+    Validator::new(set, config)?.run(&model.cascade, set, config, device).map_err(|e| {
+        name_sizes_on_out_of_memory(e, device, &validation_size_keys(config), "scoring the test split")
     })
 }

@@ -2,10 +2,13 @@
 
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
+use crate::config::SplitConfig;
+use crate::data::{check_training_images, TrainingSet};
 use crate::error::{Error, Result};
 use crate::evaluation::{
-    begin_evaluation, check_out_dir, check_out_entries, check_plain_name, publish_evaluation,
-    trained_evaluation_files, Report, PICTURES_DIR,
+    begin_evaluation, check_out_dir, check_out_entries, check_plain_name, finish_evaluation,
+    publish_evaluation, remove_earlier_evaluation, trained_evaluation_files, Report, PICTURES_DIR,
+    VALIDATION_JSON,
 };
 use crate::geometry::BBox;
 use crate::inference::results::{
@@ -15,9 +18,15 @@ use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
 use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
 use crate::pictures::{check_replaceable, pick_images, write_pictures, PictureOptions};
+use crate::run::load::ModelSource;
+use crate::train::{score_as_validation, Scores};
+use crate::util::fs::{create_dir_all, write_json_atomic};
 use crate::util::progress::note;
+use candle_core::Device;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// What [`evaluate_refiner`] does.
 #[derive(Debug, Clone, PartialEq)]
@@ -216,4 +225,54 @@ fn box_outside(split: &Split, s: &RefineTarget, b: &BBox, (w, h): (u32, u32), bo
             Error::data(format!("{}: {at}", info.display()), format!("the GT box {shown} lies outside the {w}×{h} image"))
         }
     }
+}
+
+/// What [`evaluate_as_validation`] scored (`validation.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScores {
+    /// What was evaluated: the run and its checkpoint slot, or the checkpoint file.
+    pub model: String,
+    /// The split scored.
+    pub split: String,
+    /// The instances scored: every GT instance of the model's objects that its config's data filters keep.
+    pub instances: usize,
+    /// The scores of the initial pose and of each stage, as `summary.json`'s `test` holds them.
+    pub scores: Scores,
+}
+
+/// Scores the checkpoint of `source` on `split` of `dataset` as the end of its training scores
+/// `validation.test_split` (`summary.json`'s `test`, the "test (best)" table of `dprost train`): with the
+/// validation code, on the split's instances that the run's config keeps (`data.min_visib_fract`, boxes
+/// of `data.box_source` of at least 1 px), each cropped from its GT box with the training's noise
+/// (`data.box_noise`, drawn from `run.seed` as validation draws it). Checks the images first (the training's
+/// pre-flight), then writes `validation.json` into `out_dir` in place of an earlier evaluation's files.
+pub fn evaluate_as_validation(
+    source: &ModelSource,
+    model: &str,
+    dataset: &Path,
+    split: &str,
+    device: &Device,
+    out_dir: &Path,
+) -> Result<ValidationScores> {
+    check_out_dir(out_dir)?;
+    check_out_entries(out_dir, &[VALIDATION_JSON], &[])?;
+    let (mut config, weights) = source.resolve()?;
+    config.data.root = dataset.to_path_buf();
+    let chosen = SplitConfig { split: split.to_string(), ..SplitConfig::default() };
+    let set = Arc::new(TrainingSet::open_for_evaluation(&config.data, &chosen)?);
+    let checked = check_training_images(&set, &config.data)?;
+    note(&format!("eval pre-flight: {} images checked in {:.2} s", checked.images, checked.seconds));
+    note(&format!("scoring {model} on {} instances of split '{split}'", set.validation.len()));
+    let scores = score_as_validation(&config, &weights, &set, device)?;
+    let out = ValidationScores {
+        model: model.to_string(),
+        split: split.to_string(),
+        instances: set.validation.len(),
+        scores,
+    };
+    create_dir_all(out_dir)?;
+    remove_earlier_evaluation(out_dir)?;
+    write_json_atomic(&out_dir.join(VALIDATION_JSON), &out)?;
+    finish_evaluation(out_dir)?;
+    Ok(out)
 }
