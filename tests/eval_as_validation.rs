@@ -48,6 +48,10 @@ fn the_eval_command_the_training_prints_reproduces_its_test_table() {
     assert_eq!(written["scores"], summary["test"]);
     assert!(written["instances"].as_u64().is_some_and(|n| n > 0), "{written}");
     assert_eq!(written["split"], "test");
+    // It scores as validation does, so the flags of the BOP protocol are refused with it.
+    let mixed = support::dprost(&[&args[..], &["--gt-boxes"]].concat());
+    assert_eq!(mixed.code, Some(2), "{}", mixed.stderr);
+    assert!(mixed.stderr.contains("'--as-validation' cannot be used with '--gt-boxes'"), "{}", mixed.stderr);
     // The default evaluation of the same checkpoint scores another protocol: its per-stage table is not
     // this one, and it leaves no validation.json beside it.
     let bop = support::dprost(

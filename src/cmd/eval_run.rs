@@ -73,7 +73,10 @@ pub struct RunArgs {
     #[arg(
         long,
         requires = "model",
-        conflicts_with_all = ["detections", "gt_boxes", "stages", "targets", "detection_images", "symmetric", "objects", "skip_vsd"]
+        conflicts_with_all = [
+            "detections", "gt_boxes", "stages", "targets", "detection_images", "symmetric", "vertices", "objects",
+            "skip_vsd", "pictures", "box3d", "seed", "batch_size", "dataset_name",
+        ]
     )]
     pub as_validation: bool,
     /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not

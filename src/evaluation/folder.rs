@@ -196,8 +196,9 @@ fn probe(dir: &Path) -> std::io::Result<()> {
 /// writes or removes: no name of `files`, the files it writes, is a folder; and each folder it writes into or
 /// removes that exists there (`folders`, each with what goes there; [`STAGING_DIR`], an earlier
 /// comparison's method folders and a pictures folder of ours) is a folder that this process can write into,
-/// each folder inside it too (the removal of its files needs that). Else an [`Error::Io`] naming the entry
-/// and what was expected (exit code 3), as a write or removal would fail after all the work.
+/// each folder inside it too where it is removed whole (the staging folder, pictures of ours: the removal of
+/// their files needs that). Else an [`Error::Io`] naming the entry and what was expected (exit code 3), as a
+/// write or removal would fail after all the work.
 pub fn check_out_entries(out_dir: &Path, files: &[&str], folders: &[(String, String)]) -> Result<()> {
     for name in files {
         let path = out_dir.join(name);
@@ -215,14 +216,18 @@ pub fn check_out_entries(out_dir: &Path, files: &[&str], folders: &[(String, Str
     checked.extend(earlier.map(|d| (d, "an earlier comparison's method report, which it removes".into())));
     let pictures = out_dir.join(PICTURES_DIR);
     if is_pictures_folder(&pictures) && !checked.iter().any(|(dir, _)| *dir == pictures) {
-        checked.push((pictures, "earlier pictures of dprost's, which it removes".into()));
+        checked.push((pictures.clone(), "earlier pictures of dprost's, which it removes".into()));
     }
-    checked.iter().try_for_each(|(dir, what)| check_out_folder(dir, what))
+    let staging = out_dir.join(STAGING_DIR);
+    checked.iter().try_for_each(|(dir, what)| {
+        let whole = *dir == staging || (*dir == pictures && is_pictures_folder(dir));
+        check_out_folder(dir, what, whole)
+    })
 }
 
 /// Checks that `dir`, where an evaluation's `what` goes, is absent or a folder that this process can write
-/// into, as is each folder inside it.
-fn check_out_folder(dir: &Path, what: &str) -> Result<()> {
+/// into, as is each folder inside it when `whole`.
+fn check_out_folder(dir: &Path, what: &str, whole: bool) -> Result<()> {
     let meta = match std::fs::symlink_metadata(dir) {
         Err(e) if e.kind() == ErrorKind::NotFound => return Ok(()),
         Err(e) => return Err(entry_error(dir, what, "cannot be read", e)),
@@ -236,11 +241,14 @@ fn check_out_folder(dir: &Path, what: &str) -> Result<()> {
         return Err(Error::io(dir, std::io::Error::new(ErrorKind::NotADirectory, msg)));
     }
     probe(dir).map_err(|e| entry_error(dir, what, "cannot be written", e))?;
+    if !whole {
+        return Ok(());
+    }
     let entries = std::fs::read_dir(dir).map_err(|e| entry_error(dir, what, "cannot be read", e))?;
     for entry in entries {
         let path = entry.map_err(|e| entry_error(dir, what, "cannot be read", e))?.path();
         if std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir()) {
-            check_out_folder(&path, what)?;
+            check_out_folder(&path, what, true)?;
         }
     }
     Ok(())
