@@ -138,6 +138,7 @@ fn what_it_wrote(run: &RunDir, log_every: usize) -> String {
 }
 
 fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
+    let settings = &config.run;
     let kept = if run.has_checkpoint() {
         format!("checkpoint at step {}; continue with --resume", s.steps)
     } else {
@@ -159,7 +160,7 @@ fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
         s.samples_per_s,
         100.0 * s.data_wait_share
     );
-    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, config.run.workers) {
+    if let Some(hint) = dprost::train::data_wait_hint(s.data_wait_share, settings.workers) {
         println!("{hint}");
     }
     for (i, l) in s.last_loss.iter().enumerate() {
@@ -180,7 +181,7 @@ fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
             run.root().display()
         );
     }
-    println!("{}", what_it_wrote(run, config.run.log_every));
+    println!("{}", what_it_wrote(run, settings.log_every));
 }
 
 /// Prints the validation code's `scores` (the initial pose's, then each stage's) as a table headed `title`.
