@@ -89,7 +89,9 @@ pub struct RunReport {
     pub csv: PathBuf,
     /// Samples: one per target instance, or with every detection one per detection.
     pub samples: usize,
-    /// Samples that had no detection.
+    /// Target instances that had no box to refine from, and so no estimate (failures): with detections,
+    /// those of an image's object beyond its detections there (with every detection no sample stands for
+    /// them).
     pub missing_boxes: usize,
     /// Images refined.
     pub images: usize,
@@ -189,25 +191,42 @@ fn stage_row(stage: usize, report: &Report) -> StageRow {
     }
 }
 
-/// Writes the results into `out_dir`, which `begin_evaluation` made ready (an earlier evaluation's files
-/// removed, this one's listed), from poses [`check_finite_poses`] accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV
-/// as read back (so `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`,
-/// `stages.json` with the per-stage and timing tables, which `report.md` also shows, the per-stage recall
-/// curves `stages.png` and 6D detection AP curves `stages_detection.png`.
+/// The target instances of `report` that no sample with a box stands for: of each image's object, the
+/// targets beyond its samples with a box (each target takes one of them, as the scoring matches them).
+fn targets_without_box(report: &Report, samples: &[super::RefineTarget]) -> usize {
+    let mut boxed: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+    for s in samples.iter().filter(|s| s.bbox.is_some()) {
+        *boxed.entry((s.scene_id, s.im_id, s.obj_id)).or_default() += 1;
+    }
+    let mut targets: BTreeMap<(u32, u32, u32), usize> = BTreeMap::new();
+    for i in &report.instances {
+        *targets.entry((i.scene_id, i.im_id, i.obj_id)).or_default() += 1;
+    }
+    targets.iter().map(|(key, &n)| n.saturating_sub(boxed.get(key).copied().unwrap_or(0))).sum()
+}
+
+/// Writes the results of an evaluation into `out_dir` into the folder `dir` (the staging folder that
+/// `begin_evaluation` made there, from which they move into `out_dir`), from poses [`check_finite_poses`]
+/// accepted: the CSV of the final poses, `report.json` / `report.md` scored from that CSV as read back (so
+/// `dprost eval --estimates` of the file gives the same numbers) with its `recall.png`, `stages.json` with
+/// the per-stage and timing tables, which `report.md` also shows, the per-stage recall curves `stages.png`
+/// and 6D detection AP curves `stages_detection.png`. `stages.json` names the CSV by its place in `out_dir`.
 pub fn write_run_outputs(
     dataset: &Dataset,
     split: &str,
     output: &InferenceOutput,
     opts: &RunReportOptions,
-    out_dir: &Path,
+    (out_dir, dir): (&Path, &Path),
 ) -> Result<(Report, RunReport)> {
     let stages = output.poses.len();
-    let csv = out_dir.join(results_file_name(&opts.method, &opts.dataset_name, split));
+    let csv_name = results_file_name(&opts.method, &opts.dataset_name, split);
+    let (csv, written) = (out_dir.join(&csv_name), dir.join(&csv_name));
     let final_stage = stages.saturating_sub(1);
     let finals = if stages == 0 { Vec::new() } else { stage_estimates(output, final_stage) };
-    write_results_csv(&csv, &finals)?;
+    write_results_csv(&written, &finals)?;
     note(&format!("scoring the {} poses, the final ones", stage_name(final_stage)));
-    let report = evaluate(dataset, split, &read_results_csv(&csv)?, &opts.eval)?;
+    let mut report = evaluate(dataset, split, &read_results_csv(&written)?, &opts.eval)?;
+    report.model = Some(opts.model.clone());
     let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
         note(&format!("scoring the {} poses", stage_name(stage)));
@@ -228,7 +247,7 @@ pub fn write_run_outputs(
         model: opts.model.clone(),
         csv,
         samples: output.samples.len(),
-        missing_boxes: output.samples.iter().filter(|s| s.bbox.is_none()).count(),
+        missing_boxes: targets_without_box(&report, &output.samples),
         images,
         stages: rows,
         timing,
@@ -240,15 +259,15 @@ pub fn write_run_outputs(
             times.iter().sum::<f64>() / times.len() as f64
         },
     };
-    report.write_files(out_dir)?;
+    report.write_files(dir)?;
     let labelled: Vec<(String, &Report)> =
         reports.iter().enumerate().map(|(i, r)| (stage_name(i), *r)).collect();
-    write_curves(&out_dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
+    write_curves(&dir.join(STAGES_PNG), "recall per stage (mean over objects)", &mean_curves(&labelled))?;
     let title = "6D detection AP per stage (mean over objects)";
-    write_curves(&out_dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
+    write_curves(&dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
-    write_atomic(&out_dir.join("report.md"), markdown.as_bytes())?;
-    write_json_atomic(&out_dir.join(STAGES_JSON), &run)?;
+    write_atomic(&dir.join("report.md"), markdown.as_bytes())?;
+    write_json_atomic(&dir.join(STAGES_JSON), &run)?;
     Ok((report, run))
 }
 
@@ -262,7 +281,7 @@ impl RunReport {
         }
         let _ = writeln!(
             s,
-            "{} samples, {} of them targets without a box (failures); results: `{}`\n",
+            "{} samples; {} targets without a box (failures); results: `{}`\n",
             self.samples,
             self.missing_boxes,
             self.csv.display()
