@@ -7,8 +7,8 @@ use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::geometry::{BBox, Intrinsics, Pose};
 use dprost::mesh::read_ply;
 use dprost::reference::{
-    carve, carve_silhouettes, geodesic_distance, select, voxel_center, Candidate, Interp, Silhouette, View,
-    Volume,
+    carve, carve_silhouettes, geodesic_distance, select, voxel_center, Candidate, Interp, NRefSetting,
+    Silhouette, View, Volume,
 };
 use dprost::reference::{reference_path, ReferenceFeature, ReferenceView};
 use dprost::util::fs::read_json;
@@ -448,7 +448,7 @@ fn duck_from_fixture_views_keeps_the_object_and_tightens_with_views() {
     let cands = duck_candidates(&scene);
     let mut last_iou = 0.0;
     for n in [4, 8, 12] {
-        let chosen = select(&cands, n, 0.95, "duck").expect("select");
+        let chosen = select(&cands, n, 0.95, "duck", &NRefSetting::default()).expect("select");
         let views: Vec<View> = chosen.iter().map(|&i| duck_view(&scene, cands[i].im_id, 128)).collect();
         let vol = carve(&views, radius, 64, Interp::Nearest).expect("carve");
         let (kept, iou) = score(&vol, &occ);
@@ -552,7 +552,7 @@ fn duck_from_synthetic_silhouettes_tightens_from_4_to_8_to_16_views() {
         .collect();
     let mut last_iou = 0.0;
     for n in [4, 8, 16] {
-        let chosen = select(&cands, n, 0.95, "duck").expect("select");
+        let chosen = select(&cands, n, 0.95, "duck", &NRefSetting::default()).expect("select");
         let subset: Vec<View> = chosen.iter().map(|&i| views[i].clone()).collect();
         let vol = carve(&subset, radius, 64, Interp::Nearest).expect("carve");
         let (kept, iou) = score(&vol, &occ);
@@ -583,15 +583,18 @@ fn selection_takes_largest_mask_then_farthest_rotations() {
         cand(4, 180.0, 300, 0.96),
         cand(5, 20.0, 600, 1.0),
     ];
-    let chosen = select(&cands, 3, 0.95, "test").expect("select");
+    let chosen = select(&cands, 3, 0.95, "test", &NRefSetting::default()).expect("select");
     // First the largest eligible mask (im 1 at 10°), then the farthest (im 4 at 180°, 170° away), then the
     // one farthest from both (im 2 at 100°: 90° and 80°; im 0 is 10° from im 1).
     assert_eq!(chosen, vec![1, 4, 2]);
     // Any input order gives the same views.
     let mut shuffled = cands.clone();
     shuffled.reverse();
-    let ids: Vec<u32> =
-        select(&shuffled, 3, 0.95, "test").expect("select").iter().map(|&i| shuffled[i].im_id).collect();
+    let ids: Vec<u32> = select(&shuffled, 3, 0.95, "test", &NRefSetting::default())
+        .expect("select")
+        .iter()
+        .map(|&i| shuffled[i].im_id)
+        .collect();
     assert_eq!(ids, vec![1, 4, 2]);
     assert!((geodesic_distance(&rot_z(10.0), &rot_z(100.0)) - 90f64.to_radians()).abs() < 1e-9);
 }
@@ -599,17 +602,41 @@ fn selection_takes_largest_mask_then_farthest_rotations() {
 #[test]
 fn selection_errors_are_clear() {
     let poor = vec![cand(0, 0.0, 500, 0.5), cand(1, 10.0, 900, 0.95)];
-    let err = support::error_of(select(&poor, 1, 0.95, "object 7 in split train").unwrap_err(), "data");
+    let err = support::error_of(
+        select(&poor, 1, 0.95, "object 7 in split train", &NRefSetting::default()).unwrap_err(),
+        "data",
+    );
     assert!(
         err.contains("object 7") && err.contains("no reference candidate") && err.contains("0.9500"),
         "{err}"
     );
-    let err = support::error_of(select(&[], 1, 0.95, "object 7").unwrap_err(), "data");
+    let err =
+        support::error_of(select(&[], 1, 0.95, "object 7", &NRefSetting::default()).unwrap_err(), "data");
     assert!(err.contains("no instances"), "{err}");
     let few = vec![cand(0, 0.0, 500, 1.0), cand(1, 90.0, 900, 1.0)];
-    let err = support::error_of(select(&few, 8, 0.95, "object 7").unwrap_err(), "data");
-    assert!(err.contains("only 2") && err.contains("8 reference views") && err.contains("--n-ref"), "{err}");
-    assert!(select(&few, 0, 0.95, "object 7").is_err());
+    let err =
+        support::error_of(select(&few, 8, 0.95, "object 7", &NRefSetting::default()).unwrap_err(), "data");
+    assert!(
+        err.ends_with("fewer than the 8 reference views asked for; ask for at most 2 (--n-ref)"),
+        "{err}"
+    );
+    assert!(select(&few, 0, 0.95, "object 7", &NRefSetting::default()).is_err());
+}
+
+#[test]
+fn too_few_views_are_advised_as_the_caller_names_n_ref() {
+    let few = vec![cand(0, 0.0, 500, 1.0), cand(1, 90.0, 900, 1.0)];
+    let said = |setting: NRefSetting| {
+        support::error_of(select(&few, 8, 0.95, "object 7", &setting).unwrap_err(), "data")
+    };
+    let err = said(NRefSetting::Adjustable("data.n_ref".into()));
+    assert!(err.ends_with("asked for; ask for at most 2 (data.n_ref)"), "{err}");
+    let fixed =
+        "the checkpoint was trained with N_ref = 8 (reference_loader.args.reference_N); give --split or \
+                 --list images with more views of it";
+    let err = said(NRefSetting::Fixed(fixed.into()));
+    assert!(err.ends_with(&format!("fewer than the 8 reference views asked for: {fixed}")), "{err}");
+    assert!(!err.contains("ask for at most") && !err.contains("--n-ref"), "{err}");
 }
 
 // ---------- the reference file ----------
@@ -1078,4 +1105,78 @@ fn a_ctrl_c_in_carve_says_what_it_kept_and_leaves_nothing_half_made() {
     // A temporary file the exit at once cut off is removed by the next carve.
     assert!(carve_child(&out, "16").wait().unwrap().success());
     assert!(names().iter().all(|n| !n.ends_with(".tmp")), "{:?}", names());
+}
+
+/// `dprost carve` of object 1 of bop_tiny into `out` with 16³ volumes, `extra` flags after the others.
+fn carve_small(out: &std::path::Path, extra: &[&std::ffi::OsStr]) -> support::Ran {
+    let tiny = support::fixture("bop_tiny");
+    let mut args: Vec<&std::ffi::OsStr> =
+        ["carve", "--obj-id", "1", "--n-ref", "3", "--size", "16", "--crop-size", "32"]
+            .iter()
+            .map(std::ffi::OsStr::new)
+            .collect();
+    args.extend([
+        std::ffi::OsStr::new("--dataset"),
+        tiny.as_os_str(),
+        std::ffi::OsStr::new("--out"),
+        out.as_os_str(),
+    ]);
+    args.extend(extra);
+    support::dprost_in(None, &args)
+}
+
+#[test]
+fn a_scene_given_for_a_list_must_be_the_scene_its_lines_name() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let list = dir.path().join("train.txt");
+    std::fs::write(&list, "1/000002\n1/000004\n1/000006\n").expect("write");
+    let out = dir.path().join("refs");
+    let other = std::ffi::OsString::from(format!("9={}", list.display()));
+    let ran = carve_small(&out, &["--list".as_ref(), other.as_os_str()]);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    let said =
+        format!("{}, line 1: '1/000002' names scene 1, but the list is given for scene 9", list.display());
+    assert!(ran.stderr.contains(&said) && ran.stderr.contains("without a scene"), "{}", ran.stderr);
+    assert!(!reference_path(&out, 1).exists(), "nothing carved");
+    // The lines' own scene given as the list's is honoured: the same images as without it.
+    let same = std::ffi::OsString::from(format!("1={}", list.display()));
+    let ran = carve_small(&out, &["--list".as_ref(), same.as_os_str()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let f = ReferenceFeature::load(&reference_path(&out, 1)).expect("load");
+    let mut ims: Vec<u32> = f.views.iter().map(|v| v.im_id).collect();
+    ims.sort_unstable();
+    assert_eq!(ims, vec![1, 3, 5]);
+}
+
+#[test]
+fn a_carved_reference_records_its_carving_and_an_older_file_reads_without_it() {
+    use dprost::reference::{read_header, Carving, ListedImages};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let list = dir.path().join("train.txt");
+    std::fs::write(&list, "1/000002\n1/000004\n1/000006\n").expect("write");
+    let out = dir.path().join("refs");
+    let ran =
+        carve_small(&out, &["--list".as_ref(), list.as_os_str(), "--interp".as_ref(), "bilinear".as_ref()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let path = reference_path(&out, 1);
+    let header = read_header(&path).expect("header");
+    let expected = Carving {
+        split: "train".into(),
+        lists: vec![ListedImages { file: list.clone(), scene: None }],
+        n_ref: 3,
+        crop_size: 32,
+        interp: "bilinear".into(),
+        min_visib_fract: dprost::reference::MIN_VISIB_FRACT,
+    };
+    assert_eq!(header.carving, Some(expected));
+    let feature = ReferenceFeature::load(&path).expect("load");
+    assert_eq!((header.obj_id, header.size, &header.views), (1, 16, &feature.views));
+    // A file written before the record (ReferenceFeature::save writes none) reads as before.
+    feature.save(&path).expect("save");
+    assert_eq!(read_header(&path).expect("header").carving, None);
+    assert_eq!(ReferenceFeature::load(&path).expect("load"), feature);
+    // A file that is not a reference is an error naming it.
+    std::fs::write(&path, b"junk").expect("write");
+    let err = support::error_of(read_header(&path).unwrap_err(), "malformed");
+    assert!(err.contains("obj_000001.safetensors"), "{err}");
 }

@@ -1,11 +1,15 @@
-//! `dprost demo` before it makes any data: a config the demo data cannot serve, a folder that is not the
-//! demo's data and a run folder of another config each fail at once, naming the demo's own flags and saying
-//! how to go on; and what a Ctrl-C in its evaluation says it keeps.
+//! `dprost demo` before it makes any data: a config the demo data cannot serve (a list named by `--set`,
+//! found in the working folder, included), a folder that is not the demo's data and a run folder of another
+//! config each fail at once, naming the demo's own flags and saying how to go on; what a Ctrl-C in its
+//! evaluation says it keeps; and a rerun that keeps the references that are up to date.
 
 use crate::support;
 
+use dprost::bop::Dataset;
+use dprost::reference::{read_header, reference_path, CarveOptions, Freshness};
 use dprost::run::run_dir::RunDir;
-use dprost::workflow::demo::evaluation_exit_note;
+use dprost::train::signal::StopFlag;
+use dprost::workflow::demo::{carve_stale, demo_config, evaluation_exit_note};
 use std::ffi::OsStr;
 use std::path::Path;
 
@@ -84,4 +88,72 @@ fn a_ctrl_c_in_the_evaluation_says_training_finished_and_the_command_evaluates_a
         out.display()
     );
     assert_eq!(text, expected);
+}
+
+#[test]
+fn a_list_given_with_set_is_found_in_the_working_folder_and_read_before_any_data_are_made() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("lists")).unwrap();
+    std::fs::write(dir.path().join("lists/train.txt"), "1/000001\n1/x\n").unwrap();
+    let ran = demo(dir.path(), &["--set", r#"data.real.lists=[{"file": "lists/train.txt"}]"#]);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    let file = dir.path().join("lists/train.txt");
+    assert!(ran.stderr.contains(&format!("{}, line 2", file.display())), "{}", ran.stderr);
+    let ran = demo(dir.path(), &["--set", r#"data.real.lists=[{"file": "lists/none.txt"}]"#]);
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    let file = dir.path().join("lists/none.txt");
+    assert!(
+        ran.stderr.contains(&file.display().to_string()) && ran.stderr.contains("data.real.lists"),
+        "{}",
+        ran.stderr
+    );
+    assert!(!dir.path().join("data").exists() && !dir.path().join("run").exists(), "no data made");
+}
+
+#[test]
+fn the_demo_configs_own_paths_still_resolve_against_configs() {
+    let config = demo_config(&[]).unwrap();
+    let configs = std::env::current_dir().unwrap().join("configs");
+    assert_eq!(config.data.root, configs.parent().unwrap().join("data/demo"));
+    let config = demo_config(&[r#"data.real.lists=[{"file": "l.txt", "scene": 2}]"#.into()]).unwrap();
+    assert_eq!(config.data.real.lists[0].file, std::env::current_dir().unwrap().join("l.txt"));
+    assert_eq!(config.data.real.lists[0].scene, Some(2));
+    assert_eq!(config.data.root, configs.parent().unwrap().join("data/demo"), "the rest as before");
+}
+
+/// The inode and modification time of `path`.
+fn stamp(path: &Path) -> (u64, std::time::SystemTime) {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::metadata(path).unwrap();
+    (meta.ino(), meta.modified().unwrap())
+}
+
+#[test]
+fn a_rerun_keeps_the_references_that_are_up_to_date_and_carves_the_others_again() {
+    let (dir, tiny) = support::copy_fixture("bop_tiny");
+    let dataset = Dataset::open(&tiny).unwrap();
+    let refs = dir.path().join("refs");
+    let opts = CarveOptions { n_ref: 4, size: 16, crop_size: 32, ..CarveOptions::default() };
+    let stop = StopFlag::new();
+    let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
+    assert_eq!(states, vec![(1, Freshness::Missing)]);
+    let path = reference_path(&refs, 1);
+    let first = stamp(&path);
+    let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
+    assert_eq!(states, vec![(1, Freshness::Current)]);
+    assert_eq!(stamp(&path), first, "an up-to-date reference is not written again");
+    // Another crop size: carved again, and the file says so.
+    let other = CarveOptions { crop_size: 24, ..opts.clone() };
+    let states = carve_stale(&dataset, &refs, &[1], &other, &stop, "again").unwrap();
+    let differs = vec!["from 32-pixel view crops, not 24-pixel ones (--crop-size)".to_string()];
+    assert_eq!(states, vec![(1, Freshness::Stale(differs))]);
+    assert_ne!(stamp(&path), first);
+    assert_eq!(read_header(&path).unwrap().carving.unwrap().crop_size, 24);
+    // A file written before the record, whose views, S and conventions agree, is kept.
+    let feature = dprost::reference::ReferenceFeature::load(&path).unwrap();
+    feature.save(&path).unwrap();
+    let old = stamp(&path);
+    let states = carve_stale(&dataset, &refs, &[1], &other, &stop, "again").unwrap();
+    assert_eq!(states, vec![(1, Freshness::Unrecorded)]);
+    assert_eq!(stamp(&path), old);
 }

@@ -227,3 +227,63 @@ fn existing_references_must_come_from_the_views_the_flags_choose() {
     }
     assert_eq!(temporaries(dir.path()), Vec::<PathBuf>::new());
 }
+
+#[test]
+fn a_reference_of_another_crop_size_is_refused_and_an_older_file_is_checked_as_far_as_it_can_be() {
+    let (dir, data, pth) = setup();
+    // Carved from the views and at the S the checkpoint asks for, but from 64-pixel crops.
+    let refs64 = dir.path().join("refs64");
+    carve(&data, &refs64, &["--compat", "official", "--crop-size", "64"]);
+    let done = import_with(&pth, &dir.path().join("r1"), &data, &[os("--references"), os(&refs64)]);
+    let err = stderr(&done);
+    assert_eq!(done.status.code(), Some(5), "{err}");
+    let file = refs64.join("obj_000001.safetensors").display().to_string();
+    for s in [
+        file.as_str(),
+        "was carved from 64-pixel view crops, not 128-pixel ones (--crop-size)",
+        "dprost carve --compat official --split train --n-ref 8 --size 128 --crop-size 128",
+        "remove it",
+    ] {
+        assert!(err.contains(s), "says `{s}`: {err}");
+    }
+    assert!(!err.contains("was carved from 8 views"), "the views are the same: {err}");
+    // The same file as written before references recorded their carving: what can be checked agrees, so it
+    // is used, with a note that its crop size cannot be checked.
+    let reference = refs64.join("obj_000001.safetensors");
+    let feature = dprost::reference::ReferenceFeature::load(&reference).expect("load");
+    feature.save(&reference).expect("save without the record");
+    let done = import_with(&pth, &dir.path().join("r2"), &data, &[os("--references"), os(&refs64)]);
+    let err = stderr(&done);
+    assert!(done.status.success(), "{err}");
+    assert!(
+        err.contains("written before reference files recorded their carving") && err.contains(&file),
+        "{err}"
+    );
+    assert!(String::from_utf8_lossy(&done.stdout).contains(&format!("using {file}")));
+}
+
+#[test]
+fn an_import_made_before_import_json_existed_is_replaced() {
+    let (dir, data, pth) = setup();
+    let run = dir.path().join("run");
+    let done = import(&pth, &run, &data);
+    assert!(done.status.success(), "{}", stderr(&done));
+    std::fs::remove_file(run.join("import.json")).expect("an import as they were written before the marker");
+    let done = import(&pth, &run, &data);
+    assert!(done.status.success(), "an earlier import's run folder is replaced: {}", stderr(&done));
+    assert!(run.join("import.json").is_file());
+    RunDir::open(&run).expect("a run folder");
+    // A run folder of dprost's conventions without the marker is no import's.
+    std::fs::remove_file(run.join("import.json")).expect("remove");
+    let config = std::fs::read_to_string(run.join("config.json")).expect("config");
+    assert!(config.contains("\"compat\": \"official\""), "{config}");
+    std::fs::write(
+        run.join("config.json"),
+        config.replace("\"compat\": \"official\"", "\"compat\": \"dprost\""),
+    )
+    .expect("write");
+    let done = import(&pth, &run, &data);
+    let err = stderr(&done);
+    assert_eq!(done.status.code(), Some(2), "{err}");
+    assert!(err.contains("is not empty and is not an earlier import's run folder"), "{err}");
+}

@@ -19,7 +19,8 @@ pub struct SplitListEntry {
 /// Reads a split list in either public form and returns its entries in file order.
 ///
 /// - `SS/IIIIII` lines (DeepIM, DProST): scene `SS` and a **1-based** frame number, so the image id is
-///   `IIIIII − 1`.
+///   `IIIIII − 1`. With `plain_scene` given, such a line must name that scene: one of another scene is an
+///   error, as the scene given and the line's contradict each other.
 /// - Plain lines `IIIIII` (GDR-Net): **0-based** image ids of one scene, which the file does not name;
 ///   `plain_scene` gives it and must then be `Some`.
 ///
@@ -47,7 +48,19 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<Spli
                 if frame == 0 {
                     return Err(bad("frame numbers in 'SS/IIIIII' lists are 1-based, found 0"));
                 }
-                out.push(SplitListEntry { line: i + 1, scene_id: number(scene)?, im_id: frame - 1 });
+                let scene_id = number(scene)?;
+                if let Some(given) = plain_scene.filter(|&s| s != scene_id) {
+                    return Err(Error::malformed(
+                        path,
+                        Some(i + 1),
+                        format!(
+                            "'{line}' names scene {scene_id}, but the list is given for scene {given} \
+                             (`--list {given}=FILE`, or `\"scene\": {given}` in a config), a form for plain \
+                             image ids: give the list without a scene to use the scene each line names"
+                        ),
+                    ));
+                }
+                out.push(SplitListEntry { line: i + 1, scene_id, im_id: frame - 1 });
             }
             None => {
                 let im = number(line)?;

@@ -8,7 +8,7 @@ use dprost::compat::Compat;
 use dprost::reference::preview::preview;
 use dprost::reference::{
     carve_planned, plan_references, preview_path, reference_path, remove_stale_temps, CarveOptions, Interp,
-    MIN_VISIB_FRACT,
+    NRefSetting, MIN_VISIB_FRACT,
 };
 use dprost::train::signal::ctrlc_flag;
 use dprost::util::fs::{remove_file_if_exists, write_png};
@@ -97,6 +97,7 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
         interp,
         min_visib_fract: MIN_VISIB_FRACT,
         compat: if official { Compat::Official } else { Compat::Dprost },
+        n_ref_setting: NRefSetting::default(),
     };
     opts.validate()?;
     let dataset = Dataset::open(&args.dataset)?;
@@ -119,7 +120,7 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
         let (path, preview_path) = (reference_path(&args.out, id), preview_path(&args.out, id));
         remove_file_if_exists(&path)?;
         write_png(&preview_path, &preview(&carved.views, &carved.feature))?;
-        carved.feature.save(&path)?;
+        carved.save(&path)?;
         let kept = carved.feature.mask.iter().filter(|&&m| m >= 0.5).count();
         bar.suspend(|| {
             println!(

@@ -25,6 +25,16 @@ pub enum Interp {
     Bilinear,
 }
 
+impl Interp {
+    /// The name `--interp` and a reference file's carving record give it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Interp::Nearest => "nearest",
+            Interp::Bilinear => "bilinear",
+        }
+    }
+}
+
 impl FromStr for Interp {
     type Err = Error;
 

@@ -1,7 +1,10 @@
 //! Carved reference features on disk: a safetensors file with `rgb` [3, S, S, S] and `mask` [S, S, S]
-//! (f32, index order `[z][y][x]`) and metadata naming the object, its radius, S, the chosen views and the
-//! format version. The projector and the trainer load them with [`ReferenceFeature::load`].
+//! (f32, index order `[z][y][x]`) and metadata naming the object, its radius, S, the chosen views, the
+//! format version and, since the carving record was added, the rest of the carving's settings (`carving`,
+//! see [`Carving`]). The projector and the trainer load them with [`ReferenceFeature::load`]; a file's
+//! metadata alone is read by [`read_header`].
 
+use super::record::Carving;
 use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::util::fs::write_safetensors_atomic;
@@ -10,6 +13,7 @@ use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 /// The value of the `format` metadata key.
@@ -49,6 +53,96 @@ pub struct ReferenceFeature {
     pub views: Vec<ReferenceView>,
     /// The conventions it was carved under (the metadata key `compat`, left out for dprost's).
     pub compat: Compat,
+}
+
+/// What a reference file's metadata says: everything but the volumes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceHeader {
+    /// BOP object id.
+    pub obj_id: u32,
+    /// The radius r (mm) of the object frame.
+    pub radius: f64,
+    /// The side S of the volume in voxels.
+    pub size: usize,
+    /// The reference views, in the order they were chosen.
+    pub views: Vec<ReferenceView>,
+    /// The conventions it was carved under.
+    pub compat: Compat,
+    /// The rest of the carving's settings; `None` in a file written before they were recorded.
+    pub carving: Option<Carving>,
+}
+
+/// Reads the metadata of the reference file `path` from its safetensors header alone (the volumes are not
+/// read), with the errors of [`ReferenceFeature::load`] for a file that is not a reference.
+pub fn read_header(path: &Path) -> Result<ReferenceHeader> {
+    let bad = |msg: String| Error::malformed(path.to_path_buf(), None, msg);
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(|_| bad(format!("{size} bytes: not a readable safetensors file")))?;
+    let n = u64::from_le_bytes(len);
+    if n > size - 8 {
+        return Err(bad(format!("its header would take {n} bytes of the {} after its length", size - 8)));
+    }
+    let mut header = vec![0u8; n as usize];
+    file.read_exact(&mut header).map_err(|e| Error::io(path, e))?;
+    let header: serde_json::Value = serde_json::from_slice(&header)
+        .map_err(|e| bad(format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
+    let meta: HashMap<String, String> = header
+        .get("__metadata__")
+        .map(|m| serde_json::from_value(m.clone()))
+        .transpose()
+        .map_err(|e| bad(format!("its metadata is not a map of strings: {e}")))?
+        .unwrap_or_default();
+    parse_header(path, &meta)
+}
+
+/// The header that the metadata `meta` of the file `path` describe, checked as [`ReferenceFeature::load`]
+/// says.
+fn parse_header(path: &Path, meta: &HashMap<String, String>) -> Result<ReferenceHeader> {
+    let bad = |msg: String| Error::malformed(path.to_path_buf(), None, msg);
+    let key = |name: &str| {
+        meta.get(name)
+            .ok_or_else(|| bad(format!("metadata key `{name}` missing; not a dprost reference feature")))
+    };
+    let format = key("format")?;
+    if format != FORMAT_NAME {
+        return Err(bad(format!("metadata `format` is `{format}`; expected `{FORMAT_NAME}`")));
+    }
+    let version = key("version")?;
+    if version.parse::<u32>().ok() != Some(FORMAT_VERSION) {
+        return Err(bad(format!(
+            "format version `{version}`; this build reads version {FORMAT_VERSION} (re-run `dprost carve`)"
+        )));
+    }
+    let number = |name: &str| -> Result<f64> {
+        let v = key(name)?;
+        v.parse::<f64>().map_err(|_| bad(format!("metadata `{name}` = `{v}` is not a number")))
+    };
+    let integer = |name: &str| -> Result<u64> {
+        let v = key(name)?;
+        v.parse::<u64>().map_err(|_| bad(format!("metadata `{name}` = `{v}` is not a non-negative integer")))
+    };
+    let obj_id =
+        u32::try_from(integer("obj_id")?).map_err(|_| bad("metadata `obj_id` is too large".into()))?;
+    let radius = number("radius")?;
+    let size = usize::try_from(integer("size")?).map_err(|_| bad("metadata `size` is too large".into()))?;
+    if size == 0 || size > 4096 {
+        return Err(bad(format!("metadata `size` = {size}; expected 1 to 4096")));
+    }
+    let views: Vec<ReferenceView> = serde_json::from_str(key("views")?)
+        .map_err(|e| bad(format!("metadata `views` is not a list of views: {e}")))?;
+    let compat = match meta.get("compat").map(String::as_str) {
+        None => Compat::Dprost,
+        Some("official") => Compat::Official,
+        Some(other) => return Err(bad(format!("metadata `compat` is `{other}`; expected `official`"))),
+    };
+    let carving = meta
+        .get("carving")
+        .map(|c| serde_json::from_str(c))
+        .transpose()
+        .map_err(|e| bad(format!("metadata `carving` is not a carving record: {e}")))?;
+    Ok(ReferenceHeader { obj_id, radius, size, views, compat, carving })
 }
 
 /// The file of object `obj_id`'s reference feature in `dir`: `dir/obj_{id:06}.safetensors`.
@@ -121,8 +215,15 @@ impl ReferenceFeature {
         Ok(())
     }
 
-    /// Writes the feature to `path` as safetensors with metadata, atomically.
+    /// Writes the feature to `path` as safetensors with metadata, atomically, without a carving record (as
+    /// files were written before the record was added); [`super::Carved::save`] writes one.
     pub fn save(&self, path: &Path) -> Result<()> {
+        self.save_with(path, None)
+    }
+
+    /// Writes the feature to `path` as safetensors with metadata, `carving` among them where given,
+    /// atomically.
+    pub fn save_with(&self, path: &Path, carving: Option<&Carving>) -> Result<()> {
         self.check(path)?;
         let st_err = |e: &dyn std::fmt::Display| Error::malformed(path.to_path_buf(), None, e.to_string());
         let s = self.size;
@@ -140,6 +241,9 @@ impl ReferenceFeature {
         ]);
         if self.compat == Compat::Official {
             metadata.insert("compat".to_string(), "official".to_string());
+        }
+        if let Some(carving) = carving {
+            metadata.insert("carving".to_string(), serde_json::to_string(carving).map_err(|e| st_err(&e))?);
         }
         let tensors = [
             ("rgb", TensorView::new(Dtype::F32, vec![3, s, s, s], &rgb).map_err(|e| st_err(&e))?),
@@ -160,40 +264,8 @@ impl ReferenceFeature {
         let st = SafeTensors::deserialize(&bytes)
             .map_err(|e| bad(format!("not a readable safetensors file (truncated or corrupt?): {e}")))?;
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        let key = |name: &str| {
-            meta.get(name)
-                .ok_or_else(|| bad(format!("metadata key `{name}` missing; not a dprost reference feature")))
-        };
-        let format = key("format")?;
-        if format != FORMAT_NAME {
-            return Err(bad(format!("metadata `format` is `{format}`; expected `{FORMAT_NAME}`")));
-        }
-        let version = key("version")?;
-        if version.parse::<u32>().ok() != Some(FORMAT_VERSION) {
-            return Err(bad(format!(
-                "format version `{version}`; this build reads version {FORMAT_VERSION} (re-run `dprost carve`)"
-            )));
-        }
-        let number = |name: &str| -> Result<f64> {
-            let v = key(name)?;
-            v.parse::<f64>().map_err(|_| bad(format!("metadata `{name}` = `{v}` is not a number")))
-        };
-        let integer = |name: &str| -> Result<u64> {
-            let v = key(name)?;
-            v.parse::<u64>()
-                .map_err(|_| bad(format!("metadata `{name}` = `{v}` is not a non-negative integer")))
-        };
-        let obj_id =
-            u32::try_from(integer("obj_id")?).map_err(|_| bad("metadata `obj_id` is too large".into()))?;
-        let radius = number("radius")?;
-        let size =
-            usize::try_from(integer("size")?).map_err(|_| bad("metadata `size` is too large".into()))?;
-        if size == 0 || size > 4096 {
-            return Err(bad(format!("metadata `size` = {size}; expected 1 to 4096")));
-        }
-        let views: Vec<ReferenceView> = serde_json::from_str(key("views")?)
-            .map_err(|e| bad(format!("metadata `views` is not a list of views: {e}")))?;
+        let ReferenceHeader { obj_id, radius, size, views, compat, .. } =
+            parse_header(path, &header.metadata().clone().unwrap_or_default())?;
         let tensor = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
             let view = st.tensor(name).map_err(|_| bad(format!("tensor `{name}` missing")))?;
             if view.dtype() != Dtype::F32 {
@@ -206,11 +278,6 @@ impl ReferenceFeature {
                 )));
             }
             Ok(view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
-        };
-        let compat = match meta.get("compat").map(String::as_str) {
-            None => Compat::Dprost,
-            Some("official") => Compat::Official,
-            Some(other) => return Err(bad(format!("metadata `compat` is `{other}`; expected `official`"))),
         };
         let rgb = tensor("rgb", &[3, size, size, size])?;
         let mask = tensor("mask", &[size, size, size])?;

@@ -24,6 +24,24 @@ pub struct Candidate {
     pub visib_fract: f64,
 }
 
+/// What sets N_ref, for the advice of the error when too few views are eligible.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum NRefSetting {
+    /// A setting the user can lower, named as given here (e.g. `--n-ref`): the error says to ask for at most
+    /// the eligible count with it.
+    Adjustable(String),
+    /// A number fixed elsewhere: the error adds this text, which says what fixes it and how to go on
+    /// instead (e.g. that a checkpoint was trained with that N_ref, and to give images with more views).
+    Fixed(String),
+}
+
+impl Default for NRefSetting {
+    /// `dprost carve`'s flag, `--n-ref`.
+    fn default() -> Self {
+        NRefSetting::Adjustable("--n-ref".into())
+    }
+}
+
 impl Candidate {
     fn key(&self) -> (u32, u32, u32) {
         (self.scene_id, self.im_id, self.gt_id)
@@ -42,12 +60,13 @@ pub fn geodesic_distance(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
 /// `px_count_visib`; each next one maximises the smallest geodesic distance to those already chosen. Ties go
 /// to the smallest (scene, image, gt) id, so the result does not depend on the order of `candidates`.
 /// `context` (e.g. "object 5 in split train") names the object in errors: none eligible, or fewer eligible
-/// than `n_ref`, are errors that give the counts.
+/// than `n_ref`, are errors that give the counts, the latter with the advice `setting` gives.
 pub fn select(
     candidates: &[Candidate],
     n_ref: usize,
     min_visib_fract: f64,
     context: &str,
+    setting: &NRefSetting,
 ) -> Result<Vec<usize>> {
     if n_ref == 0 {
         return Err(Error::argument(context, "number of reference views is 0; expected at least 1"));
@@ -67,13 +86,16 @@ pub fn select(
         ));
     }
     if eligible.len() < n_ref {
+        let advice = match setting {
+            NRefSetting::Adjustable(name) => format!("; ask for at most {} ({name})", eligible.len()),
+            NRefSetting::Fixed(why) => format!(": {why}"),
+        };
         return Err(Error::data(
             context,
             format!(
                 "only {} instance(s) with visib_fract > {min_visib_fract}, fewer than the {n_ref} reference \
-                 views asked for; ask for at most {} (--n-ref)",
+                 views asked for{advice}",
                 eligible.len(),
-                eligible.len()
             ),
         ));
     }

@@ -3,7 +3,8 @@
 //! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
 use super::carve::{carve_with, Interp, View};
-use super::select::{select, Candidate, MIN_VISIB_FRACT};
+use super::record::{Carving, ListedImages};
+use super::select::{select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{listed_images, Dataset, GtInfo, InstanceRef, ListFile, ModelSet};
 use crate::compat::Compat;
@@ -12,6 +13,7 @@ use crate::geometry::BBox;
 use crate::reference::{ReferenceFeature, ReferenceView};
 use crate::util::memory::check_fits;
 use crate::util::progress::note;
+use std::path::Path;
 
 /// The settings of one carving.
 #[derive(Debug, Clone)]
@@ -23,6 +25,8 @@ pub struct CarveOptions {
     pub lists: Vec<ListFile>,
     /// Number of reference views N_ref.
     pub n_ref: usize,
+    /// What sets N_ref, for the advice of the error when too few views are eligible.
+    pub n_ref_setting: NRefSetting,
     /// Side S of the volume in voxels.
     pub size: usize,
     /// Side of each view's zoomed crop in pixels.
@@ -43,6 +47,7 @@ impl Default for CarveOptions {
             split: "train".into(),
             lists: Vec::new(),
             n_ref: 8,
+            n_ref_setting: NRefSetting::default(),
             size: 128,
             crop_size: 128,
             interp: Interp::Nearest,
@@ -59,6 +64,15 @@ pub struct Carved {
     pub feature: ReferenceFeature,
     /// The chosen views, zoomed, in the order chosen.
     pub views: Vec<View>,
+    /// The settings it was carved with, which its file records.
+    pub carving: Carving,
+}
+
+impl Carved {
+    /// Writes the reference feature to `path` with its carving record, atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.feature.save_with(path, Some(&self.carving))
+    }
 }
 
 impl CarveOptions {
@@ -77,6 +91,52 @@ impl CarveOptions {
         }
         let bytes = 48u64.saturating_mul((self.size as u64).pow(3));
         check_fits("--size", &format!("carving a {0}×{0}×{0} volume", self.size), bytes)
+    }
+
+    /// The sampling the views are read with: `interp`, or bilinear under the authors' conventions.
+    fn effective_interp(&self) -> Interp {
+        if self.compat.is_dprost() {
+            self.interp
+        } else {
+            Interp::Bilinear
+        }
+    }
+
+    /// The record of these settings that a reference file keeps (the lists' paths made absolute).
+    pub fn carving(&self) -> Result<Carving> {
+        let lists = self
+            .lists
+            .iter()
+            .map(|l| Ok(ListedImages { file: crate::util::fs::absolute(&l.path)?, scene: l.scene }))
+            .collect::<Result<_>>()?;
+        Ok(Carving {
+            split: self.split.clone(),
+            lists,
+            n_ref: self.n_ref,
+            crop_size: self.crop_size,
+            interp: self.effective_interp().name().into(),
+            min_visib_fract: self.min_visib_fract,
+        })
+    }
+
+    /// The flags of `dprost carve` that choose these views: `--split S [--list [SCENE=]FILE …]`.
+    pub fn view_flags(&self) -> String {
+        let lists = self.lists.iter().map(|l| ListedImages { file: l.path.clone(), scene: l.scene }.flag());
+        std::iter::once(format!("--split {}", self.split)).chain(lists).collect::<Vec<_>>().join(" ")
+    }
+
+    /// The flags of `dprost carve` that carve with these settings, the conventions first.
+    pub fn flags(&self) -> String {
+        let interp =
+            if self.compat.is_dprost() { format!(" --interp {}", self.interp.name()) } else { String::new() };
+        let compat = if self.compat.is_dprost() { "" } else { "--compat official " };
+        format!(
+            "{compat}{} --n-ref {} --size {} --crop-size {}{interp}",
+            self.view_flags(),
+            self.n_ref,
+            self.size,
+            self.crop_size
+        )
     }
 }
 
@@ -136,7 +196,7 @@ fn plan_from(pool: &[InstanceRef], obj_id: u32, opts: &CarveOptions) -> Result<R
         .collect();
     let lists = if opts.lists.is_empty() { "" } else { ", in the --list images" };
     let context = format!("object {obj_id} in split {}{lists}", opts.split);
-    let chosen = select(&candidates, opts.n_ref, opts.min_visib_fract, &context)?;
+    let chosen = select(&candidates, opts.n_ref, opts.min_visib_fract, &context, &opts.n_ref_setting)?;
     let views: Vec<(InstanceRef, GtInfo)> = chosen.iter().map(|&i| instances[i].clone()).collect();
     for (inst, info) in &views {
         if !(info.bbox_obj[2] > 0.0 && info.bbox_obj[3] > 0.0) {
@@ -150,6 +210,22 @@ fn plan_from(pool: &[InstanceRef], obj_id: u32, opts: &CarveOptions) -> Result<R
         }
     }
     Ok(ReferencePlan { obj_id, views })
+}
+
+impl ReferencePlan {
+    /// The chosen views as a reference file records them, in the order chosen.
+    pub fn reference_views(&self) -> Vec<ReferenceView> {
+        self.views
+            .iter()
+            .map(|(inst, _)| ReferenceView {
+                scene_id: inst.scene_id,
+                im_id: inst.im_id,
+                gt_id: inst.gt_id,
+                rotation: inst.pose.r_row_major(),
+                translation: [inst.pose.t.x, inst.pose.t.y, inst.pose.t.z],
+            })
+            .collect()
+    }
 }
 
 /// The plans of every object of `ids`, after the pre-flight of all of them at once: the options' sizes,
@@ -196,7 +272,6 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
     let split = dataset.split(&opts.split)?;
     let conv = opts.compat.conventions();
     let mut views = Vec::with_capacity(plan.views.len());
-    let mut refs = Vec::with_capacity(plan.views.len());
     for (inst, info) in &plan.views {
         let scene = split.scene(inst.scene_id)?;
         let rgb = scene.rgb(inst.im_id)?;
@@ -204,27 +279,20 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         let k = scene.intrinsics(inst.im_id)?;
         let bbox = BBox::from_xywh(info.bbox_obj);
         views.push(View::zoomed_with(&conv, &rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
-        refs.push(ReferenceView {
-            scene_id: inst.scene_id,
-            im_id: inst.im_id,
-            gt_id: inst.gt_id,
-            rotation: inst.pose.r_row_major(),
-            translation: [inst.pose.t.x, inst.pose.t.y, inst.pose.t.z],
-        });
     }
     let radius = dataset.radius(plan.obj_id)?;
-    let interp = if opts.compat.is_dprost() { opts.interp } else { Interp::Bilinear };
-    let volume = carve_with(&views, radius, opts.size, interp, conv.carve_grid, conv.colour)?;
+    let volume =
+        carve_with(&views, radius, opts.size, opts.effective_interp(), conv.carve_grid, conv.colour)?;
     let feature = ReferenceFeature {
         obj_id: plan.obj_id,
         radius,
         size: volume.size,
         rgb: volume.rgb,
         mask: volume.mask,
-        views: refs,
+        views: plan.reference_views(),
         compat: opts.compat,
     };
-    Ok(Carved { feature, views })
+    Ok(Carved { feature, views, carving: opts.carving()? })
 }
 
 /// Carves the reference feature of `obj_id` from the training instances of `dataset`: [`plan_reference`]

@@ -28,6 +28,19 @@ use std::path::{Path, PathBuf};
 /// and a later import may replace it, but training does not continue it.
 pub const IMPORT_MARKER: &str = "import.json";
 
+/// Whether `dir` holds a run folder that `dprost import` wrote before it marked them with [`IMPORT_MARKER`]:
+/// a `config.json` whose `model.compat` is `"official"` (a config `dprost train` refuses, so no trained
+/// run has one) beside a `checkpoints/` with a `best` checkpoint and no `last` one, as every import wrote.
+/// Whether the folder holds anything else is the caller's to check.
+pub fn is_unmarked_import(dir: &Path) -> bool {
+    let config = crate::util::fs::read_json_value(&dir.join("config.json"));
+    let official =
+        config.ok().is_some_and(|c| c.pointer("/model/compat").and_then(|v| v.as_str()) == Some("official"));
+    let checkpoints = dir.join("checkpoints");
+    let sidecar = |slot: Slot| checkpoints.join(format!("{}.json", slot.name()));
+    official && sidecar(Slot::Best).is_file() && !sidecar(Slot::Last).exists()
+}
+
 /// The prefix of a stage's network in the authors' names.
 const STAGE: &str = "local_network.";
 

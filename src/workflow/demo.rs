@@ -1,14 +1,17 @@
 //! `dprost demo`: the main job end to end on the bundled synthetic data — make the data if missing, carve
 //! every object, train with the demo config, and evaluate the trained cascade on the demo test split.
 
-use crate::bop::{Dataset, GtBox};
+use crate::bop::{read_split_list, Dataset, GtBox};
 use crate::config::TrainConfig;
 use crate::error::{Error, Result};
 use crate::evaluation::{EvalOptions, TargetSelection};
 use crate::inference::trained::TrainedRefiner;
 use crate::inference::{BoxSource, RunReportOptions};
 use crate::pictures::PictureOptions;
-use crate::reference::{carve_planned, plan_references, reference_path, remove_stale_temps, CarveOptions};
+use crate::reference::{
+    carve_planned, freshness, plan_references, reference_path, remove_stale_temps, CarveOptions, Freshness,
+    NRefSetting,
+};
 use crate::run::checkpoint::Slot;
 use crate::run::load::{ModelSource, TrainedCascade};
 use crate::run::run_dir::RunDir;
@@ -28,15 +31,19 @@ pub const DEMO_CONFIG: &str = include_str!("../../configs/demo.json");
 
 /// The demo config with `overrides` applied, read as if it were `configs/demo.json` of the working folder:
 /// the data go to `data/demo` and the run to `runs/demo` under the working folder, wherever the binary was
-/// built or installed.
+/// built or installed. The config's own relative paths resolve against `configs/`, those `overrides` give
+/// (typed on the command line) against the working folder.
 pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
-    let mut value: serde_json::Value = serde_json::from_str(DEMO_CONFIG)
-        .map_err(|e| Error::config("the built-in configs/demo.json", e.to_string()))?;
+    let context = "the built-in configs/demo.json";
+    let value: serde_json::Value =
+        serde_json::from_str(DEMO_CONFIG).map_err(|e| Error::config(context, e.to_string()))?;
+    let mut base = TrainConfig::from_value(value, "configs/demo.json")?;
+    base.resolve_paths(Path::new("configs"))?;
+    let mut value = serde_json::to_value(&base).map_err(|e| Error::config(context, e.to_string()))?;
     for o in overrides {
         crate::config::apply_override(&mut value, o)?;
     }
-    let mut config = TrainConfig::from_value(value, "configs/demo.json")?;
-    config.resolve_paths(Path::new("configs"))?;
+    let config = TrainConfig::from_value(value, "configs/demo.json")?.with_absolute_paths()?;
     config.validate()?;
     Ok(config)
 }
@@ -73,7 +80,8 @@ pub struct DemoSummary {
 }
 
 /// Checks the config's objects and splits against what the demo data hold (the built-in objects and
-/// [`DEMO_SPLITS`]), so that a config they cannot serve fails before any data are made.
+/// [`DEMO_SPLITS`]), and reads its split lists, so that a config they cannot serve fails before any data
+/// are made.
 fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
     let ids = ObjectSet::builtin().ids();
     if let Some(id) = config.data.objects.iter().find(|id| !ids.contains(id)) {
@@ -94,6 +102,12 @@ fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
                 format!("{key} (--set)"),
                 format!("split '{split}' is not one of the demo data's splits {DEMO_SPLITS:?}"),
             ));
+        }
+    }
+    let lists = [("data.real.lists", &config.data.real), ("data.pbr.lists", &config.data.pbr)];
+    for (key, split) in lists {
+        for list in split.list_files() {
+            read_split_list(&list.path, list.scene).map_err(|e| e.from_config_key(key))?;
         }
     }
     Ok(())
@@ -133,9 +147,10 @@ pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
 }
 
 /// Runs the demo. The data are generated only when missing, objects carved only when their reference is
-/// missing, and a finished run in the run directory is reused (an unfinished one is resumed). The device,
-/// the config's objects and splits and the run folder are checked before any data are made; a Ctrl-C that
-/// ends it says what each phase keeps and that `opts.command` goes on.
+/// missing or carved otherwise ([`carve_stale`]), and a finished run in the run directory is reused (an
+/// unfinished one is resumed). The device, the config's objects, splits and split lists and the run folder
+/// are checked before any data are made; a Ctrl-C that ends it says what each phase keeps and that
+/// `opts.command` goes on.
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
     let dev = device(config.device()?, "run.device")?;
@@ -154,7 +169,7 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let dataset = Dataset::open(&data)?;
     let objects =
         if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
-    carve_missing(&dataset, config, &objects, stop, &again)?;
+    carve_stale(&dataset, &config.data.reference_dir, &objects, &demo_carving(config), stop, &again)?;
 
     note(&format!("demo: training in {}", run_root.display()));
     let opened = open_or_resume(&run_root, config, Existing::Continue)?;
@@ -191,34 +206,75 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
 }
 
-/// Carves the references of `objects` that are missing in the config's reference folder (a reference is
-/// there only once complete; temporary files a cut-off carving left are removed first), telling `stop` what a
-/// Ctrl-C keeps and that `again` goes on.
-fn carve_missing(
-    dataset: &Dataset,
-    config: &TrainConfig,
-    objects: &[u32],
-    stop: &StopFlag,
-    again: &str,
-) -> Result<()> {
-    let dir = &config.data.reference_dir;
-    remove_stale_temps(dir)?;
-    let missing: Vec<u32> =
-        objects.iter().copied().filter(|&id| !reference_path(dir, id).is_file()).collect();
-    if missing.is_empty() {
-        return Ok(());
-    }
-    note(&format!("demo: carving the references of objects {missing:?}"));
-    let carve = CarveOptions {
+/// The carving of the demo's references: the paper's settings, from the views of the config's real split
+/// and lists.
+fn demo_carving(config: &TrainConfig) -> CarveOptions {
+    let default = CarveOptions::default();
+    CarveOptions {
         split: config.data.real.split.clone(),
         lists: config.data.real.list_files(),
-        ..CarveOptions::default()
-    };
-    let plans = plan_references(dataset, &missing, &carve)?;
-    crate::util::fs::create_dir_all(dir)?;
-    let bar = crate::util::progress::bar(plans.len() as u64, "carve");
+        n_ref_setting: NRefSetting::Fixed(format!(
+            "the demo carves {} views of each object; give data.real.split or data.real.lists (--set) with \
+             more views of it",
+            default.n_ref
+        )),
+        ..default
+    }
+}
+
+/// Carves into `dir` the references of `objects` that are missing there or were carved otherwise than
+/// `carve` says (then again), and keeps those that are up to date (a file written before references
+/// recorded their carving is kept where its views, S and conventions agree), saying which in the progress
+/// output; returns each object's state before. A reference is there only once complete (temporary files a
+/// cut-off carving left are removed first); `stop` is told what a Ctrl-C keeps and that `again` goes on.
+pub fn carve_stale(
+    dataset: &Dataset,
+    dir: &Path,
+    objects: &[u32],
+    carve: &CarveOptions,
+    stop: &StopFlag,
+    again: &str,
+) -> Result<Vec<(u32, Freshness)>> {
+    remove_stale_temps(dir)?;
+    let plans = plan_references(dataset, objects, carve)?;
+    let mut states = Vec::with_capacity(plans.len());
+    let mut todo = Vec::new();
     for plan in &plans {
-        let (folder, id, again) = (dir.clone(), plan.obj_id, again.to_string());
+        let path = reference_path(dir, plan.obj_id);
+        let id = plan.obj_id;
+        let state = freshness(&path, plan, dataset.radius(id)?, carve).unwrap_or_else(|e| {
+            Freshness::Stale(vec![format!("into a file that cannot be read as a reference now ({e})")])
+        });
+        match &state {
+            Freshness::Current => {
+                note(&format!("demo: object {id}'s reference {} is up to date", path.display()))
+            }
+            Freshness::Unrecorded => note(&format!(
+                "demo: object {id}'s reference {} predates the carving record; its views, S and conventions \
+                 agree, so it is kept (remove it to carve it again with the record)",
+                path.display()
+            )),
+            Freshness::Stale(differs) => {
+                note(&format!(
+                    "demo: object {id}'s reference {} was carved {}: carving it again",
+                    path.display(),
+                    differs.join("; ")
+                ));
+                todo.push(plan);
+            }
+            Freshness::Missing => todo.push(plan),
+        }
+        states.push((id, state));
+    }
+    if todo.is_empty() {
+        return Ok(states);
+    }
+    let ids: Vec<u32> = todo.iter().map(|p| p.obj_id).collect();
+    note(&format!("demo: carving the references of objects {ids:?}"));
+    crate::util::fs::create_dir_all(dir)?;
+    let bar = crate::util::progress::bar(todo.len() as u64, "carve");
+    for plan in todo {
+        let (folder, id, again) = (dir.to_path_buf(), plan.obj_id, again.to_string());
         stop.set_exit_note(move || {
             format!(
                 "the demo data are complete, and the references carved so far in {}; object {id}'s is not \
@@ -226,10 +282,9 @@ fn carve_missing(
                 folder.display()
             )
         });
-        let path = reference_path(dir, plan.obj_id);
-        carve_planned(dataset, plan, &carve)?.feature.save(&path)?;
+        carve_planned(dataset, plan, carve)?.save(&reference_path(dir, plan.obj_id))?;
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(())
+    Ok(states)
 }

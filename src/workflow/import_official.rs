@@ -11,7 +11,7 @@ use crate::bop::{Dataset, ListFile};
 use crate::compat::Compat;
 use crate::config::TrainConfig;
 use crate::error::Result;
-use crate::reference::CarveOptions;
+use crate::reference::{CarveOptions, NRefSetting};
 use crate::run::official::{read_official, ImportTarget, OfficialCheckpoint};
 use crate::util::fs;
 use crate::util::progress::note;
@@ -99,10 +99,19 @@ fn import(opts: &ImportOptions) -> Result<ImportOutput> {
         references::References::default()
     } else {
         let default = CarveOptions::default();
+        let n_ref = checkpoint.settings.n_ref.unwrap_or(default.n_ref);
+        let fixed_by = match checkpoint.settings.n_ref {
+            Some(_) => "the checkpoint was trained with",
+            None => "the checkpoint's config gives no reference_N, so the import carves the authors' default",
+        };
         let carve = CarveOptions {
             split: opts.carve_split.clone(),
             lists: opts.carve_lists.clone(),
-            n_ref: checkpoint.settings.n_ref.unwrap_or(default.n_ref),
+            n_ref,
+            n_ref_setting: NRefSetting::Fixed(format!(
+                "{fixed_by} N_ref = {n_ref} (reference_loader.args.reference_N); give --split or --list images \
+                 with more views of it"
+            )),
             size: checkpoint.settings.ref_size.unwrap_or(default.size),
             crop_size: checkpoint.settings.ref_size.unwrap_or(default.crop_size),
             compat: Compat::Official,

@@ -2,6 +2,7 @@
 //! once complete, so that a cut-off import never leaves a run behind, and the next one removes what it left.
 
 use crate::error::{Error, Result};
+use crate::run::official::is_unmarked_import;
 use crate::run::run_dir::listed_names;
 use crate::util::fs;
 use crate::util::lock::FolderLock;
@@ -147,8 +148,9 @@ impl Staging {
     }
 }
 
-/// Whether `out` holds an earlier import's run folder (`false`: it is missing or empty); any other folder
-/// or file is refused, naming `--out`.
+/// Whether `out` holds an earlier import's run folder (`false`: it is missing or empty): one marked with
+/// [`MARKER`], or one written before imports were marked ([`is_unmarked_import`]), holding nothing else;
+/// any other folder or file is refused, naming `--out`.
 fn check_out(out: &Path) -> Result<bool> {
     let entries = match std::fs::read_dir(out) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
@@ -173,7 +175,7 @@ fn check_out(out: &Path) -> Result<bool> {
     if names.is_empty() {
         return Ok(false);
     }
-    if others.is_empty() && names.iter().any(|n| n == MARKER) {
+    if others.is_empty() && (names.iter().any(|n| n == MARKER) || is_unmarked_import(out)) {
         return Ok(true);
     }
     let what = if names.iter().any(|n| n == MARKER) {

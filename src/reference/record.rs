@@ -1,0 +1,155 @@
+//! What a reference file records of its carving (the metadata key `carving`: the views' split and lists,
+//! N_ref, the crop side, the sampling), and how a file compares with the carving asked for now.
+
+use super::feature::{read_header, ReferenceView};
+use super::source::{CarveOptions, ReferencePlan};
+use crate::compat::Compat;
+use crate::error::Result;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The settings a reference was carved with besides S and the conventions, which have metadata keys of
+/// their own.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Carving {
+    /// The split of the views.
+    pub split: String,
+    /// The image lists that kept the views to their images, in the order given (empty: the whole split).
+    pub lists: Vec<ListedImages>,
+    /// The number of views N_ref.
+    pub n_ref: usize,
+    /// The side of each view's zoomed crop in pixels.
+    pub crop_size: usize,
+    /// How the views were sampled: `nearest` or `bilinear`.
+    pub interp: String,
+    /// Candidates needed visib_fract above this.
+    pub min_visib_fract: f64,
+}
+
+/// One image list of a carving: its file (absolute) and the scene of its plain ids.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ListedImages {
+    /// The list file.
+    pub file: PathBuf,
+    /// The scene of a list of plain image ids.
+    pub scene: Option<u32>,
+}
+
+/// How a reference file compares with the carving asked for.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Freshness {
+    /// There is no file.
+    Missing,
+    /// Carved with these settings from these views.
+    Current,
+    /// Written before files recorded their carving: its object, radius, S, conventions and views agree;
+    /// its crop side, sampling and lists cannot be checked.
+    Unrecorded,
+    /// Carved otherwise: each differing fact, as it follows "was carved" (e.g. "from 64-pixel view crops,
+    /// not 128-pixel ones (--crop-size)").
+    Stale(Vec<String>),
+}
+
+/// Compares the reference file `path` with the one `opts` carve for `plan` (an object of radius `radius`
+/// mm), reading the file's header alone. Errors: a file that is there but is not a reference.
+pub fn freshness(path: &Path, plan: &ReferencePlan, radius: f64, opts: &CarveOptions) -> Result<Freshness> {
+    if !path.exists() {
+        return Ok(Freshness::Missing);
+    }
+    let stored = read_header(path)?;
+    let mut differs = Vec::new();
+    if stored.compat != opts.compat {
+        differs.push(format!("under {}, not {}", conventions(stored.compat), conventions(opts.compat)));
+    }
+    if stored.obj_id != plan.obj_id {
+        differs.push(format!("for object {}, not {}", stored.obj_id, plan.obj_id));
+    }
+    if (stored.radius - radius).abs() > 1e-6 * radius {
+        differs.push(format!("with radius {} mm, not the model's {radius} mm", stored.radius));
+    }
+    let views = plan.reference_views();
+    let same_views =
+        stored.views.len() == views.len() && stored.views.iter().zip(&views).all(|(a, b)| same_view(a, b));
+    if !same_views {
+        differs.push(format!(
+            "from {} views ({}), not the {} views ({}) that `{}` choose",
+            stored.views.len(),
+            view_ids(&stored.views),
+            views.len(),
+            view_ids(&views),
+            opts.view_flags()
+        ));
+    }
+    if stored.size != opts.size {
+        differs.push(format!("at S = {}, not S = {} (--size)", stored.size, opts.size));
+    }
+    let Some(was) = stored.carving else {
+        return Ok(if differs.is_empty() { Freshness::Unrecorded } else { Freshness::Stale(differs) });
+    };
+    let now = opts.carving()?;
+    if was.crop_size != now.crop_size {
+        differs.push(format!(
+            "from {}-pixel view crops, not {}-pixel ones (--crop-size)",
+            was.crop_size, now.crop_size
+        ));
+    }
+    if was.interp != now.interp {
+        differs.push(format!("with {} sampling, not {} (--interp)", was.interp, now.interp));
+    }
+    if was.split != now.split {
+        differs.push(format!("from split {}, not {} (--split)", was.split, now.split));
+    }
+    if was.lists != now.lists {
+        differs.push(format!("from {}, not {}", lists(&was.lists), lists(&now.lists)));
+    }
+    if was.n_ref != now.n_ref && same_views {
+        differs.push(format!("with N_ref = {}, not {} (--n-ref)", was.n_ref, now.n_ref));
+    }
+    if was.min_visib_fract != now.min_visib_fract {
+        differs.push(format!(
+            "from views with visib_fract > {}, not > {}",
+            was.min_visib_fract, now.min_visib_fract
+        ));
+    }
+    Ok(if differs.is_empty() { Freshness::Current } else { Freshness::Stale(differs) })
+}
+
+/// The conventions as the messages name them.
+fn conventions(compat: Compat) -> &'static str {
+    match compat {
+        Compat::Dprost => "dprost's conventions",
+        Compat::Official => "the authors' conventions (--compat official)",
+    }
+}
+
+/// Whether two reference views are the same instance at the same pose.
+fn same_view(a: &ReferenceView, b: &ReferenceView) -> bool {
+    let close = |x: &[f64], y: &[f64]| x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-9 * p.abs().max(1.0));
+    (a.scene_id, a.im_id, a.gt_id) == (b.scene_id, b.im_id, b.gt_id)
+        && close(&a.rotation, &b.rotation)
+        && close(&a.translation, &b.translation)
+}
+
+/// The views as `scene/image` ids, sorted.
+fn view_ids(views: &[ReferenceView]) -> String {
+    let mut ids: Vec<(u32, u32)> = views.iter().map(|v| (v.scene_id, v.im_id)).collect();
+    ids.sort_unstable();
+    ids.iter().map(|(s, i)| format!("{s}/{i}")).collect::<Vec<_>>().join(", ")
+}
+
+/// The lists as `--list` flags, or the whole split.
+fn lists(lists: &[ListedImages]) -> String {
+    if lists.is_empty() {
+        return "the whole split's images".into();
+    }
+    let flags: Vec<String> = lists.iter().map(ListedImages::flag).collect();
+    format!("the images of `{}`", flags.join(" "))
+}
+
+impl ListedImages {
+    /// The list as carve's flag: `--list [SCENE=]FILE`.
+    pub fn flag(&self) -> String {
+        let scene = self.scene.map(|s| format!("{s}=")).unwrap_or_default();
+        format!("--list {scene}{}", self.file.display())
+    }
+}
