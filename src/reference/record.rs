@@ -43,7 +43,7 @@ pub enum Freshness {
     /// Carved with these settings from these views.
     Current,
     /// Written before files recorded their carving: its object, radius, S, conventions and views agree;
-    /// its crop side, sampling and lists cannot be checked.
+    /// its crop side and sampling cannot be checked.
     Unrecorded,
     /// Carved otherwise: each differing fact, as it follows "was carved" (e.g. "from 64-pixel view crops,
     /// not 128-pixel ones (--crop-size)").
@@ -51,7 +51,9 @@ pub enum Freshness {
 }
 
 /// Compares the reference file `path` with the one `opts` carve for `plan` (an object of radius `radius`
-/// mm), reading the file's header alone. Errors: a file that is there but is not a reference.
+/// mm), reading the file's header alone: what the volume depends on (conventions, object, radius, views, S,
+/// crop side, sampling, split). The lists and the visibility bound count through the views they choose.
+/// Errors: a file that is there but is not a reference.
 pub fn freshness(path: &Path, plan: &ReferencePlan, radius: f64, opts: &CarveOptions) -> Result<Freshness> {
     if !path.exists() {
         return Ok(Freshness::Missing);
@@ -71,8 +73,9 @@ pub fn freshness(path: &Path, plan: &ReferencePlan, radius: f64, opts: &CarveOpt
     let same_views =
         stored.views.len() == views.len() && stored.views.iter().zip(&views).all(|(a, b)| same_view(a, b));
     if !same_views {
+        let source = stored.carving.as_ref().map(|c| format!(" of {}", c.source())).unwrap_or_default();
         differs.push(format!(
-            "from {} views ({}), not the {} views ({}) that `{}` choose",
+            "from {} views ({}){source}, not the {} views ({}) that `{}` choose",
             stored.views.len(),
             view_ids(&stored.views),
             views.len(),
@@ -96,20 +99,8 @@ pub fn freshness(path: &Path, plan: &ReferencePlan, radius: f64, opts: &CarveOpt
     if was.interp != now.interp {
         differs.push(format!("with {} sampling, not {} (--interp)", was.interp, now.interp));
     }
-    if was.split != now.split {
+    if was.split != now.split && same_views {
         differs.push(format!("from split {}, not {} (--split)", was.split, now.split));
-    }
-    if was.lists != now.lists {
-        differs.push(format!("from {}, not {}", lists(&was.lists), lists(&now.lists)));
-    }
-    if was.n_ref != now.n_ref && same_views {
-        differs.push(format!("with N_ref = {}, not {} (--n-ref)", was.n_ref, now.n_ref));
-    }
-    if was.min_visib_fract != now.min_visib_fract {
-        differs.push(format!(
-            "from views with visib_fract > {}, not > {}",
-            was.min_visib_fract, now.min_visib_fract
-        ));
     }
     Ok(if differs.is_empty() { Freshness::Current } else { Freshness::Stale(differs) })
 }
@@ -137,13 +128,17 @@ fn view_ids(views: &[ReferenceView]) -> String {
     ids.iter().map(|(s, i)| format!("{s}/{i}")).collect::<Vec<_>>().join(", ")
 }
 
-/// The lists as `--list` flags, or the whole split.
-fn lists(lists: &[ListedImages]) -> String {
-    if lists.is_empty() {
-        return "the whole split's images".into();
+impl Carving {
+    /// Where the views came from, as carve's flags, quoted.
+    fn source(&self) -> String {
+        format!("`{}`", view_flags(&self.split, &self.lists))
     }
-    let flags: Vec<String> = lists.iter().map(ListedImages::flag).collect();
-    format!("the images of `{}`", flags.join(" "))
+}
+
+/// The flags of `dprost carve` that choose views from `split` and `lists`: `--split S [--list [SCENE=]FILE …]`.
+pub(crate) fn view_flags(split: &str, lists: &[ListedImages]) -> String {
+    let lists = lists.iter().map(ListedImages::flag);
+    std::iter::once(format!("--split {split}")).chain(lists).collect::<Vec<_>>().join(" ")
 }
 
 impl ListedImages {

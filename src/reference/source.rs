@@ -3,7 +3,7 @@
 //! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
 use super::carve::{carve_with, Interp, View};
-use super::record::{Carving, ListedImages};
+use super::record::{view_flags, Carving, ListedImages};
 use super::select::{select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{listed_images, Dataset, GtInfo, InstanceRef, ListFile, ModelSet};
@@ -121,8 +121,9 @@ impl CarveOptions {
 
     /// The flags of `dprost carve` that choose these views: `--split S [--list [SCENE=]FILE …]`.
     pub fn view_flags(&self) -> String {
-        let lists = self.lists.iter().map(|l| ListedImages { file: l.path.clone(), scene: l.scene }.flag());
-        std::iter::once(format!("--split {}", self.split)).chain(lists).collect::<Vec<_>>().join(" ")
+        let lists: Vec<ListedImages> =
+            self.lists.iter().map(|l| ListedImages { file: l.path.clone(), scene: l.scene }).collect();
+        view_flags(&self.split, &lists)
     }
 
     /// The flags of `dprost carve` that carve with these settings, the conventions first.
