@@ -111,11 +111,16 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
         eprintln!("removed {}, left by a carve that was cut off", stale.display());
     }
     let planned: Vec<u32> = plans.iter().map(|p| p.obj_id).collect();
+    // Each object's note is set before its carving begins, the first one's before the bar says it started.
+    let note_before = |done: usize| {
+        let (out, carved_ids, todo) = (args.out.clone(), planned[..done].to_vec(), planned[done..].to_vec());
+        move || exit_note(&out, &carved_ids, &todo)
+    };
+    stop.set_exit_note(note_before(0));
     let bar = dprost::util::progress::bar(ids.len() as u64, "carve");
     for (done, plan) in plans.iter().enumerate() {
         let (id, start) = (plan.obj_id, std::time::Instant::now());
-        let (out, carved_ids, todo) = (args.out.clone(), planned[..done].to_vec(), planned[done..].to_vec());
-        stop.set_exit_note(move || exit_note(&out, &carved_ids, &todo));
+        stop.set_exit_note(note_before(done));
         let carved = carve_planned(&dataset, plan, &opts).with_context(|| format!("carving object {id}"))?;
         let (path, preview_path) = (reference_path(&args.out, id), preview_path(&args.out, id));
         remove_file_if_exists(&path)?;
