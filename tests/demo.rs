@@ -81,9 +81,9 @@ fn a_ctrl_c_in_the_evaluation_says_training_finished_and_the_command_evaluates_a
     let out = dir.path().join("eval");
     let text = evaluation_exit_note(&run, &out, "the same command (`dprost demo --set optim.epochs=1`)");
     let expected = format!(
-        "training finished at step 1 (the run in {}); the evaluation into {} was stopped (once it has begun \
-         writing, its files there are incomplete and listed in unfinished.json): the same command (`dprost \
-         demo --set optim.epochs=1`) evaluates again, replacing them",
+        "training finished at step 1 (the run in {}); the evaluation into {} was stopped (an earlier \
+         evaluation there is kept whole; what this one wrote is in its .dprost-staging folder, which the next \
+         removes): the same command (`dprost demo --set optim.epochs=1`) evaluates again",
         root.display(),
         out.display()
     );

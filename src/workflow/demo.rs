@@ -4,7 +4,7 @@
 use crate::bop::{read_split_list, Dataset, GtBox};
 use crate::config::TrainConfig;
 use crate::error::{Error, Result};
-use crate::evaluation::{EvalOptions, TargetSelection};
+use crate::evaluation::{EvalOptions, TargetSelection, STAGING_DIR};
 use crate::inference::trained::TrainedRefiner;
 use crate::inference::{BoxSource, RunReportOptions};
 use crate::pictures::PictureOptions;
@@ -138,9 +138,9 @@ pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
     let step =
         read_json::<TrainSummary>(&run.summary_path()).map_or_else(|_| "?".into(), |s| s.steps.to_string());
     format!(
-        "training finished at step {step} (the run in {}); the evaluation into {} was stopped (once it has \
-         begun writing, its files there are incomplete and listed in unfinished.json): {again} evaluates again, \
-         replacing them",
+        "training finished at step {step} (the run in {}); the evaluation into {} was stopped (an earlier \
+         evaluation there is kept whole; what this one wrote is in its {STAGING_DIR} folder, which the next \
+         removes): {again} evaluates again",
         run.root().display(),
         out.display()
     )
