@@ -164,7 +164,7 @@ fn split_lists_in_both_forms() {
     let dir = tempfile::tempdir().unwrap();
     let deepim = write(dir.path(), "ape_test.txt", "01/000001\n01/000010\n\n02/000003\n");
     let pairs = |path: &Path, scene| -> Vec<(usize, u32, u32)> {
-        read_split_list(path, scene).unwrap().iter().map(|e| (e.line, e.scene_id, e.im_id)).collect()
+        read_split_list(path, scene).unwrap().iter().map(|e| (e.line, e.scene_id, e.im_id(0))).collect()
     };
     assert_eq!(pairs(&deepim, None), vec![(1, 1, 0), (2, 1, 9), (4, 2, 2)], "line, scene, image");
     let gdr = write(dir.path(), "ape.txt", "0\n000009\n12\n");
@@ -282,4 +282,45 @@ fn a_missing_depth_scale_is_an_error_only_where_depth_is_read() {
         "{}",
         ran.stderr
     );
+}
+
+/// A copy of bop_tiny's test scene as split `numbered_from_1`, its image ids shifted by one, as BOP numbers
+/// YCB-V's images (their frame numbers); only the JSON files, which give a scene its image ids.
+fn with_a_split_numbered_from_1(root: &Path) {
+    let (from, to) = (root.join("test/000002"), root.join("numbered_from_1/000002"));
+    std::fs::create_dir_all(&to).unwrap();
+    for name in ["scene_gt.json", "scene_camera.json", "scene_gt_info.json"] {
+        let text = std::fs::read_to_string(from.join(name)).unwrap();
+        let map: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).unwrap();
+        let shifted: serde_json::Map<String, serde_json::Value> =
+            map.into_iter().map(|(k, v)| ((k.parse::<u32>().unwrap() + 1).to_string(), v)).collect();
+        std::fs::write(to.join(name), serde_json::to_string(&shifted).unwrap()).unwrap();
+    }
+}
+
+#[test]
+fn a_frame_number_is_the_scenes_first_image_counted_from_1_however_the_split_numbers_its_images() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    with_a_split_numbered_from_1(&root);
+    let ds = Dataset::open(&root).unwrap();
+    let list = write(&root, "frames.txt", "02/000001\n02/000004\n");
+    let lists = [dprost::bop::ListFile { path: list.clone(), scene: None }];
+    let images = |split: &str| {
+        let mut v: Vec<(u32, u32)> =
+            dprost::bop::listed_images(&ds.split(split).unwrap(), &lists, "--list", None)
+                .unwrap()
+                .into_iter()
+                .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(images("test"), vec![(2, 0), (2, 3)], "LINEMOD's numbering: frame f is image f − 1");
+    assert_eq!(images("numbered_from_1"), vec![(2, 1), (2, 4)], "YCB-V's: frame f is image f");
+    let past = write(&root, "past.txt", "02/000005\n");
+    let lists = [dprost::bop::ListFile { path: past, scene: None }];
+    for (split, image) in [("test", 4), ("numbered_from_1", 5)] {
+        let err = dprost::bop::listed_images(&ds.split(split).unwrap(), &lists, "--list", None).unwrap_err();
+        let text = support::error_of(err, "data");
+        assert!(text.contains(&format!("image {image} (frame 5)")) && text.contains("past.txt"), "{text}");
+    }
 }

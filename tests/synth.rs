@@ -282,7 +282,7 @@ fn written_dataset_reads_back_consistently() {
     for obj in set.ids() {
         let read = |name: String| -> Vec<(u32, u32)> {
             let entries = read_split_list(&root.join("split").join(name), None).expect("split list");
-            entries.iter().map(|e| (e.scene_id, e.im_id)).collect()
+            entries.iter().map(|e| (e.scene_id, e.im_id(0))).collect()
         };
         let train = read(format!("{obj:06}_train.txt"));
         let test = read(format!("{obj:06}_test.txt"));

@@ -13,4 +13,4 @@ pub use detections::{read_detections, read_keyed_detections, Detection, ImageKey
 pub use format::{GtBox, GtInfo, GtInstance, ImageTarget, ModelInfo, Target};
 pub use scene::Scene;
 pub use split::{InstanceRef, Split};
-pub use split_list::{listed_images, read_split_list, ListFile, SplitListEntry};
+pub use split_list::{listed_images, read_split_list, ListFile, ListedImage, SplitListEntry};

@@ -2,7 +2,7 @@
 
 use super::Split;
 use crate::error::{Error, Result};
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// One entry of a split list: the image it names and the line it is on.
@@ -12,14 +12,35 @@ pub struct SplitListEntry {
     pub line: usize,
     /// Scene id.
     pub scene_id: u32,
-    /// 0-based image id.
-    pub im_id: u32,
+    /// The image, as the line names it.
+    pub image: ListedImage,
+}
+
+/// How a list line names its image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ListedImage {
+    /// The 1-based frame number of an `SS/IIIIII` line: the scene's first image is frame 1.
+    Frame(u32),
+    /// A plain image id.
+    Id(u32),
+}
+
+impl SplitListEntry {
+    /// The image id the entry names in a scene whose image ids start at `first` (0 as BOP numbers LINEMOD's
+    /// images, 1 as it numbers YCB-V's, which keep their frame numbers): frame f is image f − 1 + `first`.
+    pub fn im_id(&self, first: u32) -> u32 {
+        match self.image {
+            ListedImage::Frame(f) => f - 1 + first,
+            ListedImage::Id(id) => id,
+        }
+    }
 }
 
 /// Reads a split list in either public form and returns its entries in file order.
 ///
-/// - `SS/IIIIII` lines (DeepIM, DProST): scene `SS` and a **1-based** frame number, so the image id is
-///   `IIIIII − 1`. With `plain_scene` given, such a line must name that scene: one of another scene is an
+/// - `SS/IIIIII` lines (DeepIM, DProST, PoseCNN): scene `SS` and a **1-based** frame number, the scene's
+///   first image being frame 1 ([`SplitListEntry::im_id`]: image `IIIIII − 1` in a scene numbered from 0,
+///   as BOP's LINEMOD, image `IIIIII` in one numbered from 1, as BOP's YCB-V). With `plain_scene` given, such a line must name that scene: one of another scene is an
 ///   error, as the scene given and the line's contradict each other.
 /// - Plain lines `IIIIII` (GDR-Net): **0-based** image ids of one scene, which the file does not name;
 ///   `plain_scene` gives it and must then be `Some`.
@@ -60,14 +81,14 @@ pub fn read_split_list(path: &Path, plain_scene: Option<u32>) -> Result<Vec<Spli
                         ),
                     ));
                 }
-                out.push(SplitListEntry { line: i + 1, scene_id, im_id: frame - 1 });
+                out.push(SplitListEntry { line: i + 1, scene_id, image: ListedImage::Frame(frame) });
             }
             None => {
                 let im = number(line)?;
                 let scene = plain_scene.ok_or_else(|| {
                     bad("a plain image id, but no scene was given for this list of plain ids")
                 })?;
-                out.push(SplitListEntry { line: i + 1, scene_id: scene, im_id: im });
+                out.push(SplitListEntry { line: i + 1, scene_id: scene, image: ListedImage::Id(im) });
             }
         }
     }
@@ -125,25 +146,32 @@ pub fn listed_images(
         None => String::new(),
     };
     let mut present = HashSet::new();
+    let mut first_id = HashMap::new();
     for &id in split.scene_ids() {
-        present.extend(split.scene(id)?.image_ids().into_iter().map(|im| (id, im)));
+        let images = split.scene(id)?.image_ids();
+        first_id.insert(id, if images.is_empty() || images.contains(&0) { 0 } else { 1 });
+        present.extend(images.into_iter().map(|im| (id, im)));
     }
     let (mut set, mut missing, mut entries) = (HashSet::new(), Vec::new(), 0);
     for list in lists {
         for e in read_split_list(&list.path, list.scene)? {
             entries += 1;
-            if !present.contains(&(e.scene_id, e.im_id)) {
+            let im_id = e.im_id(first_id.get(&e.scene_id).copied().unwrap_or(0));
+            if !present.contains(&(e.scene_id, im_id)) {
+                let frame = match e.image {
+                    ListedImage::Frame(f) => format!(" (frame {f})"),
+                    ListedImage::Id(_) => String::new(),
+                };
                 missing.push(Error::data(
                     format!("{}, line {}", list.path.display(), e.line),
                     format!(
-                        "names scene {} image {}, which split '{}' does not have{hint}",
+                        "names scene {} image {im_id}{frame}, which split '{}' does not have{hint}",
                         e.scene_id,
-                        e.im_id,
                         split.name()
                     ),
                 ));
             }
-            set.insert((e.scene_id, e.im_id));
+            set.insert((e.scene_id, im_id));
         }
     }
     if allow_missing == Some(true) && !missing.is_empty() {
