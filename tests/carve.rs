@@ -1016,8 +1016,10 @@ fn cli_names_an_empty_list_and_the_line_of_a_frame_the_split_lacks() {
     std::fs::write(&bad, "1/000002\n1/000099\n").expect("write");
     let ran = carve(&bad);
     assert_eq!(ran.code, Some(5), "{}", ran.stderr);
-    let said =
-        format!("{}, line 2: names scene 1 image 98, which split 'train' does not have", bad.display());
+    let said = format!(
+        "{}, line 2: names scene 1 image 98 (frame 99), which split 'train' does not have",
+        bad.display()
+    );
     assert!(ran.stderr.contains(&said), "{}", ran.stderr);
     assert!(!out.exists(), "nothing carved");
 }
@@ -1179,4 +1181,23 @@ fn a_carved_reference_records_its_carving_and_an_older_file_reads_without_it() {
     std::fs::write(&path, b"junk").expect("write");
     let err = support::error_of(read_header(&path).unwrap_err(), "malformed");
     assert!(err.contains("obj_000001.safetensors"), "{err}");
+}
+
+#[test]
+fn a_carving_that_keeps_no_voxel_is_refused_naming_the_object_and_its_views() {
+    use dprost::bop::Dataset;
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    for entry in std::fs::read_dir(root.join("train/000001/mask")).unwrap() {
+        let path = entry.unwrap().path();
+        let (w, h) = image::image_dimensions(&path).unwrap();
+        image::GrayImage::new(w, h).save(&path).unwrap();
+    }
+    let dataset = Dataset::open(&root).expect("dataset");
+    let err = dprost::reference::build_reference(&dataset, 1, &small_opts("train", 4)).unwrap_err();
+    let text = support::error_of(err, "data");
+    assert!(
+        text.contains("carving object 1") && text.contains("no voxel lies inside the masks of all 4 views"),
+        "{text}"
+    );
+    assert!(text.contains("scene/image/gt 1/"), "{text}");
 }

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::geometry::BBox;
 use crate::reference::{ReferenceFeature, ReferenceView};
 use crate::util::memory::check_fits;
-use crate::util::progress::note;
+use crate::util::progress::{note, warn_note};
 use std::path::Path;
 
 /// The settings of one carving.
@@ -284,6 +284,7 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
     let radius = dataset.radius(plan.obj_id)?;
     let volume =
         carve_with(&views, radius, opts.size, opts.effective_interp(), conv.carve_grid, conv.colour)?;
+    check_kept(plan, &volume.mask)?;
     let feature = ReferenceFeature {
         obj_id: plan.obj_id,
         radius,
@@ -294,6 +295,39 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         compat: opts.compat,
     };
     Ok(Carved { feature, views, carving: opts.carving()? })
+}
+
+/// Refuses a carving that kept no voxel, which would train and evaluate against an empty object, and warns of
+/// one that kept every voxel, whose views' masks cover the whole cube about a sphere of the model's radius.
+fn check_kept(plan: &ReferencePlan, mask: &[f32]) -> Result<()> {
+    let kept = mask.iter().filter(|&&m| m >= 0.5).count();
+    let views = || {
+        let ids: Vec<String> =
+            plan.views.iter().map(|(v, _)| format!("{}/{}/{}", v.scene_id, v.im_id, v.gt_id)).collect();
+        ids.join(" ")
+    };
+    if kept == 0 {
+        return Err(Error::data(
+            format!("carving object {}", plan.obj_id),
+            format!(
+                "no voxel lies inside the masks of all {} views (scene/image/gt {}): their masks are empty \
+                 where the object is, or the poses, the intrinsics or the model's size do not fit the images",
+                plan.views.len(),
+                views()
+            ),
+        ));
+    }
+    if kept == mask.len() {
+        warn_note(&format!(
+            "carving object {}: every voxel lies inside the masks of all {} views (scene/image/gt {}): the \
+             model is far smaller than the object in the images (a model in metres, the poses in mm?) or the \
+             masks cover the whole crop",
+            plan.obj_id,
+            plan.views.len(),
+            views()
+        ));
+    }
+    Ok(())
 }
 
 /// Carves the reference feature of `obj_id` from the training instances of `dataset`: [`plan_reference`]
