@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+pub use crate::backend::DeviceSpec;
 pub use limits::{check_memory, estimate_step_bytes, step_size_keys, validation_size_keys, BatchKind};
 
 /// The keys that may change when a run continues: they change how it runs or logs, not its result.
@@ -358,28 +359,6 @@ impl Default for RunConfig {
             log_every: 10,
             checkpoint_every_steps: 0,
             tf32: false,
-        }
-    }
-}
-
-/// The device a config names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DeviceSpec {
-    /// The CPU.
-    Cpu,
-    /// CUDA device number N.
-    Cuda(usize),
-}
-
-impl DeviceSpec {
-    /// Parses "cpu" or "cuda:N" (also "cuda" for device 0); `context` names where the text came from.
-    pub fn parse(text: &str, context: &str) -> Result<Self> {
-        match text {
-            "cpu" => Ok(DeviceSpec::Cpu),
-            "cuda" => Ok(DeviceSpec::Cuda(0)),
-            _ => text.strip_prefix("cuda:").and_then(|n| n.parse().ok()).map(DeviceSpec::Cuda).ok_or_else(
-                || Error::config(context, format!("`{text}` is not a device: expected cpu or cuda:N")),
-            ),
         }
     }
 }

@@ -3,17 +3,20 @@
 //! Every op with a fused kernel (the method's ops in `ops`, the network's in `nn`) asks [`Kernel::select`]
 //! (or [`Kernel::select_with_cuda`], for the ops that have CUDA kernels) once and runs either its CustomOp or
 //! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
-//! This is the one place that looks at the device; [`memory`] says how much memory it has, [`driver`] whether
-//! the NVIDIA driver can load the build's kernels, [`allow_tf32`] whether f32 GEMMs there may use TF32.
+//! This is the one place that looks at the device: [`device`] opens the one a config or flag names and says
+//! where a fused kernel runs, [`memory`] says how much memory it has, [`driver`] whether the NVIDIA driver can
+//! load the build's kernels, [`allow_tf32`] whether f32 GEMMs there may use TF32.
 
 use candle_core::{bail, CpuStorage, DType, Layout, Tensor, Var, WithDType};
 
 #[cfg(feature = "cuda")]
 pub(crate) mod cuda;
+pub mod device;
 pub mod driver;
 pub mod memory;
 mod precision;
 
+pub use device::{device, device_named, has_tf32, on_cuda, DeviceSpec};
 pub use precision::{allow_tf32, tf32_allowed};
 
 /// The implementation an op runs.
@@ -44,7 +47,7 @@ impl Kernel {
         let float = matches!(first.dtype(), DType::F32 | DType::F64);
         let same =
             tensors.iter().all(|t| t.device().same_device(first.device()) && t.dtype() == first.dtype());
-        let device = first.device().is_cpu() || (cuda && first.device().is_cuda());
+        let device = first.device().is_cpu() || (cuda && on_cuda(first));
         if float && same && device {
             Kernel::Fused
         } else {

@@ -10,8 +10,8 @@ use dprost::reference::{
     carve_planned, plan_references, preview_path, reference_path, remove_stale_temps, CarveOptions, Interp,
     MIN_VISIB_FRACT,
 };
-use dprost::train::signal::ctrlc_flag;
 use dprost::util::fs::{remove_file_if_exists, write_png};
+use dprost::util::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `dprost carve`.

@@ -3,9 +3,9 @@
 use super::Outcome;
 use clap::Args;
 use dprost::run::lock::RunLock;
-use dprost::train::signal::ctrlc_flag;
 use dprost::train::{StopReason, TrainOptions};
 use dprost::util::fs::absolute;
+use dprost::util::signal::ctrlc_flag;
 use dprost::workflow::demo::{demo_config, run_demo, DemoOptions};
 use std::path::PathBuf;
 

@@ -7,7 +7,7 @@ use dprost::evaluation::{
     check_inputs_kept, check_method_labels, check_out_dir, evaluate, label_results_files, read_results_csv,
     Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
-use dprost::train::signal::ctrlc_flag;
+use dprost::util::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.

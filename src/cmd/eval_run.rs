@@ -180,7 +180,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     if args.batch_size == 0 || args.batch_size > 4096 {
         return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
     }
-    let device = dprost::train::device_named(&args.device, "--device")?;
+    let device = dprost::backend::device_named(&args.device, "--device")?;
     let mut refiners = Vec::with_capacity(sources.len());
     for (name, source) in sources {
         let model = TrainedCascade::open(&source, &ds, &device)

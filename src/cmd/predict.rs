@@ -102,7 +102,7 @@ fn parse_box(text: &str) -> Result<ObjectBox, String> {
 
 /// Runs `dprost predict`.
 pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
-    let device = dprost::train::device_named(&args.device, "--device")?;
+    let device = dprost::backend::device_named(&args.device, "--device")?;
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,
         SlotArg::Last => Slot::Last,

@@ -8,7 +8,7 @@ use dprost::synth::{
     azimuth_problem, elevation_problem, ensure_demo_data, generate, prepare_output, SynthConfig,
     MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
 };
-use dprost::train::signal::ctrlc_flag;
+use dprost::util::signal::ctrlc_flag;
 use std::path::PathBuf;
 
 /// Arguments of `dprost synth`.

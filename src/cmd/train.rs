@@ -3,14 +3,13 @@
 use super::Outcome;
 use anyhow::Context;
 use clap::Args;
+use dprost::backend::device_named;
 use dprost::config::{apply_override, named_by_set_flag, set_flag_for, RunConfig, TrainConfig};
 use dprost::run::lock::RunLock;
 use dprost::run::run_dir::{RunDir, StageScore};
-use dprost::train::signal::ctrlc_flag;
-use dprost::train::{
-    device_named, open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
-};
+use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
 use dprost::util::fs::read_json;
+use dprost::util::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `dprost train`.

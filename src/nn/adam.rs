@@ -69,7 +69,9 @@ impl Moment {
         let n = var.elem_count();
         Ok(match (Kernel::select_with_cuda(&[var.as_tensor()]), var.dtype()) {
             #[cfg(feature = "cuda")]
-            (Kernel::Fused, _) if var.device().is_cuda() => Moment::Cuda(cuda::Buffer::zeros(var)?),
+            (Kernel::Fused, _) if crate::backend::on_cuda(var.as_tensor()) => {
+                Moment::Cuda(cuda::Buffer::zeros(var)?)
+            }
             (Kernel::Fused, DType::F32) => Moment::F32(vec![0.0; n]),
             (Kernel::Fused, DType::F64) => Moment::F64(vec![0.0; n]),
             _ => Moment::Tensor(var.as_tensor().zeros_like()?),
@@ -80,7 +82,7 @@ impl Moment {
     fn for_var(t: &Tensor, var: &Var) -> Result<Self> {
         Ok(match (Kernel::select_with_cuda(&[var.as_tensor()]), t.dtype()) {
             #[cfg(feature = "cuda")]
-            (Kernel::Fused, _) if var.device().is_cuda() => {
+            (Kernel::Fused, _) if crate::backend::on_cuda(var.as_tensor()) => {
                 Moment::Cuda(cuda::Buffer::from_host(t, var.device())?)
             }
             (Kernel::Fused, DType::F32) => Moment::F32(t.flatten_all()?.to_vec1()?),

@@ -14,6 +14,5 @@ pub mod validate;
 
 pub use data_wait::{data_wait_hint, DATA_WAIT_HINT};
 pub use open::{open_or_resume, run_differences, Existing, OpenedRun, Start};
-pub use session::{device, device_named};
 pub use step::{checked_step, StepLoss};
 pub use trainer::{train, Scores, StepHook, StopReason, TrainOptions, TrainSummary};

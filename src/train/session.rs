@@ -1,5 +1,5 @@
 //! What a run trains with, built once: the device, the training set, the seeded cascade, Adam and the
-//! validator; and the checkpointer that writes and restores them.
+//! validator; and [`Session`]'s writing of the `last` and `best` checkpoints and its restoring of `last`.
 
 use super::schedule::StepSchedule;
 use super::validate::Validator;
@@ -10,7 +10,7 @@ use crate::config::{
     TrainConfig,
 };
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
-use crate::error::{candle_message, Error, Result};
+use crate::error::{Error, Result};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
@@ -25,31 +25,6 @@ use crate::util::rng::{derived_rng, RngState};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use std::sync::Arc;
-
-/// The candle device `text` (`cpu` or `cuda:N`) names; an error names `field`, where the text came from.
-pub fn device_named(text: &str, field: &str) -> Result<Device> {
-    device(crate::config::DeviceSpec::parse(text, field)?, field)
-}
-
-/// The candle device `spec` names; an error names `field`, where the spec came from (a config key or a flag).
-pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
-    match spec {
-        crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
-        crate::config::DeviceSpec::Cuda(n) => {
-            #[cfg(feature = "cuda")]
-            crate::backend::driver::check_this_machine()
-                .map_err(|msg| Error::config(field, format!("cuda:{n}: {msg}")))?;
-            Device::new_cuda(n).map_err(|e| {
-                let hint = if cfg!(feature = "cuda") {
-                    "no usable NVIDIA GPU or driver"
-                } else {
-                    "CUDA needs a build with --features cuda"
-                };
-                Error::config(field, format!("cuda:{n}: {} ({hint})", candle_message(&e)))
-            })
-        }
-    }
-}
 
 /// Everything one run of `train` works with.
 pub(super) struct Session<'a> {
@@ -74,9 +49,9 @@ impl<'a> Session<'a> {
     /// Opens the data, builds the cascade with seeded weights, Adam over its trainable variables (names
     /// sorted; BatchNorm's running statistics are not trained) and the validator.
     pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
-        let device = device(config.device()?, "run.device")?;
+        let device = crate::backend::device(config.device()?, "run.device")?;
         crate::backend::allow_tf32(config.run.tf32);
-        if config.run.tf32 && device.is_cpu() {
+        if config.run.tf32 && !crate::backend::has_tf32(&device) {
             note("run.tf32 has no effect on the CPU: its f32 GEMMs stay f32");
         }
         let o = &config.optim;

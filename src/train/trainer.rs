@@ -5,7 +5,7 @@
 use super::epoch::{run_epoch, StepLog};
 use super::policy::{epoch_score, is_new_best, validates_after};
 use super::session::{verified_last, Session};
-use super::signal::StopFlag;
+use super::signal::what_an_exit_keeps;
 use super::validate::Validator;
 use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::config::{validation_size_keys, TrainConfig};
@@ -17,6 +17,7 @@ use crate::run::load::{weights_file, TrainedCascade};
 use crate::run::loss_curve::write_loss_curve;
 use crate::run::run_dir::{MetricsRecord, RunDir, StageScore};
 use crate::util::progress::{note, warn_note};
+use crate::util::signal::StopFlag;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
@@ -95,7 +96,8 @@ pub struct TrainSummary {
 /// Trains `config` in `run` (resuming from its `last` checkpoint when `resume`).
 pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptions) -> Result<TrainSummary> {
     config.check_trainable()?;
-    opts.stop.set_run(run);
+    let kept = run.clone();
+    opts.stop.set_default_exit_note(move || what_an_exit_keeps(Some(&kept)));
     let started = Instant::now();
     let last = if resume { Some(verified_last(run, config)?) } else { None };
     if let (Some(side), Some(max)) = (&last, opts.max_steps) {

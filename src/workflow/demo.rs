@@ -14,13 +14,13 @@ use crate::run::load::{ModelSource, TrainedCascade};
 use crate::run::run_dir::RunDir;
 use crate::synth::objects::ObjectSet;
 use crate::synth::{ensure_demo_data, SynthConfig};
-use crate::train::signal::{what_an_exit_keeps_of, StopFlag};
 use crate::train::{
-    device, open_or_resume, run_differences, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
+    open_or_resume, run_differences, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
 };
 use crate::util::fs::read_json;
 use crate::util::progress::note;
 use crate::workflow::eval_run::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
+use crate::{train::signal::what_an_exit_keeps_of, util::signal::StopFlag};
 use std::path::{Path, PathBuf};
 
 /// The demo config (`configs/demo.json`), built into the binary.
@@ -138,7 +138,7 @@ pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
 /// ends it says what each phase keeps and that `opts.command` goes on.
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let config = &opts.config;
-    let dev = device(config.device()?, "run.device")?;
+    let dev = crate::backend::device(config.device()?, "run.device")?;
     check_against_demo_data(config)?;
     let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
     check_run_dir(&run_root, config)?;
