@@ -48,8 +48,8 @@ fi
 rm -rf "$run"
 mkdir -p "$(dirname "$run")"
 nice -n 5 "$dprost" train --config configs/experiments/overfit.json \
-  --set "data.root=../../$data" --set "data.reference_dir=../../$data/references" \
-  --set "data.real.lists=[{\"file\": \"../../$data/overfit_views.txt\"}]" \
+  --set "data.root=$data" --set "data.reference_dir=$data/references" \
+  --set "data.real.lists=[{\"file\": \"$data/overfit_views.txt\"}]" \
   --set "run.dir=$run" "${args[@]}" 2>&1 | tee "$run.log"
 echo "## RE per validation ($run)"
 python3 scripts/re_table.py "$run"

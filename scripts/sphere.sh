@@ -30,7 +30,7 @@ if [[ ! -f "$data/references/obj_000004.safetensors" ]]; then
 fi
 rm -rf "$run"
 mkdir -p "$(dirname "$run")"
-"$dprost" train --config configs/sphere.json --set "data.root=../$data" --set "data.reference_dir=../$data/references" \
+"$dprost" train --config configs/sphere.json --set "data.root=$data" --set "data.reference_dir=$data/references" \
   --set "run.dir=$run" "$@" 2>&1 | tee "$run.log"
 echo "## RE per validation ($run)"
 python3 scripts/re_table.py "$run"

@@ -5,6 +5,7 @@
 //! Every level rejects unknown keys, naming the full dotted path of the key.
 
 mod limits;
+mod load;
 
 use crate::bop::{GtBox, ListFile};
 use crate::compat::Compat;
@@ -14,10 +15,11 @@ use crate::util::hash::fnv1a64;
 use crate::util::json::UniqueKeys;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 pub use crate::backend::DeviceSpec;
 pub use limits::{check_memory, estimate_step_bytes, step_size_keys, validation_size_keys, BatchKind};
+pub use load::{default_run_dir, ConfigSource};
 
 /// The keys that may change when a run continues: they change how it runs or logs, not its result.
 pub const RESULT_NEUTRAL_KEYS: [&str; 7] = [
@@ -99,7 +101,7 @@ pub struct SplitConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, expecting = "an image list: {\"file\": \"PATH\"} with an optional \"scene\"")]
 pub struct ImageList {
-    /// The list file; relative to the config file.
+    /// The list file; relative to the config file's folder, or to the working folder where a `--set` gives it.
     pub file: PathBuf,
     /// The scene of a list of plain image ids (LM: the object id); unused for `SS/IIIIII` lists.
     #[serde(default)]
@@ -364,115 +366,6 @@ impl Default for RunConfig {
 }
 
 impl TrainConfig {
-    /// Reads a config file, applies `overrides` ("key.path=value"), resolves relative paths against the
-    /// file's folder (`run.dir` against the working folder), makes them absolute and validates the result.
-    pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
-        let mut value = crate::util::fs::read_json_value(path)?;
-        if !value.is_object() {
-            return Err(Error::malformed(
-                path,
-                None,
-                "expected a JSON object of config sections (data, model, loss, optim, run, …)",
-            ));
-        }
-        for o in overrides {
-            apply_override(&mut value, o)?;
-        }
-        // A wrong type under a key that `--set` gave names the flag, not the file.
-        let blame = |key: &str| set_flag_for(key, overrides).unwrap_or_else(|| path.display().to_string());
-        let mut config = Self::deserialize(value, blame)?;
-        let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        config.resolve_paths(base).map_err(|e| named_by_set_flag(e, overrides))?;
-        config.validate_given(overrides)?;
-        Ok(config)
-    }
-
-    /// [`Self::validate`], where an error concerns a key that one of `overrides` gave, naming that `--set`
-    /// flag, as the user typed it, in place of the key.
-    pub fn validate_given(&self, overrides: &[String]) -> Result<()> {
-        self.validate().map_err(|e| named_by_set_flag(e, overrides))
-    }
-
-    /// Builds a config from JSON, reporting unknown keys and wrong types with their dotted path.
-    pub fn from_value(value: serde_json::Value, context: &str) -> Result<Self> {
-        Self::deserialize(value, |_| context.to_string())
-    }
-
-    /// Builds a config from JSON; an error names `context(key)` and the dotted key it is under.
-    fn deserialize(value: serde_json::Value, context: impl Fn(&str) -> String) -> Result<Self> {
-        serde_path_to_error::deserialize(value).map_err(|e| {
-            let path = e.path().to_string();
-            let inner = e.into_inner();
-            Error::config(format!("{}: key `{path}`", context(&path)), inner.to_string())
-        })
-    }
-
-    /// Builds the config a run folder stored, as that run trained: a config from before `loss.symmetric`
-    /// existed trained against the annotated pose, so the key reads as `off` there, not as today's default.
-    pub fn from_stored_value(mut value: serde_json::Value, context: &str) -> Result<Self> {
-        if let Some(loss) = value.get_mut("loss").and_then(serde_json::Value::as_object_mut) {
-            loss.entry("symmetric").or_insert_with(|| serde_json::json!("off"));
-        }
-        Self::from_value(value, context)
-    }
-
-    /// Resolves every relative data path of the config against `base` (the config file's folder) and
-    /// `run.dir` against the working folder, all made absolute, so that the stored config works from any
-    /// folder.
-    pub fn resolve_paths(&mut self, base: &Path) -> Result<()> {
-        let base = crate::util::fs::absolute(base)?;
-        self.map_data_paths(&mut |p| if p.is_relative() { base.join(p) } else { p.to_path_buf() });
-        self.with_absolute_paths_in_place()
-    }
-
-    /// The config with every path made absolute against the working folder.
-    pub fn with_absolute_paths(&self) -> Result<Self> {
-        let mut c = self.clone();
-        c.with_absolute_paths_in_place()?;
-        Ok(c)
-    }
-
-    fn with_absolute_paths_in_place(&mut self) -> Result<()> {
-        let mut failed = None;
-        let mut absolute = |p: &Path| {
-            crate::util::fs::absolute(p).unwrap_or_else(|e| {
-                failed = Some(e);
-                p.to_path_buf()
-            })
-        };
-        self.map_data_paths(&mut absolute);
-        if let Some(dir) = self.run.dir.as_mut() {
-            if dir.as_os_str().is_empty() {
-                return Err(Error::config(
-                    "config key `run.dir`",
-                    "is empty: name the run folder, or leave the key out for runs/<config file name>",
-                ));
-            }
-            *dir = absolute(dir);
-        }
-        failed.map_or(Ok(()), Err)
-    }
-
-    /// Applies `f` to every non-empty data path of the config (dataset roots, references, lists, weights).
-    fn map_data_paths(&mut self, f: &mut dyn FnMut(&Path) -> PathBuf) {
-        let mut fix = |p: &mut PathBuf| {
-            if !p.as_os_str().is_empty() {
-                *p = f(p);
-            }
-        };
-        fix(&mut self.data.root);
-        fix(&mut self.data.reference_dir);
-        for split in [&mut self.data.real, &mut self.data.pbr] {
-            if let Some(r) = split.root.as_mut() {
-                fix(r);
-            }
-            split.lists.iter_mut().for_each(|l| fix(&mut l.file));
-        }
-        if let Some(p) = self.model.pretrained.as_mut() {
-            fix(p);
-        }
-    }
-
     /// Checks ranges and consistency; errors name the key and the expected value.
     pub fn validate(&self) -> Result<()> {
         let bad = |key: &str, msg: String| Err(Error::config(format!("config key `{key}`"), msg));

@@ -356,3 +356,36 @@ fn an_error_about_what_a_flag_gave_names_the_flag() {
     assert_eq!(ran.code, Some(2), "{}", ran.stderr);
     assert!(ran.stderr.contains("error: --set optim.lr=-1: -1 must be > 0"), "{}", ran.stderr);
 }
+
+#[test]
+fn a_files_paths_are_read_against_its_folder_and_a_sets_against_the_working_folder() {
+    use dprost::config::{default_run_dir, ConfigSource};
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("configs")).unwrap();
+    let value =
+        json!({"data": {"root": "data", "real": {"split": "train", "lists": [{"file": "in_file.txt"}]}}});
+    let path = write(&dir.path().join("configs"), "c.json", &value);
+    let folder = dprost::util::fs::absolute(&dir.path().join("configs")).unwrap();
+    let cwd = std::env::current_dir().unwrap();
+    let c = TrainConfig::load(&path, &[]).unwrap();
+    assert_eq!(
+        (c.data.root.clone(), c.data.real.lists[0].file.clone()),
+        (folder.join("data"), folder.join("in_file.txt"))
+    );
+    let sets = vec![
+        "data.reference_dir=refs".to_string(),
+        r#"data.real={"lists": [{"file": "typed.txt"}]}"#.to_string(),
+    ];
+    let c = TrainConfig::load(&path, &sets).unwrap();
+    assert_eq!(c.data.root, folder.join("data"), "the file's own path, in a section a --set merges into");
+    assert_eq!(c.data.reference_dir, cwd.join("refs"));
+    assert_eq!(c.data.real.lists[0].file, cwd.join("typed.txt"));
+    let stored = TrainConfig::load(&path, &[]).unwrap();
+    let file = Path::new("run/config.json");
+    let resumed = TrainConfig::from_source(ConfigSource::Stored { config: &stored, file }, &sets).unwrap();
+    assert_eq!(resumed, c, "a resume with the same --set reads the same paths");
+    let bad = vec!["optim.lr=\"fast\"".to_string()];
+    let err = err_text(TrainConfig::from_source(ConfigSource::Stored { config: &stored, file }, &bad));
+    assert!(err.contains("--set optim.lr=\"fast\""), "{err}");
+    assert_eq!(default_run_dir(&path), Path::new("runs/c"));
+}

@@ -303,3 +303,76 @@ fn a_start_again_removes_the_stray_checkpoint_files_of_an_earlier_try() {
     let left: Vec<_> = std::fs::read_dir(&checkpoints).unwrap().map(|e| e.unwrap().file_name()).collect();
     assert_eq!(left, ["notes.txt"], "the stray files go, the user's stay");
 }
+
+#[test]
+fn a_relative_set_path_is_read_against_the_working_folder_with_config_and_with_resume_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let cwd = dir.path();
+    std::fs::create_dir_all(cwd.join("configs")).unwrap();
+    std::fs::create_dir_all(cwd.join("lists")).unwrap();
+    std::fs::write(cwd.join("lists/train.txt"), "1/000001\n1/000002\n1/000003\n1/000004\n").unwrap();
+    std::fs::write(cwd.join("lists/other.txt"), "1/000002\n1/000003\n1/000004\n1/000005\n").unwrap();
+    let mut config = tiny_on(&support::fixture("bop_tiny"), Path::new("run"));
+    config.run.dir = None;
+    config.optim.epochs = 10;
+    let file = support::write_config(&cwd.join("configs"), "tiny.json", &config);
+    let list = |name: &str| format!("data.real.lists=[{{\"file\": \"lists/{name}.txt\"}}]");
+    let train = |args: &[&str]| train_cli(Some(cwd), &args.iter().map(OsStr::new).collect::<Vec<_>>());
+    let started = train(&["--config", file.to_str().unwrap(), "--set", &list("train"), "--max-steps", "1"]);
+    assert_eq!(started.code, Some(0), "lists/ of the working folder, not of configs/: {}", started.stderr);
+    let run = cwd.join("runs/tiny");
+    let (_, stored) = RunDir::open(&run).unwrap();
+    assert_eq!(stored.data.real.lists[0].file, cwd.canonicalize().unwrap().join("lists/train.txt"));
+
+    let run_arg = run.to_str().unwrap();
+    let other = train(&["--resume", run_arg, "--set", &list("other"), "--max-steps", "2"]);
+    assert_eq!(other.code, Some(6), "another list is another run: {}", other.stderr);
+    assert!(
+        other.stderr.contains("the config differs") && other.stderr.contains("other.txt"),
+        "{}",
+        other.stderr
+    );
+    let resumed = train(&["--resume", run_arg, "--set", &list("train"), "--max-steps", "2"]);
+    assert_eq!(resumed.code, Some(0), "the same --set names the same list: {}", resumed.stderr);
+    assert!(resumed.stdout.contains("2 steps"), "{}", resumed.stdout);
+    let with_config = train(&[
+        "--resume",
+        run_arg,
+        "--config",
+        file.to_str().unwrap(),
+        "--set",
+        &list("train"),
+        "--max-steps",
+        "3",
+    ]);
+    assert_eq!(with_config.code, Some(0), "so does it with --config: {}", with_config.stderr);
+}
+
+#[test]
+fn the_library_entry_locks_the_run_folder_so_a_second_start_there_is_refused_while_one_trains() {
+    use dprost::train::{train_in, StepHook};
+    use std::sync::{Arc, Mutex};
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let config = tiny_on(&support::fixture("bop_tiny"), &run);
+    let second = Arc::new(Mutex::new(None));
+    let (seen, again, folder) = (second.clone(), config.clone(), run.clone());
+    let hook = StepHook(Arc::new(move |_| {
+        let refused = train_in(&folder, &again, Existing::Continue, &TrainOptions::default()).map(|_| ());
+        *seen.lock().unwrap() = Some(refused);
+    }));
+    let opts = TrainOptions { max_steps: Some(1), after_step: Some(hook), ..TrainOptions::default() };
+    let trained = train_in(&run, &config, Existing::Refuse, &opts).unwrap();
+    assert_eq!((trained.summary.steps, trained.start), (1, Start::Fresh));
+    let err = second.lock().unwrap().take().expect("the hook ran").expect_err("the folder is locked");
+    let err = support::error_of(err, "checkpoint");
+    assert!(err.contains("another dprost process is training in this run folder"), "{err}");
+    assert!(!run.join(".lock").exists(), "the lock goes with the call");
+    let resumed = train_in(&run, &config, Existing::Continue, &TrainOptions::default()).unwrap();
+    assert_eq!(resumed.start, Start::Resume, "free again once the first call returned");
+
+    let missing = dir.path().join("new/run");
+    let broken = tiny_on(&dir.path().join("no-dataset"), &missing);
+    train_in(&missing, &broken, Existing::Refuse, &TrainOptions::default()).expect_err("no dataset");
+    assert!(!dir.path().join("new").exists(), "a failed start leaves nothing it made");
+}

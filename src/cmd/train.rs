@@ -4,13 +4,13 @@ use super::Outcome;
 use anyhow::Context;
 use clap::Args;
 use dprost::backend::device_named;
-use dprost::config::{apply_override, named_by_set_flag, set_flag_for, RunConfig, TrainConfig};
-use dprost::run::lock::RunLock;
+use dprost::config::{
+    default_run_dir, named_by_set_flag, set_flag_for, ConfigSource, RunConfig, TrainConfig,
+};
 use dprost::run::run_dir::{RunDir, StageScore};
-use dprost::train::{open_or_resume, train, Existing, Start, StopReason, TrainOptions, TrainSummary};
-use dprost::util::fs::read_json;
+use dprost::train::{train_in, Existing, StopReason, TrainOptions, TrainSummary};
 use dprost::util::signal::ctrlc_flag;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `dprost train`.
 #[derive(Args)]
@@ -45,14 +45,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
         Some(dir) => {
             let config = match &args.config {
                 Some(file) => TrainConfig::load(file, &sets)?,
-                None => with_overrides(&RunDir::open(dir).context("--resume")?.1, &sets)?,
+                None => {
+                    let (run, stored) = RunDir::open(dir).context("--resume")?;
+                    let source = ConfigSource::Stored { config: &stored, file: &run.config_path() };
+                    TrainConfig::from_source(source, &sets)?
+                }
             };
             (dir.clone(), config, Existing::Continue)
         }
         None => {
             let file = args.config.as_deref().context("--config FILE is required without --resume")?;
             let config = TrainConfig::load(file, &sets)?;
-            let dir = config.run.dir.clone().unwrap_or_else(|| default_dir(file));
+            let dir = config.run.dir.clone().unwrap_or_else(|| default_run_dir(file));
             (dir, config, Existing::Refuse)
         }
     };
@@ -60,35 +64,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
         let given = set_flag_for("run.device", &args.set).unwrap_or_else(|| "config key `run.device`".into());
         device_named(&config.run.device, &given)?;
     }
-    let lock = RunLock::acquire(&dir)?;
     let opts = TrainOptions { stop: ctrlc_flag()?, max_steps: args.max_steps, ..TrainOptions::default() };
-    let trained = lock.release_after(open_or_resume(&dir, &config, existing).and_then(|opened| {
-        eprintln!("run directory: {}", opened.run.root().display());
-        if opened.start == Start::Finished {
-            eprintln!("the run has finished: nothing to train; its summary.json is left as it is");
-            return Ok((read_json::<TrainSummary>(&opened.run.summary_path())?, opened.run));
-        }
-        Ok((train(&config, &opened.run, opened.resume(), &opts)?, opened.run))
-    }));
     // What reads the config later (opening the data) names a key that a --set gave by that flag.
-    let (trained, run) = trained.map_err(|e| named_by_set_flag(e, &args.set))?;
-    print_summary(&trained, &run, &config.run);
-    Ok(if trained.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
-}
-
-/// `runs/<config file stem>`.
-fn default_dir(config: &Path) -> PathBuf {
-    PathBuf::from("runs").join(config.file_stem().unwrap_or_default())
-}
-
-fn with_overrides(config: &TrainConfig, sets: &[String]) -> anyhow::Result<TrainConfig> {
-    let mut value = serde_json::to_value(config)?;
-    for s in sets {
-        apply_override(&mut value, s)?;
-    }
-    let c = TrainConfig::from_value(value, "--set")?;
-    c.validate_given(sets)?;
-    Ok(c.with_absolute_paths()?)
+    let trained = train_in(&dir, &config, existing, &opts).map_err(|e| named_by_set_flag(e, &args.set))?;
+    print_summary(&trained.summary, &trained.run, &config.run);
+    Ok(if trained.summary.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
 }
 
 /// `n` `word`s, or one `word`.

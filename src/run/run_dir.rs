@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+/// The resolved config's file in a run folder.
+pub const CONFIG_JSON: &str = "config.json";
+
 /// The pose quality of one cascade stage on the validation part.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StageScore {
@@ -103,7 +106,7 @@ fn not_a_run(root: &Path) -> Error {
     };
     if !meta.is_dir() {
         let hint = match (root.file_name(), root.parent()) {
-            (Some(name), Some(parent)) if name == "config.json" => {
+            (Some(name), Some(parent)) if name == CONFIG_JSON => {
                 format!(": give the folder that holds it, {}", parent.display())
             }
             _ => String::new(),
@@ -113,7 +116,7 @@ fn not_a_run(root: &Path) -> Error {
     let mut names = names_in(root).unwrap_or_default();
     names.sort();
     let runs: Vec<String> =
-        names.iter().filter(|n| root.join(n).join("config.json").is_file()).cloned().collect();
+        names.iter().filter(|n| root.join(n).join(CONFIG_JSON).is_file()).cloned().collect();
     let holds = match (names.is_empty(), runs.is_empty()) {
         (true, _) => "it is empty".to_string(),
         (false, false) => format!("it holds the run folders {}", listed_names(&runs)),
@@ -143,7 +146,7 @@ impl RunDir {
     /// Starts a new run in `root`, writing the resolved config with absolute paths. Refuses a folder that
     /// already holds a run (resume it with `--resume`, or choose another `run.dir`).
     pub fn create(root: &Path, config: &TrainConfig) -> Result<Self> {
-        if root.join("config.json").exists() {
+        if root.join(CONFIG_JSON).exists() {
             return Err(Error::checkpoint(
                 root.display().to_string(),
                 "already holds a run (config.json): resume it with --resume, or set another run.dir"
@@ -190,7 +193,7 @@ impl RunDir {
     pub fn clear_unstarted(root: &Path) -> Result<bool> {
         let entries = names_in(root)?;
         let unstarted = entries.iter().all(|name| match name.as_str() {
-            ".lock" | "config.json" => root.join(name).is_file(),
+            ".lock" | CONFIG_JSON => root.join(name).is_file(),
             "checkpoints" => names_in(&root.join(name)).is_ok_and(|e| e.is_empty()),
             _ => false,
         });
@@ -207,14 +210,14 @@ impl RunDir {
 
     fn write_config(root: &Path, config: &TrainConfig) -> Result<()> {
         let config = config.with_absolute_paths()?;
-        fs::write_atomic(&root.join("config.json"), format!("{}\n", config.to_json()).as_bytes())
+        fs::write_atomic(&root.join(CONFIG_JSON), format!("{}\n", config.to_json()).as_bytes())
     }
 
     /// Opens an existing run for `--resume`: its folder and its resolved config. A folder that does not
     /// exist is an [`Error::Io`] of kind `NotFound`; a file, or a folder without `config.json`, is an
     /// [`Error::Checkpoint`] that says what it is.
     pub fn open(root: &Path) -> Result<(Self, TrainConfig)> {
-        let path = root.join("config.json");
+        let path = root.join(CONFIG_JSON);
         if !path.is_file() {
             return Err(not_a_run(root));
         }
@@ -241,6 +244,11 @@ impl RunDir {
     /// Whether the run has a `last` checkpoint sidecar (written or not, verified or not).
     pub fn has_checkpoint(&self) -> bool {
         self.checkpoints.sidecar_path(Slot::Last).exists()
+    }
+
+    /// `config.json`, the resolved config.
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join(CONFIG_JSON)
     }
 
     /// `metrics.jsonl`.

@@ -5,7 +5,7 @@ use super::trainer::{StopReason, TrainSummary};
 use crate::config::{TrainConfig, RESULT_NEUTRAL_KEYS};
 use crate::error::{Error, Result};
 use crate::run::official::IMPORT_MARKER;
-use crate::run::run_dir::{listed_names, names_in, RunDir};
+use crate::run::run_dir::{listed_names, names_in, RunDir, CONFIG_JSON};
 use std::path::Path;
 
 /// What to do when the folder already holds a run.
@@ -50,7 +50,7 @@ impl OpenedRun {
 /// its stored config differs from `config` only in the [`RESULT_NEUTRAL_KEYS`].
 pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> Result<OpenedRun> {
     config.check_trainable()?;
-    if !dir.join("config.json").exists() {
+    if !dir.join(CONFIG_JSON).exists() {
         check_new_run_folder(dir)?;
         return Ok(OpenedRun { run: RunDir::create(dir, config)?, start: Start::Fresh });
     }
@@ -82,7 +82,7 @@ pub fn open_or_resume(dir: &Path, config: &TrainConfig, existing: Existing) -> R
                 "the config differs from the run's ({}) in {}: {}; only {} may change when a run continues. \
                  `dprost train --resume {}` without --config continues the run as it was; to train this \
                  config, set another run.dir",
-                dir.join("config.json").display(),
+                dir.join(CONFIG_JSON).display(),
                 if differences.len() == 1 {
                     "a key that changes the result"
                 } else {
@@ -123,7 +123,7 @@ fn check_new_run_folder(dir: &Path) -> Result<()> {
 /// The keys that change the result in which `config` differs from the run in `dir`, each as `key: old → new`;
 /// none where `dir` holds no run with a checkpoint (a new or restarted run takes `config` as it is).
 pub fn run_differences(dir: &Path, config: &TrainConfig) -> Result<Vec<String>> {
-    if !dir.join("config.json").exists() || !RunDir::holds_checkpoint(dir)? {
+    if !dir.join(CONFIG_JSON).exists() || !RunDir::holds_checkpoint(dir)? {
         return Ok(Vec::new());
     }
     let (_, stored) = RunDir::open(dir)?;
