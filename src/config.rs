@@ -312,7 +312,7 @@ impl Default for ModelConfig {
             stages: 2,
             n_z: 64,
             projector: Projector::Fused,
-            tau: 0.5,
+            tau: crate::ops::projector::DEFAULT_TAU,
             detach_pose_between_stages: false,
             compat: Compat::Dprost,
         }

@@ -47,5 +47,6 @@ mod synth_gt_scores;
 mod train_lock;
 mod train_notes;
 mod train_policy;
+mod train_preflight;
 mod train_resume;
 mod viz;

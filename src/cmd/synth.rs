@@ -5,8 +5,8 @@ use anyhow::Context;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{
-    azimuth_problem, elevation_problem, ensure_demo_data, generate, prepare_output, SynthConfig,
-    MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
+    azimuth_problem, default_demo_dir, elevation_problem, ensure_demo_data, generate, prepare_output,
+    SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
 };
 use dprost::util::signal::ctrlc_flag;
 use std::path::PathBuf;
@@ -64,7 +64,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         println!("wrote {} objects to {}", objects.meshes.len(), dir.display());
         return Ok(Outcome::Done);
     }
-    let dir = args.out.clone().unwrap_or_else(|| PathBuf::from("data/demo"));
+    let dir = args.out.clone().unwrap_or_else(default_demo_dir);
     ctrlc_flag()?.set_exit_note(move || {
         format!(
             "the dataset in {} was cut off (dprost_synth.partial marks it): the same command (`{}`) makes it \
@@ -74,7 +74,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         )
     });
     if args.demo {
-        let dir = args.out.unwrap_or_else(|| PathBuf::from("data/demo"));
+        let dir = args.out.unwrap_or_else(default_demo_dir);
         let cfg = SynthConfig { seed: args.seed, ..SynthConfig::demo_default() };
         let start = std::time::Instant::now();
         ensure_demo_data(&dir, &cfg, "--out")?;

@@ -23,7 +23,8 @@ impl RunLock {
     /// Takes the lock of the run folder `dir` (created if missing), or refuses when another process holds
     /// it.
     pub fn acquire(dir: &Path) -> Result<Self> {
-        let was_empty = std::fs::read_dir(dir).map_or(true, |mut entries| entries.next().is_none());
+        // A folder that cannot be read is not taken for empty: a failed start then removes nothing there.
+        let was_empty = crate::util::fs::is_missing_or_empty(dir).unwrap_or(false);
         let made = dir.ancestors().take_while(|a| !a.as_os_str().is_empty() && !a.exists()).last();
         let made = made.map(Path::to_path_buf);
         let lock = FolderLock::acquire(

@@ -14,7 +14,7 @@ use crate::config::TrainConfig;
 use crate::error::{Error, Result};
 use crate::model::loss::StageLoss;
 use crate::run::checkpoint::{CheckpointDir, Slot};
-use crate::util::fs;
+use crate::util::fs::{self, listed_names, names_in};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -87,14 +87,6 @@ impl MetricsRecord {
     }
 }
 
-/// The names of the entries of the folder `dir`.
-pub fn names_in(dir: &Path) -> Result<Vec<String>> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    entries
-        .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()).map_err(|e| Error::io(dir, e)))
-        .collect()
-}
-
 /// The error for `root`, which holds no `config.json`: missing, a file, or a folder of something else.
 fn not_a_run(root: &Path) -> Error {
     let meta = match std::fs::metadata(root) {
@@ -123,16 +115,6 @@ fn not_a_run(root: &Path) -> Error {
         (false, true) => format!("it holds {}", listed_names(&names)),
     };
     Error::checkpoint(root, format!("is not a run folder (no config.json): {holds}"))
-}
-
-/// Up to five names, then how many more.
-pub fn listed_names(names: &[String]) -> String {
-    const SHOWN: usize = 5;
-    let mut text = names[..names.len().min(SHOWN)].join(", ");
-    if names.len() > SHOWN {
-        text.push_str(&format!(" and {} more", names.len() - SHOWN));
-    }
-    text
 }
 
 /// An open run directory.

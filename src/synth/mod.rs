@@ -349,17 +349,13 @@ fn remove_outputs(out: &Path) -> Result<()> {
 /// Whether `out` is missing or empty; an I/O error names it, and a file there `flag`, the command's flag of
 /// `out`.
 fn is_missing_or_empty(out: &Path, flag: &str) -> Result<bool> {
-    if !out.exists() {
-        return Ok(true);
-    }
-    if !out.is_dir() {
+    if out.exists() && !out.is_dir() {
         return Err(Error::config(
             flag,
             format!("{} is a file, not a folder: give a new or empty folder for the dataset", out.display()),
         ));
     }
-    let mut entries = std::fs::read_dir(out).map_err(|e| Error::io(out, e))?;
-    Ok(entries.next().is_none())
+    crate::util::fs::is_missing_or_empty(out)
 }
 
 /// Makes `out` ready for [`generate`]: a missing or empty folder is used as it is; from the output of an

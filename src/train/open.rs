@@ -5,7 +5,8 @@ use super::trainer::{StopReason, TrainSummary};
 use crate::config::{TrainConfig, RESULT_NEUTRAL_KEYS};
 use crate::error::{Error, Result};
 use crate::run::official::IMPORT_MARKER;
-use crate::run::run_dir::{listed_names, names_in, RunDir, CONFIG_JSON};
+use crate::run::run_dir::{RunDir, CONFIG_JSON};
+use crate::util::fs::{listed_names, names_in};
 use std::path::Path;
 
 /// What to do when the folder already holds a run.

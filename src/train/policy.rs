@@ -1,5 +1,6 @@
 //! The rules of a run, apart from the loop that follows them: when `last` is written, when validation runs,
-//! what an epoch scores and when that score makes a new `best`.
+//! what an epoch scores and when that score makes a new `best` (a rule that lives in `run::run_dir`, as the
+//! loss curve marks `best` by it too).
 
 use crate::config::TrainConfig;
 use crate::run::run_dir::StageScore;

@@ -10,7 +10,7 @@ use crate::config::{
     TrainConfig,
 };
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, MAX_LISTED_PROBLEMS};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
@@ -73,22 +73,35 @@ impl<'a> Session<'a> {
             set.pbr.len(),
             set.objects()
         );
-        let mut checked = check_training_images(&set, &config.data)?;
+        let mut checks = vec![check_training_images(&set, &config.data)];
         let test_set = match &config.validation.test_split {
             Some(split) => {
                 let sc = SplitConfig { split: split.clone(), ..SplitConfig::default() };
                 let test = Arc::new(TrainingSet::open_for_evaluation(&config.data, &sc)?);
-                let report = check_training_images(&test, &config.data)?;
-                checked.images += report.images;
-                checked.seconds += report.seconds;
+                checks.push(check_training_images(&test, &config.data));
                 Some(test)
             }
             None => None,
         };
-        note(&format!("pre-flight: {} images checked in {:.2} s", checked.images, checked.seconds));
-        let varmap = VarMap::new();
+        let (mut images, mut seconds, mut failed) = (0, 0.0, Vec::new());
+        for check in checks {
+            match check {
+                Ok(report) => (images, seconds) = (images + report.images, seconds + report.seconds),
+                Err(e) => failed.push(e),
+            }
+        }
+        if failed.is_empty() {
+            note(&format!("pre-flight: {images} images checked in {seconds:.2} s"));
+        }
+        // The references are checked even where the images failed, so that the pre-flight reports both.
         let renderer =
-            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
+            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device);
+        let renderer = match renderer {
+            Ok(renderer) if failed.is_empty() => renderer,
+            Ok(_) => return Err(reported_together(failed)),
+            Err(e) => return Err(reported_together(failed.into_iter().chain([e]).collect())),
+        };
+        let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, &device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         let points = match config.loss.kind {
@@ -191,6 +204,30 @@ impl<'a> Session<'a> {
         self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
         Ok(())
     }
+}
+
+/// The failed checks of a pre-flight as one error: a single one as it is, several as one list of every
+/// problem they found (each check's own list flattened into it).
+fn reported_together(failed: Vec<Error>) -> Error {
+    let failed = match <[Error; 1]>::try_from(failed) {
+        Ok([one]) => return one,
+        Err(several) => several,
+    };
+    let (mut problems, mut total) = (Vec::new(), 0);
+    for e in failed {
+        match e {
+            Error::Problems { problems: listed, total: found, .. } => {
+                total += found;
+                problems.extend(listed);
+            }
+            one => {
+                total += 1;
+                problems.push(one);
+            }
+        }
+    }
+    problems.truncate(MAX_LISTED_PROBLEMS);
+    Error::Problems { what: "the pre-flight".into(), problems, total }
 }
 
 /// What a run without validation instances (with `validation.fraction` = `fraction`) ranks `best` by, and

@@ -186,6 +186,34 @@ pub fn remove_dir_all_if_exists(dir: &Path) -> Result<()> {
     }
 }
 
+/// The names of the entries of the folder `dir`.
+pub fn names_in(dir: &Path) -> Result<Vec<String>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    entries
+        .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()).map_err(|e| Error::io(dir, e)))
+        .collect()
+}
+
+/// Whether the folder `dir` is missing or has no entries; an error names it where it cannot be read (a file
+/// among them).
+pub fn is_missing_or_empty(dir: &Path) -> Result<bool> {
+    match std::fs::read_dir(dir) {
+        Ok(mut entries) => Ok(entries.next().is_none()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(true),
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+/// Up to five names, then how many more.
+pub fn listed_names(names: &[String]) -> String {
+    const SHOWN: usize = 5;
+    let mut text = names[..names.len().min(SHOWN)].join(", ");
+    if names.len() > SHOWN {
+        text.push_str(&format!(" and {} more", names.len() - SHOWN));
+    }
+    text
+}
+
 /// `path` made absolute against the working folder, with `.` and `..` components resolved lexically.
 pub fn absolute(path: &Path) -> Result<PathBuf> {
     let full = std::path::absolute(path).map_err(|e| Error::io(path, e))?;
@@ -205,6 +233,19 @@ pub fn absolute(path: &Path) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_folder_is_missing_or_empty_until_it_holds_an_entry_and_a_file_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("sub");
+        assert!(is_missing_or_empty(&sub).unwrap(), "missing");
+        std::fs::create_dir(&sub).unwrap();
+        assert!(is_missing_or_empty(&sub).unwrap(), "empty");
+        std::fs::write(sub.join("f"), "").unwrap();
+        assert!(!is_missing_or_empty(&sub).unwrap(), "holds a file");
+        let err = is_missing_or_empty(&sub.join("f")).expect_err("a file is not a folder").to_string();
+        assert!(err.contains("sub/f"), "{err}");
+    }
 
     #[test]
     fn a_folder_under_a_file_names_the_file() {

@@ -19,6 +19,7 @@ use crate::inference::{
     ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage, TimingRow, PREFETCH_IMAGES,
 };
 use crate::render::PreparedMesh;
+use crate::run::run_dir::CONFIG_JSON;
 use crate::util::fs::write_png;
 use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_json_atomic};
 use crate::util::lock::FolderLock;
@@ -458,7 +459,7 @@ fn check_output_folder(out: &Path) -> Result<()> {
         ))
     };
     let others = [
-        ("config.json", "a training run"),
+        (CONFIG_JSON, "a training run"),
         (REPORT_FILES[0], "an evaluation"),
         (UNFINISHED_JSON, "an evaluation that was cut off"),
     ];

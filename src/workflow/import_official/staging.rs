@@ -2,8 +2,8 @@
 //! once complete, so that a cut-off import never leaves a run behind, and the next one removes what it left.
 
 use crate::error::{Error, Result};
-use crate::run::run_dir::listed_names;
 use crate::util::fs;
+use crate::util::fs::listed_names;
 use crate::util::lock::FolderLock;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
