@@ -8,7 +8,7 @@ use crate::support;
 use dprost::bop::Dataset;
 use dprost::reference::{read_header, reference_path, CarveOptions, Freshness};
 use dprost::run::run_dir::RunDir;
-use dprost::train::signal::StopFlag;
+use dprost::util::signal::StopFlag;
 use dprost::workflow::demo::{carve_stale, demo_config, evaluation_exit_note};
 use std::ffi::OsStr;
 use std::path::Path;

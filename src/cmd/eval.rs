@@ -8,7 +8,7 @@ use dprost::evaluation::{
     read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection,
     COMPARISON_FILES, REPORT_FILES,
 };
-use dprost::train::signal::ctrlc_flag;
+use dprost::util::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
 /// Which models' vertices the errors use.

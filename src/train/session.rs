@@ -1,5 +1,5 @@
 //! What a run trains with, built once: the device, the training set, the seeded cascade, Adam and the
-//! validator; and the checkpointer that writes and restores them.
+//! validator; and [`Session`]'s writing of the `last` and `best` checkpoints and its restoring of `last`.
 
 use super::schedule::StepSchedule;
 use super::validate::Validator;
@@ -10,7 +10,7 @@ use crate::config::{
     TrainConfig,
 };
 use crate::data::{check_training_images, plan_epoch, TrainingSet};
-use crate::error::{candle_message, Error, Result};
+use crate::error::{Error, Result, MAX_LISTED_PROBLEMS};
 use crate::model::init::seeded_var_builder;
 use crate::model::loss::model_points;
 use crate::model::{resnet_config, stage_prefix, Cascade, LossSymmetries, Renderer};
@@ -25,31 +25,6 @@ use crate::util::rng::{derived_rng, RngState};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use std::sync::Arc;
-
-/// The candle device `text` (`cpu` or `cuda:N`) names; an error names `field`, where the text came from.
-pub fn device_named(text: &str, field: &str) -> Result<Device> {
-    device(crate::config::DeviceSpec::parse(text, field)?, field)
-}
-
-/// The candle device `spec` names; an error names `field`, where the spec came from (a config key or a flag).
-pub fn device(spec: crate::config::DeviceSpec, field: &str) -> Result<Device> {
-    match spec {
-        crate::config::DeviceSpec::Cpu => Ok(Device::Cpu),
-        crate::config::DeviceSpec::Cuda(n) => {
-            #[cfg(feature = "cuda")]
-            crate::backend::driver::check_this_machine()
-                .map_err(|msg| Error::config(field, format!("cuda:{n}: {msg}")))?;
-            Device::new_cuda(n).map_err(|e| {
-                let hint = if cfg!(feature = "cuda") {
-                    "no usable NVIDIA GPU or driver"
-                } else {
-                    "CUDA needs a build with --features cuda"
-                };
-                Error::config(field, format!("cuda:{n}: {} ({hint})", candle_message(&e)))
-            })
-        }
-    }
-}
 
 /// Everything one run of `train` works with.
 pub(super) struct Session<'a> {
@@ -74,9 +49,9 @@ impl<'a> Session<'a> {
     /// Opens the data, builds the cascade with seeded weights, Adam over its trainable variables (names
     /// sorted; BatchNorm's running statistics are not trained) and the validator.
     pub fn new(config: &'a TrainConfig, run: &'a RunDir) -> Result<Self> {
-        let device = device(config.device()?, "run.device")?;
+        let device = crate::backend::device(config.device()?, "run.device")?;
         crate::backend::allow_tf32(config.run.tf32);
-        if config.run.tf32 && device.is_cpu() {
+        if config.run.tf32 && !crate::backend::has_tf32(&device) {
             note("run.tf32 has no effect on the CPU: its f32 GEMMs stay f32");
         }
         let o = &config.optim;
@@ -98,22 +73,35 @@ impl<'a> Session<'a> {
             set.pbr.len(),
             set.objects()
         );
-        let mut checked = check_training_images(&set, &config.data)?;
+        let mut checks = vec![check_training_images(&set, &config.data)];
         let test_set = match &config.validation.test_split {
             Some(split) => {
                 let sc = SplitConfig { split: split.clone(), ..SplitConfig::default() };
                 let test = Arc::new(TrainingSet::open_for_evaluation(&config.data, &sc)?);
-                let report = check_training_images(&test, &config.data)?;
-                checked.images += report.images;
-                checked.seconds += report.seconds;
+                checks.push(check_training_images(&test, &config.data));
                 Some(test)
             }
             None => None,
         };
-        note(&format!("pre-flight: {} images checked in {:.2} s", checked.images, checked.seconds));
-        let varmap = VarMap::new();
+        let (mut images, mut seconds, mut failed) = (0, 0.0, Vec::new());
+        for check in checks {
+            match check {
+                Ok(report) => (images, seconds) = (images + report.images, seconds + report.seconds),
+                Err(e) => failed.push(e),
+            }
+        }
+        if failed.is_empty() {
+            note(&format!("pre-flight: {images} images checked in {seconds:.2} s"));
+        }
+        // The references are checked even where the images failed, so that the pre-flight reports both.
         let renderer =
-            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device)?;
+            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device);
+        let renderer = match renderer {
+            Ok(renderer) if failed.is_empty() => renderer,
+            Ok(_) => return Err(reported_together(failed)),
+            Err(e) => return Err(reported_together(failed.into_iter().chain([e]).collect())),
+        };
+        let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, &device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;
         let points = match config.loss.kind {
@@ -216,6 +204,30 @@ impl<'a> Session<'a> {
         self.run.checkpoints().save(Slot::Best, &self.hash, state.clone(), &weights, None)?;
         Ok(())
     }
+}
+
+/// The failed checks of a pre-flight as one error: a single one as it is, several as one list of every
+/// problem they found (each check's own list flattened into it).
+fn reported_together(failed: Vec<Error>) -> Error {
+    let failed = match <[Error; 1]>::try_from(failed) {
+        Ok([one]) => return one,
+        Err(several) => several,
+    };
+    let (mut problems, mut total) = (Vec::new(), 0);
+    for e in failed {
+        match e {
+            Error::Problems { problems: listed, total: found, .. } => {
+                total += found;
+                problems.extend(listed);
+            }
+            one => {
+                total += 1;
+                problems.push(one);
+            }
+        }
+    }
+    problems.truncate(MAX_LISTED_PROBLEMS);
+    Error::Problems { what: "the pre-flight".into(), problems, total }
 }
 
 /// What a run without validation instances (with `validation.fraction` = `fraction`) ranks `best` by, and

@@ -3,8 +3,8 @@
 
 use crate::error::{Error, Result};
 use crate::run::official::is_unmarked_import;
-use crate::run::run_dir::listed_names;
 use crate::util::fs;
+use crate::util::fs::listed_names;
 use crate::util::lock::FolderLock;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
