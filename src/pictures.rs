@@ -5,7 +5,8 @@ use crate::bop::{Dataset, ModelSet, Split};
 use crate::draw::figures::{contour_overlay, stage_strip, Overlay};
 use crate::error::{Error, Result};
 use crate::evaluation::{
-    is_pictures_folder, DETECTION_PNG, PICTURES_INDEX_TITLE, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG,
+    is_pictures_folder, DETECTION_PNG, PICTURES_INDEX, PICTURES_INDEX_TITLE, RECALL_PNG, REPORT_MD,
+    STAGES_DETECTION_PNG, STAGES_PNG,
 };
 use crate::geometry::Pose;
 use crate::inference::{InferenceOutput, RefineTarget};
@@ -46,6 +47,12 @@ pub fn pick_images(samples: &[RefineTarget], n: usize) -> BTreeSet<usize> {
     (0..samples.len()).filter(|&i| chosen.contains(&(samples[i].scene_id, samples[i].im_id))).collect()
 }
 
+/// The folder of the pictures folder that holds the images with their contours.
+const IMAGES_DIR: &str = "images";
+
+/// The folder of the pictures folder that holds the stage strips.
+const STRIPS_DIR: &str = "stages";
+
 /// Rotation error (degrees) and translation error (mm) between two poses.
 fn pose_error(a: &Pose, b: &Pose) -> (f64, f64) {
     let c = (((a.r.transpose() * b.r).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
@@ -62,8 +69,8 @@ pub fn write_pictures(
     out_dir: &Path,
     opts: &PictureOptions,
 ) -> Result<PathBuf> {
-    create_dir_all(&out_dir.join("images"))?;
-    create_dir_all(&out_dir.join("stages"))?;
+    create_dir_all(&out_dir.join(IMAGES_DIR))?;
+    create_dir_all(&out_dir.join(STRIPS_DIR))?;
     let mut by_image: BTreeMap<(u32, u32), Vec<usize>> = BTreeMap::new();
     for &i in output.visuals.keys() {
         let s = &output.samples[i];
@@ -107,8 +114,8 @@ pub fn write_pictures(
         }
         let name = format!("{scene_id:06}_{im_id:06}.png");
         let picture = contour_overlay(&rgb, &k, &items, opts.thickness);
-        write_png(&out_dir.join("images").join(&name), &picture)?;
-        let _ = writeln!(index, "![scene {scene_id} image {im_id}](images/{name})\n");
+        write_png(&out_dir.join(IMAGES_DIR).join(&name), &picture)?;
+        let _ = writeln!(index, "![scene {scene_id} image {im_id}]({IMAGES_DIR}/{name})\n");
         index.push_str(
             "| object | stage strip | RE (°) / TE (mm) per pose: initial, stage 1, … |\n|---|---|---|\n",
         );
@@ -117,7 +124,7 @@ pub fn write_pictures(
             let v = &output.visuals[&i];
             let strip_name = format!("{scene_id:06}_{im_id:06}_{n:02}_obj{:06}.png", s.obj_id);
             write_png(
-                &out_dir.join("stages").join(&strip_name),
+                &out_dir.join(STRIPS_DIR).join(&strip_name),
                 &stage_strip(&v.crop, &v.renders, v.size, 2),
             )?;
             let errors: Vec<String> = output
@@ -133,11 +140,15 @@ pub fn write_pictures(
                     nearest.map_or("–".to_string(), |(re, te)| format!("{re:.1} / {te:.1}"))
                 })
                 .collect();
-            let _ =
-                writeln!(index, "| {} | ![strip](stages/{strip_name}) | {} |", s.obj_id, errors.join(", "));
+            let _ = writeln!(
+                index,
+                "| {} | ![strip]({STRIPS_DIR}/{strip_name}) | {} |",
+                s.obj_id,
+                errors.join(", ")
+            );
         }
     }
-    let path = out_dir.join("index.md");
+    let path = out_dir.join(PICTURES_INDEX);
     write_atomic(&path, index.as_bytes())?;
     Ok(path)
 }
@@ -147,8 +158,8 @@ pub fn write_pictures(
 fn evaluation_links(out_dir: &Path) -> String {
     let Some(parent) = out_dir.parent() else { return String::new() };
     let mut links = Vec::new();
-    if parent.join("report.md").is_file() {
-        links.push("[report.md](../report.md)".to_string());
+    if parent.join(REPORT_MD).is_file() {
+        links.push(format!("[{REPORT_MD}](../{REPORT_MD})"));
     }
     for (file, what) in [
         (RECALL_PNG, "recall per object"),

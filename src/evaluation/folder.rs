@@ -33,7 +33,10 @@ pub const VALIDATION_JSON: &str = "validation.json";
 /// The pictures folder of a trained model's evaluation.
 pub const PICTURES_DIR: &str = "pictures";
 
-/// The first line of the pictures folder's `index.md`, which tells a folder of ours from one of the user's.
+/// The pictures folder's index page, which links every picture.
+pub const PICTURES_INDEX: &str = "index.md";
+
+/// The first line of the pictures folder's [`PICTURES_INDEX`], which tells a folder of ours from one of the user's.
 pub const PICTURES_INDEX_TITLE: &str = "# dprost pictures";
 
 /// The list of the files a trained model's evaluation is moving from its staging folder into its folder:
@@ -53,9 +56,9 @@ struct Unfinished {
     files: Vec<String>,
 }
 
-/// Whether `dir` is a pictures folder that an evaluation wrote (its `index.md` says so).
+/// Whether `dir` is a pictures folder that an evaluation wrote (its [`PICTURES_INDEX`] says so).
 pub fn is_pictures_folder(dir: &Path) -> bool {
-    std::fs::read_to_string(dir.join("index.md")).is_ok_and(|t| t.starts_with(PICTURES_INDEX_TITLE))
+    std::fs::read_to_string(dir.join(PICTURES_INDEX)).is_ok_and(|t| t.starts_with(PICTURES_INDEX_TITLE))
 }
 
 /// The names a trained model's evaluation writes into its folder: its results CSV `results_csv`, the report's

@@ -25,13 +25,13 @@ pub use curves::{
 pub use folder::{
     begin_evaluation, check_inputs_kept, check_out_dir, check_out_entries, check_plain_name,
     finish_evaluation, is_pictures_folder, publish_evaluation, remove_earlier_evaluation,
-    trained_evaluation_files, PICTURES_DIR, PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG, STAGES_JSON,
-    STAGES_PNG, STAGING_DIR, UNFINISHED_JSON, VALIDATION_JSON,
+    trained_evaluation_files, PICTURES_DIR, PICTURES_INDEX, PICTURES_INDEX_TITLE, STAGES_DETECTION_PNG,
+    STAGES_JSON, STAGES_PNG, STAGING_DIR, UNFINISHED_JSON, VALIDATION_JSON,
 };
 pub use report::{
     Bop19Column, Bop24Column, DiameterRecalls, InstanceResult, ObjectReport, PixelRecalls, ReTeRecalls,
     Report, Scores, TranslationScale, UnmatchedEstimates, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG,
-    RECALL_PNG, REPORT_FILES,
+    RECALL_PNG, REPORT_FILES, REPORT_JSON, REPORT_MD,
 };
 pub use results_csv::{read_results_csv, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};

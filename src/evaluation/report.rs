@@ -24,8 +24,14 @@ pub const RECALL_PNG: &str = "recall.png";
 /// The 6D detection AP curves' file in an evaluation's folder.
 pub const DETECTION_PNG: &str = "detection.png";
 
+/// The report's scores, per object and pooled, in an evaluation's folder.
+pub const REPORT_JSON: &str = "report.json";
+
+/// The report's tables in an evaluation's folder.
+pub const REPORT_MD: &str = "report.md";
+
 /// The files [`Report::write`] writes into its folder.
-pub const REPORT_FILES: [&str; 4] = ["report.json", "report.md", RECALL_PNG, DETECTION_PNG];
+pub const REPORT_FILES: [&str; 4] = [REPORT_JSON, REPORT_MD, RECALL_PNG, DETECTION_PNG];
 
 /// Recalls (%) at 0.02, 0.05 and 0.1 of the object diameter.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -265,7 +271,7 @@ impl Report {
 
     /// The files of [`Report::write`], into a folder already cleared of an earlier evaluation.
     pub(crate) fn write_files(&self, out_dir: &Path) -> Result<()> {
-        write_json_atomic(&out_dir.join("report.json"), self)?;
+        write_json_atomic(&out_dir.join(REPORT_JSON), self)?;
         write_curves(&out_dir.join(RECALL_PNG), "recall per object", &report_curves(self))?;
         if self.bop24.is_some() {
             write_curves(
@@ -274,7 +280,7 @@ impl Report {
                 &detection_curves(self),
             )?;
         }
-        write_atomic(&out_dir.join("report.md"), self.to_markdown().as_bytes())
+        write_atomic(&out_dir.join(REPORT_MD), self.to_markdown().as_bytes())
     }
 
     /// The report as Markdown: what was evaluated, then the per-object table like the paper's Tables 1–3.

@@ -7,7 +7,7 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::evaluation::{
     evaluate, mean_curves, mean_detection_curves, read_results_csv, write_curves, write_results_csv,
-    Estimate, EvalOptions, Report, Scores, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
+    Estimate, EvalOptions, Report, Scores, REPORT_MD, STAGES_DETECTION_PNG, STAGES_JSON, STAGES_PNG,
 };
 use crate::util::fs::{write_atomic, write_json_atomic};
 use crate::util::progress::note;
@@ -266,7 +266,7 @@ pub fn write_run_outputs(
     let title = "6D detection AP per stage (mean over objects)";
     write_curves(&dir.join(STAGES_DETECTION_PNG), title, &mean_detection_curves(&labelled))?;
     let markdown = format!("{}\n{}", report.to_markdown(), run.to_markdown());
-    write_atomic(&dir.join("report.md"), markdown.as_bytes())?;
+    write_atomic(&dir.join(REPORT_MD), markdown.as_bytes())?;
     write_json_atomic(&dir.join(STAGES_JSON), &run)?;
     Ok((report, run))
 }
