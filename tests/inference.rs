@@ -13,6 +13,7 @@ use dprost::geometry::crop::{crop_intrinsics, square_box};
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
 use dprost::inference::trained::TrainedRefiner;
 use dprost::inference::{build_targets, run, BoxSource, RunOptions, RunReport, RunReportOptions};
+use dprost::inference::{load_refiner_set, LoadError, ModelFiles, MAX_BATCH_SIZE};
 use dprost::inference::{PoseRefiner, RefineBatch, RefinerSet};
 use dprost::model::{Cascade, CascadeInput, Renderer};
 use dprost::nn::resnet::Stem;
@@ -732,4 +733,77 @@ fn eval_of_a_run_warns_once_of_detections_under_2_px_as_normalised_boxes_are() {
     let ran = eval(&pixels, "pixels");
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(!ran.stderr.contains("normalised to [0, 1]"), "{}", ran.stderr);
+}
+
+#[test]
+fn loading_models_checks_the_batch_bound_before_any_model_and_names_the_model_that_fails() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let missing = dir.path().join("no_run");
+    let files = [ModelFiles::run(&missing)];
+    for crops in [0, MAX_BATCH_SIZE + 1] {
+        match load_refiner_set(&files, &ds, &Device::Cpu, crops) {
+            Err(LoadError::Set(e)) => {
+                let msg = support::error_of(e, "config");
+                assert_eq!(msg, format!("--batch-size: {crops}; expected 1 to 4096"));
+            }
+            other => panic!("batch of {crops}: expected the bound, got {:?}", other.map(|_| ())),
+        }
+    }
+    let err = load_refiner_set(&files, &ds, &Device::Cpu, 16).map(|_| ()).expect_err("no run there");
+    assert!(matches!(&err, LoadError::Model { model, .. } if *model == missing), "{err:?}");
+    assert_eq!(err.to_string(), format!("loading the model of {}", missing.display()));
+    // As a library error it is the model's own, so its kind (and the exit code) is kept.
+    let inner = Error::from(err);
+    assert!(inner.to_string().contains("no_run"), "{inner}");
+    assert_ne!(support::kind(&inner), "config", "{inner}");
+}
+
+#[test]
+fn loading_models_gives_one_set_on_the_device_and_refuses_models_that_overlap() {
+    let ds = dataset();
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = support::tiny_run(dir.path());
+    let file = ModelFiles::of(ModelSource::Run { dir: root.clone(), slot: Slot::Last });
+    let set = load_refiner_set(std::slice::from_ref(&file), &ds, &Device::Cpu, MAX_BATCH_SIZE).expect("load");
+    assert_eq!(set.object_ids(), &[1, 2]);
+    assert_eq!(set.members().len(), 1);
+    // The same run twice refines objects 1 and 2 twice: the set is refused, naming the run.
+    let twice = [file.clone(), file];
+    match load_refiner_set(&twice, &ds, &Device::Cpu, 16) {
+        Err(LoadError::Set(e)) => {
+            let msg = support::error_of(e, "checkpoint");
+            assert!(
+                msg.contains("object 1 is also refined by") && msg.contains(root.to_str().unwrap()),
+                "{msg}"
+            );
+        }
+        other => panic!("expected the overlap refused, got {:?}", other.map(|_| ())),
+    }
+}
+
+#[test]
+fn cli_eval_of_a_run_bounds_the_batch_and_names_the_model_that_does_not_load() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let fixture = support::fixture("bop_tiny");
+    let missing = dir.path().join("no_run");
+    let eval = |batch: &str| {
+        let out = dir.path().join("out");
+        let args = ["eval", "--dataset", fixture.to_str().unwrap(), "--run", missing.to_str().unwrap()];
+        let more = ["--gt-boxes", "--pictures", "0", "--out", out.to_str().unwrap(), "--batch-size", batch];
+        support::dprost(&[&args[..], &more].concat())
+    };
+    let ran = eval("4097");
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("--batch-size: 4097; expected 1 to 4096"), "{}", ran.stderr);
+    let ran = eval("16");
+    assert!(ran.stderr.contains(&format!("loading the model of {}: ", missing.display())), "{}", ran.stderr);
+    let direct =
+        ModelSource::Run { dir: missing.clone(), slot: Slot::Best }.resolve().map(|_| ()).unwrap_err();
+    let code = match support::kind(&direct) {
+        "io" => 3,
+        "checkpoint" => 6,
+        other => panic!("a missing run folder is an {other} error: {direct}"),
+    };
+    assert_eq!(ran.code, Some(code), "the exit code of the model's own error: {}", ran.stderr);
 }

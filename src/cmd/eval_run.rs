@@ -4,17 +4,19 @@
 
 use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
-use dprost::backend::memory::name_sizes_on_out_of_memory;
 use dprost::bop::{Dataset, GtBox};
 use dprost::evaluation::{
-    EvalOptions, DETECTION_PNG, RECALL_PNG, STAGES_DETECTION_PNG, STAGES_PNG, VALIDATION_JSON,
+    EvalOptions, DETECTION_PNG, RECALL_PNG, REPORT_JSON, REPORT_MD, STAGES_DETECTION_PNG, STAGES_JSON,
+    STAGES_PNG, VALIDATION_JSON,
 };
-use dprost::inference::trained::TrainedRefiner;
-use dprost::inference::{BoxSource, RefinerSet, RunReportOptions};
+use dprost::inference::{load_refiner_set, BoxSource, ModelFiles, RunReportOptions};
 use dprost::pictures::PictureOptions;
 use dprost::run::checkpoint::Slot;
-use dprost::run::load::{ModelSource, TrainedCascade};
-use dprost::workflow::eval_run::{check_outputs, evaluate_as_validation, evaluate_refiner, EvalRunConfig};
+use dprost::run::load::ModelSource;
+use dprost::workflow::eval_run::{
+    check_outputs, describe_models, evaluate_as_validation, evaluate_refiner, results_dataset_name,
+    EvalRunConfig,
+};
 use dprost::Error;
 use std::path::{Path, PathBuf};
 
@@ -144,23 +146,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         }
     };
     let ds = Dataset::open(dataset)?;
-    let name = match &args.dataset_name {
-        Some(n) => n.clone(),
-        None => dataset
-            .canonicalize()
-            .ok()
-            .and_then(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
-            .ok_or_else(|| {
-                Error::config(
-                    "--dataset-name",
-                    format!(
-                        "cannot name the dataset from its folder {}; give --dataset-name",
-                        dataset.display()
-                    ),
-                )
-            })?,
-    };
-    let model = described_model(args);
+    let files: Vec<ModelFiles> = model_sources(args)?.into_iter().map(ModelFiles::of).collect();
     let cfg = EvalRunConfig {
         split: split.to_string(),
         boxes,
@@ -168,41 +154,25 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
         stages: args.stages,
         pictures: args.pictures,
         picture_options: PictureOptions { box3d: args.box3d, ..PictureOptions::default() },
-        report: RunReportOptions { method: "dprost".into(), dataset_name: name, model, eval },
+        report: RunReportOptions {
+            method: "dprost".into(),
+            dataset_name: results_dataset_name(dataset, args.dataset_name.as_deref())?,
+            model: describe_models(&files),
+            eval,
+        },
     };
     check_outputs(&cfg, out)?;
-    let sources = model_sources(args)?;
-    if args.batch_size == 0 || args.batch_size > 4096 {
-        return Err(Error::config("--batch-size", format!("{}; expected 1 to 4096", args.batch_size)).into());
-    }
     let device = dprost::train::device_named(&args.device, "--device")?;
-    let mut refiners = Vec::with_capacity(sources.len());
-    for (name, source) in sources {
-        let model = TrainedCascade::open(&source, &ds, &device)
-            .with_context(|| format!("loading the model of {}", name.display()))?;
-        if args.run.len() > 1 {
-            dprost::util::progress::note(&format!("{}: objects {:?}", name.display(), model.objects));
-        }
-        refiners.push((name, TrainedRefiner::new(model, &device)));
-    }
-    let refiner = RefinerSet::new(refiners)?;
-    refiner.check_fits(args.batch_size, &device)?;
-    let result = evaluate_refiner(&refiner, &ds, &cfg, out).map_err(|e| {
-        name_sizes_on_out_of_memory(
-            e,
-            &device,
-            "--batch-size",
-            &format!("a batch of {} crops", args.batch_size),
-        )
-    })?;
+    let refiner = load_refiner_set(&files, &ds, &device, args.batch_size)?;
+    let result = evaluate_refiner(&refiner, &ds, &cfg, out)?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
     println!(
         "wrote {}, {}, {} and {}",
         result.run.csv.display(),
-        out.join("report.json").display(),
-        out.join("report.md").display(),
-        out.join("stages.json").display()
+        out.join(REPORT_JSON).display(),
+        out.join(REPORT_MD).display(),
+        out.join(STAGES_JSON).display()
     );
     print_curve_files(out);
     if let Some(index) = &result.pictures {
@@ -211,36 +181,16 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     Ok(())
 }
 
-/// What `args` evaluates, as a report says it: the run(s) and checkpoint slot, or the checkpoint file.
-fn described_model(args: &RunArgs) -> String {
-    match (&args.run[..], &args.checkpoint) {
-        ([], Some(file)) => format!("the checkpoint {}", file.display()),
-        (runs, _) => {
-            let dirs: Vec<String> = runs.iter().map(|r| r.display().to_string()).collect();
-            let slot = match args.slot {
-                SlotArg::Best => "best",
-                SlotArg::Last => "last",
-            };
-            let plural = if runs.len() > 1 { "s" } else { "" };
-            format!("the run{plural} {} (the {slot} checkpoint)", dirs.join(", "))
-        }
-    }
-}
-
-/// The models of `args`, each named by its run folder or checkpoint file.
-fn model_sources(args: &RunArgs) -> anyhow::Result<Vec<(PathBuf, ModelSource)>> {
+/// The models of `args`: its runs' checkpoints of `--slot`, or its checkpoint file.
+fn model_sources(args: &RunArgs) -> anyhow::Result<Vec<ModelSource>> {
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,
         SlotArg::Last => Slot::Last,
     };
     Ok(match (&args.run[..], &args.checkpoint) {
-        ([], Some(file)) => {
-            vec![(file.clone(), ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() })]
-        }
+        ([], Some(file)) => vec![ModelSource::Checkpoint { file: file.clone(), config: args.config.clone() }],
         ([], None) => return Err(Error::config("--run", "give --run RUN_DIR or --checkpoint FILE").into()),
-        (dirs, _) => {
-            dirs.iter().map(|dir| (dir.clone(), ModelSource::Run { dir: dir.clone(), slot })).collect()
-        }
+        (dirs, _) => dirs.iter().map(|dir| ModelSource::Run { dir: dir.clone(), slot }).collect(),
     })
 }
 
@@ -255,11 +205,11 @@ fn run_as_validation(dataset: &Path, split: &str, out: &Path, args: &RunArgs) ->
         )
         .into());
     }
-    let (name, source) = sources.remove(0);
+    let files = [ModelFiles::of(sources.remove(0))];
     let device = dprost::train::device_named(&args.device, "--device")?;
-    let model = described_model(args);
-    let scored = evaluate_as_validation(&source, &model, dataset, split, &device, out)
-        .with_context(|| format!("scoring the model of {}", name.display()))?;
+    let model = describe_models(&files);
+    let scored = evaluate_as_validation(&files[0].source, &model, dataset, split, &device, out)
+        .with_context(|| format!("scoring the model of {}", files[0].name().display()))?;
     println!(
         "{model} on split '{split}', {} instances, scored as its training's validation:",
         scored.instances

@@ -5,6 +5,7 @@
 //! ([`super::batcher::ImageBatcher`]).
 
 use super::batcher::{ImageBatcher, ImageEstimate, PreparedImage};
+use super::load::{load_models, ModelFiles};
 use super::refiner_set::RefinerSet;
 use super::trained::TrainedRefiner;
 use super::PoseRefiner;
@@ -12,11 +13,9 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::geometry::zoom::{zoom, Zoom};
 use crate::geometry::{BBox, Intrinsics, Pose};
-use crate::run::checkpoint::Slot;
-use crate::run::load::{ModelSource, TrainedCascade};
 use candle_core::Device;
 use image::RgbImage;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 /// A box under this many pixels on its longer side is warned of: a crop of so few pixels shows nothing of the
@@ -156,29 +155,6 @@ impl Default for EstimateOptions {
     }
 }
 
-/// Where a trained model is and the files it renders with.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ModelFiles {
-    /// The run folder or checkpoint.
-    pub source: ModelSource,
-    /// The BOP dataset it was trained on (its `models/`, for the radii and meshes) [default: the config's
-    /// `data.root`].
-    pub dataset: Option<PathBuf>,
-    /// The reference features [default: the config's `data.reference_dir`].
-    pub references: Option<PathBuf>,
-}
-
-impl ModelFiles {
-    /// The `best` checkpoint of a run folder, with the data its config names.
-    pub fn run(dir: impl AsRef<Path>) -> Self {
-        ModelFiles {
-            source: ModelSource::Run { dir: dir.as_ref().to_path_buf(), slot: Slot::Best },
-            dataset: None,
-            references: None,
-        }
-    }
-}
-
 /// A pose estimator: a refiner (the trained cascade by default) and the radii of its objects.
 pub struct PoseEstimator<R = TrainedRefiner> {
     refiner: R,
@@ -222,33 +198,6 @@ impl PoseEstimator<RefinerSet<TrainedRefiner>> {
         let (models, dataset) = load_models(files, device)?;
         Ok((Self::with_dataset(RefinerSet::new(models)?, &dataset)?, dataset))
     }
-}
-
-/// The models of `files` on `device`, each named by its run folder or checkpoint file, and the dataset they
-/// read their objects from (the first's `dataset`, else the first model's `data.root`).
-fn load_models(files: &[ModelFiles], device: &Device) -> Result<(Vec<(PathBuf, TrainedRefiner)>, Dataset)> {
-    let mut resolved = Vec::with_capacity(files.len());
-    for f in files {
-        let (mut config, weights) = f.source.resolve()?;
-        if let Some(dir) = &f.references {
-            config.data.reference_dir = dir.clone();
-        }
-        resolved.push((f, config, weights));
-    }
-    let Some((first, config, _)) = resolved.first() else {
-        return Err(Error::argument("PoseEstimator::open_set", "needs at least one model"));
-    };
-    let dataset = Dataset::open(first.dataset.as_ref().unwrap_or(&config.data.root))?;
-    let mut models = Vec::with_capacity(resolved.len());
-    for (f, config, weights) in resolved {
-        let name = match &f.source {
-            ModelSource::Run { dir, .. } => dir.clone(),
-            ModelSource::Checkpoint { file, .. } => file.clone(),
-        };
-        let model = TrainedCascade::load(config, &weights, &dataset, device)?;
-        models.push((name, TrainedRefiner::new(model, device)));
-    }
-    Ok((models, dataset))
 }
 
 impl<R: PoseRefiner> PoseEstimator<R> {

@@ -8,6 +8,7 @@
 
 pub mod batcher;
 pub mod estimator;
+pub mod load;
 pub mod oracle;
 pub mod refiner_set;
 pub mod results;
@@ -18,8 +19,9 @@ pub mod trained;
 pub use batcher::{ImageBatcher, ImageEstimate, PreparedImage};
 pub use estimator::{
     is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, EstimateOptions, ImageOptions,
-    ModelFiles, ObjectBox, ObjectPose, PoseEstimator, SampleVisual, MIN_INSIDE_FRACTION, TINY_BOX_PX,
+    ObjectBox, ObjectPose, PoseEstimator, SampleVisual, MIN_INSIDE_FRACTION, TINY_BOX_PX,
 };
+pub use load::{check_batch_size, load_refiner_set, LoadError, ModelFiles, BATCH_SIZE_FLAG, MAX_BATCH_SIZE};
 pub use refiner_set::RefinerSet;
 pub use results::{write_run_outputs, RunReport, RunReportOptions, StageRow, TimingRow};
 pub use runner::{run, InferenceOutput, RunOptions, PREFETCH_IMAGES};

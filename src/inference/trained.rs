@@ -1,6 +1,7 @@
 //! The trained cascade as a [`PoseRefiner`]: the model loaded from a run or checkpoint, run in eval mode with
 //! an observer that times the rays, the render and the network of every stage.
 
+use super::load::BATCH_SIZE_FLAG;
 use super::refiner_set::RefinerSet;
 use super::{PoseRefiner, RefineBatch, RefineOutput, StageTiming};
 use crate::backend::memory::check_fits_on;
@@ -32,7 +33,7 @@ impl TrainedRefiner {
 
 impl RefinerSet<TrainedRefiner> {
     /// Refuses batches of `batch_size` crops on `device` when the largest of its members' batch estimates does
-    /// not fit beside every member's weights and reference volumes, naming `--batch-size` (and `--run` when
+    /// not fit beside every member's weights and reference volumes, naming [`BATCH_SIZE_FLAG`] (and `--run` when
     /// there are several members).
     pub fn check_fits(&self, batch_size: usize, device: &Device) -> Result<()> {
         let models = self.members().iter().map(TrainedRefiner::model);
@@ -49,10 +50,11 @@ impl RefinerSet<TrainedRefiner> {
             .max()
             .unwrap_or(0);
         let (key, held) = match self.members().len() {
-            1 => ("--batch-size".to_string(), "the model's weights and references"),
-            n => {
-                (format!("--batch-size, --run ({n} runs)"), "the weights and references of every run's model")
-            }
+            1 => (BATCH_SIZE_FLAG.to_string(), "the model's weights and references"),
+            n => (
+                format!("{BATCH_SIZE_FLAG}, --run ({n} runs)"),
+                "the weights and references of every run's model",
+            ),
         };
         check_fits_on(device, &key, &format!("a batch of {batch_size} crops beside {held}"), resident + batch)
     }

@@ -1,5 +1,6 @@
 //! The whole evaluation of a refiner on a split: samples, batched refinement, results, report and pictures.
 
+use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::config::SplitConfig;
@@ -8,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::evaluation::{
     begin_evaluation, check_out_dir, check_out_entries, check_plain_name, finish_evaluation,
     publish_evaluation, remove_earlier_evaluation, trained_evaluation_files, Report, PICTURES_DIR,
-    VALIDATION_JSON,
+    PICTURES_INDEX, VALIDATION_JSON,
 };
 use crate::geometry::BBox;
 use crate::inference::results::{
@@ -16,8 +17,9 @@ use crate::inference::results::{
 };
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
-use crate::inference::{is_tiny_box, warn_tiny_box, PoseRefiner};
+use crate::inference::{is_tiny_box, warn_tiny_box, ModelFiles, PoseRefiner, BATCH_SIZE_FLAG};
 use crate::pictures::{check_replaceable, pick_images, write_pictures, PictureOptions};
+use crate::run::checkpoint::Slot;
 use crate::run::load::ModelSource;
 use crate::train::{score_as_validation, Scores};
 use crate::util::fs::{create_dir_all, write_json_atomic};
@@ -63,7 +65,8 @@ pub struct EvalRunOutput {
 /// `report.md`, `stages.json`, the recall curves (`recall.png`, `stages.png`) and (under
 /// `out_dir/pictures/`) the pictures, in place of an earlier evaluation's files there: into the staging
 /// folder inside `out_dir`, from which they replace the earlier files once all are written
-/// (`begin_evaluation`, `publish_evaluation`), so that one cut off leaves the earlier evaluation whole.
+/// (`begin_evaluation`, `publish_evaluation`), so that one cut off leaves the earlier evaluation whole. A
+/// batch that runs out of the device's memory is refused naming `--batch-size`.
 pub fn evaluate_refiner(
     refiner: &dyn PoseRefiner,
     dataset: &Dataset,
@@ -95,7 +98,10 @@ pub fn evaluate_refiner(
     preflight(dataset, &split, &samples, &objects, cfg)?;
     let keep_visuals = pick_images(&samples, cfg.pictures);
     let opts = RunOptions { batch_size: cfg.batch_size, stages: cfg.stages, keep_visuals };
-    let output = run(refiner, dataset, &split, samples, &opts)?;
+    let output = run(refiner, dataset, &split, samples, &opts).map_err(|e| {
+        let what = format!("a batch of {} crops", cfg.batch_size);
+        name_sizes_on_out_of_memory(e, refiner.device(), BATCH_SIZE_FLAG, &what)
+    })?;
     check_finite_poses(&output)?;
     let mut report_opts = cfg.report.clone();
     report_opts.eval.objects = Some(objects);
@@ -106,12 +112,60 @@ pub fn evaluate_refiner(
     let (report, run) = write_run_outputs(dataset, &cfg.split, &output, &report_opts, (out_dir, &staging))?;
     let pictures = if cfg.pictures > 0 {
         write_pictures(dataset, &split, &output, &staging.join(PICTURES_DIR), &cfg.picture_options)?;
-        Some(out_dir.join(PICTURES_DIR).join("index.md"))
+        Some(out_dir.join(PICTURES_DIR).join(PICTURES_INDEX))
     } else {
         None
     };
     publish_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
     Ok(EvalRunOutput { report, run, pictures })
+}
+
+/// The dataset's name in the results file's name: `given` (`--dataset-name`), else the name of the dataset
+/// folder `dataset` (made absolute, so that `.` is named too).
+pub fn results_dataset_name(dataset: &Path, given: Option<&str>) -> Result<String> {
+    if let Some(name) = given {
+        return Ok(name.to_string());
+    }
+    dataset
+        .canonicalize()
+        .ok()
+        .and_then(|p| p.file_name().and_then(|n| n.to_str()).map(str::to_string))
+        .ok_or_else(|| {
+            Error::config(
+                "--dataset-name",
+                format!("cannot name the dataset from its folder {}; give --dataset-name", dataset.display()),
+            )
+        })
+}
+
+/// What the models of `files` are, as a report says it: the checkpoint file, or the run folder(s) and their
+/// checkpoint slot ("the runs A, B (the best checkpoint)").
+pub fn describe_models(files: &[ModelFiles]) -> String {
+    let runs: Vec<(String, Slot)> = files
+        .iter()
+        .filter_map(|f| match &f.source {
+            ModelSource::Run { dir, slot } => Some((dir.display().to_string(), *slot)),
+            ModelSource::Checkpoint { .. } => None,
+        })
+        .collect();
+    match &runs[..] {
+        [(_, slot), rest @ ..] if runs.len() == files.len() && rest.iter().all(|(_, s)| s == slot) => {
+            let dirs: Vec<&str> = runs.iter().map(|(dir, _)| dir.as_str()).collect();
+            let plural = if runs.len() > 1 { "s" } else { "" };
+            format!("the run{plural} {} (the {} checkpoint)", dirs.join(", "), slot.name())
+        }
+        _ => files.iter().map(describe_model).collect::<Vec<_>>().join(", "),
+    }
+}
+
+/// One model of [`describe_models`].
+fn describe_model(f: &ModelFiles) -> String {
+    match &f.source {
+        ModelSource::Run { dir, slot } => {
+            format!("the run {} (the {} checkpoint)", dir.display(), slot.name())
+        }
+        ModelSource::Checkpoint { file, .. } => format!("the checkpoint {}", file.display()),
+    }
 }
 
 /// Checks, before any work, where [`evaluate_refiner`] of `cfg` writes into `out_dir`: the results file's
@@ -275,4 +329,38 @@ pub fn evaluate_as_validation(
     write_json_atomic(&out_dir.join(VALIDATION_JSON), &out)?;
     finish_evaluation(out_dir)?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(dir: &str, slot: Slot) -> ModelFiles {
+        ModelFiles::of(ModelSource::Run { dir: dir.into(), slot })
+    }
+
+    #[test]
+    fn a_report_names_the_runs_and_their_slot_or_the_checkpoint() {
+        assert_eq!(describe_models(&[run("runs/a", Slot::Best)]), "the run runs/a (the best checkpoint)");
+        let both = [run("runs/a", Slot::Last), run("runs/b", Slot::Last)];
+        assert_eq!(describe_models(&both), "the runs runs/a, runs/b (the last checkpoint)");
+        let file = ModelFiles::of(ModelSource::Checkpoint { file: "w.safetensors".into(), config: None });
+        assert_eq!(describe_models(std::slice::from_ref(&file)), "the checkpoint w.safetensors");
+        let mixed = [run("runs/a", Slot::Best), run("runs/b", Slot::Last), file];
+        assert_eq!(
+            describe_models(&mixed),
+            "the run runs/a (the best checkpoint), the run runs/b (the last checkpoint), the checkpoint w.safetensors"
+        );
+    }
+
+    #[test]
+    fn the_results_file_names_the_dataset_folder_unless_given_a_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let lm = dir.path().join("lm");
+        std::fs::create_dir(&lm).unwrap();
+        assert_eq!(results_dataset_name(&lm.join("."), None).unwrap(), "lm");
+        assert_eq!(results_dataset_name(&lm, Some("lmo")).unwrap(), "lmo");
+        let err = results_dataset_name(&dir.path().join("missing"), None).unwrap_err();
+        assert!(matches!(&err, Error::Config { key, .. } if key == "--dataset-name"), "{err}");
+    }
 }
