@@ -7,12 +7,13 @@ use dprost::bop::Dataset;
 use dprost::evaluation::{
     check_inputs_kept, evaluate, mean_curves, read_results_csv, render_curves, report_curves, select_targets,
     write_results_csv, Comparison, CurveAxis, Estimate, EvalOptions, Method, PanelAxis, Report, Scores,
-    TargetSelection, UnmatchedEstimates, COMPARISON_FILES,
+    TargetSelection, UnmatchedEstimates, COMPARISON_FILES, REPORT_FILES,
 };
 use dprost::inference::oracle::{OracleConfig, OracleRefiner};
+use dprost::workflow::eval_estimates::{evaluate_estimates, EstimatesConfig, EstimatesOutput};
 use dprost::workflow::eval_run::evaluate_refiner;
 use serde_json::Value;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 fn golden() -> Value {
     let text = std::fs::read_to_string(support::fixture("bop_tiny").join("golden.json")).unwrap();
@@ -905,4 +906,48 @@ fn an_evaluation_cut_off_by_ctrl_c_leaves_the_earlier_one_whole_and_the_next_suc
     assert_eq!(names(&out), before.1);
     assert_eq!(support::csv_poses(&out.join(kept[0])), poses, "the same poses again");
     assert!(!out.join("unfinished.json").exists());
+}
+
+#[test]
+fn the_estimates_workflow_writes_one_report_or_a_comparison_and_refuses_no_input_before_any_work() {
+    let root = support::fixture("bop_tiny");
+    let dir = tempfile::tempdir().unwrap();
+    let config = |estimates: Vec<PathBuf>, out: &str| EstimatesConfig {
+        dataset: root.clone(),
+        split: "test".into(),
+        estimates,
+        eval: EvalOptions::default(),
+        out: dir.path().join(out),
+    };
+    let tiny = root.join("estimates").join("est_4deg_8mm.csv");
+    let one = config(vec![tiny.clone()], "one");
+    let output = evaluate_estimates(&one).unwrap();
+    let EstimatesOutput::Report(report) = &output else { panic!("one file gives a report: {output:?}") };
+    assert_eq!(report.mean, tiny_report(&EvalOptions::default()).mean);
+    assert_eq!(output.to_markdown(), report.to_markdown());
+    assert_eq!(names(&one.out), {
+        let mut n: Vec<String> = REPORT_FILES.map(String::from).into();
+        n.sort();
+        n
+    });
+
+    let gt = dir.path().join("gt_tiny-test.csv");
+    write_gt_estimates(&gt);
+    let two = config(vec![tiny, PathBuf::from(format!("perfect={}", gt.display()))], "two");
+    let output = evaluate_estimates(&two).unwrap();
+    let EstimatesOutput::Comparison(comparison) = &output else { panic!("two files compare: {output:?}") };
+    let labels: Vec<&str> = comparison.methods().iter().map(|m| m.label.as_str()).collect();
+    assert_eq!(labels, ["est_4deg_8mm", "perfect"]);
+    assert_eq!(comparison.methods()[1].report.mean.add_s_or_add.d01, 100.0);
+    for file in COMPARISON_FILES {
+        assert!(two.out.join(file).is_file(), "{file}");
+    }
+    for label in labels {
+        assert!(two.out.join(label).join(REPORT_FILES[0]).is_file(), "{label}'s report");
+    }
+
+    let none = config(Vec::new(), "none");
+    let msg = support::error_of(evaluate_estimates(&none).unwrap_err(), "config");
+    assert!(msg.starts_with("--estimates: dprost eval needs an input"), "{msg}");
+    assert!(!none.out.exists(), "nothing written");
 }

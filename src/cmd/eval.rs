@@ -2,14 +2,11 @@
 //! ground truth.
 
 use clap::{ArgGroup, Args, ValueEnum};
-use dprost::bop::{Dataset, ModelSet};
-use dprost::evaluation::{
-    check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
-    read_results_csv, Comparison, EvalOptions, ImageSelection, Method, Report, TargetSelection,
-    COMPARISON_FILES, REPORT_FILES,
-};
+use dprost::bop::ModelSet;
+use dprost::evaluation::{EvalOptions, ImageSelection, TargetSelection, COMPARISON_FILES, REPORT_FILES};
 use dprost::train::signal::ctrlc_flag;
-use std::path::{Path, PathBuf};
+use dprost::workflow::eval_estimates::{evaluate_estimates, EstimatesConfig, EstimatesOutput};
+use std::path::PathBuf;
 
 /// Which models' vertices the errors use.
 #[derive(Clone, Copy, ValueEnum)]
@@ -85,42 +82,6 @@ fn parse_ids(flag: &str, text: &str) -> anyhow::Result<Vec<u32>> {
         .collect()
 }
 
-/// Reads the estimates of one file and evaluates them.
-fn score_estimates(
-    dataset: &Dataset,
-    args: &EvalArgs,
-    estimates_path: &Path,
-    opts: &EvalOptions,
-) -> dprost::Result<Report> {
-    let estimates = read_results_csv(estimates_path)?;
-    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
-    let report = evaluate(dataset, &args.split, &estimates, opts)?;
-    if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
-        tracing::warn!("{}: {warning}", estimates_path.display());
-    }
-    if report.estimates == 0 {
-        tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
-    } else if report.unmatched_estimates == report.estimates {
-        tracing::warn!(
-            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): {}; every \
-             target counts as missed",
-            report.estimates,
-            estimates_path.display(),
-            args.split,
-            report.unmatched.describe()
-        );
-    } else if report.unmatched_estimates > 0 {
-        tracing::info!(
-            "{} of the {} estimates of {} are not scored: {}",
-            report.unmatched_estimates,
-            report.estimates,
-            estimates_path.display(),
-            report.unmatched.describe()
-        );
-    }
-    Ok(report)
-}
-
 /// Runs `dprost eval`.
 pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
     let out = args.out.clone();
@@ -156,49 +117,28 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
         super::eval_run::run(&args.dataset, &args.split, &args.out, opts, &args.model)?;
         return Ok(super::Outcome::Done);
     }
-    if args.estimates.is_empty() {
-        return Err(dprost::Error::config(
-            "--estimates",
-            "dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE",
-        )
-        .into());
-    }
-    let mut methods = label_results_files(&args.estimates);
-    if methods.len() > 1 {
-        check_method_labels(methods.iter().map(|(label, _)| label.as_str()))?;
-    }
-    check_out_dir(&args.out)?;
-    let folders: Vec<(String, String)> = if methods.len() > 1 {
-        methods.iter().map(|(label, _)| (label.clone(), format!("method {label}'s report"))).collect()
-    } else {
-        Vec::new()
+    let cfg = EstimatesConfig {
+        dataset: args.dataset,
+        split: args.split,
+        estimates: args.estimates,
+        eval: opts,
+        out: args.out,
     };
-    let files = if methods.len() > 1 { &COMPARISON_FILES[..] } else { &REPORT_FILES[..] };
-    check_out_entries(&args.out, files, &folders)?;
-    let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
-    check_inputs_kept(&args.out, &inputs)?;
-    let dataset = Dataset::open(&args.dataset)?;
-    if methods.len() == 1 {
-        let (_, estimates_path) = methods.remove(0);
-        let report = score_estimates(&dataset, &args, &estimates_path, &opts)?;
-        report.write(&args.out)?;
-        print!("{}", report.to_markdown());
-        let files: Vec<String> =
-            REPORT_FILES.iter().map(|f| args.out.join(f).display().to_string()).collect();
-        println!("\nwrote {}", files.join(", "));
-        return Ok(super::Outcome::Done);
+    let output = evaluate_estimates(&cfg)?;
+    print!("{}", output.to_markdown());
+    let out = |f: &str| cfg.out.join(f).display().to_string();
+    match &output {
+        EstimatesOutput::Report(_) => {
+            println!("\nwrote {}", REPORT_FILES.map(out).join(", "));
+        }
+        EstimatesOutput::Comparison(comparison) => {
+            let folders: Vec<String> = comparison.methods().iter().map(|m| out(&m.label)).collect();
+            println!(
+                "\nwrote {}; each method's report in {}",
+                COMPARISON_FILES.map(out).join(", "),
+                folders.join(", ")
+            );
+        }
     }
-    let mut scored = Vec::with_capacity(args.estimates.len());
-    for (label, path) in methods {
-        scored.push(Method { label, report: score_estimates(&dataset, &args, &path, &opts)? });
-    }
-    let comparison = Comparison::new(scored)?;
-    comparison.write(&args.out)?;
-    print!("{}", comparison.to_markdown());
-    let files: Vec<String> =
-        COMPARISON_FILES.iter().map(|f| args.out.join(f).display().to_string()).collect();
-    let folders: Vec<String> =
-        comparison.methods().iter().map(|m| args.out.join(&m.label).display().to_string()).collect();
-    println!("\nwrote {}; each method's report in {}", files.join(", "), folders.join(", "));
     Ok(super::Outcome::Done)
 }

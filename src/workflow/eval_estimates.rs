@@ -1,0 +1,119 @@
+//! The evaluation of pose estimates read from BOP19 results files (`dprost eval --estimates`): one file
+//! scored into a report, or several side by side into a comparison, with every check of the inputs and the
+//! output folder made before any work.
+
+use crate::bop::Dataset;
+use crate::error::{Error, Result};
+use crate::evaluation::{
+    check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
+    read_results_csv, Comparison, EvalOptions, Method, Report, COMPARISON_FILES, REPORT_FILES,
+};
+use std::path::{Path, PathBuf};
+
+/// What [`evaluate_estimates`] scores and where it writes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatesConfig {
+    /// The BOP dataset root.
+    pub dataset: PathBuf,
+    /// The split folder scored.
+    pub split: String,
+    /// The results files, each `[NAME=]FILE` (see `evaluation::label_results_files`); several are compared.
+    pub estimates: Vec<PathBuf>,
+    /// How the estimates are scored.
+    pub eval: EvalOptions,
+    /// The output folder.
+    pub out: PathBuf,
+}
+
+/// What [`evaluate_estimates`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EstimatesOutput {
+    /// The report of one results file (the files of `REPORT_FILES` in the output folder).
+    Report(Box<Report>),
+    /// The methods of several, side by side (the files of `COMPARISON_FILES`, each method's report in a
+    /// folder named by its label).
+    Comparison(Comparison),
+}
+
+impl EstimatesOutput {
+    /// The report's or the comparison's tables, as `report.md` or `comparison.md` hold them.
+    pub fn to_markdown(&self) -> String {
+        match self {
+            EstimatesOutput::Report(report) => report.to_markdown(),
+            EstimatesOutput::Comparison(comparison) => comparison.to_markdown(),
+        }
+    }
+}
+
+/// Scores the estimates of `cfg` on its split and writes the report (one file) or the comparison (several)
+/// into `cfg.out`. Before any work it checks the methods' labels, the output folder, the entries in it that
+/// it writes or removes, and that no input file is among them; then opens the dataset.
+pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
+    if cfg.estimates.is_empty() {
+        return Err(Error::config(
+            "--estimates",
+            "dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE",
+        ));
+    }
+    let mut methods = label_results_files(&cfg.estimates);
+    let compared = methods.len() > 1;
+    if compared {
+        check_method_labels(methods.iter().map(|(label, _)| label.as_str()))?;
+    }
+    check_out_dir(&cfg.out)?;
+    let folders: Vec<(String, String)> = if compared {
+        methods.iter().map(|(label, _)| (label.clone(), format!("method {label}'s report"))).collect()
+    } else {
+        Vec::new()
+    };
+    let files = if compared { &COMPARISON_FILES[..] } else { &REPORT_FILES[..] };
+    check_out_entries(&cfg.out, files, &folders)?;
+    let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
+    check_inputs_kept(&cfg.out, &inputs)?;
+    let dataset = Dataset::open(&cfg.dataset)?;
+    if !compared {
+        let (_, estimates_path) = methods.remove(0);
+        let report = score_estimates(&dataset, cfg, &estimates_path)?;
+        report.write(&cfg.out)?;
+        return Ok(EstimatesOutput::Report(Box::new(report)));
+    }
+    let mut scored = Vec::with_capacity(methods.len());
+    for (label, path) in methods {
+        scored.push(Method { label, report: score_estimates(&dataset, cfg, &path)? });
+    }
+    let comparison = Comparison::new(scored)?;
+    comparison.write(&cfg.out)?;
+    Ok(EstimatesOutput::Comparison(comparison))
+}
+
+/// Reads the estimates of one file and evaluates them, warning when they look like metres, when the file
+/// holds none and when none of them names a target (and noting how many are not scored otherwise).
+fn score_estimates(dataset: &Dataset, cfg: &EstimatesConfig, estimates_path: &Path) -> Result<Report> {
+    let estimates = read_results_csv(estimates_path)?;
+    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
+    let report = evaluate(dataset, &cfg.split, &estimates, &cfg.eval)?;
+    if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
+        tracing::warn!("{}: {warning}", estimates_path.display());
+    }
+    if report.estimates == 0 {
+        tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
+    } else if report.unmatched_estimates == report.estimates {
+        tracing::warn!(
+            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): {}; every \
+             target counts as missed",
+            report.estimates,
+            estimates_path.display(),
+            cfg.split,
+            report.unmatched.describe()
+        );
+    } else if report.unmatched_estimates > 0 {
+        tracing::info!(
+            "{} of the {} estimates of {} are not scored: {}",
+            report.unmatched_estimates,
+            report.estimates,
+            estimates_path.display(),
+            report.unmatched.describe()
+        );
+    }
+    Ok(report)
+}
