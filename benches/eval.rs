@@ -1,6 +1,7 @@
 //! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric; every
 //! score, the BOP19 and BOP'24 ones included, VSD aside: the benchmark has no depth images),
 //! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force;
+//! then ADD-S on a 540,000-vertex model (the first estimate with the index build, and 20 more);
 //! then the BOP19 errors of one estimate: VSD's depth renders (in the projection's window against the full
 //! frame) and cost, and MSSD and MSPD with one symmetry transformation and with a continuous symmetry's 630.
 
@@ -30,10 +31,10 @@ const OBJECTS: u32 = 13;
 const VERTICES: usize = 5000;
 const ESTIMATES: usize = 15_000;
 
-/// A closed-looking blob: points on an ellipsoid with bumps, 5,000 vertices, 60–200 mm across.
-fn blob(rng: &mut ChaCha8Rng) -> Mesh {
+/// A closed-looking blob: `n` points on an ellipsoid with bumps, 60–200 mm across.
+fn blob(rng: &mut ChaCha8Rng, n: usize) -> Mesh {
     let axes = [rng.random_range(30.0..100.0), rng.random_range(30.0..100.0), rng.random_range(30.0..100.0)];
-    let vertices = (0..VERTICES)
+    let vertices = (0..n)
         .map(|_| {
             let d = Vector3::new(
                 rng.random_range(-1.0..1.0),
@@ -53,7 +54,7 @@ fn write_dataset(root: &Path, rng: &mut ChaCha8Rng) -> Vec<Estimate> {
     create_dir_all(&models).unwrap();
     let mut info = ModelsInfo::new();
     for id in 1..=OBJECTS {
-        let mesh = blob(rng);
+        let mesh = blob(rng, VERTICES);
         write_ply(&models.join(format!("obj_{id:06}.ply")), &mesh, None).unwrap();
         let pts = mesh.points_f64();
         let diameter = 2.0 * mesh.radius();
@@ -195,6 +196,19 @@ fn main() {
         }
     });
     println!("  speed-up over brute force {:.0}×", brute.median_ms / fast.median_ms);
+
+    // A scanned model's size (YCB-V's models_fine): the first ADD-S, index included, and later ones.
+    let big = blob(&mut ChaCha8Rng::seed_from_u64(11), 540_000);
+    common::measure("ADD-S index build + 1 estimate, 540,000 vertices", 1, || {
+        let pts = ModelPoints::new(&big.vertices, "big").unwrap();
+        std::hint::black_box(adi(&pts, &good[0], &gt));
+    });
+    let pts = ModelPoints::new(&big.vertices, "big").unwrap();
+    common::measure("ADD-S, 20 estimates (within 4°, 8 mm), 540,000 vertices", 1, || {
+        for e in &good {
+            std::hint::black_box(adi(&pts, e, &gt));
+        }
+    });
 
     bop19(&mut rng);
 }

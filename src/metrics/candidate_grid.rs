@@ -8,6 +8,8 @@
 //! (see [`RowRuns`]). A cell keeps its list only if every query in it has its nearest point within the
 //! reach, so that all possible answers have claimed it; queries elsewhere get no answer here.
 
+use super::knn::KdIndex;
+
 /// How many nearest points each point is tested against for dominance.
 const REFS: usize = 24;
 /// The cell side, in mean nearest-neighbour spacings of the points.
@@ -18,6 +20,11 @@ const REACH_DIAGONALS: f64 = 0.15;
 const MIN_REACH_CELLS: f64 = 4.0;
 /// At most this many cells: coarser cells for sparse or far-spread point sets.
 const MAX_CELLS: f64 = (1u32 << 20) as f64;
+/// No grid when its cells would be coarser than this many times `CELL_SPACINGS` spacings. A list holds
+/// about the square of this factor more points than on fine cells: on a 540,000-vertex mesh (which needs
+/// 4.8) a grid query then costs as much as the kd-tree's, while the grid takes 6–16 s and 450 MB to build;
+/// on a 135,000-vertex one (2.4) it is still 2–3 times faster than the kd-tree, for 1.6 s.
+const MAX_COARSENING: f64 = 4.0;
 
 /// Candidate lists on a uniform grid, in compressed rows.
 #[derive(Debug)]
@@ -41,13 +48,17 @@ pub struct CandidateGrid {
 
 impl CandidateGrid {
     /// Builds the lists over the distinct points of `points`, whose mean nearest-neighbour spacing (between
-    /// distinct points) is `spacing`, which must be positive.
-    pub fn new(points: &[[f64; 3]], spacing: f64) -> Self {
+    /// distinct points) is `spacing`, which must be positive; `None` when the cells would have to be coarser
+    /// than [`MAX_COARSENING`] allows (so many points that a kd-tree answers as fast).
+    pub fn new(points: &[[f64; 3]], spacing: f64) -> Option<Self> {
         let points = distinct(points);
         let layout = Layout::new(&points, spacing);
+        if layout.h > MAX_COARSENING * CELL_SPACINGS * spacing {
+            return None;
+        }
         let pairs = claims(&points, &layout);
         let (starts, ids) = complete_lists(&points, &pairs, &layout);
-        CandidateGrid {
+        Some(CandidateGrid {
             origin: layout.origin,
             inv_h: 1.0 / layout.h,
             dims: layout.dims.map(|d| d as f64),
@@ -55,7 +66,7 @@ impl CandidateGrid {
             starts,
             ids,
             points,
-        }
+        })
     }
 
     /// The squared distance from `q` to the nearest point, or infinity when `q`'s cell has no list.
@@ -145,58 +156,6 @@ impl Layout {
     }
 }
 
-/// The points bucketed by grid cell, in compressed rows.
-struct Buckets {
-    starts: Vec<u32>,
-    ids: Vec<u32>,
-    coords: Vec<[usize; 3]>,
-    dims: [usize; 3],
-}
-
-impl Buckets {
-    /// Buckets `points` by the cells of `layout`.
-    fn new(points: &[[f64; 3]], layout: &Layout) -> Self {
-        let coords: Vec<[usize; 3]> = points.iter().map(|p| layout.cell_of(p)).collect();
-        let pairs: Vec<(u32, u32)> =
-            coords.iter().enumerate().map(|(i, &c)| (layout.index(c) as u32, i as u32)).collect();
-        let (starts, ids) = compressed_rows(layout.len(), &pairs);
-        Buckets { starts, ids, coords, dims: layout.dims }
-    }
-
-    /// Fills `found` with (up to) `k` points nearest to point `i` among those in the cells around its own, as
-    /// (squared distance, index) in no order; the neighbourhood widens until it holds `k` others or covers
-    /// the grid.
-    fn nearest(&self, points: &[[f64; 3]], i: usize, k: usize, found: &mut Vec<(f64, u32)>) {
-        let c = self.coords[i];
-        let mut r = 2;
-        loop {
-            found.clear();
-            let lo = c.map(|v| v.saturating_sub(r));
-            let hi = [0, 1, 2].map(|d| (c[d] + r).min(self.dims[d] - 1));
-            for z in lo[2]..=hi[2] {
-                for y in lo[1]..=hi[1] {
-                    let row = |x: usize| (z * self.dims[1] + y) * self.dims[0] + x;
-                    let span = self.starts[row(lo[0])] as usize..self.starts[row(hi[0]) + 1] as usize;
-                    for &j in &self.ids[span] {
-                        if j as usize != i {
-                            found.push((dist_sq(&points[i], &points[j as usize]), j));
-                        }
-                    }
-                }
-            }
-            let covers_grid = (0..3).all(|d| lo[d] == 0 && hi[d] == self.dims[d] - 1);
-            if found.len() >= k || covers_grid {
-                break;
-            }
-            r *= 2;
-        }
-        if found.len() > k {
-            found.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-            found.truncate(k);
-        }
-    }
-}
-
 /// "Reference r is nearer than point p everywhere in the cell centred at c", as `k − c·w > 0`.
 #[derive(Debug, Clone, Copy)]
 struct Dominance {
@@ -215,14 +174,14 @@ impl Dominance {
 }
 
 /// The (cell, point) pairs of the cells that each point claims, testing it against its `REFS` nearest
-/// points (see [`claim`]).
+/// points (found with a [`KdIndex`]; see [`claim`]).
 fn claims(points: &[[f64; 3]], layout: &Layout) -> Vec<(u32, u32)> {
-    let buckets = Buckets::new(points, layout);
+    let index = KdIndex::new(points);
     let [x, y, z] = layout.dims;
     let mut seen = vec![u32::MAX; (x * y).max(y * z).max(z * x)];
     let (mut pairs, mut queue, mut near, mut tests) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (i, p) in points.iter().enumerate() {
-        buckets.nearest(points, i, REFS, &mut near);
+        index.nearest(i, REFS, &mut near);
         tests.clear();
         tests.extend(near.iter().map(|&(_, r)| Dominance::new(p, &points[r as usize], layout.h, layout.eps)));
         let runs = RowRuns::new(p, &tests);
@@ -480,7 +439,7 @@ mod tests {
             .map(|i| [(i % 10) as f64, ((i / 10) % 10) as f64, (i / 100) as f64].map(|v| 3.0 * v))
             .collect();
         for (points, spacing) in [(surface(&mut rng, 1200), 2.0), (lattice, 3.0)] {
-            let grid = CandidateGrid::new(&points, spacing);
+            let grid = CandidateGrid::new(&points, spacing).unwrap();
             // Near the points (as good estimates put their queries) nearly every query has an answer.
             let mut answered = 0;
             for _ in 0..4000 {
@@ -506,7 +465,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let points = surface(&mut rng, 500);
         let doubled: Vec<[f64; 3]> = points.iter().flat_map(|&p| [p, p]).collect();
-        let grid = CandidateGrid::new(&doubled, 2.0);
+        let grid = CandidateGrid::new(&doubled, 2.0).unwrap();
         assert_eq!(grid.points.len(), points.len());
         for q in [[0.0, 0.0, 500.0], [-300.0, 0.0, 0.0], [f64::NAN, 0.0, 0.0], [0.0, f64::INFINITY, 0.0]] {
             assert_eq!(grid.nearest_sq(&q), f64::INFINITY, "{q:?}");

@@ -8,6 +8,7 @@
 mod auc;
 mod bop19;
 mod candidate_grid;
+mod knn;
 mod nearest;
 mod pose_error;
 mod symmetry;

@@ -6,7 +6,8 @@
 //!   a query's cell lists every point that can be its nearest (about 5), so a query costs a cell lookup
 //!   and a short scan;
 //! - a kd-tree (leaves of up to 24 points) for the queries whose cell has no list (those far from the
-//!   model, i.e. from bad estimates), for small sets, and while another thread builds the grid. Its
+//!   model, i.e. from bad estimates), for small sets, for sets so large that the grid's cells would be too
+//!   coarse to be faster (several hundred thousand vertices), and while another thread builds the grid. Its
 //!   queries are taken a leaf at a time and share one traversal, pruned by the distance between their
 //!   bounding box and each node's box, each starting from the distance to its own vertex.
 //!
@@ -14,8 +15,15 @@
 //! the kd-tree alone in back-to-back runs: ADD-S of 20 estimates 4.1 ms (41 ns a vertex) against 17.2 ms,
 //! of 20 bad ones (up to 29° and 60 mm off) 20.8 ms against 31.6 ms; the grid costs 25 ms and about 1.6 MB
 //! a model; evaluating 15,000 estimates of 13 models takes 2.2 s on 2 threads against 7.8 s.
+//!
+//! On bop_tiny's duck subdivided to 34k, 135k and 540k vertices (a debug build, opt-level 1, one thread),
+//! the first ADD-S, grid included, took 0.62, 3.0 and 35.5 s (max RSS 60, 156, 543 MB) when the grid's
+//! reference points came from its own coarse cells, and takes 0.30, 1.06 and 0.43 s (61, 156, 88 MB) with
+//! them from a kd-tree ([`super::knn`]) and no grid at 540k; later ADD-S 0.003, 0.02 and 0.31 s, the
+//! sums bit for bit the same.
 
 use super::candidate_grid::{bounds, dist_sq, CandidateGrid};
+use super::knn::{box_gap_sq, point_gap_sq, Node};
 use nalgebra::{Matrix3, Vector3};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
@@ -24,18 +32,6 @@ use std::sync::OnceLock;
 const LEAF: usize = 24;
 /// Below this many points the kd-tree alone is used.
 const MIN_GRID_POINTS: usize = 2 * LEAF;
-
-/// A kd-tree node: an axis-aligned box and either two children or a range of points.
-#[derive(Debug, Clone, Copy)]
-struct Node {
-    lo: [f64; 3],
-    hi: [f64; 3],
-    /// Left child, or the first point of a leaf.
-    a: u32,
-    /// Right child, or one past the last point of a leaf.
-    b: u32,
-    leaf: bool,
-}
 
 /// A point set with a kd-tree (points stored coordinate by coordinate in leaf order) and, once built, a
 /// candidate grid.
@@ -112,15 +108,16 @@ impl PointTree {
         self.grid.get_or_init(|| self.build_grid()).as_ref()
     }
 
-    /// A candidate grid over the points, unless they are too few or all equal.
+    /// A candidate grid over the points, unless they are too few, all equal, or so many that the grid's
+    /// cells would be too coarse to answer faster than the tree ([`CandidateGrid::new`]).
     fn build_grid(&self) -> Option<CandidateGrid> {
-        let points: Vec<[f64; 3]> =
-            (0..self.xs.len()).map(|i| [self.xs[i], self.ys[i], self.zs[i]]).collect();
-        if points.len() < MIN_GRID_POINTS {
+        if self.xs.len() < MIN_GRID_POINTS {
             return None;
         }
         let spacing = self.mean_spacing()?;
-        Some(CandidateGrid::new(&points, spacing))
+        let points: Vec<[f64; 3]> =
+            (0..self.xs.len()).map(|i| [self.xs[i], self.ys[i], self.zs[i]]).collect();
+        CandidateGrid::new(&points, spacing)
     }
 
     /// The mean distance from a sample of the points to their nearest other point (`None` if all are equal).
@@ -225,21 +222,6 @@ fn build(pts: &mut [[f64; 3]], offset: usize, nodes: &mut Vec<Node>) -> u32 {
         nodes[id as usize] = Node { lo, hi, a: l, b: r, leaf: false };
     }
     id
-}
-
-/// The squared distance between the box [lo, hi] and the box of `node`.
-fn box_gap_sq(lo: &[f64; 3], hi: &[f64; 3], node: &Node) -> f64 {
-    (0..3)
-        .map(|d| {
-            let gap = (node.lo[d] - hi[d]).max(0.0) + (lo[d] - node.hi[d]).max(0.0);
-            gap * gap
-        })
-        .sum()
-}
-
-/// The squared distance from `q` to the box of `node`.
-fn point_gap_sq(q: &[f64; 3], node: &Node) -> f64 {
-    box_gap_sq(q, q, node)
 }
 
 /// m·p + c.
