@@ -234,10 +234,12 @@ fn ply_with_unknown_property_type_fails_the_evaluation() {
 fn object_absent_from_models_info() {
     let root = support::fixture("bop_tiny");
     let ds = Dataset::open(&root).unwrap();
+    // An estimate of an object the dataset lacks is left unscored, as the BOP toolkit does
+    // (bop_formats::estimates_of_objects_the_dataset_lacks_are_counted_not_scored).
     let mut est = estimates(&root);
     est[0].obj_id = 99;
-    let err = support::error_of(evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap_err(), "data");
-    assert!(err.contains("object 99") && err.contains("models_info.json"), "{err}");
+    let report = evaluate(&ds, "test", &est, &EvalOptions::default()).unwrap();
+    assert_eq!(report.unmatched.no_target, 1);
     let only = EvalOptions { objects: Some(vec![1, 42]), ..EvalOptions::default() };
     let err = support::error_of(evaluate(&ds, "test", &estimates(&root), &only).unwrap_err(), "config");
     assert!(err.contains("--objects") && err.contains("object 42"), "{err}");
@@ -293,10 +295,20 @@ fn a_mask_depth_or_rgb_image_whose_size_contradicts_its_image_or_camera_is_a_dat
     assert!(scene.mask(1, 0, false).is_ok());
     let err = support::error_of(scene.mask(1, 5, true).unwrap_err(), "io");
     assert!(err.contains("000001_000005.png") && err.contains("missing"), "{err}");
-    // An RGB image of another size than camera.json's.
+    // An RGB image of another size than camera.json's and its split's other images' (checked alone, its
+    // size is the split's, and its cam_K's principal point is outside it).
     image::RgbImage::new(64, 48).save(scene_dir.join("rgb/000003.png")).unwrap();
-    let said = format!("{}: size 64×48 differs from the camera's width×height 640×480", rgb(3));
-    assert!(checked(3).contains(&said), "{}", checked(3));
+    assert!(checked(3).contains("principal point (330.4, 236.2) lies outside the 64×48 image"));
+    let images: Vec<ImageCheck> =
+        (0..4).map(|im_id| ImageCheck { scene_id: 2, im_id, masks: vec![] }).collect();
+    let problems = check_images(&ds, &split, &images);
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    let said = format!(
+        "{}: size 64×48 differs from the split's own size 640×480 (3 of the 4 checked images of 'test') and \
+         from every root camera file's width×height (camera.json: 640×480)",
+        rgb(3)
+    );
+    assert!(problems[0].to_string().contains(&said), "{}", problems[0]);
 }
 
 #[test]

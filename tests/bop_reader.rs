@@ -236,7 +236,7 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         "train/000001/scene_gt.json",
         "\"obj_id\": 1}",
         "\"obj_id\": \"duck\"}",
-        "line 2: malformed JSON: image 0: invalid type: string \"duck\"",
+        "line 2: malformed JSON: image 0: obj_id: expected an object id (a whole number), found \"duck\"",
     );
 }
 
@@ -282,4 +282,29 @@ fn a_missing_depth_scale_is_an_error_only_where_depth_is_read() {
         "{}",
         ran.stderr
     );
+}
+
+#[test]
+fn masks_stored_as_0_1_or_16_bit_read_as_the_same_0_255_mask() {
+    let (_tmp, root) = support::copy_fixture("bop_tiny");
+    let original = tiny().split("train").unwrap().scene(1).unwrap().mask(0, 0, false).unwrap();
+    assert!(original.pixels().any(|p| p[0] == 255));
+    let path = root.join("train/000001/mask/000000_000000.png");
+    let ones = image::GrayImage::from_fn(original.width(), original.height(), |x, y| {
+        image::Luma([u8::from(original.get_pixel(x, y)[0] > 0)])
+    });
+    let sixteen = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(
+        original.width(),
+        original.height(),
+        |x, y| image::Luma([u16::from(original.get_pixel(x, y)[0] > 0)]),
+    );
+    for (what, write) in [
+        ("0/1 8-bit", Box::new(|| ones.save(&path).unwrap()) as Box<dyn Fn()>),
+        ("0/1 16-bit", Box::new(|| sixteen.save(&path).unwrap())),
+    ] {
+        write();
+        let ds = Dataset::open(&root).unwrap();
+        let read = ds.split("train").unwrap().scene(1).unwrap().mask(0, 0, false).unwrap();
+        assert_eq!(read, original, "{what}");
+    }
 }

@@ -238,3 +238,67 @@ fn jpeg_headers_are_read_without_decoding_and_cut_files_are_found() {
     let err = support::error_of(header_size(&path).unwrap_err(), "malformed");
     assert!(err.contains("SOI marker"), "{err}");
 }
+
+/// Makes bop_tiny's training split T-LESS-like: every image (and mask) cropped to `side`×`side` at (120, 40),
+/// `cam_K` shifted with it, and the root `camera.json` replaced by a 720×540 `camera_primesense.json`.
+fn tless_like_training(root: &Path, side: u32) {
+    let scene = root.join("train/000001");
+    for folder in ["rgb", "mask", "mask_visib"] {
+        for entry in std::fs::read_dir(scene.join(folder)).unwrap() {
+            let path = entry.unwrap().path();
+            let img = image::open(&path).unwrap();
+            img.crop_imm(120, 40, side, side).save(&path).unwrap();
+        }
+    }
+    let path = scene.join("scene_camera.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for entry in json.as_object_mut().unwrap().values_mut() {
+        let k = entry["cam_K"].as_array_mut().unwrap();
+        k[2] = serde_json::json!(k[2].as_f64().unwrap() - 120.0);
+        k[5] = serde_json::json!(k[5].as_f64().unwrap() - 40.0);
+    }
+    std::fs::write(&path, json.to_string()).unwrap();
+    let mut camera: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("camera.json")).unwrap()).unwrap();
+    camera["width"] = serde_json::json!(720);
+    camera["height"] = serde_json::json!(540);
+    std::fs::remove_file(root.join("camera.json")).unwrap();
+    std::fs::write(root.join("camera_primesense.json"), camera.to_string()).unwrap();
+}
+
+#[test]
+fn a_split_whose_images_share_a_size_other_than_the_camera_files_passes_as_t_less_training_does() {
+    let (_dir, root) = support::copy_fixture("bop_tiny");
+    tless_like_training(&root, 400);
+    let config = config_on(&root);
+    let set = TrainingSet::open(&config.data, 0, 0.0).unwrap();
+    check_training_images(&set, &config.data).unwrap();
+    let out = root.join("refs");
+    let ran = support::dprost(&[
+        "carve",
+        "--dataset",
+        root.to_str().unwrap(),
+        "--obj-id",
+        "1",
+        "--split",
+        "train",
+        "--out",
+        out.to_str().unwrap(),
+        "--size",
+        "16",
+        "--crop-size",
+        "32",
+    ]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+
+    // One image of yet another size mixes the split's sizes: it is refused, naming the camera file.
+    let odd = root.join("train/000001/rgb/000007.png");
+    image::open(&odd).unwrap().crop_imm(0, 0, 300, 300).save(&odd).unwrap();
+    let err = check_training_images(&set, &config.data).unwrap_err();
+    let text = err.to_string();
+    for part in
+        ["rgb/000007.png", "300×300", "camera_primesense.json: 720×540", "own size 400×400 (11 of the 12"]
+    {
+        assert!(text.contains(part), "{part}: {text}");
+    }
+}

@@ -7,6 +7,7 @@ mod bad_input;
 mod batch_logs;
 mod bop19;
 mod bop24;
+mod bop_formats;
 mod bop_reader;
 mod carve;
 mod cascade;

@@ -1,14 +1,15 @@
 //! The pre-flight of images: before a command reads any pixel, every RGB and mask it will read is checked
 //! without decoding it (its header decodes, its file ends where PNG and JPEG files end, its size is the
-//! camera's and the image's, its K has the principal point inside it), in parallel, all problems at once.
+//! split's and the image's, its K has the principal point inside it), in parallel, all problems at once.
 
 use super::dataset::Dataset;
 use super::split::Split;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::io::{Read, Seek, SeekFrom};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// One image to check: its RGB, and the masks of some of its instances.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
@@ -22,26 +23,31 @@ pub struct ImageCheck {
 }
 
 /// Checks the images `images` of `split`: the RGB (and each mask) exists, its header decodes, the file is
-/// complete, its size is one of the cameras' of `dataset` (a mask: its image's) and `cam_K`'s principal
-/// point lies inside the image. Returns every problem, each naming its file, in a stable order.
+/// complete, its size is the split's (a mask: its image's) and `cam_K`'s principal point lies inside the
+/// image. Returns every problem, each naming its file, in a stable order.
+///
+/// The size rule follows the BOP toolkit, which takes one image size per split (`dataset_params`'s
+/// `im_size`, e.g. T-LESS: 400×400 for `train_primesense`, 720×540 for `test_primesense`), while each
+/// image's own `cam_K` in `scene_camera.json` describes its camera; the root `camera*.json` files give a
+/// dataset default. So a size is accepted when it is one of the root camera files', or the split's own: the
+/// size most of its checked images have (as T-LESS's training images all have 400×400). An image of any
+/// other size is refused, naming the camera files compared with.
 pub fn check_images(dataset: &Dataset, split: &Split, images: &[ImageCheck]) -> Vec<Error> {
-    let sizes: BTreeSet<(u32, u32)> = dataset.cameras().values().map(|c| (c.width, c.height)).collect();
     let mut by_scene: BTreeMap<u32, Vec<&ImageCheck>> = BTreeMap::new();
     for image in images {
         by_scene.entry(image.scene_id).or_default().push(image);
     }
-    let mut problems: Vec<(String, Error)> = by_scene
+    let headers: Vec<Result<Header>> = by_scene
         .into_par_iter()
         .flat_map(|(scene_id, images)| match split.scene(scene_id) {
-            Err(e) => vec![e],
-            Ok(scene) => images
-                .par_iter()
-                .flat_map(|image| match check_one(&scene, image, &sizes) {
-                    Ok(()) => Vec::new(),
-                    Err(e) => vec![e],
-                })
-                .collect(),
+            Err(e) => vec![Err(e)],
+            Ok(scene) => images.par_iter().map(|image| Header::read(&scene, image)).collect(),
         })
+        .collect();
+    let sizes = SplitSizes::new(dataset, split, headers.iter().filter_map(|h| h.as_ref().ok()));
+    let mut problems: Vec<(String, Error)> = headers
+        .into_par_iter()
+        .filter_map(|header| header.and_then(|h| h.check(&sizes)).err())
         .map(|e| (e.to_string(), e))
         .collect();
     problems.sort_by(|a, b| a.0.cmp(&b.0));
@@ -49,34 +55,102 @@ pub fn check_images(dataset: &Dataset, split: &Split, images: &[ImageCheck]) -> 
     problems.into_iter().map(|(_, e)| e).collect()
 }
 
-fn check_one(scene: &super::Scene, image: &ImageCheck, sizes: &BTreeSet<(u32, u32)>) -> Result<()> {
-    let path = scene.rgb_path(image.im_id)?;
-    let (w, h) = header_size(&path)?;
-    if !sizes.is_empty() && !sizes.contains(&(w, h)) {
-        let expected: Vec<String> = sizes.iter().map(|(w, h)| format!("{w}×{h}")).collect();
-        return Err(Error::data(
-            path.display().to_string(),
-            format!("size {w}×{h} differs from the camera's width×height {}", expected.join(" or ")),
-        ));
+/// The image sizes a split's images may have: the root camera files' and the split's own.
+struct SplitSizes {
+    /// (file name, width, height) of each root `camera*.json`.
+    cameras: Vec<(String, u32, u32)>,
+    /// The split's own size: the one most checked images have (the larger on a tie), with their count.
+    own: Option<((u32, u32), usize)>,
+    /// How many images were checked.
+    checked: usize,
+    /// The split's name, for the messages.
+    split: String,
+}
+
+impl SplitSizes {
+    fn new<'a: 'b, 'b>(
+        dataset: &Dataset,
+        split: &Split,
+        headers: impl Iterator<Item = &'b Header<'a>>,
+    ) -> Self {
+        let cameras = dataset.cameras().iter().map(|(name, c)| (name.clone(), c.width, c.height)).collect();
+        let mut found: BTreeMap<(u32, u32), usize> = BTreeMap::new();
+        for h in headers {
+            *found.entry(h.size).or_default() += 1;
+        }
+        let checked = found.values().sum();
+        let own = found.into_iter().max_by_key(|&(size, n)| (n, size));
+        SplitSizes { cameras, own, checked, split: split.name().to_string() }
     }
-    let k = scene.intrinsics(image.im_id)?;
-    if !k.centre_inside((w, h)) {
-        return Err(Error::data(
-            format!("{}: image {}: cam_K", scene.dir().join("scene_camera.json").display(), image.im_id),
-            format!("the principal point ({}, {}) lies outside the {w}×{h} image", k.cx, k.cy),
-        ));
+
+    /// Why an image of `size` does not fit, or `None` when it does.
+    fn refusal(&self, size: (u32, u32)) -> Option<String> {
+        let fits = self.cameras.is_empty()
+            || self.own.is_some_and(|(own, _)| own == size)
+            || self.cameras.iter().any(|&(_, w, h)| (w, h) == size);
+        if fits {
+            return None;
+        }
+        let cameras: Vec<String> = self.cameras.iter().map(|(n, w, h)| format!("{n}: {w}×{h}")).collect();
+        let ((w, h), n) = self.own.unwrap_or(((0, 0), 0));
+        Some(format!(
+            "size {}×{} differs from the split's own size {w}×{h} ({n} of the {} checked images of '{}') and from every \
+             root camera file's width×height ({}): a split's images share one size (the BOP toolkit's \
+             im_size), or each has a camera file's (a camera_*.json of this size at the dataset root adds it)",
+            size.0,
+            size.1,
+            self.checked,
+            self.split,
+            cameras.join(", ")
+        ))
     }
-    for &(gt_id, visible) in &image.masks {
-        let mask = scene.mask_path(image.im_id, gt_id, visible);
-        let size = header_size(&mask)?;
-        if size != (w, h) {
+}
+
+/// An image whose RGB header was read: its scene, what to check, its file and size.
+struct Header<'a> {
+    scene: Arc<super::Scene>,
+    image: &'a ImageCheck,
+    path: PathBuf,
+    size: (u32, u32),
+}
+
+impl<'a> Header<'a> {
+    fn read(scene: &Arc<super::Scene>, image: &'a ImageCheck) -> Result<Header<'a>> {
+        let path = scene.rgb_path(image.im_id)?;
+        let size = header_size(&path)?;
+        Ok(Header { scene: scene.clone(), image, path, size })
+    }
+
+    /// The checks after the header: the size (see [`SplitSizes`]), `cam_K` and the masks.
+    fn check(self, sizes: &SplitSizes) -> Result<()> {
+        let Header { scene, image, path, size: (w, h) } = self;
+        if let Some(why) = sizes.refusal((w, h)) {
+            return Err(Error::data(path.display().to_string(), why));
+        }
+        let k = scene.intrinsics(image.im_id)?;
+        if !k.centre_inside((w, h)) {
             return Err(Error::data(
-                mask.display().to_string(),
-                format!("size {}×{} differs from the image's {w}×{h} ({})", size.0, size.1, path.display()),
+                format!("{}: image {}: cam_K", scene.dir().join("scene_camera.json").display(), image.im_id),
+                format!("the principal point ({}, {}) lies outside the {w}×{h} image", k.cx, k.cy),
             ));
         }
+        for &(gt_id, visible) in &image.masks {
+            let mask = scene.mask_path(image.im_id, gt_id, visible);
+            let size = header_size(&mask)?;
+            if size != (w, h) {
+                return Err(Error::data(
+                    mask.display().to_string(),
+                    format!(
+                        "size {}×{} differs from the image's {w}×{h} ({})",
+                        size.0,
+                        size.1,
+                        path.display()
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
-    Ok(())
 }
 
 /// The (width, height) in the header of the PNG or JPEG file `path`, after checking that the file ends

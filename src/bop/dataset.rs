@@ -56,8 +56,7 @@ impl Dataset {
                 "missing: a BOP dataset root needs models/models_info.json",
             ));
         }
-        let models_info: ModelsInfo = read_json_by_id(&info_path, "object")?;
-        check_models_info(&info_path, &models_info)?;
+        let (models_info, meshes) = read_models_info(root, ModelSet::Models)?.unwrap_or_default();
         let mut cameras = BTreeMap::new();
         let entries = std::fs::read_dir(root).map_err(|e| Error::io(root, e))?;
         for entry in entries {
@@ -67,7 +66,10 @@ impl Dataset {
                 cameras.insert(name, read_json(&path)?);
             }
         }
-        Ok(Dataset { root: root.to_path_buf(), models_info, cameras, meshes: Mutex::new(HashMap::new()) })
+        let dataset =
+            Dataset { root: root.to_path_buf(), models_info, cameras, meshes: Mutex::new(HashMap::new()) };
+        dataset.cache(ModelSet::Models, meshes)?;
+        Ok(dataset)
     }
 
     /// The dataset root folder.
@@ -100,12 +102,8 @@ impl Dataset {
         if set == ModelSet::Models {
             return Ok(Some(self.models_info.clone()));
         }
-        let path = self.root.join(set.dir_name()).join("models_info.json");
-        if !path.is_file() {
-            return Ok(None);
-        }
-        let info: ModelsInfo = read_json_by_id(&path, "object")?;
-        check_models_info(&path, &info)?;
+        let Some((info, meshes)) = read_models_info(&self.root, set)? else { return Ok(None) };
+        self.cache(set, meshes)?;
         Ok(Some(info))
     }
 
@@ -125,21 +123,21 @@ impl Dataset {
         if let Some(mesh) = self.lock_meshes().get(&(obj_id, set)) {
             return Ok(mesh.clone());
         }
-        let path = self.model_path(obj_id, set);
-        let mesh = read_ply(&path)?;
-        if mesh.vertices.is_empty() {
-            return Err(Error::malformed(&path, None, "the model has no vertices"));
+        let mesh = read_model(&self.model_path(obj_id, set))?;
+        self.cache(set, vec![(obj_id, mesh)])?;
+        self.model(obj_id, set)
+    }
+
+    /// Keeps the meshes `meshes` of `set` read, after warning of any whose size contradicts its
+    /// `models_info.json` diameter ([`scale_mismatch`]).
+    fn cache(&self, set: ModelSet, meshes: ObjectMeshes) -> Result<()> {
+        for (obj_id, mesh) in meshes {
+            if let Some(warning) = scale_mismatch(&mesh, self.model_info(obj_id)?.diameter) {
+                tracing::warn!("{}: {warning}", self.model_path(obj_id, set).display());
+            }
+            self.lock_meshes().insert((obj_id, set), Arc::new(mesh));
         }
-        if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-            return Err(Error::malformed(
-                &path,
-                None,
-                format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
-            ));
-        }
-        let mesh = Arc::new(mesh);
-        self.lock_meshes().insert((obj_id, set), mesh.clone());
-        Ok(mesh)
+        Ok(())
     }
 
     fn lock_meshes(&self) -> std::sync::MutexGuard<'_, HashMap<(u32, ModelSet), Arc<Mesh>>> {
@@ -174,4 +172,77 @@ fn check_models_info(path: &Path, info: &ModelsInfo) -> Result<()> {
         Some((id, defect)) => Err(Error::malformed(path, None, format!("object {id}: {defect}"))),
         None => Ok(()),
     }
+}
+
+/// Meshes read, with their object ids.
+type ObjectMeshes = Vec<(u32, Mesh)>;
+
+/// The checked `models_info.json` of `set` under `root` (`None` when there is none), each entry without a
+/// bounding box given the box of its mesh in `set`, and the meshes so read.
+fn read_models_info(root: &Path, set: ModelSet) -> Result<Option<(ModelsInfo, ObjectMeshes)>> {
+    let path = root.join(set.dir_name()).join("models_info.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let mut info: ModelsInfo = read_json_by_id(&path, "object")?;
+    check_models_info(&path, &info)?;
+    let mut meshes = Vec::new();
+    for (id, entry) in info.iter_mut().filter(|(_, e)| !e.missing_box_fields().is_empty()) {
+        let ply = root.join(set.dir_name()).join(format!("obj_{id:06}.ply"));
+        let mesh = read_model(&ply).map_err(|e| {
+            Error::data(
+                format!("{}: object {id}", path.display()),
+                format!("no bounding box (min_*, size_*), and its mesh cannot give one: {e}"),
+            )
+        })?;
+        let (lo, hi) = mesh.bounds();
+        entry.set_box(lo, hi);
+        meshes.push((*id, mesh));
+    }
+    Ok(Some((info, meshes)))
+}
+
+/// Reads the PLY model `path`: a mesh with at least one vertex, all finite.
+fn read_model(path: &Path) -> Result<Mesh> {
+    let mesh = read_ply(path)?;
+    if mesh.vertices.is_empty() {
+        return Err(Error::malformed(path, None, "the model has no vertices"));
+    }
+    if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+        return Err(Error::malformed(
+            path,
+            None,
+            format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
+        ));
+    }
+    Ok(mesh)
+}
+
+/// How far a mesh's size may be from its `models_info.json` diameter d beyond what geometry allows: the
+/// diagonal of a mesh's bounding box lies between d and √3·d, so a diagonal below d / 2 or above 2·√3·d
+/// is not the same model at the same scale. Models in cm, inches or metres where the diameter is in mm
+/// (factors 10, 25.4, 1000) fall far outside; a differently decimated mesh of the same object does not.
+pub const SCALE_MARGIN: f64 = 2.0;
+
+/// Why `mesh` does not look like the model of the `diameter` (mm) `models_info.json` gives, if it does not
+/// (see [`SCALE_MARGIN`]), naming both sizes and the likely cause.
+pub fn scale_mismatch(mesh: &Mesh, diameter: f64) -> Option<String> {
+    let diagonal = mesh.bbox_diagonal();
+    let (lo, hi) = (diameter / SCALE_MARGIN, SCALE_MARGIN * 3f64.sqrt() * diameter);
+    if (lo..=hi).contains(&diagonal) {
+        return None;
+    }
+    let ratio = diameter / diagonal;
+    let cause = if (300.0..=3000.0).contains(&ratio) {
+        "the model looks like it is in metres while BOP's models, GT and models_info.json are in mm"
+    } else if ratio > 1.0 {
+        "the model is much smaller than the diameter says (another unit than mm?)"
+    } else {
+        "the model is much larger than the diameter says (another unit, or a wrong diameter?)"
+    };
+    Some(format!(
+        "its bounding box's diagonal is {diagonal:.4} but models_info.json gives the diameter {diameter} mm \
+         (a diagonal lies between the diameter and √3 × it): {cause}; scores, carving and training use the \
+         model as it is"
+    ))
 }

@@ -5,6 +5,7 @@
 
 #![allow(non_snake_case)]
 
+use super::json_forms;
 use crate::geometry::Pose;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -12,11 +13,14 @@ use std::collections::BTreeMap;
 /// One ground-truth instance of `scene_gt.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GtInstance {
-    /// Row-major model-to-camera rotation.
+    /// Row-major model-to-camera rotation (read from a flat or a nested 3×3 list).
+    #[serde(deserialize_with = "json_forms::cam_r_m2c")]
     pub cam_R_m2c: [f64; 9],
-    /// Model-to-camera translation in mm.
+    /// Model-to-camera translation in mm (read from a flat or a nested 3×1 list).
+    #[serde(deserialize_with = "json_forms::cam_t_m2c")]
     pub cam_t_m2c: [f64; 3],
-    /// Object id.
+    /// Object id (read also from an integral float, `1.0`).
+    #[serde(deserialize_with = "json_forms::obj_id")]
     pub obj_id: u32,
 }
 
@@ -78,17 +82,18 @@ pub type SceneGtInfo = BTreeMap<u32, Vec<GtInfo>>;
 /// One entry of `scene_camera.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraEntry {
-    /// Row-major 3×3 intrinsics.
+    /// Row-major 3×3 intrinsics (read from a flat or a nested list).
+    #[serde(deserialize_with = "json_forms::cam_k")]
     pub cam_K: [f64; 9],
     /// Depth PNG value × depth_scale = millimetres; needed only where the image's depth is read
     /// (`Scene::depth_scale` names the file, image and field where it is absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth_scale: Option<f64>,
     /// Optional world-to-camera rotation.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "json_forms::cam_r_w2c")]
     pub cam_R_w2c: Option<[f64; 9]>,
     /// Optional world-to-camera translation (mm).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none", deserialize_with = "json_forms::cam_t_w2c")]
     pub cam_t_w2c: Option<[f64; 3]>,
 }
 
@@ -125,31 +130,69 @@ pub struct ContinuousSymmetry {
 }
 
 /// One object's entry in `models_info.json`.
+///
+/// Only `diameter` (and the symmetries) is required, as in the BOP toolkit's evaluation; the bounding box
+/// (`min_*`, `size_*`, used to draw `--box3d`) may be absent, and [`Dataset`](super::Dataset) then computes it
+/// from the mesh when it reads the file (until then its fields read as NaN, which JSON cannot hold).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelInfo {
     /// Largest distance between two vertices, mm.
     pub diameter: f64,
     /// Bounding box minimum x.
+    #[serde(default = "absent")]
     pub min_x: f64,
     /// Bounding box minimum y.
+    #[serde(default = "absent")]
     pub min_y: f64,
     /// Bounding box minimum z.
+    #[serde(default = "absent")]
     pub min_z: f64,
     /// Bounding box size x.
+    #[serde(default = "absent")]
     pub size_x: f64,
     /// Bounding box size y.
+    #[serde(default = "absent")]
     pub size_y: f64,
     /// Bounding box size z.
+    #[serde(default = "absent")]
     pub size_z: f64,
-    /// Discrete symmetries, each a row-major 4×4 with translation in mm.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    /// Discrete symmetries, each a row-major 4×4 with translation in mm (read from flat or nested lists).
+    #[serde(
+        default,
+        skip_serializing_if = "Vec::is_empty",
+        deserialize_with = "json_forms::symmetries_discrete"
+    )]
     pub symmetries_discrete: Vec<[f64; 16]>,
     /// Continuous symmetries.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub symmetries_continuous: Vec<ContinuousSymmetry>,
 }
 
+/// The value of a bounding-box field that the file does not give.
+fn absent() -> f64 {
+    f64::NAN
+}
+
 impl ModelInfo {
+    /// The names of the bounding-box fields the entry lacks (empty when it has the box).
+    pub fn missing_box_fields(&self) -> Vec<&'static str> {
+        let fields = [
+            ("min_x", self.min_x),
+            ("min_y", self.min_y),
+            ("min_z", self.min_z),
+            ("size_x", self.size_x),
+            ("size_y", self.size_y),
+            ("size_z", self.size_z),
+        ];
+        fields.iter().filter(|(_, v)| v.is_nan()).map(|(name, _)| *name).collect()
+    }
+
+    /// Sets the bounding box to the one from `lo` to `hi` (mm).
+    pub fn set_box(&mut self, lo: [f64; 3], hi: [f64; 3]) {
+        [self.min_x, self.min_y, self.min_z] = lo;
+        [self.size_x, self.size_y, self.size_z] = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    }
+
     /// Whether the object has any symmetry recorded.
     pub fn is_symmetric(&self) -> bool {
         !self.symmetries_discrete.is_empty() || !self.symmetries_continuous.is_empty()
@@ -161,6 +204,14 @@ impl ModelInfo {
     pub fn defect(&self) -> Option<String> {
         if !(self.diameter.is_finite() && self.diameter > 0.0) {
             return Some(format!("diameter: must be a positive number, found {}", self.diameter));
+        }
+        let missing = self.missing_box_fields();
+        if !missing.is_empty() && missing.len() < 6 {
+            return Some(format!(
+                "the bounding box lacks {}: give all of min_x, min_y, min_z, size_x, size_y, size_z or none \
+                 (then it is computed from the mesh)",
+                missing.join(", ")
+            ));
         }
         for (k, m) in self.symmetries_discrete.iter().enumerate() {
             let pose = Pose::from_row_major_4x4(m);

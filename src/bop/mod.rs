@@ -4,11 +4,12 @@ pub mod check;
 mod dataset;
 mod detections;
 pub mod format;
+mod json_forms;
 mod scene;
 mod split;
 mod split_list;
 
-pub use dataset::{Dataset, ModelSet};
+pub use dataset::{scale_mismatch, Dataset, ModelSet, SCALE_MARGIN};
 pub use detections::{read_detections, read_keyed_detections, Detection, ImageKey, KeyedDetection};
 pub use format::{GtBox, GtInfo, GtInstance, ImageTarget, ModelInfo, Target};
 pub use scene::Scene;

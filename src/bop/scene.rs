@@ -125,7 +125,8 @@ impl Scene {
         Ok(open_image(&self.rgb_path(im_id)?)?.to_rgb8())
     }
 
-    /// The colour image file of `im_id`: `rgb/{im_id:06}.png`, `.jpg` or `.jpeg`, whichever exists.
+    /// The colour image file of `im_id`: `rgb/{im_id:06}.png`, `.jpg` or `.jpeg`, whichever exists; when none
+    /// does, the error names a file of another extension (`.tif`, …) that is there.
     pub fn rgb_path(&self, im_id: u32) -> Result<PathBuf> {
         let base = self.dir.join("rgb");
         for ext in ["png", "jpg", "jpeg"] {
@@ -134,10 +135,23 @@ impl Scene {
                 return Ok(path);
             }
         }
-        Err(Error::missing(
-            base.join(format!("{im_id:06}.png")).display().to_string(),
-            "missing (also tried .jpg)",
-        ))
+        let stem = format!("{im_id:06}.");
+        let others: Vec<String> = std::fs::read_dir(&base)
+            .map(|rd| {
+                rd.filter_map(|e| e.ok())
+                    .filter_map(|e| e.file_name().to_str().map(str::to_string))
+                    .filter(|name| name.starts_with(&stem))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let msg = match others.iter().min() {
+            Some(other) => format!(
+                "missing (also tried .jpg, .jpeg): {other} is there, but RGB images are read as PNG or JPEG only \
+                 (convert it, e.g. to {im_id:06}.png)"
+            ),
+            None => "missing (also tried .jpg, .jpeg)".to_string(),
+        };
+        Err(Error::missing(base.join(format!("{im_id:06}.png")).display().to_string(), msg))
     }
 
     /// The image size (width, height) from the header of the image's RGB file.
@@ -177,13 +191,17 @@ impl Scene {
             .ok_or_else(|| Error::malformed(&path, None, "pixel count does not match size"))
     }
 
-    /// The mask of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/` (amodal).
-    /// Values are 0 or 255; an error if its size differs from the image's.
+    /// The mask of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/` (amodal),
+    /// as 0 (outside) or 255 (inside). Any value above 0 is inside, as the BOP toolkit reads masks
+    /// (`mask > 0`), so masks stored as 0/1, 0/255, 1-bit or 16-bit read alike; an error if its size
+    /// differs from the image's.
     pub fn mask(&self, im_id: u32, gt_id: u32, visible: bool) -> Result<GrayImage> {
         let path = self.mask_path(im_id, gt_id, visible);
-        let mask = open_image(&path)?.to_luma8();
-        self.check_size(&path, im_id, mask.dimensions())?;
-        Ok(mask)
+        let raw = open_image(&path)?.to_luma16();
+        self.check_size(&path, im_id, raw.dimensions())?;
+        let inside = raw.pixels().map(|p| if p[0] > 0 { 255 } else { 0 }).collect();
+        GrayImage::from_raw(raw.width(), raw.height(), inside)
+            .ok_or_else(|| Error::malformed(&path, None, "pixel count does not match size"))
     }
 
     /// The mask file of instance `gt_id` in image `im_id`: `mask_visib/` if `visible`, else `mask/`.

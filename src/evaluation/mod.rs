@@ -106,18 +106,7 @@ pub fn evaluate(
         gts.retain(|g| objects.contains(&g.obj_id));
     }
     let missing_gt_info = targets::unknown_visibility(&split, gts.iter().chain(&detection_gts));
-    for e in estimates {
-        if dataset.model_info(e.obj_id).is_err() {
-            return Err(Error::data(
-                format!("estimate for scene {} image {}", e.scene_id, e.im_id),
-                format!(
-                    "object {} is not in models/models_info.json (known: {:?})",
-                    e.obj_id,
-                    dataset.object_ids()
-                ),
-            ));
-        }
-    }
+    warn_unknown_objects(dataset, estimates);
     let time_per_image_s = time_per_image(estimates);
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
@@ -286,6 +275,26 @@ pub fn evaluate(
         pooled: scores(&all),
         instances,
     })
+}
+
+/// Warns of the estimates of objects that `models_info.json` lacks, one line an object naming the first
+/// such estimate. As in the BOP toolkit, which scores targets and never looks at them, they are left
+/// unscored (no target takes them) and counted with the estimates that are not scored.
+fn warn_unknown_objects(dataset: &Dataset, estimates: &[Estimate]) {
+    let mut unknown: BTreeMap<u32, (usize, &Estimate)> = BTreeMap::new();
+    for e in estimates.iter().filter(|e| dataset.model_info(e.obj_id).is_err()) {
+        unknown.entry(e.obj_id).or_insert((0, e)).0 += 1;
+    }
+    for (obj_id, (n, first)) in unknown {
+        tracing::warn!(
+            "{n} estimate(s) name object {obj_id}, which {} does not list (its objects: {:?}); they are not \
+             scored (the first: scene {} image {})",
+            dataset.root().join("models").join("models_info.json").display(),
+            dataset.object_ids(),
+            first.scene_id,
+            first.im_id
+        );
+    }
 }
 
 /// Every GT instance of the detection task's images, image by image in `gt_id` order.

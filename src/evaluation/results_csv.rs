@@ -122,7 +122,10 @@ fn parse_line(
     let time = numbers(6, "time", 1)?[0];
     let pose = Pose::from_bop(&r.try_into().unwrap_or([0.0; 9]), &t.try_into().unwrap_or([0.0; 3]));
     if let Some(defect) = pose.rotation_defect() {
-        return Err(err(format!("field R: {defect}")));
+        return Err(err(format!(
+            "field R: {defect}: R must be orthonormal within 1e-2 (the largest entry of |RᵀR − I|) with det > 0; \
+             re-orthonormalise it (e.g. R = U·Vᵀ of its SVD U·S·Vᵀ) or write it with more digits"
+        )));
     }
     Ok(Estimate {
         scene_id: int(0, "scene_id")?,

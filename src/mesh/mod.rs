@@ -35,6 +35,27 @@ impl Mesh {
             .fold(0.0, f64::max)
     }
 
+    /// The componentwise minimum and maximum of the vertices (infinite for no vertices).
+    pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for v in &self.vertices {
+            for d in 0..3 {
+                lo[d] = lo[d].min(f64::from(v[d]));
+                hi[d] = hi[d].max(f64::from(v[d]));
+            }
+        }
+        (lo, hi)
+    }
+
+    /// The diagonal of the vertices' axis-aligned bounding box (0 for no vertices).
+    pub fn bbox_diagonal(&self) -> f64 {
+        if self.vertices.is_empty() {
+            return 0.0;
+        }
+        let (lo, hi) = self.bounds();
+        Vector3::new(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]).norm()
+    }
+
     /// The vertices as f64 vectors, for metrics.
     pub fn points_f64(&self) -> Vec<Vector3<f64>> {
         self.vertices.iter().map(|v| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)).collect()
