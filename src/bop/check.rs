@@ -68,6 +68,7 @@ struct SplitSizes {
 }
 
 impl SplitSizes {
+    /// The sizes of `dataset`'s camera files and those of the checked images `headers` of `split`.
     fn new<'a: 'b, 'b>(
         dataset: &Dataset,
         split: &Split,
@@ -115,6 +116,7 @@ struct Header<'a> {
 }
 
 impl<'a> Header<'a> {
+    /// Finds the RGB file of `image` in `scene` and reads its size from its header.
     fn read(scene: &Arc<super::Scene>, image: &'a ImageCheck) -> Result<Header<'a>> {
         let path = scene.rgb_path(image.im_id)?;
         let size = header_size(&path)?;

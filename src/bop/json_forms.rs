@@ -49,14 +49,19 @@ pub(super) fn cam_k<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 9], D::Erro
     read(d, "cam_K", "row-major 3×3 [fx, 0, cx, 0, fy, cy, 0, 0, 1]")
 }
 
-/// `cam_R_w2c`, when present: 9 numbers row-major.
-pub(super) fn cam_r_w2c<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 9]>, D::Error> {
-    read(d, "cam_R_w2c", "row-major 3×3").map(Some)
+/// `N` numbers of an optional field, `None` for `null`.
+fn optional<const N: usize>(value: Value, field: &str, form: &str) -> Result<Option<[f64; N]>, String> {
+    (!value.is_null()).then(|| numbers(&value, field, form)).transpose()
 }
 
-/// `cam_t_w2c`, when present: 3 numbers in mm.
+/// `cam_R_w2c`, when present (and not `null`): 9 numbers row-major.
+pub(super) fn cam_r_w2c<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 9]>, D::Error> {
+    optional(Value::deserialize(d)?, "cam_R_w2c", "row-major 3×3").map_err(D::Error::custom)
+}
+
+/// `cam_t_w2c`, when present (and not `null`): 3 numbers in mm.
 pub(super) fn cam_t_w2c<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f64; 3]>, D::Error> {
-    read(d, "cam_t_w2c", "x y z in mm").map(Some)
+    optional(Value::deserialize(d)?, "cam_t_w2c", "x y z in mm").map_err(D::Error::custom)
 }
 
 /// `symmetries_discrete`: a list of 4×4 transforms, each 16 numbers row-major.
@@ -102,6 +107,8 @@ mod tests {
         assert_eq!(flat, nested);
         let column: [f64; 3] = numbers(&json!([[1.5], [2], [3]]), "cam_t_m2c", "x y z").unwrap();
         assert_eq!(column, [1.5, 2.0, 3.0]);
+        assert_eq!(optional::<3>(json!(null), "cam_t_w2c", "x y z"), Ok(None));
+        assert_eq!(optional::<3>(json!([[1], [2], [3]]), "cam_t_w2c", "x y z"), Ok(Some([1.0, 2.0, 3.0])));
         for bad in [json!([1, 2]), json!("1 2 3"), json!([[1, 2], "3"]), json!(null)] {
             let err = numbers::<3>(&bad, "cam_t_m2c", "x y z in mm").unwrap_err();
             assert!(err.starts_with("cam_t_m2c: expected 3 numbers, x y z in mm"), "{err}");

@@ -20,7 +20,8 @@
 //! the first ADD-S, grid included, took 0.62, 3.0 and 35.5 s (max RSS 60, 156, 543 MB) when the grid's
 //! reference points came from its own coarse cells, and takes 0.30, 1.06 and 0.43 s (61, 156, 88 MB) with
 //! them from a kd-tree ([`super::knn`]) and no grid at 540k; later ADD-S 0.003, 0.02 and 0.31 s, the
-//! sums bit for bit the same.
+//! sums bit for bit the same. A whole `eval` of one estimate there (release build, 2 threads, `--skip-vsd`)
+//! took 0.39, 1.71 and 13.9 s (66, 162, 523 MB) and takes 0.33, 0.88 and 0.55 s (67, 163, 95 MB).
 
 use super::candidate_grid::{bounds, dist_sq, CandidateGrid};
 use super::knn::{box_gap_sq, point_gap_sq, Node};
