@@ -258,6 +258,16 @@ fn tless_like_training(root: &Path, side: u32) {
         k[5] = serde_json::json!(k[5].as_f64().unwrap() - 40.0);
     }
     std::fs::write(&path, json.to_string()).unwrap();
+    let path = scene.join("scene_gt_info.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for info in json.as_object_mut().unwrap().values_mut().flat_map(|v| v.as_array_mut().unwrap()) {
+        for key in ["bbox_obj", "bbox_visib"] {
+            let b = info[key].as_array_mut().unwrap();
+            b[0] = serde_json::json!(b[0].as_f64().unwrap() - 120.0);
+            b[1] = serde_json::json!(b[1].as_f64().unwrap() - 40.0);
+        }
+    }
+    std::fs::write(&path, json.to_string()).unwrap();
     let mut camera: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(root.join("camera.json")).unwrap()).unwrap();
     camera["width"] = serde_json::json!(720);
