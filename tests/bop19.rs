@@ -164,11 +164,22 @@ fn cli_eval(root: &Path) -> support::Ran {
 fn without_an_rgb_image_vsd_and_ar_are_left_out_as_without_its_depth_image() {
     let (_dir, root) = support::copy_fixture("bop_tiny");
     let rgb = root.join("test").join("000002").join("rgb").join("000001.png");
-    without_file(&root, &rgb, "no RGB image");
+    without_file(&root, &rgb, "no RGB image, whose size its depth image must have:");
     // The CLI says so and ends well (exit 0), as without the depth image.
     let ran = cli_eval(&root);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     assert!(ran.stdout.contains("VSD, and so AR, not computed: no RGB image"), "{}", ran.stdout);
+    // An RGB image in a format dprost does not read is named as there, and how to convert it.
+    let tif = rgb.with_extension("tif");
+    std::fs::write(&tif, b"II*\0").unwrap();
+    let ran = cli_eval(&root);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert!(
+        ran.stdout.contains("000001.tif is there, but RGB images are read as PNG or JPEG only"),
+        "{}",
+        ran.stdout
+    );
+    std::fs::remove_file(&tif).unwrap();
     // An RGB image that is there but does not decode is an error naming it, not the depth image (exit 4).
     std::fs::write(&rgb, b"not a PNG").unwrap();
     let ran = cli_eval(&root);

@@ -1201,3 +1201,24 @@ fn a_carving_that_keeps_no_voxel_is_refused_naming_the_object_and_its_views() {
     );
     assert!(text.contains("scene/image/gt 1/"), "{text}");
 }
+
+#[test]
+fn a_reference_that_keeps_no_voxel_is_neither_written_nor_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("obj_000003.safetensors");
+    let mut empty = small_feature();
+    empty.mask.iter_mut().for_each(|m| *m = 0.25);
+    let err = support::error_of(empty.save(&path).unwrap_err(), "data");
+    assert!(err.contains("obj_000003.safetensors") && err.contains("holds no voxel of the object"), "{err}");
+    assert!(!path.exists(), "nothing written");
+    // A file written empty by an older build is refused where it is read, as train's and eval's pre-flights do.
+    small_feature().save(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let ones: Vec<u8> = small_feature().mask.iter().flat_map(|m| m.to_le_bytes()).collect();
+    let at = bytes.windows(ones.len()).position(|w| w == ones.as_slice()).expect("the mask's bytes");
+    let mut patched = bytes.clone();
+    patched[at..at + ones.len()].fill(0);
+    std::fs::write(&path, patched).unwrap();
+    let err = support::error_of(ReferenceFeature::load(&path).unwrap_err(), "data");
+    assert!(err.contains("holds no voxel of the object") && err.contains("dprost carve"), "{err}");
+}

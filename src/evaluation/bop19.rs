@@ -290,11 +290,8 @@ fn missing_vsd_inputs<'a>(
         if !depth.is_file() {
             missing.push(format!("no depth image {}", depth.display()));
         }
-        if let Err(Error::Io { path, .. }) = scene.rgb_path(im_id) {
-            missing.push(format!(
-                "no RGB image {} (nor .jpg), whose size its depth image must have",
-                path.display()
-            ));
+        if let Err(e @ Error::Io { .. }) = scene.rgb_path(im_id) {
+            missing.push(format!("no RGB image, whose size its depth image must have: {e}"));
         }
     }
     Ok(missing.first().map(|first| {

@@ -178,8 +178,8 @@ fn to_bytes(values: &[f32]) -> Vec<u8> {
 }
 
 impl ReferenceFeature {
-    /// Checks that the volumes have the lengths S implies, hold finite values only, and the radius is
-    /// positive.
+    /// Checks that the volumes have the lengths S implies, hold finite values only, the mask keeps at least one
+    /// voxel, and the radius is positive.
     fn check(&self, path: &Path) -> Result<()> {
         let bad = |msg: String| Err(Error::malformed(path.to_path_buf(), None, msg));
         let n = self.size.pow(3);
@@ -211,6 +211,16 @@ impl ReferenceFeature {
                     values[i]
                 ));
             }
+        }
+        if self.mask.iter().all(|&m| m < 0.5) {
+            return Err(Error::data(
+                path.display().to_string(),
+                format!(
+                    "object {}'s reference holds no voxel of the object (every mask value below 0.5): it was \
+                     carved from masks that are empty where the object is; carve it again (`dprost carve`)",
+                    self.obj_id
+                ),
+            ));
         }
         Ok(())
     }
