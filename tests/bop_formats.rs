@@ -36,8 +36,8 @@ fn estimates_of_objects_the_dataset_lacks_are_counted_not_scored() {
     let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", with_extra.to_str().unwrap()];
     let ran = support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat());
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    for part in ["1 estimate(s) name object 3", "models_info.json does not list", "[1, 2]", "scene 2 image 0"]
-    {
+    let named = format!("{}: 1 estimate(s) name object 3", with_extra.display());
+    for part in [named.as_str(), "models_info.json does not list", "[1, 2]", "scene 2 image 0"] {
         assert!(ran.stderr.contains(part), "{part}: {}", ran.stderr);
     }
 }

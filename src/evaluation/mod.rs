@@ -107,7 +107,6 @@ pub fn evaluate(
         gts.retain(|g| objects.contains(&g.obj_id));
     }
     let missing_gt_info = targets::unknown_visibility(&split, gts.iter().chain(&detection_gts));
-    warn_unknown_objects(dataset, estimates);
     let time_per_image_s = time_per_image(estimates);
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
@@ -279,24 +278,27 @@ pub fn evaluate(
     })
 }
 
-/// Warns of the estimates of objects that `models_info.json` lacks, one line an object naming the first
-/// such estimate. As in the BOP toolkit, which scores targets and never looks at them, they are left
-/// unscored (no target takes them) and counted with the estimates that are not scored.
-fn warn_unknown_objects(dataset: &Dataset, estimates: &[Estimate]) {
+/// What to warn of the estimates of objects that `models_info.json` lacks, one line an object naming the
+/// first such estimate. As in the BOP toolkit, which scores targets and never looks at them, [`evaluate`]
+/// leaves them unscored (no target takes them) and counts them with the estimates that are not scored.
+pub fn unknown_object_warnings(dataset: &Dataset, estimates: &[Estimate]) -> Vec<String> {
     let mut unknown: BTreeMap<u32, (usize, &Estimate)> = BTreeMap::new();
     for e in estimates.iter().filter(|e| dataset.model_info(e.obj_id).is_err()) {
         unknown.entry(e.obj_id).or_insert((0, e)).0 += 1;
     }
-    for (obj_id, (n, first)) in unknown {
-        tracing::warn!(
-            "{n} estimate(s) name object {obj_id}, which {} does not list (its objects: {:?}); they are not \
-             scored (the first: scene {} image {})",
-            dataset.root().join("models").join("models_info.json").display(),
-            dataset.object_ids(),
-            first.scene_id,
-            first.im_id
-        );
-    }
+    unknown
+        .into_iter()
+        .map(|(obj_id, (n, first))| {
+            format!(
+                "{n} estimate(s) name object {obj_id}, which {} does not list (its objects: {:?}); they are \
+                 not scored (the first: scene {} image {})",
+                dataset.root().join("models").join("models_info.json").display(),
+                dataset.object_ids(),
+                first.scene_id,
+                first.im_id
+            )
+        })
+        .collect()
 }
 
 /// Every GT instance of the detection task's images, image by image in `gt_id` order.

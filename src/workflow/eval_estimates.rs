@@ -6,7 +6,8 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::evaluation::{
     check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
-    read_results_csv, Comparison, EvalOptions, Method, Report, COMPARISON_FILES, REPORT_FILES,
+    read_results_csv, unknown_object_warnings, Comparison, EvalOptions, Method, Report, COMPARISON_FILES,
+    REPORT_FILES,
 };
 use std::path::{Path, PathBuf};
 
@@ -91,6 +92,9 @@ pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
 fn score_estimates(dataset: &Dataset, cfg: &EstimatesConfig, estimates_path: &Path) -> Result<Report> {
     let estimates = read_results_csv(estimates_path)?;
     tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
+    for warning in unknown_object_warnings(dataset, &estimates) {
+        tracing::warn!("{}: {warning}", estimates_path.display());
+    }
     let report = evaluate(dataset, &cfg.split, &estimates, &cfg.eval)?;
     if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
         tracing::warn!("{}: {warning}", estimates_path.display());
