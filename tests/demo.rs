@@ -1,15 +1,18 @@
 //! `dprost demo` before it makes any data: a config the demo data cannot serve (a list named by `--set`,
-//! found in the working folder, included), a folder that is not the demo's data and a run folder of another
-//! config each fail at once, naming the demo's own flags and saying how to go on; what a Ctrl-C in its
-//! evaluation says it keeps; and a rerun that keeps the references that are up to date.
+//! found in the working folder, included), a batch size out of bounds, a folder that is not the demo's data,
+//! a run folder of another config and one another demo holds each fail at once, naming the demo's own flags
+//! and saying how to go on; what a Ctrl-C in its evaluation says it keeps; and a rerun that keeps the
+//! references that are up to date, each carved one with its preview.
 
 use crate::support;
 
 use dprost::bop::Dataset;
-use dprost::reference::{read_header, reference_path, CarveOptions, Freshness};
+use dprost::reference::{preview_path, read_header, reference_path, CarveOptions, Freshness};
+use dprost::run::lock::RunLock;
 use dprost::run::run_dir::RunDir;
+use dprost::train::TrainOptions;
 use dprost::util::signal::StopFlag;
-use dprost::workflow::demo::{carve_stale, demo_config, evaluation_exit_note};
+use dprost::workflow::demo::{carve_stale, demo_config, evaluation_exit_note, run_demo, DemoOptions};
 use std::ffi::OsStr;
 use std::path::Path;
 
@@ -32,7 +35,37 @@ fn an_object_the_demo_data_lack_fails_before_any_data_are_made() {
     let ran = demo(dir.path(), &["--set", "validation.test_split=val"]);
     assert_eq!(ran.code, Some(5), "{}", ran.stderr);
     assert!(ran.stderr.contains("validation.test_split (--set): split 'val' is not one"), "{}", ran.stderr);
+    let ran = demo(dir.path(), &["--batch-size", "0"]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("--batch-size: 0; expected 1 to 4096"), "{}", ran.stderr);
     assert!(!dir.path().join("data").exists() && !dir.path().join("run").exists());
+}
+
+#[test]
+fn a_demo_in_a_run_folder_that_another_holds_is_refused_before_any_data_are_made() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, run) = (dir.path().join("data"), dir.path().join("run"));
+    let set = |key: &str, path: &Path| format!("{key}={}", serde_json::to_string(path).unwrap());
+    let config = demo_config(&[
+        set("data.root", &data),
+        set("data.reference_dir", &data.join("references")),
+        set("run.dir", &run),
+    ])
+    .unwrap();
+    let opts = DemoOptions {
+        config,
+        out: dir.path().join("eval"),
+        pictures: 0,
+        batch_size: 16,
+        train: TrainOptions::default(),
+        command: "dprost demo".into(),
+    };
+    let held = RunLock::acquire(&run).unwrap();
+    let err = run_demo(&opts).unwrap_err().to_string();
+    assert!(err.contains("another dprost process is training in this run folder"), "{err}");
+    assert!(!data.exists(), "no data made");
+    drop(held);
+    assert!(!run.join(".lock").exists(), "the holder's release removed the lock file");
 }
 
 #[test]
@@ -138,7 +171,9 @@ fn a_rerun_keeps_the_references_that_are_up_to_date_and_carves_the_others_again(
     let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
     assert_eq!(states, vec![(1, Freshness::Missing)]);
     let path = reference_path(&refs, 1);
-    let first = stamp(&path);
+    let preview = preview_path(&refs, 1);
+    assert!(image::open(&preview).is_ok(), "the carving wrote the reference's preview beside it");
+    let (first, first_preview) = (stamp(&path), stamp(&preview));
     let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
     assert_eq!(states, vec![(1, Freshness::Current)]);
     assert_eq!(stamp(&path), first, "an up-to-date reference is not written again");
@@ -149,6 +184,8 @@ fn a_rerun_keeps_the_references_that_are_up_to_date_and_carves_the_others_again(
     assert_eq!(states, vec![(1, Freshness::Stale(differs))]);
     assert_ne!(stamp(&path), first);
     assert_eq!(read_header(&path).unwrap().carving.unwrap().crop_size, 24);
+    let again = stamp(&preview);
+    assert!(again != first_preview && again.1 <= stamp(&path).1, "its preview is written again, first");
     // A file written before the record, whose views, S and conventions agree, is kept.
     let feature = dprost::reference::ReferenceFeature::load(&path).unwrap();
     feature.save(&path).unwrap();

@@ -166,6 +166,8 @@ fn trainer_checkpoints_import_and_evaluate_with_and_without_the_module_prefix() 
     let mut ims: Vec<u32> = feature.views.iter().map(|v| v.im_id).collect();
     ims.sort_unstable();
     assert_eq!(ims, (2..=9).collect::<Vec<u32>>(), "the views of the list");
+    let preview = dprost::reference::preview_path(&data.join("references_official"), 1);
+    assert!(preview.is_file(), "carved with its preview, as `dprost carve` carves");
 }
 
 /// A checkpoint of their `use_mesh` setting (YCB-V) imports with the mesh projector under their renderer's

@@ -5,12 +5,9 @@ use anyhow::Context;
 use clap::Args;
 use dprost::bop::{Dataset, ListFile};
 use dprost::compat::Compat;
-use dprost::reference::preview::preview;
 use dprost::reference::{
-    carve_planned, plan_references, preview_path, reference_path, remove_stale_temps, CarveOptions, Interp,
-    NRefSetting, MIN_VISIB_FRACT,
+    carve_planned, plan_references, remove_stale_temps, CarveOptions, Interp, NRefSetting, MIN_VISIB_FRACT,
 };
-use dprost::util::fs::{remove_file_if_exists, write_png};
 use dprost::util::signal::ctrlc_flag;
 use std::path::{Path, PathBuf};
 
@@ -122,20 +119,16 @@ pub fn run(args: CarveArgs) -> anyhow::Result<Outcome> {
         let (id, start) = (plan.obj_id, std::time::Instant::now());
         stop.set_exit_note(note_before(done));
         let carved = carve_planned(&dataset, plan, &opts).with_context(|| format!("carving object {id}"))?;
-        let (path, preview_path) = (reference_path(&args.out, id), preview_path(&args.out, id));
-        remove_file_if_exists(&path)?;
-        write_png(&preview_path, &preview(&carved.views, &carved.feature))?;
-        carved.save(&path)?;
-        let kept = carved.feature.mask.iter().filter(|&&m| m >= 0.5).count();
+        let files = carved.write_into(&args.out)?;
+        let (kept, voxels) = carved.kept_voxels();
         bar.suspend(|| {
             println!(
-                "object {id}: {} views, {kept} of {} voxels kept ({:.1} %), {:.2} s → {} (preview {})",
+                "object {id}: {} views, {kept} of {voxels} voxels kept ({:.1} %), {:.2} s → {} (preview {})",
                 carved.views.len(),
-                carved.feature.mask.len(),
-                100.0 * kept as f64 / carved.feature.mask.len() as f64,
+                100.0 * kept as f64 / voxels as f64,
                 start.elapsed().as_secs_f64(),
-                path.display(),
-                preview_path.display()
+                files.reference.display(),
+                files.preview.display()
             )
         });
         bar.inc(1);

@@ -2,11 +2,11 @@
 
 use super::Outcome;
 use clap::Args;
-use dprost::run::lock::RunLock;
+use dprost::synth::default_demo_dir;
 use dprost::train::{StopReason, TrainOptions};
 use dprost::util::fs::absolute;
 use dprost::util::signal::ctrlc_flag;
-use dprost::workflow::demo::{demo_config, run_demo, DemoOptions};
+use dprost::workflow::demo::{default_demo_run_dir, demo_config, run_demo, DemoOptions};
 use std::path::PathBuf;
 
 /// Arguments of `dprost demo`. Every folder is relative to the working folder.
@@ -16,10 +16,10 @@ pub struct DemoArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// The demo dataset (made there when missing; its references go to DIR/references).
-    #[arg(long, value_name = "DIR", default_value = "data/demo")]
+    #[arg(long, value_name = "DIR", default_value_os_t = default_demo_dir())]
     data: PathBuf,
-    /// The training run folder.
-    #[arg(long, value_name = "DIR", default_value = "runs/demo")]
+    /// The training run folder (one demo at a time trains in it).
+    #[arg(long, value_name = "DIR", default_value_os_t = default_demo_run_dir())]
     run_dir: PathBuf,
     /// Where the evaluation goes (results CSV, report.md, recall and 6D detection AP curves, pictures/).
     #[arg(long, default_value = "runs/demo-eval")]
@@ -27,6 +27,10 @@ pub struct DemoArgs {
     /// Number of test images drawn.
     #[arg(long, default_value_t = 8)]
     pictures: usize,
+    /// Crops per forward pass of the evaluation (1 to 4096; a smaller one fits a GPU that runs out of
+    /// memory).
+    #[arg(long, default_value_t = 16)]
+    batch_size: usize,
     /// The device that trains and evaluates: cpu or cuda:N (overrides run.device; CUDA needs a build with
     /// --features cuda).
     #[arg(long)]
@@ -52,15 +56,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     }
     let config = demo_config(&sets)?;
     let epochs = config.optim.epochs;
-    let lock = RunLock::acquire(&args.run_dir)?;
     let opts = DemoOptions {
         config,
         out: args.out.clone(),
         pictures: args.pictures,
+        batch_size: args.batch_size,
         train: TrainOptions { stop: ctrlc_flag()?, ..TrainOptions::default() },
         command: super::command_line(),
     };
-    let summary = lock.release_after(run_demo(&opts))?;
+    let summary = run_demo(&opts)?;
     match &summary.training {
         Some(t) if t.stopped == StopReason::Finished => {
             println!(

@@ -1,6 +1,6 @@
-//! Reading a training config, from a file or from what a run folder stored, with `--set` overrides: one
-//! path for both. Relative paths inside a config file are read against the file's folder; paths that an
-//! override gives, as typed on a command line, and `run.dir` wherever it is given, against the working
+//! Reading a training config, from a file, from config text built into the binary or from what a run folder
+//! stored, with `--set` overrides: one path for all. Relative paths inside a config file are read against the
+//! file's folder (those of built-in text against the folder it stands for); paths that an override gives, as typed on a command line, and `run.dir` wherever it is given, against the working
 //! folder. Every path is then made absolute, so that the stored config works from any folder.
 
 use super::{apply_override, named_by_set_flag, set_flag_for, TrainConfig};
@@ -12,6 +12,16 @@ use std::path::{Path, PathBuf};
 pub enum ConfigSource<'a> {
     /// A config file (JSON): the relative paths it holds are read against its folder.
     File(&'a Path),
+    /// Config text (JSON) built into the binary, as if it were the file `name` (which errors name): the
+    /// relative paths it holds are read against `base` (itself relative to the working folder, or absolute).
+    Text {
+        /// The JSON text.
+        text: &'a str,
+        /// The file it stands for, e.g. `configs/demo.json`.
+        name: &'a str,
+        /// The folder its relative paths are read against, e.g. `configs`.
+        base: &'a Path,
+    },
     /// The config a run folder stored (its paths absolute), read from the file `file` (the run's
     /// `config.json`, named by errors about keys that no override gave).
     Stored {
@@ -36,26 +46,31 @@ impl TrainConfig {
     }
 
     /// The config of `source` with `overrides` ("key.path=value", the `--set` flags) applied, its relative
-    /// paths resolved (those of a file against its folder; those an override gives, and `run.dir`, against
-    /// the working folder), made absolute and validated. An error about a key that an override gave names
+    /// paths resolved (those of a file against its folder, those of text against its `base`; those an
+    /// override gives, and `run.dir`, against the working folder), made absolute and validated. An error about a key that an override gave names
     /// that `--set` flag, as the user typed it; one about another key names the file.
     pub fn from_source(source: ConfigSource<'_>, overrides: &[String]) -> Result<Self> {
+        const SECTIONS: &str = "expected a JSON object of config sections (data, model, loss, optim, run, …)";
         let (mut value, base, file) = match source {
             ConfigSource::File(path) => {
                 let value = crate::util::fs::read_json_value(path)?;
                 if !value.is_object() {
-                    return Err(Error::malformed(
-                        path,
-                        None,
-                        "expected a JSON object of config sections (data, model, loss, optim, run, …)",
-                    ));
+                    return Err(Error::malformed(path, None, SECTIONS));
                 }
                 let base = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-                (value, base, path)
+                (value, base, path.display().to_string())
+            }
+            ConfigSource::Text { text, name, base } => {
+                let value: serde_json::Value =
+                    serde_json::from_str(text).map_err(|e| Error::config(name, e.to_string()))?;
+                if !value.is_object() {
+                    return Err(Error::config(name, SECTIONS));
+                }
+                (value, base, name.to_string())
             }
             ConfigSource::Stored { config, file } => {
                 let value = serde_json::to_value(config).map_err(|e| Error::json(file, e))?;
-                (value, Path::new("."), file)
+                (value, Path::new("."), file.display().to_string())
             }
         };
         let mut given = serde_json::Value::Object(Default::default());
@@ -64,7 +79,7 @@ impl TrainConfig {
             apply_override(&mut given, o)?;
         }
         // A wrong type under a key that `--set` gave names the flag, not the file.
-        let blame = |key: &str| set_flag_for(key, overrides).unwrap_or_else(|| file.display().to_string());
+        let blame = |key: &str| set_flag_for(key, overrides).unwrap_or_else(|| file.clone());
         let mut config = Self::deserialize(value, blame)?;
         config.resolve_paths_given(base, &given).map_err(|e| named_by_set_flag(e, overrides))?;
         config.validate_given(overrides)?;

@@ -1,6 +1,6 @@
 //! The reference feature of an object (paper §3.3): its file (`obj_XXXXXX.safetensors`), the choice of the
 //! reference views, the space carving of an RGB + mask voxel volume from them, and a preview for a person to
-//! check, and the record of how a file was carved.
+//! check (written before its reference), and the record of how a file was carved.
 
 pub mod carve;
 pub mod feature;
@@ -8,6 +8,7 @@ pub mod preview;
 pub mod record;
 pub mod select;
 pub mod source;
+pub mod write;
 
 pub use carve::{
     carve, carve_silhouettes, carve_silhouettes_with, carve_with, voxel_center, Interp, Silhouette, View,
@@ -22,3 +23,4 @@ pub use select::{geodesic_distance, select, Candidate, NRefSetting, MIN_VISIB_FR
 pub use source::{
     build_reference, carve_planned, plan_reference, plan_references, CarveOptions, Carved, ReferencePlan,
 };
+pub use write::CarvedFiles;

@@ -2,50 +2,51 @@
 //! every object, train with the demo config, and evaluate the trained cascade on the demo test split.
 
 use crate::bop::{read_split_list, Dataset, GtBox};
-use crate::config::TrainConfig;
+use crate::config::{default_run_dir, ConfigSource, TrainConfig};
 use crate::error::{Error, Result};
 use crate::evaluation::{EvalOptions, TargetSelection, STAGING_DIR};
-use crate::inference::trained::TrainedRefiner;
-use crate::inference::{BoxSource, RunReportOptions};
+use crate::inference::{check_batch_size, load_refiner_set, BoxSource, ModelFiles, RunReportOptions};
 use crate::pictures::PictureOptions;
 use crate::reference::{
     carve_planned, freshness, plan_references, reference_path, remove_stale_temps, CarveOptions, Freshness,
     NRefSetting,
 };
-use crate::run::checkpoint::Slot;
-use crate::run::load::{ModelSource, TrainedCascade};
-use crate::run::run_dir::RunDir;
+use crate::run::lock::RunLock;
+use crate::run::run_dir::{RunDir, CONFIG_JSON};
 use crate::synth::objects::ObjectSet;
 use crate::synth::{ensure_demo_data, SynthConfig};
+use crate::train::signal::what_an_exit_keeps_of;
 use crate::train::{
     open_or_resume, run_differences, train, Existing, Start, StopReason, TrainOptions, TrainSummary,
 };
 use crate::util::fs::read_json;
 use crate::util::progress::note;
-use crate::workflow::eval_run::{evaluate_refiner, EvalRunConfig, EvalRunOutput};
-use crate::{train::signal::what_an_exit_keeps_of, util::signal::StopFlag};
+use crate::util::signal::StopFlag;
+use crate::workflow::eval_run::{describe_models, evaluate_refiner, EvalRunConfig, EvalRunOutput};
 use std::path::{Path, PathBuf};
 
 /// The demo config (`configs/demo.json`), built into the binary.
 pub const DEMO_CONFIG: &str = include_str!("../../configs/demo.json");
 
-/// The demo config with `overrides` applied, read as if it were `configs/demo.json` of the working folder:
-/// the data go to `data/demo` and the run to `runs/demo` under the working folder, wherever the binary was
-/// built or installed. The config's own relative paths resolve against `configs/`, those `overrides` give
-/// (typed on the command line) against the working folder.
+/// The file the built-in demo config stands for, under the working folder.
+pub const DEMO_CONFIG_FILE: &str = "configs/demo.json";
+
+/// The demo's run folder by default: `runs/demo` under the working folder, as for a config file
+/// [`DEMO_CONFIG_FILE`] ([`default_run_dir`]).
+pub fn default_demo_run_dir() -> PathBuf {
+    default_run_dir(Path::new(DEMO_CONFIG_FILE))
+}
+
+/// The demo config with `overrides` applied, read as if it were [`DEMO_CONFIG_FILE`] of the working folder
+/// ([`ConfigSource::Text`]): the data go to `data/demo` and the run to `runs/demo` under the working folder,
+/// wherever the binary was built or installed. The config's own relative paths resolve against `configs/`,
+/// those `overrides` give (typed on the command line) against the working folder.
 pub fn demo_config(overrides: &[String]) -> Result<TrainConfig> {
-    let context = "the built-in configs/demo.json";
-    let value: serde_json::Value =
-        serde_json::from_str(DEMO_CONFIG).map_err(|e| Error::config(context, e.to_string()))?;
-    let mut base = TrainConfig::from_value(value, "configs/demo.json")?;
-    base.resolve_paths(Path::new("configs"))?;
-    let mut value = serde_json::to_value(&base).map_err(|e| Error::config(context, e.to_string()))?;
-    for o in overrides {
-        crate::config::apply_override(&mut value, o)?;
-    }
-    let config = TrainConfig::from_value(value, "configs/demo.json")?.with_absolute_paths()?;
-    config.validate()?;
-    Ok(config)
+    let base = Path::new(DEMO_CONFIG_FILE).parent().unwrap_or(Path::new("."));
+    TrainConfig::from_source(
+        ConfigSource::Text { text: DEMO_CONFIG, name: DEMO_CONFIG_FILE, base },
+        overrides,
+    )
 }
 
 /// The splits the demo data hold.
@@ -60,6 +61,9 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Number of test images drawn.
     pub pictures: usize,
+    /// Crops per forward pass of the evaluation (`--batch-size`, 1 to
+    /// [`crate::inference::MAX_BATCH_SIZE`]).
+    pub batch_size: usize,
     /// Passed to training (Ctrl-C flag).
     pub train: TrainOptions,
     /// The command line that runs this demo again, with its flags, for the messages that say how to go on.
@@ -125,7 +129,7 @@ fn check_run_dir(dir: &Path, config: &TrainConfig) -> Result<()> {
             "holds a demo run of another config ({}): {}; the command that made it, with the same --set \
              flags, continues it; to run this config, give it another --run-dir (and --out), or remove {} \
              (its run is lost) and run this command again",
-            dir.join("config.json").display(),
+            dir.join(CONFIG_JSON).display(),
             differences.join("; "),
             dir.display()
         ),
@@ -146,16 +150,26 @@ pub fn evaluation_exit_note(run: &RunDir, out: &Path, again: &str) -> String {
     )
 }
 
-/// Runs the demo. The data are generated only when missing, objects carved only when their reference is
-/// missing or carved otherwise ([`carve_stale`]), and a finished run in the run directory is reused (an
-/// unfinished one is resumed). The device, the config's objects, splits and split lists and the run folder
-/// are checked before any data are made; a Ctrl-C that ends it says what each phase keeps and that
-/// `opts.command` goes on.
+/// Runs the demo in its run folder (`run.dir`, else [`default_demo_run_dir`]) under the folder's lock, held
+/// from the first check to the end of the evaluation: one process a folder, and a demo that fails before
+/// training leaves a folder that was missing or empty as it was ([`RunLock::release_after`]). The data are
+/// generated only when missing, objects carved only when their reference is missing or carved otherwise
+/// ([`carve_stale`]), and a finished run in the run directory is reused (an unfinished one is resumed). The
+/// batch size, the device, the config's objects, splits and split lists and the run folder are checked
+/// before any data are made; a Ctrl-C that ends it says what each phase keeps and that `opts.command` goes
+/// on.
 pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
+    let run_root = opts.config.run.dir.clone().unwrap_or_else(default_demo_run_dir);
+    let lock = RunLock::acquire(&run_root)?;
+    lock.release_after(run_demo_locked(opts, run_root))
+}
+
+/// [`run_demo`] in the locked run folder `run_root`.
+fn run_demo_locked(opts: &DemoOptions, run_root: PathBuf) -> Result<DemoSummary> {
     let config = &opts.config;
+    check_batch_size(opts.batch_size)?;
     let dev = crate::backend::device(config.device()?, "run.device")?;
     check_against_demo_data(config)?;
-    let run_root = config.run.dir.clone().unwrap_or_else(|| PathBuf::from("runs").join("demo"));
     check_run_dir(&run_root, config)?;
     let stop = &opts.train.stop;
     let again = format!("the same command (`{}`)", opts.command);
@@ -186,22 +200,22 @@ pub fn run_demo(opts: &DemoOptions) -> Result<DemoSummary> {
     let (run, out) = (opened.run.clone(), opts.out.clone());
     stop.set_exit_note(move || evaluation_exit_note(&run, &out, &again));
 
-    let source = ModelSource::Run { dir: run_root.clone(), slot: Slot::Best };
-    let refiner = TrainedRefiner::new(TrainedCascade::open(&source, &dataset, &dev)?, &dev);
+    let files = [ModelFiles::run(&run_root)];
     let cfg = EvalRunConfig {
         split: "test".into(),
         boxes: BoxSource::Gt { kind: GtBox::BboxObj, noise: config.data.box_noise, seed: config.run.seed },
-        batch_size: 16,
+        batch_size: opts.batch_size,
         stages: None,
         pictures: opts.pictures,
         picture_options: PictureOptions::default(),
         report: RunReportOptions {
             method: "dprost".into(),
             dataset_name: "demo".into(),
-            model: format!("the run {} (its best checkpoint)", run_root.display()),
+            model: describe_models(&files),
             eval: EvalOptions { targets: TargetSelection::Default, ..EvalOptions::default() },
         },
     };
+    let refiner = load_refiner_set(&files, &dataset, &dev, cfg.batch_size)?;
     let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
     Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
 }
@@ -225,8 +239,9 @@ fn demo_carving(config: &TrainConfig) -> CarveOptions {
 /// Carves into `dir` the references of `objects` that are missing there or were carved otherwise than
 /// `carve` says (then again), and keeps those that are up to date (a file written before references
 /// recorded their carving is kept where its views, S and conventions agree), saying which in the progress
-/// output; returns each object's state before. A reference is there only once complete (temporary files a
-/// cut-off carving left are removed first); `stop` is told what a Ctrl-C keeps and that `again` goes on.
+/// output; returns each object's state before. Each carved object's preview is written before its reference
+/// ([`crate::reference::Carved::write_into`]), and a reference is there only once complete (temporary files
+/// a cut-off carving left are removed first); `stop` is told what a Ctrl-C keeps and that `again` goes on.
 pub fn carve_stale(
     dataset: &Dataset,
     dir: &Path,
@@ -282,7 +297,7 @@ pub fn carve_stale(
                 folder.display()
             )
         });
-        carve_planned(dataset, plan, carve)?.save(&reference_path(dir, plan.obj_id))?;
+        carve_planned(dataset, plan, carve)?.write_into(dir)?;
         bar.inc(1);
     }
     bar.finish_and_clear();

@@ -5,7 +5,9 @@
 use super::staging::Leftovers;
 use crate::bop::Dataset;
 use crate::error::{Error, Result};
-use crate::reference::{carve_planned, freshness, plan_references, reference_path, CarveOptions, Freshness};
+use crate::reference::{
+    carve_planned, freshness, plan_references, reference_path, CarveOptions, CarvedFiles, Freshness,
+};
 use crate::util::{fs, progress};
 use std::path::{Path, PathBuf};
 
@@ -63,11 +65,13 @@ pub fn prepare(
                     fs::create_dir_all(dir)?;
                     leftovers.push_if_empty(dir.to_path_buf());
                 }
-                let tmp = fs::tmp_path(&path);
-                leftovers.push_whole(tmp.clone());
-                carved.save(&path)?;
-                leftovers.forget(&tmp);
-                done.carved.push(path);
+                // Until its reference is written, the preview written before it is the import's too.
+                let files = CarvedFiles::of(dir, plan.obj_id);
+                let made = [vec![files.preview.clone()], files.temporaries().to_vec()].concat();
+                made.iter().for_each(|p| leftovers.push_whole(p.clone()));
+                carved.write_into(dir)?;
+                made.iter().for_each(|p| leftovers.forget(p));
+                done.carved.push(files.reference);
             }
         }
         bar.inc(1);
