@@ -4,7 +4,8 @@
 use super::Outcome;
 use clap::Args;
 use dprost::bop::ListFile;
-use dprost::workflow::import_official::{import_official, ImportOptions, Leftovers};
+use dprost::util::signal::ctrlc_flag;
+use dprost::workflow::import_official::{import_official, ImportOptions};
 use std::path::PathBuf;
 
 /// Arguments of `dprost import`.
@@ -56,9 +57,8 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         references: args.references,
         carve_split: args.split,
         carve_lists: args.lists,
-        leftovers: Leftovers::default(),
+        stop: ctrlc_flag()?,
     };
-    on_ctrl_c(opts.leftovers.clone(), &args.out)?;
     let done = import_official(&opts)?;
     let c = &done.checkpoint;
     println!(
@@ -87,19 +87,4 @@ pub fn run(args: ImportArgs) -> anyhow::Result<Outcome> {
         args.dataset.display()
     );
     Ok(Outcome::Done)
-}
-
-/// Makes Ctrl-C remove what the unfinished import made and exit at once with code 130, saying so.
-fn on_ctrl_c(leftovers: Leftovers, out: &std::path::Path) -> anyhow::Result<()> {
-    let out = out.display().to_string();
-    ctrlc::set_handler(move || {
-        leftovers.remove_then(|| {
-            eprintln!(
-                "Ctrl-C: import stopped; nothing of it is kept ({out} is only made once complete; references \
-                 already carved stay and are reused): the same command starts it again"
-            );
-            std::process::exit(130)
-        })
-    })
-    .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))
 }

@@ -1,7 +1,7 @@
 //! The process's Ctrl-C handling, for every command: while a loop watches the flag (training's), the first
 //! Ctrl-C raises it (the loop then writes a checkpoint and stops); a later one, or one while nothing watches,
-//! ends the process at once with exit code 130, saying what the command keeps (and removing the lock files
-//! it holds first). A SIGINT within [`SAME_REQUEST`] of the first is the same request: one keypress or
+//! ends the process at once with exit code 130, after the command's cleanup (see
+//! [`StopFlag::with_exit_cleanup`]), saying what the command keeps (and removing the lock files it holds). A SIGINT within [`SAME_REQUEST`] of the first is the same request: one keypress or
 //! `kill -INT` can reach the process twice (`timeout` signals the process and then its process group).
 
 use crate::error::{Error, Result};
@@ -22,10 +22,16 @@ struct Inner {
     note: Mutex<Option<ExitNote>>,
     /// What it keeps where the command says nothing (see [`StopFlag::set_default_exit_note`]).
     default_note: Mutex<Option<ExitNote>>,
+    /// What an exit at once runs first (see [`StopFlag::with_exit_cleanup`]).
+    cleanup: Mutex<Option<ExitCleanup>>,
 }
 
 /// Says, when Ctrl-C ends the process at once, what the command keeps and how to go on.
 pub type ExitNote = Arc<dyn Fn() -> String + Send + Sync>;
+
+/// Removes, when Ctrl-C ends the process at once, what the unfinished work made, then calls the exit it is
+/// given (which says the note and ends the process), so that a cleanup holding a lock holds it to the end.
+pub type ExitCleanup = Arc<dyn Fn(&dyn Fn()) + Send + Sync>;
 
 impl std::fmt::Debug for Inner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -105,6 +111,34 @@ impl StopFlag {
         let note = lock(&self.0.note).clone().or_else(|| lock(&self.0.default_note).clone());
         note.map_or_else(|| "nothing is kept: the same command starts again".to_string(), |n| n())
     }
+
+    /// Runs `work` with `cleanup` run before an exit at once that Ctrl-C makes while it runs: `cleanup(exit)`
+    /// removes what the unfinished work made (an import's staging folder) and then calls `exit`.
+    pub fn with_exit_cleanup<T>(
+        &self,
+        cleanup: impl Fn(&dyn Fn()) + Send + Sync + 'static,
+        work: impl FnOnce() -> T,
+    ) -> T {
+        /// Takes the cleanup off when the work ends, by a panic too.
+        struct Done<'a>(&'a StopFlag);
+        impl Drop for Done<'_> {
+            fn drop(&mut self) {
+                *lock(&self.0 .0.cleanup) = None;
+            }
+        }
+        *lock(&self.0.cleanup) = Some(Arc::new(cleanup));
+        let _done = Done(self);
+        work()
+    }
+
+    /// Ends the process at once with `exit`, after the cleanup of the work that runs (if any).
+    fn exit_after_cleanup(&self, exit: &dyn Fn()) {
+        let cleanup = lock(&self.0.cleanup).clone();
+        if let Some(cleanup) = cleanup {
+            cleanup(exit);
+        }
+        exit();
+    }
 }
 
 /// What a Ctrl-C does.
@@ -168,12 +202,12 @@ pub fn ctrlc_flag() -> Result<StopFlag> {
                 "Ctrl-C again within {} ms: the same request (a later one exits at once)",
                 SAME_REQUEST.as_millis()
             ),
-            CtrlC::ExitNow => {
+            CtrlC::ExitNow => handler.exit_after_cleanup(&|| {
                 let which = if second { "second Ctrl-C" } else { "Ctrl-C" };
                 eprintln!("{which}: exiting at once; {}", handler.exit_note());
                 super::lock::remove_held_lock_files();
                 std::process::exit(130);
-            }
+            }),
         }
     })
     .map_err(|e| Error::argument("Ctrl-C handler", e.to_string()))?;
@@ -194,5 +228,28 @@ mod tests {
         let trains = StopFlag::new();
         trains.set_default_exit_note(|| "the last checkpoint is kept".into());
         assert_eq!(trains.exit_note(), "the last checkpoint is kept");
+    }
+
+    #[test]
+    fn an_exit_at_once_runs_the_cleanup_of_the_work_that_runs_then_the_exit() {
+        let flag = StopFlag::new();
+        let said = Arc::new(Mutex::new(Vec::<&str>::new()));
+        let exit = {
+            let said = said.clone();
+            move || lock(&said).push("exit")
+        };
+        let cleaned = said.clone();
+        flag.with_exit_cleanup(
+            move |exit| {
+                lock(&cleaned).push("cleanup");
+                exit()
+            },
+            || flag.exit_after_cleanup(&exit),
+        );
+        // The exit here returns (the real one ends the process), so it is called again after the cleanup.
+        assert_eq!(*lock(&said), ["cleanup", "exit", "exit"]);
+        lock(&said).clear();
+        flag.exit_after_cleanup(&exit);
+        assert_eq!(*lock(&said), ["exit"], "no cleanup once the work is done");
     }
 }

@@ -5,7 +5,7 @@
 mod references;
 mod staging;
 
-pub use staging::{Leftovers, MARKER};
+pub use staging::MARKER;
 
 use crate::bop::{Dataset, ListFile};
 use crate::compat::Compat;
@@ -15,7 +15,8 @@ use crate::reference::{CarveOptions, NRefSetting};
 use crate::run::official::{read_official, ImportTarget, OfficialCheckpoint};
 use crate::util::fs;
 use crate::util::progress::note;
-use staging::Staging;
+use crate::util::signal::StopFlag;
+use staging::{Leftovers, Staging};
 use std::path::PathBuf;
 
 /// What [`import_official`] does.
@@ -35,8 +36,9 @@ pub struct ImportOptions {
     pub carve_split: String,
     /// Image lists restricting the reference views to their images (empty = the whole split).
     pub carve_lists: Vec<ListFile>,
-    /// What the unfinished import has made, for a Ctrl-C handler to remove.
-    pub leftovers: Leftovers,
+    /// The Ctrl-C flag (`util::signal::ctrlc_flag`): an exit at once removes what the unfinished import
+    /// made, saying that nothing of it is kept.
+    pub stop: StopFlag,
 }
 
 /// What [`import_official`] did.
@@ -61,17 +63,28 @@ pub struct ImportOutput {
 /// the authors' conventions from the views these options choose, at that size. `opts.out` is missing,
 /// empty or an earlier import's (then replaced); the run is made beside it and renamed onto it at the end,
 /// so a failed or stopped import leaves no run folder, and nothing else than the references it finished.
-/// The run's config holds absolute paths, so the run folder works from any directory.
+/// The run's config holds absolute paths, so the run folder works from any directory. A Ctrl-C that ends
+/// the process at once (`opts.stop`) removes what the import made first, as a failure does.
 pub fn import_official(opts: &ImportOptions) -> Result<ImportOutput> {
-    let done = import(opts);
+    let out = opts.out.display().to_string();
+    opts.stop.set_exit_note(move || {
+        format!(
+            "import stopped; nothing of it is kept ({out} is only made once complete; references already \
+             carved stay and are reused): the same command starts it again"
+        )
+    });
+    let leftovers = Leftovers::default();
+    let cleanup = leftovers.clone();
+    let done =
+        opts.stop.with_exit_cleanup(move |exit| cleanup.remove_then(exit), || import(opts, &leftovers));
     if done.is_err() {
-        opts.leftovers.remove();
+        leftovers.remove();
     }
     done
 }
 
-fn import(opts: &ImportOptions) -> Result<ImportOutput> {
-    let staging = Staging::open(&opts.out, &opts.leftovers)?;
+fn import(opts: &ImportOptions, leftovers: &Leftovers) -> Result<ImportOutput> {
+    let staging = Staging::open(&opts.out, leftovers)?;
     note(&format!("import: reading {}", opts.checkpoint.display()));
     let checkpoint = read_official(&opts.checkpoint)?;
     let dataset = Dataset::open(&opts.dataset)?;
@@ -122,7 +135,7 @@ fn import(opts: &ImportOptions) -> Result<ImportOutput> {
             config.data.objects,
             reference_dir.display()
         ));
-        references::prepare(&dataset, &config.data.objects, &reference_dir, &carve, &opts.leftovers)?
+        references::prepare(&dataset, &config.data.objects, &reference_dir, &carve, leftovers)?
     };
     note(&format!("import: writing the run folder {}", opts.out.display()));
     checkpoint.write_run(&config, staging.dir())?;

@@ -3,6 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::run::official::is_unmarked_import;
+use crate::run::run_dir::CONFIG_JSON;
 use crate::util::fs;
 use crate::util::fs::listed_names;
 use crate::util::lock::FolderLock;
@@ -13,7 +14,7 @@ use std::sync::{Arc, Mutex};
 pub const MARKER: &str = crate::run::official::IMPORT_MARKER;
 
 /// What an import's run folder holds, besides the lock.
-const IMPORT_ENTRIES: [&str; 3] = ["config.json", "checkpoints", MARKER];
+const IMPORT_ENTRIES: [&str; 3] = [CONFIG_JSON, "checkpoints", MARKER];
 
 /// One thing an unfinished import made.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,8 +25,8 @@ enum Leftover {
     IfEmpty(PathBuf),
 }
 
-/// What an import has made that is not finished yet: removed when the import fails, and by the Ctrl-C
-/// handler ([`Leftovers::remove`]) when it is stopped.
+/// What an import has made that is not finished yet: removed when the import fails ([`Leftovers::remove`]),
+/// and before the Ctrl-C handler's exit at once ([`Leftovers::remove_then`]) when it is stopped.
 #[derive(Debug, Clone, Default)]
 pub struct Leftovers(Arc<Mutex<Vec<Leftover>>>);
 
