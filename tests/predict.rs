@@ -905,20 +905,28 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
     assert_eq!(support::csv_poses(&predicted.join(RESULTS_CSV)), csv(&both));
 
-    // A batch beyond the machine's memory beside both models is refused before any image, naming both flags.
+    // A batch above the bound is refused before any model loads (naming the flag, nothing written); one
+    // within it but beyond the machine's memory beside both models (no machine has a terabyte of it) is
+    // refused, naming both flags, by the check predict makes before any image.
     let huge = dir.path().join("huge");
     let last = args.len() - 3;
     args[last] = huge.clone().into();
-    *args.last_mut().unwrap() = "1000000000000".into();
+    *args.last_mut().unwrap() = "4097".into();
+    args[3] = dir.path().join("no-such-run").into();
     let refused = dprost(&args);
     let stderr = String::from_utf8_lossy(&refused.stderr);
     assert_eq!(refused.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("--batch-size, --run (2 runs)"), "{stderr}");
-    assert!(
-        stderr.contains("crops beside the weights and references of every run's model needs about"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("--batch-size: 4097; expected 1 to 4096"), "before the missing run: {stderr}");
     assert!(!huge.exists(), "nothing written");
+    let last_of = |dir: &PathBuf| ModelFiles::of(ModelSource::Run { dir: dir.clone(), slot: Slot::Last });
+    let files = [last_of(&one), last_of(&two)];
+    let (estimator, _) = PoseEstimator::open_set(&files, &Device::Cpu).expect("both runs");
+    let err = estimator.refiner().check_fits(1_000_000_000_000, &Device::Cpu).unwrap_err().to_string();
+    assert!(err.contains("--batch-size, --run (2 runs)"), "{err}");
+    assert!(
+        err.contains("crops beside the weights and references of every run's model needs about"),
+        "{err}"
+    );
 
     // An object two runs both refine is refused, naming the runs, exit code 6.
     let twice = eval(&[&one, &one], &dir.path().join("twice"));

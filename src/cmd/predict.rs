@@ -5,12 +5,12 @@ use super::Outcome;
 use anyhow::Context;
 use clap::{ArgGroup, Args, ValueEnum};
 use dprost::geometry::BBox;
-use dprost::inference::{ModelFiles, ObjectBox, PoseEstimator};
+use dprost::inference::{check_batch_size, ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
 use dprost::workflow::predict::decode::ExifOrientation;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
-use dprost::workflow::predict::{predict, PredictConfig};
+use dprost::workflow::predict::{predict, PredictConfig, SUMMARY_JSON};
 use std::path::PathBuf;
 
 /// Arguments of `dprost predict`.
@@ -66,8 +66,8 @@ pub struct PredictArgs {
     /// and the boxes must be in the frame chosen.
     #[arg(long, value_enum, value_name = "MODE", default_value = "ignore")]
     exif_orientation: ExifArg,
-    /// Crops per forward pass: the boxes of consecutive images fill a batch (on the CPU the poses are the same
-    /// at any size, and the same as `eval --run` gives).
+    /// Crops per forward pass, 1 to 4096 (checked before any model loads): the boxes of consecutive images
+    /// fill a batch (on the CPU the poses are the same at any size, and the same as `eval --run` gives).
     #[arg(long, default_value_t = 16)]
     batch_size: usize,
     /// The BOP dataset the run was trained on, for the objects' models [default: the (first) run config's
@@ -102,6 +102,7 @@ fn parse_box(text: &str) -> Result<ObjectBox, String> {
 
 /// Runs `dprost predict`.
 pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
+    check_batch_size(args.batch_size)?;
     let device = dprost::backend::device_named(&args.device, "--device")?;
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,
@@ -153,7 +154,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         summary.seconds,
         summary.images_per_s(),
         summary.csv.display(),
-        cfg.out.join("summary.json").display()
+        cfg.out.join(SUMMARY_JSON).display()
     );
     if !summary.left_out.is_empty() {
         let n: usize = summary.left_out.values().sum();
@@ -171,7 +172,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
             "predict",
             format!(
                 "none of the {n} images could be used; each reason is above and in {}",
-                cfg.out.join("summary.json").display()
+                cfg.out.join(SUMMARY_JSON).display()
             ),
         )
         .into()),

@@ -15,8 +15,9 @@ use crate::error::{Error, Result};
 use crate::evaluation::{write_results_csv, Estimate, REPORT_FILES, UNFINISHED_JSON};
 use crate::geometry::{BBox, Intrinsics, Pose};
 use crate::inference::{
-    is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, ImageBatcher, ImageEstimate,
-    ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage, TimingRow, PREFETCH_IMAGES,
+    check_batch_size, is_mostly_outside, is_tiny_box, warn_mostly_outside, warn_tiny_box, ImageBatcher,
+    ImageEstimate, ImageOptions, ObjectBox, PoseEstimator, PoseRefiner, PreparedImage, TimingRow,
+    BATCH_SIZE_FLAG, PREFETCH_IMAGES,
 };
 use crate::render::PreparedMesh;
 use crate::run::run_dir::CONFIG_JSON;
@@ -46,8 +47,8 @@ pub struct PredictConfig {
     pub stages: Option<usize>,
     /// Draw an overlay per image into `out/pictures/`.
     pub pictures: bool,
-    /// Crops per forward pass; the crops of consecutive images fill a batch (on the CPU the poses do not
-    /// depend on it).
+    /// Crops per forward pass, 1 to [`crate::inference::MAX_BATCH_SIZE`]; the crops of consecutive images fill
+    /// a batch (on the CPU the poses do not depend on it).
     pub batch_size: usize,
     /// Use the pixels as stored or turned upright by the file's EXIF orientation.
     pub exif_orientation: ExifOrientation,
@@ -204,9 +205,7 @@ pub fn predict<R: PoseRefiner>(
     dataset: &Dataset,
     cfg: &PredictConfig,
 ) -> Result<PredictSummary> {
-    if cfg.batch_size == 0 {
-        return Err(Error::config("--batch-size", "must be at least 1"));
-    }
+    check_batch_size(cfg.batch_size)?;
     let mut batcher = ImageBatcher::new(estimator, cfg.batch_size, cfg.stages)?;
     let images = list_images(&cfg.images)?;
     check_given("--camera", &cfg.camera)?;
@@ -276,7 +275,7 @@ pub fn predict<R: PoseRefiner>(
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
             let what = format!("refining the crops of the images in batches of {}", cfg.batch_size);
-            name_sizes_on_out_of_memory(err, estimator.refiner().device(), "--batch-size", &what)
+            name_sizes_on_out_of_memory(err, estimator.refiner().device(), BATCH_SIZE_FLAG, &what)
         } else {
             err
         }
