@@ -180,11 +180,7 @@ fn evaluation_links(out_dir: &Path) -> String {
 /// Checks that the pictures folder `dir` may be replaced: it is absent, empty, or one that
 /// [`write_pictures`] wrote (its `index.md` says so). Anything else is refused, before any work.
 pub fn check_replaceable(dir: &Path) -> Result<()> {
-    if !dir.exists() {
-        return Ok(());
-    }
-    let empty = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.next().is_none();
-    if empty || is_pictures_folder(dir) {
+    if crate::util::fs::is_missing_or_empty(dir)? || is_pictures_folder(dir) {
         return Ok(());
     }
     Err(Error::config(
