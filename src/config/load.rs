@@ -1,6 +1,7 @@
-//! Reading a training config, from a file, from config text built into the binary or from what a run folder
-//! stored, with `--set` overrides: one path for all. Relative paths inside a config file are read against the
-//! file's folder (those of built-in text against the folder it stands for); paths that an override gives, as typed on a command line, and `run.dir` wherever it is given, against the working
+//! Reading a training config, from a file, from config text built into the binary or from what a run
+//! folder stored, with `--set` overrides: one path for all. Relative paths inside a config file are read
+//! against the file's folder (those of built-in text against the folder it stands for); paths that an
+//! override gives, as typed on a command line, and `run.dir` wherever it is given, against the working
 //! folder. Every path is then made absolute, so that the stored config works from any folder.
 
 use super::{apply_override, named_by_set_flag, set_flag_for, TrainConfig};
@@ -47,8 +48,9 @@ impl TrainConfig {
 
     /// The config of `source` with `overrides` ("key.path=value", the `--set` flags) applied, its relative
     /// paths resolved (those of a file against its folder, those of text against its `base`; those an
-    /// override gives, and `run.dir`, against the working folder), made absolute and validated. An error about a key that an override gave names
-    /// that `--set` flag, as the user typed it; one about another key names the file.
+    /// override gives, and `run.dir`, against the working folder), made absolute and validated. An error
+    /// about a key that an override gave names that `--set` flag, as the user typed it; one about another
+    /// key names the file.
     pub fn from_source(source: ConfigSource<'_>, overrides: &[String]) -> Result<Self> {
         const SECTIONS: &str = "expected a JSON object of config sections (data, model, loss, optim, run, …)";
         let (mut value, base, file) = match source {

@@ -1,8 +1,9 @@
 //! The process's Ctrl-C handling, for every command: while a loop watches the flag (training's), the first
 //! Ctrl-C raises it (the loop then writes a checkpoint and stops); a later one, or one while nothing watches,
 //! ends the process at once with exit code 130, after the command's cleanup (see
-//! [`StopFlag::with_exit_cleanup`]), saying what the command keeps (and removing the lock files it holds). A SIGINT within [`SAME_REQUEST`] of the first is the same request: one keypress or
-//! `kill -INT` can reach the process twice (`timeout` signals the process and then its process group).
+//! [`StopFlag::with_exit_cleanup`]), saying what the command keeps (and removing the lock files it holds).
+//! A SIGINT within [`SAME_REQUEST`] of the first is the same request: one keypress or `kill -INT` can reach
+//! the process twice (`timeout` signals the process and then its process group).
 
 use crate::error::{Error, Result};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
