@@ -1196,7 +1196,8 @@ fn a_carving_that_keeps_no_voxel_is_refused_naming_the_object_and_its_views() {
     let err = dprost::reference::build_reference(&dataset, 1, &small_opts("train", 4)).unwrap_err();
     let text = support::error_of(err, "data");
     assert!(
-        text.contains("carving object 1") && text.contains("no voxel lies inside the masks of all 4 views"),
+        text.contains("object 1's carved volume")
+            && text.contains("no voxel lies inside the masks of all 4 views"),
         "{text}"
     );
     assert!(text.contains("scene/image/gt 1/"), "{text}");

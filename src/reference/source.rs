@@ -308,7 +308,7 @@ fn check_kept(plan: &ReferencePlan, mask: &[f32]) -> Result<()> {
     };
     if kept == 0 {
         return Err(Error::data(
-            format!("carving object {}", plan.obj_id),
+            format!("object {}'s carved volume", plan.obj_id),
             format!(
                 "no voxel lies inside the masks of all {} views (scene/image/gt {}): their masks are empty \
                  where the object is, or the poses, the intrinsics or the model's size do not fit the images",
