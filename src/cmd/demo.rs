@@ -2,11 +2,14 @@
 
 use super::Outcome;
 use clap::Args;
+use dprost::evaluation::REPORT_MD;
 use dprost::synth::default_demo_dir;
 use dprost::train::{StopReason, TrainOptions};
 use dprost::util::fs::absolute;
 use dprost::util::signal::ctrlc_flag;
-use dprost::workflow::demo::{default_demo_run_dir, demo_config, run_demo, DemoOptions};
+use dprost::workflow::demo::{
+    default_demo_eval_dir, default_demo_run_dir, demo_config, run_demo, DemoOptions,
+};
 use std::path::PathBuf;
 
 /// Arguments of `dprost demo`. Every folder is relative to the working folder.
@@ -22,7 +25,7 @@ pub struct DemoArgs {
     #[arg(long, value_name = "DIR", default_value_os_t = default_demo_run_dir())]
     run_dir: PathBuf,
     /// Where the evaluation goes (results CSV, report.md, recall and 6D detection AP curves, pictures/).
-    #[arg(long, default_value = "runs/demo-eval")]
+    #[arg(long, value_name = "DIR", default_value_os_t = default_demo_eval_dir())]
     out: PathBuf,
     /// Number of test images drawn.
     #[arg(long, default_value_t = 8)]
@@ -94,7 +97,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     println!("{}", eval.run.to_markdown());
     println!("data: {}", summary.data.display());
     println!("run: {}", summary.run_dir.display());
-    println!("report: {}", args.out.join("report.md").display());
+    println!("report: {}", args.out.join(REPORT_MD).display());
     super::eval_run::print_curve_files(&args.out);
     if let Some(index) = &eval.pictures {
         println!("pictures: {}", index.display());

@@ -37,6 +37,13 @@ pub fn default_demo_run_dir() -> PathBuf {
     default_run_dir(Path::new(DEMO_CONFIG_FILE))
 }
 
+/// The folder the demo evaluates into by default, beside its run folder: `runs/demo-eval`.
+pub fn default_demo_eval_dir() -> PathBuf {
+    let run = default_demo_run_dir();
+    let name = format!("{}-eval", run.file_name().map_or("demo".into(), |n| n.to_string_lossy()));
+    run.with_file_name(name)
+}
+
 /// The demo config with `overrides` applied, read as if it were [`DEMO_CONFIG_FILE`] of the working folder
 /// ([`ConfigSource::Text`]): the data go to `data/demo` and the run to `runs/demo` under the working folder,
 /// wherever the binary was built or installed. The config's own relative paths resolve against `configs/`,
