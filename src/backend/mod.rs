@@ -3,7 +3,7 @@
 //! Every op with a fused kernel (the method's ops in `ops`, the network's in `nn`) asks [`Kernel::select`]
 //! (or [`Kernel::select_with_cuda`], for the ops that have CUDA kernels) once and runs either its CustomOp or
 //! its plain-op twin, named `*_slow`, which works on any device and is what the tests pin the fused kernel to.
-//! This is the one place that looks at the device: [`device`] opens the one a config or flag names and says
+//! This is the one place that looks at the device: [`device()`] opens the one a config or flag names and says
 //! where a fused kernel runs, [`memory`] says how much memory it has, [`driver`] whether the NVIDIA driver can
 //! load the build's kernels, [`allow_tf32`] whether f32 GEMMs there may use TF32.
 
