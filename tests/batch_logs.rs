@@ -210,7 +210,7 @@ fn demo_resolves_its_folders_from_the_working_folder() {
 fn demo_checks_its_device_before_making_any_data() {
     let cwd = tempfile::tempdir().unwrap();
     for (device, says) in
-        [("gpu", "`gpu` is not a device: expected cpu or cuda:N"), ("cuda:7", "run.device: cuda:7")]
+        [("gpu", "`gpu` is not a device: expected cpu or cuda:N"), ("cuda:7", "--device: cuda:7")]
     {
         let ran =
             support::dprost_in(Some(cwd.path()), &["demo".as_ref(), "--device".as_ref(), device.as_ref()]);

@@ -55,6 +55,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     ];
     sets.extend(args.set.iter().cloned());
     if let Some(d) = &args.device {
+        // Opened here first, so that an error names the flag given rather than the config key it sets.
+        dprost::backend::device_named(d, "--device")?;
         sets.push(format!("run.device={d}"));
     }
     let config = demo_config(&sets)?;
