@@ -7,7 +7,7 @@
 mod limits;
 mod load;
 
-use crate::bop::{GtBox, ListFile};
+use crate::bop::{GtBox, ListFile, ModelInfo};
 use crate::compat::Compat;
 use crate::error::{Error, Result};
 use crate::nn::resnet::Stem;
@@ -60,6 +60,11 @@ pub struct DataConfig {
     pub reference_dir: PathBuf,
     /// Object ids to train on; empty = every object of the dataset.
     pub objects: Vec<u32>,
+    /// The objects trained and scored as symmetric (the loss's minimum over their `models_info.json`
+    /// symmetries, ADD-S and symmetry-aware RE/TE in validation and the test table); absent (left out of
+    /// the file) = those `models_info.json` lists symmetries for, an empty list = none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub symmetric_objects: Option<Vec<u32>>,
     /// The real training images.
     pub real: SplitConfig,
     /// The synthetic (physically based rendering) training images.
@@ -270,6 +275,26 @@ pub struct RunConfig {
     pub tf32: bool,
 }
 
+impl DataConfig {
+    /// Whether object `obj_id`, whose `models_info.json` entry is `info`, is trained and scored as
+    /// symmetric: listed in `symmetric_objects` where the config gives the key, else when `info` lists
+    /// symmetries.
+    pub fn is_symmetric(&self, obj_id: u32, info: &ModelInfo) -> bool {
+        match &self.symmetric_objects {
+            Some(ids) => ids.contains(&obj_id),
+            None => info.is_symmetric(),
+        }
+    }
+
+    /// Where [`Self::is_symmetric`]'s set comes from, as reports name it.
+    pub fn symmetric_source(&self) -> &'static str {
+        match self.symmetric_objects {
+            Some(_) => "data.symmetric_objects",
+            None => "models_info.json symmetries",
+        }
+    }
+}
+
 impl SplitConfig {
     /// The image lists as the BOP reader takes them.
     pub fn list_files(&self) -> Vec<ListFile> {
@@ -283,6 +308,7 @@ impl Default for DataConfig {
             root: PathBuf::from("data/lm"),
             reference_dir: PathBuf::from("references/lm"),
             objects: Vec::new(),
+            symmetric_objects: None,
             real: SplitConfig { split: "train".into(), ..SplitConfig::default() },
             pbr: SplitConfig { split: "train_pbr".into(), ..SplitConfig::default() },
             n_real: 7,
@@ -376,12 +402,12 @@ impl TrainConfig {
                 "must be at least 1: an epoch is a pass over the real instances".into(),
             );
         }
-        let mut seen = std::collections::BTreeSet::new();
-        if let Some(id) = d.objects.iter().find(|&&id| !seen.insert(id)) {
-            return bad(
-                "data.objects",
-                format!("object {id} is listed twice in {:?}: list each object once", d.objects),
-            );
+        let symmetric = d.symmetric_objects.as_deref().unwrap_or_default();
+        for (key, ids) in [("data.objects", &d.objects[..]), ("data.symmetric_objects", symmetric)] {
+            let mut seen = std::collections::BTreeSet::new();
+            if let Some(id) = ids.iter().find(|&&id| !seen.insert(id)) {
+                return bad(key, format!("object {id} is listed twice in {ids:?}: list each object once"));
+            }
         }
         if d.n_pbr > 0 && d.pbr.split.is_empty() {
             return bad("data.pbr.split", "is empty while data.n_pbr > 0".into());
@@ -601,6 +627,7 @@ pub fn apply_override(config: &mut serde_json::Value, text: &str) -> Result<()> 
     // Keys left out of files at their defaults are keys all the same.
     let mut full = TrainConfig::default();
     full.model.compat = Compat::Official;
+    full.data.symmetric_objects = Some(Vec::new());
     full.data.real.allow_missing_frames = true;
     full.data.pbr.allow_missing_frames = true;
     full.run.tf32 = true;

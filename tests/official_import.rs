@@ -3,7 +3,7 @@
 //! `dprost eval --run` as a user runs them; the bad inputs are errors that name the file and the tensor.
 
 use crate::support;
-use crate::support::official::{rebuild_pth, Weights};
+use crate::support::official::{rebuild_pth, rebuild_pth_edited, Weights};
 use dprost::config::{Backbone, Projector};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::checkpoint_weights;
@@ -288,4 +288,33 @@ fn the_authors_trainer_files_import_and_evaluate() {
     }
     let done = import(&root.join("not_a_checkpoint.pth"), &dir.path().join("never"), &data);
     assert!(String::from_utf8_lossy(&done.stderr).contains("not a PyTorch checkpoint"));
+}
+
+#[test]
+fn a_ycbv_checkpoint_imports_with_the_authors_symmetric_objects() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dataset(dir.path());
+    let pth = dir.path().join("ycbv.pth");
+    // Their config's data_dir, of the same length, naming YCB-V: their code then scores objects 1, 13, 16,
+    // 18, 19, 20 and 21 with ADD-S, and bop_tiny's models_info.json lists no symmetry for object 1.
+    let to_ycbv = |pkl: &mut Vec<u8>| {
+        let (from, to) = (b"Dataset/LINEMOD", b"Dataset/YCBV_ab");
+        let at = pkl.windows(from.len()).position(|w| w == from).expect("data_dir");
+        pkl[at..at + from.len()].copy_from_slice(to);
+    };
+    rebuild_pth_edited("mesh", &pth, &[], &to_ycbv);
+    let run = dir.path().join("run");
+    let done = import(&pth, &run, &data);
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    assert!(stderr.contains("data.symmetric_objects = [1]"), "the import says so: {stderr}");
+    let (_, config) = RunDir::open(&run).expect("run folder");
+    assert_eq!(config.data.symmetric_objects, Some(vec![1]));
+    // An LM checkpoint's set is models_info's on object 1 (none symmetric): the key is left out.
+    let lm = dir.path().join("lm.pth");
+    rebuild_pth("mesh", &lm);
+    let done = import(&lm, &dir.path().join("run-lm"), &data);
+    assert!(done.status.success(), "{}", String::from_utf8_lossy(&done.stderr));
+    let (_, config) = RunDir::open(&dir.path().join("run-lm")).expect("run folder");
+    assert_eq!(config.data.symmetric_objects, None);
 }

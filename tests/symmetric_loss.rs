@@ -8,7 +8,7 @@ use support::{tensor, values, wrap};
 
 use candle_core::{DType, Device, Tensor};
 use dprost::bop::{Dataset, ModelSet};
-use dprost::config::{LossConfig, SymmetricLoss};
+use dprost::config::{DataConfig, LossConfig, SymmetricLoss};
 use dprost::geometry::{Intrinsics, Pose};
 use dprost::metrics::{pose_errors, symmetry_transforms, ModelPoints};
 use dprost::model::LossSymmetries;
@@ -300,10 +300,10 @@ fn batch_candidates_come_from_models_info_and_are_indistinguishable_from_the_gt(
     let ds = Dataset::open(&support::fixture("bop_tiny")).unwrap();
     let objects = [1, 2];
     let auto = LossConfig { symmetric: SymmetricLoss::Auto, ..LossConfig::default() };
-    let auto = LossSymmetries::new(&ds, &objects, &auto).unwrap();
+    let auto = LossSymmetries::new(&ds, &objects, &DataConfig::default(), &auto).unwrap();
     assert_eq!((auto.count(0), auto.count(1)), (1, 4), "object 2 has 3 discrete symmetries + the identity");
     let off = LossConfig { symmetric: SymmetricLoss::Off, ..LossConfig::default() };
-    let off = LossSymmetries::new(&ds, &objects, &off).unwrap();
+    let off = LossSymmetries::new(&ds, &objects, &DataConfig::default(), &off).unwrap();
     assert_eq!((off.count(0), off.count(1)), (1, 1));
     let gt = Pose { r: rotation_about(Vector3::new(1.0, 2.0, 0.5), 70.0), t: Vector3::new(0.2, -0.1, 9.0) };
     let dev = Device::Cpu;

@@ -44,6 +44,7 @@ mod projector;
 mod render;
 mod run_folder;
 mod symmetric_loss;
+mod symmetric_objects;
 mod synth;
 mod synth_gt_scores;
 mod train_lock;

@@ -106,6 +106,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<super::Outcome> {
             Some(file) => ImageSelection::File(PathBuf::from(file)),
         },
         symmetric: args.symmetric.as_deref().map(|s| parse_ids("--symmetric", s)).transpose()?,
+        symmetric_source: None,
         vertices: match args.vertices {
             Vertices::Models => ModelSet::Models,
             Vertices::ModelsEval => ModelSet::ModelsEval,

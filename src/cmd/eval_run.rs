@@ -15,7 +15,7 @@ use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
 use dprost::workflow::eval_run::{
     check_outputs, describe_models, evaluate_as_validation, evaluate_refiner, results_dataset_name,
-    EvalRunConfig,
+    with_models_symmetric, EvalRunConfig,
 };
 use dprost::Error;
 use std::path::{Path, PathBuf};
@@ -147,7 +147,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     };
     let ds = Dataset::open(dataset)?;
     let files: Vec<ModelFiles> = model_sources(args)?.into_iter().map(ModelFiles::of).collect();
-    let cfg = EvalRunConfig {
+    let mut cfg = EvalRunConfig {
         split: split.to_string(),
         boxes,
         batch_size: args.batch_size,
@@ -164,6 +164,7 @@ pub fn run(dataset: &Path, split: &str, out: &Path, eval: EvalOptions, args: &Ru
     check_outputs(&cfg, out)?;
     let device = dprost::backend::device_named(&args.device, "--device")?;
     let refiner = load_refiner_set(&files, &ds, &device, args.batch_size)?;
+    cfg.report.eval = with_models_symmetric(cfg.report.eval, &refiner, &ds)?;
     let result = evaluate_refiner(&refiner, &ds, &cfg, out)?;
     print!("{}", result.report.to_markdown());
     println!("\n{}", result.run.to_markdown());
@@ -215,6 +216,7 @@ fn run_as_validation(dataset: &Path, split: &str, out: &Path, args: &RunArgs) ->
         scored.instances
     );
     super::train::print_scores(split, &scored.scores);
+    super::train::print_symmetric(&scored.symmetric);
     println!("wrote {}", out.join(VALIDATION_JSON).display());
     Ok(())
 }

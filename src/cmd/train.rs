@@ -5,6 +5,7 @@ use anyhow::Context;
 use clap::Args;
 use dprost::backend::device_named;
 use dprost::config::{default_run_dir, named_by_set_flag, set_flag_for, ConfigSource, TrainConfig};
+use dprost::data::SymmetricSet;
 use dprost::run::run_dir::{RunDir, StageScore};
 use dprost::train::{train_in, Existing, Scores, StopReason, TrainOptions, TrainSummary};
 use dprost::util::signal::ctrlc_flag;
@@ -158,6 +159,9 @@ fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
     if let Some(scores) = &s.test {
         print_scores("test (best)", scores);
     }
+    if let Some(set) = s.symmetric.as_ref().filter(|_| s.last_validation.is_some() || s.test.is_some()) {
+        print_symmetric(set);
+    }
     if let (Some(_), Some(split)) = (&s.test, &config.validation.test_split) {
         println!(
             "the test table again: dprost eval --run {} --slot best --dataset {} --split {split} --as-validation \
@@ -168,6 +172,13 @@ fn print_summary(s: &TrainSummary, run: &RunDir, config: &TrainConfig) {
         );
     }
     println!("{}", what_it_wrote(run, settings.log_every));
+}
+
+/// Prints which objects the validation code's tables scored as symmetric, and where that set comes from.
+pub(super) fn print_symmetric(set: &SymmetricSet) {
+    let ids: Vec<String> = set.objects.iter().map(u32::to_string).collect();
+    let ids = if ids.is_empty() { "none".to_string() } else { ids.join(", ") };
+    println!("symmetric objects (ADD-S, symmetry-aware RE and TE), from {}: {ids}", set.source);
 }
 
 /// Prints the validation code's `scores` (the initial pose's, then each stage's) as a table headed `title`.

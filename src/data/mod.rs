@@ -12,5 +12,5 @@ pub mod tensors;
 pub use loader::{make_batch, plan_epoch, plan_validation, Batch, BatchPlan, Loader};
 pub use preflight::{check_training_images, PreflightReport};
 pub use sample::{noisy_box, Sample};
-pub use set::{Source, TrainingSet};
+pub use set::{Source, SymmetricSet, TrainingSet};
 pub use tensors::BatchTensors;

@@ -5,8 +5,10 @@ use crate::bop::check::check_models;
 use crate::bop::{listed_images, Dataset, InstanceRef, ModelSet, Split};
 use crate::config::{DataConfig, SplitConfig};
 use crate::error::{Error, Result};
+use crate::util::progress::warn_note;
 use crate::util::rng::derived_rng;
 use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 
 /// Tag of the RNG that chooses the validation images.
@@ -19,6 +21,15 @@ pub enum Source {
     Real,
     /// The PBR split.
     Pbr,
+}
+
+/// The trained objects scored (and trained) as symmetric, and where that set comes from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SymmetricSet {
+    /// The object ids, ascending.
+    pub objects: Vec<u32>,
+    /// Where the set comes from: `data.symmetric_objects` or `models_info.json symmetries`.
+    pub source: String,
 }
 
 /// The selected instances of one run, with the splits and dataset they come from.
@@ -43,6 +54,7 @@ impl TrainingSet {
     pub fn open(cfg: &DataConfig, seed: u64, validation_fraction: f64) -> Result<Self> {
         let dataset = Dataset::open(&cfg.root).map_err(|e| e.from_config_key("data.root"))?;
         let objects = objects_of(&dataset, cfg)?;
+        warn_untrained_symmetric(cfg, &objects);
         let radii = radii(&dataset, &objects)?;
         let real_split = open_split(&dataset, &cfg.real)?;
         let real = select(&real_split, &cfg.real, "data.real", cfg, &objects)?;
@@ -108,6 +120,19 @@ impl TrainingSet {
         }
     }
 
+    /// The trained objects that `cfg` (the config's data section) trains and scores as symmetric
+    /// ([`DataConfig::is_symmetric`]).
+    pub fn symmetric(&self, cfg: &DataConfig) -> Result<SymmetricSet> {
+        let mut objects = Vec::new();
+        for &id in &self.objects {
+            if cfg.is_symmetric(id, self.dataset.model_info(id)?) {
+                objects.push(id);
+            }
+        }
+        objects.sort_unstable();
+        Ok(SymmetricSet { objects, source: cfg.symmetric_source().to_string() })
+    }
+
     /// The trained object ids, in the order of the model's reference volumes.
     pub fn objects(&self) -> &[u32] {
         &self.objects
@@ -128,9 +153,23 @@ impl TrainingSet {
     }
 }
 
-/// The objects `cfg` trains (`data.objects`, else all of the dataset's), each one the dataset has.
+/// The objects `cfg` trains (`data.objects`, else all of the dataset's), each one the dataset has, after
+/// refusing an id of `data.symmetric_objects` that the dataset's `models_info.json` does not list (a config
+/// error: a typo must not pass).
 fn objects_of(dataset: &Dataset, cfg: &DataConfig) -> Result<Vec<u32>> {
     let known = dataset.object_ids();
+    let symmetric = cfg.symmetric_objects.as_deref().unwrap_or_default();
+    let unknown: Vec<u32> = symmetric.iter().copied().filter(|o| !known.contains(o)).collect();
+    if !unknown.is_empty() {
+        return Err(Error::config(
+            "config key `data.symmetric_objects`",
+            format!(
+                "objects {unknown:?} are not in {} (its objects: {known:?}): list objects of the dataset, or \
+                 [] for none symmetric",
+                dataset.root().join("models").join("models_info.json").display()
+            ),
+        ));
+    }
     if cfg.objects.is_empty() {
         return Ok(known);
     }
@@ -145,6 +184,19 @@ fn objects_of(dataset: &Dataset, cfg: &DataConfig) -> Result<Vec<u32>> {
         ));
     }
     Ok(cfg.objects.clone())
+}
+
+/// Warns of the ids of `data.symmetric_objects` that are not among the trained `objects`: they change
+/// nothing (a config shared by runs of one object each may list them all).
+fn warn_untrained_symmetric(cfg: &DataConfig, objects: &[u32]) {
+    let symmetric = cfg.symmetric_objects.as_deref().unwrap_or_default();
+    let untrained: Vec<u32> = symmetric.iter().copied().filter(|o| !objects.contains(o)).collect();
+    if !untrained.is_empty() {
+        warn_note(&format!(
+            "data.symmetric_objects lists objects {untrained:?}, which the run does not train (its objects: \
+             {objects:?}): they change nothing"
+        ));
+    }
 }
 
 /// The radius of every object of `objects`, after reading all their meshes (every problem reported at once).

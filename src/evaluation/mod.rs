@@ -55,6 +55,8 @@ pub struct EvalOptions {
     pub detection_images: ImageSelection,
     /// Objects scored with ADD-S; `None` = those with symmetries in models_info.json.
     pub symmetric: Option<Vec<u32>>,
+    /// What gave `symmetric`, as the report names it and its errors; `None` = `--symmetric`.
+    pub symmetric_source: Option<String>,
     /// Which models' vertices the errors use (`models/` by default, as the classic papers).
     pub vertices: ModelSet,
     /// Evaluate only these objects; `None` = every object with a target.
@@ -110,10 +112,11 @@ pub fn evaluate(
     let time_per_image_s = time_per_image(estimates);
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
+            let source = opts.symmetric_source.clone().unwrap_or_else(|| "--symmetric".to_string());
             for &id in ids {
-                dataset.model_info(id).map_err(|e| Error::config("--symmetric", e.to_string()))?;
+                dataset.model_info(id).map_err(|e| Error::config(&source, e.to_string()))?;
             }
-            (ids.iter().copied().collect::<BTreeSet<u32>>(), "--symmetric".to_string())
+            (ids.iter().copied().collect::<BTreeSet<u32>>(), source)
         }
         None => {
             let ids = dataset.object_ids().into_iter();

@@ -221,7 +221,8 @@ pub struct Report {
     pub vertices: ModelSet,
     /// Objects scored with ADD-S in ADD(-S) (and symmetry-aware RE/TE).
     pub symmetric_objects: Vec<u32>,
-    /// Where that list came from ("models_info.json symmetries" or "--symmetric").
+    /// Where that list came from ("models_info.json symmetries", "--symmetric" or "the run's
+    /// data.symmetric_objects").
     pub symmetric_source: String,
     /// How the BOP19 errors were computed.
     pub bop19: Bop19Setup,

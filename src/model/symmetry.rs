@@ -1,10 +1,10 @@
 //! The symmetric GT poses the training loss takes its minimum over: each trained object's symmetry
 //! transformations in radius units, from `metrics::symmetry_transforms` (the set the evaluation scores
-//! with), and the candidates of a batch built from them.
+//! with), for the objects the config treats as symmetric, and the candidates of a batch built from them.
 
 use super::SymmetricPoses;
 use crate::bop::Dataset;
-use crate::config::{LossConfig, SymmetricLoss};
+use crate::config::{DataConfig, LossConfig, SymmetricLoss};
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 use crate::metrics::symmetry_transforms;
@@ -18,13 +18,15 @@ pub struct LossSymmetries {
 
 impl LossSymmetries {
     /// The transformations of `objects` (in the model's order) that `cfg` asks for: with `symmetric = auto`
-    /// those of `models_info.json`, continuous symmetries at `continuous_steps` rotations a turn and combined
-    /// with each discrete one; with `off`, or for an object without symmetries, the identity only.
-    pub fn new(dataset: &Dataset, objects: &[u32], cfg: &LossConfig) -> Result<Self> {
+    /// those of `models_info.json` for the objects that `data` treats as symmetric
+    /// (`data.symmetric_objects`, else those with symmetries), continuous symmetries at `continuous_steps`
+    /// rotations a turn and combined with each discrete one; with `off`, or for any other object, the
+    /// identity only.
+    pub fn new(dataset: &Dataset, objects: &[u32], data: &DataConfig, cfg: &LossConfig) -> Result<Self> {
         let mut transforms = Vec::with_capacity(objects.len());
         for &obj in objects {
             let info = dataset.model_info(obj)?;
-            if cfg.symmetric == SymmetricLoss::Off || !info.is_symmetric() {
+            if cfg.symmetric == SymmetricLoss::Off || !info.is_symmetric() || !data.is_symmetric(obj, info) {
                 transforms.push(vec![Pose::identity()]);
                 continue;
             }
@@ -69,5 +71,30 @@ impl LossSymmetries {
             t: Tensor::from_vec(t, (c, 3), device)?,
             counts,
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_object_left_out_of_the_symmetric_set_has_the_identity_only() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bop_tiny");
+        let dataset = Dataset::open(&root).unwrap();
+        let loss = LossConfig::default();
+        let counts = |symmetric_objects: Option<Vec<u32>>| {
+            let data = DataConfig { symmetric_objects, ..DataConfig::default() };
+            let s = LossSymmetries::new(&dataset, &[1, 2], &data, &loss).unwrap();
+            (s.count(0), s.count(1))
+        };
+        assert_eq!(
+            counts(None),
+            (1, 4),
+            "object 2's three discrete symmetries of models_info and the identity"
+        );
+        assert_eq!(counts(Some(vec![2])), (1, 4));
+        assert_eq!(counts(Some(vec![])), (1, 1), "object 2 left out: trained against its annotated pose");
+        assert_eq!(counts(Some(vec![1])), (1, 1), "object 1 has no symmetries to take the minimum over");
     }
 }

@@ -8,6 +8,10 @@
 //! bias: dprost's official stem), `model.1` bn1, `model.4` … `model.7` layer1 … layer4, and the heads
 //! `rotat_fc` and `trans_fc`. `num_batches_tracked` is read and dropped.
 
+mod symmetric;
+
+pub use symmetric::{authors_symmetric_objects, imported_symmetric_objects};
+
 use super::checkpoint::{write_tensors, Progress, RunningMetrics, Slot};
 use super::run_dir::RunDir;
 use crate::backend::all_finite;

@@ -108,7 +108,7 @@ impl<'a> Session<'a> {
             LossKind::Pm => Some(model_points(set.dataset(), set.objects(), 1000, &device)?),
             LossKind::Gm => None,
         };
-        let symmetries = LossSymmetries::new(set.dataset(), set.objects(), &config.loss)?;
+        let symmetries = LossSymmetries::new(set.dataset(), set.objects(), &config.data, &config.loss)?;
         let o = &config.optim;
         let trained = trainable(&varmap)?;
         let resident = Resident {

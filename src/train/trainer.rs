@@ -9,7 +9,7 @@ use super::signal::what_an_exit_keeps;
 use super::validate::Validator;
 use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::config::{validation_size_keys, TrainConfig};
-use crate::data::TrainingSet;
+use crate::data::{SymmetricSet, TrainingSet};
 use crate::error::Result;
 use crate::model::loss::StageLoss;
 use crate::run::checkpoint::{Progress, Sidecar, Slot};
@@ -93,6 +93,11 @@ pub struct TrainSummary {
     pub last_validation: Option<Scores>,
     /// The `best` checkpoint's scores on `validation.test_split` (initial pose, each stage), if asked for.
     pub test: Option<Scores>,
+    /// The trained objects that validation and the test table score as symmetric (ADD-S, symmetry-aware RE
+    /// and TE) and the loss trains so (with `loss.symmetric = auto`); `None` in summaries from before it
+    /// was recorded, and in that of a resume that trains nothing, built from its checkpoint.
+    #[serde(default)]
+    pub symmetric: Option<SymmetricSet>,
 }
 
 /// Trains `config` in `run` (resuming from its `last` checkpoint when `resume`).
@@ -171,6 +176,7 @@ pub fn train(config: &TrainConfig, run: &RunDir, resume: bool, opts: &TrainOptio
         best_score: state.best_score,
         last_validation: last_validation.or_else(|| last_logged_validation(&records)),
         test,
+        symmetric: Some(session.set.symmetric(&config.data)?),
     };
     crate::util::fs::write_json_atomic(&run.summary_path(), &summary)?;
     Ok(summary)
@@ -217,6 +223,7 @@ fn untrained(run: &RunDir, side: &Sidecar, max_steps: u64) -> TrainSummary {
             best_score: p.best_score,
             last_validation: None,
             test: None,
+            symmetric: None,
         },
     }
 }

@@ -22,7 +22,9 @@ use crate::train::{
 use crate::util::fs::read_json;
 use crate::util::progress::note;
 use crate::util::signal::StopFlag;
-use crate::workflow::eval_run::{describe_models, evaluate_refiner, EvalRunConfig, EvalRunOutput};
+use crate::workflow::eval_run::{
+    describe_models, evaluate_refiner, with_models_symmetric, EvalRunConfig, EvalRunOutput,
+};
 use std::path::{Path, PathBuf};
 
 /// The demo config (`configs/demo.json`), built into the binary.
@@ -208,7 +210,7 @@ fn run_demo_locked(opts: &DemoOptions, run_root: PathBuf) -> Result<DemoSummary>
     stop.set_exit_note(move || evaluation_exit_note(&run, &out, &again));
 
     let files = [ModelFiles::run(&run_root)];
-    let cfg = EvalRunConfig {
+    let mut cfg = EvalRunConfig {
         split: "test".into(),
         boxes: BoxSource::Gt { kind: GtBox::BboxObj, noise: config.data.box_noise, seed: config.run.seed },
         batch_size: opts.batch_size,
@@ -223,6 +225,7 @@ fn run_demo_locked(opts: &DemoOptions, run_root: PathBuf) -> Result<DemoSummary>
         },
     };
     let refiner = load_refiner_set(&files, &dataset, &dev, cfg.batch_size)?;
+    cfg.report.eval = with_models_symmetric(cfg.report.eval, &refiner, &dataset)?;
     let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
     Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
 }

@@ -4,12 +4,12 @@ use crate::backend::memory::name_sizes_on_out_of_memory;
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{Dataset, ModelSet, Split};
 use crate::config::SplitConfig;
-use crate::data::{check_training_images, TrainingSet};
+use crate::data::{check_training_images, SymmetricSet, TrainingSet};
 use crate::error::{Error, Result};
 use crate::evaluation::{
     begin_evaluation, check_out_dir, check_out_entries, check_plain_name, finish_evaluation,
-    publish_evaluation, remove_earlier_evaluation, trained_evaluation_files, Report, PICTURES_DIR,
-    PICTURES_INDEX, VALIDATION_JSON,
+    publish_evaluation, remove_earlier_evaluation, trained_evaluation_files, EvalOptions, Report,
+    PICTURES_DIR, PICTURES_INDEX, VALIDATION_JSON,
 };
 use crate::geometry::BBox;
 use crate::inference::results::{
@@ -17,10 +17,11 @@ use crate::inference::results::{
 };
 use crate::inference::runner::{run, RunOptions};
 use crate::inference::targets::{build_targets, BoxSource, RefineTarget};
-use crate::inference::{is_tiny_box, warn_tiny_box, ModelFiles, PoseRefiner, BATCH_SIZE_FLAG};
+use crate::inference::trained::TrainedRefiner;
+use crate::inference::{is_tiny_box, warn_tiny_box, ModelFiles, PoseRefiner, RefinerSet, BATCH_SIZE_FLAG};
 use crate::pictures::{check_replaceable, pick_images, write_pictures, PictureOptions};
 use crate::run::checkpoint::Slot;
-use crate::run::load::ModelSource;
+use crate::run::load::{ModelSource, TrainedCascade};
 use crate::train::{score_as_validation, Scores};
 use crate::util::fs::{create_dir_all, write_json_atomic};
 use crate::util::progress::note;
@@ -118,6 +119,33 @@ pub fn evaluate_refiner(
     };
     publish_evaluation(out_dir, &trained_evaluation_files(&csv, cfg.pictures > 0))?;
     Ok(EvalRunOutput { report, run, pictures })
+}
+
+/// `eval` with the symmetric objects of the models of `refiner` where `eval` names none (no `--symmetric`)
+/// and one of their configs sets `data.symmetric_objects`: each model's objects that its config treats as
+/// symmetric (that key's, else those with symmetries in `dataset`'s `models_info.json`), the report naming
+/// the runs' key as their source. Otherwise `eval` as it is.
+pub fn with_models_symmetric(
+    mut eval: EvalOptions,
+    refiner: &RefinerSet<TrainedRefiner>,
+    dataset: &Dataset,
+) -> Result<EvalOptions> {
+    let models: Vec<&TrainedCascade> = refiner.members().iter().map(TrainedRefiner::model).collect();
+    if eval.symmetric.is_some() || models.iter().all(|m| m.config.data.symmetric_objects.is_none()) {
+        return Ok(eval);
+    }
+    let mut symmetric = BTreeSet::new();
+    for m in &models {
+        for &id in &m.objects {
+            if m.config.data.is_symmetric(id, dataset.model_info(id)?) {
+                symmetric.insert(id);
+            }
+        }
+    }
+    eval.symmetric = Some(symmetric.into_iter().collect());
+    let whose = if models.len() == 1 { "the run's" } else { "the runs'" };
+    eval.symmetric_source = Some(format!("{whose} data.symmetric_objects"));
+    Ok(eval)
 }
 
 /// The dataset's name in the results file's name: `given` (`--dataset-name`), else the name of the dataset
@@ -292,6 +320,9 @@ pub struct ValidationScores {
     pub instances: usize,
     /// The scores of the initial pose and of each stage, as `summary.json`'s `test` holds them.
     pub scores: Scores,
+    /// The objects scored as symmetric (the run's `data.symmetric_objects`, else those with symmetries in
+    /// `models_info.json`), as `summary.json`'s `symmetric`.
+    pub symmetric: SymmetricSet,
 }
 
 /// Scores the checkpoint of `source` on `split` of `dataset` as the end of its training scores
@@ -323,6 +354,7 @@ pub fn evaluate_as_validation(
         split: split.to_string(),
         instances: set.validation.len(),
         scores,
+        symmetric: set.symmetric(&config.data)?,
     };
     create_dir_all(out_dir)?;
     remove_earlier_evaluation(out_dir)?;

@@ -12,7 +12,7 @@ use crate::compat::Compat;
 use crate::config::TrainConfig;
 use crate::error::Result;
 use crate::reference::{CarveOptions, NRefSetting};
-use crate::run::official::{read_official, ImportTarget, OfficialCheckpoint};
+use crate::run::official::{imported_symmetric_objects, read_official, ImportTarget, OfficialCheckpoint};
 use crate::util::fs;
 use crate::util::progress::note;
 use crate::util::signal::StopFlag;
@@ -100,6 +100,15 @@ fn import(opts: &ImportOptions, leftovers: &Leftovers) -> Result<ImportOutput> {
     }
     for &id in &config.data.objects {
         dataset.model_info(id)?;
+    }
+    let data_dir = checkpoint.settings.data_dir.as_deref();
+    config.data.symmetric_objects = imported_symmetric_objects(data_dir, &dataset, &config.data.objects)?;
+    if let Some(ids) = &config.data.symmetric_objects {
+        note(&format!(
+            "import: data.symmetric_objects = {ids:?}, the objects the authors' code scores with ADD-S (its \
+             data_dir {:?}), which differ from those models_info.json lists symmetries for",
+            data_dir.unwrap_or_default()
+        ));
     }
     let found = if checkpoint.uses_mesh() {
         if !opts.carve_lists.is_empty() || opts.references.is_some() {

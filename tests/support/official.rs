@@ -98,9 +98,20 @@ pub fn rebuild_pth(name: &str, out: &std::path::Path) {
 
 /// [`rebuild_pth`] with the first value of each tensor `poison` names (the authors' name) set to its value.
 pub fn rebuild_pth_poisoned(name: &str, out: &std::path::Path, poison: &[(&str, f32)]) {
+    rebuild_pth_edited(name, out, poison, &|_| {});
+}
+
+/// [`rebuild_pth_poisoned`] with `data.pkl` changed by `edit` first (its config's text, say).
+pub fn rebuild_pth_edited(
+    name: &str,
+    out: &std::path::Path,
+    poison: &[(&str, f32)],
+    edit: &dyn Fn(&mut Vec<u8>),
+) {
     use candle_core::pickle::{Object, Stack};
     use std::io::Write;
-    let pkl = std::fs::read(dir().join("trainer").join(format!("{name}.pkl"))).expect("pickle");
+    let mut pkl = std::fs::read(dir().join("trainer").join(format!("{name}.pkl"))).expect("pickle");
+    edit(&mut pkl);
     let mut stack = Stack::empty();
     stack.read_loop(&mut std::io::Cursor::new(&pkl)).expect("unpickle");
     let top = stack.finalize().expect("object");
