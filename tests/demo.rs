@@ -32,6 +32,10 @@ fn an_object_the_demo_data_lack_fails_before_any_data_are_made() {
     assert_eq!(ran.code, Some(5), "{}", ran.stderr);
     let text = "data.objects (--set): object 9 is not one of the demo data's objects [1, 2, 3, 4]";
     assert!(ran.stderr.contains(text), "{}", ran.stderr);
+    let ran = demo(dir.path(), &["--set", "data.symmetric_objects=[2,9]"]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    let text = "data.symmetric_objects (--set): object 9 is not one of the demo data's objects [1, 2, 3, 4]";
+    assert!(ran.stderr.contains(text), "{}", ran.stderr);
     let ran = demo(dir.path(), &["--set", "validation.test_split=val"]);
     assert_eq!(ran.code, Some(5), "{}", ran.stderr);
     assert!(ran.stderr.contains("validation.test_split (--set): split 'val' is not one"), "{}", ran.stderr);

@@ -92,7 +92,7 @@ pub struct DemoSummary {
     pub eval: Option<EvalRunOutput>,
 }
 
-/// Checks the config's objects and splits against what the demo data hold (the built-in objects and
+/// Checks the config's objects (those trained and those symmetric) and splits against what the demo data hold (the built-in objects and
 /// [`DEMO_SPLITS`]), and reads its split lists, so that a config they cannot serve fails before any data
 /// are made.
 fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
@@ -100,6 +100,13 @@ fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
     if let Some(id) = config.data.objects.iter().find(|id| !ids.contains(id)) {
         return Err(Error::data(
             "data.objects (--set)",
+            format!("object {id} is not one of the demo data's objects {ids:?}"),
+        ));
+    }
+    let symmetric = config.data.symmetric_objects.as_deref().unwrap_or_default();
+    if let Some(id) = symmetric.iter().find(|id| !ids.contains(id)) {
+        return Err(Error::config(
+            "data.symmetric_objects (--set)",
             format!("object {id} is not one of the demo data's objects {ids:?}"),
         ));
     }
