@@ -22,7 +22,9 @@ use crate::train::{
 use crate::util::fs::read_json;
 use crate::util::progress::note;
 use crate::util::signal::StopFlag;
-use crate::workflow::eval_run::{describe_models, evaluate_refiner, EvalRunConfig, EvalRunOutput};
+use crate::workflow::eval_run::{
+    describe_models, evaluate_refiner, with_models_symmetric, EvalRunConfig, EvalRunOutput,
+};
 use std::path::{Path, PathBuf};
 
 /// The demo config (`configs/demo.json`), built into the binary.
@@ -90,7 +92,7 @@ pub struct DemoSummary {
     pub eval: Option<EvalRunOutput>,
 }
 
-/// Checks the config's objects and splits against what the demo data hold (the built-in objects and
+/// Checks the config's objects (those trained and those symmetric) and splits against what the demo data hold (the built-in objects and
 /// [`DEMO_SPLITS`]), and reads its split lists, so that a config they cannot serve fails before any data
 /// are made.
 fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
@@ -98,6 +100,13 @@ fn check_against_demo_data(config: &TrainConfig) -> Result<()> {
     if let Some(id) = config.data.objects.iter().find(|id| !ids.contains(id)) {
         return Err(Error::data(
             "data.objects (--set)",
+            format!("object {id} is not one of the demo data's objects {ids:?}"),
+        ));
+    }
+    let symmetric = config.data.symmetric_objects.as_deref().unwrap_or_default();
+    if let Some(id) = symmetric.iter().find(|id| !ids.contains(id)) {
+        return Err(Error::config(
+            "data.symmetric_objects (--set)",
             format!("object {id} is not one of the demo data's objects {ids:?}"),
         ));
     }
@@ -208,7 +217,7 @@ fn run_demo_locked(opts: &DemoOptions, run_root: PathBuf) -> Result<DemoSummary>
     stop.set_exit_note(move || evaluation_exit_note(&run, &out, &again));
 
     let files = [ModelFiles::run(&run_root)];
-    let cfg = EvalRunConfig {
+    let mut cfg = EvalRunConfig {
         split: "test".into(),
         boxes: BoxSource::Gt { kind: GtBox::BboxObj, noise: config.data.box_noise, seed: config.run.seed },
         batch_size: opts.batch_size,
@@ -223,6 +232,7 @@ fn run_demo_locked(opts: &DemoOptions, run_root: PathBuf) -> Result<DemoSummary>
         },
     };
     let refiner = load_refiner_set(&files, &dataset, &dev, cfg.batch_size)?;
+    cfg.report.eval = with_models_symmetric(cfg.report.eval, &refiner, &dataset)?;
     let eval = evaluate_refiner(&refiner, &dataset, &cfg, &opts.out)?;
     Ok(DemoSummary { data, run_dir: run_root, training, eval: Some(eval) })
 }
