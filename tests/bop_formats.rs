@@ -24,20 +24,22 @@ fn estimates_of_objects_the_dataset_lacks_are_counted_not_scored() {
     let text = std::fs::read_to_string(&csv).unwrap();
     let extra = text.lines().nth(1).unwrap().replacen(",1,", ",3,", 1);
     let with_extra = dir.path().join("with_object_3.csv");
-    std::fs::write(&with_extra, format!("{}{extra}\n", text)).unwrap();
+    // The header is line 1 and the fixture's 7 estimates lines 2 to 8; a blank line 9 counts too.
+    std::fs::write(&with_extra, format!("{text}\n{extra}\n{extra}\n")).unwrap();
     let ds = Dataset::open(&root).unwrap();
     let opts = EvalOptions { skip_vsd: true, ..EvalOptions::default() };
     let base = evaluate(&ds, "test", &read_results_csv(&csv).unwrap(), &opts).unwrap();
     let report = evaluate(&ds, "test", &read_results_csv(&with_extra).unwrap(), &opts).unwrap();
-    assert_eq!(report.estimates, base.estimates + 1);
-    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 1);
+    assert_eq!(report.estimates, base.estimates + 2);
+    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 2);
     assert_eq!(report.pooled, base.pooled);
     let out = dir.path().join("out");
     let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", with_extra.to_str().unwrap()];
     let ran = support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat());
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    let named = format!("{}: 1 estimate(s) name object 3", with_extra.display());
-    for part in [named.as_str(), "models_info.json does not list", "[1, 2]", "scene 2 image 0"] {
+    let named =
+        format!("{}: 2 estimates of object 3 (the first at line 10: scene 2 image 0)", with_extra.display());
+    for part in [named.as_str(), "models_info.json does not list", "[1, 2]"] {
         assert!(ran.stderr.contains(part), "{part}: {}", ran.stderr);
     }
 }

@@ -33,7 +33,7 @@ pub use report::{
     Report, Scores, TranslationScale, UnmatchedEstimates, BOP19_COLUMNS, BOP24_COLUMNS, DETECTION_PNG,
     RECALL_PNG, REPORT_FILES, REPORT_JSON, REPORT_MD,
 };
-pub use results_csv::{read_results_csv, write_results_csv, Estimate};
+pub use results_csv::{read_results_csv, read_results_csv_lines, write_results_csv, Estimate};
 pub use targets::{detection_images, select_targets, DetectionImages, ImageSelection, TargetSelection};
 
 use crate::bop::check::check_models;
@@ -278,24 +278,27 @@ pub fn evaluate(
     })
 }
 
-/// What to warn of the estimates of objects that `models_info.json` lacks, one line an object naming the
-/// first such estimate. As in the BOP toolkit, which scores targets and never looks at them, [`evaluate`]
-/// leaves them unscored (no target takes them) and counts them with the estimates that are not scored.
-pub fn unknown_object_warnings(dataset: &Dataset, estimates: &[Estimate]) -> Vec<String> {
-    let mut unknown: BTreeMap<u32, (usize, &Estimate)> = BTreeMap::new();
-    for e in estimates.iter().filter(|e| dataset.model_info(e.obj_id).is_err()) {
-        unknown.entry(e.obj_id).or_insert((0, e)).0 += 1;
+/// What to warn of the estimates of objects that `models_info.json` lacks, one line an object naming how
+/// many there are and the line of the first, given each estimate with its line in the results file (as
+/// [`read_results_csv_lines`] reads them). As in the BOP toolkit, which scores targets and never looks at
+/// them, [`evaluate`] leaves them unscored (no target takes them) and counts them with the estimates that
+/// are not scored.
+pub fn unknown_object_warnings(dataset: &Dataset, estimates: &[(usize, Estimate)]) -> Vec<String> {
+    let mut unknown: BTreeMap<u32, (usize, &(usize, Estimate))> = BTreeMap::new();
+    for e in estimates.iter().filter(|(_, e)| dataset.model_info(e.obj_id).is_err()) {
+        unknown.entry(e.1.obj_id).or_insert((0, e)).0 += 1;
     }
     unknown
         .into_iter()
-        .map(|(obj_id, (n, first))| {
+        .map(|(obj_id, (n, (line, first)))| {
             format!(
-                "{n} estimate(s) name object {obj_id}, which {} does not list (its objects: {:?}); they are \
-                 not scored (the first: scene {} image {})",
+                "{n} {} of object {obj_id} (the first at line {line}: scene {} image {}), which {} does not \
+                 list (its objects: {:?}); they are not scored",
+                if n == 1 { "estimate" } else { "estimates" },
+                first.scene_id,
+                first.im_id,
                 dataset.root().join("models").join("models_info.json").display(),
                 dataset.object_ids(),
-                first.scene_id,
-                first.im_id
             )
         })
         .collect()

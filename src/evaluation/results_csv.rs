@@ -30,6 +30,12 @@ const COLUMNS: [&str; 7] = ["scene_id", "im_id", "obj_id", "score", "R", "t", "t
 /// by name, in any order (extra columns are ignored). A UTF-8 byte-order mark and blank lines are skipped.
 /// Errors name the file, the line and the field; R must be a rotation (orthonormal within 1e-2, det > 0).
 pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
+    Ok(read_results_csv_lines(path)?.into_iter().map(|(_, e)| e).collect())
+}
+
+/// [`read_results_csv`], each estimate with its line in the file (1-based, the header and blank lines
+/// counted, as an editor shows it).
+pub fn read_results_csv_lines(path: &Path) -> Result<Vec<(usize, Estimate)>> {
     let text = read_text(path)?;
     let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
     let mut columns: [usize; 7] = [0, 1, 2, 3, 4, 5, 6];
@@ -45,7 +51,7 @@ pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
             (columns, width) = header_columns(path, i + 1, line)?;
             continue;
         }
-        out.push(parse_line(path, i + 1, line, &columns, width)?);
+        out.push((i + 1, parse_line(path, i + 1, line, &columns, width)?));
     }
     Ok(out)
 }

@@ -6,8 +6,8 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::evaluation::{
     check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
-    read_results_csv, unknown_object_warnings, Comparison, EvalOptions, Method, Report, COMPARISON_FILES,
-    REPORT_FILES,
+    read_results_csv_lines, unknown_object_warnings, Comparison, Estimate, EvalOptions, Method, Report,
+    COMPARISON_FILES, REPORT_FILES,
 };
 use std::path::{Path, PathBuf};
 
@@ -90,11 +90,12 @@ pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
 /// Reads the estimates of one file and evaluates them, warning when they look like metres, when the file
 /// holds none and when none of them names a target (and noting how many are not scored otherwise).
 fn score_estimates(dataset: &Dataset, cfg: &EstimatesConfig, estimates_path: &Path) -> Result<Report> {
-    let estimates = read_results_csv(estimates_path)?;
-    tracing::info!("{} estimates from {}", estimates.len(), estimates_path.display());
-    for warning in unknown_object_warnings(dataset, &estimates) {
+    let numbered = read_results_csv_lines(estimates_path)?;
+    tracing::info!("{} estimates from {}", numbered.len(), estimates_path.display());
+    for warning in unknown_object_warnings(dataset, &numbered) {
         tracing::warn!("{}: {warning}", estimates_path.display());
     }
+    let estimates: Vec<Estimate> = numbered.into_iter().map(|(_, e)| e).collect();
     let report = evaluate(dataset, &cfg.split, &estimates, &cfg.eval)?;
     if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
         tracing::warn!("{}: {warning}", estimates_path.display());
