@@ -115,6 +115,26 @@ fn listed(what: &str, problems: &[Error], total: usize) -> String {
     text
 }
 
+/// serde's message without the position it appends (the [`Error::Malformed`] line says it), its Rust
+/// types named as a JSON file's reader knows them ("expected f64" is "expected a number").
+fn serde_words(source: &serde_json::Error) -> String {
+    let text = source.to_string();
+    let position = format!(" at line {} column {}", source.line(), source.column());
+    let words = text.strip_suffix(&position).unwrap_or(&text);
+    let named = [
+        ("f64", "a number"),
+        ("f32", "a number"),
+        ("u32", "a whole number ≥ 0"),
+        ("u64", "a whole number ≥ 0"),
+    ];
+    for (rust, json) in named {
+        if let Some(head) = words.strip_suffix(&format!("expected {rust}")) {
+            return format!("{head}expected {json}");
+        }
+    }
+    words.to_string()
+}
+
 /// The library's result type.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
@@ -135,18 +155,20 @@ impl Error {
         Error::Malformed { path: path.into(), line, msg: msg.into(), source: None }
     }
 
-    /// A JSON file that does not parse or does not match its schema; serde's error (with the line and column)
-    /// is the source.
+    /// A JSON file that does not parse or does not match its schema, or a value that cannot be written as
+    /// JSON: serde's words and line (see [`Error::json_entry`]).
     pub fn json(path: impl Into<PathBuf>, source: serde_json::Error) -> Self {
         Self::json_entry(path, None, source)
     }
 
-    /// [`Error::json`] of the entry `entry` (e.g. `object 5`) of a JSON object, which the message names.
-    pub fn json_entry(path: impl Into<PathBuf>, entry: Option<&str>, source: serde_json::Error) -> Self {
+    /// [`Error::json`] at `place` in the file (e.g. ``object 5, field `diameter` ``), which the message names
+    /// before serde's words. The line is serde's where it read the file (the line it had read up to); the
+    /// message gives no other position, so serde's error, which appends its own, is not kept as the source.
+    pub fn json_entry(path: impl Into<PathBuf>, place: Option<&str>, source: serde_json::Error) -> Self {
         let line = (source.line() > 0).then_some(source.line());
-        let at = entry.map(|e| format!("{e}: ")).unwrap_or_default();
-        let msg = format!("malformed JSON: {at}{source}");
-        Error::Malformed { path: path.into(), line, msg, source: Some(Box::new(source)) }
+        let at = place.map(|e| format!("{e}: ")).unwrap_or_default();
+        let msg = format!("malformed JSON: {at}{}", serde_words(&source));
+        Error::Malformed { path: path.into(), line, msg, source: None }
     }
 
     /// An image that could not be decoded or encoded (an I/O failure stays an [`Error::Io`]).

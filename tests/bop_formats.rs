@@ -114,12 +114,15 @@ fn nested_matrices_and_integral_float_ids_read_as_the_flat_forms() {
     gt["0"][0]["cam_R_m2c"] = serde_json::json!([[1, 0, 0], [0, 1, 0]]);
     write(&scene.join("scene_gt.json"), &gt);
     let err = Dataset::open(&root).unwrap().split("test").unwrap().scene(2).unwrap_err().to_string();
-    assert!(err.contains("image 0: cam_R_m2c: expected 9 numbers, row-major 3×3"), "{err}");
+    assert!(err.contains("image 0, field `[0].cam_R_m2c`: expected 9 numbers, row-major 3×3"), "{err}");
     gt["0"][0]["cam_R_m2c"] = rows(&serde_json::json!([1, 0, 0, 0, 1, 0, 0, 0, 1]), 3);
     gt["0"][0]["obj_id"] = serde_json::json!(1.5);
     write(&scene.join("scene_gt.json"), &gt);
     let err = Dataset::open(&root).unwrap().split("test").unwrap().scene(2).unwrap_err().to_string();
-    assert!(err.contains("obj_id: expected an object id (a whole number), found 1.5"), "{err}");
+    assert!(
+        err.contains("image 0, field `[0].obj_id`: expected an object id (a whole number), found 1.5"),
+        "{err}"
+    );
 }
 
 #[test]

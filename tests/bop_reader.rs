@@ -215,7 +215,7 @@ fn detections_in_both_forms() {
 }
 
 #[test]
-fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_id() {
+fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_id_and_field() {
     let (_dir, root) = support::copy_fixture("bop_tiny");
     // Each case edits one file once, checks the error of opening the train scene, and restores the file.
     let case = |file: &str, from: &str, to: &str, expected: &str| {
@@ -225,19 +225,95 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         std::fs::write(&path, saved.replacen(from, to, 1)).unwrap();
         let opened = Dataset::open(&root).and_then(|ds| ds.split("train")?.scene(1).map(drop));
         let err = support::error_of(opened.unwrap_err(), "malformed");
-        assert!(err.contains(expected), "{err}");
+        let said = format!("{}, {expected}", path.display());
+        assert!(err.contains(&said), "{said}\n{err}");
+        // The line is said once, before the message; serde's own "at line … column …" is not repeated.
+        assert!(!err.contains(" column "), "{err}");
         std::fs::write(&path, saved).unwrap();
     };
     let info = "models/models_info.json";
     case(info, "\"diameter\": 70.0, ", "", "line 3: malformed JSON: object 2: missing field `diameter`");
+    case(
+        info,
+        "\"diameter\": 70.0",
+        "\"diameter\": \"70 mm\"",
+        "line 3: malformed JSON: object 2, field `diameter`: invalid type: string \"70 mm\", expected a number",
+    );
     case(info, "\"2\": {", "\"two\": {", "line 3: malformed JSON: key \"two\": expected object id");
     case(info, "\"2\": {", "\"01\": {", "line 3: malformed JSON: object 1 is given twice (key \"01\")");
+    let gt = "train/000001/scene_gt.json";
     case(
-        "train/000001/scene_gt.json",
+        gt,
         "\"obj_id\": 1}",
         "\"obj_id\": \"duck\"}",
-        "line 2: malformed JSON: image 0: obj_id: expected an object id (a whole number), found \"duck\"",
+        "line 2: malformed JSON: image 0, field `[0].obj_id`: expected an object id (a whole number), found \"duck\"",
     );
+    case(
+        gt,
+        "\"cam_t_m2c\": [3.2195922386230147,",
+        "\"cam_t_m2c\": [\"3.2\",",
+        "line 2: malformed JSON: image 0, field `[0].cam_t_m2c`: expected 3 numbers, x y z in mm (a flat list or a \
+         nested one), found [\"3.2\",",
+    );
+    let camera = "train/000001/scene_camera.json";
+    case(
+        camera,
+        "[585.0, 0.0, 330.4, 0.0, 578.0, 236.2, 0.0, 0.0, 1.0]",
+        "[585.0, 578.0, 330.4, 236.2]",
+        "line 2: malformed JSON: image 0, field `cam_K`: expected 9 numbers, row-major 3×3 [fx, 0, cx, 0, fy, cy, \
+         0, 0, 1] (a flat list or a nested one), found [585.0,578.0,330.4,236.2]",
+    );
+    case(
+        camera,
+        "\"depth_scale\": 1.0",
+        "\"depth_scale\": \"1\"",
+        "line 2: malformed JSON: image 0, field `depth_scale`: invalid type: string \"1\", expected a number",
+    );
+    // A file on one line (as `json.dump` without indent writes it) has its entry and field named all the same.
+    let path = root.join(camera);
+    let saved = std::fs::read_to_string(&path).unwrap();
+    let one_line: serde_json::Value =
+        serde_json::from_str(&saved.replacen("\"depth_scale\": 1.0", "\"depth_scale\": \"1\"", 1)).unwrap();
+    std::fs::write(&path, one_line.to_string()).unwrap();
+    let opened = Dataset::open(&root).and_then(|ds| ds.split("train")?.scene(1).map(drop));
+    let err = support::error_of(opened.unwrap_err(), "malformed");
+    let said = format!("{}, line 1: malformed JSON: image 0, field `depth_scale`: invalid", path.display());
+    assert!(err.contains(&said) && !err.contains(" column "), "{err}");
+    // The command line says it once, without serde's own position after it.
+    let info = root.join("models/models_info.json");
+    let text = std::fs::read_to_string(&info).unwrap();
+    std::fs::write(&info, text.replacen("\"diameter\": 70.0", "\"diameter\": null", 1)).unwrap();
+    let csv = root.join("estimates/est_4deg_8mm.csv");
+    let out = root.join("out");
+    let ran = support::dprost(&[
+        "eval",
+        "--dataset",
+        root.to_str().unwrap(),
+        "--estimates",
+        csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let said = format!(
+        "error: {}, line 3: malformed JSON: object 2, field `diameter`: invalid type: null, expected a number\n",
+        info.display()
+    );
+    assert_eq!((ran.code, ran.stderr.contains(&said)), (Some(4), true), "{said}\n{}", ran.stderr);
+}
+
+#[test]
+fn a_detection_that_does_not_follow_its_schema_is_named_by_its_place_in_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("d.json");
+    let entry = r#"{"scene_id": 2, "image_id": 3, "category_id": 1, "bbox": [1, 2, 3, 4], "score": 0.9}"#;
+    let bad = entry.replace("0.9", "\"high\"");
+    std::fs::write(&path, format!("[\n{entry},\n{bad}\n]")).unwrap();
+    let err = support::error_of(read_detections(&path).unwrap_err(), "malformed");
+    let said = format!(
+        "{}, line 3: malformed JSON: field `[1].score`: invalid type: string \"high\", expected a number",
+        path.display()
+    );
+    assert!(err.contains(&said) && !err.contains(" column "), "{said}\n{err}");
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::geometry::BBox;
-use crate::util::fs::read_text;
+use crate::util::fs::{parse_json, read_text};
 use crate::util::json::UniqueMap;
 use serde::Deserialize;
 use std::path::Path;
@@ -82,11 +82,10 @@ fn one() -> f64 {
 pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
     let text = read_text(path)?;
     let bytes = text.as_bytes();
-    let json = |source| Error::json(path.to_path_buf(), source);
     let mut out = Vec::new();
     match bytes.iter().find(|b| !b.is_ascii_whitespace()) {
         Some(b'[') => {
-            let entries: Vec<CocoEntry> = serde_json::from_slice(bytes).map_err(json)?;
+            let entries: Vec<CocoEntry> = parse_json(path, bytes)?;
             for e in entries {
                 out.push(KeyedDetection {
                     image: ImageKey::Bop { scene_id: e.scene_id, im_id: e.image_id },
@@ -97,7 +96,7 @@ pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
             }
         }
         Some(b'{') => {
-            let UniqueMap(map) = serde_json::from_slice::<UniqueMap<Vec<MapEntry>>>(bytes).map_err(json)?;
+            let UniqueMap(map) = parse_json::<UniqueMap<Vec<MapEntry>>>(path, bytes)?;
             for (key, entries) in map {
                 let bop = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let image = match bop {

@@ -3,7 +3,6 @@
 
 use crate::error::{Error, Result};
 use serde::de::{DeserializeOwned, DeserializeSeed, MapAccess, Visitor};
-use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::marker::PhantomData;
@@ -91,10 +90,53 @@ pub fn read_text(path: &Path) -> Result<String> {
     })
 }
 
-/// Reads and parses a JSON file (after a byte order mark, if any); errors name the file (and serde's line and
-/// column).
+/// Reads and parses a JSON file (after a byte order mark, if any); errors name the file, the line serde read
+/// up to and the field at fault (see [`parse_json`]).
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    serde_json::from_slice(&read_past_bom(path)?).map_err(|source| Error::json(path.to_path_buf(), source))
+    parse_json(path, &read_past_bom(path)?)
+}
+
+/// Parses `bytes`, the content of the JSON file `path`; an error names the file, the line serde read up to
+/// and the field at fault (as in ``field `[2].bbox`: ``).
+pub fn parse_json<T: DeserializeOwned>(path: &Path, bytes: &[u8]) -> Result<T> {
+    parse_tracked(path, bytes, PhantomData::<T>, |at| {
+        (!at.is_empty()).then(|| format!("field `{}`", joined(at)))
+    })
+}
+
+/// Parses `bytes`, the JSON file `path`, with `seed`, tracking where in the file each value is: an error is
+/// [`Error::json_entry`] of what `place` makes of the path of the value at fault (its segments, `[i]` for a
+/// list's item and the key for an object's).
+fn parse_tracked<'de, S: DeserializeSeed<'de>>(
+    path: &Path,
+    bytes: &'de [u8],
+    seed: S,
+    place: impl FnOnce(&[String]) -> Option<String>,
+) -> Result<S::Value> {
+    let mut track = serde_path_to_error::Track::new();
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let read = seed
+        .deserialize(serde_path_to_error::Deserializer::new(&mut de, &mut track))
+        .and_then(|value| de.end().map(|()| value));
+    read.map_err(|source| {
+        let segments: Vec<String> = track.path().iter().map(segment).collect();
+        Error::json_entry(path, place(&segments).as_deref(), source)
+    })
+}
+
+/// A segment of a value's path as [`parse_tracked`] joins them: `[i]` for a list's item, `.key` for an
+/// object's entry.
+fn segment(segment: &serde_path_to_error::Segment) -> String {
+    match segment {
+        serde_path_to_error::Segment::Seq { index } => format!("[{index}]"),
+        other => format!(".{other}"),
+    }
+}
+
+/// The path of segments made by [`segment`], without a leading dot: `[0].obj_id`, `diameter`.
+fn joined(segments: &[String]) -> String {
+    let path = segments.concat();
+    path.strip_prefix('.').map(str::to_string).unwrap_or(path)
 }
 
 /// Reads the JSON file `path` as a value, refusing a key given twice in one object (see
@@ -104,24 +146,22 @@ pub fn read_json_value(path: &Path) -> Result<serde_json::Value> {
 }
 
 /// Reads a JSON object keyed by ids (`{"1": …, "2": …}`, as BOP's `models_info.json` and scene files are):
-/// an entry that does not match `V` is an error naming `what` and its key (as in ``object 5: missing field
-/// `diameter` ``) with serde's line and column; a key that is not an id, or an id given twice, is one too.
+/// an entry that does not match `V` is an error naming `what` and its key and the field at fault (as in
+/// ``object 5, field `diameter`: ``), with the line serde read up to; a key that is not an id, or an id
+/// given twice, is one too.
 pub fn read_json_by_id<V: DeserializeOwned>(path: &Path, what: &str) -> Result<BTreeMap<u32, V>> {
     let json = read_past_bom(path)?;
-    let failed_at = RefCell::new(None);
-    let mut de = serde_json::Deserializer::from_slice(&json);
-    let seed = ById { what, failed_at: &failed_at, entries: PhantomData };
-    let read = seed.deserialize(&mut de).and_then(|map| de.end().map(|()| map));
-    read.map_err(|source| {
-        let entry = failed_at.take().map(|key| format!("{what} {key}"));
-        Error::json_entry(path, entry.as_deref(), source)
+    let seed = ById { what, entries: PhantomData };
+    parse_tracked(path, &json, seed, |at| {
+        let (key, field) = at.split_first()?;
+        let entry = format!("{what} {}", key.trim_start_matches('.'));
+        Some(if field.is_empty() { entry } else { format!("{entry}, field `{}`", joined(field)) })
     })
 }
 
-/// The reader of [`read_json_by_id`]: records the key of the entry that fails in `failed_at`.
+/// The reader of [`read_json_by_id`].
 struct ById<'a, V> {
     what: &'a str,
-    failed_at: &'a RefCell<Option<String>>,
     entries: PhantomData<V>,
 }
 
@@ -152,8 +192,7 @@ impl<'de, V: serde::Deserialize<'de>> Visitor<'de> for ById<'_, V> {
                     self.what
                 )));
             }
-            let value = map.next_value::<V>().inspect_err(|_| *self.failed_at.borrow_mut() = Some(key))?;
-            entries.insert(id, value);
+            entries.insert(id, map.next_value::<V>()?);
         }
         Ok(entries)
     }
