@@ -434,7 +434,7 @@ fn trained_refiner_is_the_cascade_and_its_csv_rescores_to_its_report() {
     // The same batch through the training cascade (eval mode) gives the same poses.
     let mut varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let renderer = Renderer::new(&config.model, &[1, 2], &ds, &config.data.reference_dir, &Device::Cpu)
+    let renderer = Renderer::new(&config.model, &[1, 2], &ds, &config.data.reference_dir, 32, &Device::Cpu)
         .expect("renderer");
     let cascade = Cascade::new(vb, &config.model, 32, renderer).expect("cascade");
     varmap.load(&weights).expect("weights");

@@ -1,6 +1,7 @@
 //! What `train` warns of at its start comes as the batch log's `[  t s] warning: …` lines, as its other
 //! notes do, not as `tracing` WARN lines: a run without validation says how `best` is chosen and how to get
-//! validation, an `optim.lr_drops` entry past the last epoch that it never happens.
+//! validation, an `optim.lr_drops` entry past the last epoch that it never happens, a reference carved from
+//! view crops of another side than `data.crop_size` how to carve it from crops of that side.
 
 use crate::support;
 
@@ -37,4 +38,44 @@ fn an_lr_drop_past_the_last_epoch_is_a_progress_line() {
                    learning rate does not drop there\n";
     assert!(e.contains(warning), "{e}");
     assert!(e.lines().all(|l| l.starts_with('[') || l.starts_with("run directory")), "{e}");
+}
+
+#[test]
+fn a_reference_carved_from_crops_of_another_side_is_warned_of_once_with_the_carve_command() {
+    use dprost::reference::{build_reference, reference_path, CarveOptions, ReferenceFeature};
+    let dir = tempfile::tempdir().unwrap();
+    let refs = dir.path().join("refs");
+    std::fs::create_dir_all(&refs).unwrap();
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
+    c.data.objects = vec![1, 2];
+    c.model.projector = dprost::config::Projector::Fused;
+    c.data.reference_dir = refs.clone();
+    let ds = dprost::bop::Dataset::open(&c.data.root).unwrap();
+    // Object 1's reference records its 64-pixel view crops; object 2's predates the record: nothing to say.
+    let opts = CarveOptions { n_ref: 8, size: 8, crop_size: 64, ..CarveOptions::default() };
+    build_reference(&ds, 1, &opts).unwrap().save(&reference_path(&refs, 1)).unwrap();
+    let unrecorded = ReferenceFeature {
+        obj_id: 2,
+        radius: ds.radius(2).unwrap(),
+        size: 8,
+        rgb: vec![0.5; 3 * 8 * 8 * 8],
+        mask: vec![1.0; 8 * 8 * 8],
+        views: vec![],
+        compat: dprost::compat::Compat::Dprost,
+    };
+    unrecorded.save(&reference_path(&refs, 2)).unwrap();
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let file = reference_path(&refs, 1);
+    let warning = format!(
+        "s] warning: {}: object 1's reference was carved from 64-pixel view crops, but data.crop_size is 32: the \
+         model sees 32-pixel crops; it is used as it is, and `dprost carve --dataset {} --obj-id 1 --out {} \
+         --split train --n-ref 8 --size 8 --crop-size 32 --interp nearest` carves it from 32-pixel ones\n",
+        file.display(),
+        c.data.root.display(),
+        refs.display()
+    );
+    assert!(ran.stderr.contains(&warning), "{warning}\n{}", ran.stderr);
+    assert_eq!(ran.stderr.matches("view crops").count(), 1, "once, of object 1 alone: {}", ran.stderr);
 }

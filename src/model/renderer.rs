@@ -10,20 +10,26 @@ use crate::config::{ModelConfig, Projector};
 use crate::error::{Error, Result};
 use crate::geometry::{Intrinsics, Pose};
 use crate::ops::projector::{project_slow_with, project_with, Projection, VolumeStack};
-use crate::reference::{reference_path, ReferenceFeature};
+use crate::reference::{crop_size_warning, read_header, reference_path, ReferenceFeature};
 use crate::render::{render, render_phong, Light, Phong, PreparedMesh, RenderTarget};
+use crate::util::progress::warn_note;
 use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
-use std::path::Path;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 /// Loads object `obj`'s reference feature from `dir`, checking that it exists, holds that object, has no
-/// NaN or infinite value, was carved with the dataset's `radius` and under the `compat` conventions.
+/// NaN or infinite value, was carved with the dataset's `radius` and under the `compat` conventions; warns
+/// (once a process) of one carved from view crops of another side than `crop_size`.
 fn load_reference(
     dir: &Path,
     obj: u32,
     radius: f64,
     compat: Compat,
-) -> Result<(std::path::PathBuf, ReferenceFeature)> {
+    dataset: &Dataset,
+    crop_size: usize,
+) -> Result<(PathBuf, ReferenceFeature)> {
     let path = reference_path(dir, obj);
     if !path.exists() {
         return Err(Error::missing(
@@ -32,6 +38,12 @@ fn load_reference(
         ));
     }
     let feature = ReferenceFeature::load(&path)?;
+    if let Some(warning) = crop_size_warning(&path, &read_header(&path)?, dataset.root(), crop_size) {
+        static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+        if WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(path.clone()) {
+            warn_note(&warning);
+        }
+    }
     if feature.obj_id != obj {
         return Err(Error::data(
             path.display().to_string(),
@@ -85,12 +97,14 @@ pub enum Renderer {
 impl Renderer {
     /// Builds the renderer `cfg.projector` asks for: loads `reference_dir/obj_{id:06}.safetensors` for each
     /// object (checking that sizes agree, that each radius is the dataset's and that it was carved under the
-    /// conventions of `cfg.compat`), or the `models/` meshes.
+    /// conventions of `cfg.compat`; warning of one carved from view crops of another side than the model's
+    /// `crop_size`), or the `models/` meshes.
     pub fn new(
         cfg: &ModelConfig,
         objects: &[u32],
         dataset: &Dataset,
         reference_dir: &Path,
+        crop_size: usize,
         device: &Device,
     ) -> Result<Self> {
         let mut radii = Vec::with_capacity(objects.len());
@@ -116,7 +130,7 @@ impl Renderer {
         let mut features = Vec::with_capacity(objects.len());
         let mut problems = Vec::new();
         for (&obj, &radius) in objects.iter().zip(&radii) {
-            match load_reference(reference_dir, obj, radius, cfg.compat) {
+            match load_reference(reference_dir, obj, radius, cfg.compat, dataset, crop_size) {
                 Ok(f) => features.push(f),
                 Err(e) => problems.push(e),
             }

@@ -18,7 +18,7 @@ pub use feature::{
     preview_path, read_header, reference_path, remove_stale_temps, ReferenceFeature, ReferenceHeader,
     ReferenceView,
 };
-pub use record::{freshness, Carving, Freshness, ListedImages};
+pub use record::{crop_size_warning, freshness, Carving, Freshness, ListedImages};
 pub use select::{geodesic_distance, select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 pub use source::{
     build_reference, carve_planned, plan_reference, plan_references, CarveOptions, Carved, ReferencePlan,

@@ -1,7 +1,7 @@
 //! What a reference file records of its carving (the metadata key `carving`: the views' split and lists,
 //! N_ref, the crop side, the sampling), and how a file compares with the carving asked for now.
 
-use super::feature::{read_header, ReferenceView};
+use super::feature::{read_header, ReferenceHeader, ReferenceView};
 use super::source::{CarveOptions, ReferencePlan};
 use crate::compat::Compat;
 use crate::error::Result;
@@ -133,6 +133,62 @@ impl Carving {
     fn source(&self) -> String {
         format!("`{}`", view_flags(&self.split, &self.lists))
     }
+}
+
+/// What to warn of the reference file `path` (its header `header`, object `obj_id` of the dataset at
+/// `dataset`) where it was carved from view crops of another side than `crop_size`, the side of the crops
+/// the model sees (`data.crop_size`), with the `dprost carve` command that carves it again from crops of
+/// that side; `None` where the sides agree, the file predates the carving record, or it follows the
+/// authors' conventions (whose code carves from crops of the reference's side S, which `import` checks).
+/// The volume's S does not depend on the crop, so the model can use it as it is: a warning, not an error.
+pub fn crop_size_warning(
+    path: &Path,
+    header: &ReferenceHeader,
+    dataset: &Path,
+    crop_size: usize,
+) -> Option<String> {
+    if header.compat != Compat::Dprost {
+        return None;
+    }
+    let carving = header.carving.as_ref().filter(|c| c.crop_size != crop_size)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let flags = carve_flags(
+        header.compat,
+        &view_flags(&carving.split, &carving.lists),
+        carving.n_ref,
+        header.size,
+        crop_size,
+        &carving.interp,
+    );
+    Some(format!(
+        "{}: object {}'s reference was carved from {}-pixel view crops, but data.crop_size is {crop_size}: the \
+         model sees {crop_size}-pixel crops; it is used as it is, and `dprost carve --dataset {} --obj-id {} \
+         --out {} {flags}` carves it from {crop_size}-pixel ones",
+        path.display(),
+        header.obj_id,
+        carving.crop_size,
+        dataset.display(),
+        header.obj_id,
+        dir.display(),
+    ))
+}
+
+/// The flags of `dprost carve` that carve under `compat` from the views `views` (as [`view_flags`] gives
+/// them) with N_ref `n_ref`, S `size`, `crop_size`-pixel crops and the sampling `interp` (which the authors'
+/// conventions fix: not given under them), the conventions first.
+pub(crate) fn carve_flags(
+    compat: Compat,
+    views: &str,
+    n_ref: usize,
+    size: usize,
+    crop_size: usize,
+    interp: &str,
+) -> String {
+    let (compat, interp) = match compat {
+        Compat::Dprost => (String::new(), format!(" --interp {interp}")),
+        Compat::Official => ("--compat official ".to_string(), String::new()),
+    };
+    format!("{compat}{views} --n-ref {n_ref} --size {size} --crop-size {crop_size}{interp}")
 }
 
 /// The flags of `dprost carve` that choose views from `split` and `lists`: `--split S [--list [SCENE=]FILE …]`.

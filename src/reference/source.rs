@@ -3,7 +3,7 @@
 //! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
 use super::carve::{carve_with, Interp, View};
-use super::record::{view_flags, Carving, ListedImages};
+use super::record::{carve_flags, view_flags, Carving, ListedImages};
 use super::select::{select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{listed_images, Dataset, GtInfo, InstanceRef, ListFile, ModelSet};
@@ -128,15 +128,13 @@ impl CarveOptions {
 
     /// The flags of `dprost carve` that carve with these settings, the conventions first.
     pub fn flags(&self) -> String {
-        let interp =
-            if self.compat.is_dprost() { format!(" --interp {}", self.interp.name()) } else { String::new() };
-        let compat = if self.compat.is_dprost() { "" } else { "--compat official " };
-        format!(
-            "{compat}{} --n-ref {} --size {} --crop-size {}{interp}",
-            self.view_flags(),
+        carve_flags(
+            self.compat,
+            &self.view_flags(),
             self.n_ref,
             self.size,
-            self.crop_size
+            self.crop_size,
+            self.interp.name(),
         )
     }
 }

@@ -121,7 +121,14 @@ impl TrainedCascade {
     pub fn load(config: TrainConfig, weights: &Path, dataset: &Dataset, device: &Device) -> Result<Self> {
         let objects =
             if config.data.objects.is_empty() { dataset.object_ids() } else { config.data.objects.clone() };
-        let renderer = Renderer::new(&config.model, &objects, dataset, &config.data.reference_dir, device)?;
+        let renderer = Renderer::new(
+            &config.model,
+            &objects,
+            dataset,
+            &config.data.reference_dir,
+            config.data.crop_size,
+            device,
+        )?;
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let cascade = Cascade::new(vb, &config.model, config.data.crop_size, renderer)?;

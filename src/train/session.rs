@@ -94,8 +94,14 @@ impl<'a> Session<'a> {
             note(&format!("pre-flight: {images} images checked in {seconds:.2} s"));
         }
         // The references are checked even where the images failed, so that the pre-flight reports both.
-        let renderer =
-            Renderer::new(&config.model, set.objects(), set.dataset(), &config.data.reference_dir, &device);
+        let renderer = Renderer::new(
+            &config.model,
+            set.objects(),
+            set.dataset(),
+            &config.data.reference_dir,
+            config.data.crop_size,
+            &device,
+        );
         let renderer = match renderer {
             Ok(renderer) if failed.is_empty() => renderer,
             Ok(_) => return Err(reported_together(failed)),
