@@ -194,3 +194,32 @@ fn a_rerun_keeps_the_references_that_are_up_to_date_and_carves_the_others_again(
     assert_eq!(states, vec![(1, Freshness::Unrecorded)]);
     assert_eq!(stamp(&path), old);
 }
+
+#[test]
+fn a_rerun_that_keeps_a_reference_without_its_preview_writes_the_preview_without_carving() {
+    let (dir, tiny) = support::copy_fixture("bop_tiny");
+    let dataset = Dataset::open(&tiny).unwrap();
+    let refs = dir.path().join("refs");
+    let opts = CarveOptions { n_ref: 4, size: 16, crop_size: 32, ..CarveOptions::default() };
+    let stop = StopFlag::new();
+    carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
+    let (path, preview) = (reference_path(&refs, 1), preview_path(&refs, 1));
+    let carved_preview = std::fs::read(&preview).unwrap();
+    // A reference written before previews were: the file alone.
+    std::fs::remove_file(&preview).unwrap();
+    let kept = stamp(&path);
+    let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
+    assert_eq!(states, vec![(1, Freshness::Current)]);
+    assert_eq!(stamp(&path), kept, "the reference is kept, not carved again");
+    assert_eq!(
+        std::fs::read(&preview).unwrap(),
+        carved_preview,
+        "the preview the carving wrote, from the same views"
+    );
+    // One that predates the carving record too.
+    dprost::reference::ReferenceFeature::load(&path).unwrap().save(&path).unwrap();
+    std::fs::remove_file(&preview).unwrap();
+    let states = carve_stale(&dataset, &refs, &[1], &opts, &stop, "again").unwrap();
+    assert_eq!(states, vec![(1, Freshness::Unrecorded)]);
+    assert_eq!(std::fs::read(&preview).unwrap(), carved_preview);
+}

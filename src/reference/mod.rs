@@ -21,6 +21,7 @@ pub use feature::{
 pub use record::{crop_size_warning, freshness, Carving, Freshness, ListedImages};
 pub use select::{geodesic_distance, select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 pub use source::{
-    build_reference, carve_planned, plan_reference, plan_references, CarveOptions, Carved, ReferencePlan,
+    build_reference, carve_planned, plan_reference, plan_references, zoomed_views, CarveOptions, Carved,
+    ReferencePlan,
 };
-pub use write::CarvedFiles;
+pub use write::{write_missing_preview, CarvedFiles};

@@ -266,8 +266,8 @@ pub fn plan_references(dataset: &Dataset, ids: &[u32], opts: &CarveOptions) -> R
     Ok(plans)
 }
 
-/// Carves the reference feature of `plan`'s object from its chosen views.
-pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
+/// The chosen views of `plan`, each read and zoomed as `opts` carve from them, in the order chosen.
+pub fn zoomed_views(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Vec<View>> {
     let split = dataset.split(&opts.split)?;
     let conv = opts.compat.conventions();
     let mut views = Vec::with_capacity(plan.views.len());
@@ -279,6 +279,13 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         let bbox = BBox::from_xywh(info.bbox_obj);
         views.push(View::zoomed_with(&conv, &rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
     }
+    Ok(views)
+}
+
+/// Carves the reference feature of `plan`'s object from its chosen views.
+pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
+    let conv = opts.compat.conventions();
+    let views = zoomed_views(dataset, plan, opts)?;
     let radius = dataset.radius(plan.obj_id)?;
     let volume =
         carve_with(&views, radius, opts.size, opts.effective_interp(), conv.carve_grid, conv.colour)?;

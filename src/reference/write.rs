@@ -1,9 +1,11 @@
 //! Writing one carved object's files into a reference folder, the preview first, so that a reference is
-//! there only with its own preview.
+//! there only with its own preview; and the preview of a reference written before previews were.
 
-use super::feature::{preview_path, reference_path};
+use super::carve::View;
+use super::feature::{preview_path, reference_path, ReferenceFeature};
 use super::preview::preview;
-use super::source::Carved;
+use super::source::{zoomed_views, CarveOptions, Carved, ReferencePlan};
+use crate::bop::Dataset;
 use crate::error::Result;
 use crate::util::fs::{remove_file_if_exists, tmp_path, write_png};
 use std::path::{Path, PathBuf};
@@ -37,7 +39,7 @@ impl Carved {
     pub fn write_into(&self, dir: &Path) -> Result<CarvedFiles> {
         let files = CarvedFiles::of(dir, self.feature.obj_id);
         remove_file_if_exists(&files.reference)?;
-        write_png(&files.preview, &preview(&self.views, &self.feature))?;
+        write_preview(&files.preview, &self.views, &self.feature)?;
         self.save(&files.reference)?;
         Ok(files)
     }
@@ -47,4 +49,27 @@ impl Carved {
         let mask = &self.feature.mask;
         (mask.iter().filter(|&&m| m >= 0.5).count(), mask.len())
     }
+}
+
+/// Writes the preview of `feature`, carved from `views`, to `path`, atomically.
+fn write_preview(path: &Path, views: &[View], feature: &ReferenceFeature) -> Result<()> {
+    write_png(path, &preview(views, feature))
+}
+
+/// Writes the preview of the reference of `plan`'s object in `dir` where the reference is there and its
+/// preview is not (a reference written before previews were), from the reference and its views zoomed
+/// again as `opts` say, without carving; returns the preview written, if any.
+pub fn write_missing_preview(
+    dataset: &Dataset,
+    dir: &Path,
+    plan: &ReferencePlan,
+    opts: &CarveOptions,
+) -> Result<Option<PathBuf>> {
+    let files = CarvedFiles::of(dir, plan.obj_id);
+    if !files.reference.exists() || files.preview.exists() {
+        return Ok(None);
+    }
+    let feature = ReferenceFeature::load(&files.reference)?;
+    write_preview(&files.preview, &zoomed_views(dataset, plan, opts)?, &feature)?;
+    Ok(Some(files.preview))
 }

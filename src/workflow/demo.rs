@@ -8,8 +8,8 @@ use crate::evaluation::{EvalOptions, TargetSelection, STAGING_DIR};
 use crate::inference::{check_batch_size, load_refiner_set, BoxSource, ModelFiles, RunReportOptions};
 use crate::pictures::PictureOptions;
 use crate::reference::{
-    carve_planned, freshness, plan_references, reference_path, remove_stale_temps, CarveOptions, Freshness,
-    NRefSetting,
+    carve_planned, freshness, plan_references, reference_path, remove_stale_temps, write_missing_preview,
+    CarveOptions, Freshness, NRefSetting,
 };
 use crate::run::lock::RunLock;
 use crate::run::run_dir::{RunDir, CONFIG_JSON};
@@ -246,7 +246,8 @@ fn demo_carving(config: &TrainConfig) -> CarveOptions {
 /// Carves into `dir` the references of `objects` that are missing there or were carved otherwise than
 /// `carve` says (then again), and keeps those that are up to date (a file written before references
 /// recorded their carving is kept where its views, S and conventions agree), saying which in the progress
-/// output; returns each object's state before. Each carved object's preview is written before its reference
+/// output, and writes the preview of a kept one that has none (one written before previews were, from the
+/// reference and its views, without carving); returns each object's state before. Each carved object's preview is written before its reference
 /// ([`crate::reference::Carved::write_into`]), and a reference is there only once complete (temporary files
 /// a cut-off carving left are removed first); `stop` is told what a Ctrl-C keeps and that `again` goes on.
 pub fn carve_stale(
@@ -285,6 +286,14 @@ pub fn carve_stale(
                 todo.push(plan);
             }
             Freshness::Missing => todo.push(plan),
+        }
+        if matches!(state, Freshness::Current | Freshness::Unrecorded) {
+            if let Some(preview) = write_missing_preview(dataset, dir, plan, carve)? {
+                note(&format!(
+                    "demo: object {id}'s kept reference had no preview: wrote {}",
+                    preview.display()
+                ));
+            }
         }
         states.push((id, state));
     }
