@@ -102,6 +102,7 @@ fn an_earlier_import_is_replaced_and_other_out_folders_are_refused() {
     for _ in 0..2 {
         let done = import(&pth, &run, &data);
         assert!(done.status.success(), "the same command again replaces its run: {}", stderr(&done));
+        assert!(!run.join(".lock").exists() && !staging(&run).exists(), "no lock file is left");
     }
     // The weights are created like every other output (candle's save made them owner-only).
     let mode = |p: &Path| {

@@ -109,6 +109,7 @@ fn predict_gives_the_poses_of_eval_run_bit_for_bit() {
         ],
     ));
     assert!(pred.status.success(), "{}", String::from_utf8_lossy(&pred.stderr));
+    assert!(!b.join(".lock").exists(), "predict into a new folder leaves no lock file");
     let stdout = String::from_utf8_lossy(&pred.stdout);
     assert!(
         stdout.contains("8 poses in 4 of 4 images (0 skipped)") && stdout.contains("images/s"),
@@ -721,9 +722,13 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let camera = support::fixture("bop_tiny").join("camera.json");
     let boxes = object_1_box();
     let out = dir.path().join("out");
+    // A folder that holds only the `.lock` that a killed run left (no process holds it): it blocks nothing.
+    std::fs::create_dir_all(&out).expect("mkdir");
+    std::fs::write(out.join(".lock"), "").expect("stale lock");
     let mut first = config(ImageSource::Dir(frames), camera.clone(), boxes.clone(), out.clone());
     first.pictures = true;
     let summary = predict(&est, &ds, &first).expect("first");
+    assert!(!out.join(".lock").exists(), "the lock's file goes with the lock");
     let written = [
         "pictures/000002_000000.png",
         "000002_000000.json",
@@ -744,7 +749,7 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let second = config(ImageSource::File(image(0)), camera, boxes, out.clone());
     let summary = predict(&est, &ds, &second).expect("second");
     assert_eq!(summary.written, ["000002_000000.json"]);
-    assert_eq!(names(&out), [".lock", "000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
+    assert_eq!(names(&out), ["000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
     assert!(names(&out.join("pictures")).is_empty(), "the first run's pictures are gone");
     // Files of the user's own stay, also where a summary names them in another form than predict writes.
     std::fs::write(out.join("notes.txt"), "mine").expect("write");

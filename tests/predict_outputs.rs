@@ -97,13 +97,17 @@ fn an_interrupted_runs_files_are_listed_from_its_start_and_removed_by_the_next()
         ],
         "every file the run may write, the undecodable image's too"
     );
-    assert_eq!(names(&out), [".lock", "000002_000000.json", "pictures", "summary.json"]);
+    assert_eq!(
+        names(&out),
+        ["000002_000000.json", "pictures", "summary.json"],
+        "an error exit removes the lock file"
+    );
 
     let est = PoseEstimator::with_dataset(oracle(&ds), &ds).expect("estimator");
     let second = config(ImageSource::File(image(1)), camera, object_1_box(), out.clone());
     let done = predict(&est, &ds, &second).expect("second");
     assert!(done.finished && summary(&out).finished);
-    assert_eq!(names(&out), [".lock", "000002_000001.json", "pictures", "results_bop19.csv", "summary.json"]);
+    assert_eq!(names(&out), ["000002_000001.json", "pictures", "results_bop19.csv", "summary.json"]);
     assert!(names(&out.join("pictures")).is_empty(), "the interrupted run's picture is gone");
 }
 

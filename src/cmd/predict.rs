@@ -8,6 +8,7 @@ use dprost::geometry::BBox;
 use dprost::inference::{check_batch_size, ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
+use dprost::util::signal::ctrlc_flag;
 use dprost::workflow::predict::decode::ExifOrientation;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
 use dprost::workflow::predict::{predict, PredictConfig, SUMMARY_JSON};
@@ -103,6 +104,16 @@ fn parse_box(text: &str) -> Result<ObjectBox, String> {
 /// Runs `dprost predict`.
 pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
     check_batch_size(args.batch_size)?;
+    // A Ctrl-C exits at once, removing the output folder's lock file first, as every exit does.
+    let out = args.out.clone();
+    ctrlc_flag()?.set_exit_note(move || {
+        format!(
+            "the prediction into {} was stopped (its summary.json lists what it may have written, which the \
+             next prediction there removes): the same command (`{}`) predicts again",
+            out.display(),
+            super::command_line()
+        )
+    });
     let device = dprost::backend::device_named(&args.device, "--device")?;
     let slot = match args.slot {
         SlotArg::Best => Slot::Best,

@@ -234,7 +234,8 @@ pub fn predict<R: PoseRefiner>(
     let _lock = FolderLock::acquire(
         &cfg.out,
         "another dprost predict is writing into this folder; wait for it or choose another --out",
-    )?;
+    )?
+    .removing_file();
     remove_earlier_outputs(&cfg.out)?;
     if cfg.pictures {
         create_dir_all(&cfg.out.join("pictures"))?;

@@ -113,7 +113,7 @@ impl Staging {
         let dir = parent.join(format!(".{name}.import-partial"));
         let old = parent.join(format!(".{name}.import-old"));
         let busy = format!("another dprost import is writing {}; wait for it to finish", out.display());
-        let lock = FolderLock::acquire(&dir, &busy)?;
+        let lock = FolderLock::acquire(&dir, &busy)?.removing_file();
         leftovers.push_whole(dir.clone());
         for entry in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
             let path = entry.map_err(|e| Error::io(&dir, e))?.path();
