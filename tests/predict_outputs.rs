@@ -1,6 +1,6 @@
 //! `dprost predict`'s output folder: one run writes into it at a time, a folder of another command's outputs
 //! is refused, an interrupted run's files are removed by the next, and no two images share a file or a CSV
-//! row's ids; an image whose pose is not finite is skipped.
+//! row's ids; an image whose pose is not finite is skipped; a Ctrl-C exits at once, leaving no lock file.
 
 use crate::predict::{config, dataset, frames, image, object_1_box, oracle, write};
 use crate::support;
@@ -188,4 +188,44 @@ fn an_image_whose_pose_is_not_finite_is_skipped_naming_the_box_and_camera() {
         "{err}"
     );
     assert!(!out.join("000002_000000.json").exists());
+}
+
+#[test]
+fn a_ctrl_c_exits_at_once_removing_the_lock_file_and_says_how_to_go_on() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let run = support::tiny_run(dir.path());
+    // Enough images that the run is still at work when the signal comes, however fast the machine.
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(&images).expect("mkdir");
+    for i in 0..400 {
+        std::fs::copy(image(i % 4), images.join(format!("{i:04}.png"))).expect("copy");
+    }
+    let out = dir.path().join("out");
+    let camera = support::fixture("bop_tiny").join("camera.json");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(["predict", "--run"])
+        .arg(&run)
+        .args(["--slot", "last", "--images"])
+        .arg(&images)
+        .arg("--camera")
+        .arg(&camera)
+        .args(["--box", "1:434,189,120,103", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let started = std::time::Instant::now();
+    while !out.join("summary.json").exists() {
+        assert!(started.elapsed().as_secs() < 120, "predict never started writing");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    assert!(out.join(".lock").exists(), "held while it writes");
+    // SAFETY: kill only sends a signal to the child this test spawned.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let stopped = child.wait_with_output().expect("wait");
+    let err = String::from_utf8_lossy(&stopped.stderr);
+    assert_eq!(stopped.status.code(), Some(130), "{err}");
+    assert!(err.contains("Ctrl-C: exiting at once") && err.contains("predicts again"), "{err}");
+    assert!(!out.join(".lock").exists(), "the exit at once removed the lock file");
 }
