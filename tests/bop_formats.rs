@@ -23,23 +23,29 @@ fn estimates_of_objects_the_dataset_lacks_are_counted_not_scored() {
     let csv = root.join("estimates/est_4deg_8mm.csv");
     let text = std::fs::read_to_string(&csv).unwrap();
     let extra = text.lines().nth(1).unwrap().replacen(",1,", ",3,", 1);
-    let with_extra = dir.path().join("with_object_3.csv");
+    let another = text.lines().nth(2).unwrap().replacen("2,1,1,", "2,1,4,", 1);
+    let with_extra = dir.path().join("with_objects_3_4.csv");
     // The header is line 1 and the fixture's 7 estimates lines 2 to 8; a blank line 9 counts too.
-    std::fs::write(&with_extra, format!("{text}\n{extra}\n{extra}\n")).unwrap();
+    std::fs::write(&with_extra, format!("{text}\n{extra}\n{another}\n{extra}\n")).unwrap();
     let ds = Dataset::open(&root).unwrap();
     let opts = EvalOptions { skip_vsd: true, ..EvalOptions::default() };
     let base = evaluate(&ds, "test", &read_results_csv(&csv).unwrap(), &opts).unwrap();
     let report = evaluate(&ds, "test", &read_results_csv(&with_extra).unwrap(), &opts).unwrap();
-    assert_eq!(report.estimates, base.estimates + 2);
-    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 2);
+    assert_eq!(report.estimates, base.estimates + 3);
+    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 3);
     assert_eq!(report.pooled, base.pooled);
     let out = dir.path().join("out");
     let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", with_extra.to_str().unwrap()];
     let ran = support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat());
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    let named =
-        format!("{}: 2 estimates of object 3 (the first at line 10: scene 2 image 0)", with_extra.display());
-    for part in [named.as_str(), "models_info.json does not list", "[1, 2]"] {
+    let (csv, info) = (with_extra.display(), root.join("models/models_info.json"));
+    let three = format!(
+        "{csv}: 2 estimates of object 3 (the first at line 10: scene 2 image 0), which {} does not list (its \
+         objects: [1, 2]); they are not scored",
+        info.display()
+    );
+    let four = format!("{csv}: 1 estimate of object 4 (at line 11: scene 2 image 1), which");
+    for part in [three.as_str(), four.as_str(), "(its objects: [1, 2]); it is not scored"] {
         assert!(ran.stderr.contains(part), "{part}: {}", ran.stderr);
     }
 }

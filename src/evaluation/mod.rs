@@ -291,10 +291,11 @@ pub fn unknown_object_warnings(dataset: &Dataset, estimates: &[(usize, Estimate)
     unknown
         .into_iter()
         .map(|(obj_id, (n, (line, first)))| {
+            let (what, at, are) =
+                if n == 1 { ("estimate", "", "it is") } else { ("estimates", "the first ", "they are") };
             format!(
-                "{n} {} of object {obj_id} (the first at line {line}: scene {} image {}), which {} does not \
-                 list (its objects: {:?}); they are not scored",
-                if n == 1 { "estimate" } else { "estimates" },
+                "{n} {what} of object {obj_id} ({at}at line {line}: scene {} image {}), which {} does not list \
+                 (its objects: {:?}); {are} not scored",
                 first.scene_id,
                 first.im_id,
                 dataset.root().join("models").join("models_info.json").display(),
