@@ -23,21 +23,29 @@ fn estimates_of_objects_the_dataset_lacks_are_counted_not_scored() {
     let csv = root.join("estimates/est_4deg_8mm.csv");
     let text = std::fs::read_to_string(&csv).unwrap();
     let extra = text.lines().nth(1).unwrap().replacen(",1,", ",3,", 1);
-    let with_extra = dir.path().join("with_object_3.csv");
-    std::fs::write(&with_extra, format!("{}{extra}\n", text)).unwrap();
+    let another = text.lines().nth(2).unwrap().replacen("2,1,1,", "2,1,4,", 1);
+    let with_extra = dir.path().join("with_objects_3_4.csv");
+    // The header is line 1 and the fixture's 7 estimates lines 2 to 8; a blank line 9 counts too.
+    std::fs::write(&with_extra, format!("{text}\n{extra}\n{another}\n{extra}\n")).unwrap();
     let ds = Dataset::open(&root).unwrap();
     let opts = EvalOptions { skip_vsd: true, ..EvalOptions::default() };
     let base = evaluate(&ds, "test", &read_results_csv(&csv).unwrap(), &opts).unwrap();
     let report = evaluate(&ds, "test", &read_results_csv(&with_extra).unwrap(), &opts).unwrap();
-    assert_eq!(report.estimates, base.estimates + 1);
-    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 1);
+    assert_eq!(report.estimates, base.estimates + 3);
+    assert_eq!(report.unmatched.no_target, base.unmatched.no_target + 3);
     assert_eq!(report.pooled, base.pooled);
     let out = dir.path().join("out");
     let args = ["eval", "--dataset", root.to_str().unwrap(), "--estimates", with_extra.to_str().unwrap()];
     let ran = support::dprost(&[&args[..], &["--skip-vsd", "--out", out.to_str().unwrap()]].concat());
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    let named = format!("{}: 1 estimate(s) name object 3", with_extra.display());
-    for part in [named.as_str(), "models_info.json does not list", "[1, 2]", "scene 2 image 0"] {
+    let (csv, info) = (with_extra.display(), root.join("models/models_info.json"));
+    let three = format!(
+        "{csv}: 2 estimates of object 3 (the first at line 10: scene 2 image 0), which {} does not list (its \
+         objects: [1, 2]); they are not scored",
+        info.display()
+    );
+    let four = format!("{csv}: 1 estimate of object 4 (at line 11: scene 2 image 1), which");
+    for part in [three.as_str(), four.as_str(), "(its objects: [1, 2]); it is not scored"] {
         assert!(ran.stderr.contains(part), "{part}: {}", ran.stderr);
     }
 }
@@ -112,12 +120,15 @@ fn nested_matrices_and_integral_float_ids_read_as_the_flat_forms() {
     gt["0"][0]["cam_R_m2c"] = serde_json::json!([[1, 0, 0], [0, 1, 0]]);
     write(&scene.join("scene_gt.json"), &gt);
     let err = Dataset::open(&root).unwrap().split("test").unwrap().scene(2).unwrap_err().to_string();
-    assert!(err.contains("image 0: cam_R_m2c: expected 9 numbers, row-major 3×3"), "{err}");
+    assert!(err.contains("image 0, field `[0].cam_R_m2c`: expected 9 numbers, row-major 3×3"), "{err}");
     gt["0"][0]["cam_R_m2c"] = rows(&serde_json::json!([1, 0, 0, 0, 1, 0, 0, 0, 1]), 3);
     gt["0"][0]["obj_id"] = serde_json::json!(1.5);
     write(&scene.join("scene_gt.json"), &gt);
     let err = Dataset::open(&root).unwrap().split("test").unwrap().scene(2).unwrap_err().to_string();
-    assert!(err.contains("obj_id: expected an object id (a whole number), found 1.5"), "{err}");
+    assert!(
+        err.contains("image 0, field `[0].obj_id`: expected an object id (a whole number), found 1.5"),
+        "{err}"
+    );
 }
 
 #[test]

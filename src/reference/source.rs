@@ -3,7 +3,7 @@
 //! crop (GT `bbox_obj`, no noise, amodal `mask/`), and carve.
 
 use super::carve::{carve_with, Interp, View};
-use super::record::{view_flags, Carving, ListedImages};
+use super::record::{carve_flags, view_flags, Carving, ListedImages};
 use super::select::{select, Candidate, NRefSetting, MIN_VISIB_FRACT};
 use crate::bop::check::{check_images, check_models, ImageCheck};
 use crate::bop::{listed_images, Dataset, GtInfo, InstanceRef, ListFile, ModelSet};
@@ -128,15 +128,13 @@ impl CarveOptions {
 
     /// The flags of `dprost carve` that carve with these settings, the conventions first.
     pub fn flags(&self) -> String {
-        let interp =
-            if self.compat.is_dprost() { format!(" --interp {}", self.interp.name()) } else { String::new() };
-        let compat = if self.compat.is_dprost() { "" } else { "--compat official " };
-        format!(
-            "{compat}{} --n-ref {} --size {} --crop-size {}{interp}",
-            self.view_flags(),
+        carve_flags(
+            self.compat,
+            &self.view_flags(),
             self.n_ref,
             self.size,
-            self.crop_size
+            self.crop_size,
+            self.interp.name(),
         )
     }
 }
@@ -268,8 +266,8 @@ pub fn plan_references(dataset: &Dataset, ids: &[u32], opts: &CarveOptions) -> R
     Ok(plans)
 }
 
-/// Carves the reference feature of `plan`'s object from its chosen views.
-pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
+/// The chosen views of `plan`, each read and zoomed as `opts` carve from them, in the order chosen.
+pub fn zoomed_views(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Vec<View>> {
     let split = dataset.split(&opts.split)?;
     let conv = opts.compat.conventions();
     let mut views = Vec::with_capacity(plan.views.len());
@@ -281,6 +279,13 @@ pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOption
         let bbox = BBox::from_xywh(info.bbox_obj);
         views.push(View::zoomed_with(&conv, &rgb, &mask, &bbox, &k, inst.pose, opts.crop_size));
     }
+    Ok(views)
+}
+
+/// Carves the reference feature of `plan`'s object from its chosen views.
+pub fn carve_planned(dataset: &Dataset, plan: &ReferencePlan, opts: &CarveOptions) -> Result<Carved> {
+    let conv = opts.compat.conventions();
+    let views = zoomed_views(dataset, plan, opts)?;
     let radius = dataset.radius(plan.obj_id)?;
     let volume =
         carve_with(&views, radius, opts.size, opts.effective_interp(), conv.carve_grid, conv.colour)?;
