@@ -768,15 +768,13 @@ fn loading_models_gives_one_set_on_the_device_and_refuses_models_that_overlap() 
     let set = load_refiner_set(std::slice::from_ref(&file), &ds, &Device::Cpu, MAX_BATCH_SIZE).expect("load");
     assert_eq!(set.object_ids(), &[1, 2]);
     assert_eq!(set.members().len(), 1);
-    // The same run twice refines objects 1 and 2 twice: the set is refused, naming the run.
+    // The same run twice is refused as given twice, naming the run.
     let twice = [file.clone(), file];
     match load_refiner_set(&twice, &ds, &Device::Cpu, 16) {
         Err(LoadError::Set(e)) => {
             let msg = support::error_of(e, "checkpoint");
-            assert!(
-                msg.contains("object 1 is also refined by") && msg.contains(root.to_str().unwrap()),
-                "{msg}"
-            );
+            let said = format!("{}: is given twice: give each model once", root.display());
+            assert!(msg.contains(&said), "{msg}");
         }
         other => panic!("expected the overlap refused, got {:?}", other.map(|_| ())),
     }

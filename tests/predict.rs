@@ -15,6 +15,7 @@ use dprost::inference::{
 };
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
+use dprost::util::signal::StopFlag;
 use dprost::workflow::predict::decode::{decode, ExifOrientation};
 use dprost::workflow::predict::inputs::{
     list_images, BoxInput, Boxes, Camera, Cameras, ImageRef, ImageSource,
@@ -27,7 +28,7 @@ pub(crate) fn dataset() -> Dataset {
     Dataset::open(&support::fixture("bop_tiny")).expect("dataset")
 }
 
-fn scene_dir() -> PathBuf {
+pub(crate) fn scene_dir() -> PathBuf {
     support::fixture("bop_tiny").join("test").join("000002")
 }
 
@@ -41,7 +42,7 @@ pub(crate) fn oracle(ds: &Dataset) -> OracleRefiner {
 }
 
 /// The estimator of the oracle refiner on `ds`.
-fn estimator(ds: &Dataset) -> PoseEstimator<OracleRefiner> {
+pub(crate) fn estimator(ds: &Dataset) -> PoseEstimator<OracleRefiner> {
     PoseEstimator::with_dataset(oracle(ds), ds).expect("estimator")
 }
 
@@ -53,12 +54,12 @@ fn dprost(args: &[OsString]) -> std::process::Output {
     std::process::Command::new(env!("CARGO_BIN_EXE_dprost")).args(args).output().expect("run dprost")
 }
 
-fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
+pub(crate) fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
     parts.iter().map(|p| p.as_ref().to_os_string()).collect()
 }
 
 /// `dprost predict --run ROOT --slot last` followed by `extra`.
-fn predict_args(root: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
+pub(crate) fn predict_args(root: &Path, extra: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
     let mut args = os(&[&"predict", &"--run", &root, &"--slot", &"last"]);
     args.extend(os(extra));
     args
@@ -373,11 +374,15 @@ fn detections_keyed_by_image_name_or_bop_ids_in_eval_order() {
     );
     let boxes = Boxes::read(&BoxInput::Detections(map)).expect("read");
     let got = boxes.get(&ImageRef::new(dir.path().join("frame_7.png")));
-    let summary: Vec<(u32, f64)> = got.iter().map(|b| (b.obj_id, b.score)).collect();
-    assert_eq!(summary, vec![(1, 0.7), (1, 0.2), (2, 1.0)], "by object, then by score");
-    assert_eq!(got[2].bbox, BBox { x: 1.0, y: 2.0, w: 3.0, h: 4.0 });
+    let summary: Vec<(usize, u32, f64)> = got.iter().map(|(i, b)| (*i, b.obj_id, b.score)).collect();
+    assert_eq!(
+        summary,
+        vec![(2, 1, 0.7), (1, 1, 0.2), (0, 2, 1.0)],
+        "by object, then by score; each its place"
+    );
+    assert_eq!(got[2].1.bbox, BBox { x: 1.0, y: 2.0, w: 3.0, h: 4.0 });
     let bop = boxes.get(&ImageRef::new(image(1)));
-    assert_eq!(bop.iter().map(|b| b.bbox.w).collect::<Vec<_>>(), vec![30.0]);
+    assert_eq!(bop.iter().map(|(_, b)| b.bbox.w).collect::<Vec<_>>(), vec![30.0]);
     assert!(boxes.get(&ImageRef::new(image(0))).is_empty());
     // `eval` still needs SCENE/IMAGE keys.
     let err = dprost::bop::read_detections(&dir.path().join("det.json")).expect_err("names");
@@ -483,6 +488,7 @@ pub(crate) fn config(images: ImageSource, camera: PathBuf, boxes: BoxInput, out:
         pictures: false,
         batch_size: 16,
         exif_orientation: ExifOrientation::Ignore,
+        stop: StopFlag::new(),
     }
 }
 
@@ -751,8 +757,13 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     std::fs::write(dir.path().join("outside.json"), "{}").expect("write");
     let mut listed: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json");
-    listed["written"] =
-        serde_json::json!(["notes.txt", "../outside.json", "pictures/../x.png", "summary.json"]);
+    listed["written"] = serde_json::json!([
+        "000002_000000.json",
+        "notes.txt",
+        "../outside.json",
+        "pictures/../x.png",
+        "summary.json"
+    ]);
     std::fs::write(out.join("summary.json"), listed.to_string()).expect("write");
     predict(&est, &ds, &second).expect("third");
     assert!(out.join("notes.txt").is_file() && dir.path().join("outside.json").is_file());
@@ -842,7 +853,10 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert!(stderr.contains("no detection of") && stderr.contains("names one of the 1 images"), "{stderr}");
     // The help states the codes seen above.
     let help = String::from_utf8_lossy(&dprost(&os(&[&"help", &"predict"])).stdout).into_owned();
-    assert!(help.contains("8 when some were skipped") && help.contains("4 a malformed"), "{help}");
+    assert!(
+        help.contains("8 when some images or detections were skipped") && help.contains("4 a malformed"),
+        "{help}"
+    );
 }
 
 /// A run of [`support::tiny_model_config`] for `object` alone, trained one step into `dir/obj_N`.
@@ -932,7 +946,7 @@ fn runs_of_different_objects_evaluate_and_predict_together() {
     let twice = eval(&[&one, &one], &dir.path().join("twice"));
     let stderr = String::from_utf8_lossy(&twice.stderr);
     assert_eq!(twice.status.code(), Some(6), "{stderr}");
-    assert!(stderr.contains("object 1 is also refined by") && stderr.contains("obj_1"), "{stderr}");
+    assert!(stderr.contains("obj_1: is given twice: give each model once"), "{stderr}");
 
     // Detections that name no target are said to be so: every target then counts as missed.
     let none = dir.path().join("elsewhere.json");

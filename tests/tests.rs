@@ -39,6 +39,7 @@ mod official_mesh;
 mod pose_ops;
 mod predict;
 mod predict_outputs;
+mod predict_safety;
 mod preflight;
 mod projector;
 mod render;

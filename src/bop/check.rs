@@ -162,21 +162,28 @@ pub fn header_size(path: &Path) -> Result<(u32, u32)> {
     if !path.is_file() {
         return Err(Error::missing(path.display().to_string(), "missing"));
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or_default().to_ascii_lowercase();
-    let size = match ext.as_str() {
-        "jpg" | "jpeg" => jpeg_size(path)?,
+    let format = image::ImageFormat::from_path(path).ok();
+    let size = match format {
+        Some(image::ImageFormat::Jpeg) => jpeg_size(path)?,
         _ => image::image_dimensions(path).map_err(|source| Error::image(path.to_path_buf(), source))?,
     };
-    let tail = file_tail(path, 1024)?;
-    let complete = match ext.as_str() {
-        "png" => tail.windows(4).any(|w| w == b"IEND"),
-        "jpg" | "jpeg" => tail.windows(2).any(|w| w == [0xFF, 0xD9]),
-        _ => true,
-    };
-    if !complete {
-        return Err(Error::malformed(path, None, "the file is cut off: it lacks its format's end marker"));
-    }
+    check_complete(path, format)?;
     Ok(size)
+}
+
+/// Checks that the file `path`, a PNG or JPEG as `format` says, ends with the end marker of its format
+/// (PNG's `IEND` chunk, JPEG's EOI) in its last kilobyte, so that a cut-off file is found without decoding
+/// it; a file of another format passes.
+pub fn check_complete(path: &Path, format: Option<image::ImageFormat>) -> Result<()> {
+    let marker: &[u8] = match format {
+        Some(image::ImageFormat::Png) => b"IEND",
+        Some(image::ImageFormat::Jpeg) => &[0xFF, 0xD9],
+        _ => return Ok(()),
+    };
+    if file_tail(path, 1024)?.windows(marker.len()).any(|w| w == marker) {
+        return Ok(());
+    }
+    Err(Error::malformed(path, None, "the file is cut off: it lacks its format's end marker"))
 }
 
 /// The (width, height) of the JPEG file `path` from its frame header (SOF), reading only the segments

@@ -8,6 +8,7 @@ use dprost::geometry::BBox;
 use dprost::inference::{check_batch_size, ModelFiles, ObjectBox, PoseEstimator};
 use dprost::run::checkpoint::Slot;
 use dprost::run::load::ModelSource;
+use dprost::util::signal::ctrlc_flag;
 use dprost::workflow::predict::decode::ExifOrientation;
 use dprost::workflow::predict::inputs::{BoxInput, ImageSource};
 use dprost::workflow::predict::{predict, PredictConfig, SUMMARY_JSON};
@@ -18,10 +19,12 @@ use std::path::PathBuf;
 #[command(group(ArgGroup::new("input").required(true).args(["image", "images", "list"])))]
 #[command(group(ArgGroup::new("box_source").required(true).args(["detections", "boxes"])))]
 #[command(
-    after_help = "Exit status: 0 when every image was done, 8 when some were skipped (each is reported, \
-                        and listed in OUT/summary.json), 5 when none could be done; an error that stops the \
-                        run exits with its kind's code (2 a bad flag or value, 3 a missing file, 4 a malformed \
-                        one, 6 a run folder without the checkpoint)."
+    after_help = "Exit status: 0 when every image was done, 8 when some images or detections were skipped \
+                        (each is reported, and listed in OUT/summary.json), 5 when no image could be done; an \
+                        error that stops the run exits with its kind's code (2 a bad flag or value, or an \
+                        output that would write over an input or a file predict did not write, 3 a missing \
+                        file, 4 a malformed one, 6 a run folder without the checkpoint); Ctrl-C exits at \
+                        once with 130."
 )]
 pub struct PredictArgs {
     /// The training run folder whose checkpoint is used (see --slot). Several (`--run runs/lm/obj_*`, or the
@@ -143,7 +146,17 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
             ExifArg::Ignore => ExifOrientation::Ignore,
             ExifArg::Apply => ExifOrientation::Apply,
         },
+        stop: ctrlc_flag()?,
     };
+    let out = cfg.out.clone();
+    cfg.stop.set_exit_note(move || {
+        format!(
+            "the images done so far have their files in {}, which its {SUMMARY_JSON} lists with \"finished\": \
+             false (the next predict there removes them); the same command (`{}`) starts again",
+            out.display(),
+            super::command_line()
+        )
+    });
     let summary = predict(&estimator, &dataset, &cfg)?;
     println!(
         "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
@@ -159,15 +172,19 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
     if !summary.left_out.is_empty() {
         let n: usize = summary.left_out.values().sum();
         let objects: Vec<&u32> = summary.left_out.keys().collect();
-        eprintln!("{n} detections of objects the run did not train ({objects:?}) were left out");
+        eprintln!("{n} detections of objects that no --run trained ({objects:?}) were left out");
     }
-    if !summary.skipped.is_empty() {
-        let n = summary.skipped.len();
-        let images = if n == 1 { "image" } else { "images" };
-        eprintln!("{n} {images} skipped; each reason is above and in summary.json");
+    for (n, one, several) in [
+        (summary.skipped.len(), "image", "images"),
+        (summary.skipped_detections.len(), "detection", "detections"),
+    ] {
+        if n > 0 {
+            let what = if n == 1 { one } else { several };
+            eprintln!("{n} {what} skipped; each reason is above and in summary.json");
+        }
     }
     match (summary.done, summary.skipped.len()) {
-        (_, 0) => Ok(Outcome::Done),
+        (_, 0) if summary.skipped_detections.is_empty() => Ok(Outcome::Done),
         (0, n) => Err(dprost::Error::data(
             "predict",
             format!(

@@ -11,7 +11,8 @@ use super::comparison::{
 use super::report::REPORT_FILES;
 use crate::error::{Error, Result};
 use crate::util::fs::{
-    create_dir_all, read_json, remove_dir_all_if_exists, remove_file_if_exists, tmp_path, write_json_atomic,
+    create_dir_all, probe_writable, read_json, remove_dir_all_if_exists, remove_file_if_exists, tmp_path,
+    write_json_atomic,
 };
 use serde::{Deserialize, Serialize};
 use std::io::ErrorKind;
@@ -181,18 +182,10 @@ pub fn check_out_dir(out_dir: &Path) -> Result<()> {
     made
 }
 
-/// Writes and removes a probe file in the folder `dir` (`--out`), the one sure test that files can be
-/// written there (permissions, ACLs, a read-only file system); a probe left by a process killed in between
-/// is overwritten by the next.
+/// Checks with a probe file ([`probe_writable`]) that this process can write into the folder `dir`
+/// (`--out`).
 fn check_writable(dir: &Path) -> Result<()> {
-    probe(dir).map_err(|e| out_error(dir, "cannot be written", e))
-}
-
-/// Writes and removes a probe file in the folder `dir`.
-fn probe(dir: &Path) -> std::io::Result<()> {
-    let probe = dir.join(WRITE_PROBE);
-    std::fs::write(&probe, b"")?;
-    std::fs::remove_file(&probe)
+    probe_writable(dir).map_err(|e| out_error(dir, "cannot be written", e))
 }
 
 /// Checks, before any work, the entries of `out_dir` (which [`check_out_dir`] accepted) that an evaluation
@@ -243,7 +236,7 @@ fn check_out_folder(dir: &Path, what: &str, whole: bool) -> Result<()> {
         );
         return Err(Error::io(dir, std::io::Error::new(ErrorKind::NotADirectory, msg)));
     }
-    probe(dir).map_err(|e| entry_error(dir, what, "cannot be written", e))?;
+    probe_writable(dir).map_err(|e| entry_error(dir, what, "cannot be written", e))?;
     if !whole {
         return Ok(());
     }
@@ -265,9 +258,6 @@ fn entry_error(at: &Path, what: &str, how: &str, e: std::io::Error) -> Error {
     );
     Error::io(at, std::io::Error::new(e.kind(), msg))
 }
-
-/// The probe file of [`check_writable`].
-const WRITE_PROBE: &str = ".dprost-write-probe.tmp";
 
 /// The I/O error `e` of the folder `at` of `--out`, saying what cannot be done (exit code 3).
 fn out_error(at: &Path, what: &str, e: std::io::Error) -> Error {

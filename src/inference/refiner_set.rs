@@ -19,8 +19,9 @@ pub struct RefinerSet<R> {
 }
 
 impl<R: PoseRefiner> RefinerSet<R> {
-    /// The set of `members`, each named (its run folder, say) for the errors: an object refined by two
-    /// members, or members that crop differently, have different stage counts or devices, are refused.
+    /// The set of `members`, each named (its run folder, say) for the errors: a member named twice, an object
+    /// refined by two members, or members that crop differently, have different stage counts or devices, are
+    /// refused.
     pub fn new(members: Vec<(PathBuf, R)>) -> Result<Self> {
         let Some((first_name, first)) = members.first() else {
             return Err(Error::argument("RefinerSet::new", "needs at least one refiner"));
@@ -28,6 +29,14 @@ impl<R: PoseRefiner> RefinerSet<R> {
         let mut owner: Vec<(u32, usize)> = Vec::new();
         let mut route = Vec::new();
         for (m, (name, r)) in members.iter().enumerate() {
+            let same = |(other, _): &(PathBuf, R)| {
+                other == name
+                    || std::fs::canonicalize(other)
+                        .is_ok_and(|o| std::fs::canonicalize(name).is_ok_and(|n| n == o))
+            };
+            if members[..m].iter().any(same) {
+                return Err(Error::checkpoint(name, "is given twice: give each model once"));
+            }
             let differs = |what: &str, ours: String, theirs: String| {
                 Error::checkpoint(
                     name,

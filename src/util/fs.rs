@@ -54,6 +54,15 @@ pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
+/// Writes and removes a probe file in the folder `dir`, the one sure test that files can be written there
+/// (permissions, ACLs, a read-only file system); a probe left by a process killed in between is overwritten
+/// by the next.
+pub fn probe_writable(dir: &Path) -> std::io::Result<()> {
+    let probe = dir.join(".dprost-write-probe.tmp");
+    std::fs::write(&probe, b"")?;
+    std::fs::remove_file(&probe)
+}
+
 /// The temporary sibling `write_atomic` writes before renaming onto `path`.
 pub fn tmp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
@@ -63,8 +72,8 @@ pub fn tmp_path(path: &Path) -> PathBuf {
 
 /// Serialises `value` as pretty JSON and writes it atomically to `path`.
 pub fn write_json_atomic<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
-    let mut bytes =
-        serde_json::to_vec_pretty(value).map_err(|source| Error::json(path.to_path_buf(), source))?;
+    let mut bytes = serde_json::to_vec_pretty(value)
+        .map_err(|source| Error::malformed(path, None, format!("cannot be written as JSON: {source}")))?;
     bytes.push(b'\n');
     write_atomic(path, &bytes)
 }

@@ -3,7 +3,7 @@
 //! their place (at the start, at most one every [`log_interval`] and at the end, plus the lines a caller
 //! writes).
 
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar, ProgressState, ProgressStyle};
 use std::io::{IsTerminal, Write};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
@@ -116,13 +116,27 @@ pub fn quiet_bar(len: u64, label: &str) -> Bar {
     Bar::new(len, label, None)
 }
 
+/// Writes the rate `per_s` (steps a second) as a bar shows it: three significant digits, as `40.4/s`.
+fn rate(per_s: f64, w: &mut dyn std::fmt::Write) {
+    let decimals = if per_s >= 100.0 {
+        0
+    } else if per_s >= 10.0 {
+        1
+    } else {
+        2
+    };
+    let _ = write!(w, "{per_s:.decimals$}/s");
+}
+
 impl Bar {
     fn new(len: u64, label: &str, interval: Option<Duration>) -> Self {
-        let style = ProgressStyle::with_template(
-            "{prefix:>10.bold} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
+        let style =
+            ProgressStyle::with_template("{prefix:>10.bold} [{bar:30}] {pos}/{len} {rate} eta {eta} {msg}")
+                .map(|s| {
+                    s.with_key("rate", |s: &ProgressState, w: &mut dyn std::fmt::Write| rate(s.per_sec(), w))
+                })
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> ");
         let pb = multi().add(ProgressBar::new(len));
         pb.set_style(style);
         pb.set_prefix(label.to_string());
@@ -260,6 +274,16 @@ impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for LogWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_bars_rate_has_three_significant_digits() {
+        let shown = |per_s: f64| {
+            let mut text = String::new();
+            rate(per_s, &mut text);
+            text
+        };
+        assert_eq!([shown(40.4432), shown(1234.4), shown(0.123)], ["40.4/s", "1234/s", "0.12/s"]);
+    }
 
     #[test]
     fn the_interval_is_a_number_of_seconds_at_least_zero() {

@@ -21,19 +21,23 @@ use crate::inference::{
 };
 use crate::render::PreparedMesh;
 use crate::run::run_dir::CONFIG_JSON;
-use crate::util::fs::write_png;
-use crate::util::fs::{create_dir_all, read_json, remove_file_if_exists, write_json_atomic};
+use crate::util::fs::{
+    create_dir_all, probe_writable, read_json, remove_file_if_exists, tmp_path, write_json_atomic, write_png,
+};
 use crate::util::lock::FolderLock;
 use crate::util::prefetch::for_each_prefetched;
+use crate::util::signal::StopFlag;
 use decode::{decode, describe, Decoded, ExifOrientation};
-use inputs::{check_given, list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
+use inputs::{
+    check_given, in_canonical_folder, list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// What [`predict`] runs on and writes.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct PredictConfig {
     /// The images.
     pub images: ImageSource,
@@ -52,6 +56,9 @@ pub struct PredictConfig {
     pub batch_size: usize,
     /// Use the pixels as stored or turned upright by the file's EXIF orientation.
     pub exif_orientation: ExifOrientation,
+    /// The Ctrl-C flag (`util::signal::ctrlc_flag`): an exit at once removes the temporary files of the
+    /// writes this run has under way.
+    pub stop: StopFlag,
 }
 
 /// The name of the BOP19 results file in the output folder.
@@ -114,7 +121,8 @@ pub struct ImageTiming {
 /// The per-image JSON `out/NAME.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageRecord {
-    /// The image file.
+    /// The image file, absolute (written lossily where it is not UTF-8).
+    #[serde(serialize_with = "lossy_path")]
     pub image: PathBuf,
     /// The scene id of the CSV: the BOP scene, else 0.
     pub scene_id: u32,
@@ -144,13 +152,19 @@ fn no_orientation() -> u8 {
     1
 }
 
-/// An image that was reported and skipped.
+/// An image, or a detection of one, that was reported and skipped.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Skipped {
-    /// The image file.
+    /// The image file, as given (written lossily where it is not UTF-8).
+    #[serde(serialize_with = "lossy_path")]
     pub image: PathBuf,
-    /// Why: the error, which names the image.
+    /// Why: the error, which names the image (and the detection).
     pub error: String,
+}
+
+/// Writes a path as a string, lossily where it is not UTF-8 (serde refuses such a path).
+fn lossy_path<S: serde::Serializer>(path: &Path, s: S) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(&path.to_string_lossy())
 }
 
 /// What [`predict`] did; also written to `out/summary.json`.
@@ -164,9 +178,14 @@ pub struct PredictSummary {
     pub objects: usize,
     /// The images that were skipped, with the reason.
     pub skipped: Vec<Skipped>,
+    /// The detections that were skipped (a box outside its image), with the reason; the image's others
+    /// were refined.
+    #[serde(default)]
+    pub skipped_detections: Vec<Skipped>,
     /// Wall time of the loop over images, seconds.
     pub seconds: f64,
-    /// The BOP19 results file.
+    /// The BOP19 results file, absolute.
+    #[serde(serialize_with = "lossy_path")]
     pub csv: PathBuf,
     /// The per-image files written into the output folder, relative to it (`NAME.json`,
     /// `pictures/NAME.png`): a later run into the same folder removes them first.
@@ -199,22 +218,26 @@ impl PredictSummary {
 
 /// Runs `estimator` on every image of `cfg` and writes the results into `cfg.out`. Errors that concern every
 /// image (the image list, the camera or detections file as a whole, `--stages`, a `--box` that cannot be
-/// refined) stop before any image; an error of one image skips it (logged, and listed in the summary).
+/// refined, an output that would write over an input, a file predict did not write or a folder) stop before
+/// any image; an error of one image skips it, and one of a detection (a box outside its image) skips that
+/// detection (logged, and listed in the summary).
 pub fn predict<R: PoseRefiner>(
     estimator: &PoseEstimator<R>,
     dataset: &Dataset,
     cfg: &PredictConfig,
 ) -> Result<PredictSummary> {
     check_batch_size(cfg.batch_size)?;
-    let mut batcher = ImageBatcher::new(estimator, cfg.batch_size, cfg.stages)?;
+    let batcher = ImageBatcher::new(estimator, cfg.batch_size, cfg.stages)?;
     let images = list_images(&cfg.images)?;
     check_given("--camera", &cfg.camera)?;
     let cameras = Cameras::read(&cfg.camera)?;
+    cameras.check_one_entry_each(&images)?;
     if let BoxInput::Detections(path) = &cfg.boxes {
         check_given("--detections", path)?;
     }
     let boxes = Boxes::read(&cfg.boxes)?;
     if let BoxInput::Detections(path) = &cfg.boxes {
+        boxes.check_one_entry_each(path, &images)?;
         if images.iter().all(|i| boxes.get(i).is_empty()) {
             tracing::warn!(
                 "no detection of {} names one of the {} images (by name, stem, SCENE/IMAGE or BOP scene and \
@@ -231,27 +254,63 @@ pub fn predict<R: PoseRefiner>(
         }
     }
     check_output_folder(&cfg.out)?;
+    let planned = planned_files(&images, cfg.pictures);
+    let inputs = input_files(cfg, &images);
+    check_planned_outputs(&cfg.out, &planned, &inputs)?;
     let _lock = FolderLock::acquire(
         &cfg.out,
         "another dprost predict is writing into this folder; wait for it or choose another --out",
     )?;
-    remove_earlier_outputs(&cfg.out)?;
+    remove_earlier_outputs(&cfg.out, &inputs)?;
     if cfg.pictures {
-        create_dir_all(&cfg.out.join("pictures"))?;
+        create_dir_all(&cfg.out.join(PICTURES))?;
     }
-    let csv = cfg.out.join(RESULTS_CSV);
-    let planned = images
+    let temps: Vec<PathBuf> = planned
         .iter()
-        .flat_map(|i| {
-            let picture = cfg.pictures.then(|| format!("pictures/{}.png", i.name));
-            std::iter::once(format!("{}.json", i.name)).chain(picture)
-        })
+        .map(String::as_str)
+        .chain([SUMMARY_JSON, RESULTS_CSV])
+        .map(|name| tmp_path(&cfg.out.join(name)))
         .collect();
+    let remove_temps = move |exit: &dyn Fn()| {
+        for tmp in &temps {
+            // The process ends next: a file that cannot be removed stays for the next run to remove.
+            let _ = remove_file_if_exists(tmp);
+        }
+        exit();
+    };
+    let inputs = Inputs { images: &images, cameras: &cameras, boxes: &boxes };
+    cfg.stop
+        .with_exit_cleanup(remove_temps, || refine_images(estimator, dataset, cfg, batcher, &inputs, planned))
+}
+
+/// What [`predict`] read before the first image.
+struct Inputs<'a> {
+    images: &'a [ImageRef],
+    cameras: &'a Cameras,
+    boxes: &'a Boxes,
+}
+
+/// The folder of the output folder that holds the pictures.
+const PICTURES: &str = "pictures";
+
+/// Refines every image of `inputs` and writes the results into `cfg.out`, listing the files `planned` (see
+/// [`planned_files`]) in the summary written before the first image.
+fn refine_images<'a, R: PoseRefiner>(
+    estimator: &PoseEstimator<R>,
+    dataset: &Dataset,
+    cfg: &PredictConfig,
+    mut batcher: ImageBatcher<'_, R, Queued<'a>>,
+    inputs: &Inputs<'a>,
+    planned: Vec<String>,
+) -> Result<PredictSummary> {
+    let Inputs { images, cameras, boxes } = *inputs;
+    let csv = absolute(&cfg.out.join(RESULTS_CSV));
     let started = PredictSummary {
         images: images.len(),
         done: 0,
         objects: 0,
         skipped: Vec::new(),
+        skipped_detections: Vec::new(),
         seconds: 0.0,
         csv: csv.clone(),
         written: planned,
@@ -259,8 +318,7 @@ pub fn predict<R: PoseRefiner>(
         finished: false,
     };
     write_json_atomic(&cfg.out.join(SUMMARY_JSON), &started)?;
-    let mut written =
-        Written { meshes: BTreeMap::new(), estimates: Vec::new(), skipped: Vec::new(), files: Vec::new() };
+    let mut written = Written::default();
     let bar = crate::util::progress::bar(images.len() as u64, "predict");
     let start = Instant::now();
     let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
@@ -269,8 +327,9 @@ pub fn predict<R: PoseRefiner>(
         let decoded = decode(&image.path, cfg.exif_orientation);
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
-    let (mut warned, mut warned_centre) = (false, false);
+    let (mut warned, mut warned_centre, mut warned_scene) = (false, false, false);
     let (mut warned_tiny, mut warned_outside) = (false, false);
+    let camera_scene = inputs::camera_scene(&cfg.camera);
     let mut left_out = BTreeMap::new();
     let out_of_memory = |err: Error| {
         if is_out_of_memory(&err) {
@@ -294,17 +353,26 @@ pub fn predict<R: PoseRefiner>(
             warned = true;
             warn_orientation_ignored(image, exif);
         }
+        if let (false, Some(camera), Some((scene, _))) = (warned_scene, camera_scene, image.bop) {
+            if camera != scene {
+                warned_scene = true;
+                warn_other_scene_camera(image, scene, &cfg.camera, camera);
+            }
+        }
         let image_id = inputs::csv_id(image, n);
-        let (image_boxes, untrained): (Vec<ObjectBox>, Vec<ObjectBox>) =
-            boxes.get(image).into_iter().partition(|b| estimator.object_ids().contains(&b.obj_id));
-        for b in &untrained {
+        let (image_boxes, untrained): (Vec<_>, Vec<_>) =
+            boxes.get(image).into_iter().partition(|(_, b)| estimator.object_ids().contains(&b.obj_id));
+        for (_, b) in &untrained {
             if left_out.is_empty() {
                 warn_untrained(image, b.obj_id, estimator.object_ids());
             }
             *left_out.entry(b.obj_id).or_insert(0) += 1;
         }
-        match prepare_image(estimator, cfg, &cameras, image_boxes, (n, image), decoded, image_id) {
-            Ok((queued, prepared)) => {
+        match prepare_image(estimator, cfg, cameras, image_boxes, (n, image), decoded, image_id) {
+            Ok((queued, prepared, refused)) => {
+                for err in &refused {
+                    written.skip_detection(n, image, err);
+                }
                 if !warned_centre && !queued.camera.centre_inside(queued.size) {
                     warned_centre = true;
                     warn_centre_outside(image, &queued.camera, queued.size);
@@ -329,15 +397,19 @@ pub fn predict<R: PoseRefiner>(
     })?;
     finish(&mut written, batcher.finish().map_err(out_of_memory)?);
     bar.finish_and_clear();
-    let Written { estimates, mut skipped, files, .. } = written;
-    skipped.sort_by_key(|&(n, _)| n);
-    let skipped: Vec<Skipped> = skipped.into_iter().map(|(_, s)| s).collect();
+    let Written { estimates, skipped, skipped_detections, files, .. } = written;
+    let in_order = |mut listed: Vec<(usize, Skipped)>| {
+        listed.sort_by_key(|&(n, _)| n);
+        listed.into_iter().map(|(_, s)| s).collect::<Vec<Skipped>>()
+    };
+    let (skipped, skipped_detections) = (in_order(skipped), in_order(skipped_detections));
     write_results_csv(&csv, &estimates)?;
     let summary = PredictSummary {
         images: images.len(),
         done: images.len() - skipped.len(),
         objects: estimates.len(),
         skipped,
+        skipped_detections,
         seconds: start.elapsed().as_secs_f64(),
         csv,
         written: files,
@@ -346,6 +418,11 @@ pub fn predict<R: PoseRefiner>(
     };
     write_json_atomic(&cfg.out.join(SUMMARY_JSON), &summary)?;
     Ok(summary)
+}
+
+/// `path` made absolute (as it is where the working folder cannot be read).
+fn absolute(path: &Path) -> PathBuf {
+    std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
 /// An image waiting in the batcher: what its JSON, its picture and its CSV rows need.
@@ -364,33 +441,47 @@ struct Queued<'a> {
     /// The image, kept only when pictures are drawn.
     rgb: Option<image::RgbImage>,
     read_ms: f64,
-    /// Its first box under [`crate::inference::TINY_BOX_PX`] on its longer side, and that box's place among the image's.
+    /// The place of each box refined (in the order of the crops) in the file's entry of the image, or
+    /// among the `--box` flags.
+    detections: Vec<usize>,
+    /// Its first box under [`crate::inference::TINY_BOX_PX`] on its longer side, and that box's place (as in
+    /// `detections`).
     tiny_box: Option<(usize, ObjectBox)>,
     /// Its first box with less than [`crate::inference::MIN_INSIDE_FRACTION`] of its area inside the image,
-    /// and that box's place among the image's.
+    /// and that box's place (as in `detections`).
     outside_box: Option<(usize, ObjectBox)>,
 }
 
-/// What the images done so far left: the meshes drawn, the CSV rows, the images skipped (with their places
-/// in the input) and the files written (relative to the output folder).
+/// What the images done so far left: the meshes drawn, the CSV rows, the images and detections skipped
+/// (with their images' places in the input), the files written (relative to the output folder) and whether
+/// a degenerate pose was warned of.
+#[derive(Default)]
 struct Written {
     meshes: BTreeMap<u32, PreparedMesh>,
     estimates: Vec<Estimate>,
     skipped: Vec<(usize, Skipped)>,
+    skipped_detections: Vec<(usize, Skipped)>,
     files: Vec<String>,
+    warned_degenerate: bool,
 }
 
 impl Written {
     /// Writes an image's JSON (and picture) and keeps its CSV rows; an error there skips the image.
     fn image_done(&mut self, dataset: &Dataset, cfg: &PredictConfig, queued: Queued, est: &ImageEstimate) {
         let rec = record(&queued, est);
-        if let Some(err) = non_finite_pose(&rec) {
+        if let Some(err) = non_finite_pose(&rec, &queued.detections) {
             return self.skip(queued.n, queued.image, &err);
+        }
+        if !self.warned_degenerate {
+            if let Some(why) = degenerate_pose(dataset, &rec, &queued.detections) {
+                self.warned_degenerate = true;
+                tracing::warn!("{why} (said for the first such pose only)");
+            }
         }
         let name = &queued.image.name;
         let written = (|| {
             if let Some(rgb) = &queued.rgb {
-                let picture = format!("pictures/{name}.png");
+                let picture = format!("{PICTURES}/{name}.png");
                 draw_picture(dataset, &mut self.meshes, &rec, rgb, &cfg.out.join(&picture))?;
                 self.files.push(picture);
             }
@@ -416,16 +507,30 @@ impl Written {
 
     /// Reports and lists the `n`-th input image, which cannot be used.
     fn skip(&mut self, n: usize, image: &ImageRef, err: &Error) {
-        let (path, msg) = (image.path.display().to_string(), err.to_string());
-        let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
-        tracing::warn!("skipped {error}");
-        self.skipped.push((n, Skipped { image: image.path.clone(), error }));
+        let skipped = skipped(image, err);
+        tracing::warn!("skipped {}", skipped.error);
+        self.skipped.push((n, skipped));
+    }
+
+    /// Reports and lists a detection of the `n`-th input image that cannot be refined; the image's others are.
+    fn skip_detection(&mut self, n: usize, image: &ImageRef, err: &Error) {
+        let skipped = skipped(image, err);
+        tracing::warn!("skipped {} (the image's other detections are refined)", skipped.error);
+        self.skipped_detections.push((n, skipped));
     }
 }
 
+/// How the summary lists `image` (or a detection of it), skipped for `err`: the error, naming the image.
+fn skipped(image: &ImageRef, err: &Error) -> Skipped {
+    let (path, msg) = (image.path.display().to_string(), err.to_string());
+    let error = if msg.contains(&path) { msg } else { format!("{path}: {msg}") };
+    Skipped { image: image.path.clone(), error }
+}
+
 /// The error of the first object of `rec` whose pose (final or of a stage) is not finite: its box or the
-/// camera is so far out of range that the arithmetic overflowed.
-fn non_finite_pose(rec: &ImageRecord) -> Option<Error> {
+/// camera is so far out of range that the arithmetic overflowed. `detections` gives each object's place in
+/// the file (see [`Queued`]).
+fn non_finite_pose(rec: &ImageRecord, detections: &[usize]) -> Option<Error> {
     let finite = |r: &[f64; 9], t: &[f64; 3]| r.iter().chain(t).all(|v| v.is_finite());
     let (i, o, t) = rec.objects.iter().enumerate().find_map(|(i, o)| {
         let stage = o.stages.iter().find(|s| !finite(&s.r, &s.t)).map(|s| {
@@ -433,7 +538,7 @@ fn non_finite_pose(rec: &ImageRecord) -> Option<Error> {
             (name, s.t)
         });
         let last = (!finite(&o.r, &o.t)).then(|| ("final".to_string(), o.t));
-        stage.or(last).map(|t| (i, o, t))
+        stage.or(last).map(|t| (detections.get(i).copied().unwrap_or(i), o, t))
     })?;
     let k = &rec.camera;
     Some(Error::data(
@@ -443,6 +548,33 @@ fn non_finite_pose(rec: &ImageRecord) -> Option<Error> {
              cy {:?}) is out of range",
             t.0, t.1, o.bbox, k.fx, k.fy, k.cx, k.cy
         ),
+    ))
+}
+
+/// Why the first object of `rec` whose final pose is degenerate is (its centre nearer to the camera, along
+/// the optical axis, than the object's radius, so that the object would hold the camera; behind it, for
+/// `t_z` ≤ 0), or `None`. Such a pose comes from a camera or box far out of range (a focal length of a
+/// fraction of a pixel, a box far larger than the image); it is finite, so it is written and warned of, as
+/// suspect boxes are. `detections` gives each object's place in the file.
+fn degenerate_pose(dataset: &Dataset, rec: &ImageRecord, detections: &[usize]) -> Option<String> {
+    let (i, o, radius) = rec.objects.iter().enumerate().find_map(|(i, o)| {
+        let radius = dataset.radius(o.obj_id).ok()?;
+        (o.t[2] < radius).then_some((i, o, radius))
+    })?;
+    let k = &rec.camera;
+    Some(format!(
+        "{}: detection {} (object {}): its pose has t_z = {} mm, under the object's radius ({radius:.1} mm), \
+         so the object would hold the camera: the box {:?} or the camera (fx {}, fy {}, cx {}, cy {}) is \
+         likely out of range",
+        rec.image.display(),
+        detections.get(i).copied().unwrap_or(i),
+        o.obj_id,
+        o.t[2],
+        o.bbox,
+        k.fx,
+        k.fy,
+        k.cx,
+        k.cy
     ))
 }
 
@@ -468,29 +600,123 @@ fn check_output_folder(out: &Path) -> Result<()> {
         }
     }
     let summary = out.join(SUMMARY_JSON);
-    if summary.exists() && read_json::<PredictSummary>(&summary).is_err() {
+    if summary.is_file() && read_json::<PredictSummary>(&summary).is_err() {
         return refuse(&format!("a {SUMMARY_JSON} that predict did not write"));
     }
     Ok(())
 }
 
+/// The per-image files the run may write into its output folder, relative to it: `NAME.json` and, with
+/// pictures, `pictures/NAME.png`.
+fn planned_files(images: &[ImageRef], pictures: bool) -> Vec<String> {
+    images
+        .iter()
+        .flat_map(|i| {
+            let picture = pictures.then(|| format!("{PICTURES}/{}.png", i.name));
+            std::iter::once(format!("{}.json", i.name)).chain(picture)
+        })
+        .collect()
+}
+
+/// The run's input files (the images, the camera, detections and list files), each canonicalised and with
+/// only its folder canonicalised (a symbolic link itself), for [`is_input`].
+fn input_files(cfg: &PredictConfig, images: &[ImageRef]) -> Vec<PathBuf> {
+    let mut files: Vec<&Path> = images.iter().map(|i| i.path.as_path()).collect();
+    files.push(&cfg.camera);
+    if let BoxInput::Detections(path) = &cfg.boxes {
+        files.push(path);
+    }
+    if let ImageSource::List(path) = &cfg.images {
+        files.push(path);
+    }
+    files.iter().flat_map(|f| [std::fs::canonicalize(f).ok(), in_canonical_folder(f)]).flatten().collect()
+}
+
+/// Whether writing or removing `path` would write over or remove one of the run's `inputs` ([`input_files`]).
+fn is_input(path: &Path, inputs: &[PathBuf]) -> bool {
+    in_canonical_folder(path).is_some_and(|p| inputs.contains(&p))
+}
+
+/// Checks, before any image, every file the run writes into `out` (the per-image files `planned`, the summary
+/// and the results CSV), so that no write destroys a file or fails after the work: none may be one of the
+/// run's `inputs` ([`input_files`]), nor an existing file that no earlier predict there wrote (its summary
+/// does not list it), each a bad `--out` (exit code 2); none may be a folder, and `pictures/`, where it exists,
+/// must be a folder this process can write into, else an [`Error::Io`] naming it (exit code 3).
+fn check_planned_outputs(out: &Path, planned: &[String], inputs: &[PathBuf]) -> Result<()> {
+    let summary = out.join(SUMMARY_JSON);
+    let earlier = summary.is_file().then(|| read_json::<PredictSummary>(&summary).ok()).flatten();
+    let ours = |name: &str| {
+        earlier.as_ref().is_some_and(|e| name == RESULTS_CSV || e.written.iter().any(|w| w == name))
+    };
+    let refuse = |path: &Path, why: &str| {
+        Err(Error::argument(
+            format!("--out {}", out.display()),
+            format!("{} {why}: move it, or choose another --out", path.display()),
+        ))
+    };
+    let in_the_way = |path: &Path, kind, msg: &str| Err(Error::io(path, std::io::Error::new(kind, msg)));
+    for name in planned.iter().map(String::as_str).chain([SUMMARY_JSON, RESULTS_CSV]) {
+        let path = out.join(name);
+        if is_input(&path, inputs) {
+            return refuse(&path, "is one of this run's inputs, which predict would write over");
+        }
+        if std::fs::symlink_metadata(&path).is_err() {
+            continue;
+        }
+        if path.is_dir() {
+            let msg =
+                "is a folder where predict writes a file of that name: move it, or choose another --out";
+            return in_the_way(&path, std::io::ErrorKind::IsADirectory, msg);
+        }
+        if name != SUMMARY_JSON && !ours(name) {
+            return refuse(
+                &path,
+                &format!(
+                    "exists, and no earlier predict into the folder wrote it (no {SUMMARY_JSON} there lists it), \
+                     so predict would write over a file of yours"
+                ),
+            );
+        }
+    }
+    let pictures = out.join(PICTURES);
+    let drawn = planned.iter().any(|p| p.starts_with(&format!("{PICTURES}/")));
+    if drawn && std::fs::symlink_metadata(&pictures).is_ok() {
+        if !pictures.is_dir() {
+            let msg = "is not a folder, where predict writes its pictures: move it, or choose another --out";
+            return in_the_way(&pictures, std::io::ErrorKind::NotADirectory, msg);
+        }
+        probe_writable(&pictures).map_err(|e| {
+            let msg = format!("cannot be written ({e}): predict writes its pictures into this folder");
+            Error::io(&pictures, std::io::Error::new(e.kind(), msg))
+        })?;
+    }
+    Ok(())
+}
+
 /// Removes the per-image files and the results CSV that an earlier run of `predict` wrote into `out` (its
-/// `summary.json` lists them, also when that run was interrupted), so that the outputs of two runs never mix.
-fn remove_earlier_outputs(out: &Path) -> Result<()> {
+/// `summary.json` lists them, also when that run was interrupted), and the temporary files of those and of the
+/// summary and CSV that a run cut off mid-write left, so that the outputs of two runs never mix; none of the
+/// run's `inputs` ([`input_files`]) is removed.
+fn remove_earlier_outputs(out: &Path, inputs: &[PathBuf]) -> Result<()> {
+    let remove = |path: &Path| if is_input(path, inputs) { Ok(()) } else { remove_file_if_exists(path) };
+    for name in [SUMMARY_JSON, RESULTS_CSV] {
+        remove(&tmp_path(&out.join(name)))?;
+    }
     let summary = out.join(SUMMARY_JSON);
     let Ok(earlier) = read_json::<PredictSummary>(&summary) else {
         return Ok(());
     };
-    remove_file_if_exists(&out.join(RESULTS_CSV))?;
+    remove(&out.join(RESULTS_CSV))?;
     // Only names of the two forms predict writes: `NAME.json` and `pictures/NAME.png`.
     let plain = |name: &str| !name.is_empty() && !name.contains(['/', '\\']) && name != ".." && name != ".";
-    let ours = |name: &str| match name.strip_prefix("pictures/") {
+    let ours = |name: &str| match name.strip_prefix(&format!("{PICTURES}/")) {
         Some(png) => plain(png) && png.ends_with(".png"),
         None => plain(name) && name.ends_with(".json") && name != SUMMARY_JSON,
     };
-    let files: Vec<&String> = earlier.written.iter().filter(|name| ours(name)).collect();
-    for name in &files {
-        remove_file_if_exists(&out.join(name))?;
+    let files: Vec<PathBuf> = earlier.written.iter().filter(|name| ours(name)).map(|n| out.join(n)).collect();
+    for path in &files {
+        remove(path)?;
+        remove(&tmp_path(path))?;
     }
     if !files.is_empty() {
         tracing::info!(
@@ -530,41 +756,78 @@ fn warn_centre_outside(image: &ImageRef, k: &Intrinsics, (w, h): (u32, u32)) {
 /// any other object not in `trained` are left out.
 fn warn_untrained(image: &ImageRef, obj_id: u32, trained: &[u32]) {
     tracing::warn!(
-        "{} has a detection of object {obj_id}, which the run did not train (its objects: {trained:?}): \
-         detections of objects the run did not train are left out, counted by object in summary.json (said \
-         for the first only)",
+        "{} has a detection of object {obj_id}, which no --run trained (their objects: {trained:?}): \
+         detections of objects the model does not refine are left out, counted by object in summary.json \
+         (said for the first only)",
         image.path.display()
     );
 }
 
-/// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes, and zooms in on
-/// its boxes.
+/// Says, once a run, that the BOP image `image` of scene `scene` takes its camera from `camera`, the
+/// `scene_camera.json` of scene `camera_scene`.
+fn warn_other_scene_camera(image: &ImageRef, scene: u32, camera: &Path, camera_scene: u32) {
+    tracing::warn!(
+        "{} is an image of BOP scene {scene}, and its camera comes from {}, the scene_camera.json of scene \
+         {camera_scene}: unless both scenes share their camera, give its own scene's (said for the first such \
+         image only)",
+        image.path.display(),
+        camera.display()
+    );
+}
+
+/// Checks one image, `decoded` with the milliseconds it took, with its camera and boxes (each with its place
+/// in the file), and zooms in on its boxes. A box that cannot be refined (outside the image) is left out,
+/// its error returned with the image's; the image fails when all of its boxes are such.
 fn prepare_image<'a, R: PoseRefiner>(
     estimator: &PoseEstimator<R>,
     cfg: &PredictConfig,
     cameras: &Cameras,
-    image_boxes: Vec<ObjectBox>,
+    image_boxes: Vec<(usize, ObjectBox)>,
     (n, image): (usize, &'a ImageRef),
     (decoded, read_ms): (Result<Decoded>, f64),
     image_id: (u32, u32),
-) -> Result<(Queued<'a>, PreparedImage)> {
+) -> Result<(Queued<'a>, PreparedImage, Vec<Error>)> {
     let camera = cameras.get(image)?;
     let Decoded { rgb, exif } = decoded?;
     let size = (rgb.width(), rgb.height());
     let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
-    camera.check_size(&cfg.camera, size, upright)?;
+    camera.check_size(&cfg.camera, size, exif, upright)?;
     let camera = camera.k;
-    let opts = ImageOptions { label: image.path.display().to_string(), image_id, visuals: false };
-    let prepared = estimator.prepare(&rgb, &camera, &image_boxes, &opts)?;
+    let label = image.path.display().to_string();
+    let (mut kept, mut refused) = (Vec::new(), Vec::new());
+    for (i, b) in image_boxes {
+        let what = format!("{label}: detection {i} (object {})", b.obj_id);
+        match estimator.check_box(&b, &what, Some((f64::from(size.0), f64::from(size.1)))) {
+            Ok(_) => kept.push((i, b)),
+            Err(err) => refused.push(err),
+        }
+    }
+    if kept.is_empty() {
+        Error::check_all(label.clone(), std::mem::take(&mut refused))?;
+    }
+    let boxes: Vec<ObjectBox> = kept.iter().map(|&(_, b)| b).collect();
+    let opts = ImageOptions { label, image_id, visuals: false };
+    let prepared = estimator.prepare(&rgb, &camera, &boxes, &opts)?;
     let rgb = cfg.pictures.then_some(rgb);
-    let first = |suspect: &dyn Fn(&BBox) -> bool| {
-        image_boxes.iter().copied().enumerate().find(|(_, b)| suspect(&b.bbox))
-    };
+    let first = |suspect: &dyn Fn(&BBox) -> bool| kept.iter().copied().find(|(_, b)| suspect(&b.bbox));
     let tiny_box = first(&is_tiny_box);
     let outside_box = first(&|b| is_mostly_outside(b, size));
-    let queued =
-        Queued { n, image, image_id, camera, size, exif, upright, rgb, read_ms, tiny_box, outside_box };
-    Ok((queued, prepared))
+    let detections = kept.iter().map(|&(i, _)| i).collect();
+    let queued = Queued {
+        n,
+        image,
+        image_id,
+        camera,
+        size,
+        exif,
+        upright,
+        rgb,
+        read_ms,
+        detections,
+        tiny_box,
+        outside_box,
+    };
+    Ok((queued, prepared, refused))
 }
 
 /// How a warning names the `i`-th box `b` of `image`.
@@ -589,7 +852,7 @@ fn record(queued: &Queued, est: &ImageEstimate) -> ImageRecord {
     let stages = est.stage_timings.iter().enumerate().map(|(i, t)| TimingRow::new(i + 1, t)).collect();
     let (scene_id, im_id) = queued.image_id;
     ImageRecord {
-        image: queued.image.path.clone(),
+        image: absolute(&queued.image.path),
         scene_id,
         im_id,
         exif_orientation: queued.exif,

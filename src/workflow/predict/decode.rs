@@ -1,6 +1,7 @@
 //! Decoding an input image, as its pixels are stored or turned upright by its EXIF orientation tag (which
 //! phone and camera JPEGs carry; OpenCV's `imread` applies it, PIL and the BOP toolkit do not).
 
+use crate::bop::check::check_complete;
 use crate::error::{Error, Result};
 use image::metadata::Orientation;
 use image::{DynamicImage, ImageDecoder, ImageReader, RgbImage};
@@ -27,12 +28,17 @@ pub struct Decoded {
     pub exif: u8,
 }
 
-/// Decodes the PNG or JPEG at `path` to RGB under `mode`; errors name the file.
+/// Decodes the PNG or JPEG at `path` to RGB under `mode`, after checking that the file is complete (see
+/// [`check_complete`]); errors name the file.
 pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
     let fail = |e| Error::image(path, e);
     let reader = ImageReader::open(path).map_err(|e| Error::io(path, e))?;
-    let mut decoder =
-        reader.with_guessed_format().map_err(|e| Error::io(path, e))?.into_decoder().map_err(fail)?;
+    let reader = reader.with_guessed_format().map_err(|e| Error::io(path, e))?;
+    let format = reader.format();
+    let mut decoder = reader.into_decoder().map_err(fail)?;
+    // After the header (a file that is no PNG or JPEG is said to be so): the decoders fill the missing part
+    // of a cut-off JPEG with grey, without an error.
+    check_complete(path, format)?;
     let orientation = decoder.orientation().map_err(fail)?;
     let mut image = DynamicImage::from_decoder(decoder).map_err(fail)?;
     if mode == ExifOrientation::Apply {

@@ -9,6 +9,7 @@ use crate::inference::ObjectBox;
 use crate::util::fs::{read_json_value, read_text};
 use serde_json::{Map, Value};
 use std::collections::{BTreeMap, HashMap};
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 
 /// Which images to run on.
@@ -26,29 +27,39 @@ pub enum ImageSource {
 /// One input image and the names it is looked up by.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImageRef {
-    /// The file.
+    /// The file, as given.
     pub path: PathBuf,
-    /// Its BOP scene and image ids when it sits at `SCENE/rgb/IMAGE.png` (both numbers).
+    /// Its BOP scene and image ids when it sits at `SCENE/rgb/IMAGE.png` or `SCENE/gray/IMAGE.png` (scene
+    /// and image all digits), wherever it is run from.
     pub bop: Option<(u32, u32)>,
     /// The names camera and detection keys may use: the file name, its stem, the stem as a number, and
     /// `SCENE/IMAGE` for a BOP image.
     pub keys: Vec<String>,
-    /// The output name: `SSSSSS_IIIIII` for a BOP image, else the stem.
+    /// The output name: `SSSSSS_IIIIII` for a BOP image, else the stem (read lossily where it is not
+    /// UTF-8, each bad byte as U+FFFD).
     pub name: String,
 }
 
+/// The folders of a BOP scene that hold its images.
+const BOP_IMAGE_FOLDERS: [&str; 2] = ["rgb", "gray"];
+
 impl ImageRef {
-    /// The names and ids of the image at `path`.
+    /// The names and ids of the image at `path`; its folder is canonicalised first, so that the ids do not
+    /// depend on how the path is spelled.
     pub fn new(path: PathBuf) -> Self {
-        let file = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-        let stem = path.file_stem().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-        let number: Option<u32> = stem.parse().ok();
-        let scene: Option<u32> = path
+        let lossy = |n: Option<&OsStr>| n.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let (file, stem) = (lossy(path.file_name()), lossy(path.file_stem()));
+        let number = whole_number(&stem);
+        let real = in_canonical_folder(&path).unwrap_or_else(|| path.clone());
+        let folder = real.parent().unwrap_or(Path::new(""));
+        let in_image_folder =
+            folder.file_name().and_then(OsStr::to_str).is_some_and(|n| BOP_IMAGE_FOLDERS.contains(&n));
+        let scene = folder
             .parent()
-            .and_then(Path::parent)
-            .and_then(|d| d.file_name())
-            .and_then(|n| n.to_str())
-            .and_then(|n| n.parse().ok());
+            .and_then(Path::file_name)
+            .and_then(OsStr::to_str)
+            .and_then(whole_number)
+            .filter(|_| in_image_folder);
         let bop = number.zip(scene).map(|(im, scene)| (scene, im));
         let mut keys = vec![file, stem.clone()];
         keys.extend(number.map(|n| n.to_string()));
@@ -57,6 +68,26 @@ impl ImageRef {
         let name = bop.map_or(stem, |(s, i)| format!("{s:06}_{i:06}"));
         ImageRef { path, bop, keys, name }
     }
+}
+
+/// `path` with its folder canonicalised (absolute, without `.`, `..` or links), its file name as it is; `None`
+/// when the folder cannot be canonicalised or `path` has no file name.
+pub(super) fn in_canonical_folder(path: &Path) -> Option<PathBuf> {
+    let folder = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    Some(std::fs::canonicalize(folder).ok()?.join(path.file_name()?))
+}
+
+/// The BOP scene whose `scene_camera.json` the camera file `path` is (the file of that name in a folder
+/// named by a number), or `None`.
+pub fn camera_scene(path: &Path) -> Option<u32> {
+    let real = in_canonical_folder(path)?;
+    let folder = real.parent()?.file_name()?.to_str()?;
+    (real.file_name()? == "scene_camera.json").then(|| whole_number(folder)).flatten()
+}
+
+/// `text` as a number when it is all ASCII digits.
+fn whole_number(text: &str) -> Option<u32> {
+    text.bytes().all(|b| b.is_ascii_digit()).then(|| text.parse().ok()).flatten()
 }
 
 /// Whether `path` has an image extension the decoder reads.
@@ -82,12 +113,24 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
         ImageSource::Dir(dir) => {
             check_given("--images", dir)?;
             let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-            let mut paths = Vec::new();
+            let (mut paths, mut hidden) = (Vec::new(), 0);
             for entry in entries {
                 let path = entry.map_err(|e| Error::io(dir, e))?.path();
-                if path.is_file() && is_image(&path) {
+                if !(path.is_file() && is_image(&path)) {
+                    continue;
+                }
+                if path.file_name().is_some_and(|n| n.as_encoded_bytes().starts_with(b".")) {
+                    hidden += 1;
+                } else {
                     paths.push(path);
                 }
+            }
+            if hidden > 0 {
+                crate::util::progress::warn_note(&format!(
+                    "left out {hidden} hidden image file(s) of {} (names starting with `.`, as the `._*` files \
+                     macOS copies beside each image)",
+                    dir.display()
+                ));
             }
             paths.sort();
             (paths, dir)
@@ -124,17 +167,13 @@ pub fn list_images(source: &ImageSource) -> Result<Vec<ImageRef>> {
     let mut names = BTreeMap::new();
     for image in &images {
         if let Some(first) = names.insert(image.name.as_str(), &image.path) {
-            let what =
-                if *first == image.path { "is listed twice" } else { "and another image would both write" };
-            return Err(Error::data(
-                origin,
-                format!(
-                    "{} {what} `{}.json` ({}): give each image once, under distinct names",
-                    image.path.display(),
-                    image.name,
-                    first.display()
-                ),
-            ));
+            let (path, json) = (image.path.display(), format!("`{}.json`", image.name));
+            let clash = if *first == image.path {
+                format!("{path} is listed twice (each would write {json})")
+            } else {
+                format!("{path} and {} would both write {json}", first.display())
+            };
+            return Err(Error::data(origin, format!("{clash}: give each image once, under distinct names")));
         }
     }
     let mut ids = BTreeMap::new();
@@ -237,6 +276,17 @@ impl Cameras {
         Ok(Cameras::PerImage { path: path.to_path_buf(), entries })
     }
 
+    /// Refuses a file keyed by image name where two entries name one of `images` (`000000.png` and `0`),
+    /// as it is not clear which is meant.
+    pub fn check_one_entry_each(&self, images: &[ImageRef]) -> Result<()> {
+        let Cameras::PerImage { path, entries } = self else { return Ok(()) };
+        images.iter().try_for_each(|image| {
+            let found: Vec<String> =
+                image.keys.iter().filter(|k| entries.contains_key(*k)).cloned().collect();
+            check_one_key(path, image, &found)
+        })
+    }
+
     /// The camera of `image`.
     pub fn get(&self, image: &ImageRef) -> Result<Camera> {
         match self {
@@ -252,6 +302,21 @@ impl Cameras {
                 camera(&map, path, &format!("camera of {}", image.path.display()))
             }
         }
+    }
+}
+
+/// Refuses the file `file` when more than one of its entries, `found`, names `image` (a malformed file).
+fn check_one_key(file: &Path, image: &ImageRef, found: &[String]) -> Result<()> {
+    match found {
+        [first, second, ..] => Err(Error::malformed(
+            file,
+            None,
+            format!(
+                "entries `{first}` and `{second}` both name the image {}: keep one",
+                image.path.display()
+            ),
+        )),
+        _ => Ok(()),
     }
 }
 
@@ -276,14 +341,20 @@ pub struct Camera {
 }
 
 impl Camera {
-    /// Checks that the camera is for an image of `size` (width, height), as decoded; `upright` says it was
-    /// turned by its EXIF orientation.
-    pub fn check_size(&self, camera_file: &Path, size: (u32, u32), upright: bool) -> Result<()> {
+    /// Checks that the camera is for an image of `size` (width, height), as decoded from a file whose EXIF
+    /// orientation is `exif`; `upright` says the image was turned by it.
+    pub fn check_size(&self, camera_file: &Path, size: (u32, u32), exif: u8, upright: bool) -> Result<()> {
         let Some((w, h)) = self.size.filter(|&s| s != size) else { return Ok(()) };
         let (iw, ih) = size;
-        let hint = if upright && (h, w) == size {
+        // Tags 5 to 8 turn the image by 90°: its width and height swap.
+        let turned = (h, w) == size && (5..=8).contains(&exif);
+        let hint = if turned && upright {
             " (it is turned by its EXIF orientation: give the camera of the upright image, or leave \
              --exif-orientation at ignore)"
+                .to_string()
+        } else if turned {
+            " (the image is stored turned by its EXIF orientation: use --exif-orientation apply, or give the \
+             camera of the image as stored)"
                 .to_string()
         } else {
             format!(
@@ -364,13 +435,13 @@ fn intrinsics(map: &Map<String, Value>, path: &Path, what: &str) -> Result<Intri
 
 /// Reads a row-major `cam_K` of `path`.
 fn cam_k(k: &Value, path: &Path, what: &str) -> Result<Intrinsics> {
-    let values: Option<Vec<f64>> = k.as_array().map(|a| a.iter().filter_map(Value::as_f64).collect());
+    let values: Option<Vec<f64>> = k.as_array().and_then(|a| a.iter().map(Value::as_f64).collect());
     match values.as_deref() {
         Some(&[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]) => Ok(Intrinsics { fx, fy, cx, cy }),
         _ => Err(Error::malformed(
             path,
             None,
-            format!("{what}: cam_K: expected [fx, 0, cx, 0, fy, cy, 0, 0, 1], found {k}"),
+            format!("{what}: cam_K: expected 9 numbers [fx, 0, cx, 0, fy, cy, 0, 0, 1], found {k}"),
         )),
     }
 }
@@ -429,18 +500,42 @@ impl Boxes {
         }
     }
 
-    /// The boxes of `image`, ordered by object id and then by descending score (the order
+    /// Refuses a detections file `file` where two entries name one of `images` (`000000.png` and `1/0`),
+    /// whose boxes would otherwise be refined twice.
+    pub fn check_one_entry_each(&self, file: &Path, images: &[ImageRef]) -> Result<()> {
+        let Boxes::Keyed(map) = self else { return Ok(()) };
+        images.iter().try_for_each(|image| {
+            let found: Vec<String> = keys_of(image).filter(|k| map.contains_key(k)).map(shown).collect();
+            check_one_key(file, image, &found)
+        })
+    }
+
+    /// The boxes of `image`, each with its place in the file's entry of the image (among the `--box`
+    /// flags, for boxes of every image), ordered by object id and then by descending score (the order
     /// `dprost eval --run` refines an image's targets in).
-    pub fn get(&self, image: &ImageRef) -> Vec<ObjectBox> {
-        let mut out = match self {
-            Boxes::Same(b) => b.clone(),
-            Boxes::Keyed(map) => {
-                let bop = image.bop.map(|(scene_id, im_id)| ImageKey::Bop { scene_id, im_id });
-                let names = image.keys.iter().map(|k| ImageKey::Name(k.clone()));
-                bop.into_iter().chain(names).filter_map(|k| map.get(&k)).flatten().copied().collect()
-            }
+    pub fn get(&self, image: &ImageRef) -> Vec<(usize, ObjectBox)> {
+        let mut out: Vec<(usize, ObjectBox)> = match self {
+            Boxes::Same(b) => b.iter().copied().enumerate().collect(),
+            Boxes::Keyed(map) => keys_of(image)
+                .filter_map(|k| map.get(&k))
+                .flat_map(|b| b.iter().copied().enumerate())
+                .collect(),
         };
-        out.sort_by(|a, b| a.obj_id.cmp(&b.obj_id).then(b.score.total_cmp(&a.score)));
+        out.sort_by(|(_, a), (_, b)| a.obj_id.cmp(&b.obj_id).then(b.score.total_cmp(&a.score)));
         out
+    }
+}
+
+/// The keys a detections file may name `image` by: its BOP ids, then its names.
+fn keys_of(image: &ImageRef) -> impl Iterator<Item = ImageKey> + '_ {
+    let bop = image.bop.map(|(scene_id, im_id)| ImageKey::Bop { scene_id, im_id });
+    bop.into_iter().chain(image.keys.iter().map(|k| ImageKey::Name(k.clone())))
+}
+
+/// A detections file's key as a message shows it.
+fn shown(key: ImageKey) -> String {
+    match key {
+        ImageKey::Bop { scene_id, im_id } => format!("{scene_id}/{im_id}"),
+        ImageKey::Name(name) => name,
     }
 }

@@ -1,0 +1,419 @@
+//! `dprost predict` on inputs it must not harm or misread: it never writes over or removes its own inputs or
+//! a file it did not write, and checks every output path before any image; a cut-off image, a file name
+//! that is not UTF-8, hidden files, a bad box among good ones, the same image under two keys and a junk
+//! `cam_K` are each handled; BOP ids do not depend on how a path is spelled; Ctrl-C leaves no temporary file.
+
+use crate::predict::{config, dataset, estimator, image, object_1_box, os, predict_args, scene_dir, write};
+use crate::support;
+
+use dprost::workflow::predict::decode::{decode, ExifOrientation};
+use dprost::workflow::predict::inputs::{list_images, BoxInput, Camera, Cameras, ImageRef, ImageSource};
+use dprost::workflow::predict::{predict, ImageRecord, PredictSummary};
+use std::path::{Path, PathBuf};
+
+/// No box: the images are read and written without a pose (the oracle refines BOP images only).
+fn no_boxes() -> BoxInput {
+    BoxInput::Boxes(Vec::new())
+}
+
+fn camera() -> PathBuf {
+    support::fixture("bop_tiny").join("camera.json")
+}
+
+fn summary(out: &Path) -> PredictSummary {
+    serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary")).expect("json")
+}
+
+/// A summary as an earlier predict into a folder leaves it, listing `written`.
+fn earlier_summary(out: &Path, written: &[&str], finished: bool) {
+    let summary = serde_json::json!({
+        "images": 1, "done": 1, "objects": 1, "skipped": [], "seconds": 1.0, "csv": "results_bop19.csv",
+        "written": written, "finished": finished,
+    });
+    write(&out.join("summary.json"), &summary.to_string());
+}
+
+#[test]
+fn predict_never_writes_over_its_inputs_nor_a_file_it_did_not_write() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    // The photos in OUT/pictures, pictures drawn into OUT: each overlay would replace its photo.
+    let out = dir.path().join("w");
+    let photos = out.join("pictures");
+    std::fs::create_dir_all(&photos).expect("mkdir");
+    for name in ["frame1.png", "frame2.png"] {
+        std::fs::copy(image(0), photos.join(name)).expect("copy");
+    }
+    let photo = std::fs::read(photos.join("frame1.png")).expect("photo");
+    let mut cfg = config(ImageSource::Dir(photos.clone()), camera(), object_1_box(), out.clone());
+    cfg.pictures = true;
+    let err = support::error_of(predict(&est, &ds, &cfg).expect_err("inputs"), "argument");
+    let said = format!("{} is one of this run's inputs", photos.join("frame1.png").display());
+    assert!(err.starts_with(&format!("--out {}", out.display())) && err.contains(&said), "{err}");
+    assert_eq!(std::fs::read(photos.join("frame1.png")).expect("kept"), photo);
+    assert!(!out.join("summary.json").exists(), "refused before anything is written");
+
+    // Without pictures, after an earlier run whose summary lists the photos (as a run that overwrote them
+    // did): the run goes on (without boxes, which the oracle could not refine outside a BOP layout), its own
+    // earlier file is replaced and the photos stay.
+    earlier_summary(&out, &["pictures/frame1.png", "pictures/frame2.png", "frame1.json"], true);
+    write(&out.join("frame1.json"), "{}");
+    let cfg = config(ImageSource::Dir(photos.clone()), camera(), no_boxes(), out.clone());
+    let done = predict(&est, &ds, &cfg).expect("inputs kept");
+    assert_eq!((done.done, done.skipped.len()), (2, 0));
+    for name in ["frame1.png", "frame2.png"] {
+        assert_eq!(std::fs::read(photos.join(name)).expect("kept"), photo, "{name} is an input");
+    }
+    assert!(std::fs::read_to_string(out.join("frame1.json")).expect("json").contains("\"objects\""));
+
+    // A file of the user's own where an output goes (an annotation beside its image, a results CSV) is
+    // refused, with or without an earlier summary that does not list it, and left as it was.
+    let mine = dir.path().join("mine");
+    std::fs::create_dir_all(&mine).expect("mkdir");
+    for (file, listed) in
+        [("frame1.json", None), ("frame2.json", Some("frame1.json")), ("results_bop19.csv", None)]
+    {
+        let _ = std::fs::remove_file(mine.join("summary.json"));
+        if let Some(listed) = listed {
+            earlier_summary(&mine, &[listed], true);
+        }
+        write(&mine.join(file), "my own");
+        let cfg = config(ImageSource::Dir(photos.clone()), camera(), object_1_box(), mine.clone());
+        let err = support::error_of(predict(&est, &ds, &cfg).expect_err(file), "argument");
+        let said =
+            format!("{} exists, and no earlier predict into the folder wrote it", mine.join(file).display());
+        assert!(err.contains(&said), "{err}");
+        assert_eq!(std::fs::read_to_string(mine.join(file)).expect("kept"), "my own");
+        std::fs::remove_file(mine.join(file)).expect("rm");
+    }
+    // So is a camera file that an output would replace, even one an earlier summary lists.
+    let own = dir.path().join("own");
+    std::fs::create_dir_all(&own).expect("mkdir");
+    std::fs::copy(camera(), own.join("frame1.json")).expect("copy");
+    earlier_summary(&own, &["frame1.json"], true);
+    let cfg = config(ImageSource::Dir(photos.clone()), own.join("frame1.json"), object_1_box(), own.clone());
+    let err = support::error_of(predict(&est, &ds, &cfg).expect_err("camera"), "argument");
+    assert!(err.contains("frame1.json is one of this run's inputs"), "{err}");
+    assert_eq!(
+        std::fs::read(own.join("frame1.json")).expect("kept"),
+        std::fs::read(camera()).expect("camera")
+    );
+}
+
+#[test]
+fn an_output_path_that_cannot_be_written_is_refused_before_any_image() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    for (blocked, pictures, said) in [
+        ("results_bop19.csv", false, "is a folder where predict writes a file of that name"),
+        ("000002_000000.json", false, "is a folder where predict writes a file of that name"),
+        ("pictures", true, "is not a folder, where predict writes its pictures"),
+    ] {
+        let out = dir.path().join(blocked.replace('.', "_"));
+        std::fs::create_dir_all(&out).expect("mkdir");
+        if pictures {
+            write(&out.join(blocked), "a file");
+        } else {
+            std::fs::create_dir(out.join(blocked)).expect("mkdir");
+        }
+        let mut cfg = config(ImageSource::File(image(0)), camera(), object_1_box(), out.clone());
+        cfg.pictures = pictures;
+        let err = support::error_of(predict(&est, &ds, &cfg).expect_err(blocked), "io");
+        assert!(err.starts_with(&out.join(blocked).display().to_string()) && err.contains(said), "{err}");
+        assert!(!out.join("summary.json").exists(), "refused before any image");
+    }
+}
+
+#[test]
+fn a_cut_off_image_is_skipped_as_cut_off_and_a_name_that_is_not_utf8_is_written_lossily() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    let frames = dir.path().join("frames");
+    std::fs::create_dir_all(&frames).expect("mkdir");
+    std::fs::copy(image(0), frames.join("good.png")).expect("copy");
+    let png = std::fs::read(image(0)).expect("png");
+    std::fs::write(frames.join("half.png"), &png[..png.len() / 2]).expect("write");
+    let mut jpeg = Vec::new();
+    image::open(image(0))
+        .expect("png")
+        .write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
+        .expect("encode");
+    std::fs::write(frames.join("cut.jpg"), &jpeg[..jpeg.len() / 10]).expect("write");
+    let cut = "the file is cut off: it lacks its format's end marker";
+    let err = support::error_of(
+        decode(&frames.join("cut.jpg"), ExifOrientation::Ignore).expect_err("cut"),
+        "malformed",
+    );
+    assert_eq!(err, format!("{}: {cut}", frames.join("cut.jpg").display()));
+    #[cfg(unix)]
+    let latin1 = {
+        use std::os::unix::ffi::OsStrExt;
+        let name = std::ffi::OsStr::from_bytes(b"caf\xe9.png");
+        std::fs::copy(image(0), frames.join(name)).expect("copy");
+        frames.join(name)
+    };
+    let out = dir.path().join("out");
+    let cfg = config(ImageSource::Dir(frames.clone()), camera(), no_boxes(), out.clone());
+    let done = predict(&est, &ds, &cfg).expect("predict");
+    let skipped: Vec<&str> = done.skipped.iter().map(|s| s.error.as_str()).collect();
+    assert_eq!(skipped.len(), 2, "{skipped:?}");
+    assert!(skipped.iter().all(|e| e.contains(cut)), "{skipped:?}");
+    assert!(done.finished && summary(&out) == done, "the summary is written, finished");
+    assert!(done.csv.is_absolute(), "{}", done.csv.display());
+    let rec: ImageRecord =
+        serde_json::from_slice(&std::fs::read(out.join("good.json")).expect("json")).expect("record");
+    assert_eq!(rec.image, frames.join("good.png"), "absolute, as the working folder is not --out");
+    #[cfg(unix)]
+    {
+        assert_eq!(done.done, 2, "good.png and the Latin-1 name");
+        let name = "caf\u{fffd}";
+        assert_eq!(ImageRef::new(latin1).name, name);
+        let rec: ImageRecord =
+            serde_json::from_slice(&std::fs::read(out.join(format!("{name}.json"))).expect("json"))
+                .expect("record");
+        assert!(rec.image.ends_with(format!("{name}.png")), "{}", rec.image.display());
+    }
+}
+
+#[test]
+fn hidden_files_are_left_out_bop_ids_do_not_depend_on_the_spelling_and_only_a_bop_layout_gives_them() {
+    let dir = tempfile::tempdir().expect("tmp");
+    for name in ["a.png", ".hidden.png", "._a.png"] {
+        write(&dir.path().join(name), "x");
+    }
+    let names =
+        |s: ImageSource| list_images(&s).expect("images").into_iter().map(|i| i.name).collect::<Vec<_>>();
+    assert_eq!(names(ImageSource::Dir(dir.path().to_path_buf())), ["a"]);
+    let twice = dir.path().join("twice.txt");
+    write(&twice, "a.png\n./a.png\n");
+    let err = support::error_of(list_images(&ImageSource::List(twice)).expect_err("twice"), "data");
+    assert!(err.contains("a.png is listed twice (each would write `a.json`): give each image once"), "{err}");
+
+    let scene = dir.path().join("000003");
+    for folder in ["rgb", "gray", "depth"] {
+        std::fs::create_dir_all(scene.join(folder)).expect("mkdir");
+        write(&scene.join(folder).join("000007.png"), "x");
+    }
+    std::os::unix::fs::symlink(&scene, dir.path().join("link")).expect("symlink");
+    for spelled in [
+        scene.join("rgb/000007.png"),
+        scene.join("rgb/../rgb/./000007.png"),
+        dir.path().join("link/rgb/000007.png"),
+    ] {
+        let image = ImageRef::new(spelled.clone());
+        assert_eq!(
+            (image.bop, image.name.as_str()),
+            (Some((3, 7)), "000003_000007"),
+            "{}",
+            spelled.display()
+        );
+        assert_eq!(image.path, spelled, "named as given");
+    }
+    assert_eq!(ImageRef::new(scene.join("gray/000007.png")).bop, Some((3, 7)));
+    assert_eq!(ImageRef::new(scene.join("depth/000007.png")).bop, None, "not a folder of images");
+    let march = dir.path().join("photos/2024/march");
+    std::fs::create_dir_all(&march).expect("mkdir");
+    for name in ["0001.png", "1.png"] {
+        write(&march.join(name), "x");
+    }
+    let photos = list_images(&ImageSource::Dir(march)).expect("distinct names");
+    let got: Vec<(Option<(u32, u32)>, &str)> = photos.iter().map(|i| (i.bop, i.name.as_str())).collect();
+    assert_eq!(got, [(None, "0001"), (None, "1")]);
+}
+
+#[test]
+fn a_bad_box_skips_only_itself_named_by_its_place_in_the_file() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    let det = dir.path().join("det.json");
+    write(
+        &det,
+        r#"{"000000.png": [{"obj_id": 2, "bbox": [417, 204, 40, 58]}, {"obj_id": 1, "bbox": [700, 500, 50, 50]},
+                           {"obj_id": 1, "bbox": [434, 189, 120, 103], "score": 0.5}]}"#,
+    );
+    let out = dir.path().join("out");
+    let cfg = config(ImageSource::File(image(0)), camera(), BoxInput::Detections(det), out.clone());
+    let done = predict(&est, &ds, &cfg).expect("predict");
+    assert_eq!((done.done, done.objects, done.skipped.len()), (1, 2, 0), "{done:?}");
+    let errors: Vec<&str> = done.skipped_detections.iter().map(|s| s.error.as_str()).collect();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    let said = format!("{}: detection 1 (object 1): bbox", image(0).display());
+    assert!(errors[0].starts_with(&said) && errors[0].contains("outside the 640×480 image"), "{errors:?}");
+    assert_eq!(summary(&out), done);
+}
+
+#[test]
+fn the_same_image_under_two_keys_and_a_junk_cam_k_are_refused() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    let entry = r#"{"cam_K": [585.0, 0, 330.4, 0, 578.0, 236.2, 0, 0, 1]}"#;
+    let cams = dir.path().join("cams.json");
+    write(&cams, &format!(r#"{{"000000.png": {entry}, "0": {entry}}}"#));
+    let cfg = config(ImageSource::File(image(0)), cams.clone(), object_1_box(), dir.path().join("o1"));
+    let err = support::error_of(predict(&est, &ds, &cfg).expect_err("camera aliases"), "malformed");
+    let said = format!("{}: entries `000000.png` and `0` both name the image", cams.display());
+    assert!(err.starts_with(&said) && err.ends_with("000000.png: keep one"), "{err}");
+    let det = dir.path().join("det.json");
+    let boxes = r#"[{"obj_id": 1, "bbox": [434, 189, 120, 103]}]"#;
+    write(&det, &format!(r#"{{"000000.png": {boxes}, "2/0": {boxes}}}"#));
+    let cfg = config(
+        ImageSource::File(image(0)),
+        camera(),
+        BoxInput::Detections(det.clone()),
+        dir.path().join("o2"),
+    );
+    let err = support::error_of(predict(&est, &ds, &cfg).expect_err("detection aliases"), "malformed");
+    assert!(err.contains("entries `2/0` and `000000.png` both name the image"), "{err}");
+    assert!(!dir.path().join("o1").exists() && !dir.path().join("o2").exists(), "nothing written");
+
+    for junk in [
+        r#"[572.4, 0, 325.2, 0, 573.5, 242.0, 0, 0, null, 1]"#,
+        r#"[572.4, "0", 0, 325.2, 0, 573.5, 242.0, 0, 0, 1]"#,
+    ] {
+        write(&cams, &format!(r#"{{"cam_K": {junk}}}"#));
+        let err = support::error_of(Cameras::read(&cams).expect_err(junk), "malformed");
+        assert!(err.contains("cam_K: expected 9 numbers [fx, 0, cx, 0, fy, cy, 0, 0, 1]"), "{err}");
+    }
+    // A camera for the upright size of an image stored turned by its EXIF orientation says so.
+    let upright = Camera {
+        k: dprost::geometry::Intrinsics { fx: 1.0, fy: 1.0, cx: 1.0, cy: 1.0 },
+        size: Some((640, 480)),
+    };
+    let err = upright.check_size(&cams, (480, 640), 6, false).expect_err("turned").to_string();
+    assert!(err.contains("stored turned by its EXIF orientation: use --exif-orientation apply"), "{err}");
+    let err = upright.check_size(&cams, (480, 640), 1, false).expect_err("another size").to_string();
+    assert!(err.contains("scale fx and cx by 0.75"), "{err}");
+}
+
+#[test]
+fn the_temporary_files_of_a_run_cut_off_go_at_the_next_start() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(out.join("pictures")).expect("mkdir");
+    earlier_summary(&out, &["gone.json", "pictures/gone.png"], false);
+    let temps = ["gone.json.tmp", "pictures/gone.png.tmp", "summary.json.tmp", "results_bop19.csv.tmp"];
+    for tmp in temps.iter().chain(&["notes.tmp"]) {
+        write(&out.join(tmp), "cut off");
+    }
+    let cfg = config(ImageSource::File(image(0)), camera(), object_1_box(), out.clone());
+    predict(&est, &ds, &cfg).expect("predict");
+    for tmp in temps {
+        assert!(!out.join(tmp).exists(), "{tmp} removed");
+    }
+    assert!(out.join("notes.tmp").is_file(), "a file of the user's own stays");
+}
+
+#[test]
+fn cli_exit_codes_warnings_and_ctrl_c_of_predict_on_awkward_inputs() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let root = support::tiny_run(dir.path());
+    let boxed = ["--box", "1:434,189,120,103"];
+    let run_in = |cwd: &Path, args: &[&dyn AsRef<std::ffi::OsStr>]| {
+        let mut args = predict_args(&root, args);
+        if !args.iter().any(|a| a == "--detections") {
+            args.extend(boxed.iter().map(std::ffi::OsString::from));
+        }
+        let ran = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+            .args(args)
+            .current_dir(cwd)
+            .output()
+            .expect("run dprost");
+        (ran.status.code(), String::from_utf8_lossy(&ran.stderr).into_owned())
+    };
+    // From inside the scene folder, the image is the same BOP image.
+    let out = dir.path().join("inside");
+    let (code, stderr) = run_in(
+        &scene_dir(),
+        &[&"--image", &"rgb/000000.png", &"--camera", &"scene_camera.json", &"--out", &out],
+    );
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(out.join("000002_000000.json").is_file());
+    // A bad box among good ones: the others are refined, exit 8.
+    let det = dir.path().join("det.json");
+    write(
+        &det,
+        r#"{"000000.png": [{"obj_id": 1, "bbox": [700, 500, 50, 50]}, {"obj_id": 1, "bbox": [434, 189, 120, 103]}]}"#,
+    );
+    let out = dir.path().join("det");
+    let (code, stderr) = run_in(
+        dir.path(),
+        &[&"--image", &image(0), &"--camera", &camera(), &"--detections", &det, &"--out", &out],
+    );
+    assert_eq!(code, Some(8), "{stderr}");
+    assert!(
+        stderr.contains("detection 0 (object 1): bbox") && stderr.contains("1 detection skipped"),
+        "{stderr}"
+    );
+    assert_eq!(support::csv_poses(&out.join("results_bop19.csv")).len(), 1);
+    // A camera of a fraction of a pixel gives a degenerate pose: written, and warned of.
+    let tiny = dir.path().join("tiny.json");
+    write(&tiny, r#"{"fx": 1e-9, "fy": 1e-9, "cx": 330.4, "cy": 236.2}"#);
+    let (code, stderr) =
+        run_in(dir.path(), &[&"--image", &image(0), &"--camera", &tiny, &"--out", &dir.path().join("tiny")]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("under the object's radius") && stderr.contains("detection 0 (object 1)"),
+        "{stderr}"
+    );
+    // Another scene's scene_camera.json for a BOP image is warned of.
+    let other = dir.path().join("000001");
+    std::fs::create_dir_all(&other).expect("mkdir");
+    std::fs::copy(scene_dir().join("scene_camera.json"), other.join("scene_camera.json")).expect("copy");
+    let cam = other.join("scene_camera.json");
+    let (code, stderr) =
+        run_in(dir.path(), &[&"--image", &image(0), &"--camera", &cam, &"--out", &dir.path().join("other")]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("is an image of BOP scene 2") && stderr.contains("scene_camera.json of scene 1"),
+        "{stderr}"
+    );
+    // Pictures that would replace their photos: exit 2 before any image.
+    let w = dir.path().join("w");
+    std::fs::create_dir_all(w.join("pictures")).expect("mkdir");
+    std::fs::copy(image(0), w.join("pictures/frame.png")).expect("copy");
+    let (code, stderr) = run_in(
+        dir.path(),
+        &[&"--images", &w.join("pictures"), &"--camera", &camera(), &"--out", &w, &"--pictures"],
+    );
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(stderr.contains("is one of this run's inputs"), "{stderr}");
+
+    // Ctrl-C while an image is read (a pipe that nobody writes holds it): exit 130, saying what is kept,
+    // and the run's temporary files are gone.
+    let fifo = dir.path().join("frame.png");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().expect("mkfifo").success());
+    let out = dir.path().join("stopped");
+    std::fs::create_dir_all(&out).expect("mkdir");
+    write(&out.join("frame.json.tmp"), "as a write cut off leaves it");
+    let mut args = predict_args(&root, &[&"--image", &fifo, &"--camera", &camera(), &"--out", &out]);
+    args.extend(os(&[&boxed[0], &boxed[1]]));
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(args)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn dprost");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while !out.join("summary.json").is_file() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(out.join("summary.json").is_file(), "the run writes its summary first");
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let done = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("Ctrl-C: exiting at once; the images done so far have their files in"),
+        "{stderr}"
+    );
+    assert!(!out.join("frame.json.tmp").exists(), "the run's temporary files are removed");
+    assert!(!summary(&out).finished);
+    let (code, stderr) = run_in(dir.path(), &[&"--image", &image(0), &"--camera", &camera(), &"--out", &out]);
+    assert_eq!(code, Some(0), "the same folder again: {stderr}");
+}
