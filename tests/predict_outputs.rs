@@ -226,6 +226,6 @@ fn a_ctrl_c_exits_at_once_removing_the_lock_file_and_says_how_to_go_on() {
     let stopped = child.wait_with_output().expect("wait");
     let err = String::from_utf8_lossy(&stopped.stderr);
     assert_eq!(stopped.status.code(), Some(130), "{err}");
-    assert!(err.contains("Ctrl-C: exiting at once") && err.contains("predicts again"), "{err}");
+    assert!(err.contains("Ctrl-C: exiting at once") && err.contains("starts again"), "{err}");
     assert!(!out.join(".lock").exists(), "the exit at once removed the lock file");
 }
