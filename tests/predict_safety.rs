@@ -127,6 +127,23 @@ fn an_output_path_that_cannot_be_written_is_refused_before_any_image() {
 }
 
 #[test]
+fn a_photo_with_data_after_its_image_is_decoded_as_a_whole_one() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut jpeg = Vec::new();
+    let upright = image::open(image(0)).expect("png");
+    upright.write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg).expect("encode");
+    let whole = dir.path().join("whole.jpg");
+    std::fs::write(&whole, &jpeg).expect("write");
+    // What a phone appends after the image (a trailer, a motion photo's video): no EOI in the last bytes.
+    jpeg.extend((0..8192u32).map(|i| (i * 31 % 253) as u8));
+    let phone = dir.path().join("phone.jpg");
+    std::fs::write(&phone, &jpeg).expect("write");
+    let a = decode(&whole, ExifOrientation::Ignore).expect("whole");
+    let b = decode(&phone, ExifOrientation::Ignore).expect("the trailer is not a cut");
+    assert_eq!(a.rgb, b.rgb, "the same pixels");
+}
+
+#[test]
 fn a_cut_off_image_is_skipped_as_cut_off_and_a_name_that_is_not_utf8_is_written_lossily() {
     let ds = dataset();
     let est = estimator(&ds);

@@ -3,6 +3,7 @@
 //! split's and the image's, its K has the principal point inside it), in parallel, all problems at once.
 
 use super::dataset::Dataset;
+use super::image_end::Ending;
 use super::split::Split;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
@@ -156,8 +157,8 @@ impl<'a> Header<'a> {
 }
 
 /// The (width, height) in the header of the PNG or JPEG file `path`, after checking that the file ends
-/// with the end marker of its format (so a cut-off file is found without decoding it). Only the header
-/// and the last kilobyte are read.
+/// with the end marker of its format (so a cut-off file is found without decoding it, see
+/// [`check_complete`]).
 pub fn header_size(path: &Path) -> Result<(u32, u32)> {
     if !path.is_file() {
         return Err(Error::missing(path.display().to_string(), "missing"));
@@ -171,16 +172,16 @@ pub fn header_size(path: &Path) -> Result<(u32, u32)> {
     Ok(size)
 }
 
-/// Checks that the file `path`, a PNG or JPEG as `format` says, ends with the end marker of its format
-/// (PNG's `IEND` chunk, JPEG's EOI) in its last kilobyte, so that a cut-off file is found without decoding
-/// it; a file of another format passes.
+/// Checks that the file `path`, a PNG or JPEG as `format` says, holds its whole image, so that a cut-off
+/// file is found without decoding it: a file that ends with its format's end (PNG's `IEND` chunk, JPEG's
+/// EOI, as BOP's images do) is read no further than its last bytes; any other is walked to its end
+/// ([`super::image_end`]), so data appended after the image pass. A file of another format passes.
 pub fn check_complete(path: &Path, format: Option<image::ImageFormat>) -> Result<()> {
-    let marker: &[u8] = match format {
-        Some(image::ImageFormat::Png) => b"IEND",
-        Some(image::ImageFormat::Jpeg) => &[0xFF, 0xD9],
-        _ => return Ok(()),
-    };
-    if file_tail(path, 1024)?.windows(marker.len()).any(|w| w == marker) {
+    let Some(ending) = Ending::of(format) else { return Ok(()) };
+    let end = ending.last_bytes();
+    if file_tail(path, end.len() as u64)? == end
+        || ending.reached(&std::fs::read(path).map_err(|e| Error::io(path, e))?)
+    {
         return Ok(());
     }
     Err(Error::malformed(path, None, "the file is cut off: it lacks its format's end marker"))

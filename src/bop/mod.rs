@@ -4,6 +4,7 @@ pub mod check;
 mod dataset;
 mod detections;
 pub mod format;
+pub mod image_end;
 mod json_forms;
 mod scene;
 mod split;
