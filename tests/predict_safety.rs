@@ -230,6 +230,28 @@ fn hidden_files_are_left_out_bop_ids_do_not_depend_on_the_spelling_and_only_a_bo
         assert_eq!(image.path, spelled, "named as given");
     }
     assert_eq!(ImageRef::new(scene.join("gray/000007.png")).bop, Some((3, 7)));
+    // A dataset whose scene, or its image folder, is a link to a folder of another name keeps its ids.
+    let store = dir.path().join("store/scene_a/colour");
+    std::fs::create_dir_all(&store).expect("mkdir");
+    write(&store.join("000004.png"), "x");
+    let linked = dir.path().join("bop/000009");
+    std::fs::create_dir_all(&linked).expect("mkdir");
+    std::os::unix::fs::symlink(&store, linked.join("rgb")).expect("symlink");
+    std::os::unix::fs::symlink(dir.path().join("store/scene_a"), dir.path().join("bop/000010"))
+        .expect("symlink");
+    assert_eq!(ImageRef::new(linked.join("rgb/000004.png")).bop, Some((9, 4)), "a linked image folder");
+    assert_eq!(
+        ImageRef::new(dir.path().join("bop/000010/colour/000004.png")).bop,
+        None,
+        "colour is no image folder"
+    );
+    std::os::unix::fs::symlink(&store, dir.path().join("store/scene_a/rgb")).expect("symlink");
+    assert_eq!(
+        ImageRef::new(dir.path().join("bop/000010/rgb/000004.png")).bop,
+        Some((10, 4)),
+        "a linked scene"
+    );
+
     assert_eq!(ImageRef::new(scene.join("depth/000007.png")).bop, None, "not a folder of images");
     let march = dir.path().join("photos/2024/march");
     std::fs::create_dir_all(&march).expect("mkdir");

@@ -41,7 +41,7 @@ fn an_lr_drop_past_the_last_epoch_is_a_progress_line() {
 }
 
 #[test]
-fn a_reference_carved_from_crops_of_another_side_is_warned_of_once_with_the_carve_command() {
+fn a_reference_carved_from_smaller_crops_is_warned_of_once_with_the_carve_command() {
     use dprost::reference::{build_reference, reference_path, CarveOptions, ReferenceFeature};
     let dir = tempfile::tempdir().unwrap();
     let refs = dir.path().join("refs");
@@ -51,8 +51,9 @@ fn a_reference_carved_from_crops_of_another_side_is_warned_of_once_with_the_carv
     c.model.projector = dprost::config::Projector::Fused;
     c.data.reference_dir = refs.clone();
     let ds = dprost::bop::Dataset::open(&c.data.root).unwrap();
-    // Object 1's reference records its 64-pixel view crops; object 2's predates the record: nothing to say.
-    let opts = CarveOptions { n_ref: 8, size: 8, crop_size: 64, ..CarveOptions::default() };
+    // Object 1's reference records its 16-pixel view crops, under the 32-pixel training crops; object 2's
+    // predates the record: nothing to say.
+    let opts = CarveOptions { n_ref: 8, size: 8, crop_size: 16, ..CarveOptions::default() };
     build_reference(&ds, 1, &opts).unwrap().save(&reference_path(&refs, 1)).unwrap();
     let unrecorded = ReferenceFeature {
         obj_id: 2,
@@ -69,9 +70,10 @@ fn a_reference_carved_from_crops_of_another_side_is_warned_of_once_with_the_carv
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     let file = reference_path(&refs, 1);
     let warning = format!(
-        "s] warning: {}: object 1's reference was carved from 64-pixel view crops, but data.crop_size is 32: the \
-         model sees 32-pixel crops; it is used as it is, and `dprost carve --dataset {} --obj-id 1 --out {} \
-         --split train --n-ref 8 --size 8 --crop-size 32 --interp nearest` carves it from 32-pixel ones\n",
+        "s] warning: {}: object 1's reference was carved from 16-pixel view crops, smaller than the 32-pixel \
+         crops the model sees (data.crop_size), so it holds less detail than they do; it is used as it is, and \
+         `dprost carve --dataset {} --obj-id 1 --out {} --split train --n-ref 8 --size 8 --crop-size 32 \
+         --interp nearest` carves it from 32-pixel ones\n",
         file.display(),
         c.data.root.display(),
         refs.display()

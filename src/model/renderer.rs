@@ -21,7 +21,7 @@ use std::sync::Mutex;
 
 /// Loads object `obj`'s reference feature from `dir`, checking that it exists, holds that object, has no
 /// NaN or infinite value, was carved with the dataset's `radius` and under the `compat` conventions; warns
-/// (once a process) of one carved from view crops of another side than `crop_size`.
+/// (once a process) of one carved from view crops smaller than `crop_size`.
 fn load_reference(
     dir: &Path,
     obj: u32,
@@ -97,7 +97,7 @@ pub enum Renderer {
 impl Renderer {
     /// Builds the renderer `cfg.projector` asks for: loads `reference_dir/obj_{id:06}.safetensors` for each
     /// object (checking that sizes agree, that each radius is the dataset's and that it was carved under the
-    /// conventions of `cfg.compat`; warning of one carved from view crops of another side than the model's
+    /// conventions of `cfg.compat`; warning of one carved from view crops smaller than the model's
     /// `crop_size`), or the `models/` meshes.
     pub fn new(
         cfg: &ModelConfig,

@@ -136,11 +136,12 @@ impl Carving {
 }
 
 /// What to warn of the reference file `path` (its header `header`, object `obj_id` of the dataset at
-/// `dataset`) where it was carved from view crops of another side than `crop_size`, the side of the crops
-/// the model sees (`data.crop_size`), with the `dprost carve` command that carves it again from crops of
-/// that side; `None` where the sides agree, the file predates the carving record, or it follows the
-/// authors' conventions (whose code carves from crops of the reference's side S, which `import` checks).
-/// The volume's S does not depend on the crop, so the model can use it as it is: a warning, not an error.
+/// `dataset`) where it was carved from view crops smaller than `crop_size`, the side of the crops the model
+/// sees (`data.crop_size`), so that it holds less detail than they do, with the `dprost carve` command that
+/// carves it from crops of that side; `None` where its crops were as large or larger (as the demo's, carved
+/// from 128-pixel crops for 48-pixel training crops), the file predates the carving record, or it follows
+/// the authors' conventions (whose code carves from crops of the reference's side S, which `import`
+/// checks). The volume's S does not depend on the crop, so the model can use it as it is: a warning.
 pub fn crop_size_warning(
     path: &Path,
     header: &ReferenceHeader,
@@ -150,7 +151,7 @@ pub fn crop_size_warning(
     if header.compat != Compat::Dprost {
         return None;
     }
-    let carving = header.carving.as_ref().filter(|c| c.crop_size != crop_size)?;
+    let carving = header.carving.as_ref().filter(|c| c.crop_size < crop_size)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let flags = carve_flags(
         header.compat,
@@ -161,9 +162,9 @@ pub fn crop_size_warning(
         &carving.interp,
     );
     Some(format!(
-        "{}: object {}'s reference was carved from {}-pixel view crops, but data.crop_size is {crop_size}: the \
-         model sees {crop_size}-pixel crops; it is used as it is, and `dprost carve --dataset {} --obj-id {} \
-         --out {} {flags}` carves it from {crop_size}-pixel ones",
+        "{}: object {}'s reference was carved from {}-pixel view crops, smaller than the {crop_size}-pixel crops \
+         the model sees (data.crop_size), so it holds less detail than they do; it is used as it is, and \
+         `dprost carve --dataset {} --obj-id {} --out {} {flags}` carves it from {crop_size}-pixel ones",
         path.display(),
         header.obj_id,
         carving.crop_size,
@@ -202,5 +203,49 @@ impl ListedImages {
     pub fn flag(&self) -> String {
         let scene = self.scene.map(|s| format!("{s}=")).unwrap_or_default();
         format!("--list {scene}{}", self.file.display())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The header of a reference of object 3 carved from `crop`-pixel view crops (`None`: unrecorded).
+    fn header(crop: Option<usize>, compat: Compat) -> ReferenceHeader {
+        ReferenceHeader {
+            obj_id: 3,
+            radius: 50.0,
+            size: 16,
+            views: Vec::new(),
+            compat,
+            carving: crop.map(|crop_size| Carving {
+                split: "train".into(),
+                lists: Vec::new(),
+                n_ref: 8,
+                crop_size,
+                interp: "nearest".into(),
+                min_visib_fract: 0.1,
+            }),
+        }
+    }
+
+    #[test]
+    fn only_a_reference_carved_from_smaller_crops_than_the_models_is_warned_of() {
+        let (file, data) = (Path::new("refs/obj_000003.safetensors"), Path::new("data/lm"));
+        let warning = crop_size_warning(file, &header(Some(64), Compat::Dprost), data, 128).expect("smaller");
+        assert!(
+            warning.starts_with(
+                "refs/obj_000003.safetensors: object 3's reference was carved from 64-pixel view crops, smaller \
+                 than the 128-pixel crops the model sees"
+            ),
+            "{warning}"
+        );
+        assert!(warning.contains("--crop-size 128"), "{warning}");
+        for (crop, compat) in
+            [(Some(128), Compat::Dprost), (Some(256), Compat::Dprost), (None, Compat::Dprost)]
+        {
+            assert_eq!(crop_size_warning(file, &header(crop, compat), data, 128), None, "{crop:?}");
+        }
+        assert_eq!(crop_size_warning(file, &header(Some(64), Compat::Official), data, 128), None, "authors'");
     }
 }

@@ -6,7 +6,7 @@ use crate::bop::{read_keyed_detections, ImageKey};
 use crate::error::{Error, Result};
 use crate::geometry::Intrinsics;
 use crate::inference::ObjectBox;
-use crate::util::fs::{read_json_value, read_text};
+use crate::util::fs::{absolute, read_json_value, read_text};
 use serde_json::{Map, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::ffi::OsStr;
@@ -44,23 +44,17 @@ pub struct ImageRef {
 const BOP_IMAGE_FOLDERS: [&str; 2] = ["rgb", "gray"];
 
 impl ImageRef {
-    /// The names and ids of the image at `path`; its folder is canonicalised first, so that the ids do not
-    /// depend on how the path is spelled.
+    /// The names and ids of the image at `path`; the ids are read from the path made absolute as spelled
+    /// (`..` and `.` taken out), else from it with its folder canonicalised, so that they depend neither on
+    /// how the path is spelled nor on a link to a scene or its image folder.
     pub fn new(path: PathBuf) -> Self {
         let lossy = |n: Option<&OsStr>| n.map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let (file, stem) = (lossy(path.file_name()), lossy(path.file_stem()));
         let number = whole_number(&stem);
-        let real = in_canonical_folder(&path).unwrap_or_else(|| path.clone());
-        let folder = real.parent().unwrap_or(Path::new(""));
-        let in_image_folder =
-            folder.file_name().and_then(OsStr::to_str).is_some_and(|n| BOP_IMAGE_FOLDERS.contains(&n));
-        let scene = folder
-            .parent()
-            .and_then(Path::file_name)
-            .and_then(OsStr::to_str)
-            .and_then(whole_number)
-            .filter(|_| in_image_folder);
-        let bop = number.zip(scene).map(|(im, scene)| (scene, im));
+        let bop = number.and_then(|im| {
+            let spellings = [absolute(&path).ok(), in_canonical_folder(&path)];
+            spellings.into_iter().flatten().find_map(|p| bop_scene(&p)).map(|scene| (scene, im))
+        });
         let mut keys = vec![file, stem.clone()];
         keys.extend(number.map(|n| n.to_string()));
         keys.extend(bop.map(|(s, i)| format!("{s}/{i}")));
@@ -68,6 +62,15 @@ impl ImageRef {
         let name = bop.map_or(stem, |(s, i)| format!("{s:06}_{i:06}"));
         ImageRef { path, bop, keys, name }
     }
+}
+
+/// The scene of the image at `path` when it lies in a BOP scene's image folder (`SCENE/rgb` or
+/// `SCENE/gray`, SCENE all digits).
+fn bop_scene(path: &Path) -> Option<u32> {
+    let folder = path.parent()?;
+    let in_image_folder =
+        folder.file_name().and_then(OsStr::to_str).is_some_and(|n| BOP_IMAGE_FOLDERS.contains(&n));
+    folder.parent()?.file_name()?.to_str().and_then(whole_number).filter(|_| in_image_folder)
 }
 
 /// `path` with its folder canonicalised (absolute, without `.`, `..` or links), its file name as it is; `None`
@@ -78,11 +81,13 @@ pub(super) fn in_canonical_folder(path: &Path) -> Option<PathBuf> {
 }
 
 /// The BOP scene whose `scene_camera.json` the camera file `path` is (the file of that name in a folder
-/// named by a number), or `None`.
+/// named by a number, as spelled or with links followed), or `None`.
 pub fn camera_scene(path: &Path) -> Option<u32> {
-    let real = in_canonical_folder(path)?;
-    let folder = real.parent()?.file_name()?.to_str()?;
-    (real.file_name()? == "scene_camera.json").then(|| whole_number(folder)).flatten()
+    let scene = |p: PathBuf| {
+        let folder = p.parent()?.file_name()?.to_str()?;
+        (p.file_name()? == "scene_camera.json").then(|| whole_number(folder)).flatten()
+    };
+    [absolute(path).ok(), in_canonical_folder(path)].into_iter().flatten().find_map(scene)
 }
 
 /// `text` as a number when it is all ASCII digits.
