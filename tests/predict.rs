@@ -755,8 +755,11 @@ fn a_second_run_into_the_same_folder_replaces_the_first_runs_files() {
     let second = config(ImageSource::File(image(0)), camera, boxes, out.clone());
     let summary = predict(&est, &ds, &second).expect("second");
     assert_eq!(summary.written, ["000002_000000.json"]);
-    assert_eq!(names(&out), ["000002_000000.json", "pictures", "results_bop19.csv", "summary.json"]);
-    assert!(names(&out.join("pictures")).is_empty(), "the first run's pictures are gone");
+    assert_eq!(
+        names(&out),
+        ["000002_000000.json", "results_bop19.csv", "summary.json"],
+        "the first run's pictures are gone, with the folder they leave empty"
+    );
     // Files of the user's own stay, also where a summary names them in another form than predict writes.
     std::fs::write(out.join("notes.txt"), "mine").expect("write");
     std::fs::write(dir.path().join("outside.json"), "{}").expect("write");

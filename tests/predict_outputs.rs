@@ -107,8 +107,11 @@ fn an_interrupted_runs_files_are_listed_from_its_start_and_removed_by_the_next()
     let second = config(ImageSource::File(image(1)), camera, object_1_box(), out.clone());
     let done = predict(&est, &ds, &second).expect("second");
     assert!(done.finished && summary(&out).finished);
-    assert_eq!(names(&out), ["000002_000001.json", "pictures", "results_bop19.csv", "summary.json"]);
-    assert!(names(&out.join("pictures")).is_empty(), "the interrupted run's picture is gone");
+    assert_eq!(
+        names(&out),
+        ["000002_000001.json", "results_bop19.csv", "summary.json"],
+        "the interrupted run's picture is gone, with the folder it leaves empty"
+    );
 }
 
 #[test]

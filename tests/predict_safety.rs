@@ -165,6 +165,18 @@ fn a_cut_off_image_is_skipped_as_cut_off_and_a_name_that_is_not_utf8_is_written_
         "malformed",
     );
     assert_eq!(err, format!("{}: {cut}", frames.join("cut.jpg").display()));
+    // An empty file, and one cut within its header, say so.
+    let header = "the file is cut off within its header";
+    for (name, bytes, said) in [
+        ("empty.png", &png[..0], "the file is empty (0 bytes): it holds no image"),
+        ("head.png", &png[..20], header),
+        ("head.jpg", &jpeg[..4], header),
+    ] {
+        let path = dir.path().join(name);
+        std::fs::write(&path, bytes).expect("write");
+        let err = support::error_of(decode(&path, ExifOrientation::Ignore).expect_err(name), "malformed");
+        assert_eq!(err, format!("{}: {said}", path.display()));
+    }
     #[cfg(unix)]
     let latin1 = {
         use std::os::unix::ffi::OsStrExt;
@@ -183,6 +195,15 @@ fn a_cut_off_image_is_skipped_as_cut_off_and_a_name_that_is_not_utf8_is_written_
     let rec: ImageRecord =
         serde_json::from_slice(&std::fs::read(out.join("good.json")).expect("json")).expect("record");
     assert_eq!(rec.image, frames.join("good.png"), "absolute, as the working folder is not --out");
+    std::fs::create_dir_all(frames.join("sub")).expect("mkdir");
+    let spelled = ImageSource::File(frames.join("sub/../good.png"));
+    let again = predict(&est, &ds, &config(spelled, camera(), no_boxes(), frames.join("sub/../again")))
+        .expect("again");
+    let rec: ImageRecord =
+        serde_json::from_slice(&std::fs::read(frames.join("again/good.json")).expect("json"))
+            .expect("record");
+    assert_eq!(rec.image, frames.join("good.png"), "`..` taken out");
+    assert_eq!(again.csv, frames.join("again/results_bop19.csv"), "`..` taken out");
     #[cfg(unix)]
     {
         assert_eq!(done.done, 2, "good.png and the Latin-1 name");
@@ -309,6 +330,17 @@ fn the_same_image_under_two_keys_and_a_junk_cam_k_are_refused() {
     let err = support::error_of(predict(&est, &ds, &cfg).expect_err("detection aliases"), "malformed");
     assert!(err.contains("entries `2/0` and `000000.png` both name the image"), "{err}");
     assert!(!dir.path().join("o1").exists() && !dir.path().join("o2").exists(), "nothing written");
+    // Two spellings of one SCENE/IMAGE are one image too, refused as the camera file's are.
+    for (a, b) in [("000002/000000", "2/0"), ("2/0", "2/000000")] {
+        write(&det, &format!(r#"{{"{a}": {boxes}, "{b}": {boxes}}}"#));
+        let out = dir.path().join("o3");
+        let cfg =
+            config(ImageSource::File(image(0)), camera(), BoxInput::Detections(det.clone()), out.clone());
+        let err = support::error_of(predict(&est, &ds, &cfg).expect_err(b), "malformed");
+        let said = format!("{}: entries `{a}` and `{b}` name the same image: keep one", det.display());
+        assert_eq!(err, said);
+        assert!(!out.exists(), "nothing written");
+    }
 
     for junk in [
         r#"[572.4, 0, 325.2, 0, 573.5, 242.0, 0, 0, null, 1]"#,
@@ -325,8 +357,36 @@ fn the_same_image_under_two_keys_and_a_junk_cam_k_are_refused() {
     };
     let err = upright.check_size(&cams, (480, 640), 6, false).expect_err("turned").to_string();
     assert!(err.contains("stored turned by its EXIF orientation: use --exif-orientation apply"), "{err}");
-    let err = upright.check_size(&cams, (480, 640), 1, false).expect_err("another size").to_string();
-    assert!(err.contains("scale fx and cx by 0.75"), "{err}");
+    // Without a tag that turns it, width and height swapped say the image is turned, not scaled.
+    for exif in [1, 3] {
+        let err = upright.check_size(&cams, (480, 640), exif, false).expect_err("swapped").to_string();
+        let said = "width and height are swapped: the image looks turned by 90° against the camera's frame";
+        assert!(err.contains(said) && !err.contains("scale"), "{err}");
+    }
+    let err = upright.check_size(&cams, (320, 240), 1, false).expect_err("another size").to_string();
+    assert!(err.contains("scale fx and cx by 0.5, fy and cy by 0.5"), "{err}");
+}
+
+#[test]
+fn a_rerun_without_pictures_removes_the_pictures_folder_it_empties() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    let out = dir.path().join("out");
+    let mut cfg = config(ImageSource::File(image(0)), camera(), object_1_box(), out.clone());
+    cfg.pictures = true;
+    predict(&est, &ds, &cfg).expect("with pictures");
+    assert!(out.join("pictures/000002_000000.png").is_file());
+    cfg.pictures = false;
+    predict(&est, &ds, &cfg).expect("without");
+    assert!(!out.join("pictures").exists(), "the emptied folder goes");
+    // One that holds a file of the user's own stays.
+    cfg.pictures = true;
+    predict(&est, &ds, &cfg).expect("with pictures");
+    write(&out.join("pictures/mine.txt"), "mine");
+    cfg.pictures = false;
+    predict(&est, &ds, &cfg).expect("without");
+    assert!(out.join("pictures/mine.txt").is_file() && !out.join("pictures/000002_000000.png").exists());
 }
 
 #[test]
@@ -390,6 +450,11 @@ fn cli_exit_codes_warnings_and_ctrl_c_of_predict_on_awkward_inputs() {
         stderr.contains("detection 0 (object 1): bbox") && stderr.contains("1 detection skipped"),
         "{stderr}"
     );
+    let said = format!("skipped a detection, not its image: {}: detection 0", image(0).display());
+    assert!(
+        stderr.contains(&said) && !stderr.contains(&format!("skipped {}", image(0).display())),
+        "{stderr}"
+    );
     assert_eq!(support::csv_poses(&out.join("results_bop19.csv")).len(), 1);
     // A camera of a fraction of a pixel gives a degenerate pose: written, and warned of.
     let tiny = dir.path().join("tiny.json");
@@ -401,6 +466,25 @@ fn cli_exit_codes_warnings_and_ctrl_c_of_predict_on_awkward_inputs() {
         stderr.contains("under the object's radius") && stderr.contains("detection 0 (object 1)"),
         "{stderr}"
     );
+    assert!(stderr.contains("so the camera would be inside the object (or the object behind"), "{stderr}");
+    // The final line names the CSV and the summary alike: absolute, without `..`.
+    std::fs::create_dir_all(dir.path().join("sub")).expect("mkdir");
+    let mut args =
+        predict_args(&root, &[&"--image", &image(0), &"--camera", &camera(), &"--out", &"sub/../rel"]);
+    args.extend(os(&[&boxed[0], &boxed[1]]));
+    let ran = std::process::Command::new(env!("CARGO_BIN_EXE_dprost"))
+        .args(args)
+        .current_dir(dir.path())
+        .output()
+        .expect("run dprost");
+    let stdout = String::from_utf8_lossy(&ran.stdout);
+    let rel = dir.path().join("rel");
+    let said = format!(
+        "wrote {} and {}",
+        rel.join("results_bop19.csv").display(),
+        rel.join("summary.json").display()
+    );
+    assert!(ran.status.success() && stdout.contains(&said), "{stdout}");
     // Another scene's scene_camera.json for a BOP image is warned of.
     let other = dir.path().join("000001");
     std::fs::create_dir_all(&other).expect("mkdir");

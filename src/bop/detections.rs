@@ -6,6 +6,7 @@ use crate::geometry::BBox;
 use crate::util::fs::{parse_json, read_text};
 use crate::util::json::UniqueMap;
 use serde::Deserialize;
+use std::collections::HashMap;
 use std::path::Path;
 
 /// One detected object: its image, object id, box [x, y, w, h] in pixels, and confidence.
@@ -78,7 +79,8 @@ fn one() -> f64 {
 
 /// Reads detections keyed by image: a JSON list of `{scene_id, image_id, category_id, bbox, score}`
 /// (BOP'22) or a map `{"KEY": [{obj_id, bbox_est, score}]}` (GDR-Net/CDPN) whose keys are `SCENE/IMAGE` or
-/// image names. Boxes are returned as written.
+/// image names; two map keys that spell one `SCENE/IMAGE` (`1/0` and `000001/000000`) are refused, as which
+/// is meant is not clear. Boxes are returned as written.
 pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
     let text = read_text(path)?;
     let bytes = text.as_bytes();
@@ -97,10 +99,20 @@ pub fn read_keyed_detections(path: &Path) -> Result<Vec<KeyedDetection>> {
         }
         Some(b'{') => {
             let UniqueMap(map) = parse_json::<UniqueMap<Vec<MapEntry>>>(path, bytes)?;
+            let mut spelled: HashMap<(u32, u32), String> = HashMap::new();
             for (key, entries) in map {
                 let bop = key.split_once('/').and_then(|(s, i)| Some((s.parse().ok()?, i.parse().ok()?)));
                 let image = match bop {
-                    Some((scene_id, im_id)) => ImageKey::Bop { scene_id, im_id },
+                    Some((scene_id, im_id)) => {
+                        if let Some(first) = spelled.insert((scene_id, im_id), key.clone()) {
+                            return Err(Error::malformed(
+                                path,
+                                None,
+                                format!("entries `{first}` and `{key}` name the same image: keep one"),
+                            ));
+                        }
+                        ImageKey::Bop { scene_id, im_id }
+                    }
                     None => ImageKey::Name(key),
                 };
                 for e in entries {

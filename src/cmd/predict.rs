@@ -167,7 +167,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
         summary.seconds,
         summary.images_per_s(),
         summary.csv.display(),
-        cfg.out.join(SUMMARY_JSON).display()
+        summary.csv.with_file_name(SUMMARY_JSON).display()
     );
     if !summary.left_out.is_empty() {
         let n: usize = summary.left_out.values().sum();
@@ -189,7 +189,7 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
             "predict",
             format!(
                 "none of the {n} images could be used; each reason is above and in {}",
-                cfg.out.join(SUMMARY_JSON).display()
+                summary.csv.with_file_name(SUMMARY_JSON).display()
             ),
         )
         .into()),

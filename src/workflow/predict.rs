@@ -121,7 +121,7 @@ pub struct ImageTiming {
 /// The per-image JSON `out/NAME.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageRecord {
-    /// The image file, absolute (written lossily where it is not UTF-8).
+    /// The image file, absolute, without `.` or `..` (written lossily where it is not UTF-8).
     #[serde(serialize_with = "lossy_path")]
     pub image: PathBuf,
     /// The scene id of the CSV: the BOP scene, else 0.
@@ -184,7 +184,7 @@ pub struct PredictSummary {
     pub skipped_detections: Vec<Skipped>,
     /// Wall time of the loop over images, seconds.
     pub seconds: f64,
-    /// The BOP19 results file, absolute.
+    /// The BOP19 results file, absolute, without `.` or `..` (the summary lies beside it).
     #[serde(serialize_with = "lossy_path")]
     pub csv: PathBuf,
     /// The per-image files written into the output folder, relative to it (`NAME.json`,
@@ -418,9 +418,9 @@ fn refine_images<'a, R: PoseRefiner>(
     Ok(summary)
 }
 
-/// `path` made absolute (as it is where the working folder cannot be read).
+/// `path` made absolute, `.` and `..` taken out (as it is where the working folder cannot be read).
 fn absolute(path: &Path) -> PathBuf {
-    std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf())
+    crate::util::fs::absolute(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
 /// An image waiting in the batcher: what its JSON, its picture and its CSV rows need.
@@ -513,7 +513,10 @@ impl Written {
     /// Reports and lists a detection of the `n`-th input image that cannot be refined; the image's others are.
     fn skip_detection(&mut self, n: usize, image: &ImageRef, err: &Error) {
         let skipped = skipped(image, err);
-        tracing::warn!("skipped {} (the image's other detections are refined)", skipped.error);
+        tracing::warn!(
+            "skipped a detection, not its image: {} (the image's other detections are refined)",
+            skipped.error
+        );
         self.skipped_detections.push((n, skipped));
     }
 }
@@ -550,8 +553,8 @@ fn non_finite_pose(rec: &ImageRecord, detections: &[usize]) -> Option<Error> {
 }
 
 /// Why the first object of `rec` whose final pose is degenerate is (its centre nearer to the camera, along
-/// the optical axis, than the object's radius, so that the object would hold the camera; behind it, for
-/// `t_z` ≤ 0), or `None`. Such a pose comes from a camera or box far out of range (a focal length of a
+/// the optical axis, than the object's radius, so that the camera would be inside the object; behind the
+/// camera, for `t_z` ≤ 0), or `None`. Such a pose comes from a camera or box far out of range (a focal length of a
 /// fraction of a pixel, a box far larger than the image); it is finite, so it is written and warned of, as
 /// suspect boxes are. `detections` gives each object's place in the file.
 fn degenerate_pose(dataset: &Dataset, rec: &ImageRecord, detections: &[usize]) -> Option<String> {
@@ -562,7 +565,7 @@ fn degenerate_pose(dataset: &Dataset, rec: &ImageRecord, detections: &[usize]) -
     let k = &rec.camera;
     Some(format!(
         "{}: detection {} (object {}): its pose has t_z = {} mm, under the object's radius ({radius:.1} mm), \
-         so the object would hold the camera: the box {:?} or the camera (fx {}, fy {}, cx {}, cy {}) is \
+         so the camera would be inside the object (or the object behind the camera): the box {:?} or the camera (fx {}, fy {}, cx {}, cy {}) is \
          likely out of range",
         rec.image.display(),
         detections.get(i).copied().unwrap_or(i),

@@ -4,7 +4,7 @@
 use crate::bop::check::check_complete;
 use crate::error::{Error, Result};
 use image::metadata::Orientation;
-use image::{DynamicImage, ImageDecoder, ImageReader, RgbImage};
+use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, RgbImage};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -29,13 +29,23 @@ pub struct Decoded {
 }
 
 /// Decodes the PNG or JPEG at `path` to RGB under `mode`, after checking that the file is complete (see
-/// [`check_complete`]); errors name the file.
+/// [`check_complete`]); errors name the file, and say so of one that is empty or cut off within its header.
 pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
     let fail = |e| Error::image(path, e);
+    // A pipe or device reports no length: only a plain file is known to be empty.
+    if std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.len() == 0) {
+        return Err(Error::malformed(path, None, "the file is empty (0 bytes): it holds no image"));
+    }
     let reader = ImageReader::open(path).map_err(|e| Error::io(path, e))?;
     let reader = reader.with_guessed_format().map_err(|e| Error::io(path, e))?;
     let format = reader.format();
-    let mut decoder = reader.into_decoder().map_err(fail)?;
+    let mut decoder = reader.into_decoder().map_err(|e| {
+        if cut_in_header(path, format) {
+            Error::malformed(path, None, "the file is cut off within its header")
+        } else {
+            fail(e)
+        }
+    })?;
     // After the header (a file that is no PNG or JPEG is said to be so): the decoders fill the missing part
     // of a cut-off JPEG with grey, without an error.
     check_complete(path, format)?;
@@ -45,6 +55,13 @@ pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
         image.apply_orientation(orientation);
     }
     Ok(Decoded { rgb: image.to_rgb8(), exif: orientation.to_exif() })
+}
+
+/// Whether the file `path`, whose header did not decode, starts as a file of `format` does (its magic bytes)
+/// but stops before its end marker: a file cut off within its header, not one of another kind.
+fn cut_in_header(path: &Path, format: Option<ImageFormat>) -> bool {
+    let head = std::fs::read(path).map(|b| b[..b.len().min(16)].to_vec()).unwrap_or_default();
+    format.is_some() && image::guess_format(&head).ok() == format && check_complete(path, format).is_err()
 }
 
 /// What an EXIF orientation (2 to 8) asks a viewer to do, in words.

@@ -347,7 +347,8 @@ pub struct Camera {
 
 impl Camera {
     /// Checks that the camera is for an image of `size` (width, height), as decoded from a file whose EXIF
-    /// orientation is `exif`; `upright` says the image was turned by it.
+    /// orientation is `exif`; `upright` says the image was turned by it. An image whose width and height are
+    /// the camera's swapped is said to be turned, not of another size.
     pub fn check_size(&self, camera_file: &Path, size: (u32, u32), exif: u8, upright: bool) -> Result<()> {
         let Some((w, h)) = self.size.filter(|&s| s != size) else { return Ok(()) };
         let (iw, ih) = size;
@@ -360,6 +361,10 @@ impl Camera {
         } else if turned {
             " (the image is stored turned by its EXIF orientation: use --exif-orientation apply, or give the \
              camera of the image as stored)"
+                .to_string()
+        } else if (h, w) == size {
+            ": width and height are swapped: the image looks turned by 90° against the camera's frame, and no \
+             EXIF orientation of its file turns it: turn it back, or give the camera of the image as it is"
                 .to_string()
         } else {
             format!(

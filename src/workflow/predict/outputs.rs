@@ -7,7 +7,7 @@ use super::{PredictConfig, PredictSummary, RESULTS_CSV, SUMMARY_JSON};
 use crate::error::{Error, Result};
 use crate::evaluation::{REPORT_FILES, UNFINISHED_JSON};
 use crate::run::run_dir::CONFIG_JSON;
-use crate::util::fs::{probe_writable, read_json, remove_file_if_exists, tmp_path};
+use crate::util::fs::{is_missing_or_empty, probe_writable, read_json, remove_file_if_exists, tmp_path};
 use std::path::{Path, PathBuf};
 
 /// The folder of the output folder that holds the pictures.
@@ -131,7 +131,7 @@ pub(super) fn check_planned_outputs(out: &Path, planned: &[String], inputs: &[Pa
 /// Removes the per-image files and the results CSV that an earlier run of `predict` wrote into `out` (its
 /// `summary.json` lists them, also when that run was interrupted), and the temporary files of those and of the
 /// summary and CSV that a run cut off mid-write left, so that the outputs of two runs never mix; none of the
-/// run's `inputs` ([`input_files`]) is removed.
+/// run's `inputs` ([`input_files`]) is removed; a `pictures/` folder left empty is removed too.
 pub(super) fn remove_earlier_outputs(out: &Path, inputs: &[PathBuf]) -> Result<()> {
     let remove = |path: &Path| if is_input(path, inputs) { Ok(()) } else { remove_file_if_exists(path) };
     for name in [SUMMARY_JSON, RESULTS_CSV] {
@@ -152,6 +152,12 @@ pub(super) fn remove_earlier_outputs(out: &Path, inputs: &[PathBuf]) -> Result<(
     for path in &files {
         remove(path)?;
         remove(&tmp_path(path))?;
+    }
+    // A folder of pictures the removal emptied goes too (a run with pictures makes it again).
+    let pictures = out.join(PICTURES);
+    let a_folder = std::fs::symlink_metadata(&pictures).is_ok_and(|m| m.is_dir());
+    if a_folder && files.iter().any(|f| f.starts_with(&pictures)) && is_missing_or_empty(&pictures)? {
+        std::fs::remove_dir(&pictures).map_err(|e| Error::io(&pictures, e))?;
     }
     if !files.is_empty() {
         tracing::info!(
