@@ -485,6 +485,7 @@ fn cli_exit_codes_warnings_and_ctrl_c_of_predict_on_awkward_inputs() {
         rel.join("summary.json").display()
     );
     assert!(ran.status.success() && stdout.contains(&said), "{stdout}");
+    assert!(stdout.starts_with("1 pose in 1 of 1 image (0 skipped) in "), "{stdout}");
     // Another scene's scene_camera.json for a BOP image is warned of.
     let other = dir.path().join("000001");
     std::fs::create_dir_all(&other).expect("mkdir");

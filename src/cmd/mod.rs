@@ -23,6 +23,11 @@ pub enum Outcome {
     Skipped,
 }
 
+/// `n` `word`s, or one `word`.
+fn count(n: u64, word: &str) -> String {
+    format!("{n} {word}{}", if n == 1 { "" } else { "s" })
+}
+
 impl Outcome {
     /// The process exit code: 0, 8 when inputs were skipped, or 130 after Ctrl-C (as a shell reports a
     /// SIGINT).

@@ -159,10 +159,10 @@ pub fn run(args: PredictArgs) -> anyhow::Result<Outcome> {
     });
     let summary = predict(&estimator, &dataset, &cfg)?;
     println!(
-        "{} poses in {} of {} images ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
-        summary.objects,
+        "{} in {} of {} ({} skipped) in {:.2} s: {:.2} images/s; wrote {} and {}",
+        super::count(summary.objects as u64, "pose"),
         summary.done,
-        summary.images,
+        super::count(summary.images as u64, "image"),
         summary.skipped.len(),
         summary.seconds,
         summary.images_per_s(),

@@ -1,6 +1,6 @@
 //! `dprost train --config FILE [--set key=value …] [--resume RUN_DIR] [--device cpu|cuda:N]`.
 
-use super::Outcome;
+use super::{count, Outcome};
 use anyhow::Context;
 use clap::Args;
 use dprost::backend::device_named;
@@ -68,11 +68,6 @@ pub fn run(args: TrainArgs) -> anyhow::Result<Outcome> {
     let trained = train_in(&dir, &config, existing, &opts).map_err(|e| named_by_set_flag(e, &args.set))?;
     print_summary(&trained.summary, &trained.run, &config);
     Ok(if trained.summary.stopped == StopReason::Interrupted { Outcome::Interrupted } else { Outcome::Done })
-}
-
-/// `n` `word`s, or one `word`.
-fn count(n: u64, word: &str) -> String {
-    format!("{n} {word}{}", if n == 1 { "" } else { "s" })
 }
 
 /// Where in its epoch a run that stopped early stopped (without the epoch's length where the summary does
