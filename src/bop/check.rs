@@ -4,6 +4,7 @@
 
 use super::dataset::Dataset;
 use super::image_end::Ending;
+use super::scene::size_differs;
 use super::split::Split;
 use crate::error::{Error, Result};
 use rayon::prelude::*;
@@ -141,15 +142,7 @@ impl<'a> Header<'a> {
             let mask = scene.mask_path(image.im_id, gt_id, visible);
             let size = header_size(&mask)?;
             if size != (w, h) {
-                return Err(Error::data(
-                    mask.display().to_string(),
-                    format!(
-                        "size {}×{} differs from the image's {w}×{h} ({})",
-                        size.0,
-                        size.1,
-                        path.display()
-                    ),
-                ));
+                return Err(size_differs(&mask, size, (w, h), &path));
             }
         }
         Ok(())

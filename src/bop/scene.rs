@@ -215,20 +215,25 @@ impl Scene {
     fn check_size(&self, path: &Path, im_id: u32, size: (u32, u32)) -> Result<()> {
         let expected = self.image_size(im_id)?;
         if size != expected {
-            return Err(Error::data(
-                path.display().to_string(),
-                format!(
-                    "size {}×{} differs from the image's {}×{} ({})",
-                    size.0,
-                    size.1,
-                    expected.0,
-                    expected.1,
-                    self.rgb_path(im_id)?.display()
-                ),
-            ));
+            return Err(size_differs(path, size, expected, &self.rgb_path(im_id)?));
         }
         Ok(())
     }
+}
+
+/// The data error of the mask or depth image `path`, of size `size`, whose RGB image `image` is `expected`.
+pub(super) fn size_differs(path: &Path, size: (u32, u32), expected: (u32, u32), image: &Path) -> Error {
+    Error::data(
+        path.display().to_string(),
+        format!(
+            "size {}×{} differs from the image's {}×{} ({})",
+            size.0,
+            size.1,
+            expected.0,
+            expected.1,
+            image.display()
+        ),
+    )
 }
 
 /// Checks one `scene_gt.json` instance: its rotation is one, and the object lies in front of the camera.

@@ -6,6 +6,7 @@ use crate::error::{Error, Result};
 use image::metadata::Orientation;
 use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, RgbImage};
 use serde::{Deserialize, Serialize};
+use std::io::Read;
 use std::path::Path;
 
 /// What `predict` does with an image's EXIF orientation tag.
@@ -60,7 +61,11 @@ pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
 /// Whether the file `path`, whose header did not decode, starts as a file of `format` does (its magic bytes)
 /// but stops before its end marker: a file cut off within its header, not one of another kind.
 fn cut_in_header(path: &Path, format: Option<ImageFormat>) -> bool {
-    let head = std::fs::read(path).map(|b| b[..b.len().min(16)].to_vec()).unwrap_or_default();
+    let mut head = Vec::with_capacity(16);
+    let read = std::fs::File::open(path).and_then(|f| f.take(16).read_to_end(&mut head));
+    if read.is_err() {
+        return false;
+    }
     format.is_some() && image::guess_format(&head).ok() == format && check_complete(path, format).is_err()
 }
 

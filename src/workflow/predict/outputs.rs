@@ -8,6 +8,7 @@ use crate::error::{Error, Result};
 use crate::evaluation::{REPORT_FILES, UNFINISHED_JSON};
 use crate::run::run_dir::CONFIG_JSON;
 use crate::util::fs::{is_missing_or_empty, probe_writable, read_json, remove_file_if_exists, tmp_path};
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 /// The folder of the output folder that holds the pictures.
@@ -55,7 +56,7 @@ pub(super) fn planned_files(images: &[ImageRef], pictures: bool) -> Vec<String> 
 
 /// The run's input files (the images, the camera, detections and list files), each canonicalised and with
 /// only its folder canonicalised (a symbolic link itself), for [`is_input`].
-pub(super) fn input_files(cfg: &PredictConfig, images: &[ImageRef]) -> Vec<PathBuf> {
+pub(super) fn input_files(cfg: &PredictConfig, images: &[ImageRef]) -> HashSet<PathBuf> {
     let mut files: Vec<&Path> = images.iter().map(|i| i.path.as_path()).collect();
     files.push(&cfg.camera);
     if let BoxInput::Detections(path) = &cfg.boxes {
@@ -68,7 +69,7 @@ pub(super) fn input_files(cfg: &PredictConfig, images: &[ImageRef]) -> Vec<PathB
 }
 
 /// Whether writing or removing `path` would write over or remove one of the run's `inputs` ([`input_files`]).
-fn is_input(path: &Path, inputs: &[PathBuf]) -> bool {
+fn is_input(path: &Path, inputs: &HashSet<PathBuf>) -> bool {
     in_canonical_folder(path).is_some_and(|p| inputs.contains(&p))
 }
 
@@ -77,7 +78,7 @@ fn is_input(path: &Path, inputs: &[PathBuf]) -> bool {
 /// run's `inputs` ([`input_files`]), nor an existing file that no earlier predict there wrote (its summary
 /// does not list it), each a bad `--out` (exit code 2); none may be a folder, and `pictures/`, where it exists,
 /// must be a folder this process can write into, else an [`Error::Io`] naming it (exit code 3).
-pub(super) fn check_planned_outputs(out: &Path, planned: &[String], inputs: &[PathBuf]) -> Result<()> {
+pub(super) fn check_planned_outputs(out: &Path, planned: &[String], inputs: &HashSet<PathBuf>) -> Result<()> {
     let summary = out.join(SUMMARY_JSON);
     let earlier = summary.is_file().then(|| read_json::<PredictSummary>(&summary).ok()).flatten();
     let ours = |name: &str| {
@@ -132,7 +133,7 @@ pub(super) fn check_planned_outputs(out: &Path, planned: &[String], inputs: &[Pa
 /// `summary.json` lists them, also when that run was interrupted), and the temporary files of those and of the
 /// summary and CSV that a run cut off mid-write left, so that the outputs of two runs never mix; none of the
 /// run's `inputs` ([`input_files`]) is removed; a `pictures/` folder left empty is removed too.
-pub(super) fn remove_earlier_outputs(out: &Path, inputs: &[PathBuf]) -> Result<()> {
+pub(super) fn remove_earlier_outputs(out: &Path, inputs: &HashSet<PathBuf>) -> Result<()> {
     let remove = |path: &Path| if is_input(path, inputs) { Ok(()) } else { remove_file_if_exists(path) };
     for name in [SUMMARY_JSON, RESULTS_CSV] {
         remove(&tmp_path(&out.join(name)))?;
