@@ -162,12 +162,17 @@ impl Error {
     }
 
     /// [`Error::json`] at `place` in the file (e.g. ``object 5, field `diameter` ``), which the message names
-    /// before serde's words. The line is serde's where it read the file (the line it had read up to); the
+    /// before serde's words: "malformed JSON" for a file that does not parse, "bad JSON content" for one that
+    /// parses but does not follow its schema. The line is serde's where it read the file (the line it had read up to); the
     /// message gives no other position, so serde's error, which appends its own, is not kept as the source.
     pub fn json_entry(path: impl Into<PathBuf>, place: Option<&str>, source: serde_json::Error) -> Self {
         let line = (source.line() > 0).then_some(source.line());
         let at = place.map(|e| format!("{e}: ")).unwrap_or_default();
-        let msg = format!("malformed JSON: {at}{}", serde_words(&source));
+        let kind = match source.classify() {
+            serde_json::error::Category::Data => "bad JSON content",
+            _ => "malformed JSON",
+        };
+        let msg = format!("{kind}: {at}{}", serde_words(&source));
         Error::Malformed { path: path.into(), line, msg, source: None }
     }
 

@@ -205,7 +205,7 @@ fn detections_in_both_forms() {
     assert!(support::error_of(read_detections(&bad_key).unwrap_err(), "malformed").contains("'23'"));
     let malformed = write(dir.path(), "m.json", "[\n{\"scene_id\": 2,\n \"image_id\": }\n]");
     let err = support::error_of(read_detections(&malformed).unwrap_err(), "malformed");
-    assert!(err.contains("m.json") && err.contains("line 3"), "{err}");
+    assert!(err.contains("m.json, line 3: malformed JSON: "), "a syntax error is malformed JSON: {err}");
     let empty_box = write(
         dir.path(),
         "e.json",
@@ -232,27 +232,27 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         std::fs::write(&path, saved).unwrap();
     };
     let info = "models/models_info.json";
-    case(info, "\"diameter\": 70.0, ", "", "line 3: malformed JSON: object 2: missing field `diameter`");
+    case(info, "\"diameter\": 70.0, ", "", "line 3: bad JSON content: object 2: missing field `diameter`");
     case(
         info,
         "\"diameter\": 70.0",
         "\"diameter\": \"70 mm\"",
-        "line 3: malformed JSON: object 2, field `diameter`: invalid type: string \"70 mm\", expected a number",
+        "line 3: bad JSON content: object 2, field `diameter`: invalid type: string \"70 mm\", expected a number",
     );
-    case(info, "\"2\": {", "\"two\": {", "line 3: malformed JSON: key \"two\": expected object id");
-    case(info, "\"2\": {", "\"01\": {", "line 3: malformed JSON: object 1 is given twice (key \"01\")");
+    case(info, "\"2\": {", "\"two\": {", "line 3: bad JSON content: key \"two\": expected object id");
+    case(info, "\"2\": {", "\"01\": {", "line 3: bad JSON content: object 1 is given twice (key \"01\")");
     let gt = "train/000001/scene_gt.json";
     case(
         gt,
         "\"obj_id\": 1}",
         "\"obj_id\": \"duck\"}",
-        "line 2: malformed JSON: image 0, field `[0].obj_id`: expected an object id (a whole number), found \"duck\"",
+        "line 2: bad JSON content: image 0, field `[0].obj_id`: expected an object id (a whole number), found \"duck\"",
     );
     case(
         gt,
         "\"cam_t_m2c\": [3.2195922386230147,",
         "\"cam_t_m2c\": [\"3.2\",",
-        "line 2: malformed JSON: image 0, field `[0].cam_t_m2c`: expected 3 numbers, x y z in mm (a flat list or a \
+        "line 2: bad JSON content: image 0, field `[0].cam_t_m2c`: expected 3 numbers, x y z in mm (a flat list or a \
          nested one), found [\"3.2\",",
     );
     let camera = "train/000001/scene_camera.json";
@@ -260,14 +260,14 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         camera,
         "[585.0, 0.0, 330.4, 0.0, 578.0, 236.2, 0.0, 0.0, 1.0]",
         "[585.0, 578.0, 330.4, 236.2]",
-        "line 2: malformed JSON: image 0, field `cam_K`: expected 9 numbers, row-major 3×3 [fx, 0, cx, 0, fy, cy, \
+        "line 2: bad JSON content: image 0, field `cam_K`: expected 9 numbers, row-major 3×3 [fx, 0, cx, 0, fy, cy, \
          0, 0, 1] (a flat list or a nested one), found [585.0,578.0,330.4,236.2]",
     );
     case(
         camera,
         "\"depth_scale\": 1.0",
         "\"depth_scale\": \"1\"",
-        "line 2: malformed JSON: image 0, field `depth_scale`: invalid type: string \"1\", expected a number",
+        "line 2: bad JSON content: image 0, field `depth_scale`: invalid type: string \"1\", expected a number",
     );
     // A file on one line (as `json.dump` without indent writes it) has its entry and field named all the same.
     let path = root.join(camera);
@@ -277,7 +277,7 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
     std::fs::write(&path, one_line.to_string()).unwrap();
     let opened = Dataset::open(&root).and_then(|ds| ds.split("train")?.scene(1).map(drop));
     let err = support::error_of(opened.unwrap_err(), "malformed");
-    let said = format!("{}, line 1: malformed JSON: image 0, field `depth_scale`: invalid", path.display());
+    let said = format!("{}, line 1: bad JSON content: image 0, field `depth_scale`: invalid", path.display());
     assert!(err.contains(&said) && !err.contains(" column "), "{err}");
     // The command line says it once, without serde's own position after it.
     let info = root.join("models/models_info.json");
@@ -295,7 +295,7 @@ fn an_entry_of_a_json_map_by_id_that_does_not_follow_its_schema_is_named_by_its_
         out.to_str().unwrap(),
     ]);
     let said = format!(
-        "error: {}, line 3: malformed JSON: object 2, field `diameter`: invalid type: null, expected a number\n",
+        "error: {}, line 3: bad JSON content: object 2, field `diameter`: invalid type: null, expected a number\n",
         info.display()
     );
     assert_eq!((ran.code, ran.stderr.contains(&said)), (Some(4), true), "{said}\n{}", ran.stderr);
@@ -310,7 +310,7 @@ fn a_detection_that_does_not_follow_its_schema_is_named_by_its_place_in_the_file
     std::fs::write(&path, format!("[\n{entry},\n{bad}\n]")).unwrap();
     let err = support::error_of(read_detections(&path).unwrap_err(), "malformed");
     let said = format!(
-        "{}, line 3: malformed JSON: field `[1].score`: invalid type: string \"high\", expected a number",
+        "{}, line 3: bad JSON content: field `[1].score`: invalid type: string \"high\", expected a number",
         path.display()
     );
     assert!(err.contains(&said) && !err.contains(" column "), "{said}\n{err}");
