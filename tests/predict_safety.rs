@@ -110,6 +110,8 @@ fn an_output_path_that_cannot_be_written_is_refused_before_any_image() {
         ("results_bop19.csv", false, "is a folder where predict writes a file of that name"),
         ("000002_000000.json", false, "is a folder where predict writes a file of that name"),
         ("pictures", true, "is not a folder, where predict writes its pictures"),
+        ("results_bop19.csv.tmp", false, "is a folder where predict writes a file's temporary copy"),
+        ("000002_000000.json.tmp", false, "is a folder where predict writes a file's temporary copy"),
     ] {
         let out = dir.path().join(blocked.replace('.', "_"));
         std::fs::create_dir_all(&out).expect("mkdir");

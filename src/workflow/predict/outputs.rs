@@ -96,6 +96,13 @@ pub(super) fn check_planned_outputs(out: &Path, planned: &[String], inputs: &Has
         if is_input(&path, inputs) {
             return refuse(&path, "is one of this run's inputs, which predict would write over");
         }
+        let tmp = tmp_path(&path);
+        if tmp.is_dir() {
+            let msg =
+                "is a folder where predict writes a file's temporary copy before renaming it into place: \
+                       move it, or choose another --out";
+            return in_the_way(&tmp, std::io::ErrorKind::IsADirectory, msg);
+        }
         if std::fs::symlink_metadata(&path).is_err() {
             continue;
         }
