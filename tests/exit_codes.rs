@@ -444,6 +444,27 @@ fn a_corrupt_or_incomplete_checkpoint_exits_6_and_a_missing_run_folder_3() {
     rehash_last(&run);
     expect(resume(run_s), 6, &["optimizer.safetensors: corrupt checkpoint file"]);
     restore();
+    // Weights that follow the format, with their sidecar's hashes, but hold a NaN or a negative BatchNorm
+    // variance: a ReLU would turn the NaN into zeros, so the poses would be finite and meaningless.
+    let tensors = candle_core::safetensors::load(&weights, &candle_core::Device::Cpu).unwrap();
+    let edit = |suffix: &str, value: f32| {
+        let mut edited = tensors.clone();
+        let (name, t) = tensors.iter().find(|(n, _)| n.ends_with(suffix)).unwrap();
+        let mut values = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        values[0] = value;
+        let shape = t.dims().to_vec();
+        edited.insert(name.clone(), candle_core::Tensor::from_vec(values, shape, t.device()).unwrap());
+        candle_core::safetensors::save(&edited, &weights).unwrap();
+        rehash_last(&run);
+        name.clone()
+    };
+    let nan = edit("conv1.weight", f32::NAN);
+    let said = format!("tensor `{nan}` holds 1 value(s) that are not finite");
+    expect(eval_run(run_s), 6, &["weights.safetensors", &said]);
+    expect(resume(run_s), 6, &["weights.safetensors", &said]);
+    let var = edit("running_var", -1.0);
+    expect(eval_run(run_s), 6, &[&format!("BatchNorm variance `{var}` holds a negative value")]);
+    restore();
     std::fs::write(checkpoints.join("last.json"), "{\"format\": 1,").unwrap();
     expect(eval_run(run_s), 6, &["last.json: corrupt checkpoint file (line 1): malformed JSON"]);
 

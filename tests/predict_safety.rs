@@ -6,7 +6,7 @@
 use crate::predict::{config, dataset, estimator, image, object_1_box, os, predict_args, scene_dir, write};
 use crate::support;
 
-use dprost::workflow::predict::decode::{decode, ExifOrientation};
+use dprost::workflow::predict::decode::{decode, decode_checked, ExifOrientation};
 use dprost::workflow::predict::inputs::{list_images, BoxInput, Camera, Cameras, ImageRef, ImageSource};
 use dprost::workflow::predict::{predict, ImageRecord, PredictSummary};
 use std::path::{Path, PathBuf};
@@ -542,4 +542,59 @@ fn cli_exit_codes_warnings_and_ctrl_c_of_predict_on_awkward_inputs() {
     assert!(!summary(&out).finished);
     let (code, stderr) = run_in(dir.path(), &[&"--image", &image(0), &"--camera", &camera(), &"--out", &out]);
     assert_eq!(code, Some(0), "the same folder again: {stderr}");
+}
+
+/// A PNG that holds its header, `w`×`h` RGB8, and no pixel data: what a forged or corrupt header is.
+fn png_header_only(w: u32, h: u32) -> Vec<u8> {
+    fn crc(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+            }
+        }
+        !c
+    }
+    let chunk = |kind: &[u8], data: &[u8]| {
+        let body = [kind, data].concat();
+        [&(data.len() as u32).to_be_bytes()[..], &body, &crc(&body).to_be_bytes()].concat()
+    };
+    let ihdr = [&w.to_be_bytes()[..], &h.to_be_bytes(), &[8, 2, 0, 0, 0]].concat();
+    // A zlib stream of one zero byte: the first row's filter byte, and no pixel.
+    let idat = chunk(b"IDAT", &[0x78, 0x9c, 0x63, 0x00, 0x00, 0x00, 0x01, 0x00, 0x01]);
+    [&b"\x89PNG\r\n\x1a\n"[..], &chunk(b"IHDR", &ihdr), &idat, &chunk(b"IEND", &[])].concat()
+}
+
+#[test]
+fn an_image_whose_header_declares_too_many_pixels_or_another_size_is_refused_before_decoding() {
+    let ds = dataset();
+    let est = estimator(&ds);
+    let dir = tempfile::tempdir().expect("tmp");
+    // 60000 × 60000 RGB, 10 GB decoded, from a file of 66 bytes: refused from its header, not allocated.
+    let huge = dir.path().join("huge.png");
+    std::fs::write(&huge, png_header_only(60_000, 60_000)).expect("write");
+    let err = support::error_of(decode(&huge, ExifOrientation::Ignore).expect_err("huge"), "malformed");
+    assert!(
+        err.contains("its header declares 60000×60000 pixels, 10299 MiB decoded, over the 512 MiB"),
+        "{err}"
+    );
+    // The camera's size refuses an image before its pixels are decoded: this header-only file would fail
+    // to decode (no pixel data), so the size error shows that nothing was decoded first.
+    let frames = dir.path().join("frames");
+    std::fs::create_dir_all(&frames).expect("mkdir");
+    std::fs::write(frames.join("big.png"), png_header_only(2000, 1500)).expect("write");
+    let checked = decode_checked(&frames.join("big.png"), ExifOrientation::Ignore, &|size, exif| {
+        assert_eq!((size, exif), ((2000, 1500), 1));
+        Err(dprost::Error::argument("check", "refused from the header"))
+    });
+    assert!(checked.expect_err("refused").to_string().contains("refused from the header"));
+    let cfg = config(ImageSource::Dir(frames.clone()), camera(), no_boxes(), dir.path().join("out"));
+    let done = predict(&est, &ds, &cfg).expect("predict");
+    let skipped: Vec<&str> = done.skipped.iter().map(|s| s.error.as_str()).collect();
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert!(
+        skipped[0].contains("this one is 2000×1500"),
+        "the camera's size, not a decode error: {skipped:?}"
+    );
 }

@@ -3,7 +3,7 @@
 
 use super::checkpoint::{CheckpointDir, Slot};
 use super::run_dir::RunDir;
-use crate::backend::vars_bytes;
+use crate::backend::{all_finite, vars_bytes};
 use crate::bop::Dataset;
 use crate::config::TrainConfig;
 use crate::error::{candle_message, Error, Result};
@@ -138,7 +138,8 @@ impl TrainedCascade {
     }
 }
 
-/// Loads `path` into the variables of `varmap`, refusing missing, extra or differently shaped variables.
+/// Loads `path` into the variables of `varmap`, refusing missing, extra or differently shaped variables, and
+/// values that are not finite or BatchNorm variances below 0 (a corrupt checkpoint).
 pub(crate) fn load_checked(
     varmap: &VarMap,
     path: &Path,
@@ -171,7 +172,13 @@ pub(crate) fn load_checked(
                 ),
             ));
         }
-        var.set(&t.to_dtype(DType::F32)?.to_device(device)?)?;
+        let t = t.to_dtype(DType::F32)?;
+        check_finite(path, name, &t)?;
+        if name.ends_with("running_var") && t.flatten_all()?.min(0)?.to_scalar::<f32>()? < 0.0 {
+            let msg = format!("corrupt checkpoint: BatchNorm variance `{name}` holds a negative value");
+            return Err(Error::checkpoint(path, msg));
+        }
+        var.set(&t.to_device(device)?)?;
     }
     if let Some(name) = file.keys().find(|k| !vars.contains_key(*k)) {
         let extra = file.keys().filter(|k| !vars.contains_key(*k)).count();
@@ -181,6 +188,25 @@ pub(crate) fn load_checked(
         ));
     }
     Ok(())
+}
+
+/// Refuses the tensor `name` of the checkpoint `path` when a value of it is NaN or infinite: a corrupt
+/// checkpoint, whose poses would not be finite either.
+pub(crate) fn check_finite(path: &Path, name: &str, tensor: &Tensor) -> Result<()> {
+    if all_finite(tensor)? {
+        return Ok(());
+    }
+    let values = tensor.flatten_all()?.to_vec1::<f32>()?;
+    let Some(at) = values.iter().position(|v| !v.is_finite()) else { return Ok(()) };
+    let count = values.iter().filter(|v| !v.is_finite()).count();
+    Err(Error::checkpoint(
+        path,
+        format!(
+            "corrupt checkpoint: tensor `{name}` holds {count} value(s) that are not finite (the first: {}, at \
+             index {at}); every weight must be a finite number",
+            values[at]
+        ),
+    ))
 }
 
 /// Every tensor of a checkpoint's weights file, by name, on the CPU; a file that is not safetensors is a

@@ -13,8 +13,8 @@ mod symmetric;
 pub use symmetric::{authors_symmetric_objects, imported_symmetric_objects};
 
 use super::checkpoint::{write_tensors, Progress, RunningMetrics, Slot};
+use super::load::check_finite;
 use super::run_dir::RunDir;
-use crate::backend::all_finite;
 use crate::compat::{Compat, OFFICIAL_IMG_RATIO};
 use crate::config::{Backbone, Projector, SymmetricLoss, TrainConfig};
 use crate::error::{Error, Result};
@@ -343,25 +343,6 @@ pub fn read_official(path: &Path) -> Result<OfficialCheckpoint> {
         module_prefix,
         settings: settings_of(&top),
     })
-}
-
-/// Refuses the tensor `name` of the checkpoint `path` when a value of it is NaN or infinite: a corrupt
-/// checkpoint, whose poses would not be finite either.
-fn check_finite(path: &Path, name: &str, tensor: &Tensor) -> Result<()> {
-    if all_finite(tensor)? {
-        return Ok(());
-    }
-    let values = tensor.flatten_all()?.to_vec1::<f32>()?;
-    let Some(at) = values.iter().position(|v| !v.is_finite()) else { return Ok(()) };
-    let count = values.iter().filter(|v| !v.is_finite()).count();
-    Err(Error::checkpoint(
-        path,
-        format!(
-            "corrupt checkpoint: tensor `{name}` holds {count} value(s) that are not finite (the first: {}, at \
-             index {at}); every weight must be a finite number",
-            values[at]
-        ),
-    ))
 }
 
 /// Every variable of the cascade `config` describes, with its shape.

@@ -26,7 +26,7 @@ use crate::util::fs::{create_dir_all, remove_file_if_exists, tmp_path, write_jso
 use crate::util::lock::FolderLock;
 use crate::util::prefetch::for_each_prefetched;
 use crate::util::signal::StopFlag;
-use decode::{decode, describe, Decoded, ExifOrientation};
+use decode::{decode_checked, describe, Decoded, ExifOrientation};
 use inputs::{check_given, list_images, BoxInput, Boxes, Cameras, ImageRef, ImageSource};
 use outputs::{
     check_output_folder, check_planned_outputs, input_files, planned_files, remove_earlier_outputs, PICTURES,
@@ -322,7 +322,16 @@ fn refine_images<'a, R: PoseRefiner>(
     let numbered: Vec<(usize, &ImageRef)> = images.iter().enumerate().collect();
     let read = |&(_, image): &(usize, &ImageRef)| {
         let start = Instant::now();
-        let decoded = decode(&image.path, cfg.exif_orientation);
+        // An image of another size than its camera's is refused from its header, before its pixels are
+        // decoded (a camera entry's own error comes when the image is prepared).
+        let check_size = |size, exif| match cameras.get(image) {
+            Ok(camera) => {
+                let upright = cfg.exif_orientation == ExifOrientation::Apply && exif != 1;
+                camera.check_size(&cfg.camera, size, exif, upright)
+            }
+            Err(_) => Ok(()),
+        };
+        let decoded = decode_checked(&image.path, cfg.exif_orientation, &check_size);
         (decoded, start.elapsed().as_secs_f64() * 1e3)
     };
     let (mut warned, mut warned_centre, mut warned_scene) = (false, false, false);

@@ -4,7 +4,7 @@
 use crate::bop::check::check_complete;
 use crate::error::{Error, Result};
 use image::metadata::Orientation;
-use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, RgbImage};
+use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits, RgbImage};
 use serde::{Deserialize, Serialize};
 use std::io::Read;
 use std::path::Path;
@@ -29,9 +29,24 @@ pub struct Decoded {
     pub exif: u8,
 }
 
+/// The most memory that decoding one image may take: image's own default, which `eval`, `carve` and `train`
+/// read their images under.
+const MAX_DECODED_BYTES: u64 = 512 << 20;
+
 /// Decodes the PNG or JPEG at `path` to RGB under `mode`, after checking that the file is complete (see
-/// [`check_complete`]); errors name the file, and say so of one that is empty or cut off within its header.
+/// [`check_complete`]); errors name the file, and say so of one that is empty or cut off within its header,
+/// and of one whose header declares more pixels than [`MAX_DECODED_BYTES`] hold.
 pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
+    decode_checked(path, mode, &|_, _| Ok(()))
+}
+
+/// [`decode`], refusing the image with `check`'s error, given the size the image will have (upright under
+/// [`ExifOrientation::Apply`]) and its EXIF orientation, before its pixels are decoded.
+pub fn decode_checked(
+    path: &Path,
+    mode: ExifOrientation,
+    check: &dyn Fn((u32, u32), u8) -> Result<()>,
+) -> Result<Decoded> {
     let fail = |e| Error::image(path, e);
     // A pipe or device reports no length: only a plain file is known to be empty.
     if std::fs::metadata(path).is_ok_and(|m| m.is_file() && m.len() == 0) {
@@ -51,11 +66,39 @@ pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
     // of a cut-off JPEG with grey, without an error.
     check_complete(path, format)?;
     let orientation = decoder.orientation().map_err(fail)?;
+    let (w, h) = decoder.dimensions();
+    let turned = mode == ExifOrientation::Apply && swaps_axes(orientation);
+    check(if turned { (h, w) } else { (w, h) }, orientation.to_exif())?;
+    let bytes = decoder.total_bytes();
+    if bytes > MAX_DECODED_BYTES {
+        let msg = format!(
+            "its header declares {w}×{h} pixels, {} MiB decoded, over the {} MiB an image may take: a \
+             corrupt header, or an image to scale down first",
+            bytes >> 20,
+            MAX_DECODED_BYTES >> 20
+        );
+        return Err(Error::malformed(path, None, msg));
+    }
+    let mut limits = Limits::default();
+    limits.max_alloc = Some(MAX_DECODED_BYTES);
+    limits.reserve(bytes).map_err(fail)?;
+    decoder.set_limits(limits).map_err(fail)?;
     let mut image = DynamicImage::from_decoder(decoder).map_err(fail)?;
     if mode == ExifOrientation::Apply {
         image.apply_orientation(orientation);
     }
     Ok(Decoded { rgb: image.to_rgb8(), exif: orientation.to_exif() })
+}
+
+/// Whether `orientation` turns the image by 90°, so that its width and height swap.
+fn swaps_axes(orientation: Orientation) -> bool {
+    matches!(
+        orientation,
+        Orientation::Rotate90
+            | Orientation::Rotate270
+            | Orientation::Rotate90FlipH
+            | Orientation::Rotate270FlipH
+    )
 }
 
 /// Whether the file `path`, whose header did not decode, starts as a file of `format` does (its magic bytes)
