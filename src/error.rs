@@ -176,9 +176,18 @@ impl Error {
         Error::Malformed { path: path.into(), line, msg, source: None }
     }
 
-    /// An image that could not be decoded or encoded (an I/O failure stays an [`Error::Io`]).
+    /// An image that could not be decoded or encoded (an I/O failure stays an [`Error::Io`], except the end
+    /// of a file that its decoder met early: a file cut off, malformed).
     pub fn image(path: impl Into<PathBuf>, source: image::ImageError) -> Self {
         match source {
+            image::ImageError::IoError(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+                Error::Malformed {
+                    path: path.into(),
+                    line: None,
+                    msg: format!("the file is cut off: its data end early ({e})"),
+                    source: Some(Box::new(e)),
+                }
+            }
             image::ImageError::IoError(e) => Error::io(path, e),
             other => Error::Malformed {
                 path: path.into(),

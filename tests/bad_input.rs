@@ -312,6 +312,23 @@ fn a_mask_depth_or_rgb_image_whose_size_contradicts_its_image_or_camera_is_a_dat
 }
 
 #[test]
+fn an_image_cut_off_anywhere_is_malformed_not_missing() {
+    let (_dir, root) = tiny_copy();
+    let mask = root.join("test/000002/mask_visib/000001_000000.png");
+    let whole = std::fs::read(&mask).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let split = ds.split("test").unwrap();
+    // Cut within the signature, within the header and within the data: each a file that breaks its format
+    // (exit 4), where the decoder met the end of the file early (an I/O error of kind UnexpectedEof).
+    for cut in [0, 5, 33, whole.len() / 2] {
+        std::fs::write(&mask, &whole[..cut]).unwrap();
+        let err = split.scene(2).unwrap().mask(1, 0, true).map(drop).expect_err("cut off");
+        let said = support::error_of(err, "malformed");
+        assert!(said.starts_with(&mask.display().to_string()) && said.contains("cut off"), "{cut}: {said}");
+    }
+}
+
+#[test]
 fn bad_targets() {
     let (_dir, root) = tiny_copy();
     let ds = Dataset::open(&root).unwrap();

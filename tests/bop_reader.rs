@@ -46,6 +46,20 @@ fn unknown_object_is_a_clear_error() {
 }
 
 #[test]
+fn a_split_is_a_folder_of_scenes_under_a_plain_name() {
+    let ds = tiny();
+    for name in ["..", ".", "", "/", "test/..", "nonexist"] {
+        let err = support::error_of(ds.split(name).map(drop).expect_err(name), "data");
+        assert!(
+            err.contains(&format!("split '{name}' does not exist (splits here: [\"test\", \"train\"])")),
+            "{err}"
+        );
+    }
+    let err = support::error_of(ds.split("models").map(drop).expect_err("models"), "data");
+    assert!(err.contains("split 'models' holds no scene (a folder with a numeric name"), "{err}");
+}
+
+#[test]
 fn test_split_scenes_instances_and_camera() {
     let ds = tiny();
     let test = ds.split("test").unwrap();

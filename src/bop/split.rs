@@ -43,10 +43,19 @@ fn has_scene_folder(dir: &Path) -> bool {
 }
 
 impl Split {
-    /// Opens `root/name`; its scenes are the sub-folders with numeric names.
+    /// Opens `root/name`; its scenes are the sub-folders with numeric names. A name that is not a plain
+    /// folder name (empty, `.`, `..`, or with a path separator) names no split, nor does a folder without a
+    /// scene.
     pub(crate) fn open(root: &Path, name: &str) -> Result<Split> {
         let dir = root.join(name);
-        if !dir.is_dir() {
+        let plain = !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\']);
+        if plain && dir.is_dir() && !has_scene_folder(&dir) {
+            return Err(Error::data(
+                dir.display().to_string(),
+                format!("split '{name}' holds no scene (a folder with a numeric name, as 000001)"),
+            ));
+        }
+        if !plain || !dir.is_dir() {
             let mut known: Vec<String> = std::fs::read_dir(root)
                 .map(|rd| {
                     rd.filter_map(|e| e.ok())
