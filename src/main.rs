@@ -38,7 +38,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::try_parse().unwrap_or_else(|err| cmd::eval_run::with_run_only_tip(err).exit());
     dprost::util::threads::candle_ops_on_the_calling_thread();
     if let Some(n) = cli.threads {
         cmd::set_threads(n.into());

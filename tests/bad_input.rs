@@ -374,7 +374,7 @@ fn cli_warns_when_no_estimate_names_a_target() {
         err
     };
     let err = eval("99,0,1,0.5,1 0 0 0 1 0 0 0 1,1 2 3,0.1\n");
-    assert!(err.contains("none of the 1 estimates of") && err.contains("split 'test'"), "{err}");
+    assert!(err.contains("r.csv: none of its 1 estimates names a target of split 'test'"), "{err}");
     let err = eval("");
-    assert!(err.contains("r.csv holds no estimates"), "{err}");
+    assert!(err.contains("r.csv: the file holds no estimates"), "{err}");
 }

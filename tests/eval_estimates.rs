@@ -317,8 +317,8 @@ fn a_comparison_puts_each_methods_report_side_by_side() {
         assert!(out.join(file).is_file(), "{file}");
     }
     let json: Value = serde_json::from_slice(&std::fs::read(out.join("comparison.json")).unwrap()).unwrap();
-    assert_eq!(json[0]["label"], "tiny");
-    assert_eq!(json[1]["mean"]["proj2d"]["2"].as_f64(), Some(100.0));
+    assert_eq!(json["methods"][0]["label"], "tiny");
+    assert_eq!(json["methods"][1]["mean"]["proj2d"]["2"].as_f64(), Some(100.0));
     // A later comparison into the same folder removes the reports of the methods it does not have; a folder
     // holding a file of the user's stays, with that file.
     std::fs::write(out.join("gt").join("notes.txt"), "mine").unwrap();

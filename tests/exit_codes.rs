@@ -82,7 +82,7 @@ fn each_error_kind_has_its_exit_code() {
                 out,
             ],
             2,
-            "<--run <RUN_DIR>...|--checkpoint <FILE>>",
+            "--pictures applies to --run/--checkpoint only",
         ),
     ];
     for (args, code, text) in cases {

@@ -20,6 +20,7 @@ mod data_pipeline;
 mod demo;
 mod eval_as_validation;
 mod eval_estimates;
+mod eval_method_reports;
 mod exit_codes;
 mod grid;
 mod hardening;

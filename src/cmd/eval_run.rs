@@ -20,6 +20,10 @@ use dprost::workflow::eval_run::{
 use dprost::Error;
 use std::path::{Path, PathBuf};
 
+/// The help's heading of the trained model's flags.
+const RUN_ONLY_HEADING: &str =
+    "Trained model (--run or --checkpoint; these flags apply to it only, not to --estimates)";
+
 /// Which checkpoint of a run.
 #[derive(Clone, Copy, ValueEnum)]
 pub enum SlotArg {
@@ -39,9 +43,10 @@ pub enum GtBoxArg {
 }
 
 /// The flags of `dprost eval` for trained models (the `model` group: `--run` or `--checkpoint`), which need
-/// one.
+/// one: each of the others is refused with `--estimates` (and listed under their own heading in the help).
 #[derive(Args)]
 #[command(group(ArgGroup::new("model").args(["run", "checkpoint"])))]
+#[command(next_help_heading = RUN_ONLY_HEADING)]
 pub struct RunArgs {
     /// A training run directory: evaluate its checkpoint (see --slot). Several (`--run runs/lm/obj_*`, or the
     /// flag repeated) for models of different objects, as LINEMOD's one run per object: each target is refined
@@ -52,21 +57,21 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     pub checkpoint: Option<PathBuf>,
     /// The training config of --checkpoint [default: config.json of the run holding it].
-    #[arg(long, value_name = "FILE", requires = "checkpoint")]
+    #[arg(long, value_name = "FILE", requires = "checkpoint", conflicts_with = "estimates")]
     pub config: Option<PathBuf>,
     /// Which checkpoint of --run.
-    #[arg(long, requires = "model", value_enum, default_value = "best")]
+    #[arg(long, conflicts_with = "estimates", value_enum, default_value = "best")]
     pub slot: SlotArg,
     /// 2-D detections (BOP'22 COCO list or GDR-Net map); the best-scoring one per target is refined.
-    #[arg(long, requires = "model", value_name = "FILE", conflicts_with = "gt_boxes")]
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["gt_boxes", "estimates"])]
     pub detections: Option<PathBuf>,
     /// Refine every detection of --detections in the BOP'24 6D detection task's images (an image's 100
     /// best-scored, of the model's objects), not only the best per target: the results file is then a 6D
     /// detection submission, and the localization scores still take each target's best-scored estimates.
-    #[arg(long, requires = "detections", conflicts_with = "gt_boxes")]
+    #[arg(long, requires = "detections", conflicts_with_all = ["gt_boxes", "estimates"])]
     pub every_detection: bool,
     /// Refine from the GT boxes instead of detections.
-    #[arg(long, requires = "model")]
+    #[arg(long, conflicts_with = "estimates")]
     pub gt_boxes: bool,
     /// Score as the end of training scores `validation.test_split` (the "test (best)" table of `dprost train`
     /// and `test` in summary.json, the same numbers): with the validation code, on every GT instance of the
@@ -74,42 +79,74 @@ pub struct RunArgs {
     /// and Proj2D@5px over all instances, mean RE and TE. Writes OUT/validation.json.
     #[arg(
         long,
-        requires = "model",
         conflicts_with_all = [
-            "detections", "gt_boxes", "stages", "targets", "detection_images", "symmetric", "vertices", "objects",
+            "estimates", "detections", "gt_boxes", "stages", "targets", "detection_images", "symmetric", "vertices", "objects",
             "skip_vsd", "pictures", "box3d", "seed", "batch_size", "dataset_name",
         ]
     )]
     pub as_validation: bool,
     /// Gaussian noise on each GT box corner, as a fraction of the box's w (x) and h (y), as in training: not
     /// clamped to the image, so a box it moves wholly off its image is refused before any work.
-    #[arg(long, default_value_t = 0.0, requires = "gt_boxes")]
+    #[arg(long, default_value_t = 0.0, requires = "gt_boxes", conflicts_with = "estimates")]
     pub box_noise: f64,
     /// Which GT box.
-    #[arg(long, value_enum, default_value = "obj", requires = "gt_boxes")]
+    #[arg(long, value_enum, default_value = "obj", requires = "gt_boxes", conflicts_with = "estimates")]
     pub gt_box: GtBoxArg,
     /// Seed of the box noise.
-    #[arg(long, requires = "model", default_value_t = 0)]
+    #[arg(long, conflicts_with = "estimates", default_value_t = 0)]
     pub seed: u64,
     /// Use only the first N stages of the cascade.
-    #[arg(long, requires = "model", value_name = "N")]
+    #[arg(long, conflicts_with = "estimates", value_name = "N")]
     pub stages: Option<usize>,
     /// Crops per forward pass: the targets of consecutive images fill a batch (on the CPU the poses are the
     /// same at any size; only the time changes).
-    #[arg(long, requires = "model", default_value_t = 16)]
+    #[arg(long, conflicts_with = "estimates", default_value_t = 16)]
     pub batch_size: usize,
     /// Number of test images drawn into OUT/pictures (0 = none).
-    #[arg(long, requires = "model", default_value_t = 8)]
+    #[arg(long, conflicts_with = "estimates", default_value_t = 8)]
     pub pictures: usize,
     /// Also draw the 3-D bounding boxes.
-    #[arg(long, requires = "model")]
+    #[arg(long, conflicts_with = "estimates")]
     pub box3d: bool,
     /// The device: cpu or cuda:N.
-    #[arg(long, requires = "model", default_value = "cpu")]
+    #[arg(long, conflicts_with = "estimates", default_value = "cpu")]
     pub device: String,
-    /// The dataset name in the results file name [default: the dataset folder's name].
-    #[arg(long, requires = "model")]
+    /// The dataset name in the name of the results file that the model's evaluation writes [default: the
+    /// dataset folder's name]; an evaluation of --estimates names the dataset by its folder.
+    #[arg(long, conflicts_with = "estimates")]
     pub dataset_name: Option<String>,
+}
+
+/// `err`, a command line clap refused, with a tip where it gave a flag of a trained model's evaluation with
+/// `--estimates`: that the flag applies to `--run`/`--checkpoint` only.
+pub fn with_run_only_tip(mut err: clap::Error) -> clap::Error {
+    use clap::error::{ContextKind, ContextValue, ErrorKind};
+    if err.kind() != ErrorKind::ArgumentConflict {
+        return err;
+    }
+    let texts = |value: Option<&ContextValue>| match value {
+        Some(ContextValue::String(text)) => vec![text.clone()],
+        Some(ContextValue::Strings(texts)) => texts.clone(),
+        _ => Vec::new(),
+    };
+    let given =
+        texts(err.get(ContextKind::InvalidArg)).into_iter().chain(texts(err.get(ContextKind::PriorArg)));
+    let flags: Vec<String> = given.filter_map(|t| t.split(' ').next().map(str::to_string)).collect();
+    let run_only: Vec<String> = RunArgs::augment_args(clap::Command::new("eval"))
+        .get_arguments()
+        .filter(|a| !["run", "checkpoint"].contains(&a.get_id().as_str()))
+        .filter_map(|a| a.get_long().map(|long| format!("--{long}")))
+        .collect();
+    let flag = flags.iter().find(|f| run_only.contains(f));
+    if let (Some(flag), true) = (flag, flags.iter().any(|f| f == "--estimates")) {
+        let tip = format!(
+            "{flag} applies to --run/--checkpoint only (a trained model's evaluation): --estimates scores \
+             results files as they are, so leave {flag} out (`dprost help eval` lists these flags under \
+             \"Trained model\")"
+        );
+        err.insert(ContextKind::Suggested, ContextValue::StyledStrs(vec![tip.into()]));
+    }
+    err
 }
 
 impl RunArgs {

@@ -1,35 +1,47 @@
 //! Several methods scored on the same targets, side by side: a table of their means over objects, one of
 //! their pooled BOP19 average recalls, one of their BOP'24 6D detection scores, one of each object's
-//! ADD(-S)@0.1d, the best of each column in bold, and their mean recall curves in one figure
-//! (`comparison.md`, `comparison.json`, `comparison.png`).
+//! ADD(-S)@0.1d, the best of each column in bold, each method's warnings, and their mean recall curves in one
+//! figure (`comparison.md`, `comparison.json`, `comparison.png`).
 
+use super::bop24::Bop24Precisions;
 use super::curves::{mean_curves, mean_detection_curves, write_curves};
-use super::folder::{finish_evaluation, remove_earlier_evaluation};
+use super::folder::{evaluation_names, finish_evaluation, remove_earlier_evaluation};
 use super::report::{
     score_table_header, table_header, time_text, Report, Scores, UnmatchedEstimates, BOP19_COLUMNS,
     BOP24_COLUMNS, SCORE_COLUMNS,
 };
+use crate::bop::ModelSet;
 use crate::error::{Error, Result};
 use crate::util::fs::{create_dir_all, read_json, write_atomic, write_json_atomic};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Names the methods of several results files, each given as `FILE` or `NAME=FILE`: the name given, else
 /// the file's stem, else (where two files share a stem, as two runs' `dprost_lm-test.csv`) the name of its
-/// folder, a dash and the stem. A `NAME=FILE` that is itself an existing file is taken as a file.
-pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
+/// folder, a dash and the stem. A value that is an existing path is a file, whatever it holds; another is
+/// split at its first `=`. A NAME holding a path separator is an error (naming `--estimates`) where its FILE
+/// exists; where that does not exist either, the whole value is taken as a file (a path through a folder
+/// whose name holds `=`), which the caller finds missing.
+pub fn label_results_files(values: &[PathBuf]) -> Result<Vec<(String, PathBuf)>> {
     let stem = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let named: Vec<(Option<String>, PathBuf)> = values
-        .iter()
-        .map(|v| match v.to_str().and_then(|t| t.split_once('=')) {
-            Some((name, file)) if !v.exists() && !name.contains('/') => (Some(name.to_string()), file.into()),
+    let mut named: Vec<(Option<String>, PathBuf)> = Vec::with_capacity(values.len());
+    for v in values {
+        let split = v.to_str().and_then(|t| t.split_once('=')).filter(|_| !v.exists());
+        named.push(match split {
+            Some((name, file)) if !name.contains(['/', '\\']) => (Some(name.to_string()), file.into()),
+            Some((name, file)) if Path::new(file).exists() => {
+                return Err(Error::config(
+                    "--estimates",
+                    format!("'{name}={file}': a method name (NAME=FILE) cannot hold '/' or '\\'"),
+                ))
+            }
             _ => (None, v.clone()),
-        })
-        .collect();
+        });
+    }
     let shared = |p: &Path| named.iter().filter(|(n, q)| n.is_none() && stem(q) == stem(p)).count() > 1;
-    named
+    Ok(named
         .iter()
         .map(|(name, path)| {
             let label = match name {
@@ -42,7 +54,7 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
             };
             (label, path.clone())
         })
-        .collect()
+        .collect())
 }
 
 /// Checks the labels of a comparison's methods, before any is scored: each can name its folder beside the
@@ -50,10 +62,10 @@ pub fn label_results_files(values: &[PathBuf]) -> Vec<(String, PathBuf)> {
 pub fn check_method_labels<'a>(labels: impl IntoIterator<Item = &'a str>) -> Result<()> {
     let mut seen = BTreeSet::new();
     for label in labels {
-        if !names_a_folder(label) {
+        if let Some(why) = not_a_folder_name(label) {
             return Err(Error::config(
                 "--estimates",
-                format!("'{label}' cannot name a method's folder: give it another name (NAME=FILE)"),
+                format!("'{label}' cannot name a method's folder ({why}): give it another name (NAME=FILE)"),
             ));
         }
         if !seen.insert(label) {
@@ -96,7 +108,26 @@ pub struct Comparison {
     methods: Vec<Method>,
 }
 
-/// What `comparison.json` holds of one method.
+/// What `comparison.json` holds: what was evaluated, as `comparison.md`'s header says it, and the methods.
+#[derive(Serialize)]
+struct ComparisonSummary<'a> {
+    dataset: &'a Path,
+    split: &'a str,
+    targets: &'a str,
+    /// The images of the 6D detection scores and how many (`None` without those scores).
+    detection_images: Option<&'a str>,
+    detection_image_count: Option<usize>,
+    symmetric_objects: &'a [u32],
+    symmetric_source: &'a str,
+    vertices: ModelSet,
+    /// Whether VSD, and so AR, were left out; `vsd_skipped` says why.
+    skip_vsd: bool,
+    vsd_skipped: Option<&'a str>,
+    methods: Vec<MethodSummary<'a>>,
+}
+
+/// What `comparison.json` holds of one method: its counts, means and pooled scores, BOP'24 means, each
+/// object's ADD(-S)@0.1d and its warnings.
 #[derive(Serialize)]
 struct MethodSummary<'a> {
     label: &'a str,
@@ -106,6 +137,40 @@ struct MethodSummary<'a> {
     mean: &'a Scores,
     pooled: &'a Scores,
     time_per_image_s: Option<f64>,
+    bop24: Option<Bop24Summary<'a>>,
+    #[serde(rename = "add(-s)_0.1d_per_object")]
+    add_s_or_add_per_object: BTreeMap<u32, f64>,
+    warnings: &'a [String],
+}
+
+/// A method's BOP'24 6D detection scores in `comparison.json`: the estimates ranked and the mean over
+/// objects, as in its `report.json`.
+#[derive(Serialize)]
+struct Bop24Summary<'a> {
+    estimates: usize,
+    mean: &'a Bop24Precisions,
+}
+
+impl<'a> MethodSummary<'a> {
+    fn of(m: &'a Method) -> Self {
+        let r = &m.report;
+        MethodSummary {
+            label: &m.label,
+            estimates: r.estimates,
+            unmatched_estimates: r.unmatched_estimates,
+            unmatched: r.unmatched,
+            mean: &r.mean,
+            pooled: &r.pooled,
+            time_per_image_s: r.time_per_image_s,
+            bop24: r.bop24.as_ref().map(|d| Bop24Summary { estimates: d.estimates, mean: &d.mean }),
+            add_s_or_add_per_object: r
+                .objects
+                .iter()
+                .map(|(&id, o)| (id, o.scores.add_s_or_add.d01))
+                .collect(),
+            warnings: &r.warnings,
+        }
+    }
 }
 
 impl Comparison {
@@ -147,17 +212,31 @@ impl Comparison {
         &self.methods
     }
 
-    /// The comparison as Markdown: what was evaluated, the means over objects, each object's ADD(-S)@0.1d
-    /// and the figure.
+    /// The comparison as Markdown: what was evaluated, the methods' warnings, the means over objects with
+    /// their figure, the pooled BOP19 average recalls, the 6D detection mAPs with their figure and each
+    /// object's ADD(-S)@0.1d.
     pub fn to_markdown(&self) -> String {
         let first = &self.methods[0].report;
         let mut s = String::new();
         let _ = writeln!(s, "# dprost comparison\n");
         let _ = writeln!(s, "- dataset: `{}`, split `{}`", first.dataset.display(), first.split);
         let _ = writeln!(s, "- targets: {}", first.targets);
+        if let Some(d) = &first.bop24 {
+            let _ = writeln!(s, "- 6D detection images: {}", d.images);
+        }
         let sym: Vec<String> = first.symmetric_objects.iter().map(u32::to_string).collect();
         let sym = if sym.is_empty() { "none".to_string() } else { sym.join(", ") };
         let _ = writeln!(s, "- symmetric objects: {sym} (from {})\n", first.symmetric_source);
+        let warned: Vec<&Method> = self.methods.iter().filter(|m| !m.report.warnings.is_empty()).collect();
+        if !warned.is_empty() {
+            let _ = writeln!(s, "## Warnings\n");
+            for m in warned {
+                for warning in &m.report.warnings {
+                    let _ = writeln!(s, "- {}: {warning}", m.label);
+                }
+            }
+            s.push('\n');
+        }
         let _ = writeln!(s, "## Mean over objects\n");
         s.push_str(&score_table_header(&["method", "est.", "not scored"]));
         let best: Vec<String> = SCORE_COLUMNS
@@ -172,6 +251,7 @@ impl Comparison {
             }
             s.push('\n');
         }
+        let _ = writeln!(s, "\nMean recall against the threshold: ![comparison]({COMPARISON_PNG})");
         let _ = writeln!(s, "\n## BOP19 average recall, pooled over instances\n");
         let columns = BOP19_COLUMNS.iter().map(|c| c.header).chain(["time per image"]);
         s.push_str(&table_header(std::iter::once("method").chain(columns)));
@@ -185,6 +265,9 @@ impl Comparison {
                 let _ = write!(s, " {} |", bold_if(c.format(&m.report.pooled.bop19), best));
             }
             let _ = writeln!(s, " {} |", time_text(m.report.time_per_image_s));
+        }
+        if let Some(why) = &first.bop19.vsd_skipped {
+            let _ = writeln!(s, "\nAR and AR_VSD are \"–\": VSD, and so AR, not computed: {why}.");
         }
         let detection: Option<Vec<_>> = self.methods.iter().map(|m| m.report.bop24.as_ref()).collect();
         if let Some(detection) = detection {
@@ -231,10 +314,9 @@ impl Comparison {
         }
         let _ = writeln!(
             s,
-            "\nRecalls and AUCs in %, the best of each column in bold. Not scored: estimates beyond their \
-             target's instance count or for no target (each method's report says which). Each method's own \
-             report is in the folder of its name.\n\nMean recall against the threshold: ![comparison]({})",
-            COMPARISON_PNG
+            "\nRecalls and AUCs in %, the best of each column in bold (none where every method shows the same). \
+             Not scored: estimates beyond their target's instance count or for no target (each method's report \
+             says which). Each method's own report is in the folder of its name."
         );
         s
     }
@@ -245,19 +327,20 @@ impl Comparison {
     pub fn write(&self, out_dir: &Path) -> Result<()> {
         create_dir_all(out_dir)?;
         remove_earlier_evaluation(out_dir)?;
-        let summary: Vec<MethodSummary> = self
-            .methods
-            .iter()
-            .map(|m| MethodSummary {
-                label: &m.label,
-                estimates: m.report.estimates,
-                unmatched_estimates: m.report.unmatched_estimates,
-                unmatched: m.report.unmatched,
-                mean: &m.report.mean,
-                pooled: &m.report.pooled,
-                time_per_image_s: m.report.time_per_image_s,
-            })
-            .collect();
+        let first = &self.methods[0].report;
+        let summary = ComparisonSummary {
+            dataset: &first.dataset,
+            split: &first.split,
+            targets: &first.targets,
+            detection_images: first.bop24.as_ref().map(|d| d.images.as_str()),
+            detection_image_count: first.bop24.as_ref().map(|d| d.image_count),
+            symmetric_objects: &first.symmetric_objects,
+            symmetric_source: &first.symmetric_source,
+            vertices: first.vertices,
+            skip_vsd: first.bop19.vsd_skipped.is_some(),
+            vsd_skipped: first.bop19.vsd_skipped.as_deref(),
+            methods: self.methods.iter().map(MethodSummary::of).collect(),
+        };
         write_json_atomic(&out_dir.join(COMPARISON_JSON), &summary)?;
         for m in &self.methods {
             m.report.write(&out_dir.join(&m.label))?;
@@ -279,30 +362,53 @@ impl Comparison {
 }
 
 /// The folders of the methods of the comparison in `out_dir`, as its `comparison.json` lists them (those
-/// whose labels can name a folder); none without one.
+/// whose labels can name a folder; the list alone, as written before the file held what was evaluated, too);
+/// none without one.
 pub(super) fn comparison_methods(out_dir: &Path) -> Vec<PathBuf> {
     #[derive(Deserialize)]
     struct Earlier {
         label: String,
     }
-    let earlier = read_json::<Vec<Earlier>>(&out_dir.join(COMPARISON_JSON)).unwrap_or_default();
-    earlier.into_iter().filter(|e| names_a_folder(&e.label)).map(|e| out_dir.join(e.label)).collect()
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Written {
+        Summary { methods: Vec<Earlier> },
+        List(Vec<Earlier>),
+    }
+    let earlier = match read_json::<Written>(&out_dir.join(COMPARISON_JSON)) {
+        Ok(Written::Summary { methods } | Written::List(methods)) => methods,
+        Err(_) => Vec::new(),
+    };
+    earlier
+        .into_iter()
+        .filter(|e| not_a_folder_name(&e.label).is_none())
+        .map(|e| out_dir.join(e.label))
+        .collect()
 }
 
-/// Whether `label` can name a method's folder beside the comparison files.
-fn names_a_folder(label: &str) -> bool {
-    !label.is_empty()
-        && !label.starts_with('.')
-        && !label.contains(['/', '\\'])
-        && !COMPARISON_FILES.contains(&label)
+/// Why `label` cannot name a method's folder beside the comparison's files; `None` where it can.
+fn not_a_folder_name(label: &str) -> Option<&'static str> {
+    if label.is_empty() {
+        Some("it is empty")
+    } else if label.starts_with('.') {
+        Some("it starts with '.'")
+    } else if label.contains(['/', '\\']) {
+        Some("it holds a path separator")
+    } else if evaluation_names().any(|name| name.eq_ignore_ascii_case(label)) {
+        Some("an evaluation writes a file or folder of that name into --out")
+    } else {
+        None
+    }
 }
 
-/// The largest of `values` as shown (numbers; "–" is none), or "" when there is none.
+/// The largest of `values` as shown (numbers; "–" is none), or "" when there is none or every value shows
+/// the same.
 fn best_text(values: impl Iterator<Item = String>) -> String {
-    values
-        .filter_map(|v| v.parse::<f64>().ok().map(|x| (x, v)))
-        .max_by(|a, b| a.0.total_cmp(&b.0))
-        .map_or(String::new(), |(_, v)| v)
+    let numbers: Vec<(f64, String)> = values.filter_map(|v| v.parse::<f64>().ok().map(|x| (x, v))).collect();
+    if numbers.windows(2).all(|w| w[0].1 == w[1].1) {
+        return String::new();
+    }
+    numbers.into_iter().max_by(|a, b| a.0.total_cmp(&b.0)).map_or(String::new(), |(_, v)| v)
 }
 
 /// `value` in bold when it shows the best value.
@@ -333,7 +439,7 @@ mod tests {
         .map(PathBuf::from)
         .chain([odd.clone()])
         .collect();
-        let labels: Vec<(String, PathBuf)> = label_results_files(&values);
+        let labels: Vec<(String, PathBuf)> = label_results_files(&values).unwrap();
         let names: Vec<&str> = labels.iter().map(|(l, _)| l.as_str()).collect();
         assert_eq!(names, ["ours", "a-dprost_lm-test", "b-dprost_lm-test", "gdrnet_lm-test", "a=b"]);
         assert_eq!(labels[0].1, PathBuf::from("runs/x/dprost_lm-test.csv"));

@@ -6,7 +6,8 @@
 //! where one was cut off. Files of the user's stay.
 
 use super::comparison::{
-    comparison_methods, COMPARISON_DETECTION_PNG, COMPARISON_JSON, COMPARISON_MD, COMPARISON_PNG,
+    comparison_methods, COMPARISON_DETECTION_PNG, COMPARISON_FILES, COMPARISON_JSON, COMPARISON_MD,
+    COMPARISON_PNG,
 };
 use super::report::REPORT_FILES;
 use crate::error::{Error, Result};
@@ -62,10 +63,24 @@ pub fn is_pictures_folder(dir: &Path) -> bool {
     std::fs::read_to_string(dir.join(PICTURES_INDEX)).is_ok_and(|t| t.starts_with(PICTURES_INDEX_TITLE))
 }
 
+/// The per-stage files of a trained model's evaluation.
+const STAGE_FILES: [&str; 3] = [STAGES_JSON, STAGES_PNG, STAGES_DETECTION_PNG];
+
+/// The names in an evaluation's folder, besides a report's, a comparison's and the per-stage files, that an
+/// evaluation writes there: the scores by the validation code, the pictures, the list of a move under way and
+/// the staging folder.
+const OTHER_NAMES: [&str; 4] = [VALIDATION_JSON, PICTURES_DIR, UNFINISHED_JSON, STAGING_DIR];
+
+/// Every fixed name that an evaluation of any kind writes into its folder (a trained model's results CSV, named
+/// by its dataset, aside): a comparison's method cannot name its folder so.
+pub(super) fn evaluation_names() -> impl Iterator<Item = &'static str> {
+    REPORT_FILES.into_iter().chain(COMPARISON_FILES).chain(STAGE_FILES).chain(OTHER_NAMES)
+}
+
 /// The names a trained model's evaluation writes into its folder: its results CSV `results_csv`, the report's
 /// files, the per-stage files and, when it draws them, the pictures folder.
 pub fn trained_evaluation_files(results_csv: &str, pictures: bool) -> Vec<String> {
-    let fixed = REPORT_FILES.iter().chain(&[STAGES_JSON, STAGES_PNG, STAGES_DETECTION_PNG]);
+    let fixed = REPORT_FILES.iter().chain(&STAGE_FILES);
     let files = std::iter::once(results_csv).chain(fixed.copied()).chain(pictures.then_some(PICTURES_DIR));
     files.map(str::to_string).collect()
 }

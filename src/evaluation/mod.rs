@@ -109,7 +109,7 @@ pub fn evaluate(
         gts.retain(|g| objects.contains(&g.obj_id));
     }
     let missing_gt_info = targets::unknown_visibility(&split, gts.iter().chain(&detection_gts));
-    let time_per_image_s = time_per_image(estimates);
+    let (time_per_image_s, time_warning) = time_per_image(estimates);
     let (symmetric, symmetric_source) = match &opts.symmetric {
         Some(ids) => {
             let source = opts.symmetric_source.clone().unwrap_or_else(|| "--symmetric".to_string());
@@ -258,6 +258,8 @@ pub fn evaluate(
     let all: Vec<(&InstanceResult, f64)> =
         instances.iter().map(|i| (i, objects[&i.obj_id].diameter)).collect();
     let object_scores: Vec<Scores> = per_object.values().map(|o: &ObjectReport| o.scores).collect();
+    let metres_warning = translation_scale.and_then(|t| t.metres_warning());
+    let count_warning = unscored_warning(estimates.len(), &unmatched, split.name());
     Ok(Report {
         model: None,
         dataset: dataset.root().to_path_buf(),
@@ -274,6 +276,7 @@ pub fn evaluate(
         translation_scale,
         missing_gt_info,
         time_per_image_s,
+        warnings: [time_warning, metres_warning, count_warning].into_iter().flatten().collect(),
         objects: per_object,
         mean: mean_scores(&object_scores),
         pooled: scores(&all),
@@ -347,26 +350,40 @@ fn median(mut values: Vec<f64>) -> Option<f64> {
 
 /// The mean over images of their estimates' `time`, as the BOP toolkit reports it: `None` where an estimate
 /// gives none (a negative time, BOP's −1) or where an image's estimates differ by more than 1 ms (the toolkit
-/// refuses such a file; here a warning names the image).
-fn time_per_image(estimates: &[Estimate]) -> Option<f64> {
+/// refuses such a file), then with the warning that names the image.
+fn time_per_image(estimates: &[Estimate]) -> (Option<f64>, Option<String>) {
     let mut times: BTreeMap<(u32, u32), f64> = BTreeMap::new();
     for e in estimates {
         if e.time.is_nan() || e.time < 0.0 {
-            return None;
+            return (None, None);
         }
         let t = *times.entry((e.scene_id, e.im_id)).or_insert(e.time);
         if (t - e.time).abs() > 0.001 {
-            tracing::warn!(
+            let warning = format!(
                 "the estimates of scene {} image {} give different times ({t} and {} s): no time per image is \
                  reported (the BOP toolkit refuses such a file)",
-                e.scene_id,
-                e.im_id,
-                e.time
+                e.scene_id, e.im_id, e.time
             );
-            return None;
+            return (None, Some(warning));
         }
     }
-    (!times.is_empty()).then(|| times.values().sum::<f64>() / times.len() as f64)
+    ((!times.is_empty()).then(|| times.values().sum::<f64>() / times.len() as f64), None)
+}
+
+/// What to warn of a results file of `estimates` estimates, `unmatched` of which no target of split `split`
+/// takes, where none is scored: it holds none, or none names a target; `None` where some are scored.
+fn unscored_warning(estimates: usize, unmatched: &UnmatchedEstimates, split: &str) -> Option<String> {
+    if estimates == 0 {
+        Some("the file holds no estimates: every target counts as missed".to_string())
+    } else if unmatched.total() == estimates {
+        Some(format!(
+            "none of its {estimates} estimates names a target of split '{split}' (scene_id, im_id, obj_id): {}; \
+             every target counts as missed",
+            unmatched.describe()
+        ))
+    } else {
+        None
+    }
 }
 
 fn object_data(
@@ -478,9 +495,11 @@ mod tests {
     #[test]
     fn the_time_per_image_is_the_mean_over_images_when_every_estimate_gives_its_images_time() {
         let two_images = [at(1, 0, 0.2), at(1, 0, 0.2005), at(1, 1, 0.4)];
-        assert!((time_per_image(&two_images).unwrap() - 0.3).abs() < 1e-12);
-        assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 1, -1.0)]), None);
-        assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 0, 0.25)]), None);
-        assert_eq!(time_per_image(&[]), None);
+        assert!((time_per_image(&two_images).0.unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 1, -1.0)]), (None, None));
+        let (time, warning) = time_per_image(&[at(1, 0, 0.2), at(1, 0, 0.25)]);
+        assert_eq!(time, None);
+        assert!(warning.unwrap().contains("scene 1 image 0 give different times"));
+        assert_eq!(time_per_image(&[]), (None, None));
     }
 }

@@ -249,6 +249,11 @@ pub struct Report {
     /// file gives no time (−1) or an image's estimates give different ones.
     #[serde(default)]
     pub time_per_image_s: Option<f64>,
+    /// What changes how the scores of the results file must be read (its translations look like metres,
+    /// estimates of objects `models_info.json` lacks, different times within an image, no estimate that
+    /// names a target), in the words the console says it (empty in reports from before it existed).
+    #[serde(default)]
+    pub warnings: Vec<String>,
     /// Per-object scores, keyed by object id.
     pub objects: BTreeMap<u32, ObjectReport>,
     /// Plain mean of the per-object scores.
@@ -319,6 +324,14 @@ impl Report {
             self.estimates,
             time_text(self.time_per_image_s)
         );
+        if !self.warnings.is_empty() {
+            let _ = writeln!(s, "## Warnings\n");
+            for warning in &self.warnings {
+                let _ = writeln!(s, "- {warning}");
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(s, "## Per object\n");
         s.push_str(&self.table());
         let _ = writeln!(
             s,

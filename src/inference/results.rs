@@ -227,6 +227,9 @@ pub fn write_run_outputs(
     note(&format!("scoring the {} poses, the final ones", stage_name(final_stage)));
     let mut report = evaluate(dataset, split, &read_results_csv(&written)?, &opts.eval)?;
     report.model = Some(opts.model.clone());
+    for warning in &report.warnings {
+        tracing::warn!("{}: {warning}", csv.display());
+    }
     let mut earlier = Vec::with_capacity(final_stage);
     for stage in 0..final_stage {
         note(&format!("scoring the {} poses", stage_name(stage)));

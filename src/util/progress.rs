@@ -86,6 +86,27 @@ fn parse_interval(text: &str) -> Option<Duration> {
     Duration::try_from_secs_f64(secs).ok()
 }
 
+/// What the bars started while a [`Scope`] is held name first, before their own label.
+static SCOPE: Mutex<Option<String>> = Mutex::new(None);
+
+/// Names the work under way (a comparison's method) in the label of every bar started while it is held,
+/// as `NAME: pose errors`; the name before it comes back when it is dropped.
+pub struct Scope {
+    previous: Option<String>,
+}
+
+/// Starts a [`Scope`] named `name`.
+pub fn scope(name: &str) -> Scope {
+    let mut current = SCOPE.lock().unwrap_or_else(|e| e.into_inner());
+    Scope { previous: current.replace(name.to_string()) }
+}
+
+impl Drop for Scope {
+    fn drop(&mut self) {
+        *SCOPE.lock().unwrap_or_else(|e| e.into_inner()) = self.previous.take();
+    }
+}
+
 /// A progress bar of `len` steps labelled `label`, or its log lines when stderr is not a terminal.
 pub struct Bar {
     pb: ProgressBar,
@@ -130,6 +151,8 @@ fn rate(per_s: f64, w: &mut dyn std::fmt::Write) {
 
 impl Bar {
     fn new(len: u64, label: &str, interval: Option<Duration>) -> Self {
+        let scope = SCOPE.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let label = scope.map_or_else(|| label.to_string(), |name| format!("{name}: {label}"));
         let style =
             ProgressStyle::with_template("{prefix:>10.bold} [{bar:30}] {pos}/{len} {rate} eta {eta} {msg}")
                 .map(|s| {
@@ -139,10 +162,10 @@ impl Bar {
                 .progress_chars("=> ");
         let pb = multi().add(ProgressBar::new(len));
         pb.set_style(style);
-        pb.set_prefix(label.to_string());
+        pb.set_prefix(label.clone());
         let bar = Bar {
             pb,
-            label: label.to_string(),
+            label,
             len,
             pos: AtomicU64::new(0),
             interval,

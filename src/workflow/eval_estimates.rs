@@ -6,9 +6,10 @@ use crate::bop::Dataset;
 use crate::error::{Error, Result};
 use crate::evaluation::{
     check_inputs_kept, check_method_labels, check_out_dir, check_out_entries, evaluate, label_results_files,
-    read_results_csv_lines, unknown_object_warnings, Comparison, Estimate, EvalOptions, Method, Report,
-    COMPARISON_FILES, REPORT_FILES,
+    read_results_csv_lines, unknown_object_warnings, Comparison, Estimate, EvalOptions, ImageSelection,
+    Method, Report, TargetSelection, COMPARISON_FILES, REPORT_FILES,
 };
+use crate::util::progress::{note, scope};
 use std::path::{Path, PathBuf};
 
 /// What [`evaluate_estimates`] scores and where it writes.
@@ -48,7 +49,8 @@ impl EstimatesOutput {
 
 /// Scores the estimates of `cfg` on its split and writes the report (one file) or the comparison (several)
 /// into `cfg.out`. Before any work it checks the methods' labels, the output folder, the entries in it that
-/// it writes or removes, and that no input file is among them; then opens the dataset.
+/// it writes or removes and that no input file is among them; then opens the dataset and checks that each
+/// input file is there.
 pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
     if cfg.estimates.is_empty() {
         return Err(Error::config(
@@ -56,7 +58,7 @@ pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
             "dprost eval needs an input: --estimates FILE, --run RUN_DIR or --checkpoint FILE",
         ));
     }
-    let mut methods = label_results_files(&cfg.estimates);
+    let mut methods = label_results_files(&cfg.estimates)?;
     let compared = methods.len() > 1;
     if compared {
         check_method_labels(methods.iter().map(|(label, _)| label.as_str()))?;
@@ -72,14 +74,25 @@ pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
     let inputs: Vec<PathBuf> = methods.iter().map(|(_, path)| path.clone()).collect();
     check_inputs_kept(&cfg.out, &inputs)?;
     let dataset = Dataset::open(&cfg.dataset)?;
+    for (_, path) in &methods {
+        check_input_file("--estimates", path, &cfg.dataset)?;
+    }
+    if let TargetSelection::File(path) = &cfg.eval.targets {
+        check_input_file("--targets", path, &cfg.dataset)?;
+    }
+    if let ImageSelection::File(path) = &cfg.eval.detection_images {
+        check_input_file("--detection-images", path, &cfg.dataset)?;
+    }
     if !compared {
         let (_, estimates_path) = methods.remove(0);
         let report = score_estimates(&dataset, cfg, &estimates_path)?;
         report.write(&cfg.out)?;
         return Ok(EstimatesOutput::Report(Box::new(report)));
     }
-    let mut scored = Vec::with_capacity(methods.len());
-    for (label, path) in methods {
+    let (count, mut scored) = (methods.len(), Vec::with_capacity(methods.len()));
+    for (i, (label, path)) in methods.into_iter().enumerate() {
+        note(&format!("scoring method {label} ({} of {count}): {}", i + 1, path.display()));
+        let _scope = scope(&label);
         scored.push(Method { label, report: score_estimates(&dataset, cfg, &path)? });
     }
     let comparison = Comparison::new(scored)?;
@@ -87,31 +100,40 @@ pub fn evaluate_estimates(cfg: &EstimatesConfig) -> Result<EstimatesOutput> {
     Ok(EstimatesOutput::Comparison(comparison))
 }
 
-/// Reads the estimates of one file and evaluates them, warning when they look like metres, when the file
-/// holds none and when none of them names a target (and noting how many are not scored otherwise).
+/// Checks, before any work, that the input file `path` that `flag` names is there: else an I/O error naming
+/// the flag, saying that a relative path is read from the working folder and, where `dataset` holds a file of
+/// that path (as the BOP toolkit's targets files are named in the dataset folder), suggesting it.
+fn check_input_file(flag: &str, path: &Path, dataset: &Path) -> Result<()> {
+    if std::fs::symlink_metadata(path).is_ok() {
+        return Ok(());
+    }
+    let mut msg = format!("{flag} names no such file");
+    if path.is_relative() {
+        let cwd =
+            std::env::current_dir().map_or("the working folder".to_string(), |d| d.display().to_string());
+        msg.push_str(&format!(" (a relative path is read from the working folder, {cwd})"));
+        let there = dataset.join(path);
+        if there.exists() {
+            msg.push_str(&format!("; did you mean {}?", there.display()));
+        }
+    }
+    Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, msg)))
+}
+
+/// Reads the estimates of one file and evaluates them, the warnings of the file (those of `evaluate` after
+/// those of the objects `models_info.json` lacks) kept in the report and said on the console, naming the file;
+/// notes how many estimates are not scored otherwise.
 fn score_estimates(dataset: &Dataset, cfg: &EstimatesConfig, estimates_path: &Path) -> Result<Report> {
     let numbered = read_results_csv_lines(estimates_path)?;
     tracing::info!("{} estimates from {}", numbered.len(), estimates_path.display());
-    for warning in unknown_object_warnings(dataset, &numbered) {
-        tracing::warn!("{}: {warning}", estimates_path.display());
-    }
+    let unknown = unknown_object_warnings(dataset, &numbered);
     let estimates: Vec<Estimate> = numbered.into_iter().map(|(_, e)| e).collect();
-    let report = evaluate(dataset, &cfg.split, &estimates, &cfg.eval)?;
-    if let Some(warning) = report.translation_scale.and_then(|t| t.metres_warning()) {
+    let mut report = evaluate(dataset, &cfg.split, &estimates, &cfg.eval)?;
+    report.warnings.splice(0..0, unknown);
+    for warning in &report.warnings {
         tracing::warn!("{}: {warning}", estimates_path.display());
     }
-    if report.estimates == 0 {
-        tracing::warn!("{} holds no estimates: every target counts as missed", estimates_path.display());
-    } else if report.unmatched_estimates == report.estimates {
-        tracing::warn!(
-            "none of the {} estimates of {} names a target of split '{}' (scene_id, im_id, obj_id): {}; every \
-             target counts as missed",
-            report.estimates,
-            estimates_path.display(),
-            cfg.split,
-            report.unmatched.describe()
-        );
-    } else if report.unmatched_estimates > 0 {
+    if report.unmatched_estimates > 0 && report.unmatched_estimates < report.estimates {
         tracing::info!(
             "{} of the {} estimates of {} are not scored: {}",
             report.unmatched_estimates,
