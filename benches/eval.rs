@@ -1,6 +1,7 @@
 //! Evaluating 15,000 estimates of 13 LM-sized models (5,000 vertices each, objects 10 and 11 symmetric; every
 //! score, the BOP19 and BOP'24 ones included, VSD aside: the benchmark has no depth images),
-//! against a single-threaded run; then ADD-S alone: the index build, good and bad estimates, and brute force;
+//! against a single-threaded run, and with R written at 3 decimals; then ADD-S alone: the index build, good and
+//! bad estimates, R at 3 decimals and in float32 (not orthonormal to float64 rounding), and brute force;
 //! then ADD-S on a 540,000-vertex model (the first estimate with the index build, and 20 more);
 //! then the BOP19 errors of one estimate: VSD's depth renders (in the projection's window against the full
 //! frame) and cost, and MSSD and MSPD with one symmetry transformation and with a continuous symmetry's 630.
@@ -150,6 +151,16 @@ fn main() {
         one.install(|| evaluate(&ds, "test", &estimates, &opts).unwrap());
     });
     println!("  parallel speed-up {:.2}×", serial.median_ms / parallel.median_ms);
+    let three_decimals: Vec<Estimate> = estimates
+        .iter()
+        .map(|e| Estimate {
+            pose: Pose { r: e.pose.r.map(|v| (v * 1e3).round() / 1e3), t: e.pose.t },
+            ..e.clone()
+        })
+        .collect();
+    common::measure("evaluate 15k estimates, R at 3 decimals (rayon)", 3, || {
+        evaluate(&ds, "test", &three_decimals, &opts).unwrap();
+    });
 
     // ADD-S alone for a sample: the candidate grid's build, good and bad estimates, and brute force.
     let mesh = ds.model(1, ModelSet::Models).unwrap();
@@ -181,6 +192,19 @@ fn main() {
             std::hint::black_box(adi(&pts, e, &gt));
         }
     });
+    // Rotations that are not orthonormal to float64 rounding: written with 3 decimals, or in float32.
+    let rounded =
+        |f: fn(f64) -> f64| -> Vec<Pose> { good.iter().map(|e| Pose { r: e.r.map(f), t: e.t }).collect() };
+    for (what, list) in [
+        ("ADD-S, 20 estimates, R at 3 decimals", rounded(|v| (v * 1e3).round() / 1e3)),
+        ("ADD-S, 20 estimates, R in float32", rounded(|v| v as f32 as f64)),
+    ] {
+        common::measure(what, 5, || {
+            for e in &list {
+                std::hint::black_box(adi(&pts, e, &gt));
+            }
+        });
+    }
     let brute = common::measure("ADD-S brute force O(N²), 20 estimates", 1, || {
         for e in &good {
             let posed: Vec<Vector3<f64>> = pts.points().iter().map(|p| e.apply(p)).collect();

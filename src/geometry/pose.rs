@@ -49,9 +49,14 @@ impl Pose {
         self.r * p + self.t
     }
 
+    /// The largest entry of |RᵀR − I| (0 for an exact rotation).
+    pub fn orthonormality_error(&self) -> f64 {
+        (self.r.transpose() * self.r - Matrix3::identity()).abs().max()
+    }
+
     /// Why `r` is not a rotation (orthonormal within 1e-2, det > 0), or `None` when it is one.
     pub fn rotation_defect(&self) -> Option<String> {
-        let ortho = (self.r.transpose() * self.r - Matrix3::identity()).abs().max();
+        let ortho = self.orthonormality_error();
         let det = self.r.determinant();
         (!(ortho <= 1e-2 && det > 0.0))
             .then(|| format!("not a rotation matrix (|RᵀR − I| = {ortho:.3e}, det = {det:.4})"))

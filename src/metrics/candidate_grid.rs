@@ -72,11 +72,18 @@ impl CandidateGrid {
     /// The squared distance from `q` to the nearest point, or infinity when `q`'s cell has no list.
     #[inline]
     pub fn nearest_sq(&self, q: &[f64; 3]) -> f64 {
+        self.nearest_by(q, |p| dist_sq(p, q))
+    }
+
+    /// The least `cost` over the points listed in `q`'s cell (every point that can be nearest to `q`), or
+    /// infinity when the cell has no list.
+    #[inline]
+    pub fn nearest_by(&self, q: &[f64; 3], cost: impl Fn(&[f64; 3]) -> f64) -> f64 {
         let cell = self.cell(q);
         let list = &self.ids[self.starts[cell] as usize..self.starts[cell + 1] as usize];
         let mut best = f64::INFINITY;
         for &i in list {
-            let d = dist_sq(&self.points[i as usize], q);
+            let d = cost(&self.points[i as usize]);
             if d < best {
                 best = d;
             }

@@ -1,4 +1,4 @@
-//! Exact nearest-neighbour distances between a point set and a rigidly moved copy of itself (ADD-S).
+//! Exact nearest-neighbour distances between a point set and a moved copy of itself (ADD-S).
 //!
 //! ADD-S asks, for every vertex p, the distance from M·p + c to the nearest vertex, where (M, c) maps the
 //! GT-posed model into the estimate's model frame. Two exact structures answer it:
@@ -10,6 +10,12 @@
 //!   coarse to be faster (several hundred thousand vertices), and while another thread builds the grid. Its
 //!   queries are taken a leaf at a time and share one traversal, pruned by the distance between their
 //!   bounding box and each node's box, each starting from the distance to its own vertex.
+//!
+//! An estimate's R_e that is not orthonormal (a results file's R need be so only within 1e-2) distorts the
+//! model, so distances in the model frame are not those of the posed estimate:
+//! [`PointTree::sum_nearest_mapped`] then scans the grid's list for a start and walks the kd-tree for every
+//! query, with the posed estimate's distances, each node bounded below by σ_min(R_e) times its model-frame
+//! distance.
 //!
 //! `cargo bench --bench eval` (5,000-vertex models, estimates within about 4° and 8 mm), measured against
 //! the kd-tree alone in back-to-back runs: ADD-S of 20 estimates 4.1 ms (41 ns a vertex) against 17.2 ms,
@@ -48,6 +54,9 @@ pub struct PointTree {
     building: AtomicBool,
 }
 
+/// Coordinates of a point set, axis by axis.
+type Coords<'a> = (&'a [f64], &'a [f64], &'a [f64]);
+
 impl PointTree {
     /// Builds the tree (median splits on the widest axis); `points` must not be empty.
     pub fn new(points: &[Vector3<f64>]) -> Self {
@@ -70,13 +79,14 @@ impl PointTree {
     /// so the result does not depend on whether the grid was ready.
     pub fn sum_nearest(&self, m: &Matrix3<f64>, c: &Vector3<f64>) -> f64 {
         let grid = self.grid();
+        let coords = self.coords();
         let mut total = 0.0;
         let mut best = [0.0f64; LEAF];
         let (mut miss_at, mut miss_q, mut miss_best) = ([0usize; LEAF], [[0.0f64; 3]; LEAF], [0.0f64; LEAF]);
         for leaf in self.nodes.iter().filter(|n| n.leaf) {
             let mut misses = 0;
             for (j, i) in (leaf.a as usize..leaf.b as usize).enumerate() {
-                let p = [self.xs[i], self.ys[i], self.zs[i]];
+                let p = self.point(i);
                 let q = moved(m, c, p);
                 best[j] = grid.map_or(f64::INFINITY, |g| g.nearest_sq(&q));
                 if best[j] == f64::INFINITY {
@@ -88,7 +98,8 @@ impl PointTree {
                 }
             }
             if misses > 0 {
-                self.descend(&miss_q[..misses], &mut miss_best[..misses]);
+                let q = &miss_q[..misses];
+                self.descend(coords, 1.0, q, q, &mut miss_best[..misses]);
                 for (&j, &b) in miss_at[..misses].iter().zip(&miss_best[..misses]) {
                     best[j] = b;
                 }
@@ -96,6 +107,55 @@ impl PointTree {
             total += best[..(leaf.b - leaf.a) as usize].iter().map(|b| b.sqrt()).sum::<f64>();
         }
         total
+    }
+
+    /// The sum over the points p of the distance from m·p + c to the nearest point of the set mapped by
+    /// `a` (min over x of ‖a·x − (m·p + c)‖), for any `a`, orthonormal or not.
+    ///
+    /// Each query y = a⁻¹(m·p + c) is searched in the model-frame tree: ‖a·x − a·y‖ ≥ σ_min(a)·‖x − y‖
+    /// bounds every node from below, and the grid's list for y gives a start near the answer. The
+    /// distances are those between the mapped points and the queries, as a tree of the mapped set gives.
+    pub fn sum_nearest_mapped(&self, a: &Matrix3<f64>, m: &Matrix3<f64>, c: &Vector3<f64>) -> f64 {
+        // A singular `a` gives no bound (0), so every leaf is scanned; y then only orders the search.
+        let (inv, floor) =
+            a.try_inverse().map_or((Matrix3::zeros(), 0.0), |inv| (inv, sigma_min_sq_floor(a)));
+        let (inv_m, inv_c) = (inv * m, inv * c);
+        let zero = Vector3::zeros();
+        let (mut xs, mut ys, mut zs) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..self.xs.len() {
+            let x = moved(a, &zero, self.point(i));
+            xs.push(x[0]);
+            ys.push(x[1]);
+            zs.push(x[2]);
+        }
+        let grid = self.grid();
+        let mut total = 0.0;
+        let (mut y, mut g, mut best) = ([[0.0f64; 3]; LEAF], [[0.0f64; 3]; LEAF], [0.0f64; LEAF]);
+        for leaf in self.nodes.iter().filter(|n| n.leaf) {
+            let n = (leaf.b - leaf.a) as usize;
+            for (j, i) in (leaf.a as usize..leaf.b as usize).enumerate() {
+                let p = self.point(i);
+                (y[j], g[j]) = (moved(&inv_m, &inv_c, p), moved(m, c, p));
+                // Start from the query's own vertex, lowered by the grid's candidates for y.
+                best[j] = dist_sq(&[xs[i], ys[i], zs[i]], &g[j]);
+                if let Some(grid) = grid {
+                    best[j] = best[j].min(grid.nearest_by(&y[j], |x| dist_sq(&moved(a, &zero, *x), &g[j])));
+                }
+            }
+            self.descend((&xs, &ys, &zs), floor, &y[..n], &g[..n], &mut best[..n]);
+            total += best[..n].iter().map(|b| b.sqrt()).sum::<f64>();
+        }
+        total
+    }
+
+    /// Point `i` (in leaf order).
+    fn point(&self, i: usize) -> [f64; 3] {
+        [self.xs[i], self.ys[i], self.zs[i]]
+    }
+
+    /// The points' coordinates, axis by axis, in leaf order.
+    fn coords(&self) -> Coords<'_> {
+        (&self.xs, &self.ys, &self.zs)
     }
 
     /// The grid, built by the first caller; `None` while another thread builds it or for small sets.
@@ -156,20 +216,22 @@ impl PointTree {
         best
     }
 
-    /// Lowers each query's best squared distance to that of its nearest point, in one traversal shared by
-    /// the queries (at most a leaf's worth), pruned by the distance from their bounding box to each node.
-    fn descend(&self, q: &[[f64; 3]], best: &mut [f64]) {
-        let (lo, hi) = bounds(q);
+    /// Lowers each query's best squared distance to `target`s' nearest point of `coords` (the set itself, or
+    /// the set mapped by a matrix whose squared σ_min is at least `floor`), in one traversal shared by the
+    /// queries (at most a leaf's worth), pruned by `floor` times the squared distance from the box of the
+    /// queries' model-frame points `prune` to each node.
+    fn descend(&self, coords: Coords, floor: f64, prune: &[[f64; 3]], target: &[[f64; 3]], best: &mut [f64]) {
+        let (lo, hi) = bounds(prune);
         let mut bound = best.iter().fold(0.0f64, |a, &b| a.max(b));
         let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
         stack.push((0, 0.0));
         while let Some((ni, lower)) = stack.pop() {
-            if lower >= bound {
+            if floor * lower >= bound {
                 continue;
             }
             let node = &self.nodes[ni as usize];
             if node.leaf {
-                bound = self.scan_leaf(node, q, best);
+                bound = scan_leaf(node, coords, floor, prune, target, best);
             } else {
                 self.push_children(node, &lo, &hi, &mut stack);
             }
@@ -187,25 +249,41 @@ impl PointTree {
             stack.extend([(l, dl), (r, dr)]);
         }
     }
-    /// Lowers each query's best squared distance by the points of leaf `node`, skipping queries that the
-    /// leaf's box cannot improve; returns the largest best.
-    fn scan_leaf(&self, node: &Node, q: &[[f64; 3]], best: &mut [f64]) -> f64 {
-        let range = node.a as usize..node.b as usize;
-        let (xs, ys, zs) = (&self.xs[range.clone()], &self.ys[range.clone()], &self.zs[range]);
-        let mut bound = 0.0f64;
-        for (qj, bj) in q.iter().zip(best.iter_mut()) {
-            if point_gap_sq(qj, node) < *bj {
-                let mut b = *bj;
-                for i in 0..xs.len() {
-                    let (dx, dy, dz) = (xs[i] - qj[0], ys[i] - qj[1], zs[i] - qj[2]);
-                    b = b.min(dx * dx + dy * dy + dz * dz);
-                }
-                *bj = b;
+}
+
+/// Lowers each query's best squared distance to its `target` by the points of leaf `node` in `coords`,
+/// skipping queries whose `prune` point the leaf's box (scaled by `floor`) cannot improve; returns the
+/// largest best.
+fn scan_leaf(
+    node: &Node,
+    (xs, ys, zs): Coords,
+    floor: f64,
+    prune: &[[f64; 3]],
+    target: &[[f64; 3]],
+    best: &mut [f64],
+) -> f64 {
+    let range = node.a as usize..node.b as usize;
+    let (xs, ys, zs) = (&xs[range.clone()], &ys[range.clone()], &zs[range]);
+    let mut bound = 0.0f64;
+    for ((pj, qj), bj) in prune.iter().zip(target).zip(best.iter_mut()) {
+        if floor * point_gap_sq(pj, node) < *bj {
+            let mut b = *bj;
+            for i in 0..xs.len() {
+                let (dx, dy, dz) = (xs[i] - qj[0], ys[i] - qj[1], zs[i] - qj[2]);
+                b = b.min(dx * dx + dy * dy + dz * dz);
             }
-            bound = bound.max(*bj);
+            *bj = b;
         }
-        bound
+        bound = bound.max(*bj);
     }
+    bound
+}
+
+/// A lower bound on the smallest squared singular value of `a` (the least eigenvalue of aᵀa), lowered by
+/// far more than the rounding of its computation.
+fn sigma_min_sq_floor(a: &Matrix3<f64>) -> f64 {
+    let least = (a.transpose() * a).symmetric_eigenvalues().min();
+    (least * (1.0 - 1e-9)).max(0.0)
 }
 
 /// Builds the subtree over `pts` (which start at index `offset` of the whole set) and returns its node id.
@@ -369,6 +447,40 @@ mod tests {
     }
 
     #[test]
+    fn mapped_sums_match_brute_force_for_maps_that_are_not_rotations() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let points = shell(&mut rng, 1200);
+        let (with_grid, tree_only) = with_and_without_grid(&points);
+        let shear = Matrix3::new(1.0, 0.3, 0.0, 0.0, 1.0, -0.2, 0.1, 0.0, 0.8);
+        let singular = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0);
+        let motions = [motions(&mut rng, 4, 4.0, 8.0), motions(&mut rng, 2, 30.0, 60.0)].concat();
+        for (a, what) in [
+            (Matrix3::identity(), "identity"),
+            (Matrix3::identity() * 1.0049, "scaled"),
+            (shear, "sheared"),
+            (singular, "singular"),
+        ] {
+            for (k, (m, c)) in motions.iter().enumerate() {
+                let mapped: Vec<Vector3<f64>> = points.iter().map(|x| a * x).collect();
+                let want: f64 = points
+                    .iter()
+                    .map(|p| {
+                        let q = m * p + c;
+                        mapped.iter().map(|x| (x - q).norm_squared()).fold(f64::INFINITY, f64::min).sqrt()
+                    })
+                    .sum();
+                for (tree, with) in [(&with_grid, "grid"), (&tree_only, "tree alone")] {
+                    let got = tree.sum_nearest_mapped(&a, m, c);
+                    assert!(
+                        (got - want).abs() <= 1e-12 * want,
+                        "{what}, motion {k}, {with}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn grid_is_built_only_for_enough_distinct_points() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         assert!(PointTree::new(&shell(&mut rng, MIN_GRID_POINTS)).grid().is_some());
@@ -389,15 +501,21 @@ mod tests {
         }
     }
 
+    /// Two trees over `points`: one with its grid built, and one that answers with the kd-tree alone, as
+    /// while another thread builds the grid.
+    fn with_and_without_grid(points: &[Vector3<f64>]) -> (PointTree, PointTree) {
+        let with_grid = PointTree::new(points);
+        assert!(with_grid.grid().is_some());
+        let tree_only = PointTree::new(points);
+        tree_only.building.store(true, Ordering::Release);
+        (with_grid, tree_only)
+    }
+
     #[test]
     fn the_sum_is_bitwise_the_same_with_and_without_the_grid() {
         let mut rng = ChaCha8Rng::seed_from_u64(10);
         let points = shell(&mut rng, 1200);
-        let with_grid = PointTree::new(&points);
-        assert!(with_grid.grid().is_some());
-        let tree_only = PointTree::new(&points);
-        // As while another thread builds the grid: every query goes to the kd-tree.
-        tree_only.building.store(true, Ordering::Release);
+        let (with_grid, tree_only) = with_and_without_grid(&points);
         for (m, c) in [motions(&mut rng, 6, 4.0, 8.0), motions(&mut rng, 3, 30.0, 60.0)].concat() {
             let (a, b) = (with_grid.sum_nearest(&m, &c), tree_only.sum_nearest(&m, &c));
             assert_eq!(a.to_bits(), b.to_bits(), "{a} vs {b}");

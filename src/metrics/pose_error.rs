@@ -70,13 +70,23 @@ pub fn add(pts: &ModelPoints, est: &Pose, gt: &Pose) -> f64 {
     pts.points.iter().map(|p| (dr * p + dt).norm()).sum::<f64>() / pts.len() as f64
 }
 
+/// The largest entry of |R_eᵀR_e − I| up to which R_e counts as orthonormal to float64 rounding.
+const ORTHONORMAL_TO_ROUNDING: f64 = 1e-12;
+
 /// ADD-S in mm: mean over GT-posed vertices of the distance to the nearest estimate-posed vertex.
 ///
-/// The query R_eᵀ(R_g p + t_g − t_e) is made in the model frame, where the tree was built once: a rigid
-/// motion keeps distances, so this equals the toolkit's query against a tree of the posed estimate.
+/// For an orthonormal R_e the query R_eᵀ(R_g p + t_g − t_e) is made in the model frame, where the tree was
+/// built once: a rigid motion keeps distances, so this equals the toolkit's query against a tree of the
+/// posed estimate. Any other R_e (the results reader accepts |R_eᵀR_e − I| up to 1e-2) is searched with
+/// the distances of the posed estimate, as the toolkit's, in the same tree.
 pub fn adi(pts: &ModelPoints, est: &Pose, gt: &Pose) -> f64 {
-    let (m, c) = gt_to_est_model(est, gt);
-    pts.tree.sum_nearest(&m, &c) / pts.len() as f64
+    let sum = if est.orthonormality_error() <= ORTHONORMAL_TO_ROUNDING {
+        let (m, c) = gt_to_est_model(est, gt);
+        pts.tree.sum_nearest(&m, &c)
+    } else {
+        pts.tree.sum_nearest_mapped(&est.r, &gt.r, &(gt.t - est.t))
+    };
+    sum / pts.len() as f64
 }
 
 /// The map p ↦ R_eᵀ(R_g p + t_g − t_e) as (matrix, offset).
@@ -143,6 +153,19 @@ mod tests {
         Pose { r: *nalgebra::Rotation3::from_axis_angle(&axis, angle).matrix(), t: Vector3::from(t) }
     }
 
+    /// The toolkit's `adi`: the nearest estimate-posed vertex of each GT-posed vertex, by brute force.
+    fn toolkit_adi(pts: &ModelPoints, est: &Pose, gt: &Pose) -> f64 {
+        let posed_est: Vec<_> = pts.points().iter().map(|p| est.r * p + est.t).collect();
+        pts.points()
+            .iter()
+            .map(|p| {
+                let g = gt.r * p + gt.t;
+                posed_est.iter().map(|e| (e - g).norm()).fold(f64::INFINITY, f64::min)
+            })
+            .sum::<f64>()
+            / pts.len() as f64
+    }
+
     #[test]
     fn adi_equals_brute_force_nearest_neighbour() {
         // Random points, and a regular grid whose many equal coordinates stress the kd-tree's splits.
@@ -158,22 +181,29 @@ mod tests {
             let pts = ModelPoints::new(&verts, "test").unwrap();
             let gt = pose(0.7, [1.0, 2.0, 0.5], [10.0, -20.0, 600.0]);
             let est = pose(0.75, [1.0, 2.1, 0.4], [14.0, -17.0, 590.0]);
-            let posed_est: Vec<_> = pts.points().iter().map(|p| est.apply(p)).collect();
-            let brute = pts
-                .points()
-                .iter()
-                .map(|p| {
-                    let g = gt.apply(p);
-                    posed_est.iter().map(|e| (e - g).norm()).fold(f64::INFINITY, f64::min)
-                })
-                .sum::<f64>()
-                / pts.len() as f64;
+            let brute = toolkit_adi(&pts, &est, &gt);
             let fast = adi(&pts, &est, &gt);
             assert!((fast - brute).abs() < 1e-9 * brute, "{fast} vs {brute}");
             assert_eq!(
                 pose_errors(&pts, &est, &gt, &Intrinsics { fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0 }).adi,
                 fast
             );
+        }
+    }
+
+    #[test]
+    fn adi_is_the_toolkits_for_an_accepted_rotation_that_is_not_orthonormal() {
+        let round3 = |r: Matrix3<f64>| r.map(|v| (v * 1e3).round() / 1e3);
+        let pts = ModelPoints::new(&cloud(2000, 3), "test").unwrap();
+        let gt = pose(0.7, [1.0, 2.0, 0.5], [10.0, -20.0, 600.0]);
+        for (angle, shift) in [(0.72, [3.0, 2.0, -4.0]), (0.9, [20.0, -30.0, 40.0]), (0.7, [0.0; 3])] {
+            let exact = pose(angle, [1.0, 2.1, 0.4], [10.0 + shift[0], -20.0 + shift[1], 600.0 + shift[2]]);
+            for r in [exact.r * 1.0049, round3(exact.r), round3(exact.r * 0.997)] {
+                let est = Pose { r, t: exact.t };
+                assert!(est.rotation_defect().is_none() && est.orthonormality_error() > 1e-6);
+                let (got, want) = (adi(&pts, &est, &gt), toolkit_adi(&pts, &est, &gt));
+                assert!((got - want).abs() <= 1e-9 * want, "angle {angle}: {got} vs toolkit {want}");
+            }
         }
     }
 
