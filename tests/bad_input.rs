@@ -378,3 +378,68 @@ fn cli_warns_when_no_estimate_names_a_target() {
     let err = eval("");
     assert!(err.contains("r.csv holds no estimates"), "{err}");
 }
+
+#[test]
+fn a_targets_file_with_no_target_or_a_target_of_no_instance_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval");
+    let eval = |targets: &Path| {
+        eval_skip_vsd(&support::fixture("bop_tiny"), &["--targets", targets.to_str().unwrap()], &out)
+    };
+    // An empty list names nothing to score (exit 5), and nothing is written.
+    let empty = dir.path().join("empty.json");
+    std::fs::write(&empty, "[]").unwrap();
+    let ran = eval(&empty);
+    assert_eq!(ran.code, Some(5), "{}", ran.stderr);
+    let said = format!("{}: lists no target, so there is nothing to score", empty.display());
+    assert!(ran.stderr.contains(&said) && ran.stderr.contains("--targets all"), "{}", ran.stderr);
+    assert!(!out.join("report.json").exists());
+    // A target of 0 instances is malformed (exit 4), named by its place and its image and object; alone too.
+    let zero = dir.path().join("zero.json");
+    let entry = |inst_count: u32, im_id: u32| {
+        format!(r#"{{"im_id": {im_id}, "inst_count": {inst_count}, "obj_id": 1, "scene_id": 2}}"#)
+    };
+    for list in [format!("[{}, {}]", entry(1, 0), entry(0, 1)), format!("[{}]", entry(0, 1))] {
+        std::fs::write(&zero, &list).unwrap();
+        let ran = eval(&zero);
+        assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+        let place = if list.contains("\"inst_count\": 1") { 2 } else { 1 };
+        let said = format!("entry {place} (scene 2, image 1, object 1): inst_count 0");
+        assert!(
+            ran.stderr.contains(&zero.display().to_string()) && ran.stderr.contains(&said),
+            "{}",
+            ran.stderr
+        );
+    }
+}
+
+#[test]
+fn a_bop24_mean_over_no_object_is_not_negative_zero() {
+    // Every instance under 10 % visible: the 6D detection task has nothing to find, so no object is scored.
+    let (dir, root) = tiny_copy();
+    let info = root.join("test/000002/scene_gt_info.json");
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
+    for inst in json.as_object_mut().unwrap().values_mut().flat_map(|v| v.as_array_mut().unwrap()) {
+        inst["visib_fract"] = serde_json::json!(0.05);
+    }
+    std::fs::write(&info, json.to_string()).unwrap();
+    let out = dir.path().join("eval");
+    let ran = eval_skip_vsd(&root, &[], &out);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["bop24"]["objects"], serde_json::json!({}), "{report}");
+    for file in ["report.md", "report.json"] {
+        let text = std::fs::read_to_string(out.join(file)).unwrap();
+        assert!(!text.contains("-0.0"), "{file}: {text}");
+    }
+}
+
+/// `dprost eval --skip-vsd` of the dataset's `est_4deg_8mm.csv` on the dataset `root` into `out`, with the
+/// flags `extra`.
+fn eval_skip_vsd(root: &Path, extra: &[&str], out: &Path) -> support::Ran {
+    let csv = root.join("estimates/est_4deg_8mm.csv");
+    let (root, csv, out) = (root.to_str().unwrap(), csv.to_str().unwrap(), out.to_str().unwrap());
+    let args = ["eval", "--dataset", root, "--estimates", csv, "--skip-vsd", "--out", out];
+    support::dprost(&[&args[..], extra].concat())
+}

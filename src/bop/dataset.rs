@@ -154,10 +154,26 @@ impl Dataset {
         Split::open(&self.root, name)
     }
 
-    /// The target list: `file`, or `test_targets_bop19.json` at the root when `file` is `None`.
+    /// The target list: `file`, or `test_targets_bop19.json` at the root when `file` is `None`; an entry with
+    /// `inst_count` 0 is malformed (a target asks for at least one instance, as the toolkit's always do).
     pub fn targets(&self, file: Option<&Path>) -> Result<Vec<Target>> {
         let path = file.map(Path::to_path_buf).unwrap_or_else(|| self.root.join("test_targets_bop19.json"));
-        read_json(&path)
+        let targets: Vec<Target> = read_json(&path)?;
+        match targets.iter().position(|t| t.inst_count == 0) {
+            Some(i) => {
+                let Target { scene_id, im_id, obj_id, .. } = targets[i];
+                Err(Error::malformed(
+                    path,
+                    None,
+                    format!(
+                        "entry {} (scene {scene_id}, image {im_id}, object {obj_id}): inst_count 0; a target \
+                         asks for at least 1 instance",
+                        i + 1
+                    ),
+                ))
+            }
+            None => Ok(targets),
+        }
     }
 
     /// The images of a target list in the `test_targets_bop24.json` format (or the BOP19 one).

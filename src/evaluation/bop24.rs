@@ -190,7 +190,8 @@ pub(super) fn score(
     let objects_scored = object_scores(instances, estimates, &groups);
     let mean = |f: fn(&Bop24Precisions) -> f64| {
         let n = objects_scored.len().max(1) as f64;
-        objects_scored.values().map(|o| f(&o.precisions)).sum::<f64>() / n
+        // From +0.0: an empty f64 sum is −0.0, which would print as "-0.0" for no object.
+        objects_scored.values().fold(0.0, |sum, o| sum + f(&o.precisions)) / n
     };
     let mean = Bop24Precisions::new(mean(|p| p.map_mssd), mean(|p| p.map_mspd), mean(|p| p.map_mssd_mm));
     Ok(Bop24Report {

@@ -235,7 +235,7 @@ fn mean_curve(xs: &[f64], curves: &[Curve], label: &str) -> Curve {
     let points = xs
         .iter()
         .enumerate()
-        .map(|(i, &x)| (x, curves.iter().map(|c| c.points[i].1).sum::<f64>() / n))
+        .map(|(i, &x)| (x, curves.iter().fold(0.0, |sum, c| sum + c.points[i].1) / n))
         .collect();
     Curve { label: label.to_string(), points, emphasis: true }
 }

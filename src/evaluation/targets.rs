@@ -65,6 +65,13 @@ pub fn select_targets(
             ),
         )
     })?;
+    if targets.is_empty() {
+        return Err(Error::data(
+            file.display().to_string(),
+            "lists no target, so there is nothing to score: give a list with at least one target, or \
+             --targets all",
+        ));
+    }
     let mut by_image: BTreeMap<(u32, u32, u32), Vec<&InstanceRef>> = BTreeMap::new();
     for inst in &instances {
         by_image.entry((inst.scene_id, inst.im_id, inst.obj_id)).or_default().push(inst);
