@@ -1,10 +1,11 @@
 //! Hardening: a checkpoint sidecar may name only a plain file inside its own folder; weights files get the
 //! permissions of every other output; a results CSV with a byte-order mark or its columns in another order
-//! is read by column name, and a header that lacks a column is refused saying which.
+//! is read by column name, and a header that lacks a column is refused saying which; quoted fields (a
+//! `csv.QUOTE_ALL` or `QUOTE_NONNUMERIC` file) read as without their quotes.
 
 use crate::support;
 
-use dprost::evaluation::read_results_csv;
+use dprost::evaluation::{read_results_csv, Estimate};
 use dprost::run::checkpoint::Slot;
 use dprost::run::run_dir::RunDir;
 use dprost::train::{train, TrainOptions};
@@ -54,12 +55,16 @@ fn weights_files_have_the_permissions_of_other_outputs() {
     assert_eq!(mode(&run.checkpoints().file_path(side.optimizer.as_ref().unwrap())), config);
 }
 
+/// bop_tiny's `est_4deg_8mm.csv`: its text and its estimates.
+fn tiny_csv() -> (String, Vec<Estimate>) {
+    let original = support::fixture("bop_tiny").join("estimates/est_4deg_8mm.csv");
+    (std::fs::read_to_string(&original).unwrap(), read_results_csv(&original).unwrap())
+}
+
 #[test]
 fn a_results_csv_is_read_by_column_name() {
     let dir = tempfile::tempdir().unwrap();
-    let original = support::fixture("bop_tiny").join("estimates/est_4deg_8mm.csv");
-    let text = std::fs::read_to_string(&original).unwrap();
-    let expected = read_results_csv(&original).unwrap();
+    let (text, expected) = tiny_csv();
     // Columns reordered as t,R,time,obj_id,score,im_id,scene_id plus an extra one, a BOM, CRLF line ends.
     let order = [5, 4, 6, 2, 3, 1, 0];
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
@@ -80,4 +85,34 @@ fn a_results_csv_is_read_by_column_name() {
     std::fs::write(&path, "\u{feff}scene_id,im_id,obj_id,R,t,time\n").unwrap();
     let err = support::error_of(read_results_csv(&path).unwrap_err(), "malformed");
     assert!(err.contains("reordered.csv, line 1") && err.contains("no column `score`"), "{err}");
+}
+
+#[test]
+fn a_results_csv_with_quoted_fields_reads_as_without_quotes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (text, expected) = tiny_csv();
+    let quoted = |all: bool| -> String {
+        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+        let quote = |f: &str| format!("\"{f}\"");
+        let mut out = lines.next().unwrap().split(',').map(quote).collect::<Vec<_>>().join(",") + "\n";
+        for line in lines {
+            // csv.QUOTE_ALL quotes every field; QUOTE_NONNUMERIC the names and the R and t strings.
+            let fields: Vec<String> = line
+                .split(',')
+                .enumerate()
+                .map(|(k, f)| if all || k == 4 || k == 5 { quote(f) } else { f.to_string() })
+                .collect();
+            out.push_str(&(fields.join(",") + "\n"));
+        }
+        out
+    };
+    let path = dir.path().join("quoted.csv");
+    for all in [true, false] {
+        std::fs::write(&path, quoted(all)).unwrap();
+        assert_eq!(read_results_csv(&path).unwrap(), expected, "QUOTE_ALL {all}");
+    }
+    let first = text.lines().nth(1).unwrap();
+    std::fs::write(&path, format!("\"{first}\n")).unwrap();
+    let err = support::error_of(read_results_csv(&path).unwrap_err(), "malformed");
+    assert!(err.contains("quoted.csv, line 1") && err.contains("field scene_id: '\""), "{err}");
 }

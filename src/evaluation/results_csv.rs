@@ -27,7 +27,8 @@ const HEADER: &str = "scene_id,im_id,obj_id,score,R,t,time";
 const COLUMNS: [&str; 7] = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"];
 
 /// Reads a BOP19 results CSV (any method's). The header line is optional; when present, columns are found
-/// by name, in any order (extra columns are ignored). A UTF-8 byte-order mark and blank lines are skipped.
+/// by name, in any order (extra columns are ignored). A UTF-8 byte-order mark and blank lines are skipped;
+/// a field in double quotes (as `csv.QUOTE_ALL` and `QUOTE_NONNUMERIC` write them) is read without them.
 /// Errors name the file, the line and the field; R must be a rotation (orthonormal within 1e-2, det > 0).
 pub fn read_results_csv(path: &Path) -> Result<Vec<Estimate>> {
     Ok(read_results_csv_lines(path)?.into_iter().map(|(_, e)| e).collect())
@@ -47,7 +48,7 @@ pub fn read_results_csv_lines(path: &Path) -> Result<Vec<(usize, Estimate)>> {
         if line.is_empty() {
             continue;
         }
-        if std::mem::take(&mut first) && line.starts_with(|c: char| c.is_ascii_alphabetic()) {
+        if std::mem::take(&mut first) && is_header(line) {
             (columns, width) = header_columns(path, i + 1, line)?;
             continue;
         }
@@ -58,7 +59,7 @@ pub fn read_results_csv_lines(path: &Path) -> Result<Vec<(usize, Estimate)>> {
 
 /// The position of each of [`COLUMNS`] in the header line `line`, and the number of its columns.
 fn header_columns(path: &Path, lineno: usize, line: &str) -> Result<([usize; 7], usize)> {
-    let names: Vec<&str> = line.split(',').map(|n| n.trim().trim_matches('"')).collect();
+    let names: Vec<&str> = line.split(',').map(unquoted).collect();
     let mut columns = [0; 7];
     for (slot, want) in columns.iter_mut().zip(COLUMNS) {
         let mut found = names.iter().enumerate().filter(|(_, n)| **n == want).map(|(k, _)| k);
@@ -102,12 +103,9 @@ fn parse_line(
         };
         return Err(err(format!("{} comma-separated fields, expected {expected}", all.len())));
     }
-    let fields: Vec<&str> = columns.iter().map(|&k| all[k]).collect();
+    let fields: Vec<&str> = columns.iter().map(|&k| unquoted(all[k])).collect();
     let int = |k: usize, name: &str| {
-        fields[k]
-            .trim()
-            .parse::<u32>()
-            .map_err(|_| err(format!("field {name}: '{}' is not an id", fields[k].trim())))
+        fields[k].parse::<u32>().map_err(|_| err(format!("field {name}: '{}' is not an id", fields[k])))
     };
     let numbers = |k: usize, name: &str, n: usize| -> Result<Vec<f64>> {
         let v: Vec<f64> = fields[k]
@@ -142,6 +140,17 @@ fn parse_line(
         time,
     })
 }
+/// Whether `line` is a header: its first field starts with a letter, quoted or not (a data line's with an id).
+fn is_header(line: &str) -> bool {
+    line.split(',').next().is_some_and(|f| unquoted(f).starts_with(|c: char| c.is_ascii_alphabetic()))
+}
+
+/// `field` trimmed and without one pair of enclosing double quotes (and the spaces inside them).
+fn unquoted(field: &str) -> &str {
+    let f = field.trim();
+    f.strip_prefix('"').and_then(|f| f.strip_suffix('"')).map_or(f, str::trim)
+}
+
 /// Writes `estimates` as a BOP19 results CSV with a header, atomically; numbers round-trip exactly.
 pub fn write_results_csv(path: &Path, estimates: &[Estimate]) -> Result<()> {
     let mut s = String::with_capacity(64 + 200 * estimates.len());
