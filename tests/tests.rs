@@ -48,6 +48,7 @@ mod symmetric_loss;
 mod symmetric_objects;
 mod synth;
 mod synth_gt_scores;
+mod synth_objects;
 mod train_lock;
 mod train_notes;
 mod train_policy;

@@ -1,10 +1,11 @@
 //! The dataset root: `models/`, `models_eval/`, `camera*.json`, split folders and target lists.
 
 use super::format::{DatasetCamera, ImageTarget, ModelInfo, ModelsInfo, Target};
+use super::models::{read_model, read_models_info_file, warn_of_doubts};
 use super::split::Split;
 use crate::error::{Error, Result};
-use crate::mesh::{read_ply, Mesh};
-use crate::util::fs::{read_json, read_json_by_id};
+use crate::mesh::Mesh;
+use crate::util::fs::read_json;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -128,13 +129,11 @@ impl Dataset {
         self.model(obj_id, set)
     }
 
-    /// Keeps the meshes `meshes` of `set` read, after warning of any whose size contradicts its
-    /// `models_info.json` diameter ([`scale_mismatch`]).
+    /// Keeps the meshes `meshes` of `set` read, after warning of what looks wrong in each
+    /// ([`warn_of_doubts`]).
     fn cache(&self, set: ModelSet, meshes: ObjectMeshes) -> Result<()> {
         for (obj_id, mesh) in meshes {
-            if let Some(warning) = scale_mismatch(&mesh, self.model_info(obj_id)?.diameter) {
-                tracing::warn!("{}: {warning}", self.model_path(obj_id, set).display());
-            }
+            warn_of_doubts(&self.model_path(obj_id, set), &mesh, self.model_info(obj_id)?.diameter);
             self.lock_meshes().insert((obj_id, set), Arc::new(mesh));
         }
         Ok(())
@@ -166,14 +165,6 @@ impl Dataset {
     }
 }
 
-/// The first defect of a `models_info.json` read from `path`, as an error naming the object.
-fn check_models_info(path: &Path, info: &ModelsInfo) -> Result<()> {
-    match info.iter().find_map(|(id, i)| i.defect().map(|d| (id, d))) {
-        Some((id, defect)) => Err(Error::malformed(path, None, format!("object {id}: {defect}"))),
-        None => Ok(()),
-    }
-}
-
 /// Meshes read, with their object ids.
 type ObjectMeshes = Vec<(u32, Mesh)>;
 
@@ -184,8 +175,7 @@ fn read_models_info(root: &Path, set: ModelSet) -> Result<Option<(ModelsInfo, Ob
     if !path.is_file() {
         return Ok(None);
     }
-    let mut info: ModelsInfo = read_json_by_id(&path, "object")?;
-    check_models_info(&path, &info)?;
+    let mut info = read_models_info_file(&path)?;
     let mut meshes = Vec::new();
     for (id, entry) in info.iter_mut().filter(|(_, e)| !e.missing_box_fields().is_empty()) {
         let ply = root.join(set.dir_name()).join(format!("obj_{id:06}.ply"));
@@ -200,49 +190,4 @@ fn read_models_info(root: &Path, set: ModelSet) -> Result<Option<(ModelsInfo, Ob
         meshes.push((*id, mesh));
     }
     Ok(Some((info, meshes)))
-}
-
-/// Reads the PLY model `path`: a mesh with at least one vertex, all finite.
-fn read_model(path: &Path) -> Result<Mesh> {
-    let mesh = read_ply(path)?;
-    if mesh.vertices.is_empty() {
-        return Err(Error::malformed(path, None, "the model has no vertices"));
-    }
-    if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-        return Err(Error::malformed(
-            path,
-            None,
-            format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
-        ));
-    }
-    Ok(mesh)
-}
-
-/// How far a mesh's size may be from its `models_info.json` diameter d beyond what geometry allows: the
-/// diagonal of a mesh's bounding box lies between d and √3·d, so a diagonal below d / 2 or above 2·√3·d
-/// is not the same model at the same scale. Models in cm, inches or metres where the diameter is in mm
-/// (factors 10, 25.4, 1000) fall far outside; a differently decimated mesh of the same object does not.
-pub const SCALE_MARGIN: f64 = 2.0;
-
-/// Why `mesh` does not look like the model of the `diameter` (mm) `models_info.json` gives, if it does not
-/// (see [`SCALE_MARGIN`]), naming both sizes and the likely cause.
-pub fn scale_mismatch(mesh: &Mesh, diameter: f64) -> Option<String> {
-    let diagonal = mesh.bbox_diagonal();
-    let (lo, hi) = (diameter / SCALE_MARGIN, SCALE_MARGIN * 3f64.sqrt() * diameter);
-    if (lo..=hi).contains(&diagonal) {
-        return None;
-    }
-    let ratio = diameter / diagonal;
-    let cause = if (300.0..=3000.0).contains(&ratio) {
-        "the model looks like it is in metres while BOP's models, GT and models_info.json are in mm"
-    } else if ratio > 1.0 {
-        "the model is much smaller than the diameter says (another unit than mm?)"
-    } else {
-        "the model is much larger than the diameter says (another unit, or a wrong diameter?)"
-    };
-    Some(format!(
-        "its bounding box's diagonal is {diagonal:.4} but models_info.json gives the diameter {diameter} mm \
-         (a diagonal lies between the diameter and √3 × it): {cause}; scores, carving and training use the \
-         model as it is"
-    ))
 }

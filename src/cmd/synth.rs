@@ -5,9 +5,10 @@ use anyhow::Context;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{
-    azimuth_problem, default_demo_dir, elevation_problem, ensure_demo_data, generate, prepare_output,
-    SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
+    azimuth_problem, default_demo_dir, distance_problem, elevation_problem, ensure_demo_data, generate,
+    prepare_output, SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
 };
+use dprost::util::fs::read_json;
 use dprost::util::signal::ctrlc_flag;
 use std::path::PathBuf;
 
@@ -17,7 +18,10 @@ pub struct SynthArgs {
     /// Output folder of the dataset.
     #[arg(long, required_unless_present_any = ["make_objects", "demo"])]
     out: Option<PathBuf>,
-    /// Folder with models_info.json and obj_XXXXXX.ply (default: the built-in procedural objects).
+    /// Folder with models_info.json (each object's diameter in mm, its symmetries) and obj_NNNNNN.ply for
+    /// each object id N, triangle meshes in mm centred on their origin, +z up, front +x (default: the built-in
+    /// procedural objects); a real-like scene's occluders are the other objects, so with one object there
+    /// are none (README, "Your own objects").
     #[arg(long)]
     objects: Option<PathBuf>,
     /// Images per object in the real-like train split.
@@ -36,16 +40,32 @@ pub struct SynthArgs {
     /// around).
     #[arg(long, value_parser = parse_azimuth, default_value = "0,360", allow_hyphen_values = true)]
     azimuth: [f64; 2],
+    /// Camera distance range of the real-like views, mm from the object: MIN,MAX (default 600,1000, for
+    /// objects of about 50–300 mm); train_pbr's depths scale with it (0.75·MIN to 1.1·MAX, default 450–1100).
+    #[arg(long, value_parser = parse_distance)]
+    distance: Option<[f64; 2]>,
+    /// A BOP camera.json (fx, fy, cx, cy, width, height; depth_scale optional) whose intrinsics and image size
+    /// the images take (default: LINEMOD's 640 × 480 camera).
+    #[arg(long)]
+    camera: Option<PathBuf>,
     /// Random seed; the same seed gives byte-identical output.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Make the default demo dataset (in --out, default data/demo) unless a complete one is there;
     /// only --seed applies.
-    #[arg(long, conflicts_with_all = ["objects", "train", "test", "pbr", "elevation", "azimuth", "make_objects"])]
+    #[arg(
+        long,
+        conflicts_with_all = ["objects", "train", "test", "pbr", "elevation", "azimuth", "distance", "camera",
+            "make_objects"]
+    )]
     demo: bool,
     /// Instead of a dataset, write the built-in objects (PLY + models_info.json) into this folder; the
     /// dataset's flags do not apply.
-    #[arg(long, conflicts_with_all = ["out", "objects", "train", "test", "pbr", "elevation", "azimuth", "seed"])]
+    #[arg(
+        long,
+        conflicts_with_all = ["out", "objects", "train", "test", "pbr", "elevation", "azimuth", "distance", "camera",
+            "seed"]
+    )]
     make_objects: Option<PathBuf>,
     /// Write into --out even when it is a non-empty folder that dprost synth did not make, removing first what
     /// synth writes there (train/, test/, train_pbr/, split/, models/, models_eval/, camera.json,
@@ -86,7 +106,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         Some(dir) => ObjectSet::load(dir).with_context(|| format!("--objects {}", dir.display()))?,
         None => ObjectSet::builtin(),
     };
-    let cfg = SynthConfig {
+    let mut cfg = SynthConfig {
         train_per_object: args.train,
         test_per_object: args.test,
         pbr_images: args.pbr,
@@ -95,6 +115,14 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         seed: args.seed,
         ..SynthConfig::default()
     };
+    if let Some(range) = args.distance {
+        cfg = cfg.with_distance(range);
+    }
+    if let Some(file) = &args.camera {
+        let camera = read_json(file).with_context(|| format!("--camera {}", file.display()))?;
+        cfg = cfg.with_camera(&camera);
+        cfg.validate().with_context(|| format!("--camera {}", file.display()))?;
+    }
     if cfg.makes_no_image() {
         return Err(dprost::Error::config("--train, --test, --pbr", NO_IMAGE).into());
     }
@@ -141,7 +169,7 @@ fn parse_pbr(s: &str) -> Result<u32, String> {
     parse_count(s, MAX_PBR_IMAGES)
 }
 
-/// Parses `MIN,MAX` (degrees) and refuses it with `problem`'s words when they are not a range it takes.
+/// Parses `MIN,MAX` and refuses it with `problem`'s words when they are not a range it takes.
 fn parse_range(s: &str, problem: fn([f64; 2]) -> Option<&'static str>) -> Result<[f64; 2], String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let [lo, hi] = parts.as_slice() else {
@@ -160,4 +188,9 @@ fn parse_elevation(s: &str) -> Result<[f64; 2], String> {
 /// Parses `--azimuth`'s `MIN,MAX`.
 fn parse_azimuth(s: &str) -> Result<[f64; 2], String> {
     parse_range(s, azimuth_problem)
+}
+
+/// Parses `--distance`'s `MIN,MAX`.
+fn parse_distance(s: &str) -> Result<[f64; 2], String> {
+    parse_range(s, distance_problem)
 }

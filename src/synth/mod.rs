@@ -121,12 +121,26 @@ impl SynthConfig {
         }
     }
 
+    /// The config with the real-like views taken from `[min, max]` mm and `train_pbr`'s objects at the
+    /// depths that scale with it as the defaults do (600–1000 mm give 450–1100 mm: ¾·min to 1.1·max).
+    pub fn with_distance(self, [min, max]: [f64; 2]) -> Self {
+        SynthConfig { distance_mm: [min, max], pbr_depth_mm: [min * 3.0 / 4.0, max * 11.0 / 10.0], ..self }
+    }
+
+    /// The config with the intrinsics and image size of `camera` (and its depth scale, if it gives one).
+    pub fn with_camera(self, camera: &DatasetCamera) -> Self {
+        let k = Intrinsics { fx: camera.fx, fy: camera.fy, cx: camera.cx, cy: camera.cy };
+        let depth_scale = camera.depth_scale.unwrap_or(self.depth_scale);
+        SynthConfig { width: camera.width, height: camera.height, k, depth_scale, ..self }
+    }
+
     /// Whether the config makes a dataset without any image (every count 0).
     pub fn makes_no_image(&self) -> bool {
         self.train_per_object == 0 && self.test_per_object == 0 && self.pbr_images == 0
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Refuses a config it cannot render, naming the field and what it takes.
+    pub fn validate(&self) -> Result<()> {
         let bad =
             |field: &str, msg: &str| Err(Error::config(format!("synth config: {field}"), msg.to_string()));
         if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
@@ -163,8 +177,8 @@ impl SynthConfig {
         if let Some(problem) = azimuth_problem(self.azimuth_deg) {
             return bad("azimuth_deg", problem);
         }
-        if !(self.k.fx > 0.0 && self.k.fy > 0.0) {
-            return bad("k", "focal lengths must be positive");
+        if !(self.k.fx > 0.0 && self.k.fy > 0.0 && self.k.cx.is_finite() && self.k.cy.is_finite()) {
+            return bad("k", "focal lengths must be positive and the principal point finite");
         }
         Ok(())
     }
@@ -188,6 +202,56 @@ pub fn elevation_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
 pub fn azimuth_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
     (!(lo.is_finite() && hi.is_finite() && lo <= hi && hi - lo <= 360.0))
         .then_some("needs MIN ≤ MAX spanning at most 360 (degrees from the object's front)")
+}
+
+/// What is wrong with `[min, max]` as the camera distance range of the real-like views, if anything.
+pub fn distance_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
+    (!(lo > 0.0 && hi > lo && hi.is_finite())).then_some("needs 0 < MIN < MAX (mm from the object)")
+}
+
+/// Below this median box side (pixels) in a split, its objects are warned of as too small to learn from.
+pub const SMALL_BOX_PX: f64 = 32.0;
+/// Below this share of its instances visible (visib_fract ≥ 0.1), a split is warned of as nearly empty.
+pub const VISIBLE_SHARE: f64 = 0.1;
+/// Below this mean visib_fract, `train_pbr`'s objects are warned of as cut off.
+pub const PBR_VISIB: f64 = 0.7;
+
+/// What looks wrong in the instances `infos` that `split` got: nearly none visible, objects too small, or
+/// (in `train_pbr`) mostly cut off, each naming the likely causes and `--distance`.
+fn view_doubts(split: &str, infos: &[GtInfo], cfg: &SynthConfig) -> Option<String> {
+    let [lo, hi] = cfg.distance_mm;
+    let distance = format!("--distance, now {lo}–{hi} mm");
+    if infos.is_empty() {
+        return None;
+    }
+    let visible = infos.iter().filter(|i| i.visib_fract >= 0.1).count();
+    if (visible as f64) < VISIBLE_SHARE * infos.len() as f64 {
+        return Some(format!(
+            "{split}: only {visible} of {} instances are visible (visib_fract ≥ 0.1): are the models in mm \
+             (BOP's unit) and centred on their origins, and does the camera's distance suit their size \
+             ({distance})?",
+            infos.len()
+        ));
+    }
+    let mut sides: Vec<f64> =
+        infos.iter().filter(|i| i.px_count_all > 0).map(|i| i.bbox_obj[2].max(i.bbox_obj[3])).collect();
+    sides.sort_by(f64::total_cmp);
+    let median = sides[sides.len() / 2];
+    if median < SMALL_BOX_PX {
+        return Some(format!(
+            "{split}: the objects are small in the images (the median side of their boxes is {median} px, under \
+             {SMALL_BOX_PX}): bring the camera closer ({distance})"
+        ));
+    }
+    let mean = infos.iter().map(|i| i.visib_fract).sum::<f64>() / infos.len() as f64;
+    (split == "train_pbr" && mean < PBR_VISIB).then(|| {
+        let [near, far] = cfg.pbr_depth_mm;
+        format!(
+            "{split}: the mean visib_fract is {mean:.3}: the objects are often cut off by the image's border \
+             (too large at {near}–{far} mm?): move the camera farther ({distance}; train_pbr's depths follow \
+             it)"
+        )
+    })
 }
 
 /// What [`generate`] wrote.
@@ -304,6 +368,9 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
             infos.extend(writer::write_scene(&dir, (0..n).collect(), &spec, &meshes, &png, &bar)?);
         }
         record(&mut summary, split, n as usize * ids.len(), &infos);
+        if let Some(doubt) = view_doubts(split, &infos, cfg) {
+            warn_note(&doubt);
+        }
     }
     let jpg = ImageFormat { jpeg_quality: Some(cfg.jpeg_quality), ..png };
     let mut infos = Vec::new();
@@ -316,6 +383,9 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
         infos.extend(writer::write_scene(&dir, images, &spec, &meshes, &jpg, &bar)?);
     }
     record(&mut summary, "train_pbr", cfg.pbr_images as usize, &infos);
+    if let Some(doubt) = view_doubts("train_pbr", &infos, cfg) {
+        warn_note(&doubt);
+    }
     bar.finish_and_clear();
     write_targets(out, &ids, cfg.test_per_object)?;
     write_split_lists(&out.join("split"), &ids, cfg.test_per_object)?;

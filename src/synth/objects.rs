@@ -9,8 +9,9 @@
 
 use super::shapes::{MeshBuilder, Place};
 use crate::bop::format::{ContinuousSymmetry, ModelInfo, ModelsInfo};
+use crate::bop::models::{read_model, read_models_info_file, warn_of_doubts};
 use crate::error::{Error, Result};
-use crate::mesh::{read_ply, write_ply, Mesh};
+use crate::mesh::{write_ply, Mesh};
 use crate::util::fs;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
@@ -55,14 +56,33 @@ impl ObjectSet {
         ObjectSet { meshes, info }
     }
 
-    /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`.
+    /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`, with the checks of a
+    /// dataset's models (positive diameters, rigid symmetries, finite vertices) and triangles in every mesh,
+    /// warning of what looks wrong ([`warn_of_doubts`]); an entry without a bounding box gets its mesh's.
     pub fn load(dir: &Path) -> Result<Self> {
-        let info: ModelsInfo = fs::read_json_by_id(&dir.join("models_info.json"), "object")?;
+        let info_path = dir.join("models_info.json");
+        let mut info = read_models_info_file(&info_path)?;
         if info.is_empty() {
-            return Err(Error::malformed(dir.join("models_info.json"), None, "lists no objects"));
+            return Err(Error::malformed(info_path, None, "lists no objects"));
         }
-        let meshes =
-            info.keys().map(|&id| Ok((id, read_ply(&model_path(dir, id))?))).collect::<Result<_>>()?;
+        let mut meshes = BTreeMap::new();
+        for (&id, entry) in info.iter_mut() {
+            let path = model_path(dir, id);
+            let mesh = read_model(&path)?;
+            if mesh.faces.is_empty() {
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    "has no faces (a point cloud?): synth needs a triangle mesh",
+                ));
+            }
+            if !entry.missing_box_fields().is_empty() {
+                let (lo, hi) = mesh.bounds();
+                entry.set_box(lo, hi);
+            }
+            warn_of_doubts(&path, &mesh, entry.diameter);
+            meshes.insert(id, mesh);
+        }
         Ok(ObjectSet { meshes, info })
     }
 

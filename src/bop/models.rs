@@ -1,0 +1,152 @@
+//! The checks of an object's model: its `models_info.json` entry, its PLY, and the warnings of a mesh that
+//! is readable but looks wrong (another unit, stray vertices, an origin off the model), shared by the dataset
+//! reader and `dprost synth --objects`.
+
+use super::format::ModelsInfo;
+use crate::error::{Error, Result};
+use crate::mesh::{read_ply, Mesh};
+use crate::util::fs::read_json_by_id;
+use crate::util::progress::warn_note;
+use nalgebra::Vector3;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Reads the `models_info.json` at `path` and refuses its first defect ([`ModelInfo::defect`]), naming
+/// the file and the object.
+///
+/// [`ModelInfo::defect`]: super::ModelInfo::defect
+pub fn read_models_info_file(path: &Path) -> Result<ModelsInfo> {
+    let info: ModelsInfo = read_json_by_id(path, "object")?;
+    match info.iter().find_map(|(id, i)| i.defect().map(|d| (id, d))) {
+        Some((id, defect)) => Err(Error::malformed(path, None, format!("object {id}: {defect}"))),
+        None => Ok(info),
+    }
+}
+
+/// Reads the PLY model `path`: a mesh with at least one vertex, all finite.
+pub fn read_model(path: &Path) -> Result<Mesh> {
+    let mesh = read_ply(path)?;
+    if mesh.vertices.is_empty() {
+        return Err(Error::malformed(path, None, "the model has no vertices"));
+    }
+    if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+        return Err(Error::malformed(
+            path,
+            None,
+            format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
+        ));
+    }
+    Ok(mesh)
+}
+
+/// How far a mesh's size may be from its `models_info.json` diameter d beyond what geometry allows: the
+/// diagonal of a mesh's bounding box lies between d and √3·d, so a diagonal below d / 2 or above 2·√3·d
+/// is not the same model at the same scale. Models in cm, inches or metres where the diameter is in mm
+/// (factors 10, 25.4, 1000) fall far outside; a differently decimated mesh of the same object does not.
+pub const SCALE_MARGIN: f64 = 2.0;
+
+/// Why `mesh` does not look like the model of the `diameter` (mm) `models_info.json` gives, if it does not
+/// (see [`SCALE_MARGIN`]), naming both sizes and the likely cause.
+pub fn scale_mismatch(mesh: &Mesh, diameter: f64) -> Option<String> {
+    let diagonal = mesh.bbox_diagonal();
+    let (lo, hi) = (diameter / SCALE_MARGIN, SCALE_MARGIN * 3f64.sqrt() * diameter);
+    if (lo..=hi).contains(&diagonal) {
+        return None;
+    }
+    let ratio = diameter / diagonal;
+    let cause = if (300.0..=3000.0).contains(&ratio) {
+        "the model looks like it is in metres while BOP's models, GT and models_info.json are in mm"
+    } else if ratio > 1.0 {
+        "the model is much smaller than the diameter says (another unit than mm?)"
+    } else {
+        "the model is much larger than the diameter says (another unit, or a wrong diameter?)"
+    };
+    Some(format!(
+        "its bounding box's diagonal is {diagonal:.4} but models_info.json gives the diameter {diameter} mm \
+         (a diagonal lies between the diameter and √3 × it): {cause}; scores, carving and training use the \
+         model as it is"
+    ))
+}
+
+/// The smallest diameter (mm) that is not warned of: below it the object is under a millimetre across.
+pub const MIN_DIAMETER_MM: f64 = 1.0;
+
+/// How far the centre of a model's bounding box may lie from its origin, as a fraction of its radius, before
+/// it is warned of: dprost normalises every object by its radius about the origin.
+pub const MAX_CENTRE_OFFSET: f64 = 0.25;
+
+/// By how much (a fraction) vertices that no face uses may raise the radius before they are warned of.
+pub const STRAY_RADIUS_MARGIN: f64 = 0.01;
+
+/// What looks wrong in `mesh` as the model of an object of `diameter` (mm): a diameter under
+/// [`MIN_DIAMETER_MM`], a size that contradicts it ([`scale_mismatch`]), vertices that no face uses where
+/// they raise the radius, and a bounding box centred far from the origin ([`MAX_CENTRE_OFFSET`]).
+pub fn model_doubts(mesh: &Mesh, diameter: f64) -> Vec<String> {
+    let mut doubts = Vec::new();
+    if diameter < MIN_DIAMETER_MM {
+        doubts.push(format!(
+            "models_info.json gives the diameter {diameter}, under {MIN_DIAMETER_MM} mm: BOP models are in mm \
+             (is the model in metres?)"
+        ));
+    }
+    doubts.extend(scale_mismatch(mesh, diameter));
+    doubts.extend(stray_vertices(mesh));
+    doubts.extend(off_centre(mesh));
+    doubts
+}
+
+/// The vertices that no face uses, when they raise the radius by more than [`STRAY_RADIUS_MARGIN`].
+fn stray_vertices(mesh: &Mesh) -> Option<String> {
+    if mesh.faces.is_empty() {
+        return None;
+    }
+    let mut used = vec![false; mesh.vertices.len()];
+    mesh.faces.iter().flatten().for_each(|&i| used[i as usize] = true);
+    let norm = |v: &[f32; 3]| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64).norm();
+    let with = mesh.radius();
+    let without =
+        mesh.vertices.iter().zip(&used).filter(|(_, &u)| u).map(|(v, _)| norm(v)).fold(0.0, f64::max);
+    if with <= (1.0 + STRAY_RADIUS_MARGIN) * without {
+        return None;
+    }
+    let n = used.iter().filter(|u| !**u).count();
+    let (these, make, them) = if n == 1 { ("vertex", "makes", "it") } else { ("vertices", "make", "them") };
+    Some(format!(
+        "{n} {these} that no face uses {make} its radius {with:.1} mm, {without:.1} mm without {them}: the \
+         object is normalised by its radius (carving and training see it shrunk), so remove {them} (scores \
+         use every vertex, as the BOP toolkit does)"
+    ))
+}
+
+/// The offset of the bounding box's centre from the origin, when it is over [`MAX_CENTRE_OFFSET`] of the
+/// radius.
+fn off_centre(mesh: &Mesh) -> Option<String> {
+    let (lo, hi) = mesh.bounds();
+    let centre = Vector3::from_fn(|d, _| (lo[d] + hi[d]) / 2.0);
+    let radius = mesh.radius();
+    if centre.norm() <= MAX_CENTRE_OFFSET * radius {
+        return None;
+    }
+    Some(format!(
+        "the centre of its bounding box is at ({:.1}, {:.1}, {:.1}) mm, {:.1} mm from the origin, with the radius \
+         {radius:.1} mm: the object is normalised by its radius about the origin (carving and training see it \
+         small and off-centre), so centre the model (move its origin to the bounding box's centre)",
+        centre.x,
+        centre.y,
+        centre.z,
+        centre.norm()
+    ))
+}
+
+/// Warns of each of [`model_doubts`] of the model `path`, naming it, the first time this process reads it.
+pub fn warn_of_doubts(path: &Path, mesh: &Mesh, diameter: f64) {
+    static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if !warned.insert(path.to_path_buf()) {
+        return;
+    }
+    for doubt in model_doubts(mesh, diameter) {
+        warn_note(&format!("{}: {doubt}", path.display()));
+    }
+}

@@ -1,0 +1,268 @@
+//! `dprost synth --objects`: a user's own objects are checked as a dataset's models are, before anything is
+//! written, a box missing from `models_info.json` comes from the mesh, and what looks wrong in a model or in
+//! the rendered data is warned of.
+
+use crate::support;
+use dprost::bop::{Dataset, GtInfo, GtInstance};
+use dprost::mesh::{write_ply, Mesh};
+use dprost::synth::objects::{model_info, ObjectSet};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The built-in box (object 3, 142 mm across) with every vertex mapped by `f`.
+fn box_mesh(f: impl Fn([f32; 3]) -> [f32; 3]) -> Mesh {
+    let mut mesh = ObjectSet::builtin().meshes[&3].clone();
+    mesh.vertices.iter_mut().for_each(|v| *v = f(*v));
+    mesh
+}
+
+/// Writes `mesh` as object 1 into `dir` with the `models_info.json` text `info`.
+fn write_object(dir: &Path, mesh: &Mesh, info: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    write_ply(&dir.join("obj_000001.ply"), mesh, None).unwrap();
+    std::fs::write(dir.join("models_info.json"), info).unwrap();
+}
+
+/// The models_info.json text of object 1 with only `diameter`.
+fn diameter_only(diameter: f64) -> String {
+    format!("{{\"1\": {{\"diameter\": {diameter}}}}}")
+}
+
+/// `dprost synth --objects OBJECTS --out OUT` with a few images.
+fn synth(objects: &Path, out: &Path) -> support::Ran {
+    let (objects, out) = (objects.to_str().unwrap(), out.to_str().unwrap());
+    support::dprost(&[
+        "synth",
+        "--objects",
+        objects,
+        "--out",
+        out,
+        "--train",
+        "2",
+        "--test",
+        "2",
+        "--pbr",
+        "1",
+    ])
+}
+
+/// The scene_gt and scene_gt_info entries of every image of `split` in `root`.
+fn instances(root: &Path, split: &str) -> Vec<(GtInstance, GtInfo)> {
+    let mut out = Vec::new();
+    for scene in std::fs::read_dir(root.join(split)).unwrap() {
+        let scene = scene.unwrap().path();
+        let read = |name: &str| std::fs::read(scene.join(name)).unwrap();
+        let gt: BTreeMap<u32, Vec<GtInstance>> = serde_json::from_slice(&read("scene_gt.json")).unwrap();
+        let info: BTreeMap<u32, Vec<GtInfo>> = serde_json::from_slice(&read("scene_gt_info.json")).unwrap();
+        for (im, list) in gt {
+            out.extend(list.into_iter().zip(info[&im].clone()));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_models_info_with_only_diameters_gives_finite_poses_and_a_full_models_info() {
+    let dir = tempfile::tempdir().unwrap();
+    let (objects, out) = (dir.path().join("objs"), dir.path().join("ds"));
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let written = std::fs::read_to_string(out.join("models/models_info.json")).unwrap();
+    assert!(!written.contains("null"), "{written}");
+    let info = Dataset::open(&out).unwrap().model_info(1).unwrap().clone();
+    assert!(info.missing_box_fields().is_empty(), "{written}");
+    assert!((info.min_z + 25.0).abs() < 1e-3 && (info.size_x - 110.0).abs() < 1e-3, "{written}");
+    for split in ["train", "test", "train_pbr"] {
+        let found = instances(&out, split);
+        assert!(!found.is_empty(), "{split}");
+        for (gt, gt_info) in found {
+            assert!(gt.cam_R_m2c.iter().chain(&gt.cam_t_m2c).all(|v| v.is_finite()), "{split}: {gt:?}");
+            assert!(gt_info.visib_fract > 0.5, "{split}: {gt_info:?}");
+        }
+    }
+}
+
+#[test]
+fn bad_objects_are_refused_before_anything_is_written_naming_the_users_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = box_mesh(|v| v);
+    let d = model_info(&good).diameter;
+    let mut nan = good.clone();
+    nan.vertices[3] = [f32::NAN; 3];
+    let cloud = Mesh { faces: Vec::new(), ..good.clone() };
+    let rigid_not = "[2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]";
+    let cases = [
+        (
+            "negative",
+            &good,
+            "{\"1\": {\"diameter\": -5}}".to_string(),
+            "models_info.json",
+            "object 1: diameter: must be a positive number, found -5",
+        ),
+        (
+            "non-rigid",
+            &good,
+            format!("{{\"1\": {{\"diameter\": {d}, \"symmetries_discrete\": [{rigid_not}]}}}}"),
+            "models_info.json",
+            "object 1: symmetries_discrete[0]: ",
+        ),
+        (
+            "nan",
+            &nan,
+            diameter_only(d),
+            "obj_000001.ply",
+            "vertex 3 is [NaN, NaN, NaN]; vertices must be finite",
+        ),
+        (
+            "cloud",
+            &cloud,
+            diameter_only(d),
+            "obj_000001.ply",
+            "has no faces (a point cloud?): synth needs a triangle mesh",
+        ),
+    ];
+    for (name, mesh, info, file, said) in cases {
+        let (objects, out) = (dir.path().join(name), dir.path().join(format!("{name}-ds")));
+        write_object(&objects, mesh, &info);
+        let ran = synth(&objects, &out);
+        assert_eq!(ran.code, Some(4), "{name}: {}", ran.stderr);
+        let text = format!("{}: {said}", objects.join(file).display());
+        assert!(ran.stderr.contains(&text), "{name}: expected {text:?} in {}", ran.stderr);
+        assert!(!out.exists(), "{name}: nothing written");
+    }
+}
+
+#[test]
+fn a_model_in_metres_is_warned_of_at_synth_with_the_splits_that_show_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let metres = box_mesh(|v| v.map(|c| c * 0.001));
+    let d = model_info(&metres).diameter;
+    for (name, diameter) in [("both-in-metres", d), ("mesh-in-metres", d * 1000.0)] {
+        let (objects, out) = (dir.path().join(name), dir.path().join(format!("{name}-ds")));
+        write_object(&objects, &metres, &diameter_only(diameter));
+        let ran = synth(&objects, &out);
+        assert_eq!(ran.code, Some(0), "{name}: {}", ran.stderr);
+        let ply = objects.join("obj_000001.ply").display().to_string();
+        let warned = if diameter < 1.0 {
+            format!("{ply}: models_info.json gives the diameter {diameter}, under 1 mm: BOP models are in mm")
+        } else {
+            format!("{ply}: its bounding box's diagonal is 0.1")
+        };
+        assert!(ran.stderr.contains(&warned), "{name}: expected {warned:?} in {}", ran.stderr);
+        for split in ["train", "test", "train_pbr"] {
+            let empty = format!("{split}: only 0 of ");
+            assert!(ran.stderr.contains(&empty), "{name}: expected {empty:?} in {}", ran.stderr);
+        }
+        assert!(ran.stderr.contains("are the models in mm (BOP's unit)"), "{}", ran.stderr);
+        assert!(ran.stderr.contains("(--distance, now 600–1000 mm)"), "{}", ran.stderr);
+    }
+}
+
+#[test]
+fn stray_vertices_and_an_origin_off_the_model_are_warned_of_once_naming_the_ply() {
+    use dprost::bop::models::model_doubts;
+    let centred = box_mesh(|v| v);
+    let d = model_info(&centred).diameter;
+    assert!(model_doubts(&centred, d).is_empty(), "{:?}", model_doubts(&centred, d));
+    let mut stray = centred.clone();
+    stray.vertices.extend([[900.0, 900.0, 900.0], [-700.0, 0.0, 0.0]]);
+    let doubts = model_doubts(&stray, d).join("\n");
+    let said = "2 vertices that no face uses make its radius 1558.8 mm, 71.4 mm without them";
+    assert!(doubts.contains(said) && doubts.contains("so remove them"), "{doubts}");
+    let off = box_mesh(|v| [v[0] + 250.0, v[1], v[2]]);
+    let doubts = model_doubts(&off, d).join("\n");
+    let said =
+        "the centre of its bounding box is at (250.0, 0.0, 0.0) mm, 250.0 mm from the origin, with the \
+                radius 308.4 mm";
+    assert!(doubts.contains(said) && doubts.contains("so centre the model"), "{doubts}");
+    assert_eq!(model_doubts(&off, d).len(), 1, "the size agrees with the diameter: {doubts}");
+
+    // `train` opens the dataset twice; each model's warnings come once.
+    let (dir, root) = support::copy_fixture("bop_tiny");
+    let ply = root.join("models/obj_000001.ply");
+    let mut mesh = dprost::mesh::read_ply(&ply).unwrap();
+    mesh.vertices.push([0.0, 0.0, 400.0]);
+    if let Some(normals) = &mut mesh.normals {
+        normals.push([0.0, 0.0, 1.0]);
+    }
+    if let Some(colours) = &mut mesh.colors {
+        colours.push([0, 0, 0]);
+    }
+    if let Some(uvs) = &mut mesh.uvs {
+        uvs.push([0.0, 0.0]);
+    }
+    write_ply(&ply, &mesh, None).unwrap();
+    let mut c = support::tiny_run_config(&dir.path().join("run"));
+    c.data.root = root.clone();
+    let config = support::write_config(dir.path(), "c.json", &c);
+    let ran = support::dprost(&["train", "--config", config.to_str().unwrap(), "--max-steps", "1"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let said = format!("{}: 1 vertex that no face uses makes its radius 400.0 mm", ply.display());
+    assert_eq!(ran.stderr.matches(&said).count(), 1, "{}", ran.stderr);
+}
+
+#[test]
+fn distance_and_camera_set_the_views_and_small_or_cut_off_objects_are_warned_of() {
+    let dir = tempfile::tempdir().unwrap();
+    let objects = dir.path().join("objs");
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let camera = dir.path().join("camera.json");
+    std::fs::write(
+        &camera,
+        r#"{"fx": 300.0, "fy": 300.0, "cx": 160.0, "cy": 120.0, "width": 320, "height": 240}"#,
+    )
+    .unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let base = ["synth", "--objects", objects.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        let counts = ["--train", "2", "--test", "2", "--pbr", "1"];
+        (support::dprost(&[&base[..], &counts, extra].concat()), out)
+    };
+    let (ran, out) = run("near", &["--distance", "300,500", "--camera", camera.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let marker: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dprost_synth.json")).unwrap()).unwrap();
+    assert_eq!(marker["distance_mm"], serde_json::json!([300.0, 500.0]));
+    assert_eq!(marker["pbr_depth_mm"], serde_json::json!([225.0, 550.0]));
+    assert_eq!((marker["width"].as_u64(), marker["height"].as_u64()), (Some(320), Some(240)));
+    let cam: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("camera.json")).unwrap()).unwrap();
+    assert_eq!((cam["fx"].as_f64(), cam["width"].as_u64()), (Some(300.0), Some(320)));
+    let rgb = image::open(out.join("train/000001/rgb/000000.png")).unwrap();
+    assert_eq!((rgb.width(), rgb.height()), (320, 240));
+    assert!(instances(&out, "train").iter().all(|(_, info)| info.visib_fract > 0.5));
+    assert!(!ran.stderr.contains("are small") && !ran.stderr.contains("are visible"), "{}", ran.stderr);
+
+    let (ran, _) = run("far", &["--distance", "5000,6000"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let said = "train: the objects are small in the images (the median side of their boxes is";
+    assert!(ran.stderr.contains(said), "{}", ran.stderr);
+    assert!(ran.stderr.contains("bring the camera closer (--distance, now 5000–6000 mm)"), "{}", ran.stderr);
+
+    let big = box_mesh(|v| v.map(|c| c * 8.0));
+    let large = dir.path().join("large");
+    write_object(&large, &big, &diameter_only(model_info(&big).diameter));
+    let ran = synth(&large, &dir.path().join("large-ds"));
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let said = "the objects are often cut off by the image's border (too large at 450–1100 mm?)";
+    assert!(ran.stderr.contains(said), "{}", ran.stderr);
+
+    for bad in ["500,300", "0,100", "a,b"] {
+        let (ran, _) = run("bad", &["--distance", bad]);
+        assert_eq!(ran.code, Some(2), "{bad}: {}", ran.stderr);
+        assert!(ran.stderr.contains("--distance"), "{}", ran.stderr);
+    }
+    std::fs::write(
+        &camera,
+        r#"{"fx": 300.0, "fy": 300.0, "cx": 160.0, "cy": 120.0, "width": 0, "height": 240}"#,
+    )
+    .unwrap();
+    let (ran, out) = run("bad-camera", &["--camera", camera.to_str().unwrap()]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains(&format!("--camera {}", camera.display())), "{}", ran.stderr);
+    assert!(ran.stderr.contains("width/height: must be 1 to 8192 pixels"), "{}", ran.stderr);
+    assert!(!out.exists());
+}
