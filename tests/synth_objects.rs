@@ -171,6 +171,7 @@ fn stray_vertices_and_an_origin_off_the_model_are_warned_of_once_naming_the_ply(
     let doubts = model_doubts(&stray, d).join("\n");
     let said = "2 vertices that no face uses make its radius 1558.8 mm, 71.4 mm without them";
     assert!(doubts.contains(said) && doubts.contains("so remove them"), "{doubts}");
+    assert_eq!(model_doubts(&stray, d).len(), 1, "the stray vertices alone are blamed: {doubts}");
     let off = box_mesh(|v| [v[0] + 250.0, v[1], v[2]]);
     let doubts = model_doubts(&off, d).join("\n");
     let said =

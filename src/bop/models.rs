@@ -80,8 +80,9 @@ pub const MAX_CENTRE_OFFSET: f64 = 0.25;
 pub const STRAY_RADIUS_MARGIN: f64 = 0.01;
 
 /// What looks wrong in `mesh` as the model of an object of `diameter` (mm): a diameter under
-/// [`MIN_DIAMETER_MM`], a size that contradicts it ([`scale_mismatch`]), vertices that no face uses where
-/// they raise the radius, and a bounding box centred far from the origin ([`MAX_CENTRE_OFFSET`]).
+/// [`MIN_DIAMETER_MM`], vertices that no face uses where they raise the radius, and, of the vertices that
+/// faces use (the shape drawn, so that stray vertices are blamed alone), a size that contradicts the diameter
+/// ([`scale_mismatch`]) and a bounding box centred far from the origin ([`MAX_CENTRE_OFFSET`]).
 pub fn model_doubts(mesh: &Mesh, diameter: f64) -> Vec<String> {
     let mut doubts = Vec::new();
     if diameter < MIN_DIAMETER_MM {
@@ -90,27 +91,32 @@ pub fn model_doubts(mesh: &Mesh, diameter: f64) -> Vec<String> {
              (is the model in metres?)"
         ));
     }
-    doubts.extend(scale_mismatch(mesh, diameter));
-    doubts.extend(stray_vertices(mesh));
-    doubts.extend(off_centre(mesh));
+    let shape = drawn_vertices(mesh);
+    doubts.extend(scale_mismatch(&shape, diameter));
+    doubts.extend(stray_vertices(mesh, &shape));
+    doubts.extend(off_centre(&shape));
     doubts
 }
 
-/// The vertices that no face uses, when they raise the radius by more than [`STRAY_RADIUS_MARGIN`].
-fn stray_vertices(mesh: &Mesh) -> Option<String> {
+/// The vertices of `mesh` that its faces use, as a mesh without faces (all of them for a point cloud).
+fn drawn_vertices(mesh: &Mesh) -> Mesh {
     if mesh.faces.is_empty() {
-        return None;
+        return Mesh { vertices: mesh.vertices.clone(), ..Mesh::default() };
     }
     let mut used = vec![false; mesh.vertices.len()];
     mesh.faces.iter().flatten().for_each(|&i| used[i as usize] = true);
-    let norm = |v: &[f32; 3]| Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64).norm();
-    let with = mesh.radius();
-    let without =
-        mesh.vertices.iter().zip(&used).filter(|(_, &u)| u).map(|(v, _)| norm(v)).fold(0.0, f64::max);
+    let vertices = mesh.vertices.iter().zip(used).filter(|(_, u)| *u).map(|(v, _)| *v).collect();
+    Mesh { vertices, ..Mesh::default() }
+}
+
+/// The vertices of `mesh` outside `shape` ([`drawn_vertices`]), when they raise the radius by more than
+/// [`STRAY_RADIUS_MARGIN`].
+fn stray_vertices(mesh: &Mesh, shape: &Mesh) -> Option<String> {
+    let (with, without) = (mesh.radius(), shape.radius());
     if with <= (1.0 + STRAY_RADIUS_MARGIN) * without {
         return None;
     }
-    let n = used.iter().filter(|u| !**u).count();
+    let n = mesh.vertices.len() - shape.vertices.len();
     let (these, make, them) = if n == 1 { ("vertex", "makes", "it") } else { ("vertices", "make", "them") };
     Some(format!(
         "{n} {these} that no face uses {make} its radius {with:.1} mm, {without:.1} mm without {them}: the \
