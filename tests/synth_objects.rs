@@ -248,7 +248,8 @@ fn distance_and_camera_set_the_views_and_small_or_cut_off_objects_are_warned_of(
     write_object(&large, &big, &diameter_only(model_info(&big).diameter));
     let ran = synth(&large, &dir.path().join("large-ds"));
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
-    let said = "the objects are often cut off by the image's border (too large at 450–1100 mm?)";
+    let said = "the objects are often cut off by the image's border (too large at 450–1100 mm, or far from \
+                their origins?)";
     assert!(ran.stderr.contains(said), "{}", ran.stderr);
 
     for bad in ["500,300", "0,100", "a,b"] {

@@ -248,8 +248,8 @@ fn view_doubts(split: &str, infos: &[GtInfo], cfg: &SynthConfig) -> Option<Strin
         let [near, far] = cfg.pbr_depth_mm;
         format!(
             "{split}: the mean visib_fract is {mean:.3}: the objects are often cut off by the image's border \
-             (too large at {near}–{far} mm?): move the camera farther ({distance}; train_pbr's depths follow \
-             it)"
+             (too large at {near}–{far} mm, or far from their origins?): move the camera farther ({distance}; \
+             train_pbr's depths follow it) or centre the models"
         )
     })
 }
