@@ -36,6 +36,7 @@ mod official;
 mod official_import;
 mod official_import_guards;
 mod official_mesh;
+mod ply_forms;
 mod pose_ops;
 mod predict;
 mod predict_outputs;

@@ -2,10 +2,14 @@
 
 mod ply_read;
 mod ply_write;
+mod triangulate;
+mod wedges;
 
 pub use ply_read::read_ply;
 pub use ply_write::write_ply;
+pub use wedges::Wedges;
 
+use crate::error::Error;
 use nalgebra::Vector3;
 use std::path::PathBuf;
 
@@ -20,13 +24,38 @@ pub struct Mesh {
     pub colors: Option<Vec<[u8; 3]>>,
     /// Per-vertex texture coordinates (u right, v up, as in PLY), when the file has them.
     pub uvs: Option<Vec<[f32; 2]>>,
-    /// Triangles as vertex indices (polygons are fanned into triangles on reading).
+    /// Triangles as vertex indices (polygons are triangulated on reading).
     pub faces: Vec<[u32; 3]>,
+    /// Texture coordinates of each triangle's three corners (u right, v up), when the file gives them per
+    /// face (MeshLab's `texcoord` list); the vertices stay as the file gives them (see [`Mesh::wedges`]).
+    pub face_uvs: Option<Vec<[[f32; 2]; 3]>>,
     /// The texture image named by `comment TextureFile`, resolved against the PLY's folder.
     pub texture_file: Option<PathBuf>,
+    /// The PLY and the header line whose `comment TextureFile` names `texture_file`.
+    pub texture_named_at: Option<(PathBuf, usize)>,
 }
 
 impl Mesh {
+    /// Whether the mesh has texture coordinates, per vertex or per face corner.
+    pub fn has_uvs(&self) -> bool {
+        self.uvs.is_some() || self.face_uvs.is_some()
+    }
+
+    /// The error of reading `texture_file`, which also names the PLY line that names the file.
+    pub fn texture_read_error(&self, e: std::io::Error) -> Error {
+        let path = self.texture_file.clone().unwrap_or_default();
+        match &self.texture_named_at {
+            Some((ply, line)) => Error::io(
+                path,
+                std::io::Error::new(
+                    e.kind(),
+                    format!("{e} (named by the `comment TextureFile` on line {line} of {})", ply.display()),
+                ),
+            ),
+            None => Error::io(path, e),
+        }
+    }
+
     /// The object radius r = max vertex norm about the model origin (the model's normalisation).
     pub fn radius(&self) -> f64 {
         self.vertices

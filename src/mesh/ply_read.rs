@@ -1,10 +1,15 @@
 //! A PLY reader for BOP models: ascii, binary little- and big-endian; positions, normals, vertex
-//! colours, texture coordinates and `comment TextureFile`; polygon faces fanned into triangles.
+//! colours, texture coordinates per vertex or per face corner and `comment TextureFile`; polygon faces
+//! triangulated.
 
+use super::triangulate::triangulate;
 use super::Mesh;
 use crate::error::{Error, Result};
+use nalgebra::Vector3;
+use std::collections::HashSet;
 use std::io::{BufRead, BufReader, Read};
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Scalar {
@@ -31,6 +36,19 @@ impl Scalar {
             "double" | "float64" => Scalar::F64,
             _ => return None,
         })
+    }
+
+    /// The largest value of an integer type (a colour of that type at full intensity); 1 for floats.
+    fn full_scale(self) -> f64 {
+        match self {
+            Scalar::I8 => i8::MAX.into(),
+            Scalar::U8 => u8::MAX.into(),
+            Scalar::I16 => i16::MAX.into(),
+            Scalar::U16 => u16::MAX.into(),
+            Scalar::I32 => i32::MAX.into(),
+            Scalar::U32 => u32::MAX.into(),
+            Scalar::F32 | Scalar::F64 => 1.0,
+        }
     }
 
     fn size(self) -> usize {
@@ -87,17 +105,19 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
         Encoding::BinaryBe => Box::new(BinarySource { reader, big_endian: true }),
     };
     let mut mesh = Mesh {
-        texture_file: texture.map(|t| path.parent().unwrap_or(Path::new(".")).join(t)),
+        texture_file: texture.as_ref().map(|(t, _)| path.parent().unwrap_or(Path::new(".")).join(t)),
+        texture_named_at: texture.as_ref().map(|&(_, line)| (path.to_path_buf(), line)),
         ..Mesh::default()
     };
     let mut saw_vertex = false;
+    let mut polygons = Polygons::default();
     for element in &elements {
         match element.name.as_str() {
             "vertex" => {
                 read_vertices(path, element, source.as_mut(), &mut mesh)?;
                 saw_vertex = true;
             }
-            "face" => read_faces(path, element, source.as_mut(), &mut mesh)?,
+            "face" => polygons = read_faces(path, element, source.as_mut())?,
             _ => skip_element(path, element, source.as_mut())?,
         }
     }
@@ -105,10 +125,31 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
         return Err(Error::malformed(path, None, "no 'element vertex' in the header"));
     }
     let n = mesh.vertices.len() as u32;
-    if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i >= n) {
+    if let Some(bad) = polygons.corners.iter().find(|&&i| i >= n) {
         return Err(Error::malformed(path, None, format!("face index {bad} out of range ({n} vertices)")));
     }
+    polygons.triangulate_into(&mut mesh);
+    if let Some((name, line)) = texture.filter(|_| !mesh.has_uvs()) {
+        warn_once(
+            path,
+            &format!(
+                "`comment TextureFile {name}` (line {line}) names a texture, but no vertex has texture \
+                 coordinates (`texture_u`/`texture_v`, `s`/`t`, `u`/`v`) and no face a `texcoord` list: the \
+                 texture is not used"
+            ),
+        );
+    }
     Ok(mesh)
+}
+
+/// Logs `text` as a warning about the PLY `path`, once per file in this process (a command may read a
+/// model more than once).
+fn warn_once(path: &Path, text: &str) {
+    static WARNED: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
+    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if warned.get_or_insert_with(HashSet::new).insert(path.to_path_buf()) {
+        tracing::warn!("{}: {text}", path.display());
+    }
 }
 
 /// The fewest bytes one element can take: each scalar's size in binary, and in ASCII one digit and a
@@ -146,7 +187,12 @@ fn check_counts(path: &Path, encoding: Encoding, elements: &[Element], body: u64
     Ok(())
 }
 
-type Header = (Encoding, Vec<Element>, Option<String>, u64);
+/// The encoding, the elements, the `comment TextureFile` name with its line, and the header's length in
+/// bytes.
+type Header = (Encoding, Vec<Element>, Option<(String, usize)>, u64);
+
+/// The byte-order mark (U+FEFF, bytes EF BB BF in UTF-8) that some editors write at the start of a text file.
+const UTF8_BOM: &str = "\u{feff}";
 
 fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
     let mut lines = Vec::new();
@@ -160,7 +206,13 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         }
         let line = line.trim_end_matches(['\r', '\n']).to_string();
         if lines.is_empty() && line.trim() != "ply" {
-            return Err(Error::malformed(path, Some(1), "not a PLY file: the first line is not 'ply'"));
+            let msg = if line.strip_prefix(UTF8_BOM).is_some_and(|rest| rest.trim() == "ply") {
+                "the file starts with a UTF-8 byte-order mark (bytes EF BB BF) before 'ply', which PLY readers \
+                 (the BOP toolkit's too) do not accept: save it without one"
+            } else {
+                "not a PLY file: the first line is not 'ply'"
+            };
+            return Err(Error::malformed(path, Some(1), msg));
         }
         let done = line.trim() == "end_header";
         lines.push(line);
@@ -176,7 +228,9 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
             [] | ["end_header"] => {}
-            ["comment", "TextureFile", rest @ ..] if !rest.is_empty() => texture = Some(rest.join(" ")),
+            ["comment", "TextureFile", rest @ ..] if !rest.is_empty() => {
+                texture = Some((rest.join(" "), i + 1))
+            }
             ["comment", ..] | ["obj_info", ..] => {}
             ["format", fmt, _version] => {
                 encoding = Some(match *fmt {
@@ -296,7 +350,11 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
         return Err(Error::malformed(path, None, "element vertex lacks one of the properties x, y, z"));
     };
     let normal = (find(&["nx"]), find(&["ny"]), find(&["nz"]));
-    let color = (find(&["red", "r"]), find(&["green", "g"]), find(&["blue", "b"]));
+    let color = (
+        find(&["red", "r", "diffuse_red"]),
+        find(&["green", "g", "diffuse_green"]),
+        find(&["blue", "b", "diffuse_blue"]),
+    );
     let uv = (find(&["texture_u", "u", "s", "texture_s"]), find(&["texture_v", "v", "t", "texture_t"]));
     let mut values = vec![0.0f64; element.props.len()];
     let n = element.count;
@@ -318,13 +376,11 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
             normals.push([values[a] as f32, values[b] as f32, values[c] as f32]);
         }
         if let (Some(a), Some(b), Some(c)) = color {
-            let scale = |i: usize| match &element.props[i] {
-                Property::Scalar { ty: Scalar::F32 | Scalar::F64, .. } => {
-                    (values[i] * 255.0).round().clamp(0.0, 255.0) as u8
-                }
-                _ => values[i].clamp(0.0, 255.0) as u8,
+            let byte = |i: usize| match &element.props[i] {
+                Property::Scalar { ty, .. } => colour_byte(values[i], *ty),
+                Property::List { .. } => 0,
             };
-            colors.push([scale(a), scale(b), scale(c)]);
+            colors.push([byte(a), byte(b), byte(c)]);
         }
         if let (Some(a), Some(b)) = uv {
             uvs.push([values[a] as f32, values[b] as f32]);
@@ -336,15 +392,67 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
     Ok(())
 }
 
-fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &mut Mesh) -> Result<()> {
+/// A colour channel of type `ty` as a byte: its fraction of the type's full scale (1 for floats, 255 for
+/// `uchar`, 65535 for `ushort`, …) times 255, rounded; values outside the scale are clamped.
+fn colour_byte(value: f64, ty: Scalar) -> u8 {
+    if ty == Scalar::U8 {
+        return value as u8;
+    }
+    (value / ty.full_scale() * 255.0).round().clamp(0.0, 255.0) as u8
+}
+
+/// The polygons of the face element as read: each one's corners (vertex indices) and, where the faces
+/// have a `texcoord` list, each corner's texture coordinates.
+#[derive(Debug, Default)]
+struct Polygons {
+    /// The corners of every polygon, one after another.
+    corners: Vec<u32>,
+    /// Where each polygon's corners end in `corners`.
+    ends: Vec<usize>,
+    /// The texture coordinates of each corner, where the faces have them.
+    texcoords: Option<Vec<[f32; 2]>>,
+}
+
+impl Polygons {
+    /// Triangulates every polygon over `mesh`'s vertices into its faces (and face UVs), in file order; the
+    /// indices must be in range.
+    fn triangulate_into(self, mesh: &mut Mesh) {
+        mesh.faces.reserve(self.ends.len());
+        let mut face_uvs = self.texcoords.as_ref().map(|_| Vec::with_capacity(self.ends.len()));
+        let mut start = 0;
+        for &end in &self.ends {
+            let poly = &self.corners[start..end];
+            let triangles = if poly.len() == 3 {
+                vec![[0, 1, 2]]
+            } else {
+                let at = |&i: &u32| Vector3::from(mesh.vertices[i as usize]).cast::<f64>();
+                triangulate(&poly.iter().map(at).collect::<Vec<_>>())
+            };
+            for t in triangles {
+                mesh.faces.push(t.map(|k| poly[k]));
+                if let (Some(out), Some(uvs)) = (face_uvs.as_mut(), self.texcoords.as_ref()) {
+                    out.push(t.map(|k| uvs[start + k]));
+                }
+            }
+            start = end;
+        }
+        mesh.face_uvs = face_uvs;
+    }
+}
+
+fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Result<Polygons> {
     let index_prop = element
         .props
         .iter()
         .position(|p| matches!(p, Property::List { name, .. } if name == "vertex_indices" || name == "vertex_index"))
         .ok_or_else(|| Error::malformed(path, None, "element face lacks a 'vertex_indices' list"))?;
-    mesh.faces.reserve(element.count);
-    let mut poly = Vec::new();
-    for _ in 0..element.count {
+    let texcoord_prop =
+        element.props.iter().position(|p| matches!(p, Property::List { name, .. } if name == "texcoord"));
+    let mut polygons = Polygons { texcoords: texcoord_prop.map(|_| Vec::new()), ..Polygons::default() };
+    polygons.corners.reserve(3 * element.count);
+    polygons.ends.reserve(element.count);
+    let (mut poly, mut texcoord) = (Vec::new(), Vec::new());
+    for face in 0..element.count {
         for (i, prop) in element.props.iter().enumerate() {
             match prop {
                 Property::Scalar { ty, .. } => {
@@ -355,27 +463,46 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh: &
                     if len < 0.0 {
                         return Err(Error::malformed(path, None, "negative list length in element face"));
                     }
-                    poly.clear();
-                    for _ in 0..len as usize {
-                        poly.push(src.next(path, *item)?);
+                    let mut kept = if i == index_prop {
+                        Some(&mut poly)
+                    } else if Some(i) == texcoord_prop {
+                        Some(&mut texcoord)
+                    } else {
+                        None
+                    };
+                    if let Some(list) = kept.as_mut() {
+                        list.clear();
                     }
-                    if i == index_prop {
-                        if poly.iter().any(|&v| v < 0.0) {
-                            return Err(Error::malformed(
-                                path,
-                                None,
-                                "negative vertex index in element face",
-                            ));
-                        }
-                        for k in 1..poly.len().saturating_sub(1) {
-                            mesh.faces.push([poly[0] as u32, poly[k] as u32, poly[k + 1] as u32]);
+                    for _ in 0..len as usize {
+                        let value = src.next(path, *item)?;
+                        if let Some(list) = kept.as_mut() {
+                            list.push(value);
                         }
                     }
                 }
             }
         }
+        if poly.iter().any(|&v| v < 0.0) {
+            return Err(Error::malformed(path, None, "negative vertex index in element face"));
+        }
+        polygons.corners.extend(poly.iter().map(|&v| v as u32));
+        polygons.ends.push(polygons.corners.len());
+        if let Some(uvs) = polygons.texcoords.as_mut() {
+            if texcoord.len() != 2 * poly.len() {
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    format!(
+                        "face {face}: its 'texcoord' list has {} values for {} corners (2 per corner expected)",
+                        texcoord.len(),
+                        poly.len()
+                    ),
+                ));
+            }
+            uvs.extend(texcoord.chunks_exact(2).map(|c| [c[0] as f32, c[1] as f32]));
+        }
     }
-    Ok(())
+    Ok(polygons)
 }
 
 fn skip_element(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Result<()> {

@@ -4,8 +4,9 @@ use super::Mesh;
 use crate::error::{Error, Result};
 use std::path::Path;
 
-/// Writes `mesh` as binary little-endian PLY (x y z, normals, colours, texture_u/v as present),
-/// atomically. `texture_name`, if given, is written as `comment TextureFile`.
+/// Writes `mesh` as binary little-endian PLY (x y z, normals, colours, texture_u/v as present; triangles
+/// with their corners' `texcoord` list where the mesh has face UVs, as MeshLab writes them), atomically.
+/// `texture_name`, if given, is written as `comment TextureFile`.
 pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result<()> {
     let n = mesh.vertices.len();
     let check = |len: Option<usize>, what: &str| match len {
@@ -17,6 +18,12 @@ pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result
     check(mesh.normals.as_ref().map(Vec::len), "normals")?;
     check(mesh.colors.as_ref().map(Vec::len), "colours")?;
     check(mesh.uvs.as_ref().map(Vec::len), "texture coordinates")?;
+    if let Some(l) = mesh.face_uvs.as_ref().map(Vec::len).filter(|&l| l != mesh.faces.len()) {
+        return Err(Error::argument(
+            path.display().to_string(),
+            format!("mesh has {} faces but {l} faces' texture coordinates", mesh.faces.len()),
+        ));
+    }
     let mut header = String::from("ply\nformat binary_little_endian 1.0\n");
     if let Some(t) = texture_name {
         header.push_str(&format!("comment TextureFile {t}\n"));
@@ -31,10 +38,11 @@ pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result
     if mesh.uvs.is_some() {
         header.push_str("property float texture_u\nproperty float texture_v\n");
     }
-    header.push_str(&format!(
-        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        mesh.faces.len()
-    ));
+    header.push_str(&format!("element face {}\nproperty list uchar int vertex_indices\n", mesh.faces.len()));
+    if mesh.face_uvs.is_some() {
+        header.push_str("property list uchar float texcoord\n");
+    }
+    header.push_str("end_header\n");
     let mut out = header.into_bytes();
     for i in 0..n {
         for c in mesh.vertices[i] {
@@ -54,10 +62,16 @@ pub fn write_ply(path: &Path, mesh: &Mesh, texture_name: Option<&str>) -> Result
             }
         }
     }
-    for f in &mesh.faces {
+    for (k, f) in mesh.faces.iter().enumerate() {
         out.push(3);
         for &i in f {
             out.extend_from_slice(&(i as i32).to_le_bytes());
+        }
+        if let Some(face_uvs) = &mesh.face_uvs {
+            out.push(6);
+            for c in face_uvs[k].iter().flatten() {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
         }
     }
     crate::util::fs::write_atomic(path, &out)

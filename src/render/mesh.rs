@@ -53,14 +53,12 @@ pub struct PreparedMesh {
 }
 
 impl PreparedMesh {
-    /// Prepares `mesh`; if it has texture coordinates and a `texture_file`, the texture is loaded.
-    /// Vertices without colours are white; missing normals are the area-weighted face normals.
+    /// Prepares `mesh`; if it has texture coordinates (per vertex or per face corner) and a
+    /// `texture_file`, the texture is loaded. Vertices without colours are white; missing normals are the
+    /// area-weighted face normals.
     pub fn new(mesh: &Mesh) -> Result<Self> {
-        let texture = match (&mesh.uvs, &mesh.texture_file) {
-            (Some(_), Some(path)) => {
-                let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?;
-                Some(Texture::from_rgb(&img.to_rgb8()))
-            }
+        let texture = match (mesh.has_uvs(), &mesh.texture_file) {
+            (true, Some(path)) => Some(Texture::from_rgb(&texture_image(mesh, path)?)),
             _ => None,
         };
         Self::build(mesh, texture, mesh.normals.as_deref())
@@ -68,7 +66,7 @@ impl PreparedMesh {
 
     /// Prepares `mesh` with an in-memory texture (the mesh must have texture coordinates).
     pub fn with_texture(mesh: &Mesh, texture: Texture) -> Result<Self> {
-        if mesh.uvs.is_none() {
+        if !mesh.has_uvs() {
             return Err(Error::argument("PreparedMesh::with_texture", "the mesh has no texture coordinates"));
         }
         Self::build(mesh, Some(texture), mesh.normals.as_deref())
@@ -80,7 +78,7 @@ impl PreparedMesh {
     pub fn official(mesh: &Mesh) -> Result<Self> {
         let mut prepared = Self::build(mesh, None, None)?;
         if let (Some(uvs), Some(path)) = (&mesh.uvs, &mesh.texture_file) {
-            let img = image::open(path).map_err(|source| Error::image(path.clone(), source))?.to_rgb8();
+            let img = texture_image(mesh, path)?;
             let side = OFFICIAL_TEXTURE_SIDE;
             let img = super::pil_resize::resize_bicubic(&img, side, side);
             let index = |x: f64| (x.floor().max(0.0) as u32).min(side - 1);
@@ -97,7 +95,9 @@ impl PreparedMesh {
     }
 
     /// Checks and prepares `mesh`; `normals` are the file's (normalised on use) or, when `None`, the
-    /// area-weighted face normals.
+    /// area-weighted face normals. With a texture and per-corner texture coordinates the vertices are
+    /// split into the mesh's [`Wedges`](crate::mesh::Wedges), each copy keeping its vertex's normal and
+    /// colour.
     fn build(mesh: &Mesh, texture: Option<Texture>, normals: Option<&[[f32; 3]]>) -> Result<Self> {
         let n = mesh.vertices.len();
         if let Some(bad) = mesh.faces.iter().flatten().find(|&&i| i as usize >= n) {
@@ -122,6 +122,17 @@ impl PreparedMesh {
             Some(cs) => cs.iter().map(|c| c.map(|x| x as f32 / 255.0)).collect(),
             None => vec![[1.0; 3]; n],
         };
+        if let (Some(_), Some(wedges)) = (&texture, mesh.wedges()) {
+            let copy = |values: &[[f32; 3]]| wedges.source.iter().map(|&i| values[i as usize]).collect();
+            return Ok(PreparedMesh {
+                positions: copy(&mesh.vertices),
+                normals: copy(&normals),
+                colors: copy(&colors),
+                uvs: Some(wedges.uvs),
+                texture,
+                faces: wedges.faces,
+            });
+        }
         Ok(PreparedMesh {
             positions: mesh.vertices.clone(),
             normals,
@@ -161,6 +172,14 @@ impl PreparedMesh {
             _ => interpolate(&self.colors, face, b),
         }
     }
+}
+
+/// The texture image `path` of `mesh` as 8-bit RGB; a file that cannot be read is named with the PLY line
+/// that names it.
+fn texture_image(mesh: &Mesh, path: &std::path::Path) -> Result<RgbImage> {
+    let bytes = std::fs::read(path).map_err(|e| mesh.texture_read_error(e))?;
+    let img = image::load_from_memory(&bytes).map_err(|source| Error::image(path, source))?;
+    Ok(img.to_rgb8())
 }
 
 /// Interpolates a per-vertex attribute over a face.

@@ -82,7 +82,7 @@ impl ObjectSet {
                         })?;
                     let dst = dir.join(&name);
                     if dst != *src {
-                        let bytes = std::fs::read(src).map_err(|e| Error::io(src, e))?;
+                        let bytes = std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?;
                         fs::write_atomic(&dst, &bytes)?;
                     }
                     Some(name)

@@ -134,9 +134,8 @@ impl MeshBuilder {
             vertices,
             normals: Some(self.normals),
             colors: Some(self.colors),
-            uvs: None,
             faces: self.faces,
-            texture_file: None,
+            ..Mesh::default()
         }
     }
 }
