@@ -78,7 +78,8 @@ pub fn write_pictures(
     }
     let mut meshes: BTreeMap<u32, PreparedMesh> = BTreeMap::new();
     let mut index = format!(
-        "{PICTURES_INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage). Stage strips: \
+        "{PICTURES_INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage; in an image with \
+         predictions of two or more objects, each object's in a colour of its own, with its id beside it). Stage strips: \
          top row the crop, then the reference rendered at the pose each stage started from; bottom row the \
          crop with that render's outline in blue.\n",
     );
@@ -103,17 +104,29 @@ pub fn write_pictures(
         for gt in gts.iter().filter(|g| objects.contains(&g.obj_id)) {
             let pose = Pose::from_bop(&gt.cam_R_m2c, &gt.cam_t_m2c);
             let box3d = opts.box3d.then(|| &infos[&gt.obj_id]);
-            items.push(Overlay { mesh: &meshes[&gt.obj_id], box3d, gt: Some(pose), pred: None });
+            items.push(Overlay {
+                obj_id: gt.obj_id,
+                mesh: &meshes[&gt.obj_id],
+                box3d,
+                gt: Some(pose),
+                pred: None,
+            });
         }
         let _ = writeln!(index, "\n## scene {scene_id}, image {im_id}\n");
         for &i in idx {
             let s = &output.samples[i];
             let Some(pred) = output.poses[last][i] else { continue };
             let box3d = opts.box3d.then(|| &infos[&s.obj_id]);
-            items.push(Overlay { mesh: &meshes[&s.obj_id], box3d, gt: None, pred: Some(pred) });
+            items.push(Overlay {
+                obj_id: s.obj_id,
+                mesh: &meshes[&s.obj_id],
+                box3d,
+                gt: None,
+                pred: Some(pred),
+            });
         }
         let name = format!("{scene_id:06}_{im_id:06}.png");
-        let picture = contour_overlay(&rgb, &k, &items, opts.thickness);
+        let picture = contour_overlay(&rgb, &k, &items, opts.thickness)?;
         write_png(&out_dir.join(IMAGES_DIR).join(&name), &picture)?;
         let _ = writeln!(index, "![scene {scene_id} image {im_id}]({IMAGES_DIR}/{name})\n");
         index.push_str(

@@ -6,7 +6,7 @@ use crate::support;
 use dprost::bop::{Dataset, ModelSet};
 use dprost::draw::primitives::box3d_corners;
 use dprost::draw::{
-    boundary, contour_overlay, draw_box3d, planar_to_image, stage_strip, Overlay, BLUE, GREEN,
+    boundary, contour_overlay, draw_box3d, planar_to_image, stage_strip, Overlay, BLUE, GREEN, OBJECT_COLOURS,
 };
 use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::PreparedMesh;
@@ -30,8 +30,8 @@ fn duck_scene() -> (Dataset, PreparedMesh, Pose, Intrinsics, RgbImage, Vec<bool>
 fn gt_contour_lies_on_the_fixture_mask_boundary_in_green() {
     let (_ds, mesh, pose, k, rgb, mask) = duck_scene();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let item = Overlay { mesh: &mesh, box3d: None, gt: Some(pose), pred: None };
-    let out = contour_overlay(&rgb, &k, &[item], 1);
+    let item = Overlay { obj_id: 1, mesh: &mesh, box3d: None, gt: Some(pose), pred: None };
+    let out = contour_overlay(&rgb, &k, &[item], 1).unwrap();
     let edge = boundary(&mask, w, h);
     let (mut green, mut green_on_edge, mut changed_elsewhere) = (0usize, 0usize, 0usize);
     for i in 0..w * h {
@@ -71,16 +71,39 @@ fn gt_contour_lies_on_the_fixture_mask_boundary_in_green() {
 #[test]
 fn prediction_is_drawn_in_blue_over_the_gt() {
     let (_ds, mesh, pose, k, rgb, _) = duck_scene();
-    let same = Overlay { mesh: &mesh, box3d: None, gt: Some(pose), pred: Some(pose) };
-    let out = contour_overlay(&rgb, &k, &[same], 1);
+    let same = Overlay { obj_id: 1, mesh: &mesh, box3d: None, gt: Some(pose), pred: Some(pose) };
+    let out = contour_overlay(&rgb, &k, &[same], 1).unwrap();
     let count = |img: &RgbImage, c: Rgb<u8>| img.pixels().filter(|&&p| p == c).count();
-    let gt_only = contour_overlay(&rgb, &k, &[Overlay { pred: None, ..same }], 1);
+    let gt_only = contour_overlay(&rgb, &k, &[Overlay { pred: None, ..same }], 1).unwrap();
     assert_eq!(count(&out, GREEN), 0, "the blue contour covers the identical green one");
     assert_eq!(count(&out, BLUE), count(&gt_only, GREEN));
     // A shifted prediction gives both colours.
     let shifted = Pose { r: pose.r, t: pose.t + Vector3::new(30.0, 0.0, 0.0) };
-    let both = contour_overlay(&rgb, &k, &[Overlay { pred: Some(shifted), ..same }], 3);
+    let both = contour_overlay(&rgb, &k, &[Overlay { pred: Some(shifted), ..same }], 3).unwrap();
     assert!(count(&both, GREEN) > 100 && count(&both, BLUE) > 100);
+}
+
+#[test]
+fn predictions_of_two_objects_are_drawn_each_in_its_colour_with_its_id() {
+    let (ds, duck, pose, k, rgb, _) = duck_scene();
+    let other = PreparedMesh::new(&ds.model(2, ModelSet::Models).expect("model")).expect("mesh");
+    let beside = Pose { r: pose.r, t: pose.t + Vector3::new(60.0, 0.0, 0.0) };
+    let items = [
+        Overlay { obj_id: 1, mesh: &duck, box3d: None, gt: Some(pose), pred: Some(pose) },
+        Overlay { obj_id: 2, mesh: &other, box3d: None, gt: None, pred: Some(beside) },
+    ];
+    let count = |img: &RgbImage, c: Rgb<u8>| img.pixels().filter(|&&p| p == c).count();
+    let one = contour_overlay(&rgb, &k, &items[..1], 1).unwrap();
+    let two = contour_overlay(&rgb, &k, &items, 1).unwrap();
+    let (first, second) = (OBJECT_COLOURS[0], OBJECT_COLOURS[1]);
+    assert_eq!(first, BLUE, "the first object keeps the one object's colour");
+    assert!(count(&two, first) > 100 && count(&two, second) > 100, "each object in its colour");
+    assert_eq!(count(&one, second), 0, "one object is drawn in blue alone");
+    // Each contour has its id written above it on a box of its colour, which one object's picture lacks.
+    let alone = contour_overlay(&rgb, &k, &items[1..], 1).unwrap();
+    assert!(count(&two, second) > count(&alone, BLUE) + 200, "labels drawn");
+    let only_contours = one.pixels().zip(rgb.pixels()).all(|(a, b)| a == b || *a == BLUE || *a == GREEN);
+    assert!(only_contours, "no label for one object");
 }
 
 #[test]

@@ -1,15 +1,32 @@
 //! Figures: GT and predicted contours over a full image (paper Fig. 6) and the crop beside the reference
 //! rendered at each stage (paper Fig. 7c).
 
-use super::primitives::{boundary, draw_box3d, draw_mask, silhouette, BLUE, GREEN};
+use super::primitives::{boundary, draw_box3d, draw_label, draw_mask, silhouette, BLUE, GREEN};
 use crate::bop::ModelInfo;
+use crate::error::Result;
 use crate::geometry::{Intrinsics, Pose};
 use crate::render::PreparedMesh;
 use image::{Rgb, RgbImage};
+use std::collections::BTreeSet;
+
+/// The colours of the predicted contours of the objects of a picture that shows two or more, in the order of
+/// their ids (blue first, as for one object; never the GT's green).
+pub const OBJECT_COLOURS: [Rgb<u8>; 8] = [
+    BLUE,
+    Rgb([255, 128, 0]),
+    Rgb([255, 0, 255]),
+    Rgb([0, 255, 255]),
+    Rgb([255, 255, 0]),
+    Rgb([255, 0, 0]),
+    Rgb([128, 0, 255]),
+    Rgb([255, 255, 255]),
+];
 
 /// One object to draw: its mesh, optionally its 3-D box, and the GT and predicted poses (mm) if known.
 #[derive(Debug, Clone, Copy)]
 pub struct Overlay<'a> {
+    /// The object's id.
+    pub obj_id: u32,
     /// The mesh whose silhouette gives the contours.
     pub mesh: &'a PreparedMesh,
     /// The model's box; drawn in each pose's colour when given.
@@ -21,22 +38,55 @@ pub struct Overlay<'a> {
 }
 
 /// `image` with every item's GT contour in green and predicted contour in blue (and their 3-D boxes when
-/// asked), contours `thickness` pixels wide (at least 1).
-pub fn contour_overlay(image: &RgbImage, k: &Intrinsics, items: &[Overlay], thickness: u32) -> RgbImage {
+/// asked), contours `thickness` pixels wide (at least 1). Where the predictions are of two or more
+/// objects, each object's are drawn in its colour of [`OBJECT_COLOURS`], with its id beside each one.
+pub fn contour_overlay(
+    image: &RgbImage,
+    k: &Intrinsics,
+    items: &[Overlay],
+    thickness: u32,
+) -> Result<RgbImage> {
     let mut out = image.clone();
     let (w, h) = (image.width() as usize, image.height() as usize);
     let radius = thickness.max(1) / 2;
-    for (colour, pick) in [(GREEN, 0), (BLUE, 1)] {
+    let predicted: Vec<u32> = items
+        .iter()
+        .filter(|i| i.pred.is_some())
+        .map(|i| i.obj_id)
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let several = predicted.len() > 1;
+    let pred_colour = |id: u32| {
+        let rank = predicted.iter().position(|&p| p == id).unwrap_or(0);
+        if several {
+            OBJECT_COLOURS[rank % OBJECT_COLOURS.len()]
+        } else {
+            BLUE
+        }
+    };
+    let mut labels = Vec::new();
+    for pick_gt in [true, false] {
         for item in items {
-            let Some(pose) = (if pick == 0 { item.gt } else { item.pred }) else { continue };
+            let Some(pose) = (if pick_gt { item.gt } else { item.pred }) else { continue };
+            let colour = if pick_gt { GREEN } else { pred_colour(item.obj_id) };
             let edge = boundary(&silhouette(item.mesh, &pose, k, w, h), w, h);
             draw_mask(&mut out, &edge, colour, radius);
             if let Some(info) = item.box3d {
                 draw_box3d(&mut out, info, &pose, k, colour);
             }
+            if several && !pick_gt {
+                if let Some(top) = edge.iter().position(|&e| e) {
+                    let left = (0..w * h).filter(|&i| edge[i]).map(|i| i % w).min().unwrap_or(0);
+                    labels.push((format!("obj {}", item.obj_id), (left, top / w), colour));
+                }
+            }
         }
     }
-    out
+    for (text, at, colour) in labels {
+        draw_label(&mut out, &text, at, colour)?;
+    }
+    Ok(out)
 }
 
 /// A planar `[3, size, size]` image with values in [0, 1] as 8-bit RGB.

@@ -1,10 +1,17 @@
 //! Drawing primitives: silhouettes rendered at a pose, their boundary, masks and lines painted into images.
 
+use super::plot::{plot_error, register_font};
 use crate::bop::ModelInfo;
+use crate::error::Result;
 use crate::geometry::{Intrinsics, Pose};
 use crate::render::{render_depth, PreparedMesh, RenderTarget};
 use image::{Rgb, RgbImage};
 use nalgebra::Vector3;
+use plotters::prelude::{BitMapBackend, IntoDrawingArea, IntoFont, RGBColor, Rectangle, Text, BLACK, WHITE};
+use plotters::style::Color;
+
+/// The font size of [`draw_label`]'s text, pixels.
+const LABEL_SIZE: u32 = 16;
 
 /// The colour of ground-truth contours (paper Fig. 6).
 pub const GREEN: Rgb<u8> = Rgb([0, 255, 0]);
@@ -53,6 +60,34 @@ pub fn draw_mask(img: &mut RgbImage, mask: &[bool], colour: Rgb<u8>, radius: u32
             }
         }
     }
+}
+
+/// Writes `text` on a box of `colour` (in black on a light colour, white on a dark one) whose bottom-left
+/// corner is just above the pixel `at` (below it where there is no room above), kept inside the image.
+pub fn draw_label(img: &mut RgbImage, text: &str, at: (usize, usize), colour: Rgb<u8>) -> Result<()> {
+    register_font()?;
+    let (w, h) = img.dimensions();
+    let mut buf = std::mem::take(img).into_raw();
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let [r, g, b] = colour.0;
+        let light = 0.299 * f64::from(r) + 0.587 * f64::from(g) + 0.114 * f64::from(b) > 127.5;
+        let font = ("sans-serif", LABEL_SIZE).into_font().color(if light { &BLACK } else { &WHITE });
+        let (tw, th) = root.estimate_text_size(text, &font).map_err(plot_error)?;
+        let (bw, bh) = (tw as i32 + 4, th as i32 + 4);
+        let x = (at.0 as i32).min(w as i32 - bw).max(0);
+        let y = if at.1 as i32 >= bh + 2 {
+            at.1 as i32 - bh - 2
+        } else {
+            (at.1 as i32 + 2).min(h as i32 - bh).max(0)
+        };
+        root.draw(&Rectangle::new([(x, y), (x + bw, y + bh)], RGBColor(r, g, b).filled()))
+            .map_err(plot_error)?;
+        root.draw(&Text::new(text, (x + 2, y + 2), font)).map_err(plot_error)?;
+        root.present().map_err(plot_error)?;
+    }
+    *img = RgbImage::from_raw(w, h, buf).ok_or_else(|| plot_error("label buffer size"))?;
+    Ok(())
 }
 
 /// Draws the segment between two points in continuous pixel coordinates, one pixel per step along the

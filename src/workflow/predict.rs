@@ -722,7 +722,8 @@ fn record(queued: &Queued, est: &ImageEstimate) -> ImageRecord {
     }
 }
 
-/// Draws each object's contour at its final pose (blue) over the image and writes the PNG to `path`.
+/// Draws each object's contour at its final pose over the image (blue; with two or more objects, a colour
+/// per object and its id beside each contour) and writes the PNG to `path`.
 fn draw_picture(
     dataset: &Dataset,
     meshes: &mut BTreeMap<u32, PreparedMesh>,
@@ -739,11 +740,12 @@ fn draw_picture(
         .objects
         .iter()
         .map(|o| Overlay {
+            obj_id: o.obj_id,
             mesh: &meshes[&o.obj_id],
             box3d: None,
             gt: None,
             pred: Some(Pose::from_bop(&o.r, &o.t)),
         })
         .collect();
-    write_png(path, &contour_overlay(rgb, &rec.camera, &items, 2))
+    write_png(path, &contour_overlay(rgb, &rec.camera, &items, 2)?)
 }
