@@ -422,13 +422,15 @@ impl Polygons {
         let mut start = 0;
         for &end in &self.ends {
             let poly = &self.corners[start..end];
-            let triangles = if poly.len() == 3 {
-                vec![[0, 1, 2]]
+            let polygon;
+            let triangles: &[[usize; 3]] = if poly.len() == 3 {
+                &[[0, 1, 2]]
             } else {
                 let at = |&i: &u32| Vector3::from(mesh.vertices[i as usize]).cast::<f64>();
-                triangulate(&poly.iter().map(at).collect::<Vec<_>>())
+                polygon = triangulate(&poly.iter().map(at).collect::<Vec<_>>());
+                &polygon
             };
-            for t in triangles {
+            for &t in triangles {
                 mesh.faces.push(t.map(|k| poly[k]));
                 if let (Some(out), Some(uvs)) = (face_uvs.as_mut(), self.texcoords.as_ref()) {
                     out.push(t.map(|k| uvs[start + k]));
