@@ -240,3 +240,66 @@ fn the_writer_round_trips_every_form_the_reader_reads() {
     assert_eq!(back.texture_file, read.texture_file);
     assert_eq!(back.texture_named_at, Some((copy.clone(), 3)));
 }
+
+/// The header of an ASCII triangle: three float vertices and one face of `int` indices.
+const ASCII_TRIANGLE_HEADER: &str =
+    "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+    property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n";
+
+#[test]
+fn an_ascii_body_is_one_element_per_line_with_values_of_the_declared_types() {
+    let dir = tempfile::tempdir().unwrap();
+    let read = |name: &str, body: &str| {
+        read_ply(&write(dir.path(), name, &format!("{ASCII_TRIANGLE_HEADER}{body}")))
+    };
+    let good = read("good.ply", "0 0 0\n\n1 0 0\n0 1 0\n3 0 1 2\n").unwrap();
+    assert_eq!(good.faces, vec![[0, 1, 2]], "a blank line is skipped");
+    // Line numbers count the header's 10 lines.
+    for (name, body, line, words) in [
+        (
+            "extra.ply",
+            "0 0 0 7\n1 0 0\n0 1 0\n3 0 1 2\n",
+            11,
+            "1 values more than the element's properties, from '7'",
+        ),
+        ("split.ply", "0 0\n0 1 0 0\n0 1 0\n3 0 1 2\n", 11, "too few values"),
+        ("half.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n", 14, "'1.5' is not an integer within its type (int)"),
+        ("nan.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 nan 2\n", 14, "'nan' is not an integer within its type (int)"),
+        (
+            "count.ply",
+            "0 0 0\n1 0 0\n0 1 0\n300 0 1 2\n",
+            14,
+            "'300' is not an integer within its type (uchar)",
+        ),
+        ("word.ply", "0 0 zero\n1 0 0\n0 1 0\n3 0 1 2\n", 11, "'zero' is not a number (float)"),
+    ] {
+        let err = support::error_of(read(name, body).unwrap_err(), "malformed");
+        assert!(err.contains(&format!("{name}, line {line}: {words}")), "{name}: {err}");
+    }
+    let err = support::error_of(read("short.ply", "0 0 0\n1 0 0\n0 1 0\n").unwrap_err(), "malformed");
+    assert!(err.contains("the file ends at 1 'face' of the 1 its header declares"), "{err}");
+}
+
+#[test]
+fn a_header_that_is_not_text_is_malformed_naming_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("latin1.ply");
+    let mut bytes = b"ply\nformat ascii 1.0\ncomment caf\xe9\n".to_vec();
+    bytes.extend_from_slice(ASCII_TRIANGLE_HEADER.split_once("1.0\n").unwrap().1.as_bytes());
+    std::fs::write(&path, bytes).unwrap();
+    let err = support::error_of(read_ply(&path).unwrap_err(), "malformed");
+    assert!(err.contains("latin1.ply, line 3: the header line is not text (not ASCII or UTF-8)"), "{err}");
+    std::fs::write(&path, b"\xff\xfeply\n").unwrap();
+    let err = support::error_of(read_ply(&path).unwrap_err(), "malformed");
+    assert!(err.contains("line 1: not a PLY file: the first line is not text"), "{err}");
+}
+
+#[test]
+fn a_model_with_every_vertex_at_the_origin_is_malformed_naming_the_ply() {
+    let dir = tempfile::tempdir().unwrap();
+    let body = "0 0 0\n0 0 0\n0 0 0\n3 0 1 2\n";
+    let path = write(dir.path(), "obj_000001.ply", &format!("{ASCII_TRIANGLE_HEADER}{body}"));
+    assert!(read_ply(&path).is_ok(), "the file itself is a well-formed PLY");
+    let err = support::error_of(dprost::bop::models::read_model(&path).unwrap_err(), "malformed");
+    assert!(err.contains("obj_000001.ply: every vertex is at the origin"), "{err}");
+}

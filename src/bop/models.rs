@@ -24,7 +24,7 @@ pub fn read_models_info_file(path: &Path) -> Result<ModelsInfo> {
     }
 }
 
-/// Reads the PLY model `path`: a mesh with at least one vertex, all finite.
+/// Reads the PLY model `path`: a mesh with at least one vertex, all finite, not all at the origin.
 pub fn read_model(path: &Path) -> Result<Mesh> {
     let mesh = read_ply(path)?;
     if mesh.vertices.is_empty() {
@@ -35,6 +35,14 @@ pub fn read_model(path: &Path) -> Result<Mesh> {
             path,
             None,
             format!("vertex {i} is {:?}; vertices must be finite", mesh.vertices[i]),
+        ));
+    }
+    if mesh.radius() <= 0.0 {
+        return Err(Error::malformed(
+            path,
+            None,
+            "every vertex is at the origin: the model has no extent (radius 0 mm), and dprost normalises an \
+             object by its radius",
         ));
     }
     Ok(mesh)

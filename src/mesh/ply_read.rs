@@ -51,6 +51,35 @@ impl Scalar {
         }
     }
 
+    /// Whether the type holds integers.
+    fn is_integer(self) -> bool {
+        !matches!(self, Scalar::F32 | Scalar::F64)
+    }
+
+    /// The least value of an integer type.
+    fn least(self) -> f64 {
+        match self {
+            Scalar::I8 => i8::MIN.into(),
+            Scalar::I16 => i16::MIN.into(),
+            Scalar::I32 => i32::MIN.into(),
+            _ => 0.0,
+        }
+    }
+
+    /// The type's name in a PLY header.
+    fn name(self) -> &'static str {
+        match self {
+            Scalar::I8 => "char",
+            Scalar::U8 => "uchar",
+            Scalar::I16 => "short",
+            Scalar::U16 => "ushort",
+            Scalar::I32 => "int",
+            Scalar::U32 => "uint",
+            Scalar::F32 => "float",
+            Scalar::F64 => "double",
+        }
+    }
+
     fn size(self) -> usize {
         match self {
             Scalar::I8 | Scalar::U8 => 1,
@@ -97,10 +126,10 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
     let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut reader = BufReader::new(file);
-    let (encoding, elements, texture, header_len) = read_header(path, &mut reader)?;
+    let (encoding, elements, texture, header_len, header_lines) = read_header(path, &mut reader)?;
     check_counts(path, encoding, &elements, file_len.saturating_sub(header_len))?;
     let mut source: Box<dyn ValueSource> = match encoding {
-        Encoding::Ascii => Box::new(AsciiSource { reader, tokens: Vec::new(), line: 0 }),
+        Encoding::Ascii => Box::new(AsciiSource { reader, tokens: Vec::new(), line: header_lines }),
         Encoding::BinaryLe => Box::new(BinarySource { reader, big_endian: false }),
         Encoding::BinaryBe => Box::new(BinarySource { reader, big_endian: true }),
     };
@@ -189,7 +218,8 @@ fn check_counts(path: &Path, encoding: Encoding, elements: &[Element], body: u64
 
 /// The encoding, the elements, the `comment TextureFile` name with its line, and the header's length in
 /// bytes.
-type Header = (Encoding, Vec<Element>, Option<(String, usize)>, u64);
+/// The encoding, the elements, the texture named (with its line), the header's bytes and its lines.
+type Header = (Encoding, Vec<Element>, Option<(String, usize)>, u64, usize);
 
 /// The byte-order mark (U+FEFF, bytes EF BB BF in UTF-8) that some editors write at the start of a text file.
 const UTF8_BOM: &str = "\u{feff}";
@@ -198,12 +228,16 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
     let mut lines = Vec::new();
     let mut header_len = 0u64;
     loop {
-        let mut line = String::new();
-        let n = reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
+        let mut bytes = Vec::new();
+        let n = reader.read_until(b'\n', &mut bytes).map_err(|e| Error::io(path, e))?;
         header_len += n as u64;
         if n == 0 {
             return Err(Error::malformed(path, Some(lines.len() + 1), "file ends before 'end_header'"));
         }
+        let line = String::from_utf8(bytes).map_err(|_| {
+            let what = if lines.is_empty() { "not a PLY file: the first line" } else { "the header line" };
+            Error::malformed(path, Some(lines.len() + 1), format!("{what} is not text (not ASCII or UTF-8)"))
+        })?;
         let line = line.trim_end_matches(['\r', '\n']).to_string();
         if lines.is_empty() && line.trim() != "ply" {
             let msg = if line.strip_prefix(UTF8_BOM).is_some_and(|rest| rest.trim() == "ply") {
@@ -276,39 +310,96 @@ fn read_header<R: BufRead>(path: &Path, reader: &mut R) -> Result<Header> {
         }
     }
     let encoding = encoding.ok_or_else(|| Error::malformed(path, None, "no 'format' line in the header"))?;
-    Ok((encoding, elements, texture, header_len))
+    Ok((encoding, elements, texture, header_len, lines.len()))
 }
 
-/// A stream of numeric values in file order, whatever the encoding.
+/// A stream of numeric values in file order, whatever the encoding, record by record (an element's
+/// instance: one line of an ASCII file).
 trait ValueSource {
+    /// Starts instance `index` of `element`.
+    fn start_record(&mut self, _path: &Path, _element: &Element, _index: usize) -> Result<()> {
+        Ok(())
+    }
+
+    /// The next value, of type `ty`.
     fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64>;
+
+    /// Ends the record started last; its values must all have been read.
+    fn end_record(&mut self, _path: &Path) -> Result<()> {
+        Ok(())
+    }
 }
 
+/// An ASCII body: one line per element instance, as the PLY format and the BOP toolkit's reader have it.
 struct AsciiSource<R> {
     reader: R,
+    /// The current line's values not yet read, last first.
     tokens: Vec<String>,
+    /// The current line's number in the file.
     line: usize,
 }
 
+impl<R: BufRead> AsciiSource<R> {
+    fn error(&self, path: &Path, msg: String) -> Error {
+        Error::malformed(path, Some(self.line), msg)
+    }
+}
+
 impl<R: BufRead> ValueSource for AsciiSource<R> {
-    fn next(&mut self, path: &Path, _ty: Scalar) -> Result<f64> {
-        while self.tokens.is_empty() {
-            let mut line = String::new();
-            let n = self.reader.read_line(&mut line).map_err(|e| Error::io(path, e))?;
+    fn start_record(&mut self, path: &Path, element: &Element, index: usize) -> Result<()> {
+        loop {
+            let mut bytes = Vec::new();
+            let n = self.reader.read_until(b'\n', &mut bytes).map_err(|e| Error::io(path, e))?;
             if n == 0 {
-                return Err(Error::malformed(path, None, "file ends before all elements were read"));
+                return Err(Error::malformed(
+                    path,
+                    None,
+                    format!(
+                        "the file ends at {} '{}' of the {} its header declares",
+                        index + 1,
+                        element.name,
+                        element.count
+                    ),
+                ));
             }
             self.line += 1;
-            self.tokens = line.split_whitespace().rev().map(str::to_string).collect();
+            let text = String::from_utf8(bytes)
+                .map_err(|_| self.error(path, "the line is not text (not ASCII or UTF-8)".into()))?;
+            self.tokens = text.split_whitespace().rev().map(str::to_string).collect();
+            if !self.tokens.is_empty() {
+                return Ok(());
+            }
         }
-        let token = self.tokens.pop().unwrap_or_default();
-        token.parse().map_err(|_| {
-            Error::malformed(
-                path,
-                None,
-                format!("data line {} after the header: '{token}' is not a number", self.line),
-            )
+    }
+
+    fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64> {
+        let Some(token) = self.tokens.pop() else {
+            return Err(
+                self.error(path, "too few values: the line ends before the element's properties".into())
+            );
+        };
+        let value = if ty.is_integer() {
+            token.parse::<i64>().ok().map(|v| v as f64).filter(|v| (ty.least()..=ty.full_scale()).contains(v))
+        } else {
+            token.parse::<f64>().ok()
+        };
+        value.ok_or_else(|| {
+            let kind = if ty.is_integer() { "an integer within its type" } else { "a number" };
+            self.error(path, format!("'{token}' is not {kind} ({})", ty.name()))
         })
+    }
+
+    fn end_record(&mut self, path: &Path) -> Result<()> {
+        match self.tokens.last() {
+            None => Ok(()),
+            Some(extra) => Err(self.error(
+                path,
+                format!(
+                    "{} values more than the element's properties, from '{extra}' (one element per line)",
+                    self.tokens.len()
+                ),
+            )),
+        }
     }
 }
 
@@ -362,7 +453,8 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
     let mut normals = Vec::new();
     let mut colors = Vec::new();
     let mut uvs = Vec::new();
-    for _ in 0..n {
+    for k in 0..n {
+        src.start_record(path, element, k)?;
         for (slot, prop) in values.iter_mut().zip(&element.props) {
             *slot = match prop {
                 Property::Scalar { ty, .. } => src.next(path, *ty)?,
@@ -371,6 +463,7 @@ fn read_vertices(path: &Path, element: &Element, src: &mut dyn ValueSource, mesh
                 }
             };
         }
+        src.end_record(path)?;
         mesh.vertices.push([values[ix] as f32, values[iy] as f32, values[iz] as f32]);
         if let (Some(a), Some(b), Some(c)) = normal {
             normals.push([values[a] as f32, values[b] as f32, values[c] as f32]);
@@ -455,6 +548,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
     polygons.ends.reserve(element.count);
     let (mut poly, mut texcoord) = (Vec::new(), Vec::new());
     for face in 0..element.count {
+        src.start_record(path, element, face)?;
         for (i, prop) in element.props.iter().enumerate() {
             match prop {
                 Property::Scalar { ty, .. } => {
@@ -484,6 +578,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
                 }
             }
         }
+        src.end_record(path)?;
         if poly.iter().any(|&v| v < 0.0) {
             return Err(Error::malformed(path, None, "negative vertex index in element face"));
         }
@@ -508,7 +603,8 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
 }
 
 fn skip_element(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Result<()> {
-    for _ in 0..element.count {
+    for k in 0..element.count {
+        src.start_record(path, element, k)?;
         for prop in &element.props {
             match prop {
                 Property::Scalar { ty, .. } => {
@@ -522,6 +618,7 @@ fn skip_element(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Re
                 }
             }
         }
+        src.end_record(path)?;
     }
     Ok(())
 }
