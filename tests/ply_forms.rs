@@ -254,29 +254,33 @@ fn an_ascii_body_is_one_element_per_line_with_values_of_the_declared_types() {
     };
     let good = read("good.ply", "0 0 0\n\n1 0 0\n0 1 0\n3 0 1 2\n").unwrap();
     assert_eq!(good.faces, vec![[0, 1, 2]], "a blank line is skipped");
-    // Line numbers count the header's 10 lines.
+    // Line numbers count the header's 9 lines.
     for (name, body, line, words) in [
         (
             "extra.ply",
             "0 0 0 7\n1 0 0\n0 1 0\n3 0 1 2\n",
-            11,
-            "1 values more than the element's properties, from '7'",
+            10,
+            "a value more than the element's properties: '7'",
         ),
-        ("split.ply", "0 0\n0 1 0 0\n0 1 0\n3 0 1 2\n", 11, "too few values"),
-        ("half.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n", 14, "'1.5' is not an integer within its type (int)"),
-        ("nan.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 nan 2\n", 14, "'nan' is not an integer within its type (int)"),
+        ("split.ply", "0 0\n0 1 0 0\n0 1 0\n3 0 1 2\n", 10, "too few values"),
+        ("half.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n", 13, "'1.5' is not an integer within its type (int)"),
+        ("nan.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 nan 2\n", 13, "'nan' is not an integer within its type (int)"),
         (
             "count.ply",
             "0 0 0\n1 0 0\n0 1 0\n300 0 1 2\n",
-            14,
+            13,
             "'300' is not an integer within its type (uchar)",
         ),
-        ("word.ply", "0 0 zero\n1 0 0\n0 1 0\n3 0 1 2\n", 11, "'zero' is not a number (float)"),
+        ("word.ply", "0 0 zero\n1 0 0\n0 1 0\n3 0 1 2\n", 10, "'zero' is not a number (float)"),
     ] {
         let err = support::error_of(read(name, body).unwrap_err(), "malformed");
         assert!(err.contains(&format!("{name}, line {line}: {words}")), "{name}: {err}");
     }
-    let err = support::error_of(read("short.ply", "0 0 0\n1 0 0\n0 1 0\n").unwrap_err(), "malformed");
+    let err =
+        support::error_of(read("extras.ply", "0 0 0\n1 0 0\n0 1 0\n3 0 1 2 8 9\n").unwrap_err(), "malformed");
+    assert!(err.contains("line 13: 2 values more than the element's properties, from '8'"), "{err}");
+    let err =
+        support::error_of(read("short.ply", "0 0 0\n1 0 0\n0 1 0\n       \n").unwrap_err(), "malformed");
     assert!(err.contains("the file ends at 1 'face' of the 1 its header declares"), "{err}");
 }
 

@@ -392,13 +392,13 @@ impl<R: BufRead> ValueSource for AsciiSource<R> {
     fn end_record(&mut self, path: &Path) -> Result<()> {
         match self.tokens.last() {
             None => Ok(()),
-            Some(extra) => Err(self.error(
-                path,
-                format!(
-                    "{} values more than the element's properties, from '{extra}' (one element per line)",
-                    self.tokens.len()
-                ),
-            )),
+            Some(extra) => {
+                let more = match self.tokens.len() {
+                    1 => format!("a value more than the element's properties: '{extra}'"),
+                    n => format!("{n} values more than the element's properties, from '{extra}'"),
+                };
+                Err(self.error(path, format!("{more} (one element per line)")))
+            }
         }
     }
 }
