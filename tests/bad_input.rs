@@ -394,6 +394,10 @@ fn cli_warns_when_no_estimate_names_a_target() {
     assert!(err.contains("r.csv: none of its 1 estimates names a target of split 'test'"), "{err}");
     let err = eval("");
     assert!(err.contains("r.csv: the file holds no estimates"), "{err}");
+    // In a batch job's log (stderr not a terminal) a warning is a log line, in the form every other has.
+    let line = err.lines().find(|l| l.contains("holds no estimates")).unwrap_or_default();
+    assert!(line.starts_with('[') && line.contains(" s] warning: "), "{line}");
+    assert!(!err.contains("WARN"), "{err}");
 }
 
 #[test]

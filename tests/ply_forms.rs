@@ -61,10 +61,7 @@ fn meshlab_per_face_texcoord_is_read_per_corner_and_the_vertices_stay_as_given()
     );
     let short = quad.replace("8 0 0 1 0 1 1 0 1", "6 0 0 1 0 1 1");
     let err = support::error_of(read_ply(&write(dir.path(), "s.ply", &short)).unwrap_err(), "malformed");
-    assert!(
-        err.contains("s.ply") && err.contains("face 0") && err.contains("6 values for 4 corners"),
-        "{err}"
-    );
+    assert!(err.contains("s.ply, line 15: face 0") && err.contains("6 values for 4 corners"), "{err}");
 }
 
 #[test]
@@ -281,7 +278,24 @@ fn an_ascii_body_is_one_element_per_line_with_values_of_the_declared_types() {
     assert!(err.contains("line 13: 2 values more than the element's properties, from '8'"), "{err}");
     let err =
         support::error_of(read("short.ply", "0 0 0\n1 0 0\n0 1 0\n       \n").unwrap_err(), "malformed");
-    assert!(err.contains("the file ends at 1 'face' of the 1 its header declares"), "{err}");
+    assert!(err.contains("the file ends after 0 of the 1 'face' elements its header declares"), "{err}");
+    for (name, face, line, words) in [
+        ("range.ply", "3 0 1 3", 13, "face 0: vertex index 3 out of range (3 vertices)"),
+        ("negative.ply", "3 0 -1 2", 13, "face 0: vertex index -1 out of range (3 vertices)"),
+    ] {
+        let err = support::error_of(
+            read(name, &format!("0 0 0\n1 0 0\n0 1 0\n{face}\n")).unwrap_err(),
+            "malformed",
+        );
+        assert!(err.contains(&format!("{name}, line {line}: {words}")), "{err}");
+    }
+    // Faces before their vertices are checked once both are read, naming the face.
+    let faces_first = "ply\nformat ascii 1.0\nelement face 2\nproperty list uchar int vertex_indices\n\
+        element vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n\
+        3 0 1 2\n3 0 1 5\n0 0 0\n1 0 0\n0 1 0\n";
+    let err =
+        support::error_of(read_ply(&write(dir.path(), "first.ply", faces_first)).unwrap_err(), "malformed");
+    assert!(err.contains("first.ply: face 1: vertex index 5 out of range (3 vertices)"), "{err}");
 }
 
 #[test]

@@ -92,7 +92,8 @@ pub fn set_threads(n: usize) {
     std::env::set_var("RAYON_NUM_THREADS", n.to_string());
 }
 
-/// Sets up `tracing` at the level `-v` asks for (warn by default); `RUST_LOG` overrides it.
+/// Sets up `tracing` at the level `-v` asks for (warn by default); `RUST_LOG` overrides it. In a batch
+/// job's log its events take the form of dprost's log lines ([`dprost::util::progress::LogFormat`]).
 pub fn init_logging(verbose: u8) {
     dprost::util::progress::start_clock();
     let level = match verbose {
@@ -103,10 +104,13 @@ pub fn init_logging(verbose: u8) {
     };
     let filter = EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| EnvFilter::new(format!("dprost={level},{level}")));
-    tracing_subscriber::fmt()
+    let subscriber = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(dprost::util::progress::LogWriter)
-        .with_target(false)
-        .with_ansi(dprost::util::progress::is_terminal())
-        .init();
+        .with_target(false);
+    if dprost::util::progress::is_terminal() {
+        subscriber.init();
+    } else {
+        subscriber.with_ansi(false).event_format(dprost::util::progress::LogFormat).init();
+    }
 }

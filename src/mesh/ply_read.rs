@@ -146,7 +146,10 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
                 read_vertices(path, element, source.as_mut(), &mut mesh)?;
                 saw_vertex = true;
             }
-            "face" => polygons = read_faces(path, element, source.as_mut())?,
+            "face" => {
+                let vertices = saw_vertex.then_some(mesh.vertices.len());
+                polygons = read_faces(path, element, vertices, source.as_mut())?
+            }
             _ => skip_element(path, element, source.as_mut())?,
         }
     }
@@ -154,8 +157,13 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
         return Err(Error::malformed(path, None, "no 'element vertex' in the header"));
     }
     let n = mesh.vertices.len() as u32;
-    if let Some(bad) = polygons.corners.iter().find(|&&i| i >= n) {
-        return Err(Error::malformed(path, None, format!("face index {bad} out of range ({n} vertices)")));
+    if let Some(bad) = polygons.corners.iter().copied().enumerate().find(|&(_, i)| i >= n) {
+        let face = polygons.ends.partition_point(|&end| end <= bad.0);
+        return Err(Error::malformed(
+            path,
+            None,
+            format!("face {face}: vertex index {} out of range ({n} vertices)", bad.1),
+        ));
     }
     polygons.triangulate_into(&mut mesh);
     if let Some((name, line)) = texture.filter(|_| !mesh.has_uvs()) {
@@ -324,6 +332,11 @@ trait ValueSource {
     /// The next value, of type `ty`.
     fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64>;
 
+    /// The file line of the record started last, where the body has lines.
+    fn line(&self) -> Option<usize> {
+        None
+    }
+
     /// Ends the record started last; its values must all have been read.
     fn end_record(&mut self, _path: &Path) -> Result<()> {
         Ok(())
@@ -355,10 +368,8 @@ impl<R: BufRead> ValueSource for AsciiSource<R> {
                     path,
                     None,
                     format!(
-                        "the file ends at {} '{}' of the {} its header declares",
-                        index + 1,
-                        element.name,
-                        element.count
+                        "the file ends after {index} of the {} '{}' elements its header declares",
+                        element.count, element.name
                     ),
                 ));
             }
@@ -370,6 +381,10 @@ impl<R: BufRead> ValueSource for AsciiSource<R> {
                 return Ok(());
             }
         }
+    }
+
+    fn line(&self) -> Option<usize> {
+        Some(self.line)
     }
 
     fn next(&mut self, path: &Path, ty: Scalar) -> Result<f64> {
@@ -535,7 +550,14 @@ impl Polygons {
     }
 }
 
-fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Result<Polygons> {
+/// Reads the face element; with the number of `vertices` read before it, an index out of range is refused at
+/// its face.
+fn read_faces(
+    path: &Path,
+    element: &Element,
+    vertices: Option<usize>,
+    src: &mut dyn ValueSource,
+) -> Result<Polygons> {
     let index_prop = element
         .props
         .iter()
@@ -557,7 +579,8 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
                 Property::List { count, item, .. } => {
                     let len = src.next(path, *count)?;
                     if len < 0.0 {
-                        return Err(Error::malformed(path, None, "negative list length in element face"));
+                        let msg = format!("face {face}: negative list length {len}");
+                        return Err(Error::malformed(path, src.line(), msg));
                     }
                     let mut kept = if i == index_prop {
                         Some(&mut poly)
@@ -579,8 +602,11 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
             }
         }
         src.end_record(path)?;
-        if poly.iter().any(|&v| v < 0.0) {
-            return Err(Error::malformed(path, None, "negative vertex index in element face"));
+        let out_of_range = |&v: &f64| v < 0.0 || vertices.is_some_and(|n| v >= n as f64);
+        if let Some(v) = poly.iter().find(|v| out_of_range(v)) {
+            let range = vertices.map(|n| format!(" ({n} vertices)")).unwrap_or_default();
+            let msg = format!("face {face}: vertex index {v} out of range{range}");
+            return Err(Error::malformed(path, src.line(), msg));
         }
         polygons.corners.extend(poly.iter().map(|&v| v as u32));
         polygons.ends.push(polygons.corners.len());
@@ -588,7 +614,7 @@ fn read_faces(path: &Path, element: &Element, src: &mut dyn ValueSource) -> Resu
             if texcoord.len() != 2 * poly.len() {
                 return Err(Error::malformed(
                     path,
-                    None,
+                    src.line(),
                     format!(
                         "face {face}: its 'texcoord' list has {} values for {} corners (2 per corner expected)",
                         texcoord.len(),
