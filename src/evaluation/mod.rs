@@ -350,24 +350,37 @@ fn median(mut values: Vec<f64>) -> Option<f64> {
 
 /// The mean over images of their estimates' `time`, as the BOP toolkit reports it: `None` where an estimate
 /// gives none (a negative time, BOP's −1) or where an image's estimates differ by more than 1 ms (the toolkit
-/// refuses such a file), then with the warning that names the image.
+/// refuses such a file), then with the warning that names the first such image and counts the others.
 fn time_per_image(estimates: &[Estimate]) -> (Option<f64>, Option<String>) {
     let mut times: BTreeMap<(u32, u32), f64> = BTreeMap::new();
+    let mut differing: BTreeMap<(u32, u32), (f64, f64)> = BTreeMap::new();
     for e in estimates {
         if e.time.is_nan() || e.time < 0.0 {
             return (None, None);
         }
         let t = *times.entry((e.scene_id, e.im_id)).or_insert(e.time);
         if (t - e.time).abs() > 0.001 {
-            let warning = format!(
-                "the estimates of scene {} image {} give different times ({t} and {} s): no time per image is \
-                 reported (the BOP toolkit refuses such a file)",
-                e.scene_id, e.im_id, e.time
-            );
-            return (None, Some(warning));
+            differing.entry((e.scene_id, e.im_id)).or_insert((t, e.time));
         }
     }
-    ((!times.is_empty()).then(|| times.values().sum::<f64>() / times.len() as f64), None)
+    match differing.iter().next() {
+        Some((&image, &pair)) => (None, Some(different_times_warning(image, pair, differing.len() - 1))),
+        None => ((!times.is_empty()).then(|| times.values().sum::<f64>() / times.len() as f64), None),
+    }
+}
+
+/// The warning that image `(scene_id, im_id)`'s estimates give the two `times`, as do those of `others`
+/// other images.
+fn different_times_warning((scene_id, im_id): (u32, u32), (a, b): (f64, f64), others: usize) -> String {
+    let also = match others {
+        0 => String::new(),
+        1 => ", as do those of 1 other image".to_string(),
+        n => format!(", as do those of {n} other images"),
+    };
+    format!(
+        "the estimates of scene {scene_id} image {im_id} give different times ({a} and {b} s){also}: no time per \
+         image is reported (the BOP toolkit refuses such a file)"
+    )
 }
 
 /// What to warn of a results file of `estimates` estimates, `unmatched` of which no target of split `split`
@@ -499,7 +512,20 @@ mod tests {
         assert_eq!(time_per_image(&[at(1, 0, 0.2), at(1, 1, -1.0)]), (None, None));
         let (time, warning) = time_per_image(&[at(1, 0, 0.2), at(1, 0, 0.25)]);
         assert_eq!(time, None);
-        assert!(warning.unwrap().contains("scene 1 image 0 give different times"));
+        let warning = warning.unwrap();
+        assert!(
+            warning.contains("scene 1 image 0 give different times (0.2 and 0.25 s): no time"),
+            "{warning}"
+        );
+        let three =
+            [at(2, 5, 0.9), at(1, 3, 0.9), at(1, 3, 0.5), at(2, 5, 0.5), at(1, 4, 0.1), at(1, 4, 0.7)];
+        let (time, warning) = time_per_image(&three);
+        assert_eq!(time, None);
+        let said =
+            "scene 1 image 3 give different times (0.9 and 0.5 s), as do those of 2 other images: no time";
+        assert!(warning.as_deref().unwrap().contains(said), "{warning:?}");
+        let (_, warning) = time_per_image(&three[..4]);
+        assert!(warning.unwrap().contains("0.5 s), as do those of 1 other image: no time"));
         assert_eq!(time_per_image(&[]), (None, None));
     }
 }
