@@ -411,23 +411,33 @@ fn a_targets_file_with_no_target_or_a_target_of_no_instance_is_refused_naming_it
     let said = format!("{}: lists no target, so there is nothing to score", empty.display());
     assert!(ran.stderr.contains(&said) && ran.stderr.contains("--targets all"), "{}", ran.stderr);
     assert!(!out.join("report.json").exists());
-    // A target of 0 instances is malformed (exit 4), named by its place and its image and object; alone too.
+    // A target of 0 instances is malformed (exit 4), named as serde names a bad field (its line, the entry's
+    // 0-based `[i]`); alone too.
     let zero = dir.path().join("zero.json");
     let entry = |inst_count: u32, im_id: u32| {
         format!(r#"{{"im_id": {im_id}, "inst_count": {inst_count}, "obj_id": 1, "scene_id": 2}}"#)
     };
-    for list in [format!("[{}, {}]", entry(1, 0), entry(0, 1)), format!("[{}]", entry(0, 1))] {
+    for list in [format!("[{},\n{}\n]", entry(1, 0), entry(0, 1)), format!("[{}]", entry(0, 1))] {
         std::fs::write(&zero, &list).unwrap();
         let ran = eval(&zero);
         assert_eq!(ran.code, Some(4), "{}", ran.stderr);
-        let place = if list.contains("\"inst_count\": 1") { 2 } else { 1 };
-        let said = format!("entry {place} (scene 2, image 1, object 1): inst_count 0");
-        assert!(
-            ran.stderr.contains(&zero.display().to_string()) && ran.stderr.contains(&said),
-            "{}",
-            ran.stderr
+        let (line, place) = if list.contains("\"inst_count\": 1") { (2, 1) } else { (1, 0) };
+        let said = format!(
+            "{}, line {line}: bad JSON content: field `[{place}].inst_count`: invalid value: integer `0`, \
+             expected at least 1 (a target asks for at least 1 instance)",
+            zero.display()
         );
+        assert!(ran.stderr.contains(&said), "{}", ran.stderr);
     }
+    // A count serde refuses names the entry the same way.
+    std::fs::write(
+        &zero,
+        format!("[{},\n{}\n]", entry(1, 0), r#"{"im_id": 1, "inst_count": -1, "obj_id": 1, "scene_id": 2}"#),
+    )
+    .unwrap();
+    let ran = eval(&zero);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    assert!(ran.stderr.contains("line 2: bad JSON content: field `[1].inst_count`"), "{}", ran.stderr);
 }
 
 #[test]

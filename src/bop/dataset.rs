@@ -154,30 +154,45 @@ impl Dataset {
     }
 
     /// The target list: `file`, or `test_targets_bop19.json` at the root when `file` is `None`; an entry with
-    /// `inst_count` 0 is malformed (a target asks for at least one instance, as the toolkit's always do).
+    /// `inst_count` 0 is malformed (a target asks for at least one instance, as the toolkit's always do),
+    /// named as serde names a bad field (``line 22: … field `[3].inst_count` ``).
     pub fn targets(&self, file: Option<&Path>) -> Result<Vec<Target>> {
         let path = file.map(Path::to_path_buf).unwrap_or_else(|| self.root.join("test_targets_bop19.json"));
-        let targets: Vec<Target> = read_json(&path)?;
-        match targets.iter().position(|t| t.inst_count == 0) {
-            Some(i) => {
-                let Target { scene_id, im_id, obj_id, .. } = targets[i];
-                Err(Error::malformed(
-                    path,
-                    None,
-                    format!(
-                        "entry {} (scene {scene_id}, image {im_id}, object {obj_id}): inst_count 0; a target \
-                         asks for at least 1 instance",
-                        i + 1
-                    ),
-                ))
-            }
-            None => Ok(targets),
-        }
+        let targets: Vec<CountedTarget> = read_json(&path)?;
+        Ok(targets.into_iter().map(Target::from).collect())
     }
 
     /// The images of a target list in the `test_targets_bop24.json` format (or the BOP19 one).
     pub fn image_targets(&self, file: &Path) -> Result<Vec<ImageTarget>> {
         read_json(file)
+    }
+}
+
+/// A [`Target`] as read from a target list: reading one of `inst_count` 0 is an error, at that field.
+#[derive(serde::Deserialize)]
+struct CountedTarget {
+    im_id: u32,
+    #[serde(deserialize_with = "at_least_one")]
+    inst_count: u32,
+    obj_id: u32,
+    scene_id: u32,
+}
+
+impl From<CountedTarget> for Target {
+    fn from(t: CountedTarget) -> Self {
+        Target { im_id: t.im_id, inst_count: t.inst_count, obj_id: t.obj_id, scene_id: t.scene_id }
+    }
+}
+
+/// Reads a count of at least 1 (a target's `inst_count`).
+fn at_least_one<'de, D: serde::Deserializer<'de>>(de: D) -> std::result::Result<u32, D::Error> {
+    use serde::de::{Deserialize, Error as _, Unexpected};
+    match u32::deserialize(de)? {
+        0 => Err(D::Error::invalid_value(
+            Unexpected::Unsigned(0),
+            &"at least 1 (a target asks for at least 1 instance)",
+        )),
+        n => Ok(n),
     }
 }
 
