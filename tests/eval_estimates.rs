@@ -409,8 +409,33 @@ fn cli_compares_several_results_files() {
     assert!(out.join("ours/report.json").is_file() && out.join("dprost_tiny-test/report.json").is_file());
     let (ran, out) = eval("twice", &[named("x", &tiny_csv), named("x", &tiny_csv)]);
     assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    assert!(ran.stderr.contains("are the same file given twice"), "{}", ran.stderr);
+    assert!(!out.exists(), "a refused comparison writes nothing");
+    let (ran, out) =
+        eval("same", &[named("x", &tiny_csv), named("x", &dir.path().join("run_b/dprost_tiny-test.csv"))]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
     assert!(ran.stderr.contains("both named 'x'"), "{}", ran.stderr);
     assert!(!out.exists(), "a refused comparison writes nothing");
+    // A file in the working folder takes that folder's name (not an empty one: "-dprost_tiny-test"), and
+    // one file given twice is said to be that, not two files of one name.
+    let in_run_a = |out: &str, files: &[&str]| {
+        let mut args: Vec<&std::ffi::OsStr> = vec!["eval".as_ref(), "--dataset".as_ref(), root.as_os_str()];
+        args.push("--estimates".as_ref());
+        args.extend(files.iter().map(std::ffi::OsStr::new));
+        args.extend(["--skip-vsd", "--out", out].map(std::ffi::OsStr::new));
+        support::dprost_in(Some(&dir.path().join("run_a")), &args)
+    };
+    let ran = in_run_a("cmp", &["dprost_tiny-test.csv", "../run_b/dprost_tiny-test.csv"]);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    assert_eq!(names(&dir.path().join("run_a/cmp"))[..2], ["comparison.json", "comparison.md"]);
+    for folder in ["run_a-dprost_tiny-test", "run_b-dprost_tiny-test"] {
+        assert!(dir.path().join("run_a/cmp").join(folder).join("report.json").is_file(), "{folder}");
+    }
+    let ran = in_run_a("again", &["./dprost_tiny-test.csv", "dprost_tiny-test.csv"]);
+    assert_eq!(ran.code, Some(2), "{}", ran.stderr);
+    let said = "'./dprost_tiny-test.csv' and 'dprost_tiny-test.csv' are the same file given twice";
+    assert!(ran.stderr.contains(said) && !ran.stderr.contains("both named"), "{}", ran.stderr);
+    assert!(!dir.path().join("run_a/again").exists());
 }
 
 /// The names in folder `d`, sorted.

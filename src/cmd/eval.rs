@@ -31,10 +31,12 @@ pub struct EvalArgs {
     split: String,
     /// Pose estimates to score: a BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time). Several (the
     /// flag repeated, or several files after it) compare methods, each named NAME=FILE or by the file's stem
-    /// (with its folder's name where two stems are the same): each one's report goes into OUT/NAME/, and
-    /// comparison.md, comparison.json and comparison.png into OUT. A value that is an existing path is a
-    /// file; another is split at its first '=' (a NAME cannot hold '/', nor be a name an evaluation writes
-    /// into OUT, such as report.json). A relative path is read from the working folder.
+    /// (where two stems are the same, FOLDER-STEM, FOLDER the real name of the file's folder, the working
+    /// folder's for a file named without one, less a leading '.' or '-'): each one's report goes into
+    /// OUT/NAME/, and comparison.md, comparison.json and comparison.png into OUT. A value that is an existing
+    /// path is a file; another is split at its first '=' (a NAME cannot hold '/', start with '.' or '-', nor
+    /// be a name an evaluation writes into OUT, such as report.json). One file given twice under one name
+    /// is refused. A relative path is read from the working folder.
     #[arg(long, num_args = 1.., value_name = "[NAME=]FILE")]
     estimates: Vec<PathBuf>,
     /// Target instances: a file like test_targets_bop19.json (a path from the working folder, as

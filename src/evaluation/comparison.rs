@@ -19,11 +19,12 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// Names the methods of several results files, each given as `FILE` or `NAME=FILE`: the name given, else
-/// the file's stem, else (where two files share a stem, as two runs' `dprost_lm-test.csv`) the name of its
-/// folder, a dash and the stem. A value that is an existing path is a file, whatever it holds; another is
-/// split at its first `=`. A NAME holding a path separator is an error (naming `--estimates`) where its FILE
-/// exists; where that does not exist either, the whole value is taken as a file (a path through a folder
-/// whose name holds `=`), which the caller finds missing.
+/// the file's stem, else (where two files share a stem, as two runs' `dprost_lm-test.csv`) the real name of
+/// its folder (see [`folder_name`]), a dash and the stem. A value that is an existing path is a file,
+/// whatever it holds; another is split at its first `=`. A NAME holding a path separator is an error (naming
+/// `--estimates`) where its FILE exists; where that does not exist either, the whole value is taken as a file
+/// (a path through a folder whose name holds `=`), which the caller finds missing. One file given twice
+/// under one label (the same file by its real path) is an error too.
 pub fn label_results_files(values: &[PathBuf]) -> Result<Vec<(String, PathBuf)>> {
     let stem = |p: &Path| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let mut named: Vec<(Option<String>, PathBuf)> = Vec::with_capacity(values.len());
@@ -41,20 +42,51 @@ pub fn label_results_files(values: &[PathBuf]) -> Result<Vec<(String, PathBuf)>>
         });
     }
     let shared = |p: &Path| named.iter().filter(|(n, q)| n.is_none() && stem(q) == stem(p)).count() > 1;
-    Ok(named
+    let labelled: Vec<(String, PathBuf)> = named
         .iter()
         .map(|(name, path)| {
-            let label = match name {
-                Some(name) => name.clone(),
-                None if shared(path) => {
-                    let folder = path.parent().and_then(|d| d.file_name()).map(|d| d.to_string_lossy());
-                    format!("{}-{}", folder.unwrap_or_default(), stem(path))
-                }
-                None => stem(path),
+            let label = match (name, shared(path).then(|| folder_name(path)).flatten()) {
+                (Some(name), _) => name.clone(),
+                (None, Some(folder)) => format!("{folder}-{}", stem(path)),
+                (None, None) => stem(path),
             };
             (label, path.clone())
         })
-        .collect())
+        .collect();
+    check_files_given_once(&labelled)?;
+    Ok(labelled)
+}
+
+/// The name that tells a file apart from another of its stem: that of the folder it is in, by its real path
+/// (so the working folder's name for a file named without one, and the named folder's for `..`), less any
+/// leading `.` or `-` (a label must not start with either); `None` where no name is left (the root folder).
+fn folder_name(path: &Path) -> Option<String> {
+    let parent = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let real = parent.canonicalize().or_else(|_| std::path::absolute(parent)).ok()?;
+    let name = real.file_name()?.to_string_lossy();
+    let name = name.trim_start_matches(['.', '-']);
+    (!name.is_empty()).then(|| name.to_string())
+}
+
+/// Refuses a results file given twice under one label (`./gt.csv` and `gt.csv`: the same file by its real
+/// path), naming `--estimates` and both values, rather than as two files of one name; a file that is not
+/// there is left for the caller to find missing.
+fn check_files_given_once(labelled: &[(String, PathBuf)]) -> Result<()> {
+    let mut seen: BTreeMap<(&str, PathBuf), &Path> = BTreeMap::new();
+    for (label, path) in labelled {
+        let Ok(real) = path.canonicalize() else { continue };
+        if let Some(first) = seen.insert((label.as_str(), real), path) {
+            return Err(Error::config(
+                "--estimates",
+                format!(
+                    "'{}' and '{}' are the same file given twice: give each results file once",
+                    first.display(),
+                    path.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Checks the labels of a comparison's methods, before any is scored: each can name its folder beside the
@@ -392,6 +424,8 @@ fn not_a_folder_name(label: &str) -> Option<&'static str> {
         Some("it is empty")
     } else if label.starts_with('.') {
         Some("it starts with '.'")
+    } else if label.starts_with('-') {
+        Some("it starts with '-', which commands read as an option")
     } else if label.contains(['/', '\\']) {
         Some("it holds a path separator")
     } else if evaluation_names().any(|name| name.eq_ignore_ascii_case(label)) {
@@ -444,5 +478,41 @@ mod tests {
         assert_eq!(names, ["ours", "a-dprost_lm-test", "b-dprost_lm-test", "gdrnet_lm-test", "a=b"]);
         assert_eq!(labels[0].1, PathBuf::from("runs/x/dprost_lm-test.csv"));
         assert_eq!(labels[4].1, odd, "an existing file whose name holds '=' is a file");
+    }
+
+    #[test]
+    fn a_shared_stem_takes_its_folders_real_name_never_starting_with_a_dot_or_dash() {
+        let dir = tempfile::tempdir().unwrap();
+        let top = dir.path().join(".top");
+        for sub in ["-dash/x", "plain"] {
+            std::fs::create_dir_all(top.join(sub)).unwrap();
+        }
+        let files = [top.join("gt.csv"), top.join("-dash/gt.csv"), top.join("plain/gt.csv")];
+        for f in &files {
+            std::fs::write(f, "").unwrap();
+        }
+        let values = [files[0].clone(), top.join("-dash/x/../gt.csv"), files[2].clone()];
+        let labels = label_results_files(&values).unwrap();
+        let names: Vec<&str> = labels.iter().map(|(l, _)| l.as_str()).collect();
+        assert_eq!(names, ["top-gt", "dash-gt", "plain-gt"], "'..' is the folder it names");
+        assert!(check_method_labels(names).is_ok());
+    }
+
+    #[test]
+    fn one_file_given_twice_is_refused_as_such() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("gt.csv");
+        std::fs::write(&file, "").unwrap();
+        let twice = [file.clone(), dir.path().join(".").join("gt.csv")];
+        let text = label_results_files(&twice).unwrap_err().to_string();
+        assert!(text.contains("--estimates") && text.contains("the same file given twice"), "{text}");
+        assert!(!text.contains("both named"), "{text}");
+        let a = PathBuf::from(format!("a={}", file.display()));
+        let text = label_results_files(&[a.clone(), a.clone()]).unwrap_err().to_string();
+        assert!(text.contains("the same file given twice"), "under one name: {text}");
+        let names = label_results_files(&[a, file.clone()]).unwrap();
+        assert_eq!((names[0].0.as_str(), names[1].0.as_str()), ("a", "gt"), "under two names it is compared");
+        let err = check_method_labels(["-gt", "b"]).unwrap_err().to_string();
+        assert!(err.contains("starts with '-'"), "{err}");
     }
 }
