@@ -79,7 +79,7 @@ pub fn write_pictures(
     let mut meshes: BTreeMap<u32, PreparedMesh> = BTreeMap::new();
     let mut index = format!(
         "{PICTURES_INDEX_TITLE}\n\nGreen: ground-truth contour; blue: predicted contour (final stage; in an image with \
-         predictions of two or more objects, each object's in a colour of its own, with its id beside it). Stage strips: \
+         predictions of two or more objects, each object's in the colour of its id, the same in every picture, with its id beside it). Stage strips: \
          top row the crop, then the reference rendered at the pose each stage started from; bottom row the \
          crop with that render's outline in blue.\n",
     );

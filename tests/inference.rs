@@ -410,7 +410,7 @@ fn pictures_show_both_contours_and_the_stage_strips() {
     let img = image::open(pics.join("images/000002_000000.png")).expect("png").to_rgb8();
     let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
     assert!(count([0, 255, 0]) > 100 && count([0, 0, 255]) > 100, "GT green and predicted blue contours");
-    assert!(count(dprost::draw::OBJECT_COLOURS[1].0) > 100, "the second object's prediction in its colour");
+    assert!(count(dprost::draw::object_colour(2).0) > 100, "the second object's prediction in its colour");
     let strip = image::open(pics.join("stages/000002_000000_00_obj000001.png")).expect("png").to_rgb8();
     assert_eq!((strip.width(), strip.height()), (3 * 32 + 4 * 2, 2 * 32 + 3 * 2), "crop + 2 stage renders");
 }

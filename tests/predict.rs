@@ -800,7 +800,7 @@ fn cli_reports_a_corrupt_image_with_its_exit_code_and_draws_the_others() {
     assert!(stdout.contains("4 poses in 2 of 3 images (1 skipped)"), "{stdout}");
     let picture = image::open(out.join("pictures").join("000002_000000.png")).expect("png").to_rgb8();
     assert!(picture.pixels().filter(|p| p.0 == [0, 0, 255]).count() > 50, "blue contours drawn");
-    let second = dprost::draw::OBJECT_COLOURS[1].0;
+    let second = dprost::draw::object_colour(2).0;
     assert!(picture.pixels().filter(|p| p.0 == second).count() > 50, "object 2 in a colour of its own");
     assert!(!out.join("pictures").join("000002_000002.png").exists());
 

@@ -6,7 +6,8 @@ use crate::support;
 use dprost::bop::{Dataset, ModelSet};
 use dprost::draw::primitives::box3d_corners;
 use dprost::draw::{
-    boundary, contour_overlay, draw_box3d, planar_to_image, stage_strip, Overlay, BLUE, GREEN, OBJECT_COLOURS,
+    boundary, contour_overlay, draw_box3d, object_colour, planar_to_image, stage_strip, Overlay, BLUE, GREEN,
+    OBJECT_COLOURS,
 };
 use dprost::geometry::{Intrinsics, Pose};
 use dprost::render::PreparedMesh;
@@ -104,6 +105,32 @@ fn predictions_of_two_objects_are_drawn_each_in_its_colour_with_its_id() {
     assert!(count(&two, second) > count(&alone, BLUE) + 200, "labels drawn");
     let only_contours = one.pixels().zip(rgb.pixels()).all(|(a, b)| a == b || *a == BLUE || *a == GREEN);
     assert!(only_contours, "no label for one object");
+}
+
+#[test]
+fn an_objects_colour_follows_its_id_whichever_objects_the_picture_shows() {
+    let (ds, duck, pose, k, rgb, _) = duck_scene();
+    let other = PreparedMesh::new(&ds.model(2, ModelSet::Models).expect("model")).expect("mesh");
+    let beside = Pose { r: pose.r, t: pose.t + Vector3::new(60.0, 0.0, 0.0) };
+    let item = |obj_id: u32, mesh, pred| Overlay { obj_id, mesh, box3d: None, gt: None, pred: Some(pred) };
+    let count = |img: &RgbImage, c: Rgb<u8>| img.pixels().filter(|&&p| p == c).count();
+    let yellow = Rgb([255, 255, 0]);
+    assert_eq!((object_colour(1), object_colour(4), object_colour(9)), (BLUE, yellow, yellow));
+    // Object 4 is the second of objects 1 and 4 and the second of 3 and 4: yellow in both, and never the
+    // colour that its place would give (magenta).
+    for first in [1, 3] {
+        let picture =
+            contour_overlay(&rgb, &k, &[item(first, &duck, pose), item(4, &other, beside)], 1).unwrap();
+        assert!(count(&picture, yellow) > 100, "object 4 in yellow beside object {first}");
+        assert!(count(&picture, object_colour(first)) > 100, "object {first} in its colour");
+        assert_eq!(count(&picture, OBJECT_COLOURS[1]), 0, "no magenta beside object {first}");
+    }
+    let alone = contour_overlay(&rgb, &k, &[item(4, &other, beside)], 1).unwrap();
+    assert!(count(&alone, BLUE) > 100 && count(&alone, yellow) == 0, "one object alone in blue");
+    // Colours that stand out: none of orange or red, nor the GT's green.
+    for poor in [Rgb([255, 128, 0]), Rgb([255, 0, 0]), GREEN] {
+        assert!(!OBJECT_COLOURS.contains(&poor), "{poor:?}");
+    }
 }
 
 #[test]

@@ -9,18 +9,18 @@ use crate::render::PreparedMesh;
 use image::{Rgb, RgbImage};
 use std::collections::BTreeSet;
 
-/// The colours of the predicted contours of the objects of a picture that shows two or more, in the order of
-/// their ids (blue first, as for one object; never the GT's green).
-pub const OBJECT_COLOURS: [Rgb<u8>; 8] = [
-    BLUE,
-    Rgb([255, 128, 0]),
-    Rgb([255, 0, 255]),
-    Rgb([0, 255, 255]),
-    Rgb([255, 255, 0]),
-    Rgb([255, 0, 0]),
-    Rgb([128, 0, 255]),
-    Rgb([255, 255, 255]),
-];
+/// The colours of the predicted contours of the objects of a picture that shows two or more, object `i`'s
+/// being `OBJECT_COLOURS[(i - 1) % 5]` (see [`object_colour`]): colours that stand out on most objects and
+/// backgrounds (blue first, as for one object; never the GT's green).
+pub const OBJECT_COLOURS: [Rgb<u8>; 5] =
+    [BLUE, Rgb([255, 0, 255]), Rgb([0, 255, 255]), Rgb([255, 255, 0]), Rgb([255, 255, 255])];
+
+/// The colour of object `obj_id`'s predicted contour in a picture of two objects or more: the same in every
+/// picture, whichever other objects it shows (ids 1, 6, 11, … blue; 2, 7, … magenta; and so on).
+pub fn object_colour(obj_id: u32) -> Rgb<u8> {
+    let n = OBJECT_COLOURS.len();
+    OBJECT_COLOURS[(obj_id as usize + n - 1) % n]
+}
 
 /// One object to draw: its mesh, optionally its 3-D box, and the GT and predicted poses (mm) if known.
 #[derive(Debug, Clone, Copy)]
@@ -39,7 +39,7 @@ pub struct Overlay<'a> {
 
 /// `image` with every item's GT contour in green and predicted contour in blue (and their 3-D boxes when
 /// asked), contours `thickness` pixels wide (at least 1). Where the predictions are of two or more
-/// objects, each object's are drawn in its colour of [`OBJECT_COLOURS`], with its id beside each one.
+/// objects, each object's are drawn in the colour of its id ([`object_colour`]), with its id beside each one.
 pub fn contour_overlay(
     image: &RgbImage,
     k: &Intrinsics,
@@ -49,22 +49,9 @@ pub fn contour_overlay(
     let mut out = image.clone();
     let (w, h) = (image.width() as usize, image.height() as usize);
     let radius = thickness.max(1) / 2;
-    let predicted: Vec<u32> = items
-        .iter()
-        .filter(|i| i.pred.is_some())
-        .map(|i| i.obj_id)
-        .collect::<BTreeSet<_>>()
-        .into_iter()
-        .collect();
+    let predicted: BTreeSet<u32> = items.iter().filter(|i| i.pred.is_some()).map(|i| i.obj_id).collect();
     let several = predicted.len() > 1;
-    let pred_colour = |id: u32| {
-        let rank = predicted.iter().position(|&p| p == id).unwrap_or(0);
-        if several {
-            OBJECT_COLOURS[rank % OBJECT_COLOURS.len()]
-        } else {
-            BLUE
-        }
-    };
+    let pred_colour = |id: u32| if several { object_colour(id) } else { BLUE };
     let mut labels = Vec::new();
     for pick_gt in [true, false] {
         for item in items {

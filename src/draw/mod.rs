@@ -6,5 +6,5 @@ pub mod figures;
 pub mod plot;
 pub mod primitives;
 
-pub use figures::{contour_overlay, planar_to_image, stage_strip, Overlay, OBJECT_COLOURS};
+pub use figures::{contour_overlay, object_colour, planar_to_image, stage_strip, Overlay, OBJECT_COLOURS};
 pub use primitives::{boundary, draw_box3d, draw_label, draw_line, draw_mask, silhouette, BLUE, GREEN};

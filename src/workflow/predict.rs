@@ -731,8 +731,8 @@ fn record(queued: &Queued, est: &ImageEstimate) -> ImageRecord {
     }
 }
 
-/// Draws each object's contour at its final pose over the image (blue; with two or more objects, a colour
-/// per object and its id beside each contour) and writes the PNG to `path`.
+/// Draws each object's contour at its final pose over the image (blue; with two or more objects, the colour
+/// of each object's id and the id beside each contour) and writes the PNG to `path`.
 fn draw_picture(
     dataset: &Dataset,
     meshes: &mut BTreeMap<u32, PreparedMesh>,
