@@ -268,3 +268,87 @@ fn distance_and_camera_set_the_views_and_small_or_cut_off_objects_are_warned_of(
     assert!(ran.stderr.contains("width/height: must be 1 to 8192 pixels"), "{}", ran.stderr);
     assert!(!out.exists());
 }
+
+/// Writes into `dir` object `id`: a 100 mm cube with MeshLab's per-face `texcoord` and `comment TextureFile
+/// texture` on line 3 of its PLY.
+fn textured_cube(dir: &Path, id: u32, texture: &str) {
+    std::fs::create_dir_all(dir).unwrap();
+    let corners = [-50, 50];
+    let mut lines: Vec<String> = [
+        "ply",
+        "format ascii 1.0",
+        &format!("comment TextureFile {texture}"),
+        "element vertex 8",
+        "property float x",
+        "property float y",
+        "property float z",
+        "element face 6",
+        "property list uchar int vertex_indices",
+        "property list uchar float texcoord",
+        "end_header",
+    ]
+    .map(str::to_string)
+    .to_vec();
+    for x in corners {
+        for y in corners {
+            lines.extend(corners.map(|z| format!("{x} {y} {z}")));
+        }
+    }
+    for f in [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]] {
+        lines.push(format!("4 {} {} {} {} 8 0 0 1 0 1 1 0 1", f[0], f[1], f[2], f[3]));
+    }
+    std::fs::write(dir.join(format!("obj_{id:06}.ply")), lines.join("\n") + "\n").unwrap();
+}
+
+/// Writes an 8 × 8 PNG of one colour at `path`.
+fn png(path: &Path, rgb: [u8; 3]) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    image::RgbImage::from_pixel(8, 8, image::Rgb(rgb)).save(path).unwrap();
+}
+
+/// Every file under `root` with its bytes.
+fn files_under(root: &Path) -> BTreeMap<std::path::PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut todo = vec![root.to_path_buf()];
+    while let Some(dir) = todo.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                todo.push(path);
+            } else {
+                out.insert(path.clone(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_missing_or_undecodable_texture_is_refused_before_anything_is_written_naming_the_ply_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let (objects, out) = (dir.path().join("objs"), dir.path().join("ds"));
+    textured_cube(&objects, 1, "tex.png");
+    std::fs::write(objects.join("models_info.json"), diameter_only(173.205)).unwrap();
+    let texture = objects.join("tex.png");
+    png(&texture, [0, 255, 0]);
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let before = files_under(&out);
+    assert!(before.contains_key(&out.join("dprost_synth.json")), "a complete dataset");
+    let named = format!(
+        "(named by the `comment TextureFile` on line 3 of {})",
+        objects.join("obj_000001.ply").display()
+    );
+    std::fs::remove_file(&texture).unwrap();
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(3), "{}", ran.stderr);
+    let said = format!("--objects {}: {}: No such file", objects.display(), texture.display());
+    assert!(ran.stderr.contains(&said) && ran.stderr.contains(&named), "{}", ran.stderr);
+    assert!(files_under(&out) == before, "the earlier dataset stays whole");
+    std::fs::write(&texture, "not a png\n").unwrap();
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(4), "{}", ran.stderr);
+    let said = format!("--objects {}: {}: ", objects.display(), texture.display());
+    assert!(ran.stderr.contains(&said) && ran.stderr.contains(&named), "{}", ran.stderr);
+    assert!(files_under(&out) == before, "the earlier dataset stays whole");
+}

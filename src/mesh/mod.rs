@@ -41,19 +41,52 @@ impl Mesh {
         self.uvs.is_some() || self.face_uvs.is_some()
     }
 
+    /// Where the `comment TextureFile` that names `texture_file` is, as a note to add to an error of it.
+    fn texture_named_note(&self) -> Option<String> {
+        let (ply, line) = self.texture_named_at.as_ref()?;
+        Some(format!("named by the `comment TextureFile` on line {line} of {}", ply.display()))
+    }
+
     /// The error of reading `texture_file`, which also names the PLY line that names the file.
     pub fn texture_read_error(&self, e: std::io::Error) -> Error {
         let path = self.texture_file.clone().unwrap_or_default();
-        match &self.texture_named_at {
-            Some((ply, line)) => Error::io(
-                path,
-                std::io::Error::new(
-                    e.kind(),
-                    format!("{e} (named by the `comment TextureFile` on line {line} of {})", ply.display()),
-                ),
-            ),
+        match self.texture_named_note() {
+            Some(note) => Error::io(path, std::io::Error::new(e.kind(), format!("{e} ({note})"))),
             None => Error::io(path, e),
         }
+    }
+
+    /// The error of decoding `texture_file` (a malformed image, exit 4), which also names the PLY line that
+    /// names the file.
+    pub fn texture_decode_error(&self, source: image::ImageError) -> Error {
+        let path = self.texture_file.clone().unwrap_or_default();
+        match (Error::image(path, source), self.texture_named_note()) {
+            (Error::Malformed { path, line, msg, source }, Some(note)) => {
+                Error::Malformed { path, line, msg: format!("{msg} ({note})"), source }
+            }
+            (Error::Io { source, .. }, Some(_)) => self.texture_read_error(source),
+            (other, _) => other,
+        }
+    }
+
+    /// The bytes of the image that `texture_file` names (`None` without one); an error names the PLY line
+    /// that names it.
+    pub fn read_texture(&self) -> Result<Option<Vec<u8>>, Error> {
+        let Some(path) = &self.texture_file else {
+            return Ok(None);
+        };
+        std::fs::read(path).map(Some).map_err(|e| self.texture_read_error(e))
+    }
+
+    /// Decodes `bytes` as the image that `texture_file` names; an error names the PLY line that names it.
+    pub fn decode_texture(&self, bytes: &[u8]) -> Result<image::DynamicImage, Error> {
+        image::load_from_memory(bytes).map_err(|e| self.texture_decode_error(e))
+    }
+
+    /// The image that `texture_file` names, decoded (`None` without one); an error names the PLY line that
+    /// names it.
+    pub fn load_texture(&self) -> Result<Option<image::DynamicImage>, Error> {
+        self.read_texture()?.map(|bytes| self.decode_texture(&bytes)).transpose()
     }
 
     /// The object radius r = max vertex norm about the model origin (the model's normalisation).

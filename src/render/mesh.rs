@@ -58,7 +58,7 @@ impl PreparedMesh {
     /// area-weighted face normals.
     pub fn new(mesh: &Mesh) -> Result<Self> {
         let texture = match (mesh.has_uvs(), &mesh.texture_file) {
-            (true, Some(path)) => Some(Texture::from_rgb(&texture_image(mesh, path)?)),
+            (true, Some(_)) => Some(Texture::from_rgb(&texture_image(mesh)?)),
             _ => None,
         };
         Self::build(mesh, texture, mesh.normals.as_deref())
@@ -77,8 +77,8 @@ impl PreparedMesh {
     /// resized to 1024² (Pillow's bicubic) at (⌊1024·u⌋, ⌊1024·(1 − v)⌋), clamped to the image.
     pub fn official(mesh: &Mesh) -> Result<Self> {
         let mut prepared = Self::build(mesh, None, None)?;
-        if let (Some(uvs), Some(path)) = (&mesh.uvs, &mesh.texture_file) {
-            let img = texture_image(mesh, path)?;
+        if let (Some(uvs), Some(_)) = (&mesh.uvs, &mesh.texture_file) {
+            let img = texture_image(mesh)?;
             let side = OFFICIAL_TEXTURE_SIDE;
             let img = super::pil_resize::resize_bicubic(&img, side, side);
             let index = |x: f64| (x.floor().max(0.0) as u32).min(side - 1);
@@ -174,12 +174,10 @@ impl PreparedMesh {
     }
 }
 
-/// The texture image `path` of `mesh` as 8-bit RGB; a file that cannot be read is named with the PLY line
-/// that names it.
-fn texture_image(mesh: &Mesh, path: &std::path::Path) -> Result<RgbImage> {
-    let bytes = std::fs::read(path).map_err(|e| mesh.texture_read_error(e))?;
-    let img = image::load_from_memory(&bytes).map_err(|source| Error::image(path, source))?;
-    Ok(img.to_rgb8())
+/// The texture image of `mesh` as 8-bit RGB (empty without one); a file that cannot be read or decoded is
+/// named with the PLY line that names it.
+fn texture_image(mesh: &Mesh) -> Result<RgbImage> {
+    Ok(mesh.load_texture()?.map(|i| i.to_rgb8()).unwrap_or_default())
 }
 
 /// Interpolates a per-vertex attribute over a face.

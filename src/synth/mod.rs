@@ -327,6 +327,7 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     if objects.meshes.is_empty() {
         return Err(Error::argument("synth objects", "no objects to place"));
     }
+    let meshes = prepare_meshes(objects)?;
     create_dir_all(out)?;
     write_atomic(&out.join(PARTIAL_FILE), b"dprost synth is writing this dataset\n")?;
     crate::util::fs::remove_file_if_exists(&out.join(CONFIG_FILE))?;
@@ -344,8 +345,6 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
             width: cfg.width,
         },
     )?;
-    let meshes: BTreeMap<u32, PreparedMesh> =
-        objects.meshes.iter().map(|(&id, m)| Ok((id, PreparedMesh::new(m)?))).collect::<Result<_>>()?;
     let ids = objects.ids();
     let total =
         (cfg.train_per_object + cfg.test_per_object) as u64 * ids.len() as u64 + cfg.pbr_images as u64;
@@ -392,6 +391,19 @@ pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Su
     write_json_atomic(&out.join(CONFIG_FILE), &Marker { format: SYNTH_FORMAT, config: cfg.clone() })?;
     crate::util::fs::remove_file_if_exists(&out.join(PARTIAL_FILE))?;
     Ok(summary)
+}
+
+/// The meshes of `objects` ready to render, each textured one with the image bytes the set holds (read when
+/// it was loaded) or else its file's.
+fn prepare_meshes(objects: &ObjectSet) -> Result<BTreeMap<u32, PreparedMesh>> {
+    let prepare = |id: u32, mesh: &Mesh| match objects.textures.get(&id) {
+        Some(bytes) if mesh.has_uvs() => {
+            let image = mesh.decode_texture(bytes)?.to_rgb8();
+            PreparedMesh::with_texture(mesh, Texture::from_rgb(&image))
+        }
+        _ => PreparedMesh::new(mesh),
+    };
+    objects.meshes.iter().map(|(&id, m)| Ok((id, prepare(id, m)?))).collect()
 }
 
 /// Whether `dir` holds what [`generate`] writes, finished or cut off.

@@ -25,6 +25,9 @@ pub struct ObjectSet {
     pub meshes: BTreeMap<u32, Mesh>,
     /// models_info entries by object id.
     pub info: ModelsInfo,
+    /// The bytes of each textured object's image, read (and checked to decode) when the set was loaded, so
+    /// that writing and rendering do not read the file again (it may lie in the `--out` being replaced).
+    pub textures: BTreeMap<u32, Vec<u8>>,
 }
 
 /// Path of an object's PLY inside a models folder: `obj_{id:06}.ply`.
@@ -53,19 +56,20 @@ impl ObjectSet {
             }
             info.insert(id, mi);
         }
-        ObjectSet { meshes, info }
+        ObjectSet { meshes, info, textures: BTreeMap::new() }
     }
 
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`, with the checks of a
-    /// dataset's models (positive diameters, rigid symmetries, finite vertices) and triangles in every mesh,
-    /// warning of what looks wrong ([`warn_of_doubts`]); an entry without a bounding box gets its mesh's.
+    /// dataset's models (positive diameters, rigid symmetries, finite vertices), triangles in every mesh and
+    /// a texture image that decodes for every `comment TextureFile`, warning of what looks wrong
+    /// ([`warn_of_doubts`]); an entry without a bounding box gets its mesh's.
     pub fn load(dir: &Path) -> Result<Self> {
         let info_path = dir.join("models_info.json");
         let mut info = read_models_info_file(&info_path)?;
         if info.is_empty() {
             return Err(Error::malformed(info_path, None, "lists no objects"));
         }
-        let mut meshes = BTreeMap::new();
+        let (mut meshes, mut textures) = (BTreeMap::new(), BTreeMap::new());
         for (&id, entry) in info.iter_mut() {
             let path = model_path(dir, id);
             let mesh = read_model(&path)?;
@@ -76,6 +80,10 @@ impl ObjectSet {
                     "has no faces (a point cloud?): synth needs a triangle mesh",
                 ));
             }
+            if let Some(bytes) = mesh.read_texture()? {
+                mesh.decode_texture(&bytes)?;
+                textures.insert(id, bytes);
+            }
             if !entry.missing_box_fields().is_empty() {
                 let (lo, hi) = mesh.bounds();
                 entry.set_box(lo, hi);
@@ -83,7 +91,7 @@ impl ObjectSet {
             warn_of_doubts(&path, &mesh, entry.diameter);
             meshes.insert(id, mesh);
         }
-        Ok(ObjectSet { meshes, info })
+        Ok(ObjectSet { meshes, info, textures })
     }
 
     /// Writes the PLYs (with their texture images, if any) and `models_info.json` into `dir` (created if
@@ -100,11 +108,11 @@ impl ObjectSet {
                                 format!("texture path {} has no file name", src.display()),
                             )
                         })?;
-                    let dst = dir.join(&name);
-                    if dst != *src {
-                        let bytes = std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?;
-                        fs::write_atomic(&dst, &bytes)?;
-                    }
+                    let bytes = match self.textures.get(&id) {
+                        Some(bytes) => bytes.clone(),
+                        None => std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?,
+                    };
+                    fs::write_atomic(&dir.join(&name), &bytes)?;
                     Some(name)
                 }
                 None => None,
