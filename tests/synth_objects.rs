@@ -352,3 +352,45 @@ fn a_missing_or_undecodable_texture_is_refused_before_anything_is_written_naming
     assert!(ran.stderr.contains(&said) && ran.stderr.contains(&named), "{}", ran.stderr);
     assert!(files_under(&out) == before, "the earlier dataset stays whole");
 }
+
+#[test]
+fn textures_of_one_name_in_different_folders_each_keep_their_own_in_the_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let (objects, out) = (dir.path().join("objs"), dir.path().join("ds"));
+    let textures = [(1, "a/tex.png", [0, 255, 0]), (2, "b/tex.png", [255, 0, 0]), (3, "c.png", [0, 0, 255])];
+    for (id, name, rgb) in textures {
+        textured_cube(&objects, id, name);
+        png(&objects.join(name), rgb);
+    }
+    let info =
+        "{\"1\": {\"diameter\": 173.205}, \"2\": {\"diameter\": 173.205}, \"3\": {\"diameter\": 173.205}}";
+    std::fs::write(objects.join("models_info.json"), info).unwrap();
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let expected = [
+        (1, "obj_000001_tex.png", "a/tex.png"),
+        (2, "obj_000002_tex.png", "b/tex.png"),
+        (3, "c.png", "c.png"),
+    ];
+    for models in ["models", "models_eval"] {
+        let models = out.join(models);
+        for (id, copy, source) in expected {
+            let ply = std::fs::read(models.join(format!("obj_{id:06}.ply"))).unwrap();
+            let header = String::from_utf8_lossy(&ply[..ply.len().min(400)]).into_owned();
+            assert!(header.contains(&format!("comment TextureFile {copy}\n")), "object {id}: {header}");
+            let (got, want) =
+                (std::fs::read(models.join(copy)).unwrap(), std::fs::read(objects.join(source)).unwrap());
+            assert!(got == want, "{}: the bytes of {source}", models.join(copy).display());
+        }
+        let pngs = std::fs::read_dir(&models)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"));
+        assert_eq!(pngs.count(), 3, "{}", models.display());
+    }
+    let mesh = Dataset::open(&out).unwrap().model(1, dprost::bop::ModelSet::Models).unwrap();
+    assert_eq!(mesh.texture_file, Some(out.join("models/obj_000001_tex.png")));
+    let copies = files_under(&out.join("models"));
+    let ran = synth(&out.join("models"), &out);
+    assert_eq!(ran.code, Some(0), "the dataset's own models, textures kept in memory: {}", ran.stderr);
+    assert!(files_under(&out.join("models")) == copies, "the models rewritten as they were");
+}

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::mesh::{write_ply, Mesh};
 use crate::util::fs;
 use nalgebra::Vector3;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -94,39 +94,74 @@ impl ObjectSet {
         Ok(ObjectSet { meshes, info, textures })
     }
 
-    /// Writes the PLYs (with their texture images, if any) and `models_info.json` into `dir` (created if
-    /// needed).
+    /// Writes the PLYs (with their texture images, if any, each under the name [`ObjectSet::texture_names`]
+    /// gives it) and `models_info.json` into `dir` (created if needed).
     pub fn write(&self, dir: &Path) -> Result<()> {
         fs::create_dir_all(dir)?;
+        let names = self.texture_names();
         for (&id, mesh) in &self.meshes {
-            let texture = match &mesh.texture_file {
-                Some(src) => {
-                    let name =
-                        src.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| {
-                            Error::data(
-                                format!("object {id}"),
-                                format!("texture path {} has no file name", src.display()),
-                            )
-                        })?;
+            let texture = match (&mesh.texture_file, names.get(&id)) {
+                (Some(src), Some(name)) => {
                     let bytes = match self.textures.get(&id) {
                         Some(bytes) => bytes.clone(),
                         None => std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?,
                     };
-                    fs::write_atomic(&dir.join(&name), &bytes)?;
-                    Some(name)
+                    fs::write_atomic(&dir.join(name), &bytes)?;
+                    Some(name.as_str())
                 }
-                None => None,
+                (Some(src), None) => {
+                    return Err(Error::data(
+                        format!("object {id}"),
+                        format!("texture path {} has no file name", src.display()),
+                    ))
+                }
+                (None, _) => None,
             };
-            write_ply(&model_path(dir, id), mesh, texture.as_deref())?;
+            write_ply(&model_path(dir, id), mesh, texture)?;
         }
         fs::write_json_atomic(&dir.join("models_info.json"), &self.info)
     }
 
+    /// The file name of each textured object's image in a models folder: its own where no other image has
+    /// it, else prefixed with the object's PLY stem (`obj_000001_tex.png`), so that two images never share a
+    /// name (objects that name the same image file share its name where it is unique).
+    pub fn texture_names(&self) -> BTreeMap<u32, String> {
+        let textured: Vec<(u32, &Path, String)> = self
+            .meshes
+            .iter()
+            .filter_map(|(&id, m)| {
+                let src = m.texture_file.as_deref()?;
+                Some((id, src, src.file_name()?.to_string_lossy().into_owned()))
+            })
+            .collect();
+        let mut sources: BTreeMap<&str, BTreeSet<&Path>> = BTreeMap::new();
+        for (_, src, name) in &textured {
+            sources.entry(name.as_str()).or_default().insert(src);
+        }
+        let unique = |name: &str| sources[name].len() == 1;
+        let mut taken: BTreeSet<String> =
+            textured.iter().filter(|(_, _, n)| unique(n)).map(|(_, _, n)| n.clone()).collect();
+        let mut names = BTreeMap::new();
+        for (id, _, name) in &textured {
+            if unique(name) {
+                names.insert(*id, name.clone());
+                continue;
+            }
+            let mut renamed = format!("obj_{id:06}_{name}");
+            while taken.contains(&renamed) {
+                renamed = format!("obj_{id:06}_{renamed}");
+            }
+            taken.insert(renamed.clone());
+            names.insert(*id, renamed);
+        }
+        names
+    }
+
     /// The files [`ObjectSet::write`] writes into `dir`: each PLY, its texture image, `models_info.json`.
     pub fn files(&self, dir: &Path) -> Vec<std::path::PathBuf> {
-        let textures = self.meshes.values().filter_map(|m| m.texture_file.as_ref()?.file_name());
+        let textures = self.texture_names().into_values().collect::<BTreeSet<_>>();
         let models = self.meshes.keys().map(|&id| model_path(dir, id));
-        models.chain(textures.map(|n| dir.join(n))).chain([dir.join("models_info.json")]).collect()
+        models.chain(textures.iter().map(|n| dir.join(n))).chain([dir.join("models_info.json")]).collect()
     }
 
     /// Object ids in increasing order.
