@@ -394,3 +394,59 @@ fn textures_of_one_name_in_different_folders_each_keep_their_own_in_the_dataset(
     assert_eq!(ran.code, Some(0), "the dataset's own models, textures kept in memory: {}", ran.stderr);
     assert!(files_under(&out.join("models")) == copies, "the models rewritten as they were");
 }
+
+/// The height above the table (world z) of object 1's origin in image 0 of `split`'s scene 1 in `root`.
+fn origin_height(root: &Path, split: &str) -> f64 {
+    let scene = root.join(split).join("000001");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(scene.join(name)).unwrap()).unwrap()
+    };
+    let (gt, cam) = (read("scene_gt.json"), read("scene_camera.json"));
+    let t = &gt["0"][0]["cam_t_m2c"];
+    let (r, tw) = (&cam["0"]["cam_R_w2c"], &cam["0"]["cam_t_w2c"]);
+    let d: Vec<f64> = (0..3).map(|i| t[i].as_f64().unwrap() - tw[i].as_f64().unwrap()).collect();
+    (0..3).map(|j| r[3 * j + 2].as_f64().unwrap() * d[j]).sum()
+}
+
+#[test]
+fn objects_rest_on_their_lowest_used_vertex_and_a_box_that_contradicts_the_mesh_is_warned_of() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut mesh = box_mesh(|v| v);
+    let d = model_info(&mesh).diameter;
+    mesh.vertices.push([0.0, 0.0, -250.0]);
+    if let Some(normals) = &mut mesh.normals {
+        normals.push([0.0, 0.0, 1.0]);
+    }
+    if let Some(colours) = &mut mesh.colors {
+        colours.push([0, 0, 0]);
+    }
+    let small = format!(
+        "{{\"1\": {{\"diameter\": {d}, \"min_x\": -10, \"min_y\": -10, \"min_z\": -10, \"size_x\": 20, \"size_y\": 20, \"size_z\": 20}}}}"
+    );
+    let close = format!(
+        "{{\"1\": {{\"diameter\": {d}, \"min_x\": -55.5, \"min_y\": -38, \"min_z\": -25, \"size_x\": 110.5, \"size_y\": 76, \"size_z\": 50}}}}"
+    );
+    for (name, info, warned) in
+        [("unused", diameter_only(d), false), ("small", small, true), ("close", close, false)]
+    {
+        let (objects, out) = (dir.path().join(name), dir.path().join(format!("{name}-ds")));
+        write_object(&objects, &mesh, &info);
+        let ran = synth(&objects, &out);
+        assert_eq!(ran.code, Some(0), "{name}: {}", ran.stderr);
+        for split in ["train", "test"] {
+            let z = origin_height(&out, split);
+            assert!(
+                (z - 25.0).abs() < 1e-3,
+                "{name}: {split}: the box's bottom (z = -25) on the table, origin at {z}"
+            );
+        }
+        let said = format!(
+            "{}: object 1 ({}): its box min (-10.0, -10.0, -10.0) size (20.0, 20.0, 20.0) mm contradicts its \
+             mesh's, min (-55.0, -38.0, -25.0) size (110.0, 76.0, 50.0) mm",
+            objects.join("models_info.json").display(),
+            objects.join("obj_000001.ply").display()
+        );
+        assert_eq!(ran.stderr.contains(&said), warned, "{name}: {said:?} in {}", ran.stderr);
+        assert_eq!(ran.stderr.contains("contradicts its mesh's"), warned, "{name}: {}", ran.stderr);
+    }
+}

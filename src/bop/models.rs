@@ -2,7 +2,7 @@
 //! is readable but looks wrong (another unit, stray vertices, an origin off the model), shared by the dataset
 //! reader and `dprost synth --objects`.
 
-use super::format::ModelsInfo;
+use super::format::{ModelInfo, ModelsInfo};
 use crate::error::{Error, Result};
 use crate::mesh::{read_ply, Mesh};
 use crate::util::fs::read_json_by_id;
@@ -107,7 +107,7 @@ pub fn model_doubts(mesh: &Mesh, diameter: f64) -> Vec<String> {
 }
 
 /// The vertices of `mesh` that its faces use, as a mesh without faces (all of them for a point cloud).
-fn drawn_vertices(mesh: &Mesh) -> Mesh {
+pub fn drawn_vertices(mesh: &Mesh) -> Mesh {
     if mesh.faces.is_empty() {
         return Mesh { vertices: mesh.vertices.clone(), ..Mesh::default() };
     }
@@ -163,4 +163,42 @@ pub fn warn_of_doubts(path: &Path, mesh: &Mesh, diameter: f64) {
     for doubt in model_doubts(mesh, diameter) {
         warn_note(&format!("{}: {doubt}", path.display()));
     }
+}
+
+/// How far (mm) a `models_info.json` box may be from its mesh's before it is warned of: 1 % of the diameter,
+/// at least [`BOX_TOLERANCE_MM`].
+pub const BOX_TOLERANCE: f64 = 0.01;
+/// The least tolerance (mm) of a box against its mesh's ([`BOX_TOLERANCE`]).
+pub const BOX_TOLERANCE_MM: f64 = 1.0;
+
+/// Why the bounding box of `info` contradicts `mesh`'s (of the vertices that faces use, [`drawn_vertices`])
+/// by more than [`BOX_TOLERANCE`] in a corner, naming both boxes; `None` where they agree.
+pub fn box_mismatch(mesh: &Mesh, info: &ModelInfo) -> Option<String> {
+    let (lo, hi) = drawn_vertices(mesh).bounds();
+    let given_lo = [info.min_x, info.min_y, info.min_z];
+    let given_hi = [info.min_x + info.size_x, info.min_y + info.size_y, info.min_z + info.size_z];
+    let tolerance = (BOX_TOLERANCE * info.diameter).max(BOX_TOLERANCE_MM);
+    let off =
+        (0..3).map(|d| (lo[d] - given_lo[d]).abs().max((hi[d] - given_hi[d]).abs())).fold(0.0, f64::max);
+    if off <= tolerance {
+        return None;
+    }
+    let show = |lo: [f64; 3], hi: [f64; 3]| {
+        format!(
+            "min ({:.1}, {:.1}, {:.1}) size ({:.1}, {:.1}, {:.1})",
+            lo[0],
+            lo[1],
+            lo[2],
+            hi[0] - lo[0],
+            hi[1] - lo[1],
+            hi[2] - lo[2]
+        )
+    };
+    Some(format!(
+        "its box {} mm contradicts its mesh's, {} mm (of the vertices that faces use), by {off:.1} mm: the \
+         box draws `--box3d`, and the mesh is used for everything else (synth rests the object on the table by \
+         its lowest vertex): correct the box, or leave out `min_*` and `size_*` to have it computed",
+        show(given_lo, given_hi),
+        show(lo, hi)
+    ))
 }

@@ -1,6 +1,7 @@
 //! Scene layouts: "real-like" views of an object on a table (LINEMOD-like) and random `train_pbr` poses.
 
 use super::objects::ObjectSet;
+use crate::bop::models::drawn_vertices;
 use crate::geometry::{Intrinsics, Pose};
 use crate::render::Light;
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -16,9 +17,10 @@ pub struct TableLayout {
     pub light_dir: Vector3<f64>,
 }
 
-/// Places `target` at the origin, upright with a random turn about z, and up to `n_occluders` other objects
-/// around it, upright and facing the way the target faces (within ±20°), so that a camera's range of views
-/// about the target's front applies to every object in the scene.
+/// Places `target` at the origin, upright with a random turn about z and the lowest of the vertices that its
+/// faces use on the table, and up to `n_occluders` other objects around it, resting so, upright and facing
+/// the way the target faces (within ±20°), so that a camera's range of views about the target's front
+/// applies to every object in the scene.
 pub fn table_layout<R: Rng>(
     rng: &mut R,
     objects: &ObjectSet,
@@ -26,7 +28,7 @@ pub fn table_layout<R: Rng>(
     n_occluders: usize,
 ) -> TableLayout {
     let rest = |id: u32, yaw: f64, x: f64, y: f64| {
-        let min_z = objects.info.get(&id).map_or(0.0, |i| i.min_z);
+        let min_z = objects.meshes.get(&id).map_or(0.0, |m| drawn_vertices(m).bounds().0[2]);
         Pose {
             r: *Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).matrix(),
             t: Vector3::new(x, y, -min_z),

@@ -9,10 +9,11 @@
 
 use super::shapes::{MeshBuilder, Place};
 use crate::bop::format::{ContinuousSymmetry, ModelInfo, ModelsInfo};
-use crate::bop::models::{read_model, read_models_info_file, warn_of_doubts};
+use crate::bop::models::{box_mismatch, read_model, read_models_info_file, warn_of_doubts};
 use crate::error::{Error, Result};
 use crate::mesh::{write_ply, Mesh};
 use crate::util::fs;
+use crate::util::progress::warn_note;
 use nalgebra::Vector3;
 use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::PI;
@@ -62,7 +63,7 @@ impl ObjectSet {
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`, with the checks of a
     /// dataset's models (positive diameters, rigid symmetries, finite vertices), triangles in every mesh and
     /// a texture image that decodes for every `comment TextureFile`, warning of what looks wrong
-    /// ([`warn_of_doubts`]); an entry without a bounding box gets its mesh's.
+    /// ([`warn_of_doubts`], a given box that contradicts the mesh); an entry without a bounding box gets its mesh's.
     pub fn load(dir: &Path) -> Result<Self> {
         let info_path = dir.join("models_info.json");
         let mut info = read_models_info_file(&info_path)?;
@@ -87,6 +88,8 @@ impl ObjectSet {
             if !entry.missing_box_fields().is_empty() {
                 let (lo, hi) = mesh.bounds();
                 entry.set_box(lo, hi);
+            } else if let Some(why) = box_mismatch(&mesh, entry) {
+                warn_note(&format!("{}: object {id} ({}): {why}", info_path.display(), path.display()));
             }
             warn_of_doubts(&path, &mesh, entry.diameter);
             meshes.insert(id, mesh);
