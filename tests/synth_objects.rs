@@ -450,3 +450,45 @@ fn objects_rest_on_their_lowest_used_vertex_and_a_box_that_contradicts_the_mesh_
         assert_eq!(ran.stderr.contains("contradicts its mesh's"), warned, "{name}: {}", ran.stderr);
     }
 }
+
+#[test]
+fn a_camera_with_its_principal_point_outside_the_image_or_a_bad_focal_length_is_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let objects = dir.path().join("objs");
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let camera = dir.path().join("cam.json");
+    let out = dir.path().join("ds");
+    let cases = [
+        ((600, 600, 1600, 120), "cx: the principal point (1600, 120) lies outside the 320×240 image"),
+        ((600, 600, 160, 240), "cy: the principal point (160, 240) lies outside the 320×240 image"),
+        ((600, 600, 0, 120), "cx: the principal point (0, 120) lies outside the 320×240 image"),
+        ((-600, 600, 160, 120), "fx: the focal length must be a positive number of pixels, found -600"),
+        ((600, 0, 160, 120), "fy: the focal length must be a positive number of pixels, found 0"),
+    ];
+    for ((fx, fy, cx, cy), said) in cases {
+        let json = format!(
+            "{{\"fx\": {fx}, \"fy\": {fy}, \"cx\": {cx}, \"cy\": {cy}, \"width\": 320, \"height\": 240}}"
+        );
+        std::fs::write(&camera, json).unwrap();
+        let ran = support::dprost(&[
+            "synth",
+            "--objects",
+            objects.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--train",
+            "1",
+            "--test",
+            "0",
+            "--pbr",
+            "0",
+        ]);
+        assert_eq!(ran.code, Some(4), "{said}: {}", ran.stderr);
+        let said = format!("--camera {0}: {0}: {said}", camera.display());
+        assert!(ran.stderr.contains(&said), "expected {said:?} in {}", ran.stderr);
+        assert!(!out.exists(), "nothing written");
+    }
+}

@@ -5,8 +5,8 @@ use anyhow::Context;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{
-    azimuth_problem, default_demo_dir, distance_problem, elevation_problem, ensure_demo_data, generate,
-    prepare_output, SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
+    azimuth_problem, camera_fault, default_demo_dir, distance_problem, elevation_problem, ensure_demo_data,
+    generate, prepare_output, SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
 };
 use dprost::util::fs::read_json;
 use dprost::util::signal::ctrlc_flag;
@@ -45,7 +45,7 @@ pub struct SynthArgs {
     #[arg(long, value_parser = parse_distance)]
     distance: Option<[f64; 2]>,
     /// A BOP camera.json (fx, fy, cx, cy, width, height; depth_scale optional) whose intrinsics and image size
-    /// the images take (default: LINEMOD's 640 × 480 camera).
+    /// the images take (default: LINEMOD's 640 × 480 camera); its principal point must lie inside the image.
     #[arg(long)]
     camera: Option<PathBuf>,
     /// Random seed; the same seed gives byte-identical output.
@@ -120,6 +120,10 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     }
     if let Some(file) = &args.camera {
         let camera = read_json(file).with_context(|| format!("--camera {}", file.display()))?;
+        if let Some(fault) = camera_fault(&camera) {
+            return Err(dprost::Error::malformed(file, None, fault))
+                .with_context(|| format!("--camera {}", file.display()));
+        }
         cfg = cfg.with_camera(&camera);
         cfg.validate().with_context(|| format!("--camera {}", file.display()))?;
     }

@@ -321,6 +321,28 @@ fn rng(seed: u64, split: u64, scene: u32, im: u32) -> ChaCha8Rng {
     r
 }
 
+/// What is wrong with the intrinsics of `camera` (a `--camera` file) for its own image size, naming the
+/// field: focal lengths that are not positive, a principal point that is not finite or lies outside the image
+/// (as train's pre-flight refuses it). A size out of range is left to [`SynthConfig::validate`].
+pub fn camera_fault(camera: &DatasetCamera) -> Option<String> {
+    for (field, f) in [("fx", camera.fx), ("fy", camera.fy)] {
+        if !(f.is_finite() && f > 0.0) {
+            return Some(format!("{field}: the focal length must be a positive number of pixels, found {f}"));
+        }
+    }
+    let k = Intrinsics { fx: camera.fx, fy: camera.fy, cx: camera.cx, cy: camera.cy };
+    let (w, h) = (camera.width, camera.height);
+    if w == 0 || h == 0 || k.centre_inside((w, h)) {
+        return None;
+    }
+    let field = if k.cx > 0.0 && k.cx < w as f64 { "cy" } else { "cx" };
+    Some(format!(
+        "{field}: the principal point ({}, {}) lies outside the {w}×{h} image (0 < cx < {w}, 0 < cy < {h}, in \
+         pixels from its top-left corner): is it the camera of another image size?",
+        k.cx, k.cy
+    ))
+}
+
 /// Writes a complete BOP dataset for `objects` into `out` (see the module docs).
 pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Summary> {
     cfg.validate()?;
