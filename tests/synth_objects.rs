@@ -492,3 +492,31 @@ fn a_camera_with_its_principal_point_outside_the_image_or_a_bad_focal_length_is_
         assert!(!out.exists(), "nothing written");
     }
 }
+
+#[test]
+fn a_distance_within_an_objects_radius_is_refused_and_cut_off_real_like_splits_are_warned_of() {
+    let dir = tempfile::tempdir().unwrap();
+    let objects = dir.path().join("objs");
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let run = |name: &str, distance: &str| {
+        let out = dir.path().join(name);
+        let args = ["synth", "--objects", objects.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        let rest = ["--train", "3", "--test", "3", "--pbr", "0", "--distance", distance];
+        (support::dprost(&[&args[..], &rest].concat()), out)
+    };
+    for distance in ["50,60", "71,100"] {
+        let (ran, out) = run("inside", distance);
+        assert_eq!(ran.code, Some(2), "{distance}: {}", ran.stderr);
+        let said = "is not beyond object 1's radius 71.4 mm: the camera would stand inside or touching it";
+        assert!(ran.stderr.contains("--distance: MIN ") && ran.stderr.contains(said), "{}", ran.stderr);
+        assert!(!out.exists(), "nothing written");
+    }
+    let (ran, _) = run("close", "80,90");
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    for split in ["train", "test"] {
+        let said = format!("{split}: the mean visib_fract is ");
+        assert!(ran.stderr.contains(&said), "expected {said:?} in {}", ran.stderr);
+    }
+    assert!(ran.stderr.contains("(too large at 80–90 mm, or far from their origins?)"), "{}", ran.stderr);
+}

@@ -5,8 +5,8 @@ use anyhow::Context;
 use clap::Args;
 use dprost::synth::objects::ObjectSet;
 use dprost::synth::{
-    azimuth_problem, camera_fault, default_demo_dir, distance_problem, elevation_problem, ensure_demo_data,
-    generate, prepare_output, SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
+    azimuth_problem, camera_fault, check_inputs, default_demo_dir, distance_problem, elevation_problem,
+    ensure_demo_data, generate, prepare_output, SynthConfig, MAX_PBR_IMAGES, MAX_PER_OBJECT, NO_IMAGE,
 };
 use dprost::util::fs::read_json;
 use dprost::util::signal::ctrlc_flag;
@@ -41,7 +41,8 @@ pub struct SynthArgs {
     #[arg(long, value_parser = parse_azimuth, default_value = "0,360", allow_hyphen_values = true)]
     azimuth: [f64; 2],
     /// Camera distance range of the real-like views, mm from the object: MIN,MAX (default 600,1000, for
-    /// objects of about 50–300 mm); train_pbr's depths scale with it (0.75·MIN to 1.1·MAX, default 450–1100).
+    /// objects of about 50–300 mm; MIN must be beyond every object's radius); train_pbr's depths scale with it
+    /// (0.75·MIN to 1.1·MAX, default 450–1100).
     #[arg(long, value_parser = parse_distance)]
     distance: Option<[f64; 2]>,
     /// A BOP camera.json (fx, fy, cx, cy, width, height; depth_scale optional) whose intrinsics and image size
@@ -130,6 +131,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     if cfg.makes_no_image() {
         return Err(dprost::Error::config("--train, --test, --pbr", NO_IMAGE).into());
     }
+    check_inputs(&objects, &cfg)?;
     let start = std::time::Instant::now();
     prepare_output(&out, args.force)?;
     let summary = generate(&out, &objects, &cfg)?;

@@ -213,11 +213,11 @@ pub fn distance_problem([lo, hi]: [f64; 2]) -> Option<&'static str> {
 pub const SMALL_BOX_PX: f64 = 32.0;
 /// Below this share of its instances visible (visib_fract ≥ 0.1), a split is warned of as nearly empty.
 pub const VISIBLE_SHARE: f64 = 0.1;
-/// Below this mean visib_fract, `train_pbr`'s objects are warned of as cut off.
-pub const PBR_VISIB: f64 = 0.7;
+/// Below this mean visib_fract in a split, its objects are warned of as cut off.
+pub const CUT_OFF_VISIB: f64 = 0.7;
 
 /// What looks wrong in the instances `infos` that `split` got: nearly none visible, objects too small, or
-/// (in `train_pbr`) mostly cut off, each naming the likely causes and `--distance`.
+/// mostly cut off, each naming the likely causes and `--distance`.
 fn view_doubts(split: &str, infos: &[GtInfo], cfg: &SynthConfig) -> Option<String> {
     let [lo, hi] = cfg.distance_mm;
     let distance = format!("--distance, now {lo}–{hi} mm");
@@ -244,12 +244,17 @@ fn view_doubts(split: &str, infos: &[GtInfo], cfg: &SynthConfig) -> Option<Strin
         ));
     }
     let mean = infos.iter().map(|i| i.visib_fract).sum::<f64>() / infos.len() as f64;
-    (split == "train_pbr" && mean < PBR_VISIB).then(|| {
-        let [near, far] = cfg.pbr_depth_mm;
+    (mean < CUT_OFF_VISIB).then(|| {
+        let (depths, follow) = if split == "train_pbr" {
+            let [near, far] = cfg.pbr_depth_mm;
+            (format!("{near}–{far}"), "; train_pbr's depths follow it")
+        } else {
+            (format!("{lo}–{hi}"), "")
+        };
         format!(
             "{split}: the mean visib_fract is {mean:.3}: the objects are often cut off by the image's border \
-             (too large at {near}–{far} mm, or far from their origins?): move the camera farther ({distance}; \
-             train_pbr's depths follow it) or centre the models"
+             (too large at {depths} mm, or far from their origins?): move the camera farther ({distance}{follow}) \
+             or centre the models"
         )
     })
 }
@@ -321,6 +326,28 @@ fn rng(seed: u64, split: u64, scene: u32, im: u32) -> ChaCha8Rng {
     r
 }
 
+/// Refuses what [`generate`] cannot make a dataset of: a config that [`SynthConfig::validate`] refuses, no
+/// objects, or real-like views from a distance at or below an object's radius (of the vertices that its faces
+/// use), where the camera would stand inside or touching it.
+pub fn check_inputs(objects: &ObjectSet, cfg: &SynthConfig) -> Result<()> {
+    cfg.validate()?;
+    let radii = objects.meshes.iter().map(|(&id, m)| (id, crate::bop::models::drawn_vertices(m).radius()));
+    let Some((id, radius)) = radii.max_by(|a, b| a.1.total_cmp(&b.1)) else {
+        return Err(Error::argument("synth objects", "no objects to place"));
+    };
+    let [min, max] = cfg.distance_mm;
+    if min <= radius {
+        return Err(Error::config(
+            "--distance",
+            format!(
+                "MIN {min} mm (now {min}–{max} mm) is not beyond object {id}'s radius {radius:.1} mm: the camera \
+                 would stand inside or touching it; give a MIN above {radius:.1} mm"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// What is wrong with the intrinsics of `camera` (a `--camera` file) for its own image size, naming the
 /// field: focal lengths that are not positive, a principal point that is not finite or lies outside the image
 /// (as train's pre-flight refuses it). A size out of range is left to [`SynthConfig::validate`].
@@ -345,10 +372,7 @@ pub fn camera_fault(camera: &DatasetCamera) -> Option<String> {
 
 /// Writes a complete BOP dataset for `objects` into `out` (see the module docs).
 pub fn generate(out: &Path, objects: &ObjectSet, cfg: &SynthConfig) -> Result<Summary> {
-    cfg.validate()?;
-    if objects.meshes.is_empty() {
-        return Err(Error::argument("synth objects", "no objects to place"));
-    }
+    check_inputs(objects, cfg)?;
     let meshes = prepare_meshes(objects)?;
     create_dir_all(out)?;
     write_atomic(&out.join(PARTIAL_FILE), b"dprost synth is writing this dataset\n")?;
