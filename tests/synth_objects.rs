@@ -520,3 +520,49 @@ fn a_distance_within_an_objects_radius_is_refused_and_cut_off_real_like_splits_a
     }
     assert!(ran.stderr.contains("(too large at 80–90 mm, or far from their origins?)"), "{}", ran.stderr);
 }
+
+#[test]
+fn an_unlisted_ply_is_warned_of_and_a_negative_distance_gets_the_range_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let objects = dir.path().join("objs");
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    write_ply(&objects.join("obj_000002.ply"), &mesh, None).unwrap();
+    write_ply(&objects.join("obj_2.ply"), &mesh, None).unwrap();
+    let out = dir.path().join("ds");
+    let ran = synth(&objects, &out);
+    assert_eq!(ran.code, Some(0), "{}", ran.stderr);
+    let said = format!(
+        "{}: obj_000002.ply is not listed in models_info.json, so synth leaves it out",
+        objects.display()
+    );
+    assert!(ran.stderr.contains(&said), "expected {said:?} in {}", ran.stderr);
+    assert!(!ran.stderr.contains("obj_2.ply"), "{}", ran.stderr);
+    assert!(!out.join("models/obj_000002.ply").exists());
+    for (flag, value, said) in
+        [("--distance", "-10,100", "needs 0 < MIN < MAX (mm from the object)"), ("--azimuth", "-30,-10", "")]
+    {
+        let out = dir.path().join(format!("ds{flag}"));
+        let ran = support::dprost(&[
+            "synth",
+            "--objects",
+            objects.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            flag,
+            value,
+            "--train",
+            "1",
+            "--test",
+            "0",
+            "--pbr",
+            "0",
+        ]);
+        if said.is_empty() {
+            assert_eq!(ran.code, Some(0), "{flag} {value}: {}", ran.stderr);
+        } else {
+            assert_eq!(ran.code, Some(2), "{flag} {value}: {}", ran.stderr);
+            assert!(ran.stderr.contains(said) && ran.stderr.contains(flag), "{}", ran.stderr);
+        }
+    }
+}

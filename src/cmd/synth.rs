@@ -43,7 +43,7 @@ pub struct SynthArgs {
     /// Camera distance range of the real-like views, mm from the object: MIN,MAX (default 600,1000, for
     /// objects of about 50–300 mm; MIN must be beyond every object's radius); train_pbr's depths scale with it
     /// (0.75·MIN to 1.1·MAX, default 450–1100).
-    #[arg(long, value_parser = parse_distance)]
+    #[arg(long, value_parser = parse_distance, allow_hyphen_values = true)]
     distance: Option<[f64; 2]>,
     /// A BOP camera.json (fx, fy, cx, cy, width, height; depth_scale optional) whose intrinsics and image size
     /// the images take (default: LINEMOD's 640 × 480 camera); its principal point must lie inside the image.

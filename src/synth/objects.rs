@@ -63,7 +63,8 @@ impl ObjectSet {
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`, with the checks of a
     /// dataset's models (positive diameters, rigid symmetries, finite vertices), triangles in every mesh and
     /// a texture image that decodes for every `comment TextureFile`, warning of what looks wrong
-    /// ([`warn_of_doubts`], a given box that contradicts the mesh); an entry without a bounding box gets its mesh's.
+    /// ([`warn_of_doubts`], a given box that contradicts the mesh, PLYs that `models_info.json` does not
+    /// list); an entry without a bounding box gets its mesh's.
     pub fn load(dir: &Path) -> Result<Self> {
         let info_path = dir.join("models_info.json");
         let mut info = read_models_info_file(&info_path)?;
@@ -94,6 +95,7 @@ impl ObjectSet {
             warn_of_doubts(&path, &mesh, entry.diameter);
             meshes.insert(id, mesh);
         }
+        warn_of_unlisted(dir, &info)?;
         Ok(ObjectSet { meshes, info, textures })
     }
 
@@ -171,6 +173,35 @@ impl ObjectSet {
     pub fn ids(&self) -> Vec<u32> {
         self.meshes.keys().copied().collect()
     }
+}
+
+/// Warns of the `obj_NNNNNN.ply` files in `dir` whose ids `info` does not list (synth leaves them out),
+/// naming them.
+fn warn_of_unlisted(dir: &Path, info: &ModelsInfo) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut unlisted = Vec::new();
+    for entry in entries {
+        let name = entry.map_err(|e| Error::io(dir, e))?.file_name().to_string_lossy().into_owned();
+        let id = name.strip_prefix("obj_").and_then(|r| r.strip_suffix(".ply"));
+        let id = id.filter(|d| d.len() == 6 && d.bytes().all(|b| b.is_ascii_digit()));
+        if id.and_then(|d| d.parse::<u32>().ok()).is_some_and(|id| !info.contains_key(&id)) {
+            unlisted.push(name);
+        }
+    }
+    if !unlisted.is_empty() {
+        unlisted.sort();
+        let one = unlisted.len() == 1;
+        warn_note(&format!(
+            "{}: {} {} not listed in models_info.json, so synth leaves {them} out (give {each} an entry with its \
+             diameter to use {them})",
+            dir.display(),
+            unlisted.join(", "),
+            if one { "is" } else { "are" },
+            them = if one { "it" } else { "them" },
+            each = if one { "it" } else { "each" },
+        ));
+    }
+    Ok(())
 }
 
 /// Computes diameter (largest vertex-pair distance), bounding box minimum and size of a mesh, in mm.
