@@ -9,12 +9,13 @@
 
 use super::shapes::{MeshBuilder, Place};
 use crate::bop::format::{ContinuousSymmetry, ModelInfo, ModelsInfo};
-use crate::bop::models::{read_model, read_models_info_file, warn_of_doubts};
+use crate::bop::models::{box_mismatch, read_model, read_models_info_file, warn_of_doubts};
 use crate::error::{Error, Result};
 use crate::mesh::{write_ply, Mesh};
 use crate::util::fs;
+use crate::util::progress::warn_note;
 use nalgebra::Vector3;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::f64::consts::PI;
 use std::path::Path;
 
@@ -25,6 +26,9 @@ pub struct ObjectSet {
     pub meshes: BTreeMap<u32, Mesh>,
     /// models_info entries by object id.
     pub info: ModelsInfo,
+    /// The bytes of each textured object's image, read (and checked to decode) when the set was loaded, so
+    /// that writing and rendering do not read the file again (it may lie in the `--out` being replaced).
+    pub textures: BTreeMap<u32, Vec<u8>>,
 }
 
 /// Path of an object's PLY inside a models folder: `obj_{id:06}.ply`.
@@ -53,19 +57,21 @@ impl ObjectSet {
             }
             info.insert(id, mi);
         }
-        ObjectSet { meshes, info }
+        ObjectSet { meshes, info, textures: BTreeMap::new() }
     }
 
     /// Reads `models_info.json` and every `obj_{id:06}.ply` it lists from `dir`, with the checks of a
-    /// dataset's models (positive diameters, rigid symmetries, finite vertices) and triangles in every mesh,
-    /// warning of what looks wrong ([`warn_of_doubts`]); an entry without a bounding box gets its mesh's.
+    /// dataset's models (positive diameters, rigid symmetries, finite vertices), triangles in every mesh and
+    /// a texture image that decodes for every `comment TextureFile`, warning of what looks wrong
+    /// ([`warn_of_doubts`], a given box that contradicts the mesh, PLYs that `models_info.json` does not
+    /// list); an entry without a bounding box gets its mesh's.
     pub fn load(dir: &Path) -> Result<Self> {
         let info_path = dir.join("models_info.json");
         let mut info = read_models_info_file(&info_path)?;
         if info.is_empty() {
             return Err(Error::malformed(info_path, None, "lists no objects"));
         }
-        let mut meshes = BTreeMap::new();
+        let (mut meshes, mut textures) = (BTreeMap::new(), BTreeMap::new());
         for (&id, entry) in info.iter_mut() {
             let path = model_path(dir, id);
             let mesh = read_model(&path)?;
@@ -76,55 +82,126 @@ impl ObjectSet {
                     "has no faces (a point cloud?): synth needs a triangle mesh",
                 ));
             }
+            if let Some(bytes) = mesh.read_texture()? {
+                mesh.decode_texture(&bytes)?;
+                textures.insert(id, bytes);
+            }
             if !entry.missing_box_fields().is_empty() {
                 let (lo, hi) = mesh.bounds();
                 entry.set_box(lo, hi);
+            } else if let Some(why) = box_mismatch(&mesh, entry) {
+                warn_note(&format!("{}: object {id} ({}): {why}", info_path.display(), path.display()));
             }
             warn_of_doubts(&path, &mesh, entry.diameter);
             meshes.insert(id, mesh);
         }
-        Ok(ObjectSet { meshes, info })
+        warn_of_unlisted(dir, &info)?;
+        Ok(ObjectSet { meshes, info, textures })
     }
 
-    /// Writes the PLYs (with their texture images, if any) and `models_info.json` into `dir` (created if
-    /// needed).
+    /// Writes the PLYs (with their texture images, if any, each under the name [`ObjectSet::texture_names`]
+    /// gives it) and `models_info.json` into `dir` (created if needed).
     pub fn write(&self, dir: &Path) -> Result<()> {
         fs::create_dir_all(dir)?;
+        let names = self.texture_names();
         for (&id, mesh) in &self.meshes {
-            let texture = match &mesh.texture_file {
-                Some(src) => {
-                    let name =
-                        src.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| {
-                            Error::data(
-                                format!("object {id}"),
-                                format!("texture path {} has no file name", src.display()),
-                            )
-                        })?;
-                    let dst = dir.join(&name);
-                    if dst != *src {
-                        let bytes = std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?;
-                        fs::write_atomic(&dst, &bytes)?;
-                    }
-                    Some(name)
+            let texture = match (&mesh.texture_file, names.get(&id)) {
+                (Some(src), Some(name)) => {
+                    let bytes = match self.textures.get(&id) {
+                        Some(bytes) => bytes.clone(),
+                        None => std::fs::read(src).map_err(|e| mesh.texture_read_error(e))?,
+                    };
+                    fs::write_atomic(&dir.join(name), &bytes)?;
+                    Some(name.as_str())
                 }
-                None => None,
+                (Some(src), None) => {
+                    return Err(Error::data(
+                        format!("object {id}"),
+                        format!("texture path {} has no file name", src.display()),
+                    ))
+                }
+                (None, _) => None,
             };
-            write_ply(&model_path(dir, id), mesh, texture.as_deref())?;
+            write_ply(&model_path(dir, id), mesh, texture)?;
         }
         fs::write_json_atomic(&dir.join("models_info.json"), &self.info)
     }
 
+    /// The file name of each textured object's image in a models folder: its own where no other image has
+    /// it, else prefixed with the object's PLY stem (`obj_000001_tex.png`), so that two images never share a
+    /// name (objects that name the same image file share its name where it is unique).
+    pub fn texture_names(&self) -> BTreeMap<u32, String> {
+        let textured: Vec<(u32, &Path, String)> = self
+            .meshes
+            .iter()
+            .filter_map(|(&id, m)| {
+                let src = m.texture_file.as_deref()?;
+                Some((id, src, src.file_name()?.to_string_lossy().into_owned()))
+            })
+            .collect();
+        let mut sources: BTreeMap<&str, BTreeSet<&Path>> = BTreeMap::new();
+        for (_, src, name) in &textured {
+            sources.entry(name.as_str()).or_default().insert(src);
+        }
+        let unique = |name: &str| sources[name].len() == 1;
+        let mut taken: BTreeSet<String> =
+            textured.iter().filter(|(_, _, n)| unique(n)).map(|(_, _, n)| n.clone()).collect();
+        let mut names = BTreeMap::new();
+        for (id, _, name) in &textured {
+            if unique(name) {
+                names.insert(*id, name.clone());
+                continue;
+            }
+            let mut renamed = format!("obj_{id:06}_{name}");
+            while taken.contains(&renamed) {
+                renamed = format!("obj_{id:06}_{renamed}");
+            }
+            taken.insert(renamed.clone());
+            names.insert(*id, renamed);
+        }
+        names
+    }
+
     /// The files [`ObjectSet::write`] writes into `dir`: each PLY, its texture image, `models_info.json`.
     pub fn files(&self, dir: &Path) -> Vec<std::path::PathBuf> {
-        let textures = self.meshes.values().filter_map(|m| m.texture_file.as_ref()?.file_name());
+        let textures = self.texture_names().into_values().collect::<BTreeSet<_>>();
         let models = self.meshes.keys().map(|&id| model_path(dir, id));
-        models.chain(textures.map(|n| dir.join(n))).chain([dir.join("models_info.json")]).collect()
+        models.chain(textures.iter().map(|n| dir.join(n))).chain([dir.join("models_info.json")]).collect()
     }
 
     /// Object ids in increasing order.
     pub fn ids(&self) -> Vec<u32> {
         self.meshes.keys().copied().collect()
     }
+}
+
+/// Warns of the `obj_NNNNNN.ply` files in `dir` whose ids `info` does not list (synth leaves them out),
+/// naming them.
+fn warn_of_unlisted(dir: &Path, info: &ModelsInfo) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut unlisted = Vec::new();
+    for entry in entries {
+        let name = entry.map_err(|e| Error::io(dir, e))?.file_name().to_string_lossy().into_owned();
+        let id = name.strip_prefix("obj_").and_then(|r| r.strip_suffix(".ply"));
+        let id = id.filter(|d| d.len() == 6 && d.bytes().all(|b| b.is_ascii_digit()));
+        if id.and_then(|d| d.parse::<u32>().ok()).is_some_and(|id| !info.contains_key(&id)) {
+            unlisted.push(name);
+        }
+    }
+    if !unlisted.is_empty() {
+        unlisted.sort();
+        let one = unlisted.len() == 1;
+        warn_note(&format!(
+            "{}: {} {} not listed in models_info.json, so synth leaves {them} out (give {each} an entry with its \
+             diameter to use {them})",
+            dir.display(),
+            unlisted.join(", "),
+            if one { "is" } else { "are" },
+            them = if one { "it" } else { "them" },
+            each = if one { "it" } else { "each" },
+        ));
+    }
+    Ok(())
 }
 
 /// Computes diameter (largest vertex-pair distance), bounding box minimum and size of a mesh, in mm.
