@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 
 /// Names the methods of several results files, each given as `FILE` or `NAME=FILE`: the name given, else
 /// the file's stem, else (where two files share a stem, as two runs' `dprost_lm-test.csv`) the real name of
-/// its folder (see [`folder_name`]), a dash and the stem. A value that is an existing path is a file,
+/// its folder (without a leading `.` or `-`), a dash and the stem. A value that is an existing path is a file,
 /// whatever it holds; another is split at its first `=`. A NAME holding a path separator is an error (naming
 /// `--estimates`) where its FILE exists; where that does not exist either, the whole value is taken as a file
 /// (a path through a folder whose name holds `=`), which the caller finds missing. One file given twice

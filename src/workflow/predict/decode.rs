@@ -35,7 +35,7 @@ const MAX_DECODED_BYTES: u64 = 512 << 20;
 
 /// Decodes the PNG or JPEG at `path` to RGB under `mode`, after checking that the file is complete (see
 /// [`check_complete`]); errors name the file, and say so of one that is empty or cut off within its header,
-/// and of one whose header declares more pixels than [`MAX_DECODED_BYTES`] hold.
+/// and of one whose header declares more pixels than 512 MiB of RGB hold.
 pub fn decode(path: &Path, mode: ExifOrientation) -> Result<Decoded> {
     decode_checked(path, mode, &|_, _| Ok(()))
 }
