@@ -20,7 +20,10 @@
 //! `cargo bench --bench eval` (5,000-vertex models, estimates within about 4° and 8 mm), measured against
 //! the kd-tree alone in back-to-back runs: ADD-S of 20 estimates 4.1 ms (41 ns a vertex) against 17.2 ms,
 //! of 20 bad ones (up to 29° and 60 mm off) 20.8 ms against 31.6 ms; the grid costs 25 ms and about 1.6 MB
-//! a model; evaluating 15,000 estimates of 13 models takes 2.2 s on 2 threads against 7.8 s.
+//! a model; evaluating 15,000 estimates of 13 models takes 2.2 s on 2 threads against 7.8 s. An R_e that
+//! is not orthonormal to float64 rounding (one written with 3 decimals, or in float32) takes the search of
+//! [`PointTree::sum_nearest_mapped`]: 16.6 ms for 20 estimates against 2.9 ms, and the 15,000 estimates
+//! 8.4 s against 2.3 s (one bench run).
 //!
 //! On bop_tiny's duck subdivided to 34k, 135k and 540k vertices (a debug build, opt-level 1, one thread),
 //! the first ADD-S, grid included, took 0.62, 3.0 and 35.5 s (max RSS 60, 156, 543 MB) when the grid's
