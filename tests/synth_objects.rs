@@ -30,20 +30,22 @@ fn diameter_only(diameter: f64) -> String {
 
 /// `dprost synth --objects OBJECTS --out OUT` with a few images.
 fn synth(objects: &Path, out: &Path) -> support::Ran {
-    let (objects, out) = (objects.to_str().unwrap(), out.to_str().unwrap());
-    support::dprost(&[
-        "synth",
-        "--objects",
-        objects,
-        "--out",
-        out,
-        "--train",
-        "2",
-        "--test",
-        "2",
-        "--pbr",
-        "1",
-    ])
+    synth_with(objects, out, &["--train", "2", "--test", "2", "--pbr", "1"])
+}
+
+/// `dprost synth --objects OBJECTS --out OUT` followed by `args`.
+fn synth_with(objects: &Path, out: &Path, args: &[&str]) -> support::Ran {
+    let base = ["synth", "--objects", objects.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    support::dprost(&[&base[..], args].concat())
+}
+
+/// The built-in box as object 1 in `DIR/objs`, its models_info.json giving only its diameter: the folder
+/// and the mesh.
+fn box_object(dir: &Path) -> (std::path::PathBuf, Mesh) {
+    let objects = dir.join("objs");
+    let mesh = box_mesh(|v| v);
+    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    (objects, mesh)
 }
 
 /// The scene_gt and scene_gt_info entries of every image of `split` in `root`.
@@ -64,9 +66,7 @@ fn instances(root: &Path, split: &str) -> Vec<(GtInstance, GtInfo)> {
 #[test]
 fn a_models_info_with_only_diameters_gives_finite_poses_and_a_full_models_info() {
     let dir = tempfile::tempdir().unwrap();
-    let (objects, out) = (dir.path().join("objs"), dir.path().join("ds"));
-    let mesh = box_mesh(|v| v);
-    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let ((objects, _), out) = (box_object(dir.path()), dir.path().join("ds"));
     let ran = synth(&objects, &out);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
     let written = std::fs::read_to_string(out.join("models/models_info.json")).unwrap();
@@ -207,9 +207,7 @@ fn stray_vertices_and_an_origin_off_the_model_are_warned_of_once_naming_the_ply(
 #[test]
 fn distance_and_camera_set_the_views_and_small_or_cut_off_objects_are_warned_of() {
     let dir = tempfile::tempdir().unwrap();
-    let objects = dir.path().join("objs");
-    let mesh = box_mesh(|v| v);
-    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let (objects, _) = box_object(dir.path());
     let camera = dir.path().join("camera.json");
     std::fs::write(
         &camera,
@@ -218,9 +216,8 @@ fn distance_and_camera_set_the_views_and_small_or_cut_off_objects_are_warned_of(
     .unwrap();
     let run = |name: &str, extra: &[&str]| {
         let out = dir.path().join(name);
-        let base = ["synth", "--objects", objects.to_str().unwrap(), "--out", out.to_str().unwrap()];
         let counts = ["--train", "2", "--test", "2", "--pbr", "1"];
-        (support::dprost(&[&base[..], &counts, extra].concat()), out)
+        (synth_with(&objects, &out, &[&counts[..], extra].concat()), out)
     };
     let (ran, out) = run("near", &["--distance", "300,500", "--camera", camera.to_str().unwrap()]);
     assert_eq!(ran.code, Some(0), "{}", ran.stderr);
@@ -454,9 +451,7 @@ fn objects_rest_on_their_lowest_used_vertex_and_a_box_that_contradicts_the_mesh_
 #[test]
 fn a_camera_with_its_principal_point_outside_the_image_or_a_bad_focal_length_is_refused_naming_the_field() {
     let dir = tempfile::tempdir().unwrap();
-    let objects = dir.path().join("objs");
-    let mesh = box_mesh(|v| v);
-    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let (objects, _) = box_object(dir.path());
     let camera = dir.path().join("cam.json");
     let out = dir.path().join("ds");
     let cases = [
@@ -471,21 +466,11 @@ fn a_camera_with_its_principal_point_outside_the_image_or_a_bad_focal_length_is_
             "{{\"fx\": {fx}, \"fy\": {fy}, \"cx\": {cx}, \"cy\": {cy}, \"width\": 320, \"height\": 240}}"
         );
         std::fs::write(&camera, json).unwrap();
-        let ran = support::dprost(&[
-            "synth",
-            "--objects",
-            objects.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--camera",
-            camera.to_str().unwrap(),
-            "--train",
-            "1",
-            "--test",
-            "0",
-            "--pbr",
-            "0",
-        ]);
+        let ran = synth_with(
+            &objects,
+            &out,
+            &["--camera", camera.to_str().unwrap(), "--train", "1", "--test", "0", "--pbr", "0"],
+        );
         assert_eq!(ran.code, Some(4), "{said}: {}", ran.stderr);
         let said = format!("--camera {0}: {0}: {said}", camera.display());
         assert!(ran.stderr.contains(&said), "expected {said:?} in {}", ran.stderr);
@@ -496,14 +481,17 @@ fn a_camera_with_its_principal_point_outside_the_image_or_a_bad_focal_length_is_
 #[test]
 fn a_distance_within_an_objects_radius_is_refused_and_cut_off_real_like_splits_are_warned_of() {
     let dir = tempfile::tempdir().unwrap();
-    let objects = dir.path().join("objs");
-    let mesh = box_mesh(|v| v);
-    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let (objects, _) = box_object(dir.path());
     let run = |name: &str, distance: &str| {
         let out = dir.path().join(name);
-        let args = ["synth", "--objects", objects.to_str().unwrap(), "--out", out.to_str().unwrap()];
-        let rest = ["--train", "3", "--test", "3", "--pbr", "0", "--distance", distance];
-        (support::dprost(&[&args[..], &rest].concat()), out)
+        (
+            synth_with(
+                &objects,
+                &out,
+                &["--train", "3", "--test", "3", "--pbr", "0", "--distance", distance],
+            ),
+            out,
+        )
     };
     for distance in ["50,60", "71,100"] {
         let (ran, out) = run("inside", distance);
@@ -524,9 +512,7 @@ fn a_distance_within_an_objects_radius_is_refused_and_cut_off_real_like_splits_a
 #[test]
 fn an_unlisted_ply_is_warned_of_and_a_negative_distance_gets_the_range_message() {
     let dir = tempfile::tempdir().unwrap();
-    let objects = dir.path().join("objs");
-    let mesh = box_mesh(|v| v);
-    write_object(&objects, &mesh, &diameter_only(model_info(&mesh).diameter));
+    let (objects, mesh) = box_object(dir.path());
     write_ply(&objects.join("obj_000002.ply"), &mesh, None).unwrap();
     write_ply(&objects.join("obj_2.ply"), &mesh, None).unwrap();
     let out = dir.path().join("ds");
@@ -543,21 +529,7 @@ fn an_unlisted_ply_is_warned_of_and_a_negative_distance_gets_the_range_message()
         [("--distance", "-10,100", "needs 0 < MIN < MAX (mm from the object)"), ("--azimuth", "-30,-10", "")]
     {
         let out = dir.path().join(format!("ds{flag}"));
-        let ran = support::dprost(&[
-            "synth",
-            "--objects",
-            objects.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            flag,
-            value,
-            "--train",
-            "1",
-            "--test",
-            "0",
-            "--pbr",
-            "0",
-        ]);
+        let ran = synth_with(&objects, &out, &[flag, value, "--train", "1", "--test", "0", "--pbr", "0"]);
         if said.is_empty() {
             assert_eq!(ran.code, Some(0), "{flag} {value}: {}", ran.stderr);
         } else {
