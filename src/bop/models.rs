@@ -6,11 +6,9 @@ use super::format::{ModelInfo, ModelsInfo};
 use crate::error::{Error, Result};
 use crate::mesh::{read_ply, Mesh};
 use crate::util::fs::read_json_by_id;
-use crate::util::progress::warn_note;
+use crate::util::progress::{warn_note, WarnedFiles};
 use nalgebra::Vector3;
-use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::path::Path;
 
 /// Reads the `models_info.json` at `path` and refuses its first defect ([`ModelInfo::defect`]), naming
 /// the file and the object.
@@ -155,9 +153,8 @@ fn off_centre(mesh: &Mesh) -> Option<String> {
 
 /// Warns of each of [`model_doubts`] of the model `path`, naming it, the first time this process reads it.
 pub fn warn_of_doubts(path: &Path, mesh: &Mesh, diameter: f64) {
-    static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
-    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    if !warned.insert(path.to_path_buf()) {
+    static WARNED: WarnedFiles = WarnedFiles::new();
+    if !WARNED.first(path) {
         return;
     }
     for doubt in model_doubts(mesh, diameter) {

@@ -5,9 +5,9 @@ use super::bop24::BOP24_VISIB_GT_MIN;
 use crate::bop::{Dataset, ImageTarget, InstanceRef, Split, Target};
 use crate::error::{Error, Result};
 use crate::util::fs::read_json;
+use crate::util::progress::WarnedFiles;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 /// Where the evaluated GT instances come from.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -177,13 +177,12 @@ pub(super) fn unknown_visibility<'a>(
     split: &Split,
     instances: impl Iterator<Item = &'a InstanceRef>,
 ) -> Vec<PathBuf> {
-    static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+    static WARNED: WarnedFiles = WarnedFiles::new();
     let scenes: BTreeSet<u32> = instances.filter(|i| i.info.is_none()).map(|i| i.scene_id).collect();
-    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let mut files = Vec::with_capacity(scenes.len());
     for scene_id in scenes {
         let file = split.dir().join(format!("{scene_id:06}")).join("scene_gt_info.json");
-        if warned.insert(file.clone()) {
+        if WARNED.first(&file) {
             tracing::warn!(
                 "{}: missing: every GT instance of scene {scene_id} {}",
                 file.display(),

@@ -5,11 +5,10 @@
 use super::triangulate::triangulate;
 use super::Mesh;
 use crate::error::{Error, Result};
+use crate::util::progress::WarnedFiles;
 use nalgebra::Vector3;
-use std::collections::HashSet;
 use std::io::{BufRead, BufReader, Read};
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::path::Path;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Scalar {
@@ -182,9 +181,8 @@ pub fn read_ply(path: &Path) -> Result<Mesh> {
 /// Logs `text` as a warning about the PLY `path`, once per file in this process (a command may read a
 /// model more than once).
 fn warn_once(path: &Path, text: &str) {
-    static WARNED: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
-    let mut warned = WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    if warned.get_or_insert_with(HashSet::new).insert(path.to_path_buf()) {
+    static WARNED: WarnedFiles = WarnedFiles::new();
+    if WARNED.first(path) {
         tracing::warn!("{}: {text}", path.display());
     }
 }

@@ -12,12 +12,10 @@ use crate::geometry::{Intrinsics, Pose};
 use crate::ops::projector::{project_slow_with, project_with, Projection, VolumeStack};
 use crate::reference::{crop_size_warning, read_header, reference_path, ReferenceFeature};
 use crate::render::{render, render_phong, Light, Phong, PreparedMesh, RenderTarget};
-use crate::util::progress::warn_note;
+use crate::util::progress::{warn_note, WarnedFiles};
 use candle_core::{Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 
 /// Loads object `obj`'s reference feature from `dir`, checking that it exists, holds that object, has no
 /// NaN or infinite value, was carved with the dataset's `radius` and under the `compat` conventions; warns
@@ -39,8 +37,8 @@ fn load_reference(
     }
     let feature = ReferenceFeature::load(&path)?;
     if let Some(warning) = crop_size_warning(&path, &read_header(&path)?, dataset.root(), crop_size) {
-        static WARNED: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
-        if WARNED.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(path.clone()) {
+        static WARNED: WarnedFiles = WarnedFiles::new();
+        if WARNED.first(&path) {
             warn_note(&warning);
         }
     }

@@ -4,7 +4,9 @@
 //! writes).
 
 use indicatif::{MultiProgress, ProgressBar, ProgressState, ProgressStyle};
+use std::collections::BTreeSet;
 use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
@@ -294,6 +296,28 @@ impl<'a> tracing_subscriber::fmt::MakeWriter<'a> for LogWriter {
 
     fn make_writer(&'a self) -> Self::Writer {
         LogWriter
+    }
+}
+
+/// The files a warning has been given of in this process, so that each is warned of once (a command may
+/// read a file more than once).
+pub struct WarnedFiles(Mutex<BTreeSet<PathBuf>>);
+
+impl WarnedFiles {
+    /// No file yet.
+    pub const fn new() -> Self {
+        WarnedFiles(Mutex::new(BTreeSet::new()))
+    }
+
+    /// Whether `path` is new here (then it is marked, so the next call says no).
+    pub fn first(&self, path: &Path) -> bool {
+        self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(path.to_path_buf())
+    }
+}
+
+impl Default for WarnedFiles {
+    fn default() -> Self {
+        Self::new()
     }
 }
 
